@@ -1,0 +1,46 @@
+"""kornia_fn: FN-Net, learned outlier rejection for two-view geometry, built on Kornia."""
+
+from .filter import SIDE_INFO_NAMES, FNFilter, fn_filter
+from .geometry import (
+    essential_from_pose,
+    normalize_keypoints,
+    pose_from_essential,
+    symmetric_epipolar_distance,
+    weighted_eight_point,
+)
+from .layers import (
+    ContextNorm,
+    DiffPool,
+    DiffUnpool,
+    FilteringNoiseBlock,
+    OAFilter,
+    PointCN,
+    Shrinkage,
+    context_norm,
+    soft_threshold,
+)
+from .model import FNNet, logits_to_weights
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "SIDE_INFO_NAMES",
+    "ContextNorm",
+    "DiffPool",
+    "DiffUnpool",
+    "FNFilter",
+    "FNNet",
+    "FilteringNoiseBlock",
+    "OAFilter",
+    "PointCN",
+    "Shrinkage",
+    "context_norm",
+    "essential_from_pose",
+    "fn_filter",
+    "logits_to_weights",
+    "normalize_keypoints",
+    "pose_from_essential",
+    "soft_threshold",
+    "symmetric_epipolar_distance",
+    "weighted_eight_point",
+]

@@ -1,0 +1,69 @@
+"""Input checks at the library's boundary: a bad input fails here, with a message that names it."""
+
+from __future__ import annotations
+
+import torch
+from kornia.core.check import KORNIA_CHECK_SHAPE
+
+__all__ = ["check_batch_indexes", "check_intrinsics", "check_keypoints", "check_side"]
+
+
+def _check_float(x: torch.Tensor, name: str) -> None:
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}.")
+    if not x.is_floating_point():
+        raise TypeError(f"{name} must be a floating-point tensor (float16/32/64), got {x.dtype}.")
+
+
+def _check_finite(x: torch.Tensor, name: str) -> None:
+    if not bool(torch.isfinite(x).all()):
+        bad = int((~torch.isfinite(x)).sum())
+        raise ValueError(f"{name} contains {bad} NaN or inf value(s).")
+
+
+def check_keypoints(x: torch.Tensor, name: str, flat: bool = False) -> None:
+    """Float, finite keypoints ``(M, 2)`` when ``flat``, else ``(N, 2)`` or ``(B, N, 2)``."""
+    _check_float(x, name)
+    if flat:
+        KORNIA_CHECK_SHAPE(x, ["M", "2"])
+    elif x.ndim not in (2, 3) or x.shape[-1] != 2:
+        raise ValueError(f"{name} must have shape (B, N, 2) or (N, 2), got {tuple(x.shape)}.")
+    _check_finite(x, name)
+
+
+def check_intrinsics(K: torch.Tensor, name: str) -> None:
+    """Float, finite pinhole intrinsics ``(3, 3)`` or ``(B, 3, 3)`` with positive focal lengths and last row 0 0 1."""
+    _check_float(K, name)
+    if K.ndim not in (2, 3) or K.shape[-2:] != (3, 3):
+        raise ValueError(f"{name} must have shape (B, 3, 3) or (3, 3), got {tuple(K.shape)}.")
+    _check_finite(K, name)
+    focal = torch.stack([K[..., 0, 0], K[..., 1, 1]], dim=-1)
+    if bool((focal <= 0).any()):
+        raise ValueError(f"{name} is singular or invalid: focal lengths K[0, 0], K[1, 1] must be > 0, got {focal.tolist()}.")
+    last_row = K[..., 2, :]
+    expected = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
+    if not bool(torch.isclose(last_row, expected.expand_as(last_row)).all()):
+        raise ValueError(f"{name} must be pinhole intrinsics with last row [0, 0, 1], got {last_row.tolist()}.")
+
+
+def check_side(x: torch.Tensor, name: str, shape: torch.Size) -> None:
+    """Side information with one finite value per match."""
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"side information {name!r} must be a torch.Tensor, got {type(x).__name__}.")
+    if x.shape != shape:
+        raise ValueError(f"side information {name!r} must have shape {tuple(shape)} (one per match), got {tuple(x.shape)}.")
+    _check_finite(x.float(), f"side information {name!r}")
+
+
+def check_batch_indexes(batch_indexes: torch.Tensor, num_matches: int, num_pairs: int) -> None:
+    """Integer pair indices ``(M,)`` in ``[0, num_pairs)``."""
+    if not isinstance(batch_indexes, torch.Tensor) or batch_indexes.dtype not in (torch.int32, torch.int64, torch.int16, torch.uint8):
+        got = batch_indexes.dtype if isinstance(batch_indexes, torch.Tensor) else type(batch_indexes).__name__
+        raise TypeError(f"batch_indexes must be an integer tensor, got {got}.")
+    if batch_indexes.shape != (num_matches,):
+        raise ValueError(f"batch_indexes must have shape ({num_matches},) (one per match), got {tuple(batch_indexes.shape)}.")
+    if num_matches and (int(batch_indexes.min()) < 0 or int(batch_indexes.max()) >= num_pairs):
+        raise ValueError(
+            f"batch_indexes must lie in [0, {num_pairs}) for {num_pairs} pair(s) of intrinsics, "
+            f"got values in [{int(batch_indexes.min())}, {int(batch_indexes.max())}]."
+        )

@@ -1,0 +1,170 @@
+"""Two-view geometry of FN-Net, thin over :mod:`kornia.geometry.epipolar`.
+
+Every function takes correspondences in *normalized camera coordinates* (pixels minus the principal point,
+divided by the focal length) unless its name says pixels. ``x0`` are the points of the first image and ``x1``
+those of the second; essential matrices follow Kornia's convention :math:`x_1^\top E x_0 = 0`.
+
+This is the one place of the project where an essential matrix is fitted, scored or decomposed: the network,
+the filter, the losses, the metrics and the benchmarks all call it.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+from kornia.core.check import KORNIA_CHECK_SHAPE
+from kornia.geometry.conversions import normalize_points_with_intrinsics
+from kornia.geometry.epipolar import (
+    essential_from_Rt,
+    find_fundamental,
+    motion_from_essential_choose_solution,
+    symmetrical_epipolar_distance,
+)
+
+__all__ = [
+    "MIN_CORRESPONDENCES",
+    "essential_from_pose",
+    "normalize_keypoints",
+    "pose_from_essential",
+    "symmetric_epipolar_distance",
+    "weighted_eight_point",
+]
+
+#: The eight-point algorithm needs at least this many correspondences.
+MIN_CORRESPONDENCES = 8
+
+#: Added to every weight of :func:`weighted_eight_point`, relative to the largest weight of the pair.
+#: It keeps ``X^T W X`` of rank 8 when fewer than eight weights are positive (or all are zero), so the smallest
+#: eigenvalue stays simple and ``eigh``'s gradient finite. At 1e-6, 40 gross outliers at the floor beside 40
+#: exact inliers move the unit-norm E by about 2e-4 (tests/test_geometry.py).
+WEIGHT_FLOOR = 1e-6
+
+
+def normalize_keypoints(keypoints: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    r"""Pixel keypoints ``(B, N, 2)`` to normalized camera coordinates with intrinsics ``K`` ``(B, 3, 3)``.
+
+    Shape:
+        - keypoints: :math:`(B, N, 2)`
+        - K: :math:`(B, 3, 3)`
+        - Output: :math:`(B, N, 2)`
+
+    Example:
+        >>> K = torch.tensor([[[100., 0., 320.], [0., 100., 240.], [0., 0., 1.]]])
+        >>> normalize_keypoints(torch.tensor([[[420., 340.]]]), K)
+        tensor([[[1., 1.]]])
+    """
+    return normalize_points_with_intrinsics(keypoints, K[:, None])
+
+
+def essential_from_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    r"""The unit-norm essential matrix :math:`[t]_\times R` of the motion :math:`X_1 = R X_0 + t`.
+
+    Shape:
+        - R: :math:`(B, 3, 3)`
+        - t: :math:`(B, 3, 1)` or :math:`(B, 3)`
+        - Output: :math:`(B, 3, 3)`
+
+    Example:
+        >>> E = essential_from_pose(torch.eye(3)[None], torch.tensor([[1., 0., 0.]]))
+        >>> E.shape
+        torch.Size([1, 3, 3])
+    """
+    t = t.reshape(t.shape[0], 3, 1)
+    eye = torch.eye(3, dtype=R.dtype, device=R.device).expand_as(R)
+    zero = torch.zeros_like(t)
+    E = essential_from_Rt(eye, zero, R, t)
+    return E / E.flatten(1).norm(dim=1).clamp_min(torch.finfo(E.dtype).tiny)[:, None, None]
+
+
+def symmetric_epipolar_distance(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
+    r"""Squared symmetric epipolar distance of every correspondence under ``E``.
+
+    OANet's residual and label rule (a correspondence is an inlier when this is below 1e-4), computed by
+    :func:`kornia.geometry.epipolar.symmetrical_epipolar_distance`. It does not depend on the scale of ``E``.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - E: :math:`(B, 3, 3)`
+        - Output: :math:`(B, N)`
+
+    Example:
+        >>> E = essential_from_pose(torch.eye(3)[None], torch.tensor([[1., 0., 0.]]))
+        >>> x0 = torch.tensor([[[0.1, 0.2]]])
+        >>> symmetric_epipolar_distance(x0, x0 + torch.tensor([0.3, 0.0]), E)
+        tensor([[0.]])
+    """
+    return symmetrical_epipolar_distance(x0, x1, E, squared=True)
+
+
+def weighted_eight_point(
+    x0: torch.Tensor, x1: torch.Tensor, weights: torch.Tensor, mask: Optional[torch.Tensor] = None
+) -> torch.Tensor:
+    r"""Essential matrices from a weighted eight-point fit, unit Frobenius norm, differentiable.
+
+    Solves :func:`kornia.geometry.epipolar.find_fundamental` with the weights on normalized coordinates (Hartley
+    normalized, rank 2), in float64 whatever the input dtype so that Kornia's ``F[2, 2] = 1`` gauge cannot
+    overflow, then rescales to unit Frobenius norm. Negative weights count as zero, masked-out correspondences
+    have no effect at all, and every weight gets :data:`WEIGHT_FLOOR` times the pair's largest weight added,
+    which keeps values and gradients finite when fewer than eight weights are positive or all are zero (the fit
+    is then that of the floor: the unweighted eight-point of the valid correspondences).
+
+    Args:
+        x0: points of the first image.
+        x1: points of the second image.
+        weights: non-negative weight per correspondence.
+        mask: ``True`` for the correspondences that exist (padding is ``False``); ``None`` means all.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`, :math:`N \ge 8`
+        - weights, mask: :math:`(B, N)`
+        - Output: :math:`(B, 3, 3)`
+
+    Example:
+        >>> x0 = torch.rand(1, 16, 2)
+        >>> weighted_eight_point(x0, x0 + 0.1, torch.ones(1, 16)).shape
+        torch.Size([1, 3, 3])
+    """
+    KORNIA_CHECK_SHAPE(x0, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(x1, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(weights, ["B", "N"])
+    dtype = x0.dtype
+    w = torch.where(weights > 0, weights, torch.zeros_like(weights)).to(torch.float64)
+    valid = torch.ones_like(w, dtype=torch.bool) if mask is None else mask
+    w = torch.where(valid, w, torch.zeros_like(w))
+    scale = w.amax(dim=1, keepdim=True).detach()
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+    w = torch.where(valid, w + WEIGHT_FLOOR * scale, torch.zeros_like(w))
+    # Padded rows get exact zero weight but must still be finite points: Kornia multiplies them by it.
+    p0 = torch.where(valid[..., None], x0, torch.zeros_like(x0)).to(torch.float64)
+    p1 = torch.where(valid[..., None], x1, torch.zeros_like(x1)).to(torch.float64)
+    E = find_fundamental(p0, p1, w)
+    E = E / E.flatten(1).norm(dim=1).clamp_min(1e-300)[:, None, None]
+    return E.to(dtype)
+
+
+def pose_from_essential(
+    E: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor] = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    r"""Rotation, unit translation and cheirality count of ``E``, chosen on normalized correspondences.
+
+    Of the four decompositions of ``E``, keeps the one that puts most of the (masked) correspondences in front of
+    both cameras, by :func:`kornia.geometry.epipolar.motion_from_essential_choose_solution` with identity
+    intrinsics. The motion is :math:`X_1 = R X_0 + t`.
+
+    Shape:
+        - E: :math:`(B, 3, 3)`
+        - x0, x1: :math:`(B, N, 2)`
+        - mask: :math:`(B, N)` bool
+        - Output: ``R`` :math:`(B, 3, 3)`, ``t`` :math:`(B, 3, 1)`, ``count`` :math:`(B,)`
+
+    Example:
+        >>> E = essential_from_pose(torch.eye(3)[None], torch.tensor([[1., 0., 0.]]))
+        >>> x0 = torch.rand(1, 10, 2)
+        >>> R, t, count = pose_from_essential(E, x0, x0 + 0.1)
+        >>> R.shape, t.shape, count.shape
+        (torch.Size([1, 3, 3]), torch.Size([1, 3, 1]), torch.Size([1]))
+    """
+    eye = torch.eye(3, dtype=E.dtype, device=E.device).expand(E.shape[0], 3, 3)
+    R, t, _, count = motion_from_essential_choose_solution(E, eye, eye, x0.to(E.dtype), x1.to(E.dtype), mask=mask)
+    return R, t, count

@@ -1,0 +1,76 @@
+import pytest
+import torch
+from conftest import make_two_view
+
+from kornia_fn.geometry import (
+    essential_from_pose,
+    normalize_keypoints,
+    pose_from_essential,
+    symmetric_epipolar_distance,
+    weighted_eight_point,
+)
+
+
+def _same_up_to_sign(A, B):
+    return torch.minimum((A - B).flatten(1).abs().amax(1), (A + B).flatten(1).abs().amax(1))
+
+
+def test_exact_geometry_float64():
+    g = make_two_view(batch=3, n=50)
+    E_true = essential_from_pose(g["R"], g["t"])
+    E = weighted_eight_point(g["x0"], g["x1"], torch.ones(3, 50, dtype=torch.float64))
+    assert _same_up_to_sign(E, E_true).max() < 1e-6
+    R, t, count = pose_from_essential(E, g["x0"], g["x1"])
+    assert (R - g["R"]).abs().max() < 1e-6
+    assert (t - g["t"]).abs().max() < 1e-6
+    assert (count == 50).all()
+    assert symmetric_epipolar_distance(g["x0"], g["x1"], E_true).max() < 1e-20
+
+
+def test_normalize_keypoints_inverts_intrinsics():
+    g = make_two_view(batch=2, n=10)
+    assert torch.allclose(normalize_keypoints(g["kp0"], g["K"]), g["x0"])
+
+
+def test_weights_select_inliers():
+    g = make_two_view(batch=2, n=80, outliers=0.5)
+    w = g["inlier"].double()
+    E = weighted_eight_point(g["x0"], g["x1"], w)
+    assert _same_up_to_sign(E, essential_from_pose(g["R"], g["t"])).max() < 1e-3
+
+
+def test_masked_entries_have_no_effect():
+    g = make_two_view(batch=1, n=40)
+    w = torch.rand(1, 40, dtype=torch.float64)
+    E = weighted_eight_point(g["x0"], g["x1"], w)
+    pad = lambda x, v: torch.cat([x, torch.full((1, 10) + x.shape[2:], v, dtype=x.dtype)], 1)
+    mask = torch.cat([torch.ones(1, 40, dtype=torch.bool), torch.zeros(1, 10, dtype=torch.bool)], 1)
+    E_pad = weighted_eight_point(pad(g["x0"], 1e6), pad(g["x1"], -3.0), pad(w, 5.0), mask)
+    assert torch.allclose(E, E_pad, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("positive", [0, 1, 5, 7, 8, 64])
+def test_eight_point_finite_values_and_gradients(dtype, positive):
+    g = make_two_view(batch=2, n=64, dtype=dtype, outliers=0.3)
+    x0, x1 = g["x0"].clone().requires_grad_(), g["x1"].clone().requires_grad_()
+    w = torch.zeros(2, 64, dtype=dtype)
+    w[:, :positive] = torch.rand(2, positive, dtype=dtype)
+    w.requires_grad_()
+    E = weighted_eight_point(x0, x1, w)
+    loss = symmetric_epipolar_distance(x0, x1, E).clamp(max=0.1).mean() + E.square().sum() * 0 + E[:, 0, 1].sum()
+    loss.backward()
+    assert E.dtype == dtype and torch.isfinite(E).all()
+    for grad in (x0.grad, x1.grad, w.grad):
+        assert torch.isfinite(grad).all()
+
+
+def test_eight_point_gradcheck():
+    g = make_two_view(batch=1, n=12, outliers=0.2, seed=3)
+    w = torch.rand(1, 12, dtype=torch.float64) + 0.1
+
+    def f(x0, x1, w):
+        E = weighted_eight_point(x0, x1, w)
+        return E * E[:, :1, :1].sign()  # fix the sign gauge
+
+    assert torch.autograd.gradcheck(f, (g["x0"].requires_grad_(), g["x1"].requires_grad_(), w.requires_grad_()))

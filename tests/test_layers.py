@@ -1,0 +1,108 @@
+import pytest
+import torch
+
+from kornia_fn.layers import (
+    DiffPool,
+    DiffUnpool,
+    FilteringNoiseBlock,
+    MaskedBatchNorm,
+    OAFilter,
+    PointCN,
+    Shrinkage,
+    context_norm,
+    soft_threshold,
+)
+
+
+@pytest.mark.parametrize("form", ["linear", "quadratic"])
+def test_soft_threshold_dead_zone_and_continuity(form):
+    tau = torch.tensor(0.7, dtype=torch.float64)
+    x = torch.linspace(-0.7, 0.7, 101, dtype=torch.float64)
+    assert soft_threshold(x, tau, form).abs().max() == 0
+    eps = 1e-9
+    edge = torch.tensor([0.7 + eps, -0.7 - eps], dtype=torch.float64)
+    assert soft_threshold(edge, tau, form).abs().max() < 1e-8
+    big = torch.tensor([2.7], dtype=torch.float64)
+    assert torch.allclose(soft_threshold(big, tau, form), torch.tensor([2.0 if form == "linear" else 4.0], dtype=torch.float64))
+    assert torch.equal(soft_threshold(-x, tau, form), -soft_threshold(x, tau, form))
+
+
+@pytest.mark.parametrize("form", ["linear", "quadratic"])
+def test_soft_threshold_gradcheck(form):
+    x = torch.tensor([-2.0, -1.3, -0.2, 0.3, 1.1, 2.5], dtype=torch.float64, requires_grad=True)
+    tau = torch.tensor([0.5, 0.4, 0.9, 0.1, 0.6, 0.2], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b: soft_threshold(a, b, form), (x, tau))
+
+
+def test_soft_threshold_rejects_unknown_form():
+    with pytest.raises(ValueError, match="form must be 'linear' or 'quadratic'"):
+        soft_threshold(torch.ones(2), torch.tensor(0.1), "cubic")
+    with pytest.raises(ValueError, match="form must be"):
+        Shrinkage(4, form="hard")
+
+
+def test_shrinkage_threshold_is_below_mean_abs():
+    m = Shrinkage(8).eval()
+    x = torch.randn(3, 8, 20)
+    tau = m.threshold(x)
+    mean_abs = x.abs().mean(-1, keepdim=True)
+    assert (tau > 0).all() and (tau < mean_abs).all()
+    out = m(x)
+    assert ((x.abs() <= tau) <= (out == 0)).all()
+
+
+def test_shrinkage_trains_on_a_single_pair():
+    m = Shrinkage(8).train()
+    out = m(torch.randn(1, 8, 20))
+    out.sum().backward()
+    assert torch.isfinite(m.fc1.weight.grad).all()
+
+
+def test_context_norm_masked_equals_unpadded():
+    x = torch.randn(1, 4, 30)
+    padded = torch.cat([x, torch.randn(1, 4, 10) * 100], -1)
+    mask = torch.arange(40)[None] < 30
+    y = context_norm(padded, mask)
+    assert torch.allclose(y[..., :30], context_norm(x), atol=1e-5)
+    assert (y[..., 30:] == 0).all()
+
+
+def test_masked_batchnorm_ignores_padding_in_training():
+    torch.manual_seed(0)
+    bn_a, bn_b = MaskedBatchNorm(4), MaskedBatchNorm(4)
+    a, b = torch.randn(1, 4, 30), torch.randn(1, 4, 20)
+    full = torch.cat([a, b], -1)
+    padded = torch.zeros(2, 4, 30)
+    padded[0], padded[1, :, :20] = a[0], b[0]
+    padded[1, :, 20:] = 1e3
+    mask = torch.zeros(2, 30, dtype=torch.bool)
+    mask[0], mask[1, :20] = True, True
+    y_full = bn_a(full[:, :, :].reshape(1, 4, 50))
+    y_pad = bn_b(padded, mask)
+    assert torch.allclose(y_pad[0], y_full[0, :, :30], atol=1e-5)
+    assert torch.allclose(y_pad[1, :, :20], y_full[0, :, 30:], atol=1e-5)
+    assert torch.allclose(bn_a.running_mean, bn_b.running_mean, atol=1e-6)
+    assert torch.allclose(bn_a.running_var, bn_b.running_var, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "layer, shape",
+    [
+        (PointCN(8, 16), (2, 16, 30)),
+        (DiffPool(8, 5), (2, 8, 5)),
+        (OAFilter(8, 30), (2, 8, 30)),
+        (FilteringNoiseBlock(8), (2, 8, 30)),
+    ],
+)
+def test_shapes(layer, shape):
+    assert layer(torch.randn(2, 8, 30)).shape == shape
+
+
+def test_pool_invariant_unpool_equivariant_to_permutation():
+    torch.manual_seed(0)
+    pool, unpool = DiffPool(8, 5).eval(), DiffUnpool(8, 5).eval()
+    x = torch.randn(2, 8, 40)
+    perm = torch.randperm(40)
+    pooled = pool(x)
+    assert torch.allclose(pooled, pool(x[..., perm]), atol=1e-5)
+    assert torch.allclose(unpool(x, pooled)[..., perm], unpool(x[..., perm], pooled), atol=1e-5)

@@ -1,0 +1,115 @@
+import pytest
+import torch
+from conftest import TINY, make_two_view
+
+from kornia_fn import FNNet
+from kornia_fn.layers import FilteringNoiseBlock, OAFilter
+
+
+def _xs(n=60, batch=2, seed=0):
+    g = make_two_view(batch=batch, n=n, dtype=torch.float32, outliers=0.5, seed=seed)
+    return torch.cat([g["x0"], g["x1"]], -1)
+
+
+def test_default_shape_and_parameter_counts():
+    assert sum(p.numel() for p in FNNet(level2="oa").parameters()) == 2_472_538  # OANet++: about 2.47 M
+    fn = FNNet()
+    assert fn.config["level2"] == "fn" and fn.config["stages"] == 2
+    assert sum(p.numel() for p in fn.parameters()) == 1_364_434
+
+
+def test_outputs_per_stage():
+    net = FNNet(stages=2, **TINY).eval()
+    out = net(_xs())
+    assert [len(out[k]) for k in ("logits", "weights", "E")] == [2, 2, 2]
+    assert out["logits"][-1].shape == (2, 60) and out["E"][-1].shape == (2, 3, 3)
+    w = out["weights"][-1]
+    assert (w >= 0).all() and (w < 1).all()
+    assert torch.allclose(out["E"][-1].flatten(1).norm(dim=1), torch.ones(2), atol=1e-5)
+
+
+@pytest.mark.parametrize("level2", ["fn", "oa"])
+def test_permutation_equivariance(level2):
+    torch.manual_seed(0)
+    net = FNNet(level2=level2, **TINY).eval()
+    xs = _xs(n=80, batch=1).double()
+    net = net.double()
+    perm = torch.randperm(80)
+    with torch.no_grad():
+        a, b = net(xs), net(xs[:, perm])
+    assert torch.allclose(a["logits"][-1][:, perm], b["logits"][-1], atol=1e-9)
+    Ea, Eb = a["E"][-1], b["E"][-1]
+    assert torch.minimum((Ea - Eb).abs().max(), (Ea + Eb).abs().max()) < 1e-9
+
+
+def test_padded_batch_equals_pairs_one_by_one():
+    torch.manual_seed(0)
+    net = FNNet(side_channels=1, **TINY).double()
+    xa, xb = _xs(n=50, batch=1, seed=1).double(), _xs(n=30, batch=1, seed=2).double()
+    sa, sb = torch.rand(1, 50, 1, dtype=torch.float64), torch.rand(1, 30, 1, dtype=torch.float64)
+    xs = torch.zeros(2, 50, 4, dtype=torch.float64)
+    side = torch.zeros(2, 50, 1, dtype=torch.float64)
+    xs[0], xs[1, :30], side[0], side[1, :30] = xa[0], xb[0], sa[0], sb[0]
+    xs[1, 30:] = 7.0
+    mask = torch.arange(50)[None] < torch.tensor([[50], [30]])
+    net.eval()
+    with torch.no_grad():
+        out = net(xs, side, mask)
+        one_a, one_b = net(xa, sa), net(xb, sb)
+    assert torch.allclose(out["logits"][-1][0], one_a["logits"][-1][0], atol=1e-9)
+    assert torch.allclose(out["logits"][-1][1, :30], one_b["logits"][-1][0], atol=1e-9)
+    assert (out["logits"][-1][1, 30:] == 0).all() and (out["weights"][-1][1, 30:] == 0).all()
+    for k, E_one in ((0, one_a["E"][-1]), (1, one_b["E"][-1])):
+        E = out["E"][-1][k]
+        assert torch.minimum((E - E_one[0]).abs().max(), (E + E_one[0]).abs().max()) < 1e-9
+
+
+def test_padding_values_do_not_matter_in_training():
+    torch.manual_seed(0)
+    net = FNNet(**TINY).double().train()
+    xs = _xs(n=40, batch=2).double()
+    mask = torch.arange(40)[None] < torch.tensor([[40], [25]])
+    state = {k: v.clone() for k, v in net.state_dict().items()}
+    a = net(xs, mask=mask)["logits"][-1]
+    net.load_state_dict(state)
+    xs2 = xs.clone()
+    xs2[1, 25:] = torch.randn(15, 4, dtype=torch.float64) * 50
+    b = net(xs2, mask=mask)["logits"][-1]
+    assert torch.allclose(a, b, atol=1e-9)
+
+
+def test_fn_and_oa_differ_only_in_level2():
+    fn, oa = FNNet(level2="fn", **TINY), FNNet(level2="oa", **TINY)
+    strip = lambda net: {k: v.shape for k, v in net.state_dict().items() if ".level2." not in k}
+    assert strip(fn) == strip(oa)
+    assert all(isinstance(m, FilteringNoiseBlock) for s in fn.stages for m in s.level2)
+    assert all(isinstance(m, OAFilter) for s in oa.stages for m in s.level2)
+    fn(_xs()), oa(_xs())
+
+
+def test_gradients_reach_inputs_and_parameters():
+    net = FNNet(**TINY).train()
+    xs = _xs().requires_grad_()
+    out = net(xs)
+    (out["logits"][-1].sum() + out["E"][-1][:, 0, 1].sum()).backward()
+    assert torch.isfinite(xs.grad).all() and xs.grad.abs().sum() > 0
+    assert all(torch.isfinite(p.grad).all() for p in net.parameters() if p.grad is not None)
+
+
+def test_bad_configuration_messages():
+    with pytest.raises(ValueError, match="depth must be an even number"):
+        FNNet(depth=3)
+    with pytest.raises(ValueError, match="level2 must be 'fn' or 'oa'"):
+        FNNet(level2="gnn")
+    with pytest.raises(ValueError, match="2 side channels"):
+        FNNet(side_channels=2, **TINY)(_xs())
+
+
+def test_torch_compile_matches_eager():
+    torch.manual_seed(0)
+    net = FNNet(**TINY).eval()
+    xs = _xs()
+    compiled = torch.compile(net, backend="aot_eager", fullgraph=False)
+    with torch.no_grad():
+        a, b = net(xs), compiled(xs)
+    assert torch.allclose(a["logits"][-1], b["logits"][-1], atol=1e-5)

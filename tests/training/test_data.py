@@ -1,0 +1,342 @@
+"""OANet HDF5 reader, collate and data modules (training/data.py).
+
+The files here are written with h5py directly, key by key, following OANet's published layout, so that the reader
+is checked against the format itself and not against the project's own writer.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import pickle
+import re
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from training.data import (
+    CorruptPairError,
+    OANetDataModule,
+    OANetFormatError,
+    OANetPairs,
+    SyntheticDataModule,
+    UnreadableFileError,
+    collate_pairs,
+)
+
+SIZES = (5, 7, 3)
+
+
+def known_pairs(sizes=SIZES) -> list[dict[str, np.ndarray]]:
+    """Pairs of known values in OANet's shapes; ``ys`` straddles the 1e-4 label threshold."""
+    rng = np.random.default_rng(123)
+    pairs = []
+    for i, n in enumerate(sizes):
+        ys = np.resize(np.array([0.0, 0.5e-4, 0.99e-4, 1.01e-4, 3e-3], np.float32), n)
+        pairs.append({
+            "xs": rng.normal(size=(1, n, 4)).astype(np.float32),
+            "ys": ys.reshape(n, 1),
+            "Rs": np.linalg.qr(rng.normal(size=(3, 3)))[0].astype(np.float32),
+            "ts": rng.normal(size=(3, 1)).astype(np.float32),
+            "ratios": rng.uniform(0.3, 1.0, size=n).astype(np.float32),
+            "mutuals": (rng.random(n) < 0.5).astype(np.float32),
+            "cx1s": np.array([300.0 + i], np.float32),
+            "cy1s": np.array([200.0 + i], np.float32),
+            "cx2s": np.array([310.0 + i], np.float32),
+            "cy2s": np.array([210.0 + i], np.float32),
+            "f1s": np.array([[1000.0 + i, 1001.0 + i]], np.float32),
+            "f2s": np.array([[900.0 + i, 902.0 + i]], np.float32),
+        })
+    return pairs
+
+
+def write_raw(path: Path, pairs: list[dict[str, np.ndarray]], skip_keys=()) -> Path:
+    """OANet's layout written by hand: one group per key, one dataset per pair named "0", "1", ..."""
+    with h5py.File(path, "w") as file:
+        for key in pairs[0]:
+            if key in skip_keys:
+                continue
+            group = file.create_group(key)
+            for i, pair in enumerate(pairs):
+                group.create_dataset(str(i), data=pair[key])
+    return path
+
+
+@pytest.fixture
+def raw_file(tmp_path: Path) -> tuple[Path, list[dict[str, np.ndarray]]]:
+    pairs = known_pairs()
+    return write_raw(tmp_path / "yfcc-mini.hdf5", pairs), pairs
+
+
+def intrinsics(f: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+    fx, fy = f.reshape(-1)
+    return np.array([[fx, 0, cx[0]], [0, fy, cy[0]], [0, 0, 1]], np.float32)
+
+
+def test_round_trip_every_field(raw_file):
+    path, pairs = raw_file
+    dataset = OANetPairs(path)
+    assert len(dataset) == len(pairs)
+    for i, pair in enumerate(pairs):
+        item = dataset[i]
+        n = SIZES[i]
+        assert item["index"] == i
+        np.testing.assert_array_equal(item["xs"].numpy(), pair["xs"][0])
+        np.testing.assert_array_equal(item["ys"].numpy(), pair["ys"][:, 0])
+        np.testing.assert_array_equal(item["labels"].numpy(), pair["ys"][:, 0] < 1e-4)
+        assert item["labels"].dtype == torch.bool and item["labels"].shape == (n,)
+        np.testing.assert_array_equal(item["side"].numpy(), np.stack([pair["ratios"], pair["mutuals"]], axis=1))
+        np.testing.assert_array_equal(item["R"].numpy(), pair["Rs"])
+        np.testing.assert_array_equal(item["t"].numpy(), pair["ts"])
+        np.testing.assert_array_equal(item["K0"].numpy(), intrinsics(pair["f1s"], pair["cx1s"], pair["cy1s"]))
+        np.testing.assert_array_equal(item["K1"].numpy(), intrinsics(pair["f2s"], pair["cx2s"], pair["cy2s"]))
+        for key in ("xs", "ys", "side", "R", "t", "K0", "K1"):
+            assert item[key].dtype == torch.float32, key
+    assert dataset[-1]["index"] == len(pairs) - 1
+    with pytest.raises(IndexError):
+        dataset[len(pairs)]
+
+
+def test_labels_follow_threshold(raw_file):
+    path, pairs = raw_file
+    item = OANetPairs(path, label_threshold=1e-3)[0]
+    np.testing.assert_array_equal(item["labels"].numpy(), pairs[0]["ys"][:, 0] < 1e-3)
+
+
+def test_tolerant_shapes(tmp_path):
+    pairs = known_pairs()
+    pairs[0]["ratios"] = pairs[0]["ratios"].reshape(-1, 1)
+    pairs[0]["mutuals"] = pairs[0]["mutuals"].reshape(-1, 1)
+    pairs[0]["f1s"] = np.array([800.0], np.float32)  # one focal: fx = fy
+    pairs[1]["f2s"] = np.array([700.0, 710.0], np.float32)
+    dataset = OANetPairs(write_raw(tmp_path / "tolerant.hdf5", pairs))
+    first, second = dataset[0], dataset[1]
+    assert first["side"].shape == (SIZES[0], 2)
+    np.testing.assert_array_equal(first["side"][:, 0].numpy(), pairs[0]["ratios"][:, 0])
+    assert first["K0"][0, 0] == 800.0 and first["K0"][1, 1] == 800.0
+    assert second["K1"][0, 0] == 700.0 and second["K1"][1, 1] == 710.0
+
+
+def test_side_info_subset_and_none(tmp_path):
+    pairs = known_pairs()
+    path = write_raw(tmp_path / "no-side.hdf5", pairs, skip_keys=("ratios", "mutuals"))
+    item = OANetPairs(path, side_info=())[1]
+    assert item["side"].shape == (SIZES[1], 0)
+    with pytest.raises(OANetFormatError, match=r"no-side\.hdf5.*missing key 'ratios'"):
+        OANetPairs(path)
+    full = write_raw(tmp_path / "full.hdf5", pairs)
+    mutual_only = OANetPairs(full, side_info=("mutuals",))[0]
+    np.testing.assert_array_equal(mutual_only["side"][:, 0].numpy(), pairs[0]["mutuals"])
+
+
+def test_missing_key_names_file_and_key(tmp_path):
+    path = write_raw(tmp_path / "broken-layout.hdf5", known_pairs(), skip_keys=("ys",))
+    with pytest.raises(OANetFormatError, match=r"broken-layout\.hdf5: missing key 'ys'"):
+        OANetPairs(path)
+
+
+def test_pair_counts_must_agree(tmp_path):
+    path = write_raw(tmp_path / "counts.hdf5", known_pairs())
+    with h5py.File(path, "a") as file:
+        del file["Rs"]["2"]
+    with pytest.raises(OANetFormatError, match=r"counts\.hdf5: key 'Rs' holds 2 pairs but key 'xs' holds 3"):
+        OANetPairs(path)
+
+
+def test_wrong_shape_names_file_pair_and_key(tmp_path):
+    pairs = known_pairs()
+    pairs[1]["ys"] = pairs[1]["ys"][:-1]
+    dataset = OANetPairs(write_raw(tmp_path / "yfcc-train.hdf5", pairs))
+    dataset[0]
+    expected = re.escape("yfcc-train.hdf5: pair 1, key 'ys': expected shape (N, 1) with N=7 from 'xs', got (6, 1)")
+    with pytest.raises(CorruptPairError, match=expected):
+        dataset[1]
+
+
+def test_nan_is_reported(tmp_path):
+    pairs = known_pairs()
+    pairs[2]["xs"][0, 1, 2] = np.nan
+    dataset = OANetPairs(write_raw(tmp_path / "nan.hdf5", pairs))
+    with pytest.raises(CorruptPairError, match=r"nan\.hdf5: pair 2, key 'xs': 1 non-finite value"):
+        dataset[2]
+
+
+def test_truncated_file_names_the_file(tmp_path):
+    path = write_raw(tmp_path / "truncated.hdf5", known_pairs())
+    size = path.stat().st_size
+    with open(path, "r+b") as handle:
+        handle.truncate(size // 2)
+    with pytest.raises(UnreadableFileError, match=r"truncated\.hdf5: cannot open as HDF5.*truncated"):
+        OANetPairs(path)
+    with pytest.raises(FileNotFoundError, match=r"absent\.hdf5"):
+        OANetPairs(tmp_path / "absent.hdf5")
+
+
+def test_skip_counts_and_collate_drops(tmp_path):
+    pairs = known_pairs()
+    pairs[1]["mutuals"] = pairs[1]["mutuals"][:3]
+    dataset = OANetPairs(write_raw(tmp_path / "skip.hdf5", pairs), on_error="skip")
+    items = [dataset[i] for i in range(len(dataset))]
+    assert items[1] is None and dataset.num_skipped == 1
+    batch = collate_pairs(items)
+    assert batch["index"].tolist() == [0, 2]
+    assert collate_pairs([None, None]) is None
+
+
+def test_max_pairs(raw_file):
+    path, _ = raw_file
+    assert len(OANetPairs(path, max_pairs=2)) == 2
+
+
+def test_lazy_handle_and_pickle(raw_file):
+    path, pairs = raw_file
+    dataset = OANetPairs(path)
+    assert dataset._file is None, "the file must not stay open after validation"
+    first = dataset[0]
+    assert dataset._file is not None and dataset._pid == os.getpid()
+    clone = pickle.loads(pickle.dumps(dataset))
+    assert clone._file is None
+    torch.testing.assert_close(clone[0]["xs"], first["xs"])
+    opened = dataset._file
+    dataset._pid = -1  # as if this object had been inherited through fork
+    dataset[1]
+    assert dataset._file is not opened and dataset._pid == os.getpid()
+    dataset.close()
+
+
+def test_workers_read_the_same_data(raw_file):
+    path, _ = raw_file
+    dataset = OANetPairs(path)
+    collate = functools.partial(collate_pairs, mode="pad")
+    multi = list(DataLoader(dataset, batch_size=2, num_workers=2, collate_fn=collate))
+    assert dataset._file is None, "workers open their own handles, the main process none"
+    single = list(DataLoader(dataset, batch_size=2, num_workers=0, collate_fn=collate))
+    assert dataset._file is not None
+    # Workers now inherit an open handle from the main process and must reopen their own.
+    inherited = list(DataLoader(dataset, batch_size=2, num_workers=2, collate_fn=collate))
+    assert len(single) == len(multi) == len(inherited) == 2
+    for a, b, c in zip(single, multi, inherited):
+        assert a.keys() == b.keys() == c.keys()
+        for key in a:
+            torch.testing.assert_close(a[key], b[key])
+            torch.testing.assert_close(a[key], c[key])
+
+
+@pytest.fixture
+def items(raw_file):
+    path, _ = raw_file
+    dataset = OANetPairs(path)
+    return [dataset[i] for i in range(len(dataset))]
+
+
+def test_collate_pad_keeps_every_match(items):
+    batch = collate_pairs(items, mode="pad")
+    assert batch["xs"].shape == (3, 7, 4) and batch["side"].shape == (3, 7, 2)
+    assert batch["num_correspondences"].tolist() == list(SIZES)
+    assert batch["mask"].sum(1).tolist() == list(SIZES)
+    for b, item in enumerate(items):
+        n = SIZES[b]
+        torch.testing.assert_close(batch["xs"][b, :n], item["xs"])
+        torch.testing.assert_close(batch["ys"][b, :n], item["ys"])
+        assert torch.equal(batch["labels"][b, :n], item["labels"])
+        assert batch["mask"][b, :n].all() and not batch["mask"][b, n:].any()
+        assert (batch["xs"][b, n:] == 0).all() and not batch["labels"][b, n:].any()
+    assert batch["R"].shape == (3, 3, 3) and batch["t"].shape == (3, 3, 1)
+    assert batch["K0"].shape == batch["K1"].shape == (3, 3, 3)
+    assert batch["index"].dtype == batch["num_correspondences"].dtype == torch.long
+    assert batch["mask"].dtype == batch["labels"].dtype == torch.bool
+
+
+def rows_are_subset(sub: torch.Tensor, full: torch.Tensor) -> bool:
+    return all((row == full).all(1).any() for row in sub)
+
+
+def test_collate_subsample_to_batch_min(items):
+    batch = collate_pairs(items, mode="subsample", generator=torch.Generator().manual_seed(0))
+    assert batch["xs"].shape == (3, 3, 4) and batch["mask"].all()
+    assert batch["num_correspondences"].tolist() == [3, 3, 3]
+    for b, item in enumerate(items):
+        assert rows_are_subset(batch["xs"][b], item["xs"])
+    capped = collate_pairs(items, mode="subsample", num_correspondences=2)
+    assert capped["xs"].shape == (3, 2, 4)
+
+
+def test_collate_pad_with_cap(items):
+    batch = collate_pairs(items, mode="pad", num_correspondences=4)
+    assert batch["xs"].shape == (3, 4, 4)
+    assert batch["num_correspondences"].tolist() == [4, 4, 3]
+    assert batch["mask"].sum(1).tolist() == [4, 4, 3]
+    for b, item in enumerate(items):
+        n = int(batch["num_correspondences"][b])
+        assert rows_are_subset(batch["xs"][b, :n], item["xs"])
+    torch.testing.assert_close(batch["xs"][2, :3], items[2]["xs"])  # short pairs are kept whole
+
+
+def test_collate_seeded_subsample_is_repeatable(items):
+    a = collate_pairs(items, mode="subsample", seed=7)
+    b = collate_pairs(items, mode="subsample", seed=7)
+    torch.testing.assert_close(a["xs"], b["xs"])
+    with pytest.raises(ValueError, match="collate mode"):
+        collate_pairs(items, mode="crop")
+
+
+def test_datamodule_reads_folder(tmp_path):
+    for split in ("train", "val", "test"):
+        write_raw(tmp_path / f"yfcc-sift-2000-{split}.hdf5", known_pairs())
+    dm = OANetDataModule(str(tmp_path), batch_size=2, max_val_pairs=2)
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["xs"].shape[0] == 2 and batch["mask"].dtype == torch.bool
+    assert sum(b["xs"].shape[0] for b in dm.val_dataloader()) == 2
+    dm.setup("test")
+    assert [b["index"].tolist() for b in dm.predict_dataloader()] == [[0, 1], [2]]
+    orders = [torch.cat([b["index"] for b in OANetDataModule(str(tmp_path), batch_size=1, seed=s)
+                         .train_dataloader()]).tolist() for s in (0, 0)]
+    assert orders[0] == orders[1]
+
+
+def test_datamodule_missing_file_hint(tmp_path):
+    dm = OANetDataModule(str(tmp_path))
+    expected = re.escape(str((tmp_path / "yfcc-sift-2000-train.hdf5").resolve()))
+    with pytest.raises(FileNotFoundError, match=expected + r".*docs/training\.md"):
+        dm.setup("fit")
+
+
+TINY = dict(train_pairs=6, val_pairs=3, test_pairs=3, num_correspondences=100, progress=False, batch_size=4)
+
+
+def test_synthetic_datamodule_generates_once(tmp_path):
+    dm = SyntheticDataModule(cache_dir=str(tmp_path), **TINY)
+    dm.prepare_data()
+    files = sorted(tmp_path.glob("*.hdf5"))
+    assert len(files) == 3 and not list(tmp_path.glob(".*partial*"))
+    mtimes = {path: path.stat().st_mtime_ns for path in files}
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    expected_shapes = {"xs": (4, 100, 4), "ys": (4, 100), "labels": (4, 100), "side": (4, 100, 2),
+                       "mask": (4, 100), "R": (4, 3, 3), "t": (4, 3, 1), "K0": (4, 3, 3), "K1": (4, 3, 3),
+                       "num_correspondences": (4,), "index": (4,)}
+    assert {key: tuple(value.shape) for key, value in batch.items()} == expected_shapes
+    assert len(dm.datasets["train"]) == 6
+
+    again = SyntheticDataModule(cache_dir=str(tmp_path), **TINY)
+    again.prepare_data()
+    assert {path: path.stat().st_mtime_ns for path in sorted(tmp_path.glob("*.hdf5"))} == mtimes
+
+    changed = SyntheticDataModule(cache_dir=str(tmp_path), min_inlier_ratio=0.2, **TINY)
+    assert changed.split_path("train") != dm.split_path("train")
+    changed.prepare_data()
+    assert len(list(tmp_path.glob("*.hdf5"))) == 6
+    assert {path: path.stat().st_mtime_ns for path in files} == mtimes
+
+
+def test_synthetic_datamodule_cache_env(tmp_path, monkeypatch):
+    monkeypatch.setenv("KORNIA_FN_CACHE", str(tmp_path / "cache"))
+    dm = SyntheticDataModule(**TINY)
+    assert dm.root == tmp_path / "cache" / "synthetic"
+    with pytest.raises(TypeError, match="unknown generator knob"):
+        SyntheticDataModule(cache_dir=str(tmp_path), not_a_knob=1)

@@ -1,0 +1,41 @@
+# The embedded default: FN-Net on the project's synthetic YFCC-like pairs, on CPU in minutes.
+#   kornia-fn fit -c training/configs/synthetic.yaml
+# The data (2000 train / 100 val / 100 test pairs of 1000 correspondences) is generated on first use into
+# $KORNIA_FN_CACHE/synthetic (default ~/.cache/kornia_fn/synthetic) and reused afterwards.
+seed_everything: 0
+trainer:
+  accelerator: auto
+  max_steps: 300
+  val_check_interval: 100
+  check_val_every_n_epoch: null
+  log_every_n_steps: 10
+  use_distributed_sampler: false   # the training loader shards itself (training/resumable.py)
+  default_root_dir: runs/synthetic
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args:
+      save_dir: runs/synthetic
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        monitor: val/mAP@20
+        mode: max
+        save_last: true
+        filename: best-{step}
+model:
+  side_info: [ratios, mutuals]
+  level2: fn
+  soft_threshold: quadratic
+  lr: 0.001
+  essential_warmup_steps: 150
+data:
+  class_path: training.data.SyntheticDataModule
+  init_args:
+    train_pairs: 2000
+    val_pairs: 100
+    test_pairs: 100
+    num_correspondences: 1000
+    batch_size: 16
+    num_workers: 1
+    side_info: [ratios, mutuals]
+    seed: 0
