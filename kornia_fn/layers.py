@@ -21,6 +21,7 @@ __all__ = [
     "FilteringNoiseBlock",
     "MaskedBatchNorm",
     "OAFilter",
+    "PointwiseConv",
     "PointCN",
     "Shrinkage",
     "SoftThresholdForm",
@@ -62,9 +63,7 @@ def context_norm(x: torch.Tensor, mask: Optional[torch.Tensor] = None, eps: floa
         True
     """
     if mask is None:
-        mean = x.mean(dim=-1, keepdim=True)
-        var = (x - mean).square().mean(dim=-1, keepdim=True)
-        return (x - mean) * torch.rsqrt(var + eps)
+        return F.instance_norm(x, eps=eps)
     m = mask[:, None, :]
     mean = _masked_mean(x, m, (-1,))
     centred = torch.where(m, x - mean, torch.zeros_like(x))
@@ -129,6 +128,29 @@ class MaskedBatchNorm(nn.BatchNorm1d):
         return y
 
 
+class PointwiseConv(nn.Linear):
+    r"""A 1x1 convolution of ``(B, C_in, N)`` features, computed as one batched matrix product.
+
+    The same function and initialization as :class:`torch.nn.Conv1d` with ``kernel_size=1`` (its weight without
+    the kernel axis), several times faster on CPU than the convolution kernel.
+
+    Shape:
+        - Input: :math:`(B, C_{in}, N)`
+        - Output: :math:`(B, C_{out}, N)`
+
+    Example:
+        >>> PointwiseConv(4, 8)(torch.randn(2, 4, 10)).shape
+        torch.Size([2, 8, 10])
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        batch, _, n = x.shape
+        weight = self.weight.to(x.dtype).expand(batch, -1, -1)
+        if self.bias is None:
+            return torch.bmm(weight, x)
+        return torch.baddbmm(self.bias.to(x.dtype)[None, :, None].expand(batch, -1, n), weight, x)
+
+
 class _NormReluConv(nn.Module):
     """Context norm (optional), batch norm, ReLU, 1x1 convolution: OANet's pre-activation unit."""
 
@@ -136,7 +158,7 @@ class _NormReluConv(nn.Module):
         super().__init__()
         self.context = context
         self.bn = MaskedBatchNorm(in_channels)
-        self.conv = nn.Conv1d(in_channels, out_channels, kernel_size=1)
+        self.conv = PointwiseConv(in_channels, out_channels)
 
     def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         if self.context:
@@ -165,7 +187,7 @@ class PointCN(nn.Module):
     def __init__(self, in_channels: int, out_channels: Optional[int] = None) -> None:
         super().__init__()
         out_channels = in_channels if out_channels is None else out_channels
-        self.shortcut = nn.Conv1d(in_channels, out_channels, 1) if out_channels != in_channels else None
+        self.shortcut = PointwiseConv(in_channels, out_channels) if out_channels != in_channels else None
         self.unit1 = _NormReluConv(in_channels, out_channels)
         self.unit2 = _NormReluConv(out_channels, out_channels)
 
@@ -253,16 +275,20 @@ class OAFilter(nn.Module):
         return self.channel_mix2(out.transpose(1, 2)) + x
 
 
-def soft_threshold(x: torch.Tensor, tau: torch.Tensor, form: SoftThresholdForm = "linear") -> torch.Tensor:
+def soft_threshold(
+    x: torch.Tensor, tau: torch.Tensor, form: SoftThresholdForm = "linear", scale: Optional[torch.Tensor] = None
+) -> torch.Tensor:
     r"""Shrink features towards zero by a threshold: the one soft threshold of the project.
 
     With :math:`r = \max(|x| - \tau, 0)`:
 
     - ``"linear"`` (DRSN, Donoho's soft threshold): :math:`\mathrm{sign}(x)\, r`.
     - ``"quadratic"`` (this project's definition of the form the FN-Net paper prefers but never writes down):
-      :math:`\mathrm{sign}(x)\, r^2`. It is zero on :math:`[-\tau, \tau]` like the linear form, continuous with
-      a continuous derivative at :math:`|x| = \tau`, damps features just above the threshold and amplifies
-      those more than one unit above it ("enhances the expression of inlier components").
+      :math:`\mathrm{sign}(x)\, r^2 / s`, with :math:`s` = ``scale`` (the shrinkage passes the channel's mean
+      :math:`|x|`, so the function stays homogeneous of degree 1 and stacked blocks cannot blow features up).
+      It is zero on :math:`[-\tau, \tau]` like the linear form, continuous with a continuous derivative at
+      :math:`|x| = \tau`, damps features less than :math:`s` above the threshold and amplifies those further
+      above it ("enhances the expression of inlier components").
 
     Both are differentiable almost everywhere, ``"quadratic"`` everywhere.
 
@@ -270,22 +296,25 @@ def soft_threshold(x: torch.Tensor, tau: torch.Tensor, form: SoftThresholdForm =
         x: features.
         tau: non-negative thresholds, broadcastable to ``x``.
         form: ``"linear"`` or ``"quadratic"``.
+        scale: positive scale of the quadratic form, broadcastable to ``x``; ``None`` means 1. Unused by
+            ``"linear"``.
 
     Shape:
-        - x: :math:`(*)`, tau: broadcastable to :math:`(*)`
+        - x: :math:`(*)`, tau and scale: broadcastable to :math:`(*)`
         - Output: :math:`(*)`
 
     Example:
         >>> soft_threshold(torch.tensor([-3.0, -0.5, 0.5, 3.0]), torch.tensor(1.0))
         tensor([-2., -0.,  0.,  2.])
-        >>> soft_threshold(torch.tensor([-3.0, 0.5, 3.0]), torch.tensor(1.0), "quadratic")
-        tensor([-4.,  0.,  4.])
+        >>> soft_threshold(torch.tensor([-3.0, 0.5, 3.0]), torch.tensor(1.0), "quadratic", torch.tensor(2.0))
+        tensor([-2.,  0.,  2.])
     """
     r = F.relu(x.abs() - tau)
     if form == "linear":
         return torch.sign(x) * r
     if form == "quadratic":
-        return torch.sign(x) * r.square()
+        squared = r.square()
+        return torch.sign(x) * (squared if scale is None else squared / scale)
     raise ValueError(f"soft_threshold: form must be 'linear' or 'quadratic', got {form!r}.")
 
 
@@ -294,7 +323,7 @@ class Shrinkage(nn.Module):
 
     :math:`f_c = \mathrm{GAP}(|f|)`, :math:`\alpha = \sigma(\mathrm{FC}(\mathrm{ReLU}(\mathrm{BN}(\mathrm{FC}(f_c)))))`,
     :math:`\tau = \alpha f_c` (so :math:`0 < \tau < \overline{|f|}`), output :func:`soft_threshold`
-    :math:`(f, \tau)`. In training with a batch of one pair, the BN uses its running statistics, since one
+    :math:`(f, \tau)` (the quadratic form with scale :math:`f_c`). In training with a batch of one pair, the BN uses its running statistics, since one
     value per channel has no batch variance.
 
     Args:
@@ -321,8 +350,7 @@ class Shrinkage(nn.Module):
         self.bn = nn.BatchNorm1d(hidden)
         self.fc2 = nn.Linear(hidden, channels)
 
-    def threshold(self, x: torch.Tensor) -> torch.Tensor:
-        """The per-channel thresholds :math:`\\tau` ``(B, C, 1)`` of ``x``."""
+    def _mean_abs_and_threshold(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean_abs = x.abs().mean(dim=-1)
         h = self.fc1(mean_abs)
         use_batch_stats = self.training and h.shape[0] > 1
@@ -331,10 +359,16 @@ class Shrinkage(nn.Module):
             training=use_batch_stats, momentum=self.bn.momentum or 0.1, eps=self.bn.eps,
         )
         alpha = torch.sigmoid(self.fc2(F.relu(h)))
-        return (alpha * mean_abs)[..., None]
+        return mean_abs[..., None], (alpha * mean_abs)[..., None]
+
+    def threshold(self, x: torch.Tensor) -> torch.Tensor:
+        """The per-channel thresholds :math:`\tau` ``(B, C, 1)`` of ``x``."""
+        return self._mean_abs_and_threshold(x)[1]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return soft_threshold(x, self.threshold(x), self.form)
+        mean_abs, tau = self._mean_abs_and_threshold(x)
+        scale = mean_abs.clamp_min(torch.finfo(x.dtype).tiny)
+        return soft_threshold(x, tau, self.form, scale)
 
 
 class FilteringNoiseBlock(nn.Module):

@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .geometry import symmetric_epipolar_distance, weighted_eight_point
-from .layers import DiffPool, DiffUnpool, FilteringNoiseBlock, OAFilter, PointCN, SoftThresholdForm
+from .layers import DiffPool, DiffUnpool, FilteringNoiseBlock, OAFilter, PointCN, PointwiseConv, SoftThresholdForm
 
 __all__ = ["FNNet", "OrderAwareStage", "logits_to_weights"]
 
@@ -73,7 +73,7 @@ class OrderAwareStage(nn.Module):
         if level2 not in ("fn", "oa"):
             raise ValueError(f"OrderAwareStage: level2 must be 'fn' or 'oa', got {level2!r}.")
         half = depth // 2
-        self.embed = nn.Conv1d(in_channels, channels, 1)
+        self.embed = PointwiseConv(in_channels, channels)
         self.level1_down = nn.ModuleList(PointCN(channels) for _ in range(half))
         self.pool = DiffPool(channels, clusters)
         if level2 == "fn":
@@ -83,7 +83,7 @@ class OrderAwareStage(nn.Module):
         self.level2 = nn.Sequential(*level2_layers)
         self.unpool = DiffUnpool(channels, clusters)
         self.level1_up = nn.ModuleList([PointCN(2 * channels, channels)] + [PointCN(channels) for _ in range(half - 1)])
-        self.head = nn.Conv1d(channels, 1, 1)
+        self.head = PointwiseConv(channels, 1)
 
     def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         x = self.embed(x)

@@ -6,6 +6,7 @@ from kornia_fn.layers import (
     DiffUnpool,
     FilteringNoiseBlock,
     MaskedBatchNorm,
+    PointwiseConv,
     OAFilter,
     PointCN,
     Shrinkage,
@@ -24,6 +25,9 @@ def test_soft_threshold_dead_zone_and_continuity(form):
     assert soft_threshold(edge, tau, form).abs().max() < 1e-8
     big = torch.tensor([2.7], dtype=torch.float64)
     assert torch.allclose(soft_threshold(big, tau, form), torch.tensor([2.0 if form == "linear" else 4.0], dtype=torch.float64))
+    scale = torch.tensor(4.0, dtype=torch.float64)
+    expected = 2.0 if form == "linear" else 1.0
+    assert torch.allclose(soft_threshold(big, tau, form, scale), torch.tensor([expected], dtype=torch.float64))
     assert torch.equal(soft_threshold(-x, tau, form), -soft_threshold(x, tau, form))
 
 
@@ -31,7 +35,15 @@ def test_soft_threshold_dead_zone_and_continuity(form):
 def test_soft_threshold_gradcheck(form):
     x = torch.tensor([-2.0, -1.3, -0.2, 0.3, 1.1, 2.5], dtype=torch.float64, requires_grad=True)
     tau = torch.tensor([0.5, 0.4, 0.9, 0.1, 0.6, 0.2], dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda a, b: soft_threshold(a, b, form), (x, tau))
+    scale = torch.tensor([1.5, 0.7, 2.0, 1.0, 0.9, 3.0], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b, s: soft_threshold(a, b, form, s), (x, tau, scale))
+
+
+@pytest.mark.parametrize("form", ["linear", "quadratic"])
+def test_soft_threshold_is_homogeneous_so_stacked_blocks_cannot_explode(form):
+    """Scaling features, threshold and scale together scales the output by the same factor."""
+    x, tau, scale = torch.randn(50, dtype=torch.float64), torch.rand(50, dtype=torch.float64), torch.rand(50, dtype=torch.float64) + 0.5
+    assert torch.allclose(soft_threshold(10 * x, 10 * tau, form, 10 * scale), 10 * soft_threshold(x, tau, form, scale))
 
 
 def test_soft_threshold_rejects_unknown_form():
@@ -106,3 +118,15 @@ def test_pool_invariant_unpool_equivariant_to_permutation():
     pooled = pool(x)
     assert torch.allclose(pooled, pool(x[..., perm]), atol=1e-5)
     assert torch.allclose(unpool(x, pooled)[..., perm], unpool(x[..., perm], pooled), atol=1e-5)
+
+
+def test_pointwise_conv_equals_conv1d():
+    conv = PointwiseConv(6, 9).double()
+    x = torch.randn(3, 6, 40, dtype=torch.float64)
+    reference = torch.nn.functional.conv1d(x, conv.weight[:, :, None], conv.bias)
+    assert torch.allclose(conv(x), reference, atol=1e-12)
+
+
+def test_context_norm_fast_path_equals_masked_path():
+    x = torch.randn(3, 5, 40, dtype=torch.float64)
+    assert torch.allclose(context_norm(x), context_norm(x, torch.ones(3, 40, dtype=torch.bool)), atol=1e-12)

@@ -4,6 +4,7 @@
   on :class:`training.module.FNNetModule` and any datamodule of :mod:`training.data`.
 - ``kornia-fn generate``: write synthetic pairs in OANet's HDF5 layout.
 - ``kornia-fn export``: a Lightning checkpoint to a ``kornia_fn`` checkpoint that ``FNFilter(pretrained=...)`` loads.
+- ``kornia-fn evaluate``: checkpoints and robust estimators side by side on one OANet-format file.
 - ``kornia-fn demo``: run FNFilter on synthetic pairs and print what it found.
 """
 
@@ -125,7 +126,18 @@ def _demo(argv: Sequence[str]) -> None:
     print(json.dumps(summary, indent=2))
 
 
-TOOLS: dict[str, Callable[[Sequence[str]], None]] = {"generate": _generate, "export": _export, "demo": _demo}
+def _evaluate(argv: Sequence[str]) -> None:
+    from training.evaluate import main as evaluate_main
+
+    raise SystemExit(evaluate_main(list(argv)))
+
+
+TOOLS: dict[str, Callable[[Sequence[str]], None]] = {
+    "generate": _generate,
+    "export": _export,
+    "demo": _demo,
+    "evaluate": _evaluate,
+}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> None:

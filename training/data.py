@@ -29,6 +29,7 @@ import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
+from training.resumable import ResumableDataLoader
 
 __all__ = [
     "COLLATE_MODES",
@@ -468,8 +469,9 @@ def collate_pairs(
 class OANetDataModule(L.LightningDataModule):
     """Train / val / test OANet HDF5 files of one folder (e.g. OANet's YFCC or SUN3D dumps) for Lightning.
 
-    The train loader shuffles with a generator seeded by ``seed``; val, test and predict (= test) do not shuffle
-    and, in subsample mode, subsample each pair the same way every epoch.
+    The train loader (a :class:`training.resumable.ResumableDataLoader`) shuffles by ``(seed, epoch)``, resumes
+    mid-epoch from a checkpoint and shards itself under DDP; val, test and predict (= test) do not shuffle and,
+    in subsample mode, subsample each pair the same way every epoch.
 
     Args:
         root: folder holding the files.
@@ -554,18 +556,18 @@ class OANetDataModule(L.LightningDataModule):
                                  num_correspondences=self.num_correspondences, seed=seed)
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
-        generator = torch.Generator().manual_seed(self.seed) if shuffle else None
-        return DataLoader(
-            self._dataset(split),
+        common = dict(
             batch_size=self.batch_size,
-            shuffle=shuffle,
-            generator=generator,
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
-            # Training subsamples with torch's global RNG, which DataLoader seeds per worker from `generator`;
+            # Training subsamples with torch's global RNG, which DataLoader seeds per worker;
             # evaluation subsamples each pair from (seed, index) so every epoch sees the same subsets.
             collate_fn=self._collate(None if shuffle else self.seed),
         )
+        if shuffle:
+            # Order from (seed, epoch), resumable mid-epoch, sharded per process under DDP.
+            return ResumableDataLoader(self._dataset(split), seed=self.seed, shuffle=True, **common)
+        return DataLoader(self._dataset(split), shuffle=False, **common)
 
     def train_dataloader(self) -> DataLoader:
         """Shuffled (seeded) batches of the train file."""
@@ -620,7 +622,7 @@ class SyntheticDataModule(OANetDataModule):
         val_pairs: pairs in the val file.
         test_pairs: pairs in the test file.
         num_correspondences: correspondences generated per pair (``None``: the config's, 2000 by default).
-        config: a :class:`training.synthetic.SyntheticConfig` (``None``: the defaults).
+        config: a :class:`training.synthetic.SyntheticConfig` or a mapping of its fields (``None``: defaults).
         batch_size: see :class:`OANetDataModule`.
         num_workers: see :class:`OANetDataModule`.
         collate_mode: see :class:`OANetDataModule`.
@@ -661,7 +663,12 @@ class SyntheticDataModule(OANetDataModule):
     ) -> None:
         from training.synthetic import SyntheticConfig
 
-        base = config if config is not None else SyntheticConfig()
+        if config is None:
+            base = SyntheticConfig()
+        elif isinstance(config, Mapping):  # e.g. a YAML mapping from a config file
+            base = SyntheticConfig(**config)
+        else:
+            base = config
         if num_correspondences is not None:
             config_overrides["num_correspondences"] = num_correspondences
         unknown = set(config_overrides) - {field.name for field in dataclasses.fields(SyntheticConfig)}

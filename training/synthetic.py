@@ -130,6 +130,10 @@ class SyntheticConfig:
     mutual_outlier_prob: float = 0.15
 
     def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):  # lists from YAML / JSON become the tuples the fields declare
+            if isinstance(getattr(self, field.name), list):
+                object.__setattr__(self, field.name, tuple(getattr(self, field.name)))
+
         def check_range(name: str, low_bound: float = 0.0) -> None:
             low, high = getattr(self, name)
             if not low_bound <= low <= high:
