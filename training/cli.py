@@ -1,7 +1,8 @@
 """The ``kornia-fn`` command.
 
 - ``kornia-fn fit | validate | test | predict -c CONFIG``: Lightning's CLI (:class:`lightning.pytorch.cli.LightningCLI`)
-  on :class:`training.module.FNNetModule` and any datamodule of :mod:`training.data`.
+  on :class:`training.module.FNNetModule` (or :class:`training.finetune.FinetuneModule`) and the datamodules of
+  :mod:`training.data` (or :class:`training.finetune.ImagePairsDataModule`), named by ``class_path`` in the config.
 - ``kornia-fn generate``: write synthetic pairs in OANet's HDF5 layout.
 - ``kornia-fn export``: a Lightning checkpoint to a ``kornia_fn`` checkpoint that ``FNFilter(pretrained=...)`` loads.
 - ``kornia-fn evaluate``: checkpoints and robust estimators side by side on one OANet-format file.
@@ -20,14 +21,17 @@ __all__ = ["main"]
 
 
 def _lightning_cli(argv: Optional[Sequence[str]]) -> None:
+    import lightning as L
     from lightning.pytorch.cli import LightningCLI
 
-    from training.data import OANetDataModule
-    from training.module import FNNetModule
+    import training.data  # noqa: F401  (the classes the configs name)
+    import training.finetune  # noqa: F401
+    import training.module  # noqa: F401
 
     LightningCLI(
-        FNNetModule,
-        OANetDataModule,
+        L.LightningModule,
+        L.LightningDataModule,
+        subclass_mode_model=True,
         subclass_mode_data=True,
         save_config_kwargs={"overwrite": True},
         args=None if argv is None else list(argv),
@@ -132,7 +136,21 @@ def _evaluate(argv: Sequence[str]) -> None:
     raise SystemExit(evaluate_main(list(argv)))
 
 
+def _match(argv: Sequence[str]) -> None:
+    from training.match import main as match_main
+
+    raise SystemExit(match_main(list(argv)))
+
+
+def _dump(argv: Sequence[str]) -> None:
+    from training.dump import main as dump_main
+
+    raise SystemExit(dump_main(list(argv)))
+
+
 TOOLS: dict[str, Callable[[Sequence[str]], None]] = {
+    "match": _match,
+    "dump": _dump,
     "generate": _generate,
     "export": _export,
     "demo": _demo,

@@ -147,3 +147,18 @@ def test_ddp_with_two_cpu_processes(tmp_path, cache):
     assert result.returncode == 0, result.stderr[-3000:]
     assert "Initializing distributed: GLOBAL_RANK: 1, MEMBER: 2/2" in result.stderr + result.stdout
     assert torch.load(next(tmp_path.rglob("last.ckpt")), weights_only=False)["global_step"] == 3
+
+
+def test_cli_finetune_config_runs(tmp_path):
+    temple = ROOT.parent / "shared" / "data" / "middlebury-temple-sparse-ring"
+    if not temple.is_dir():
+        pytest.skip(f"the Middlebury temple fixture is not at {temple}")
+    main(["fit", "-c", str(ROOT / "training" / "configs" / "finetune.yaml"),
+          "--model.filter_checkpoint", "null",
+          "--model.filter_kwargs", '{"channels": 16, "clusters": 4, "depth": 2, "level2_blocks": 1}',
+          "--data.images", str(temple), "--data.calibration", str(temple / "templeSR_par.txt"),
+          "--data.max_size", "160", "--data.num_features", "128", "--trainer.max_steps", "2",
+          "--trainer.val_check_interval", "2", "--trainer.limit_val_batches", "1",
+          "--trainer.default_root_dir", str(tmp_path), "--trainer.logger.init_args.save_dir", str(tmp_path),
+          "--trainer.enable_progress_bar", "false"])
+    assert torch.load(next(tmp_path.rglob("last.ckpt")), weights_only=False)["global_step"] == 2

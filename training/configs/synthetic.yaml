@@ -23,11 +23,13 @@ trainer:
         save_last: true
         filename: best-{step}
 model:
-  side_info: [ratios, mutuals]
-  level2: fn
-  soft_threshold: quadratic
-  lr: 0.001
-  essential_warmup_steps: 150
+  class_path: training.module.FNNetModule
+  init_args:
+    side_info: [ratios, mutuals]
+    level2: fn
+    soft_threshold: quadratic
+    lr: 0.001
+    essential_warmup_steps: 150
 data:
   class_path: training.data.SyntheticDataModule
   init_args:

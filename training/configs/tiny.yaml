@@ -21,14 +21,16 @@ trainer:
         every_n_train_steps: 1
         filename: best-{step}
 model:
-  side_info: [ratios, mutuals]
-  channels: 16
-  clusters: 8
-  depth: 2
-  level2_blocks: 1
-  lr: 0.003
-  essential_warmup_steps: 2
-  test_robust_method: ransac
+  class_path: training.module.FNNetModule
+  init_args:
+    side_info: [ratios, mutuals]
+    channels: 16
+    clusters: 8
+    depth: 2
+    level2_blocks: 1
+    lr: 0.003
+    essential_warmup_steps: 2
+    test_robust_method: ransac
 data:
   class_path: training.data.SyntheticDataModule
   init_args:

@@ -28,11 +28,13 @@ trainer:
         save_top_k: 1
         filename: latest-{step}
 model:
-  side_info: [ratios, mutuals]
-  level2: fn
-  lr: 0.001
-  essential_weight: 0.5
-  essential_warmup_steps: 20000
+  class_path: training.module.FNNetModule
+  init_args:
+    side_info: [ratios, mutuals]
+    level2: fn
+    lr: 0.001
+    essential_weight: 0.5
+    essential_warmup_steps: 20000
 data:
   class_path: training.data.OANetDataModule
   init_args:

@@ -1,0 +1,303 @@
+"""Speed and memory of FN-Net and the robust estimators, side by side in one run.
+
+    python benchmarks/run.py                       # full run: writes benchmarks/results/latest.json and .png
+    python benchmarks/run.py --quick               # small sizes, a smoke test
+
+Every measurement runs in its own subprocess, so its peak memory is its own: on CPU the growth of the
+process's peak resident set over the set-up (``ru_maxrss``), on CUDA ``torch.cuda.max_memory_allocated``.
+Times are medians over ``--repeats`` runs after ``--warmup`` runs. Ratios are computed between numbers of the
+same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SIZES = (500, 1000, 2000, 4000, 8000, 16000)
+
+
+# ----------------------------------------------------------------------------- inside a measurement process
+def _inputs(n: int, batch: int, device: str, seed: int = 0):
+    import torch
+
+    from tests.conftest import make_two_view  # exact two-view geometry with outliers
+
+    g = make_two_view(batch=batch, n=n, dtype=torch.float32, seed=seed, outliers=0.8)
+    return {k: (v.to(device) if hasattr(v, "to") else v) for k, v in g.items()}
+
+
+def _timed(fn: Callable[[], Any], warmup: int, repeats: int, sync: Callable[[], None]) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    sync()
+    times = []
+    for _ in range(repeats):
+        begin = time.perf_counter()
+        fn()
+        sync()
+        times.append(time.perf_counter() - begin)
+    return times
+
+
+def measure(spec: dict) -> dict:
+    """Runs one measurement described by ``spec`` in this process."""
+    import torch
+
+    device = spec["device"]
+    torch.manual_seed(0)
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    from kornia_fn import FNFilter, FNNet
+    from kornia_fn.losses import FNNetLoss
+    from kornia_fn.robust import robust_pose
+
+    kind, n, batch = spec["kind"], spec["n"], spec["batch"]
+    model_kwargs = spec.get("model", {})
+    work: Callable[[], Any]
+    if kind in ("forward", "forward_compiled", "filter", "fn_ransac", "train_step"):
+        net = FNNet(side_channels=0, **model_kwargs).to(device)
+    if kind in ("forward", "forward_compiled", "fn_ransac", "filter", "ransac", "magsac", "train_step"):
+        g = _inputs(n, batch, device)
+        xs = torch.cat([g["x0"], g["x1"]], -1)
+    if kind in ("forward", "forward_compiled"):
+        net.eval()
+        runner = torch.compile(net) if kind == "forward_compiled" else net
+
+        def work():
+            with torch.inference_mode():
+                return runner(xs)
+    elif kind == "filter":
+        fn = FNFilter(model=net.eval()).to(device)
+
+        def work():
+            with torch.inference_mode():
+                return fn(g["kp0"], g["kp1"], g["K"], g["K"])
+    elif kind == "fn_ransac":
+        net.eval()
+
+        def work():
+            with torch.inference_mode():
+                logits = net(xs)["logits"][-1]
+            return robust_pose(xs[..., :2].cpu(), xs[..., 2:].cpu(), (logits > 0).cpu(), method="ransac")
+    elif kind in ("ransac", "magsac"):
+        x0, x1 = xs[..., :2].cpu(), xs[..., 2:].cpu()
+
+        def work():
+            return robust_pose(x0, x1, method=kind)
+    elif kind == "train_step":
+        net.train()
+        loss = FNNetLoss(essential_warmup_steps=0)
+        optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
+        ys = torch.where(g["inlier"].to(device), 0.0, 1.0)
+
+        def work():
+            total, _ = loss(net(xs), ys, g["R"], g["t"])
+            optimizer.zero_grad()
+            total.backward()
+            optimizer.step()
+    elif kind == "data":
+        from torch.utils.data import DataLoader
+
+        from training.data import OANetPairs, collate_pairs
+
+        dataset = OANetPairs(spec["path"])
+        loader = DataLoader(dataset, batch_size=batch, shuffle=True, num_workers=spec.get("workers", 0),
+                            collate_fn=collate_pairs, persistent_workers=spec.get("workers", 0) > 0)
+        iterator = iter(loader)
+
+        def work():
+            nonlocal iterator
+            try:
+                return next(iterator)
+            except StopIteration:
+                iterator = iter(loader)
+                return next(iterator)
+    elif kind == "matmul":
+        a = torch.randn(batch, 128, 128, device=device)
+        b = torch.randn(batch, 128, n, device=device)
+
+        def work():
+            return torch.bmm(a, b)
+    else:
+        raise ValueError(kind)
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    times = _timed(work, spec["warmup"], spec["repeats"], sync)
+    peak = (torch.cuda.max_memory_allocated() if device == "cuda"
+            else (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base_rss) * 1024)
+    result = {"median_s": statistics.median(times), "times_s": times, "peak_memory_bytes": peak}
+    if kind == "forward" and spec.get("count_flops"):
+        from torch.utils.flop_counter import FlopCounterMode
+
+        with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+            net(xs)
+        result["flops"] = counter.get_total_flops()
+    if kind == "matmul":
+        result["flops"] = 2 * batch * 128 * 128 * n
+    return result
+
+
+# ----------------------------------------------------------------------------- the driver
+def _run(spec: dict, timeout: int = 1800) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    done = subprocess.run([sys.executable, __file__, "--measure", json.dumps(spec)], capture_output=True, text=True,
+                          env=env, timeout=timeout)
+    if done.returncode != 0:
+        return {"error": done.stderr.strip().splitlines()[-1] if done.stderr.strip() else "failed"}
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _machine() -> dict:
+    import kornia
+    import torch
+
+    info = {"python": platform.python_version(), "torch": torch.__version__, "kornia": kornia.__version__,
+            "platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads()}
+    try:
+        import cv2
+
+        info["opencv"] = cv2.__version__
+    except ImportError:
+        pass
+    try:
+        info["cpu_model"] = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if "model name" in line)
+    except (OSError, StopIteration):
+        pass
+    if torch.cuda.is_available():
+        info["cuda_device"] = torch.cuda.get_device_name()
+    return info
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--measure", help=argparse.SUPPRESS)
+    parser.add_argument("--quick", action="store_true", help="small sizes and repeats: a smoke test")
+    parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "latest.json")
+    args = parser.parse_args()
+    if args.measure:
+        print(json.dumps(measure(json.loads(args.measure))))
+        return
+    import torch
+
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() and args.device != "cpu" else [])
+    if args.device == "cuda":
+        devices = ["cuda"]
+    sizes = (500, 1000, 2000) if args.quick else SIZES
+    repeats = args.repeats or (3 if args.quick else 7)
+    big_batch = (4, 500) if args.quick else (32, 2000)
+    results: dict[str, Any] = {"machine": _machine(), "command": " ".join(["python"] + sys.argv), "devices": {}}
+    for device in devices:
+        res: dict[str, Any] = {}
+        common = {"device": device, "warmup": args.warmup, "repeats": repeats}
+
+        def record(name: str, spec: dict) -> None:
+            res[name] = _run({**common, **spec})
+            value = res[name].get("median_s")
+            shown = f"{1000 * value:9.1f} ms" if value is not None else res[name].get("error")
+            print(f"[{device}] {name:32s} {shown}", flush=True)
+
+        for n in sizes:
+            record(f"forward/N={n}", {"kind": "forward", "n": n, "batch": 1, "count_flops": n == 2000})
+        b, n = big_batch
+        record(f"forward/B={b}xN={n}", {"kind": "forward", "n": n, "batch": b})
+        record("filter/N=2000", {"kind": "filter", "n": 2000, "batch": 1})
+        record("fn+ransac/N=2000", {"kind": "fn_ransac", "n": 2000, "batch": 1})
+        record("opencv-ransac/N=2000", {"kind": "ransac", "n": 2000, "batch": 1})
+        record("opencv-magsac/N=2000", {"kind": "magsac", "n": 2000, "batch": 1})
+        record(f"train_step/B={b}xN={n}", {"kind": "train_step", "n": n, "batch": b, "repeats": max(3, repeats // 2),
+                                           "warmup": 1})
+        record("matmul/128x128xN=64000", {"kind": "matmul", "n": 64000, "batch": 1})
+        if not args.quick:
+            record("forward_compiled/N=2000", {"kind": "forward_compiled", "n": 2000, "batch": 1})
+        if device == "cpu":
+            with tempfile.TemporaryDirectory() as folder:
+                from training.synthetic import SyntheticConfig, generate_synthetic_split
+
+                path = Path(folder) / "bench.hdf5"
+                generate_synthetic_split(path, 4 * b, SyntheticConfig(num_correspondences=n), seed=0, progress=False)
+                for workers in (0, 2):
+                    record(f"data/B={b}xN={n}/workers={workers}",
+                           {"kind": "data", "n": n, "batch": b, "path": str(path), "workers": workers,
+                            "repeats": 3 * repeats})
+        results["devices"][device] = res
+        results["devices"][device]["derived"] = _derived(res, sizes, big_batch)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=1))
+    _plot(results, args.out.with_suffix(".png"), sizes)
+    print(json.dumps({d: r["derived"] for d, r in results["devices"].items()}, indent=1))
+
+
+def _median(res: dict, key: str) -> float:
+    return res.get(key, {}).get("median_s", float("nan"))
+
+
+def _derived(res: dict, sizes: tuple, big_batch: tuple) -> dict:
+    b, n = big_batch
+    out = {
+        "fn_ransac_over_magsac_N2000": _median(res, "fn+ransac/N=2000") / _median(res, "opencv-magsac/N=2000"),
+        "fn_ransac_over_ransac_N2000": _median(res, "fn+ransac/N=2000") / _median(res, "opencv-ransac/N=2000"),
+        f"t{sizes[-1]}_over_t2000": _median(res, f"forward/N={sizes[-1]}") / _median(res, "forward/N=2000"),
+        "train_steps_per_s": 1 / _median(res, f"train_step/B={b}xN={n}"),
+    }
+    for workers in (0, 2):
+        key = f"data/B={b}xN={n}/workers={workers}"
+        if key in res:
+            out[f"loader_over_train_rate_workers={workers}"] = _median(res, f"train_step/B={b}xN={n}") / _median(res, key)
+    forward = res.get("forward/N=2000", {})
+    if "flops" in forward:
+        out["forward_flops_per_correspondence"] = forward["flops"] / 2000
+        achieved = forward["flops"] / forward["median_s"]
+        matmul = res.get("matmul/128x128xN=64000", {})
+        if "flops" in matmul:
+            peak = matmul["flops"] / matmul["median_s"]
+            out["forward_gflops"] = achieved / 1e9
+            out["matmul_gflops"] = peak / 1e9
+            out["forward_share_of_matmul_throughput"] = achieved / peak
+    big = res.get(f"forward/N={sizes[-1]}", {})
+    if "peak_memory_bytes" in big:
+        out[f"peak_memory_MiB_N{sizes[-1]}"] = big["peak_memory_bytes"] / 2**20
+    return out
+
+
+def _plot(results: dict, path: Path, sizes: tuple) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for device, res in results["devices"].items():
+        ms = [1000 * _median(res, f"forward/N={n}") for n in sizes]
+        ax.loglog(sizes, ms, "o-", label=f"FNNet forward ({device})")
+        linear = [ms[sizes.index(2000)] * n / 2000 for n in sizes] if 2000 in sizes else None
+        if linear:
+            ax.loglog(sizes, linear, ":", color="gray", label="linear in N (from N=2000)" if device == "cpu" else None)
+    ax.set_xlabel("correspondences N (batch 1)")
+    ax.set_ylabel("median latency (ms)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

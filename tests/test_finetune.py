@@ -1,0 +1,86 @@
+"""End-to-end fine-tuning: gradients from the pose loss reach the upstream matcher, a few steps lower the loss."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from kornia_fn import FNFilter
+from kornia_fn.finetune import DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
+
+TEMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
+TINY = dict(channels=16, clusters=4, depth=2, level2_blocks=1)
+
+
+@pytest.fixture(scope="module")
+def temple_pairs():
+    if not TEMPLE.is_dir():
+        pytest.skip(f"the Middlebury temple fixture is not at {TEMPLE}")
+    from training.finetune import CalibratedPairs
+
+    return CalibratedPairs(str(TEMPLE), str(TEMPLE / "templeSR_par.txt"), min_angle=15, max_angle=30,
+                           max_size=200, num_features=200)
+
+
+def _batch(pairs, indices):
+    from training.finetune import collate_image_pairs
+
+    return collate_image_pairs([pairs[i] for i in indices])
+
+
+def _run(pipeline, batch):
+    out = pipeline(batch["image0"], batch["image1"], batch["keypoints0"], batch["keypoints1"], batch["K0"], batch["K1"])
+    return out, pipeline_loss(out, batch["K0"], batch["K1"], batch["R"], batch["t"])
+
+
+def test_soft_matcher_positions_are_differentiable():
+    d0 = torch.nn.functional.normalize(torch.randn(6, 8), dim=-1).requires_grad_()
+    kp1 = torch.rand(9, 2) * 100
+    out = SoftMatcher(0.1)(d0, torch.nn.functional.normalize(torch.randn(9, 8), dim=-1), kp1)
+    out["keypoints1"].sum().backward()
+    assert torch.isfinite(d0.grad).all() and d0.grad.abs().sum() > 0
+    assert ((out["ratio"] > 0) & (out["ratio"] <= 1)).all()
+
+
+def test_gradients_reach_the_descriptor_head_through_a_frozen_filter(temple_pairs):
+    torch.manual_seed(0)
+    pipeline = MatchAndFilter(FNFilter(side_info=("ratio", "mutual"), **TINY), DescriptorHead(16), freeze_filter=True).train()
+    _, (total, parts) = _run(pipeline, _batch(temple_pairs, [0, 1]))
+    total.backward()
+    head_grads = [p.grad for p in pipeline.descriptor.parameters()]
+    assert all(g is not None and torch.isfinite(g).all() for g in head_grads)
+    assert sum(float(g.abs().sum()) for g in head_grads) > 0
+    assert all(p.grad is None for p in pipeline.fn_filter.parameters())
+    assert parts["essential"] > 0
+
+
+def test_essential_term_alone_reaches_the_descriptor_head(temple_pairs):
+    torch.manual_seed(0)
+    pipeline = MatchAndFilter(FNFilter(**TINY), DescriptorHead(16)).train()
+    out, _ = _run(pipeline, _batch(temple_pairs, [0]))
+    batch = _batch(temple_pairs, [0])
+    total, _ = pipeline_loss(out, batch["K0"], batch["K1"], batch["R"], batch["t"], classification_weight=0.0)
+    total.backward()
+    assert sum(float(p.grad.abs().sum()) for p in pipeline.descriptor.parameters()) > 0
+    assert all(torch.isfinite(p.grad).all() for p in pipeline.parameters() if p.grad is not None)
+
+
+def test_a_few_steps_on_the_temple_lower_the_loss(temple_pairs):
+    torch.manual_seed(0)
+    pipeline = MatchAndFilter(FNFilter(side_info=("ratio", "mutual"), **TINY), DescriptorHead(16), freeze_filter=True)
+    optimizer = torch.optim.Adam([p for p in pipeline.parameters() if p.requires_grad], lr=3e-3)
+    batch = _batch(temple_pairs, [0, 1])
+
+    def loss_now():
+        pipeline.eval()
+        with torch.no_grad():
+            return float(_run(pipeline, batch)[1][0])
+
+    before = loss_now()
+    for _ in range(8):
+        pipeline.train()
+        total, _ = _run(pipeline, batch)[1]
+        optimizer.zero_grad()
+        total.backward()
+        optimizer.step()
+    assert loss_now() < before

@@ -1,0 +1,264 @@
+"""Kornia / OpenCV matches to FNFilter (kornia_fn/matching.py), checked on random LoFTR and on real images.
+
+The real images are the Middlebury temple sparse ring (Seitz, Curless, Diebel, Scharstein, Szeliski, CVPR 2006)
+from ``../shared/data``: SIFT nearest-neighbour matches on a neighbouring pair, labelled by the ground-truth
+epipolar geometry, must hold a meaningful share of inliers. That checks the reader, the normalization with ``K``
+(downscaled), the keypoint coordinates and the pose conventions together.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import kornia.feature as KF
+
+from kornia_fn import FNFilter
+from kornia_fn.geometry import essential_from_pose, normalize_keypoints, symmetric_epipolar_distance
+from kornia_fn.io import read_middlebury_par, relative_pose, scale_intrinsics
+from kornia_fn.matching import (
+    approximate_intrinsics,
+    concat_matches,
+    filter_matches,
+    match_nn_ratio,
+    matches_from_descriptor_matcher,
+    matches_from_features,
+    opencv_sift_matches,
+    sift_features,
+    sift_matches,
+)
+from kornia_fn.metrics import pose_error, rotation_error
+from kornia_fn.robust import robust_pose
+
+TEMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
+needs_temple = pytest.mark.skipif(not (TEMPLE / "templeSR_par.txt").is_file(),
+                                  reason="Middlebury temple data not found in ../shared/data")
+TINY = dict(channels=16, clusters=4, depth=2, level2_blocks=1)
+SCALE = 0.5  # 640 x 480 -> 320 x 240 keeps the tests fast
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Kornia's SIFT slows down tens of times when its threads compete with other processes on a small machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+# --- nearest neighbours, ratio, mutual ------------------------------------------------------------------------------
+
+
+def test_match_nn_ratio_against_brute_force() -> None:
+    g = torch.Generator().manual_seed(0)
+    d0, d1 = torch.rand(40, 16, generator=g), torch.rand(55, 16, generator=g)
+    idxs, ratio, mutual = match_nn_ratio(d0, d1)
+    assert idxs.shape == (40, 2) and ratio.shape == mutual.shape == (40,) and mutual.dtype == torch.bool
+    assert idxs[:, 0].tolist() == list(range(40))  # every keypoint of image 0, nothing filtered
+    for i in range(40):
+        dist = ((d0[i] - d1) ** 2).sum(1).sqrt()
+        order = dist.argsort()
+        assert idxs[i, 1] == order[0]
+        assert ratio[i].item() == pytest.approx((dist[order[0]] / dist[order[1]]).item(), rel=1e-4)
+        back = ((d1[order[0]] - d0) ** 2).sum(1).argmin()
+        assert bool(mutual[i]) == (back.item() == i)
+    # Mutual NN agree with Kornia's own mutual matcher.
+    _, mnn = KF.match_mnn(d0, d1)
+    assert sorted(map(tuple, idxs[mutual].tolist())) == sorted(map(tuple, mnn.tolist()))
+
+
+def test_match_nn_ratio_edge_cases() -> None:
+    idxs, ratio, mutual = match_nn_ratio(torch.rand(0, 8), torch.rand(5, 8))
+    assert idxs.shape == (0, 2) and ratio.shape == (0,) and mutual.shape == (0,)
+    idxs, ratio, mutual = match_nn_ratio(torch.rand(3, 8), torch.rand(1, 8))
+    assert idxs[:, 1].tolist() == [0, 0, 0] and ratio.tolist() == [1.0, 1.0, 1.0]
+    d = torch.rand(4, 8)
+    _, ratio, mutual = match_nn_ratio(d, d)
+    assert bool(mutual.all()) and float(ratio.max()) < 1e-3
+
+
+def test_matches_from_descriptor_matcher_snn_and_smnn() -> None:
+    g = torch.Generator().manual_seed(1)
+    centers0, centers1 = torch.rand(1, 30, 2, generator=g) * 100, torch.rand(1, 35, 2, generator=g) * 100
+    lafs0 = KF.laf_from_center_scale_ori(centers0, torch.ones(1, 30, 1, 1))
+    lafs1 = KF.laf_from_center_scale_ori(centers1, torch.ones(1, 35, 1, 1))
+    d0, d1 = torch.rand(30, 8, generator=g), torch.rand(35, 8, generator=g)
+    dists, idxs = KF.DescriptorMatcher("snn", 0.95)(d0, d1)
+    m = matches_from_descriptor_matcher(lafs0, lafs1, idxs, dists)
+    assert set(m) == {"keypoints0", "keypoints1", "batch_indexes", "ratio"}
+    torch.testing.assert_close(m["keypoints0"], centers0[0, idxs[:, 0]])
+    torch.testing.assert_close(m["keypoints1"], centers1[0, idxs[:, 1]])
+    torch.testing.assert_close(m["ratio"], dists[:, 0])
+    assert m["batch_indexes"].dtype == torch.long and not bool(m["batch_indexes"].any())
+    dists, idxs = KF.match_smnn(d0, d1, 0.99)
+    m = matches_from_descriptor_matcher(lafs0, lafs1, idxs, dists, mutual=True)
+    assert m["mutual"].tolist() == [1.0] * idxs.shape[0]
+    with pytest.raises(Exception, match="outside the LAFs"):
+        matches_from_descriptor_matcher(lafs0, lafs1, torch.tensor([[0, 99]]))
+
+
+def test_concat_and_filter_matches_batch_contract() -> None:
+    g = torch.Generator().manual_seed(2)
+
+    def pair(n: int) -> dict[str, torch.Tensor]:
+        return matches_from_features(torch.rand(n, 2, generator=g) * 300, torch.rand(n, 16, generator=g),
+                                     torch.rand(n + 3, 2, generator=g) * 300, torch.rand(n + 3, 16, generator=g))
+
+    a, b, c = pair(60), pair(5), pair(40)
+    batch = concat_matches([a, b, c])
+    assert batch["batch_indexes"].tolist() == [0] * 60 + [1] * 5 + [2] * 40
+    fn = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
+    K = approximate_intrinsics(240, 320)
+    with torch.inference_mode():
+        out = filter_matches(fn, batch, K.expand(3, 3, 3), K.expand(3, 3, 3))
+        alone = fn(a["keypoints0"], a["keypoints1"], K, K, ratio=a["ratio"], mutual=a["mutual"])
+    assert out["weights"].shape == out["inliers"].shape == (105,)
+    assert out["valid"].tolist() == [True, False, True]  # 5 matches: too few for the eight-point
+    assert not bool(out["weights"][60:65].any()) and not bool(out["inliers"][60:65].any())
+    assert bool(out["E"][1].isnan().all()) and bool(out["E"][[0, 2]].isfinite().all())
+    torch.testing.assert_close(out["logits"][:60], alone["logits"], atol=1e-4, rtol=1e-3)  # padding: float32 rounding
+    with pytest.raises(KeyError, match="has no \\['mutual'\\]"):
+        filter_matches(fn, {k: v for k, v in batch.items() if k != "mutual"}, K, K)
+
+
+def test_approximate_intrinsics() -> None:
+    K = approximate_intrinsics(480, 640)
+    assert K[0, 0] == K[1, 1] == pytest.approx(1.2 * 640)
+    assert (K[0, 2].item(), K[1, 2].item()) == (319.5, 239.5)
+    K = approximate_intrinsics(1000, 750, fov_deg=60.0, dtype=torch.float64)
+    assert K.dtype == torch.float64 and K[0, 0].item() == pytest.approx(500 / math.tan(math.radians(30)))
+    for bad in (dict(height=0, width=5), dict(height=5, width=5, fov_deg=180.0), dict(height=5, width=5,
+                                                                                        focal_factor=0)):
+        with pytest.raises(ValueError):
+            approximate_intrinsics(**bad)
+
+
+# --- LoFTR (random weights, offline) -> FNFilter ---------------------------------------------------------------------
+
+
+def test_loftr_random_weights_through_fnfilter() -> None:
+    """A LoFTR matching dict over two image pairs goes through FNFilter; outputs align with batch_indexes."""
+    torch.manual_seed(0)
+    config = copy.deepcopy(KF.loftr.loftr.default_cfg)
+    config["match_coarse"]["thr"] = 0.0  # random weights are never confident: keep every mutual coarse match
+    loftr = KF.LoFTR(pretrained=None, config=config).eval()
+    image = torch.rand(1, 1, 120, 160)
+    with torch.inference_mode():
+        # Pair 0: an image with itself (many matches); pair 1: with another random image.
+        matches = loftr({"image0": torch.cat([image, image]), "image1": torch.cat([image, torch.rand(1, 1, 120, 160)])})
+    assert {"keypoints0", "keypoints1", "confidence", "batch_indexes"} <= set(matches)
+    counts = torch.bincount(matches["batch_indexes"], minlength=2)
+    assert counts[0] >= 8
+    # Keep at most 5 matches of pair 1, so that its pair is certainly too small.
+    keep = (matches["batch_indexes"] == 0) | (torch.cumsum(matches["batch_indexes"] == 1, 0) <= 5)
+    matches = {k: v[keep] for k, v in matches.items()}
+    K = approximate_intrinsics(120, 160)
+    fn = FNFilter(side_info=("confidence",), **TINY).eval()
+    with torch.inference_mode():
+        out = fn(matches, K.expand(2, 3, 3), K.expand(2, 3, 3))  # confidence is read from the dict
+        pair0 = matches["batch_indexes"] == 0
+        alone = fn(matches["keypoints0"][pair0], matches["keypoints1"][pair0], K, K,
+                   confidence=matches["confidence"][pair0])
+    m = matches["keypoints0"].shape[0]
+    assert out["logits"].shape == out["weights"].shape == out["inliers"].shape == (m,)
+    assert out["E"].shape == (2, 3, 3) and out["R"].shape == (2, 3, 3) and out["t"].shape == (2, 3, 1)
+    assert out["valid"].tolist() == [True, False]
+    assert not bool(out["weights"][~pair0].any()) and not bool(out["inliers"][~pair0].any())
+    torch.testing.assert_close(out["logits"][pair0], alone["logits"], atol=1e-4, rtol=1e-3)
+    assert bool(((out["weights"] >= 0) & (out["weights"] < 1)).all())
+
+
+# --- SIFT on the real temple -----------------------------------------------------------------------------------------
+
+
+def _temple_pair():
+    """The first neighbouring pair (relative rotation about 23 degrees) of the par file, at half size."""
+    import cv2
+
+    cams = read_middlebury_par(TEMPLE / "templeSR_par.txt")
+    names = list(cams)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            R, t = relative_pose(cams[a].R, cams[a].t, cams[b].R, cams[b].t)
+            angle = float(rotation_error(R[None], torch.eye(3, dtype=R.dtype)[None]))
+            if 15 < angle < 30:
+                images = [cv2.resize(cv2.imread(str(TEMPLE / n), cv2.IMREAD_GRAYSCALE), None, fx=SCALE, fy=SCALE,
+                                     interpolation=cv2.INTER_AREA) for n in (a, b)]
+                Ks = [scale_intrinsics(cams[n].K, SCALE, SCALE) for n in (a, b)]
+                return images, Ks, R, t, angle
+    raise AssertionError("no neighbouring pair in the par file")
+
+
+def _labels(matches, Ks, R, t):
+    x0 = normalize_keypoints(matches["keypoints0"].double()[None], Ks[0][None])
+    x1 = normalize_keypoints(matches["keypoints1"].double()[None], Ks[1][None])
+    E = essential_from_pose(R[None], t[None])
+    ys = symmetric_epipolar_distance(x0, x1, E)[0]
+    # Baseline: the same keypoints with their partners shuffled (wrong matches, right geometry).
+    perm = torch.randperm(x1.shape[1], generator=torch.Generator().manual_seed(0))
+    ys_shuffled = symmetric_epipolar_distance(x0, x1[:, perm], E)[0]
+    return x0, x1, ys, ys_shuffled
+
+
+@needs_temple
+@pytest.mark.parametrize("features", ["opencv", "kornia"])
+def test_sift_on_temple_neighbours_hits_the_ground_truth_geometry(features: str) -> None:
+    images, Ks, R, t, angle = _temple_pair()
+    assert 20 < angle < 26
+    if features == "opencv":
+        matches = opencv_sift_matches(images[0], images[1], num_features=2000)
+    else:
+        tensors = [torch.from_numpy(image).float()[None, None] / 255.0 for image in images]
+        with torch.inference_mode():
+            matches = sift_matches(tensors[0], tensors[1], num_features=2000)
+    n = matches["keypoints0"].shape[0]
+    assert n > 200
+    assert set(matches) == {"keypoints0", "keypoints1", "batch_indexes", "ratio", "mutual"}
+    assert matches["ratio"].shape == matches["mutual"].shape == (n,)
+    assert bool(((matches["ratio"] >= 0) & (matches["ratio"] <= 1)).all())
+    assert set(matches["mutual"].unique().tolist()) <= {0.0, 1.0}
+    x0, x1, ys, ys_shuffled = _labels(matches, Ks, R, t)
+    share = float((ys < 1e-4).double().mean())
+    share_shuffled = float((ys_shuffled < 1e-4).double().mean())
+    # Measured: ~21 % (OpenCV) and ~33 % (Kornia) of all NN matches; shuffled partners ~3 %.
+    assert share > 0.05 and share > 3 * share_shuffled, (share, share_shuffled)
+    # Ratio and mutual are informative: the matches they keep are much cleaner.
+    good = (matches["ratio"] < 0.8) & (matches["mutual"] > 0)
+    assert float((ys[good] < 1e-4).double().mean()) > max(0.5, share)
+    # RANSAC on those recovers the ground-truth pose: coordinates, normalization and conventions agree.
+    R_est, t_est, _, success = robust_pose(x0, x1, mask=good[None])
+    assert bool(success[0])
+    assert float(pose_error(R_est, t_est, R[None], t[None].reshape(1, 3))[0]) < 5.0
+
+
+@needs_temple
+def test_sift_features_reuse_one_module_and_fnfilter_one_liner() -> None:
+    images, Ks, R, t, _ = _temple_pair()
+    feature = KF.SIFTFeature(300, descriptor_backend="pyramid")
+    tensors = [torch.from_numpy(image).float()[None, None] / 255.0 for image in images]
+    with torch.inference_mode():
+        kp, desc = sift_features(tensors[0], feature=feature)
+        matches = sift_matches(tensors[0], tensors[1], feature=feature)
+        fn = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
+        out = filter_matches(fn, matches, Ks[0].float(), Ks[1].float())
+    assert kp.shape[0] == desc.shape[0] <= 300 and bool((kp >= 0).all())
+    torch.testing.assert_close(matches["keypoints0"], kp)
+    assert out["weights"].shape == (kp.shape[0],) and out["valid"].tolist() == [True]
+
+
+def test_opencv_sift_matches_accepts_bgr_and_float() -> None:
+    rng = np.random.default_rng(0)
+    gray = (rng.random((96, 128)) * 255).astype(np.uint8)
+    bgr = np.repeat(gray[..., None], 3, axis=2)
+    a = opencv_sift_matches(gray, gray[:, ::-1].copy(), num_features=100)
+    b = opencv_sift_matches(bgr, bgr[:, ::-1].copy(), num_features=100)
+    c = opencv_sift_matches(gray / 255.0, gray[:, ::-1] / 255.0, num_features=100)
+    torch.testing.assert_close(a["keypoints0"], b["keypoints0"])
+    assert a["keypoints0"].shape == c["keypoints0"].shape
+    assert a["keypoints0"].dtype == torch.float32 and a["batch_indexes"].dtype == torch.long
+    with pytest.raises(ValueError, match="image"):
+        opencv_sift_matches(np.zeros((2, 3, 5, 5)), gray)
