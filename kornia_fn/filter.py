@@ -254,9 +254,11 @@ class FNFilter(nn.Module):
             sub_mask = mask[run]
             net_mask = None if bool(sub_mask.all()) else sub_mask
             sub_side = None if side is None else side[run]
-            net = self.model(torch.cat([x0, x1], dim=-1), sub_side, net_mask)
-            sub_logits = net["logits"][-1]
-            sub_E = net["E"][-1]
+            net_dtype = next(self.model.parameters()).dtype
+            xs = torch.cat([x0, x1], dim=-1).to(net_dtype)
+            net = self.model(xs, None if sub_side is None else sub_side.to(net_dtype), net_mask)
+            sub_logits = net["logits"][-1].to(dtype)
+            sub_E = net["E"][-1].to(dtype)
             inliers = (sub_logits > self.logit_threshold) & sub_mask
             # The cheirality vote uses the inliers, or every match of a pair that has none.
             vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, sub_mask)

@@ -201,3 +201,11 @@ def test_side_info_must_match_the_network():
         FNFilter(side_info=("score",), **TINY)
     with pytest.raises(ValueError, match="network takes 0 side channels"):
         FNFilter(side_info=("ratio",), model=FNNet(**TINY))
+
+
+def test_float64_keypoints_with_a_float32_network(fn):
+    g = make_two_view(batch=1, n=40)
+    out = fn(g["kp0"], g["kp1"], g["K"], g["K"])
+    assert out["E"].dtype == torch.float64 and out["weights"].dtype == torch.float64
+    single = fn(g["kp0"].float(), g["kp1"].float(), g["K"].float(), g["K"].float())
+    assert torch.allclose(out["logits"].float(), single["logits"], atol=1e-4)

@@ -5,6 +5,8 @@
   :mod:`training.data` (or :class:`training.finetune.ImagePairsDataModule`), named by ``class_path`` in the config.
 - ``kornia-fn generate``: write synthetic pairs in OANet's HDF5 layout.
 - ``kornia-fn export``: a Lightning checkpoint to a ``kornia_fn`` checkpoint that ``FNFilter(pretrained=...)`` loads.
+- ``kornia-fn match IMG0 IMG1``: two images in, FNFilter's relative pose out (JSON; ``--out`` draws the inliers).
+- ``kornia-fn dump``: a folder of calibrated images (Middlebury ``*_par.txt`` or COLMAP text) to OANet's HDF5.
 - ``kornia-fn evaluate``: checkpoints and robust estimators side by side on one OANet-format file.
 - ``kornia-fn demo``: run FNFilter on synthetic pairs and print what it found.
 """

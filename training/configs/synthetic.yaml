@@ -1,11 +1,13 @@
 # The embedded default: FN-Net on the project's synthetic YFCC-like pairs, on CPU in minutes.
 #   kornia-fn fit -c training/configs/synthetic.yaml
 # The data (2000 train / 100 val / 100 test pairs of 1000 correspondences) is generated on first use into
-# $KORNIA_FN_CACHE/synthetic (default ~/.cache/kornia_fn/synthetic) and reused afterwards.
+# $KORNIA_FN_CACHE/synthetic (default ~/.cache/kornia_fn/synthetic) and reused afterwards. The network is the
+# shipped weights' shape (64 channels, 250 clusters; FN-Net's published shape is 128 / 500: drop the two
+# overrides below) so that 400 steps take a few minutes on a 2-core CPU.
 seed_everything: 0
 trainer:
   accelerator: auto
-  max_steps: 300
+  max_steps: 400
   val_check_interval: 100
   check_val_every_n_epoch: null
   log_every_n_steps: 10
@@ -26,10 +28,12 @@ model:
   class_path: training.module.FNNetModule
   init_args:
     side_info: [ratios, mutuals]
+    channels: 64
+    clusters: 250
     level2: fn
     soft_threshold: quadratic
     lr: 0.001
-    essential_warmup_steps: 150
+    essential_warmup_steps: 200
 data:
   class_path: training.data.SyntheticDataModule
   init_args:

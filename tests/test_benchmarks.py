@@ -1,0 +1,36 @@
+"""The benchmark script's measurements run (no timing is asserted: speed lives in benchmarks/, not in tests)."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "run.py"
+spec = importlib.util.spec_from_file_location("benchmarks_run", SCRIPT)
+bench = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bench)
+
+TINY = {"channels": 16, "clusters": 4, "depth": 2, "level2_blocks": 1}
+
+
+@pytest.mark.parametrize("kind", ["forward", "filter", "fn_ransac", "ransac", "magsac", "train_step", "matmul"])
+def test_measurement_runs(kind):
+    result = bench.measure({"kind": kind, "n": 200, "batch": 2 if kind == "train_step" else 1, "device": "cpu",
+                            "warmup": 0, "repeats": 2, "count_flops": kind == "forward", "model": TINY})
+    assert result["median_s"] > 0 and len(result["times_s"]) == 2
+    if kind in ("forward", "matmul"):
+        assert result["flops"] > 0
+
+
+def test_derived_ratios():
+    res = {"fn+ransac/N=2000": {"median_s": 0.02}, "opencv-magsac/N=2000": {"median_s": 0.04},
+           "opencv-ransac/N=2000": {"median_s": 0.01}, "forward/N=2000": {"median_s": 0.1, "flops": 4e9},
+           "forward/N=16000": {"median_s": 0.7, "peak_memory_bytes": 2**30},
+           "train_step/B=32xN=2000": {"median_s": 10.0}, "data/B=32xN=2000/workers=0": {"median_s": 0.1},
+           "matmul/128x128xN=64000": {"median_s": 0.02, "flops": 2 * 128 * 128 * 64000}}
+    out = bench._derived(res, bench.SIZES, (32, 2000))
+    assert out["fn_ransac_over_magsac_N2000"] == pytest.approx(0.5)
+    assert out["t16000_over_t2000"] == pytest.approx(7.0)
+    assert out["loader_over_train_rate_workers=0"] == pytest.approx(100.0)
+    assert out["forward_flops_per_correspondence"] == pytest.approx(2e6)
+    assert out["peak_memory_MiB_N16000"] == pytest.approx(1024)

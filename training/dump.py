@@ -1,0 +1,419 @@
+"""``kornia-fn dump``: your own calibrated images to an OANet-format HDF5 file that ``kornia-fn fit`` trains on.
+
+Pipeline, OANet's protocol:
+
+1. cameras from a Middlebury ``*_par.txt`` file or a COLMAP text model (:mod:`kornia_fn.io`);
+2. image pairs by relative rotation angle (``--pairs-by rotation``, between ``--min-angle`` and ``--max-angle``
+   degrees) or, for COLMAP, by the number of 3D points both images observe (``--pairs-by covisibility``);
+3. SIFT, 2000 keypoints per image (OpenCV's with ``contrastThreshold=1e-5`` by default, as OANet's dumps, or
+   Kornia's :class:`~kornia.feature.SIFTFeature`), every keypoint of image 0 matched to its nearest neighbour in
+   image 1, Lowe ratio and mutual flag kept, nothing filtered (:mod:`kornia_fn.matching`);
+4. normalized coordinates with the intrinsics, ground-truth labels ``ys`` = squared symmetric epipolar distance
+   under the ground-truth essential matrix (:func:`kornia_fn.geometry.essential_from_pose`,
+   :func:`kornia_fn.geometry.symmetric_epipolar_distance`);
+5. written with :func:`training.synthetic.write_oanet_hdf5` in OANet's exact layout.
+
+Example (the Middlebury temple ring, Seitz et al., CVPR 2006)::
+
+    kornia-fn dump --images ../shared/data/middlebury-temple-sparse-ring \\
+        --middlebury ../shared/data/middlebury-temple-sparse-ring/templeSR_par.txt --out temple.hdf5
+
+A summary (pairs written and skipped, correspondences and inlier ratios) is printed as JSON to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import OrderedDict
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import torch
+
+from kornia_fn.geometry import (
+    MIN_CORRESPONDENCES,
+    essential_from_pose,
+    normalize_keypoints,
+    symmetric_epipolar_distance,
+)
+from kornia_fn.io import (
+    CameraPose,
+    ColmapImage,
+    read_colmap_cameras,
+    read_colmap_images,
+    read_colmap_model,
+    read_middlebury_par,
+    relative_pose,
+    scale_intrinsics,
+)
+from kornia_fn.matching import matches_from_features, opencv_sift_features, sift_features
+from kornia_fn.metrics import rotation_error
+
+__all__ = [
+    "FEATURES",
+    "ImagePair",
+    "dump",
+    "load_image",
+    "main",
+    "make_oanet_pair",
+    "select_pairs_by_covisibility",
+    "select_pairs_by_rotation",
+]
+
+#: The ``--features`` choices.
+FEATURES = ("opencv-sift", "kornia-sift")
+#: A pair whose camera centres are closer than this share of their mean distance to the world origin has no
+#: usable baseline (the essential matrix is undefined) and is skipped.
+MIN_RELATIVE_BASELINE = 1e-6
+#: Images whose features are kept in memory while dumping (pairs share images).
+FEATURE_CACHE_SIZE = 64
+
+
+@dataclass(frozen=True)
+class ImagePair:
+    """A selected pair: image names (relative to the image folder) and why it was selected.
+
+    Attributes:
+        name0: image 0 (OANet's image 1).
+        name1: image 1 (OANet's image 2).
+        angle_deg: relative rotation angle in degrees.
+        shared_points: 3D points seen by both (COLMAP covisibility), or ``None``.
+    """
+
+    name0: str
+    name1: str
+    angle_deg: float
+    shared_points: Optional[int] = None
+
+
+def _rotation_angle(pose_a: CameraPose, pose_b: CameraPose) -> float:
+    R, _ = relative_pose(pose_a.R, pose_a.t, pose_b.R, pose_b.t)
+    return float(rotation_error(R[None], torch.eye(3, dtype=R.dtype)[None])[0])
+
+
+def _baseline_ok(pose_a: CameraPose, pose_b: CameraPose) -> bool:
+    centre_a, centre_b = -pose_a.R.T @ pose_a.t, -pose_b.R.T @ pose_b.t
+    scale = max(float(centre_a.norm() + centre_b.norm()) / 2, 1e-12)
+    return float((centre_a - centre_b).norm()) > MIN_RELATIVE_BASELINE * scale
+
+
+def select_pairs_by_rotation(
+    poses: Mapping[str, CameraPose], min_angle: float = 5.0, max_angle: float = 40.0
+) -> list[ImagePair]:
+    """Every pair of images whose relative rotation lies in ``[min_angle, max_angle]`` degrees, in file order.
+
+    Args:
+        poses: cameras by image name.
+        min_angle: smallest relative rotation in degrees (near-identical views teach nothing).
+        max_angle: largest relative rotation in degrees (SIFT rarely matches beyond ~40 degrees).
+
+    Returns:
+        The pairs ``(a, b)`` with ``a`` before ``b`` in ``poses``; pairs without a baseline are left out.
+    """
+    if not 0 <= min_angle <= max_angle:
+        raise ValueError(f"need 0 <= min_angle <= max_angle, got {min_angle}, {max_angle}")
+    names = list(poses)
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            angle = _rotation_angle(poses[a], poses[b])
+            if min_angle <= angle <= max_angle and _baseline_ok(poses[a], poses[b]):
+                pairs.append(ImagePair(a, b, angle))
+    return pairs
+
+
+def select_pairs_by_covisibility(
+    images: Mapping[str, ColmapImage], poses: Mapping[str, CameraPose], min_shared: int = 100,
+    min_angle: float = 0.0, max_angle: float = 180.0,
+) -> list[ImagePair]:
+    """Pairs of a COLMAP model that observe at least ``min_shared`` common 3D points, most shared first.
+
+    Args:
+        images: ``images.txt`` by name (:func:`kornia_fn.io.read_colmap_images`), for the observed point ids.
+        poses: cameras by name (:func:`kornia_fn.io.read_colmap_model`).
+        min_shared: the least number of shared 3D points.
+        min_angle: also require this relative rotation at least (degrees).
+        max_angle: and at most this.
+
+    Returns:
+        The pairs, sorted by decreasing number of shared points (ties in file order).
+    """
+    names = [name for name in images if name in poses]
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            shared = len(images[a].point3d_ids & images[b].point3d_ids)
+            if shared < min_shared or not _baseline_ok(poses[a], poses[b]):
+                continue
+            angle = _rotation_angle(poses[a], poses[b])
+            if min_angle <= angle <= max_angle:
+                pairs.append(ImagePair(a, b, angle, shared))
+    pairs.sort(key=lambda pair: -(pair.shared_points or 0))
+    return pairs
+
+
+def load_image(path: Path, max_size: Optional[int] = None) -> tuple[np.ndarray, float, float]:
+    """A grayscale ``uint8`` image, downscaled (``cv2.INTER_AREA``) so that its larger side is at most ``max_size``.
+
+    Args:
+        path: the image file.
+        max_size: the largest side after downscaling; ``None`` keeps the size.
+
+    Returns:
+        The image and the scale factors ``(new width / old width, new height / old height)`` for
+        :func:`kornia_fn.io.scale_intrinsics`.
+
+    Raises:
+        FileNotFoundError: the file is missing or OpenCV cannot decode it.
+    """
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise FileNotFoundError(f"cannot read image {path} (missing, or not an image OpenCV can decode)")
+    height, width = image.shape
+    if max_size is not None and max(height, width) > max_size:
+        factor = max_size / max(height, width)
+        new_size = (max(1, round(width * factor)), max(1, round(height * factor)))
+        image = cv2.resize(image, new_size, interpolation=cv2.INTER_AREA)
+        return image, new_size[0] / width, new_size[1] / height
+    return image, 1.0, 1.0
+
+
+def make_oanet_pair(
+    matches: Mapping[str, torch.Tensor], K0: torch.Tensor, K1: torch.Tensor, R: torch.Tensor, t: torch.Tensor
+) -> dict[str, np.ndarray]:
+    """One pair in OANet's layout from pixel matches, intrinsics and the ground-truth motion ``X1 = R X0 + t``.
+
+    Args:
+        matches: ``keypoints0``, ``keypoints1`` (N, 2) pixels, ``ratio`` and ``mutual`` (N,).
+        K0: (3, 3) intrinsics of image 0 at the resolution the keypoints were found in.
+        K1: (3, 3) intrinsics of image 1.
+        R: (3, 3) ground-truth rotation.
+        t: (3,) or (3, 1) ground-truth translation (any length; stored unit).
+
+    Returns:
+        ``xs`` (1, N, 4), ``ys`` (N, 1), ``Rs`` (3, 3), ``ts`` (3, 1), ``ratios``, ``mutuals`` (N,), ``cx1s``,
+        ``cy1s``, ``cx2s``, ``cy2s`` (1,), ``f1s``, ``f2s`` (1, 2), float32 numpy arrays.
+    """
+    K0, K1, R = K0.to(torch.float64), K1.to(torch.float64), R.to(torch.float64)
+    t = t.to(torch.float64).reshape(3)
+    t = t / t.norm()
+    x0 = normalize_keypoints(matches["keypoints0"].to(torch.float64)[None], K0[None])
+    x1 = normalize_keypoints(matches["keypoints1"].to(torch.float64)[None], K1[None])
+    ys = symmetric_epipolar_distance(x0, x1, essential_from_pose(R[None], t[None]))[0]
+
+    def f32(x: Any) -> np.ndarray:
+        return np.asarray(x.detach().cpu().numpy() if torch.is_tensor(x) else x, dtype=np.float32)
+
+    return {
+        "xs": f32(torch.cat([x0, x1], dim=-1)),
+        "ys": f32(ys[:, None]),
+        "Rs": f32(R),
+        "ts": f32(t[:, None]),
+        "ratios": f32(matches["ratio"]),
+        "mutuals": f32(matches["mutual"]),
+        "cx1s": f32([K0[0, 2]]),
+        "cy1s": f32([K0[1, 2]]),
+        "cx2s": f32([K1[0, 2]]),
+        "cy2s": f32([K1[1, 2]]),
+        "f1s": f32([[K0[0, 0], K0[1, 1]]]),
+        "f2s": f32([[K1[0, 0], K1[1, 1]]]),
+    }
+
+
+class _FeatureCache:
+    """Features of the images of a dump, computed once per image (pairs share images), a bounded LRU."""
+
+    def __init__(self, image_dir: Path, features: str, num_features: int, max_size: Optional[int],
+                 sizes: Optional[Mapping[str, tuple[int, int]]] = None) -> None:
+        if features not in FEATURES:
+            raise ValueError(f"unknown features {features!r}; choose from {FEATURES}")
+        self.image_dir, self.features, self.num_features, self.max_size = image_dir, features, num_features, max_size
+        self.sizes = dict(sizes or {})
+        self._cache: OrderedDict[str, tuple[torch.Tensor, torch.Tensor, float, float]] = OrderedDict()
+        self._kornia = None
+        if features == "kornia-sift":
+            import kornia.feature as KF
+
+            self._kornia = KF.SIFTFeature(num_features, descriptor_backend="pyramid")
+
+    def __call__(self, name: str) -> tuple[torch.Tensor, torch.Tensor, float, float]:
+        if name in self._cache:
+            self._cache.move_to_end(name)
+            return self._cache[name]
+        image, sx, sy = load_image(self.image_dir / name, self.max_size)
+        if name in self.sizes:  # the calibration's image size: K belongs to it, whatever the file's size
+            width, height = self.sizes[name]
+            sx, sy = image.shape[1] / width, image.shape[0] / height
+        if self._kornia is not None:
+            with torch.inference_mode():
+                kps, descs = sift_features(torch.from_numpy(image).float()[None, None] / 255.0, feature=self._kornia)
+        else:
+            kps, descs = opencv_sift_features(image, self.num_features)
+        self._cache[name] = (kps, descs, sx, sy)
+        if len(self._cache) > FEATURE_CACHE_SIZE:
+            self._cache.popitem(last=False)
+        return self._cache[name]
+
+
+def _iter_pairs(pairs: Sequence[ImagePair], poses: Mapping[str, CameraPose], cache: _FeatureCache,
+                records: list[dict[str, Any]], skipped: list[dict[str, Any]]) -> Iterator[dict[str, np.ndarray]]:
+    for pair in pairs:
+        kp0, desc0, sx0, sy0 = cache(pair.name0)
+        kp1, desc1, sx1, sy1 = cache(pair.name1)
+        with torch.inference_mode():
+            matches = matches_from_features(kp0, desc0, kp1, desc1)
+        n = int(matches["keypoints0"].shape[0])
+        if n < MIN_CORRESPONDENCES:
+            skipped.append({"pair": [pair.name0, pair.name1], "reason": f"{n} matches (< {MIN_CORRESPONDENCES})"})
+            continue
+        cam0, cam1 = poses[pair.name0], poses[pair.name1]
+        R, t = relative_pose(cam0.R, cam0.t, cam1.R, cam1.t)
+        item = make_oanet_pair(matches, scale_intrinsics(cam0.K, sx0, sy0), scale_intrinsics(cam1.K, sx1, sy1), R, t)
+        record = {"pair": [pair.name0, pair.name1], "angle_deg": round(pair.angle_deg, 2), "matches": n,
+                  "inlier_ratio": round(float((item["ys"] < 1e-4).mean()), 4)}
+        if pair.shared_points is not None:
+            record["shared_points"] = pair.shared_points
+        records.append(record)
+        yield item
+
+
+def dump(
+    image_dir: Path,
+    poses: Mapping[str, CameraPose],
+    pairs: Sequence[ImagePair],
+    out: Path,
+    features: str = "opencv-sift",
+    num_features: int = 2000,
+    max_size: Optional[int] = None,
+    progress: bool = True,
+    sizes: Optional[Mapping[str, tuple[int, int]]] = None,
+) -> dict[str, Any]:
+    """Extract, match, label and write ``pairs`` to ``out`` in OANet's layout.
+
+    Args:
+        image_dir: the folder the image names are relative to.
+        poses: cameras by image name.
+        pairs: the pairs to write, e.g. from :func:`select_pairs_by_rotation`.
+        out: the ``.hdf5`` file to write (atomically).
+        features: ``"opencv-sift"`` or ``"kornia-sift"``.
+        num_features: keypoints per image.
+        max_size: downscale images so that their larger side is at most this (intrinsics follow).
+        progress: show a progress bar.
+        sizes: ``{name: (width, height)}`` the intrinsics were calibrated at (COLMAP's ``WIDTH HEIGHT``); an image
+            file of another size (e.g. resized after reconstruction) gets its intrinsics scaled to its size.
+            ``None``: the intrinsics belong to the files as they are.
+
+    Returns:
+        A summary: ``out``, ``pairs_written``, ``pairs_skipped`` (with reasons), per-pair records and the mean
+        inlier ratio (share of ``ys < 1e-4``).
+    """
+    from training.synthetic import write_oanet_hdf5
+
+    missing = sorted({name for pair in pairs for name in (pair.name0, pair.name1)
+                      if not (image_dir / name).is_file()})
+    if missing:
+        raise FileNotFoundError(
+            f"{len(missing)} image(s) of the selected pairs are not in {image_dir}: {missing[:5]}"
+            + (" ..." if len(missing) > 5 else "")
+        )
+    cache = _FeatureCache(image_dir, features, num_features, max_size, sizes)
+    records: list[dict[str, Any]] = []
+    skipped: list[dict[str, Any]] = []
+    written = write_oanet_hdf5(out, _iter_pairs(pairs, poses, cache, records, skipped), num_pairs=len(pairs),
+                               progress=progress, description=f"dump {out.name}")
+    ratios = [r["inlier_ratio"] for r in records]
+    return {
+        "out": str(out),
+        "features": features,
+        "num_features": num_features,
+        "pairs_written": written,
+        "pairs_skipped": skipped,
+        "mean_inlier_ratio": round(float(np.mean(ratios)), 4) if ratios else None,
+        "mean_matches": round(float(np.mean([r["matches"] for r in records])), 1) if records else None,
+        "pairs": records,
+    }
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kornia-fn dump",
+        description="Calibrated images to an OANet-format HDF5 file (SIFT nearest-neighbour matches with "
+                    "ground-truth labels) that `kornia-fn fit` trains on.",
+    )
+    parser.add_argument("--images", type=Path, required=True, help="folder the image names are relative to")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--middlebury", type=Path, metavar="PAR.txt", help="a Middlebury *_par.txt camera file")
+    source.add_argument("--colmap", type=Path, metavar="DIR", help="a COLMAP text model (cameras.txt, images.txt)")
+    parser.add_argument("--out", type=Path, required=True, help="the .hdf5 file to write")
+    parser.add_argument("--pairs-by", choices=("rotation", "covisibility"), default="rotation",
+                        help="pair selection: relative rotation angle, or shared 3D points (COLMAP only)")
+    parser.add_argument("--min-angle", type=float, default=None,
+                        help="least relative rotation in degrees (default 5 for rotation, 0 for covisibility)")
+    parser.add_argument("--max-angle", type=float, default=None,
+                        help="largest relative rotation in degrees (default 40 for rotation, 180 for covisibility)")
+    parser.add_argument("--min-shared", type=int, default=100, help="covisibility: least shared 3D points")
+    parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
+                        help="keypoints: OpenCV SIFT (OANet's dumps, default) or Kornia's SIFTFeature")
+    parser.add_argument("--num-features", type=int, default=2000, help="keypoints per image (default 2000)")
+    parser.add_argument("--max-pairs", type=int, default=None, help="write at most this many pairs (random subset)")
+    parser.add_argument("--max-size", type=int, default=None,
+                        help="downscale images so that the larger side is at most this many pixels")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the --max-pairs subset")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``kornia-fn dump``; returns the exit status (0 when at least one pair was written)."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.num_features < 1:
+        parser.error("--num-features must be >= 1")
+    if args.max_pairs is not None and args.max_pairs < 1:
+        parser.error("--max-pairs must be >= 1")
+    if not args.images.is_dir():
+        parser.error(f"--images: no folder {args.images}")
+    by_rotation = args.pairs_by == "rotation"
+    min_angle = args.min_angle if args.min_angle is not None else (5.0 if by_rotation else 0.0)
+    max_angle = args.max_angle if args.max_angle is not None else (40.0 if by_rotation else 180.0)
+    sizes = None
+    if args.middlebury is not None:
+        if not by_rotation:
+            parser.error("--pairs-by covisibility needs a COLMAP model (--colmap): a par file has no 3D points")
+        poses = read_middlebury_par(args.middlebury)
+        pairs = select_pairs_by_rotation(poses, min_angle, max_angle)
+    else:
+        poses = read_colmap_model(args.colmap)
+        cameras = read_colmap_cameras(args.colmap / "cameras.txt")
+        images = read_colmap_images(args.colmap / "images.txt")
+        sizes = {name: (cameras[image.camera_id].width, cameras[image.camera_id].height)
+                 for name, image in images.items()}
+        if by_rotation:
+            pairs = select_pairs_by_rotation(poses, min_angle, max_angle)
+        else:
+            pairs = select_pairs_by_covisibility(images, poses, args.min_shared, min_angle, max_angle)
+    selected = len(pairs)
+    if args.max_pairs is not None and len(pairs) > args.max_pairs:
+        keep = np.sort(np.random.default_rng(args.seed).choice(len(pairs), args.max_pairs, replace=False))
+        pairs = [pairs[i] for i in keep]
+    if not pairs:
+        print(f"kornia-fn dump: no pair matches the selection ({args.pairs_by}, angles [{min_angle}, {max_angle}]"
+              + (f", >= {args.min_shared} shared points" if not by_rotation else "") + ")", file=sys.stderr)
+        return 1
+    print(f"kornia-fn dump: {len(pairs)} of {selected} selected pairs, {args.features} x {args.num_features}",
+          file=sys.stderr)
+    summary = dump(args.images, poses, pairs, args.out, args.features, args.num_features, args.max_size,
+                   progress=not args.no_progress, sizes=sizes)
+    print(json.dumps(summary, indent=2))
+    return 0 if summary["pairs_written"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
