@@ -161,9 +161,28 @@ class _NormReluConv(nn.Module):
         self.conv = PointwiseConv(in_channels, out_channels)
 
     def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+        if self.context and mask is None and not self.training and not torch.is_grad_enabled():
+            return self.conv(self._fused_inference(x))
         if self.context:
             x = context_norm(x, mask)
         return self.conv(F.relu(self.bn(x, mask)))
+
+    def _fused_inference(self, x: torch.Tensor) -> torch.Tensor:
+        """CN, BN (running statistics) and ReLU as one multiply-add: equal to the unfused path to float rounding.
+
+        The variance comes from one pass of sums of squares, :math:`E[x^2] - E[x]^2`, in float64 for float32
+        input so that features with a large mean lose no precision.
+        """
+        n = x.shape[-1]
+        acc = torch.float64 if x.dtype == torch.float32 else x.dtype
+        mean = x.mean(dim=-1, keepdim=True, dtype=acc)
+        mean_square = torch.linalg.vector_norm(x, dim=-1, keepdim=True, dtype=acc).square() / n
+        var = (mean_square - mean.square()).clamp_min(0)
+        bn = self.bn
+        gain = bn.weight.to(acc) * torch.rsqrt(bn.running_var.to(acc) + bn.eps)
+        scale = torch.rsqrt(var + CONTEXT_NORM_EPS) * gain[:, None]
+        shift = (bn.bias.to(acc) - bn.running_mean.to(acc) * gain)[:, None] - mean * scale
+        return torch.addcmul(shift.to(x.dtype), x, scale.to(x.dtype)).relu_()
 
 
 class PointCN(nn.Module):

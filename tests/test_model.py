@@ -113,3 +113,21 @@ def test_torch_compile_matches_eager():
     with torch.no_grad():
         a, b = net(xs), compiled(xs)
     assert torch.allclose(a["logits"][-1], b["logits"][-1], atol=1e-5)
+
+
+@pytest.mark.parametrize("level2", ["fn", "oa"])
+def test_fused_inference_equals_the_unfused_path(level2):
+    """Evaluation without gradients fuses CN + BN + ReLU; it must give the training-path results (1e-4)."""
+    torch.manual_seed(0)
+    net = FNNet(side_channels=2, level2=level2, **TINY)
+    net.train()
+    xs, side = _xs(n=300, batch=4), torch.rand(4, 300, 2)
+    for _ in range(3):  # give the batch norms non-trivial running statistics
+        net(xs * 3 + 1, side)
+    net.eval()
+    with torch.no_grad():
+        fused = net(xs, side)
+    with torch.enable_grad():
+        reference = net(xs, side)  # gradients enabled: the unfused path
+    for a, b in zip(fused["logits"], reference["logits"]):
+        assert torch.allclose(a, b.detach(), rtol=1e-4, atol=1e-4)
