@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 import warnings
 from pathlib import Path
-from typing import NamedTuple, Union
+from typing import Any, NamedTuple, Optional, Union
 
 import torch
 from kornia.geometry.conversions import quaternion_to_rotation_matrix
@@ -39,6 +39,7 @@ __all__ = [
     "read_colmap_model",
     "read_middlebury_par",
     "relative_pose",
+    "read_image",
     "scale_intrinsics",
 ]
 
@@ -422,6 +423,35 @@ def relative_pose(
     tb = t_b[..., None] if t_b.shape[-1] == 3 else t_b
     R, t = relative_camera_motion(R_a, ta, R_b.to(R_a.dtype), tb.to(ta.dtype))
     return R, (t[..., 0] if vector else t)
+
+
+def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = False) -> tuple[Any, float, float]:
+    r"""An image as a ``uint8`` numpy array (OpenCV), downscaled so that its larger side is at most ``max_size``.
+
+    Args:
+        path: the image file.
+        max_size: the largest side after downscaling (``cv2.INTER_AREA``); ``None`` keeps the size.
+        color: BGR :math:`(H, W, 3)` instead of grayscale :math:`(H, W)`.
+
+    Returns:
+        The image and the scale factors ``(new width / old width, new height / old height)`` for
+        :func:`scale_intrinsics`.
+
+    Raises:
+        FileNotFoundError: the file is missing or OpenCV cannot decode it.
+    """
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise FileNotFoundError(f"cannot read image {path} (missing, or not an image OpenCV can decode)")
+    height, width = image.shape[:2]
+    if max_size is not None and max(height, width) > max_size:
+        factor = max_size / max(height, width)
+        size = (max(1, round(width * factor)), max(1, round(height * factor)))
+        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        return image, size[0] / width, size[1] / height
+    return image, 1.0, 1.0
 
 
 def scale_intrinsics(K: torch.Tensor, scale_x: float, scale_y: float) -> torch.Tensor:

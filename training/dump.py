@@ -48,6 +48,7 @@ from kornia_fn.io import (
     read_colmap_images,
     read_colmap_model,
     read_middlebury_par,
+    read_image,
     relative_pose,
     scale_intrinsics,
 )
@@ -58,7 +59,6 @@ __all__ = [
     "FEATURES",
     "ImagePair",
     "dump",
-    "load_image",
     "main",
     "make_oanet_pair",
     "select_pairs_by_covisibility",
@@ -157,34 +157,6 @@ def select_pairs_by_covisibility(
     return pairs
 
 
-def load_image(path: Path, max_size: Optional[int] = None) -> tuple[np.ndarray, float, float]:
-    """A grayscale ``uint8`` image, downscaled (``cv2.INTER_AREA``) so that its larger side is at most ``max_size``.
-
-    Args:
-        path: the image file.
-        max_size: the largest side after downscaling; ``None`` keeps the size.
-
-    Returns:
-        The image and the scale factors ``(new width / old width, new height / old height)`` for
-        :func:`kornia_fn.io.scale_intrinsics`.
-
-    Raises:
-        FileNotFoundError: the file is missing or OpenCV cannot decode it.
-    """
-    import cv2
-
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise FileNotFoundError(f"cannot read image {path} (missing, or not an image OpenCV can decode)")
-    height, width = image.shape
-    if max_size is not None and max(height, width) > max_size:
-        factor = max_size / max(height, width)
-        new_size = (max(1, round(width * factor)), max(1, round(height * factor)))
-        image = cv2.resize(image, new_size, interpolation=cv2.INTER_AREA)
-        return image, new_size[0] / width, new_size[1] / height
-    return image, 1.0, 1.0
-
-
 def make_oanet_pair(
     matches: Mapping[str, torch.Tensor], K0: torch.Tensor, K1: torch.Tensor, R: torch.Tensor, t: torch.Tensor
 ) -> dict[str, np.ndarray]:
@@ -247,7 +219,7 @@ class _FeatureCache:
         if name in self._cache:
             self._cache.move_to_end(name)
             return self._cache[name]
-        image, sx, sy = load_image(self.image_dir / name, self.max_size)
+        image, sx, sy = read_image(self.image_dir / name, self.max_size)
         if name in self.sizes:  # the calibration's image size: K belongs to it, whatever the file's size
             width, height = self.sizes[name]
             sx, sy = image.shape[1] / width, image.shape[0] / height

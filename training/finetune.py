@@ -18,7 +18,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from kornia_fn import FNFilter
 from kornia_fn.finetune import DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
-from kornia_fn.io import read_colmap_model, read_middlebury_par, relative_pose, scale_intrinsics
+from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
 from kornia_fn.metrics import evaluate_poses, pose_error
 
 __all__ = ["CalibratedPairs", "FinetuneModule", "ImagePairsDataModule"]
@@ -69,19 +69,11 @@ class CalibratedPairs(Dataset):
     def view(self, name: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Resized grayscale image (1, 1, H, W), its intrinsics (3, 3) and SIFT keypoints (N, 2), cached."""
         if name not in self._views:
-            import cv2
-
             from kornia_fn.matching import sift_features
 
-            gray = cv2.imread(str(self.folder / name), cv2.IMREAD_GRAYSCALE)
-            if gray is None:
-                raise OSError(f"CalibratedPairs: cannot read image {self.folder / name}")
-            height, width = gray.shape
-            scale = min(1.0, self.max_size / max(height, width))
-            if scale < 1:
-                gray = cv2.resize(gray, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA)
+            gray, scale_x, scale_y = read_image(self.folder / name, self.max_size)
             image = torch.from_numpy(gray).float()[None, None] / 255
-            K = scale_intrinsics(self.cameras[name].K, gray.shape[1] / width, gray.shape[0] / height).float()
+            K = scale_intrinsics(self.cameras[name].K, scale_x, scale_y).float()
             with torch.no_grad():
                 keypoints, _ = sift_features(image, num_features=self.num_features)
             self._views[name] = (image, K, keypoints)

@@ -25,7 +25,7 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
-from kornia_fn.io import read_colmap_model, read_middlebury_par, relative_pose, scale_intrinsics
+from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
 from kornia_fn.matching import approximate_intrinsics, opencv_sift_matches, sift_matches
 
 __all__ = ["draw_matches", "main", "read_calibration"]
@@ -120,20 +120,12 @@ def read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[t
 
 
 def _load(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, float]:
-    import cv2
-
     if not path.is_file():
         raise MatchError(f"no image file {path}")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise MatchError(f"cannot read image {path}: not an image format OpenCV can decode")
-    height, width = image.shape[:2]
-    if max_size is not None and max(height, width) > max_size:
-        factor = max_size / max(height, width)
-        size = (max(1, round(width * factor)), max(1, round(height * factor)))
-        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-        return image, size[0] / width, size[1] / height
-    return image, 1.0, 1.0
+    try:
+        return read_image(path, max_size, color=True)
+    except FileNotFoundError as error:
+        raise MatchError(str(error)) from error
 
 
 def draw_matches(
