@@ -2,7 +2,7 @@
 
 Every method is scored by :mod:`kornia_fn.metrics` (the same code training logs with):
 
-- a network checkpoint ``NAME=PATH`` gives two rows: ``NAME`` (pose from the network's E, cheirality on the top
+- a network checkpoint ``NAME=PATH`` gives two rows, each timed with its forward pass: ``NAME`` (pose from the network's E, cheirality on the top
   10 % of correspondences by logit, OANet's "without RANSAC") and ``NAME+RANSAC`` (OpenCV ``findEssentialMat``
   on the correspondences with logit > 0, then ``recoverPose``; method and threshold configurable);
 - baselines on all matches: ``ransac`` and ``magsac`` (OpenCV), ``kornia-ransac`` (Kornia's RANSAC) and
@@ -79,19 +79,14 @@ BASELINES: dict[str, Callable[[float], PoseMethod]] = {
 
 def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], robust_method: str,
                      threshold: float, top_fraction: float) -> dict[str, PoseMethod]:
-    """The two rows of a network: its own E, and RANSAC on its inliers; they share one forward pass."""
-    cache: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+    """The two rows of a network: its own E, and RANSAC on its inliers; each row times its own forward pass."""
 
     def forward(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        key = id(batch)
-        if key not in cache:
-            cache.clear()
-            side = batch["side"][..., [batch["side_names"].index(k) for k in side_keys]] if side_keys else None
-            mask = None if bool(batch["mask"].all()) else batch["mask"]
-            with torch.inference_mode():
-                out = net(batch["xs"], side, mask)
-            cache[key] = (out["logits"][-1], out["E"][-1])
-        return cache[key]
+        side = batch["side"][..., [batch["side_names"].index(k) for k in side_keys]] if side_keys else None
+        mask = None if bool(batch["mask"].all()) else batch["mask"]
+        with torch.inference_mode():
+            out = net(batch["xs"], side, mask)
+        return out["logits"][-1], out["E"][-1]
 
     def own(batch: Batch) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
         logits, E = forward(batch)
