@@ -27,7 +27,11 @@ from typing import Any, Callable
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from kornia_fn.pretrained import SHIPPED_WEIGHTS  # noqa: E402
+
 SIZES = (500, 1000, 2000, 4000, 8000, 16000)
+#: The shape of the shipped weights (the defaults are FN-Net's published 128 channels / 500 clusters).
+SHIPPED = {"channels": 64, "clusters": 250}
 
 
 # ----------------------------------------------------------------------------- inside a measurement process
@@ -67,18 +71,34 @@ def measure(spec: dict) -> dict:
     kind, n, batch = spec["kind"], spec["n"], spec["batch"]
     model_kwargs = spec.get("model", {})
     work: Callable[[], Any]
+    side = None
     if kind in ("forward", "forward_compiled", "filter", "fn_ransac", "train_step"):
         net = FNNet(side_channels=0, **model_kwargs).to(device)
     if kind in ("forward", "forward_compiled", "fn_ransac", "filter", "ransac", "magsac", "train_step"):
         g = _inputs(n, batch, device)
         xs = torch.cat([g["x0"], g["x1"]], -1)
+    if spec.get("shipped"):
+        # The shipped weights on a synthetic test pair (with its side information): RANSAC's time depends on
+        # how clean the network's inliers are, which a random network does not show.
+        import numpy as np
+
+        from kornia_fn.pretrained import load_checkpoint
+        from training.synthetic import SyntheticConfig, iter_synthetic_pairs
+
+        net, side_info = load_checkpoint(True)
+        net = net.to(device)
+        pair = next(iter_synthetic_pairs(1, SyntheticConfig(num_correspondences=n), seed=2000 + spec.get("pair", 0)))
+        xs = torch.from_numpy(np.asarray(pair["xs"], np.float32).reshape(1, -1, 4)).to(device)
+        keys = {"ratio": "ratios", "mutual": "mutuals"}
+        side = torch.stack([torch.from_numpy(np.asarray(pair[keys[k]], np.float32).reshape(-1)) for k in side_info],
+                           -1)[None].to(device)
     if kind in ("forward", "forward_compiled"):
         net.eval()
         runner = torch.compile(net) if kind == "forward_compiled" else net
 
         def work():
             with torch.inference_mode():
-                return runner(xs)
+                return runner(xs, side)
     elif kind == "filter":
         fn = FNFilter(model=net.eval()).to(device)
 
@@ -90,10 +110,10 @@ def measure(spec: dict) -> dict:
 
         def work():
             with torch.inference_mode():
-                logits = net(xs)["logits"][-1]
-            return robust_pose(xs[..., :2].cpu(), xs[..., 2:].cpu(), (logits > 0).cpu(), method="ransac")
+                logits = net(xs, side)["logits"][-1]
+            return robust_pose(xs[..., :2].cpu(), xs[..., 2:].cpu(), (logits > 0).cpu(), method=spec.get("robust", "ransac"))
     elif kind in ("ransac", "magsac"):
-        x0, x1 = xs[..., :2].cpu(), xs[..., 2:].cpu()
+        x0, x1 = xs[..., :2].cpu(), xs[..., 2:].cpu()  # all matches
 
         def work():
             return robust_pose(x0, x1, method=kind)
@@ -220,6 +240,16 @@ def main() -> None:
         record(f"forward/B={b}xN={n}", {"kind": "forward", "n": n, "batch": b})
         record("filter/N=2000", {"kind": "filter", "n": 2000, "batch": 1})
         record("fn+ransac/N=2000", {"kind": "fn_ransac", "n": 2000, "batch": 1})
+        record("fn+magsac/N=2000", {"kind": "fn_ransac", "n": 2000, "batch": 1, "robust": "magsac"})
+        shipped = {"n": 2000, "batch": 1, "shipped": True}
+        if SHIPPED_WEIGHTS.is_file():
+            record("shipped/forward/N=2000", {"kind": "forward", **shipped})
+            for pair in range(3):
+                record(f"shipped/fn+ransac/N=2000/pair={pair}", {"kind": "fn_ransac", "pair": pair, **shipped})
+                record(f"shipped/fn+magsac/N=2000/pair={pair}", {"kind": "fn_ransac", "robust": "magsac", "pair": pair,
+                                                                 **shipped})
+                record(f"shipped/magsac/N=2000/pair={pair}", {"kind": "magsac", "pair": pair, **shipped})
+                record(f"shipped/ransac/N=2000/pair={pair}", {"kind": "ransac", "pair": pair, **shipped})
         record("opencv-ransac/N=2000", {"kind": "ransac", "n": 2000, "batch": 1})
         record("opencv-magsac/N=2000", {"kind": "magsac", "n": 2000, "batch": 1})
         record(f"train_step/B={b}xN={n}", {"kind": "train_step", "n": n, "batch": b, "repeats": max(3, repeats // 2),
@@ -249,11 +279,22 @@ def _median(res: dict, key: str) -> float:
     return res.get(key, {}).get("median_s", float("nan"))
 
 
+def _sum_over_pairs(res: dict, prefix: str) -> float:
+    """Total of the per-pair medians of the rows ``prefix/pair=k`` (NaN when there are none)."""
+    values = [r["median_s"] for k, r in res.items() if k.startswith(prefix + "/pair=") and "median_s" in r]
+    return sum(values) if values else float("nan")
+
+
 def _derived(res: dict, sizes: tuple, big_batch: tuple) -> dict:
     b, n = big_batch
     out = {
         "fn_ransac_over_magsac_N2000": _median(res, "fn+ransac/N=2000") / _median(res, "opencv-magsac/N=2000"),
         "fn_ransac_over_ransac_N2000": _median(res, "fn+ransac/N=2000") / _median(res, "opencv-ransac/N=2000"),
+        "fn_magsac_over_magsac_N2000": _median(res, "fn+magsac/N=2000") / _median(res, "opencv-magsac/N=2000"),
+        "shipped_fn_ransac_over_magsac_N2000": _sum_over_pairs(res, "shipped/fn+ransac/N=2000")
+        / _sum_over_pairs(res, "shipped/magsac/N=2000"),
+        "shipped_fn_magsac_over_magsac_N2000": _sum_over_pairs(res, "shipped/fn+magsac/N=2000")
+        / _sum_over_pairs(res, "shipped/magsac/N=2000"),
         f"t{sizes[-1]}_over_t2000": _median(res, f"forward/N={sizes[-1]}") / _median(res, "forward/N=2000"),
         "train_steps_per_s": 1 / _median(res, f"train_step/B={b}xN={n}"),
     }
