@@ -74,7 +74,7 @@ def export_lightning_checkpoint(checkpoint: Path, output: Path, half: bool = Fal
 
 
 def _demo(argv: Sequence[str]) -> None:
-    """Run FNFilter on synthetic pairs and compare its pose with OpenCV RANSAC on all matches."""
+    """Run FNFilter on fresh synthetic pairs: its pose alone and with RANSAC on its inliers, beside RANSAC on all."""
     parser = argparse.ArgumentParser(prog="kornia-fn demo", description=_demo.__doc__)
     parser.add_argument("--pairs", type=int, default=8)
     parser.add_argument("--correspondences", type=int, default=2000)
@@ -89,6 +89,8 @@ def _demo(argv: Sequence[str]) -> None:
     from kornia_fn.robust import robust_pose
     import tempfile
 
+    from kornia.geometry.conversions import denormalize_points_with_intrinsics
+
     from training.data import OANetPairs
     from training.synthetic import SyntheticConfig, generate_synthetic_split
 
@@ -98,15 +100,15 @@ def _demo(argv: Sequence[str]) -> None:
         pretrained = False
     fn = FNFilter(pretrained=pretrained, **({} if pretrained else {"side_info": ("ratio", "mutual")})).eval()
     rows = []
-    errors_fn, errors_ransac = [], []
+    errors_fn, errors_fn_ransac, errors_ransac = [], [], []
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "demo.hdf5"
         generate_synthetic_split(path, args.pairs, SyntheticConfig(num_correspondences=args.correspondences),
                                  seed=args.seed, progress=False)
         for pair in OANetPairs(path):
             xs, K0, K1 = pair["xs"][None], pair["K0"][None], pair["K1"][None]
-            kp0 = xs[..., :2] * K0[:, [0, 1], [0, 1]][:, None] + K0[:, :2, 2][:, None]
-            kp1 = xs[..., 2:] * K1[:, [0, 1], [0, 1]][:, None] + K1[:, :2, 2][:, None]
+            kp0 = denormalize_points_with_intrinsics(xs[..., :2], K0[:, None])
+            kp1 = denormalize_points_with_intrinsics(xs[..., 2:], K1[:, None])
             side = {"ratio": pair["side"][None, :, 0], "mutual": pair["side"][None, :, 1]}
             with torch.inference_mode():
                 out = fn(kp0, kp1, K0, K1, **{k: v for k, v in side.items() if k in fn.side_info})
@@ -114,19 +116,25 @@ def _demo(argv: Sequence[str]) -> None:
             err_fn = pose_error(out["R"], out["t"], R_gt, t_gt)
             R, t, _, _ = robust_pose(xs[..., :2], xs[..., 2:], method="ransac")
             err_ransac = pose_error(R, t, R_gt, t_gt)
+            R, t, _, _ = robust_pose(xs[..., :2], xs[..., 2:], out["inliers"], method="ransac")
+            err_fn_ransac = pose_error(R, t, R_gt, t_gt)
             errors_fn.append(err_fn)
+            errors_fn_ransac.append(err_fn_ransac)
             errors_ransac.append(err_ransac)
             inliers = out["inliers"][0]
             rows.append({
                 "pair": len(rows), "matches": int(labels.numel()), "true_inliers": int(labels.sum()),
                 "kept": int(inliers.sum()), "kept_true": int((inliers & labels).sum()),
-                "pose_error_fn_deg": round(float(err_fn), 2), "pose_error_ransac_deg": round(float(err_ransac), 2),
+                "pose_error_fn_deg": round(float(err_fn), 2),
+                "pose_error_fn_ransac_deg": round(float(err_fn_ransac), 2),
+                "pose_error_ransac_all_deg": round(float(err_ransac), 2),
             })
     for row in rows:
         print(json.dumps(row))
     summary = {
         "weights": str(SHIPPED_WEIGHTS if pretrained is True else pretrained),
         "fn_net": {k: round(v, 3) for k, v in evaluate_poses(torch.cat(errors_fn)).items()},
+        "fn_net+ransac": {k: round(v, 3) for k, v in evaluate_poses(torch.cat(errors_fn_ransac)).items()},
         "ransac_all_matches": {k: round(v, 3) for k, v in evaluate_poses(torch.cat(errors_ransac)).items()},
     }
     print(json.dumps(summary, indent=2))
