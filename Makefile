@@ -16,6 +16,7 @@ $(BIN)/.installed: pyproject.toml
 setup: $(BIN)/.installed
 
 run: setup
+	$(BIN)/kornia-fn demo
 	$(BIN)/kornia-fn fit -c training/configs/synthetic.yaml
 
 test: setup

@@ -64,7 +64,7 @@ class OrderAwareStage(nn.Module):
         depth: int = 6,
         level2: Level2 = "fn",
         level2_blocks: int = 3,
-        soft_threshold: SoftThresholdForm = "quadratic",
+        soft_threshold: SoftThresholdForm = "linear",
         shrinkage_hidden: Optional[int] = None,
     ) -> None:
         super().__init__()
@@ -100,7 +100,9 @@ class FNNet(nn.Module):
     r"""FN-Net (default) or OANet (``level2="oa"``): inlier logits and essential matrices per stage.
 
     Defaults are FN-Net's published shape: 2 stages of depth 6, 128 channels, 500 clusters, with OANet's
-    three level-2 layers replaced by three filtering noise blocks (the paper does not say how many).
+    three level-2 layers replaced by three filtering noise blocks (the paper does not say how many), and the
+    linear soft threshold (the quadratic form the paper prefers trained worse in this project's ablation,
+    docs/results.md).
 
     Args:
         side_channels: extra per-correspondence inputs after the 4 coordinates (e.g. 2 for the Lowe ratio
@@ -140,7 +142,7 @@ class FNNet(nn.Module):
         stages: int = 2,
         level2: Level2 = "fn",
         level2_blocks: int = 3,
-        soft_threshold: SoftThresholdForm = "quadratic",
+        soft_threshold: SoftThresholdForm = "linear",
         shrinkage_hidden: Optional[int] = None,
     ) -> None:
         super().__init__()

@@ -33,6 +33,7 @@ __all__ = ["draw_matches", "main", "read_calibration"]
 FEATURES = ("opencv-sift", "kornia-sift")
 #: Outlier lines drawn at most (a random subsample), so the inliers stay visible.
 MAX_OUTLIERS_DRAWN = 100
+MAX_INLIERS_DRAWN = 150
 
 
 class MatchError(SystemExit):
@@ -130,9 +131,9 @@ def _load(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, float
 
 def draw_matches(
     image0: np.ndarray, image1: np.ndarray, kp0: np.ndarray, kp1: np.ndarray, inliers: np.ndarray, path: Path,
-    max_outliers: int = MAX_OUTLIERS_DRAWN, seed: int = 0,
+    max_outliers: int = MAX_OUTLIERS_DRAWN, seed: int = 0, max_inliers: int = MAX_INLIERS_DRAWN,
 ) -> None:
-    """Write a side-by-side picture: inlier matches in green, a random subsample of outliers in red.
+    """Write a side-by-side picture: random subsamples of the inlier matches in green and the outliers in red.
 
     Args:
         image0: BGR (or grayscale) image 0.
@@ -142,7 +143,8 @@ def draw_matches(
         inliers: (N,) bool.
         path: the picture to write (any format OpenCV writes, e.g. ``.png``).
         max_outliers: outliers drawn at most.
-        seed: seed of the outlier subsample.
+        seed: seed of the subsamples.
+        max_inliers: inliers drawn at most.
     """
     import cv2
 
@@ -155,10 +157,14 @@ def draw_matches(
     canvas[: a.shape[0], : a.shape[1]] = a
     canvas[: b.shape[0], a.shape[1]:] = b
     offset = np.array([a.shape[1], 0.0])
-    outliers = np.flatnonzero(~inliers)
-    if outliers.size > max_outliers:
-        outliers = np.random.default_rng(seed).choice(outliers, max_outliers, replace=False)
-    for indices, colour in ((outliers, (0, 0, 255)), (np.flatnonzero(inliers), (0, 200, 0))):
+    rng = np.random.default_rng(seed)
+
+    def subsample(indices: np.ndarray, limit: int) -> np.ndarray:
+        return rng.choice(indices, limit, replace=False) if indices.size > limit else indices
+
+    outliers = subsample(np.flatnonzero(~inliers), max_outliers)
+    kept = subsample(np.flatnonzero(inliers), max_inliers)
+    for indices, colour in ((outliers, (0, 0, 255)), (kept, (0, 200, 0))):
         for i in indices:
             p = tuple(int(round(v)) for v in kp0[i])
             q = tuple(int(round(v)) for v in kp1[i] + offset)

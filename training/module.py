@@ -58,7 +58,7 @@ class FNNetModule(L.LightningModule):
         stages: int = 2,
         level2: str = "fn",
         level2_blocks: int = 3,
-        soft_threshold: str = "quadratic",
+        soft_threshold: str = "linear",
         shrinkage_hidden: Optional[int] = None,
         lr: float = 1e-3,
         classification_weight: float = 1.0,

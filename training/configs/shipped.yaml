@@ -1,7 +1,9 @@
 # The recipe of the weights shipped in kornia_fn/pretrained/ (see kornia_fn/pretrained/README.md):
-#   kornia-fn fit -c training/configs/shipped.yaml                                    # FN-Net, quadratic
-#   kornia-fn fit -c training/configs/shipped.yaml --model.soft_threshold linear       # ablation
+#   kornia-fn fit -c training/configs/shipped.yaml                                    # FN-Net, linear (shipped)
+#   kornia-fn fit -c training/configs/shipped.yaml --model.soft_threshold quadratic    # ablation
 #   kornia-fn fit -c training/configs/shipped.yaml --model.level2 oa                   # OANet, same budget
+# (The ablation that chose the linear form ran this file with quadratic as its default and the linear form as
+# the override: the same three runs.)
 # A 64-channel, 250-cluster FN-Net (the published shape is 128 / 500) so that 2500 steps fit a 2-core CPU
 # in about an hour. Synthetic data: 4000 train pairs of 2000 correspondences, 1000 of them drawn per pair and
 # step; validation on 100 pairs of a different seed.
@@ -36,7 +38,7 @@ model:
     stages: 2
     level2: fn
     level2_blocks: 3
-    soft_threshold: quadratic
+    soft_threshold: linear
     lr: 0.001
     essential_weight: 0.5
     essential_warmup_steps: 800

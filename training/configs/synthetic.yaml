@@ -31,7 +31,7 @@ model:
     channels: 64
     clusters: 250
     level2: fn
-    soft_threshold: quadratic
+    soft_threshold: linear
     lr: 0.001
     essential_warmup_steps: 200
 data:

@@ -1,0 +1,55 @@
+"""The weights shipped in the package: they load offline and work on real images (the Middlebury temple ring)."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from kornia_fn import FNFilter
+from kornia_fn.pretrained import SHIPPED_WEIGHTS
+
+TEMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
+needs_temple = pytest.mark.skipif(not (TEMPLE / "templeSR_par.txt").is_file(),
+                                  reason="Middlebury temple data not found in ../shared/data")
+
+
+def test_shipped_weights_load_with_weights_only():
+    checkpoint = torch.load(SHIPPED_WEIGHTS, map_location="cpu", weights_only=True)
+    assert checkpoint["side_info"] == ["ratio", "mutual"]
+    fn = FNFilter(pretrained=True)
+    assert fn.side_info == ("ratio", "mutual")
+    assert all(p.dtype == torch.float32 for p in fn.parameters())
+    assert fn.model.config == checkpoint["config"]
+
+
+def test_a_truncated_copy_gives_a_clear_error(tmp_path):
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(SHIPPED_WEIGHTS.read_bytes()[:1000])
+    with pytest.raises(ValueError, match="could not be read"):
+        FNFilter(pretrained=broken)
+
+
+@needs_temple
+@pytest.mark.parametrize("pair", [("templeSR0001.png", "templeSR0002.png"), ("templeSR0015.png", "templeSR0016.png")])
+def test_temple_neighbours_pose_under_5_degrees(pair):
+    """OpenCV SIFT 2000, nearest-neighbour matches with ratio and mutual flags, then FNFilter + RANSAC."""
+    from kornia_fn.io import read_image, read_middlebury_par, relative_pose
+    from kornia_fn.matching import opencv_sift_matches
+    from kornia_fn.metrics import pose_error
+    from kornia_fn.robust import robust_pose
+
+    cameras = read_middlebury_par(TEMPLE / "templeSR_par.txt")
+    a, b = cameras[pair[0]], cameras[pair[1]]
+    R_gt, t_gt = relative_pose(a.R, a.t, b.R, b.t)
+    m = opencv_sift_matches(read_image(TEMPLE / pair[0])[0], read_image(TEMPLE / pair[1])[0], num_features=2000)
+    fn = FNFilter(pretrained=True).eval()
+    K0, K1 = a.K.float(), b.K.float()
+    with torch.inference_mode():
+        out = fn(m["keypoints0"], m["keypoints1"], K0, K1, ratio=m["ratio"], mutual=m["mutual"])
+    from kornia_fn.geometry import normalize_keypoints
+
+    x0 = normalize_keypoints(m["keypoints0"][None], K0[None])
+    x1 = normalize_keypoints(m["keypoints1"][None], K1[None])
+    R, t, _, ok = robust_pose(x0, x1, out["inliers"][None], method="ransac")
+    error = float(pose_error(R, t, R_gt[None].float(), t_gt.reshape(1, 3, 1).float())[0])
+    assert ok.all() and error < 5.0, error
