@@ -16,7 +16,7 @@ from kornia.geometry.conversions import rotation_matrix_to_quaternion
 
 from kornia_fn import FNNet
 from kornia_fn.io import read_middlebury_par, relative_pose
-from kornia_fn.pretrained import SHIPPED_WEIGHTS, save_checkpoint
+from kornia_fn.pretrained import save_checkpoint
 from training.cli import main as cli_main
 from training.match import main
 
@@ -151,7 +151,9 @@ def test_match_errors(tmp_path: Path, checkpoint: Path) -> None:
         main([str(IMG0), str(IMG1), "--calib", str(PAR), "--K0", "1,1,1,1"])
 
 
-@pytest.mark.skipif(SHIPPED_WEIGHTS.is_file(), reason="this build ships weights")
-def test_match_pretrained_true_without_shipped_weights_suggests_a_checkpoint() -> None:
+def test_match_pretrained_true_without_shipped_weights_suggests_a_checkpoint(tmp_path, monkeypatch) -> None:
+    import kornia_fn.pretrained
+
+    monkeypatch.setattr(kornia_fn.pretrained, "SHIPPED_WEIGHTS", tmp_path / "missing.pt")
     with pytest.raises(SystemExit, match="ships no weights.*Pass a checkpoint path"):
         main([str(IMG0), str(IMG1), "--calib", str(PAR)])
