@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
@@ -39,3 +41,18 @@ def rotation_angle_deg(R: torch.Tensor) -> torch.Tensor:
 def two_view():
     return make_two_view
 
+
+
+#: The Middlebury temple sparse ring beside the checkout (Seitz, Curless, Diebel, Scharstein, Szeliski, CVPR 2006).
+TEMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
+needs_temple = pytest.mark.skipif(not (TEMPLE / "templeSR_par.txt").is_file(),
+                                  reason="Middlebury temple data not found in ../shared/data")
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Kornia's SIFT slows down tens of times when its threads compete with other processes on a small machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

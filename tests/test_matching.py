@@ -41,13 +41,7 @@ TINY = dict(channels=16, clusters=4, depth=2, level2_blocks=1)
 SCALE = 0.5  # 640 x 480 -> 320 x 240 keeps the tests fast
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Kornia's SIFT slows down tens of times when its threads compete with other processes on a small machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 # --- nearest neighbours, ratio, mutual ------------------------------------------------------------------------------

@@ -29,16 +29,10 @@ from training.dump import main, select_pairs_by_covisibility, select_pairs_by_ro
 
 TEMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
 PAR = TEMPLE / "templeSR_par.txt"
-pytestmark = pytest.mark.skipif(not PAR.is_file(), reason="Middlebury temple data not found in ../shared/data")
+pytestmark = [pytest.mark.skipif(not PAR.is_file(), reason="Middlebury temple data not found in ../shared/data"),
+              pytest.mark.usefixtures("one_torch_thread")]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Kornia's SIFT slows down tens of times when its threads compete with other processes on a small machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def _run(argv: list[str], capsys) -> dict:

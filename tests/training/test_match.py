@@ -23,19 +23,13 @@ from training.match import main
 TEMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
 PAR = TEMPLE / "templeSR_par.txt"
 IMG0, IMG1 = TEMPLE / "templeSR0001.png", TEMPLE / "templeSR0002.png"
-pytestmark = pytest.mark.skipif(not PAR.is_file(), reason="Middlebury temple data not found in ../shared/data")
+pytestmark = [pytest.mark.skipif(not PAR.is_file(), reason="Middlebury temple data not found in ../shared/data"),
+              pytest.mark.usefixtures("one_torch_thread")]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 KEYS = {"image0", "image1", "features", "weights", "intrinsics", "K0", "K1", "num_matches", "num_inliers", "valid",
         "R", "t", "E", "F"}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Kornia's SIFT slows down tens of times when its threads compete with other processes on a small machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")
