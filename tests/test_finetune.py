@@ -1,14 +1,12 @@
 """End-to-end fine-tuning: gradients from the pose loss reach the upstream matcher, a few steps lower the loss."""
 
-from pathlib import Path
-
 import pytest
 import torch
+from conftest import TEMPLE
 
 from kornia_fn import FNFilter
 from kornia_fn.finetune import DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
 
-TEMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
 TINY = dict(channels=16, clusters=4, depth=2, level2_blocks=1)
 
 

@@ -1,16 +1,12 @@
 """The weights shipped in the package: they load offline and work on real images (the Middlebury temple ring)."""
 
-from pathlib import Path
-
 import pytest
 import torch
+from conftest import TEMPLE, needs_temple
 
 from kornia_fn import FNFilter
 from kornia_fn.pretrained import SHIPPED_WEIGHTS
 
-TEMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
-needs_temple = pytest.mark.skipif(not (TEMPLE / "templeSR_par.txt").is_file(),
-                                  reason="Middlebury temple data not found in ../shared/data")
 
 
 def test_shipped_weights_load_with_weights_only():
