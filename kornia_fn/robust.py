@@ -18,6 +18,7 @@ and in its floating dtype. A failed pair (fewer than five usable correspondences
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Optional
 
 import numpy as np
@@ -115,6 +116,24 @@ def _find_essential_np(
     return E / norm, inl
 
 
+def _offered_pairs(
+    x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor]
+) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per pair: its index, the indices of its offered correspondences and their float64 points ``(M, 2)``."""
+    offered = _check_inputs(x0, x1, mask)
+    a = x0.detach().cpu().to(torch.float64).numpy()
+    b = x1.detach().cpu().to(torch.float64).numpy()
+    for i in range(x0.shape[0]):
+        idx = np.flatnonzero(offered[i].numpy())
+        yield i, idx, np.ascontiguousarray(a[i, idx]), np.ascontiguousarray(b[i, idx])
+
+
+def _to_torch(like: torch.Tensor, *arrays: np.ndarray, floating: bool = True) -> tuple[torch.Tensor, ...]:
+    """Numpy results as tensors on ``like``'s device (floating ones in its output dtype)."""
+    dtype = _out_dtype(like) if floating else None
+    return tuple(torch.from_numpy(a).to(device=like.device, dtype=dtype) for a in arrays)
+
+
 def robust_essential(
     x0: torch.Tensor,
     x1: torch.Tensor,
@@ -160,30 +179,18 @@ def robust_essential(
         >>> E.shape, inliers.any().item(), success.item()
         (torch.Size([1, 3, 3]), False, False)
     """
-    offered = _check_inputs(x0, x1, mask)
     cv_method = _cv2_method(method)
     B, N = x0.shape[:2]
-    a = x0.detach().cpu().to(torch.float64).numpy()
-    b = x1.detach().cpu().to(torch.float64).numpy()
     E_out = np.full((B, 3, 3), np.nan)
     inl_out = np.zeros((B, N), dtype=bool)
     ok = np.zeros(B, dtype=bool)
-    for i in range(B):
-        idx = np.flatnonzero(offered[i].numpy())
-        E, inl = _find_essential_np(
-            np.ascontiguousarray(a[i, idx]), np.ascontiguousarray(b[i, idx]), cv_method, threshold, confidence,
-            max_iters, seed,
-        )
+    for i, idx, p0, p1 in _offered_pairs(x0, x1, mask):
+        E, inl = _find_essential_np(p0, p1, cv_method, threshold, confidence, max_iters, seed)
         if E is None:
             continue
         E_out[i], ok[i] = E, True
         inl_out[i, idx[inl]] = True
-    dev, dt = x0.device, _out_dtype(x0)
-    return (
-        torch.from_numpy(E_out).to(device=dev, dtype=dt),
-        torch.from_numpy(inl_out).to(dev),
-        torch.from_numpy(ok).to(dev),
-    )
+    return _to_torch(x0, E_out) + _to_torch(x0, inl_out, ok, floating=False)
 
 
 def robust_pose(
@@ -231,18 +238,13 @@ def robust_pose(
     """
     import cv2
 
-    offered = _check_inputs(x0, x1, mask)
     cv_method = _cv2_method(method)
     B, N = x0.shape[:2]
-    a = x0.detach().cpu().to(torch.float64).numpy()
-    b = x1.detach().cpu().to(torch.float64).numpy()
     R_out = np.full((B, 3, 3), np.nan)
     t_out = np.full((B, 3, 1), np.nan)
     inl_out = np.zeros((B, N), dtype=bool)
     ok = np.zeros(B, dtype=bool)
-    for i in range(B):
-        idx = np.flatnonzero(offered[i].numpy())
-        p0, p1 = np.ascontiguousarray(a[i, idx]), np.ascontiguousarray(b[i, idx])
+    for i, idx, p0, p1 in _offered_pairs(x0, x1, mask):
         E, inl = _find_essential_np(p0, p1, cv_method, threshold, confidence, max_iters, seed)
         if E is None:
             continue
@@ -255,13 +257,7 @@ def robust_pose(
             continue
         R_out[i], t_out[i], ok[i] = R, t.reshape(3, 1), True
         inl_out[i, idx[cv_mask.reshape(-1) > 0]] = True
-    dev, dt = x0.device, _out_dtype(x0)
-    return (
-        torch.from_numpy(R_out).to(device=dev, dtype=dt),
-        torch.from_numpy(t_out).to(device=dev, dtype=dt),
-        torch.from_numpy(inl_out).to(dev),
-        torch.from_numpy(ok).to(dev),
-    )
+    return _to_torch(x0, R_out, t_out) + _to_torch(x0, inl_out, ok, floating=False)
 
 
 def kornia_ransac_essential(
