@@ -74,7 +74,7 @@ def measure(spec: dict) -> dict:
     side = None
     if kind in ("forward", "forward_compiled", "filter", "fn_ransac", "train_step"):
         net = FNNet(side_channels=0, **model_kwargs).to(device)
-    if kind in ("forward", "forward_compiled", "fn_ransac", "filter", "ransac", "magsac", "train_step"):
+    if kind in ("forward", "forward_compiled", "fn_ransac", "filter", "ransac", "usac", "magsac", "train_step"):
         g = _inputs(n, batch, device)
         xs = torch.cat([g["x0"], g["x1"]], -1)
     if spec.get("shipped"):
@@ -107,12 +107,14 @@ def measure(spec: dict) -> dict:
                 return fn(g["kp0"], g["kp1"], g["K"], g["K"])
     elif kind == "fn_ransac":
         net.eval()
+        if spec.get("compile"):
+            net = torch.compile(net)
 
         def work():
             with torch.inference_mode():
                 logits = net(xs, side)["logits"][-1]
             return robust_pose(xs[..., :2].cpu(), xs[..., 2:].cpu(), (logits > 0).cpu(), method=spec.get("robust", "ransac"))
-    elif kind in ("ransac", "magsac"):
+    elif kind in ("ransac", "usac", "magsac"):
         x0, x1 = xs[..., :2].cpu(), xs[..., 2:].cpu()  # all matches
 
         def work():
@@ -244,8 +246,14 @@ def main() -> None:
         shipped = {"n": 2000, "batch": 1, "shipped": True}
         if SHIPPED_WEIGHTS.is_file():
             record("shipped/forward/N=2000", {"kind": "forward", **shipped})
+            record("shipped/forward_compiled/N=2000", {"kind": "forward_compiled", **shipped})
             for pair in range(3):
                 record(f"shipped/fn+ransac/N=2000/pair={pair}", {"kind": "fn_ransac", "pair": pair, **shipped})
+                record(f"shipped/fn+usac/N=2000/pair={pair}", {"kind": "fn_ransac", "robust": "usac", "pair": pair,
+                                                               **shipped})
+                record(f"shipped/fn+usac-compiled/N=2000/pair={pair}",
+                       {"kind": "fn_ransac", "robust": "usac", "compile": True, "pair": pair, **shipped})
+                record(f"shipped/usac/N=2000/pair={pair}", {"kind": "usac", "pair": pair, **shipped})
                 record(f"shipped/fn+magsac/N=2000/pair={pair}", {"kind": "fn_ransac", "robust": "magsac", "pair": pair,
                                                                  **shipped})
                 record(f"shipped/magsac/N=2000/pair={pair}", {"kind": "magsac", "pair": pair, **shipped})
@@ -294,6 +302,10 @@ def _derived(res: dict, sizes: tuple, big_batch: tuple) -> dict:
         "shipped_fn_ransac_over_magsac_N2000": _sum_over_pairs(res, "shipped/fn+ransac/N=2000")
         / _sum_over_pairs(res, "shipped/magsac/N=2000"),
         "shipped_fn_magsac_over_magsac_N2000": _sum_over_pairs(res, "shipped/fn+magsac/N=2000")
+        / _sum_over_pairs(res, "shipped/magsac/N=2000"),
+        "shipped_fn_usac_over_magsac_N2000": _sum_over_pairs(res, "shipped/fn+usac/N=2000")
+        / _sum_over_pairs(res, "shipped/magsac/N=2000"),
+        "shipped_fn_usac_compiled_over_magsac_N2000": _sum_over_pairs(res, "shipped/fn+usac-compiled/N=2000")
         / _sum_over_pairs(res, "shipped/magsac/N=2000"),
         f"t{sizes[-1]}_over_t2000": _median(res, f"forward/N={sizes[-1]}") / _median(res, "forward/N=2000"),
         "train_steps_per_s": 1 / _median(res, f"train_step/B={b}xN={n}"),

@@ -41,7 +41,7 @@ __all__ = [
 MIN_POINTS = 5
 
 #: The ``method`` names :func:`robust_essential` accepts, and the OpenCV flag each stands for.
-ROBUST_METHODS = {"ransac": "RANSAC", "magsac": "USAC_MAGSAC", "lmeds": "LMEDS"}
+ROBUST_METHODS = {"ransac": "RANSAC", "usac": "USAC_DEFAULT", "magsac": "USAC_MAGSAC", "lmeds": "LMEDS"}
 
 
 def _cv2_method(method: str) -> int:
@@ -157,8 +157,9 @@ def robust_essential(
         x0: points of the first image (``points1`` of OpenCV), normalized coordinates.
         x1: points of the second image (``points2``).
         mask: ``True`` for the correspondences offered to the estimator; ``None`` offers all.
-        method: ``"ransac"`` (``cv2.RANSAC``), ``"magsac"`` (MAGSAC++, ``cv2.USAC_MAGSAC``) or ``"lmeds"``
-            (``cv2.LMEDS``, which ignores ``threshold``).
+        method: ``"ransac"`` (``cv2.RANSAC``), ``"usac"`` (OpenCV's USAC RANSAC with local optimization,
+            ``cv2.USAC_DEFAULT``), ``"magsac"`` (MAGSAC++, ``cv2.USAC_MAGSAC``) or ``"lmeds"`` (``cv2.LMEDS``, which
+            ignores ``threshold``).
         threshold: inlier threshold on the Sampson distance, normalized units.
         confidence: RANSAC confidence (OpenCV's ``prob``).
         max_iters: iteration cap (OpenCV's ``maxIters``; its default is 1000).

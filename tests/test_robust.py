@@ -69,7 +69,7 @@ def test_opencv_conventions_match_geometry():
     assert (t_hat[0, :, 0] @ t[0]).item() > 1 - 1e-9
 
 
-@pytest.mark.parametrize("method", ["ransac", "magsac"])
+@pytest.mark.parametrize("method", ["ransac", "usac", "magsac"])
 def test_robust_pose_with_half_outliers(method):
     pairs = [make_pair(200, 0.5, seed=s, angle=a) for s, a in ((2, 15.0), (3, 25.0))]
     x0, x1, R, t, truth = batch(*pairs)
@@ -114,7 +114,7 @@ def test_too_few_points_fail_without_exception():
     assert not ok.any() and inl.shape == (1, 0)
 
 
-@pytest.mark.parametrize("method", ["ransac", "magsac"])
+@pytest.mark.parametrize("method", ["ransac", "usac", "magsac"])
 def test_determinism_and_batch_independence(method):
     pairs = [make_pair(200, 0.6, seed=7), make_pair(200, 0.6, seed=8)]
     x0, x1, *_ = batch(*pairs)

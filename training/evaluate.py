@@ -34,7 +34,7 @@ from kornia_fn.metrics import (
 )
 from kornia_fn.model import FNNet
 from kornia_fn.pretrained import load_checkpoint
-from kornia_fn.robust import kornia_ransac_pose, robust_pose
+from kornia_fn.robust import ROBUST_METHODS, kornia_ransac_pose, robust_pose
 
 __all__ = ["BASELINES", "evaluate_file", "main"]
 
@@ -71,6 +71,7 @@ def _eight_point(batch: Batch) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
 #: Baselines on all matches, by name; each takes the RANSAC threshold.
 BASELINES: dict[str, Callable[[float], PoseMethod]] = {
     "ransac": lambda thr: _robust_all("ransac", thr),
+    "usac": lambda thr: _robust_all("usac", thr),
     "magsac": lambda thr: _robust_all("magsac", thr),
     "kornia-ransac": _kornia_ransac,
     "eight-point": lambda thr: _eight_point,
@@ -218,7 +219,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help="a kornia_fn checkpoint ('shipped' for the packaged weights); repeatable")
     parser.add_argument("--baselines", default="ransac,magsac,eight-point",
                         help=f"comma-separated, from {','.join(BASELINES)}; '' for none")
-    parser.add_argument("--robust-method", default="ransac", choices=["ransac", "magsac", "lmeds"])
+    parser.add_argument("--robust-method", default="ransac", choices=sorted(ROBUST_METHODS))
     parser.add_argument("--threshold", type=float, default=1e-3, help="RANSAC threshold, normalized units")
     parser.add_argument("--max-pairs", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=8)
