@@ -48,8 +48,8 @@ def test_cli_writes_reports(tmp_path, easy_file, tiny_checkpoint, capsys):
 
 
 def test_bad_arguments(tmp_path, easy_file):
-    with pytest.raises(ValueError, match="unknown baseline 'usac'"):
-        evaluate_file(easy_file, {}, baselines=("usac",), progress=False)
+    with pytest.raises(ValueError, match="unknown baseline 'prosac'"):
+        evaluate_file(easy_file, {}, baselines=("prosac",), progress=False)
     with pytest.raises(SystemExit):
         main([str(tmp_path / "missing.hdf5")])
     with pytest.raises(SystemExit):
