@@ -72,7 +72,7 @@ def measure(spec: dict) -> dict:
     model_kwargs = spec.get("model", {})
     work: Callable[[], Any]
     side = None
-    if kind in ("forward", "forward_compiled", "filter", "fn_ransac", "train_step"):
+    if kind in ("forward", "forward_compiled", "filter", "fn_ransac", "train_step") and not spec.get("shipped"):
         net = FNNet(side_channels=0, **model_kwargs).to(device)
     if kind in ("forward", "forward_compiled", "fn_ransac", "filter", "ransac", "usac", "magsac", "train_step"):
         g = _inputs(n, batch, device)

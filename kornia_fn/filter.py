@@ -22,7 +22,7 @@ from torch import nn
 
 from .checks import check_intrinsics, check_keypoints, check_side, check_batch_indexes
 from .geometry import MIN_CORRESPONDENCES, normalize_keypoints, pose_from_essential
-from .model import FNNet
+from .model import FNNet, logits_to_weights
 from .pretrained import load_checkpoint
 
 __all__ = ["FNFilter", "SIDE_INFO_NAMES", "fn_filter"]
@@ -263,13 +263,14 @@ class FNFilter(nn.Module):
             # The cheirality vote uses the inliers, or every match of a pair that has none.
             vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, sub_mask)
             sub_R, sub_t, _ = pose_from_essential(sub_E, x0, x1, vote)
-            logits = logits.index_put((run,), sub_logits.to(dtype))
-            E = E.index_put((run,), sub_E.to(dtype))
-            F = F.index_put((run,), _fundamental_from_essential(sub_E.to(dtype), K0[run], K1[run]))
+            logits = logits.index_put((run,), sub_logits)
+            E = E.index_put((run,), sub_E)
+            F = F.index_put((run,), _fundamental_from_essential(sub_E, K0[run], K1[run]))
             R = R.index_put((run,), sub_R.to(dtype))
             t = t.index_put((run,), sub_t.to(dtype))
-        weights = torch.where(mask & valid[:, None], torch.relu(torch.tanh(logits)), torch.zeros_like(logits))
-        inliers = (logits > self.logit_threshold) & mask & valid[:, None]
+        real = mask & valid[:, None]
+        weights = torch.where(real, logits_to_weights(logits), torch.zeros_like(logits))
+        inliers = (logits > self.logit_threshold) & real
         return {"logits": logits, "weights": weights, "inliers": inliers, "E": E, "F": F, "R": R, "t": t, "valid": valid}
 
 

@@ -59,18 +59,15 @@ def _export(argv: Sequence[str]) -> None:
 
 def export_lightning_checkpoint(checkpoint: Path, output: Path, half: bool = False, **meta: object) -> None:
     """Convert a ``kornia-fn fit`` checkpoint (the user's own, trusted file) into a ``kornia_fn`` checkpoint."""
-    import torch
-
     from kornia_fn.pretrained import save_checkpoint
     from training.module import FNNetModule
 
     if not checkpoint.is_file():
         raise SystemExit(f"kornia-fn export: no checkpoint at {checkpoint}")
     module = FNNetModule.load_from_checkpoint(checkpoint, map_location="cpu", weights_only=False)
-    hparams = {k: v for k, v in module.hparams.items()}
+    hparams = json.loads(json.dumps(dict(module.hparams), default=str))
     save_checkpoint(output, module.net, side_info=module.filter_side_info(), half=half,
-                    source=str(checkpoint), hparams=json.loads(json.dumps(hparams, default=str)), **meta)
-    del torch
+                    source=str(checkpoint), hparams=hparams, **meta)
 
 
 def _demo(argv: Sequence[str]) -> None:

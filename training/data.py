@@ -29,6 +29,7 @@ import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
+
 from training.resumable import ResumableDataLoader
 
 __all__ = [

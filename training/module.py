@@ -7,6 +7,7 @@ from typing import Any, Optional, Sequence
 
 import lightning as L
 import torch
+from lightning.pytorch.utilities import rank_zero_warn
 
 from kornia_fn.losses import LABEL_THRESHOLD, FNNetLoss
 from kornia_fn.metrics import (
@@ -123,6 +124,7 @@ class FNNetModule(L.LightningModule):
 
     def _count_skipped(self, reason: str) -> None:
         self.skipped_steps += 1
+        rank_zero_warn(f"step {self.global_step} skipped: {reason} (skipped so far: {self.skipped_steps})")
         self.log("train/skipped_steps", float(self.skipped_steps), prog_bar=True)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
