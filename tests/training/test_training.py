@@ -98,7 +98,8 @@ def test_non_finite_loss_skips_the_step(tmp_path, cache):
 
     module.loss.forward = poisoned
     before = {k: v.clone() for k, v in module.state_dict().items()}
-    _trainer(tmp_path, 3).fit(module, datamodule=dm)
+    with pytest.warns(UserWarning, match="step 1 skipped: non-finite loss"):
+        _trainer(tmp_path, 3).fit(module, datamodule=dm)
     assert module.skipped_steps == 1
     assert all(torch.isfinite(p).all() for p in module.parameters())
     assert any(not torch.equal(before[k], v) for k, v in module.state_dict().items())
