@@ -23,16 +23,21 @@ from kornia.geometry.epipolar import (
 )
 
 __all__ = [
+    "LABEL_THRESHOLD",
     "MIN_CORRESPONDENCES",
     "essential_from_pose",
+    "inlier_labels",
     "normalize_keypoints",
     "pose_from_essential",
     "symmetric_epipolar_distance",
+    "unit_frobenius",
     "weighted_eight_point",
 ]
 
 #: The eight-point algorithm needs at least this many correspondences.
 MIN_CORRESPONDENCES = 8
+#: OANet's label rule: an inlier has a squared symmetric epipolar distance (normalized coordinates) below this.
+LABEL_THRESHOLD = 1e-4
 
 #: Added to every weight of :func:`weighted_eight_point`, relative to the largest weight of the pair.
 #: It keeps ``X^T W X`` of rank 8 when fewer than eight weights are positive (or all are zero), so the smallest
@@ -74,13 +79,30 @@ def essential_from_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     eye = torch.eye(3, dtype=R.dtype, device=R.device).expand_as(R)
     zero = torch.zeros_like(t)
     E = essential_from_Rt(eye, zero, R, t)
-    return E / E.flatten(1).norm(dim=1).clamp_min(torch.finfo(E.dtype).tiny)[:, None, None]
+    return unit_frobenius(E)
+
+
+def unit_frobenius(M: torch.Tensor) -> torch.Tensor:
+    r"""Every matrix of the batch divided by its Frobenius norm (an all-zero matrix stays zero).
+
+    Essential and fundamental matrices are defined up to scale; this is the one scale the project uses.
+
+    Shape:
+        - M: :math:`(B, 3, 3)`
+        - Output: :math:`(B, 3, 3)`
+
+    Example:
+        >>> unit_frobenius(torch.full((1, 3, 3), 2.0)).flatten(1).norm(dim=1)
+        tensor([1.])
+    """
+    return M / M.flatten(1).norm(dim=1).clamp_min(torch.finfo(M.dtype).tiny)[:, None, None]
 
 
 def symmetric_epipolar_distance(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
     r"""Squared symmetric epipolar distance of every correspondence under ``E``.
 
-    OANet's residual and label rule (a correspondence is an inlier when this is below 1e-4), computed by
+    OANet's residual and label rule (a correspondence is an inlier when this is below :data:`LABEL_THRESHOLD`,
+    see :func:`inlier_labels`), computed by
     :func:`kornia.geometry.epipolar.symmetrical_epipolar_distance`. It does not depend on the scale of ``E``.
 
     Shape:
@@ -95,6 +117,23 @@ def symmetric_epipolar_distance(x0: torch.Tensor, x1: torch.Tensor, E: torch.Ten
         tensor([[0.]])
     """
     return symmetrical_epipolar_distance(x0, x1, E, squared=True)
+
+
+def inlier_labels(ys: torch.Tensor, label_threshold: float = LABEL_THRESHOLD) -> torch.Tensor:
+    r"""OANet's label rule: a correspondence is an inlier when its residual ``ys`` is below ``label_threshold``.
+
+    Args:
+        ys: squared symmetric epipolar distances under the ground truth (:func:`symmetric_epipolar_distance`).
+        label_threshold: the rule's threshold (OANet: :data:`LABEL_THRESHOLD`).
+
+    Returns:
+        Boolean labels of the same shape as ``ys``.
+
+    Example:
+        >>> inlier_labels(torch.tensor([0.0, 5e-5, 2e-4]))
+        tensor([ True,  True, False])
+    """
+    return ys < label_threshold
 
 
 def weighted_eight_point(
@@ -139,7 +178,7 @@ def weighted_eight_point(
     p0 = torch.where(valid[..., None], x0, torch.zeros_like(x0)).to(torch.float64)
     p1 = torch.where(valid[..., None], x1, torch.zeros_like(x1)).to(torch.float64)
     E = find_fundamental(p0, p1, w)
-    E = E / E.flatten(1).norm(dim=1).clamp_min(1e-300)[:, None, None]
+    E = unit_frobenius(E)
     return E.to(dtype)
 
 

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, Optional, Union
 
@@ -28,12 +30,16 @@ import torch
 from kornia.geometry.conversions import quaternion_to_rotation_matrix
 from kornia.geometry.epipolar import relative_camera_motion
 
+from .metrics import rotation_angle
+
 __all__ = [
     "COLMAP_CAMERA_MODELS",
     "CalibrationFormatError",
     "CameraPose",
     "ColmapCamera",
     "ColmapImage",
+    "ImagePair",
+    "progress",
     "read_colmap_cameras",
     "read_colmap_images",
     "read_colmap_model",
@@ -41,6 +47,8 @@ __all__ = [
     "relative_pose",
     "read_image",
     "scale_intrinsics",
+    "select_pairs_by_covisibility",
+    "select_pairs_by_rotation",
 ]
 
 PathLike = Union[str, os.PathLike]
@@ -53,6 +61,11 @@ COLMAP_CAMERA_MODELS: dict[str, tuple[str, ...]] = {
     "RADIAL": ("f", "cx", "cy", "k1", "k2"),
     "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
 }
+
+
+#: A pair whose camera centres are closer than this share of their mean distance to the world origin has no
+#: usable baseline (the essential matrix is undefined) and is never selected.
+MIN_RELATIVE_BASELINE = 1e-6
 
 
 class CalibrationFormatError(ValueError):
@@ -484,3 +497,125 @@ def scale_intrinsics(K: torch.Tensor, scale_x: float, scale_y: float) -> torch.T
     K[..., 1, 1] = K[..., 1, 1] * scales[1]
     K[..., :2, 2] = (K[..., :2, 2] + 0.5) * scales - 0.5
     return K
+
+
+# ----------------------------------------------------------------------------- pairs of a calibrated folder
+@dataclass(frozen=True)
+class ImagePair:
+    """A selected pair: image names (relative to the image folder) and why it was selected.
+
+    Attributes:
+        name0: image 0 (OANet's image 1).
+        name1: image 1 (OANet's image 2).
+        angle_deg: relative rotation angle in degrees.
+        shared_points: 3D points seen by both (COLMAP covisibility), or ``None``.
+    """
+
+    name0: str
+    name1: str
+    angle_deg: float
+    shared_points: Optional[int] = None
+
+
+def _rotation_angle(pose_a: CameraPose, pose_b: CameraPose) -> float:
+    """Relative rotation angle of two cameras in degrees."""
+    R, _ = relative_pose(pose_a.R, pose_a.t, pose_b.R, pose_b.t)
+    return float(rotation_angle(R[None])[0])
+
+
+def _baseline_ok(pose_a: CameraPose, pose_b: CameraPose) -> bool:
+    """Whether the camera centres are apart (see :data:`MIN_RELATIVE_BASELINE`)."""
+    centre_a, centre_b = -pose_a.R.T @ pose_a.t, -pose_b.R.T @ pose_b.t
+    scale = max(float(centre_a.norm() + centre_b.norm()) / 2, 1e-12)
+    return float((centre_a - centre_b).norm()) > MIN_RELATIVE_BASELINE * scale
+
+
+def select_pairs_by_rotation(
+    poses: Mapping[str, CameraPose], min_angle: float = 5.0, max_angle: float = 40.0
+) -> list[ImagePair]:
+    """Every pair of images whose relative rotation lies in ``[min_angle, max_angle]`` degrees, in file order.
+
+    Args:
+        poses: cameras by image name.
+        min_angle: smallest relative rotation in degrees (near-identical views teach nothing).
+        max_angle: largest relative rotation in degrees (SIFT rarely matches beyond ~40 degrees).
+
+    Returns:
+        The pairs ``(a, b)`` with ``a`` before ``b`` in ``poses``; pairs without a baseline are left out.
+    """
+    if not 0 <= min_angle <= max_angle:
+        raise ValueError(f"need 0 <= min_angle <= max_angle, got {min_angle}, {max_angle}")
+    names = list(poses)
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            angle = _rotation_angle(poses[a], poses[b])
+            if min_angle <= angle <= max_angle and _baseline_ok(poses[a], poses[b]):
+                pairs.append(ImagePair(a, b, angle))
+    return pairs
+
+
+def select_pairs_by_covisibility(
+    images: Mapping[str, ColmapImage], poses: Mapping[str, CameraPose], min_shared: int = 100,
+    min_angle: float = 0.0, max_angle: float = 180.0,
+) -> list[ImagePair]:
+    """Pairs of a COLMAP model that observe at least ``min_shared`` common 3D points, most shared first.
+
+    Args:
+        images: ``images.txt`` by name (:func:`kornia_fn.io.read_colmap_images`), for the observed point ids.
+        poses: cameras by name (:func:`kornia_fn.io.read_colmap_model`).
+        min_shared: the least number of shared 3D points.
+        min_angle: also require this relative rotation at least (degrees).
+        max_angle: and at most this.
+
+    Returns:
+        The pairs, sorted by decreasing number of shared points (ties in file order).
+    """
+    names = [name for name in images if name in poses]
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            shared = len(images[a].point3d_ids & images[b].point3d_ids)
+            if shared < min_shared or not _baseline_ok(poses[a], poses[b]):
+                continue
+            angle = _rotation_angle(poses[a], poses[b])
+            if min_angle <= angle <= max_angle:
+                pairs.append(ImagePair(a, b, angle, shared))
+    pairs.sort(key=lambda pair: -(pair.shared_points or 0))
+    return pairs
+
+
+def progress(iterable: Iterable[Any], total: Optional[int], description: str, enabled: bool = True,
+             unit: str = "pair") -> Iterable[Any]:
+    """Wraps ``iterable`` in a tqdm bar (or a plain stderr counter without tqdm) when ``enabled``.
+
+    Args:
+        iterable: what to iterate over.
+        total: its length, if known.
+        description: the bar's label.
+        enabled: ``False`` returns ``iterable`` unchanged.
+        unit: what one item is called.
+
+    Returns:
+        An iterable over the same items.
+
+    Example:
+        >>> list(progress(range(3), 3, "counting", enabled=False))
+        [0, 1, 2]
+    """
+    if not enabled:
+        return iterable
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm comes with lightning
+        import sys
+
+        def counter() -> Iterator[Any]:
+            for done, item in enumerate(iterable, 1):
+                if done % 100 == 0 or done == total:
+                    print(f"\r{description}: {done}/{total or '?'}", end="", file=sys.stderr, flush=True)
+                yield item
+            print(file=sys.stderr)
+
+        return counter()
+    return tqdm(iterable, total=total, desc=description, unit=unit)

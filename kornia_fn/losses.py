@@ -8,12 +8,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .geometry import essential_from_pose, symmetric_epipolar_distance
+from .geometry import LABEL_THRESHOLD, essential_from_pose, inlier_labels, symmetric_epipolar_distance
 
 __all__ = ["FNNetLoss", "classification_loss", "essential_loss", "virtual_correspondences"]
-
-#: OANet's label rule: inlier when the squared symmetric epipolar distance is below this.
-LABEL_THRESHOLD = 1e-4
 
 
 def classification_loss(logits: torch.Tensor, labels: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -135,7 +132,7 @@ class FNNetLoss(nn.Module):
         step: int = 0,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Total loss and its parts (summed over stages) for :class:`~kornia_fn.model.FNNet` outputs."""
-        labels = ys < self.label_threshold
+        labels = inlier_labels(ys, self.label_threshold)
         use_essential = self.essential_weight > 0 and step >= self.essential_warmup_steps
         if use_essential:
             x0, x1 = virtual_correspondences(R.to(torch.float64), t.to(torch.float64), self.grid_size)

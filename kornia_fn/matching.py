@@ -35,6 +35,7 @@ from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
 
 __all__ = [
     "APPROXIMATE_FOCAL_FACTOR",
+    "FEATURES",
     "approximate_intrinsics",
     "concat_matches",
     "filter_matches",
@@ -47,6 +48,9 @@ __all__ = [
     "sift_matches",
 ]
 
+#: The keypoint choices of the command-line tools: OpenCV's SIFT (:func:`opencv_sift_features`, OANet's dumps)
+#: or Kornia's (:func:`sift_features`).
+FEATURES = ("opencv-sift", "kornia-sift")
 #: :func:`approximate_intrinsics` sets the focal length to this times the larger image side (a ~45 degree FOV).
 APPROXIMATE_FOCAL_FACTOR = 1.2
 

@@ -22,7 +22,7 @@ from typing import Optional, Union
 import torch
 from kornia.metrics import angle_error_mat, angle_error_vec, auc_from_errors
 
-from .geometry import essential_from_pose, pose_from_essential
+from .geometry import LABEL_THRESHOLD, essential_from_pose, inlier_labels, pose_from_essential, unit_frobenius
 
 __all__ = [
     "FAILURE_ERROR",
@@ -35,6 +35,7 @@ __all__ = [
     "pose_auc",
     "pose_error",
     "pose_errors_from_essential",
+    "rotation_angle",
     "rotation_error",
     "summarize_classification",
     "translation_error",
@@ -81,6 +82,27 @@ def rotation_error(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
     err = angle_error_mat(R_gt.to(R.dtype), R)
     ok = _finite_rows(R) & _finite_rows(R_gt) & torch.isfinite(err)
     return torch.where(ok, err, torch.full_like(err, FAILURE_ERROR))
+
+
+def rotation_angle(R: torch.Tensor) -> torch.Tensor:
+    r"""Angle in degrees of every rotation, :func:`rotation_error` against the identity.
+
+    Args:
+        R: rotations.
+
+    Returns:
+        The angle of every rotation, in :math:`[0, 180]` degrees (:data:`FAILURE_ERROR` for a non-finite one).
+
+    Shape:
+        - R: :math:`(B, 3, 3)`
+        - Output: :math:`(B,)`
+
+    Example:
+        >>> c, s = 0.5 ** 0.5, 0.5 ** 0.5  # 45 degrees about z
+        >>> rotation_angle(torch.tensor([[[c, -s, 0.], [s, c, 0.], [0., 0., 1.]]])).round()
+        tensor([45.])
+    """
+    return rotation_error(R, torch.eye(3, dtype=R.dtype, device=R.device).expand_as(R))
 
 
 def translation_error(t: torch.Tensor, t_gt: torch.Tensor) -> torch.Tensor:
@@ -295,7 +317,7 @@ def classification_metrics_per_pair(
     logits: torch.Tensor,
     ys: torch.Tensor,
     mask: Optional[torch.Tensor] = None,
-    label_threshold: float = 1e-4,
+    label_threshold: float = LABEL_THRESHOLD,
     logit_threshold: float = 0.0,
 ) -> dict[str, torch.Tensor]:
     r"""Inlier precision, recall and F-score of every pair (OANet's convention).
@@ -331,7 +353,7 @@ def classification_metrics_per_pair(
     logits, ys = _flat(logits), _flat(ys)
     valid = torch.ones_like(logits, dtype=torch.bool) if mask is None else _flat(mask).to(torch.bool)
     pred = (logits > logit_threshold) & valid
-    gt = (ys < label_threshold) & valid
+    gt = inlier_labels(ys, label_threshold) & valid
     tp = (pred & gt).sum(dim=1)
     num_pred = pred.sum(dim=1)
     num_gt = gt.sum(dim=1)
@@ -354,7 +376,7 @@ def classification_metrics(
     logits: torch.Tensor,
     ys: torch.Tensor,
     mask: Optional[torch.Tensor] = None,
-    label_threshold: float = 1e-4,
+    label_threshold: float = LABEL_THRESHOLD,
     logit_threshold: float = 0.0,
 ) -> dict[str, torch.Tensor]:
     r"""Inlier precision, recall and F-score, computed per pair and then averaged over pairs (not pooled).
@@ -495,7 +517,7 @@ def pose_errors_from_essential(
         torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64, device=E.device).expand(B, 3),
     )
     E_safe = torch.where(ok[:, None, None], torch.nan_to_num(E64), stand_in)
-    E_safe = E_safe / E_safe.flatten(1).norm(dim=1)[:, None, None]
+    E_safe = unit_frobenius(E_safe)
     p0 = torch.where(valid[..., None], x0, torch.zeros_like(x0)).to(torch.float64)
     p1 = torch.where(valid[..., None], x1, torch.zeros_like(x1)).to(torch.float64)
     R, t, _ = pose_from_essential(E_safe, p0, p1, mask=chosen)

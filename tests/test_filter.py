@@ -1,6 +1,8 @@
 import pytest
 import torch
-from conftest import TINY, make_two_view, rotation_angle_deg
+from conftest import TINY, make_two_view
+
+from kornia_fn.metrics import rotation_angle
 
 from kornia_fn import FNFilter, FNNet, fn_filter
 from kornia_fn.pretrained import save_checkpoint
@@ -89,7 +91,7 @@ def test_exact_pose_with_oracle_weights():
 
     fn = FNFilter(model=Oracle(**TINY)).double()
     out = fn(g["kp0"], g["kp1"], g["K"], g["K"])
-    assert rotation_angle_deg(out["R"].mT @ g["R"]).max() < 1e-5
+    assert rotation_angle(out["R"].mT @ g["R"]).max() < 1e-5
     assert (out["t"] - g["t"]).abs().max() < 1e-6
 
 

@@ -1,7 +1,7 @@
 """Camera readers (kornia_fn/io.py): Middlebury par files, COLMAP text models, relative poses.
 
 The real-data tests read the Middlebury temple sparse ring (Seitz, Curless, Diebel, Scharstein, Szeliski, "A
-Comparison and Evaluation of Multi-View Stereo Reconstruction Algorithms", CVPR 2006) from ``../shared/data``.
+Comparison and Evaluation of Multi-View Stereo Reconstruction Algorithms", CVPR 2006) from ``tests/data/temple``.
 """
 
 from __future__ import annotations
@@ -14,6 +14,9 @@ import pytest
 import torch
 from kornia.geometry.conversions import rotation_matrix_to_quaternion
 
+from conftest import PAR, temple_image
+
+from kornia_fn.metrics import rotation_angle
 from kornia_fn.io import (
     CalibrationFormatError,
     read_colmap_cameras,
@@ -24,20 +27,16 @@ from kornia_fn.io import (
     scale_intrinsics,
 )
 
-TEMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
-PAR = TEMPLE / "templeSR_par.txt"
-needs_temple = pytest.mark.skipif(not PAR.is_file(), reason="Middlebury temple data not found in ../shared/data")
 
 
 def angle_deg(R: torch.Tensor) -> float:
-    return math.degrees(math.acos(max(-1.0, min(1.0, (float(R.trace()) - 1) / 2))))
+    return float(rotation_angle(R[None])[0])
 
 
-@needs_temple
 def test_temple_par_file() -> None:
     cams = read_middlebury_par(PAR)
     assert len(cams) == 16
-    assert list(cams)[0] == "templeSR0001.png"
+    assert list(cams)[0] == temple_image(1)
     eye = torch.eye(3, dtype=torch.float64)
     for name, (K, R, t) in cams.items():
         assert K.dtype == R.dtype == t.dtype == torch.float64
@@ -48,15 +47,14 @@ def test_temple_par_file() -> None:
         assert K[2].tolist() == [0.0, 0.0, 1.0] and K[1, 0] == 0 and K[0, 1] == 0
         assert 1000 < K[0, 0] < 2000 and 1000 < K[1, 1] < 2000
         assert 0 < K[0, 2] < 640 and 0 < K[1, 2] < 480
-    K, R, t = cams["templeSR0001.png"]
+    K, R, t = cams[temple_image(1)]
     assert K[0, 0].item() == pytest.approx(1520.4) and K[1, 2].item() == pytest.approx(246.87)
     assert t.tolist() == pytest.approx([-0.0726637729648, 0.0223360353405, 0.614604845959])
 
 
-@needs_temple
 def test_temple_neighbours_are_23_degrees_apart() -> None:
     cams = read_middlebury_par(PAR)
-    a, b = cams["templeSR0001.png"], cams["templeSR0002.png"]
+    a, b = cams[temple_image(1)], cams[temple_image(2)]
     R, t = relative_pose(a.R, a.t, b.R, b.t)
     assert angle_deg(R) == pytest.approx(23.0, abs=0.5)
     # The object (bounding box centre from the README) sits in front of both cameras.
@@ -213,7 +211,6 @@ def test_colmap_unknown_camera_id(tmp_path: Path) -> None:
         read_colmap_model(tmp_path)
 
 
-@needs_temple
 def test_colmap_model_of_the_temple_matches_the_par_file(tmp_path: Path) -> None:
     """The same cameras written as a COLMAP model read back to the same K, R, t."""
     cams = read_middlebury_par(PAR)

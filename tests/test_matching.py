@@ -1,7 +1,7 @@
 """Kornia / OpenCV matches to FNFilter (kornia_fn/matching.py), checked on random LoFTR and on real images.
 
 The real images are the Middlebury temple sparse ring (Seitz, Curless, Diebel, Scharstein, Szeliski, CVPR 2006)
-from ``../shared/data``: SIFT nearest-neighbour matches on a neighbouring pair, labelled by the ground-truth
+from ``tests/data/temple``: SIFT nearest-neighbour matches on a neighbouring pair, labelled by the ground-truth
 epipolar geometry, must hold a meaningful share of inliers. That checks the reader, the normalization with ``K``
 (downscaled), the keypoint coordinates and the pose conventions together.
 """
@@ -32,11 +32,9 @@ from kornia_fn.matching import (
     sift_matches,
 )
 from kornia_fn.metrics import pose_error, rotation_error
+from conftest import TEMPLE
 from kornia_fn.robust import robust_pose
 
-TEMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
-needs_temple = pytest.mark.skipif(not (TEMPLE / "templeSR_par.txt").is_file(),
-                                  reason="Middlebury temple data not found in ../shared/data")
 TINY = dict(channels=16, clusters=4, depth=2, level2_blocks=1)
 SCALE = 0.5  # 640 x 480 -> 320 x 240 keeps the tests fast
 
@@ -198,7 +196,6 @@ def _labels(matches, Ks, R, t):
     return x0, x1, ys, ys_shuffled
 
 
-@needs_temple
 @pytest.mark.parametrize("features", ["opencv", "kornia"])
 def test_sift_on_temple_neighbours_hits_the_ground_truth_geometry(features: str) -> None:
     images, Ks, R, t, angle = _temple_pair()
@@ -229,7 +226,6 @@ def test_sift_on_temple_neighbours_hits_the_ground_truth_geometry(features: str)
     assert float(pose_error(R_est, t_est, R[None], t[None].reshape(1, 3))[0]) < 5.0
 
 
-@needs_temple
 def test_sift_features_reuse_one_module_and_fnfilter_one_liner() -> None:
     images, Ks, R, t, _ = _temple_pair()
     feature = KF.SIFTFeature(300, descriptor_backend="pyramid")

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from conftest import TEMPLE, needs_temple
+from conftest import TEMPLE, temple_image
 
 from kornia_fn import FNFilter
 from kornia_fn.pretrained import SHIPPED_WEIGHTS
@@ -25,8 +25,7 @@ def test_a_truncated_copy_gives_a_clear_error(tmp_path):
         FNFilter(pretrained=broken)
 
 
-@needs_temple
-@pytest.mark.parametrize("pair", [("templeSR0001.png", "templeSR0002.png"), ("templeSR0015.png", "templeSR0016.png")])
+@pytest.mark.parametrize("pair", [(temple_image(1), temple_image(2)), (temple_image(15), temple_image(16))])
 def test_temple_neighbours_pose_under_5_degrees(pair):
     """OpenCV SIFT 2000, nearest-neighbour matches with ratio and mutual flags, then FNFilter + RANSAC."""
     from kornia_fn.io import read_image, read_middlebury_par, relative_pose

@@ -9,7 +9,8 @@ import lightning as L
 import torch
 from lightning.pytorch.utilities import rank_zero_warn
 
-from kornia_fn.losses import LABEL_THRESHOLD, FNNetLoss
+from kornia_fn.data.oanet import DEFAULT_SIDE_INFO, filter_side_info
+from kornia_fn.losses import FNNetLoss
 from kornia_fn.metrics import (
     classification_metrics_per_pair,
     evaluate_poses,
@@ -19,30 +20,28 @@ from kornia_fn.metrics import (
 )
 from kornia_fn.model import FNNet
 
-__all__ = ["FNNetModule", "DATA_TO_FILTER_SIDE_INFO"]
-
-#: OANet's HDF5 side-information keys and the names FNFilter gives the same inputs.
-DATA_TO_FILTER_SIDE_INFO = {"ratios": "ratio", "mutuals": "mutual"}
+__all__ = ["FNNetModule"]
 
 
 class FNNetModule(L.LightningModule):
     """FN-Net with OANet's losses, metrics and optimizer.
 
+    The network and the loss are given whole (in a config, by ``class_path``), so their arguments are written in
+    one place, their own classes::
+
+        model:
+          class_path: kornia_fn_training.module.FNNetModule
+          init_args:
+            net: {class_path: kornia_fn.FNNet, init_args: {side_channels: 2, channels: 64}}
+            loss: {class_path: kornia_fn.losses.FNNetLoss, init_args: {essential_warmup_steps: 800}}
+
     Args:
+        net: the network, e.g. :class:`kornia_fn.model.FNNet` (``level2="oa"`` for OANet); its
+            ``side_channels`` must equal the number of ``side_info`` channels.
+        loss: the training loss (default :class:`kornia_fn.losses.FNNetLoss` with its defaults); its
+            ``label_threshold`` is also the inlier rule of the precision / recall metrics.
         side_info: the data's side channels, in order (must equal the datamodule's ``side_info``).
-        channels: see :class:`kornia_fn.model.FNNet`.
-        clusters: see :class:`kornia_fn.model.FNNet`.
-        depth: see :class:`kornia_fn.model.FNNet`.
-        stages: see :class:`kornia_fn.model.FNNet`.
-        level2: ``"fn"`` (FN-Net) or ``"oa"`` (OANet).
-        level2_blocks: see :class:`kornia_fn.model.FNNet`.
-        soft_threshold: ``"linear"`` or ``"quadratic"``.
-        shrinkage_hidden: see :class:`kornia_fn.model.FNNet`.
         lr: Adam's learning rate (OANet: 1e-3).
-        classification_weight: see :class:`kornia_fn.losses.FNNetLoss`.
-        essential_weight: see :class:`kornia_fn.losses.FNNetLoss`.
-        essential_warmup_steps: see :class:`kornia_fn.losses.FNNetLoss` (OANet: 20 000).
-        label_threshold: inlier rule on ``ys`` for the loss and the precision / recall metrics.
         cheirality_top_fraction: share of correspondences, by logit, for the cheirality test of the pose
             without RANSAC (OANet: 0.1).
         test_robust_method: for ``test``: also report the pose after RANSAC on the predicted inliers with
@@ -52,34 +51,24 @@ class FNNetModule(L.LightningModule):
 
     def __init__(
         self,
-        side_info: Sequence[str] = ("ratios", "mutuals"),
-        channels: int = 128,
-        clusters: int = 500,
-        depth: int = 6,
-        stages: int = 2,
-        level2: str = "fn",
-        level2_blocks: int = 3,
-        soft_threshold: str = "linear",
-        shrinkage_hidden: Optional[int] = None,
+        net: FNNet,
+        loss: Optional[FNNetLoss] = None,
+        side_info: Sequence[str] = DEFAULT_SIDE_INFO,
         lr: float = 1e-3,
-        classification_weight: float = 1.0,
-        essential_weight: float = 0.5,
-        essential_warmup_steps: int = 20_000,
-        label_threshold: float = LABEL_THRESHOLD,
         cheirality_top_fraction: Optional[float] = 0.1,
         test_robust_method: Optional[str] = "ransac",
         test_robust_threshold: float = 1e-3,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters()
+        self.save_hyperparameters(ignore=["net", "loss"])
         self.side_info = tuple(side_info)
-        self.net = FNNet(
-            side_channels=len(self.side_info), channels=channels, clusters=clusters, depth=depth, stages=stages,
-            level2=level2, level2_blocks=level2_blocks, soft_threshold=soft_threshold,  # type: ignore[arg-type]
-            shrinkage_hidden=shrinkage_hidden,
-        )
-        self.loss = FNNetLoss(classification_weight, essential_weight, essential_warmup_steps,
-                              label_threshold=label_threshold)
+        if net.side_channels != len(self.side_info):
+            raise ValueError(
+                f"FNNetModule: the network takes {net.side_channels} side channel(s) but side_info lists "
+                f"{len(self.side_info)} ({list(self.side_info)}); set net's side_channels to {len(self.side_info)}."
+            )
+        self.net = net
+        self.loss = loss if loss is not None else FNNetLoss()
         self.skipped_steps = 0
         self._eval_records: list[dict[str, torch.Tensor]] = []
 
@@ -129,6 +118,7 @@ class FNNetModule(L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["skipped_steps"] = self.skipped_steps
+        checkpoint["net_config"] = dict(self.net.config)  # what kornia_fn_training.export rebuilds the net from
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         self.skipped_steps = int(checkpoint.get("skipped_steps", 0))
@@ -148,7 +138,7 @@ class FNNetModule(L.LightningModule):
                 top_fraction=self.hparams.cheirality_top_fraction, scores=logits,
             ).cpu(),
         }
-        per_pair = classification_metrics_per_pair(logits, batch["ys"], mask, self.hparams.label_threshold)
+        per_pair = classification_metrics_per_pair(logits, batch["ys"], mask, self.loss.label_threshold)
         record.update({key: per_pair[key].cpu() for key in ("precision", "recall", "f_score")})
         if robust:
             from kornia_fn.robust import robust_pose
@@ -195,4 +185,4 @@ class FNNetModule(L.LightningModule):
 
     def filter_side_info(self) -> tuple[str, ...]:
         """The side information names :class:`kornia_fn.FNFilter` uses for this model's inputs."""
-        return tuple(DATA_TO_FILTER_SIDE_INFO.get(name, name) for name in self.side_info)
+        return filter_side_info(self.side_info)

@@ -18,15 +18,9 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from training.data import (
-    CorruptPairError,
-    OANetDataModule,
-    OANetFormatError,
-    OANetPairs,
-    SyntheticDataModule,
-    UnreadableFileError,
-    collate_pairs,
-)
+from kornia_fn.data.collate import collate_pairs
+from kornia_fn.data.oanet import CorruptPairError, OANetFormatError, OANetPairs, UnreadableFileError
+from kornia_fn_training.data import OANetDataModule, SyntheticDataModule
 
 SIZES = (5, 7, 3)
 
@@ -306,7 +300,8 @@ def test_datamodule_missing_file_hint(tmp_path):
         dm.setup("fit")
 
 
-TINY = dict(train_pairs=6, val_pairs=3, test_pairs=3, num_correspondences=100, progress=False, batch_size=4)
+TINY = dict(train_pairs=6, val_pairs=3, test_pairs=3, config={"num_correspondences": 100}, progress=False,
+            batch_size=4)
 
 
 def test_synthetic_datamodule_generates_once(tmp_path):
@@ -327,7 +322,8 @@ def test_synthetic_datamodule_generates_once(tmp_path):
     again.prepare_data()
     assert {path: path.stat().st_mtime_ns for path in sorted(tmp_path.glob("*.hdf5"))} == mtimes
 
-    changed = SyntheticDataModule(cache_dir=str(tmp_path), min_inlier_ratio=0.2, **TINY)
+    changed = SyntheticDataModule(cache_dir=str(tmp_path), **{**TINY, "config": {"num_correspondences": 100,
+                                                                                  "min_inlier_ratio": 0.2}})
     assert changed.split_path("train") != dm.split_path("train")
     changed.prepare_data()
     assert len(list(tmp_path.glob("*.hdf5"))) == 6
@@ -339,4 +335,4 @@ def test_synthetic_datamodule_cache_env(tmp_path, monkeypatch):
     dm = SyntheticDataModule(**TINY)
     assert dm.root == tmp_path / "cache" / "synthetic"
     with pytest.raises(TypeError, match="unknown generator knob"):
-        SyntheticDataModule(cache_dir=str(tmp_path), not_a_knob=1)
+        SyntheticDataModule(cache_dir=str(tmp_path), config={"not_a_knob": 1})

@@ -24,13 +24,14 @@ from kornia_fn.io import (
     relative_pose,
     scale_intrinsics,
 )
-from training.data import OANET_KEYS, OANetDataModule, OANetPairs
-from training.dump import main, select_pairs_by_covisibility, select_pairs_by_rotation
+from conftest import PAR, TEMPLE, temple_image
 
-TEMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
-PAR = TEMPLE / "templeSR_par.txt"
-pytestmark = [pytest.mark.skipif(not PAR.is_file(), reason="Middlebury temple data not found in ../shared/data"),
-              pytest.mark.usefixtures("one_torch_thread")]
+from kornia_fn.data.oanet import OANET_KEYS, OANetPairs
+from kornia_fn.io import select_pairs_by_covisibility, select_pairs_by_rotation
+from kornia_fn.tools.dump import main
+from kornia_fn_training.data import OANetDataModule
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 
@@ -45,7 +46,7 @@ def test_rotation_pairs_of_the_temple() -> None:
     pairs = select_pairs_by_rotation(cams, 5, 40)
     assert len(pairs) == 13 and all(5 <= p.angle_deg <= 40 for p in pairs)
     # Views 1 and 11 are the same camera (longitude -180 = 180): no baseline, not a pair.
-    assert ("templeSR0001.png", "templeSR0011.png") not in {(p.name0, p.name1) for p in pairs}
+    assert (temple_image(1), temple_image(11)) not in {(p.name0, p.name1) for p in pairs}
     assert sum(abs(p.angle_deg - 23.0) < 0.5 for p in pairs) == 12
 
 
@@ -112,7 +113,7 @@ def _colmap_from_par(folder: Path, names: list[str], scale: float = 1.0) -> None
 
 
 def test_dump_colmap_covisibility_with_kornia_sift(tmp_path: Path, capsys) -> None:
-    names = ["templeSR0001.png", "templeSR0002.png", "templeSR0003.png"]
+    names = [temple_image(1), temple_image(2), temple_image(3)]
     _colmap_from_par(tmp_path / "sparse", names, scale=2.0)  # calibrated at 1280 x 960, files are 640 x 480
     pairs = select_pairs_by_covisibility(read_colmap_images(tmp_path / "sparse" / "images.txt"),
                                          read_colmap_model(tmp_path / "sparse"), min_shared=150)
@@ -145,20 +146,20 @@ def test_dump_errors(tmp_path: Path, capsys) -> None:
                  "--min-angle", "10", "--max-angle", "20"]) == 1
     assert "no pair matches the selection" in capsys.readouterr().err and not (tmp_path / "x.hdf5").exists()
     # Images missing from the folder: named before any work is done.
-    with pytest.raises(FileNotFoundError, match="templeSR0001.png"):
+    with pytest.raises(FileNotFoundError, match=temple_image(1)):
         main(["--images", str(tmp_path), "--middlebury", str(PAR), "--out", str(tmp_path / "x.hdf5")])
 
 
 def test_dump_trains_with_kornia_fn_fit_unchanged(tmp_path: Path, capsys, monkeypatch) -> None:
     """`kornia-fn fit` on a dumped file: the tiny config, only the data module pointed at the dump."""
-    from training.cli import main as cli_main
+    from kornia_fn_training.cli import main as cli_main
 
     out = tmp_path / "temple.hdf5"
     _run(["--images", str(TEMPLE), "--middlebury", str(PAR), "--out", str(out), "--max-pairs", "4",
           "--max-size", "320", "--no-progress"], capsys)
     config = Path(__file__).resolve().parents[2] / "training" / "configs" / "tiny.yaml"
     monkeypatch.chdir(tmp_path)  # the tiny config logs to runs/tiny relative to the working folder
-    cli_main(["fit", "-c", str(config), "--data", "training.data.OANetDataModule", "--data.root", str(tmp_path),
+    cli_main(["fit", "-c", str(config), "--data", "kornia_fn_training.data.OANetDataModule", "--data.root", str(tmp_path),
               "--data.train_file", out.name, "--data.val_file", out.name, "--data.test_file", out.name,
               "--data.batch_size", "2", "--data.num_correspondences", "256", "--trainer.max_steps", "2",
               "--trainer.val_check_interval", "2"])

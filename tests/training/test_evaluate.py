@@ -7,8 +7,8 @@ import torch
 
 from kornia_fn import FNNet
 from kornia_fn.pretrained import save_checkpoint
-from training.evaluate import evaluate_file, main
-from training.synthetic import SyntheticConfig, generate_synthetic_split
+from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
+from kornia_fn.tools.evaluate import evaluate_file, main
 
 
 @pytest.fixture(scope="module")

@@ -17,14 +17,13 @@ from kornia.geometry.conversions import rotation_matrix_to_quaternion
 from kornia_fn import FNNet
 from kornia_fn.io import read_middlebury_par, relative_pose
 from kornia_fn.pretrained import save_checkpoint
-from training.cli import main as cli_main
-from training.match import main
+from conftest import PAR, TEMPLE, temple_image
 
-TEMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "middlebury-temple-sparse-ring"
-PAR = TEMPLE / "templeSR_par.txt"
-IMG0, IMG1 = TEMPLE / "templeSR0001.png", TEMPLE / "templeSR0002.png"
-pytestmark = [pytest.mark.skipif(not PAR.is_file(), reason="Middlebury temple data not found in ../shared/data"),
-              pytest.mark.usefixtures("one_torch_thread")]
+from kornia_fn.tools.match import main
+from kornia_fn_training.cli import main as cli_main
+
+IMG0, IMG1 = TEMPLE / temple_image(1), TEMPLE / temple_image(2)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 KEYS = {"image0", "image1", "features", "weights", "intrinsics", "K0", "K1", "num_matches", "num_inliers", "valid",
         "R", "t", "E", "F"}

@@ -8,16 +8,8 @@ import h5py
 import numpy as np
 import pytest
 
-from training.data import OANET_KEYS, OANetPairs
-from training.synthetic import (
-    INLIER,
-    UNIFORM,
-    SyntheticConfig,
-    generate_synthetic_split,
-    iter_synthetic_pairs,
-    summarize_oanet_file,
-    write_oanet_hdf5,
-)
+from kornia_fn.data.oanet import OANET_KEYS, OANetPairs, summarize_oanet_file, write_oanet_hdf5
+from kornia_fn.data.synthetic import INLIER, UNIFORM, SyntheticConfig, generate_synthetic_split, iter_synthetic_pairs
 
 SMALL = SyntheticConfig(num_correspondences=100)
 VARIABLE = SyntheticConfig(num_correspondences=80, min_correspondences=40)

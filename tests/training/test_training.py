@@ -11,15 +11,22 @@ import lightning as L
 import pytest
 import torch
 
-from kornia_fn import FNFilter
-from training.cli import export_lightning_checkpoint, main
-from training.data import SyntheticDataModule
-from training.module import FNNetModule
+from kornia_fn import FNFilter, FNNet
+from kornia_fn.losses import FNNetLoss
+from kornia_fn_training.cli import main
+from kornia_fn_training.data import SyntheticDataModule
+from kornia_fn_training.export import export_lightning_checkpoint
+from kornia_fn_training.module import FNNetModule
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY_CONFIG = ROOT / "training" / "configs" / "tiny.yaml"
 TINY_MODEL = dict(channels=16, clusters=8, depth=2, level2_blocks=1)
-TINY_DATA = dict(train_pairs=24, val_pairs=8, test_pairs=8, num_correspondences=128, batch_size=4, progress=False)
+TINY_DATA = dict(train_pairs=24, val_pairs=8, test_pairs=8, config={"num_correspondences": 128}, batch_size=4,
+                 progress=False)
+
+
+def tiny_net(side_channels: int = 2) -> FNNet:
+    return FNNet(side_channels=side_channels, **TINY_MODEL)
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +66,7 @@ def test_a_few_steps_lower_the_loss(tmp_path, cache):
     dm = SyntheticDataModule(cache_dir=str(cache), **TINY_DATA)
     dm.prepare_data()
     dm.setup("fit")
-    module = FNNetModule(lr=3e-3, essential_warmup_steps=10**9, **TINY_MODEL)
+    module = FNNetModule(tiny_net(), FNNetLoss(essential_warmup_steps=10**9), lr=3e-3)
     before = _fixed_batch_loss(module, dm)
     _trainer(tmp_path, 30).fit(module, datamodule=dm)
     after = _fixed_batch_loss(module, dm)
@@ -70,7 +77,7 @@ def test_resume_mid_epoch_is_exact(tmp_path, cache):
     def run(max_steps, ckpt_path=None, folder="a"):
         torch.manual_seed(0)
         dm = SyntheticDataModule(cache_dir=str(cache), **TINY_DATA)
-        module = FNNetModule(essential_warmup_steps=2, **TINY_MODEL)
+        module = FNNetModule(tiny_net(), FNNetLoss(essential_warmup_steps=2))
         record = RecordBatches()
         checkpoint = L.pytorch.callbacks.ModelCheckpoint(dirpath=tmp_path / folder, save_last=True, every_n_train_steps=1)
         trainer = _trainer(tmp_path / folder, max_steps, callbacks=[record, checkpoint])
@@ -89,7 +96,7 @@ def test_resume_mid_epoch_is_exact(tmp_path, cache):
 
 def test_non_finite_loss_skips_the_step(tmp_path, cache):
     dm = SyntheticDataModule(cache_dir=str(cache), **TINY_DATA)
-    module = FNNetModule(**TINY_MODEL)
+    module = FNNetModule(tiny_net())
     original = module.loss.forward
 
     def poisoned(outputs, ys, R, t, mask=None, step=0):
@@ -107,7 +114,7 @@ def test_non_finite_loss_skips_the_step(tmp_path, cache):
 
 def test_side_info_mismatch_is_reported(tmp_path, cache):
     dm = SyntheticDataModule(cache_dir=str(cache), side_info=("ratios",), **TINY_DATA)
-    module = FNNetModule(side_info=("ratios", "mutuals"), **TINY_MODEL)
+    module = FNNetModule(tiny_net(), side_info=("ratios", "mutuals"))
     with pytest.raises(ValueError, match="set --model.side_info to match --data.side_info"):
         _trainer(tmp_path, 1).fit(module, datamodule=dm)
 
@@ -141,7 +148,7 @@ def test_cli_resume_continues_the_step_count(tmp_path, cache):
 
 def test_ddp_with_two_cpu_processes(tmp_path, cache):
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    command = [sys.executable, "-m", "training.cli", "fit", *_cli_overrides(tmp_path, cache),
+    command = [sys.executable, "-m", "kornia_fn_training.cli", "fit", *_cli_overrides(tmp_path, cache),
                "--trainer.strategy", "ddp", "--trainer.devices", "2", "--trainer.accelerator", "cpu",
                "--trainer.max_steps", "3"]
     result = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
@@ -151,9 +158,7 @@ def test_ddp_with_two_cpu_processes(tmp_path, cache):
 
 
 def test_cli_finetune_config_runs(tmp_path):
-    temple = ROOT.parent / "shared" / "data" / "middlebury-temple-sparse-ring"
-    if not temple.is_dir():
-        pytest.skip(f"the Middlebury temple fixture is not at {temple}")
+    temple = ROOT / "tests" / "data" / "temple"
     main(["fit", "-c", str(ROOT / "training" / "configs" / "finetune.yaml"),
           "--model.filter_checkpoint", "null",
           "--model.filter_kwargs", '{"channels": 16, "clusters": 4, "depth": 2, "level2_blocks": 1}',

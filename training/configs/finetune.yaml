@@ -1,7 +1,7 @@
 # End-to-end fine-tuning on calibrated image pairs: a learned descriptor head + soft matcher upstream of
 # FNFilter, trained through FNFilter's weighted eight-point (see docs/tutorial.md, section 3).
 #   kornia-fn fit -c training/configs/finetune.yaml
-# Defaults: the Middlebury temple ring beside the checkout (replace images / calibration with your own folder
+# Defaults: the small copy of the Middlebury temple ring in tests/data/temple (replace images / calibration with your own folder
 # and a Middlebury *_par.txt or a COLMAP text model), the shipped FN-Net frozen, the descriptor head trained.
 seed_everything: 0
 trainer:
@@ -23,7 +23,7 @@ trainer:
         mode: min
         save_last: true
 model:
-  class_path: training.finetune.FinetuneModule
+  class_path: kornia_fn_training.finetuning.FinetuneModule
   init_args:
     filter_checkpoint: shipped      # or a kornia_fn checkpoint path, or null for a random FN-Net
     freeze_filter: true             # false: train FN-Net too
@@ -34,10 +34,10 @@ model:
     essential_weight: 1.0
     classification_weight: 0.1
 data:
-  class_path: training.finetune.ImagePairsDataModule
+  class_path: kornia_fn_training.finetuning.ImagePairsDataModule
   init_args:
-    images: ../shared/data/middlebury-temple-sparse-ring
-    calibration: ../shared/data/middlebury-temple-sparse-ring/templeSR_par.txt
+    images: tests/data/temple
+    calibration: tests/data/temple/templeSR_par.txt
     min_angle: 5
     max_angle: 40
     max_size: 320

@@ -1,7 +1,7 @@
 # The recipe of the weights shipped in kornia_fn/pretrained/ (see kornia_fn/pretrained/README.md):
 #   kornia-fn fit -c training/configs/shipped.yaml                                    # FN-Net, linear (shipped)
-#   kornia-fn fit -c training/configs/shipped.yaml --model.soft_threshold quadratic    # ablation
-#   kornia-fn fit -c training/configs/shipped.yaml --model.level2 oa                   # OANet, same budget
+#   kornia-fn fit -c training/configs/shipped.yaml --model.net.init_args.soft_threshold quadratic   # ablation
+#   kornia-fn fit -c training/configs/shipped.yaml --model.net.init_args.level2 oa                  # OANet
 # (The ablation that chose the linear form ran this file with quadratic as its default and the linear form as
 # the override: the same three runs.)
 # A 64-channel, 250-cluster FN-Net (the published shape is 128 / 500) so that 2500 steps fit a 2-core CPU
@@ -29,27 +29,35 @@ trainer:
         save_last: true
         filename: best-{step}
 model:
-  class_path: training.module.FNNetModule
+  class_path: kornia_fn_training.module.FNNetModule
   init_args:
+    net:
+      class_path: kornia_fn.FNNet
+      init_args:
+        side_channels: 2      # one per side_info entry
+        channels: 64
+        clusters: 250
+        depth: 6
+        stages: 2
+        level2: fn
+        level2_blocks: 3
+        soft_threshold: linear
+    loss:
+      class_path: kornia_fn.losses.FNNetLoss
+      init_args:
+        essential_weight: 0.5
+        essential_warmup_steps: 800
     side_info: [ratios, mutuals]
-    channels: 64
-    clusters: 250
-    depth: 6
-    stages: 2
-    level2: fn
-    level2_blocks: 3
-    soft_threshold: linear
     lr: 0.001
-    essential_weight: 0.5
-    essential_warmup_steps: 800
 data:
-  class_path: training.data.SyntheticDataModule
+  class_path: kornia_fn_training.data.SyntheticDataModule
   init_args:
     train_pairs: 4000
     val_pairs: 100
     test_pairs: 500
-    num_correspondences: 2000
-    collate_num_correspondences: 1000
+    config:
+      num_correspondences: 2000    # generated per pair
+    num_correspondences: 1000      # drawn per pair and step by the collate
     batch_size: 16
     num_workers: 0
     side_info: [ratios, mutuals]

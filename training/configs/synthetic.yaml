@@ -11,7 +11,7 @@ trainer:
   val_check_interval: 100
   check_val_every_n_epoch: null
   log_every_n_steps: 10
-  use_distributed_sampler: false   # the training loader shards itself (training/resumable.py)
+  use_distributed_sampler: false   # the training loader shards itself (kornia_fn_training.resumable)
   default_root_dir: runs/synthetic
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
@@ -25,22 +25,30 @@ trainer:
         save_last: true
         filename: best-{step}
 model:
-  class_path: training.module.FNNetModule
+  class_path: kornia_fn_training.module.FNNetModule
   init_args:
+    net:
+      class_path: kornia_fn.FNNet
+      init_args:
+        side_channels: 2      # one per side_info entry
+        channels: 64
+        clusters: 250
+        level2: fn
+        soft_threshold: linear
+    loss:
+      class_path: kornia_fn.losses.FNNetLoss
+      init_args:
+        essential_warmup_steps: 200
     side_info: [ratios, mutuals]
-    channels: 64
-    clusters: 250
-    level2: fn
-    soft_threshold: linear
     lr: 0.001
-    essential_warmup_steps: 200
 data:
-  class_path: training.data.SyntheticDataModule
+  class_path: kornia_fn_training.data.SyntheticDataModule
   init_args:
     train_pairs: 2000
     val_pairs: 100
     test_pairs: 100
-    num_correspondences: 1000
+    config:
+      num_correspondences: 1000
     batch_size: 16
     num_workers: 1
     side_info: [ratios, mutuals]

@@ -21,23 +21,31 @@ trainer:
         every_n_train_steps: 1
         filename: best-{step}
 model:
-  class_path: training.module.FNNetModule
+  class_path: kornia_fn_training.module.FNNetModule
   init_args:
+    net:
+      class_path: kornia_fn.FNNet
+      init_args:
+        side_channels: 2
+        channels: 16
+        clusters: 8
+        depth: 2
+        level2_blocks: 1
+    loss:
+      class_path: kornia_fn.losses.FNNetLoss
+      init_args:
+        essential_warmup_steps: 2
     side_info: [ratios, mutuals]
-    channels: 16
-    clusters: 8
-    depth: 2
-    level2_blocks: 1
     lr: 0.003
-    essential_warmup_steps: 2
     test_robust_method: ransac
 data:
-  class_path: training.data.SyntheticDataModule
+  class_path: kornia_fn_training.data.SyntheticDataModule
   init_args:
     train_pairs: 24
     val_pairs: 8
     test_pairs: 8
-    num_correspondences: 128
+    config:
+      num_correspondences: 128
     batch_size: 4
     num_workers: 0
     side_info: [ratios, mutuals]

@@ -9,7 +9,7 @@ trainer:
   val_check_interval: 10000
   check_val_every_n_epoch: null
   log_every_n_steps: 100
-  use_distributed_sampler: false   # the training loader shards itself (training/resumable.py)
+  use_distributed_sampler: false   # the training loader shards itself (kornia_fn_training.resumable)
   default_root_dir: runs/yfcc
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
@@ -28,15 +28,22 @@ trainer:
         save_top_k: 1
         filename: latest-{step}
 model:
-  class_path: training.module.FNNetModule
+  class_path: kornia_fn_training.module.FNNetModule
   init_args:
+    net:
+      class_path: kornia_fn.FNNet
+      init_args:
+        side_channels: 2      # one per side_info entry
+        level2: fn
+    loss:
+      class_path: kornia_fn.losses.FNNetLoss
+      init_args:
+        essential_weight: 0.5
+        essential_warmup_steps: 20000
     side_info: [ratios, mutuals]
-    level2: fn
     lr: 0.001
-    essential_weight: 0.5
-    essential_warmup_steps: 20000
 data:
-  class_path: training.data.OANetDataModule
+  class_path: kornia_fn_training.data.OANetDataModule
   init_args:
     root: data_dump
     train_file: yfcc-sift-2000-train.hdf5

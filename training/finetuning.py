@@ -1,14 +1,13 @@
-"""Lightning wrappers of end-to-end fine-tuning (:mod:`kornia_fn.finetune`) on calibrated image pairs.
+"""Lightning wrappers of end-to-end fine-tuning (:mod:`kornia_fn.pipeline`) on calibrated image pairs.
 
     kornia-fn fit -c training/configs/finetune.yaml
 
 Data: a folder of images with known cameras (a Middlebury ``*_par.txt`` file or a COLMAP text model), pairs
-selected by their relative rotation angle. Keypoints come from Kornia's SIFT, computed once per image.
+selected by their relative rotation angle (:func:`kornia_fn.io.select_pairs_by_rotation`). Keypoints come from Kornia's SIFT, computed once per image.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Optional
 
@@ -17,15 +16,19 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from kornia_fn import FNFilter
-from kornia_fn.finetune import DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
-from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
+from kornia_fn.io import (
+    read_colmap_model,
+    read_image,
+    read_middlebury_par,
+    relative_pose,
+    scale_intrinsics,
+    select_pairs_by_rotation,
+)
 from kornia_fn.metrics import evaluate_poses, pose_error
+from kornia_fn.pipeline import DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
+from kornia_fn_training.resumable import ResumableDataLoader
 
 __all__ = ["CalibratedPairs", "FinetuneModule", "ImagePairsDataModule"]
-
-
-def _rotation_angle_deg(R: torch.Tensor) -> float:
-    return math.degrees(math.acos(max(-1.0, min(1.0, (float(R.trace()) - 1) / 2))))
 
 
 class CalibratedPairs(Dataset):
@@ -52,13 +55,7 @@ class CalibratedPairs(Dataset):
             raise FileNotFoundError(f"CalibratedPairs: images missing in {self.folder}: {missing[:5]}")
         self.max_size = max_size
         self.num_features = num_features
-        ordered = list(self.cameras)
-        self.pairs = []
-        for i, a in enumerate(ordered):
-            for b in ordered[i + 1:]:
-                R, _ = relative_pose(self.cameras[a].R, self.cameras[a].t, self.cameras[b].R, self.cameras[b].t)
-                if min_angle <= _rotation_angle_deg(R) <= max_angle:
-                    self.pairs.append((a, b))
+        self.pairs = [(pair.name0, pair.name1) for pair in select_pairs_by_rotation(self.cameras, min_angle, max_angle)]
         if not self.pairs:
             raise ValueError(f"CalibratedPairs: no pair of {calibration} lies {min_angle}-{max_angle} degrees apart.")
         self._views: dict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
@@ -127,8 +124,6 @@ class ImagePairsDataModule(L.LightningDataModule):
         self.train_indices = [i for i in indices if i not in self.val_indices] if h.val_every else indices
 
     def train_dataloader(self) -> DataLoader:
-        from training.resumable import ResumableDataLoader
-
         subset = torch.utils.data.Subset(self.pairs, self.train_indices)
         return ResumableDataLoader(subset, batch_size=self.hparams.batch_size, seed=self.hparams.seed,
                                    collate_fn=collate_image_pairs)

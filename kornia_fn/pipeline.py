@@ -24,8 +24,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from .filter import FNFilter
-from .geometry import essential_from_pose, normalize_keypoints, symmetric_epipolar_distance
-from .losses import LABEL_THRESHOLD, classification_loss, essential_loss, virtual_correspondences
+from .geometry import LABEL_THRESHOLD, essential_from_pose, inlier_labels, normalize_keypoints, symmetric_epipolar_distance
+from .losses import classification_loss, essential_loss, virtual_correspondences
 
 __all__ = ["DescriptorHead", "MatchAndFilter", "SoftMatcher", "pipeline_loss"]
 
@@ -205,7 +205,7 @@ def pipeline_loss(
     x0 = normalize_keypoints(out["keypoints0"][:, None], K0[batch_indexes])[:, 0]
     x1 = normalize_keypoints(out["keypoints1"][:, None], K1[batch_indexes])[:, 0]
     residual = symmetric_epipolar_distance(x0[:, None], x1[:, None], E_true[batch_indexes])[:, 0].detach()
-    labels = residual < label_threshold
+    labels = inlier_labels(residual, label_threshold)
     per_pair = [classification_loss(out["logits"][batch_indexes == b][None], labels[batch_indexes == b][None])
                 for b in valid.nonzero()[:, 0].tolist()]
     classification = torch.stack(per_pair).mean() if per_pair else out["logits"].new_zeros(())

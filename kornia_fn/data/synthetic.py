@@ -9,32 +9,36 @@ mutual-nearest flags are drawn per kind, with overlap, so they are informative b
 
 Labels are never taken from the generator's own truth: ``ys`` is the squared symmetric epipolar distance of the
 stored normalized coordinates under the ground-truth essential matrix (:mod:`kornia_fn.geometry`), and a
-correspondence is an inlier when it is below 1e-4, exactly OANet's rule on real data. So near misses that land on
+correspondence is an inlier by :func:`kornia_fn.geometry.inlier_labels`, exactly OANet's rule on real data. So near misses that land on
 their epipolar line are labelled inliers, as they would be on YFCC.
 
 Pair ``i`` of seed ``s`` comes from ``np.random.Generator(PCG64(SeedSequence([s, i])))`` alone: it is the same
-whatever the number of pairs written. Run ``python -m training.synthetic out.hdf5 --pairs 200`` to write a file
-and print its statistics.
+whatever the number of pairs written. Files are written by :func:`kornia_fn.data.oanet.write_oanet_hdf5`;
+``kornia-fn generate out.hdf5 --pairs 200`` writes one and prints its statistics.
+
+:func:`make_two_view` is the other, much simpler generator: exact correspondences of random points seen by two
+random cameras, as tensors, for tests and benchmarks.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import os
-import sys
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional, Union
 
-import h5py
 import numpy as np
 import torch
 
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
 from kornia_fn.geometry import essential_from_pose, symmetric_epipolar_distance
-from training.data import LABEL_THRESHOLD, OANET_KEYS, OANetPairs
+from kornia_fn.metrics import rotation_angle
+
+from .oanet import write_oanet_hdf5
 
 __all__ = [
     "INLIER",
@@ -43,13 +47,11 @@ __all__ = [
     "SWAP",
     "SyntheticConfig",
     "UNIFORM",
-    "format_summary",
     "generate_synthetic_split",
     "iter_synthetic_pairs",
     "label_pairs",
-    "summarize_oanet_file",
+    "make_two_view",
     "synthesize_pair",
-    "write_oanet_hdf5",
 ]
 
 PathLike = Union[str, os.PathLike]
@@ -239,11 +241,6 @@ def _perpendicular_unit(rng: np.random.Generator, direction: np.ndarray) -> np.n
     return _unit(v - v.dot(direction) * direction)
 
 
-def rotation_angle_deg(R: np.ndarray) -> float:
-    """Angle of the rotation matrix ``R`` in degrees."""
-    return math.degrees(math.acos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
-
-
 def _log_uniform(rng: np.random.Generator, low: float, high: float, size: Any = None) -> Any:
     return np.exp(rng.uniform(math.log(low), math.log(high), size=size))
 
@@ -338,7 +335,7 @@ def _choose_pose(rng: np.random.Generator, config: SyntheticConfig, camera1: Cam
     best, best_overlap = None, -1.0
     for _ in range(MAX_POSE_ATTEMPTS):
         R, t = sample_relative_pose(rng, config, target)
-        if rotation_angle_deg(R) > config.max_rotation_deg:
+        if float(rotation_angle(torch.from_numpy(R)[None])[0]) > config.max_rotation_deg:
             continue
         overlap = float(_visible_in_camera1(camera1, R, t, probe)[2].mean())
         if overlap >= MIN_OVERLAP:
@@ -546,88 +543,6 @@ def iter_synthetic_pairs(num_pairs: int, config: Optional[SyntheticConfig] = Non
         yield from chunk
 
 
-def _canonical(key: str, value: Any, index: int) -> np.ndarray:
-    """One pair's array of ``key`` as float32 in OANet's published shape."""
-    array = np.asarray(value, dtype=np.float32)
-    if key == "xs":
-        if array.size % 4 or array.shape[-1] != 4:
-            raise ValueError(f"pair {index}, key 'xs': expected (1, N, 4) or (N, 4), got {array.shape}")
-        return array.reshape(1, -1, 4)
-    shapes = {"ys": (-1, 1), "ratios": (-1,), "mutuals": (-1,), "Rs": (3, 3), "ts": (3, 1)}
-    if key in ("f1s", "f2s"):
-        if array.size not in (1, 2):
-            raise ValueError(f"pair {index}, key {key!r}: expected [fx, fy] or one focal, got {array.shape}")
-        return np.broadcast_to(array.reshape(-1), (2,)).reshape(1, 2).copy()
-    if key in ("cx1s", "cy1s", "cx2s", "cy2s"):
-        if array.size != 1:
-            raise ValueError(f"pair {index}, key {key!r}: expected one value, got {array.shape}")
-        return array.reshape(1)
-    try:
-        return array.reshape(shapes[key])
-    except ValueError as err:
-        raise ValueError(f"pair {index}, key {key!r}: cannot store shape {array.shape} as {shapes[key]}") from err
-
-
-def _progress(iterable: Iterable[Any], total: Optional[int], description: str, enabled: bool) -> Iterable[Any]:
-    """Wraps ``iterable`` in a tqdm bar (or a plain stderr counter without tqdm) when ``enabled``."""
-    if not enabled:
-        return iterable
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm comes with lightning
-        def counter() -> Iterator[Any]:
-            for done, item in enumerate(iterable, 1):
-                if done % 100 == 0 or done == total:
-                    print(f"\r{description}: {done}/{total or '?'}", end="", file=sys.stderr, flush=True)
-                yield item
-            print(file=sys.stderr)
-
-        return counter()
-    return tqdm(iterable, total=total, desc=description, unit="pair")
-
-
-def write_oanet_hdf5(path: PathLike, pairs: Iterable[Mapping[str, Any]], keys: Sequence[str] = OANET_KEYS,
-                     num_pairs: Optional[int] = None, progress: bool = False,
-                     description: Optional[str] = None) -> int:
-    """Writes pairs in OANet's HDF5 layout: one group per key, datasets ``"0"``, ``"1"``, ... in float32.
-
-    Shapes follow the published table (``xs`` (1, N, 4), ``ys`` (N, 1), ``Rs`` (3, 3), ``ts`` (3, 1), ``ratios``
-    and ``mutuals`` (N,), ``cx1s`` ... (1,), ``f1s`` and ``f2s`` (1, 2)); other entries of a pair dict are ignored.
-    The file appears atomically: it is written under a temporary name in the same folder, then renamed, so an
-    interrupted run leaves no half file at ``path``.
-
-    Args:
-        path: the ``.hdf5`` file to (over)write.
-        pairs: dicts holding at least ``keys``, e.g. from :func:`iter_synthetic_pairs`.
-        keys: the groups to write (default: all twelve).
-        num_pairs: the number of pairs, for the progress bar only.
-        progress: show a progress bar.
-        description: the progress bar's label.
-
-    Returns:
-        The number of pairs written.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.partial-{os.getpid()}")
-    written = 0
-    try:
-        with h5py.File(temporary, "w") as file:
-            groups = {key: file.create_group(key) for key in keys}
-            for index, pair in enumerate(_progress(pairs, num_pairs, description or path.name, progress)):
-                missing = [key for key in keys if key not in pair]
-                if missing:
-                    raise KeyError(f"pair {index} lacks key(s) {missing} needed by the OANet layout")
-                for key in keys:
-                    groups[key].create_dataset(str(index), data=_canonical(key, pair[key], index))
-                written += 1
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
-    return written
-
-
 def generate_synthetic_split(path: PathLike, num_pairs: int, config: Optional[SyntheticConfig] = None,
                              seed: int = 0, progress: bool = True) -> Path:
     """Generates ``num_pairs`` labelled synthetic pairs into an OANet-format file, atomically.
@@ -647,93 +562,43 @@ def generate_synthetic_split(path: PathLike, num_pairs: int, config: Optional[Sy
     return Path(path)
 
 
-def _quantiles(values: np.ndarray) -> dict[str, float]:
-    if values.size == 0:
-        return {}
-    q = np.percentile(values, [5, 25, 50, 75, 95])
-    return {"mean": float(values.mean()), "min": float(values.min()), "p5": float(q[0]), "p25": float(q[1]),
-            "median": float(q[2]), "p75": float(q[3]), "p95": float(q[4]), "max": float(values.max())}
+def make_two_view(
+    batch: int = 2, n: int = 64, dtype: torch.dtype = torch.float64, seed: int = 0, outliers: float = 0.0
+) -> dict[str, torch.Tensor]:
+    r"""Points in front of two cameras with motion :math:`X_1 = R X_0 + t`: normalized and pixel coordinates.
 
-
-def summarize_oanet_file(path: PathLike, label_threshold: float = LABEL_THRESHOLD,
-                         max_pairs: Optional[int] = None) -> dict[str, Any]:
-    """Statistics of an OANet-format file (synthetic or real), read with :class:`training.data.OANetPairs`.
+    Rotations are small (axis-angle with 0.15 rad standard deviation per component), translations unit, depths
+    in [4, 8], both cameras ``fx = fy = 600``, principal point (320, 240). A share ``outliers`` of the points
+    of image 1 is replaced by uniform random points.
 
     Args:
-        path: the file.
-        label_threshold: the label rule, ``ys < label_threshold``.
-        max_pairs: look at the first pairs only.
+        batch: number of pairs.
+        n: correspondences per pair.
+        dtype: dtype of the returned tensors.
+        seed: seed of the generator.
+        outliers: probability of a correspondence being an outlier.
 
     Returns:
-        A dict: ``num_pairs``; ``correspondences``, ``inlier_ratio`` (by the label rule, per pair),
-        ``rotation_deg`` and ``focal_px`` (image 0) as quantile dicts; ``share_of_pairs_with_inlier_ratio_below``
-        for 5 %, 10 % and 20 %; ``ratio_mean`` and ``mutual_rate`` for labelled inliers and outliers.
+        ``R`` (B, 3, 3), ``t`` (B, 3, 1), ``x0``, ``x1`` (B, N, 2) normalized, ``K`` (B, 3, 3), ``kp0``, ``kp1``
+        (B, N, 2) pixels and ``inlier`` (B, N) bool.
+
+    Example:
+        >>> g = make_two_view(batch=1, n=10)
+        >>> g["x0"].shape, bool(g["inlier"].all())
+        (torch.Size([1, 10, 2]), True)
     """
-    pairs = OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=max_pairs, label_threshold=label_threshold)
-    sizes, inlier_ratios, rotations, focals = [], [], [], []
-    ratio_sums, mutual_sums, counts = np.zeros(2), np.zeros(2), np.zeros(2)
-    for i in range(len(pairs)):
-        item = pairs[i]
-        labels = item["labels"].numpy()
-        side = item["side"].numpy()
-        sizes.append(len(labels))
-        inlier_ratios.append(labels.mean())
-        rotations.append(rotation_angle_deg(item["R"].numpy().astype(np.float64)))
-        focals.append(float(item["K0"][0, 0]))
-        for slot, selection in ((0, labels), (1, ~labels)):
-            ratio_sums[slot] += side[selection, 0].sum()
-            mutual_sums[slot] += side[selection, 1].sum()
-            counts[slot] += selection.sum()
-    pairs.close()
-    ratios = np.asarray(inlier_ratios)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio_mean, mutual_rate = ratio_sums / counts, mutual_sums / counts
-    return {
-        "num_pairs": len(sizes),
-        "correspondences": _quantiles(np.asarray(sizes, dtype=float)),
-        "inlier_ratio": _quantiles(ratios),
-        "share_of_pairs_with_inlier_ratio_below": {str(x): float((ratios < x).mean()) if ratios.size else math.nan
-                                                   for x in (0.05, 0.1, 0.2)},
-        "ratio_mean": {"inlier": float(ratio_mean[0]), "outlier": float(ratio_mean[1])},
-        "mutual_rate": {"inlier": float(mutual_rate[0]), "outlier": float(mutual_rate[1])},
-        "rotation_deg": _quantiles(np.asarray(rotations)),
-        "focal_px": _quantiles(np.asarray(focals)),
-    }
-
-
-def format_summary(summary: Mapping[str, Any]) -> str:
-    """:func:`summarize_oanet_file`'s dict as readable lines."""
-    lines = [f"pairs: {summary['num_pairs']}"]
-    for name in ("correspondences", "inlier_ratio", "rotation_deg", "focal_px"):
-        stats = summary[name]
-        lines.append(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
-    below = summary["share_of_pairs_with_inlier_ratio_below"]
-    lines.append("share of pairs with inlier ratio below: " + ", ".join(f"{k}: {v:.3f}" for k, v in below.items()))
-    lines.append("mean Lowe ratio: inliers {inlier:.3f}, outliers {outlier:.3f}".format(**summary["ratio_mean"]))
-    lines.append("mutual rate: inliers {inlier:.3f}, outliers {outlier:.3f}".format(**summary["mutual_rate"]))
-    return "\n".join(lines)
-
-
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """``python -m training.synthetic OUT.hdf5 [--pairs P] [--correspondences N] [--seed S]``: write, summarize."""
-    parser = argparse.ArgumentParser(description="Write synthetic correspondences in OANet's HDF5 layout.")
-    parser.add_argument("path", help="output .hdf5 file (summarized only, if it exists and --summary-only)")
-    parser.add_argument("--pairs", type=int, default=200)
-    parser.add_argument("--correspondences", type=int, default=SyntheticConfig.num_correspondences)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--summary-only", action="store_true", help="do not generate, only summarize PATH")
-    args = parser.parse_args(argv)
-    if not args.summary_only:
-        import time
-
-        begin = time.perf_counter()
-        config = SyntheticConfig(num_correspondences=args.correspondences)
-        generate_synthetic_split(args.path, args.pairs, config, args.seed)
-        print(f"wrote {args.pairs} pairs x {args.correspondences} correspondences to {args.path} in "
-              f"{time.perf_counter() - begin:.1f} s", file=sys.stderr)
-    print(format_summary(summarize_oanet_file(args.path)))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    g = torch.Generator().manual_seed(seed)
+    R = axis_angle_to_rotation_matrix(torch.randn(batch, 3, generator=g, dtype=torch.float64) * 0.15)
+    t = torch.nn.functional.normalize(torch.randn(batch, 3, 1, generator=g, dtype=torch.float64), dim=1)
+    depth = 4 + 4 * torch.rand(batch, n, 1, generator=g, dtype=torch.float64)
+    X0 = torch.cat([(torch.rand(batch, n, 2, generator=g, dtype=torch.float64) * 1.2 - 0.6) * depth, depth], -1)
+    X1 = (R @ X0.mT + t).mT
+    x0, x1 = X0[..., :2] / X0[..., 2:], X1[..., :2] / X1[..., 2:]
+    is_outlier = torch.rand(batch, n, generator=g) < outliers
+    x1 = torch.where(is_outlier[..., None], torch.rand(batch, n, 2, generator=g, dtype=torch.float64) - 0.5, x1)
+    K = torch.tensor([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], dtype=torch.float64).expand(batch, 3, 3)
+    kp0 = x0 * 600 + torch.tensor([320.0, 240.0], dtype=torch.float64)
+    kp1 = x1 * 600 + torch.tensor([320.0, 240.0], dtype=torch.float64)
+    cast = {k: v.to(dtype) for k, v in dict(R=R, t=t, x0=x0, x1=x1, K=K.contiguous(), kp0=kp0, kp1=kp1).items()}
+    cast["inlier"] = ~is_outlier
+    return cast

@@ -11,12 +11,11 @@ Pipeline, OANet's protocol:
 4. normalized coordinates with the intrinsics, ground-truth labels ``ys`` = squared symmetric epipolar distance
    under the ground-truth essential matrix (:func:`kornia_fn.geometry.essential_from_pose`,
    :func:`kornia_fn.geometry.symmetric_epipolar_distance`);
-5. written with :func:`training.synthetic.write_oanet_hdf5` in OANet's exact layout.
+5. written with :func:`kornia_fn.data.oanet.write_oanet_hdf5` in OANet's exact layout.
 
 Example (the Middlebury temple ring, Seitz et al., CVPR 2006)::
 
-    kornia-fn dump --images ../shared/data/middlebury-temple-sparse-ring \\
-        --middlebury ../shared/data/middlebury-temple-sparse-ring/templeSR_par.txt --out temple.hdf5
+    kornia-fn dump --images tests/data/temple --middlebury tests/data/temple/templeSR_par.txt --out temple.hdf5
 
 A summary (pairs written and skipped, correspondences and inlier ratios) is printed as JSON to stdout.
 """
@@ -28,22 +27,23 @@ import json
 import sys
 from collections import OrderedDict
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
 import torch
 
+from kornia_fn.data.oanet import SIDE_INFO_NAMES, write_oanet_hdf5
 from kornia_fn.geometry import (
     MIN_CORRESPONDENCES,
     essential_from_pose,
+    inlier_labels,
     normalize_keypoints,
     symmetric_epipolar_distance,
 )
 from kornia_fn.io import (
     CameraPose,
-    ColmapImage,
+    ImagePair,
     read_colmap_cameras,
     read_colmap_images,
     read_colmap_model,
@@ -51,110 +51,15 @@ from kornia_fn.io import (
     read_image,
     relative_pose,
     scale_intrinsics,
+    select_pairs_by_covisibility,
+    select_pairs_by_rotation,
 )
-from kornia_fn.matching import matches_from_features, opencv_sift_features, sift_features
-from kornia_fn.metrics import rotation_error
+from kornia_fn.matching import FEATURES, matches_from_features, opencv_sift_features, sift_features
 
-__all__ = [
-    "FEATURES",
-    "ImagePair",
-    "dump",
-    "main",
-    "make_oanet_pair",
-    "select_pairs_by_covisibility",
-    "select_pairs_by_rotation",
-]
+__all__ = ["dump", "main", "make_oanet_pair"]
 
-#: The ``--features`` choices.
-FEATURES = ("opencv-sift", "kornia-sift")
-#: A pair whose camera centres are closer than this share of their mean distance to the world origin has no
-#: usable baseline (the essential matrix is undefined) and is skipped.
-MIN_RELATIVE_BASELINE = 1e-6
 #: Images whose features are kept in memory while dumping (pairs share images).
 FEATURE_CACHE_SIZE = 64
-
-
-@dataclass(frozen=True)
-class ImagePair:
-    """A selected pair: image names (relative to the image folder) and why it was selected.
-
-    Attributes:
-        name0: image 0 (OANet's image 1).
-        name1: image 1 (OANet's image 2).
-        angle_deg: relative rotation angle in degrees.
-        shared_points: 3D points seen by both (COLMAP covisibility), or ``None``.
-    """
-
-    name0: str
-    name1: str
-    angle_deg: float
-    shared_points: Optional[int] = None
-
-
-def _rotation_angle(pose_a: CameraPose, pose_b: CameraPose) -> float:
-    R, _ = relative_pose(pose_a.R, pose_a.t, pose_b.R, pose_b.t)
-    return float(rotation_error(R[None], torch.eye(3, dtype=R.dtype)[None])[0])
-
-
-def _baseline_ok(pose_a: CameraPose, pose_b: CameraPose) -> bool:
-    centre_a, centre_b = -pose_a.R.T @ pose_a.t, -pose_b.R.T @ pose_b.t
-    scale = max(float(centre_a.norm() + centre_b.norm()) / 2, 1e-12)
-    return float((centre_a - centre_b).norm()) > MIN_RELATIVE_BASELINE * scale
-
-
-def select_pairs_by_rotation(
-    poses: Mapping[str, CameraPose], min_angle: float = 5.0, max_angle: float = 40.0
-) -> list[ImagePair]:
-    """Every pair of images whose relative rotation lies in ``[min_angle, max_angle]`` degrees, in file order.
-
-    Args:
-        poses: cameras by image name.
-        min_angle: smallest relative rotation in degrees (near-identical views teach nothing).
-        max_angle: largest relative rotation in degrees (SIFT rarely matches beyond ~40 degrees).
-
-    Returns:
-        The pairs ``(a, b)`` with ``a`` before ``b`` in ``poses``; pairs without a baseline are left out.
-    """
-    if not 0 <= min_angle <= max_angle:
-        raise ValueError(f"need 0 <= min_angle <= max_angle, got {min_angle}, {max_angle}")
-    names = list(poses)
-    pairs = []
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            angle = _rotation_angle(poses[a], poses[b])
-            if min_angle <= angle <= max_angle and _baseline_ok(poses[a], poses[b]):
-                pairs.append(ImagePair(a, b, angle))
-    return pairs
-
-
-def select_pairs_by_covisibility(
-    images: Mapping[str, ColmapImage], poses: Mapping[str, CameraPose], min_shared: int = 100,
-    min_angle: float = 0.0, max_angle: float = 180.0,
-) -> list[ImagePair]:
-    """Pairs of a COLMAP model that observe at least ``min_shared`` common 3D points, most shared first.
-
-    Args:
-        images: ``images.txt`` by name (:func:`kornia_fn.io.read_colmap_images`), for the observed point ids.
-        poses: cameras by name (:func:`kornia_fn.io.read_colmap_model`).
-        min_shared: the least number of shared 3D points.
-        min_angle: also require this relative rotation at least (degrees).
-        max_angle: and at most this.
-
-    Returns:
-        The pairs, sorted by decreasing number of shared points (ties in file order).
-    """
-    names = [name for name in images if name in poses]
-    pairs = []
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            shared = len(images[a].point3d_ids & images[b].point3d_ids)
-            if shared < min_shared or not _baseline_ok(poses[a], poses[b]):
-                continue
-            angle = _rotation_angle(poses[a], poses[b])
-            if min_angle <= angle <= max_angle:
-                pairs.append(ImagePair(a, b, angle, shared))
-    pairs.sort(key=lambda pair: -(pair.shared_points or 0))
-    return pairs
 
 
 def make_oanet_pair(
@@ -188,8 +93,7 @@ def make_oanet_pair(
         "ys": f32(ys[:, None]),
         "Rs": f32(R),
         "ts": f32(t[:, None]),
-        "ratios": f32(matches["ratio"]),
-        "mutuals": f32(matches["mutual"]),
+        **{key: f32(matches[name]) for key, name in SIDE_INFO_NAMES.items()},
         "cx1s": f32([K0[0, 2]]),
         "cy1s": f32([K0[1, 2]]),
         "cx2s": f32([K1[0, 2]]),
@@ -249,7 +153,7 @@ def _iter_pairs(pairs: Sequence[ImagePair], poses: Mapping[str, CameraPose], cac
         R, t = relative_pose(cam0.R, cam0.t, cam1.R, cam1.t)
         item = make_oanet_pair(matches, scale_intrinsics(cam0.K, sx0, sy0), scale_intrinsics(cam1.K, sx1, sy1), R, t)
         record = {"pair": [pair.name0, pair.name1], "angle_deg": round(pair.angle_deg, 2), "matches": n,
-                  "inlier_ratio": round(float((item["ys"] < 1e-4).mean()), 4)}
+                  "inlier_ratio": round(float(inlier_labels(item["ys"]).mean()), 4)}
         if pair.shared_points is not None:
             record["shared_points"] = pair.shared_points
         records.append(record)
@@ -284,10 +188,8 @@ def dump(
 
     Returns:
         A summary: ``out``, ``pairs_written``, ``pairs_skipped`` (with reasons), per-pair records and the mean
-        inlier ratio (share of ``ys < 1e-4``).
+        inlier ratio (share of inliers by :func:`kornia_fn.geometry.inlier_labels`).
     """
-    from training.synthetic import write_oanet_hdf5
-
     missing = sorted({name for pair in pairs for name in (pair.name0, pair.name1)
                       if not (image_dir / name).is_file()})
     if missing:

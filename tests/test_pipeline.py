@@ -5,23 +5,21 @@ import torch
 from conftest import TEMPLE
 
 from kornia_fn import FNFilter
-from kornia_fn.finetune import DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
+from kornia_fn.pipeline import DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
 
 TINY = dict(channels=16, clusters=4, depth=2, level2_blocks=1)
 
 
 @pytest.fixture(scope="module")
 def temple_pairs():
-    if not TEMPLE.is_dir():
-        pytest.skip(f"the Middlebury temple fixture is not at {TEMPLE}")
-    from training.finetune import CalibratedPairs
+    from kornia_fn_training.finetuning import CalibratedPairs
 
     return CalibratedPairs(str(TEMPLE), str(TEMPLE / "templeSR_par.txt"), min_angle=15, max_angle=30,
                            max_size=200, num_features=200)
 
 
 def _batch(pairs, indices):
-    from training.finetune import collate_image_pairs
+    from kornia_fn_training.finetuning import collate_image_pairs
 
     return collate_image_pairs([pairs[i] for i in indices])
 

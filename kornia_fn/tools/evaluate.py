@@ -23,7 +23,10 @@ from typing import Callable, Optional, Sequence
 
 import torch
 
+from kornia_fn.data.collate import collate_pairs
+from kornia_fn.data.oanet import OANetPairs, data_side_info
 from kornia_fn.geometry import weighted_eight_point
+from kornia_fn.io import progress as progress_bar
 from kornia_fn.metrics import (
     FAILURE_ERROR,
     classification_metrics_per_pair,
@@ -37,9 +40,6 @@ from kornia_fn.pretrained import load_checkpoint
 from kornia_fn.robust import ROBUST_METHODS, kornia_ransac_pose, robust_pose
 
 __all__ = ["BASELINES", "evaluate_file", "main"]
-
-#: side-information names of FNFilter checkpoints -> OANet HDF5 keys.
-FILTER_TO_DATA_SIDE_INFO = {"ratio": "ratios", "mutual": "mutuals"}
 
 Batch = dict[str, torch.Tensor]
 PoseMethod = Callable[[Batch], tuple[torch.Tensor, Optional[torch.Tensor]]]
@@ -117,13 +117,11 @@ def evaluate_file(
     progress: bool = True,
 ) -> dict[str, dict]:
     """Scores every method on the pairs of one OANet-format file; returns ``{method: summary}`` plus errors."""
-    from training.data import OANetPairs, collate_pairs
-
     methods: dict[str, PoseMethod] = {}
     needed_side: list[str] = []
     for name, checkpoint in checkpoints.items():
         net, side_info = load_checkpoint(checkpoint)
-        side_keys = [FILTER_TO_DATA_SIDE_INFO.get(s, s) for s in side_info]
+        side_keys = data_side_info(side_info)
         needed_side += [k for k in side_keys if k not in needed_side]
         methods.update(_network_methods(name, net.eval(), side_keys, robust_method, threshold, top_fraction))
     for baseline in baselines:
@@ -136,15 +134,7 @@ def evaluate_file(
     errors: dict[str, list[torch.Tensor]] = {m: [] for m in methods}
     classification: dict[str, list[dict[str, torch.Tensor]]] = {m: [] for m in methods}
     seconds: dict[str, list[float]] = {m: [] for m in methods}
-    iterator = loader
-    if progress:
-        try:
-            from tqdm import tqdm
-
-            iterator = tqdm(loader, desc=f"evaluating {path.name}", unit="batch")
-        except ImportError:
-            pass
-    for batch in iterator:
+    for batch in progress_bar(loader, len(loader), f"evaluating {path.name}", progress, unit="batch"):
         batch["side_names"] = list(needed_side)  # type: ignore[assignment]
         for name, method in methods.items():
             begin = time.perf_counter()
@@ -212,6 +202,7 @@ def plot_error_curves(results: dict[str, dict], path: Path, title: str) -> None:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``kornia-fn evaluate``; prints the Markdown table and returns 0."""
     parser = argparse.ArgumentParser(prog="kornia-fn evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("data", type=Path, help="an OANet-format HDF5 file (e.g. a synthetic test split)")
@@ -219,12 +210,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help="a kornia_fn checkpoint ('shipped' for the packaged weights); repeatable")
     parser.add_argument("--baselines", default="ransac,magsac,eight-point",
                         help=f"comma-separated, from {','.join(BASELINES)}; '' for none")
-    parser.add_argument("--robust-method", default="ransac", choices=sorted(ROBUST_METHODS))
+    parser.add_argument("--robust-method", default="ransac", choices=sorted(ROBUST_METHODS),
+                        help="OpenCV method of the NAME+METHOD rows, on the network's inliers (default ransac)")
     parser.add_argument("--threshold", type=float, default=1e-3, help="RANSAC threshold, normalized units")
-    parser.add_argument("--max-pairs", type=int, default=None)
-    parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--out", type=Path, default=Path("runs/evaluate"))
-    parser.add_argument("--title", default=None)
+    parser.add_argument("--max-pairs", type=int, default=None, help="score only the first pairs of the file")
+    parser.add_argument("--batch-size", type=int, default=8, help="pairs per forward pass (default 8)")
+    parser.add_argument("--out", type=Path, default=Path("runs/evaluate"),
+                        help="folder of results.json, results.md and pose_error_curve.png (default runs/evaluate)")
+    parser.add_argument("--title", default=None, help="title of the table and the plot (default: the file name)")
     args = parser.parse_args(argv)
     from kornia_fn.pretrained import SHIPPED_WEIGHTS
 

@@ -26,11 +26,10 @@ import numpy as np
 import torch
 
 from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
-from kornia_fn.matching import approximate_intrinsics, opencv_sift_matches, sift_matches
+from kornia_fn.matching import FEATURES, approximate_intrinsics, opencv_sift_matches, sift_matches
 
 __all__ = ["draw_matches", "main", "read_calibration"]
 
-FEATURES = ("opencv-sift", "kornia-sift")
 #: Outlier lines drawn at most (a random subsample), so the inliers stay visible.
 MAX_OUTLIERS_DRAWN = 100
 MAX_INLIERS_DRAWN = 150
@@ -231,8 +230,8 @@ def _parser() -> argparse.ArgumentParser:
         description="FN-Net on two images: SIFT nearest-neighbour matches, FNFilter's inliers and relative pose, "
                     "printed as JSON.",
     )
-    parser.add_argument("image0", type=Path)
-    parser.add_argument("image1", type=Path)
+    parser.add_argument("image0", type=Path, help="the first image (any format OpenCV reads)")
+    parser.add_argument("image1", type=Path, help="the second image")
     parser.add_argument("--K0", help="intrinsics of image 0 as fx,fy,cx,cy (pixels of the full-size image)")
     parser.add_argument("--K1", help="intrinsics of image 1 (default: --K0)")
     parser.add_argument("--calib", type=Path,
