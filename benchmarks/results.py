@@ -4,7 +4,7 @@
 
 ``RUNS_DIR`` holds one ``kornia-fn fit -c training/configs/shipped.yaml`` run per variant (sub-folders
 ``fn_quadratic``, ``fn_linear``, ``oanet``); the best checkpoint of each (by validation mAP@20) is exported and
-evaluated with ``training.evaluate`` beside OpenCV RANSAC, MAGSAC++, Kornia's RANSAC and the eight-point.
+evaluated with ``kornia_fn.tools.evaluate`` beside OpenCV RANSAC, MAGSAC++, Kornia's RANSAC and the eight-point.
 Writes benchmarks/results/{synthetic,temple}/ and benchmarks/results/training_curves.png.
 """
 
@@ -67,8 +67,8 @@ def main() -> None:
     parser.add_argument("--kornia-pairs", type=int, default=60, help="Kornia's RANSAC is slow on CPU: a subset")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = parser.parse_args()
-    from training.cli import export_lightning_checkpoint
-    from training.evaluate import evaluate_file, write_report
+    from kornia_fn_training.export import export_lightning_checkpoint
+    from kornia_fn.tools.evaluate import evaluate_file, write_report
 
     runs = {v: args.runs / v for v in VARIANTS if (args.runs / v).is_dir()}
     args.out.mkdir(parents=True, exist_ok=True)

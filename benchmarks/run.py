@@ -25,8 +25,6 @@ from pathlib import Path
 from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
 from kornia_fn.pretrained import SHIPPED_WEIGHTS  # noqa: E402
 
 SIZES = (500, 1000, 2000, 4000, 8000, 16000)
@@ -38,7 +36,7 @@ SHIPPED = {"channels": 64, "clusters": 250}
 def _inputs(n: int, batch: int, device: str, seed: int = 0):
     import torch
 
-    from tests.conftest import make_two_view  # exact two-view geometry with outliers
+    from kornia_fn.data.synthetic import make_two_view  # exact two-view geometry with outliers
 
     g = make_two_view(batch=batch, n=n, dtype=torch.float32, seed=seed, outliers=0.8)
     return {k: (v.to(device) if hasattr(v, "to") else v) for k, v in g.items()}
@@ -83,7 +81,7 @@ def measure(spec: dict) -> dict:
         import numpy as np
 
         from kornia_fn.pretrained import load_checkpoint
-        from training.synthetic import SyntheticConfig, iter_synthetic_pairs
+        from kornia_fn.data.synthetic import SyntheticConfig, iter_synthetic_pairs
 
         net, side_info = load_checkpoint(True)
         net = net.to(device)
@@ -133,7 +131,8 @@ def measure(spec: dict) -> dict:
     elif kind == "data":
         from torch.utils.data import DataLoader
 
-        from training.data import OANetPairs, collate_pairs
+        from kornia_fn.data.collate import collate_pairs
+        from kornia_fn.data.oanet import OANetPairs
 
         dataset = OANetPairs(spec["path"])
         loader = DataLoader(dataset, batch_size=batch, shuffle=True, num_workers=spec.get("workers", 0),
@@ -267,7 +266,7 @@ def main() -> None:
             record("forward_compiled/N=2000", {"kind": "forward_compiled", "n": 2000, "batch": 1})
         if device == "cpu":
             with tempfile.TemporaryDirectory() as folder:
-                from training.synthetic import SyntheticConfig, generate_synthetic_split
+                from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 
                 path = Path(folder) / "bench.hdf5"
                 generate_synthetic_split(path, 4 * b, SyntheticConfig(num_correspondences=n), seed=0, progress=False)
