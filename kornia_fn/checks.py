@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from kornia.core.check import KORNIA_CHECK_SHAPE
 
@@ -55,15 +57,31 @@ def check_side(x: torch.Tensor, name: str, shape: torch.Size) -> None:
     _check_finite(x.float(), f"side information {name!r}")
 
 
-def check_batch_indexes(batch_indexes: torch.Tensor, num_matches: int, num_pairs: int) -> None:
-    """Integer pair indices ``(M,)`` in ``[0, num_pairs)``."""
-    if not isinstance(batch_indexes, torch.Tensor) or batch_indexes.dtype not in (torch.int32, torch.int64, torch.int16, torch.uint8):
-        got = batch_indexes.dtype if isinstance(batch_indexes, torch.Tensor) else type(batch_indexes).__name__
-        raise TypeError(f"batch_indexes must be an integer tensor, got {got}.")
+def check_batch_indexes(batch_indexes: torch.Tensor, num_matches: int, num_pairs: Optional[int]) -> torch.Tensor:
+    """Integer pair indices ``(M,)`` in ``[0, num_pairs)``, returned as int64.
+
+    Any integer dtype is accepted (bool is not: it would read as a mask). With ``num_pairs=None`` (one pair of
+    intrinsics for every pair) the pairs are ``0 .. max``, and each of them must hold a match: a gap means the
+    indexes and the intrinsics disagree, so pass ``(B, 3, 3)`` intrinsics to state the number of pairs.
+    """
+    if not isinstance(batch_indexes, torch.Tensor):
+        raise TypeError(f"batch_indexes must be an integer torch.Tensor, got {type(batch_indexes).__name__}.")
+    if batch_indexes.dtype == torch.bool or batch_indexes.is_floating_point() or batch_indexes.is_complex():
+        raise TypeError(f"batch_indexes must be an integer tensor (one pair index per match), got {batch_indexes.dtype}.")
     if batch_indexes.shape != (num_matches,):
         raise ValueError(f"batch_indexes must have shape ({num_matches},) (one per match), got {tuple(batch_indexes.shape)}.")
-    if num_matches and (int(batch_indexes.min()) < 0 or int(batch_indexes.max()) >= num_pairs):
-        raise ValueError(
-            f"batch_indexes must lie in [0, {num_pairs}) for {num_pairs} pair(s) of intrinsics, "
-            f"got values in [{int(batch_indexes.min())}, {int(batch_indexes.max())}]."
-        )
+    indexes = batch_indexes.long()
+    if not num_matches:
+        return indexes
+    low, high = int(indexes.min()), int(indexes.max())
+    if low < 0 or (num_pairs is not None and high >= num_pairs):
+        bound = f"[0, {num_pairs}) for {num_pairs} pair(s) of intrinsics" if num_pairs is not None else "[0, inf)"
+        raise ValueError(f"batch_indexes must lie in {bound}, got values in [{low}, {high}].")
+    if num_pairs is None:
+        empty = (torch.bincount(indexes, minlength=high + 1) == 0).nonzero()[:, 0].tolist()
+        if empty:
+            raise ValueError(
+                f"batch_indexes run up to {high} but pair(s) {empty[:10]} have no match; with one (3, 3) intrinsics "
+                "for every pair the number of pairs is unknown: pass K0, K1 as (B, 3, 3)."
+            )
+    return indexes

@@ -25,6 +25,7 @@ from kornia.geometry.epipolar import (
 __all__ = [
     "LABEL_THRESHOLD",
     "MIN_CORRESPONDENCES",
+    "eight_point_is_degenerate",
     "essential_from_pose",
     "inlier_labels",
     "normalize_keypoints",
@@ -180,6 +181,60 @@ def weighted_eight_point(
     E = find_fundamental(p0, p1, w)
     E = unit_frobenius(E)
     return E.to(dtype)
+
+
+#: The support of an eight-point fit is degenerate when the second-smallest eigenvalue of its Hartley-normalized
+#: :math:`A^\top A` is at most this share of the largest (a singular-value ratio of 1e-5): the null space then has
+#: more than one dimension, so E is not determined (identical, collinear or too few distinct points).
+DEGENERACY_TOLERANCE = 1e-10
+
+
+def _hartley_normalized(x: torch.Tensor, w: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+    mean = (x * w[..., None]).sum(dim=1) / count[:, None]
+    centred = x - mean[:, None]
+    spread = (centred.norm(dim=-1) * w).sum(dim=1) / count
+    return centred * (2.0**0.5 / spread.clamp_min(1e-12))[:, None, None]
+
+
+@torch.no_grad()
+def eight_point_is_degenerate(x0: torch.Tensor, x1: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
+    r"""Whether the correspondences in ``support`` fail to determine an eight-point essential matrix.
+
+    True for a pair with fewer than :data:`MIN_CORRESPONDENCES` supporting correspondences, a non-finite one
+    among them, or a design matrix of rank below 8 (all points identical, collinear in both images, ...), judged
+    in float64 on Hartley-normalized points with :data:`DEGENERACY_TOLERANCE`.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - support: :math:`(B, N)` bool
+        - Output: :math:`(B,)` bool
+
+    Example:
+        >>> X = torch.rand(1, 30, 3) * 2 + torch.tensor([-1., -1., 4.])
+        >>> R = torch.tensor([[0.98, 0., 0.199], [0., 1., 0.], [-0.199, 0., 0.98]])
+        >>> Y = X @ R.T + torch.tensor([1., 0., 0.])
+        >>> x0, x1 = X[..., :2] / X[..., 2:], Y[..., :2] / Y[..., 2:]
+        >>> line = x0.clone(); line[..., 1] = 0.0
+        >>> eight_point_is_degenerate(torch.cat([x0, line]), torch.cat([x1, line + 0.1]),
+        ...                           torch.ones(2, 30, dtype=torch.bool)).tolist()
+        [False, True]
+    """
+    KORNIA_CHECK_SHAPE(x0, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(support, ["B", "N"])
+    finite = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
+    broken = (support & ~finite).any(dim=1)
+    w = (support & finite).to(torch.float64)
+    count = w.sum(dim=1)
+    safe = count.clamp_min(1.0)
+    p0 = _hartley_normalized(torch.where(finite[..., None], x0, 0.0).to(torch.float64), w, safe)
+    p1 = _hartley_normalized(torch.where(finite[..., None], x1, 0.0).to(torch.float64), w, safe)
+    (u0, v0), (u1, v1) = p0.unbind(-1), p1.unbind(-1)
+    A = torch.stack([u1 * u0, u1 * v0, u1, v1 * u0, v1 * v0, v1, u0, v0, torch.ones_like(u0)], dim=-1)
+    M = (A * w[..., None]).transpose(1, 2) @ A
+    broken = broken | ~torch.isfinite(M).flatten(1).all(dim=1)
+    eigenvalues = torch.linalg.eigvalsh(torch.where(broken[:, None, None], torch.eye(9, dtype=M.dtype, device=M.device), M))
+    rank_deficient = eigenvalues[:, 1] <= DEGENERACY_TOLERANCE * eigenvalues[:, -1].clamp_min(1e-300)
+    return broken | (count < MIN_CORRESPONDENCES) | rank_deficient
 
 
 def pose_from_essential(

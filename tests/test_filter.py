@@ -8,6 +8,10 @@ from kornia_fn import FNFilter, FNNet, fn_filter
 from kornia_fn.pretrained import save_checkpoint
 
 
+def views(kp0, kp1, K0, K1, **side):
+    return {"keypoints0": kp0, "keypoints1": kp1, "K0": K0, "K1": K1, **side}
+
+
 @pytest.fixture
 def fn():
     torch.manual_seed(0)
@@ -16,7 +20,7 @@ def fn():
 
 def test_tensor_input_shapes_and_dtypes(fn):
     g = make_two_view(batch=2, n=60, dtype=torch.float32, outliers=0.3)
-    out = fn(g["kp0"], g["kp1"], g["K"], g["K"])
+    out = fn(views(g["kp0"], g["kp1"], g["K"], g["K"]))
     assert out["logits"].shape == out["weights"].shape == out["inliers"].shape == (2, 60)
     assert out["inliers"].dtype == torch.bool and out["weights"].dtype == torch.float32
     assert ((out["weights"] >= 0) & (out["weights"] < 1)).all()
@@ -29,13 +33,13 @@ def test_tensor_input_shapes_and_dtypes(fn):
 def test_float64_and_unbatched(fn):
     g = make_two_view(batch=1, n=40)
     fn = fn.double()
-    out = fn(g["kp0"][0], g["kp1"][0], g["K"][0], g["K"][0])
+    out = fn(views(g["kp0"][0], g["kp1"][0], g["K"][0], g["K"][0]))
     assert out["weights"].shape == (40,) and out["E"].shape == (3, 3) and out["E"].dtype == torch.float64
 
 
 def test_fundamental_matches_essential_in_pixels(fn):
     g = make_two_view(batch=2, n=50, outliers=0.5)
-    out = fn.double()(g["kp0"], g["kp1"], g["K"], g["K"])
+    out = fn.double()(views(g["kp0"], g["kp1"], g["K"], g["K"]))
     h = lambda p: torch.cat([p, torch.ones_like(p[..., :1])], -1)
     probe0, probe1 = torch.rand(2, 10, 2, dtype=torch.float64), torch.rand(2, 10, 2, dtype=torch.float64)
     pixels = lambda x: x * 600 + torch.tensor([320.0, 240.0], dtype=torch.float64)
@@ -55,10 +59,10 @@ def test_dict_with_pairs_of_different_lengths_equals_per_pair_calls(fn):
     matches = {"keypoints0": kp0[shuffle], "keypoints1": kp1[shuffle], "batch_indexes": batch_indexes[shuffle],
                "confidence": torch.rand(75, dtype=torch.float64)}
     K = torch.stack([a["K"][0], b["K"][0]])
-    out = fn(matches, K, K)
+    out = fn({**matches, "K0": K, "K1": K})
     assert out["weights"].shape == (75,)
     for pair, g in ((0, a), (1, b)):
-        single = fn(g["kp0"][0], g["kp1"][0], g["K"][0], g["K"][0])
+        single = fn(views(g["kp0"][0], g["kp1"][0], g["K"][0], g["K"][0]))
         sel = matches["batch_indexes"] == pair
         order = shuffle[sel] - (0 if pair == 0 else 45)
         assert torch.allclose(out["logits"][sel], single["logits"][order], atol=1e-9)
@@ -72,10 +76,10 @@ def test_dict_side_information_from_confidence():
     g = make_two_view(batch=1, n=20, dtype=torch.float32)
     matches = {"keypoints0": g["kp0"][0], "keypoints1": g["kp1"][0], "batch_indexes": torch.zeros(20, dtype=torch.long),
                "confidence": torch.rand(20)}
-    assert fn(matches, g["K"][0], g["K"][0])["weights"].shape == (20,)
+    assert fn({**matches, "K0": g["K"][0], "K1": g["K"][0]})["weights"].shape == (20,)
     del matches["confidence"]
-    with pytest.raises(ValueError, match="missing \\['confidence'\\]"):
-        fn(matches, g["K"][0], g["K"][0])
+    with pytest.raises(KeyError, match="has no \\['confidence'\\]"):
+        fn({**matches, "K0": g["K"][0], "K1": g["K"][0]})
 
 
 def test_exact_pose_with_oracle_weights():
@@ -90,7 +94,7 @@ def test_exact_pose_with_oracle_weights():
             return {"logits": [logits], "weights": [w], "E": [weighted_eight_point(xs[..., :2], xs[..., 2:], w)]}
 
     fn = FNFilter(model=Oracle(**TINY)).double()
-    out = fn(g["kp0"], g["kp1"], g["K"], g["K"])
+    out = fn(views(g["kp0"], g["kp1"], g["K"], g["K"]))
     assert rotation_angle(out["R"].mT @ g["R"]).max() < 1e-5
     assert (out["t"] - g["t"]).abs().max() < 1e-6
 
@@ -99,7 +103,7 @@ def test_gradients_flow_to_keypoints(fn):
     fn.train()
     g = make_two_view(batch=2, n=50, dtype=torch.float32, outliers=0.3)
     kp0, kp1 = g["kp0"].requires_grad_(), g["kp1"].requires_grad_()
-    out = fn(kp0, kp1, g["K"], g["K"])
+    out = fn(views(kp0, kp1, g["K"], g["K"]))
     for key in ("logits", "weights", "E", "F", "R", "t"):
         grads = torch.autograd.grad(out[key].sum(), (kp0, kp1), retain_graph=True, allow_unused=True)
         assert all(gr is not None and torch.isfinite(gr).all() for gr in grads), key
@@ -111,7 +115,7 @@ def test_too_few_correspondences_marks_the_pair_invalid(fn):
     matches = {"keypoints0": torch.cat([a["kp0"][0], b["kp0"][0]]).float(),
                "keypoints1": torch.cat([a["kp1"][0], b["kp1"][0]]).float(),
                "batch_indexes": torch.tensor([0] * 30 + [1] * 5)}
-    out = fn(matches, a["K"][0].float(), a["K"][0].float())
+    out = fn({**matches, "K0": a["K"][0].float(), "K1": a["K"][0].float()})
     assert out["valid"].tolist() == [True, False]
     assert torch.isnan(out["E"][1]).all() and torch.isfinite(out["E"][0]).all()
     assert (out["weights"][30:] == 0).all() and not out["inliers"][30:].any()
@@ -119,9 +123,9 @@ def test_too_few_correspondences_marks_the_pair_invalid(fn):
 
 def test_functional_form_matches_module(fn):
     g = make_two_view(batch=1, n=40, dtype=torch.float32)
-    a = fn_filter(fn, g["kp0"], g["kp1"], g["K"], g["K"])
+    a = fn_filter(fn, views(g["kp0"], g["kp1"], g["K"], g["K"]))
     with torch.no_grad():
-        b = fn(g["kp0"], g["kp1"], g["K"], g["K"])
+        b = fn(views(g["kp0"], g["kp1"], g["K"], g["K"]))
     assert torch.equal(a["logits"], b["logits"])
 
 
@@ -130,7 +134,7 @@ def test_checkpoint_round_trip(tmp_path, fn):
     save_checkpoint(path, fn.model, side_info=())
     loaded = FNFilter(pretrained=path).eval()
     g = make_two_view(batch=1, n=40, dtype=torch.float32)
-    assert torch.equal(fn(g["kp0"], g["kp1"], g["K"], g["K"])["logits"], loaded(g["kp0"], g["kp1"], g["K"], g["K"])["logits"])
+    assert torch.equal(fn(views(g["kp0"], g["kp1"], g["K"], g["K"]))["logits"], loaded(views(g["kp0"], g["kp1"], g["K"], g["K"]))["logits"])
 
 
 def test_bad_checkpoints(tmp_path):
@@ -177,25 +181,27 @@ def test_bad_tensor_inputs(fn, mutate, error, message):
         a = a.clone()
         a[0, 3] = float("nan")
         with pytest.raises(error, match=message):
-            fn(a, b, K0, K1)
+            fn(views(a, b, K0, K1))
         return
     with pytest.raises(error, match=message):
-        fn(*mutate(a, b, K0, K1))
+        fn(views(*mutate(a, b, K0, K1)))
 
 
 def test_bad_dict_inputs(fn):
     a, b, K, _ = _inputs()
     matches = {"keypoints0": a.reshape(-1, 2), "keypoints1": b.reshape(-1, 2), "batch_indexes": torch.arange(40) // 20}
-    with pytest.raises(KeyError, match="no 'batch_indexes'"):
-        fn({k: v for k, v in matches.items() if k != "batch_indexes"}, K, K)
+    with pytest.raises(ValueError, match=r"unbatched keypoints \(N, 2\) take unbatched intrinsics"):
+        fn({**{k: v for k, v in matches.items() if k != "batch_indexes"}, "K0": K, "K1": K})
     with pytest.raises(ValueError, match=r"batch_indexes must lie in \[0, 2\)"):
-        fn({**matches, "batch_indexes": matches["batch_indexes"] + 1}, K, K)
+        fn({**{**matches, "batch_indexes": matches["batch_indexes"] + 1}, "K0": K, "K1": K})
     with pytest.raises(TypeError, match="integer tensor"):
-        fn({**matches, "batch_indexes": matches["batch_indexes"].float()}, K, K)
-    with pytest.raises(ValueError, match="needs the intrinsics"):
+        fn({**{**matches, "batch_indexes": matches["batch_indexes"].float()}, "K0": K, "K1": K})
+    with pytest.raises(KeyError, match=r"has no \['K0', 'K1'\]"):
         fn(matches)
+    with pytest.raises(TypeError, match="takes one dict"):
+        fn(a)
     with pytest.raises(ValueError, match=r"side information 'ratio' must have shape \(40,\)"):
-        FNFilter(side_info=("ratio",), **TINY)(matches, K, K, ratio=torch.ones(39))
+        FNFilter(side_info=("ratio",), **TINY)({**matches, "K0": K, "K1": K, "ratio": torch.ones(39)})
 
 
 def test_side_info_must_match_the_network():
@@ -207,7 +213,7 @@ def test_side_info_must_match_the_network():
 
 def test_float64_keypoints_with_a_float32_network(fn):
     g = make_two_view(batch=1, n=40)
-    out = fn(g["kp0"], g["kp1"], g["K"], g["K"])
+    out = fn(views(g["kp0"], g["kp1"], g["K"], g["K"]))
     assert out["E"].dtype == torch.float64 and out["weights"].dtype == torch.float64
-    single = fn(g["kp0"].float(), g["kp1"].float(), g["K"].float(), g["K"].float())
+    single = fn(views(g["kp0"].float(), g["kp1"].float(), g["K"].float(), g["K"].float()))
     assert torch.allclose(out["logits"].float(), single["logits"], atol=1e-4)

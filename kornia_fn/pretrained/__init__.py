@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any, Union
 
@@ -9,10 +10,16 @@ import torch
 
 from ..model import FNNet
 
-__all__ = ["SHIPPED_WEIGHTS", "load_checkpoint", "save_checkpoint"]
+__all__ = ["DEFAULT_WEIGHTS", "PRETRAINED_WEIGHTS", "load_checkpoint", "pretrained_path", "save_checkpoint"]
 
-#: The checkpoint ``FNFilter(pretrained=True)`` loads.
-SHIPPED_WEIGHTS = Path(__file__).with_name("fn_net_synthetic.pt")
+#: The weights shipped in the package, by name: ``FNFilter(pretrained=NAME)``. Each has a card beside it.
+PRETRAINED_WEIGHTS = {
+    "any": Path(__file__).with_name("fn_net_any.pt"),  # coordinates only: the output of every matcher
+    "sift": Path(__file__).with_name("fn_net_sift.pt"),  # + SIFT's Lowe ratio and mutual-nearest flag
+}
+
+#: What ``FNFilter(pretrained=True)`` loads.
+DEFAULT_WEIGHTS = "any"
 
 FORMAT = "kornia_fn.checkpoint.v1"
 
@@ -26,10 +33,15 @@ def save_checkpoint(path: Union[str, Path], model: FNNet, side_info: tuple[str, 
 def _read(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"FNFilter checkpoint not found: {path}")
+    if path.stat().st_size == 0:
+        raise ValueError(f"FNFilter checkpoint {path} is empty (0 bytes): the file is truncated.")
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises several types for a corrupt or foreign file
-        raise ValueError(f"FNFilter checkpoint {path} could not be read ({type(error).__name__}: {error}).") from error
+        raise ValueError(
+            f"FNFilter checkpoint {path} could not be read, it is truncated or not a torch file "
+            f"({type(error).__name__}: {error})."
+        ) from error
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
         raise ValueError(
             f"FNFilter checkpoint {path} is not a kornia_fn checkpoint (expected format {FORMAT!r}); "
@@ -41,23 +53,50 @@ def _read(path: Path) -> dict[str, Any]:
     return checkpoint
 
 
-def load_checkpoint(pretrained: Union[bool, str, Path]) -> tuple[FNNet, tuple[str, ...]]:
-    """The network and side information of a checkpoint; ``True`` means :data:`SHIPPED_WEIGHTS`."""
+def pretrained_path(pretrained: Union[bool, str, Path]) -> Path:
+    """The file of ``pretrained``: ``True`` (:data:`DEFAULT_WEIGHTS`), a name of :data:`PRETRAINED_WEIGHTS` or a path.
+
+    Example:
+        >>> pretrained_path("sift").name
+        'fn_net_sift.pt'
+    """
     if pretrained is True:
-        if not SHIPPED_WEIGHTS.is_file():
-            raise FileNotFoundError(
-                f"FNFilter(pretrained=True): no shipped weights at {SHIPPED_WEIGHTS}; "
-                "train some with `kornia-fn fit` and pass the checkpoint path."
-            )
-        path = SHIPPED_WEIGHTS
-    else:
-        path = Path(pretrained)
+        pretrained = DEFAULT_WEIGHTS
+    if isinstance(pretrained, str) and pretrained in PRETRAINED_WEIGHTS:
+        path = PRETRAINED_WEIGHTS[pretrained]
+        if not path.is_file():
+            raise FileNotFoundError(f"FNFilter(pretrained={pretrained!r}): the shipped weights {path} are missing from the package.")
+        return path
+    if isinstance(pretrained, bool) or not isinstance(pretrained, (str, os.PathLike)):
+        raise TypeError(
+            f"FNFilter: pretrained must be False, True, a name of the shipped weights {sorted(PRETRAINED_WEIGHTS)} "
+            f"or a checkpoint path, got {pretrained!r}."
+        )
+    path = Path(pretrained)
+    if not path.suffix and not path.exists():
+        raise ValueError(
+            f"FNFilter: unknown pretrained weights {str(pretrained)!r}; the shipped ones are "
+            f"{sorted(PRETRAINED_WEIGHTS)}, or pass a checkpoint path."
+        )
+    return path
+
+
+def _check_finite_state(state: dict[str, torch.Tensor], path: Path) -> None:
+    bad = [key for key, value in state.items() if value.is_floating_point() and not bool(torch.isfinite(value).all())]
+    if bad:
+        raise ValueError(f"FNFilter checkpoint {path} holds NaN or inf weights in {bad[:5]}{' ...' if len(bad) > 5 else ''}.")
+
+
+def load_checkpoint(pretrained: Union[bool, str, Path]) -> tuple[FNNet, tuple[str, ...]]:
+    """The network and side information of a checkpoint named as :func:`pretrained_path` resolves it."""
+    path = pretrained_path(pretrained)
     checkpoint = _read(path)
     try:
         model = FNNet(**checkpoint["config"])
     except TypeError as error:
         raise ValueError(f"FNFilter checkpoint {path} has an invalid config: {error}") from error
     state = {k: v.float() if v.is_floating_point() else v for k, v in checkpoint["state_dict"].items()}
+    _check_finite_state(state, path)
     try:
         model.load_state_dict(state)
     except RuntimeError as error:
