@@ -13,13 +13,12 @@ here produce exactly that, in the flat matching-dict layout of :class:`kornia.fe
 - :func:`matches_from_descriptor_matcher`: the output of :class:`~kornia.feature.DescriptorMatcher`,
   :func:`~kornia.feature.match_snn` or :func:`~kornia.feature.match_smnn` on LAFs;
 - :func:`concat_matches`: several pairs into one batched dict;
-- :func:`filter_matches`: the one-liner ``fn(matches, K0, K1, ratio=..., mutual=...)``;
 - :func:`approximate_intrinsics`: a guess of ``K`` when the camera is unknown.
 
 So, with calibrated images ``img0``, ``img1`` :math:`(1, 1, H, W)` in [0, 1]::
 
     matches = sift_matches(img0, img1)
-    out = filter_matches(fn, matches, K0, K1)   # = fn(matches, K0, K1, ratio=matches["ratio"], mutual=...)
+    out = fn({**matches, "K0": K0, "K1": K1})   # FNFilter reads the side inputs it takes by name
 """
 
 from __future__ import annotations
@@ -38,7 +37,6 @@ __all__ = [
     "FEATURES",
     "approximate_intrinsics",
     "concat_matches",
-    "filter_matches",
     "match_nn_ratio",
     "matches_from_descriptor_matcher",
     "matches_from_features",
@@ -213,49 +211,6 @@ def concat_matches(matches: Sequence[Mapping[str, torch.Tensor]]) -> dict[str, t
     return out
 
 
-def filter_matches(
-    fn: torch.nn.Module, matches: Mapping[str, torch.Tensor], K0: torch.Tensor, K1: torch.Tensor
-) -> dict[str, torch.Tensor]:
-    r"""Run a :class:`~kornia_fn.filter.FNFilter` on a matching dict, feeding it the side inputs it was built with.
-
-    ``filter_matches(fn, m, K0, K1)`` is ``fn(m, K0, K1, ratio=m["ratio"], mutual=m["mutual"])`` for a network
-    with ``side_info=("ratio", "mutual")``, and ``fn(m, K0, K1)`` for one without side information (LoFTR's
-    ``confidence`` is read from the dict by FNFilter itself).
-
-    Args:
-        fn: the filter.
-        matches: a matching dict (:func:`sift_matches`, :func:`matches_from_descriptor_matcher`, LoFTR's output).
-        K0: pixel intrinsics of image 0.
-        K1: pixel intrinsics of image 1.
-
-    Returns:
-        FNFilter's output dict; per-match entries aligned with ``matches["batch_indexes"]``.
-
-    Raises:
-        KeyError: the network takes a side input the dict does not hold.
-
-    Shape:
-        - K0, K1: :math:`(B, 3, 3)` or :math:`(3, 3)`
-
-    Example:
-        >>> from kornia_fn import FNFilter
-        >>> fn = FNFilter(side_info=("ratio", "mutual"), channels=16, clusters=4, depth=2, level2_blocks=1).eval()
-        >>> m = {"keypoints0": torch.rand(50, 2) * 100, "keypoints1": torch.rand(50, 2) * 100,
-        ...      "batch_indexes": torch.zeros(50, dtype=torch.long), "ratio": torch.rand(50), "mutual": torch.ones(50)}
-        >>> filter_matches(fn, m, torch.eye(3), torch.eye(3))["weights"].shape
-        torch.Size([50])
-    """
-    side_info = tuple(getattr(fn, "side_info", ()))
-    missing = [name for name in side_info if name not in matches and name != "confidence"]
-    if missing:
-        raise KeyError(
-            f"filter_matches: the network takes side information {side_info} but the matching dict has no {missing} "
-            f"(keys: {sorted(matches)})"
-        )
-    side = {name: matches[name] for name in side_info if name in matches}
-    return fn(matches, K0, K1, **side)
-
-
 def _check_gray(image: torch.Tensor, name: str) -> None:
     KORNIA_CHECK_SHAPE(image, ["1", "1", "H", "W"])
     KORNIA_CHECK(image.is_floating_point(), f"SIFT: {name} must be a float grayscale image in [0, 1]")
@@ -372,7 +327,7 @@ def sift_matches(
     Returns:
         ``{"keypoints0", "keypoints1"}`` :math:`(M, 2)` pixels, ``"batch_indexes"`` :math:`(M,)` zeros,
         ``"ratio"`` :math:`(M,)` and ``"mutual"`` :math:`(M,)` (0. / 1.), with :math:`M` the number of keypoints
-        found in image 0 (at most ``num_features``). Pass it to FNFilter with :func:`filter_matches`.
+        found in image 0 (at most ``num_features``). Pass it to FNFilter with the intrinsics: ``fn({**matches, "K0": K0, "K1": K1})``.
 
     Shape:
         - image0, image1: :math:`(1, 1, H, W)`

@@ -169,10 +169,8 @@ class MatchAndFilter(nn.Module):
             mutuals.append(matched["mutual"])
             pair_ids.append(torch.full((len(kp0),), pair, dtype=torch.long, device=kp0.device))
         matches = {"keypoints0": torch.cat(kp0_all), "keypoints1": torch.cat(kp1_all),
-                   "batch_indexes": torch.cat(pair_ids)}
-        side = {name: torch.cat(values) for name, values in (("ratio", ratios), ("mutual", mutuals))
-                if name in self.fn_filter.side_info}
-        out = self.fn_filter(matches, K0, K1, **side)
+                   "batch_indexes": torch.cat(pair_ids), "ratio": torch.cat(ratios), "mutual": torch.cat(mutuals)}
+        out = self.fn_filter({**matches, "K0": K0, "K1": K1})
         out.update(matches)
         return out
 

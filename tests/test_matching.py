@@ -23,7 +23,6 @@ from kornia_fn.io import read_middlebury_par, relative_pose, scale_intrinsics
 from kornia_fn.matching import (
     approximate_intrinsics,
     concat_matches,
-    filter_matches,
     match_nn_ratio,
     matches_from_descriptor_matcher,
     matches_from_features,
@@ -93,7 +92,7 @@ def test_matches_from_descriptor_matcher_snn_and_smnn() -> None:
         matches_from_descriptor_matcher(lafs0, lafs1, torch.tensor([[0, 99]]))
 
 
-def test_concat_and_filter_matches_batch_contract() -> None:
+def test_concat_matches_and_fnfilter_batch_contract() -> None:
     g = torch.Generator().manual_seed(2)
 
     def pair(n: int) -> dict[str, torch.Tensor]:
@@ -106,15 +105,16 @@ def test_concat_and_filter_matches_batch_contract() -> None:
     fn = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
     K = approximate_intrinsics(240, 320)
     with torch.inference_mode():
-        out = filter_matches(fn, batch, K.expand(3, 3, 3), K.expand(3, 3, 3))
-        alone = fn(a["keypoints0"], a["keypoints1"], K, K, ratio=a["ratio"], mutual=a["mutual"])
+        out = fn({**batch, "K0": K.expand(3, 3, 3), "K1": K.expand(3, 3, 3)})
+        alone = fn({"keypoints0": a["keypoints0"], "keypoints1": a["keypoints1"], "K0": K, "K1": K,
+                    "ratio": a["ratio"], "mutual": a["mutual"]})
     assert out["weights"].shape == out["inliers"].shape == (105,)
     assert out["valid"].tolist() == [True, False, True]  # 5 matches: too few for the eight-point
     assert not bool(out["weights"][60:65].any()) and not bool(out["inliers"][60:65].any())
     assert bool(out["E"][1].isnan().all()) and bool(out["E"][[0, 2]].isfinite().all())
     torch.testing.assert_close(out["logits"][:60], alone["logits"], atol=1e-4, rtol=1e-3)  # padding: float32 rounding
     with pytest.raises(KeyError, match="has no \\['mutual'\\]"):
-        filter_matches(fn, {k: v for k, v in batch.items() if k != "mutual"}, K, K)
+        fn({**{k: v for k, v in batch.items() if k != "mutual"}, "K0": K.expand(3, 3, 3), "K1": K.expand(3, 3, 3)})
 
 
 def test_approximate_intrinsics() -> None:
@@ -151,10 +151,10 @@ def test_loftr_random_weights_through_fnfilter() -> None:
     K = approximate_intrinsics(120, 160)
     fn = FNFilter(side_info=("confidence",), **TINY).eval()
     with torch.inference_mode():
-        out = fn(matches, K.expand(2, 3, 3), K.expand(2, 3, 3))  # confidence is read from the dict
+        out = fn({**matches, "K0": K.expand(2, 3, 3), "K1": K.expand(2, 3, 3)})  # confidence is read from the dict
         pair0 = matches["batch_indexes"] == 0
-        alone = fn(matches["keypoints0"][pair0], matches["keypoints1"][pair0], K, K,
-                   confidence=matches["confidence"][pair0])
+        alone = fn({"keypoints0": matches["keypoints0"][pair0], "keypoints1": matches["keypoints1"][pair0], "K0": K,
+                    "K1": K, "confidence": matches["confidence"][pair0]})
     m = matches["keypoints0"].shape[0]
     assert out["logits"].shape == out["weights"].shape == out["inliers"].shape == (m,)
     assert out["E"].shape == (2, 3, 3) and out["R"].shape == (2, 3, 3) and out["t"].shape == (2, 3, 1)
@@ -234,7 +234,7 @@ def test_sift_features_reuse_one_module_and_fnfilter_one_liner() -> None:
         kp, desc = sift_features(tensors[0], feature=feature)
         matches = sift_matches(tensors[0], tensors[1], feature=feature)
         fn = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
-        out = filter_matches(fn, matches, Ks[0].float(), Ks[1].float())
+        out = fn({**matches, "K0": Ks[0].float(), "K1": Ks[1].float()})
     assert kp.shape[0] == desc.shape[0] <= 300 and bool((kp >= 0).all())
     torch.testing.assert_close(matches["keypoints0"], kp)
     assert out["weights"].shape == (kp.shape[0],) and out["valid"].tolist() == [True]

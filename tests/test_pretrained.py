@@ -5,14 +5,16 @@ import torch
 from conftest import TEMPLE, temple_image
 
 from kornia_fn import FNFilter
-from kornia_fn.pretrained import SHIPPED_WEIGHTS
+from kornia_fn.pretrained import PRETRAINED_WEIGHTS
+
+SIFT_WEIGHTS = PRETRAINED_WEIGHTS["sift"]
 
 
 
 def test_shipped_weights_load_with_weights_only():
-    checkpoint = torch.load(SHIPPED_WEIGHTS, map_location="cpu", weights_only=True)
+    checkpoint = torch.load(SIFT_WEIGHTS, map_location="cpu", weights_only=True)
     assert checkpoint["side_info"] == ["ratio", "mutual"]
-    fn = FNFilter(pretrained=True)
+    fn = FNFilter(pretrained="sift")
     assert fn.side_info == ("ratio", "mutual")
     assert all(p.dtype == torch.float32 for p in fn.parameters())
     assert fn.model.config == checkpoint["config"]
@@ -20,7 +22,7 @@ def test_shipped_weights_load_with_weights_only():
 
 def test_a_truncated_copy_gives_a_clear_error(tmp_path):
     broken = tmp_path / "broken.pt"
-    broken.write_bytes(SHIPPED_WEIGHTS.read_bytes()[:1000])
+    broken.write_bytes(SIFT_WEIGHTS.read_bytes()[:1000])
     with pytest.raises(ValueError, match="could not be read"):
         FNFilter(pretrained=broken)
 
@@ -37,10 +39,10 @@ def test_temple_neighbours_pose_under_5_degrees(pair):
     a, b = cameras[pair[0]], cameras[pair[1]]
     R_gt, t_gt = relative_pose(a.R, a.t, b.R, b.t)
     m = opencv_sift_matches(read_image(TEMPLE / pair[0])[0], read_image(TEMPLE / pair[1])[0], num_features=2000)
-    fn = FNFilter(pretrained=True).eval()
+    fn = FNFilter(pretrained="sift").eval()
     K0, K1 = a.K.float(), b.K.float()
     with torch.inference_mode():
-        out = fn(m["keypoints0"], m["keypoints1"], K0, K1, ratio=m["ratio"], mutual=m["mutual"])
+        out = fn({**m, "K0": K0, "K1": K1})
     from kornia_fn.geometry import normalize_keypoints
 
     x0 = normalize_keypoints(m["keypoints0"][None], K0[None])
