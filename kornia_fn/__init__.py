@@ -1,7 +1,9 @@
 """kornia_fn: FN-Net, learned outlier rejection for two-view geometry, built on Kornia."""
 
-from .filter import SIDE_INFO_NAMES, FNFilter, fn_filter
+from .errors import InputError, InputKeyError, InputTypeError
+from .filter import SIDE_INFO, SIDE_INFO_NAMES, FNFilter, fn_filter
 from .geometry import (
+    eight_point_is_degenerate,
     essential_from_pose,
     normalize_keypoints,
     pose_from_essential,
@@ -24,6 +26,7 @@ from .model import FNNet, logits_to_weights
 __version__ = "0.1.0"
 
 __all__ = [
+    "SIDE_INFO",
     "SIDE_INFO_NAMES",
     "ContextNorm",
     "DiffPool",
@@ -31,10 +34,14 @@ __all__ = [
     "FNFilter",
     "FNNet",
     "FilteringNoiseBlock",
+    "InputError",
+    "InputKeyError",
+    "InputTypeError",
     "OAFilter",
     "PointCN",
     "Shrinkage",
     "context_norm",
+    "eight_point_is_degenerate",
     "essential_from_pose",
     "fn_filter",
     "logits_to_weights",

@@ -5,31 +5,33 @@ from __future__ import annotations
 from typing import Optional
 
 import torch
-from kornia.core.check import KORNIA_CHECK_SHAPE
+
+from .errors import InputError, InputTypeError
 
 __all__ = ["check_batch_indexes", "check_intrinsics", "check_keypoints", "check_side"]
 
 
 def _check_float(x: torch.Tensor, name: str) -> None:
     if not isinstance(x, torch.Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}.")
+        raise InputTypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}.")
     if not x.is_floating_point():
-        raise TypeError(f"{name} must be a floating-point tensor (float16/32/64), got {x.dtype}.")
+        raise InputTypeError(f"{name} must be a floating-point tensor (float16/32/64), got {x.dtype}.")
 
 
 def _check_finite(x: torch.Tensor, name: str) -> None:
     if not bool(torch.isfinite(x).all()):
         bad = int((~torch.isfinite(x)).sum())
-        raise ValueError(f"{name} contains {bad} NaN or inf value(s).")
+        raise InputError(f"{name} contains {bad} NaN or inf value(s).")
 
 
 def check_keypoints(x: torch.Tensor, name: str, flat: bool = False) -> None:
     """Float, finite keypoints ``(M, 2)`` when ``flat``, else ``(N, 2)`` or ``(B, N, 2)``."""
     _check_float(x, name)
     if flat:
-        KORNIA_CHECK_SHAPE(x, ["M", "2"])
+        if x.ndim != 2 or x.shape[-1] != 2:
+            raise InputError(f"{name} must have shape (M, 2) beside batch_indexes, got {tuple(x.shape)}.")
     elif x.ndim not in (2, 3) or x.shape[-1] != 2:
-        raise ValueError(f"{name} must have shape (B, N, 2) or (N, 2), got {tuple(x.shape)}.")
+        raise InputError(f"{name} must have shape (B, N, 2) or (N, 2), got {tuple(x.shape)}.")
     _check_finite(x, name)
 
 
@@ -37,23 +39,23 @@ def check_intrinsics(K: torch.Tensor, name: str) -> None:
     """Float, finite pinhole intrinsics ``(3, 3)`` or ``(B, 3, 3)`` with positive focal lengths and last row 0 0 1."""
     _check_float(K, name)
     if K.ndim not in (2, 3) or K.shape[-2:] != (3, 3):
-        raise ValueError(f"{name} must have shape (B, 3, 3) or (3, 3), got {tuple(K.shape)}.")
+        raise InputError(f"{name} must have shape (B, 3, 3) or (3, 3), got {tuple(K.shape)}.")
     _check_finite(K, name)
     focal = torch.stack([K[..., 0, 0], K[..., 1, 1]], dim=-1)
     if bool((focal <= 0).any()):
-        raise ValueError(f"{name} is singular or invalid: focal lengths K[0, 0], K[1, 1] must be > 0, got {focal.tolist()}.")
+        raise InputError(f"{name} is singular or invalid: focal lengths K[0, 0], K[1, 1] must be > 0, got {focal.tolist()}.")
     last_row = K[..., 2, :]
     expected = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
     if not bool(torch.isclose(last_row, expected.expand_as(last_row)).all()):
-        raise ValueError(f"{name} must be pinhole intrinsics with last row [0, 0, 1], got {last_row.tolist()}.")
+        raise InputError(f"{name} must be pinhole intrinsics with last row [0, 0, 1], got {last_row.tolist()}.")
 
 
 def check_side(x: torch.Tensor, name: str, shape: torch.Size) -> None:
     """Side information with one finite value per match."""
     if not isinstance(x, torch.Tensor):
-        raise TypeError(f"side information {name!r} must be a torch.Tensor, got {type(x).__name__}.")
+        raise InputTypeError(f"side information {name!r} must be a torch.Tensor, got {type(x).__name__}.")
     if x.shape != shape:
-        raise ValueError(f"side information {name!r} must have shape {tuple(shape)} (one per match), got {tuple(x.shape)}.")
+        raise InputError(f"side information {name!r} must have shape {tuple(shape)} (one per match), got {tuple(x.shape)}.")
     _check_finite(x.float(), f"side information {name!r}")
 
 
@@ -65,22 +67,22 @@ def check_batch_indexes(batch_indexes: torch.Tensor, num_matches: int, num_pairs
     indexes and the intrinsics disagree, so pass ``(B, 3, 3)`` intrinsics to state the number of pairs.
     """
     if not isinstance(batch_indexes, torch.Tensor):
-        raise TypeError(f"batch_indexes must be an integer torch.Tensor, got {type(batch_indexes).__name__}.")
+        raise InputTypeError(f"batch_indexes must be an integer torch.Tensor, got {type(batch_indexes).__name__}.")
     if batch_indexes.dtype == torch.bool or batch_indexes.is_floating_point() or batch_indexes.is_complex():
-        raise TypeError(f"batch_indexes must be an integer tensor (one pair index per match), got {batch_indexes.dtype}.")
+        raise InputTypeError(f"batch_indexes must be an integer tensor (one pair index per match), got {batch_indexes.dtype}.")
     if batch_indexes.shape != (num_matches,):
-        raise ValueError(f"batch_indexes must have shape ({num_matches},) (one per match), got {tuple(batch_indexes.shape)}.")
+        raise InputError(f"batch_indexes must have shape ({num_matches},) (one per match), got {tuple(batch_indexes.shape)}.")
     indexes = batch_indexes.long()
     if not num_matches:
         return indexes
     low, high = int(indexes.min()), int(indexes.max())
     if low < 0 or (num_pairs is not None and high >= num_pairs):
         bound = f"[0, {num_pairs}) for {num_pairs} pair(s) of intrinsics" if num_pairs is not None else "[0, inf)"
-        raise ValueError(f"batch_indexes must lie in {bound}, got values in [{low}, {high}].")
+        raise InputError(f"batch_indexes must lie in {bound}, got values in [{low}, {high}].")
     if num_pairs is None:
         empty = (torch.bincount(indexes, minlength=high + 1) == 0).nonzero()[:, 0].tolist()
         if empty:
-            raise ValueError(
+            raise InputError(
                 f"batch_indexes run up to {high} but pair(s) {empty[:10]} have no match; with one (3, 3) intrinsics "
                 "for every pair the number of pairs is unknown: pass K0, K1 as (B, 3, 3)."
             )

@@ -23,6 +23,7 @@ from kornia.geometry.epipolar import fundamental_from_essential
 from torch import nn
 
 from .checks import check_batch_indexes, check_intrinsics, check_keypoints, check_side
+from .errors import InputError, InputKeyError, InputTypeError
 from .geometry import MIN_CORRESPONDENCES, eight_point_is_degenerate, normalize_keypoints, pose_from_essential
 from .model import FNNet, logits_to_weights
 from .pretrained import load_checkpoint
@@ -55,7 +56,7 @@ def _as_batched_intrinsics(K: torch.Tensor, name: str, num_pairs: int, dtype: to
     if K.ndim == 2:
         K = K.expand(num_pairs, 3, 3)
     if K.shape[0] != num_pairs:
-        raise ValueError(f"FNFilter: {name} holds {K.shape[0]} cameras for {num_pairs} pairs.")
+        raise InputError(f"FNFilter: {name} holds {K.shape[0]} cameras for {num_pairs} pairs.")
     return K.to(dtype)
 
 
@@ -123,15 +124,15 @@ class FNFilter(nn.Module):
         side_info = tuple(side_info)
         if pretrained is not False:
             if model is not None or model_kwargs:
-                raise ValueError("FNFilter: pass either pretrained weights or a model / model arguments, not both.")
+                raise InputError("FNFilter: pass either pretrained weights or a model / model arguments, not both.")
             model, side_info = load_checkpoint(pretrained)
         elif model is None:
             model = FNNet(side_channels=len(side_info), **model_kwargs)
         unknown = [name for name in side_info if name not in SIDE_INFO]
         if unknown:
-            raise ValueError(f"FNFilter: unknown side_info {unknown}; choose from {SIDE_INFO_NAMES}.")
+            raise InputError(f"FNFilter: unknown side_info {unknown}; choose from {SIDE_INFO_NAMES}.")
         if len(side_info) != model.side_channels:
-            raise ValueError(
+            raise InputError(
                 f"FNFilter: side_info {side_info} names {len(side_info)} inputs but the network takes "
                 f"{model.side_channels} side channels."
             )
@@ -144,13 +145,13 @@ class FNFilter(nn.Module):
     def forward(self, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Filter the matches of ``data``; see the class docstring for its keys and the outputs."""
         if not isinstance(data, Mapping):
-            raise TypeError(
+            raise InputTypeError(
                 f"FNFilter takes one dict {{'keypoints0', 'keypoints1', 'K0', 'K1', ...}}, got {type(data).__name__}: "
                 "call fn({'keypoints0': kp0, 'keypoints1': kp1, 'K0': K0, 'K1': K1})."
             )
         missing = [key for key in ("keypoints0", "keypoints1", "K0", "K1") if key not in data]
         if missing:
-            raise KeyError(
+            raise InputKeyError(
                 f"FNFilter: the input dict has no {missing} (keys: {sorted(data)}); it needs 'keypoints0', "
                 "'keypoints1' and the pixel intrinsics 'K0', 'K1' (add them to a matcher's output dict)."
             )
@@ -162,7 +163,7 @@ class FNFilter(nn.Module):
         """The side inputs the network takes, read by name and stacked ``shape + (S,)``."""
         missing = [name for name in self.side_info if name not in data]
         if missing:
-            raise KeyError(self._missing_side_message(missing, data))
+            raise InputKeyError(self._missing_side_message(missing, data))
         if not self.side_info:
             return None
         values = []
@@ -171,7 +172,7 @@ class FNFilter(nn.Module):
             check_side(value, name, shape)
             low, high = _SIDE_RANGE[name]
             if value.numel() and (float(value.min()) < low or float(value.max()) > high):
-                raise ValueError(
+                raise InputError(
                     f"FNFilter: side input {name!r} must be {SIDE_INFO[name]}; got values in "
                     f"[{float(value.min()):.3g}, {float(value.max()):.3g}]."
                 )
@@ -193,7 +194,7 @@ class FNFilter(nn.Module):
         check_keypoints(keypoints0, "keypoints0")
         check_keypoints(keypoints1, "keypoints1")
         if keypoints0.shape != keypoints1.shape:
-            raise ValueError(
+            raise InputError(
                 f"FNFilter: keypoints0 {tuple(keypoints0.shape)} and keypoints1 {tuple(keypoints1.shape)} "
                 "must have the same shape (one row per match)."
             )
@@ -203,7 +204,7 @@ class FNFilter(nn.Module):
         if unbatched:
             for name, K in (("K0", K0), ("K1", K1)):
                 if isinstance(K, torch.Tensor) and K.ndim == 3:
-                    raise ValueError(f"FNFilter: unbatched keypoints (N, 2) take unbatched intrinsics (3, 3); {name} is {tuple(K.shape)}.")
+                    raise InputError(f"FNFilter: unbatched keypoints (N, 2) take unbatched intrinsics (3, 3); {name} is {tuple(K.shape)}.")
             keypoints0, keypoints1 = keypoints0[None], keypoints1[None]
             side = None if side is None else side[None]
         num_pairs, n = keypoints0.shape[:2]
@@ -218,7 +219,7 @@ class FNFilter(nn.Module):
         check_keypoints(kp0, "keypoints0", flat=True)
         check_keypoints(kp1, "keypoints1", flat=True)
         if kp0.shape != kp1.shape:
-            raise ValueError(f"FNFilter: keypoints0 {tuple(kp0.shape)} and keypoints1 {tuple(kp1.shape)} differ.")
+            raise InputError(f"FNFilter: keypoints0 {tuple(kp0.shape)} and keypoints1 {tuple(kp1.shape)} differ.")
         K0 = data["K0"]
         check_intrinsics(K0, "K0")
         batch_indexes = check_batch_indexes(data["batch_indexes"], kp0.shape[0], K0.shape[0] if K0.ndim == 3 else None)

@@ -103,6 +103,9 @@ def test_concat_matches_and_fnfilter_batch_contract() -> None:
     batch = concat_matches([a, b, c])
     assert batch["batch_indexes"].tolist() == [0] * 60 + [1] * 5 + [2] * 40
     fn = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
+    with torch.no_grad():  # every match supports the fit, so a pair is valid exactly when it has 8 matches
+        for stage in fn.model.stages:
+            stage.head.bias.fill_(5.0)
     K = approximate_intrinsics(240, 320)
     with torch.inference_mode():
         out = fn({**batch, "K0": K.expand(3, 3, 3), "K1": K.expand(3, 3, 3)})

@@ -8,6 +8,7 @@ from typing import Any, Union
 
 import torch
 
+from ..errors import InputError, InputTypeError
 from ..model import FNNet
 
 __all__ = ["DEFAULT_WEIGHTS", "PRETRAINED_WEIGHTS", "load_checkpoint", "pretrained_path", "save_checkpoint"]
@@ -68,13 +69,13 @@ def pretrained_path(pretrained: Union[bool, str, Path]) -> Path:
             raise FileNotFoundError(f"FNFilter(pretrained={pretrained!r}): the shipped weights {path} are missing from the package.")
         return path
     if isinstance(pretrained, bool) or not isinstance(pretrained, (str, os.PathLike)):
-        raise TypeError(
+        raise InputTypeError(
             f"FNFilter: pretrained must be False, True, a name of the shipped weights {sorted(PRETRAINED_WEIGHTS)} "
             f"or a checkpoint path, got {pretrained!r}."
         )
     path = Path(pretrained)
     if not path.suffix and not path.exists():
-        raise ValueError(
+        raise InputError(
             f"FNFilter: unknown pretrained weights {str(pretrained)!r}; the shipped ones are "
             f"{sorted(PRETRAINED_WEIGHTS)}, or pass a checkpoint path."
         )
