@@ -25,7 +25,9 @@ from pathlib import Path
 from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
-from kornia_fn.pretrained import SHIPPED_WEIGHTS  # noqa: E402
+from kornia_fn.pretrained import PRETRAINED_WEIGHTS
+
+SHIPPED_WEIGHTS = PRETRAINED_WEIGHTS["sift"]
 
 SIZES = (500, 1000, 2000, 4000, 8000, 16000)
 #: The shape of the shipped weights (the defaults are FN-Net's published 128 channels / 500 clusters).
@@ -102,7 +104,7 @@ def measure(spec: dict) -> dict:
 
         def work():
             with torch.inference_mode():
-                return fn(g["kp0"], g["kp1"], g["K"], g["K"])
+                return fn({"keypoints0": g["kp0"], "keypoints1": g["kp1"], "K0": g["K"], "K1": g["K"]})
     elif kind == "fn_ransac":
         net.eval()
         if spec.get("compile"):

@@ -137,7 +137,7 @@ class FinetuneModule(L.LightningModule):
     """A descriptor head + soft matcher + FNFilter trained together from image pairs with known poses.
 
     Args:
-        filter_checkpoint: ``"shipped"`` for the packaged FN-Net weights, a kornia_fn checkpoint path, or
+        filter_checkpoint: a name of the shipped FN-Net weights (``"sift"``, ``"any"``), a kornia_fn checkpoint path, or
             ``None`` for a randomly initialised FN-Net with ``("ratio", "mutual")`` side inputs.
         freeze_filter: keep FN-Net fixed (train the matcher through it).
         freeze_descriptor: keep the descriptor head fixed.
@@ -149,7 +149,7 @@ class FinetuneModule(L.LightningModule):
         filter_kwargs: FNNet arguments when ``filter_checkpoint`` is ``None``.
     """
 
-    def __init__(self, filter_checkpoint: Optional[str] = "shipped", freeze_filter: bool = True,
+    def __init__(self, filter_checkpoint: Optional[str] = "sift", freeze_filter: bool = True,
                  freeze_descriptor: bool = False, descriptor_dim: int = 64, temperature: float = 0.05,
                  lr: float = 1e-3, essential_weight: float = 1.0, classification_weight: float = 0.1,
                  filter_kwargs: Optional[dict[str, Any]] = None) -> None:
@@ -158,7 +158,7 @@ class FinetuneModule(L.LightningModule):
         if filter_checkpoint is None:
             fn = FNFilter(side_info=("ratio", "mutual"), **(filter_kwargs or {}))
         else:
-            fn = FNFilter(pretrained=True if filter_checkpoint == "shipped" else filter_checkpoint)
+            fn = FNFilter(pretrained=filter_checkpoint)
         self.pipeline = MatchAndFilter(fn, DescriptorHead(descriptor_dim), SoftMatcher(temperature),
                                        freeze_filter=freeze_filter, freeze_descriptor=freeze_descriptor)
         self._val_errors: list[torch.Tensor] = []

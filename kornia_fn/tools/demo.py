@@ -20,7 +20,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--pairs", type=int, default=8, help="synthetic pairs to run on (default 8)")
     parser.add_argument("--correspondences", type=int, default=2000, help="correspondences per pair (default 2000)")
     parser.add_argument("--seed", type=int, default=12345, help="seed of the synthetic pairs")
-    parser.add_argument("--pretrained", default="true", help="'true' (shipped weights), 'false' or a checkpoint path")
+    parser.add_argument("--pretrained", default="any",
+                        help="a name of the shipped weights ('any', 'sift'; 'true' = 'any'), 'false' or a checkpoint path")
     return parser
 
 
@@ -38,15 +39,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from kornia_fn.data.oanet import OANetPairs, filter_side_info
     from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
     from kornia_fn.metrics import pose_error
-    from kornia_fn.pretrained import SHIPPED_WEIGHTS
+    from kornia_fn.pretrained import DEFAULT_WEIGHTS, PRETRAINED_WEIGHTS
     from kornia_fn.robust import robust_pose
 
     args = _parser().parse_args(argv)
-    pretrained: Any = {"true": True, "false": False}.get(args.pretrained.lower(), args.pretrained)
-    if pretrained is True and not SHIPPED_WEIGHTS.is_file():
-        print("no shipped weights in this build: running with random weights", file=sys.stderr)
+    pretrained: Any = {"true": DEFAULT_WEIGHTS, "false": False}.get(args.pretrained.lower(), args.pretrained)
+    if pretrained in PRETRAINED_WEIGHTS and not PRETRAINED_WEIGHTS[pretrained].is_file():
+        print(f"no shipped weights {pretrained!r} in this build: running with random weights", file=sys.stderr)
         pretrained = False
-    fn = FNFilter(pretrained=pretrained, **({} if pretrained else {"side_info": ("ratio", "mutual")})).eval()
+    fn = FNFilter(pretrained=pretrained).eval()
     rows = []
     errors_fn, errors_fn_ransac, errors_ransac = [], [], []
     with tempfile.TemporaryDirectory() as folder:
@@ -61,7 +62,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             kp1 = denormalize_points_with_intrinsics(xs[..., 2:], K1[:, None])
             side = {name: pair["side"][None, :, i] for i, name in enumerate(names) if name in fn.side_info}
             with torch.inference_mode():
-                out = fn(kp0, kp1, K0, K1, **side)
+                out = fn({"keypoints0": kp0, "keypoints1": kp1, "K0": K0, "K1": K1, **side})
             R_gt, t_gt, labels = pair["R"][None], pair["t"][None], pair["labels"]
             err_fn = pose_error(out["R"], out["t"], R_gt, t_gt)
             R, t, _, _ = robust_pose(xs[..., :2], xs[..., 2:], method="ransac")
@@ -83,7 +84,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for row in rows:
         print(json.dumps(row))
     summary = {
-        "weights": str(SHIPPED_WEIGHTS if pretrained is True else pretrained),
+        "weights": str(PRETRAINED_WEIGHTS[pretrained] if pretrained in PRETRAINED_WEIGHTS else pretrained),
         "fn_net": _rounded(errors_fn),
         "fn_net+ransac": _rounded(errors_fn_ransac),
         "ransac_all_matches": _rounded(errors_ransac),

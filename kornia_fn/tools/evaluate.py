@@ -219,14 +219,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help="folder of results.json, results.md and pose_error_curve.png (default runs/evaluate)")
     parser.add_argument("--title", default=None, help="title of the table and the plot (default: the file name)")
     args = parser.parse_args(argv)
-    from kornia_fn.pretrained import SHIPPED_WEIGHTS
+    from kornia_fn.pretrained import PRETRAINED_WEIGHTS, pretrained_path
 
     checkpoints = {}
     for item in args.checkpoint:
         name, _, path = item.partition("=")
         if not path:
             parser.error(f"--checkpoint takes NAME=PATH, got {item!r}")
-        checkpoints[name] = SHIPPED_WEIGHTS if path == "shipped" else Path(path)
+        shipped = path in PRETRAINED_WEIGHTS or path == "shipped"
+        checkpoints[name] = pretrained_path(True if path == "shipped" else path) if shipped else Path(path)
     if not args.data.is_file():
         parser.error(f"no data file at {args.data}")
     baselines = [b for b in args.baselines.split(",") if b]

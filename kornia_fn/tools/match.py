@@ -177,23 +177,27 @@ def draw_matches(
 
 def _load_filter(pretrained: str):
     from kornia_fn import FNFilter
-    from kornia_fn.pretrained import SHIPPED_WEIGHTS
+    from kornia_fn.pretrained import DEFAULT_WEIGHTS, PRETRAINED_WEIGHTS
 
     choice = pretrained.strip()
     if choice.lower() == "true":
-        if not SHIPPED_WEIGHTS.is_file():
+        choice = DEFAULT_WEIGHTS
+    if choice in PRETRAINED_WEIGHTS:
+        shipped = PRETRAINED_WEIGHTS[choice]
+        if not shipped.is_file():
             raise MatchError(
-                f"--pretrained true: this build ships no weights ({SHIPPED_WEIGHTS} is missing). Pass a checkpoint "
+                f"--pretrained {choice}: this build ships no such weights ({shipped} is missing). Pass a checkpoint "
                 "path instead, e.g. --pretrained fn.pt from `kornia-fn export runs/.../best.ckpt fn.pt`"
             )
-        return FNFilter(pretrained=True).eval(), str(SHIPPED_WEIGHTS)
+        return FNFilter(pretrained=choice), str(shipped)
     if choice.lower() == "false":
         print("kornia-fn match: warning: --pretrained false: random weights, the result means nothing",
               file=sys.stderr)
         return FNFilter(side_info=("ratio", "mutual")).eval(), "random"
     path = Path(choice)
     if not path.is_file():
-        raise MatchError(f"--pretrained: no checkpoint at {path} (pass 'true' for the shipped weights or a path "
+        raise MatchError(f"--pretrained: no checkpoint at {path} (pass a name of the shipped weights, "
+                         f"{sorted(PRETRAINED_WEIGHTS)}, or a path "
                          "written by `kornia-fn export`)")
     try:
         return FNFilter(pretrained=path).eval(), str(path)
@@ -238,8 +242,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="a Middlebury *_par.txt file or COLMAP text model folder listing both images, or a JSON "
                              "file {\"K0\": 3x3, \"K1\": 3x3[, \"R\": 3x3, \"t\": 3]}")
     parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
-    parser.add_argument("--pretrained", default="true",
-                        help="'true' (shipped weights), a kornia_fn checkpoint path, or 'false' (random weights)")
+    parser.add_argument("--pretrained", default="any",
+                        help="shipped weights by name: 'any' (coordinates only, the default; 'true' = 'any') or 'sift' "
+                             "(+ Lowe ratio and mutual flag); a kornia_fn checkpoint path; or 'false' (random weights)")
     parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
                         help="OpenCV SIFT (default, as OANet's training data) or Kornia's SIFTFeature")
     parser.add_argument("--num-features", type=int, default=2000, help="keypoints per image (default 2000)")
@@ -296,8 +301,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             matches = sift_matches(as_tensor(gray0), as_tensor(gray1), args.num_features)
         # The network runs in float32; keypoints, intrinsics and side inputs go in as float32 too.
         kp0, kp1 = matches["keypoints0"].float(), matches["keypoints1"].float()
-        sides = {k: matches[k].float() for k in ("ratio", "mutual")}
-        out = fn(kp0, kp1, K0.float(), K1.float(), **sides)
+        out = fn({**{k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
+                  "K0": K0.float(), "K1": K1.float()})
+        out = {k: v[0] if k in ("E", "F", "R", "t", "valid") else v for k, v in out.items()}  # the one pair
     inliers = out["inliers"]
     result: dict[str, Any] = {
         "image0": str(args.image0),

@@ -147,6 +147,6 @@ def test_match_errors(tmp_path: Path, checkpoint: Path) -> None:
 def test_match_pretrained_true_without_shipped_weights_suggests_a_checkpoint(tmp_path, monkeypatch) -> None:
     import kornia_fn.pretrained
 
-    monkeypatch.setattr(kornia_fn.pretrained, "SHIPPED_WEIGHTS", tmp_path / "missing.pt")
-    with pytest.raises(SystemExit, match="ships no weights.*Pass a checkpoint path"):
+    monkeypatch.setitem(kornia_fn.pretrained.PRETRAINED_WEIGHTS, "any", tmp_path / "missing.pt")
+    with pytest.raises(SystemExit, match="--pretrained any: this build ships no such weights.*Pass a checkpoint path"):
         main([str(IMG0), str(IMG1), "--calib", str(PAR)])

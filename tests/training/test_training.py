@@ -134,7 +134,8 @@ def test_cli_fit_test_and_export_to_fnfilter(tmp_path, cache, capsys):
     fn = FNFilter(pretrained=exported).eval()
     assert fn.side_info == ("ratio", "mutual")
     K = torch.tensor([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
-    out = fn(torch.rand(50, 2) * 400, torch.rand(50, 2) * 400, K, K, ratio=torch.rand(50), mutual=torch.ones(50))
+    out = fn({"keypoints0": torch.rand(50, 2) * 400, "keypoints1": torch.rand(50, 2) * 400, "K0": K, "K1": K,
+              "ratio": torch.rand(50), "mutual": torch.ones(50)})
     assert out["weights"].shape == (50,)
 
 

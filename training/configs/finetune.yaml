@@ -25,7 +25,7 @@ trainer:
 model:
   class_path: kornia_fn_training.finetuning.FinetuneModule
   init_args:
-    filter_checkpoint: shipped      # or a kornia_fn checkpoint path, or null for a random FN-Net
+    filter_checkpoint: sift         # or 'any', a kornia_fn checkpoint path, or null for a random FN-Net
     freeze_filter: true             # false: train FN-Net too
     freeze_descriptor: false
     descriptor_dim: 64
