@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from kornia.geometry.epipolar import sampson_epipolar_distance
+
 from kornia_fn.geometry import essential_from_pose, symmetric_epipolar_distance
 from kornia_fn.metrics import rotation_error, translation_error
 from kornia_fn.robust import kornia_ransac_essential, kornia_ransac_pose, robust_essential, robust_pose
@@ -187,3 +189,258 @@ def test_kornia_ransac_baseline():
     mask[1, 3:] = False
     R_hat, t_hat, inl, ok = kornia_ransac_pose(x0, x1, mask=mask)
     assert ok.tolist() == [True, False] and torch.isnan(R_hat[1]).all() and not inl[1].any()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# relative_pose / relative_pose_from_pixels: PoseLib, the named protocols, thresholds in pixels, retries.
+
+import cv2  # noqa: E402
+
+from kornia_fn.geometry import normalize_keypoints  # noqa: E402
+from kornia_fn.robust import (  # noqa: E402
+    DEFAULT_RETRIES,
+    POSE_METHODS,
+    PROTOCOLS,
+    mean_focal,
+    protocol_settings,
+    relative_pose,
+    relative_pose_from_pixels,
+)
+
+ALL_METHODS = ["poselib", "usac", "magsac", "ransac", "lmeds", "kornia"]
+
+
+@pytest.fixture(params=ALL_METHODS)
+def method(request):
+    if request.param == "poselib":
+        pytest.importorskip("poselib")
+    return request.param
+
+
+def camera(f: float) -> torch.Tensor:
+    """A pinhole camera of focal ``f`` whose image (and principal point) scales with ``f``."""
+    return torch.tensor([[f, 0.0, 0.64 * f], [0.0, f, 0.48 * f], [0.0, 0.0, 1.0]], dtype=torch.float64)
+
+
+def sampson_px(kp0, kp1, R, t, K):
+    """Sampson distance in pixels of pixel correspondences under the true motion (one camera ``K`` for both)."""
+    E = essential_from_pose(R[None], t[None])
+    F = torch.linalg.inv(K).T @ E[0] @ torch.linalg.inv(K)
+    return sampson_epipolar_distance(kp0[None], kp1[None], F[None], squared=False)[0]
+
+
+def make_pixel_pair(f, n=300, seed=0, noise_px=0.1, near_px=1.5, share_near=0.15, share_gross=0.4):
+    """Pixel correspondences of a known motion: clean inliers (pixel noise ``noise_px``), near misses at a Sampson
+    distance of about ``near_px`` pixels, gross outliers at 20-100 px. Everything that differs between focal
+    lengths is the focal length: the scene, the pixel noise and the pixel offsets are drawn the same.
+
+    Returns kp0, kp1 (N, 2) pixels, K (3, 3), R, unit t, kind (N,) int: 0 clean, 1 near miss, 2 gross.
+    """
+    x0, x1, R, t, _ = make_pair(n, 0.0, seed=seed)
+    rng = np.random.default_rng(seed + 100)
+    kind = torch.from_numpy(rng.choice(3, size=n, p=[1 - share_near - share_gross, share_near, share_gross]))
+    K = camera(f)
+    kp0 = x0 * f + K[:2, 2]
+    kp1 = x1 * f + K[:2, 2]
+    # Offsets along the epipolar line's normal in image 1 (pixels), scaled to the wanted Sampson distance.
+    E = essential_from_pose(R[None], t[None])[0]
+    line = torch.cat([x0, torch.ones(n, 1, dtype=x0.dtype)], 1) @ E.T
+    normal = line[:, :2] / line[:, :2].norm(dim=1, keepdim=True)
+    offset = torch.zeros(n, dtype=torch.float64)
+    offset[kind == 1] = near_px
+    offset[kind == 2] = torch.from_numpy(rng.uniform(20, 100, int((kind == 2).sum())))
+    offset *= torch.from_numpy(rng.choice([-1.0, 1.0], size=n))
+    kp1 = kp1 + normal * offset[:, None] * math.sqrt(2)  # Sampson ~ one-image offset / sqrt(2)
+    noise = torch.from_numpy(rng.normal(0.0, noise_px, (2, n, 2)))
+    return kp0 + noise[0], kp1 + noise[1], K, R, t, kind
+
+
+def test_pixel_pair_helper_plants_what_it_says():
+    kp0, kp1, K, R, t, kind = make_pixel_pair(800.0)
+    d = sampson_px(kp0, kp1, R, t, K)
+    assert d[kind == 0].max() < 0.5
+    assert ((d[kind == 1] > 1.2) & (d[kind == 1] < 1.8)).all()
+    assert d[kind == 2].min() > 10
+
+
+def test_every_method_recovers_a_known_pose_with_outliers(method):
+    kp0, kp1, K, R, t, kind = make_pixel_pair(800.0, seed=1)
+    out = relative_pose_from_pixels(kp0[None], kp1[None], K[None], K[None], method)
+    assert out.valid.item() and out.attempts.item() == 1
+    assert rotation_error(out.R, R[None]).item() < 0.5
+    assert translation_error(out.t, t[None]).item() < 1.0
+    # E and (R, t) are the same motion, in x1^T E x0 = 0.
+    E_rt = essential_from_pose(out.R, out.t)
+    sign = torch.sign((out.E * E_rt).sum())
+    torch.testing.assert_close(out.E * sign, E_rt, atol=1e-6, rtol=0)
+    # Most inliers are the clean ones, and no gross outlier is kept.
+    assert not (out.inliers[0] & (kind == 2)).any()
+    assert (out.inliers[0] & (kind == 0)).sum() > 0.9 * (kind == 0).sum()
+
+
+@pytest.mark.parametrize("name", [m for m in ALL_METHODS if m != "lmeds"])  # LMedS has no threshold
+def test_pixel_threshold_gives_the_same_inliers_for_two_focal_lengths(name):
+    if name == "poselib":
+        pytest.importorskip("poselib")
+    inliers = {}
+    for f in (500.0, 2000.0):
+        kp0, kp1, K, R, t, kind = make_pixel_pair(f, seed=2)
+        for protocol in ("strong", "paper"):
+            out = relative_pose_from_pixels(kp0[None], kp1[None], K[None], K[None], name, protocol=protocol)
+            assert out.valid.item()
+            inliers[f, protocol] = out.inliers[0]
+    clean, near = kind == 0, kind == 1
+    # 1 px at both focal lengths: (almost) the same set, the clean correspondences without the 1.5 px near misses.
+    assert (inliers[500.0, "strong"] != inliers[2000.0, "strong"]).sum() <= 1
+    for f in (500.0, 2000.0):
+        assert inliers[f, "strong"][clean].float().mean() > 0.95
+        assert inliers[f, "strong"][near].float().mean() < 0.2
+    # The paper's fixed normalized 1e-3 is 0.5 px at f = 500 and 2 px at f = 2000: the near misses flip.
+    assert inliers[2000.0, "paper"][near].float().mean() > 0.75
+    assert inliers[500.0, "paper"][near].float().mean() < 0.2
+
+
+def test_normalized_entry_point_with_focal_equals_the_pixel_one(method):
+    kp0, kp1, K, R, t, _ = make_pixel_pair(1200.0, seed=3)
+    Kb = K[None]
+    by_pixels = relative_pose_from_pixels(kp0[None], kp1[None], Kb, Kb, method)
+    x0, x1 = normalize_keypoints(kp0[None], Kb), normalize_keypoints(kp1[None], Kb)
+    by_normalized = relative_pose(x0, x1, method, focal=mean_focal(Kb, Kb))
+    if method == "poselib":  # pixels and PINHOLE cameras against identity cameras: the same problem up to rounding
+        assert rotation_error(by_pixels.R, by_normalized.R).item() < 1e-3
+        assert (by_pixels.inliers != by_normalized.inliers).sum() <= 2
+    else:
+        for a, b in zip(by_pixels, by_normalized):
+            torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+
+
+def test_paper_protocol_is_the_old_opencv_defaults():
+    x0, x1, *_ = batch(make_pair(200, 0.5, seed=2), make_pair(200, 0.6, seed=3))
+    old = robust_pose(x0, x1)
+    new = relative_pose(x0, x1, "ransac", protocol="paper")
+    for a, b in zip(old, (new.R, new.t, new.inliers, new.valid)):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert protocol_settings("ransac", "paper") == PROTOCOLS["paper"]["opencv"]
+    assert protocol_settings("usac") == PROTOCOLS["strong"]["opencv"]
+    strong = protocol_settings("magsac")
+    assert (strong.threshold, strong.unit, strong.confidence, strong.max_iters) == (1.0, "px", 0.99999, 10_000)
+
+
+def test_poselib_conventions_match_opencv():
+    pytest.importorskip("poselib")
+    kp0, kp1, K, R, t, _ = make_pixel_pair(900.0, seed=4, noise_px=0.0, share_near=0.0, share_gross=0.0)
+    outs = [relative_pose_from_pixels(kp0[None], kp1[None], K[None], K[None], m) for m in ("poselib", "usac")]
+    for out in outs:
+        torch.testing.assert_close(out.R[0], R, atol=1e-6, rtol=0)
+        assert (out.t[0, :, 0] @ t).item() > 1 - 1e-9
+    torch.testing.assert_close(outs[0].R, outs[1].R, atol=1e-6, rtol=0)
+    E_gt = essential_from_pose(R[None], t[None])
+    torch.testing.assert_close(outs[0].E, E_gt, atol=1e-6, rtol=0)
+
+
+def _raise_once(monkeypatch, owner, name, error):
+    """Patch ``owner.name`` to raise ``error`` on its first call (on every call once ``patched.always`` is set);
+    ``calls`` collects the positional arguments of every call."""
+    original = getattr(owner, name)
+    calls = []
+
+    def patched(*args, **kwargs):
+        calls.append(args)
+        if len(calls) == 1 or patched.always:
+            raise error
+        return original(*args, **kwargs)
+
+    patched.always = False
+    monkeypatch.setattr(owner, name, patched)
+    return patched, calls
+
+
+def _patch_estimator(monkeypatch, method):
+    """The entry point of ``method``'s estimator, patched to raise once; its error type is what the method raises."""
+    if method == "poselib":
+        import poselib
+
+        return _raise_once(monkeypatch, poselib, "estimate_relative_pose", RuntimeError("degenerate"))
+    if method == "kornia":
+        from kornia.geometry.ransac import RANSAC
+
+        return _raise_once(monkeypatch, RANSAC, "forward", ValueError("degenerate"))
+    return _raise_once(monkeypatch, cv2, "findEssentialMat", cv2.error("solvePoly"))
+
+
+def test_an_estimator_error_is_retried_with_the_next_seed(monkeypatch, method):
+    kp0, kp1, K, R, t, _ = make_pixel_pair(800.0, seed=5)
+    reference = relative_pose_from_pixels(kp0[None], kp1[None], K[None], K[None], method, seed=8)
+    patched, calls = _patch_estimator(monkeypatch, method)
+    seeds = []
+    set_seed = cv2.setRNGSeed
+    monkeypatch.setattr(cv2, "setRNGSeed", lambda s: (seeds.append(s), set_seed(s)))
+    out = relative_pose_from_pixels(kp0[None], kp1[None], K[None], K[None], method, seed=7)
+    assert out.valid.item() and out.attempts.item() == 2 and len(calls) == 2
+    assert rotation_error(out.R, R[None]).item() < 0.5
+    if method == "poselib":
+        assert [args[4]["seed"] for args in calls] == [7, 8]  # ransac_opt of each call
+        torch.testing.assert_close(out.R, reference.R, rtol=0, atol=0)
+    elif method != "kornia":
+        assert seeds == [7, 8]
+        # The second attempt is the run with seed 8.
+        torch.testing.assert_close(out.R, reference.R, rtol=0, atol=0)
+
+
+def test_an_estimator_that_always_fails_gives_a_counted_failed_pair(monkeypatch, method):
+    good = make_pixel_pair(800.0, seed=6)
+    patched, calls = _patch_estimator(monkeypatch, method)
+    patched.always = True
+    kp0, kp1, K = (torch.stack([good[i], good[i]]) for i in range(3))
+    out = relative_pose_from_pixels(kp0, kp1, K, K, method, retries=2)
+    assert out.valid.tolist() == [False, False] and out.attempts.tolist() == [3, 3] and len(calls) == 6
+    assert torch.isnan(out.R).all() and torch.isnan(out.t).all() and torch.isnan(out.E).all()
+    assert not out.inliers.any()
+    assert int((~out.valid).sum()) == 2  # what a caller reports as the failed pairs of the method
+
+
+def test_the_old_opencv_functions_retry_too(monkeypatch):
+    x0, x1, R, t, _ = batch(make_pair(200, 0.5, seed=2))
+    _, calls = _raise_once(monkeypatch, cv2, "findEssentialMat", cv2.error("solvePoly"))
+    R_hat, t_hat, _, ok = robust_pose(x0, x1, method="usac")
+    assert ok.all() and len(calls) == 2 and rotation_error(R_hat, R).item() < 1.0
+    _, calls = _raise_once(monkeypatch, cv2, "findEssentialMat", cv2.error("solvePoly"))
+    _, _, ok = robust_essential(x0, x1, method="usac", retries=0)
+    assert not ok.any() and len(calls) == 1
+
+
+def test_unknown_method_and_protocol_list_the_known_ones():
+    x0, x1, *_ = batch(make_pair(20, 0.0))
+    with pytest.raises(ValueError, match="nope.*" + ", ".join(POSE_METHODS)):
+        relative_pose(x0, x1, "nope", focal=500.0)
+    with pytest.raises(ValueError, match="unknown protocol 'fast'.*strong, paper"):
+        relative_pose(x0, x1, "usac", focal=500.0, protocol="fast")
+    assert list(POSE_METHODS) == ALL_METHODS
+
+
+def test_a_pixel_threshold_needs_the_focal_length():
+    x0, x1, *_ = batch(make_pair(50, 0.0))
+    with pytest.raises(Exception, match="focal"):
+        relative_pose(x0, x1, "usac")
+    with pytest.raises(Exception, match="focal must be positive"):
+        relative_pose(x0, x1, "usac", focal=0.0)
+    # A normalized threshold needs none.
+    assert relative_pose(x0, x1, "usac", protocol="paper").valid.all()
+
+
+def test_missing_poselib_names_the_package(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "poselib", None)
+    x0, x1, *_ = batch(make_pair(50, 0.0))
+    with pytest.raises(ImportError, match="`poselib` package"):
+        relative_pose(x0, x1, "poselib", focal=500.0)
+
+
+def test_too_few_points_fail_for_every_method_without_attempts(method):
+    x0, x1, *_ = batch(make_pair(50, 0.0, seed=5), make_pair(50, 0.0, seed=6))
+    mask = torch.ones(2, 50, dtype=torch.bool)
+    mask[1, 4:] = False
+    out = relative_pose(x0, x1, method, mask, focal=1000.0, retries=DEFAULT_RETRIES)
+    assert out.valid.tolist() == [True, False] and out.attempts.tolist() == [1, 0]
+    assert not (out.inliers & ~mask).any() and torch.isnan(out.R[1]).all()
