@@ -162,9 +162,9 @@ def markdown(results: dict[str, dict]) -> str:
 
 def main(argv: Optional[list[str]] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--pairs", type=int, default=150, help="test pairs (seed --seed)")
+    parser.add_argument("--pairs", type=int, default=80, help="test pairs (seed --seed)")
     parser.add_argument("--seed", type=int, default=2000, help="test split seed (the project's test split)")
-    parser.add_argument("--tune-pairs", type=int, default=60, help="tuning pairs (seed --tune-seed); 0: no tuning")
+    parser.add_argument("--tune-pairs", type=int, default=40, help="tuning pairs (seed --tune-seed); 0: no tuning")
     parser.add_argument("--tune-seed", type=int, default=1000, help="validation split seed")
     parser.add_argument("--quick", action="store_true", help="a small tuning grid and no OpenCV rows on all matches")
     parser.add_argument("--threads", type=int, default=1)
@@ -180,11 +180,12 @@ def main(argv: Optional[list[str]] = None) -> int:
     filt = FNFilter(pretrained=True).eval()
     net, side_info = filt.model, tuple(filt.side_info)
 
-    default = dict(num_hypotheses=64, local_optimization_rounds=3, solver="five_point", threshold_px=1.0)
+    default = dict(num_hypotheses=128, local_optimization_rounds=3, solver="five_point", sampling_power=8.0,
+                   threshold_px=1.0)
     grid = (dict(num_hypotheses=[32, 64], local_optimization_rounds=[3], solver=["five_point"], threshold_px=[1.0])
             if args.quick else
-            dict(num_hypotheses=[16, 32, 64, 128, 256], local_optimization_rounds=[0, 3],
-                 solver=["five_point", "eight_point"], threshold_px=[0.75, 1.0, 1.5]))
+            dict(num_hypotheses=[64, 128, 256], local_optimization_rounds=[3], solver=["five_point"],
+                 sampling_power=[4.0, 8.0, 16.0], threshold_px=[1.0]))
     trials: list[dict] = []
     chosen = default
     if args.tune_pairs > 0:

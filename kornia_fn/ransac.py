@@ -95,7 +95,11 @@ def _threshold_per_pair(threshold: Union[float, torch.Tensor], batch: int, like:
     return thr
 
 
-def _check_options(num_hypotheses: int, local_optimization_rounds: int, uniform_share: float, solver: str) -> None:
+def _check_options(
+    num_hypotheses: int, local_optimization_rounds: int, uniform_share: float, solver: str, sampling_power: float
+) -> None:
+    if not float(sampling_power) > 0:
+        raise ValueError(f"guided_ransac: sampling_power must be positive, got {sampling_power}")
     if solver not in SOLVERS:
         raise ValueError(f"guided_ransac: solver must be one of {sorted(SOLVERS)}, got {solver!r}")
     if int(num_hypotheses) < 1:
@@ -106,11 +110,14 @@ def _check_options(num_hypotheses: int, local_optimization_rounds: int, uniform_
         raise ValueError(f"guided_ransac: uniform_share must lie in (0, 1], got {uniform_share}")
 
 
-def sampling_probabilities(weights: torch.Tensor, valid: torch.Tensor, uniform_share: float) -> torch.Tensor:
-    r"""Per-correspondence sampling probabilities: the weights mixed with a uniform share.
+def sampling_probabilities(
+    weights: torch.Tensor, valid: torch.Tensor, uniform_share: float, power: float = 1.0
+) -> torch.Tensor:
+    r"""Per-correspondence sampling probabilities: the weights, raised to ``power``, mixed with a uniform share.
 
-    :math:`p_i = (1 - \epsilon)\, w_i / \sum_j w_j + \epsilon / M` over the ``M`` valid correspondences (negative
-    weights count as zero; a pair whose weights are all zero is sampled uniformly). The uniform share
+    :math:`p_i = (1 - \epsilon)\, w_i^\gamma / \sum_j w_j^\gamma + \epsilon / M` over the ``M`` valid
+    correspondences (negative weights count as zero; a pair whose weights are all zero is sampled uniformly). A
+    power :math:`\gamma > 1` sharpens weights that saturate near one, as FN-Net's :math:`\tanh` weights do. The uniform share
     :math:`\epsilon` gives every valid correspondence a positive probability, so a minimal sample without
     replacement exists even when fewer weights than its size are positive.
 
@@ -123,7 +130,7 @@ def sampling_probabilities(weights: torch.Tensor, valid: torch.Tensor, uniform_s
         >>> p
         tensor([[0.8500, 0.0500, 0.0500, 0.0500]])
     """
-    w = torch.where(valid & (weights > 0), weights, torch.zeros_like(weights))
+    w = torch.where(valid & (weights > 0), weights, torch.zeros_like(weights)) ** power
     total = w.sum(dim=1, keepdim=True)
     count = valid.sum(dim=1, keepdim=True).clamp_min(1).to(w.dtype)
     share = torch.where(total > 0, torch.full_like(total, uniform_share), torch.ones_like(total))
@@ -263,10 +270,11 @@ def guided_ransac(
     mask: Optional[torch.Tensor] = None,
     *,
     threshold: Union[float, torch.Tensor],
-    num_hypotheses: int = 64,
+    num_hypotheses: int = 128,
     local_optimization_rounds: int = 3,
     solver: str = "five_point",
     uniform_share: float = 0.05,
+    sampling_power: float = 8.0,
     seed: int = 0,
     generator: Optional[torch.Generator] = None,
 ) -> GuidedRansacResult:
@@ -306,6 +314,7 @@ def guided_ransac(
         local_optimization_rounds: rounds of weighted eight-point refinement (0 turns it off).
         solver: ``"five_point"`` or ``"eight_point"``.
         uniform_share: :math:`\epsilon` in ``(0, 1]``, the share of the sampling mass spread uniformly.
+        sampling_power: :math:`\gamma > 0`, samples are drawn in proportion to :math:`w^\gamma`.
         seed: seed of the sampling.
         generator: if given, the seed is drawn from it instead (and it advances).
 
@@ -330,7 +339,7 @@ def guided_ransac(
         (tensor([False]), True)
     """
     _check_inputs(x0, x1, weights, mask)
-    _check_options(num_hypotheses, local_optimization_rounds, uniform_share, solver)
+    _check_options(num_hypotheses, local_optimization_rounds, uniform_share, solver, sampling_power)
     B, N = weights.shape
     device = x0.device
     thr = _threshold_per_pair(threshold, B, x0)
@@ -353,7 +362,7 @@ def guided_ransac(
 
     E, score = torch.full((B, 3, 3), float("nan"), dtype=torch.float64, device=device), torch.zeros(B, dtype=torch.float64, device=device)
     if N >= size:
-        probs = sampling_probabilities(weights.detach().to(torch.float64), sample_valid, uniform_share)
+        probs = sampling_probabilities(weights.detach().to(torch.float64), sample_valid, uniform_share, sampling_power)
         index = _draw_samples(probs, int(num_hypotheses), size, source)
         candidates = _candidates(_gather(p0, index), _gather(p1, index), solver)
         # Models are scored and refined on the scoring set only, moved to the front: (B, M) with M <= N.
@@ -411,6 +420,7 @@ class GuidedRansacConfig:
         local_optimization_rounds: rounds of weighted eight-point refinement.
         solver: ``"five_point"`` or ``"eight_point"``.
         uniform_share: uniform share of the sampling mass.
+        sampling_power: samples are drawn in proportion to the weights to this power.
         seed: seed of the sampling.
 
     Example:
@@ -420,16 +430,19 @@ class GuidedRansacConfig:
     """
 
     threshold_px: float = 1.0
-    num_hypotheses: int = 64
+    num_hypotheses: int = 128
     local_optimization_rounds: int = 3
     solver: str = "five_point"
     uniform_share: float = 0.05
+    sampling_power: float = 8.0
     seed: int = 0
 
     def __post_init__(self) -> None:
         if not self.threshold_px > 0:
             raise ValueError(f"GuidedRansacConfig: threshold_px must be positive, got {self.threshold_px}")
-        _check_options(self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver)
+        _check_options(
+            self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power
+        )
 
     def __call__(
         self,
@@ -454,5 +467,6 @@ class GuidedRansacConfig:
             local_optimization_rounds=self.local_optimization_rounds,
             solver=self.solver,
             uniform_share=self.uniform_share,
+            sampling_power=self.sampling_power,
             seed=self.seed,
         )
