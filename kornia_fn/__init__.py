@@ -20,6 +20,7 @@ from .layers import (
     soft_threshold,
 )
 from .model import FNNet, logits_to_weights
+from .ransac import GuidedRansacConfig, GuidedRansacResult, guided_ransac
 
 __version__ = "0.1.0"
 
@@ -31,12 +32,15 @@ __all__ = [
     "FNFilter",
     "FNNet",
     "FilteringNoiseBlock",
+    "GuidedRansacConfig",
+    "GuidedRansacResult",
     "OAFilter",
     "PointCN",
     "Shrinkage",
     "context_norm",
     "essential_from_pose",
     "fn_filter",
+    "guided_ransac",
     "logits_to_weights",
     "normalize_keypoints",
     "pose_from_essential",

@@ -1,0 +1,178 @@
+"""Guided RANSAC: known geometry with outliers, weighted sampling, determinism, batching, padding, bad input."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from kornia_fn.metrics import rotation_error, translation_error
+from kornia_fn.ransac import (
+    GuidedRansacConfig,
+    _draw_samples,
+    guided_ransac,
+    sampling_probabilities,
+)
+
+THRESHOLD = 1e-3  # 0.6 px at the fixture's focal of 600
+
+
+def _weights_towards_inliers(g: dict, seed: int = 0) -> torch.Tensor:
+    """Informative but imperfect weights: inliers in [0.6, 0.9], outliers in [0, 0.6]."""
+    gen = torch.Generator().manual_seed(seed)
+    u = torch.rand(g["inlier"].shape, generator=gen, dtype=torch.float64)
+    return torch.where(g["inlier"], 0.6 + 0.3 * u, 0.6 * u)
+
+
+def _noisy(g: dict, sigma: float, seed: int = 1) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    return g["x1"] + sigma * torch.randn(g["x1"].shape, generator=gen, dtype=g["x1"].dtype)
+
+
+@pytest.mark.parametrize("sigma, max_error_deg", [(0.0, 0.05), (0.5 / 600, 2.0)])
+def test_recovers_known_geometry_with_outliers(two_view, sigma, max_error_deg):
+    g = two_view(batch=3, n=200, seed=3, outliers=0.6)
+    out = guided_ransac(g["x0"], _noisy(g, sigma), _weights_towards_inliers(g), threshold=THRESHOLD,
+                        num_hypotheses=32)
+    assert out.valid.all()
+    assert (rotation_error(out.R, g["R"]) < max_error_deg).all()
+    assert (translation_error(out.t, g["t"]) < max_error_deg).all()
+    assert torch.allclose(out.E.flatten(1).norm(dim=1), torch.ones(3, dtype=out.E.dtype))
+    # Most found inliers are true inliers, and most true inliers are found.
+    assert (out.inliers & ~g["inlier"]).sum() <= 0.05 * out.inliers.sum()
+    assert out.num_inliers.sum() >= 0.8 * g["inlier"].sum()
+
+
+def test_eight_point_solver_recovers_geometry(two_view):
+    g = two_view(batch=2, n=200, seed=4, outliers=0.5)
+    out = guided_ransac(g["x0"], g["x1"], _weights_towards_inliers(g), threshold=THRESHOLD, solver="eight_point",
+                        num_hypotheses=32)
+    assert out.valid.all()
+    assert (rotation_error(out.R, g["R"]) < 0.05).all()
+
+
+def test_weights_that_point_at_inliers_beat_uniform_sampling(two_view):
+    """At eight hypotheses and 70 % outliers a uniform minimal sample is rarely clean; a guided one usually is."""
+    g = two_view(batch=8, n=200, seed=5, outliers=0.7)
+    guided, uniform = 0, 0
+    for seed in range(3):
+        for weights, name in ((_weights_towards_inliers(g, seed), "guided"), (torch.ones_like(g["x0"][..., 0]), "uniform")):
+            out = guided_ransac(g["x0"], g["x1"], weights, threshold=THRESHOLD, num_hypotheses=8,
+                                local_optimization_rounds=0, seed=seed)
+            hits = int(((rotation_error(out.R, g["R"]) < 0.1) & out.valid).sum())
+            guided, uniform = (guided + hits, uniform) if name == "guided" else (guided, uniform + hits)
+    assert guided >= 18  # of 24
+    assert uniform <= 6
+
+
+def test_samples_follow_the_probabilities_without_replacement():
+    valid = torch.ones(1, 6, dtype=torch.bool)
+    valid[0, 5] = False
+    probs = sampling_probabilities(torch.tensor([[0.9, 0.9, 0.1, 0.1, 0.0, 0.9]]), valid, uniform_share=0.01)
+    index = _draw_samples(probs, 4000, 2, torch.Generator().manual_seed(0))[0]
+    assert (index[:, 0] != index[:, 1]).all()
+    assert not (index == 5).any()  # masked out
+    counts = torch.bincount(index.flatten(), minlength=6)
+    assert counts[0] > 3 * counts[2] and counts[1] > 3 * counts[3]
+    assert counts[4] > 0  # the uniform share reaches a zero weight
+
+
+def test_sharper_power_concentrates_the_samples():
+    weights = torch.tensor([[0.99, 0.9, 0.9, 0.9, 0.9, 0.9]])
+    valid = torch.ones(1, 6, dtype=torch.bool)
+    flat = sampling_probabilities(weights, valid, 0.01, power=1.0)
+    sharp = sampling_probabilities(weights, valid, 0.01, power=8.0)
+    assert sharp[0, 0] > 1.5 * flat[0, 0]
+    assert torch.allclose(sharp.sum(dim=1), torch.ones(1, dtype=sharp.dtype))
+
+
+def test_same_seed_same_result_and_generator_is_used(two_view):
+    g = two_view(batch=2, n=120, seed=6, outliers=0.5)
+    w = _weights_towards_inliers(g)
+    a = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0)
+    b = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0)
+    assert torch.equal(a.E, b.E) and torch.equal(a.inliers, b.inliers)
+    c = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0,
+                      generator=torch.Generator().manual_seed(7))
+    d = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0,
+                      generator=torch.Generator().manual_seed(7))
+    assert torch.equal(c.E, d.E)
+
+
+def test_batched_result_equals_per_pair_result(two_view):
+    g = two_view(batch=3, n=150, seed=7, outliers=0.6)
+    w = _weights_towards_inliers(g)
+    thr = torch.tensor([1e-3, 2e-3, 1.5e-3], dtype=torch.float64)
+    batched = guided_ransac(g["x0"], g["x1"], w, threshold=thr, num_hypotheses=16)
+    for i in range(3):
+        single = guided_ransac(g["x0"][i:i + 1], g["x1"][i:i + 1], w[i:i + 1], threshold=float(thr[i]),
+                               num_hypotheses=16)
+        assert torch.allclose(batched.E[i], single.E[0], atol=1e-9)
+        assert torch.equal(batched.inliers[i], single.inliers[0])
+
+
+def test_padding_has_no_effect(two_view):
+    g = two_view(batch=1, n=150, seed=8, outliers=0.6)
+    w = _weights_towards_inliers(g)
+    plain = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=16)
+    pad = 40
+    junk = torch.full((1, pad, 2), float("nan"), dtype=torch.float64)
+    x0, x1 = torch.cat([g["x0"], junk], 1), torch.cat([g["x1"], 5 + torch.zeros_like(junk)], 1)
+    weights = torch.cat([w, torch.ones(1, pad, dtype=w.dtype)], 1)
+    mask = torch.cat([torch.ones(1, 150, dtype=torch.bool), torch.zeros(1, pad, dtype=torch.bool)], 1)
+    padded = guided_ransac(x0, x1, weights, mask, threshold=THRESHOLD, num_hypotheses=16)
+    assert torch.allclose(plain.E, padded.E, atol=1e-9)
+    assert torch.equal(plain.inliers, padded.inliers[:, :150])
+    assert not padded.inliers[:, 150:].any()
+
+
+def test_too_few_correspondences_are_not_valid(two_view):
+    g = two_view(batch=2, n=40, seed=9)
+    mask = torch.ones(2, 40, dtype=torch.bool)
+    mask[1, 4:] = False  # four correspondences: below the five-point's sample
+    out = guided_ransac(g["x0"], g["x1"], torch.ones(2, 40), mask, threshold=THRESHOLD, num_hypotheses=8)
+    assert out.valid.tolist() == [True, False]
+    assert out.E[1].isnan().all() and out.R[1].isnan().all() and out.t[1].isnan().all()
+    assert not out.inliers[1].any() and out.num_inliers[1] == 0
+    mask[1, :7] = True  # seven: enough for the five-point, not for the eight-point
+    out8 = guided_ransac(g["x0"], g["x1"], torch.ones(2, 40), mask, threshold=THRESHOLD, solver="eight_point")
+    assert out8.valid.tolist() == [True, False]
+
+
+def test_config_converts_pixels_with_the_focal(two_view):
+    g = two_view(batch=2, n=120, seed=10, outliers=0.5)
+    w = _weights_towards_inliers(g)
+    config = GuidedRansacConfig(threshold_px=0.6, num_hypotheses=8)
+    a = config(g["x0"], g["x1"], w, focal=600.0)
+    b = guided_ransac(g["x0"], g["x1"], w, threshold=0.6 / 600.0, num_hypotheses=8)
+    assert torch.equal(a.E, b.E)
+    with pytest.raises(ValueError, match="threshold_px"):
+        GuidedRansacConfig(threshold_px=0.0)
+    with pytest.raises(ValueError, match="solver"):
+        GuidedRansacConfig(solver="seven_point")
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(x0=torch.zeros(1, 10, 3)), "x0"),
+        (dict(x0=torch.zeros(1, 10, 2, dtype=torch.int64)), "floating point"),
+        (dict(x1=torch.zeros(1, 9, 2)), "x1"),
+        (dict(weights=torch.zeros(1, 9)), "weights"),
+        (dict(weights=torch.zeros(1, 10, dtype=torch.int64)), "weights"),
+        (dict(mask=torch.ones(1, 10)), "mask"),
+        (dict(mask=torch.ones(2, 10, dtype=torch.bool)), "mask"),
+        (dict(threshold=-1e-3), "threshold"),
+        (dict(threshold=0.0), "threshold"),
+        (dict(threshold=torch.ones(3) * 1e-3), "threshold"),
+        (dict(num_hypotheses=0), "num_hypotheses"),
+        (dict(uniform_share=0.0), "uniform_share"),
+        (dict(sampling_power=-1.0), "sampling_power"),
+        (dict(local_optimization_rounds=-1), "local_optimization_rounds"),
+    ],
+)
+def test_bad_input_raises_a_clear_error(change, match):
+    args = dict(x0=torch.zeros(1, 10, 2), x1=torch.zeros(1, 10, 2), weights=torch.ones(1, 10), mask=None,
+                threshold=1e-3)
+    args.update(change)
+    with pytest.raises(ValueError, match=match):
+        guided_ransac(args.pop("x0"), args.pop("x1"), args.pop("weights"), args.pop("mask"), **args)
