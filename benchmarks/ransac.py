@@ -28,12 +28,11 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from kornia_fn.metrics import evaluate_poses, pose_error, pose_errors_from_essential  # noqa: E402
-from kornia_fn.model import logits_to_weights  # noqa: E402
-from kornia_fn.ransac import guided_ransac  # noqa: E402
-from kornia_fn.robust import kornia_ransac_pose, robust_pose  # noqa: E402
+from kornia_fn.metrics import evaluate_poses, pose_error, pose_errors_from_essential
+from kornia_fn.model import logits_to_weights
+from kornia_fn.ransac import guided_ransac
+from kornia_fn.robust import kornia_ransac_pose, robust_pose
 
 OPENCV = dict(confidence=0.99999, max_iters=10_000)
 RETRY_SEEDS = (0, 1, 2)
