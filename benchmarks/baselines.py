@@ -40,7 +40,7 @@ def _intrinsics(focal: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> torch.Tens
 
 def synthetic_pairs(num_pairs: int, num_correspondences: int, seed: int) -> list[dict[str, torch.Tensor]]:
     """Pixel keypoints ``(1, N, 2)``, intrinsics ``(1, 3, 3)`` and the true motion of every synthetic pair."""
-    from training.synthetic import SyntheticConfig, iter_synthetic_pairs
+    from kornia_fn.data.synthetic import SyntheticConfig, iter_synthetic_pairs
 
     config = SyntheticConfig(num_correspondences=num_correspondences)
     pairs = []

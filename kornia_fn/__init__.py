@@ -22,6 +22,7 @@ from .layers import (
     soft_threshold,
 )
 from .model import FNNet, logits_to_weights
+from .ransac import GuidedRansacConfig, GuidedRansacResult, guided_ransac
 
 __version__ = "0.1.0"
 
@@ -34,6 +35,8 @@ __all__ = [
     "FNFilter",
     "FNNet",
     "FilteringNoiseBlock",
+    "GuidedRansacConfig",
+    "GuidedRansacResult",
     "InputError",
     "InputKeyError",
     "InputTypeError",
@@ -44,6 +47,7 @@ __all__ = [
     "eight_point_is_degenerate",
     "essential_from_pose",
     "fn_filter",
+    "guided_ransac",
     "logits_to_weights",
     "normalize_keypoints",
     "pose_from_essential",
