@@ -27,8 +27,9 @@ from .errors import InputError, InputKeyError, InputTypeError
 from .geometry import MIN_CORRESPONDENCES, eight_point_is_degenerate, normalize_keypoints, pose_from_essential
 from .model import FNNet, logits_to_weights
 from .pretrained import load_checkpoint
+from .ransac import GuidedRansacConfig
 
-__all__ = ["FNFilter", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter"]
+__all__ = ["FNFilter", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter", "mean_focal"]
 
 #: The side inputs FNFilter can feed the network, and what each one must hold.
 SIDE_INFO = {
@@ -49,6 +50,29 @@ _OTHER_SCORES = {
 }
 
 Pretrained = Union[bool, str, Path]
+Robust = Union[str, None, GuidedRansacConfig]
+
+#: The robust steps FNFilter can end with, by name (``robust=None``: the network's own weighted eight-point).
+ROBUST_STEPS = ("auto", "guided", None)
+
+
+def _resolve_robust(robust: Robust, pretrained: Pretrained) -> Optional[GuidedRansacConfig]:
+    """``"auto"``: the guided RANSAC for pretrained weights, the differentiable eight-point otherwise."""
+    if isinstance(robust, GuidedRansacConfig) or robust is None:
+        return robust
+    if robust == "auto":
+        return GuidedRansacConfig() if pretrained is not False else None
+    if robust == "guided":
+        return GuidedRansacConfig()
+    raise InputError(
+        f"FNFilter: unknown robust={robust!r}; choose from {list(ROBUST_STEPS)} or pass a "
+        "kornia_fn.ransac.GuidedRansacConfig."
+    )
+
+
+def mean_focal(K0: torch.Tensor, K1: torch.Tensor) -> torch.Tensor:
+    """The mean of ``fx`` and ``fy`` over both cameras of every pair, in pixels: ``(B,)``."""
+    return (K0[:, 0, 0] + K0[:, 1, 1] + K1[:, 0, 0] + K1[:, 1, 1]) / 4
 
 
 def _as_batched_intrinsics(K: torch.Tensor, name: str, num_pairs: int, dtype: torch.dtype) -> torch.Tensor:
@@ -83,6 +107,12 @@ class FNFilter(nn.Module):
         logit_threshold: a correspondence is an inlier when its final-stage logit exceeds this (0 is OANet's
             rule, i.e. weight > 0).
         model: an :class:`~kornia_fn.model.FNNet` to wrap instead of building one.
+        robust: the step that turns the network's weights into the pose. ``"guided"`` (or a
+            :class:`~kornia_fn.ransac.GuidedRansacConfig`): :func:`~kornia_fn.ransac.guided_ransac`, minimal samples
+            drawn in proportion to the weights, five-point, MSAC with a threshold of 1 px over the mean focal
+            length, local optimization; batched in torch, on the network's device, not differentiable. ``None``: the
+            network's own differentiable weighted eight-point (training, fine-tuning). ``"auto"`` (default): guided
+            for pretrained weights, ``None`` otherwise.
         **model_kwargs: passed to :class:`~kornia_fn.model.FNNet` when neither ``model`` nor a checkpoint is
             given.
 
@@ -91,7 +121,10 @@ class FNFilter(nn.Module):
         caller's layout (flat and aligned with ``batch_indexes`` for a matching dict); ``E`` :math:`(B, 3, 3)` in
         normalized camera coordinates, ``F`` :math:`(B, 3, 3)` in pixels (both unit Frobenius norm,
         :math:`x_1^\top E x_0 = 0`), ``R`` :math:`(B, 3, 3)` and ``t`` :math:`(B, 3, 1)` with
-        :math:`X_1 = R X_0 + t` chosen by the cheirality test on the inliers, and ``valid`` :math:`(B,)`.
+        :math:`X_1 = R X_0 + t` chosen by the cheirality test on the inliers, and ``valid`` :math:`(B,)`. With a
+        robust step, ``E``, ``F``, ``R``, ``t`` and ``inliers`` (Sampson distance within the threshold) are the
+        robust fit's and ``network_inliers`` holds the network's own (logit above the threshold); without one
+        the two are equal.
         ``valid`` is False for a pair with fewer than 8 correspondences (not run: weights 0, inliers False), a
         pair whose outputs are not finite, or one whose inliers are degenerate for the eight-point (identical or
         collinear points); its ``E``, ``F``, ``R``, ``t`` are NaN. Unbatched input gives unbatched output, in
@@ -118,6 +151,7 @@ class FNFilter(nn.Module):
         side_info: tuple[str, ...] = (),
         logit_threshold: float = 0.0,
         model: Optional[FNNet] = None,
+        robust: Robust = "auto",
         **model_kwargs: Any,
     ) -> None:
         super().__init__()
@@ -139,6 +173,7 @@ class FNFilter(nn.Module):
         self.model = model
         self.side_info = side_info
         self.logit_threshold = logit_threshold
+        self.robust = _resolve_robust(robust, pretrained)
         if pretrained is not False:
             self.eval()
 
@@ -240,7 +275,7 @@ class FNFilter(nn.Module):
         mask = to_padded(torch.ones_like(batch_indexes, dtype=torch.bool))
         side = None if flat_side is None else to_padded(flat_side)
         out = self._run(to_padded(kp0), to_padded(kp1), K0, data["K1"], side, mask)
-        for key in ("logits", "weights", "inliers"):
+        for key in ("logits", "weights", "inliers", "network_inliers"):
             out[key] = out[key][batch_indexes, slots]
         return out
 
@@ -265,6 +300,7 @@ class FNFilter(nn.Module):
         nan = torch.full((num_pairs, 3, 3), float("nan"), dtype=dtype, device=device)
         E, F, R = nan.clone(), nan.clone(), nan.clone()
         t = torch.full((num_pairs, 3, 1), float("nan"), dtype=dtype, device=device)
+        robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
         run = valid.nonzero()[:, 0]
         if run.numel():
             x0 = normalize_keypoints(keypoints0[run], K0[run])
@@ -276,12 +312,21 @@ class FNFilter(nn.Module):
             net = self.model(xs, None if side is None else side[run].to(net_dtype), net_mask)
             sub_logits = net["logits"][-1].to(dtype)
             sub_E = net["E"][-1].to(dtype)
-            inliers = (sub_logits > self.logit_threshold) & sub_mask
-            # The cheirality vote uses the inliers, or every match of a pair that has none.
-            vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, sub_mask)
-            sub_R, sub_t, _ = pose_from_essential(sub_E, x0, x1, vote)
+            if self.robust is None:
+                inliers = (sub_logits > self.logit_threshold) & sub_mask
+                # The cheirality vote uses the inliers, or every match of a pair that has none.
+                vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, sub_mask)
+                sub_R, sub_t, _ = pose_from_essential(sub_E, x0, x1, vote)
+                support = logits_to_weights(sub_logits) > 0
+            else:
+                with torch.no_grad():
+                    weights = torch.where(torch.isfinite(sub_logits), logits_to_weights(sub_logits), 0.0)
+                    fit = self.robust(x0, x1, weights, sub_mask, focal=mean_focal(K0[run], K1[run]))
+                sub_E, sub_R, sub_t = fit.E.to(dtype), fit.R.to(dtype), fit.t.to(dtype)
+                support = fit.inliers & fit.valid[:, None]
+                robust_inliers = robust_inliers.index_put((run,), support)
             sub_F = _unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
-            sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, logits_to_weights(sub_logits) > 0, sub_mask)
+            sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, support, sub_mask)
             valid = valid.index_put((run,), sub_valid)
             logits = logits.index_put((run,), sub_logits)
             E = E.index_put((run,), sub_E)
@@ -294,10 +339,11 @@ class FNFilter(nn.Module):
         real = mask & valid[:, None]
         logits = torch.where(real, logits, torch.zeros_like(logits))
         weights = logits_to_weights(logits)
-        inliers = (logits > self.logit_threshold) & real
+        network_inliers = (logits > self.logit_threshold) & real
+        inliers = network_inliers if self.robust is None else robust_inliers & real
         out = {"logits": logits, "weights": weights, "E": E, "F": F, "R": R, "t": t}
         out = {key: value.to(out_dtype) for key, value in out.items()}
-        return {**out, "inliers": inliers, "valid": valid}
+        return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
 
     @staticmethod
     def _is_sound(

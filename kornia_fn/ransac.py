@@ -24,6 +24,7 @@ from typing import NamedTuple, Optional, Union
 import torch
 from kornia.geometry.epipolar import find_essential, sampson_epipolar_distance
 
+from .errors import InputError
 from .geometry import pose_from_essential, weighted_eight_point
 
 __all__ = ["GuidedRansacConfig", "GuidedRansacResult", "SOLVERS", "guided_ransac"]
@@ -61,26 +62,26 @@ def _check_inputs(
     x0: torch.Tensor, x1: torch.Tensor, weights: torch.Tensor, mask: Optional[torch.Tensor]
 ) -> None:
     if not isinstance(x0, torch.Tensor) or x0.dim() != 3 or x0.shape[-1] != 2:
-        raise ValueError(f"guided_ransac: x0 must be a (B, N, 2) tensor, got {getattr(x0, 'shape', type(x0))}")
+        raise InputError(f"guided_ransac: x0 must be a (B, N, 2) tensor, got {getattr(x0, 'shape', type(x0))}")
     if not isinstance(x1, torch.Tensor) or x1.shape != x0.shape:
-        raise ValueError(f"guided_ransac: x1 must have x0's shape {tuple(x0.shape)}, got {getattr(x1, 'shape', type(x1))}")
+        raise InputError(f"guided_ransac: x1 must have x0's shape {tuple(x0.shape)}, got {getattr(x1, 'shape', type(x1))}")
     if not x0.is_floating_point() or not x1.is_floating_point():
-        raise ValueError(f"guided_ransac: x0 and x1 must be floating point, got {x0.dtype} and {x1.dtype}")
+        raise InputError(f"guided_ransac: x0 and x1 must be floating point, got {x0.dtype} and {x1.dtype}")
     if not isinstance(weights, torch.Tensor) or weights.shape != x0.shape[:2]:
-        raise ValueError(
+        raise InputError(
             f"guided_ransac: weights must be a (B, N) = {tuple(x0.shape[:2])} tensor, "
             f"got {getattr(weights, 'shape', type(weights))}"
         )
     if not weights.is_floating_point():
-        raise ValueError(f"guided_ransac: weights must be floating point, got {weights.dtype}")
+        raise InputError(f"guided_ransac: weights must be floating point, got {weights.dtype}")
     if mask is not None:
         if not isinstance(mask, torch.Tensor) or mask.shape != x0.shape[:2]:
-            raise ValueError(
+            raise InputError(
                 f"guided_ransac: mask must be a (B, N) = {tuple(x0.shape[:2])} tensor, "
                 f"got {getattr(mask, 'shape', type(mask))}"
             )
         if mask.dtype != torch.bool:
-            raise ValueError(f"guided_ransac: mask must be bool, got {mask.dtype}")
+            raise InputError(f"guided_ransac: mask must be bool, got {mask.dtype}")
 
 
 def _threshold_per_pair(threshold: Union[float, torch.Tensor], batch: int, like: torch.Tensor) -> torch.Tensor:
@@ -89,9 +90,9 @@ def _threshold_per_pair(threshold: Union[float, torch.Tensor], batch: int, like:
     if thr.dim() == 0:
         thr = thr.expand(batch)
     if thr.shape != (batch,):
-        raise ValueError(f"guided_ransac: threshold must be a float or a ({batch},) tensor, got shape {tuple(thr.shape)}")
+        raise InputError(f"guided_ransac: threshold must be a float or a ({batch},) tensor, got shape {tuple(thr.shape)}")
     if not bool(torch.isfinite(thr).all()) or not bool((thr > 0).all()):
-        raise ValueError(f"guided_ransac: threshold must be positive and finite, got {thr.tolist()}")
+        raise InputError(f"guided_ransac: threshold must be positive and finite, got {thr.tolist()}")
     return thr
 
 
@@ -99,15 +100,15 @@ def _check_options(
     num_hypotheses: int, local_optimization_rounds: int, uniform_share: float, solver: str, sampling_power: float
 ) -> None:
     if not float(sampling_power) > 0:
-        raise ValueError(f"guided_ransac: sampling_power must be positive, got {sampling_power}")
+        raise InputError(f"guided_ransac: sampling_power must be positive, got {sampling_power}")
     if solver not in SOLVERS:
-        raise ValueError(f"guided_ransac: solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+        raise InputError(f"guided_ransac: solver must be one of {sorted(SOLVERS)}, got {solver!r}")
     if int(num_hypotheses) < 1:
-        raise ValueError(f"guided_ransac: num_hypotheses must be >= 1, got {num_hypotheses}")
+        raise InputError(f"guided_ransac: num_hypotheses must be >= 1, got {num_hypotheses}")
     if int(local_optimization_rounds) < 0:
-        raise ValueError(f"guided_ransac: local_optimization_rounds must be >= 0, got {local_optimization_rounds}")
+        raise InputError(f"guided_ransac: local_optimization_rounds must be >= 0, got {local_optimization_rounds}")
     if not 0.0 < float(uniform_share) <= 1.0:
-        raise ValueError(f"guided_ransac: uniform_share must lie in (0, 1], got {uniform_share}")
+        raise InputError(f"guided_ransac: uniform_share must lie in (0, 1], got {uniform_share}")
 
 
 def sampling_probabilities(
@@ -439,7 +440,7 @@ class GuidedRansacConfig:
 
     def __post_init__(self) -> None:
         if not self.threshold_px > 0:
-            raise ValueError(f"GuidedRansacConfig: threshold_px must be positive, got {self.threshold_px}")
+            raise InputError(f"GuidedRansacConfig: threshold_px must be positive, got {self.threshold_px}")
         _check_options(
             self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power
         )
@@ -456,7 +457,7 @@ class GuidedRansacConfig:
         """:func:`guided_ransac` with ``threshold = threshold_px / focal`` (``focal`` in pixels, float or ``(B,)``)."""
         focal = torch.as_tensor(focal, dtype=torch.float64, device=x0.device)
         if not bool((focal > 0).all()):
-            raise ValueError(f"GuidedRansacConfig: focal must be positive, got {focal.tolist()}")
+            raise InputError(f"GuidedRansacConfig: focal must be positive, got {focal.tolist()}")
         return guided_ransac(
             x0,
             x1,
