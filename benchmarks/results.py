@@ -4,7 +4,8 @@
 
 ``RUNS_DIR`` holds one ``kornia-fn fit -c training/configs/shipped.yaml`` run per variant (sub-folders
 ``fn_quadratic``, ``fn_linear``, ``oanet``); the best checkpoint of each (by validation mAP@20) is exported and
-evaluated with ``kornia_fn.tools.evaluate`` beside OpenCV RANSAC, MAGSAC++, Kornia's RANSAC and the eight-point.
+evaluated with ``kornia_fn.tools.evaluate`` beside PoseLib, OpenCV RANSAC / USAC / MAGSAC++, Kornia's RANSAC and the eight-point, at the
+strong settings and, in the ``-paper`` tables, under the paper's protocol.
 Writes benchmarks/results/{synthetic,temple}/ and benchmarks/results/training_curves.png.
 """
 
@@ -79,13 +80,16 @@ def main() -> None:
         export_lightning_checkpoint(best_checkpoint(run), exported, half=True)
         checkpoints[name] = exported
     summary = {}
-    for label, data, baselines, max_pairs in (
-        ("synthetic", args.synthetic_test, ("ransac", "magsac", "eight-point"), args.max_pairs),
-        ("synthetic-kornia-subset", args.synthetic_test, ("ransac", "magsac", "kornia-ransac"), args.kornia_pairs),
-        ("temple", args.temple, ("ransac", "magsac", "kornia-ransac", "eight-point"), None),
+    robust = ("poselib", "usac", "magsac", "ransac")
+    for label, data, baselines, max_pairs, protocol in (
+        ("synthetic", args.synthetic_test, (*robust, "eight-point"), args.max_pairs, "strong"),
+        ("synthetic-paper", args.synthetic_test, robust, args.max_pairs, "paper"),
+        ("synthetic-kornia-subset", args.synthetic_test, ("poselib", "kornia"), args.kornia_pairs, "strong"),
+        ("temple", args.temple, (*robust, "kornia", "eight-point"), None, "strong"),
+        ("temple-paper", args.temple, robust, None, "paper"),
     ):
         results = evaluate_file(data, checkpoints if label != "synthetic-kornia-subset" else {}, baselines,
-                                max_pairs=max_pairs)
+                                max_pairs=max_pairs, protocol=protocol)
         write_report(results, args.out / label, f"{label}: {data.name}")
         summary[label] = {m: {k: v for k, v in r.items() if k != "errors"} for m, r in results.items()}
         print((args.out / label / "results.md").read_text())

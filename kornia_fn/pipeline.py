@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .errors import InputError
 from .filter import FNFilter
 from .geometry import LABEL_THRESHOLD, essential_from_pose, inlier_labels, normalize_keypoints, symmetric_epipolar_distance
 from .losses import classification_loss, essential_loss, virtual_correspondences
@@ -102,8 +103,9 @@ class MatchAndFilter(nn.Module):
     r"""Descriptor head, soft matcher and FNFilter as one module, trainable end to end.
 
     Args:
-        fn_filter: the filter (e.g. ``FNFilter(pretrained=True)``); it must take ``("ratio", "mutual")`` or no
-            side information.
+        fn_filter: the filter (e.g. ``FNFilter(pretrained="sift", robust=None)``); it must take
+            ``("ratio", "mutual")`` or no side information, and end with the differentiable eight-point
+            (``robust=None``: the gradient of the pose loss flows through it).
         descriptor: the descriptor head (default :class:`DescriptorHead`).
         matcher: the soft matcher (default :class:`SoftMatcher`).
         freeze_filter: keep the filter's parameters (and batch statistics) fixed.
@@ -133,7 +135,12 @@ class MatchAndFilter(nn.Module):
         super().__init__()
         unsupported = set(fn_filter.side_info) - {"ratio", "mutual"}
         if unsupported:
-            raise ValueError(f"MatchAndFilter: the soft matcher provides ratio and mutual, not {sorted(unsupported)}.")
+            raise InputError(f"MatchAndFilter: the soft matcher provides ratio and mutual, not {sorted(unsupported)}.")
+        if fn_filter.robust is not None:
+            raise InputError(
+                "MatchAndFilter: the filter's robust step is not differentiable; build it with robust=None "
+                "(e.g. FNFilter(pretrained='sift', robust=None)) so the pose loss reaches the descriptors."
+            )
         self.fn_filter = fn_filter
         self.descriptor = descriptor if descriptor is not None else DescriptorHead()
         self.matcher = matcher if matcher is not None else SoftMatcher()

@@ -80,3 +80,10 @@ def test_a_few_steps_on_the_temple_lower_the_loss(temple_pairs):
         total.backward()
         optimizer.step()
     assert loss_now() < before
+
+
+def test_match_and_filter_refuses_a_robust_step() -> None:
+    from kornia_fn import FNFilter, InputError
+
+    with pytest.raises(InputError, match="robust step is not differentiable; build it with robust=None"):
+        MatchAndFilter(FNFilter(robust="guided", channels=8, clusters=4, depth=2, level2_blocks=1))

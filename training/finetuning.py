@@ -158,7 +158,7 @@ class FinetuneModule(L.LightningModule):
         if filter_checkpoint is None:
             fn = FNFilter(side_info=("ratio", "mutual"), **(filter_kwargs or {}))
         else:
-            fn = FNFilter(pretrained=filter_checkpoint)
+            fn = FNFilter(pretrained=filter_checkpoint, robust=None)
         self.pipeline = MatchAndFilter(fn, DescriptorHead(descriptor_dim), SoftMatcher(temperature),
                                        freeze_filter=freeze_filter, freeze_descriptor=freeze_descriptor)
         self._val_errors: list[torch.Tensor] = []

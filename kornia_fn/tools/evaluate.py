@@ -1,12 +1,18 @@
 """``kornia-fn evaluate``: checkpoints and robust estimators on the same OANet-format pairs, side by side.
 
-Every method is scored by :mod:`kornia_fn.metrics` (the same code training logs with):
+Every method is scored by :mod:`kornia_fn.metrics` (the same code training logs with). Robust estimators run
+under one named protocol of :mod:`kornia_fn.robust` (``--protocol``): ``strong`` (the default: 1 px over each
+pair's mean focal length, OpenCV at 10,000 iterations / confidence 0.99999, PoseLib's LO-RANSAC defaults) or
+``paper`` (FN-Net's / OANet's: 1e-3 normalized, 1,000 iterations, confidence 0.999). A pair an estimator fails on
+is retried with the next seed before it counts as failed, for every method alike; the table says how many failed.
 
-- a network checkpoint ``NAME=PATH`` gives two rows, each timed with its forward pass: ``NAME`` (pose from the network's E, cheirality on the top
-  10 % of correspondences by logit, OANet's "without RANSAC") and ``NAME+RANSAC`` (OpenCV ``findEssentialMat``
-  on the correspondences with logit > 0, then ``recoverPose``; method and threshold configurable);
-- baselines on all matches: ``ransac`` and ``magsac`` (OpenCV), ``kornia-ransac`` (Kornia's RANSAC) and
-  ``eight-point`` (unweighted).
+- a network checkpoint ``NAME=PATH`` (or ``NAME=any`` / ``NAME=sift``, the shipped weights) gives the rows
+  ``NAME`` (pose from the network's own E, cheirality on the top 10 % of correspondences by logit, OANet's
+  "without RANSAC"), ``NAME+guided`` (FNFilter's default robust step, :func:`kornia_fn.ransac.guided_ransac`,
+  1 px) and ``NAME+METHOD`` for every ``--post`` method on the network's inliers (logit > 0); each row is timed
+  with its forward pass;
+- baselines on all matches (``--baselines``): the methods of :data:`kornia_fn.robust.POSE_METHODS` (``poselib``,
+  ``usac``, ``magsac``, ``ransac``, ``lmeds``, ``kornia``) and ``eight-point`` (unweighted).
 
 Writes ``results.json``, ``results.md`` and ``pose_error_curve.png`` (the cumulative pose-error curve of every
 method) into ``--out``.
@@ -28,59 +34,59 @@ from kornia_fn.data.oanet import OANetPairs, data_side_info
 from kornia_fn.geometry import weighted_eight_point
 from kornia_fn.io import progress as progress_bar
 from kornia_fn.metrics import (
-    FAILURE_ERROR,
     classification_metrics_per_pair,
     evaluate_poses,
     pose_error,
     pose_errors_from_essential,
     summarize_classification,
 )
-from kornia_fn.model import FNNet
+from kornia_fn.model import FNNet, logits_to_weights
 from kornia_fn.pretrained import load_checkpoint
-from kornia_fn.robust import ROBUST_METHODS, kornia_ransac_pose, robust_pose
+from kornia_fn.ransac import GuidedRansacConfig
+from kornia_fn.robust import POSE_METHODS, PROTOCOLS, mean_focal, relative_pose
 
 __all__ = ["BASELINES", "evaluate_file", "main"]
 
 Batch = dict[str, torch.Tensor]
-PoseMethod = Callable[[Batch], tuple[torch.Tensor, Optional[torch.Tensor]]]
+#: A row of the table: pose errors ``(B,)``, the network's logits (or None) and the failed pairs ``(B,)`` bool.
+MethodResult = tuple[torch.Tensor, Optional[torch.Tensor], torch.Tensor]
+PoseMethod = Callable[[Batch], MethodResult]
+
+#: The guided RANSAC per protocol: 1 px over the mean focal, or the paper's 1e-3 in normalized units (focal 1).
+_GUIDED = {"strong": GuidedRansacConfig(threshold_px=1.0), "paper": GuidedRansacConfig(threshold_px=1e-3)}
 
 
-def _robust_all(method: str, threshold: float) -> PoseMethod:
-    def run(batch: Batch) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
-        R, t, _, _ = robust_pose(batch["xs"][..., :2], batch["xs"][..., 2:], batch["mask"], method=method,
-                                 threshold=threshold)
-        return pose_error(R, t, batch["R"], batch["t"]), None
-
-    return run
+def _focal(batch: Batch) -> torch.Tensor:
+    return mean_focal(batch["K0"].double(), batch["K1"].double())
 
 
-def _kornia_ransac(threshold: float) -> PoseMethod:
-    def run(batch: Batch) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
-        R, t, _, _ = kornia_ransac_pose(batch["xs"][..., :2], batch["xs"][..., 2:], batch["mask"], threshold=threshold)
-        return pose_error(R, t, batch["R"], batch["t"]), None
-
-    return run
+def _robust(method: str, protocol: str, batch: Batch, mask: torch.Tensor) -> MethodResult:
+    fit = relative_pose(batch["xs"][..., :2], batch["xs"][..., 2:], method, mask, focal=_focal(batch),
+                        protocol=protocol)
+    return pose_error(fit.R, fit.t, batch["R"], batch["t"]), None, ~fit.valid
 
 
-def _eight_point(batch: Batch) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
+def _robust_all(method: str, protocol: str) -> PoseMethod:
+    return lambda batch: _robust(method, protocol, batch, batch["mask"])
+
+
+def _eight_point(batch: Batch) -> MethodResult:
     x0, x1, mask = batch["xs"][..., :2], batch["xs"][..., 2:], batch["mask"]
     E = weighted_eight_point(x0.double(), x1.double(), mask.double(), mask)
-    return pose_errors_from_essential(E, x0, x1, batch["R"], batch["t"], mask=mask), None
+    errors = pose_errors_from_essential(E, x0, x1, batch["R"], batch["t"], mask=mask)
+    return errors, None, ~torch.isfinite(E).flatten(1).all(dim=1)
 
 
-#: Baselines on all matches, by name; each takes the RANSAC threshold.
-BASELINES: dict[str, Callable[[float], PoseMethod]] = {
-    "ransac": lambda thr: _robust_all("ransac", thr),
-    "usac": lambda thr: _robust_all("usac", thr),
-    "magsac": lambda thr: _robust_all("magsac", thr),
-    "kornia-ransac": _kornia_ransac,
-    "eight-point": lambda thr: _eight_point,
+#: Baselines on all matches, by name; each takes the protocol.
+BASELINES: dict[str, Callable[[str], PoseMethod]] = {
+    **{method: (lambda protocol, method=method: _robust_all(method, protocol)) for method in POSE_METHODS},
+    "eight-point": lambda protocol: _eight_point,
 }
 
 
-def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], robust_method: str,
-                     threshold: float, top_fraction: float) -> dict[str, PoseMethod]:
-    """The two rows of a network: its own E, and RANSAC on its inliers; each row times its own forward pass."""
+def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], post: Sequence[str], protocol: str,
+                     top_fraction: float) -> dict[str, PoseMethod]:
+    """The rows of a network: its own E, the guided RANSAC and every ``post`` method on its inliers."""
 
     def forward(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         side = batch["side"][..., [batch["side_names"].index(k) for k in side_keys]] if side_keys else None
@@ -89,56 +95,73 @@ def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], robust_met
             out = net(batch["xs"], side, mask)
         return out["logits"][-1], out["E"][-1]
 
-    def own(batch: Batch) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
+    def own(batch: Batch) -> MethodResult:
         logits, E = forward(batch)
         x0, x1 = batch["xs"][..., :2], batch["xs"][..., 2:]
         errors = pose_errors_from_essential(E, x0, x1, batch["R"], batch["t"], mask=batch["mask"],
                                             top_fraction=top_fraction, scores=logits)
-        return errors, logits
+        return errors, logits, ~torch.isfinite(E).flatten(1).all(dim=1)
 
-    def with_ransac(batch: Batch) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
+    def guided(batch: Batch) -> MethodResult:
         logits, _ = forward(batch)
-        x0, x1 = batch["xs"][..., :2], batch["xs"][..., 2:]
-        R, t, _, _ = robust_pose(x0, x1, (logits > 0) & batch["mask"], method=robust_method, threshold=threshold)
-        return pose_error(R, t, batch["R"], batch["t"]), logits
+        fit = _GUIDED[protocol](batch["xs"][..., :2], batch["xs"][..., 2:], logits_to_weights(logits),
+                                batch["mask"], focal=_focal(batch) if protocol == "strong" else 1.0)
+        return pose_error(fit.R, fit.t, batch["R"], batch["t"]), logits, ~fit.valid
 
-    return {name: own, f"{name}+{robust_method.upper()}": with_ransac}
+    def on_inliers(method: str) -> PoseMethod:
+        def run(batch: Batch) -> MethodResult:
+            logits, _ = forward(batch)
+            errors, _, failed = _robust(method, protocol, batch, (logits > 0) & batch["mask"])
+            return errors, logits, failed
+
+        return run
+
+    return {name: own, f"{name}+guided": guided, **{f"{name}+{method}": on_inliers(method) for method in post}}
+
+
+def _check_names(kind: str, names: Sequence[str], known: Sequence[str]) -> None:
+    unknown = [name for name in names if name not in known]
+    if unknown:
+        raise ValueError(f"unknown {kind} {unknown[0]!r}; choose from {sorted(known)}")
 
 
 def evaluate_file(
     path: Path,
     checkpoints: dict[str, Path],
-    baselines: Sequence[str] = ("ransac", "magsac", "eight-point"),
-    robust_method: str = "ransac",
-    threshold: float = 1e-3,
+    baselines: Sequence[str] = ("poselib", "usac", "magsac", "ransac", "eight-point"),
+    post: Sequence[str] = ("poselib", "usac"),
+    protocol: str = "strong",
     max_pairs: Optional[int] = None,
     batch_size: int = 8,
     top_fraction: float = 0.1,
     progress: bool = True,
 ) -> dict[str, dict]:
     """Scores every method on the pairs of one OANet-format file; returns ``{method: summary}`` plus errors."""
+    _check_names("protocol", [protocol], PROTOCOLS)
+    _check_names("baseline", baselines, BASELINES)
+    _check_names("post-processing method", post, POSE_METHODS)
     methods: dict[str, PoseMethod] = {}
     needed_side: list[str] = []
     for name, checkpoint in checkpoints.items():
         net, side_info = load_checkpoint(checkpoint)
         side_keys = data_side_info(side_info)
         needed_side += [k for k in side_keys if k not in needed_side]
-        methods.update(_network_methods(name, net.eval(), side_keys, robust_method, threshold, top_fraction))
+        methods.update(_network_methods(name, net.eval(), side_keys, post, protocol, top_fraction))
     for baseline in baselines:
-        if baseline not in BASELINES:
-            raise ValueError(f"unknown baseline {baseline!r}; choose from {sorted(BASELINES)}")
-        methods[baseline] = BASELINES[baseline](threshold)
+        methods[baseline] = BASELINES[baseline](protocol)
 
     dataset = OANetPairs(path, side_info=tuple(needed_side), max_pairs=max_pairs)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, collate_fn=collate_pairs)
     errors: dict[str, list[torch.Tensor]] = {m: [] for m in methods}
+    failed: dict[str, int] = {m: 0 for m in methods}
     classification: dict[str, list[dict[str, torch.Tensor]]] = {m: [] for m in methods}
     seconds: dict[str, list[float]] = {m: [] for m in methods}
     for batch in progress_bar(loader, len(loader), f"evaluating {path.name}", progress, unit="batch"):
         batch["side_names"] = list(needed_side)  # type: ignore[assignment]
         for name, method in methods.items():
             begin = time.perf_counter()
-            err, logits = method(batch)
+            err, logits, failures = method(batch)
+            failed[name] += int(failures.sum())
             seconds[name].append((time.perf_counter() - begin) / batch["xs"].shape[0])
             errors[name].append(err.cpu())
             if logits is not None:
@@ -151,6 +174,7 @@ def evaluate_file(
             per_pair = {k: torch.cat([c[k] for c in classification[name]]) for k in ("precision", "recall", "f_score")}
             summary.update({k: float(v) for k, v in summarize_classification(per_pair).items()})
         summary["ms_per_pair"] = 1000 * statistics.median(seconds[name])
+        summary["failed"] = failed[name]
         summary["errors"] = [round(float(e), 4) for e in all_errors]
         results[name] = summary
     return results
@@ -161,8 +185,8 @@ def write_report(results: dict[str, dict], out: Path, title: str) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(results, indent=1))
     columns = ["mAP@5", "mAP@10", "mAP@20", "AUC@5", "AUC@10", "AUC@20", "precision", "recall", "f_score", "ms_per_pair"]
-    lines = [f"### {title}", "", "| method | pairs | " + " | ".join(columns) + " |",
-             "| --- | --- | " + " | ".join("---" for _ in columns) + " |"]
+    lines = [f"### {title}", "", "| method | pairs | failed | " + " | ".join(columns) + " |",
+             "| --- | --- | --- | " + " | ".join("---" for _ in columns) + " |"]
     for name, summary in results.items():
         cells = []
         for column in columns:
@@ -173,8 +197,9 @@ def write_report(results: dict[str, dict], out: Path, title: str) -> None:
                 cells.append(f"{value:.1f}")
             else:
                 cells.append(f"{100 * value:.2f}")
-        lines.append(f"| {name} | {len(summary['errors'])} | " + " | ".join(cells) + " |")
-    lines += ["", "mAP, AUC, precision, recall and F-score in percent; ms_per_pair is the median time per pair."]
+        lines.append(f"| {name} | {len(summary['errors'])} | {summary.get('failed', '')} | " + " | ".join(cells) + " |")
+    lines += ["", "mAP, AUC, precision, recall and F-score in percent; failed: pairs without a pose after the retries; "
+              "ms_per_pair is the median time per pair."]
     (out / "results.md").write_text("\n".join(lines) + "\n")
     plot_error_curves(results, out / "pose_error_curve.png", title)
 
@@ -207,12 +232,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("data", type=Path, help="an OANet-format HDF5 file (e.g. a synthetic test split)")
     parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
-                        help="a kornia_fn checkpoint ('shipped' for the packaged weights); repeatable")
-    parser.add_argument("--baselines", default="ransac,magsac,eight-point",
-                        help=f"comma-separated, from {','.join(BASELINES)}; '' for none")
-    parser.add_argument("--robust-method", default="ransac", choices=sorted(ROBUST_METHODS),
-                        help="OpenCV method of the NAME+METHOD rows, on the network's inliers (default ransac)")
-    parser.add_argument("--threshold", type=float, default=1e-3, help="RANSAC threshold, normalized units")
+                        help="a kornia_fn checkpoint, or a name of the shipped weights (any, sift); repeatable")
+    parser.add_argument("--baselines", default="poselib,usac,magsac,ransac,eight-point",
+                        help=f"estimators on all matches, comma-separated, from {','.join(BASELINES)}; '' for none")
+    parser.add_argument("--post", default="poselib,usac",
+                        help=f"estimators on each network's inliers (NAME+METHOD rows), from {','.join(POSE_METHODS)}")
+    parser.add_argument("--protocol", default="strong", choices=sorted(PROTOCOLS),
+                        help="robust settings: strong (1 px, 10k iterations, 0.99999; default) or paper (1e-3, 1k, 0.999)")
     parser.add_argument("--max-pairs", type=int, default=None, help="score only the first pairs of the file")
     parser.add_argument("--batch-size", type=int, default=8, help="pairs per forward pass (default 8)")
     parser.add_argument("--out", type=Path, default=Path("runs/evaluate"),
@@ -231,8 +257,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not args.data.is_file():
         parser.error(f"no data file at {args.data}")
     baselines = [b for b in args.baselines.split(",") if b]
-    results = evaluate_file(args.data, checkpoints, baselines, args.robust_method, args.threshold, args.max_pairs,
-                            args.batch_size)
+    post = [m for m in args.post.split(",") if m]
+    try:
+        results = evaluate_file(args.data, checkpoints, baselines, post, args.protocol, args.max_pairs,
+                                args.batch_size)
+    except ValueError as error:
+        parser.error(str(error))
     write_report(results, args.out, args.title or args.data.name)
     print((args.out / "results.md").read_text())
     return 0
