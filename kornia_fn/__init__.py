@@ -1,6 +1,6 @@
 """kornia_fn: FN-Net, learned outlier rejection for two-view geometry, built on Kornia."""
 
-from .errors import InputError, InputKeyError, InputTypeError
+from .errors import InputError, InputKeyError, InputTypeError, OutputPathError
 from .filter import SIDE_INFO, SIDE_INFO_NAMES, FNFilter, fn_filter
 from .geometry import (
     eight_point_is_degenerate,
@@ -38,6 +38,7 @@ __all__ = [
     "InputKeyError",
     "InputTypeError",
     "OAFilter",
+    "OutputPathError",
     "PointCN",
     "Shrinkage",
     "context_norm",

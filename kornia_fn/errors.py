@@ -6,7 +6,7 @@ They subclass the built-in error a caller would expect (``ValueError``, ``TypeEr
 
 from __future__ import annotations
 
-__all__ = ["InputError", "InputKeyError", "InputTypeError"]
+__all__ = ["InputError", "InputKeyError", "InputTypeError", "OutputPathError"]
 
 
 class InputError(ValueError):
@@ -22,3 +22,8 @@ class InputKeyError(InputError, KeyError):
 
     def __str__(self) -> str:  # KeyError would print the message in quotes
         return str(self.args[0]) if self.args else ""
+
+
+class OutputPathError(InputError):
+    """An output path cannot take the result: a folder, an existing file (without ``overwrite``), an extension the
+    writer does not know, or a folder that cannot be written. Raised before any work is done."""
