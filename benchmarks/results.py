@@ -76,7 +76,7 @@ def main() -> None:
     checkpoints = {}
     for name, run in runs.items():
         exported = args.out / f"{name}.pt"
-        export_lightning_checkpoint(best_checkpoint(run), exported, half=True)
+        export_lightning_checkpoint(best_checkpoint(run), exported, half=True, overwrite=True)
         checkpoints[name] = exported
     summary = {}
     for label, data, baselines, max_pairs in (

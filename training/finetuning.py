@@ -28,7 +28,7 @@ from kornia_fn.metrics import evaluate_poses, pose_error
 from kornia_fn.pipeline import DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
 from kornia_fn_training.resumable import ResumableDataLoader
 
-__all__ = ["CalibratedPairs", "FinetuneModule", "ImagePairsDataModule"]
+__all__ = ["CalibratedPairs", "FinetuneModule", "ImagePairsDataModule", "build_filter"]
 
 
 class CalibratedPairs(Dataset):
@@ -133,6 +133,23 @@ class ImagePairsDataModule(L.LightningDataModule):
         return DataLoader(subset, batch_size=self.hparams.batch_size, collate_fn=collate_image_pairs)
 
 
+def build_filter(filter_checkpoint: Optional[str], filter_kwargs: Optional[dict[str, Any]] = None) -> FNFilter:
+    """The filter a :class:`FinetuneModule` starts from: shipped or exported weights, or a new FN-Net.
+
+    Args:
+        filter_checkpoint: a name of the shipped weights (``"sift"``, ``"any"``), a kornia_fn checkpoint path, or
+            ``None`` for a randomly initialised FN-Net with ``("ratio", "mutual")`` side inputs.
+        filter_kwargs: FNNet arguments when ``filter_checkpoint`` is ``None``.
+
+    Example:
+        >>> build_filter(None, {"channels": 16, "clusters": 4, "depth": 2, "level2_blocks": 1}).side_info
+        ('ratio', 'mutual')
+    """
+    if filter_checkpoint is None:
+        return FNFilter(side_info=("ratio", "mutual"), **(filter_kwargs or {}))
+    return FNFilter(pretrained=filter_checkpoint)
+
+
 class FinetuneModule(L.LightningModule):
     """A descriptor head + soft matcher + FNFilter trained together from image pairs with known poses.
 
@@ -155,13 +172,15 @@ class FinetuneModule(L.LightningModule):
                  filter_kwargs: Optional[dict[str, Any]] = None) -> None:
         super().__init__()
         self.save_hyperparameters()
-        if filter_checkpoint is None:
-            fn = FNFilter(side_info=("ratio", "mutual"), **(filter_kwargs or {}))
-        else:
-            fn = FNFilter(pretrained=filter_checkpoint)
+        fn = build_filter(filter_checkpoint, filter_kwargs)
         self.pipeline = MatchAndFilter(fn, DescriptorHead(descriptor_dim), SoftMatcher(temperature),
                                        freeze_filter=freeze_filter, freeze_descriptor=freeze_descriptor)
         self._val_errors: list[torch.Tensor] = []
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # What kornia_fn_training.export rebuilds the filter's network from (weights: pipeline.fn_filter.model.*).
+        checkpoint["net_config"] = dict(self.pipeline.fn_filter.model.config)
+        checkpoint["filter_side_info"] = list(self.pipeline.fn_filter.side_info)
 
     def forward(self, batch: dict[str, Any]) -> dict[str, torch.Tensor]:
         return self.pipeline(batch["image0"], batch["image1"], batch["keypoints0"], batch["keypoints1"],

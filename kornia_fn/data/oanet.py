@@ -28,6 +28,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from kornia_fn.atomic import atomic_output
+from kornia_fn.errors import InputError
 from kornia_fn.geometry import LABEL_THRESHOLD, inlier_labels
 from kornia_fn.io import progress as progress_bar
 from kornia_fn.metrics import rotation_angle
@@ -428,32 +430,36 @@ def _canonical(key: str, value: Any, index: int) -> np.ndarray:
 
 def write_oanet_hdf5(path: PathLike, pairs: Iterable[Mapping[str, Any]], keys: Sequence[str] = OANET_KEYS,
                      num_pairs: Optional[int] = None, progress: bool = False,
-                     description: Optional[str] = None) -> int:
+                     description: Optional[str] = None, overwrite: bool = False) -> int:
     """Writes pairs in OANet's HDF5 layout: one group per key, datasets ``"0"``, ``"1"``, ... in float32.
 
     Shapes follow the published table (``xs`` (1, N, 4), ``ys`` (N, 1), ``Rs`` (3, 3), ``ts`` (3, 1), ``ratios``
     and ``mutuals`` (N,), ``cx1s`` ... (1,), ``f1s`` and ``f2s`` (1, 2)); other entries of a pair dict are ignored.
-    The file appears atomically: it is written under a temporary name in the same folder, then renamed, so an
-    interrupted run leaves no half file at ``path``.
+    The file appears atomically (:mod:`kornia_fn.atomic`): written under a temporary name in the same folder,
+    synced, then renamed, so an interrupted run leaves no half file at ``path``, and a failed one (or one with no
+    pair) leaves an existing file as it was.
 
     Args:
-        path: the ``.hdf5`` file to (over)write.
+        path: the ``.hdf5`` file to write.
         pairs: dicts holding at least ``keys``, e.g. from :func:`kornia_fn.data.synthetic.iter_synthetic_pairs`.
         keys: the groups to write (default: all twelve).
         num_pairs: the number of pairs, for the progress bar only.
         progress: show a progress bar.
         description: the progress bar's label.
+        overwrite: replace an existing file at ``path``.
 
     Returns:
-        The number of pairs written.
+        The number of pairs written (at least one).
+
+    Raises:
+        OutputPathError: ``path`` is a folder, or exists and ``overwrite`` is False (before any pair is read).
+        InputError: ``pairs`` yields no pair: no file is written.
     """
     import h5py
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.partial-{os.getpid()}")
     written = 0
-    try:
+    with atomic_output(path, overwrite) as temporary:
         with h5py.File(temporary, "w") as file:
             groups = {key: file.create_group(key) for key in keys}
             for index, pair in enumerate(progress_bar(pairs, num_pairs, description or path.name, progress)):
@@ -463,10 +469,8 @@ def write_oanet_hdf5(path: PathLike, pairs: Iterable[Mapping[str, Any]], keys: S
                 for key in keys:
                     groups[key].create_dataset(str(index), data=_canonical(key, pair[key], index))
                 written += 1
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
+        if not written:
+            raise InputError(f"{path}: no pair to write, so no file was written (an existing one is left as it was)")
     return written
 
 

@@ -35,6 +35,7 @@ import torch
 
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
+from kornia_fn.errors import InputError
 from kornia_fn.geometry import essential_from_pose, symmetric_epipolar_distance
 from kornia_fn.metrics import rotation_angle
 
@@ -544,21 +545,28 @@ def iter_synthetic_pairs(num_pairs: int, config: Optional[SyntheticConfig] = Non
 
 
 def generate_synthetic_split(path: PathLike, num_pairs: int, config: Optional[SyntheticConfig] = None,
-                             seed: int = 0, progress: bool = True) -> Path:
+                             seed: int = 0, progress: bool = True, overwrite: bool = False) -> Path:
     """Generates ``num_pairs`` labelled synthetic pairs into an OANet-format file, atomically.
 
     Args:
         path: the ``.hdf5`` file to write.
-        num_pairs: the number of pairs.
+        num_pairs: the number of pairs, at least 1.
         config: the knobs (``None``: defaults).
         seed: the split's seed (pair ``i`` depends only on ``seed`` and ``i``).
         progress: show a progress bar.
+        overwrite: replace an existing file at ``path``.
 
     Returns:
         ``path``.
+
+    Raises:
+        InputError: ``num_pairs`` is not a positive integer (nothing is written).
+        OutputPathError: ``path`` is a folder, or exists and ``overwrite`` is False (before any pair is made).
     """
+    if isinstance(num_pairs, bool) or not isinstance(num_pairs, (int, np.integer)) or num_pairs < 1:
+        raise InputError(f"num_pairs must be a positive integer, got {num_pairs!r}; {path} is not written")
     write_oanet_hdf5(path, iter_synthetic_pairs(num_pairs, config, seed), num_pairs=num_pairs, progress=progress,
-                     description=f"synthetic {Path(path).name}")
+                     description=f"synthetic {Path(path).name}", overwrite=overwrite)
     return Path(path)
 
 

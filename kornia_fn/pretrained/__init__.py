@@ -3,15 +3,27 @@
 from __future__ import annotations
 
 import os
+import pickle
+import re
+import zipfile
 from pathlib import Path
 from typing import Any, Union
 
 import torch
 
+from ..atomic import atomic_output
 from ..errors import InputError, InputTypeError
 from ..model import FNNet
 
-__all__ = ["DEFAULT_WEIGHTS", "PRETRAINED_WEIGHTS", "load_checkpoint", "pretrained_path", "save_checkpoint"]
+__all__ = [
+    "CheckpointReadError",
+    "DEFAULT_WEIGHTS",
+    "PRETRAINED_WEIGHTS",
+    "load_checkpoint",
+    "load_torch_file",
+    "pretrained_path",
+    "save_checkpoint",
+]
 
 #: The weights shipped in the package, by name: ``FNFilter(pretrained=NAME)``. Each has a card beside it.
 PRETRAINED_WEIGHTS = {
@@ -25,24 +37,96 @@ DEFAULT_WEIGHTS = "any"
 FORMAT = "kornia_fn.checkpoint.v1"
 
 
-def save_checkpoint(path: Union[str, Path], model: FNNet, side_info: tuple[str, ...] = (), half: bool = False, **meta: Any) -> None:
-    """Write ``model``'s configuration and weights (optionally stored in float16) to ``path``."""
+def save_checkpoint(path: Union[str, Path], model: FNNet, side_info: tuple[str, ...] = (), half: bool = False,
+                    overwrite: bool = False, **meta: Any) -> None:
+    """Write ``model``'s configuration and weights (optionally stored in float16) to ``path``, atomically.
+
+    Args:
+        path: the checkpoint file.
+        model: the network.
+        side_info: the :class:`~kornia_fn.FNFilter` names of its side inputs, in order.
+        half: store floating-point weights in float16.
+        overwrite: replace an existing file at ``path``.
+        **meta: free entries (plain data) stored under ``meta``.
+
+    Raises:
+        OutputPathError: ``path`` is a folder, or exists and ``overwrite`` is False.
+    """
     state = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().clone() for k, v in model.state_dict().items()}
-    torch.save({"format": FORMAT, "config": dict(model.config), "side_info": list(side_info), "state_dict": state, "meta": meta}, path)
+    content = {"format": FORMAT, "config": dict(model.config), "side_info": list(side_info), "state_dict": state, "meta": meta}
+    with atomic_output(path, overwrite) as temporary:
+        torch.save(content, temporary)
+
+
+class CheckpointReadError(InputError):
+    """A checkpoint file that torch cannot load safely: empty or cut short (``truncated`` is True), refused because
+    loading it would run code, or not a torch file at all. The message names the file."""
+
+    def __init__(self, message: str, truncated: bool) -> None:
+        super().__init__(message)
+        self.truncated = truncated
+
+
+def _cut_short(path: Path) -> bool:
+    """Whether ``path`` starts like torch's zip archive but lacks the archive's end: a truncated copy."""
+    with path.open("rb") as file:
+        head = file.read(4)
+    return b"PK\x03\x04".startswith(head) and not zipfile.is_zipfile(path)
+
+
+def load_torch_file(path: Path, what: str) -> Any:
+    """``torch.load(path, weights_only=True)`` on the CPU, with errors that name the file and say what is wrong.
+
+    Only tensors and plain data (dicts, lists, strings, numbers) are built: a file whose pickle would run code is
+    refused, never executed.
+
+    Args:
+        path: the file.
+        what: what the file should be, for the messages (e.g. ``"FNFilter checkpoint"``).
+
+    Returns:
+        The loaded content.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        CheckpointReadError: the file is empty or truncated, would run code, or is not a torch file.
+
+    Example:
+        >>> import tempfile
+        >>> path = Path(tempfile.mkdtemp()) / "x.pt"
+        >>> torch.save({"w": torch.ones(2)}, path)
+        >>> load_torch_file(path, "test file")["w"].tolist()
+        [1.0, 1.0]
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    if path.stat().st_size == 0:
+        raise CheckpointReadError(f"{what} {path} is empty (0 bytes): the file is truncated.", truncated=True)
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        if "Weights only load failed" in str(error):
+            forbidden = re.search(r"Unsupported global: GLOBAL (\S+)", str(error))
+            raise CheckpointReadError(
+                f"{what} {path} could not be read safely and is refused: loading it would run code or build objects "
+                f"other than tensors and plain data ({forbidden.group(1) if forbidden else 'a forbidden object'})",
+                truncated=False,
+            ) from None
+        cause: Exception = error
+    except Exception as error:  # torch raises several types for a corrupt or foreign file
+        cause = error
+    detail = f"{type(cause).__name__}: {(str(cause).splitlines() or [''])[0]}"
+    if _cut_short(path):
+        raise CheckpointReadError(
+            f"{what} {path} could not be read: the file is truncated (an interrupted copy or download) ({detail}).",
+            truncated=True,
+        ) from cause
+    raise CheckpointReadError(f"{what} {path} could not be read: it is not a torch file ({detail}).",
+                              truncated=False) from cause
 
 
 def _read(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise FileNotFoundError(f"FNFilter checkpoint not found: {path}")
-    if path.stat().st_size == 0:
-        raise ValueError(f"FNFilter checkpoint {path} is empty (0 bytes): the file is truncated.")
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises several types for a corrupt or foreign file
-        raise ValueError(
-            f"FNFilter checkpoint {path} could not be read, it is truncated or not a torch file "
-            f"({type(error).__name__}: {error})."
-        ) from error
+    checkpoint = load_torch_file(path, "FNFilter checkpoint")
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
         raise ValueError(
             f"FNFilter checkpoint {path} is not a kornia_fn checkpoint (expected format {FORMAT!r}); "

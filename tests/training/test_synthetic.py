@@ -8,6 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
+from kornia_fn.errors import InputError, OutputPathError
 from kornia_fn.data.oanet import OANET_KEYS, OANetPairs, summarize_oanet_file, write_oanet_hdf5
 from kornia_fn.data.synthetic import INLIER, UNIFORM, SyntheticConfig, generate_synthetic_split, iter_synthetic_pairs
 
@@ -156,3 +157,51 @@ def test_summary_of_a_file(tmp_path):
     assert summary["correspondences"]["median"] == 100
     assert 0.0 <= summary["inlier_ratio"]["median"] <= 1.0
     assert summary["ratio_mean"]["inlier"] < summary["ratio_mean"]["outlier"]
+
+
+def test_writer_keeps_an_existing_file_unless_overwrite(tmp_path):
+    path = generate_synthetic_split(tmp_path / "s.hdf5", 2, SMALL, seed=0, progress=False)
+    before = path.read_bytes()
+    with pytest.raises(OutputPathError, match=r"s\.hdf5 exists; pass --overwrite"):
+        generate_synthetic_split(path, 3, SMALL, seed=1, progress=False)
+    with pytest.raises(InputError, match=r"no pair to write, so no file was written"):
+        write_oanet_hdf5(path, [], overwrite=True)
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["s.hdf5"]
+    generate_synthetic_split(path, 3, SMALL, seed=1, progress=False, overwrite=True)
+    assert len(OANetPairs(path)) == 3
+    with pytest.raises(InputError, match="num_pairs must be a positive integer, got 0"):
+        generate_synthetic_split(tmp_path / "none.hdf5", 0, SMALL, progress=False)
+    assert not (tmp_path / "none.hdf5").exists()
+
+
+@pytest.mark.parametrize("pairs", ["0", "-3"])
+def test_generate_refuses_a_count_below_one(tmp_path, capsys, pairs):
+    from kornia_fn.tools.generate import main
+
+    existing = generate_synthetic_split(tmp_path / "g.hdf5", 2, SMALL, seed=0, progress=False)
+    before = existing.read_bytes()
+    with pytest.raises(SystemExit) as done:
+        main([str(existing), "--pairs", pairs, "--overwrite"])
+    assert done.value.code == 2 and f"--pairs: must be at least 1, got {pairs}" in capsys.readouterr().err
+    assert existing.read_bytes() == before
+
+
+def test_generate_checks_its_path_first_and_overwrites_on_request(tmp_path, capsys, monkeypatch):
+    from kornia_fn.data import synthetic
+    from kornia_fn.tools.generate import main
+
+    existing = generate_synthetic_split(tmp_path / "g.hdf5", 2, SMALL, seed=0, progress=False)
+    made, real = [], synthetic.synthesize_pair
+
+    def counted(*args):
+        made.append(args)
+        return real(*args)
+
+    monkeypatch.setattr(synthetic, "synthesize_pair", counted)
+    for argv, message in (([str(existing)], "g.hdf5 exists; pass --overwrite"), ([str(tmp_path)], "is a folder")):
+        with pytest.raises(SystemExit) as done:
+            main([*argv, "--pairs", "2", "--correspondences", "20"])
+        assert done.value.code == 2 and message in capsys.readouterr().err
+    assert made == [], "no pair is made before the path is known to be writable"
+    assert main([str(existing), "--pairs", "3", "--correspondences", "20", "--overwrite"]) == 0
+    assert "pairs: 3" in capsys.readouterr().out and len(OANetPairs(existing)) == 3

@@ -12,7 +12,9 @@ import pytest
 import torch
 
 from kornia_fn import FNFilter, FNNet
+from kornia_fn.errors import InputError, OutputPathError
 from kornia_fn.losses import FNNetLoss
+from kornia_fn.pretrained import CheckpointReadError
 from kornia_fn_training.cli import main
 from kornia_fn_training.data import SyntheticDataModule
 from kornia_fn_training.export import export_lightning_checkpoint
@@ -137,6 +139,50 @@ def test_cli_fit_test_and_export_to_fnfilter(tmp_path, cache, capsys):
     out = fn({"keypoints0": torch.rand(50, 2) * 400, "keypoints1": torch.rand(50, 2) * 400, "K0": K, "K1": K,
               "ratio": torch.rand(50), "mutual": torch.ones(50)})
     assert out["weights"].shape == (50,)
+    # The output is never replaced unasked, and checked before the checkpoint is read.
+    before = exported.read_bytes()
+    with pytest.raises(OutputPathError, match=r"fn\.pt exists; pass --overwrite"):
+        export_lightning_checkpoint(tmp_path / "missing.ckpt", exported)
+    with pytest.raises(SystemExit, match=r"kornia-fn export: .*fn\.pt exists; pass --overwrite"):
+        main(["export", str(last), str(exported)])
+    assert exported.read_bytes() == before
+    export_lightning_checkpoint(last, exported, half=True, overwrite=True)
+    stored = torch.load(exported, weights_only=True)["state_dict"].values()
+    assert {v.dtype for v in stored if v.is_floating_point()} == {torch.float16}
+    # Truncated copies name the file and say so; other files are not fit checkpoints.
+    data = last.read_bytes()
+    for name, content in (("half.ckpt", data[: len(data) // 2]), ("empty.ckpt", b"")):
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(CheckpointReadError, match=f"{name} .*truncated"):
+            export_lightning_checkpoint(tmp_path / name, tmp_path / "never.pt")
+    (tmp_path / "notes.ckpt").write_text("not a checkpoint")
+    for path in (tmp_path / "notes.ckpt", exported):
+        with pytest.raises(InputError, match=f"not a kornia-fn fit checkpoint: {path}"):
+            export_lightning_checkpoint(path, tmp_path / "never.pt")
+    assert not (tmp_path / "never.pt").exists()
+
+
+class _RunsCode:
+    """Pickles as a call that writes a marker file: what a malicious checkpoint would do when loaded."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (exec, (f"open({str(self.marker)!r}, 'w').write('ran')",))
+
+
+def test_export_refuses_a_checkpoint_whose_pickle_runs_code(tmp_path, capsys):
+    marker = tmp_path / "marker"
+    crafted = tmp_path / "crafted.ckpt"
+    torch.save({"state_dict": {"net.w": torch.ones(1)}, "net_config": {}, "payload": _RunsCode(marker)}, crafted)
+    with pytest.raises(InputError, match=rf"not a kornia-fn fit checkpoint: {crafted} .*refused.*run code.*exec"):
+        export_lightning_checkpoint(crafted, tmp_path / "fn.pt")
+    with pytest.raises(SystemExit, match="kornia-fn export: not a kornia-fn fit checkpoint"):
+        main(["export", str(crafted), str(tmp_path / "fn.pt")])
+    assert not marker.exists() and not (tmp_path / "fn.pt").exists()
+    torch.load(crafted, weights_only=False)  # what export must never do: this load runs the payload
+    assert marker.read_text() == "ran"
 
 
 def test_cli_resume_continues_the_step_count(tmp_path, cache):
@@ -168,4 +214,23 @@ def test_cli_finetune_config_runs(tmp_path):
           "--trainer.val_check_interval", "2", "--trainer.limit_val_batches", "1",
           "--trainer.default_root_dir", str(tmp_path), "--trainer.logger.init_args.save_dir", str(tmp_path),
           "--trainer.enable_progress_bar", "false"])
-    assert torch.load(next(tmp_path.rglob("last.ckpt")), weights_only=False)["global_step"] == 2
+    last = next(tmp_path.rglob("last.ckpt"))
+    assert torch.load(last, weights_only=False)["global_step"] == 2
+    # Export gives the filter network of the fine-tuned pipeline.
+    with pytest.raises(SystemExit) as done:
+        main(["export", str(last), str(tmp_path / "fn.pt")])
+    assert done.value.code == 0
+    fn = FNFilter(pretrained=tmp_path / "fn.pt")
+    trained = torch.load(last, weights_only=True)["state_dict"]
+    assert fn.side_info == ("ratio", "mutual") and fn.model.config["channels"] == 16
+    for key, value in fn.model.state_dict().items():
+        torch.testing.assert_close(value, trained[f"pipeline.fn_filter.model.{key}"], rtol=0, atol=0)
+    # A checkpoint without the stored config (older runs) is rebuilt from its hyper-parameters.
+    older = torch.load(last, weights_only=True)
+    del older["net_config"], older["filter_side_info"]
+    torch.save(older, tmp_path / "older.ckpt")
+    export_lightning_checkpoint(tmp_path / "older.ckpt", tmp_path / "older.pt")
+    rebuilt = FNFilter(pretrained=tmp_path / "older.pt")
+    assert rebuilt.side_info == fn.side_info and rebuilt.model.config == fn.model.config
+    for a, b in zip(rebuilt.model.state_dict().values(), fn.model.state_dict().values()):
+        assert torch.equal(a, b)
