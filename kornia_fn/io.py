@@ -14,22 +14,26 @@ world point :math:`X` lands in the camera at :math:`X_{cam} = R X + t` and in th
   per image: ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME``, then ``X Y POINT3D_ID`` triples). The quaternion
   and translation are world-to-camera. Lens distortion is dropped (with a warning): ``K`` is the pinhole part.
 
-A malformed line raises :class:`CalibrationFormatError` naming the file and the line number.
+A malformed line raises :class:`CalibrationFormatError` naming the file and the line number, and so does an image
+name that leaves the image folder (an absolute path, a drive, a ``..`` component): the names of a calibration file
+are relative to the folder of its images, and a file from elsewhere must not make a tool read outside it.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import warnings
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PureWindowsPath
 from typing import Any, NamedTuple, Optional, Union
 
 import torch
 from kornia.geometry.conversions import quaternion_to_rotation_matrix
 from kornia.geometry.epipolar import relative_camera_motion
 
+from .errors import InputError
 from .metrics import rotation_angle
 
 __all__ = [
@@ -39,6 +43,8 @@ __all__ = [
     "ColmapCamera",
     "ColmapImage",
     "ImagePair",
+    "check_image_name",
+    "image_file",
     "progress",
     "read_colmap_cameras",
     "read_colmap_images",
@@ -68,8 +74,50 @@ COLMAP_CAMERA_MODELS: dict[str, tuple[str, ...]] = {
 MIN_RELATIVE_BASELINE = 1e-6
 
 
-class CalibrationFormatError(ValueError):
-    """A calibration file does not follow its format; the message names the file and the line."""
+class CalibrationFormatError(InputError):
+    """A calibration file does not follow its format, or names an image outside the image folder; the message names
+    the file and the line."""
+
+
+def check_image_name(name: str, source: PathLike, line_no: Optional[int] = None) -> str:
+    """Refuses an image name that leaves the image folder: absolute, with a drive, or with a ``..`` component.
+
+    Args:
+        name: the image name, relative to the image folder.
+        source: where the name comes from (the calibration file), for the message.
+        line_no: its line in ``source``, if any.
+
+    Returns:
+        ``name``.
+
+    Raises:
+        CalibrationFormatError: ``name`` leaves the folder (the message names it and ``source``).
+
+    Example:
+        >>> check_image_name("seq/a.jpg", "images.txt")
+        'seq/a.jpg'
+        >>> check_image_name("../a.jpg", "images.txt", 3)
+        Traceback (most recent call last):
+        ...
+        kornia_fn.io.CalibrationFormatError: images.txt, line 3: image name '../a.jpg' leaves the image folder ...
+    """
+    if name.startswith(("/", "\\")) or PureWindowsPath(name).drive or ".." in re.split(r"[\\/]", name):
+        where = f"{source}, line {line_no}" if line_no is not None else str(source)
+        raise CalibrationFormatError(
+            f"{where}: image name {name!r} leaves the image folder (an absolute path or '..'); image names must be "
+            "paths inside the image folder (--images)"
+        )
+    return name
+
+
+def image_file(folder: PathLike, name: str, source: PathLike) -> Path:
+    """The file of image ``name`` inside ``folder``, once :func:`check_image_name` accepted it.
+
+    Example:
+        >>> image_file("images", "a.jpg", "templeSR_par.txt").as_posix()
+        'images/a.jpg'
+    """
+    return Path(folder) / check_image_name(name, source)
 
 
 class CameraPose(NamedTuple):
@@ -199,7 +247,7 @@ def read_middlebury_par(path: PathLike) -> dict[str, CameraPose]:
                 f"{path}, line {line_no}: expected 22 fields 'name k11..k33 r11..r33 t1 t2 t3', got {len(fields)}"
             )
         values = torch.tensor(_floats(fields[1:], path, line_no, "K, R and t"), dtype=torch.float64)
-        name = fields[0]
+        name = check_image_name(fields[0], path, line_no)
         if name in cameras:
             raise CalibrationFormatError(f"{path}, line {line_no}: image {name!r} appears twice")
         cameras[name] = CameraPose(values[:9].reshape(3, 3), values[9:18].reshape(3, 3), values[18:21].clone())
@@ -334,7 +382,7 @@ def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
         image_id = _int(fields[0], path, line_no, "IMAGE_ID")
         pose = _floats(fields[1:8], path, line_no, "QW QX QY QZ TX TY TZ")
         camera_id = _int(fields[8], path, line_no, "CAMERA_ID")
-        name = " ".join(fields[9:])  # a name may hold spaces
+        name = check_image_name(" ".join(fields[9:]), path, line_no)  # a name may hold spaces
         quaternion = torch.tensor(pose[:4], dtype=torch.float64)
         if not bool(quaternion.norm() > 0):
             raise CalibrationFormatError(f"{path}, line {line_no}: the quaternion QW QX QY QZ is zero")

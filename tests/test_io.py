@@ -17,8 +17,10 @@ from kornia.geometry.conversions import rotation_matrix_to_quaternion
 from conftest import PAR, temple_image
 
 from kornia_fn.metrics import rotation_angle
+from kornia_fn.errors import InputError
 from kornia_fn.io import (
     CalibrationFormatError,
+    image_file,
     read_colmap_cameras,
     read_colmap_images,
     read_colmap_model,
@@ -228,3 +230,27 @@ def test_colmap_model_of_the_temple_matches_the_par_file(tmp_path: Path) -> None
     for name in names:
         for got, want in zip(poses[name], cams[name]):
             torch.testing.assert_close(got, want, atol=1e-9, rtol=0)
+
+
+ESCAPING_NAMES = ["../a.png", "/tmp/a.png", "sub/../../a.png", "..\\a.png", "C:\\images\\a.png", "\\\\server\\a.png"]
+
+
+@pytest.mark.parametrize("name", ESCAPING_NAMES)
+def test_image_names_that_leave_the_folder_are_refused(tmp_path: Path, name: str) -> None:
+    par = _write(tmp_path / "x_par.txt", "2\nok.png " + " ".join(["1"] * 21) + f"\n{name} " + " ".join(["1"] * 21) + "\n")
+    with pytest.raises(CalibrationFormatError, match=re.escape(f"x_par.txt, line 3: image name {name!r} leaves the "
+                                                               "image folder")):
+        read_middlebury_par(par)
+    images = _write(tmp_path / "images.txt", f"1 1 0 0 0 0 0 0 1 ok.png\n\n2 1 0 0 0 0 0 0 1 {name}\n\n")
+    with pytest.raises(CalibrationFormatError, match=re.escape(f"images.txt, line 3: image name {name!r} leaves")):
+        read_colmap_images(images)
+    with pytest.raises(CalibrationFormatError, match=re.escape(f"the pairs: image name {name!r} leaves")):
+        image_file(tmp_path, name, "the pairs")
+
+
+@pytest.mark.parametrize("name", ["a.png", "sub/b.png", "seq/01/c..d.png", "..hidden.png"])
+def test_image_names_inside_the_folder_are_kept(tmp_path: Path, name: str) -> None:
+    par = _write(tmp_path / "x_par.txt", f"1\n{name} " + " ".join(["1"] * 21) + "\n")
+    assert list(read_middlebury_par(par)) == [name]
+    assert image_file(tmp_path, name, "the pairs") == tmp_path / name
+    assert issubclass(CalibrationFormatError, InputError)

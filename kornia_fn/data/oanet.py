@@ -42,6 +42,7 @@ __all__ = [
     "DEFAULT_SIDE_INFO",
     "GEOMETRY_KEYS",
     "INTRINSICS_KEYS",
+    "NoPairsError",
     "OANET_KEYS",
     "OANetFormatError",
     "OANetPairs",
@@ -116,6 +117,10 @@ class CorruptPairError(OANetFormatError):
         self.index = index
         self.key = key
         super().__init__(f"{self.path}: pair {index}, key {key!r}: {problem}")
+
+
+class NoPairsError(InputError):
+    """:func:`write_oanet_hdf5` was given no pair: no file is written (an existing one is left as it was)."""
 
 
 class UnreadableFileError(OSError):
@@ -453,7 +458,7 @@ def write_oanet_hdf5(path: PathLike, pairs: Iterable[Mapping[str, Any]], keys: S
 
     Raises:
         OutputPathError: ``path`` is a folder, or exists and ``overwrite`` is False (before any pair is read).
-        InputError: ``pairs`` yields no pair: no file is written.
+        NoPairsError: ``pairs`` yields no pair: no file is written.
     """
     import h5py
 
@@ -470,7 +475,7 @@ def write_oanet_hdf5(path: PathLike, pairs: Iterable[Mapping[str, Any]], keys: S
                     groups[key].create_dataset(str(index), data=_canonical(key, pair[key], index))
                 written += 1
         if not written:
-            raise InputError(f"{path}: no pair to write, so no file was written (an existing one is left as it was)")
+            raise NoPairsError(f"{path}: no pair to write, so no file was written (an existing one is left as it was)")
     return written
 
 

@@ -33,7 +33,9 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
-from kornia_fn.data.oanet import SIDE_INFO_NAMES, write_oanet_hdf5
+from kornia_fn.atomic import check_output_path
+from kornia_fn.data.oanet import SIDE_INFO_NAMES, NoPairsError, write_oanet_hdf5
+from kornia_fn.errors import InputError, OutputPathError
 from kornia_fn.geometry import (
     MIN_CORRESPONDENCES,
     essential_from_pose,
@@ -44,6 +46,7 @@ from kornia_fn.geometry import (
 from kornia_fn.io import (
     CameraPose,
     ImagePair,
+    image_file,
     read_colmap_cameras,
     read_colmap_images,
     read_colmap_model,
@@ -55,6 +58,7 @@ from kornia_fn.io import (
     select_pairs_by_rotation,
 )
 from kornia_fn.matching import FEATURES, matches_from_features, opencv_sift_features, sift_features
+from kornia_fn.tools import positive_int
 
 __all__ = ["dump", "main", "make_oanet_pair"]
 
@@ -123,7 +127,7 @@ class _FeatureCache:
         if name in self._cache:
             self._cache.move_to_end(name)
             return self._cache[name]
-        image, sx, sy = read_image(self.image_dir / name, self.max_size)
+        image, sx, sy = read_image(self.image_dir / name, self.max_size)  # names checked by dump()
         if name in self.sizes:  # the calibration's image size: K belongs to it, whatever the file's size
             width, height = self.sizes[name]
             sx, sy = image.shape[1] / width, image.shape[0] / height
@@ -170,6 +174,7 @@ def dump(
     max_size: Optional[int] = None,
     progress: bool = True,
     sizes: Optional[Mapping[str, tuple[int, int]]] = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Extract, match, label and write ``pairs`` to ``out`` in OANet's layout.
 
@@ -177,7 +182,7 @@ def dump(
         image_dir: the folder the image names are relative to.
         poses: cameras by image name.
         pairs: the pairs to write, e.g. from :func:`select_pairs_by_rotation`.
-        out: the ``.hdf5`` file to write (atomically).
+        out: the ``.hdf5`` file to write (atomically: whole or not at all, see :mod:`kornia_fn.atomic`).
         features: ``"opencv-sift"`` or ``"kornia-sift"``.
         num_features: keypoints per image.
         max_size: downscale images so that their larger side is at most this (intrinsics follow).
@@ -185,13 +190,21 @@ def dump(
         sizes: ``{name: (width, height)}`` the intrinsics were calibrated at (COLMAP's ``WIDTH HEIGHT``); an image
             file of another size (e.g. resized after reconstruction) gets its intrinsics scaled to its size.
             ``None``: the intrinsics belong to the files as they are.
+        overwrite: replace an existing file at ``out``.
 
     Returns:
         A summary: ``out``, ``pairs_written``, ``pairs_skipped`` (with reasons), per-pair records and the mean
         inlier ratio (share of inliers by :func:`kornia_fn.geometry.inlier_labels`).
+
+    Raises:
+        OutputPathError: ``out`` is a folder, or exists and ``overwrite`` is False (before any image is read).
+        CalibrationFormatError: an image name leaves ``image_dir`` (absolute, or with ``..``).
+        FileNotFoundError: images of ``pairs`` are missing from ``image_dir``.
+        InputError: no pair has enough matches to be written; ``out`` is not written.
     """
-    missing = sorted({name for pair in pairs for name in (pair.name0, pair.name1)
-                      if not (image_dir / name).is_file()})
+    check_output_path(out, overwrite)
+    names = {name for pair in pairs for name in (pair.name0, pair.name1)}
+    missing = sorted(name for name in names if not image_file(image_dir, name, "the pairs to dump").is_file())
     if missing:
         raise FileNotFoundError(
             f"{len(missing)} image(s) of the selected pairs are not in {image_dir}: {missing[:5]}"
@@ -200,8 +213,15 @@ def dump(
     cache = _FeatureCache(image_dir, features, num_features, max_size, sizes)
     records: list[dict[str, Any]] = []
     skipped: list[dict[str, Any]] = []
-    written = write_oanet_hdf5(out, _iter_pairs(pairs, poses, cache, records, skipped), num_pairs=len(pairs),
-                               progress=progress, description=f"dump {out.name}")
+    try:
+        written = write_oanet_hdf5(out, _iter_pairs(pairs, poses, cache, records, skipped), num_pairs=len(pairs),
+                                   progress=progress, description=f"dump {out.name}", overwrite=overwrite)
+    except NoPairsError:
+        reasons = "; ".join(f"{' / '.join(s['pair'])}: {s['reason']}" for s in skipped[:3])
+        raise InputError(
+            f"none of the {len(pairs)} pair(s) has enough matches to be written ({reasons}"
+            f"{' ...' if len(skipped) > 3 else ''}); {out} is not written (an existing file is left as it was)"
+        ) from None
     ratios = [r["inlier_ratio"] for r in records]
     return {
         "out": str(out),
@@ -226,6 +246,7 @@ def _parser() -> argparse.ArgumentParser:
     source.add_argument("--middlebury", type=Path, metavar="PAR.txt", help="a Middlebury *_par.txt camera file")
     source.add_argument("--colmap", type=Path, metavar="DIR", help="a COLMAP text model (cameras.txt, images.txt)")
     parser.add_argument("--out", type=Path, required=True, help="the .hdf5 file to write")
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     parser.add_argument("--pairs-by", choices=("rotation", "covisibility"), default="rotation",
                         help="pair selection: relative rotation angle, or shared 3D points (COLMAP only)")
     parser.add_argument("--min-angle", type=float, default=None,
@@ -235,9 +256,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--min-shared", type=int, default=100, help="covisibility: least shared 3D points")
     parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
                         help="keypoints: OpenCV SIFT (OANet's dumps, default) or Kornia's SIFTFeature")
-    parser.add_argument("--num-features", type=int, default=2000, help="keypoints per image (default 2000)")
-    parser.add_argument("--max-pairs", type=int, default=None, help="write at most this many pairs (random subset)")
-    parser.add_argument("--max-size", type=int, default=None,
+    parser.add_argument("--num-features", type=positive_int, default=2000, help="keypoints per image (default 2000)")
+    parser.add_argument("--max-pairs", type=positive_int, default=None,
+                        help="write at most this many pairs (random subset)")
+    parser.add_argument("--max-size", type=positive_int, default=None,
                         help="downscale images so that the larger side is at most this many pixels")
     parser.add_argument("--seed", type=int, default=0, help="seed of the --max-pairs subset")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -245,15 +267,27 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Run ``kornia-fn dump``; returns the exit status (0 when at least one pair was written)."""
+    """Run ``kornia-fn dump``; returns 0, or 1 when no pair matches the selection; exits with a message on bad input.
+
+    ``--out`` is checked first (a folder, or an existing file without ``--overwrite``, is a usage error before any
+    image is read); a calibration naming an image outside ``--images``, or a run where no pair has enough matches,
+    exits with a message and writes nothing.
+    """
     parser = _parser()
     args = parser.parse_args(argv)
-    if args.num_features < 1:
-        parser.error("--num-features must be >= 1")
-    if args.max_pairs is not None and args.max_pairs < 1:
-        parser.error("--max-pairs must be >= 1")
+    try:
+        check_output_path(args.out, args.overwrite)
+    except OutputPathError as error:
+        parser.error(f"--out: {error}")
     if not args.images.is_dir():
         parser.error(f"--images: no folder {args.images}")
+    try:
+        return _dump_command(args, parser)
+    except InputError as error:  # a malformed calibration, an image outside --images, no pair written
+        raise SystemExit(f"kornia-fn dump: {error}") from None
+
+
+def _dump_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     by_rotation = args.pairs_by == "rotation"
     min_angle = args.min_angle if args.min_angle is not None else (5.0 if by_rotation else 0.0)
     max_angle = args.max_angle if args.max_angle is not None else (40.0 if by_rotation else 180.0)
@@ -284,9 +318,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"kornia-fn dump: {len(pairs)} of {selected} selected pairs, {args.features} x {args.num_features}",
           file=sys.stderr)
     summary = dump(args.images, poses, pairs, args.out, args.features, args.num_features, args.max_size,
-                   progress=not args.no_progress, sizes=sizes)
+                   progress=not args.no_progress, sizes=sizes, overwrite=args.overwrite)
     print(json.dumps(summary, indent=2))
-    return 0 if summary["pairs_written"] else 1
+    return 0
 
 
 if __name__ == "__main__":

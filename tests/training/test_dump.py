@@ -8,6 +8,7 @@ with the stored coordinates, and a meaningful inlier share.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import h5py
@@ -164,3 +165,55 @@ def test_dump_trains_with_kornia_fn_fit_unchanged(tmp_path: Path, capsys, monkey
               "--data.batch_size", "2", "--data.num_correspondences", "256", "--trainer.max_steps", "2",
               "--trainer.val_check_interval", "2"])
     assert list(tmp_path.glob("runs/tiny/**/last.ckpt"))
+
+
+def _no_features(*args, **kwargs):
+    raise AssertionError("features were computed before the output path was checked")
+
+
+def test_dump_checks_out_before_any_feature(tmp_path: Path, capsys, monkeypatch) -> None:
+    import kornia_fn.tools.dump as dump_tool
+
+    monkeypatch.setattr(dump_tool, "opencv_sift_features", _no_features)
+    existing = tmp_path / "old.hdf5"
+    existing.write_bytes(b"old content")
+    for out, message in ((tmp_path, "is a folder"), (existing, "old.hdf5 exists; pass --overwrite")):
+        with pytest.raises(SystemExit) as error:
+            main(["--images", str(TEMPLE), "--middlebury", str(PAR), "--out", str(out), "--no-progress"])
+        err = capsys.readouterr().err
+        assert error.value.code == 2 and f"--out: {out}" in err and message in err
+    assert existing.read_bytes() == b"old content"
+    with pytest.raises(SystemExit) as error:
+        main(["--images", str(TEMPLE), "--middlebury", str(PAR), "--out", str(existing), "--max-size", "0"])
+    assert error.value.code == 2 and "--max-size: must be at least 1, got 0" in capsys.readouterr().err
+
+
+def test_dump_that_would_write_no_pair_fails_and_keeps_the_old_file(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "temple.hdf5"
+    _run(["--images", str(TEMPLE), "--middlebury", str(PAR), "--out", str(out), "--max-pairs", "1",
+          "--max-size", "320", "--no-progress"], capsys)
+    before = out.read_bytes()
+    # Three keypoints per image cannot give the eight matches a pair needs: every pair is skipped.
+    with pytest.raises(SystemExit, match=r"none of the 2 pair\(s\) has enough matches to be written .*matches \(< 8\)"
+                                         r".*temple\.hdf5 is not written \(an existing file is left as it was\)"):
+        main(["--images", str(TEMPLE), "--middlebury", str(PAR), "--out", str(out), "--max-pairs", "2",
+              "--max-size", "320", "--num-features", "3", "--no-progress", "--overwrite"])
+    assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["temple.hdf5"]
+    summary = _run(["--images", str(TEMPLE), "--middlebury", str(PAR), "--out", str(out), "--max-pairs", "2",
+                    "--max-size", "320", "--no-progress", "--overwrite"], capsys)
+    assert summary["pairs_written"] == 2 and len(OANetPairs(out)) == 2
+
+
+@pytest.mark.parametrize("name", ["../templeSR0001.jpg", "/etc/templeSR0001.jpg", "sub/../../templeSR0001.jpg"])
+def test_dump_refuses_image_names_outside_the_folder(tmp_path: Path, name: str, monkeypatch) -> None:
+    import kornia_fn.tools.dump as dump_tool
+
+    monkeypatch.setattr(dump_tool, "opencv_sift_features", _no_features)
+    lines = PAR.read_text().splitlines()
+    lines[1] = " ".join([name, *lines[1].split()[1:]])
+    par = tmp_path / "escape_par.txt"
+    par.write_text("\n".join(lines) + "\n")
+    with pytest.raises(SystemExit, match=rf"kornia-fn dump: {re.escape(str(par))}, line 2: image name "
+                                         rf"{re.escape(repr(name))} leaves the image folder"):
+        main(["--images", str(TEMPLE), "--middlebury", str(par), "--out", str(tmp_path / "x.hdf5")])
+    assert not (tmp_path / "x.hdf5").exists()
