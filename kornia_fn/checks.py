@@ -8,7 +8,19 @@ import torch
 
 from .errors import InputError, InputTypeError
 
-__all__ = ["check_batch_indexes", "check_intrinsics", "check_keypoints", "check_side"]
+__all__ = [
+    "ROTATION_TOLERANCE",
+    "check_batch_indexes",
+    "check_intrinsics",
+    "check_keypoints",
+    "check_rotation",
+    "check_side",
+    "check_translation",
+]
+
+#: How far a rotation may be from orthonormal (largest entry of ``|R R^T - I|``) and its determinant from 1: loose
+#: enough for float32 files and poses from other tools, far below what a zero or scaled matrix gives.
+ROTATION_TOLERANCE = 1e-2
 
 
 def _check_float(x: torch.Tensor, name: str) -> None:
@@ -87,3 +99,49 @@ def check_batch_indexes(batch_indexes: torch.Tensor, num_matches: int, num_pairs
                 "for every pair the number of pairs is unknown: pass K0, K1 as (B, 3, 3)."
             )
     return indexes
+
+
+def check_rotation(R: torch.Tensor, name: str) -> None:
+    """A finite rotation matrix ``(3, 3)`` or ``(B, 3, 3)``: orthonormal with determinant +1, within
+    :data:`ROTATION_TOLERANCE`.
+
+    Example:
+        >>> check_rotation(torch.eye(3), "R")
+        >>> check_rotation(torch.zeros(3, 3), "R")
+        Traceback (most recent call last):
+        ...
+        kornia_fn.errors.InputError: R is not a rotation: R R^T differs from the identity by 1 and det R is 0 ...
+    """
+    _check_float(R, name)
+    if R.ndim not in (2, 3) or R.shape[-2:] != (3, 3):
+        raise InputError(f"{name} must have shape (3, 3) or (B, 3, 3), got {tuple(R.shape)}.")
+    _check_finite(R, name)
+    R = R.double()
+    gap = float((R @ R.transpose(-1, -2) - torch.eye(3, dtype=R.dtype, device=R.device)).abs().amax())
+    determinant = torch.linalg.det(R)
+    if gap > ROTATION_TOLERANCE or float((determinant - 1).abs().amax()) > ROTATION_TOLERANCE:
+        shown = f"{float(determinant):.3g}" if not determinant.ndim else str([round(d, 3) for d in determinant.tolist()])
+        raise InputError(
+            f"{name} is not a rotation: R R^T differs from the identity by {gap:.3g} and det R is {shown} "
+            f"(a rotation has R R^T = I and det R = 1, within {ROTATION_TOLERANCE})."
+        )
+
+
+def check_translation(t: torch.Tensor, name: str) -> None:
+    """A finite, non-zero translation ``(3,)``, ``(3, 1)``, ``(B, 3)`` or ``(B, 3, 1)``: a zero translation has
+    no direction, so the essential matrix and the translation error are undefined.
+
+    Example:
+        >>> check_translation(torch.tensor([0.0, 0.0, 1.0]), "t")
+        >>> check_translation(torch.zeros(3, 1), "t")
+        Traceback (most recent call last):
+        ...
+        kornia_fn.errors.InputError: t is zero: a translation without length has no direction (the essential matrix is undefined).
+    """
+    _check_float(t, name)
+    if t.ndim > 3 or (t.shape[-1:] != (3,) and t.shape[-2:] != (3, 1)):
+        raise InputError(f"{name} must have shape (3,), (3, 1), (B, 3) or (B, 3, 1), got {tuple(t.shape)}.")
+    _check_finite(t, name)
+    if not bool((t.reshape(-1, 3).norm(dim=-1) > 0).all()):
+        raise InputError(f"{name} is zero: a translation without length has no direction (the essential matrix is "
+                         "undefined).")

@@ -25,14 +25,20 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
+from kornia_fn.atomic import atomic_output, check_output_path
+from kornia_fn.checks import check_intrinsics, check_rotation, check_translation
+from kornia_fn.errors import InputError
 from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
 from kornia_fn.matching import FEATURES, approximate_intrinsics, opencv_sift_matches, sift_matches
+from kornia_fn.tools import positive_int
 
 __all__ = ["draw_matches", "main", "read_calibration"]
 
 #: Outlier lines drawn at most (a random subsample), so the inliers stay visible.
 MAX_OUTLIERS_DRAWN = 100
 MAX_INLIERS_DRAWN = 150
+#: The smallest image side SIFT (OpenCV's or Kornia's scale pyramid) is run on, in pixels.
+MIN_IMAGE_SIDE = 16
 
 
 class MatchError(SystemExit):
@@ -40,6 +46,15 @@ class MatchError(SystemExit):
 
     def __init__(self, message: str) -> None:
         super().__init__(f"kornia-fn match: {message}")
+
+
+def _checked(check: Any, value: torch.Tensor, name: str) -> torch.Tensor:
+    """``value`` once ``check`` (from :mod:`kornia_fn.checks`) accepted it; its InputError becomes a MatchError."""
+    try:
+        check(value, name)
+    except InputError as error:
+        raise MatchError(str(error)) from None
+    return value
 
 
 def _parse_K(text: str, flag: str) -> torch.Tensor:
@@ -50,9 +65,8 @@ def _parse_K(text: str, flag: str) -> torch.Tensor:
     if len(values) != 4:
         raise MatchError(f"{flag} must be 'fx,fy,cx,cy' (four numbers), got {len(values)} values")
     fx, fy, cx, cy = values
-    if fx <= 0 or fy <= 0:
-        raise MatchError(f"{flag}: focal lengths must be positive, got {fx}, {fy}")
-    return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    K = torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    return _checked(check_intrinsics, K, flag)
 
 
 def _matrix(value: Any, shape: tuple[int, ...], key: str, path: Path) -> torch.Tensor:
@@ -94,8 +108,19 @@ def read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[t
         ``{"K0", "K1", "R", "t"}``, float64 tensors; ``R`` and ``t`` are ``None`` when the file has no poses.
 
     Raises:
-        MatchError: the file is missing, malformed, or does not list the images.
+        MatchError: the file is missing, malformed, does not list the images, or holds intrinsics that are not
+            finite pinhole intrinsics with positive focal lengths, a rotation that is not one, or a zero translation.
     """
+    calibration = _read_calibration(path, name0, name1)
+    for key in ("K0", "K1"):
+        _checked(check_intrinsics, calibration[key], f"{path}: {key}")
+    if calibration["R"] is not None:
+        _checked(check_rotation, calibration["R"], f"{path}: the rotation R")
+        _checked(check_translation, calibration["t"], f"{path}: the translation t")
+    return calibration
+
+
+def _read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[torch.Tensor]]:
     if not path.exists():
         raise MatchError(f"--calib/--gt: no file or folder {path}")
     if path.suffix.lower() == ".json":
@@ -120,19 +145,48 @@ def read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[t
 
 
 def _load(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, float]:
+    """The image (downscaled to ``max_size``) and its scale factors; refuses images too small for SIFT."""
     if not path.is_file():
         raise MatchError(f"no image file {path}")
     try:
-        return read_image(path, max_size, color=True)
+        image, sx, sy = read_image(path, max_size, color=True)
     except FileNotFoundError as error:
         raise MatchError(str(error)) from error
+    (height, width), (full_height, full_width) = image.shape[:2], _full_size(image, sx, sy)
+    if min(full_height, full_width) < MIN_IMAGE_SIDE:
+        raise MatchError(f"image {path} is {full_width}x{full_height} pixels: kornia-fn match needs at least "
+                         f"{MIN_IMAGE_SIDE} pixels on each side")
+    if min(height, width) < MIN_IMAGE_SIDE:
+        raise MatchError(f"--max-size {max_size} shrinks image {path} to {width}x{height} pixels: SIFT needs at least "
+                         f"{MIN_IMAGE_SIDE} pixels on each side, raise --max-size")
+    return image, sx, sy
+
+
+def _full_size(image: np.ndarray, sx: float, sy: float) -> tuple[int, int]:
+    """``(height, width)`` of the image file, from the loaded image and its scale factors."""
+    return round(image.shape[0] / sy), round(image.shape[1] / sx)
+
+
+def check_picture_path(path: Path, overwrite: bool = False) -> None:
+    """Fails before the work when ``path`` cannot take a picture: see :func:`kornia_fn.atomic.check_output_path`,
+    and an extension OpenCV does not write (e.g. ``.xyz``)."""
+    import cv2
+
+    try:
+        check_output_path(path, overwrite)
+    except InputError as error:
+        raise MatchError(f"--out: {error}") from None
+    if not cv2.haveImageWriter(str(path)):
+        raise MatchError(f"--out {path}: OpenCV cannot write pictures with extension {path.suffix or '(none)'!r}; "
+                         "use e.g. .png or .jpg")
 
 
 def draw_matches(
     image0: np.ndarray, image1: np.ndarray, kp0: np.ndarray, kp1: np.ndarray, inliers: np.ndarray, path: Path,
     max_outliers: int = MAX_OUTLIERS_DRAWN, seed: int = 0, max_inliers: int = MAX_INLIERS_DRAWN,
+    overwrite: bool = False,
 ) -> None:
-    """Write a side-by-side picture: random subsamples of the inlier matches in green and the outliers in red.
+    """Write a side-by-side picture, atomically: random subsamples of the inlier matches in green, outliers in red.
 
     Args:
         image0: BGR (or grayscale) image 0.
@@ -144,8 +198,14 @@ def draw_matches(
         max_outliers: outliers drawn at most.
         seed: seed of the subsamples.
         max_inliers: inliers drawn at most.
+        overwrite: replace an existing file at ``path``.
+
+    Raises:
+        MatchError: ``path`` cannot take the picture (see :func:`check_picture_path`) or OpenCV fails to write it.
     """
     import cv2
+
+    check_picture_path(path, overwrite)
 
     def bgr(image: np.ndarray) -> np.ndarray:
         return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image
@@ -170,9 +230,9 @@ def draw_matches(
             cv2.line(canvas, p, q, colour, 1, cv2.LINE_AA)
             cv2.circle(canvas, p, 2, colour, -1, cv2.LINE_AA)
             cv2.circle(canvas, q, 2, colour, -1, cv2.LINE_AA)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), canvas):
-        raise MatchError(f"cannot write picture {path} (unknown extension or unwritable folder)")
+    with atomic_output(path, overwrite) as temporary:
+        if not cv2.imwrite(str(temporary), canvas):
+            raise MatchError(f"cannot write picture {path}")
 
 
 def _load_filter(pretrained: str):
@@ -247,23 +307,29 @@ def _parser() -> argparse.ArgumentParser:
                              "(+ Lowe ratio and mutual flag); a kornia_fn checkpoint path; or 'false' (random weights)")
     parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
                         help="OpenCV SIFT (default, as OANet's training data) or Kornia's SIFTFeature")
-    parser.add_argument("--num-features", type=int, default=2000, help="keypoints per image (default 2000)")
-    parser.add_argument("--max-size", type=int, default=None,
+    parser.add_argument("--num-features", type=positive_int, default=2000, help="keypoints per image (default 2000)")
+    parser.add_argument("--max-size", type=positive_int, default=None,
                         help="downscale images so that the larger side is at most this (intrinsics follow)")
     parser.add_argument("--ransac", action="store_true", help="also run OpenCV RANSAC on FNFilter's inliers")
     parser.add_argument("--out", type=Path, metavar="PICTURE.png", help="write a picture of the matches")
+    parser.add_argument("--overwrite", action="store_true", help="replace the --out picture if it exists")
     return parser
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Run ``kornia-fn match``; prints the JSON result to stdout and returns 0."""
+    """Run ``kornia-fn match``; prints the JSON result to stdout and returns 0.
+
+    Every user error (a bad path, picture path, image, calibration or intrinsics) exits with one line naming it,
+    a :class:`MatchError`, before features are computed.
+    """
     args = _parser().parse_args(argv)
-    if args.num_features < 1:
-        raise MatchError("--num-features must be >= 1")
     if args.calib is not None and (args.K0 or args.K1):
         raise MatchError("give either --calib or --K0/--K1, not both")
+    if args.out is not None:
+        check_picture_path(args.out, args.overwrite)
     image0, sx0, sy0 = _load(args.image0, args.max_size)
     image1, sx1, sy1 = _load(args.image1, args.max_size)
+    size0, size1 = _full_size(image0, sx0, sy0), _full_size(image1, sx1, sy1)
     fn, weights = _load_filter(args.pretrained)
     gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     if args.calib is not None:
@@ -271,14 +337,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         K0, K1, gt = calib["K0"], calib["K1"], calib
         intrinsics_source = str(args.calib)
     elif args.K0 or args.K1:
-        K0 = _parse_K(args.K0 or args.K1, "--K0" if args.K0 else "--K1")
+        given, missing = ("--K0", "--K1") if args.K0 else ("--K1", "--K0")
+        if not (args.K0 and args.K1) and size0 != size1:
+            raise MatchError(
+                f"the images have different sizes ({size0[1]}x{size0[0]} and {size1[1]}x{size1[0]} pixels): {given} "
+                f"alone cannot describe both, pass {missing} too"
+            )
+        K0 = _parse_K(args.K0 or args.K1, given)
         K1 = _parse_K(args.K1, "--K1") if args.K1 else K0
         intrinsics_source = "--K0/--K1"
     else:
-        (h0, w0), (h1, w1) = (round(image0.shape[0] / sy0), round(image0.shape[1] / sx0)), \
-            (round(image1.shape[0] / sy1), round(image1.shape[1] / sx1))
-        K0 = approximate_intrinsics(h0, w0, dtype=torch.float64)
-        K1 = approximate_intrinsics(h1, w1, dtype=torch.float64)
+        K0 = approximate_intrinsics(*size0, dtype=torch.float64)
+        K1 = approximate_intrinsics(*size1, dtype=torch.float64)
         intrinsics_source = "approximate"
         print("kornia-fn match: warning: no intrinsics given (--K0/--K1 or --calib); using approximate intrinsics "
               f"(focal = 1.2 x the larger image side, principal point at the centre): f0 = {K0[0, 0].item():.1f} px. "
@@ -301,8 +371,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             matches = sift_matches(as_tensor(gray0), as_tensor(gray1), args.num_features)
         # The network runs in float32; keypoints, intrinsics and side inputs go in as float32 too.
         kp0, kp1 = matches["keypoints0"].float(), matches["keypoints1"].float()
-        out = fn({**{k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
-                  "K0": K0.float(), "K1": K1.float()})
+        try:
+            out = fn({**{k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
+                      "K0": K0.float(), "K1": K1.float()})
+        except InputError as error:
+            raise MatchError(str(error)) from None
         out = {k: v[0] if k in ("E", "F", "R", "t", "valid") else v for k, v in out.items()}  # the one pair
     inliers = out["inliers"]
     result: dict[str, Any] = {
@@ -336,7 +409,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             ransac["ground_truth"] = _errors(R[0], t[0], gt["R"], gt["t"])
         result["ransac"] = ransac
     if args.out is not None:
-        draw_matches(image0, image1, kp0.numpy(), kp1.numpy(), inliers.numpy(), args.out)
+        draw_matches(image0, image1, kp0.numpy(), kp1.numpy(), inliers.numpy(), args.out, overwrite=args.overwrite)
         result["picture"] = str(args.out)
     print(_format_json(result))
     return 0

@@ -7,6 +7,7 @@ picture, warnings, errors), not the quality of the pose.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -19,7 +20,7 @@ from kornia_fn.io import read_middlebury_par, relative_pose
 from kornia_fn.pretrained import save_checkpoint
 from conftest import PAR, TEMPLE, temple_image
 
-from kornia_fn.tools.match import main
+from kornia_fn.tools.match import MatchError, main
 from kornia_fn_training.cli import main as cli_main
 
 IMG0, IMG1 = TEMPLE / temple_image(1), TEMPLE / temple_image(2)
@@ -150,3 +151,118 @@ def test_match_pretrained_true_without_shipped_weights_suggests_a_checkpoint(tmp
     monkeypatch.setitem(kornia_fn.pretrained.PRETRAINED_WEIGHTS, "any", tmp_path / "missing.pt")
     with pytest.raises(SystemExit, match="--pretrained any: this build ships no such weights.*Pass a checkpoint path"):
         main([str(IMG0), str(IMG1), "--calib", str(PAR)])
+
+
+def _no_matching(*args, **kwargs):
+    raise AssertionError("features were computed before the arguments were checked")
+
+
+def _picture(path: Path, height: int, width: int) -> Path:
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(path), (np.random.default_rng(0).random((height, width, 3)) * 255).astype(np.uint8))
+    return path
+
+
+@pytest.mark.parametrize("features", ["opencv-sift", "kornia-sift"])
+def test_match_refuses_images_too_small_for_sift(tmp_path: Path, checkpoint: Path, features: str) -> None:
+    for height, width in ((1, 1), (12, 40)):
+        tiny = _picture(tmp_path / f"tiny{height}.png", height, width)
+        with pytest.raises(MatchError, match=rf"image {re.escape(str(tiny))} is {width}x{height} pixels: kornia-fn "
+                                             "match needs at least 16 pixels on each side"):
+            main([str(tiny), str(tiny), "--features", features, "--pretrained", str(checkpoint)])
+    with pytest.raises(MatchError, match=r"--max-size 8 shrinks image .* to 8x6 pixels.*raise --max-size"):
+        main([str(IMG0), str(IMG1), "--max-size", "8", "--features", features, "--pretrained", str(checkpoint)])
+
+
+def test_match_on_the_smallest_images_runs(checkpoint: Path, tmp_path: Path, capsys) -> None:
+    smallest = _picture(tmp_path / "smallest.png", 16, 16)
+    result, _ = _run([smallest, smallest, "--features", "kornia-sift", "--pretrained", checkpoint], capsys)
+    assert result["num_matches"] < 8 and result["valid"] is False  # nothing to solve, but no crash
+
+
+@pytest.mark.parametrize("value", ["0", "-3"])
+def test_match_max_size_must_be_positive(value: str, capsys) -> None:
+    with pytest.raises(SystemExit) as done:
+        main([str(IMG0), str(IMG1), "--max-size", value])
+    assert done.value.code == 2 and f"--max-size: must be at least 1, got {value}" in capsys.readouterr().err
+
+
+def test_match_one_K_for_images_of_different_sizes(tmp_path: Path, checkpoint: Path, capsys) -> None:
+    import cv2
+
+    half = tmp_path / "half.jpg"
+    cv2.imwrite(str(half), cv2.resize(cv2.imread(str(IMG1)), (320, 240)))
+    for flag, other in (("--K0", "--K1"), ("--K1", "--K0")):
+        with pytest.raises(MatchError, match=rf"different sizes \(640x480 and 320x240 pixels\): {flag} alone cannot "
+                                             rf"describe both, pass {other} too"):
+            main([str(IMG0), str(half), flag, "1520.4,1525.9,302.32,246.87", "--pretrained", str(checkpoint)])
+    result, _ = _run([IMG0, half, "--K0", "1520.4,1525.9,302.32,246.87", "--K1", "760.2,763,151,123.4",
+                      "--pretrained", checkpoint, "--num-features", "300"], capsys)
+    assert result["K1"][0][0] == pytest.approx(760.2)
+
+
+@pytest.mark.parametrize("calibration, message", [
+    ({"K0": [[0, 0, 0], [0, 0, 0], [0, 0, 0]]}, r"calib\.json: K0 is singular or invalid: focal lengths"),
+    ({"K0": [[1500, 0, 320], [0, 1500, 240], [0, 0, 1]], "K1": [[1500, 0, 320], [0, 1500, 240], [0, 0, 0]]},
+     r"calib\.json: K1 must be pinhole intrinsics with last row \[0, 0, 1\]"),
+    ({"K0": [[1500, 0, 320], [0, 1500, 240], [0, 0, 1]], "R": [[0] * 3] * 3, "t": [1, 0, 0]},
+     r"calib\.json: the rotation R is not a rotation"),
+    ({"K0": [[1500, 0, 320], [0, 1500, 240], [0, 0, 1]], "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [0, 0, 0]},
+     r"calib\.json: the translation t is zero"),
+])
+def test_match_bad_json_calibration(tmp_path: Path, checkpoint: Path, calibration: dict, message: str) -> None:
+    path = tmp_path / "calib.json"
+    path.write_text(json.dumps(calibration))
+    with pytest.raises(MatchError, match=message):
+        main([str(IMG0), str(IMG1), "--calib", str(path), "--pretrained", str(checkpoint)])
+
+
+@pytest.mark.parametrize("value, message", [("nan,1500,320,240", "--K0 contains 1 NaN or inf value"),
+                                            ("1500,inf,320,240", "--K0 contains 1 NaN or inf value"),
+                                            ("0,1500,320,240", "--K0 is singular or invalid")])
+def test_match_bad_K_flags(checkpoint: Path, value: str, message: str) -> None:
+    with pytest.raises(MatchError, match=message):
+        main([str(IMG0), str(IMG1), f"--K0={value}", "--pretrained", str(checkpoint)])
+
+
+def test_match_errors_print_one_line_without_a_traceback(checkpoint: Path) -> None:
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", "kornia_fn_training.cli", "match", str(IMG0), str(IMG1),
+                             "--K0=nan,1500,320,240", "--pretrained", str(checkpoint)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1 and result.stdout == ""
+    assert result.stderr.strip() == "kornia-fn match: --K0 contains 1 NaN or inf value(s)."
+
+
+def test_match_checks_the_picture_path_before_the_work(tmp_path: Path, checkpoint: Path, capsys,
+                                                       monkeypatch) -> None:
+    import kornia_fn.tools.match as match_tool
+
+    monkeypatch.setattr(match_tool, "opencv_sift_matches", _no_matching)
+    existing = tmp_path / "old.png"
+    existing.write_bytes(b"old picture")
+    for out, message in ((tmp_path / "x.xyz", r"OpenCV cannot write pictures with extension '\.xyz'"),
+                         (existing, r"--out: .*old\.png exists; pass --overwrite"),
+                         (tmp_path, "--out: .* is a folder")):
+        with pytest.raises(MatchError, match=message):
+            main([str(IMG0), str(IMG1), "--out", str(out), "--pretrained", str(checkpoint)])
+    assert existing.read_bytes() == b"old picture" and sorted(p.name for p in tmp_path.iterdir()) == ["old.png"]
+    monkeypatch.undo()
+    result, _ = _run([IMG0, IMG1, "--out", existing, "--overwrite", "--pretrained", checkpoint, "--max-size", "240",
+                      "--num-features", "300"], capsys)
+    assert result["picture"] == str(existing) and existing.read_bytes()[:8] == PNG_SIGNATURE
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.png"]
+
+
+def test_match_refuses_calibration_names_outside_the_image_folder(tmp_path: Path, checkpoint: Path) -> None:
+    lines = PAR.read_text().splitlines()
+    lines[1] = " ".join(["../" + lines[1].split()[0], *lines[1].split()[1:]])
+    par = tmp_path / "escape_par.txt"
+    par.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MatchError, match=rf"{re.escape(str(par))}, line 2: image name '\.\./templeSR0001\.jpg' "
+                                         "leaves the image folder"):
+        main([str(IMG0), str(IMG1), "--calib", str(par), "--pretrained", str(checkpoint)])
