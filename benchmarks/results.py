@@ -86,7 +86,7 @@ def main() -> None:
     ):
         results = evaluate_file(data, checkpoints if label != "synthetic-kornia-subset" else {}, baselines,
                                 max_pairs=max_pairs)
-        write_report(results, args.out / label, f"{label}: {data.name}")
+        write_report(results, args.out / label, f"{label}: {data.name}", overwrite=True)
         summary[label] = {m: {k: v for k, v in r.items() if k != "errors"} for m, r in results.items()}
         print((args.out / label / "results.md").read_text())
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -29,6 +29,7 @@ import torch
 from torch.utils.data import Dataset
 
 from kornia_fn.atomic import atomic_output
+from kornia_fn.checks import check_rotation, check_translation
 from kornia_fn.errors import InputError
 from kornia_fn.geometry import LABEL_THRESHOLD, inlier_labels
 from kornia_fn.io import progress as progress_bar
@@ -70,6 +71,8 @@ OANET_KEYS: tuple[str, ...] = ("xs", "ys", "Rs", "ts", "ratios", "mutuals", "cx1
 INTRINSICS_KEYS: dict[str, tuple[str, str, str]] = {"K0": ("f1s", "cx1s", "cy1s"), "K1": ("f2s", "cx2s", "cy2s")}
 #: The file's side-information keys and the names :class:`kornia_fn.FNFilter` gives the same inputs.
 SIDE_INFO_NAMES: dict[str, str] = {"ratios": "ratio", "mutuals": "mutual"}
+#: Keys whose datasets may also be stored as bool or integers (a 0 / 1 flag); every other key must be floating point.
+FLAG_KEYS: tuple[str, ...] = ("mutuals",)
 #: What ``on_error`` accepts.
 ON_ERROR_CHOICES: tuple[str, ...] = ("raise", "skip")
 
@@ -99,12 +102,13 @@ def data_side_info(names: Sequence[str]) -> tuple[str, ...]:
     return tuple(inverse.get(name, name) for name in names)
 
 
-class OANetFormatError(ValueError):
+class OANetFormatError(InputError):
     """A file does not follow OANet's HDF5 layout (missing group, counts that disagree, bad argument)."""
 
 
 class CorruptPairError(OANetFormatError):
-    """One pair of a file is unusable: wrong shape, non-finite values, no correspondence, or unreadable.
+    """One pair of a file is unusable: a dtype that is not floating point, a wrong shape, non-finite values, no
+    correspondence, a rotation that is not one, a zero translation, or an unreadable dataset.
 
     Attributes:
         path: the file.
@@ -229,7 +233,9 @@ class OANetPairs(Dataset):
     worker, forked or spawned) opens its own handle at its first ``__getitem__``, and pickling drops the handle.
     Each item reads only the twelve small datasets of one pair, so the size of the file does not matter.
 
-    Every pair is validated when read: shapes consistent with ``N`` of ``xs``, finite values, ``N >= 1``. A bad
+    Every pair is validated when read: floating-point datasets (``mutuals`` may also be bool or integer flags; an
+    integer, complex or string dataset is refused, not cast), shapes consistent with ``N`` of ``xs``, finite values,
+    ``N >= 1``, ``Rs`` a rotation (:func:`kornia_fn.checks.check_rotation`) and ``ts`` non-zero. A bad
     pair raises :class:`CorruptPairError` naming file, pair and key, or with ``on_error="skip"`` is logged,
     counted in :attr:`num_skipped` (per process) and returned as ``None``, which :func:`collate_pairs` drops.
 
@@ -314,10 +320,17 @@ class OANetPairs(Dataset):
         return self._file
 
     def _read(self, key: str, index: int) -> np.ndarray:
-        """Reads the dataset of pair ``index`` in group ``key`` as float32."""
+        """Reads the dataset of pair ``index`` in group ``key`` as float32; refuses a dtype that would be cast."""
         file = self._handle()
         try:
             dataset = file[key][str(index)]
+            kinds = "fbiu" if key in FLAG_KEYS else "f"
+            if dataset.dtype.kind not in kinds:
+                raise CorruptPairError(
+                    self.path, index, key,
+                    f"stored as {dataset.dtype} ({'floating point' if kinds == 'f' else 'floating point, bool or integer'}"
+                    " expected, OANet writes float32); it is not cast silently: rewrite the file",
+                )
             return np.asarray(dataset[()], dtype=np.float32)
         except KeyError as err:
             raise CorruptPairError(self.path, index, key, f"dataset {str(index)!r} not found in the group") from err
@@ -360,6 +373,11 @@ class OANetPairs(Dataset):
             raise CorruptPairError(self.path, index, "Rs", f"expected shape (3, 3), got {raw['Rs'].shape}")
         if raw["ts"].size != 3 or raw["ts"].ndim > 2:
             raise CorruptPairError(self.path, index, "ts", f"expected shape (3, 1), got {raw['ts'].shape}")
+        for key, check, name in (("Rs", check_rotation, "the matrix"), ("ts", check_translation, "the translation")):
+            try:
+                check(torch.from_numpy(raw[key].reshape(3, 3) if key == "Rs" else raw[key].reshape(3)), name)
+            except InputError as err:
+                raise CorruptPairError(self.path, index, key, str(err)) from None
         intrinsics = {
             name: _intrinsics(raw[f], raw[cx], raw[cy], (f, cx, cy), self.path, index)
             for name, (f, cx, cy) in INTRINSICS_KEYS.items()

@@ -9,7 +9,8 @@ Every method is scored by :mod:`kornia_fn.metrics` (the same code training logs 
   ``eight-point`` (unweighted).
 
 Writes ``results.json``, ``results.md`` and ``pose_error_curve.png`` (the cumulative pose-error curve of every
-method) into ``--out``.
+method) into ``--out``, each atomically (:mod:`kornia_fn.atomic`) and only after every method ran; the three paths
+are checked first, and existing files are replaced only with ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -23,8 +24,10 @@ from typing import Callable, Optional, Sequence
 
 import torch
 
+from kornia_fn.atomic import atomic_outputs, check_output_path
 from kornia_fn.data.collate import collate_pairs
-from kornia_fn.data.oanet import OANetPairs, data_side_info
+from kornia_fn.data.oanet import OANetPairs, UnreadableFileError, data_side_info
+from kornia_fn.errors import InputError
 from kornia_fn.geometry import weighted_eight_point
 from kornia_fn.io import progress as progress_bar
 from kornia_fn.metrics import (
@@ -38,8 +41,12 @@ from kornia_fn.metrics import (
 from kornia_fn.model import FNNet
 from kornia_fn.pretrained import load_checkpoint
 from kornia_fn.robust import ROBUST_METHODS, kornia_ransac_pose, robust_pose
+from kornia_fn.tools import positive_int
 
-__all__ = ["BASELINES", "evaluate_file", "main"]
+__all__ = ["BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
+
+#: The files of a report, in its folder.
+REPORT_FILES = ("results.json", "results.md", "pose_error_curve.png")
 
 Batch = dict[str, torch.Tensor]
 PoseMethod = Callable[[Batch], tuple[torch.Tensor, Optional[torch.Tensor]]]
@@ -116,7 +123,16 @@ def evaluate_file(
     top_fraction: float = 0.1,
     progress: bool = True,
 ) -> dict[str, dict]:
-    """Scores every method on the pairs of one OANet-format file; returns ``{method: summary}`` plus errors."""
+    """Scores every method on the pairs of one OANet-format file; returns ``{method: summary}`` plus errors.
+
+    Raises:
+        InputError: ``max_pairs`` or ``batch_size`` is below 1, the file holds no pair, or an unknown baseline.
+        CorruptPairError: a pair of the file is unusable (named with its key).
+    """
+    if max_pairs is not None and max_pairs < 1:
+        raise InputError(f"max_pairs must be at least 1 (or None for all pairs), got {max_pairs}")
+    if batch_size < 1:
+        raise InputError(f"batch_size must be at least 1, got {batch_size}")
     methods: dict[str, PoseMethod] = {}
     needed_side: list[str] = []
     for name, checkpoint in checkpoints.items():
@@ -126,10 +142,12 @@ def evaluate_file(
         methods.update(_network_methods(name, net.eval(), side_keys, robust_method, threshold, top_fraction))
     for baseline in baselines:
         if baseline not in BASELINES:
-            raise ValueError(f"unknown baseline {baseline!r}; choose from {sorted(BASELINES)}")
+            raise InputError(f"unknown baseline {baseline!r}; choose from {sorted(BASELINES)}")
         methods[baseline] = BASELINES[baseline](threshold)
 
     dataset = OANetPairs(path, side_info=tuple(needed_side), max_pairs=max_pairs)
+    if not len(dataset):
+        raise InputError(f"{path} holds no pair to evaluate")
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, collate_fn=collate_pairs)
     errors: dict[str, list[torch.Tensor]] = {m: [] for m in methods}
     classification: dict[str, list[dict[str, torch.Tensor]]] = {m: [] for m in methods}
@@ -156,10 +174,33 @@ def evaluate_file(
     return results
 
 
-def write_report(results: dict[str, dict], out: Path, title: str) -> None:
-    """``results.json``, a Markdown table and the cumulative pose-error curve in ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(results, indent=1))
+def report_paths(out: Path, overwrite: bool = False) -> list[Path]:
+    """The files of a report in folder ``out`` (:data:`REPORT_FILES`), checked to be writable.
+
+    Raises:
+        OutputPathError: ``out`` is a file, or a report file exists and ``overwrite`` is False.
+
+    Example:
+        >>> import tempfile
+        >>> [path.name for path in report_paths(Path(tempfile.mkdtemp()) / "report")]
+        ['results.json', 'results.md', 'pose_error_curve.png']
+    """
+    return [check_output_path(out / name, overwrite) for name in REPORT_FILES]
+
+
+def write_report(results: dict[str, dict], out: Path, title: str, overwrite: bool = False) -> None:
+    """``results.json``, a Markdown table and the cumulative pose-error curve in ``out``, each atomically.
+
+    Raises:
+        OutputPathError: see :func:`report_paths` (checked before anything is written).
+    """
+    with atomic_outputs(report_paths(out, overwrite), overwrite) as (json_file, markdown_file, curve_file):
+        json_file.write_text(json.dumps(results, indent=1))
+        markdown_file.write_text(_markdown_table(results, title))
+        plot_error_curves(results, curve_file, title)
+
+
+def _markdown_table(results: dict[str, dict], title: str) -> str:
     columns = ["mAP@5", "mAP@10", "mAP@20", "AUC@5", "AUC@10", "AUC@20", "precision", "recall", "f_score", "ms_per_pair"]
     lines = [f"### {title}", "", "| method | pairs | " + " | ".join(columns) + " |",
              "| --- | --- | " + " | ".join("---" for _ in columns) + " |"]
@@ -175,8 +216,7 @@ def write_report(results: dict[str, dict], out: Path, title: str) -> None:
                 cells.append(f"{100 * value:.2f}")
         lines.append(f"| {name} | {len(summary['errors'])} | " + " | ".join(cells) + " |")
     lines += ["", "mAP, AUC, precision, recall and F-score in percent; ms_per_pair is the median time per pair."]
-    (out / "results.md").write_text("\n".join(lines) + "\n")
-    plot_error_curves(results, out / "pose_error_curve.png", title)
+    return "\n".join(lines) + "\n"
 
 
 def plot_error_curves(results: dict[str, dict], path: Path, title: str) -> None:
@@ -213,12 +253,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--robust-method", default="ransac", choices=sorted(ROBUST_METHODS),
                         help="OpenCV method of the NAME+METHOD rows, on the network's inliers (default ransac)")
     parser.add_argument("--threshold", type=float, default=1e-3, help="RANSAC threshold, normalized units")
-    parser.add_argument("--max-pairs", type=int, default=None, help="score only the first pairs of the file")
-    parser.add_argument("--batch-size", type=int, default=8, help="pairs per forward pass (default 8)")
+    parser.add_argument("--max-pairs", type=positive_int, default=None, help="score only the first pairs of the file")
+    parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per forward pass (default 8)")
     parser.add_argument("--out", type=Path, default=Path("runs/evaluate"),
                         help="folder of results.json, results.md and pose_error_curve.png (default runs/evaluate)")
+    parser.add_argument("--overwrite", action="store_true", help="replace the files of an existing report in --out")
     parser.add_argument("--title", default=None, help="title of the table and the plot (default: the file name)")
     args = parser.parse_args(argv)
+    try:
+        report_paths(args.out, args.overwrite)
+    except InputError as error:
+        parser.error(f"--out: {error}")
     from kornia_fn.pretrained import PRETRAINED_WEIGHTS, pretrained_path
 
     checkpoints = {}
@@ -231,8 +276,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not args.data.is_file():
         parser.error(f"no data file at {args.data}")
     baselines = [b for b in args.baselines.split(",") if b]
-    results = evaluate_file(args.data, checkpoints, baselines, args.robust_method, args.threshold, args.max_pairs,
-                            args.batch_size)
-    write_report(results, args.out, args.title or args.data.name)
+    try:
+        results = evaluate_file(args.data, checkpoints, baselines, args.robust_method, args.threshold,
+                                args.max_pairs, args.batch_size)
+        write_report(results, args.out, args.title or args.data.name, overwrite=args.overwrite)
+    except (InputError, FileNotFoundError, UnreadableFileError) as error:  # a bad file, pair, checkpoint or baseline
+        raise SystemExit(f"kornia-fn evaluate: {error}") from None
     print((args.out / "results.md").read_text())
     return 0

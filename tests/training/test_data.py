@@ -336,3 +336,44 @@ def test_synthetic_datamodule_cache_env(tmp_path, monkeypatch):
     assert dm.root == tmp_path / "cache" / "synthetic"
     with pytest.raises(TypeError, match="unknown generator knob"):
         SyntheticDataModule(cache_dir=str(tmp_path), config={"not_a_knob": 1})
+
+
+@pytest.mark.parametrize("key, value, stored", [
+    ("xs", lambda pair: np.arange(pair["xs"].size, dtype=np.int64).reshape(pair["xs"].shape), "int64"),
+    ("ys", lambda pair: pair["ys"].astype(np.complex64), "complex64"),
+    ("Rs", lambda pair: np.array([b"identity"]), "|S8"),
+    ("ratios", lambda pair: (pair["ratios"] > 0.5), "bool"),
+])
+def test_datasets_that_are_not_floating_point_are_refused(tmp_path, key, value, stored):
+    pairs = known_pairs()
+    pairs[1][key] = value(pairs[1])
+    dataset = OANetPairs(write_raw(tmp_path / "dtypes.hdf5", pairs))
+    dataset[0]
+    with pytest.raises(CorruptPairError, match=rf"dtypes\.hdf5: pair 1, key '{key}': stored as {re.escape(stored)} "
+                                               r"\(floating point expected, OANet writes float32\); it is not cast"):
+        dataset[1]
+
+
+def test_mutual_flags_may_be_bool_or_integer(tmp_path):
+    pairs = known_pairs()
+    pairs[0]["mutuals"] = pairs[0]["mutuals"].astype(bool)
+    pairs[1]["mutuals"] = pairs[1]["mutuals"].astype(np.uint8)
+    dataset = OANetPairs(write_raw(tmp_path / "flags.hdf5", pairs))
+    for i in (0, 1):
+        np.testing.assert_array_equal(dataset[i]["side"][:, 1].numpy(), pairs[i]["mutuals"].astype(np.float32))
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("Rs", np.zeros((3, 3), np.float32), "the matrix is not a rotation: .*det R is 0"),
+    ("Rs", 2 * np.eye(3, dtype=np.float32), "the matrix is not a rotation"),
+    ("Rs", np.diag([1.0, 1.0, -1.0]).astype(np.float32), "the matrix is not a rotation: .*det R is -1"),
+    ("ts", np.zeros((3, 1), np.float32), "the translation is zero"),
+])
+def test_a_pose_that_is_not_one_names_the_pair(tmp_path, key, value, message):
+    pairs = known_pairs()
+    pairs[2][key] = value
+    dataset = OANetPairs(write_raw(tmp_path / "pose.hdf5", pairs))
+    with pytest.raises(CorruptPairError, match=rf"pose\.hdf5: pair 2, key '{key}': {message}"):
+        dataset[2]
+    skipping = OANetPairs(tmp_path / "pose.hdf5", on_error="skip")
+    assert skipping[2] is None and skipping.num_skipped == 1

@@ -1,11 +1,14 @@
 """`kornia-fn evaluate`: methods side by side on one OANet-format file, reports written."""
 
 import json
+import re
 
+import numpy as np
 import pytest
 import torch
 
 from kornia_fn import FNNet
+from kornia_fn.errors import InputError
 from kornia_fn.pretrained import save_checkpoint
 from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 from kornia_fn.tools.evaluate import evaluate_file, main
@@ -54,3 +57,78 @@ def test_bad_arguments(tmp_path, easy_file):
         main([str(tmp_path / "missing.hdf5")])
     with pytest.raises(SystemExit):
         main([str(easy_file), "--checkpoint", "no-equals-sign"])
+
+
+def _empty_oanet_file(path):
+    import h5py
+
+    from kornia_fn.data.oanet import OANET_KEYS
+
+    with h5py.File(path, "w") as file:
+        for key in OANET_KEYS:
+            file.create_group(key)
+    return path
+
+
+def test_no_pair_to_evaluate(tmp_path, easy_file, capsys):
+    empty = _empty_oanet_file(tmp_path / "empty.hdf5")
+    with pytest.raises(InputError, match=r"empty\.hdf5 holds no pair to evaluate"):
+        evaluate_file(empty, {}, baselines=("ransac",), progress=False)
+    with pytest.raises(SystemExit, match=r"kornia-fn evaluate: .*empty\.hdf5 holds no pair to evaluate"):
+        main([str(empty), "--baselines", "ransac", "--out", str(tmp_path / "report")])
+    with pytest.raises(InputError, match="max_pairs must be at least 1"):
+        evaluate_file(easy_file, {}, baselines=("ransac",), max_pairs=0, progress=False)
+    with pytest.raises(SystemExit) as done:
+        main([str(easy_file), "--max-pairs", "0", "--out", str(tmp_path / "report")])
+    assert done.value.code == 2 and "--max-pairs: must be at least 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "report").exists()
+
+
+def test_a_corrupt_pair_is_named(tmp_path):
+    import h5py
+
+    path = tmp_path / "corrupt.hdf5"
+    generate_synthetic_split(path, 3, SyntheticConfig(num_correspondences=50), progress=False)
+    with h5py.File(path, "r+") as file:
+        del file["Rs"]["1"]
+        file["Rs"].create_dataset("1", data=np.zeros((3, 3), np.float32))
+    with pytest.raises(SystemExit, match=r"kornia-fn evaluate: .*corrupt\.hdf5: pair 1, key 'Rs': the matrix is not "
+                                         "a rotation"):
+        main([str(path), "--baselines", "eight-point", "--out", str(tmp_path / "report")])
+
+
+def test_the_report_is_checked_first_and_replaced_only_with_overwrite(tmp_path, easy_file, capsys, monkeypatch):
+    import kornia_fn.tools.evaluate as evaluate_tool
+
+    out = tmp_path / "report"
+    assert main([str(easy_file), "--baselines", "eight-point", "--out", str(out)]) == 0
+    capsys.readouterr()
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert sorted(before) == sorted(evaluate_tool.REPORT_FILES)
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("evaluated before the report paths were checked")
+
+    monkeypatch.setattr(evaluate_tool, "evaluate_file", no_work)
+    for target, message in ((out, r"results\.json exists; pass --overwrite"),
+                            (tmp_path / "report" / "results.md", r"results\.md is a file, not a folder")):
+        with pytest.raises(SystemExit) as done:
+            main([str(easy_file), "--baselines", "eight-point", "--out", str(target)])
+        assert done.value.code == 2 and re.search(message, capsys.readouterr().err)
+    monkeypatch.undo()
+    assert main([str(easy_file), "--baselines", "ransac", "--out", str(out), "--overwrite"]) == 0
+    assert set(json.loads((out / "results.json").read_text())) == {"ransac"}
+    assert sorted(p.name for p in out.iterdir()) == sorted(before)
+
+
+def test_a_failed_plot_writes_no_report(tmp_path, easy_file, monkeypatch):
+    import kornia_fn.tools.evaluate as evaluate_tool
+
+    def broken_plot(*args, **kwargs):
+        raise RuntimeError("the plot failed")
+
+    monkeypatch.setattr(evaluate_tool, "plot_error_curves", broken_plot)
+    results = evaluate_file(easy_file, {}, baselines=("eight-point",), progress=False)
+    with pytest.raises(RuntimeError, match="the plot failed"):
+        evaluate_tool.write_report(results, tmp_path / "report", "t")
+    assert not (tmp_path / "report").exists()
