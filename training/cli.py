@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 import sys
-from typing import Optional, Sequence
+from typing import Any, Optional, Sequence
 
 __all__ = ["LIGHTNING_SUBCOMMANDS", "TOOLS", "main", "usage"]
 
@@ -40,9 +40,19 @@ def usage() -> str:
 
 def _lightning_cli(argv: Optional[Sequence[str]]) -> None:
     import lightning as L
+    from lightning.fabric.plugins import TorchCheckpointIO
     from lightning.pytorch.cli import LightningCLI
 
-    LightningCLI(
+    from kornia_fn_training.resumable import AtomicCheckpointIO
+
+    class CLI(LightningCLI):
+        def instantiate_trainer(self, **kwargs: Any) -> L.Trainer:
+            trainer = super().instantiate_trainer(**kwargs)
+            if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:  # not a plugin the config chose
+                trainer.strategy.checkpoint_io = AtomicCheckpointIO()
+            return trainer
+
+    CLI(
         L.LightningModule,
         L.LightningDataModule,
         subclass_mode_model=True,

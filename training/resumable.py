@@ -1,4 +1,5 @@
-"""A training DataLoader whose order is a function of (seed, epoch) and that resumes mid-epoch exactly.
+"""Exact resume: a training DataLoader whose order is a function of (seed, epoch) and that resumes mid-epoch
+exactly, and checkpoints written atomically, so a killed run resumes from a whole ``last.ckpt``.
 
 Lightning saves a loader's ``state_dict`` in every checkpoint when the loader has one, and hands it back on
 ``--ckpt_path``. The state is the epoch and the number of batches already delivered in it, so a resumed run
@@ -12,9 +13,29 @@ from typing import Any, Iterator, Optional
 
 import torch
 import torch.distributed as dist
+from lightning.fabric.plugins import TorchCheckpointIO
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-__all__ = ["EpochShuffleSampler", "ResumableDataLoader"]
+from kornia_fn.atomic import atomic_output
+
+__all__ = ["AtomicCheckpointIO", "EpochShuffleSampler", "ResumableDataLoader"]
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's checkpoint writer through :mod:`kornia_fn.atomic`: a temporary file beside the checkpoint,
+    synced, then renamed over it, so a checkpoint file is always the previous one or the new one, whole.
+
+    Lightning's own writer stages the file in the system's temporary folder and moves it, which is a copy (not
+    atomic, not synced) when that folder is on another filesystem. ``kornia-fn fit`` uses this writer unless a
+    config sets another ``checkpoint_io`` plugin. Remote paths (``s3://`` ...) go to Lightning's writer.
+    """
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Optional[Any] = None) -> None:
+        if storage_options is not None or "://" in str(path):
+            super().save_checkpoint(checkpoint, path, storage_options)
+            return
+        with atomic_output(path, overwrite=True) as temporary:
+            torch.save(checkpoint, temporary)
 
 
 def _replica() -> tuple[int, int]:

@@ -234,3 +234,74 @@ def test_cli_finetune_config_runs(tmp_path):
     assert rebuilt.side_info == fn.side_info and rebuilt.model.config == fn.model.config
     for a, b in zip(rebuilt.model.state_dict().values(), fn.model.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_fit_writes_checkpoints_atomically(tmp_path, cache, monkeypatch):
+    from kornia_fn_training.resumable import AtomicCheckpointIO
+
+    saved, real_save = [], AtomicCheckpointIO.save_checkpoint
+
+    def spy(self, checkpoint, path, storage_options=None):
+        saved.append(Path(path).name)
+        real_save(self, checkpoint, path, storage_options)
+
+    monkeypatch.setattr(AtomicCheckpointIO, "save_checkpoint", spy)
+    main(["fit", *_cli_overrides(tmp_path, cache), "--trainer.max_steps", "2"])
+    assert "last.ckpt" in saved
+    last = next(tmp_path.rglob("last.ckpt"))
+    before = last.read_bytes()
+
+    def failing_save(content, path):
+        Path(path).write_bytes(b"half a checkpoint")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", failing_save)
+    with pytest.raises(OSError, match="disk full"):
+        real_save(AtomicCheckpointIO(), {"global_step": 3}, last)
+    assert last.read_bytes() == before and not list(last.parent.glob(".*partial*"))
+
+
+def _fit_process(folder: Path, cache: Path, max_steps: int, *extra: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    command = [sys.executable, "-m", "kornia_fn_training.cli", "fit", *_cli_overrides(folder, cache),
+               "--trainer.max_steps", str(max_steps), *extra]
+    return subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _finished(process: subprocess.Popen) -> None:
+    _, err = process.communicate(timeout=300)
+    assert process.returncode == 0, err[-3000:]
+
+
+def _net_weights(folder: Path) -> dict[str, torch.Tensor]:
+    state = torch.load(next(folder.rglob("last.ckpt")), weights_only=True)["state_dict"]
+    return {k: v for k, v in state.items() if k.startswith("net.")}
+
+
+def test_kill_9_loses_only_the_steps_since_the_last_checkpoint(tmp_path, cache):
+    """``kill -9`` during ``kornia-fn fit``, then ``--ckpt_path .../last.ckpt``: the run ends as if never killed."""
+    import signal
+    import time
+
+    steps = 40
+    full = _fit_process(tmp_path / "full", cache, steps)
+    killed = _fit_process(tmp_path / "killed", cache, steps)
+    deadline = time.monotonic() + 240
+    while not list((tmp_path / "killed").rglob("last.ckpt")):
+        assert killed.poll() is None and time.monotonic() < deadline, "the run ended before it could be killed"
+        time.sleep(0.01)
+    time.sleep(0.3)  # into the next steps, perhaps mid-write of the next checkpoint
+    assert killed.poll() is None, "the run ended before it could be killed"
+    os.kill(killed.pid, signal.SIGKILL)
+    killed.wait()
+    assert killed.returncode == -signal.SIGKILL
+    last = next((tmp_path / "killed").rglob("last.ckpt"))
+    kept_step = torch.load(last, weights_only=True)["global_step"]  # whole: it loads
+    assert 1 <= kept_step < steps
+    _finished(_fit_process(tmp_path / "resumed", cache, steps, "--ckpt_path", str(last)))
+    _finished(full)
+    assert torch.load(next((tmp_path / "resumed").rglob("last.ckpt")), weights_only=True)["global_step"] == steps
+    resumed, uninterrupted = _net_weights(tmp_path / "resumed"), _net_weights(tmp_path / "full")
+    assert resumed.keys() == uninterrupted.keys()
+    for key in resumed:
+        torch.testing.assert_close(resumed[key], uninterrupted[key], atol=1e-6, rtol=0)
