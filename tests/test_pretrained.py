@@ -5,7 +5,7 @@ import torch
 from conftest import TEMPLE, temple_image
 
 from kornia_fn import FNFilter
-from kornia_fn.pretrained import PRETRAINED_WEIGHTS
+from kornia_fn.pretrained import CheckpointReadError, PRETRAINED_WEIGHTS
 
 SIFT_WEIGHTS = PRETRAINED_WEIGHTS["sift"]
 
@@ -50,3 +50,26 @@ def test_temple_neighbours_pose_under_5_degrees(pair):
     R, t, _, ok = robust_pose(x0, x1, out["inliers"][None], method="ransac")
     error = float(pose_error(R, t, R_gt[None].float(), t_gt.reshape(1, 3, 1).float())[0])
     assert ok.all() and error < 5.0, error
+
+
+class _RunsCode:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (exec, (f"open({str(self.marker)!r}, 'w').write('ran')",))
+
+
+def test_a_checkpoint_whose_pickle_runs_code_is_refused(tmp_path):
+    marker = tmp_path / "marker"
+    crafted = tmp_path / "crafted.pt"
+    torch.save({"format": "kornia_fn.checkpoint.v1", "config": {}, "state_dict": {}, "x": _RunsCode(marker)}, crafted)
+    with pytest.raises(CheckpointReadError, match=r"crafted\.pt could not be read safely and is refused: loading it "
+                                                  r"would run code .*\(exec\)"):
+        FNFilter(pretrained=crafted)
+    assert not marker.exists()
+    text = tmp_path / "notes.pt"
+    text.write_text("notes")
+    with pytest.raises(CheckpointReadError, match=r"notes\.pt could not be read: it is not a torch file") as error:
+        FNFilter(pretrained=text)
+    assert not error.value.truncated

@@ -42,7 +42,7 @@ def _read_fit_checkpoint(path: Path) -> dict[str, Any]:
     except CheckpointReadError as error:
         if error.truncated:
             raise
-        raise _not_a_fit_checkpoint(path, str(error)) from None
+        raise _not_a_fit_checkpoint(path, error.reason) from None
     if not isinstance(content, dict) or not isinstance(content.get("state_dict"), dict):
         raise _not_a_fit_checkpoint(path, "no Lightning 'state_dict'")
     if content.get("format") is not None:

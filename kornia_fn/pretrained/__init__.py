@@ -60,10 +60,12 @@ def save_checkpoint(path: Union[str, Path], model: FNNet, side_info: tuple[str, 
 
 class CheckpointReadError(InputError):
     """A checkpoint file that torch cannot load safely: empty or cut short (``truncated`` is True), refused because
-    loading it would run code, or not a torch file at all. The message names the file."""
+    loading it would run code, or not a torch file at all. The message names the file; ``reason`` says what is
+    wrong without it."""
 
-    def __init__(self, message: str, truncated: bool) -> None:
-        super().__init__(message)
+    def __init__(self, path: Path, what: str, reason: str, truncated: bool) -> None:
+        super().__init__(f"{what} {path} {reason}.")
+        self.reason = reason
         self.truncated = truncated
 
 
@@ -72,6 +74,11 @@ def _cut_short(path: Path) -> bool:
     with path.open("rb") as file:
         head = file.read(4)
     return b"PK\x03\x04".startswith(head) and not zipfile.is_zipfile(path)
+
+
+def _first_sentence(error: Exception) -> str:
+    text = " ".join(str(error).split())
+    return f"{type(error).__name__}: {text.split('. ')[0].rstrip('.')}"
 
 
 def load_torch_file(path: Path, what: str) -> Any:
@@ -101,27 +108,20 @@ def load_torch_file(path: Path, what: str) -> Any:
     if not path.is_file():
         raise FileNotFoundError(f"{what} not found: {path}")
     if path.stat().st_size == 0:
-        raise CheckpointReadError(f"{what} {path} is empty (0 bytes): the file is truncated.", truncated=True)
+        raise CheckpointReadError(path, what, "is empty (0 bytes): the file is truncated", truncated=True)
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as error:
-        if "Weights only load failed" in str(error):
-            forbidden = re.search(r"Unsupported global: GLOBAL (\S+)", str(error))
-            raise CheckpointReadError(
-                f"{what} {path} could not be read safely and is refused: loading it would run code or build objects "
-                f"other than tensors and plain data ({forbidden.group(1) if forbidden else 'a forbidden object'})",
-                truncated=False,
-            ) from None
-        cause: Exception = error
     except Exception as error:  # torch raises several types for a corrupt or foreign file
         cause = error
-    detail = f"{type(cause).__name__}: {(str(cause).splitlines() or [''])[0]}"
+    forbidden = re.search(r"Unsupported global: GLOBAL (\S+)", str(cause))
+    if isinstance(cause, pickle.UnpicklingError) and forbidden:
+        raise CheckpointReadError(path, what, "could not be read safely and is refused: loading it would run code or "
+                                  f"build objects other than tensors and plain data ({forbidden.group(1)})",
+                                  truncated=False) from None
     if _cut_short(path):
-        raise CheckpointReadError(
-            f"{what} {path} could not be read: the file is truncated (an interrupted copy or download) ({detail}).",
-            truncated=True,
-        ) from cause
-    raise CheckpointReadError(f"{what} {path} could not be read: it is not a torch file ({detail}).",
+        raise CheckpointReadError(path, what, "could not be read: the file is truncated (an interrupted copy or "
+                                  f"download) ({_first_sentence(cause)})", truncated=True) from cause
+    raise CheckpointReadError(path, what, "could not be read: it is not a torch file of tensors and plain data",
                               truncated=False) from cause
 
 
