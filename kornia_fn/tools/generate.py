@@ -7,7 +7,7 @@ import sys
 import time
 from typing import Optional, Sequence
 
-from kornia_fn.errors import OutputPathError
+from kornia_fn.errors import InputError, OutputPathError
 from kornia_fn.tools import positive_int
 
 __all__ = ["main"]
@@ -31,7 +31,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``kornia-fn generate``; prints the summary to stdout and returns 0."""
-    from kornia_fn.data.oanet import format_summary, summarize_oanet_file
+    from kornia_fn.data.oanet import UnreadableFileError, format_summary, summarize_oanet_file
     from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 
     parser = _parser()
@@ -45,7 +45,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             parser.error(str(error))
         print(f"wrote {args.pairs} pairs x {args.correspondences} correspondences to {args.path} in "
               f"{time.perf_counter() - begin:.1f} s", file=sys.stderr)
-    print(format_summary(summarize_oanet_file(args.path)))
+    try:
+        print(format_summary(summarize_oanet_file(args.path)))
+    except (InputError, FileNotFoundError, UnreadableFileError) as error:  # --summary-only of a bad file
+        raise SystemExit(f"kornia-fn generate: {error}") from None
     return 0
 
 

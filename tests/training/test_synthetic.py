@@ -205,3 +205,5 @@ def test_generate_checks_its_path_first_and_overwrites_on_request(tmp_path, caps
     assert made == [], "no pair is made before the path is known to be writable"
     assert main([str(existing), "--pairs", "3", "--correspondences", "20", "--overwrite"]) == 0
     assert "pairs: 3" in capsys.readouterr().out and len(OANetPairs(existing)) == 3
+    with pytest.raises(SystemExit, match=r"kornia-fn generate: OANet HDF5 file not found: .*absent\.hdf5"):
+        main([str(tmp_path / "absent.hdf5"), "--summary-only"])
