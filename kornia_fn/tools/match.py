@@ -20,7 +20,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import torch
@@ -32,7 +32,7 @@ from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, rel
 from kornia_fn.matching import FEATURES, approximate_intrinsics, opencv_sift_matches, sift_matches
 from kornia_fn.tools import positive_int
 
-__all__ = ["draw_matches", "main", "read_calibration"]
+__all__ = ["MatchError", "check_picture_path", "draw_matches", "main", "read_calibration"]
 
 #: Outlier lines drawn at most (a random subsample), so the inliers stay visible.
 MAX_OUTLIERS_DRAWN = 100
@@ -48,7 +48,7 @@ class MatchError(SystemExit):
         super().__init__(f"kornia-fn match: {message}")
 
 
-def _checked(check: Any, value: torch.Tensor, name: str) -> torch.Tensor:
+def _checked(check: Callable[[torch.Tensor, str], None], value: torch.Tensor, name: str) -> torch.Tensor:
     """``value`` once ``check`` (from :mod:`kornia_fn.checks`) accepted it; its InputError becomes a MatchError."""
     try:
         check(value, name)
