@@ -77,7 +77,7 @@ def main() -> None:
     checkpoints = {}
     for name, run in runs.items():
         exported = args.out / f"{name}.pt"
-        export_lightning_checkpoint(best_checkpoint(run), exported, half=True)
+        export_lightning_checkpoint(best_checkpoint(run), exported, half=True, overwrite=True)
         checkpoints[name] = exported
     summary = {}
     robust = ("poselib", "usac", "magsac", "ransac")
@@ -90,7 +90,7 @@ def main() -> None:
     ):
         results = evaluate_file(data, checkpoints if label != "synthetic-kornia-subset" else {}, baselines,
                                 max_pairs=max_pairs, protocol=protocol)
-        write_report(results, args.out / label, f"{label}: {data.name}")
+        write_report(results, args.out / label, f"{label}: {data.name}", overwrite=True)
         summary[label] = {m: {k: v for k, v in r.items() if k != "errors"} for m, r in results.items()}
         print((args.out / label / "results.md").read_text())
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
