@@ -66,11 +66,13 @@ def test_bad_paths_fail_before_the_work(tmp_path: Path) -> None:
     assert issubclass(OutputPathError, InputError) and issubclass(OutputPathError, ValueError)
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
-def test_a_read_only_folder_is_refused(tmp_path: Path) -> None:
+def test_a_read_only_folder_is_refused(tmp_path: Path, monkeypatch) -> None:
     folder = tmp_path / "read-only"
     folder.mkdir()
     folder.chmod(0o500)
+    if os.geteuid() == 0:  # root may write anywhere: let the permission check see what a user would
+        real_access = os.access
+        monkeypatch.setattr(os, "access", lambda path, mode: False if Path(path) == folder else real_access(path, mode))
     try:
         with pytest.raises(OutputPathError, match="no write permission"):
             check_output_path(folder / "sub" / "x.txt")

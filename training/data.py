@@ -173,27 +173,6 @@ def _config_digest(config: Any, seed: int, num_pairs: int) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:10]
 
 
-def default_cache_dir() -> Path:
-    """Where synthetic files go: ``$KORNIA_FN_CACHE/synthetic`` if set, else ``~/.cache/kornia_fn/synthetic``."""
-    root = os.environ.get("KORNIA_FN_CACHE")
-    if root:
-        return Path(os.path.expanduser(root)) / "synthetic"
-    return Path(os.path.expanduser("~/.cache/kornia_fn/synthetic"))
-
-
-#: Bump when the generator's output changes for an unchanged config, so cached files are regenerated.
-SYNTHETIC_FORMAT_VERSION = 1
-#: Seed offsets of the splits: train, val and test never share a pair.
-SPLIT_SEED_OFFSETS = {"train": 0, "val": 1000, "test": 2000}
-
-
-def _config_digest(config: Any, seed: int, num_pairs: int) -> str:
-    """A short hash of everything that determines a synthetic file's content."""
-    payload = {"version": SYNTHETIC_FORMAT_VERSION, "config": dataclasses.asdict(config), "seed": seed,
-               "num_pairs": num_pairs}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:10]
-
-
 class SyntheticDataModule(OANetDataModule):
     """Synthetic OANet-format files, generated once into a cache folder, then read like real data.
 
