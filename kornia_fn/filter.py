@@ -28,8 +28,9 @@ from .geometry import MIN_CORRESPONDENCES, eight_point_is_degenerate, normalize_
 from .model import FNNet, logits_to_weights
 from .pretrained import load_checkpoint
 from .ransac import GuidedRansacConfig
+from .robust import mean_focal
 
-__all__ = ["FNFilter", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter", "mean_focal"]
+__all__ = ["FNFilter", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter"]
 
 #: The side inputs FNFilter can feed the network, and what each one must hold.
 SIDE_INFO = {
@@ -68,11 +69,6 @@ def _resolve_robust(robust: Robust, pretrained: Pretrained) -> Optional[GuidedRa
         f"FNFilter: unknown robust={robust!r}; choose from {list(ROBUST_STEPS)} or pass a "
         "kornia_fn.ransac.GuidedRansacConfig."
     )
-
-
-def mean_focal(K0: torch.Tensor, K1: torch.Tensor) -> torch.Tensor:
-    """The mean of ``fx`` and ``fy`` over both cameras of every pair, in pixels: ``(B,)``."""
-    return (K0[:, 0, 0] + K0[:, 1, 1] + K1[:, 0, 0] + K1[:, 1, 1]) / 4
 
 
 def _as_batched_intrinsics(K: torch.Tensor, name: str, num_pairs: int, dtype: torch.dtype) -> torch.Tensor:
