@@ -8,7 +8,7 @@ import torch
 
 from .errors import InputError, InputTypeError
 
-__all__ = ["check_batch_indexes", "check_intrinsics", "check_keypoints", "check_side"]
+__all__ = ["check_batch_indexes", "check_eight_point_inputs", "check_intrinsics", "check_keypoints", "check_side"]
 
 
 def _check_float(x: torch.Tensor, name: str) -> None:
@@ -59,6 +59,30 @@ def check_side(x: torch.Tensor, name: str, shape: torch.Size) -> None:
     _check_finite(x.float(), f"side information {name!r}")
 
 
+def check_eight_point_inputs(
+    x0: torch.Tensor, x1: torch.Tensor, weights: torch.Tensor, mask: Optional[torch.Tensor], min_correspondences: int
+) -> None:
+    """Float points ``x0``, ``x1`` ``(B, N, 2)`` with ``N >= min_correspondences``, real ``weights`` and an optional
+    bool ``mask`` ``(B, N)``: shapes and dtypes only (values are not read, so nothing waits for the device)."""
+    for name, x in (("x0", x0), ("x1", x1)):
+        _check_float(x, name)
+        if x.ndim != 3 or x.shape[-1] != 2 or x.shape[1] < min_correspondences:
+            raise InputError(f"{name} must have shape (B, N, 2) with N >= {min_correspondences}, got {tuple(x.shape)}.")
+    if x1.shape != x0.shape:
+        raise InputError(f"x0 {tuple(x0.shape)} and x1 {tuple(x1.shape)} must have the same shape (one row per match).")
+    for name, x in (("weights", weights), ("mask", mask)):
+        if name == "mask" and x is None:
+            continue
+        if not isinstance(x, torch.Tensor):
+            raise InputTypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}.")
+        if x.shape != x0.shape[:2]:
+            raise InputError(f"{name} must have shape (B, N) = {tuple(x0.shape[:2])} (one per match), got {tuple(x.shape)}.")
+    if weights.is_complex():
+        raise InputTypeError(f"weights must be real, got {weights.dtype}.")
+    if mask is not None and mask.dtype != torch.bool:
+        raise InputTypeError(f"mask must be a bool tensor (True for the matches that exist), got {mask.dtype}.")
+
+
 def check_batch_indexes(batch_indexes: torch.Tensor, num_matches: int, num_pairs: Optional[int]) -> torch.Tensor:
     """Integer pair indices ``(M,)`` in ``[0, num_pairs)``, returned as int64.
 
@@ -80,7 +104,10 @@ def check_batch_indexes(batch_indexes: torch.Tensor, num_matches: int, num_pairs
         bound = f"[0, {num_pairs}) for {num_pairs} pair(s) of intrinsics" if num_pairs is not None else "[0, inf)"
         raise InputError(f"batch_indexes must lie in {bound}, got values in [{low}, {high}].")
     if num_pairs is None:
-        empty = (torch.bincount(indexes, minlength=high + 1) == 0).nonzero()[:, 0].tolist()
+        present = torch.unique(indexes)
+        # The first pairs without a match lie among the first len(present) + 10 indexes: never count up to `high`.
+        candidates = torch.arange(min(high + 1, present.numel() + 10), device=indexes.device)
+        empty = candidates[~torch.isin(candidates, present)].tolist()
         if empty:
             raise InputError(
                 f"batch_indexes run up to {high} but pair(s) {empty[:10]} have no match; with one (3, 3) intrinsics "

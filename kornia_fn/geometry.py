@@ -22,6 +22,8 @@ from kornia.geometry.epipolar import (
     symmetrical_epipolar_distance,
 )
 
+from .checks import check_eight_point_inputs
+
 __all__ = [
     "LABEL_THRESHOLD",
     "MIN_CORRESPONDENCES",
@@ -147,13 +149,19 @@ def weighted_eight_point(
     overflow, then rescales to unit Frobenius norm. Negative weights count as zero, masked-out correspondences
     have no effect at all, and every weight gets :data:`WEIGHT_FLOOR` times the pair's largest weight added,
     which keeps values and gradients finite when fewer than eight weights are positive or all are zero (the fit
-    is then that of the floor: the unweighted eight-point of the valid correspondences).
+    is then that of the floor: the unweighted eight-point of the valid correspondences). A pair with a NaN or
+    infinite coordinate or weight among its valid correspondences gets an all-NaN ``E`` (the other pairs are
+    unaffected, and no gradient flows from it).
 
     Args:
         x0: points of the first image.
         x1: points of the second image.
         weights: non-negative weight per correspondence.
         mask: ``True`` for the correspondences that exist (padding is ``False``); ``None`` means all.
+
+    Raises:
+        InputError: ``x0``, ``x1`` are not float ``(B, N, 2)`` with :math:`N \ge 8`, or ``weights`` / ``mask`` are
+            not real / bool tensors ``(B, N)``.
 
     Shape:
         - x0, x1: :math:`(B, N, 2)`, :math:`N \ge 8`
@@ -165,22 +173,22 @@ def weighted_eight_point(
         >>> weighted_eight_point(x0, x0 + 0.1, torch.ones(1, 16)).shape
         torch.Size([1, 3, 3])
     """
-    KORNIA_CHECK_SHAPE(x0, ["B", "N", "2"])
-    KORNIA_CHECK_SHAPE(x1, ["B", "N", "2"])
-    KORNIA_CHECK_SHAPE(weights, ["B", "N"])
+    check_eight_point_inputs(x0, x1, weights, mask, MIN_CORRESPONDENCES)
     dtype = x0.dtype
-    w = torch.where(weights > 0, weights, torch.zeros_like(weights)).to(torch.float64)
-    valid = torch.ones_like(w, dtype=torch.bool) if mask is None else mask
-    w = torch.where(valid, w, torch.zeros_like(w))
+    given = torch.ones(weights.shape, dtype=torch.bool, device=weights.device) if mask is None else mask
+    finite = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1) & torch.isfinite(weights)
+    broken = (given & ~finite).any(dim=1)
+    # A non-finite value would make eigh fail for the whole batch: fit without it, then mark its pair NaN.
+    valid = given & finite
+    w = torch.where(valid & (weights > 0), weights, torch.zeros_like(weights)).to(torch.float64)
     scale = w.amax(dim=1, keepdim=True).detach()
     scale = torch.where(scale > 0, scale, torch.ones_like(scale))
     w = torch.where(valid, w + WEIGHT_FLOOR * scale, torch.zeros_like(w))
     # Padded rows get exact zero weight but must still be finite points: Kornia multiplies them by it.
     p0 = torch.where(valid[..., None], x0, torch.zeros_like(x0)).to(torch.float64)
     p1 = torch.where(valid[..., None], x1, torch.zeros_like(x1)).to(torch.float64)
-    E = find_fundamental(p0, p1, w)
-    E = unit_frobenius(E)
-    return E.to(dtype)
+    E = unit_frobenius(find_fundamental(p0, p1, w))
+    return torch.where(broken[:, None, None], torch.full_like(E, float("nan")), E).to(dtype)
 
 
 #: The support of an eight-point fit is degenerate when the second-smallest eigenvalue of its Hartley-normalized
@@ -244,7 +252,8 @@ def pose_from_essential(
 
     Of the four decompositions of ``E``, keeps the one that puts most of the (masked) correspondences in front of
     both cameras, by :func:`kornia.geometry.epipolar.motion_from_essential_choose_solution` with identity
-    intrinsics. The motion is :math:`X_1 = R X_0 + t`.
+    intrinsics. The motion is :math:`X_1 = R X_0 + t`. Non-finite correspondences do not vote; a pair whose ``E``
+    is not finite gets a NaN ``R`` and ``t`` and a count of 0.
 
     Shape:
         - E: :math:`(B, 3, 3)`
@@ -260,5 +269,17 @@ def pose_from_essential(
         (torch.Size([1, 3, 3]), torch.Size([1, 3, 1]), torch.Size([1]))
     """
     eye = torch.eye(3, dtype=E.dtype, device=E.device).expand(E.shape[0], 3, 3)
-    R, t, _, count = motion_from_essential_choose_solution(E, eye, eye, x0.to(E.dtype), x1.to(E.dtype), mask=mask)
-    return R, t, count
+    x0, x1 = x0.to(E.dtype), x1.to(E.dtype)
+    # Kornia's SVD fails for the whole batch on one non-finite E or point: decompose a stand-in E, vote with the
+    # finite points only, and give a pair whose E is not finite a NaN pose.
+    finite_E = torch.isfinite(E).flatten(1).all(dim=1)
+    finite_points = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
+    stand_in = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], dtype=E.dtype, device=E.device)
+    E = torch.where(finite_E[:, None, None], E, stand_in)
+    x0, x1 = (torch.where(finite_points[..., None], x, torch.zeros_like(x)) for x in (x0, x1))
+    vote = finite_points if mask is None else mask & finite_points
+    R, t, _, count = motion_from_essential_choose_solution(E, eye, eye, x0, x1, mask=vote)
+    nan = torch.tensor(float("nan"), dtype=E.dtype, device=E.device)
+    R = torch.where(finite_E[:, None, None], R, nan)
+    t = torch.where(finite_E[:, None, None], t, nan)
+    return R, t, torch.where(finite_E, count, torch.zeros_like(count))

@@ -1,0 +1,568 @@
+"""Property-based tests (hypothesis) of the library's boundary: FNFilter, weighted_eight_point and OANetPairs.
+
+The property, for every input the strategies draw (wrong shapes and dtypes; NaN, inf, huge, tiny, duplicated,
+collinear and identical points; batch_indexes of any integer dtype, with gaps, out of range or negative; singular,
+NaN or non-3x3 intrinsics; HDF5 files truncated, with flipped bytes, missing keys, wrong shapes and dtypes): the
+call gives its documented result, or raises the project's own error with a message that names the argument or
+key at fault. Which inputs are legal is stated here once more, from the docstrings (the ``*_blame`` oracles), so a
+legal input that is refused fails as surely as an illegal one that is accepted. Any other outcome (a RuntimeError
+from torch, an IndexError, a hang, a crash) is a bug; each one these properties found has a plain regression test
+at the end of this file.
+
+Profiles: ``ci`` (the default: 40 examples per test, derandomized, so every run draws the same inputs) and ``fuzz``
+(``make fuzz``, i.e. ``HYPOTHESIS_PROFILE=fuzz``: many random examples, failures kept in ``.hypothesis/``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any, Callable, Optional
+
+import numpy as np
+import pytest
+import torch
+from conftest import make_two_view
+from hypothesis import HealthCheck, event, given, note, settings
+from hypothesis import strategies as st
+
+from kornia_fn import FNFilter
+from kornia_fn.errors import InputError
+from kornia_fn.geometry import MIN_CORRESPONDENCES, essential_from_pose, pose_from_essential, weighted_eight_point
+
+settings.register_profile(
+    "ci", max_examples=40, deadline=None, derandomize=True, database=None, print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+settings.register_profile(
+    "fuzz", max_examples=2000, deadline=None, print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+TINY = dict(channels=8, clusters=4, depth=2, level2_blocks=1)
+torch.manual_seed(0)
+PLAIN = FNFilter(**TINY).eval()
+WITH_SIDE = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
+FILTERS = {"plain": PLAIN, "side": WITH_SIDE}
+
+FLOAT_DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)
+OTHER_DTYPES = (torch.int64, torch.int32, torch.int16, torch.uint8, torch.bool)
+INDEX_DTYPES = (torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8, torch.uint16, torch.uint32, torch.uint64)
+POINT_KINDS = ("scene", "random", "duplicated", "collinear", "identical", "huge", "tiny")
+#: Point kinds to draw from: a real scene or noise (which the filter can fit) as often as the degenerate ones.
+DRAWN_KINDS = ("scene", "random") * 2 + POINT_KINDS[2:]
+SPECIAL_VALUES = (math.nan, math.inf, -math.inf, 1e30, -1e30, 1e-30, 0.0)
+FINITE_SPECIAL_VALUES = (1e30, -1e30, 1e-30, 0.0)
+#: Tolerance on unit norms and orthonormality of outputs in each dtype.
+TOLERANCE = {torch.float64: 1e-6, torch.float32: 1e-4, torch.float16: 3e-2, torch.bfloat16: 3e-2}
+
+
+def pick(draw: Callable, clean: Any, bad: tuple, corrupt: bool) -> Any:
+    """``clean``, or with ``corrupt`` one of ``bad`` an eighth of the time, so that most broken inputs have one
+    thing wrong (hypothesis shrinks towards ``clean``)."""
+    if not corrupt or not bad:
+        return clean
+    return draw(st.sampled_from((clean,) * (7 * len(bad)) + tuple(bad)))
+
+
+def match_count(high: int) -> st.SearchStrategy:
+    """Enough matches for the eight-point (most of the time), or fewer."""
+    return st.one_of(st.integers(MIN_CORRESPONDENCES, high), st.integers(0, MIN_CORRESPONDENCES - 1))
+
+
+def is_tensor_of(x: Any, floating: bool) -> bool:
+    return isinstance(x, torch.Tensor) and x.is_floating_point() == floating and not x.is_complex()
+
+
+def all_finite(x: torch.Tensor) -> bool:
+    return bool(torch.isfinite(x.double()).all())
+
+
+# ----------------------------------------------------------------------------- points
+def points(kind: str, num_pairs: int, n: int, seed: int, pixels: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Two views' points ``(B, n, 2)``, float64, pixels or normalized: a real scene, noise or a degenerate set."""
+    rng = np.random.default_rng(seed)
+    shape = (num_pairs, n, 2)
+    if kind == "scene" and num_pairs and n:
+        g = make_two_view(batch=num_pairs, n=n, seed=seed, outliers=0.3)
+        return tuple(g[key].numpy().copy() for key in (("kp0", "kp1") if pixels else ("x0", "x1")))
+    span = 640.0 if pixels else 1.0
+    x0 = rng.uniform(0, span, shape)
+    x1 = x0 + rng.normal(0, span / 30, shape)
+    if kind == "duplicated":
+        rows = rng.integers(0, max(n // 4, 1), n)
+        x0, x1 = x0[:, rows], x1[:, rows]
+    elif kind == "collinear":
+        u = rng.uniform(0, span, shape[:2])
+        x0, x1 = np.stack([u, 0.5 * u + 0.01 * span], -1), np.stack([u + 0.01 * span, 0.3 * u + 0.06 * span], -1)
+    elif kind == "identical":
+        x0, x1 = np.full(shape, 0.15 * span), np.full(shape, 0.19 * span)
+    elif kind in ("huge", "tiny"):
+        scale = 1e30 if kind == "huge" else 1e-30
+        x0, x1 = x0 * scale, x1 * scale
+    return x0, x1
+
+
+def inject(arrays: list[np.ndarray], hits: list[tuple[int, int, float]]) -> None:
+    """Overwrites entries of ``arrays`` (in place) with special values: ``(which array, flat position, value)``."""
+    for which, position, value in hits:
+        flat = arrays[which % len(arrays)].reshape(-1)
+        if flat.size:
+            flat[position % flat.size] = value
+
+
+def special_hits(corrupt: bool, max_size: int = 3) -> st.SearchStrategy:
+    values = SPECIAL_VALUES if corrupt else FINITE_SPECIAL_VALUES
+    return st.lists(st.tuples(st.integers(0, 3), st.integers(0, 10**6), st.sampled_from(values)), max_size=max_size)
+
+
+def to_tensor(array: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+    with np.errstate(invalid="ignore", over="ignore"):
+        return torch.from_numpy(np.ascontiguousarray(array)).to(dtype)
+
+
+# ----------------------------------------------------------------------------- FNFilter: inputs
+@st.composite
+def intrinsics(draw: Callable, num_pairs: int, batched: bool, dtype: torch.dtype, corrupt: bool) -> Any:
+    """Pinhole intrinsics ``(3, 3)`` or ``(B, 3, 3)``, or a broken version of them."""
+    count = num_pairs if batched else 1
+    fx = draw(st.floats(50, 3000))
+    K = np.tile(np.array([[fx, 0.0, draw(st.floats(0, 700))], [0.0, fx * draw(st.floats(0.5, 2)), 240.0], [0, 0, 1.0]]), (count, 1, 1))
+    kind = pick(draw, "ok", ("skew", "huge_focal", "tiny_focal", "zero_focal", "negative_focal", "nan", "inf",
+                             "last_row", "shape", "numpy", "batch_count", "dtype"), corrupt)
+    if kind == "skew":
+        K[:, 0, 1] = 3.0
+    elif kind in ("huge_focal", "tiny_focal", "zero_focal", "negative_focal"):
+        K[:, 0, 0] = {"huge_focal": 1e30, "tiny_focal": 1e-30, "zero_focal": 0.0, "negative_focal": -fx}[kind]
+    elif kind in ("nan", "inf"):
+        K[:, draw(st.integers(0, 2)), draw(st.integers(0, 2))] = math.nan if kind == "nan" else math.inf
+    elif kind == "last_row":
+        K[:, 2] = draw(st.sampled_from(([0.0, 0.0, 2.0], [0.1, 0.0, 1.0], [0.0, 0.0, 0.0])))
+    elif kind == "shape":
+        K = np.ones(draw(st.sampled_from(((3, 4), (2, 3), (4, 4), (3,), (9,), (1, 1, 3, 3), (count, 2, 3)))))
+    elif kind == "numpy":
+        return K if batched else K[0]
+    elif kind == "batch_count":
+        K = np.tile(K[:1], (count + draw(st.integers(1, 2)), 1, 1))
+        batched = True
+    if kind == "dtype":
+        dtype = draw(st.sampled_from(OTHER_DTYPES))
+    tensor = to_tensor(K, dtype)
+    return tensor if batched or tensor.ndim != 3 else tensor[0]
+
+
+@st.composite
+def side_inputs(draw: Callable, shape: tuple[int, ...], corrupt: bool) -> dict[str, Any]:
+    """``ratio`` and ``mutual`` for ``shape`` correspondences, some missing, misshapen or out of their range."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    values = {"ratio": rng.uniform(0, 1, shape), "mutual": (rng.random(shape) < 0.5).astype(np.float64)}
+    side: dict[str, Any] = {}
+    for name, value in values.items():
+        kind = pick(draw, "ok", ("missing", "shape", "range", "nan", "list", "int"), corrupt)
+        dtype = draw(st.sampled_from(FLOAT_DTYPES))
+        if kind == "missing":
+            continue
+        if kind == "shape":
+            value = value.reshape(-1)[:-1] if value.size else np.zeros((1,) + shape)
+        elif kind == "range" and value.size:
+            value = value * 300 + 2
+        elif kind == "nan" and value.size:
+            value.reshape(-1)[0] = draw(st.sampled_from((math.nan, math.inf)))
+        tensor = to_tensor(value, torch.int64 if kind == "int" else dtype)
+        side[name] = tensor.tolist() if kind == "list" else tensor
+    return side
+
+
+@st.composite
+def filter_cases(draw: Callable, corrupt: bool) -> tuple[str, Any]:
+    """The name of a filter and the input dict it is called with: batched, unbatched or flat (with ``batch_indexes``)."""
+    net = draw(st.sampled_from(tuple(FILTERS)))
+    layout = draw(st.sampled_from(("batched", "unbatched", "flat")))
+    kind = draw(st.sampled_from(DRAWN_KINDS))
+    seed = draw(st.integers(0, 2**16))
+    dtype = pick(draw, draw(st.sampled_from(FLOAT_DTYPES)), OTHER_DTYPES, corrupt)
+    batched_K = draw(st.booleans()) if layout != "unbatched" else False
+    data: dict[str, Any] = {}
+    if layout == "flat":
+        num_pairs = draw(st.integers(1, 3))
+        counts = draw(st.lists(match_count(30), min_size=num_pairs, max_size=num_pairs))
+        indexes = np.repeat(np.arange(num_pairs), counts)
+        if draw(st.booleans()):
+            indexes = np.random.default_rng(seed).permutation(indexes)
+        kp0, kp1 = points(kind, num_pairs, max(max(counts), 1), seed)
+        slots = np.concatenate([np.arange(c) for c in counts]) if indexes.size else np.zeros(0, dtype=int)
+        order = np.argsort(indexes, kind="stable")
+        rows = np.empty_like(slots)
+        rows[order] = slots
+        kp0, kp1 = kp0[indexes, rows], kp1[indexes, rows]
+        data["batch_indexes"] = flat_batch_indexes(draw, indexes, num_pairs, corrupt)
+    else:
+        num_pairs = draw(st.integers(0, 3)) if layout == "batched" else 1
+        n = draw(match_count(40))
+        kp0, kp1 = points(kind, num_pairs, n, seed)
+        if layout == "unbatched":
+            kp0, kp1 = kp0[0], kp1[0]
+    kp0, kp1 = kp0.copy(), kp1.copy()
+    inject([kp0, kp1], draw(special_hits(corrupt)))
+    correspondences = kp0.shape[:-1]
+    for name, values in (("keypoints0", kp0), ("keypoints1", kp1)):
+        shape_kind = pick(draw, "ok", ("drop_coordinate", "three_coordinates", "extra_dim", "one_row_less", "numpy"), corrupt)
+        if shape_kind == "drop_coordinate":
+            values = values[..., 0]
+        elif shape_kind == "three_coordinates":
+            values = np.concatenate([values, values[..., :1]], -1)
+        elif shape_kind == "extra_dim":
+            values = values[None]
+        elif shape_kind == "one_row_less":
+            values = values[..., :-1, :] if values.shape[-2] else values
+        own_dtype = pick(draw, dtype, FLOAT_DTYPES, corrupt)
+        data[name] = values if shape_kind == "numpy" else to_tensor(values, own_dtype)
+    for name in ("K0", "K1"):
+        data[name] = draw(intrinsics(num_pairs, batched_K, draw(st.sampled_from(FLOAT_DTYPES)), corrupt))
+    if net == "side" or draw(st.booleans()):
+        data.update(draw(side_inputs(correspondences, corrupt)))
+    if draw(st.booleans()):
+        data["scores"] = "not a tensor: a key the filter does not read"
+    drop = pick(draw, None, ("keypoints0", "keypoints1", "K0", "K1"), corrupt)
+    if drop:
+        del data[drop]
+    container = pick(draw, "dict", ("mapping_proxy", "list", "tuple"), corrupt)
+    if container == "mapping_proxy":
+        return net, MappingProxyType(data)
+    if container in ("list", "tuple"):
+        return net, list(data.values()) if container == "list" else tuple(data.items())
+    return net, data
+
+
+def flat_batch_indexes(draw: Callable, indexes: np.ndarray, num_pairs: int, corrupt: bool) -> Any:
+    """The pair index of every match, in some integer dtype, or broken (negative, too large, float, misshapen)."""
+    indexes = indexes.astype(np.int64)
+    kind = pick(draw, "ok", ("negative", "out_of_range", "huge", "shape", "float", "bool", "list"), corrupt)
+    if indexes.size and kind in ("negative", "out_of_range", "huge"):
+        indexes[draw(st.integers(0, indexes.size - 1))] = {"negative": -1, "out_of_range": num_pairs, "huge": 2**40}[kind]
+    tensor = to_tensor(indexes, draw(st.sampled_from(INDEX_DTYPES)))
+    if kind == "shape":
+        return tensor[:, None] if draw(st.booleans()) else torch.cat([tensor, tensor[:1]])
+    if kind in ("float", "bool"):
+        return tensor.to(torch.float32 if kind == "float" else torch.bool)
+    return tensor.tolist() if kind == "list" else tensor
+
+
+# ----------------------------------------------------------------------------- FNFilter: the oracle
+def legal_keypoints(x: Any, flat: bool) -> bool:
+    """``keypoints0`` / ``keypoints1``: a float tensor ``(M, 2)`` beside batch_indexes, else ``(N, 2)`` or ``(B, N, 2)``, finite."""
+    if not is_tensor_of(x, floating=True) or x.shape[-1:] != (2,):
+        return False
+    return (x.ndim == 2 if flat else x.ndim in (2, 3)) and all_finite(x)
+
+
+def legal_intrinsics(K: Any) -> bool:
+    """``K0`` / ``K1``: a float tensor ``(3, 3)`` or ``(B, 3, 3)``, finite, focal lengths > 0, last row 0 0 1."""
+    if not is_tensor_of(K, floating=True) or K.ndim not in (2, 3) or K.shape[-2:] != (3, 3) or not all_finite(K):
+        return False
+    K = K.double()
+    last_row = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand_as(K[..., 2, :])
+    return bool((K[..., 0, 0] > 0).all() and (K[..., 1, 1] > 0).all() and torch.isclose(K[..., 2, :], last_row).all())
+
+
+def legal_side(x: Any, shape: torch.Size) -> bool:
+    """A side input: a tensor with one finite value in [0, 1] per correspondence (any real dtype)."""
+    if not isinstance(x, torch.Tensor) or x.shape != shape:
+        return False
+    values = x.double()
+    return all_finite(values) and (values.numel() == 0 or bool((values >= 0).all() and (values <= 1).all()))
+
+
+def legal_batch_indexes(x: Any, num_matches: int, num_pairs: Optional[int]) -> bool:
+    """batch_indexes: an integer tensor ``(M,)`` in ``[0, B)``; with one camera for all pairs, no pair without match."""
+    if not is_tensor_of(x, floating=False) or x.dtype == torch.bool or x.shape != (num_matches,):
+        return False
+    if not num_matches:
+        return True
+    values = x.long()
+    if int(values.min()) < 0 or (num_pairs is not None and int(values.max()) >= num_pairs):
+        return False
+    return num_pairs is not None or torch.unique(values).numel() == int(values.max()) + 1
+
+
+def filter_blame(fn: FNFilter, data: Any) -> set[str]:
+    """The names of the inputs FNFilter must refuse; empty when it must return its documented result."""
+    if not isinstance(data, Mapping):
+        return {"dict"}
+    missing = {key for key in ("keypoints0", "keypoints1", "K0", "K1") if key not in data}
+    if missing:
+        return missing
+    flat = "batch_indexes" in data
+    kp0, kp1, K0, K1 = (data[key] for key in ("keypoints0", "keypoints1", "K0", "K1"))
+    blame = {name for name in fn.side_info if name not in data}
+    blame |= {key for key in ("keypoints0", "keypoints1") if not legal_keypoints(data[key], flat)}
+    if not blame & {"keypoints0", "keypoints1"} and kp0.shape != kp1.shape:
+        blame |= {"keypoints0", "keypoints1"}
+    blame |= {key for key in ("K0", "K1") if not legal_intrinsics(data[key])}
+    if blame & {"keypoints0", "keypoints1"}:
+        return blame
+    blame |= {name for name in fn.side_info if name in data and not legal_side(data[name], kp0.shape[:-1])}
+    if flat:
+        if "K0" not in blame:
+            if not legal_batch_indexes(data["batch_indexes"], kp0.shape[0], K0.shape[0] if K0.ndim == 3 else None):
+                return blame | {"batch_indexes"}
+            num_pairs = num_flat_pairs(data)
+            if "K1" not in blame and K1.ndim == 3 and K1.shape[0] != num_pairs:
+                blame.add("K1")
+        return blame
+    unbatched = kp0.ndim == 2
+    for key, K in (("K0", K0), ("K1", K1)):
+        if key not in blame and K.ndim == 3 and (unbatched or K.shape[0] != kp0.shape[0]):
+            blame.add(key)
+    return blame
+
+
+def num_flat_pairs(data: Mapping[str, Any]) -> int:
+    """The number of pairs of a flat input: the cameras' batch, else the largest index + 1 (1 without matches)."""
+    K0, indexes = data["K0"], data["batch_indexes"]
+    if K0.ndim == 3:
+        return K0.shape[0]
+    return int(indexes.long().max()) + 1 if indexes.numel() else 1
+
+
+def assert_documented_filter_result(out: dict[str, torch.Tensor], data: Mapping[str, Any]) -> None:
+    """FNFilter's documented output: keys, dtypes, shapes; valid pairs finite, invalid ones NaN with zero weights."""
+    kp0 = data["keypoints0"]
+    assert set(out) == {"logits", "weights", "inliers", "E", "F", "R", "t", "valid"}
+    for key in ("logits", "weights", "E", "F", "R", "t"):
+        assert out[key].dtype == kp0.dtype, f"{key} is {out[key].dtype}, keypoints0 {kp0.dtype}"
+    assert out["inliers"].dtype == out["valid"].dtype == torch.bool
+    if "batch_indexes" in data:
+        pair_of = data["batch_indexes"].long()
+        num_pairs, per_match, batch = num_flat_pairs(data), kp0.shape[:1], (num_flat_pairs(data),)
+    elif kp0.ndim == 3:
+        num_pairs, n = kp0.shape[:2]
+        pair_of = torch.arange(num_pairs).repeat_interleave(n)
+        per_match, batch = kp0.shape[:2], (num_pairs,)
+    else:
+        num_pairs, pair_of, per_match, batch = 1, torch.zeros(kp0.shape[0], dtype=torch.long), kp0.shape[:1], ()
+    for key in ("logits", "weights", "inliers"):
+        assert out[key].shape == per_match, (key, out[key].shape, per_match)
+    for key, tail in (("E", (3, 3)), ("F", (3, 3)), ("R", (3, 3)), ("t", (3, 1)), ("valid", ())):
+        assert out[key].shape == batch + tail, (key, out[key].shape, batch + tail)
+    valid = out["valid"].reshape(num_pairs)
+    counts = torch.bincount(pair_of, minlength=num_pairs)
+    assert not valid[counts < MIN_CORRESPONDENCES].any(), "a pair with fewer than 8 matches is valid"
+    matrices = {key: out[key].reshape(num_pairs, 3, 1 if key == "t" else 3).double() for key in ("E", "F", "R", "t")}
+    for key, value in matrices.items():
+        assert torch.isfinite(value[valid]).all(), f"valid pair with non-finite {key}"
+        assert torch.isnan(value[~valid]).all(), f"invalid pair with a {key} that is not NaN"
+    tol = TOLERANCE[kp0.dtype]
+    for key in ("E", "F", "t"):
+        norms = matrices[key][valid].flatten(1).norm(dim=1)
+        assert torch.allclose(norms, torch.ones_like(norms), atol=tol), f"{key} of unit norm: {norms.tolist()}"
+    R = matrices["R"][valid]
+    assert torch.allclose(R.mT @ R, torch.eye(3, dtype=R.dtype).expand_as(R), atol=tol), "R is not orthonormal"
+    assert torch.allclose(torch.linalg.det(R), torch.ones(R.shape[0], dtype=R.dtype), atol=3 * tol), "det R != 1"
+    logits, weights = out["logits"].reshape(-1).double(), out["weights"].reshape(-1).double()
+    assert torch.isfinite(logits).all() and torch.isfinite(weights).all()
+    assert bool(((weights >= 0) & (weights <= 1)).all()), "weights outside [0, 1]"
+    in_valid_pair = valid[pair_of]
+    assert not weights[~in_valid_pair].any() and not out["inliers"].reshape(-1)[~in_valid_pair].any(), \
+        "an invalid pair with non-zero weights or inliers"
+
+
+def check_filter(net: str, data: Any) -> None:
+    fn = FILTERS[net]
+    blame = filter_blame(fn, data)
+    note(f"blame: {sorted(blame)}")
+    try:
+        with torch.no_grad():
+            out = fn(data)
+    except InputError as err:
+        assert blame, f"a legal input was refused: {err!r}"
+        assert any(name in str(err) for name in blame), f"{err!r} names none of {sorted(blame)}"
+        event("refused")
+        return
+    assert not blame, f"FNFilter accepted bad {sorted(blame)}"
+    assert_documented_filter_result(out, data)
+    event("some pair valid" if bool(out["valid"].any()) else "no pair valid")
+
+
+@given(filter_cases(corrupt=False))
+def test_fnfilter_returns_its_documented_result_for_legal_but_nasty_input(case):
+    check_filter(*case)
+
+
+@given(filter_cases(corrupt=True))
+def test_fnfilter_gives_its_documented_result_or_an_input_error_naming_the_argument(case):
+    check_filter(*case)
+
+
+# ----------------------------------------------------------------------------- weighted_eight_point
+WEIGHT_KINDS = ("random", "zeros", "ones", "sparse", "negative", "huge", "tiny")
+
+
+@st.composite
+def eight_point_cases(draw: Callable, corrupt: bool) -> dict[str, Any]:
+    """Arguments of :func:`weighted_eight_point`: normalized points, weights, mask; some broken."""
+    num_pairs = draw(st.integers(0, 3))
+    n = draw(match_count(24) if corrupt else st.integers(MIN_CORRESPONDENCES, 24))
+    seed = draw(st.integers(0, 2**16))
+    rng = np.random.default_rng(seed)
+    x0, x1 = points(draw(st.sampled_from(DRAWN_KINDS)), num_pairs, n, seed, pixels=False)
+    x0, x1 = x0.copy(), x1.copy()
+    weight_kind = draw(st.sampled_from(WEIGHT_KINDS))
+    w = rng.random((num_pairs, n))
+    w = {"random": w, "zeros": 0 * w, "ones": 0 * w + 1, "sparse": w * (w > 0.7), "negative": w - 0.5,
+         "huge": w * 1e30, "tiny": w * 1e-30}[weight_kind]
+    inject([x0, x1, w], draw(special_hits(corrupt)))
+    dtype = pick(draw, draw(st.sampled_from(FLOAT_DTYPES)), OTHER_DTYPES, corrupt)
+    args: dict[str, Any] = {
+        "x0": to_tensor(x0, dtype),
+        "x1": to_tensor(x1, draw(st.sampled_from(FLOAT_DTYPES))),
+        "weights": to_tensor(w, draw(st.sampled_from(FLOAT_DTYPES + (torch.int64, torch.bool)))),
+    }
+    mask_kind = draw(st.sampled_from(("none", "random", "all", "nothing")))
+    if mask_kind != "none":
+        mask = {"random": rng.random((num_pairs, n)) < 0.8, "all": np.ones((num_pairs, n), bool),
+                "nothing": np.zeros((num_pairs, n), bool)}[mask_kind]
+        args["mask"] = torch.from_numpy(mask)
+    broken = pick(draw, None, ("x0", "x1", "weights", "mask"), corrupt)
+    if broken:
+        value = args.get(broken, torch.ones(num_pairs, n, dtype=torch.bool))
+        how = draw(st.sampled_from(("shape", "numpy", "dtype")))
+        if how == "shape":
+            value = draw(st.sampled_from((value[..., :1], value[:, :-1], value[None], value.reshape(-1))))
+        elif how == "numpy":
+            value = value.numpy() if value.dtype != torch.bfloat16 else value.float().numpy()
+        else:
+            value = value.to(torch.int32) if broken == "mask" else value.to(torch.complex64) if broken == "weights" else value.to(torch.int64)
+        args[broken] = value
+    return args
+
+
+def eight_point_blame(args: dict[str, Any]) -> set[str]:
+    """The arguments weighted_eight_point must refuse: x0, x1 float ``(B, N, 2)`` with N >= 8, of the same shape;
+    weights a real tensor ``(B, N)``; mask None or a bool tensor ``(B, N)``."""
+    x0, x1, weights, mask = args["x0"], args["x1"], args["weights"], args.get("mask")
+    blame = {key for key, x in (("x0", x0), ("x1", x1)) if not is_tensor_of(x, floating=True) or x.ndim != 3
+             or x.shape[-1] != 2 or x.shape[1] < MIN_CORRESPONDENCES}
+    if blame:
+        return blame
+    if x1.shape != x0.shape:
+        return {"x0", "x1"}
+    if not isinstance(weights, torch.Tensor) or weights.is_complex() or weights.shape != x0.shape[:2]:
+        blame.add("weights")
+    if mask is not None and (not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or mask.shape != x0.shape[:2]):
+        blame.add("mask")
+    return blame
+
+
+def assert_documented_eight_point_result(E: torch.Tensor, args: dict[str, Any]) -> None:
+    """``(B, 3, 3)`` in x0's dtype; a pair with finite (unmasked) inputs gets a finite unit-norm E, others NaN."""
+    x0, x1, weights = args["x0"], args["x1"], args["weights"]
+    mask = args.get("mask")
+    num_pairs, n = x0.shape[:2]
+    assert E.shape == (num_pairs, 3, 3) and E.dtype == x0.dtype, (E.shape, E.dtype)
+    used = torch.ones(num_pairs, n, dtype=torch.bool) if mask is None else mask
+    finite = torch.isfinite(x0.double()).all(-1) & torch.isfinite(x1.double()).all(-1) & torch.isfinite(weights.double())
+    sound = (finite | ~used).all(dim=1)
+    E = E.double()
+    assert torch.isfinite(E[sound]).all(), "finite input, non-finite E"
+    assert torch.isnan(E[~sound]).all(), "non-finite input, an E that is not NaN"
+    norms = E[sound].flatten(1).norm(dim=1)
+    assert torch.allclose(norms, torch.ones_like(norms), atol=TOLERANCE[x0.dtype]), norms.tolist()
+
+
+def check_eight_point(args: dict[str, Any]) -> None:
+    blame = eight_point_blame(args)
+    note(f"blame: {sorted(blame)}")
+    try:
+        E = weighted_eight_point(**args)
+    except InputError as err:
+        assert blame, f"a legal input was refused: {err!r}"
+        assert any(name in str(err) for name in blame), f"{err!r} names none of {sorted(blame)}"
+        event("refused")
+        return
+    assert not blame, f"weighted_eight_point accepted bad {sorted(blame)}"
+    assert_documented_eight_point_result(E, args)
+    event("some pair NaN" if bool(torch.isnan(E).any()) else "all pairs finite")
+
+
+@given(eight_point_cases(corrupt=False))
+def test_weighted_eight_point_is_finite_and_unit_norm_for_finite_input(args):
+    check_eight_point(args)
+
+
+@given(eight_point_cases(corrupt=True))
+def test_weighted_eight_point_gives_its_documented_result_or_an_input_error_naming_the_argument(args):
+    check_eight_point(args)
+
+
+# ----------------------------------------------------------------------------- regressions: what the properties found
+def test_a_nan_or_infinite_point_or_weight_makes_only_its_pair_nan_instead_of_failing_the_batch():
+    g = make_two_view(batch=3, n=20, dtype=torch.float32)
+    x0, weights = g["x0"].clone(), torch.ones(3, 20)
+    x0[0, 3, 0] = float("nan")
+    weights[1, 5] = float("inf")  # both made linalg.eigh fail for the whole batch
+    E = weighted_eight_point(x0, g["x1"], weights)
+    assert torch.isnan(E[:2]).all() and torch.isfinite(E[2]).all()
+    assert torch.allclose(E[2], weighted_eight_point(g["x0"][2:], g["x1"][2:], weights[2:])[0])
+    mask = torch.ones(3, 20, dtype=torch.bool)
+    mask[0, 3] = mask[1, 5] = False  # masked out, the same values are ignored
+    assert torch.isfinite(weighted_eight_point(x0, g["x1"], weights, mask)).all()
+
+
+def test_the_gradient_stays_finite_beside_a_nan_pair():
+    g = make_two_view(batch=2, n=20)
+    x0 = g["x0"].clone()
+    x0[0, 0, 0] = float("nan")
+    weights = torch.rand(2, 20, dtype=torch.float64, requires_grad=True)
+    weighted_eight_point(x0, g["x1"], weights)[1].sum().backward()
+    assert torch.isfinite(weights.grad).all() and not weights.grad[0].any()
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(x0=torch.rand(2, 5, 2), x1=torch.rand(2, 5, 2), weights=torch.rand(2, 5)), r"x0 must have shape \(B, N, 2\) with N >= 8"),
+        (dict(x0=torch.rand(2, 0, 2), x1=torch.rand(2, 0, 2), weights=torch.rand(2, 0)), "x0 must have shape"),
+        (dict(x0=torch.rand(16, 2)), r"x0 must have shape \(B, N, 2\)"),
+        (dict(x1=torch.rand(2, 17, 2)), r"x0 \(2, 16, 2\) and x1 \(2, 17, 2\) must have the same shape"),
+        (dict(x0=torch.ones(2, 16, 2, dtype=torch.int64)), "x0 must be a floating-point tensor"),
+        (dict(x1=np.ones((2, 16, 2))), "x1 must be a torch.Tensor"),
+        (dict(weights=torch.rand(2, 3)), r"weights must have shape \(B, N\) = \(2, 16\)"),
+        (dict(weights=torch.rand(2, 16).to(torch.complex64)), "weights must be real"),
+        (dict(mask=torch.ones(2, 16, dtype=torch.int32)), "mask must be a bool tensor"),
+        (dict(mask=torch.ones(2, 3, dtype=torch.bool)), r"mask must have shape \(B, N\)"),
+    ],
+)
+def test_bad_arguments_of_the_eight_point_raise_an_input_error_naming_them(change, message):
+    x0 = torch.rand(2, 16, 2)
+    args = {"x0": x0, "x1": x0 + 0.1, "weights": torch.rand(2, 16), **change}
+    with pytest.raises(InputError, match=message):
+        weighted_eight_point(**args)
+
+
+def test_pose_from_a_nan_essential_matrix_is_nan_and_the_other_pairs_keep_theirs():
+    g = make_two_view(batch=2, n=30)
+    E = essential_from_pose(g["R"], g["t"])
+    R, t, count = pose_from_essential(torch.cat([torch.full_like(E[:1], float("nan")), E[1:]]), g["x0"], g["x1"])
+    assert torch.isnan(R[0]).all() and torch.isnan(t[0]).all() and count[0] == 0
+    assert torch.allclose(R[1], g["R"][1], atol=1e-6) and count[1] == 30
+
+
+def test_keypoints_that_normalize_to_inf_give_an_invalid_pair_not_a_linalg_error():
+    K = torch.tensor([[1e-30, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    kp = torch.rand(20, 2) * 1e30  # 1e30 / 1e-30 overflows float32
+    out = PLAIN({"keypoints0": kp, "keypoints1": kp, "K0": K, "K1": K})
+    assert not bool(out["valid"]) and torch.isnan(out["E"]).all() and not out["weights"].any()
+
+
+@pytest.mark.parametrize("index", [2**32 - 1, 2**40])
+def test_a_huge_batch_index_with_one_camera_is_an_input_error_not_a_huge_allocation(index):
+    kp = torch.rand(9, 2) * 400
+    indexes = torch.tensor([0] * 8 + [index], dtype=torch.uint32 if index < 2**32 else torch.int64)
+    K = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    with pytest.raises(InputError, match=rf"batch_indexes run up to {index} but pair\(s\) \[1, 2, 3, 4, 5, 6, 7, 8, 9, 10\]"):
+        PLAIN({"keypoints0": kp, "keypoints1": kp, "batch_indexes": indexes, "K0": K, "K1": K})
+
