@@ -16,11 +16,14 @@ Profiles: ``ci`` (the default: 40 examples per test, derandomized, so every run 
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
+import traceback
 from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any, Callable, Optional
 
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -29,6 +32,15 @@ from hypothesis import HealthCheck, event, given, note, settings
 from hypothesis import strategies as st
 
 from kornia_fn import FNFilter
+from kornia_fn.data.oanet import (
+    GEOMETRY_KEYS,
+    OANET_KEYS,
+    CorruptPairError,
+    OANetFormatError,
+    OANetPairs,
+    UnreadableFileError,
+    write_oanet_hdf5,
+)
 from kornia_fn.errors import InputError
 from kornia_fn.geometry import MIN_CORRESPONDENCES, essential_from_pose, pose_from_essential, weighted_eight_point
 
@@ -498,6 +510,233 @@ def test_weighted_eight_point_gives_its_documented_result_or_an_input_error_nami
     check_eight_point(args)
 
 
+# ----------------------------------------------------------------------------- OANetPairs
+SIZES = (5, 12, 9)
+
+
+def pristine_pairs() -> list[dict[str, np.ndarray]]:
+    rng = np.random.default_rng(7)
+    return [{"xs": rng.normal(size=(n, 4)), "ys": rng.uniform(0, 2e-4, (n, 1)), "ratios": rng.uniform(0, 1, n),
+             "mutuals": (rng.random(n) < 0.5) * 1.0, "Rs": np.linalg.qr(rng.normal(size=(3, 3)))[0],
+             "ts": rng.normal(size=(3, 1)), "cx1s": [320.0], "cy1s": [240.0], "cx2s": [300.0], "cy2s": [200.0],
+             "f1s": [500.0, 510.0], "f2s": [600.0]} for n in SIZES]
+
+
+@pytest.fixture(scope="module")
+def pristine_file(tmp_path_factory) -> str:
+    path = tmp_path_factory.mktemp("oanet") / "pristine.hdf5"
+    write_oanet_hdf5(path, pristine_pairs())
+    return str(path)
+
+
+#: Shapes that break each key's layout (docs/data.md): never readable, whatever the values.
+BAD_SHAPES = {
+    "xs": lambda n: [(n, 5), (n,), (2, n, 4), (0, 4), (1, n, 4, 1)],
+    "ys": lambda n: [(n + 1, 1), (n, 2), (), (1, n, 1)],
+    "ratios": lambda n: [(n + 1,), (n, 2), ()],
+    "mutuals": lambda n: [(n + 1,), (n, 2), ()],
+    "Rs": lambda n: [(3, 4), (9,), (), (1, 3, 3)],
+    "ts": lambda n: [(4, 1), (3, 3), (1, 3, 1), ()],
+    "f1s": lambda n: [(3,), (1, 3), (0,)],
+    "f2s": lambda n: [(3,), (1, 3), (0,)],
+    **{key: (lambda n: [(2,), (0,), (1, 2)]) for key in ("cx1s", "cy1s", "cx2s", "cy2s")},
+}
+#: Replacements of one dataset that leave the pair readable.
+LEGAL_VARIANTS = ("float64", "float16", "int32", "squeezed")
+#: Replacements of one dataset that make the pair unusable.
+BAD_VARIANTS = ("shape", "nan", "inf", "overflow", "string", "vlen_string", "complex", "compound", "empty", "group",
+                "renamed")
+#: Changes to a whole group: the file is not in OANet's layout.
+GROUP_CHANGES = ("delete_group", "group_as_dataset", "extra_dataset", "delete_dataset")
+
+
+@st.composite
+def file_corruptions(draw: Callable) -> dict[str, Any]:
+    """What to do to the pristine file: replace datasets, change groups, then maybe truncate or flip bytes."""
+    dataset_changes = draw(st.dictionaries(
+        st.tuples(st.sampled_from(OANET_KEYS), st.integers(0, len(SIZES) - 1)),
+        st.tuples(st.sampled_from(LEGAL_VARIANTS + BAD_VARIANTS), st.integers(0, 10)), max_size=3))
+    group_changes = draw(st.dictionaries(st.sampled_from(OANET_KEYS), st.sampled_from(GROUP_CHANGES), max_size=1))
+    byte_change = draw(st.sampled_from((None, None, None, "truncate", "flip")))
+    return {
+        "datasets": dataset_changes,
+        "groups": group_changes,
+        "bytes": byte_change,
+        "byte_positions": draw(st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(0, 255)), min_size=1, max_size=5)),
+        "side_info": draw(st.sampled_from(((), ("ratios",), ("mutuals",), ("ratios", "mutuals"), ("mutuals", "ratios"),
+                                           ("confidence",)))),
+        "on_error": draw(st.sampled_from(("raise", "skip"))),
+        "max_pairs": draw(st.sampled_from((None, None, 0, 1, 2, 5))),
+    }
+
+
+def replacement(key: str, variant: str, choice: int, original: np.ndarray, n: int) -> Any:
+    """The new content of one dataset: an array, ``"group"``, ``"empty"`` or ``"renamed"``."""
+    if variant in ("group", "empty", "renamed"):
+        return variant
+    if variant == "float64":
+        return original.astype(np.float64)
+    if variant == "float16":
+        return original.astype(np.float16)
+    if variant == "int32":
+        return np.round(original).astype(np.int32)
+    if variant == "squeezed":
+        return original.reshape(original.shape[-2:]) if key in ("xs", "Rs") else original.reshape(-1)
+    if variant == "shape":
+        shapes = BAD_SHAPES[key](n)
+        return np.full(shapes[choice % len(shapes)], 0.5, dtype=np.float32)
+    if variant in ("nan", "inf", "overflow"):
+        array = original.astype(np.float64)
+        array.reshape(-1)[choice % array.size] = {"nan": math.nan, "inf": -math.inf, "overflow": 1e300}[variant]
+        return array
+    if variant == "string":
+        return np.array([b"0.5"] * max(original.size, 1))
+    if variant == "vlen_string":
+        return np.array(["0.5"] * max(original.size, 1), dtype=h5py.string_dtype())
+    if variant == "complex":
+        return original.astype(np.complex64)
+    if variant == "compound":
+        return np.zeros(original.shape, dtype=[("a", "f4"), ("b", "f4")])
+    raise AssertionError(variant)
+
+
+def corrupt_file(path: str, changes: dict[str, Any]) -> None:
+    with h5py.File(path, "r+") as file:
+        for (key, index), (variant, choice) in changes["datasets"].items():
+            group = file[key]
+            original = group[str(index)][()]
+            new = replacement(key, variant, choice, original, SIZES[index])
+            del group[str(index)]
+            if isinstance(new, np.ndarray):
+                group.create_dataset(str(index), data=new)
+            elif new == "group":
+                group.create_group(str(index))
+            elif new == "empty":
+                group.create_dataset(str(index), data=h5py.Empty("f4"))
+            else:
+                group.create_dataset(f"renamed-{index}", data=original)
+        for key, change in changes["groups"].items():
+            if change in ("delete_group", "group_as_dataset"):
+                del file[key]
+                if change == "group_as_dataset":
+                    file.create_dataset(key, data=np.zeros(3))
+            elif change == "extra_dataset":
+                file[key].create_dataset(str(len(SIZES)), data=np.zeros(3))
+            else:
+                del file[key][next(iter(file[key]))]
+    if changes["bytes"]:
+        data = bytearray(open(path, "rb").read())
+        if changes["bytes"] == "truncate":
+            data = data[: int(changes["byte_positions"][0][0] * len(data))]
+        else:
+            for position, value in changes["byte_positions"]:
+                data[int(position * len(data))] = value
+        with open(path, "wb") as file:
+            file.write(bytes(data))
+
+
+def corrupted_keys_by_pair(changes: dict[str, Any], keys: tuple[str, ...]) -> dict[int, set[str]]:
+    """For each pair a bad replacement broke, the keys its error may name."""
+    blame: dict[int, set[str]] = {}
+    for (key, index), (variant, _) in changes["datasets"].items():
+        if key in keys and variant in BAD_VARIANTS:
+            # A wrong N in xs shows as a mismatch in the keys read after it.
+            named = {key} | ({"ys"} | set(keys[len(GEOMETRY_KEYS):]) if key == "xs" else set())
+            blame.setdefault(index, set()).update(named)
+    return blame
+
+
+def assert_documented_item(item: dict[str, Any], index: int, num_side: int) -> None:
+    """An item as :meth:`OANetPairs.__getitem__` documents it: shapes, dtypes, finite values, labels from ys."""
+    assert set(item) == {"xs", "ys", "labels", "side", "R", "t", "K0", "K1", "index"}
+    n = item["xs"].shape[0]
+    shapes = {"xs": (n, 4), "ys": (n,), "labels": (n,), "side": (n, num_side), "R": (3, 3), "t": (3, 1), "K0": (3, 3), "K1": (3, 3)}
+    for key, shape in shapes.items():
+        assert item[key].shape == shape, (key, item[key].shape, shape)
+        assert item[key].dtype == (torch.bool if key == "labels" else torch.float32), (key, item[key].dtype)
+        assert bool(torch.isfinite(item[key].double()).all()), key
+    assert n >= 1 and item["index"] == index
+    assert torch.equal(item["labels"], item["ys"] < 1e-4)
+
+
+def read_corrupted_file(path: str, pristine: str, changes: dict[str, Any]) -> None:
+    """Builds the reader and reads every pair, asserting the property (runs in a child process)."""
+    torch.set_num_threads(1)
+    side_info, on_error = changes["side_info"], changes["on_error"]
+    keys = GEOMETRY_KEYS + side_info
+    anything = changes["bytes"] is not None  # flipped or cut bytes may break any key or silently change values
+    broken_groups = {key for key in changes["groups"] if key in keys}
+    try:
+        pairs = OANetPairs(path, side_info=side_info, on_error=on_error, max_pairs=changes["max_pairs"])
+    except UnreadableFileError as err:
+        assert anything, f"an intact file was unreadable: {err}"
+        assert path in str(err)
+        return
+    except OANetFormatError as err:
+        assert not isinstance(err, CorruptPairError)
+        if side_info == ("confidence",):
+            assert "side_info" in str(err)
+            return
+        assert anything or broken_groups, f"a file in OANet's layout was refused: {err}"
+        named = keys if anything else broken_groups
+        assert any(f"'{key}'" in str(err) for key in named), f"{err} names none of {sorted(named)}"
+        return
+    assert side_info != ("confidence",) and (anything or not broken_groups), "a broken layout was accepted"
+    reference = OANetPairs(pristine, side_info=side_info)
+    corrupt = corrupted_keys_by_pair(changes, keys)
+    touched = {index for (key, index) in changes["datasets"] if key in keys}
+    for index in range(len(pairs)):
+        try:
+            item = pairs[index]
+        except CorruptPairError as err:
+            assert on_error == "raise", "on_error='skip' raised"
+            assert err.index == index and f"'{err.key}'" in str(err) and path in str(err)
+            assert anything or err.key in corrupt.get(index, ()), f"{err} (expected keys {corrupt.get(index)})"
+            continue
+        if item is None:
+            assert on_error == "skip" and (anything or index in corrupt), f"pair {index} skipped"
+            continue
+        assert anything or index not in corrupt, f"pair {index} with a bad {sorted(corrupt[index])} was read"
+        assert_documented_item(item, index, len(side_info))
+        if not anything and index not in touched:
+            expected = reference[index]
+            assert all(torch.equal(item[key], expected[key]) for key in item if key != "index"), f"pair {index} changed"
+    pairs.close()
+    reference.close()
+
+
+def run_in_child(function: Callable[[], None], timeout: float = 120.0) -> None:
+    """Runs ``function`` in a forked process, so that a hang or a crash inside HDF5 fails the test instead of
+    killing or blocking the run; an assertion or error in the child fails here with its traceback."""
+    receive, send = multiprocessing.Pipe(duplex=False)
+
+    def child() -> None:
+        try:
+            function()
+            send.send(None)
+        except BaseException:  # noqa: BLE001 - every failure goes back to the parent
+            send.send(traceback.format_exc())
+
+    process = multiprocessing.get_context("fork").Process(target=child)
+    process.start()
+    if not receive.poll(timeout):
+        process.kill()
+        process.join()
+        raise AssertionError(f"the reader hung (no answer in {timeout:.0f} s) or crashed (exit code {process.exitcode})")
+    failure = receive.recv()
+    process.join()
+    assert failure is None, failure
+
+
+@given(changes=file_corruptions())
+def test_oanet_reader_gives_documented_items_or_its_own_errors_naming_the_key(pristine_file, changes, tmp_path_factory):
+    path = str(tmp_path_factory.getbasetemp() / f"corrupt-{os.getpid()}.hdf5")
+    with open(pristine_file, "rb") as source, open(path, "wb") as target:
+        target.write(source.read())
+    corrupt_file(path, changes)
+    run_in_child(lambda: read_corrupted_file(path, pristine_file, changes))
+
+
 # ----------------------------------------------------------------------------- regressions: what the properties found
 def test_a_nan_or_infinite_point_or_weight_makes_only_its_pair_nan_instead_of_failing_the_batch():
     g = make_two_view(batch=3, n=20, dtype=torch.float32)
@@ -566,3 +805,30 @@ def test_a_huge_batch_index_with_one_camera_is_an_input_error_not_a_huge_allocat
     with pytest.raises(InputError, match=rf"batch_indexes run up to {index} but pair\(s\) \[1, 2, 3, 4, 5, 6, 7, 8, 9, 10\]"):
         PLAIN({"keypoints0": kp, "keypoints1": kp, "batch_indexes": indexes, "K0": K, "K1": K})
 
+
+def one_dataset_replaced(tmp_path, key: str, variant: str) -> str:
+    path = str(tmp_path / f"{key}-{variant}.hdf5")
+    write_oanet_hdf5(path, pristine_pairs())
+    corrupt_file(path, {"datasets": {(key, 1): (variant, 0)}, "groups": {}, "bytes": None})
+    return path
+
+
+@pytest.mark.parametrize("variant", ["group", "compound", "empty", "complex", "string"])
+def test_a_dataset_that_holds_no_real_numbers_is_a_corrupt_pair_naming_the_key(tmp_path, variant):
+    # group, compound and empty raised TypeError; complex lost its imaginary part and strings were parsed, silently.
+    path = one_dataset_replaced(tmp_path, "ys", variant)
+    pairs = OANetPairs(path)
+    assert pairs[0] is not None and pairs[2] is not None
+    with pytest.raises(CorruptPairError, match=r"pair 1, key 'ys': expected a dataset of real numbers|pair 1, key 'ys': cannot read"):
+        pairs[1]
+    assert OANetPairs(path, on_error="skip")[1] is None
+
+
+def test_a_damaged_group_index_is_an_unreadable_file_naming_the_key_not_a_runtime_error(tmp_path):
+    path = tmp_path / "damaged.hdf5"
+    write_oanet_hdf5(path, pristine_pairs())
+    data = path.read_bytes()
+    assert b"TREE" in data  # the signature of HDF5's group B-trees
+    path.write_bytes(data.replace(b"TREE", b"XXXX"))
+    with pytest.raises(UnreadableFileError, match=r"damaged.hdf5: key 'xs': HDF5 cannot read the group"):
+        OANetPairs(path)

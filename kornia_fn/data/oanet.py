@@ -72,6 +72,8 @@ ON_ERROR_CHOICES: tuple[str, ...] = ("raise", "skip")
 
 PathLike = Union[str, os.PathLike]
 Pair = dict[str, Any]
+#: What h5py raises on a damaged file, depending on which part of HDF5 notices (flipped or cut bytes).
+_HDF5_ERRORS: tuple[type[Exception], ...] = (OSError, RuntimeError, KeyError, TypeError, ValueError)
 
 
 def filter_side_info(keys: Sequence[str]) -> tuple[str, ...]:
@@ -117,7 +119,7 @@ class CorruptPairError(OANetFormatError):
 
 
 class UnreadableFileError(OSError):
-    """HDF5 could not open a file (truncated download, not HDF5 at all, permissions)."""
+    """HDF5 could not open a file or read its groups (truncated or damaged download, not HDF5 at all, permissions)."""
 
 
 def _open_hdf5(path: Path) -> h5py.File:
@@ -159,20 +161,29 @@ def _count_pairs(file: h5py.File, path: Path, keys: Sequence[str]) -> int:
 
     Raises:
         OANetFormatError: a group is missing, is not a group, or holds a different number of pairs than ``xs``.
+        UnreadableFileError: HDF5 cannot read a group (damaged bytes).
     """
     import h5py
 
     counts = {}
     for key in keys:
-        if key not in file:
-            present = ", ".join(sorted(file.keys())) or "none"
-            raise OANetFormatError(
-                f"{path}: missing key {key!r}: an OANet file has one HDF5 group per key (groups present: {present})"
-            )
-        group = file[key]
-        if not isinstance(group, h5py.Group):
-            raise OANetFormatError(f"{path}: key {key!r} is a {type(group).__name__}, expected a group of datasets")
-        counts[key] = len(group)
+        try:
+            if key not in file:
+                present = ", ".join(sorted(str(name) for name in file.keys())) or "none"
+                raise OANetFormatError(
+                    f"{path}: missing key {key!r}: an OANet file has one HDF5 group per key (groups present: {present})"
+                )
+            group = file[key]
+            if not isinstance(group, h5py.Group):
+                raise OANetFormatError(f"{path}: key {key!r} is a {type(group).__name__}, expected a group of datasets")
+            counts[key] = len(group)
+        except OANetFormatError:
+            raise
+        except _HDF5_ERRORS as err:
+            raise UnreadableFileError(
+                f"{path}: key {key!r}: HDF5 cannot read the group ({type(err).__name__}: {err}); the file is corrupt "
+                "(damaged in a download or copy): fetch or generate it again."
+            ) from err
     num_pairs = counts["xs"]
     for key, count in counts.items():
         if count != num_pairs:
@@ -222,9 +233,10 @@ class OANetPairs(Dataset):
     worker, forked or spawned) opens its own handle at its first ``__getitem__``, and pickling drops the handle.
     Each item reads only the twelve small datasets of one pair, so the size of the file does not matter.
 
-    Every pair is validated when read: shapes consistent with ``N`` of ``xs``, finite values, ``N >= 1``. A bad
-    pair raises :class:`CorruptPairError` naming file, pair and key, or with ``on_error="skip"`` is logged,
-    counted in :attr:`num_skipped` (per process) and returned as ``None``, which :func:`collate_pairs` drops.
+    Every pair is validated when read: datasets of real numbers, shapes consistent with ``N`` of ``xs``, finite
+    values, ``N >= 1``. A bad pair raises :class:`CorruptPairError` naming file, pair and key, or with
+    ``on_error="skip"`` is logged, counted in :attr:`num_skipped` (per process) and returned as ``None``, which
+    :func:`collate_pairs` drops.
 
     Args:
         path: the ``.hdf5`` file, e.g. ``yfcc-sift-2000-train.hdf5``.
@@ -236,7 +248,7 @@ class OANetPairs(Dataset):
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
-        UnreadableFileError: HDF5 cannot open it (e.g. truncated).
+        UnreadableFileError: HDF5 cannot open it or read a required group (e.g. truncated or damaged bytes).
         OANetFormatError: a required group is missing or the groups' pair counts disagree.
 
     Example:
@@ -307,15 +319,20 @@ class OANetPairs(Dataset):
         return self._file
 
     def _read(self, key: str, index: int) -> np.ndarray:
-        """Reads the dataset of pair ``index`` in group ``key`` as float32."""
+        """Reads the dataset of pair ``index`` in group ``key`` (real numbers) as float32."""
+        import h5py
+
         file = self._handle()
         try:
             dataset = file[key][str(index)]
-            return np.asarray(dataset[()], dtype=np.float32)
+            if isinstance(dataset, h5py.Dataset) and dataset.dtype.kind in "biuf":
+                return np.asarray(dataset[()], dtype=np.float32)
         except KeyError as err:
-            raise CorruptPairError(self.path, index, key, f"dataset {str(index)!r} not found in the group") from err
-        except (OSError, RuntimeError) as err:
+            raise CorruptPairError(self.path, index, key, f"dataset {str(index)!r} not found or unreadable ({err})") from err
+        except _HDF5_ERRORS as err:
             raise CorruptPairError(self.path, index, key, f"cannot read ({type(err).__name__}: {err})") from err
+        what = f"dtype {dataset.dtype}" if isinstance(dataset, h5py.Dataset) else f"a {type(dataset).__name__}"
+        raise CorruptPairError(self.path, index, key, f"expected a dataset of real numbers, got {what}")
 
     def read_raw(self, index: int) -> dict[str, np.ndarray]:
         """The pair's arrays exactly as stored (float32), keyed like the file's groups, unvalidated.
