@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 TORCH := torch==2.13.0
 
-.PHONY: setup run test benchmark clean
+.PHONY: setup run test fuzz benchmark clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,12 @@ run: setup
 
 test: setup
 	$(BIN)/python -m pytest
+
+# The property tests with many random examples (the `fuzz` hypothesis profile; `make test` runs the
+# derandomized `ci` profile). Failures are kept in .hypothesis/ and replayed first on the next run.
+fuzz: setup
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -p no:warnings -o faulthandler_timeout=900 \
+		--hypothesis-show-statistics tests/test_properties.py
 
 clean:
 	rm -rf $(VENV) *.egg-info

@@ -555,16 +555,17 @@ def file_corruptions(draw: Callable) -> dict[str, Any]:
     """What to do to the pristine file: replace datasets, change groups, then maybe truncate or flip bytes."""
     dataset_changes = draw(st.dictionaries(
         st.tuples(st.sampled_from(OANET_KEYS), st.integers(0, len(SIZES) - 1)),
-        st.tuples(st.sampled_from(LEGAL_VARIANTS + BAD_VARIANTS), st.integers(0, 10)), max_size=3))
-    group_changes = draw(st.dictionaries(st.sampled_from(OANET_KEYS), st.sampled_from(GROUP_CHANGES), max_size=1))
-    byte_change = draw(st.sampled_from((None, None, None, "truncate", "flip")))
+        st.tuples(st.sampled_from(LEGAL_VARIANTS + BAD_VARIANTS), st.integers(0, 10)), min_size=1, max_size=3))
+    group_change = draw(st.sampled_from((None,) * 8 + GROUP_CHANGES))
+    group_changes = {draw(st.sampled_from(OANET_KEYS)): group_change} if group_change else {}
+    byte_change = draw(st.sampled_from((None,) * 6 + ("truncate", "flip")))
     return {
         "datasets": dataset_changes,
         "groups": group_changes,
         "bytes": byte_change,
         "byte_positions": draw(st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(0, 255)), min_size=1, max_size=5)),
-        "side_info": draw(st.sampled_from(((), ("ratios",), ("mutuals",), ("ratios", "mutuals"), ("mutuals", "ratios"),
-                                           ("confidence",)))),
+        "side_info": draw(st.sampled_from((("ratios", "mutuals"), (), ("ratios",), ("mutuals",), ("mutuals", "ratios"))
+                                          * 2 + (("confidence",),))),
         "on_error": draw(st.sampled_from(("raise", "skip"))),
         "max_pairs": draw(st.sampled_from((None, None, 0, 1, 2, 5))),
     }
@@ -659,8 +660,9 @@ def assert_documented_item(item: dict[str, Any], index: int, num_side: int) -> N
     assert torch.equal(item["labels"], item["ys"] < 1e-4)
 
 
-def read_corrupted_file(path: str, pristine: str, changes: dict[str, Any]) -> None:
-    """Builds the reader and reads every pair, asserting the property (runs in a child process)."""
+def read_corrupted_file(path: str, pristine: str, changes: dict[str, Any]) -> str:
+    """Builds the reader and reads every pair, asserting the property (runs in a child process); says what
+    happened, for the statistics."""
     torch.set_num_threads(1)
     side_info, on_error = changes["side_info"], changes["on_error"]
     keys = GEOMETRY_KEYS + side_info
@@ -671,20 +673,21 @@ def read_corrupted_file(path: str, pristine: str, changes: dict[str, Any]) -> No
     except UnreadableFileError as err:
         assert anything, f"an intact file was unreadable: {err}"
         assert path in str(err)
-        return
+        return "file unreadable"
     except OANetFormatError as err:
         assert not isinstance(err, CorruptPairError)
         if side_info == ("confidence",):
             assert "side_info" in str(err)
-            return
+            return "side_info refused"
         assert anything or broken_groups, f"a file in OANet's layout was refused: {err}"
         named = keys if anything else broken_groups
         assert any(f"'{key}'" in str(err) for key in named), f"{err} names none of {sorted(named)}"
-        return
+        return "layout refused"
     assert side_info != ("confidence",) and (anything or not broken_groups), "a broken layout was accepted"
     reference = OANetPairs(pristine, side_info=side_info)
     corrupt = corrupted_keys_by_pair(changes, keys)
     touched = {index for (key, index) in changes["datasets"] if key in keys}
+    refused = 0
     for index in range(len(pairs)):
         try:
             item = pairs[index]
@@ -692,9 +695,11 @@ def read_corrupted_file(path: str, pristine: str, changes: dict[str, Any]) -> No
             assert on_error == "raise", "on_error='skip' raised"
             assert err.index == index and f"'{err.key}'" in str(err) and path in str(err)
             assert anything or err.key in corrupt.get(index, ()), f"{err} (expected keys {corrupt.get(index)})"
+            refused += 1
             continue
         if item is None:
             assert on_error == "skip" and (anything or index in corrupt), f"pair {index} skipped"
+            refused += 1
             continue
         assert anything or index not in corrupt, f"pair {index} with a bad {sorted(corrupt[index])} was read"
         assert_documented_item(item, index, len(side_info))
@@ -703,19 +708,20 @@ def read_corrupted_file(path: str, pristine: str, changes: dict[str, Any]) -> No
             assert all(torch.equal(item[key], expected[key]) for key in item if key != "index"), f"pair {index} changed"
     pairs.close()
     reference.close()
+    return "some pair refused" if refused else "every pair read"
 
 
-def run_in_child(function: Callable[[], None], timeout: float = 120.0) -> None:
-    """Runs ``function`` in a forked process, so that a hang or a crash inside HDF5 fails the test instead of
-    killing or blocking the run; an assertion or error in the child fails here with its traceback."""
+def run_in_child(function: Callable[[], str], timeout: float = 120.0) -> str:
+    """Runs ``function`` in a forked process and returns its answer, so that a hang or a crash inside HDF5 fails
+    the test instead of killing or blocking the run; an assertion or error in the child fails here with its
+    traceback."""
     receive, send = multiprocessing.Pipe(duplex=False)
 
     def child() -> None:
         try:
-            function()
-            send.send(None)
+            send.send(("ok", function()))
         except BaseException:  # noqa: BLE001 - every failure goes back to the parent
-            send.send(traceback.format_exc())
+            send.send(("failed", traceback.format_exc()))
 
     process = multiprocessing.get_context("fork").Process(target=child)
     process.start()
@@ -723,9 +729,10 @@ def run_in_child(function: Callable[[], None], timeout: float = 120.0) -> None:
         process.kill()
         process.join()
         raise AssertionError(f"the reader hung (no answer in {timeout:.0f} s) or crashed (exit code {process.exitcode})")
-    failure = receive.recv()
+    status, answer = receive.recv()
     process.join()
-    assert failure is None, failure
+    assert status == "ok", answer
+    return answer
 
 
 @given(changes=file_corruptions())
@@ -734,7 +741,7 @@ def test_oanet_reader_gives_documented_items_or_its_own_errors_naming_the_key(pr
     with open(pristine_file, "rb") as source, open(path, "wb") as target:
         target.write(source.read())
     corrupt_file(path, changes)
-    run_in_child(lambda: read_corrupted_file(path, pristine_file, changes))
+    event(run_in_child(lambda: read_corrupted_file(path, pristine_file, changes)))
 
 
 # ----------------------------------------------------------------------------- regressions: what the properties found
