@@ -553,9 +553,9 @@ GROUP_CHANGES = ("delete_group", "group_as_dataset", "extra_dataset", "delete_da
 @st.composite
 def file_corruptions(draw: Callable) -> dict[str, Any]:
     """What to do to the pristine file: replace datasets, change groups, then maybe truncate or flip bytes."""
-    dataset_changes = draw(st.dictionaries(
-        st.tuples(st.sampled_from(OANET_KEYS), st.integers(0, len(SIZES) - 1)),
-        st.tuples(st.sampled_from(LEGAL_VARIANTS + BAD_VARIANTS), st.integers(0, 10)), min_size=1, max_size=3))
+    dataset_changes = {(key, index): (variant, choice) for key, index, variant, choice in draw(st.lists(st.tuples(
+        st.sampled_from(OANET_KEYS), st.integers(0, len(SIZES) - 1), st.sampled_from(LEGAL_VARIANTS + BAD_VARIANTS),
+        st.integers(0, 10)), min_size=1, max_size=3))}
     group_change = draw(st.sampled_from((None,) * 8 + GROUP_CHANGES))
     group_changes = {draw(st.sampled_from(OANET_KEYS)): group_change} if group_change else {}
     byte_change = draw(st.sampled_from((None,) * 6 + ("truncate", "flip")))
