@@ -55,9 +55,10 @@ settings.register_profile(
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 TINY = dict(channels=8, clusters=4, depth=2, level2_blocks=1)
-torch.manual_seed(0)
-PLAIN = FNFilter(**TINY).eval()
-WITH_SIDE = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
+with torch.random.fork_rng():  # built once per module, without moving the global RNG of other modules' tests
+    torch.manual_seed(0)
+    PLAIN = FNFilter(**TINY).eval()
+    WITH_SIDE = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
 FILTERS = {"plain": PLAIN, "side": WITH_SIDE}
 
 FLOAT_DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)
