@@ -175,9 +175,10 @@ def project_to_essential(E: torch.Tensor) -> torch.Tensor:
         >>> torch.linalg.svdvals(E)
         tensor([0.7071, 0.7071, 0.0000])
     """
-    U, _, Vh = torch.linalg.svd(E)
+    finite = torch.isfinite(E).flatten(-2).all(dim=-1)[..., None, None]  # a NaN E stays NaN instead of failing the SVD
+    U, _, Vh = torch.linalg.svd(torch.where(finite, E, torch.eye(3, dtype=E.dtype, device=E.device)))
     s = torch.tensor([1.0, 1.0, 0.0], dtype=E.dtype, device=E.device) / math.sqrt(2.0)
-    return U @ (s[:, None] * Vh)
+    return torch.where(finite, U @ (s[:, None] * Vh), torch.full_like(E, float("nan")))
 
 
 def _candidates(s0: torch.Tensor, s1: torch.Tensor, solver: str) -> torch.Tensor:
@@ -415,6 +416,11 @@ class GuidedRansacConfig:
     A plain frozen dataclass (no ``nn.Module``), so a filter can hold it and a config file can set it. Calling it
     with the focal lengths converts the threshold: :math:`\tau = \text{threshold\_px} / f`.
 
+    The defaults of this config, FNFilter's robust step (512 hypotheses, sampling in proportion to the weights, 1 % uniform share, 10 rounds of local
+    optimization) were chosen on the synthetic validation split (seed 1000, 40 pairs, the shipped ``any``
+    weights): mAP@5 / AUC@5 95.0 / 73.1 against 87.5 / 56.8 for the first defaults (128 hypotheses, weights to the
+    power 8, 5 %, 3 rounds, still the defaults of :func:`guided_ransac` itself); the grid and the command are in ``benchmarks/tune_guided.py``.
+
     Attributes:
         threshold_px: inlier threshold on the Sampson distance, in pixels.
         num_hypotheses: minimal samples per pair.
@@ -431,11 +437,11 @@ class GuidedRansacConfig:
     """
 
     threshold_px: float = 1.0
-    num_hypotheses: int = 128
-    local_optimization_rounds: int = 3
+    num_hypotheses: int = 512
+    local_optimization_rounds: int = 10
     solver: str = "five_point"
-    uniform_share: float = 0.05
-    sampling_power: float = 8.0
+    uniform_share: float = 0.01
+    sampling_power: float = 1.0
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -143,7 +143,9 @@ def test_config_converts_pixels_with_the_focal(two_view):
     w = _weights_towards_inliers(g)
     config = GuidedRansacConfig(threshold_px=0.6, num_hypotheses=8)
     a = config(g["x0"], g["x1"], w, focal=600.0)
-    b = guided_ransac(g["x0"], g["x1"], w, threshold=0.6 / 600.0, num_hypotheses=8)
+    b = guided_ransac(g["x0"], g["x1"], w, threshold=0.6 / 600.0, num_hypotheses=8,
+                      local_optimization_rounds=config.local_optimization_rounds, uniform_share=config.uniform_share,
+                      sampling_power=config.sampling_power)
     assert torch.equal(a.E, b.E)
     with pytest.raises(ValueError, match="threshold_px"):
         GuidedRansacConfig(threshold_px=0.0)

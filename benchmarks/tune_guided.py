@@ -1,0 +1,72 @@
+"""Chooses the defaults of the guided RANSAC (kornia_fn.ransac.GuidedRansacConfig) on the synthetic validation split.
+
+    python benchmarks/tune_guided.py --pairs 40 \
+        --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that chose the defaults
+    python benchmarks/tune_guided.py --pairs 100 --weights sift
+
+The validation split (seed 1000) is never trained on and never used for the reported tables. The network runs once
+per pair (one torch thread); every setting then fits the same weights at 1 px over the pair's mean focal length and
+is scored by kornia_fn.metrics (mAP@5, AUC@5) with its median time per pair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+from kornia_fn import FNFilter
+from kornia_fn.data.oanet import OANetPairs, filter_side_info
+from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
+from kornia_fn.metrics import evaluate_poses, pose_error
+from kornia_fn.model import logits_to_weights
+from kornia_fn.ransac import GuidedRansacConfig
+from kornia_fn.robust import mean_focal
+
+#: (hypotheses, sampling power, local optimization rounds, uniform share)
+GRID = [(128, 8.0, 3, 0.05), (128, 1.0, 3, 0.05), (512, 1.0, 3, 0.05), (512, 8.0, 3, 0.05), (128, 1.0, 10, 0.05),
+        (512, 1.0, 10, 0.01), (128, 2.0, 10, 0.01), (256, 1.0, 10, 0.01), (512, 1.0, 10, 0.05), (1024, 1.0, 10, 0.01),
+        (512, 0.5, 10, 0.01)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--pairs", type=int, default=40, help="validation pairs (default 40)")
+    parser.add_argument("--weights", default="any", help="shipped weights: any or sift")
+    parser.add_argument("--val", default=None, help="an OANet file to tune on (default: a fresh seed-1000 split)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    path = args.val
+    if path is None:
+        import tempfile
+        path = f"{tempfile.mkdtemp()}/val.hdf5"
+        generate_synthetic_split(path, args.pairs, SyntheticConfig(), seed=1000, progress=False)
+    fn = FNFilter(pretrained=args.weights)
+    pairs = OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=args.pairs)
+    names = filter_side_info(pairs.side_info)
+    data = []
+    with torch.inference_mode():
+        for pair in pairs:
+            side = pair["side"][None][..., [names.index(n) for n in fn.side_info]] if fn.side_info else None
+            logits = fn.model(pair["xs"][None], side, None)["logits"][-1]
+            focal = mean_focal(pair["K0"][None].double(), pair["K1"][None].double())
+            data.append((pair["xs"][None].double(), logits_to_weights(logits).double(), pair["R"][None].double(),
+                         pair["t"][None].double(), focal))
+    for hypotheses, power, rounds, share in GRID:
+        config = GuidedRansacConfig(num_hypotheses=hypotheses, sampling_power=power, local_optimization_rounds=rounds,
+                                    uniform_share=share)
+        errors, seconds = [], []
+        for xs, weights, R, t, focal in data:
+            begin = time.perf_counter()
+            fit = config(xs[..., :2], xs[..., 2:], weights, None, focal=focal)
+            seconds.append(time.perf_counter() - begin)
+            errors.append(pose_error(fit.R, fit.t, R, t))
+        summary = evaluate_poses(torch.cat(errors))
+        print(f"| {hypotheses} | {power} | {rounds} | {share} | {100 * summary['mAP@5']:.1f} | "
+              f"{100 * summary['AUC@5']:.1f} | {1000 * statistics.median(seconds):.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
