@@ -24,7 +24,7 @@ from .layers import (
 from .model import FNNet, logits_to_weights
 from .ransac import GuidedRansacConfig, GuidedRansacResult, guided_ransac
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "SIDE_INFO",

@@ -24,7 +24,13 @@ from torch import nn
 
 from .checks import check_batch_indexes, check_intrinsics, check_keypoints, check_side
 from .errors import InputError, InputKeyError, InputTypeError
-from .geometry import MIN_CORRESPONDENCES, eight_point_is_degenerate, normalize_keypoints, pose_from_essential
+from .geometry import (
+    MIN_CORRESPONDENCES,
+    eight_point_is_degenerate,
+    normalize_keypoints,
+    pose_from_essential,
+    unit_frobenius,
+)
 from .model import FNNet, logits_to_weights
 from .pretrained import load_checkpoint
 from .ransac import GuidedRansacConfig
@@ -83,10 +89,6 @@ def _as_batched_intrinsics(K: torch.Tensor, name: str, num_pairs: int, dtype: to
 def _geometry_dtype(dtype: torch.dtype) -> torch.dtype:
     """float64 input stays float64; every other float (16-bit included) runs the geometry in float32."""
     return torch.float64 if dtype == torch.float64 else torch.float32
-
-
-def _unit_frobenius(M: torch.Tensor) -> torch.Tensor:
-    return M / M.flatten(1).norm(dim=1).clamp_min(torch.finfo(M.dtype).tiny)[:, None, None]
 
 
 class FNFilter(nn.Module):
@@ -321,7 +323,7 @@ class FNFilter(nn.Module):
                 sub_E, sub_R, sub_t = fit.E.to(dtype), fit.R.to(dtype), fit.t.to(dtype)
                 support = fit.inliers & fit.valid[:, None]
                 robust_inliers = robust_inliers.index_put((run,), support)
-            sub_F = _unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
+            sub_F = unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
             sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, support, sub_mask)
             valid = valid.index_put((run,), sub_valid)
             logits = logits.index_put((run,), sub_logits)

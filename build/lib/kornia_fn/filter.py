@@ -1,0 +1,382 @@
+"""`FNFilter`: FN-Net as a drop-in filter for Kornia's matchers, dict in, dict out.
+
+The input is one dict, in one of three layouts, with the pixel intrinsics ``K0``, ``K1`` of both cameras:
+
+- a matching dict of :class:`kornia.feature.LoFTR` / :class:`kornia.feature.LocalFeatureMatcher` /
+  :func:`kornia_fn.matching.sift_matches`: ``keypoints0``, ``keypoints1`` ``(M, 2)`` and ``batch_indexes``
+  ``(M,)``: several pairs concatenated without padding;
+- keypoint tensors ``(B, N, 2)``;
+- keypoint tensors ``(N, 2)`` of one pair.
+
+Side inputs (``ratio``, ``mutual``, ...) are read from the same dict by name, when the network takes them. The
+keypoints are normalized by the intrinsics, padded into one batch with a mask (no match is dropped), run
+through :class:`~kornia_fn.model.FNNet`, and the per-correspondence outputs come back in the caller's layout.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping, Optional, Union
+
+import torch
+from kornia.geometry.epipolar import fundamental_from_essential
+from torch import nn
+
+from .checks import check_batch_indexes, check_intrinsics, check_keypoints, check_side
+from .errors import InputError, InputKeyError, InputTypeError
+from .geometry import (
+    MIN_CORRESPONDENCES,
+    eight_point_is_degenerate,
+    normalize_keypoints,
+    pose_from_essential,
+    unit_frobenius,
+)
+from .model import FNNet, logits_to_weights
+from .pretrained import load_checkpoint
+from .ransac import GuidedRansacConfig
+from .robust import mean_focal
+
+__all__ = ["FNFilter", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter"]
+
+#: The side inputs FNFilter can feed the network, and what each one must hold.
+SIDE_INFO = {
+    "ratio": "Lowe's ratio d1 / d2 in [0, 1] of the two nearest descriptors (SIFT + match_snn / match_smnn)",
+    "mutual": "1 for a mutual nearest neighbour, else 0",
+    "confidence": "a matcher's own confidence in [0, 1] (e.g. KF.LoFTR's 'confidence')",
+}
+SIDE_INFO_NAMES = tuple(SIDE_INFO)
+
+#: Value range of each side input; a value outside it means the input holds something else.
+_SIDE_RANGE = {"ratio": (0.0, 1.0), "mutual": (0.0, 1.0), "confidence": (0.0, 1.0)}
+
+#: Scores that matchers write into their dicts and that are none of the side inputs above.
+_OTHER_SCORES = {
+    "confidence": "a matcher's confidence (KF.LoFTR), not 1 - Lowe's ratio",
+    "scores": "a matcher's match score (LightGlue), not Lowe's ratio",
+    "dists": "descriptor distances, not Lowe's ratio",
+}
+
+Pretrained = Union[bool, str, Path]
+Robust = Union[str, None, GuidedRansacConfig]
+
+#: The robust steps FNFilter can end with, by name (``robust=None``: the network's own weighted eight-point).
+ROBUST_STEPS = ("auto", "guided", None)
+
+
+def _resolve_robust(robust: Robust, pretrained: Pretrained) -> Optional[GuidedRansacConfig]:
+    """``"auto"``: the guided RANSAC for pretrained weights, the differentiable eight-point otherwise."""
+    if isinstance(robust, GuidedRansacConfig) or robust is None:
+        return robust
+    if robust == "auto":
+        return GuidedRansacConfig() if pretrained is not False else None
+    if robust == "guided":
+        return GuidedRansacConfig()
+    raise InputError(
+        f"FNFilter: unknown robust={robust!r}; choose from {list(ROBUST_STEPS)} or pass a "
+        "kornia_fn.ransac.GuidedRansacConfig."
+    )
+
+
+def _as_batched_intrinsics(K: torch.Tensor, name: str, num_pairs: int, dtype: torch.dtype) -> torch.Tensor:
+    check_intrinsics(K, name)
+    if K.ndim == 2:
+        K = K.expand(num_pairs, 3, 3)
+    if K.shape[0] != num_pairs:
+        raise InputError(f"FNFilter: {name} holds {K.shape[0]} cameras for {num_pairs} pairs.")
+    return K.to(dtype)
+
+
+def _geometry_dtype(dtype: torch.dtype) -> torch.dtype:
+    """float64 input stays float64; every other float (16-bit included) runs the geometry in float32."""
+    return torch.float64 if dtype == torch.float64 else torch.float32
+
+
+class FNFilter(nn.Module):
+    r"""Learned outlier rejection and relative pose for Kornia matches, differentiable end to end.
+
+    Args:
+        pretrained: ``False`` for random weights; ``True`` (same as ``"any"``) or the name of weights shipped in
+            the package (:data:`kornia_fn.pretrained.PRETRAINED_WEIGHTS`: ``"any"`` takes coordinates only and
+            suits every matcher, ``"sift"`` also takes SIFT's ``ratio`` and ``mutual``); or the path of a
+            checkpoint saved by :func:`kornia_fn.pretrained.save_checkpoint` or ``kornia-fn export``. A checkpoint
+            also sets the network's configuration and side inputs, and the filter comes back in eval mode.
+        side_info: which side inputs the network takes, a sub-sequence of :data:`SIDE_INFO_NAMES`. Ignored when a
+            checkpoint says otherwise.
+        logit_threshold: a correspondence is an inlier when its final-stage logit exceeds this (0 is OANet's
+            rule, i.e. weight > 0).
+        model: an :class:`~kornia_fn.model.FNNet` to wrap instead of building one.
+        robust: the step that turns the network's weights into the pose. ``"guided"`` (or a
+            :class:`~kornia_fn.ransac.GuidedRansacConfig`): :func:`~kornia_fn.ransac.guided_ransac`, minimal samples
+            drawn in proportion to the weights, five-point, MSAC with a threshold of 1 px over the mean focal
+            length, local optimization; batched in torch, on the network's device, not differentiable. ``None``: the
+            network's own differentiable weighted eight-point (training, fine-tuning). ``"auto"`` (default): guided
+            for pretrained weights, ``None`` otherwise.
+        **model_kwargs: passed to :class:`~kornia_fn.model.FNNet` when neither ``model`` nor a checkpoint is
+            given.
+
+    Returns:
+        A dict with ``logits``, ``weights`` (in [0, 1)) and ``inliers`` (bool), per correspondence in the
+        caller's layout (flat and aligned with ``batch_indexes`` for a matching dict); ``E`` :math:`(B, 3, 3)` in
+        normalized camera coordinates, ``F`` :math:`(B, 3, 3)` in pixels (both unit Frobenius norm,
+        :math:`x_1^\top E x_0 = 0`), ``R`` :math:`(B, 3, 3)` and ``t`` :math:`(B, 3, 1)` with
+        :math:`X_1 = R X_0 + t` chosen by the cheirality test on the inliers, and ``valid`` :math:`(B,)`. With a
+        robust step, ``E``, ``F``, ``R``, ``t`` and ``inliers`` (Sampson distance within the threshold) are the
+        robust fit's and ``network_inliers`` holds the network's own (logit above the threshold); without one
+        the two are equal.
+        ``valid`` is False for a pair with fewer than 8 correspondences (not run: weights 0, inliers False), a
+        pair whose outputs are not finite, or one whose inliers are degenerate for the eight-point (identical or
+        collinear points); its ``E``, ``F``, ``R``, ``t`` are NaN. Unbatched input gives unbatched output, in
+        the keypoints' dtype.
+
+    Shape:
+        - keypoints0, keypoints1: :math:`(B, N, 2)`, :math:`(N, 2)` or, with ``batch_indexes``, :math:`(M, 2)`
+        - K0, K1: :math:`(B, 3, 3)` or :math:`(3, 3)` for every pair
+        - batch_indexes, ratio, mutual, confidence: :math:`(M,)`; ratio, mutual, confidence otherwise
+          :math:`(B, N)` or :math:`(N,)`
+
+    Example:
+        >>> fn = FNFilter(channels=16, clusters=4, level2_blocks=1).eval()
+        >>> K = torch.tensor([[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]])
+        >>> out = fn({"keypoints0": torch.rand(2, 100, 2) * 480, "keypoints1": torch.rand(2, 100, 2) * 480,
+        ...           "K0": K, "K1": K})
+        >>> out["weights"].shape, out["inliers"].dtype, out["R"].shape
+        (torch.Size([2, 100]), torch.bool, torch.Size([2, 3, 3]))
+    """
+
+    def __init__(
+        self,
+        pretrained: Pretrained = False,
+        side_info: tuple[str, ...] = (),
+        logit_threshold: float = 0.0,
+        model: Optional[FNNet] = None,
+        robust: Robust = "auto",
+        **model_kwargs: Any,
+    ) -> None:
+        super().__init__()
+        side_info = tuple(side_info)
+        if pretrained is not False:
+            if model is not None or model_kwargs:
+                raise InputError("FNFilter: pass either pretrained weights or a model / model arguments, not both.")
+            model, side_info = load_checkpoint(pretrained)
+        elif model is None:
+            model = FNNet(side_channels=len(side_info), **model_kwargs)
+        unknown = [name for name in side_info if name not in SIDE_INFO]
+        if unknown:
+            raise InputError(f"FNFilter: unknown side_info {unknown}; choose from {SIDE_INFO_NAMES}.")
+        if len(side_info) != model.side_channels:
+            raise InputError(
+                f"FNFilter: side_info {side_info} names {len(side_info)} inputs but the network takes "
+                f"{model.side_channels} side channels."
+            )
+        self.model = model
+        self.side_info = side_info
+        self.logit_threshold = logit_threshold
+        self.robust = _resolve_robust(robust, pretrained)
+        if pretrained is not False:
+            self.eval()
+
+    def forward(self, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Filter the matches of ``data``; see the class docstring for its keys and the outputs."""
+        if not isinstance(data, Mapping):
+            raise InputTypeError(
+                f"FNFilter takes one dict {{'keypoints0', 'keypoints1', 'K0', 'K1', ...}}, got {type(data).__name__}: "
+                "call fn({'keypoints0': kp0, 'keypoints1': kp1, 'K0': K0, 'K1': K1})."
+            )
+        missing = [key for key in ("keypoints0", "keypoints1", "K0", "K1") if key not in data]
+        if missing:
+            raise InputKeyError(
+                f"FNFilter: the input dict has no {missing} (keys: {sorted(data)}); it needs 'keypoints0', "
+                "'keypoints1' and the pixel intrinsics 'K0', 'K1' (add them to a matcher's output dict)."
+            )
+        if "batch_indexes" in data:
+            return self._forward_flat(data)
+        return self._forward_batched(data)
+
+    def _side_tensor(self, data: Mapping[str, torch.Tensor], shape: torch.Size) -> Optional[torch.Tensor]:
+        """The side inputs the network takes, read by name and stacked ``shape + (S,)``."""
+        missing = [name for name in self.side_info if name not in data]
+        if missing:
+            raise InputKeyError(self._missing_side_message(missing, data))
+        if not self.side_info:
+            return None
+        values = []
+        for name in self.side_info:
+            value = data[name]
+            check_side(value, name, shape)
+            low, high = _SIDE_RANGE[name]
+            if value.numel() and (float(value.min()) < low or float(value.max()) > high):
+                raise InputError(
+                    f"FNFilter: side input {name!r} must be {SIDE_INFO[name]}; got values in "
+                    f"[{float(value.min()):.3g}, {float(value.max()):.3g}]."
+                )
+            values.append(value.to(torch.float64 if value.dtype == torch.float64 else torch.float32))
+        return torch.stack(values, dim=-1)
+
+    def _missing_side_message(self, missing: list[str], data: Mapping[str, torch.Tensor]) -> str:
+        wanted = "; ".join(f"{name!r}: {SIDE_INFO[name]}" for name in self.side_info)
+        others = [f"{key!r} is {meaning}" for key, meaning in _OTHER_SCORES.items() if key in data and key not in self.side_info]
+        return (
+            f"FNFilter: this network takes the side inputs {self.side_info} ({wanted}) and the input has no {missing}"
+            + (f"; {', '.join(others)}" if others else "")
+            + ". For matches without them (LoFTR, LightGlue, ORB, ...) use FNFilter(pretrained='any'), which takes "
+            "coordinates only."
+        )
+
+    def _forward_batched(self, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        keypoints0, keypoints1 = data["keypoints0"], data["keypoints1"]
+        check_keypoints(keypoints0, "keypoints0")
+        check_keypoints(keypoints1, "keypoints1")
+        if keypoints0.shape != keypoints1.shape:
+            raise InputError(
+                f"FNFilter: keypoints0 {tuple(keypoints0.shape)} and keypoints1 {tuple(keypoints1.shape)} "
+                "must have the same shape (one row per match)."
+            )
+        K0, K1 = data["K0"], data["K1"]
+        unbatched = keypoints0.ndim == 2
+        side = self._side_tensor(data, keypoints0.shape[:-1])
+        if unbatched:
+            for name, K in (("K0", K0), ("K1", K1)):
+                if isinstance(K, torch.Tensor) and K.ndim == 3:
+                    raise InputError(f"FNFilter: unbatched keypoints (N, 2) take unbatched intrinsics (3, 3); {name} is {tuple(K.shape)}.")
+            keypoints0, keypoints1 = keypoints0[None], keypoints1[None]
+            side = None if side is None else side[None]
+        num_pairs, n = keypoints0.shape[:2]
+        mask = torch.ones(num_pairs, n, dtype=torch.bool, device=keypoints0.device)
+        out = self._run(keypoints0, keypoints1, K0, K1, side, mask)
+        if unbatched:
+            out = {key: value[0] for key, value in out.items()}
+        return out
+
+    def _forward_flat(self, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        kp0, kp1 = data["keypoints0"], data["keypoints1"]
+        check_keypoints(kp0, "keypoints0", flat=True)
+        check_keypoints(kp1, "keypoints1", flat=True)
+        if kp0.shape != kp1.shape:
+            raise InputError(f"FNFilter: keypoints0 {tuple(kp0.shape)} and keypoints1 {tuple(kp1.shape)} differ.")
+        K0 = data["K0"]
+        check_intrinsics(K0, "K0")
+        batch_indexes = check_batch_indexes(data["batch_indexes"], kp0.shape[0], K0.shape[0] if K0.ndim == 3 else None)
+        num_pairs = K0.shape[0] if K0.ndim == 3 else (int(batch_indexes.max()) + 1 if batch_indexes.numel() else 1)
+        flat_side = self._side_tensor(data, kp0.shape[:1])
+        # Scatter the flat matches into a padded (B, N_max) batch: slot = rank of the match within its pair.
+        counts = torch.bincount(batch_indexes, minlength=num_pairs)
+        n_max = max(int(counts.max()) if counts.numel() else 0, 1)
+        order = torch.argsort(batch_indexes, stable=True)
+        starts = torch.cumsum(counts, 0) - counts
+        slots = torch.empty_like(batch_indexes)
+        slots[order] = torch.arange(batch_indexes.numel(), device=kp0.device) - starts[batch_indexes[order]]
+
+        def to_padded(values: torch.Tensor) -> torch.Tensor:
+            padded = values.new_zeros((num_pairs, n_max) + values.shape[1:])
+            return padded.index_put((batch_indexes, slots), values)
+
+        mask = to_padded(torch.ones_like(batch_indexes, dtype=torch.bool))
+        side = None if flat_side is None else to_padded(flat_side)
+        out = self._run(to_padded(kp0), to_padded(kp1), K0, data["K1"], side, mask)
+        for key in ("logits", "weights", "inliers", "network_inliers"):
+            out[key] = out[key][batch_indexes, slots]
+        return out
+
+    def _run(
+        self,
+        keypoints0: torch.Tensor,
+        keypoints1: torch.Tensor,
+        K0: torch.Tensor,
+        K1: torch.Tensor,
+        side: Optional[torch.Tensor],
+        mask: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        """Network and pose on a padded batch; pairs with too few matches are left out and marked invalid."""
+        num_pairs, n = keypoints0.shape[:2]
+        out_dtype, device = keypoints0.dtype, keypoints0.device
+        dtype = _geometry_dtype(out_dtype)
+        keypoints0, keypoints1 = keypoints0.to(dtype), keypoints1.to(dtype)
+        K0 = _as_batched_intrinsics(K0, "K0", num_pairs, dtype)
+        K1 = _as_batched_intrinsics(K1, "K1", num_pairs, dtype)
+        valid = mask.sum(dim=1) >= MIN_CORRESPONDENCES
+        logits = torch.zeros(num_pairs, n, dtype=dtype, device=device)
+        nan = torch.full((num_pairs, 3, 3), float("nan"), dtype=dtype, device=device)
+        E, F, R = nan.clone(), nan.clone(), nan.clone()
+        t = torch.full((num_pairs, 3, 1), float("nan"), dtype=dtype, device=device)
+        robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
+        run = valid.nonzero()[:, 0]
+        if run.numel():
+            x0 = normalize_keypoints(keypoints0[run], K0[run])
+            x1 = normalize_keypoints(keypoints1[run], K1[run])
+            sub_mask = mask[run]
+            net_mask = None if bool(sub_mask.all()) else sub_mask
+            net_dtype = next(self.model.parameters()).dtype
+            xs = torch.cat([x0, x1], dim=-1).to(net_dtype)
+            net = self.model(xs, None if side is None else side[run].to(net_dtype), net_mask)
+            sub_logits = net["logits"][-1].to(dtype)
+            sub_E = net["E"][-1].to(dtype)
+            if self.robust is None:
+                inliers = (sub_logits > self.logit_threshold) & sub_mask
+                # The cheirality vote uses the inliers, or every match of a pair that has none.
+                vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, sub_mask)
+                sub_R, sub_t, _ = pose_from_essential(sub_E, x0, x1, vote)
+                support = logits_to_weights(sub_logits) > 0
+            else:
+                with torch.no_grad():
+                    weights = torch.where(torch.isfinite(sub_logits), logits_to_weights(sub_logits), 0.0)
+                    fit = self.robust(x0, x1, weights, sub_mask, focal=mean_focal(K0[run], K1[run]))
+                sub_E, sub_R, sub_t = fit.E.to(dtype), fit.R.to(dtype), fit.t.to(dtype)
+                support = fit.inliers & fit.valid[:, None]
+                robust_inliers = robust_inliers.index_put((run,), support)
+            sub_F = unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
+            sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, support, sub_mask)
+            valid = valid.index_put((run,), sub_valid)
+            logits = logits.index_put((run,), sub_logits)
+            E = E.index_put((run,), sub_E)
+            F = F.index_put((run,), sub_F)
+            R = R.index_put((run,), sub_R.to(dtype))
+            t = t.index_put((run,), sub_t.to(dtype))
+        bad = ~valid
+        E, F, R = (torch.where(bad[:, None, None], nan, M) for M in (E, F, R))
+        t = torch.where(bad[:, None, None], torch.full_like(t, float("nan")), t)
+        real = mask & valid[:, None]
+        logits = torch.where(real, logits, torch.zeros_like(logits))
+        weights = logits_to_weights(logits)
+        network_inliers = (logits > self.logit_threshold) & real
+        inliers = network_inliers if self.robust is None else robust_inliers & real
+        out = {"logits": logits, "weights": weights, "E": E, "F": F, "R": R, "t": t}
+        out = {key: value.to(out_dtype) for key, value in out.items()}
+        return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
+
+    @staticmethod
+    def _is_sound(
+        logits: torch.Tensor,
+        E: torch.Tensor,
+        F: torch.Tensor,
+        x0: torch.Tensor,
+        x1: torch.Tensor,
+        support: torch.Tensor,
+        mask: torch.Tensor,
+    ) -> torch.Tensor:
+        """Per pair: finite logits and matrices, and a support set the eight-point can solve (rank 8)."""
+        finite_logits = torch.where(mask, torch.isfinite(logits), torch.ones_like(mask)).all(dim=1)
+        finite_matrices = torch.isfinite(E).flatten(1).all(dim=1) & torch.isfinite(F).flatten(1).all(dim=1)
+        return finite_logits & finite_matrices & ~eight_point_is_degenerate(x0, x1, support & mask)
+
+
+def fn_filter(model: FNFilter, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    r"""Functional form of :class:`FNFilter` for inference: ``fn_filter(fn, data)``.
+
+    Runs ``model`` on ``data`` (the dict :class:`FNFilter` takes) in evaluation mode under
+    :func:`torch.inference_mode` (no gradients, BatchNorm statistics untouched); call the module itself to train
+    through it.
+
+    Example:
+        >>> fn = FNFilter(channels=16, clusters=4, level2_blocks=1)
+        >>> K = torch.eye(3)
+        >>> x0 = torch.rand(100, 2)
+        >>> fn_filter(fn, {"keypoints0": x0, "keypoints1": x0 + 0.1, "K0": K, "K1": K})["inliers"].shape
+        torch.Size([100])
+    """
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.inference_mode():
+            return model(data)
+    finally:
+        model.train(was_training)

@@ -1,0 +1,285 @@
+"""Two-view geometry of FN-Net, thin over :mod:`kornia.geometry.epipolar`.
+
+Every function takes correspondences in *normalized camera coordinates* (pixels minus the principal point,
+divided by the focal length) unless its name says pixels. ``x0`` are the points of the first image and ``x1``
+those of the second; essential matrices follow Kornia's convention :math:`x_1^\top E x_0 = 0`.
+
+This is the one place of the project where an essential matrix is fitted, scored or decomposed: the network,
+the filter, the losses, the metrics and the benchmarks all call it.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+from kornia.core.check import KORNIA_CHECK_SHAPE
+from kornia.geometry.conversions import normalize_points_with_intrinsics
+from kornia.geometry.epipolar import (
+    essential_from_Rt,
+    find_fundamental,
+    motion_from_essential_choose_solution,
+    symmetrical_epipolar_distance,
+)
+
+from .checks import check_eight_point_inputs
+
+__all__ = [
+    "LABEL_THRESHOLD",
+    "MIN_CORRESPONDENCES",
+    "eight_point_is_degenerate",
+    "essential_from_pose",
+    "inlier_labels",
+    "normalize_keypoints",
+    "pose_from_essential",
+    "symmetric_epipolar_distance",
+    "unit_frobenius",
+    "weighted_eight_point",
+]
+
+#: The eight-point algorithm needs at least this many correspondences.
+MIN_CORRESPONDENCES = 8
+#: OANet's label rule: an inlier has a squared symmetric epipolar distance (normalized coordinates) below this.
+LABEL_THRESHOLD = 1e-4
+
+#: Added to every weight of :func:`weighted_eight_point`, relative to the largest weight of the pair.
+#: It keeps ``X^T W X`` of rank 8 when fewer than eight weights are positive (or all are zero), so the smallest
+#: eigenvalue stays simple and ``eigh``'s gradient finite. At 1e-6, 40 gross outliers at the floor beside 40
+#: exact inliers move the unit-norm E by about 2e-4 (tests/test_geometry.py).
+WEIGHT_FLOOR = 1e-6
+
+
+def normalize_keypoints(keypoints: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    r"""Pixel keypoints ``(B, N, 2)`` to normalized camera coordinates with intrinsics ``K`` ``(B, 3, 3)``.
+
+    Shape:
+        - keypoints: :math:`(B, N, 2)`
+        - K: :math:`(B, 3, 3)`
+        - Output: :math:`(B, N, 2)`
+
+    Example:
+        >>> K = torch.tensor([[[100., 0., 320.], [0., 100., 240.], [0., 0., 1.]]])
+        >>> normalize_keypoints(torch.tensor([[[420., 340.]]]), K)
+        tensor([[[1., 1.]]])
+    """
+    return normalize_points_with_intrinsics(keypoints, K[:, None])
+
+
+def essential_from_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    r"""The unit-norm essential matrix :math:`[t]_\times R` of the motion :math:`X_1 = R X_0 + t`.
+
+    Shape:
+        - R: :math:`(B, 3, 3)`
+        - t: :math:`(B, 3, 1)` or :math:`(B, 3)`
+        - Output: :math:`(B, 3, 3)`
+
+    Example:
+        >>> E = essential_from_pose(torch.eye(3)[None], torch.tensor([[1., 0., 0.]]))
+        >>> E.shape
+        torch.Size([1, 3, 3])
+    """
+    t = t.reshape(t.shape[0], 3, 1)
+    eye = torch.eye(3, dtype=R.dtype, device=R.device).expand_as(R)
+    zero = torch.zeros_like(t)
+    E = essential_from_Rt(eye, zero, R, t)
+    return unit_frobenius(E)
+
+
+def unit_frobenius(M: torch.Tensor) -> torch.Tensor:
+    r"""Every matrix of the batch divided by its Frobenius norm (an all-zero matrix stays zero).
+
+    Essential and fundamental matrices are defined up to scale; this is the one scale the project uses.
+
+    Shape:
+        - M: :math:`(B, 3, 3)`
+        - Output: :math:`(B, 3, 3)`
+
+    Example:
+        >>> unit_frobenius(torch.full((1, 3, 3), 2.0)).flatten(1).norm(dim=1)
+        tensor([1.])
+    """
+    return M / M.flatten(1).norm(dim=1).clamp_min(torch.finfo(M.dtype).tiny)[:, None, None]
+
+
+def symmetric_epipolar_distance(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
+    r"""Squared symmetric epipolar distance of every correspondence under ``E``.
+
+    OANet's residual and label rule (a correspondence is an inlier when this is below :data:`LABEL_THRESHOLD`,
+    see :func:`inlier_labels`), computed by
+    :func:`kornia.geometry.epipolar.symmetrical_epipolar_distance`. It does not depend on the scale of ``E``.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - E: :math:`(B, 3, 3)`
+        - Output: :math:`(B, N)`
+
+    Example:
+        >>> E = essential_from_pose(torch.eye(3)[None], torch.tensor([[1., 0., 0.]]))
+        >>> x0 = torch.tensor([[[0.1, 0.2]]])
+        >>> symmetric_epipolar_distance(x0, x0 + torch.tensor([0.3, 0.0]), E)
+        tensor([[0.]])
+    """
+    return symmetrical_epipolar_distance(x0, x1, E, squared=True)
+
+
+def inlier_labels(ys: torch.Tensor, label_threshold: float = LABEL_THRESHOLD) -> torch.Tensor:
+    r"""OANet's label rule: a correspondence is an inlier when its residual ``ys`` is below ``label_threshold``.
+
+    Args:
+        ys: squared symmetric epipolar distances under the ground truth (:func:`symmetric_epipolar_distance`).
+        label_threshold: the rule's threshold (OANet: :data:`LABEL_THRESHOLD`).
+
+    Returns:
+        Boolean labels of the same shape as ``ys``.
+
+    Example:
+        >>> inlier_labels(torch.tensor([0.0, 5e-5, 2e-4]))
+        tensor([ True,  True, False])
+    """
+    return ys < label_threshold
+
+
+def weighted_eight_point(
+    x0: torch.Tensor, x1: torch.Tensor, weights: torch.Tensor, mask: Optional[torch.Tensor] = None
+) -> torch.Tensor:
+    r"""Essential matrices from a weighted eight-point fit, unit Frobenius norm, differentiable.
+
+    Solves :func:`kornia.geometry.epipolar.find_fundamental` with the weights on normalized coordinates (Hartley
+    normalized, rank 2), in float64 whatever the input dtype so that Kornia's ``F[2, 2] = 1`` gauge cannot
+    overflow, then rescales to unit Frobenius norm. Negative weights count as zero, masked-out correspondences
+    have no effect at all, and every weight gets :data:`WEIGHT_FLOOR` times the pair's largest weight added,
+    which keeps values and gradients finite when fewer than eight weights are positive or all are zero (the fit
+    is then that of the floor: the unweighted eight-point of the valid correspondences). A pair with a NaN or
+    infinite coordinate or weight among its valid correspondences gets an all-NaN ``E`` (the other pairs are
+    unaffected, and no gradient flows from it).
+
+    Args:
+        x0: points of the first image.
+        x1: points of the second image.
+        weights: non-negative weight per correspondence.
+        mask: ``True`` for the correspondences that exist (padding is ``False``); ``None`` means all.
+
+    Raises:
+        InputError: ``x0``, ``x1`` are not float ``(B, N, 2)`` with :math:`N \ge 8`, or ``weights`` / ``mask`` are
+            not real / bool tensors ``(B, N)``.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`, :math:`N \ge 8`
+        - weights, mask: :math:`(B, N)`
+        - Output: :math:`(B, 3, 3)`
+
+    Example:
+        >>> x0 = torch.rand(1, 16, 2)
+        >>> weighted_eight_point(x0, x0 + 0.1, torch.ones(1, 16)).shape
+        torch.Size([1, 3, 3])
+    """
+    check_eight_point_inputs(x0, x1, weights, mask, MIN_CORRESPONDENCES)
+    dtype = x0.dtype
+    given = torch.ones(weights.shape, dtype=torch.bool, device=weights.device) if mask is None else mask
+    finite = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1) & torch.isfinite(weights)
+    broken = (given & ~finite).any(dim=1)
+    # A non-finite value would make eigh fail for the whole batch: fit without it, then mark its pair NaN.
+    valid = given & finite
+    w = torch.where(valid & (weights > 0), weights, torch.zeros_like(weights)).to(torch.float64)
+    scale = w.amax(dim=1, keepdim=True).detach()
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+    w = torch.where(valid, w + WEIGHT_FLOOR * scale, torch.zeros_like(w))
+    # Padded rows get exact zero weight but must still be finite points: Kornia multiplies them by it.
+    p0 = torch.where(valid[..., None], x0, torch.zeros_like(x0)).to(torch.float64)
+    p1 = torch.where(valid[..., None], x1, torch.zeros_like(x1)).to(torch.float64)
+    E = unit_frobenius(find_fundamental(p0, p1, w))
+    return torch.where(broken[:, None, None], torch.full_like(E, float("nan")), E).to(dtype)
+
+
+#: The support of an eight-point fit is degenerate when the second-smallest eigenvalue of its Hartley-normalized
+#: :math:`A^\top A` is at most this share of the largest (a singular-value ratio of 1e-5): the null space then has
+#: more than one dimension, so E is not determined (identical, collinear or too few distinct points).
+DEGENERACY_TOLERANCE = 1e-10
+
+
+def _hartley_normalized(x: torch.Tensor, w: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+    mean = (x * w[..., None]).sum(dim=1) / count[:, None]
+    centred = x - mean[:, None]
+    spread = (centred.norm(dim=-1) * w).sum(dim=1) / count
+    return centred * (2.0**0.5 / spread.clamp_min(1e-12))[:, None, None]
+
+
+@torch.no_grad()
+def eight_point_is_degenerate(x0: torch.Tensor, x1: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
+    r"""Whether the correspondences in ``support`` fail to determine an eight-point essential matrix.
+
+    True for a pair with fewer than :data:`MIN_CORRESPONDENCES` supporting correspondences, a non-finite one
+    among them, or a design matrix of rank below 8 (all points identical, collinear in both images, ...), judged
+    in float64 on Hartley-normalized points with :data:`DEGENERACY_TOLERANCE`.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - support: :math:`(B, N)` bool
+        - Output: :math:`(B,)` bool
+
+    Example:
+        >>> X = torch.rand(1, 30, 3) * 2 + torch.tensor([-1., -1., 4.])
+        >>> R = torch.tensor([[0.98, 0., 0.199], [0., 1., 0.], [-0.199, 0., 0.98]])
+        >>> Y = X @ R.T + torch.tensor([1., 0., 0.])
+        >>> x0, x1 = X[..., :2] / X[..., 2:], Y[..., :2] / Y[..., 2:]
+        >>> line = x0.clone(); line[..., 1] = 0.0
+        >>> eight_point_is_degenerate(torch.cat([x0, line]), torch.cat([x1, line + 0.1]),
+        ...                           torch.ones(2, 30, dtype=torch.bool)).tolist()
+        [False, True]
+    """
+    KORNIA_CHECK_SHAPE(x0, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(support, ["B", "N"])
+    finite = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
+    broken = (support & ~finite).any(dim=1)
+    w = (support & finite).to(torch.float64)
+    count = w.sum(dim=1)
+    safe = count.clamp_min(1.0)
+    p0 = _hartley_normalized(torch.where(finite[..., None], x0, 0.0).to(torch.float64), w, safe)
+    p1 = _hartley_normalized(torch.where(finite[..., None], x1, 0.0).to(torch.float64), w, safe)
+    (u0, v0), (u1, v1) = p0.unbind(-1), p1.unbind(-1)
+    A = torch.stack([u1 * u0, u1 * v0, u1, v1 * u0, v1 * v0, v1, u0, v0, torch.ones_like(u0)], dim=-1)
+    M = (A * w[..., None]).transpose(1, 2) @ A
+    broken = broken | ~torch.isfinite(M).flatten(1).all(dim=1)
+    eigenvalues = torch.linalg.eigvalsh(torch.where(broken[:, None, None], torch.eye(9, dtype=M.dtype, device=M.device), M))
+    rank_deficient = eigenvalues[:, 1] <= DEGENERACY_TOLERANCE * eigenvalues[:, -1].clamp_min(1e-300)
+    return broken | (count < MIN_CORRESPONDENCES) | rank_deficient
+
+
+def pose_from_essential(
+    E: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor] = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    r"""Rotation, unit translation and cheirality count of ``E``, chosen on normalized correspondences.
+
+    Of the four decompositions of ``E``, keeps the one that puts most of the (masked) correspondences in front of
+    both cameras, by :func:`kornia.geometry.epipolar.motion_from_essential_choose_solution` with identity
+    intrinsics. The motion is :math:`X_1 = R X_0 + t`. Non-finite correspondences do not vote; a pair whose ``E``
+    is not finite gets a NaN ``R`` and ``t`` and a count of 0.
+
+    Shape:
+        - E: :math:`(B, 3, 3)`
+        - x0, x1: :math:`(B, N, 2)`
+        - mask: :math:`(B, N)` bool
+        - Output: ``R`` :math:`(B, 3, 3)`, ``t`` :math:`(B, 3, 1)`, ``count`` :math:`(B,)`
+
+    Example:
+        >>> E = essential_from_pose(torch.eye(3)[None], torch.tensor([[1., 0., 0.]]))
+        >>> x0 = torch.rand(1, 10, 2)
+        >>> R, t, count = pose_from_essential(E, x0, x0 + 0.1)
+        >>> R.shape, t.shape, count.shape
+        (torch.Size([1, 3, 3]), torch.Size([1, 3, 1]), torch.Size([1]))
+    """
+    eye = torch.eye(3, dtype=E.dtype, device=E.device).expand(E.shape[0], 3, 3)
+    x0, x1 = x0.to(E.dtype), x1.to(E.dtype)
+    # Kornia's SVD fails for the whole batch on one non-finite E or point: decompose a stand-in E, vote with the
+    # finite points only, and give a pair whose E is not finite a NaN pose.
+    finite_E = torch.isfinite(E).flatten(1).all(dim=1)
+    finite_points = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
+    stand_in = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], dtype=E.dtype, device=E.device)
+    E = torch.where(finite_E[:, None, None], E, stand_in)
+    x0, x1 = (torch.where(finite_points[..., None], x, torch.zeros_like(x)) for x in (x0, x1))
+    vote = finite_points if mask is None else mask & finite_points
+    R, t, _, count = motion_from_essential_choose_solution(E, eye, eye, x0, x1, mask=vote)
+    nan = torch.tensor(float("nan"), dtype=E.dtype, device=E.device)
+    R = torch.where(finite_E[:, None, None], R, nan)
+    t = torch.where(finite_E[:, None, None], t, nan)
+    return R, t, torch.where(finite_E, count, torch.zeros_like(count))

@@ -1,0 +1,669 @@
+r"""Readers of calibrated cameras: Middlebury ``*_par.txt`` files and COLMAP text models.
+
+Every reader returns the same thing per image, a :class:`CameraPose` of float64 tensors: pixel intrinsics ``K``
+:math:`(3, 3)` and the world-to-camera rotation ``R`` :math:`(3, 3)` and translation ``t`` :math:`(3,)`, so that a
+world point :math:`X` lands in the camera at :math:`X_{cam} = R X + t` and in the image at :math:`K X_{cam}`.
+:func:`relative_pose` turns two of them into the motion :math:`X_b = R X_a + t` that the rest of
+:mod:`kornia_fn` uses (essential matrix :math:`x_b^\top E x_a = 0`).
+
+- **Middlebury** multi-view benchmark (Seitz, Curless, Diebel, Scharstein, Szeliski, "A Comparison and Evaluation of
+  Multi-View Stereo Reconstruction Algorithms", CVPR 2006): ``templeSR_par.txt`` and friends. The first line is the
+  number of images, then one line ``name k11 ... k33 r11 ... r33 t1 t2 t3`` per image; the projection is
+  :math:`K [R | t]`.
+- **COLMAP** text model: ``cameras.txt`` (``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]``) and ``images.txt`` (two lines
+  per image: ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME``, then ``X Y POINT3D_ID`` triples). The quaternion
+  and translation are world-to-camera. Lens distortion is dropped (with a warning): ``K`` is the pinhole part.
+
+A malformed line raises :class:`CalibrationFormatError` naming the file and the line number, and so does an image
+name that leaves the image folder (an absolute path, a drive, a ``..`` component): the names of a calibration file
+are relative to the folder of its images, and a file from elsewhere must not make a tool read outside it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import warnings
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path, PureWindowsPath
+from typing import Any, NamedTuple, Optional, Union
+
+import torch
+from kornia.geometry.conversions import quaternion_to_rotation_matrix
+from kornia.geometry.epipolar import relative_camera_motion
+
+from .errors import InputError
+from .metrics import rotation_angle
+
+__all__ = [
+    "COLMAP_CAMERA_MODELS",
+    "CalibrationFormatError",
+    "CameraPose",
+    "ColmapCamera",
+    "ColmapImage",
+    "ImagePair",
+    "check_image_name",
+    "image_file",
+    "progress",
+    "read_colmap_cameras",
+    "read_colmap_images",
+    "read_colmap_model",
+    "read_middlebury_par",
+    "relative_pose",
+    "read_image",
+    "scale_intrinsics",
+    "select_pairs_by_covisibility",
+    "select_pairs_by_rotation",
+]
+
+PathLike = Union[str, os.PathLike]
+
+#: COLMAP camera models this reader understands: model name -> parameter names. ``K`` keeps the pinhole part.
+COLMAP_CAMERA_MODELS: dict[str, tuple[str, ...]] = {
+    "SIMPLE_PINHOLE": ("f", "cx", "cy"),
+    "PINHOLE": ("fx", "fy", "cx", "cy"),
+    "SIMPLE_RADIAL": ("f", "cx", "cy", "k"),
+    "RADIAL": ("f", "cx", "cy", "k1", "k2"),
+    "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
+}
+
+
+#: A pair whose camera centres are closer than this share of their mean distance to the world origin has no
+#: usable baseline (the essential matrix is undefined) and is never selected.
+MIN_RELATIVE_BASELINE = 1e-6
+
+
+class CalibrationFormatError(InputError):
+    """A calibration file does not follow its format, or names an image outside the image folder; the message names
+    the file and the line."""
+
+
+def check_image_name(name: str, source: PathLike, line_no: Optional[int] = None) -> str:
+    """Refuses an image name that leaves the image folder: absolute, with a drive, or with a ``..`` component.
+
+    Args:
+        name: the image name, relative to the image folder.
+        source: where the name comes from (the calibration file), for the message.
+        line_no: its line in ``source``, if any.
+
+    Returns:
+        ``name``.
+
+    Raises:
+        CalibrationFormatError: ``name`` leaves the folder (the message names it and ``source``).
+
+    Example:
+        >>> check_image_name("seq/a.jpg", "images.txt")
+        'seq/a.jpg'
+        >>> check_image_name("../a.jpg", "images.txt", 3)
+        Traceback (most recent call last):
+        ...
+        kornia_fn.io.CalibrationFormatError: images.txt, line 3: image name '../a.jpg' leaves the image folder ...
+    """
+    if name.startswith(("/", "\\")) or PureWindowsPath(name).drive or ".." in re.split(r"[\\/]", name):
+        where = f"{source}, line {line_no}" if line_no is not None else str(source)
+        raise CalibrationFormatError(
+            f"{where}: image name {name!r} leaves the image folder (an absolute path or '..'); image names must be "
+            "paths inside the image folder (--images)"
+        )
+    return name
+
+
+def image_file(folder: PathLike, name: str, source: PathLike) -> Path:
+    """The file of image ``name`` inside ``folder``, once :func:`check_image_name` accepted it.
+
+    Example:
+        >>> image_file("images", "a.jpg", "templeSR_par.txt").as_posix()
+        'images/a.jpg'
+    """
+    return Path(folder) / check_image_name(name, source)
+
+
+class CameraPose(NamedTuple):
+    """One calibrated image: pixel intrinsics and world-to-camera pose, float64 tensors.
+
+    Attributes:
+        K: :math:`(3, 3)` pixel intrinsics.
+        R: :math:`(3, 3)` world-to-camera rotation.
+        t: :math:`(3,)` world-to-camera translation, :math:`X_{cam} = R X + t`.
+    """
+
+    K: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+
+
+class ColmapCamera(NamedTuple):
+    """One line of COLMAP's ``cameras.txt``.
+
+    Attributes:
+        camera_id: COLMAP's camera id.
+        model: the camera model name, one of :data:`COLMAP_CAMERA_MODELS`.
+        width: image width in pixels.
+        height: image height in pixels.
+        params: the model's parameters as written.
+        K: :math:`(3, 3)` float64 pinhole intrinsics (distortion dropped).
+    """
+
+    camera_id: int
+    model: str
+    width: int
+    height: int
+    params: tuple[float, ...]
+    K: torch.Tensor
+
+
+class ColmapImage(NamedTuple):
+    """One image (two lines) of COLMAP's ``images.txt``.
+
+    Attributes:
+        image_id: COLMAP's image id.
+        name: the image file name, relative to the image folder.
+        camera_id: the id of its camera in ``cameras.txt``.
+        R: :math:`(3, 3)` float64 world-to-camera rotation from the quaternion ``QW QX QY QZ``.
+        t: :math:`(3,)` float64 world-to-camera translation.
+        point3d_ids: ids of the 3D points the image observes (``-1``, unmatched, left out), for covisibility.
+    """
+
+    image_id: int
+    name: str
+    camera_id: int
+    R: torch.Tensor
+    t: torch.Tensor
+    point3d_ids: frozenset[int]
+
+
+def _intrinsics(fx: float, fy: float, cx: float, cy: float) -> torch.Tensor:
+    return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float64)
+
+
+def _floats(fields: list[str], path: Path, line_no: int, what: str) -> list[float]:
+    try:
+        return [float(value) for value in fields]
+    except ValueError as error:
+        raise CalibrationFormatError(f"{path}, line {line_no}: {what} must be numbers ({error})") from None
+
+
+def _int(value: str, path: Path, line_no: int, what: str) -> int:
+    try:
+        return int(value)
+    except ValueError:
+        raise CalibrationFormatError(f"{path}, line {line_no}: {what} must be an integer, got {value!r}") from None
+
+
+def _read_lines(path: PathLike) -> tuple[Path, list[str]]:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"calibration file not found: {path}")
+    return path, path.read_text().splitlines()
+
+
+def read_middlebury_par(path: PathLike) -> dict[str, CameraPose]:
+    r"""Cameras of a Middlebury multi-view ``*_par.txt`` file, by image name.
+
+    The Middlebury multi-view benchmark (Seitz, Curless, Diebel, Scharstein, Szeliski, CVPR 2006) writes one line
+    ``name k11 k12 k13 k21 k22 k23 k31 k32 k33 r11 r12 r13 r21 r22 r23 r31 r32 r33 t1 t2 t3`` per image after a
+    first line holding the number of images; the projection of a world point is :math:`K [R | t]`.
+
+    Args:
+        path: the ``*_par.txt`` file, e.g. ``templeSR_par.txt``.
+
+    Returns:
+        ``{name: CameraPose(K, R, t)}`` in file order, float64.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        CalibrationFormatError: a line has the wrong number of fields or a non-number, or the count on the first
+            line does not match the lines that follow (the message names the file and line).
+
+    Shape:
+        - Output values: ``K`` :math:`(3, 3)`, ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`
+
+    Example:
+        >>> import tempfile
+        >>> line = "a.png 500 0 320 0 500 240 0 0 1 1 0 0 0 1 0 0 0 1 0.1 0 0"
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     path = Path(folder) / "x_par.txt"
+        ...     _ = path.write_text("1\n" + line + "\n")
+        ...     cams = read_middlebury_par(path)
+        >>> cams["a.png"].K[0, 0].item(), cams["a.png"].t.tolist()
+        (500.0, [0.1, 0.0, 0.0])
+    """
+    path, lines = _read_lines(path)
+    numbered = [(no, line.split()) for no, line in enumerate(lines, 1) if line.strip()]
+    if not numbered:
+        raise CalibrationFormatError(f"{path}: empty file, expected the number of images on the first line")
+    first_no, first = numbered[0]
+    if len(first) != 1:
+        raise CalibrationFormatError(
+            f"{path}, line {first_no}: expected the number of images alone, got {len(first)} fields"
+        )
+    count = _int(first[0], path, first_no, "the number of images")
+    cameras: dict[str, CameraPose] = {}
+    for line_no, fields in numbered[1:]:
+        if len(fields) != 22:
+            raise CalibrationFormatError(
+                f"{path}, line {line_no}: expected 22 fields 'name k11..k33 r11..r33 t1 t2 t3', got {len(fields)}"
+            )
+        values = torch.tensor(_floats(fields[1:], path, line_no, "K, R and t"), dtype=torch.float64)
+        name = check_image_name(fields[0], path, line_no)
+        if name in cameras:
+            raise CalibrationFormatError(f"{path}, line {line_no}: image {name!r} appears twice")
+        cameras[name] = CameraPose(values[:9].reshape(3, 3), values[9:18].reshape(3, 3), values[18:21].clone())
+    if len(cameras) != count:
+        raise CalibrationFormatError(
+            f"{path}, line {first_no}: the file announces {count} images but lists {len(cameras)}"
+        )
+    return cameras
+
+
+def _colmap_intrinsics(model: str, params: list[float]) -> torch.Tensor:
+    names = COLMAP_CAMERA_MODELS[model]
+    p = dict(zip(names, params))
+    if "f" in p:
+        return _intrinsics(p["f"], p["f"], p["cx"], p["cy"])
+    return _intrinsics(p["fx"], p["fy"], p["cx"], p["cy"])
+
+
+def read_colmap_cameras(path: PathLike) -> dict[int, ColmapCamera]:
+    r"""Cameras of a COLMAP text model's ``cameras.txt``, by camera id.
+
+    Each non-comment line is ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]``. The models of :data:`COLMAP_CAMERA_MODELS`
+    are read (``SIMPLE_PINHOLE``, ``PINHOLE``, ``SIMPLE_RADIAL``, ``RADIAL``, ``OPENCV``); ``K`` is their pinhole part
+    and a non-zero distortion parameter is dropped with a :class:`UserWarning` (undistort the images first for
+    exact geometry, e.g. with ``colmap image_undistorter``).
+
+    Args:
+        path: the ``cameras.txt`` file.
+
+    Returns:
+        ``{camera_id: ColmapCamera}``.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        CalibrationFormatError: an unknown model, a wrong parameter count or a non-number (naming file and line).
+
+    Shape:
+        - Output values: ``K`` :math:`(3, 3)`
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     path = Path(folder) / "cameras.txt"
+        ...     _ = path.write_text("# comment\n1 PINHOLE 640 480 500 510 320 240\n")
+        ...     cams = read_colmap_cameras(path)
+        >>> cams[1].model, cams[1].K[1, 1].item(), cams[1].width
+        ('PINHOLE', 510.0, 640)
+    """
+    path, lines = _read_lines(path)
+    cameras: dict[int, ColmapCamera] = {}
+    distorted: list[int] = []
+    for line_no, line in enumerate(lines, 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        fields = line.split()
+        if len(fields) < 4:
+            raise CalibrationFormatError(
+                f"{path}, line {line_no}: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]', got {len(fields)} fields"
+            )
+        camera_id = _int(fields[0], path, line_no, "CAMERA_ID")
+        model = fields[1]
+        if model not in COLMAP_CAMERA_MODELS:
+            raise CalibrationFormatError(
+                f"{path}, line {line_no}: camera model {model!r} is not supported; use one of "
+                f"{sorted(COLMAP_CAMERA_MODELS)} (or undistort the model with `colmap image_undistorter`)"
+            )
+        width = _int(fields[2], path, line_no, "WIDTH")
+        height = _int(fields[3], path, line_no, "HEIGHT")
+        params = _floats(fields[4:], path, line_no, "the camera parameters")
+        names = COLMAP_CAMERA_MODELS[model]
+        if len(params) != len(names):
+            raise CalibrationFormatError(
+                f"{path}, line {line_no}: model {model} takes {len(names)} parameters {names}, got {len(params)}"
+            )
+        if any(value != 0.0 for name, value in zip(names, params) if name[0] in "kp"):
+            distorted.append(camera_id)
+        cameras[camera_id] = ColmapCamera(camera_id, model, width, height, tuple(params),
+                                          _colmap_intrinsics(model, params))
+    if distorted:
+        warnings.warn(
+            f"{path}: lens distortion of camera(s) {distorted} is ignored; K keeps the pinhole part only "
+            "(undistort the images for exact epipolar geometry)",
+            UserWarning,
+            stacklevel=2,
+        )
+    return cameras
+
+
+def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
+    r"""Images of a COLMAP text model's ``images.txt``, by image name.
+
+    Every image takes two lines: ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME``, then its 2D points as
+    ``X Y POINT3D_ID`` triples (an empty line when it has none). Comment lines start with ``#``. The quaternion
+    (real part first) and translation are world to camera.
+
+    Args:
+        path: the ``images.txt`` file.
+
+    Returns:
+        ``{name: ColmapImage}`` in file order.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        CalibrationFormatError: a malformed image or points line (naming file and line).
+
+    Shape:
+        - Output values: ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     path = Path(folder) / "images.txt"
+        ...     _ = path.write_text("1 1 0 0 0 0.5 0 0 1 a.jpg\n10 20 7 30 40 -1\n")
+        ...     images = read_colmap_images(path)
+        >>> images["a.jpg"].R.diagonal().tolist(), images["a.jpg"].point3d_ids
+        ([1.0, 1.0, 1.0], frozenset({7}))
+    """
+    path, lines = _read_lines(path)
+    images: dict[str, ColmapImage] = {}
+    index = 0
+    while index < len(lines):
+        line_no, line = index + 1, lines[index]
+        index += 1
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        fields = line.split()
+        if len(fields) < 10:
+            raise CalibrationFormatError(
+                f"{path}, line {line_no}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', "
+                f"got {len(fields)} fields"
+            )
+        image_id = _int(fields[0], path, line_no, "IMAGE_ID")
+        pose = _floats(fields[1:8], path, line_no, "QW QX QY QZ TX TY TZ")
+        camera_id = _int(fields[8], path, line_no, "CAMERA_ID")
+        name = check_image_name(" ".join(fields[9:]), path, line_no)  # a name may hold spaces
+        quaternion = torch.tensor(pose[:4], dtype=torch.float64)
+        if not bool(quaternion.norm() > 0):
+            raise CalibrationFormatError(f"{path}, line {line_no}: the quaternion QW QX QY QZ is zero")
+        # The next line, whatever it holds (even nothing), is this image's points line.
+        points_no, points = index + 1, (lines[index] if index < len(lines) else "")
+        index += 1
+        values = points.split()
+        if len(values) % 3:
+            raise CalibrationFormatError(
+                f"{path}, line {points_no}: the points line of image {name!r} must hold 'X Y POINT3D_ID' triples, "
+                f"got {len(values)} values"
+            )
+        ids = {_int(v, path, points_no, "POINT3D_ID") for v in values[2::3]}
+        ids.discard(-1)
+        if name in images:
+            raise CalibrationFormatError(f"{path}, line {line_no}: image {name!r} appears twice")
+        images[name] = ColmapImage(
+            image_id, name, camera_id, quaternion_to_rotation_matrix(quaternion),
+            torch.tensor(pose[4:], dtype=torch.float64), frozenset(ids),
+        )
+    return images
+
+
+def read_colmap_model(folder: PathLike) -> dict[str, CameraPose]:
+    r"""The calibrated images of a COLMAP text model folder (``cameras.txt`` + ``images.txt``), by image name.
+
+    Args:
+        folder: the folder holding ``cameras.txt`` and ``images.txt`` (e.g. ``sparse/0`` after
+            ``colmap model_converter --output_type TXT``).
+
+    Returns:
+        ``{name: CameraPose(K, R, t)}``, float64, world to camera.
+
+    Raises:
+        FileNotFoundError: a file is missing (binary models must be converted to text first).
+        CalibrationFormatError: a malformed line, or an image whose camera id is not in ``cameras.txt``.
+
+    Shape:
+        - Output values: ``K`` :math:`(3, 3)`, ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     _ = (Path(folder) / "cameras.txt").write_text("3 SIMPLE_PINHOLE 640 480 500 320 240\n")
+        ...     _ = (Path(folder) / "images.txt").write_text("1 1 0 0 0 0 0 0 3 a.jpg\n\n")
+        ...     poses = read_colmap_model(folder)
+        >>> poses["a.jpg"].K[0].tolist()
+        [500.0, 0.0, 320.0]
+    """
+    folder = Path(folder)
+    for name in ("cameras.txt", "images.txt"):
+        if not (folder / name).is_file():
+            hint = " (convert a binary model with `colmap model_converter --output_type TXT`)" if (
+                folder / name.replace(".txt", ".bin")).is_file() else ""
+            raise FileNotFoundError(f"COLMAP text model: no {folder / name}{hint}")
+    cameras = read_colmap_cameras(folder / "cameras.txt")
+    images = read_colmap_images(folder / "images.txt")
+    poses = {}
+    for name, image in images.items():
+        if image.camera_id not in cameras:
+            raise CalibrationFormatError(
+                f"{folder / 'images.txt'}: image {name!r} uses camera {image.camera_id}, which "
+                f"{folder / 'cameras.txt'} does not define"
+            )
+        poses[name] = CameraPose(cameras[image.camera_id].K.clone(), image.R, image.t)
+    return poses
+
+
+def relative_pose(
+    R_a: torch.Tensor, t_a: torch.Tensor, R_b: torch.Tensor, t_b: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""Motion from camera ``a`` to camera ``b``, :math:`X_b = R X_a + t`, from their world-to-camera poses.
+
+    :math:`R = R_b R_a^\top`, :math:`t = t_b - R t_a`, by :func:`kornia.geometry.epipolar.relative_camera_motion`.
+    Its essential matrix :math:`[t]_\times R` (:func:`kornia_fn.geometry.essential_from_pose`) satisfies
+    :math:`x_b^\top E x_a = 0`: image ``a`` is image 0 and image ``b`` image 1 of FNFilter and OANet's files.
+
+    Args:
+        R_a: world-to-camera rotation of camera ``a``.
+        t_a: world-to-camera translation of camera ``a``.
+        R_b: world-to-camera rotation of camera ``b``.
+        t_b: world-to-camera translation of camera ``b``.
+
+    Returns:
+        ``R`` and ``t``, with ``t`` in the layout of ``t_a`` (not normalized).
+
+    Shape:
+        - R_a, R_b: :math:`(*, 3, 3)`
+        - t_a, t_b: :math:`(*, 3)` or :math:`(*, 3, 1)`
+        - Output: :math:`(*, 3, 3)` and the shape of ``t_a``
+
+    Example:
+        >>> R, t = relative_pose(torch.eye(3), torch.zeros(3), torch.eye(3), torch.tensor([1.0, 0.0, 0.0]))
+        >>> R.tolist() == torch.eye(3).tolist(), t.tolist()
+        (True, [1.0, 0.0, 0.0])
+    """
+    vector = t_a.shape[-1] == 3  # (*, 3) rather than (*, 3, 1)
+    ta = t_a[..., None] if vector else t_a
+    tb = t_b[..., None] if t_b.shape[-1] == 3 else t_b
+    R, t = relative_camera_motion(R_a, ta, R_b.to(R_a.dtype), tb.to(ta.dtype))
+    return R, (t[..., 0] if vector else t)
+
+
+def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = False) -> tuple[Any, float, float]:
+    r"""An image as a ``uint8`` numpy array (OpenCV), downscaled so that its larger side is at most ``max_size``.
+
+    Args:
+        path: the image file.
+        max_size: the largest side after downscaling (``cv2.INTER_AREA``); ``None`` keeps the size.
+        color: BGR :math:`(H, W, 3)` instead of grayscale :math:`(H, W)`.
+
+    Returns:
+        The image and the scale factors ``(new width / old width, new height / old height)`` for
+        :func:`scale_intrinsics`.
+
+    Raises:
+        FileNotFoundError: the file is missing or OpenCV cannot decode it.
+    """
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise FileNotFoundError(f"cannot read image {path} (missing, or not an image OpenCV can decode)")
+    height, width = image.shape[:2]
+    if max_size is not None and max(height, width) > max_size:
+        factor = max_size / max(height, width)
+        size = (max(1, round(width * factor)), max(1, round(height * factor)))
+        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        return image, size[0] / width, size[1] / height
+    return image, 1.0, 1.0
+
+
+def scale_intrinsics(K: torch.Tensor, scale_x: float, scale_y: float) -> torch.Tensor:
+    r"""Intrinsics of an image resized by ``(scale_x, scale_y)`` (e.g. ``cv2.resize``), pixel centres aligned.
+
+    With pixel centres at integer coordinates, a resize maps :math:`u \mapsto (u + 0.5) s - 0.5`, so
+    :math:`f_x' = s_x f_x`, :math:`c_x' = (c_x + 0.5) s_x - 0.5` (and likewise in y).
+
+    Args:
+        K: pixel intrinsics.
+        scale_x: new width / old width.
+        scale_y: new height / old height.
+
+    Returns:
+        The intrinsics of the resized image, same dtype.
+
+    Shape:
+        - K: :math:`(*, 3, 3)`
+        - Output: :math:`(*, 3, 3)`
+
+    Example:
+        >>> K = torch.tensor([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
+        >>> scale_intrinsics(K, 0.5, 0.5)[:2].tolist()
+        [[250.0, 0.0, 159.5], [0.0, 250.0, 119.5]]
+    """
+    K = K.clone()
+    scales = torch.tensor([scale_x, scale_y], dtype=K.dtype, device=K.device)
+    K[..., 0, 0] = K[..., 0, 0] * scales[0]
+    K[..., 0, 1] = K[..., 0, 1] * scales[0]
+    K[..., 1, 1] = K[..., 1, 1] * scales[1]
+    K[..., :2, 2] = (K[..., :2, 2] + 0.5) * scales - 0.5
+    return K
+
+
+# ----------------------------------------------------------------------------- pairs of a calibrated folder
+@dataclass(frozen=True)
+class ImagePair:
+    """A selected pair: image names (relative to the image folder) and why it was selected.
+
+    Attributes:
+        name0: image 0 (OANet's image 1).
+        name1: image 1 (OANet's image 2).
+        angle_deg: relative rotation angle in degrees.
+        shared_points: 3D points seen by both (COLMAP covisibility), or ``None``.
+    """
+
+    name0: str
+    name1: str
+    angle_deg: float
+    shared_points: Optional[int] = None
+
+
+def _rotation_angle(pose_a: CameraPose, pose_b: CameraPose) -> float:
+    """Relative rotation angle of two cameras in degrees."""
+    R, _ = relative_pose(pose_a.R, pose_a.t, pose_b.R, pose_b.t)
+    return float(rotation_angle(R[None])[0])
+
+
+def _baseline_ok(pose_a: CameraPose, pose_b: CameraPose) -> bool:
+    """Whether the camera centres are apart (see :data:`MIN_RELATIVE_BASELINE`)."""
+    centre_a, centre_b = -pose_a.R.T @ pose_a.t, -pose_b.R.T @ pose_b.t
+    scale = max(float(centre_a.norm() + centre_b.norm()) / 2, 1e-12)
+    return float((centre_a - centre_b).norm()) > MIN_RELATIVE_BASELINE * scale
+
+
+def select_pairs_by_rotation(
+    poses: Mapping[str, CameraPose], min_angle: float = 5.0, max_angle: float = 40.0
+) -> list[ImagePair]:
+    """Every pair of images whose relative rotation lies in ``[min_angle, max_angle]`` degrees, in file order.
+
+    Args:
+        poses: cameras by image name.
+        min_angle: smallest relative rotation in degrees (near-identical views teach nothing).
+        max_angle: largest relative rotation in degrees (SIFT rarely matches beyond ~40 degrees).
+
+    Returns:
+        The pairs ``(a, b)`` with ``a`` before ``b`` in ``poses``; pairs without a baseline are left out.
+    """
+    if not 0 <= min_angle <= max_angle:
+        raise ValueError(f"need 0 <= min_angle <= max_angle, got {min_angle}, {max_angle}")
+    names = list(poses)
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            angle = _rotation_angle(poses[a], poses[b])
+            if min_angle <= angle <= max_angle and _baseline_ok(poses[a], poses[b]):
+                pairs.append(ImagePair(a, b, angle))
+    return pairs
+
+
+def select_pairs_by_covisibility(
+    images: Mapping[str, ColmapImage], poses: Mapping[str, CameraPose], min_shared: int = 100,
+    min_angle: float = 0.0, max_angle: float = 180.0,
+) -> list[ImagePair]:
+    """Pairs of a COLMAP model that observe at least ``min_shared`` common 3D points, most shared first.
+
+    Args:
+        images: ``images.txt`` by name (:func:`kornia_fn.io.read_colmap_images`), for the observed point ids.
+        poses: cameras by name (:func:`kornia_fn.io.read_colmap_model`).
+        min_shared: the least number of shared 3D points.
+        min_angle: also require this relative rotation at least (degrees).
+        max_angle: and at most this.
+
+    Returns:
+        The pairs, sorted by decreasing number of shared points (ties in file order).
+    """
+    names = [name for name in images if name in poses]
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            shared = len(images[a].point3d_ids & images[b].point3d_ids)
+            if shared < min_shared or not _baseline_ok(poses[a], poses[b]):
+                continue
+            angle = _rotation_angle(poses[a], poses[b])
+            if min_angle <= angle <= max_angle:
+                pairs.append(ImagePair(a, b, angle, shared))
+    pairs.sort(key=lambda pair: -(pair.shared_points or 0))
+    return pairs
+
+
+def progress(iterable: Iterable[Any], total: Optional[int], description: str, enabled: bool = True,
+             unit: str = "pair") -> Iterable[Any]:
+    """Wraps ``iterable`` in a tqdm bar (or a plain stderr counter without tqdm) when ``enabled``.
+
+    Args:
+        iterable: what to iterate over.
+        total: its length, if known.
+        description: the bar's label.
+        enabled: ``False`` returns ``iterable`` unchanged.
+        unit: what one item is called.
+
+    Returns:
+        An iterable over the same items.
+
+    Example:
+        >>> list(progress(range(3), 3, "counting", enabled=False))
+        [0, 1, 2]
+    """
+    if not enabled:
+        return iterable
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm comes with lightning
+        import sys
+
+        def counter() -> Iterator[Any]:
+            for done, item in enumerate(iterable, 1):
+                if done % 100 == 0 or done == total:
+                    print(f"\r{description}: {done}/{total or '?'}", end="", file=sys.stderr, flush=True)
+                yield item
+            print(file=sys.stderr)
+
+        return counter()
+    return tqdm(iterable, total=total, desc=description, unit=unit)

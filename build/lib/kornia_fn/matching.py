@@ -1,0 +1,497 @@
+r"""From images or Kornia matcher output to :class:`~kornia_fn.filter.FNFilter` input.
+
+FN-Net, like OANet, is trained on *putative* matches: every keypoint of image 0 matched to its nearest neighbour in
+image 1, nothing filtered, with the Lowe ratio and the mutual-nearest flag kept as side information. The helpers
+here produce exactly that, in the flat matching-dict layout of :class:`kornia.feature.LoFTR` that
+:class:`~kornia_fn.filter.FNFilter` takes (``keypoints0``, ``keypoints1`` :math:`(M, 2)` pixels,
+``batch_indexes`` :math:`(M,)`), plus ``ratio`` and ``mutual`` :math:`(M,)`:
+
+- :func:`sift_matches`: Kornia's :class:`~kornia.feature.SIFTFeature` (no weights to download) and
+  :func:`match_nn_ratio`; :func:`sift_features` + :func:`matches_from_features` are its two halves;
+- :func:`opencv_sift_matches`: OpenCV SIFT as in OANet's dumps (2000 keypoints, ``contrastThreshold=1e-5``),
+  likewise :func:`opencv_sift_features`;
+- :func:`matches_from_descriptor_matcher`: the output of :class:`~kornia.feature.DescriptorMatcher`,
+  :func:`~kornia.feature.match_snn` or :func:`~kornia.feature.match_smnn` on LAFs;
+- :func:`concat_matches`: several pairs into one batched dict;
+- :func:`approximate_intrinsics`: a guess of ``K`` when the camera is unknown.
+
+So, with calibrated images ``img0``, ``img1`` :math:`(1, 1, H, W)` in [0, 1]::
+
+    matches = sift_matches(img0, img1)
+    out = fn({**matches, "K0": K0, "K1": K1})   # FNFilter reads the side inputs it takes by name
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, Optional, Union
+
+import numpy as np
+import torch
+import kornia.feature as KF
+from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
+
+__all__ = [
+    "APPROXIMATE_FOCAL_FACTOR",
+    "FEATURES",
+    "approximate_intrinsics",
+    "concat_matches",
+    "match_nn_ratio",
+    "matches_from_descriptor_matcher",
+    "matches_from_features",
+    "opencv_sift_features",
+    "opencv_sift_matches",
+    "sift_features",
+    "sift_matches",
+]
+
+#: The keypoint choices of the command-line tools: OpenCV's SIFT (:func:`opencv_sift_features`, OANet's dumps)
+#: or Kornia's (:func:`sift_features`).
+FEATURES = ("opencv-sift", "kornia-sift")
+#: :func:`approximate_intrinsics` sets the focal length to this times the larger image side (a ~45 degree FOV).
+APPROXIMATE_FOCAL_FACTOR = 1.2
+
+
+def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    r"""Every descriptor of image 0 matched to its nearest neighbour in image 1, with ratio and mutual flag.
+
+    No match is dropped (OANet's protocol). With the Euclidean distances of :func:`torch.cdist`, the Lowe ratio is
+    :math:`d_1 / d_2` (nearest over second nearest, in [0, 1], small is distinctive; 1 when image 1 has a single
+    descriptor) and a match is mutual when the descriptor of image 0 is also the nearest neighbour of its match.
+
+    Args:
+        desc0: descriptors of image 0.
+        desc1: descriptors of image 1.
+
+    Returns:
+        ``idxs`` :math:`(N_0, 2)` int64 ``[index in image 0, index in image 1]`` (the layout of
+        :func:`kornia.feature.match_nn`), ``ratio`` :math:`(N_0,)` and ``mutual`` :math:`(N_0,)` bool.
+
+    Shape:
+        - desc0: :math:`(N_0, D)`
+        - desc1: :math:`(N_1, D)`
+        - Output: :math:`(N_0, 2)`, :math:`(N_0,)`, :math:`(N_0,)`
+
+    Example:
+        >>> d0 = torch.tensor([[0.0, 0.0], [1.0, 0.0]])
+        >>> d1 = torch.tensor([[0.9, 0.0], [0.1, 0.0], [0.2, 0.0]])
+        >>> idxs, ratio, mutual = match_nn_ratio(d0, d1)
+        >>> idxs.tolist(), [round(r, 3) for r in ratio.tolist()], mutual.tolist()
+        ([[0, 1], [1, 0]], [0.5, 0.125], [True, True])
+    """
+    KORNIA_CHECK_SHAPE(desc0, ["N", "D"])
+    KORNIA_CHECK_SHAPE(desc1, ["M", "D"])
+    n0, n1 = desc0.shape[0], desc1.shape[0]
+    arange = torch.arange(n0, device=desc0.device)
+    if n0 == 0 or n1 == 0:
+        empty = torch.zeros(0, dtype=torch.long, device=desc0.device)
+        return torch.stack([empty, empty], 1), desc0.new_zeros(0), torch.zeros(0, dtype=torch.bool, device=desc0.device)
+    dists = torch.cdist(desc0[None], desc1[None].to(desc0.dtype))[0]
+    k = min(2, n1)
+    values, nearest = dists.topk(k, dim=1, largest=False)
+    if k == 2:
+        ratio = values[:, 0] / values[:, 1].clamp_min(torch.finfo(values.dtype).tiny)
+        ratio = torch.where(values[:, 1] > 0, ratio, torch.ones_like(ratio))  # two exact duplicates: not distinctive
+    else:
+        ratio = torch.ones_like(values[:, 0])
+    nn01 = nearest[:, 0]
+    nn10 = dists.argmin(dim=0)
+    mutual = nn10[nn01] == arange
+    return torch.stack([arange, nn01], dim=1), ratio, mutual
+
+
+def matches_from_descriptor_matcher(
+    lafs0: torch.Tensor,
+    lafs1: torch.Tensor,
+    idxs: torch.Tensor,
+    dists: Optional[torch.Tensor] = None,
+    mutual: Optional[Union[bool, torch.Tensor]] = None,
+) -> dict[str, torch.Tensor]:
+    r"""A FNFilter-ready matching dict from Kornia descriptor matching on LAFs (one image pair).
+
+    Turns the output of :class:`kornia.feature.DescriptorMatcher`, :func:`~kornia.feature.match_snn`,
+    :func:`~kornia.feature.match_smnn` (or :func:`match_nn_ratio`) on the LAFs of a local feature such as
+    :class:`kornia.feature.SIFTFeature` into the flat layout of :class:`kornia.feature.LoFTR`, keypoint positions
+    from :func:`kornia.feature.get_laf_center`.
+
+    Args:
+        lafs0: LAFs of image 0.
+        lafs1: LAFs of image 1.
+        idxs: ``[index in lafs0, index in lafs1]`` per match.
+        dists: the matcher's second output. For ``snn`` / ``smnn`` (and :func:`match_nn_ratio`) it is the Lowe
+            ratio and is returned as ``ratio``; for ``nn`` / ``mnn`` it is a descriptor distance, not a ratio:
+            leave it out (or pass it only if the network was trained on the same quantity).
+        mutual: mutual-nearest flags per match, or one bool for all (``True`` after ``mnn`` / ``smnn``, which keep
+            mutual matches only); ``None`` leaves the key out.
+
+    Returns:
+        ``{"keypoints0", "keypoints1"}`` :math:`(M, 2)` pixels, ``"batch_indexes"`` :math:`(M,)` int64 zeros, and
+        ``"ratio"`` :math:`(M,)` if ``dists`` is given, ``"mutual"`` :math:`(M,)` as 0. / 1. if ``mutual`` is.
+
+    Shape:
+        - lafs0: :math:`(1, N_0, 2, 3)`
+        - lafs1: :math:`(1, N_1, 2, 3)`
+        - idxs: :math:`(M, 2)`
+        - dists: :math:`(M, 1)` or :math:`(M,)`
+        - mutual: :math:`(M,)`
+
+    Example:
+        >>> import kornia.feature as KF
+        >>> lafs0 = KF.laf_from_center_scale_ori(torch.rand(1, 5, 2) * 100, torch.ones(1, 5, 1, 1))
+        >>> lafs1 = KF.laf_from_center_scale_ori(torch.rand(1, 6, 2) * 100, torch.ones(1, 6, 1, 1))
+        >>> dists, idxs = KF.match_snn(torch.rand(5, 8), torch.rand(6, 8), th=1.0)
+        >>> m = matches_from_descriptor_matcher(lafs0, lafs1, idxs, dists, mutual=False)
+        >>> sorted(m), m["keypoints0"].shape == (idxs.shape[0], 2)
+        (['batch_indexes', 'keypoints0', 'keypoints1', 'mutual', 'ratio'], True)
+    """
+    KORNIA_CHECK_SHAPE(lafs0, ["1", "N", "2", "3"])
+    KORNIA_CHECK_SHAPE(lafs1, ["1", "N", "2", "3"])
+    KORNIA_CHECK_SHAPE(idxs, ["M", "2"])
+    idxs = idxs.long()
+    centers0, centers1 = KF.get_laf_center(lafs0)[0], KF.get_laf_center(lafs1)[0]
+    if idxs.numel():
+        KORNIA_CHECK(
+            bool((idxs[:, 0] >= 0).all() and (idxs[:, 0] < centers0.shape[0]).all()
+                 and (idxs[:, 1] >= 0).all() and (idxs[:, 1] < centers1.shape[0]).all()),
+            "matches_from_descriptor_matcher: idxs point outside the LAFs",
+        )
+    out = {
+        "keypoints0": centers0[idxs[:, 0]],
+        "keypoints1": centers1[idxs[:, 1]],
+        "batch_indexes": torch.zeros(idxs.shape[0], dtype=torch.long, device=idxs.device),
+    }
+    dtype = out["keypoints0"].dtype
+    if dists is not None:
+        KORNIA_CHECK(dists.numel() == idxs.shape[0], f"dists holds {dists.numel()} values for {idxs.shape[0]} matches")
+        out["ratio"] = dists.reshape(-1).to(dtype)
+    if mutual is not None:
+        if isinstance(mutual, bool):
+            out["mutual"] = torch.full((idxs.shape[0],), float(mutual), dtype=dtype, device=idxs.device)
+        else:
+            KORNIA_CHECK(mutual.numel() == idxs.shape[0],
+                         f"mutual holds {mutual.numel()} values for {idxs.shape[0]} matches")
+            out["mutual"] = mutual.reshape(-1).to(dtype)
+    return out
+
+
+def concat_matches(matches: Sequence[Mapping[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    r"""Matching dicts of single pairs concatenated into one batch, ``batch_indexes`` = the pair's position.
+
+    The result is the flat, unpadded layout of :class:`kornia.feature.LoFTR` on a batch: pass it to
+    :class:`~kornia_fn.filter.FNFilter` with ``(B, 3, 3)`` intrinsics. A dict's own ``batch_indexes`` are
+    ignored (each input is one pair); keys other than the keypoints must be present in every dict to be kept.
+
+    Args:
+        matches: one dict per image pair, e.g. from :func:`sift_matches`.
+
+    Returns:
+        One dict with the keys common to all inputs.
+
+    Shape:
+        - Output: ``keypoints0``, ``keypoints1`` :math:`(\sum M_b, 2)`, others :math:`(\sum M_b,)`
+
+    Example:
+        >>> a = {"keypoints0": torch.zeros(3, 2), "keypoints1": torch.zeros(3, 2), "ratio": torch.ones(3)}
+        >>> b = {"keypoints0": torch.zeros(2, 2), "keypoints1": torch.zeros(2, 2), "ratio": torch.ones(2)}
+        >>> concat_matches([a, b])["batch_indexes"].tolist()
+        [0, 0, 0, 1, 1]
+    """
+    if not matches:
+        raise ValueError("concat_matches: no matching dict given")
+    keys = set(matches[0]).intersection(*matches[1:]) - {"batch_indexes"}
+    for key in ("keypoints0", "keypoints1"):
+        if key not in keys:
+            raise KeyError(f"concat_matches: every matching dict needs {key!r}")
+    device = matches[0]["keypoints0"].device
+    out = {key: torch.cat([m[key] for m in matches], dim=0) for key in sorted(keys)}
+    out["batch_indexes"] = torch.cat([
+        torch.full((m["keypoints0"].shape[0],), b, dtype=torch.long, device=device) for b, m in enumerate(matches)
+    ])
+    return out
+
+
+def _check_gray(image: torch.Tensor, name: str) -> None:
+    KORNIA_CHECK_SHAPE(image, ["1", "1", "H", "W"])
+    KORNIA_CHECK(image.is_floating_point(), f"SIFT: {name} must be a float grayscale image in [0, 1]")
+
+
+def sift_features(
+    image: torch.Tensor,
+    num_features: int = 2000,
+    upright: bool = False,
+    rootsift: bool = True,
+    descriptor_backend: str = "pyramid",
+    feature: Optional[torch.nn.Module] = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""Kornia SIFT keypoints and descriptors of one image, padding dropped.
+
+    Detects and describes with :class:`kornia.feature.SIFTFeature` (the ``num_features`` strongest), then keeps
+    the filled slots (:func:`kornia.feature.laf_is_filled`) and reads positions with
+    :func:`kornia.feature.get_laf_center`. Runs offline (no weights). ``descriptor_backend`` defaults to
+    ``"pyramid"``, several times faster than Kornia's ``"patch"`` default on a CPU; for throughput prefer
+    :func:`opencv_sift_features`.
+
+    Args:
+        image: grayscale image in [0, 1].
+        num_features: keypoints per image.
+        upright: skip the orientation estimation.
+        rootsift: RootSIFT descriptors (Kornia's default).
+        descriptor_backend: ``"pyramid"`` or ``"patch"``, see :class:`kornia.feature.SIFTFeature`.
+        feature: a prebuilt local feature ``image -> (lafs, responses, descriptors)`` to use instead (e.g. one
+            :class:`~kornia.feature.SIFTFeature` reused over many images); the other options are then ignored.
+
+    Returns:
+        ``keypoints`` :math:`(N, 2)` pixels (pixel centres at integers) and ``descriptors`` :math:`(N, D)`.
+
+    Shape:
+        - image: :math:`(1, 1, H, W)`
+        - Output: :math:`(N, 2)`, :math:`(N, D)`
+
+    Example:
+        >>> kps, descs = sift_features(torch.rand(1, 1, 64, 64), num_features=30)
+        >>> kps.shape[0] == descs.shape[0] <= 30, descs.shape[1]
+        (True, 128)
+    """
+    _check_gray(image, "image")
+    if feature is None:
+        feature = KF.SIFTFeature(num_features, upright=upright, rootsift=rootsift,
+                                 descriptor_backend=descriptor_backend, device=image.device)
+    lafs, _, descs = feature(image)
+    filled = KF.laf_is_filled(lafs)[0]
+    return KF.get_laf_center(lafs)[0, filled], descs[0, filled]
+
+
+def matches_from_features(
+    keypoints0: torch.Tensor, descriptors0: torch.Tensor, keypoints1: torch.Tensor, descriptors1: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    r"""Putative matches of two described keypoint sets by :func:`match_nn_ratio`, as a FNFilter-ready dict.
+
+    Args:
+        keypoints0: keypoints of image 0, pixels.
+        descriptors0: their descriptors.
+        keypoints1: keypoints of image 1.
+        descriptors1: their descriptors.
+
+    Returns:
+        ``{"keypoints0", "keypoints1"}`` :math:`(N_0, 2)`, ``"batch_indexes"`` :math:`(N_0,)` zeros, ``"ratio"``
+        and ``"mutual"`` (0. / 1.) :math:`(N_0,)`, in the dtype of ``keypoints0``.
+
+    Shape:
+        - keypoints0: :math:`(N_0, 2)`, descriptors0: :math:`(N_0, D)`
+        - keypoints1: :math:`(N_1, 2)`, descriptors1: :math:`(N_1, D)`
+
+    Example:
+        >>> m = matches_from_features(torch.rand(5, 2), torch.rand(5, 8), torch.rand(7, 2), torch.rand(7, 8))
+        >>> m["keypoints1"].shape, m["mutual"].dtype
+        (torch.Size([5, 2]), torch.float32)
+    """
+    KORNIA_CHECK_SHAPE(keypoints0, ["N", "2"])
+    KORNIA_CHECK_SHAPE(keypoints1, ["M", "2"])
+    KORNIA_CHECK(keypoints0.shape[0] == descriptors0.shape[0], "keypoints0 and descriptors0 differ in length")
+    KORNIA_CHECK(keypoints1.shape[0] == descriptors1.shape[0], "keypoints1 and descriptors1 differ in length")
+    idxs, ratio, mutual = match_nn_ratio(descriptors0, descriptors1)
+    dtype = keypoints0.dtype
+    return {
+        "keypoints0": keypoints0[idxs[:, 0]],
+        "keypoints1": keypoints1[idxs[:, 1]].to(dtype),
+        "batch_indexes": torch.zeros(idxs.shape[0], dtype=torch.long, device=keypoints0.device),
+        "ratio": ratio.to(dtype),
+        "mutual": mutual.to(dtype),
+    }
+
+
+def sift_matches(
+    image0: torch.Tensor,
+    image1: torch.Tensor,
+    num_features: int = 2000,
+    upright: bool = False,
+    rootsift: bool = True,
+    descriptor_backend: str = "pyramid",
+    feature: Optional[torch.nn.Module] = None,
+) -> dict[str, torch.Tensor]:
+    r"""Putative SIFT matches of two images with Kornia: every keypoint of image 0 to its nearest neighbour.
+
+    :func:`sift_features` on both images (Kornia's :class:`~kornia.feature.SIFTFeature`, offline), then
+    :func:`match_nn_ratio`: no ratio or mutual filtering, both kept as side information, as in OANet's data.
+
+    Args:
+        image0: grayscale image 0 in [0, 1].
+        image1: grayscale image 1 in [0, 1].
+        num_features: keypoints per image.
+        upright: skip the orientation estimation.
+        rootsift: RootSIFT descriptors (Kornia's default).
+        descriptor_backend: ``"pyramid"`` (default here, faster on CPU) or ``"patch"`` (Kornia's default).
+        feature: a prebuilt local feature to use instead, see :func:`sift_features`.
+
+    Returns:
+        ``{"keypoints0", "keypoints1"}`` :math:`(M, 2)` pixels, ``"batch_indexes"`` :math:`(M,)` zeros,
+        ``"ratio"`` :math:`(M,)` and ``"mutual"`` :math:`(M,)` (0. / 1.), with :math:`M` the number of keypoints
+        found in image 0 (at most ``num_features``). Pass it to FNFilter with the intrinsics: ``fn({**matches, "K0": K0, "K1": K1})``.
+
+    Shape:
+        - image0, image1: :math:`(1, 1, H, W)`
+
+    Example:
+        >>> g = torch.Generator().manual_seed(0)
+        >>> img = torch.rand(1, 1, 64, 64, generator=g)
+        >>> m = sift_matches(img, img.flip(-1), num_features=50)
+        >>> sorted(m), m["keypoints0"].shape[1], bool((m["ratio"] <= 1).all())
+        (['batch_indexes', 'keypoints0', 'keypoints1', 'mutual', 'ratio'], 2, True)
+    """
+    _check_gray(image0, "image0")
+    _check_gray(image1, "image1")
+    if feature is None:
+        feature = KF.SIFTFeature(num_features, upright=upright, rootsift=rootsift,
+                                 descriptor_backend=descriptor_backend, device=image0.device)
+    kp0, desc0 = sift_features(image0, feature=feature)
+    kp1, desc1 = sift_features(image1, feature=feature)
+    return matches_from_features(kp0, desc0, kp1, desc1)
+
+
+def _as_gray_uint8(image: Any, name: str) -> np.ndarray:
+    import cv2
+
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if image.ndim != 2:
+        raise ValueError(f"opencv_sift_matches: {name} must be an (H, W) or (H, W, 3) image, got {image.shape}")
+    if image.dtype != np.uint8:
+        if np.issubdtype(image.dtype, np.floating) and image.size and float(image.max()) <= 1.0:
+            image = image * 255.0
+        image = np.clip(image, 0, 255).astype(np.uint8)
+    return image
+
+
+def opencv_sift_features(
+    image: np.ndarray, num_features: int = 2000, contrast_threshold: float = 1e-5, rootsift: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""OpenCV SIFT keypoints and descriptors of one image, OANet's settings by default.
+
+    ``cv2.SIFT_create(nfeatures=num_features, contrastThreshold=contrast_threshold)``; OpenCV may return a few more
+    keypoints than ``num_features`` (ties in response) or fewer (flat images). OpenCV is imported here only.
+
+    Args:
+        image: ``uint8`` (or float in [0, 1]) grayscale ``(H, W)`` or BGR ``(H, W, 3)``, as from ``cv2.imread``.
+        num_features: OpenCV's ``nfeatures``.
+        contrast_threshold: OpenCV's ``contrastThreshold`` (OANet: 1e-5, i.e. keep weak keypoints too).
+        rootsift: convert the descriptors to RootSIFT (L1 normalize, square root).
+
+    Returns:
+        ``keypoints`` :math:`(N, 2)` float32 pixels and ``descriptors`` :math:`(N, 128)` float32, CPU.
+
+    Shape:
+        - image: :math:`(H, W)` or :math:`(H, W, 3)`
+        - Output: :math:`(N, 2)`, :math:`(N, 128)`
+
+    Example:
+        >>> img = (np.random.default_rng(0).random((80, 80)) * 255).astype(np.uint8)
+        >>> kps, descs = opencv_sift_features(img, num_features=50)
+        >>> kps.shape[0] == descs.shape[0] > 0, descs.shape[1]
+        (True, 128)
+    """
+    import cv2
+
+    sift = cv2.SIFT_create(nfeatures=int(num_features), contrastThreshold=float(contrast_threshold))
+    keypoints, desc = sift.detectAndCompute(_as_gray_uint8(image, "image"), None)
+    points = torch.tensor([kp.pt for kp in keypoints], dtype=torch.float32).reshape(-1, 2)
+    desc = torch.zeros(0, 128) if desc is None else torch.from_numpy(desc.astype(np.float32))
+    if rootsift and desc.numel():
+        desc = (desc / desc.abs().sum(dim=1, keepdim=True).clamp_min(1e-7)).sqrt()
+    return points, desc
+
+
+def opencv_sift_matches(
+    image0: np.ndarray,
+    image1: np.ndarray,
+    num_features: int = 2000,
+    contrast_threshold: float = 1e-5,
+    rootsift: bool = False,
+) -> dict[str, torch.Tensor]:
+    r"""Putative SIFT matches with OpenCV, OANet's dump protocol: SIFT 2000, every keypoint to its nearest neighbour.
+
+    :func:`opencv_sift_features` on both images, then brute-force nearest neighbours (:func:`match_nn_ratio`):
+    Lowe ratio and mutual flag kept, nothing filtered.
+
+    Args:
+        image0: image 0, ``uint8`` (or float in [0, 1]), grayscale ``(H, W)`` or BGR ``(H, W, 3)``.
+        image1: image 1, likewise.
+        num_features: OpenCV's ``nfeatures``.
+        contrast_threshold: OpenCV's ``contrastThreshold``.
+        rootsift: RootSIFT descriptors.
+
+    Returns:
+        The dict of :func:`sift_matches` (float32 tensors, CPU).
+
+    Shape:
+        - image0, image1: :math:`(H, W)` or :math:`(H, W, 3)`
+        - Output: ``keypoints0``, ``keypoints1`` :math:`(M, 2)`; ``batch_indexes``, ``ratio``, ``mutual``
+          :math:`(M,)`
+
+    Example:
+        >>> rng = np.random.default_rng(0)
+        >>> img = (rng.random((80, 80)) * 255).astype(np.uint8)
+        >>> m = opencv_sift_matches(img, img[:, ::-1].copy(), num_features=100)
+        >>> m["keypoints0"].shape[0] == m["ratio"].shape[0] > 0
+        True
+    """
+    kp0, desc0 = opencv_sift_features(image0, num_features, contrast_threshold, rootsift)
+    kp1, desc1 = opencv_sift_features(image1, num_features, contrast_threshold, rootsift)
+    return matches_from_features(kp0, desc0, kp1, desc1)
+
+
+def approximate_intrinsics(
+    height: int,
+    width: int,
+    fov_deg: Optional[float] = None,
+    focal_factor: float = APPROXIMATE_FOCAL_FACTOR,
+    dtype: torch.dtype = torch.float32,
+    device: Optional[torch.device] = None,
+) -> torch.Tensor:
+    r"""A pinhole ``K`` guessed from the image size, for images without calibration.
+
+    The focal length is :math:`f_x = f_y = \text{focal\_factor} \cdot \max(H, W)` (1.2 by default, a horizontal
+    field of view of about 45 degrees on the larger side, typical of phone and compact cameras), or, when
+    ``fov_deg`` is given, :math:`\max(H, W) / (2 \tan(\text{fov} / 2))` with ``fov_deg`` the field of view along the
+    larger side. The principal point is the image centre, :math:`((W - 1) / 2, (H - 1) / 2)` with pixel centres at
+    integers. A wrong focal length biases the pose: use real intrinsics (EXIF, calibration) whenever possible.
+
+    Args:
+        height: image height in pixels.
+        width: image width in pixels.
+        fov_deg: field of view along the larger side in degrees, in (0, 180); overrides ``focal_factor``.
+        focal_factor: focal length as a multiple of the larger side.
+        dtype: the output dtype.
+        device: the output device.
+
+    Returns:
+        ``K``.
+
+    Shape:
+        - Output: :math:`(3, 3)`
+
+    Example:
+        >>> approximate_intrinsics(480, 640)
+        tensor([[768.0000,   0.0000, 319.5000],
+                [  0.0000, 768.0000, 239.5000],
+                [  0.0000,   0.0000,   1.0000]])
+        >>> round(approximate_intrinsics(480, 640, fov_deg=90.0)[0, 0].item(), 3)
+        320.0
+    """
+    if height <= 0 or width <= 0:
+        raise ValueError(f"approximate_intrinsics: image size must be positive, got {height} x {width}")
+    side = max(height, width)
+    if fov_deg is not None:
+        if not 0.0 < fov_deg < 180.0:
+            raise ValueError(f"approximate_intrinsics: fov_deg must lie in (0, 180), got {fov_deg}")
+        focal = side / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
+    else:
+        if focal_factor <= 0:
+            raise ValueError(f"approximate_intrinsics: focal_factor must be positive, got {focal_factor}")
+        focal = focal_factor * side
+    return torch.tensor(
+        [[focal, 0.0, (width - 1) / 2.0], [0.0, focal, (height - 1) / 2.0], [0.0, 0.0, 1.0]], dtype=dtype, device=device
+    )

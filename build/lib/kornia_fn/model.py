@@ -1,0 +1,195 @@
+"""FN-Net: OANet's two-stage order-aware network with filtering noise blocks at level 2.
+
+One stage (:class:`OrderAwareStage`)::
+
+    (B, C_in, N) --conv--> (B, C, N) --PointCN x d/2--> f1 (B, C, N)
+        --DiffPool--> (B, C, K) --level 2 (FN blocks or OAFilters)--> (B, C, K)
+        --DiffUnpool(f1)--> (B, C, N) --concat f1--> (B, 2C, N)
+        --PointCN(2C->C), PointCN x (d/2 - 1)--> (B, C, N) --conv--> logits (B, N)
+
+:class:`FNNet` chains stages: stage 1 sees the coordinates and side channels, every later stage also the
+previous stage's epipolar residual and weights (both detached). Each stage's weights
+``relu(tanh(logits))`` give an essential matrix by the weighted eight-point. ``level2="oa"`` turns the same
+class into OANet, for ablations.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Optional
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .geometry import symmetric_epipolar_distance, weighted_eight_point
+from .layers import DiffPool, DiffUnpool, FilteringNoiseBlock, OAFilter, PointCN, PointwiseConv, SoftThresholdForm
+
+__all__ = ["FNNet", "OrderAwareStage", "logits_to_weights"]
+
+Level2 = Literal["fn", "oa"]
+
+
+def logits_to_weights(logits: torch.Tensor) -> torch.Tensor:
+    """OANet's eight-point weights in [0, 1): ``relu(tanh(logits))``."""
+    return F.relu(torch.tanh(logits))
+
+
+class OrderAwareStage(nn.Module):
+    r"""One order-aware stage: level 1 on correspondences, level 2 on clusters, back to logits.
+
+    Args:
+        in_channels: channels of the per-correspondence input.
+        channels: feature width :math:`C`.
+        clusters: number of clusters :math:`K` of the differentiable pooling.
+        depth: PointCN blocks of level 1 in all (half before pooling, half after, as OANet's depth 6).
+        level2: ``"fn"`` (filtering noise blocks) or ``"oa"`` (OANet's OAFilters).
+        level2_blocks: how many level-2 layers.
+        soft_threshold: form of the FN blocks' soft threshold.
+        shrinkage_hidden: hidden FC width of the shrinkage (``None``: :math:`C`).
+
+    Shape:
+        - Input: :math:`(B, C_{in}, N)`, mask :math:`(B, N)`
+        - Output: logits :math:`(B, N)`
+
+    Example:
+        >>> OrderAwareStage(4, channels=16, clusters=4, level2_blocks=1)(torch.randn(2, 4, 30)).shape
+        torch.Size([2, 30])
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        channels: int = 128,
+        clusters: int = 500,
+        depth: int = 6,
+        level2: Level2 = "fn",
+        level2_blocks: int = 3,
+        soft_threshold: SoftThresholdForm = "linear",
+        shrinkage_hidden: Optional[int] = None,
+    ) -> None:
+        super().__init__()
+        if depth < 2 or depth % 2:
+            raise ValueError(f"OrderAwareStage: depth must be an even number >= 2, got {depth}.")
+        if level2 not in ("fn", "oa"):
+            raise ValueError(f"OrderAwareStage: level2 must be 'fn' or 'oa', got {level2!r}.")
+        half = depth // 2
+        self.embed = PointwiseConv(in_channels, channels)
+        self.level1_down = nn.ModuleList(PointCN(channels) for _ in range(half))
+        self.pool = DiffPool(channels, clusters)
+        if level2 == "fn":
+            level2_layers = [FilteringNoiseBlock(channels, shrinkage_hidden, soft_threshold) for _ in range(level2_blocks)]
+        else:
+            level2_layers = [OAFilter(channels, clusters) for _ in range(level2_blocks)]
+        self.level2 = nn.Sequential(*level2_layers)
+        self.unpool = DiffUnpool(channels, clusters)
+        self.level1_up = nn.ModuleList([PointCN(2 * channels, channels)] + [PointCN(channels) for _ in range(half - 1)])
+        self.head = PointwiseConv(channels, 1)
+
+    def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+        x = self.embed(x)
+        for block in self.level1_down:
+            x = block(x, mask)
+        clusters = self.level2(self.pool(x, mask))
+        x = torch.cat([x, self.unpool(x, clusters, mask)], dim=1)
+        for block in self.level1_up:
+            x = block(x, mask)
+        return self.head(x)[:, 0]
+
+
+class FNNet(nn.Module):
+    r"""FN-Net (default) or OANet (``level2="oa"``): inlier logits and essential matrices per stage.
+
+    Defaults are FN-Net's published shape: 2 stages of depth 6, 128 channels, 500 clusters, with OANet's
+    three level-2 layers replaced by three filtering noise blocks (the paper does not say how many), and the
+    linear soft threshold (the quadratic form the paper prefers trained worse in this project's ablation,
+    docs/results.md).
+
+    Args:
+        side_channels: extra per-correspondence inputs after the 4 coordinates (e.g. 2 for the Lowe ratio
+            and the mutual-nearest flag).
+        channels: feature width.
+        clusters: clusters of the differentiable pooling.
+        depth: level-1 PointCN blocks per stage.
+        stages: number of stages (OANet++ uses 2).
+        level2: ``"fn"`` or ``"oa"``.
+        level2_blocks: level-2 layers per stage.
+        soft_threshold: ``"linear"`` or ``"quadratic"``, see :func:`kornia_fn.layers.soft_threshold`.
+        shrinkage_hidden: hidden FC width of the shrinkage (``None``: ``channels``).
+
+    Returns:
+        A dict of lists, one entry per stage: ``logits`` :math:`(B, N)`, ``weights`` :math:`(B, N)` in [0, 1)
+        and ``E`` :math:`(B, 3, 3)` (unit Frobenius norm, :math:`x_1^\top E x_0 = 0`). Padded entries
+        (``mask`` False) have logit 0 and weight 0.
+
+    Shape:
+        - xs: :math:`(B, N, 4)` normalized ``[x0, y0, x1, y1]``, :math:`N \ge 8`
+        - side: :math:`(B, N, S)`
+        - mask: :math:`(B, N)` bool
+
+    Example:
+        >>> net = FNNet(channels=16, clusters=4, level2_blocks=1)
+        >>> out = net(torch.rand(2, 50, 4))
+        >>> out["logits"][-1].shape, out["E"][-1].shape
+        (torch.Size([2, 50]), torch.Size([2, 3, 3]))
+    """
+
+    def __init__(
+        self,
+        side_channels: int = 0,
+        channels: int = 128,
+        clusters: int = 500,
+        depth: int = 6,
+        stages: int = 2,
+        level2: Level2 = "fn",
+        level2_blocks: int = 3,
+        soft_threshold: SoftThresholdForm = "linear",
+        shrinkage_hidden: Optional[int] = None,
+    ) -> None:
+        super().__init__()
+        if stages < 1:
+            raise ValueError(f"FNNet: stages must be >= 1, got {stages}.")
+        self.config = dict(
+            side_channels=side_channels, channels=channels, clusters=clusters, depth=depth, stages=stages,
+            level2=level2, level2_blocks=level2_blocks, soft_threshold=soft_threshold,
+            shrinkage_hidden=shrinkage_hidden,
+        )
+        stage_args = dict(
+            channels=channels, clusters=clusters, depth=depth, level2=level2, level2_blocks=level2_blocks,
+            soft_threshold=soft_threshold, shrinkage_hidden=shrinkage_hidden,
+        )
+        first = 4 + side_channels
+        self.stages = nn.ModuleList(
+            [OrderAwareStage(first, **stage_args)] + [OrderAwareStage(first + 2, **stage_args) for _ in range(stages - 1)]
+        )
+
+    @property
+    def side_channels(self) -> int:
+        return int(self.config["side_channels"])
+
+    def forward(
+        self, xs: torch.Tensor, side: Optional[torch.Tensor] = None, mask: Optional[torch.Tensor] = None
+    ) -> dict[str, list[torch.Tensor]]:
+        features = xs if side is None else torch.cat([xs, side.to(xs.dtype)], dim=-1)
+        if features.shape[-1] != 4 + self.side_channels:
+            raise ValueError(
+                f"FNNet: expected 4 coordinates + {self.side_channels} side channels per correspondence, "
+                f"got {features.shape[-1]} values."
+            )
+        x0, x1 = xs[..., :2], xs[..., 2:]
+        inputs = features.transpose(1, 2)
+        outputs: dict[str, list[torch.Tensor]] = {"logits": [], "weights": [], "E": []}
+        for index, stage in enumerate(self.stages):
+            if index > 0:
+                residual = symmetric_epipolar_distance(x0, x1, outputs["E"][-1]).detach()
+                previous = outputs["weights"][-1].detach()
+                stage_input = torch.cat([inputs, residual[:, None].to(xs.dtype), previous[:, None]], dim=1)
+            else:
+                stage_input = inputs
+            logits = stage(stage_input, mask)
+            if mask is not None:
+                logits = torch.where(mask, logits, torch.zeros_like(logits))
+            weights = logits_to_weights(logits)
+            outputs["logits"].append(logits)
+            outputs["weights"].append(weights)
+            outputs["E"].append(weighted_eight_point(x0, x1, weights, mask))
+        return outputs

@@ -1,0 +1,219 @@
+"""End-to-end fine-tuning: a learned matcher upstream of FNFilter, trained through its weighted eight-point.
+
+:class:`MatchAndFilter` is a complete, differentiable two-view pipeline:
+
+1. keypoints from a fixed detector (any :class:`kornia.feature` detector; SIFT by default, computed once),
+2. :class:`DescriptorHead`, a small CNN whose dense descriptors are sampled at the keypoints,
+3. :class:`SoftMatcher`: for every keypoint of image 0, a softmax over the descriptor similarities of image 1
+   gives the *expected* matching position, differentiable in the descriptors, plus the Lowe ratio and the
+   mutual-nearest flag of the hard match (FN-Net's side inputs, not differentiated),
+4. :class:`~kornia_fn.FNFilter`: inlier weights and the weighted eight-point E.
+
+:func:`pipeline_loss` (classification + essential loss of :mod:`kornia_fn.losses`) back-propagates through
+the eight-point into the soft positions and from there into the descriptor head. Either part can be frozen:
+``freeze_filter`` keeps a pretrained FN-Net fixed and trains only the matcher (gradients still flow *through*
+the filter), ``freeze_descriptor`` trains only the filter on the matcher's output.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .errors import InputError
+from .filter import FNFilter
+from .geometry import LABEL_THRESHOLD, essential_from_pose, inlier_labels, normalize_keypoints, symmetric_epipolar_distance
+from .losses import classification_loss, essential_loss, virtual_correspondences
+
+__all__ = ["DescriptorHead", "MatchAndFilter", "SoftMatcher", "pipeline_loss"]
+
+
+class DescriptorHead(nn.Module):
+    r"""A small CNN of unit-norm dense descriptors, sampled at keypoints.
+
+    Args:
+        dim: descriptor length.
+        width: channels of the hidden layers.
+
+    Shape:
+        - image: :math:`(1, 1, H, W)` grayscale in [0, 1], keypoints :math:`(N, 2)` pixels
+        - Output: :math:`(N, D)`
+
+    Example:
+        >>> DescriptorHead(dim=16)(torch.rand(1, 1, 64, 64), torch.rand(10, 2) * 63).shape
+        torch.Size([10, 16])
+    """
+
+    def __init__(self, dim: int = 64, width: int = 32) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(1, width, 3, padding=1), nn.ReLU(),
+            nn.Conv2d(width, width, 3, padding=1, stride=2), nn.ReLU(),
+            nn.Conv2d(width, width, 3, padding=1), nn.ReLU(),
+            nn.Conv2d(width, dim, 3, padding=1),
+        )
+
+    def forward(self, image: torch.Tensor, keypoints: torch.Tensor) -> torch.Tensor:
+        dense = self.net(image)
+        height, width = image.shape[-2:]
+        grid = torch.stack([keypoints[:, 0] / (width - 1), keypoints[:, 1] / (height - 1)], -1) * 2 - 1
+        sampled = F.grid_sample(dense, grid[None, None].to(dense.dtype), align_corners=True)[0, :, 0].T
+        return F.normalize(sampled, dim=-1)
+
+
+class SoftMatcher(nn.Module):
+    r"""Differentiable nearest-neighbour matching: expected positions under a softmax over similarities.
+
+    Args:
+        temperature: softmax temperature on the cosine similarities.
+
+    Returns:
+        ``keypoints1`` :math:`(N_0, 2)` (the expected partner of each keypoint of image 0), ``ratio`` and
+        ``mutual`` :math:`(N_0,)` of the hard nearest neighbour (no gradient).
+
+    Shape:
+        - desc0 :math:`(N_0, D)`, desc1 :math:`(N_1, D)`, keypoints1 :math:`(N_1, 2)`
+
+    Example:
+        >>> d = F.normalize(torch.randn(5, 8), dim=-1)
+        >>> out = SoftMatcher(0.01)(d, d, torch.arange(10.).reshape(5, 2))
+        >>> torch.allclose(out["keypoints1"], torch.arange(10.).reshape(5, 2), atol=1e-3)
+        True
+    """
+
+    def __init__(self, temperature: float = 0.05) -> None:
+        super().__init__()
+        self.temperature = temperature
+
+    def forward(self, desc0: torch.Tensor, desc1: torch.Tensor, keypoints1: torch.Tensor) -> dict[str, torch.Tensor]:
+        similarity = desc0 @ desc1.T
+        assignment = torch.softmax(similarity / self.temperature, dim=1)
+        with torch.no_grad():
+            distance = (2 - 2 * similarity).clamp_min(0).sqrt()
+            nearest = distance.topk(min(2, distance.shape[1]), dim=1, largest=False)
+            ratio = nearest.values[:, 0] / nearest.values[:, -1].clamp_min(1e-8)
+            mutual = (distance.argmin(dim=0)[nearest.indices[:, 0]] == torch.arange(len(desc0), device=desc0.device))
+        return {"keypoints1": assignment @ keypoints1, "ratio": ratio, "mutual": mutual.to(desc0.dtype)}
+
+
+class MatchAndFilter(nn.Module):
+    r"""Descriptor head, soft matcher and FNFilter as one module, trainable end to end.
+
+    Args:
+        fn_filter: the filter (e.g. ``FNFilter(pretrained="sift", robust=None)``); it must take
+            ``("ratio", "mutual")`` or no side information, and end with the differentiable eight-point
+            (``robust=None``: the gradient of the pose loss flows through it).
+        descriptor: the descriptor head (default :class:`DescriptorHead`).
+        matcher: the soft matcher (default :class:`SoftMatcher`).
+        freeze_filter: keep the filter's parameters (and batch statistics) fixed.
+        freeze_descriptor: keep the descriptor head fixed.
+
+    Returns:
+        FNFilter's dict for the pairs (dict layout: flat over all pairs with ``batch_indexes``), plus the
+        differentiable ``keypoints0`` / ``keypoints1`` it was given.
+
+    Example:
+        >>> pipeline = MatchAndFilter(FNFilter(channels=16, clusters=4, depth=2, level2_blocks=1))
+        >>> K = torch.tensor([[50., 0., 32.], [0., 50., 32.], [0., 0., 1.]])
+        >>> out = pipeline([torch.rand(1, 1, 64, 64)], [torch.rand(1, 1, 64, 64)],
+        ...                [torch.rand(20, 2) * 63], [torch.rand(20, 2) * 63], K[None], K[None])
+        >>> out["weights"].shape, out["E"].shape
+        (torch.Size([20]), torch.Size([1, 3, 3]))
+    """
+
+    def __init__(
+        self,
+        fn_filter: FNFilter,
+        descriptor: Optional[nn.Module] = None,
+        matcher: Optional[nn.Module] = None,
+        freeze_filter: bool = False,
+        freeze_descriptor: bool = False,
+    ) -> None:
+        super().__init__()
+        unsupported = set(fn_filter.side_info) - {"ratio", "mutual"}
+        if unsupported:
+            raise InputError(f"MatchAndFilter: the soft matcher provides ratio and mutual, not {sorted(unsupported)}.")
+        if fn_filter.robust is not None:
+            raise InputError(
+                "MatchAndFilter: the filter's robust step is not differentiable; build it with robust=None "
+                "(e.g. FNFilter(pretrained='sift', robust=None)) so the pose loss reaches the descriptors."
+            )
+        self.fn_filter = fn_filter
+        self.descriptor = descriptor if descriptor is not None else DescriptorHead()
+        self.matcher = matcher if matcher is not None else SoftMatcher()
+        self.freeze_filter = freeze_filter
+        self.freeze_descriptor = freeze_descriptor
+        for part, frozen in ((self.fn_filter, freeze_filter), (self.descriptor, freeze_descriptor)):
+            for p in part.parameters():
+                p.requires_grad_(not frozen)
+
+    def train(self, mode: bool = True) -> "MatchAndFilter":
+        super().train(mode)
+        if self.freeze_filter:
+            self.fn_filter.eval()
+        if self.freeze_descriptor:
+            self.descriptor.eval()
+        return self
+
+    def forward(
+        self,
+        images0: list[torch.Tensor],
+        images1: list[torch.Tensor],
+        keypoints0: list[torch.Tensor],
+        keypoints1: list[torch.Tensor],
+        K0: torch.Tensor,
+        K1: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        kp0_all, kp1_all, ratios, mutuals, pair_ids = [], [], [], [], []
+        for pair, (image0, image1, kp0, kp1) in enumerate(zip(images0, images1, keypoints0, keypoints1)):
+            matched = self.matcher(self.descriptor(image0, kp0), self.descriptor(image1, kp1), kp1)
+            kp0_all.append(kp0)
+            kp1_all.append(matched["keypoints1"])
+            ratios.append(matched["ratio"])
+            mutuals.append(matched["mutual"])
+            pair_ids.append(torch.full((len(kp0),), pair, dtype=torch.long, device=kp0.device))
+        matches = {"keypoints0": torch.cat(kp0_all), "keypoints1": torch.cat(kp1_all),
+                   "batch_indexes": torch.cat(pair_ids), "ratio": torch.cat(ratios), "mutual": torch.cat(mutuals)}
+        out = self.fn_filter({**matches, "K0": K0, "K1": K1})
+        out.update(matches)
+        return out
+
+
+def pipeline_loss(
+    out: dict[str, torch.Tensor],
+    K0: torch.Tensor,
+    K1: torch.Tensor,
+    R: torch.Tensor,
+    t: torch.Tensor,
+    essential_weight: float = 1.0,
+    classification_weight: float = 0.1,
+    label_threshold: float = LABEL_THRESHOLD,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    r"""Essential loss on virtual correspondences plus the balanced classification loss, for :class:`MatchAndFilter`.
+
+    Labels come from the ground-truth residual of the (soft) correspondences, detached. Pairs that FNFilter
+    marked invalid (fewer than 8 matches) are left out.
+
+    Shape:
+        - K0, K1, R: :math:`(B, 3, 3)`, t: :math:`(B, 3, 1)`
+    """
+    valid = out["valid"]
+    essential = out["E"].new_zeros(())
+    if bool(valid.any()):
+        x0, x1 = virtual_correspondences(R[valid].double(), t[valid].double())
+        essential = essential_loss(out["E"][valid], x0.to(out["E"].dtype), x1.to(out["E"].dtype))
+    batch_indexes = out["batch_indexes"]
+    E_true = essential_from_pose(R, t)
+    x0 = normalize_keypoints(out["keypoints0"][:, None], K0[batch_indexes])[:, 0]
+    x1 = normalize_keypoints(out["keypoints1"][:, None], K1[batch_indexes])[:, 0]
+    residual = symmetric_epipolar_distance(x0[:, None], x1[:, None], E_true[batch_indexes])[:, 0].detach()
+    labels = inlier_labels(residual, label_threshold)
+    per_pair = [classification_loss(out["logits"][batch_indexes == b][None], labels[batch_indexes == b][None])
+                for b in valid.nonzero()[:, 0].tolist()]
+    classification = torch.stack(per_pair).mean() if per_pair else out["logits"].new_zeros(())
+    total = essential_weight * essential + classification_weight * classification
+    return total, {"essential": essential.detach(), "classification": classification.detach(),
+                   "inlier_share": labels.float().mean()}

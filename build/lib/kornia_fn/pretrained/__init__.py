@@ -1,0 +1,189 @@
+"""Checkpoints of FNFilter: saving, loading (``weights_only=True``) and the weights shipped in the package."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import re
+import zipfile
+from pathlib import Path
+from typing import Any, Union
+
+import torch
+
+from ..atomic import atomic_output
+from ..errors import InputError, InputTypeError
+from ..model import FNNet
+
+__all__ = [
+    "CheckpointReadError",
+    "DEFAULT_WEIGHTS",
+    "PRETRAINED_WEIGHTS",
+    "load_checkpoint",
+    "load_torch_file",
+    "pretrained_path",
+    "save_checkpoint",
+]
+
+#: The weights shipped in the package, by name: ``FNFilter(pretrained=NAME)``. Each has a card beside it.
+PRETRAINED_WEIGHTS = {
+    "any": Path(__file__).with_name("fn_net_any.pt"),  # coordinates only: the output of every matcher
+    "sift": Path(__file__).with_name("fn_net_sift.pt"),  # + SIFT's Lowe ratio and mutual-nearest flag
+}
+
+#: What ``FNFilter(pretrained=True)`` loads.
+DEFAULT_WEIGHTS = "any"
+
+FORMAT = "kornia_fn.checkpoint.v1"
+
+
+def save_checkpoint(path: Union[str, Path], model: FNNet, side_info: tuple[str, ...] = (), half: bool = False,
+                    overwrite: bool = False, **meta: Any) -> None:
+    """Write ``model``'s configuration and weights (optionally stored in float16) to ``path``, atomically.
+
+    Args:
+        path: the checkpoint file.
+        model: the network.
+        side_info: the :class:`~kornia_fn.FNFilter` names of its side inputs, in order.
+        half: store floating-point weights in float16.
+        overwrite: replace an existing file at ``path``.
+        **meta: free entries (plain data) stored under ``meta``.
+
+    Raises:
+        OutputPathError: ``path`` is a folder, or exists and ``overwrite`` is False.
+    """
+    state = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().clone() for k, v in model.state_dict().items()}
+    content = {"format": FORMAT, "config": dict(model.config), "side_info": list(side_info), "state_dict": state, "meta": meta}
+    with atomic_output(path, overwrite) as temporary:
+        torch.save(content, temporary)
+
+
+class CheckpointReadError(InputError):
+    """A checkpoint file that torch cannot load safely: empty or cut short (``truncated`` is True), refused because
+    loading it would run code, or not a torch file at all. The message names the file; ``reason`` says what is
+    wrong without it."""
+
+    def __init__(self, path: Path, what: str, reason: str, truncated: bool) -> None:
+        super().__init__(f"{what} {path} {reason}.")
+        self.reason = reason
+        self.truncated = truncated
+
+
+def _cut_short(path: Path) -> bool:
+    """Whether ``path`` starts like torch's zip archive but lacks the archive's end: a truncated copy."""
+    with path.open("rb") as file:
+        head = file.read(4)
+    return b"PK\x03\x04".startswith(head) and not zipfile.is_zipfile(path)
+
+
+def _first_sentence(error: Exception) -> str:
+    text = " ".join(str(error).split())
+    return f"{type(error).__name__}: {text.split('. ')[0].rstrip('.')}"
+
+
+def load_torch_file(path: Path, what: str) -> Any:
+    """``torch.load(path, weights_only=True)`` on the CPU, with errors that name the file and say what is wrong.
+
+    Only tensors and plain data (dicts, lists, strings, numbers) are built: a file whose pickle would run code is
+    refused, never executed.
+
+    Args:
+        path: the file.
+        what: what the file should be, for the messages (e.g. ``"FNFilter checkpoint"``).
+
+    Returns:
+        The loaded content.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        CheckpointReadError: the file is empty or truncated, would run code, or is not a torch file.
+
+    Example:
+        >>> import tempfile
+        >>> path = Path(tempfile.mkdtemp()) / "x.pt"
+        >>> torch.save({"w": torch.ones(2)}, path)
+        >>> load_torch_file(path, "test file")["w"].tolist()
+        [1.0, 1.0]
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    if path.stat().st_size == 0:
+        raise CheckpointReadError(path, what, "is empty (0 bytes): the file is truncated", truncated=True)
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for a corrupt or foreign file
+        cause = error
+    forbidden = re.search(r"Unsupported global: GLOBAL (\S+)", str(cause))
+    if isinstance(cause, pickle.UnpicklingError) and forbidden:
+        raise CheckpointReadError(path, what, "could not be read safely and is refused: loading it would run code or "
+                                  f"build objects other than tensors and plain data ({forbidden.group(1)})",
+                                  truncated=False) from None
+    if _cut_short(path):
+        raise CheckpointReadError(path, what, "could not be read: the file is truncated (an interrupted copy or "
+                                  f"download) ({_first_sentence(cause)})", truncated=True) from cause
+    raise CheckpointReadError(path, what, "could not be read: it is not a torch file of tensors and plain data",
+                              truncated=False) from cause
+
+
+def _read(path: Path) -> dict[str, Any]:
+    checkpoint = load_torch_file(path, "FNFilter checkpoint")
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
+        raise ValueError(
+            f"FNFilter checkpoint {path} is not a kornia_fn checkpoint (expected format {FORMAT!r}); "
+            "export a Lightning checkpoint with `kornia-fn export`."
+        )
+    for key in ("config", "state_dict"):
+        if key not in checkpoint:
+            raise ValueError(f"FNFilter checkpoint {path} has no {key!r} entry.")
+    return checkpoint
+
+
+def pretrained_path(pretrained: Union[bool, str, Path]) -> Path:
+    """The file of ``pretrained``: ``True`` (:data:`DEFAULT_WEIGHTS`), a name of :data:`PRETRAINED_WEIGHTS` or a path.
+
+    Example:
+        >>> pretrained_path("sift").name
+        'fn_net_sift.pt'
+    """
+    if pretrained is True:
+        pretrained = DEFAULT_WEIGHTS
+    if isinstance(pretrained, str) and pretrained in PRETRAINED_WEIGHTS:
+        path = PRETRAINED_WEIGHTS[pretrained]
+        if not path.is_file():
+            raise FileNotFoundError(f"FNFilter(pretrained={pretrained!r}): the shipped weights {path} are missing from the package.")
+        return path
+    if isinstance(pretrained, bool) or not isinstance(pretrained, (str, os.PathLike)):
+        raise InputTypeError(
+            f"FNFilter: pretrained must be False, True, a name of the shipped weights {sorted(PRETRAINED_WEIGHTS)} "
+            f"or a checkpoint path, got {pretrained!r}."
+        )
+    path = Path(pretrained)
+    if not path.suffix and not path.exists():
+        raise InputError(
+            f"FNFilter: unknown pretrained weights {str(pretrained)!r}; the shipped ones are "
+            f"{sorted(PRETRAINED_WEIGHTS)}, or pass a checkpoint path."
+        )
+    return path
+
+
+def _check_finite_state(state: dict[str, torch.Tensor], path: Path) -> None:
+    bad = [key for key, value in state.items() if value.is_floating_point() and not bool(torch.isfinite(value).all())]
+    if bad:
+        raise ValueError(f"FNFilter checkpoint {path} holds NaN or inf weights in {bad[:5]}{' ...' if len(bad) > 5 else ''}.")
+
+
+def load_checkpoint(pretrained: Union[bool, str, Path]) -> tuple[FNNet, tuple[str, ...]]:
+    """The network and side information of a checkpoint named as :func:`pretrained_path` resolves it."""
+    path = pretrained_path(pretrained)
+    checkpoint = _read(path)
+    try:
+        model = FNNet(**checkpoint["config"])
+    except TypeError as error:
+        raise ValueError(f"FNFilter checkpoint {path} has an invalid config: {error}") from error
+    state = {k: v.float() if v.is_floating_point() else v for k, v in checkpoint["state_dict"].items()}
+    _check_finite_state(state, path)
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as error:
+        raise ValueError(f"FNFilter checkpoint {path} does not match its config: {error}") from error
+    return model, tuple(checkpoint.get("side_info", ()))

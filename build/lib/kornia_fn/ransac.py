@@ -1,0 +1,479 @@
+r"""Guided RANSAC in torch: a robust essential matrix from FN-Net's weights, batched, on the input's device.
+
+NG-RANSAC's idea (Brachmann and Rother, 2019) on top of :mod:`kornia_fn.geometry`: minimal samples are drawn in
+proportion to the network's weights, every sample is solved by Kornia's five-point solver
+(:func:`kornia.geometry.epipolar.find_essential`, up to ten candidates) or by the eight-point
+(:func:`kornia_fn.geometry.weighted_eight_point`), every candidate is scored on all correspondences with an MSAC
+(truncated) Sampson score, and the best one is refined by a few rounds of weighted eight-point on its inliers
+(local optimization), each kept only when it scores better. The pose comes from
+:func:`kornia_fn.geometry.pose_from_essential` with the cheirality test on the inliers.
+
+Everything runs batched over pairs and hypotheses in torch (no OpenCV, no numpy), on CPU or CUDA. Inputs are
+*normalized* camera coordinates (``K`` removed) and ``E`` follows the project's convention
+:math:`x_1^\top E x_0 = 0`. The threshold is therefore in normalized units too: a pixel threshold ``t_px`` becomes
+``t_px / f`` for a focal length ``f`` in pixels (e.g. the mean focal of the two cameras), as OpenCV's
+``findEssentialMat`` threshold on normalized points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple, Optional, Union
+
+import torch
+from kornia.geometry.epipolar import find_essential, sampson_epipolar_distance
+
+from .errors import InputError
+from .geometry import pose_from_essential, weighted_eight_point
+
+__all__ = ["GuidedRansacConfig", "GuidedRansacResult", "SOLVERS", "guided_ransac"]
+
+#: Minimal sample size of each solver.
+SOLVERS = {"five_point": 5, "eight_point": 8}
+
+#: Most Sampson distances (candidates x correspondences) evaluated at once; bounds the memory of one call.
+MAX_SCORED_ELEMENTS = 2**23
+
+
+class GuidedRansacResult(NamedTuple):
+    r"""What :func:`guided_ransac` returns; every field is ``(B, ...)``.
+
+    Attributes:
+        E: essential matrices :math:`x_1^\top E x_0 = 0`, unit Frobenius norm, NaN where not ``valid``.
+        R: rotations of the motion :math:`X_1 = R X_0 + t`, NaN where not ``valid``.
+        t: unit translations ``(B, 3, 1)``, NaN where not ``valid``.
+        inliers: ``(B, N)`` bool, Sampson distance at most the threshold (never padding); all False where not valid.
+        num_inliers: ``(B,)`` int64.
+        score: ``(B,)`` MSAC score :math:`\sum_i \max(0, 1 - d_i^2 / \tau^2)`, higher is better (0 where not valid).
+        valid: ``(B,)`` bool.
+    """
+
+    E: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+    inliers: torch.Tensor
+    num_inliers: torch.Tensor
+    score: torch.Tensor
+    valid: torch.Tensor
+
+
+def _check_inputs(
+    x0: torch.Tensor, x1: torch.Tensor, weights: torch.Tensor, mask: Optional[torch.Tensor]
+) -> None:
+    if not isinstance(x0, torch.Tensor) or x0.dim() != 3 or x0.shape[-1] != 2:
+        raise InputError(f"guided_ransac: x0 must be a (B, N, 2) tensor, got {getattr(x0, 'shape', type(x0))}")
+    if not isinstance(x1, torch.Tensor) or x1.shape != x0.shape:
+        raise InputError(f"guided_ransac: x1 must have x0's shape {tuple(x0.shape)}, got {getattr(x1, 'shape', type(x1))}")
+    if not x0.is_floating_point() or not x1.is_floating_point():
+        raise InputError(f"guided_ransac: x0 and x1 must be floating point, got {x0.dtype} and {x1.dtype}")
+    if not isinstance(weights, torch.Tensor) or weights.shape != x0.shape[:2]:
+        raise InputError(
+            f"guided_ransac: weights must be a (B, N) = {tuple(x0.shape[:2])} tensor, "
+            f"got {getattr(weights, 'shape', type(weights))}"
+        )
+    if not weights.is_floating_point():
+        raise InputError(f"guided_ransac: weights must be floating point, got {weights.dtype}")
+    if mask is not None:
+        if not isinstance(mask, torch.Tensor) or mask.shape != x0.shape[:2]:
+            raise InputError(
+                f"guided_ransac: mask must be a (B, N) = {tuple(x0.shape[:2])} tensor, "
+                f"got {getattr(mask, 'shape', type(mask))}"
+            )
+        if mask.dtype != torch.bool:
+            raise InputError(f"guided_ransac: mask must be bool, got {mask.dtype}")
+
+
+def _threshold_per_pair(threshold: Union[float, torch.Tensor], batch: int, like: torch.Tensor) -> torch.Tensor:
+    """``threshold`` as a positive float64 ``(B,)`` tensor on ``like``'s device."""
+    thr = torch.as_tensor(threshold, dtype=torch.float64, device=like.device)
+    if thr.dim() == 0:
+        thr = thr.expand(batch)
+    if thr.shape != (batch,):
+        raise InputError(f"guided_ransac: threshold must be a float or a ({batch},) tensor, got shape {tuple(thr.shape)}")
+    if not bool(torch.isfinite(thr).all()) or not bool((thr > 0).all()):
+        raise InputError(f"guided_ransac: threshold must be positive and finite, got {thr.tolist()}")
+    return thr
+
+
+def _check_options(
+    num_hypotheses: int, local_optimization_rounds: int, uniform_share: float, solver: str, sampling_power: float
+) -> None:
+    if not float(sampling_power) > 0:
+        raise InputError(f"guided_ransac: sampling_power must be positive, got {sampling_power}")
+    if solver not in SOLVERS:
+        raise InputError(f"guided_ransac: solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+    if int(num_hypotheses) < 1:
+        raise InputError(f"guided_ransac: num_hypotheses must be >= 1, got {num_hypotheses}")
+    if int(local_optimization_rounds) < 0:
+        raise InputError(f"guided_ransac: local_optimization_rounds must be >= 0, got {local_optimization_rounds}")
+    if not 0.0 < float(uniform_share) <= 1.0:
+        raise InputError(f"guided_ransac: uniform_share must lie in (0, 1], got {uniform_share}")
+
+
+def sampling_probabilities(
+    weights: torch.Tensor, valid: torch.Tensor, uniform_share: float, power: float = 1.0
+) -> torch.Tensor:
+    r"""Per-correspondence sampling probabilities: the weights, raised to ``power``, mixed with a uniform share.
+
+    :math:`p_i = (1 - \epsilon)\, w_i^\gamma / \sum_j w_j^\gamma + \epsilon / M` over the ``M`` valid
+    correspondences (negative weights count as zero; a pair whose weights are all zero is sampled uniformly). A
+    power :math:`\gamma > 1` sharpens weights that saturate near one, as FN-Net's :math:`\tanh` weights do. The uniform share
+    :math:`\epsilon` gives every valid correspondence a positive probability, so a minimal sample without
+    replacement exists even when fewer weights than its size are positive.
+
+    Shape:
+        - weights, valid: :math:`(B, N)`
+        - Output: :math:`(B, N)`, rows sum to one (zero rows where no correspondence is valid)
+
+    Example:
+        >>> p = sampling_probabilities(torch.tensor([[1., 0., 0., 0.]]), torch.ones(1, 4, dtype=torch.bool), 0.2)
+        >>> p
+        tensor([[0.8500, 0.0500, 0.0500, 0.0500]])
+    """
+    w = torch.where(valid & (weights > 0), weights, torch.zeros_like(weights)) ** power
+    total = w.sum(dim=1, keepdim=True)
+    count = valid.sum(dim=1, keepdim=True).clamp_min(1).to(w.dtype)
+    share = torch.where(total > 0, torch.full_like(total, uniform_share), torch.ones_like(total))
+    p = (1 - share) * w / total.clamp_min(torch.finfo(w.dtype).tiny) + share / count
+    return torch.where(valid, p, torch.zeros_like(p))
+
+
+def _draw_samples(
+    probs: torch.Tensor, num_hypotheses: int, size: int, generator: torch.Generator
+) -> torch.Tensor:
+    r"""Indices ``(B, H, size)`` of minimal samples, each without replacement, drawn in proportion to ``probs``.
+
+    Gumbel top-k: the ``size`` largest :math:`\log p_i + g_i` with Gumbel noise :math:`g_i` are a draw without
+    replacement in proportion to :math:`p`. The noise is drawn once, ``(N, H)``, and shared by every pair of the
+    batch, so a pair's samples do not depend on the other pairs nor (on CPU, where the stream is generated in order)
+    on padding appended after its correspondences.
+    """
+    B, N = probs.shape
+    u = torch.rand((N, num_hypotheses), generator=generator, device=probs.device, dtype=torch.float64)
+    gumbel = -torch.log(-torch.log(u.clamp(1e-300, 1 - 1e-16))).T
+    keys = torch.log(probs)[:, None, :] + gumbel[None].to(probs.dtype)
+    return keys.topk(size, dim=-1).indices
+
+
+def _gather(points: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``points[b, index[b, h, k]]``: ``(B, N, 2)`` and ``(B, H, k)`` to ``(B, H, k, 2)``."""
+    B, H, k = index.shape
+    flat = index.reshape(B, H * k, 1).expand(B, H * k, 2)
+    return points.gather(1, flat).reshape(B, H, k, 2)
+
+
+def project_to_essential(E: torch.Tensor) -> torch.Tensor:
+    r"""The nearest essential matrix (singular values :math:`(1, 1, 0)`), unit Frobenius norm.
+
+    Shape:
+        - E: :math:`(*, 3, 3)`
+        - Output: :math:`(*, 3, 3)`
+
+    Example:
+        >>> E = project_to_essential(torch.diag(torch.tensor([3., 1., 0.5])))
+        >>> torch.linalg.svdvals(E)
+        tensor([0.7071, 0.7071, 0.0000])
+    """
+    finite = torch.isfinite(E).flatten(-2).all(dim=-1)[..., None, None]  # a NaN E stays NaN instead of failing the SVD
+    U, _, Vh = torch.linalg.svd(torch.where(finite, E, torch.eye(3, dtype=E.dtype, device=E.device)))
+    s = torch.tensor([1.0, 1.0, 0.0], dtype=E.dtype, device=E.device) / math.sqrt(2.0)
+    return torch.where(finite, U @ (s[:, None] * Vh), torch.full_like(E, float("nan")))
+
+
+def _candidates(s0: torch.Tensor, s1: torch.Tensor, solver: str) -> torch.Tensor:
+    """Essential candidates ``(B, C, 3, 3)`` of minimal samples ``(B, H, k, 2)``; NaN slots for complex roots."""
+    B, H, k, _ = s0.shape
+    a, b = s0.reshape(B * H, k, 2), s1.reshape(B * H, k, 2)
+    if solver == "five_point":
+        E = find_essential(a, b)
+    else:
+        E = project_to_essential(weighted_eight_point(a, b, torch.ones(B * H, k, dtype=a.dtype, device=a.device)))
+    return E.reshape(B, -1, 3, 3)
+
+
+def _front(keep: torch.Tensor) -> torch.Tensor:
+    """Indices ``(B, M)`` that move the kept entries of ``keep`` ``(B, L)`` to the front in order, ``M`` = most kept."""
+    order = torch.argsort(keep.to(torch.int8), dim=1, descending=True, stable=True)
+    return order[:, : max(int(keep.sum(dim=1).max()), 1)]
+
+
+def _scoring_set(valid: torch.Tensor, weights: torch.Tensor, size: int) -> torch.Tensor:
+    """The correspondences that score models: positive weight and valid; all valid ones where too few are positive."""
+    positive = valid & (weights > 0)
+    return torch.where((positive.sum(dim=1) >= size)[:, None], positive, valid)
+
+
+def _sampson(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
+    """Squared Sampson distances ``(B, C, N)`` of every correspondence under every candidate ``(B, C, 3, 3)``."""
+    return sampson_epipolar_distance(x0[:, None], x1[:, None], E)
+
+
+def _msac_score(d2: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor) -> torch.Tensor:
+    """MSAC score ``(B, C)`` of squared distances ``(B, C, N)``: valid correspondences' ``max(0, 1 - d2 / thr2)``."""
+    gain = (1 - d2 / thr2[:, None, None]).clamp_min(0)
+    gain = torch.where(valid[:, None] & torch.isfinite(d2), gain, torch.zeros_like(gain))
+    return gain.sum(dim=-1)
+
+
+def _best_candidate(
+    x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The best-scoring candidate of every pair, ``(B, 3, 3)``, and its score ``(B,)``; scored in chunks."""
+    B = E.shape[0]
+    # Complex roots leave NaN slots (most of the five-point's ten): only the real candidates are scored.
+    order = _front(torch.isfinite(E.flatten(2)).all(dim=-1))
+    E = E.gather(1, order[..., None, None].expand(-1, -1, 3, 3))
+    C, N = E.shape[1], x0.shape[1]
+    chunk = max(1, MAX_SCORED_ELEMENTS // max(B * N, 1))
+    best_score = torch.full((B,), -1.0, dtype=thr2.dtype, device=E.device)
+    best_E = torch.full((B, 3, 3), float("nan"), dtype=E.dtype, device=E.device)
+    for start in range(0, C, chunk):
+        Ec = E[:, start:start + chunk]
+        finite = torch.isfinite(Ec.flatten(2)).all(dim=-1)
+        score = _msac_score(_sampson(x0, x1, torch.nan_to_num(Ec)), valid, thr2)
+        score = torch.where(finite, score, torch.full_like(score, -1.0))
+        chunk_score, index = score.max(dim=1)
+        better = chunk_score > best_score
+        best_score = torch.where(better, chunk_score, best_score)
+        best_E = torch.where(better[:, None, None], Ec[torch.arange(B, device=E.device), index], best_E)
+    return best_E, best_score
+
+
+def _local_optimization(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    E: torch.Tensor,
+    score: torch.Tensor,
+    valid: torch.Tensor,
+    thr2: torch.Tensor,
+    rounds: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rounds of weighted eight-point on the current inliers (weights ``(1 - d2 / thr2)^2``), kept where better."""
+    min_inliers = SOLVERS["eight_point"]
+    for _ in range(rounds):
+        d2 = _sampson(x0, x1, torch.nan_to_num(E)[:, None])[:, 0]
+        gain = torch.where(valid & (d2 <= thr2[:, None]), (1 - d2 / thr2[:, None]).clamp_min(0) ** 2, 0 * d2)
+        enough = (gain > 0).sum(dim=1) >= min_inliers
+        if not bool(enough.any()):
+            break
+        refit = project_to_essential(weighted_eight_point(x0, x1, gain, mask=valid))
+        refit_score = _msac_score(_sampson(x0, x1, torch.nan_to_num(refit)[:, None]), valid, thr2)[:, 0]
+        better = enough & torch.isfinite(refit.flatten(1)).all(dim=1) & (refit_score > score)
+        E = torch.where(better[:, None, None], refit, E)
+        score = torch.where(better, refit_score, score)
+    return E, score
+
+
+def guided_ransac(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    weights: torch.Tensor,
+    mask: Optional[torch.Tensor] = None,
+    *,
+    threshold: Union[float, torch.Tensor],
+    num_hypotheses: int = 128,
+    local_optimization_rounds: int = 3,
+    solver: str = "five_point",
+    uniform_share: float = 0.05,
+    sampling_power: float = 8.0,
+    seed: int = 0,
+    generator: Optional[torch.Generator] = None,
+) -> GuidedRansacResult:
+    r"""Robust essential matrix and pose of every pair, with minimal samples drawn in proportion to ``weights``.
+
+    1. **Sampling** (NG-RANSAC): ``num_hypotheses`` minimal samples per pair, without replacement within a sample,
+       with probabilities :func:`sampling_probabilities` (the weights plus a uniform share ``uniform_share`` over
+       the valid correspondences, so that pairs with fewer positive weights than the sample size still sample).
+    2. **Solving**: ``"five_point"`` (:func:`kornia.geometry.epipolar.find_essential`, up to ten candidates per
+       sample) or ``"eight_point"`` (:func:`kornia_fn.geometry.weighted_eight_point`, projected to an essential
+       matrix).
+    3. **Scoring**: MSAC on the squared Sampson distance :math:`d^2`
+       (:func:`kornia.geometry.epipolar.sampson_epipolar_distance`),
+       :math:`\sum_i \max(0, 1 - d_i^2 / \tau^2)`, over the *scoring set*: the valid correspondences with a
+       positive weight (the network's inliers), or all valid ones in a pair where fewer than the minimal sample
+       have a positive weight. The best candidate wins. Inliers, their count and the score are those of the
+       scoring set.
+    4. **Local optimization**: ``local_optimization_rounds`` rounds of weighted eight-point on the inliers of the
+       best model, weighted by :math:`(1 - d_i^2 / \tau^2)^2`, each kept only if it scores better.
+    5. **Pose**: :func:`kornia_fn.geometry.pose_from_essential`, cheirality on the inliers.
+
+    A pair is not ``valid`` (NaN ``E``, ``R``, ``t``; no inliers; score 0) when it has fewer valid correspondences
+    (``mask`` True and finite) than the solver's minimal sample, or when the result is non-finite, has fewer
+    inliers than the minimal sample or no inlier in front of both cameras.
+
+    The random source is ``torch.Generator(device).manual_seed(seed)`` (or, with ``generator``, a seed drawn from
+    it), used alike for every pair: a pair's result does not depend on the batch it is in.
+
+    Args:
+        x0: points of the first image, normalized camera coordinates.
+        x1: points of the second image, normalized camera coordinates.
+        weights: network weights in ``[0, 1)`` (any non-negative scores work; only their ratios matter).
+        mask: ``True`` for the correspondences that exist (padding is ``False``); ``None`` means all.
+        threshold: inlier threshold :math:`\tau` on the Sampson distance in normalized units, a float or one per
+            pair ``(B,)``: a pixel threshold divided by the focal length in pixels, e.g. ``1 / mean_focal``.
+        num_hypotheses: minimal samples per pair.
+        local_optimization_rounds: rounds of weighted eight-point refinement (0 turns it off).
+        solver: ``"five_point"`` or ``"eight_point"``.
+        uniform_share: :math:`\epsilon` in ``(0, 1]``, the share of the sampling mass spread uniformly.
+        sampling_power: :math:`\gamma > 0`, samples are drawn in proportion to :math:`w^\gamma`.
+        seed: seed of the sampling.
+        generator: if given, the seed is drawn from it instead (and it advances).
+
+    Returns:
+        A :class:`GuidedRansacResult` ``(E, R, t, inliers, num_inliers, score, valid)``.
+
+    Raises:
+        ValueError: for a wrong shape or dtype of ``x0``, ``x1``, ``weights`` or ``mask``, a non-positive
+            ``threshold``, or a bad option.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - weights, mask: :math:`(B, N)`
+        - threshold: float or :math:`(B,)`
+        - Output: ``E``, ``R`` :math:`(B, 3, 3)`, ``t`` :math:`(B, 3, 1)`, ``inliers`` :math:`(B, N)`, the others
+          :math:`(B,)`
+
+    Example:
+        >>> x0 = torch.rand(1, 3, 2)
+        >>> out = guided_ransac(x0, x0 + 0.1, torch.ones(1, 3), threshold=1e-3)  # three points: too few
+        >>> out.valid, out.E.isnan().all().item()
+        (tensor([False]), True)
+    """
+    _check_inputs(x0, x1, weights, mask)
+    _check_options(num_hypotheses, local_optimization_rounds, uniform_share, solver, sampling_power)
+    B, N = weights.shape
+    device = x0.device
+    thr = _threshold_per_pair(threshold, B, x0)
+    thr2 = thr**2
+    size = SOLVERS[solver]
+
+    valid = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
+    if mask is not None:
+        valid = valid & mask
+    enough = valid.sum(dim=1) >= size
+    p0 = torch.where(valid[..., None], x0, torch.zeros_like(x0)).detach().to(torch.float64)
+    p1 = torch.where(valid[..., None], x1, torch.zeros_like(x1)).detach().to(torch.float64)
+    # Pairs without a minimal sample get a stand-in (all valid) so that the batch solves; they are invalid anyway.
+    sample_valid = valid | ~enough[:, None]
+    scoring = _scoring_set(valid, weights, size)
+
+    if generator is not None:
+        seed = int(torch.randint(0, 2**62, (1,), generator=generator, device=generator.device).item())
+    source = torch.Generator(device=device).manual_seed(int(seed))
+
+    E, score = torch.full((B, 3, 3), float("nan"), dtype=torch.float64, device=device), torch.zeros(B, dtype=torch.float64, device=device)
+    if N >= size:
+        probs = sampling_probabilities(weights.detach().to(torch.float64), sample_valid, uniform_share, sampling_power)
+        index = _draw_samples(probs, int(num_hypotheses), size, source)
+        candidates = _candidates(_gather(p0, index), _gather(p1, index), solver)
+        # Models are scored and refined on the scoring set only, moved to the front: (B, M) with M <= N.
+        front = _front(scoring)
+        q0, q1 = (p.gather(1, front[..., None].expand(-1, -1, 2)) for p in (p0, p1))
+        kept = scoring.gather(1, front)
+        E, score = _best_candidate(q0, q1, candidates, kept, thr2)
+        E, score = _local_optimization(q0, q1, E, score, kept, thr2, int(local_optimization_rounds))
+    return _finish(p0, p1, E, score, scoring, enough, thr2, size, x0.dtype)
+
+
+def _finish(
+    p0: torch.Tensor,
+    p1: torch.Tensor,
+    E: torch.Tensor,
+    score: torch.Tensor,
+    valid: torch.Tensor,
+    enough: torch.Tensor,
+    thr2: torch.Tensor,
+    size: int,
+    dtype: torch.dtype,
+) -> GuidedRansacResult:
+    """Inliers, pose and validity of the chosen models; invalid pairs get NaN models, no inliers, score 0."""
+    B = E.shape[0]
+    finite = torch.isfinite(E.flatten(1)).all(dim=1)
+    E_safe = torch.where(finite[:, None, None], E, torch.eye(3, dtype=E.dtype, device=E.device).expand(B, 3, 3))
+    d2 = _sampson(p0, p1, E_safe[:, None])[:, 0]
+    inliers = valid & (d2 <= thr2[:, None]) & finite[:, None]
+    R, t, count = pose_from_essential(E_safe, p0, p1, mask=inliers)
+    ok = enough & finite & (inliers.sum(dim=1) >= size) & (count > 0)
+    ok = ok & torch.isfinite(R.flatten(1)).all(dim=1) & torch.isfinite(t.flatten(1)).all(dim=1)
+    nan = torch.tensor(float("nan"), dtype=E.dtype, device=E.device)
+    inliers = inliers & ok[:, None]
+    return GuidedRansacResult(
+        E=torch.where(ok[:, None, None], E, nan).to(dtype),
+        R=torch.where(ok[:, None, None], R, nan).to(dtype),
+        t=torch.where(ok[:, None, None], t, nan).to(dtype),
+        inliers=inliers,
+        num_inliers=inliers.sum(dim=1),
+        score=torch.where(ok, score, torch.zeros_like(score)).to(dtype),
+        valid=ok,
+    )
+
+
+@dataclass(frozen=True)
+class GuidedRansacConfig:
+    r"""The settings of :func:`guided_ransac` with the threshold in pixels; calling it runs the estimator.
+
+    A plain frozen dataclass (no ``nn.Module``), so a filter can hold it and a config file can set it. Calling it
+    with the focal lengths converts the threshold: :math:`\tau = \text{threshold\_px} / f`.
+
+    The defaults of this config, FNFilter's robust step (512 hypotheses, sampling in proportion to the weights, 1 % uniform share, 10 rounds of local
+    optimization) were chosen on the synthetic validation split (seed 1000, 40 pairs, the shipped ``any``
+    weights): mAP@5 / AUC@5 95.0 / 73.1 against 87.5 / 56.8 for the first defaults (128 hypotheses, weights to the
+    power 8, 5 %, 3 rounds, still the defaults of :func:`guided_ransac` itself); the grid and the command are in ``benchmarks/tune_guided.py``.
+
+    Attributes:
+        threshold_px: inlier threshold on the Sampson distance, in pixels.
+        num_hypotheses: minimal samples per pair.
+        local_optimization_rounds: rounds of weighted eight-point refinement.
+        solver: ``"five_point"`` or ``"eight_point"``.
+        uniform_share: uniform share of the sampling mass.
+        sampling_power: samples are drawn in proportion to the weights to this power.
+        seed: seed of the sampling.
+
+    Example:
+        >>> x0 = torch.rand(1, 3, 2)
+        >>> GuidedRansacConfig()(x0, x0 + 0.1, torch.ones(1, 3), focal=torch.tensor([800.])).valid
+        tensor([False])
+    """
+
+    threshold_px: float = 1.0
+    num_hypotheses: int = 512
+    local_optimization_rounds: int = 10
+    solver: str = "five_point"
+    uniform_share: float = 0.01
+    sampling_power: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.threshold_px > 0:
+            raise InputError(f"GuidedRansacConfig: threshold_px must be positive, got {self.threshold_px}")
+        _check_options(
+            self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power
+        )
+
+    def __call__(
+        self,
+        x0: torch.Tensor,
+        x1: torch.Tensor,
+        weights: torch.Tensor,
+        mask: Optional[torch.Tensor] = None,
+        *,
+        focal: Union[float, torch.Tensor],
+    ) -> GuidedRansacResult:
+        """:func:`guided_ransac` with ``threshold = threshold_px / focal`` (``focal`` in pixels, float or ``(B,)``)."""
+        focal = torch.as_tensor(focal, dtype=torch.float64, device=x0.device)
+        if not bool((focal > 0).all()):
+            raise InputError(f"GuidedRansacConfig: focal must be positive, got {focal.tolist()}")
+        return guided_ransac(
+            x0,
+            x1,
+            weights,
+            mask,
+            threshold=self.threshold_px / focal,
+            num_hypotheses=self.num_hypotheses,
+            local_optimization_rounds=self.local_optimization_rounds,
+            solver=self.solver,
+            uniform_share=self.uniform_share,
+            sampling_power=self.sampling_power,
+            seed=self.seed,
+        )

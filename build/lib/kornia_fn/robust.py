@@ -1,0 +1,875 @@
+r"""Robust relative pose: PoseLib's LO-RANSAC, OpenCV's RANSAC / USAC / MAGSAC++ / LMedS and Kornia's RANSAC.
+
+One entry point names the estimator by string: :func:`relative_pose` (normalized coordinates and the pairs' focal
+lengths) and :func:`relative_pose_from_pixels` (pixel keypoints and intrinsics) dispatch to the methods of
+:data:`POSE_METHODS` and return a :class:`RobustPose` (``E``, ``R``, ``t``, ``inliers``, ``valid``, ``attempts``).
+Their settings come from a named protocol (:data:`PROTOCOLS`):
+
+- ``"strong"`` (the default, the honest baseline): the inlier threshold is **1 pixel**, converted per pair by its
+  focal length where an estimator works in normalized coordinates; OpenCV runs 10,000 iterations at confidence
+  0.99999; PoseLib keeps its own LO-RANSAC defaults (``success_prob`` 0.9999, up to 100,000 iterations); Kornia
+  runs at confidence 0.99999 with its default 10 batches of hypotheses.
+- ``"paper"`` (FN-Net's / OANet's "with RANSAC" protocol): a fixed threshold of ``1e-3`` in normalized units,
+  confidence 0.999 and 1,000 iterations, for every method.
+
+The older OpenCV functions :func:`robust_essential` / :func:`robust_pose` and the Kornia ones
+:func:`kornia_ransac_essential` / :func:`kornia_ransac_pose` keep their signatures and their paper-protocol
+defaults (normalized threshold ``1e-3``).
+
+Conventions (checked numerically against :func:`kornia_fn.geometry.essential_from_pose` in the tests): ``x0`` are
+the points of the first image and go to OpenCV as ``points1`` (PoseLib's ``points2D_1``), ``x1`` as ``points2``;
+``E`` satisfies :math:`x_1^\top E x_0 = 0`, Kornia's convention, and the pose is the motion
+:math:`X_1 = R X_0 + t` with unit ``t``, the convention of :mod:`kornia_fn.geometry` (PoseLib's ``CameraPose`` of
+the second camera is that motion). Thresholds are on the Sampson distance.
+
+Failures: a pair with fewer than :data:`MIN_POINTS` usable correspondences fails at once. Otherwise an estimator
+error (OpenCV 5.1's five-point solver raises ``cv2.error`` from ``solvePoly`` on some degenerate samples) or an
+estimate without a model is retried with the next seed, up to ``retries`` more times, for every method alike.
+A pair that still fails has ``valid`` (``success``) ``False``, NaN matrices and no inliers; nothing raises.
+
+OpenCV and PoseLib are imported inside the functions only: importing this module needs torch, kornia and numpy
+alone. Every function works pair by pair (OpenCV and PoseLib on the CPU) and returns tensors on the input's
+device and in its floating dtype.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from typing import Any, Callable, NamedTuple, Optional, Union
+
+import numpy as np
+import torch
+from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
+from kornia.geometry.epipolar import sampson_epipolar_distance
+
+from .geometry import essential_from_pose, normalize_keypoints, pose_from_essential
+
+__all__ = [
+    "DEFAULT_RETRIES",
+    "MIN_POINTS",
+    "POSE_METHODS",
+    "PROTOCOLS",
+    "ROBUST_METHODS",
+    "RobustPose",
+    "RobustSettings",
+    "kornia_ransac_essential",
+    "kornia_ransac_pose",
+    "mean_focal",
+    "protocol_settings",
+    "relative_pose",
+    "relative_pose_from_pixels",
+    "robust_essential",
+    "robust_pose",
+]
+
+#: The five-point solver needs at least this many correspondences; fewer gives a failed pair.
+MIN_POINTS = 5
+
+#: Extra attempts, each with the next seed, before a pair counts as failed.
+DEFAULT_RETRIES = 3
+
+#: The ``method`` names :func:`robust_essential` accepts, and the OpenCV flag each stands for.
+ROBUST_METHODS = {"ransac": "RANSAC", "usac": "USAC_DEFAULT", "magsac": "USAC_MAGSAC", "lmeds": "LMEDS"}
+
+#: The ``method`` names of :func:`relative_pose`: PoseLib's LO-RANSAC, the OpenCV methods, Kornia's RANSAC.
+POSE_METHODS = ("poselib", "usac", "magsac", "ransac", "lmeds", "kornia")
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustSettings:
+    """The settings of one robust estimator.
+
+    Args:
+        threshold: inlier threshold on the Sampson distance, in ``unit``.
+        unit: ``"px"`` (pixels: divided by the pair's focal length for estimators in normalized coordinates) or
+            ``"normalized"`` (normalized camera units for every pair).
+        confidence: RANSAC confidence (OpenCV's ``prob``, PoseLib's ``success_prob``, Kornia's ``confidence``);
+            ``None`` keeps the estimator's own default.
+        max_iters: iteration cap (OpenCV's ``maxIters``, PoseLib's ``max_iterations``, Kornia's ``max_iter``,
+            which counts batches of hypotheses); ``None`` keeps the estimator's own default.
+    """
+
+    threshold: float
+    unit: str = "px"
+    confidence: Optional[float] = None
+    max_iters: Optional[int] = None
+
+    def __post_init__(self) -> None:
+        KORNIA_CHECK(self.unit in ("px", "normalized"), f"unit must be 'px' or 'normalized', got {self.unit!r}")
+        KORNIA_CHECK(np.isfinite(self.threshold) and self.threshold > 0,
+                     f"threshold must be positive and finite, got {self.threshold}")
+        KORNIA_CHECK(self.confidence is None or 0 < self.confidence < 1,
+                     f"confidence must lie in (0, 1), got {self.confidence}")
+        KORNIA_CHECK(self.max_iters is None or self.max_iters >= 1, f"max_iters must be >= 1, got {self.max_iters}")
+
+
+_PAPER = RobustSettings(1e-3, "normalized", 0.999, 1000)
+
+#: Settings by protocol and estimator family (``"opencv"``, ``"poselib"``, ``"kornia"``); see the module docstring.
+PROTOCOLS: dict[str, dict[str, RobustSettings]] = {
+    "strong": {
+        "opencv": RobustSettings(1.0, "px", 0.99999, 10_000),
+        "poselib": RobustSettings(1.0, "px"),
+        "kornia": RobustSettings(1.0, "px", 0.99999),
+    },
+    "paper": {"opencv": _PAPER, "poselib": _PAPER, "kornia": dataclasses.replace(_PAPER, max_iters=None)},
+}
+
+
+class RobustPose(NamedTuple):
+    r"""What :func:`relative_pose` returns for a batch of ``B`` pairs of ``N`` correspondences.
+
+    Attributes:
+        E: :math:`(B, 3, 3)` essential matrices, :math:`x_1^\top E x_0 = 0`, unit Frobenius norm (NaN if failed).
+        R: :math:`(B, 3, 3)` rotations of the motion :math:`X_1 = R X_0 + t` (NaN if failed).
+        t: :math:`(B, 3, 1)` unit translations (NaN if failed).
+        inliers: :math:`(B, N)` bool, the estimator's inliers (never outside the offered mask; none if failed).
+        valid: :math:`(B,)` bool, ``False`` for a failed pair.
+        attempts: :math:`(B,)` int64, estimator calls made (0 with too few points; above 1 after a retry).
+    """
+
+    E: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+    inliers: torch.Tensor
+    valid: torch.Tensor
+    attempts: torch.Tensor
+
+
+def _family(method: str) -> str:
+    return method if method in ("poselib", "kornia") else "opencv"
+
+
+def _check_method(method: str) -> None:
+    if method not in POSE_METHODS:
+        raise ValueError(f"unknown robust method {method!r}; known methods: {', '.join(POSE_METHODS)}")
+
+
+def protocol_settings(method: str, protocol: Union[str, RobustSettings] = "strong") -> RobustSettings:
+    """The :class:`RobustSettings` a named protocol gives a method (a :class:`RobustSettings` passes through).
+
+    Args:
+        method: one of :data:`POSE_METHODS`.
+        protocol: ``"strong"`` or ``"paper"`` (:data:`PROTOCOLS`), or explicit settings.
+
+    Returns:
+        The settings.
+
+    Example:
+        >>> protocol_settings("usac")
+        RobustSettings(threshold=1.0, unit='px', confidence=0.99999, max_iters=10000)
+        >>> protocol_settings("poselib", "paper").threshold
+        0.001
+    """
+    _check_method(method)
+    if isinstance(protocol, RobustSettings):
+        return protocol
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; known protocols: {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[protocol][_family(method)]
+
+
+def _import_cv2() -> Any:
+    try:
+        import cv2
+    except ImportError as error:
+        raise ImportError("the OpenCV methods need the `opencv-python-headless` package "
+                          "(pip install opencv-python-headless, or kornia-fn[robust])") from error
+    return cv2
+
+
+def _import_poselib() -> Any:
+    try:
+        import poselib
+    except ImportError as error:
+        raise ImportError("method 'poselib' needs the `poselib` package "
+                          "(pip install poselib==2.0.5, or kornia-fn[robust])") from error
+    return poselib
+
+
+def _cv2_method(method: str) -> int:
+    cv2 = _import_cv2()
+    KORNIA_CHECK(method in ROBUST_METHODS, f"method must be one of {sorted(ROBUST_METHODS)}, got {method!r}")
+    return int(getattr(cv2, ROBUST_METHODS[method]))
+
+
+def _attempt_seeds(seed: Optional[int], retries: int) -> Iterator[Optional[int]]:
+    """The seed of every attempt: ``seed``, ``seed + 1``, ...; ``None`` every time without a seed."""
+    KORNIA_CHECK(retries >= 0, f"retries must be >= 0, got {retries}")
+    for attempt in range(retries + 1):
+        yield None if seed is None else int(seed) + attempt
+
+
+def _with_retries(solve: Callable[[Optional[int]], Optional[tuple]], seed: Optional[int],
+                  retries: int) -> tuple[Optional[tuple], int]:
+    """The first result of ``solve(seed)`` that is not ``None``, over the attempts' seeds, and the calls made."""
+    attempts = 0
+    for attempt_seed in _attempt_seeds(seed, retries):
+        attempts += 1
+        result = solve(attempt_seed)
+        if result is not None:
+            return result, attempts
+    return None, attempts
+
+
+def _check_inputs(x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor]) -> torch.Tensor:
+    """Validate shapes; return the ``(B, N)`` bool mask of offered, finite correspondences (on the CPU)."""
+    KORNIA_CHECK_SHAPE(x0, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(x1, ["B", "N", "2"])
+    KORNIA_CHECK(x0.shape == x1.shape, f"x0 and x1 must have the same shape, got {x0.shape} and {x1.shape}")
+    offered = torch.ones(x0.shape[:2], dtype=torch.bool) if mask is None else mask.detach().cpu().to(torch.bool)
+    KORNIA_CHECK(offered.shape == x0.shape[:2], f"mask must be (B, N) = {tuple(x0.shape[:2])}, got {offered.shape}")
+    finite = torch.isfinite(x0.detach().cpu()).all(-1) & torch.isfinite(x1.detach().cpu()).all(-1)
+    return offered & finite
+
+
+def _out_dtype(x: torch.Tensor) -> torch.dtype:
+    return x.dtype if x.is_floating_point() else torch.get_default_dtype()
+
+
+def _best_of_stacked(E_stack: np.ndarray, p0: np.ndarray, p1: np.ndarray, threshold: float) -> np.ndarray:
+    """The 3x3 solution of a ``(3k, 3)`` stack with the most Sampson inliers (OpenCV stacks up to 10 solutions)."""
+    Es = torch.from_numpy(E_stack.reshape(-1, 3, 3).copy())
+    k = Es.shape[0]
+    if k == 1:
+        return E_stack.reshape(3, 3)
+    a = torch.from_numpy(p0)[None].expand(k, -1, -1)
+    b = torch.from_numpy(p1)[None].expand(k, -1, -1)
+    counts = (sampson_epipolar_distance(a, b, Es, squared=True) <= threshold**2).sum(dim=1)
+    return Es[int(torch.argmax(counts))].numpy()
+
+
+def _find_essential_np(
+    p0: np.ndarray,
+    p1: np.ndarray,
+    method: int,
+    threshold: float,
+    confidence: float,
+    max_iters: int,
+    seed: Optional[int],
+) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
+    """One pair through ``cv2.findEssentialMat``: ``(E (3, 3), inliers (n,) bool)`` or ``(None, None)``."""
+    cv2 = _import_cv2()
+
+    if p0.shape[0] < MIN_POINTS:
+        return None, None
+    if seed is not None:
+        cv2.setRNGSeed(int(seed))
+    try:
+        E, inl = cv2.findEssentialMat(
+            p0, p1, np.eye(3), method=method, prob=confidence, threshold=threshold, maxIters=int(max_iters)
+        )
+    except cv2.error:
+        return None, None
+    if E is None or E.size == 0 or E.shape[0] % 3 != 0 or not np.isfinite(E).all():
+        return None, None
+    if E.shape[0] > 3:
+        E = _best_of_stacked(E, p0, p1, threshold)
+        inl = (
+            sampson_epipolar_distance(torch.from_numpy(p0)[None], torch.from_numpy(p1)[None], torch.from_numpy(E)[None])
+            <= threshold**2
+        )[0].numpy()
+    else:
+        inl = np.ones(p0.shape[0], dtype=bool) if inl is None else inl.reshape(-1) > 0
+    norm = np.linalg.norm(E)
+    if not norm > 0:
+        return None, None
+    return E / norm, inl
+
+
+def _offered_pairs(
+    x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor]
+) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per pair: its index, the indices of its offered correspondences and their float64 points ``(M, 2)``."""
+    offered = _check_inputs(x0, x1, mask)
+    a = x0.detach().cpu().to(torch.float64).numpy()
+    b = x1.detach().cpu().to(torch.float64).numpy()
+    for i in range(x0.shape[0]):
+        idx = np.flatnonzero(offered[i].numpy())
+        yield i, idx, np.ascontiguousarray(a[i, idx]), np.ascontiguousarray(b[i, idx])
+
+
+def _to_torch(like: torch.Tensor, *arrays: np.ndarray, floating: bool = True) -> tuple[torch.Tensor, ...]:
+    """Numpy results as tensors on ``like``'s device (floating ones in its output dtype)."""
+    dtype = _out_dtype(like) if floating else None
+    return tuple(torch.from_numpy(a).to(device=like.device, dtype=dtype) for a in arrays)
+
+
+def _recover_pose_np(
+    E: np.ndarray, p0: np.ndarray, p1: np.ndarray, inl: np.ndarray
+) -> Optional[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``cv2.recoverPose`` on the estimator's inliers: ``(R, t (3, 1), inliers passing cheirality)`` or ``None``."""
+    cv2 = _import_cv2()
+    cv_mask = inl.astype(np.uint8).reshape(-1, 1)
+    try:
+        n, R, t, cv_mask = cv2.recoverPose(E, p0, p1, np.eye(3), mask=cv_mask)
+    except cv2.error:
+        return None
+    if n <= 0 or not (np.isfinite(R).all() and np.isfinite(t).all()):
+        return None
+    return R, t.reshape(3, 1), cv_mask.reshape(-1) > 0
+
+
+class _Pair(NamedTuple):
+    """One pair's offered correspondences: normalized points, the points PoseLib gets and its cameras."""
+
+    p0: np.ndarray  # (M, 2) normalized, float64
+    p1: np.ndarray
+    kp0: np.ndarray  # (M, 2) pixels (or the normalized points, with identity cameras)
+    kp1: np.ndarray
+    camera0: dict
+    camera1: dict
+    focal: float  # pixels per normalized unit of the cameras above: PoseLib's threshold is ``threshold * focal``
+
+
+#: A solved pair: ``E`` (3, 3), ``R`` (3, 3), ``t`` (3, 1), inliers (M,) bool.
+_Solution = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _solve_opencv(flag: int, pair: _Pair, threshold: float, settings: RobustSettings,
+                  seed: Optional[int]) -> Optional[_Solution]:
+    confidence = 0.999 if settings.confidence is None else settings.confidence
+    max_iters = 1000 if settings.max_iters is None else settings.max_iters
+    E, inl = _find_essential_np(pair.p0, pair.p1, flag, threshold, confidence, max_iters, seed)
+    if E is None:
+        return None
+    pose = _recover_pose_np(E, pair.p0, pair.p1, inl)
+    return None if pose is None else (E, *pose)
+
+
+def _poselib_options(threshold_px: float, settings: RobustSettings, seed: Optional[int]) -> dict:
+    options: dict[str, Any] = {"max_epipolar_error": float(threshold_px)}
+    if seed is not None:
+        options["seed"] = int(seed)
+    if settings.confidence is not None:
+        options["success_prob"] = float(settings.confidence)
+    if settings.max_iters is not None:
+        options["max_iterations"] = int(settings.max_iters)
+        options["min_iterations"] = min(1000, int(settings.max_iters))  # PoseLib's default minimum is 1000
+    return options
+
+
+def _solve_poselib(pair: _Pair, threshold: float, settings: RobustSettings,
+                   seed: Optional[int]) -> Optional[_Solution]:
+    poselib = _import_poselib()
+    options = _poselib_options(threshold * pair.focal, settings, seed)
+    try:
+        pose, info = poselib.estimate_relative_pose(pair.kp0, pair.kp1, pair.camera0, pair.camera1, options, {})
+    except RuntimeError:
+        return None
+    inl = np.asarray(info["inliers"], dtype=bool).reshape(-1)
+    R, t = np.asarray(pose.R, np.float64), np.asarray(pose.t, np.float64).reshape(3, 1)
+    norm = np.linalg.norm(t)
+    if inl.sum() < MIN_POINTS or not (np.isfinite(R).all() and np.isfinite(t).all() and norm > 0):
+        return None
+    t = t / norm
+    E = essential_from_pose(torch.from_numpy(R)[None], torch.from_numpy(t)[None])[0].numpy()
+    return E, R, t, inl
+
+
+def _kornia_estimator(threshold: float, settings: RobustSettings, seed: Optional[int], **ransac_kwargs) -> Any:
+    from kornia.geometry.ransac import RANSAC
+
+    options = dict(ransac_kwargs)
+    if settings.confidence is not None:
+        options["confidence"] = settings.confidence
+    if settings.max_iters is not None:
+        options["max_iter"] = settings.max_iters
+    return RANSAC("essential", inl_th=threshold, seed=seed, **options)
+
+
+def _kornia_essential_pair(
+    estimator: Any, p0: torch.Tensor, p1: torch.Tensor
+) -> Optional[tuple[torch.Tensor, torch.Tensor]]:
+    """Kornia's RANSAC on one pair: ``(unit-norm E, inliers)`` or ``None`` for its "no model" result."""
+    try:
+        E, inl = estimator(p0, p1)
+    except ValueError:
+        return None
+    norm = E.norm()
+    if not bool(torch.isfinite(E).all()) or not bool(norm > 0):
+        return None
+    return E / norm, inl
+
+
+def _solve_kornia(device: torch.device, dtype: torch.dtype, pair: _Pair, threshold: float,
+                  settings: RobustSettings, seed: Optional[int]) -> Optional[_Solution]:
+    p0 = torch.from_numpy(pair.p0).to(device=device, dtype=dtype)
+    p1 = torch.from_numpy(pair.p1).to(device=device, dtype=dtype)
+    found = _kornia_essential_pair(_kornia_estimator(threshold, settings, seed), p0, p1)
+    if found is None:
+        return None
+    E, inl = found
+    R, t, count = pose_from_essential(E[None], p0[None], p1[None], mask=inl[None])
+    if int(count[0]) <= 0:
+        return None
+    as_np = [v.detach().cpu().double().numpy() for v in (E, R[0], t[0])]
+    return as_np[0], as_np[1], as_np[2], inl.cpu().numpy()
+
+
+def _solver(method: str, device: torch.device, dtype: torch.dtype) -> Callable[..., Optional[_Solution]]:
+    """``solve(pair, normalized threshold, settings, seed)`` of a method."""
+    if method == "poselib":
+        _import_poselib()  # fail early, with the package's name
+        return _solve_poselib
+    if method == "kornia":
+        return lambda *args: _solve_kornia(device, dtype, *args)
+    flag = _cv2_method(method)
+    return lambda *args: _solve_opencv(flag, *args)
+
+
+def robust_essential(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    mask: Optional[torch.Tensor] = None,
+    method: str = "ransac",
+    threshold: float = 1e-3,
+    confidence: float = 0.999,
+    max_iters: int = 1000,
+    seed: Optional[int] = 0,
+    retries: int = DEFAULT_RETRIES,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    r"""Robust essential matrix of every pair by ``cv2.findEssentialMat`` in normalized coordinates.
+
+    Each pair is solved on its own, with only the correspondences ``mask`` offers (e.g. FN-Net's ``logit > 0``,
+    padding excluded; non-finite points are never offered), an identity camera matrix, ``prob=confidence``,
+    ``threshold`` (Sampson distance, normalized units) and ``maxIters=max_iters``. The defaults are the paper's
+    protocol; :func:`relative_pose` runs the strong settings (pixel threshold, 10,000 iterations). With a ``seed``,
+    ``cv2.setRNGSeed(seed)`` is called before *every* pair, so a pair's result does not depend on the batch it is
+    in; a ``cv2.error`` or a missing model is retried with ``seed + 1``, ... (``retries`` times) before the pair
+    fails. When OpenCV returns several stacked solutions (``(3k, 3)``, which happens for a minimal sample), the
+    one with the most Sampson inliers is kept and the inliers are recounted for it.
+
+    Args:
+        x0: points of the first image (``points1`` of OpenCV), normalized coordinates.
+        x1: points of the second image (``points2``).
+        mask: ``True`` for the correspondences offered to the estimator; ``None`` offers all.
+        method: ``"ransac"`` (``cv2.RANSAC``), ``"usac"`` (OpenCV's USAC RANSAC with local optimization,
+            ``cv2.USAC_DEFAULT``), ``"magsac"`` (MAGSAC++, ``cv2.USAC_MAGSAC``) or ``"lmeds"`` (``cv2.LMEDS``, which
+            ignores ``threshold``).
+        threshold: inlier threshold on the Sampson distance, normalized units.
+        confidence: RANSAC confidence (OpenCV's ``prob``).
+        max_iters: iteration cap (OpenCV's ``maxIters``; its default is 1000).
+        seed: OpenCV RNG seed set before every pair; ``None`` leaves OpenCV's RNG alone.
+        retries: extra attempts of a pair whose estimate failed.
+
+    Returns:
+        ``E`` :math:`x_1^\top E x_0 = 0`, unit Frobenius norm (NaN for a failed pair); ``inliers``, the estimator's
+        inliers in the full ``(B, N)`` layout (never outside ``mask``; all False for a failed pair); ``success``.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - mask: :math:`(B, N)` bool
+        - Output: ``E`` :math:`(B, 3, 3)`, ``inliers`` :math:`(B, N)` bool, ``success`` :math:`(B,)` bool
+
+    Example:
+        >>> x0 = torch.rand(1, 3, 2)
+        >>> E, inliers, success = robust_essential(x0, x0 + 0.1)  # three points: too few
+        >>> E.shape, inliers.any().item(), success.item()
+        (torch.Size([1, 3, 3]), False, False)
+    """
+    cv_method = _cv2_method(method)
+    B, N = x0.shape[:2]
+    E_out = np.full((B, 3, 3), np.nan)
+    inl_out = np.zeros((B, N), dtype=bool)
+    ok = np.zeros(B, dtype=bool)
+    for i, idx, p0, p1 in _offered_pairs(x0, x1, mask):
+        if len(idx) < MIN_POINTS:
+            continue
+        found, _ = _with_retries(
+            lambda s: _none_if_failed(_find_essential_np(p0, p1, cv_method, threshold, confidence, max_iters, s)),
+            seed, retries)
+        if found is None:
+            continue
+        E_out[i], ok[i] = found[0], True
+        inl_out[i, idx[found[1]]] = True
+    return _to_torch(x0, E_out) + _to_torch(x0, inl_out, ok, floating=False)
+
+
+def _none_if_failed(result: tuple) -> Optional[tuple]:
+    return None if result[0] is None else result
+
+
+def robust_pose(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    mask: Optional[torch.Tensor] = None,
+    method: str = "ransac",
+    threshold: float = 1e-3,
+    confidence: float = 0.999,
+    max_iters: int = 1000,
+    seed: Optional[int] = 0,
+    retries: int = DEFAULT_RETRIES,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    r"""Robust relative pose of every pair: :func:`robust_essential`, then ``cv2.recoverPose`` on its inliers.
+
+    ``cv2.recoverPose(E, points1, points2, eye(3), mask=inliers)`` picks the decomposition of ``E`` that puts the
+    most estimator inliers in front of both cameras (OANet's "with RANSAC" protocol). The returned ``inliers`` are
+    recoverPose's output mask: the estimator's inliers that also pass that cheirality test (OANet's updated mask).
+    A failed estimate or decomposition is retried with the next seed (``retries`` times); a pair that still fails
+    has ``success = False``, NaN ``R`` and ``t`` and no inliers. The defaults are the paper's protocol;
+    :func:`relative_pose` gives the strong settings and the other methods.
+
+    Args:
+        x0: points of the first image, normalized coordinates.
+        x1: points of the second image.
+        mask: ``True`` for the correspondences offered; ``None`` offers all.
+        method: ``"ransac"``, ``"usac"``, ``"magsac"`` or ``"lmeds"``, as in :func:`robust_essential`.
+        threshold: inlier threshold on the Sampson distance, normalized units.
+        confidence: RANSAC confidence.
+        max_iters: iteration cap.
+        seed: OpenCV RNG seed set before every pair; ``None`` leaves it alone.
+        retries: extra attempts of a pair whose estimate failed.
+
+    Returns:
+        ``R`` and unit ``t`` of the motion :math:`X_1 = R X_0 + t`, ``inliers`` in the ``(B, N)`` layout, and
+        ``success``.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - mask: :math:`(B, N)` bool
+        - Output: ``R`` :math:`(B, 3, 3)`, ``t`` :math:`(B, 3, 1)`, ``inliers`` :math:`(B, N)` bool,
+          ``success`` :math:`(B,)` bool
+
+    Example:
+        >>> R, t, inliers, success = robust_pose(torch.rand(2, 4, 2), torch.rand(2, 4, 2))  # too few points
+        >>> R.shape, t.shape, success.tolist(), bool(t.isnan().all())
+        (torch.Size([2, 3, 3]), torch.Size([2, 3, 1]), [False, False], True)
+    """
+    KORNIA_CHECK(method in ROBUST_METHODS, f"method must be one of {sorted(ROBUST_METHODS)}, got {method!r}")
+    settings = RobustSettings(threshold, "normalized", confidence, max_iters)
+    out = _relative_pose_normalized(x0, x1, mask, method, settings, np.ones(x0.shape[0]), None, seed, retries)
+    return out.R, out.t, out.inliers, out.valid
+
+
+def _pose_pairs(x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor], focal: np.ndarray,
+                pixels: Optional[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+                ) -> Iterator[tuple[int, np.ndarray, _Pair]]:
+    """Per pair: its index, its offered indices and its :class:`_Pair` (identity cameras without ``pixels``)."""
+    identity = {"model": "PINHOLE", "params": [1.0, 1.0, 0.0, 0.0]}
+    for i, idx, p0, p1 in _offered_pairs(x0, x1, mask):
+        if pixels is None:
+            yield i, idx, _Pair(p0, p1, p0, p1, identity, identity, 1.0)
+            continue
+        kp0, kp1, K0, K1 = pixels
+        cameras = [{"model": "PINHOLE", "params": [K[i, 0, 0], K[i, 1, 1], K[i, 0, 2], K[i, 1, 2]]} for K in (K0, K1)]
+        yield i, idx, _Pair(p0, p1, np.ascontiguousarray(kp0[i, idx]), np.ascontiguousarray(kp1[i, idx]),
+                            *cameras, float(focal[i]))
+
+
+def _relative_pose_normalized(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    mask: Optional[torch.Tensor],
+    method: str,
+    settings: RobustSettings,
+    focal: np.ndarray,
+    pixels: Optional[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    seed: Optional[int],
+    retries: int,
+) -> RobustPose:
+    """The batch loop of every method: per pair, the normalized threshold, the solver and its retries."""
+    solve = _solver(method, x0.device, _out_dtype(x0))
+    B, N = x0.shape[:2]
+    E_out, R_out = np.full((B, 3, 3), np.nan), np.full((B, 3, 3), np.nan)
+    t_out = np.full((B, 3, 1), np.nan)
+    inl_out = np.zeros((B, N), dtype=bool)
+    ok = np.zeros(B, dtype=bool)
+    attempts = np.zeros(B, dtype=np.int64)
+    for i, idx, pair in _pose_pairs(x0, x1, mask, focal, pixels):
+        if len(idx) < MIN_POINTS:
+            continue
+        threshold = settings.threshold / focal[i] if settings.unit == "px" else settings.threshold
+        found, attempts[i] = _with_retries(lambda s: solve(pair, threshold, settings, s), seed, retries)
+        if found is None:
+            continue
+        E_out[i], R_out[i], t_out[i], ok[i] = found[0], found[1], found[2], True
+        inl_out[i, idx[found[3]]] = True
+    return RobustPose(*_to_torch(x0, E_out, R_out, t_out), *_to_torch(x0, inl_out, ok, attempts, floating=False))
+
+
+def _focal_per_pair(focal: Union[float, torch.Tensor, None], batch: int, settings: RobustSettings) -> np.ndarray:
+    if focal is None:
+        KORNIA_CHECK(settings.unit == "normalized",
+                     "focal (pixels, per pair) is needed to convert a threshold in pixels; pass focal=mean_focal(K0, "
+                     "K1), use relative_pose_from_pixels, or a protocol with a normalized threshold ('paper')")
+        return np.ones(batch)
+    values = torch.as_tensor(focal, dtype=torch.float64).detach().cpu().reshape(-1)
+    values = values.expand(batch) if values.numel() == 1 else values
+    KORNIA_CHECK(values.shape == (batch,), f"focal must be a number or have shape ({batch},), got {tuple(values.shape)}")
+    KORNIA_CHECK(bool(torch.isfinite(values).all() & (values > 0).all()), "focal must be positive and finite")
+    return values.numpy().copy()
+
+
+def _settings(method: str, protocol: Union[str, RobustSettings], threshold: Optional[float],
+              confidence: Optional[float], max_iters: Optional[int]) -> RobustSettings:
+    settings = protocol_settings(method, protocol)
+    overrides = {k: v for k, v in (("threshold", threshold), ("confidence", confidence), ("max_iters", max_iters))
+                 if v is not None}
+    return dataclasses.replace(settings, **overrides)
+
+
+def mean_focal(K0: torch.Tensor, K1: torch.Tensor) -> torch.Tensor:
+    r"""The mean of ``fx`` and ``fy`` of both cameras: the scale of a pixel threshold in normalized units.
+
+    Shape:
+        - K0, K1: :math:`(B, 3, 3)`
+        - Output: :math:`(B,)`
+
+    Example:
+        >>> K = torch.tensor([[[500., 0., 320.], [0., 700., 240.], [0., 0., 1.]]])
+        >>> mean_focal(K, K)
+        tensor([600.])
+    """
+    KORNIA_CHECK_SHAPE(K0, ["B", "3", "3"])
+    KORNIA_CHECK_SHAPE(K1, ["B", "3", "3"])
+    return (K0[:, 0, 0] + K0[:, 1, 1] + K1[:, 0, 0] + K1[:, 1, 1]) / 4
+
+
+def relative_pose(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    method: str,
+    mask: Optional[torch.Tensor] = None,
+    *,
+    focal: Union[float, torch.Tensor, None] = None,
+    protocol: Union[str, RobustSettings] = "strong",
+    threshold: Optional[float] = None,
+    confidence: Optional[float] = None,
+    max_iters: Optional[int] = None,
+    seed: Optional[int] = 0,
+    retries: int = DEFAULT_RETRIES,
+) -> RobustPose:
+    r"""Robust relative pose of every pair from normalized coordinates, by a method named in :data:`POSE_METHODS`.
+
+    ``"poselib"`` is PoseLib's LO-RANSAC (``poselib.estimate_relative_pose``, five-point samples, local optimization
+    and a final refinement; here with identity ``PINHOLE`` cameras, so its pixel threshold is the normalized one);
+    ``"usac"``, ``"magsac"``, ``"ransac"`` and ``"lmeds"`` are ``cv2.findEssentialMat`` + ``cv2.recoverPose`` as in
+    :func:`robust_pose`; ``"kornia"`` is Kornia's RANSAC + :func:`kornia_fn.geometry.pose_from_essential` as in
+    :func:`kornia_ransac_pose`. ``protocol`` names the settings (:data:`PROTOCOLS`: ``"strong"``, the default, or
+    ``"paper"``); ``threshold``, ``confidence`` and ``max_iters`` override single fields, the threshold in the
+    protocol's unit. A pixel threshold is divided by ``focal`` per pair. Failed estimates are retried with the next
+    seeds (``retries`` times) before the pair counts as failed (``valid`` False, NaN pose).
+
+    Args:
+        x0: points of the first image, normalized coordinates.
+        x1: points of the second image.
+        method: one of :data:`POSE_METHODS`.
+        mask: ``True`` for the correspondences offered; ``None`` offers all.
+        focal: focal length in pixels of every pair (:func:`mean_focal`), a number or :math:`(B,)`; needed for a
+            threshold in pixels.
+        protocol: ``"strong"``, ``"paper"`` or explicit :class:`RobustSettings`.
+        threshold: overrides the protocol's threshold (in its unit).
+        confidence: overrides the protocol's confidence.
+        max_iters: overrides the protocol's iteration cap.
+        seed: seed of the first attempt of every pair (later attempts use ``seed + 1``, ...); ``None`` leaves
+            OpenCV's and Kornia's RNG alone (PoseLib then uses its own default seed).
+        retries: extra attempts of a pair whose estimate failed.
+
+    Returns:
+        A :class:`RobustPose`.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - mask: :math:`(B, N)` bool
+        - Output: see :class:`RobustPose`
+
+    Example:
+        >>> out = relative_pose(torch.rand(2, 4, 2), torch.rand(2, 4, 2), "kornia", focal=500.0)  # too few points
+        >>> out.R.shape, out.valid.tolist(), out.attempts.tolist()
+        (torch.Size([2, 3, 3]), [False, False], [0, 0])
+    """
+    _check_method(method)
+    settings = _settings(method, protocol, threshold, confidence, max_iters)
+    focal_np = _focal_per_pair(focal, x0.shape[0], settings)
+    return _relative_pose_normalized(x0, x1, mask, method, settings, focal_np, None, seed, retries)
+
+
+def relative_pose_from_pixels(
+    keypoints0: torch.Tensor,
+    keypoints1: torch.Tensor,
+    K0: torch.Tensor,
+    K1: torch.Tensor,
+    method: str,
+    mask: Optional[torch.Tensor] = None,
+    *,
+    protocol: Union[str, RobustSettings] = "strong",
+    threshold: Optional[float] = None,
+    confidence: Optional[float] = None,
+    max_iters: Optional[int] = None,
+    seed: Optional[int] = 0,
+    retries: int = DEFAULT_RETRIES,
+) -> RobustPose:
+    r"""Robust relative pose of every pair from pixel keypoints and intrinsics (:func:`relative_pose`'s methods).
+
+    PoseLib gets the pixels and the cameras as ``PINHOLE`` dicts (``[fx, fy, cx, cy]`` of ``K0`` / ``K1``) and the
+    threshold in pixels; the other methods get :func:`kornia_fn.geometry.normalize_keypoints` and the threshold
+    divided by :func:`mean_focal` (PoseLib scales its threshold the same way internally). Everything else is
+    :func:`relative_pose`.
+
+    Args:
+        keypoints0: pixel keypoints of the first image.
+        keypoints1: pixel keypoints of the second image.
+        K0: intrinsics of the first camera.
+        K1: intrinsics of the second camera.
+        method: one of :data:`POSE_METHODS`.
+        mask: ``True`` for the correspondences offered; ``None`` offers all.
+        protocol: ``"strong"``, ``"paper"`` or explicit :class:`RobustSettings`.
+        threshold: overrides the protocol's threshold (in its unit).
+        confidence: overrides the protocol's confidence.
+        max_iters: overrides the protocol's iteration cap.
+        seed: seed of the first attempt of every pair.
+        retries: extra attempts of a pair whose estimate failed.
+
+    Returns:
+        A :class:`RobustPose` (in normalized-coordinate conventions: ``E`` is essential, not fundamental).
+
+    Shape:
+        - keypoints0, keypoints1: :math:`(B, N, 2)`
+        - K0, K1: :math:`(B, 3, 3)`
+        - mask: :math:`(B, N)` bool
+        - Output: see :class:`RobustPose`
+
+    Example:
+        >>> K = torch.tensor([[[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]]])
+        >>> out = relative_pose_from_pixels(torch.rand(1, 3, 2), torch.rand(1, 3, 2), K, K, "usac")
+        >>> out.valid.item(), out.t.shape
+        (False, torch.Size([1, 3, 1]))
+    """
+    _check_method(method)
+    KORNIA_CHECK_SHAPE(keypoints0, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(K0, ["B", "3", "3"])
+    KORNIA_CHECK(K0.shape == K1.shape and K0.shape[0] == keypoints0.shape[0],
+                 f"K0 and K1 must be (B, 3, 3) with B = {keypoints0.shape[0]}, got {K0.shape} and {K1.shape}")
+    settings = _settings(method, protocol, threshold, confidence, max_iters)
+    K0d, K1d = K0.detach().to(torch.float64), K1.detach().to(torch.float64)
+    x0 = normalize_keypoints(keypoints0.detach().to(torch.float64), K0d.to(keypoints0.device))
+    x1 = normalize_keypoints(keypoints1.detach().to(torch.float64), K1d.to(keypoints1.device))
+    focal = mean_focal(K0d, K1d).cpu().numpy()
+    pixels = tuple(v.cpu().numpy() for v in (keypoints0.detach().to(torch.float64),
+                                             keypoints1.detach().to(torch.float64), K0d, K1d))
+    out = _relative_pose_normalized(x0, x1, mask, method, settings, focal, pixels, seed, retries)
+    dtype = _out_dtype(keypoints0)
+    return out._replace(E=out.E.to(dtype), R=out.R.to(dtype), t=out.t.to(dtype))
+
+
+def kornia_ransac_essential(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    mask: Optional[torch.Tensor] = None,
+    threshold: float = 1e-3,
+    confidence: float = 0.999,
+    max_iter: int = 10,
+    seed: Optional[int] = 0,
+    retries: int = DEFAULT_RETRIES,
+    **ransac_kwargs,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    r"""Robust essential matrix of every pair by Kornia's own ``RANSAC(model_type="essential")`` (a baseline).
+
+    Kornia 0.9.2's :class:`kornia.geometry.ransac.RANSAC` has an essential model (five-point samples, MSAC score,
+    Levenberg-Marquardt refinement on the essential manifold) on camera-normalized points, with ``inl_th`` the
+    Sampson distance in those units, as OpenCV's threshold. ``kp1`` is ``x0``, so :math:`x_1^\top E x_0 = 0`. It runs
+    on the input's device, one pair at a time (it estimates one model per call). A pair fails when fewer than
+    :data:`MIN_POINTS` correspondences are offered, or when Kornia returns its all-zero "no model" result
+    on every attempt (``seed``, then ``seed + 1``, ... for ``retries`` more).
+
+    Args:
+        x0: points of the first image, normalized coordinates.
+        x1: points of the second image.
+        mask: ``True`` for the correspondences offered; ``None`` offers all.
+        threshold: Kornia's ``inl_th``.
+        confidence: Kornia's ``confidence``.
+        max_iter: Kornia's ``max_iter`` (batches of hypotheses).
+        seed: Kornia's ``seed`` (a private generator, reset every call); ``None`` uses the global RNG.
+        retries: extra attempts of a pair whose estimate failed.
+        **ransac_kwargs: further arguments of :class:`kornia.geometry.ransac.RANSAC`.
+
+    Returns:
+        ``E`` (unit Frobenius norm, NaN on failure), ``inliers`` in the ``(B, N)`` layout, ``success``.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - mask: :math:`(B, N)` bool
+        - Output: ``E`` :math:`(B, 3, 3)`, ``inliers`` :math:`(B, N)` bool, ``success`` :math:`(B,)` bool
+
+    Example:
+        >>> E, inliers, success = kornia_ransac_essential(torch.rand(1, 4, 2), torch.rand(1, 4, 2))
+        >>> E.shape, success.item()
+        (torch.Size([1, 3, 3]), False)
+    """
+    offered = _check_inputs(x0, x1, mask).to(x0.device)
+    B, N = x0.shape[:2]
+    dt = _out_dtype(x0)
+    settings = RobustSettings(threshold, "normalized", confidence, max_iter)
+    E_out = torch.full((B, 3, 3), float("nan"), dtype=dt, device=x0.device)
+    inl_out = torch.zeros(B, N, dtype=torch.bool, device=x0.device)
+    ok = torch.zeros(B, dtype=torch.bool, device=x0.device)
+    for i in range(B):
+        idx = torch.nonzero(offered[i]).flatten()
+        if idx.numel() < MIN_POINTS:
+            continue
+        p0, p1 = x0[i, idx].detach().to(dt), x1[i, idx].detach().to(dt)
+        found, _ = _with_retries(
+            lambda s: _kornia_essential_pair(_kornia_estimator(threshold, settings, s, **ransac_kwargs), p0, p1),
+            seed, retries)
+        if found is None:
+            continue
+        E_out[i], ok[i] = found[0], True
+        inl_out[i, idx[found[1]]] = True
+    return E_out, inl_out, ok
+
+
+def kornia_ransac_pose(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    mask: Optional[torch.Tensor] = None,
+    threshold: float = 1e-3,
+    confidence: float = 0.999,
+    max_iter: int = 10,
+    seed: Optional[int] = 0,
+    retries: int = DEFAULT_RETRIES,
+    **ransac_kwargs,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    r"""Pose of every pair from :func:`kornia_ransac_essential`, decomposed by ``pose_from_essential``.
+
+    The cheirality check runs on the RANSAC inliers. A failed pair has NaN ``R`` and ``t`` and ``success = False``;
+    so does a pair where no inlier passes the cheirality test.
+
+    Args:
+        x0: points of the first image, normalized coordinates.
+        x1: points of the second image.
+        mask: ``True`` for the correspondences offered; ``None`` offers all.
+        threshold: Kornia's ``inl_th``.
+        confidence: Kornia's ``confidence``.
+        max_iter: Kornia's ``max_iter``.
+        seed: Kornia's ``seed``.
+        retries: extra attempts of a pair whose estimate failed.
+        **ransac_kwargs: further arguments of :class:`kornia.geometry.ransac.RANSAC`.
+
+    Returns:
+        ``R``, unit ``t`` (:math:`X_1 = R X_0 + t`), ``inliers`` (the RANSAC inliers), ``success``.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - mask: :math:`(B, N)` bool
+        - Output: ``R`` :math:`(B, 3, 3)`, ``t`` :math:`(B, 3, 1)`, ``inliers`` :math:`(B, N)`, ``success`` :math:`(B,)`
+
+    Example:
+        >>> R, t, inliers, success = kornia_ransac_pose(torch.rand(1, 4, 2), torch.rand(1, 4, 2))
+        >>> R.shape, t.shape, success.item()
+        (torch.Size([1, 3, 3]), torch.Size([1, 3, 1]), False)
+    """
+    E, inliers, ok = kornia_ransac_essential(x0, x1, mask, threshold, confidence, max_iter, seed, retries,
+                                             **ransac_kwargs)
+    B = E.shape[0]
+    dt = E.dtype
+    eye = torch.eye(3, dtype=dt, device=E.device).expand(B, 3, 3)
+    # Failed pairs get a harmless stand-in so the decomposition cannot fail; they are overwritten below.
+    E_safe = torch.where(ok[:, None, None], torch.nan_to_num(E), eye)
+    p0 = torch.where(inliers[..., None], x0.to(dt), torch.zeros_like(x0, dtype=dt))
+    p1 = torch.where(inliers[..., None], x1.to(dt), torch.zeros_like(x1, dtype=dt))
+    R, t, count = pose_from_essential(E_safe, p0, p1, mask=inliers)
+    ok = ok & (count > 0)
+    nan = torch.tensor(float("nan"), dtype=dt, device=E.device)
+    return torch.where(ok[:, None, None], R, nan), torch.where(ok[:, None, None], t, nan), inliers & ok[:, None], ok

@@ -1,0 +1,28 @@
+"""The command-line tools of ``kornia-fn``, one module each, each with ``main(argv) -> int``.
+
+- :mod:`~kornia_fn.tools.match`: two images in, FNFilter's relative pose out.
+- :mod:`~kornia_fn.tools.dump`: calibrated images to an OANet-format HDF5 file.
+- :mod:`~kornia_fn.tools.evaluate`: checkpoints and robust estimators side by side on one OANet-format file.
+- :mod:`~kornia_fn.tools.demo`: FNFilter on fresh synthetic pairs.
+- :mod:`~kornia_fn.tools.generate`: synthetic pairs in OANet's HDF5 layout.
+"""
+
+import argparse
+
+__all__ = ["positive_int"]
+
+
+def positive_int(text: str) -> int:
+    """An ``argparse`` type: an integer of at least 1 (``--pairs 0`` or ``-3`` is a usage error, before any work).
+
+    Example:
+        >>> positive_int("3")
+        3
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value

@@ -1,0 +1,314 @@
+"""``kornia-fn evaluate``: checkpoints and robust estimators on the same OANet-format pairs, side by side.
+
+Every method is scored by :mod:`kornia_fn.metrics` (the same code training logs with). Robust estimators run
+under one named protocol of :mod:`kornia_fn.robust` (``--protocol``): ``strong`` (the default: 1 px over each
+pair's mean focal length, OpenCV at 10,000 iterations / confidence 0.99999, PoseLib's LO-RANSAC defaults) or
+``paper`` (FN-Net's / OANet's: 1e-3 normalized, 1,000 iterations, confidence 0.999). A pair an estimator fails on
+is retried with the next seed before it counts as failed, for every method alike; the table says how many failed.
+
+- a network checkpoint ``NAME=PATH`` (or ``NAME=any`` / ``NAME=sift``, the shipped weights) gives the rows
+  ``NAME`` (pose from the network's own E, cheirality on the top 10 % of correspondences by logit, OANet's
+  "without RANSAC"), ``NAME+guided`` (FNFilter's default robust step, :func:`kornia_fn.ransac.guided_ransac`,
+  1 px) and ``NAME+METHOD`` for every ``--post`` method on the network's inliers (logit > 0); each row is timed
+  with its forward pass;
+- baselines on all matches (``--baselines``): the methods of :data:`kornia_fn.robust.POSE_METHODS` (``poselib``,
+  ``usac``, ``magsac``, ``ransac``, ``lmeds``, ``kornia``) and ``eight-point`` (unweighted).
+
+Writes ``results.json``, ``results.md`` and ``pose_error_curve.png`` (the cumulative pose-error curve of every
+method) into ``--out``, each atomically (:mod:`kornia_fn.atomic`) and only after every method ran; the three paths
+are checked first, and existing files are replaced only with ``--overwrite``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+import torch
+
+from kornia_fn.atomic import atomic_outputs, check_output_path
+from kornia_fn.data.collate import collate_pairs
+from kornia_fn.data.oanet import OANetPairs, UnreadableFileError, data_side_info
+from kornia_fn.errors import InputError
+from kornia_fn.geometry import weighted_eight_point
+from kornia_fn.io import progress as progress_bar
+from kornia_fn.metrics import (
+    classification_metrics_per_pair,
+    evaluate_poses,
+    pose_error,
+    pose_errors_from_essential,
+    summarize_classification,
+)
+from kornia_fn.model import FNNet, logits_to_weights
+from kornia_fn.pretrained import load_checkpoint
+from kornia_fn.ransac import GuidedRansacConfig
+from kornia_fn.robust import POSE_METHODS, PROTOCOLS, mean_focal, relative_pose
+from kornia_fn.tools import positive_int
+
+__all__ = ["BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
+
+#: The files of a report, in its folder.
+REPORT_FILES = ("results.json", "results.md", "pose_error_curve.png")
+
+Batch = dict[str, torch.Tensor]
+#: A row of the table: pose errors ``(B,)``, the network's logits (or None) and the failed pairs ``(B,)`` bool.
+MethodResult = tuple[torch.Tensor, Optional[torch.Tensor], torch.Tensor]
+PoseMethod = Callable[[Batch], MethodResult]
+
+#: The guided RANSAC per protocol: 1 px over the mean focal, or the paper's 1e-3 in normalized units (focal 1).
+_GUIDED = {"strong": GuidedRansacConfig(threshold_px=1.0), "paper": GuidedRansacConfig(threshold_px=1e-3)}
+
+
+def _focal(batch: Batch) -> torch.Tensor:
+    return mean_focal(batch["K0"].double(), batch["K1"].double())
+
+
+def _robust(method: str, protocol: str, batch: Batch, mask: torch.Tensor) -> MethodResult:
+    fit = relative_pose(batch["xs"][..., :2], batch["xs"][..., 2:], method, mask, focal=_focal(batch),
+                        protocol=protocol)
+    return pose_error(fit.R, fit.t, batch["R"], batch["t"]), None, ~fit.valid
+
+
+def _robust_all(method: str, protocol: str) -> PoseMethod:
+    return lambda batch: _robust(method, protocol, batch, batch["mask"])
+
+
+def _eight_point(batch: Batch) -> MethodResult:
+    x0, x1, mask = batch["xs"][..., :2], batch["xs"][..., 2:], batch["mask"]
+    E = weighted_eight_point(x0.double(), x1.double(), mask.double(), mask)
+    errors = pose_errors_from_essential(E, x0, x1, batch["R"], batch["t"], mask=mask)
+    return errors, None, ~torch.isfinite(E).flatten(1).all(dim=1)
+
+
+#: Baselines on all matches, by name; each takes the protocol.
+BASELINES: dict[str, Callable[[str], PoseMethod]] = {
+    **{method: (lambda protocol, method=method: _robust_all(method, protocol)) for method in POSE_METHODS},
+    "eight-point": lambda protocol: _eight_point,
+}
+
+
+def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], post: Sequence[str], protocol: str,
+                     top_fraction: float) -> dict[str, PoseMethod]:
+    """The rows of a network: its own E, the guided RANSAC and every ``post`` method on its inliers."""
+
+    def forward(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        side = batch["side"][..., [batch["side_names"].index(k) for k in side_keys]] if side_keys else None
+        mask = None if bool(batch["mask"].all()) else batch["mask"]
+        with torch.inference_mode():
+            out = net(batch["xs"], side, mask)
+        return out["logits"][-1], out["E"][-1]
+
+    def own(batch: Batch) -> MethodResult:
+        logits, E = forward(batch)
+        x0, x1 = batch["xs"][..., :2], batch["xs"][..., 2:]
+        errors = pose_errors_from_essential(E, x0, x1, batch["R"], batch["t"], mask=batch["mask"],
+                                            top_fraction=top_fraction, scores=logits)
+        return errors, logits, ~torch.isfinite(E).flatten(1).all(dim=1)
+
+    def guided(batch: Batch) -> MethodResult:
+        logits, _ = forward(batch)
+        fit = _GUIDED[protocol](batch["xs"][..., :2], batch["xs"][..., 2:], logits_to_weights(logits),
+                                batch["mask"], focal=_focal(batch) if protocol == "strong" else 1.0)
+        return pose_error(fit.R, fit.t, batch["R"], batch["t"]), logits, ~fit.valid
+
+    def on_inliers(method: str) -> PoseMethod:
+        def run(batch: Batch) -> MethodResult:
+            logits, _ = forward(batch)
+            errors, _, failed = _robust(method, protocol, batch, (logits > 0) & batch["mask"])
+            return errors, logits, failed
+
+        return run
+
+    return {name: own, f"{name}+guided": guided, **{f"{name}+{method}": on_inliers(method) for method in post}}
+
+
+def _check_names(kind: str, names: Sequence[str], known: Sequence[str]) -> None:
+    unknown = [name for name in names if name not in known]
+    if unknown:
+        raise InputError(f"unknown {kind} {unknown[0]!r}; choose from {sorted(known)}")
+
+
+def evaluate_file(
+    path: Path,
+    checkpoints: dict[str, Path],
+    baselines: Sequence[str] = ("poselib", "usac", "magsac", "ransac", "eight-point"),
+    post: Sequence[str] = ("poselib", "usac"),
+    protocol: str = "strong",
+    max_pairs: Optional[int] = None,
+    batch_size: int = 8,
+    top_fraction: float = 0.1,
+    progress: bool = True,
+) -> dict[str, dict]:
+    """Scores every method on the pairs of one OANet-format file; returns ``{method: summary}`` plus errors.
+
+    Raises:
+        InputError: ``max_pairs`` or ``batch_size`` is below 1, the file holds no pair, or an unknown protocol, baseline or
+            post-processing method.
+        CorruptPairError: a pair of the file is unusable (named with its key).
+    """
+    if max_pairs is not None and max_pairs < 1:
+        raise InputError(f"max_pairs must be at least 1 (or None for all pairs), got {max_pairs}")
+    if batch_size < 1:
+        raise InputError(f"batch_size must be at least 1, got {batch_size}")
+    _check_names("protocol", [protocol], PROTOCOLS)
+    _check_names("baseline", baselines, BASELINES)
+    _check_names("post-processing method", post, POSE_METHODS)
+    methods: dict[str, PoseMethod] = {}
+    needed_side: list[str] = []
+    for name, checkpoint in checkpoints.items():
+        net, side_info = load_checkpoint(checkpoint)
+        side_keys = data_side_info(side_info)
+        needed_side += [k for k in side_keys if k not in needed_side]
+        methods.update(_network_methods(name, net.eval(), side_keys, post, protocol, top_fraction))
+    for baseline in baselines:
+        methods[baseline] = BASELINES[baseline](protocol)
+
+    dataset = OANetPairs(path, side_info=tuple(needed_side), max_pairs=max_pairs)
+    if not len(dataset):
+        raise InputError(f"{path} holds no pair to evaluate")
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, collate_fn=collate_pairs)
+    errors: dict[str, list[torch.Tensor]] = {m: [] for m in methods}
+    failed: dict[str, int] = {m: 0 for m in methods}
+    classification: dict[str, list[dict[str, torch.Tensor]]] = {m: [] for m in methods}
+    seconds: dict[str, list[float]] = {m: [] for m in methods}
+    for batch in progress_bar(loader, len(loader), f"evaluating {path.name}", progress, unit="batch"):
+        batch["side_names"] = list(needed_side)  # type: ignore[assignment]
+        for name, method in methods.items():
+            begin = time.perf_counter()
+            err, logits, failures = method(batch)
+            failed[name] += int(failures.sum())
+            seconds[name].append((time.perf_counter() - begin) / batch["xs"].shape[0])
+            errors[name].append(err.cpu())
+            if logits is not None:
+                classification[name].append(classification_metrics_per_pair(logits, batch["ys"], batch["mask"]))
+    results: dict[str, dict] = {}
+    for name in methods:
+        all_errors = torch.cat(errors[name])
+        summary: dict = dict(evaluate_poses(all_errors))
+        if classification[name]:
+            per_pair = {k: torch.cat([c[k] for c in classification[name]]) for k in ("precision", "recall", "f_score")}
+            summary.update({k: float(v) for k, v in summarize_classification(per_pair).items()})
+        summary["ms_per_pair"] = 1000 * statistics.median(seconds[name])
+        summary["failed"] = failed[name]
+        summary["errors"] = [round(float(e), 4) for e in all_errors]
+        results[name] = summary
+    return results
+
+
+def report_paths(out: Path, overwrite: bool = False) -> list[Path]:
+    """The files of a report in folder ``out`` (:data:`REPORT_FILES`), checked to be writable.
+
+    Raises:
+        OutputPathError: ``out`` is a file, or a report file exists and ``overwrite`` is False.
+
+    Example:
+        >>> import tempfile
+        >>> [path.name for path in report_paths(Path(tempfile.mkdtemp()) / "report")]
+        ['results.json', 'results.md', 'pose_error_curve.png']
+    """
+    return [check_output_path(out / name, overwrite) for name in REPORT_FILES]
+
+
+def write_report(results: dict[str, dict], out: Path, title: str, overwrite: bool = False) -> None:
+    """``results.json``, a Markdown table and the cumulative pose-error curve in ``out``, each atomically.
+
+    Raises:
+        OutputPathError: see :func:`report_paths` (checked before anything is written).
+    """
+    with atomic_outputs(report_paths(out, overwrite), overwrite) as (json_file, markdown_file, curve_file):
+        json_file.write_text(json.dumps(results, indent=1))
+        markdown_file.write_text(_markdown_table(results, title))
+        plot_error_curves(results, curve_file, title)
+
+
+def _markdown_table(results: dict[str, dict], title: str) -> str:
+    columns = ["mAP@5", "mAP@10", "mAP@20", "AUC@5", "AUC@10", "AUC@20", "precision", "recall", "f_score", "ms_per_pair"]
+    lines = [f"### {title}", "", "| method | pairs | failed | " + " | ".join(columns) + " |",
+             "| --- | --- | --- | " + " | ".join("---" for _ in columns) + " |"]
+    for name, summary in results.items():
+        cells = []
+        for column in columns:
+            value = summary.get(column)
+            if value is None:
+                cells.append("")
+            elif column == "ms_per_pair":
+                cells.append(f"{value:.1f}")
+            else:
+                cells.append(f"{100 * value:.2f}")
+        lines.append(f"| {name} | {len(summary['errors'])} | {summary.get('failed', '')} | " + " | ".join(cells) + " |")
+    lines += ["", "mAP, AUC, precision, recall and F-score in percent; failed: pairs without a pose after the retries; "
+              "ms_per_pair is the median time per pair."]
+    return "\n".join(lines) + "\n"
+
+
+def plot_error_curves(results: dict[str, dict], path: Path, title: str) -> None:
+    """Share of pairs with pose error below x, for every method, on one plot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    grid = torch.linspace(0, 30, 301)
+    for name, summary in results.items():
+        errors = torch.tensor(summary["errors"])
+        ax.plot(grid, (errors[None] < grid[:, None]).float().mean(1) * 100, label=name)
+    ax.set_xlabel("pose error (degrees): max(rotation, translation direction)")
+    ax.set_ylabel("pairs below (%)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``kornia-fn evaluate``; prints the Markdown table and returns 0."""
+    parser = argparse.ArgumentParser(prog="kornia-fn evaluate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("data", type=Path, help="an OANet-format HDF5 file (e.g. a synthetic test split)")
+    parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
+                        help="a kornia_fn checkpoint, or a name of the shipped weights (any, sift); repeatable")
+    parser.add_argument("--baselines", default="poselib,usac,magsac,ransac,eight-point",
+                        help=f"estimators on all matches, comma-separated, from {','.join(BASELINES)}; '' for none")
+    parser.add_argument("--post", default="poselib,usac",
+                        help=f"estimators on each network's inliers (NAME+METHOD rows), from {','.join(POSE_METHODS)}")
+    parser.add_argument("--protocol", default="strong", choices=sorted(PROTOCOLS),
+                        help="robust settings: strong (1 px, 10k iterations, 0.99999; default) or paper (1e-3, 1k, 0.999)")
+    parser.add_argument("--max-pairs", type=positive_int, default=None, help="score only the first pairs of the file")
+    parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per forward pass (default 8)")
+    parser.add_argument("--out", type=Path, default=Path("runs/evaluate"),
+                        help="folder of results.json, results.md and pose_error_curve.png (default runs/evaluate)")
+    parser.add_argument("--overwrite", action="store_true", help="replace the files of an existing report in --out")
+    parser.add_argument("--title", default=None, help="title of the table and the plot (default: the file name)")
+    args = parser.parse_args(argv)
+    try:
+        report_paths(args.out, args.overwrite)
+    except InputError as error:
+        parser.error(f"--out: {error}")
+    from kornia_fn.pretrained import PRETRAINED_WEIGHTS, pretrained_path
+
+    checkpoints = {}
+    for item in args.checkpoint:
+        name, _, path = item.partition("=")
+        if not path:
+            parser.error(f"--checkpoint takes NAME=PATH, got {item!r}")
+        shipped = path in PRETRAINED_WEIGHTS or path == "shipped"
+        checkpoints[name] = pretrained_path(True if path == "shipped" else path) if shipped else Path(path)
+    if not args.data.is_file():
+        parser.error(f"no data file at {args.data}")
+    baselines = [b for b in args.baselines.split(",") if b]
+    post = [m for m in args.post.split(",") if m]
+    try:
+        results = evaluate_file(args.data, checkpoints, baselines, post, args.protocol, args.max_pairs,
+                                args.batch_size)
+        write_report(results, args.out, args.title or args.data.name, overwrite=args.overwrite)
+    except (InputError, FileNotFoundError, UnreadableFileError) as error:  # a bad file, pair, checkpoint or name
+        raise SystemExit(f"kornia-fn evaluate: {error}") from None
+    print((args.out / "results.md").read_text())
+    return 0

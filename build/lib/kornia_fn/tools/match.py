@@ -1,0 +1,419 @@
+"""``kornia-fn match IMG0 IMG1``: FN-Net on two images, the relative pose as JSON, optionally a picture.
+
+SIFT keypoints (OpenCV's by default, as in OANet's training data, or Kornia's), every keypoint of image 0 matched
+to its nearest neighbour with Lowe ratio and mutual flag (:mod:`kornia_fn.matching`), then
+:class:`~kornia_fn.filter.FNFilter` keeps the inliers and gives ``E`` and ``(R, t)`` with :math:`X_1 = R X_0 + t`.
+``--ransac`` adds OpenCV RANSAC on FNFilter's inliers (:func:`kornia_fn.robust.robust_pose`).
+
+Intrinsics: ``--K0 fx,fy,cx,cy`` (and ``--K1``, which defaults to ``--K0``), or ``--calib FILE``: a Middlebury
+``*_par.txt`` file or a COLMAP text model folder holding both image names, or a JSON file
+``{"K0": 3x3, "K1": 3x3}`` (optionally ``"R": 3x3, "t": 3`` for the ground-truth motion). Without them, a guess
+(:func:`kornia_fn.matching.approximate_intrinsics`) is used and a warning printed. When the calibration holds
+both poses (or ``--gt FILE`` gives them), the rotation, translation and pose errors in degrees
+(:mod:`kornia_fn.metrics`) are reported too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import numpy as np
+import torch
+
+from kornia_fn.atomic import atomic_output, check_output_path
+from kornia_fn.checks import check_intrinsics, check_rotation, check_translation
+from kornia_fn.errors import InputError
+from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
+from kornia_fn.matching import FEATURES, approximate_intrinsics, opencv_sift_matches, sift_matches
+from kornia_fn.tools import positive_int
+
+__all__ = ["MatchError", "check_picture_path", "draw_matches", "main", "read_calibration"]
+
+#: Outlier lines drawn at most (a random subsample), so the inliers stay visible.
+MAX_OUTLIERS_DRAWN = 100
+MAX_INLIERS_DRAWN = 150
+#: The smallest image side SIFT (OpenCV's or Kornia's scale pyramid) is run on, in pixels.
+MIN_IMAGE_SIDE = 16
+
+
+class MatchError(SystemExit):
+    """A user error of ``kornia-fn match`` (bad path, bad calibration): exits with the message."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(f"kornia-fn match: {message}")
+
+
+def _checked(check: Callable[[torch.Tensor, str], None], value: torch.Tensor, name: str) -> torch.Tensor:
+    """``value`` once ``check`` (from :mod:`kornia_fn.checks`) accepted it; its InputError becomes a MatchError."""
+    try:
+        check(value, name)
+    except InputError as error:
+        raise MatchError(str(error)) from None
+    return value
+
+
+def _parse_K(text: str, flag: str) -> torch.Tensor:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise MatchError(f"{flag} must be 'fx,fy,cx,cy' (four numbers), got {text!r}") from None
+    if len(values) != 4:
+        raise MatchError(f"{flag} must be 'fx,fy,cx,cy' (four numbers), got {len(values)} values")
+    fx, fy, cx, cy = values
+    K = torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    return _checked(check_intrinsics, K, flag)
+
+
+def _matrix(value: Any, shape: tuple[int, ...], key: str, path: Path) -> torch.Tensor:
+    try:
+        tensor = torch.tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError):
+        raise MatchError(f"{path}: {key!r} must be a list of numbers of shape {shape}") from None
+    if tensor.numel() != int(np.prod(shape)):
+        raise MatchError(f"{path}: {key!r} must have shape {shape}, got {tuple(tensor.shape)}")
+    return tensor.reshape(shape)
+
+
+def _lookup(poses: dict, image: str, path: Path) -> str:
+    """The calibration's name of an image given by path: exact, else the unique entry with a matching tail."""
+    if image in poses:
+        return image
+    parts = Path(image).parts
+    hits = [name for name in poses if parts[-len(Path(name).parts):] == Path(name).parts]
+    if not hits:
+        hits = [name for name in poses if Path(name).name == Path(image).name]
+    if len(hits) == 1:
+        return hits[0]
+    if hits:
+        raise MatchError(f"{path}: image {image!r} is ambiguous, it could be any of {hits[:4]}")
+    raise MatchError(f"{path} does not list image {Path(image).name!r} (it lists {list(poses)[:4]} ...)")
+
+
+def read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[torch.Tensor]]:
+    """Intrinsics (and, where the file has them, the ground-truth motion) of two images from a calibration file.
+
+    Args:
+        path: a Middlebury ``*_par.txt`` file, a COLMAP text model folder, or a JSON file with ``K0``, ``K1``
+            (3x3) and optionally ``R`` (3x3), ``t`` (3) of the motion :math:`X_1 = R X_0 + t`.
+        name0: path of image 0; matched against the file's names (Middlebury, COLMAP) exactly, else by its
+            trailing path components, else by file name.
+        name1: path of image 1.
+
+    Returns:
+        ``{"K0", "K1", "R", "t"}``, float64 tensors; ``R`` and ``t`` are ``None`` when the file has no poses.
+
+    Raises:
+        MatchError: the file is missing, malformed, does not list the images, or holds intrinsics that are not
+            finite pinhole intrinsics with positive focal lengths, a rotation that is not one, or a zero translation.
+    """
+    calibration = _read_calibration(path, name0, name1)
+    for key in ("K0", "K1"):
+        _checked(check_intrinsics, calibration[key], f"{path}: {key}")
+    if calibration["R"] is not None:
+        _checked(check_rotation, calibration["R"], f"{path}: the rotation R")
+        _checked(check_translation, calibration["t"], f"{path}: the translation t")
+    return calibration
+
+
+def _read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[torch.Tensor]]:
+    if not path.exists():
+        raise MatchError(f"--calib/--gt: no file or folder {path}")
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as error:
+            raise MatchError(f"{path}: not valid JSON ({error})") from None
+        if not isinstance(data, dict) or "K0" not in data:
+            raise MatchError(f"{path}: expected a JSON object with 'K0' (and 'K1', optionally 'R', 't')")
+        K0 = _matrix(data["K0"], (3, 3), "K0", path)
+        K1 = _matrix(data.get("K1", data["K0"]), (3, 3), "K1", path)
+        has_pose = "R" in data and "t" in data
+        return {"K0": K0, "K1": K1, "R": _matrix(data["R"], (3, 3), "R", path) if has_pose else None,
+                "t": _matrix(data["t"], (3,), "t", path) if has_pose else None}
+    try:
+        poses = read_colmap_model(path) if path.is_dir() else read_middlebury_par(path)
+    except (ValueError, FileNotFoundError) as error:
+        raise MatchError(str(error)) from None
+    found = [poses[_lookup(poses, name, path)] for name in (name0, name1)]
+    R, t = relative_pose(found[0].R, found[0].t, found[1].R, found[1].t)
+    return {"K0": found[0].K, "K1": found[1].K, "R": R, "t": t}
+
+
+def _load(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, float]:
+    """The image (downscaled to ``max_size``) and its scale factors; refuses images too small for SIFT."""
+    if not path.is_file():
+        raise MatchError(f"no image file {path}")
+    try:
+        image, sx, sy = read_image(path, max_size, color=True)
+    except FileNotFoundError as error:
+        raise MatchError(str(error)) from error
+    (height, width), (full_height, full_width) = image.shape[:2], _full_size(image, sx, sy)
+    if min(full_height, full_width) < MIN_IMAGE_SIDE:
+        raise MatchError(f"image {path} is {full_width}x{full_height} pixels: kornia-fn match needs at least "
+                         f"{MIN_IMAGE_SIDE} pixels on each side")
+    if min(height, width) < MIN_IMAGE_SIDE:
+        raise MatchError(f"--max-size {max_size} shrinks image {path} to {width}x{height} pixels: SIFT needs at least "
+                         f"{MIN_IMAGE_SIDE} pixels on each side, raise --max-size")
+    return image, sx, sy
+
+
+def _full_size(image: np.ndarray, sx: float, sy: float) -> tuple[int, int]:
+    """``(height, width)`` of the image file, from the loaded image and its scale factors."""
+    return round(image.shape[0] / sy), round(image.shape[1] / sx)
+
+
+def check_picture_path(path: Path, overwrite: bool = False) -> None:
+    """Fails before the work when ``path`` cannot take a picture: see :func:`kornia_fn.atomic.check_output_path`,
+    and an extension OpenCV does not write (e.g. ``.xyz``)."""
+    import cv2
+
+    try:
+        check_output_path(path, overwrite)
+    except InputError as error:
+        raise MatchError(f"--out: {error}") from None
+    if not cv2.haveImageWriter(str(path)):
+        raise MatchError(f"--out {path}: OpenCV cannot write pictures with extension {path.suffix or '(none)'!r}; "
+                         "use e.g. .png or .jpg")
+
+
+def draw_matches(
+    image0: np.ndarray, image1: np.ndarray, kp0: np.ndarray, kp1: np.ndarray, inliers: np.ndarray, path: Path,
+    max_outliers: int = MAX_OUTLIERS_DRAWN, seed: int = 0, max_inliers: int = MAX_INLIERS_DRAWN,
+    overwrite: bool = False,
+) -> None:
+    """Write a side-by-side picture, atomically: random subsamples of the inlier matches in green, outliers in red.
+
+    Args:
+        image0: BGR (or grayscale) image 0.
+        image1: image 1.
+        kp0: (N, 2) pixel keypoints in image 0.
+        kp1: (N, 2) their matches in image 1.
+        inliers: (N,) bool.
+        path: the picture to write (any format OpenCV writes, e.g. ``.png``).
+        max_outliers: outliers drawn at most.
+        seed: seed of the subsamples.
+        max_inliers: inliers drawn at most.
+        overwrite: replace an existing file at ``path``.
+
+    Raises:
+        MatchError: ``path`` cannot take the picture (see :func:`check_picture_path`) or OpenCV fails to write it.
+    """
+    import cv2
+
+    check_picture_path(path, overwrite)
+
+    def bgr(image: np.ndarray) -> np.ndarray:
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image
+
+    a, b = bgr(image0), bgr(image1)
+    height = max(a.shape[0], b.shape[0])
+    canvas = np.zeros((height, a.shape[1] + b.shape[1], 3), dtype=np.uint8)
+    canvas[: a.shape[0], : a.shape[1]] = a
+    canvas[: b.shape[0], a.shape[1]:] = b
+    offset = np.array([a.shape[1], 0.0])
+    rng = np.random.default_rng(seed)
+
+    def subsample(indices: np.ndarray, limit: int) -> np.ndarray:
+        return rng.choice(indices, limit, replace=False) if indices.size > limit else indices
+
+    outliers = subsample(np.flatnonzero(~inliers), max_outliers)
+    kept = subsample(np.flatnonzero(inliers), max_inliers)
+    for indices, colour in ((outliers, (0, 0, 255)), (kept, (0, 200, 0))):
+        for i in indices:
+            p = tuple(int(round(v)) for v in kp0[i])
+            q = tuple(int(round(v)) for v in kp1[i] + offset)
+            cv2.line(canvas, p, q, colour, 1, cv2.LINE_AA)
+            cv2.circle(canvas, p, 2, colour, -1, cv2.LINE_AA)
+            cv2.circle(canvas, q, 2, colour, -1, cv2.LINE_AA)
+    with atomic_output(path, overwrite) as temporary:
+        if not cv2.imwrite(str(temporary), canvas):
+            raise MatchError(f"cannot write picture {path}")
+
+
+def _load_filter(pretrained: str):
+    from kornia_fn import FNFilter
+    from kornia_fn.pretrained import DEFAULT_WEIGHTS, PRETRAINED_WEIGHTS
+
+    choice = pretrained.strip()
+    if choice.lower() == "true":
+        choice = DEFAULT_WEIGHTS
+    if choice in PRETRAINED_WEIGHTS:
+        shipped = PRETRAINED_WEIGHTS[choice]
+        if not shipped.is_file():
+            raise MatchError(
+                f"--pretrained {choice}: this build ships no such weights ({shipped} is missing). Pass a checkpoint "
+                "path instead, e.g. --pretrained fn.pt from `kornia-fn export runs/.../best.ckpt fn.pt`"
+            )
+        return FNFilter(pretrained=choice), str(shipped)
+    if choice.lower() == "false":
+        print("kornia-fn match: warning: --pretrained false: random weights, the result means nothing",
+              file=sys.stderr)
+        return FNFilter(side_info=("ratio", "mutual")).eval(), "random"
+    path = Path(choice)
+    if not path.is_file():
+        raise MatchError(f"--pretrained: no checkpoint at {path} (pass a name of the shipped weights, "
+                         f"{sorted(PRETRAINED_WEIGHTS)}, or a path "
+                         "written by `kornia-fn export`)")
+    try:
+        return FNFilter(pretrained=path).eval(), str(path)
+    except (ValueError, FileNotFoundError) as error:
+        raise MatchError(str(error)) from None
+
+
+def _tolist(x: torch.Tensor, digits: int = 6) -> Any:
+    """Nested lists of rounded floats; NaN / inf (a pair FNFilter could not solve) become ``null`` in the JSON."""
+    array = np.round(x.detach().cpu().to(torch.float64).numpy(), digits)
+    return np.where(np.isfinite(array), array, None).tolist()
+
+
+def _format_json(result: dict[str, Any]) -> str:
+    """One key per line, each value (matrices included) compact on its line: readable and valid JSON."""
+    return "{\n" + ",\n".join(f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in result.items()) + "\n}"
+
+
+def _errors(R: torch.Tensor, t: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Tensor) -> dict[str, float]:
+    from kornia_fn.metrics import pose_error, rotation_error, translation_error
+
+    R, t = R.to(torch.float64)[None], t.to(torch.float64).reshape(1, 3)
+    R_gt, t_gt = R_gt.to(torch.float64)[None], t_gt.to(torch.float64).reshape(1, 3)
+    return {
+        "rotation_error_deg": round(float(rotation_error(R, R_gt)[0]), 4),
+        "translation_error_deg": round(float(translation_error(t, t_gt)[0]), 4),
+        "pose_error_deg": round(float(pose_error(R, t, R_gt, t_gt)[0]), 4),
+    }
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kornia-fn match",
+        description="FN-Net on two images: SIFT nearest-neighbour matches, FNFilter's inliers and relative pose, "
+                    "printed as JSON.",
+    )
+    parser.add_argument("image0", type=Path, help="the first image (any format OpenCV reads)")
+    parser.add_argument("image1", type=Path, help="the second image")
+    parser.add_argument("--K0", help="intrinsics of image 0 as fx,fy,cx,cy (pixels of the full-size image)")
+    parser.add_argument("--K1", help="intrinsics of image 1 (default: --K0)")
+    parser.add_argument("--calib", type=Path,
+                        help="a Middlebury *_par.txt file or COLMAP text model folder listing both images, or a JSON "
+                             "file {\"K0\": 3x3, \"K1\": 3x3[, \"R\": 3x3, \"t\": 3]}")
+    parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
+    parser.add_argument("--pretrained", default="any",
+                        help="shipped weights by name: 'any' (coordinates only, the default; 'true' = 'any') or 'sift' "
+                             "(+ Lowe ratio and mutual flag); a kornia_fn checkpoint path; or 'false' (random weights)")
+    parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
+                        help="OpenCV SIFT (default, as OANet's training data) or Kornia's SIFTFeature")
+    parser.add_argument("--num-features", type=positive_int, default=2000, help="keypoints per image (default 2000)")
+    parser.add_argument("--max-size", type=positive_int, default=None,
+                        help="downscale images so that the larger side is at most this (intrinsics follow)")
+    parser.add_argument("--ransac", action="store_true", help="also run OpenCV RANSAC on FNFilter's inliers")
+    parser.add_argument("--out", type=Path, metavar="PICTURE.png", help="write a picture of the matches")
+    parser.add_argument("--overwrite", action="store_true", help="replace the --out picture if it exists")
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``kornia-fn match``; prints the JSON result to stdout and returns 0.
+
+    Every user error (a bad path, picture path, image, calibration or intrinsics) exits with one line naming it,
+    a :class:`MatchError`, before features are computed.
+    """
+    args = _parser().parse_args(argv)
+    if args.calib is not None and (args.K0 or args.K1):
+        raise MatchError("give either --calib or --K0/--K1, not both")
+    if args.out is not None:
+        check_picture_path(args.out, args.overwrite)
+    image0, sx0, sy0 = _load(args.image0, args.max_size)
+    image1, sx1, sy1 = _load(args.image1, args.max_size)
+    size0, size1 = _full_size(image0, sx0, sy0), _full_size(image1, sx1, sy1)
+    fn, weights = _load_filter(args.pretrained)
+    gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
+    if args.calib is not None:
+        calib = read_calibration(args.calib, str(args.image0), str(args.image1))
+        K0, K1, gt = calib["K0"], calib["K1"], calib
+        intrinsics_source = str(args.calib)
+    elif args.K0 or args.K1:
+        given, missing = ("--K0", "--K1") if args.K0 else ("--K1", "--K0")
+        if not (args.K0 and args.K1) and size0 != size1:
+            raise MatchError(
+                f"the images have different sizes ({size0[1]}x{size0[0]} and {size1[1]}x{size1[0]} pixels): {given} "
+                f"alone cannot describe both, pass {missing} too"
+            )
+        K0 = _parse_K(args.K0 or args.K1, given)
+        K1 = _parse_K(args.K1, "--K1") if args.K1 else K0
+        intrinsics_source = "--K0/--K1"
+    else:
+        K0 = approximate_intrinsics(*size0, dtype=torch.float64)
+        K1 = approximate_intrinsics(*size1, dtype=torch.float64)
+        intrinsics_source = "approximate"
+        print("kornia-fn match: warning: no intrinsics given (--K0/--K1 or --calib); using approximate intrinsics "
+              f"(focal = 1.2 x the larger image side, principal point at the centre): f0 = {K0[0, 0].item():.1f} px. "
+              "The pose will be biased.", file=sys.stderr)
+    if args.gt is not None:
+        gt = read_calibration(args.gt, str(args.image0), str(args.image1))
+        if gt["R"] is None:
+            raise MatchError(f"--gt {args.gt}: the file holds no poses")
+    K0 = scale_intrinsics(K0, sx0, sy0)
+    K1 = scale_intrinsics(K1, sx1, sy1)
+
+    import cv2
+
+    gray0, gray1 = (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) for image in (image0, image1))
+    with torch.inference_mode():
+        if args.features == "opencv-sift":
+            matches = opencv_sift_matches(gray0, gray1, args.num_features)
+        else:
+            as_tensor = (lambda image: torch.from_numpy(image).float()[None, None] / 255.0)
+            matches = sift_matches(as_tensor(gray0), as_tensor(gray1), args.num_features)
+        # The network runs in float32; keypoints, intrinsics and side inputs go in as float32 too.
+        kp0, kp1 = matches["keypoints0"].float(), matches["keypoints1"].float()
+        try:
+            out = fn({**{k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
+                      "K0": K0.float(), "K1": K1.float()})
+        except InputError as error:
+            raise MatchError(str(error)) from None
+        out = {k: v[0] if k in ("E", "F", "R", "t", "valid") else v for k, v in out.items()}  # the one pair
+    inliers = out["inliers"]
+    result: dict[str, Any] = {
+        "image0": str(args.image0),
+        "image1": str(args.image1),
+        "features": args.features,
+        "weights": weights,
+        "intrinsics": intrinsics_source,
+        "K0": _tolist(K0, 4),
+        "K1": _tolist(K1, 4),
+        "num_matches": int(kp0.shape[0]),
+        "num_inliers": int(inliers.sum()),
+        "valid": bool(out["valid"]),
+        "R": _tolist(out["R"]),
+        "t": _tolist(out["t"].reshape(3)),
+        "E": _tolist(out["E"]),
+        "F": _tolist(out["F"], 10),
+    }
+    if gt["R"] is not None:
+        result["ground_truth"] = _errors(out["R"], out["t"], gt["R"], gt["t"])
+    if args.ransac:
+        from kornia_fn.geometry import normalize_keypoints
+        from kornia_fn.robust import robust_pose
+
+        x0 = normalize_keypoints(kp0.double()[None], K0[None])
+        x1 = normalize_keypoints(kp1.double()[None], K1[None])
+        R, t, ransac_inliers, success = robust_pose(x0, x1, mask=inliers[None])
+        ransac = {"success": bool(success[0]), "num_inliers": int(ransac_inliers.sum()),
+                  "R": _tolist(R[0]), "t": _tolist(t[0].reshape(3))}
+        if gt["R"] is not None:
+            ransac["ground_truth"] = _errors(R[0], t[0], gt["R"], gt["t"])
+        result["ransac"] = ransac
+    if args.out is not None:
+        draw_matches(image0, image1, kp0.numpy(), kp1.numpy(), inliers.numpy(), args.out, overwrite=args.overwrite)
+        result["picture"] = str(args.out)
+    print(_format_json(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

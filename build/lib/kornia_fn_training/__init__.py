@@ -1,0 +1,1 @@
+"""Training on top of the kornia_fn library: data, Lightning module, command line."""

@@ -1,0 +1,237 @@
+"""Lightning data modules over OANet's HDF5 correspondence files (:mod:`kornia_fn.data.oanet`).
+
+* :class:`OANetDataModule` serves the train / val / test files of one folder, batched by
+  :func:`kornia_fn.data.collate.collate_pairs` (padded with a mask, or subsampled as OANet does); the train
+  loader is a :class:`~kornia_fn_training.resumable.ResumableDataLoader`.
+* :class:`SyntheticDataModule` generates such files with :mod:`kornia_fn.data.synthetic` first, into a cache
+  folder, and then reads them exactly like real data.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import logging
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Optional
+
+import lightning as L
+from torch.utils.data import DataLoader
+
+from kornia_fn.data.collate import COLLATE_MODES, collate_pairs
+from kornia_fn.data.oanet import DEFAULT_SIDE_INFO, ON_ERROR_CHOICES, OANetPairs
+from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
+from kornia_fn_training.resumable import ResumableDataLoader
+
+__all__ = ["OANetDataModule", "SyntheticDataModule", "default_cache_dir"]
+
+logger = logging.getLogger(__name__)
+
+
+class OANetDataModule(L.LightningDataModule):
+    """Train / val / test OANet HDF5 files of one folder (e.g. OANet's YFCC or SUN3D dumps) for Lightning.
+
+    The train loader (a :class:`kornia_fn_training.resumable.ResumableDataLoader`) shuffles by ``(seed, epoch)``, resumes
+    mid-epoch from a checkpoint and shards itself under DDP; val, test and predict (= test) do not shuffle and,
+    in subsample mode, subsample each pair the same way every epoch.
+
+    Args:
+        root: folder holding the files.
+        train_file: training file name, relative to ``root``.
+        val_file: validation file name.
+        test_file: test file name (also used by ``predict_dataloader``).
+        batch_size: pairs per batch (OANet: 32).
+        num_workers: DataLoader worker processes (each opens its own file handle).
+        collate_mode: ``"pad"`` (mask, keep all matches) or ``"subsample"`` (OANet: batch-min N).
+        num_correspondences: optional cap on correspondences per pair (see :func:`kornia_fn.data.collate.collate_pairs`).
+        side_info: side channels to read, ``("ratios", "mutuals")`` or a subset, ``()`` for none.
+        on_error: ``"raise"`` or ``"skip"`` for a corrupt pair.
+        max_train_pairs: use only the first pairs of the train file (``None``: all).
+        max_val_pairs: likewise for the val file.
+        max_test_pairs: likewise for the test file.
+        seed: seed of the training shuffle and of the val / test subsampling.
+
+    Raises:
+        FileNotFoundError: in :meth:`setup`, a needed file is missing (the message gives its full path).
+    """
+
+    def __init__(
+        self,
+        root: str,
+        train_file: str = "yfcc-sift-2000-train.hdf5",
+        val_file: str = "yfcc-sift-2000-val.hdf5",
+        test_file: str = "yfcc-sift-2000-test.hdf5",
+        batch_size: int = 32,
+        num_workers: int = 0,
+        collate_mode: str = "pad",
+        num_correspondences: Optional[int] = None,
+        side_info: Sequence[str] = DEFAULT_SIDE_INFO,
+        on_error: str = "raise",
+        max_train_pairs: Optional[int] = None,
+        max_val_pairs: Optional[int] = None,
+        max_test_pairs: Optional[int] = None,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        if collate_mode not in COLLATE_MODES:
+            raise ValueError(f"collate_mode must be one of {COLLATE_MODES}, got {collate_mode!r}")
+        if on_error not in ON_ERROR_CHOICES:
+            raise ValueError(f"on_error must be one of {ON_ERROR_CHOICES}, got {on_error!r}")
+        self.root = Path(os.path.expanduser(str(root)))
+        self.files = {"train": train_file, "val": val_file, "test": test_file}
+        self.max_pairs = {"train": max_train_pairs, "val": max_val_pairs, "test": max_test_pairs}
+        self.batch_size = batch_size
+        self.num_workers = num_workers
+        self.collate_mode = collate_mode
+        self.num_correspondences = num_correspondences
+        self.side_info = tuple(side_info)
+        self.on_error = on_error
+        self.seed = seed
+        self.datasets: dict[str, OANetPairs] = {}
+
+    def split_path(self, split: str) -> Path:
+        """Full path of the file of ``split`` (``"train"``, ``"val"`` or ``"test"``)."""
+        return self.root / self.files[split]
+
+    def _dataset(self, split: str) -> OANetPairs:
+        """Opens (validates) the file of ``split`` once."""
+        if split not in self.datasets:
+            path = self.split_path(split)
+            if not path.is_file():
+                raise FileNotFoundError(
+                    f"{split} file not found: {path.resolve()}. Download OANet's YFCC/SUN3D dumps or generate "
+                    f"synthetic data as described in docs/training.md (format: docs/data.md)."
+                )
+            self.datasets[split] = OANetPairs(path, side_info=self.side_info, on_error=self.on_error,
+                                              max_pairs=self.max_pairs[split])
+        return self.datasets[split]
+
+    def setup(self, stage: Optional[str] = None) -> None:
+        """Validates and indexes the files that ``stage`` needs (``fit``: train + val; ``test`` / ``predict``:
+        test; ``validate``: val; ``None``: all three)."""
+        splits = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for split in splits.get(stage, ("train", "val", "test")) if stage else ("train", "val", "test"):
+            self._dataset(split)
+
+    def _collate(self, seed: Optional[int]) -> functools.partial:
+        return functools.partial(collate_pairs, mode=self.collate_mode,
+                                 num_correspondences=self.num_correspondences, seed=seed)
+
+    def _loader(self, split: str, shuffle: bool) -> DataLoader:
+        common = dict(
+            batch_size=self.batch_size,
+            num_workers=self.num_workers,
+            persistent_workers=self.num_workers > 0,
+            # Training subsamples with torch's global RNG, which DataLoader seeds per worker;
+            # evaluation subsamples each pair from (seed, index) so every epoch sees the same subsets.
+            collate_fn=self._collate(None if shuffle else self.seed),
+        )
+        if shuffle:
+            # Order from (seed, epoch), resumable mid-epoch, sharded per process under DDP.
+            return ResumableDataLoader(self._dataset(split), seed=self.seed, shuffle=True, **common)
+        return DataLoader(self._dataset(split), shuffle=False, **common)
+
+    def train_dataloader(self) -> DataLoader:
+        """Shuffled (seeded) batches of the train file."""
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        """Batches of the val file, in file order."""
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        """Batches of the test file, in file order."""
+        return self._loader("test", shuffle=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        """Same as :meth:`test_dataloader`."""
+        return self._loader("test", shuffle=False)
+
+
+def default_cache_dir() -> Path:
+    """Where synthetic files go: ``$KORNIA_FN_CACHE/synthetic`` if set, else ``~/.cache/kornia_fn/synthetic``."""
+    root = os.environ.get("KORNIA_FN_CACHE")
+    if root:
+        return Path(os.path.expanduser(root)) / "synthetic"
+    return Path(os.path.expanduser("~/.cache/kornia_fn/synthetic"))
+
+
+#: Bump when the generator's output changes for an unchanged config, so cached files are regenerated.
+SYNTHETIC_FORMAT_VERSION = 1
+#: Seed offsets of the splits: train, val and test never share a pair.
+SPLIT_SEED_OFFSETS = {"train": 0, "val": 1000, "test": 2000}
+
+
+def _config_digest(config: Any, seed: int, num_pairs: int) -> str:
+    """A short hash of everything that determines a synthetic file's content."""
+    payload = {"version": SYNTHETIC_FORMAT_VERSION, "config": dataclasses.asdict(config), "seed": seed,
+               "num_pairs": num_pairs}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:10]
+
+
+class SyntheticDataModule(OANetDataModule):
+    """Synthetic OANet-format files, generated once into a cache folder, then read like real data.
+
+    :meth:`prepare_data` writes the train / val / test files with
+    :func:`kornia_fn.data.synthetic.generate_synthetic_split` if they are not there yet. A file's name holds its
+    split, size and a hash of the generator config and seed, so a changed config generates new files and an
+    unchanged one reuses them; files are written under a temporary name and renamed, so an interrupted run never
+    leaves a half file. The splits use the seeds ``seed``, ``seed + 1000`` and ``seed + 2000``.
+
+    Args:
+        cache_dir: folder of the generated files (default :func:`default_cache_dir`).
+        train_pairs: pairs in the train file.
+        val_pairs: pairs in the val file.
+        test_pairs: pairs in the test file.
+        config: the generator's knobs, a :class:`kornia_fn.data.synthetic.SyntheticConfig` or a mapping of its
+            fields (``None``: defaults), e.g. ``{"num_correspondences": 1000}``.
+        progress: show a progress bar while generating.
+        **loading: how the files are read, any argument of :class:`OANetDataModule` but its file names
+            (``batch_size``, ``num_correspondences`` (the collate's cap), ``side_info``, ``seed``, ...).
+
+    Example:
+        >>> dm = SyntheticDataModule(train_pairs=64, val_pairs=16, test_pairs=16, config={"num_correspondences": 500})
+        >>> dm.prepare_data(); dm.setup("fit")  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        cache_dir: Optional[str] = None,
+        train_pairs: int = 2000,
+        val_pairs: int = 200,
+        test_pairs: int = 200,
+        config: Optional[Any] = None,
+        progress: bool = True,
+        **loading: Any,
+    ) -> None:
+        super().__init__(root=str(cache_dir) if cache_dir is not None else str(default_cache_dir()), **loading)
+        if config is None:
+            config = SyntheticConfig()
+        elif isinstance(config, Mapping):  # e.g. a YAML mapping from a config file
+            unknown = set(config) - {field.name for field in dataclasses.fields(SyntheticConfig)}
+            if unknown:
+                raise TypeError(f"SyntheticDataModule: unknown generator knob(s) {sorted(unknown)}")
+            config = SyntheticConfig(**config)
+        self.config = config
+        self.split_pairs = {"train": train_pairs, "val": val_pairs, "test": test_pairs}
+        self.split_seeds = {split: self.seed + offset for split, offset in SPLIT_SEED_OFFSETS.items()}
+        self.progress = progress
+        self.files = {
+            split: f"synthetic-{split}-{count}x{self.config.num_correspondences}-"
+                   f"{_config_digest(self.config, self.split_seeds[split], count)}.hdf5"
+            for split, count in self.split_pairs.items()
+        }
+
+    def prepare_data(self) -> None:
+        """Generates the files that are not in the cache yet (Lightning calls it on one process only)."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        for split, count in self.split_pairs.items():
+            path = self.split_path(split)
+            if path.is_file():
+                continue
+            logger.info("generating %d synthetic %s pairs into %s", count, split, path)
+            generate_synthetic_split(path, count, self.config, self.split_seeds[split], progress=self.progress)
