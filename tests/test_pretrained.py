@@ -29,7 +29,7 @@ def test_a_truncated_copy_gives_a_clear_error(tmp_path):
 
 @pytest.mark.parametrize("pair", [(temple_image(1), temple_image(2)), (temple_image(15), temple_image(16))])
 def test_temple_neighbours_pose_under_5_degrees(pair):
-    """OpenCV SIFT 2000, nearest-neighbour matches with ratio and mutual flags, then FNFilter + RANSAC."""
+    """OpenCV SIFT 2000, nearest-neighbour matches with ratio and mutual flags: FNFilter's pose, and RANSAC on its inliers."""
     from kornia_fn.io import read_image, read_middlebury_par, relative_pose
     from kornia_fn.matching import opencv_sift_matches
     from kornia_fn.metrics import pose_error
@@ -47,9 +47,11 @@ def test_temple_neighbours_pose_under_5_degrees(pair):
 
     x0 = normalize_keypoints(m["keypoints0"][None], K0[None])
     x1 = normalize_keypoints(m["keypoints1"][None], K1[None])
-    R, t, _, ok = robust_pose(x0, x1, out["inliers"][None], method="ransac")
+    R, t, _, ok = robust_pose(x0, x1, out["network_inliers"][None], method="ransac")
     error = float(pose_error(R, t, R_gt[None].float(), t_gt.reshape(1, 3, 1).float())[0])
     assert ok.all() and error < 5.0, error
+    own = float(pose_error(out["R"], out["t"], R_gt[None].float(), t_gt.reshape(1, 3, 1).float())[0])
+    assert out["valid"].all() and own < 5.0, own  # the module's own pose: its guided robust step
 
 
 class _RunsCode:
