@@ -168,21 +168,17 @@ class _NormReluConv(nn.Module):
         return self.conv(F.relu(self.bn(x, mask)))
 
     def _fused_inference(self, x: torch.Tensor) -> torch.Tensor:
-        """CN, BN (running statistics) and ReLU as one multiply-add: equal to the unfused path to float rounding.
+        """CN, BN (running statistics) and ReLU as one instance norm whose affine is the BN's, then ReLU in place.
 
-        The variance comes from one pass of sums of squares, :math:`E[x^2] - E[x]^2`, in float64 for float32
-        input so that features with a large mean lose no precision.
+        Equal to the unfused path to float rounding. The statistics are those of :func:`torch.nn.functional.instance_norm`
+        (accumulated in float64 for float32 input, in float32 for float16 / bfloat16), with no copy of ``x`` in
+        another dtype; the folded BN affine stays in float32 for half-precision input.
         """
-        n = x.shape[-1]
-        acc = torch.float64 if x.dtype == torch.float32 else x.dtype
-        mean = x.mean(dim=-1, keepdim=True, dtype=acc)
-        mean_square = torch.linalg.vector_norm(x, dim=-1, keepdim=True, dtype=acc).square() / n
-        var = (mean_square - mean.square()).clamp_min(0)
         bn = self.bn
-        gain = bn.weight.to(acc) * torch.rsqrt(bn.running_var.to(acc) + bn.eps)
-        scale = torch.rsqrt(var + CONTEXT_NORM_EPS) * gain[:, None]
-        shift = (bn.bias.to(acc) - bn.running_mean.to(acc) * gain)[:, None] - mean * scale
-        return torch.addcmul(shift.to(x.dtype), x, scale.to(x.dtype)).relu_()
+        dtype = torch.promote_types(x.dtype, bn.weight.dtype)
+        gain = bn.weight.to(dtype) * torch.rsqrt(bn.running_var.to(dtype) + bn.eps)
+        shift = bn.bias.to(dtype) - bn.running_mean.to(dtype) * gain
+        return F.instance_norm(x, weight=gain, bias=shift, eps=CONTEXT_NORM_EPS).relu_()
 
 
 class PointCN(nn.Module):
@@ -370,7 +366,9 @@ class Shrinkage(nn.Module):
         self.fc2 = nn.Linear(hidden, channels)
 
     def _mean_abs_and_threshold(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean_abs = x.abs().mean(dim=-1)
+        # The per-channel MLP runs in the parameters' dtype (under autocast, in its own); its inputs and outputs
+        # are (B, C), so these casts cost nothing beside the (B, C, K) features, which stay in x's dtype.
+        mean_abs = x.abs().mean(dim=-1).to(self.fc1.weight.dtype)
         h = self.fc1(mean_abs)
         use_batch_stats = self.training and h.shape[0] > 1
         h = F.batch_norm(
@@ -378,7 +376,7 @@ class Shrinkage(nn.Module):
             training=use_batch_stats, momentum=self.bn.momentum or 0.1, eps=self.bn.eps,
         )
         alpha = torch.sigmoid(self.fc2(F.relu(h)))
-        return mean_abs[..., None], (alpha * mean_abs)[..., None]
+        return mean_abs[..., None].to(x.dtype), (alpha * mean_abs)[..., None].to(x.dtype)
 
     def threshold(self, x: torch.Tensor) -> torch.Tensor:
         """The per-channel thresholds :math:`\tau` ``(B, C, 1)`` of ``x``."""

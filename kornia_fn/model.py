@@ -15,6 +15,7 @@ class into OANet, for ablations.
 
 from __future__ import annotations
 
+import inspect
 from typing import Literal, Optional
 
 import torch
@@ -24,7 +25,7 @@ from torch import nn
 from .geometry import symmetric_epipolar_distance, weighted_eight_point
 from .layers import DiffPool, DiffUnpool, FilteringNoiseBlock, OAFilter, PointCN, PointwiseConv, SoftThresholdForm
 
-__all__ = ["FNNet", "OrderAwareStage", "logits_to_weights"]
+__all__ = ["FNNet", "OrderAwareStage", "logits_to_weights", "previous_stage_channels", "stage_essential"]
 
 Level2 = Literal["fn", "oa"]
 
@@ -119,7 +120,8 @@ class FNNet(nn.Module):
     Returns:
         A dict of lists, one entry per stage: ``logits`` :math:`(B, N)`, ``weights`` :math:`(B, N)` in [0, 1)
         and ``E`` :math:`(B, 3, 3)` (unit Frobenius norm, :math:`x_1^\top E x_0 = 0`). Padded entries
-        (``mask`` False) have logit 0 and weight 0.
+        (``mask`` False) have logit 0 and weight 0. The network runs in the dtype of ``xs`` (or autocast's):
+        logits and weights come out in it, ``E`` in at least float32 (the eight-point runs in float64).
 
     Shape:
         - xs: :math:`(B, N, 4)` normalized ``[x0, y0, x1, y1]``, :math:`N \ge 8`
@@ -148,41 +150,38 @@ class FNNet(nn.Module):
         super().__init__()
         if stages < 1:
             raise ValueError(f"FNNet: stages must be >= 1, got {stages}.")
-        self.config = dict(
-            side_channels=side_channels, channels=channels, clusters=clusters, depth=depth, stages=stages,
-            level2=level2, level2_blocks=level2_blocks, soft_threshold=soft_threshold,
-            shrinkage_hidden=shrinkage_hidden,
-        )
-        stage_args = dict(
-            channels=channels, clusters=clusters, depth=depth, level2=level2, level2_blocks=level2_blocks,
-            soft_threshold=soft_threshold, shrinkage_hidden=shrinkage_hidden,
-        )
+        arguments = locals()
+        self.config = {name: arguments[name] for name in inspect.signature(FNNet.__init__).parameters if name != "self"}
+        stage_args = {name: self.config[name] for name in inspect.signature(OrderAwareStage).parameters if name in self.config}
         first = 4 + side_channels
         self.stages = nn.ModuleList(
-            [OrderAwareStage(first, **stage_args)] + [OrderAwareStage(first + 2, **stage_args) for _ in range(stages - 1)]
+            [OrderAwareStage(first, **stage_args)]
+            + [OrderAwareStage(first + PREVIOUS_STAGE_CHANNELS, **stage_args) for _ in range(stages - 1)]
         )
 
     @property
     def side_channels(self) -> int:
         return int(self.config["side_channels"])
 
-    def forward(
-        self, xs: torch.Tensor, side: Optional[torch.Tensor] = None, mask: Optional[torch.Tensor] = None
-    ) -> dict[str, list[torch.Tensor]]:
+    def features(self, xs: torch.Tensor, side: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """The first stage's input ``(B, 4 + S, N)``: coordinates and side channels, in ``xs``'s dtype."""
         features = xs if side is None else torch.cat([xs, side.to(xs.dtype)], dim=-1)
         if features.shape[-1] != 4 + self.side_channels:
             raise ValueError(
                 f"FNNet: expected 4 coordinates + {self.side_channels} side channels per correspondence, "
                 f"got {features.shape[-1]} values."
             )
-        x0, x1 = xs[..., :2], xs[..., 2:]
-        inputs = features.transpose(1, 2)
+        return features.transpose(1, 2)
+
+    def forward(
+        self, xs: torch.Tensor, side: Optional[torch.Tensor] = None, mask: Optional[torch.Tensor] = None
+    ) -> dict[str, list[torch.Tensor]]:
+        inputs = self.features(xs, side)
         outputs: dict[str, list[torch.Tensor]] = {"logits": [], "weights": [], "E": []}
         for index, stage in enumerate(self.stages):
             if index > 0:
-                residual = symmetric_epipolar_distance(x0, x1, outputs["E"][-1]).detach()
-                previous = outputs["weights"][-1].detach()
-                stage_input = torch.cat([inputs, residual[:, None].to(xs.dtype), previous[:, None]], dim=1)
+                previous = previous_stage_channels(xs, outputs["E"][-1], outputs["weights"][-1], inputs.dtype)
+                stage_input = torch.cat([inputs, previous], dim=1)
             else:
                 stage_input = inputs
             logits = stage(stage_input, mask)
@@ -191,5 +190,56 @@ class FNNet(nn.Module):
             weights = logits_to_weights(logits)
             outputs["logits"].append(logits)
             outputs["weights"].append(weights)
-            outputs["E"].append(weighted_eight_point(x0, x1, weights, mask))
+            outputs["E"].append(stage_essential(xs, weights, mask))
         return outputs
+
+
+#: Channels a later stage gets from the one before it: the epipolar residual and the weights.
+PREVIOUS_STAGE_CHANNELS = 2
+
+
+def _geometry_dtype(dtype: torch.dtype) -> torch.dtype:
+    """Eight-point and residuals run in at least float32: float16 cannot hold the squared residuals of outliers."""
+    return torch.promote_types(dtype, torch.float32)
+
+
+def stage_essential(xs: torch.Tensor, weights: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+    r"""A stage's essential matrices from its weights, outside autocast and in at least float32.
+
+    Shape:
+        - xs: :math:`(B, N, 4)`, weights and mask: :math:`(B, N)`
+        - Output: :math:`(B, 3, 3)`
+
+    Example:
+        >>> xs = torch.rand(1, 16, 4)
+        >>> stage_essential(xs.bfloat16(), torch.ones(1, 16)).dtype
+        torch.float32
+    """
+    dtype = _geometry_dtype(xs.dtype)
+    with torch.autocast(xs.device.type, enabled=False):
+        return weighted_eight_point(xs[..., :2].to(dtype), xs[..., 2:].to(dtype), weights.to(dtype), mask)
+
+
+def previous_stage_channels(
+    xs: torch.Tensor, E: torch.Tensor, weights: torch.Tensor, dtype: Optional[torch.dtype] = None
+) -> torch.Tensor:
+    r"""What a later stage adds to its input: the previous stage's residual and weights, detached, ``(B, 2, N)``.
+
+    The residual is computed outside autocast in at least float32 and clamped to the range of ``dtype`` (the
+    features' dtype, by default ``xs``'s), so that outliers' residuals stay finite in float16.
+
+    Shape:
+        - xs: :math:`(B, N, 4)`, E: :math:`(B, 3, 3)`, weights: :math:`(B, N)`
+        - Output: :math:`(B, 2, N)`
+
+    Example:
+        >>> xs = torch.rand(1, 16, 4)
+        >>> previous_stage_channels(xs, stage_essential(xs, torch.ones(1, 16)), torch.ones(1, 16)).shape
+        torch.Size([1, 2, 16])
+    """
+    dtype = xs.dtype if dtype is None else dtype
+    geometry = _geometry_dtype(xs.dtype)
+    with torch.autocast(xs.device.type, enabled=False):
+        residual = symmetric_epipolar_distance(xs[..., :2].to(geometry), xs[..., 2:].to(geometry), E.to(geometry))
+    residual = residual.detach().clamp(max=torch.finfo(dtype).max).to(dtype)
+    return torch.stack([residual, weights.detach().to(dtype)], dim=1)
