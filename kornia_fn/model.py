@@ -178,20 +178,30 @@ class FNNet(nn.Module):
     ) -> dict[str, list[torch.Tensor]]:
         inputs = self.features(xs, side)
         outputs: dict[str, list[torch.Tensor]] = {"logits": [], "weights": [], "E": []}
-        for index, stage in enumerate(self.stages):
+        for index in range(len(self.stages)):
+            previous = None
             if index > 0:
                 previous = previous_stage_channels(xs, outputs["E"][-1], outputs["weights"][-1], inputs.dtype)
-                stage_input = torch.cat([inputs, previous], dim=1)
-            else:
-                stage_input = inputs
-            logits = stage(stage_input, mask)
-            if mask is not None:
-                logits = torch.where(mask, logits, torch.zeros_like(logits))
-            weights = logits_to_weights(logits)
+            logits, weights = self.run_stage(index, inputs, previous, mask)
             outputs["logits"].append(logits)
             outputs["weights"].append(weights)
             outputs["E"].append(stage_essential(xs, weights, mask))
         return outputs
+
+    def run_stage(
+        self,
+        index: int,
+        inputs: torch.Tensor,
+        previous: Optional[torch.Tensor] = None,
+        mask: Optional[torch.Tensor] = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Logits and weights ``(B, N)`` of stage ``index`` from :meth:`features` and, after the first stage,
+        :func:`previous_stage_channels`."""
+        stage_input = inputs if previous is None else torch.cat([inputs, previous], dim=1)
+        logits = self.stages[index](stage_input, mask)
+        if mask is not None:
+            logits = torch.where(mask, logits, torch.zeros_like(logits))
+        return logits, logits_to_weights(logits)
 
 
 #: Channels a later stage gets from the one before it: the epipolar residual and the weights.
