@@ -276,12 +276,13 @@ class FNFilter(nn.Module):
             net = self.model(xs, None if side is None else side[run].to(net_dtype), net_mask)
             sub_logits = net["logits"][-1].to(dtype)
             sub_E = net["E"][-1].to(dtype)
-            inliers = (sub_logits > self.logit_threshold) & sub_mask
-            # The cheirality vote uses the inliers, or every match of a pair that has none.
-            vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, sub_mask)
-            sub_R, sub_t, _ = pose_from_essential(sub_E, x0, x1, vote)
-            sub_F = _unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
-            sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, logits_to_weights(sub_logits) > 0, sub_mask)
+            with torch.autocast(device.type, enabled=False):  # only the network runs under a caller's autocast
+                inliers = (sub_logits > self.logit_threshold) & sub_mask
+                # The cheirality vote uses the inliers, or every match of a pair that has none.
+                vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, sub_mask)
+                sub_R, sub_t, _ = pose_from_essential(sub_E, x0, x1, vote)
+                sub_F = _unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
+                sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, logits_to_weights(sub_logits) > 0, sub_mask)
             valid = valid.index_put((run,), sub_valid)
             logits = logits.index_put((run,), sub_logits)
             E = E.index_put((run,), sub_E)

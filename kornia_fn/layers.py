@@ -35,6 +35,11 @@ SoftThresholdForm = Literal["linear", "quadratic"]
 CONTEXT_NORM_EPS = 1e-3
 
 
+def _statistics_dtype(dtype: torch.dtype) -> torch.dtype:
+    """Means and variances of 16-bit features are taken in float32: their sums and squares overflow float16."""
+    return torch.promote_types(dtype, torch.float32)
+
+
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor, dims: tuple[int, ...]) -> torch.Tensor:
     weight = mask.to(x.dtype)
     count = weight.sum(dim=dims, keepdim=True).clamp_min(1.0)
@@ -63,12 +68,13 @@ def context_norm(x: torch.Tensor, mask: Optional[torch.Tensor] = None, eps: floa
         True
     """
     if mask is None:
-        return F.instance_norm(x, eps=eps)
+        return F.instance_norm(x, eps=eps)  # accumulates 16-bit input in float32 itself
     m = mask[:, None, :]
-    mean = _masked_mean(x, m, (-1,))
-    centred = torch.where(m, x - mean, torch.zeros_like(x))
+    features = x.to(_statistics_dtype(x.dtype))
+    mean = _masked_mean(features, m, (-1,))
+    centred = torch.where(m, features - mean, torch.zeros_like(features))
     var = _masked_mean(centred.square(), m, (-1,))
-    return centred * torch.rsqrt(var + eps)
+    return (centred * torch.rsqrt(var + eps)).to(x.dtype)
 
 
 class ContextNorm(nn.Module):
@@ -111,21 +117,22 @@ class MaskedBatchNorm(nn.BatchNorm1d):
         if mask is None or not self.training:
             return super().forward(x)
         m = mask[:, None, :]
-        mean = _masked_mean(x, m, (0, 2))
-        centred = torch.where(m, x - mean, torch.zeros_like(x))
+        features = x.to(_statistics_dtype(x.dtype))
+        mean = _masked_mean(features, m, (0, 2))
+        centred = torch.where(m, features - mean, torch.zeros_like(features))
         var = _masked_mean(centred.square(), m, (0, 2))
         if self.track_running_stats and self.running_mean is not None and self.running_var is not None:
-            count = mask.sum().clamp_min(2).to(x.dtype)
+            count = mask.sum().clamp_min(2).to(features.dtype)
             momentum = 0.1 if self.momentum is None else self.momentum
             with torch.no_grad():
                 self.num_batches_tracked += 1
                 self.running_mean.lerp_(mean.flatten().to(self.running_mean.dtype), momentum)
                 unbiased = var.flatten() * count / (count - 1)
                 self.running_var.lerp_(unbiased.to(self.running_var.dtype), momentum)
-        y = (x - mean) * torch.rsqrt(var + self.eps)
+        y = (features - mean) * torch.rsqrt(var + self.eps)
         if self.affine:
             y = y * self.weight[None, :, None] + self.bias[None, :, None]
-        return y
+        return y.to(x.dtype)
 
 
 class PointwiseConv(nn.Linear):

@@ -87,8 +87,11 @@ class OrderAwareStage(nn.Module):
         self.head = PointwiseConv(channels, 1)
 
     def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
-        x = self.embed(x)
-        for block in self.level1_down:
+        # bfloat16 keeps 3 significant digits: cast before the first PointCN, the coordinates lose the sub-pixel
+        # epipolar consistency the filter reads (autocast then flips ~1 % of the inliers of the shipped weights).
+        with torch.autocast(x.device.type, enabled=False):
+            x = self.level1_down[0](self.embed(x), mask)
+        for block in self.level1_down[1:]:
             x = block(x, mask)
         clusters = self.level2(self.pool(x, mask))
         x = torch.cat([x, self.unpool(x, clusters, mask)], dim=1)
@@ -120,8 +123,10 @@ class FNNet(nn.Module):
     Returns:
         A dict of lists, one entry per stage: ``logits`` :math:`(B, N)`, ``weights`` :math:`(B, N)` in [0, 1)
         and ``E`` :math:`(B, 3, 3)` (unit Frobenius norm, :math:`x_1^\top E x_0 = 0`). Padded entries
-        (``mask`` False) have logit 0 and weight 0. The network runs in the dtype of ``xs`` (or autocast's):
-        logits and weights come out in it, ``E`` in at least float32 (the eight-point runs in float64).
+        (``mask`` False) have logit 0 and weight 0. The network runs in the dtype of ``xs``, or autocast's
+        (except each stage's embedding and first PointCN, which stay in ``xs``'s: the coordinates need more
+        digits than bfloat16 holds): logits and weights come out in it, ``E`` in at least float32 (the
+        eight-point runs in float64).
 
     Shape:
         - xs: :math:`(B, N, 4)` normalized ``[x0, y0, x1, y1]``, :math:`N \ge 8`

@@ -130,3 +130,72 @@ def test_pointwise_conv_equals_conv1d():
 def test_context_norm_fast_path_equals_masked_path():
     x = torch.randn(3, 5, 40, dtype=torch.float64)
     assert torch.allclose(context_norm(x), context_norm(x, torch.ones(3, 40, dtype=torch.bool)), atol=1e-12)
+
+
+def _plain_norm_relu_conv(unit, x):
+    """The unit written out with PyTorch's own layers: instance norm, batch norm (running statistics), ReLU, Conv1d."""
+    bn = unit.bn
+    y = torch.nn.functional.instance_norm(x, eps=1e-3)
+    y = torch.nn.functional.batch_norm(y, bn.running_mean, bn.running_var, bn.weight, bn.bias, eps=bn.eps)
+    return torch.nn.functional.conv1d(torch.relu(y), unit.conv.weight[:, :, None], unit.conv.bias)
+
+
+def _unit_with_running_statistics(dtype=torch.float64):
+    torch.manual_seed(0)
+    unit = PointCN(6, 6).unit1.to(dtype)
+    bn = unit.bn
+    with torch.no_grad():
+        bn.running_mean.uniform_(-0.5, 0.5)
+        bn.running_var.uniform_(0.5, 2.0)
+        bn.weight.uniform_(0.5, 1.5)
+        bn.bias.uniform_(-0.5, 0.5)
+    return unit.eval()
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e3])
+def test_fused_inference_unit_equals_the_plain_layers_in_float64(offset):
+    """The fused CN + BN + ReLU of inference against PyTorch's layers, both in float64: equal to 1e-10."""
+    unit = _unit_with_running_statistics()
+    x = torch.randn(3, 6, 500, dtype=torch.float64) * 2 + offset
+    with torch.no_grad():
+        fused = unit(x)
+    assert torch.allclose(fused, _plain_norm_relu_conv(unit, x), atol=1e-10, rtol=0)
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e3])
+def test_fused_inference_unit_in_float32_is_within_1e4_of_float64(offset):
+    """float32 input, features with a large mean included (a one-pass variance would lose them): 1e-4 of float64."""
+    unit = _unit_with_running_statistics()
+    x = torch.randn(3, 6, 2000, dtype=torch.float64) * 2 + offset
+    with torch.no_grad():
+        reference = _plain_norm_relu_conv(unit, x)
+        fused = unit.float()(x.float())
+    assert fused.dtype == torch.float32
+    assert torch.allclose(fused.double(), reference, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_masked_statistics_of_16_bit_features_do_not_overflow(dtype):
+    """Sums over 2000 features of size 300 and their squares overflow float16: statistics are taken in float32."""
+    torch.manual_seed(0)
+    x = (torch.randn(2, 4, 2000, dtype=torch.float64) * 30 + 300).to(dtype)
+    mask = torch.ones(2, 2000, dtype=torch.bool)
+    mask[1, 1500:] = False
+    reference = context_norm(x.double(), mask)  # the same (rounded) features, in float64
+    y = context_norm(x, mask)
+    assert y.dtype == dtype
+    assert torch.allclose(y.double(), reference, atol=0.02, rtol=0)  # the output's own rounding
+    bn = MaskedBatchNorm(4).train()
+    z = bn(x, mask)
+    assert z.dtype == dtype and torch.isfinite(z).all()
+    assert torch.allclose(bn.running_mean, torch.full((4,), 30.0), rtol=0.01)  # 0.1 x the mean of ~300
+
+
+def test_16_bit_input_keeps_its_dtype_through_the_layers():
+    torch.manual_seed(0)
+    x = torch.randn(2, 8, 40)
+    for dtype in (torch.float16, torch.bfloat16):
+        for layer in (PointCN(8, 16).eval(), DiffPool(8, 5).eval(), FilteringNoiseBlock(8).eval(), OAFilter(8, 40).eval()):
+            with torch.no_grad():
+                out = layer(x.to(dtype))
+            assert out.dtype == dtype and torch.isfinite(out).all()

@@ -116,12 +116,13 @@ def test_torch_compile_matches_eager():
 
 
 @pytest.mark.parametrize("level2", ["fn", "oa"])
-def test_fused_inference_equals_the_unfused_path(level2):
-    """Evaluation without gradients fuses CN + BN + ReLU; it must give the training-path results (1e-4)."""
+@pytest.mark.parametrize("dtype, tolerance", [(torch.float64, 1e-9), (torch.float32, 1e-4)])
+def test_fused_inference_equals_the_unfused_path(level2, dtype, tolerance):
+    """Evaluation without gradients fuses CN + BN + ReLU; it gives the plain (training-path) logits and E."""
     torch.manual_seed(0)
-    net = FNNet(side_channels=2, level2=level2, **TINY)
+    net = FNNet(side_channels=2, level2=level2, **TINY).to(dtype)
     net.train()
-    xs, side = _xs(n=300, batch=4), torch.rand(4, 300, 2)
+    xs, side = _xs(n=300, batch=4).to(dtype), torch.rand(4, 300, 2, dtype=dtype)
     for _ in range(3):  # give the batch norms non-trivial running statistics
         net(xs * 3 + 1, side)
     net.eval()
@@ -130,4 +131,7 @@ def test_fused_inference_equals_the_unfused_path(level2):
     with torch.enable_grad():
         reference = net(xs, side)  # gradients enabled: the unfused path
     for a, b in zip(fused["logits"], reference["logits"]):
-        assert torch.allclose(a, b.detach(), rtol=1e-4, atol=1e-4)
+        assert a.dtype == dtype
+        assert torch.allclose(a, b.detach(), rtol=tolerance, atol=tolerance)
+    E, E_ref = fused["E"][-1], reference["E"][-1].detach()
+    assert torch.minimum((E - E_ref).abs().amax((1, 2)), (E + E_ref).abs().amax((1, 2))).max() < 10 * tolerance
