@@ -1,23 +1,46 @@
-"""Deployment of :class:`~kornia_fn.model.FNNet`: TorchScript of the whole network, ONNX of its stages.
+"""Deployment of FN-Net's network: TorchScript of the whole network, ONNX of its stages.
 
 TorchScript (:func:`to_torchscript`) traces the network end to end, the eight-point between the stages included.
 ONNX has no SVD, so :func:`export_onnx` writes one graph per stage (coordinates, side channels and, after the
 first stage, the previous stage's residual and weights in; logits and weights out) and :class:`OnnxFNNet` runs
 them with onnxruntime, with the eight-point and the residuals in torch beside them, by the same functions as
-:class:`~kornia_fn.model.FNNet`. ``onnx`` and ``onnxruntime`` (the ``export`` extra) are imported only here.
+:class:`~kornia_fn.model.FNNet`. ``onnx``, ``onnxscript`` and ``onnxruntime`` (the ``export`` extra) are imported
+only here, and only when used.
+
+The network takes keypoints already normalized by the intrinsics (:func:`kornia_fn.geometry.normalize_keypoints`)
+as ``xs`` :math:`(B, N, 4)` = ``[x0, y0, x1, y1]`` and the side inputs in the order of the filter's
+``side_info`` (stored in the exported files: :func:`side_info_of`). ``kornia-fn export-net`` runs :func:`main`.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 from pathlib import Path
-from typing import Optional, Union
+from typing import Optional, Sequence, Union
 
 import torch
 from torch import nn
 
+from .errors import InputError, InputTypeError
+from .filter import FNFilter
 from .model import FNNet, previous_stage_channels, stage_essential
 
-__all__ = ["FNNetTensors", "OnnxFNNet", "export_onnx", "to_torchscript"]
+__all__ = [
+    "FNNetTensors",
+    "OnnxFNNet",
+    "SIDE_INFO_KEY",
+    "export_onnx",
+    "main",
+    "save_torchscript",
+    "side_info_of",
+    "to_torchscript",
+]
+
+#: The metadata key (ONNX ``metadata_props``, TorchScript extra file) that names the side inputs, comma-separated.
+SIDE_INFO_KEY = "kornia_fn.side_info"
+
+Exportable = Union[FNFilter, FNNet]
 
 
 class FNNetTensors(nn.Module):
@@ -60,11 +83,17 @@ class _StageGraph(nn.Module):
         return self.net.run_stage(self.index, self.net.features(xs, side), previous)
 
 
-def _check_example(net: FNNet, n: int) -> None:
-    if not isinstance(net, FNNet):
-        raise TypeError(f"export: net must be an FNNet, got {type(net).__name__}.")
-    if n < 8:
-        raise ValueError(f"export: example_n must be >= 8 (the eight-point), got {n}.")
+def _network(model: Exportable, example_n: int) -> tuple[FNNet, tuple[str, ...]]:
+    """The network of ``model`` (put in evaluation mode) and the names of its side inputs."""
+    if isinstance(model, FNFilter):
+        net, side_info = model.model, tuple(model.side_info)
+    elif isinstance(model, FNNet):
+        net, side_info = model, tuple(f"side{k}" for k in range(model.side_channels))
+    else:
+        raise InputTypeError(f"export: model must be an FNFilter or an FNNet, got {type(model).__name__}.")
+    if example_n < 8:
+        raise InputError(f"export: example_n must be >= 8 (the eight-point), got {example_n}.")
+    return net.eval(), side_info
 
 
 def _example(net: FNNet, n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -75,27 +104,49 @@ def _example(net: FNNet, n: int) -> tuple[torch.Tensor, torch.Tensor]:
     return xs, side
 
 
-def to_torchscript(net: FNNet, example_n: int = 64) -> torch.jit.ScriptModule:
-    r"""Trace ``net`` (in evaluation mode, without gradients) into a TorchScript module of :class:`FNNetTensors`.
+def to_torchscript(model: Exportable, example_n: int = 64) -> torch.jit.ScriptModule:
+    r"""Trace the network of ``model`` (in evaluation mode, without gradients) into a TorchScript module.
 
-    The trace keeps ``B`` and ``N`` dynamic. Save it with ``torch.jit.save`` and load it without kornia_fn.
+    The module is :class:`FNNetTensors`: ``(xs, side) -> (logits, weights)``; the trace keeps ``B`` and ``N``
+    dynamic. Save it with :func:`save_torchscript` (or ``torch.jit.save``) and load it with ``torch.jit.load``,
+    without kornia_fn.
 
     Args:
-        net: the network.
+        model: an :class:`~kornia_fn.filter.FNFilter` (its network is traced) or an :class:`~kornia_fn.model.FNNet`.
         example_n: correspondences of the example input of the trace.
 
     Returns:
-        The traced module: ``(xs, side) -> (logits, weights)``.
+        The traced module.
+
+    Shape:
+        - xs: :math:`(B, N, 4)` normalized coordinates, side: :math:`(B, N, S)`
+        - Output: logits :math:`(B, N)`, weights :math:`(B, N)`
 
     Example:
         >>> scripted = to_torchscript(FNNet(channels=8, clusters=4, depth=2, level2_blocks=1))
         >>> scripted(torch.rand(2, 30, 4), torch.rand(2, 30, 0))[0].shape
         torch.Size([2, 30])
     """
-    _check_example(net, example_n)
-    wrapper = FNNetTensors(net.eval())
+    net, _ = _network(model, example_n)
     with torch.no_grad():
-        return torch.jit.trace(wrapper, _example(net, example_n), check_trace=False)
+        return torch.jit.trace(FNNetTensors(net), _example(net, example_n), check_trace=False)
+
+
+def save_torchscript(model: Exportable, path: Union[str, Path], example_n: int = 64) -> Path:
+    """Write :func:`to_torchscript` of ``model`` to ``path``, with its side inputs' names (:func:`side_info_of`).
+
+    Example:
+        >>> import tempfile
+        >>> net = FNNet(channels=8, clusters=4, depth=2, level2_blocks=1)
+        >>> path = save_torchscript(net, tempfile.mkdtemp() + "/fn_net.pt")
+        >>> torch.jit.load(str(path))(torch.rand(1, 20, 4), torch.rand(1, 20, 0))[1].shape
+        torch.Size([1, 20])
+    """
+    _, side_info = _network(model, example_n)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.jit.save(to_torchscript(model, example_n), str(path), _extra_files={SIDE_INFO_KEY: ",".join(side_info)})
+    return path
 
 
 def _onnx_names(net: FNNet, index: int) -> list[str]:
@@ -110,16 +161,19 @@ def _dynamic_shapes(names: list[str]) -> tuple:
     return (dims["xs"], rest) if rest else (dims["xs"],)
 
 
-def export_onnx(net: FNNet, folder: Union[str, Path], example_n: int = 64, opset: Optional[int] = None) -> list[Path]:
-    r"""Write one ONNX graph per stage of ``net`` to ``folder`` (``stage0.onnx``, ``stage1.onnx``, ...).
+def export_onnx(
+    model: Exportable, folder: Union[str, Path], example_n: int = 64, opset: Optional[int] = None
+) -> list[Path]:
+    r"""Write one ONNX graph per stage of the network of ``model`` to ``folder``: ``stage0.onnx``, ``stage1.onnx``, ...
 
     Batch and ``N`` are dynamic. Stage ``k``'s inputs are ``xs`` :math:`(B, N, 4)`, ``side`` :math:`(B, N, S)`
     (only when :math:`S > 0`) and, for :math:`k > 0`, ``previous`` :math:`(B, 2, N)` from
-    :func:`kornia_fn.model.previous_stage_channels`; its outputs ``logits`` and ``weights`` :math:`(B, N)`.
-    Run them with :class:`OnnxFNNet`.
+    :func:`kornia_fn.model.previous_stage_channels`; its outputs ``logits`` and ``weights`` :math:`(B, N)`. Each
+    graph names the side inputs in its metadata (:func:`side_info_of`). Run them with :class:`OnnxFNNet`.
 
     Args:
-        net: the network (put in evaluation mode).
+        model: an :class:`~kornia_fn.filter.FNFilter` or an :class:`~kornia_fn.model.FNNet` (put in evaluation
+            mode).
         folder: output folder, created if missing.
         example_n: correspondences of the example input.
         opset: ONNX opset; ``None`` lets :func:`torch.onnx.export` choose.
@@ -127,10 +181,9 @@ def export_onnx(net: FNNet, folder: Union[str, Path], example_n: int = 64, opset
     Returns:
         The paths of the stage graphs, in order.
     """
-    _check_example(net, example_n)
+    net, side_info = _network(model, example_n)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    net.eval()
     xs, side = _example(net, example_n)
     paths = []
     with torch.no_grad():
@@ -140,12 +193,32 @@ def export_onnx(net: FNNet, folder: Union[str, Path], example_n: int = 64, opset
             if index > 0:
                 args += (previous_stage_channels(xs, reference["E"][index - 1], reference["weights"][index - 1]),)
             names = _onnx_names(net, index)
-            path = folder / f"stage{index}.onnx"
-            torch.onnx.export(
-                _StageGraph(net, index), args, str(path), input_names=names, output_names=["logits", "weights"],
-                dynamic_shapes=_dynamic_shapes(names), opset_version=opset, dynamo=True,
+            program = torch.onnx.export(
+                _StageGraph(net, index), args, input_names=names, output_names=["logits", "weights"],
+                dynamic_shapes=_dynamic_shapes(names), opset_version=opset, dynamo=True, verbose=False,
             )
+            program.model.metadata_props[SIDE_INFO_KEY] = ",".join(side_info)
+            path = folder / f"stage{index}.onnx"
+            program.save(str(path))
             paths.append(path)
+    return paths
+
+
+def _stage_paths(graphs: Union[str, Path, Sequence[Union[str, Path]]]) -> list[Path]:
+    if isinstance(graphs, (str, Path)) and Path(graphs).is_dir():
+        paths, index = [], 0
+        while (Path(graphs) / f"stage{index}.onnx").is_file():
+            paths.append(Path(graphs) / f"stage{index}.onnx")
+            index += 1
+        if not paths:
+            raise InputError(f"OnnxFNNet: no stage0.onnx in {graphs} (write the graphs with export_onnx).")
+        return paths
+    paths = [Path(graphs)] if isinstance(graphs, (str, Path)) else [Path(p) for p in graphs]
+    if not paths:
+        raise InputError("OnnxFNNet: graphs must name at least one stage graph.")
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise InputError(f"OnnxFNNet: no such stage graph {missing}.")
     return paths
 
 
@@ -153,35 +226,90 @@ class OnnxFNNet:
     r"""Runs the stage graphs of :func:`export_onnx` with onnxruntime; eight-point and residuals in torch.
 
     Args:
-        paths: the stage graphs, in order.
+        graphs: the folder :func:`export_onnx` wrote, or the stage graphs in order.
         providers: onnxruntime execution providers (``None``: CPU).
 
     Returns:
         Calling it with ``xs`` :math:`(B, N, 4)` and ``side`` :math:`(B, N, S)` (float32 tensors) gives
-        :class:`~kornia_fn.model.FNNet`'s dict of per-stage ``logits``, ``weights`` and ``E``.
+        :class:`~kornia_fn.model.FNNet`'s dict of per-stage ``logits``, ``weights`` and ``E``. :attr:`side_info`
+        names the side inputs, in order.
     """
 
-    def __init__(self, paths: list[Union[str, Path]], providers: Optional[list[str]] = None) -> None:
+    def __init__(
+        self, graphs: Union[str, Path, Sequence[Union[str, Path]]], providers: Optional[list[str]] = None
+    ) -> None:
         import onnxruntime
 
-        if not paths:
-            raise ValueError("OnnxFNNet: paths must name at least one stage graph.")
         self.sessions = [
-            onnxruntime.InferenceSession(str(path), providers=providers or ["CPUExecutionProvider"]) for path in paths
+            onnxruntime.InferenceSession(str(path), providers=providers or ["CPUExecutionProvider"])
+            for path in _stage_paths(graphs)
         ]
+        names = self.sessions[0].get_modelmeta().custom_metadata_map.get(SIDE_INFO_KEY, "")
+        self.side_info: tuple[str, ...] = tuple(name for name in names.split(",") if name)
 
     def __call__(self, xs: torch.Tensor, side: Optional[torch.Tensor] = None) -> dict[str, list[torch.Tensor]]:
+        if self.side_info and side is None:
+            raise InputError(f"OnnxFNNet: these graphs take the side inputs {self.side_info}; pass side (B, N, S).")
         outputs: dict[str, list[torch.Tensor]] = {"logits": [], "weights": [], "E": []}
         for index, session in enumerate(self.sessions):
             names = [i.name for i in session.get_inputs()]
             feeds = {"xs": xs, "side": side}
             if index > 0:
                 feeds["previous"] = previous_stage_channels(xs, outputs["E"][-1], outputs["weights"][-1])
-            if "side" in names and side is None:
-                raise ValueError("OnnxFNNet: these graphs take side channels; pass side.")
             logits, weights = session.run(["logits", "weights"], {k: feeds[k].detach().cpu().numpy() for k in names})
             weights_t = torch.from_numpy(weights)
             outputs["logits"].append(torch.from_numpy(logits))
             outputs["weights"].append(weights_t)
             outputs["E"].append(stage_essential(xs, weights_t))
         return outputs
+
+
+def side_info_of(path: Union[str, Path]) -> tuple[str, ...]:
+    """The side inputs, in order, that an exported file takes: a TorchScript file or an ONNX stage graph / folder.
+
+    Example:
+        >>> import tempfile
+        >>> fn = FNFilter(side_info=("ratio", "mutual"), channels=8, clusters=4, depth=2, level2_blocks=1)
+        >>> side_info_of(save_torchscript(fn, tempfile.mkdtemp() + "/fn.pt"))
+        ('ratio', 'mutual')
+    """
+    path = Path(path)
+    if path.is_dir() or path.suffix == ".onnx":
+        import onnx
+
+        graph = _stage_paths(path)[0]
+        props = {p.key: p.value for p in onnx.load(str(graph), load_external_data=False).metadata_props}
+        names = props.get(SIDE_INFO_KEY, "")
+    else:
+        extra = {SIDE_INFO_KEY: ""}
+        torch.jit.load(str(path), _extra_files=extra)
+        names = extra[SIDE_INFO_KEY]
+        names = names.decode() if isinstance(names, bytes) else names
+    return tuple(name for name in names.split(",") if name)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kornia-fn export-net",
+        description="FNFilter's network (normalized keypoints and side inputs in, logits and weights out) to "
+        "TorchScript or ONNX. See docs/deployment.md.",
+    )
+    parser.add_argument("weights", help="shipped weights ('any', 'sift') or a kornia_fn checkpoint path")
+    parser.add_argument("output", type=Path, help="the TorchScript file, or the folder of the ONNX stage graphs")
+    parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
+    parser.add_argument("--example-n", type=int, default=64, help="correspondences of the example input")
+    parser.add_argument("--opset", type=int, default=None, help="ONNX opset (default: torch.onnx's choice)")
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``kornia-fn export-net``; prints what it wrote as one JSON line, returns 0."""
+    args = _parser().parse_args(argv)
+    fn = FNFilter(pretrained=args.weights)
+    if args.format == "torchscript":
+        files = [save_torchscript(fn, args.output, args.example_n)]
+    else:
+        files = export_onnx(fn, args.output, args.example_n, args.opset)
+    print(json.dumps({"format": args.format, "files": [str(p) for p in files], "side_info": list(fn.side_info),
+                      "inputs": "xs (B, N, 4) keypoints normalized by K0, K1; side (B, N, S) in side_info order"}))
+    return 0

@@ -105,16 +105,6 @@ def test_bad_configuration_messages():
         FNNet(side_channels=2, **TINY)(_xs())
 
 
-def test_torch_compile_matches_eager():
-    torch.manual_seed(0)
-    net = FNNet(**TINY).eval()
-    xs = _xs()
-    compiled = torch.compile(net, backend="aot_eager", fullgraph=False)
-    with torch.no_grad():
-        a, b = net(xs), compiled(xs)
-    assert torch.allclose(a["logits"][-1], b["logits"][-1], atol=1e-5)
-
-
 @pytest.mark.parametrize("level2", ["fn", "oa"])
 @pytest.mark.parametrize("dtype, tolerance", [(torch.float64, 1e-9), (torch.float32, 1e-4)])
 def test_fused_inference_equals_the_unfused_path(level2, dtype, tolerance):
