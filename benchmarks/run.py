@@ -62,6 +62,8 @@ def measure(spec: dict) -> dict:
     import torch
 
     device = spec["device"]
+    if spec.get("threads"):
+        torch.set_num_threads(spec["threads"])
     torch.manual_seed(0)
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
     from kornia_fn import FNFilter, FNNet
@@ -85,7 +87,7 @@ def measure(spec: dict) -> dict:
         from kornia_fn.pretrained import load_checkpoint
         from kornia_fn.data.synthetic import SyntheticConfig, iter_synthetic_pairs
 
-        net, side_info = load_checkpoint(True)
+        net, side_info = load_checkpoint("sift")
         net = net.to(device)
         pair = next(iter_synthetic_pairs(1, SyntheticConfig(num_correspondences=n), seed=2000 + spec.get("pair", 0)))
         xs = torch.from_numpy(np.asarray(pair["xs"], np.float32).reshape(1, -1, 4)).to(device)
@@ -101,10 +103,14 @@ def measure(spec: dict) -> dict:
                 return runner(xs, side)
     elif kind == "filter":
         fn = FNFilter(model=net.eval()).to(device)
+        runner = torch.compile(fn) if spec.get("compile") else fn
+        data = {"keypoints0": g["kp0"], "keypoints1": g["kp1"], "K0": g["K"], "K1": g["K"]}
+        autocast = spec.get("autocast")
 
         def work():
-            with torch.inference_mode():
-                return fn({"keypoints0": g["kp0"], "keypoints1": g["kp1"], "K0": g["K"], "K1": g["K"]})
+            with torch.inference_mode(), torch.autocast(device, dtype=getattr(torch, autocast or "bfloat16"),
+                                                        enabled=autocast is not None):
+                return runner(data)
     elif kind == "fn_ransac":
         net.eval()
         if spec.get("compile"):
@@ -190,7 +196,8 @@ def _machine() -> dict:
 
     info = {"python": platform.python_version(), "torch": torch.__version__, "kornia": kornia.__version__,
             "platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads()}
+            "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "load_average_1_5_15_min_at_start": os.getloadavg()}
     try:
         import cv2
 
@@ -213,6 +220,9 @@ def main() -> None:
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     parser.add_argument("--repeats", type=int, default=None)
     parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=None, help="torch threads per measurement (default: torch's)")
+    parser.add_argument("--only", default=None, help="run only the rows whose name starts with one of these "
+                        "comma-separated prefixes (e.g. filter,train_step); derived ratios of other rows are NaN")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "latest.json")
     args = parser.parse_args()
     if args.measure:
@@ -229,9 +239,12 @@ def main() -> None:
     results: dict[str, Any] = {"machine": _machine(), "command": " ".join(["python"] + sys.argv), "devices": {}}
     for device in devices:
         res: dict[str, Any] = {}
-        common = {"device": device, "warmup": args.warmup, "repeats": repeats}
+        common = {"device": device, "warmup": args.warmup, "repeats": repeats, "threads": args.threads}
+        prefixes = tuple(args.only.split(",")) if args.only else ("",)
 
         def record(name: str, spec: dict) -> None:
+            if not name.startswith(prefixes):
+                return
             res[name] = _run({**common, **spec})
             value = res[name].get("median_s")
             shown = f"{1000 * value:9.1f} ms" if value is not None else res[name].get("error")
@@ -241,7 +254,16 @@ def main() -> None:
             record(f"forward/N={n}", {"kind": "forward", "n": n, "batch": 1, "count_flops": n == 2000})
         b, n = big_batch
         record(f"forward/B={b}xN={n}", {"kind": "forward", "n": n, "batch": b})
-        record("filter/N=2000", {"kind": "filter", "n": 2000, "batch": 1})
+        # FN-Net against the OANet-shaped network (level2="oa", same width and clusters), pixels in, pose out.
+        for name, level2 in (("filter", "fn"), ("filter-oa", "oa")):
+            shape = {"model": {"level2": level2}} if level2 == "oa" else {}
+            record(f"{name}/N=2000", {"kind": "filter", "n": 2000, "batch": 1, **shape})
+            record(f"{name}/B={b}xN={n}", {"kind": "filter", "n": n, "batch": b, **shape})
+        record(f"filter/B={2 * b}xN={n}", {"kind": "filter", "n": n, "batch": 2 * b})
+        record("filter_bf16/N=2000", {"kind": "filter", "n": 2000, "batch": 1, "autocast": "bfloat16"})
+        record(f"filter_bf16/B={b}xN={n}", {"kind": "filter", "n": n, "batch": b, "autocast": "bfloat16"})
+        if not args.quick:
+            record("filter_compiled/N=2000", {"kind": "filter", "n": 2000, "batch": 1, "compile": True})
         record("fn+ransac/N=2000", {"kind": "fn_ransac", "n": 2000, "batch": 1})
         record("fn+magsac/N=2000", {"kind": "fn_ransac", "n": 2000, "batch": 1, "robust": "magsac"})
         shipped = {"n": 2000, "batch": 1, "shipped": True}
@@ -261,8 +283,10 @@ def main() -> None:
                 record(f"shipped/ransac/N=2000/pair={pair}", {"kind": "ransac", "pair": pair, **shipped})
         record("opencv-ransac/N=2000", {"kind": "ransac", "n": 2000, "batch": 1})
         record("opencv-magsac/N=2000", {"kind": "magsac", "n": 2000, "batch": 1})
-        record(f"train_step/B={b}xN={n}", {"kind": "train_step", "n": n, "batch": b, "repeats": max(3, repeats // 2),
-                                           "warmup": 1})
+        for name, level2 in (("train_step", "fn"), ("train_step-oa", "oa")):
+            shape = {"model": {"level2": level2}} if level2 == "oa" else {}
+            record(f"{name}/B={b}xN={n}", {"kind": "train_step", "n": n, "batch": b, "repeats": max(3, repeats // 2),
+                                           "warmup": 1, **shape})
         record("matmul/128x128xN=64000", {"kind": "matmul", "n": 64000, "batch": 1})
         if not args.quick:
             record("forward_compiled/N=2000", {"kind": "forward_compiled", "n": 2000, "batch": 1})
@@ -278,6 +302,7 @@ def main() -> None:
                             "repeats": 3 * repeats})
         results["devices"][device] = res
         results["devices"][device]["derived"] = _derived(res, sizes, big_batch)
+    results["machine"]["load_average_1_5_15_min_at_end"] = os.getloadavg()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1))
     _plot(results, args.out.with_suffix(".png"), sizes)
@@ -310,6 +335,14 @@ def _derived(res: dict, sizes: tuple, big_batch: tuple) -> dict:
         / _sum_over_pairs(res, "shipped/magsac/N=2000"),
         f"t{sizes[-1]}_over_t2000": _median(res, f"forward/N={sizes[-1]}") / _median(res, "forward/N=2000"),
         "train_steps_per_s": 1 / _median(res, f"train_step/B={b}xN={n}"),
+        "filter_fn_over_oa_N2000": _median(res, "filter/N=2000") / _median(res, "filter-oa/N=2000"),
+        f"filter_fn_over_oa_B{b}": _median(res, f"filter/B={b}xN={n}") / _median(res, f"filter-oa/B={b}xN={n}"),
+        f"train_step_fn_over_oa_B{b}": _median(res, f"train_step/B={b}xN={n}")
+        / _median(res, f"train_step-oa/B={b}xN={n}"),
+        f"filter_B{2 * b}_over_B{b}": _median(res, f"filter/B={2 * b}xN={n}") / _median(res, f"filter/B={b}xN={n}"),
+        "filter_bf16_over_fp32_N2000": _median(res, "filter_bf16/N=2000") / _median(res, "filter/N=2000"),
+        f"filter_bf16_over_fp32_B{b}": _median(res, f"filter_bf16/B={b}xN={n}") / _median(res, f"filter/B={b}xN={n}"),
+        "filter_compile_speedup_N2000": _median(res, "filter/N=2000") / _median(res, "filter_compiled/N=2000"),
     }
     for workers in (0, 2):
         key = f"data/B={b}xN={n}/workers={workers}"

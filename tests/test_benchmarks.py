@@ -22,11 +22,21 @@ def test_measurement_runs(kind):
         assert result["flops"] > 0
 
 
+@pytest.mark.parametrize("extra", [{"model": {**TINY, "level2": "oa"}}, {"model": TINY, "autocast": "bfloat16"},
+                                   {"model": TINY, "threads": 1}])
+def test_filter_measurement_variants_run(extra):
+    result = bench.measure({"kind": "filter", "n": 200, "batch": 2, "device": "cpu", "warmup": 0, "repeats": 2, **extra})
+    assert result["median_s"] > 0 and len(result["times_s"]) == 2
+
+
 def test_derived_ratios():
     res = {"fn+ransac/N=2000": {"median_s": 0.02}, "opencv-magsac/N=2000": {"median_s": 0.04},
            "opencv-ransac/N=2000": {"median_s": 0.01}, "forward/N=2000": {"median_s": 0.1, "flops": 4e9},
            "forward/N=16000": {"median_s": 0.7, "peak_memory_bytes": 2**30},
            "train_step/B=32xN=2000": {"median_s": 10.0}, "data/B=32xN=2000/workers=0": {"median_s": 0.1},
+           "train_step-oa/B=32xN=2000": {"median_s": 20.0}, "filter/N=2000": {"median_s": 0.03},
+           "filter-oa/N=2000": {"median_s": 0.06}, "filter/B=32xN=2000": {"median_s": 1.0},
+           "filter-oa/B=32xN=2000": {"median_s": 4.0}, "filter/B=64xN=2000": {"median_s": 2.5},
            "matmul/128x128xN=64000": {"median_s": 0.02, "flops": 2 * 128 * 128 * 64000}}
     out = bench._derived(res, bench.SIZES, (32, 2000))
     assert out["fn_ransac_over_magsac_N2000"] == pytest.approx(0.5)
@@ -34,3 +44,7 @@ def test_derived_ratios():
     assert out["loader_over_train_rate_workers=0"] == pytest.approx(100.0)
     assert out["forward_flops_per_correspondence"] == pytest.approx(2e6)
     assert out["peak_memory_MiB_N16000"] == pytest.approx(1024)
+    assert out["filter_fn_over_oa_N2000"] == pytest.approx(0.5)
+    assert out["filter_fn_over_oa_B32"] == pytest.approx(0.25)
+    assert out["train_step_fn_over_oa_B32"] == pytest.approx(0.5)
+    assert out["filter_B64_over_B32"] == pytest.approx(2.5)
