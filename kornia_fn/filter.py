@@ -310,21 +310,12 @@ class FNFilter(nn.Module):
             net = self.model(xs, None if side is None else side[run].to(net_dtype), net_mask)
             sub_logits = net["logits"][-1].to(dtype)
             sub_E = net["E"][-1].to(dtype)
-            if self.robust is None:
-                inliers = (sub_logits > self.logit_threshold) & sub_mask
-                # The cheirality vote uses the inliers, or every match of a pair that has none.
-                vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, sub_mask)
-                sub_R, sub_t, _ = pose_from_essential(sub_E, x0, x1, vote)
-                support = logits_to_weights(sub_logits) > 0
-            else:
-                with torch.no_grad():
-                    weights = torch.where(torch.isfinite(sub_logits), logits_to_weights(sub_logits), 0.0)
-                    fit = self.robust(x0, x1, weights, sub_mask, focal=mean_focal(K0[run], K1[run]))
-                sub_E, sub_R, sub_t = fit.E.to(dtype), fit.R.to(dtype), fit.t.to(dtype)
-                support = fit.inliers & fit.valid[:, None]
+            with torch.autocast(device.type, enabled=False):  # only the network runs under a caller's autocast
+                sub_E, sub_R, sub_t, support = self._fit_pose(sub_logits, sub_E, x0, x1, sub_mask, K0[run], K1[run])
+                sub_F = unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
+                sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, support, sub_mask)
+            if self.robust is not None:
                 robust_inliers = robust_inliers.index_put((run,), support)
-            sub_F = unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
-            sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, support, sub_mask)
             valid = valid.index_put((run,), sub_valid)
             logits = logits.index_put((run,), sub_logits)
             E = E.index_put((run,), sub_E)
@@ -342,6 +333,28 @@ class FNFilter(nn.Module):
         out = {"logits": logits, "weights": weights, "E": E, "F": F, "R": R, "t": t}
         out = {key: value.to(out_dtype) for key, value in out.items()}
         return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
+
+    def _fit_pose(
+        self,
+        logits: torch.Tensor,
+        E: torch.Tensor,
+        x0: torch.Tensor,
+        x1: torch.Tensor,
+        mask: torch.Tensor,
+        K0: torch.Tensor,
+        K1: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """E, R, t and the supporting correspondences: the robust step's, or the network's own E."""
+        if self.robust is None:
+            inliers = (logits > self.logit_threshold) & mask
+            # The cheirality vote uses the inliers, or every match of a pair that has none.
+            vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, mask)
+            R, t, _ = pose_from_essential(E, x0, x1, vote)
+            return E, R.to(E.dtype), t.to(E.dtype), logits_to_weights(logits) > 0
+        with torch.no_grad():
+            weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
+            fit = self.robust(x0, x1, weights, mask, focal=mean_focal(K0, K1))
+        return fit.E.to(E.dtype), fit.R.to(E.dtype), fit.t.to(E.dtype), fit.inliers & fit.valid[:, None]
 
     @staticmethod
     def _is_sound(

@@ -35,6 +35,11 @@ SoftThresholdForm = Literal["linear", "quadratic"]
 CONTEXT_NORM_EPS = 1e-3
 
 
+def _statistics_dtype(dtype: torch.dtype) -> torch.dtype:
+    """Means and variances of 16-bit features are taken in float32: their sums and squares overflow float16."""
+    return torch.promote_types(dtype, torch.float32)
+
+
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor, dims: tuple[int, ...]) -> torch.Tensor:
     weight = mask.to(x.dtype)
     count = weight.sum(dim=dims, keepdim=True).clamp_min(1.0)
@@ -63,12 +68,13 @@ def context_norm(x: torch.Tensor, mask: Optional[torch.Tensor] = None, eps: floa
         True
     """
     if mask is None:
-        return F.instance_norm(x, eps=eps)
+        return F.instance_norm(x, eps=eps)  # accumulates 16-bit input in float32 itself
     m = mask[:, None, :]
-    mean = _masked_mean(x, m, (-1,))
-    centred = torch.where(m, x - mean, torch.zeros_like(x))
+    features = x.to(_statistics_dtype(x.dtype))
+    mean = _masked_mean(features, m, (-1,))
+    centred = torch.where(m, features - mean, torch.zeros_like(features))
     var = _masked_mean(centred.square(), m, (-1,))
-    return centred * torch.rsqrt(var + eps)
+    return (centred * torch.rsqrt(var + eps)).to(x.dtype)
 
 
 class ContextNorm(nn.Module):
@@ -111,21 +117,22 @@ class MaskedBatchNorm(nn.BatchNorm1d):
         if mask is None or not self.training:
             return super().forward(x)
         m = mask[:, None, :]
-        mean = _masked_mean(x, m, (0, 2))
-        centred = torch.where(m, x - mean, torch.zeros_like(x))
+        features = x.to(_statistics_dtype(x.dtype))
+        mean = _masked_mean(features, m, (0, 2))
+        centred = torch.where(m, features - mean, torch.zeros_like(features))
         var = _masked_mean(centred.square(), m, (0, 2))
         if self.track_running_stats and self.running_mean is not None and self.running_var is not None:
-            count = mask.sum().clamp_min(2).to(x.dtype)
+            count = mask.sum().clamp_min(2).to(features.dtype)
             momentum = 0.1 if self.momentum is None else self.momentum
             with torch.no_grad():
                 self.num_batches_tracked += 1
                 self.running_mean.lerp_(mean.flatten().to(self.running_mean.dtype), momentum)
                 unbiased = var.flatten() * count / (count - 1)
                 self.running_var.lerp_(unbiased.to(self.running_var.dtype), momentum)
-        y = (x - mean) * torch.rsqrt(var + self.eps)
+        y = (features - mean) * torch.rsqrt(var + self.eps)
         if self.affine:
             y = y * self.weight[None, :, None] + self.bias[None, :, None]
-        return y
+        return y.to(x.dtype)
 
 
 class PointwiseConv(nn.Linear):
@@ -168,21 +175,17 @@ class _NormReluConv(nn.Module):
         return self.conv(F.relu(self.bn(x, mask)))
 
     def _fused_inference(self, x: torch.Tensor) -> torch.Tensor:
-        """CN, BN (running statistics) and ReLU as one multiply-add: equal to the unfused path to float rounding.
+        """CN, BN (running statistics) and ReLU as one instance norm whose affine is the BN's, then ReLU in place.
 
-        The variance comes from one pass of sums of squares, :math:`E[x^2] - E[x]^2`, in float64 for float32
-        input so that features with a large mean lose no precision.
+        Equal to the unfused path to float rounding. The statistics are those of :func:`torch.nn.functional.instance_norm`
+        (accumulated in float64 for float32 input, in float32 for float16 / bfloat16), with no copy of ``x`` in
+        another dtype; the folded BN affine stays in float32 for half-precision input.
         """
-        n = x.shape[-1]
-        acc = torch.float64 if x.dtype == torch.float32 else x.dtype
-        mean = x.mean(dim=-1, keepdim=True, dtype=acc)
-        mean_square = torch.linalg.vector_norm(x, dim=-1, keepdim=True, dtype=acc).square() / n
-        var = (mean_square - mean.square()).clamp_min(0)
         bn = self.bn
-        gain = bn.weight.to(acc) * torch.rsqrt(bn.running_var.to(acc) + bn.eps)
-        scale = torch.rsqrt(var + CONTEXT_NORM_EPS) * gain[:, None]
-        shift = (bn.bias.to(acc) - bn.running_mean.to(acc) * gain)[:, None] - mean * scale
-        return torch.addcmul(shift.to(x.dtype), x, scale.to(x.dtype)).relu_()
+        dtype = torch.promote_types(x.dtype, bn.weight.dtype)
+        gain = bn.weight.to(dtype) * torch.rsqrt(bn.running_var.to(dtype) + bn.eps)
+        shift = bn.bias.to(dtype) - bn.running_mean.to(dtype) * gain
+        return F.instance_norm(x, weight=gain, bias=shift, eps=CONTEXT_NORM_EPS).relu_()
 
 
 class PointCN(nn.Module):
@@ -370,7 +373,9 @@ class Shrinkage(nn.Module):
         self.fc2 = nn.Linear(hidden, channels)
 
     def _mean_abs_and_threshold(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean_abs = x.abs().mean(dim=-1)
+        # The per-channel MLP runs in the parameters' dtype (under autocast, in its own); its inputs and outputs
+        # are (B, C), so these casts cost nothing beside the (B, C, K) features, which stay in x's dtype.
+        mean_abs = x.abs().mean(dim=-1).to(self.fc1.weight.dtype)
         h = self.fc1(mean_abs)
         use_batch_stats = self.training and h.shape[0] > 1
         h = F.batch_norm(
@@ -378,7 +383,7 @@ class Shrinkage(nn.Module):
             training=use_batch_stats, momentum=self.bn.momentum or 0.1, eps=self.bn.eps,
         )
         alpha = torch.sigmoid(self.fc2(F.relu(h)))
-        return mean_abs[..., None], (alpha * mean_abs)[..., None]
+        return mean_abs[..., None].to(x.dtype), (alpha * mean_abs)[..., None].to(x.dtype)
 
     def threshold(self, x: torch.Tensor) -> torch.Tensor:
         """The per-channel thresholds :math:`\tau` ``(B, C, 1)`` of ``x``."""
