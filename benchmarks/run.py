@@ -58,14 +58,53 @@ def _timed(fn: Callable[[], Any], warmup: int, repeats: int, sync: Callable[[], 
 
 
 def measure(spec: dict) -> dict:
-    """Runs one measurement described by ``spec`` in this process."""
+    """Runs one measurement described by ``spec`` in this process.
+
+    ``kind="versus"`` times the specs ``spec["a"]`` and ``spec["b"]`` interleaved (a, b, b, a, ...) in one process,
+    so that a change of the machine's load during the run affects both alike; it reports both medians.
+    """
     import torch
 
     device = spec["device"]
     if spec.get("threads"):
         torch.set_num_threads(spec["threads"])
-    torch.manual_seed(0)
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    if spec["kind"] == "versus":
+        works = [_work({**spec, **spec[key]})[0] for key in ("a", "b")]
+        for work in works:
+            _timed(work, spec["warmup"], 0, sync)
+        times: list[list[float]] = [[], []]
+        for repeat in range(spec["repeats"]):
+            for index in ((0, 1) if repeat % 2 == 0 else (1, 0)):
+                times[index] += _timed(works[index], 0, 1, sync)
+        medians = [statistics.median(t) for t in times]
+        return {"median_s": medians[0], "times_s": times[0], "b_median_s": medians[1], "b_times_s": times[1],
+                "a_over_b": medians[0] / medians[1]}
+    work, extra = _work(spec)
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    times_s = _timed(work, spec["warmup"], spec["repeats"], sync)
+    peak = (torch.cuda.max_memory_allocated() if device == "cuda"
+            else (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base_rss) * 1024)
+    result = {"median_s": statistics.median(times_s), "times_s": times_s, "peak_memory_bytes": peak}
+    if spec["kind"] == "forward" and spec.get("count_flops"):
+        from torch.utils.flop_counter import FlopCounterMode
+
+        with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+            extra["net"](extra["xs"])
+        result["flops"] = counter.get_total_flops()
+    if spec["kind"] == "matmul":
+        result["flops"] = 2 * spec["batch"] * 128 * 128 * spec["n"]
+    return result
+
+
+def _work(spec: dict) -> tuple[Callable[[], Any], dict]:
+    """The function one measurement of ``spec`` times, and the network and input for counting FLOPs."""
+    import torch
+
+    device = spec["device"]
+    torch.manual_seed(0)
     from kornia_fn import FNFilter, FNNet
     from kornia_fn.losses import FNNetLoss
     from kornia_fn.robust import robust_pose
@@ -73,7 +112,7 @@ def measure(spec: dict) -> dict:
     kind, n, batch = spec["kind"], spec["n"], spec["batch"]
     model_kwargs = spec.get("model", {})
     work: Callable[[], Any]
-    side = None
+    side = net = xs = None
     if kind in ("forward", "forward_compiled", "filter", "fn_ransac", "train_step") and not spec.get("shipped"):
         net = FNNet(side_channels=0, **model_kwargs).to(device)
     if kind in ("forward", "forward_compiled", "fn_ransac", "filter", "ransac", "usac", "magsac", "train_step"):
@@ -162,22 +201,7 @@ def measure(spec: dict) -> dict:
             return torch.bmm(a, b)
     else:
         raise ValueError(kind)
-    if device == "cuda":
-        torch.cuda.reset_peak_memory_stats()
-    base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    times = _timed(work, spec["warmup"], spec["repeats"], sync)
-    peak = (torch.cuda.max_memory_allocated() if device == "cuda"
-            else (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base_rss) * 1024)
-    result = {"median_s": statistics.median(times), "times_s": times, "peak_memory_bytes": peak}
-    if kind == "forward" and spec.get("count_flops"):
-        from torch.utils.flop_counter import FlopCounterMode
-
-        with torch.inference_mode(), FlopCounterMode(display=False) as counter:
-            net(xs)
-        result["flops"] = counter.get_total_flops()
-    if kind == "matmul":
-        result["flops"] = 2 * batch * 128 * 128 * n
-    return result
+    return work, {"net": net, "xs": xs}
 
 
 # ----------------------------------------------------------------------------- the driver
@@ -248,6 +272,8 @@ def main() -> None:
             res[name] = _run({**common, **spec})
             value = res[name].get("median_s")
             shown = f"{1000 * value:9.1f} ms" if value is not None else res[name].get("error")
+            if "b_median_s" in res[name]:
+                shown += f"  vs {1000 * res[name]['b_median_s']:9.1f} ms  (ratio {res[name]['a_over_b']:.3f})"
             print(f"[{device}] {name:32s} {shown}", flush=True)
 
         for n in sizes:
@@ -283,6 +309,15 @@ def main() -> None:
                 record(f"shipped/ransac/N=2000/pair={pair}", {"kind": "ransac", "pair": pair, **shipped})
         record("opencv-ransac/N=2000", {"kind": "ransac", "n": 2000, "batch": 1})
         record("opencv-magsac/N=2000", {"kind": "magsac", "n": 2000, "batch": 1})
+        # The same FN / OA comparisons interleaved in one process (a, b, b, a, ...): robust to a changing load.
+        oa = {"model": {"level2": "oa"}}
+        record("versus-oa/filter/N=2000", {"kind": "versus", "a": {"kind": "filter", "n": 2000, "batch": 1},
+                                           "b": {"kind": "filter", "n": 2000, "batch": 1, **oa}})
+        record(f"versus-oa/filter/B={b}xN={n}", {"kind": "versus", "a": {"kind": "filter", "n": n, "batch": b},
+                                                 "b": {"kind": "filter", "n": n, "batch": b, **oa}})
+        record(f"versus-oa/train_step/B={b}xN={n}",
+               {"kind": "versus", "warmup": 1, "repeats": max(4, repeats // 2),
+                "a": {"kind": "train_step", "n": n, "batch": b}, "b": {"kind": "train_step", "n": n, "batch": b, **oa}})
         for name, level2 in (("train_step", "fn"), ("train_step-oa", "oa")):
             shape = {"model": {"level2": level2}} if level2 == "oa" else {}
             record(f"{name}/B={b}xN={n}", {"kind": "train_step", "n": n, "batch": b, "repeats": max(3, repeats // 2),
@@ -290,7 +325,7 @@ def main() -> None:
         record("matmul/128x128xN=64000", {"kind": "matmul", "n": 64000, "batch": 1})
         if not args.quick:
             record("forward_compiled/N=2000", {"kind": "forward_compiled", "n": 2000, "batch": 1})
-        if device == "cpu":
+        if device == "cpu" and f"data/B={b}xN={n}".startswith(prefixes):
             with tempfile.TemporaryDirectory() as folder:
                 from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 
@@ -344,6 +379,9 @@ def _derived(res: dict, sizes: tuple, big_batch: tuple) -> dict:
         f"filter_bf16_over_fp32_B{b}": _median(res, f"filter_bf16/B={b}xN={n}") / _median(res, f"filter/B={b}xN={n}"),
         "filter_compile_speedup_N2000": _median(res, "filter/N=2000") / _median(res, "filter_compiled/N=2000"),
     }
+    for key, value in res.items():
+        if key.startswith("versus-oa/") and "a_over_b" in value:
+            out[f"interleaved_fn_over_oa/{key[len('versus-oa/'):]}"] = value["a_over_b"]
     for workers in (0, 2):
         key = f"data/B={b}xN={n}/workers={workers}"
         if key in res:

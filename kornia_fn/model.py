@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .errors import InputError
 from .geometry import symmetric_epipolar_distance, weighted_eight_point
 from .layers import DiffPool, DiffUnpool, FilteringNoiseBlock, OAFilter, PointCN, PointwiseConv, SoftThresholdForm
 
@@ -70,9 +71,9 @@ class OrderAwareStage(nn.Module):
     ) -> None:
         super().__init__()
         if depth < 2 or depth % 2:
-            raise ValueError(f"OrderAwareStage: depth must be an even number >= 2, got {depth}.")
+            raise InputError(f"OrderAwareStage: depth must be an even number >= 2, got {depth}.")
         if level2 not in ("fn", "oa"):
-            raise ValueError(f"OrderAwareStage: level2 must be 'fn' or 'oa', got {level2!r}.")
+            raise InputError(f"OrderAwareStage: level2 must be 'fn' or 'oa', got {level2!r}.")
         half = depth // 2
         self.embed = PointwiseConv(in_channels, channels)
         self.level1_down = nn.ModuleList(PointCN(channels) for _ in range(half))
@@ -87,8 +88,9 @@ class OrderAwareStage(nn.Module):
         self.head = PointwiseConv(channels, 1)
 
     def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
-        # bfloat16 keeps 3 significant digits: cast before the first PointCN, the coordinates lose the sub-pixel
-        # epipolar consistency the filter reads (autocast then flips ~1 % of the inliers of the shipped weights).
+        # Under autocast the embedding and the first PointCN keep the input's dtype: in bfloat16's 3 significant
+        # digits the coordinates lose their sub-pixel epipolar consistency (1.4 % of the shipped weights' inliers
+        # flipped on synthetic test pairs, 0.2 % with this; docs/performance.md).
         with torch.autocast(x.device.type, enabled=False):
             x = self.level1_down[0](self.embed(x), mask)
         for block in self.level1_down[1:]:
@@ -154,7 +156,7 @@ class FNNet(nn.Module):
     ) -> None:
         super().__init__()
         if stages < 1:
-            raise ValueError(f"FNNet: stages must be >= 1, got {stages}.")
+            raise InputError(f"FNNet: stages must be >= 1, got {stages}.")
         arguments = locals()
         self.config = {name: arguments[name] for name in inspect.signature(FNNet.__init__).parameters if name != "self"}
         stage_args = {name: self.config[name] for name in inspect.signature(OrderAwareStage).parameters if name in self.config}
@@ -172,7 +174,7 @@ class FNNet(nn.Module):
         """The first stage's input ``(B, 4 + S, N)``: coordinates and side channels, in ``xs``'s dtype."""
         features = xs if side is None else torch.cat([xs, side.to(xs.dtype)], dim=-1)
         if features.shape[-1] != 4 + self.side_channels:
-            raise ValueError(
+            raise InputError(
                 f"FNNet: expected 4 coordinates + {self.side_channels} side channels per correspondence, "
                 f"got {features.shape[-1]} values."
             )

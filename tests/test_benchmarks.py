@@ -29,6 +29,14 @@ def test_filter_measurement_variants_run(extra):
     assert result["median_s"] > 0 and len(result["times_s"]) == 2
 
 
+def test_versus_interleaves_both_measurements():
+    a = {"kind": "filter", "n": 200, "batch": 1, "model": TINY}
+    b = {"kind": "filter", "n": 200, "batch": 1, "model": {**TINY, "level2": "oa"}}
+    result = bench.measure({"kind": "versus", "device": "cpu", "warmup": 0, "repeats": 3, "a": a, "b": b})
+    assert len(result["times_s"]) == len(result["b_times_s"]) == 3
+    assert result["a_over_b"] == pytest.approx(result["median_s"] / result["b_median_s"])
+
+
 def test_derived_ratios():
     res = {"fn+ransac/N=2000": {"median_s": 0.02}, "opencv-magsac/N=2000": {"median_s": 0.04},
            "opencv-ransac/N=2000": {"median_s": 0.01}, "forward/N=2000": {"median_s": 0.1, "flops": 4e9},
@@ -37,6 +45,7 @@ def test_derived_ratios():
            "train_step-oa/B=32xN=2000": {"median_s": 20.0}, "filter/N=2000": {"median_s": 0.03},
            "filter-oa/N=2000": {"median_s": 0.06}, "filter/B=32xN=2000": {"median_s": 1.0},
            "filter-oa/B=32xN=2000": {"median_s": 4.0}, "filter/B=64xN=2000": {"median_s": 2.5},
+           "versus-oa/filter/N=2000": {"median_s": 1.0, "b_median_s": 2.0, "a_over_b": 0.5},
            "matmul/128x128xN=64000": {"median_s": 0.02, "flops": 2 * 128 * 128 * 64000}}
     out = bench._derived(res, bench.SIZES, (32, 2000))
     assert out["fn_ransac_over_magsac_N2000"] == pytest.approx(0.5)
@@ -48,3 +57,4 @@ def test_derived_ratios():
     assert out["filter_fn_over_oa_B32"] == pytest.approx(0.25)
     assert out["train_step_fn_over_oa_B32"] == pytest.approx(0.5)
     assert out["filter_B64_over_B32"] == pytest.approx(2.5)
+    assert out["interleaved_fn_over_oa/filter/N=2000"] == pytest.approx(0.5)

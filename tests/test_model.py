@@ -3,6 +3,7 @@ import torch
 from conftest import TINY, make_two_view
 
 from kornia_fn import FNNet
+from kornia_fn.errors import InputError
 from kornia_fn.layers import FilteringNoiseBlock, OAFilter
 
 
@@ -97,11 +98,11 @@ def test_gradients_reach_inputs_and_parameters():
 
 
 def test_bad_configuration_messages():
-    with pytest.raises(ValueError, match="depth must be an even number"):
+    with pytest.raises(InputError, match="depth must be an even number"):
         FNNet(depth=3)
-    with pytest.raises(ValueError, match="level2 must be 'fn' or 'oa'"):
+    with pytest.raises(InputError, match="level2 must be 'fn' or 'oa'"):
         FNNet(level2="gnn")
-    with pytest.raises(ValueError, match="2 side channels"):
+    with pytest.raises(InputError, match="2 side channels"):
         FNNet(side_channels=2, **TINY)(_xs())
 
 
