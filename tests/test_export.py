@@ -1,6 +1,7 @@
 """Export: TorchScript and ONNX give the eager network's logits (1e-4) at sizes other than the example's."""
 
 import contextlib
+import importlib.util
 import io
 import json
 
@@ -14,7 +15,7 @@ from kornia_fn.export import export_onnx, main, save_torchscript, side_info_of, 
 from kornia_fn.pretrained import PRETRAINED_WEIGHTS, save_checkpoint
 
 needs_onnx = pytest.mark.skipif(
-    any(__import__("importlib").util.find_spec(name) is None for name in ("onnx", "onnxscript", "onnxruntime")),
+    any(importlib.util.find_spec(name) is None for name in ("onnx", "onnxscript", "onnxruntime")),
     reason="the `export` extra (onnx, onnxscript, onnxruntime) is not installed",
 )
 
@@ -134,7 +135,7 @@ def test_export_net_command_writes_torchscript(tmp_path, capsys):
     assert torch.allclose(torch.jit.load(str(output))(xs, side)[0], reference, atol=1e-4, rtol=0)
 
 
-def _shipped_inputs(tmp_path, fn, pairs):
+def _shipped_inputs(tmp_path, pairs):
     """Normalized coordinates and side inputs of synthetic test pairs, as the shipped weights see them."""
     from kornia_fn.data.oanet import OANetPairs
     from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
@@ -148,7 +149,7 @@ def _shipped_inputs(tmp_path, fn, pairs):
 def test_torchscript_of_the_shipped_weights_gives_their_logits(tmp_path):
     fn = FNFilter(pretrained="sift")
     loaded = torch.jit.load(str(save_torchscript(fn, tmp_path / "fn_net_sift.pt")))
-    for xs, side in _shipped_inputs(tmp_path, fn, 2):
+    for xs, side in _shipped_inputs(tmp_path, 2):
         with torch.no_grad():
             reference = fn.model(xs, side)["logits"][-1]
         assert torch.allclose(loaded(xs, side)[0], reference, atol=1e-4, rtol=0)
@@ -167,7 +168,7 @@ def test_onnx_of_the_shipped_weights_gives_their_logits(tmp_path):
     fn = FNFilter(pretrained="sift")
     runner = OnnxFNNet(export_onnx(fn, tmp_path / "graphs"))
     float64 = copy.deepcopy(fn.model).double()
-    for xs, side in _shipped_inputs(tmp_path, fn, 2):
+    for xs, side in _shipped_inputs(tmp_path, 2):
         with torch.no_grad():
             reference = fn.model(xs, side)["logits"][-1]
             exact = float64(xs.double(), side.double())["logits"][-1]
