@@ -38,17 +38,18 @@ def one_torch_thread():
 
 
 def pytest_addoption(parser):
-    parser.addoption("--run-slow", action="store_true", help="also run the tests marked slow (minutes each)")
+    parser.addoption("--skip-slow", action="store_true",
+                     help="skip the tests marked slow (minutes each); `make test` and CI run them all")
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: minutes on the 2-core machine; skipped unless --run-slow (docs/performance.md)")
+    config.addinivalue_line("markers", "slow: minutes on the 2-core machine; skipped only with --skip-slow")
 
 
 def pytest_collection_modifyitems(config, items):
-    if config.getoption("--run-slow"):
+    if not config.getoption("--skip-slow"):
         return
-    skip = pytest.mark.skip(reason="slow (minutes): run with --run-slow")
+    skip = pytest.mark.skip(reason="slow (minutes): --skip-slow")
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)

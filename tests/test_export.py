@@ -145,7 +145,6 @@ def _shipped_inputs(tmp_path, pairs):
     return [(data[i]["xs"][None], data[i]["side"][None]) for i in range(pairs)]
 
 
-@pytest.mark.skipif(not PRETRAINED_WEIGHTS["sift"].is_file(), reason="shipped weights 'sift' not in this build")
 def test_torchscript_of_the_shipped_weights_gives_their_logits(tmp_path):
     fn = FNFilter(pretrained="sift")
     loaded = torch.jit.load(str(save_torchscript(fn, tmp_path / "fn_net_sift.pt")))
@@ -157,7 +156,6 @@ def test_torchscript_of_the_shipped_weights_gives_their_logits(tmp_path):
 
 @needs_onnx
 @pytest.mark.slow
-@pytest.mark.skipif(not PRETRAINED_WEIGHTS["sift"].is_file(), reason="shipped weights 'sift' not in this build")
 def test_onnx_of_the_shipped_weights_gives_their_logits(tmp_path):
     """2e-4, not 1e-4: on real pairs float32 itself is ~1e-4 from the float64 network (torch's as well as onnxruntime's,
     whose instance norm accumulates in float32 where torch's CPU kernel uses float64); docs/deployment.md."""

@@ -54,7 +54,6 @@ def test_autocast_keeps_99_percent_of_the_inliers_of_a_small_trained_net(dtype):
     assert torch.allclose(low["R"], reference["R"], atol=1e-2)
 
 
-@pytest.mark.skipif(not PRETRAINED_WEIGHTS["sift"].is_file(), reason="shipped weights 'sift' not in this build")
 def test_autocast_bfloat16_keeps_99_percent_of_the_shipped_weights_inliers(tmp_path):
     """Measured on 50 pairs in docs/performance.md; here 3 pairs of the synthetic test split."""
     fn = FNFilter(pretrained="sift")
