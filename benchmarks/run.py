@@ -58,7 +58,18 @@ def _timed(fn: Callable[[], Any], warmup: int, repeats: int, sync: Callable[[], 
 
 
 def measure(spec: dict) -> dict:
-    """Runs one measurement described by ``spec`` in this process.
+    """Runs one measurement described by ``spec`` in this process, leaving torch's thread count as it was."""
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        return _measure_here(spec)
+    finally:
+        torch.set_num_threads(threads)  # an in-process call (the tests) must not change the caller's threads
+
+
+def _measure_here(spec: dict) -> dict:
+    """Runs one measurement described by ``spec``.
 
     ``kind="versus"`` times the specs ``spec["a"]`` and ``spec["b"]`` interleaved (a, b, b, a, ...) in one process,
     so that a change of the machine's load during the run affects both alike; it reports both medians.
