@@ -1,1 +1,0 @@
-"""Training on top of the kornia_fn library: data, Lightning module, command line."""
