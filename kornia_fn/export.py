@@ -9,13 +9,11 @@ only here, and only when used.
 
 The network takes keypoints already normalized by the intrinsics (:func:`kornia_fn.geometry.normalize_keypoints`)
 as ``xs`` :math:`(B, N, 4)` = ``[x0, y0, x1, y1]`` and the side inputs in the order of the filter's
-``side_info`` (stored in the exported files: :func:`side_info_of`). ``kornia-fn export-net`` runs :func:`main`.
+``side_info`` (stored in the exported files: :func:`side_info_of`). ``kornia-fn export-net`` (:mod:`kornia_fn.tools.export_net`) runs them.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 from pathlib import Path
 from typing import Optional, Sequence, Union
 
@@ -31,7 +29,6 @@ __all__ = [
     "OnnxFNNet",
     "SIDE_INFO_KEY",
     "export_onnx",
-    "main",
     "save_torchscript",
     "side_info_of",
     "to_torchscript",
@@ -286,30 +283,3 @@ def side_info_of(path: Union[str, Path]) -> tuple[str, ...]:
         names = extra[SIDE_INFO_KEY]
         names = names.decode() if isinstance(names, bytes) else names
     return tuple(name for name in names.split(",") if name)
-
-
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="kornia-fn export-net",
-        description="FNFilter's network (normalized keypoints and side inputs in, logits and weights out) to "
-        "TorchScript or ONNX. See docs/deployment.md.",
-    )
-    parser.add_argument("weights", help="shipped weights ('any', 'sift') or a kornia_fn checkpoint path")
-    parser.add_argument("output", type=Path, help="the TorchScript file, or the folder of the ONNX stage graphs")
-    parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
-    parser.add_argument("--example-n", type=int, default=64, help="correspondences of the example input")
-    parser.add_argument("--opset", type=int, default=None, help="ONNX opset (default: torch.onnx's choice)")
-    return parser
-
-
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Run ``kornia-fn export-net``; prints what it wrote as one JSON line, returns 0."""
-    args = _parser().parse_args(argv)
-    fn = FNFilter(pretrained=args.weights)
-    if args.format == "torchscript":
-        files = [save_torchscript(fn, args.output, args.example_n)]
-    else:
-        files = export_onnx(fn, args.output, args.example_n, args.opset)
-    print(json.dumps({"format": args.format, "files": [str(p) for p in files], "side_info": list(fn.side_info),
-                      "inputs": "xs (B, N, 4) keypoints normalized by K0, K1; side (B, N, S) in side_info order"}))
-    return 0

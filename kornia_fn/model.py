@@ -39,6 +39,8 @@ def logits_to_weights(logits: torch.Tensor) -> torch.Tensor:
 class OrderAwareStage(nn.Module):
     r"""One order-aware stage: level 1 on correspondences, level 2 on clusters, back to logits.
 
+    A building block of :class:`FNNet`, which holds the defaults: every setting is given by name.
+
     Args:
         in_channels: channels of the per-correspondence input.
         channels: feature width :math:`C`.
@@ -54,20 +56,23 @@ class OrderAwareStage(nn.Module):
         - Output: logits :math:`(B, N)`
 
     Example:
-        >>> OrderAwareStage(4, channels=16, clusters=4, level2_blocks=1)(torch.randn(2, 4, 30)).shape
+        >>> stage = OrderAwareStage(4, channels=16, clusters=4, depth=6, level2="fn", level2_blocks=1,
+        ...                         soft_threshold="linear", shrinkage_hidden=None)
+        >>> stage(torch.randn(2, 4, 30)).shape
         torch.Size([2, 30])
     """
 
     def __init__(
         self,
         in_channels: int,
-        channels: int = 128,
-        clusters: int = 500,
-        depth: int = 6,
-        level2: Level2 = "fn",
-        level2_blocks: int = 3,
-        soft_threshold: SoftThresholdForm = "linear",
-        shrinkage_hidden: Optional[int] = None,
+        *,
+        channels: int,
+        clusters: int,
+        depth: int,
+        level2: Level2,
+        level2_blocks: int,
+        soft_threshold: SoftThresholdForm,
+        shrinkage_hidden: Optional[int],
     ) -> None:
         super().__init__()
         if depth < 2 or depth % 2:

@@ -11,7 +11,8 @@ from conftest import TINY, make_two_view
 
 from kornia_fn import FNFilter, FNNet
 from kornia_fn.errors import InputError, InputTypeError
-from kornia_fn.export import export_onnx, main, save_torchscript, side_info_of, to_torchscript
+from kornia_fn.export import export_onnx, save_torchscript, side_info_of, to_torchscript
+from kornia_fn.tools.export_net import main
 from kornia_fn.pretrained import PRETRAINED_WEIGHTS, save_checkpoint
 
 needs_onnx = pytest.mark.skipif(

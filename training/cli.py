@@ -24,7 +24,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "demo": ("kornia_fn.tools.demo", "FNFilter on fresh synthetic pairs, beside RANSAC"),
     "generate": ("kornia_fn.tools.generate", "synthetic pairs in OANet's HDF5 layout, with their statistics"),
     "export": ("kornia_fn_training.export", "a `kornia-fn fit` checkpoint to a checkpoint FNFilter loads"),
-    "export-net": ("kornia_fn.export", "FNFilter's network to TorchScript or ONNX (docs/deployment.md)"),
+    "export-net": ("kornia_fn.tools.export_net", "FNFilter's network to TorchScript or ONNX (docs/deployment.md)"),
 }
 
 

@@ -5,6 +5,7 @@
 - :mod:`~kornia_fn.tools.evaluate`: checkpoints and robust estimators side by side on one OANet-format file.
 - :mod:`~kornia_fn.tools.demo`: FNFilter on fresh synthetic pairs.
 - :mod:`~kornia_fn.tools.generate`: synthetic pairs in OANet's HDF5 layout.
+- :mod:`~kornia_fn.tools.export_net`: the network to TorchScript or ONNX.
 """
 
 import argparse

@@ -1,0 +1,41 @@
+"""``kornia-fn export-net``: FNFilter's network to TorchScript or ONNX (:mod:`kornia_fn.export`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Optional, Sequence
+
+from kornia_fn.export import export_onnx, save_torchscript
+from kornia_fn.filter import FNFilter
+from kornia_fn.tools import positive_int
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kornia-fn export-net",
+        description="FNFilter's network (normalized keypoints and side inputs in, logits and weights out) to "
+        "TorchScript or ONNX. See docs/deployment.md.",
+    )
+    parser.add_argument("weights", help="shipped weights ('any', 'sift') or a kornia_fn checkpoint path")
+    parser.add_argument("output", type=Path, help="the TorchScript file, or the folder of the ONNX stage graphs")
+    parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
+    parser.add_argument("--example-n", type=positive_int, default=64, help="correspondences of the example input")
+    parser.add_argument("--opset", type=int, default=None, help="ONNX opset (default: torch.onnx's choice)")
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``kornia-fn export-net``; prints what it wrote as one JSON line, returns 0."""
+    args = _parser().parse_args(argv)
+    fn = FNFilter(pretrained=args.weights)
+    if args.format == "torchscript":
+        files = [save_torchscript(fn, args.output, args.example_n)]
+    else:
+        files = export_onnx(fn, args.output, args.example_n, args.opset)
+    print(json.dumps({"format": args.format, "files": [str(p) for p in files], "side_info": list(fn.side_info),
+                      "inputs": "xs (B, N, 4) keypoints normalized by K0, K1; side (B, N, S) in side_info order"}))
+    return 0
