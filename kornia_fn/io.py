@@ -503,6 +503,8 @@ def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = Fal
     """
     import cv2
 
+    # OpenCV, not kornia.io.load_image: kornia_rs reads no BMP, and its GRAY8 of a JPEG differs from OpenCV's by up
+    # to 4 levels, the grayscale OpenCV SIFT and OANet's dumps use (tests/test_io.py checks both).
     image = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise FileNotFoundError(f"cannot read image {path} (missing, or not an image OpenCV can decode)")

@@ -56,9 +56,11 @@ APPROXIMATE_FOCAL_FACTOR = 1.2
 def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     r"""Every descriptor of image 0 matched to its nearest neighbour in image 1, with ratio and mutual flag.
 
-    No match is dropped (OANet's protocol). With the Euclidean distances of :func:`torch.cdist`, the Lowe ratio is
+    No match is dropped (OANet's protocol). Kornia's matchers on one :func:`torch.cdist` distance matrix:
+    :func:`kornia.feature.match_nn` gives the matches, :func:`kornia.feature.match_snn` at ``th=1`` the Lowe ratio
     :math:`d_1 / d_2` (nearest over second nearest, in [0, 1], small is distinctive; 1 when image 1 has a single
-    descriptor) and a match is mutual when the descriptor of image 0 is also the nearest neighbour of its match.
+    descriptor or the two nearest are both at distance 0) and :func:`kornia.feature.match_mnn` the mutual flag
+    (the descriptor of image 0 is also the nearest neighbour of its match).
 
     Args:
         desc0: descriptors of image 0.
@@ -83,22 +85,21 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
     KORNIA_CHECK_SHAPE(desc0, ["N", "D"])
     KORNIA_CHECK_SHAPE(desc1, ["M", "D"])
     n0, n1 = desc0.shape[0], desc1.shape[0]
-    arange = torch.arange(n0, device=desc0.device)
     if n0 == 0 or n1 == 0:
         empty = torch.zeros(0, dtype=torch.long, device=desc0.device)
         return torch.stack([empty, empty], 1), desc0.new_zeros(0), torch.zeros(0, dtype=torch.bool, device=desc0.device)
-    dists = torch.cdist(desc0[None], desc1[None].to(desc0.dtype))[0]
-    k = min(2, n1)
-    values, nearest = dists.topk(k, dim=1, largest=False)
-    if k == 2:
-        ratio = values[:, 0] / values[:, 1].clamp_min(torch.finfo(values.dtype).tiny)
-        ratio = torch.where(values[:, 1] > 0, ratio, torch.ones_like(ratio))  # two exact duplicates: not distinctive
-    else:
-        ratio = torch.ones_like(values[:, 0])
-    nn01 = nearest[:, 0]
-    nn10 = dists.argmin(dim=0)
-    mutual = nn10[nn01] == arange
-    return torch.stack([arange, nn01], dim=1), ratio, mutual
+    # Kornia's matchers on one distance matrix: match_nn for every row, match_snn at th=1 for the ratio of every
+    # row that has one, match_mnn for the mutual flag. Rows without a ratio (one descriptor in image 1, or the two
+    # nearest both at distance 0) keep ratio 1: not distinctive.
+    dm = torch.cdist(desc0[None], desc1[None].to(desc0.dtype))[0]
+    _, idxs = KF.match_nn(desc0, desc1, dm=dm)
+    ratio = torch.ones(n0, dtype=dm.dtype, device=dm.device)
+    snn_ratio, snn_idxs = KF.match_snn(desc0, desc1, th=1.0, dm=dm)
+    ratio[snn_idxs[:, 0]] = snn_ratio[:, 0]
+    _, mnn_idxs = KF.match_mnn(desc0, desc1, dm=dm)
+    mutual = torch.zeros(n0, dtype=torch.bool, device=dm.device)
+    mutual[mnn_idxs[:, 0]] = True
+    return idxs, ratio, mutual
 
 
 def matches_from_descriptor_matcher(

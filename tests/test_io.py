@@ -14,7 +14,7 @@ import pytest
 import torch
 from kornia.geometry.conversions import rotation_matrix_to_quaternion
 
-from conftest import PAR, temple_image
+from conftest import PAR, TEMPLE, temple_image
 
 from kornia_fn.metrics import rotation_angle
 from kornia_fn.errors import InputError
@@ -24,6 +24,7 @@ from kornia_fn.io import (
     read_colmap_cameras,
     read_colmap_images,
     read_colmap_model,
+    read_image,
     read_middlebury_par,
     relative_pose,
     scale_intrinsics,
@@ -254,3 +255,25 @@ def test_image_names_inside_the_folder_are_kept(tmp_path: Path, name: str) -> No
     assert list(read_middlebury_par(par)) == [name]
     assert image_file(tmp_path, name, "the pairs") == tmp_path / name
     assert issubclass(CalibrationFormatError, InputError)
+
+
+def test_read_image_keeps_opencv_for_the_reasons_it_gives(tmp_path: Path) -> None:
+    """read_image stays on OpenCV (the comment in kornia_fn/io.py): kornia.io.load_image reads the same colours of a
+    JPEG, but no BMP, and its grayscale is not OpenCV's, the one OpenCV SIFT and OANet's dumps see."""
+    import cv2
+    import kornia as K
+    import numpy as np
+
+    jpeg = TEMPLE / temple_image(1)
+    colour, _, _ = read_image(jpeg, color=True)
+    rgb = K.io.load_image(jpeg, K.io.ImageLoadType.RGB8).permute(1, 2, 0).numpy()
+    assert np.abs(colour[..., ::-1].astype(int) - rgb).mean() < 0.5  # the same decode
+    gray, _, _ = read_image(jpeg)
+    kornia_gray = K.io.load_image(jpeg, K.io.ImageLoadType.GRAY8)[0].numpy()
+    difference = np.abs(gray.astype(int) - kornia_gray)
+    assert gray.shape == kornia_gray.shape and 0 < difference.max() <= 8  # another grayscale conversion
+    bmp = tmp_path / "view.bmp"
+    assert cv2.imwrite(str(bmp), colour)
+    assert read_image(bmp)[0].shape == gray.shape
+    with pytest.raises(ValueError, match="Unsupported file format"):
+        K.io.load_image(bmp, K.io.ImageLoadType.GRAY8)

@@ -255,3 +255,17 @@ def test_opencv_sift_matches_accepts_bgr_and_float() -> None:
     assert a["keypoints0"].dtype == torch.float32 and a["batch_indexes"].dtype == torch.long
     with pytest.raises(ValueError, match="image"):
         opencv_sift_matches(np.zeros((2, 3, 5, 5)), gray)
+
+
+def test_match_nn_ratio_equals_kornias_matchers() -> None:
+    """match_nn_ratio is Kornia's match_nn / match_snn(th=1) / match_mnn on one distance matrix: same results."""
+    g = torch.Generator().manual_seed(1)
+    for n0, n1 in ((30, 45), (300, 200)):  # below and above kornia's 25-row switch to squared distances
+        d0, d1 = torch.rand(n0, 32, generator=g), torch.rand(n1, 32, generator=g)
+        idxs, ratio, mutual = match_nn_ratio(d0, d1)
+        _, nn = KF.match_nn(d0, d1)
+        snn_ratio, snn = KF.match_snn(d0, d1, th=1.0)
+        _, mnn = KF.match_mnn(d0, d1)
+        assert torch.equal(idxs, nn) and torch.equal(snn, nn)  # every row has a ratio here
+        torch.testing.assert_close(ratio, snn_ratio[:, 0], rtol=1e-6, atol=0)
+        assert sorted(map(tuple, idxs[mutual].tolist())) == sorted(map(tuple, mnn.tolist())) and len(mnn) > 0
