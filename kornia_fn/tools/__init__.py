@@ -8,8 +8,30 @@
 """
 
 import argparse
+import sys
+import time
 
-__all__ = ["positive_int"]
+__all__ = ["Stages", "positive_int"]
+
+
+class Stages:
+    """A tool's progress on stderr: one line per stage, with the seconds since the tool started.
+
+    Args:
+        tool: the name the lines start with, e.g. ``"kornia-fn match"``.
+        enabled: ``False`` prints nothing.
+
+    Example:
+        >>> stages = Stages("kornia-fn demo", enabled=False)
+        >>> stages("generating pairs")
+    """
+
+    def __init__(self, tool: str, enabled: bool = True) -> None:
+        self.tool, self.enabled, self.start = tool, enabled, time.perf_counter()
+
+    def __call__(self, message: str) -> None:
+        if self.enabled:
+            print(f"{self.tool}: [{time.perf_counter() - self.start:5.1f} s] {message}", file=sys.stderr, flush=True)
 
 
 def positive_int(text: str) -> int:

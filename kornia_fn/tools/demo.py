@@ -22,6 +22,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=12345, help="seed of the synthetic pairs")
     parser.add_argument("--pretrained", default="any",
                         help="a name of the shipped weights ('any', 'sift'; 'true' = 'any'), 'false' or a checkpoint path")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return parser
 
 
@@ -40,23 +41,29 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
     from kornia_fn.metrics import pose_error
     from kornia_fn.pretrained import DEFAULT_WEIGHTS, PRETRAINED_WEIGHTS
+    from kornia_fn.io import progress
     from kornia_fn.robust import robust_pose
+    from kornia_fn.tools import Stages
 
     args = _parser().parse_args(argv)
+    stages = Stages("kornia-fn demo", enabled=not args.quiet)
     pretrained: Any = {"true": DEFAULT_WEIGHTS, "false": False}.get(args.pretrained.lower(), args.pretrained)
     if pretrained in PRETRAINED_WEIGHTS and not PRETRAINED_WEIGHTS[pretrained].is_file():
         print(f"no shipped weights {pretrained!r} in this build: running with random weights", file=sys.stderr)
         pretrained = False
+    stages(f"loading FNFilter (pretrained={pretrained!r})")
     fn = FNFilter(pretrained=pretrained).eval()
     rows = []
     errors_fn, errors_fn_ransac, errors_ransac = [], [], []
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "demo.hdf5"
+        stages(f"generating {args.pairs} synthetic pairs of {args.correspondences} matches")
         generate_synthetic_split(path, args.pairs, SyntheticConfig(num_correspondences=args.correspondences),
                                  seed=args.seed, progress=False)
         pairs = OANetPairs(path)
         names = filter_side_info(pairs.side_info)
-        for pair in pairs:
+        stages("FNFilter, RANSAC on its inliers and RANSAC on all matches, pair by pair")
+        for pair in progress(pairs, len(pairs), "kornia-fn demo", enabled=not args.quiet):
             xs, K0, K1 = pair["xs"][None], pair["K0"][None], pair["K1"][None]
             kp0 = denormalize_points_with_intrinsics(xs[..., :2], K0[:, None])
             kp1 = denormalize_points_with_intrinsics(xs[..., 2:], K1[:, None])

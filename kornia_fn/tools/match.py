@@ -25,18 +25,16 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
-from kornia_fn.atomic import atomic_output, check_output_path
 from kornia_fn.checks import check_intrinsics, check_rotation, check_translation
 from kornia_fn.errors import InputError
 from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
 from kornia_fn.matching import FEATURES, approximate_intrinsics, opencv_sift_matches, sift_matches
-from kornia_fn.tools import positive_int
+from kornia_fn.tools import Stages, positive_int
+from kornia_fn.viz import MAX_INLIERS_DRAWN, MAX_OUTLIERS_DRAWN, draw_comparison, draw_matches, ground_truth_inliers
+from kornia_fn.viz import check_picture_path as check_picture
 
 __all__ = ["MatchError", "check_picture_path", "draw_matches", "main", "read_calibration"]
 
-#: Outlier lines drawn at most (a random subsample), so the inliers stay visible.
-MAX_OUTLIERS_DRAWN = 100
-MAX_INLIERS_DRAWN = 150
 #: The smallest image side SIFT (OpenCV's or Kornia's scale pyramid) is run on, in pixels.
 MIN_IMAGE_SIDE = 16
 
@@ -167,72 +165,12 @@ def _full_size(image: np.ndarray, sx: float, sy: float) -> tuple[int, int]:
     return round(image.shape[0] / sy), round(image.shape[1] / sx)
 
 
-def check_picture_path(path: Path, overwrite: bool = False) -> None:
-    """Fails before the work when ``path`` cannot take a picture: see :func:`kornia_fn.atomic.check_output_path`,
-    and an extension OpenCV does not write (e.g. ``.xyz``)."""
-    import cv2
-
+def check_picture_path(path: Path, overwrite: bool = False, flag: str = "--out") -> None:
+    """Fails before the work when ``path`` cannot take a picture (:func:`kornia_fn.viz.check_picture_path`)."""
     try:
-        check_output_path(path, overwrite)
+        check_picture(path, overwrite)
     except InputError as error:
-        raise MatchError(f"--out: {error}") from None
-    if not cv2.haveImageWriter(str(path)):
-        raise MatchError(f"--out {path}: OpenCV cannot write pictures with extension {path.suffix or '(none)'!r}; "
-                         "use e.g. .png or .jpg")
-
-
-def draw_matches(
-    image0: np.ndarray, image1: np.ndarray, kp0: np.ndarray, kp1: np.ndarray, inliers: np.ndarray, path: Path,
-    max_outliers: int = MAX_OUTLIERS_DRAWN, seed: int = 0, max_inliers: int = MAX_INLIERS_DRAWN,
-    overwrite: bool = False,
-) -> None:
-    """Write a side-by-side picture, atomically: random subsamples of the inlier matches in green, outliers in red.
-
-    Args:
-        image0: BGR (or grayscale) image 0.
-        image1: image 1.
-        kp0: (N, 2) pixel keypoints in image 0.
-        kp1: (N, 2) their matches in image 1.
-        inliers: (N,) bool.
-        path: the picture to write (any format OpenCV writes, e.g. ``.png``).
-        max_outliers: outliers drawn at most.
-        seed: seed of the subsamples.
-        max_inliers: inliers drawn at most.
-        overwrite: replace an existing file at ``path``.
-
-    Raises:
-        MatchError: ``path`` cannot take the picture (see :func:`check_picture_path`) or OpenCV fails to write it.
-    """
-    import cv2
-
-    check_picture_path(path, overwrite)
-
-    def bgr(image: np.ndarray) -> np.ndarray:
-        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image
-
-    a, b = bgr(image0), bgr(image1)
-    height = max(a.shape[0], b.shape[0])
-    canvas = np.zeros((height, a.shape[1] + b.shape[1], 3), dtype=np.uint8)
-    canvas[: a.shape[0], : a.shape[1]] = a
-    canvas[: b.shape[0], a.shape[1]:] = b
-    offset = np.array([a.shape[1], 0.0])
-    rng = np.random.default_rng(seed)
-
-    def subsample(indices: np.ndarray, limit: int) -> np.ndarray:
-        return rng.choice(indices, limit, replace=False) if indices.size > limit else indices
-
-    outliers = subsample(np.flatnonzero(~inliers), max_outliers)
-    kept = subsample(np.flatnonzero(inliers), max_inliers)
-    for indices, colour in ((outliers, (0, 0, 255)), (kept, (0, 200, 0))):
-        for i in indices:
-            p = tuple(int(round(v)) for v in kp0[i])
-            q = tuple(int(round(v)) for v in kp1[i] + offset)
-            cv2.line(canvas, p, q, colour, 1, cv2.LINE_AA)
-            cv2.circle(canvas, p, 2, colour, -1, cv2.LINE_AA)
-            cv2.circle(canvas, q, 2, colour, -1, cv2.LINE_AA)
-    with atomic_output(path, overwrite) as temporary:
-        if not cv2.imwrite(str(temporary), canvas):
-            raise MatchError(f"cannot write picture {path}")
+        raise MatchError(f"{flag}: {error}") from None
 
 
 def _load_filter(pretrained: str):
@@ -312,7 +250,11 @@ def _parser() -> argparse.ArgumentParser:
                         help="downscale images so that the larger side is at most this (intrinsics follow)")
     parser.add_argument("--ransac", action="store_true", help="also run OpenCV RANSAC on FNFilter's inliers")
     parser.add_argument("--out", type=Path, metavar="PICTURE.png", help="write a picture of the matches")
-    parser.add_argument("--overwrite", action="store_true", help="replace the --out picture if it exists")
+    parser.add_argument("--compare", type=Path, metavar="PICTURE.png",
+                        help="write a picture of the network's inliers (above) beside the robust fit's (below)")
+    parser.add_argument("--epipolar-lines", type=int, default=0, metavar="N",
+                        help="draw the epipolar lines (estimated F) of N kept matches in the pictures")
+    parser.add_argument("--overwrite", action="store_true", help="replace the --out / --compare pictures if they exist")
     return parser
 
 
@@ -325,8 +267,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parser().parse_args(argv)
     if args.calib is not None and (args.K0 or args.K1):
         raise MatchError("give either --calib or --K0/--K1, not both")
-    if args.out is not None:
-        check_picture_path(args.out, args.overwrite)
+    for flag, picture in (("--out", args.out), ("--compare", args.compare)):
+        if picture is not None:
+            check_picture_path(picture, args.overwrite, flag)
+    if args.epipolar_lines < 0:
+        raise MatchError(f"--epipolar-lines must be at least 0, got {args.epipolar_lines}")
     image0, sx0, sy0 = _load(args.image0, args.max_size)
     image1, sx1, sy1 = _load(args.image1, args.max_size)
     size0, size1 = _full_size(image0, sx0, sy0), _full_size(image1, sx1, sy1)
@@ -363,6 +308,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     import cv2
 
     gray0, gray1 = (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) for image in (image0, image1))
+    stages = Stages("kornia-fn match")
+    stages(f"{args.features} features ({args.num_features} per image) and nearest-neighbour matches")
     with torch.inference_mode():
         if args.features == "opencv-sift":
             matches = opencv_sift_matches(gray0, gray1, args.num_features)
@@ -371,6 +318,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             matches = sift_matches(as_tensor(gray0), as_tensor(gray1), args.num_features)
         # The network runs in float32; keypoints, intrinsics and side inputs go in as float32 too.
         kp0, kp1 = matches["keypoints0"].float(), matches["keypoints1"].float()
+        stages(f"FNFilter on {kp0.shape[0]} matches")
         try:
             out = fn({**{k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
                       "K0": K0.float(), "K1": K1.float()})
@@ -400,6 +348,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         from kornia_fn.geometry import normalize_keypoints
         from kornia_fn.robust import robust_pose
 
+        stages("OpenCV RANSAC on FNFilter's inliers")
         x0 = normalize_keypoints(kp0.double()[None], K0[None])
         x1 = normalize_keypoints(kp1.double()[None], K1[None])
         R, t, ransac_inliers, success = robust_pose(x0, x1, mask=inliers[None])
@@ -408,9 +357,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if gt["R"] is not None:
             ransac["ground_truth"] = _errors(R[0], t[0], gt["R"], gt["t"])
         result["ransac"] = ransac
-    if args.out is not None:
-        draw_matches(image0, image1, kp0.numpy(), kp1.numpy(), inliers.numpy(), args.out, overwrite=args.overwrite)
-        result["picture"] = str(args.out)
+    if args.out is not None or args.compare is not None:
+        stages("drawing " + " and ".join(str(p) for p in (args.out, args.compare) if p is not None))
+        labels = None if gt["R"] is None else ground_truth_inliers(kp0, kp1, K0, K1, gt["R"], gt["t"])
+        truth = "" if labels is None else ", colours: ground truth (epipolar rule)"
+        options = dict(labels=labels, F=out["F"], epipolar_lines=args.epipolar_lines, overwrite=args.overwrite)
+        try:
+            if args.out is not None:
+                draw_matches(image0, image1, kp0, kp1, inliers, args.out, title="FNFilter inliers" + truth, **options)
+                result["picture"] = str(args.out)
+            if args.compare is not None:
+                draw_comparison(image0, image1, kp0, kp1, out["network_inliers"], inliers, args.compare, **options)
+                result["comparison"] = str(args.compare)
+        except InputError as error:
+            raise MatchError(str(error)) from None
     print(_format_json(result))
     return 0
 

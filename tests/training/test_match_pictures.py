@@ -1,0 +1,56 @@
+"""``kornia-fn match --out / --compare / --epipolar-lines``: the pictures, coloured by the ground truth when the
+calibration holds both poses, and the progress lines on stderr (a tiny random-weight checkpoint, as test_match.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import PAR, TEMPLE, temple_image
+from kornia_fn import FNNet
+from kornia_fn.pretrained import save_checkpoint
+from kornia_fn.tools.match import MatchError, main
+from kornia_fn.viz import PANEL_GAP
+
+IMG0, IMG1 = TEMPLE / temple_image(1), TEMPLE / temple_image(2)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    torch.manual_seed(0)
+    save_checkpoint(path, FNNet(channels=16, clusters=4, depth=2, level2_blocks=1))
+    return path
+
+
+def test_match_pictures_with_ground_truth_and_epipolar_lines(tmp_path: Path, checkpoint: Path, capsys) -> None:
+    import cv2
+
+    out, compare = tmp_path / "matches.png", tmp_path / "compare.png"
+    argv = [IMG0, IMG1, "--calib", PAR, "--pretrained", checkpoint, "--max-size", "320", "--num-features", "300",
+            "--out", out, "--compare", compare, "--epipolar-lines", "3"]
+    assert main([str(a) for a in argv]) == 0
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    assert result["picture"] == str(out) and result["comparison"] == str(compare)
+    assert cv2.imread(str(out)).shape == (240, 640, 3)
+    assert cv2.imread(str(compare)).shape == (2 * 240 + PANEL_GAP, 640, 3)
+    stages = [line for line in captured.err.splitlines() if line.startswith("kornia-fn match: [")]
+    assert len(stages) == 3 and "FNFilter on" in stages[1] and "drawing" in stages[2]
+    # Refuses to overwrite either picture without --overwrite, before any work; both are left as they are.
+    before = {path: path.read_bytes() for path in (out, compare)}
+    for flag, path in (("--out", out), ("--compare", compare)):
+        with pytest.raises(MatchError, match=rf"{flag}: .*{path.name} exists; pass --overwrite"):
+            main([str(a) for a in argv[:10]] + [flag, str(path)])
+    assert {path: path.read_bytes() for path in (out, compare)} == before
+    assert main([str(a) for a in argv] + ["--overwrite"]) == 0
+
+
+def test_match_epipolar_lines_must_not_be_negative(checkpoint: Path) -> None:
+    with pytest.raises(MatchError, match="--epipolar-lines must be at least 0, got -1"):
+        main([str(IMG0), str(IMG1), "--epipolar-lines", "-1", "--pretrained", str(checkpoint)])
