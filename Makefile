@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 TORCH := torch==2.13.0
 
-.PHONY: setup run test fuzz benchmark clean
+.PHONY: setup run test fuzz benchmark check-dist clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,5 +28,10 @@ fuzz: setup
 	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -p no:warnings -o faulthandler_timeout=900 \
 		--hypothesis-show-statistics tests/test_properties.py
 
+# python -m build, then the wheel and the sdist each in a fresh venv (torch pinned first), `kornia-fn demo` and
+# `kornia-fn fit -c NAME` run from outside the checkout (a few minutes; not part of `make test`).
+check-dist: setup
+	bash .ci/check_dist.sh
+
 clean:
-	rm -rf $(VENV) *.egg-info
+	rm -rf $(VENV) *.egg-info build dist
