@@ -1,0 +1,28 @@
+"""``kornia-fn demo``: its JSON on stdout, its progress on stderr (a line per stage), nothing on stderr with --quiet."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from kornia_fn.tools.demo import main
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def test_demo_prints_results_and_progress(capsys) -> None:
+    assert main(["--pairs", "1", "--correspondences", "200"]) == 0
+    captured = capsys.readouterr()
+    row, summary = captured.out.split("\n", 1)
+    assert json.loads(row)["matches"] == 200
+    assert json.loads(summary)["weights"].endswith("fn_net_any.pt")
+    stages = [line for line in captured.err.splitlines() if line.startswith("kornia-fn demo: [")]
+    assert [line.split("] ", 1)[1].split(" ")[0] for line in stages] == ["loading", "generating", "FNFilter,"]
+    assert "1/1" in captured.err  # the bar (or the plain counter) over the pairs
+
+
+def test_demo_quiet_prints_no_progress(capsys) -> None:
+    assert main(["--pairs", "1", "--correspondences", "200", "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and len(captured.out.splitlines()) > 1
