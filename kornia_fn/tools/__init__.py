@@ -1,15 +1,35 @@
 """The command-line tools of ``kornia-fn``, one module each, each with ``main(argv) -> int``.
 
-- :mod:`~kornia_fn.tools.match`: two images in, FNFilter's relative pose out.
+- :mod:`~kornia_fn.tools.match`: two images in, FNFilter's relative pose out; or a folder of images with a pair
+  list (:mod:`~kornia_fn.tools.match_pairs`), one resumable results file out.
 - :mod:`~kornia_fn.tools.dump`: calibrated images to an OANet-format HDF5 file.
 - :mod:`~kornia_fn.tools.evaluate`: checkpoints and robust estimators side by side on one OANet-format file.
 - :mod:`~kornia_fn.tools.demo`: FNFilter on fresh synthetic pairs.
 - :mod:`~kornia_fn.tools.generate`: synthetic pairs in OANet's HDF5 layout.
+
+The helpers here are shared by the tools: :func:`positive_int` for ``argparse``, and the ``--device`` /
+``--precision`` options of ``match``, ``evaluate`` and ``demo`` (:func:`add_device_arguments`,
+:func:`resolve_device`, :func:`autocast_dtype`, :func:`network_autocast`).
 """
 
-import argparse
+from __future__ import annotations
 
-__all__ = ["positive_int"]
+import argparse
+import contextlib
+from typing import TYPE_CHECKING, ContextManager, Optional
+
+from kornia_fn.errors import InputError
+
+if TYPE_CHECKING:  # torch is imported by the functions that need it, so `kornia-fn --help` stays quick
+    import torch
+
+__all__ = ["DEVICES", "PRECISIONS", "add_device_arguments", "autocast_dtype", "network_autocast", "positive_int",
+           "resolve_device"]
+
+#: The choices of ``--device``: ``auto`` is ``cuda`` when a GPU is visible, else ``cpu``.
+DEVICES = ("auto", "cpu", "cuda")
+#: The choices of ``--precision``: float32, ``torch.autocast`` to bfloat16, ``torch.autocast`` to float16 (CUDA).
+PRECISIONS = ("32", "bf16", "16")
 
 
 def positive_int(text: str) -> int:
@@ -26,3 +46,106 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
     return value
+
+
+def add_device_arguments(parser: argparse.ArgumentParser) -> None:
+    """Adds ``--device {auto,cpu,cuda}`` (default ``auto``) and ``--precision {32,bf16,16}`` (default ``32``)."""
+    parser.add_argument("--device", choices=DEVICES, default="auto",
+                        help="where the network (and FNFilter's guided RANSAC) runs: cpu, cuda, or auto (default: "
+                             "cuda when a GPU is visible, else cpu)")
+    parser.add_argument("--precision", choices=PRECISIONS, default="32",
+                        help="the network's precision: 32 (float32, default), bf16 (torch.autocast to bfloat16) or "
+                             "16 (autocast to float16, CUDA only); the geometry always runs in float32 or float64")
+
+
+def _no_cuda_reason() -> str:
+    import torch
+
+    if torch.version.cuda is None:
+        return f"this torch build ({torch.__version__}) has no CUDA support"
+    return "no CUDA GPU is visible (check CUDA_VISIBLE_DEVICES and the driver)"
+
+
+def resolve_device(name: str) -> "torch.device":
+    """The device of ``--device``: ``auto`` picks ``cuda`` when available.
+
+    Args:
+        name: one of :data:`DEVICES`.
+
+    Returns:
+        A :class:`torch.device`.
+
+    Raises:
+        InputError: an unknown name, or ``cuda`` asked for where CUDA is not available (the message says why).
+
+    Example:
+        >>> resolve_device("cpu")
+        device(type='cpu')
+    """
+    import torch
+
+    if name not in DEVICES:
+        raise InputError(f"--device: unknown device {name!r}; choose from {list(DEVICES)}")
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"--device cuda: CUDA is not available: {_no_cuda_reason()}; use --device cpu (or auto)")
+    return torch.device(name)
+
+
+def autocast_dtype(precision: str, device: "torch.device") -> Optional["torch.dtype"]:
+    """The autocast dtype of ``--precision`` on ``device``; ``None`` for float32 (no autocast).
+
+    Args:
+        precision: one of :data:`PRECISIONS`.
+        device: the device the network runs on.
+
+    Returns:
+        ``None``, ``torch.bfloat16`` or ``torch.float16``.
+
+    Raises:
+        InputError: an unknown precision, ``16`` on a CPU (float16 autocast is a CUDA feature here), or ``bf16`` on
+            a GPU without bfloat16 support.
+
+    Example:
+        >>> import torch
+        >>> autocast_dtype("bf16", torch.device("cpu"))
+        torch.bfloat16
+        >>> autocast_dtype("16", torch.device("cpu"))
+        Traceback (most recent call last):
+        ...
+        kornia_fn.errors.InputError: --precision 16 (float16 autocast) needs --device cuda...
+    """
+    import torch
+
+    if precision not in PRECISIONS:
+        raise InputError(f"--precision: unknown precision {precision!r}; choose from {list(PRECISIONS)}")
+    if precision == "32":
+        return None
+    if precision == "16":
+        if device.type != "cuda":
+            raise InputError(f"--precision 16 (float16 autocast) needs --device cuda, and the network runs on "
+                             f"{device.type}; on a CPU use --precision bf16 or 32")
+        return torch.float16
+    if device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise InputError("--precision bf16: this GPU does not support bfloat16; use --precision 16 or 32")
+    return torch.bfloat16
+
+
+def network_autocast(device: "torch.device", dtype: Optional["torch.dtype"]) -> ContextManager:
+    """``torch.autocast(device.type, dtype)`` around a network call, or nothing for ``dtype=None`` (float32).
+
+    FNFilter and FNNet run their geometry (eight-point, guided RANSAC, residuals) outside autocast themselves;
+    put only the network call under this context.
+
+    Example:
+        >>> import torch
+        >>> with network_autocast(torch.device("cpu"), None):
+        ...     (torch.ones(2, 2) @ torch.ones(2, 2)).dtype
+        torch.float32
+    """
+    if dtype is None:
+        return contextlib.nullcontext()
+    import torch
+
+    return torch.autocast(device.type, dtype=dtype)

@@ -28,11 +28,24 @@ import torch
 from kornia_fn.atomic import atomic_output, check_output_path
 from kornia_fn.checks import check_intrinsics, check_rotation, check_translation
 from kornia_fn.errors import InputError
-from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
+from kornia_fn.io import (
+    CameraPose,
+    read_colmap_model,
+    read_image,
+    read_middlebury_par,
+    relative_pose,
+    scale_intrinsics,
+)
 from kornia_fn.matching import FEATURES, approximate_intrinsics, opencv_sift_matches, sift_matches
-from kornia_fn.tools import positive_int
+from kornia_fn.tools import (
+    add_device_arguments,
+    autocast_dtype,
+    network_autocast,
+    positive_int,
+    resolve_device,
+)
 
-__all__ = ["MatchError", "check_picture_path", "draw_matches", "main", "read_calibration"]
+__all__ = ["MatchError", "check_picture_path", "draw_matches", "main", "read_calibration", "read_cameras"]
 
 #: Outlier lines drawn at most (a random subsample), so the inliers stay visible.
 MAX_OUTLIERS_DRAWN = 100
@@ -135,13 +148,24 @@ def _read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[
         has_pose = "R" in data and "t" in data
         return {"K0": K0, "K1": K1, "R": _matrix(data["R"], (3, 3), "R", path) if has_pose else None,
                 "t": _matrix(data["t"], (3,), "t", path) if has_pose else None}
-    try:
-        poses = read_colmap_model(path) if path.is_dir() else read_middlebury_par(path)
-    except (ValueError, FileNotFoundError) as error:
-        raise MatchError(str(error)) from None
+    poses = read_cameras(path)
     found = [poses[_lookup(poses, name, path)] for name in (name0, name1)]
     R, t = relative_pose(found[0].R, found[0].t, found[1].R, found[1].t)
     return {"K0": found[0].K, "K1": found[1].K, "R": R, "t": t}
+
+
+def read_cameras(path: Path) -> dict[str, CameraPose]:
+    """Every camera of a Middlebury ``*_par.txt`` file or a COLMAP text model folder, by image name.
+
+    Raises:
+        MatchError: the file is missing or malformed (the message names the file and line).
+    """
+    if not path.exists():
+        raise MatchError(f"--calib/--gt: no file or folder {path}")
+    try:
+        return read_colmap_model(path) if path.is_dir() else read_middlebury_par(path)
+    except (ValueError, FileNotFoundError) as error:
+        raise MatchError(str(error)) from None
 
 
 def _load(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, float]:
@@ -288,19 +312,38 @@ def _errors(R: torch.Tensor, t: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Te
     }
 
 
+def _ransac(kp0: torch.Tensor, kp1: torch.Tensor, K0: torch.Tensor, K1: torch.Tensor, inliers: torch.Tensor,
+            gt: dict[str, Optional[torch.Tensor]]) -> dict[str, Any]:
+    """OpenCV RANSAC on FNFilter's inliers (``--ransac``), with its pose errors when the ground truth is known."""
+    from kornia_fn.geometry import normalize_keypoints
+    from kornia_fn.robust import robust_pose
+
+    x0 = normalize_keypoints(kp0.double()[None], K0[None])
+    x1 = normalize_keypoints(kp1.double()[None], K1[None])
+    R, t, ransac_inliers, success = robust_pose(x0, x1, mask=inliers[None])
+    ransac = {"success": bool(success[0]), "num_inliers": int(ransac_inliers.sum()),
+              "R": _tolist(R[0]), "t": _tolist(t[0].reshape(3))}
+    if gt["R"] is not None:
+        ransac["ground_truth"] = _errors(R[0], t[0], gt["R"], gt["t"])
+    return ransac
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="kornia-fn match",
+        usage="kornia-fn match IMG0 IMG1 [options]\n"
+              "       kornia-fn match --images DIR (--pairs PAIRS.txt | --exhaustive) --results RESULTS.jsonl [options]",
         description="FN-Net on two images: SIFT nearest-neighbour matches, FNFilter's inliers and relative pose, "
-                    "printed as JSON.",
+                    "printed as JSON. With --images: every pair of a pair list (or of the folder), one record per "
+                    "pair in a resumable results file, and a summary.",
     )
-    parser.add_argument("image0", type=Path, help="the first image (any format OpenCV reads)")
-    parser.add_argument("image1", type=Path, help="the second image")
+    parser.add_argument("image0", type=Path, nargs="?", help="the first image (any format OpenCV reads)")
+    parser.add_argument("image1", type=Path, nargs="?", help="the second image")
     parser.add_argument("--K0", help="intrinsics of image 0 as fx,fy,cx,cy (pixels of the full-size image)")
     parser.add_argument("--K1", help="intrinsics of image 1 (default: --K0)")
     parser.add_argument("--calib", type=Path,
-                        help="a Middlebury *_par.txt file or COLMAP text model folder listing both images, or a JSON "
-                             "file {\"K0\": 3x3, \"K1\": 3x3[, \"R\": 3x3, \"t\": 3]}")
+                        help="a Middlebury *_par.txt file or COLMAP text model folder listing the images, or (two "
+                             "images only) a JSON file {\"K0\": 3x3, \"K1\": 3x3[, \"R\": 3x3, \"t\": 3]}")
     parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
     parser.add_argument("--pretrained", default="any",
                         help="shipped weights by name: 'any' (coordinates only, the default; 'true' = 'any') or 'sift' "
@@ -312,17 +355,56 @@ def _parser() -> argparse.ArgumentParser:
                         help="downscale images so that the larger side is at most this (intrinsics follow)")
     parser.add_argument("--ransac", action="store_true", help="also run OpenCV RANSAC on FNFilter's inliers")
     parser.add_argument("--out", type=Path, metavar="PICTURE.png", help="write a picture of the matches")
-    parser.add_argument("--overwrite", action="store_true", help="replace the --out picture if it exists")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the --out picture if it exists; with --images: start the --results file afresh "
+                             "and replace existing --pictures")
+    add_device_arguments(parser)
+    folder = parser.add_argument_group("a collection of images (kornia_fn.tools.match_pairs)")
+    folder.add_argument("--images", type=Path, metavar="DIR", help="the image folder; pair names are relative to it")
+    folder.add_argument("--pairs", type=Path, metavar="PAIRS.txt",
+                        help="the pairs to match, one 'name0 name1' per line (hloc / COLMAP format; blank lines and "
+                             "'#' comments allowed)")
+    folder.add_argument("--exhaustive", action="store_true",
+                        help="match every unordered pair of the images in --images (sorted names)")
+    folder.add_argument("--results", type=Path, metavar="RESULTS.jsonl",
+                        help="the results file: a header, then one JSON record per pair; a rerun skips the pairs "
+                             "it holds")
+    folder.add_argument("--pictures", type=Path, metavar="DIR", help="write a picture of each pair's matches here")
+    folder.add_argument("--batch-size", type=positive_int, default=8,
+                        help="pairs per forward pass of the network (default 8)")
+    folder.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+#: The options that only a collection (``--images``) takes.
+COLLECTION_OPTIONS = ("images", "pairs", "exhaustive", "results", "pictures")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``kornia-fn match``; prints the JSON result to stdout and returns 0.
 
+    With ``--images`` it matches a collection instead (:func:`kornia_fn.tools.match_pairs.run`): returns 0, or 1
+    when some pairs failed.
+
     Every user error (a bad path, picture path, image, calibration or intrinsics) exits with one line naming it,
     a :class:`MatchError`, before features are computed.
     """
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.images is not None:
+        from kornia_fn.tools.match_pairs import run
+
+        return run(args, parser)
+    given = [f"--{name}" for name in COLLECTION_OPTIONS if getattr(args, name) not in (None, False)]
+    if given:
+        parser.error(f"{', '.join(given)} need(s) --images DIR (a collection of images)")
+    if args.image0 is None or args.image1 is None:
+        parser.error("give two images (IMG0 IMG1), or a collection: --images DIR with --pairs FILE or --exhaustive")
+    try:
+        device = resolve_device(args.device)
+        amp = autocast_dtype(args.precision, device)
+    except InputError as error:
+        raise MatchError(str(error)) from None
     if args.calib is not None and (args.K0 or args.K1):
         raise MatchError("give either --calib or --K0/--K1, not both")
     if args.out is not None:
@@ -331,28 +413,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     image1, sx1, sy1 = _load(args.image1, args.max_size)
     size0, size1 = _full_size(image0, sx0, sy0), _full_size(image1, sx1, sy1)
     fn, weights = _load_filter(args.pretrained)
+    fn = fn.to(device)
     gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     if args.calib is not None:
         calib = read_calibration(args.calib, str(args.image0), str(args.image1))
         K0, K1, gt = calib["K0"], calib["K1"], calib
         intrinsics_source = str(args.calib)
     elif args.K0 or args.K1:
-        given, missing = ("--K0", "--K1") if args.K0 else ("--K1", "--K0")
+        given_flag, missing = ("--K0", "--K1") if args.K0 else ("--K1", "--K0")
         if not (args.K0 and args.K1) and size0 != size1:
             raise MatchError(
-                f"the images have different sizes ({size0[1]}x{size0[0]} and {size1[1]}x{size1[0]} pixels): {given} "
-                f"alone cannot describe both, pass {missing} too"
+                f"the images have different sizes ({size0[1]}x{size0[0]} and {size1[1]}x{size1[0]} pixels): "
+                f"{given_flag} alone cannot describe both, pass {missing} too"
             )
-        K0 = _parse_K(args.K0 or args.K1, given)
+        K0 = _parse_K(args.K0 or args.K1, given_flag)
         K1 = _parse_K(args.K1, "--K1") if args.K1 else K0
         intrinsics_source = "--K0/--K1"
     else:
         K0 = approximate_intrinsics(*size0, dtype=torch.float64)
         K1 = approximate_intrinsics(*size1, dtype=torch.float64)
         intrinsics_source = "approximate"
-        print("kornia-fn match: warning: no intrinsics given (--K0/--K1 or --calib); using approximate intrinsics "
-              f"(focal = 1.2 x the larger image side, principal point at the centre): f0 = {K0[0, 0].item():.1f} px. "
-              "The pose will be biased.", file=sys.stderr)
+        warn_approximate(K0)
     if args.gt is not None:
         gt = read_calibration(args.gt, str(args.image0), str(args.image1))
         if gt["R"] is None:
@@ -367,16 +448,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.features == "opencv-sift":
             matches = opencv_sift_matches(gray0, gray1, args.num_features)
         else:
-            as_tensor = (lambda image: torch.from_numpy(image).float()[None, None] / 255.0)
+            as_tensor = (lambda image: torch.from_numpy(image).float()[None, None].to(device) / 255.0)
             matches = sift_matches(as_tensor(gray0), as_tensor(gray1), args.num_features)
-        # The network runs in float32; keypoints, intrinsics and side inputs go in as float32 too.
-        kp0, kp1 = matches["keypoints0"].float(), matches["keypoints1"].float()
+        # The network runs in float32 (or under --precision's autocast); keypoints, intrinsics and side inputs go
+        # in as float32 and the geometry stays in float32, outside autocast (FNFilter sees to it).
+        matches = {k: (v.float() if v.is_floating_point() else v).to(device) for k, v in matches.items()}
+        kp0, kp1 = matches["keypoints0"].cpu(), matches["keypoints1"].cpu()
         try:
-            out = fn({**{k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
-                      "K0": K0.float(), "K1": K1.float()})
+            with network_autocast(device, amp):
+                out = fn({**matches, "K0": K0.float().to(device), "K1": K1.float().to(device)})
         except InputError as error:
             raise MatchError(str(error)) from None
-        out = {k: v[0] if k in ("E", "F", "R", "t", "valid") else v for k, v in out.items()}  # the one pair
+        out = {k: (v[0] if k in ("E", "F", "R", "t", "valid") else v).cpu() for k, v in out.items()}  # the one pair
     inliers = out["inliers"]
     result: dict[str, Any] = {
         "image0": str(args.image0),
@@ -397,22 +480,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if gt["R"] is not None:
         result["ground_truth"] = _errors(out["R"], out["t"], gt["R"], gt["t"])
     if args.ransac:
-        from kornia_fn.geometry import normalize_keypoints
-        from kornia_fn.robust import robust_pose
-
-        x0 = normalize_keypoints(kp0.double()[None], K0[None])
-        x1 = normalize_keypoints(kp1.double()[None], K1[None])
-        R, t, ransac_inliers, success = robust_pose(x0, x1, mask=inliers[None])
-        ransac = {"success": bool(success[0]), "num_inliers": int(ransac_inliers.sum()),
-                  "R": _tolist(R[0]), "t": _tolist(t[0].reshape(3))}
-        if gt["R"] is not None:
-            ransac["ground_truth"] = _errors(R[0], t[0], gt["R"], gt["t"])
-        result["ransac"] = ransac
+        result["ransac"] = _ransac(kp0, kp1, K0, K1, inliers, gt)
     if args.out is not None:
         draw_matches(image0, image1, kp0.numpy(), kp1.numpy(), inliers.numpy(), args.out, overwrite=args.overwrite)
         result["picture"] = str(args.out)
     print(_format_json(result))
     return 0
+
+
+def warn_approximate(K0: torch.Tensor, what: str = "") -> None:
+    """The warning of a run without intrinsics: the guess of :func:`kornia_fn.matching.approximate_intrinsics`."""
+    print("kornia-fn match: warning: no intrinsics given (--K0/--K1 or --calib); using approximate intrinsics "
+          f"(focal = 1.2 x the larger image side, principal point at the centre): f0 = {K0[0, 0].item():.1f} px"
+          f"{what}. The pose will be biased.", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,376 @@
+r"""Image collections: pair lists (hloc / COLMAP style), all pairs of a folder, and a resumable results file.
+
+- :func:`list_images`: the images of a folder, sorted by name; :func:`exhaustive_pairs`: every unordered pair of
+  them (``a b`` with ``a < b``), as COLMAP's exhaustive matcher and hloc's ``pairs_from_exhaustive``.
+- :func:`read_pairs`: a pair list, one ``name0 name1`` per line (names relative to the image folder), blank lines
+  and ``#`` comments allowed: hloc's ``pairs-*.txt`` and COLMAP's ``match_list.txt`` format. A malformed line, a
+  pair repeated (``b a`` after ``a b`` too), an image missing from the folder or an empty list raise
+  :class:`PairListError`, naming the file and the line.
+- :class:`ResultsFile`: JSON lines, a header record with the settings of the run, then one record per finished
+  pair. Each record is appended and flushed to disk (``fsync``) as soon as its pair is done, so a killed run loses
+  at most the pairs in flight; reopening the file resumes: finished pairs are known (:attr:`ResultsFile.done`), a
+  half-written last line (a ``kill -9`` mid-write, a power cut) is dropped, and a file written with other settings
+  is refused unless it is started afresh (``overwrite=True``). A file that is not one of ours is never touched.
+  :func:`read_results` reads such a file back (e.g. into pandas).
+
+Example:
+    >>> import tempfile
+    >>> folder = Path(tempfile.mkdtemp())
+    >>> _ = (folder / "pairs.txt").write_text("# hloc-style pairs\na.jpg b.jpg\n\nb.jpg c.jpg\n")
+    >>> read_pairs(folder / "pairs.txt")
+    [('a.jpg', 'b.jpg'), ('b.jpg', 'c.jpg')]
+    >>> with ResultsFile(folder / "r.jsonl", {"features": "opencv-sift"}) as results:
+    ...     results.append({"name0": "a.jpg", "name1": "b.jpg", "num_inliers": 12})
+    >>> with ResultsFile(folder / "r.jsonl", {"features": "opencv-sift"}) as results:
+    ...     sorted(results.done)
+    [('a.jpg', 'b.jpg')]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Optional, Union
+
+from .atomic import atomic_output, check_output_path
+from .errors import InputError
+from .io import CalibrationFormatError, check_image_name
+
+__all__ = [
+    "IMAGE_EXTENSIONS",
+    "RESULTS_FORMAT",
+    "PairListError",
+    "ResultsFile",
+    "ResultsFileError",
+    "exhaustive_pairs",
+    "list_images",
+    "read_pairs",
+    "read_results",
+]
+
+PathLike = Union[str, os.PathLike]
+Pair = tuple[str, str]
+
+#: File extensions :func:`list_images` takes for images (case-insensitive): what OpenCV reads.
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".pbm")
+
+#: The key of the header record (line 1) of a results file, and its format version.
+RESULTS_FORMAT = "kornia_fn.match_results"
+RESULTS_VERSION = 1
+
+
+class PairListError(InputError):
+    """A pair list or image folder cannot be used: the message names the file and the line."""
+
+
+class ResultsFileError(InputError):
+    """A results file is not one of ours, is damaged before its last line, or holds other settings."""
+
+
+def list_images(folder: PathLike) -> list[str]:
+    """The image files directly inside ``folder`` (by extension, :data:`IMAGE_EXTENSIONS`), sorted by name.
+
+    Args:
+        folder: the image folder.
+
+    Returns:
+        File names relative to ``folder``.
+
+    Raises:
+        PairListError: ``folder`` is not a folder.
+
+    Example:
+        >>> import tempfile
+        >>> folder = Path(tempfile.mkdtemp())
+        >>> for name in ("b.png", "a.JPG", "notes.txt"):
+        ...     _ = (folder / name).write_bytes(b"")
+        >>> list_images(folder)
+        ['a.JPG', 'b.png']
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise PairListError(f"--images: no folder {folder}")
+    return sorted(p.name for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+
+
+def exhaustive_pairs(names: Sequence[str], source: PathLike = "the image folder") -> list[Pair]:
+    """Every unordered pair of ``names``, ``(a, b)`` with ``a`` before ``b`` in sorted order: ``n (n - 1) / 2`` pairs.
+
+    Args:
+        names: image names (sorted here; duplicates are an error).
+        source: where the names come from, for the message.
+
+    Returns:
+        The pairs, in order ``(0, 1), (0, 2), ..., (1, 2), ...`` of the sorted names.
+
+    Raises:
+        PairListError: fewer than 2 images, or a name given twice.
+
+    Example:
+        >>> exhaustive_pairs(["c.jpg", "a.jpg", "b.jpg"])
+        [('a.jpg', 'b.jpg'), ('a.jpg', 'c.jpg'), ('b.jpg', 'c.jpg')]
+    """
+    ordered = sorted(names)
+    if len(ordered) < 2:
+        raise PairListError(f"{source} holds {len(ordered)} image(s) ({', '.join(ordered) or 'none'}); pairs need "
+                            f"at least 2 (images are files ending in {', '.join(IMAGE_EXTENSIONS)})")
+    repeated = sorted({name for name in ordered if ordered.count(name) > 1})
+    if repeated:
+        raise PairListError(f"{source}: image(s) {repeated[:4]} given more than once")
+    return [(a, b) for i, a in enumerate(ordered) for b in ordered[i + 1:]]
+
+
+def read_pairs(path: PathLike, images: Optional[PathLike] = None) -> list[Pair]:
+    """A pair list: one ``name0 name1`` per line, names relative to the image folder; blank lines and ``#`` comments.
+
+    The order of a pair is kept: image 0 is the first name (the motion is ``X1 = R X0 + t``). The same two images
+    may appear once: ``b a`` after ``a b`` is a repetition too.
+
+    Args:
+        path: the pair list (e.g. hloc's ``pairs-netvlad.txt``).
+        images: the image folder; when given, every named image must be a file in it.
+
+    Returns:
+        The pairs in file order.
+
+    Raises:
+        PairListError: the file is missing or not text, a line does not hold exactly two names, pairs an image with
+            itself, repeats a pair, names an image outside or missing from ``images``, or the list holds no pair;
+            the message names the file and the line.
+
+    Example:
+        >>> import tempfile
+        >>> path = Path(tempfile.mkdtemp()) / "pairs.txt"
+        >>> _ = path.write_text("a.jpg b.jpg\\nb.jpg a.jpg\\n")
+        >>> read_pairs(path)
+        Traceback (most recent call last):
+        ...
+        kornia_fn.collection.PairListError: ...pairs.txt, line 2: pair 'b.jpg a.jpg' repeats line 1 ('a.jpg b.jpg')...
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PairListError(f"--pairs: no file {path}")
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as error:
+        raise PairListError(f"{path}: not a text file of image pairs ({error.reason} at byte {error.start})") from None
+    seen: dict[frozenset[str], tuple[int, str]] = {}
+    pairs: list[Pair] = []
+    for line_no, line in enumerate(lines, 1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = text.split()
+        if len(fields) != 2:
+            raise PairListError(f"{path}, line {line_no}: expected two image names 'name0 name1', got {len(fields)} "
+                                f"field(s): {text[:80]!r}")
+        name0, name1 = fields
+        if name0 == name1:
+            raise PairListError(f"{path}, line {line_no}: pairs image {name0!r} with itself")
+        for name in fields:
+            try:
+                check_image_name(name, path, line_no)
+            except CalibrationFormatError as error:
+                raise PairListError(str(error)) from None
+            if images is not None and not (Path(images) / name).is_file():
+                raise PairListError(f"{path}, line {line_no}: no image {name!r} in {images}")
+        key = frozenset(fields)
+        if key in seen:
+            first_no, first = seen[key]
+            raise PairListError(f"{path}, line {line_no}: pair '{name0} {name1}' repeats line {first_no} ({first!r}); "
+                                "each pair of images may appear once (in either order)")
+        seen[key] = (line_no, f"{name0} {name1}")
+        pairs.append((name0, name1))
+    if not pairs:
+        raise PairListError(f"{path} lists no pair (expected lines 'name0 name1'; blank lines and '#' comments are "
+                            "skipped)")
+    return pairs
+
+
+def _header(settings: Mapping[str, Any], info: Mapping[str, Any]) -> dict[str, Any]:
+    return {RESULTS_FORMAT: RESULTS_VERSION, "settings": dict(settings), "info": dict(info)}
+
+
+def _encode(record: Mapping[str, Any]) -> bytes:
+    return (json.dumps(record, separators=(", ", ": "), allow_nan=False) + "\n").encode("utf-8")
+
+
+def _parse(path: Path, data: bytes) -> tuple[dict[str, Any], dict[Pair, dict[str, Any]], int, Optional[str]]:
+    """Header, records by pair, the byte length of the whole lines to keep, and a note on a dropped last line."""
+    lines = data.split(b"\n")
+    # ``lines[-1]`` is what follows the last newline: empty for a whole file, else a half-written record.
+    complete, tail = lines[:-1], lines[-1]
+    not_ours = (f"{path} is not a results file of kornia-fn match (line 1 is not its header); it is left as it "
+                f"was: give another --results file, or pass --overwrite to replace it")
+    if not complete:
+        raise ResultsFileError(not_ours)
+    try:
+        header = json.loads(complete[0])
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise ResultsFileError(not_ours) from None
+    if not isinstance(header, dict) or RESULTS_FORMAT not in header or not isinstance(header.get("settings"), dict):
+        raise ResultsFileError(not_ours)
+    if header[RESULTS_FORMAT] != RESULTS_VERSION:
+        raise ResultsFileError(f"{path}: results format version {header[RESULTS_FORMAT]!r}, this kornia_fn reads "
+                               f"version {RESULTS_VERSION}; give another --results file or pass --overwrite")
+    records: dict[Pair, dict[str, Any]] = {}
+    lines_at: dict[Pair, int] = {}
+    keep = len(complete[0]) + 1
+    dropped: Optional[str] = None
+    for index, raw in enumerate(complete[1:], 2):
+        last = index == len(complete) and not tail
+        try:
+            record = json.loads(raw)
+            pair = (record["name0"], record["name1"])
+            if not all(isinstance(name, str) for name in pair):
+                raise TypeError
+        except (json.JSONDecodeError, UnicodeDecodeError, TypeError, KeyError):
+            if last:  # a damaged last line (a power cut can leave zeros): dropped and redone, like a half line
+                dropped = f"line {index} ({len(raw)} bytes) is not a whole record"
+                break
+            raise ResultsFileError(f"{path}, line {index}: not a record of kornia-fn match ({raw[:60]!r}); the file "
+                                   "is damaged before its last line and left as it was") from None
+        if pair in records:
+            raise ResultsFileError(f"{path}, line {index}: pair '{pair[0]} {pair[1]}' is recorded twice (first on line "
+                                   f"{lines_at[pair]}); the file was written by two runs at once or edited by hand")
+        records[pair], lines_at[pair] = record, index
+        keep += len(raw) + 1
+    if tail and dropped is None:
+        dropped = f"its last line ({len(tail)} bytes) was cut short"
+    return header, records, keep, dropped
+
+
+def read_results(path: PathLike) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The header and the pair records of a results file of ``kornia-fn match``, without changing it.
+
+    Args:
+        path: the ``.jsonl`` file.
+
+    Returns:
+        The header (``settings`` and ``info``) and the records in file order (a cut-short last line left out).
+
+    Raises:
+        ResultsFileError: the file is not one of ours, or damaged before its last line.
+        FileNotFoundError: no file at ``path``.
+    """
+    path = Path(path)
+    header, records, _, _ = _parse(path, path.read_bytes())
+    return header, list(records.values())
+
+
+def _differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+    keys = [key for key in (*old, *(k for k in new if k not in old)) if old.get(key) != new.get(key)]
+    return [f"{key}: {old.get(key)!r} in the file, {new.get(key)!r} now" for key in keys]
+
+
+class ResultsFile:
+    """A results file of JSON lines, opened for appending one record per finished pair; resumable.
+
+    Opening it creates the file with its header (atomically, :mod:`kornia_fn.atomic`), or reads an existing one:
+    its records become :attr:`done`, a half-written last line is cut off (:attr:`dropped` says what was dropped)
+    and its settings must equal ``settings``. While open, the file is locked against a second writer (on systems
+    with ``fcntl``).
+
+    Args:
+        path: the ``.jsonl`` file.
+        settings: what decides the results (weights, features, calibration, ...), JSON values; stored in the
+            header and compared on resume.
+        overwrite: start the file afresh, replacing an existing one (its records are lost).
+        info: stored in the header, never compared (paths, device, versions).
+
+    Raises:
+        OutputPathError: ``path`` is a folder or cannot be written.
+        ResultsFileError: the file is not one of ours, is damaged before its last line, is being written by another
+            process, or was written with other settings (the message lists them), and ``overwrite`` is False.
+    """
+
+    def __init__(self, path: PathLike, settings: Mapping[str, Any], overwrite: bool = False,
+                 info: Optional[Mapping[str, Any]] = None) -> None:
+        self.path = Path(path)
+        self.settings = json.loads(json.dumps(dict(settings)))  # as it reads back: tuples become lists
+        self.done: dict[Pair, dict[str, Any]] = {}
+        self.dropped: Optional[str] = None
+        self.created = False
+        self._fd: Optional[int] = None
+        header = _header(self.settings, info or {})
+        if overwrite or not (self.path.exists() or self.path.is_symlink()):
+            check_output_path(self.path, overwrite=overwrite)
+            with atomic_output(self.path, overwrite=overwrite) as temporary:
+                temporary.write_bytes(_encode(header))
+            self.created = True
+        elif not self.path.is_file():
+            check_output_path(self.path)  # a folder or a special file: OutputPathError names it
+        self._fd = os.open(self.path, os.O_RDWR)
+        try:
+            self._lock()
+            self._load()
+        except BaseException:
+            self.close()
+            raise
+
+    def _lock(self) -> None:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows: no lock
+            return
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ResultsFileError(f"{self.path} is being written by another kornia-fn match; wait for it to end, "
+                                   "or give another --results file") from None
+
+    def _load(self) -> None:
+        size = os.fstat(self._fd).st_size
+        data = os.pread(self._fd, size, 0) if size else b""
+        header, self.done, keep, self.dropped = _parse(self.path, data)
+        differences = _differences(header["settings"], self.settings)
+        if differences:
+            raise ResultsFileError(
+                f"{self.path} holds results of other settings ({'; '.join(differences)}); its {len(self.done)} "
+                "record(s) are not mixed with new ones: pass --overwrite to start it afresh, or give another "
+                "--results file"
+            )
+        if keep < size:  # the half-written last line goes, so that the next record starts on a line of its own
+            os.ftruncate(self._fd, keep)
+            os.fsync(self._fd)
+        os.lseek(self._fd, 0, os.SEEK_END)
+
+    def append(self, record: Mapping[str, Any]) -> None:
+        """Appends one pair's record (``name0``, ``name1`` and any JSON values) and syncs it to disk.
+
+        Raises:
+            ResultsFileError: the pair is recorded already.
+            ValueError: the record holds NaN or inf (write ``None`` instead).
+        """
+        pair = (record["name0"], record["name1"])
+        if pair in self.done:
+            raise ResultsFileError(f"{self.path}: pair '{pair[0]} {pair[1]}' is recorded already")
+        data = _encode(record)
+        view = memoryview(data)
+        while view:
+            written = os.write(self._fd, view)
+            view = view[written:]
+        os.fsync(self._fd)
+        self.done[pair] = json.loads(data)
+
+    def pending(self, pairs: Iterable[Pair]) -> list[Pair]:
+        """The ``pairs`` not recorded yet, in their order."""
+        return [pair for pair in pairs if pair not in self.done]
+
+    def close(self) -> None:
+        """Releases the lock and closes the file (records are on disk already)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "ResultsFile":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # pragma: no cover - a forgotten close
+        if getattr(self, "_fd", None) is not None:
+            self.close()

@@ -1,0 +1,518 @@
+"""``kornia-fn match --images DIR (--pairs PAIRS.txt | --exhaustive) --results RESULTS.jsonl``: a whole collection.
+
+The two-image ``kornia-fn match`` (:mod:`kornia_fn.tools.match`) on every pair of a pair list (hloc / COLMAP
+format, :func:`kornia_fn.collection.read_pairs`) or on all unordered pairs of a folder (``--exhaustive``):
+
+1. the pairs, the cameras (``--calib``: a Middlebury ``*_par.txt`` file or a COLMAP text model listing the images;
+   without it approximate intrinsics, with a warning) and the output paths are checked before any work;
+2. each image's SIFT features are computed once, kept in memory while a pending pair still needs them, and
+   matched per pair exactly as the two-image command does (same keypoints, same matches);
+3. FNFilter runs on ``--batch-size`` pairs per forward pass, on ``--device`` at ``--precision`` (the network under
+   autocast, the geometry outside it);
+4. each finished pair becomes one JSON line of the results file (:class:`kornia_fn.collection.ResultsFile`),
+   flushed to disk at once: a rerun skips the pairs it holds, a half-written last line from a kill is dropped and
+   redone, and a file of other settings (weights, features, number of features, image size, calibration,
+   precision, ``--ransac``) is refused unless ``--overwrite`` starts it afresh;
+5. a summary table on stderr: pairs done / skipped / failed, median inliers and time per pair, and, when the
+   poses are known, OANet's mAP@5/10/20 and the pose AUC (:func:`kornia_fn.metrics.evaluate_poses`).
+
+A record holds ``name0``, ``name1``, ``num_matches``, ``num_inliers``, ``valid``, ``R``, ``t`` (``X1 = R X0 + t``),
+``E``, ``F``, ``K0``, ``K1`` (at the resolution matched), ``timings`` in seconds (``features_s``: SIFT on the
+images first needed by this pair, ``matching_s``, ``network_s`` and ``robust_s``: the pair's share of its batch,
+``total_s``), and ``ground_truth`` (rotation / translation / pose errors in degrees) when the poses are known,
+``ransac`` with ``--ransac``, ``picture`` with ``--pictures``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import statistics
+import sys
+import time
+from collections import Counter
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple, Optional
+
+import torch
+
+from kornia_fn import __version__
+from kornia_fn.checks import check_intrinsics, check_rotation, check_translation
+from kornia_fn.collection import ResultsFile, exhaustive_pairs, list_images, read_pairs
+from kornia_fn.errors import InputError
+from kornia_fn.io import CameraPose, progress, relative_pose, scale_intrinsics
+from kornia_fn.matching import (
+    approximate_intrinsics,
+    concat_matches,
+    matches_from_features,
+    opencv_sift_features,
+    sift_features,
+)
+from kornia_fn.tools import autocast_dtype, network_autocast, resolve_device
+from kornia_fn.tools.match import (
+    MatchError,
+    _errors,
+    _full_size,
+    _load,
+    _load_filter,
+    _lookup,
+    _ransac,
+    _tolist,
+    check_picture_path,
+    draw_matches,
+    read_cameras,
+)
+
+__all__ = ["format_summary", "picture_name", "run", "summarize"]
+
+Pair = tuple[str, str]
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    files = [path / "cameras.txt", path / "images.txt"] if path.is_dir() else [path]
+    for file in files:
+        with open(file, "rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+def picture_name(name0: str, name1: str) -> str:
+    """The file name of a pair's picture in ``--pictures``: both names without extension, ``/`` as ``-``.
+
+    Example:
+        >>> picture_name("seq/a.jpg", "b.png")
+        'seq-a__b.png'
+    """
+    def stem(name: str) -> str:
+        return str(Path(name).with_suffix("")).replace("/", "-").replace("\\", "-")
+
+    return f"{stem(name0)}__{stem(name1)}.png"
+
+
+class _ImageFeatures(NamedTuple):
+    keypoints: torch.Tensor
+    descriptors: torch.Tensor
+    scale: tuple[float, float]
+    size: tuple[int, int]  # (height, width) of the image file
+
+
+class _FeatureCache:
+    """SIFT of each image computed once, kept while a pending pair still needs it (``uses`` counts them)."""
+
+    def __init__(self, folder: Path, features: str, num_features: int, max_size: Optional[int],
+                 device: torch.device, uses: Counter) -> None:
+        self.folder, self.features, self.num_features, self.max_size = folder, features, num_features, max_size
+        self.device, self.uses = device, uses
+        self._cache: dict[str, _ImageFeatures] = {}
+        self._kornia = None
+        if features == "kornia-sift":
+            import kornia.feature as KF
+
+            # The feature of kornia_fn.matching.sift_matches, built once for all images.
+            self._kornia = KF.SIFTFeature(num_features, upright=False, rootsift=True, descriptor_backend="pyramid",
+                                          device=device)
+
+    def get(self, name: str) -> tuple[_ImageFeatures, float]:
+        """The features of ``name`` and the seconds spent computing them now (0 when cached)."""
+        if name in self._cache:
+            return self._cache[name], 0.0
+        import cv2
+
+        begin = time.perf_counter()
+        image, sx, sy = _load(self.folder / name, self.max_size)
+        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        with torch.inference_mode():
+            if self._kornia is None:
+                keypoints, descriptors = opencv_sift_features(gray, self.num_features)
+            else:
+                tensor = torch.from_numpy(gray).float()[None, None].to(self.device) / 255.0
+                keypoints, descriptors = sift_features(tensor, feature=self._kornia)
+        entry = _ImageFeatures(keypoints.to(self.device), descriptors.to(self.device), (sx, sy),
+                               _full_size(image, sx, sy))
+        _synchronize(self.device)
+        self._cache[name] = entry
+        return entry, time.perf_counter() - begin
+
+    def release(self, name: str) -> None:
+        """One pending pair of ``name`` is done; its features go when no pending pair needs them."""
+        self.uses[name] -= 1
+        if self.uses[name] <= 0:
+            self._cache.pop(name, None)
+
+
+def _synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+@contextlib.contextmanager
+def _network_clock(module: torch.nn.Module, device: torch.device) -> Iterator[list[float]]:
+    """Seconds spent in ``module``'s forward calls (the network alone, inside FNFilter), appended to the list."""
+    spent: list[float] = []
+    begin: list[float] = []
+
+    def before(*_: Any) -> None:
+        _synchronize(device)
+        begin.append(time.perf_counter())
+
+    def after(*_: Any) -> None:
+        _synchronize(device)
+        spent.append(time.perf_counter() - begin.pop())
+
+    handles = [module.register_forward_pre_hook(before), module.register_forward_hook(after)]
+    try:
+        yield spent
+    finally:
+        for handle in handles:
+            handle.remove()
+
+
+def _cameras(path: Path, names: Sequence[str], flag: str) -> dict[str, CameraPose]:
+    """The camera of every image in ``names`` from a par file or COLMAP model, intrinsics checked."""
+    if path.suffix.lower() == ".json":
+        raise MatchError(f"{flag} {path}: a JSON calibration describes two images; for --images give a Middlebury "
+                         "*_par.txt file or a COLMAP text model folder that lists the images")
+    poses = read_cameras(path)
+    cameras = {name: poses[_lookup(poses, name, path)] for name in names}
+    for name, camera in cameras.items():
+        try:
+            check_intrinsics(camera.K, f"{path}: K of {name}")
+        except InputError as error:
+            raise MatchError(str(error)) from None
+    return cameras
+
+
+def _ground_truth(cameras: Mapping[str, CameraPose], pairs: Sequence[Pair], path: Path) -> dict[Pair, tuple]:
+    """The motion ``X1 = R X0 + t`` of every pair, checked (a zero baseline has no pose to compare with)."""
+    motions = {}
+    for name0, name1 in pairs:
+        a, b = cameras[name0], cameras[name1]
+        R, t = relative_pose(a.R, a.t, b.R, b.t)
+        try:
+            check_rotation(R, f"{path}: the rotation of pair '{name0} {name1}'")
+            check_translation(t, f"{path}: the translation of pair '{name0} {name1}'")
+        except InputError as error:
+            raise MatchError(str(error)) from None
+        motions[(name0, name1)] = (R, t)
+    return motions
+
+
+def _check_usage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    if args.image0 is not None:
+        parser.error("give either two images (IMG0 IMG1) or a collection (--images DIR), not both")
+    if args.pairs is not None and args.exhaustive:
+        parser.error("--pairs and --exhaustive exclude each other: give a pair list, or match every pair of --images")
+    if args.pairs is None and not args.exhaustive:
+        parser.error("--images needs the pairs: --pairs PAIRS.txt (one 'name0 name1' per line) or --exhaustive")
+    if args.results is None:
+        parser.error("--images needs --results RESULTS.jsonl: the file of one record per pair (a rerun resumes it)")
+    if args.out is not None:
+        parser.error("--out draws one pair; with --images give --pictures DIR (one picture per pair)")
+    if args.K0 or args.K1:
+        parser.error("--K0/--K1 describe two images; with --images give --calib (a Middlebury *_par.txt file or a "
+                     "COLMAP text model), or nothing for approximate intrinsics")
+
+
+def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """Match the collection of ``args`` (the options of ``kornia-fn match``); returns 0, or 1 if pairs failed.
+
+    Raises:
+        SystemExit: a usage error (exit code 2) or a :class:`~kornia_fn.tools.match.MatchError` naming the file,
+            line or setting at fault, before any feature is computed.
+    """
+    _check_usage(args, parser)
+    try:
+        return _run(args)
+    except InputError as error:  # a pair list, results file, calibration or device the user gave
+        raise MatchError(str(error)) from None
+
+
+def _run(args: argparse.Namespace) -> int:
+    began = time.perf_counter()
+    device = resolve_device(args.device)
+    amp = autocast_dtype(args.precision, device)
+    folder: Path = args.images
+    if args.exhaustive:
+        pairs = exhaustive_pairs(list_images(folder), f"--images {folder}")
+    else:
+        if not folder.is_dir():
+            raise MatchError(f"--images: no folder {folder}")
+        pairs = read_pairs(args.pairs, folder)
+    names = sorted({name for pair in pairs for name in pair})
+    cameras = _cameras(args.calib, names, "--calib") if args.calib is not None else None
+    truth_source = args.gt if args.gt is not None else args.calib
+    truth = None
+    if truth_source is not None:
+        truth_cameras = cameras if args.gt is None else _cameras(args.gt, names, "--gt")
+        truth = _ground_truth(truth_cameras, pairs, truth_source)
+    if args.pictures is not None and args.pictures.exists() and not args.pictures.is_dir():
+        raise MatchError(f"--pictures {args.pictures} is a file; give a folder for the pictures")
+    fn, weights = _load_filter(args.pretrained)
+    fn = fn.to(device)
+    settings = {
+        "weights_sha256": _sha256(Path(weights)) if weights != "random" else "random",
+        "features": args.features,
+        "num_features": args.num_features,
+        "max_size": args.max_size,
+        "calibration_sha256": _sha256(args.calib) if args.calib is not None else "approximate",
+        "ground_truth_sha256": _sha256(args.gt) if args.gt is not None else None,
+        "precision": args.precision,
+        "ransac": args.ransac,
+    }
+    info = {"weights": weights, "calibration": str(args.calib) if args.calib is not None else "approximate",
+            "ground_truth": str(truth_source) if truth_source is not None else None, "images": str(folder),
+            "pairs": str(args.pairs) if args.pairs is not None else "exhaustive", "device": str(device),
+            "kornia_fn": __version__, "torch": torch.__version__}
+    with ResultsFile(args.results, settings, overwrite=args.overwrite, info=info) as results:
+        if results.dropped is not None:
+            print(f"kornia-fn match: {args.results}: {results.dropped} (a run was killed while writing it): "
+                  "dropped, its pair is redone", file=sys.stderr)
+        pending = results.pending(pairs)
+        skipped = len(pairs) - len(pending)
+        if skipped:
+            print(f"kornia-fn match: {args.results} holds {skipped} of the {len(pairs)} pairs already: skipping "
+                  f"them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
+        pictures = _picture_paths(args, pending, results.created)
+        if cameras is None and pending:
+            print("kornia-fn match: warning: no intrinsics given (--calib); using approximate intrinsics (focal = "
+                  "1.2 x the larger image side, principal point at the centre) for every image. The poses will be "
+                  "biased.", file=sys.stderr)
+        failed: list[tuple[Pair, str]] = []
+        job = _Job(args, fn, device, amp, cameras, truth, results, pictures, failed)
+        try:
+            job.run(pending)
+        except KeyboardInterrupt:
+            print(f"\nkornia-fn match: interrupted; {len(results.done)} pair(s) are in {args.results}, a rerun goes "
+                  "on from there", file=sys.stderr)
+            return 130
+        records = [results.done[pair] for pair in pairs if pair in results.done]
+    summary = summarize(records, done=len(pending) - len(failed), skipped=skipped, failed=len(failed),
+                        wall_s=time.perf_counter() - began)
+    if failed:
+        reasons = "; ".join(f"{a} {b}: {reason}" for (a, b), reason in failed[:5])
+        print(f"kornia-fn match: {len(failed)} pair(s) failed and are not recorded (a rerun retries them): {reasons}"
+              + (" ..." if len(failed) > 5 else ""), file=sys.stderr)
+    print(format_summary(summary, args.results), file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _picture_paths(args: argparse.Namespace, pending: Sequence[Pair], created: bool) -> dict[Pair, Path]:
+    """Where each pending pair's picture goes, checked before the work.
+
+    An existing picture is replaced with ``--overwrite``, or when the results file is resumed: a picture of a pair
+    the file does not hold yet is then one the killed run drew before it could record the pair.
+    """
+    if args.pictures is None:
+        return {}
+    paths = {pair: args.pictures / picture_name(*pair) for pair in pending}
+    replace = args.overwrite or not created
+    existing = [str(path) for path in paths.values() if path.exists()]
+    if existing and not replace:
+        raise MatchError(f"--pictures: {len(existing)} picture(s) exist already ({', '.join(existing[:3])}"
+                         f"{' ...' if len(existing) > 3 else ''}); pass --overwrite to replace them")
+    for path in list(paths.values())[:1]:
+        check_picture_path(path, overwrite=True)
+    return paths
+
+
+class _Prepared(NamedTuple):
+    pair: Pair
+    matches: dict[str, torch.Tensor]
+    K0: torch.Tensor
+    K1: torch.Tensor
+    features_s: float
+    matching_s: float
+
+
+class _Job:
+    """The loop over the pending pairs: features once per image, batches through FNFilter, one record per pair."""
+
+    def __init__(self, args: argparse.Namespace, fn: torch.nn.Module, device: torch.device,
+                 amp: Optional[torch.dtype], cameras: Optional[Mapping[str, CameraPose]],
+                 truth: Optional[Mapping[Pair, tuple]], results: ResultsFile, pictures: Mapping[Pair, Path],
+                 failed: list) -> None:
+        self.args, self.fn, self.device, self.amp = args, fn, device, amp
+        self.cameras, self.truth, self.results, self.pictures, self.failed = cameras, truth, results, pictures, failed
+        self.replace_pictures = args.overwrite or not results.created
+
+    def run(self, pending: Sequence[Pair]) -> None:
+        uses = Counter(name for pair in pending for name in pair)
+        self.features = _FeatureCache(self.args.images, self.args.features, self.args.num_features,
+                                      self.args.max_size, self.device, uses)
+        batch: list[Pair] = []
+        bar = not self.args.no_progress and bool(pending)
+        for pair in progress(pending, len(pending), "kornia-fn match", enabled=bar):
+            batch.append(pair)
+            if len(batch) == self.args.batch_size:
+                self._batch(batch)
+                batch = []
+        if batch:
+            self._batch(batch)
+
+    def _intrinsics(self, name: str, image: _ImageFeatures) -> torch.Tensor:
+        K = self.cameras[name].K if self.cameras is not None else approximate_intrinsics(*image.size,
+                                                                                          dtype=torch.float64)
+        return scale_intrinsics(K, *image.scale)
+
+    def _prepare(self, pair: Pair) -> Optional[_Prepared]:
+        try:
+            (image0, seconds0), (image1, seconds1) = self.features.get(pair[0]), self.features.get(pair[1])
+        except (MatchError, FileNotFoundError) as error:  # an unreadable or too small image: this pair fails
+            self.failed.append((pair, str(error).removeprefix("kornia-fn match: ")))
+            self._release(pair)
+            return None
+        begin = time.perf_counter()
+        with torch.inference_mode():
+            matches = matches_from_features(image0.keypoints, image0.descriptors, image1.keypoints,
+                                            image1.descriptors)
+        _synchronize(self.device)
+        return _Prepared(pair, {k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
+                         self._intrinsics(pair[0], image0), self._intrinsics(pair[1], image1),
+                         seconds0 + seconds1, time.perf_counter() - begin)
+
+    def _release(self, pair: Pair) -> None:
+        for name in pair:
+            self.features.release(name)
+
+    def _batch(self, pairs: Sequence[Pair]) -> None:
+        prepared = [item for item in map(self._prepare, pairs) if item is not None]
+        if not prepared:
+            return
+        data = concat_matches([item.matches for item in prepared])
+        K0 = torch.stack([item.K0 for item in prepared]).float().to(self.device)
+        K1 = torch.stack([item.K1 for item in prepared]).float().to(self.device)
+        begin = time.perf_counter()
+        try:
+            with torch.inference_mode(), _network_clock(self.fn.model, self.device) as network:
+                with network_autocast(self.device, self.amp):
+                    out = self.fn({**data, "K0": K0, "K1": K1})
+                _synchronize(self.device)
+        except InputError as error:
+            for item in prepared:
+                self.failed.append((item.pair, str(error)))
+                self._release(item.pair)
+            return
+        total = time.perf_counter() - begin
+        network_s = sum(network) / len(prepared)
+        robust_s = max(total - sum(network), 0.0) / len(prepared)
+        out = {key: value.cpu() for key, value in out.items()}
+        batch_indexes = data["batch_indexes"].cpu()
+        for b, item in enumerate(prepared):
+            self._record(item, out, batch_indexes == b, b, network_s, robust_s)
+            self._release(item.pair)
+
+    def _record(self, item: _Prepared, out: Mapping[str, torch.Tensor], rows: torch.Tensor, b: int,
+                network_s: float, robust_s: float) -> None:
+        name0, name1 = item.pair
+        kp0, kp1 = item.matches["keypoints0"].cpu(), item.matches["keypoints1"].cpu()
+        inliers = out["inliers"][rows]
+        R, t = out["R"][b], out["t"][b]
+        timings = {"features_s": item.features_s, "matching_s": item.matching_s, "network_s": network_s,
+                   "robust_s": robust_s}
+        record: dict[str, Any] = {
+            "name0": name0, "name1": name1,
+            "num_matches": int(kp0.shape[0]), "num_inliers": int(inliers.sum()), "valid": bool(out["valid"][b]),
+            "R": _tolist(R), "t": _tolist(t.reshape(3)), "E": _tolist(out["E"][b]), "F": _tolist(out["F"][b], 10),
+            "K0": _tolist(item.K0, 4), "K1": _tolist(item.K1, 4),
+        }
+        gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
+        if self.truth is not None:
+            gt["R"], gt["t"] = self.truth[item.pair]
+            record["ground_truth"] = _errors(R, t, gt["R"], gt["t"])
+        if self.args.ransac:
+            begin = time.perf_counter()
+            record["ransac"] = _ransac(kp0, kp1, item.K0, item.K1, inliers, gt)
+            timings["ransac_s"] = time.perf_counter() - begin
+        timings["total_s"] = sum(timings.values())
+        record["timings"] = {key: round(value, 6) for key, value in timings.items()}
+        if item.pair in self.pictures:
+            path = self.pictures[item.pair]
+            image0, _, _ = _load(self.args.images / name0, self.args.max_size)
+            image1, _, _ = _load(self.args.images / name1, self.args.max_size)
+            draw_matches(image0, image1, kp0.numpy(), kp1.numpy(), inliers.numpy(), path,
+                         overwrite=self.replace_pictures)
+            record["picture"] = str(path)
+        self.results.append(record)
+
+
+def _median(values: Sequence[float]) -> Optional[float]:
+    return float(statistics.median(values)) if values else None
+
+
+def summarize(records: Sequence[Mapping[str, Any]], done: int, skipped: int, failed: int,
+              wall_s: float) -> dict[str, Any]:
+    """The summary of a run over the records of its pairs (those done now and those skipped).
+
+    Args:
+        records: the records of the run's pairs, from the results file.
+        done: pairs computed in this run.
+        skipped: pairs the results file held already.
+        failed: pairs that failed in this run (not recorded).
+        wall_s: the run's wall time in seconds.
+
+    Returns:
+        ``pairs``, ``done``, ``skipped``, ``failed``, ``valid``, ``median_inliers``, ``median_s_per_pair`` (the
+        records' ``total_s``), ``median_features_s`` / ``median_network_s`` / ``median_robust_s``, ``wall_s`` and,
+        when the records hold ground truth, the pose summary of :func:`kornia_fn.metrics.evaluate_poses` under
+        ``poses`` (``mAP@5``, ``AUC@5``, ... as fractions) over the records with ground truth.
+
+    Example:
+        >>> record = {"num_inliers": 40, "valid": True, "timings": {"total_s": 0.5},
+        ...           "ground_truth": {"pose_error_deg": 3.0}}
+        >>> s = summarize([record, {**record, "ground_truth": {"pose_error_deg": 12.0}}], 2, 0, 0, 1.5)
+        >>> s["median_inliers"], s["poses"]["mAP@5"], s["poses"]["mAP@20"]
+        (40.0, 0.5, 0.625)
+    """
+    from kornia_fn.metrics import evaluate_poses
+
+    def timing(key: str) -> Optional[float]:
+        return _median([r["timings"][key] for r in records if key in r.get("timings", {})])
+
+    summary: dict[str, Any] = {
+        "pairs": done + skipped + failed, "done": done, "skipped": skipped, "failed": failed,
+        "valid": sum(bool(r["valid"]) for r in records), "recorded": len(records),
+        "median_inliers": _median([r["num_inliers"] for r in records]),
+        "median_s_per_pair": timing("total_s"), "median_features_s": timing("features_s"),
+        "median_network_s": timing("network_s"), "median_robust_s": timing("robust_s"),
+        "wall_s": wall_s,
+    }
+    errors = [r["ground_truth"]["pose_error_deg"] for r in records if r.get("ground_truth") is not None]
+    if errors:
+        summary["poses"] = evaluate_poses(torch.tensor(errors, dtype=torch.float64))
+        summary["poses_of"] = len(errors)
+    return summary
+
+
+def format_summary(summary: Mapping[str, Any], results: Optional[Path] = None) -> str:
+    """The summary of :func:`summarize` as a small two-column table (what ``kornia-fn match`` prints on stderr)."""
+    def seconds(value: Optional[float]) -> str:
+        return "-" if value is None else f"{value:.3f} s"
+
+    rows = [
+        ("pairs", f"{summary['pairs']}"),
+        ("done", f"{summary['done']}"),
+        ("skipped", f"{summary['skipped']} (in the results file already)"),
+        ("failed", f"{summary['failed']}"),
+        ("valid poses", f"{summary['valid']} of {summary['recorded']} recorded"),
+        ("median inliers", "-" if summary["median_inliers"] is None else f"{summary['median_inliers']:.0f}"),
+        ("median time / pair", f"{seconds(summary['median_s_per_pair'])} (features {seconds(summary['median_features_s'])}"
+                               f", network {seconds(summary['median_network_s'])}, robust "
+                               f"{seconds(summary['median_robust_s'])})"),
+    ]
+    if "poses" in summary:
+        poses = summary["poses"]
+        rows += [
+            ("mAP@5 / 10 / 20", " / ".join(f"{100 * poses[f'mAP@{k}']:.1f}" for k in (5, 10, 20))
+             + f" %  ({summary['poses_of']} pairs with ground truth)"),
+            ("AUC@5 / 10 / 20", " / ".join(f"{100 * poses[f'AUC@{k}']:.1f}" for k in (5, 10, 20)) + " %"),
+            ("median pose error", f"{poses['median_error']:.2f} deg"),
+        ]
+    rows.append(("wall time", f"{summary['wall_s']:.1f} s"))
+    width = max(len(key) for key, _ in rows)
+    title = "kornia-fn match summary" + (f" ({results})" if results is not None else "")
+    return "\n".join([title] + [f"  {key:<{width}}  {value}" for key, value in rows])
+
