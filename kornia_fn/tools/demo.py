@@ -12,6 +12,9 @@ from typing import Any, Optional, Sequence
 
 import torch
 
+from kornia_fn.errors import InputError
+from kornia_fn.tools import add_device_arguments, autocast_dtype, network_autocast, resolve_device
+
 __all__ = ["main"]
 
 
@@ -22,6 +25,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=12345, help="seed of the synthetic pairs")
     parser.add_argument("--pretrained", default="any",
                         help="a name of the shipped weights ('any', 'sift'; 'true' = 'any'), 'false' or a checkpoint path")
+    add_device_arguments(parser)
     return parser
 
 
@@ -43,11 +47,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from kornia_fn.robust import robust_pose
 
     args = _parser().parse_args(argv)
+    try:
+        device = resolve_device(args.device)
+        amp = autocast_dtype(args.precision, device)
+    except InputError as error:
+        raise SystemExit(f"kornia-fn demo: {error}") from None
     pretrained: Any = {"true": DEFAULT_WEIGHTS, "false": False}.get(args.pretrained.lower(), args.pretrained)
     if pretrained in PRETRAINED_WEIGHTS and not PRETRAINED_WEIGHTS[pretrained].is_file():
         print(f"no shipped weights {pretrained!r} in this build: running with random weights", file=sys.stderr)
         pretrained = False
-    fn = FNFilter(pretrained=pretrained).eval()
+    fn = FNFilter(pretrained=pretrained).eval().to(device)
     rows = []
     errors_fn, errors_fn_ransac, errors_ransac = [], [], []
     with tempfile.TemporaryDirectory() as folder:
@@ -61,8 +70,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             kp0 = denormalize_points_with_intrinsics(xs[..., :2], K0[:, None])
             kp1 = denormalize_points_with_intrinsics(xs[..., 2:], K1[:, None])
             side = {name: pair["side"][None, :, i] for i, name in enumerate(names) if name in fn.side_info}
-            with torch.inference_mode():
-                out = fn({"keypoints0": kp0, "keypoints1": kp1, "K0": K0, "K1": K1, **side})
+            data = {"keypoints0": kp0, "keypoints1": kp1, "K0": K0, "K1": K1, **side}
+            with torch.inference_mode(), network_autocast(device, amp):  # FNFilter keeps its geometry out of autocast
+                out = fn({key: value.to(device) for key, value in data.items()})
+            out = {key: value.cpu() for key, value in out.items()}
             R_gt, t_gt, labels = pair["R"][None], pair["t"][None], pair["labels"]
             err_fn = pose_error(out["R"], out["t"], R_gt, t_gt)
             R, t, _, _ = robust_pose(xs[..., :2], xs[..., 2:], method="ransac")
@@ -85,6 +96,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(json.dumps(row))
     summary = {
         "weights": str(PRETRAINED_WEIGHTS[pretrained] if pretrained in PRETRAINED_WEIGHTS else pretrained),
+        "device": str(device),
+        "precision": args.precision,
         "fn_net": _rounded(errors_fn),
         "fn_net+ransac": _rounded(errors_fn_ransac),
         "ransac_all_matches": _rounded(errors_ransac),

@@ -47,7 +47,7 @@ from kornia_fn.model import FNNet, logits_to_weights
 from kornia_fn.pretrained import load_checkpoint
 from kornia_fn.ransac import GuidedRansacConfig
 from kornia_fn.robust import POSE_METHODS, PROTOCOLS, mean_focal, relative_pose
-from kornia_fn.tools import positive_int
+from kornia_fn.tools import add_device_arguments, autocast_dtype, network_autocast, positive_int, resolve_device
 
 __all__ = ["BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
 
@@ -92,15 +92,23 @@ BASELINES: dict[str, Callable[[str], PoseMethod]] = {
 
 
 def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], post: Sequence[str], protocol: str,
-                     top_fraction: float) -> dict[str, PoseMethod]:
-    """The rows of a network: its own E, the guided RANSAC and every ``post`` method on its inliers."""
+                     top_fraction: float, device: Optional[torch.device] = None,
+                     amp: Optional[torch.dtype] = None) -> dict[str, PoseMethod]:
+    """The rows of a network: its own E, the guided RANSAC and every ``post`` method on its inliers.
+
+    The network (under autocast to ``amp``, if given) and the guided RANSAC run on ``device``; the scores, the other
+    estimators and the metrics on the CPU, in float32 or float64.
+    """
+    device = torch.device("cpu") if device is None else device
+    net = net.to(device)
 
     def forward(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         side = batch["side"][..., [batch["side_names"].index(k) for k in side_keys]] if side_keys else None
-        mask = None if bool(batch["mask"].all()) else batch["mask"]
-        with torch.inference_mode():
-            out = net(batch["xs"], side, mask)
-        return out["logits"][-1], out["E"][-1]
+        mask = None if bool(batch["mask"].all()) else batch["mask"].to(device)
+        with torch.inference_mode(), network_autocast(device, amp):
+            out = net(batch["xs"].to(device), None if side is None else side.to(device), mask)
+        # The network's E comes from its eight-point outside autocast; logits go back in float32 for the metrics.
+        return out["logits"][-1].float().cpu(), out["E"][-1].float().cpu()
 
     def own(batch: Batch) -> MethodResult:
         logits, E = forward(batch)
@@ -111,9 +119,11 @@ def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], post: Sequ
 
     def guided(batch: Batch) -> MethodResult:
         logits, _ = forward(batch)
-        fit = _GUIDED[protocol](batch["xs"][..., :2], batch["xs"][..., 2:], logits_to_weights(logits),
-                                batch["mask"], focal=_focal(batch) if protocol == "strong" else 1.0)
-        return pose_error(fit.R, fit.t, batch["R"], batch["t"]), logits, ~fit.valid
+        xs = batch["xs"].to(device)
+        focal = _focal(batch).to(device) if protocol == "strong" else 1.0
+        fit = _GUIDED[protocol](xs[..., :2], xs[..., 2:], logits_to_weights(logits).to(device),
+                                batch["mask"].to(device), focal=focal)
+        return pose_error(fit.R.cpu(), fit.t.cpu(), batch["R"], batch["t"]), logits, ~fit.valid.cpu()
 
     def on_inliers(method: str) -> PoseMethod:
         def run(batch: Batch) -> MethodResult:
@@ -142,8 +152,14 @@ def evaluate_file(
     batch_size: int = 8,
     top_fraction: float = 0.1,
     progress: bool = True,
+    device: Optional[torch.device] = None,
+    amp: Optional[torch.dtype] = None,
 ) -> dict[str, dict]:
     """Scores every method on the pairs of one OANet-format file; returns ``{method: summary}`` plus errors.
+
+    The networks and the guided RANSAC run on ``device`` (default: the CPU), the networks under
+    ``torch.autocast(dtype=amp)`` when ``amp`` is given (:func:`kornia_fn.tools.autocast_dtype`); the geometry,
+    the other estimators and the metrics stay in float32 / float64.
 
     Raises:
         InputError: ``max_pairs`` or ``batch_size`` is below 1, the file holds no pair, or an unknown protocol, baseline or
@@ -163,7 +179,7 @@ def evaluate_file(
         net, side_info = load_checkpoint(checkpoint)
         side_keys = data_side_info(side_info)
         needed_side += [k for k in side_keys if k not in needed_side]
-        methods.update(_network_methods(name, net.eval(), side_keys, post, protocol, top_fraction))
+        methods.update(_network_methods(name, net.eval(), side_keys, post, protocol, top_fraction, device, amp))
     for baseline in baselines:
         methods[baseline] = BASELINES[baseline](protocol)
 
@@ -286,7 +302,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         help="folder of results.json, results.md and pose_error_curve.png (default runs/evaluate)")
     parser.add_argument("--overwrite", action="store_true", help="replace the files of an existing report in --out")
     parser.add_argument("--title", default=None, help="title of the table and the plot (default: the file name)")
+    add_device_arguments(parser)
     args = parser.parse_args(argv)
+    try:
+        device = resolve_device(args.device)
+        amp = autocast_dtype(args.precision, device)
+    except InputError as error:
+        raise SystemExit(f"kornia-fn evaluate: {error}") from None
     try:
         report_paths(args.out, args.overwrite)
     except InputError as error:
@@ -306,7 +328,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     post = [m for m in args.post.split(",") if m]
     try:
         results = evaluate_file(args.data, checkpoints, baselines, post, args.protocol, args.max_pairs,
-                                args.batch_size)
+                                args.batch_size, device=device, amp=amp)
         write_report(results, args.out, args.title or args.data.name, overwrite=args.overwrite)
     except (InputError, FileNotFoundError, UnreadableFileError) as error:  # a bad file, pair, checkpoint or name
         raise SystemExit(f"kornia-fn evaluate: {error}") from None

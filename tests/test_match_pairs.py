@@ -1,0 +1,301 @@
+"""``kornia-fn match --images DIR (--pairs FILE | --exhaustive) --results FILE``: collections, resume, errors.
+
+Four views of the Middlebury temple ring (Seitz et al., CVPR 2006, tests/data/temple) at 240 pixels with 150 SIFT
+keypoints, and a tiny random-weight checkpoint: the tests check the command's contract (a record per pair, resume,
+settings, errors), not the quality of the poses.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import PAR, TEMPLE, TINY, temple_image
+
+import kornia_fn.tools.match_pairs as match_pairs
+from kornia_fn import FNFilter, FNNet
+from kornia_fn.collection import PairListError, ResultsFile, ResultsFileError, exhaustive_pairs, read_pairs, read_results
+from kornia_fn.pretrained import save_checkpoint
+from kornia_fn.tools.match import MatchError, main
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+VIEWS = [temple_image(i) for i in (1, 2, 3, 4)]
+SMALL = ["--max-size", "240", "--num-features", "150", "--no-progress"]
+RECORD_KEYS = {"name0", "name1", "num_matches", "num_inliers", "valid", "R", "t", "E", "F", "K0", "K1", "timings",
+               "ground_truth"}
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    torch.manual_seed(0)
+    save_checkpoint(path, FNNet(**TINY), side_info=())
+    return path
+
+
+@pytest.fixture
+def images(tmp_path: Path) -> Path:
+    """A folder of four temple views (links to the fixture) and nothing else."""
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for name in VIEWS:
+        (folder / name).symlink_to(TEMPLE / name)
+    return folder
+
+
+@pytest.fixture
+def network_calls(monkeypatch) -> list[int]:
+    """The number of pairs of each FNFilter forward pass."""
+    calls: list[int] = []
+    forward = FNFilter.forward
+
+    def counting(self, data):
+        calls.append(int(data["K0"].shape[0]))
+        return forward(self, data)
+
+    monkeypatch.setattr(FNFilter, "forward", counting)
+    return calls
+
+
+def _match(argv: list, capsys) -> tuple[int, str]:
+    code = main([str(a) for a in argv])
+    return code, capsys.readouterr().err
+
+
+def _lines(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_exhaustive_records_every_pair_batched_and_a_rerun_skips_them(images, checkpoint, tmp_path, capsys,
+                                                                       network_calls) -> None:
+    results = tmp_path / "r.jsonl"
+    argv = ["--images", images, "--exhaustive", "--calib", PAR, "--results", results, "--pretrained", checkpoint,
+            "--batch-size", "4", *SMALL]
+    code, err = _match(argv, capsys)
+    assert code == 0 and network_calls == [4, 2]  # 6 pairs in batches of 4
+    header, records = read_results(results)
+    assert header["settings"]["num_features"] == 150 and header["info"]["pairs"] == "exhaustive"
+    assert [(r["name0"], r["name1"]) for r in records] == exhaustive_pairs(VIEWS)
+    for record in records:
+        assert set(record) == RECORD_KEYS
+        assert 0 <= record["num_inliers"] <= record["num_matches"] <= 160
+        assert set(record["timings"]) == {"features_s", "matching_s", "network_s", "robust_s", "total_s"}
+        gt = record["ground_truth"]
+        assert gt["pose_error_deg"] == max(gt["rotation_error_deg"], gt["translation_error_deg"])
+    # SIFT ran once per image: the first pair paid for two images, the next pairs of view 1 for one each.
+    assert records[0]["timings"]["features_s"] > 0 and records[5]["timings"]["features_s"] == 0
+    assert re.search(r"pairs\s+6\n\s+done\s+6\n\s+skipped\s+0", err) and "mAP@5 / 10 / 20" in err
+    assert "AUC@5 / 10 / 20" in err and "warning" not in err
+
+    # The same pair through the two-image command: same matches, same network, same pose.
+    assert main([str(images / VIEWS[0]), str(images / VIEWS[1]), "--calib", str(PAR), "--pretrained",
+                 str(checkpoint), "--max-size", "240", "--num-features", "150"]) == 0
+    single = json.loads(capsys.readouterr().out)
+    for key in ("num_matches", "num_inliers", "R", "t", "K0", "K1", "ground_truth"):
+        assert single[key] == records[0][key], key
+
+    network_calls.clear()
+    code, err = _match(argv, capsys)
+    assert code == 0 and network_calls == [] and _lines(results)[1:] == records
+    assert "holds 6 of the 6 pairs already: skipping them, 0 to go" in err
+    assert re.search(r"done\s+0\n\s+skipped\s+6", err)
+
+
+def test_a_cut_short_last_line_is_dropped_and_redone(images, checkpoint, tmp_path, capsys, network_calls) -> None:
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"# three pairs\n{VIEWS[0]} {VIEWS[1]}\n\n{VIEWS[2]} {VIEWS[1]}\n{VIEWS[3]} {VIEWS[0]}\n")
+    results = tmp_path / "r.jsonl"
+    argv = ["--images", images, "--pairs", pairs, "--calib", PAR, "--results", results, "--pretrained", checkpoint,
+            *SMALL]
+    assert _match(argv, capsys)[0] == 0
+    whole = results.read_bytes()
+    assert [(r["name0"], r["name1"]) for r in read_results(results)[1]] == read_pairs(pairs)
+    results.write_bytes(whole[:-40])  # a kill in the middle of the last record
+    assert read_results(results)[1][-1]["name0"] == VIEWS[2]  # the reader leaves the cut line out
+    network_calls.clear()
+    code, err = _match(argv, capsys)
+    assert code == 0 and network_calls == [1]
+    assert "its last line" in err and "was cut short" in err and "holds 2 of the 3 pairs already" in err
+    again = results.read_bytes().splitlines()
+    assert len(again) == 4 and again[:3] == whole.splitlines()[:3]  # the whole lines are kept as they were
+    untimed = [{k: v for k, v in json.loads(line).items() if k != "timings"} for line in (again[3], whole.splitlines()[3])]
+    assert untimed[0] == untimed[1]  # and the cut pair is redone, on a line of its own
+
+
+def test_kill_9_mid_run_loses_nothing(images, checkpoint, tmp_path, capsys) -> None:
+    results = tmp_path / "r.jsonl"
+    argv = ["--images", str(images), "--exhaustive", "--calib", str(PAR), "--results", str(results),
+            "--pretrained", str(checkpoint), "--batch-size", "1", *SMALL]
+    process = subprocess.Popen([sys.executable, "-c", "import sys; from kornia_fn.tools.match import main; "
+                                "sys.exit(main(sys.argv[1:]))", *argv],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               env={**os.environ, "OMP_NUM_THREADS": "1"})
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None:
+        if results.exists() and results.read_bytes().count(b"\n") >= 3:  # the header and two records
+            break
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    recorded = len(read_results(results)[1])
+    assert recorded >= 2
+    if process.returncode == -signal.SIGKILL:  # killed mid-run (here: after 2 of the 6 pairs), not done already
+        assert recorded < 6
+    assert _match(argv, capsys)[0] == 0
+    pairs = [(r["name0"], r["name1"]) for r in _lines(results)[1:]]
+    assert sorted(pairs) == exhaustive_pairs(VIEWS)  # every pair once
+
+
+def test_other_settings_are_refused_until_overwrite(images, checkpoint, tmp_path, capsys) -> None:
+    results = tmp_path / "r.jsonl"
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n")
+    argv = ["--images", images, "--pairs", pairs, "--results", results, "--pretrained", checkpoint, *SMALL]
+    code, err = _match(argv, capsys)
+    assert code == 0 and "approximate intrinsics" in err  # no --calib: the warning, no ground truth
+    before = results.read_bytes()
+    assert "ground_truth" not in _lines(results)[1] and "mAP" not in err
+    for extra, message in ((["--num-features", "100"], "num_features: 150 in the file, 100 now"),
+                           (["--features", "kornia-sift"], "features: 'opencv-sift' in the file, 'kornia-sift' now"),
+                           (["--calib", PAR], "calibration_sha256: 'approximate' in the file"),
+                           (["--precision", "bf16"], "precision: '32' in the file, 'bf16' now"),
+                           (["--pretrained", "any"], "weights_sha256: ")):
+        with pytest.raises(MatchError, match=re.escape(message) + ".*pass --overwrite to start it afresh"):
+            main([str(a) for a in argv + extra])
+        assert results.read_bytes() == before
+    code, _ = _match(argv + ["--precision", "bf16", "--overwrite"], capsys)  # bf16 autocast on the CPU runs
+    header, records = read_results(results)
+    assert code == 0 and header["settings"]["precision"] == "bf16" and len(records) == 1
+
+
+def test_pictures_and_a_results_file_that_is_not_ours(images, checkpoint, tmp_path, capsys) -> None:
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n")
+    results = tmp_path / "r.jsonl"
+    pictures = tmp_path / "pictures"
+    argv = ["--images", images, "--pairs", pairs, "--calib", PAR, "--results", results, "--pretrained", checkpoint,
+            "--pictures", pictures, *SMALL]
+    assert _match(argv, capsys)[0] == 0
+    picture = pictures / f"{Path(VIEWS[0]).stem}__{Path(VIEWS[1]).stem}.png"
+    assert _lines(results)[1]["picture"] == str(picture) and picture.read_bytes()[:4] == b"\x89PNG"
+    # A new results file does not replace pictures it did not draw.
+    with pytest.raises(MatchError, match=r"--pictures: 1 picture\(s\) exist already .*pass --overwrite"):
+        main([str(a) for a in argv[:-len(SMALL)]] + ["--results", str(tmp_path / "new.jsonl"), *SMALL])
+    theirs = tmp_path / "theirs.jsonl"
+    for content in (b"", b"hello\n", b'{"a": 1}\n'):
+        theirs.write_bytes(content)
+        with pytest.raises(MatchError, match=rf"{re.escape(str(theirs))} is not a results file of kornia-fn match"):
+            main([str(a) for a in argv[:6]] + ["--results", str(theirs), "--pretrained", str(checkpoint), *SMALL])
+        assert theirs.read_bytes() == content
+
+
+def _no_work(*args, **kwargs):
+    raise AssertionError("features were computed before the input was checked")
+
+
+@pytest.mark.parametrize("lines, message", [
+    ("a.jpg b.jpg\n", r"pairs\.txt, line 1: no image 'a\.jpg' in "),
+    ("{0} {1}\n# ok\n{1} {0}\n", r"pairs\.txt, line 3: pair '{1} {0}' repeats line 1 \('{0} {1}'\)"),
+    ("{0} {1}\n{0} {1}\n", r"pairs\.txt, line 2: pair '{0} {1}' repeats line 1"),
+    ("# nothing\n\n", r"pairs\.txt lists no pair"),
+    ("{0} {1} {2}\n", r"pairs\.txt, line 1: expected two image names 'name0 name1', got 3 field\(s\)"),
+    ("{0}\n", r"pairs\.txt, line 1: expected two image names 'name0 name1', got 1 field\(s\)"),
+    ("{0} {0}\n", r"pairs\.txt, line 1: pairs image '{0}' with itself"),
+    ("{0} ../{1}\n", r"pairs\.txt, line 1: image name '\.\./{1}' leaves the image folder"),
+])
+def test_bad_pair_lists_name_the_file_and_line(images, checkpoint, tmp_path, monkeypatch, lines, message) -> None:
+    monkeypatch.setattr(match_pairs._FeatureCache, "get", _no_work)
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(lines.format(*VIEWS))
+    with pytest.raises(MatchError, match=message.format(*(re.escape(v) for v in VIEWS))):
+        main(["--images", str(images), "--pairs", str(pairs), "--results", str(tmp_path / "r.jsonl"),
+              "--pretrained", str(checkpoint)])
+    assert not (tmp_path / "r.jsonl").exists()
+
+
+def test_bad_collections_and_usage(images, checkpoint, tmp_path, monkeypatch, capsys) -> None:
+    monkeypatch.setattr(match_pairs._FeatureCache, "get", _no_work)
+    results = ["--results", str(tmp_path / "r.jsonl"), "--pretrained", str(checkpoint)]
+    one = tmp_path / "one"
+    one.mkdir()
+    (one / VIEWS[0]).symlink_to(TEMPLE / VIEWS[0])
+    with pytest.raises(MatchError, match=r"--images .*one holds 1 image\(s\) \(templeSR0001\.jpg\); pairs need at "
+                                         "least 2"):
+        main(["--images", str(one), "--exhaustive", *results])
+    with pytest.raises(MatchError, match=r"--images: no folder .*missing"):
+        main(["--images", str(tmp_path / "missing"), "--exhaustive", *results])
+    with pytest.raises(MatchError, match=r"--pairs: no file .*nope\.txt"):
+        main(["--images", str(images), "--pairs", str(tmp_path / "nope.txt"), *results])
+    json_calib = tmp_path / "calib.json"
+    json_calib.write_text("{}")
+    with pytest.raises(MatchError, match=r"a JSON calibration describes two images"):
+        main(["--images", str(images), "--exhaustive", "--calib", str(json_calib), *results])
+    partial = tmp_path / "partial_par.txt"
+    partial.write_text("\n".join(["2"] + PAR.read_text().splitlines()[1:3]) + "\n")  # views 1 and 2 only
+    with pytest.raises(MatchError, match=r"partial_par\.txt does not list image 'templeSR0003\.jpg'"):
+        main(["--images", str(images), "--exhaustive", "--calib", str(partial), *results])
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n")
+    for argv, message in (
+        (["--images", str(images), "--pairs", str(pairs), "--exhaustive", *results], "--pairs and --exhaustive "
+                                                                                      "exclude each other"),
+        (["--images", str(images), *results], "--images needs the pairs: --pairs PAIRS.txt"),
+        (["--images", str(images), "--exhaustive"], "--images needs --results RESULTS.jsonl"),
+        (["--images", str(images), "--exhaustive", "--K0", "1,1,1,1", *results], "--K0/--K1 describe two images"),
+        (["--images", str(images), "--exhaustive", "--out", "x.png", *results], "with --images give --pictures"),
+        ([str(TEMPLE / VIEWS[0]), str(TEMPLE / VIEWS[1]), "--images", str(images), "--exhaustive", *results],
+         "not both"),
+        ([str(TEMPLE / VIEWS[0]), str(TEMPLE / VIEWS[1]), "--exhaustive"], "--exhaustive need(s) --images DIR"),
+        ([str(TEMPLE / VIEWS[0])], "give two images (IMG0 IMG1), or a collection"),
+    ):
+        with pytest.raises(SystemExit) as done:
+            main(argv)
+        assert done.value.code == 2 and message in capsys.readouterr().err, message
+
+
+def test_results_file_locking_and_damage(tmp_path) -> None:
+    path = tmp_path / "r.jsonl"
+    with ResultsFile(path, {"features": "opencv-sift"}) as results:
+        results.append({"name0": "a", "name1": "b", "valid": True})
+        with pytest.raises(ResultsFileError, match="is being written by another kornia-fn match"):
+            ResultsFile(path, {"features": "opencv-sift"})
+        with pytest.raises(ResultsFileError, match="pair 'a b' is recorded already"):
+            results.append({"name0": "a", "name1": "b"})
+        results.append({"name0": "b", "name1": "a"})  # the other direction is another pair of the file
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([lines[0], "garbage", lines[1]]) + "\n")
+    with pytest.raises(ResultsFileError, match=r"r\.jsonl, line 2: not a record of kornia-fn match"):
+        ResultsFile(path, {"features": "opencv-sift"})
+    path.write_text("\n".join([lines[0], lines[1], lines[1]]) + "\n")
+    with pytest.raises(ResultsFileError, match=r"line 3: pair 'a b' is recorded twice \(first on line 2\)"):
+        ResultsFile(path, {"features": "opencv-sift"})
+    path.write_text("\n".join([lines[0], lines[1], "\0" * 20]) + "\n")  # zeros after a power cut: dropped
+    with ResultsFile(path, {"features": "opencv-sift"}) as results:
+        assert list(results.done) == [("a", "b")] and "line 3" in results.dropped
+    assert path.read_text().splitlines() == lines[:2]
+
+
+def test_device_and_precision_errors(images, tmp_path, monkeypatch) -> None:
+    from kornia_fn.tools import demo, evaluate
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(match_pairs._FeatureCache, "get", _no_work)
+    pair = [str(TEMPLE / VIEWS[0]), str(TEMPLE / VIEWS[1])]
+    collection = ["--images", str(images), "--exhaustive", "--results", str(tmp_path / "r.jsonl")]
+    for tool, argv in ((main, pair), (main, collection), (demo.main, []), (evaluate.main, [str(tmp_path / "x.h5")])):
+        name = {main: "match", demo.main: "demo", evaluate.main: "evaluate"}[tool]
+        with pytest.raises(SystemExit, match=rf"kornia-fn {name}: --device cuda: CUDA is not available: .*use "
+                                             r"--device cpu"):
+            tool(argv + ["--device", "cuda"])
+        with pytest.raises(SystemExit, match=rf"kornia-fn {name}: --precision 16 \(float16 autocast\) needs --device "
+                                             r"cuda, and the network runs on cpu"):
+            tool(argv + ["--precision", "16"])  # auto = cpu here
+    assert not (tmp_path / "r.jsonl").exists()
