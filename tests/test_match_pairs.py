@@ -22,7 +22,7 @@ from conftest import PAR, TEMPLE, TINY, temple_image
 
 import kornia_fn.tools.match_pairs as match_pairs
 from kornia_fn import FNFilter, FNNet
-from kornia_fn.collection import PairListError, ResultsFile, ResultsFileError, exhaustive_pairs, read_pairs, read_results
+from kornia_fn.collection import ResultsFile, ResultsFileError, exhaustive_pairs, read_pairs, read_results
 from kornia_fn.pretrained import save_checkpoint
 from kornia_fn.tools.match import MatchError, main
 
@@ -126,7 +126,8 @@ def test_a_cut_short_last_line_is_dropped_and_redone(images, checkpoint, tmp_pat
     assert "its last line" in err and "was cut short" in err and "holds 2 of the 3 pairs already" in err
     again = results.read_bytes().splitlines()
     assert len(again) == 4 and again[:3] == whole.splitlines()[:3]  # the whole lines are kept as they were
-    untimed = [{k: v for k, v in json.loads(line).items() if k != "timings"} for line in (again[3], whole.splitlines()[3])]
+    untimed = [{k: v for k, v in json.loads(line).items() if k != "timings"}
+               for line in (again[3], whole.splitlines()[3])]
     assert untimed[0] == untimed[1]  # and the cut pair is redone, on a line of its own
 
 

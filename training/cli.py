@@ -18,7 +18,7 @@ LIGHTNING_SUBCOMMANDS: dict[str, str] = {
 
 #: The tools: subcommand -> (module with ``main(argv) -> int``, one-line description).
 TOOLS: dict[str, tuple[str, str]] = {
-    "match": ("kornia_fn.tools.match", "two images in, FNFilter's inliers and relative pose out (JSON)"),
+    "match": ("kornia_fn.tools.match", "two images (or --images DIR + a pair list) in, FNFilter's poses out"),
     "dump": ("kornia_fn.tools.dump", "calibrated images (Middlebury or COLMAP) to an OANet-format HDF5 file"),
     "evaluate": ("kornia_fn.tools.evaluate", "checkpoints and robust estimators side by side on one OANet file"),
     "demo": ("kornia_fn.tools.demo", "FNFilter on fresh synthetic pairs, beside RANSAC"),

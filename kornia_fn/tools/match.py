@@ -332,7 +332,8 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="kornia-fn match",
         usage="kornia-fn match IMG0 IMG1 [options]\n"
-              "       kornia-fn match --images DIR (--pairs PAIRS.txt | --exhaustive) --results RESULTS.jsonl [options]",
+              "       kornia-fn match --images DIR (--pairs PAIRS.txt | --exhaustive) --results RESULTS.jsonl "
+              "[options]",
         description="FN-Net on two images: SIFT nearest-neighbour matches, FNFilter's inliers and relative pose, "
                     "printed as JSON. With --images: every pair of a pair list (or of the folder), one record per "
                     "pair in a resumable results file, and a summary.",

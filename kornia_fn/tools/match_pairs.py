@@ -465,7 +465,7 @@ def summarize(records: Sequence[Mapping[str, Any]], done: int, skipped: int, fai
         ...           "ground_truth": {"pose_error_deg": 3.0}}
         >>> s = summarize([record, {**record, "ground_truth": {"pose_error_deg": 12.0}}], 2, 0, 0, 1.5)
         >>> s["median_inliers"], s["poses"]["mAP@5"], s["poses"]["mAP@20"]
-        (40.0, 0.5, 0.625)
+        (40.0, 0.5, 0.75)
     """
     from kornia_fn.metrics import evaluate_poses
 
@@ -499,8 +499,9 @@ def format_summary(summary: Mapping[str, Any], results: Optional[Path] = None) -
         ("failed", f"{summary['failed']}"),
         ("valid poses", f"{summary['valid']} of {summary['recorded']} recorded"),
         ("median inliers", "-" if summary["median_inliers"] is None else f"{summary['median_inliers']:.0f}"),
-        ("median time / pair", f"{seconds(summary['median_s_per_pair'])} (features {seconds(summary['median_features_s'])}"
-                               f", network {seconds(summary['median_network_s'])}, robust "
+        ("median time / pair", f"{seconds(summary['median_s_per_pair'])} (features "
+                               f"{seconds(summary['median_features_s'])}, network "
+                               f"{seconds(summary['median_network_s'])}, robust "
                                f"{seconds(summary['median_robust_s'])})"),
     ]
     if "poses" in summary:

@@ -143,3 +143,12 @@ def test_a_failed_plot_writes_no_report(tmp_path, easy_file, monkeypatch):
     with pytest.raises(RuntimeError, match="the plot failed"):
         evaluate_tool.write_report(results, tmp_path / "report", "t")
     assert not (tmp_path / "report").exists()
+
+
+def test_bfloat16_autocast_runs_the_networks_and_keeps_the_geometry_in_float32(easy_file, tiny_checkpoint):
+    full = evaluate_file(easy_file, {"tiny": tiny_checkpoint}, baselines=(), post=(), max_pairs=3, progress=False)
+    low = evaluate_file(easy_file, {"tiny": tiny_checkpoint}, baselines=(), post=(), max_pairs=3, progress=False,
+                        device=torch.device("cpu"), amp=torch.bfloat16)
+    assert list(low) == ["tiny", "tiny+guided"] and all(len(r["errors"]) == 3 for r in low.values())
+    assert all(np.isfinite(r["errors"]).all() for r in low.values())
+    assert low["tiny"]["errors"] != full["tiny"]["errors"]  # the network did run in bfloat16
