@@ -297,6 +297,12 @@ class ResultsFile:
         header = _header(self.settings, info or {})
         if overwrite or not (self.path.exists() or self.path.is_symlink()):
             check_output_path(self.path, overwrite=overwrite)
+            if self.path.is_file():  # never replace a file another run is appending to
+                self._fd = os.open(self.path, os.O_RDONLY)
+                try:
+                    self._lock()
+                finally:
+                    self.close()
             with atomic_output(self.path, overwrite=overwrite) as temporary:
                 temporary.write_bytes(_encode(header))
             self.created = True

@@ -266,8 +266,9 @@ def test_results_file_locking_and_damage(tmp_path) -> None:
     path = tmp_path / "r.jsonl"
     with ResultsFile(path, {"features": "opencv-sift"}) as results:
         results.append({"name0": "a", "name1": "b", "valid": True})
-        with pytest.raises(ResultsFileError, match="is being written by another kornia-fn match"):
-            ResultsFile(path, {"features": "opencv-sift"})
+        for overwrite in (False, True):
+            with pytest.raises(ResultsFileError, match="is being written by another kornia-fn match"):
+                ResultsFile(path, {"features": "opencv-sift"}, overwrite=overwrite)
         with pytest.raises(ResultsFileError, match="pair 'a b' is recorded already"):
             results.append({"name0": "a", "name1": "b"})
         results.append({"name0": "b", "name1": "a"})  # the other direction is another pair of the file
