@@ -10,9 +10,12 @@ world point :math:`X` lands in the camera at :math:`X_{cam} = R X + t` and in th
   Multi-View Stereo Reconstruction Algorithms", CVPR 2006): ``templeSR_par.txt`` and friends. The first line is the
   number of images, then one line ``name k11 ... k33 r11 ... r33 t1 t2 t3`` per image; the projection is
   :math:`K [R | t]`.
-- **COLMAP** text model: ``cameras.txt`` (``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]``) and ``images.txt`` (two lines
-  per image: ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME``, then ``X Y POINT3D_ID`` triples). The quaternion
-  and translation are world-to-camera. Lens distortion is dropped (with a warning): ``K`` is the pinhole part.
+- **COLMAP** models, text or binary. Text: ``cameras.txt`` (``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]``) and
+  ``images.txt`` (two lines per image: ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME``, then ``X Y POINT3D_ID``
+  triples). Binary: ``cameras.bin`` and ``images.bin`` in COLMAP's documented little-endian layout
+  (:func:`read_colmap_cameras_binary`, :func:`read_colmap_images_binary`). The quaternion and translation are
+  world-to-camera. Lens distortion is dropped (with a warning): ``K`` is the pinhole part.
+- **EXIF** focal lengths of uncalibrated photos (:func:`exif_intrinsics`).
 
 A malformed line raises :class:`CalibrationFormatError` naming the file and the line number, and so does an image
 name that leaves the image folder (an absolute path, a drive, a ``..`` component): the names of a calibration file
@@ -21,8 +24,10 @@ are relative to the folder of its images, and a file from elsewhere must not mak
 
 from __future__ import annotations
 
+import math
 import os
 import re
+import struct
 import warnings
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
@@ -38,16 +43,23 @@ from .metrics import rotation_angle
 
 __all__ = [
     "COLMAP_CAMERA_MODELS",
+    "COLMAP_MODEL_IDS",
     "CalibrationFormatError",
     "CameraPose",
     "ColmapCamera",
     "ColmapImage",
     "ImagePair",
     "check_image_name",
+    "colmap_model_files",
+    "exif_intrinsics",
     "image_file",
     "progress",
     "read_colmap_cameras",
+    "read_colmap_cameras_any",
+    "read_colmap_cameras_binary",
     "read_colmap_images",
+    "read_colmap_images_any",
+    "read_colmap_images_binary",
     "read_colmap_model",
     "read_middlebury_par",
     "relative_pose",
@@ -406,19 +418,278 @@ def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
     return images
 
 
-def read_colmap_model(folder: PathLike) -> dict[str, CameraPose]:
-    r"""The calibrated images of a COLMAP text model folder (``cameras.txt`` + ``images.txt``), by image name.
+# ----------------------------------------------------------------------------- COLMAP binary models
+#: COLMAP's camera model ids (``colmap/src/colmap/sensor/models.h``) -> (name, number of parameters). Only the
+#: models of :data:`COLMAP_CAMERA_MODELS` are read; the others are known so that the error can name them.
+COLMAP_MODEL_IDS: dict[int, tuple[str, int]] = {
+    0: ("SIMPLE_PINHOLE", 3),
+    1: ("PINHOLE", 4),
+    2: ("SIMPLE_RADIAL", 4),
+    3: ("RADIAL", 5),
+    4: ("OPENCV", 8),
+    5: ("OPENCV_FISHEYE", 8),
+    6: ("FULL_OPENCV", 12),
+    7: ("FOV", 5),
+    8: ("SIMPLE_RADIAL_FISHEYE", 4),
+    9: ("RADIAL_FISHEYE", 5),
+    10: ("THIN_PRISM_FISHEYE", 12),
+    11: ("RAD_TAN_THIN_PRISM_FISHEYE", 16),
+}
+
+#: The longest image name a binary ``images.bin`` may hold; a longer one means the file is not one.
+MAX_COLMAP_NAME_BYTES = 4096
+
+
+class _BinaryReader:
+    """Little-endian reads from the bytes of one file; a short read raises a CalibrationFormatError naming it."""
+
+    def __init__(self, path: Path, what: str) -> None:
+        self.path, self.what = path, what
+        self.data = path.read_bytes()
+        self.offset = 0
+
+    def remaining(self) -> int:
+        return len(self.data) - self.offset
+
+    def fail(self, message: str, at: Optional[int] = None) -> "CalibrationFormatError":
+        """The error at byte ``at`` (default: the current offset), naming the file and the expected format."""
+        return CalibrationFormatError(f"{self.path}, byte {self.offset if at is None else at}: {message} (expected "
+                                      f"COLMAP's binary {self.what} format)")
+
+    def read(self, fmt: str, what: str) -> tuple[Any, ...]:
+        size = struct.calcsize("<" + fmt)
+        if self.remaining() < size:
+            raise self.fail(f"the file ends inside {what}: {size} bytes needed, {self.remaining()} left "
+                            "(a truncated file?)")
+        values = struct.unpack_from("<" + fmt, self.data, self.offset)
+        self.offset += size
+        return values
+
+    def count(self, record_bytes: int, what: str) -> int:
+        """A uint64 count, checked against the bytes left (each record takes at least ``record_bytes``)."""
+        (number,) = self.read("Q", f"the number of {what}")
+        if number * record_bytes > self.remaining():
+            text = self.data[:64].lstrip().startswith(b"#") or all(32 <= b < 127 or b in (9, 10, 13)
+                                                                 for b in self.data[:64])
+            raise self.fail(f"the file announces {number} {what} but holds only {self.remaining()} more bytes"
+                            + ("; it looks like text: read a text model with read_colmap_cameras / "
+                               "read_colmap_images (cameras.txt, images.txt)" if text else
+                               "; a truncated file, or another format or version"))
+        return number
+
+    def point3d_ids(self, number: int) -> Any:
+        """The ``point3D_id`` column of ``number`` ``(float64 x, float64 y, int64 point3D_id)`` records."""
+        import numpy as np
+
+        records = np.frombuffer(self.data, dtype=np.dtype([("x", "<f8"), ("y", "<f8"), ("id", "<i8")]),
+                                count=number, offset=self.offset)
+        self.offset += 24 * number
+        return records["id"]
+
+    def name(self) -> str:
+        end = self.data.find(b"\x00", self.offset, self.offset + MAX_COLMAP_NAME_BYTES)
+        if end < 0:
+            raise self.fail("an image name without its terminating null byte")
+        raw = self.data[self.offset:end]
+        self.offset = end + 1
+        try:
+            return raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise self.fail(f"the image name {raw[:40]!r} is not UTF-8") from None
+
+    def finish(self) -> None:
+        if self.remaining():
+            raise self.fail(f"{self.remaining()} bytes left after the last record: another format or version")
+
+
+def _is_binary_path(path: Path) -> bool:
+    return path.suffix.lower() == ".bin"
+
+
+def read_colmap_cameras_binary(path: PathLike) -> dict[int, ColmapCamera]:
+    r"""Cameras of a COLMAP binary model's ``cameras.bin``, by camera id (the same result as :func:`read_colmap_cameras`).
+
+    COLMAP's binary layout, little-endian: ``uint64`` number of cameras, then per camera ``int32 camera_id``,
+    ``int32 model_id`` (:data:`COLMAP_MODEL_IDS`), ``uint64 width``, ``uint64 height`` and the model's ``float64``
+    parameters. The models of :data:`COLMAP_CAMERA_MODELS` are read; lens distortion is dropped with a warning, as
+    for text models.
 
     Args:
-        folder: the folder holding ``cameras.txt`` and ``images.txt`` (e.g. ``sparse/0`` after
-            ``colmap model_converter --output_type TXT``).
+        path: the ``cameras.bin`` file.
+
+    Returns:
+        ``{camera_id: ColmapCamera}``.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        CalibrationFormatError: a truncated file, an unknown or unsupported camera model id, bytes left over, or a
+            file of another format (a text model, say); the message names the file and the byte offset.
+
+    Shape:
+        - Output values: ``K`` :math:`(3, 3)`
+
+    Example:
+        >>> import struct, tempfile
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     path = Path(folder) / "cameras.bin"
+        ...     _ = path.write_bytes(struct.pack("<QiiQQ4d", 1, 7, 1, 640, 480, 500, 510, 320, 240))
+        ...     cams = read_colmap_cameras_binary(path)
+        >>> cams[7].model, cams[7].K[1, 1].item(), cams[7].height
+        ('PINHOLE', 510.0, 480)
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"calibration file not found: {path}")
+    reader = _BinaryReader(path, "cameras.bin")
+    number = reader.count(24, "cameras")
+    cameras: dict[int, ColmapCamera] = {}
+    distorted: list[int] = []
+    for _ in range(number):
+        start = reader.offset
+        camera_id, model_id, width, height = reader.read("iiQQ", "a camera record")
+        if model_id not in COLMAP_MODEL_IDS:
+            raise reader.fail(f"camera {camera_id} has the unknown model id {model_id} (COLMAP's ids are "
+                              f"0..{max(COLMAP_MODEL_IDS)}); a corrupt file, or another format or version", start)
+        model, count = COLMAP_MODEL_IDS[model_id]
+        if model not in COLMAP_CAMERA_MODELS:
+            raise reader.fail(f"camera {camera_id}: camera model {model} (id {model_id}) is not supported; use one of "
+                              f"{sorted(COLMAP_CAMERA_MODELS)} (or undistort the model with `colmap image_undistorter`)",
+                              start)
+        params = list(reader.read(f"{count}d", f"the {count} parameters of camera {camera_id}"))
+        if camera_id in cameras:
+            raise reader.fail(f"camera {camera_id} appears twice")
+        if not all(math.isfinite(value) for value in params):
+            raise reader.fail(f"camera {camera_id} has a non-finite parameter {params}")
+        if any(value != 0.0 for name, value in zip(COLMAP_CAMERA_MODELS[model], params) if name[0] in "kp"):
+            distorted.append(camera_id)
+        cameras[camera_id] = ColmapCamera(camera_id, model, int(width), int(height), tuple(params),
+                                          _colmap_intrinsics(model, params))
+    reader.finish()
+    if distorted:
+        warnings.warn(
+            f"{path}: lens distortion of camera(s) {distorted} is ignored; K keeps the pinhole part only "
+            "(undistort the images for exact epipolar geometry)",
+            UserWarning,
+            stacklevel=2,
+        )
+    return cameras
+
+
+def read_colmap_images_binary(path: PathLike) -> dict[str, ColmapImage]:
+    r"""Images of a COLMAP binary model's ``images.bin``, by image name (the same result as :func:`read_colmap_images`).
+
+    COLMAP's binary layout, little-endian: ``uint64`` number of images, then per image ``int32 image_id``,
+    ``float64 qvec[4]`` (QW QX QY QZ), ``float64 tvec[3]``, ``int32 camera_id``, the name as null-terminated UTF-8,
+    ``uint64`` number of 2D points and that many ``(float64 x, float64 y, int64 point3D_id)``.
+
+    Args:
+        path: the ``images.bin`` file.
+
+    Returns:
+        ``{name: ColmapImage}`` in file order.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        CalibrationFormatError: a truncated file, a zero quaternion, an image name leaving the image folder or
+            appearing twice, bytes left over, or a file of another format (naming the file and the byte offset).
+
+    Shape:
+        - Output values: ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`
+
+    Example:
+        >>> import struct, tempfile
+        >>> record = struct.pack("<i4d3di", 1, 1, 0, 0, 0, 0.5, 0, 0, 3) + b"a.jpg\x00"
+        >>> points = struct.pack("<Q", 2) + struct.pack("<ddq", 10, 20, 7) + struct.pack("<ddq", 30, 40, -1)
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     path = Path(folder) / "images.bin"
+        ...     _ = path.write_bytes(struct.pack("<Q", 1) + record + points)
+        ...     images = read_colmap_images_binary(path)
+        >>> images["a.jpg"].t.tolist(), images["a.jpg"].camera_id, images["a.jpg"].point3d_ids
+        ([0.5, 0.0, 0.0], 3, frozenset({7}))
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"calibration file not found: {path}")
+    reader = _BinaryReader(path, "images.bin")
+    number = reader.count(4 + 56 + 4 + 1 + 8, "images")
+    images: dict[str, ColmapImage] = {}
+    for _ in range(number):
+        image_id, *pose, camera_id = reader.read("i4d3di", "an image record")
+        name = reader.name()
+        try:
+            check_image_name(name, path)
+        except CalibrationFormatError as error:
+            raise reader.fail(str(error).split(": ", 1)[1]) from None
+        num_points = reader.count(24, f"2D points of image {name!r}")
+        ids = set(reader.point3d_ids(num_points).tolist())
+        ids.discard(-1)
+        quaternion = torch.tensor(pose[:4], dtype=torch.float64)
+        if not bool(quaternion.norm() > 0) or not bool(torch.isfinite(quaternion).all()):
+            raise reader.fail(f"image {name!r} has the quaternion {pose[:4]} (zero or not finite)")
+        if name in images:
+            raise reader.fail(f"image {name!r} appears twice")
+        images[name] = ColmapImage(
+            int(image_id), name, int(camera_id), quaternion_to_rotation_matrix(quaternion),
+            torch.tensor(pose[4:], dtype=torch.float64), frozenset(ids),
+        )
+    reader.finish()
+    return images
+
+
+def colmap_model_files(folder: PathLike) -> tuple[Path, Path]:
+    """The ``(cameras, images)`` files of a COLMAP model folder: the text model where ``cameras.txt`` and
+    ``images.txt`` exist, else the binary ``cameras.bin`` and ``images.bin``.
+
+    Raises:
+        FileNotFoundError: the folder holds neither model complete (the message says which file is missing).
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     for name in ("cameras.bin", "images.bin"):
+        ...         _ = (Path(folder) / name).write_bytes(b"")
+        ...     [path.name for path in colmap_model_files(folder)]
+        ['cameras.bin', 'images.bin']
+    """
+    folder = Path(folder)
+    for suffix in (".txt", ".bin"):
+        cameras, images = folder / f"cameras{suffix}", folder / f"images{suffix}"
+        if cameras.is_file() and images.is_file():
+            return cameras, images
+    found = sorted(p.name for p in folder.glob("*") if p.name in {"cameras.txt", "images.txt", "cameras.bin",
+                                                                 "images.bin"}) if folder.is_dir() else []
+    raise FileNotFoundError(
+        f"COLMAP model: {folder} holds neither a text model (cameras.txt + images.txt) nor a binary one "
+        f"(cameras.bin + images.bin); found {found or 'none of them'}"
+    )
+
+
+def read_colmap_cameras_any(path: PathLike) -> dict[int, ColmapCamera]:
+    """:func:`read_colmap_cameras_binary` for a ``.bin`` file, :func:`read_colmap_cameras` otherwise."""
+    return read_colmap_cameras_binary(path) if _is_binary_path(Path(path)) else read_colmap_cameras(path)
+
+
+def read_colmap_images_any(path: PathLike) -> dict[str, ColmapImage]:
+    """:func:`read_colmap_images_binary` for a ``.bin`` file, :func:`read_colmap_images` otherwise."""
+    return read_colmap_images_binary(path) if _is_binary_path(Path(path)) else read_colmap_images(path)
+
+
+def read_colmap_model(folder: PathLike) -> dict[str, CameraPose]:
+    r"""The calibrated images of a COLMAP model folder, text or binary, by image name.
+
+    The text model (``cameras.txt`` + ``images.txt``) is read where both files exist, else the binary one
+    (``cameras.bin`` + ``images.bin``, what ``colmap mapper`` writes): :func:`colmap_model_files`.
+
+    Args:
+        folder: the model folder (e.g. ``sparse/0``).
 
     Returns:
         ``{name: CameraPose(K, R, t)}``, float64, world to camera.
 
     Raises:
-        FileNotFoundError: a file is missing (binary models must be converted to text first).
-        CalibrationFormatError: a malformed line, or an image whose camera id is not in ``cameras.txt``.
+        FileNotFoundError: the folder holds neither model complete.
+        CalibrationFormatError: a malformed line or record (naming the file), or an image whose camera id the
+            cameras file does not define.
 
     Shape:
         - Output values: ``K`` :math:`(3, 3)`, ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`
@@ -432,20 +703,14 @@ def read_colmap_model(folder: PathLike) -> dict[str, CameraPose]:
         >>> poses["a.jpg"].K[0].tolist()
         [500.0, 0.0, 320.0]
     """
-    folder = Path(folder)
-    for name in ("cameras.txt", "images.txt"):
-        if not (folder / name).is_file():
-            hint = " (convert a binary model with `colmap model_converter --output_type TXT`)" if (
-                folder / name.replace(".txt", ".bin")).is_file() else ""
-            raise FileNotFoundError(f"COLMAP text model: no {folder / name}{hint}")
-    cameras = read_colmap_cameras(folder / "cameras.txt")
-    images = read_colmap_images(folder / "images.txt")
+    cameras_path, images_path = colmap_model_files(folder)
+    cameras = read_colmap_cameras_any(cameras_path)
+    images = read_colmap_images_any(images_path)
     poses = {}
     for name, image in images.items():
         if image.camera_id not in cameras:
             raise CalibrationFormatError(
-                f"{folder / 'images.txt'}: image {name!r} uses camera {image.camera_id}, which "
-                f"{folder / 'cameras.txt'} does not define"
+                f"{images_path}: image {name!r} uses camera {image.camera_id}, which {cameras_path} does not define"
             )
         poses[name] = CameraPose(cameras[image.camera_id].K.clone(), image.R, image.t)
     return poses
@@ -667,3 +932,105 @@ def progress(iterable: Iterable[Any], total: Optional[int], description: str, en
 
         return counter()
     return tqdm(iterable, total=total, desc=description, unit=unit)
+
+
+# ----------------------------------------------------------------------------- EXIF intrinsics
+#: The long side of a 35 mm film frame in millimetres: ``FocalLengthIn35mmFilm`` is relative to it.
+FILM_35MM_LONG_SIDE_MM = 36.0
+
+#: EXIF tags read by :func:`exif_intrinsics` (in the Exif sub-IFD 0x8769).
+_EXIF_IFD = 0x8769
+_FOCAL_LENGTH = 0x920A
+_FOCAL_LENGTH_35MM = 0xA405
+_FOCAL_PLANE_X_RESOLUTION = 0xA20E
+_FOCAL_PLANE_RESOLUTION_UNIT = 0xA210
+_PIXEL_X_DIMENSION = 0xA002
+_PIXEL_Y_DIMENSION = 0xA003
+#: FocalPlaneResolutionUnit -> millimetres per unit (2: inch, 3: centimetre, 4: millimetre, 5: micrometre).
+_RESOLUTION_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 1e-3}
+
+
+def _positive(value: Any) -> Optional[float]:
+    try:
+        number = float(value)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return None
+    return number if math.isfinite(number) and number > 0 else None
+
+
+def exif_intrinsics(path: PathLike, width: int, height: int, dtype: torch.dtype = torch.float64) -> Optional[torch.Tensor]:
+    r"""Pinhole intrinsics of a photo from its EXIF focal length, or ``None`` when its EXIF holds none.
+
+    The focal length in pixels comes, in this order, from
+
+    1. ``FocalLengthIn35mmFilm`` :math:`f_{35}`: :math:`f = f_{35} / 36 \cdot \max(W, H)` (36 mm is the long side
+       of a 35 mm frame);
+    2. ``FocalLength`` in mm with ``FocalPlaneXResolution`` and ``FocalPlaneResolutionUnit`` (pixels per unit on
+       the sensor): :math:`f = f_{mm} \cdot 	ext{pixels per mm}`, rescaled from the sensor's pixel size
+       (``PixelXDimension`` / ``PixelYDimension``, or the file's size) to ``max(width, height)``.
+
+    ``FocalLength`` alone (no sensor size) gives nothing. The principal point is the image centre
+    :math:`((W - 1) / 2, (H - 1) / 2)`, square pixels, no distortion: an approximation, better than a guess
+    (:func:`kornia_fn.matching.approximate_intrinsics`), worse than a calibration.
+
+    Args:
+        path: the image file (JPEG, TIFF, ... whatever Pillow reads EXIF from).
+        width: width in pixels of the image the intrinsics are for (after any resize).
+        height: its height in pixels.
+        dtype: the output dtype.
+
+    Returns:
+        ``K`` :math:`(3, 3)`, or ``None`` (no EXIF, no usable focal length, a zero or non-finite value, or a file
+        Pillow cannot read; Pillow missing gives ``None`` with a warning).
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        ValueError: ``width`` or ``height`` is not positive.
+
+    Shape:
+        - Output: :math:`(3, 3)`
+
+    Example:
+        >>> import tempfile
+        >>> from PIL import Image
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     exif = Image.Exif()
+        ...     exif.get_ifd(0x8769)[0xA405] = 27  # FocalLengthIn35mmFilm: 27 mm
+        ...     Image.new("RGB", (64, 48)).save(Path(folder) / "a.jpg", exif=exif)
+        ...     K = exif_intrinsics(Path(folder) / "a.jpg", 64, 48)
+        >>> K[0].tolist()
+        [48.0, 0.0, 31.5]
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no image file {path}")
+    if width <= 0 or height <= 0:
+        raise ValueError(f"exif_intrinsics: image size must be positive, got {width} x {height}")
+    try:
+        from PIL import Image, UnidentifiedImageError
+    except ImportError:  # pragma: no cover - Pillow comes with the train extra
+        warnings.warn("exif_intrinsics: Pillow is not installed (pip install pillow); no EXIF read", UserWarning,
+                      stacklevel=2)
+        return None
+    try:
+        with Image.open(path) as image:
+            file_size = image.size
+            exif = image.getexif().get_ifd(_EXIF_IFD)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
+        return None
+    side = max(width, height)
+    focal = None
+    f35 = _positive(exif.get(_FOCAL_LENGTH_35MM))
+    if f35 is not None:
+        focal = f35 / FILM_35MM_LONG_SIDE_MM * side
+    else:
+        f_mm = _positive(exif.get(_FOCAL_LENGTH))
+        resolution = _positive(exif.get(_FOCAL_PLANE_X_RESOLUTION))
+        unit_mm = _RESOLUTION_UNIT_MM.get(exif.get(_FOCAL_PLANE_RESOLUTION_UNIT, 2))
+        if f_mm is not None and resolution is not None and unit_mm is not None:
+            sensor_side = max(_positive(exif.get(_PIXEL_X_DIMENSION)) or 0.0,
+                              _positive(exif.get(_PIXEL_Y_DIMENSION)) or 0.0) or float(max(file_size))
+            focal = f_mm * resolution / unit_mm * side / sensor_side
+    if focal is None or not math.isfinite(focal):
+        return None
+    return _intrinsics(focal, focal, (width - 1) / 2, (height - 1) / 2).to(dtype)

@@ -122,7 +122,8 @@ def test_missing_files(tmp_path: Path) -> None:
         read_middlebury_par(tmp_path / "nope_par.txt")
     (tmp_path / "images.bin").write_bytes(b"")
     _write(tmp_path / "cameras.txt", "")
-    with pytest.raises(FileNotFoundError, match="model_converter"):
+    # half a text model and half a binary one: neither is complete, and the message lists what it found
+    with pytest.raises(FileNotFoundError, match=r"neither a text model .*found \['cameras.txt', 'images.bin'\]"):
         read_colmap_model(tmp_path)
 
 

@@ -2,7 +2,7 @@
 
 Pipeline, OANet's protocol:
 
-1. cameras from a Middlebury ``*_par.txt`` file or a COLMAP text model (:mod:`kornia_fn.io`);
+1. cameras from a Middlebury ``*_par.txt`` file or a COLMAP model (text or binary) (:mod:`kornia_fn.io`);
 2. image pairs by relative rotation angle (``--pairs-by rotation``, between ``--min-angle`` and ``--max-angle``
    degrees) or, for COLMAP, by the number of 3D points both images observe (``--pairs-by covisibility``);
 3. SIFT, 2000 keypoints per image (OpenCV's with ``contrastThreshold=1e-5`` by default, as OANet's dumps, or
@@ -47,8 +47,9 @@ from kornia_fn.io import (
     CameraPose,
     ImagePair,
     image_file,
-    read_colmap_cameras,
-    read_colmap_images,
+    colmap_model_files,
+    read_colmap_cameras_any,
+    read_colmap_images_any,
     read_colmap_model,
     read_middlebury_par,
     read_image,
@@ -244,7 +245,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--images", type=Path, required=True, help="folder the image names are relative to")
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--middlebury", type=Path, metavar="PAR.txt", help="a Middlebury *_par.txt camera file")
-    source.add_argument("--colmap", type=Path, metavar="DIR", help="a COLMAP text model (cameras.txt, images.txt)")
+    source.add_argument("--colmap", type=Path, metavar="DIR", help="a COLMAP model folder, text (cameras.txt, images.txt) or binary (.bin)")
     parser.add_argument("--out", type=Path, required=True, help="the .hdf5 file to write")
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     parser.add_argument("--pairs-by", choices=("rotation", "covisibility"), default="rotation",
@@ -299,8 +300,9 @@ def _dump_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         pairs = select_pairs_by_rotation(poses, min_angle, max_angle)
     else:
         poses = read_colmap_model(args.colmap)
-        cameras = read_colmap_cameras(args.colmap / "cameras.txt")
-        images = read_colmap_images(args.colmap / "images.txt")
+        cameras_file, images_file = colmap_model_files(args.colmap)  # text or binary
+        cameras = read_colmap_cameras_any(cameras_file)
+        images = read_colmap_images_any(images_file)
         sizes = {name: (cameras[image.camera_id].width, cameras[image.camera_id].height)
                  for name, image in images.items()}
         if by_rotation:
