@@ -1,6 +1,7 @@
 """`FNFilter`: FN-Net as a drop-in filter for Kornia's matchers, dict in, dict out.
 
-The input is one dict, in one of three layouts, with the pixel intrinsics ``K0``, ``K1`` of both cameras:
+The input is one dict, in one of three layouts, with the pixel intrinsics ``K0``, ``K1`` of both cameras (or,
+for uncalibrated images, without them: the fundamental-matrix mode of :mod:`kornia_fn.fundamental`):
 
 - a matching dict of :class:`kornia.feature.LoFTR` / :class:`kornia.feature.LocalFeatureMatcher` /
   :func:`kornia_fn.matching.sift_matches`: ``keypoints0``, ``keypoints1`` ``(M, 2)`` and ``batch_indexes``
@@ -24,6 +25,12 @@ from torch import nn
 
 from .checks import check_batch_indexes, check_intrinsics, check_keypoints, check_side
 from .errors import InputError, InputKeyError, InputTypeError
+from .fundamental import (
+    extent_intrinsics,
+    fundamental_from_normalized,
+    guided_ransac_fundamental_from_config,
+    image_size_intrinsics,
+)
 from .geometry import (
     MIN_CORRESPONDENCES,
     eight_point_is_degenerate,
@@ -36,7 +43,14 @@ from .pretrained import load_checkpoint
 from .ransac import GuidedRansacConfig
 from .robust import mean_focal
 
-__all__ = ["FNFilter", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter"]
+__all__ = ["FNFilter", "MODES", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter"]
+
+#: What FNFilter estimates: ``"essential"`` (E, F, R, t; needs K0, K1), ``"fundamental"`` (F in pixels only, no
+#: intrinsics), or ``"auto"``: essential when the input has K0 and K1, fundamental when it has neither.
+MODES = ("auto", "essential", "fundamental")
+
+#: The image-size keys of F mode: ``image_size0/1`` hold ``(width, height)``, ``hw0/hw1`` hold ``(height, width)``.
+IMAGE_SIZE_KEYS = {"image_size": "(width, height)", "hw": "(height, width)"}
 
 #: The side inputs FNFilter can feed the network, and what each one must hold.
 SIDE_INFO = {
@@ -86,6 +100,38 @@ def _as_batched_intrinsics(K: torch.Tensor, name: str, num_pairs: int, dtype: to
     return K.to(dtype)
 
 
+def _image_sizes(data: Mapping[str, Any], num_pairs: Optional[int]) -> Optional[tuple[torch.Tensor, torch.Tensor]]:
+    """F mode's ``(width, height)`` of both images from ``image_size0/1`` or ``hw0/hw1``, float64 ``(B, 2)`` (a
+    ``(2,)`` size is repeated for the ``num_pairs`` pairs, or kept ``(1, 2)`` when ``num_pairs`` is None), or
+    ``None`` when the input has neither (the keypoints' extent is used)."""
+    given = [prefix for prefix in IMAGE_SIZE_KEYS if f"{prefix}0" in data or f"{prefix}1" in data]
+    if not given:
+        return None
+    if len(given) > 1:
+        raise InputError("FNFilter: give the image sizes as image_size0/1 (width, height) or as hw0/hw1 "
+                         "(height, width), not both.")
+    prefix = given[0]
+    sizes = []
+    for index in (0, 1):
+        key = f"{prefix}{index}"
+        if key not in data:
+            raise InputKeyError(f"FNFilter: the input has {prefix}{1 - index} but no {key}; give both images' sizes "
+                                f"{IMAGE_SIZE_KEYS[prefix]}.")
+        value = torch.as_tensor(data[key], dtype=torch.float64)
+        if value.ndim not in (1, 2) or value.shape[-1] != 2:
+            raise InputError(f"FNFilter: {key} must hold {IMAGE_SIZE_KEYS[prefix]} per pair, shape (2,) or (B, 2); "
+                             f"got {tuple(value.shape)}.")
+        if not bool(torch.isfinite(value).all()) or not bool((value > 0).all()):
+            raise InputError(f"FNFilter: {key} must be positive image sizes in pixels, got {value.tolist()}.")
+        value = value if prefix == "image_size" else value.flip(-1)
+        if value.ndim == 1:
+            value = value.expand(num_pairs or 1, 2) if num_pairs is not None else value[None]
+        if num_pairs is not None and value.shape[0] != num_pairs:
+            raise InputError(f"FNFilter: {key} holds {value.shape[0]} sizes for {num_pairs} pairs.")
+        sizes.append(value)
+    return sizes[0], sizes[1]
+
+
 def _geometry_dtype(dtype: torch.dtype) -> torch.dtype:
     """float64 input stays float64; every other float (16-bit included) runs the geometry in float32."""
     return torch.float64 if dtype == torch.float64 else torch.float32
@@ -111,6 +157,10 @@ class FNFilter(nn.Module):
             length, local optimization; batched in torch, on the network's device, not differentiable. ``None``: the
             network's own differentiable weighted eight-point (training, fine-tuning). ``"auto"`` (default): guided
             for pretrained weights, ``None`` otherwise.
+        mode: what to estimate, one of :data:`MODES`. ``"essential"``: ``E``, ``F``, ``R``, ``t`` from the
+            intrinsics ``K0``, ``K1`` (an input without them is an error). ``"fundamental"``: uncalibrated images,
+            only ``F`` in pixels (:mod:`kornia_fn.fundamental`; ``K0``, ``K1`` are ignored if given). ``"auto"``
+            (default): essential when the input has ``K0`` and ``K1``, fundamental when it has neither.
         **model_kwargs: passed to :class:`~kornia_fn.model.FNNet` when neither ``model`` nor a checkpoint is
             given.
 
@@ -126,7 +176,16 @@ class FNFilter(nn.Module):
         ``valid`` is False for a pair with fewer than 8 correspondences (not run: weights 0, inliers False), a
         pair whose outputs are not finite, or one whose inliers are degenerate for the eight-point (identical or
         collinear points); its ``E``, ``F``, ``R``, ``t`` are NaN. Unbatched input gives unbatched output, in
-        the keypoints' dtype.
+        the keypoints' dtype. ``mode`` (a string) says which mode ran: ``"essential"`` or ``"fundamental"``.
+
+        In the **fundamental mode** the output has no ``E``, ``R`` and ``t`` (the keys are absent: without
+        intrinsics there is no pose). The keypoints are normalized by pseudo-intrinsics from the image sizes
+        ``image_size0``, ``image_size1`` (``(width, height)``, shape ``(2,)`` or ``(B, 2)``) or ``hw0``, ``hw1``
+        (``(height, width)``), else from the keypoints' bounding box
+        (:func:`~kornia_fn.fundamental.image_size_intrinsics`, :func:`~kornia_fn.fundamental.extent_intrinsics`);
+        ``F`` is in pixels, unit Frobenius norm, :math:`u_1^\top F u_0 = 0`; the robust step is
+        :func:`~kornia_fn.fundamental.guided_ransac_fundamental` (the same settings, eight-point samples, Sampson
+        distance in pixels) and ``robust=None`` gives the network's own differentiable weighted eight-point on F.
 
     Shape:
         - keypoints0, keypoints1: :math:`(B, N, 2)`, :math:`(N, 2)` or, with ``batch_indexes``, :math:`(M, 2)`
@@ -150,9 +209,13 @@ class FNFilter(nn.Module):
         logit_threshold: float = 0.0,
         model: Optional[FNNet] = None,
         robust: Robust = "auto",
+        mode: str = "auto",
         **model_kwargs: Any,
     ) -> None:
         super().__init__()
+        if mode not in MODES:
+            raise InputError(f"FNFilter: unknown mode={mode!r}; choose from {list(MODES)}.")
+        self.mode = mode
         side_info = tuple(side_info)
         if pretrained is not False:
             if model is not None or model_kwargs:
@@ -182,15 +245,24 @@ class FNFilter(nn.Module):
                 f"FNFilter takes one dict {{'keypoints0', 'keypoints1', 'K0', 'K1', ...}}, got {type(data).__name__}: "
                 "call fn({'keypoints0': kp0, 'keypoints1': kp1, 'K0': K0, 'K1': K1})."
             )
-        missing = [key for key in ("keypoints0", "keypoints1", "K0", "K1") if key not in data]
+        has_K = [key for key in ("K0", "K1") if key in data]
+        fundamental = self.mode == "fundamental" or (self.mode == "auto" and not has_K)
+        needed = ("keypoints0", "keypoints1") if fundamental else ("keypoints0", "keypoints1", "K0", "K1")
+        missing = [key for key in needed if key not in data]
         if missing:
+            uncalibrated = (" For uncalibrated images leave out both K0 and K1 (mode='auto') or use "
+                            "FNFilter(mode='fundamental'): F only, no pose.") if self.mode != "fundamental" else ""
             raise InputKeyError(
-                f"FNFilter: the input dict has no {missing} (keys: {sorted(data)}); it needs 'keypoints0', "
-                "'keypoints1' and the pixel intrinsics 'K0', 'K1' (add them to a matcher's output dict)."
+                f"FNFilter(mode={self.mode!r}): the input dict has no {missing} (keys: {sorted(data)}); it needs "
+                "'keypoints0', 'keypoints1'" + ("" if fundamental else " and the pixel intrinsics 'K0', 'K1' (add "
+                                                "them to a matcher's output dict).") + uncalibrated
             )
         if "batch_indexes" in data:
-            return self._forward_flat(data)
-        return self._forward_batched(data)
+            out = self._forward_flat(data, fundamental)
+        else:
+            out = self._forward_batched(data, fundamental)
+        out["mode"] = "fundamental" if fundamental else "essential"
+        return out
 
     def _side_tensor(self, data: Mapping[str, torch.Tensor], shape: torch.Size) -> Optional[torch.Tensor]:
         """The side inputs the network takes, read by name and stacked ``shape + (S,)``."""
@@ -222,7 +294,7 @@ class FNFilter(nn.Module):
             "coordinates only."
         )
 
-    def _forward_batched(self, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def _forward_batched(self, data: Mapping[str, torch.Tensor], fundamental: bool = False) -> dict[str, Any]:
         keypoints0, keypoints1 = data["keypoints0"], data["keypoints1"]
         check_keypoints(keypoints0, "keypoints0")
         check_keypoints(keypoints1, "keypoints1")
@@ -231,32 +303,49 @@ class FNFilter(nn.Module):
                 f"FNFilter: keypoints0 {tuple(keypoints0.shape)} and keypoints1 {tuple(keypoints1.shape)} "
                 "must have the same shape (one row per match)."
             )
-        K0, K1 = data["K0"], data["K1"]
+        K0, K1 = (None, None) if fundamental else (data["K0"], data["K1"])
         unbatched = keypoints0.ndim == 2
         side = self._side_tensor(data, keypoints0.shape[:-1])
+        sizes = _image_sizes(data, 1 if unbatched else keypoints0.shape[0]) if fundamental else None
         if unbatched:
             for name, K in (("K0", K0), ("K1", K1)):
                 if isinstance(K, torch.Tensor) and K.ndim == 3:
                     raise InputError(f"FNFilter: unbatched keypoints (N, 2) take unbatched intrinsics (3, 3); {name} is {tuple(K.shape)}.")
+            if sizes is not None and any(torch.as_tensor(data[key]).ndim == 2 for key in data
+                                         if key[:-1] in IMAGE_SIZE_KEYS and key[-1:] in "01"):
+                raise InputError("FNFilter: unbatched keypoints (N, 2) take one image size (2,) per image.")
             keypoints0, keypoints1 = keypoints0[None], keypoints1[None]
             side = None if side is None else side[None]
         num_pairs, n = keypoints0.shape[:2]
         mask = torch.ones(num_pairs, n, dtype=torch.bool, device=keypoints0.device)
-        out = self._run(keypoints0, keypoints1, K0, K1, side, mask)
+        out = self._run(keypoints0, keypoints1, K0, K1, side, mask, sizes)
         if unbatched:
             out = {key: value[0] for key, value in out.items()}
         return out
 
-    def _forward_flat(self, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def _forward_flat(self, data: Mapping[str, torch.Tensor], fundamental: bool = False) -> dict[str, Any]:
         kp0, kp1 = data["keypoints0"], data["keypoints1"]
         check_keypoints(kp0, "keypoints0", flat=True)
         check_keypoints(kp1, "keypoints1", flat=True)
         if kp0.shape != kp1.shape:
             raise InputError(f"FNFilter: keypoints0 {tuple(kp0.shape)} and keypoints1 {tuple(kp1.shape)} differ.")
-        K0 = data["K0"]
-        check_intrinsics(K0, "K0")
-        batch_indexes = check_batch_indexes(data["batch_indexes"], kp0.shape[0], K0.shape[0] if K0.ndim == 3 else None)
-        num_pairs = K0.shape[0] if K0.ndim == 3 else (int(batch_indexes.max()) + 1 if batch_indexes.numel() else 1)
+        if fundamental:
+            K0 = K1 = None
+            sizes = _image_sizes(data, None)  # (B, 2) sizes state the number of pairs, like (B, 3, 3) intrinsics
+            per_pair = sizes is not None and any(torch.as_tensor(data[f"{prefix}0"]).ndim == 2
+                                                 for prefix in IMAGE_SIZE_KEYS if f"{prefix}0" in data)
+            if sizes is not None and sizes[0].shape[0] != sizes[1].shape[0]:
+                raise InputError(f"FNFilter: the image sizes of image 0 and 1 hold {sizes[0].shape[0]} and "
+                                 f"{sizes[1].shape[0]} pairs.")
+            stated = sizes[0].shape[0] if per_pair else None
+        else:
+            K0, K1, sizes = data["K0"], data["K1"], None
+            check_intrinsics(K0, "K0")
+            stated = K0.shape[0] if K0.ndim == 3 else None
+        batch_indexes = check_batch_indexes(data["batch_indexes"], kp0.shape[0], stated)
+        num_pairs = stated if stated is not None else (int(batch_indexes.max()) + 1 if batch_indexes.numel() else 1)
+        if sizes is not None and sizes[0].shape[0] != num_pairs:
+            sizes = tuple(size[:1].expand(num_pairs, 2) for size in sizes)
         flat_side = self._side_tensor(data, kp0.shape[:1])
         # Scatter the flat matches into a padded (B, N_max) batch: slot = rank of the match within its pair.
         counts = torch.bincount(batch_indexes, minlength=num_pairs)
@@ -272,7 +361,7 @@ class FNFilter(nn.Module):
 
         mask = to_padded(torch.ones_like(batch_indexes, dtype=torch.bool))
         side = None if flat_side is None else to_padded(flat_side)
-        out = self._run(to_padded(kp0), to_padded(kp1), K0, data["K1"], side, mask)
+        out = self._run(to_padded(kp0), to_padded(kp1), K0, K1, side, mask, sizes)
         for key in ("logits", "weights", "inliers", "network_inliers"):
             out[key] = out[key][batch_indexes, slots]
         return out
@@ -281,16 +370,25 @@ class FNFilter(nn.Module):
         self,
         keypoints0: torch.Tensor,
         keypoints1: torch.Tensor,
-        K0: torch.Tensor,
-        K1: torch.Tensor,
+        K0: Optional[torch.Tensor],
+        K1: Optional[torch.Tensor],
         side: Optional[torch.Tensor],
         mask: torch.Tensor,
+        sizes: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
     ) -> dict[str, torch.Tensor]:
-        """Network and pose on a padded batch; pairs with too few matches are left out and marked invalid."""
+        """Network and pose on a padded batch; pairs with too few matches are left out and marked invalid.
+
+        ``K0 = K1 = None`` is the fundamental mode: pseudo-intrinsics from ``sizes`` or the keypoints' extent."""
         num_pairs, n = keypoints0.shape[:2]
         out_dtype, device = keypoints0.dtype, keypoints0.device
         dtype = _geometry_dtype(out_dtype)
         keypoints0, keypoints1 = keypoints0.to(dtype), keypoints1.to(dtype)
+        fundamental = K0 is None
+        if fundamental:
+            if sizes is not None:
+                K0, K1 = (image_size_intrinsics(size.to(device)).to(dtype) for size in sizes)
+            else:
+                K0, K1 = extent_intrinsics(keypoints0, mask), extent_intrinsics(keypoints1, mask)
         K0 = _as_batched_intrinsics(K0, "K0", num_pairs, dtype)
         K1 = _as_batched_intrinsics(K1, "K1", num_pairs, dtype)
         valid = mask.sum(dim=1) >= MIN_CORRESPONDENCES
@@ -311,8 +409,13 @@ class FNFilter(nn.Module):
             sub_logits = net["logits"][-1].to(dtype)
             sub_E = net["E"][-1].to(dtype)
             with torch.autocast(device.type, enabled=False):  # only the network runs under a caller's autocast
-                sub_E, sub_R, sub_t, support = self._fit_pose(sub_logits, sub_E, x0, x1, sub_mask, K0[run], K1[run])
-                sub_F = unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
+                if fundamental:
+                    sub_F, support = self._fit_fundamental(sub_logits, sub_E, keypoints0[run], keypoints1[run],
+                                                           sub_mask, K0[run], K1[run])
+                    sub_E, sub_R, sub_t = sub_F, nan[run], t[run]  # placeholders, dropped from the output
+                else:
+                    sub_E, sub_R, sub_t, support = self._fit_pose(sub_logits, sub_E, x0, x1, sub_mask, K0[run], K1[run])
+                    sub_F = unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
                 sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, support, sub_mask)
             if self.robust is not None:
                 robust_inliers = robust_inliers.index_put((run,), support)
@@ -330,7 +433,8 @@ class FNFilter(nn.Module):
         weights = logits_to_weights(logits)
         network_inliers = (logits > self.logit_threshold) & real
         inliers = network_inliers if self.robust is None else robust_inliers & real
-        out = {"logits": logits, "weights": weights, "E": E, "F": F, "R": R, "t": t}
+        out = {"logits": logits, "weights": weights, "F": F} if fundamental else {
+            "logits": logits, "weights": weights, "E": E, "F": F, "R": R, "t": t}
         out = {key: value.to(out_dtype) for key, value in out.items()}
         return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
 
@@ -355,6 +459,24 @@ class FNFilter(nn.Module):
             weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
             fit = self.robust(x0, x1, weights, mask, focal=mean_focal(K0, K1))
         return fit.E.to(E.dtype), fit.R.to(E.dtype), fit.t.to(E.dtype), fit.inliers & fit.valid[:, None]
+
+    def _fit_fundamental(
+        self,
+        logits: torch.Tensor,
+        F_normalized: torch.Tensor,
+        keypoints0: torch.Tensor,
+        keypoints1: torch.Tensor,
+        mask: torch.Tensor,
+        K0: torch.Tensor,
+        K1: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """F mode: F in pixels and its support, from the robust step or the network's own (differentiable) F."""
+        if self.robust is None:
+            return fundamental_from_normalized(F_normalized, K0, K1), logits_to_weights(logits) > 0
+        with torch.no_grad():
+            weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
+            fit = guided_ransac_fundamental_from_config(self.robust, keypoints0, keypoints1, weights, mask)
+        return fit.F.to(F_normalized.dtype), fit.inliers & fit.valid[:, None]
 
     @staticmethod
     def _is_sound(

@@ -29,12 +29,15 @@ __all__ = [
     "MIN_POSE_POINTS",
     "classification_metrics",
     "classification_metrics_per_pair",
+    "epipolar_line_distance",
     "evaluate_poses",
+    "fundamental_error",
     "oanet_map",
     "pose_accuracy",
     "pose_auc",
     "pose_error",
     "pose_errors_from_essential",
+    "sampson_correction",
     "rotation_angle",
     "rotation_error",
     "summarize_classification",
@@ -524,3 +527,117 @@ def pose_errors_from_essential(
     err = pose_error(R, t, R_gt.to(torch.float64), t_gt.to(torch.float64))
     err = torch.where(ok, err, torch.full_like(err, FAILURE_ERROR))
     return err.to(out_dtype)
+
+
+# ----------------------------------------------------------------------------- fundamental matrices (pixels)
+def _homogeneous(x: torch.Tensor) -> torch.Tensor:
+    return torch.cat([x, torch.ones_like(x[..., :1])], dim=-1)
+
+
+def epipolar_line_distance(kp0: torch.Tensor, kp1: torch.Tensor, F: torch.Tensor) -> torch.Tensor:
+    r"""Mean distance in pixels of each correspondence to its two epipolar lines under ``F``.
+
+    :math:`\tfrac12 (d(u_1, F u_0) + d(u_0, F^\top u_1))` with :math:`d` the point-to-line distance, for
+    :math:`u_1^\top F u_0 = 0`. Independent of the scale of ``F``.
+
+    Shape:
+        - kp0, kp1: :math:`(B, N, 2)` pixels
+        - F: :math:`(B, 3, 3)`
+        - Output: :math:`(B, N)`
+
+    Example:
+        >>> F = torch.tensor([[[0., 0., 0.], [0., 0., -1.], [0., 1., 0.]]])  # a horizontal shift: rows match
+        >>> epipolar_line_distance(torch.tensor([[[5., 2.]]]), torch.tensor([[[9., 5.]]]), F)
+        tensor([[3.]])
+    """
+    x0, x1 = _homogeneous(kp0), _homogeneous(kp1)
+    lines1 = x0 @ F.transpose(1, 2)  # F u0, lines in image 1
+    lines0 = x1 @ F  # F^T u1, lines in image 0
+    algebraic = (x1 * lines1).sum(dim=-1).abs()
+    d1 = algebraic / lines1[..., :2].norm(dim=-1).clamp_min(torch.finfo(F.dtype).tiny)
+    d0 = algebraic / lines0[..., :2].norm(dim=-1).clamp_min(torch.finfo(F.dtype).tiny)
+    return (d0 + d1) / 2
+
+
+def sampson_correction(
+    kp0: torch.Tensor, kp1: torch.Tensor, F: torch.Tensor, iterations: int = 5
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""Correspondences moved onto the epipolar geometry of ``F``: repeated first-order (Sampson) corrections.
+
+    Each step moves :math:`(u_0, u_1)` by :math:`-e J^\top / (J J^\top)`, with :math:`e = u_1^\top F u_0` and
+    :math:`J` its gradient in the four coordinates; a few steps put the points on :math:`u_1^\top F u_0 = 0` to
+    float64 precision, close to their originals (the Sampson approximation of the optimal correction).
+
+    Shape:
+        - kp0, kp1: :math:`(B, N, 2)`
+        - F: :math:`(B, 3, 3)`
+        - Output: two :math:`(B, N, 2)` tensors
+
+    Example:
+        >>> F = torch.tensor([[[0., 0., 0.], [0., 0., -1.], [0., 1., 0.]]], dtype=torch.float64)
+        >>> a, b = sampson_correction(torch.tensor([[[5., 2.]]], dtype=torch.float64),
+        ...                           torch.tensor([[[9., 4.]]], dtype=torch.float64), F)
+        >>> a[0, 0, 1].item(), b[0, 0, 1].item()
+        (3.0, 3.0)
+    """
+    p0, p1 = kp0.clone(), kp1.clone()
+    for _ in range(iterations):
+        x0, x1 = _homogeneous(p0), _homogeneous(p1)
+        lines1 = x0 @ F.transpose(1, 2)
+        lines0 = x1 @ F
+        e = (x1 * lines1).sum(dim=-1, keepdim=True)
+        J0, J1 = lines0[..., :2], lines1[..., :2]
+        norm = (J0.square().sum(dim=-1, keepdim=True) + J1.square().sum(dim=-1, keepdim=True))
+        step = e / norm.clamp_min(torch.finfo(F.dtype).tiny)
+        p0, p1 = p0 - step * J0, p1 - step * J1
+    return p0, p1
+
+
+def fundamental_error(
+    F: torch.Tensor,
+    F_gt: torch.Tensor,
+    kp0: torch.Tensor,
+    kp1: torch.Tensor,
+    mask: Optional[torch.Tensor] = None,
+) -> torch.Tensor:
+    r"""Error of an estimated fundamental matrix in pixels: the median epipolar distance of true correspondences.
+
+    The correspondences (typically the ground-truth inliers of a pair's matches) are first moved onto the true
+    geometry ``F_gt`` (:func:`sampson_correction`), so that they are exact correspondences of ``F_gt`` spread where
+    the images really match; the error is the median over them of :func:`epipolar_line_distance` under ``F``, in
+    pixels (0 for ``F`` equal to ``F_gt`` up to scale). A pair whose ``F`` is not finite or all zero, or that has no
+    correspondence in ``mask``, gets ``inf``.
+
+    Args:
+        F: estimated fundamental matrices in pixels, :math:`u_1^\top F u_0 = 0`, any scale.
+        F_gt: the true ones.
+        kp0: pixel keypoints of the first image.
+        kp1: their matches in the second image.
+        mask: the correspondences to measure on (e.g. ground-truth inliers); ``None`` means all.
+
+    Returns:
+        The error of every pair in pixels, float64.
+
+    Shape:
+        - F, F_gt: :math:`(B, 3, 3)`
+        - kp0, kp1: :math:`(B, N, 2)`
+        - mask: :math:`(B, N)` bool
+        - Output: :math:`(B,)`
+
+    Example:
+        >>> F = torch.tensor([[[0., 0., 0.], [0., 0., -1.], [0., 1., 0.]]], dtype=torch.float64)
+        >>> kp0 = torch.rand(1, 20, 2, dtype=torch.float64) * 100
+        >>> fundamental_error(F, F, kp0, kp0 + torch.tensor([4.0, 0.5], dtype=torch.float64)).item() < 1e-9
+        True
+    """
+    F64, G = F.to(torch.float64), F_gt.to(torch.float64)
+    p0, p1 = kp0.to(torch.float64), kp1.to(torch.float64)
+    valid = torch.isfinite(p0).all(dim=-1) & torch.isfinite(p1).all(dim=-1)
+    if mask is not None:
+        valid = valid & mask.to(torch.bool)
+    ok = _finite_rows(F64) & (F64.flatten(1).abs().amax(dim=1) > 0) & valid.any(dim=1)
+    F_safe = torch.where(ok[:, None, None], torch.nan_to_num(F64), G)
+    q0, q1 = sampson_correction(torch.where(valid[..., None], p0, 0.0), torch.where(valid[..., None], p1, 0.0), G)
+    distance = torch.where(valid, epipolar_line_distance(q0, q1, F_safe), torch.nan)
+    error = distance.nanmedian(dim=1).values
+    return torch.where(ok, error, torch.full_like(error, float("inf")))

@@ -196,8 +196,9 @@ def test_bad_dict_inputs(fn):
         fn({**{**matches, "batch_indexes": matches["batch_indexes"] + 1}, "K0": K, "K1": K})
     with pytest.raises(TypeError, match="integer tensor"):
         fn({**{**matches, "batch_indexes": matches["batch_indexes"].float()}, "K0": K, "K1": K})
-    with pytest.raises(KeyError, match=r"has no \['K0', 'K1'\]"):
-        fn(matches)
+    with pytest.raises(KeyError, match=r"has no \['K0', 'K1'\].*mode='fundamental'"):
+        FNFilter(mode="essential", **TINY)(matches)
+    assert fn(matches)["mode"] == "fundamental"  # mode="auto": no intrinsics, the fundamental matrix
     with pytest.raises(TypeError, match="takes one dict"):
         fn(a)
     with pytest.raises(ValueError, match=r"side information 'ratio' must have shape \(40,\)"):
