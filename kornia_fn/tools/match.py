@@ -7,8 +7,11 @@ to its nearest neighbour with Lowe ratio and mutual flag (:mod:`kornia_fn.matchi
 
 Intrinsics: ``--K0 fx,fy,cx,cy`` (and ``--K1``, which defaults to ``--K0``), or ``--calib FILE``: a Middlebury
 ``*_par.txt`` file or a COLMAP text model folder holding both image names, or a JSON file
-``{"K0": 3x3, "K1": 3x3}`` (optionally ``"R": 3x3, "t": 3`` for the ground-truth motion). Without them, a guess
-(:func:`kornia_fn.matching.approximate_intrinsics`) is used and a warning printed. When the calibration holds
+``{"K0": 3x3, "K1": 3x3}`` (optionally ``"R": 3x3, "t": 3`` for the ground-truth motion). Without them, the
+photos' EXIF focal length (:func:`kornia_fn.io.exif_intrinsics`), else a guess
+(:func:`kornia_fn.matching.approximate_intrinsics`, with a warning); ``"intrinsics"`` in the output says which.
+``--mode fundamental`` estimates the fundamental matrix only (no intrinsics, no pose); ``--mode auto`` does so
+when no calibration is given and no EXIF focal length is found. When the calibration holds
 both poses (or ``--gt FILE`` gives them), the rotation, translation and pose errors in degrees
 (:mod:`kornia_fn.metrics`) are reported too.
 """
@@ -28,7 +31,8 @@ import torch
 from kornia_fn.atomic import atomic_output, check_output_path
 from kornia_fn.checks import check_intrinsics, check_rotation, check_translation
 from kornia_fn.errors import InputError
-from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
+from kornia_fn.io import (exif_intrinsics, read_colmap_model, read_image, read_middlebury_par, relative_pose,
+                          scale_intrinsics)
 from kornia_fn.matching import FEATURES, approximate_intrinsics, opencv_sift_matches, sift_matches
 from kornia_fn.tools import positive_int
 
@@ -311,6 +315,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-size", type=positive_int, default=None,
                         help="downscale images so that the larger side is at most this (intrinsics follow)")
     parser.add_argument("--ransac", action="store_true", help="also run OpenCV RANSAC on FNFilter's inliers")
+    parser.add_argument("--mode", choices=("essential", "fundamental", "auto"), default="essential",
+                        help="essential (default): E, R, t with the calibration, else EXIF, else approximate intrinsics; "
+                             "fundamental: F in pixels only, no intrinsics; auto: fundamental when there is neither a "
+                             "calibration nor an EXIF focal length")
     parser.add_argument("--out", type=Path, metavar="PICTURE.png", help="write a picture of the matches")
     parser.add_argument("--overwrite", action="store_true", help="replace the --out picture if it exists")
     return parser
@@ -325,6 +333,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parser().parse_args(argv)
     if args.calib is not None and (args.K0 or args.K1):
         raise MatchError("give either --calib or --K0/--K1, not both")
+    fundamental = args.mode == "fundamental"
+    if fundamental and (args.calib or args.K0 or args.K1 or args.gt or args.ransac):
+        raise MatchError("--mode fundamental uses no intrinsics and gives no pose: drop --calib/--K0/--K1/--gt/--ransac "
+                         "or use --mode essential")
     if args.out is not None:
         check_picture_path(args.out, args.overwrite)
     image0, sx0, sy0 = _load(args.image0, args.max_size)
@@ -346,19 +358,28 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         K0 = _parse_K(args.K0 or args.K1, given)
         K1 = _parse_K(args.K1, "--K1") if args.K1 else K0
         intrinsics_source = "--K0/--K1"
-    else:
-        K0 = approximate_intrinsics(*size0, dtype=torch.float64)
-        K1 = approximate_intrinsics(*size1, dtype=torch.float64)
-        intrinsics_source = "approximate"
-        print("kornia-fn match: warning: no intrinsics given (--K0/--K1 or --calib); using approximate intrinsics "
-              f"(focal = 1.2 x the larger image side, principal point at the centre): f0 = {K0[0, 0].item():.1f} px. "
-              "The pose will be biased.", file=sys.stderr)
+    elif not fundamental:
+        found = [exif_intrinsics(path, size[1], size[0]) for path, size in ((args.image0, size0), (args.image1, size1))]
+        sources = ["approximate" if K is None else "exif" for K in found]
+        fundamental = args.mode == "auto" and sources == ["approximate", "approximate"]
+        K0 = found[0] if found[0] is not None else approximate_intrinsics(*size0, dtype=torch.float64)
+        K1 = found[1] if found[1] is not None else approximate_intrinsics(*size1, dtype=torch.float64)
+        intrinsics_source = sources[0] if sources[0] == sources[1] else f"{sources[0]} (image0), {sources[1]} (image1)"
+        if "approximate" in sources and not fundamental:
+            print("kornia-fn match: warning: no intrinsics given (--K0/--K1 or --calib) nor EXIF focal length; using "
+                  "approximate intrinsics (focal = 1.2 x the larger image side, principal point at the centre): "
+                  f"f0 = {K0[0, 0].item():.1f} px. The pose will be biased; --mode fundamental needs no intrinsics.",
+                  file=sys.stderr)
     if args.gt is not None:
         gt = read_calibration(args.gt, str(args.image0), str(args.image1))
         if gt["R"] is None:
             raise MatchError(f"--gt {args.gt}: the file holds no poses")
-    K0 = scale_intrinsics(K0, sx0, sy0)
-    K1 = scale_intrinsics(K1, sx1, sy1)
+    if fundamental:  # F in the pixels of the (possibly downscaled) images, normalized by their sizes
+        cameras = {"image_size0": image0.shape[1::-1], "image_size1": image1.shape[1::-1]}
+    else:
+        K0 = scale_intrinsics(K0, sx0, sy0)
+        K1 = scale_intrinsics(K1, sx1, sy1)
+        cameras = {"K0": K0.float(), "K1": K1.float()}
 
     import cv2
 
@@ -372,8 +393,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         # The network runs in float32; keypoints, intrinsics and side inputs go in as float32 too.
         kp0, kp1 = matches["keypoints0"].float(), matches["keypoints1"].float()
         try:
-            out = fn({**{k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
-                      "K0": K0.float(), "K1": K1.float()})
+            out = fn({**{k: v.float() if v.is_floating_point() else v for k, v in matches.items()}, **cameras})
         except InputError as error:
             raise MatchError(str(error)) from None
         out = {k: v[0] if k in ("E", "F", "R", "t", "valid") else v for k, v in out.items()}  # the one pair
@@ -383,17 +403,24 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "image1": str(args.image1),
         "features": args.features,
         "weights": weights,
-        "intrinsics": intrinsics_source,
-        "K0": _tolist(K0, 4),
-        "K1": _tolist(K1, 4),
-        "num_matches": int(kp0.shape[0]),
-        "num_inliers": int(inliers.sum()),
-        "valid": bool(out["valid"]),
-        "R": _tolist(out["R"]),
-        "t": _tolist(out["t"].reshape(3)),
-        "E": _tolist(out["E"]),
-        "F": _tolist(out["F"], 10),
+        "mode": out["mode"],
     }
+    if fundamental:
+        result.update({"intrinsics": "none", "num_matches": int(kp0.shape[0]), "num_inliers": int(inliers.sum()),
+                       "valid": bool(out["valid"]), "F": _tolist(out["F"], 10)})
+    else:
+        result.update({
+            "intrinsics": intrinsics_source,
+            "K0": _tolist(K0, 4),
+            "K1": _tolist(K1, 4),
+            "num_matches": int(kp0.shape[0]),
+            "num_inliers": int(inliers.sum()),
+            "valid": bool(out["valid"]),
+            "R": _tolist(out["R"]),
+            "t": _tolist(out["t"].reshape(3)),
+            "E": _tolist(out["E"]),
+            "F": _tolist(out["F"], 10),
+        })
     if gt["R"] is not None:
         result["ground_truth"] = _errors(out["R"], out["t"], gt["R"], gt["t"])
     if args.ransac:

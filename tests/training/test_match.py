@@ -26,8 +26,8 @@ from kornia_fn_training.cli import main as cli_main
 IMG0, IMG1 = TEMPLE / temple_image(1), TEMPLE / temple_image(2)
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-KEYS = {"image0", "image1", "features", "weights", "intrinsics", "K0", "K1", "num_matches", "num_inliers", "valid",
-        "R", "t", "E", "F"}
+KEYS = {"image0", "image1", "features", "weights", "mode", "intrinsics", "K0", "K1", "num_matches", "num_inliers",
+        "valid", "R", "t", "E", "F"}
 
 
 
