@@ -15,6 +15,9 @@ estimated F. Methods:
 - ``fn_E_approx``: essential mode with the approximate intrinsics (1.2 x the larger side), what ``kornia-fn match``
   does without calibration; F = K^-T E K^-1;
 - ``fn_E_true``: essential mode with the true intrinsics (a calibrated reference, not an uncalibrated method);
+- ``fn_F_weights_true_K``: a diagnostic, the F mode's guided RANSAC on F fed the weights the network gives with the
+  true intrinsics: it separates the network's input shift (image-size instead of K normalization) from the cost of
+  estimating F (7 degrees of freedom) instead of E (5);
 - ``magsac``: ``cv2.findFundamentalMat(kp0, kp1, cv2.USAC_MAGSAC, 1.0, 0.99999, 10000)`` on all matches.
 
 Also reported: the network's inlier precision / recall (``network_inliers`` against the labels,
@@ -39,13 +42,14 @@ import numpy as np
 import torch
 
 from kornia_fn import FNFilter
+from kornia_fn.fundamental import guided_ransac_fundamental
 from kornia_fn.geometry import LABEL_THRESHOLD, essential_from_pose
 from kornia_fn.matching import approximate_intrinsics
 from kornia_fn.metrics import classification_metrics_per_pair, fundamental_error
 
 #: The validation split's seed (training.data.SPLIT_SEED_OFFSETS["val"] with the default seed 0).
 VAL_SEED = 1000
-METHODS = ("fn_F", "fn_F_own", "fn_E_approx", "fn_E_true", "magsac")
+METHODS = ("fn_F", "fn_F_own", "fn_E_approx", "fn_E_true", "fn_F_weights_true_K", "magsac")
 THRESHOLDS_PX = (1.0, 2.0, 5.0)
 
 
@@ -144,6 +148,11 @@ def run(pairs: list[dict[str, torch.Tensor]], methods: tuple[str, ...]) -> dict[
                     classification["E_mode_true_K"].append(
                         {k: float(v[0]) for k, v in classification_metrics_per_pair(
                             out["logits"][None], pair["ys"][None]).items()})
+                elif method == "fn_F_weights_true_K":
+                    weights = fn_own({"keypoints0": kp0, "keypoints1": kp1, "K0": pair["K0"].float(),
+                                      "K1": pair["K1"].float()})["weights"]
+                    fit = guided_ransac_fundamental(kp0[None], kp1[None], weights[None])
+                    out = {"F": fit.F[0]}
                 else:
                     out = {"F": _magsac(pair["kp0"], pair["kp1"])}
             times[method].append(time.perf_counter() - start)
@@ -177,8 +186,15 @@ def main(argv: Optional[list[str]] = None) -> int:
                         help="image size of the --hdf5 pairs (the file does not store it); default: keypoint extent")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--out", type=Path, help="also write the JSON summary here")
+    parser.add_argument("--focal-factor", type=float,
+                        help="an experiment: F mode's normalization focal as a multiple of the larger image side "
+                             "(kornia_fn.fundamental.NORMALIZATION_FOCAL_FACTOR, default 1.2)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    if args.focal_factor is not None:
+        import kornia_fn.fundamental
+
+        kornia_fn.fundamental.NORMALIZATION_FOCAL_FACTOR = args.focal_factor
     if args.synthetic is not None:
         pairs = synthetic_pairs(args.synthetic, args.seed)
     else:

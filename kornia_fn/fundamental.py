@@ -59,12 +59,13 @@ __all__ = [
 NORMALIZATION_FOCAL_FACTOR = APPROXIMATE_FOCAL_FACTOR
 
 
-def image_size_intrinsics(image_size: torch.Tensor, focal_factor: float = NORMALIZATION_FOCAL_FACTOR) -> torch.Tensor:
+def image_size_intrinsics(image_size: torch.Tensor, focal_factor: Optional[float] = None) -> torch.Tensor:
     r"""Pseudo-intrinsics of images of size ``(W, H)``: centre principal point, focal ``focal_factor * max(W, H)``.
 
     Args:
         image_size: ``(width, height)`` in pixels per pair.
-        focal_factor: the focal length as a multiple of the larger side.
+        focal_factor: the focal length as a multiple of the larger side (default
+            :data:`NORMALIZATION_FOCAL_FACTOR`, read at call time).
 
     Returns:
         ``K`` per pair, in ``image_size``'s dtype (at least float32).
@@ -80,7 +81,7 @@ def image_size_intrinsics(image_size: torch.Tensor, focal_factor: float = NORMAL
                 [  0.0000,   0.0000,   1.0000]])
     """
     size = image_size.to(torch.promote_types(image_size.dtype, torch.float32))
-    focal = focal_factor * size.amax(dim=-1)
+    focal = (NORMALIZATION_FOCAL_FACTOR if focal_factor is None else focal_factor) * size.amax(dim=-1)
     K = torch.zeros(size.shape[0], 3, 3, dtype=size.dtype, device=size.device)
     K[:, 0, 0], K[:, 1, 1], K[:, 2, 2] = focal, focal, 1.0
     K[:, :2, 2] = (size - 1) / 2
@@ -88,7 +89,7 @@ def image_size_intrinsics(image_size: torch.Tensor, focal_factor: float = NORMAL
 
 
 def extent_intrinsics(
-    keypoints: torch.Tensor, mask: Optional[torch.Tensor] = None, focal_factor: float = NORMALIZATION_FOCAL_FACTOR
+    keypoints: torch.Tensor, mask: Optional[torch.Tensor] = None, focal_factor: Optional[float] = None
 ) -> torch.Tensor:
     r"""Pseudo-intrinsics from the keypoints' bounding box, where the image size is not known.
 
@@ -113,7 +114,8 @@ def extent_intrinsics(
     high = torch.where(valid[..., None], keypoints, torch.full_like(keypoints, -big)).amax(dim=1)
     none = ~valid.any(dim=1, keepdim=True)
     low, high = torch.where(none, 0.0, low), torch.where(none, 1.0, high)
-    focal = focal_factor * (high - low).amax(dim=-1).clamp_min(1.0)
+    factor = NORMALIZATION_FOCAL_FACTOR if focal_factor is None else focal_factor
+    focal = factor * (high - low).amax(dim=-1).clamp_min(1.0)
     K = torch.zeros(keypoints.shape[0], 3, 3, dtype=keypoints.dtype, device=keypoints.device)
     K[:, 0, 0], K[:, 1, 1], K[:, 2, 2] = focal, focal, 1.0
     K[:, :2, 2] = (low + high) / 2
