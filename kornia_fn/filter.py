@@ -190,6 +190,7 @@ class FNFilter(nn.Module):
     Shape:
         - keypoints0, keypoints1: :math:`(B, N, 2)`, :math:`(N, 2)` or, with ``batch_indexes``, :math:`(M, 2)`
         - K0, K1: :math:`(B, 3, 3)` or :math:`(3, 3)` for every pair
+        - image_size0, image_size1 (or hw0, hw1), fundamental mode only: :math:`(B, 2)` or :math:`(2,)` for every pair
         - batch_indexes, ratio, mutual, confidence: :math:`(M,)`; ratio, mutual, confidence otherwise
           :math:`(B, N)` or :math:`(N,)`
 
