@@ -399,7 +399,7 @@ class _Job:
         total = time.perf_counter() - begin
         network_s = sum(network) / len(prepared)
         robust_s = max(total - sum(network), 0.0) / len(prepared)
-        out = {key: value.cpu() for key, value in out.items()}
+        out = {key: value.cpu() if isinstance(value, torch.Tensor) else value for key, value in out.items()}
         batch_indexes = data["batch_indexes"].cpu()
         for b, item in enumerate(prepared):
             self._record(item, out, batch_indexes == b, b, network_s, robust_s)
