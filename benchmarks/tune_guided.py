@@ -2,6 +2,8 @@
 
     python benchmarks/tune_guided.py --pairs 40 \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that chose the defaults
+    python benchmarks/tune_guided.py --pairs 100 --grid refined --poselib \
+        --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the refinement
     python benchmarks/tune_guided.py --pairs 100 --weights sift
 
 The validation split (seed 1000) is never trained on and never used for the reported tables. The network runs once
@@ -23,12 +25,15 @@ from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 from kornia_fn.metrics import evaluate_poses, pose_error
 from kornia_fn.model import logits_to_weights
 from kornia_fn.ransac import GuidedRansacConfig
-from kornia_fn.robust import mean_focal
+from kornia_fn.robust import mean_focal, relative_pose
 
-#: (hypotheses, sampling power, local optimization rounds, uniform share)
-GRID = [(128, 8.0, 3, 0.05), (128, 1.0, 3, 0.05), (512, 1.0, 3, 0.05), (512, 8.0, 3, 0.05), (128, 1.0, 10, 0.05),
-        (512, 1.0, 10, 0.01), (128, 2.0, 10, 0.01), (256, 1.0, 10, 0.01), (512, 1.0, 10, 0.05), (1024, 1.0, 10, 0.01),
-        (512, 0.5, 10, 0.01)]
+#: (hypotheses, sampling power, local optimization rounds, uniform share, refinement iterations): the first grid
+#: (without the final refinement) chose 512 / 1 / 10 / 1 %; the second grid added the refinement.
+GRID = [(128, 8.0, 3, 0.05, 0), (128, 1.0, 3, 0.05, 0), (512, 1.0, 3, 0.05, 0), (512, 8.0, 3, 0.05, 0),
+        (128, 1.0, 10, 0.05, 0), (512, 1.0, 10, 0.01, 0), (128, 2.0, 10, 0.01, 0), (256, 1.0, 10, 0.01, 0),
+        (512, 1.0, 10, 0.05, 0), (1024, 1.0, 10, 0.01, 0), (512, 0.5, 10, 0.01, 0)]
+REFINED_GRID = [(512, 1.0, 10, 0.01, 20), (512, 1.0, 10, 0.01, 40), (256, 1.0, 10, 0.01, 20), (256, 1.0, 10, 0.01, 40),
+                (128, 1.0, 10, 0.01, 20), (128, 1.0, 10, 0.01, 40), (128, 1.0, 3, 0.01, 40), (128, 2.0, 10, 0.01, 40)]
 
 
 def main() -> None:
@@ -36,6 +41,10 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=40, help="validation pairs (default 40)")
     parser.add_argument("--weights", default="any", help="shipped weights: any or sift")
     parser.add_argument("--val", default=None, help="an OANet file to tune on (default: a fresh seed-1000 split)")
+    parser.add_argument("--grid", choices=["first", "refined", "all"], default="all",
+                        help="which settings: the first grid, the one with the final refinement, or both")
+    parser.add_argument("--poselib", action="store_true",
+                        help="also PoseLib on the network's inliers (the external post-processing to match)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     path = args.val
@@ -54,9 +63,22 @@ def main() -> None:
             focal = mean_focal(pair["K0"][None].double(), pair["K1"][None].double())
             data.append((pair["xs"][None].double(), logits_to_weights(logits).double(), pair["R"][None].double(),
                          pair["t"][None].double(), focal))
-    for hypotheses, power, rounds, share in GRID:
+    grid = {"first": GRID, "refined": REFINED_GRID, "all": GRID + REFINED_GRID}[args.grid]
+    print("| hypotheses | power | LO rounds | uniform | refinement | mAP@5 | AUC@5 | ms / pair |")
+    print("|---|---|---|---|---|---|---|---|")
+    if args.poselib:
+        errors, seconds = [], []
+        for xs, weights, R, t, focal in data:
+            begin = time.perf_counter()
+            fit = relative_pose(xs[..., :2], xs[..., 2:], "poselib", mask=weights > 0, focal=focal)
+            seconds.append(time.perf_counter() - begin)
+            errors.append(pose_error(fit.R, fit.t, R, t))
+        summary = evaluate_poses(torch.cat(errors))
+        print(f"| PoseLib on the network's inliers | | | | | {100 * summary['mAP@5']:.1f} | "
+              f"{100 * summary['AUC@5']:.1f} | {1000 * statistics.median(seconds):.0f} |", flush=True)
+    for hypotheses, power, rounds, share, refinement in grid:
         config = GuidedRansacConfig(num_hypotheses=hypotheses, sampling_power=power, local_optimization_rounds=rounds,
-                                    uniform_share=share)
+                                    uniform_share=share, refinement_iterations=refinement)
         errors, seconds = [], []
         for xs, weights, R, t, focal in data:
             begin = time.perf_counter()
@@ -64,7 +86,7 @@ def main() -> None:
             seconds.append(time.perf_counter() - begin)
             errors.append(pose_error(fit.R, fit.t, R, t))
         summary = evaluate_poses(torch.cat(errors))
-        print(f"| {hypotheses} | {power} | {rounds} | {share} | {100 * summary['mAP@5']:.1f} | "
+        print(f"| {hypotheses} | {power} | {rounds} | {share} | {refinement} | {100 * summary['mAP@5']:.1f} | "
               f"{100 * summary['AUC@5']:.1f} | {1000 * statistics.median(seconds):.0f} |", flush=True)
 
 

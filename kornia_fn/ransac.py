@@ -22,12 +22,13 @@ from dataclasses import dataclass
 from typing import NamedTuple, Optional, Union
 
 import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from kornia.geometry.epipolar import find_essential, sampson_epipolar_distance
 
 from .errors import InputError
-from .geometry import pose_from_essential, weighted_eight_point
+from .geometry import essential_from_pose, pose_from_essential, weighted_eight_point
 
-__all__ = ["GuidedRansacConfig", "GuidedRansacResult", "SOLVERS", "guided_ransac"]
+__all__ = ["GuidedRansacConfig", "GuidedRansacResult", "SOLVERS", "guided_ransac", "refine_pose"]
 
 #: Minimal sample size of each solver.
 SOLVERS = {"five_point": 5, "eight_point": 8}
@@ -97,7 +98,12 @@ def _threshold_per_pair(threshold: Union[float, torch.Tensor], batch: int, like:
 
 
 def _check_options(
-    num_hypotheses: int, local_optimization_rounds: int, uniform_share: float, solver: str, sampling_power: float
+    num_hypotheses: int,
+    local_optimization_rounds: int,
+    uniform_share: float,
+    solver: str,
+    sampling_power: float,
+    refinement_iterations: int = 0,
 ) -> None:
     if not float(sampling_power) > 0:
         raise InputError(f"guided_ransac: sampling_power must be positive, got {sampling_power}")
@@ -107,6 +113,8 @@ def _check_options(
         raise InputError(f"guided_ransac: num_hypotheses must be >= 1, got {num_hypotheses}")
     if int(local_optimization_rounds) < 0:
         raise InputError(f"guided_ransac: local_optimization_rounds must be >= 0, got {local_optimization_rounds}")
+    if int(refinement_iterations) < 0:
+        raise InputError(f"guided_ransac: refinement_iterations must be >= 0, got {refinement_iterations}")
     if not 0.0 < float(uniform_share) <= 1.0:
         raise InputError(f"guided_ransac: uniform_share must lie in (0, 1], got {uniform_share}")
 
@@ -265,6 +273,115 @@ def _local_optimization(
     return E, score
 
 
+def _sampson_residuals(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
+    r"""Signed Sampson residuals ``(B, M)``: :math:`x_1^\top E x_0` over the norm of its gradient in the four coordinates."""
+    h0 = torch.cat([x0, torch.ones_like(x0[..., :1])], dim=-1)
+    h1 = torch.cat([x1, torch.ones_like(x1[..., :1])], dim=-1)
+    Ex0, Etx1 = h0 @ E.transpose(-1, -2), h1 @ E
+    gradient2 = Ex0[..., 0] ** 2 + Ex0[..., 1] ** 2 + Etx1[..., 0] ** 2 + Etx1[..., 1] ** 2
+    return (h1 * Ex0).sum(dim=-1) / gradient2.clamp_min(torch.finfo(E.dtype).tiny).sqrt()
+
+
+def _tangent_basis(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two unit vectors ``(B, 3)`` orthogonal to the unit translations ``t`` ``(B, 3)`` and to each other."""
+    x_axis = torch.tensor([1.0, 0.0, 0.0], dtype=t.dtype, device=t.device).expand_as(t)
+    y_axis = torch.tensor([0.0, 1.0, 0.0], dtype=t.dtype, device=t.device).expand_as(t)
+    helper = torch.where(t[:, :1].abs() < 0.9, x_axis, y_axis)
+    b1 = torch.nn.functional.normalize(torch.linalg.cross(t, helper), dim=-1)
+    return b1, torch.linalg.cross(t, b1)
+
+
+def _retract(R: torch.Tensor, t: torch.Tensor, step: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pose moved by ``step`` ``(B, 5)``: a rotation vector left of ``R``, two tangent steps of ``t`` on the sphere."""
+    b1, b2 = _tangent_basis(t)
+    moved = t + b1 * step[:, 3:4] + b2 * step[:, 4:5]
+    return axis_angle_to_rotation_matrix(step[:, :3]) @ R, torch.nn.functional.normalize(moved, dim=-1)
+
+
+def refine_pose(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    R: torch.Tensor,
+    t: torch.Tensor,
+    valid: torch.Tensor,
+    scale: torch.Tensor,
+    iterations: int = 20,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""Levenberg-Marquardt on the relative pose: Cauchy loss of the Sampson residuals, batched over pairs.
+
+    Minimizes :math:`\sum_i s^2 \log(1 + r_i^2 / s^2)` over the ``valid`` correspondences, with :math:`r_i` the
+    signed Sampson residual under :math:`E = [t]_\times R` and the scale :math:`s` of each pair (the inlier
+    threshold), on the five degrees of freedom of the pose (PoseLib's final refinement, in torch). The Jacobian is
+    taken by forward differences in float64; each pair keeps only the steps that lower its cost.
+
+    Shape:
+        - x0, x1: :math:`(B, M, 2)` normalized coordinates
+        - R: :math:`(B, 3, 3)`, t: :math:`(B, 3, 1)` unit
+        - valid: :math:`(B, M)` bool, scale: :math:`(B,)`
+        - Output: ``R`` :math:`(B, 3, 3)`, ``t`` :math:`(B, 3, 1)`
+
+    Example:
+        >>> R, t = torch.eye(3, dtype=torch.float64)[None], torch.tensor([[[1.0], [0.0], [0.0]]], dtype=torch.float64)
+        >>> x0 = torch.rand(1, 20, 2, dtype=torch.float64)
+        >>> x1 = x0 + torch.tensor([0.1, 0.0], dtype=torch.float64)  # a pure x translation
+        >>> R2, t2 = refine_pose(x0, x1, R, t, torch.ones(1, 20, dtype=torch.bool), torch.tensor([1e-3]))
+        >>> bool(torch.allclose(R2, R) and torch.allclose(t2, t))
+        True
+    """
+    scale2 = scale.to(x0.dtype)[:, None] ** 2
+    t = t.reshape(-1, 3)
+    damping = torch.full((R.shape[0],), 1e-3, dtype=x0.dtype, device=x0.device)
+    eye5 = torch.eye(5, dtype=x0.dtype, device=x0.device)
+    h = 1e-7
+
+    def residuals(R_: torch.Tensor, t_: torch.Tensor) -> torch.Tensor:
+        return _sampson_residuals(x0, x1, essential_from_pose(R_, t_))
+
+    def cost(r: torch.Tensor) -> torch.Tensor:
+        return torch.where(valid, scale2 * torch.log1p(r**2 / scale2), torch.zeros_like(r)).sum(dim=-1)
+
+    r = residuals(R, t)
+    current = cost(r)
+    for _ in range(int(iterations)):
+        J = torch.stack([(residuals(*_retract(R, t, h * eye5[k].expand(R.shape[0], 5))) - r) / h for k in range(5)], -1)
+        w = torch.where(valid, 1 / (1 + r**2 / scale2), torch.zeros_like(r))
+        JtJ = (J * w[..., None]).transpose(1, 2) @ J
+        gradient = (J * (w * r)[..., None]).sum(dim=1)
+        diagonal = torch.diagonal(JtJ, dim1=-2, dim2=-1).clamp_min(1e-12)
+        step = -torch.linalg.solve(JtJ + damping[:, None, None] * torch.diag_embed(diagonal), gradient[..., None])[..., 0]
+        R_new, t_new = _retract(R, t, step)
+        r_new = residuals(R_new, t_new)
+        new = cost(r_new)
+        better = torch.isfinite(new) & (new < current)
+        R = torch.where(better[:, None, None], R_new, R)
+        t = torch.where(better[:, None], t_new, t)
+        r = torch.where(better[:, None], r_new, r)
+        current = torch.where(better, new, current)
+        damping = torch.where(better, damping / 10, damping * 10).clamp(1e-10, 1e10)
+    return R, t[..., None]
+
+
+def _refined_essential(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    E: torch.Tensor,
+    valid: torch.Tensor,
+    thr: torch.Tensor,
+    iterations: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`refine_pose` from the pose of ``E`` (cheirality on its inliers); ``E`` and its MSAC score after it."""
+    thr2 = thr**2
+    finite = torch.isfinite(E.flatten(1)).all(dim=1)
+    E_safe = torch.where(finite[:, None, None], E, torch.eye(3, dtype=E.dtype, device=E.device).expand_as(E))
+    inliers = valid & (_sampson(x0, x1, E_safe[:, None])[:, 0] <= thr2[:, None])
+    R, t, count = pose_from_essential(E_safe, x0, x1, mask=inliers)
+    R, t = refine_pose(x0, x1, R, t, valid, thr, iterations)
+    refined = essential_from_pose(R, t)
+    use = finite & (count > 0) & torch.isfinite(refined.flatten(1)).all(dim=1)
+    E = torch.where(use[:, None, None], refined, E)
+    return E, _msac_score(_sampson(x0, x1, torch.nan_to_num(E)[:, None]), valid, thr2)[:, 0]
+
+
 def guided_ransac(
     x0: torch.Tensor,
     x1: torch.Tensor,
@@ -277,6 +394,7 @@ def guided_ransac(
     solver: str = "five_point",
     uniform_share: float = 0.05,
     sampling_power: float = 8.0,
+    refinement_iterations: int = 0,
     seed: int = 0,
     generator: Optional[torch.Generator] = None,
 ) -> GuidedRansacResult:
@@ -296,7 +414,10 @@ def guided_ransac(
        scoring set.
     4. **Local optimization**: ``local_optimization_rounds`` rounds of weighted eight-point on the inliers of the
        best model, weighted by :math:`(1 - d_i^2 / \tau^2)^2`, each kept only if it scores better.
-    5. **Pose**: :func:`kornia_fn.geometry.pose_from_essential`, cheirality on the inliers.
+    5. **Refinement** (``refinement_iterations > 0``): :func:`refine_pose`, Levenberg-Marquardt on the pose
+       with a Cauchy loss of the Sampson residuals over the whole scoring set, scale :math:`\tau`
+       (PoseLib's final refinement).
+    6. **Pose**: :func:`kornia_fn.geometry.pose_from_essential`, cheirality on the inliers.
 
     A pair is not ``valid`` (NaN ``E``, ``R``, ``t``; no inliers; score 0) when it has fewer valid correspondences
     (``mask`` True and finite) than the solver's minimal sample, or when the result is non-finite, has fewer
@@ -317,6 +438,7 @@ def guided_ransac(
         solver: ``"five_point"`` or ``"eight_point"``.
         uniform_share: :math:`\epsilon` in ``(0, 1]``, the share of the sampling mass spread uniformly.
         sampling_power: :math:`\gamma > 0`, samples are drawn in proportion to :math:`w^\gamma`.
+        refinement_iterations: Levenberg-Marquardt iterations of the final refinement (0 turns it off).
         seed: seed of the sampling.
         generator: if given, the seed is drawn from it instead (and it advances).
 
@@ -341,7 +463,8 @@ def guided_ransac(
         (tensor([False]), True)
     """
     _check_inputs(x0, x1, weights, mask)
-    _check_options(num_hypotheses, local_optimization_rounds, uniform_share, solver, sampling_power)
+    _check_options(num_hypotheses, local_optimization_rounds, uniform_share, solver, sampling_power,
+                   refinement_iterations)
     B, N = weights.shape
     device = x0.device
     thr = _threshold_per_pair(threshold, B, x0)
@@ -373,6 +496,8 @@ def guided_ransac(
         kept = scoring.gather(1, front)
         E, score = _best_candidate(q0, q1, candidates, kept, thr2)
         E, score = _local_optimization(q0, q1, E, score, kept, thr2, int(local_optimization_rounds))
+        if int(refinement_iterations) > 0:
+            E, score = _refined_essential(q0, q1, E, kept, thr, int(refinement_iterations))
     return _finish(p0, p1, E, score, scoring, enough, thr2, size, x0.dtype)
 
 
@@ -416,10 +541,13 @@ class GuidedRansacConfig:
     A plain frozen dataclass (no ``nn.Module``), so a filter can hold it and a config file can set it. Calling it
     with the focal lengths converts the threshold: :math:`\tau = \text{threshold\_px} / f`.
 
-    The defaults of this config, FNFilter's robust step (512 hypotheses, sampling in proportion to the weights, 1 % uniform share, 10 rounds of local
-    optimization) were chosen on the synthetic validation split (seed 1000, 40 pairs, the shipped ``any``
-    weights): mAP@5 / AUC@5 95.0 / 73.1 against 87.5 / 56.8 for the first defaults (128 hypotheses, weights to the
-    power 8, 5 %, 3 rounds, still the defaults of :func:`guided_ransac` itself); the grid and the command are in ``benchmarks/tune_guided.py``.
+    The defaults of this config, FNFilter's robust step (256 hypotheses sampled in proportion to the weights, 1 %
+    uniform share, 10 rounds of local optimization, 40 Levenberg-Marquardt iterations of the final refinement), were
+    chosen on the synthetic validation split (seed 1000, 100 pairs, the shipped ``any`` weights): mAP@5 / AUC@5
+    95.0 / 86.3 against 89.0 / 65.1 without the refinement (512 hypotheses, the earlier default) and 97.0 / 82.5
+    for PoseLib on the network's inliers. The grids and the commands are in ``benchmarks/tune_guided.py``; the
+    defaults of :func:`guided_ransac` itself are the first ones (128 hypotheses, weights to the power 8, 5 %,
+    3 rounds, no refinement).
 
     Attributes:
         threshold_px: inlier threshold on the Sampson distance, in pixels.
@@ -428,6 +556,7 @@ class GuidedRansacConfig:
         solver: ``"five_point"`` or ``"eight_point"``.
         uniform_share: uniform share of the sampling mass.
         sampling_power: samples are drawn in proportion to the weights to this power.
+        refinement_iterations: Levenberg-Marquardt iterations of the final pose refinement.
         seed: seed of the sampling.
 
     Example:
@@ -437,18 +566,20 @@ class GuidedRansacConfig:
     """
 
     threshold_px: float = 1.0
-    num_hypotheses: int = 512
+    num_hypotheses: int = 256
     local_optimization_rounds: int = 10
     solver: str = "five_point"
     uniform_share: float = 0.01
     sampling_power: float = 1.0
+    refinement_iterations: int = 40
     seed: int = 0
 
     def __post_init__(self) -> None:
         if not self.threshold_px > 0:
             raise InputError(f"GuidedRansacConfig: threshold_px must be positive, got {self.threshold_px}")
         _check_options(
-            self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power
+            self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power,
+            self.refinement_iterations,
         )
 
     def __call__(
@@ -475,5 +606,6 @@ class GuidedRansacConfig:
             solver=self.solver,
             uniform_share=self.uniform_share,
             sampling_power=self.sampling_power,
+            refinement_iterations=self.refinement_iterations,
             seed=self.seed,
         )

@@ -9,7 +9,9 @@ from kornia_fn.metrics import rotation_error, translation_error
 from kornia_fn.ransac import (
     GuidedRansacConfig,
     _draw_samples,
+    _sampson_residuals,
     guided_ransac,
+    refine_pose,
     sampling_probabilities,
 )
 
@@ -145,7 +147,7 @@ def test_config_converts_pixels_with_the_focal(two_view):
     a = config(g["x0"], g["x1"], w, focal=600.0)
     b = guided_ransac(g["x0"], g["x1"], w, threshold=0.6 / 600.0, num_hypotheses=8,
                       local_optimization_rounds=config.local_optimization_rounds, uniform_share=config.uniform_share,
-                      sampling_power=config.sampling_power)
+                      sampling_power=config.sampling_power, refinement_iterations=config.refinement_iterations)
     assert torch.equal(a.E, b.E)
     with pytest.raises(ValueError, match="threshold_px"):
         GuidedRansacConfig(threshold_px=0.0)
@@ -178,3 +180,54 @@ def test_bad_input_raises_a_clear_error(change, match):
     args.update(change)
     with pytest.raises(ValueError, match=match):
         guided_ransac(args.pop("x0"), args.pop("x1"), args.pop("weights"), args.pop("mask"), **args)
+
+
+def _cauchy_cost(g: dict, x1: torch.Tensor, R: torch.Tensor, t: torch.Tensor, scale: float) -> torch.Tensor:
+    from kornia_fn.geometry import essential_from_pose
+
+    r = _sampson_residuals(g["x0"], x1, essential_from_pose(R, t))
+    return (scale**2 * torch.log1p(r**2 / scale**2)).sum(dim=1)
+
+
+def test_refine_pose_keeps_the_true_pose_on_exact_data(two_view):
+    g = two_view(batch=2, n=60, seed=4)
+    valid = torch.ones(2, 60, dtype=torch.bool)
+    R, t = refine_pose(g["x0"], g["x1"], g["R"], g["t"], valid, torch.full((2,), THRESHOLD))
+    assert rotation_error(R, g["R"]).max() < 1e-6 and translation_error(t, g["t"]).max() < 1e-6
+
+
+def test_refine_pose_moves_a_perturbed_pose_back_and_never_raises_the_cost(two_view):
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+    g = two_view(batch=3, n=300, seed=5)
+    x1 = _noisy(g, 0.3 / 600)
+    gen = torch.Generator().manual_seed(0)
+    R0 = axis_angle_to_rotation_matrix(0.03 * torch.randn(3, 3, generator=gen, dtype=torch.float64)) @ g["R"]
+    t0 = torch.nn.functional.normalize(g["t"][..., 0] + 0.05 * torch.randn(3, 3, generator=gen, dtype=torch.float64))
+    valid = torch.ones(3, 300, dtype=torch.bool)
+    R, t = refine_pose(g["x0"], x1, R0, t0[..., None], valid, torch.full((3,), THRESHOLD), iterations=30)
+    assert (rotation_error(R0, g["R"]) > 1.0).all()  # the start is degrees away
+    assert (rotation_error(R, g["R"]) < 0.2).all() and (translation_error(t, g["t"]) < 0.5).all()
+    assert (_cauchy_cost(g, x1, R, t, THRESHOLD) <= _cauchy_cost(g, x1, R0, t0, THRESHOLD)).all()
+    assert torch.allclose(t.norm(dim=1), torch.ones(3, 1, dtype=t.dtype))
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3, dtype=R.dtype).expand(3, 3, 3), atol=1e-9)
+
+
+def test_final_refinement_is_more_accurate_on_noisy_pairs(two_view):
+    g = two_view(batch=4, n=300, seed=6, outliers=0.5)
+    x1 = _noisy(g, 1.0 / 600)
+    w = _weights_towards_inliers(g)
+    common = dict(threshold=THRESHOLD, num_hypotheses=32, local_optimization_rounds=3)
+    plain = guided_ransac(g["x0"], x1, w, **common)
+    refined = guided_ransac(g["x0"], x1, w, refinement_iterations=30, **common)
+    assert plain.valid.all() and refined.valid.all()
+    error = (lambda out: rotation_error(out.R, g["R"]) + translation_error(out.t, g["t"]))
+    assert error(refined).mean() < error(plain).mean()
+
+
+def test_refinement_iterations_must_be_non_negative():
+    x0 = torch.rand(1, 10, 2)
+    with pytest.raises(ValueError, match="refinement_iterations must be >= 0"):
+        guided_ransac(x0, x0, torch.ones(1, 10), threshold=1e-3, refinement_iterations=-1)
+    with pytest.raises(ValueError, match="refinement_iterations"):
+        GuidedRansacConfig(refinement_iterations=-2)
