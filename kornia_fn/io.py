@@ -338,14 +338,19 @@ def read_colmap_cameras(path: PathLike) -> dict[int, ColmapCamera]:
             distorted.append(camera_id)
         cameras[camera_id] = ColmapCamera(camera_id, model, width, height, tuple(params),
                                           _colmap_intrinsics(model, params))
+    _warn_distortion(path, distorted)
+    return cameras
+
+
+def _warn_distortion(path: PathLike, distorted: list[int]) -> None:
+    """Warns, on behalf of the reader's caller, that the lens distortion of the cameras ``distorted`` is dropped."""
     if distorted:
         warnings.warn(
             f"{path}: lens distortion of camera(s) {distorted} is ignored; K keeps the pinhole part only "
             "(undistort the images for exact epipolar geometry)",
             UserWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-    return cameras
 
 
 def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
@@ -565,13 +570,7 @@ def read_colmap_cameras_binary(path: PathLike) -> dict[int, ColmapCamera]:
         cameras[camera_id] = ColmapCamera(camera_id, model, int(width), int(height), tuple(params),
                                           _colmap_intrinsics(model, params))
     reader.finish()
-    if distorted:
-        warnings.warn(
-            f"{path}: lens distortion of camera(s) {distorted} is ignored; K keeps the pinhole part only "
-            "(undistort the images for exact epipolar geometry)",
-            UserWarning,
-            stacklevel=2,
-        )
+    _warn_distortion(path, distorted)
     return cameras
 
 
