@@ -39,7 +39,7 @@ from .ransac import (
     _draw_samples,
     _front,
     _gather,
-    _msac_score,
+    _local_optimization,
     _sampson,
     _scoring_set,
     _threshold_per_pair,
@@ -156,23 +156,9 @@ class FundamentalRansacResult(NamedTuple):
     valid: torch.Tensor
 
 
-def _local_optimization_f(
-    p0: torch.Tensor, p1: torch.Tensor, F: torch.Tensor, score: torch.Tensor, valid: torch.Tensor,
-    thr2: torch.Tensor, rounds: int,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rounds of weighted eight-point on the current inliers (weights ``(1 - d2 / thr2)^2``), kept where better."""
-    for _ in range(rounds):
-        d2 = _sampson(p0, p1, torch.nan_to_num(F)[:, None])[:, 0]
-        gain = torch.where(valid & (d2 <= thr2[:, None]), (1 - d2 / thr2[:, None]).clamp_min(0) ** 2, 0 * d2)
-        enough = (gain > 0).sum(dim=1) >= MIN_CORRESPONDENCES
-        if not bool(enough.any()):
-            break
-        refit = weighted_eight_point(p0, p1, gain, mask=valid)
-        refit_score = _msac_score(_sampson(p0, p1, torch.nan_to_num(refit)[:, None]), valid, thr2)[:, 0]
-        better = enough & torch.isfinite(refit.flatten(1)).all(dim=1) & (refit_score > score)
-        F = torch.where(better[:, None, None], refit, F)
-        score = torch.where(better, refit_score, score)
-    return F, score
+def _as_is(F: torch.Tensor) -> torch.Tensor:
+    """A fundamental matrix needs no projection: the eight-point's rank-2 result is one."""
+    return F
 
 
 def guided_ransac_fundamental(
@@ -258,7 +244,7 @@ def guided_ransac_fundamental(
         q0, q1 = (p.gather(1, front[..., None].expand(-1, -1, 2)) for p in (p0, p1))
         kept = scoring.gather(1, front)
         F, score = _best_candidate(q0, q1, candidates, kept, thr2)
-        F, score = _local_optimization_f(q0, q1, F, score, kept, thr2, int(local_optimization_rounds))
+        F, score = _local_optimization(q0, q1, F, score, kept, thr2, int(local_optimization_rounds), project=_as_is)
     finite = torch.isfinite(F.flatten(1)).all(dim=1)
     F_safe = torch.where(finite[:, None, None], F, torch.eye(3, dtype=F.dtype, device=device).expand(B, 3, 3))
     d2 = _sampson(p0, p1, F_safe[:, None])[:, 0]

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple, Optional, Union
+from typing import Callable, NamedTuple, Optional, Union
 
 import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
@@ -256,8 +256,12 @@ def _local_optimization(
     valid: torch.Tensor,
     thr2: torch.Tensor,
     rounds: int,
+    project: Callable[[torch.Tensor], torch.Tensor] = project_to_essential,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rounds of weighted eight-point on the current inliers (weights ``(1 - d2 / thr2)^2``), kept where better."""
+    """Rounds of weighted eight-point on the current inliers (weights ``(1 - d2 / thr2)^2``), kept where better.
+
+    Each refit is passed through ``project``: onto the essential manifold here, unchanged for a fundamental matrix
+    (:mod:`kornia_fn.fundamental`)."""
     min_inliers = SOLVERS["eight_point"]
     for _ in range(rounds):
         d2 = _sampson(x0, x1, torch.nan_to_num(E)[:, None])[:, 0]
@@ -265,7 +269,7 @@ def _local_optimization(
         enough = (gain > 0).sum(dim=1) >= min_inliers
         if not bool(enough.any()):
             break
-        refit = project_to_essential(weighted_eight_point(x0, x1, gain, mask=valid))
+        refit = project(weighted_eight_point(x0, x1, gain, mask=valid))
         refit_score = _msac_score(_sampson(x0, x1, torch.nan_to_num(refit)[:, None]), valid, thr2)[:, 0]
         better = enough & torch.isfinite(refit.flatten(1)).all(dim=1) & (refit_score > score)
         E = torch.where(better[:, None, None], refit, E)
