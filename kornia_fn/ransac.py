@@ -33,6 +33,9 @@ __all__ = ["GuidedRansacConfig", "GuidedRansacResult", "SOLVERS", "guided_ransac
 #: Minimal sample size of each solver.
 SOLVERS = {"five_point": 5, "eight_point": 8}
 
+#: Refinement stops once no pair's step moves its pose by more than this (radians, or unit-translation length).
+STEP_TOLERANCE = 1e-10
+
 #: Most Sampson distances (candidates x correspondences) evaluated at once; bounds the memory of one call.
 MAX_SCORED_ELEMENTS = 2**23
 
@@ -302,6 +305,16 @@ def _retract(R: torch.Tensor, t: torch.Tensor, step: torch.Tensor) -> tuple[torc
     return axis_angle_to_rotation_matrix(step[:, :3]) @ R, torch.nn.functional.normalize(moved, dim=-1)
 
 
+def _moved_residuals(
+    x0: torch.Tensor, x1: torch.Tensor, R: torch.Tensor, t: torch.Tensor, steps: torch.Tensor
+) -> torch.Tensor:
+    """Sampson residuals ``(B, S, M)`` of the pose moved by each of the ``steps`` ``(S, 5)``, in one batch."""
+    B, S = R.shape[0], steps.shape[0]
+    R_moved, t_moved = _retract(R.repeat_interleave(S, 0), t.repeat_interleave(S, 0), steps.repeat(B, 1))
+    E = essential_from_pose(R_moved, t_moved).reshape(B, S, 3, 3)
+    return _sampson_residuals(x0[:, None], x1[:, None], E)
+
+
 def refine_pose(
     x0: torch.Tensor,
     x1: torch.Tensor,
@@ -316,7 +329,8 @@ def refine_pose(
     Minimizes :math:`\sum_i s^2 \log(1 + r_i^2 / s^2)` over the ``valid`` correspondences, with :math:`r_i` the
     signed Sampson residual under :math:`E = [t]_\times R` and the scale :math:`s` of each pair (the inlier
     threshold), on the five degrees of freedom of the pose (PoseLib's final refinement, in torch). The Jacobian is
-    taken by forward differences in float64; each pair keeps only the steps that lower its cost.
+    taken by forward differences in float64; each pair keeps only the steps that lower its cost, and the iterations
+    stop early once every pair's step is below :data:`STEP_TOLERANCE`.
 
     Shape:
         - x0, x1: :math:`(B, M, 2)` normalized coordinates
@@ -347,7 +361,7 @@ def refine_pose(
     r = residuals(R, t)
     current = cost(r)
     for _ in range(int(iterations)):
-        J = torch.stack([(residuals(*_retract(R, t, h * eye5[k].expand(R.shape[0], 5))) - r) / h for k in range(5)], -1)
+        J = (_moved_residuals(x0, x1, R, t, h * eye5) - r[:, None]).transpose(1, 2) / h  # (B, M, 5)
         w = torch.where(valid, 1 / (1 + r**2 / scale2), torch.zeros_like(r))
         JtJ = (J * w[..., None]).transpose(1, 2) @ J
         gradient = (J * (w * r)[..., None]).sum(dim=1)
@@ -362,6 +376,8 @@ def refine_pose(
         r = torch.where(better[:, None], r_new, r)
         current = torch.where(better, new, current)
         damping = torch.where(better, damping / 10, damping * 10).clamp(1e-10, 1e10)
+        if bool((step.abs().amax(dim=1) < STEP_TOLERANCE).all()):
+            break
     return R, t[..., None]
 
 
