@@ -154,8 +154,9 @@ class FNFilter(nn.Module):
         robust: the step that turns the network's weights into the pose. ``"guided"`` (or a
             :class:`~kornia_fn.ransac.GuidedRansacConfig`): :func:`~kornia_fn.ransac.guided_ransac`, minimal samples
             drawn in proportion to the weights, five-point, MSAC with a threshold of 1 px over the mean focal
-            length, local optimization; batched in torch, on the network's device, not differentiable. ``None``: the
-            network's own differentiable weighted eight-point (training, fine-tuning). ``"auto"`` (default): guided
+            length, local optimization, a final Levenberg-Marquardt refinement of the pose; batched in torch, on
+            the network's device, not differentiable. ``None``: the network's own differentiable weighted
+            eight-point (training, fine-tuning). ``"auto"`` (default): guided
             for pretrained weights, ``None`` otherwise.
         mode: what to estimate, one of :data:`MODES`. ``"essential"``: ``E``, ``F``, ``R``, ``t`` from the
             intrinsics ``K0``, ``K1`` (an input without them is an error). ``"fundamental"``: uncalibrated images,
