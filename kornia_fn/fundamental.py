@@ -266,12 +266,13 @@ def guided_ransac_fundamental_from_config(
     mask: Optional[torch.Tensor] = None,
 ) -> FundamentalRansacResult:
     """:func:`guided_ransac_fundamental` with the settings of a :class:`~kornia_fn.ransac.GuidedRansacConfig`
-    (its ``threshold_px`` in pixels, hypotheses, local optimization, sampling and seed; its ``solver`` does not
-    apply: F mode always samples eight correspondences)."""
+    (its ``threshold_px`` in pixels, ``fundamental_hypotheses``, local optimization, sampling and seed; its
+    ``solver`` and pose refinement do not apply: F mode always samples eight correspondences)."""
     if not isinstance(config, GuidedRansacConfig):
         raise InputError(f"F mode's robust step takes a GuidedRansacConfig, got {type(config).__name__}")
     return guided_ransac_fundamental(
-        keypoints0, keypoints1, weights, mask, threshold_px=config.threshold_px, num_hypotheses=config.num_hypotheses,
+        keypoints0, keypoints1, weights, mask, threshold_px=config.threshold_px,
+        num_hypotheses=config.fundamental_hypotheses,
         local_optimization_rounds=config.local_optimization_rounds, uniform_share=config.uniform_share,
         sampling_power=config.sampling_power, seed=config.seed,
     )

@@ -577,6 +577,10 @@ class GuidedRansacConfig:
         uniform_share: uniform share of the sampling mass.
         sampling_power: samples are drawn in proportion to the weights to this power.
         refinement_iterations: Levenberg-Marquardt iterations of the final pose refinement.
+        fundamental_hypotheses: minimal samples per pair in FNFilter's fundamental-matrix mode
+            (:func:`kornia_fn.fundamental.guided_ransac_fundamental`): its eight-point samples are all-inlier less
+            often than five-point ones (on the val split, 256 of them raised F mode's median error from 2.15 to
+            2.97 px).
         seed: seed of the sampling.
 
     Example:
@@ -592,11 +596,14 @@ class GuidedRansacConfig:
     uniform_share: float = 0.01
     sampling_power: float = 1.0
     refinement_iterations: int = 40
+    fundamental_hypotheses: int = 512
     seed: int = 0
 
     def __post_init__(self) -> None:
         if not self.threshold_px > 0:
             raise InputError(f"GuidedRansacConfig: threshold_px must be positive, got {self.threshold_px}")
+        if int(self.fundamental_hypotheses) < 1:
+            raise InputError(f"GuidedRansacConfig: fundamental_hypotheses must be >= 1, got {self.fundamental_hypotheses}")
         _check_options(
             self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power,
             self.refinement_iterations,
