@@ -231,3 +231,15 @@ def test_refinement_iterations_must_be_non_negative():
         guided_ransac(x0, x0, torch.ones(1, 10), threshold=1e-3, refinement_iterations=-1)
     with pytest.raises(ValueError, match="refinement_iterations"):
         GuidedRansacConfig(refinement_iterations=-2)
+
+
+def test_fundamental_mode_takes_its_own_hypothesis_count(monkeypatch):
+    import kornia_fn.fundamental as fundamental
+
+    seen = {}
+    monkeypatch.setattr(fundamental, "guided_ransac_fundamental", lambda *a, **k: seen.update(k))
+    fundamental.guided_ransac_fundamental_from_config(GuidedRansacConfig(num_hypotheses=7, fundamental_hypotheses=9),
+                                                      torch.rand(1, 10, 2), torch.rand(1, 10, 2), torch.ones(1, 10))
+    assert seen["num_hypotheses"] == 9
+    with pytest.raises(ValueError, match="fundamental_hypotheses must be >= 1"):
+        GuidedRansacConfig(fundamental_hypotheses=0)
