@@ -28,7 +28,7 @@ def test_lightglue_matches_run_through_the_any_weights(lightglue_matches):
         out = FNFilter(pretrained="any")({**lightglue_matches, "K0": K, "K1": K})
     n = lightglue_matches["keypoints0"].shape[0]
     assert n >= 8 and out["weights"].shape == (n,) and out["inliers"].shape == (n,)  # flat input, flat output
-    assert out["E"].shape == (1, 3, 3) and out["valid"].dtype == torch.bool
+    assert out["E"].shape == (3, 3) and out["valid"].dtype == torch.bool
 
 
 def test_lightglue_scores_are_not_taken_as_lowe_ratios(lightglue_matches):
