@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Callable, NamedTuple, Optional, Union
 
 import torch
-from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix, vector_to_skew_symmetric_matrix
 from kornia.geometry.epipolar import find_essential, sampson_epipolar_distance
 
 from .errors import InputError
@@ -305,14 +305,35 @@ def _retract(R: torch.Tensor, t: torch.Tensor, step: torch.Tensor) -> tuple[torc
     return axis_angle_to_rotation_matrix(step[:, :3]) @ R, torch.nn.functional.normalize(moved, dim=-1)
 
 
-def _moved_residuals(
-    x0: torch.Tensor, x1: torch.Tensor, R: torch.Tensor, t: torch.Tensor, steps: torch.Tensor
-) -> torch.Tensor:
-    """Sampson residuals ``(B, S, M)`` of the pose moved by each of the ``steps`` ``(S, 5)``, in one batch."""
-    B, S = R.shape[0], steps.shape[0]
-    R_moved, t_moved = _retract(R.repeat_interleave(S, 0), t.repeat_interleave(S, 0), steps.repeat(B, 1))
-    E = essential_from_pose(R_moved, t_moved).reshape(B, S, 3, 3)
-    return _sampson_residuals(x0[:, None], x1[:, None], E)
+def _pose_jacobian(
+    x0: torch.Tensor, x1: torch.Tensor, R: torch.Tensor, t: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""Sampson residuals ``(B, M)`` of :math:`E = [t]_\times R` and their Jacobian ``(B, M, 5)`` in the steps of
+    :func:`_retract` (rotation vector, then the two tangent directions of ``t``), in closed form.
+
+    With :math:`n = x_1^\top E x_0`, :math:`a = E x_0`, :math:`b = E^\top x_1` and
+    :math:`g = a_1^2 + a_2^2 + b_1^2 + b_2^2`, :math:`\partial r / \partial E = x_1 x_0^\top / \sqrt g -
+    n\,(P a\, x_0^\top + x_1 (P b)^\top) / g^{3/2}` (:math:`P` keeps the first two entries), contracted with
+    :math:`\partial E / \partial \omega_k = [t]_\times [e_k]_\times R` and :math:`\partial E / \partial \delta_j =
+    [b_j]_\times R`. The residual does not depend on the scale of ``E``.
+    """
+    skew_t = vector_to_skew_symmetric_matrix(t)
+    E = skew_t @ R
+    h0 = torch.cat([x0, torch.ones_like(x0[..., :1])], dim=-1)
+    h1 = torch.cat([x1, torch.ones_like(x1[..., :1])], dim=-1)
+    a, b = h0 @ E.transpose(-1, -2), h1 @ E
+    n = (h1 * a).sum(dim=-1)
+    g = (a[..., 0] ** 2 + a[..., 1] ** 2 + b[..., 0] ** 2 + b[..., 1] ** 2).clamp_min(torch.finfo(E.dtype).tiny)
+    keep = torch.tensor([1.0, 1.0, 0.0], dtype=E.dtype, device=E.device)
+    outer = (lambda u, v: u[..., :, None] * v[..., None, :])
+    dr_dE = outer(h1, h0) / g.sqrt()[..., None, None] - (n / g**1.5)[..., None, None] * (
+        outer(keep * a, h0) + outer(h1, keep * b))
+    axes = vector_to_skew_symmetric_matrix(torch.eye(3, dtype=E.dtype, device=E.device))  # [e_k]x, (3, 3, 3)
+    b1, b2 = _tangent_basis(t)
+    dE = torch.cat([skew_t[:, None] @ axes[None] @ R[:, None],
+                    torch.stack([vector_to_skew_symmetric_matrix(b) for b in (b1, b2)], dim=1) @ R[:, None]],
+                   dim=1)  # (B, 5, 3, 3)
+    return n / g.sqrt(), torch.einsum("bmij,bkij->bmk", dr_dE, dE)
 
 
 def refine_pose(
@@ -329,7 +350,7 @@ def refine_pose(
     Minimizes :math:`\sum_i s^2 \log(1 + r_i^2 / s^2)` over the ``valid`` correspondences, with :math:`r_i` the
     signed Sampson residual under :math:`E = [t]_\times R` and the scale :math:`s` of each pair (the inlier
     threshold), on the five degrees of freedom of the pose (PoseLib's final refinement, in torch). The Jacobian is
-    taken by forward differences in float64; each pair keeps only the steps that lower its cost, and the iterations
+    in closed form (:func:`_pose_jacobian`); each pair keeps only the steps that lower its cost, and the iterations
     stop early once every pair's step is below :data:`STEP_TOLERANCE`.
 
     Shape:
@@ -349,8 +370,6 @@ def refine_pose(
     scale2 = scale.to(x0.dtype)[:, None] ** 2
     t = t.reshape(-1, 3)
     damping = torch.full((R.shape[0],), 1e-3, dtype=x0.dtype, device=x0.device)
-    eye5 = torch.eye(5, dtype=x0.dtype, device=x0.device)
-    h = 1e-7
 
     def residuals(R_: torch.Tensor, t_: torch.Tensor) -> torch.Tensor:
         return _sampson_residuals(x0, x1, essential_from_pose(R_, t_))
@@ -358,10 +377,9 @@ def refine_pose(
     def cost(r: torch.Tensor) -> torch.Tensor:
         return torch.where(valid, scale2 * torch.log1p(r**2 / scale2), torch.zeros_like(r)).sum(dim=-1)
 
-    r = residuals(R, t)
-    current = cost(r)
+    current = cost(residuals(R, t))
     for _ in range(int(iterations)):
-        J = (_moved_residuals(x0, x1, R, t, h * eye5) - r[:, None]).transpose(1, 2) / h  # (B, M, 5)
+        r, J = _pose_jacobian(x0, x1, R, t)
         w = torch.where(valid, 1 / (1 + r**2 / scale2), torch.zeros_like(r))
         JtJ = (J * w[..., None]).transpose(1, 2) @ J
         gradient = (J * (w * r)[..., None]).sum(dim=1)
@@ -373,7 +391,6 @@ def refine_pose(
         better = torch.isfinite(new) & (new < current)
         R = torch.where(better[:, None, None], R_new, R)
         t = torch.where(better[:, None], t_new, t)
-        r = torch.where(better[:, None], r_new, r)
         current = torch.where(better, new, current)
         damping = torch.where(better, damping / 10, damping * 10).clamp(1e-10, 1e10)
         if bool((step.abs().amax(dim=1) < STEP_TOLERANCE).all()):

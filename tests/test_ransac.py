@@ -243,3 +243,22 @@ def test_fundamental_mode_takes_its_own_hypothesis_count(monkeypatch):
     assert seen["num_hypotheses"] == 9
     with pytest.raises(ValueError, match="fundamental_hypotheses must be >= 1"):
         GuidedRansacConfig(fundamental_hypotheses=0)
+
+
+def test_pose_jacobian_matches_finite_differences(two_view):
+    from kornia_fn.geometry import essential_from_pose
+    from kornia_fn.ransac import _pose_jacobian, _retract
+
+    g = two_view(batch=2, n=40, seed=7)
+    x1 = _noisy(g, 2.0 / 600)
+    R, t = g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1)
+    r, J = _pose_jacobian(g["x0"], x1, R, t)
+    assert torch.allclose(r, _sampson_residuals(g["x0"], x1, essential_from_pose(R, t)), atol=1e-12)
+    h = 1e-6
+    for k in range(5):
+        step = torch.zeros(2, 5, dtype=torch.float64)
+        step[:, k] = h
+        plus, minus = _retract(R, t, step), _retract(R, t, -step)
+        numeric = (_sampson_residuals(g["x0"], x1, essential_from_pose(*plus))
+                   - _sampson_residuals(g["x0"], x1, essential_from_pose(*minus))) / (2 * h)
+        assert torch.allclose(J[..., k], numeric, rtol=1e-5, atol=1e-9), k
