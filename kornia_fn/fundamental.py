@@ -40,8 +40,8 @@ from .ransac import (
     _front,
     _gather,
     _local_optimization,
+    _prepared,
     _sampson,
-    _scoring_set,
     _threshold_per_pair,
     sampling_probabilities,
 )
@@ -221,14 +221,7 @@ def guided_ransac_fundamental(
     B, N = weights.shape
     device, size = keypoints0.device, MIN_CORRESPONDENCES
     thr2 = _threshold_per_pair(threshold_px, B, keypoints0) ** 2
-    valid = torch.isfinite(keypoints0).all(dim=-1) & torch.isfinite(keypoints1).all(dim=-1)
-    if mask is not None:
-        valid = valid & mask
-    enough = valid.sum(dim=1) >= size
-    p0 = torch.where(valid[..., None], keypoints0, torch.zeros_like(keypoints0)).detach().to(torch.float64)
-    p1 = torch.where(valid[..., None], keypoints1, torch.zeros_like(keypoints1)).detach().to(torch.float64)
-    sample_valid = valid | ~enough[:, None]
-    scoring = _scoring_set(valid, weights, size)
+    p0, p1, enough, sample_valid, scoring = _prepared(keypoints0, keypoints1, weights, mask, size)
     source = torch.Generator(device=device).manual_seed(int(seed))
     F = torch.full((B, 3, 3), float("nan"), dtype=torch.float64, device=device)
     score = torch.zeros(B, dtype=torch.float64, device=device)

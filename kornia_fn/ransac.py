@@ -215,6 +215,28 @@ def _scoring_set(valid: torch.Tensor, weights: torch.Tensor, size: int) -> torch
     return torch.where((positive.sum(dim=1) >= size)[:, None], positive, valid)
 
 
+class _Prepared(NamedTuple):
+    p0: torch.Tensor  # (B, N, 2) float64, detached, zeros where not valid
+    p1: torch.Tensor
+    enough: torch.Tensor  # (B,) at least a minimal sample of valid correspondences
+    sample_valid: torch.Tensor  # (B, N) what sampling may draw
+    scoring: torch.Tensor  # (B, N) what scores the models
+
+
+def _prepared(
+    x0: torch.Tensor, x1: torch.Tensor, weights: torch.Tensor, mask: Optional[torch.Tensor], size: int
+) -> _Prepared:
+    """The valid (finite, ``mask``) correspondences as float64 points, and the sampling and scoring sets."""
+    valid = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
+    if mask is not None:
+        valid = valid & mask
+    enough = valid.sum(dim=1) >= size
+    p0 = torch.where(valid[..., None], x0, torch.zeros_like(x0)).detach().to(torch.float64)
+    p1 = torch.where(valid[..., None], x1, torch.zeros_like(x1)).detach().to(torch.float64)
+    # Pairs without a minimal sample get a stand-in (all valid) so that the batch solves; they are invalid anyway.
+    return _Prepared(p0, p1, enough, valid | ~enough[:, None], _scoring_set(valid, weights, size))
+
+
 def _sampson(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
     """Squared Sampson distances ``(B, C, N)`` of every correspondence under every candidate ``(B, C, 3, 3)``."""
     return sampson_epipolar_distance(x0[:, None], x1[:, None], E)
@@ -508,15 +530,7 @@ def guided_ransac(
     thr2 = thr**2
     size = SOLVERS[solver]
 
-    valid = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
-    if mask is not None:
-        valid = valid & mask
-    enough = valid.sum(dim=1) >= size
-    p0 = torch.where(valid[..., None], x0, torch.zeros_like(x0)).detach().to(torch.float64)
-    p1 = torch.where(valid[..., None], x1, torch.zeros_like(x1)).detach().to(torch.float64)
-    # Pairs without a minimal sample get a stand-in (all valid) so that the batch solves; they are invalid anyway.
-    sample_valid = valid | ~enough[:, None]
-    scoring = _scoring_set(valid, weights, size)
+    p0, p1, enough, sample_valid, scoring = _prepared(x0, x1, weights, mask, size)
 
     if generator is not None:
         seed = int(torch.randint(0, 2**62, (1,), generator=generator, device=generator.device).item())
