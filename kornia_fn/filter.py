@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any, Mapping, Optional, Union
 
 import torch
-from kornia.geometry.epipolar import fundamental_from_essential
 from torch import nn
 
 from .checks import check_batch_indexes, check_intrinsics, check_keypoints, check_side
@@ -36,7 +35,6 @@ from .geometry import (
     eight_point_is_degenerate,
     normalize_keypoints,
     pose_from_essential,
-    unit_frobenius,
 )
 from .model import FNNet, logits_to_weights
 from .pretrained import load_checkpoint
@@ -417,7 +415,7 @@ class FNFilter(nn.Module):
                     sub_E, sub_R, sub_t = sub_F, nan[run], t[run]  # placeholders, dropped from the output
                 else:
                     sub_E, sub_R, sub_t, support = self._fit_pose(sub_logits, sub_E, x0, x1, sub_mask, K0[run], K1[run])
-                    sub_F = unit_frobenius(fundamental_from_essential(sub_E, K0[run], K1[run]))
+                    sub_F = fundamental_from_normalized(sub_E, K0[run], K1[run])
                 sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, support, sub_mask)
             if self.robust is not None:
                 robust_inliers = robust_inliers.index_put((run,), support)

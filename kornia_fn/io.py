@@ -51,6 +51,7 @@ __all__ = [
     "ImagePair",
     "check_image_name",
     "colmap_model_files",
+    "colmap_poses",
     "exif_intrinsics",
     "image_file",
     "progress",
@@ -703,8 +704,21 @@ def read_colmap_model(folder: PathLike) -> dict[str, CameraPose]:
         [500.0, 0.0, 320.0]
     """
     cameras_path, images_path = colmap_model_files(folder)
-    cameras = read_colmap_cameras_any(cameras_path)
-    images = read_colmap_images_any(images_path)
+    return colmap_poses(read_colmap_cameras_any(cameras_path), read_colmap_images_any(images_path), images_path,
+                        cameras_path)
+
+
+def colmap_poses(
+    cameras: dict[int, ColmapCamera],
+    images: dict[str, ColmapImage],
+    images_path: PathLike = "images",
+    cameras_path: PathLike = "the cameras file",
+) -> dict[str, CameraPose]:
+    """``{name: CameraPose(K, R, t)}`` of COLMAP images and their cameras (what :func:`read_colmap_model` returns).
+
+    Raises:
+        CalibrationFormatError: an image whose camera id ``cameras`` does not define (naming both files).
+    """
     poses = {}
     for name, image in images.items():
         if image.camera_id not in cameras:

@@ -61,9 +61,6 @@ COLOURS: dict[str, tuple[int, int, int]] = {
     "true inliers rejected": (0, 200, 255),  # orange: lost, harmless to the pose
     "outliers rejected": (150, 150, 150),    # grey: right
 }
-#: The categories in drawing order (the kept ones last, on top), without and with ground truth.
-_PLAIN = ("outliers", "inliers")
-_TRUTH = ("outliers rejected", "true inliers rejected", "outliers kept", "true inliers kept")
 
 
 @dataclass

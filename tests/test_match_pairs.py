@@ -301,3 +301,13 @@ def test_device_and_precision_errors(images, tmp_path, monkeypatch) -> None:
                                              r"cuda, and the network runs on cpu"):
             tool(argv + ["--precision", "16"])  # auto = cpu here
     assert not (tmp_path / "r.jsonl").exists()
+
+
+def test_a_binary_colmap_model_is_hashed_for_the_results_settings(tmp_path) -> None:
+    from kornia_fn.tools.match_pairs import _sha256
+
+    for name in ("cameras.bin", "images.bin"):
+        (tmp_path / name).write_bytes(b"model")
+    first = _sha256(tmp_path)
+    (tmp_path / "images.bin").write_bytes(b"other model")
+    assert _sha256(tmp_path) != first

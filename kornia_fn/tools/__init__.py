@@ -26,7 +26,8 @@ from kornia_fn.errors import InputError
 if TYPE_CHECKING:  # torch is imported by the functions that need it, so `kornia-fn --help` stays quick
     import torch
 
-__all__ = ["DEVICES", "PRECISIONS", "Stages", "add_device_arguments", "autocast_dtype", "network_autocast",
+__all__ = ["DEVICES", "PRECISIONS", "Stages", "add_device_arguments", "autocast_dtype", "device_and_precision",
+           "network_autocast",
            "positive_int", "resolve_device"]
 
 #: The choices of ``--device``: ``auto`` is ``cuda`` when a GPU is visible, else ``cpu``.
@@ -153,6 +154,16 @@ def autocast_dtype(precision: str, device: "torch.device") -> Optional["torch.dt
     if device.type == "cuda" and not torch.cuda.is_bf16_supported():
         raise InputError("--precision bf16: this GPU does not support bfloat16; use --precision 16 or 32")
     return torch.bfloat16
+
+
+def device_and_precision(args: argparse.Namespace) -> tuple["torch.device", Optional["torch.dtype"]]:
+    """The device and autocast dtype of the parsed ``--device`` / ``--precision`` (:func:`add_device_arguments`).
+
+    Raises:
+        InputError: CUDA asked for and not available, or a precision the device cannot run.
+    """
+    device = resolve_device(args.device)
+    return device, autocast_dtype(args.precision, device)
 
 
 def network_autocast(device: "torch.device", dtype: Optional["torch.dtype"]) -> ContextManager:

@@ -13,7 +13,7 @@ from typing import Any, Optional, Sequence
 import torch
 
 from kornia_fn.errors import InputError
-from kornia_fn.tools import Stages, add_device_arguments, autocast_dtype, network_autocast, resolve_device
+from kornia_fn.tools import Stages, add_device_arguments, device_and_precision, network_autocast
 
 __all__ = ["main"]
 
@@ -50,8 +50,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     args = _parser().parse_args(argv)
     try:
-        device = resolve_device(args.device)
-        amp = autocast_dtype(args.precision, device)
+        device, amp = device_and_precision(args)
     except InputError as error:
         raise SystemExit(f"kornia-fn demo: {error}") from None
     stages = Stages("kornia-fn demo", enabled=not args.quiet)

@@ -46,11 +46,11 @@ from kornia_fn.geometry import (
 from kornia_fn.io import (
     CameraPose,
     ImagePair,
-    image_file,
     colmap_model_files,
+    colmap_poses,
+    image_file,
     read_colmap_cameras_any,
     read_colmap_images_any,
-    read_colmap_model,
     read_middlebury_par,
     read_image,
     relative_pose,
@@ -299,10 +299,10 @@ def _dump_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         poses = read_middlebury_par(args.middlebury)
         pairs = select_pairs_by_rotation(poses, min_angle, max_angle)
     else:
-        poses = read_colmap_model(args.colmap)
         cameras_file, images_file = colmap_model_files(args.colmap)  # text or binary
         cameras = read_colmap_cameras_any(cameras_file)
         images = read_colmap_images_any(images_file)
+        poses = colmap_poses(cameras, images, images_file, cameras_file)
         sizes = {name: (cameras[image.camera_id].width, cameras[image.camera_id].height)
                  for name, image in images.items()}
         if by_rotation:

@@ -47,7 +47,7 @@ from kornia_fn.model import FNNet, logits_to_weights
 from kornia_fn.pretrained import load_checkpoint
 from kornia_fn.ransac import GuidedRansacConfig
 from kornia_fn.robust import POSE_METHODS, PROTOCOLS, mean_focal, relative_pose
-from kornia_fn.tools import add_device_arguments, autocast_dtype, network_autocast, positive_int, resolve_device
+from kornia_fn.tools import add_device_arguments, device_and_precision, network_autocast, positive_int
 
 __all__ = ["BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
 
@@ -305,8 +305,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     add_device_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        device = resolve_device(args.device)
-        amp = autocast_dtype(args.precision, device)
+        device, amp = device_and_precision(args)
     except InputError as error:
         raise SystemExit(f"kornia-fn evaluate: {error}") from None
     try:

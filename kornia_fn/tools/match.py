@@ -6,7 +6,7 @@ to its nearest neighbour with Lowe ratio and mutual flag (:mod:`kornia_fn.matchi
 ``--ransac`` adds OpenCV RANSAC on FNFilter's inliers (:func:`kornia_fn.robust.robust_pose`).
 
 Intrinsics: ``--K0 fx,fy,cx,cy`` (and ``--K1``, which defaults to ``--K0``), or ``--calib FILE``: a Middlebury
-``*_par.txt`` file or a COLMAP text model folder holding both image names, or a JSON file
+``*_par.txt`` file or a COLMAP model folder (text or binary) holding both image names, or a JSON file
 ``{"K0": 3x3, "K1": 3x3}`` (optionally ``"R": 3x3, "t": 3`` for the ground-truth motion). Without them, the
 photos' EXIF focal length (:func:`kornia_fn.io.exif_intrinsics`), else a guess
 (:func:`kornia_fn.matching.approximate_intrinsics`, with a warning); ``"intrinsics"`` in the output says which.
@@ -43,12 +43,11 @@ from kornia_fn.matching import FEATURES, approximate_intrinsics, opencv_sift_mat
 from kornia_fn.tools import (
     Stages,
     add_device_arguments,
-    autocast_dtype,
+    device_and_precision,
     network_autocast,
     positive_int,
-    resolve_device,
 )
-from kornia_fn.viz import MAX_INLIERS_DRAWN, MAX_OUTLIERS_DRAWN, draw_comparison, draw_matches, ground_truth_inliers
+from kornia_fn.viz import draw_comparison, draw_matches, ground_truth_inliers
 from kornia_fn.viz import check_picture_path as check_picture
 
 __all__ = ["MatchError", "check_picture_path", "draw_matches", "main", "read_calibration", "read_cameras"]
@@ -114,7 +113,7 @@ def read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[t
     """Intrinsics (and, where the file has them, the ground-truth motion) of two images from a calibration file.
 
     Args:
-        path: a Middlebury ``*_par.txt`` file, a COLMAP text model folder, or a JSON file with ``K0``, ``K1``
+        path: a Middlebury ``*_par.txt`` file, a COLMAP model folder (text or binary), or a JSON file with ``K0``, ``K1``
             (3x3) and optionally ``R`` (3x3), ``t`` (3) of the motion :math:`X_1 = R X_0 + t`.
         name0: path of image 0; matched against the file's names (Middlebury, COLMAP) exactly, else by its
             trailing path components, else by file name.
@@ -158,7 +157,7 @@ def _read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[
 
 
 def read_cameras(path: Path) -> dict[str, CameraPose]:
-    """Every camera of a Middlebury ``*_par.txt`` file or a COLMAP text model folder, by image name.
+    """Every camera of a Middlebury ``*_par.txt`` file or a COLMAP model folder (text or binary), by image name.
 
     Raises:
         MatchError: the file is missing or malformed (the message names the file and line).
@@ -286,7 +285,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--K0", help="intrinsics of image 0 as fx,fy,cx,cy (pixels of the full-size image)")
     parser.add_argument("--K1", help="intrinsics of image 1 (default: --K0)")
     parser.add_argument("--calib", type=Path,
-                        help="a Middlebury *_par.txt file or COLMAP text model folder listing the images, or (two "
+                        help="a Middlebury *_par.txt file or COLMAP model folder (text or binary) listing the images, or (two "
                              "images only) a JSON file {\"K0\": 3x3, \"K1\": 3x3[, \"R\": 3x3, \"t\": 3]}")
     parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
     parser.add_argument("--pretrained", default="any",
@@ -356,8 +355,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.image0 is None or args.image1 is None:
         parser.error("give two images (IMG0 IMG1), or a collection: --images DIR with --pairs FILE or --exhaustive")
     try:
-        device = resolve_device(args.device)
-        amp = autocast_dtype(args.precision, device)
+        device, amp = device_and_precision(args)
     except InputError as error:
         raise MatchError(str(error)) from None
     if args.calib is not None and (args.K0 or args.K1):

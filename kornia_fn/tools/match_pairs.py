@@ -3,7 +3,7 @@
 The two-image ``kornia-fn match`` (:mod:`kornia_fn.tools.match`) on every pair of a pair list (hloc / COLMAP
 format, :func:`kornia_fn.collection.read_pairs`) or on all unordered pairs of a folder (``--exhaustive``):
 
-1. the pairs, the cameras (``--calib``: a Middlebury ``*_par.txt`` file or a COLMAP text model listing the images;
+1. the pairs, the cameras (``--calib``: a Middlebury ``*_par.txt`` file or a COLMAP model (text or binary) listing the images;
    without it approximate intrinsics, with a warning) and the output paths are checked before any work;
 2. each image's SIFT features are computed once, kept in memory while a pending pair still needs them, and
    matched per pair exactly as the two-image command does (same keypoints, same matches);
@@ -42,7 +42,7 @@ from kornia_fn import __version__
 from kornia_fn.checks import check_intrinsics, check_rotation, check_translation
 from kornia_fn.collection import ResultsFile, exhaustive_pairs, list_images, read_pairs
 from kornia_fn.errors import InputError
-from kornia_fn.io import CameraPose, progress, relative_pose, scale_intrinsics
+from kornia_fn.io import CameraPose, colmap_model_files, progress, relative_pose, scale_intrinsics
 from kornia_fn.matching import (
     approximate_intrinsics,
     concat_matches,
@@ -50,7 +50,7 @@ from kornia_fn.matching import (
     opencv_sift_features,
     sift_features,
 )
-from kornia_fn.tools import autocast_dtype, network_autocast, resolve_device
+from kornia_fn.tools import device_and_precision, network_autocast
 from kornia_fn.tools.match import (
     MatchError,
     _errors,
@@ -71,8 +71,9 @@ Pair = tuple[str, str]
 
 
 def _sha256(path: Path) -> str:
+    """The SHA-256 of a file, or of a COLMAP model folder's two files (text or binary, as the reader picks them)."""
     digest = hashlib.sha256()
-    files = [path / "cameras.txt", path / "images.txt"] if path.is_dir() else [path]
+    files = list(colmap_model_files(path)) if path.is_dir() else [path]
     for file in files:
         with open(file, "rb") as handle:
             for block in iter(lambda: handle.read(1 << 20), b""):
@@ -175,7 +176,7 @@ def _cameras(path: Path, names: Sequence[str], flag: str) -> dict[str, CameraPos
     """The camera of every image in ``names`` from a par file or COLMAP model, intrinsics checked."""
     if path.suffix.lower() == ".json":
         raise MatchError(f"{flag} {path}: a JSON calibration describes two images; for --images give a Middlebury "
-                         "*_par.txt file or a COLMAP text model folder that lists the images")
+                         "*_par.txt file or a COLMAP model folder (text or binary) that lists the images")
     poses = read_cameras(path)
     cameras = {name: poses[_lookup(poses, name, path)] for name in names}
     for name, camera in cameras.items():
@@ -214,7 +215,7 @@ def _check_usage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> N
         parser.error("--out draws one pair; with --images give --pictures DIR (one picture per pair)")
     if args.K0 or args.K1:
         parser.error("--K0/--K1 describe two images; with --images give --calib (a Middlebury *_par.txt file or a "
-                     "COLMAP text model), or nothing for approximate intrinsics")
+                     "COLMAP model, text or binary), or nothing for approximate intrinsics")
 
 
 def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -233,8 +234,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     began = time.perf_counter()
-    device = resolve_device(args.device)
-    amp = autocast_dtype(args.precision, device)
+    device, amp = device_and_precision(args)
     folder: Path = args.images
     if args.exhaustive:
         pairs = exhaustive_pairs(list_images(folder), f"--images {folder}")
@@ -315,7 +315,7 @@ def _picture_paths(args: argparse.Namespace, pending: Sequence[Pair], created: b
         raise MatchError(f"--pictures: {len(existing)} picture(s) exist already ({', '.join(existing[:3])}"
                          f"{' ...' if len(existing) > 3 else ''}); pass --overwrite to replace them")
     for path in list(paths.values())[:1]:
-        check_picture_path(path, overwrite=True)
+        check_picture_path(path, overwrite=True, flag="--pictures")
     return paths
 
 
