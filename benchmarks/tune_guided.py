@@ -4,6 +4,8 @@
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that chose the defaults
     python benchmarks/tune_guided.py --pairs 100 --grid refined --poselib \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the refinement
+    python benchmarks/tune_guided.py --pairs 100 --grid inlier --seeds 3 \
+        --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the inlier step
     python benchmarks/tune_guided.py --pairs 100 --weights sift
 
 The validation split (seed 1000) is never trained on and never used for the reported tables. The network runs once
@@ -32,6 +34,8 @@ from kornia_fn.robust import mean_focal, relative_pose
 GRID = [(128, 8.0, 3, 0.05, 0), (128, 1.0, 3, 0.05, 0), (512, 1.0, 3, 0.05, 0), (512, 8.0, 3, 0.05, 0),
         (128, 1.0, 10, 0.05, 0), (512, 1.0, 10, 0.01, 0), (128, 2.0, 10, 0.01, 0), (256, 1.0, 10, 0.01, 0),
         (512, 1.0, 10, 0.05, 0), (1024, 1.0, 10, 0.01, 0), (512, 0.5, 10, 0.01, 0)]
+#: (hypotheses, local optimization rounds, refinement iterations, inlier refinement iterations) at power 1, 1 %.
+INLIER_GRID = [(256, 10, 40, 0), (256, 10, 40, 10), (256, 3, 20, 10), (128, 10, 20, 10), (128, 3, 40, 10)]
 REFINED_GRID = [(512, 1.0, 10, 0.01, 20), (512, 1.0, 10, 0.01, 40), (256, 1.0, 10, 0.01, 20), (256, 1.0, 10, 0.01, 40),
                 (128, 1.0, 10, 0.01, 20), (128, 1.0, 10, 0.01, 40), (128, 1.0, 3, 0.01, 40), (128, 2.0, 10, 0.01, 40)]
 
@@ -41,8 +45,10 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=40, help="validation pairs (default 40)")
     parser.add_argument("--weights", default="any", help="shipped weights: any or sift")
     parser.add_argument("--val", default=None, help="an OANet file to tune on (default: a fresh seed-1000 split)")
-    parser.add_argument("--grid", choices=["first", "refined", "all"], default="all",
-                        help="which settings: the first grid, the one with the final refinement, or both")
+    parser.add_argument("--grid", choices=["first", "refined", "inlier", "all"], default="all",
+                        help="which settings: the first grid, the one with the final refinement, the one with the "
+                             "inlier refinement, or all")
+    parser.add_argument("--seeds", type=int, default=1, help="sampling seeds per setting, results averaged (default 1)")
     parser.add_argument("--poselib", action="store_true",
                         help="also PoseLib on the network's inliers (the external post-processing to match)")
     args = parser.parse_args()
@@ -63,9 +69,11 @@ def main() -> None:
             focal = mean_focal(pair["K0"][None].double(), pair["K1"][None].double())
             data.append((pair["xs"][None].double(), logits_to_weights(logits).double(), pair["R"][None].double(),
                          pair["t"][None].double(), focal))
-    grid = {"first": GRID, "refined": REFINED_GRID, "all": GRID + REFINED_GRID}[args.grid]
-    print("| hypotheses | power | LO rounds | uniform | refinement | mAP@5 | AUC@5 | ms / pair |")
-    print("|---|---|---|---|---|---|---|---|")
+    inlier = [(h, 1.0, lo, 0.01, it, second) for h, lo, it, second in INLIER_GRID]
+    grid = [(*setting, 0) for setting in GRID + REFINED_GRID]
+    grid = {"first": grid[:len(GRID)], "refined": grid[len(GRID):], "inlier": inlier, "all": grid + inlier}[args.grid]
+    print("| hypotheses | power | LO rounds | uniform | refinement | inlier refinement | mAP@5 | AUC@5 | ms / pair |")
+    print("|---|---|---|---|---|---|---|---|---|")
     if args.poselib:
         errors, seconds = [], []
         for xs, weights, R, t, focal in data:
@@ -74,20 +82,25 @@ def main() -> None:
             seconds.append(time.perf_counter() - begin)
             errors.append(pose_error(fit.R, fit.t, R, t))
         summary = evaluate_poses(torch.cat(errors))
-        print(f"| PoseLib on the network's inliers | | | | | {100 * summary['mAP@5']:.1f} | "
+        print(f"| PoseLib on the network's inliers | | | | | | {100 * summary['mAP@5']:.1f} | "
               f"{100 * summary['AUC@5']:.1f} | {1000 * statistics.median(seconds):.0f} |", flush=True)
-    for hypotheses, power, rounds, share, refinement in grid:
-        config = GuidedRansacConfig(num_hypotheses=hypotheses, sampling_power=power, local_optimization_rounds=rounds,
-                                    uniform_share=share, refinement_iterations=refinement)
-        errors, seconds = [], []
-        for xs, weights, R, t, focal in data:
-            begin = time.perf_counter()
-            fit = config(xs[..., :2], xs[..., 2:], weights, None, focal=focal)
-            seconds.append(time.perf_counter() - begin)
-            errors.append(pose_error(fit.R, fit.t, R, t))
-        summary = evaluate_poses(torch.cat(errors))
-        print(f"| {hypotheses} | {power} | {rounds} | {share} | {refinement} | {100 * summary['mAP@5']:.1f} | "
-              f"{100 * summary['AUC@5']:.1f} | {1000 * statistics.median(seconds):.0f} |", flush=True)
+    for hypotheses, power, rounds, share, refinement, second in grid:
+        maps, aucs, seconds = [], [], []
+        for seed in range(args.seeds):
+            config = GuidedRansacConfig(num_hypotheses=hypotheses, sampling_power=power,
+                                        local_optimization_rounds=rounds, uniform_share=share,
+                                        refinement_iterations=refinement, inlier_refinement_iterations=second, seed=seed)
+            errors = []
+            for xs, weights, R, t, focal in data:
+                begin = time.perf_counter()
+                fit = config(xs[..., :2], xs[..., 2:], weights, None, focal=focal)
+                seconds.append(time.perf_counter() - begin)
+                errors.append(pose_error(fit.R, fit.t, R, t))
+            summary = evaluate_poses(torch.cat(errors))
+            maps.append(summary["mAP@5"])
+            aucs.append(summary["AUC@5"])
+        print(f"| {hypotheses} | {power} | {rounds} | {share} | {refinement} | {second} | {100 * statistics.mean(maps):.1f} | "
+              f"{100 * statistics.mean(aucs):.1f} | {1000 * statistics.median(seconds):.0f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -221,7 +221,7 @@ def guided_ransac_fundamental(
     B, N = weights.shape
     device, size = keypoints0.device, MIN_CORRESPONDENCES
     thr2 = _threshold_per_pair(threshold_px, B, keypoints0) ** 2
-    p0, p1, enough, sample_valid, scoring = _prepared(keypoints0, keypoints1, weights, mask, size)
+    p0, p1, _, enough, sample_valid, scoring = _prepared(keypoints0, keypoints1, weights, mask, size)
     source = torch.Generator(device=device).manual_seed(int(seed))
     F = torch.full((B, 3, 3), float("nan"), dtype=torch.float64, device=device)
     score = torch.zeros(B, dtype=torch.float64, device=device)

@@ -18,7 +18,7 @@ from kornia.geometry.conversions import normalize_points_with_intrinsics
 from kornia.geometry.epipolar import (
     essential_from_Rt,
     find_fundamental,
-    motion_from_essential_choose_solution,
+    motion_from_essential,
     symmetrical_epipolar_distance,
 )
 
@@ -27,6 +27,7 @@ from .checks import check_eight_point_inputs
 __all__ = [
     "LABEL_THRESHOLD",
     "MIN_CORRESPONDENCES",
+    "cheirality_counts",
     "eight_point_is_degenerate",
     "essential_from_pose",
     "inlier_labels",
@@ -245,14 +246,51 @@ def eight_point_is_degenerate(x0: torch.Tensor, x1: torch.Tensor, support: torch
     return broken | (count < MIN_CORRESPONDENCES) | rank_deficient
 
 
+def cheirality_counts(
+    R: torch.Tensor, t: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor] = None
+) -> torch.Tensor:
+    r"""How many (masked) correspondences each motion :math:`X_1 = R X_0 + t` puts in front of both cameras.
+
+    The depths come in closed form: with :math:`h_i = (x_i, 1)` and :math:`a = R h_0`, the depths
+    :math:`z_0, z_1` of :math:`z_1 h_1 = z_0 a + t` in the least-squares sense along the epipolar plane are
+    :math:`z_0 = -\langle h_1 \times t, h_1 \times a \rangle / \lVert h_1 \times a \rVert^2` and
+    :math:`z_1 = \langle z_0 a + t, h_1 \rangle / \lVert h_1 \rVert^2`; a correspondence counts when both are
+    positive (a correspondence parallel to the baseline, :math:`h_1 \times a = 0`, never does).
+
+    Shape:
+        - R: :math:`(B, S, 3, 3)`, t: :math:`(B, S, 3, 1)`: ``S`` candidate motions per pair
+        - x0, x1: :math:`(B, N, 2)` normalized coordinates; mask: :math:`(B, N)` bool
+        - Output: :math:`(B, S)` int64
+
+    Example:
+        >>> R, t = torch.eye(3)[None, None], torch.tensor([[[[-1.0], [0.0], [0.0]]]])  # camera 1 moved to x = +1
+        >>> X = torch.tensor([[0.0, 0.0, 4.0], [0.5, 0.2, 2.0]])  # two points in front of camera 0
+        >>> x0, x1 = X[:, :2] / X[:, 2:], (X + t[0, 0, :, 0])[:, :2] / X[:, 2:]
+        >>> cheirality_counts(R, t, x0[None], x1[None]), cheirality_counts(R, -t, x0[None], x1[None])
+        (tensor([[2]]), tensor([[0]]))
+    """
+    h0 = torch.cat([x0, torch.ones_like(x0[..., :1])], dim=-1)[:, None]  # (B, 1, N, 3)
+    h1 = torch.cat([x1, torch.ones_like(x1[..., :1])], dim=-1)[:, None]
+    a = h0 @ R.transpose(-1, -2)  # (B, S, N, 3)
+    tt = t[..., 0][:, :, None].expand_as(a)
+    h1_a, h1_t = torch.linalg.cross(h1.expand_as(a), a), torch.linalg.cross(h1.expand_as(a), tt)
+    z0 = -(h1_t * h1_a).sum(dim=-1) / (h1_a * h1_a).sum(dim=-1)
+    z1 = ((z0[..., None] * a + tt) * h1).sum(dim=-1) / (h1 * h1).sum(dim=-1)
+    front = (z0 > 0) & (z1 > 0)  # a NaN depth (parallel to the baseline) compares False
+    if mask is not None:
+        front = front & mask[:, None]
+    return front.sum(dim=-1)
+
+
 def pose_from_essential(
     E: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor] = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     r"""Rotation, unit translation and cheirality count of ``E``, chosen on normalized correspondences.
 
-    Of the four decompositions of ``E``, keeps the one that puts most of the (masked) correspondences in front of
-    both cameras, by :func:`kornia.geometry.epipolar.motion_from_essential_choose_solution` with identity
-    intrinsics. The motion is :math:`X_1 = R X_0 + t`. Non-finite correspondences do not vote; a pair whose ``E``
+    Of the four decompositions of ``E`` (:func:`kornia.geometry.epipolar.motion_from_essential`), keeps the one
+    that puts most of the (masked) correspondences in front of both cameras (:func:`cheirality_counts`; the first
+    of equal counts, as :func:`kornia.geometry.epipolar.motion_from_essential_choose_solution`, which triangulates
+    with one SVD per point and candidate and is several times slower). The motion is :math:`X_1 = R X_0 + t`. Non-finite correspondences do not vote; a pair whose ``E``
     is not finite gets a NaN ``R`` and ``t`` and a count of 0.
 
     Shape:
@@ -268,7 +306,6 @@ def pose_from_essential(
         >>> R.shape, t.shape, count.shape
         (torch.Size([1, 3, 3]), torch.Size([1, 3, 1]), torch.Size([1]))
     """
-    eye = torch.eye(3, dtype=E.dtype, device=E.device).expand(E.shape[0], 3, 3)
     x0, x1 = x0.to(E.dtype), x1.to(E.dtype)
     # Kornia's SVD fails for the whole batch on one non-finite E or point: decompose a stand-in E, vote with the
     # finite points only, and give a pair whose E is not finite a NaN pose.
@@ -278,7 +315,10 @@ def pose_from_essential(
     E = torch.where(finite_E[:, None, None], E, stand_in)
     x0, x1 = (torch.where(finite_points[..., None], x, torch.zeros_like(x)) for x in (x0, x1))
     vote = finite_points if mask is None else mask & finite_points
-    R, t, _, count = motion_from_essential_choose_solution(E, eye, eye, x0, x1, mask=vote)
+    Rs, ts = motion_from_essential(E)
+    count, best = cheirality_counts(Rs, ts, x0, x1, vote).max(dim=1)
+    index = torch.arange(E.shape[0], device=E.device)
+    R, t = Rs[index, best], ts[index, best]
     nan = torch.tensor(float("nan"), dtype=E.dtype, device=E.device)
     R = torch.where(finite_E[:, None, None], R, nan)
     t = torch.where(finite_E[:, None, None], t, nan)

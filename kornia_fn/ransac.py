@@ -34,10 +34,14 @@ __all__ = ["GuidedRansacConfig", "GuidedRansacResult", "SOLVERS", "guided_ransac
 SOLVERS = {"five_point": 5, "eight_point": 8}
 
 #: Refinement stops once no pair's step moves its pose by more than this (radians, or unit-translation length).
-STEP_TOLERANCE = 1e-10
+STEP_TOLERANCE = 1e-8
 
 #: Most Sampson distances (candidates x correspondences) evaluated at once; bounds the memory of one call.
 MAX_SCORED_ELEMENTS = 2**23
+
+#: The final refinement (``inlier_refinement_iterations``) fits the pose to every valid correspondence within this
+#: many thresholds of the refined model (chosen on the synthetic validation split among 1, 2 and 3).
+INLIER_REFINEMENT_FACTOR = 3.0
 
 
 class GuidedRansacResult(NamedTuple):
@@ -107,6 +111,7 @@ def _check_options(
     solver: str,
     sampling_power: float,
     refinement_iterations: int = 0,
+    inlier_refinement_iterations: int = 0,
 ) -> None:
     if not float(sampling_power) > 0:
         raise InputError(f"guided_ransac: sampling_power must be positive, got {sampling_power}")
@@ -118,6 +123,9 @@ def _check_options(
         raise InputError(f"guided_ransac: local_optimization_rounds must be >= 0, got {local_optimization_rounds}")
     if int(refinement_iterations) < 0:
         raise InputError(f"guided_ransac: refinement_iterations must be >= 0, got {refinement_iterations}")
+    if int(inlier_refinement_iterations) < 0:
+        raise InputError(
+            f"guided_ransac: inlier_refinement_iterations must be >= 0, got {inlier_refinement_iterations}")
     if not 0.0 < float(uniform_share) <= 1.0:
         raise InputError(f"guided_ransac: uniform_share must lie in (0, 1], got {uniform_share}")
 
@@ -161,9 +169,10 @@ def _draw_samples(
     on padding appended after its correspondences.
     """
     B, N = probs.shape
-    u = torch.rand((N, num_hypotheses), generator=generator, device=probs.device, dtype=torch.float64)
-    gumbel = -torch.log(-torch.log(u.clamp(1e-300, 1 - 1e-16))).T
-    keys = torch.log(probs)[:, None, :] + gumbel[None].to(probs.dtype)
+    # float32 keys: ties are improbable at 2^-24 and the top-k over (B, H, N) is the costly part of the sampling
+    u = torch.rand((N, num_hypotheses), generator=generator, device=probs.device, dtype=torch.float32)
+    gumbel = -torch.log(-torch.log(u.clamp(torch.finfo(torch.float32).tiny, 1 - 2**-24))).T
+    keys = torch.log(probs.to(torch.float32))[:, None, :] + gumbel[None]
     return keys.topk(size, dim=-1).indices
 
 
@@ -218,6 +227,7 @@ def _scoring_set(valid: torch.Tensor, weights: torch.Tensor, size: int) -> torch
 class _Prepared(NamedTuple):
     p0: torch.Tensor  # (B, N, 2) float64, detached, zeros where not valid
     p1: torch.Tensor
+    valid: torch.Tensor  # (B, N) finite and in the mask
     enough: torch.Tensor  # (B,) at least a minimal sample of valid correspondences
     sample_valid: torch.Tensor  # (B, N) what sampling may draw
     scoring: torch.Tensor  # (B, N) what scores the models
@@ -234,7 +244,7 @@ def _prepared(
     p0 = torch.where(valid[..., None], x0, torch.zeros_like(x0)).detach().to(torch.float64)
     p1 = torch.where(valid[..., None], x1, torch.zeros_like(x1)).detach().to(torch.float64)
     # Pairs without a minimal sample get a stand-in (all valid) so that the batch solves; they are invalid anyway.
-    return _Prepared(p0, p1, enough, valid | ~enough[:, None], _scoring_set(valid, weights, size))
+    return _Prepared(p0, p1, valid, enough, valid | ~enough[:, None], _scoring_set(valid, weights, size))
 
 
 def _sampson(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
@@ -259,18 +269,22 @@ def _best_candidate(
     E = E.gather(1, order[..., None, None].expand(-1, -1, 3, 3))
     C, N = E.shape[1], x0.shape[1]
     chunk = max(1, MAX_SCORED_ELEMENTS // max(B * N, 1))
-    best_score = torch.full((B,), -1.0, dtype=thr2.dtype, device=E.device)
+    # The candidates are ranked in float32 (three to four times faster than float64 on CPU; normalized
+    # coordinates and unit-norm E keep the residuals' relative error near 1e-4); the winner is rescored in float64.
+    y0, y1, thr2_32 = x0.to(torch.float32), x1.to(torch.float32), thr2.to(torch.float32)
+    best_score = torch.full((B,), -1.0, dtype=torch.float32, device=E.device)
     best_E = torch.full((B, 3, 3), float("nan"), dtype=E.dtype, device=E.device)
     for start in range(0, C, chunk):
         Ec = E[:, start:start + chunk]
         finite = torch.isfinite(Ec.flatten(2)).all(dim=-1)
-        score = _msac_score(_sampson(x0, x1, torch.nan_to_num(Ec)), valid, thr2)
+        score = _msac_score(_sampson(y0, y1, torch.nan_to_num(Ec).to(torch.float32)), valid, thr2_32)
         score = torch.where(finite, score, torch.full_like(score, -1.0))
         chunk_score, index = score.max(dim=1)
         better = chunk_score > best_score
         best_score = torch.where(better, chunk_score, best_score)
         best_E = torch.where(better[:, None, None], Ec[torch.arange(B, device=E.device), index], best_E)
-    return best_E, best_score
+    rescored = _msac_score(_sampson(x0, x1, torch.nan_to_num(best_E)[:, None]), valid, thr2)[:, 0]
+    return best_E, torch.where(torch.isfinite(best_E.flatten(1)).all(dim=1), rescored, torch.full_like(rescored, -1.0))
 
 
 def _local_optimization(
@@ -328,34 +342,38 @@ def _retract(R: torch.Tensor, t: torch.Tensor, step: torch.Tensor) -> tuple[torc
 
 
 def _pose_jacobian(
-    x0: torch.Tensor, x1: torch.Tensor, R: torch.Tensor, t: torch.Tensor
+    h0: torch.Tensor, h1: torch.Tensor, R: torch.Tensor, t: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     r"""Sampson residuals ``(B, M)`` of :math:`E = [t]_\times R` and their Jacobian ``(B, M, 5)`` in the steps of
     :func:`_retract` (rotation vector, then the two tangent directions of ``t``), in closed form.
 
-    With :math:`n = x_1^\top E x_0`, :math:`a = E x_0`, :math:`b = E^\top x_1` and
-    :math:`g = a_1^2 + a_2^2 + b_1^2 + b_2^2`, :math:`\partial r / \partial E = x_1 x_0^\top / \sqrt g -
-    n\,(P a\, x_0^\top + x_1 (P b)^\top) / g^{3/2}` (:math:`P` keeps the first two entries), contracted with
-    :math:`\partial E / \partial \omega_k = [t]_\times [e_k]_\times R` and :math:`\partial E / \partial \delta_j =
-    [b_j]_\times R`. The residual does not depend on the scale of ``E``.
+    ``h0``, ``h1`` are the homogeneous points ``(B, M, 3)``. With :math:`n = h_1^\top E h_0`, :math:`a = E h_0`,
+    :math:`b = E^\top h_1` and :math:`g = a_1^2 + a_2^2 + b_1^2 + b_2^2`, the residual is :math:`r = n / \sqrt g`
+    and, for each direction :math:`k` with :math:`\dot E_k` (:math:`[t]_\times [e_k]_\times R` for the rotation,
+    :math:`[b_j]_\times R` for the translation), :math:`\partial_k r = h_1^\top \dot E_k h_0 / \sqrt g -
+    n\,(a_{1:2}^\top (\dot E_k h_0)_{1:2} + b_{1:2}^\top (\dot E_k^\top h_1)_{1:2}) / g^{3/2}`. The residual
+    does not depend on the scale of ``E``.
     """
     skew_t = vector_to_skew_symmetric_matrix(t)
     E = skew_t @ R
-    h0 = torch.cat([x0, torch.ones_like(x0[..., :1])], dim=-1)
-    h1 = torch.cat([x1, torch.ones_like(x1[..., :1])], dim=-1)
-    a, b = h0 @ E.transpose(-1, -2), h1 @ E
-    n = (h1 * a).sum(dim=-1)
-    g = (a[..., 0] ** 2 + a[..., 1] ** 2 + b[..., 0] ** 2 + b[..., 1] ** 2).clamp_min(torch.finfo(E.dtype).tiny)
-    keep = torch.tensor([1.0, 1.0, 0.0], dtype=E.dtype, device=E.device)
-    outer = (lambda u, v: u[..., :, None] * v[..., None, :])
-    dr_dE = outer(h1, h0) / g.sqrt()[..., None, None] - (n / g**1.5)[..., None, None] * (
-        outer(keep * a, h0) + outer(h1, keep * b))
     axes = vector_to_skew_symmetric_matrix(torch.eye(3, dtype=E.dtype, device=E.device))  # [e_k]x, (3, 3, 3)
     b1, b2 = _tangent_basis(t)
     dE = torch.cat([skew_t[:, None] @ axes[None] @ R[:, None],
-                    torch.stack([vector_to_skew_symmetric_matrix(b) for b in (b1, b2)], dim=1) @ R[:, None]],
-                   dim=1)  # (B, 5, 3, 3)
-    return n / g.sqrt(), torch.einsum("bmij,bkij->bmk", dr_dE, dE)
+                    vector_to_skew_symmetric_matrix(torch.cat([b1, b2])).reshape(2, -1, 3, 3).transpose(0, 1)
+                    @ R[:, None]], dim=1)  # (B, 5, 3, 3)
+    # One product for E and the five directions: rows (B, 6, M, 3) of E h0 and E^T h1.
+    stacked = torch.cat([E[:, None], dE], dim=1)
+    a_all = h0[:, None] @ stacked.transpose(-1, -2)
+    b_all = h1[:, None] @ stacked
+    a, b, da, db = a_all[:, 0], b_all[:, 0], a_all[:, 1:], b_all[:, 1:]
+    n = (h1 * a).sum(dim=-1)
+    g = (a[..., :2].square().sum(dim=-1) + b[..., :2].square().sum(dim=-1)).clamp_min(torch.finfo(E.dtype).tiny)
+    dn = (h1[:, None] * da).sum(dim=-1)
+    dg = (a[:, None, :, :2] * da[..., :2]).sum(dim=-1) + (b[:, None, :, :2] * db[..., :2]).sum(dim=-1)
+    inv_sqrt_g = g.rsqrt()
+    r = n * inv_sqrt_g
+    J = (dn - (r * inv_sqrt_g)[:, None] * dg) * inv_sqrt_g[:, None]
+    return r, J.transpose(1, 2)
 
 
 def refine_pose(
@@ -393,26 +411,29 @@ def refine_pose(
     t = t.reshape(-1, 3)
     damping = torch.full((R.shape[0],), 1e-3, dtype=x0.dtype, device=x0.device)
 
-    def residuals(R_: torch.Tensor, t_: torch.Tensor) -> torch.Tensor:
-        return _sampson_residuals(x0, x1, essential_from_pose(R_, t_))
+    h0 = torch.cat([x0, torch.ones_like(x0[..., :1])], dim=-1)
+    h1 = torch.cat([x1, torch.ones_like(x1[..., :1])], dim=-1)
 
     def cost(r: torch.Tensor) -> torch.Tensor:
         return torch.where(valid, scale2 * torch.log1p(r**2 / scale2), torch.zeros_like(r)).sum(dim=-1)
 
-    current = cost(residuals(R, t))
+    # Residuals and Jacobian come together at every trial pose: an accepted step has its Jacobian ready.
+    r, J = _pose_jacobian(h0, h1, R, t)
+    current = cost(r)
     for _ in range(int(iterations)):
-        r, J = _pose_jacobian(x0, x1, R, t)
         w = torch.where(valid, 1 / (1 + r**2 / scale2), torch.zeros_like(r))
         JtJ = (J * w[..., None]).transpose(1, 2) @ J
         gradient = (J * (w * r)[..., None]).sum(dim=1)
         diagonal = torch.diagonal(JtJ, dim1=-2, dim2=-1).clamp_min(1e-12)
         step = -torch.linalg.solve(JtJ + damping[:, None, None] * torch.diag_embed(diagonal), gradient[..., None])[..., 0]
         R_new, t_new = _retract(R, t, step)
-        r_new = residuals(R_new, t_new)
+        r_new, J_new = _pose_jacobian(h0, h1, R_new, t_new)
         new = cost(r_new)
         better = torch.isfinite(new) & (new < current)
         R = torch.where(better[:, None, None], R_new, R)
         t = torch.where(better[:, None], t_new, t)
+        r = torch.where(better[:, None], r_new, r)
+        J = torch.where(better[:, None, None], J_new, J)
         current = torch.where(better, new, current)
         damping = torch.where(better, damping / 10, damping * 10).clamp(1e-10, 1e10)
         if bool((step.abs().amax(dim=1) < STEP_TOLERANCE).all()):
@@ -427,18 +448,31 @@ def _refined_essential(
     valid: torch.Tensor,
     thr: torch.Tensor,
     iterations: int,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`refine_pose` from the pose of ``E`` (cheirality on its inliers); ``E`` and its MSAC score after it."""
+    within: Optional[float] = None,
+) -> torch.Tensor:
+    """``E`` refined by :func:`refine_pose` from its pose (cheirality on its inliers), ``E`` itself where that fails.
+
+    The pose is fitted to the ``valid`` correspondences, or, with ``within``, to those of them whose Sampson
+    distance under ``E`` is at most ``within`` thresholds."""
     thr2 = thr**2
     finite = torch.isfinite(E.flatten(1)).all(dim=1)
     E_safe = torch.where(finite[:, None, None], E, torch.eye(3, dtype=E.dtype, device=E.device).expand_as(E))
-    inliers = valid & (_sampson(x0, x1, E_safe[:, None])[:, 0] <= thr2[:, None])
-    R, t, count = pose_from_essential(E_safe, x0, x1, mask=inliers)
-    R, t = refine_pose(x0, x1, R, t, valid, thr, iterations)
+    d2 = _sampson(x0, x1, E_safe[:, None])[:, 0]
+    R, t, count = pose_from_essential(E_safe, x0, x1, mask=valid & (d2 <= thr2[:, None]))
+    support = valid if within is None else valid & (d2 <= within**2 * thr2[:, None])
+    R, t = refine_pose(x0, x1, R, t, support, thr, iterations)
     refined = essential_from_pose(R, t)
     use = finite & (count > 0) & torch.isfinite(refined.flatten(1)).all(dim=1)
-    E = torch.where(use[:, None, None], refined, E)
-    return E, _msac_score(_sampson(x0, x1, torch.nan_to_num(E)[:, None]), valid, thr2)[:, 0]
+    return torch.where(use[:, None, None], refined, E)
+
+
+def _unless_worse(
+    x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, refined: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor
+) -> torch.Tensor:
+    """``refined`` where its MSAC score is at least ``E``'s, else ``E``: the Cauchy loss of the refinement on the
+    scoring set can follow the network's false positives away from a model that fits more correspondences."""
+    scores = _msac_score(_sampson(x0, x1, torch.nan_to_num(torch.stack([E, refined], dim=1))), valid, thr2)
+    return torch.where((scores[:, 1] >= scores[:, 0])[:, None, None], refined, E)
 
 
 def guided_ransac(
@@ -454,6 +488,7 @@ def guided_ransac(
     uniform_share: float = 0.05,
     sampling_power: float = 8.0,
     refinement_iterations: int = 0,
+    inlier_refinement_iterations: int = 0,
     seed: int = 0,
     generator: Optional[torch.Generator] = None,
 ) -> GuidedRansacResult:
@@ -475,8 +510,12 @@ def guided_ransac(
        best model, weighted by :math:`(1 - d_i^2 / \tau^2)^2`, each kept only if it scores better.
     5. **Refinement** (``refinement_iterations > 0``): :func:`refine_pose`, Levenberg-Marquardt on the pose
        with a Cauchy loss of the Sampson residuals over the whole scoring set, scale :math:`\tau`
-       (PoseLib's final refinement).
-    6. **Pose**: :func:`kornia_fn.geometry.pose_from_essential`, cheirality on the inliers.
+       (PoseLib's final refinement), kept only where it does not lower the MSAC score.
+    6. **Inlier refinement** (``inlier_refinement_iterations > 0``): :func:`refine_pose` again, now on every valid
+       correspondence within :data:`INLIER_REFINEMENT_FACTOR` thresholds of the model, whatever its weight: the
+       network's false positives far from the model drop out (a Cauchy loss still pulls towards them) and true
+       matches it rejected take part.
+    7. **Pose**: :func:`kornia_fn.geometry.pose_from_essential`, cheirality on the inliers.
 
     A pair is not ``valid`` (NaN ``E``, ``R``, ``t``; no inliers; score 0) when it has fewer valid correspondences
     (``mask`` True and finite) than the solver's minimal sample, or when the result is non-finite, has fewer
@@ -497,7 +536,9 @@ def guided_ransac(
         solver: ``"five_point"`` or ``"eight_point"``.
         uniform_share: :math:`\epsilon` in ``(0, 1]``, the share of the sampling mass spread uniformly.
         sampling_power: :math:`\gamma > 0`, samples are drawn in proportion to :math:`w^\gamma`.
-        refinement_iterations: Levenberg-Marquardt iterations of the final refinement (0 turns it off).
+        refinement_iterations: Levenberg-Marquardt iterations of the refinement on the scoring set (0 turns it off).
+        inlier_refinement_iterations: Levenberg-Marquardt iterations of the refinement on the model's inliers
+            (0 turns it off).
         seed: seed of the sampling.
         generator: if given, the seed is drawn from it instead (and it advances).
 
@@ -523,14 +564,14 @@ def guided_ransac(
     """
     _check_inputs(x0, x1, weights, mask)
     _check_options(num_hypotheses, local_optimization_rounds, uniform_share, solver, sampling_power,
-                   refinement_iterations)
+                   refinement_iterations, inlier_refinement_iterations)
     B, N = weights.shape
     device = x0.device
     thr = _threshold_per_pair(threshold, B, x0)
     thr2 = thr**2
     size = SOLVERS[solver]
 
-    p0, p1, enough, sample_valid, scoring = _prepared(x0, x1, weights, mask, size)
+    p0, p1, valid, enough, sample_valid, scoring = _prepared(x0, x1, weights, mask, size)
 
     if generator is not None:
         seed = int(torch.randint(0, 2**62, (1,), generator=generator, device=generator.device).item())
@@ -548,7 +589,13 @@ def guided_ransac(
         E, score = _best_candidate(q0, q1, candidates, kept, thr2)
         E, score = _local_optimization(q0, q1, E, score, kept, thr2, int(local_optimization_rounds))
         if int(refinement_iterations) > 0:
-            E, score = _refined_essential(q0, q1, E, kept, thr, int(refinement_iterations))
+            E = _unless_worse(q0, q1, E, _refined_essential(q0, q1, E, kept, thr, int(refinement_iterations)),
+                              kept, thr2)
+        if int(inlier_refinement_iterations) > 0:
+            E = _refined_essential(p0, p1, E, valid, thr, int(inlier_refinement_iterations),
+                                   within=INLIER_REFINEMENT_FACTOR)
+        if int(refinement_iterations) > 0 or int(inlier_refinement_iterations) > 0:
+            score = _msac_score(_sampson(q0, q1, torch.nan_to_num(E)[:, None]), kept, thr2)[:, 0]
     return _finish(p0, p1, E, score, scoring, enough, thr2, size, x0.dtype)
 
 
@@ -592,13 +639,13 @@ class GuidedRansacConfig:
     A plain frozen dataclass (no ``nn.Module``), so a filter can hold it and a config file can set it. Calling it
     with the focal lengths converts the threshold: :math:`\tau = \text{threshold\_px} / f`.
 
-    The defaults of this config, FNFilter's robust step (256 hypotheses sampled in proportion to the weights, 1 %
-    uniform share, 10 rounds of local optimization, 40 Levenberg-Marquardt iterations of the final refinement), were
-    chosen on the synthetic validation split (seed 1000, 100 pairs, the shipped ``any`` weights): mAP@5 / AUC@5
-    95.0 / 86.3 against 89.0 / 65.1 without the refinement (512 hypotheses, the earlier default) and 97.0 / 82.5
-    for PoseLib on the network's inliers. The grids and the commands are in ``benchmarks/tune_guided.py``; the
-    defaults of :func:`guided_ransac` itself are the first ones (128 hypotheses, weights to the power 8, 5 %,
-    3 rounds, no refinement).
+    The defaults of this config, FNFilter's robust step (128 hypotheses sampled in proportion to the weights, 1 %
+    uniform share, 3 rounds of local optimization, 40 Levenberg-Marquardt iterations on the scoring set, then 10 on
+    the model's inliers), were chosen on the synthetic validation split (seed 1000, 100 pairs, the shipped ``any``
+    weights, mean of three sampling seeds): mAP@5 / AUC@5 94.0 / 85.9 against 94.3 / 84.8 for the previous default
+    (256 hypotheses, 10 rounds, no inlier refinement) at about 0.85x its time. The grids and the commands are in
+    ``benchmarks/tune_guided.py``; the defaults of :func:`guided_ransac` itself are the first ones (128 hypotheses,
+    weights to the power 8, 5 %, 3 rounds, no refinement).
 
     Attributes:
         threshold_px: inlier threshold on the Sampson distance, in pixels.
@@ -607,7 +654,8 @@ class GuidedRansacConfig:
         solver: ``"five_point"`` or ``"eight_point"``.
         uniform_share: uniform share of the sampling mass.
         sampling_power: samples are drawn in proportion to the weights to this power.
-        refinement_iterations: Levenberg-Marquardt iterations of the final pose refinement.
+        refinement_iterations: Levenberg-Marquardt iterations of the pose refinement on the scoring set.
+        inlier_refinement_iterations: Levenberg-Marquardt iterations of the final refinement on the model's inliers.
         fundamental_hypotheses: minimal samples per pair in FNFilter's fundamental-matrix mode
             (:func:`kornia_fn.fundamental.guided_ransac_fundamental`): its eight-point samples are all-inlier less
             often than five-point ones (on the val split, 256 of them raised F mode's median error from 2.15 to
@@ -621,12 +669,13 @@ class GuidedRansacConfig:
     """
 
     threshold_px: float = 1.0
-    num_hypotheses: int = 256
-    local_optimization_rounds: int = 10
+    num_hypotheses: int = 128
+    local_optimization_rounds: int = 3
     solver: str = "five_point"
     uniform_share: float = 0.01
     sampling_power: float = 1.0
     refinement_iterations: int = 40
+    inlier_refinement_iterations: int = 10
     fundamental_hypotheses: int = 512
     seed: int = 0
 
@@ -637,7 +686,7 @@ class GuidedRansacConfig:
             raise InputError(f"GuidedRansacConfig: fundamental_hypotheses must be >= 1, got {self.fundamental_hypotheses}")
         _check_options(
             self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power,
-            self.refinement_iterations,
+            self.refinement_iterations, self.inlier_refinement_iterations,
         )
 
     def __call__(
@@ -665,5 +714,6 @@ class GuidedRansacConfig:
             uniform_share=self.uniform_share,
             sampling_power=self.sampling_power,
             refinement_iterations=self.refinement_iterations,
+            inlier_refinement_iterations=self.inlier_refinement_iterations,
             seed=self.seed,
         )

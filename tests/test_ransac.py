@@ -5,6 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from kornia.geometry.epipolar import sampson_epipolar_distance
+
+from kornia_fn.geometry import essential_from_pose
 from kornia_fn.metrics import rotation_error, translation_error
 from kornia_fn.ransac import (
     GuidedRansacConfig,
@@ -30,18 +33,42 @@ def _noisy(g: dict, sigma: float, seed: int = 1) -> torch.Tensor:
     return g["x1"] + sigma * torch.randn(g["x1"].shape, generator=gen, dtype=g["x1"].dtype)
 
 
-@pytest.mark.parametrize("sigma, max_error_deg", [(0.0, 0.05), (0.5 / 600, 2.0)])
-def test_recovers_known_geometry_with_outliers(two_view, sigma, max_error_deg):
+#: Noiseless: the linear local optimization is exact (a Cauchy refinement is not: an outlier within the threshold
+#: pulls it by about 0.1 degree here). Noisy: the two refinements of FNFilter's robust step.
+EXACT = {}
+REFINED = {"local_optimization_rounds": 10, "refinement_iterations": 20, "inlier_refinement_iterations": 10}
+
+
+@pytest.mark.parametrize("sigma, max_error_deg, options", [(0.0, 0.05, EXACT), (0.5 / 600, 2.0, REFINED)])
+def test_recovers_known_geometry_with_outliers(two_view, sigma, max_error_deg, options):
     g = two_view(batch=3, n=200, seed=3, outliers=0.6)
-    out = guided_ransac(g["x0"], _noisy(g, sigma), _weights_towards_inliers(g), threshold=THRESHOLD,
-                        num_hypotheses=32)
+    x1 = _noisy(g, sigma)
+    out = guided_ransac(g["x0"], x1, _weights_towards_inliers(g), threshold=THRESHOLD, num_hypotheses=32, **options)
     assert out.valid.all()
     assert (rotation_error(out.R, g["R"]) < max_error_deg).all()
     assert (translation_error(out.t, g["t"]) < max_error_deg).all()
     assert torch.allclose(out.E.flatten(1).norm(dim=1), torch.ones(3, dtype=out.E.dtype))
-    # Most found inliers are true inliers, and most true inliers are found.
+    # Most found inliers are true inliers, and nearly as many are found as the true model has within the threshold
+    # (at 0.5 px of noise and a 0.6 px threshold that is about nine in ten of the true inliers).
     assert (out.inliers & ~g["inlier"]).sum() <= 0.05 * out.inliers.sum()
-    assert out.num_inliers.sum() >= 0.8 * g["inlier"].sum()
+    E_true = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1))
+    within = sampson_epipolar_distance(g["x0"], x1, E_true) <= THRESHOLD**2
+    assert out.num_inliers.sum() >= 0.95 * (within & g["inlier"]).sum()
+
+
+def test_a_refinement_that_lowers_the_score_is_not_kept(two_view):
+    from kornia_fn.ransac import _msac_score, _sampson, _unless_worse
+
+    g = two_view(batch=2, n=100, seed=3, outliers=0.5)
+    E_true = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1))
+    E_off = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0] + 0.2, dim=-1))
+    valid, thr2 = torch.ones(2, 100, dtype=torch.bool), torch.full((2,), THRESHOLD**2, dtype=torch.float64)
+    # pair 0: the "refinement" moves away from the true model and is refused; pair 1: it moves towards it and is kept
+    before, after = torch.stack([E_true[0], E_off[1]]), torch.stack([E_off[0], E_true[1]])
+    kept = _unless_worse(g["x0"], g["x1"], before, after, valid, thr2)
+    assert torch.equal(kept, E_true)
+    assert (_msac_score(_sampson(g["x0"], g["x1"], kept[:, None]), valid, thr2)
+            >= _msac_score(_sampson(g["x0"], g["x1"], before[:, None]), valid, thr2)).all()
 
 
 def test_eight_point_solver_recovers_geometry(two_view):
@@ -147,7 +174,8 @@ def test_config_converts_pixels_with_the_focal(two_view):
     a = config(g["x0"], g["x1"], w, focal=600.0)
     b = guided_ransac(g["x0"], g["x1"], w, threshold=0.6 / 600.0, num_hypotheses=8,
                       local_optimization_rounds=config.local_optimization_rounds, uniform_share=config.uniform_share,
-                      sampling_power=config.sampling_power, refinement_iterations=config.refinement_iterations)
+                      sampling_power=config.sampling_power, refinement_iterations=config.refinement_iterations,
+                          inlier_refinement_iterations=config.inlier_refinement_iterations)
     assert torch.equal(a.E, b.E)
     with pytest.raises(ValueError, match="threshold_px"):
         GuidedRansacConfig(threshold_px=0.0)
@@ -252,7 +280,8 @@ def test_pose_jacobian_matches_finite_differences(two_view):
     g = two_view(batch=2, n=40, seed=7)
     x1 = _noisy(g, 2.0 / 600)
     R, t = g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1)
-    r, J = _pose_jacobian(g["x0"], x1, R, t)
+    homogeneous = (lambda x: torch.cat([x, torch.ones_like(x[..., :1])], dim=-1))
+    r, J = _pose_jacobian(homogeneous(g["x0"]), homogeneous(x1), R, t)
     assert torch.allclose(r, _sampson_residuals(g["x0"], x1, essential_from_pose(R, t)), atol=1e-12)
     h = 1e-6
     for k in range(5):
