@@ -17,9 +17,11 @@ world point :math:`X` lands in the camera at :math:`X_{cam} = R X + t` and in th
   world-to-camera. Lens distortion is dropped (with a warning): ``K`` is the pinhole part.
 - **EXIF** focal lengths of uncalibrated photos (:func:`exif_intrinsics`).
 
-A malformed line raises :class:`CalibrationFormatError` naming the file and the line number, and so does an image
-name that leaves the image folder (an absolute path, a drive, a ``..`` component): the names of a calibration file
-are relative to the folder of its images, and a file from elsewhere must not make a tool read outside it.
+A malformed line raises :class:`CalibrationFormatError` naming the file and the line number (in a binary COLMAP
+file, the byte offset of the record: its records are checked by the same rules as the text ones, in the same
+words), and so does an image name that leaves the image folder (an absolute path, a drive, a ``..`` component): the
+names of a calibration file are relative to the folder of its images, and a file from elsewhere must not make a
+tool read outside it.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import os
 import re
 import struct
 import warnings
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path, PureWindowsPath
 from typing import Any, NamedTuple, Optional, Union
@@ -295,7 +297,9 @@ def read_colmap_cameras(path: PathLike) -> dict[int, ColmapCamera]:
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
-        CalibrationFormatError: an unknown model, a wrong parameter count or a non-number (naming file and line).
+        CalibrationFormatError: a malformed line, a non-number, or a camera that breaks the rules of both formats
+            (a supported model with its number of parameters, a positive image size, finite
+            parameters, positive focal lengths, a camera id not seen before); the message names file and line.
 
     Shape:
         - Output values: ``K`` :math:`(3, 3)`
@@ -310,8 +314,7 @@ def read_colmap_cameras(path: PathLike) -> dict[int, ColmapCamera]:
         ('PINHOLE', 510.0, 640)
     """
     path, lines = _read_lines(path)
-    cameras: dict[int, ColmapCamera] = {}
-    distorted: list[int] = []
+    records = _ColmapRecords(path)
     for line_no, line in enumerate(lines, 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -321,37 +324,98 @@ def read_colmap_cameras(path: PathLike) -> dict[int, ColmapCamera]:
                 f"{path}, line {line_no}: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]', got {len(fields)} fields"
             )
         camera_id = _int(fields[0], path, line_no, "CAMERA_ID")
-        model = fields[1]
-        if model not in COLMAP_CAMERA_MODELS:
-            raise CalibrationFormatError(
-                f"{path}, line {line_no}: camera model {model!r} is not supported; use one of "
-                f"{sorted(COLMAP_CAMERA_MODELS)} (or undistort the model with `colmap image_undistorter`)"
-            )
         width = _int(fields[2], path, line_no, "WIDTH")
         height = _int(fields[3], path, line_no, "HEIGHT")
         params = _floats(fields[4:], path, line_no, "the camera parameters")
+        records.camera(f"line {line_no}", camera_id, fields[1], width, height, params)
+    return records.finish_cameras()
+
+
+class _ColmapRecords:
+    """The records of one COLMAP model file, built and checked by the same rules whether it is text or binary.
+
+    The readers parse a record (a line of ``cameras.txt``, a record of ``cameras.bin``, ...) and hand its values
+    here with ``at``, where it stands in the file (``"line 3"``, ``"byte 8"``): every error names the file and that
+    place, with the same words for both formats.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.cameras: dict[int, ColmapCamera] = {}
+        self.images: dict[str, ColmapImage] = {}
+        self.distorted: list[int] = []
+        self._camera_at: dict[int, str] = {}
+        self._image_id_at: dict[int, tuple[str, str]] = {}
+        self._name_at: dict[str, str] = {}
+
+    def error(self, at: str, message: str) -> CalibrationFormatError:
+        return CalibrationFormatError(f"{self.path}, {at}: {message}")
+
+    def unsupported_model(self, at: str, camera_id: int, model: str) -> CalibrationFormatError:
+        return self.error(at, f"camera {camera_id}: camera model {model!r} is not supported; use one of "
+                              f"{sorted(COLMAP_CAMERA_MODELS)} (or undistort the model with "
+                              "`colmap image_undistorter`)")
+
+    def camera(self, at: str, camera_id: int, model: str, width: int, height: int,
+               params: Sequence[float]) -> ColmapCamera:
+        """Checks and keeps one camera: a supported model with its number of parameters, a positive image size,
+        finite parameters, positive focal lengths, an id not seen before."""
+        if model not in COLMAP_CAMERA_MODELS:
+            raise self.unsupported_model(at, camera_id, model)
         names = COLMAP_CAMERA_MODELS[model]
         if len(params) != len(names):
-            raise CalibrationFormatError(
-                f"{path}, line {line_no}: model {model} takes {len(names)} parameters {names}, got {len(params)}"
-            )
+            raise self.error(at, f"camera {camera_id}: model {model} takes {len(names)} parameters {names}, "
+                                 f"got {len(params)}")
+        if width <= 0 or height <= 0:
+            raise self.error(at, f"camera {camera_id}: the image size {width} x {height} must be positive")
+        if not all(math.isfinite(value) for value in params):
+            raise self.error(at, f"camera {camera_id}: the parameters {list(params)} must be finite")
+        focal = {name: value for name, value in zip(names, params) if name in ("f", "fx", "fy")}
+        if not all(value > 0 for value in focal.values()):
+            raise self.error(at, f"camera {camera_id}: the focal length must be positive, got "
+                                 + ", ".join(f"{name} = {value}" for name, value in focal.items()))
+        if camera_id in self._camera_at:
+            raise self.error(at, f"camera id {camera_id} appears twice (first at {self._camera_at[camera_id]})")
         if any(value != 0.0 for name, value in zip(names, params) if name[0] in "kp"):
-            distorted.append(camera_id)
-        cameras[camera_id] = ColmapCamera(camera_id, model, width, height, tuple(params),
-                                          _colmap_intrinsics(model, params))
-    _warn_distortion(path, distorted)
-    return cameras
+            self.distorted.append(camera_id)
+        self._camera_at[camera_id] = at
+        camera = ColmapCamera(camera_id, model, int(width), int(height), tuple(float(v) for v in params),
+                              _colmap_intrinsics(model, list(params)))
+        self.cameras[camera_id] = camera
+        return camera
 
+    def image(self, at: str, image_id: int, qvec: Sequence[float], tvec: Sequence[float], camera_id: int,
+              name: str, point3d_ids: Iterable[int]) -> ColmapImage:
+        """Checks and keeps one image: a name inside the image folder, a finite non-zero quaternion, a finite
+        translation, an image id and a name not seen before."""
+        check_image_name(name, f"{self.path}, {at}")
+        quaternion = torch.tensor(list(qvec), dtype=torch.float64)
+        if not bool(torch.isfinite(quaternion).all()) or not bool(quaternion.norm() > 0):
+            raise self.error(at, f"image {name!r}: the quaternion QW QX QY QZ = {list(qvec)} is zero or not finite")
+        translation = torch.tensor(list(tvec), dtype=torch.float64)
+        if not bool(torch.isfinite(translation).all()):
+            raise self.error(at, f"image {name!r}: the translation TX TY TZ = {list(tvec)} is not finite")
+        if image_id in self._image_id_at:
+            first, first_name = self._image_id_at[image_id]
+            raise self.error(at, f"image id {image_id} appears twice (first at {first}, image {first_name!r})")
+        if name in self._name_at:
+            raise self.error(at, f"image {name!r} appears twice (first at {self._name_at[name]})")
+        self._image_id_at[image_id], self._name_at[name] = (at, name), at
+        image = ColmapImage(int(image_id), name, int(camera_id), quaternion_to_rotation_matrix(quaternion),
+                            translation, frozenset(point3d_ids) - {-1})
+        self.images[name] = image
+        return image
 
-def _warn_distortion(path: PathLike, distorted: list[int]) -> None:
-    """Warns, on behalf of the reader's caller, that the lens distortion of the cameras ``distorted`` is dropped."""
-    if distorted:
-        warnings.warn(
-            f"{path}: lens distortion of camera(s) {distorted} is ignored; K keeps the pinhole part only "
-            "(undistort the images for exact epipolar geometry)",
-            UserWarning,
-            stacklevel=3,
-        )
+    def finish_cameras(self) -> dict[int, ColmapCamera]:
+        """The cameras, once the distortion that ``K`` drops is warned about (on behalf of the reader's caller)."""
+        if self.distorted:
+            warnings.warn(
+                f"{self.path}: lens distortion of camera(s) {self.distorted} is ignored; K keeps the pinhole part "
+                "only (undistort the images for exact epipolar geometry)",
+                UserWarning,
+                stacklevel=3,
+            )
+        return self.cameras
 
 
 def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
@@ -369,7 +433,9 @@ def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
-        CalibrationFormatError: a malformed image or points line (naming file and line).
+        CalibrationFormatError: a malformed image or points line, or an image that breaks the rules of both formats
+            (an image name inside the image folder, a finite non-zero quaternion, a finite translation, an image id
+            and a name not seen before); the message names file and line.
 
     Shape:
         - Output values: ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`
@@ -384,7 +450,7 @@ def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
         ([1.0, 1.0, 1.0], frozenset({7}))
     """
     path, lines = _read_lines(path)
-    images: dict[str, ColmapImage] = {}
+    records = _ColmapRecords(path)
     index = 0
     while index < len(lines):
         line_no, line = index + 1, lines[index]
@@ -400,10 +466,7 @@ def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
         image_id = _int(fields[0], path, line_no, "IMAGE_ID")
         pose = _floats(fields[1:8], path, line_no, "QW QX QY QZ TX TY TZ")
         camera_id = _int(fields[8], path, line_no, "CAMERA_ID")
-        name = check_image_name(" ".join(fields[9:]), path, line_no)  # a name may hold spaces
-        quaternion = torch.tensor(pose[:4], dtype=torch.float64)
-        if not bool(quaternion.norm() > 0):
-            raise CalibrationFormatError(f"{path}, line {line_no}: the quaternion QW QX QY QZ is zero")
+        name = " ".join(fields[9:])  # a name may hold spaces
         # The next line, whatever it holds (even nothing), is this image's points line.
         points_no, points = index + 1, (lines[index] if index < len(lines) else "")
         index += 1
@@ -413,15 +476,9 @@ def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
                 f"{path}, line {points_no}: the points line of image {name!r} must hold 'X Y POINT3D_ID' triples, "
                 f"got {len(values)} values"
             )
-        ids = {_int(v, path, points_no, "POINT3D_ID") for v in values[2::3]}
-        ids.discard(-1)
-        if name in images:
-            raise CalibrationFormatError(f"{path}, line {line_no}: image {name!r} appears twice")
-        images[name] = ColmapImage(
-            image_id, name, camera_id, quaternion_to_rotation_matrix(quaternion),
-            torch.tensor(pose[4:], dtype=torch.float64), frozenset(ids),
-        )
-    return images
+        ids = [_int(v, path, points_no, "POINT3D_ID") for v in values[2::3]]
+        records.image(f"line {line_no}", image_id, pose[:4], pose[4:], camera_id, name, ids)
+    return records.images
 
 
 # ----------------------------------------------------------------------------- COLMAP binary models
@@ -528,8 +585,9 @@ def read_colmap_cameras_binary(path: PathLike) -> dict[int, ColmapCamera]:
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
-        CalibrationFormatError: a truncated file, an unknown or unsupported camera model id, bytes left over, or a
-            file of another format (a text model, say); the message names the file and the byte offset.
+        CalibrationFormatError: a truncated file, an unknown camera model id, bytes left over, a file of another
+            format (a text model, say), or a camera that breaks the rules of :func:`read_colmap_cameras` (the same
+            checks and words); the message names the file and the byte offset of the record.
 
     Shape:
         - Output values: ``K`` :math:`(3, 3)`
@@ -548,8 +606,7 @@ def read_colmap_cameras_binary(path: PathLike) -> dict[int, ColmapCamera]:
         raise FileNotFoundError(f"calibration file not found: {path}")
     reader = _BinaryReader(path, "cameras.bin")
     number = reader.count(24, "cameras")
-    cameras: dict[int, ColmapCamera] = {}
-    distorted: list[int] = []
+    records = _ColmapRecords(path)
     for _ in range(number):
         start = reader.offset
         camera_id, model_id, width, height = reader.read("iiQQ", "a camera record")
@@ -557,22 +614,12 @@ def read_colmap_cameras_binary(path: PathLike) -> dict[int, ColmapCamera]:
             raise reader.fail(f"camera {camera_id} has the unknown model id {model_id} (COLMAP's ids are "
                               f"0..{max(COLMAP_MODEL_IDS)}); a corrupt file, or another format or version", start)
         model, count = COLMAP_MODEL_IDS[model_id]
-        if model not in COLMAP_CAMERA_MODELS:
-            raise reader.fail(f"camera {camera_id}: camera model {model} (id {model_id}) is not supported; use one of "
-                              f"{sorted(COLMAP_CAMERA_MODELS)} (or undistort the model with `colmap image_undistorter`)",
-                              start)
-        params = list(reader.read(f"{count}d", f"the {count} parameters of camera {camera_id}"))
-        if camera_id in cameras:
-            raise reader.fail(f"camera {camera_id} appears twice")
-        if not all(math.isfinite(value) for value in params):
-            raise reader.fail(f"camera {camera_id} has a non-finite parameter {params}")
-        if any(value != 0.0 for name, value in zip(COLMAP_CAMERA_MODELS[model], params) if name[0] in "kp"):
-            distorted.append(camera_id)
-        cameras[camera_id] = ColmapCamera(camera_id, model, int(width), int(height), tuple(params),
-                                          _colmap_intrinsics(model, params))
+        if model not in COLMAP_CAMERA_MODELS:  # its parameters cannot be read: their count may differ
+            raise records.unsupported_model(f"byte {start}", camera_id, model)
+        params = reader.read(f"{count}d", f"the {count} parameters of camera {camera_id}")
+        records.camera(f"byte {start}", camera_id, model, width, height, params)
     reader.finish()
-    _warn_distortion(path, distorted)
-    return cameras
+    return records.finish_cameras()
 
 
 def read_colmap_images_binary(path: PathLike) -> dict[str, ColmapImage]:
@@ -590,8 +637,9 @@ def read_colmap_images_binary(path: PathLike) -> dict[str, ColmapImage]:
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
-        CalibrationFormatError: a truncated file, a zero quaternion, an image name leaving the image folder or
-            appearing twice, bytes left over, or a file of another format (naming the file and the byte offset).
+        CalibrationFormatError: a truncated file, bytes left over, a file of another format, or an image that
+            breaks the rules of :func:`read_colmap_images` (the same checks and words); the message names the file
+            and the byte offset of the record.
 
     Shape:
         - Output values: ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`
@@ -612,28 +660,16 @@ def read_colmap_images_binary(path: PathLike) -> dict[str, ColmapImage]:
         raise FileNotFoundError(f"calibration file not found: {path}")
     reader = _BinaryReader(path, "images.bin")
     number = reader.count(4 + 56 + 4 + 1 + 8, "images")
-    images: dict[str, ColmapImage] = {}
+    records = _ColmapRecords(path)
     for _ in range(number):
+        start = reader.offset
         image_id, *pose, camera_id = reader.read("i4d3di", "an image record")
         name = reader.name()
-        try:
-            check_image_name(name, path)
-        except CalibrationFormatError as error:
-            raise reader.fail(str(error).split(": ", 1)[1]) from None
         num_points = reader.count(24, f"2D points of image {name!r}")
-        ids = set(reader.point3d_ids(num_points).tolist())
-        ids.discard(-1)
-        quaternion = torch.tensor(pose[:4], dtype=torch.float64)
-        if not bool(quaternion.norm() > 0) or not bool(torch.isfinite(quaternion).all()):
-            raise reader.fail(f"image {name!r} has the quaternion {pose[:4]} (zero or not finite)")
-        if name in images:
-            raise reader.fail(f"image {name!r} appears twice")
-        images[name] = ColmapImage(
-            int(image_id), name, int(camera_id), quaternion_to_rotation_matrix(quaternion),
-            torch.tensor(pose[4:], dtype=torch.float64), frozenset(ids),
-        )
+        ids = reader.point3d_ids(num_points).tolist()
+        records.image(f"byte {start}", image_id, pose[:4], pose[4:], camera_id, name, ids)
     reader.finish()
-    return images
+    return records.images
 
 
 def colmap_model_files(folder: PathLike) -> tuple[Path, Path]:

@@ -181,8 +181,9 @@ def test_colmap_distortion_warns(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     "text, pattern",
     [
-        ("1 PINHOLE 640 480 500 500 320\n", r"cameras\.txt, line 1: model PINHOLE takes 4 parameters"),
-        ("# c\n1 FISHEYE 640 480 500 320 240 0\n", r"cameras\.txt, line 2: camera model 'FISHEYE' is not supported"),
+        ("1 PINHOLE 640 480 500 500 320\n", r"cameras\.txt, line 1: camera 1: model PINHOLE takes 4 parameters"),
+        ("# c\n1 FISHEYE 640 480 500 320 240 0\n",
+         r"cameras\.txt, line 2: camera 1: camera model 'FISHEYE' is not supported"),
         ("1 PINHOLE 640\n", r"cameras\.txt, line 1: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS\[\]'"),
         ("x PINHOLE 640 480 1 1 1 1\n", r"cameras\.txt, line 1: CAMERA_ID must be an integer"),
         ("1 PINHOLE 640 480 1 1 a 1\n", r"cameras\.txt, line 1: the camera parameters must be numbers"),
@@ -198,7 +199,8 @@ def test_colmap_cameras_malformed(tmp_path: Path, text: str, pattern: str) -> No
     [
         ("# h\n1 1 0 0 0 0 0 0 1\n\n", r"images\.txt, line 2: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME'"),
         ("1 1 0 0 zero 0 0 0 1 a.jpg\n\n", r"images\.txt, line 1: QW QX QY QZ TX TY TZ must be numbers"),
-        ("1 0 0 0 0 0 0 0 1 a.jpg\n\n", r"images\.txt, line 1: the quaternion QW QX QY QZ is zero"),
+        ("1 0 0 0 0 0 0 0 1 a.jpg\n\n",
+         r"images\.txt, line 1: image 'a\.jpg': the quaternion QW QX QY QZ = \[0\.0, 0\.0, 0\.0, 0\.0\] is zero"),
         ("1 1 0 0 0 0 0 0 1 a.jpg\n1 2 3 4\n", r"images\.txt, line 2: the points line of image 'a.jpg'"),
         ("1 1 0 0 0 0 0 0 1 a.jpg\n1 2 x\n", r"images\.txt, line 2: POINT3D_ID must be an integer"),
     ],

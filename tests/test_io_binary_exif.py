@@ -91,7 +91,8 @@ def test_unknown_and_unsupported_model_ids(tmp_path):
     with pytest.raises(CalibrationFormatError, match=r"cameras\.bin, byte 8: camera 1 has the unknown model id 42"):
         read_colmap_cameras_binary(tmp_path / "cameras.bin")
     write_binary_model(tmp_path, cameras=[(1, "?", 5, 640, 480, (1.0,) * 8)])
-    with pytest.raises(CalibrationFormatError, match=r"camera model OPENCV_FISHEYE \(id 5\) is not supported"):
+    with pytest.raises(CalibrationFormatError,
+                       match=r"cameras\.bin, byte 8: camera 1: camera model 'OPENCV_FISHEYE' is not supported"):
         read_colmap_cameras_binary(tmp_path / "cameras.bin")
 
 
