@@ -20,7 +20,7 @@ import pytest
 import torch
 from conftest import PAR, TEMPLE, TINY, temple_image
 
-import kornia_fn.tools.match_pairs as match_pairs
+from kornia_fn.tools.features import FeatureCache
 from kornia_fn import FNFilter, FNNet
 from kornia_fn.collection import ResultsFile, ResultsFileError, exhaustive_pairs, read_pairs, read_results
 from kornia_fn.pretrained import save_checkpoint
@@ -29,8 +29,8 @@ from kornia_fn.tools.match import MatchError, main
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 VIEWS = [temple_image(i) for i in (1, 2, 3, 4)]
 SMALL = ["--max-size", "240", "--num-features", "150", "--no-progress"]
-RECORD_KEYS = {"name0", "name1", "num_matches", "num_inliers", "valid", "R", "t", "E", "F", "K0", "K1", "timings",
-               "ground_truth"}
+RECORD_KEYS = {"name0", "name1", "intrinsics", "num_matches", "num_inliers", "valid", "R", "t", "E", "F", "K0", "K1",
+               "timings", "ground_truth"}
 
 
 @pytest.fixture(scope="module")
@@ -166,7 +166,7 @@ def test_other_settings_are_refused_until_overwrite(images, checkpoint, tmp_path
     assert "ground_truth" not in _lines(results)[1] and "mAP" not in err
     for extra, message in ((["--num-features", "100"], "num_features: 150 in the file, 100 now"),
                            (["--features", "kornia-sift"], "features: 'opencv-sift' in the file, 'kornia-sift' now"),
-                           (["--calib", PAR], "calibration_sha256: 'approximate' in the file"),
+                           (["--calib", PAR], "calibration_sha256: 'exif, else approximate' in the file"),
                            (["--precision", "bf16"], "precision: '32' in the file, 'bf16' now"),
                            (["--pretrained", "any"], "weights_sha256: ")):
         with pytest.raises(MatchError, match=re.escape(message) + ".*pass --overwrite to start it afresh"):
@@ -213,7 +213,7 @@ def _no_work(*args, **kwargs):
     ("{0} ../{1}\n", r"pairs\.txt, line 1: image name '\.\./{1}' leaves the image folder"),
 ])
 def test_bad_pair_lists_name_the_file_and_line(images, checkpoint, tmp_path, monkeypatch, lines, message) -> None:
-    monkeypatch.setattr(match_pairs._FeatureCache, "get", _no_work)
+    monkeypatch.setattr(FeatureCache, "get", _no_work)
     pairs = tmp_path / "pairs.txt"
     pairs.write_text(lines.format(*VIEWS))
     with pytest.raises(MatchError, match=message.format(*(re.escape(v) for v in VIEWS))):
@@ -223,7 +223,7 @@ def test_bad_pair_lists_name_the_file_and_line(images, checkpoint, tmp_path, mon
 
 
 def test_bad_collections_and_usage(images, checkpoint, tmp_path, monkeypatch, capsys) -> None:
-    monkeypatch.setattr(match_pairs._FeatureCache, "get", _no_work)
+    monkeypatch.setattr(FeatureCache, "get", _no_work)
     results = ["--results", str(tmp_path / "r.jsonl"), "--pretrained", str(checkpoint)]
     one = tmp_path / "one"
     one.mkdir()
@@ -289,7 +289,7 @@ def test_device_and_precision_errors(images, tmp_path, monkeypatch) -> None:
     from kornia_fn.tools import demo, evaluate
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    monkeypatch.setattr(match_pairs._FeatureCache, "get", _no_work)
+    monkeypatch.setattr(FeatureCache, "get", _no_work)
     pair = [str(TEMPLE / VIEWS[0]), str(TEMPLE / VIEWS[1])]
     collection = ["--images", str(images), "--exhaustive", "--results", str(tmp_path / "r.jsonl")]
     for tool, argv in ((main, pair), (main, collection), (demo.main, []), (evaluate.main, [str(tmp_path / "x.h5")])):
@@ -311,3 +311,57 @@ def test_a_binary_colmap_model_is_hashed_for_the_results_settings(tmp_path) -> N
     first = _sha256(tmp_path)
     (tmp_path / "images.bin").write_bytes(b"other model")
     assert _sha256(tmp_path) != first
+
+
+def _with_exif(source: Path, target: Path, f35: float) -> Path:
+    """A copy of a JPEG carrying an EXIF ``FocalLengthIn35mmFilm`` (Pillow writes it)."""
+    from PIL import Image
+
+    exif = Image.Exif()
+    exif.get_ifd(0x8769)[0xA405] = f35
+    Image.open(source).convert("RGB").save(target, exif=exif)
+    return target
+
+
+def _collection_record(folder: Path, pair: tuple[str, str], results: Path, extra: list, capsys) -> tuple[dict, str]:
+    pairs = results.with_suffix(".txt")
+    pairs.write_text(f"{pair[0]} {pair[1]}\n")
+    code, err = _match(["--images", folder, "--pairs", pairs, "--results", results, *extra], capsys)
+    assert code == 0
+    return read_results(results)[1][0], err
+
+
+def test_a_collection_without_calibration_reads_the_exif_focal_lengths(checkpoint, tmp_path, capsys) -> None:
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    _with_exif(TEMPLE / VIEWS[0], folder / "a.jpg", 50)
+    _with_exif(TEMPLE / VIEWS[1], folder / "b.jpg", 50)
+    (folder / "plain.jpg").symlink_to(TEMPLE / VIEWS[2])  # the fixture's photos carry no focal length
+    small = ["--pretrained", checkpoint, *SMALL]
+    record, err = _collection_record(folder, ("a.jpg", "b.jpg"), tmp_path / "exif.jsonl", small, capsys)
+    assert record["intrinsics"] == "exif" and "warning" not in err
+    # 50 / 36 x 640 px at full size, x 240 / 640 by --max-size 240; the principal point at the centre
+    f = pytest.approx(50 / 36 * 640 * 240 / 640, abs=1e-3)
+    assert record["K0"] == record["K1"] == [[f, 0.0, 119.5], [0.0, f, 89.5], [0.0, 0.0, 1.0]]
+    record, err = _collection_record(folder, ("a.jpg", "plain.jpg"), tmp_path / "mixed.jsonl", small, capsys)
+    assert record["intrinsics"] == "exif (image0), approximate (image1)"
+    assert record["K1"][0][0] == pytest.approx(1.2 * 240) and record["K0"][0][0] == f
+    assert "no EXIF focal length in plain.jpg; using approximate intrinsics" in err
+
+
+@pytest.mark.parametrize("calibrated", [False, True])
+def test_both_forms_of_match_give_the_same_record_of_a_pair(checkpoint, tmp_path, capsys, calibrated) -> None:
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for name in VIEWS[:2]:
+        _with_exif(TEMPLE / name, folder / name, 45)
+    extra = ["--pretrained", checkpoint, "--max-size", "240", "--num-features", "150", "--ransac"]
+    extra += ["--calib", PAR] if calibrated else []
+    record, _ = _collection_record(folder, (VIEWS[0], VIEWS[1]), tmp_path / "r.jsonl", extra + ["--no-progress"],
+                                   capsys)
+    assert main([str(folder / VIEWS[0]), str(folder / VIEWS[1]), *map(str, extra)]) == 0
+    single = json.loads(capsys.readouterr().out)
+    assert record["intrinsics"] == (str(PAR) if calibrated else "exif")
+    assert ("ground_truth" in record) == calibrated and "ransac" in record
+    shared = set(record) - {"name0", "name1", "timings"}
+    assert shared <= set(single) and {key: single[key] for key in shared} == {key: record[key] for key in shared}

@@ -25,7 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections import OrderedDict
+from collections import Counter
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Optional
@@ -58,12 +58,14 @@ from kornia_fn.io import (
     select_pairs_by_covisibility,
     select_pairs_by_rotation,
 )
-from kornia_fn.matching import FEATURES, matches_from_features, opencv_sift_features, sift_features
+from kornia_fn.matching import matches_from_features
 from kornia_fn.tools import positive_int
+from kornia_fn.tools.features import FeatureCache, Loader, add_feature_arguments
 
 __all__ = ["dump", "main", "make_oanet_pair"]
 
-#: Images whose features are kept in memory while dumping (pairs share images).
+#: The most images whose features are kept in memory while dumping (pairs share images; an image also goes once
+#: its last pair is written).
 FEATURE_CACHE_SIZE = 64
 
 
@@ -108,55 +110,36 @@ def make_oanet_pair(
     }
 
 
-class _FeatureCache:
-    """Features of the images of a dump, computed once per image (pairs share images), a bounded LRU."""
+def _loader(image_dir: Path, max_size: Optional[int], sizes: Mapping[str, tuple[int, int]]) -> Loader:
+    """How dump reads an image for :class:`~kornia_fn.tools.features.FeatureCache`: OpenCV's grayscale (as OANet's
+    dumps), the scale to the size the intrinsics belong to (the calibration's where it gives one)."""
 
-    def __init__(self, image_dir: Path, features: str, num_features: int, max_size: Optional[int],
-                 sizes: Optional[Mapping[str, tuple[int, int]]] = None) -> None:
-        if features not in FEATURES:
-            raise ValueError(f"unknown features {features!r}; choose from {FEATURES}")
-        self.image_dir, self.features, self.num_features, self.max_size = image_dir, features, num_features, max_size
-        self.sizes = dict(sizes or {})
-        self._cache: OrderedDict[str, tuple[torch.Tensor, torch.Tensor, float, float]] = OrderedDict()
-        self._kornia = None
-        if features == "kornia-sift":
-            import kornia.feature as KF
+    def load(name: str) -> tuple[np.ndarray, tuple[float, float], tuple[int, int]]:
+        image, sx, sy = read_image(image_dir / name, max_size)  # names checked by dump()
+        if name in sizes:  # the calibration's image size: K belongs to it, whatever the file's size
+            width, height = sizes[name]
+            return image, (image.shape[1] / width, image.shape[0] / height), (height, width)
+        return image, (sx, sy), (round(image.shape[0] / sy), round(image.shape[1] / sx))
 
-            self._kornia = KF.SIFTFeature(num_features, descriptor_backend="pyramid")
-
-    def __call__(self, name: str) -> tuple[torch.Tensor, torch.Tensor, float, float]:
-        if name in self._cache:
-            self._cache.move_to_end(name)
-            return self._cache[name]
-        image, sx, sy = read_image(self.image_dir / name, self.max_size)  # names checked by dump()
-        if name in self.sizes:  # the calibration's image size: K belongs to it, whatever the file's size
-            width, height = self.sizes[name]
-            sx, sy = image.shape[1] / width, image.shape[0] / height
-        if self._kornia is not None:
-            with torch.inference_mode():
-                kps, descs = sift_features(torch.from_numpy(image).float()[None, None] / 255.0, feature=self._kornia)
-        else:
-            kps, descs = opencv_sift_features(image, self.num_features)
-        self._cache[name] = (kps, descs, sx, sy)
-        if len(self._cache) > FEATURE_CACHE_SIZE:
-            self._cache.popitem(last=False)
-        return self._cache[name]
+    return load
 
 
-def _iter_pairs(pairs: Sequence[ImagePair], poses: Mapping[str, CameraPose], cache: _FeatureCache,
+def _iter_pairs(pairs: Sequence[ImagePair], poses: Mapping[str, CameraPose], cache: FeatureCache,
                 records: list[dict[str, Any]], skipped: list[dict[str, Any]]) -> Iterator[dict[str, np.ndarray]]:
     for pair in pairs:
-        kp0, desc0, sx0, sy0 = cache(pair.name0)
-        kp1, desc1, sx1, sy1 = cache(pair.name1)
+        (image0, _), (image1, _) = cache.get(pair.name0), cache.get(pair.name1)
+        cache.release((pair.name0, pair.name1))
         with torch.inference_mode():
-            matches = matches_from_features(kp0, desc0, kp1, desc1)
+            matches = matches_from_features(image0.keypoints, image0.descriptors, image1.keypoints,
+                                            image1.descriptors)
         n = int(matches["keypoints0"].shape[0])
         if n < MIN_CORRESPONDENCES:
             skipped.append({"pair": [pair.name0, pair.name1], "reason": f"{n} matches (< {MIN_CORRESPONDENCES})"})
             continue
         cam0, cam1 = poses[pair.name0], poses[pair.name1]
         R, t = relative_pose(cam0.R, cam0.t, cam1.R, cam1.t)
-        item = make_oanet_pair(matches, scale_intrinsics(cam0.K, sx0, sy0), scale_intrinsics(cam1.K, sx1, sy1), R, t)
+        K0, K1 = scale_intrinsics(cam0.K, *image0.scale), scale_intrinsics(cam1.K, *image1.scale)
+        item = make_oanet_pair(matches, K0, K1, R, t)
         record = {"pair": [pair.name0, pair.name1], "angle_deg": round(pair.angle_deg, 2), "matches": n,
                   "inlier_ratio": round(float(inlier_labels(item["ys"]).mean()), 4)}
         if pair.shared_points is not None:
@@ -211,7 +194,9 @@ def dump(
             f"{len(missing)} image(s) of the selected pairs are not in {image_dir}: {missing[:5]}"
             + (" ..." if len(missing) > 5 else "")
         )
-    cache = _FeatureCache(image_dir, features, num_features, max_size, sizes)
+    uses = Counter(name for pair in pairs for name in (pair.name0, pair.name1))
+    cache = FeatureCache(_loader(image_dir, max_size, sizes or {}), features, num_features, uses=uses,
+                         max_images=FEATURE_CACHE_SIZE)
     records: list[dict[str, Any]] = []
     skipped: list[dict[str, Any]] = []
     try:
@@ -255,9 +240,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-angle", type=float, default=None,
                         help="largest relative rotation in degrees (default 40 for rotation, 180 for covisibility)")
     parser.add_argument("--min-shared", type=int, default=100, help="covisibility: least shared 3D points")
-    parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
-                        help="keypoints: OpenCV SIFT (OANet's dumps, default) or Kornia's SIFTFeature")
-    parser.add_argument("--num-features", type=positive_int, default=2000, help="keypoints per image (default 2000)")
+    add_feature_arguments(parser)
     parser.add_argument("--max-pairs", type=positive_int, default=None,
                         help="write at most this many pairs (random subset)")
     parser.add_argument("--max-size", type=positive_int, default=None,

@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -39,7 +39,7 @@ from kornia_fn.io import (
     relative_pose,
     scale_intrinsics,
 )
-from kornia_fn.matching import FEATURES, approximate_intrinsics, opencv_sift_matches, sift_matches
+from kornia_fn.matching import approximate_intrinsics, matches_from_features
 from kornia_fn.tools import (
     Stages,
     add_device_arguments,
@@ -47,10 +47,12 @@ from kornia_fn.tools import (
     network_autocast,
     positive_int,
 )
+from kornia_fn.tools.features import add_feature_arguments, image_features
 from kornia_fn.viz import draw_comparison, draw_matches, ground_truth_inliers
 from kornia_fn.viz import check_picture_path as check_picture
 
-__all__ = ["MatchError", "check_picture_path", "draw_matches", "main", "read_calibration", "read_cameras"]
+__all__ = ["MatchError", "calibration_cameras", "camera_motion", "check_picture_path", "draw_matches",
+           "intrinsics_label", "main", "pose_record", "read_calibration", "read_cameras", "uncalibrated_intrinsics"]
 
 #: The smallest image side SIFT (OpenCV's or Kornia's scale pyramid) is run on, in pixels.
 MIN_IMAGE_SIDE = 16
@@ -126,34 +128,26 @@ def read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[t
         MatchError: the file is missing, malformed, does not list the images, or holds intrinsics that are not
             finite pinhole intrinsics with positive focal lengths, a rotation that is not one, or a zero translation.
     """
-    calibration = _read_calibration(path, name0, name1)
-    for key in ("K0", "K1"):
-        _checked(check_intrinsics, calibration[key], f"{path}: {key}")
-    if calibration["R"] is not None:
-        _checked(check_rotation, calibration["R"], f"{path}: the rotation R")
-        _checked(check_translation, calibration["t"], f"{path}: the translation t")
-    return calibration
-
-
-def _read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[torch.Tensor]]:
     if not path.exists():
         raise MatchError(f"--calib/--gt: no file or folder {path}")
-    if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as error:
-            raise MatchError(f"{path}: not valid JSON ({error})") from None
-        if not isinstance(data, dict) or "K0" not in data:
-            raise MatchError(f"{path}: expected a JSON object with 'K0' (and 'K1', optionally 'R', 't')")
-        K0 = _matrix(data["K0"], (3, 3), "K0", path)
-        K1 = _matrix(data.get("K1", data["K0"]), (3, 3), "K1", path)
-        has_pose = "R" in data and "t" in data
-        return {"K0": K0, "K1": K1, "R": _matrix(data["R"], (3, 3), "R", path) if has_pose else None,
-                "t": _matrix(data["t"], (3,), "t", path) if has_pose else None}
-    poses = read_cameras(path)
-    found = [poses[_lookup(poses, name, path)] for name in (name0, name1)]
-    R, t = relative_pose(found[0].R, found[0].t, found[1].R, found[1].t)
-    return {"K0": found[0].K, "K1": found[1].K, "R": R, "t": t}
+    if path.suffix.lower() != ".json":
+        cameras = calibration_cameras(path, (name0, name1))
+        R, t = camera_motion(cameras, name0, name1, path)
+        return {"K0": cameras[name0].K, "K1": cameras[name1].K, "R": R, "t": t}
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise MatchError(f"{path}: not valid JSON ({error})") from None
+    if not isinstance(data, dict) or "K0" not in data:
+        raise MatchError(f"{path}: expected a JSON object with 'K0' (and 'K1', optionally 'R', 't')")
+    calibration: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
+    for key, value in (("K0", data["K0"]), ("K1", data.get("K1", data["K0"]))):
+        calibration[key] = _checked(check_intrinsics, _matrix(value, (3, 3), key, path), f"{path}: {key}")
+    if "R" in data and "t" in data:
+        calibration["R"], calibration["t"] = _checked_motion(
+            _matrix(data["R"], (3, 3), "R", path), _matrix(data["t"], (3,), "t", path), f"{path}: the rotation R",
+            f"{path}: the translation t")
+    return calibration
 
 
 def read_cameras(path: Path) -> dict[str, CameraPose]:
@@ -168,6 +162,91 @@ def read_cameras(path: Path) -> dict[str, CameraPose]:
         return read_colmap_model(path) if path.is_dir() else read_middlebury_par(path)
     except (ValueError, FileNotFoundError) as error:
         raise MatchError(str(error)) from None
+
+
+def calibration_cameras(path: Path, names: Sequence[str]) -> dict[str, CameraPose]:
+    """The camera of each image of ``names`` in a Middlebury ``*_par.txt`` file or a COLMAP model folder.
+
+    What both ``kornia-fn match`` forms read from ``--calib`` / ``--gt`` (a JSON file, for two images only, is read
+    by :func:`read_calibration`).
+
+    Args:
+        path: the calibration file or folder.
+        names: the images, by path or name: found in the file exactly, else by their trailing path components,
+            else by file name.
+
+    Returns:
+        ``{name: CameraPose}`` for each of ``names``, its intrinsics checked.
+
+    Raises:
+        MatchError: the file is missing or malformed, does not list an image or lists it ambiguously, or holds
+            intrinsics that are not finite pinhole intrinsics with positive focal lengths.
+    """
+    poses = read_cameras(path)
+    cameras = {name: poses[_lookup(poses, name, path)] for name in names}
+    for name, camera in cameras.items():
+        _checked(check_intrinsics, camera.K, f"{path}: K of {name}")
+    return cameras
+
+
+def camera_motion(cameras: Mapping[str, CameraPose], name0: str, name1: str,
+                  path: Path) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ground-truth motion :math:`X_1 = R X_0 + t` of the pair ``(name0, name1)`` of :func:`calibration_cameras`,
+    checked: a zero baseline has no pose to compare with (the error names ``path`` and the pair)."""
+    a, b = cameras[name0], cameras[name1]
+    R, t = relative_pose(a.R, a.t, b.R, b.t)
+    return _checked_motion(R, t, f"{path}: the rotation of pair '{name0} {name1}'",
+                           f"{path}: the translation of pair '{name0} {name1}'")
+
+
+def _checked_motion(R: torch.Tensor, t: torch.Tensor, rotation: str,
+                    translation: str) -> tuple[torch.Tensor, torch.Tensor]:
+    return _checked(check_rotation, R, rotation), _checked(check_translation, t, translation)
+
+
+def uncalibrated_intrinsics(path: Path, size: tuple[int, int]) -> tuple[torch.Tensor, str]:
+    """Intrinsics of an image without a calibration: from its EXIF focal length, else the guess of
+    :func:`kornia_fn.matching.approximate_intrinsics`.
+
+    Args:
+        path: the image file.
+        size: ``(height, width)`` of the image file (the intrinsics are for it; scale them for a resized copy).
+
+    Returns:
+        ``K`` (3, 3) float64 and where it comes from, ``"exif"`` or ``"approximate"``.
+
+    Example:
+        >>> import tempfile
+        >>> from PIL import Image
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     Image.new("RGB", (64, 48)).save(Path(folder) / "a.jpg")  # no EXIF
+        ...     K, source = uncalibrated_intrinsics(Path(folder) / "a.jpg", (48, 64))
+        >>> source, K[0, 0].item()
+        ('approximate', 76.8)
+    """
+    K = exif_intrinsics(path, size[1], size[0])
+    if K is not None:
+        return K, "exif"
+    return approximate_intrinsics(*size, dtype=torch.float64), "approximate"
+
+
+def intrinsics_label(source0: str, source1: str) -> str:
+    """The ``"intrinsics"`` of a record: where the two images' intrinsics come from.
+
+    Example:
+        >>> intrinsics_label("exif", "exif"), intrinsics_label("exif", "approximate")
+        ('exif', 'exif (image0), approximate (image1)')
+    """
+    return source0 if source0 == source1 else f"{source0} (image0), {source1} (image1)"
+
+
+def warn_approximate(given: str, images: Sequence[Any], K: torch.Tensor, what: str = "") -> None:
+    """The warning of a run that guesses intrinsics (:func:`kornia_fn.matching.approximate_intrinsics`) for
+    ``images``: no calibration (``given`` names the options) and no EXIF focal length."""
+    print(f"kornia-fn match: warning: no intrinsics given ({given}) and no EXIF focal length in "
+          f"{', '.join(map(str, images))}; using approximate intrinsics (focal = 1.2 x the larger image side, "
+          f"principal point at the centre): f = {K[0, 0].item():.1f} px{what}. The pose will be biased.",
+          file=sys.stderr)
 
 
 def _load(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, float]:
@@ -255,7 +334,7 @@ def _errors(R: torch.Tensor, t: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Te
 
 
 def _ransac(kp0: torch.Tensor, kp1: torch.Tensor, K0: torch.Tensor, K1: torch.Tensor, inliers: torch.Tensor,
-            gt: dict[str, Optional[torch.Tensor]]) -> dict[str, Any]:
+            truth: Optional[tuple[torch.Tensor, torch.Tensor]]) -> dict[str, Any]:
     """OpenCV RANSAC on FNFilter's inliers (``--ransac``), with its pose errors when the ground truth is known."""
     from kornia_fn.geometry import normalize_keypoints
     from kornia_fn.robust import robust_pose
@@ -265,9 +344,51 @@ def _ransac(kp0: torch.Tensor, kp1: torch.Tensor, K0: torch.Tensor, K1: torch.Te
     R, t, ransac_inliers, success = robust_pose(x0, x1, mask=inliers[None])
     ransac = {"success": bool(success[0]), "num_inliers": int(ransac_inliers.sum()),
               "R": _tolist(R[0]), "t": _tolist(t[0].reshape(3))}
-    if gt["R"] is not None:
-        ransac["ground_truth"] = _errors(R[0], t[0], gt["R"], gt["t"])
+    if truth is not None:
+        ransac["ground_truth"] = _errors(R[0], t[0], *truth)
     return ransac
+
+
+def pose_record(out: Mapping[str, torch.Tensor], kp0: torch.Tensor, kp1: torch.Tensor, K0: Optional[torch.Tensor],
+                K1: Optional[torch.Tensor], intrinsics: str,
+                truth: Optional[tuple[torch.Tensor, torch.Tensor]] = None, ransac: bool = False) -> dict[str, Any]:
+    """What ``kornia-fn match`` reports of one pair, two images or a collection's record alike.
+
+    Args:
+        out: FNFilter's output for the pair: ``valid``, ``inliers`` (M,), ``E``, ``F``, ``R``, ``t``.
+        kp0: (M, 2) keypoints of image 0 of the matches, pixels of the images as matched.
+        kp1: (M, 2) keypoints of image 1.
+        K0: (3, 3) intrinsics of image 0 at the resolution matched; ``None`` in fundamental mode (no pose).
+        K1: (3, 3) intrinsics of image 1.
+        intrinsics: where the intrinsics come from (the calibration, ``--K0/--K1``, :func:`intrinsics_label`).
+        truth: the ground-truth ``(R, t)``: adds ``ground_truth``, the rotation / translation / pose errors (deg).
+        ransac: add ``ransac``, OpenCV RANSAC on FNFilter's inliers (``--ransac``).
+
+    Returns:
+        ``intrinsics``, ``K0``, ``K1``, ``num_matches``, ``num_inliers``, ``valid``, ``R``, ``t``, ``E``, ``F``
+        (nested lists, ``null`` for NaN), and ``ground_truth``, ``ransac`` as asked; in fundamental mode
+        ``intrinsics`` ("none"), ``num_matches``, ``num_inliers``, ``valid``, ``F``.
+
+    Example:
+        >>> out = {"valid": torch.tensor(True), "inliers": torch.tensor([True, False]), "E": torch.zeros(3, 3),
+        ...        "F": torch.zeros(3, 3), "R": torch.eye(3), "t": torch.tensor([1.0, 0.0, 0.0])}
+        >>> record = pose_record(out, torch.zeros(2, 2), torch.zeros(2, 2), torch.eye(3), torch.eye(3), "exif")
+        >>> list(record)[:4], record["num_inliers"], record["t"]
+        (['intrinsics', 'K0', 'K1', 'num_matches'], 1, [1.0, 0.0, 0.0])
+    """
+    counts = {"num_matches": int(kp0.shape[0]), "num_inliers": int(out["inliers"].sum()),
+              "valid": bool(out["valid"])}
+    if K0 is None or K1 is None:
+        return {"intrinsics": "none", **counts, "F": _tolist(out["F"], 10)}
+    record: dict[str, Any] = {
+        "intrinsics": intrinsics, "K0": _tolist(K0, 4), "K1": _tolist(K1, 4), **counts,
+        "R": _tolist(out["R"]), "t": _tolist(out["t"].reshape(3)), "E": _tolist(out["E"]), "F": _tolist(out["F"], 10),
+    }
+    if truth is not None:
+        record["ground_truth"] = _errors(out["R"], out["t"], *truth)
+    if ransac:
+        record["ransac"] = _ransac(kp0, kp1, K0, K1, out["inliers"], truth)
+    return record
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -291,9 +412,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--pretrained", default="any",
                         help="shipped weights by name: 'any' (coordinates only, the default; 'true' = 'any') or 'sift' "
                              "(+ Lowe ratio and mutual flag); a kornia_fn checkpoint path; or 'false' (random weights)")
-    parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
-                        help="OpenCV SIFT (default, as OANet's training data) or Kornia's SIFTFeature")
-    parser.add_argument("--num-features", type=positive_int, default=2000, help="keypoints per image (default 2000)")
+    add_feature_arguments(parser)
     parser.add_argument("--max-size", type=positive_int, default=None,
                         help="downscale images so that the larger side is at most this (intrinsics follow)")
     parser.add_argument("--ransac", action="store_true", help="also run OpenCV RANSAC on FNFilter's inliers")
@@ -376,8 +495,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     fn = fn.to(device)
     gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     if args.calib is not None:
-        calib = read_calibration(args.calib, str(args.image0), str(args.image1))
-        K0, K1, gt = calib["K0"], calib["K1"], calib
+        gt = read_calibration(args.calib, str(args.image0), str(args.image1))
+        K0, K1 = gt["K0"], gt["K1"]
         intrinsics_source = str(args.calib)
     elif args.K0 or args.K1:
         given_flag, missing = ("--K0", "--K1") if args.K0 else ("--K1", "--K0")
@@ -390,14 +509,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         K1 = _parse_K(args.K1, "--K1") if args.K1 else K0
         intrinsics_source = "--K0/--K1"
     elif not fundamental:
-        found = [exif_intrinsics(path, size[1], size[0]) for path, size in ((args.image0, size0), (args.image1, size1))]
-        sources = ["approximate" if K is None else "exif" for K in found]
-        fundamental = args.mode == "auto" and sources == ["approximate", "approximate"]
-        K0 = found[0] if found[0] is not None else approximate_intrinsics(*size0, dtype=torch.float64)
-        K1 = found[1] if found[1] is not None else approximate_intrinsics(*size1, dtype=torch.float64)
-        intrinsics_source = sources[0] if sources[0] == sources[1] else f"{sources[0]} (image0), {sources[1]} (image1)"
-        if "approximate" in sources and not fundamental:
-            warn_approximate(K0, " (no EXIF focal length either; --mode fundamental needs no intrinsics)")
+        (K0, source0), (K1, source1) = uncalibrated_intrinsics(args.image0, size0), uncalibrated_intrinsics(args.image1,
+                                                                                                           size1)
+        fundamental = args.mode == "auto" and source0 == source1 == "approximate"
+        intrinsics_source = intrinsics_label(source0, source1)
+        guessed = [(path, K) for path, K, source in ((args.image0, K0, source0), (args.image1, K1, source1))
+                   if source == "approximate"]
+        if guessed and not fundamental:
+            warn_approximate("--K0/--K1 or --calib", [path for path, _ in guessed], guessed[0][1],
+                             " (--mode fundamental needs no intrinsics)")
     if args.gt is not None:
         gt = read_calibration(args.gt, str(args.image0), str(args.image1))
         if gt["R"] is None:
@@ -411,15 +531,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     import cv2
 
-    gray0, gray1 = (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) for image in (image0, image1))
     stages = Stages("kornia-fn match")
     stages(f"{args.features} features ({args.num_features} per image) and nearest-neighbour matches")
     with torch.inference_mode():
-        if args.features == "opencv-sift":
-            matches = opencv_sift_matches(gray0, gray1, args.num_features)
-        else:
-            as_tensor = (lambda image: torch.from_numpy(image).float()[None, None].to(device) / 255.0)
-            matches = sift_matches(as_tensor(gray0), as_tensor(gray1), args.num_features)
+        features = [image_features(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), args.features, args.num_features, device)
+                    for image in (image0, image1)]
+        matches = matches_from_features(*features[0], *features[1])
         # The network runs in float32 (or under --precision's autocast); keypoints, intrinsics and side inputs go
         # in as float32 and the geometry stays in float32, outside autocast (FNFilter sees to it).
         matches = {k: (v.float() if v.is_floating_point() else v).to(device) for k, v in matches.items()}
@@ -434,34 +551,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         out = {k: v[0] if k in ("E", "F", "R", "t", "valid") else v for k, v in out.items()}  # the one pair
         out = {k: v.cpu() if isinstance(v, torch.Tensor) else v for k, v in out.items()}
     inliers = out["inliers"]
+    if args.ransac and fundamental:  # --mode auto found no intrinsics
+        print("kornia-fn match: warning: --ransac skipped: --mode auto runs in fundamental mode here (no calibration, "
+              "no EXIF focal length), with no pose to refine", file=sys.stderr)
+    elif args.ransac:
+        stages("OpenCV RANSAC on FNFilter's inliers")
+    truth = None if gt["R"] is None else (gt["R"], gt["t"])
     result: dict[str, Any] = {
         "image0": str(args.image0),
         "image1": str(args.image1),
         "features": args.features,
         "weights": weights,
         "mode": out["mode"],
+        **pose_record(out, kp0, kp1, None if fundamental else K0, None if fundamental else K1,
+                      "none" if fundamental else intrinsics_source, truth, args.ransac and not fundamental),
     }
-    if fundamental:
-        result.update({"intrinsics": "none", "num_matches": int(kp0.shape[0]), "num_inliers": int(inliers.sum()),
-                       "valid": bool(out["valid"]), "F": _tolist(out["F"], 10)})
-    else:
-        result.update({
-            "intrinsics": intrinsics_source,
-            "K0": _tolist(K0, 4),
-            "K1": _tolist(K1, 4),
-            "num_matches": int(kp0.shape[0]),
-            "num_inliers": int(inliers.sum()),
-            "valid": bool(out["valid"]),
-            "R": _tolist(out["R"]),
-            "t": _tolist(out["t"].reshape(3)),
-            "E": _tolist(out["E"]),
-            "F": _tolist(out["F"], 10),
-        })
-    if gt["R"] is not None:
-        result["ground_truth"] = _errors(out["R"], out["t"], gt["R"], gt["t"])
-    if args.ransac:
-        stages("OpenCV RANSAC on FNFilter's inliers")
-        result["ransac"] = _ransac(kp0, kp1, K0, K1, inliers, gt)
     if args.out is not None or args.compare is not None:
         stages("drawing " + " and ".join(str(p) for p in (args.out, args.compare) if p is not None))
         labels = None if gt["R"] is None else ground_truth_inliers(kp0, kp1, K0, K1, gt["R"], gt["t"])
@@ -478,13 +582,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             raise MatchError(str(error)) from None
     print(_format_json(result))
     return 0
-
-
-def warn_approximate(K0: torch.Tensor, what: str = "") -> None:
-    """The warning of a run without intrinsics: the guess of :func:`kornia_fn.matching.approximate_intrinsics`."""
-    print("kornia-fn match: warning: no intrinsics given (--K0/--K1 or --calib); using approximate intrinsics "
-          f"(focal = 1.2 x the larger image side, principal point at the centre): f0 = {K0[0, 0].item():.1f} px"
-          f"{what}. The pose will be biased.", file=sys.stderr)
 
 
 if __name__ == "__main__":

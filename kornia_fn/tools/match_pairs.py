@@ -3,8 +3,9 @@
 The two-image ``kornia-fn match`` (:mod:`kornia_fn.tools.match`) on every pair of a pair list (hloc / COLMAP
 format, :func:`kornia_fn.collection.read_pairs`) or on all unordered pairs of a folder (``--exhaustive``):
 
-1. the pairs, the cameras (``--calib``: a Middlebury ``*_par.txt`` file or a COLMAP model (text or binary) listing the images;
-   without it approximate intrinsics, with a warning) and the output paths are checked before any work;
+1. the pairs, the cameras (``--calib``: a Middlebury ``*_par.txt`` file or a COLMAP model (text or binary) listing
+   the images; without it, as for two images, each image's EXIF focal length, else approximate intrinsics with a
+   warning) and the output paths are checked before any work;
 2. each image's SIFT features are computed once, kept in memory while a pending pair still needs them, and
    matched per pair exactly as the two-image command does (same keypoints, same matches);
 3. FNFilter runs on ``--batch-size`` pairs per forward pass, on ``--device`` at ``--precision`` (the network under
@@ -16,8 +17,10 @@ format, :func:`kornia_fn.collection.read_pairs`) or on all unordered pairs of a 
 5. a summary table on stderr: pairs done / skipped / failed, median inliers and time per pair, and, when the
    poses are known, OANet's mAP@5/10/20 and the pose AUC (:func:`kornia_fn.metrics.evaluate_poses`).
 
-A record holds ``name0``, ``name1``, ``num_matches``, ``num_inliers``, ``valid``, ``R``, ``t`` (``X1 = R X0 + t``),
-``E``, ``F``, ``K0``, ``K1`` (at the resolution matched), ``timings`` in seconds (``features_s``: SIFT on the
+A record holds ``name0``, ``name1`` and what the two-image command reports of the pair
+(:func:`kornia_fn.tools.match.pose_record`): ``intrinsics`` (the calibration, ``exif``, ``approximate`` or one of each),
+``K0``, ``K1`` (at the resolution matched), ``num_matches``, ``num_inliers``, ``valid``, ``R``, ``t``
+(``X1 = R X0 + t``), ``E``, ``F``; then ``timings`` in seconds (``features_s``: SIFT on the
 images first needed by this pair, ``matching_s``, ``network_s`` and ``robust_s``: the pair's share of its batch,
 ``total_s``), and ``ground_truth`` (rotation / translation / pose errors in degrees) when the poses are known,
 ``ransac`` with ``--ransac``, ``picture`` with ``--pictures``.
@@ -39,35 +42,34 @@ from typing import Any, NamedTuple, Optional
 import torch
 
 from kornia_fn import __version__
-from kornia_fn.checks import check_intrinsics, check_rotation, check_translation
 from kornia_fn.collection import ResultsFile, exhaustive_pairs, list_images, read_pairs
 from kornia_fn.errors import InputError
-from kornia_fn.io import CameraPose, colmap_model_files, progress, relative_pose, scale_intrinsics
-from kornia_fn.matching import (
-    approximate_intrinsics,
-    concat_matches,
-    matches_from_features,
-    opencv_sift_features,
-    sift_features,
-)
+from kornia_fn.io import CameraPose, colmap_model_files, progress, scale_intrinsics
+from kornia_fn.matching import concat_matches, matches_from_features
 from kornia_fn.tools import device_and_precision, network_autocast
+from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader, synchronize
 from kornia_fn.tools.match import (
     MatchError,
-    _errors,
     _full_size,
     _load,
     _load_filter,
-    _lookup,
-    _ransac,
-    _tolist,
+    calibration_cameras,
+    camera_motion,
     check_picture_path,
     draw_matches,
-    read_cameras,
+    intrinsics_label,
+    pose_record,
+    uncalibrated_intrinsics,
+    warn_approximate,
 )
 
 __all__ = ["format_summary", "picture_name", "run", "summarize"]
 
 Pair = tuple[str, str]
+
+#: The calibration of a run without ``--calib``, in its results file: each image's EXIF focal length, else the guess
+#: of :func:`kornia_fn.matching.approximate_intrinsics` (each record's ``intrinsics`` says which).
+UNCALIBRATED = "exif, else approximate"
 
 
 def _sha256(path: Path) -> str:
@@ -94,60 +96,18 @@ def picture_name(name0: str, name1: str) -> str:
     return f"{stem(name0)}__{stem(name1)}.png"
 
 
-class _ImageFeatures(NamedTuple):
-    keypoints: torch.Tensor
-    descriptors: torch.Tensor
-    scale: tuple[float, float]
-    size: tuple[int, int]  # (height, width) of the image file
+def _loader(folder: Path, max_size: Optional[int]) -> Loader:
+    """How the collection reads an image for :class:`~kornia_fn.tools.features.FeatureCache`: as the two-image
+    command does (:func:`kornia_fn.tools.match._load`, then OpenCV's BGR to gray), so that both find the same
+    keypoints."""
 
-
-class _FeatureCache:
-    """SIFT of each image computed once, kept while a pending pair still needs it (``uses`` counts them)."""
-
-    def __init__(self, folder: Path, features: str, num_features: int, max_size: Optional[int],
-                 device: torch.device, uses: Counter) -> None:
-        self.folder, self.features, self.num_features, self.max_size = folder, features, num_features, max_size
-        self.device, self.uses = device, uses
-        self._cache: dict[str, _ImageFeatures] = {}
-        self._kornia = None
-        if features == "kornia-sift":
-            import kornia.feature as KF
-
-            # The feature of kornia_fn.matching.sift_matches, built once for all images.
-            self._kornia = KF.SIFTFeature(num_features, upright=False, rootsift=True, descriptor_backend="pyramid",
-                                          device=device)
-
-    def get(self, name: str) -> tuple[_ImageFeatures, float]:
-        """The features of ``name`` and the seconds spent computing them now (0 when cached)."""
-        if name in self._cache:
-            return self._cache[name], 0.0
+    def load(name: str) -> tuple[Any, tuple[float, float], tuple[int, int]]:
         import cv2
 
-        begin = time.perf_counter()
-        image, sx, sy = _load(self.folder / name, self.max_size)
-        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        with torch.inference_mode():
-            if self._kornia is None:
-                keypoints, descriptors = opencv_sift_features(gray, self.num_features)
-            else:
-                tensor = torch.from_numpy(gray).float()[None, None].to(self.device) / 255.0
-                keypoints, descriptors = sift_features(tensor, feature=self._kornia)
-        entry = _ImageFeatures(keypoints.to(self.device), descriptors.to(self.device), (sx, sy),
-                               _full_size(image, sx, sy))
-        _synchronize(self.device)
-        self._cache[name] = entry
-        return entry, time.perf_counter() - begin
+        image, sx, sy = _load(folder / name, max_size)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), (sx, sy), _full_size(image, sx, sy)
 
-    def release(self, name: str) -> None:
-        """One pending pair of ``name`` is done; its features go when no pending pair needs them."""
-        self.uses[name] -= 1
-        if self.uses[name] <= 0:
-            self._cache.pop(name, None)
-
-
-def _synchronize(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
+    return load
 
 
 @contextlib.contextmanager
@@ -157,11 +117,11 @@ def _network_clock(module: torch.nn.Module, device: torch.device) -> Iterator[li
     begin: list[float] = []
 
     def before(*_: Any) -> None:
-        _synchronize(device)
+        synchronize(device)
         begin.append(time.perf_counter())
 
     def after(*_: Any) -> None:
-        _synchronize(device)
+        synchronize(device)
         spent.append(time.perf_counter() - begin.pop())
 
     handles = [module.register_forward_pre_hook(before), module.register_forward_hook(after)]
@@ -177,29 +137,12 @@ def _cameras(path: Path, names: Sequence[str], flag: str) -> dict[str, CameraPos
     if path.suffix.lower() == ".json":
         raise MatchError(f"{flag} {path}: a JSON calibration describes two images; for --images give a Middlebury "
                          "*_par.txt file or a COLMAP model folder (text or binary) that lists the images")
-    poses = read_cameras(path)
-    cameras = {name: poses[_lookup(poses, name, path)] for name in names}
-    for name, camera in cameras.items():
-        try:
-            check_intrinsics(camera.K, f"{path}: K of {name}")
-        except InputError as error:
-            raise MatchError(str(error)) from None
-    return cameras
+    return calibration_cameras(path, names)
 
 
 def _ground_truth(cameras: Mapping[str, CameraPose], pairs: Sequence[Pair], path: Path) -> dict[Pair, tuple]:
     """The motion ``X1 = R X0 + t`` of every pair, checked (a zero baseline has no pose to compare with)."""
-    motions = {}
-    for name0, name1 in pairs:
-        a, b = cameras[name0], cameras[name1]
-        R, t = relative_pose(a.R, a.t, b.R, b.t)
-        try:
-            check_rotation(R, f"{path}: the rotation of pair '{name0} {name1}'")
-            check_translation(t, f"{path}: the translation of pair '{name0} {name1}'")
-        except InputError as error:
-            raise MatchError(str(error)) from None
-        motions[(name0, name1)] = (R, t)
-    return motions
+    return {(name0, name1): camera_motion(cameras, name0, name1, path) for name0, name1 in pairs}
 
 
 def _check_usage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
@@ -258,12 +201,12 @@ def _run(args: argparse.Namespace) -> int:
         "features": args.features,
         "num_features": args.num_features,
         "max_size": args.max_size,
-        "calibration_sha256": _sha256(args.calib) if args.calib is not None else "approximate",
+        "calibration_sha256": _sha256(args.calib) if args.calib is not None else UNCALIBRATED,
         "ground_truth_sha256": _sha256(args.gt) if args.gt is not None else None,
         "precision": args.precision,
         "ransac": args.ransac,
     }
-    info = {"weights": weights, "calibration": str(args.calib) if args.calib is not None else "approximate",
+    info = {"weights": weights, "calibration": str(args.calib) if args.calib is not None else UNCALIBRATED,
             "ground_truth": str(truth_source) if truth_source is not None else None, "images": str(folder),
             "pairs": str(args.pairs) if args.pairs is not None else "exhaustive", "device": str(device),
             "kornia_fn": __version__, "torch": torch.__version__}
@@ -277,10 +220,6 @@ def _run(args: argparse.Namespace) -> int:
             print(f"kornia-fn match: {args.results} holds {skipped} of the {len(pairs)} pairs already: skipping "
                   f"them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
         pictures = _picture_paths(args, pending, results.created)
-        if cameras is None and pending:
-            print("kornia-fn match: warning: no intrinsics given (--calib); using approximate intrinsics (focal = "
-                  "1.2 x the larger image side, principal point at the centre) for every image. The poses will be "
-                  "biased.", file=sys.stderr)
         failed: list[tuple[Pair, str]] = []
         job = _Job(args, fn, device, amp, cameras, truth, results, pictures, failed)
         try:
@@ -324,6 +263,7 @@ class _Prepared(NamedTuple):
     matches: dict[str, torch.Tensor]
     K0: torch.Tensor
     K1: torch.Tensor
+    intrinsics: str
     features_s: float
     matching_s: float
 
@@ -338,11 +278,13 @@ class _Job:
         self.args, self.fn, self.device, self.amp = args, fn, device, amp
         self.cameras, self.truth, self.results, self.pictures, self.failed = cameras, truth, results, pictures, failed
         self.replace_pictures = args.overwrite or not results.created
+        self.uncalibrated: dict[str, tuple[torch.Tensor, str]] = {}  # by image: EXIF, else approximate intrinsics
+        self.warned = False  # of approximate intrinsics, once a run
 
     def run(self, pending: Sequence[Pair]) -> None:
         uses = Counter(name for pair in pending for name in pair)
-        self.features = _FeatureCache(self.args.images, self.args.features, self.args.num_features,
-                                      self.args.max_size, self.device, uses)
+        self.features = FeatureCache(_loader(self.args.images, self.args.max_size), self.args.features,
+                                     self.args.num_features, self.device, uses)
         batch: list[Pair] = []
         bar = not self.args.no_progress and bool(pending)
         for pair in progress(pending, len(pending), "kornia-fn match", enabled=bar):
@@ -353,10 +295,19 @@ class _Job:
         if batch:
             self._batch(batch)
 
-    def _intrinsics(self, name: str, image: _ImageFeatures) -> torch.Tensor:
-        K = self.cameras[name].K if self.cameras is not None else approximate_intrinsics(*image.size,
-                                                                                          dtype=torch.float64)
-        return scale_intrinsics(K, *image.scale)
+    def _intrinsics(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
+        """``K`` of an image at the resolution matched and where it comes from: the calibration, else as the
+        two-image command does, EXIF, else approximate (:func:`kornia_fn.tools.match.uncalibrated_intrinsics`)."""
+        if self.cameras is not None:
+            return scale_intrinsics(self.cameras[name].K, *image.scale), str(self.args.calib)
+        if name not in self.uncalibrated:
+            K, source = self.uncalibrated[name] = uncalibrated_intrinsics(self.args.images / name, image.size)
+            if source == "approximate" and not self.warned:
+                self.warned = True
+                warn_approximate("--calib", [name], K, " (and for any other image without one: see the records' "
+                                 "\"intrinsics\")")
+        K, source = self.uncalibrated[name]
+        return scale_intrinsics(K, *image.scale), source
 
     def _prepare(self, pair: Pair) -> Optional[_Prepared]:
         try:
@@ -369,14 +320,13 @@ class _Job:
         with torch.inference_mode():
             matches = matches_from_features(image0.keypoints, image0.descriptors, image1.keypoints,
                                             image1.descriptors)
-        _synchronize(self.device)
+        synchronize(self.device)
+        (K0, source0), (K1, source1) = self._intrinsics(pair[0], image0), self._intrinsics(pair[1], image1)
         return _Prepared(pair, {k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
-                         self._intrinsics(pair[0], image0), self._intrinsics(pair[1], image1),
-                         seconds0 + seconds1, time.perf_counter() - begin)
+                         K0, K1, intrinsics_label(source0, source1), seconds0 + seconds1, time.perf_counter() - begin)
 
     def _release(self, pair: Pair) -> None:
-        for name in pair:
-            self.features.release(name)
+        self.features.release(pair)
 
     def _batch(self, pairs: Sequence[Pair]) -> None:
         prepared = [item for item in map(self._prepare, pairs) if item is not None]
@@ -390,7 +340,7 @@ class _Job:
             with torch.inference_mode(), _network_clock(self.fn.model, self.device) as network:
                 with network_autocast(self.device, self.amp):
                     out = self.fn({**data, "K0": K0, "K1": K1})
-                _synchronize(self.device)
+                synchronize(self.device)
         except InputError as error:
             for item in prepared:
                 self.failed.append((item.pair, str(error)))
@@ -409,23 +359,15 @@ class _Job:
                 network_s: float, robust_s: float) -> None:
         name0, name1 = item.pair
         kp0, kp1 = item.matches["keypoints0"].cpu(), item.matches["keypoints1"].cpu()
-        inliers = out["inliers"][rows]
-        R, t = out["R"][b], out["t"][b]
+        pair = {key: out[key][b] for key in ("valid", "E", "F", "R", "t")}
+        inliers = pair["inliers"] = out["inliers"][rows]
         timings = {"features_s": item.features_s, "matching_s": item.matching_s, "network_s": network_s,
                    "robust_s": robust_s}
-        record: dict[str, Any] = {
-            "name0": name0, "name1": name1,
-            "num_matches": int(kp0.shape[0]), "num_inliers": int(inliers.sum()), "valid": bool(out["valid"][b]),
-            "R": _tolist(R), "t": _tolist(t.reshape(3)), "E": _tolist(out["E"][b]), "F": _tolist(out["F"][b], 10),
-            "K0": _tolist(item.K0, 4), "K1": _tolist(item.K1, 4),
-        }
-        gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
-        if self.truth is not None:
-            gt["R"], gt["t"] = self.truth[item.pair]
-            record["ground_truth"] = _errors(R, t, gt["R"], gt["t"])
-        if self.args.ransac:
-            begin = time.perf_counter()
-            record["ransac"] = _ransac(kp0, kp1, item.K0, item.K1, inliers, gt)
+        begin = time.perf_counter()
+        record: dict[str, Any] = {"name0": name0, "name1": name1, **pose_record(
+            pair, kp0, kp1, item.K0, item.K1, item.intrinsics, self.truth[item.pair] if self.truth else None,
+            self.args.ransac)}
+        if self.args.ransac:  # the record's other values are a few lists: the time is OpenCV RANSAC's
             timings["ransac_s"] = time.perf_counter() - begin
         timings["total_s"] = sum(timings.values())
         record["timings"] = {key: round(value, 6) for key, value in timings.items()}

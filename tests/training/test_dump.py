@@ -172,9 +172,9 @@ def _no_features(*args, **kwargs):
 
 
 def test_dump_checks_out_before_any_feature(tmp_path: Path, capsys, monkeypatch) -> None:
-    import kornia_fn.tools.dump as dump_tool
+    from kornia_fn.tools.features import FeatureCache
 
-    monkeypatch.setattr(dump_tool, "opencv_sift_features", _no_features)
+    monkeypatch.setattr(FeatureCache, "get", _no_features)
     existing = tmp_path / "old.hdf5"
     existing.write_bytes(b"old content")
     for out, message in ((tmp_path, "is a folder"), (existing, "old.hdf5 exists; pass --overwrite")):
@@ -206,9 +206,9 @@ def test_dump_that_would_write_no_pair_fails_and_keeps_the_old_file(tmp_path: Pa
 
 @pytest.mark.parametrize("name", ["../templeSR0001.jpg", "/etc/templeSR0001.jpg", "sub/../../templeSR0001.jpg"])
 def test_dump_refuses_image_names_outside_the_folder(tmp_path: Path, name: str, monkeypatch) -> None:
-    import kornia_fn.tools.dump as dump_tool
+    from kornia_fn.tools.features import FeatureCache
 
-    monkeypatch.setattr(dump_tool, "opencv_sift_features", _no_features)
+    monkeypatch.setattr(FeatureCache, "get", _no_features)
     lines = PAR.read_text().splitlines()
     lines[1] = " ".join([name, *lines[1].split()[1:]])
     par = tmp_path / "escape_par.txt"

@@ -242,7 +242,7 @@ def test_match_checks_the_picture_path_before_the_work(tmp_path: Path, checkpoin
                                                        monkeypatch) -> None:
     import kornia_fn.tools.match as match_tool
 
-    monkeypatch.setattr(match_tool, "opencv_sift_matches", _no_matching)
+    monkeypatch.setattr(match_tool, "image_features", _no_matching)
     existing = tmp_path / "old.png"
     existing.write_bytes(b"old picture")
     for out, message in ((tmp_path / "x.xyz", r"OpenCV cannot write pictures with extension '\.xyz'"),

@@ -59,3 +59,9 @@ def test_mode_auto_without_calibration_nor_exif_runs_fundamental(tmp_path: Path,
 def test_mode_fundamental_refuses_intrinsics() -> None:
     with pytest.raises(MatchError, match="--mode fundamental uses no intrinsics"):
         main([str(IMG0), str(IMG1), "--mode", "fundamental", "--calib", str(PAR)])
+
+
+def test_mode_auto_in_fundamental_mode_says_it_skips_ransac(capsys) -> None:
+    result, err = _run([IMG0, IMG1, "--mode", "auto", "--ransac", *FAST], capsys)
+    assert result["mode"] == "fundamental" and "ransac" not in result and "K0" not in result
+    assert "--ransac skipped: --mode auto runs in fundamental mode here" in err

@@ -1,0 +1,158 @@
+"""The SIFT of the tools: one image's keypoints and descriptors, and the cache that computes them once per image.
+
+``kornia-fn match`` (two images and ``--images``) and ``kornia-fn dump`` find their keypoints here, so that the same
+image gives the same keypoints in each. The settings are :mod:`kornia_fn.matching`'s: OpenCV SIFT as in OANet's
+dumps (:func:`~kornia_fn.matching.opencv_sift_features`), or Kornia's :class:`~kornia.feature.SIFTFeature` with
+the defaults of :func:`~kornia_fn.matching.sift_features` (built per image, a few milliseconds: no copy of its
+settings here).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter, OrderedDict
+from collections.abc import Iterable
+from typing import Callable, NamedTuple, Optional, Union
+
+import numpy as np
+import torch
+
+from kornia_fn.matching import FEATURES, opencv_sift_features, sift_features
+from kornia_fn.tools import positive_int
+
+__all__ = ["FeatureCache", "ImageFeatures", "add_feature_arguments", "image_features", "synchronize"]
+
+
+def add_feature_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--features`` and ``--num-features``, the same options and defaults in every tool that finds keypoints.
+
+    Example:
+        >>> parser = argparse.ArgumentParser()
+        >>> add_feature_arguments(parser)
+        >>> args = parser.parse_args([])
+        >>> args.features, args.num_features
+        ('opencv-sift', 2000)
+    """
+    parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
+                        help="keypoints: OpenCV SIFT (default, as OANet's training data) or Kornia's SIFTFeature")
+    parser.add_argument("--num-features", type=positive_int, default=2000, help="keypoints per image (default 2000)")
+
+
+def synchronize(device: torch.device) -> None:
+    """Waits for the work queued on a CUDA ``device`` (for timings); nothing on other devices."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def image_features(gray: np.ndarray, features: str, num_features: int,
+                   device: Union[str, torch.device] = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
+    """SIFT keypoints and descriptors of one grayscale image, by the name of the features.
+
+    Args:
+        gray: ``uint8`` grayscale image.
+        features: ``"opencv-sift"`` (OANet's settings) or ``"kornia-sift"`` (:func:`kornia_fn.matching.sift_features`).
+        num_features: keypoints per image.
+        device: where Kornia's SIFT runs; OpenCV's runs on the CPU.
+
+    Returns:
+        ``keypoints`` :math:`(N, 2)` pixels and ``descriptors`` :math:`(N, D)`, on ``device`` for Kornia's SIFT,
+        on the CPU for OpenCV's.
+
+    Raises:
+        ValueError: ``features`` is not one of :data:`kornia_fn.matching.FEATURES`.
+
+    Shape:
+        - gray: :math:`(H, W)`
+        - Output: :math:`(N, 2)`, :math:`(N, D)`
+
+    Example:
+        >>> gray = (np.random.default_rng(0).random((64, 64)) * 255).astype(np.uint8)
+        >>> kps, descs = image_features(gray, "kornia-sift", 30)
+        >>> kps.shape[0] == descs.shape[0] <= 30, descs.shape[1]
+        (True, 128)
+    """
+    if features not in FEATURES:
+        raise ValueError(f"unknown features {features!r}; choose from {FEATURES}")
+    with torch.inference_mode():
+        if features == "opencv-sift":
+            return opencv_sift_features(gray, num_features)
+        tensor = torch.from_numpy(np.ascontiguousarray(gray)).float()[None, None].to(device) / 255.0
+        return sift_features(tensor, num_features)
+
+
+class ImageFeatures(NamedTuple):
+    """The features of one image and what its intrinsics need.
+
+    Attributes:
+        keypoints: :math:`(N, 2)` pixels of the image as loaded (after any downscaling).
+        descriptors: :math:`(N, D)`.
+        scale: ``(sx, sy)``, loaded size over the size the intrinsics belong to (:func:`kornia_fn.io.scale_intrinsics`).
+        size: ``(height, width)`` the intrinsics belong to (the image file's, unless a calibration says otherwise).
+    """
+
+    keypoints: torch.Tensor
+    descriptors: torch.Tensor
+    scale: tuple[float, float]
+    size: tuple[int, int]
+
+
+#: ``load(name) -> (gray uint8 image, (sx, sy), (height, width))``: how a tool reads its images.
+Loader = Callable[[str], tuple[np.ndarray, tuple[float, float], tuple[int, int]]]
+
+
+class FeatureCache:
+    """SIFT of each image of a run computed once: kept while a pending pair still needs it, at most ``max_images``.
+
+    An image goes when its last pending pair is done (``uses`` counts them, :meth:`release` counts down), or, past
+    ``max_images`` images, the least recently used one goes (computed again if a pair needs it later: the same
+    features, SIFT is deterministic).
+
+    Args:
+        load: how the tool reads an image (:data:`Loader`); its errors reach the caller of :meth:`get`.
+        features: ``"opencv-sift"`` or ``"kornia-sift"`` (:func:`image_features`).
+        num_features: keypoints per image.
+        device: where Kornia's SIFT runs and the features are kept.
+        uses: the number of pending pairs of each image; ``None`` keeps every image until ``max_images``.
+        max_images: the most images kept; ``None``: no bound.
+
+    Example:
+        >>> gray = np.zeros((32, 32), dtype=np.uint8)
+        >>> cache = FeatureCache(lambda name: (gray, (1.0, 1.0), (32, 32)), "opencv-sift", 10,
+        ...                      uses=Counter({"a.png": 2}))
+        >>> first, seconds = cache.get("a.png")
+        >>> cache.get("a.png")[1], first.size
+        (0.0, (32, 32))
+    """
+
+    def __init__(self, load: Loader, features: str, num_features: int, device: Union[str, torch.device] = "cpu",
+                 uses: Optional[Counter] = None, max_images: Optional[int] = None) -> None:
+        if features not in FEATURES:
+            raise ValueError(f"unknown features {features!r}; choose from {FEATURES}")
+        self.load, self.features, self.num_features = load, features, num_features
+        self.device, self.uses, self.max_images = torch.device(device), uses, max_images
+        self._cache: OrderedDict[str, ImageFeatures] = OrderedDict()
+
+    def get(self, name: str) -> tuple[ImageFeatures, float]:
+        """The features of ``name`` and the seconds spent computing them now (0 when cached)."""
+        if name in self._cache:
+            self._cache.move_to_end(name)
+            return self._cache[name], 0.0
+        begin = time.perf_counter()
+        gray, scale, size = self.load(name)
+        keypoints, descriptors = image_features(gray, self.features, self.num_features, self.device)
+        entry = ImageFeatures(keypoints.to(self.device), descriptors.to(self.device), scale, size)
+        synchronize(self.device)
+        self._cache[name] = entry
+        if self.max_images is not None and len(self._cache) > self.max_images:
+            self._cache.popitem(last=False)
+        return entry, time.perf_counter() - begin
+
+    def release(self, names: Iterable[str]) -> None:
+        """One pending pair of each of ``names`` is done; an image goes when no pending pair needs it."""
+        if self.uses is None:
+            return
+        for name in names:
+            self.uses[name] -= 1
+            if self.uses[name] <= 0:
+                self._cache.pop(name, None)
