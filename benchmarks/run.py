@@ -2,6 +2,7 @@
 
     python benchmarks/run.py                       # full run: writes benchmarks/results/latest.json and .png
     python benchmarks/run.py --quick               # small sizes, a smoke test
+    python benchmarks/run.py --oanet-code ~/src/OANet --only published-oanet   # beside OANet's published code
 
 Every measurement runs in its own subprocess, so its peak memory is its own: on CPU the growth of the
 process's peak resident set over the set-up (``ru_maxrss``), on CUDA ``torch.cuda.max_memory_allocated``.
@@ -22,7 +23,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Optional
 
 ROOT = Path(__file__).resolve().parents[1]
 from kornia_fn.pretrained import PRETRAINED_WEIGHTS
@@ -73,6 +74,8 @@ def _measure_here(spec: dict) -> dict:
 
     ``kind="versus"`` times the specs ``spec["a"]`` and ``spec["b"]`` interleaved (a, b, b, a, ...) in one process,
     so that a change of the machine's load during the run affects both alike; it reports both medians.
+    ``kind="interleaved"`` does the same for the named specs ``spec["works"]`` (forward order, then backward, ...)
+    and reports each one's median and its ratio to ``spec["reference"]`` (default: the first).
     """
     import torch
 
@@ -81,16 +84,17 @@ def _measure_here(spec: dict) -> dict:
         torch.set_num_threads(spec["threads"])
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
     if spec["kind"] == "versus":
-        works = [_work({**spec, **spec[key]})[0] for key in ("a", "b")]
-        for work in works:
-            _timed(work, spec["warmup"], 0, sync)
-        times: list[list[float]] = [[], []]
-        for repeat in range(spec["repeats"]):
-            for index in ((0, 1) if repeat % 2 == 0 else (1, 0)):
-                times[index] += _timed(works[index], 0, 1, sync)
+        times = _interleaved([_work({**spec, **spec[key]})[0] for key in ("a", "b")], spec, sync)
         medians = [statistics.median(t) for t in times]
         return {"median_s": medians[0], "times_s": times[0], "b_median_s": medians[1], "b_times_s": times[1],
                 "a_over_b": medians[0] / medians[1]}
+    if spec["kind"] == "interleaved":
+        names = list(spec["works"])
+        times = _interleaved([_work({**spec, "kind": None, **spec["works"][name]})[0] for name in names], spec, sync)
+        medians = {name: statistics.median(t) for name, t in zip(names, times)}
+        reference = medians[spec.get("reference", names[0])]
+        return {"median_s": medians[names[0]], "medians_s": medians, "times_s": dict(zip(names, times)),
+                "over_reference": {name: value / reference for name, value in medians.items()}}
     work, extra = _work(spec)
     if device == "cuda":
         torch.cuda.reset_peak_memory_stats()
@@ -110,6 +114,30 @@ def _measure_here(spec: dict) -> dict:
     return result
 
 
+def _interleaved(works: list, spec: dict, sync: Callable[[], None]) -> list[list[float]]:
+    """Times of each of ``works``, run in turn (forward order in even repeats, backward in odd: a, b, b, a, ...)."""
+    for work in works:
+        _timed(work, spec["warmup"], 0, sync)
+    times: list[list[float]] = [[] for _ in works]
+    for repeat in range(spec["repeats"]):
+        order = range(len(works)) if repeat % 2 == 0 else reversed(range(len(works)))
+        for index in order:
+            times[index] += _timed(works[index], 0, 1, sync)
+    return times
+
+
+def _oanet_code():
+    """``benchmarks/oanet_code.py`` (the loader of OANet's published network), imported by its path."""
+    import importlib.util
+
+    if "benchmarks_oanet_code" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("benchmarks_oanet_code", Path(__file__).with_name("oanet_code.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["benchmarks_oanet_code"] = module
+        spec.loader.exec_module(module)
+    return sys.modules["benchmarks_oanet_code"]
+
+
 def _work(spec: dict) -> tuple[Callable[[], Any], dict]:
     """The function one measurement of ``spec`` times, and the network and input for counting FLOPs."""
     import torch
@@ -126,7 +154,8 @@ def _work(spec: dict) -> tuple[Callable[[], Any], dict]:
     side = net = xs = None
     if kind in ("forward", "forward_compiled", "filter", "fn_ransac", "train_step") and not spec.get("shipped"):
         net = FNNet(side_channels=0, **model_kwargs).to(device)
-    if kind in ("forward", "forward_compiled", "fn_ransac", "filter", "ransac", "usac", "magsac", "train_step"):
+    if kind in ("forward", "forward_compiled", "fn_ransac", "filter", "ransac", "usac", "magsac", "train_step",
+                "oanet_code"):
         g = _inputs(n, batch, device)
         xs = torch.cat([g["x0"], g["x1"]], -1)
     if spec.get("shipped"):
@@ -170,6 +199,14 @@ def _work(spec: dict) -> tuple[Callable[[], Any], dict]:
             with torch.inference_mode():
                 logits = net(xs, side)["logits"][-1]
             return robust_pose(xs[..., :2].cpu(), xs[..., 2:].cpu(), (logits > 0).cpu(), method=spec.get("robust", "ransac"))
+    elif kind == "oanet_code":
+        # OANet's published network (its own eight-point and residual included), on the same input as "forward".
+        published = _oanet_code().load_oanet(spec["path"], device)
+        data = {"xs": xs[:, None]}
+
+        def work():
+            with torch.inference_mode():
+                return published(data)
     elif kind in ("ransac", "usac", "magsac"):
         x0, x1 = xs[..., :2].cpu(), xs[..., 2:].cpu()  # all matches
 
@@ -248,7 +285,7 @@ def _machine() -> dict:
     return info
 
 
-def main() -> None:
+def main(argv: Optional[list[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--measure", help=argparse.SUPPRESS)
     parser.add_argument("--quick", action="store_true", help="small sizes and repeats: a smoke test")
@@ -258,11 +295,22 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads per measurement (default: torch's)")
     parser.add_argument("--only", default=None, help="run only the rows whose name starts with one of these "
                         "comma-separated prefixes (e.g. filter,train_step); derived ratios of other rows are NaN")
+    parser.add_argument("--oanet-code", type=Path, default=None, metavar="PATH",
+                        help="a checkout of https://github.com/zjhthu/OANet: adds the rows published-oanet/..., its "
+                        "core/oan.py (published config, random weights) interleaved with FN-Net and the OA-shaped "
+                        "network on the same input (benchmarks/oanet_code.py)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "latest.json")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.measure:
         print(json.dumps(measure(json.loads(args.measure))))
         return
+    if args.oanet_code is not None:
+        from kornia_fn.errors import InputError
+
+        try:  # a wrong path, or a checkout that does not import or build, stops here, before any measurement
+            _oanet_code().load_oanet(args.oanet_code)
+        except InputError as error:
+            parser.error(str(error))
     import torch
 
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() and args.device != "cpu" else [])
@@ -271,7 +319,7 @@ def main() -> None:
     sizes = (500, 1000, 2000) if args.quick else SIZES
     repeats = args.repeats or (3 if args.quick else 7)
     big_batch = (4, 500) if args.quick else (32, 2000)
-    results: dict[str, Any] = {"machine": _machine(), "command": " ".join(["python"] + sys.argv), "devices": {}}
+    results: dict[str, Any] = {"machine": _machine(), "command": " ".join(["python"] + (sys.argv if argv is None else [__file__, *argv])), "devices": {}}
     for device in devices:
         res: dict[str, Any] = {}
         common = {"device": device, "warmup": args.warmup, "repeats": repeats, "threads": args.threads}
@@ -283,6 +331,8 @@ def main() -> None:
             res[name] = _run({**common, **spec})
             value = res[name].get("median_s")
             shown = f"{1000 * value:9.1f} ms" if value is not None else res[name].get("error")
+            if "medians_s" in res[name]:
+                shown = "  ".join(f"{key} {1000 * median:.1f} ms" for key, median in res[name]["medians_s"].items())
             if "b_median_s" in res[name]:
                 shown += f"  vs {1000 * res[name]['b_median_s']:9.1f} ms  (ratio {res[name]['a_over_b']:.3f})"
             print(f"[{device}] {name:32s} {shown}", flush=True)
@@ -329,6 +379,9 @@ def main() -> None:
         record(f"versus-oa/train_step/B={b}xN={n}",
                {"kind": "versus", "warmup": 1, "repeats": max(4, repeats // 2),
                 "a": {"kind": "train_step", "n": n, "batch": b}, "b": {"kind": "train_step", "n": n, "batch": b, **oa}})
+        if args.oanet_code is not None:
+            for name, spec in published_code_rows(args.oanet_code, big_batch):
+                record(name, spec)
         for name, level2 in (("train_step", "fn"), ("train_step-oa", "oa")):
             shape = {"model": {"level2": level2}} if level2 == "oa" else {}
             record(f"{name}/B={b}xN={n}", {"kind": "train_step", "n": n, "batch": b, "repeats": max(3, repeats // 2),
@@ -353,6 +406,26 @@ def main() -> None:
     args.out.write_text(json.dumps(results, indent=1))
     _plot(results, args.out.with_suffix(".png"), sizes)
     print(json.dumps({d: r["derived"] for d, r in results["devices"].items()}, indent=1))
+
+
+def published_code_rows(path: Path, big_batch: tuple[int, int]) -> list[tuple[str, dict]]:
+    """The rows of ``--oanet-code``: OANet's published network interleaved with FN-Net and the OA-shaped network.
+
+    Each row times, in turn on the same input, ``oanet_code`` (the published ``OANet``, network and its eight-point),
+    ``forward-oa`` and ``forward`` (this repository's ``FNNet(level2="oa")`` and ``FNNet()``, network and
+    eight-point) and ``filter`` / ``filter-oa`` (``FNFilter`` end to end, pixels in, pose out; ``filter`` is what
+    ``FNFilter(pretrained=False)`` builds). Ratios are to the published network.
+    """
+    b, n = big_batch
+    rows = []
+    for batch, size in ((1, 2000), (b, n)):
+        works = {"oanet_code": {"kind": "oanet_code", "path": str(Path(path).expanduser().resolve())},
+                 "forward-oa": {"kind": "forward", "model": {"level2": "oa"}}, "forward": {"kind": "forward"},
+                 "filter": {"kind": "filter"}, "filter-oa": {"kind": "filter", "model": {"level2": "oa"}}}
+        name = "published-oanet/N=2000" if batch == 1 else f"published-oanet/B={batch}xN={size}"
+        rows.append((name, {"kind": "interleaved", "n": size, "batch": batch, "reference": "oanet_code",
+                            "works": {key: {"n": size, "batch": batch, **work} for key, work in works.items()}}))
+    return rows
 
 
 def _median(res: dict, key: str) -> float:
@@ -393,6 +466,12 @@ def _derived(res: dict, sizes: tuple, big_batch: tuple) -> dict:
     for key, value in res.items():
         if key.startswith("versus-oa/") and "a_over_b" in value:
             out[f"interleaved_fn_over_oa/{key[len('versus-oa/'):]}"] = value["a_over_b"]
+    for key, value in res.items():
+        if key.startswith("published-oanet/") and "medians_s" in value:
+            suffix, medians = key[len("published-oanet/"):], value["medians_s"]
+            out[f"interleaved_fn_over_oa/published-oanet/{suffix}"] = medians["filter"] / medians["filter-oa"]
+            for name in ("forward", "forward-oa", "filter", "filter-oa"):
+                out[f"{name}_over_published_oanet/{suffix}"] = value["over_reference"][name]
     for workers in (0, 2):
         key = f"data/B={b}xN={n}/workers={workers}"
         if key in res:
