@@ -66,14 +66,16 @@ def profile_copies(n: int = 2000, batch: int = 1, dtype: str = "float32", seed: 
     dtype_changes: collections.Counter = collections.Counter()
     dtype_change_us: collections.Counter = collections.Counter()
     for event in plain.events():
-        if event.name == "aten::copy_" and len(event.input_dtypes) >= 2 and event.input_dtypes[0] != event.input_dtypes[1]:
+        dtypes = event.input_dtypes
+        if event.name == "aten::copy_" and len(dtypes) >= 2 and dtypes[0] != dtypes[1]:
             key = f"{event.input_dtypes[1]} -> {event.input_dtypes[0]} {event.input_shapes[1]}"
             dtype_changes[key] += 1
             dtype_change_us[key] += event.self_cpu_time_total
     result["dtype_changing_copies"] = {
         "calls": sum(dtype_changes.values()), "self_ms": sum(dtype_change_us.values()) / 1e3,
         "share_of_self_time": sum(dtype_change_us.values()) / total,
-        "by_shape": {key: {"calls": count, "self_ms": dtype_change_us[key] / 1e3} for key, count in dtype_changes.most_common()},
+        "by_shape": {key: {"calls": count, "self_ms": dtype_change_us[key] / 1e3}
+                     for key, count in dtype_changes.most_common()},
     }
     callers: collections.Counter = collections.Counter()
     for event in stacked.events():
@@ -104,9 +106,11 @@ def main(argv: Optional[list[str]] = None) -> None:
     if args.json:
         print(json.dumps(result, indent=1))
         return
-    print(f"FNFilter(pretrained=False), N = {args.n}, batch {args.batch}, {args.dtype}: self time {result['self_time_ms']:.1f} ms")
+    print(f"FNFilter(pretrained=False), N = {args.n}, batch {args.batch}, {args.dtype}: "
+          f"self time {result['self_time_ms']:.1f} ms")
     for name, row in result["ops"].items():
-        print(f"  {name:16s} {row['calls']:5d} calls  {row['self_ms']:7.2f} ms  {100 * row['share_of_self_time']:5.1f} %")
+        share = 100 * row["share_of_self_time"]
+        print(f"  {name:16s} {row['calls']:5d} calls  {row['self_ms']:7.2f} ms  {share:5.1f} %")
     changes = result["dtype_changing_copies"]
     print(f"  dtype-changing copy_ {changes['calls']} calls  {changes['self_ms']:.2f} ms  "
           f"{100 * changes['share_of_self_time']:.1f} %")
@@ -114,7 +118,8 @@ def main(argv: Optional[list[str]] = None) -> None:
         print(f"    {row['calls']:4d} x {key}  {row['self_ms']:.3f} ms")
     print("  copy_ calls by caller (profile with stacks):")
     for row in result["copy_calls_by_caller"][: args.top]:
-        print(f"    {row['calls']:4d}  {row['dtype']:18s} in {row['inside'] or '-':24s} {row['shape']:18s} {row['caller']}")
+        inside = row["inside"] or "-"
+        print(f"    {row['calls']:4d}  {row['dtype']:18s} in {inside:24s} {row['shape']:18s} {row['caller']}")
 
 
 if __name__ == "__main__":

@@ -59,8 +59,8 @@ def oan_file(path: Union[str, Path]) -> Path:
     for candidate in (given / "core" / "oan.py", given / "oan.py", given):
         if candidate.is_file() and candidate.name == "oan.py":
             return candidate.resolve()
-    raise InputError(f"--oanet-code {given}: it holds no core/oan.py (looked for {given / 'core' / 'oan.py'}); give the "
-                     f"root of a checkout of {_REPOSITORY}.")
+    raise InputError(f"--oanet-code {given}: it holds no core/oan.py (looked for {given / 'core' / 'oan.py'}); "
+                     f"give the root of a checkout of {_REPOSITORY}.")
 
 
 def _batch_symeig(X: torch.Tensor) -> torch.Tensor:

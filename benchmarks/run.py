@@ -131,7 +131,8 @@ def _oanet_code():
     import importlib.util
 
     if "benchmarks_oanet_code" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("benchmarks_oanet_code", Path(__file__).with_name("oanet_code.py"))
+        file = Path(__file__).with_name("oanet_code.py")
+        spec = importlib.util.spec_from_file_location("benchmarks_oanet_code", file)
         module = importlib.util.module_from_spec(spec)
         sys.modules["benchmarks_oanet_code"] = module
         spec.loader.exec_module(module)
@@ -319,7 +320,8 @@ def main(argv: Optional[list[str]] = None) -> None:
     sizes = (500, 1000, 2000) if args.quick else SIZES
     repeats = args.repeats or (3 if args.quick else 7)
     big_batch = (4, 500) if args.quick else (32, 2000)
-    results: dict[str, Any] = {"machine": _machine(), "command": " ".join(["python"] + (sys.argv if argv is None else [__file__, *argv])), "devices": {}}
+    command = " ".join(["python"] + (sys.argv if argv is None else [__file__, *argv]))
+    results: dict[str, Any] = {"machine": _machine(), "command": command, "devices": {}}
     for device in devices:
         res: dict[str, Any] = {}
         common = {"device": device, "warmup": args.warmup, "repeats": repeats, "threads": args.threads}

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-spec = importlib.util.spec_from_file_location("benchmarks_copies", Path(__file__).resolve().parents[1] / "benchmarks" / "copies.py")
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "copies.py"
+spec = importlib.util.spec_from_file_location("benchmarks_copies", SCRIPT)
 copies = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(copies)
 

@@ -170,4 +170,5 @@ def test_run_writes_the_published_rows(tmp_path):
     row = cpu["published-oanet/B=4xN=500"]
     assert "error" not in row, row
     assert set(row["medians_s"]) == {"oanet_code", "forward-oa", "forward", "filter", "filter-oa"}
-    assert cpu["derived"]["forward-oa_over_published_oanet/B=4xN=500"] == pytest.approx(row["over_reference"]["forward-oa"])
+    derived = cpu["derived"]["forward-oa_over_published_oanet/B=4xN=500"]
+    assert derived == pytest.approx(row["over_reference"]["forward-oa"])
