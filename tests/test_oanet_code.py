@@ -35,39 +35,33 @@ import torch
 import torch.nn as nn
 from loss import batch_episym
 
-class OANet(nn.Module):
-    def __init__(self, config):
-        nn.Module.__init__(self)
-        print("channels:" + str(config.net_channels))   # the published OANBlock prints too
-        self.config = config
-        self.iter_num = config.iter_num
-        self.side_channel = (config.use_ratio == 2) + (config.use_mutual == 2)
-        self.embed = nn.Conv2d(4 + self.side_channel, 1, kernel_size=1)    # tiny, whatever the config
-
-    def forward(self, data):
-        assert data["xs"].dim() == 4 and data["xs"].shape[1] == 1
-        logits = self.embed(data["xs"].transpose(1, 3))[:, 0, :, 0]
-        e_hat = weighted_8points(data["xs"], logits)
-        return [logits] * (self.iter_num + 1), [e_hat] * (self.iter_num + 1)
+def design_matrix(xs):
+    # rows kron([x1, y1, 1], [x0, y0, 1]) of the eight-point, xs (B, N, 4)
+    ones = torch.ones_like(xs[..., :1])
+    left, right = torch.cat([xs[..., 2:], ones], -1), torch.cat([xs[..., :2], ones], -1)
+    return (left[..., :, None] * right[..., None, :]).flatten(-2)
 
 def batch_symeig(X):
-    X = X.cpu()
-    b, d, _ = X.size()
-    bv = X.new(b, d, d)
-    for batch_idx in range(X.shape[0]):
-        e, v = torch.symeig(X[batch_idx, :, :].squeeze(), True)
-        bv[batch_idx, :, :] = v
-    bv = bv.cuda()
-    return bv
+    # what torch 2.x on a CPU build lacks: torch.symeig and .cuda()
+    return torch.stack([torch.symeig(matrix, True)[1] for matrix in X.cpu()]).cuda()
 
-def weighted_8points(x_in, logits):
-    xx = x_in[:, 0].permute(0, 2, 1)
-    X = torch.stack([xx[:, 2] * xx[:, 0], xx[:, 2] * xx[:, 1], xx[:, 2], xx[:, 3] * xx[:, 0], xx[:, 3] * xx[:, 1],
-                     xx[:, 3], xx[:, 0], xx[:, 1], torch.ones_like(xx[:, 0])], dim=1).permute(0, 2, 1)
-    wX = torch.relu(torch.tanh(logits))[..., None] * X
-    v = batch_symeig(torch.matmul(X.permute(0, 2, 1), wX))
-    e_hat = v[:, :, 0]
-    return e_hat / torch.norm(e_hat, dim=1, keepdim=True) + 0 * batch_episym(x_in)
+class OANet(nn.Module):
+    def __init__(self, config):
+        super().__init__()
+        print("channels:", config.net_channels)   # the published network prints while it is built
+        self.config = config
+        self.side_channel = int(config.use_ratio == 2) + int(config.use_mutual == 2)
+        self.score = nn.Linear(4 + self.side_channel, 1)    # tiny, whatever the config
+
+    def forward(self, data):
+        xs = data["xs"][:, 0]                              # (B, 1, N, 4) in
+        logits = self.score(xs)[..., 0]
+        X = design_matrix(xs)
+        weights = torch.relu(torch.tanh(logits))
+        e_hat = batch_symeig(X.transpose(1, 2) @ (weights[..., None] * X))[:, :, 0]
+        e_hat = e_hat / e_hat.norm(dim=1, keepdim=True) + 0 * batch_episym(xs)
+        stages = self.config.iter_num + 1
+        return [logits] * stages, [e_hat] * stages
 '''
 
 
@@ -106,9 +100,8 @@ def test_symeig_shim_gives_the_smallest_eigenvector(tmp_path):
     # Against an eigen-decomposition done here: the published e_hat is the eigenvector of the smallest eigenvalue.
     assert net.forward.__globals__["batch_symeig"] is oanet_code._batch_symeig  # replaced in the loaded module
     for pair in range(2):
-        x = xs[pair, 0]
-        X = torch.stack([x[:, 2] * x[:, 0], x[:, 2] * x[:, 1], x[:, 2], x[:, 3] * x[:, 0], x[:, 3] * x[:, 1], x[:, 3],
-                         x[:, 0], x[:, 1], torch.ones(30)], dim=1)
+        X = torch.stack([torch.kron(torch.cat([m[2:], torch.ones(1)]), torch.cat([m[:2], torch.ones(1)]))
+                         for m in xs[pair, 0]])
         w = torch.relu(torch.tanh(logits[-1][pair]))
         M = X.T @ (w[:, None] * X)
         smallest = torch.linalg.eigh(M.double()).eigenvectors[:, 0].float()
