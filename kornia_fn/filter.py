@@ -123,7 +123,7 @@ def _image_sizes(data: Mapping[str, Any], num_pairs: Optional[int]) -> Optional[
             raise InputError(f"FNFilter: {key} must be positive image sizes in pixels, got {value.tolist()}.")
         value = value if prefix == "image_size" else value.flip(-1)
         if value.ndim == 1:
-            value = value.expand(num_pairs or 1, 2) if num_pairs is not None else value[None]
+            value = value[None] if num_pairs is None else value.expand(num_pairs, 2)  # 0 pairs: (0, 2)
         if num_pairs is not None and value.shape[0] != num_pairs:
             raise InputError(f"FNFilter: {key} holds {value.shape[0]} sizes for {num_pairs} pairs.")
         sizes.append(value)
@@ -393,9 +393,10 @@ class FNFilter(nn.Module):
         K1 = _as_batched_intrinsics(K1, "K1", num_pairs, dtype)
         valid = mask.sum(dim=1) >= MIN_CORRESPONDENCES
         logits = torch.zeros(num_pairs, n, dtype=dtype, device=device)
-        nan = torch.full((num_pairs, 3, 3), float("nan"), dtype=dtype, device=device)
-        E, F, R = nan.clone(), nan.clone(), nan.clone()
-        t = torch.full((num_pairs, 3, 1), float("nan"), dtype=dtype, device=device)
+        # The matrices of the mode, NaN until fitted: F alone without intrinsics, else E, F, R, t.
+        shapes = {"F": (3, 3)} if fundamental else {"E": (3, 3), "F": (3, 3), "R": (3, 3), "t": (3, 1)}
+        matrices = {key: torch.full((num_pairs,) + shape, float("nan"), dtype=dtype, device=device)
+                    for key, shape in shapes.items()}
         robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
         run = valid.nonzero()[:, 0]
         if run.numel():
@@ -407,35 +408,31 @@ class FNFilter(nn.Module):
             xs = torch.cat([x0, x1], dim=-1).to(net_dtype)
             net = self.model(xs, None if side is None else side[run].to(net_dtype), net_mask)
             sub_logits = net["logits"][-1].to(dtype)
-            sub_E = net["E"][-1].to(dtype)
+            sub_E = net["E"][-1].to(dtype)  # in the fundamental mode: F of the normalized keypoints
             with torch.autocast(device.type, enabled=False):  # only the network runs under a caller's autocast
                 if fundamental:
                     sub_F, support = self._fit_fundamental(sub_logits, sub_E, keypoints0[run], keypoints1[run],
                                                            sub_mask, K0[run], K1[run])
-                    sub_E, sub_R, sub_t = sub_F, nan[run], t[run]  # placeholders, dropped from the output
+                    fitted = {"F": sub_F}
                 else:
                     sub_E, sub_R, sub_t, support = self._fit_pose(sub_logits, sub_E, x0, x1, sub_mask, K0[run], K1[run])
-                    sub_F = fundamental_from_normalized(sub_E, K0[run], K1[run])
-                sub_valid = self._is_sound(sub_logits, sub_E, sub_F, x0, x1, support, sub_mask)
+                    fitted = {"E": sub_E, "F": fundamental_from_normalized(sub_E, K0[run], K1[run]), "R": sub_R,
+                              "t": sub_t}
+                checked = (fitted["F"],) if fundamental else (fitted["E"], fitted["F"])
+                sub_valid = self._is_sound(sub_logits, checked, x0, x1, support, sub_mask)
             if self.robust is not None:
                 robust_inliers = robust_inliers.index_put((run,), support)
             valid = valid.index_put((run,), sub_valid)
             logits = logits.index_put((run,), sub_logits)
-            E = E.index_put((run,), sub_E)
-            F = F.index_put((run,), sub_F)
-            R = R.index_put((run,), sub_R.to(dtype))
-            t = t.index_put((run,), sub_t.to(dtype))
-        bad = ~valid
-        E, F, R = (torch.where(bad[:, None, None], nan, M) for M in (E, F, R))
-        t = torch.where(bad[:, None, None], torch.full_like(t, float("nan")), t)
+            matrices = {key: value.index_put((run,), fitted[key].to(dtype)) for key, value in matrices.items()}
+        bad = ~valid[:, None, None]
+        matrices = {key: torch.where(bad, torch.full_like(value, float("nan")), value) for key, value in matrices.items()}
         real = mask & valid[:, None]
         logits = torch.where(real, logits, torch.zeros_like(logits))
         weights = logits_to_weights(logits)
         network_inliers = (logits > self.logit_threshold) & real
         inliers = network_inliers if self.robust is None else robust_inliers & real
-        out = {"logits": logits, "weights": weights, "F": F} if fundamental else {
-            "logits": logits, "weights": weights, "E": E, "F": F, "R": R, "t": t}
-        out = {key: value.to(out_dtype) for key, value in out.items()}
+        out = {key: value.to(out_dtype) for key, value in {"logits": logits, "weights": weights, **matrices}.items()}
         return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
 
     def _fit_pose(
@@ -481,17 +478,18 @@ class FNFilter(nn.Module):
     @staticmethod
     def _is_sound(
         logits: torch.Tensor,
-        E: torch.Tensor,
-        F: torch.Tensor,
+        matrices: tuple[torch.Tensor, ...],
         x0: torch.Tensor,
         x1: torch.Tensor,
         support: torch.Tensor,
         mask: torch.Tensor,
     ) -> torch.Tensor:
-        """Per pair: finite logits and matrices, and a support set the eight-point can solve (rank 8)."""
-        finite_logits = torch.where(mask, torch.isfinite(logits), torch.ones_like(mask)).all(dim=1)
-        finite_matrices = torch.isfinite(E).flatten(1).all(dim=1) & torch.isfinite(F).flatten(1).all(dim=1)
-        return finite_logits & finite_matrices & ~eight_point_is_degenerate(x0, x1, support & mask)
+        """Per pair: finite logits and matrices (``(B, 3, 3)`` each), and a support set the eight-point can solve
+        (rank 8)."""
+        sound = torch.where(mask, torch.isfinite(logits), torch.ones_like(mask)).all(dim=1)
+        for matrix in matrices:
+            sound = sound & torch.isfinite(matrix).flatten(1).all(dim=1)
+        return sound & ~eight_point_is_degenerate(x0, x1, support & mask)
 
 
 def fn_filter(model: FNFilter, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -121,6 +121,60 @@ def test_flat_layout_matches_batched(shipped):
         assert same_up_to_scale(F, F_gt) < 1e-6
 
 
+F_MODE_KEYS = {"logits", "weights", "F", "inliers", "network_inliers", "valid", "mode"}
+
+
+@pytest.mark.parametrize("robust", [None, "guided"])
+def test_fundamental_outputs_are_the_documented_keys_and_a_short_pair_is_nan(robust):
+    torch.manual_seed(0)
+    fn = FNFilter(robust=robust, **TINY).eval().double()
+    u0, u1, _ = scene(60)
+    kp0, kp1 = torch.stack([u0, u0]), torch.stack([u1, u1])
+    mask_short = {"keypoints0": torch.cat([u0, u0[:5]]), "keypoints1": torch.cat([u1, u1[:5]]),
+                  "batch_indexes": torch.tensor([0] * 60 + [1] * 5), "image_size0": SIZE, "image_size1": SIZE}
+    with torch.no_grad():
+        batched = fn({"keypoints0": kp0, "keypoints1": kp1, "image_size0": SIZE, "image_size1": SIZE})
+        flat = fn(mask_short)
+    for out in (batched, flat):
+        assert set(out) == F_MODE_KEYS and out["F"].shape == (2, 3, 3) and out["mode"] == "fundamental"
+    assert batched["valid"].tolist() == [True, True] and torch.isfinite(batched["F"]).all()
+    torch.testing.assert_close(batched["F"][0], batched["F"][1])
+    # Pair 1 of the flat input has 5 matches: not run, F NaN, weights 0; pair 0 is the batched pair's result.
+    assert flat["valid"].tolist() == [True, False] and torch.isnan(flat["F"][1]).all()
+    assert not flat["weights"][60:].any() and not flat["inliers"][60:].any()
+    torch.testing.assert_close(flat["F"][0], batched["F"][0])
+    torch.testing.assert_close(flat["weights"][:60], batched["weights"][0])
+
+
+@pytest.mark.parametrize("sizes", [{"image_size0": SIZE, "image_size1": SIZE},
+                                   {"hw0": torch.tensor(SIZE[::-1]), "hw1": torch.tensor(SIZE[::-1])},
+                                   {"image_size0": torch.tensor(SIZE), "image_size1": torch.ones(0, 2)}])
+def test_zero_pairs_with_one_image_size_give_empty_outputs(sizes):
+    """B = 0 (e.g. a dump with no pair left): a (2,) size is every pair's, so zero pairs give empty outputs, as
+    with (3, 3) intrinsics; a (0, 2) size too."""
+    fn = FNFilter(**TINY).eval()
+    none = torch.zeros(0, 50, 2)
+    out = fn({"keypoints0": none, "keypoints1": none, **sizes})
+    assert set(out) == F_MODE_KEYS
+    assert out["F"].shape == (0, 3, 3) and out["weights"].shape == (0, 50) and out["inliers"].shape == (0, 50)
+    assert out["valid"].shape == (0,) and out["inliers"].dtype == torch.bool
+    K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    calibrated = fn({"keypoints0": none, "keypoints1": none, "K0": K, "K1": K})
+    assert calibrated["F"].shape == out["F"].shape and calibrated["weights"].shape == out["weights"].shape
+
+
+def test_a_matcher_dict_without_matches_and_one_image_size_is_one_invalid_pair():
+    """A LoFTR dict with zero matches: one pair (like (3, 3) intrinsics), not run; (0, 2) sizes state zero pairs."""
+    fn = FNFilter(**TINY).eval()
+    none = {"keypoints0": torch.zeros(0, 2), "keypoints1": torch.zeros(0, 2),
+            "batch_indexes": torch.zeros(0, dtype=torch.long)}
+    out = fn({**none, "image_size0": torch.tensor(SIZE), "image_size1": torch.tensor(SIZE)})
+    assert set(out) == F_MODE_KEYS and out["weights"].shape == (0,) and out["valid"].tolist() == [False]
+    assert out["F"].shape == (1, 3, 3) and torch.isnan(out["F"]).all()
+    out = fn({**none, "image_size0": torch.ones(0, 2), "image_size1": torch.ones(0, 2)})
+    assert out["F"].shape == (0, 3, 3) and out["valid"].shape == (0,) and out["weights"].shape == (0,)
+
+
 def test_gradients_flow_through_fundamental_eight_point():
     torch.manual_seed(0)
     fn = FNFilter(robust=None, mode="fundamental", **TINY).double()
