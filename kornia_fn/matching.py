@@ -32,6 +32,8 @@ import torch
 import kornia.feature as KF
 from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
 
+from .errors import InputError
+
 __all__ = [
     "APPROXIMATE_FOCAL_FACTOR",
     "FEATURES",
@@ -53,22 +55,47 @@ FEATURES = ("opencv-sift", "kornia-sift")
 APPROXIMATE_FOCAL_FACTOR = 1.2
 
 
+def _nearest_rows(distances: torch.Tensor, block: int = 512) -> torch.Tensor:
+    """Each column's nearest row, the first of tied ones: the indices of ``torch.min(distances, dim=0)``.
+
+    On the CPU a column walk of a row-major matrix is slow (its stride is a row), so a matrix of more than
+    ``2 * block`` rows is reduced over blocks of rows first and then over the blocks' minima, as Kornia's
+    :func:`~kornia.feature.match_mnn` does; the first block of a tie wins, so the row is the same.
+    """
+    rows = distances.shape[0]
+    if distances.device.type != "cpu" or rows <= 2 * block:
+        return torch.min(distances, dim=0).indices
+    full = rows - rows % block
+    values, indices = distances[:full].reshape(full // block, block, -1).min(dim=1)  # (blocks, N_1)
+    indices = indices + torch.arange(0, full, block, device=distances.device)[:, None]
+    if full < rows:
+        rest_values, rest_indices = distances[full:].min(dim=0)
+        values = torch.cat([values, rest_values[None]])
+        indices = torch.cat([indices, rest_indices[None] + full])
+    return indices.gather(0, values.argmin(dim=0)[None])[0]
+
+
 def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     r"""Every descriptor of image 0 matched to its nearest neighbour in image 1, with ratio and mutual flag.
 
-    No match is dropped (OANet's protocol). Kornia's matchers on one :func:`torch.cdist` distance matrix:
-    :func:`kornia.feature.match_nn` gives the matches, :func:`kornia.feature.match_snn` at ``th=1`` the Lowe ratio
-    :math:`d_1 / d_2` (nearest over second nearest, in [0, 1], small is distinctive; 1 when image 1 has a single
-    descriptor or the two nearest are both at distance 0) and :func:`kornia.feature.match_mnn` the mutual flag
-    (the descriptor of image 0 is also the nearest neighbour of its match).
+    No match is dropped (OANet's protocol). The results are those of Kornia's matchers on the :func:`torch.cdist`
+    distance matrix: :func:`kornia.feature.match_nn` the matches (of tied nearest neighbours, the lower index),
+    :func:`kornia.feature.match_snn` at ``th=1`` the Lowe ratio :math:`d_1 / d_2` (nearest over second nearest, in
+    [0, 1], small is distinctive; 1 when image 1 has a single descriptor or the two nearest are both at distance 0)
+    and :func:`kornia.feature.match_mnn` the mutual flag (the descriptor of image 0 is also the nearest neighbour of
+    its match, ties again to the lower index). They are computed from two reductions of the matrix, not four: the
+    two nearest neighbours of each row (:func:`torch.topk`) and the nearest row of each column.
 
     Args:
-        desc0: descriptors of image 0.
-        desc1: descriptors of image 1.
+        desc0: descriptors of image 0, finite.
+        desc1: descriptors of image 1, finite.
 
     Returns:
         ``idxs`` :math:`(N_0, 2)` int64 ``[index in image 0, index in image 1]`` (the layout of
         :func:`kornia.feature.match_nn`), ``ratio`` :math:`(N_0,)` and ``mutual`` :math:`(N_0,)` bool.
+
+    Raises:
+        InputError: a descriptor holds NaN or infinity (the rows are named).
 
     Shape:
         - desc0: :math:`(N_0, D)`
@@ -84,22 +111,32 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
     """
     KORNIA_CHECK_SHAPE(desc0, ["N", "D"])
     KORNIA_CHECK_SHAPE(desc1, ["M", "D"])
+    for name, desc in (("desc0", desc0), ("desc1", desc1)):
+        finite = torch.isfinite(desc).all(dim=1)
+        if not bool(finite.all()):
+            rows = (~finite).nonzero()[:, 0].tolist()
+            raise InputError(f"match_nn_ratio: {name} holds NaN or infinite values in row(s) {rows[:10]}"
+                             f"{' ...' if len(rows) > 10 else ''} of {desc.shape[0]}; descriptors must be finite.")
     n0, n1 = desc0.shape[0], desc1.shape[0]
     if n0 == 0 or n1 == 0:
         empty = torch.zeros(0, dtype=torch.long, device=desc0.device)
         return torch.stack([empty, empty], 1), desc0.new_zeros(0), torch.zeros(0, dtype=torch.bool, device=desc0.device)
-    # Kornia's matchers on one distance matrix: match_nn for every row, match_snn at th=1 for the ratio of every
-    # row that has one, match_mnn for the mutual flag. Rows without a ratio (one descriptor in image 1, or the two
-    # nearest both at distance 0) keep ratio 1: not distinctive.
     dm = torch.cdist(desc0[None], desc1[None].to(desc0.dtype))[0]
-    _, idxs = KF.match_nn(desc0, desc1, dm=dm)
-    ratio = torch.ones(n0, dtype=dm.dtype, device=dm.device)
-    snn_ratio, snn_idxs = KF.match_snn(desc0, desc1, th=1.0, dm=dm)
-    ratio[snn_idxs[:, 0]] = snn_ratio[:, 0]
-    _, mnn_idxs = KF.match_mnn(desc0, desc1, dm=dm)
-    mutual = torch.zeros(n0, dtype=torch.bool, device=dm.device)
-    mutual[mnn_idxs[:, 0]] = True
-    return idxs, ratio, mutual
+    if n1 == 1:  # no second neighbour: every row matches column 0, ratio 1 (match_snn keeps no match)
+        nearest = torch.zeros(n0, dtype=torch.long, device=dm.device)
+        ratio = torch.ones(n0, dtype=dm.dtype, device=dm.device)
+    else:
+        two, nearest = torch.topk(dm, 2, dim=1, largest=False)  # what match_snn reads
+        nearest = nearest[:, 0]
+        # topk orders no ties: where the nearest is tied (or 0 / 0), take match_nn's first nearest column.
+        tied = (~(two[:, 0] < two[:, 1])).nonzero()[:, 0]
+        if tied.numel():
+            nearest[tied] = torch.min(dm[tied], dim=1).indices
+        ratio = two[:, 0] / two[:, 1]
+        ratio = torch.where(ratio <= 1, ratio, torch.ones_like(ratio))  # match_snn(th=1) drops 0 / 0: ratio 1
+    rows = torch.arange(n0, device=dm.device)
+    mutual = _nearest_rows(dm)[nearest] == rows
+    return torch.stack([rows, nearest], 1), ratio, mutual
 
 
 def matches_from_descriptor_matcher(

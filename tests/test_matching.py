@@ -269,3 +269,42 @@ def test_match_nn_ratio_equals_kornias_matchers() -> None:
         assert torch.equal(idxs, nn) and torch.equal(snn, nn)  # every row has a ratio here
         torch.testing.assert_close(ratio, snn_ratio[:, 0], rtol=1e-6, atol=0)
         assert sorted(map(tuple, idxs[mutual].tolist())) == sorted(map(tuple, mnn.tolist())) and len(mnn) > 0
+
+
+@pytest.mark.parametrize("n0, n1", [(40, 30), (1300, 60)])  # 1300 rows: the column minima run over row blocks
+def test_match_nn_ratio_with_ties_and_duplicates_equals_kornias_matchers(n0, n1) -> None:
+    """Descriptors of few distinct values: duplicates in both images, tied nearest neighbours, distances 0 / 0.
+    Ties go to the lower index, as in match_nn / match_mnn; a row whose two nearest are at 0 keeps ratio 1."""
+    g = torch.Generator().manual_seed(2)
+    d0 = torch.randint(0, 3, (n0, 2), generator=g).float()
+    d1 = torch.randint(0, 3, (n1, 2), generator=g).float()
+    idxs, ratio, mutual = match_nn_ratio(d0, d1)
+    _, nn = KF.match_nn(d0, d1)
+    snn_ratio, snn = KF.match_snn(d0, d1, th=1.0)
+    _, mnn = KF.match_mnn(d0, d1)
+    assert torch.equal(idxs, nn)
+    expected = torch.ones(n0)
+    expected[snn[:, 0]] = snn_ratio[:, 0]
+    assert torch.equal(ratio, expected)
+    assert sorted(map(tuple, idxs[mutual].tolist())) == sorted(map(tuple, mnn.tolist()))
+    # The facts behind it, by hand: each row's match is the first column at its smallest distance, each mutual
+    # pair's row the first row at its column's smallest distance (each column once), and a row with an exact
+    # duplicate twice in image 1 (0 / 0) has ratio 1.
+    dist = torch.cdist(d0, d1)
+    assert torch.equal(idxs[:, 1], (dist == dist.min(dim=1, keepdim=True).values).float().argmax(dim=1))
+    first_row = (dist == dist.min(dim=0, keepdim=True).values).float().argmax(dim=0)
+    assert torch.equal(first_row[idxs[mutual, 1]], idxs[mutual, 0]) and idxs[mutual, 1].unique().numel() == int(mutual.sum())
+    assert not bool((first_row[idxs[~mutual, 1]] == idxs[~mutual, 0]).any())
+    doubled = (dist == 0).sum(dim=1) >= 2
+    assert bool(doubled.any()) and bool((ratio[doubled] == 1).all())
+
+
+def test_match_nn_ratio_refuses_non_finite_descriptors() -> None:
+    d = torch.rand(6, 8)
+    bad = d.clone()
+    bad[[1, 4], 2] = float("nan")
+    with pytest.raises(ValueError, match=r"desc1 holds NaN or infinite values in row\(s\) \[1, 4\] of 6"):
+        match_nn_ratio(d, bad)
+    bad[1, 2] = float("inf")
+    with pytest.raises(ValueError, match=r"desc0 holds NaN or infinite values in row\(s\) \[1, 4\]"):
+        match_nn_ratio(bad, d)
