@@ -426,7 +426,8 @@ class FNFilter(nn.Module):
             logits = logits.index_put((run,), sub_logits)
             matrices = {key: value.index_put((run,), fitted[key].to(dtype)) for key, value in matrices.items()}
         bad = ~valid[:, None, None]
-        matrices = {key: torch.where(bad, torch.full_like(value, float("nan")), value) for key, value in matrices.items()}
+        matrices = {key: torch.where(bad, torch.full_like(value, float("nan")), value)
+                    for key, value in matrices.items()}
         real = mask & valid[:, None]
         logits = torch.where(real, logits, torch.zeros_like(logits))
         weights = logits_to_weights(logits)

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from typing import Optional, Union
 
 import torch
+from kornia.geometry.epipolar import left_to_right_epipolar_distance, right_to_left_epipolar_distance
 from kornia.metrics import angle_error_mat, angle_error_vec, auc_from_errors
 
 from .geometry import LABEL_THRESHOLD, essential_from_pose, inlier_labels, pose_from_essential, unit_frobenius
@@ -538,7 +539,11 @@ def epipolar_line_distance(kp0: torch.Tensor, kp1: torch.Tensor, F: torch.Tensor
     r"""Mean distance in pixels of each correspondence to its two epipolar lines under ``F``.
 
     :math:`\tfrac12 (d(u_1, F u_0) + d(u_0, F^\top u_1))` with :math:`d` the point-to-line distance, for
-    :math:`u_1^\top F u_0 = 0`. Independent of the scale of ``F``.
+    :math:`u_1^\top F u_0 = 0`: the mean of Kornia's one-sided
+    :func:`~kornia.geometry.epipolar.left_to_right_epipolar_distance` (in image 1) and
+    :func:`~kornia.geometry.epipolar.right_to_left_epipolar_distance` (in image 0). Independent of the scale of
+    ``F``; a point whose epipolar line is undefined (:math:`a = b = 0`, e.g. a point at the epipole) is at distance
+    ``inf``, as in Kornia.
 
     Shape:
         - kp0, kp1: :math:`(B, N, 2)` pixels
@@ -550,13 +555,9 @@ def epipolar_line_distance(kp0: torch.Tensor, kp1: torch.Tensor, F: torch.Tensor
         >>> epipolar_line_distance(torch.tensor([[[5., 2.]]]), torch.tensor([[[9., 5.]]]), F)
         tensor([[3.]])
     """
-    x0, x1 = _homogeneous(kp0), _homogeneous(kp1)
-    lines1 = x0 @ F.transpose(1, 2)  # F u0, lines in image 1
-    lines0 = x1 @ F  # F^T u1, lines in image 0
-    algebraic = (x1 * lines1).sum(dim=-1).abs()
-    d1 = algebraic / lines1[..., :2].norm(dim=-1).clamp_min(torch.finfo(F.dtype).tiny)
-    d0 = algebraic / lines0[..., :2].norm(dim=-1).clamp_min(torch.finfo(F.dtype).tiny)
-    return (d0 + d1) / 2
+    in_image1 = left_to_right_epipolar_distance(kp0, kp1, F)
+    in_image0 = right_to_left_epipolar_distance(kp0, kp1, F)
+    return (in_image0 + in_image1) / 2
 
 
 def sampson_correction(

@@ -13,6 +13,7 @@ from kornia_fn.metrics import (
     FAILURE_ERROR,
     classification_metrics,
     classification_metrics_per_pair,
+    epipolar_line_distance,
     evaluate_poses,
     oanet_map,
     pose_accuracy,
@@ -289,3 +290,28 @@ def test_pose_errors_padding_with_nan_points():
     x1 = torch.cat([x1, torch.full((1, 5, 2), float("nan"), dtype=x1.dtype)], dim=1)
     mask = torch.arange(35)[None] < 30
     assert pose_errors_from_essential(essential_from_pose(R, t), x0, x1, R, t, mask=mask).item() < 1e-4
+
+
+# ------------------------------------------------------------------------------------------- epipolar line distance
+
+
+def test_epipolar_line_distance_is_the_mean_of_the_two_one_sided_distances():
+    """F u0 = (0, -1, 2 y0): the line v = 2 y0 in image 1; F^T u1 = (0, 2, -v1): the line y = v1 / 2 in image 0. For
+    y0 = 2, v1 = 7 the point of image 1 is 3 px off its line and the point of image 0 1.5 px: mean 2.25 (not the
+    root of the summed squares, 3.35, nor either side alone)."""
+    F = torch.tensor([[[0.0, 0, 0], [0, 0, -1], [0, 2, 0]]], dtype=torch.float64)
+    kp0 = torch.tensor([[[5.0, 2.0], [1.0, 3.0]]], dtype=torch.float64)
+    kp1 = torch.tensor([[[9.0, 7.0], [4.0, 6.0]]], dtype=torch.float64)
+    distance = epipolar_line_distance(kp0, kp1, F)
+    assert distance.shape == (1, 2)
+    assert distance[0].tolist() == pytest.approx([2.25, 0.0], abs=1e-12)
+    assert epipolar_line_distance(kp0, kp1, -1e-3 * F)[0].tolist() == pytest.approx([2.25, 0.0], abs=1e-12)
+
+
+def test_epipolar_line_distance_at_the_epipole_is_infinite():
+    """F = [e]x with e = (1, 1, 1): F u0 = e x u0 vanishes at u0 = (1, 1), whose epipolar line is undefined."""
+    e = torch.tensor([1.0, 1.0, 1.0])
+    F = torch.tensor([[[0.0, -e[2], e[1]], [e[2], 0, -e[0]], [-e[1], e[0], 0]]])
+    kp0, kp1 = torch.tensor([[[1.0, 1.0], [2.0, 0.0]]]), torch.tensor([[[3.0, 0.0], [3.0, 0.0]]])
+    distance = epipolar_line_distance(kp0, kp1, F)
+    assert math.isinf(distance[0, 0].item()) and math.isfinite(distance[0, 1].item())
