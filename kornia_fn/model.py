@@ -8,7 +8,8 @@ One stage (:class:`OrderAwareStage`)::
         --PointCN(2C->C), PointCN x (d/2 - 1)--> (B, C, N) --conv--> logits (B, N)
 
 :class:`FNNet` chains stages: stage 1 sees the coordinates and side channels, every later stage also the
-previous stage's epipolar residual and weights (both detached). Each stage's weights
+previous stage's epipolar residual and weights (both detached, as in OANet, unless
+``FNNet.detach_previous_stage`` is False). Each stage's weights
 ``relu(tanh(logits))`` give an essential matrix by the weighted eight-point. ``level2="oa"`` turns the same
 class into OANet, for ablations.
 """
@@ -135,6 +136,14 @@ class FNNet(nn.Module):
         digits than bfloat16 holds): logits and weights come out in it, ``E`` in at least float32 (the
         eight-point runs in float64).
 
+    Attributes:
+        detach_previous_stage: ``True`` (default, OANet's training): a later stage's residual and weights inputs
+            are detached, so the gradient of a loss reaches the inputs ``xs`` (and stage 1) only through each
+            stage's own eight-point and coordinates, not the derivative of the loss. ``False`` keeps that path:
+            the gradient of the last stage's outputs with respect to ``xs`` is then the full derivative, what a
+            matcher trained through the network needs (:class:`~kornia_fn.pipeline.MatchAndFilter` sets it). Not
+            part of the configuration or the weights.
+
     Shape:
         - xs: :math:`(B, N, 4)` normalized ``[x0, y0, x1, y1]``, :math:`N \ge 8`
         - side: :math:`(B, N, S)`
@@ -170,6 +179,7 @@ class FNNet(nn.Module):
             [OrderAwareStage(first, **stage_args)]
             + [OrderAwareStage(first + PREVIOUS_STAGE_CHANNELS, **stage_args) for _ in range(stages - 1)]
         )
+        self.detach_previous_stage = True
 
     @property
     def side_channels(self) -> int:
@@ -193,7 +203,8 @@ class FNNet(nn.Module):
         for index in range(len(self.stages)):
             previous = None
             if index > 0:
-                previous = previous_stage_channels(xs, outputs["E"][-1], outputs["weights"][-1], inputs.dtype)
+                previous = previous_stage_channels(xs, outputs["E"][-1], outputs["weights"][-1], inputs.dtype,
+                                                   detach=self.detach_previous_stage)
             logits, weights = self.run_stage(index, inputs, previous, mask)
             outputs["logits"].append(logits)
             outputs["weights"].append(weights)
@@ -243,11 +254,16 @@ def stage_essential(xs: torch.Tensor, weights: torch.Tensor, mask: Optional[torc
 
 
 def previous_stage_channels(
-    xs: torch.Tensor, E: torch.Tensor, weights: torch.Tensor, dtype: Optional[torch.dtype] = None
+    xs: torch.Tensor,
+    E: torch.Tensor,
+    weights: torch.Tensor,
+    dtype: Optional[torch.dtype] = None,
+    detach: bool = True,
 ) -> torch.Tensor:
-    r"""What a later stage adds to its input: the previous stage's residual and weights, detached, ``(B, 2, N)``.
+    r"""What a later stage adds to its input: the previous stage's residual and weights, ``(B, 2, N)``.
 
-    The residual is computed outside autocast in at least float32 and clamped to the range of ``dtype`` (the
+    Detached by default (OANet); ``detach=False`` keeps their gradient (see ``FNNet.detach_previous_stage``). The
+    residual is computed outside autocast in at least float32 and clamped to the range of ``dtype`` (the
     features' dtype, by default ``xs``'s), so that outliers' residuals stay finite in float16.
 
     Shape:
@@ -263,5 +279,7 @@ def previous_stage_channels(
     geometry = _geometry_dtype(xs.dtype)
     with torch.autocast(xs.device.type, enabled=False):
         residual = symmetric_epipolar_distance(xs[..., :2].to(geometry), xs[..., 2:].to(geometry), E.to(geometry))
-    residual = residual.detach().clamp(max=torch.finfo(dtype).max).to(dtype)
-    return torch.stack([residual, weights.detach().to(dtype)], dim=1)
+    if detach:
+        residual, weights = residual.detach(), weights.detach()
+    residual = residual.clamp(max=torch.finfo(dtype).max).to(dtype)
+    return torch.stack([residual, weights.to(dtype)], dim=1)

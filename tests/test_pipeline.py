@@ -85,3 +85,49 @@ def test_match_and_filter_refuses_a_robust_step() -> None:
 
     with pytest.raises(InputError, match="robust step is not differentiable; build it with robust=None"):
         MatchAndFilter(FNFilter(robust="guided", channels=8, clusters=4, depth=2, level2_blocks=1))
+
+
+def _directional_derivatives(pipeline, batch, eps=1e-7):
+    """Along the descent direction of the head's parameters: autograd's derivative and the central difference."""
+    def loss():
+        out = pipeline(batch["image0"], batch["image1"], batch["keypoints0"], batch["keypoints1"], batch["K0"], batch["K1"])
+        return pipeline_loss(out, batch["K0"], batch["K1"], batch["R"], batch["t"], classification_weight=0.0)[0]
+
+    params = list(pipeline.descriptor.parameters())
+    grads = torch.autograd.grad(loss(), params)
+    norm = torch.cat([g.flatten() for g in grads]).norm()
+    values = []
+    with torch.no_grad():
+        for sign in (1, -1):
+            for p, g in zip(params, grads):
+                p.sub_(sign * eps * g / norm)
+            values.append(loss().item())
+            for p, g in zip(params, grads):
+                p.add_(sign * eps * g / norm)
+    return -norm.item(), (values[0] - values[1]) / (2 * eps)
+
+
+def test_the_head_gets_the_derivative_of_the_loss_through_both_stages(temple_pairs):
+    """The gradient a frozen two-stage filter passes to the head is the derivative of the loss (central differences,
+    float64). With stage 2's residual and weights inputs detached, as OANet trains, it was a partial derivative:
+    autograd -1.31 against a central difference of -31.8 for the shipped weights on this pair."""
+    torch.manual_seed(0)
+    pipeline = MatchAndFilter(FNFilter(pretrained="any", robust=None), DescriptorHead(16), freeze_filter=True)
+    pipeline = pipeline.train().double()
+    assert pipeline.fn_filter.model.detach_previous_stage is False
+    batch = _batch(temple_pairs, [0])
+    batch = {k: [v.double() for v in vs] if k in ("image0", "image1", "keypoints0", "keypoints1") else vs
+             for k, vs in batch.items()}
+    batch.update({k: batch[k].double() for k in ("K0", "K1", "R", "t")})
+    autograd, finite_difference = _directional_derivatives(pipeline, batch)
+    assert autograd < 0 and finite_difference == pytest.approx(autograd, rel=5e-3)
+
+
+def test_a_filter_trained_in_the_pipeline_gets_a_gradient_in_every_stage(temple_pairs):
+    """The loss is on the last stage; stage 1 reaches it only through stage 2's inputs (was no gradient at all)."""
+    torch.manual_seed(0)
+    pipeline = MatchAndFilter(FNFilter(**TINY), DescriptorHead(16)).train()
+    _, (total, _) = _run(pipeline, _batch(temple_pairs, [0, 1]))
+    total.backward()
+    for stage in pipeline.fn_filter.model.stages:
+        assert sum(float(p.grad.abs().sum()) for p in stage.parameters() if p.grad is not None) > 0
