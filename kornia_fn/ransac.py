@@ -390,8 +390,8 @@ def refine_pose(
     Minimizes :math:`\sum_i s^2 \log(1 + r_i^2 / s^2)` over the ``valid`` correspondences, with :math:`r_i` the
     signed Sampson residual under :math:`E = [t]_\times R` and the scale :math:`s` of each pair (the inlier
     threshold), on the five degrees of freedom of the pose (PoseLib's final refinement, in torch). The Jacobian is
-    in closed form (:func:`_pose_jacobian`); each pair keeps only the steps that lower its cost, and the iterations
-    stop early once every pair's step is below :data:`STEP_TOLERANCE`.
+    in closed form (:func:`_pose_jacobian`); each pair keeps only the steps that lower its cost and stops once its step is below
+    :data:`STEP_TOLERANCE` (so its result does not depend on the other pairs of the batch).
 
     Shape:
         - x0, x1: :math:`(B, M, 2)` normalized coordinates
@@ -420,6 +420,7 @@ def refine_pose(
     # Residuals and Jacobian come together at every trial pose: an accepted step has its Jacobian ready.
     r, J = _pose_jacobian(h0, h1, R, t)
     current = cost(r)
+    active = torch.ones_like(current, dtype=torch.bool)
     for _ in range(int(iterations)):
         w = torch.where(valid, 1 / (1 + r**2 / scale2), torch.zeros_like(r))
         JtJ = (J * w[..., None]).transpose(1, 2) @ J
@@ -429,14 +430,16 @@ def refine_pose(
         R_new, t_new = _retract(R, t, step)
         r_new, J_new = _pose_jacobian(h0, h1, R_new, t_new)
         new = cost(r_new)
-        better = torch.isfinite(new) & (new < current)
+        better = active & torch.isfinite(new) & (new < current)
         R = torch.where(better[:, None, None], R_new, R)
         t = torch.where(better[:, None], t_new, t)
         r = torch.where(better[:, None], r_new, r)
         J = torch.where(better[:, None, None], J_new, J)
         current = torch.where(better, new, current)
         damping = torch.where(better, damping / 10, damping * 10).clamp(1e-10, 1e10)
-        if bool((step.abs().amax(dim=1) < STEP_TOLERANCE).all()):
+        # A pair stops on its own small step, so its result does not depend on the other pairs of the batch.
+        active = active & ~(step.abs().amax(dim=1) < STEP_TOLERANCE)
+        if not bool(active.any()):
             break
     return R, t[..., None]
 
