@@ -4,7 +4,7 @@
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that chose the defaults
     python benchmarks/tune_guided.py --pairs 100 --grid refined --poselib \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the refinement
-    python benchmarks/tune_guided.py --pairs 100 --grid inlier --seeds 3 \
+    python benchmarks/tune_guided.py --pairs 100 --grid inlier --seeds 2 \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the inlier step
     python benchmarks/tune_guided.py --pairs 100 --weights sift
 
@@ -34,8 +34,12 @@ from kornia_fn.robust import mean_focal, relative_pose
 GRID = [(128, 8.0, 3, 0.05, 0), (128, 1.0, 3, 0.05, 0), (512, 1.0, 3, 0.05, 0), (512, 8.0, 3, 0.05, 0),
         (128, 1.0, 10, 0.05, 0), (512, 1.0, 10, 0.01, 0), (128, 2.0, 10, 0.01, 0), (256, 1.0, 10, 0.01, 0),
         (512, 1.0, 10, 0.05, 0), (1024, 1.0, 10, 0.01, 0), (512, 0.5, 10, 0.01, 0)]
-#: (hypotheses, local optimization rounds, refinement iterations, inlier refinement iterations) at power 1, 1 %.
-INLIER_GRID = [(256, 10, 40, 0), (256, 10, 40, 10), (256, 3, 20, 10), (128, 10, 20, 10), (128, 3, 40, 10)]
+#: (hypotheses, local optimization rounds, refinement iterations, inlier refinement iterations, optimized
+#: candidates, their refinement iterations) at power 1, 1 %: the run that added the inlier refinement (the first five)
+#: and the one that added several optimized candidates (the rest, two seeds).
+INLIER_GRID = [(256, 10, 40, 0, 1, 0), (256, 10, 40, 10, 1, 0), (256, 3, 20, 10, 1, 0), (128, 10, 20, 10, 1, 0),
+               (128, 3, 40, 10, 1, 0), (128, 3, 40, 10, 8, 0), (128, 3, 40, 10, 4, 10), (128, 3, 40, 10, 8, 10),
+               (128, 3, 40, 10, 8, 20), (128, 3, 40, 10, 16, 10), (128, 3, 40, 10, 16, 5), (128, 3, 40, 10, 32, 5)]
 REFINED_GRID = [(512, 1.0, 10, 0.01, 20), (512, 1.0, 10, 0.01, 40), (256, 1.0, 10, 0.01, 20), (256, 1.0, 10, 0.01, 40),
                 (128, 1.0, 10, 0.01, 20), (128, 1.0, 10, 0.01, 40), (128, 1.0, 3, 0.01, 40), (128, 2.0, 10, 0.01, 40)]
 
@@ -69,11 +73,12 @@ def main() -> None:
             focal = mean_focal(pair["K0"][None].double(), pair["K1"][None].double())
             data.append((pair["xs"][None].double(), logits_to_weights(logits).double(), pair["R"][None].double(),
                          pair["t"][None].double(), focal))
-    inlier = [(h, 1.0, lo, 0.01, it, second) for h, lo, it, second in INLIER_GRID]
-    grid = [(*setting, 0) for setting in GRID + REFINED_GRID]
+    inlier = [(h, 1.0, lo, 0.01, it, second, k, each) for h, lo, it, second, k, each in INLIER_GRID]
+    grid = [(*setting, 0, 1, 0) for setting in GRID + REFINED_GRID]
     grid = {"first": grid[:len(GRID)], "refined": grid[len(GRID):], "inlier": inlier, "all": grid + inlier}[args.grid]
-    print("| hypotheses | power | LO rounds | uniform | refinement | inlier refinement | mAP@5 | AUC@5 | ms / pair |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| hypotheses | power | LO rounds | uniform | refinement | inlier refinement | candidates | their "
+          "refinement | mAP@5 | AUC@5 | ms / pair |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     if args.poselib:
         errors, seconds = [], []
         for xs, weights, R, t, focal in data:
@@ -82,14 +87,16 @@ def main() -> None:
             seconds.append(time.perf_counter() - begin)
             errors.append(pose_error(fit.R, fit.t, R, t))
         summary = evaluate_poses(torch.cat(errors))
-        print(f"| PoseLib on the network's inliers | | | | | | {100 * summary['mAP@5']:.1f} | "
+        print(f"| PoseLib on the network's inliers | | | | | | | | {100 * summary['mAP@5']:.1f} | "
               f"{100 * summary['AUC@5']:.1f} | {1000 * statistics.median(seconds):.0f} |", flush=True)
-    for hypotheses, power, rounds, share, refinement, second in grid:
+    for hypotheses, power, rounds, share, refinement, second, candidates, each in grid:
         maps, aucs, seconds = [], [], []
         for seed in range(args.seeds):
             config = GuidedRansacConfig(num_hypotheses=hypotheses, sampling_power=power,
                                         local_optimization_rounds=rounds, uniform_share=share,
-                                        refinement_iterations=refinement, inlier_refinement_iterations=second, seed=seed)
+                                        refinement_iterations=refinement, inlier_refinement_iterations=second,
+                                        local_optimization_candidates=candidates,
+                                        candidate_refinement_iterations=each, seed=seed)
             errors = []
             for xs, weights, R, t, focal in data:
                 begin = time.perf_counter()
@@ -99,7 +106,7 @@ def main() -> None:
             summary = evaluate_poses(torch.cat(errors))
             maps.append(summary["mAP@5"])
             aucs.append(summary["AUC@5"])
-        print(f"| {hypotheses} | {power} | {rounds} | {share} | {refinement} | {second} | {100 * statistics.mean(maps):.1f} | "
+        print(f"| {hypotheses} | {power} | {rounds} | {share} | {refinement} | {second} | {candidates} | {each} | {100 * statistics.mean(maps):.1f} | "
               f"{100 * statistics.mean(aucs):.1f} | {1000 * statistics.median(seconds):.0f} |", flush=True)
 
 

@@ -33,7 +33,7 @@ from .geometry import MIN_CORRESPONDENCES, unit_frobenius, weighted_eight_point
 from .matching import APPROXIMATE_FOCAL_FACTOR
 from .ransac import (
     GuidedRansacConfig,
-    _best_candidate,
+    _best_candidates,
     _check_inputs,
     _check_options,
     _draw_samples,
@@ -236,7 +236,7 @@ def guided_ransac_fundamental(
         front = _front(scoring)
         q0, q1 = (p.gather(1, front[..., None].expand(-1, -1, 2)) for p in (p0, p1))
         kept = scoring.gather(1, front)
-        F, score = _best_candidate(q0, q1, candidates, kept, thr2)
+        F, score = (best[:, 0] for best in _best_candidates(q0, q1, candidates, kept, thr2))
         F, score = _local_optimization(q0, q1, F, score, kept, thr2, int(local_optimization_rounds), project=_as_is)
     finite = torch.isfinite(F.flatten(1)).all(dim=1)
     F_safe = torch.where(finite[:, None, None], F, torch.eye(3, dtype=F.dtype, device=device).expand(B, 3, 3))

@@ -112,6 +112,8 @@ def _check_options(
     sampling_power: float,
     refinement_iterations: int = 0,
     inlier_refinement_iterations: int = 0,
+    local_optimization_candidates: int = 1,
+    candidate_refinement_iterations: int = 0,
 ) -> None:
     if not float(sampling_power) > 0:
         raise InputError(f"guided_ransac: sampling_power must be positive, got {sampling_power}")
@@ -123,6 +125,12 @@ def _check_options(
         raise InputError(f"guided_ransac: local_optimization_rounds must be >= 0, got {local_optimization_rounds}")
     if int(refinement_iterations) < 0:
         raise InputError(f"guided_ransac: refinement_iterations must be >= 0, got {refinement_iterations}")
+    if int(local_optimization_candidates) < 1:
+        raise InputError(
+            f"guided_ransac: local_optimization_candidates must be >= 1, got {local_optimization_candidates}")
+    if int(candidate_refinement_iterations) < 0:
+        raise InputError(
+            f"guided_ransac: candidate_refinement_iterations must be >= 0, got {candidate_refinement_iterations}")
     if int(inlier_refinement_iterations) < 0:
         raise InputError(
             f"guided_ransac: inlier_refinement_iterations must be >= 0, got {inlier_refinement_iterations}")
@@ -259,32 +267,36 @@ def _msac_score(d2: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor) -> to
     return gain.sum(dim=-1)
 
 
-def _best_candidate(
-    x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor
+def _best_candidates(
+    x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor, k: int = 1
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The best-scoring candidate of every pair, ``(B, 3, 3)``, and its score ``(B,)``; scored in chunks."""
+    """The ``k`` best-scoring candidates of every pair, ``(B, k, 3, 3)`` best first, and their scores ``(B, k)``
+    (-1 and NaN models where a pair has fewer than ``k`` real candidates); scored in chunks."""
     B = E.shape[0]
     # Complex roots leave NaN slots (most of the five-point's ten): only the real candidates are scored.
     order = _front(torch.isfinite(E.flatten(2)).all(dim=-1))
     E = E.gather(1, order[..., None, None].expand(-1, -1, 3, 3))
     C, N = E.shape[1], x0.shape[1]
+    k = max(1, min(int(k), C))
     chunk = max(1, MAX_SCORED_ELEMENTS // max(B * N, 1))
     # The candidates are ranked in float32 (three to four times faster than float64 on CPU; normalized
-    # coordinates and unit-norm E keep the residuals' relative error near 1e-4); the winner is rescored in float64.
+    # coordinates and unit-norm E keep the residuals' relative error near 1e-4); the winners are rescored in float64.
     y0, y1, thr2_32 = x0.to(torch.float32), x1.to(torch.float32), thr2.to(torch.float32)
-    best_score = torch.full((B,), -1.0, dtype=torch.float32, device=E.device)
-    best_E = torch.full((B, 3, 3), float("nan"), dtype=E.dtype, device=E.device)
+    best_score = torch.full((B, 0), -1.0, dtype=torch.float32, device=E.device)
+    best_E = E[:, :0]
     for start in range(0, C, chunk):
         Ec = E[:, start:start + chunk]
         finite = torch.isfinite(Ec.flatten(2)).all(dim=-1)
         score = _msac_score(_sampson(y0, y1, torch.nan_to_num(Ec).to(torch.float32)), valid, thr2_32)
         score = torch.where(finite, score, torch.full_like(score, -1.0))
-        chunk_score, index = score.max(dim=1)
-        better = chunk_score > best_score
-        best_score = torch.where(better, chunk_score, best_score)
-        best_E = torch.where(better[:, None, None], Ec[torch.arange(B, device=E.device), index], best_E)
-    rescored = _msac_score(_sampson(x0, x1, torch.nan_to_num(best_E)[:, None]), valid, thr2)[:, 0]
-    return best_E, torch.where(torch.isfinite(best_E.flatten(1)).all(dim=1), rescored, torch.full_like(rescored, -1.0))
+        pool_score, pool_E = torch.cat([best_score, score], dim=1), torch.cat([best_E, Ec], dim=1)
+        # a stable sort keeps the earlier of equal scores first, as a running maximum would
+        index = torch.sort(pool_score, dim=1, descending=True, stable=True).indices[:, :k]
+        best_score = pool_score.gather(1, index)
+        best_E = pool_E.gather(1, index[..., None, None].expand(-1, -1, 3, 3))
+    real = torch.isfinite(best_E.flatten(2)).all(dim=-1) & (best_score >= 0)
+    rescored = _msac_score(_sampson(x0, x1, torch.nan_to_num(best_E)), valid, thr2)
+    return best_E, torch.where(real, rescored, torch.full_like(rescored, -1.0))
 
 
 def _local_optimization(
@@ -469,6 +481,31 @@ def _refined_essential(
     return torch.where(use[:, None, None], refined, E)
 
 
+def _optimized_best(
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    E: torch.Tensor,
+    score: torch.Tensor,
+    valid: torch.Tensor,
+    thr: torch.Tensor,
+    rounds: int,
+    iterations: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The best of ``k`` candidates per pair ``(B, k, 3, 3)`` after local optimization (and, with ``iterations``, a
+    short refinement) of each, and its score: the pairs' candidates run as one batch of ``B k``."""
+    B, k = score.shape
+    each = (lambda z: z.repeat_interleave(k, dim=0))
+    x0, x1, valid, thr = each(x0), each(x1), each(valid), each(thr)
+    E, score = _local_optimization(x0, x1, E.reshape(B * k, 3, 3), score.reshape(B * k), valid, thr**2, rounds)
+    if iterations > 0:
+        E = _unless_worse(x0, x1, E, _refined_essential(x0, x1, E, valid, thr, iterations), valid, thr**2)
+        score = _msac_score(_sampson(x0, x1, torch.nan_to_num(E)[:, None]), valid, thr**2)[:, 0]
+        score = torch.where(torch.isfinite(E.flatten(1)).all(dim=1), score, torch.full_like(score, -1.0))
+    best = score.reshape(B, k).argmax(dim=1)
+    pick = torch.arange(B, device=E.device) * k + best
+    return E[pick], score[pick]
+
+
 def _unless_worse(
     x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, refined: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor
 ) -> torch.Tensor:
@@ -492,6 +529,8 @@ def guided_ransac(
     sampling_power: float = 8.0,
     refinement_iterations: int = 0,
     inlier_refinement_iterations: int = 0,
+    local_optimization_candidates: int = 1,
+    candidate_refinement_iterations: int = 0,
     seed: int = 0,
     generator: Optional[torch.Generator] = None,
 ) -> GuidedRansacResult:
@@ -507,10 +546,11 @@ def guided_ransac(
        (:func:`kornia.geometry.epipolar.sampson_epipolar_distance`),
        :math:`\sum_i \max(0, 1 - d_i^2 / \tau^2)`, over the *scoring set*: the valid correspondences with a
        positive weight (the network's inliers), or all valid ones in a pair where fewer than the minimal sample
-       have a positive weight. The best candidate wins. Inliers, their count and the score are those of the
-       scoring set.
-    4. **Local optimization**: ``local_optimization_rounds`` rounds of weighted eight-point on the inliers of the
-       best model, weighted by :math:`(1 - d_i^2 / \tau^2)^2`, each kept only if it scores better.
+       have a positive weight. The ``local_optimization_candidates`` best candidates go on. Inliers, their count
+       and the score are those of the scoring set.
+    4. **Local optimization** of each of them: ``local_optimization_rounds`` rounds of weighted eight-point on its
+       inliers, weighted by :math:`(1 - d_i^2 / \tau^2)^2`, each kept only if it scores better, then (with
+       ``candidate_refinement_iterations > 0``) a short refinement as in step 5; the best-scoring one wins.
     5. **Refinement** (``refinement_iterations > 0``): :func:`refine_pose`, Levenberg-Marquardt on the pose
        with a Cauchy loss of the Sampson residuals over the whole scoring set, scale :math:`\tau`
        (PoseLib's final refinement), kept only where it does not lower the MSAC score.
@@ -536,6 +576,8 @@ def guided_ransac(
             pair ``(B,)``: a pixel threshold divided by the focal length in pixels, e.g. ``1 / mean_focal``.
         num_hypotheses: minimal samples per pair.
         local_optimization_rounds: rounds of weighted eight-point refinement (0 turns it off).
+        local_optimization_candidates: how many of the best-scoring candidates are locally optimized.
+        candidate_refinement_iterations: Levenberg-Marquardt iterations of each such candidate's refinement.
         solver: ``"five_point"`` or ``"eight_point"``.
         uniform_share: :math:`\epsilon` in ``(0, 1]``, the share of the sampling mass spread uniformly.
         sampling_power: :math:`\gamma > 0`, samples are drawn in proportion to :math:`w^\gamma`.
@@ -567,7 +609,8 @@ def guided_ransac(
     """
     _check_inputs(x0, x1, weights, mask)
     _check_options(num_hypotheses, local_optimization_rounds, uniform_share, solver, sampling_power,
-                   refinement_iterations, inlier_refinement_iterations)
+                   refinement_iterations, inlier_refinement_iterations, local_optimization_candidates,
+                   candidate_refinement_iterations)
     B, N = weights.shape
     device = x0.device
     thr = _threshold_per_pair(threshold, B, x0)
@@ -589,8 +632,9 @@ def guided_ransac(
         front = _front(scoring)
         q0, q1 = (p.gather(1, front[..., None].expand(-1, -1, 2)) for p in (p0, p1))
         kept = scoring.gather(1, front)
-        E, score = _best_candidate(q0, q1, candidates, kept, thr2)
-        E, score = _local_optimization(q0, q1, E, score, kept, thr2, int(local_optimization_rounds))
+        E, score = _best_candidates(q0, q1, candidates, kept, thr2, int(local_optimization_candidates))
+        E, score = _optimized_best(q0, q1, E, score, kept, thr, int(local_optimization_rounds),
+                                   int(candidate_refinement_iterations))
         if int(refinement_iterations) > 0:
             E = _unless_worse(q0, q1, E, _refined_essential(q0, q1, E, kept, thr, int(refinement_iterations)),
                               kept, thr2)
@@ -643,12 +687,14 @@ class GuidedRansacConfig:
     with the focal lengths converts the threshold: :math:`\tau = \text{threshold\_px} / f`.
 
     The defaults of this config, FNFilter's robust step (128 hypotheses sampled in proportion to the weights, 1 %
-    uniform share, 3 rounds of local optimization, 40 Levenberg-Marquardt iterations on the scoring set, then 10 on
-    the model's inliers), were chosen on the synthetic validation split (seed 1000, 100 pairs, the shipped ``any``
-    weights, mean of three sampling seeds): mAP@5 / AUC@5 94.0 / 85.9 against 94.3 / 84.8 for the previous default
-    (256 hypotheses, 10 rounds, no inlier refinement) at about 0.85x its time. The grids and the commands are in
-    ``benchmarks/tune_guided.py``; the defaults of :func:`guided_ransac` itself are the first ones (128 hypotheses,
-    weights to the power 8, 5 %, 3 rounds, no refinement).
+    uniform share; the 4 best candidates each locally optimized by 3 rounds of weighted eight-point and 10
+    Levenberg-Marquardt iterations; 40 iterations on the scoring set, then 10 on the model's inliers), were chosen on
+    the synthetic validation split (seed 1000, 100 pairs, mean of two or three sampling seeds;
+    ``benchmarks/tune_guided.py``): with the shipped ``any`` weights mAP@5 / AUC@5 95.5 / 86.7, against 93.5 / 85.9
+    with one candidate and 94.3 / 84.8 for the previous default (256 hypotheses, 10 rounds, 40 iterations, nothing
+    else); with ``sift`` 97.5 / 87.6 against 94.5 / 85.1 with one candidate. PoseLib on the network's inliers:
+    97.0 / 82.5 (``any``), 100.0 / 85.2 (``sift``). The defaults of :func:`guided_ransac` itself are the first
+    ones (128 hypotheses, weights to the power 8, 5 %, one candidate, 3 rounds, no refinement).
 
     Attributes:
         threshold_px: inlier threshold on the Sampson distance, in pixels.
@@ -658,6 +704,8 @@ class GuidedRansacConfig:
         uniform_share: uniform share of the sampling mass.
         sampling_power: samples are drawn in proportion to the weights to this power.
         refinement_iterations: Levenberg-Marquardt iterations of the pose refinement on the scoring set.
+        local_optimization_candidates: how many of the best-scoring candidates are locally optimized.
+        candidate_refinement_iterations: Levenberg-Marquardt iterations of each such candidate's refinement.
         inlier_refinement_iterations: Levenberg-Marquardt iterations of the final refinement on the model's inliers.
         fundamental_hypotheses: minimal samples per pair in FNFilter's fundamental-matrix mode
             (:func:`kornia_fn.fundamental.guided_ransac_fundamental`): its eight-point samples are all-inlier less
@@ -679,6 +727,8 @@ class GuidedRansacConfig:
     sampling_power: float = 1.0
     refinement_iterations: int = 40
     inlier_refinement_iterations: int = 10
+    local_optimization_candidates: int = 4
+    candidate_refinement_iterations: int = 10
     fundamental_hypotheses: int = 512
     seed: int = 0
 
@@ -689,7 +739,8 @@ class GuidedRansacConfig:
             raise InputError(f"GuidedRansacConfig: fundamental_hypotheses must be >= 1, got {self.fundamental_hypotheses}")
         _check_options(
             self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power,
-            self.refinement_iterations, self.inlier_refinement_iterations,
+            self.refinement_iterations, self.inlier_refinement_iterations, self.local_optimization_candidates,
+            self.candidate_refinement_iterations,
         )
 
     def __call__(
@@ -718,5 +769,7 @@ class GuidedRansacConfig:
             sampling_power=self.sampling_power,
             refinement_iterations=self.refinement_iterations,
             inlier_refinement_iterations=self.inlier_refinement_iterations,
+            local_optimization_candidates=self.local_optimization_candidates,
+            candidate_refinement_iterations=self.candidate_refinement_iterations,
             seed=self.seed,
         )

@@ -128,7 +128,15 @@ def test_a_cut_short_last_line_is_dropped_and_redone(images, checkpoint, tmp_pat
     assert len(again) == 4 and again[:3] == whole.splitlines()[:3]  # the whole lines are kept as they were
     untimed = [{k: v for k, v in json.loads(line).items() if k != "timings"}
                for line in (again[3], whole.splitlines()[3])]
-    assert untimed[0] == untimed[1]  # and the cut pair is redone, on a line of its own
+    # The cut pair is redone, on a line of its own, with the same result; alone instead of in a batch of three, its
+    # arithmetic differs in the last bits, and on this random network's matches that may flip the sign of t (and
+    # so of E and F), which the cheirality test decides on a near tie and every pose metric ignores.
+    signed = ("t", "E", "F")
+    assert {k: v for k, v in untimed[0].items() if k not in signed} == {
+        k: v for k, v in untimed[1].items() if k not in signed}
+    for key in signed:
+        redone, first = torch.tensor(untimed[0][key]), torch.tensor(untimed[1][key])
+        assert torch.allclose(redone, first, atol=1e-5) or torch.allclose(redone, -first, atol=1e-5), key
 
 
 def test_kill_9_mid_run_loses_nothing(images, checkpoint, tmp_path, capsys) -> None:

@@ -56,6 +56,17 @@ def test_recovers_known_geometry_with_outliers(two_view, sigma, max_error_deg, o
     assert out.num_inliers.sum() >= 0.95 * (within & g["inlier"]).sum()
 
 
+@pytest.mark.parametrize("iterations", [0, 10])
+def test_more_optimized_candidates_never_score_lower(two_view, iterations):
+    """The best of four locally optimized candidates includes the one the single-candidate search optimizes."""
+    g = two_view(batch=4, n=200, seed=6, outliers=0.7)
+    x1, weights = _noisy(g, 1.0 / 600), _weights_towards_inliers(g)
+    scores = [guided_ransac(g["x0"], x1, weights, threshold=THRESHOLD, num_hypotheses=16,
+                            local_optimization_candidates=k, candidate_refinement_iterations=iterations).score
+              for k in (1, 4)]
+    assert (scores[1] >= scores[0] - 1e-9).all()
+
+
 def test_a_refinement_that_lowers_the_score_is_not_kept(two_view):
     from kornia_fn.ransac import _msac_score, _sampson, _unless_worse
 
@@ -175,7 +186,9 @@ def test_config_converts_pixels_with_the_focal(two_view):
     b = guided_ransac(g["x0"], g["x1"], w, threshold=0.6 / 600.0, num_hypotheses=8,
                       local_optimization_rounds=config.local_optimization_rounds, uniform_share=config.uniform_share,
                       sampling_power=config.sampling_power, refinement_iterations=config.refinement_iterations,
-                          inlier_refinement_iterations=config.inlier_refinement_iterations)
+                          inlier_refinement_iterations=config.inlier_refinement_iterations,
+                          local_optimization_candidates=config.local_optimization_candidates,
+                          candidate_refinement_iterations=config.candidate_refinement_iterations)
     assert torch.equal(a.E, b.E)
     with pytest.raises(ValueError, match="threshold_px"):
         GuidedRansacConfig(threshold_px=0.0)
@@ -200,6 +213,9 @@ def test_config_converts_pixels_with_the_focal(two_view):
         (dict(uniform_share=0.0), "uniform_share"),
         (dict(sampling_power=-1.0), "sampling_power"),
         (dict(local_optimization_rounds=-1), "local_optimization_rounds"),
+        (dict(local_optimization_candidates=0), "local_optimization_candidates must be >= 1"),
+        (dict(candidate_refinement_iterations=-1), "candidate_refinement_iterations must be >= 0"),
+        (dict(inlier_refinement_iterations=-1), "inlier_refinement_iterations must be >= 0"),
     ],
 )
 def test_bad_input_raises_a_clear_error(change, match):
