@@ -31,20 +31,7 @@ from kornia.geometry.epipolar import fundamental_from_essential
 from .errors import InputError
 from .geometry import MIN_CORRESPONDENCES, unit_frobenius, weighted_eight_point
 from .matching import APPROXIMATE_FOCAL_FACTOR
-from .ransac import (
-    GuidedRansacConfig,
-    _best_candidates,
-    _check_inputs,
-    _check_options,
-    _draw_samples,
-    _front,
-    _gather,
-    _local_optimization,
-    _prepared,
-    _sampson,
-    _threshold_per_pair,
-    sampling_probabilities,
-)
+from .ransac import GuidedRansacConfig, _check_inputs, _check_options, _prepared, _sampson, _search, _threshold_per_pair
 
 __all__ = [
     "FundamentalRansacResult",
@@ -161,6 +148,13 @@ def _as_is(F: torch.Tensor) -> torch.Tensor:
     return F
 
 
+def _eight_point_candidates(s0: torch.Tensor, s1: torch.Tensor) -> torch.Tensor:
+    """One fundamental matrix ``(B, H, 3, 3)`` per minimal sample of eight ``(B, H, 8, 2)``, unweighted."""
+    B, H, size, _ = s0.shape
+    ones = torch.ones(B * H, size, dtype=s0.dtype, device=s0.device)
+    return weighted_eight_point(s0.reshape(B * H, size, 2), s1.reshape(B * H, size, 2), ones).reshape(B, H, 3, 3)
+
+
 def guided_ransac_fundamental(
     keypoints0: torch.Tensor,
     keypoints1: torch.Tensor,
@@ -220,24 +214,17 @@ def guided_ransac_fundamental(
     _check_options(num_hypotheses, local_optimization_rounds, uniform_share, "eight_point", sampling_power)
     B, N = weights.shape
     device, size = keypoints0.device, MIN_CORRESPONDENCES
-    thr2 = _threshold_per_pair(threshold_px, B, keypoints0) ** 2
-    p0, p1, _, enough, sample_valid, scoring = _prepared(keypoints0, keypoints1, weights, mask, size)
+    thr = _threshold_per_pair(threshold_px, B, keypoints0)
+    thr2 = thr**2
+    prepared = _prepared(keypoints0, keypoints1, weights, mask, size)
+    p0, p1, enough, scoring = prepared.p0, prepared.p1, prepared.enough, prepared.scoring
     source = torch.Generator(device=device).manual_seed(int(seed))
     F = torch.full((B, 3, 3), float("nan"), dtype=torch.float64, device=device)
     score = torch.zeros(B, dtype=torch.float64, device=device)
     if N >= size:
-        probs = sampling_probabilities(weights.detach().to(torch.float64), sample_valid, uniform_share, sampling_power)
-        index = _draw_samples(probs, int(num_hypotheses), size, source)
-        s0, s1 = _gather(p0, index), _gather(p1, index)
-        H = index.shape[1]
-        ones = torch.ones(B * H, size, dtype=torch.float64, device=device)
-        candidates = weighted_eight_point(s0.reshape(B * H, size, 2), s1.reshape(B * H, size, 2), ones)
-        candidates = candidates.reshape(B, H, 3, 3)
-        front = _front(scoring)
-        q0, q1 = (p.gather(1, front[..., None].expand(-1, -1, 2)) for p in (p0, p1))
-        kept = scoring.gather(1, front)
-        F, score = (best[:, 0] for best in _best_candidates(q0, q1, candidates, kept, thr2))
-        F, score = _local_optimization(q0, q1, F, score, kept, thr2, int(local_optimization_rounds), project=_as_is)
+        F, score = _search(prepared, weights, _eight_point_candidates, size, thr, source,
+                           num_hypotheses=num_hypotheses, uniform_share=uniform_share, sampling_power=sampling_power,
+                           rounds=local_optimization_rounds, project=_as_is)[3:]
     finite = torch.isfinite(F.flatten(1)).all(dim=1)
     F_safe = torch.where(finite[:, None, None], F, torch.eye(3, dtype=F.dtype, device=device).expand(B, 3, 3))
     d2 = _sampson(p0, p1, F_safe[:, None])[:, 0]

@@ -255,6 +255,46 @@ def _prepared(
     return _Prepared(p0, p1, valid, enough, valid | ~enough[:, None], _scoring_set(valid, weights, size))
 
 
+class _Search(NamedTuple):
+    q0: torch.Tensor  # (B, M, 2) the scoring set moved to the front, M <= N
+    q1: torch.Tensor
+    kept: torch.Tensor  # (B, M) which of them exist
+    model: torch.Tensor  # (B, 3, 3) the best model, NaN where none
+    score: torch.Tensor  # (B,) its MSAC score on the scoring set
+
+
+def _search(
+    prepared: _Prepared,
+    weights: torch.Tensor,
+    solve: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    size: int,
+    thr: torch.Tensor,
+    source: torch.Generator,
+    *,
+    num_hypotheses: int,
+    uniform_share: float,
+    sampling_power: float,
+    rounds: int,
+    candidates: int = 1,
+    candidate_iterations: int = 0,
+    project: Callable[[torch.Tensor], torch.Tensor] = project_to_essential,
+) -> _Search:
+    """Sampling, solving (``solve``: minimal samples ``(B, H, size, 2)`` twice to models ``(B, C, 3, 3)``), scoring
+    and local optimization: the search that the essential and the fundamental guided RANSAC share."""
+    p0, p1 = prepared.p0, prepared.p1
+    probs = sampling_probabilities(weights.detach().to(torch.float64), prepared.sample_valid, uniform_share,
+                                   sampling_power)
+    index = _draw_samples(probs, int(num_hypotheses), size, source)
+    models = solve(_gather(p0, index), _gather(p1, index))
+    # Models are scored and refined on the scoring set only, moved to the front: (B, M) with M <= N.
+    front = _front(prepared.scoring)
+    q0, q1 = (p.gather(1, front[..., None].expand(-1, -1, 2)) for p in (p0, p1))
+    kept = prepared.scoring.gather(1, front)
+    model, score = _best_candidates(q0, q1, models, kept, thr**2, candidates)
+    model, score = _optimized_best(q0, q1, model, score, kept, thr, int(rounds), int(candidate_iterations), project)
+    return _Search(q0, q1, kept, model, score)
+
+
 def _sampson(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
     """Squared Sampson distances ``(B, C, N)`` of every correspondence under every candidate ``(B, C, 3, 3)``."""
     return sampson_epipolar_distance(x0[:, None], x1[:, None], E)
@@ -490,13 +530,16 @@ def _optimized_best(
     thr: torch.Tensor,
     rounds: int,
     iterations: int,
+    project: Callable[[torch.Tensor], torch.Tensor] = project_to_essential,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The best of ``k`` candidates per pair ``(B, k, 3, 3)`` after local optimization (and, with ``iterations``, a
-    short refinement) of each, and its score: the pairs' candidates run as one batch of ``B k``."""
+    short pose refinement: essential matrices only) of each, and its score: the pairs' candidates run as one batch
+    of ``B k``."""
     B, k = score.shape
     each = (lambda z: z.repeat_interleave(k, dim=0))
     x0, x1, valid, thr = each(x0), each(x1), each(valid), each(thr)
-    E, score = _local_optimization(x0, x1, E.reshape(B * k, 3, 3), score.reshape(B * k), valid, thr**2, rounds)
+    E, score = _local_optimization(x0, x1, E.reshape(B * k, 3, 3), score.reshape(B * k), valid, thr**2, rounds,
+                                   project=project)
     if iterations > 0:
         E = _unless_worse(x0, x1, E, _refined_essential(x0, x1, E, valid, thr, iterations), valid, thr**2)
         score = _msac_score(_sampson(x0, x1, torch.nan_to_num(E)[:, None]), valid, thr**2)[:, 0]
@@ -617,7 +660,8 @@ def guided_ransac(
     thr2 = thr**2
     size = SOLVERS[solver]
 
-    p0, p1, valid, enough, sample_valid, scoring = _prepared(x0, x1, weights, mask, size)
+    prepared = _prepared(x0, x1, weights, mask, size)
+    p0, p1, valid, enough, scoring = prepared.p0, prepared.p1, prepared.valid, prepared.enough, prepared.scoring
 
     if generator is not None:
         seed = int(torch.randint(0, 2**62, (1,), generator=generator, device=generator.device).item())
@@ -625,16 +669,11 @@ def guided_ransac(
 
     E, score = torch.full((B, 3, 3), float("nan"), dtype=torch.float64, device=device), torch.zeros(B, dtype=torch.float64, device=device)
     if N >= size:
-        probs = sampling_probabilities(weights.detach().to(torch.float64), sample_valid, uniform_share, sampling_power)
-        index = _draw_samples(probs, int(num_hypotheses), size, source)
-        candidates = _candidates(_gather(p0, index), _gather(p1, index), solver)
-        # Models are scored and refined on the scoring set only, moved to the front: (B, M) with M <= N.
-        front = _front(scoring)
-        q0, q1 = (p.gather(1, front[..., None].expand(-1, -1, 2)) for p in (p0, p1))
-        kept = scoring.gather(1, front)
-        E, score = _best_candidates(q0, q1, candidates, kept, thr2, int(local_optimization_candidates))
-        E, score = _optimized_best(q0, q1, E, score, kept, thr, int(local_optimization_rounds),
-                                   int(candidate_refinement_iterations))
+        q0, q1, kept, E, score = _search(
+            prepared, weights, lambda s0, s1: _candidates(s0, s1, solver), size, thr, source,
+            num_hypotheses=num_hypotheses, uniform_share=uniform_share, sampling_power=sampling_power,
+            rounds=local_optimization_rounds, candidates=local_optimization_candidates,
+            candidate_iterations=candidate_refinement_iterations)
         if int(refinement_iterations) > 0:
             E = _unless_worse(q0, q1, E, _refined_essential(q0, q1, E, kept, thr, int(refinement_iterations)),
                               kept, thr2)
