@@ -18,11 +18,11 @@ import torch
 
 from kornia_fn import FNFilter
 from kornia_fn.data.oanet import OANetPairs
-from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 from kornia_fn.metrics import evaluate_poses, pose_error
 from kornia_fn.model import logits_to_weights
 from kornia_fn.ransac import GuidedRansacConfig
 from kornia_fn.robust import mean_focal, relative_pose
+from tune_guided import validation_split
 
 SETTINGS = {
     "forward + guided (default)": GuidedRansacConfig(),
@@ -38,11 +38,7 @@ def main() -> None:
     parser.add_argument("--val", default=None, help="an OANet file (default: a fresh seed-1000 split)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    path = args.val
-    if path is None:
-        import tempfile
-        path = f"{tempfile.mkdtemp()}/val.hdf5"
-        generate_synthetic_split(path, args.pairs, SyntheticConfig(), seed=1000, progress=False)
+    path = validation_split(args.val, args.pairs)
     fn = FNFilter(pretrained="any")
     names = list(SETTINGS) + ["MAGSAC++ on all matches"]
     seconds = {name: [] for name in names}

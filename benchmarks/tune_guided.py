@@ -44,6 +44,15 @@ REFINED_GRID = [(512, 1.0, 10, 0.01, 20), (512, 1.0, 10, 0.01, 40), (256, 1.0, 1
                 (128, 1.0, 10, 0.01, 20), (128, 1.0, 10, 0.01, 40), (128, 1.0, 3, 0.01, 40), (128, 2.0, 10, 0.01, 40)]
 
 
+def validation_split(path: str | None, pairs: int) -> str:
+    """``path``, or a fresh synthetic validation split (seed 1000) of ``pairs`` pairs in a temporary folder."""
+    if path is None:
+        import tempfile
+        path = f"{tempfile.mkdtemp()}/val.hdf5"
+        generate_synthetic_split(path, pairs, SyntheticConfig(), seed=1000, progress=False)
+    return path
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--pairs", type=int, default=40, help="validation pairs (default 40)")
@@ -57,11 +66,7 @@ def main() -> None:
                         help="also PoseLib on the network's inliers (the external post-processing to match)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    path = args.val
-    if path is None:
-        import tempfile
-        path = f"{tempfile.mkdtemp()}/val.hdf5"
-        generate_synthetic_split(path, args.pairs, SyntheticConfig(), seed=1000, progress=False)
+    path = validation_split(args.val, args.pairs)
     fn = FNFilter(pretrained=args.weights)
     pairs = OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=args.pairs)
     names = filter_side_info(pairs.side_info)

@@ -31,7 +31,16 @@ from kornia.geometry.epipolar import fundamental_from_essential
 from .errors import InputError
 from .geometry import MIN_CORRESPONDENCES, unit_frobenius, weighted_eight_point
 from .matching import APPROXIMATE_FOCAL_FACTOR
-from .ransac import GuidedRansacConfig, _check_inputs, _check_options, _prepared, _sampson, _search, _threshold_per_pair
+from .ransac import (
+    GuidedRansacConfig,
+    _check_inputs,
+    _check_options,
+    _prepared,
+    _sampson,
+    _search,
+    _threshold_per_pair,
+    full_precision,
+)
 
 __all__ = [
     "FundamentalRansacResult",
@@ -155,6 +164,7 @@ def _eight_point_candidates(s0: torch.Tensor, s1: torch.Tensor) -> torch.Tensor:
     return weighted_eight_point(s0.reshape(B * H, size, 2), s1.reshape(B * H, size, 2), ones).reshape(B, H, 3, 3)
 
 
+@full_precision
 def guided_ransac_fundamental(
     keypoints0: torch.Tensor,
     keypoints1: torch.Tensor,
@@ -221,7 +231,7 @@ def guided_ransac_fundamental(
     source = torch.Generator(device=device).manual_seed(int(seed))
     F = torch.full((B, 3, 3), float("nan"), dtype=torch.float64, device=device)
     score = torch.zeros(B, dtype=torch.float64, device=device)
-    if N >= size:
+    if N >= size and B > 0:
         F, score = _search(prepared, weights, _eight_point_candidates, size, thr, source,
                            num_hypotheses=num_hypotheses, uniform_share=uniform_share, sampling_power=sampling_power,
                            rounds=local_optimization_rounds, project=_as_is)[3:]
@@ -246,13 +256,14 @@ def guided_ransac_fundamental_from_config(
     mask: Optional[torch.Tensor] = None,
 ) -> FundamentalRansacResult:
     """:func:`guided_ransac_fundamental` with the settings of a :class:`~kornia_fn.ransac.GuidedRansacConfig`
-    (its ``threshold_px`` in pixels, ``fundamental_hypotheses``, local optimization, sampling and seed; its
-    ``solver`` and pose refinement do not apply: F mode always samples eight correspondences)."""
+    (its ``threshold_px`` in pixels, ``fundamental_hypotheses``, ``fundamental_local_optimization_rounds``, sampling
+    and seed; its ``solver``, candidates and pose refinements do not apply: F mode always samples eight
+    correspondences)."""
     if not isinstance(config, GuidedRansacConfig):
         raise InputError(f"F mode's robust step takes a GuidedRansacConfig, got {type(config).__name__}")
     return guided_ransac_fundamental(
         keypoints0, keypoints1, weights, mask, threshold_px=config.threshold_px,
         num_hypotheses=config.fundamental_hypotheses,
-        local_optimization_rounds=config.local_optimization_rounds, uniform_share=config.uniform_share,
+        local_optimization_rounds=config.fundamental_local_optimization_rounds, uniform_share=config.uniform_share,
         sampling_power=config.sampling_power, seed=config.seed,
     )

@@ -150,12 +150,12 @@ class PointwiseConv(nn.Linear):
         torch.Size([2, 8, 10])
     """
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        batch, _, n = x.shape
-        weight = self.weight.to(x.dtype).expand(batch, -1, -1)
-        if self.bias is None:
-            return torch.bmm(weight, x)
-        return torch.baddbmm(self.bias.to(x.dtype)[None, :, None].expand(batch, -1, n), weight, x)
+    def forward(self, x: torch.Tensor, bias: bool = True) -> torch.Tensor:
+        """``bias=False`` leaves the bias out: for callers whose next operation cancels it exactly."""
+        out = torch.bmm(self.weight.to(x.dtype).expand(x.shape[0], -1, -1), x)
+        if self.bias is None or not bias:
+            return out
+        return out.add_(self.bias.to(x.dtype)[None, :, None])  # faster than baddbmm's bias-filled output on CPU
 
 
 class _NormReluConv(nn.Module):
@@ -167,9 +167,15 @@ class _NormReluConv(nn.Module):
         self.bn = MaskedBatchNorm(in_channels)
         self.conv = PointwiseConv(in_channels, out_channels)
 
-    def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
-        if self.context and mask is None and not self.training and not torch.is_grad_enabled():
-            return self.conv(self._fused_inference(x))
+    def fused(self, mask: Optional[torch.Tensor]) -> bool:
+        """Whether :meth:`forward` takes the fused inference path (context norm, no mask, eval mode, no gradient)."""
+        return self.context and mask is None and not self.training and not torch.is_grad_enabled()
+
+    def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None, bias: bool = True) -> torch.Tensor:
+        """``bias=False`` (fused inference only) leaves the convolution's bias out where the caller's next operation
+        cancels it: a context norm, or a softmax over the correspondences."""
+        if self.fused(mask):
+            return self.conv(self._fused_inference(x), bias=bias)
         if self.context:
             x = context_norm(x, mask)
         return self.conv(F.relu(self.bn(x, mask)))
@@ -214,7 +220,8 @@ class PointCN(nn.Module):
         self.unit2 = _NormReluConv(out_channels, out_channels)
 
     def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
-        out = self.unit2(self.unit1(x, mask), mask)
+        # unit2 begins with a context norm, which removes a per-channel constant such as unit1's bias
+        out = self.unit2(self.unit1(x, mask, bias=not self.unit2.fused(mask)), mask)
         return out + (x if self.shortcut is None else self.shortcut(x))
 
 
@@ -238,7 +245,7 @@ class DiffPool(nn.Module):
         self.assign = _NormReluConv(channels, clusters)
 
     def forward(self, x: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
-        scores = self.assign(x, mask)
+        scores = self.assign(x, mask, bias=False)  # a per-cluster constant cancels in the softmax over N
         if mask is not None:
             scores = scores.masked_fill(~mask[:, None, :], float("-inf"))
         return x @ torch.softmax(scores, dim=-1).transpose(1, 2)

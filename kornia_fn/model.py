@@ -16,7 +16,9 @@ class into OANet, for ablations.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
+from collections.abc import Iterator
 from typing import Literal, Optional
 
 import torch
@@ -141,8 +143,9 @@ class FNNet(nn.Module):
             are detached, so the gradient of a loss reaches the inputs ``xs`` (and stage 1) only through each
             stage's own eight-point and coordinates, not the derivative of the loss. ``False`` keeps that path:
             the gradient of the last stage's outputs with respect to ``xs`` is then the full derivative, what a
-            matcher trained through the network needs (:class:`~kornia_fn.pipeline.MatchAndFilter` sets it). Not
-            part of the configuration or the weights.
+            matcher trained through the network needs (:class:`~kornia_fn.pipeline.MatchAndFilter` sets it for
+            its own forward pass only, with :meth:`previous_stage_gradient`). Not part of the configuration or the
+            weights.
 
     Shape:
         - xs: :math:`(B, N, 4)` normalized ``[x0, y0, x1, y1]``, :math:`N \ge 8`
@@ -180,6 +183,16 @@ class FNNet(nn.Module):
             + [OrderAwareStage(first + PREVIOUS_STAGE_CHANNELS, **stage_args) for _ in range(stages - 1)]
         )
         self.detach_previous_stage = True
+
+    @contextlib.contextmanager
+    def previous_stage_gradient(self) -> Iterator[None]:
+        """Within the block, later stages keep the gradient of the earlier stages' residual and weights inputs
+        (``detach_previous_stage = False``); the setting before it comes back afterwards, also on an error."""
+        saved, self.detach_previous_stage = self.detach_previous_stage, False
+        try:
+            yield
+        finally:
+            self.detach_previous_stage = saved
 
     @property
     def side_channels(self) -> int:

@@ -106,8 +106,9 @@ class MatchAndFilter(nn.Module):
         fn_filter: the filter (e.g. ``FNFilter(pretrained="sift", robust=None)``); it must take
             ``("ratio", "mutual")`` or no side information, and end with the differentiable eight-point
             (``robust=None``: the gradient of the pose loss flows through it). Its network's later stages take
-            the earlier stages' residual and weights with their gradient (``detach_previous_stage = False``), so
-            the matcher gets the derivative of the loss.
+            the earlier stages' residual and weights with their gradient during the pipeline's forward pass
+            (:meth:`~kornia_fn.model.FNNet.previous_stage_gradient`; the filter itself is left as it was), so the
+            matcher gets the derivative of the loss.
         descriptor: the descriptor head (default :class:`DescriptorHead`).
         matcher: the soft matcher (default :class:`SoftMatcher`).
         freeze_filter: keep the filter's parameters (and batch statistics) fixed.
@@ -144,10 +145,6 @@ class MatchAndFilter(nn.Module):
                 "(e.g. FNFilter(pretrained='sift', robust=None)) so the pose loss reaches the descriptors."
             )
         self.fn_filter = fn_filter
-        # The loss reaches the matcher through every stage of the network: a later stage's residual and weights
-        # inputs keep their gradient (OANet detaches them, which leaves a partial derivative, of the wrong sign
-        # for some networks, and no gradient at all for stage 1 of a filter trained here).
-        fn_filter.model.detach_previous_stage = False
         self.descriptor = descriptor if descriptor is not None else DescriptorHead()
         self.matcher = matcher if matcher is not None else SoftMatcher()
         self.freeze_filter = freeze_filter
@@ -183,7 +180,11 @@ class MatchAndFilter(nn.Module):
             pair_ids.append(torch.full((len(kp0),), pair, dtype=torch.long, device=kp0.device))
         matches = {"keypoints0": torch.cat(kp0_all), "keypoints1": torch.cat(kp1_all),
                    "batch_indexes": torch.cat(pair_ids), "ratio": torch.cat(ratios), "mutual": torch.cat(mutuals)}
-        out = self.fn_filter({**matches, "K0": K0, "K1": K1})
+        # The loss reaches the matcher through every stage of the network: a later stage's residual and weights
+        # inputs keep their gradient (OANet detaches them, which leaves a partial derivative, of the wrong sign
+        # for some networks, and no gradient at all for stage 1 of a filter trained here).
+        with self.fn_filter.model.previous_stage_gradient():
+            out = self.fn_filter({**matches, "K0": K0, "K1": K1})
         out.update(matches)
         return out
 

@@ -4,9 +4,11 @@ NG-RANSAC's idea (Brachmann and Rother, 2019) on top of :mod:`kornia_fn.geometry
 proportion to the network's weights, every sample is solved by Kornia's five-point solver
 (:func:`kornia.geometry.epipolar.find_essential`, up to ten candidates) or by the eight-point
 (:func:`kornia_fn.geometry.weighted_eight_point`), every candidate is scored on all correspondences with an MSAC
-(truncated) Sampson score, and the best one is refined by a few rounds of weighted eight-point on its inliers
-(local optimization), each kept only when it scores better. The pose comes from
-:func:`kornia_fn.geometry.pose_from_essential` with the cheirality test on the inliers.
+(truncated) Sampson score, and the best few are each refined by rounds of weighted eight-point on their inliers
+and a few Levenberg-Marquardt steps (local optimization), each kept only when it scores better. The winner's pose is
+refined on the network's inliers and then on the model's own (:func:`refine_pose`, Cauchy loss of the Sampson
+residuals). The pose comes from :func:`kornia_fn.geometry.pose_from_essential` with the cheirality test on the
+inliers. Autocast is switched off inside: the solvers and the scores need full precision.
 
 Everything runs batched over pairs and hypotheses in torch (no OpenCV, no numpy), on CPU or CUDA. Inputs are
 *normalized* camera coordinates (``K`` removed) and ``E`` follows the project's convention
@@ -17,6 +19,7 @@ Everything runs batched over pairs and hypotheses in torch (no OpenCV, no numpy)
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Callable, NamedTuple, Optional, Union
@@ -36,7 +39,8 @@ SOLVERS = {"five_point": 5, "eight_point": 8}
 #: Refinement stops once no pair's step moves its pose by more than this (radians, or unit-translation length).
 STEP_TOLERANCE = 1e-8
 
-#: Most Sampson distances (candidates x correspondences) evaluated at once; bounds the memory of one call.
+#: Most Sampson distances (candidates x correspondences) evaluated at once when the candidates are ranked; the local
+#: optimization of the best candidates then works on (pairs x ``local_optimization_candidates``) rows at once.
 MAX_SCORED_ELEMENTS = 2**23
 
 #: The final refinement (``inlier_refinement_iterations``) fits the pose to every valid correspondence within this
@@ -180,7 +184,7 @@ def _draw_samples(
     # float32 keys: ties are improbable at 2^-24 and the top-k over (B, H, N) is the costly part of the sampling
     u = torch.rand((N, num_hypotheses), generator=generator, device=probs.device, dtype=torch.float32)
     gumbel = -torch.log(-torch.log(u.clamp(torch.finfo(torch.float32).tiny, 1 - 2**-24))).T
-    keys = torch.log(probs.to(torch.float32))[:, None, :] + gumbel[None]
+    keys = torch.log(probs).to(torch.float32)[:, None, :] + gumbel[None]  # log first: tiny p stay finite
     return keys.topk(size, dim=-1).indices
 
 
@@ -310,8 +314,9 @@ def _msac_score(d2: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor) -> to
 def _best_candidates(
     x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor, k: int = 1
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The ``k`` best-scoring candidates of every pair, ``(B, k, 3, 3)`` best first, and their scores ``(B, k)``
-    (-1 and NaN models where a pair has fewer than ``k`` real candidates); scored in chunks."""
+    """The ``min(k, C)`` best-ranked candidates of every pair ``(B, k, 3, 3)`` and their float64 scores ``(B, k)``
+    (-1 and NaN models where a pair has fewer real candidates). Ranked in float32 on CPU, in chunks; the float64
+    rescores may come out of order, callers take their maximum."""
     B = E.shape[0]
     # Complex roots leave NaN slots (most of the five-point's ten): only the real candidates are scored.
     order = _front(torch.isfinite(E.flatten(2)).all(dim=-1))
@@ -319,15 +324,17 @@ def _best_candidates(
     C, N = E.shape[1], x0.shape[1]
     k = max(1, min(int(k), C))
     chunk = max(1, MAX_SCORED_ELEMENTS // max(B * N, 1))
-    # The candidates are ranked in float32 (three to four times faster than float64 on CPU; normalized
-    # coordinates and unit-norm E keep the residuals' relative error near 1e-4); the winners are rescored in float64.
-    y0, y1, thr2_32 = x0.to(torch.float32), x1.to(torch.float32), thr2.to(torch.float32)
-    best_score = torch.full((B, 0), -1.0, dtype=torch.float32, device=E.device)
+    # On CPU the candidates are ranked in float32, three to four times faster than float64 (coordinates near unit
+    # scale, normalized or F mode's image-size normalized, and unit-norm E keep the residuals' relative error near
+    # 1e-4); on CUDA in float64, out of reach of TF32 matrix products. The winners are rescored in float64.
+    rank = torch.float32 if E.device.type == "cpu" else torch.float64
+    y0, y1, thr2_32 = x0.to(rank), x1.to(rank), thr2.to(rank)
+    best_score = torch.full((B, 0), -1.0, dtype=rank, device=E.device)
     best_E = E[:, :0]
     for start in range(0, C, chunk):
         Ec = E[:, start:start + chunk]
         finite = torch.isfinite(Ec.flatten(2)).all(dim=-1)
-        score = _msac_score(_sampson(y0, y1, torch.nan_to_num(Ec).to(torch.float32)), valid, thr2_32)
+        score = _msac_score(_sampson(y0, y1, torch.nan_to_num(Ec).to(rank)), valid, thr2_32)
         score = torch.where(finite, score, torch.full_like(score, -1.0))
         pool_score, pool_E = torch.cat([best_score, score], dim=1), torch.cat([best_E, Ec], dim=1)
         # a stable sort keeps the earlier of equal scores first, as a running maximum would
@@ -461,6 +468,7 @@ def refine_pose(
     """
     scale2 = scale.to(x0.dtype)[:, None] ** 2
     t = t.reshape(-1, 3)
+    x0, x1 = (torch.where(valid[..., None], x, torch.zeros_like(x)) for x in (x0, x1))  # a NaN point would stall J
     damping = torch.full((R.shape[0],), 1e-3, dtype=x0.dtype, device=x0.device)
 
     h0 = torch.cat([x0, torch.ones_like(x0[..., :1])], dim=-1)
@@ -558,6 +566,19 @@ def _unless_worse(
     return torch.where((scores[:, 1] >= scores[:, 0])[:, None, None], refined, E)
 
 
+def full_precision(function: Callable) -> Callable:
+    """Runs ``function`` with autocast switched off on the device of its first tensor argument."""
+
+    @functools.wraps(function)
+    def without_autocast(*args, **kwargs):
+        device = next((a.device.type for a in args if isinstance(a, torch.Tensor)), "cpu")
+        with torch.autocast(device, enabled=False):
+            return function(*args, **kwargs)
+
+    return without_autocast
+
+
+@full_precision
 def guided_ransac(
     x0: torch.Tensor,
     x1: torch.Tensor,
@@ -667,8 +688,9 @@ def guided_ransac(
         seed = int(torch.randint(0, 2**62, (1,), generator=generator, device=generator.device).item())
     source = torch.Generator(device=device).manual_seed(int(seed))
 
-    E, score = torch.full((B, 3, 3), float("nan"), dtype=torch.float64, device=device), torch.zeros(B, dtype=torch.float64, device=device)
-    if N >= size:
+    E = torch.full((B, 3, 3), float("nan"), dtype=torch.float64, device=device)
+    score = torch.zeros(B, dtype=torch.float64, device=device)
+    if N >= size and B > 0:
         q0, q1, kept, E, score = _search(
             prepared, weights, lambda s0, s1: _candidates(s0, s1, solver), size, thr, source,
             num_hypotheses=num_hypotheses, uniform_share=uniform_share, sampling_power=sampling_power,
@@ -750,6 +772,8 @@ class GuidedRansacConfig:
             (:func:`kornia_fn.fundamental.guided_ransac_fundamental`): its eight-point samples are all-inlier less
             often than five-point ones (on the val split, 256 of them raised F mode's median error from 2.15 to
             2.97 px).
+        fundamental_local_optimization_rounds: rounds of local optimization in the fundamental-matrix mode (the
+            setting its results in docs/results.md were measured with; E mode's were retuned without it).
         seed: seed of the sampling.
 
     Example:
@@ -769,6 +793,7 @@ class GuidedRansacConfig:
     local_optimization_candidates: int = 4
     candidate_refinement_iterations: int = 10
     fundamental_hypotheses: int = 512
+    fundamental_local_optimization_rounds: int = 10
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -776,6 +801,9 @@ class GuidedRansacConfig:
             raise InputError(f"GuidedRansacConfig: threshold_px must be positive, got {self.threshold_px}")
         if int(self.fundamental_hypotheses) < 1:
             raise InputError(f"GuidedRansacConfig: fundamental_hypotheses must be >= 1, got {self.fundamental_hypotheses}")
+        if int(self.fundamental_local_optimization_rounds) < 0:
+            raise InputError("GuidedRansacConfig: fundamental_local_optimization_rounds must be >= 0, got "
+                             f"{self.fundamental_local_optimization_rounds}")
         _check_options(
             self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power,
             self.refinement_iterations, self.inlier_refinement_iterations, self.local_optimization_candidates,

@@ -107,6 +107,18 @@ def _directional_derivatives(pipeline, batch, eps=1e-7):
     return -norm.item(), (values[0] - values[1]) / (2 * eps)
 
 
+def test_previous_stage_gradient_is_restored_after_the_block_and_on_errors():
+    from kornia_fn.model import FNNet
+
+    net = FNNet(**{"channels": 8, "clusters": 4})
+    with net.previous_stage_gradient():
+        assert net.detach_previous_stage is False
+    assert net.detach_previous_stage is True
+    with pytest.raises(RuntimeError), net.previous_stage_gradient():
+        raise RuntimeError("inside")
+    assert net.detach_previous_stage is True
+
+
 def test_the_head_gets_the_derivative_of_the_loss_through_both_stages(temple_pairs):
     """The gradient a frozen two-stage filter passes to the head is the derivative of the loss (central differences,
     float64). With stage 2's residual and weights inputs detached, as OANet trains, it was a partial derivative:
@@ -114,7 +126,7 @@ def test_the_head_gets_the_derivative_of_the_loss_through_both_stages(temple_pai
     torch.manual_seed(0)
     pipeline = MatchAndFilter(FNFilter(pretrained="any", robust=None), DescriptorHead(16), freeze_filter=True)
     pipeline = pipeline.train().double()
-    assert pipeline.fn_filter.model.detach_previous_stage is False
+    assert pipeline.fn_filter.model.detach_previous_stage is True  # the filter is left as it was given
     batch = _batch(temple_pairs, [0])
     batch = {k: [v.double() for v in vs] if k in ("image0", "image1", "keypoints0", "keypoints1") else vs
              for k, vs in batch.items()}

@@ -285,8 +285,47 @@ def test_fundamental_mode_takes_its_own_hypothesis_count(monkeypatch):
     fundamental.guided_ransac_fundamental_from_config(GuidedRansacConfig(num_hypotheses=7, fundamental_hypotheses=9),
                                                       torch.rand(1, 10, 2), torch.rand(1, 10, 2), torch.ones(1, 10))
     assert seen["num_hypotheses"] == 9
+    assert seen["local_optimization_rounds"] == GuidedRansacConfig().fundamental_local_optimization_rounds == 10
     with pytest.raises(ValueError, match="fundamental_hypotheses must be >= 1"):
         GuidedRansacConfig(fundamental_hypotheses=0)
+    with pytest.raises(ValueError, match="fundamental_local_optimization_rounds must be >= 0"):
+        GuidedRansacConfig(fundamental_local_optimization_rounds=-1)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_autocast_outside_does_not_change_the_result(two_view, seed):
+    """The solvers and the ranking run in full precision whatever autocast the caller has switched on (without
+    local optimization the result is the best-ranked candidate; bfloat16 products rank others first)."""
+    g = two_view(batch=1, n=300, seed=seed, outliers=0.5)
+    x0, x1, weights = g["x0"].float(), _noisy(g, 0.5 / 600).float(), _weights_towards_inliers(g).float()
+    plain = guided_ransac(x0, x1, weights, threshold=1 / 600, num_hypotheses=64, local_optimization_rounds=0)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        under = guided_ransac(x0, x1, weights, threshold=1 / 600, num_hypotheses=64, local_optimization_rounds=0)
+    assert torch.equal(plain.inliers, under.inliers) and torch.equal(plain.E, under.E)
+
+
+def test_a_batch_of_no_pairs_gives_empty_results():
+    from kornia_fn.fundamental import guided_ransac_fundamental
+
+    out = GuidedRansacConfig()(torch.zeros(0, 50, 2), torch.zeros(0, 50, 2), torch.ones(0, 50), focal=600.0)
+    assert out.E.shape == (0, 3, 3) and out.inliers.shape == (0, 50) and out.valid.shape == (0,)
+    f = guided_ransac_fundamental(torch.zeros(0, 50, 2), torch.zeros(0, 50, 2), torch.ones(0, 50))
+    assert f.F.shape == (0, 3, 3) and f.valid.shape == (0,)
+
+
+def test_refine_pose_ignores_non_finite_points_outside_valid(two_view):
+    g = two_view(batch=1, n=60, seed=7)
+    x1 = _noisy(g, 1.0 / 600)
+    R, t = g["R"], g["t"] + 0.05
+    valid = torch.ones(1, 60, dtype=torch.bool)
+    valid[0, :5] = False
+    scale = torch.full((1,), THRESHOLD, dtype=torch.float64)
+    clean = refine_pose(g["x0"], x1, R, t, valid, scale)
+    x0_nan = g["x0"].clone()
+    x0_nan[0, :5] = float("nan")
+    dirty = refine_pose(x0_nan, x1, R, t, valid, scale)
+    assert torch.allclose(dirty[0], clean[0]) and torch.allclose(dirty[1], clean[1])
+    assert not torch.allclose(dirty[0], R)  # it did move
 
 
 def test_pose_jacobian_matches_finite_differences(two_view):

@@ -556,6 +556,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               "no EXIF focal length), with no pose to refine", file=sys.stderr)
     elif args.ransac:
         stages("OpenCV RANSAC on FNFilter's inliers")
+    if args.gt is not None and fundamental:
+        print(f"kornia-fn match: warning: --gt {args.gt} not compared: --mode auto runs in fundamental mode here (no "
+              "calibration, no EXIF focal length), with no pose; pass --calib to use the file's intrinsics",
+              file=sys.stderr)
+        gt = {"R": None, "t": None}
     truth = None if gt["R"] is None else (gt["R"], gt["t"])
     result: dict[str, Any] = {
         "image0": str(args.image0),

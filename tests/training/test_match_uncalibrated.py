@@ -65,3 +65,11 @@ def test_mode_auto_in_fundamental_mode_says_it_skips_ransac(capsys) -> None:
     result, err = _run([IMG0, IMG1, "--mode", "auto", "--ransac", *FAST], capsys)
     assert result["mode"] == "fundamental" and "ransac" not in result and "K0" not in result
     assert "--ransac skipped: --mode auto runs in fundamental mode here" in err
+
+
+def test_mode_auto_in_fundamental_mode_says_it_does_not_compare_gt(tmp_path: Path, capsys) -> None:
+    picture = tmp_path / "m.png"
+    result, err = _run([IMG0, IMG1, "--mode", "auto", "--gt", PAR, "--out", picture, *FAST], capsys)
+    assert result["mode"] == "fundamental" and "ground_truth" not in result and picture.exists()
+    assert f"--gt {PAR} not compared: --mode auto runs in fundamental mode here" in err
+    assert "colours: ground truth" not in err
