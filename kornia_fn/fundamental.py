@@ -35,8 +35,8 @@ from .ransac import (
     GuidedRansacConfig,
     _check_inputs,
     _check_options,
+    _final_inliers,
     _prepared,
-    _sampson,
     _search,
     _threshold_per_pair,
     full_precision,
@@ -235,11 +235,7 @@ def guided_ransac_fundamental(
         F, score = _search(prepared, weights, _eight_point_candidates, size, thr, source,
                            num_hypotheses=num_hypotheses, uniform_share=uniform_share, sampling_power=sampling_power,
                            rounds=local_optimization_rounds, project=_as_is)[3:]
-    finite = torch.isfinite(F.flatten(1)).all(dim=1)
-    F_safe = torch.where(finite[:, None, None], F, torch.eye(3, dtype=F.dtype, device=device).expand(B, 3, 3))
-    d2 = _sampson(p0, p1, F_safe[:, None])[:, 0]
-    inliers = scoring & (d2 <= thr2[:, None]) & finite[:, None]
-    ok = enough & finite & (inliers.sum(dim=1) >= size)
+    F_safe, inliers, ok = _final_inliers(p0, p1, F, scoring, enough, thr2, size)
     inliers = inliers & ok[:, None]
     dtype = keypoints0.dtype
     return FundamentalRansacResult(

@@ -108,6 +108,13 @@ def _threshold_per_pair(threshold: Union[float, torch.Tensor], batch: int, like:
     return thr
 
 
+def _check_counts(owner: str, **counts: tuple[int, int]) -> None:
+    """Each ``name=(value, minimum)`` must hold ``int(value) >= minimum``."""
+    for name, (value, minimum) in counts.items():
+        if int(value) < minimum:
+            raise InputError(f"{owner}: {name} must be >= {minimum}, got {value}")
+
+
 def _check_options(
     num_hypotheses: int,
     local_optimization_rounds: int,
@@ -123,21 +130,12 @@ def _check_options(
         raise InputError(f"guided_ransac: sampling_power must be positive, got {sampling_power}")
     if solver not in SOLVERS:
         raise InputError(f"guided_ransac: solver must be one of {sorted(SOLVERS)}, got {solver!r}")
-    if int(num_hypotheses) < 1:
-        raise InputError(f"guided_ransac: num_hypotheses must be >= 1, got {num_hypotheses}")
-    if int(local_optimization_rounds) < 0:
-        raise InputError(f"guided_ransac: local_optimization_rounds must be >= 0, got {local_optimization_rounds}")
-    if int(refinement_iterations) < 0:
-        raise InputError(f"guided_ransac: refinement_iterations must be >= 0, got {refinement_iterations}")
-    if int(local_optimization_candidates) < 1:
-        raise InputError(
-            f"guided_ransac: local_optimization_candidates must be >= 1, got {local_optimization_candidates}")
-    if int(candidate_refinement_iterations) < 0:
-        raise InputError(
-            f"guided_ransac: candidate_refinement_iterations must be >= 0, got {candidate_refinement_iterations}")
-    if int(inlier_refinement_iterations) < 0:
-        raise InputError(
-            f"guided_ransac: inlier_refinement_iterations must be >= 0, got {inlier_refinement_iterations}")
+    _check_counts("guided_ransac", num_hypotheses=(num_hypotheses, 1),
+                  local_optimization_rounds=(local_optimization_rounds, 0),
+                  refinement_iterations=(refinement_iterations, 0),
+                  local_optimization_candidates=(local_optimization_candidates, 1),
+                  candidate_refinement_iterations=(candidate_refinement_iterations, 0),
+                  inlier_refinement_iterations=(inlier_refinement_iterations, 0))
     if not 0.0 < float(uniform_share) <= 1.0:
         raise InputError(f"guided_ransac: uniform_share must lie in (0, 1], got {uniform_share}")
 
@@ -518,8 +516,7 @@ def _refined_essential(
     The pose is fitted to the ``valid`` correspondences, or, with ``within``, to those of them whose Sampson
     distance under ``E`` is at most ``within`` thresholds."""
     thr2 = thr**2
-    finite = torch.isfinite(E.flatten(1)).all(dim=1)
-    E_safe = torch.where(finite[:, None, None], E, torch.eye(3, dtype=E.dtype, device=E.device).expand_as(E))
+    E_safe, finite = _with_identity(E)
     d2 = _sampson(x0, x1, E_safe[:, None])[:, 0]
     R, t, count = pose_from_essential(E_safe, x0, x1, mask=valid & (d2 <= thr2[:, None]))
     support = valid if within is None else valid & (d2 <= within**2 * thr2[:, None])
@@ -549,21 +546,29 @@ def _optimized_best(
     E, score = _local_optimization(x0, x1, E.reshape(B * k, 3, 3), score.reshape(B * k), valid, thr**2, rounds,
                                    project=project)
     if iterations > 0:
-        E = _unless_worse(x0, x1, E, _refined_essential(x0, x1, E, valid, thr, iterations), valid, thr**2)
-        score = _msac_score(_sampson(x0, x1, torch.nan_to_num(E)[:, None]), valid, thr**2)[:, 0]
-        score = torch.where(torch.isfinite(E.flatten(1)).all(dim=1), score, torch.full_like(score, -1.0))
+        E, score = _unless_worse(x0, x1, E, score, _refined_essential(x0, x1, E, valid, thr, iterations), valid,
+                                 thr**2)
     best = score.reshape(B, k).argmax(dim=1)
     pick = torch.arange(B, device=E.device) * k + best
     return E[pick], score[pick]
 
 
 def _unless_worse(
-    x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, refined: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor
-) -> torch.Tensor:
-    """``refined`` where its MSAC score is at least ``E``'s, else ``E``: the Cauchy loss of the refinement on the
-    scoring set can follow the network's false positives away from a model that fits more correspondences."""
-    scores = _msac_score(_sampson(x0, x1, torch.nan_to_num(torch.stack([E, refined], dim=1))), valid, thr2)
-    return torch.where((scores[:, 1] >= scores[:, 0])[:, None, None], refined, E)
+    x0: torch.Tensor,
+    x1: torch.Tensor,
+    E: torch.Tensor,
+    score: torch.Tensor,
+    refined: torch.Tensor,
+    valid: torch.Tensor,
+    thr2: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``refined`` and its MSAC score where that is at least ``score`` (``E``'s), else ``E`` and ``score``; a
+    non-finite model scores -1. The Cauchy loss of the refinement on the scoring set can follow the network's false
+    positives away from a model that fits more correspondences."""
+    new = _msac_score(_sampson(x0, x1, torch.nan_to_num(refined)[:, None]), valid, thr2)[:, 0]
+    new = torch.where(torch.isfinite(refined.flatten(1)).all(dim=1), new, torch.full_like(new, -1.0))
+    better = new >= score
+    return torch.where(better[:, None, None], refined, E), torch.where(better, new, score)
 
 
 def full_precision(function: Callable) -> Callable:
@@ -697,14 +702,35 @@ def guided_ransac(
             rounds=local_optimization_rounds, candidates=local_optimization_candidates,
             candidate_iterations=candidate_refinement_iterations)
         if int(refinement_iterations) > 0:
-            E = _unless_worse(q0, q1, E, _refined_essential(q0, q1, E, kept, thr, int(refinement_iterations)),
-                              kept, thr2)
+            E, score = _unless_worse(q0, q1, E, score,
+                                     _refined_essential(q0, q1, E, kept, thr, int(refinement_iterations)), kept, thr2)
         if int(inlier_refinement_iterations) > 0:
             E = _refined_essential(p0, p1, E, valid, thr, int(inlier_refinement_iterations),
                                    within=INLIER_REFINEMENT_FACTOR)
-        if int(refinement_iterations) > 0 or int(inlier_refinement_iterations) > 0:
             score = _msac_score(_sampson(q0, q1, torch.nan_to_num(E)[:, None]), kept, thr2)[:, 0]
     return _finish(p0, p1, E, score, scoring, enough, thr2, size, x0.dtype)
+
+
+def _with_identity(M: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``M`` ``(B, 3, 3)`` with its non-finite matrices replaced by the identity, and which were finite ``(B,)``."""
+    finite = torch.isfinite(M.flatten(1)).all(dim=1)
+    return torch.where(finite[:, None, None], M, torch.eye(3, dtype=M.dtype, device=M.device).expand_as(M)), finite
+
+
+def _final_inliers(
+    p0: torch.Tensor,
+    p1: torch.Tensor,
+    M: torch.Tensor,
+    valid: torch.Tensor,
+    enough: torch.Tensor,
+    thr2: torch.Tensor,
+    size: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The chosen models with the identity for non-finite ones, their ``valid`` correspondences within the
+    threshold ``(B, N)``, and whether a pair has a finite model with at least ``size`` of them ``(B,)``."""
+    M_safe, finite = _with_identity(M)
+    inliers = valid & (_sampson(p0, p1, M_safe[:, None])[:, 0] <= thr2[:, None]) & finite[:, None]
+    return M_safe, inliers, enough & finite & (inliers.sum(dim=1) >= size)
 
 
 def _finish(
@@ -719,14 +745,9 @@ def _finish(
     dtype: torch.dtype,
 ) -> GuidedRansacResult:
     """Inliers, pose and validity of the chosen models; invalid pairs get NaN models, no inliers, score 0."""
-    B = E.shape[0]
-    finite = torch.isfinite(E.flatten(1)).all(dim=1)
-    E_safe = torch.where(finite[:, None, None], E, torch.eye(3, dtype=E.dtype, device=E.device).expand(B, 3, 3))
-    d2 = _sampson(p0, p1, E_safe[:, None])[:, 0]
-    inliers = valid & (d2 <= thr2[:, None]) & finite[:, None]
+    E_safe, inliers, ok = _final_inliers(p0, p1, E, valid, enough, thr2, size)
     R, t, count = pose_from_essential(E_safe, p0, p1, mask=inliers)
-    ok = enough & finite & (inliers.sum(dim=1) >= size) & (count > 0)
-    ok = ok & torch.isfinite(R.flatten(1)).all(dim=1) & torch.isfinite(t.flatten(1)).all(dim=1)
+    ok = ok & (count > 0) & torch.isfinite(R.flatten(1)).all(dim=1) & torch.isfinite(t.flatten(1)).all(dim=1)
     nan = torch.tensor(float("nan"), dtype=E.dtype, device=E.device)
     inliers = inliers & ok[:, None]
     return GuidedRansacResult(
@@ -799,11 +820,8 @@ class GuidedRansacConfig:
     def __post_init__(self) -> None:
         if not self.threshold_px > 0:
             raise InputError(f"GuidedRansacConfig: threshold_px must be positive, got {self.threshold_px}")
-        if int(self.fundamental_hypotheses) < 1:
-            raise InputError(f"GuidedRansacConfig: fundamental_hypotheses must be >= 1, got {self.fundamental_hypotheses}")
-        if int(self.fundamental_local_optimization_rounds) < 0:
-            raise InputError("GuidedRansacConfig: fundamental_local_optimization_rounds must be >= 0, got "
-                             f"{self.fundamental_local_optimization_rounds}")
+        _check_counts("GuidedRansacConfig", fundamental_hypotheses=(self.fundamental_hypotheses, 1),
+                      fundamental_local_optimization_rounds=(self.fundamental_local_optimization_rounds, 0))
         _check_options(
             self.num_hypotheses, self.local_optimization_rounds, self.uniform_share, self.solver, self.sampling_power,
             self.refinement_iterations, self.inlier_refinement_iterations, self.local_optimization_candidates,

@@ -76,7 +76,8 @@ def test_a_refinement_that_lowers_the_score_is_not_kept(two_view):
     valid, thr2 = torch.ones(2, 100, dtype=torch.bool), torch.full((2,), THRESHOLD**2, dtype=torch.float64)
     # pair 0: the "refinement" moves away from the true model and is refused; pair 1: it moves towards it and is kept
     before, after = torch.stack([E_true[0], E_off[1]]), torch.stack([E_off[0], E_true[1]])
-    kept = _unless_worse(g["x0"], g["x1"], before, after, valid, thr2)
+    score_before = _msac_score(_sampson(g["x0"], g["x1"], before[:, None]), valid, thr2)[:, 0]
+    kept, _ = _unless_worse(g["x0"], g["x1"], before, score_before, after, valid, thr2)
     assert torch.equal(kept, E_true)
     assert (_msac_score(_sampson(g["x0"], g["x1"], kept[:, None]), valid, thr2)
             >= _msac_score(_sampson(g["x0"], g["x1"], before[:, None]), valid, thr2)).all()
