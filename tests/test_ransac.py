@@ -67,6 +67,17 @@ def test_more_optimized_candidates_never_score_lower(two_view, iterations):
     assert (scores[1] >= scores[0] - 1e-9).all()
 
 
+def test_the_inlier_refinement_brings_the_pose_closer(two_view):
+    """Weights that keep the outliers positive put them in the scoring set, which pulls the Cauchy refinement (about
+    0.03 degrees on the third pair here); refitting on the correspondences near the model removes part of that."""
+    g = two_view(batch=3, n=200, seed=3, outliers=0.6)
+    errors = [rotation_error(guided_ransac(g["x0"], g["x1"], _weights_towards_inliers(g), threshold=THRESHOLD,
+                                           num_hypotheses=32, local_optimization_rounds=10, refinement_iterations=20,
+                                           inlier_refinement_iterations=second).R, g["R"])
+              for second in (0, 10)]
+    assert errors[1].sum() < 0.8 * errors[0].sum()
+
+
 def test_a_refinement_that_lowers_the_score_is_not_kept(two_view):
     from kornia_fn.ransac import _msac_score, _sampson, _unless_worse
 
