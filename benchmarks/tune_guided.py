@@ -6,6 +6,9 @@
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the refinement
     python benchmarks/tune_guided.py --pairs 100 --grid inlier --seeds 2 \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the inlier step
+    python benchmarks/tune_guided.py --pairs 100 --grid support --seeds 2 \
+        --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that chose NOISE_SCALES,
+    python benchmarks/tune_guided.py --pairs 100 --grid support --seeds 2 --noise-px 0.2 0.6   # with this one
     python benchmarks/tune_guided.py --pairs 100 --weights sift
 
 The validation split (seed 1000) is never trained on and never used for the reported tables. The network runs once
@@ -21,6 +24,7 @@ import time
 
 import torch
 
+import kornia_fn.ransac
 from kornia_fn import FNFilter
 from kornia_fn.data.oanet import OANetPairs, filter_side_info
 from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
@@ -40,17 +44,49 @@ GRID = [(128, 8.0, 3, 0.05, 0), (128, 1.0, 3, 0.05, 0), (512, 1.0, 3, 0.05, 0), 
 INLIER_GRID = [(256, 10, 40, 0, 1, 0), (256, 10, 40, 10, 1, 0), (256, 3, 20, 10, 1, 0), (128, 10, 20, 10, 1, 0),
                (128, 3, 40, 10, 1, 0), (128, 3, 40, 10, 8, 0), (128, 3, 40, 10, 4, 10), (128, 3, 40, 10, 8, 10),
                (128, 3, 40, 10, 8, 20), (128, 3, 40, 10, 16, 10), (128, 3, 40, 10, 16, 5), (128, 3, 40, 10, 32, 5)]
+#: kornia_fn.ransac.NOISE_SCALES: the final refinement's support in noise scales, between 1 and 3 thresholds (inf:
+#: always 3 thresholds, the step before the support followed the noise).
+SUPPORT_GRID = [float("inf"), 2.0, 2.5, 3.0]
 REFINED_GRID = [(512, 1.0, 10, 0.01, 20), (512, 1.0, 10, 0.01, 40), (256, 1.0, 10, 0.01, 20), (256, 1.0, 10, 0.01, 40),
                 (128, 1.0, 10, 0.01, 20), (128, 1.0, 10, 0.01, 40), (128, 1.0, 3, 0.01, 40), (128, 2.0, 10, 0.01, 40)]
 
 
-def validation_split(path: str | None, pairs: int) -> str:
-    """``path``, or a fresh synthetic validation split (seed 1000) of ``pairs`` pairs in a temporary folder."""
+def validation_split(path: str | None, pairs: int, noise_px: tuple[float, float] | None = None) -> str:
+    """``path``, or a fresh synthetic validation split (seed 1000) of ``pairs`` pairs in a temporary folder, with
+    the keypoint noise range ``noise_px`` (``SyntheticConfig.noise_sigma_range_px``) where given."""
     if path is None:
         import tempfile
         path = f"{tempfile.mkdtemp()}/val.hdf5"
-        generate_synthetic_split(path, pairs, SyntheticConfig(), seed=1000, progress=False)
+        config = SyntheticConfig() if noise_px is None else SyntheticConfig(noise_sigma_range_px=tuple(noise_px))
+        generate_synthetic_split(path, pairs, config, seed=1000, progress=False)
     return path
+
+
+def _scores(config: GuidedRansacConfig, data: list) -> tuple[dict, list[float]]:
+    """Summary (kornia_fn.metrics) and seconds per pair of ``config`` on the prepared pairs."""
+    errors, seconds = [], []
+    for xs, weights, R, t, focal in data:
+        begin = time.perf_counter()
+        fit = config(xs[..., :2], xs[..., 2:], weights, None, focal=focal)
+        seconds.append(time.perf_counter() - begin)
+        errors.append(pose_error(fit.R, fit.t, R, t))
+    return evaluate_poses(torch.cat(errors)), seconds
+
+
+def _support_grid(data: list, seeds: int) -> None:
+    """The default config at every NOISE_SCALES of :data:`SUPPORT_GRID`."""
+    print("| noise scales | mAP@5 | AUC@5 | ms / pair |")
+    print("|---|---|---|---|")
+    default = kornia_fn.ransac.NOISE_SCALES
+    try:
+        for scales in SUPPORT_GRID:
+            kornia_fn.ransac.NOISE_SCALES = scales
+            runs = [_scores(GuidedRansacConfig(seed=seed), data) for seed in range(seeds)]
+            print(f"| {scales} | {100 * statistics.mean(r[0]['mAP@5'] for r in runs):.1f} | "
+                  f"{100 * statistics.mean(r[0]['AUC@5'] for r in runs):.1f} | "
+                  f"{1000 * statistics.median(s for r in runs for s in r[1]):.0f} |", flush=True)
+    finally:
+        kornia_fn.ransac.NOISE_SCALES = default
 
 
 def main() -> None:
@@ -58,15 +94,17 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=40, help="validation pairs (default 40)")
     parser.add_argument("--weights", default="any", help="shipped weights: any or sift")
     parser.add_argument("--val", default=None, help="an OANet file to tune on (default: a fresh seed-1000 split)")
-    parser.add_argument("--grid", choices=["first", "refined", "inlier", "all"], default="all",
+    parser.add_argument("--grid", choices=["first", "refined", "inlier", "support", "all"], default="all",
                         help="which settings: the first grid, the one with the final refinement, the one with the "
-                             "inlier refinement, or all")
+                             "inlier refinement, all three, or the final refinement's support in noise scales")
+    parser.add_argument("--noise-px", nargs=2, type=float, default=None, metavar=("LOW", "HIGH"),
+                        help="keypoint noise range of the generated split in pixels (default SyntheticConfig's)")
     parser.add_argument("--seeds", type=int, default=1, help="sampling seeds per setting, results averaged (default 1)")
     parser.add_argument("--poselib", action="store_true",
                         help="also PoseLib on the network's inliers (the external post-processing to match)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    path = validation_split(args.val, args.pairs)
+    path = validation_split(args.val, args.pairs, args.noise_px)
     fn = FNFilter(pretrained=args.weights)
     pairs = OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=args.pairs)
     names = filter_side_info(pairs.side_info)
@@ -78,6 +116,9 @@ def main() -> None:
             focal = mean_focal(pair["K0"][None].double(), pair["K1"][None].double())
             data.append((pair["xs"][None].double(), logits_to_weights(logits).double(), pair["R"][None].double(),
                          pair["t"][None].double(), focal))
+    if args.grid == "support":
+        _support_grid(data, args.seeds)
+        return
     inlier = [(h, 1.0, lo, 0.01, it, second, k, each) for h, lo, it, second, k, each in INLIER_GRID]
     grid = [(*setting, 0, 1, 0) for setting in GRID + REFINED_GRID]
     grid = {"first": grid[:len(GRID)], "refined": grid[len(GRID):], "inlier": inlier, "all": grid + inlier}[args.grid]
@@ -102,13 +143,8 @@ def main() -> None:
                                         refinement_iterations=refinement, inlier_refinement_iterations=second,
                                         local_optimization_candidates=candidates,
                                         candidate_refinement_iterations=each, seed=seed)
-            errors = []
-            for xs, weights, R, t, focal in data:
-                begin = time.perf_counter()
-                fit = config(xs[..., :2], xs[..., 2:], weights, None, focal=focal)
-                seconds.append(time.perf_counter() - begin)
-                errors.append(pose_error(fit.R, fit.t, R, t))
-            summary = evaluate_poses(torch.cat(errors))
+            summary, spent = _scores(config, data)
+            seconds += spent
             maps.append(summary["mAP@5"])
             aucs.append(summary["AUC@5"])
         print(f"| {hypotheses} | {power} | {rounds} | {share} | {refinement} | {second} | {candidates} | {each} | {100 * statistics.mean(maps):.1f} | "

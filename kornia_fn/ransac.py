@@ -43,9 +43,12 @@ STEP_TOLERANCE = 1e-8
 #: optimization of the best candidates then works on (pairs x ``local_optimization_candidates``) rows at once.
 MAX_SCORED_ELEMENTS = 2**23
 
-#: The final refinement (``inlier_refinement_iterations``) fits the pose to every valid correspondence within this
-#: many thresholds of the refined model (chosen on the synthetic validation split among 1, 2 and 3).
+#: The final refinement (``inlier_refinement_iterations``) fits the pose to every valid correspondence within at most
+#: this many thresholds of the refined model (chosen on the synthetic validation split among 1, 2 and 3) ...
 INLIER_REFINEMENT_FACTOR = 3.0
+
+#: ... and within at least one threshold: within this many noise scales (:func:`_noise_scale`) where that is less.
+NOISE_SCALES = 3.0
 
 
 class GuidedRansacResult(NamedTuple):
@@ -502,6 +505,25 @@ def refine_pose(
     return R, t[..., None]
 
 
+def _noise_scale(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, valid: torch.Tensor,
+                 thr: torch.Tensor) -> torch.Tensor:
+    """Robust standard deviation ``(B,)`` of the Sampson distances under ``E`` of the ``valid`` correspondences
+    within :data:`INLIER_REFINEMENT_FACTOR` thresholds: 1.4826 times their median (NaN where there are none)."""
+    E_safe, _ = _with_identity(E)
+    d = _sampson(x0, x1, E_safe[:, None])[:, 0].sqrt()
+    near = valid & (d <= INLIER_REFINEMENT_FACTOR * thr[:, None])
+    return 1.4826 * torch.where(near, d, torch.full_like(d, float("nan"))).nanmedian(dim=1).values
+
+
+def _support_factor(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, valid: torch.Tensor,
+                    thr: torch.Tensor) -> torch.Tensor:
+    """How many thresholds ``(B,)`` around ``E`` the final refinement fits: :data:`NOISE_SCALES` noise scales,
+    between 1 and :data:`INLIER_REFINEMENT_FACTOR`. With fine keypoints the correspondences a few thresholds away
+    are near misses that bias the fit; with coarse ones they are true matches."""
+    factor = NOISE_SCALES * _noise_scale(x0, x1, E, valid, thr) / thr
+    return torch.nan_to_num(factor, nan=INLIER_REFINEMENT_FACTOR).clamp(1.0, INLIER_REFINEMENT_FACTOR)
+
+
 def _refined_essential(
     x0: torch.Tensor,
     x1: torch.Tensor,
@@ -509,17 +531,17 @@ def _refined_essential(
     valid: torch.Tensor,
     thr: torch.Tensor,
     iterations: int,
-    within: Optional[float] = None,
+    within: Optional[torch.Tensor] = None,
 ) -> torch.Tensor:
     """``E`` refined by :func:`refine_pose` from its pose (cheirality on its inliers), ``E`` itself where that fails.
 
-    The pose is fitted to the ``valid`` correspondences, or, with ``within``, to those of them whose Sampson
-    distance under ``E`` is at most ``within`` thresholds."""
+    The pose is fitted to the ``valid`` correspondences, or, with ``within`` ``(B,)``, to those of them whose
+    Sampson distance under ``E`` is at most ``within`` thresholds."""
     thr2 = thr**2
     E_safe, finite = _with_identity(E)
     d2 = _sampson(x0, x1, E_safe[:, None])[:, 0]
     R, t, count = pose_from_essential(E_safe, x0, x1, mask=valid & (d2 <= thr2[:, None]))
-    support = valid if within is None else valid & (d2 <= within**2 * thr2[:, None])
+    support = valid if within is None else valid & (d2 <= ((within * thr) ** 2)[:, None])
     R, t = refine_pose(x0, x1, R, t, support, thr, iterations)
     refined = essential_from_pose(R, t)
     use = finite & (count > 0) & torch.isfinite(refined.flatten(1)).all(dim=1)
@@ -624,9 +646,11 @@ def guided_ransac(
        with a Cauchy loss of the Sampson residuals over the whole scoring set, scale :math:`\tau`
        (PoseLib's final refinement), kept only where it does not lower the MSAC score.
     6. **Inlier refinement** (``inlier_refinement_iterations > 0``): :func:`refine_pose` again, now on every valid
-       correspondence within :data:`INLIER_REFINEMENT_FACTOR` thresholds of the model, whatever its weight: the
-       network's false positives far from the model drop out (a Cauchy loss still pulls towards them) and true
-       matches it rejected take part.
+       correspondence within :math:`\rho` of the model, whatever its weight: the network's false positives far from
+       the model drop out (a Cauchy loss still pulls towards them) and true matches it rejected take part. The
+       radius follows the pair's noise: :data:`NOISE_SCALES` times the robust standard deviation :math:`\hat\sigma`
+       (1.4826 times the median) of the scoring set's Sampson distances within
+       :data:`INLIER_REFINEMENT_FACTOR` thresholds, kept in :math:`[\tau, 3\tau]`.
     7. **Pose**: :func:`kornia_fn.geometry.pose_from_essential`, cheirality on the inliers.
 
     A pair is not ``valid`` (NaN ``E``, ``R``, ``t``; no inliers; score 0) when it has fewer valid correspondences
@@ -706,7 +730,7 @@ def guided_ransac(
                                      _refined_essential(q0, q1, E, kept, thr, int(refinement_iterations)), kept, thr2)
         if int(inlier_refinement_iterations) > 0:
             E = _refined_essential(p0, p1, E, valid, thr, int(inlier_refinement_iterations),
-                                   within=INLIER_REFINEMENT_FACTOR)
+                                   within=_support_factor(q0, q1, E, kept, thr))
             score = _msac_score(_sampson(q0, q1, torch.nan_to_num(E)[:, None]), kept, thr2)[:, 0]
     return _finish(p0, p1, E, score, scoring, enough, thr2, size, x0.dtype)
 

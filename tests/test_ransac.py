@@ -358,3 +358,53 @@ def test_pose_jacobian_matches_finite_differences(two_view):
         numeric = (_sampson_residuals(g["x0"], x1, essential_from_pose(*plus))
                    - _sampson_residuals(g["x0"], x1, essential_from_pose(*minus))) / (2 * h)
         assert torch.allclose(J[..., k], numeric, rtol=1e-5, atol=1e-9), k
+
+
+def _noisy_both(g: dict, sigma: float, seed: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    return tuple(x + sigma * torch.randn(x.shape, generator=gen, dtype=x.dtype) for x in (g["x0"], g["x1"]))
+
+
+@pytest.mark.parametrize("share", [0.5, 1.0])
+def test_noise_scale_recovers_the_keypoint_noise(two_view, share):
+    """With the same noise in both images the Sampson distance is, to first order, that noise along one line."""
+    from kornia_fn.ransac import _noise_scale
+
+    g = two_view(batch=2, n=2000, seed=5, outliers=0.5)
+    x0, x1 = _noisy_both(g, share * THRESHOLD)
+    E = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1))
+    thr = torch.full((2,), THRESHOLD, dtype=torch.float64)
+    sigma = _noise_scale(x0, x1, E, torch.ones(2, 2000, dtype=torch.bool), thr)
+    assert ((sigma / (share * THRESHOLD) - 1).abs() < 0.1).all(), sigma
+
+
+def test_support_follows_the_noise_between_one_and_three_thresholds(two_view):
+    from kornia_fn.ransac import INLIER_REFINEMENT_FACTOR, _support_factor
+
+    g = two_view(batch=1, n=1000, seed=5)
+    E = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1))
+    thr, valid = torch.full((1,), THRESHOLD, dtype=torch.float64), torch.ones(1, 1000, dtype=torch.bool)
+    factors = [float(_support_factor(*_noisy_both(g, share * THRESHOLD), E, valid, thr)) for share in (0.1, 0.5, 2.0)]
+    assert factors[0] == 1.0 and factors[2] == INLIER_REFINEMENT_FACTOR
+    assert 1.3 < factors[1] < 1.7  # three noise scales of half a threshold
+    nothing_near = float(_support_factor(g["x0"], g["x1"], E, torch.zeros_like(valid), thr))
+    assert nothing_near == INLIER_REFINEMENT_FACTOR
+
+
+def test_with_fine_keypoints_near_misses_stay_out_of_the_final_refinement(two_view, monkeypatch):
+    """Fine keypoints (0.1 threshold of noise) and, on one side of the image, near misses about two thresholds off
+    that the network rejected: a fixed three-threshold support lets them bias the pose, the noise-scaled one not."""
+    import kornia_fn.ransac as ransac
+
+    g = two_view(batch=3, n=400, seed=8)
+    x0, x1 = _noisy_both(g, 0.1 * THRESHOLD)
+    E = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1))
+    line = (E @ torch.cat([x0, torch.ones_like(x0[..., :1])], dim=-1).mT).mT[..., :2]
+    miss = (x0[..., 0] > 0.2) & (torch.arange(400) % 2 == 0)
+    x1 = torch.where(miss[..., None], x1 + 2.8 * THRESHOLD * torch.nn.functional.normalize(line, dim=-1), x1)
+    weights = (~miss).to(torch.float64)
+    options = dict(threshold=THRESHOLD, num_hypotheses=32, refinement_iterations=20, inlier_refinement_iterations=10)
+    adaptive = rotation_error(guided_ransac(x0, x1, weights, **options).R, g["R"])
+    monkeypatch.setattr(ransac, "NOISE_SCALES", 1e9)  # always INLIER_REFINEMENT_FACTOR thresholds
+    fixed = rotation_error(guided_ransac(x0, x1, weights, **options).R, g["R"])
+    assert adaptive.sum() < 0.5 * fixed.sum(), (adaptive, fixed)
