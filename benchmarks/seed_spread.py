@@ -19,12 +19,10 @@ from typing import Callable
 
 import torch
 
-from kornia_fn import FNFilter
-from kornia_fn.data.oanet import OANetPairs, filter_side_info
 from kornia_fn.metrics import evaluate_poses, pose_error
-from kornia_fn.model import logits_to_weights
 from kornia_fn.ransac import GuidedRansacConfig
-from kornia_fn.robust import mean_focal, relative_pose
+from kornia_fn.robust import relative_pose
+from tune_guided import network_outputs
 
 def _pose(result) -> tuple[torch.Tensor, torch.Tensor]:
     return result.R, result.t
@@ -40,22 +38,6 @@ METHODS: dict[str, Fit] = {
     "PoseLib on all matches": lambda xs, w, focal, seed: _pose(relative_pose(
         xs[..., :2], xs[..., 2:], "poselib", focal=focal, seed=seed)),
 }
-
-
-def network_outputs(path: str, weights: str, max_pairs: int | None) -> list[tuple]:
-    """``(xs, weights, R, t, focal)`` of every pair, the network run once per pair (float64 for the fits)."""
-    fn = FNFilter(pretrained=weights)
-    pairs = OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=max_pairs)
-    names = filter_side_info(pairs.side_info)
-    data = []
-    with torch.inference_mode():
-        for pair in pairs:
-            side = pair["side"][None][..., [names.index(n) for n in fn.side_info]] if fn.side_info else None
-            logits = fn.model(pair["xs"][None], side, None)["logits"][-1]
-            focal = mean_focal(pair["K0"][None].double(), pair["K1"][None].double())
-            data.append((pair["xs"][None].double(), logits_to_weights(logits).double(), pair["R"][None].double(),
-                         pair["t"][None].double(), focal))
-    return data
 
 
 def spread(fit: Fit, data: list[tuple], seeds: int) -> dict[str, list[float]]:

@@ -62,6 +62,22 @@ def validation_split(path: str | None, pairs: int, noise_px: tuple[float, float]
     return path
 
 
+def network_outputs(path: str, weights: str, max_pairs: int | None) -> list[tuple]:
+    """``(xs, weights, R, t, focal)`` of every pair, the shipped network run once per pair (float64 for the fits)."""
+    fn = FNFilter(pretrained=weights)
+    pairs = OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=max_pairs)
+    names = filter_side_info(pairs.side_info)
+    data = []
+    with torch.inference_mode():
+        for pair in pairs:
+            side = pair["side"][None][..., [names.index(n) for n in fn.side_info]] if fn.side_info else None
+            logits = fn.model(pair["xs"][None], side, None)["logits"][-1]
+            focal = mean_focal(pair["K0"][None].double(), pair["K1"][None].double())
+            data.append((pair["xs"][None].double(), logits_to_weights(logits).double(), pair["R"][None].double(),
+                         pair["t"][None].double(), focal))
+    return data
+
+
 def _scores(config: GuidedRansacConfig, data: list) -> tuple[dict, list[float]]:
     """Summary (kornia_fn.metrics) and seconds per pair of ``config`` on the prepared pairs."""
     errors, seconds = [], []
@@ -105,17 +121,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     path = validation_split(args.val, args.pairs, args.noise_px)
-    fn = FNFilter(pretrained=args.weights)
-    pairs = OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=args.pairs)
-    names = filter_side_info(pairs.side_info)
-    data = []
-    with torch.inference_mode():
-        for pair in pairs:
-            side = pair["side"][None][..., [names.index(n) for n in fn.side_info]] if fn.side_info else None
-            logits = fn.model(pair["xs"][None], side, None)["logits"][-1]
-            focal = mean_focal(pair["K0"][None].double(), pair["K1"][None].double())
-            data.append((pair["xs"][None].double(), logits_to_weights(logits).double(), pair["R"][None].double(),
-                         pair["t"][None].double(), focal))
+    data = network_outputs(path, args.weights, args.pairs)
     if args.grid == "support":
         _support_grid(data, args.seeds)
         return

@@ -1,6 +1,7 @@
 """benchmarks/seed_spread.py: every seed is scored, and the methods it runs take the pairs as prepared."""
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import torch
@@ -8,6 +9,7 @@ import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "seed_spread.py"
+sys.path.insert(0, str(SCRIPT.parent))  # the script imports its sibling tune_guided, as when run from benchmarks/
 spec = importlib.util.spec_from_file_location("seed_spread", SCRIPT)
 spread_script = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(spread_script)
