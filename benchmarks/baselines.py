@@ -3,7 +3,7 @@
     python benchmarks/baselines.py                          # 100 test-split pairs of 2000 matches
     python benchmarks/baselines.py --pairs 10 --methods usac poselib --protocols strong
 
-Every method of :func:`kornia_fn.robust.relative_pose_from_pixels` runs on the same synthetic pairs (the project's
+Every method of :func:`kornia_fn.ransac.relative_pose_from_pixels` runs on the same synthetic pairs (the project's
 generator, the test split's seed, pixel keypoints and intrinsics), one pair per call, and is scored by
 :mod:`kornia_fn.metrics` (mAP@5, AUC@5 of the pose error). Reported per method and protocol: the scores, the
 median wall time per pair, the pairs that failed (``valid`` False after the retries) and the pairs that needed a
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from kornia_fn.metrics import evaluate_poses, pose_error
-from kornia_fn.robust import POSE_METHODS, PROTOCOLS, relative_pose_from_pixels
+from kornia_fn.ransac import POSE_METHODS, PROTOCOLS, relative_pose_from_pixels
 
 #: The test split's seed (training.data.SPLIT_SEED_OFFSETS["test"] with the default seed 0).
 TEST_SEED = 2000

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from kornia_fn import FNFilter
-from kornia_fn.fundamental import guided_ransac_fundamental
+from kornia_fn.ransac import guided_ransac_fundamental
 from kornia_fn.geometry import LABEL_THRESHOLD, essential_from_pose
 from kornia_fn.matching import approximate_intrinsics
 from kornia_fn.metrics import classification_metrics_per_pair, fundamental_error
@@ -188,13 +188,13 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument("--out", type=Path, help="also write the JSON summary here")
     parser.add_argument("--focal-factor", type=float,
                         help="an experiment: F mode's normalization focal as a multiple of the larger image side "
-                             "(kornia_fn.fundamental.NORMALIZATION_FOCAL_FACTOR, default 1.2)")
+                             "(kornia_fn.intrinsics.NORMALIZATION_FOCAL_FACTOR, default 1.2)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.focal_factor is not None:
-        import kornia_fn.fundamental
+        import kornia_fn.intrinsics
 
-        kornia_fn.fundamental.NORMALIZATION_FOCAL_FACTOR = args.focal_factor
+        kornia_fn.intrinsics.NORMALIZATION_FOCAL_FACTOR = args.focal_factor
     if args.synthetic is not None:
         pairs = synthetic_pairs(args.synthetic, args.seed)
     else:

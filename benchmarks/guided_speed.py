@@ -4,7 +4,7 @@
 
 For every pair of an OANet file (default: a fresh seed-1000 validation split) the shipped ``any`` network's forward plus
 :class:`kornia_fn.ransac.GuidedRansacConfig` (its defaults, and the previous default) and ``cv2.findEssentialMat(USAC_MAGSAC, 1 px, 0.99999, 10,000)`` on all matches
-(:func:`kornia_fn.robust.relative_pose`) run one after the other, in alternating order, so that a change of the
+(:func:`kornia_fn.ransac.relative_pose`) run one after the other, in alternating order, so that a change of the
 machine's load affects all alike. Prints the median time per pair, its ratio to MAGSAC++'s, mAP@5 and AUC@5.
 """
 
@@ -20,8 +20,8 @@ from kornia_fn import FNFilter
 from kornia_fn.data.oanet import OANetPairs
 from kornia_fn.metrics import evaluate_poses, pose_error
 from kornia_fn.model import logits_to_weights
-from kornia_fn.ransac import GuidedRansacConfig
-from kornia_fn.robust import mean_focal, relative_pose
+from kornia_fn.intrinsics import mean_focal
+from kornia_fn.ransac import GuidedRansacConfig, relative_pose
 from tune_guided import validation_split
 
 SETTINGS = {

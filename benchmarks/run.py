@@ -147,7 +147,7 @@ def _work(spec: dict) -> tuple[Callable[[], Any], dict]:
     torch.manual_seed(0)
     from kornia_fn import FNFilter, FNNet
     from kornia_fn.losses import FNNetLoss
-    from kornia_fn.robust import robust_pose
+    from kornia_fn.ransac import relative_pose
 
     kind, n, batch = spec["kind"], spec["n"], spec["batch"]
     model_kwargs = spec.get("model", {})
@@ -199,7 +199,8 @@ def _work(spec: dict) -> tuple[Callable[[], Any], dict]:
         def work():
             with torch.inference_mode():
                 logits = net(xs, side)["logits"][-1]
-            return robust_pose(xs[..., :2].cpu(), xs[..., 2:].cpu(), (logits > 0).cpu(), method=spec.get("robust", "ransac"))
+            return relative_pose(xs[..., :2].cpu(), xs[..., 2:].cpu(), spec.get("robust", "ransac"), (logits > 0).cpu(),
+                                 protocol="paper")
     elif kind == "oanet_code":
         # OANet's published network (its own eight-point and residual included), on the same input as "forward".
         published = _oanet_code().load_oanet(spec["path"], device)
@@ -212,7 +213,7 @@ def _work(spec: dict) -> tuple[Callable[[], Any], dict]:
         x0, x1 = xs[..., :2].cpu(), xs[..., 2:].cpu()  # all matches
 
         def work():
-            return robust_pose(x0, x1, method=kind)
+            return relative_pose(x0, x1, kind, protocol="paper")
     elif kind == "train_step":
         net.train()
         loss = FNNetLoss(essential_warmup_steps=0)

@@ -20,8 +20,7 @@ from typing import Callable
 import torch
 
 from kornia_fn.metrics import evaluate_poses, pose_error
-from kornia_fn.ransac import GuidedRansacConfig
-from kornia_fn.robust import relative_pose
+from kornia_fn.ransac import GuidedRansacConfig, relative_pose
 from tune_guided import network_outputs
 
 def _pose(result) -> tuple[torch.Tensor, torch.Tensor]:

@@ -7,7 +7,7 @@
     python benchmarks/tune_guided.py --pairs 100 --grid inlier --seeds 2 \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the inlier step
     python benchmarks/tune_guided.py --pairs 100 --grid support --seeds 2 \
-        --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that chose NOISE_SCALES,
+        --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that chose noise_scales,
     python benchmarks/tune_guided.py --pairs 100 --grid support --seeds 2 --noise-px 0.2 0.6   # with this one
     python benchmarks/tune_guided.py --pairs 100 --weights sift
 
@@ -24,14 +24,13 @@ import time
 
 import torch
 
-import kornia_fn.ransac
 from kornia_fn import FNFilter
 from kornia_fn.data.oanet import OANetPairs, filter_side_info
 from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 from kornia_fn.metrics import evaluate_poses, pose_error
 from kornia_fn.model import logits_to_weights
-from kornia_fn.ransac import GuidedRansacConfig
-from kornia_fn.robust import mean_focal, relative_pose
+from kornia_fn.intrinsics import mean_focal
+from kornia_fn.ransac import GuidedRansacConfig, relative_pose
 
 #: (hypotheses, sampling power, local optimization rounds, uniform share, refinement iterations): the first grid
 #: (without the final refinement) chose 512 / 1 / 10 / 1 %; the second grid added the refinement.
@@ -44,7 +43,7 @@ GRID = [(128, 8.0, 3, 0.05, 0), (128, 1.0, 3, 0.05, 0), (512, 1.0, 3, 0.05, 0), 
 INLIER_GRID = [(256, 10, 40, 0, 1, 0), (256, 10, 40, 10, 1, 0), (256, 3, 20, 10, 1, 0), (128, 10, 20, 10, 1, 0),
                (128, 3, 40, 10, 1, 0), (128, 3, 40, 10, 8, 0), (128, 3, 40, 10, 4, 10), (128, 3, 40, 10, 8, 10),
                (128, 3, 40, 10, 8, 20), (128, 3, 40, 10, 16, 10), (128, 3, 40, 10, 16, 5), (128, 3, 40, 10, 32, 5)]
-#: kornia_fn.ransac.NOISE_SCALES: the final refinement's support in noise scales, between 1 and 3 thresholds (inf:
+#: GuidedRansacConfig.noise_scales: the final refinement's support in noise scales, between 1 and 3 thresholds (inf:
 #: always 3 thresholds, the step before the support followed the noise).
 SUPPORT_GRID = [float("inf"), 2.0, 2.5, 3.0]
 REFINED_GRID = [(512, 1.0, 10, 0.01, 20), (512, 1.0, 10, 0.01, 40), (256, 1.0, 10, 0.01, 20), (256, 1.0, 10, 0.01, 40),
@@ -90,19 +89,14 @@ def _scores(config: GuidedRansacConfig, data: list) -> tuple[dict, list[float]]:
 
 
 def _support_grid(data: list, seeds: int) -> None:
-    """The default config at every NOISE_SCALES of :data:`SUPPORT_GRID`."""
+    """The default config at every ``noise_scales`` of :data:`SUPPORT_GRID`."""
     print("| noise scales | mAP@5 | AUC@5 | ms / pair |")
     print("|---|---|---|---|")
-    default = kornia_fn.ransac.NOISE_SCALES
-    try:
-        for scales in SUPPORT_GRID:
-            kornia_fn.ransac.NOISE_SCALES = scales
-            runs = [_scores(GuidedRansacConfig(seed=seed), data) for seed in range(seeds)]
-            print(f"| {scales} | {100 * statistics.mean(r[0]['mAP@5'] for r in runs):.1f} | "
-                  f"{100 * statistics.mean(r[0]['AUC@5'] for r in runs):.1f} | "
-                  f"{1000 * statistics.median(s for r in runs for s in r[1]):.0f} |", flush=True)
-    finally:
-        kornia_fn.ransac.NOISE_SCALES = default
+    for scales in SUPPORT_GRID:
+        runs = [_scores(GuidedRansacConfig(noise_scales=scales, seed=seed), data) for seed in range(seeds)]
+        print(f"| {scales} | {100 * statistics.mean(r[0]['mAP@5'] for r in runs):.1f} | "
+              f"{100 * statistics.mean(r[0]['AUC@5'] for r in runs):.1f} | "
+              f"{1000 * statistics.median(s for r in runs for s in r[1]):.0f} |", flush=True)
 
 
 def main() -> None:

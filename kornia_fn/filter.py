@@ -1,7 +1,7 @@
 """`FNFilter`: FN-Net as a drop-in filter for Kornia's matchers, dict in, dict out.
 
 The input is one dict, in one of three layouts, with the pixel intrinsics ``K0``, ``K1`` of both cameras (or,
-for uncalibrated images, without them: the fundamental-matrix mode of :mod:`kornia_fn.fundamental`):
+for uncalibrated images, without them: the fundamental-matrix mode of :mod:`kornia_fn.ransac.fundamental`):
 
 - a matching dict of :class:`kornia.feature.LoFTR` / :class:`kornia.feature.LocalFeatureMatcher` /
   :func:`kornia_fn.matching.sift_matches`: ``keypoints0``, ``keypoints1`` ``(M, 2)`` and ``batch_indexes``
@@ -24,12 +24,6 @@ from torch import nn
 
 from .checks import check_batch_indexes, check_intrinsics, check_keypoints, check_side
 from .errors import InputError, InputKeyError, InputTypeError
-from .fundamental import (
-    extent_intrinsics,
-    fundamental_from_normalized,
-    guided_ransac_fundamental_from_config,
-    image_size_intrinsics,
-)
 from .geometry import (
     MIN_CORRESPONDENCES,
     eight_point_is_degenerate,
@@ -38,8 +32,8 @@ from .geometry import (
 )
 from .model import FNNet, logits_to_weights
 from .pretrained import load_checkpoint
-from .ransac import GuidedRansacConfig
-from .robust import mean_focal
+from .intrinsics import extent_intrinsics, image_size_intrinsics, mean_focal
+from .ransac import FundamentalRansacConfig, GuidedRansacConfig, fundamental_from_normalized
 
 __all__ = ["FNFilter", "MODES", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter"]
 
@@ -158,7 +152,7 @@ class FNFilter(nn.Module):
             for pretrained weights, ``None`` otherwise.
         mode: what to estimate, one of :data:`MODES`. ``"essential"``: ``E``, ``F``, ``R``, ``t`` from the
             intrinsics ``K0``, ``K1`` (an input without them is an error). ``"fundamental"``: uncalibrated images,
-            only ``F`` in pixels (:mod:`kornia_fn.fundamental`; ``K0``, ``K1`` are ignored if given). ``"auto"``
+            only ``F`` in pixels (:mod:`kornia_fn.ransac.fundamental`; ``K0``, ``K1`` are ignored if given). ``"auto"``
             (default): essential when the input has ``K0`` and ``K1``, fundamental when it has neither.
         **model_kwargs: passed to :class:`~kornia_fn.model.FNNet` when neither ``model`` nor a checkpoint is
             given.
@@ -181,9 +175,9 @@ class FNFilter(nn.Module):
         intrinsics there is no pose). The keypoints are normalized by pseudo-intrinsics from the image sizes
         ``image_size0``, ``image_size1`` (``(width, height)``, shape ``(2,)`` or ``(B, 2)``) or ``hw0``, ``hw1``
         (``(height, width)``), else from the keypoints' bounding box
-        (:func:`~kornia_fn.fundamental.image_size_intrinsics`, :func:`~kornia_fn.fundamental.extent_intrinsics`);
+        (:func:`~kornia_fn.intrinsics.image_size_intrinsics`, :func:`~kornia_fn.intrinsics.extent_intrinsics`);
         ``F`` is in pixels, unit Frobenius norm, :math:`u_1^\top F u_0 = 0`; the robust step is
-        :func:`~kornia_fn.fundamental.guided_ransac_fundamental` (the same settings, eight-point samples, Sampson
+        :func:`~kornia_fn.ransac.guided_ransac_fundamental` (the same settings, eight-point samples, Sampson
         distance in pixels) and ``robust=None`` gives the network's own differentiable weighted eight-point on F.
 
     Shape:
@@ -473,7 +467,7 @@ class FNFilter(nn.Module):
             return fundamental_from_normalized(F_normalized, K0, K1), logits_to_weights(logits) > 0
         with torch.no_grad():
             weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
-            fit = guided_ransac_fundamental_from_config(self.robust, keypoints0, keypoints1, weights, mask)
+            fit = FundamentalRansacConfig.like(self.robust)(keypoints0, keypoints1, weights, mask)
         return fit.F.to(F_normalized.dtype), fit.inliers & fit.valid[:, None]
 
     @staticmethod

@@ -9,7 +9,8 @@ import torch
 
 from kornia_fn import FNFilter
 from kornia_fn.errors import InputError
-from kornia_fn.fundamental import extent_intrinsics, guided_ransac_fundamental, image_size_intrinsics
+from kornia_fn.intrinsics import extent_intrinsics, image_size_intrinsics, intrinsics_matrix
+from kornia_fn.ransac import FundamentalRansacConfig, guided_ransac_fundamental
 from kornia_fn.geometry import essential_from_pose
 from kornia_fn.metrics import epipolar_line_distance, fundamental_error
 
@@ -58,7 +59,7 @@ def test_guided_ransac_fundamental_rejects_outliers():
     g = torch.Generator().manual_seed(1)
     outliers = torch.rand(100, 2, generator=g, dtype=torch.float64) * torch.tensor(SIZE, dtype=torch.float64)
     kp0, kp1 = torch.cat([u0, outliers]), torch.cat([u1, outliers.flip(0)])
-    fit = guided_ransac_fundamental(kp0[None], kp1[None], torch.ones(1, 250, dtype=torch.float64), threshold_px=1.0)
+    fit = guided_ransac_fundamental(kp0[None], kp1[None], torch.ones(1, 250, dtype=torch.float64))
     assert bool(fit.valid[0]) and same_up_to_scale(fit.F[0], F_gt) < 1e-6
     assert fit.inliers[0, :150].all() and fit.inliers[0, 150:].float().mean() < 0.05
 
@@ -194,6 +195,28 @@ def test_pseudo_intrinsics():
     kp = torch.tensor([[[10.0, 20.0], [110.0, 70.0], [1e9, 1e9]]])
     K = extent_intrinsics(kp, torch.tensor([[True, True, False]]))
     assert K[0, :2, 2].tolist() == [60.0, 45.0] and K[0, 0, 0].item() == pytest.approx(120.0)
+
+
+def test_intrinsics_matrix_places_focal_and_principal_point():
+    fx, fy = torch.tensor([500.0, 700.0], dtype=torch.float64), torch.tensor([510.0, 710.0], dtype=torch.float64)
+    K = intrinsics_matrix(fx, fy, torch.tensor([320.0, 330.0], dtype=torch.float64), torch.tensor(240.0))
+    expected = torch.tensor([[[500.0, 0.0, 320.0], [0.0, 510.0, 240.0], [0.0, 0.0, 1.0]],
+                             [[700.0, 0.0, 330.0], [0.0, 710.0, 240.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    assert K.dtype == torch.float64 and torch.equal(K, expected)
+
+
+def test_fundamental_config_runs_the_estimator_with_its_settings():
+    u0, u1, _ = scene(150)
+    g = torch.Generator().manual_seed(2)
+    outliers = torch.rand(100, 2, generator=g, dtype=torch.float64) * torch.tensor(SIZE, dtype=torch.float64)
+    kp0, kp1 = torch.cat([u0, outliers])[None], torch.cat([u1, outliers.flip(0)])[None]
+    weights = torch.ones(1, 250, dtype=torch.float64)
+    config = FundamentalRansacConfig(threshold_px=3.0, num_hypotheses=64)
+    by_call = config(kp0, kp1, weights)
+    assert torch.equal(by_call.F, guided_ransac_fundamental(kp0, kp1, weights, config=config).F)
+    assert by_call.num_inliers[0] >= guided_ransac_fundamental(kp0, kp1, weights).num_inliers[0]  # 3 px against 1 px
+    with pytest.raises(InputError, match="config must be a FundamentalRansacConfig"):
+        guided_ransac_fundamental(kp0, kp1, weights, config={"num_hypotheses": 64})
 
 
 def test_fundamental_error_metric():

@@ -32,7 +32,7 @@ from kornia_fn.matching import (
 )
 from kornia_fn.metrics import pose_error, rotation_error
 from conftest import TEMPLE
-from kornia_fn.robust import robust_pose
+from kornia_fn.ransac import relative_pose as robust_relative_pose
 
 TINY = dict(channels=16, clusters=4, depth=2, level2_blocks=1)
 SCALE = 0.5  # 640 x 480 -> 320 x 240 keeps the tests fast
@@ -224,9 +224,9 @@ def test_sift_on_temple_neighbours_hits_the_ground_truth_geometry(features: str)
     good = (matches["ratio"] < 0.8) & (matches["mutual"] > 0)
     assert float((ys[good] < 1e-4).double().mean()) > max(0.5, share)
     # RANSAC on those recovers the ground-truth pose: coordinates, normalization and conventions agree.
-    R_est, t_est, _, success = robust_pose(x0, x1, mask=good[None])
-    assert bool(success[0])
-    assert float(pose_error(R_est, t_est, R[None], t[None].reshape(1, 3))[0]) < 5.0
+    fit = robust_relative_pose(x0, x1, "ransac", good[None], protocol="paper")
+    assert bool(fit.valid[0])
+    assert float(pose_error(fit.R, fit.t, R[None], t[None].reshape(1, 3))[0]) < 5.0
 
 
 def test_sift_features_reuse_one_module_and_fnfilter_one_liner() -> None:

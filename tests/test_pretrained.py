@@ -33,7 +33,7 @@ def test_temple_neighbours_pose_under_5_degrees(pair):
     from kornia_fn.io import read_image, read_middlebury_par, relative_pose
     from kornia_fn.matching import opencv_sift_matches
     from kornia_fn.metrics import pose_error
-    from kornia_fn.robust import robust_pose
+    from kornia_fn.ransac import relative_pose as robust_relative_pose
 
     cameras = read_middlebury_par(TEMPLE / "templeSR_par.txt")
     a, b = cameras[pair[0]], cameras[pair[1]]
@@ -47,9 +47,9 @@ def test_temple_neighbours_pose_under_5_degrees(pair):
 
     x0 = normalize_keypoints(m["keypoints0"][None], K0[None])
     x1 = normalize_keypoints(m["keypoints1"][None], K1[None])
-    R, t, _, ok = robust_pose(x0, x1, out["network_inliers"][None], method="ransac")
-    error = float(pose_error(R, t, R_gt[None].float(), t_gt.reshape(1, 3, 1).float())[0])
-    assert ok.all() and error < 5.0, error
+    fit = robust_relative_pose(x0, x1, "ransac", out["network_inliers"][None], protocol="paper")
+    error = float(pose_error(fit.R, fit.t, R_gt[None].float(), t_gt.reshape(1, 3, 1).float())[0])
+    assert fit.valid.all() and error < 5.0, error
     own = float(pose_error(out["R"], out["t"], R_gt[None].float(), t_gt.reshape(1, 3, 1).float())[0])
     assert out["valid"].all() and own < 5.0, own  # the module's own pose: its guided robust step
 

@@ -2,23 +2,39 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
 from kornia.geometry.epipolar import sampson_epipolar_distance
 
+from kornia_fn.errors import InputError
 from kornia_fn.geometry import essential_from_pose
 from kornia_fn.metrics import rotation_error, translation_error
 from kornia_fn.ransac import (
+    FundamentalRansacConfig,
     GuidedRansacConfig,
-    _draw_samples,
-    _sampson_residuals,
     guided_ransac,
     refine_pose,
     sampling_probabilities,
 )
+from kornia_fn.ransac._core import _draw_samples
+from kornia_fn.ransac.refine import _sampson_residuals
 
 THRESHOLD = 1e-3  # 0.6 px at the fixture's focal of 600
+
+#: The plain search these tests were written for: one candidate, no Levenberg-Marquardt, the weights to the power
+#: 8 with a 5 % uniform share (the keyword defaults guided_ransac had before GuidedRansacConfig held every default).
+PLAIN = GuidedRansacConfig(uniform_share=0.05, sampling_power=8.0, refinement_iterations=0,
+                           inlier_refinement_iterations=0, local_optimization_candidates=1,
+                           candidate_refinement_iterations=0)
+
+
+def _guided(x0, x1, weights, mask=None, *, threshold, generator=None, **options):
+    """:func:`guided_ransac` with :data:`PLAIN` changed by ``options``."""
+    return guided_ransac(x0, x1, weights, mask, threshold=threshold, config=replace(PLAIN, **options),
+                         generator=generator)
 
 
 def _weights_towards_inliers(g: dict, seed: int = 0) -> torch.Tensor:
@@ -43,7 +59,7 @@ REFINED = {"local_optimization_rounds": 10, "refinement_iterations": 20, "inlier
 def test_recovers_known_geometry_with_outliers(two_view, sigma, max_error_deg, options):
     g = two_view(batch=3, n=200, seed=3, outliers=0.6)
     x1 = _noisy(g, sigma)
-    out = guided_ransac(g["x0"], x1, _weights_towards_inliers(g), threshold=THRESHOLD, num_hypotheses=32, **options)
+    out = _guided(g["x0"], x1, _weights_towards_inliers(g), threshold=THRESHOLD, num_hypotheses=32, **options)
     assert out.valid.all()
     assert (rotation_error(out.R, g["R"]) < max_error_deg).all()
     assert (translation_error(out.t, g["t"]) < max_error_deg).all()
@@ -61,7 +77,7 @@ def test_more_optimized_candidates_never_score_lower(two_view, iterations):
     """The best of four locally optimized candidates includes the one the single-candidate search optimizes."""
     g = two_view(batch=4, n=200, seed=6, outliers=0.7)
     x1, weights = _noisy(g, 1.0 / 600), _weights_towards_inliers(g)
-    scores = [guided_ransac(g["x0"], x1, weights, threshold=THRESHOLD, num_hypotheses=16,
+    scores = [_guided(g["x0"], x1, weights, threshold=THRESHOLD, num_hypotheses=16,
                             local_optimization_candidates=k, candidate_refinement_iterations=iterations).score
               for k in (1, 4)]
     assert (scores[1] >= scores[0] - 1e-9).all()
@@ -71,7 +87,7 @@ def test_the_inlier_refinement_brings_the_pose_closer(two_view):
     """Weights that keep the outliers positive put them in the scoring set, which pulls the Cauchy refinement (about
     0.03 degrees on the third pair here); refitting on the correspondences near the model removes part of that."""
     g = two_view(batch=3, n=200, seed=3, outliers=0.6)
-    errors = [rotation_error(guided_ransac(g["x0"], g["x1"], _weights_towards_inliers(g), threshold=THRESHOLD,
+    errors = [rotation_error(_guided(g["x0"], g["x1"], _weights_towards_inliers(g), threshold=THRESHOLD,
                                            num_hypotheses=32, local_optimization_rounds=10, refinement_iterations=20,
                                            inlier_refinement_iterations=second).R, g["R"])
               for second in (0, 10)]
@@ -79,7 +95,7 @@ def test_the_inlier_refinement_brings_the_pose_closer(two_view):
 
 
 def test_a_refinement_that_lowers_the_score_is_not_kept(two_view):
-    from kornia_fn.ransac import _msac_score, _sampson, _unless_worse
+    from kornia_fn.ransac._core import _msac_score, _sampson, _unless_worse
 
     g = two_view(batch=2, n=100, seed=3, outliers=0.5)
     E_true = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1))
@@ -96,7 +112,7 @@ def test_a_refinement_that_lowers_the_score_is_not_kept(two_view):
 
 def test_eight_point_solver_recovers_geometry(two_view):
     g = two_view(batch=2, n=200, seed=4, outliers=0.5)
-    out = guided_ransac(g["x0"], g["x1"], _weights_towards_inliers(g), threshold=THRESHOLD, solver="eight_point",
+    out = _guided(g["x0"], g["x1"], _weights_towards_inliers(g), threshold=THRESHOLD, solver="eight_point",
                         num_hypotheses=32)
     assert out.valid.all()
     assert (rotation_error(out.R, g["R"]) < 0.05).all()
@@ -108,7 +124,7 @@ def test_weights_that_point_at_inliers_beat_uniform_sampling(two_view):
     guided, uniform = 0, 0
     for seed in range(3):
         for weights, name in ((_weights_towards_inliers(g, seed), "guided"), (torch.ones_like(g["x0"][..., 0]), "uniform")):
-            out = guided_ransac(g["x0"], g["x1"], weights, threshold=THRESHOLD, num_hypotheses=8,
+            out = _guided(g["x0"], g["x1"], weights, threshold=THRESHOLD, num_hypotheses=8,
                                 local_optimization_rounds=0, seed=seed)
             hits = int(((rotation_error(out.R, g["R"]) < 0.1) & out.valid).sum())
             guided, uniform = (guided + hits, uniform) if name == "guided" else (guided, uniform + hits)
@@ -140,12 +156,12 @@ def test_sharper_power_concentrates_the_samples():
 def test_same_seed_same_result_and_generator_is_used(two_view):
     g = two_view(batch=2, n=120, seed=6, outliers=0.5)
     w = _weights_towards_inliers(g)
-    a = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0)
-    b = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0)
+    a = _guided(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0)
+    b = _guided(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0)
     assert torch.equal(a.E, b.E) and torch.equal(a.inliers, b.inliers)
-    c = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0,
+    c = _guided(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0,
                       generator=torch.Generator().manual_seed(7))
-    d = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0,
+    d = _guided(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=4, local_optimization_rounds=0,
                       generator=torch.Generator().manual_seed(7))
     assert torch.equal(c.E, d.E)
 
@@ -154,9 +170,9 @@ def test_batched_result_equals_per_pair_result(two_view):
     g = two_view(batch=3, n=150, seed=7, outliers=0.6)
     w = _weights_towards_inliers(g)
     thr = torch.tensor([1e-3, 2e-3, 1.5e-3], dtype=torch.float64)
-    batched = guided_ransac(g["x0"], g["x1"], w, threshold=thr, num_hypotheses=16)
+    batched = _guided(g["x0"], g["x1"], w, threshold=thr, num_hypotheses=16)
     for i in range(3):
-        single = guided_ransac(g["x0"][i:i + 1], g["x1"][i:i + 1], w[i:i + 1], threshold=float(thr[i]),
+        single = _guided(g["x0"][i:i + 1], g["x1"][i:i + 1], w[i:i + 1], threshold=float(thr[i]),
                                num_hypotheses=16)
         assert torch.allclose(batched.E[i], single.E[0], atol=1e-9)
         assert torch.equal(batched.inliers[i], single.inliers[0])
@@ -165,13 +181,13 @@ def test_batched_result_equals_per_pair_result(two_view):
 def test_padding_has_no_effect(two_view):
     g = two_view(batch=1, n=150, seed=8, outliers=0.6)
     w = _weights_towards_inliers(g)
-    plain = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=16)
+    plain = _guided(g["x0"], g["x1"], w, threshold=THRESHOLD, num_hypotheses=16)
     pad = 40
     junk = torch.full((1, pad, 2), float("nan"), dtype=torch.float64)
     x0, x1 = torch.cat([g["x0"], junk], 1), torch.cat([g["x1"], 5 + torch.zeros_like(junk)], 1)
     weights = torch.cat([w, torch.ones(1, pad, dtype=w.dtype)], 1)
     mask = torch.cat([torch.ones(1, 150, dtype=torch.bool), torch.zeros(1, pad, dtype=torch.bool)], 1)
-    padded = guided_ransac(x0, x1, weights, mask, threshold=THRESHOLD, num_hypotheses=16)
+    padded = _guided(x0, x1, weights, mask, threshold=THRESHOLD, num_hypotheses=16)
     assert torch.allclose(plain.E, padded.E, atol=1e-9)
     assert torch.equal(plain.inliers, padded.inliers[:, :150])
     assert not padded.inliers[:, 150:].any()
@@ -181,12 +197,12 @@ def test_too_few_correspondences_are_not_valid(two_view):
     g = two_view(batch=2, n=40, seed=9)
     mask = torch.ones(2, 40, dtype=torch.bool)
     mask[1, 4:] = False  # four correspondences: below the five-point's sample
-    out = guided_ransac(g["x0"], g["x1"], torch.ones(2, 40), mask, threshold=THRESHOLD, num_hypotheses=8)
+    out = _guided(g["x0"], g["x1"], torch.ones(2, 40), mask, threshold=THRESHOLD, num_hypotheses=8)
     assert out.valid.tolist() == [True, False]
     assert out.E[1].isnan().all() and out.R[1].isnan().all() and out.t[1].isnan().all()
     assert not out.inliers[1].any() and out.num_inliers[1] == 0
     mask[1, :7] = True  # seven: enough for the five-point, not for the eight-point
-    out8 = guided_ransac(g["x0"], g["x1"], torch.ones(2, 40), mask, threshold=THRESHOLD, solver="eight_point")
+    out8 = _guided(g["x0"], g["x1"], torch.ones(2, 40), mask, threshold=THRESHOLD, solver="eight_point")
     assert out8.valid.tolist() == [True, False]
 
 
@@ -195,17 +211,9 @@ def test_config_converts_pixels_with_the_focal(two_view):
     w = _weights_towards_inliers(g)
     config = GuidedRansacConfig(threshold_px=0.6, num_hypotheses=8)
     a = config(g["x0"], g["x1"], w, focal=600.0)
-    b = guided_ransac(g["x0"], g["x1"], w, threshold=0.6 / 600.0, num_hypotheses=8,
-                      local_optimization_rounds=config.local_optimization_rounds, uniform_share=config.uniform_share,
-                      sampling_power=config.sampling_power, refinement_iterations=config.refinement_iterations,
-                          inlier_refinement_iterations=config.inlier_refinement_iterations,
-                          local_optimization_candidates=config.local_optimization_candidates,
-                          candidate_refinement_iterations=config.candidate_refinement_iterations)
+    b = guided_ransac(g["x0"], g["x1"], w, threshold=0.6 / 600.0, config=config)
     assert torch.equal(a.E, b.E)
-    with pytest.raises(ValueError, match="threshold_px"):
-        GuidedRansacConfig(threshold_px=0.0)
-    with pytest.raises(ValueError, match="solver"):
-        GuidedRansacConfig(solver="seven_point")
+    assert not torch.equal(a.E, guided_ransac(g["x0"], g["x1"], w, threshold=1.2 / 600.0, config=config).E)
 
 
 @pytest.mark.parametrize(
@@ -221,21 +229,54 @@ def test_config_converts_pixels_with_the_focal(two_view):
         (dict(threshold=-1e-3), "threshold"),
         (dict(threshold=0.0), "threshold"),
         (dict(threshold=torch.ones(3) * 1e-3), "threshold"),
-        (dict(num_hypotheses=0), "num_hypotheses"),
-        (dict(uniform_share=0.0), "uniform_share"),
-        (dict(sampling_power=-1.0), "sampling_power"),
-        (dict(local_optimization_rounds=-1), "local_optimization_rounds"),
-        (dict(local_optimization_candidates=0), "local_optimization_candidates must be >= 1"),
-        (dict(candidate_refinement_iterations=-1), "candidate_refinement_iterations must be >= 0"),
-        (dict(inlier_refinement_iterations=-1), "inlier_refinement_iterations must be >= 0"),
+        (dict(config=FundamentalRansacConfig()), "config must be a GuidedRansacConfig.*FundamentalRansacConfig"),
+        (dict(config={"num_hypotheses": 8}), "config must be a GuidedRansacConfig.*dict"),
     ],
 )
 def test_bad_input_raises_a_clear_error(change, match):
     args = dict(x0=torch.zeros(1, 10, 2), x1=torch.zeros(1, 10, 2), weights=torch.ones(1, 10), mask=None,
                 threshold=1e-3)
     args.update(change)
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(InputError, match=match):
         guided_ransac(args.pop("x0"), args.pop("x1"), args.pop("weights"), args.pop("mask"), **args)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(threshold_px=0.0), "GuidedRansacConfig: threshold_px must be positive"),
+        (dict(num_hypotheses=0), "num_hypotheses must be >= 1"),
+        (dict(uniform_share=0.0), "uniform_share"),
+        (dict(sampling_power=-1.0), "sampling_power"),
+        (dict(solver="seven_point"), "solver"),
+        (dict(local_optimization_rounds=-1), "local_optimization_rounds"),
+        (dict(local_optimization_candidates=0), "local_optimization_candidates must be >= 1"),
+        (dict(candidate_refinement_iterations=-1), "candidate_refinement_iterations must be >= 0"),
+        (dict(inlier_refinement_iterations=-1), "inlier_refinement_iterations must be >= 0"),
+        (dict(refinement_iterations=-2), "refinement_iterations must be >= 0"),
+        (dict(noise_scales=0.0), "noise_scales must be positive"),
+        (dict(inlier_refinement_factor=0.5), "inlier_refinement_factor must be finite and >= 1"),
+        (dict(inlier_refinement_factor=float("inf")), "inlier_refinement_factor"),
+        (dict(step_tolerance=-1.0), "step_tolerance must be >= 0"),
+    ],
+)
+def test_a_bad_option_is_refused_when_the_config_is_made(change, match):
+    with pytest.raises(InputError, match=match):
+        GuidedRansacConfig(**change)
+    with pytest.raises(InputError, match=match):
+        replace(GuidedRansacConfig(), **change)
+
+
+def test_the_config_is_the_only_source_of_defaults(two_view):
+    """No config means GuidedRansacConfig(), FNFilter's robust step; a changed field changes the result."""
+    g = two_view(batch=2, n=150, seed=11, outliers=0.5)
+    w = _weights_towards_inliers(g)
+    plain = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD)
+    assert torch.equal(plain.E, guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, config=GuidedRansacConfig()).E)
+    focal = GuidedRansacConfig().threshold_px / THRESHOLD
+    assert torch.equal(plain.E, GuidedRansacConfig()(g["x0"], g["x1"], w, focal=focal).E)
+    other = guided_ransac(g["x0"], g["x1"], w, threshold=THRESHOLD, config=GuidedRansacConfig(seed=5))
+    assert not torch.equal(plain.E, other.E)
 
 
 def _cauchy_cost(g: dict, x1: torch.Tensor, R: torch.Tensor, t: torch.Tensor, scale: float) -> torch.Tensor:
@@ -274,34 +315,25 @@ def test_final_refinement_is_more_accurate_on_noisy_pairs(two_view):
     x1 = _noisy(g, 1.0 / 600)
     w = _weights_towards_inliers(g)
     common = dict(threshold=THRESHOLD, num_hypotheses=32, local_optimization_rounds=3)
-    plain = guided_ransac(g["x0"], x1, w, **common)
-    refined = guided_ransac(g["x0"], x1, w, refinement_iterations=30, **common)
+    plain = _guided(g["x0"], x1, w, **common)
+    refined = _guided(g["x0"], x1, w, refinement_iterations=30, **common)
     assert plain.valid.all() and refined.valid.all()
     error = (lambda out: rotation_error(out.R, g["R"]) + translation_error(out.t, g["t"]))
     assert error(refined).mean() < error(plain).mean()
 
 
-def test_refinement_iterations_must_be_non_negative():
-    x0 = torch.rand(1, 10, 2)
-    with pytest.raises(ValueError, match="refinement_iterations must be >= 0"):
-        guided_ransac(x0, x0, torch.ones(1, 10), threshold=1e-3, refinement_iterations=-1)
-    with pytest.raises(ValueError, match="refinement_iterations"):
-        GuidedRansacConfig(refinement_iterations=-2)
-
-
-def test_fundamental_mode_takes_its_own_hypothesis_count(monkeypatch):
-    import kornia_fn.fundamental as fundamental
-
-    seen = {}
-    monkeypatch.setattr(fundamental, "guided_ransac_fundamental", lambda *a, **k: seen.update(k))
-    fundamental.guided_ransac_fundamental_from_config(GuidedRansacConfig(num_hypotheses=7, fundamental_hypotheses=9),
-                                                      torch.rand(1, 10, 2), torch.rand(1, 10, 2), torch.ones(1, 10))
-    assert seen["num_hypotheses"] == 9
-    assert seen["local_optimization_rounds"] == GuidedRansacConfig().fundamental_local_optimization_rounds == 10
-    with pytest.raises(ValueError, match="fundamental_hypotheses must be >= 1"):
-        GuidedRansacConfig(fundamental_hypotheses=0)
-    with pytest.raises(ValueError, match="fundamental_local_optimization_rounds must be >= 0"):
-        GuidedRansacConfig(fundamental_local_optimization_rounds=-1)
+def test_fundamental_mode_takes_the_sampling_of_the_e_config_and_its_own_hypothesis_count():
+    e_config = GuidedRansacConfig(threshold_px=2.0, num_hypotheses=7, local_optimization_rounds=1, uniform_share=0.2,
+                                  sampling_power=3.0, seed=4)
+    f_config = FundamentalRansacConfig.like(e_config)
+    assert (f_config.threshold_px, f_config.uniform_share, f_config.sampling_power, f_config.seed) == (2.0, 0.2, 3.0, 4)
+    assert (f_config.num_hypotheses, f_config.local_optimization_rounds) == (512, 10)
+    with pytest.raises(InputError, match="FundamentalRansacConfig: num_hypotheses must be >= 1"):
+        FundamentalRansacConfig(num_hypotheses=0)
+    with pytest.raises(InputError, match="local_optimization_rounds must be >= 0"):
+        FundamentalRansacConfig(local_optimization_rounds=-1)
+    with pytest.raises(InputError, match="FundamentalRansacConfig: threshold_px must be positive"):
+        FundamentalRansacConfig(threshold_px=-1.0)
 
 
 @pytest.mark.parametrize("seed", [1, 2])
@@ -310,14 +342,14 @@ def test_autocast_outside_does_not_change_the_result(two_view, seed):
     local optimization the result is the best-ranked candidate; bfloat16 products rank others first)."""
     g = two_view(batch=1, n=300, seed=seed, outliers=0.5)
     x0, x1, weights = g["x0"].float(), _noisy(g, 0.5 / 600).float(), _weights_towards_inliers(g).float()
-    plain = guided_ransac(x0, x1, weights, threshold=1 / 600, num_hypotheses=64, local_optimization_rounds=0)
+    plain = _guided(x0, x1, weights, threshold=1 / 600, num_hypotheses=64, local_optimization_rounds=0)
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        under = guided_ransac(x0, x1, weights, threshold=1 / 600, num_hypotheses=64, local_optimization_rounds=0)
+        under = _guided(x0, x1, weights, threshold=1 / 600, num_hypotheses=64, local_optimization_rounds=0)
     assert torch.equal(plain.inliers, under.inliers) and torch.equal(plain.E, under.E)
 
 
 def test_a_batch_of_no_pairs_gives_empty_results():
-    from kornia_fn.fundamental import guided_ransac_fundamental
+    from kornia_fn.ransac import guided_ransac_fundamental
 
     out = GuidedRansacConfig()(torch.zeros(0, 50, 2), torch.zeros(0, 50, 2), torch.ones(0, 50), focal=600.0)
     assert out.E.shape == (0, 3, 3) and out.inliers.shape == (0, 50) and out.valid.shape == (0,)
@@ -342,7 +374,7 @@ def test_refine_pose_ignores_non_finite_points_outside_valid(two_view):
 
 def test_pose_jacobian_matches_finite_differences(two_view):
     from kornia_fn.geometry import essential_from_pose
-    from kornia_fn.ransac import _pose_jacobian, _retract
+    from kornia_fn.ransac.refine import _pose_jacobian, _retract
 
     g = two_view(batch=2, n=40, seed=7)
     x1 = _noisy(g, 2.0 / 600)
@@ -368,34 +400,35 @@ def _noisy_both(g: dict, sigma: float, seed: int = 1) -> tuple[torch.Tensor, tor
 @pytest.mark.parametrize("share", [0.5, 1.0])
 def test_noise_scale_recovers_the_keypoint_noise(two_view, share):
     """With the same noise in both images the Sampson distance is, to first order, that noise along one line."""
-    from kornia_fn.ransac import _noise_scale
+    from kornia_fn.ransac.refine import _noise_scale
 
     g = two_view(batch=2, n=2000, seed=5, outliers=0.5)
     x0, x1 = _noisy_both(g, share * THRESHOLD)
     E = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1))
     thr = torch.full((2,), THRESHOLD, dtype=torch.float64)
-    sigma = _noise_scale(x0, x1, E, torch.ones(2, 2000, dtype=torch.bool), thr)
+    factor = GuidedRansacConfig().inlier_refinement_factor
+    sigma = _noise_scale(x0, x1, E, torch.ones(2, 2000, dtype=torch.bool), thr, factor)
     assert ((sigma / (share * THRESHOLD) - 1).abs() < 0.1).all(), sigma
 
 
 def test_support_follows_the_noise_between_one_and_three_thresholds(two_view):
-    from kornia_fn.ransac import INLIER_REFINEMENT_FACTOR, _support_factor
+    from kornia_fn.ransac.refine import _support_factor
 
     g = two_view(batch=1, n=1000, seed=5)
     E = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1))
     thr, valid = torch.full((1,), THRESHOLD, dtype=torch.float64), torch.ones(1, 1000, dtype=torch.bool)
-    factors = [float(_support_factor(*_noisy_both(g, share * THRESHOLD), E, valid, thr)) for share in (0.1, 0.5, 2.0)]
-    assert factors[0] == 1.0 and factors[2] == INLIER_REFINEMENT_FACTOR
+    config = GuidedRansacConfig()
+    support = (lambda x0, x1, valid: float(_support_factor(x0, x1, E, valid, thr, config.noise_scales,
+                                                           config.inlier_refinement_factor)))
+    factors = [support(*_noisy_both(g, share * THRESHOLD), valid) for share in (0.1, 0.5, 2.0)]
+    assert factors[0] == 1.0 and factors[2] == config.inlier_refinement_factor == 3.0
     assert 1.3 < factors[1] < 1.7  # three noise scales of half a threshold
-    nothing_near = float(_support_factor(g["x0"], g["x1"], E, torch.zeros_like(valid), thr))
-    assert nothing_near == INLIER_REFINEMENT_FACTOR
+    assert support(g["x0"], g["x1"], torch.zeros_like(valid)) == config.inlier_refinement_factor
 
 
-def test_with_fine_keypoints_near_misses_stay_out_of_the_final_refinement(two_view, monkeypatch):
+def test_with_fine_keypoints_near_misses_stay_out_of_the_final_refinement(two_view):
     """Fine keypoints (0.1 threshold of noise) and, on one side of the image, near misses about two thresholds off
     that the network rejected: a fixed three-threshold support lets them bias the pose, the noise-scaled one not."""
-    import kornia_fn.ransac as ransac
-
     g = two_view(batch=3, n=400, seed=8)
     x0, x1 = _noisy_both(g, 0.1 * THRESHOLD)
     E = essential_from_pose(g["R"], torch.nn.functional.normalize(g["t"][..., 0], dim=-1))
@@ -404,7 +437,6 @@ def test_with_fine_keypoints_near_misses_stay_out_of_the_final_refinement(two_vi
     x1 = torch.where(miss[..., None], x1 + 2.8 * THRESHOLD * torch.nn.functional.normalize(line, dim=-1), x1)
     weights = (~miss).to(torch.float64)
     options = dict(threshold=THRESHOLD, num_hypotheses=32, refinement_iterations=20, inlier_refinement_iterations=10)
-    adaptive = rotation_error(guided_ransac(x0, x1, weights, **options).R, g["R"])
-    monkeypatch.setattr(ransac, "NOISE_SCALES", 1e9)  # always INLIER_REFINEMENT_FACTOR thresholds
-    fixed = rotation_error(guided_ransac(x0, x1, weights, **options).R, g["R"])
+    adaptive = rotation_error(_guided(x0, x1, weights, **options).R, g["R"])
+    fixed = rotation_error(_guided(x0, x1, weights, noise_scales=float("inf"), **options).R, g["R"])  # 3 thresholds
     assert adaptive.sum() < 0.5 * fixed.sum(), (adaptive, fixed)

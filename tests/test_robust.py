@@ -1,4 +1,4 @@
-"""Tests of kornia_fn.robust on synthetic correspondences with known geometry and outliers."""
+"""Tests of kornia_fn.ransac.external (the external estimators) on synthetic correspondences with known geometry."""
 
 from __future__ import annotations
 
@@ -12,7 +12,23 @@ from kornia.geometry.epipolar import sampson_epipolar_distance
 
 from kornia_fn.geometry import essential_from_pose, symmetric_epipolar_distance
 from kornia_fn.metrics import rotation_error, translation_error
-from kornia_fn.robust import kornia_ransac_essential, kornia_ransac_pose, robust_essential, robust_pose
+from kornia_fn.intrinsics import mean_focal
+from kornia_fn.ransac import (
+    DEFAULT_RETRIES,
+    DEFAULT_THRESHOLD_PX,
+    PAPER_PROTOCOL,
+    POSE_METHODS,
+    PROTOCOLS,
+    RobustSettings,
+    protocol_settings,
+    relative_pose,
+    relative_pose_from_pixels,
+)
+
+
+def paper(x0, x1, method="ransac", mask=None, **options):
+    """:func:`relative_pose` under the paper protocol (normalized 1e-3, 1,000 iterations, 0.999)."""
+    return relative_pose(x0, x1, method, mask, protocol="paper", **options)
 
 
 def axis_angle(axis, degrees) -> torch.Tensor:
@@ -60,12 +76,12 @@ def batch(*pairs):
 def test_opencv_conventions_match_geometry():
     """cv2: points1 = image 0, E with x1^T E x0 = 0 equals essential_from_pose, recoverPose gives X1 = R X0 + t."""
     x0, x1, R, t, _ = batch(make_pair(100, 0.0, seed=1))
-    E, inliers, ok = robust_essential(x0, x1)
+    fit = paper(x0, x1)
     E_gt = essential_from_pose(R, t)
-    sign = torch.sign((E * E_gt).sum())
-    torch.testing.assert_close(E * sign, E_gt, atol=1e-6, rtol=0)
-    assert inliers.all() and ok.all()
-    R_hat, t_hat, _, ok = robust_pose(x0, x1)
+    sign = torch.sign((fit.E * E_gt).sum())
+    torch.testing.assert_close(fit.E * sign, E_gt, atol=1e-6, rtol=0)
+    assert fit.inliers.all() and fit.valid.all()
+    R_hat, t_hat = fit.R, fit.t
     torch.testing.assert_close(R_hat, R, atol=1e-6, rtol=0)
     # The sign of t is fixed by the cheirality test: the signed directions agree.
     assert (t_hat[0, :, 0] @ t[0]).item() > 1 - 1e-9
@@ -75,7 +91,7 @@ def test_opencv_conventions_match_geometry():
 def test_robust_pose_with_half_outliers(method):
     pairs = [make_pair(200, 0.5, seed=s, angle=a) for s, a in ((2, 15.0), (3, 25.0))]
     x0, x1, R, t, truth = batch(*pairs)
-    R_hat, t_hat, inliers, ok = robust_pose(x0, x1, method=method)
+    E, R_hat, t_hat, inliers, ok, _ = paper(x0, x1, method)
     assert ok.all()
     assert (rotation_error(R_hat, R) < 1.0).all()
     assert (translation_error(t_hat, t) < 1.0).all()
@@ -84,18 +100,15 @@ def test_robust_pose_with_half_outliers(method):
     recall = tp / truth.sum(1)
     assert (precision > 0.95).all(), precision
     assert (recall > 0.9).all(), recall
-    E, e_inl, ok = robust_essential(x0, x1, method=method)
     E_gt = essential_from_pose(R, t)
     sign = torch.sign((E * E_gt).flatten(1).sum(1))[:, None, None]
     torch.testing.assert_close(E * sign, E_gt, atol=1e-3, rtol=0)
     torch.testing.assert_close(E.flatten(1).norm(dim=1), torch.ones(2, dtype=E.dtype))
-    # recoverPose's inliers are a subset of the estimator's.
-    assert not (inliers & ~e_inl).any()
 
 
 def test_lmeds_with_few_outliers():
     x0, x1, R, t, _ = batch(make_pair(150, 0.3, seed=4))
-    R_hat, t_hat, _, ok = robust_pose(x0, x1, method="lmeds")
+    _, R_hat, t_hat, _, ok, _ = paper(x0, x1, "lmeds")
     assert ok.all() and rotation_error(R_hat, R).item() < 1.0 and translation_error(t_hat, t).item() < 1.0
 
 
@@ -103,16 +116,16 @@ def test_too_few_points_fail_without_exception():
     x0, x1, R, t, _ = batch(make_pair(50, 0.0, seed=5), make_pair(50, 0.0, seed=6))
     mask = torch.ones(2, 50, dtype=torch.bool)
     mask[1, 4:] = False  # four offered points
-    E, inl, ok = robust_essential(x0, x1, mask=mask)
+    E, _, _, inl, ok, _ = paper(x0, x1, mask=mask)
     assert ok.tolist() == [True, False]
     assert torch.isnan(E[1]).all() and torch.isfinite(E[0]).all()
     assert not inl[1].any()
-    R_hat, t_hat, inl, ok = robust_pose(x0, x1, mask=mask, method="magsac")
+    _, R_hat, t_hat, inl, ok, _ = paper(x0, x1, "magsac", mask)
     assert ok.tolist() == [True, False]
     assert torch.isnan(R_hat[1]).all() and torch.isnan(t_hat[1]).all() and not inl[1].any()
     assert rotation_error(R_hat, R)[1].item() == 180.0
     # Empty input.
-    R_hat, t_hat, inl, ok = robust_pose(torch.zeros(1, 0, 2), torch.zeros(1, 0, 2))
+    _, R_hat, t_hat, inl, ok, _ = paper(torch.zeros(1, 0, 2), torch.zeros(1, 0, 2))
     assert not ok.any() and inl.shape == (1, 0)
 
 
@@ -120,12 +133,12 @@ def test_too_few_points_fail_without_exception():
 def test_determinism_and_batch_independence(method):
     pairs = [make_pair(200, 0.6, seed=7), make_pair(200, 0.6, seed=8)]
     x0, x1, *_ = batch(*pairs)
-    a = robust_pose(x0, x1, method=method, seed=3)
-    b = robust_pose(x0, x1, method=method, seed=3)
+    a = paper(x0, x1, method, seed=3)
+    b = paper(x0, x1, method, seed=3)
     for u, v in zip(a, b):
         torch.testing.assert_close(u, v, rtol=0, atol=0)
     # The second pair alone gives the same result as in the batch (the seed is set before every pair).
-    c = robust_pose(x0[1:], x1[1:], method=method, seed=3)
+    c = paper(x0[1:], x1[1:], method, seed=3)
     for u, v in zip(a, c):
         torch.testing.assert_close(u[1:], v, rtol=0, atol=0)
 
@@ -136,23 +149,19 @@ def test_mask_respected_and_nan_points():
     mask = torch.rand(1, 200, generator=gen) < 0.6
     x0 = x0.clone()
     x0[0, :3] = float("nan")  # non-finite points are never offered
-    for fn in (robust_essential, robust_pose):
-        out = fn(x0, x1, mask=mask, method="ransac")
-        inliers, ok = out[-2], out[-1]
-        assert ok.all()
-        assert not (inliers & ~mask).any()
-        assert not inliers[0, :3].any()
-    R_hat, t_hat, _, _ = robust_pose(x0, x1, mask=mask)
-    assert rotation_error(R_hat, R).item() < 1.0
+    out = paper(x0, x1, mask=mask)
+    assert out.valid.all()
+    assert not (out.inliers & ~mask).any()
+    assert not out.inliers[0, :3].any()
+    assert rotation_error(out.R, R).item() < 1.0
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_dtype_and_device_round_trip(dtype):
     x0, x1, R, t, _ = batch(make_pair(100, 0.3, seed=10))
-    E, inl, ok = robust_essential(x0.to(dtype), x1.to(dtype))
-    R_hat, t_hat, inl2, ok2 = robust_pose(x0.to(dtype), x1.to(dtype))
+    E, R_hat, t_hat, inl, ok, _ = paper(x0.to(dtype), x1.to(dtype))
     assert E.dtype == R_hat.dtype == t_hat.dtype == dtype
-    assert inl.dtype == ok.dtype == inl2.dtype == ok2.dtype == torch.bool
+    assert inl.dtype == ok.dtype == torch.bool
     assert E.device == x0.device and t_hat.shape == (1, 3, 1)
     assert rotation_error(R_hat.double(), R).item() < 1.0
 
@@ -161,33 +170,29 @@ def test_dtype_and_device_round_trip(dtype):
 def test_exactly_five_points(method):
     # With a minimal sample OpenCV stacks several solutions ((3k, 3)); the one with the most inliers is kept.
     x0, x1, R, t, _ = batch(make_pair(5, 0.0, seed=1))
-    E, inl, ok = robust_essential(x0, x1, method=method)
-    assert ok.all() and E.shape == (1, 3, 3) and inl.all()
-    R_hat, t_hat, _, ok = robust_pose(x0, x1, method=method)
-    assert ok.all() and rotation_error(R_hat, R).item() < 1.0 and translation_error(t_hat, t).item() < 1.0
+    E, R_hat, t_hat, inl, ok, _ = paper(x0, x1, method)
+    assert ok.all() and E.shape == (1, 3, 3) and inl.all() and rotation_error(R_hat, R).item() < 1.0 and translation_error(t_hat, t).item() < 1.0
 
 
 def test_unknown_method_raises():
     x0, x1, *_ = batch(make_pair(20, 0.0))
-    with pytest.raises(Exception):
-        robust_essential(x0, x1, method="nope")
+    with pytest.raises(ValueError, match="unknown robust method 'nope'"):
+        paper(x0, x1, "nope")
 
 
 def test_kornia_ransac_baseline():
     x0, x1, R, t, truth = batch(make_pair(200, 0.5, seed=11), make_pair(200, 0.5, seed=12))
     mask = torch.ones(2, 200, dtype=torch.bool)
-    E, inl, ok = kornia_ransac_essential(x0, x1, mask=mask)
+    E, R_hat, t_hat, inl, ok, _ = paper(x0, x1, "kornia", mask)
     assert ok.all()
     E_gt = essential_from_pose(R, t)
     sign = torch.sign((E * E_gt).flatten(1).sum(1))[:, None, None]
     torch.testing.assert_close(E * sign, E_gt, atol=1e-3, rtol=0)
     assert ((inl & truth).sum(1).double() / inl.sum(1) > 0.95).all()
-    R_hat, t_hat, inl, ok = kornia_ransac_pose(x0, x1)
-    assert ok.all()
     assert (rotation_error(R_hat, R) < 1.0).all() and (translation_error(t_hat, t) < 1.0).all()
     # Too few points -> failure, NaN.
     mask[1, 3:] = False
-    R_hat, t_hat, inl, ok = kornia_ransac_pose(x0, x1, mask=mask)
+    _, R_hat, t_hat, inl, ok, _ = paper(x0, x1, "kornia", mask)
     assert ok.tolist() == [True, False] and torch.isnan(R_hat[1]).all() and not inl[1].any()
 
 
@@ -197,15 +202,6 @@ def test_kornia_ransac_baseline():
 import cv2  # noqa: E402
 
 from kornia_fn.geometry import normalize_keypoints  # noqa: E402
-from kornia_fn.robust import (  # noqa: E402
-    DEFAULT_RETRIES,
-    POSE_METHODS,
-    PROTOCOLS,
-    mean_focal,
-    protocol_settings,
-    relative_pose,
-    relative_pose_from_pixels,
-)
 
 ALL_METHODS = ["poselib", "usac", "magsac", "ransac", "lmeds", "kornia"]
 
@@ -314,16 +310,20 @@ def test_normalized_entry_point_with_focal_equals_the_pixel_one(method):
             torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
 
 
-def test_paper_protocol_is_the_old_opencv_defaults():
+def test_the_named_protocols_are_their_settings():
     x0, x1, *_ = batch(make_pair(200, 0.5, seed=2), make_pair(200, 0.6, seed=3))
-    old = robust_pose(x0, x1)
-    new = relative_pose(x0, x1, "ransac", protocol="paper")
-    for a, b in zip(old, (new.R, new.t, new.inliers, new.valid)):
+    named = relative_pose(x0, x1, "ransac", protocol="paper")
+    explicit = relative_pose(x0, x1, "ransac", protocol=RobustSettings(1e-3, "normalized", 0.999, 1000))
+    for a, b in zip(named, explicit):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
-    assert protocol_settings("ransac", "paper") == PROTOCOLS["paper"]["opencv"]
+    assert protocol_settings("ransac", "paper") == PAPER_PROTOCOL == PROTOCOLS["paper"]["opencv"]
+    assert (PAPER_PROTOCOL.threshold, PAPER_PROTOCOL.unit, PAPER_PROTOCOL.confidence,
+            PAPER_PROTOCOL.max_iters) == (1e-3, "normalized", 0.999, 1000)
+    assert protocol_settings("kornia", "paper").max_iters is None  # Kornia's own 10 batches of hypotheses
     assert protocol_settings("usac") == PROTOCOLS["strong"]["opencv"]
     strong = protocol_settings("magsac")
     assert (strong.threshold, strong.unit, strong.confidence, strong.max_iters) == (1.0, "px", 0.99999, 10_000)
+    assert {s.threshold for s in PROTOCOLS["strong"].values()} == {DEFAULT_THRESHOLD_PX} == {1.0}
 
 
 def test_poselib_conventions_match_opencv():
@@ -399,14 +399,13 @@ def test_an_estimator_that_always_fails_gives_a_counted_failed_pair(monkeypatch,
     assert int((~out.valid).sum()) == 2  # what a caller reports as the failed pairs of the method
 
 
-def test_the_old_opencv_functions_retry_too(monkeypatch):
+def test_the_paper_protocol_retries_too(monkeypatch):
     x0, x1, R, t, _ = batch(make_pair(200, 0.5, seed=2))
     _, calls = _raise_once(monkeypatch, cv2, "findEssentialMat", cv2.error("solvePoly"))
-    R_hat, t_hat, _, ok = robust_pose(x0, x1, method="usac")
-    assert ok.all() and len(calls) == 2 and rotation_error(R_hat, R).item() < 1.0
+    out = paper(x0, x1, "usac")
+    assert out.valid.all() and len(calls) == 2 and rotation_error(out.R, R).item() < 1.0
     _, calls = _raise_once(monkeypatch, cv2, "findEssentialMat", cv2.error("solvePoly"))
-    _, _, ok = robust_essential(x0, x1, method="usac", retries=0)
-    assert not ok.any() and len(calls) == 1
+    assert not paper(x0, x1, "usac", retries=0).valid.any() and len(calls) == 1
 
 
 def test_unknown_method_and_protocol_list_the_known_ones():

@@ -19,6 +19,7 @@ from kornia_fn.metrics import (
     summarize_classification,
 )
 from kornia_fn.model import FNNet
+from kornia_fn.ransac import PAPER_PROTOCOL, relative_pose
 
 __all__ = ["FNNetModule"]
 
@@ -57,7 +58,7 @@ class FNNetModule(L.LightningModule):
         lr: float = 1e-3,
         cheirality_top_fraction: Optional[float] = 0.1,
         test_robust_method: Optional[str] = "ransac",
-        test_robust_threshold: float = 1e-3,
+        test_robust_threshold: float = PAPER_PROTOCOL.threshold,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(ignore=["net", "loss"])
@@ -141,11 +142,9 @@ class FNNetModule(L.LightningModule):
         per_pair = classification_metrics_per_pair(logits, batch["ys"], mask, self.loss.label_threshold)
         record.update({key: per_pair[key].cpu() for key in ("precision", "recall", "f_score")})
         if robust:
-            from kornia_fn.robust import robust_pose
-
-            R, t, _, _ = robust_pose(x0, x1, mask=(logits > 0) & mask, method=self.hparams.test_robust_method,
-                                     threshold=self.hparams.test_robust_threshold)
-            record["pose_error_ransac"] = pose_error(R, t, batch["R"], batch["t"]).cpu()
+            fit = relative_pose(x0, x1, self.hparams.test_robust_method, (logits > 0) & mask, protocol="paper",
+                                threshold=self.hparams.test_robust_threshold)
+            record["pose_error_ransac"] = pose_error(fit.R, fit.t, batch["R"], batch["t"]).cpu()
         self._eval_records.append(record)
 
     def _log_evaluation(self, prefix: str) -> dict[str, float]:

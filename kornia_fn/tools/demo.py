@@ -46,7 +46,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from kornia_fn.metrics import pose_error
     from kornia_fn.pretrained import DEFAULT_WEIGHTS, PRETRAINED_WEIGHTS
     from kornia_fn.io import progress
-    from kornia_fn.robust import robust_pose
+    from kornia_fn.ransac import relative_pose as robust_relative_pose
 
     args = _parser().parse_args(argv)
     try:
@@ -81,10 +81,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             out = {key: value.cpu() if isinstance(value, torch.Tensor) else value for key, value in out.items()}
             R_gt, t_gt, labels = pair["R"][None], pair["t"][None], pair["labels"]
             err_fn = pose_error(out["R"], out["t"], R_gt, t_gt)
-            R, t, _, _ = robust_pose(xs[..., :2], xs[..., 2:], method="ransac")
-            err_ransac = pose_error(R, t, R_gt, t_gt)
-            R, t, _, _ = robust_pose(xs[..., :2], xs[..., 2:], out["inliers"], method="ransac")
-            err_fn_ransac = pose_error(R, t, R_gt, t_gt)
+            fit = robust_relative_pose(xs[..., :2], xs[..., 2:], "ransac", protocol="paper")
+            err_ransac = pose_error(fit.R, fit.t, R_gt, t_gt)
+            fit = robust_relative_pose(xs[..., :2], xs[..., 2:], "ransac", out["inliers"], protocol="paper")
+            err_fn_ransac = pose_error(fit.R, fit.t, R_gt, t_gt)
             errors_fn.append(err_fn)
             errors_fn_ransac.append(err_fn_ransac)
             errors_ransac.append(err_ransac)

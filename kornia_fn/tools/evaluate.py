@@ -1,7 +1,7 @@
 """``kornia-fn evaluate``: checkpoints and robust estimators on the same OANet-format pairs, side by side.
 
 Every method is scored by :mod:`kornia_fn.metrics` (the same code training logs with). Robust estimators run
-under one named protocol of :mod:`kornia_fn.robust` (``--protocol``): ``strong`` (the default: 1 px over each
+under one named protocol of :mod:`kornia_fn.ransac.external` (``--protocol``): ``strong`` (the default: 1 px over each
 pair's mean focal length, OpenCV at 10,000 iterations / confidence 0.99999, PoseLib's LO-RANSAC defaults) or
 ``paper`` (FN-Net's / OANet's: 1e-3 normalized, 1,000 iterations, confidence 0.999). A pair an estimator fails on
 is retried with the next seed before it counts as failed, for every method alike; the table says how many failed.
@@ -11,7 +11,7 @@ is retried with the next seed before it counts as failed, for every method alike
   "without RANSAC"), ``NAME+guided`` (FNFilter's default robust step, :func:`kornia_fn.ransac.guided_ransac`,
   1 px) and ``NAME+METHOD`` for every ``--post`` method on the network's inliers (logit > 0); each row is timed
   with its forward pass;
-- baselines on all matches (``--baselines``): the methods of :data:`kornia_fn.robust.POSE_METHODS` (``poselib``,
+- baselines on all matches (``--baselines``): the methods of :data:`kornia_fn.ransac.POSE_METHODS` (``poselib``,
   ``usac``, ``magsac``, ``ransac``, ``lmeds``, ``kornia``) and ``eight-point`` (unweighted).
 
 Writes ``results.json``, ``results.md`` and ``pose_error_curve.png`` (the cumulative pose-error curve of every
@@ -45,8 +45,8 @@ from kornia_fn.metrics import (
 )
 from kornia_fn.model import FNNet, logits_to_weights
 from kornia_fn.pretrained import load_checkpoint
-from kornia_fn.ransac import GuidedRansacConfig
-from kornia_fn.robust import POSE_METHODS, PROTOCOLS, mean_focal, relative_pose
+from kornia_fn.intrinsics import mean_focal
+from kornia_fn.ransac import PAPER_PROTOCOL, POSE_METHODS, PROTOCOLS, GuidedRansacConfig, guided_ransac, relative_pose
 from kornia_fn.tools import add_device_arguments, device_and_precision, network_autocast, positive_int
 
 __all__ = ["BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
@@ -59,8 +59,9 @@ Batch = dict[str, torch.Tensor]
 MethodResult = tuple[torch.Tensor, Optional[torch.Tensor], torch.Tensor]
 PoseMethod = Callable[[Batch], MethodResult]
 
-#: The guided RANSAC per protocol: 1 px over the mean focal, or the paper's 1e-3 in normalized units (focal 1).
-_GUIDED = {"strong": GuidedRansacConfig(threshold_px=1.0), "paper": GuidedRansacConfig(threshold_px=1e-3)}
+#: The guided RANSAC (FNFilter's robust step): its pixel threshold over the mean focal, or the paper protocol's
+#: normalized one.
+_GUIDED = GuidedRansacConfig()
 
 
 def _focal(batch: Batch) -> torch.Tensor:
@@ -120,9 +121,10 @@ def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], post: Sequ
     def guided(batch: Batch) -> MethodResult:
         logits, _ = forward(batch)
         xs = batch["xs"].to(device)
-        focal = _focal(batch).to(device) if protocol == "strong" else 1.0
-        fit = _GUIDED[protocol](xs[..., :2], xs[..., 2:], logits_to_weights(logits).to(device),
-                                batch["mask"].to(device), focal=focal)
+        strong = protocol == "strong"
+        threshold = _GUIDED.threshold_px / _focal(batch).to(device) if strong else PAPER_PROTOCOL.threshold
+        fit = guided_ransac(xs[..., :2], xs[..., 2:], logits_to_weights(logits).to(device), batch["mask"].to(device),
+                            threshold=threshold, config=_GUIDED)
         return pose_error(fit.R.cpu(), fit.t.cpu(), batch["R"], batch["t"]), logits, ~fit.valid.cpu()
 
     def on_inliers(method: str) -> PoseMethod:

@@ -3,7 +3,7 @@
 SIFT keypoints (OpenCV's by default, as in OANet's training data, or Kornia's), every keypoint of image 0 matched
 to its nearest neighbour with Lowe ratio and mutual flag (:mod:`kornia_fn.matching`), then
 :class:`~kornia_fn.filter.FNFilter` keeps the inliers and gives ``E`` and ``(R, t)`` with :math:`X_1 = R X_0 + t`.
-``--ransac`` adds OpenCV RANSAC on FNFilter's inliers (:func:`kornia_fn.robust.robust_pose`).
+``--ransac`` adds OpenCV RANSAC on FNFilter's inliers (:func:`kornia_fn.ransac.relative_pose`, paper protocol).
 
 Intrinsics: ``--K0 fx,fy,cx,cy`` (and ``--K1``, which defaults to ``--K0``), or ``--calib FILE``: a Middlebury
 ``*_par.txt`` file or a COLMAP model folder (text or binary) holding both image names, or a JSON file
@@ -337,11 +337,12 @@ def _ransac(kp0: torch.Tensor, kp1: torch.Tensor, K0: torch.Tensor, K1: torch.Te
             truth: Optional[tuple[torch.Tensor, torch.Tensor]]) -> dict[str, Any]:
     """OpenCV RANSAC on FNFilter's inliers (``--ransac``), with its pose errors when the ground truth is known."""
     from kornia_fn.geometry import normalize_keypoints
-    from kornia_fn.robust import robust_pose
+    from kornia_fn.ransac import relative_pose as robust_relative_pose
 
     x0 = normalize_keypoints(kp0.double()[None], K0[None])
     x1 = normalize_keypoints(kp1.double()[None], K1[None])
-    R, t, ransac_inliers, success = robust_pose(x0, x1, mask=inliers[None])
+    fit = robust_relative_pose(x0, x1, "ransac", inliers[None], protocol="paper")
+    R, t, ransac_inliers, success = fit.R, fit.t, fit.inliers, fit.valid
     ransac = {"success": bool(success[0]), "num_inliers": int(ransac_inliers.sum()),
               "R": _tolist(R[0]), "t": _tolist(t[0].reshape(3))}
     if truth is not None:

@@ -9,12 +9,8 @@ Their settings come from a named protocol (:data:`PROTOCOLS`):
   focal length where an estimator works in normalized coordinates; OpenCV runs 10,000 iterations at confidence
   0.99999; PoseLib keeps its own LO-RANSAC defaults (``success_prob`` 0.9999, up to 100,000 iterations); Kornia
   runs at confidence 0.99999 with its default 10 batches of hypotheses.
-- ``"paper"`` (FN-Net's / OANet's "with RANSAC" protocol): a fixed threshold of ``1e-3`` in normalized units,
-  confidence 0.999 and 1,000 iterations, for every method.
-
-The older OpenCV functions :func:`robust_essential` / :func:`robust_pose` and the Kornia ones
-:func:`kornia_ransac_essential` / :func:`kornia_ransac_pose` keep their signatures and their paper-protocol
-defaults (normalized threshold ``1e-3``).
+- ``"paper"`` (FN-Net's / OANet's "with RANSAC" protocol, :data:`PAPER_PROTOCOL`): a fixed threshold of ``1e-3``
+  in normalized units, confidence 0.999 and 1,000 iterations, for every method (Kornia: its own 10 batches).
 
 Conventions (checked numerically against :func:`kornia_fn.geometry.essential_from_pose` in the tests): ``x0`` are
 the points of the first image and go to OpenCV as ``points1`` (PoseLib's ``points2D_1``), ``x1`` as ``points2``;
@@ -35,6 +31,7 @@ device and in its floating dtype.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 from collections.abc import Iterator
 from typing import Any, Callable, NamedTuple, Optional, Union
 
@@ -43,24 +40,22 @@ import torch
 from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
 from kornia.geometry.epipolar import sampson_epipolar_distance
 
-from .geometry import essential_from_pose, normalize_keypoints, pose_from_essential
+from ..geometry import essential_from_pose, normalize_keypoints, pose_from_essential
+from ..intrinsics import mean_focal
+from ._core import DEFAULT_THRESHOLD_PX
 
 __all__ = [
     "DEFAULT_RETRIES",
     "MIN_POINTS",
+    "PAPER_PROTOCOL",
     "POSE_METHODS",
     "PROTOCOLS",
     "ROBUST_METHODS",
     "RobustPose",
     "RobustSettings",
-    "kornia_ransac_essential",
-    "kornia_ransac_pose",
-    "mean_focal",
     "protocol_settings",
     "relative_pose",
     "relative_pose_from_pixels",
-    "robust_essential",
-    "robust_pose",
 ]
 
 #: The five-point solver needs at least this many correspondences; fewer gives a failed pair.
@@ -69,7 +64,7 @@ MIN_POINTS = 5
 #: Extra attempts, each with the next seed, before a pair counts as failed.
 DEFAULT_RETRIES = 3
 
-#: The ``method`` names :func:`robust_essential` accepts, and the OpenCV flag each stands for.
+#: The OpenCV ``method`` names of :func:`relative_pose`, and the OpenCV flag each stands for.
 ROBUST_METHODS = {"ransac": "RANSAC", "usac": "USAC_DEFAULT", "magsac": "USAC_MAGSAC", "lmeds": "LMEDS"}
 
 #: The ``method`` names of :func:`relative_pose`: PoseLib's LO-RANSAC, the OpenCV methods, Kornia's RANSAC.
@@ -104,16 +99,18 @@ class RobustSettings:
         KORNIA_CHECK(self.max_iters is None or self.max_iters >= 1, f"max_iters must be >= 1, got {self.max_iters}")
 
 
-_PAPER = RobustSettings(1e-3, "normalized", 0.999, 1000)
+#: FN-Net's / OANet's "with RANSAC" protocol: 1e-3 in normalized units, confidence 0.999, 1,000 iterations.
+PAPER_PROTOCOL = RobustSettings(1e-3, "normalized", 0.999, 1000)
 
 #: Settings by protocol and estimator family (``"opencv"``, ``"poselib"``, ``"kornia"``); see the module docstring.
 PROTOCOLS: dict[str, dict[str, RobustSettings]] = {
     "strong": {
-        "opencv": RobustSettings(1.0, "px", 0.99999, 10_000),
-        "poselib": RobustSettings(1.0, "px"),
-        "kornia": RobustSettings(1.0, "px", 0.99999),
+        "opencv": RobustSettings(DEFAULT_THRESHOLD_PX, "px", 0.99999, 10_000),
+        "poselib": RobustSettings(DEFAULT_THRESHOLD_PX, "px"),
+        "kornia": RobustSettings(DEFAULT_THRESHOLD_PX, "px", 0.99999),
     },
-    "paper": {"opencv": _PAPER, "poselib": _PAPER, "kornia": dataclasses.replace(_PAPER, max_iters=None)},
+    "paper": {"opencv": PAPER_PROTOCOL, "poselib": PAPER_PROTOCOL,
+              "kornia": dataclasses.replace(PAPER_PROTOCOL, max_iters=None)},
 }
 
 
@@ -170,22 +167,24 @@ def protocol_settings(method: str, protocol: Union[str, RobustSettings] = "stron
     return PROTOCOLS[protocol][_family(method)]
 
 
-def _import_cv2() -> Any:
+def _import(name: str, needs: str) -> Any:
+    """The optional module ``name``, or an ImportError that says what needs it and how to install it."""
     try:
-        import cv2
+        return importlib.import_module(name)
     except ImportError as error:
-        raise ImportError("the OpenCV methods need the `opencv-python-headless` package "
-                          "(pip install opencv-python-headless, or kornia-fn[robust])") from error
-    return cv2
+        raise ImportError(f"{needs} (pip install {_INSTALL[name]}, or kornia-fn[robust])") from error
+
+
+#: The pip requirement of each optional module.
+_INSTALL = {"cv2": "opencv-python-headless", "poselib": "poselib==2.0.5"}
+
+
+def _import_cv2() -> Any:
+    return _import("cv2", "the OpenCV methods need the `opencv-python-headless` package")
 
 
 def _import_poselib() -> Any:
-    try:
-        import poselib
-    except ImportError as error:
-        raise ImportError("method 'poselib' needs the `poselib` package "
-                          "(pip install poselib==2.0.5, or kornia-fn[robust])") from error
-    return poselib
+    return _import("poselib", "method 'poselib' needs the `poselib` package")
 
 
 def _cv2_method(method: str) -> int:
@@ -329,6 +328,7 @@ _Solution = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 def _solve_opencv(flag: int, pair: _Pair, threshold: float, settings: RobustSettings,
                   seed: Optional[int]) -> Optional[_Solution]:
+    # None: findEssentialMat's own defaults
     confidence = 0.999 if settings.confidence is None else settings.confidence
     max_iters = 1000 if settings.max_iters is None else settings.max_iters
     E, inl = _find_essential_np(pair.p0, pair.p1, flag, threshold, confidence, max_iters, seed)
@@ -368,10 +368,10 @@ def _solve_poselib(pair: _Pair, threshold: float, settings: RobustSettings,
     return E, R, t, inl
 
 
-def _kornia_estimator(threshold: float, settings: RobustSettings, seed: Optional[int], **ransac_kwargs) -> Any:
+def _kornia_estimator(threshold: float, settings: RobustSettings, seed: Optional[int]) -> Any:
     from kornia.geometry.ransac import RANSAC
 
-    options = dict(ransac_kwargs)
+    options: dict[str, Any] = {}
     if settings.confidence is not None:
         options["confidence"] = settings.confidence
     if settings.max_iters is not None:
@@ -417,130 +417,6 @@ def _solver(method: str, device: torch.device, dtype: torch.dtype) -> Callable[.
         return lambda *args: _solve_kornia(device, dtype, *args)
     flag = _cv2_method(method)
     return lambda *args: _solve_opencv(flag, *args)
-
-
-def robust_essential(
-    x0: torch.Tensor,
-    x1: torch.Tensor,
-    mask: Optional[torch.Tensor] = None,
-    method: str = "ransac",
-    threshold: float = 1e-3,
-    confidence: float = 0.999,
-    max_iters: int = 1000,
-    seed: Optional[int] = 0,
-    retries: int = DEFAULT_RETRIES,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    r"""Robust essential matrix of every pair by ``cv2.findEssentialMat`` in normalized coordinates.
-
-    Each pair is solved on its own, with only the correspondences ``mask`` offers (e.g. FN-Net's ``logit > 0``,
-    padding excluded; non-finite points are never offered), an identity camera matrix, ``prob=confidence``,
-    ``threshold`` (Sampson distance, normalized units) and ``maxIters=max_iters``. The defaults are the paper's
-    protocol; :func:`relative_pose` runs the strong settings (pixel threshold, 10,000 iterations). With a ``seed``,
-    ``cv2.setRNGSeed(seed)`` is called before *every* pair, so a pair's result does not depend on the batch it is
-    in; a ``cv2.error`` or a missing model is retried with ``seed + 1``, ... (``retries`` times) before the pair
-    fails. When OpenCV returns several stacked solutions (``(3k, 3)``, which happens for a minimal sample), the
-    one with the most Sampson inliers is kept and the inliers are recounted for it.
-
-    Args:
-        x0: points of the first image (``points1`` of OpenCV), normalized coordinates.
-        x1: points of the second image (``points2``).
-        mask: ``True`` for the correspondences offered to the estimator; ``None`` offers all.
-        method: ``"ransac"`` (``cv2.RANSAC``), ``"usac"`` (OpenCV's USAC RANSAC with local optimization,
-            ``cv2.USAC_DEFAULT``), ``"magsac"`` (MAGSAC++, ``cv2.USAC_MAGSAC``) or ``"lmeds"`` (``cv2.LMEDS``, which
-            ignores ``threshold``).
-        threshold: inlier threshold on the Sampson distance, normalized units.
-        confidence: RANSAC confidence (OpenCV's ``prob``).
-        max_iters: iteration cap (OpenCV's ``maxIters``; its default is 1000).
-        seed: OpenCV RNG seed set before every pair; ``None`` leaves OpenCV's RNG alone.
-        retries: extra attempts of a pair whose estimate failed.
-
-    Returns:
-        ``E`` :math:`x_1^\top E x_0 = 0`, unit Frobenius norm (NaN for a failed pair); ``inliers``, the estimator's
-        inliers in the full ``(B, N)`` layout (never outside ``mask``; all False for a failed pair); ``success``.
-
-    Shape:
-        - x0, x1: :math:`(B, N, 2)`
-        - mask: :math:`(B, N)` bool
-        - Output: ``E`` :math:`(B, 3, 3)`, ``inliers`` :math:`(B, N)` bool, ``success`` :math:`(B,)` bool
-
-    Example:
-        >>> x0 = torch.rand(1, 3, 2)
-        >>> E, inliers, success = robust_essential(x0, x0 + 0.1)  # three points: too few
-        >>> E.shape, inliers.any().item(), success.item()
-        (torch.Size([1, 3, 3]), False, False)
-    """
-    cv_method = _cv2_method(method)
-    B, N = x0.shape[:2]
-    E_out = np.full((B, 3, 3), np.nan)
-    inl_out = np.zeros((B, N), dtype=bool)
-    ok = np.zeros(B, dtype=bool)
-    for i, idx, p0, p1 in _offered_pairs(x0, x1, mask):
-        if len(idx) < MIN_POINTS:
-            continue
-        found, _ = _with_retries(
-            lambda s: _none_if_failed(_find_essential_np(p0, p1, cv_method, threshold, confidence, max_iters, s)),
-            seed, retries)
-        if found is None:
-            continue
-        E_out[i], ok[i] = found[0], True
-        inl_out[i, idx[found[1]]] = True
-    return _to_torch(x0, E_out) + _to_torch(x0, inl_out, ok, floating=False)
-
-
-def _none_if_failed(result: tuple) -> Optional[tuple]:
-    return None if result[0] is None else result
-
-
-def robust_pose(
-    x0: torch.Tensor,
-    x1: torch.Tensor,
-    mask: Optional[torch.Tensor] = None,
-    method: str = "ransac",
-    threshold: float = 1e-3,
-    confidence: float = 0.999,
-    max_iters: int = 1000,
-    seed: Optional[int] = 0,
-    retries: int = DEFAULT_RETRIES,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    r"""Robust relative pose of every pair: :func:`robust_essential`, then ``cv2.recoverPose`` on its inliers.
-
-    ``cv2.recoverPose(E, points1, points2, eye(3), mask=inliers)`` picks the decomposition of ``E`` that puts the
-    most estimator inliers in front of both cameras (OANet's "with RANSAC" protocol). The returned ``inliers`` are
-    recoverPose's output mask: the estimator's inliers that also pass that cheirality test (OANet's updated mask).
-    A failed estimate or decomposition is retried with the next seed (``retries`` times); a pair that still fails
-    has ``success = False``, NaN ``R`` and ``t`` and no inliers. The defaults are the paper's protocol;
-    :func:`relative_pose` gives the strong settings and the other methods.
-
-    Args:
-        x0: points of the first image, normalized coordinates.
-        x1: points of the second image.
-        mask: ``True`` for the correspondences offered; ``None`` offers all.
-        method: ``"ransac"``, ``"usac"``, ``"magsac"`` or ``"lmeds"``, as in :func:`robust_essential`.
-        threshold: inlier threshold on the Sampson distance, normalized units.
-        confidence: RANSAC confidence.
-        max_iters: iteration cap.
-        seed: OpenCV RNG seed set before every pair; ``None`` leaves it alone.
-        retries: extra attempts of a pair whose estimate failed.
-
-    Returns:
-        ``R`` and unit ``t`` of the motion :math:`X_1 = R X_0 + t`, ``inliers`` in the ``(B, N)`` layout, and
-        ``success``.
-
-    Shape:
-        - x0, x1: :math:`(B, N, 2)`
-        - mask: :math:`(B, N)` bool
-        - Output: ``R`` :math:`(B, 3, 3)`, ``t`` :math:`(B, 3, 1)`, ``inliers`` :math:`(B, N)` bool,
-          ``success`` :math:`(B,)` bool
-
-    Example:
-        >>> R, t, inliers, success = robust_pose(torch.rand(2, 4, 2), torch.rand(2, 4, 2))  # too few points
-        >>> R.shape, t.shape, success.tolist(), bool(t.isnan().all())
-        (torch.Size([2, 3, 3]), torch.Size([2, 3, 1]), [False, False], True)
-    """
-    KORNIA_CHECK(method in ROBUST_METHODS, f"method must be one of {sorted(ROBUST_METHODS)}, got {method!r}")
-    settings = RobustSettings(threshold, "normalized", confidence, max_iters)
-    out = _relative_pose_normalized(x0, x1, mask, method, settings, np.ones(x0.shape[0]), None, seed, retries)
-    return out.R, out.t, out.inliers, out.valid
 
 
 def _pose_pairs(x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor], focal: np.ndarray,
@@ -610,23 +486,6 @@ def _settings(method: str, protocol: Union[str, RobustSettings], threshold: Opti
     return dataclasses.replace(settings, **overrides)
 
 
-def mean_focal(K0: torch.Tensor, K1: torch.Tensor) -> torch.Tensor:
-    r"""The mean of ``fx`` and ``fy`` of both cameras: the scale of a pixel threshold in normalized units.
-
-    Shape:
-        - K0, K1: :math:`(B, 3, 3)`
-        - Output: :math:`(B,)`
-
-    Example:
-        >>> K = torch.tensor([[[500., 0., 320.], [0., 700., 240.], [0., 0., 1.]]])
-        >>> mean_focal(K, K)
-        tensor([600.])
-    """
-    KORNIA_CHECK_SHAPE(K0, ["B", "3", "3"])
-    KORNIA_CHECK_SHAPE(K1, ["B", "3", "3"])
-    return (K0[:, 0, 0] + K0[:, 1, 1] + K1[:, 0, 0] + K1[:, 1, 1]) / 4
-
-
 def relative_pose(
     x0: torch.Tensor,
     x1: torch.Tensor,
@@ -645,20 +504,23 @@ def relative_pose(
 
     ``"poselib"`` is PoseLib's LO-RANSAC (``poselib.estimate_relative_pose``, five-point samples, local optimization
     and a final refinement; here with identity ``PINHOLE`` cameras, so its pixel threshold is the normalized one);
-    ``"usac"``, ``"magsac"``, ``"ransac"`` and ``"lmeds"`` are ``cv2.findEssentialMat`` + ``cv2.recoverPose`` as in
-    :func:`robust_pose`; ``"kornia"`` is Kornia's RANSAC + :func:`kornia_fn.geometry.pose_from_essential` as in
-    :func:`kornia_ransac_pose`. ``protocol`` names the settings (:data:`PROTOCOLS`: ``"strong"``, the default, or
-    ``"paper"``); ``threshold``, ``confidence`` and ``max_iters`` override single fields, the threshold in the
-    protocol's unit. A pixel threshold is divided by ``focal`` per pair. Failed estimates are retried with the next
-    seeds (``retries`` times) before the pair counts as failed (``valid`` False, NaN pose).
+    ``"usac"``, ``"magsac"``, ``"ransac"`` and ``"lmeds"`` are ``cv2.findEssentialMat`` in normalized coordinates
+    (identity camera; of OpenCV's stacked solutions the one with the most Sampson inliers) + ``cv2.recoverPose`` on
+    its inliers, whose output mask (the inliers that pass the cheirality test, OANet's updated mask) is ``inliers``;
+    ``"kornia"`` is Kornia's ``RANSAC("essential")`` + :func:`kornia_fn.geometry.pose_from_essential`. With a
+    ``seed``, OpenCV's RNG is seeded before every pair, so a pair's result does not depend on its batch.
+    ``protocol`` names the settings (:data:`PROTOCOLS`: ``"strong"``, the default, or ``"paper"``); ``threshold``,
+    ``confidence`` and ``max_iters`` override single fields, the threshold in the protocol's unit. A pixel threshold
+    is divided by ``focal`` per pair. Failed estimates are retried with the next seeds (``retries`` times) before the
+    pair counts as failed (``valid`` False, NaN pose).
 
     Args:
         x0: points of the first image, normalized coordinates.
         x1: points of the second image.
         method: one of :data:`POSE_METHODS`.
         mask: ``True`` for the correspondences offered; ``None`` offers all.
-        focal: focal length in pixels of every pair (:func:`mean_focal`), a number or :math:`(B,)`; needed for a
-            threshold in pixels.
+        focal: focal length in pixels of every pair (:func:`kornia_fn.intrinsics.mean_focal`), a number or
+            :math:`(B,)`; needed for a threshold in pixels.
         protocol: ``"strong"``, ``"paper"`` or explicit :class:`RobustSettings`.
         threshold: overrides the protocol's threshold (in its unit).
         confidence: overrides the protocol's confidence.
@@ -705,7 +567,7 @@ def relative_pose_from_pixels(
 
     PoseLib gets the pixels and the cameras as ``PINHOLE`` dicts (``[fx, fy, cx, cy]`` of ``K0`` / ``K1``) and the
     threshold in pixels; the other methods get :func:`kornia_fn.geometry.normalize_keypoints` and the threshold
-    divided by :func:`mean_focal` (PoseLib scales its threshold the same way internally). Everything else is
+    divided by :func:`kornia_fn.intrinsics.mean_focal` (PoseLib scales its threshold the same way internally). Everything else is
     :func:`relative_pose`.
 
     Args:
@@ -753,123 +615,3 @@ def relative_pose_from_pixels(
     dtype = _out_dtype(keypoints0)
     return out._replace(E=out.E.to(dtype), R=out.R.to(dtype), t=out.t.to(dtype))
 
-
-def kornia_ransac_essential(
-    x0: torch.Tensor,
-    x1: torch.Tensor,
-    mask: Optional[torch.Tensor] = None,
-    threshold: float = 1e-3,
-    confidence: float = 0.999,
-    max_iter: int = 10,
-    seed: Optional[int] = 0,
-    retries: int = DEFAULT_RETRIES,
-    **ransac_kwargs,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    r"""Robust essential matrix of every pair by Kornia's own ``RANSAC(model_type="essential")`` (a baseline).
-
-    Kornia 0.9.2's :class:`kornia.geometry.ransac.RANSAC` has an essential model (five-point samples, MSAC score,
-    Levenberg-Marquardt refinement on the essential manifold) on camera-normalized points, with ``inl_th`` the
-    Sampson distance in those units, as OpenCV's threshold. ``kp1`` is ``x0``, so :math:`x_1^\top E x_0 = 0`. It runs
-    on the input's device, one pair at a time (it estimates one model per call). A pair fails when fewer than
-    :data:`MIN_POINTS` correspondences are offered, or when Kornia returns its all-zero "no model" result
-    on every attempt (``seed``, then ``seed + 1``, ... for ``retries`` more).
-
-    Args:
-        x0: points of the first image, normalized coordinates.
-        x1: points of the second image.
-        mask: ``True`` for the correspondences offered; ``None`` offers all.
-        threshold: Kornia's ``inl_th``.
-        confidence: Kornia's ``confidence``.
-        max_iter: Kornia's ``max_iter`` (batches of hypotheses).
-        seed: Kornia's ``seed`` (a private generator, reset every call); ``None`` uses the global RNG.
-        retries: extra attempts of a pair whose estimate failed.
-        **ransac_kwargs: further arguments of :class:`kornia.geometry.ransac.RANSAC`.
-
-    Returns:
-        ``E`` (unit Frobenius norm, NaN on failure), ``inliers`` in the ``(B, N)`` layout, ``success``.
-
-    Shape:
-        - x0, x1: :math:`(B, N, 2)`
-        - mask: :math:`(B, N)` bool
-        - Output: ``E`` :math:`(B, 3, 3)`, ``inliers`` :math:`(B, N)` bool, ``success`` :math:`(B,)` bool
-
-    Example:
-        >>> E, inliers, success = kornia_ransac_essential(torch.rand(1, 4, 2), torch.rand(1, 4, 2))
-        >>> E.shape, success.item()
-        (torch.Size([1, 3, 3]), False)
-    """
-    offered = _check_inputs(x0, x1, mask).to(x0.device)
-    B, N = x0.shape[:2]
-    dt = _out_dtype(x0)
-    settings = RobustSettings(threshold, "normalized", confidence, max_iter)
-    E_out = torch.full((B, 3, 3), float("nan"), dtype=dt, device=x0.device)
-    inl_out = torch.zeros(B, N, dtype=torch.bool, device=x0.device)
-    ok = torch.zeros(B, dtype=torch.bool, device=x0.device)
-    for i in range(B):
-        idx = torch.nonzero(offered[i]).flatten()
-        if idx.numel() < MIN_POINTS:
-            continue
-        p0, p1 = x0[i, idx].detach().to(dt), x1[i, idx].detach().to(dt)
-        found, _ = _with_retries(
-            lambda s: _kornia_essential_pair(_kornia_estimator(threshold, settings, s, **ransac_kwargs), p0, p1),
-            seed, retries)
-        if found is None:
-            continue
-        E_out[i], ok[i] = found[0], True
-        inl_out[i, idx[found[1]]] = True
-    return E_out, inl_out, ok
-
-
-def kornia_ransac_pose(
-    x0: torch.Tensor,
-    x1: torch.Tensor,
-    mask: Optional[torch.Tensor] = None,
-    threshold: float = 1e-3,
-    confidence: float = 0.999,
-    max_iter: int = 10,
-    seed: Optional[int] = 0,
-    retries: int = DEFAULT_RETRIES,
-    **ransac_kwargs,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    r"""Pose of every pair from :func:`kornia_ransac_essential`, decomposed by ``pose_from_essential``.
-
-    The cheirality check runs on the RANSAC inliers. A failed pair has NaN ``R`` and ``t`` and ``success = False``;
-    so does a pair where no inlier passes the cheirality test.
-
-    Args:
-        x0: points of the first image, normalized coordinates.
-        x1: points of the second image.
-        mask: ``True`` for the correspondences offered; ``None`` offers all.
-        threshold: Kornia's ``inl_th``.
-        confidence: Kornia's ``confidence``.
-        max_iter: Kornia's ``max_iter``.
-        seed: Kornia's ``seed``.
-        retries: extra attempts of a pair whose estimate failed.
-        **ransac_kwargs: further arguments of :class:`kornia.geometry.ransac.RANSAC`.
-
-    Returns:
-        ``R``, unit ``t`` (:math:`X_1 = R X_0 + t`), ``inliers`` (the RANSAC inliers), ``success``.
-
-    Shape:
-        - x0, x1: :math:`(B, N, 2)`
-        - mask: :math:`(B, N)` bool
-        - Output: ``R`` :math:`(B, 3, 3)`, ``t`` :math:`(B, 3, 1)`, ``inliers`` :math:`(B, N)`, ``success`` :math:`(B,)`
-
-    Example:
-        >>> R, t, inliers, success = kornia_ransac_pose(torch.rand(1, 4, 2), torch.rand(1, 4, 2))
-        >>> R.shape, t.shape, success.item()
-        (torch.Size([1, 3, 3]), torch.Size([1, 3, 1]), False)
-    """
-    E, inliers, ok = kornia_ransac_essential(x0, x1, mask, threshold, confidence, max_iter, seed, retries,
-                                             **ransac_kwargs)
-    B = E.shape[0]
-    dt = E.dtype
-    eye = torch.eye(3, dtype=dt, device=E.device).expand(B, 3, 3)
-    # Failed pairs get a harmless stand-in so the decomposition cannot fail; they are overwritten below.
-    E_safe = torch.where(ok[:, None, None], torch.nan_to_num(E), eye)
-    p0 = torch.where(inliers[..., None], x0.to(dt), torch.zeros_like(x0, dtype=dt))
-    p1 = torch.where(inliers[..., None], x1.to(dt), torch.zeros_like(x1, dtype=dt))
-    R, t, count = pose_from_essential(E_safe, p0, p1, mask=inliers)
-    ok = ok & (count > 0)
-    nan = torch.tensor(float("nan"), dtype=dt, device=E.device)
-    return torch.where(ok[:, None, None], R, nan), torch.where(ok[:, None, None], t, nan), inliers & ok[:, None], ok
