@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from kornia_fn import FNFilter
-from kornia_fn.ransac import guided_ransac_fundamental
+from kornia_fn.ransac import guided_ransac_fundamental, protocol_settings
 from kornia_fn.geometry import LABEL_THRESHOLD, essential_from_pose
 from kornia_fn.matching import approximate_intrinsics
 from kornia_fn.metrics import classification_metrics_per_pair, fundamental_error
@@ -106,7 +106,9 @@ def true_fundamental(pair: dict[str, torch.Tensor]) -> torch.Tensor:
 def _magsac(kp0: torch.Tensor, kp1: torch.Tensor) -> torch.Tensor:
     import cv2
 
-    F, _ = cv2.findFundamentalMat(kp0.numpy(), kp1.numpy(), cv2.USAC_MAGSAC, 1.0, 0.99999, 10000)
+    strong = protocol_settings("magsac")  # 1 px, 0.99999, 10,000 iterations
+    F, _ = cv2.findFundamentalMat(kp0.numpy(), kp1.numpy(), cv2.USAC_MAGSAC, strong.threshold, strong.confidence,
+                                  strong.max_iters)
     if F is None or F.shape != (3, 3):  # OpenCV returns None, or several stacked solutions of a 7-point fit
         return torch.full((3, 3), float("nan"), dtype=torch.float64)
     return torch.from_numpy(F)
