@@ -68,7 +68,7 @@ def main() -> None:
     parser.add_argument("--kornia-pairs", type=int, default=60, help="Kornia's RANSAC is slow on CPU: a subset")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = parser.parse_args()
-    from kornia_fn_training.export import export_lightning_checkpoint
+    from kornia_fn_training.export_weights import export_lightning_checkpoint
     from kornia_fn.tools.evaluate import evaluate_file, write_report
 
     runs = {v: args.runs / v for v in VARIANTS if (args.runs / v).is_dir()}

@@ -1,4 +1,5 @@
-r"""Image collections: pair lists (hloc / COLMAP style), all pairs of a folder, and a resumable results file.
+r"""Image collections: pair lists (hloc / COLMAP style), all pairs of a folder, pairs of a calibrated folder, and a
+resumable results file.
 
 - :func:`list_images`: the images of a folder, sorted by name; :func:`exhaustive_pairs`: every unordered pair of
   them (``a b`` with ``a < b``), as COLMAP's exhaustive matcher and hloc's ``pairs_from_exhaustive``.
@@ -6,6 +7,9 @@ r"""Image collections: pair lists (hloc / COLMAP style), all pairs of a folder, 
   and ``#`` comments allowed: hloc's ``pairs-*.txt`` and COLMAP's ``match_list.txt`` format. A malformed line, a
   pair repeated (``b a`` after ``a b`` too), an image missing from the folder or an empty list raise
   :class:`PairListError`, naming the file and the line.
+- :func:`select_pairs_by_rotation` / :func:`select_pairs_by_covisibility`: the pairs of a calibrated folder
+  (:mod:`kornia_fn.io`'s cameras) by relative rotation, or by the 3D points two COLMAP images share
+  (:class:`ImagePair`); a pair without a baseline is never selected.
 - :class:`ResultsFile`: JSON lines, a header record with the settings of the run, then one record per finished
   pair. Each record is appended and flushed to disk (``fsync``) as soon as its pair is done, so a killed run loses
   at most the pairs in flight; reopening the file resumes: finished pairs are known (:attr:`ResultsFile.done`), a
@@ -31,16 +35,21 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional, Union
 
 from .atomic import atomic_output, check_output_path
 from .errors import InputError
-from .io import CalibrationFormatError, check_image_name
+from .geometry import ground_truth_motion
+from .io import CalibrationFormatError, CameraPose, ColmapImage, check_image_name
+from .metrics import rotation_angle
 
 __all__ = [
     "IMAGE_EXTENSIONS",
+    "MIN_RELATIVE_BASELINE",
     "RESULTS_FORMAT",
+    "ImagePair",
     "PairListError",
     "ResultsFile",
     "ResultsFileError",
@@ -48,6 +57,8 @@ __all__ = [
     "list_images",
     "read_pairs",
     "read_results",
+    "select_pairs_by_covisibility",
+    "select_pairs_by_rotation",
 ]
 
 PathLike = Union[str, os.PathLike]
@@ -186,6 +197,96 @@ def read_pairs(path: PathLike, images: Optional[PathLike] = None) -> list[Pair]:
     if not pairs:
         raise PairListError(f"{path} lists no pair (expected lines 'name0 name1'; blank lines and '#' comments are "
                             "skipped)")
+    return pairs
+
+
+#: A pair whose camera centres are closer than this share of their mean distance to the world origin has no
+#: usable baseline (the essential matrix is undefined) and is never selected.
+MIN_RELATIVE_BASELINE = 1e-6
+
+
+@dataclass(frozen=True)
+class ImagePair:
+    """A selected pair: image names (relative to the image folder) and why it was selected.
+
+    Attributes:
+        name0: image 0 (OANet's image 1).
+        name1: image 1 (OANet's image 2).
+        angle_deg: relative rotation angle in degrees.
+        shared_points: 3D points seen by both (COLMAP covisibility), or ``None``.
+    """
+
+    name0: str
+    name1: str
+    angle_deg: float
+    shared_points: Optional[int] = None
+
+
+def _rotation_angle(pose_a: CameraPose, pose_b: CameraPose) -> float:
+    """Relative rotation angle of two cameras in degrees."""
+    R, _ = ground_truth_motion(pose_a.R, pose_a.t, pose_b.R, pose_b.t)
+    return float(rotation_angle(R[None])[0])
+
+
+def _baseline_ok(pose_a: CameraPose, pose_b: CameraPose) -> bool:
+    """Whether the camera centres are apart (see :data:`MIN_RELATIVE_BASELINE`)."""
+    centre_a, centre_b = -pose_a.R.T @ pose_a.t, -pose_b.R.T @ pose_b.t
+    scale = max(float(centre_a.norm() + centre_b.norm()) / 2, 1e-12)
+    return float((centre_a - centre_b).norm()) > MIN_RELATIVE_BASELINE * scale
+
+
+def select_pairs_by_rotation(
+    poses: Mapping[str, CameraPose], min_angle: float = 5.0, max_angle: float = 40.0
+) -> list[ImagePair]:
+    """Every pair of images whose relative rotation lies in ``[min_angle, max_angle]`` degrees, in file order.
+
+    Args:
+        poses: cameras by image name.
+        min_angle: smallest relative rotation in degrees (near-identical views teach nothing).
+        max_angle: largest relative rotation in degrees (SIFT rarely matches beyond ~40 degrees).
+
+    Returns:
+        The pairs ``(a, b)`` with ``a`` before ``b`` in ``poses``; pairs without a baseline are left out.
+    """
+    if not 0 <= min_angle <= max_angle:
+        raise ValueError(f"need 0 <= min_angle <= max_angle, got {min_angle}, {max_angle}")
+    names = list(poses)
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            angle = _rotation_angle(poses[a], poses[b])
+            if min_angle <= angle <= max_angle and _baseline_ok(poses[a], poses[b]):
+                pairs.append(ImagePair(a, b, angle))
+    return pairs
+
+
+def select_pairs_by_covisibility(
+    images: Mapping[str, ColmapImage], poses: Mapping[str, CameraPose], min_shared: int = 100,
+    min_angle: float = 0.0, max_angle: float = 180.0,
+) -> list[ImagePair]:
+    """Pairs of a COLMAP model that observe at least ``min_shared`` common 3D points, most shared first.
+
+    Args:
+        images: ``images.txt`` by name (:func:`kornia_fn.io.read_colmap_images`), for the observed point ids.
+        poses: cameras by name (:func:`kornia_fn.io.read_colmap_model`).
+        min_shared: the least number of shared 3D points.
+        min_angle: also require this relative rotation at least (degrees).
+        max_angle: and at most this.
+
+    Returns:
+        The pairs, sorted by decreasing number of shared points (ties in file order).
+    """
+    names = [name for name in images if name in poses]
+    pairs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            shared = len(images[a].point3d_ids & images[b].point3d_ids)
+            if shared < min_shared or not _baseline_ok(poses[a], poses[b]):
+                continue
+            angle = _rotation_angle(poses[a], poses[b])
+            if min_angle <= angle <= max_angle:
+                pairs.append(ImagePair(a, b, angle, shared))
+    pairs.sort(key=lambda pair: -(pair.shared_points or 0))
     return pairs
 
 

@@ -19,6 +19,7 @@ from kornia.geometry.epipolar import (
     essential_from_Rt,
     find_fundamental,
     motion_from_essential,
+    relative_camera_motion,
     symmetrical_epipolar_distance,
 )
 
@@ -30,6 +31,7 @@ __all__ = [
     "cheirality_counts",
     "eight_point_is_degenerate",
     "essential_from_pose",
+    "ground_truth_motion",
     "inlier_labels",
     "normalize_keypoints",
     "pose_from_essential",
@@ -84,6 +86,43 @@ def essential_from_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     zero = torch.zeros_like(t)
     E = essential_from_Rt(eye, zero, R, t)
     return unit_frobenius(E)
+
+
+def ground_truth_motion(
+    R_a: torch.Tensor, t_a: torch.Tensor, R_b: torch.Tensor, t_b: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""The motion from camera ``a`` to camera ``b``, :math:`X_b = R X_a + t`, from their world-to-camera poses.
+
+    :math:`R = R_b R_a^\top`, :math:`t = t_b - R t_a`, by :func:`kornia.geometry.epipolar.relative_camera_motion`.
+    Its essential matrix :math:`[t]_\times R` (:func:`essential_from_pose`) satisfies :math:`x_b^\top E x_a = 0`:
+    image ``a`` is image 0 and image ``b`` image 1 of FNFilter and OANet's files. This is the ground truth of a
+    pair of calibrated images (the poses of :mod:`kornia_fn.io`'s readers); the robust step's ``relative_pose``
+    estimates the motion from correspondences instead.
+
+    Args:
+        R_a: world-to-camera rotation of camera ``a``.
+        t_a: world-to-camera translation of camera ``a``.
+        R_b: world-to-camera rotation of camera ``b``.
+        t_b: world-to-camera translation of camera ``b``.
+
+    Returns:
+        ``R`` and ``t``, with ``t`` in the layout of ``t_a`` (not normalized).
+
+    Shape:
+        - R_a, R_b: :math:`(*, 3, 3)`
+        - t_a, t_b: :math:`(*, 3)` or :math:`(*, 3, 1)`
+        - Output: :math:`(*, 3, 3)` and the shape of ``t_a``
+
+    Example:
+        >>> R, t = ground_truth_motion(torch.eye(3), torch.zeros(3), torch.eye(3), torch.tensor([1.0, 0.0, 0.0]))
+        >>> R.tolist() == torch.eye(3).tolist(), t.tolist()
+        (True, [1.0, 0.0, 0.0])
+    """
+    vector = t_a.shape[-1] == 3  # (*, 3) rather than (*, 3, 1)
+    ta = t_a[..., None] if vector else t_a
+    tb = t_b[..., None] if t_b.shape[-1] == 3 else t_b
+    R, t = relative_camera_motion(R_a, ta, R_b.to(R_a.dtype), tb.to(ta.dtype))
+    return R, (t[..., 0] if vector else t)
 
 
 def unit_frobenius(M: torch.Tensor) -> torch.Tensor:

@@ -11,7 +11,7 @@ from conftest import TINY, make_two_view
 
 from kornia_fn import FNFilter, FNNet
 from kornia_fn.errors import InputError, InputTypeError
-from kornia_fn.export import export_onnx, save_torchscript, side_info_of, to_torchscript
+from kornia_fn.deploy import export_onnx, save_torchscript, side_info_of, to_torchscript
 from kornia_fn.tools.export_net import main
 from kornia_fn.pretrained import PRETRAINED_WEIGHTS, save_checkpoint
 
@@ -75,7 +75,7 @@ def _assert_same_outputs(exported, reference, shape):
 
 @needs_onnx
 def test_onnx_stages_give_the_eager_logits_at_other_sizes(exported_graphs):
-    from kornia_fn.export import OnnxFNNet
+    from kornia_fn.deploy import OnnxFNNet
 
     folder, printed, fn = exported_graphs
     assert printed["files"] == [str(folder / "stage0.onnx"), str(folder / "stage1.onnx")]
@@ -90,7 +90,7 @@ def test_onnx_stages_give_the_eager_logits_at_other_sizes(exported_graphs):
 
 @needs_onnx
 def test_onnx_without_side_inputs(tmp_path):
-    from kornia_fn.export import OnnxFNNet
+    from kornia_fn.deploy import OnnxFNNet
 
     net = _trained_net(0, 1)
     assert [p.name for p in export_onnx(net, tmp_path, example_n=64)] == ["stage0.onnx"]
@@ -104,7 +104,7 @@ def test_onnx_without_side_inputs(tmp_path):
 
 @needs_onnx
 def test_onnx_runner_asks_for_side_inputs_and_graphs(exported_graphs, tmp_path):
-    from kornia_fn.export import OnnxFNNet
+    from kornia_fn.deploy import OnnxFNNet
 
     runner = OnnxFNNet(exported_graphs[0])
     assert runner.side_info == ("ratio", "mutual")
@@ -162,7 +162,7 @@ def test_onnx_of_the_shipped_weights_gives_their_logits(tmp_path):
     whose instance norm accumulates in float32 where torch's CPU kernel uses float64); docs/deployment.md."""
     import copy
 
-    from kornia_fn.export import OnnxFNNet
+    from kornia_fn.deploy import OnnxFNNet
 
     fn = FNFilter(pretrained="sift")
     runner = OnnxFNNet(export_onnx(fn, tmp_path / "graphs"))

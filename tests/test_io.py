@@ -18,6 +18,7 @@ from conftest import PAR, TEMPLE, temple_image
 
 from kornia_fn.metrics import rotation_angle
 from kornia_fn.errors import InputError
+from kornia_fn.geometry import ground_truth_motion
 from kornia_fn.io import (
     CalibrationFormatError,
     image_file,
@@ -26,7 +27,6 @@ from kornia_fn.io import (
     read_colmap_model,
     read_image,
     read_middlebury_par,
-    relative_pose,
     scale_intrinsics,
 )
 
@@ -58,30 +58,30 @@ def test_temple_par_file() -> None:
 def test_temple_neighbours_are_23_degrees_apart() -> None:
     cams = read_middlebury_par(PAR)
     a, b = cams[temple_image(1)], cams[temple_image(2)]
-    R, t = relative_pose(a.R, a.t, b.R, b.t)
+    R, t = ground_truth_motion(a.R, a.t, b.R, b.t)
     assert angle_deg(R) == pytest.approx(23.0, abs=0.5)
     # The object (bounding box centre from the README) sits in front of both cameras.
     X = torch.tensor([-0.0224, 0.1018, 0.0251], dtype=torch.float64)
     assert (a.R @ X + a.t)[2] > 0 and (b.R @ X + b.t)[2] > 0
 
 
-def test_relative_pose_formula_and_layouts() -> None:
+def test_ground_truth_motion_formula_and_layouts() -> None:
     g = torch.Generator().manual_seed(0)
     from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
     Ra, Rb = axis_angle_to_rotation_matrix(torch.randn(2, 3, generator=g, dtype=torch.float64))
     ta, tb = torch.randn(2, 3, generator=g, dtype=torch.float64)
-    R, t = relative_pose(Ra, ta, Rb, tb)
+    R, t = ground_truth_motion(Ra, ta, Rb, tb)
     torch.testing.assert_close(R, Rb @ Ra.T)
     torch.testing.assert_close(t, tb - R @ ta)
     # X_b = R X_a + t for a world point seen by both.
     X = torch.randn(3, generator=g, dtype=torch.float64)
     torch.testing.assert_close(Rb @ X + tb, R @ (Ra @ X + ta) + t)
     # Column and batched layouts.
-    R2, t2 = relative_pose(Ra, ta[:, None], Rb, tb[:, None])
+    R2, t2 = ground_truth_motion(Ra, ta[:, None], Rb, tb[:, None])
     assert t2.shape == (3, 1)
     torch.testing.assert_close(t2[:, 0], t)
-    R3, t3 = relative_pose(Ra[None].expand(4, 3, 3), ta.expand(4, 3), Rb[None].expand(4, 3, 3), tb.expand(4, 3))
+    R3, t3 = ground_truth_motion(Ra[None].expand(4, 3, 3), ta.expand(4, 3), Rb[None].expand(4, 3, 3), tb.expand(4, 3))
     assert R3.shape == (4, 3, 3) and t3.shape == (4, 3)
     torch.testing.assert_close(R3[2], R2)
 

@@ -312,7 +312,7 @@ def test_device_and_precision_errors(images, tmp_path, monkeypatch) -> None:
 
 
 def test_a_binary_colmap_model_is_hashed_for_the_results_settings(tmp_path) -> None:
-    from kornia_fn.tools.match_pairs import _sha256
+    from kornia_fn.tools.match_collection import _sha256
 
     for name in ("cameras.bin", "images.bin"):
         (tmp_path / name).write_bytes(b"model")

@@ -19,7 +19,8 @@ import kornia.feature as KF
 
 from kornia_fn import FNFilter
 from kornia_fn.geometry import essential_from_pose, normalize_keypoints, symmetric_epipolar_distance
-from kornia_fn.io import read_middlebury_par, relative_pose, scale_intrinsics
+from kornia_fn.geometry import ground_truth_motion
+from kornia_fn.io import read_middlebury_par, scale_intrinsics
 from kornia_fn.matching import (
     approximate_intrinsics,
     concat_matches,
@@ -178,7 +179,7 @@ def _temple_pair():
     names = list(cams)
     for i, a in enumerate(names):
         for b in names[i + 1:]:
-            R, t = relative_pose(cams[a].R, cams[a].t, cams[b].R, cams[b].t)
+            R, t = ground_truth_motion(cams[a].R, cams[a].t, cams[b].R, cams[b].t)
             angle = float(rotation_error(R[None], torch.eye(3, dtype=R.dtype)[None]))
             if 15 < angle < 30:
                 images = [cv2.resize(cv2.imread(str(TEMPLE / n), cv2.IMREAD_GRAYSCALE), None, fx=SCALE, fy=SCALE,

@@ -64,13 +64,13 @@ def test_wheel_holds_configs_weights_and_no_top_level_training(dists) -> None:
     for name in _shipped():
         source = REPO / name.replace("kornia_fn_training/", "training/")
         assert sizes[name] == source.stat().st_size, name  # the real file, not a Git LFS pointer or a stub
-    assert {"kornia_fn/viz.py", "kornia_fn_training/cli.py", "kornia_fn/tools/match.py"} <= names
+    assert {"kornia_fn/viz.py", "kornia_fn_training/cli.py", "kornia_fn/tools/cli.py", "kornia_fn/io/colmap.py"} <= names
     assert sorted(top_level) == ["kornia_fn", "kornia_fn_training"]
     assert not any(name.startswith(("training/", "tests/", "benchmarks/")) for name in names)
     assert f"\nVersion: {kornia_fn.__version__}\n" in metadata  # from kornia_fn.__version__, the one place
     for requirement in ("torch", "kornia", "h5py", "opencv-python-headless"):
         assert f"\nRequires-Dist: {requirement}" in metadata
-    assert "kornia-fn = kornia_fn_training.cli:main" in entry_points
+    assert "kornia-fn = kornia_fn.tools.cli:main" in entry_points
 
 
 def test_sdist_holds_the_same_files_under_their_source_paths(dists) -> None:

@@ -30,14 +30,15 @@ def test_a_truncated_copy_gives_a_clear_error(tmp_path):
 @pytest.mark.parametrize("pair", [(temple_image(1), temple_image(2)), (temple_image(15), temple_image(16))])
 def test_temple_neighbours_pose_under_5_degrees(pair):
     """OpenCV SIFT 2000, nearest-neighbour matches with ratio and mutual flags: FNFilter's pose, and RANSAC on its inliers."""
-    from kornia_fn.io import read_image, read_middlebury_par, relative_pose
+    from kornia_fn.geometry import ground_truth_motion
+    from kornia_fn.io import read_image, read_middlebury_par
     from kornia_fn.matching import opencv_sift_matches
     from kornia_fn.metrics import pose_error
     from kornia_fn.robust import robust_pose
 
     cameras = read_middlebury_par(TEMPLE / "templeSR_par.txt")
     a, b = cameras[pair[0]], cameras[pair[1]]
-    R_gt, t_gt = relative_pose(a.R, a.t, b.R, b.t)
+    R_gt, t_gt = ground_truth_motion(a.R, a.t, b.R, b.t)
     m = opencv_sift_matches(read_image(TEMPLE / pair[0])[0], read_image(TEMPLE / pair[1])[0], num_features=2000)
     fn = FNFilter(pretrained="sift").eval()
     K0, K1 = a.K.float(), b.K.float()

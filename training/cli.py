@@ -1,47 +1,25 @@
-"""The ``kornia-fn`` command: it only dispatches, to Lightning's CLI or to one tool module per subcommand."""
+"""Lightning's subcommands of ``kornia-fn`` (``fit``, ``validate``, ``test``, ``predict``): the shipped configs found
+by name, then :class:`lightning.pytorch.cli.LightningCLI`. The ``kornia-fn`` command itself is
+:mod:`kornia_fn.tools.cli`, which imports this module only for those subcommands.
+"""
 
 from __future__ import annotations
 
-import importlib
 import sys
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
-__all__ = ["CONFIG_DIR", "LIGHTNING_SUBCOMMANDS", "TOOLS", "main", "resolve_config", "shipped_configs", "usage"]
+import lightning as L
+from lightning.fabric.plugins import TorchCheckpointIO
+from lightning.pytorch.cli import LightningCLI
+
+from kornia_fn_training.resumable import AtomicCheckpointIO
+
+__all__ = ["CONFIG_DIR", "lightning_main", "resolve_config", "shipped_configs"]
 
 #: The configs shipped inside the package (``training/configs`` in a checkout, ``kornia_fn_training/configs`` in a
 #: wheel): ``-c NAME`` picks ``NAME.yaml`` here when no file ``NAME`` exists.
 CONFIG_DIR = Path(__file__).resolve().with_name("configs")
-
-#: Lightning's subcommands (:class:`lightning.pytorch.cli.LightningCLI`), each with ``-c CONFIG``.
-LIGHTNING_SUBCOMMANDS: dict[str, str] = {
-    "fit": "train a model (-c synthetic, shipped, shipped_any, yfcc, finetune: a shipped config, or a YAML path)",
-    "validate": "run one validation loop of a model on its data module",
-    "test": "score a model on the test split (pose mAP / AUC, precision, recall)",
-    "predict": "logits and essential matrices of the test split",
-}
-
-#: The tools: subcommand -> (module with ``main(argv) -> int``, one-line description).
-TOOLS: dict[str, tuple[str, str]] = {
-    "match": ("kornia_fn.tools.match", "two images (or --images DIR + a pair list) in, FNFilter's poses out"),
-    "dump": ("kornia_fn.tools.dump", "calibrated images (Middlebury or COLMAP) to an OANet-format HDF5 file"),
-    "evaluate": ("kornia_fn.tools.evaluate", "checkpoints and robust estimators side by side on one OANet file"),
-    "demo": ("kornia_fn.tools.demo", "FNFilter on fresh synthetic pairs, beside RANSAC"),
-    "generate": ("kornia_fn.tools.generate", "synthetic pairs in OANet's HDF5 layout, with their statistics"),
-    "export": ("kornia_fn_training.export", "a `kornia-fn fit` checkpoint to a checkpoint FNFilter loads"),
-    "export-net": ("kornia_fn.tools.export_net", "FNFilter's network to TorchScript or ONNX (docs/deployment.md)"),
-}
-
-
-def usage() -> str:
-    """The top-level help: every subcommand with one line."""
-    width = max(map(len, [*LIGHTNING_SUBCOMMANDS, *TOOLS]))
-    lines = ["usage: kornia-fn SUBCOMMAND [options]   (kornia-fn SUBCOMMAND --help for its options)", "",
-             "training (Lightning, configured by -c CONFIG.yaml):"]
-    lines += [f"  {name:<{width}}  {text}" for name, text in LIGHTNING_SUBCOMMANDS.items()]
-    lines += ["", "tools:"]
-    lines += [f"  {name:<{width}}  {text}" for name, (_, text) in TOOLS.items()]
-    return "\n".join(lines)
 
 
 def shipped_configs() -> dict[str, Path]:
@@ -91,48 +69,31 @@ def _with_configs_resolved(argv: list[str]) -> list[str]:
     return resolved
 
 
-def _lightning_cli(argv: Optional[Sequence[str]]) -> None:
-    import lightning as L
-    from lightning.fabric.plugins import TorchCheckpointIO
-    from lightning.pytorch.cli import LightningCLI
+class _CLI(LightningCLI):
+    def instantiate_trainer(self, **kwargs: Any) -> L.Trainer:
+        trainer = super().instantiate_trainer(**kwargs)
+        if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:  # not a plugin the config chose
+            trainer.strategy.checkpoint_io = AtomicCheckpointIO()
+        return trainer
 
-    from kornia_fn_training.resumable import AtomicCheckpointIO
 
-    class CLI(LightningCLI):
-        def instantiate_trainer(self, **kwargs: Any) -> L.Trainer:
-            trainer = super().instantiate_trainer(**kwargs)
-            if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:  # not a plugin the config chose
-                trainer.strategy.checkpoint_io = AtomicCheckpointIO()
-            return trainer
-
-    CLI(
+def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
+    """``kornia-fn fit`` / ``validate`` / ``test`` / ``predict`` with ``argv`` (default: ``sys.argv[1:]``), every
+    ``-c NAME`` resolved by :func:`resolve_config`."""
+    explicit = argv is not None
+    resolved = _with_configs_resolved(list(sys.argv[1:] if argv is None else argv))
+    if not explicit:  # LightningCLI reads sys.argv itself (and warns when given both)
+        sys.argv[1:] = resolved
+    _CLI(
         L.LightningModule,
         L.LightningDataModule,
         subclass_mode_model=True,
         subclass_mode_data=True,
         save_config_kwargs={"overwrite": True},
-        args=None if argv is None else list(argv),
+        args=resolved if explicit else None,
         auto_configure_optimizers=False,
     )
 
 
-def main(argv: Optional[Sequence[str]] = None) -> None:
-    """Entry point of the ``kornia-fn`` console script."""
-    explicit = argv is not None
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in TOOLS:
-        module = importlib.import_module(TOOLS[argv[0]][0])
-        raise SystemExit(module.main(argv[1:]))
-    if not argv or argv[0] in ("-h", "--help"):
-        print(usage())
-        return
-    if argv[0] not in LIGHTNING_SUBCOMMANDS and not argv[0].startswith("-"):
-        raise SystemExit(f"kornia-fn: unknown subcommand {argv[0]!r}\n\n{usage()}")
-    resolved = _with_configs_resolved(argv)
-    if not explicit:  # LightningCLI reads sys.argv itself (and warns when given both)
-        sys.argv[1:] = resolved
-    _lightning_cli(resolved if explicit else None)
-
-
 if __name__ == "__main__":
-    main()
+    lightning_main()

@@ -3,7 +3,7 @@
     kornia-fn fit -c training/configs/finetune.yaml
 
 Data: a folder of images with known cameras (a Middlebury ``*_par.txt`` file or a COLMAP text model), pairs
-selected by their relative rotation angle (:func:`kornia_fn.io.select_pairs_by_rotation`). Keypoints come from Kornia's SIFT, computed once per image.
+selected by their relative rotation angle (:func:`kornia_fn.collection.select_pairs_by_rotation`). Keypoints come from Kornia's SIFT, computed once per image.
 """
 
 from __future__ import annotations
@@ -16,14 +16,9 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from kornia_fn import FNFilter
-from kornia_fn.io import (
-    read_colmap_model,
-    read_image,
-    read_middlebury_par,
-    relative_pose,
-    scale_intrinsics,
-    select_pairs_by_rotation,
-)
+from kornia_fn.collection import select_pairs_by_rotation
+from kornia_fn.geometry import ground_truth_motion
+from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, scale_intrinsics
 from kornia_fn.metrics import evaluate_poses, pose_error
 from kornia_fn.pipeline import DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
 from kornia_fn_training.resumable import ResumableDataLoader
@@ -80,7 +75,7 @@ class CalibratedPairs(Dataset):
         a, b = self.pairs[index]
         image0, K0, kp0 = self.view(a)
         image1, K1, kp1 = self.view(b)
-        R, t = relative_pose(self.cameras[a].R, self.cameras[a].t, self.cameras[b].R, self.cameras[b].t)
+        R, t = ground_truth_motion(self.cameras[a].R, self.cameras[a].t, self.cameras[b].R, self.cameras[b].t)
         t = t / t.norm()
         return {"image0": image0, "image1": image1, "keypoints0": kp0, "keypoints1": kp1, "K0": K0, "K1": K1,
                 "R": R.float(), "t": t.float().reshape(3, 1), "names": (a, b)}
@@ -178,7 +173,7 @@ class FinetuneModule(L.LightningModule):
         self._val_errors: list[torch.Tensor] = []
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        # What kornia_fn_training.export rebuilds the filter's network from (weights: pipeline.fn_filter.model.*).
+        # What kornia_fn_training.export_weights rebuilds the filter's network from (weights: pipeline.fn_filter.model.*).
         checkpoint["net_config"] = dict(self.pipeline.fn_filter.model.config)
         checkpoint["filter_side_info"] = list(self.pipeline.fn_filter.side_info)
 

@@ -118,7 +118,7 @@ class FNNetModule(L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["skipped_steps"] = self.skipped_steps
-        checkpoint["net_config"] = dict(self.net.config)  # what kornia_fn_training.export rebuilds the net from
+        checkpoint["net_config"] = dict(self.net.config)  # what kornia_fn_training.export_weights rebuilds the net from
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         self.skipped_steps = int(checkpoint.get("skipped_steps", 0))

@@ -32,7 +32,7 @@ from kornia_fn.atomic import atomic_output
 from kornia_fn.checks import check_rotation, check_translation
 from kornia_fn.errors import InputError
 from kornia_fn.geometry import LABEL_THRESHOLD, inlier_labels
-from kornia_fn.io import progress as progress_bar
+from kornia_fn.progress import progress as progress_bar
 from kornia_fn.metrics import rotation_angle
 
 if TYPE_CHECKING:

@@ -1,7 +1,10 @@
 """The command-line tools of ``kornia-fn``, one module each, each with ``main(argv) -> int``.
 
+- :mod:`~kornia_fn.tools.cli`: the ``kornia-fn`` command, which dispatches to the tools below (and, lazily, to
+  Lightning's CLI for ``fit`` / ``validate`` / ``test`` / ``predict``).
 - :mod:`~kornia_fn.tools.match`: two images in, FNFilter's relative pose out; or a folder of images with a pair
-  list (:mod:`~kornia_fn.tools.match_pairs`), one resumable results file out.
+  list (:mod:`~kornia_fn.tools.match_collection`), one resumable results file out; what both share is in
+  :mod:`~kornia_fn.tools.common`.
 - :mod:`~kornia_fn.tools.dump`: calibrated images to an OANet-format HDF5 file.
 - :mod:`~kornia_fn.tools.evaluate`: checkpoints and robust estimators side by side on one OANet-format file.
 - :mod:`~kornia_fn.tools.demo`: FNFilter on fresh synthetic pairs.

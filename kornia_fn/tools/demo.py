@@ -45,7 +45,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
     from kornia_fn.metrics import pose_error
     from kornia_fn.pretrained import DEFAULT_WEIGHTS, PRETRAINED_WEIGHTS
-    from kornia_fn.io import progress
+    from kornia_fn.progress import progress
     from kornia_fn.robust import robust_pose
 
     args = _parser().parse_args(argv)

@@ -34,29 +34,27 @@ import numpy as np
 import torch
 
 from kornia_fn.atomic import check_output_path
+from kornia_fn.collection import ImagePair, select_pairs_by_covisibility, select_pairs_by_rotation
 from kornia_fn.data.oanet import SIDE_INFO_NAMES, NoPairsError, write_oanet_hdf5
 from kornia_fn.errors import InputError, OutputPathError
 from kornia_fn.geometry import (
     MIN_CORRESPONDENCES,
     essential_from_pose,
+    ground_truth_motion,
     inlier_labels,
     normalize_keypoints,
     symmetric_epipolar_distance,
 )
 from kornia_fn.io import (
     CameraPose,
-    ImagePair,
     colmap_model_files,
     colmap_poses,
     image_file,
     read_colmap_cameras_any,
     read_colmap_images_any,
-    read_middlebury_par,
     read_image,
-    relative_pose,
+    read_middlebury_par,
     scale_intrinsics,
-    select_pairs_by_covisibility,
-    select_pairs_by_rotation,
 )
 from kornia_fn.matching import matches_from_features
 from kornia_fn.tools import positive_int
@@ -137,7 +135,7 @@ def _iter_pairs(pairs: Sequence[ImagePair], poses: Mapping[str, CameraPose], cac
             skipped.append({"pair": [pair.name0, pair.name1], "reason": f"{n} matches (< {MIN_CORRESPONDENCES})"})
             continue
         cam0, cam1 = poses[pair.name0], poses[pair.name1]
-        R, t = relative_pose(cam0.R, cam0.t, cam1.R, cam1.t)
+        R, t = ground_truth_motion(cam0.R, cam0.t, cam1.R, cam1.t)
         K0, K1 = scale_intrinsics(cam0.K, *image0.scale), scale_intrinsics(cam1.K, *image1.scale)
         item = make_oanet_pair(matches, K0, K1, R, t)
         record = {"pair": [pair.name0, pair.name1], "angle_deg": round(pair.angle_deg, 2), "matches": n,

@@ -35,7 +35,7 @@ from kornia_fn.data.collate import collate_pairs
 from kornia_fn.data.oanet import OANetPairs, UnreadableFileError, data_side_info
 from kornia_fn.errors import InputError
 from kornia_fn.geometry import weighted_eight_point
-from kornia_fn.io import progress as progress_bar
+from kornia_fn.progress import progress as progress_bar
 from kornia_fn.metrics import (
     classification_metrics_per_pair,
     evaluate_poses,

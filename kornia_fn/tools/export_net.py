@@ -1,4 +1,4 @@
-"""``kornia-fn export-net``: FNFilter's network to TorchScript or ONNX (:mod:`kornia_fn.export`)."""
+"""``kornia-fn export-net``: FNFilter's network to TorchScript or ONNX (:mod:`kornia_fn.deploy`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Optional, Sequence
 
-from kornia_fn.export import export_onnx, save_torchscript
+from kornia_fn.deploy import export_onnx, save_torchscript
 from kornia_fn.filter import FNFilter
 from kornia_fn.tools import positive_int
 

@@ -1,7 +1,7 @@
 """``kornia-fn dump`` (training/dump.py) on the Middlebury temple ring (Seitz et al., CVPR 2006).
 
 Two or three pairs at half size are dumped, read back with the training reader (``OANetPairs``), and checked against
-the known geometry: OANet's keys and shapes, unit translations, the rotation of ``relative_pose``, labels that agree
+the known geometry: OANet's keys and shapes, unit translations, the rotation of ``ground_truth_motion``, labels that agree
 with the stored coordinates, and a meaningful inlier share.
 """
 
@@ -17,18 +17,17 @@ import pytest
 import torch
 from kornia.geometry.conversions import rotation_matrix_to_quaternion
 
-from kornia_fn.geometry import essential_from_pose, symmetric_epipolar_distance
+from kornia_fn.geometry import essential_from_pose, ground_truth_motion, symmetric_epipolar_distance
 from kornia_fn.io import (
     read_colmap_images,
     read_colmap_model,
     read_middlebury_par,
-    relative_pose,
     scale_intrinsics,
 )
 from conftest import PAR, TEMPLE, temple_image
 
+from kornia_fn.collection import select_pairs_by_covisibility, select_pairs_by_rotation
 from kornia_fn.data.oanet import OANET_KEYS, OANetPairs
-from kornia_fn.io import select_pairs_by_covisibility, select_pairs_by_rotation
 from kornia_fn.tools.dump import main
 from kornia_fn_training.data import OANetDataModule
 
@@ -69,7 +68,7 @@ def test_dump_middlebury_reads_back_with_the_known_geometry(tmp_path: Path, caps
     assert len(pairs) == 3
     for item, record in zip(pairs, summary["pairs"]):
         a, b = (cams[name] for name in record["pair"])
-        R, t = relative_pose(a.R, a.t, b.R, b.t)
+        R, t = ground_truth_motion(a.R, a.t, b.R, b.t)
         torch.testing.assert_close(item["R"].double(), R, atol=1e-6, rtol=0)
         torch.testing.assert_close(item["t"].double()[:, 0], t / t.norm(), atol=1e-6, rtol=0)
         assert item["t"].norm().item() == pytest.approx(1.0, abs=1e-6)
@@ -131,7 +130,7 @@ def test_dump_colmap_covisibility_with_kornia_sift(tmp_path: Path, capsys) -> No
     item = OANetPairs(out)[0]
     cams = read_middlebury_par(PAR)
     a, b = (cams[name] for name in record["pair"])
-    torch.testing.assert_close(item["R"].double(), relative_pose(a.R, a.t, b.R, b.t)[0], atol=1e-5, rtol=0)
+    torch.testing.assert_close(item["R"].double(), ground_truth_motion(a.R, a.t, b.R, b.t)[0], atol=1e-5, rtol=0)
     # K follows the calibration's size (1280) down to the dumped size (320): a quarter.
     torch.testing.assert_close(item["K0"].double(), scale_intrinsics(a.K, 0.5, 0.5), atol=1e-3, rtol=1e-5)
     assert float(item["labels"].double().mean()) > 0.05
@@ -153,7 +152,7 @@ def test_dump_errors(tmp_path: Path, capsys) -> None:
 
 def test_dump_trains_with_kornia_fn_fit_unchanged(tmp_path: Path, capsys, monkeypatch) -> None:
     """`kornia-fn fit` on a dumped file: the tiny config, only the data module pointed at the dump."""
-    from kornia_fn_training.cli import main as cli_main
+    from kornia_fn.tools.cli import main as cli_main
 
     out = tmp_path / "temple.hdf5"
     _run(["--images", str(TEMPLE), "--middlebury", str(PAR), "--out", str(out), "--max-pairs", "4",

@@ -16,12 +16,13 @@ import torch
 from kornia.geometry.conversions import rotation_matrix_to_quaternion
 
 from kornia_fn import FNNet
-from kornia_fn.io import read_middlebury_par, relative_pose
+from kornia_fn.geometry import ground_truth_motion
+from kornia_fn.io import read_middlebury_par
 from kornia_fn.pretrained import save_checkpoint
 from conftest import PAR, TEMPLE, temple_image
 
+from kornia_fn.tools.cli import main as cli_main
 from kornia_fn.tools.match import MatchError, main
-from kornia_fn_training.cli import main as cli_main
 
 IMG0, IMG1 = TEMPLE / temple_image(1), TEMPLE / temple_image(2)
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -89,7 +90,7 @@ def test_match_with_K_flags_and_json_calibration(tmp_path: Path, checkpoint: Pat
     result, err = _run([IMG0, IMG1, "--K0", "1520.4,1525.9,302.32,246.87", "--pretrained", checkpoint,
                         "--max-size", "320", "--gt", PAR], capsys)
     assert result["K1"] == result["K0"] and "ground_truth" in result and "warning" not in err
-    R, t = relative_pose(a.R, a.t, b.R, b.t)
+    R, t = ground_truth_motion(a.R, a.t, b.R, b.t)
     calib = tmp_path / "calib.json"
     calib.write_text(json.dumps({"K0": a.K.tolist(), "K1": b.K.tolist(), "R": R.tolist(), "t": t.tolist()}))
     with_json, _ = _run([IMG0, IMG1, "--calib", calib, "--pretrained", checkpoint, "--max-size", "320"], capsys)
@@ -231,7 +232,7 @@ def test_match_errors_print_one_line_without_a_traceback(checkpoint: Path) -> No
     import subprocess
     import sys
 
-    result = subprocess.run([sys.executable, "-m", "kornia_fn_training.cli", "match", str(IMG0), str(IMG1),
+    result = subprocess.run([sys.executable, "-m", "kornia_fn.tools.cli", "match", str(IMG0), str(IMG1),
                              "--K0=nan,1500,320,240", "--pretrained", str(checkpoint)],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 1 and result.stdout == ""

@@ -15,9 +15,9 @@ from kornia_fn import FNFilter, FNNet
 from kornia_fn.errors import InputError, OutputPathError
 from kornia_fn.losses import FNNetLoss
 from kornia_fn.pretrained import CheckpointReadError
-from kornia_fn_training.cli import main
+from kornia_fn.tools.cli import main
 from kornia_fn_training.data import SyntheticDataModule
-from kornia_fn_training.export import export_lightning_checkpoint
+from kornia_fn_training.export_weights import export_lightning_checkpoint
 from kornia_fn_training.module import FNNetModule
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -195,7 +195,7 @@ def test_cli_resume_continues_the_step_count(tmp_path, cache):
 
 def test_ddp_with_two_cpu_processes(tmp_path, cache):
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    command = [sys.executable, "-m", "kornia_fn_training.cli", "fit", *_cli_overrides(tmp_path, cache),
+    command = [sys.executable, "-m", "kornia_fn.tools.cli", "fit", *_cli_overrides(tmp_path, cache),
                "--trainer.strategy", "ddp", "--trainer.devices", "2", "--trainer.accelerator", "cpu",
                "--trainer.max_steps", "3"]
     result = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
@@ -263,7 +263,7 @@ def test_fit_writes_checkpoints_atomically(tmp_path, cache, monkeypatch):
 
 def _fit_process(folder: Path, cache: Path, max_steps: int, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    command = [sys.executable, "-m", "kornia_fn_training.cli", "fit", *_cli_overrides(folder, cache),
+    command = [sys.executable, "-m", "kornia_fn.tools.cli", "fit", *_cli_overrides(folder, cache),
                "--trainer.max_steps", str(max_steps), *extra]
     return subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 

@@ -1,62 +1,45 @@
-r"""Readers of calibrated cameras: Middlebury ``*_par.txt`` files and COLMAP text models.
+r"""COLMAP models, text or binary: cameras, images and their poses.
 
-Every reader returns the same thing per image, a :class:`CameraPose` of float64 tensors: pixel intrinsics ``K``
-:math:`(3, 3)` and the world-to-camera rotation ``R`` :math:`(3, 3)` and translation ``t`` :math:`(3,)`, so that a
-world point :math:`X` lands in the camera at :math:`X_{cam} = R X + t` and in the image at :math:`K X_{cam}`.
-:func:`relative_pose` turns two of them into the motion :math:`X_b = R X_a + t` that the rest of
-:mod:`kornia_fn` uses (essential matrix :math:`x_b^\top E x_a = 0`).
+Text: ``cameras.txt`` (``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]``) and ``images.txt`` (two lines per image:
+``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME``, then ``X Y POINT3D_ID`` triples). Binary: ``cameras.bin`` and
+``images.bin`` in COLMAP's documented little-endian layout (:func:`read_colmap_cameras_binary`,
+:func:`read_colmap_images_binary`). The quaternion and translation are world-to-camera. Lens distortion is dropped
+(with a warning): ``K`` is the pinhole part.
 
-- **Middlebury** multi-view benchmark (Seitz, Curless, Diebel, Scharstein, Szeliski, "A Comparison and Evaluation of
-  Multi-View Stereo Reconstruction Algorithms", CVPR 2006): ``templeSR_par.txt`` and friends. The first line is the
-  number of images, then one line ``name k11 ... k33 r11 ... r33 t1 t2 t3`` per image; the projection is
-  :math:`K [R | t]`.
-- **COLMAP** models, text or binary. Text: ``cameras.txt`` (``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]``) and
-  ``images.txt`` (two lines per image: ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME``, then ``X Y POINT3D_ID``
-  triples). Binary: ``cameras.bin`` and ``images.bin`` in COLMAP's documented little-endian layout
-  (:func:`read_colmap_cameras_binary`, :func:`read_colmap_images_binary`). The quaternion and translation are
-  world-to-camera. Lens distortion is dropped (with a warning): ``K`` is the pinhole part.
-- **EXIF** focal lengths of uncalibrated photos (:func:`exif_intrinsics`).
-
-A malformed line raises :class:`CalibrationFormatError` naming the file and the line number (in a binary COLMAP
-file, the byte offset of the record: its records are checked by the same rules as the text ones, in the same
-words), and so does an image name that leaves the image folder (an absolute path, a drive, a ``..`` component): the
-names of a calibration file are relative to the folder of its images, and a file from elsewhere must not make a
-tool read outside it.
+Both formats hand their records to one builder (``_ColmapRecords``), so a text line and a binary record are checked
+by the same rules, in the same words; a text error names the line, a binary one the byte offset of the record.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import re
 import struct
 import warnings
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path, PureWindowsPath
-from typing import Any, NamedTuple, Optional, Union
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple, Optional
 
 import torch
 from kornia.geometry.conversions import quaternion_to_rotation_matrix
-from kornia.geometry.epipolar import relative_camera_motion
 
-from .errors import InputError
-from .metrics import rotation_angle
+from .common import (
+    CalibrationFormatError,
+    CameraPose,
+    PathLike,
+    _floats,
+    _int,
+    _intrinsics,
+    _read_lines,
+    check_image_name,
+)
 
 __all__ = [
     "COLMAP_CAMERA_MODELS",
     "COLMAP_MODEL_IDS",
-    "CalibrationFormatError",
-    "CameraPose",
     "ColmapCamera",
     "ColmapImage",
-    "ImagePair",
-    "check_image_name",
     "colmap_model_files",
     "colmap_poses",
-    "exif_intrinsics",
-    "image_file",
-    "progress",
     "read_colmap_cameras",
     "read_colmap_cameras_any",
     "read_colmap_cameras_binary",
@@ -64,15 +47,7 @@ __all__ = [
     "read_colmap_images_any",
     "read_colmap_images_binary",
     "read_colmap_model",
-    "read_middlebury_par",
-    "relative_pose",
-    "read_image",
-    "scale_intrinsics",
-    "select_pairs_by_covisibility",
-    "select_pairs_by_rotation",
 ]
-
-PathLike = Union[str, os.PathLike]
 
 #: COLMAP camera models this reader understands: model name -> parameter names. ``K`` keeps the pinhole part.
 COLMAP_CAMERA_MODELS: dict[str, tuple[str, ...]] = {
@@ -83,70 +58,6 @@ COLMAP_CAMERA_MODELS: dict[str, tuple[str, ...]] = {
     "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
 }
 
-
-#: A pair whose camera centres are closer than this share of their mean distance to the world origin has no
-#: usable baseline (the essential matrix is undefined) and is never selected.
-MIN_RELATIVE_BASELINE = 1e-6
-
-
-class CalibrationFormatError(InputError):
-    """A calibration file does not follow its format, or names an image outside the image folder; the message names
-    the file and the line."""
-
-
-def check_image_name(name: str, source: PathLike, line_no: Optional[int] = None) -> str:
-    """Refuses an image name that leaves the image folder: absolute, with a drive, or with a ``..`` component.
-
-    Args:
-        name: the image name, relative to the image folder.
-        source: where the name comes from (the calibration file), for the message.
-        line_no: its line in ``source``, if any.
-
-    Returns:
-        ``name``.
-
-    Raises:
-        CalibrationFormatError: ``name`` leaves the folder (the message names it and ``source``).
-
-    Example:
-        >>> check_image_name("seq/a.jpg", "images.txt")
-        'seq/a.jpg'
-        >>> check_image_name("../a.jpg", "images.txt", 3)
-        Traceback (most recent call last):
-        ...
-        kornia_fn.io.CalibrationFormatError: images.txt, line 3: image name '../a.jpg' leaves the image folder ...
-    """
-    if name.startswith(("/", "\\")) or PureWindowsPath(name).drive or ".." in re.split(r"[\\/]", name):
-        where = f"{source}, line {line_no}" if line_no is not None else str(source)
-        raise CalibrationFormatError(
-            f"{where}: image name {name!r} leaves the image folder (an absolute path or '..'); image names must be "
-            "paths inside the image folder (--images)"
-        )
-    return name
-
-
-def image_file(folder: PathLike, name: str, source: PathLike) -> Path:
-    """The file of image ``name`` inside ``folder``, once :func:`check_image_name` accepted it.
-
-    Example:
-        >>> image_file("images", "a.jpg", "templeSR_par.txt").as_posix()
-        'images/a.jpg'
-    """
-    return Path(folder) / check_image_name(name, source)
-
-
-class CameraPose(NamedTuple):
-    """One calibrated image: pixel intrinsics and world-to-camera pose, float64 tensors.
-
-    Attributes:
-        K: :math:`(3, 3)` pixel intrinsics.
-        R: :math:`(3, 3)` world-to-camera rotation.
-        t: :math:`(3,)` world-to-camera translation, :math:`X_{cam} = R X + t`.
-    """
-
-    K: torch.Tensor
-    R: torch.Tensor
-    t: torch.Tensor
 
 
 class ColmapCamera(NamedTuple):
@@ -187,90 +98,6 @@ class ColmapImage(NamedTuple):
     R: torch.Tensor
     t: torch.Tensor
     point3d_ids: frozenset[int]
-
-
-def _intrinsics(fx: float, fy: float, cx: float, cy: float) -> torch.Tensor:
-    return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float64)
-
-
-def _floats(fields: list[str], path: Path, line_no: int, what: str) -> list[float]:
-    try:
-        return [float(value) for value in fields]
-    except ValueError as error:
-        raise CalibrationFormatError(f"{path}, line {line_no}: {what} must be numbers ({error})") from None
-
-
-def _int(value: str, path: Path, line_no: int, what: str) -> int:
-    try:
-        return int(value)
-    except ValueError:
-        raise CalibrationFormatError(f"{path}, line {line_no}: {what} must be an integer, got {value!r}") from None
-
-
-def _read_lines(path: PathLike) -> tuple[Path, list[str]]:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"calibration file not found: {path}")
-    return path, path.read_text().splitlines()
-
-
-def read_middlebury_par(path: PathLike) -> dict[str, CameraPose]:
-    r"""Cameras of a Middlebury multi-view ``*_par.txt`` file, by image name.
-
-    The Middlebury multi-view benchmark (Seitz, Curless, Diebel, Scharstein, Szeliski, CVPR 2006) writes one line
-    ``name k11 k12 k13 k21 k22 k23 k31 k32 k33 r11 r12 r13 r21 r22 r23 r31 r32 r33 t1 t2 t3`` per image after a
-    first line holding the number of images; the projection of a world point is :math:`K [R | t]`.
-
-    Args:
-        path: the ``*_par.txt`` file, e.g. ``templeSR_par.txt``.
-
-    Returns:
-        ``{name: CameraPose(K, R, t)}`` in file order, float64.
-
-    Raises:
-        FileNotFoundError: ``path`` does not exist.
-        CalibrationFormatError: a line has the wrong number of fields or a non-number, or the count on the first
-            line does not match the lines that follow (the message names the file and line).
-
-    Shape:
-        - Output values: ``K`` :math:`(3, 3)`, ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`
-
-    Example:
-        >>> import tempfile
-        >>> line = "a.png 500 0 320 0 500 240 0 0 1 1 0 0 0 1 0 0 0 1 0.1 0 0"
-        >>> with tempfile.TemporaryDirectory() as folder:
-        ...     path = Path(folder) / "x_par.txt"
-        ...     _ = path.write_text("1\n" + line + "\n")
-        ...     cams = read_middlebury_par(path)
-        >>> cams["a.png"].K[0, 0].item(), cams["a.png"].t.tolist()
-        (500.0, [0.1, 0.0, 0.0])
-    """
-    path, lines = _read_lines(path)
-    numbered = [(no, line.split()) for no, line in enumerate(lines, 1) if line.strip()]
-    if not numbered:
-        raise CalibrationFormatError(f"{path}: empty file, expected the number of images on the first line")
-    first_no, first = numbered[0]
-    if len(first) != 1:
-        raise CalibrationFormatError(
-            f"{path}, line {first_no}: expected the number of images alone, got {len(first)} fields"
-        )
-    count = _int(first[0], path, first_no, "the number of images")
-    cameras: dict[str, CameraPose] = {}
-    for line_no, fields in numbered[1:]:
-        if len(fields) != 22:
-            raise CalibrationFormatError(
-                f"{path}, line {line_no}: expected 22 fields 'name k11..k33 r11..r33 t1 t2 t3', got {len(fields)}"
-            )
-        values = torch.tensor(_floats(fields[1:], path, line_no, "K, R and t"), dtype=torch.float64)
-        name = check_image_name(fields[0], path, line_no)
-        if name in cameras:
-            raise CalibrationFormatError(f"{path}, line {line_no}: image {name!r} appears twice")
-        cameras[name] = CameraPose(values[:9].reshape(3, 3), values[9:18].reshape(3, 3), values[18:21].clone())
-    if len(cameras) != count:
-        raise CalibrationFormatError(
-            f"{path}, line {first_no}: the file announces {count} images but lists {len(cameras)}"
-        )
-    return cameras
 
 
 def _colmap_intrinsics(model: str, params: list[float]) -> torch.Tensor:
@@ -481,7 +308,7 @@ def read_colmap_images(path: PathLike) -> dict[str, ColmapImage]:
     return records.images
 
 
-# ----------------------------------------------------------------------------- COLMAP binary models
+
 #: COLMAP's camera model ids (``colmap/src/colmap/sensor/models.h``) -> (name, number of parameters). Only the
 #: models of :data:`COLMAP_CAMERA_MODELS` are read; the others are known so that the error can name them.
 COLMAP_MODEL_IDS: dict[int, tuple[str, int]] = {
@@ -763,325 +590,3 @@ def colmap_poses(
             )
         poses[name] = CameraPose(cameras[image.camera_id].K.clone(), image.R, image.t)
     return poses
-
-
-def relative_pose(
-    R_a: torch.Tensor, t_a: torch.Tensor, R_b: torch.Tensor, t_b: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    r"""Motion from camera ``a`` to camera ``b``, :math:`X_b = R X_a + t`, from their world-to-camera poses.
-
-    :math:`R = R_b R_a^\top`, :math:`t = t_b - R t_a`, by :func:`kornia.geometry.epipolar.relative_camera_motion`.
-    Its essential matrix :math:`[t]_\times R` (:func:`kornia_fn.geometry.essential_from_pose`) satisfies
-    :math:`x_b^\top E x_a = 0`: image ``a`` is image 0 and image ``b`` image 1 of FNFilter and OANet's files.
-
-    Args:
-        R_a: world-to-camera rotation of camera ``a``.
-        t_a: world-to-camera translation of camera ``a``.
-        R_b: world-to-camera rotation of camera ``b``.
-        t_b: world-to-camera translation of camera ``b``.
-
-    Returns:
-        ``R`` and ``t``, with ``t`` in the layout of ``t_a`` (not normalized).
-
-    Shape:
-        - R_a, R_b: :math:`(*, 3, 3)`
-        - t_a, t_b: :math:`(*, 3)` or :math:`(*, 3, 1)`
-        - Output: :math:`(*, 3, 3)` and the shape of ``t_a``
-
-    Example:
-        >>> R, t = relative_pose(torch.eye(3), torch.zeros(3), torch.eye(3), torch.tensor([1.0, 0.0, 0.0]))
-        >>> R.tolist() == torch.eye(3).tolist(), t.tolist()
-        (True, [1.0, 0.0, 0.0])
-    """
-    vector = t_a.shape[-1] == 3  # (*, 3) rather than (*, 3, 1)
-    ta = t_a[..., None] if vector else t_a
-    tb = t_b[..., None] if t_b.shape[-1] == 3 else t_b
-    R, t = relative_camera_motion(R_a, ta, R_b.to(R_a.dtype), tb.to(ta.dtype))
-    return R, (t[..., 0] if vector else t)
-
-
-def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = False) -> tuple[Any, float, float]:
-    r"""An image as a ``uint8`` numpy array (OpenCV), downscaled so that its larger side is at most ``max_size``.
-
-    Args:
-        path: the image file.
-        max_size: the largest side after downscaling (``cv2.INTER_AREA``); ``None`` keeps the size.
-        color: BGR :math:`(H, W, 3)` instead of grayscale :math:`(H, W)`.
-
-    Returns:
-        The image and the scale factors ``(new width / old width, new height / old height)`` for
-        :func:`scale_intrinsics`.
-
-    Raises:
-        FileNotFoundError: the file is missing or OpenCV cannot decode it.
-    """
-    import cv2
-
-    # OpenCV, not kornia.io.load_image: kornia_rs reads no BMP, and its GRAY8 of a JPEG differs from OpenCV's by up
-    # to 4 levels, the grayscale OpenCV SIFT and OANet's dumps use (tests/test_io.py checks both).
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise FileNotFoundError(f"cannot read image {path} (missing, or not an image OpenCV can decode)")
-    height, width = image.shape[:2]
-    if max_size is not None and max(height, width) > max_size:
-        factor = max_size / max(height, width)
-        size = (max(1, round(width * factor)), max(1, round(height * factor)))
-        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-        return image, size[0] / width, size[1] / height
-    return image, 1.0, 1.0
-
-
-def scale_intrinsics(K: torch.Tensor, scale_x: float, scale_y: float) -> torch.Tensor:
-    r"""Intrinsics of an image resized by ``(scale_x, scale_y)`` (e.g. ``cv2.resize``), pixel centres aligned.
-
-    With pixel centres at integer coordinates, a resize maps :math:`u \mapsto (u + 0.5) s - 0.5`, so
-    :math:`f_x' = s_x f_x`, :math:`c_x' = (c_x + 0.5) s_x - 0.5` (and likewise in y).
-
-    Args:
-        K: pixel intrinsics.
-        scale_x: new width / old width.
-        scale_y: new height / old height.
-
-    Returns:
-        The intrinsics of the resized image, same dtype.
-
-    Shape:
-        - K: :math:`(*, 3, 3)`
-        - Output: :math:`(*, 3, 3)`
-
-    Example:
-        >>> K = torch.tensor([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
-        >>> scale_intrinsics(K, 0.5, 0.5)[:2].tolist()
-        [[250.0, 0.0, 159.5], [0.0, 250.0, 119.5]]
-    """
-    K = K.clone()
-    scales = torch.tensor([scale_x, scale_y], dtype=K.dtype, device=K.device)
-    K[..., 0, 0] = K[..., 0, 0] * scales[0]
-    K[..., 0, 1] = K[..., 0, 1] * scales[0]
-    K[..., 1, 1] = K[..., 1, 1] * scales[1]
-    K[..., :2, 2] = (K[..., :2, 2] + 0.5) * scales - 0.5
-    return K
-
-
-# ----------------------------------------------------------------------------- pairs of a calibrated folder
-@dataclass(frozen=True)
-class ImagePair:
-    """A selected pair: image names (relative to the image folder) and why it was selected.
-
-    Attributes:
-        name0: image 0 (OANet's image 1).
-        name1: image 1 (OANet's image 2).
-        angle_deg: relative rotation angle in degrees.
-        shared_points: 3D points seen by both (COLMAP covisibility), or ``None``.
-    """
-
-    name0: str
-    name1: str
-    angle_deg: float
-    shared_points: Optional[int] = None
-
-
-def _rotation_angle(pose_a: CameraPose, pose_b: CameraPose) -> float:
-    """Relative rotation angle of two cameras in degrees."""
-    R, _ = relative_pose(pose_a.R, pose_a.t, pose_b.R, pose_b.t)
-    return float(rotation_angle(R[None])[0])
-
-
-def _baseline_ok(pose_a: CameraPose, pose_b: CameraPose) -> bool:
-    """Whether the camera centres are apart (see :data:`MIN_RELATIVE_BASELINE`)."""
-    centre_a, centre_b = -pose_a.R.T @ pose_a.t, -pose_b.R.T @ pose_b.t
-    scale = max(float(centre_a.norm() + centre_b.norm()) / 2, 1e-12)
-    return float((centre_a - centre_b).norm()) > MIN_RELATIVE_BASELINE * scale
-
-
-def select_pairs_by_rotation(
-    poses: Mapping[str, CameraPose], min_angle: float = 5.0, max_angle: float = 40.0
-) -> list[ImagePair]:
-    """Every pair of images whose relative rotation lies in ``[min_angle, max_angle]`` degrees, in file order.
-
-    Args:
-        poses: cameras by image name.
-        min_angle: smallest relative rotation in degrees (near-identical views teach nothing).
-        max_angle: largest relative rotation in degrees (SIFT rarely matches beyond ~40 degrees).
-
-    Returns:
-        The pairs ``(a, b)`` with ``a`` before ``b`` in ``poses``; pairs without a baseline are left out.
-    """
-    if not 0 <= min_angle <= max_angle:
-        raise ValueError(f"need 0 <= min_angle <= max_angle, got {min_angle}, {max_angle}")
-    names = list(poses)
-    pairs = []
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            angle = _rotation_angle(poses[a], poses[b])
-            if min_angle <= angle <= max_angle and _baseline_ok(poses[a], poses[b]):
-                pairs.append(ImagePair(a, b, angle))
-    return pairs
-
-
-def select_pairs_by_covisibility(
-    images: Mapping[str, ColmapImage], poses: Mapping[str, CameraPose], min_shared: int = 100,
-    min_angle: float = 0.0, max_angle: float = 180.0,
-) -> list[ImagePair]:
-    """Pairs of a COLMAP model that observe at least ``min_shared`` common 3D points, most shared first.
-
-    Args:
-        images: ``images.txt`` by name (:func:`kornia_fn.io.read_colmap_images`), for the observed point ids.
-        poses: cameras by name (:func:`kornia_fn.io.read_colmap_model`).
-        min_shared: the least number of shared 3D points.
-        min_angle: also require this relative rotation at least (degrees).
-        max_angle: and at most this.
-
-    Returns:
-        The pairs, sorted by decreasing number of shared points (ties in file order).
-    """
-    names = [name for name in images if name in poses]
-    pairs = []
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            shared = len(images[a].point3d_ids & images[b].point3d_ids)
-            if shared < min_shared or not _baseline_ok(poses[a], poses[b]):
-                continue
-            angle = _rotation_angle(poses[a], poses[b])
-            if min_angle <= angle <= max_angle:
-                pairs.append(ImagePair(a, b, angle, shared))
-    pairs.sort(key=lambda pair: -(pair.shared_points or 0))
-    return pairs
-
-
-def progress(iterable: Iterable[Any], total: Optional[int], description: str, enabled: bool = True,
-             unit: str = "pair") -> Iterable[Any]:
-    """Wraps ``iterable`` in a tqdm bar (or a plain stderr counter without tqdm) when ``enabled``.
-
-    Args:
-        iterable: what to iterate over.
-        total: its length, if known.
-        description: the bar's label.
-        enabled: ``False`` returns ``iterable`` unchanged.
-        unit: what one item is called.
-
-    Returns:
-        An iterable over the same items.
-
-    Example:
-        >>> list(progress(range(3), 3, "counting", enabled=False))
-        [0, 1, 2]
-    """
-    if not enabled:
-        return iterable
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm comes with lightning
-        import sys
-
-        def counter() -> Iterator[Any]:
-            for done, item in enumerate(iterable, 1):
-                if done % 100 == 0 or done == total:
-                    print(f"\r{description}: {done}/{total or '?'}", end="", file=sys.stderr, flush=True)
-                yield item
-            print(file=sys.stderr)
-
-        return counter()
-    return tqdm(iterable, total=total, desc=description, unit=unit)
-
-
-# ----------------------------------------------------------------------------- EXIF intrinsics
-#: The long side of a 35 mm film frame in millimetres: ``FocalLengthIn35mmFilm`` is relative to it.
-FILM_35MM_LONG_SIDE_MM = 36.0
-
-#: EXIF tags read by :func:`exif_intrinsics` (in the Exif sub-IFD 0x8769).
-_EXIF_IFD = 0x8769
-_FOCAL_LENGTH = 0x920A
-_FOCAL_LENGTH_35MM = 0xA405
-_FOCAL_PLANE_X_RESOLUTION = 0xA20E
-_FOCAL_PLANE_RESOLUTION_UNIT = 0xA210
-_PIXEL_X_DIMENSION = 0xA002
-_PIXEL_Y_DIMENSION = 0xA003
-#: FocalPlaneResolutionUnit -> millimetres per unit (2: inch, 3: centimetre, 4: millimetre, 5: micrometre).
-_RESOLUTION_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 1e-3}
-
-
-def _positive(value: Any) -> Optional[float]:
-    try:
-        number = float(value)
-    except (TypeError, ValueError, ZeroDivisionError):
-        return None
-    return number if math.isfinite(number) and number > 0 else None
-
-
-def exif_intrinsics(path: PathLike, width: int, height: int, dtype: torch.dtype = torch.float64) -> Optional[torch.Tensor]:
-    r"""Pinhole intrinsics of a photo from its EXIF focal length, or ``None`` when its EXIF holds none.
-
-    The focal length in pixels comes, in this order, from
-
-    1. ``FocalLengthIn35mmFilm`` :math:`f_{35}`: :math:`f = f_{35} / 36 \cdot \max(W, H)` (36 mm is the long side
-       of a 35 mm frame);
-    2. ``FocalLength`` in mm with ``FocalPlaneXResolution`` and ``FocalPlaneResolutionUnit`` (pixels per unit on
-       the sensor): :math:`f = f_{mm} \cdot 	ext{pixels per mm}`, rescaled from the sensor's pixel size
-       (``PixelXDimension`` / ``PixelYDimension``, or the file's size) to ``max(width, height)``.
-
-    ``FocalLength`` alone (no sensor size) gives nothing. The principal point is the image centre
-    :math:`((W - 1) / 2, (H - 1) / 2)`, square pixels, no distortion: an approximation, better than a guess
-    (:func:`kornia_fn.matching.approximate_intrinsics`), worse than a calibration.
-
-    Args:
-        path: the image file (JPEG, TIFF, ... whatever Pillow reads EXIF from).
-        width: width in pixels of the image the intrinsics are for (after any resize).
-        height: its height in pixels.
-        dtype: the output dtype.
-
-    Returns:
-        ``K`` :math:`(3, 3)`, or ``None`` (no EXIF, no usable focal length, a zero or non-finite value, or a file
-        Pillow cannot read; Pillow missing gives ``None`` with a warning).
-
-    Raises:
-        FileNotFoundError: ``path`` does not exist.
-        ValueError: ``width`` or ``height`` is not positive.
-
-    Shape:
-        - Output: :math:`(3, 3)`
-
-    Example:
-        >>> import tempfile
-        >>> from PIL import Image
-        >>> with tempfile.TemporaryDirectory() as folder:
-        ...     exif = Image.Exif()
-        ...     exif.get_ifd(0x8769)[0xA405] = 27  # FocalLengthIn35mmFilm: 27 mm
-        ...     Image.new("RGB", (64, 48)).save(Path(folder) / "a.jpg", exif=exif)
-        ...     K = exif_intrinsics(Path(folder) / "a.jpg", 64, 48)
-        >>> K[0].tolist()
-        [48.0, 0.0, 31.5]
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no image file {path}")
-    if width <= 0 or height <= 0:
-        raise ValueError(f"exif_intrinsics: image size must be positive, got {width} x {height}")
-    try:
-        from PIL import Image, UnidentifiedImageError
-    except ImportError:  # pragma: no cover - Pillow comes with the train extra
-        warnings.warn("exif_intrinsics: Pillow is not installed (pip install pillow); no EXIF read", UserWarning,
-                      stacklevel=2)
-        return None
-    try:
-        with Image.open(path) as image:
-            file_size = image.size
-            exif = image.getexif().get_ifd(_EXIF_IFD)
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
-        return None
-    side = max(width, height)
-    focal = None
-    f35 = _positive(exif.get(_FOCAL_LENGTH_35MM))
-    if f35 is not None:
-        focal = f35 / FILM_35MM_LONG_SIDE_MM * side
-    else:
-        f_mm = _positive(exif.get(_FOCAL_LENGTH))
-        resolution = _positive(exif.get(_FOCAL_PLANE_X_RESOLUTION))
-        unit_mm = _RESOLUTION_UNIT_MM.get(exif.get(_FOCAL_PLANE_RESOLUTION_UNIT, 2))
-        if f_mm is not None and resolution is not None and unit_mm is not None:
-            sensor_side = max(_positive(exif.get(_PIXEL_X_DIMENSION)) or 0.0,
-                              _positive(exif.get(_PIXEL_Y_DIMENSION)) or 0.0) or float(max(file_size))
-            focal = f_mm * resolution / unit_mm * side / sensor_side
-    if focal is None or not math.isfinite(focal):
-        return None
-    return _intrinsics(focal, focal, (width - 1) / 2, (height - 1) / 2).to(dtype)

@@ -18,7 +18,7 @@ format, :func:`kornia_fn.collection.read_pairs`) or on all unordered pairs of a 
    poses are known, OANet's mAP@5/10/20 and the pose AUC (:func:`kornia_fn.metrics.evaluate_poses`).
 
 A record holds ``name0``, ``name1`` and what the two-image command reports of the pair
-(:func:`kornia_fn.tools.match.pose_record`): ``intrinsics`` (the calibration, ``exif``, ``approximate`` or one of each),
+(:func:`kornia_fn.tools.common.pose_record`): ``intrinsics`` (the calibration, ``exif``, ``approximate`` or one of each),
 ``K0``, ``K1`` (at the resolution matched), ``num_matches``, ``num_inliers``, ``valid``, ``R``, ``t``
 (``X1 = R X0 + t``), ``E``, ``F``; then ``timings`` in seconds (``features_s``: SIFT on the
 images first needed by this pair, ``matching_s``, ``network_s`` and ``robust_s``: the pair's share of its batch,
@@ -44,24 +44,25 @@ import torch
 from kornia_fn import __version__
 from kornia_fn.collection import ResultsFile, exhaustive_pairs, list_images, read_pairs
 from kornia_fn.errors import InputError
-from kornia_fn.io import CameraPose, colmap_model_files, progress, scale_intrinsics
+from kornia_fn.io import CameraPose, colmap_model_files, scale_intrinsics
 from kornia_fn.matching import concat_matches, matches_from_features
+from kornia_fn.progress import progress
 from kornia_fn.tools import device_and_precision, network_autocast
-from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader, synchronize
-from kornia_fn.tools.match import (
+from kornia_fn.tools.common import (
     MatchError,
-    _full_size,
-    _load,
-    _load_filter,
     calibration_cameras,
     camera_motion,
     check_picture_path,
-    draw_matches,
+    full_size,
     intrinsics_label,
+    load_filter,
+    load_image,
     pose_record,
     uncalibrated_intrinsics,
     warn_approximate,
 )
+from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader, synchronize
+from kornia_fn.viz import draw_matches
 
 __all__ = ["format_summary", "picture_name", "run", "summarize"]
 
@@ -98,14 +99,14 @@ def picture_name(name0: str, name1: str) -> str:
 
 def _loader(folder: Path, max_size: Optional[int]) -> Loader:
     """How the collection reads an image for :class:`~kornia_fn.tools.features.FeatureCache`: as the two-image
-    command does (:func:`kornia_fn.tools.match._load`, then OpenCV's BGR to gray), so that both find the same
+    command does (:func:`kornia_fn.tools.common.load_image`, then OpenCV's BGR to gray), so that both find the same
     keypoints."""
 
     def load(name: str) -> tuple[Any, tuple[float, float], tuple[int, int]]:
         import cv2
 
-        image, sx, sy = _load(folder / name, max_size)
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), (sx, sy), _full_size(image, sx, sy)
+        image, sx, sy = load_image(folder / name, max_size)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), (sx, sy), full_size(image, sx, sy)
 
     return load
 
@@ -165,7 +166,7 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """Match the collection of ``args`` (the options of ``kornia-fn match``); returns 0, or 1 if pairs failed.
 
     Raises:
-        SystemExit: a usage error (exit code 2) or a :class:`~kornia_fn.tools.match.MatchError` naming the file,
+        SystemExit: a usage error (exit code 2) or a :class:`~kornia_fn.tools.common.MatchError` naming the file,
             line or setting at fault, before any feature is computed.
     """
     _check_usage(args, parser)
@@ -194,7 +195,7 @@ def _run(args: argparse.Namespace) -> int:
         truth = _ground_truth(truth_cameras, pairs, truth_source)
     if args.pictures is not None and args.pictures.exists() and not args.pictures.is_dir():
         raise MatchError(f"--pictures {args.pictures} is a file; give a folder for the pictures")
-    fn, weights = _load_filter(args.pretrained)
+    fn, weights = load_filter(args.pretrained)
     fn = fn.to(device)
     settings = {
         "weights_sha256": _sha256(Path(weights)) if weights != "random" else "random",
@@ -297,7 +298,7 @@ class _Job:
 
     def _intrinsics(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
         """``K`` of an image at the resolution matched and where it comes from: the calibration, else as the
-        two-image command does, EXIF, else approximate (:func:`kornia_fn.tools.match.uncalibrated_intrinsics`)."""
+        two-image command does, EXIF, else approximate (:func:`kornia_fn.tools.common.uncalibrated_intrinsics`)."""
         if self.cameras is not None:
             return scale_intrinsics(self.cameras[name].K, *image.scale), str(self.args.calib)
         if name not in self.uncalibrated:
@@ -373,8 +374,8 @@ class _Job:
         record["timings"] = {key: round(value, 6) for key, value in timings.items()}
         if item.pair in self.pictures:
             path = self.pictures[item.pair]
-            image0, _, _ = _load(self.args.images / name0, self.args.max_size)
-            image1, _, _ = _load(self.args.images / name1, self.args.max_size)
+            image0, _, _ = load_image(self.args.images / name0, self.args.max_size)
+            image1, _, _ = load_image(self.args.images / name1, self.args.max_size)
             draw_matches(image0, image1, kp0.numpy(), kp1.numpy(), inliers.numpy(), path,
                          overwrite=self.replace_pictures)
             record["picture"] = str(path)

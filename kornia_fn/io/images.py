@@ -1,0 +1,74 @@
+"""Images as the tools read them (OpenCV), and the intrinsics of a resized image."""
+
+from __future__ import annotations
+
+from typing import Any, Optional
+
+import torch
+
+from .common import PathLike
+
+__all__ = ["read_image", "scale_intrinsics"]
+
+
+def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = False) -> tuple[Any, float, float]:
+    r"""An image as a ``uint8`` numpy array (OpenCV), downscaled so that its larger side is at most ``max_size``.
+
+    Args:
+        path: the image file.
+        max_size: the largest side after downscaling (``cv2.INTER_AREA``); ``None`` keeps the size.
+        color: BGR :math:`(H, W, 3)` instead of grayscale :math:`(H, W)`.
+
+    Returns:
+        The image and the scale factors ``(new width / old width, new height / old height)`` for
+        :func:`scale_intrinsics`.
+
+    Raises:
+        FileNotFoundError: the file is missing or OpenCV cannot decode it.
+    """
+    import cv2
+
+    # OpenCV, not kornia.io.load_image: kornia_rs reads no BMP, and its GRAY8 of a JPEG differs from OpenCV's by up
+    # to 4 levels, the grayscale OpenCV SIFT and OANet's dumps use (tests/test_io.py checks both).
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise FileNotFoundError(f"cannot read image {path} (missing, or not an image OpenCV can decode)")
+    height, width = image.shape[:2]
+    if max_size is not None and max(height, width) > max_size:
+        factor = max_size / max(height, width)
+        size = (max(1, round(width * factor)), max(1, round(height * factor)))
+        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        return image, size[0] / width, size[1] / height
+    return image, 1.0, 1.0
+
+
+def scale_intrinsics(K: torch.Tensor, scale_x: float, scale_y: float) -> torch.Tensor:
+    r"""Intrinsics of an image resized by ``(scale_x, scale_y)`` (e.g. ``cv2.resize``), pixel centres aligned.
+
+    With pixel centres at integer coordinates, a resize maps :math:`u \mapsto (u + 0.5) s - 0.5`, so
+    :math:`f_x' = s_x f_x`, :math:`c_x' = (c_x + 0.5) s_x - 0.5` (and likewise in y).
+
+    Args:
+        K: pixel intrinsics.
+        scale_x: new width / old width.
+        scale_y: new height / old height.
+
+    Returns:
+        The intrinsics of the resized image, same dtype.
+
+    Shape:
+        - K: :math:`(*, 3, 3)`
+        - Output: :math:`(*, 3, 3)`
+
+    Example:
+        >>> K = torch.tensor([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
+        >>> scale_intrinsics(K, 0.5, 0.5)[:2].tolist()
+        [[250.0, 0.0, 159.5], [0.0, 250.0, 119.5]]
+    """
+    K = K.clone()
+    scales = torch.tensor([scale_x, scale_y], dtype=K.dtype, device=K.device)
+    K[..., 0, 0] = K[..., 0, 0] * scales[0]
+    K[..., 0, 1] = K[..., 0, 1] * scales[0]
+    K[..., 1, 1] = K[..., 1, 1] * scales[1]
+    K[..., :2, 2] = (K[..., :2, 2] + 0.5) * scales - 0.5
+    return K
