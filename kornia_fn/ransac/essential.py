@@ -6,7 +6,7 @@ proportion to the network's weights, every sample is solved by Kornia's five-poi
 (:func:`kornia_fn.geometry.weighted_eight_point`), every candidate is scored on all correspondences with an MSAC
 (truncated) Sampson score, and the best few are each refined by rounds of weighted eight-point on their inliers
 and a few Levenberg-Marquardt steps (local optimization), each kept only when it scores better. The winner's pose is
-refined on the network's inliers and then on the model's own (:func:`refine_pose`, Cauchy loss of the Sampson
+refined on the network's inliers and then on the model's own (:func:`~kornia_fn.ransac.refine_pose`, Cauchy loss of the Sampson
 residuals). The pose comes from :func:`kornia_fn.geometry.pose_from_essential` with the cheirality test on the
 inliers. Autocast is switched off inside: the solvers and the scores need full precision.
 
@@ -50,6 +50,7 @@ from ._core import (
 from .refine import STEP_TOLERANCE, _refined_essential, _support_factor
 
 __all__ = ["GuidedRansacConfig", "GuidedRansacResult", "guided_ransac"]
+
 
 class GuidedRansacResult(NamedTuple):
     r"""What :func:`guided_ransac` returns; every field is ``(B, ...)``.
@@ -112,10 +113,10 @@ def guided_ransac(
     4. **Local optimization** of each of them: ``local_optimization_rounds`` rounds of weighted eight-point on its
        inliers, weighted by :math:`(1 - d_i^2 / \tau^2)^2`, each kept only if it scores better, then (with
        ``candidate_refinement_iterations > 0``) a short refinement as in step 5; the best-scoring one wins.
-    5. **Refinement** (``refinement_iterations > 0``): :func:`refine_pose`, Levenberg-Marquardt on the pose
+    5. **Refinement** (``refinement_iterations > 0``): :func:`~kornia_fn.ransac.refine_pose`, Levenberg-Marquardt on the pose
        with a Cauchy loss of the Sampson residuals over the whole scoring set, scale :math:`\tau`
        (PoseLib's final refinement), kept only where it does not lower the MSAC score.
-    6. **Inlier refinement** (``inlier_refinement_iterations > 0``): :func:`refine_pose` again, now on every valid
+    6. **Inlier refinement** (``inlier_refinement_iterations > 0``): :func:`~kornia_fn.ransac.refine_pose` again, now on every valid
        correspondence within :math:`\rho` of the model, whatever its weight: the network's false positives far from
        the model drop out (a Cauchy loss still pulls towards them) and true matches it rejected take part. The
        radius follows the pair's noise: ``noise_scales`` times the robust standard deviation :math:`\hat\sigma`
