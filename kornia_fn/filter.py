@@ -17,7 +17,7 @@ through :class:`~kornia_fn.model.FNNet`, and the per-correspondence outputs come
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Mapping, Optional, Union
+from typing import Any, Mapping, NamedTuple, Optional, Union
 
 import torch
 from torch import nn
@@ -41,7 +41,7 @@ from .pretrained import load_checkpoint
 from .ransac import GuidedRansacConfig
 from .robust import mean_focal
 
-__all__ = ["FNFilter", "MODES", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter"]
+__all__ = ["FNFilter", "FilterBatch", "MODES", "PairLayout", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter", "prepare_batch"]
 
 #: What FNFilter estimates: ``"essential"`` (E, F, R, t; needs K0, K1), ``"fundamental"`` (F in pixels only, no
 #: intrinsics), or ``"auto"``: essential when the input has K0 and K1, fundamental when it has neither.
@@ -74,6 +74,18 @@ Robust = Union[str, None, GuidedRansacConfig]
 #: The robust steps FNFilter can end with, by name (``robust=None``: the network's own weighted eight-point).
 ROBUST_STEPS = ("auto", "guided", None)
 
+#: The outputs with one value per correspondence; the others have one per pair.
+_PER_MATCH = ("logits", "weights", "inliers", "network_inliers")
+
+#: The matrices each mode estimates: F alone without intrinsics, else E, F, R, t.
+_MODE_MATRICES = {
+    "essential": {"E": (3, 3), "F": (3, 3), "R": (3, 3), "t": (3, 1)},
+    "fundamental": {"F": (3, 3)},
+}
+
+#: The matrices that must be finite for a valid pair (``R``, ``t`` follow from ``E``).
+_CHECKED_MATRICES = ("E", "F")
+
 
 def _resolve_robust(robust: Robust, pretrained: Pretrained) -> Optional[GuidedRansacConfig]:
     """``"auto"``: the guided RANSAC for pretrained weights, the differentiable eight-point otherwise."""
@@ -89,13 +101,65 @@ def _resolve_robust(robust: Robust, pretrained: Pretrained) -> Optional[GuidedRa
     )
 
 
-def _as_batched_intrinsics(K: torch.Tensor, name: str, num_pairs: int, dtype: torch.dtype) -> torch.Tensor:
-    check_intrinsics(K, name)
-    if K.ndim == 2:
-        K = K.expand(num_pairs, 3, 3)
-    if K.shape[0] != num_pairs:
-        raise InputError(f"FNFilter: {name} holds {K.shape[0]} cameras for {num_pairs} pairs.")
-    return K.to(dtype)
+class PairLayout(NamedTuple):
+    """How the caller laid out the pairs, to give the per-correspondence outputs back in that layout.
+
+    ``kind`` is ``"flat"`` (a matching dict: match ``i`` sits at ``(batch_indexes[i], slots[i])`` of the padded
+    batch), ``"batched"`` (``(B, N, 2)``: the batch as given) or ``"unbatched"`` (``(N, 2)``: one pair, batch
+    dimension added).
+    """
+
+    kind: str
+    batch_indexes: Optional[torch.Tensor] = None
+    slots: Optional[torch.Tensor] = None
+
+
+class FilterBatch(NamedTuple):
+    """The input of :class:`FNFilter`, validated and normalized by :func:`prepare_batch`.
+
+    Attributes:
+        keypoints0, keypoints1: pixel keypoints padded into one batch, in the geometry dtype (float64 for float64
+            input, else float32).
+        mask: True for the matches that exist.
+        K0, K1: the intrinsics that normalize the keypoints, one per pair: the caller's in the essential mode, the
+            pseudo-intrinsics of the image sizes or of the keypoints' extent in the fundamental mode.
+        side: the side inputs the network takes, stacked on the last dimension, or None.
+        mode: ``"essential"`` or ``"fundamental"``, decided once.
+        layout: the caller's pair layout.
+        out_dtype: the keypoints' dtype, which the outputs come back in.
+
+    Shape:
+        - keypoints0, keypoints1: :math:`(B, N, 2)`
+        - mask: :math:`(B, N)`
+        - K0, K1: :math:`(B, 3, 3)`
+        - side: :math:`(B, N, S)`
+    """
+
+    keypoints0: torch.Tensor
+    keypoints1: torch.Tensor
+    mask: torch.Tensor
+    K0: torch.Tensor
+    K1: torch.Tensor
+    side: Optional[torch.Tensor]
+    mode: str
+    layout: PairLayout
+    out_dtype: torch.dtype
+
+
+def _decide_mode(data: Mapping[str, Any], mode: str) -> str:
+    """The mode of this input, ``"essential"`` or ``"fundamental"``; an error when its keys are missing."""
+    fundamental = mode == "fundamental" or (mode == "auto" and not any(key in data for key in ("K0", "K1")))
+    needed = ("keypoints0", "keypoints1") if fundamental else ("keypoints0", "keypoints1", "K0", "K1")
+    missing = [key for key in needed if key not in data]
+    if missing:
+        uncalibrated = (" For uncalibrated images leave out both K0 and K1 (mode='auto') or use "
+                        "FNFilter(mode='fundamental'): F only, no pose.") if mode != "fundamental" else ""
+        raise InputKeyError(
+            f"FNFilter(mode={mode!r}): the input dict has no {missing} (keys: {sorted(data)}); it needs "
+            "'keypoints0', 'keypoints1'" + ("" if fundamental else " and the pixel intrinsics 'K0', 'K1' (add "
+                                            "them to a matcher's output dict).") + uncalibrated
+        )
+    return "fundamental" if fundamental else "essential"
 
 
 def _image_sizes(data: Mapping[str, Any], num_pairs: Optional[int]) -> Optional[tuple[torch.Tensor, torch.Tensor]]:
@@ -130,9 +194,197 @@ def _image_sizes(data: Mapping[str, Any], num_pairs: Optional[int]) -> Optional[
     return sizes[0], sizes[1]
 
 
+def _side_tensor(data: Mapping[str, Any], side_info: tuple[str, ...], shape: torch.Size) -> Optional[torch.Tensor]:
+    """The side inputs ``side_info``, read by name and stacked ``shape + (S,)``, or None when there are none."""
+    missing = [name for name in side_info if name not in data]
+    if missing:
+        raise InputKeyError(_missing_side_message(side_info, missing, data))
+    if not side_info:
+        return None
+    values = []
+    for name in side_info:
+        value = data[name]
+        check_side(value, name, shape)
+        low, high = _SIDE_RANGE[name]
+        if value.numel() and (float(value.min()) < low or float(value.max()) > high):
+            raise InputError(
+                f"FNFilter: side input {name!r} must be {SIDE_INFO[name]}; got values in "
+                f"[{float(value.min()):.3g}, {float(value.max()):.3g}]."
+            )
+        values.append(value.to(torch.float64 if value.dtype == torch.float64 else torch.float32))
+    return torch.stack(values, dim=-1)
+
+
+def _missing_side_message(side_info: tuple[str, ...], missing: list[str], data: Mapping[str, Any]) -> str:
+    wanted = "; ".join(f"{name!r}: {SIDE_INFO[name]}" for name in side_info)
+    others = [f"{key!r} is {meaning}" for key, meaning in _OTHER_SCORES.items() if key in data and key not in side_info]
+    return (
+        f"FNFilter: this network takes the side inputs {side_info} ({wanted}) and the input has no {missing}"
+        + (f"; {', '.join(others)}" if others else "")
+        + ". For matches without them (LoFTR, LightGlue, ORB, ...) use FNFilter(pretrained='any'), which takes "
+        "coordinates only."
+    )
+
+
+def _batched_intrinsics(K: torch.Tensor, name: str, num_pairs: int, dtype: torch.dtype) -> torch.Tensor:
+    """Checked intrinsics ``(3, 3)`` or ``(B, 3, 3)`` as ``(num_pairs, 3, 3)`` in ``dtype``."""
+    if K.ndim == 2:
+        K = K.expand(num_pairs, 3, 3)
+    if K.shape[0] != num_pairs:
+        raise InputError(f"FNFilter: {name} holds {K.shape[0]} cameras for {num_pairs} pairs.")
+    return K.to(dtype)
+
+
 def _geometry_dtype(dtype: torch.dtype) -> torch.dtype:
     """float64 input stays float64; every other float (16-bit included) runs the geometry in float32."""
     return torch.float64 if dtype == torch.float64 else torch.float32
+
+
+def _flat_slots(batch_indexes: torch.Tensor, num_pairs: int) -> tuple[torch.Tensor, int]:
+    """The slot of each flat match in a padded ``(num_pairs, n_max)`` batch (its rank within its pair), and
+    ``n_max``."""
+    counts = torch.bincount(batch_indexes, minlength=num_pairs)
+    n_max = max(int(counts.max()) if counts.numel() else 0, 1)
+    order = torch.argsort(batch_indexes, stable=True)
+    starts = torch.cumsum(counts, 0) - counts
+    slots = torch.empty_like(batch_indexes)
+    slots[order] = torch.arange(batch_indexes.numel(), device=batch_indexes.device) - starts[batch_indexes[order]]
+    return slots, n_max
+
+
+def prepare_batch(data: Mapping[str, Any], side_info: tuple[str, ...] = (), mode: str = "auto") -> FilterBatch:
+    r"""Validate :class:`FNFilter`'s input dict once and normalize it into one padded batch.
+
+    Every check of the input runs here, and every error names the key at fault. The mode is decided here, once:
+    ``"essential"`` with ``K0``, ``K1``, ``"fundamental"`` without them (or as ``mode`` forces).
+
+    Args:
+        data: the dict :class:`FNFilter` takes (keypoints, intrinsics or image sizes, side inputs).
+        side_info: the side inputs to read, a sub-sequence of :data:`SIDE_INFO_NAMES`.
+        mode: one of :data:`MODES`.
+
+    Returns:
+        The normalized batch.
+
+    Raises:
+        InputError: a key is missing or a value is wrong (its subclasses :class:`~kornia_fn.errors.InputKeyError`
+            and :class:`~kornia_fn.errors.InputTypeError` for a missing key or a wrong type).
+
+    Shape:
+        - the input: as :class:`FNFilter` takes it
+        - the output: see :class:`FilterBatch`
+
+    Example:
+        >>> K = torch.tensor([[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]])
+        >>> batch = prepare_batch({"keypoints0": torch.rand(5, 2) * 480, "keypoints1": torch.rand(5, 2) * 480,
+        ...                        "batch_indexes": torch.tensor([0, 0, 1, 1, 1]), "K0": K, "K1": K})
+        >>> batch.keypoints0.shape, batch.mask.tolist(), batch.mode, batch.layout.kind
+        (torch.Size([2, 3, 2]), [[True, True, False], [True, True, True]], 'essential', 'flat')
+    """
+    if not isinstance(data, Mapping):
+        raise InputTypeError(
+            f"FNFilter takes one dict {{'keypoints0', 'keypoints1', 'K0', 'K1', ...}}, got {type(data).__name__}: "
+            "call fn({'keypoints0': kp0, 'keypoints1': kp1, 'K0': K0, 'K1': K1})."
+        )
+    mode = _decide_mode(data, mode)
+    fundamental = mode == "fundamental"
+    kp0, kp1 = data["keypoints0"], data["keypoints1"]
+    flat = "batch_indexes" in data
+    check_keypoints(kp0, "keypoints0", flat=flat)
+    check_keypoints(kp1, "keypoints1", flat=flat)
+    K0 = K1 = sizes = None
+    if flat:
+        if kp0.shape != kp1.shape:
+            raise InputError(f"FNFilter: keypoints0 {tuple(kp0.shape)} and keypoints1 {tuple(kp1.shape)} differ.")
+        if fundamental:
+            sizes = _image_sizes(data, None)  # (B, 2) sizes state the number of pairs, like (B, 3, 3) intrinsics
+            per_pair = sizes is not None and any(torch.as_tensor(data[f"{prefix}0"]).ndim == 2
+                                                 for prefix in IMAGE_SIZE_KEYS if f"{prefix}0" in data)
+            if sizes is not None and sizes[0].shape[0] != sizes[1].shape[0]:
+                raise InputError(f"FNFilter: the image sizes of image 0 and 1 hold {sizes[0].shape[0]} and "
+                                 f"{sizes[1].shape[0]} pairs.")
+            stated = sizes[0].shape[0] if per_pair else None
+        else:
+            K0 = data["K0"]
+            check_intrinsics(K0, "K0")
+            stated = K0.shape[0] if K0.ndim == 3 else None
+        batch_indexes = check_batch_indexes(data["batch_indexes"], kp0.shape[0], stated)
+        num_pairs = stated if stated is not None else (int(batch_indexes.max()) + 1 if batch_indexes.numel() else 1)
+        if sizes is not None and sizes[0].shape[0] != num_pairs:
+            sizes = tuple(size[:1].expand(num_pairs, 2) for size in sizes)
+        flat_side = _side_tensor(data, side_info, kp0.shape[:1])
+        slots, n_max = _flat_slots(batch_indexes, num_pairs)
+
+        def to_padded(values: torch.Tensor) -> torch.Tensor:
+            padded = values.new_zeros((num_pairs, n_max) + values.shape[1:])
+            return padded.index_put((batch_indexes, slots), values)
+
+        mask = to_padded(torch.ones_like(batch_indexes, dtype=torch.bool))
+        side = None if flat_side is None else to_padded(flat_side)
+        kp0, kp1 = to_padded(kp0), to_padded(kp1)
+        layout = PairLayout("flat", batch_indexes, slots)
+    else:
+        if kp0.shape != kp1.shape:
+            raise InputError(
+                f"FNFilter: keypoints0 {tuple(kp0.shape)} and keypoints1 {tuple(kp1.shape)} "
+                "must have the same shape (one row per match)."
+            )
+        unbatched = kp0.ndim == 2
+        side = _side_tensor(data, side_info, kp0.shape[:-1])
+        sizes = _image_sizes(data, 1 if unbatched else kp0.shape[0]) if fundamental else None
+        if unbatched:
+            if not fundamental:
+                for name in ("K0", "K1"):
+                    if isinstance(data[name], torch.Tensor) and data[name].ndim == 3:
+                        raise InputError(f"FNFilter: unbatched keypoints (N, 2) take unbatched intrinsics (3, 3); "
+                                         f"{name} is {tuple(data[name].shape)}.")
+            if sizes is not None and any(torch.as_tensor(data[key]).ndim == 2 for key in data
+                                         if key[:-1] in IMAGE_SIZE_KEYS and key[-1:] in "01"):
+                raise InputError("FNFilter: unbatched keypoints (N, 2) take one image size (2,) per image.")
+            kp0, kp1 = kp0[None], kp1[None]
+            side = None if side is None else side[None]
+        if not fundamental:
+            K0 = data["K0"]
+            check_intrinsics(K0, "K0")
+        mask = torch.ones(kp0.shape[:2], dtype=torch.bool, device=kp0.device)
+        layout = PairLayout("unbatched" if unbatched else "batched")
+    num_pairs = kp0.shape[0]
+    out_dtype, device = kp0.dtype, kp0.device
+    dtype = _geometry_dtype(out_dtype)
+    kp0, kp1 = kp0.to(dtype), kp1.to(dtype)
+    if fundamental:
+        if sizes is not None:
+            K0, K1 = (image_size_intrinsics(size.to(device)).to(dtype) for size in sizes)
+        else:
+            K0, K1 = extent_intrinsics(kp0, mask), extent_intrinsics(kp1, mask)
+    else:
+        K1 = data["K1"]
+        check_intrinsics(K1, "K1")
+    K0 = _batched_intrinsics(K0, "K0", num_pairs, dtype)
+    K1 = _batched_intrinsics(K1, "K1", num_pairs, dtype)
+    return FilterBatch(kp0, kp1, mask, K0, K1, side, mode, layout, out_dtype)
+
+
+def _to_caller_layout(out: dict[str, torch.Tensor], layout: PairLayout) -> dict[str, torch.Tensor]:
+    """The outputs of a padded batch in the caller's layout: flat matches, the batch, or one pair."""
+    if layout.kind == "flat":
+        per_match = {key: out[key][layout.batch_indexes, layout.slots] for key in _PER_MATCH}
+        return {**out, **per_match}
+    if layout.kind == "unbatched":
+        return {key: value[0] for key, value in out.items()}
+    return out
+
+
+class _NetworkResult(NamedTuple):
+    """The network on the pairs that have enough matches (``run``): normalized keypoints, last-stage logits and E
+    (in the fundamental mode: F of the normalized keypoints)."""
+
+    run: torch.Tensor
+    x0: torch.Tensor
+    x1: torch.Tensor
+    logits: torch.Tensor
+    E: torch.Tensor
+
 
 
 class FNFilter(nn.Module):
@@ -240,241 +492,86 @@ class FNFilter(nn.Module):
 
     def forward(self, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Filter the matches of ``data``; see the class docstring for its keys and the outputs."""
-        if not isinstance(data, Mapping):
-            raise InputTypeError(
-                f"FNFilter takes one dict {{'keypoints0', 'keypoints1', 'K0', 'K1', ...}}, got {type(data).__name__}: "
-                "call fn({'keypoints0': kp0, 'keypoints1': kp1, 'K0': K0, 'K1': K1})."
-            )
-        has_K = [key for key in ("K0", "K1") if key in data]
-        fundamental = self.mode == "fundamental" or (self.mode == "auto" and not has_K)
-        needed = ("keypoints0", "keypoints1") if fundamental else ("keypoints0", "keypoints1", "K0", "K1")
-        missing = [key for key in needed if key not in data]
-        if missing:
-            uncalibrated = (" For uncalibrated images leave out both K0 and K1 (mode='auto') or use "
-                            "FNFilter(mode='fundamental'): F only, no pose.") if self.mode != "fundamental" else ""
-            raise InputKeyError(
-                f"FNFilter(mode={self.mode!r}): the input dict has no {missing} (keys: {sorted(data)}); it needs "
-                "'keypoints0', 'keypoints1'" + ("" if fundamental else " and the pixel intrinsics 'K0', 'K1' (add "
-                                                "them to a matcher's output dict).") + uncalibrated
-            )
-        if "batch_indexes" in data:
-            out = self._forward_flat(data, fundamental)
-        else:
-            out = self._forward_batched(data, fundamental)
-        out["mode"] = "fundamental" if fundamental else "essential"
-        return out
+        batch = prepare_batch(data, self.side_info, self.mode)
+        out = self._filter(batch)
+        return {**_to_caller_layout(out, batch.layout), "mode": batch.mode}
 
-    def _side_tensor(self, data: Mapping[str, torch.Tensor], shape: torch.Size) -> Optional[torch.Tensor]:
-        """The side inputs the network takes, read by name and stacked ``shape + (S,)``."""
-        missing = [name for name in self.side_info if name not in data]
-        if missing:
-            raise InputKeyError(self._missing_side_message(missing, data))
-        if not self.side_info:
-            return None
-        values = []
-        for name in self.side_info:
-            value = data[name]
-            check_side(value, name, shape)
-            low, high = _SIDE_RANGE[name]
-            if value.numel() and (float(value.min()) < low or float(value.max()) > high):
-                raise InputError(
-                    f"FNFilter: side input {name!r} must be {SIDE_INFO[name]}; got values in "
-                    f"[{float(value.min()):.3g}, {float(value.max()):.3g}]."
-                )
-            values.append(value.to(torch.float64 if value.dtype == torch.float64 else torch.float32))
-        return torch.stack(values, dim=-1)
-
-    def _missing_side_message(self, missing: list[str], data: Mapping[str, torch.Tensor]) -> str:
-        wanted = "; ".join(f"{name!r}: {SIDE_INFO[name]}" for name in self.side_info)
-        others = [f"{key!r} is {meaning}" for key, meaning in _OTHER_SCORES.items() if key in data and key not in self.side_info]
-        return (
-            f"FNFilter: this network takes the side inputs {self.side_info} ({wanted}) and the input has no {missing}"
-            + (f"; {', '.join(others)}" if others else "")
-            + ". For matches without them (LoFTR, LightGlue, ORB, ...) use FNFilter(pretrained='any'), which takes "
-            "coordinates only."
-        )
-
-    def _forward_batched(self, data: Mapping[str, torch.Tensor], fundamental: bool = False) -> dict[str, Any]:
-        keypoints0, keypoints1 = data["keypoints0"], data["keypoints1"]
-        check_keypoints(keypoints0, "keypoints0")
-        check_keypoints(keypoints1, "keypoints1")
-        if keypoints0.shape != keypoints1.shape:
-            raise InputError(
-                f"FNFilter: keypoints0 {tuple(keypoints0.shape)} and keypoints1 {tuple(keypoints1.shape)} "
-                "must have the same shape (one row per match)."
-            )
-        K0, K1 = (None, None) if fundamental else (data["K0"], data["K1"])
-        unbatched = keypoints0.ndim == 2
-        side = self._side_tensor(data, keypoints0.shape[:-1])
-        sizes = _image_sizes(data, 1 if unbatched else keypoints0.shape[0]) if fundamental else None
-        if unbatched:
-            for name, K in (("K0", K0), ("K1", K1)):
-                if isinstance(K, torch.Tensor) and K.ndim == 3:
-                    raise InputError(f"FNFilter: unbatched keypoints (N, 2) take unbatched intrinsics (3, 3); {name} is {tuple(K.shape)}.")
-            if sizes is not None and any(torch.as_tensor(data[key]).ndim == 2 for key in data
-                                         if key[:-1] in IMAGE_SIZE_KEYS and key[-1:] in "01"):
-                raise InputError("FNFilter: unbatched keypoints (N, 2) take one image size (2,) per image.")
-            keypoints0, keypoints1 = keypoints0[None], keypoints1[None]
-            side = None if side is None else side[None]
-        num_pairs, n = keypoints0.shape[:2]
-        mask = torch.ones(num_pairs, n, dtype=torch.bool, device=keypoints0.device)
-        out = self._run(keypoints0, keypoints1, K0, K1, side, mask, sizes)
-        if unbatched:
-            out = {key: value[0] for key, value in out.items()}
-        return out
-
-    def _forward_flat(self, data: Mapping[str, torch.Tensor], fundamental: bool = False) -> dict[str, Any]:
-        kp0, kp1 = data["keypoints0"], data["keypoints1"]
-        check_keypoints(kp0, "keypoints0", flat=True)
-        check_keypoints(kp1, "keypoints1", flat=True)
-        if kp0.shape != kp1.shape:
-            raise InputError(f"FNFilter: keypoints0 {tuple(kp0.shape)} and keypoints1 {tuple(kp1.shape)} differ.")
-        if fundamental:
-            K0 = K1 = None
-            sizes = _image_sizes(data, None)  # (B, 2) sizes state the number of pairs, like (B, 3, 3) intrinsics
-            per_pair = sizes is not None and any(torch.as_tensor(data[f"{prefix}0"]).ndim == 2
-                                                 for prefix in IMAGE_SIZE_KEYS if f"{prefix}0" in data)
-            if sizes is not None and sizes[0].shape[0] != sizes[1].shape[0]:
-                raise InputError(f"FNFilter: the image sizes of image 0 and 1 hold {sizes[0].shape[0]} and "
-                                 f"{sizes[1].shape[0]} pairs.")
-            stated = sizes[0].shape[0] if per_pair else None
-        else:
-            K0, K1, sizes = data["K0"], data["K1"], None
-            check_intrinsics(K0, "K0")
-            stated = K0.shape[0] if K0.ndim == 3 else None
-        batch_indexes = check_batch_indexes(data["batch_indexes"], kp0.shape[0], stated)
-        num_pairs = stated if stated is not None else (int(batch_indexes.max()) + 1 if batch_indexes.numel() else 1)
-        if sizes is not None and sizes[0].shape[0] != num_pairs:
-            sizes = tuple(size[:1].expand(num_pairs, 2) for size in sizes)
-        flat_side = self._side_tensor(data, kp0.shape[:1])
-        # Scatter the flat matches into a padded (B, N_max) batch: slot = rank of the match within its pair.
-        counts = torch.bincount(batch_indexes, minlength=num_pairs)
-        n_max = max(int(counts.max()) if counts.numel() else 0, 1)
-        order = torch.argsort(batch_indexes, stable=True)
-        starts = torch.cumsum(counts, 0) - counts
-        slots = torch.empty_like(batch_indexes)
-        slots[order] = torch.arange(batch_indexes.numel(), device=kp0.device) - starts[batch_indexes[order]]
-
-        def to_padded(values: torch.Tensor) -> torch.Tensor:
-            padded = values.new_zeros((num_pairs, n_max) + values.shape[1:])
-            return padded.index_put((batch_indexes, slots), values)
-
-        mask = to_padded(torch.ones_like(batch_indexes, dtype=torch.bool))
-        side = None if flat_side is None else to_padded(flat_side)
-        out = self._run(to_padded(kp0), to_padded(kp1), K0, K1, side, mask, sizes)
-        for key in ("logits", "weights", "inliers", "network_inliers"):
-            out[key] = out[key][batch_indexes, slots]
-        return out
-
-    def _run(
-        self,
-        keypoints0: torch.Tensor,
-        keypoints1: torch.Tensor,
-        K0: Optional[torch.Tensor],
-        K1: Optional[torch.Tensor],
-        side: Optional[torch.Tensor],
-        mask: torch.Tensor,
-        sizes: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
-    ) -> dict[str, torch.Tensor]:
-        """Network and pose on a padded batch; pairs with too few matches are left out and marked invalid.
-
-        ``K0 = K1 = None`` is the fundamental mode: pseudo-intrinsics from ``sizes`` or the keypoints' extent."""
-        num_pairs, n = keypoints0.shape[:2]
-        out_dtype, device = keypoints0.dtype, keypoints0.device
-        dtype = _geometry_dtype(out_dtype)
-        keypoints0, keypoints1 = keypoints0.to(dtype), keypoints1.to(dtype)
-        fundamental = K0 is None
-        if fundamental:
-            if sizes is not None:
-                K0, K1 = (image_size_intrinsics(size.to(device)).to(dtype) for size in sizes)
-            else:
-                K0, K1 = extent_intrinsics(keypoints0, mask), extent_intrinsics(keypoints1, mask)
-        K0 = _as_batched_intrinsics(K0, "K0", num_pairs, dtype)
-        K1 = _as_batched_intrinsics(K1, "K1", num_pairs, dtype)
-        valid = mask.sum(dim=1) >= MIN_CORRESPONDENCES
+    def _filter(self, batch: FilterBatch) -> dict[str, torch.Tensor]:
+        """Network and robust step on a padded batch; pairs with too few matches are left out and marked invalid."""
+        num_pairs, n = batch.mask.shape
+        dtype, device = batch.keypoints0.dtype, batch.keypoints0.device
+        valid = batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES
         logits = torch.zeros(num_pairs, n, dtype=dtype, device=device)
-        # The matrices of the mode, NaN until fitted: F alone without intrinsics, else E, F, R, t.
-        shapes = {"F": (3, 3)} if fundamental else {"E": (3, 3), "F": (3, 3), "R": (3, 3), "t": (3, 1)}
         matrices = {key: torch.full((num_pairs,) + shape, float("nan"), dtype=dtype, device=device)
-                    for key, shape in shapes.items()}
+                    for key, shape in _MODE_MATRICES[batch.mode].items()}
         robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
-        run = valid.nonzero()[:, 0]
-        if run.numel():
-            x0 = normalize_keypoints(keypoints0[run], K0[run])
-            x1 = normalize_keypoints(keypoints1[run], K1[run])
-            sub_mask = mask[run]
-            net_mask = None if bool(sub_mask.all()) else sub_mask
-            net_dtype = next(self.model.parameters()).dtype
-            xs = torch.cat([x0, x1], dim=-1).to(net_dtype)
-            net = self.model(xs, None if side is None else side[run].to(net_dtype), net_mask)
-            sub_logits = net["logits"][-1].to(dtype)
-            sub_E = net["E"][-1].to(dtype)  # in the fundamental mode: F of the normalized keypoints
+        net = self._network(batch, valid.nonzero()[:, 0])
+        if net is not None:
+            run, sub_mask = net.run, batch.mask[net.run]
             with torch.autocast(device.type, enabled=False):  # only the network runs under a caller's autocast
-                if fundamental:
-                    sub_F, support = self._fit_fundamental(sub_logits, sub_E, keypoints0[run], keypoints1[run],
-                                                           sub_mask, K0[run], K1[run])
-                    fitted = {"F": sub_F}
-                else:
-                    sub_E, sub_R, sub_t, support = self._fit_pose(sub_logits, sub_E, x0, x1, sub_mask, K0[run], K1[run])
-                    fitted = {"E": sub_E, "F": fundamental_from_normalized(sub_E, K0[run], K1[run]), "R": sub_R,
-                              "t": sub_t}
-                checked = (fitted["F"],) if fundamental else (fitted["E"], fitted["F"])
-                sub_valid = self._is_sound(sub_logits, checked, x0, x1, support, sub_mask)
+                fit = self._fit_essential if batch.mode == "essential" else self._fit_fundamental
+                fitted, support = fit(batch, net)
+                checked = tuple(fitted[key] for key in _CHECKED_MATRICES if key in fitted)
+                sub_valid = self._is_sound(net.logits, checked, net.x0, net.x1, support, sub_mask)
             if self.robust is not None:
                 robust_inliers = robust_inliers.index_put((run,), support)
             valid = valid.index_put((run,), sub_valid)
-            logits = logits.index_put((run,), sub_logits)
+            logits = logits.index_put((run,), net.logits)
             matrices = {key: value.index_put((run,), fitted[key].to(dtype)) for key, value in matrices.items()}
         bad = ~valid[:, None, None]
         matrices = {key: torch.where(bad, torch.full_like(value, float("nan")), value)
                     for key, value in matrices.items()}
-        real = mask & valid[:, None]
+        real = batch.mask & valid[:, None]
         logits = torch.where(real, logits, torch.zeros_like(logits))
         weights = logits_to_weights(logits)
         network_inliers = (logits > self.logit_threshold) & real
         inliers = network_inliers if self.robust is None else robust_inliers & real
-        out = {key: value.to(out_dtype) for key, value in {"logits": logits, "weights": weights, **matrices}.items()}
+        out = {key: value.to(batch.out_dtype) for key, value in {"logits": logits, "weights": weights, **matrices}.items()}
         return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
 
-    def _fit_pose(
-        self,
-        logits: torch.Tensor,
-        E: torch.Tensor,
-        x0: torch.Tensor,
-        x1: torch.Tensor,
-        mask: torch.Tensor,
-        K0: torch.Tensor,
-        K1: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """E, R, t and the supporting correspondences: the robust step's, or the network's own E."""
+    def _network(self, batch: FilterBatch, run: torch.Tensor) -> Optional[_NetworkResult]:
+        """FN-Net on the pairs ``run`` of the batch, or None when no pair has enough matches."""
+        if not run.numel():
+            return None
+        dtype = batch.keypoints0.dtype
+        x0 = normalize_keypoints(batch.keypoints0[run], batch.K0[run])
+        x1 = normalize_keypoints(batch.keypoints1[run], batch.K1[run])
+        sub_mask = batch.mask[run]
+        net_dtype = next(self.model.parameters()).dtype
+        xs = torch.cat([x0, x1], dim=-1).to(net_dtype)
+        side = None if batch.side is None else batch.side[run].to(net_dtype)
+        net = self.model(xs, side, None if bool(sub_mask.all()) else sub_mask)
+        return _NetworkResult(run, x0, x1, net["logits"][-1].to(dtype), net["E"][-1].to(dtype))
+
+    def _fit_essential(self, batch: FilterBatch, net: _NetworkResult) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """E, F, R, t and the supporting correspondences: the robust step's, or the network's own E."""
+        logits, E, x0, x1 = net.logits, net.E, net.x0, net.x1
+        mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
         if self.robust is None:
             inliers = (logits > self.logit_threshold) & mask
             # The cheirality vote uses the inliers, or every match of a pair that has none.
             vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, mask)
             R, t, _ = pose_from_essential(E, x0, x1, vote)
-            return E, R.to(E.dtype), t.to(E.dtype), logits_to_weights(logits) > 0
-        with torch.no_grad():
-            weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
-            fit = self.robust(x0, x1, weights, mask, focal=mean_focal(K0, K1))
-        return fit.E.to(E.dtype), fit.R.to(E.dtype), fit.t.to(E.dtype), fit.inliers & fit.valid[:, None]
+            R, t, support = R.to(E.dtype), t.to(E.dtype), logits_to_weights(logits) > 0
+        else:
+            with torch.no_grad():
+                weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
+                fit = self.robust(x0, x1, weights, mask, focal=mean_focal(K0, K1))
+            E, R, t = fit.E.to(E.dtype), fit.R.to(E.dtype), fit.t.to(E.dtype)
+            support = fit.inliers & fit.valid[:, None]
+        return {"E": E, "F": fundamental_from_normalized(E, K0, K1), "R": R, "t": t}, support
 
-    def _fit_fundamental(
-        self,
-        logits: torch.Tensor,
-        F_normalized: torch.Tensor,
-        keypoints0: torch.Tensor,
-        keypoints1: torch.Tensor,
-        mask: torch.Tensor,
-        K0: torch.Tensor,
-        K1: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """F mode: F in pixels and its support, from the robust step or the network's own (differentiable) F."""
+    def _fit_fundamental(self, batch: FilterBatch, net: _NetworkResult) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """F in pixels and its support, from the robust step or the network's own (differentiable) F."""
+        logits, F_normalized = net.logits, net.E
+        mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
         if self.robust is None:
-            return fundamental_from_normalized(F_normalized, K0, K1), logits_to_weights(logits) > 0
+            return {"F": fundamental_from_normalized(F_normalized, K0, K1)}, logits_to_weights(logits) > 0
         with torch.no_grad():
             weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
-            fit = guided_ransac_fundamental_from_config(self.robust, keypoints0, keypoints1, weights, mask)
-        return fit.F.to(F_normalized.dtype), fit.inliers & fit.valid[:, None]
+            fit = guided_ransac_fundamental_from_config(self.robust, batch.keypoints0[net.run],
+                                                        batch.keypoints1[net.run], weights, mask)
+        return {"F": fit.F.to(F_normalized.dtype)}, fit.inliers & fit.valid[:, None]
 
     @staticmethod
     def _is_sound(
@@ -491,6 +588,7 @@ class FNFilter(nn.Module):
         for matrix in matrices:
             sound = sound & torch.isfinite(matrix).flatten(1).all(dim=1)
         return sound & ~eight_point_is_degenerate(x0, x1, support & mask)
+
 
 
 def fn_filter(model: FNFilter, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
