@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Any, Mapping, Optional
 
 import torch
 
 from .errors import InputError, InputTypeError
 
 __all__ = [
+    "MAX_KEYPOINT_COORDINATE",
     "ROTATION_TOLERANCE",
     "check_batch_indexes",
     "check_eight_point_inputs",
     "check_intrinsics",
     "check_keypoints",
+    "check_network_config",
     "check_rotation",
     "check_side",
     "check_translation",
@@ -23,10 +25,21 @@ __all__ = [
 #: enough for float32 files and poses from other tools, far below what a zero or scaled matrix gives.
 ROTATION_TOLERANCE = 1e-2
 
+#: The largest keypoint coordinate (in absolute value) the filter takes: far beyond any image. One coordinate far
+#: outside the image dominates the network's context normalization (its variance over the pair), and from about
+#: 1e17 px the squares overflow float32, so the whole pair's features collapse and the pose comes out wrong.
+MAX_KEYPOINT_COORDINATE = 1e6
 
-def _check_float(x: torch.Tensor, name: str) -> None:
+
+def _check_tensor(x: Any, name: str) -> None:
     if not isinstance(x, torch.Tensor):
         raise InputTypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}.")
+    if x.is_meta:
+        raise InputTypeError(f"{name} is a meta tensor (a shape without values): pass a tensor on the CPU or a GPU.")
+
+
+def _check_float(x: torch.Tensor, name: str) -> None:
+    _check_tensor(x, name)
     if not x.is_floating_point():
         raise InputTypeError(f"{name} must be a floating-point tensor (float16/32/64), got {x.dtype}.")
 
@@ -38,7 +51,16 @@ def _check_finite(x: torch.Tensor, name: str) -> None:
 
 
 def check_keypoints(x: torch.Tensor, name: str, flat: bool = False) -> None:
-    """Float, finite keypoints ``(M, 2)`` when ``flat``, else ``(N, 2)`` or ``(B, N, 2)``."""
+    """Float, finite keypoints ``(M, 2)`` when ``flat``, else ``(N, 2)`` or ``(B, N, 2)``, within
+    :data:`MAX_KEYPOINT_COORDINATE` pixels.
+
+    Example:
+        >>> check_keypoints(torch.tensor([[320.0, 1e5]]), "keypoints0")
+        >>> check_keypoints(torch.tensor([[320.0, 1e30]]), "keypoints0")
+        Traceback (most recent call last):
+        ...
+        kornia_fn.errors.InputError: keypoints0 holds a coordinate of 1e+30 px; keypoints must lie within +-1e+06 px ...
+    """
     _check_float(x, name)
     if flat:
         if x.ndim != 2 or x.shape[-1] != 2:
@@ -46,6 +68,13 @@ def check_keypoints(x: torch.Tensor, name: str, flat: bool = False) -> None:
     elif x.ndim not in (2, 3) or x.shape[-1] != 2:
         raise InputError(f"{name} must have shape (B, N, 2) or (N, 2), got {tuple(x.shape)}.")
     _check_finite(x, name)
+    largest = float(x.detach().abs().amax()) if x.numel() else 0.0
+    if largest > MAX_KEYPOINT_COORDINATE:
+        raise InputError(
+            f"{name} holds a coordinate of {largest:.3g} px; keypoints must lie within +-{MAX_KEYPOINT_COORDINATE:.0e} "
+            "px (far beyond any image: such a point would dominate the network's normalization and, from about "
+            "1e17 px, overflow float32 and give a wrong pose)."
+        )
 
 
 def check_intrinsics(K: torch.Tensor, name: str) -> None:
@@ -65,8 +94,9 @@ def check_intrinsics(K: torch.Tensor, name: str) -> None:
 
 def check_side(x: torch.Tensor, name: str, shape: torch.Size) -> None:
     """Side information with one finite value per match."""
-    if not isinstance(x, torch.Tensor):
-        raise InputTypeError(f"side information {name!r} must be a torch.Tensor, got {type(x).__name__}.")
+    _check_tensor(x, f"side information {name!r}")
+    if x.is_complex():
+        raise InputTypeError(f"side information {name!r} must be real (bool, integer or float), got {x.dtype}.")
     if x.shape != shape:
         raise InputError(f"side information {name!r} must have shape {tuple(shape)} (one per match), got {tuple(x.shape)}.")
     _check_finite(x.float(), f"side information {name!r}")
@@ -105,6 +135,7 @@ def check_batch_indexes(batch_indexes: torch.Tensor, num_matches: int, num_pairs
     """
     if not isinstance(batch_indexes, torch.Tensor):
         raise InputTypeError(f"batch_indexes must be an integer torch.Tensor, got {type(batch_indexes).__name__}.")
+    _check_tensor(batch_indexes, "batch_indexes")
     if batch_indexes.dtype == torch.bool or batch_indexes.is_floating_point() or batch_indexes.is_complex():
         raise InputTypeError(f"batch_indexes must be an integer tensor (one pair index per match), got {batch_indexes.dtype}.")
     if batch_indexes.shape != (num_matches,):
@@ -173,3 +204,28 @@ def check_translation(t: torch.Tensor, name: str) -> None:
     if not bool((t.reshape(-1, 3).norm(dim=-1) > 0).all()):
         raise InputError(f"{name} is zero: a translation without length has no direction (the essential matrix is "
                          "undefined).")
+
+
+#: The network's size arguments and the least value each may take.
+_NETWORK_SIZES = {"side_channels": 0, "channels": 1, "clusters": 1, "depth": 2, "stages": 1, "level2_blocks": 0}
+
+
+def check_network_config(config: Mapping[str, Any], where: str) -> None:
+    """The size arguments of :class:`~kornia_fn.model.FNNet` in ``config`` are integers in range (``None`` or a
+    positive integer for ``shrinkage_hidden``); ``where`` names the source in the message.
+
+    Example:
+        >>> check_network_config({"channels": 16, "clusters": 4}, "FNFilter")
+        >>> check_network_config({"channels": 0}, "FNFilter")
+        Traceback (most recent call last):
+        ...
+        kornia_fn.errors.InputError: FNFilter: channels must be an integer >= 1, got 0.
+    """
+    for key, least in _NETWORK_SIZES.items():
+        if key in config:
+            value = config[key]
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise InputError(f"{where}: {key} must be an integer >= {least}, got {value!r}.")
+    hidden = config.get("shrinkage_hidden")
+    if hidden is not None and (isinstance(hidden, bool) or not isinstance(hidden, int) or hidden < 1):
+        raise InputError(f"{where}: shrinkage_hidden must be None or an integer >= 1, got {hidden!r}.")

@@ -16,13 +16,16 @@ through :class:`~kornia_fn.model.FNNet`, and the per-correspondence outputs come
 
 from __future__ import annotations
 
+import difflib
+import math
+import numbers
 from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Optional, Union
 
 import torch
 from torch import nn
 
-from .checks import check_batch_indexes, check_intrinsics, check_keypoints, check_side
+from .checks import check_batch_indexes, check_intrinsics, check_keypoints, check_network_config, check_side
 from .errors import InputError, InputKeyError, InputTypeError
 from .fundamental import (
     extent_intrinsics,
@@ -146,6 +149,24 @@ class FilterBatch(NamedTuple):
     out_dtype: torch.dtype
 
 
+#: Every key FNFilter reads from its input dict.
+KNOWN_KEYS = ("keypoints0", "keypoints1", "K0", "K1", "batch_indexes",
+              *(f"{prefix}{index}" for prefix in IMAGE_SIZE_KEYS for index in (0, 1)), *SIDE_INFO)
+
+
+def _check_misspelled_keys(data: Mapping[str, Any]) -> None:
+    """An unknown key that looks like a known one (``batch_index``, ``ratios``, ``k0``) is an error: read as
+    absent, it would silently change the result (two concatenated pairs read as one)."""
+    known_lower = {key.lower(): key for key in KNOWN_KEYS}
+    for key in data:
+        if not isinstance(key, str) or key in KNOWN_KEYS:
+            continue
+        close = difflib.get_close_matches(key.lower(), known_lower, n=1, cutoff=0.85)
+        if close and known_lower[close[0]] not in data:
+            raise InputKeyError(f"FNFilter: unknown input key {key!r}; did you mean {known_lower[close[0]]!r}? "
+                                f"The keys FNFilter reads are {list(KNOWN_KEYS)}.")
+
+
 def _decide_mode(data: Mapping[str, Any], mode: str) -> str:
     """The mode of this input, ``"essential"`` or ``"fundamental"``; an error when its keys are missing."""
     fundamental = mode == "fundamental" or (mode == "auto" and not any(key in data for key in ("K0", "K1")))
@@ -179,7 +200,15 @@ def _image_sizes(data: Mapping[str, Any], num_pairs: Optional[int]) -> Optional[
         if key not in data:
             raise InputKeyError(f"FNFilter: the input has {prefix}{1 - index} but no {key}; give both images' sizes "
                                 f"{IMAGE_SIZE_KEYS[prefix]}.")
-        value = torch.as_tensor(data[key], dtype=torch.float64)
+        raw = data[key]
+        if isinstance(raw, str) or (isinstance(raw, torch.Tensor) and (raw.is_complex() or raw.is_meta)):
+            raise InputTypeError(f"FNFilter: {key} must hold {IMAGE_SIZE_KEYS[prefix]} as numbers, shape (2,) or "
+                                 f"(B, 2), got {raw!r}.")
+        try:
+            value = torch.as_tensor(raw, dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError) as error:
+            raise InputTypeError(f"FNFilter: {key} must hold {IMAGE_SIZE_KEYS[prefix]} as numbers, shape (2,) or "
+                                 f"(B, 2), got {type(raw).__name__} ({error}).") from None
         if value.ndim not in (1, 2) or value.shape[-1] != 2:
             raise InputError(f"FNFilter: {key} must hold {IMAGE_SIZE_KEYS[prefix]} per pair, shape (2,) or (B, 2); "
                              f"got {tuple(value.shape)}.")
@@ -286,6 +315,7 @@ def prepare_batch(data: Mapping[str, Any], side_info: tuple[str, ...] = (), mode
             f"FNFilter takes one dict {{'keypoints0', 'keypoints1', 'K0', 'K1', ...}}, got {type(data).__name__}: "
             "call fn({'keypoints0': kp0, 'keypoints1': kp1, 'K0': K0, 'K1': K1})."
         )
+    _check_misspelled_keys(data)
     mode = _decide_mode(data, mode)
     fundamental = mode == "fundamental"
     kp0, kp1 = data["keypoints0"], data["keypoints1"]
@@ -474,7 +504,10 @@ class FNFilter(nn.Module):
                 raise InputError("FNFilter: pass either pretrained weights or a model / model arguments, not both.")
             model, side_info = load_checkpoint(pretrained)
         elif model is None:
+            check_network_config(model_kwargs, "FNFilter")
             model = FNNet(side_channels=len(side_info), **model_kwargs)
+        elif not isinstance(model, FNNet):
+            raise InputTypeError(f"FNFilter: model must be a kornia_fn.FNNet, got {type(model).__name__}.")
         unknown = [name for name in side_info if name not in SIDE_INFO]
         if unknown:
             raise InputError(f"FNFilter: unknown side_info {unknown}; choose from {SIDE_INFO_NAMES}.")
@@ -483,9 +516,13 @@ class FNFilter(nn.Module):
                 f"FNFilter: side_info {side_info} names {len(side_info)} inputs but the network takes "
                 f"{model.side_channels} side channels."
             )
+        if isinstance(logit_threshold, bool) or not isinstance(logit_threshold, numbers.Real) \
+                or not math.isfinite(logit_threshold):
+            raise InputError(f"FNFilter: logit_threshold must be a finite number (a logit, 0 for weight > 0), got "
+                             f"{logit_threshold!r}.")
         self.model = model
         self.side_info = side_info
-        self.logit_threshold = logit_threshold
+        self.logit_threshold = float(logit_threshold)
         self.robust = _resolve_robust(robust, pretrained)
         if pretrained is not False:
             self.eval()
@@ -500,12 +537,12 @@ class FNFilter(nn.Module):
         """Network and robust step on a padded batch; pairs with too few matches are left out and marked invalid."""
         num_pairs, n = batch.mask.shape
         dtype, device = batch.keypoints0.dtype, batch.keypoints0.device
-        valid = batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES
+        valid = torch.zeros(num_pairs, dtype=torch.bool, device=device)
         logits = torch.zeros(num_pairs, n, dtype=dtype, device=device)
         matrices = {key: torch.full((num_pairs,) + shape, float("nan"), dtype=dtype, device=device)
                     for key, shape in _MODE_MATRICES[batch.mode].items()}
         robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
-        net = self._network(batch, valid.nonzero()[:, 0])
+        net = self._network(batch, (batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES).nonzero()[:, 0])
         if net is not None:
             run, sub_mask = net.run, batch.mask[net.run]
             with torch.autocast(device.type, enabled=False):  # only the network runs under a caller's autocast
@@ -530,13 +567,23 @@ class FNFilter(nn.Module):
         return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
 
     def _network(self, batch: FilterBatch, run: torch.Tensor) -> Optional[_NetworkResult]:
-        """FN-Net on the pairs ``run`` of the batch, or None when no pair has enough matches."""
+        """FN-Net on the pairs ``run`` of the batch that the eight-point can solve, or None when there is none.
+
+        A pair whose matches are degenerate (identical or collinear points) cannot give a valid fit from any subset
+        of them, and is left out: its first stage's E would give infinite epipolar residuals to the next stage,
+        whose NaN activations would poison the gradients (and, in training, the BatchNorm statistics of the whole
+        batch)."""
         if not run.numel():
             return None
         dtype = batch.keypoints0.dtype
         x0 = normalize_keypoints(batch.keypoints0[run], batch.K0[run])
         x1 = normalize_keypoints(batch.keypoints1[run], batch.K1[run])
         sub_mask = batch.mask[run]
+        solvable = ~eight_point_is_degenerate(x0, x1, sub_mask)
+        if not bool(solvable.all()):
+            run, x0, x1, sub_mask = run[solvable], x0[solvable], x1[solvable], sub_mask[solvable]
+            if not run.numel():
+                return None
         net_dtype = next(self.model.parameters()).dtype
         xs = torch.cat([x0, x1], dim=-1).to(net_dtype)
         side = None if batch.side is None else batch.side[run].to(net_dtype)
@@ -605,6 +652,9 @@ def fn_filter(model: FNFilter, data: Mapping[str, torch.Tensor]) -> dict[str, to
         >>> fn_filter(fn, {"keypoints0": x0, "keypoints1": x0 + 0.1, "K0": K, "K1": K})["inliers"].shape
         torch.Size([100])
     """
+    if not isinstance(model, FNFilter):
+        hint = " (an FNNet: wrap it as FNFilter(model=net))" if isinstance(model, FNNet) else ""
+        raise InputTypeError(f"fn_filter: model must be an FNFilter, got {type(model).__name__}{hint}.")
     was_training = model.training
     model.eval()
     try:

@@ -1,11 +1,15 @@
 """FNFilter at its boundary: every integer index dtype, 16-bit keypoints, degenerate and non-finite pairs, side
 inputs that mean something else, and the named shipped weights."""
 
+import copy
+
 import pytest
 import torch
 from conftest import TINY, make_two_view
 
-from kornia_fn import FNFilter, FNNet
+from kornia_fn import FNFilter, FNNet, fn_filter
+from kornia_fn.errors import InputError, InputKeyError, InputTypeError
+from kornia_fn.metrics import pose_error
 from kornia_fn.pretrained import PRETRAINED_WEIGHTS, save_checkpoint
 
 
@@ -143,3 +147,105 @@ def test_checkpoints_with_non_finite_weights_or_no_bytes_are_refused(tmp_path):
     empty.write_bytes(b"")
     with pytest.raises(ValueError, match=r"empty.pt is empty \(0 bytes\): the file is truncated"):
         FNFilter(pretrained=empty)
+
+
+def test_a_keypoint_at_1e30_is_refused_and_one_far_outside_the_image_is_harmless():
+    fn = FNFilter(pretrained="any")
+    g = make_two_view(batch=1, n=200, dtype=torch.float32)
+    far = g["kp0"][0].clone()
+    far[0, 0] = 1e5  # 100,000 px: far outside the image, within the bound
+    with torch.inference_mode():
+        out = fn({"keypoints0": far, "keypoints1": g["kp1"][0], "K0": g["K"][0], "K1": g["K"][0]})
+    error = pose_error(out["R"][None], out["t"][None], g["R"], g["t"])
+    assert bool(out["valid"]) and float(error.max()) < 1.0
+    far[0, 0] = 1e30  # its square overflows float32 in the network's context normalization: a wrong pose
+    with pytest.raises(InputError, match=r"keypoints0 holds a coordinate of 1e\+30 px; keypoints must lie within "
+                                         r"\+-1e\+06 px"):
+        fn({"keypoints0": far, "keypoints1": g["kp1"][0], "K0": g["K"][0], "K1": g["K"][0]})
+    data = _flat()
+    data["keypoints1"][3, 1] = -2e6
+    with pytest.raises(InputError, match=r"keypoints1 holds a coordinate of 2e\+06 px"):
+        fn(data)
+
+
+def test_a_misspelled_key_is_an_error_naming_both_keys():
+    fn = FNFilter(**TINY).eval()
+    data = _flat(batch=2)
+    flat = {key: value for key, value in data.items() if key != "batch_indexes"}
+    with pytest.raises(InputKeyError, match=r"unknown input key 'batch_index'; did you mean 'batch_indexes'\?"):
+        fn({**flat, "batch_index": data["batch_indexes"]})  # read as one pair of 60 matches without the check
+    with pytest.raises(InputKeyError, match=r"unknown input key 'k1'; did you mean 'K1'\?"):
+        fn({**{key: value for key, value in data.items() if key != "K1"}, "k1": data["K1"]})
+    sift = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
+    m = data["keypoints0"].shape[0]
+    with pytest.raises(InputKeyError, match=r"'ratios'; did you mean 'ratio'\?"):
+        sift({**data, "ratios": torch.rand(m), "mutual": torch.ones(m)})
+    # a matcher's other keys are not taken for misspellings
+    others = {"scores": torch.rand(m), "lafs0": torch.zeros(m, 2, 3), "descriptors0": torch.zeros(m, 8),
+              "image0": torch.zeros(1, 1, 8, 8), "matches0": torch.zeros(m)}
+    assert fn({**data, **others})["weights"].shape == (m,)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_identical_points_in_training_give_finite_gradients_and_leave_the_other_pair_untouched(seed):
+    g = make_two_view(batch=1, n=60, dtype=torch.float32)
+    torch.manual_seed(seed)
+    fn = FNFilter(**TINY).train()
+    alone = copy.deepcopy(fn)({"keypoints0": g["kp0"][0], "keypoints1": g["kp1"][0], "K0": g["K"][0], "K1": g["K"][0]})
+    kp0 = torch.stack([torch.full((60, 2), 5.0), g["kp0"][0]]).requires_grad_()
+    kp1 = torch.stack([torch.full((60, 2), 6.0), g["kp1"][0]]).requires_grad_()
+    out = fn({"keypoints0": kp0, "keypoints1": kp1, "K0": g["K"][0], "K1": g["K"][0]})
+    (out["logits"].sum() + out["weights"].sum()).backward()
+    assert not bool(out["valid"][0])
+    assert all(bool(torch.isfinite(p.grad).all()) for p in fn.model.parameters() if p.grad is not None)
+    assert bool(torch.isfinite(kp0.grad).all()) and bool(torch.isfinite(kp1.grad).all())
+    assert all(bool(torch.isfinite(b).all()) for b in fn.model.buffers())  # BatchNorm statistics stay finite
+    # the degenerate pair is not run, so it leaves the other pair's BatchNorm statistics alone
+    assert torch.allclose(out["logits"][1], alone["logits"]) and bool(out["valid"][1] == alone["valid"])
+
+
+@pytest.mark.parametrize("threshold", [float("nan"), float("inf"), "0", True, None])
+def test_a_bad_logit_threshold_is_refused_at_construction(threshold):
+    with pytest.raises(InputError, match="logit_threshold must be a finite number"):
+        FNFilter(logit_threshold=threshold, **TINY)
+
+
+@pytest.mark.parametrize("arguments, message", [
+    ({"channels": 0}, "channels must be an integer >= 1, got 0"),
+    ({"clusters": -1}, "clusters must be an integer >= 1, got -1"),
+    ({"channels": 16.0}, "channels must be an integer >= 1, got 16.0"),
+])
+def test_bad_network_sizes_are_refused_at_construction(arguments, message):
+    with pytest.raises(InputError, match=f"FNFilter: {message}"):
+        FNFilter(**{**TINY, **arguments})
+
+
+def test_bad_pretrained_model_and_filter_arguments_name_the_problem():
+    with pytest.raises(InputError, match="pretrained is an empty path ''"):
+        FNFilter(pretrained="")
+    with pytest.raises(InputTypeError, match="model must be a kornia_fn.FNNet, got str"):
+        FNFilter(model="fn_net_any.pt")
+    fn = FNFilter(**TINY)
+    data = _flat()
+    with pytest.raises(InputTypeError, match="fn_filter: model must be an FNFilter, got NoneType"):
+        fn_filter(None, data)
+    with pytest.raises(InputTypeError, match=r"got FNNet \(an FNNet: wrap it as FNFilter\(model=net\)\)"):
+        fn_filter(fn.model, data)
+
+
+def test_image_sizes_complex_side_inputs_and_meta_tensors_are_refused_at_the_boundary():
+    fn = FNFilter(**TINY).eval()
+    g = make_two_view(batch=1, n=40, dtype=torch.float32)
+    pair = {"keypoints0": g["kp0"][0], "keypoints1": g["kp1"][0]}
+    with pytest.raises(InputTypeError, match=r"image_size0 must hold \(width, height\) as numbers.*'640x480'"):
+        fn({**pair, "image_size0": "640x480", "image_size1": (640, 480)})
+    with pytest.raises(InputTypeError, match=r"hw1 must hold \(height, width\) as numbers"):
+        fn({**pair, "hw0": (480, 640), "hw1": {"h": 480}})
+    sift = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
+    calibrated = {**pair, "K0": g["K"][0], "K1": g["K"][0], "mutual": torch.ones(40)}
+    with pytest.raises(InputTypeError, match="side information 'ratio' must be real.*complex64"):
+        sift({**calibrated, "ratio": torch.rand(40, dtype=torch.complex64)})
+    with pytest.raises(InputTypeError, match="side information 'ratio' is a meta tensor"):
+        sift({**calibrated, "ratio": torch.rand(40, device="meta")})
+    with pytest.raises(InputTypeError, match="keypoints0 is a meta tensor"):
+        fn({**calibrated, "keypoints0": torch.rand(40, 2, device="meta")})
