@@ -1,11 +1,14 @@
 """The weights shipped in the package: they load offline and work on real images (the Middlebury temple ring)."""
 
+import pickle
+
 import pytest
 import torch
-from conftest import TEMPLE, temple_image
+from conftest import TEMPLE, TINY, temple_image
 
-from kornia_fn import FNFilter
-from kornia_fn.pretrained import CheckpointReadError, PRETRAINED_WEIGHTS
+from kornia_fn import FNFilter, FNNet
+from kornia_fn.errors import InputError
+from kornia_fn.pretrained import CheckpointContentError, CheckpointReadError, PRETRAINED_WEIGHTS, save_checkpoint
 
 SIFT_WEIGHTS = PRETRAINED_WEIGHTS["sift"]
 
@@ -75,3 +78,67 @@ def test_a_checkpoint_whose_pickle_runs_code_is_refused(tmp_path):
     with pytest.raises(CheckpointReadError, match=r"notes\.pt could not be read: it is not a torch file") as error:
         FNFilter(pretrained=text)
     assert not error.value.truncated
+
+
+def _tiny_checkpoint(path, **changes):
+    """A tiny FNFilter checkpoint at ``path``, its content entries replaced by ``changes``."""
+    save_checkpoint(path, FNNet(**TINY))
+    content = torch.load(path, weights_only=True)
+    content.update(changes)
+    torch.save(content, path)
+    return path
+
+
+def test_an_integer_state_dict_or_one_that_is_not_a_dict_of_tensors_is_refused(tmp_path):
+    good = _tiny_checkpoint(tmp_path / "good.pt")
+    state = torch.load(good, weights_only=True)["state_dict"]
+    as_int = _tiny_checkpoint(tmp_path / "int.pt", state_dict={k: v.long() for k, v in state.items()})
+    with pytest.raises(CheckpointContentError, match=r"int\.pt holds weights of the wrong dtype: .*torch.int64, the "
+                                                     r"network's is torch.float32"):
+        FNFilter(pretrained=as_int)  # loaded, 99.5 % of the parameters would be 0
+    text = _tiny_checkpoint(tmp_path / "text.pt", state_dict="weights")
+    with pytest.raises(CheckpointContentError, match="'state_dict' must be a dict of tensors, got str"):
+        FNFilter(pretrained=text)
+    assert FNFilter(pretrained=good).model.config["channels"] == TINY["channels"]
+
+
+@pytest.mark.parametrize("config, message", [
+    ({**TINY, "channels": -4}, "channels must be an integer >= 1, got -4"),
+    ({**TINY, "clusters": 0}, "clusters must be an integer >= 1, got 0"),
+    ({**TINY, "width": 3}, "has an invalid config: .*width"),
+    ("channels=16", "'config' must be a dict, got str"),
+])
+def test_a_bad_config_is_an_input_error_naming_the_file(tmp_path, config, message):
+    path = _tiny_checkpoint(tmp_path / "bad.pt", config=config)
+    with pytest.raises(InputError, match=rf"FNFilter checkpoint .*bad\.pt.*{message}"):
+        FNFilter(pretrained=path)
+
+
+def test_foreign_files_and_nan_weights_are_input_errors_and_value_errors(tmp_path):
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.ones(3)}, foreign)
+    net = FNNet(**TINY)
+    with torch.no_grad():
+        net.stages[0].embed.weight.fill_(float("nan"))
+    nan = tmp_path / "nan.pt"
+    save_checkpoint(nan, net)
+    missing = _tiny_checkpoint(tmp_path / "missing.pt")
+    content = torch.load(missing, weights_only=True)
+    del content["state_dict"]
+    torch.save(content, missing)
+    for path, message in ((foreign, "is not a kornia_fn checkpoint"), (nan, "holds NaN or inf weights"),
+                          (missing, "has no 'state_dict' entry")):
+        with pytest.raises(CheckpointContentError, match=message) as error:
+            FNFilter(pretrained=path)
+        assert isinstance(error.value, InputError) and isinstance(error.value, ValueError)
+
+
+@pytest.mark.parametrize("protocol", [0, 4])
+def test_a_plain_pickle_that_would_run_code_says_so(tmp_path, protocol):
+    marker = tmp_path / "marker"
+    crafted = tmp_path / "crafted.pkl"
+    crafted.write_bytes(pickle.dumps({"state_dict": _RunsCode(marker)}, protocol=protocol))
+    with pytest.raises(CheckpointReadError, match=r"crafted\.pkl is refused: it is a pickle that would run code when "
+                                                  r"loaded \(it calls (__builtin__|builtins)\.exec\)"):
+        FNFilter(pretrained=crafted)
+    assert not marker.exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import pickletools
 import re
 import zipfile
 from pathlib import Path
@@ -12,10 +13,12 @@ from typing import Any, Union
 import torch
 
 from ..atomic import atomic_output
+from ..checks import check_network_config
 from ..errors import InputError, InputTypeError
 from ..model import FNNet
 
 __all__ = [
+    "CheckpointContentError",
     "CheckpointReadError",
     "DEFAULT_WEIGHTS",
     "PRETRAINED_WEIGHTS",
@@ -69,6 +72,31 @@ class CheckpointReadError(InputError):
         self.truncated = truncated
 
 
+class CheckpointContentError(InputError):
+    """A file that loads but is not a usable FNFilter checkpoint: another format, a missing entry, a bad config,
+    weights of the wrong dtype or shape, NaN or inf weights. The message names the file. An
+    :class:`~kornia_fn.errors.InputError`, hence a ``ValueError``."""
+
+
+def _pickle_globals(path: Path) -> list[str]:
+    """The callables a plain (not zipped) pickle file names, read from its opcodes without running them; none for
+    a file that is not one whole pickle."""
+    try:
+        with path.open("rb") as file:
+            strings: list[str] = []
+            names = []
+            for opcode, argument, _ in pickletools.genops(file):
+                if opcode.name in ("SHORT_BINUNICODE", "BINUNICODE", "UNICODE"):
+                    strings.append(str(argument))
+                elif opcode.name == "GLOBAL":
+                    names.append(str(argument).replace(" ", "."))
+                elif opcode.name == "STACK_GLOBAL" and len(strings) >= 2:
+                    names.append(f"{strings[-2]}.{strings[-1]}")
+            return names
+    except Exception:  # not a pickle, or cut short: the caller says so
+        return []
+
+
 def _cut_short(path: Path) -> bool:
     """Whether ``path`` starts like torch's zip archive but lacks the archive's end: a truncated copy."""
     with path.open("rb") as file:
@@ -118,6 +146,11 @@ def load_torch_file(path: Path, what: str) -> Any:
         raise CheckpointReadError(path, what, "could not be read safely and is refused: loading it would run code or "
                                   f"build objects other than tensors and plain data ({forbidden.group(1)})",
                                   truncated=False) from None
+    called = _pickle_globals(path)
+    if called:
+        raise CheckpointReadError(path, what, "is refused: it is a pickle that would run code when loaded (it calls "
+                                  f"{', '.join(sorted(set(called))[:3])}), not a torch file of tensors and plain data",
+                                  truncated=False) from None
     if _cut_short(path):
         raise CheckpointReadError(path, what, "could not be read: the file is truncated (an interrupted copy or "
                                   f"download) ({_first_sentence(cause)})", truncated=True) from cause
@@ -128,13 +161,13 @@ def load_torch_file(path: Path, what: str) -> Any:
 def _read(path: Path) -> dict[str, Any]:
     checkpoint = load_torch_file(path, "FNFilter checkpoint")
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
-        raise ValueError(
+        raise CheckpointContentError(
             f"FNFilter checkpoint {path} is not a kornia_fn checkpoint (expected format {FORMAT!r}); "
             "export a Lightning checkpoint with `kornia-fn export`."
         )
     for key in ("config", "state_dict"):
         if key not in checkpoint:
-            raise ValueError(f"FNFilter checkpoint {path} has no {key!r} entry.")
+            raise CheckpointContentError(f"FNFilter checkpoint {path} has no {key!r} entry.")
     return checkpoint
 
 
@@ -157,6 +190,9 @@ def pretrained_path(pretrained: Union[bool, str, Path]) -> Path:
             f"FNFilter: pretrained must be False, True, a name of the shipped weights {sorted(PRETRAINED_WEIGHTS)} "
             f"or a checkpoint path, got {pretrained!r}."
         )
+    if not str(pretrained).strip():
+        raise InputError(f"FNFilter: pretrained is an empty path {str(pretrained)!r}; pass a name of the shipped "
+                         f"weights {sorted(PRETRAINED_WEIGHTS)} or a checkpoint path.")
     path = Path(pretrained)
     if not path.suffix and not path.exists():
         raise InputError(
@@ -166,24 +202,41 @@ def pretrained_path(pretrained: Union[bool, str, Path]) -> Path:
     return path
 
 
-def _check_finite_state(state: dict[str, torch.Tensor], path: Path) -> None:
+def _checked_state(state: Any, model: FNNet, path: Path) -> dict[str, torch.Tensor]:
+    """The checkpoint's state_dict in float32: tensors whose kind (floating point or integer) is the network's,
+    all finite."""
+    if not isinstance(state, dict) or not all(isinstance(value, torch.Tensor) for value in state.values()):
+        raise CheckpointContentError(f"FNFilter checkpoint {path}: 'state_dict' must be a dict of tensors, got "
+                                     f"{type(state).__name__}.")
+    expected = model.state_dict()
+    wrong = [f"{key} ({value.dtype}, the network's is {expected[key].dtype})" for key, value in state.items()
+             if key in expected and value.is_floating_point() != expected[key].is_floating_point()]
+    if wrong:
+        raise CheckpointContentError(f"FNFilter checkpoint {path} holds weights of the wrong dtype: "
+                                     f"{wrong[:3]}{' ...' if len(wrong) > 3 else ''}; loading them would cast them.")
+    state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
     bad = [key for key, value in state.items() if value.is_floating_point() and not bool(torch.isfinite(value).all())]
     if bad:
-        raise ValueError(f"FNFilter checkpoint {path} holds NaN or inf weights in {bad[:5]}{' ...' if len(bad) > 5 else ''}.")
+        raise CheckpointContentError(
+            f"FNFilter checkpoint {path} holds NaN or inf weights in {bad[:5]}{' ...' if len(bad) > 5 else ''}.")
+    return state
 
 
 def load_checkpoint(pretrained: Union[bool, str, Path]) -> tuple[FNNet, tuple[str, ...]]:
     """The network and side information of a checkpoint named as :func:`pretrained_path` resolves it."""
     path = pretrained_path(pretrained)
     checkpoint = _read(path)
+    config = checkpoint["config"]
+    if not isinstance(config, dict):
+        raise CheckpointContentError(f"FNFilter checkpoint {path}: 'config' must be a dict, got {type(config).__name__}.")
+    check_network_config(config, f"FNFilter checkpoint {path}")
     try:
-        model = FNNet(**checkpoint["config"])
-    except TypeError as error:
-        raise ValueError(f"FNFilter checkpoint {path} has an invalid config: {error}") from error
-    state = {k: v.float() if v.is_floating_point() else v for k, v in checkpoint["state_dict"].items()}
-    _check_finite_state(state, path)
+        model = FNNet(**config)
+    except (TypeError, ValueError) as error:
+        raise CheckpointContentError(f"FNFilter checkpoint {path} has an invalid config: {error}") from error
+    state = _checked_state(checkpoint["state_dict"], model, path)
     try:
         model.load_state_dict(state)
     except RuntimeError as error:
-        raise ValueError(f"FNFilter checkpoint {path} does not match its config: {error}") from error
+        raise CheckpointContentError(f"FNFilter checkpoint {path} does not match its config: {error}") from error
     return model, tuple(checkpoint.get("side_info", ()))
