@@ -1,6 +1,6 @@
 """FNFilter's robust step against OpenCV MAGSAC++ on all matches: time per pair, interleaved, one torch thread.
 
-    python benchmarks/guided_speed.py --pairs 40 --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5
+    python benchmarks/experiments/guided_speed.py --pairs 40 --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5
 
 For every pair of an OANet file (default: a fresh seed-1000 validation split) the shipped ``any`` network's forward plus
 :class:`kornia_fn.ransac.GuidedRansacConfig` (its defaults, and the previous default) and ``cv2.findEssentialMat(USAC_MAGSAC, 1 px, 0.99999, 10,000)`` on all matches

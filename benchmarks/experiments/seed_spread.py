@@ -2,7 +2,7 @@
 
     kornia-fn dump --images ../shared/data/middlebury-temple-sparse-ring \
         --middlebury ../shared/data/middlebury-temple-sparse-ring/templeSR_par.txt --out temple.hdf5
-    python benchmarks/seed_spread.py temple.hdf5 --seeds 10
+    python benchmarks/experiments/seed_spread.py temple.hdf5 --seeds 10
 
 On a few pairs (the temple has 13) a method's AUC@5 changes with its sampling seed by about as much as methods
 differ. For every pair of an OANet file the shipped network runs once; then FNFilter's robust step (its defaults,

@@ -1,15 +1,15 @@
 """Chooses the defaults of the guided RANSAC (kornia_fn.ransac.GuidedRansacConfig) on the synthetic validation split.
 
-    python benchmarks/tune_guided.py --pairs 40 \
+    python benchmarks/experiments/tune_guided.py --pairs 40 \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that chose the defaults
-    python benchmarks/tune_guided.py --pairs 100 --grid refined --poselib \
+    python benchmarks/experiments/tune_guided.py --pairs 100 --grid refined --poselib \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the refinement
-    python benchmarks/tune_guided.py --pairs 100 --grid inlier --seeds 2 \
+    python benchmarks/experiments/tune_guided.py --pairs 100 --grid inlier --seeds 2 \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that added the inlier step
-    python benchmarks/tune_guided.py --pairs 100 --grid support --seeds 2 \
+    python benchmarks/experiments/tune_guided.py --pairs 100 --grid support --seeds 2 \
         --val ~/.cache/kornia_fn/synthetic/synthetic-val-100x2000-fe221b7f22.hdf5   # the run that chose NOISE_SCALES,
-    python benchmarks/tune_guided.py --pairs 100 --grid support --seeds 2 --noise-px 0.2 0.6   # with this one
-    python benchmarks/tune_guided.py --pairs 100 --weights sift
+    python benchmarks/experiments/tune_guided.py --pairs 100 --grid support --seeds 2 --noise-px 0.2 0.6   # with this one
+    python benchmarks/experiments/tune_guided.py --pairs 100 --weights sift
 
 The validation split (seed 1000) is never trained on and never used for the reported tables. The network runs once
 per pair (one torch thread); every setting then fits the same weights at 1 px over the pair's mean focal length and
