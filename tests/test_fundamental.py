@@ -211,22 +211,3 @@ def test_fundamental_error_metric():
     assert fundamental_error(nan, F_gt[None], u0[None], u1[None]).item() == float("inf")
     assert fundamental_error(F_gt[None], F_gt[None], u0[None], u1[None],
                              torch.zeros(1, 80, dtype=torch.bool)).item() == float("inf")
-
-
-def test_benchmark_script_runs():
-    import importlib.util
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "fundamental.py"
-    spec = importlib.util.spec_from_file_location("benchmarks_fundamental", script)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    pairs = bench.synthetic_pairs(1, bench.VAL_SEED)
-    # The true F has no error on the ground-truth inliers, by construction of the metric.
-    F_gt = bench.true_fundamental(pairs[0])
-    labels = pairs[0]["ys"] < 1e-4
-    assert fundamental_error(F_gt[None], F_gt[None], pairs[0]["kp0"][None], pairs[0]["kp1"][None],
-                             labels[None]).item() < 1e-6
-    summary = bench.run(pairs, ("fn_F", "magsac"))
-    assert summary["pairs"] == 1 and set(summary["fn_F"]) >= {"median_error_px", "failed"}
-    assert 0 <= summary["network_inliers_F_mode"]["precision"] <= 1

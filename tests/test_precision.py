@@ -1,8 +1,6 @@
 """Reduced precision: 16-bit inputs run in their dtype, autocast keeps the inliers of float32."""
 
 import functools
-import importlib.util
-from pathlib import Path
 
 import pytest
 import torch
@@ -10,12 +8,6 @@ from conftest import TINY, make_two_view
 
 from kornia_fn import FNFilter, FNNet
 from kornia_fn.pretrained import PRETRAINED_WEIGHTS
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "precision.py"
-spec = importlib.util.spec_from_file_location("benchmarks_precision", SCRIPT)
-precision = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(precision)
-
 
 def _xs(batch, n, seed, outliers=0.6):
     g = make_two_view(batch=batch, n=n, dtype=torch.float32, outliers=outliers, seed=seed)
@@ -55,12 +47,31 @@ def test_autocast_keeps_99_percent_of_the_inliers_of_a_small_trained_net(dtype):
 
 
 def test_autocast_bfloat16_keeps_99_percent_of_the_shipped_weights_inliers(tmp_path):
-    """Measured on 50 pairs in docs/performance.md; here 3 pairs of the synthetic test split."""
-    fn = FNFilter(pretrained="sift")
-    inputs = precision.test_split_inputs(3, fn.side_info, tmp_path)
-    result = precision.inlier_agreement(fn, inputs, torch.bfloat16)
-    assert result["matches"] == 3 * 2000 and result["inliers_float32"] > 0
-    assert result["agreement"] >= 0.99
+    """Measured on 50 pairs in docs/performance.md (benchmarks/precision.py); here 3 pairs of the synthetic test split
+    (seed 2000), read back from the file as a user's pairs would be."""
+    from kornia.geometry.conversions import denormalize_points_with_intrinsics
+
+    from kornia_fn.data.oanet import OANetPairs, filter_side_info
+    from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
+
+    fn = FNFilter(pretrained="sift").eval()
+    pairs = OANetPairs(generate_synthetic_split(tmp_path / "test.hdf5", 3, SyntheticConfig(), seed=2000,
+                                                progress=False))
+    names = filter_side_info(pairs.side_info)
+    same = total = inliers = 0
+    for pair in pairs:
+        data = {"keypoints0": denormalize_points_with_intrinsics(pair["xs"][:, :2], pair["K0"]),
+                "keypoints1": denormalize_points_with_intrinsics(pair["xs"][:, 2:], pair["K1"]),
+                "K0": pair["K0"], "K1": pair["K1"]}
+        data.update({name: pair["side"][:, i] for i, name in enumerate(names) if name in fn.side_info})
+        with torch.inference_mode():
+            reference = fn(data)["inliers"]
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                low = fn(data)["inliers"]
+        same, total = same + int((low == reference).sum()), total + reference.numel()
+        inliers += int(reference.sum())
+    assert total == 3 * 2000 and inliers > 0
+    assert same / total >= 0.99
 
 
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
