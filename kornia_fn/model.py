@@ -17,21 +17,109 @@ class into OANet, for ablations.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import inspect
-from collections.abc import Iterator
-from typing import Literal, Optional
+import typing
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any, Literal, Optional
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .errors import InputError
+from .errors import InputError, InputTypeError
 from .geometry import symmetric_epipolar_distance, weighted_eight_point
 from .layers import DiffPool, DiffUnpool, FilteringNoiseBlock, OAFilter, PointCN, PointwiseConv, SoftThresholdForm
 
-__all__ = ["FNNet", "OrderAwareStage", "logits_to_weights", "previous_stage_channels", "stage_essential"]
+__all__ = ["FNNet", "FNNetConfig", "OrderAwareStage", "logits_to_weights", "previous_stage_channels", "stage_essential"]
 
 Level2 = Literal["fn", "oa"]
+
+#: Channels a later stage gets from the one before it: the epipolar residual and the weights.
+PREVIOUS_STAGE_CHANNELS = 2
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FNNetConfig(Mapping[str, Any]):
+    r"""The settings of an :class:`FNNet` and their defaults, written once.
+
+    Defaults are FN-Net's published shape: 2 stages of depth 6, 128 channels, 500 clusters, with OANet's three
+    level-2 layers replaced by three filtering noise blocks (the paper does not say how many), and the linear soft
+    threshold (the quadratic form the paper prefers trained worse in this project's ablation, docs/results.md).
+    It is a read-only mapping of its fields too (``dict(config)``, ``config["channels"]``, equal to a dict of the
+    same settings): checkpoints store that dict and ``FNNet(**it)`` rebuilds the network.
+
+    Args:
+        side_channels: extra per-correspondence inputs after the 4 coordinates (e.g. 2 for the Lowe ratio
+            and the mutual-nearest flag).
+        channels: feature width :math:`C`.
+        clusters: clusters :math:`K` of the differentiable pooling.
+        depth: level-1 PointCN blocks per stage (half before pooling, half after, as OANet's depth 6).
+        stages: number of stages (OANet++ uses 2).
+        level2: ``"fn"`` (filtering noise blocks) or ``"oa"`` (OANet's OAFilters).
+        level2_blocks: level-2 layers per stage.
+        soft_threshold: ``"linear"`` or ``"quadratic"``, see :func:`kornia_fn.layers.soft_threshold`.
+        shrinkage_hidden: hidden FC width of the shrinkage (``None``: ``channels``).
+
+    Example:
+        >>> config = FNNetConfig(channels=16, clusters=4, level2_blocks=1)
+        >>> config.depth, config["channels"], FNNet(**config).config == config
+        (6, 16, True)
+    """
+
+    side_channels: int = 0
+    channels: int = 128
+    clusters: int = 500
+    depth: int = 6
+    stages: int = 2
+    level2: Level2 = "fn"
+    level2_blocks: int = 3
+    soft_threshold: SoftThresholdForm = "linear"
+    shrinkage_hidden: Optional[int] = None
+
+    def __post_init__(self) -> None:
+        if self.stages < 1:
+            raise InputError(f"FNNetConfig: stages must be >= 1, got {self.stages}.")
+        if self.depth < 2 or self.depth % 2:
+            raise InputError(f"FNNetConfig: depth must be an even number >= 2, got {self.depth}.")
+        if self.level2 not in ("fn", "oa"):
+            raise InputError(f"FNNetConfig: level2 must be 'fn' or 'oa', got {self.level2!r}.")
+
+    @classmethod
+    def of(cls, config: Optional[FNNetConfig] = None, **kwargs: Any) -> FNNetConfig:
+        """``config`` (default: the defaults) with the settings ``kwargs`` names replaced."""
+        if config is not None and not isinstance(config, cls):
+            raise InputTypeError(f"FNNet: config must be an FNNetConfig (settings go by name), got {config!r}.")
+        unknown = sorted(set(kwargs) - set(cls._names()))
+        if unknown:
+            raise InputTypeError(f"FNNet: unknown setting(s) {unknown}; the settings are {list(cls._names())}.")
+        return dataclasses.replace(cls() if config is None else config, **kwargs)
+
+    def __getitem__(self, name: str) -> Any:
+        if name not in self._names():
+            raise KeyError(name)
+        return getattr(self, name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    @classmethod
+    def _names(cls) -> tuple[str, ...]:
+        return tuple(field.name for field in dataclasses.fields(cls))
+
+
+def _settings_in_signature(init: Callable[..., None]) -> Callable[..., None]:
+    """``init`` with its ``**kwargs`` spelled out as :class:`FNNetConfig`'s fields in its signature, so that what reads
+    signatures (``inspect.signature``, LightningCLI's ``init_args``) sees every setting and its default."""
+    hints = typing.get_type_hints(FNNetConfig)
+    parameters = [p for p in inspect.signature(init).parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+    parameters += [inspect.Parameter(field.name, inspect.Parameter.KEYWORD_ONLY, default=field.default,
+                                     annotation=hints[field.name]) for field in dataclasses.fields(FNNetConfig)]
+    init.__signature__ = inspect.Signature(parameters)  # type: ignore[attr-defined]
+    return init
 
 
 def logits_to_weights(logits: torch.Tensor) -> torch.Tensor:
@@ -42,54 +130,37 @@ def logits_to_weights(logits: torch.Tensor) -> torch.Tensor:
 class OrderAwareStage(nn.Module):
     r"""One order-aware stage: level 1 on correspondences, level 2 on clusters, back to logits.
 
-    A building block of :class:`FNNet`, which holds the defaults: every setting is given by name.
+    A building block of :class:`FNNet`; its settings are the stage fields of :class:`FNNetConfig` (``channels``,
+    ``clusters``, ``depth``, ``level2``, ``level2_blocks``, ``soft_threshold``, ``shrinkage_hidden``).
 
     Args:
         in_channels: channels of the per-correspondence input.
-        channels: feature width :math:`C`.
-        clusters: number of clusters :math:`K` of the differentiable pooling.
-        depth: PointCN blocks of level 1 in all (half before pooling, half after, as OANet's depth 6).
-        level2: ``"fn"`` (filtering noise blocks) or ``"oa"`` (OANet's OAFilters).
-        level2_blocks: how many level-2 layers.
-        soft_threshold: form of the FN blocks' soft threshold.
-        shrinkage_hidden: hidden FC width of the shrinkage (``None``: :math:`C`).
+        config: the network's shape (default: :class:`FNNetConfig`'s defaults).
+        **kwargs: settings of :class:`FNNetConfig` that replace those of ``config``.
 
     Shape:
         - Input: :math:`(B, C_{in}, N)`, mask :math:`(B, N)`
         - Output: logits :math:`(B, N)`
 
     Example:
-        >>> stage = OrderAwareStage(4, channels=16, clusters=4, depth=6, level2="fn", level2_blocks=1,
-        ...                         soft_threshold="linear", shrinkage_hidden=None)
+        >>> stage = OrderAwareStage(4, channels=16, clusters=4, level2_blocks=1)
         >>> stage(torch.randn(2, 4, 30)).shape
         torch.Size([2, 30])
     """
 
-    def __init__(
-        self,
-        in_channels: int,
-        *,
-        channels: int,
-        clusters: int,
-        depth: int,
-        level2: Level2,
-        level2_blocks: int,
-        soft_threshold: SoftThresholdForm,
-        shrinkage_hidden: Optional[int],
-    ) -> None:
+    @_settings_in_signature
+    def __init__(self, in_channels: int, config: Optional[FNNetConfig] = None, **kwargs: Any) -> None:
         super().__init__()
-        if depth < 2 or depth % 2:
-            raise InputError(f"OrderAwareStage: depth must be an even number >= 2, got {depth}.")
-        if level2 not in ("fn", "oa"):
-            raise InputError(f"OrderAwareStage: level2 must be 'fn' or 'oa', got {level2!r}.")
-        half = depth // 2
+        config = FNNetConfig.of(config, **kwargs)
+        channels, clusters, half = config.channels, config.clusters, config.depth // 2
         self.embed = PointwiseConv(in_channels, channels)
         self.level1_down = nn.ModuleList(PointCN(channels) for _ in range(half))
         self.pool = DiffPool(channels, clusters)
-        if level2 == "fn":
-            level2_layers = [FilteringNoiseBlock(channels, shrinkage_hidden, soft_threshold) for _ in range(level2_blocks)]
+        if config.level2 == "fn":
+            level2_layers = [FilteringNoiseBlock(channels, config.shrinkage_hidden, config.soft_threshold)
+                             for _ in range(config.level2_blocks)]
         else:
-            level2_layers = [OAFilter(channels, clusters) for _ in range(level2_blocks)]
+            level2_layers = [OAFilter(channels, clusters) for _ in range(config.level2_blocks)]
         self.level2 = nn.Sequential(*level2_layers)
         self.unpool = DiffUnpool(channels, clusters)
         self.level1_up = nn.ModuleList([PointCN(2 * channels, channels)] + [PointCN(channels) for _ in range(half - 1)])
@@ -113,22 +184,13 @@ class OrderAwareStage(nn.Module):
 class FNNet(nn.Module):
     r"""FN-Net (default) or OANet (``level2="oa"``): inlier logits and essential matrices per stage.
 
-    Defaults are FN-Net's published shape: 2 stages of depth 6, 128 channels, 500 clusters, with OANet's
-    three level-2 layers replaced by three filtering noise blocks (the paper does not say how many), and the
-    linear soft threshold (the quadratic form the paper prefers trained worse in this project's ablation,
-    docs/results.md).
+    Its shape and defaults (FN-Net's published shape) are :class:`FNNetConfig`'s; ``FNNet(config)``,
+    ``FNNet(**settings)`` and ``FNNet(config, **settings)`` (the settings replace the config's) all build one.
 
     Args:
-        side_channels: extra per-correspondence inputs after the 4 coordinates (e.g. 2 for the Lowe ratio
-            and the mutual-nearest flag).
-        channels: feature width.
-        clusters: clusters of the differentiable pooling.
-        depth: level-1 PointCN blocks per stage.
-        stages: number of stages (OANet++ uses 2).
-        level2: ``"fn"`` or ``"oa"``.
-        level2_blocks: level-2 layers per stage.
-        soft_threshold: ``"linear"`` or ``"quadratic"``, see :func:`kornia_fn.layers.soft_threshold`.
-        shrinkage_hidden: hidden FC width of the shrinkage (``None``: ``channels``).
+        config: the network's shape (default: :class:`FNNetConfig`'s defaults).
+        **kwargs: settings of :class:`FNNetConfig` by name (``side_channels``, ``channels``, ``clusters``,
+            ``depth``, ``stages``, ``level2``, ``level2_blocks``, ``soft_threshold``, ``shrinkage_hidden``).
 
     Returns:
         A dict of lists, one entry per stage: ``logits`` :math:`(B, N)`, ``weights`` :math:`(B, N)` in [0, 1)
@@ -146,6 +208,7 @@ class FNNet(nn.Module):
             matcher trained through the network needs (:class:`~kornia_fn.pipeline.MatchAndFilter` sets it for
             its own forward pass only, with :meth:`previous_stage_gradient`). Not part of the configuration or the
             weights.
+        config: the :class:`FNNetConfig` the network was built with (a mapping: ``dict(net.config)``).
 
     Shape:
         - xs: :math:`(B, N, 4)` normalized ``[x0, y0, x1, y1]``, :math:`N \ge 8`
@@ -159,28 +222,14 @@ class FNNet(nn.Module):
         (torch.Size([2, 50]), torch.Size([2, 3, 3]))
     """
 
-    def __init__(
-        self,
-        side_channels: int = 0,
-        channels: int = 128,
-        clusters: int = 500,
-        depth: int = 6,
-        stages: int = 2,
-        level2: Level2 = "fn",
-        level2_blocks: int = 3,
-        soft_threshold: SoftThresholdForm = "linear",
-        shrinkage_hidden: Optional[int] = None,
-    ) -> None:
+    @_settings_in_signature
+    def __init__(self, config: Optional[FNNetConfig] = None, **kwargs: Any) -> None:
         super().__init__()
-        if stages < 1:
-            raise InputError(f"FNNet: stages must be >= 1, got {stages}.")
-        arguments = locals()
-        self.config = {name: arguments[name] for name in inspect.signature(FNNet.__init__).parameters if name != "self"}
-        stage_args = {name: self.config[name] for name in inspect.signature(OrderAwareStage).parameters if name in self.config}
-        first = 4 + side_channels
+        self.config = FNNetConfig.of(config, **kwargs)
+        first = 4 + self.config.side_channels
         self.stages = nn.ModuleList(
-            [OrderAwareStage(first, **stage_args)]
-            + [OrderAwareStage(first + PREVIOUS_STAGE_CHANNELS, **stage_args) for _ in range(stages - 1)]
+            [OrderAwareStage(first, self.config)]
+            + [OrderAwareStage(first + PREVIOUS_STAGE_CHANNELS, self.config) for _ in range(self.config.stages - 1)]
         )
         self.detach_previous_stage = True
 
@@ -196,7 +245,7 @@ class FNNet(nn.Module):
 
     @property
     def side_channels(self) -> int:
-        return int(self.config["side_channels"])
+        return self.config.side_channels
 
     def features(self, xs: torch.Tensor, side: Optional[torch.Tensor] = None) -> torch.Tensor:
         """The first stage's input ``(B, 4 + S, N)``: coordinates and side channels, in ``xs``'s dtype."""
@@ -238,10 +287,6 @@ class FNNet(nn.Module):
         if mask is not None:
             logits = torch.where(mask, logits, torch.zeros_like(logits))
         return logits, logits_to_weights(logits)
-
-
-#: Channels a later stage gets from the one before it: the epipolar residual and the weights.
-PREVIOUS_STAGE_CHANNELS = 2
 
 
 def _geometry_dtype(dtype: torch.dtype) -> torch.dtype:

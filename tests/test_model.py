@@ -126,3 +126,40 @@ def test_fused_inference_equals_the_unfused_path(level2, dtype, tolerance):
         assert torch.allclose(a, b.detach(), rtol=tolerance, atol=tolerance)
     E, E_ref = fused["E"][-1], reference["E"][-1].detach()
     assert torch.minimum((E - E_ref).abs().amax((1, 2)), (E + E_ref).abs().amax((1, 2))).max() < 10 * tolerance
+
+
+def test_one_config_builds_the_network_by_object_or_by_name():
+    from kornia_fn.model import FNNetConfig, OrderAwareStage
+
+    config = FNNetConfig(side_channels=2, channels=64, clusters=250)
+    by_object, by_name = FNNet(config), FNNet(side_channels=2, channels=64, clusters=250)
+    assert by_object.config == by_name.config == dict(config)
+    assert list(by_object.state_dict()) == list(by_name.state_dict())
+    assert sum(p.numel() for p in by_object.parameters()) == 348_138  # the shipped `sift` shape (its card)
+    assert FNNet(config, channels=16, clusters=4).config == {**dict(config), "channels": 16, "clusters": 4}
+    stage = OrderAwareStage(6, config)
+    assert [name for name, _ in stage.named_parameters()] == [
+        name.removeprefix("stages.0.") for name, _ in by_object.named_parameters() if name.startswith("stages.0.")]
+    with pytest.raises(InputError, match=r"unknown setting\(s\) \['chanels'\]"):
+        FNNet(chanels=16)
+    with pytest.raises(InputError, match="config must be an FNNetConfig"):
+        FNNet(2)
+    with pytest.raises(InputError, match="stages must be >= 1"):
+        FNNetConfig(stages=0)
+
+
+def test_the_settings_are_in_the_signature_as_lightning_cli_reads_it():
+    import inspect
+
+    from kornia_fn.model import FNNetConfig
+
+    ArgumentParser = pytest.importorskip("jsonargparse", reason="the train extra").ArgumentParser
+
+    parameters = inspect.signature(FNNet).parameters
+    assert list(parameters) == ["config", *FNNetConfig()]
+    assert parameters["clusters"].default == 500 and parameters["level2"].kind is inspect.Parameter.KEYWORD_ONLY
+    parser = ArgumentParser()
+    parser.add_argument("--net", type=FNNet)
+    settings = {"side_channels": 2, "channels": 16, "clusters": 4, "level2_blocks": 1}
+    parsed = parser.parse_object({"net": {"class_path": "kornia_fn.FNNet", "init_args": settings}})
+    assert parser.instantiate_classes(parsed).net.config == {**dict(FNNetConfig()), **settings}
