@@ -1,9 +1,12 @@
-"""Shared fixtures: exact two-view geometry made on the fly, tiny networks, the temple images."""
+"""Shared fixtures: exact two-view geometry made on the fly, tiny networks, OANet files written by hand, the temple
+images."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import h5py
+import numpy as np
 import pytest
 import torch
 
@@ -15,6 +18,66 @@ TINY = dict(channels=16, clusters=4, depth=2, level2_blocks=1)
 @pytest.fixture
 def two_view():
     return make_two_view
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoints(tmp_path_factory):
+    """``make(side_info=())``: the path of a saved tiny FN-Net (``TINY``, seed 0) with those side inputs, made once
+    per side inputs and session."""
+    from kornia_fn import FNNet
+    from kornia_fn.pretrained import save_checkpoint
+
+    made: dict[tuple[str, ...], Path] = {}
+
+    def make(side_info: tuple[str, ...] = ()) -> Path:
+        side_info = tuple(side_info)
+        if side_info not in made:
+            path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+            torch.manual_seed(0)
+            save_checkpoint(path, FNNet(side_channels=len(side_info), **TINY), side_info=side_info)
+            made[side_info] = path
+        return made[side_info]
+
+    return make
+
+
+#: Correspondences per pair of :func:`known_pairs`.
+SIZES = (5, 7, 3)
+
+
+def known_pairs(sizes=SIZES) -> list[dict[str, np.ndarray]]:
+    """Pairs of known values in OANet's shapes; ``ys`` straddles the 1e-4 label threshold."""
+    rng = np.random.default_rng(123)
+    pairs = []
+    for i, n in enumerate(sizes):
+        ys = np.resize(np.array([0.0, 0.5e-4, 0.99e-4, 1.01e-4, 3e-3], np.float32), n)
+        pairs.append({
+            "xs": rng.normal(size=(1, n, 4)).astype(np.float32),
+            "ys": ys.reshape(n, 1),
+            "Rs": np.linalg.qr(rng.normal(size=(3, 3)))[0].astype(np.float32),
+            "ts": rng.normal(size=(3, 1)).astype(np.float32),
+            "ratios": rng.uniform(0.3, 1.0, size=n).astype(np.float32),
+            "mutuals": (rng.random(n) < 0.5).astype(np.float32),
+            "cx1s": np.array([300.0 + i], np.float32),
+            "cy1s": np.array([200.0 + i], np.float32),
+            "cx2s": np.array([310.0 + i], np.float32),
+            "cy2s": np.array([210.0 + i], np.float32),
+            "f1s": np.array([[1000.0 + i, 1001.0 + i]], np.float32),
+            "f2s": np.array([[900.0 + i, 902.0 + i]], np.float32),
+        })
+    return pairs
+
+
+def write_raw(path: Path, pairs: list[dict[str, np.ndarray]], skip_keys=()) -> Path:
+    """OANet's layout written by hand: one group per key, one dataset per pair named "0", "1", ..."""
+    with h5py.File(path, "w") as file:
+        for key in pairs[0]:
+            if key in skip_keys:
+                continue
+            group = file.create_group(key)
+            for i, pair in enumerate(pairs):
+                group.create_dataset(str(i), data=pair[key])
+    return path
 
 
 #: The Middlebury temple sparse ring (Seitz, Curless, Diebel, Scharstein, Szeliski, CVPR 2006): a small copy in the

@@ -1,4 +1,5 @@
-"""OANet HDF5 reader, collate and data modules (training/data.py).
+"""OANet HDF5 reader (kornia_fn/data/oanet.py) and collate (kornia_fn/data/collate.py); the Lightning data modules
+over them are tested in tests/training/test_datamodules.py.
 
 The files here are written with h5py directly, key by key, following OANet's published layout, so that the reader
 is checked against the format itself and not against the project's own writer.
@@ -16,49 +17,11 @@ import h5py
 import numpy as np
 import pytest
 import torch
+from conftest import SIZES, known_pairs, write_raw
 from torch.utils.data import DataLoader
 
 from kornia_fn.data.collate import collate_pairs
 from kornia_fn.data.oanet import CorruptPairError, OANetFormatError, OANetPairs, UnreadableFileError
-from kornia_fn_training.data import OANetDataModule, SyntheticDataModule
-
-SIZES = (5, 7, 3)
-
-
-def known_pairs(sizes=SIZES) -> list[dict[str, np.ndarray]]:
-    """Pairs of known values in OANet's shapes; ``ys`` straddles the 1e-4 label threshold."""
-    rng = np.random.default_rng(123)
-    pairs = []
-    for i, n in enumerate(sizes):
-        ys = np.resize(np.array([0.0, 0.5e-4, 0.99e-4, 1.01e-4, 3e-3], np.float32), n)
-        pairs.append({
-            "xs": rng.normal(size=(1, n, 4)).astype(np.float32),
-            "ys": ys.reshape(n, 1),
-            "Rs": np.linalg.qr(rng.normal(size=(3, 3)))[0].astype(np.float32),
-            "ts": rng.normal(size=(3, 1)).astype(np.float32),
-            "ratios": rng.uniform(0.3, 1.0, size=n).astype(np.float32),
-            "mutuals": (rng.random(n) < 0.5).astype(np.float32),
-            "cx1s": np.array([300.0 + i], np.float32),
-            "cy1s": np.array([200.0 + i], np.float32),
-            "cx2s": np.array([310.0 + i], np.float32),
-            "cy2s": np.array([210.0 + i], np.float32),
-            "f1s": np.array([[1000.0 + i, 1001.0 + i]], np.float32),
-            "f2s": np.array([[900.0 + i, 902.0 + i]], np.float32),
-        })
-    return pairs
-
-
-def write_raw(path: Path, pairs: list[dict[str, np.ndarray]], skip_keys=()) -> Path:
-    """OANet's layout written by hand: one group per key, one dataset per pair named "0", "1", ..."""
-    with h5py.File(path, "w") as file:
-        for key in pairs[0]:
-            if key in skip_keys:
-                continue
-            group = file.create_group(key)
-            for i, pair in enumerate(pairs):
-                group.create_dataset(str(i), data=pair[key])
-    return path
-
 
 @pytest.fixture
 def raw_file(tmp_path: Path) -> tuple[Path, list[dict[str, np.ndarray]]]:
@@ -276,66 +239,6 @@ def test_collate_seeded_subsample_is_repeatable(items):
     torch.testing.assert_close(a["xs"], b["xs"])
     with pytest.raises(ValueError, match="collate mode"):
         collate_pairs(items, mode="crop")
-
-
-def test_datamodule_reads_folder(tmp_path):
-    for split in ("train", "val", "test"):
-        write_raw(tmp_path / f"yfcc-sift-2000-{split}.hdf5", known_pairs())
-    dm = OANetDataModule(str(tmp_path), batch_size=2, max_val_pairs=2)
-    dm.setup("fit")
-    batch = next(iter(dm.train_dataloader()))
-    assert batch["xs"].shape[0] == 2 and batch["mask"].dtype == torch.bool
-    assert sum(b["xs"].shape[0] for b in dm.val_dataloader()) == 2
-    dm.setup("test")
-    assert [b["index"].tolist() for b in dm.predict_dataloader()] == [[0, 1], [2]]
-    orders = [torch.cat([b["index"] for b in OANetDataModule(str(tmp_path), batch_size=1, seed=s)
-                         .train_dataloader()]).tolist() for s in (0, 0)]
-    assert orders[0] == orders[1]
-
-
-def test_datamodule_missing_file_hint(tmp_path):
-    dm = OANetDataModule(str(tmp_path))
-    expected = re.escape(str((tmp_path / "yfcc-sift-2000-train.hdf5").resolve()))
-    with pytest.raises(FileNotFoundError, match=expected + r".*docs/training\.md"):
-        dm.setup("fit")
-
-
-TINY = dict(train_pairs=6, val_pairs=3, test_pairs=3, config={"num_correspondences": 100}, progress=False,
-            batch_size=4)
-
-
-def test_synthetic_datamodule_generates_once(tmp_path):
-    dm = SyntheticDataModule(cache_dir=str(tmp_path), **TINY)
-    dm.prepare_data()
-    files = sorted(tmp_path.glob("*.hdf5"))
-    assert len(files) == 3 and not list(tmp_path.glob(".*partial*"))
-    mtimes = {path: path.stat().st_mtime_ns for path in files}
-    dm.setup("fit")
-    batch = next(iter(dm.train_dataloader()))
-    expected_shapes = {"xs": (4, 100, 4), "ys": (4, 100), "labels": (4, 100), "side": (4, 100, 2),
-                       "mask": (4, 100), "R": (4, 3, 3), "t": (4, 3, 1), "K0": (4, 3, 3), "K1": (4, 3, 3),
-                       "num_correspondences": (4,), "index": (4,)}
-    assert {key: tuple(value.shape) for key, value in batch.items()} == expected_shapes
-    assert len(dm.datasets["train"]) == 6
-
-    again = SyntheticDataModule(cache_dir=str(tmp_path), **TINY)
-    again.prepare_data()
-    assert {path: path.stat().st_mtime_ns for path in sorted(tmp_path.glob("*.hdf5"))} == mtimes
-
-    changed = SyntheticDataModule(cache_dir=str(tmp_path), **{**TINY, "config": {"num_correspondences": 100,
-                                                                                  "min_inlier_ratio": 0.2}})
-    assert changed.split_path("train") != dm.split_path("train")
-    changed.prepare_data()
-    assert len(list(tmp_path.glob("*.hdf5"))) == 6
-    assert {path: path.stat().st_mtime_ns for path in files} == mtimes
-
-
-def test_synthetic_datamodule_cache_env(tmp_path, monkeypatch):
-    monkeypatch.setenv("KORNIA_FN_CACHE", str(tmp_path / "cache"))
-    dm = SyntheticDataModule(**TINY)
-    assert dm.root == tmp_path / "cache" / "synthetic"
-    with pytest.raises(TypeError, match="unknown generator knob"):
-        SyntheticDataModule(cache_dir=str(tmp_path), config={"not_a_knob": 1})
 
 
 @pytest.mark.parametrize("key, value, stored", [

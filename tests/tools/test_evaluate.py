@@ -23,12 +23,8 @@ def easy_file(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    save_checkpoint(path, FNNet(side_channels=2, channels=16, clusters=4, depth=2, level2_blocks=1),
-                    side_info=("ratio", "mutual"))
-    return path
+def tiny_checkpoint(tiny_checkpoints):
+    return tiny_checkpoints(("ratio", "mutual"))
 
 
 def test_methods_side_by_side(easy_file, tiny_checkpoint):

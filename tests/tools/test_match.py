@@ -33,12 +33,8 @@ KEYS = {"image0", "image1", "features", "weights", "mode", "intrinsics", "K0", "
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    torch.manual_seed(0)
-    save_checkpoint(path, FNNet(side_channels=2, channels=16, clusters=4, depth=2, level2_blocks=1),
-                    side_info=("ratio", "mutual"))
-    return path
+def checkpoint(tiny_checkpoints) -> Path:
+    return tiny_checkpoints(("ratio", "mutual"))
 
 
 def _run(argv: list[str], capsys) -> tuple[dict, str]:

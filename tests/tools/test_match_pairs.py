@@ -34,11 +34,8 @@ RECORD_KEYS = {"name0", "name1", "intrinsics", "num_matches", "num_inliers", "va
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    torch.manual_seed(0)
-    save_checkpoint(path, FNNet(**TINY), side_info=())
-    return path
+def checkpoint(tiny_checkpoints) -> Path:
+    return tiny_checkpoints()
 
 
 @pytest.fixture

@@ -21,11 +21,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    torch.manual_seed(0)
-    save_checkpoint(path, FNNet(channels=16, clusters=4, depth=2, level2_blocks=1))
-    return path
+def checkpoint(tiny_checkpoints) -> Path:
+    return tiny_checkpoints()
 
 
 def test_match_pictures_with_ground_truth_and_epipolar_lines(tmp_path: Path, checkpoint: Path, capsys) -> None:
