@@ -242,7 +242,7 @@ class GuidedRansacConfig(SamplingConfig):
     4 best candidates each locally optimized by 3 rounds of weighted eight-point and 10 Levenberg-Marquardt
     iterations; 40 iterations on the scoring set, then 10 on the model's inliers, within 3 noise scales), were chosen
     on the synthetic validation split (seed 1000, 100 pairs, mean of two or three sampling seeds;
-    ``benchmarks/tune_guided.py``; the scores are in docs/results.md).
+    ``benchmarks/experiments/tune_guided.py``; the scores are in docs/results.md).
 
     Attributes:
         threshold_px: inlier threshold on the Sampson distance, in pixels.
