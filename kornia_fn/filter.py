@@ -167,8 +167,15 @@ def _check_misspelled_keys(data: Mapping[str, Any]) -> None:
                                 f"The keys FNFilter reads are {list(KNOWN_KEYS)}.")
 
 
+def _checked_mode(mode: str) -> str:
+    if mode not in MODES:
+        raise InputError(f"FNFilter: unknown mode={mode!r}; choose from {list(MODES)}.")
+    return mode
+
+
 def _decide_mode(data: Mapping[str, Any], mode: str) -> str:
     """The mode of this input, ``"essential"`` or ``"fundamental"``; an error when its keys are missing."""
+    _checked_mode(mode)
     fundamental = mode == "fundamental" or (mode == "auto" and not any(key in data for key in ("K0", "K1")))
     needed = ("keypoints0", "keypoints1") if fundamental else ("keypoints0", "keypoints1", "K0", "K1")
     missing = [key for key in needed if key not in data]
@@ -495,9 +502,7 @@ class FNFilter(nn.Module):
         **model_kwargs: Any,
     ) -> None:
         super().__init__()
-        if mode not in MODES:
-            raise InputError(f"FNFilter: unknown mode={mode!r}; choose from {list(MODES)}.")
-        self.mode = mode
+        self.mode = _checked_mode(mode)
         side_info = tuple(side_info)
         if pretrained is not False:
             if model is not None or model_kwargs:
