@@ -32,6 +32,7 @@ from hypothesis import HealthCheck, event, given, note, settings
 from hypothesis import strategies as st
 
 from kornia_fn import FNFilter
+from kornia_fn.checks import MAX_KEYPOINT_COORDINATE
 from kornia_fn.data.oanet import (
     FLAG_KEYS,
     GEOMETRY_KEYS,
@@ -267,10 +268,12 @@ def flat_batch_indexes(draw: Callable, indexes: np.ndarray, num_pairs: int, corr
 
 # ----------------------------------------------------------------------------- FNFilter: the oracle
 def legal_keypoints(x: Any, flat: bool) -> bool:
-    """``keypoints0`` / ``keypoints1``: a float tensor ``(M, 2)`` beside batch_indexes, else ``(N, 2)`` or ``(B, N, 2)``, finite."""
+    """``keypoints0`` / ``keypoints1``: a float tensor ``(M, 2)`` beside batch_indexes, else ``(N, 2)`` or ``(B, N, 2)``,
+    finite, within MAX_KEYPOINT_COORDINATE."""
     if not is_tensor_of(x, floating=True) or x.shape[-1:] != (2,):
         return False
-    return (x.ndim == 2 if flat else x.ndim in (2, 3)) and all_finite(x)
+    within = not x.numel() or float(x.detach().abs().amax()) <= MAX_KEYPOINT_COORDINATE
+    return (x.ndim == 2 if flat else x.ndim in (2, 3)) and all_finite(x) and within
 
 
 def legal_intrinsics(K: Any) -> bool:
@@ -802,8 +805,8 @@ def test_pose_from_a_nan_essential_matrix_is_nan_and_the_other_pairs_keep_theirs
 
 
 def test_keypoints_that_normalize_to_inf_give_an_invalid_pair_not_a_linalg_error():
-    K = torch.tensor([[1e-30, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
-    kp = torch.rand(20, 2) * 1e30  # 1e30 / 1e-30 overflows float32
+    K = torch.tensor([[1e-38, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    kp = torch.rand(20, 2) * 1e6  # 1e6 / 1e-38 overflows float32
     out = PLAIN({"keypoints0": kp, "keypoints1": kp, "K0": K, "K1": K})
     assert not bool(out["valid"]) and torch.isnan(out["E"]).all() and not out["weights"].any()
 
