@@ -9,8 +9,9 @@ is retried with the next seed before it counts as failed, for every method alike
 - a network checkpoint ``NAME=PATH`` (or ``NAME=any`` / ``NAME=sift``, the shipped weights) gives the rows
   ``NAME`` (pose from the network's own E, cheirality on the top 10 % of correspondences by logit, OANet's
   "without RANSAC"), ``NAME+guided`` (FNFilter's default robust step, :func:`kornia_fn.ransac.guided_ransac`,
-  1 px) and ``NAME+METHOD`` for every ``--post`` method on the network's inliers (logit > 0); each row is timed
-  with its forward pass;
+  at the protocol's threshold) and ``NAME+METHOD`` for every ``--post`` method on the network's inliers
+  (logit > 0), each row one robust step of :func:`kornia_fn.evaluation.evaluate_pairs` (the evaluation the
+  Lightning test step runs too), timed with its forward pass;
 - baselines on all matches (``--baselines``): the methods of :data:`kornia_fn.robust.POSE_METHODS` (``poselib``,
   ``usac``, ``magsac``, ``ransac``, ``lmeds``, ``kornia``) and ``eight-point`` (unweighted).
 
@@ -36,16 +37,10 @@ from kornia_fn.data.oanet import OANetPairs, UnreadableFileError, data_side_info
 from kornia_fn.errors import InputError
 from kornia_fn.geometry import weighted_eight_point
 from kornia_fn.io import progress as progress_bar
-from kornia_fn.metrics import (
-    classification_metrics_per_pair,
-    evaluate_poses,
-    pose_error,
-    pose_errors_from_essential,
-    summarize_classification,
-)
-from kornia_fn.model import FNNet, logits_to_weights
+from kornia_fn.evaluation import CLASSIFICATION_KEYS, OWN, error_key, evaluate_pairs, failed_key, summarize_pairs
+from kornia_fn.metrics import pose_error, pose_errors_from_essential
+from kornia_fn.model import FNNet
 from kornia_fn.pretrained import load_checkpoint
-from kornia_fn.ransac import GuidedRansacConfig
 from kornia_fn.robust import POSE_METHODS, PROTOCOLS, mean_focal, relative_pose
 from kornia_fn.tools import add_device_arguments, device_and_precision, network_autocast, positive_int
 
@@ -55,13 +50,10 @@ __all__ = ["BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths",
 REPORT_FILES = ("results.json", "results.md", "pose_error_curve.png")
 
 Batch = dict[str, torch.Tensor]
-#: A row of the table: pose errors ``(B,)``, the network's logits (or None) and the failed pairs ``(B,)`` bool.
-MethodResult = tuple[torch.Tensor, Optional[torch.Tensor], torch.Tensor]
+#: A row of the table: pose errors ``(B,)``, the network's per-pair classification scores (or None) and the failed
+#: pairs ``(B,)`` bool.
+MethodResult = tuple[torch.Tensor, Optional[dict[str, torch.Tensor]], torch.Tensor]
 PoseMethod = Callable[[Batch], MethodResult]
-
-#: The guided RANSAC per protocol: 1 px over the mean focal, or the paper's 1e-3 in normalized units (focal 1).
-_GUIDED = {"strong": GuidedRansacConfig(threshold_px=1.0), "paper": GuidedRansacConfig(threshold_px=1e-3)}
-
 
 def _focal(batch: Batch) -> torch.Tensor:
     return mean_focal(batch["K0"].double(), batch["K1"].double())
@@ -94,46 +86,20 @@ BASELINES: dict[str, Callable[[str], PoseMethod]] = {
 def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], post: Sequence[str], protocol: str,
                      top_fraction: float, device: Optional[torch.device] = None,
                      amp: Optional[torch.dtype] = None) -> dict[str, PoseMethod]:
-    """The rows of a network: its own E, the guided RANSAC and every ``post`` method on its inliers.
+    """The rows of a network: its own E, the guided RANSAC and every ``post`` method on its inliers, each
+    :func:`kornia_fn.evaluation.evaluate_pairs` of one robust step (the network runs on ``device``)."""
+    net = net.to(torch.device("cpu") if device is None else device)
 
-    The network (under autocast to ``amp``, if given) and the guided RANSAC run on ``device``; the scores, the other
-    estimators and the metrics on the CPU, in float32 or float64.
-    """
-    device = torch.device("cpu") if device is None else device
-    net = net.to(device)
-
-    def forward(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        side = batch["side"][..., [batch["side_names"].index(k) for k in side_keys]] if side_keys else None
-        mask = None if bool(batch["mask"].all()) else batch["mask"].to(device)
-        with torch.inference_mode(), network_autocast(device, amp):
-            out = net(batch["xs"].to(device), None if side is None else side.to(device), mask)
-        # The network's E comes from its eight-point outside autocast; logits go back in float32 for the metrics.
-        return out["logits"][-1].float().cpu(), out["E"][-1].float().cpu()
-
-    def own(batch: Batch) -> MethodResult:
-        logits, E = forward(batch)
-        x0, x1 = batch["xs"][..., :2], batch["xs"][..., 2:]
-        errors = pose_errors_from_essential(E, x0, x1, batch["R"], batch["t"], mask=batch["mask"],
-                                            top_fraction=top_fraction, scores=logits)
-        return errors, logits, ~torch.isfinite(E).flatten(1).all(dim=1)
-
-    def guided(batch: Batch) -> MethodResult:
-        logits, _ = forward(batch)
-        xs = batch["xs"].to(device)
-        focal = _focal(batch).to(device) if protocol == "strong" else 1.0
-        fit = _GUIDED[protocol](xs[..., :2], xs[..., 2:], logits_to_weights(logits).to(device),
-                                batch["mask"].to(device), focal=focal)
-        return pose_error(fit.R.cpu(), fit.t.cpu(), batch["R"], batch["t"]), logits, ~fit.valid.cpu()
-
-    def on_inliers(method: str) -> PoseMethod:
+    def row(step: str) -> PoseMethod:
         def run(batch: Batch) -> MethodResult:
-            logits, _ = forward(batch)
-            errors, _, failed = _robust(method, protocol, batch, (logits > 0) & batch["mask"])
-            return errors, logits, failed
+            side = batch["side"][..., [batch["side_names"].index(k) for k in side_keys]]
+            records = evaluate_pairs(net, dict(batch, side=side), (step,), protocol=protocol, top_fraction=top_fraction,
+                                     amp=amp)
+            return records[error_key(step)], records, records[failed_key(step)]
 
         return run
 
-    return {name: own, f"{name}+guided": guided, **{f"{name}+{method}": on_inliers(method) for method in post}}
+    return {name: row(OWN), f"{name}+guided": row("guided"), **{f"{name}+{method}": row(method) for method in post}}
 
 
 def _check_names(kind: str, names: Sequence[str], known: Sequence[str]) -> None:
@@ -188,29 +154,28 @@ def evaluate_file(
         raise InputError(f"{path} holds no pair to evaluate")
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, collate_fn=collate_pairs)
     errors: dict[str, list[torch.Tensor]] = {m: [] for m in methods}
-    failed: dict[str, int] = {m: 0 for m in methods}
+    failed: dict[str, list[torch.Tensor]] = {m: [] for m in methods}
     classification: dict[str, list[dict[str, torch.Tensor]]] = {m: [] for m in methods}
     seconds: dict[str, list[float]] = {m: [] for m in methods}
     for batch in progress_bar(loader, len(loader), f"evaluating {path.name}", progress, unit="batch"):
         batch["side_names"] = list(needed_side)  # type: ignore[assignment]
         for name, method in methods.items():
             begin = time.perf_counter()
-            err, logits, failures = method(batch)
-            failed[name] += int(failures.sum())
+            err, per_pair, failures = method(batch)
             seconds[name].append((time.perf_counter() - begin) / batch["xs"].shape[0])
             errors[name].append(err.cpu())
-            if logits is not None:
-                classification[name].append(classification_metrics_per_pair(logits, batch["ys"], batch["mask"]))
+            failed[name].append(failures.cpu())
+            if per_pair is not None:
+                classification[name].append({k: per_pair[k] for k in CLASSIFICATION_KEYS})
     results: dict[str, dict] = {}
     for name in methods:
-        all_errors = torch.cat(errors[name])
-        summary: dict = dict(evaluate_poses(all_errors))
+        records = {error_key(name): torch.cat(errors[name]), failed_key(name): torch.cat(failed[name])}
         if classification[name]:
-            per_pair = {k: torch.cat([c[k] for c in classification[name]]) for k in ("precision", "recall", "f_score")}
-            summary.update({k: float(v) for k, v in summarize_classification(per_pair).items()})
+            records.update({k: torch.cat([c[k] for c in classification[name]]) for k in CLASSIFICATION_KEYS})
+        summary = summarize_pairs(records)[name]
         summary["ms_per_pair"] = 1000 * statistics.median(seconds[name])
-        summary["failed"] = failed[name]
-        summary["errors"] = [round(float(e), 4) for e in all_errors]
+        summary["failed"] = summary.pop("failed")
+        summary["errors"] = [round(float(e), 4) for e in records[error_key(name)]]
         results[name] = summary
     return results
 
