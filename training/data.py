@@ -2,7 +2,8 @@
 
 * :class:`OANetDataModule` serves the train / val / test files of one folder, batched by
   :func:`kornia_fn.data.collate.collate_pairs` (padded with a mask, or subsampled as OANet does); the train
-  loader is a :class:`~kornia_fn_training.resumable.ResumableDataLoader`.
+  loader is a :class:`~kornia_fn_training.resumable.ResumableDataLoader`, the others share their batches out
+  over the processes with :class:`ShardedBatchSampler`.
 * :class:`SyntheticDataModule` generates such files with :mod:`kornia_fn.data.synthetic` first, into a cache
   folder, and then reads them exactly like real data.
 """
@@ -17,27 +18,73 @@ import logging
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Iterator, Optional
 
 import lightning as L
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Sampler
 
 from kornia_fn.data.collate import COLLATE_MODES, collate_pairs
 from kornia_fn.data.oanet import DEFAULT_SIDE_INFO, ON_ERROR_CHOICES, OANetPairs
 from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
-from kornia_fn_training.resumable import ResumableDataLoader
+from kornia_fn.errors import InputError
+from kornia_fn_training.resumable import ResumableDataLoader, replica
 
-__all__ = ["OANetDataModule", "SyntheticDataModule", "default_cache_dir"]
+__all__ = ["OANetDataModule", "ShardedBatchSampler", "SyntheticDataModule", "default_cache_dir"]
 
 logger = logging.getLogger(__name__)
+
+
+class ShardedBatchSampler(Sampler[list[int]]):
+    """The batches of one process: the items in file order, cut into batches of ``batch_size`` (the last may be
+    shorter), batch ``k`` to process ``k % world_size``.
+
+    Every item is in exactly one batch of one process (nothing padded or repeated, unlike
+    :class:`torch.utils.data.DistributedSampler`), and in the batch a single process would put it in, so a
+    network evaluated under DDP sees the same batches as in one process. Processes may hold one batch more than
+    others (or none, with fewer batches than processes).
+
+    Args:
+        num_items: items in the dataset.
+        batch_size: items per batch.
+        rank: this process (default: from ``torch.distributed``, read at each iteration).
+        world_size: the number of processes (likewise).
+
+    Example:
+        >>> [list(ShardedBatchSampler(7, 2, rank, 2)) for rank in (0, 1)]
+        [[[0, 1], [4, 5]], [[2, 3], [6]]]
+    """
+
+    def __init__(self, num_items: int, batch_size: int, rank: Optional[int] = None,
+                 world_size: Optional[int] = None) -> None:
+        if batch_size < 1:
+            raise InputError(f"ShardedBatchSampler: batch_size must be at least 1, got {batch_size}")
+        self.num_items = num_items
+        self.batch_size = batch_size
+        self.rank = rank
+        self.world_size = world_size
+
+    def _batches(self) -> range:
+        rank, world = replica()
+        rank = rank if self.rank is None else self.rank
+        world = world if self.world_size is None else self.world_size
+        return range(rank, -(-self.num_items // self.batch_size), world)
+
+    def __iter__(self) -> Iterator[list[int]]:
+        for k in self._batches():
+            yield list(range(k * self.batch_size, min((k + 1) * self.batch_size, self.num_items)))
+
+    def __len__(self) -> int:
+        return len(self._batches())
 
 
 class OANetDataModule(L.LightningDataModule):
     """Train / val / test OANet HDF5 files of one folder (e.g. OANet's YFCC or SUN3D dumps) for Lightning.
 
     The train loader (a :class:`kornia_fn_training.resumable.ResumableDataLoader`) shuffles by ``(seed, epoch)``, resumes
-    mid-epoch from a checkpoint and shards itself under DDP; val, test and predict (= test) do not shuffle and,
-    in subsample mode, subsample each pair the same way every epoch.
+    mid-epoch from a checkpoint and shards itself under DDP; val, test and predict (= test) do not shuffle, share
+    their batches out over the processes under DDP (:class:`ShardedBatchSampler`: each pair once) and, in subsample
+    mode, subsample each pair the same way every epoch. Set ``trainer.use_distributed_sampler: false`` (the configs
+    do), so that Lightning keeps these samplers.
 
     Args:
         root: folder holding the files.
@@ -123,7 +170,6 @@ class OANetDataModule(L.LightningDataModule):
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         common = dict(
-            batch_size=self.batch_size,
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
             # Training subsamples with torch's global RNG, which DataLoader seeds per worker;
@@ -132,19 +178,21 @@ class OANetDataModule(L.LightningDataModule):
         )
         if shuffle:
             # Order from (seed, epoch), resumable mid-epoch, sharded per process under DDP.
-            return ResumableDataLoader(self._dataset(split), seed=self.seed, shuffle=True, **common)
-        return DataLoader(self._dataset(split), shuffle=False, **common)
+            return ResumableDataLoader(self._dataset(split), batch_size=self.batch_size, seed=self.seed, shuffle=True,
+                                       **common)
+        dataset = self._dataset(split)
+        return DataLoader(dataset, batch_sampler=ShardedBatchSampler(len(dataset), self.batch_size), **common)
 
     def train_dataloader(self) -> DataLoader:
         """Shuffled (seeded) batches of the train file."""
         return self._loader("train", shuffle=True)
 
     def val_dataloader(self) -> DataLoader:
-        """Batches of the val file, in file order."""
+        """Batches of the val file, in file order (this process's share under DDP)."""
         return self._loader("val", shuffle=False)
 
     def test_dataloader(self) -> DataLoader:
-        """Batches of the test file, in file order."""
+        """Batches of the test file, in file order (this process's share under DDP)."""
         return self._loader("test", shuffle=False)
 
     def predict_dataloader(self) -> DataLoader:

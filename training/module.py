@@ -10,15 +10,19 @@ import torch
 from lightning.pytorch.utilities import rank_zero_warn
 
 from kornia_fn.data.oanet import DEFAULT_SIDE_INFO, filter_side_info
-from kornia_fn.losses import FNNetLoss
-from kornia_fn.metrics import (
-    classification_metrics_per_pair,
-    evaluate_poses,
-    pose_error,
-    pose_errors_from_essential,
-    summarize_classification,
+from kornia_fn.errors import InputError
+from kornia_fn.evaluation import (
+    CLASSIFICATION_KEYS,
+    OWN,
+    ROBUST_STEPS,
+    error_key,
+    evaluate_pairs,
+    failed_key,
+    summarize_pairs,
 )
+from kornia_fn.losses import FNNetLoss
 from kornia_fn.model import FNNet
+from kornia_fn.robust import PROTOCOLS
 
 __all__ = ["FNNetModule"]
 
@@ -44,9 +48,16 @@ class FNNetModule(L.LightningModule):
         lr: Adam's learning rate (OANet: 1e-3).
         cheirality_top_fraction: share of correspondences, by logit, for the cheirality test of the pose
             without RANSAC (OANet: 0.1).
-        test_robust_method: for ``test``: also report the pose after RANSAC on the predicted inliers with
-            this OpenCV method (``"ransac"``, ``"magsac"``), or ``None``.
-        test_robust_threshold: RANSAC threshold in normalized coordinates (paper: 1e-3).
+        test_robust: for ``test``: also report the pose after these robust steps
+            (:data:`kornia_fn.evaluation.ROBUST_STEPS`: ``"guided"``, FNFilter's; ``"ransac"``, ``"poselib"``, ...
+            on the network's inliers), logged as ``test/STEP_mAP@5`` and so on; ``[]`` for none.
+        test_protocol: the robust steps' protocol, ``"paper"`` (1e-3 normalized, OANet's "with RANSAC") or
+            ``"strong"`` (1 px, OpenCV at 10,000 iterations / 0.99999) (:data:`kornia_fn.robust.PROTOCOLS`).
+
+    Validation logs the pose of the network's own E (``val/mAP@5``, ...) and the precision / recall of its inliers;
+    ``test`` adds the robust steps. Both are :func:`kornia_fn.evaluation.evaluate_pairs` per batch; under DDP every
+    process evaluates its share of the pairs, the per-pair records are gathered, and the metrics are computed once,
+    over every pair of the split, and logged alike on every process.
     """
 
     def __init__(
@@ -56,10 +67,16 @@ class FNNetModule(L.LightningModule):
         side_info: Sequence[str] = DEFAULT_SIDE_INFO,
         lr: float = 1e-3,
         cheirality_top_fraction: Optional[float] = 0.1,
-        test_robust_method: Optional[str] = "ransac",
-        test_robust_threshold: float = 1e-3,
+        test_robust: Sequence[str] = ("guided", "ransac"),
+        test_protocol: str = "paper",
     ) -> None:
         super().__init__()
+        unknown = [step for step in test_robust if step not in ROBUST_STEPS or step == OWN]
+        if unknown:
+            raise InputError(f"FNNetModule: unknown test_robust step {unknown[0]!r}; choose from "
+                             f"{[step for step in ROBUST_STEPS if step != OWN]}")
+        if test_protocol not in PROTOCOLS:
+            raise InputError(f"FNNetModule: unknown test_protocol {test_protocol!r}; choose from {sorted(PROTOCOLS)}")
         self.save_hyperparameters(ignore=["net", "loss"])
         self.side_info = tuple(side_info)
         if net.side_channels != len(self.side_info):
@@ -127,54 +144,68 @@ class FNNetModule(L.LightningModule):
         return torch.optim.Adam(self.parameters(), lr=self.hparams.lr)
 
     # ---------------------------------------------------------------- evaluation
-    def _evaluate_batch(self, batch: dict[str, torch.Tensor], robust: bool) -> None:
-        outputs = self(batch)
-        logits, E = outputs["logits"][-1], outputs["E"][-1]
-        mask = batch["mask"]
-        x0, x1 = batch["xs"][..., :2], batch["xs"][..., 2:]
-        record = {
-            "pose_error": pose_errors_from_essential(
-                E, x0, x1, batch["R"], batch["t"], mask=mask,
-                top_fraction=self.hparams.cheirality_top_fraction, scores=logits,
-            ).cpu(),
-        }
-        per_pair = classification_metrics_per_pair(logits, batch["ys"], mask, self.loss.label_threshold)
-        record.update({key: per_pair[key].cpu() for key in ("precision", "recall", "f_score")})
-        if robust:
-            from kornia_fn.robust import robust_pose
+    def _steps(self, prefix: str) -> tuple[str, ...]:
+        return (OWN, *self.hparams.test_robust) if prefix == "test" else (OWN,)
 
-            R, t, _, _ = robust_pose(x0, x1, mask=(logits > 0) & mask, method=self.hparams.test_robust_method,
-                                     threshold=self.hparams.test_robust_threshold)
-            record["pose_error_ransac"] = pose_error(R, t, batch["R"], batch["t"]).cpu()
-        self._eval_records.append(record)
+    def _evaluate_batch(self, batch: Optional[dict[str, torch.Tensor]], prefix: str) -> None:
+        if batch is None:  # every pair of the batch was skipped as corrupt
+            return
+        self._eval_records.append(evaluate_pairs(
+            self.net, batch, self._steps(prefix), protocol=self.hparams.test_protocol,
+            top_fraction=self.hparams.cheirality_top_fraction, label_threshold=self.loss.label_threshold,
+        ))
+
+    def _all_records(self, prefix: str) -> dict[str, torch.Tensor]:
+        """This process's records joined with every other process's, each pair once, in the order of the file.
+
+        All values travel as float64 (exact for the pair indices and the counts), in one process as in several,
+        so that the metrics are the same to the last digit however many processes evaluated the split.
+        """
+        keys = ["index", *CLASSIFICATION_KEYS]
+        for step in self._steps(prefix):
+            keys += [error_key(step), failed_key(step)]
+        local = {key: torch.cat([r[key].reshape(-1) for r in self._eval_records]).double() if self._eval_records
+                 else torch.zeros(0, dtype=torch.float64) for key in keys}
+        self._eval_records.clear()
+        if self.trainer.world_size > 1:
+            counts = self.all_gather(torch.tensor(len(local["index"]), device=self.device))
+            most = int(counts.max())
+            # all_gather needs equal shapes: pad every share to the largest, with index -1, and drop that after.
+            padded = {key: torch.nn.functional.pad(value, (0, most - len(value)), value=-1.0)
+                      for key, value in local.items()}
+            local = {key: value.reshape(-1).cpu() for key, value in self.all_gather(padded).items()}
+            local = {key: value[local["index"] >= 0] for key, value in local.items()}
+        index, order = torch.sort(local["index"], stable=True)
+        first = torch.ones_like(index, dtype=torch.bool)
+        first[1:] = index[1:] != index[:-1]  # a pair that a padding sampler gave two processes counts once
+        return {key: value[order][first] for key, value in local.items()}
 
     def _log_evaluation(self, prefix: str) -> dict[str, float]:
-        if not self._eval_records:
+        records = self._all_records(prefix)
+        if not len(records["index"]):
             return {}
-        gathered = {key: torch.cat([r[key] for r in self._eval_records]) for key in self._eval_records[0]}
-        self._eval_records.clear()
-        metrics = {f"{prefix}/{k}": v for k, v in evaluate_poses(gathered["pose_error"]).items()}
-        if "pose_error_ransac" in gathered:
-            metrics.update({f"{prefix}/ransac_{k}": v for k, v in evaluate_poses(gathered["pose_error_ransac"]).items()})
-        classification = summarize_classification(gathered)
-        metrics.update({f"{prefix}/{k}": float(classification[k]) for k in ("precision", "recall", "f_score")})
+        summary = summarize_pairs(records, self._steps(prefix))
+        not_pose = {*CLASSIFICATION_KEYS, "f_score_per_pair", "failed"}
+        metrics = {f"{prefix}/{'' if step == OWN else step + '_'}{k}": v
+                   for step, values in summary.items() for k, v in values.items() if k not in not_pose}
+        metrics.update({f"{prefix}/{k}": summary[OWN][k] for k in CLASSIFICATION_KEYS})
         metrics = {k: (v if math.isfinite(v) else 0.0) for k, v in metrics.items()}
-        self.log_dict(metrics)
+        # The values are already those of the whole split, equal on every process: "max" keeps them exact (a mean
+        # would round) and tells Lightning they are synchronized.
+        self.log_dict(metrics, sync_dist=True, reduce_fx="max")
         if prefix == "val" and not self.trainer.sanity_checking:
             shown = ("mAP@5", "mAP@20", "AUC@5", "precision", "recall", "f_score")
             self.print(f"step {self.global_step} validation: " + ", ".join(f"{k} {metrics[f'{prefix}/{k}']:.3f}" for k in shown))
         return metrics
 
     def validation_step(self, batch: Optional[dict[str, torch.Tensor]], batch_idx: int) -> None:
-        if batch is not None:
-            self._evaluate_batch(batch, robust=False)
+        self._evaluate_batch(batch, "val")
 
     def on_validation_epoch_end(self) -> None:
         self._log_evaluation("val")
 
     def test_step(self, batch: Optional[dict[str, torch.Tensor]], batch_idx: int) -> None:
-        if batch is not None:
-            self._evaluate_batch(batch, robust=self.hparams.test_robust_method is not None)
+        self._evaluate_batch(batch, "test")
 
     def on_test_epoch_end(self) -> None:
         self._log_evaluation("test")

@@ -18,7 +18,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from kornia_fn.atomic import atomic_output
 
-__all__ = ["AtomicCheckpointIO", "EpochShuffleSampler", "ResumableDataLoader"]
+__all__ = ["AtomicCheckpointIO", "EpochShuffleSampler", "ResumableDataLoader", "replica"]
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -38,7 +38,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             torch.save(checkpoint, temporary)
 
 
-def _replica() -> tuple[int, int]:
+def replica() -> tuple[int, int]:
+    """This process's rank and the number of processes (``(0, 1)`` outside ``torch.distributed``)."""
     if dist.is_available() and dist.is_initialized():
         return dist.get_rank(), dist.get_world_size()
     return 0, 1
@@ -63,7 +64,7 @@ class EpochShuffleSampler(Sampler[int]):
             order = torch.randperm(self.num_items, generator=generator).tolist()
         else:
             order = list(range(self.num_items))
-        rank, world = _replica()
+        rank, world = replica()
         if world > 1:
             per_replica = -(-self.num_items // world)
             order = (order * world)[: per_replica * world]  # pad by wrapping so every process gets as many
@@ -74,7 +75,7 @@ class EpochShuffleSampler(Sampler[int]):
         return iter(self._indices()[self.start :])
 
     def __len__(self) -> int:
-        _, world = _replica()
+        _, world = replica()
         return -(-self.num_items // world)
 
 

@@ -1,4 +1,4 @@
-"""Lightning training: loss goes down, exact resume, skipped steps, DDP on CPU, export to FNFilter."""
+"""Lightning training: loss goes down, exact resume, skipped steps, export to FNFilter (DDP: test_ddp.py)."""
 
 from __future__ import annotations
 
@@ -191,17 +191,6 @@ def test_cli_resume_continues_the_step_count(tmp_path, cache):
     assert torch.load(last, weights_only=False)["global_step"] == 3
     main(["fit", *_cli_overrides(tmp_path / "resumed", cache), "--trainer.max_steps", "5", "--ckpt_path", str(last)])
     assert torch.load(next((tmp_path / "resumed").rglob("last.ckpt")), weights_only=False)["global_step"] == 5
-
-
-def test_ddp_with_two_cpu_processes(tmp_path, cache):
-    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    command = [sys.executable, "-m", "kornia_fn_training.cli", "fit", *_cli_overrides(tmp_path, cache),
-               "--trainer.strategy", "ddp", "--trainer.devices", "2", "--trainer.accelerator", "cpu",
-               "--trainer.max_steps", "3"]
-    result = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "Initializing distributed: GLOBAL_RANK: 1, MEMBER: 2/2" in result.stderr + result.stdout
-    assert torch.load(next(tmp_path.rglob("last.ckpt")), weights_only=False)["global_step"] == 3
 
 
 def test_cli_finetune_config_runs(tmp_path):

@@ -37,7 +37,7 @@ model:
         essential_warmup_steps: 2
     side_info: [ratios, mutuals]
     lr: 0.003
-    test_robust_method: ransac
+    test_robust: [guided, ransac]
 data:
   class_path: kornia_fn_training.data.SyntheticDataModule
   init_args:
