@@ -5,6 +5,7 @@ benchmarks call.
 * :func:`evaluate_pairs`: per-pair pose errors of a batch of OANet-format pairs
   (:func:`kornia_fn.data.collate.collate_pairs`) after each of several robust steps, with the per-pair
   precision / recall of the network's inliers: the records that DDP gathers across processes.
+* :func:`join_records`: the records of several batches or processes as one, each pair once, in index order.
 * :func:`summarize_pairs`: the metrics (:mod:`kornia_fn.metrics`) of such records, computed once over all pairs.
 
 The robust steps (:data:`ROBUST_STEPS`) after one forward pass of the network:
@@ -52,6 +53,7 @@ __all__ = [
     "error_key",
     "evaluate_pairs",
     "failed_key",
+    "join_records",
     "network_outputs",
     "network_poses",
     "summarize_pairs",
@@ -367,6 +369,43 @@ def evaluate_pairs(
             errors, failed = pose_error(R, t, R_gt.cpu(), t_gt.cpu()), ~valid
         records[error_key(step)], records[failed_key(step)] = errors, failed
     return records
+
+
+def join_records(shares: Sequence[Mapping[str, torch.Tensor]], keys: Optional[Sequence[str]] = None
+                 ) -> dict[str, torch.Tensor]:
+    r"""Records of several batches or processes (:func:`evaluate_pairs`) as one: sorted by pair ``index``, each
+    pair once (the first of its copies, for a sampler that pads a split by repeating pairs).
+
+    Args:
+        shares: records with an ``index`` entry each; a share may be empty (no pairs).
+        keys: the keys to join (default: those of the first share).
+
+    Returns:
+        One record per pair, ordered by ``index``.
+
+    Raises:
+        InputKeyError: a share lacks ``index`` or one of the keys.
+
+    Example:
+        >>> shares = [{"index": torch.tensor([0, 2]), "error:own": torch.tensor([1., 3.])},
+        ...           {"index": torch.tensor([1, 2]), "error:own": torch.tensor([2., 3.])}]
+        >>> join_records(shares)
+        {'index': tensor([0, 1, 2]), 'error:own': tensor([1., 2., 3.])}
+    """
+    keys = list(shares[0] if keys is None else keys) if shares else list(keys or ())
+    if "index" not in keys:
+        keys.insert(0, "index")
+    for share in shares:
+        missing = [key for key in keys if key not in share]
+        if missing:
+            raise InputKeyError(f"join_records: a share lacks {missing}")
+    if not shares:
+        return {key: torch.zeros(0) for key in keys}
+    joined = {key: torch.cat([share[key].reshape(-1) for share in shares]) for key in keys}
+    index, order = torch.sort(joined["index"], stable=True)
+    first = torch.ones_like(index, dtype=torch.bool)
+    first[1:] = index[1:] != index[:-1]
+    return {key: value[order][first] for key, value in joined.items()}
 
 
 def summarize_pairs(records: Mapping[str, torch.Tensor], steps: Optional[Sequence[str]] = None) -> dict[str, dict]:

@@ -9,7 +9,7 @@ from kornia_fn.data.collate import collate_pairs
 from kornia_fn.data.oanet import OANetPairs
 from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 from kornia_fn.errors import InputError, InputKeyError
-from kornia_fn.evaluation import error_key, evaluate_pairs, network_poses, summarize_pairs
+from kornia_fn.evaluation import error_key, evaluate_pairs, join_records, network_poses, summarize_pairs
 from kornia_fn.metrics import evaluate_poses, pose_error
 
 
@@ -52,8 +52,8 @@ def test_metrics_over_joined_records_count_every_pair_once(easy_batch, net):
     whole = evaluate_pairs(net, easy_batch, steps, protocol="paper")
     halves = [evaluate_pairs(net, {k: v[part] for k, v in easy_batch.items()}, steps, protocol="paper")
               for part in (slice(0, 1), slice(1, 6))]
-    joined = {key: torch.cat([h[key] for h in halves]) for key in whole}
-    assert torch.equal(joined["index"], torch.arange(6))
+    joined = join_records(halves[::-1])  # in any order
+    assert torch.equal(joined["index"], torch.arange(6)) and list(joined) == list(whole)
     for key in whole:  # a pair's records do not depend on the other pairs of its batch (but for float32 rounding)
         torch.testing.assert_close(joined[key], whole[key], rtol=1e-6, atol=1e-6)
     summary = summarize_pairs(joined)
@@ -92,3 +92,15 @@ def test_evaluation_names_bad_input(easy_batch, net):
     assert set(evaluate_pairs(net, without_K, ("own",))) >= {"error:own", "failed:own"}  # no threshold, no K
     with pytest.raises(InputKeyError, match="no errors of step 'guided'"):
         summarize_pairs(evaluate_pairs(net, without_K, ("own",)), ["guided"])
+
+
+def test_joined_records_count_a_repeated_pair_once_and_take_empty_shares():
+    first = {"index": torch.tensor([3, 0]), "error:own": torch.tensor([30.0, 1.0])}
+    repeated = {"index": torch.tensor([1, 3]), "error:own": torch.tensor([2.0, 30.0])}  # a padding sampler's copy
+    empty = {"index": torch.zeros(0, dtype=torch.long), "error:own": torch.zeros(0)}
+    joined = join_records([first, empty, repeated])
+    assert joined["index"].tolist() == [0, 1, 3] and joined["error:own"].tolist() == [1.0, 2.0, 30.0]
+    assert join_records([empty], ["error:own"])["error:own"].numel() == 0
+    assert set(join_records([], ["error:own"])) == {"index", "error:own"}
+    with pytest.raises(InputKeyError, match=r"a share lacks \['error:guided'\]"):
+        join_records([first], ["error:guided"])

@@ -38,10 +38,12 @@ class ShardedBatchSampler(Sampler[list[int]]):
     """The batches of one process: the items in file order, cut into batches of ``batch_size`` (the last may be
     shorter), batch ``k`` to process ``k % world_size``.
 
-    Every item is in exactly one batch of one process (nothing padded or repeated, unlike
+    Every item is in exactly one batch of one process (nothing padded, unlike
     :class:`torch.utils.data.DistributedSampler`), and in the batch a single process would put it in, so a
     network evaluated under DDP sees the same batches as in one process. Processes may hold one batch more than
-    others (or none, with fewer batches than processes).
+    others. With fewer batches than processes, a process without a batch of its own repeats batch
+    ``rank % num_batches`` (Lightning refuses an empty loader on one process); the gathered records count each
+    pair once (:func:`kornia_fn.evaluation.join_records`).
 
     Args:
         num_items: items in the dataset.
@@ -52,6 +54,8 @@ class ShardedBatchSampler(Sampler[list[int]]):
     Example:
         >>> [list(ShardedBatchSampler(7, 2, rank, 2)) for rank in (0, 1)]
         [[[0, 1], [4, 5]], [[2, 3], [6]]]
+        >>> [list(ShardedBatchSampler(3, 4, rank, 2)) for rank in (0, 1)]  # one batch, two processes
+        [[[0, 1, 2]], [[0, 1, 2]]]
     """
 
     def __init__(self, num_items: int, batch_size: int, rank: Optional[int] = None,
@@ -67,7 +71,10 @@ class ShardedBatchSampler(Sampler[list[int]]):
         rank, world = replica()
         rank = rank if self.rank is None else self.rank
         world = world if self.world_size is None else self.world_size
-        return range(rank, -(-self.num_items // self.batch_size), world)
+        num_batches = -(-self.num_items // self.batch_size)
+        if num_batches and rank >= num_batches:
+            return range(rank % num_batches, rank % num_batches + 1)
+        return range(rank, num_batches, world)
 
     def __iter__(self) -> Iterator[list[int]]:
         for k in self._batches():

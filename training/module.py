@@ -18,6 +18,7 @@ from kornia_fn.evaluation import (
     error_key,
     evaluate_pairs,
     failed_key,
+    join_records,
     summarize_pairs,
 )
 from kornia_fn.losses import FNNetLoss
@@ -164,21 +165,19 @@ class FNNetModule(L.LightningModule):
         keys = ["index", *CLASSIFICATION_KEYS]
         for step in self._steps(prefix):
             keys += [error_key(step), failed_key(step)]
-        local = {key: torch.cat([r[key].reshape(-1) for r in self._eval_records]).double() if self._eval_records
-                 else torch.zeros(0, dtype=torch.float64) for key in keys}
+        local = {key: value.double() for key, value in join_records(self._eval_records, keys).items()}
         self._eval_records.clear()
-        if self.trainer.world_size > 1:
-            counts = self.all_gather(torch.tensor(len(local["index"]), device=self.device))
-            most = int(counts.max())
-            # all_gather needs equal shapes: pad every share to the largest, with index -1, and drop that after.
-            padded = {key: torch.nn.functional.pad(value, (0, most - len(value)), value=-1.0)
-                      for key, value in local.items()}
-            local = {key: value.reshape(-1).cpu() for key, value in self.all_gather(padded).items()}
-            local = {key: value[local["index"] >= 0] for key, value in local.items()}
-        index, order = torch.sort(local["index"], stable=True)
-        first = torch.ones_like(index, dtype=torch.bool)
-        first[1:] = index[1:] != index[:-1]  # a pair that a padding sampler gave two processes counts once
-        return {key: value[order][first] for key, value in local.items()}
+        if self.trainer.world_size == 1:
+            return local
+        counts = self.all_gather(torch.tensor(len(local["index"]), device=self.device))
+        most = int(counts.max())
+        # all_gather needs equal shapes: every share is padded to the largest with index -1, dropped after.
+        padded = {key: torch.nn.functional.pad(value, (0, most - len(value)), value=-1.0)
+                  for key, value in local.items()}
+        gathered = {key: value.cpu() for key, value in self.all_gather(padded).items()}
+        shares = [{key: value[rank] for key, value in gathered.items()} for rank in range(self.trainer.world_size)]
+        return join_records([{key: value[share["index"] >= 0] for key, value in share.items()} for share in shares],
+                            keys)
 
     def _log_evaluation(self, prefix: str) -> dict[str, float]:
         records = self._all_records(prefix)

@@ -20,7 +20,8 @@ ROOT = Path(__file__).resolve().parents[2]
 TINY_CONFIG = ROOT / "training" / "configs" / "tiny.yaml"
 #: This file as a module of the checkout, so that the processes Lightning launches can import WriteMetrics.
 MODULE = ".".join(Path(__file__).resolve().relative_to(ROOT).with_suffix("").parts)
-#: 8 val / 8 test pairs in batches of 3: one process gets two batches (5 pairs), the other one (3 pairs).
+#: 8 val pairs in batches of 3: one process gets two batches (5 pairs), the other one (3 pairs). The test runs use
+#: the first 3 test pairs: one batch, which both processes evaluate (one as a repeat, counted once).
 BATCH = 3
 
 
@@ -71,7 +72,10 @@ def test_sharded_batches_are_the_one_process_batches_each_once():
                 shares = [list(ShardedBatchSampler(num_items, batch_size, rank, world)) for rank in range(world)]
                 assert [len(share) for share in shares] == [len(ShardedBatchSampler(num_items, batch_size, rank,
                                                                                     world)) for rank in range(world)]
-                assert sorted(b for share in shares for b in share) == alone
+                owned = shares[: len(alone)]  # the processes with batches of their own
+                assert sorted(b for share in owned for b in share) == alone
+                for rank in range(len(alone), world):  # the others repeat one batch, so that none is empty
+                    assert shares[rank] == ([alone[rank % len(alone)]] if alone else [])
     with pytest.raises(InputError, match="batch_size must be at least 1"):
         ShardedBatchSampler(4, 0)
 
@@ -118,8 +122,9 @@ def test_ddp_metrics_equal_one_process_to_the_last_digit(tmp_path, cache):
     assert torch.load(last, weights_only=False)["global_step"] == 3
     # The weights of step 3 (last.ckpt): validated by the fit's two processes, by one process, and tested by one
     # and by two.
-    runs = [_run(stage, tmp_path / f"{stage}{devices}", cache, devices, "--ckpt_path", str(last))
-            for stage, devices in (("validate", 1), ("test", 1), ("test", 2))]
+    runs = [_run(stage, tmp_path / f"{stage}{devices}", cache, devices, "--ckpt_path", str(last), *extra)
+            for stage, devices, extra in (("validate", 1, ()), ("test", 1, ("--data.init_args.max_test_pairs", "3")),
+                                          ("test", 2, ("--data.init_args.max_test_pairs", "3")))]
     for process in runs:
         _finished(process)
     fit_ranks = [_written(tmp_path / "fit", "fit", rank) for rank in (0, 1)]
@@ -128,16 +133,19 @@ def test_ddp_metrics_equal_one_process_to_the_last_digit(tmp_path, cache):
     compared = {"validate": (_written(tmp_path / "validate1", "validate", 0), fit_ranks),
                 "test": (_written(tmp_path / "test1", "test", 0),
                          [_written(tmp_path / "test2", "test", rank) for rank in (0, 1)])}
-    for alone, shares in compared.values():
-        assert alone["indices"] == list(range(8))
-        assert sorted(shares[0]["indices"] + shares[1]["indices"]) == alone["indices"]  # each pair once
-        assert {len(share["indices"]) for share in shares} == {5, 3}
+    for stage, (alone, shares) in compared.items():
+        if stage == "validate":
+            assert alone["indices"] == list(range(8))
+            assert sorted(shares[0]["indices"] + shares[1]["indices"]) == alone["indices"]  # each pair once
+            assert sorted(len(share["indices"]) for share in shares) == [3, 5]
+        else:
+            assert alone["indices"] == shares[0]["indices"] == shares[1]["indices"] == [0, 1, 2]
         assert shares[0]["metrics"] == shares[1]["metrics"] == alone["metrics"]  # every key, every digit
         assert len(alone["metrics"]) >= 15
     # Both processes of the fit logged the same validation metrics, so their ModelCheckpoints agree.
     best = [_written(tmp_path / "fit", "best", rank) for rank in (0, 1)]
     assert best[0] == best[1] == fit_ranks[0]["metrics"]["val/mAP@20"]
-    # The values are neither 0 nor 1, so the equalities above are not vacuous.
+    # Values that depend on every pair's errors, so the equalities above are not vacuous.
     tested = compared["test"][0]["metrics"]
-    assert 0 < tested["test/ransac_AUC@20"] < 1 and 0 < tested["test/guided_AUC@20"] < 1
+    assert tested["test/ransac_median_error"] > 0 and tested["test/guided_median_error"] > 0
     assert 0 < tested["test/precision"] < 1 and fit_ranks[0]["metrics"]["val/median_error"] > 0
