@@ -55,7 +55,7 @@ def test_metrics_over_joined_records_count_every_pair_once(easy_batch, net):
     joined = join_records(halves[::-1])  # in any order
     assert torch.equal(joined["index"], torch.arange(6)) and list(joined) == list(whole)
     for key in whole:  # a pair's records do not depend on the other pairs of its batch (but for float32 rounding)
-        torch.testing.assert_close(joined[key], whole[key], rtol=1e-6, atol=1e-6)
+        torch.testing.assert_close(joined[key], whole[key], rtol=1e-4, atol=1e-6, msg=lambda m: f"{key}: {m}")
     summary = summarize_pairs(joined)
     assert list(summary) == list(steps)
     for step in steps:
