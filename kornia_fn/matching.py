@@ -313,7 +313,9 @@ def matches_from_features(
 
     Returns:
         ``{"keypoints0", "keypoints1"}`` :math:`(N_0, 2)`, ``"batch_indexes"`` :math:`(N_0,)` zeros, ``"ratio"``
-        and ``"mutual"`` (0. / 1.) :math:`(N_0,)`, in the dtype of ``keypoints0``.
+        and ``"mutual"`` (0. / 1.) :math:`(N_0,)`, in the dtype of ``keypoints0``; and ``"idxs"`` :math:`(N_0, 2)`
+        int64, each match's ``[index in keypoints0, index in keypoints1]`` (Kornia's ``idxs`` layout), so that
+        FNFilter's per-match outputs, aligned with the rows, map back to the keypoints.
 
     Shape:
         - keypoints0: :math:`(N_0, 2)`, descriptors0: :math:`(N_0, D)`
@@ -321,8 +323,8 @@ def matches_from_features(
 
     Example:
         >>> m = matches_from_features(torch.rand(5, 2), torch.rand(5, 8), torch.rand(7, 2), torch.rand(7, 8))
-        >>> m["keypoints1"].shape, m["mutual"].dtype
-        (torch.Size([5, 2]), torch.float32)
+        >>> m["keypoints1"].shape, m["mutual"].dtype, m["idxs"].shape
+        (torch.Size([5, 2]), torch.float32, torch.Size([5, 2]))
     """
     KORNIA_CHECK_SHAPE(keypoints0, ["N", "2"])
     KORNIA_CHECK_SHAPE(keypoints1, ["M", "2"])
@@ -336,6 +338,7 @@ def matches_from_features(
         "batch_indexes": torch.zeros(idxs.shape[0], dtype=torch.long, device=keypoints0.device),
         "ratio": ratio.to(dtype),
         "mutual": mutual.to(dtype),
+        "idxs": idxs,
     }
 
 
@@ -365,7 +368,8 @@ def sift_matches(
     Returns:
         ``{"keypoints0", "keypoints1"}`` :math:`(M, 2)` pixels, ``"batch_indexes"`` :math:`(M,)` zeros,
         ``"ratio"`` :math:`(M,)` and ``"mutual"`` :math:`(M,)` (0. / 1.), with :math:`M` the number of keypoints
-        found in image 0 (at most ``num_features``). Pass it to FNFilter with the intrinsics: ``fn({**matches, "K0": K0, "K1": K1})``.
+        found in image 0 (at most ``num_features``), and ``"idxs"`` :math:`(M, 2)` into each image's keypoints
+        (:func:`matches_from_features`). Pass it to FNFilter with the intrinsics: ``fn({**matches, "K0": K0, "K1": K1})``.
 
     Shape:
         - image0, image1: :math:`(1, 1, H, W)`
@@ -375,7 +379,7 @@ def sift_matches(
         >>> img = torch.rand(1, 1, 64, 64, generator=g)
         >>> m = sift_matches(img, img.flip(-1), num_features=50)
         >>> sorted(m), m["keypoints0"].shape[1], bool((m["ratio"] <= 1).all())
-        (['batch_indexes', 'keypoints0', 'keypoints1', 'mutual', 'ratio'], 2, True)
+        (['batch_indexes', 'idxs', 'keypoints0', 'keypoints1', 'mutual', 'ratio'], 2, True)
     """
     _check_gray(image0, "image0")
     _check_gray(image1, "image1")

@@ -211,7 +211,7 @@ def test_sift_on_temple_neighbours_hits_the_ground_truth_geometry(features: str)
             matches = sift_matches(tensors[0], tensors[1], num_features=2000)
     n = matches["keypoints0"].shape[0]
     assert n > 200
-    assert set(matches) == {"keypoints0", "keypoints1", "batch_indexes", "ratio", "mutual"}
+    assert set(matches) == {"keypoints0", "keypoints1", "batch_indexes", "ratio", "mutual", "idxs"}
     assert matches["ratio"].shape == matches["mutual"].shape == (n,)
     assert bool(((matches["ratio"] >= 0) & (matches["ratio"] <= 1)).all())
     assert set(matches["mutual"].unique().tolist()) <= {0.0, 1.0}
