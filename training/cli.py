@@ -30,6 +30,9 @@ TOOLS: dict[str, tuple[str, str]] = {
     "generate": ("kornia_fn.tools.generate", "synthetic pairs in OANet's HDF5 layout, with their statistics"),
     "export": ("kornia_fn_training.export", "a `kornia-fn fit` checkpoint to a checkpoint FNFilter loads"),
     "export-net": ("kornia_fn.tools.export_net", "FNFilter's network to TorchScript or ONNX (docs/deployment.md)"),
+    "reconstruct": ("kornia_fn.tools.reconstruct", "a folder of images to a COLMAP model, FNFilter as the verifier"),
+    "evaluate-reconstruction": ("kornia_fn.tools.evaluate_reconstruction",
+                                "a COLMAP model against true cameras, beside COLMAP's own pipeline"),
 }
 
 

@@ -1,0 +1,180 @@
+r"""COLMAP's mappers on a database: :func:`pycolmap.incremental_mapping` or :func:`pycolmap.global_mapping`.
+
+:func:`run_mapper` runs one of :data:`MAPPERS` on a database written by
+:class:`~kornia_fn.sfm.database.ColmapDatabase` (or COLMAP's own), keeps the largest model, writes it as a binary
+COLMAP model, and :func:`model_summary` reports it (registered images, points, mean track length, mean reprojection
+error). With ``fixed_intrinsics`` (true intrinsics given) bundle adjustment refines no focal length, principal
+point or distortion. :func:`colmap_pipeline` is COLMAP's own pipeline end to end, the baseline.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Optional, Union
+
+from .database import import_pycolmap
+
+__all__ = ["MAPPERS", "colmap_pipeline", "model_summary", "run_mapper"]
+
+PathLike = Union[str, os.PathLike]
+
+#: The mappers: COLMAP's incremental one, and its global one (GLOMAP, in pycolmap 4).
+MAPPERS = ("incremental", "global")
+
+
+def _incremental_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, seed: int) -> Any:
+    options = pycolmap.IncrementalPipelineOptions()
+    options.num_threads = num_threads
+    options.random_seed = seed
+    if fixed_intrinsics:
+        options.ba_refine_focal_length = False
+        options.ba_refine_principal_point = False
+        options.ba_refine_extra_params = False
+    return options
+
+
+def _global_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, seed: int) -> Any:
+    options = pycolmap.GlobalPipelineOptions()
+    options.num_threads = num_threads
+    options.random_seed = seed
+    if fixed_intrinsics:
+        ba = options.mapper.bundle_adjustment
+        ba.refine_focal_length = False
+        ba.refine_principal_point = False
+        ba.refine_extra_params = False
+    return options
+
+
+def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str = "incremental",
+               fixed_intrinsics: bool = True, num_threads: int = -1, seed: int = 0) -> Optional[Any]:
+    r"""A reconstruction from a COLMAP database: the largest model, written to ``out`` as a binary model.
+
+    Args:
+        database: the database file.
+        images: the image folder (the names in the database are relative to it).
+        out: the model folder to write (``cameras.bin``, ``images.bin``, ``points3D.bin``); COLMAP's other models,
+            if any, go to ``out/models/<index>``.
+        mapper: one of :data:`MAPPERS`.
+        fixed_intrinsics: keep the cameras' intrinsics as given in bundle adjustment.
+        num_threads: COLMAP's threads (-1: all cores).
+        seed: COLMAP's random seed (runs are then repeatable).
+
+    Returns:
+        The largest :class:`pycolmap.Reconstruction`, or ``None`` when the mapper made no model.
+
+    Raises:
+        ValueError: an unknown mapper.
+    """
+    if mapper not in MAPPERS:
+        raise ValueError(f"run_mapper: unknown mapper {mapper!r}; choose from {list(MAPPERS)}")
+    pycolmap = import_pycolmap()
+    out = Path(out)
+    models = out / "models"
+    if models.exists():
+        shutil.rmtree(models)
+    models.mkdir(parents=True)
+    if mapper == "incremental":
+        options = _incremental_options(pycolmap, fixed_intrinsics, num_threads, seed)
+        reconstructions = pycolmap.incremental_mapping(str(database), str(images), str(models), options)
+    else:
+        options = _global_options(pycolmap, fixed_intrinsics, num_threads, seed)
+        reconstructions = pycolmap.global_mapping(str(database), str(images), str(models), options)
+    if not reconstructions:
+        return None
+    best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
+    best.write_binary(str(out))
+    if len(reconstructions) == 1:
+        shutil.rmtree(models)
+    return best
+
+
+def model_summary(reconstruction: Any, num_images: Optional[int] = None) -> dict[str, Any]:
+    """Registered images, points, mean track length and mean reprojection error (pixels) of a model.
+
+    Args:
+        reconstruction: a :class:`pycolmap.Reconstruction`, or ``None`` (no model: zeros).
+        num_images: the images of the collection, for ``registered`` of total.
+    """
+    if reconstruction is None:
+        return {"registered": 0, "images": num_images, "points": 0, "mean_track_length": 0.0,
+                "mean_reprojection_error_px": None}
+    return {
+        "registered": reconstruction.num_reg_images(),
+        "images": num_images,
+        "points": reconstruction.num_points3D(),
+        "mean_track_length": reconstruction.compute_mean_track_length(),
+        "mean_reprojection_error_px": reconstruction.compute_mean_reprojection_error(),
+    }
+
+
+def colmap_pipeline(images: PathLike, out: PathLike, cameras: Optional[dict] = None, mapper: str = "incremental",
+                    num_threads: int = -1, seed: int = 0, overwrite: bool = False) -> tuple[Optional[Any], dict]:
+    r"""COLMAP's own pipeline on a folder of images: its SIFT, exhaustive matching and geometric verification,
+    then :func:`run_mapper`: the baseline of ``kornia-fn evaluate-reconstruction --baseline colmap``.
+
+    Args:
+        images: the image folder.
+        out: the work folder: ``database.db`` and the model in ``sparse/``.
+        cameras: true cameras by image name (:class:`kornia_fn.io.CameraPose`, intrinsics of the image files): each
+            image's camera becomes PINHOLE with them, held fixed in bundle adjustment; ``None``: COLMAP's guess
+            from EXIF or the image size, refined.
+        mapper: one of :data:`MAPPERS`.
+        num_threads: COLMAP's threads.
+        seed: COLMAP's random seed.
+        overwrite: replace an existing ``out/database.db``.
+
+    Returns:
+        The largest model (or ``None``) and the seconds per stage.
+
+    Raises:
+        OutputPathError: ``out/database.db`` exists and ``overwrite`` is False.
+        KeyError: ``cameras`` lacks an image of the folder.
+    """
+    import time
+
+    import numpy as np
+
+    from kornia_fn.errors import OutputPathError
+
+    from .database import COLMAP_PIXEL_OFFSET
+
+    pycolmap = import_pycolmap()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    database = out / "database.db"
+    if database.exists():
+        if not overwrite:
+            raise OutputPathError(f"the database {database} exists; pass --overwrite to replace it")
+        database.unlink()
+    seconds = {}
+    begin = time.perf_counter()
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = num_threads
+    pycolmap.extract_features(str(database), str(images), extraction_options=extraction, device=pycolmap.Device.cpu)
+    if cameras is not None:
+        db = pycolmap.Database.open(str(database))
+        try:
+            for image in db.read_all_images():
+                camera = db.read_camera(image.camera_id)
+                K = cameras[image.name].K.double().numpy()
+                camera.model = pycolmap.CameraModelId.PINHOLE
+                camera.params = np.array([K[0, 0], K[1, 1], K[0, 2] + COLMAP_PIXEL_OFFSET,
+                                          K[1, 2] + COLMAP_PIXEL_OFFSET])
+                camera.has_prior_focal_length = True
+                db.update_camera(camera)
+        finally:
+            db.close()
+    seconds["features"] = time.perf_counter() - begin
+    begin = time.perf_counter()
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = num_threads
+    pycolmap.match_exhaustive(str(database), matching_options=matching, device=pycolmap.Device.cpu)
+    seconds["matching_and_verification"] = time.perf_counter() - begin
+    begin = time.perf_counter()
+    model = run_mapper(database, images, out / "sparse", mapper, fixed_intrinsics=cameras is not None,
+                       num_threads=num_threads, seed=seed)
+    seconds["mapping"] = time.perf_counter() - begin
+    seconds["total"] = sum(seconds.values())
+    return model, seconds

@@ -1,0 +1,138 @@
+r"""Putative matches of image pairs through :class:`~kornia_fn.filter.FNFilter` in batches, then the decision.
+
+One pair's journey: the two images' keypoints and descriptors (:class:`ImageEntry`), every keypoint of image 0
+matched to its nearest neighbour in image 1 (:func:`kornia_fn.matching.matches_from_features`, which keeps the
+match indices ``idxs`` into both keypoint sets), FNFilter on a batch of such pairs (its per-match outputs are
+aligned with the rows of ``idxs``), and :func:`~kornia_fn.sfm.verification.verify_pairs`. The result
+(:class:`PairResult`) carries everything a COLMAP database needs: raw matches, inlier matches, E, F, R, t.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from typing import NamedTuple, Optional
+
+import torch
+
+from kornia_fn.matching import concat_matches, matches_from_features
+
+from .verification import VerificationConfig, decide, verification_scores
+
+__all__ = ["ImageEntry", "PairResult", "filter_pairs"]
+
+
+class ImageEntry(NamedTuple):
+    """One image of a collection, at the resolution its keypoints were found at.
+
+    Attributes:
+        keypoints: :math:`(N, 2)` pixels (pixel centres at integers).
+        descriptors: :math:`(N, D)`.
+        K: :math:`(3, 3)` pixel intrinsics at that resolution.
+        size: ``(height, width)`` at that resolution.
+    """
+
+    keypoints: torch.Tensor
+    descriptors: torch.Tensor
+    K: torch.Tensor
+    size: tuple[int, int]
+
+
+class PairResult(NamedTuple):
+    """FNFilter's verdict on one pair.
+
+    Attributes:
+        name0: image 0.
+        name1: image 1.
+        idxs: :math:`(M, 2)` int64 raw matches ``[index in image 0's keypoints, index in image 1's]``.
+        inliers: :math:`(M,)` bool, the robust fit's inliers, aligned with ``idxs``.
+        valid: FNFilter's ``valid`` (a fit ran).
+        verified: the decision of :func:`~kornia_fn.sfm.verification.verify_pairs`.
+        score: the score that decides it.
+        scores: every score of :func:`~kornia_fn.sfm.verification.verification_scores` (floats).
+        E: :math:`(3, 3)` essential matrix (NaN when not valid).
+        F: :math:`(3, 3)` fundamental matrix in pixels.
+        R: :math:`(3, 3)`, with ``t`` :math:`(3, 1)`: :math:`X_1 = R X_0 + t`.
+        t: :math:`(3, 1)`.
+    """
+
+    name0: str
+    name1: str
+    idxs: torch.Tensor
+    inliers: torch.Tensor
+    valid: bool
+    verified: bool
+    score: float
+    scores: dict[str, float]
+    E: torch.Tensor
+    F: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+
+
+def _batches(pairs: Iterable[tuple[str, str]], size: int) -> Iterator[list[tuple[str, str]]]:
+    batch: list[tuple[str, str]] = []
+    for pair in pairs:
+        batch.append(pair)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def filter_pairs(
+    fn: torch.nn.Module,
+    images: Mapping[str, ImageEntry],
+    pairs: Sequence[tuple[str, str]],
+    config: VerificationConfig = VerificationConfig(),
+    batch_size: int = 8,
+    device: Optional[torch.device] = None,
+) -> Iterator[PairResult]:
+    r"""Matches, FNFilter and the verification decision of each pair, ``batch_size`` pairs per forward pass.
+
+    Args:
+        fn: an :class:`~kornia_fn.filter.FNFilter` (in eval mode) with a robust step.
+        images: the images by name.
+        pairs: ``(name0, name1)`` pairs of names in ``images``.
+        config: the verification rule.
+        batch_size: pairs per FNFilter call.
+        device: where FNFilter runs (default: the CPU).
+
+    Yields:
+        One :class:`PairResult` per pair, in order, on the CPU.
+
+    Example:
+        >>> from kornia_fn import FNFilter
+        >>> g = torch.Generator().manual_seed(0)
+        >>> K = torch.tensor([[300.0, 0.0, 160.0], [0.0, 300.0, 120.0], [0.0, 0.0, 1.0]])
+        >>> entry = lambda: ImageEntry(torch.rand(50, 2, generator=g) * 300, torch.rand(50, 8, generator=g), K,
+        ...                            (240, 320))
+        >>> images = {"a": entry(), "b": entry()}
+        >>> fn = FNFilter(pretrained="any")
+        >>> result = next(filter_pairs(fn, images, [("a", "b")]))
+        >>> result.idxs.shape, result.inliers.shape, result.verified
+        (torch.Size([50, 2]), torch.Size([50]), False)
+    """
+    device = torch.device("cpu") if device is None else device
+    for batch in _batches(pairs, batch_size):
+        matches = []
+        for name0, name1 in batch:
+            a, b = images[name0], images[name1]
+            m = matches_from_features(a.keypoints, a.descriptors, b.keypoints, b.descriptors)
+            matches.append({k: v.float() if v.is_floating_point() else v for k, v in m.items()})
+        data = {k: v.to(device) for k, v in concat_matches(matches).items()}
+        K0 = torch.stack([images[name0].K for name0, _ in batch]).float().to(device)
+        K1 = torch.stack([images[name1].K for _, name1 in batch]).float().to(device)
+        with torch.inference_mode():
+            out = fn({**data, "K0": K0, "K1": K1})
+        out = {k: v.cpu() for k, v in out.items() if isinstance(v, torch.Tensor)}
+        batch_indexes = data["batch_indexes"].cpu()
+        scores = verification_scores(out, batch_indexes)
+        valid = out["valid"]
+        verified, score = decide(scores, valid, config)
+        for b, (name0, name1) in enumerate(batch):
+            rows = batch_indexes == b
+            yield PairResult(
+                name0, name1, matches[b]["idxs"].cpu(), out["inliers"][rows], bool(valid[b]), bool(verified[b]),
+                float(score[b]), {k: float(v[b]) for k, v in scores.items()},
+                out["E"][b], out["F"][b], out["R"][b], out["t"][b])

@@ -1,0 +1,143 @@
+"""``kornia-fn evaluate-reconstruction MODEL --gt GT [--baseline colmap --images DIR --work DIR]``: a model scored.
+
+``MODEL`` is a COLMAP model folder (binary or text, e.g. ``OUT/sparse`` of ``kornia-fn reconstruct``); ``--gt`` the
+true cameras, a Middlebury ``*_par.txt`` file or a COLMAP model. Printed (and with ``--json`` written): registered
+images of total, the median rotation and camera-centre errors after a similarity alignment of the centres (centre
+errors in percent of the scene's extent, the largest distance between two true centres) and the relative-pose
+AUC@5/10/20 over all pairs of true images, an unregistered image a failed pose
+(:func:`kornia_fn.sfm.evaluation.evaluate_reconstruction`).
+
+``--baseline colmap`` also runs COLMAP's own pipeline (its SIFT, exhaustive matching and geometric verification,
+the mapper; the true intrinsics of ``--gt`` held fixed) on ``--images`` in ``--work``, and prints it on the next
+line of the same table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Optional
+
+__all__ = ["EvaluateError", "format_table", "main"]
+
+
+class EvaluateError(SystemExit):
+    """A user error of ``kornia-fn evaluate-reconstruction``: exits with the message."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(f"kornia-fn evaluate-reconstruction: {message}")
+
+
+def _parser() -> argparse.ArgumentParser:
+    from kornia_fn.sfm.mapping import MAPPERS
+
+    parser = argparse.ArgumentParser(prog="kornia-fn evaluate-reconstruction", description=__doc__.splitlines()[0])
+    parser.add_argument("model", type=Path, help="a COLMAP model folder (binary or text)")
+    parser.add_argument("--gt", type=Path, required=True, help="true cameras: a Middlebury *_par.txt or a COLMAP model")
+    parser.add_argument("--baseline", choices=("colmap",), help="also run COLMAP's own pipeline on --images")
+    parser.add_argument("--images", type=Path, help="the image folder (for --baseline)")
+    parser.add_argument("--work", type=Path, help="the baseline's folder (database.db, sparse/)")
+    parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="the baseline's mapper")
+    parser.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads for the baseline")
+    parser.add_argument("--overwrite", action="store_true", help="replace the baseline's existing database")
+    parser.add_argument("--json", type=Path, help="also write the numbers (per image too) to this JSON file")
+    return parser
+
+
+def _truth(path: Path) -> dict[str, Any]:
+    from kornia_fn.io import read_colmap_model, read_middlebury_par
+
+    if not path.exists():
+        raise EvaluateError(f"--gt: no file or folder {path}")
+    try:
+        return read_colmap_model(path) if path.is_dir() else read_middlebury_par(path)
+    except (ValueError, FileNotFoundError) as error:
+        raise EvaluateError(f"--gt {path}: {error}") from None
+
+
+def _by_truth_name(estimated: Mapping[str, Any], truth: Mapping[str, Any]) -> dict[str, Any]:
+    """The estimated cameras renamed to the ground truth's names: exactly, else by file name, else by stem (a
+    ``.jpg`` copy of ``.png`` originals)."""
+    keys = {}
+    for name in truth:
+        keys.setdefault(name, name)
+        keys.setdefault(Path(name).name, name)
+        keys.setdefault(Path(name).stem, name)
+    out = {}
+    for name, camera in estimated.items():
+        for key in (name, Path(name).name, Path(name).stem):
+            if key in keys:
+                out[keys[key]] = camera
+                break
+    return out
+
+
+def _score(model: Any, truth: Mapping[str, Any]) -> dict[str, Any]:
+    from kornia_fn.sfm.evaluation import evaluate_reconstruction, reconstruction_cameras
+
+    estimated = {} if model is None else _by_truth_name(reconstruction_cameras(model), truth)
+    return evaluate_reconstruction(estimated, truth)
+
+
+def format_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
+    """The table of :func:`~kornia_fn.sfm.evaluation.evaluate_reconstruction` results, one line per model.
+
+    Example:
+        >>> print(format_table({"fn": {"registered": 3, "images": 4, "median_rotation_error_deg": 0.25,
+        ...                            "median_centre_error": 0.004, "AUC@5": 0.3, "AUC@10": 0.4, "AUC@20": 0.45}}))
+        model   registered  rot. err. (deg)  centre err. (% extent)  AUC@5  AUC@10  AUC@20
+        fn           3 / 4            0.250                    0.40   30.0    40.0    45.0
+    """
+    columns = ("registered", "rot. err. (deg)", "centre err. (% extent)", "AUC@5", "AUC@10", "AUC@20")
+    lines = ["model   " + "  ".join(columns)]
+    for name, r in rows.items():
+        rot, centre = r["median_rotation_error_deg"], r["median_centre_error"]
+        cells = (f"{r['registered']} / {r['images']}", "-" if rot is None else f"{rot:.3f}",
+                 "-" if centre is None else f"{100 * centre:.2f}", *(f"{100 * r[f'AUC@{k}']:.1f}" for k in (5, 10, 20)))
+        lines.append(f"{name:<8}" + "  ".join(cell.rjust(len(column)) for cell, column in zip(cells, columns)))
+    return "\n".join(lines)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``kornia-fn evaluate-reconstruction``; returns 0."""
+    args = _parser().parse_args(argv)
+    from kornia_fn.sfm.database import import_pycolmap
+
+    try:
+        pycolmap = import_pycolmap()
+    except ImportError as error:
+        raise EvaluateError(str(error)) from None
+    if not args.model.is_dir():
+        raise EvaluateError(f"no model folder {args.model}")
+    if args.baseline and (args.images is None or args.work is None):
+        raise EvaluateError("--baseline colmap needs --images DIR (the photos) and --work DIR (its database, model)")
+    if args.baseline and not args.images.is_dir():
+        raise EvaluateError(f"--images: no folder {args.images}")
+    truth = _truth(args.gt)
+    try:
+        model = pycolmap.Reconstruction(str(args.model))
+    except Exception as error:  # pycolmap raises its own error types for unreadable models
+        raise EvaluateError(f"cannot read the COLMAP model {args.model}: {error}") from None
+    rows = {"model": _score(model, truth)}
+    if args.baseline:
+        from kornia_fn.collection import list_images
+        from kornia_fn.errors import OutputPathError
+        from kornia_fn.sfm.mapping import colmap_pipeline
+
+        names = list_images(args.images)
+        cameras = _by_truth_name({name: name for name in names}, truth)
+        cameras = {name: truth[key] for key, name in cameras.items()}
+        if len(cameras) < len(names):
+            raise EvaluateError(f"--gt {args.gt} lists no camera for {sorted(set(names) - set(cameras))[:5]}")
+        try:
+            baseline, seconds = colmap_pipeline(args.images, args.work, cameras, args.mapper, args.num_threads,
+                                                overwrite=args.overwrite)
+        except OutputPathError as error:
+            raise EvaluateError(str(error)) from None
+        rows["colmap"] = dict(_score(baseline, truth), seconds=seconds)
+    print(format_table(rows))
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
