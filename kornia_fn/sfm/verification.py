@@ -38,8 +38,10 @@ VERIFICATION_SCORES = {
 }
 #: The score of :class:`VerificationConfig` by default.
 DEFAULT_SCORE = "inlier_weight"
-#: A pair is verified when its ``inlier_weight`` is at least this (chosen on validation data, docs/sfm.md).
-DEFAULT_MIN_SCORE = 10.0
+#: A pair is verified when its ``inlier_weight`` is at least this: chosen on validation data (``benchmarks/verification.py``:
+#: 100 synthetic related and 100 unrelated pairs, the fountain's 55 pairs), the middle of the thresholds 35-45 that
+#: keep the most correct pairs less wrong ones; for SIFT 2000 matches per pair (docs/sfm.md).
+DEFAULT_MIN_SCORE = 40.0
 
 
 @dataclass(frozen=True)
@@ -152,11 +154,11 @@ def verify_pairs(out: Mapping[str, torch.Tensor], config: VerificationConfig = V
         - Output: :math:`(B,)`, :math:`(B,)`
 
     Example:
-        >>> out = {"weights": torch.full((2, 100), 0.5), "inliers": torch.arange(100).expand(2, 100) < 30,
+        >>> out = {"weights": torch.full((2, 200), 0.5), "inliers": torch.arange(200).expand(2, 200) < 90,
         ...        "valid": torch.tensor([True, False])}
         >>> verified, score = verify_pairs(out)
         >>> verified.tolist(), score.tolist()
-        ([True, False], [15.0, 15.0])
+        ([True, False], [45.0, 45.0])
     """
     return decide(verification_scores(out, batch_indexes), out["valid"], config)
 
@@ -170,7 +172,7 @@ def decide(scores: Mapping[str, torch.Tensor], valid: torch.Tensor,
         - Output: :math:`(B,)`, :math:`(B,)`
 
     Example:
-        >>> scores = {"inlier_weight": torch.tensor([12.0, 3.0]), "inliers": torch.tensor([40.0, 40.0])}
+        >>> scores = {"inlier_weight": torch.tensor([52.0, 30.0]), "inliers": torch.tensor([60.0, 60.0])}
         >>> decide(scores, torch.tensor([True, True]))[0].tolist()
         [True, False]
     """

@@ -1,0 +1,196 @@
+"""The verification decision (kornia_fn.sfm.verification): its scores on validation data, and on the temple.
+
+Validation (where the rule is chosen):
+- synthetic pairs (kornia_fn.data.synthetic defaults, seed 5000) and as many synthetic *unrelated* pairs (image 0
+  of pair i with image 1 of pair i + 1: matches between two different scenes);
+- Strecha's fountain (real, 11 images, 55 pairs; related = the ground-truth views overlap,
+  kornia_fn.sfm.evaluation.overlapping_pairs), plus unrelated real pairs: each image against the mirror image of
+  another one (SIFT is not mirror-invariant, so its matches are those of two different scenes).
+Test (report only, never tuned on): the temple's 120 pairs, related = overlapping ground-truth views.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py [--weights any] [--synthetic 100]
+
+Prints, per score, the validation scores of related and unrelated pairs, the precision / recall at each candidate
+threshold, and the temple's precision / recall at the default rule, with the pose error of the related pairs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kornia_fn import FNFilter
+from kornia_fn.data.synthetic import SyntheticConfig, synthesize_pair
+from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, relative_pose, scale_intrinsics
+from kornia_fn.metrics import pose_error
+from kornia_fn.sfm.evaluation import overlapping_pairs
+from kornia_fn.sfm.pairs import ImageEntry, filter_pairs
+from kornia_fn.sfm.verification import VERIFICATION_SCORES, VerificationConfig, decide
+from kornia_fn.tools.features import image_features
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+FOUNTAIN = DATA / "strecha-fountain-P11"
+TEMPLE = DATA / "middlebury-temple-sparse-ring"
+ALL = VerificationConfig(min_score=0.0, min_inliers=0)
+
+
+def load_scene(folder: Path, cameras: dict, max_size: int, mirror: bool = False) -> dict[str, ImageEntry]:
+    images = {}
+    for name, camera in cameras.items():
+        path = folder / name if (folder / name).is_file() else folder / "images" / name
+        gray, sx, sy = read_image(path, max_size)
+        K = scale_intrinsics(camera.K, sx, sy)
+        keypoints, descriptors = image_features(gray, "opencv-sift", 2000)
+        images[name] = ImageEntry(keypoints, descriptors, K, gray.shape[:2])
+        if mirror:
+            flipped = np.ascontiguousarray(gray[:, ::-1])
+            Kf = K.clone()
+            Kf[0, 2] = gray.shape[1] - 1 - K[0, 2]
+            keypoints, descriptors = image_features(flipped, "opencv-sift", 2000)
+            images["mirror:" + name] = ImageEntry(keypoints, descriptors, Kf, gray.shape[:2])
+    return images
+
+
+def scene_scores(fn, images, cameras, pairs):
+    rows = []
+    for result in filter_pairs(fn, images, pairs, ALL):
+        row = dict(result.scores, valid=result.valid, pair=(result.name0, result.name1))
+        if result.name0 in cameras and result.name1 in cameras:
+            a, b = cameras[result.name0], cameras[result.name1]
+            R, t = relative_pose(a.R, a.t, b.R, b.t)
+            row["error"] = float(pose_error(result.R[None].double(), result.t.reshape(1, 3).double(), R[None],
+                                            t[None])[0])
+        rows.append(row)
+    return rows
+
+
+def synthetic_scores(fn, count: int) -> tuple[list, list]:
+    config = SyntheticConfig()
+    pairs = [synthesize_pair(config, 5000, i) for i in range(count + 1)]
+
+    def K(p, i):
+        f, cx, cy = p[f"f{i}s"][0], p[f"cx{i}s"][0], p[f"cy{i}s"][0]
+        return torch.tensor([[f[0], 0, cx], [0, f[1], cy], [0, 0, 1]], dtype=torch.float32)
+
+    def run(kp0, kp1, ratio, mutual, K0, K1):
+        data = {"keypoints0": torch.as_tensor(kp0, dtype=torch.float32), "keypoints1": torch.as_tensor(kp1, dtype=torch.float32),
+                "ratio": torch.as_tensor(ratio), "mutual": torch.as_tensor(mutual), "K0": K0, "K1": K1}
+        with torch.inference_mode():
+            out = fn(data)
+        from kornia_fn.sfm.verification import verification_scores
+        scores = verification_scores({k: out[k] for k in ("weights", "inliers", "valid")})
+        return {k: float(v[0]) for k, v in scores.items()} | {"valid": bool(out["valid"])}
+
+    related, unrelated = [], []
+    for i in range(count):
+        p, q = pairs[i], pairs[i + 1]
+        related.append(run(p["keypoints0"], p["keypoints1"], p["ratios"], p["mutuals"], K(p, 1), K(p, 2)))
+        n = min(len(p["keypoints0"]), len(q["keypoints1"]))
+        unrelated.append(run(p["keypoints0"][:n], q["keypoints1"][:n], p["ratios"][:n], p["mutuals"][:n], K(p, 1),
+                             K(q, 2)))
+    return related, unrelated
+
+
+def quantiles(values):
+    values = sorted(values)
+    if not values:
+        return "-"
+    q = lambda f: values[min(len(values) - 1, int(f * len(values)))]
+    return f"min {values[0]:.1f} p05 {q(0.05):.1f} median {statistics.median(values):.1f} p95 {q(0.95):.1f} max {values[-1]:.1f}"
+
+
+def precision_recall(positives, negatives, score, threshold, min_inliers=15):
+    take = lambda r: r["valid"] and r[score] >= threshold and r["inliers"] >= min_inliers
+    tp = sum(map(take, positives))
+    fp = sum(map(take, negatives))
+    precision = tp / (tp + fp) if tp + fp else 1.0
+    return precision, tp / max(len(positives), 1), 1 - fp / max(len(negatives), 1)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--weights", default="any")
+    parser.add_argument("--synthetic", type=int, default=100)
+    parser.add_argument("--max-size", type=int, default=1024)
+    parser.add_argument("--no-temple", action="store_true")
+    parser.add_argument("--rows", type=Path, help="write every pair's scores to this JSON file")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    fn = FNFilter(pretrained=args.weights)
+    begin = time.perf_counter()
+    syn_pos, syn_neg = synthetic_scores(fn, args.synthetic)
+    cameras = read_colmap_model(FOUNTAIN)
+    images = load_scene(FOUNTAIN, cameras, args.max_size, mirror=True)
+    names = sorted(cameras)
+    sizes = {name: images[name].size for name in names}
+    scaled = {name: cameras[name]._replace(K=images[name].K.double()) for name in names}
+    related = overlapping_pairs(scaled, sizes)
+    pairs = list(itertools.combinations(names, 2))
+    mirror_pairs = [(a, "mirror:" + b) for a, b in pairs]
+    rows = scene_scores(fn, images, cameras, pairs + mirror_pairs)
+    fountain_pos = [r for r in rows if r["pair"] in related]
+    fountain_neg = [r for r in rows if r["pair"] not in related]
+    dump = {"synthetic_related": syn_pos, "synthetic_unrelated": syn_neg,
+            "fountain": [dict(r, overlap=r["pair"] in related) for r in rows]}
+    print(f"validation: {len(syn_pos)} synthetic related, {len(syn_neg)} unrelated; fountain {len(fountain_pos)} "
+          f"overlapping, {len(fountain_neg)} not ({len(mirror_pairs)} of them mirrored) "
+          f"[{time.perf_counter() - begin:.0f} s]")
+    positives, negatives = syn_pos + fountain_pos, syn_neg + fountain_neg
+    for score in VERIFICATION_SCORES:
+        print(f"\n{score}:")
+        mirrored = [r for r in fountain_neg if r["pair"][1].startswith("mirror:")]
+        for label, group in (("synthetic related", syn_pos), ("synthetic unrelated", syn_neg),
+                             ("fountain overlapping", fountain_pos),
+                             ("fountain not overlapping", [r for r in fountain_neg if r not in mirrored]),
+                             ("fountain mirrored", mirrored)):
+            print(f"  {label:26s} {quantiles([r[score] for r in group])}")
+        candidates = sorted({r[score] for r in negatives})[-5:] + [r[score] for r in positives]
+        print("  threshold  precision  recall  rejected")
+        grid = {"inlier_weight": [2, 5, 10, 15, 20, 30], "inliers": [15, 30, 50, 75, 100, 150],
+                "inlier_ratio": [0.02, 0.05, 0.1, 0.15, 0.2]}[score]
+        for threshold in grid:
+            p, r, rej = precision_recall(positives, negatives, score, threshold)
+            print(f"  {threshold:9g}  {p:9.3f}  {r:6.3f}  {rej:8.3f}")
+    for r in sorted([r for r in rows if "error" in r], key=lambda r: r["inlier_weight"]):
+        print(f"  fountain {r['pair'][0]} {r['pair'][1]} overlap={r['pair'] in related!s:5} "
+              f"inlier_weight={r['inlier_weight']:.1f} inliers={r['inliers']:.0f} error={r['error']:.1f}")
+    if args.no_temple:
+        if args.rows:
+            args.rows.write_text(json.dumps(dump, indent=0))
+        return 0
+    config = VerificationConfig()
+    cameras = read_middlebury_par(TEMPLE / "templeSR_par.txt")
+    images = load_scene(TEMPLE, cameras, args.max_size)
+    names = sorted(cameras)
+    sizes = {name: images[name].size for name in names}
+    related = overlapping_pairs(cameras, sizes)
+    rows = scene_scores(fn, images, cameras, list(itertools.combinations(names, 2)))
+    kept = [r for r in rows if decide({k: torch.tensor([r[k]]) for k in VERIFICATION_SCORES}, torch.tensor([r["valid"]]),
+                                      config)[0].item()]
+    tp = sum(r["pair"] in related for r in kept)
+    fp = len(kept) - tp
+    good = [r for r in rows if r["pair"] in related and r["error"] < 5]
+    print(f"\ntemple (test, default rule {config}): {len(related)} overlapping pairs of {len(rows)}; kept {len(kept)}: "
+          f"precision {tp / max(len(kept), 1):.3f}, recall {tp / len(related):.3f}, non-overlapping rejected "
+          f"{1 - fp / (len(rows) - len(related)):.3f}; overlapping pairs with pose error < 5 deg kept "
+          f"{sum(r in kept for r in good)} of {len(good)}")
+    dump["temple"] = [dict(r, overlap=r["pair"] in related) for r in rows]
+    if args.rows:
+        args.rows.write_text(json.dumps(dump, indent=0))
+    for r in sorted(rows, key=lambda r: -r[config.score]):
+        print(f"  {r['pair'][0]} {r['pair'][1]} overlap={r['pair'] in related!s:5} kept={r in kept!s:5} "
+              f"{config.score}={r[config.score]:.1f} inliers={r['inliers']:.0f} error={r['error']:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""The verification decision: scores per pair in both layouts, the rule, and synthetic related / unrelated pairs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from kornia_fn import FNFilter
+from kornia_fn.data.synthetic import SyntheticConfig, synthesize_pair
+from kornia_fn.errors import InputError, InputKeyError
+from kornia_fn.sfm.verification import VerificationConfig, decide, verification_scores, verify_pairs
+
+
+def test_scores_are_the_same_in_the_flat_and_the_batched_layout() -> None:
+    g = torch.Generator().manual_seed(0)
+    weights = torch.rand(3, 40, generator=g)
+    inliers = torch.rand(3, 40, generator=g) > 0.6
+    valid = torch.tensor([True, True, False])
+    batched = verification_scores({"weights": weights, "inliers": inliers, "valid": valid})
+    flat = verification_scores({"weights": weights.reshape(-1), "inliers": inliers.reshape(-1), "valid": valid},
+                               torch.arange(3).repeat_interleave(40))
+    for key in batched:
+        assert torch.allclose(batched[key], flat[key]), key
+    assert torch.allclose(batched["inlier_weight"], (weights * inliers).sum(1).double())
+    assert batched["inliers"].tolist() == inliers.sum(1).double().tolist()
+    assert torch.allclose(batched["inlier_ratio"], inliers.double().mean(1))
+
+
+def test_the_rule_needs_a_valid_fit_the_score_and_the_inliers() -> None:
+    scores = {"inlier_weight": torch.tensor([20.0, 20.0, 5.0, 20.0]), "inliers": torch.tensor([50.0, 50.0, 50.0, 10.0]),
+              "inlier_ratio": torch.tensor([0.1, 0.1, 0.1, 0.1])}
+    verified, score = decide(scores, torch.tensor([True, False, True, True]), VerificationConfig(min_score=10.0))
+    assert verified.tolist() == [True, False, False, False] and score.tolist() == [20.0, 20.0, 5.0, 20.0]
+    verified, _ = decide(scores, torch.ones(4, dtype=torch.bool), VerificationConfig(score="inliers", min_score=40,
+                                                                                        min_inliers=0))
+    assert verified.tolist() == [True, True, True, False]
+
+
+def test_bad_settings_and_outputs_are_refused() -> None:
+    with pytest.raises(InputError, match="unknown score"):
+        VerificationConfig(score="count")
+    with pytest.raises(InputError, match="min_score"):
+        VerificationConfig(min_score=-1.0)
+    with pytest.raises(InputKeyError, match="weights"):
+        verify_pairs({"inliers": torch.ones(3, dtype=torch.bool), "valid": torch.tensor(True)})
+    with pytest.raises(InputError, match="batch_indexes"):
+        verification_scores({"weights": torch.ones(4), "inliers": torch.ones(4, dtype=torch.bool),
+                             "valid": torch.ones(2, dtype=torch.bool)}, torch.zeros(3, dtype=torch.long))
+
+
+def _run(fn, kp0, kp1, K0, K1):
+    with torch.inference_mode():
+        out = fn({"keypoints0": torch.as_tensor(kp0, dtype=torch.float32),
+                  "keypoints1": torch.as_tensor(kp1, dtype=torch.float32), "K0": K0, "K1": K1})
+    return verify_pairs(out)[0].item()
+
+
+def _K(pair, i):
+    f, cx, cy = pair[f"f{i}s"][0], pair[f"cx{i}s"][0], pair[f"cy{i}s"][0]
+    return torch.tensor([[f[0], 0.0, cx], [0.0, f[1], cy], [0.0, 0.0, 1.0]], dtype=torch.float32)
+
+
+def test_the_default_rule_keeps_related_and_rejects_unrelated_synthetic_pairs(one_torch_thread) -> None:
+    """Unrelated = image 0 of one synthetic scene against image 1 of another (seed 7000: not the validation seed)."""
+    torch.manual_seed(0)
+    fn = FNFilter(pretrained="any")
+    config = SyntheticConfig(min_inlier_ratio=0.1)  # related pairs with some support: the rule must keep them
+    pairs = [synthesize_pair(config, 7000, i) for i in range(6)]
+    related = [_run(fn, p["keypoints0"], p["keypoints1"], _K(p, 1), _K(p, 2)) for p in pairs[:5]]
+    unrelated = [_run(fn, p["keypoints0"], q["keypoints1"], _K(p, 1), _K(q, 2)) for p, q in zip(pairs, pairs[1:])]
+    assert sum(related) >= 4, related
+    assert not any(unrelated), unrelated
