@@ -5,9 +5,10 @@ r"""A reconstruction against ground-truth cameras, and which ground-truth views 
   default) and the scene centre (:func:`scene_centre`) lies in front of both cameras and inside both images.
 - :func:`align_similarity`: the similarity :math:`y = s R x + t` that best maps one set of points on another
   (Umeyama, least squares).
-- :func:`evaluate_reconstruction`: registered images of total; rotation and camera-centre errors after a
-  similarity alignment of the estimated centres on the true ones (centre errors relative to the scene's extent,
-  the largest distance between two true camera centres); and the relative-pose AUC@5/10/20 over *all* pairs of
+- :func:`evaluate_reconstruction`: registered images of total; camera-centre errors after a similarity alignment
+  of the estimated centres on the true ones (relative to the scene's extent, the largest distance between two true
+  camera centres) and rotation errors after the best rotation of the estimated orientations on the true ones (the
+  chordal mean: three views of a ring have nearly collinear centres, whose rotation is ill-determined); and the relative-pose AUC@5/10/20 over *all* pairs of
   ground-truth images, an unregistered image counting as a failed pose (:data:`kornia_fn.metrics.FAILURE_ERROR`),
   as ETH3D and the Image Matching Challenge report it. Pose errors and AUC are :mod:`kornia_fn.metrics`'.
 
@@ -202,9 +203,9 @@ def evaluate_reconstruction(
         thresholds: the AUC thresholds in degrees.
 
     Returns:
-        ``registered`` and ``images`` (of ``truth``); ``rotation_errors_deg`` and ``centre_errors`` by image (after
-        the similarity alignment of the centres; centre errors as a fraction of ``extent``, the largest distance
-        between two true centres), their medians ``median_rotation_error_deg`` and ``median_centre_error`` (None
+        ``registered`` and ``images`` (of ``truth``); ``rotation_errors_deg`` (after the best rotation of the
+        orientations) and ``centre_errors`` (after the similarity alignment of the centres, as a fraction of
+        ``extent``, the largest distance between two true centres) by image, their medians ``median_rotation_error_deg`` and ``median_centre_error`` (None
         with fewer than 3 registered images, where no similarity is determined); ``AUC@k`` of the relative-pose
         errors (:func:`kornia_fn.metrics.pose_error`) over all ``images * (images - 1) / 2`` true pairs, a pair
         with an unregistered image failing at :data:`kornia_fn.metrics.FAILURE_ERROR`; ``pairs``.
@@ -227,10 +228,14 @@ def evaluate_reconstruction(
         gt = torch.stack([camera_centre(truth[name]) for name in registered])
         s, R_align, t_align = align_similarity(est, gt)
         aligned_centres = s * est @ R_align.T + t_align
-        # world_est = (R_align^T (X - t) / s): the aligned world-to-camera rotation is R_est R_align^T.
-        R_est = torch.stack([estimated[name].R.to(torch.float64) @ R_align.T for name in registered])
+        R_est = torch.stack([estimated[name].R.to(torch.float64) for name in registered])
         R_gt = torch.stack([truth[name].R.to(torch.float64) for name in registered])
-        rotation_errors = dict(zip(registered, rotation_error(R_est, R_gt).tolist()))
+        # The world rotation of the orientations, R_est_i W^T ~ R_gt_i: the chordal mean of R_gt_i^T R_est_i (the
+        # centres' rotation is ill-determined when they are nearly collinear, as three views of a ring).
+        U, _, Vh = torch.linalg.svd((R_gt.transpose(1, 2) @ R_est).sum(0))
+        S = torch.diag(torch.tensor([1.0, 1.0, float(torch.det(U @ Vh))], dtype=torch.float64))
+        W = U @ S @ Vh
+        rotation_errors = dict(zip(registered, rotation_error(R_est @ W.T, R_gt).tolist()))
         centre_errors = dict(zip(registered, ((aligned_centres - gt).norm(dim=1) / max(extent, 1e-300)).tolist()))
     errors = []
     for name0, name1 in itertools.combinations(names, 2):

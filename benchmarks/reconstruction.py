@@ -1,0 +1,94 @@
+"""Both verifiers of ``kornia-fn reconstruct`` on the shared scenes, beside COLMAP's own pipeline.
+
+For each scene (the temple's 16 views, the fountain's 11), on the same images with the true intrinsics held fixed:
+- ``fn``: ``kornia-fn reconstruct --verifier fn`` (OpenCV SIFT 2000, FNFilter ``any``, the default decision);
+- ``colmap-verify``: ``kornia-fn reconstruct --verifier colmap`` (the same features and matches, COLMAP's
+  geometric verification);
+- ``colmap``: COLMAP's own pipeline (its SIFT, exhaustive matching and verification; ``--baseline colmap``).
+Each is scored by ``kornia-fn evaluate-reconstruction``'s numbers: registered images, median rotation error,
+median centre error (% of the extent), relative-pose AUC@5/10/20 over all true pairs; and the seconds.
+
+    .venv/bin/python benchmarks/reconstruction.py --work /tmp/recon [--scenes temple fountain] [--threads 2]
+
+One run of each (the machine is shared); the table goes to stdout and to ``--json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from kornia_fn.io import read_colmap_model, read_middlebury_par
+from kornia_fn.sfm.mapping import colmap_pipeline
+from kornia_fn.tools import reconstruct
+from kornia_fn.tools.evaluate_reconstruction import _score, format_table
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+SCENES = {
+    "temple": (DATA / "middlebury-temple-sparse-ring", DATA / "middlebury-temple-sparse-ring" / "templeSR_par.txt"),
+    "fountain": (DATA / "strecha-fountain-P11" / "images", DATA / "strecha-fountain-P11"),
+}
+
+
+def _images_only(folder: Path, work: Path) -> Path:
+    """A folder of the scene's images alone (the temple's folder also holds its text files)."""
+    from kornia_fn.collection import list_images
+
+    out = work / "images"
+    if not out.exists():
+        out.mkdir(parents=True)
+        for name in list_images(folder):
+            (out / name).symlink_to(folder / name)
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", type=Path, required=True)
+    parser.add_argument("--scenes", nargs="+", choices=tuple(SCENES), default=list(SCENES))
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args(argv)
+    results = {}
+    for scene in args.scenes:
+        folder, calib = SCENES[scene]
+        truth = read_colmap_model(calib) if calib.is_dir() else read_middlebury_par(calib)
+        work = args.work / scene
+        images = _images_only(folder, work)
+        rows = {}
+        for verifier in ("fn", "colmap"):
+            out = work / verifier
+            if out.exists():
+                shutil.rmtree(out)
+            summary = reconstruct.run(reconstruct._parser().parse_args([
+                "--images", str(images), "--exhaustive", "--calib", str(calib), "--out", str(out),
+                "--verifier", verifier, "--no-progress", "--num-threads", str(args.threads)]))
+            model = summary["model"]
+            import pycolmap
+
+            rows["fn" if verifier == "fn" else "colmap-verify"] = dict(
+                _score(pycolmap.Reconstruction(model) if model else None, truth), seconds=summary["seconds"],
+                verified_pairs=summary["verified_pairs"], points=summary["points"])
+        begin = time.perf_counter()
+        cameras = {name: truth[name] for name in truth}
+        model, seconds = colmap_pipeline(images, work / "colmap-own", cameras, num_threads=args.threads,
+                                         overwrite=True)
+        rows["colmap"] = dict(_score(model, truth), seconds=seconds,
+                              points=model.num_points3D() if model else 0)
+        results[scene] = rows
+        print(f"\n{scene} ({len(truth)} images)\n{format_table(rows)}")
+        for name, row in rows.items():
+            print(f"  {name}: seconds {row['seconds']}" + (f", verified pairs {row['verified_pairs']}"
+                                                        if "verified_pairs" in row else "") + f", points {row['points']}")
+        sys.stdout.flush()
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""kornia-fn reconstruct and evaluate-reconstruction on three temple views; the indices kept end to end; errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+pycolmap = pytest.importorskip("pycolmap")
+
+from conftest import PAR, TEMPLE, temple_image  # noqa: E402
+from kornia_fn import FNFilter  # noqa: E402
+from kornia_fn.io import read_image, read_middlebury_par, relative_pose  # noqa: E402
+from kornia_fn.matching import opencv_sift_features  # noqa: E402
+from kornia_fn.geometry import essential_from_pose  # noqa: E402
+from kornia_fn.sfm.database import ColmapDatabase  # noqa: E402
+from kornia_fn.sfm.pairs import ImageEntry, filter_pairs  # noqa: E402
+from kornia_fn.tools import evaluate_reconstruction, reconstruct  # noqa: E402
+
+VIEWS = (3, 4, 5)  # 23, 23 and 46 degrees apart
+
+
+@pytest.fixture
+def three_views(tmp_path: Path) -> Path:
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for index in VIEWS:
+        shutil.copy(TEMPLE / temple_image(index), folder / temple_image(index))
+    return folder
+
+
+def test_fnfilter_inliers_map_back_to_keypoints_on_the_true_epipolar_geometry(one_torch_thread) -> None:
+    """FNFilter's inliers, taken through ``idxs`` to the keypoints, satisfy the ground-truth E of the pair."""
+    cameras = read_middlebury_par(PAR)
+    names = [temple_image(3), temple_image(4)]
+    images = {}
+    for name in names:
+        keypoints, descriptors = opencv_sift_features(read_image(TEMPLE / name)[0], 1000)
+        images[name] = ImageEntry(keypoints, descriptors, cameras[name].K, (480, 640))
+    result = next(filter_pairs(FNFilter(pretrained="any"), images, [tuple(names)]))
+    assert result.idxs.shape == (images[names[0]].keypoints.shape[0], 2) and result.inliers.sum() > 50
+    kept = result.idxs[result.inliers]
+    a, b = cameras[names[0]], cameras[names[1]]
+    R, t = relative_pose(a.R, a.t, b.R, b.t)
+    E = essential_from_pose(R[None], t[None, :, None])[0]
+    F = torch.linalg.inv(b.K).T @ E @ torch.linalg.inv(a.K)
+
+    def sampson(rows):
+        u0 = torch.cat([images[names[0]].keypoints[rows[:, 0]].double(), torch.ones(len(rows), 1, dtype=torch.float64)], 1)
+        u1 = torch.cat([images[names[1]].keypoints[rows[:, 1]].double(), torch.ones(len(rows), 1, dtype=torch.float64)], 1)
+        Fu0, Ftu1 = u0 @ F.T, u1 @ F
+        return (u1 * Fu0).sum(1) ** 2 / (Fu0[:, :2].pow(2).sum(1) + Ftu1[:, :2].pow(2).sum(1))
+
+    assert float(sampson(kept).sqrt().median()) < 2.0  # pixels, ground truth: the rows are the right keypoints
+    shuffled = torch.stack([kept[:, 0], kept[torch.randperm(len(kept)), 1]], 1)
+    assert float(sampson(shuffled).sqrt().median()) > 10.0
+
+
+@pytest.mark.slow
+def test_three_temple_views_are_reconstructed_and_evaluated(three_views: Path, tmp_path: Path, capsys,
+                                                            one_torch_thread) -> None:
+    out = tmp_path / "out"
+    code = reconstruct.main(["--images", str(three_views), "--exhaustive", "--calib", str(PAR), "--out", str(out),
+                             "--no-progress", "--num-threads", "1", "--num-features", "1000"])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["registered"] == 3 and summary["images"] == 3 and summary["points"] > 20
+    assert summary["verified_pairs"] >= 2 and summary["pairs"] == 3
+    assert "registered images      3 of 3" in capsys.readouterr().out
+    counts = ColmapDatabase.counts(out / "database.db")
+    assert counts["images"] == counts["cameras"] == 3 and counts["matched_pairs"] == 3
+    assert counts["verified_pairs"] == summary["verified_pairs"]
+    model = pycolmap.Reconstruction(str(out / "sparse"))
+    assert model.num_reg_images() == 3
+    for camera in model.cameras.values():  # --calib: the true intrinsics, held fixed (+0.5: COLMAP's pixel centres)
+        assert camera.params[0] == pytest.approx(1520.4) and camera.params[2] == pytest.approx(302.82)
+
+    assert evaluate_reconstruction.main([str(out / "sparse"), "--gt", str(PAR), "--json", str(tmp_path / "e.json")]) == 0
+    scores = json.loads((tmp_path / "e.json").read_text())["model"]
+    assert scores["registered"] == 3 and scores["images"] == 16 and scores["pairs"] == 120
+    assert scores["median_rotation_error_deg"] < 2.0 and scores["median_centre_error"] < 0.05
+    assert 0 < scores["AUC@20"] <= 3 / 120  # 3 of the 120 true pairs can be right at most
+    assert "3 / 16" in capsys.readouterr().out
+
+
+def test_an_existing_database_is_refused_without_overwrite(three_views: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "database.db").write_bytes(b"old")
+    with pytest.raises(SystemExit, match="--overwrite"):
+        reconstruct.main(["--images", str(three_views), "--exhaustive", "--out", str(out), "--no-progress"])
+    assert (out / "database.db").read_bytes() == b"old"
+
+
+def test_usage_errors_name_the_problem(three_views: Path, tmp_path: Path) -> None:
+    with pytest.raises(SystemExit, match="no folder"):
+        reconstruct.main(["--images", str(tmp_path / "missing"), "--exhaustive", "--out", str(tmp_path / "o")])
+    lonely = tmp_path / "lonely"
+    lonely.mkdir()
+    shutil.copy(TEMPLE / temple_image(1), lonely)
+    with pytest.raises(SystemExit, match="at least two"):
+        reconstruct.main(["--images", str(lonely), "--exhaustive", "--out", str(tmp_path / "o")])
+    with pytest.raises(SystemExit, match="lists no camera"):
+        bad = tmp_path / "bad_par.txt"
+        bad.write_text("1\nother.jpg 1 0 0 0 1 0 0 0 1 1 0 0 0 1 0 0 0 1 0 0 0\n")
+        reconstruct.main(["--images", str(three_views), "--exhaustive", "--calib", str(bad), "--out",
+                          str(tmp_path / "o"), "--no-progress"])
+    with pytest.raises(SystemExit, match="no model folder"):
+        evaluate_reconstruction.main([str(tmp_path / "nothing"), "--gt", str(PAR)])
+    model = tmp_path / "model"
+    model.mkdir()
+    with pytest.raises(SystemExit, match="--images"):
+        evaluate_reconstruction.main([str(model), "--gt", str(PAR), "--baseline", "colmap"])
+    with pytest.raises(SystemExit, match="--gt: no file"):
+        evaluate_reconstruction.main([str(model), "--gt", str(tmp_path / "none.txt")])
