@@ -46,12 +46,59 @@ def _images_only(folder: Path, work: Path) -> Path:
     return out
 
 
+def plot_centres(models: dict, truth: dict, path: Path, title: str) -> None:
+    """Camera centres seen from above (the true centres' two main axes): true, and each model's aligned on them by
+    the similarity of kornia_fn.sfm.evaluation; unregistered images marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+
+    from kornia_fn.sfm.evaluation import align_similarity, camera_centre, reconstruction_cameras
+
+    names = sorted(truth)
+    true = torch.stack([camera_centre(truth[name]) for name in names])
+    mean = true.mean(0)
+    axes = torch.linalg.svd(true - mean, full_matrices=False)[2][:2]  # the top view: drop the smallest axis
+    flat = lambda x: ((x - mean) @ axes.T).numpy()
+    figure, panels = plt.subplots(1, len(models), figsize=(4.2 * len(models), 4.2), squeeze=False)
+    for panel, (label, model) in zip(panels[0], models.items()):
+        t = flat(true)
+        panel.scatter(t[:, 0], t[:, 1], s=40, facecolors="none", edgecolors="k", label="true")
+        estimated = {}
+        if model is not None:
+            from kornia_fn.tools.evaluate_reconstruction import _by_truth_name
+
+            estimated = _by_truth_name(reconstruction_cameras(model), truth)
+        registered = [name for name in names if name in estimated]
+        if len(registered) >= 3:
+            est = torch.stack([camera_centre(estimated[name]) for name in registered])
+            gt = torch.stack([camera_centre(truth[name]) for name in registered])
+            s, R, tr = align_similarity(est, gt)
+            e = flat(s * est @ R.T + tr)
+            panel.scatter(e[:, 0], e[:, 1], marker="+", s=60, c="tab:blue", label="estimated")
+        missing = [i for i, name in enumerate(names) if name not in registered]
+        if missing:
+            panel.scatter(t[missing, 0], t[missing, 1], marker="x", s=60, c="tab:red", label="unregistered")
+        panel.set_title(f"{label}: {len(registered)} of {len(names)}")
+        panel.set_aspect("equal")
+        panel.set_xticks([])
+        panel.set_yticks([])
+    panels[0][0].legend(loc="best", fontsize=8)
+    figure.suptitle(title)
+    figure.tight_layout()
+    figure.savefig(path, dpi=90)
+    plt.close(figure)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, required=True)
     parser.add_argument("--scenes", nargs="+", choices=tuple(SCENES), default=list(SCENES))
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--plots", type=Path, help="write the camera-centre pictures here (SCENE_centres.png)")
     args = parser.parse_args(argv)
     results = {}
     for scene in args.scenes:
@@ -80,6 +127,13 @@ def main(argv=None) -> int:
         rows["colmap"] = dict(_score(model, truth), seconds=seconds,
                               points=model.num_points3D() if model else 0)
         results[scene] = rows
+        if args.plots:
+            import pycolmap
+
+            models = {name: (pycolmap.Reconstruction(str(path)) if (path / "images.bin").exists() else None)
+                      for name, path in (("fn", work / "fn" / "sparse"), ("colmap-verify", work / "colmap" / "sparse"),
+                                         ("colmap", work / "colmap-own" / "sparse"))}
+            plot_centres(models, truth, args.plots / f"{scene}_centres.png", f"{scene}: camera centres from above")
         print(f"\n{scene} ({len(truth)} images)\n{format_table(rows)}")
         for name, row in rows.items():
             print(f"  {name}: seconds {row['seconds']}" + (f", verified pairs {row['verified_pairs']}"

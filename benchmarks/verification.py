@@ -8,10 +8,12 @@ Validation (where the rule is chosen):
   another one (SIFT is not mirror-invariant, so its matches are those of two different scenes).
 Test (report only, never tuned on): the temple's 120 pairs, related = overlapping ground-truth views.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py [--weights any] [--synthetic 100]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py [--weights any] [--rows ROWS.json]
+    .venv/bin/python benchmarks/verification.py --from-rows ROWS.json   # the report alone, from saved scores
 
-Prints, per score, the validation scores of related and unrelated pairs, the precision / recall at each candidate
-threshold, and the temple's precision / recall at the default rule, with the pose error of the related pairs.
+Prints, per score, the validation scores of correct and wrong pairs; for the default score, the correct and wrong
+validation pairs kept at each threshold (the default is the middle of the best ones); and the temple's precision /
+recall at the default rule (kornia_fn.sfm.verification.VerificationConfig()).
 """
 
 from __future__ import annotations
@@ -107,26 +109,11 @@ def quantiles(values):
     return f"min {values[0]:.1f} p05 {q(0.05):.1f} median {statistics.median(values):.1f} p95 {q(0.95):.1f} max {values[-1]:.1f}"
 
 
-def precision_recall(positives, negatives, score, threshold, min_inliers=15):
-    take = lambda r: r["valid"] and r[score] >= threshold and r["inliers"] >= min_inliers
-    tp = sum(map(take, positives))
-    fp = sum(map(take, negatives))
-    precision = tp / (tp + fp) if tp + fp else 1.0
-    return precision, tp / max(len(positives), 1), 1 - fp / max(len(negatives), 1)
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--weights", default="any")
-    parser.add_argument("--synthetic", type=int, default=100)
-    parser.add_argument("--max-size", type=int, default=1024)
-    parser.add_argument("--no-temple", action="store_true")
-    parser.add_argument("--rows", type=Path, help="write every pair's scores to this JSON file")
-    args = parser.parse_args(argv)
+def compute(args) -> dict:
+    """Every pair's scores: synthetic related / unrelated, the fountain (and its mirrored pairs), the temple."""
     torch.set_num_threads(1)
     torch.manual_seed(0)
     fn = FNFilter(pretrained=args.weights)
-    begin = time.perf_counter()
     syn_pos, syn_neg = synthetic_scores(fn, args.synthetic)
     cameras = read_colmap_model(FOUNTAIN)
     images = load_scene(FOUNTAIN, cameras, args.max_size, mirror=True)
@@ -135,60 +122,73 @@ def main(argv=None) -> int:
     scaled = {name: cameras[name]._replace(K=images[name].K.double()) for name in names}
     related = overlapping_pairs(scaled, sizes)
     pairs = list(itertools.combinations(names, 2))
-    mirror_pairs = [(a, "mirror:" + b) for a, b in pairs]
-    rows = scene_scores(fn, images, cameras, pairs + mirror_pairs)
-    fountain_pos = [r for r in rows if r["pair"] in related]
-    fountain_neg = [r for r in rows if r["pair"] not in related]
+    rows = scene_scores(fn, images, cameras, pairs + [(a, "mirror:" + b) for a, b in pairs])
     dump = {"synthetic_related": syn_pos, "synthetic_unrelated": syn_neg,
-            "fountain": [dict(r, overlap=r["pair"] in related) for r in rows]}
-    print(f"validation: {len(syn_pos)} synthetic related, {len(syn_neg)} unrelated; fountain {len(fountain_pos)} "
-          f"overlapping, {len(fountain_neg)} not ({len(mirror_pairs)} of them mirrored) "
-          f"[{time.perf_counter() - begin:.0f} s]")
-    positives, negatives = syn_pos + fountain_pos, syn_neg + fountain_neg
-    for score in VERIFICATION_SCORES:
-        print(f"\n{score}:")
-        mirrored = [r for r in fountain_neg if r["pair"][1].startswith("mirror:")]
-        for label, group in (("synthetic related", syn_pos), ("synthetic unrelated", syn_neg),
-                             ("fountain overlapping", fountain_pos),
-                             ("fountain not overlapping", [r for r in fountain_neg if r not in mirrored]),
-                             ("fountain mirrored", mirrored)):
-            print(f"  {label:26s} {quantiles([r[score] for r in group])}")
-        candidates = sorted({r[score] for r in negatives})[-5:] + [r[score] for r in positives]
-        print("  threshold  precision  recall  rejected")
-        grid = {"inlier_weight": [2, 5, 10, 15, 20, 30], "inliers": [15, 30, 50, 75, 100, 150],
-                "inlier_ratio": [0.02, 0.05, 0.1, 0.15, 0.2]}[score]
-        for threshold in grid:
-            p, r, rej = precision_recall(positives, negatives, score, threshold)
-            print(f"  {threshold:9g}  {p:9.3f}  {r:6.3f}  {rej:8.3f}")
-    for r in sorted([r for r in rows if "error" in r], key=lambda r: r["inlier_weight"]):
-        print(f"  fountain {r['pair'][0]} {r['pair'][1]} overlap={r['pair'] in related!s:5} "
-              f"inlier_weight={r['inlier_weight']:.1f} inliers={r['inliers']:.0f} error={r['error']:.1f}")
-    if args.no_temple:
-        if args.rows:
-            args.rows.write_text(json.dumps(dump, indent=0))
-        return 0
-    config = VerificationConfig()
+            "fountain": [dict(r, overlap=tuple(r["pair"]) in related) for r in rows]}
     cameras = read_middlebury_par(TEMPLE / "templeSR_par.txt")
     images = load_scene(TEMPLE, cameras, args.max_size)
     names = sorted(cameras)
-    sizes = {name: images[name].size for name in names}
-    related = overlapping_pairs(cameras, sizes)
+    related = overlapping_pairs(cameras, {name: images[name].size for name in names})
     rows = scene_scores(fn, images, cameras, list(itertools.combinations(names, 2)))
-    kept = [r for r in rows if decide({k: torch.tensor([r[k]]) for k in VERIFICATION_SCORES}, torch.tensor([r["valid"]]),
-                                      config)[0].item()]
-    tp = sum(r["pair"] in related for r in kept)
-    fp = len(kept) - tp
-    good = [r for r in rows if r["pair"] in related and r["error"] < 5]
-    print(f"\ntemple (test, default rule {config}): {len(related)} overlapping pairs of {len(rows)}; kept {len(kept)}: "
-          f"precision {tp / max(len(kept), 1):.3f}, recall {tp / len(related):.3f}, non-overlapping rejected "
-          f"{1 - fp / (len(rows) - len(related)):.3f}; overlapping pairs with pose error < 5 deg kept "
-          f"{sum(r in kept for r in good)} of {len(good)}")
-    dump["temple"] = [dict(r, overlap=r["pair"] in related) for r in rows]
-    if args.rows:
-        args.rows.write_text(json.dumps(dump, indent=0))
-    for r in sorted(rows, key=lambda r: -r[config.score]):
-        print(f"  {r['pair'][0]} {r['pair'][1]} overlap={r['pair'] in related!s:5} kept={r in kept!s:5} "
-              f"{config.score}={r[config.score]:.1f} inliers={r['inliers']:.0f} error={r['error']:.1f}")
+    dump["temple"] = [dict(r, overlap=tuple(r["pair"]) in related) for r in rows]
+    return dump
+
+
+def kept(row, config) -> bool:
+    return bool(decide({k: torch.tensor([row[k]]) for k in VERIFICATION_SCORES}, torch.tensor([row["valid"]]),
+                       config)[0])
+
+
+def report(dump: dict, config: VerificationConfig) -> None:
+    syn_pos, syn_neg, fountain = dump["synthetic_related"], dump["synthetic_unrelated"], dump["fountain"]
+    mirrored = [r for r in fountain if r["pair"][1].startswith("mirror:")]
+    real = [r for r in fountain if r not in mirrored]
+    print(f"validation: {len(syn_pos)} synthetic related, {len(syn_neg)} unrelated; fountain {len(real)} pairs "
+          f"({sum(r['overlap'] for r in real)} overlapping), {len(mirrored)} mirrored")
+    for score in VERIFICATION_SCORES:
+        print(f"\n{score}:")
+        for label, group in (("synthetic related", syn_pos), ("synthetic unrelated", syn_neg),
+                             ("fountain, pose error < 5 deg", [r for r in real if r["error"] < 5]),
+                             ("fountain, pose error >= 10 deg", [r for r in real if r["error"] >= 10]),
+                             ("fountain mirrored", mirrored)):
+            print(f"  {label:30s} {quantiles([r[score] for r in group])}")
+    # The choice: correct pairs kept less wrong pairs kept, on validation only.
+    good = syn_pos + [r for r in real if r["error"] < 5]
+    bad = syn_neg + [r for r in real if r["error"] >= 10]
+    print(f"\n{config.score} threshold: correct pairs kept (of {len(good)}), wrong pairs kept (of {len(bad)}), net")
+    for threshold in (20, 25, 30, 35, 40, 45, 50, 55, 60):
+        rule = VerificationConfig(config.score, threshold, config.min_inliers)
+        g, b = sum(kept(r, rule) for r in good), sum(kept(r, rule) for r in bad)
+        print(f"  {threshold:4g}  {g:4d}  {b:4d}  {g - b:4d}")
+    temple = dump["temple"]
+    overlapping = [r for r in temple if r["overlap"]]
+    chosen = [r for r in temple if kept(r, config)]
+    tp = sum(r["overlap"] for r in chosen)
+    correct = [r for r in overlapping if r["error"] < 5]
+    print(f"\ntemple (test, {config}): {len(overlapping)} overlapping pairs of {len(temple)}; verified "
+          f"{len(chosen)}: precision {tp / max(len(chosen), 1):.3f}, recall {tp / len(overlapping):.3f}; "
+          f"non-overlapping rejected {1 - (len(chosen) - tp) / (len(temple) - len(overlapping)):.3f}; overlapping "
+          f"pairs with pose error < 5 deg verified: {sum(kept(r, config) for r in correct)} of {len(correct)}; "
+          f"verified pairs with pose error >= 5 deg: {sum(r['error'] >= 5 for r in chosen)}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--weights", default="any")
+    parser.add_argument("--synthetic", type=int, default=100)
+    parser.add_argument("--max-size", type=int, default=1024)
+    parser.add_argument("--rows", type=Path, help="write every pair's scores to this JSON file")
+    parser.add_argument("--from-rows", type=Path, help="report the scores of an earlier --rows file, computing nothing")
+    args = parser.parse_args(argv)
+    if args.from_rows:
+        dump = json.loads(args.from_rows.read_text())
+    else:
+        begin = time.perf_counter()
+        dump = compute(args)
+        print(f"[{time.perf_counter() - begin:.0f} s]")
+        if args.rows:
+            args.rows.write_text(json.dumps(dump, indent=0))
+    report(dump, VerificationConfig())
     return 0
 
 
