@@ -29,11 +29,14 @@ from kornia_fn.errors import InputError
 from kornia_fn.io import CameraPose, relative_pose
 from kornia_fn.metrics import FAILURE_ERROR, pose_auc, pose_error, rotation_error
 
-__all__ = ["DEFAULT_OVERLAP_ANGLE_DEG", "align_similarity", "camera_centre", "evaluate_reconstruction",
+__all__ = ["DEFAULT_OVERLAP_ANGLE_DEG", "ZERO_BASELINE", "align_similarity", "camera_centre", "evaluate_reconstruction",
            "overlapping_pairs", "reconstruction_cameras", "scene_centre"]
 
 #: :func:`overlapping_pairs`: two views overlap when their optical axes are at most this many degrees apart.
 DEFAULT_OVERLAP_ANGLE_DEG = 60.0
+#: Two true centres closer than this times the scene's extent are one (the temple's views 1 and 11): the pair's
+#: relative pose is a rotation, scored by its rotation error alone (a translation direction is undefined).
+ZERO_BASELINE = 1e-9
 
 
 def camera_centre(camera: CameraPose) -> torch.Tensor:
@@ -208,7 +211,8 @@ def evaluate_reconstruction(
         ``extent``, the largest distance between two true centres) by image, their medians ``median_rotation_error_deg`` and ``median_centre_error`` (None
         with fewer than 3 registered images, where no similarity is determined); ``AUC@k`` of the relative-pose
         errors (:func:`kornia_fn.metrics.pose_error`) over all ``images * (images - 1) / 2`` true pairs, a pair
-        with an unregistered image failing at :data:`kornia_fn.metrics.FAILURE_ERROR`; ``pairs``.
+        with an unregistered image failing at :data:`kornia_fn.metrics.FAILURE_ERROR` (a true pair of one centre,
+        :data:`ZERO_BASELINE`, scored by its rotation error); ``pairs``.
 
     Example:
         >>> truth = {f"{i}": CameraPose(torch.eye(3), *_look_at(torch.tensor([5 * math.cos(a), 1.0 * i,
@@ -244,9 +248,12 @@ def evaluate_reconstruction(
             R, t = relative_pose(a.R.to(torch.float64), a.t.to(torch.float64), b.R.to(torch.float64),
                                  b.t.to(torch.float64))
             a, b = truth[name0], truth[name1]
-            R_gt, t_gt = relative_pose(a.R, a.t, b.R, b.t)
-            errors.append(float(pose_error(R[None], t[None], R_gt[None].to(torch.float64),
-                                           t_gt[None].to(torch.float64))[0]))
+            R_gt, t_gt = relative_pose(a.R.to(torch.float64), a.t.to(torch.float64), b.R.to(torch.float64),
+                                       b.t.to(torch.float64))
+            if float(t_gt.norm()) <= ZERO_BASELINE * max(extent, 1e-300):  # one centre: a rotation, no direction
+                errors.append(float(rotation_error(R[None], R_gt[None])[0]))
+            else:
+                errors.append(float(pose_error(R[None], t[None], R_gt[None], t_gt[None])[0]))
         else:
             errors.append(FAILURE_ERROR)
     return {
