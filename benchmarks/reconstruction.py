@@ -8,7 +8,8 @@ For each scene (the temple's 16 views, the fountain's 11), on the same images wi
 Each is scored by ``kornia-fn evaluate-reconstruction``'s numbers: registered images, median rotation error,
 median centre error (% of the extent), relative-pose AUC@5/10/20 over all true pairs; and the seconds.
 
-    .venv/bin/python benchmarks/reconstruction.py --work /tmp/recon [--scenes temple fountain] [--threads 2]
+    .venv/bin/python benchmarks/reconstruction.py --work /tmp/recon --json /tmp/recon/results.json [--plots DIR]
+    .venv/bin/python benchmarks/reconstruction.py --work /tmp/recon --json /tmp/recon/results.json --score-only
 
 One run of each (the machine is shared); the table goes to stdout and to ``--json``.
 """
@@ -92,6 +93,37 @@ def plot_centres(models: dict, truth: dict, path: Path, title: str) -> None:
     plt.close(figure)
 
 
+MODELS = (("fn", "fn"), ("colmap-verify", "colmap"), ("colmap", "colmap-own"))
+
+
+def _models(work: Path) -> dict:
+    import pycolmap
+
+    return {name: (pycolmap.Reconstruction(str(work / folder / "sparse"))
+                   if (work / folder / "sparse" / "images.bin").exists() else None) for name, folder in MODELS}
+
+
+def _rescore(work: Path, truth: dict, old: dict) -> dict:
+    rows = {}
+    for name, model in _models(work).items():
+        keep = {k: old[name][k] for k in ("seconds", "verified_pairs", "points") if k in old.get(name, {})}
+        rows[name] = dict(_score(model, truth), **keep)
+    return rows
+
+
+def _plot(work: Path, truth: dict, folder: Path, scene: str) -> None:
+    plot_centres(_models(work), truth, folder / f"{scene}_centres.png", f"{scene}: camera centres from above")
+
+
+def _print(scene: str, truth: dict, rows: dict) -> None:
+    print(f"\n{scene} ({len(truth)} images)\n{format_table(rows)}")
+    for name, row in rows.items():
+        seconds = ", ".join(f"{k} {v:.1f}" for k, v in row.get("seconds", {}).items())
+        print(f"  {name}: seconds {seconds}" + (f"; verified pairs {row['verified_pairs']}" if "verified_pairs" in row
+                                               else "") + f"; points {row.get('points')}")
+    sys.stdout.flush()
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, required=True)
@@ -99,6 +131,8 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plots", type=Path, help="write the camera-centre pictures here (SCENE_centres.png)")
+    parser.add_argument("--score-only", action="store_true",
+                        help="score the models an earlier run left in --work again (times from its --json)")
     args = parser.parse_args(argv)
     results = {}
     for scene in args.scenes:
@@ -106,6 +140,13 @@ def main(argv=None) -> int:
         truth = read_colmap_model(calib) if calib.is_dir() else read_middlebury_par(calib)
         work = args.work / scene
         images = _images_only(folder, work)
+        if args.score_only:
+            rows = _rescore(work, truth, json.loads(args.json.read_text())[scene] if args.json.exists() else {})
+            results[scene] = rows
+            _print(scene, truth, rows)
+            if args.plots:
+                _plot(work, truth, args.plots, scene)
+            continue
         rows = {}
         for verifier in ("fn", "colmap"):
             out = work / verifier
@@ -128,18 +169,9 @@ def main(argv=None) -> int:
                               points=model.num_points3D() if model else 0)
         results[scene] = rows
         if args.plots:
-            import pycolmap
-
-            models = {name: (pycolmap.Reconstruction(str(path)) if (path / "images.bin").exists() else None)
-                      for name, path in (("fn", work / "fn" / "sparse"), ("colmap-verify", work / "colmap" / "sparse"),
-                                         ("colmap", work / "colmap-own" / "sparse"))}
-            plot_centres(models, truth, args.plots / f"{scene}_centres.png", f"{scene}: camera centres from above")
-        print(f"\n{scene} ({len(truth)} images)\n{format_table(rows)}")
-        for name, row in rows.items():
-            print(f"  {name}: seconds {row['seconds']}" + (f", verified pairs {row['verified_pairs']}"
-                                                        if "verified_pairs" in row else "") + f", points {row['points']}")
-        sys.stdout.flush()
-    if args.json:
+            _plot(work, truth, args.plots, scene)
+        _print(scene, truth, rows)
+    if args.json and not args.score_only:
         args.json.write_text(json.dumps(results, indent=1) + "\n")
     return 0
 
