@@ -112,7 +112,7 @@ def _rescore(work: Path, truth: dict, old: dict) -> dict:
 
 
 def _plot(work: Path, truth: dict, folder: Path, scene: str) -> None:
-    plot_centres(_models(work), truth, folder / f"{scene}_centres.png", f"{scene}: camera centres from above")
+    plot_centres(_models(work), truth, folder / f"sfm_{scene}_centres.png", f"{scene}: camera centres from above")
 
 
 def _print(scene: str, truth: dict, rows: dict) -> None:
@@ -130,7 +130,7 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", nargs="+", choices=tuple(SCENES), default=list(SCENES))
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path)
-    parser.add_argument("--plots", type=Path, help="write the camera-centre pictures here (SCENE_centres.png)")
+    parser.add_argument("--plots", type=Path, help="write the camera-centre pictures here (sfm_SCENE_centres.png)")
     parser.add_argument("--score-only", action="store_true",
                         help="score the models an earlier run left in --work again (times from its --json)")
     args = parser.parse_args(argv)

@@ -91,12 +91,13 @@ def format_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
         fn           3 / 4            0.250                    0.40   30.0    40.0    45.0
     """
     columns = ("registered", "rot. err. (deg)", "centre err. (% extent)", "AUC@5", "AUC@10", "AUC@20")
-    lines = ["model   " + "  ".join(columns)]
+    width = max([7, *map(len, rows)]) + 1
+    lines = ["model".ljust(width) + "  ".join(columns)]
     for name, r in rows.items():
         rot, centre = r["median_rotation_error_deg"], r["median_centre_error"]
         cells = (f"{r['registered']} / {r['images']}", "-" if rot is None else f"{rot:.3f}",
                  "-" if centre is None else f"{100 * centre:.2f}", *(f"{100 * r[f'AUC@{k}']:.1f}" for k in (5, 10, 20)))
-        lines.append(f"{name:<8}" + "  ".join(cell.rjust(len(column)) for cell, column in zip(cells, columns)))
+        lines.append(name.ljust(width) + "  ".join(cell.rjust(len(column)) for cell, column in zip(cells, columns)))
     return "\n".join(lines)
 
 
