@@ -34,11 +34,18 @@ from .geometry import (
     pose_from_essential,
 )
 from .model import FNNet, logits_to_weights
-from .pretrained import load_checkpoint
+from .pretrained import DEFAULT_WEIGHTS, load_checkpoint
 from .intrinsics import extent_intrinsics, image_size_intrinsics, mean_focal
-from .ransac import FundamentalRansacConfig, GuidedRansacConfig, fundamental_from_normalized
+from .ransac import (
+    MIN_POINTS,
+    FundamentalRansacConfig,
+    GuidedRansacConfig,
+    fundamental_from_normalized,
+    poselib_available,
+    relative_pose_from_pixels,
+)
 
-__all__ = ["FNFilter", "FilterBatch", "MODES", "PairLayout", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INFO_NAMES", "fn_filter", "prepare_batch"]
+__all__ = ["FNFilter", "FilterBatch", "MODES", "PairLayout", "ROBUST_STEPS", "SIDE_INFO", "SIDE_INPUT_WEIGHTS", "SIDE_INFO_NAMES", "fn_filter", "prepare_batch"]
 
 #: What FNFilter estimates: ``"essential"`` (E, F, R, t; needs K0, K1), ``"fundamental"`` (F in pixels only, no
 #: intrinsics), or ``"auto"``: essential when the input has K0 and K1, fundamental when it has neither.
@@ -69,7 +76,11 @@ Pretrained = Union[bool, str, Path]
 Robust = Union[str, None, GuidedRansacConfig]
 
 #: The robust steps FNFilter can end with, by name (``robust=None``: the network's own weighted eight-point).
-ROBUST_STEPS = ("auto", "guided", None)
+ROBUST_STEPS = ("auto", "guided", "poselib", None)
+
+#: ``FNFilter(pretrained=True)`` holds both shipped networks: these weights for an input dict that carries all of
+#: their side inputs (SIFT's ``ratio`` and ``mutual``), :data:`~kornia_fn.pretrained.DEFAULT_WEIGHTS` otherwise.
+SIDE_INPUT_WEIGHTS = "sift"
 
 #: The outputs with one value per correspondence; the others have one per pair.
 _PER_MATCH = ("logits", "weights", "inliers", "network_inliers")
@@ -84,18 +95,35 @@ _MODE_MATRICES = {
 _CHECKED_MATRICES = ("E", "F")
 
 
-def _resolve_robust(robust: Robust, pretrained: Pretrained) -> Optional[GuidedRansacConfig]:
-    """``"auto"``: the guided RANSAC for pretrained weights, the differentiable eight-point otherwise."""
-    if isinstance(robust, GuidedRansacConfig) or robust is None:
-        return robust
-    if robust == "auto":
-        return GuidedRansacConfig() if pretrained is not False else None
-    if robust == "guided":
-        return GuidedRansacConfig()
+def _weights_name(pretrained: Pretrained) -> Optional[str]:
+    """``"any"`` / ``"sift"`` for shipped weights, the path of a checkpoint, None for random weights."""
+    return None if pretrained is False else str(pretrained)
+
+
+def _resolve_robust(robust: Robust, pretrained: Pretrained) -> tuple[Optional[GuidedRansacConfig], Optional[str]]:
+    """The guided step's settings (also the threshold of PoseLib's and the F mode's step) and the rule: ``"auto"``,
+    ``"guided"``, ``"poselib"`` or None. ``"auto"`` without pretrained weights is the differentiable eight-point."""
+    if isinstance(robust, GuidedRansacConfig):
+        return robust, "guided"
+    if robust is None or (robust == "auto" and pretrained is False):
+        return None, None
+    if robust == "poselib" and not poselib_available():
+        raise ImportError("FNFilter(robust='poselib') needs the `poselib` package (pip install poselib==2.0.5); "
+                          "robust='guided' needs nothing more.")
+    if robust in ("auto", "guided", "poselib"):
+        return GuidedRansacConfig(), robust
     raise InputError(
         f"FNFilter: unknown robust={robust!r}; choose from {list(ROBUST_STEPS)} or pass a "
         "kornia_fn.ransac.GuidedRansacConfig."
     )
+
+
+def _robust_step(rule: Optional[str], device: torch.device) -> Optional[str]:
+    """The step that runs for ``rule`` on ``device``: ``"auto"`` is PoseLib on its LO-RANSAC's home, the CPU, when
+    it imports, and the guided step elsewhere (CUDA) or without it."""
+    if rule == "auto":
+        return "poselib" if device.type == "cpu" and poselib_available() else "guided"
+    return rule
 
 
 class PairLayout(NamedTuple):
@@ -422,23 +450,31 @@ class FNFilter(nn.Module):
     r"""Learned outlier rejection and relative pose for Kornia matches, differentiable end to end.
 
     Args:
-        pretrained: ``False`` for random weights; ``True`` (same as ``"any"``) or the name of weights shipped in
-            the package (:data:`kornia_fn.pretrained.PRETRAINED_WEIGHTS`: ``"any"`` takes coordinates only and
-            suits every matcher, ``"sift"`` also takes SIFT's ``ratio`` and ``mutual``); or the path of a
-            checkpoint saved by :func:`kornia_fn.pretrained.save_checkpoint` or ``kornia-fn export``. A checkpoint
-            also sets the network's configuration and side inputs, and the filter comes back in eval mode.
+        pretrained: ``False`` for random weights; the name of weights shipped in the package
+            (:data:`kornia_fn.pretrained.PRETRAINED_WEIGHTS`: ``"any"`` takes coordinates only and suits every
+            matcher, ``"sift"`` also takes SIFT's ``ratio`` and ``mutual``); ``True``: both, chosen per call, the
+            ``"sift"`` weights (:data:`SIDE_INPUT_WEIGHTS`) for an input dict that carries ``ratio`` and ``mutual``
+            (:func:`~kornia_fn.matching.sift_matches`' output), ``"any"`` otherwise (:attr:`last_weights` says
+            which ran); or the path of a checkpoint saved by :func:`kornia_fn.pretrained.save_checkpoint` or
+            ``kornia-fn export``. A checkpoint also sets the network's configuration and side inputs, and the
+            filter comes back in eval mode.
         side_info: which side inputs the network takes, a sub-sequence of :data:`SIDE_INFO_NAMES`. Ignored when a
             checkpoint says otherwise.
         logit_threshold: a correspondence is an inlier when its final-stage logit exceeds this (0 is OANet's
             rule, i.e. weight > 0).
         model: an :class:`~kornia_fn.model.FNNet` to wrap instead of building one.
-        robust: the step that turns the network's weights into the pose. ``"guided"`` (or a
-            :class:`~kornia_fn.ransac.GuidedRansacConfig`): :func:`~kornia_fn.ransac.guided_ransac`, minimal samples
-            drawn in proportion to the weights, five-point, MSAC with a threshold of 1 px over the mean focal
-            length, local optimization, a final Levenberg-Marquardt refinement of the pose; batched in torch, on
-            the network's device, not differentiable. ``None``: the network's own differentiable weighted
-            eight-point (training, fine-tuning). ``"auto"`` (default): guided
-            for pretrained weights, ``None`` otherwise.
+        robust: the step that turns the network's weights into the pose. ``"poselib"``: PoseLib's LO-RANSAC
+            (:func:`~kornia_fn.ransac.relative_pose_from_pixels`, 1 px, the ``"strong"`` protocol's settings) on the
+            network's inliers (on every match of a pair with fewer than five), pair by pair on the CPU.
+            ``"guided"`` (or a :class:`~kornia_fn.ransac.GuidedRansacConfig`): :func:`~kornia_fn.ransac.guided_ransac`,
+            minimal samples drawn in proportion to the weights, five-point, MSAC with a threshold of 1 px over the
+            mean focal length, local optimization, a final Levenberg-Marquardt refinement of the pose; batched in
+            torch, on the network's device, not differentiable. ``None``: the network's own differentiable weighted
+            eight-point (training, fine-tuning). ``"auto"`` (default) for pretrained weights: ``"poselib"`` for
+            input on the CPU when PoseLib imports (better on real images, docs/results.md), ``"guided"`` on CUDA or
+            without PoseLib; ``None`` for random weights. The output's ``"robust"`` (and :attr:`last_robust`) says
+            which step ran: ``"poselib"``, ``"guided"`` or ``"none"``. The fundamental mode always runs the guided
+            step (or none).
         mode: what to estimate, one of :data:`MODES`. ``"essential"``: ``E``, ``F``, ``R``, ``t`` from the
             intrinsics ``K0``, ``K1`` (an input without them is an error). ``"fundamental"``: uncalibrated images,
             only ``F`` in pixels (:mod:`kornia_fn.ransac.fundamental`; ``K0``, ``K1`` are ignored if given). ``"auto"``
@@ -458,7 +494,8 @@ class FNFilter(nn.Module):
         ``valid`` is False for a pair with fewer than 8 correspondences (not run: weights 0, inliers False), a
         pair whose outputs are not finite, or one whose inliers are degenerate for the eight-point (identical or
         collinear points); its ``E``, ``F``, ``R``, ``t`` are NaN. Unbatched input gives unbatched output, in
-        the keypoints' dtype. ``mode`` (a string) says which mode ran: ``"essential"`` or ``"fundamental"``.
+        the keypoints' dtype. ``mode`` (a string) says which mode ran: ``"essential"`` or ``"fundamental"``;
+        ``robust`` (a string) which robust step.
 
         In the **fundamental mode** the output has no ``E``, ``R`` and ``t`` (the keys are absent: without
         intrinsics there is no pose). The keypoints are normalized by pseudo-intrinsics from the image sizes
@@ -498,10 +535,13 @@ class FNFilter(nn.Module):
         super().__init__()
         self.mode = _checked_mode(mode)
         side_info = tuple(side_info)
+        side_model, side_model_info = None, ()
         if pretrained is not False:
             if model is not None or model_kwargs:
                 raise InputError("FNFilter: pass either pretrained weights or a model / model arguments, not both.")
-            model, side_info = load_checkpoint(pretrained)
+            model, side_info = load_checkpoint(DEFAULT_WEIGHTS if pretrained is True else pretrained)
+            if pretrained is True:
+                side_model, side_model_info = load_checkpoint(SIDE_INPUT_WEIGHTS)
         elif model is None:
             check_network_config(model_kwargs, "FNFilter")
             model = FNNet(side_channels=len(side_info), **model_kwargs)
@@ -521,18 +561,38 @@ class FNFilter(nn.Module):
                              f"{logit_threshold!r}.")
         self.model = model
         self.side_info = side_info
+        #: ``pretrained=True`` only: the network of :data:`SIDE_INPUT_WEIGHTS`, run for inputs with its side inputs.
+        self.side_model = side_model
+        self.side_model_info = side_model_info
+        self.weights_name = _weights_name(DEFAULT_WEIGHTS if pretrained is True else pretrained)
         self.logit_threshold = float(logit_threshold)
-        self.robust = _resolve_robust(robust, pretrained)
+        self.robust, self.robust_rule = _resolve_robust(robust, pretrained)
+        #: What the last call ran: the weights' name (``"any"``, ``"sift"``, a checkpoint path, None for random
+        #: weights) and the robust step (``"poselib"``, ``"guided"``, None), also the output's ``"robust"``.
+        self.last_weights: Optional[str] = None
+        self.last_robust: Optional[str] = None
         if pretrained is not False:
             self.eval()
 
     def forward(self, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Filter the matches of ``data``; see the class docstring for its keys and the outputs."""
-        batch = prepare_batch(data, self.side_info, self.mode)
-        out = self._filter(batch)
-        return {**_to_caller_layout(out, batch.layout), "mode": batch.mode}
+        name, model, side_info = self._choose_network(data)
+        batch = prepare_batch(data, side_info, self.mode)
+        step = self.robust_rule and ("guided" if batch.mode == "fundamental"
+                                     else _robust_step(self.robust_rule, batch.keypoints0.device))
+        out = self._filter(batch, model, step)
+        self.last_weights, self.last_robust = name, step
+        return {**_to_caller_layout(out, batch.layout), "mode": batch.mode, "robust": step or "none"}
 
-    def _filter(self, batch: FilterBatch) -> dict[str, torch.Tensor]:
+    def _choose_network(self, data: Mapping[str, Any]) -> tuple[Optional[str], FNNet, tuple[str, ...]]:
+        """The weights' name, network and side inputs for ``data``: :attr:`side_model` when it is held and
+        ``data`` carries every one of its side inputs, else :attr:`model`."""
+        if self.side_model is not None and isinstance(data, Mapping) \
+                and all(name in data for name in self.side_model_info):
+            return SIDE_INPUT_WEIGHTS, self.side_model, self.side_model_info
+        return self.weights_name, self.model, self.side_info
+
+    def _filter(self, batch: FilterBatch, model: FNNet, step: Optional[str]) -> dict[str, torch.Tensor]:
         """Network and robust step on a padded batch; pairs with too few matches are left out and marked invalid."""
         num_pairs, n = batch.mask.shape
         dtype, device = batch.keypoints0.dtype, batch.keypoints0.device
@@ -541,15 +601,15 @@ class FNFilter(nn.Module):
         matrices = {key: torch.full((num_pairs,) + shape, float("nan"), dtype=dtype, device=device)
                     for key, shape in _MODE_MATRICES[batch.mode].items()}
         robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
-        net = self._network(batch, (batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES).nonzero()[:, 0])
+        net = self._network(batch, (batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES).nonzero()[:, 0], model)
         if net is not None:
             run, sub_mask = net.run, batch.mask[net.run]
             with torch.autocast(device.type, enabled=False):  # only the network runs under a caller's autocast
                 fit = self._fit_essential if batch.mode == "essential" else self._fit_fundamental
-                fitted, support = fit(batch, net)
+                fitted, support = fit(batch, net, step)
                 checked = tuple(fitted[key] for key in _CHECKED_MATRICES if key in fitted)
                 sub_valid = self._is_sound(net.logits, checked, net.x0, net.x1, support, sub_mask)
-            if self.robust is not None:
+            if step is not None:
                 robust_inliers = robust_inliers.index_put((run,), support)
             valid = valid.index_put((run,), sub_valid)
             logits = logits.index_put((run,), net.logits)
@@ -561,11 +621,11 @@ class FNFilter(nn.Module):
         logits = torch.where(real, logits, torch.zeros_like(logits))
         weights = logits_to_weights(logits)
         network_inliers = (logits > self.logit_threshold) & real
-        inliers = network_inliers if self.robust is None else robust_inliers & real
+        inliers = network_inliers if step is None else robust_inliers & real
         out = {key: value.to(batch.out_dtype) for key, value in {"logits": logits, "weights": weights, **matrices}.items()}
         return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
 
-    def _network(self, batch: FilterBatch, run: torch.Tensor) -> Optional[_NetworkResult]:
+    def _network(self, batch: FilterBatch, run: torch.Tensor, model: FNNet) -> Optional[_NetworkResult]:
         """FN-Net on the pairs ``run`` of the batch that the eight-point can solve, or None when there is none.
 
         A pair whose matches are degenerate (identical or collinear points) cannot give a valid fit from any subset
@@ -583,17 +643,18 @@ class FNFilter(nn.Module):
             run, x0, x1, sub_mask = run[solvable], x0[solvable], x1[solvable], sub_mask[solvable]
             if not run.numel():
                 return None
-        net_dtype = next(self.model.parameters()).dtype
+        net_dtype = next(model.parameters()).dtype
         xs = torch.cat([x0, x1], dim=-1).to(net_dtype)
         side = None if batch.side is None else batch.side[run].to(net_dtype)
-        net = self.model(xs, side, None if bool(sub_mask.all()) else sub_mask)
+        net = model(xs, side, None if bool(sub_mask.all()) else sub_mask)
         return _NetworkResult(run, x0, x1, net["logits"][-1].to(dtype), net["E"][-1].to(dtype))
 
-    def _fit_essential(self, batch: FilterBatch, net: _NetworkResult) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    def _fit_essential(self, batch: FilterBatch, net: _NetworkResult,
+                       step: Optional[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """E, F, R, t and the supporting correspondences: the robust step's, or the network's own E."""
         logits, E, x0, x1 = net.logits, net.E, net.x0, net.x1
         mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
-        if self.robust is None:
+        if step is None:
             inliers = (logits > self.logit_threshold) & mask
             # The cheirality vote uses the inliers, or every match of a pair that has none.
             vote = torch.where(inliers.any(dim=1, keepdim=True), inliers, mask)
@@ -601,17 +662,25 @@ class FNFilter(nn.Module):
             R, t, support = R.to(E.dtype), t.to(E.dtype), logits_to_weights(logits) > 0
         else:
             with torch.no_grad():
-                weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
-                fit = self.robust(x0, x1, weights, mask, focal=mean_focal(K0, K1))
+                if step == "poselib":
+                    # the network's inliers, or every match of a pair with fewer than the five-point needs
+                    offered = (logits > self.logit_threshold) & mask
+                    offered = torch.where((offered.sum(dim=1) >= MIN_POINTS)[:, None], offered, mask)
+                    fit = relative_pose_from_pixels(batch.keypoints0[net.run], batch.keypoints1[net.run], K0, K1,
+                                                    "poselib", offered, threshold=self.robust.threshold_px)
+                else:
+                    weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
+                    fit = self.robust(x0, x1, weights, mask, focal=mean_focal(K0, K1))
             E, R, t = fit.E.to(E.dtype), fit.R.to(E.dtype), fit.t.to(E.dtype)
             support = fit.inliers & fit.valid[:, None]
         return {"E": E, "F": fundamental_from_normalized(E, K0, K1), "R": R, "t": t}, support
 
-    def _fit_fundamental(self, batch: FilterBatch, net: _NetworkResult) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """F in pixels and its support, from the robust step or the network's own (differentiable) F."""
+    def _fit_fundamental(self, batch: FilterBatch, net: _NetworkResult,
+                         step: Optional[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """F in pixels and its support, from the guided step or the network's own (differentiable) F."""
         logits, F_normalized = net.logits, net.E
         mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
-        if self.robust is None:
+        if step is None:
             return {"F": fundamental_from_normalized(F_normalized, K0, K1)}, logits_to_weights(logits) > 0
         with torch.no_grad():
             weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)

@@ -1,4 +1,7 @@
-"""FNFilter's robust step: the guided RANSAC on the network's weights, and the plain eight-point beside it."""
+"""FNFilter's robust step: PoseLib on the network's inliers (the CPU default), the guided RANSAC on the network's
+weights, and the plain eight-point beside them."""
+
+import sys
 
 import pytest
 import torch
@@ -6,8 +9,9 @@ from kornia.geometry.epipolar import sampson_epipolar_distance
 
 from kornia_fn import FNFilter, InputError
 from kornia_fn.data.synthetic import make_two_view
+from kornia_fn.filter import _robust_step
 from kornia_fn.metrics import pose_error
-from kornia_fn.ransac import GuidedRansacConfig
+from kornia_fn.ransac import GuidedRansacConfig, relative_pose_from_pixels
 
 TINY = dict(channels=8, clusters=4, depth=2, level2_blocks=1)
 
@@ -18,23 +22,83 @@ def _noisy_pairs(batch: int = 4, n: int = 1000, outliers: float = 0.6, seed: int
     return {**g, "kp1": g["kp1"] + noise}
 
 
+def _data(g: dict) -> dict:
+    return {"keypoints0": g["kp0"], "keypoints1": g["kp1"], "K0": g["K"], "K1": g["K"]}
+
+
 def test_the_robust_step_by_name() -> None:
-    assert isinstance(FNFilter(pretrained="any").robust, GuidedRansacConfig)
-    assert FNFilter(pretrained="any", robust=None).robust is None
+    fn = FNFilter(pretrained="any")
+    assert isinstance(fn.robust, GuidedRansacConfig) and fn.robust_rule == "auto"
+    assert fn.last_robust is None  # nothing ran yet
+    plain = FNFilter(pretrained="any", robust=None)
+    assert plain.robust is None and plain.robust_rule is None
     assert FNFilter(**TINY).robust is None  # an untrained network: the differentiable eight-point
-    assert isinstance(FNFilter(robust="guided", **TINY).robust, GuidedRansacConfig)
+    assert FNFilter(robust="guided", **TINY).robust_rule == "guided"
+    assert FNFilter(robust="poselib", **TINY).robust_rule == "poselib"
     custom = GuidedRansacConfig(threshold_px=2.0, num_hypotheses=16)
-    assert FNFilter(robust=custom, **TINY).robust is custom
-    with pytest.raises(InputError, match=r"unknown robust='opencv'.*'auto', 'guided', None"):
+    assert FNFilter(robust=custom, **TINY).robust is custom and FNFilter(robust=custom, **TINY).robust_rule == "guided"
+    with pytest.raises(InputError, match=r"unknown robust='opencv'.*'auto', 'guided', 'poselib', None"):
         FNFilter(robust="opencv", **TINY)
+
+
+def test_auto_is_poselib_on_cpu_and_guided_on_cuda() -> None:
+    assert _robust_step("auto", torch.device("cpu")) == "poselib"
+    assert _robust_step("auto", torch.device("cuda")) == "guided"
+    assert _robust_step("guided", torch.device("cpu")) == "guided"
+    assert _robust_step(None, torch.device("cpu")) is None
+
+
+def test_default_pose_on_cpu_is_poselib_on_the_network_inliers() -> None:
+    g = _noisy_pairs(batch=2, n=600, outliers=0.6)
+    fn = FNFilter(pretrained="any")
+    with torch.inference_mode():
+        out = fn(_data(g))
+    assert out["robust"] == fn.last_robust == "poselib"
+    assert out["valid"].all()
+    lib = relative_pose_from_pixels(g["kp0"], g["kp1"], g["K"].expand(2, 3, 3), g["K"].expand(2, 3, 3), "poselib",
+                                    out["network_inliers"])
+    assert torch.allclose(out["R"], lib.R, atol=1e-6) and torch.allclose(out["t"], lib.t, atol=1e-6)
+    assert torch.equal(out["inliers"], lib.inliers)
+    assert bool((out["inliers"] <= out["network_inliers"]).all()) and out["inliers"].sum() > 300
+    err = pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double())
+    assert err.max() < 1.0, err
+    # F is E in pixels: the inliers' pixel epipolar residuals under F are small
+    u0 = torch.cat([g["kp0"], torch.ones(2, 600, 1)], dim=-1).double()
+    u1 = torch.cat([g["kp1"], torch.ones(2, 600, 1)], dim=-1).double()
+    d = sampson_epipolar_distance(u0, u1, out["F"].double(), squared=False)
+    assert bool((d[out["inliers"]] < 1.01).all())
+
+
+def test_poselib_offers_every_match_when_the_network_keeps_too_few() -> None:
+    g = _noisy_pairs(batch=1, n=300, outliers=0.1)
+    fn = FNFilter(robust="poselib", logit_threshold=1e9, **TINY).eval()  # no network inlier at all
+    with torch.inference_mode():
+        out = fn(_data(g))
+    assert not out["network_inliers"].any() and out["valid"].all()
+    assert out["inliers"].sum() > 200
+    assert pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double()).max() < 1.0
+
+
+def test_without_poselib_auto_runs_the_guided_step(monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "poselib", None)  # `import poselib` raises ImportError
+    g = _noisy_pairs(batch=1, n=400, outliers=0.5)
+    fn = FNFilter(pretrained="any")
+    with torch.inference_mode():
+        out = fn(_data(g))
+        guided = FNFilter(pretrained="any", robust="guided")(_data(g))
+    assert out["robust"] == fn.last_robust == "guided"
+    assert torch.equal(out["R"], guided["R"]) and torch.equal(out["inliers"], guided["inliers"])
+    with pytest.raises(ImportError, match=r"robust='poselib'.*pip install poselib"):
+        FNFilter(pretrained="any", robust="poselib")
 
 
 def test_guided_pose_of_the_shipped_weights_on_known_geometry() -> None:
     g = _noisy_pairs()
     data = {"keypoints0": g["kp0"], "keypoints1": g["kp1"], "K0": g["K"], "K1": g["K"]}
     with torch.inference_mode():
-        guided = FNFilter(pretrained="any")(data)
+        guided = FNFilter(pretrained="any", robust="guided")(data)
         plain = FNFilter(pretrained="any", robust=None)(data)
+    assert guided["robust"] == "guided" and plain["robust"] == "none"
     err = pose_error(guided["R"].double(), guided["t"].double(), g["R"].double(), g["t"].double())
     err_plain = pose_error(plain["R"].double(), plain["t"].double(), g["R"].double(), g["t"].double())
     assert guided["valid"].all() and err.max() < 1.0, err
@@ -57,12 +121,13 @@ def test_guided_step_with_batch_indexes_and_a_pair_too_small() -> None:
     keep[1, 6:] = False  # pair 1 keeps 6 matches: too few for any fit
     data = {"keypoints0": g["kp0"][keep], "keypoints1": g["kp1"][keep], "K0": g["K"], "K1": g["K"],
             "batch_indexes": keep.nonzero()[:, 0]}
-    with torch.inference_mode():
-        out = FNFilter(pretrained="any")(data)
-    assert out["inliers"].shape == out["network_inliers"].shape == (306,)
-    assert out["valid"].tolist() == [True, False]
-    assert bool(out["R"][1].isnan().all()) and not bool(out["inliers"][300:].any())
-    assert out["inliers"][:300].sum() > 150
+    for robust in ("guided", "poselib"):
+        with torch.inference_mode():
+            out = FNFilter(pretrained="any", robust=robust)(data)
+        assert out["inliers"].shape == out["network_inliers"].shape == (306,)
+        assert out["robust"] == robust and out["valid"].tolist() == [True, False]
+        assert bool(out["R"][1].isnan().all()) and not bool(out["inliers"][300:].any())
+        assert out["inliers"][:300].sum() > 150
 
 
 def test_guided_step_leaves_the_network_differentiable() -> None:

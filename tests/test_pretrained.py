@@ -23,6 +23,27 @@ def test_shipped_weights_load_with_weights_only():
     assert fn.model.config == checkpoint["config"]
 
 
+def test_pretrained_true_runs_the_sift_weights_on_ratio_and_mutual_and_any_otherwise():
+    from kornia_fn.data.synthetic import make_two_view
+
+    g = make_two_view(batch=1, n=300, dtype=torch.float32, seed=5, outliers=0.5)
+    data = {"keypoints0": g["kp0"], "keypoints1": g["kp1"], "K0": g["K"], "K1": g["K"]}
+    sift_data = {**data, "ratio": torch.rand(1, 300, generator=torch.Generator().manual_seed(0)),
+                 "mutual": (torch.arange(300) % 3 > 0).float()[None]}
+    fn = FNFilter(pretrained=True)
+    assert fn.side_info == () and fn.side_model_info == ("ratio", "mutual") and not fn.training
+    with torch.inference_mode():
+        both = {"any": fn(data)["logits"], "any_weights": fn.last_weights}
+        both.update(sift=fn(sift_data)["logits"], sift_weights=fn.last_weights)
+        only_ratio = fn({**data, "ratio": sift_data["ratio"]})["logits"]
+        any_logits = FNFilter(pretrained="any")(sift_data)["logits"]  # an explicit choice ignores the side inputs
+        sift_logits = FNFilter(pretrained="sift")(sift_data)["logits"]
+    assert both["any_weights"] == "any" and both["sift_weights"] == "sift"
+    assert torch.equal(both["any"], any_logits) and torch.equal(both["sift"], sift_logits)
+    assert torch.equal(only_ratio, any_logits)  # both side inputs are needed for the sift weights
+    assert not torch.allclose(both["any"], both["sift"])
+
+
 def test_a_truncated_copy_gives_a_clear_error(tmp_path):
     broken = tmp_path / "broken.pt"
     broken.write_bytes(SIFT_WEIGHTS.read_bytes()[:1000])

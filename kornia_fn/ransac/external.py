@@ -53,6 +53,7 @@ __all__ = [
     "ROBUST_METHODS",
     "RobustPose",
     "RobustSettings",
+    "poselib_available",
     "protocol_settings",
     "relative_pose",
     "relative_pose_from_pixels",
@@ -185,6 +186,20 @@ def _import_cv2() -> Any:
 
 def _import_poselib() -> Any:
     return _import("poselib", "method 'poselib' needs the `poselib` package")
+
+
+def poselib_available() -> bool:
+    """Whether PoseLib imports: FNFilter's ``robust="auto"`` runs it on CPU, else the guided step.
+
+    Example:
+        >>> isinstance(poselib_available(), bool)
+        True
+    """
+    try:
+        importlib.import_module("poselib")
+    except ImportError:
+        return False
+    return True
 
 
 def _cv2_method(method: str) -> int:
