@@ -1,0 +1,168 @@
+"""FNFilter's own pose against PoseLib on its inliers and the baselines on all matches, per pair and in total.
+
+    kornia-fn dump --images ../shared/data/strecha-fountain-P11/images --colmap ../shared/data/strecha-fountain-P11 \
+        --min-angle 0 --max-angle 180 --out /work/notes/s5/cache/fountain.hdf5
+    OMP_NUM_THREADS=1 python benchmarks/real_pose.py /work/notes/s5/cache/fountain.hdf5
+    OMP_NUM_THREADS=1 python benchmarks/real_pose.py --synthetic 30 --cache /work/notes/s5/cache
+    OMP_NUM_THREADS=1 python benchmarks/real_pose.py /work/notes/s5/cache/fountain.hdf5 --no-baselines --totals-only
+
+Every pair of an OANet file (OpenCV SIFT 2000, nearest neighbour, Lowe ratio and mutual flag kept, as `kornia-fn
+dump` writes them), or of the synthetic validation split (seed 1000, generated once into ``--cache``), goes through
+``FNFilter`` as a user calls it (pixel keypoints, ``K0``, ``K1``, ``ratio``, ``mutual``; the default robust step):
+``pretrained=True`` (both shipped networks; this dict carries ``ratio`` and ``mutual``, so the ``sift`` weights
+run), ``"any"`` and ``"sift"``. Rows: each filter's own pose; PoseLib (1 px) on the same forward's network inliers;
+with ``--guided``, ``any`` and ``sift`` with ``robust="guided"``; PoseLib on all matches; OpenCV MAGSAC++ at its
+defaults (1 px, confidence 0.999, 1,000 iterations) and at the strong setting (1 px, 0.99999, 10,000). Prints the
+weights and robust step each filter ran, the pose error per pair (degrees), mAP / AUC at 5, 10, 20 degrees and the
+failed pairs per method (kornia_fn.metrics), one torch and OpenCV thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Callable, Optional
+
+import torch
+
+from kornia_fn import FNFilter
+from kornia_fn.data.oanet import OANetPairs
+from kornia_fn.data.synthetic import generate_synthetic_split
+from kornia_fn.metrics import evaluate_poses, pose_error, rotation_angle
+from kornia_fn.ransac import RobustSettings, relative_pose_from_pixels
+
+#: OpenCV's own defaults of findEssentialMat (threshold 1 px, prob 0.999, maxIters 1000).
+OPENCV_DEFAULTS = RobustSettings(1.0, "px", 0.999, 1000)
+#: The synthetic validation split's seed (the one tune_guided.py and guided_speed.py use).
+VALIDATION_SEED = 1000
+#: The filters by row name and their ``pretrained``: the default (both networks) and each shipped one.
+WEIGHTS = {"default": True, "any": "any", "sift": "sift"}
+
+
+def synthetic_validation(pairs: int, cache: Path) -> Path:
+    """The first ``pairs`` pairs of the synthetic validation split, generated into ``cache`` once."""
+    path = cache / f"synthetic-val-{pairs}-seed{VALIDATION_SEED}.hdf5"
+    if not path.exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        generate_synthetic_split(path, pairs, seed=VALIDATION_SEED, progress=False)
+    return path
+
+
+def load_pairs(path: Path, max_pairs: Optional[int] = None) -> list[dict[str, torch.Tensor]]:
+    """Every pair as FNFilter's input dict (float32 pixel keypoints ``(1, N, 2)``, ``K0``, ``K1`` ``(1, 3, 3)``,
+    ``ratio``, ``mutual`` ``(1, N)``) plus the ground truth ``R``, ``t``, the normalized ``xs`` (float64) and the
+    inlier ``labels``."""
+    pairs = []
+    for pair in OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=max_pairs):
+        K0, K1 = pair["K0"].double(), pair["K1"].double()
+        xs = pair["xs"].double()
+        kp0 = xs[:, :2] @ K0[:2, :2].T + K0[:2, 2]
+        kp1 = xs[:, 2:] @ K1[:2, :2].T + K1[:2, 2]
+        pairs.append({"keypoints0": kp0[None].float(), "keypoints1": kp1[None].float(), "K0": K0[None].float(),
+                      "K1": K1[None].float(), "ratio": pair["side"][None, :, 0], "mutual": pair["side"][None, :, 1],
+                      "R": pair["R"][None].double(), "t": pair["t"][None].double(), "xs": xs[None],
+                      "labels": pair["labels"][None], "index": pair["index"]})
+    return pairs
+
+
+def baseline(pair: dict, method: str, protocol="strong", mask: Optional[torch.Tensor] = None, **options):
+    """A :func:`kornia_fn.ransac.relative_pose_from_pixels` fit of one pair (float64 pixels)."""
+    return relative_pose_from_pixels(pair["keypoints0"].double(), pair["keypoints1"].double(), pair["K0"].double(),
+                                     pair["K1"].double(), method, mask, protocol=protocol, **options)
+
+
+def methods(filters: dict[str, FNFilter], baselines: bool = True) -> dict[str, Callable[[dict, dict], tuple]]:
+    """``fit(pair, forwards) -> (R, t, valid)`` by row name; ``forwards[name]`` is that filter's output on the pair."""
+    rows: dict[str, Callable[[dict, dict], tuple]] = {}
+    for name in filters:
+        rows[f"FNFilter {name} (own pose)"] = lambda pair, out, name=name: (out[name]["R"], out[name]["t"],
+                                                                             out[name]["valid"])
+        if filters[name].robust_rule != "guided":
+            rows[f"{name} inliers + PoseLib"] = lambda pair, out, name=name: _pose(
+                baseline(pair, "poselib", mask=out[name]["network_inliers"]))
+    if not baselines:
+        return rows
+    rows["PoseLib all"] = lambda pair, out: _pose(baseline(pair, "poselib"))
+    rows["MAGSAC++ all, OpenCV defaults"] = lambda pair, out: _pose(baseline(pair, "magsac", OPENCV_DEFAULTS))
+    rows["MAGSAC++ all, strong"] = lambda pair, out: _pose(baseline(pair, "magsac"))
+    return rows
+
+
+def _pose(fit) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    return fit.R, fit.t, fit.valid
+
+
+def run(pairs: list[dict], filters: dict[str, FNFilter], baselines: bool = True
+        ) -> tuple[dict[str, torch.Tensor], dict[str, int], dict[str, list]]:
+    """Pose errors ``(P,)`` in degrees and failed pairs per row and, per filter, the forward outputs of every pair."""
+    rows = methods(filters, baselines)
+    errors: dict[str, list[torch.Tensor]] = {name: [] for name in rows}
+    failed = dict.fromkeys(rows, 0)
+    outputs: dict[str, list] = {name: [] for name in filters}
+    with torch.inference_mode():
+        for pair in pairs:
+            out = {name: fn(pair) for name, fn in filters.items()}
+            for name in filters:
+                outputs[name].append(out[name])
+            for name, fit in rows.items():
+                R, t, valid = fit(pair, out)
+                errors[name].append(pose_error(R.double(), t.double(), pair["R"], pair["t"]))
+                failed[name] += int((~valid).sum())
+    return {name: torch.cat(e) for name, e in errors.items()}, failed, outputs
+
+
+def totals_table(errors: dict[str, torch.Tensor], failed: dict[str, int]) -> str:
+    lines = ["| method | pairs | failed | mAP@5 | mAP@10 | mAP@20 | AUC@5 | AUC@10 | AUC@20 |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, e in errors.items():
+        s = evaluate_poses(e)
+        scores = " | ".join(f"{100 * float(s[k]):.1f}" for k in ("mAP@5", "mAP@10", "mAP@20", "AUC@5", "AUC@10",
+                                                                   "AUC@20"))
+        lines.append(f"| {name} | {e.numel()} | {failed[name]} | {scores} |")
+    return "\n".join(lines)
+
+
+def per_pair_table(errors: dict[str, torch.Tensor], pairs: list[dict]) -> str:
+    names = list(errors)
+    lines = ["| pair | rotation | inlier ratio | " + " | ".join(names) + " |", "|---" * (len(names) + 3) + "|"]
+    for i, pair in enumerate(pairs):
+        ratio = float(pair["labels"].double().mean())
+        lines.append(f"| {pair['index']} | {float(rotation_angle(pair['R'])[0]):.0f} | {100 * ratio:.0f} % | "
+                     + " | ".join(f"{float(errors[n][i]):.2f}" for n in names) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("path", nargs="?", type=Path, help="an OANet file (e.g. the fountain's `kornia-fn dump`)")
+    parser.add_argument("--synthetic", type=int, default=None, metavar="PAIRS",
+                        help="use the first PAIRS pairs of the synthetic validation split instead")
+    parser.add_argument("--cache", type=Path, default=Path("/work/notes/s5/cache"), help="where the split is kept")
+    parser.add_argument("--max-pairs", type=int, default=None, help="only the first pairs of PATH")
+    parser.add_argument("--totals-only", action="store_true", help="no per-pair table")
+    parser.add_argument("--no-baselines", action="store_true", help="only the rows of the network's inliers")
+    parser.add_argument("--guided", action="store_true", help="also any / sift with robust='guided'")
+    args = parser.parse_args()
+    if (args.path is None) == (args.synthetic is None):
+        parser.error("give PATH or --synthetic PAIRS (one of them)")
+    torch.set_num_threads(1)
+    import cv2
+
+    cv2.setNumThreads(1)
+    path = args.path if args.path is not None else synthetic_validation(args.synthetic, args.cache)
+    pairs = load_pairs(path, args.max_pairs)
+    filters = {name: FNFilter(pretrained=pretrained) for name, pretrained in WEIGHTS.items()}
+    if args.guided:
+        filters.update({f"{name} guided": FNFilter(pretrained=name, robust="guided") for name in ("any", "sift")})
+    errors, failed, _ = run(pairs, filters, not args.no_baselines)
+    ran = {name: (fn.last_weights, fn.last_robust) for name, fn in filters.items()}
+    print(f"{path.name}: {len(pairs)} pairs; weights and robust step each filter ran: {ran}\n")
+    if not args.totals_only:
+        print("pose error per pair (degrees; rotation: the true one; inlier ratio: share of matches the file labels "
+              "inliers)\n")
+        print(per_pair_table(errors, pairs) + "\n")
+    print(totals_table(errors, failed))
+
+
+if __name__ == "__main__":
+    main()
