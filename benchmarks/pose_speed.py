@@ -47,8 +47,10 @@ def timed_methods(weights: str, guided: bool = False) -> dict:
     }
 
 
-def interleaved(pairs: list[dict], weights: str, guided: bool = False) -> None:
+def interleaved(pairs: list[dict], weights: str, guided: bool = False, only: tuple[str, ...] = ()) -> None:
     methods = timed_methods(weights, guided)
+    if only:
+        methods = {name: method for name, method in methods.items() if any(word in name for word in only)}
     names = list(methods)
     seconds = {name: [] for name in names}
     with torch.inference_mode():
@@ -104,6 +106,8 @@ def main() -> None:
     parser.add_argument("--weights", default="any", choices=("any", "sift"))
     parser.add_argument("--first-call", action="store_true", help="time and profile a fresh first call instead")
     parser.add_argument("--guided", action="store_true", help="also time robust='guided'")
+    parser.add_argument("--only", nargs="+", default=(), metavar="WORD",
+                        help="time only the methods whose name contains one of these words (e.g. default PoseLib)")
     args = parser.parse_args()
     if (args.path is None) == (args.synthetic is None):
         parser.error("give PATH or --synthetic PAIRS (one of them)")
@@ -116,7 +120,7 @@ def main() -> None:
     if args.first_call:
         first_call(pairs, args.weights)
     else:
-        interleaved(pairs, args.weights, args.guided)
+        interleaved(pairs, args.weights, args.guided, tuple(args.only))
 
 
 if __name__ == "__main__":
