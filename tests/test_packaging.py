@@ -70,6 +70,7 @@ def test_wheel_holds_configs_weights_and_no_top_level_training(dists) -> None:
     assert f"\nVersion: {kornia_fn.__version__}\n" in metadata  # from kornia_fn.__version__, the one place
     for requirement in ("torch", "kornia", "h5py", "opencv-python-headless"):
         assert f"\nRequires-Dist: {requirement}" in metadata
+    assert "\nRequires-Dist: poselib==2.0.5\n" in metadata  # core, not only an extra: FNFilter's CPU robust step
     assert "kornia-fn = kornia_fn.tools.cli:main" in entry_points
 
 
