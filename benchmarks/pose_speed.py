@@ -1,8 +1,8 @@
 """Time per pair of FNFilter's own pose against the network + PoseLib and the baselines, one thread, interleaved.
 
-    OMP_NUM_THREADS=1 python benchmarks/pose_speed.py /work/notes/s5/cache/fountain.hdf5
+    OMP_NUM_THREADS=1 python benchmarks/pose_speed.py fountain.hdf5
     OMP_NUM_THREADS=1 python benchmarks/pose_speed.py --synthetic 50 --pairs 20
-    OMP_NUM_THREADS=1 python benchmarks/pose_speed.py /work/notes/s5/cache/fountain.hdf5 --first-call
+    OMP_NUM_THREADS=1 python benchmarks/pose_speed.py fountain.hdf5 --first-call
 
 Per pair (benchmarks/real_pose.py's inputs: pixel keypoints, K0, K1, ratio, mutual) the methods run one after
 the other, in alternating order, so that a change of the machine's load affects all alike (torch and OpenCV at one
@@ -101,7 +101,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("path", nargs="?", type=Path, help="an OANet file (e.g. the fountain's `kornia-fn dump`)")
     parser.add_argument("--synthetic", type=int, default=None, metavar="PAIRS", help="the synthetic validation split")
-    parser.add_argument("--cache", type=Path, default=Path("/work/notes/s5/cache"))
+    parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "kornia_fn" / "benchmarks")
     parser.add_argument("--pairs", type=int, default=None, help="only the first pairs")
     parser.add_argument("--weights", default="any", choices=("any", "sift"))
     parser.add_argument("--first-call", action="store_true", help="time and profile a fresh first call instead")

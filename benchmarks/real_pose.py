@@ -1,10 +1,10 @@
 """FNFilter's own pose against PoseLib on its inliers and the baselines on all matches, per pair and in total.
 
     kornia-fn dump --images ../shared/data/strecha-fountain-P11/images --colmap ../shared/data/strecha-fountain-P11 \
-        --min-angle 0 --max-angle 180 --out /work/notes/s5/cache/fountain.hdf5
-    OMP_NUM_THREADS=1 python benchmarks/real_pose.py /work/notes/s5/cache/fountain.hdf5
-    OMP_NUM_THREADS=1 python benchmarks/real_pose.py --synthetic 30 --cache /work/notes/s5/cache
-    OMP_NUM_THREADS=1 python benchmarks/real_pose.py /work/notes/s5/cache/fountain.hdf5 --no-baselines --totals-only
+        --min-angle 0 --max-angle 180 --out fountain.hdf5
+    OMP_NUM_THREADS=1 python benchmarks/real_pose.py fountain.hdf5
+    OMP_NUM_THREADS=1 python benchmarks/real_pose.py --synthetic 30 --cache ~/.cache/kornia_fn/benchmarks
+    OMP_NUM_THREADS=1 python benchmarks/real_pose.py fountain.hdf5 --no-baselines --totals-only
 
 Every pair of an OANet file (OpenCV SIFT 2000, nearest neighbour, Lowe ratio and mutual flag kept, as `kornia-fn
 dump` writes them), or of the synthetic validation split (seed 1000, generated once into ``--cache``), goes through
@@ -137,7 +137,7 @@ def main() -> None:
     parser.add_argument("path", nargs="?", type=Path, help="an OANet file (e.g. the fountain's `kornia-fn dump`)")
     parser.add_argument("--synthetic", type=int, default=None, metavar="PAIRS",
                         help="use the first PAIRS pairs of the synthetic validation split instead")
-    parser.add_argument("--cache", type=Path, default=Path("/work/notes/s5/cache"), help="where the split is kept")
+    parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "kornia_fn" / "benchmarks", help="where the split is kept")
     parser.add_argument("--max-pairs", type=int, default=None, help="only the first pairs of PATH")
     parser.add_argument("--totals-only", action="store_true", help="no per-pair table")
     parser.add_argument("--no-baselines", action="store_true", help="only the rows of the network's inliers")

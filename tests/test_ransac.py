@@ -440,3 +440,23 @@ def test_with_fine_keypoints_near_misses_stay_out_of_the_final_refinement(two_vi
     adaptive = rotation_error(_guided(x0, x1, weights, **options).R, g["R"])
     fixed = rotation_error(_guided(x0, x1, weights, noise_scales=float("inf"), **options).R, g["R"])  # 3 thresholds
     assert adaptive.sum() < 0.5 * fixed.sum(), (adaptive, fixed)
+
+
+def test_msac_score_counts_correspondences_on_the_model_and_ranks_a_worse_model_lower():
+    from kornia_fn.geometry import essential_from_pose
+    from kornia_fn.ransac import msac_score
+
+    torch.manual_seed(0)
+    X = torch.rand(1, 50, 3) * torch.tensor([2.0, 2.0, 4.0]) + torch.tensor([-1.0, -1.0, 4.0])
+    R, t = torch.eye(3)[None].double(), torch.tensor([[[0.3], [0.0], [0.0]]]).double()
+    X = X.double()
+    x0 = X[..., :2] / X[..., 2:]
+    X1 = X @ R[0].T + t[..., 0]
+    x1 = X1[..., :2] / X1[..., 2:]
+    E = essential_from_pose(R, t)
+    mask = torch.ones(1, 50, dtype=torch.bool)
+    mask[0, :10] = False
+    assert float(msac_score(x0, x1, E, mask, 1e-3)) == pytest.approx(40.0)
+    worse = essential_from_pose(R, torch.tensor([[[0.3], [0.05], [0.0]]]).double())
+    assert float(msac_score(x0, x1, worse, mask, 1e-3)) < 40.0
+    assert float(msac_score(x0, x1, torch.full_like(E, float("nan")), None, 1e-3)) == 0.0

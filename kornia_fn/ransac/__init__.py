@@ -20,7 +20,7 @@ Example:
     tensor([False])
 """
 
-from ._core import DEFAULT_THRESHOLD_PX, SOLVERS, SamplingConfig, project_to_essential, sampling_probabilities
+from ._core import DEFAULT_THRESHOLD_PX, SOLVERS, SamplingConfig, msac_score, project_to_essential, sampling_probabilities
 from .essential import GuidedRansacConfig, GuidedRansacResult, guided_ransac
 from .external import (
     DEFAULT_RETRIES,
@@ -63,6 +63,7 @@ __all__ = [
     "SamplingConfig",
     "fundamental_from_normalized",
     "guided_ransac",
+    "msac_score",
     "guided_ransac_fundamental",
     "poselib_available",
     "project_to_essential",

@@ -285,6 +285,41 @@ def _msac_score(d2: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor) -> to
     return gain.sum(dim=-1)
 
 
+def msac_score(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, mask: Optional[torch.Tensor],
+               threshold: Union[float, torch.Tensor]) -> torch.Tensor:
+    r"""The MSAC score that ranks the guided RANSAC's models, for given models: the sum over the ``mask``
+    correspondences of :math:`\max(0, 1 - d^2 / \tau^2)`, :math:`d` the Sampson distance, :math:`\tau` ``threshold``
+    (normalized units, e.g. 1 px over the focal length); 0 for a non-finite model.
+
+    Args:
+        x0: normalized keypoints of image 0.
+        x1: their matches in image 1.
+        E: one essential matrix per pair.
+        mask: the correspondences that count (``None``: all).
+        threshold: :math:`\tau`, one for all pairs or one per pair.
+
+    Returns:
+        :math:`(B,)` scores.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - E: :math:`(B, 3, 3)`
+        - mask: :math:`(B, N)`
+        - threshold: float or :math:`(B,)`
+
+    Example:
+        >>> x0 = torch.tensor([[[0.0, 0.0], [0.1, 0.2]]])
+        >>> E = torch.tensor([[[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]])   # t = x, R = I
+        >>> msac_score(x0, x0, E, None, 1e-3)   # both on their epipolar lines
+        tensor([2.])
+    """
+    valid = torch.ones(x0.shape[:2], dtype=torch.bool, device=x0.device) if mask is None else mask.bool()
+    thr = torch.as_tensor(threshold, dtype=x0.dtype, device=x0.device).expand(x0.shape[0])
+    d2 = _sampson(x0, x1, E.to(x0.dtype)[:, None])
+    finite = torch.isfinite(E.reshape(E.shape[0], -1)).all(dim=-1)
+    return torch.where(finite, _msac_score(d2, valid, thr * thr)[:, 0], torch.zeros_like(thr))
+
+
 def _best_candidates(
     x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, valid: torch.Tensor, thr2: torch.Tensor, k: int = 1
 ) -> tuple[torch.Tensor, torch.Tensor]:
