@@ -178,11 +178,18 @@ def _parser() -> argparse.ArgumentParser:
     folder.add_argument("--batch-size", type=positive_int, default=8,
                         help="pairs per forward pass of the network (default 8)")
     folder.add_argument("--no-progress", action="store_true", help="no progress bar")
+    spread = parser.add_argument_group("a collection over devices and nodes (Lightning's Trainer.predict, the train "
+                                       "extra; docs/scaling.md)")
+    spread.add_argument("--devices", type=positive_int, help="processes (devices) per node, as Lightning's Trainer")
+    spread.add_argument("--num-nodes", type=positive_int, help="nodes (default 1)")
+    spread.add_argument("--strategy", help="Lightning's strategy, e.g. ddp (default auto)")
+    spread.add_argument("--accelerator", help="Lightning's accelerator: cpu, gpu, auto (default auto)")
     return parser
 
 
 #: The options that only a collection (``--images``) takes.
-COLLECTION_OPTIONS = ("images", "pairs", "exhaustive", "results", "pictures")
+COLLECTION_OPTIONS = ("images", "pairs", "exhaustive", "results", "pictures", "devices", "num_nodes", "strategy",
+                      "accelerator")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -211,6 +211,10 @@ def _run(args: argparse.Namespace) -> int:
             "ground_truth": str(truth_source) if truth_source is not None else None, "images": str(folder),
             "pairs": str(args.pairs) if args.pairs is not None else "exhaustive", "device": str(device),
             "kornia_fn": __version__, "torch": torch.__version__}
+    if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
+        from kornia_fn_training.collection import match_distributed  # Lightning: only with these options
+
+        return match_distributed(args, fn, amp, pairs, settings, info, cameras, truth, began)
     with ResultsFile(args.results, settings, overwrite=args.overwrite, info=info) as results:
         if results.dropped is not None:
             print(f"kornia-fn match: {args.results}: {results.dropped} (a run was killed while writing it): "
