@@ -195,7 +195,10 @@ class CollectionModule(L.LightningModule):
             print(f"kornia-fn match: {args.results} holds {skipped} of the {len(self.pairs)} pairs already: skipping "
                   f"them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
         pictures = match_collection._picture_paths(args, pending, self.results.created)
-        self.parts.mkdir(parents=True, exist_ok=True)
+        if pending:
+            self.parts.mkdir(parents=True, exist_ok=True)
+        else:  # all done: Lightning runs no predict loop (nor its end hooks) over empty loaders
+            shutil.rmtree(self.parts, ignore_errors=True)
         return {"pending": pending, "pictures": pictures, "replace_pictures": args.overwrite or not self.results.created}
 
     def setup(self, stage: str) -> None:
@@ -203,14 +206,16 @@ class CollectionModule(L.LightningModule):
         if self.trainer.global_rank == 0:
             try:
                 state = self._open_results()
-            except InputError as error:  # raised on every process, so that none waits for the others
-                state = MatchError(str(error))
+            except (InputError, MatchError) as error:  # raised on every process, so that none waits for the others
+                state = MatchError(str(error).removeprefix("kornia-fn match: "))
         state = self.trainer.strategy.broadcast(state, src=0)
-        if isinstance(state, Exception):
+        if isinstance(state, MatchError):
             if self.results is not None:
                 self.results.close()
             raise state
         self.pending: list[Pair] = state["pending"]
+        if not self.pending:
+            return
         args, rank, world = self.args, self.trainer.global_rank, self.trainer.world_size
         features = self.parts / ("features-" + hashlib.sha256(json.dumps(
             [args.features, args.num_features, args.max_size]).encode()).hexdigest()[:16])

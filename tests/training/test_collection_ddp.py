@@ -53,9 +53,9 @@ def _match_ddp(argv: list[str], **env: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.usefixtures("one_torch_thread")
-def test_two_processes_killed_and_resumed_equal_one_process(tmp_path, tiny_checkpoints) -> None:
+def test_two_processes_killed_and_resumed_equal_one_process(tmp_path, tiny_checkpoints, capsys) -> None:
     from kornia_fn.collection import ResultsFile
-    from kornia_fn.tools.match import main
+    from kornia_fn.tools.match import MatchError, main
 
     images = tmp_path / "images"
     images.mkdir()
@@ -91,6 +91,17 @@ def test_two_processes_killed_and_resumed_equal_one_process(tmp_path, tiny_check
     assert header_spread["settings"] == header_alone["settings"]
     assert len(records_alone) == 6 and records_spread == records_alone  # each pair once, every value equal
     assert any(record["num_inliers"] > 0 for record in records_alone)
+
+    # Through the Trainer on one process: a finished file is skipped whole, one of other settings is refused.
+    finished = spread.read_text()
+    single = ["--devices", "1", "--accelerator", "cpu"]
+    capsys.readouterr()
+    assert main([*common, "--results", str(spread), *single]) == 0
+    assert "holds 6 of the 6 pairs already: skipping them, 0 to go" in capsys.readouterr().err
+    assert spread.read_text() == finished and not parts.exists()
+    with pytest.raises(MatchError, match=r"holds results of other settings \(num_features: 150 in the file, 100 now"):
+        main([*common, "--results", str(spread), *single, "--num-features", "100"])
+    assert spread.read_text() == finished
 
 
 if __name__ == "__main__":
