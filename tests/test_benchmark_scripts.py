@@ -6,7 +6,8 @@ import sys
 from pathlib import Path
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-SCRIPTS = ("run.py", "results.py", "baselines.py", "breakdown.py", "precision.py", "fundamental.py", "copies.py")
+SCRIPTS = ("run.py", "results.py", "baselines.py", "breakdown.py", "precision.py", "fundamental.py", "copies.py",
+           "collection_scaling.py")
 
 #: One interpreter for all (torch is imported once): each script runs as ``__main__`` with ``--help``.
 CHILD = """
