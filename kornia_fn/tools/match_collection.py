@@ -212,7 +212,11 @@ def _run(args: argparse.Namespace) -> int:
             "pairs": str(args.pairs) if args.pairs is not None else "exhaustive", "device": str(device),
             "kornia_fn": __version__, "torch": torch.__version__}
     if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
-        from kornia_fn_training.collection import match_distributed  # Lightning: only with these options
+        try:  # Lightning: only with these options
+            from kornia_fn_training.collection import match_distributed
+        except ImportError as error:
+            raise MatchError(f"--devices / --num-nodes / --strategy / --accelerator run the pairs in Lightning's "
+                             f"Trainer, which does not import here ({error}): pip install 'kornia-fn[train]'") from None
 
         return match_distributed(args, fn, amp, pairs, settings, info, cameras, truth, began)
     with ResultsFile(args.results, settings, overwrite=args.overwrite, info=info) as results:

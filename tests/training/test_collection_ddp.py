@@ -104,6 +104,18 @@ def test_two_processes_killed_and_resumed_equal_one_process(tmp_path, tiny_check
     assert spread.read_text() == finished
 
 
+def test_without_lightning_the_options_say_what_to_install(tmp_path, monkeypatch) -> None:
+    from kornia_fn.tools.match import MatchError, main
+
+    for name in ("lightning", "kornia_fn_training.collection"):
+        monkeypatch.setitem(sys.modules, name, None)  # what an import meets where the train extra is missing
+    (tmp_path / "pairs.txt").write_text(f"{VIEWS[0]} {VIEWS[1]}\n")
+    with pytest.raises(MatchError, match=r"--devices .* pip install 'kornia-fn\[train\]'"):
+        main(["--images", str(TEMPLE), "--pairs", str(tmp_path / "pairs.txt"), "--results", str(tmp_path / "r.jsonl"),
+              "--pretrained", "false", "--devices", "2"])
+    assert not (tmp_path / "r.jsonl").exists()
+
+
 if __name__ == "__main__":
     from kornia_fn.tools.match import main
 
