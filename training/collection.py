@@ -199,7 +199,8 @@ class CollectionModule(L.LightningModule):
             self.parts.mkdir(parents=True, exist_ok=True)
         else:  # all done: Lightning runs no predict loop (nor its end hooks) over empty loaders
             shutil.rmtree(self.parts, ignore_errors=True)
-        return {"pending": pending, "pictures": pictures, "replace_pictures": args.overwrite or not self.results.created}
+        replace_pictures = args.overwrite or not self.results.created
+        return {"pending": pending, "pictures": pictures, "replace_pictures": replace_pictures}
 
     def setup(self, stage: str) -> None:
         state: Any = None
