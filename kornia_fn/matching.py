@@ -55,36 +55,16 @@ FEATURES = ("opencv-sift", "kornia-sift")
 APPROXIMATE_FOCAL_FACTOR = 1.2
 
 
-def _nearest_rows(distances: torch.Tensor, block: int = 512) -> torch.Tensor:
-    """Each column's nearest row, the first of tied ones: the indices of ``torch.min(distances, dim=0)``.
-
-    On the CPU a column walk of a row-major matrix is slow (its stride is a row), so a matrix of more than
-    ``2 * block`` rows is reduced over blocks of rows first and then over the blocks' minima, as Kornia's
-    :func:`~kornia.feature.match_mnn` does; the first block of a tie wins, so the row is the same.
-    """
-    rows = distances.shape[0]
-    if distances.device.type != "cpu" or rows <= 2 * block:
-        return torch.min(distances, dim=0).indices
-    full = rows - rows % block
-    values, indices = distances[:full].reshape(full // block, block, -1).min(dim=1)  # (blocks, N_1)
-    indices = indices + torch.arange(0, full, block, device=distances.device)[:, None]
-    if full < rows:
-        rest_values, rest_indices = distances[full:].min(dim=0)
-        values = torch.cat([values, rest_values[None]])
-        indices = torch.cat([indices, rest_indices[None] + full])
-    return indices.gather(0, values.argmin(dim=0)[None])[0]
-
-
 def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     r"""Every descriptor of image 0 matched to its nearest neighbour in image 1, with ratio and mutual flag.
 
     No match is dropped (OANet's protocol). The results are those of Kornia's matchers on the :func:`torch.cdist`
-    distance matrix: :func:`kornia.feature.match_nn` the matches (of tied nearest neighbours, the lower index),
-    :func:`kornia.feature.match_snn` at ``th=1`` the Lowe ratio :math:`d_1 / d_2` (nearest over second nearest, in
-    [0, 1], small is distinctive; 1 when image 1 has a single descriptor or the two nearest are both at distance 0)
-    and :func:`kornia.feature.match_mnn` the mutual flag (the descriptor of image 0 is also the nearest neighbour of
-    its match, ties again to the lower index). They are computed from two reductions of the matrix, not four: the
-    two nearest neighbours of each row (:func:`torch.topk`) and the nearest row of each column.
+    distance matrix, and they come from Kornia's matchers on that one matrix: :func:`kornia.feature.match_snn` at
+    ``th=1`` the matches and the Lowe ratio :math:`d_1 / d_2` (nearest over second nearest, in [0, 1], small is
+    distinctive; 1 when image 1 has a single descriptor or the two nearest are both at distance 0), and
+    :func:`kornia.feature.match_mnn` the mutual flag (the descriptor of image 0 is also the nearest neighbour of its
+    match, ties to the lower index). A row whose nearest neighbour is tied takes the lower column, as
+    :func:`kornia.feature.match_nn`.
 
     Args:
         desc0: descriptors of image 0, finite.
@@ -122,20 +102,20 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
         empty = torch.zeros(0, dtype=torch.long, device=desc0.device)
         return torch.stack([empty, empty], 1), desc0.new_zeros(0), torch.zeros(0, dtype=torch.bool, device=desc0.device)
     dm = torch.cdist(desc0[None], desc1[None].to(desc0.dtype))[0]
-    if n1 == 1:  # no second neighbour: every row matches column 0, ratio 1 (match_snn keeps no match)
-        nearest = torch.zeros(n0, dtype=torch.long, device=dm.device)
-        ratio = torch.ones(n0, dtype=dm.dtype, device=dm.device)
-    else:
-        two, nearest = torch.topk(dm, 2, dim=1, largest=False)  # what match_snn reads
-        nearest = nearest[:, 0]
-        # topk orders no ties: where the nearest is tied (or 0 / 0), take match_nn's first nearest column.
-        tied = (~(two[:, 0] < two[:, 1])).nonzero()[:, 0]
-        if tied.numel():
-            nearest[tied] = torch.min(dm[tied], dim=1).indices
-        ratio = two[:, 0] / two[:, 1]
-        ratio = torch.where(ratio <= 1, ratio, torch.ones_like(ratio))  # match_snn(th=1) drops 0 / 0: ratio 1
+    snn_ratio, snn = KF.match_snn(desc0, desc1, th=1.0, dm=dm)
+    _, mnn = KF.match_mnn(desc0, desc1, dm=dm)
+    ratio = dm.new_ones(n0)  # the rows match_snn drops (0 / 0, a single descriptor in image 1) keep ratio 1
+    ratio[snn[:, 0]] = snn_ratio[:, 0].to(ratio.dtype)
+    nearest = torch.zeros(n0, dtype=torch.long, device=dm.device)
+    nearest[snn[:, 0]] = snn[:, 1]
+    # ratio 1: the nearest is tied (or absent), and match_snn's pick among the tied columns is topk's; match_nn's
+    # is the first one.
+    tied = (ratio >= 1).nonzero()[:, 0]
+    if tied.numel():
+        nearest[tied] = torch.min(dm[tied], dim=1).indices
     rows = torch.arange(n0, device=dm.device)
-    mutual = _nearest_rows(dm)[nearest] == rows
+    mutual = torch.zeros(n0, dtype=torch.bool, device=dm.device)
+    mutual[mnn[:, 0]] = nearest[mnn[:, 0]] == mnn[:, 1]
     return torch.stack([rows, nearest], 1), ratio, mutual
 
 
