@@ -7,7 +7,12 @@ for uncalibrated images, without them: the fundamental-matrix mode of :mod:`korn
   :func:`kornia_fn.matching.sift_matches`: ``keypoints0``, ``keypoints1`` ``(M, 2)`` and ``batch_indexes``
   ``(M,)``: several pairs concatenated without padding;
 - keypoint tensors ``(B, N, 2)``;
-- keypoint tensors ``(N, 2)`` of one pair.
+- keypoint tensors ``(N, 2)`` of one pair;
+- :class:`kornia.feature.LightGlue`'s raw output: ``keypoints0``, ``keypoints1`` ``(N, 2)`` or ``(B, N, 2)`` (the
+  keypoints LightGlue was given) and ``matches``, index pairs ``(M, 2)`` (a list of ``B`` of them), with ``scores``:
+  the keypoints are indexed by the matches, and the outputs follow the matches.
+
+numpy arrays (as read from hloc's HDF5 files) are converted at the boundary; the outputs are tensors.
 
 Side inputs (``ratio``, ``mutual``, ...) are read from the same dict by name, when the network takes them. The
 keypoints are normalized by the intrinsics, padded into one batch with a mask (no match is dropped), run
@@ -60,7 +65,9 @@ _SIDE_RANGE = {"ratio": (0.0, 1.0), "mutual": (0.0, 1.0), "confidence": (0.0, 1.
 
 #: Scores that matchers write into their dicts and that are none of the side inputs above.
 _OTHER_SCORES = {
-    "confidence": "a matcher's confidence (KF.LoFTR), not 1 - Lowe's ratio",
+    "confidence": "a matcher's confidence (KF.LoFTR); from KF.LocalFeatureMatcher with DescriptorMatcher('snn' or "
+                  "'smnn') it is 1 - Lowe's ratio: pass data['ratio'] = 1 - data['confidence'] (and, for 'smnn', "
+                  "data['mutual'] = torch.ones_like(data['confidence']))",
     "scores": "a matcher's match score (LightGlue), not Lowe's ratio",
     "dists": "descriptor distances, not Lowe's ratio",
 }
@@ -144,14 +151,85 @@ class FilterBatch(NamedTuple):
 
 
 #: Every key FNFilter reads from its input dict.
-KNOWN_KEYS = ("keypoints0", "keypoints1", "K0", "K1", "batch_indexes",
+#: LightGlue's keys that FNFilter reads; its dict also holds ``matches0``, ``matching_scores0``, ..., which are
+#: no misspellings of them.
+_INDEX_MATCH_KEYS = ("matches", "scores")
+KNOWN_KEYS = ("keypoints0", "keypoints1", "K0", "K1", "batch_indexes", *_INDEX_MATCH_KEYS,
               *(f"{prefix}{index}" for prefix in IMAGE_SIZE_KEYS for index in (0, 1)), *SIDE_INFO)
+
+
+def _from_numpy(data: Mapping[str, Any]) -> dict[str, Any]:
+    """``data`` with its numpy arrays as tensors (hloc's HDF5 files, OpenCV): the rest of the checks see tensors."""
+    import numpy as np
+
+    return {key: torch.from_numpy(np.ascontiguousarray(value)) if isinstance(value, np.ndarray) else value
+            for key, value in data.items()}
+
+
+def _index_pairs(matches: Any, name: str, sizes: tuple[int, int]) -> torch.Tensor:
+    """Checked index pairs ``(M, 2)`` into keypoint sets of ``sizes``."""
+    if not isinstance(matches, torch.Tensor) or matches.ndim != 2 or matches.shape[-1] != 2:
+        shape = tuple(matches.shape) if isinstance(matches, torch.Tensor) else type(matches).__name__
+        raise InputError(f"FNFilter: {name} must be index pairs (M, 2) into keypoints0, keypoints1 (LightGlue's "
+                         f"'matches'), got {shape}.")
+    if matches.dtype.is_floating_point or matches.dtype.is_complex or matches.dtype == torch.bool:
+        raise InputTypeError(f"FNFilter: {name} must hold integer indexes, got {matches.dtype}.")
+    for column, size in enumerate(sizes):
+        if matches.numel() and (int(matches[:, column].min()) < 0 or int(matches[:, column].max()) >= size):
+            raise InputError(f"FNFilter: {name}[:, {column}] indexes keypoints{column}, which holds {size} keypoints; "
+                             f"got indexes in [{int(matches[:, column].min())}, {int(matches[:, column].max())}].")
+    return matches.long()
+
+
+def _from_index_matches(data: Mapping[str, Any]) -> dict[str, Any]:
+    """LightGlue's layout (keypoints and ``matches`` index pairs) as matched keypoints: ``(M, 2)`` for one pair,
+    the flat layout with ``batch_indexes`` for a batch; ``scores`` concatenated alike."""
+    if "batch_indexes" in data:
+        raise InputError("FNFilter: give either 'matches' (index pairs into keypoints0/1, LightGlue) or "
+                         "'batch_indexes' (matched keypoints, LoFTR / LocalFeatureMatcher), not both.")
+    kp0, kp1, matches = data["keypoints0"], data["keypoints1"], data["matches"]
+    for name, kp in (("keypoints0", kp0), ("keypoints1", kp1)):
+        if not isinstance(kp, torch.Tensor) or kp.ndim not in (2, 3) or kp.shape[-1] != 2:
+            shape = tuple(kp.shape) if isinstance(kp, torch.Tensor) else type(kp).__name__
+            raise InputError(f"FNFilter: with 'matches', {name} must be the keypoints (N, 2) or (B, N, 2) the "
+                             f"matcher was given, got {shape}.")
+    if kp0.ndim != kp1.ndim or (kp0.ndim == 3 and kp0.shape[0] != kp1.shape[0]):
+        raise InputError(f"FNFilter: keypoints0 {tuple(kp0.shape)} and keypoints1 {tuple(kp1.shape)} hold different "
+                         "numbers of pairs.")
+    out = {key: value for key, value in data.items() if key != "matches"}
+    scores = data.get("scores")
+    if isinstance(scores, (list, tuple)):
+        out["scores"] = torch.cat(list(scores))
+    if kp0.ndim == 2:
+        if isinstance(matches, (list, tuple)) and len(matches) == 1:  # LightGlue's list of one pair
+            matches = matches[0]
+        pairs = _index_pairs(matches, "matches", (kp0.shape[0], kp1.shape[0]))
+        out["keypoints0"], out["keypoints1"] = kp0[pairs[:, 0]], kp1[pairs[:, 1]]
+        return out
+    per_pair = list(matches) if isinstance(matches, (list, tuple)) else [matches]
+    if len(per_pair) != kp0.shape[0]:
+        raise InputError(f"FNFilter: 'matches' holds the index pairs of {len(per_pair)} pairs for keypoints of "
+                         f"{kp0.shape[0]} pairs; give a list of B tensors (M_b, 2), as LightGlue's 'matches'.")
+    pairs = [_index_pairs(m, f"matches[{b}]", (kp0.shape[1], kp1.shape[1])) for b, m in enumerate(per_pair)]
+    out["keypoints0"] = torch.cat([kp0[b, m[:, 0]] for b, m in enumerate(pairs)])
+    out["keypoints1"] = torch.cat([kp1[b, m[:, 1]] for b, m in enumerate(pairs)])
+    out["batch_indexes"] = torch.cat([torch.full((m.shape[0],), b, dtype=torch.long, device=kp0.device)
+                                      for b, m in enumerate(pairs)])
+    return out
+
+
+def _check_ratio_source(data: Mapping[str, Any], side_info: tuple[str, ...]) -> None:
+    """LightGlue's ``scores`` beside a ``ratio`` are most likely the same numbers: in [0, 1], and no Lowe ratio."""
+    if "ratio" in side_info and "ratio" in data and "scores" in data:
+        raise InputError("FNFilter: the input holds 'ratio' and a matcher's 'scores' (LightGlue); LightGlue gives no "
+                         "Lowe ratio, and its scores taken as one mislead the 'sift' network. For LightGlue use "
+                         "FNFilter(pretrained='any'), which takes coordinates only; for SIFT ratios drop 'scores'.")
 
 
 def _check_misspelled_keys(data: Mapping[str, Any]) -> None:
     """An unknown key that looks like a known one (``batch_index``, ``ratios``, ``k0``) is an error: read as
     absent, it would silently change the result (two concatenated pairs read as one)."""
-    known_lower = {key.lower(): key for key in KNOWN_KEYS}
+    known_lower = {key.lower(): key for key in KNOWN_KEYS if key not in _INDEX_MATCH_KEYS}
     for key in data:
         if not isinstance(key, str) or key in KNOWN_KEYS:
             continue
@@ -317,6 +395,10 @@ def prepare_batch(data: Mapping[str, Any], side_info: tuple[str, ...] = (), mode
             "call fn({'keypoints0': kp0, 'keypoints1': kp1, 'K0': K0, 'K1': K1})."
         )
     _check_misspelled_keys(data)
+    data = _from_numpy(data)
+    if "matches" in data and "keypoints0" in data and "keypoints1" in data:
+        data = _from_index_matches(data)
+    _check_ratio_source(data, side_info)
     mode = _decide_mode(data, mode)
     fundamental = mode == "fundamental"
     kp0, kp1 = data["keypoints0"], data["keypoints1"]

@@ -112,7 +112,8 @@ def test_side_inputs_out_of_their_range_are_refused():
 def test_a_loftr_dict_on_sift_weights_names_the_problem_and_the_weights_to_use():
     fn = FNFilter(side_info=("ratio", "mutual"), **TINY).eval()
     data = _flat()
-    with pytest.raises(KeyError, match=r"'confidence' is a matcher's confidence \(KF.LoFTR\), not 1 - Lowe's ratio.*pretrained='any'"):
+    with pytest.raises(KeyError, match=r"'confidence' is a matcher's confidence \(KF.LoFTR\); from KF.LocalFeatureMatcher .* "
+                       r"1 - Lowe's ratio: pass data\['ratio'\] = 1 - data\['confidence'\].*pretrained='any'"):
         fn({**data, "confidence": torch.rand(data["keypoints0"].shape[0])})
 
 
