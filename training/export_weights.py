@@ -23,6 +23,7 @@ from kornia_fn.data.oanet import filter_side_info
 from kornia_fn.errors import InputError
 from kornia_fn.model import FNNet
 from kornia_fn.pretrained import CheckpointReadError, load_torch_file, save_checkpoint
+from kornia_fn.tools import HelpFormatter
 
 __all__ = ["export_lightning_checkpoint", "main"]
 
@@ -108,7 +109,7 @@ def export_lightning_checkpoint(checkpoint: Path, output: Path, half: bool = Fal
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kornia-fn export", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("checkpoint", type=Path, help="a checkpoint written by `kornia-fn fit`")
     parser.add_argument("output", type=Path, help="the kornia_fn checkpoint to write")
     parser.add_argument("--half", action="store_true", help="store the weights in float16")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 import sys
 import time
 from typing import TYPE_CHECKING, ContextManager, Optional
@@ -29,14 +30,50 @@ from kornia_fn.errors import InputError
 if TYPE_CHECKING:  # torch is imported by the functions that need it, so `kornia-fn --help` stays quick
     import torch
 
-__all__ = ["DEVICES", "PRECISIONS", "Stages", "add_device_arguments", "autocast_dtype", "device_and_precision",
-           "network_autocast",
-           "positive_int", "resolve_device"]
+__all__ = ["DEVICES", "PRECISIONS", "HelpFormatter", "Stages", "add_device_arguments", "autocast_dtype",
+           "device_and_precision", "network_autocast", "plain_text", "positive_int", "resolve_device"]
 
 #: The choices of ``--device``: ``auto`` is ``cuda`` when a GPU is visible, else ``cpu``.
 DEVICES = ("auto", "cpu", "cuda")
 #: The choices of ``--precision``: float32, ``torch.autocast`` to bfloat16, ``torch.autocast`` to float16 (CUDA).
 PRECISIONS = ("32", "bf16", "16")
+
+
+#: reST roles (``:mod:`~a.b```), literals (````x````) and ``.. directive::`` lines of docstrings used as descriptions.
+_REST_ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")
+_REST_LITERAL = re.compile(r"``([^`]+)``")
+_REST_DIRECTIVE = re.compile(r"^\s*\.\. .*$\n?", re.MULTILINE)
+
+
+def plain_text(text: str) -> str:
+    """A docstring without its reST markup, for ``--help``: roles keep their target, literals their text.
+
+    Example:
+        >>> plain_text("uses :func:`~kornia_fn.ransac.guided_ransac` and ``--post``")
+        'uses kornia_fn.ransac.guided_ransac and --post'
+    """
+    return _REST_LITERAL.sub(r"\1", _REST_ROLE.sub(r"\1", _REST_DIRECTIVE.sub("", text)))
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """The ``formatter_class`` of every tool: the description as written (without reST), each default shown.
+
+    Options whose default is ``None`` or ``False`` (unset, a flag) show none; their help says what unset means.
+
+    Example:
+        >>> parser = argparse.ArgumentParser(prog="tool", description="runs ``x``", formatter_class=HelpFormatter)
+        >>> _ = parser.add_argument("--pairs", type=int, default=8, help="pairs to run")
+        >>> "pairs to run (default: 8)" in parser.format_help(), "runs x" in parser.format_help()
+        (True, True)
+    """
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return super()._fill_text(plain_text(text), width, indent)
+
+    def _get_help_string(self, action: argparse.Action) -> Optional[str]:
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
 
 
 class Stages:
@@ -78,10 +115,10 @@ def positive_int(text: str) -> int:
 def add_device_arguments(parser: argparse.ArgumentParser) -> None:
     """Adds ``--device {auto,cpu,cuda}`` (default ``auto``) and ``--precision {32,bf16,16}`` (default ``32``)."""
     parser.add_argument("--device", choices=DEVICES, default="auto",
-                        help="where the network (and FNFilter's guided RANSAC) runs: cpu, cuda, or auto (default: "
-                             "cuda when a GPU is visible, else cpu)")
+                        help="where the network (and FNFilter's guided RANSAC) runs: cpu, cuda, or auto "
+                             "(cuda when a GPU is visible, else cpu)")
     parser.add_argument("--precision", choices=PRECISIONS, default="32",
-                        help="the network's precision: 32 (float32, default), bf16 (torch.autocast to bfloat16) or "
+                        help="the network's precision: 32 (float32), bf16 (torch.autocast to bfloat16) or "
                              "16 (autocast to float16, CUDA only); the geometry always runs in float32 or float64")
 
 

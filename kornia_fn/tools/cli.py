@@ -44,7 +44,8 @@ def usage() -> str:
         'usage: kornia-fn SUBCOMMAND [options]   (kornia-fn SUBCOMMAND --help for its options)'
     """
     width = max(map(len, [*LIGHTNING_SUBCOMMANDS, *TOOLS]))
-    lines = ["usage: kornia-fn SUBCOMMAND [options]   (kornia-fn SUBCOMMAND --help for its options)", "",
+    lines = ["usage: kornia-fn SUBCOMMAND [options]   (kornia-fn SUBCOMMAND --help for its options)",
+             "       kornia-fn --version", "",
              "training (Lightning, configured by -c CONFIG.yaml):"]
     lines += [f"  {name:<{width}}  {text}" for name, text in LIGHTNING_SUBCOMMANDS.items()]
     lines += ["", "tools:"]
@@ -74,6 +75,11 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     if argv and argv[0] in TOOLS:
         module = importlib.import_module(TOOLS[argv[0]][0])
         raise SystemExit(module.main(argv[1:]))
+    if argv and argv[0] in ("-V", "--version"):
+        from kornia_fn import __version__
+
+        print(f"kornia-fn {__version__}")
+        return
     if not argv or argv[0] in ("-h", "--help"):
         print(usage())
         return

@@ -67,6 +67,10 @@ def _lookup(poses: dict, image: str, path: Path) -> str:
     raise MatchError(f"{path} does not list image {Path(image).name!r} (it lists {list(poses)[:4]} ...)")
 
 
+#: The files of a COLMAP model (text and binary): ``--calib`` takes their folder.
+_COLMAP_MODEL_FILES = {f"{stem}.{ext}" for stem in ("cameras", "images", "points3D") for ext in ("txt", "bin")}
+
+
 def read_cameras(path: Path) -> dict[str, CameraPose]:
     """Every camera of a Middlebury ``*_par.txt`` file or a COLMAP model folder (text or binary), by image name.
 
@@ -75,6 +79,8 @@ def read_cameras(path: Path) -> dict[str, CameraPose]:
     """
     if not path.exists():
         raise MatchError(f"--calib/--gt: no file or folder {path}")
+    if path.is_file() and path.name in _COLMAP_MODEL_FILES:
+        raise MatchError(f"--calib/--gt: {path} is a file of a COLMAP model: pass the model's folder, {path.parent}")
     try:
         return read_colmap_model(path) if path.is_dir() else read_middlebury_par(path)
     except (ValueError, FileNotFoundError) as error:

@@ -13,15 +13,15 @@ from typing import Any, Optional, Sequence
 import torch
 
 from kornia_fn.errors import InputError
-from kornia_fn.tools import Stages, add_device_arguments, device_and_precision, network_autocast
+from kornia_fn.tools import HelpFormatter, Stages, add_device_arguments, device_and_precision, network_autocast
 
 __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="kornia-fn demo", description=__doc__)
-    parser.add_argument("--pairs", type=int, default=8, help="synthetic pairs to run on (default 8)")
-    parser.add_argument("--correspondences", type=int, default=2000, help="correspondences per pair (default 2000)")
+    parser = argparse.ArgumentParser(prog="kornia-fn demo", description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--pairs", type=int, default=8, help="synthetic pairs to run on")
+    parser.add_argument("--correspondences", type=int, default=2000, help="correspondences per pair")
     parser.add_argument("--seed", type=int, default=12345, help="seed of the synthetic pairs")
     parser.add_argument("--pretrained", default="any",
                         help="a name of the shipped weights ('any', 'sift'; 'true' = 'any'), 'false' or a checkpoint path")

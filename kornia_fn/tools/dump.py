@@ -57,7 +57,7 @@ from kornia_fn.io import (
     scale_intrinsics,
 )
 from kornia_fn.matching import matches_from_features
-from kornia_fn.tools import positive_int
+from kornia_fn.tools import HelpFormatter, positive_int
 from kornia_fn.tools.features import FeatureCache, Loader, add_feature_arguments
 
 __all__ = ["dump", "main", "make_oanet_pair"]
@@ -221,7 +221,7 @@ def dump(
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="kornia-fn dump",
+        prog="kornia-fn dump", formatter_class=HelpFormatter,
         description="Calibrated images to an OANet-format HDF5 file (SIFT nearest-neighbour matches with "
                     "ground-truth labels) that `kornia-fn fit` trains on.",
     )
@@ -234,9 +234,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--pairs-by", choices=("rotation", "covisibility"), default="rotation",
                         help="pair selection: relative rotation angle, or shared 3D points (COLMAP only)")
     parser.add_argument("--min-angle", type=float, default=None,
-                        help="least relative rotation in degrees (default 5 for rotation, 0 for covisibility)")
+                        help="least relative rotation in degrees (unset: 5 for rotation, 0 for covisibility)")
     parser.add_argument("--max-angle", type=float, default=None,
-                        help="largest relative rotation in degrees (default 40 for rotation, 180 for covisibility)")
+                        help="largest relative rotation in degrees (unset: 40 for rotation, 180 for covisibility)")
     parser.add_argument("--min-shared", type=int, default=100, help="covisibility: least shared 3D points")
     add_feature_arguments(parser)
     parser.add_argument("--max-pairs", type=positive_int, default=None,

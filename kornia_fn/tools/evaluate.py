@@ -47,7 +47,7 @@ from kornia_fn.model import FNNet, logits_to_weights
 from kornia_fn.pretrained import load_checkpoint
 from kornia_fn.intrinsics import mean_focal
 from kornia_fn.ransac import PAPER_PROTOCOL, POSE_METHODS, PROTOCOLS, GuidedRansacConfig, guided_ransac, relative_pose
-from kornia_fn.tools import add_device_arguments, device_and_precision, network_autocast, positive_int
+from kornia_fn.tools import HelpFormatter, add_device_arguments, device_and_precision, network_autocast, positive_int
 
 __all__ = ["BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
 
@@ -288,20 +288,23 @@ def plot_error_curves(results: dict[str, dict], path: Path, title: str) -> None:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``kornia-fn evaluate``; prints the Markdown table and returns 0."""
     parser = argparse.ArgumentParser(prog="kornia-fn evaluate", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("data", type=Path, help="an OANet-format HDF5 file (e.g. a synthetic test split)")
     parser.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
-                        help="a kornia_fn checkpoint, or a name of the shipped weights (any, sift); repeatable")
+                        help="a kornia_fn checkpoint, or a name of the shipped weights (any, sift), under the "
+                             "row name NAME; repeatable")
+    parser.add_argument("--pretrained", action="append", default=[], metavar="NAME|PATH",
+                        help="as --checkpoint, named by itself (any, sift) or by the file's stem; repeatable")
     parser.add_argument("--baselines", default="poselib,usac,magsac,ransac,eight-point",
                         help=f"estimators on all matches, comma-separated, from {','.join(BASELINES)}; '' for none")
     parser.add_argument("--post", default="poselib,usac",
                         help=f"estimators on each network's inliers (NAME+METHOD rows), from {','.join(POSE_METHODS)}")
     parser.add_argument("--protocol", default="strong", choices=sorted(PROTOCOLS),
-                        help="robust settings: strong (1 px, 10k iterations, 0.99999; default) or paper (1e-3, 1k, 0.999)")
+                        help="robust settings: strong (1 px, 10k iterations, 0.99999) or paper (1e-3, 1k, 0.999)")
     parser.add_argument("--max-pairs", type=positive_int, default=None, help="score only the first pairs of the file")
-    parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per forward pass (default 8)")
+    parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per forward pass")
     parser.add_argument("--out", type=Path, default=Path("runs/evaluate"),
-                        help="folder of results.json, results.md and pose_error_curve.png (default runs/evaluate)")
+                        help="folder of results.json, results.md and pose_error_curve.png")
     parser.add_argument("--overwrite", action="store_true", help="replace the files of an existing report in --out")
     parser.add_argument("--title", default=None, help="title of the table and the plot (default: the file name)")
     add_device_arguments(parser)
@@ -317,16 +320,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from kornia_fn.pretrained import PRETRAINED_WEIGHTS, pretrained_path
 
     checkpoints = {}
-    for item in args.checkpoint:
+    labelled = [(item, "--checkpoint") for item in args.checkpoint]
+    labelled += [(f"{item if item in PRETRAINED_WEIGHTS else Path(item).stem}={item}", "--pretrained")
+                 for item in args.pretrained]
+    for item, flag in labelled:
         name, _, path = item.partition("=")
         if not path:
             parser.error(f"--checkpoint takes NAME=PATH, got {item!r}")
+        if name in checkpoints:
+            parser.error(f"{flag}: two checkpoints named {name!r}; label them with --checkpoint NAME=PATH")
         shipped = path in PRETRAINED_WEIGHTS or path == "shipped"
         checkpoints[name] = pretrained_path(True if path == "shipped" else path) if shipped else Path(path)
     if not args.data.is_file():
         parser.error(f"no data file at {args.data}")
     baselines = [b for b in args.baselines.split(",") if b]
     post = [m for m in args.post.split(",") if m]
+    if "poselib" in baselines + post:
+        try:
+            import poselib  # noqa: F401
+        except ImportError:
+            raise SystemExit("kornia-fn evaluate: method 'poselib' needs the `poselib` package (pip install "
+                             "'kornia-fn[robust]'), or leave it out of --baselines and --post") from None
     try:
         results = evaluate_file(args.data, checkpoints, baselines, post, args.protocol, args.max_pairs,
                                 args.batch_size, device=device, amp=amp)

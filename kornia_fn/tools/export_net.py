@@ -4,25 +4,29 @@ from __future__ import annotations
 
 import argparse
 import json
+import warnings
 from pathlib import Path
 from typing import Optional, Sequence
 
 from kornia_fn.deploy import export_onnx, save_torchscript
 from kornia_fn.filter import FNFilter
-from kornia_fn.tools import positive_int
+from kornia_fn.tools import HelpFormatter, positive_int
 
 __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="kornia-fn export-net",
+        prog="kornia-fn export-net", formatter_class=HelpFormatter,
         description="FNFilter's network (normalized keypoints and side inputs in, logits and weights out) to "
         "TorchScript or ONNX. See docs/deployment.md.",
     )
-    parser.add_argument("weights", help="shipped weights ('any', 'sift') or a kornia_fn checkpoint path")
+    parser.add_argument("legacy_weights", nargs="?", metavar="WEIGHTS",
+                        help="deprecated: the weights as a first positional argument; use --pretrained")
     parser.add_argument("output", type=Path, help="the TorchScript file, or the folder of the ONNX stage graphs")
-    parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
+    parser.add_argument("--pretrained", default=None, metavar="NAME|PATH",
+                        help="shipped weights by name ('any', 'sift') or a kornia_fn checkpoint path (default: any)")
+    parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx", help="the output format")
     parser.add_argument("--example-n", type=positive_int, default=64, help="correspondences of the example input")
     parser.add_argument("--opset", type=int, default=None, help="ONNX opset (default: torch.onnx's choice)")
     return parser
@@ -30,8 +34,14 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``kornia-fn export-net``; prints what it wrote as one JSON line, returns 0."""
-    args = _parser().parse_args(argv)
-    fn = FNFilter(pretrained=args.weights)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.legacy_weights is not None:
+        if args.pretrained is not None:
+            parser.error("give the weights once: --pretrained NAME|PATH (the positional WEIGHTS is deprecated)")
+        warnings.warn("kornia-fn export-net WEIGHTS OUTPUT is deprecated: use kornia-fn export-net OUTPUT "
+                      "--pretrained WEIGHTS", FutureWarning, stacklevel=1)
+    fn = FNFilter(pretrained=args.pretrained or args.legacy_weights or "any")
     if args.format == "torchscript":
         files = [save_torchscript(fn, args.output, args.example_n)]
     else:

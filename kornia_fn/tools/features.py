@@ -35,8 +35,8 @@ def add_feature_arguments(parser: argparse.ArgumentParser) -> None:
         ('opencv-sift', 2000)
     """
     parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
-                        help="keypoints: OpenCV SIFT (default, as OANet's training data) or Kornia's SIFTFeature")
-    parser.add_argument("--num-features", type=positive_int, default=2000, help="keypoints per image (default 2000)")
+                        help="keypoints: OpenCV SIFT (as OANet's training data) or Kornia's SIFTFeature")
+    parser.add_argument("--num-features", type=positive_int, default=2000, help="keypoints per image")
 
 
 def synchronize(device: torch.device) -> None:

@@ -8,7 +8,7 @@ import time
 from typing import Optional, Sequence
 
 from kornia_fn.errors import InputError, OutputPathError
-from kornia_fn.tools import positive_int
+from kornia_fn.tools import HelpFormatter, positive_int
 
 __all__ = ["main"]
 
@@ -16,13 +16,13 @@ __all__ = ["main"]
 def _parser() -> argparse.ArgumentParser:
     from kornia_fn.data.synthetic import SyntheticConfig
 
-    parser = argparse.ArgumentParser(prog="kornia-fn generate",
+    parser = argparse.ArgumentParser(prog="kornia-fn generate", formatter_class=HelpFormatter,
                                      description="Write synthetic correspondences in OANet's HDF5 layout and print "
                                                  "the file's statistics.")
     parser.add_argument("path", help="output .hdf5 file (only summarized with --summary-only)")
-    parser.add_argument("--pairs", type=positive_int, default=200, help="number of pairs to write (default 200)")
+    parser.add_argument("--pairs", type=positive_int, default=200, help="number of pairs to write")
     parser.add_argument("--correspondences", type=positive_int, default=SyntheticConfig.num_correspondences,
-                        help=f"correspondences per pair (default {SyntheticConfig.num_correspondences})")
+                        help="correspondences per pair")
     parser.add_argument("--seed", type=int, default=0, help="seed of the split: pair i depends on (seed, i) only")
     parser.add_argument("--summary-only", action="store_true", help="do not generate, only summarize PATH")
     parser.add_argument("--overwrite", action="store_true", help="replace PATH if it exists")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,6 +34,7 @@ from kornia_fn.errors import InputError
 from kornia_fn.io import scale_intrinsics
 from kornia_fn.matching import matches_from_features
 from kornia_fn.tools import (
+    HelpFormatter,
     Stages,
     add_device_arguments,
     device_and_precision,
@@ -128,7 +130,7 @@ def _format_json(result: dict[str, Any]) -> str:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="kornia-fn match",
+        prog="kornia-fn match", formatter_class=HelpFormatter,
         usage="kornia-fn match IMG0 IMG1 [options]\n"
               "       kornia-fn match --images DIR (--pairs PAIRS.txt | --exhaustive) --results RESULTS.jsonl "
               "[options]",
@@ -145,14 +147,14 @@ def _parser() -> argparse.ArgumentParser:
                              "images only) a JSON file {\"K0\": 3x3, \"K1\": 3x3[, \"R\": 3x3, \"t\": 3]}")
     parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
     parser.add_argument("--pretrained", default="any",
-                        help="shipped weights by name: 'any' (coordinates only, the default; 'true' = 'any') or 'sift' "
+                        help="shipped weights by name: 'any' (coordinates only; 'true' = 'any') or 'sift' "
                              "(+ Lowe ratio and mutual flag); a kornia_fn checkpoint path; or 'false' (random weights)")
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=positive_int, default=None,
                         help="downscale images so that the larger side is at most this (intrinsics follow)")
     parser.add_argument("--ransac", action="store_true", help="also run OpenCV RANSAC on FNFilter's inliers")
     parser.add_argument("--mode", choices=("essential", "fundamental", "auto"), default="essential",
-                        help="essential (default): E, R, t with the calibration, else EXIF, else approximate intrinsics; "
+                        help="essential: E, R, t with the calibration, else EXIF, else approximate intrinsics; "
                              "fundamental: F in pixels only, no intrinsics; auto: fundamental when there is neither a "
                              "calibration nor an EXIF focal length")
     parser.add_argument("--out", type=Path, metavar="PICTURE.png", help="write a picture of the matches")
@@ -176,9 +178,20 @@ def _parser() -> argparse.ArgumentParser:
                              "it holds")
     folder.add_argument("--pictures", type=Path, metavar="DIR", help="write a picture of each pair's matches here")
     folder.add_argument("--batch-size", type=positive_int, default=8,
-                        help="pairs per forward pass of the network (default 8)")
+                        help="pairs per forward pass of the network")
     folder.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def _spaced_intrinsics(argv: Sequence[str]) -> Optional[str]:
+    """``--K0`` or ``--K1`` when followed by two numbers (``--K0 1520 1520 302 246``), else ``None``."""
+    for flag, first, second in zip(argv, argv[1:], argv[2:]):
+        if flag in ("--K0", "--K1") and all(_NUMBER.fullmatch(item) for item in (first, second)):
+            return flag
+    return None
+
+
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?,?")
 
 
 #: The options that only a collection (``--images``) takes.
@@ -195,6 +208,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     a :class:`MatchError`, before features are computed.
     """
     parser = _parser()
+    spaced = _spaced_intrinsics(sys.argv[1:] if argv is None else list(argv))
+    if spaced is not None:
+        parser.error(f"{spaced} takes fx,fy,cx,cy with commas and no spaces, e.g. {spaced} 1520,1520,302,246")
     args = parser.parse_args(argv)
     if args.images is not None:
         from kornia_fn.tools.match_collection import run
