@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+import math
 from pathlib import Path
 
 import pytest
@@ -127,10 +128,31 @@ def _jpeg(path: Path, size=(320, 240), **tags) -> Path:
 def test_exif_35mm_focal(tmp_path):
     path = _jpeg(tmp_path / "a.jpg", **{"0xA405": 28})
     K = exif_intrinsics(path, 320, 240)
-    torch.testing.assert_close(K, torch.tensor([[28 / 36 * 320, 0, 159.5], [0, 28 / 36 * 320, 119.5], [0, 0, 1.0]],
-                                               dtype=torch.float64))
+    f = 28 * 400 / math.hypot(36, 24)  # the diagonal (400 px) over the 35 mm frame's (43.27 mm)
+    torch.testing.assert_close(K, torch.tensor([[f, 0, 160.0], [0, f, 120.0], [0, 0, 1.0]], dtype=torch.float64))
     # a downscaled copy of the same photo: the focal follows the size given
-    assert exif_intrinsics(path, 160, 120)[0, 0].item() == pytest.approx(28 / 36 * 160)
+    assert exif_intrinsics(path, 160, 120)[0, 0].item() == pytest.approx(f / 2)
+
+
+#: pycolmap.infer_camera_from_image's focal length (px) for FocalLengthIn35mmFilm = 27 mm, by image size: its
+#: diagonal definition (COLMAP's ``Bitmap::ExifFocalLength``), 27 / 43.27 of the image diagonal.
+COLMAP_F35_27 = {(640, 480): 499.23, (4000, 3000): 3120.19, (3000, 4000): 3120.19}
+
+
+@pytest.mark.parametrize("size", sorted(COLMAP_F35_27))
+def test_exif_35mm_focal_matches_colmap(tmp_path, size):
+    width, height = size
+    path = _jpeg(tmp_path / "c.jpg", size=(64, 48) if width > height else (48, 64), **{"0xA405": 27})
+    K = exif_intrinsics(path, width, height)
+    assert K[0, 0].item() == pytest.approx(COLMAP_F35_27[size], abs=0.01) and K[1, 1] == K[0, 0]
+    assert (K[0, 2].item(), K[1, 2].item()) == (width / 2, height / 2)  # COLMAP's principal point
+    try:
+        import pycolmap
+    except ImportError:
+        return
+    camera = pycolmap.infer_camera_from_image(str(path))  # on the 64 x 48 file itself
+    assert exif_intrinsics(path, camera.width, camera.height)[0, 0].item() == pytest.approx(camera.focal_length,
+                                                                                           rel=1e-6)
 
 
 def test_exif_focal_plane_resolution(tmp_path):

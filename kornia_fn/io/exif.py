@@ -11,10 +11,11 @@ import torch
 
 from .common import PathLike, _intrinsics
 
-__all__ = ["FILM_35MM_LONG_SIDE_MM", "exif_intrinsics"]
+__all__ = ["FILM_35MM_DIAGONAL_MM", "exif_intrinsics"]
 
-#: The long side of a 35 mm film frame in millimetres: ``FocalLengthIn35mmFilm`` is relative to it.
-FILM_35MM_LONG_SIDE_MM = 36.0
+#: The diagonal of a 35 mm film frame (36 x 24 mm) in millimetres: ``FocalLengthIn35mmFilm`` keeps the diagonal
+#: field of view (EXIF 2.3, CIPA DC-008), as COLMAP (``pycolmap.infer_camera_from_image``) reads it.
+FILM_35MM_DIAGONAL_MM = math.hypot(36.0, 24.0)
 
 #: EXIF tags read by :func:`exif_intrinsics` (in the Exif sub-IFD 0x8769).
 _EXIF_IFD = 0x8769
@@ -41,14 +42,15 @@ def exif_intrinsics(path: PathLike, width: int, height: int, dtype: torch.dtype 
 
     The focal length in pixels comes, in this order, from
 
-    1. ``FocalLengthIn35mmFilm`` :math:`f_{35}`: :math:`f = f_{35} / 36 \cdot \max(W, H)` (36 mm is the long side
-       of a 35 mm frame);
+    1. ``FocalLengthIn35mmFilm`` :math:`f_{35}`: :math:`f = f_{35} \cdot \sqrt{W^2 + H^2} / 43.27`, the same
+       diagonal field of view as on a 36 x 24 mm frame (diagonal 43.27 mm), COLMAP's definition: 27 mm on a
+       640 x 480 image gives 499.2 px;
     2. ``FocalLength`` in mm with ``FocalPlaneXResolution`` and ``FocalPlaneResolutionUnit`` (pixels per unit on
        the sensor): :math:`f = f_{mm} \cdot \text{pixels per mm}`, rescaled from the sensor's pixel size
        (``PixelXDimension`` / ``PixelYDimension``, or the file's size) to ``max(width, height)``.
 
-    ``FocalLength`` alone (no sensor size) gives nothing. The principal point is the image centre
-    :math:`((W - 1) / 2, (H - 1) / 2)`, square pixels, no distortion: an approximation, better than a guess
+    ``FocalLength`` alone (no sensor size) gives nothing. The principal point is COLMAP's
+    :math:`(W / 2, H / 2)`, square pixels, no distortion: an approximation, better than a guess
     (:func:`kornia_fn.matching.approximate_intrinsics`), worse than a calibration.
 
     Args:
@@ -76,8 +78,8 @@ def exif_intrinsics(path: PathLike, width: int, height: int, dtype: torch.dtype 
         ...     exif.get_ifd(0x8769)[0xA405] = 27  # FocalLengthIn35mmFilm: 27 mm
         ...     Image.new("RGB", (64, 48)).save(Path(folder) / "a.jpg", exif=exif)
         ...     K = exif_intrinsics(Path(folder) / "a.jpg", 64, 48)
-        >>> K[0].tolist()
-        [48.0, 0.0, 31.5]
+        >>> [round(v, 2) for v in K[0].tolist()]
+        [49.92, 0.0, 32.0]
     """
     path = Path(path)
     if not path.is_file():
@@ -100,7 +102,7 @@ def exif_intrinsics(path: PathLike, width: int, height: int, dtype: torch.dtype 
     focal = None
     f35 = _positive(exif.get(_FOCAL_LENGTH_35MM))
     if f35 is not None:
-        focal = f35 / FILM_35MM_LONG_SIDE_MM * side
+        focal = f35 * math.hypot(width, height) / FILM_35MM_DIAGONAL_MM
     else:
         f_mm = _positive(exif.get(_FOCAL_LENGTH))
         resolution = _positive(exif.get(_FOCAL_PLANE_X_RESOLUTION))
@@ -111,4 +113,4 @@ def exif_intrinsics(path: PathLike, width: int, height: int, dtype: torch.dtype 
             focal = f_mm * resolution / unit_mm * side / sensor_side
     if focal is None or not math.isfinite(focal):
         return None
-    return _intrinsics(focal, focal, (width - 1) / 2, (height - 1) / 2).to(dtype)
+    return _intrinsics(focal, focal, width / 2, height / 2).to(dtype)

@@ -33,8 +33,8 @@ def test_exif_focal_length_is_used(tmp_path: Path, capsys) -> None:
     a, b = _with_exif(IMG0, tmp_path / "a.jpg", 50), _with_exif(IMG1, tmp_path / "b.jpg", 50)
     result, err = _run([a, b, *FAST], capsys)
     assert result["intrinsics"] == "exif" and result["mode"] == "essential" and "warning" not in err
-    # 50 / 36 x 640 px at full size, halved by --max-size 320
-    assert result["K0"][0][0] == pytest.approx(50 / 36 * 640 / 2, rel=1e-3)
+    # 50 mm over the 35 mm frame's diagonal (43.27 mm) x the image's (800 px at full size), halved by --max-size 320
+    assert result["K0"][0][0] == pytest.approx(50 / 43.2666 * 800 / 2, rel=1e-3)
     result, err = _run([a, IMG1, *FAST], capsys)  # image 1 has no EXIF: guessed, with the warning
     assert result["intrinsics"] == "exif (image0), approximate (image1)" and "approximate intrinsics" in err
 
