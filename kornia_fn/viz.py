@@ -31,6 +31,8 @@ from .geometry import symmetric_epipolar_distance
 
 __all__ = [
     "COLOURS",
+    "EPIPOLAR_COLOUR",
+    "LEGEND_BACKGROUND",
     "MAX_INLIERS_DRAWN",
     "MAX_OUTLIERS_DRAWN",
     "PANEL_GAP",
@@ -61,6 +63,10 @@ COLOURS: dict[str, tuple[int, int, int]] = {
     "true inliers rejected": (0, 200, 255),  # orange: lost, harmless to the pose
     "outliers rejected": (150, 150, 150),    # grey: right
 }
+#: BGR colour of the epipolar lines and their legend swatch: magenta, none of the categories' colours.
+EPIPOLAR_COLOUR = (255, 0, 255)
+#: BGR colour of the legend's box: opaque, so that the white text reads on a bright image too.
+LEGEND_BACKGROUND = (40, 40, 40)
 
 
 @dataclass
@@ -203,7 +209,7 @@ def _text_scale(height: int) -> tuple[float, int]:
 
 
 def _legend(canvas: np.ndarray, title: Optional[str], entries: list[tuple[str, tuple[int, int, int]]]) -> None:
-    """A dark, half-transparent box in the top-left corner: ``title``, then a colour swatch and text per entry."""
+    """An opaque dark box in the top-left corner: ``title``, then a colour swatch and text per entry."""
     import cv2
 
     scale, line = _text_scale(canvas.shape[0])
@@ -212,8 +218,7 @@ def _legend(canvas: np.ndarray, title: Optional[str], entries: list[tuple[str, t
     width = max(cv2.getTextSize(text, font, scale, 1)[0][0] + (0 if colour is None else swatch + pad)
                 for text, colour in rows) + 2 * pad
     height = line * len(rows) + pad
-    box = canvas[:height, :width]
-    box[:] = (box * 0.35).astype(np.uint8)
+    canvas[:height, :width] = LEGEND_BACKGROUND
     for row, (text, colour) in enumerate(rows):
         y = pad + line * row + int(0.75 * line)
         x = pad
@@ -250,7 +255,7 @@ def draw_matches(
     orange, ``outliers rejected`` grey (see :data:`COLOURS`). Each category is subsampled at random to at most
     ``max_inliers`` (kept) or ``max_outliers`` (rejected) lines; the legend counts every match and says how many
     are drawn where fewer are. With ``F`` and ``epipolar_lines > 0``, the epipolar lines of that many kept matches
-    (``F x0`` in image 1, ``F^T x1`` in image 0), one colour per match.
+    (``F x0`` in image 1, ``F^T x1`` in image 0), in :data:`EPIPOLAR_COLOUR` like their legend swatch.
 
     Args:
         image0: uint8 BGR or grayscale image 0.
@@ -340,9 +345,8 @@ def draw_matches(
         candidates = np.flatnonzero(kept)
         if np.isfinite(F_np).all() and candidates.size:
             epipolar = np.sort(rng.choice(candidates, min(epipolar_lines, candidates.size), replace=False))
-        for k, i in enumerate(epipolar):
-            hue = int(180 * k / max(1, len(epipolar)))
-            colour = tuple(int(v) for v in cv2.cvtColor(np.uint8([[[hue, 255, 255]]]), cv2.COLOR_HSV2BGR)[0, 0])
+        colour = EPIPOLAR_COLOUR
+        for i in epipolar:
             x0, x1 = np.append(p0[i], 1.0), np.append(p1[i], 1.0)
             for line, (w, h), shift, point in ((F_np @ x0, b.shape[1::-1], a.shape[1], p1[i]),
                                                 (F_np.T @ x1, a.shape[1::-1], 0, p0[i])):
@@ -353,7 +357,7 @@ def draw_matches(
                 cv2.circle(canvas, (int(round(point[0])) + shift, int(round(point[1]))), radius + 2, colour, 1,
                            cv2.LINE_AA)
         if len(epipolar):
-            entries.append((f"epipolar lines of {len(epipolar)} kept matches", (255, 255, 255)))
+            entries.append((f"epipolar lines of {len(epipolar)} kept matches", EPIPOLAR_COLOUR))
     _legend(canvas, title, entries)
     picture = MatchPicture(canvas, counts, drawn, epipolar)
     if path is not None:

@@ -11,7 +11,15 @@ import torch
 from kornia_fn.data.synthetic import make_two_view
 from kornia_fn.errors import InputError, OutputPathError
 from kornia_fn.geometry import LABEL_THRESHOLD
-from kornia_fn.viz import COLOURS, PANEL_GAP, draw_comparison, draw_matches, ground_truth_inliers
+from kornia_fn.viz import (
+    COLOURS,
+    EPIPOLAR_COLOUR,
+    LEGEND_BACKGROUND,
+    PANEL_GAP,
+    draw_comparison,
+    draw_matches,
+    ground_truth_inliers,
+)
 
 H0, W0, H1, W1 = 120, 160, 100, 140
 
@@ -167,3 +175,33 @@ def test_bad_inputs_and_existing_pictures(tmp_path: Path) -> None:
     with pytest.raises(OutputPathError, match="OpenCV cannot write pictures with extension '.xyz'"):
         draw_matches(image0, image1, kp0, kp1, inliers, tmp_path / "x.xyz")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.png"]
+
+
+def test_the_legend_is_an_opaque_dark_box_readable_on_a_bright_image() -> None:
+    white = np.full((H0, W0, 3), 255, dtype=np.uint8)
+    kp0, kp1, inliers = _random_matches(20)
+    picture = draw_matches(white, white, kp0, kp1, inliers, title="a title", max_inliers=0, max_outliers=0)
+    box = picture.image[:20, :60].reshape(-1, 3)  # the title's row, left part: box and white text only
+    background = (box == LEGEND_BACKGROUND).all(axis=1)
+    assert background.mean() > 0.5  # opaque: the white image does not show through
+    assert (box[~background].min(axis=1) > np.max(LEGEND_BACKGROUND)).any()  # the text, brighter than the box
+
+
+def test_epipolar_lines_have_one_colour_their_swatch_and_no_category_has() -> None:
+    assert EPIPOLAR_COLOUR not in COLOURS.values()
+    g = _known_pair()
+    K = g["K"].numpy()
+    E = np.cross(np.eye(3), g["t"].numpy().reshape(3)) @ g["R"].numpy()
+    F = np.linalg.inv(K).T @ E @ np.linalg.inv(K)
+    image = np.zeros((480, 640), dtype=np.uint8)
+    lines = draw_matches(image, image, g["kp0"], g["kp1"], g["inlier"], F=F, epipolar_lines=4, max_inliers=0,
+                         max_outliers=0)
+    below_legend = lines.image[120:].reshape(-1, 3).astype(int)
+    lit = below_legend[below_legend.max(axis=1) > 0]
+    # every lit pixel below the legend is a shade of the one colour (anti-aliasing scales it)
+    colour = np.array(EPIPOLAR_COLOUR, dtype=float)
+    alpha = lit @ colour / (colour @ colour)
+    assert lit.size and np.abs(lit - alpha[:, None] * colour).max() <= 2
+    # the legend's last row has the swatch in that colour
+    legend = lines.image[:120, :60].reshape(-1, 3)
+    assert (legend == EPIPOLAR_COLOUR).all(axis=1).any()

@@ -29,7 +29,7 @@ from kornia_fn.matching import approximate_intrinsics
 from kornia_fn.viz import check_picture_path as check_picture
 
 __all__ = ["MIN_IMAGE_SIDE", "MatchError", "calibration_cameras", "camera_motion", "check_picture_path", "checked",
-           "checked_motion", "full_size", "intrinsics_label", "load_filter", "load_image", "pose_record",
+           "checked_motion", "full_size", "intrinsics_label", "load_filter", "load_image", "picture_title", "pose_record",
            "read_cameras", "uncalibrated_intrinsics", "warn_approximate"]
 
 #: The smallest image side SIFT (OpenCV's or Kornia's scale pyramid) is run on, in pixels.
@@ -65,6 +65,18 @@ def _lookup(poses: dict, image: str, path: Path) -> str:
     if hits:
         raise MatchError(f"{path}: image {image!r} is ambiguous, it could be any of {hits[:4]}")
     raise MatchError(f"{path} does not list image {Path(image).name!r} (it lists {list(poses)[:4]} ...)")
+
+
+def picture_title(name0: str, name1: str, ground_truth: Optional[Mapping[str, float]]) -> str:
+    """The legend title of a pair's picture: its names, and with the ground truth its pose error and colours.
+
+    Example:
+        >>> picture_title("a.png", "b.png", {"pose_error_deg": 2.345})
+        'a.png - b.png: pose error 2.3 deg, colours: ground truth (epipolar rule)'
+    """
+    if ground_truth is None:
+        return f"{name0} - {name1}: FNFilter inliers"
+    return f"{name0} - {name1}: pose error {ground_truth['pose_error_deg']:.1f} deg, colours: ground truth (epipolar rule)"
 
 
 #: The files of a COLMAP model (text and binary): ``--calib`` takes their folder.

@@ -52,6 +52,7 @@ from kornia_fn.tools.common import (
     intrinsics_label,
     load_filter,
     load_image,
+    picture_title,
     pose_record,
     uncalibrated_intrinsics,
     warn_approximate,
@@ -325,14 +326,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.out is not None or args.compare is not None:
         stages("drawing " + " and ".join(str(p) for p in (args.out, args.compare) if p is not None))
         labels = None if gt["R"] is None else ground_truth_inliers(kp0, kp1, K0, K1, gt["R"], gt["t"])
-        truth = "" if labels is None else ", colours: ground truth (epipolar rule)"
+        title = picture_title(args.image0.name, args.image1.name, result.get("ground_truth"))
         options = dict(labels=labels, F=out["F"], epipolar_lines=args.epipolar_lines, overwrite=args.overwrite)
         try:
             if args.out is not None:
-                draw_matches(image0, image1, kp0, kp1, inliers, args.out, title="FNFilter inliers" + truth, **options)
+                draw_matches(image0, image1, kp0, kp1, inliers, args.out, title=title, **options)
                 result["picture"] = str(args.out)
             if args.compare is not None:
-                draw_comparison(image0, image1, kp0, kp1, out["network_inliers"], inliers, args.compare, **options)
+                draw_comparison(image0, image1, kp0, kp1, out["network_inliers"], inliers, args.compare,
+                                network_title=f"{title}; network inliers",
+                                robust_title=f"{title}; robust inliers (FNFilter inliers)", **options)
                 result["comparison"] = str(args.compare)
         except InputError as error:
             raise MatchError(str(error)) from None

@@ -57,12 +57,13 @@ from kornia_fn.tools.common import (
     intrinsics_label,
     load_filter,
     load_image,
+    picture_title,
     pose_record,
     uncalibrated_intrinsics,
     warn_approximate,
 )
 from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader, synchronize
-from kornia_fn.viz import draw_matches
+from kornia_fn.viz import draw_matches, ground_truth_inliers
 
 __all__ = ["format_summary", "picture_name", "run", "summarize"]
 
@@ -376,8 +377,12 @@ class _Job:
             path = self.pictures[item.pair]
             image0, _, _ = load_image(self.args.images / name0, self.args.max_size)
             image1, _, _ = load_image(self.args.images / name1, self.args.max_size)
+            truth = self.truth[item.pair] if self.truth else None
+            labels = None if truth is None else ground_truth_inliers(kp0, kp1, item.K0, item.K1, *truth)
             draw_matches(image0, image1, kp0.numpy(), kp1.numpy(), inliers.numpy(), path,
-                         overwrite=self.replace_pictures)
+                         overwrite=self.replace_pictures, labels=labels, F=pair["F"],
+                         epipolar_lines=self.args.epipolar_lines if bool(pair["valid"]) else 0,
+                         title=picture_title(name0, name1, record.get("ground_truth")))
             record["picture"] = str(path)
         self.results.append(record)
 

@@ -51,3 +51,35 @@ def test_match_pictures_with_ground_truth_and_epipolar_lines(tmp_path: Path, che
 def test_match_epipolar_lines_must_not_be_negative(checkpoint: Path) -> None:
     with pytest.raises(MatchError, match="--epipolar-lines must be at least 0, got -1"):
         main([str(IMG0), str(IMG1), "--epipolar-lines", "-1", "--pretrained", str(checkpoint)])
+
+
+def test_collection_pictures_with_calib_draw_the_ground_truth(tmp_path: Path, checkpoint: Path, capsys,
+                                                              monkeypatch) -> None:
+    """``match --images ... --calib --pictures``: the two-image drawing, coloured by the ground truth, the pair's
+    names and pose error in the legend's title."""
+    from kornia_fn.tools import match_collection
+    from kornia_fn.viz import draw_matches
+
+    images = tmp_path / "images"
+    images.mkdir()
+    for path in (IMG0, IMG1):
+        (images / path.name).symlink_to(path)
+    (tmp_path / "pairs.txt").write_text(f"{IMG0.name} {IMG1.name}\n")
+    calls = []
+
+    def recording(*args, **kwargs):
+        calls.append(kwargs)
+        return draw_matches(*args, **kwargs)
+
+    monkeypatch.setattr(match_collection, "draw_matches", recording)
+    argv = ["--images", images, "--pairs", tmp_path / "pairs.txt", "--calib", PAR, "--results", tmp_path / "r.jsonl",
+            "--pretrained", checkpoint, "--pictures", tmp_path / "pictures", "--epipolar-lines", "2", "--max-size",
+            "240", "--num-features", "150", "--no-progress"]
+    assert main([str(a) for a in argv]) == 0
+    record = json.loads((tmp_path / "r.jsonl").read_text().splitlines()[1])
+    (call,) = calls
+    error = record["ground_truth"]["pose_error_deg"]
+    assert call["title"] == (f"{IMG0.name} - {IMG1.name}: pose error {error:.1f} deg, colours: ground truth "
+                             "(epipolar rule)")
+    assert call["labels"] is not None and int(call["labels"].sum()) > 0  # the temple pair has true inliers
+    assert call["epipolar_lines"] == (2 if record["valid"] else 0) and call["F"].shape == (3, 3)
