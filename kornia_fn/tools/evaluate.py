@@ -270,7 +270,7 @@ def plot_error_curves(results: dict[str, dict], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    fig, ax = plt.subplots(figsize=(7.5, 4), dpi=120)
     grid = torch.linspace(0, 30, 301)
     for name, summary in results.items():
         errors = torch.tensor(summary["errors"])
@@ -279,7 +279,7 @@ def plot_error_curves(results: dict[str, dict], path: Path, title: str) -> None:
     ax.set_ylabel("pairs below (%)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))  # outside the axes: it hides no curve
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
