@@ -23,20 +23,40 @@ import contextlib
 import re
 import sys
 import time
-from typing import TYPE_CHECKING, ContextManager, Optional
+from typing import TYPE_CHECKING, Any, ContextManager, Mapping, Optional
 
 from kornia_fn.errors import InputError
 
 if TYPE_CHECKING:  # torch is imported by the functions that need it, so `kornia-fn --help` stays quick
     import torch
 
-__all__ = ["DEVICES", "PRECISIONS", "HelpFormatter", "Stages", "add_device_arguments", "autocast_dtype",
-           "device_and_precision", "network_autocast", "plain_text", "positive_int", "resolve_device"]
+__all__ = ["DEVICES", "PERCENT_UNITS", "PRECISIONS", "HelpFormatter", "Stages", "add_device_arguments", "autocast_dtype",
+           "device_and_precision", "in_percent", "network_autocast", "plain_text", "positive_int", "resolve_device"]
 
 #: The choices of ``--device``: ``auto`` is ``cuda`` when a GPU is visible, else ``cpu``.
 DEVICES = ("auto", "cpu", "cuda")
 #: The choices of ``--precision``: float32, ``torch.autocast`` to bfloat16, ``torch.autocast`` to float16 (CUDA).
 PRECISIONS = ("32", "bf16", "16")
+
+
+#: The unit label of the summaries the tools write (JSON and tables alike): shares in percent.
+PERCENT_UNITS = ("mAP@k, AUC@k, acc@k, failure_rate, precision, recall, f_score: percent; median_error, errors: "
+                 "degrees; ms_per_pair: milliseconds")
+_PERCENT_PREFIXES, _PERCENT_KEYS = ("mAP@", "AUC@", "acc@"), ("failure_rate", "precision", "recall", "f_score")
+
+
+def in_percent(summary: "Mapping[str, Any]", digits: int = 2) -> dict:
+    """A summary of :func:`kornia_fn.metrics.evaluate_poses` (and precision / recall) with its shares in percent,
+    rounded to ``digits``, and a ``units`` entry (:data:`PERCENT_UNITS`); the other values as they are.
+
+    Example:
+        >>> out = in_percent({"mAP@5": 0.25, "recall": 0.5, "median_error": 3.2})
+        >>> out["mAP@5"], out["recall"], out["median_error"], out["units"].split(":")[1]
+        (25.0, 50.0, 3.2, ' percent; median_error, errors')
+    """
+    out = {key: round(100 * value, digits) if key.startswith(_PERCENT_PREFIXES) or key in _PERCENT_KEYS else value
+           for key, value in summary.items()}
+    return {**out, "units": PERCENT_UNITS}
 
 
 #: reST roles (``:mod:`~a.b```), literals (````x````) and ``.. directive::`` lines of docstrings used as descriptions.

@@ -13,7 +13,15 @@ from typing import Any, Optional, Sequence
 import torch
 
 from kornia_fn.errors import InputError
-from kornia_fn.tools import HelpFormatter, Stages, add_device_arguments, device_and_precision, network_autocast
+from kornia_fn.tools import (
+    PERCENT_UNITS,
+    HelpFormatter,
+    Stages,
+    add_device_arguments,
+    device_and_precision,
+    in_percent,
+    network_autocast,
+)
 
 __all__ = ["main"]
 
@@ -30,10 +38,10 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _rounded(errors: list[torch.Tensor]) -> dict[str, float]:
+def _rounded(errors: list[torch.Tensor]) -> dict[str, Any]:
     from kornia_fn.metrics import evaluate_poses
 
-    return {k: round(v, 3) for k, v in evaluate_poses(torch.cat(errors)).items()}
+    return {key: value for key, value in in_percent(evaluate_poses(torch.cat(errors))).items() if key != "units"}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -106,6 +114,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "fn_net": _rounded(errors_fn),
         "fn_net+ransac": _rounded(errors_fn_ransac),
         "ransac_all_matches": _rounded(errors_ransac),
+        "units": PERCENT_UNITS,
     }
     print(json.dumps(summary, indent=2))
     return 0

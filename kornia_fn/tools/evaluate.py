@@ -47,7 +47,14 @@ from kornia_fn.model import FNNet, logits_to_weights
 from kornia_fn.pretrained import load_checkpoint
 from kornia_fn.intrinsics import mean_focal
 from kornia_fn.ransac import PAPER_PROTOCOL, POSE_METHODS, PROTOCOLS, GuidedRansacConfig, guided_ransac, relative_pose
-from kornia_fn.tools import HelpFormatter, add_device_arguments, device_and_precision, network_autocast, positive_int
+from kornia_fn.tools import (
+    HelpFormatter,
+    add_device_arguments,
+    device_and_precision,
+    in_percent,
+    network_autocast,
+    positive_int,
+)
 
 __all__ = ["BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
 
@@ -234,11 +241,14 @@ def report_paths(out: Path, overwrite: bool = False) -> list[Path]:
 def write_report(results: dict[str, dict], out: Path, title: str, overwrite: bool = False) -> None:
     """``results.json``, a Markdown table and the cumulative pose-error curve in ``out``, each atomically.
 
+    ``results`` holds fractions (:func:`evaluate_file`); the JSON and the table hold percent, and each summary of
+    the JSON says so in its ``units`` entry (:func:`kornia_fn.tools.in_percent`).
+
     Raises:
         OutputPathError: see :func:`report_paths` (checked before anything is written).
     """
     with atomic_outputs(report_paths(out, overwrite), overwrite) as (json_file, markdown_file, curve_file):
-        json_file.write_text(json.dumps(results, indent=1))
+        json_file.write_text(json.dumps({name: in_percent(summary, 4) for name, summary in results.items()}, indent=1))
         markdown_file.write_text(_markdown_table(results, title))
         plot_error_curves(results, curve_file, title)
 

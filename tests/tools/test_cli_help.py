@@ -135,3 +135,30 @@ def test_evaluate_without_poselib_says_so_before_any_work(tmp_path: Path, small_
     with pytest.raises(SystemExit, match=r"method 'poselib' needs the `poselib` package \(pip install "
                                          r"'kornia-fn\[robust\]'\), or leave it out of --baselines and --post"):
         evaluate.main([str(small_file), "--out", str(tmp_path / "c")])
+
+
+def test_json_summaries_are_in_percent_and_say_so(tmp_path: Path, small_file: Path, capsys) -> None:
+    """One unit everywhere: the tables print percent, and so do the JSON files, labelled (``units``)."""
+    from kornia_fn.tools import PERCENT_UNITS
+    from kornia_fn.tools.evaluate import evaluate_file, main
+
+    fractions = evaluate_file(small_file, {}, baselines=("ransac",), post=(), progress=False)["ransac"]
+    assert main([str(small_file), "--baselines", "ransac", "--post", "", "--out", str(tmp_path / "e")]) == 0
+    table = capsys.readouterr().out
+    written = json.loads((tmp_path / "e" / "results.json").read_text())["ransac"]
+    assert written["units"] == PERCENT_UNITS and "percent" in PERCENT_UNITS
+    for key in ("mAP@5", "AUC@20", "acc@10", "failure_rate"):
+        assert written[key] == pytest.approx(100 * fractions[key], abs=1e-3), key
+    assert written["median_error"] == pytest.approx(fractions["median_error"])  # degrees stay degrees
+    assert f"| {100 * fractions['mAP@5']:.2f} |" in table
+
+
+def test_demo_summary_is_in_percent(capsys) -> None:
+    from kornia_fn.tools import PERCENT_UNITS
+    from kornia_fn.tools.demo import main
+
+    assert main(["--pairs", "2", "--correspondences", "200", "--quiet", "--device", "cpu"]) == 0
+    summary = json.loads(capsys.readouterr().out.split("\n", 2)[2])
+    assert summary["units"] == PERCENT_UNITS
+    for method in ("fn_net", "fn_net+ransac", "ransac_all_matches"):
+        assert summary[method]["mAP@5"] in (0.0, 50.0, 100.0)  # 2 pairs: a share of 0, 1 or 2 of them, in percent
