@@ -345,9 +345,12 @@ def test_a_collection_without_calibration_reads_the_exif_focal_lengths(checkpoin
     small = ["--pretrained", checkpoint, *SMALL]
     record, err = _collection_record(folder, ("a.jpg", "b.jpg"), tmp_path / "exif.jsonl", small, capsys)
     assert record["intrinsics"] == "exif" and "warning" not in err
-    # 50 / 36 x 640 px at full size, x 240 / 640 by --max-size 240; the principal point at the centre
-    f = pytest.approx(50 / 36 * 640 * 240 / 640, abs=1e-3)
-    assert record["K0"] == record["K1"] == [[f, 0.0, 119.5], [0.0, f, 89.5], [0.0, 0.0, 1.0]]
+    # 50 mm over the 35 mm frame's diagonal (43.27 mm) x the image's (800 px at full size), x 240 / 640 by
+    # --max-size 240; COLMAP's principal point (W / 2, H / 2) at full size, scaled with the pixel centres
+    s = 240 / 640
+    f = pytest.approx(50 / 43.26661530556787 * 800 * s, abs=1e-3)
+    cx, cy = (320 + 0.5) * s - 0.5, (240 + 0.5) * s - 0.5
+    assert record["K0"] == record["K1"] == [[f, 0.0, pytest.approx(cx)], [0.0, f, pytest.approx(cy)], [0.0, 0.0, 1.0]]
     record, err = _collection_record(folder, ("a.jpg", "plain.jpg"), tmp_path / "mixed.jsonl", small, capsys)
     assert record["intrinsics"] == "exif (image0), approximate (image1)"
     assert record["K1"][0][0] == pytest.approx(1.2 * 240) and record["K0"][0][0] == f
