@@ -177,7 +177,7 @@ def _import(name: str, needs: str) -> Any:
 
 
 #: The pip requirement of each optional module.
-_INSTALL = {"cv2": "opencv-python-headless", "poselib": "poselib==2.0.5"}
+_INSTALL = {"cv2": "opencv-python-headless", "poselib": "'poselib>=2.0.5,<3'"}
 
 
 def _import_cv2() -> Any:

@@ -13,15 +13,23 @@ from typing import Any, Optional, Sequence
 import torch
 
 from kornia_fn.errors import InputError
-from kornia_fn.tools import Stages, add_device_arguments, device_and_precision, network_autocast
+from kornia_fn.tools import (
+    PERCENT_UNITS,
+    HelpFormatter,
+    Stages,
+    add_device_arguments,
+    device_and_precision,
+    in_percent,
+    network_autocast,
+)
 
 __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="kornia-fn demo", description=__doc__)
-    parser.add_argument("--pairs", type=int, default=8, help="synthetic pairs to run on (default 8)")
-    parser.add_argument("--correspondences", type=int, default=2000, help="correspondences per pair (default 2000)")
+    parser = argparse.ArgumentParser(prog="kornia-fn demo", description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--pairs", type=int, default=8, help="synthetic pairs to run on")
+    parser.add_argument("--correspondences", type=int, default=2000, help="correspondences per pair")
     parser.add_argument("--seed", type=int, default=12345, help="seed of the synthetic pairs")
     parser.add_argument("--pretrained", default="any",
                         help="a name of the shipped weights ('any', 'sift'; 'true' = 'any'), 'false' or a checkpoint path")
@@ -30,10 +38,10 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _rounded(errors: list[torch.Tensor]) -> dict[str, float]:
+def _rounded(errors: list[torch.Tensor]) -> dict[str, Any]:
     from kornia_fn.metrics import evaluate_poses
 
-    return {k: round(v, 3) for k, v in evaluate_poses(torch.cat(errors)).items()}
+    return {key: value for key, value in in_percent(evaluate_poses(torch.cat(errors))).items() if key != "units"}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -106,6 +114,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "fn_net": _rounded(errors_fn),
         "fn_net+ransac": _rounded(errors_fn_ransac),
         "ransac_all_matches": _rounded(errors_ransac),
+        "units": PERCENT_UNITS,
     }
     print(json.dumps(summary, indent=2))
     return 0
