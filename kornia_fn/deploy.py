@@ -20,7 +20,8 @@ from typing import Optional, Sequence, Union
 import torch
 from torch import nn
 
-from .errors import InputError, InputTypeError
+from .atomic import atomic_output, atomic_outputs, check_output_path
+from .errors import InputError, InputTypeError, OutputPathError
 from .filter import FNFilter
 from .model import FNNet, previous_stage_channels, stage_essential
 
@@ -129,8 +130,17 @@ def to_torchscript(model: Exportable, example_n: int = 64) -> torch.jit.ScriptMo
         return torch.jit.trace(FNNetTensors(net), _example(net, example_n), check_trace=False)
 
 
-def save_torchscript(model: Exportable, path: Union[str, Path], example_n: int = 64) -> Path:
+def save_torchscript(
+    model: Exportable, path: Union[str, Path], example_n: int = 64, overwrite: bool = False
+) -> Path:
     """Write :func:`to_torchscript` of ``model`` to ``path``, with its side inputs' names (:func:`side_info_of`).
+
+    The file is written through :mod:`kornia_fn.atomic`: whole or not at all, and an existing file is replaced only
+    with ``overwrite=True``.
+
+    Raises:
+        OutputPathError: ``path`` exists (without ``overwrite``), is a folder or cannot be written; checked before
+            the trace.
 
     Example:
         >>> import tempfile
@@ -139,10 +149,11 @@ def save_torchscript(model: Exportable, path: Union[str, Path], example_n: int =
         >>> torch.jit.load(str(path))(torch.rand(1, 20, 4), torch.rand(1, 20, 0))[1].shape
         torch.Size([1, 20])
     """
-    _, side_info = _network(model, example_n)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.jit.save(to_torchscript(model, example_n), str(path), _extra_files={SIDE_INFO_KEY: ",".join(side_info)})
+    _, side_info = _network(model, example_n)
+    with atomic_output(path, overwrite) as temporary:
+        torch.jit.save(to_torchscript(model, example_n), str(temporary),
+                       _extra_files={SIDE_INFO_KEY: ",".join(side_info)})
     return path
 
 
@@ -159,7 +170,8 @@ def _dynamic_shapes(names: list[str]) -> tuple:
 
 
 def export_onnx(
-    model: Exportable, folder: Union[str, Path], example_n: int = 64, opset: Optional[int] = None
+    model: Exportable, folder: Union[str, Path], example_n: int = 64, opset: Optional[int] = None,
+    overwrite: bool = False,
 ) -> list[Path]:
     r"""Write one ONNX graph per stage of the network of ``model`` to ``folder``: ``stage0.onnx``, ``stage1.onnx``, ...
 
@@ -174,16 +186,23 @@ def export_onnx(
         folder: output folder, created if missing.
         example_n: correspondences of the example input.
         opset: ONNX opset; ``None`` lets :func:`torch.onnx.export` choose.
+        overwrite: allow replacing existing stage graphs in ``folder``.
 
     Returns:
-        The paths of the stage graphs, in order.
+        The paths of the stage graphs, in order. They are written through :mod:`kornia_fn.atomic`, all of them or
+        none.
+
+    Raises:
+        OutputPathError: ``folder`` is a file, or a stage graph exists there (without ``overwrite``) or cannot be
+            written; checked before any export.
     """
-    net, side_info = _network(model, example_n)
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    if folder.exists() and not folder.is_dir():
+        raise OutputPathError(f"{folder} is a file; give the folder to write the stage graphs into")
+    net, side_info = _network(model, example_n)
+    targets = [check_output_path(folder / f"stage{index}.onnx", overwrite) for index in range(len(net.stages))]
     xs, side = _example(net, example_n)
-    paths = []
-    with torch.no_grad():
+    with torch.no_grad(), atomic_outputs(targets, overwrite) as temporaries:
         reference = net(xs, side)
         for index in range(len(net.stages)):
             args: tuple[torch.Tensor, ...] = (xs,) + ((side,) if net.side_channels else ())
@@ -195,10 +214,8 @@ def export_onnx(
                 dynamic_shapes=_dynamic_shapes(names), opset_version=opset, dynamo=True, verbose=False,
             )
             program.model.metadata_props[SIDE_INFO_KEY] = ",".join(side_info)
-            path = folder / f"stage{index}.onnx"
-            program.save(str(path))
-            paths.append(path)
-    return paths
+            program.save(str(temporaries[index]))
+    return targets
 
 
 def _stage_paths(graphs: Union[str, Path, Sequence[Union[str, Path]]]) -> list[Path]:

@@ -95,21 +95,36 @@ def test_scale_intrinsics_aligns_pixel_centres() -> None:
     assert scale_intrinsics(K[None], 0.5, 0.25).shape == (1, 3, 3)
 
 
-def _write(path: Path, text: str) -> Path:
-    path.write_text(text)
+def _write(path: Path, text: "str | bytes") -> Path:
+    path.write_bytes(text) if isinstance(text, bytes) else path.write_text(text)
     return path
+
+
+#: A valid camera line of a par file after its name: K, R = identity, t.
+_CAMERA = "500 0 320 0 500 240 0 0 1 1 0 0 0 1 0 0 0 1 0.1 0 0"
 
 
 @pytest.mark.parametrize(
     "text, pattern",
     [
-        ("2\na.png " + " ".join(["1"] * 21) + "\nb.png 1 2 3\n", r"x_par\.txt, line 3: expected 22 fields"),
+        ("2\na.png " + _CAMERA + "\nb.png 1 2 3\n", r"x_par\.txt, line 3: expected 22 fields"),
         ("1\na.png " + " ".join(["1"] * 20) + " oops\n", r"x_par\.txt, line 2: K, R and t must be numbers"),
-        ("3\na.png " + " ".join(["1"] * 21) + "\n", r"x_par\.txt, line 1: the file announces 3 images but lists 1"),
+        ("3\na.png " + _CAMERA + "\n", r"x_par\.txt, line 1: the file announces 3 images but lists 1"),
         ("two\n", r"x_par\.txt, line 1: the number of images must be an integer"),
         ("", r"x_par\.txt: empty file"),
-        ("2\na.png " + " ".join(["1"] * 21) + "\na.png " + " ".join(["1"] * 21) + "\n",
-         r"x_par\.txt, line 3: image 'a.png' appears twice"),
+        ("2\na.png " + _CAMERA + "\na.png " + _CAMERA + "\n", r"x_par\.txt, line 3: image 'a.png' appears twice"),
+        # the cameras themselves: the checks kornia-fn match applies (kornia_fn.checks), here in the reader
+        ("1\na.png " + _CAMERA.replace("500 0 320", "nan 0 320", 1) + "\n",
+         r"x_par\.txt, line 2: K of a\.png contains 1 NaN"),
+        ("1\na.png " + _CAMERA.replace("500 0 320", "-500 0 320", 1) + "\n",
+         r"x_par\.txt, line 2: K of a\.png is singular or invalid: focal lengths"),
+        ("1\na.png " + _CAMERA.replace("0 0 1 1 0 0", "0 0 5 1 0 0", 1) + "\n",
+         r"x_par\.txt, line 2: K of a\.png must be pinhole intrinsics with last row \[0, 0, 1\]"),
+        ("1\na.png " + _CAMERA.replace("1 0 0 0 1 0 0 0 1", "2 0 0 0 1 0 0 0 1", 1) + "\n",
+         r"x_par\.txt, line 2: R of a\.png is not a rotation"),
+        ("1\na.png " + _CAMERA.replace("0.1 0 0", "inf 0 0", 1) + "\n",
+         r"x_par\.txt, line 2: t of a\.png = \[inf, 0\.0, 0\.0\] is not finite"),
+        (b"\xff\xd8\xff\xe0 binary", r"x_par\.txt: not a text file \(byte 0 is not UTF-8\)"),
     ],
 )
 def test_middlebury_malformed_lines_name_file_and_line(tmp_path: Path, text: str, pattern: str) -> None:
@@ -241,7 +256,7 @@ ESCAPING_NAMES = ["../a.png", "/tmp/a.png", "sub/../../a.png", "..\\a.png", "C:\
 
 @pytest.mark.parametrize("name", ESCAPING_NAMES)
 def test_image_names_that_leave_the_folder_are_refused(tmp_path: Path, name: str) -> None:
-    par = _write(tmp_path / "x_par.txt", "2\nok.png " + " ".join(["1"] * 21) + f"\n{name} " + " ".join(["1"] * 21) + "\n")
+    par = _write(tmp_path / "x_par.txt", "2\nok.png " + _CAMERA + f"\n{name} " + _CAMERA + "\n")
     with pytest.raises(CalibrationFormatError, match=re.escape(f"x_par.txt, line 3: image name {name!r} leaves the "
                                                                "image folder")):
         read_middlebury_par(par)
@@ -254,7 +269,7 @@ def test_image_names_that_leave_the_folder_are_refused(tmp_path: Path, name: str
 
 @pytest.mark.parametrize("name", ["a.png", "sub/b.png", "seq/01/c..d.png", "..hidden.png"])
 def test_image_names_inside_the_folder_are_kept(tmp_path: Path, name: str) -> None:
-    par = _write(tmp_path / "x_par.txt", f"1\n{name} " + " ".join(["1"] * 21) + "\n")
+    par = _write(tmp_path / "x_par.txt", f"1\n{name} " + _CAMERA + "\n")
     assert list(read_middlebury_par(par)) == [name]
     assert image_file(tmp_path, name, "the pairs") == tmp_path / name
     assert issubclass(CalibrationFormatError, InputError)
@@ -280,3 +295,20 @@ def test_read_image_keeps_opencv_for_the_reasons_it_gives(tmp_path: Path) -> Non
     assert read_image(bmp)[0].shape == gray.shape
     with pytest.raises(ValueError, match="Unsupported file format"):
         K.io.load_image(bmp, K.io.ImageLoadType.GRAY8)
+
+
+def test_a_truncated_jpeg_is_refused_and_a_whole_one_read(tmp_path: Path) -> None:
+    import cv2
+    import numpy as np
+
+    picture = (np.random.default_rng(0).random((120, 160)) * 255).astype(np.uint8)
+    for name, flags in (("plain.jpg", []), ("progressive.jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])):
+        assert cv2.imwrite(str(tmp_path / name), picture, flags)
+        data = (tmp_path / name).read_bytes()
+        (tmp_path / f"tail_{name}").write_bytes(data + b"\0extra")  # data after the end marker is allowed
+        for kept in (name, f"tail_{name}"):
+            assert read_image(tmp_path / kept)[0].shape == (120, 160)
+        (tmp_path / f"cut_{name}").write_bytes(data[: len(data) * 2 // 3])
+        assert cv2.imread(str(tmp_path / f"cut_{name}"), cv2.IMREAD_GRAYSCALE) is not None  # OpenCV decodes part
+        with pytest.raises(FileNotFoundError, match=rf"cut_{name}: the JPEG is truncated"):
+            read_image(tmp_path / f"cut_{name}")

@@ -108,4 +108,9 @@ def _read_lines(path: PathLike) -> tuple[Path, list[str]]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"calibration file not found: {path}")
-    return path, path.read_text().splitlines()
+    try:
+        return path, path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as error:
+        raise CalibrationFormatError(
+            f"{path}: not a text file (byte {error.start} is not UTF-8); expected a text calibration file"
+        ) from None

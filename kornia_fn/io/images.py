@@ -8,7 +8,40 @@ import torch
 
 from .common import PathLike
 
-__all__ = ["read_image", "scale_intrinsics"]
+__all__ = ["jpeg_is_whole", "read_image", "scale_intrinsics"]
+
+_JPEG_START, _JPEG_SCAN, _JPEG_END = b"\xff\xd8", 0xDA, b"\xff\xd9"
+
+
+def jpeg_is_whole(data: bytes) -> bool:
+    r"""Whether the JPEG ``data`` holds its end-of-image marker after its first scan: libjpeg decodes a truncated file
+    to a partly grey picture with only a warning, so a cut-short download would otherwise pass as an image.
+
+    The marker segments before the first scan are skipped by their lengths (an EXIF thumbnail, with its own
+    end-of-image marker, lives in one); inside the scan data a ``0xFF`` byte is always followed by ``0x00`` or a
+    restart marker, so the first end-of-image marker after it is the image's own, and data after it is allowed.
+
+    Example:
+        >>> jpeg_is_whole(b"\xff\xd8\xff\xda\x00\x02\x12\x34\xff\xd9")
+        True
+        >>> jpeg_is_whole(b"\xff\xd8\xff\xda\x00\x02\x12\x34")
+        False
+    """
+    if not data.startswith(_JPEG_START):
+        return False
+    at = 2
+    while at + 4 <= len(data):
+        if data[at] != 0xFF:
+            return False
+        marker = data[at + 1]
+        if marker == 0xFF:  # fill byte
+            at += 1
+            continue
+        length = int.from_bytes(data[at + 2:at + 4], "big")
+        if marker == _JPEG_SCAN:
+            return data.find(_JPEG_END, at + 2 + length) != -1
+        at += 2 + length
+    return False
 
 
 def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = False) -> tuple[Any, float, float]:
@@ -24,8 +57,11 @@ def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = Fal
         :func:`scale_intrinsics`.
 
     Raises:
-        FileNotFoundError: the file is missing or OpenCV cannot decode it.
+        FileNotFoundError: the file is missing, OpenCV cannot decode it, or it would not decode whole (a JPEG without
+            its end-of-image marker: :func:`jpeg_is_whole`).
     """
+    from pathlib import Path
+
     import cv2
 
     # OpenCV, not kornia.io.load_image: kornia_rs reads no BMP, and its GRAY8 of a JPEG differs from OpenCV's by up
@@ -33,6 +69,11 @@ def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = Fal
     image = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise FileNotFoundError(f"cannot read image {path} (missing, or not an image OpenCV can decode)")
+    with open(path, "rb") as file:
+        is_jpeg = file.read(2) == _JPEG_START
+    if is_jpeg and not jpeg_is_whole(Path(path).read_bytes()):
+        raise FileNotFoundError(f"cannot read image {path}: the JPEG is truncated (it ends before its end-of-image "
+                                "marker, e.g. an interrupted copy or download); only part of it would decode")
     height, width = image.shape[:2]
     if max_size is not None and max(height, width) > max_size:
         factor = max_size / max(height, width)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import torch
 
+from ..checks import check_intrinsics, check_rotation
+from ..errors import InputError
 from .common import CalibrationFormatError, CameraPose, PathLike, _floats, _int, _read_lines, check_image_name
 
 __all__ = ["read_middlebury_par"]
@@ -30,8 +32,10 @@ def read_middlebury_par(path: PathLike) -> dict[str, CameraPose]:
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
-        CalibrationFormatError: a line has the wrong number of fields or a non-number, or the count on the first
-            line does not match the lines that follow (the message names the file and line).
+        CalibrationFormatError: a line has the wrong number of fields or a non-number, a ``K`` that is not finite
+            pinhole intrinsics with positive focal lengths (last row ``0 0 1``), an ``R`` that is not a rotation or a
+            ``t`` that is not finite (:mod:`kornia_fn.checks`, the checks ``kornia-fn match`` applies), or the count
+            on the first line does not match the lines that follow (the message names the file and line).
 
     Shape:
         - Output values: ``K`` :math:`(3, 3)`, ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`
@@ -67,7 +71,15 @@ def read_middlebury_par(path: PathLike) -> dict[str, CameraPose]:
         name = check_image_name(fields[0], path, line_no)
         if name in cameras:
             raise CalibrationFormatError(f"{path}, line {line_no}: image {name!r} appears twice")
-        cameras[name] = CameraPose(values[:9].reshape(3, 3), values[9:18].reshape(3, 3), values[18:21].clone())
+        camera = CameraPose(values[:9].reshape(3, 3), values[9:18].reshape(3, 3), values[18:21].clone())
+        try:
+            check_intrinsics(camera.K, f"K of {name}")
+            check_rotation(camera.R, f"R of {name}")
+        except InputError as error:
+            raise CalibrationFormatError(f"{path}, line {line_no}: {error}") from None
+        if not bool(torch.isfinite(camera.t).all()):
+            raise CalibrationFormatError(f"{path}, line {line_no}: t of {name} = {camera.t.tolist()} is not finite")
+        cameras[name] = camera
     if len(cameras) != count:
         raise CalibrationFormatError(
             f"{path}, line {first_no}: the file announces {count} images but lists {len(cameras)}"
