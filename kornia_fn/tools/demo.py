@@ -13,15 +13,15 @@ from typing import Any, Optional, Sequence
 import torch
 
 from kornia_fn.errors import InputError
-from kornia_fn.tools import Stages, add_device_arguments, device_and_precision, network_autocast
+from kornia_fn.tools import Stages, add_device_arguments, device_and_precision, network_autocast, positive_int
 
 __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kornia-fn demo", description=__doc__)
-    parser.add_argument("--pairs", type=int, default=8, help="synthetic pairs to run on (default 8)")
-    parser.add_argument("--correspondences", type=int, default=2000, help="correspondences per pair (default 2000)")
+    parser.add_argument("--pairs", type=positive_int, default=8, help="synthetic pairs to run on (default 8)")
+    parser.add_argument("--correspondences", type=positive_int, default=2000, help="correspondences per pair (default 2000)")
     parser.add_argument("--seed", type=int, default=12345, help="seed of the synthetic pairs")
     parser.add_argument("--pretrained", default="any",
                         help="a name of the shipped weights ('any', 'sift'; 'true' = 'any'), 'false' or a checkpoint path")
@@ -59,7 +59,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"no shipped weights {pretrained!r} in this build: running with random weights", file=sys.stderr)
         pretrained = False
     stages(f"loading FNFilter (pretrained={pretrained!r})")
-    fn = FNFilter(pretrained=pretrained).eval().to(device)
+    try:
+        fn = FNFilter(pretrained=pretrained).eval().to(device)
+    except (InputError, FileNotFoundError) as error:  # a missing, truncated, crafted or foreign file, NaN weights
+        raise SystemExit(f"kornia-fn demo: {error}") from None
     rows = []
     errors_fn, errors_fn_ransac, errors_ransac = [], [], []
     with tempfile.TemporaryDirectory() as folder:

@@ -7,7 +7,9 @@ import json
 from pathlib import Path
 from typing import Optional, Sequence
 
+from kornia_fn.atomic import check_output_path
 from kornia_fn.deploy import export_onnx, save_torchscript
+from kornia_fn.errors import InputError, OutputPathError
 from kornia_fn.filter import FNFilter
 from kornia_fn.tools import positive_int
 
@@ -25,17 +27,44 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
     parser.add_argument("--example-n", type=positive_int, default=64, help="correspondences of the example input")
     parser.add_argument("--opset", type=int, default=None, help="ONNX opset (default: torch.onnx's choice)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing file (or stage graphs)")
     return parser
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Run ``kornia-fn export-net``; prints what it wrote as one JSON line, returns 0."""
-    args = _parser().parse_args(argv)
-    fn = FNFilter(pretrained=args.weights)
+def _check_output(args: argparse.Namespace) -> None:
+    """The output checked before the weights are read: a TorchScript file, or a folder whose stage graphs
+    (``stage*.onnx``: how many the weights have is not known yet) would be replaced only with ``--overwrite``."""
     if args.format == "torchscript":
-        files = [save_torchscript(fn, args.output, args.example_n)]
-    else:
-        files = export_onnx(fn, args.output, args.example_n, args.opset)
+        check_output_path(args.output, args.overwrite)
+        return
+    if args.output.exists() and not args.output.is_dir():
+        raise OutputPathError(f"{args.output} is a file; give the folder to write the stage graphs into")
+    for graph in sorted(args.output.glob("stage*.onnx")):
+        check_output_path(graph, args.overwrite)
+    check_output_path(args.output / "stage0.onnx", args.overwrite)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``kornia-fn export-net``; prints what it wrote as one JSON line, returns 0.
+
+    An output that cannot be written (a folder for ``--format torchscript``, an existing file without
+    ``--overwrite``, a read-only folder) is a usage error (exit status 2) before the weights are read; weights that
+    cannot be used (a missing, truncated, crafted or foreign file, NaN weights) exit with one line naming the file.
+    """
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        _check_output(args)
+    except OutputPathError as error:
+        parser.error(str(error))
+    try:
+        fn = FNFilter(pretrained=args.weights)
+        if args.format == "torchscript":
+            files = [save_torchscript(fn, args.output, args.example_n, args.overwrite)]
+        else:
+            files = export_onnx(fn, args.output, args.example_n, args.opset, args.overwrite)
+    except (InputError, FileNotFoundError) as error:
+        raise SystemExit(f"kornia-fn export-net: {error}") from None
     print(json.dumps({"format": args.format, "files": [str(p) for p in files], "side_info": list(fn.side_info),
                       "inputs": "xs (B, N, 4) keypoints normalized by K0, K1; side (B, N, S) in side_info order"}))
     return 0
