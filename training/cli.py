@@ -5,17 +5,47 @@ by name, then :class:`lightning.pytorch.cli.LightningCLI`. The ``kornia-fn`` com
 
 from __future__ import annotations
 
+import contextlib
+import pickle
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
 import lightning as L
+from jsonargparse import ArgumentError, set_parsing_settings
 from lightning.fabric.plugins import TorchCheckpointIO
 from lightning.pytorch.cli import LightningCLI
 
+from kornia_fn.errors import InputError
+from kornia_fn.pretrained import load_torch_file
 from kornia_fn_training.resumable import AtomicCheckpointIO
 
-__all__ = ["CONFIG_DIR", "lightning_main", "resolve_config", "shipped_configs"]
+__all__ = [
+    "ALLOW_ANY_CLASS_PATH",
+    "ALLOWED_IMPORT_PATHS",
+    "CONFIG_DIR",
+    "lightning_main",
+    "resolve_config",
+    "shipped_configs",
+]
+
+#: What a config's ``class_path`` (or any value naming an import path: a callable, a type) may name, by prefix;
+#: anything else is refused before its module is imported (jsonargparse's import-path policy), unless
+#: :data:`ALLOW_ANY_CLASS_PATH` is given. A config is code: these are the modules the project trusts.
+ALLOWED_IMPORT_PATHS = (
+    "kornia_fn",
+    "kornia_fn_training",
+    "lightning.pytorch.callbacks",
+    "lightning.pytorch.loggers",
+    "torch.optim",  # torch.optim.lr_scheduler included
+)
+
+#: The flag of ``kornia-fn fit`` / ``validate`` / ``test`` / ``predict`` that lifts :data:`ALLOWED_IMPORT_PATHS`.
+ALLOW_ANY_CLASS_PATH = "--allow-any-class-path"
+
+#: Values of ``--ckpt_path`` that Lightning resolves itself (not files).
+_CKPT_PATH_NAMES = ("last", "best", "hpc", "registry")
 
 #: The configs shipped inside the package (``training/configs`` in a checkout, ``kornia_fn_training/configs`` in a
 #: wheel): ``-c NAME`` picks ``NAME.yaml`` here when no file ``NAME`` exists.
@@ -77,22 +107,105 @@ class _CLI(LightningCLI):
         return trainer
 
 
+@contextlib.contextmanager
+def _import_policy(allow_any: bool) -> Iterator[None]:
+    """While the CLI runs: every import path a value names is refused unless it is under
+    :data:`ALLOWED_IMPORT_PATHS` (checked by jsonargparse before the import); the previous policy comes back after."""
+    from jsonargparse import _common  # the policy is a process-wide setting with no public way to undo it
+
+    saved = {key: _common.parsing_settings[key] for key in ("import_path_verdicts", "import_paths_enforced")}
+    if not allow_any:
+        set_parsing_settings(import_path_denylist=["*"], import_path_allowlist=list(ALLOWED_IMPORT_PATHS))
+    try:
+        yield
+    finally:
+        _common.parsing_settings.update(saved)
+
+
+def _ckpt_paths(argv: Sequence[str]) -> list[str]:
+    """The values of ``--ckpt_path`` in ``argv`` that name files."""
+    values = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--ckpt_path"]
+    values += [arg.split("=", 1)[1] for arg in argv if arg.startswith("--ckpt_path=")]
+    return [value for value in values if value not in _CKPT_PATH_NAMES and value.lower() not in ("null", "none")]
+
+
+def _check_ckpt_path(path: str) -> None:
+    """A ``--ckpt_path`` read safely first (tensors and plain data only, :func:`kornia_fn.pretrained.load_torch_file`):
+    a missing, empty, truncated, foreign or crafted file fails with one line naming it, and a crafted pickle never
+    reaches Lightning's loader."""
+    content = load_torch_file(Path(path), "--ckpt_path checkpoint")
+    if not isinstance(content, dict) or "state_dict" not in content:
+        raise InputError(f"--ckpt_path {path}: not a checkpoint of kornia-fn fit (no 'state_dict' entry)")
+
+
 def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
     """``kornia-fn fit`` / ``validate`` / ``test`` / ``predict`` with ``argv`` (default: ``sys.argv[1:]``), every
-    ``-c NAME`` resolved by :func:`resolve_config`."""
+    ``-c NAME`` resolved by :func:`resolve_config`.
+
+    A config is code: the values naming an import path (``class_path``, callables) may name only
+    :data:`ALLOWED_IMPORT_PATHS` unless ``argv`` holds :data:`ALLOW_ANY_CLASS_PATH`. A bad ``--ckpt_path`` (read
+    first), a class path refused or not a class, a file or folder that cannot be read or written, and the project's
+    own errors end the command with one line on stderr naming the culprit, exit status 2, not a traceback.
+
+    Raises:
+        SystemExit: status 2 with the one line above; Lightning's own exits (``--help``, a usage error) as they are.
+    """
     explicit = argv is not None
-    resolved = _with_configs_resolved(list(sys.argv[1:] if argv is None else argv))
-    if not explicit:  # LightningCLI reads sys.argv itself (and warns when given both)
-        sys.argv[1:] = resolved
-    _CLI(
-        L.LightningModule,
-        L.LightningDataModule,
-        subclass_mode_model=True,
-        subclass_mode_data=True,
-        save_config_kwargs={"overwrite": True},
-        args=resolved if explicit else None,
-        auto_configure_optimizers=False,
-    )
+    args = list(sys.argv[1:] if argv is None else argv)
+    allow_any = ALLOW_ANY_CLASS_PATH in args
+    args = [arg for arg in args if arg != ALLOW_ANY_CLASS_PATH]
+    command = args[0] if args else "fit"
+    try:
+        resolved = _with_configs_resolved(args)
+        for path in _ckpt_paths(resolved):
+            _check_ckpt_path(path)
+        if not explicit:  # LightningCLI reads sys.argv itself (and warns when given both)
+            sys.argv[1:] = resolved
+        with _import_policy(allow_any):
+            _CLI(
+                L.LightningModule,
+                L.LightningDataModule,
+                subclass_mode_model=True,
+                subclass_mode_data=True,
+                save_config_kwargs={"overwrite": True},
+                args=resolved if explicit else None,
+                auto_configure_optimizers=False,
+                parser_kwargs={"exit_on_error": False},
+            )
+    except (InputError, OSError, pickle.UnpicklingError) as error:
+        _exit(_one_line(command, error))
+    except ArgumentError as error:
+        _exit(_usage_error(command, error, resolved))
+
+
+def _exit(message: str) -> None:
+    print(message, file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _usage_error(command: str, error: ArgumentError, argv: Sequence[str]) -> str:
+    """jsonargparse's parse error in a few lines; for a refused import path, one line saying how to lift it."""
+    text = str(error)
+    configs = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg in ("-c", "--config")]
+    where = f" (configs: {', '.join(configs)})" if configs else ""
+    for line in text.splitlines():
+        if "is not allowed, denied by" in line:
+            path = line.split("'")[1]
+            return (f"kornia-fn {command}: a value names the import path {path!r}{where}, outside the modules a "
+                    f"config may use {list(ALLOWED_IMPORT_PATHS)}; a config is code: pass {ALLOW_ANY_CLASS_PATH} "
+                    "to run it if you trust it")
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return f"kornia-fn {command}: error{where}: " + " ".join(lines[:3])[:600]
+
+
+def _one_line(command: str, error: BaseException) -> str:
+    """``kornia-fn COMMAND: MESSAGE`` on one line, with the file of an OSError named."""
+    message = str(error).splitlines()[0] if str(error) else type(error).__name__
+    if isinstance(error, OSError) and error.filename and str(error.filename) not in message:
+        message = f"{error.filename}: {message}"
+    if not isinstance(error, InputError):
+        message = f"{type(error).__name__}: {message}"
+    return f"kornia-fn {command}: {message}"
 
 
 if __name__ == "__main__":

@@ -102,3 +102,100 @@ except SystemExit as done:
     assert result.stderr.strip().splitlines()[-1] == ("kornia-fn fit: the training subcommands need the train extra "
                                                      "(lightning is not installed): pip install 'kornia-fn[train]'")
 
+
+
+# A config is code: the values that name an import path may name only the project's trusted modules.
+_CALLBACK = "trainer:\n  callbacks:\n    - class_path: {path}\n{rest}"
+
+
+def _config(tmp_path: Path, path: str, rest: str = "") -> str:
+    config = tmp_path / "hostile.yaml"
+    config.write_text(_CALLBACK.format(path=path, rest=rest))
+    return str(config)
+
+
+@pytest.mark.parametrize("path, rest", [
+    ("this.Foo", ""),  # importing `this` prints the Zen of Python: the refusal comes before the import
+    ("lightning.pytorch.callbacks.LambdaCallback", "      init_args:\n        on_fit_start: builtins.print\n"),
+])
+def test_a_config_naming_an_import_path_outside_the_allow_list_is_refused_before_the_import(
+        tmp_path: Path, monkeypatch, capsys, path: str, rest: str) -> None:
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delitem(sys.modules, "this", raising=False)
+    with pytest.raises(SystemExit) as done:
+        main(["fit", "-c", "tiny", "-c", _config(tmp_path, path, rest), "--trainer.max_steps", "1"])
+    refused = "this.Foo" if path == "this.Foo" else "builtins.print"
+    err = capsys.readouterr().err.strip()
+    assert done.value.code == 2 and len(err.splitlines()) == 1
+    assert f"names the import path {refused!r}" in err and "hostile.yaml" in err and "--allow-any-class-path" in err
+    assert "this" not in sys.modules
+    assert os.listdir(tmp_path) == ["hostile.yaml"]  # nothing ran
+
+
+def test_the_allow_list_is_lifted_by_the_flag_and_restored_after(tmp_path: Path, monkeypatch, capsys) -> None:
+    from jsonargparse import _common
+
+    before = dict(_common.parsing_settings["import_path_verdicts"])
+    monkeypatch.chdir(tmp_path)
+    config = _config(tmp_path, "lightning.pytorch.callbacks.LambdaCallback",
+                     "      init_args:\n        on_fit_start: builtins.print\n")
+    with pytest.raises(SystemExit) as done:  # print_config: parsed (the import allowed), nothing trained
+        main(["fit", "-c", "tiny", "-c", config, "--allow-any-class-path", "--print_config"])
+    assert done.value.code in (0, None) and "on_fit_start: builtins.print" in capsys.readouterr().out
+    assert _common.parsing_settings["import_path_verdicts"] == before
+
+
+def _torch_file(path: Path, content) -> str:
+    import torch
+
+    torch.save(content, path)
+    return str(path)
+
+
+@pytest.mark.parametrize("kind, message", [
+    ("missing", r"--ckpt_path checkpoint not found: .*nope\.ckpt"),
+    ("text", r"--ckpt_path checkpoint .*text\.ckpt could not be read: it is not a torch file"),
+    ("truncated", r"--ckpt_path checkpoint .*cut\.ckpt could not be read: the file is truncated"),
+    ("crafted", r"--ckpt_path checkpoint .*crafted\.ckpt could not be read"),
+    ("list", r"--ckpt_path .*list\.ckpt: not a checkpoint of kornia-fn fit \(no 'state_dict' entry\)"),
+])
+def test_a_bad_ckpt_path_is_one_line_naming_it(tmp_path: Path, monkeypatch, capsys, kind: str, message: str) -> None:
+    import re
+
+    monkeypatch.chdir(tmp_path)
+    marker = tmp_path / "ran"
+
+    class Crafted:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    if kind == "text":
+        path = tmp_path / "text.ckpt"
+        path.write_text("not a checkpoint")
+    elif kind == "truncated":
+        whole = Path(_torch_file(tmp_path / "whole.ckpt", {"state_dict": {"w": list(range(10000))}}))
+        path = tmp_path / "cut.ckpt"
+        path.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    elif kind == "crafted":
+        path = Path(_torch_file(tmp_path / "crafted.ckpt", {"state_dict": {}, "x": Crafted()}))
+    elif kind == "list":
+        path = Path(_torch_file(tmp_path / "list.ckpt", [1, 2]))
+    else:
+        path = tmp_path / "nope.ckpt"
+    for command in ("validate", "test", "fit"):
+        with pytest.raises(SystemExit) as done:
+            main([command, "-c", "tiny", f"--ckpt_path={path}" if command == "fit" else "--ckpt_path", *(
+                [] if command == "fit" else [str(path)])])
+        err = capsys.readouterr().err.strip()
+        assert done.value.code == 2 and len(err.splitlines()) == 1 and err.startswith(f"kornia-fn {command}: ")
+        assert re.search(message, err), err
+    assert not marker.exists()
+
+
+def test_a_save_dir_that_cannot_be_made_is_one_line_naming_it(tmp_path: Path, monkeypatch, capsys) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a_file").write_text("")
+    with pytest.raises(SystemExit) as done:
+        main(["fit", "-c", "tiny", "--trainer.logger.init_args.save_dir", "a_file/runs", "--trainer.max_steps", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert done.value.code == 2 and err[-1].startswith("kornia-fn fit: NotADirectoryError") and "a_file" in err[-1]
