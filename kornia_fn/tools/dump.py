@@ -251,9 +251,10 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``kornia-fn dump``; returns 0, or 1 when no pair matches the selection; exits with a message on bad input.
 
-    ``--out`` is checked first (a folder, or an existing file without ``--overwrite``, is a usage error before any
-    image is read); a calibration naming an image outside ``--images``, or a run where no pair has enough matches,
-    exits with a message and writes nothing.
+    ``--out`` and the angles are checked first (a folder, an existing file without ``--overwrite``, an angle outside
+    [0, 180] or NaN, ``--min-angle`` above ``--max-angle``: usage errors before any image is read); a missing or
+    malformed calibration (a camera that is not one included), missing images, or a run where no pair has enough
+    matches exits with one line and writes nothing.
     """
     parser = _parser()
     args = parser.parse_args(argv)
@@ -263,9 +264,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error(f"--out: {error}")
     if not args.images.is_dir():
         parser.error(f"--images: no folder {args.images}")
+    for flag, value in (("--min-angle", args.min_angle), ("--max-angle", args.max_angle)):
+        if value is not None and not 0.0 <= value <= 180.0:  # NaN fails too
+            parser.error(f"{flag}: an angle in degrees between 0 and 180, got {value}")
+    if args.min_angle is not None and args.max_angle is not None and args.min_angle > args.max_angle:
+        parser.error(f"--min-angle {args.min_angle} is above --max-angle {args.max_angle}: no pair could be selected")
     try:
         return _dump_command(args, parser)
-    except InputError as error:  # a malformed calibration, an image outside --images, no pair written
+    except (InputError, FileNotFoundError) as error:  # a missing or malformed calibration, missing images, ...
         raise SystemExit(f"kornia-fn dump: {error}") from None
 
 

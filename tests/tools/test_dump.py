@@ -145,9 +145,45 @@ def test_dump_errors(tmp_path: Path, capsys) -> None:
     assert main(["--images", str(TEMPLE), "--middlebury", str(PAR), "--out", str(tmp_path / "x.hdf5"),
                  "--min-angle", "10", "--max-angle", "20"]) == 1
     assert "no pair matches the selection" in capsys.readouterr().err and not (tmp_path / "x.hdf5").exists()
-    # Images missing from the folder: named before any work is done.
-    with pytest.raises(FileNotFoundError, match=temple_image(1)):
+    # Images missing from the folder: named before any work is done, in one line.
+    with pytest.raises(SystemExit, match=rf"^kornia-fn dump: .* not in {re.escape(str(tmp_path))}: .*{temple_image(1)}"):
         main(["--images", str(tmp_path), "--middlebury", str(PAR), "--out", str(tmp_path / "x.hdf5")])
+
+
+def _binary(path: Path) -> Path:
+    path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe binary")
+    return path
+
+
+@pytest.mark.parametrize("args, code, message", [
+    (["--middlebury", "nope_par.txt"], 1, r"calibration file not found: .*nope_par\.txt"),
+    (["--middlebury", "binary_par.txt"], 1, r"binary_par\.txt: not a text file \(byte 0 is not UTF-8\)"),
+    (["--middlebury", "nan_par.txt"], 1, r"nan_par\.txt, line 2: K of templeSR0001\.png contains 1 NaN"),
+    (["--colmap", "no_model"], 1, r"no_model"),
+    (["--colmap", "half_model"], 1, r"half_model"),
+    (["--colmap", "binary_model"], 1, r"binary_model/cameras\.txt: not a text file"),
+    (["--middlebury", str(PAR), "--min-angle", "50", "--max-angle", "10"], 2, r"--min-angle 50\.0 is above --max-angle 10"),
+    (["--middlebury", str(PAR), "--min-angle", "nan"], 2, r"--min-angle: an angle in degrees between 0 and 180, got nan"),
+    (["--middlebury", str(PAR), "--max-angle", "-5"], 2, r"--max-angle: an angle in degrees between 0 and 180, got -5"),
+])
+def test_dump_bad_inputs_are_one_line_naming_the_file(tmp_path: Path, monkeypatch, capsys, args, code, message):
+    monkeypatch.chdir(tmp_path)
+    _binary(tmp_path / "binary_par.txt")
+    lines = PAR.read_text().splitlines()
+    fields = lines[1].split()
+    fields[0], fields[1] = "templeSR0001.png", "nan"
+    (tmp_path / "nan_par.txt").write_text("\n".join([lines[0], " ".join(fields), *lines[2:]]) + "\n")
+    (tmp_path / "half_model").mkdir()
+    (tmp_path / "half_model" / "cameras.txt").write_text("")
+    (tmp_path / "binary_model").mkdir()
+    _binary(tmp_path / "binary_model" / "cameras.txt")
+    (tmp_path / "binary_model" / "images.txt").write_text("")
+    with pytest.raises(SystemExit) as exit_:
+        main(["--images", str(TEMPLE), "--out", str(tmp_path / "x.hdf5"), *args])
+    text = str(exit_.value.code) if code == 1 else capsys.readouterr().err.strip().splitlines()[-1]
+    assert (1 if isinstance(exit_.value.code, str) else exit_.value.code) == code
+    assert len(text.splitlines()) == 1 and re.search(message, text), text
+    assert not (tmp_path / "x.hdf5").exists()
 
 
 def test_dump_trains_with_kornia_fn_fit_unchanged(tmp_path: Path, capsys, monkeypatch) -> None:
