@@ -211,6 +211,8 @@ def _run(args: argparse.Namespace) -> int:
             "ground_truth": str(truth_source) if truth_source is not None else None, "images": str(folder),
             "pairs": str(args.pairs) if args.pairs is not None else "exhaustive", "device": str(device),
             "kornia_fn": __version__, "torch": torch.__version__}
+    creating = args.overwrite or not (args.results.exists() or args.results.is_symlink())
+    _picture_paths(args, pairs, creating)  # every output checked before the results file is written
     with ResultsFile(args.results, settings, overwrite=args.overwrite, info=info) as results:
         if results.dropped is not None:
             print(f"kornia-fn match: {args.results}: {results.dropped} (a run was killed while writing it): "

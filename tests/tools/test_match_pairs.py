@@ -192,9 +192,12 @@ def test_pictures_and_a_results_file_that_is_not_ours(images, checkpoint, tmp_pa
     assert _match(argv, capsys)[0] == 0
     picture = pictures / f"{Path(VIEWS[0]).stem}__{Path(VIEWS[1]).stem}.png"
     assert _lines(results)[1]["picture"] == str(picture) and picture.read_bytes()[:4] == b"\x89PNG"
-    # A new results file does not replace pictures it did not draw.
-    with pytest.raises(MatchError, match=r"--pictures: 1 picture\(s\) exist already .*pass --overwrite"):
-        main([str(a) for a in argv[:-len(SMALL)]] + ["--results", str(tmp_path / "new.jsonl"), *SMALL])
+    # A new results file does not replace pictures it did not draw, and is not written: the rerun refuses again.
+    drawn = picture.read_bytes()
+    for _ in range(2):
+        with pytest.raises(MatchError, match=r"--pictures: 1 picture\(s\) exist already .*pass --overwrite"):
+            main([str(a) for a in argv[:-len(SMALL)]] + ["--results", str(tmp_path / "new.jsonl"), *SMALL])
+        assert not (tmp_path / "new.jsonl").exists() and picture.read_bytes() == drawn
     theirs = tmp_path / "theirs.jsonl"
     for content in (b"", b"hello\n", b'{"a": 1}\n'):
         theirs.write_bytes(content)
