@@ -28,12 +28,38 @@ from kornia_fn.io import CameraPose, exif_intrinsics, read_colmap_model, read_im
 from kornia_fn.matching import approximate_intrinsics
 from kornia_fn.viz import check_picture_path as check_picture
 
-__all__ = ["MIN_IMAGE_SIDE", "MatchError", "calibration_cameras", "camera_motion", "check_picture_path", "checked",
-           "checked_motion", "full_size", "intrinsics_label", "load_filter", "load_image", "pose_record",
-           "read_cameras", "uncalibrated_intrinsics", "warn_approximate"]
+__all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "MatchError", "calibration_cameras", "camera_motion",
+           "check_picture_path", "checked", "checked_motion", "full_size", "intrinsics_label", "load_filter",
+           "load_image", "max_size_argument", "pose_record", "read_cameras", "uncalibrated_intrinsics",
+           "warn_approximate", "warn_max_size"]
 
 #: The smallest image side SIFT (OpenCV's or Kornia's scale pyramid) is run on, in pixels.
 MIN_IMAGE_SIDE = 16
+
+#: ``--max-size`` of ``kornia-fn match`` unless given: the larger image side in pixels, as matchers are usually run
+#: (an 8000 x 8000 pair at full size took 3 min and 15.5 GB). ``--max-size none`` lifts it, with a warning.
+DEFAULT_MAX_SIZE = 1600
+
+
+def max_size_argument(text: str) -> Optional[int]:
+    """An ``argparse`` type for ``--max-size``: a positive integer, or ``none`` (full size).
+
+    Example:
+        >>> max_size_argument("800"), max_size_argument("none")
+        (800, None)
+    """
+    from kornia_fn.tools import positive_int
+
+    return None if text.strip().lower() in ("none", "full") else positive_int(text)
+
+
+def warn_max_size(max_size: Optional[int]) -> None:
+    """The warning of a run whose ``--max-size`` is lifted or above :data:`DEFAULT_MAX_SIZE`."""
+    if max_size is None or max_size > DEFAULT_MAX_SIZE:
+        size = "full size" if max_size is None else f"up to {max_size} px"
+        print(f"kornia-fn match: warning: --max-size {max_size if max_size else 'none'}: images are matched at {size} "
+              f"(the default is {DEFAULT_MAX_SIZE} px); time and memory grow with the pixels (an 8000 x 8000 pair "
+              "took 3 min and 15.5 GB)", file=sys.stderr)
 
 
 class MatchError(SystemExit):

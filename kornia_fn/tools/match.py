@@ -40,6 +40,7 @@ from kornia_fn.tools import (
     positive_int,
 )
 from kornia_fn.tools.common import (
+    DEFAULT_MAX_SIZE,
     MatchError,
     calibration_cameras,
     camera_motion,
@@ -50,9 +51,11 @@ from kornia_fn.tools.common import (
     intrinsics_label,
     load_filter,
     load_image,
+    max_size_argument,
     pose_record,
     uncalibrated_intrinsics,
     warn_approximate,
+    warn_max_size,
 )
 from kornia_fn.tools.features import add_feature_arguments, image_features
 from kornia_fn.viz import draw_comparison, draw_matches, ground_truth_inliers
@@ -148,8 +151,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="shipped weights by name: 'any' (coordinates only, the default; 'true' = 'any') or 'sift' "
                              "(+ Lowe ratio and mutual flag); a kornia_fn checkpoint path; or 'false' (random weights)")
     add_feature_arguments(parser)
-    parser.add_argument("--max-size", type=positive_int, default=None,
-                        help="downscale images so that the larger side is at most this (intrinsics follow)")
+    parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
+                        help="downscale images so that the larger side is at most this (intrinsics follow; default "
+                             f"{DEFAULT_MAX_SIZE}); 'none': full size, with a warning")
     parser.add_argument("--ransac", action="store_true", help="also run OpenCV RANSAC on FNFilter's inliers")
     parser.add_argument("--mode", choices=("essential", "fundamental", "auto"), default="essential",
                         help="essential (default): E, R, t with the calibration, else EXIF, else approximate intrinsics; "
@@ -202,6 +206,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.mode != "essential":
             parser.error(f"--mode {args.mode} is for two images; a collection (--images) runs in essential mode")
 
+        warn_max_size(args.max_size)
         return run(args, parser)
     given = [f"--{name}" for name in COLLECTION_OPTIONS if getattr(args, name) not in (None, False)]
     if given:
@@ -223,6 +228,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             check_picture_path(picture, args.overwrite, flag)
     if args.epipolar_lines < 0:
         raise MatchError(f"--epipolar-lines must be at least 0, got {args.epipolar_lines}")
+    warn_max_size(args.max_size)
     image0, sx0, sy0 = load_image(args.image0, args.max_size)
     image1, sx1, sy1 = load_image(args.image1, args.max_size)
     size0, size1 = full_size(image0, sx0, sy0), full_size(image1, sx1, sy1)

@@ -263,3 +263,34 @@ def test_match_refuses_calibration_names_outside_the_image_folder(tmp_path: Path
     with pytest.raises(MatchError, match=rf"{re.escape(str(par))}, line 2: image name '\.\./templeSR0001\.jpg' "
                                          "leaves the image folder"):
         main([str(IMG0), str(IMG1), "--calib", str(par), "--pretrained", str(checkpoint)])
+
+
+@pytest.mark.parametrize("collection", [False, True])
+def test_match_downscales_to_1600_px_unless_lifted_with_a_warning(tmp_path: Path, collection: bool, capsys,
+                                                                  monkeypatch) -> None:
+    import kornia_fn.tools.match as match
+    import kornia_fn.tools.match_collection as match_collection
+    from kornia_fn.tools.common import DEFAULT_MAX_SIZE
+
+    sizes: list = []
+
+    def run(args, parser):  # the collection's settings and its image loader take args.max_size
+        sizes.append(args.max_size)
+        return 0
+
+    def load_image(path, max_size):
+        sizes.append(max_size)
+        raise MatchError("stop")
+
+    monkeypatch.setattr(match_collection, "run", run)
+    monkeypatch.setattr(match, "load_image", load_image)
+    for extra, expected in (([], 1600), (["--max-size", "none"], None), (["--max-size", "2000"], 2000),
+                            (["--max-size", "800"], 800)):
+        if collection:
+            assert main(["--images", str(tmp_path), "--exhaustive", *extra]) == 0
+        else:
+            with pytest.raises(MatchError, match="stop"):
+                main([str(IMG0), str(IMG1), *extra])
+        err = capsys.readouterr().err
+        assert sizes.pop() == expected and not sizes
+        assert ("warning: --max-size" in err) == (expected is None or expected > DEFAULT_MAX_SIZE), err
