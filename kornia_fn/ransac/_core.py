@@ -17,7 +17,7 @@ import torch
 from kornia.geometry.epipolar import sampson_epipolar_distance
 
 from ..errors import InputError
-from ..geometry import weighted_eight_point
+from ..geometry import MIN_CORRESPONDENCES, weighted_eight_point
 
 #: The inlier threshold of FNFilter's robust step and of the strong baselines, in pixels (Sampson distance).
 DEFAULT_THRESHOLD_PX = 1.0
@@ -204,9 +204,12 @@ def _front(keep: torch.Tensor) -> torch.Tensor:
 
 
 def _scoring_set(valid: torch.Tensor, weights: torch.Tensor, size: int) -> torch.Tensor:
-    """The correspondences that score models: positive weight and valid; all valid ones where too few are positive."""
+    """The correspondences that score models: positive weight and valid; all valid ones where fewer than
+    ``max(size, MIN_CORRESPONDENCES)`` are positive. A scoring set of a minimal sample or barely more cannot tell the
+    solver's solutions apart (the five-point's up to 10 all fit their 5 points): a spurious one could win, with a
+    support too small to be sound, as 12 and 20 perfect matches were with 5 and 7 positive weights."""
     positive = valid & (weights > 0)
-    return torch.where((positive.sum(dim=1) >= size)[:, None], positive, valid)
+    return torch.where((positive.sum(dim=1) >= max(size, MIN_CORRESPONDENCES))[:, None], positive, valid)
 
 
 class _Prepared(NamedTuple):

@@ -107,8 +107,8 @@ def guided_ransac(
     3. **Scoring**: MSAC on the squared Sampson distance :math:`d^2`
        (:func:`kornia.geometry.epipolar.sampson_epipolar_distance`),
        :math:`\sum_i \max(0, 1 - d_i^2 / \tau^2)`, over the *scoring set*: the valid correspondences with a
-       positive weight (the network's inliers), or all valid ones in a pair where fewer than the minimal sample
-       have a positive weight. The ``local_optimization_candidates`` best candidates go on. Inliers, their count
+       positive weight (the network's inliers), or all valid ones in a pair where fewer than 8 (and than the
+       minimal sample) have a positive weight: the minimal sample alone cannot tell the solver's solutions apart. The ``local_optimization_candidates`` best candidates go on. Inliers, their count
        and the score are those of the scoring set.
     4. **Local optimization** of each of them: ``local_optimization_rounds`` rounds of weighted eight-point on its
        inliers, weighted by :math:`(1 - d_i^2 / \tau^2)^2`, each kept only if it scores better, then (with
