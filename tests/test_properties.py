@@ -846,3 +846,118 @@ def test_a_damaged_group_index_is_an_unreadable_file_naming_the_key_not_a_runtim
     path.write_bytes(data.replace(b"TREE", b"XXXX"))
     with pytest.raises(UnreadableFileError, match=r"damaged.hdf5: key 'xs': HDF5 cannot read the group"):
         OANetPairs(path)
+
+
+# --- The command-line readers: par files, COLMAP text models, pair lists -------------------------------------------
+# Each draws a valid file, damages it (a field replaced by a nasty token, lines dropped or repeated, bytes inserted,
+# the file cut) and reads it: the result must be the documented one (cameras with finite pinhole K of positive
+# focal lengths, R a rotation, finite t, names inside the image folder; pairs of two different names inside it), or
+# the reader's own error (an InputError) whose message names the file. Any other exception is a bug.
+
+NASTY_TOKENS = ("nan", "inf", "-inf", "-1", "0", "1e309", "-1e-320", "x", "", "1" * 40, "0x10", "１", "../a.png",
+                "/etc/passwd", "C:\\a.png", "a b", "#", "\\x00")
+_PAR_CAMERA = "500 0 320 0 500 240 0 0 1 1 0 0 0 1 0 0 0 1 {t} 0 0"
+_COLMAP_CAMERAS = "# Camera list\n1 PINHOLE 640 480 500 500 320 240\n2 SIMPLE_RADIAL 640 480 450 320 240 0.01\n"
+_COLMAP_IMAGES = ("# Image list\n1 1 0 0 0 0.1 0 0 1 a.png\n10 20 -1 30 40 7\n"
+                  "2 0.9950042 0 0.0998334 0 -0.2 0 0.05 2 sub/b.png\n\n")
+
+
+@st.composite
+def damaged_text(draw: Callable, text: str) -> bytes:
+    """``text`` with up to four damages, as bytes."""
+    lines = text.splitlines()
+    for _ in range(draw(st.integers(0, 4))):
+        kind = draw(st.sampled_from(["token", "token", "drop", "repeat", "bytes", "cut"]))
+        if not lines:
+            break
+        at = draw(st.integers(0, len(lines) - 1))
+        if kind == "token":
+            fields = lines[at].split(" ")
+            fields[draw(st.integers(0, len(fields) - 1))] = draw(st.sampled_from(NASTY_TOKENS) | st.text(max_size=6))
+            lines[at] = " ".join(fields)
+        elif kind == "drop":
+            del lines[at]
+        elif kind == "repeat":
+            lines.insert(at, lines[at])
+        elif kind == "cut":
+            lines = lines[:at] + [lines[at][: draw(st.integers(0, len(lines[at])))]]
+    data = "\n".join(lines).encode("utf-8", "surrogatepass") + b"\n"
+    if draw(st.booleans()) and draw(st.booleans()):
+        at = draw(st.integers(0, len(data)))
+        data = data[:at] + draw(st.binary(min_size=1, max_size=8)) + data[at:]
+    return data
+
+
+def assert_documented_cameras(cameras: Mapping[str, Any]) -> None:
+    from kornia_fn.checks import check_intrinsics, check_rotation
+    from kornia_fn.io import check_image_name
+
+    for name, camera in cameras.items():
+        check_image_name(name, "the reader's result")
+        check_intrinsics(camera.K, f"K of {name}")
+        check_rotation(camera.R, f"R of {name}")
+        assert camera.t.shape == (3,) and bool(torch.isfinite(camera.t).all()), (name, camera.t)
+
+
+def assert_own_error_naming(error: BaseException, path: Any) -> None:
+    if not isinstance(error, InputError):
+        raise AssertionError(f"not the project's error: {type(error).__name__}: {error}") from error
+    assert str(path) in str(error), f"the message does not name {path}: {error}"
+    event(f"refused: {type(error).__name__}")
+
+
+@given(data=damaged_text(
+    "3\n" + "\n".join(f"{name} " + _PAR_CAMERA.format(t=t) for name, t in (("a.png", 0.1), ("b.png", -1), ("c.png", 2)))))
+def test_par_reader_gives_documented_cameras_or_its_error_naming_the_file(data, tmp_path_factory):
+    from kornia_fn.io import read_middlebury_par
+
+    path = tmp_path_factory.mktemp("par") / "x_par.txt"
+    path.write_bytes(data)
+    note(repr(data))
+    try:
+        cameras = read_middlebury_par(path)
+    except Exception as error:  # noqa: BLE001 -- the property is about which errors
+        assert_own_error_naming(error, path)
+        return
+    assert_documented_cameras(cameras)
+    event(f"read: {len(cameras)} cameras")
+
+
+@given(cameras=damaged_text(_COLMAP_CAMERAS), images=damaged_text(_COLMAP_IMAGES))
+def test_colmap_text_reader_gives_documented_cameras_or_its_error_naming_the_file(cameras, images, tmp_path_factory):
+    import warnings
+
+    from kornia_fn.io import read_colmap_model
+
+    folder = tmp_path_factory.mktemp("colmap")
+    (folder / "cameras.txt").write_bytes(cameras)
+    (folder / "images.txt").write_bytes(images)
+    note(repr((cameras, images)))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a distortion parameter dropped is a documented warning
+            poses = read_colmap_model(folder)
+    except Exception as error:  # noqa: BLE001
+        assert_own_error_naming(error, folder)
+        return
+    assert_documented_cameras(poses)
+    event(f"read: {len(poses)} images")
+
+
+@given(data=damaged_text("# pairs\na.png b.png\nb.png sub/c.png\n\na.png sub/c.png\n"))
+def test_pair_list_reader_gives_documented_pairs_or_its_error_naming_the_file(data, tmp_path_factory):
+    from kornia_fn.collection import read_pairs
+    from kornia_fn.io import check_image_name
+
+    path = tmp_path_factory.mktemp("pairs") / "pairs.txt"
+    path.write_bytes(data)
+    note(repr(data))
+    try:
+        pairs = read_pairs(path)
+    except Exception as error:  # noqa: BLE001
+        assert_own_error_naming(error, path)
+        return
+    for name0, name1 in pairs:
+        assert name0 != name1 and check_image_name(name0, path) and check_image_name(name1, path)
+    assert len({frozenset(pair) for pair in pairs}) == len(pairs)
+    event(f"read: {len(pairs)} pairs")
