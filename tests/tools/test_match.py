@@ -294,3 +294,10 @@ def test_match_downscales_to_1600_px_unless_lifted_with_a_warning(tmp_path: Path
         err = capsys.readouterr().err
         assert sizes.pop() == expected and not sizes
         assert ("warning: --max-size" in err) == (expected is None or expected > DEFAULT_MAX_SIZE), err
+
+
+def test_match_calib_that_is_a_binary_file_is_named(tmp_path: Path) -> None:
+    binary = tmp_path / "calib_par.txt"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    with pytest.raises(MatchError, match=rf"^kornia-fn match: {re.escape(str(binary))}: not a text file \(byte 0 is not UTF-8\)"):
+        main([str(IMG0), str(IMG1), "--calib", str(binary)])
