@@ -21,6 +21,7 @@ from kornia_fn.tools import (
     device_and_precision,
     in_percent,
     network_autocast,
+    positive_int,
 )
 
 __all__ = ["main"]
@@ -28,8 +29,8 @@ __all__ = ["main"]
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kornia-fn demo", description=__doc__, formatter_class=HelpFormatter)
-    parser.add_argument("--pairs", type=int, default=8, help="synthetic pairs to run on")
-    parser.add_argument("--correspondences", type=int, default=2000, help="correspondences per pair")
+    parser.add_argument("--pairs", type=positive_int, default=8, help="synthetic pairs to run on")
+    parser.add_argument("--correspondences", type=positive_int, default=2000, help="correspondences per pair")
     parser.add_argument("--seed", type=int, default=12345, help="seed of the synthetic pairs")
     parser.add_argument("--pretrained", default="any",
                         help="a name of the shipped weights ('any', 'sift'; 'true' = 'any'), 'false' or a checkpoint path")
@@ -67,7 +68,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"no shipped weights {pretrained!r} in this build: running with random weights", file=sys.stderr)
         pretrained = False
     stages(f"loading FNFilter (pretrained={pretrained!r})")
-    fn = FNFilter(pretrained=pretrained).eval().to(device)
+    try:
+        fn = FNFilter(pretrained=pretrained).eval().to(device)
+    except (InputError, FileNotFoundError) as error:  # a missing, truncated, crafted or foreign file, NaN weights
+        raise SystemExit(f"kornia-fn demo: {error}") from None
     rows = []
     errors_fn, errors_fn_ransac, errors_ransac = [], [], []
     with tempfile.TemporaryDirectory() as folder:

@@ -212,6 +212,8 @@ def _run(args: argparse.Namespace) -> int:
             "ground_truth": str(truth_source) if truth_source is not None else None, "images": str(folder),
             "pairs": str(args.pairs) if args.pairs is not None else "exhaustive", "device": str(device),
             "kornia_fn": __version__, "torch": torch.__version__}
+    creating = args.overwrite or not (args.results.exists() or args.results.is_symlink())
+    _picture_paths(args, pairs, creating)  # every output checked before the results file is written
     if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
         try:  # Lightning: only with these options
             from kornia_fn_training.collection import match_distributed
