@@ -73,6 +73,8 @@ INTRINSICS_KEYS: dict[str, tuple[str, str, str]] = {"K0": ("f1s", "cx1s", "cy1s"
 SIDE_INFO_NAMES: dict[str, str] = {"ratios": "ratio", "mutuals": "mutual"}
 #: Keys whose datasets may also be stored as bool or integers (a 0 / 1 flag); every other key must be floating point.
 FLAG_KEYS: tuple[str, ...] = ("mutuals",)
+#: The range of each side-information key: a value outside it is another quantity (or a corrupt file).
+SIDE_INFO_RANGES: dict[str, tuple[float, float]] = {"ratios": (0.0, 1.0), "mutuals": (0.0, 1.0)}
 #: What ``on_error`` accepts.
 ON_ERROR_CHOICES: tuple[str, ...] = ("raise", "skip")
 
@@ -233,6 +235,8 @@ def _intrinsics(focal: np.ndarray, cx: np.ndarray, cy: np.ndarray, keys: tuple[s
         if value.size != 1:
             raise CorruptPairError(path, index, key, f"expected shape (1,), got {value.shape}")
     fx, fy = (focal.reshape(-1)[0],) * 2 if focal.size == 1 else focal.reshape(-1)
+    if not (fx > 0 and fy > 0):
+        raise CorruptPairError(path, index, f_key, f"the focal length must be positive pixels, got {focal.reshape(-1)}")
     return np.array([[fx, 0.0, cx.reshape(())], [0.0, fy, cy.reshape(())], [0.0, 0.0, 1.0]], dtype=np.float32)
 
 
@@ -385,6 +389,11 @@ class OANetPairs(Dataset):
         xs = raw["xs"].reshape(n, 4)
         ys = _per_correspondence(raw["ys"], n, "ys", self.path, index)
         side = [_per_correspondence(raw[key], n, key, self.path, index) for key in self.side_info]
+        for key, values in zip(self.side_info, side):
+            low, high = SIDE_INFO_RANGES[key]
+            if values.size and (values.min() < low or values.max() > high):
+                raise CorruptPairError(self.path, index, key, f"values must lie in [{low:g}, {high:g}], got "
+                                       f"{values.min():g} to {values.max():g}")
         if raw["Rs"].shape != (3, 3):
             raise CorruptPairError(self.path, index, "Rs", f"expected shape (3, 3), got {raw['Rs'].shape}")
         if raw["ts"].size != 3 or raw["ts"].ndim > 2:

@@ -308,6 +308,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error(f"no data file at {args.data}")
     baselines = [b for b in args.baselines.split(",") if b]
     post = [m for m in args.post.split(",") if m]
+    if not checkpoints and not baselines:
+        parser.error("nothing to evaluate: give --pretrained / --checkpoint or --baselines")
     if "poselib" in baselines + post:
         try:
             import poselib  # noqa: F401

@@ -280,3 +280,21 @@ def test_a_pose_that_is_not_one_names_the_pair(tmp_path, key, value, message):
         dataset[2]
     skipping = OANetPairs(tmp_path / "pose.hdf5", on_error="skip")
     assert skipping[2] is None and skipping.num_skipped == 1
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("f1s", np.array([[-1000.0, 1000.0]], np.float32), r"key 'f1s': the focal length must be positive"),
+    ("f2s", np.array([[0.0, 900.0]], np.float32), r"key 'f2s': the focal length must be positive"),
+    ("mutuals", 2.0, r"key 'mutuals': values must lie in \[0, 1\], got 0 to 2"),
+    ("ratios", -3.0, r"key 'ratios': values must lie in \[0, 1\], got -3 to"),
+])
+def test_intrinsics_and_side_information_out_of_range_name_the_pair_and_key(tmp_path, key, value, expected):
+    pairs = known_pairs()
+    if key in ("mutuals", "ratios"):
+        pairs[1][key][0] = value
+    else:
+        pairs[1][key] = value
+    data = OANetPairs(write_raw(tmp_path / "range.hdf5", pairs), on_error="raise")
+    data[0]  # the other pairs are fine
+    with pytest.raises(CorruptPairError, match=r"range\.hdf5: pair 1, " + expected):
+        data[1]

@@ -148,3 +148,11 @@ def test_bfloat16_autocast_runs_the_networks_and_keeps_the_geometry_in_float32(e
     assert list(low) == ["tiny", "tiny+guided"] and all(len(r["errors"]) == 3 for r in low.values())
     assert all(np.isfinite(r["errors"]).all() for r in low.values())
     assert low["tiny"]["errors"] != full["tiny"]["errors"]  # the network did run in bfloat16
+
+
+def test_nothing_to_evaluate_is_a_usage_error_and_writes_no_report(easy_file, tmp_path, capsys):
+    out = tmp_path / "report"
+    with pytest.raises(SystemExit) as exit_info:
+        main([str(easy_file), "--baselines", "", "--out", str(out)])
+    assert exit_info.value.code == 2 and "nothing to evaluate" in capsys.readouterr().err
+    assert not out.exists()
