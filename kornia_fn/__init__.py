@@ -1,7 +1,8 @@
 """kornia_fn: FN-Net, learned outlier rejection for two-view geometry, built on Kornia."""
 
 from .errors import InputError, InputKeyError, InputTypeError, OutputPathError
-from .filter import SIDE_INFO, SIDE_INFO_NAMES, FNFilter, fn_filter
+from .filter import FNFilter, fn_filter
+from .inputs import SIDE_INFO, SIDE_INFO_NAMES
 from .geometry import (
     eight_point_is_degenerate,
     essential_from_pose,

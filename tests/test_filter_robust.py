@@ -88,7 +88,7 @@ def test_without_poselib_auto_runs_the_guided_step(monkeypatch) -> None:
         guided = FNFilter(pretrained="any", robust="guided")(_data(g))
     assert out["robust"] == fn.last_robust == "guided"
     assert torch.equal(out["R"], guided["R"]) and torch.equal(out["inliers"], guided["inliers"])
-    with pytest.raises(ImportError, match=r"robust='poselib'.*pip install poselib"):
+    with pytest.raises(ImportError, match=r"robust='poselib'.*pip install 'poselib"):
         FNFilter(pretrained="any", robust="poselib")
 
 
