@@ -122,7 +122,7 @@ def test_flat_layout_matches_batched(shipped):
         assert same_up_to_scale(F, F_gt) < 1e-6
 
 
-F_MODE_KEYS = {"logits", "weights", "F", "inliers", "network_inliers", "valid", "mode"}
+F_MODE_KEYS = {"logits", "weights", "F", "inliers", "network_inliers", "valid", "mode", "robust"}
 
 
 @pytest.mark.parametrize("robust", [None, "guided"])

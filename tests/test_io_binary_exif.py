@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import struct
-import math
 from pathlib import Path
 
 import pytest
@@ -128,7 +127,7 @@ def _jpeg(path: Path, size=(320, 240), **tags) -> Path:
 def test_exif_35mm_focal(tmp_path):
     path = _jpeg(tmp_path / "a.jpg", **{"0xA405": 28})
     K = exif_intrinsics(path, 320, 240)
-    f = 28 * 400 / math.hypot(36, 24)  # the diagonal (400 px) over the 35 mm frame's (43.27 mm)
+    f = 28 * 400 / 43.27  # the diagonal (400 px) over the 35 mm frame's (43.27 mm, as COLMAP rounds it)
     torch.testing.assert_close(K, torch.tensor([[f, 0, 160.0], [0, f, 120.0], [0, 0, 1.0]], dtype=torch.float64))
     # a downscaled copy of the same photo: the focal follows the size given
     assert exif_intrinsics(path, 160, 120)[0, 0].item() == pytest.approx(f / 2)
@@ -136,7 +135,7 @@ def test_exif_35mm_focal(tmp_path):
 
 #: pycolmap.infer_camera_from_image's focal length (px) for FocalLengthIn35mmFilm = 27 mm, by image size: its
 #: diagonal definition (COLMAP's ``Bitmap::ExifFocalLength``), 27 / 43.27 of the image diagonal.
-COLMAP_F35_27 = {(640, 480): 499.23, (4000, 3000): 3120.19, (3000, 4000): 3120.19}
+COLMAP_F35_27 = {(640, 480): 499.19, (4000, 3000): 3119.94, (3000, 4000): 3119.94}
 
 
 @pytest.mark.parametrize("size", sorted(COLMAP_F35_27))

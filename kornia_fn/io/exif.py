@@ -13,9 +13,10 @@ from .common import PathLike, _intrinsics
 
 __all__ = ["FILM_35MM_DIAGONAL_MM", "exif_intrinsics"]
 
-#: The diagonal of a 35 mm film frame (36 x 24 mm) in millimetres: ``FocalLengthIn35mmFilm`` keeps the diagonal
-#: field of view (EXIF 2.3, CIPA DC-008), as COLMAP (``pycolmap.infer_camera_from_image``) reads it.
-FILM_35MM_DIAGONAL_MM = math.hypot(36.0, 24.0)
+#: The diagonal of a 35 mm film frame (36 x 24 mm) in millimetres, rounded as COLMAP rounds it (43.27; the exact
+#: value is 43.267): ``FocalLengthIn35mmFilm`` keeps the diagonal field of view (EXIF 2.3, CIPA DC-008), as
+#: ``pycolmap.infer_camera_from_image`` reads it.
+FILM_35MM_DIAGONAL_MM = 43.27
 
 #: EXIF tags read by :func:`exif_intrinsics` (in the Exif sub-IFD 0x8769).
 _EXIF_IFD = 0x8769
@@ -44,7 +45,7 @@ def exif_intrinsics(path: PathLike, width: int, height: int, dtype: torch.dtype 
 
     1. ``FocalLengthIn35mmFilm`` :math:`f_{35}`: :math:`f = f_{35} \cdot \sqrt{W^2 + H^2} / 43.27`, the same
        diagonal field of view as on a 36 x 24 mm frame (diagonal 43.27 mm), COLMAP's definition: 27 mm on a
-       640 x 480 image gives 499.2 px;
+       640 x 480 image gives 499.19 px;
     2. ``FocalLength`` in mm with ``FocalPlaneXResolution`` and ``FocalPlaneResolutionUnit`` (pixels per unit on
        the sensor): :math:`f = f_{mm} \cdot \text{pixels per mm}`, rescaled from the sensor's pixel size
        (``PixelXDimension`` / ``PixelYDimension``, or the file's size) to ``max(width, height)``.

@@ -351,7 +351,7 @@ def test_a_collection_without_calibration_reads_the_exif_focal_lengths(checkpoin
     # 50 mm over the 35 mm frame's diagonal (43.27 mm) x the image's (800 px at full size), x 240 / 640 by
     # --max-size 240; COLMAP's principal point (W / 2, H / 2) at full size, scaled with the pixel centres
     s = 240 / 640
-    f = pytest.approx(50 / 43.26661530556787 * 800 * s, abs=1e-3)
+    f = pytest.approx(50 / 43.27 * 800 * s, abs=1e-3)
     cx, cy = (320 + 0.5) * s - 0.5, (240 + 0.5) * s - 0.5
     assert record["K0"] == record["K1"] == [[f, 0.0, pytest.approx(cx)], [0.0, f, pytest.approx(cy)], [0.0, 0.0, 1.0]]
     record, err = _collection_record(folder, ("a.jpg", "plain.jpg"), tmp_path / "mixed.jsonl", small, capsys)
