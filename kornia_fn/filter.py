@@ -49,7 +49,6 @@ from .inputs import (
 )
 from .intrinsics import mean_focal
 from .ransac import (
-    MIN_POINTS,
     FundamentalRansacConfig,
     GuidedRansacConfig,
     fundamental_from_normalized,
@@ -142,7 +141,7 @@ class FNFilter(nn.Module):
         model: an :class:`~kornia_fn.model.FNNet` to wrap instead of building one.
         robust: the step that turns the network's weights into the pose. ``"poselib"``: PoseLib's LO-RANSAC
             (:func:`~kornia_fn.ransac.relative_pose_from_pixels`, 1 px, the ``"strong"`` protocol's settings) on the
-            network's inliers (on every match of a pair with fewer than five), pair by pair on the CPU.
+            network's inliers (on every match of a pair where the network keeps fewer than eight), pair by pair on the CPU.
             ``"guided"`` (or a :class:`~kornia_fn.ransac.GuidedRansacConfig`): :func:`~kornia_fn.ransac.guided_ransac`,
             minimal samples drawn in proportion to the weights, five-point, MSAC with a threshold of 1 px over the
             mean focal length, local optimization, a final Levenberg-Marquardt refinement of the pose; batched in
@@ -340,9 +339,10 @@ class FNFilter(nn.Module):
         else:
             with torch.no_grad():
                 if step == "poselib":
-                    # the network's inliers, or every match of a pair with fewer than the five-point needs
+                    # the network's inliers, or every match of a pair where they are too few for a sound support
+                    # (the eight-point's rank, as the guided step's scoring set)
                     offered = (logits > self.logit_threshold) & mask
-                    offered = torch.where((offered.sum(dim=1) >= MIN_POINTS)[:, None], offered, mask)
+                    offered = torch.where((offered.sum(dim=1) >= MIN_CORRESPONDENCES)[:, None], offered, mask)
                     fit = relative_pose_from_pixels(batch.keypoints0[net.run], batch.keypoints1[net.run], K0, K1,
                                                     "poselib", offered, threshold=self.robust.threshold_px)
                 else:

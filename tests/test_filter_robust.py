@@ -131,6 +131,7 @@ def test_guided_step_with_batch_indexes_and_a_pair_too_small() -> None:
 
 
 def test_guided_step_leaves_the_network_differentiable() -> None:
+    torch.manual_seed(0)  # a random network whose weights are not all 0 (relu of tanh), whatever ran before
     g = _noisy_pairs(batch=1, n=200, outliers=0.2)
     kp0 = g["kp0"].clone().requires_grad_()
     fn = FNFilter(robust=GuidedRansacConfig(num_hypotheses=16), **TINY)

@@ -54,7 +54,7 @@ def test_autocast_bfloat16_keeps_99_percent_of_the_shipped_weights_inliers(tmp_p
     from kornia_fn.data.oanet import OANetPairs, filter_side_info
     from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 
-    fn = FNFilter(pretrained="sift").eval()
+    fn = FNFilter(pretrained="sift", robust="guided").eval()  # the torch step: what autocast reaches
     pairs = OANetPairs(generate_synthetic_split(tmp_path / "test.hdf5", 3, SyntheticConfig(), seed=2000,
                                                 progress=False))
     names = filter_side_info(pairs.side_info)
