@@ -240,7 +240,7 @@ def filter_cases(draw: Callable, corrupt: bool) -> tuple[str, Any]:
     if net == "side" or draw(st.booleans()):
         data.update(draw(side_inputs(correspondences, corrupt)))
     if draw(st.booleans()):
-        data["scores"] = "not a tensor: a key the filter does not read"
+        data["descriptors0"] = "not a tensor: a key the filter does not read"
     drop = pick(draw, None, ("keypoints0", "keypoints1", "K0", "K1"), corrupt)
     if drop:
         del data[drop]
