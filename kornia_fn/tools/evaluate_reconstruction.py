@@ -32,8 +32,10 @@ class EvaluateError(SystemExit):
 
 def _parser() -> argparse.ArgumentParser:
     from kornia_fn.sfm.mapping import MAPPERS
+    from kornia_fn.tools import HelpFormatter
 
-    parser = argparse.ArgumentParser(prog="kornia-fn evaluate-reconstruction", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="kornia-fn evaluate-reconstruction", description=__doc__,
+                                     formatter_class=HelpFormatter)
     parser.add_argument("model", type=Path, help="a COLMAP model folder (binary or text)")
     parser.add_argument("--gt", type=Path, required=True, help="true cameras: a Middlebury *_par.txt or a COLMAP model")
     parser.add_argument("--baseline", choices=("colmap",), help="also run COLMAP's own pipeline on --images")

@@ -188,9 +188,9 @@ def _parser() -> argparse.ArgumentParser:
     spread = parser.add_argument_group("a collection over devices and nodes (Lightning's Trainer.predict, the train "
                                        "extra; docs/scaling.md)")
     spread.add_argument("--devices", type=positive_int, help="processes (devices) per node, as Lightning's Trainer")
-    spread.add_argument("--num-nodes", type=positive_int, help="nodes (default 1)")
-    spread.add_argument("--strategy", help="Lightning's strategy, e.g. ddp (default auto)")
-    spread.add_argument("--accelerator", help="Lightning's accelerator: cpu, gpu, auto (default auto)")
+    spread.add_argument("--num-nodes", type=positive_int, help="nodes (unset: Lightning's 1)")
+    spread.add_argument("--strategy", help="Lightning's strategy, e.g. ddp (unset: Lightning's auto)")
+    spread.add_argument("--accelerator", help="Lightning's accelerator: cpu, gpu, auto (unset: Lightning's auto)")
     return parser
 
 

@@ -28,7 +28,7 @@ from typing import Any, Optional
 import torch
 
 from kornia_fn.errors import InputError
-from kornia_fn.tools import positive_int
+from kornia_fn.tools import HelpFormatter, positive_int
 
 __all__ = ["ReconstructError", "load_images", "main", "read_calibration", "run"]
 
@@ -47,7 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     from kornia_fn.sfm.verification import DEFAULT_MIN_SCORE, DEFAULT_SCORE, VERIFICATION_SCORES
     from kornia_fn.tools.features import add_feature_arguments
 
-    parser = argparse.ArgumentParser(prog="kornia-fn reconstruct", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="kornia-fn reconstruct", description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--images", type=Path, required=True, metavar="DIR", help="the image folder")
     which = parser.add_mutually_exclusive_group(required=True)
     which.add_argument("--pairs", type=Path, metavar="PAIRS.txt", help="a pair list, 'name0 name1' per line")
@@ -56,19 +56,19 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="the output folder: database.db, sparse/ (binary model), summary.json")
     parser.add_argument("--verifier", choices=VERIFIERS, default="fn",
-                        help="fn: FNFilter + the verification decision (default); colmap: COLMAP's own geometric "
+                        help="fn: FNFilter + the verification decision; colmap: COLMAP's own geometric "
                              "verification on the same matches")
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="COLMAP's mapper")
     parser.add_argument("--pretrained", default="any", help="FNFilter's weights (a shipped name or a checkpoint)")
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=positive_int, default=None, help="downscale images to this larger side")
-    parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per FNFilter pass (default 8)")
+    parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per FNFilter pass")
     parser.add_argument("--score", choices=tuple(VERIFICATION_SCORES), default=DEFAULT_SCORE,
-                        help=f"the verification score (default {DEFAULT_SCORE})")
+                        help="the verification score")
     parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE,
-                        help=f"a pair is verified at this score or more (default {DEFAULT_MIN_SCORE:g})")
-    parser.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads (default: all cores)")
-    parser.add_argument("--seed", type=int, default=0, help="COLMAP's random seed (default 0)")
+                        help="a pair is verified at this score or more")
+    parser.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads (-1: all cores)")
+    parser.add_argument("--seed", type=int, default=0, help="COLMAP's random seed")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing OUT/database.db and model")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     return parser
