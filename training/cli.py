@@ -6,6 +6,7 @@ by name, then :class:`lightning.pytorch.cli.LightningCLI`. The ``kornia-fn`` com
 from __future__ import annotations
 
 import contextlib
+import os
 import pickle
 import sys
 from collections.abc import Iterator
@@ -43,6 +44,9 @@ ALLOWED_IMPORT_PATHS = (
 
 #: The flag of ``kornia-fn fit`` / ``validate`` / ``test`` / ``predict`` that lifts :data:`ALLOWED_IMPORT_PATHS`.
 ALLOW_ANY_CLASS_PATH = "--allow-any-class-path"
+#: The environment variable that carries :data:`ALLOW_ANY_CLASS_PATH` to the processes Lightning's DDP launcher
+#: starts (they rerun the command line without the flag, with this process's environment).
+ALLOW_ANY_CLASS_PATH_ENV = "KORNIA_FN_ALLOW_ANY_CLASS_PATH"
 
 #: Values of ``--ckpt_path`` that Lightning resolves itself (not files).
 _CKPT_PATH_NAMES = ("last", "best", "hpc", "registry")
@@ -152,7 +156,9 @@ def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
     """
     explicit = argv is not None
     args = list(sys.argv[1:] if argv is None else argv)
-    allow_any = ALLOW_ANY_CLASS_PATH in args
+    allow_any = ALLOW_ANY_CLASS_PATH in args or os.environ.get(ALLOW_ANY_CLASS_PATH_ENV) == "1"
+    if allow_any and not explicit:  # the command line's processes only, never a caller's later calls
+        os.environ[ALLOW_ANY_CLASS_PATH_ENV] = "1"
     args = [arg for arg in args if arg != ALLOW_ANY_CLASS_PATH]
     command = args[0] if args else "fit"
     try:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, Optional, Sequence, Union
 
 from kornia_fn.atomic import check_output_path
 from kornia_fn.data.oanet import filter_side_info
@@ -75,7 +75,7 @@ def _network(content: dict[str, Any], path: Path) -> tuple[dict[str, Any], str, 
                                       "and no FN-Net weights")
 
 
-def export_lightning_checkpoint(checkpoint: Path, output: Path, half: bool = False, overwrite: bool = False,
+def export_lightning_checkpoint(checkpoint: Union[str, Path], output: Union[str, Path], half: bool = False, overwrite: bool = False,
                                 **meta: Any) -> None:
     """Convert a ``kornia-fn fit`` checkpoint into a ``kornia_fn`` checkpoint, atomically.
 
@@ -93,6 +93,7 @@ def export_lightning_checkpoint(checkpoint: Path, output: Path, half: bool = Fal
         InputError: ``checkpoint`` is not a ``kornia-fn fit`` checkpoint (a foreign file, one whose pickle would
             run code, an already exported one) or its weights do not fit its configuration.
     """
+    checkpoint, output = Path(checkpoint), Path(output)  # str paths as well
     check_output_path(output, overwrite)
     content = _read_fit_checkpoint(checkpoint)
     config, prefix, side_info = _network(content, checkpoint)

@@ -92,7 +92,8 @@ def _run(subcommand: str, folder: Path, cache: Path, devices: int, *extra: str) 
     """``kornia-fn SUBCOMMAND -c tiny.yaml`` on ``devices`` CPU processes (``ddp`` for two), one torch thread each."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     callback = {"class_path": f"{MODULE}.WriteMetrics", "init_args": {"folder": str(folder / "metrics")}}
-    command = [sys.executable, "-m", "kornia_fn.tools.cli", subcommand, "-c", str(TINY_CONFIG),
+    # the test's own callback lies outside the modules a config may name: lifted for this trusted config
+    command = [sys.executable, "-m", "kornia_fn.tools.cli", subcommand, "--allow-any-class-path", "-c", str(TINY_CONFIG),
                "--data.init_args.cache_dir", str(cache), "--data.init_args.batch_size", str(BATCH),
                "--trainer.default_root_dir", str(folder), "--trainer.logger.init_args.save_dir", str(folder),
                f"--trainer.callbacks+={json.dumps(callback)}", "--trainer.accelerator", "cpu",

@@ -294,3 +294,11 @@ def test_kill_9_loses_only_the_steps_since_the_last_checkpoint(tmp_path, cache):
     assert resumed.keys() == uninterrupted.keys()
     for key in resumed:
         torch.testing.assert_close(resumed[key], uninterrupted[key], atol=1e-6, rtol=0)
+
+
+def test_export_lightning_checkpoint_takes_str_paths_and_names_a_missing_file(tmp_path):
+    from kornia_fn_training.export_weights import export_lightning_checkpoint
+
+    with pytest.raises(FileNotFoundError, match=r"a\.ckpt"):
+        export_lightning_checkpoint(str(tmp_path / "a.ckpt"), str(tmp_path / "b.pt"))
+    assert not (tmp_path / "b.pt").exists()
