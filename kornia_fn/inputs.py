@@ -19,7 +19,7 @@ from .checks import check_batch_indexes, check_intrinsics, check_keypoints, chec
 from .errors import InputError, InputKeyError, InputTypeError
 from .intrinsics import extent_intrinsics, image_size_intrinsics
 
-__all__ = ["IMAGE_SIZE_KEYS", "KNOWN_KEYS", "MODES", "SIDE_INFO", "SIDE_INFO_NAMES", "FilterBatch", "PairLayout",
+__all__ = ["IMAGE_SIZE_KEYS", "KNOWN_KEYS", "MODES", "SIDE_INFO", "SIDE_INFO_NAMES", "SIDE_INFO_RANGES", "FilterBatch", "PairLayout",
            "checked_mode", "prepare_batch", "to_caller_layout"]
 
 #: What FNFilter estimates: ``"essential"`` (E, F, R, t; needs K0, K1), ``"fundamental"`` (F in pixels only, no
@@ -38,7 +38,7 @@ SIDE_INFO = {
 SIDE_INFO_NAMES = tuple(SIDE_INFO)
 
 #: Value range of each side input; a value outside it means the input holds something else.
-_SIDE_RANGE = {"ratio": (0.0, 1.0), "mutual": (0.0, 1.0), "confidence": (0.0, 1.0)}
+SIDE_INFO_RANGES = {"ratio": (0.0, 1.0), "mutual": (0.0, 1.0), "confidence": (0.0, 1.0)}
 
 #: Scores that matchers write into their dicts and that are none of the side inputs above.
 _OTHER_SCORES = {
@@ -261,7 +261,7 @@ def _side_tensor(data: Mapping[str, Any], side_info: tuple[str, ...], shape: tor
     for name in side_info:
         value = data[name]
         check_side(value, name, shape)
-        low, high = _SIDE_RANGE[name]
+        low, high = SIDE_INFO_RANGES[name]
         if value.numel() and (float(value.min()) < low or float(value.max()) > high):
             raise InputError(
                 f"FNFilter: side input {name!r} must be {SIDE_INFO[name]}; got values in "

@@ -32,6 +32,7 @@ from kornia_fn.atomic import atomic_output
 from kornia_fn.checks import check_rotation, check_translation
 from kornia_fn.errors import InputError
 from kornia_fn.geometry import LABEL_THRESHOLD, inlier_labels
+from kornia_fn.inputs import SIDE_INFO_RANGES
 from kornia_fn.progress import progress as progress_bar
 from kornia_fn.metrics import rotation_angle
 
@@ -73,8 +74,6 @@ INTRINSICS_KEYS: dict[str, tuple[str, str, str]] = {"K0": ("f1s", "cx1s", "cy1s"
 SIDE_INFO_NAMES: dict[str, str] = {"ratios": "ratio", "mutuals": "mutual"}
 #: Keys whose datasets may also be stored as bool or integers (a 0 / 1 flag); every other key must be floating point.
 FLAG_KEYS: tuple[str, ...] = ("mutuals",)
-#: The range of each side-information key: a value outside it is another quantity (or a corrupt file).
-SIDE_INFO_RANGES: dict[str, tuple[float, float]] = {"ratios": (0.0, 1.0), "mutuals": (0.0, 1.0)}
 #: What ``on_error`` accepts.
 ON_ERROR_CHOICES: tuple[str, ...] = ("raise", "skip")
 
@@ -390,7 +389,7 @@ class OANetPairs(Dataset):
         ys = _per_correspondence(raw["ys"], n, "ys", self.path, index)
         side = [_per_correspondence(raw[key], n, key, self.path, index) for key in self.side_info]
         for key, values in zip(self.side_info, side):
-            low, high = SIDE_INFO_RANGES[key]
+            low, high = SIDE_INFO_RANGES[SIDE_INFO_NAMES[key]]  # FNFilter's ranges of the same inputs
             if values.size and (values.min() < low or values.max() > high):
                 raise CorruptPairError(self.path, index, key, f"values must lie in [{low:g}, {high:g}], got "
                                        f"{values.min():g} to {values.max():g}")
