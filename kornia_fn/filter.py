@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Optional, Union
 
 import torch
+from kornia.geometry.epipolar import sampson_epipolar_distance
 from torch import nn
 
 from .checks import check_network_config
@@ -34,6 +35,7 @@ from .errors import InputError, InputTypeError
 from .geometry import (
     MIN_CORRESPONDENCES,
     eight_point_is_degenerate,
+    essential_from_pose,
     normalize_keypoints,
     pose_from_essential,
 )
@@ -51,8 +53,11 @@ from .intrinsics import mean_focal
 from .ransac import (
     FundamentalRansacConfig,
     GuidedRansacConfig,
+    RobustPose,
     fundamental_from_normalized,
+    near_model_support,
     poselib_available,
+    refine_pose_from_pixels,
     relative_pose_from_pixels,
 )
 
@@ -343,14 +348,36 @@ class FNFilter(nn.Module):
                     # (the eight-point's rank, as the guided step's scoring set)
                     offered = (logits > self.logit_threshold) & mask
                     offered = torch.where((offered.sum(dim=1) >= MIN_CORRESPONDENCES)[:, None], offered, mask)
-                    fit = relative_pose_from_pixels(batch.keypoints0[net.run], batch.keypoints1[net.run], K0, K1,
-                                                    "poselib", offered, threshold=self.robust.threshold_px)
+                    fit = self._poselib(batch, net, offered)
                 else:
                     weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
                     fit = self.robust(x0, x1, weights, mask, focal=mean_focal(K0, K1))
             E, R, t = fit.E.to(E.dtype), fit.R.to(E.dtype), fit.t.to(E.dtype)
             support = fit.inliers & fit.valid[:, None]
         return {"E": E, "F": fundamental_from_normalized(E, K0, K1), "R": R, "t": t}, support
+
+    def _poselib(self, batch: FilterBatch, net: _NetworkResult, offered: torch.Tensor) -> RobustPose:
+        """PoseLib's LO-RANSAC on the ``offered`` matches, then its refinement on every match near that model (within
+        the guided step's noise-scaled radius, :func:`~kornia_fn.ransac.near_model_support`): on keypoints noisier
+        than the threshold, the 1 px inliers alone leave the pose short of what the matches support. The inliers
+        are then the offered matches within the threshold of the refined model."""
+        kp0, kp1 = batch.keypoints0[net.run], batch.keypoints1[net.run]
+        mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
+        config = self.robust
+        fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", offered, threshold=config.threshold_px)
+        if config.inlier_refinement_iterations <= 0 or not bool(fit.valid.any()):
+            return fit
+        x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
+        thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
+        E = torch.where(fit.valid[:, None, None], fit.E.to(torch.float64), torch.nan)
+        near = near_model_support(x0, x1, E, offered, mask, thr, config.noise_scales, config.inlier_refinement_factor)
+        R, t = refine_pose_from_pixels(kp0, kp1, K0, K1, fit.R, fit.t, near & fit.valid[:, None],
+                                       loss_scale_px=config.threshold_px)
+        E = essential_from_pose(R, t)
+        inliers = offered & fit.valid[:, None] & (sampson_epipolar_distance(x0, x1, E) <= (thr**2)[:, None])
+        dtype = fit.E.dtype
+        return fit._replace(E=torch.where(fit.valid[:, None, None], E, torch.nan).to(dtype), R=R.to(dtype),
+                            t=t.to(dtype), inliers=inliers)
 
     def _fit_fundamental(self, batch: FilterBatch, net: _NetworkResult,
                          step: Optional[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor]:

@@ -11,7 +11,13 @@ from kornia_fn import FNFilter, InputError
 from kornia_fn.data.synthetic import make_two_view
 from kornia_fn.filter import _robust_step
 from kornia_fn.metrics import pose_error
-from kornia_fn.ransac import GuidedRansacConfig, relative_pose_from_pixels
+from kornia_fn.geometry import normalize_keypoints
+from kornia_fn.ransac import (
+    GuidedRansacConfig,
+    near_model_support,
+    refine_pose_from_pixels,
+    relative_pose_from_pixels,
+)
 
 TINY = dict(channels=8, clusters=4, depth=2, level2_blocks=1)
 
@@ -48,25 +54,63 @@ def test_auto_is_poselib_on_cpu_and_guided_on_cuda() -> None:
     assert _robust_step(None, torch.device("cpu")) is None
 
 
-def test_default_pose_on_cpu_is_poselib_on_the_network_inliers() -> None:
+def _poselib_then_refined(g: dict, offered: torch.Tensor, config: GuidedRansacConfig):
+    """The default CPU step written out: PoseLib on the offered matches, then PoseLib's refinement on every match
+    within the noise-scaled radius of that model."""
+    K = g["K"].expand(offered.shape[0], 3, 3)
+    lib = relative_pose_from_pixels(g["kp0"], g["kp1"], K, K, "poselib", offered)
+    x0, x1 = (normalize_keypoints(k.double(), K.double()) for k in (g["kp0"], g["kp1"]))
+    thr = torch.full((offered.shape[0],), config.threshold_px / 600, dtype=torch.float64)
+    near = near_model_support(x0, x1, lib.E.double(), offered, torch.ones_like(offered), thr, config.noise_scales,
+                              config.inlier_refinement_factor)
+    R, t = refine_pose_from_pixels(g["kp0"], g["kp1"], K, K, lib.R, lib.t, near)
+    return lib, R, t, near
+
+
+def test_default_pose_on_cpu_is_poselib_on_the_network_inliers_then_refined_near_the_model() -> None:
     g = _noisy_pairs(batch=2, n=600, outliers=0.6)
     fn = FNFilter(pretrained="any")
     with torch.inference_mode():
         out = fn(_data(g))
     assert out["robust"] == fn.last_robust == "poselib"
     assert out["valid"].all()
-    lib = relative_pose_from_pixels(g["kp0"], g["kp1"], g["K"].expand(2, 3, 3), g["K"].expand(2, 3, 3), "poselib",
-                                    out["network_inliers"])
-    assert torch.allclose(out["R"], lib.R, atol=1e-6) and torch.allclose(out["t"], lib.t, atol=1e-6)
-    assert torch.equal(out["inliers"], lib.inliers)
+    lib, R, t, near = _poselib_then_refined(g, out["network_inliers"], fn.robust)
+    assert torch.allclose(out["R"], R.float(), atol=1e-6) and torch.allclose(out["t"], t.float(), atol=1e-6)
+    assert not torch.allclose(out["R"], lib.R, atol=1e-6)  # the refinement moved PoseLib's model
+    assert (near.sum(1) >= (near & out["network_inliers"]).sum(1)).all() and near.sum() > 300
     assert bool((out["inliers"] <= out["network_inliers"]).all()) and out["inliers"].sum() > 300
     err = pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double())
     assert err.max() < 1.0, err
-    # F is E in pixels: the inliers' pixel epipolar residuals under F are small
+    # F is E in pixels: the inliers' pixel epipolar residuals under F are within the threshold
     u0 = torch.cat([g["kp0"], torch.ones(2, 600, 1)], dim=-1).double()
     u1 = torch.cat([g["kp1"], torch.ones(2, 600, 1)], dim=-1).double()
     d = sampson_epipolar_distance(u0, u1, out["F"].double(), squared=False)
     assert bool((d[out["inliers"]] < 1.01).all())
+    assert bool((d[out["network_inliers"] & ~out["inliers"]] > 0.99).all())
+
+
+def test_without_the_final_refinement_the_default_is_poselib_alone() -> None:
+    g = _noisy_pairs(batch=2, n=600, outliers=0.6)
+    fn = FNFilter(pretrained="any")
+    fn.robust = GuidedRansacConfig(inlier_refinement_iterations=0)
+    with torch.inference_mode():
+        out = fn(_data(g))
+    K = g["K"].expand(2, 3, 3)
+    lib = relative_pose_from_pixels(g["kp0"], g["kp1"], K, K, "poselib", out["network_inliers"])
+    assert torch.allclose(out["R"], lib.R, atol=1e-6) and torch.equal(out["inliers"], lib.inliers)
+
+
+def test_the_refinement_near_the_model_fits_noisy_keypoints_better_than_the_1px_inliers() -> None:
+    # keypoints noisier than the 1 px threshold: PoseLib's inliers are a biased few, the noise-scaled radius fits more
+    g = make_two_view(batch=8, n=500, dtype=torch.float64, seed=5, outliers=0.3)
+    g = {**g, "kp1": g["kp1"] + 1.5 * torch.randn(g["kp1"].shape, generator=torch.Generator().manual_seed(5),
+                                                    dtype=torch.float64)}
+    offered = torch.ones(8, 500, dtype=torch.bool)
+    lib, R, t, near = _poselib_then_refined(g, offered, GuidedRansacConfig())
+    assert (near.sum(1) > lib.inliers.sum(1)).all()
+    before = pose_error(lib.R.double(), lib.t.double(), g["R"], g["t"])
+    after = pose_error(R, t, g["R"], g["t"])
+    assert after.median() < before.median(), (before, after)
 
 
 def test_poselib_offers_every_match_when_the_network_keeps_too_few() -> None:

@@ -33,6 +33,7 @@ from .external import (
     RobustSettings,
     poselib_available,
     protocol_settings,
+    refine_pose_from_pixels,
     relative_pose,
     relative_pose_from_pixels,
 )
@@ -42,7 +43,7 @@ from .fundamental import (
     fundamental_from_normalized,
     guided_ransac_fundamental,
 )
-from .refine import STEP_TOLERANCE, refine_pose
+from .refine import STEP_TOLERANCE, near_model_support, refine_pose
 
 __all__ = [
     "DEFAULT_RETRIES",
@@ -65,10 +66,12 @@ __all__ = [
     "guided_ransac",
     "msac_score",
     "guided_ransac_fundamental",
+    "near_model_support",
     "poselib_available",
     "project_to_essential",
     "protocol_settings",
     "refine_pose",
+    "refine_pose_from_pixels",
     "relative_pose",
     "relative_pose_from_pixels",
     "sampling_probabilities",

@@ -55,6 +55,7 @@ __all__ = [
     "RobustSettings",
     "poselib_available",
     "protocol_settings",
+    "refine_pose_from_pixels",
     "relative_pose",
     "relative_pose_from_pixels",
 ]
@@ -630,3 +631,69 @@ def relative_pose_from_pixels(
     dtype = _out_dtype(keypoints0)
     return out._replace(E=out.E.to(dtype), R=out.R.to(dtype), t=out.t.to(dtype))
 
+
+
+def refine_pose_from_pixels(
+    keypoints0: torch.Tensor,
+    keypoints1: torch.Tensor,
+    K0: torch.Tensor,
+    K1: torch.Tensor,
+    R: torch.Tensor,
+    t: torch.Tensor,
+    support: torch.Tensor,
+    *,
+    loss_scale_px: float = DEFAULT_THRESHOLD_PX,
+    max_iters: int = 100,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""PoseLib's pose refinement (``poselib.refine_relative_pose``: Levenberg-Marquardt on the Sampson error with a
+    Cauchy loss of scale ``loss_scale_px`` pixels) of every pair's pose on its ``support`` correspondences.
+
+    A pair with a non-finite pose or fewer than :data:`MIN_POINTS` supporting correspondences keeps its pose. The
+    translations come back with unit norm.
+
+    Args:
+        keypoints0: pixel keypoints of the first image.
+        keypoints1: pixel keypoints of the second image.
+        K0: intrinsics of the first camera.
+        K1: intrinsics of the second camera.
+        R: rotations of the motion :math:`X_1 = R X_0 + t`.
+        t: translations.
+        support: ``True`` for the correspondences the refinement fits.
+        loss_scale_px: the Cauchy loss's scale, in pixels.
+        max_iters: Levenberg-Marquardt iterations at most.
+
+    Shape:
+        - keypoints0, keypoints1: :math:`(B, N, 2)`
+        - K0, K1, R: :math:`(B, 3, 3)`; t: :math:`(B, 3, 1)`; support: :math:`(B, N)` bool
+        - Output: ``R`` :math:`(B, 3, 3)`, ``t`` :math:`(B, 3, 1)`, float64
+
+    Example:
+        >>> K = torch.tensor([[[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]]], dtype=torch.float64)
+        >>> R, t = torch.eye(3, dtype=torch.float64)[None], torch.tensor([[[1.0], [0.0], [0.0]]], dtype=torch.float64)
+        >>> kp0 = torch.rand(1, 30, 2, dtype=torch.float64) * 400
+        >>> R2, t2 = refine_pose_from_pixels(kp0, kp0 + 5.0, K, K, R, t, torch.zeros(1, 30, dtype=torch.bool))
+        >>> bool(torch.equal(R2, R) and torch.equal(t2, t))  # no support: the pose is kept
+        True
+    """
+    KORNIA_CHECK_SHAPE(keypoints0, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(support, ["B", "N"])
+    poselib = _import_poselib()
+    R_out = R.detach().to(torch.float64).cpu().numpy().copy()
+    t_out = t.detach().to(torch.float64).cpu().numpy().reshape(-1, 3, 1).copy()
+    kp0, kp1, K0n, K1n = (v.detach().to(torch.float64).cpu().numpy() for v in (keypoints0, keypoints1, K0, K1))
+    chosen = support.detach().cpu().numpy()
+    options = {"loss_type": "CAUCHY", "loss_scale": float(loss_scale_px), "max_iterations": int(max_iters)}
+    for i in range(R_out.shape[0]):
+        idx = np.flatnonzero(chosen[i])
+        if idx.size < MIN_POINTS or not (np.isfinite(R_out[i]).all() and np.isfinite(t_out[i]).all()):
+            continue
+        pose = poselib.CameraPose()
+        pose.R, pose.t = R_out[i], t_out[i, :, 0]
+        cameras = [{"model": "PINHOLE", "params": [K[i, 0, 0], K[i, 1, 1], K[i, 0, 2], K[i, 1, 2]]} for K in (K0n, K1n)]
+        refined, _ = poselib.refine_relative_pose(np.ascontiguousarray(kp0[i, idx]), np.ascontiguousarray(kp1[i, idx]),
+                                                  pose, *cameras, options)
+        R_new, t_new = np.asarray(refined.R, np.float64), np.asarray(refined.t, np.float64).reshape(3, 1)
+        norm = np.linalg.norm(t_new)
+        if np.isfinite(R_new).all() and np.isfinite(t_new).all() and norm > 0:
+            R_out[i], t_out[i] = R_new, t_new / norm
+    return torch.from_numpy(R_out).to(R.device), torch.from_numpy(t_out).to(R.device)

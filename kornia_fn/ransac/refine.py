@@ -17,7 +17,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix, vector_to
 from ..geometry import essential_from_pose, pose_from_essential
 from ._core import _sampson, _with_identity
 
-__all__ = ["STEP_TOLERANCE", "refine_pose"]
+__all__ = ["STEP_TOLERANCE", "near_model_support", "refine_pose"]
 
 #: Refinement stops once no pair's step moves its pose by more than this (radians, or unit-translation length).
 STEP_TOLERANCE = 1e-8
@@ -195,3 +195,29 @@ def _refined_essential(
     refined = essential_from_pose(R, t)
     use = finite & (count > 0) & torch.isfinite(refined.flatten(1)).all(dim=1)
     return torch.where(use[:, None, None], refined, E)
+
+
+def near_model_support(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, scoring: torch.Tensor,
+                       valid: torch.Tensor, thr: torch.Tensor, noise_scales: float, most: float) -> torch.Tensor:
+    r"""The correspondences a final refinement of ``E`` fits: the ``valid`` ones within :func:`_support_factor`
+    thresholds of it (``noise_scales`` robust noise scales of the ``scoring`` set's Sampson distances, between 1 and
+    ``most`` thresholds), the guided step's last stage (:func:`~kornia_fn.ransac.guided_ransac`, step 6); FNFilter's
+    PoseLib step refines PoseLib's model on the same set.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)` normalized coordinates
+        - E: :math:`(B, 3, 3)`; scoring, valid: :math:`(B, N)` bool; thr: :math:`(B,)` normalized
+        - Output: :math:`(B, N)` bool
+
+    Example:
+        >>> x0 = torch.rand(1, 50, 2, dtype=torch.float64)
+        >>> E = torch.tensor([[[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]], dtype=torch.float64)
+        >>> x1 = x0 + torch.tensor([0.1, 0.0], dtype=torch.float64)  # a pure x translation: E fits every match
+        >>> ones = torch.ones(1, 50, dtype=torch.bool)
+        >>> near_model_support(x0, x1, E, ones, ones, torch.tensor([1e-3]), 3.0, 3.0).all().item()
+        True
+    """
+    within = _support_factor(x0, x1, E, scoring, thr, noise_scales, most)
+    E_safe, _ = _with_identity(E)
+    d2 = _sampson(x0, x1, E_safe[:, None])[:, 0]
+    return valid & (d2 <= ((within * thr) ** 2)[:, None])
