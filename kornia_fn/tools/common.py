@@ -13,6 +13,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -241,13 +243,24 @@ def check_picture_path(path: Path, overwrite: bool = False, flag: str = "--out")
         raise MatchError(f"{flag}: {error}") from None
 
 
+#: ``--pretrained`` of the tools by default: ``FNFilter(pretrained=True)``, both shipped networks, the ``sift`` weights
+#: for matches that carry Lowe's ratio and the mutual flag (every SIFT route of the tools), ``any`` otherwise.
+AUTO_WEIGHTS = "auto"
+
+
 def load_filter(pretrained: str):
+    """FNFilter for ``--pretrained``, and the label of its weights: ``auto`` (or ``true``), a shipped name's file, a
+    checkpoint path, or ``random`` (``false``)."""
     from kornia_fn import FNFilter
-    from kornia_fn.pretrained import DEFAULT_WEIGHTS, PRETRAINED_WEIGHTS
+    from kornia_fn.pretrained import PRETRAINED_WEIGHTS
 
     choice = pretrained.strip()
-    if choice.lower() == "true":
-        choice = DEFAULT_WEIGHTS
+    if choice.lower() in (AUTO_WEIGHTS, "true"):
+        missing = [str(path) for path in PRETRAINED_WEIGHTS.values() if not path.is_file()]
+        if missing:
+            raise MatchError(f"--pretrained {choice}: this build ships no weights at {', '.join(missing)}. Pass a "
+                             "checkpoint path instead, e.g. --pretrained fn.pt from `kornia-fn export ...`")
+        return FNFilter(pretrained=True), AUTO_WEIGHTS
     if choice in PRETRAINED_WEIGHTS:
         shipped = PRETRAINED_WEIGHTS[choice]
         if not shipped.is_file():
@@ -262,13 +275,27 @@ def load_filter(pretrained: str):
         return FNFilter(side_info=("ratio", "mutual")).eval(), "random"
     path = Path(choice)
     if not path.is_file():
-        raise MatchError(f"--pretrained: no checkpoint at {path} (pass a name of the shipped weights, "
+        raise MatchError(f"--pretrained: no checkpoint at {path} (pass 'auto', a name of the shipped weights, "
                          f"{sorted(PRETRAINED_WEIGHTS)}, or a path "
                          "written by `kornia-fn export`)")
     try:
         return FNFilter(pretrained=path).eval(), str(path)
     except (ValueError, FileNotFoundError) as error:
         raise MatchError(str(error)) from None
+
+
+def weights_sha256(label: str) -> str:
+    """The SHA-256 of the weights :func:`load_filter` labelled ``label`` (both shipped files for ``auto``), so that a
+    resumed run notices other weights; ``random`` for random weights."""
+    from kornia_fn.pretrained import PRETRAINED_WEIGHTS
+
+    if label == "random":
+        return label
+    files = [PRETRAINED_WEIGHTS[name] for name in sorted(PRETRAINED_WEIGHTS)] if label == AUTO_WEIGHTS else [Path(label)]
+    digest = hashlib.sha256()
+    for file in files:
+        digest.update(file.read_bytes())
+    return digest.hexdigest()
 
 
 def _tolist(x: torch.Tensor, digits: int = 6) -> Any:

@@ -150,9 +150,10 @@ def _parser() -> argparse.ArgumentParser:
                         help="a Middlebury *_par.txt file or COLMAP model folder (text or binary) listing the images, or (two "
                              "images only) a JSON file {\"K0\": 3x3, \"K1\": 3x3[, \"R\": 3x3, \"t\": 3]}")
     parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
-    parser.add_argument("--pretrained", default="any",
-                        help="shipped weights by name: 'any' (coordinates only; 'true' = 'any') or 'sift' "
-                             "(+ Lowe ratio and mutual flag); a kornia_fn checkpoint path; or 'false' (random weights)")
+    parser.add_argument("--pretrained", default="auto",
+                        help="'auto' (= 'true': both shipped networks, the 'sift' weights for matches with Lowe's ratio "
+                             "and the mutual flag, as every SIFT route here has, else 'any'), a shipped name: 'any' "
+                             "(coordinates only) or 'sift'; a kornia_fn checkpoint path; or 'false' (random weights)")
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
                         help="downscale images so that the larger side is at most this (intrinsics follow; default "

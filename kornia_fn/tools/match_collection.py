@@ -56,6 +56,7 @@ from kornia_fn.tools.common import (
     full_size,
     intrinsics_label,
     load_filter,
+    weights_sha256,
     load_image,
     picture_title,
     pose_record,
@@ -199,7 +200,7 @@ def _run(args: argparse.Namespace) -> int:
     fn, weights = load_filter(args.pretrained)
     fn = fn.to(device)
     settings = {
-        "weights_sha256": _sha256(Path(weights)) if weights != "random" else "random",
+        "weights_sha256": weights_sha256(weights),
         "features": args.features,
         "num_features": args.num_features,
         "max_size": args.max_size,

@@ -59,7 +59,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="fn: FNFilter + the verification decision; colmap: COLMAP's own geometric "
                              "verification on the same matches")
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="COLMAP's mapper")
-    parser.add_argument("--pretrained", default="any", help="FNFilter's weights (a shipped name or a checkpoint)")
+    parser.add_argument("--pretrained", default="auto",
+                        help="FNFilter's weights: 'auto' (the 'sift' weights on SIFT's matches), 'any', 'sift' or a "
+                             "checkpoint")
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=positive_int, default=None, help="downscale images to this larger side")
     parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per FNFilter pass")

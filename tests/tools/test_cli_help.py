@@ -42,7 +42,7 @@ def test_help_has_no_rest_markup_and_shows_the_defaults(tool: str, capsys) -> No
     expected = {"evaluate": ["(default: poselib,usac,magsac,ransac,eight-point)", "(default: poselib,usac)",
                              "(default: strong)", "(default: 8)", "(default: runs/evaluate)"],
                 "export-net": ["(default: onnx)", "(default: 64)", "(default: any)"],
-                "match": ["(default: any)", "(default: opencv-sift)", "(default: 2000)", "(default: auto)",
+                "match": ["(default: opencv-sift)", "(default: 2000)", "(default: auto)",
                           "(default: essential)"],
                 "demo": ["(default: 8)", "(default: 2000)", "(default: any)"]}.get(tool, [])
     flat = re.sub(r"\s+", " ", text)

@@ -16,6 +16,7 @@ import torch
 from kornia.geometry.conversions import rotation_matrix_to_quaternion
 
 from kornia_fn import FNNet
+from kornia_fn.data.synthetic import make_two_view
 from kornia_fn.geometry import ground_truth_motion
 from kornia_fn.io import read_middlebury_par
 from kornia_fn.pretrained import save_checkpoint
@@ -146,8 +147,29 @@ def test_match_pretrained_true_without_shipped_weights_suggests_a_checkpoint(tmp
     import kornia_fn.pretrained
 
     monkeypatch.setitem(kornia_fn.pretrained.PRETRAINED_WEIGHTS, "any", tmp_path / "missing.pt")
+    with pytest.raises(SystemExit, match="--pretrained auto: this build ships no weights at .*missing.pt.*checkpoint"):
+        main([str(IMG0), str(IMG1), "--calib", str(PAR)])  # the default: both shipped networks
     with pytest.raises(SystemExit, match="--pretrained any: this build ships no such weights.*Pass a checkpoint path"):
-        main([str(IMG0), str(IMG1), "--calib", str(PAR)])
+        main([str(IMG0), str(IMG1), "--calib", str(PAR), "--pretrained", "any"])
+
+
+def test_the_tools_default_weights_are_both_networks_and_sift_matches_run_the_sift_weights() -> None:
+    from kornia_fn.pretrained import PRETRAINED_WEIGHTS
+    from kornia_fn.tools.common import AUTO_WEIGHTS, load_filter, weights_sha256
+
+    fn, label = load_filter("auto")
+    assert label == AUTO_WEIGHTS and load_filter("true")[1] == AUTO_WEIGHTS
+    g = make_two_view(batch=1, n=200, dtype=torch.float32, seed=0, outliers=0.3)
+    sift_like = {"keypoints0": g["kp0"], "keypoints1": g["kp1"], "K0": g["K"], "K1": g["K"],
+                 "ratio": torch.rand(1, 200), "mutual": torch.ones(1, 200)}
+    with torch.inference_mode():
+        fn(sift_like)
+        assert fn.last_weights == "sift"
+        fn({k: v for k, v in sift_like.items() if k not in ("ratio", "mutual")})
+        assert fn.last_weights == "any"
+    # a resumed run tells the default from either single network
+    digests = {weights_sha256(AUTO_WEIGHTS), *(weights_sha256(str(path)) for path in PRETRAINED_WEIGHTS.values())}
+    assert len(digests) == 3 and weights_sha256("random") == "random"
 
 
 def _no_matching(*args, **kwargs):
