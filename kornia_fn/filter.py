@@ -146,7 +146,10 @@ class FNFilter(nn.Module):
         model: an :class:`~kornia_fn.model.FNNet` to wrap instead of building one.
         robust: the step that turns the network's weights into the pose. ``"poselib"``: PoseLib's LO-RANSAC
             (:func:`~kornia_fn.ransac.relative_pose_from_pixels`, 1 px, the ``"strong"`` protocol's settings) on the
-            network's inliers (on every match of a pair where the network keeps fewer than eight), pair by pair on the CPU.
+            network's inliers (on every match of a pair where the network keeps fewer than eight), then PoseLib's
+            refinement (:func:`~kornia_fn.ransac.refine_pose_from_pixels`) on every match within the guided step's
+            noise-scaled radius of that model (:func:`~kornia_fn.ransac.near_model_support`; ``noise_scales`` and
+            ``inlier_refinement_factor`` of :class:`~kornia_fn.ransac.GuidedRansacConfig`), pair by pair on the CPU.
             ``"guided"`` (or a :class:`~kornia_fn.ransac.GuidedRansacConfig`): :func:`~kornia_fn.ransac.guided_ransac`,
             minimal samples drawn in proportion to the weights, five-point, MSAC with a threshold of 1 px over the
             mean focal length, local optimization, a final Levenberg-Marquardt refinement of the pose; batched in

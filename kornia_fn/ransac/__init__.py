@@ -8,8 +8,9 @@ r"""The robust step: FNFilter's guided RANSAC in torch (E and F mode), its pose 
   residuals).
 - :mod:`~kornia_fn.ransac.external`: PoseLib, OpenCV RANSAC / USAC / MAGSAC++ / LMedS and Kornia's RANSAC by name
   (:func:`relative_pose`, :func:`relative_pose_from_pixels`) under a named protocol (:func:`protocol_settings`:
-  ``"strong"``, 1 px; ``"paper"``, :data:`PAPER_PROTOCOL`); PoseLib on the network's inliers is FNFilter's robust step
-  on the CPU (``robust="auto"`` when :func:`poselib_available`).
+  ``"strong"``, 1 px; ``"paper"``, :data:`PAPER_PROTOCOL`); PoseLib on the network's inliers, then
+  :func:`refine_pose_from_pixels` (PoseLib's refinement) on :func:`near_model_support`, is FNFilter's robust step on
+  the CPU (``robust="auto"`` when :func:`poselib_available`).
 - ``_core``, private: the sampling, scoring, local optimization and search the two guided modes share.
 
 Example:

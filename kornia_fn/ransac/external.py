@@ -435,6 +435,11 @@ def _solver(method: str, device: torch.device, dtype: torch.dtype) -> Callable[.
     return lambda *args: _solve_opencv(flag, *args)
 
 
+def _pinhole(K: np.ndarray) -> dict:
+    """PoseLib's ``PINHOLE`` camera dict of the intrinsics ``K`` (3, 3): ``[fx, fy, cx, cy]``."""
+    return {"model": "PINHOLE", "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+
+
 def _pose_pairs(x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor], focal: np.ndarray,
                 pixels: Optional[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
                 ) -> Iterator[tuple[int, np.ndarray, _Pair]]:
@@ -445,7 +450,7 @@ def _pose_pairs(x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor]
             yield i, idx, _Pair(p0, p1, p0, p1, identity, identity, 1.0)
             continue
         kp0, kp1, K0, K1 = pixels
-        cameras = [{"model": "PINHOLE", "params": [K[i, 0, 0], K[i, 1, 1], K[i, 0, 2], K[i, 1, 2]]} for K in (K0, K1)]
+        cameras = [_pinhole(K[i]) for K in (K0, K1)]
         yield i, idx, _Pair(p0, p1, np.ascontiguousarray(kp0[i, idx]), np.ascontiguousarray(kp1[i, idx]),
                             *cameras, float(focal[i]))
 
@@ -689,7 +694,7 @@ def refine_pose_from_pixels(
             continue
         pose = poselib.CameraPose()
         pose.R, pose.t = R_out[i], t_out[i, :, 0]
-        cameras = [{"model": "PINHOLE", "params": [K[i, 0, 0], K[i, 1, 1], K[i, 0, 2], K[i, 1, 2]]} for K in (K0n, K1n)]
+        cameras = [_pinhole(K[i]) for K in (K0n, K1n)]
         refined, _ = poselib.refine_relative_pose(np.ascontiguousarray(kp0[i, idx]), np.ascontiguousarray(kp1[i, idx]),
                                                   pose, *cameras, options)
         R_new, t_new = np.asarray(refined.R, np.float64), np.asarray(refined.t, np.float64).reshape(3, 1)
