@@ -16,6 +16,9 @@ resumable results file.
   half-written last line (a ``kill -9`` mid-write, a power cut) is dropped, and a file written with other settings
   is refused unless it is started afresh (``overwrite=True``). A file that is not one of ours is never touched.
   :func:`read_results` reads such a file back (e.g. into pandas).
+- :func:`encode_indices` / :func:`decode_indices`: the match indices of a record (``inlier_idxs``), compact:
+  base64 of little-endian ``uint16`` (``uint32`` when an index passes 65535), rows ``[index in image 0's
+  keypoints, index in image 1's]``; :func:`record_inlier_idxs` gives them back from a record.
 
 Example:
     >>> import tempfile
@@ -32,6 +35,7 @@ Example:
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
@@ -53,10 +57,13 @@ __all__ = [
     "PairListError",
     "ResultsFile",
     "ResultsFileError",
+    "decode_indices",
+    "encode_indices",
     "exhaustive_pairs",
     "list_images",
     "read_pairs",
     "read_results",
+    "record_inlier_idxs",
     "select_pairs_by_covisibility",
     "select_pairs_by_rotation",
 ]
@@ -288,6 +295,75 @@ def select_pairs_by_covisibility(
                 pairs.append(ImagePair(a, b, angle, shared))
     pairs.sort(key=lambda pair: -(pair.shared_points or 0))
     return pairs
+
+
+def encode_indices(idxs: Any) -> dict[str, Any]:
+    r"""Match indices as a small JSON object: ``{"dtype", "count", "base64"}``.
+
+    ``base64`` holds the rows ``[index in image 0, index in image 1]`` one after the other (row-major), each index
+    a little-endian ``uint16`` (``dtype`` ``"uint16"``) or, when one passes 65535, ``uint32``; ``count`` is the
+    number of rows. 4 bytes a match (about 5.3 characters), against about 12 for two JSON lists.
+
+    Args:
+        idxs: the indices, a tensor or array (non-negative integers).
+
+    Returns:
+        The object, JSON values only.
+
+    Raises:
+        InputError: a negative index, or not :math:`(M, 2)`.
+
+    Shape:
+        - idxs: :math:`(M, 2)`
+
+    Example:
+        >>> encode_indices([[0, 3], [5, 1]])
+        {'dtype': 'uint16', 'count': 2, 'base64': 'AAADAAUAAQA='}
+        >>> decode_indices(encode_indices([[0, 3], [5, 70000]])).tolist()
+        [[0, 3], [5, 70000]]
+    """
+    import numpy as np
+
+    if hasattr(idxs, "detach"):
+        idxs = idxs.detach().cpu().numpy()
+    array = np.asarray(idxs, dtype=np.int64)
+    if array.size == 0:
+        array = array.reshape(0, 2)
+    if array.ndim != 2 or array.shape[1] != 2:
+        raise InputError(f"encode_indices: expected (M, 2) indices, got shape {tuple(array.shape)}")
+    if array.size and array.min() < 0:
+        raise InputError("encode_indices: negative index")
+    dtype = "uint16" if not array.size or array.max() <= 0xFFFF else "uint32"
+    data = array.astype("<u2" if dtype == "uint16" else "<u4").tobytes()
+    return {"dtype": dtype, "count": int(array.shape[0]), "base64": base64.b64encode(data).decode("ascii")}
+
+
+def decode_indices(obj: Mapping[str, Any]) -> Any:
+    r"""The :math:`(M, 2)` int64 numpy array of :func:`encode_indices`' object.
+
+    Raises:
+        InputError: not such an object (unknown ``dtype``, a length that does not match ``count``).
+    """
+    import numpy as np
+
+    dtypes = {"uint16": "<u2", "uint32": "<u4"}
+    try:
+        dtype, count, data = dtypes[obj["dtype"]], int(obj["count"]), base64.b64decode(obj["base64"], validate=True)
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"decode_indices: not an index object of encode_indices ({str(obj)[:60]})") from None
+    array = np.frombuffer(data, dtype=dtype)
+    if array.size != 2 * count:
+        raise InputError(f"decode_indices: {array.size} indices for count {count} (expected {2 * count})")
+    return array.reshape(count, 2).astype(np.int64)
+
+
+def record_inlier_idxs(record: Mapping[str, Any]) -> Any:
+    r"""The inlier matches of a results record of ``kornia-fn match --images``: :math:`(M, 2)` int64 rows
+    ``[index in image 0's keypoints, index in image 1's]`` (FNFilter's robust inliers), or ``None`` for a record
+    without them (``--no-inlier-indices``, or written before they were recorded)."""
+    if record.get("inlier_idxs") is None:
+        return None
+    return decode_indices(record["inlier_idxs"])
 
 
 def _header(settings: Mapping[str, Any], info: Mapping[str, Any]) -> dict[str, Any]:

@@ -2,7 +2,10 @@ r"""A COLMAP database written through :class:`pycolmap.Database`: cameras, image
 
 What ``colmap mapper`` and :func:`pycolmap.incremental_mapping` read: one camera, rig and frame per image (as
 COLMAP's own feature extraction writes them), each image's keypoints, the raw matches of every pair, and, for the
-pairs the verifier accepts, a two-view geometry with its inlier matches.
+pairs the verifier accepts, a two-view geometry with its inlier matches. Each image and each pair is written in
+one transaction (:class:`pycolmap.DatabaseTransaction`), so a run killed midway leaves whole images and pairs: a
+database opened with ``append=True`` is added to, its images found by name (:meth:`ColmapDatabase.image_id`,
+:meth:`ColmapDatabase.check_image`) and its pairs skipped (:meth:`ColmapDatabase.has_pair`).
 
 Coordinates: kornia_fn puts pixel centres at integers (OpenCV); COLMAP puts them at ``+0.5`` (the image's corner
 is ``(0, 0)``). :class:`ColmapDatabase` shifts keypoints, principal points and fundamental matrices by half a
@@ -23,7 +26,7 @@ import torch
 
 from kornia_fn.errors import InputError, OutputPathError
 
-__all__ = ["COLMAP_PIXEL_OFFSET", "ColmapDatabase", "import_pycolmap"]
+__all__ = ["COLMAP_PIXEL_OFFSET", "ColmapDatabase", "check_database_path", "import_pycolmap"]
 
 PathLike = Union[str, os.PathLike]
 
@@ -43,6 +46,44 @@ def import_pycolmap() -> Any:
         raise ImportError("kornia_fn.sfm needs pycolmap: pip install 'kornia_fn[sfm]' (or pip install pycolmap)") \
             from error
     return pycolmap
+
+
+def check_database_path(path: PathLike, overwrite: bool = False, append: bool = False) -> Path:
+    """Fails before any work when ``path`` cannot take the database :class:`ColmapDatabase` would write.
+
+    Args:
+        path: the database file.
+        overwrite: an existing file is to be replaced.
+        append: an existing file is to be added to.
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        OutputPathError: ``path`` is a folder or not a regular file, its folder is missing or not writable, or it
+            exists and neither ``overwrite`` nor ``append`` is given (the message names both flags).
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"the database {path} is a folder; give a file name such as database.db")
+    if not path.parent.is_dir():
+        raise OutputPathError(f"the database {path}: no folder {path.parent}")
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        raise OutputPathError(f"the database {path}: no write permission in {path.parent}")
+    if path.exists() or path.is_symlink():
+        if not path.is_file():
+            raise OutputPathError(f"the database {path} exists and is not a regular file")
+        if not (overwrite or append):
+            raise OutputPathError(f"the database {path} exists; pass --overwrite to replace it or --append to add "
+                                  "to it (resume)")
+        if append and not os.access(path, os.R_OK | os.W_OK):
+            raise OutputPathError(f"the database {path}: no permission to read and write it")
+        if append and path.stat().st_size:
+            with open(path, "rb") as file:
+                if file.read(16) != b"SQLite format 3\x00":
+                    raise OutputPathError(f"the database {path} is not a COLMAP database (not an SQLite file); give "
+                                          "another file or pass --overwrite to replace it")
+    return path
 
 
 def _numpy(x: Union[torch.Tensor, np.ndarray], dtype: Any) -> np.ndarray:
@@ -66,14 +107,19 @@ def _matches(idxs: Union[torch.Tensor, np.ndarray], num0: int, num1: int, what: 
 
 
 class ColmapDatabase:
-    r"""A new COLMAP database file, written through :class:`pycolmap.Database`.
+    r"""A COLMAP database file, written through :class:`pycolmap.Database`: a new one, or an existing one added to.
 
     Args:
         path: the database file (``*.db``).
-        overwrite: replace an existing file; without it an existing file is refused (before anything is written).
+        overwrite: replace an existing file; without it (and without ``append``) an existing file is refused
+            (before anything is written).
+        append: open an existing file and add to it (a new file is created when there is none); its images and
+            pairs are kept.
 
     Raises:
-        OutputPathError: ``path`` exists (and ``overwrite`` is False), is a folder, or its folder does not exist.
+        OutputPathError: ``path`` exists (and neither ``overwrite`` nor ``append`` is given), is a folder, its
+            folder does not exist or is not writable, or (``append``) it is not a COLMAP database.
+        InputError: both ``overwrite`` and ``append``.
         ImportError: pycolmap is not installed.
 
     Example:
@@ -89,19 +135,30 @@ class ColmapDatabase:
         {'cameras': 2, 'images': 2, 'keypoints': 50, 'matched_pairs': 1, 'matches': 20, 'verified_pairs': 1, 'inlier_matches': 16}
     """
 
-    def __init__(self, path: PathLike, overwrite: bool = False) -> None:
+    def __init__(self, path: PathLike, overwrite: bool = False, append: bool = False) -> None:
         self.pycolmap = import_pycolmap()
         self.path = Path(path)
-        if self.path.is_dir():
-            raise OutputPathError(f"the database {self.path} is a folder; give a file name such as database.db")
-        if not self.path.parent.is_dir():
-            raise OutputPathError(f"the database {self.path}: no folder {self.path.parent}")
-        if self.path.exists():
-            if not overwrite:
-                raise OutputPathError(f"the database {self.path} exists; pass --overwrite to replace it")
+        self.db = None
+        if overwrite and append:
+            raise InputError("ColmapDatabase: overwrite (replace the database) and append (add to it) exclude "
+                             "each other")
+        check_database_path(self.path, overwrite=overwrite, append=append)
+        existing = self.path.exists()
+        if existing and overwrite:
             self.path.unlink()
-        self.db = self.pycolmap.Database.open(str(self.path))
+        try:
+            self.db = self.pycolmap.Database.open(str(self.path))
+            images = self.db.read_all_images() if existing and append else []
+        except RuntimeError as error:  # SQLite: not a database, or not one of COLMAP's
+            self.db = None
+            raise OutputPathError(f"the database {self.path} is not a COLMAP database ({str(error).strip()}); give "
+                                  "another file or pass --overwrite to replace it") from None
         self.num_keypoints: dict[int, int] = {}
+        self.ids: dict[str, int] = {}
+        for image in images:
+            self.ids[image.name] = image.image_id
+            self.num_keypoints[image.image_id] = (self.db.num_keypoints_for_image(image.image_id)
+                                                  if self.db.exists_keypoints(image.image_id) else 0)
 
     def __enter__(self) -> "ColmapDatabase":
         return self
@@ -115,29 +172,97 @@ class ColmapDatabase:
             self.db.close()
             self.db = None
 
-    def add_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor) -> int:
-        r"""One image: its PINHOLE camera, rig and frame, the image and its keypoints.
+    def image_id(self, name: str) -> Optional[int]:
+        """COLMAP's id of the image ``name``, or ``None`` when the database does not hold it."""
+        return self.ids.get(name)
+
+    def check_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor) -> int:
+        r"""The id of an image the database holds already, once its camera and keypoints are those given.
+
+        What a resumed run (``append``) does for an image it finds in the database: the raw matches of new pairs
+        index its stored keypoints, so they must be the keypoints this run found.
+
+        Args:
+            name: the image's path relative to the image folder.
+            K: its pixel intrinsics (as for :meth:`add_image`).
+            size: ``(height, width)``.
+            keypoints: pixels, pixel centres at integers.
+
+        Returns:
+            COLMAP's image id.
+
+        Raises:
+            KeyError: the database does not hold ``name``.
+            InputError: its camera (size, intrinsics) or keypoints differ from those given (another
+                ``--features``, ``--num-features``, ``--max-size`` or calibration, or features of another tool);
+                the message names the image and what differs.
+
+        Shape:
+            - K: :math:`(3, 3)`
+            - keypoints: :math:`(N, 2)`
+        """
+        image_id = self.ids[name]
+        image = self.db.read_image(image_id)
+        camera = self.db.read_camera(image.camera_id)
+        K = _numpy(K, np.float64)
+        points = _numpy(keypoints, np.float32).reshape(-1, 2) + COLMAP_PIXEL_OFFSET
+        conflict = "other --features, --num-features, --max-size or --calib, or features of another tool"
+        hint = f"({conflict}): pass --overwrite to replace the database, or give another --database"
+        if (int(camera.height), int(camera.width)) != (int(size[0]), int(size[1])):
+            raise InputError(f"the database {self.path}: image {name!r} is {camera.width}x{camera.height} pixels "
+                             f"there, {int(size[1])}x{int(size[0])} now {hint}")
+        params = np.asarray([K[0, 0], K[1, 1], K[0, 2] + COLMAP_PIXEL_OFFSET, K[1, 2] + COLMAP_PIXEL_OFFSET])
+        stored = np.asarray(camera.params, dtype=np.float64)
+        if camera.model_name != "PINHOLE" or not np.allclose(stored, params, rtol=1e-6, atol=1e-6):
+            raise InputError(f"the database {self.path}: image {name!r} has camera {camera.model_name} "
+                             f"{np.round(stored, 3).tolist()} there, PINHOLE {np.round(params, 3).tolist()} now {hint}")
+        held = (self.db.read_keypoints(image_id)[:, :2] if self.db.exists_keypoints(image_id)
+                else np.zeros((0, 2), np.float32))
+        if held.shape != points.shape or (held.size and np.abs(held - points).max() > 1e-3):
+            raise InputError(f"the database {self.path}: image {name!r} holds {held.shape[0]} keypoints there, "
+                             f"{points.shape[0]} {'other ' if held.shape == points.shape else ''}keypoints now {hint}")
+        return image_id
+
+    def has_pair(self, image_id0: int, image_id1: int) -> bool:
+        """Whether the database holds the raw matches of the pair (in either order): :meth:`add_pair` wrote it."""
+        return bool(self.db.exists_matches(image_id0, image_id1))
+
+    def add_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor,
+                  prior_focal_length: bool = True) -> int:
+        r"""One image: its PINHOLE camera, rig and frame, the image and its keypoints (one transaction).
 
         Args:
             name: the image's path relative to the image folder.
             K: its pixel intrinsics at the resolution of ``keypoints`` (pixel centres at integers).
             size: ``(height, width)`` at that resolution.
             keypoints: pixels, pixel centres at integers.
+            prior_focal_length: COLMAP's ``has_prior_focal_length``: the focal length is known (a calibration or
+                EXIF); False for a guess, as COLMAP's own extractor marks it.
 
         Returns:
             COLMAP's image id.
+
+        Raises:
+            InputError: the database holds an image of that name already.
 
         Shape:
             - K: :math:`(3, 3)`
             - keypoints: :math:`(N, 2)`
         """
+        if name in self.ids:
+            raise InputError(f"the database {self.path} holds image {name!r} already")
+        with self.pycolmap.DatabaseTransaction(self.db):
+            return self._add_image(name, K, size, keypoints, prior_focal_length)
+
+    def _add_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor,
+                   prior_focal_length: bool) -> int:
         pycolmap = self.pycolmap
         K = _numpy(K, np.float64)
         height, width = int(size[0]), int(size[1])
         params = [K[0, 0], K[1, 1], K[0, 2] + COLMAP_PIXEL_OFFSET, K[1, 2] + COLMAP_PIXEL_OFFSET]
         camera = pycolmap.Camera.create_from_model_name(0, "PINHOLE", float(K[0, 0]), width, height)
         camera.params = np.asarray(params, dtype=np.float64)
-        camera.has_prior_focal_length = True
+        camera.has_prior_focal_length = bool(prior_focal_length)
         camera_id = self.db.write_camera(camera)
         rig = pycolmap.Rig()
         rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, camera_id))
@@ -153,7 +278,28 @@ class ColmapDatabase:
         points = _numpy(keypoints, np.float32).reshape(-1, 2) + COLMAP_PIXEL_OFFSET
         self.db.write_keypoints(image_id, points)
         self.num_keypoints[image_id] = points.shape[0]
+        self.ids[name] = image_id
         return image_id
+
+    def add_pair(self, image_id0: int, image_id1: int, result: Any, calibrated: bool = True) -> None:
+        r"""One pair's verdict in one transaction: its raw matches and, when verified, its two-view geometry.
+
+        What ``kornia-fn reconstruct`` and ``kornia-fn match --database`` write per pair.
+
+        Args:
+            image_id0: image 0's id.
+            image_id1: image 1's id.
+            result: a :class:`~kornia_fn.sfm.pairs.PairResult` (or anything with its ``idxs``, ``inliers``,
+                ``verified``, ``F``, ``E``, ``R``, ``t``): the raw matches ``idxs``, and for a verified pair the
+                inlier matches ``idxs[inliers]`` with the geometry.
+            calibrated: write a verified pair CALIBRATED (``E``, ``F``, ``cam2_from_cam1``); False: UNCALIBRATED
+                with ``F`` only (intrinsics guessed).
+        """
+        with self.pycolmap.DatabaseTransaction(self.db):
+            self.add_matches(image_id0, image_id1, result.idxs)
+            if result.verified:
+                pose = (result.E, result.R, result.t) if calibrated else (None, None, None)
+                self.add_two_view_geometry(image_id0, image_id1, result.idxs[result.inliers], result.F, *pose)
 
     def add_matches(self, image_id0: int, image_id1: int, idxs: Union[torch.Tensor, np.ndarray]) -> None:
         r"""The raw (putative) matches of a pair, ``[index in image 0, index in image 1]``.
@@ -196,6 +342,8 @@ class ColmapDatabase:
                                            "inlier matches")
         geometry.F = _fundamental_to_colmap(_numpy(F, np.float64))
         calibrated = E is not None and R is not None and t is not None
+        if calibrated and not all(np.isfinite(_numpy(x, np.float64)).all() for x in (E, R, t)):
+            calibrated = False  # no pose (FNFilter's fit was not valid): F only
         if calibrated:
             geometry.E = _numpy(E, np.float64)
             geometry.cam2_from_cam1 = pycolmap.Rigid3d(pycolmap.Rotation3d(_numpy(R, np.float64)),

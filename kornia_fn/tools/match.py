@@ -169,7 +169,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="draw the epipolar lines (estimated F) of N kept matches in the pictures")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the --out / --compare pictures if they exist; with --images: start the --results "
-                             "file afresh and replace existing --pictures")
+                             "file afresh and replace existing --pictures, --database and --hloc files")
     add_device_arguments(parser)
     folder = parser.add_argument_group("a collection of images (kornia_fn.tools.match_collection)")
     folder.add_argument("--images", type=Path, metavar="DIR", help="the image folder; pair names are relative to it")
@@ -182,6 +182,17 @@ def _parser() -> argparse.ArgumentParser:
                         help="the results file: a header, then one JSON record per pair; a rerun skips the pairs "
                              "it holds")
     folder.add_argument("--pictures", type=Path, metavar="DIR", help="write a picture of each pair's matches here")
+    folder.add_argument("--no-inlier-indices", action="store_true",
+                        help="leave the inlier match indices (inlier_idxs) out of the records")
+    folder.add_argument("--database", type=Path, metavar="DB",
+                        help="also write a COLMAP database: cameras, images, keypoints, raw matches and the verified "
+                             "pairs' two-view geometries (then colmap mapper / pycolmap.incremental_mapping); the "
+                             "sfm extra")
+    folder.add_argument("--hloc", type=Path, metavar="DIR",
+                        help="also write hloc's features.h5 and matches.h5 (the verified inlier matches) to DIR")
+    folder.add_argument("--append", action="store_true",
+                        help="add to an existing --database / --hloc files, skipping the pairs and images they hold "
+                             "(resume); --overwrite replaces them instead")
     folder.add_argument("--batch-size", type=positive_int, default=8,
                         help="pairs per forward pass of the network")
     folder.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -206,8 +217,8 @@ _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?,?")
 
 
 #: The options that only a collection (``--images``) takes.
-COLLECTION_OPTIONS = ("images", "pairs", "exhaustive", "results", "pictures", "devices", "num_nodes", "strategy",
-                      "accelerator")
+COLLECTION_OPTIONS = ("images", "pairs", "exhaustive", "results", "pictures", "no_inlier_indices", "database", "hloc",
+                      "append", "devices", "num_nodes", "strategy", "accelerator")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -232,7 +243,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
         warn_max_size(args.max_size)
         return run(args, parser)
-    given = [f"--{name}" for name in COLLECTION_OPTIONS if getattr(args, name) not in (None, False)]
+    given = [f"--{name.replace('_', '-')}" for name in COLLECTION_OPTIONS if getattr(args, name) not in (None, False)]
     if given:
         parser.error(f"{', '.join(given)} need(s) --images DIR (a collection of images)")
     if args.image0 is None or args.image1 is None:

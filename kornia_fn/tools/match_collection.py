@@ -23,7 +23,30 @@ A record holds ``name0``, ``name1`` and what the two-image command reports of th
 (``X1 = R X0 + t``), ``E``, ``F``; then ``timings`` in seconds (``features_s``: SIFT on the
 images first needed by this pair, ``matching_s``, ``network_s`` and ``robust_s``: the pair's share of its batch,
 ``total_s``), and ``ground_truth`` (rotation / translation / pose errors in degrees) when the poses are known,
-``ransac`` with ``--ransac``, ``picture`` with ``--pictures``.
+``ransac`` with ``--ransac``, ``picture`` with ``--pictures``. Then the verification decision
+(:mod:`kornia_fn.sfm.verification`, the default rule, named in the header's ``info``): ``verified`` and
+``verification_score`` (the ``inlier_weight``), and ``inlier_idxs``, FNFilter's robust inliers as rows
+``[index in image 0's keypoints, index in image 1's]`` encoded by :func:`kornia_fn.collection.encode_indices`
+(``{"dtype", "count", "base64"}``; :func:`kornia_fn.collection.record_inlier_idxs` decodes them), unless
+``--no-inlier-indices``. The keypoints are those of ``--features`` / ``--num-features`` on the image at
+``--max-size`` (the order SIFT gives them; ``--hloc`` and ``--database`` store them).
+
+Outputs for structure from motion, written as each pair finishes, resumable like the results file:
+
+- ``--database DB``: a COLMAP database (:class:`kornia_fn.sfm.database.ColmapDatabase`, as ``kornia-fn
+  reconstruct`` writes it): per image a PINHOLE camera (``--calib``, EXIF, or the approximate guess, marked
+  without a prior focal length), its keypoints; per pair the raw matches; per verified pair the two-view geometry
+  with the inlier matches, CALIBRATED (E, F, ``cam2_from_cam1``) when both images' intrinsics are known (the
+  calibration or EXIF), UNCALIBRATED (F) otherwise. Cameras and keypoints are in the pixels of the image files (as
+  COLMAP's extractor stores downscaled features), so that ``colmap mapper --image_path DIR`` and
+  :func:`pycolmap.incremental_mapping` read it as it is.
+- ``--hloc DIR``: hloc's ``features.h5`` and ``matches.h5`` (:mod:`kornia_fn.sfm.hloc`): the verified inlier
+  matches only.
+
+An existing database or hloc file is refused unless ``--overwrite`` (replace it, and start the results file afresh)
+or ``--append`` (add to it: the pairs it holds are skipped, the images it holds are checked against this run's
+keypoints and camera, and kept). A pair is computed when the results file or an output lacks it; it is recorded
+only where it is missing.
 """
 
 from __future__ import annotations
@@ -42,11 +65,13 @@ from typing import Any, NamedTuple, Optional
 import torch
 
 from kornia_fn import __version__
-from kornia_fn.collection import ResultsFile, exhaustive_pairs, list_images, read_pairs
+from kornia_fn.collection import ResultsFile, encode_indices, exhaustive_pairs, list_images, read_pairs
 from kornia_fn.errors import InputError
 from kornia_fn.io import CameraPose, colmap_model_files, scale_intrinsics
 from kornia_fn.matching import concat_matches, matches_from_features
 from kornia_fn.progress import progress
+from kornia_fn.sfm.pairs import PairResult
+from kornia_fn.sfm.verification import VerificationConfig, decide, verification_scores
 from kornia_fn.tools import device_and_precision, network_autocast
 from kornia_fn.tools.common import (
     MatchError,
@@ -161,6 +186,11 @@ def _check_usage(args: argparse.Namespace, parser: argparse.ArgumentParser) -> N
     if args.K0 or args.K1:
         parser.error("--K0/--K1 describe two images; with --images give --calib (a Middlebury *_par.txt file or a "
                      "COLMAP model, text or binary), or nothing for approximate intrinsics")
+    if args.append and args.database is None and args.hloc is None:
+        parser.error("--append adds to an existing --database or --hloc folder: give one of them")
+    if args.append and args.overwrite:
+        parser.error("--append (add to the existing --database / --hloc files) and --overwrite (replace them and "
+                     "start --results afresh) exclude each other")
 
 
 def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -212,9 +242,15 @@ def _run(args: argparse.Namespace) -> int:
             "ground_truth": str(truth_source) if truth_source is not None else None, "images": str(folder),
             "pairs": str(args.pairs) if args.pairs is not None else "exhaustive", "device": str(device),
             "kornia_fn": __version__, "torch": torch.__version__}
+    info["verification"] = _VERIFICATION_RULE
     creating = args.overwrite or not (args.results.exists() or args.results.is_symlink())
     _picture_paths(args, pairs, creating)  # every output checked before the results file is written
+    _check_outputs(args)
     if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
+        if args.database is not None or args.hloc is not None:
+            raise MatchError("--database / --hloc are written by one process: run without --devices / --num-nodes "
+                             "/ --strategy / --accelerator (or write them from one process afterwards with "
+                             "--append; the results file is resumed)")
         try:  # Lightning: only with these options
             from kornia_fn_training.collection import match_distributed
         except ImportError as error:
@@ -226,20 +262,23 @@ def _run(args: argparse.Namespace) -> int:
         if results.dropped is not None:
             print(f"kornia-fn match: {args.results}: {results.dropped} (a run was killed while writing it): "
                   "dropped, its pair is redone", file=sys.stderr)
-        pending = results.pending(pairs)
-        skipped = len(pairs) - len(pending)
-        if skipped:
-            print(f"kornia-fn match: {args.results} holds {skipped} of the {len(pairs)} pairs already: skipping "
-                  f"them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
-        pictures = _picture_paths(args, pending, results.created)
-        failed: list[tuple[Pair, str]] = []
-        job = _Job(args, fn, device, amp, cameras, truth, results, pictures, failed)
-        try:
-            job.run(pending)
-        except KeyboardInterrupt:
-            print(f"\nkornia-fn match: interrupted; {len(results.done)} pair(s) are in {args.results}, a rerun goes "
-                  "on from there", file=sys.stderr)
-            return 130
+        with _Outputs(args) as outputs:
+            pending = [pair for pair in pairs if pair not in results.done or not outputs.has_pair(pair)]
+            skipped = len(pairs) - len(pending)
+            if skipped:
+                holders = " and ".join([str(args.results), *outputs.names])
+                print(f"kornia-fn match: {holders} {'hold' if outputs.names else 'holds'} {skipped} of the "
+                      f"{len(pairs)} pairs already: skipping them, {len(pending)} to go (--overwrite starts afresh)",
+                      file=sys.stderr)
+            pictures = _picture_paths(args, [pair for pair in pending if pair not in results.done], results.created)
+            failed: list[tuple[Pair, str]] = []
+            job = _Job(args, fn, device, amp, cameras, truth, results, pictures, failed, outputs)
+            try:
+                job.run(pending)
+            except KeyboardInterrupt:
+                print(f"\nkornia-fn match: interrupted; {len(results.done)} pair(s) are in {args.results}, a rerun "
+                      "goes on from there", file=sys.stderr)
+                return 130
         records = [results.done[pair] for pair in pairs if pair in results.done]
     summary = summarize(records, done=len(pending) - len(failed), skipped=skipped, failed=len(failed),
                         wall_s=time.perf_counter() - began)
@@ -249,6 +288,123 @@ def _run(args: argparse.Namespace) -> int:
               + (" ..." if len(failed) > 5 else ""), file=sys.stderr)
     print(format_summary(summary, args.results), file=sys.stderr)
     return 1 if failed else 0
+
+
+#: The verification decision of the records' ``verified``: :mod:`kornia_fn.sfm.verification`'s default rule.
+_VERIFICATION_RULE = {"score": VerificationConfig().score, "min_score": VerificationConfig().min_score,
+                      "min_inliers": VerificationConfig().min_inliers}
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """``--database`` and ``--hloc`` checked before any work (paths, existing files and flags, pycolmap)."""
+    if args.database is not None:
+        from kornia_fn.sfm.database import check_database_path, import_pycolmap
+
+        try:
+            import_pycolmap()
+        except ImportError as error:
+            raise MatchError(f"--database: {error}") from None
+        check_database_path(args.database, overwrite=args.overwrite, append=args.append)
+    if args.hloc is not None:
+        from kornia_fn.sfm.hloc import check_hloc_folder
+
+        check_hloc_folder(args.hloc, overwrite=args.overwrite, append=args.append)
+
+
+def _full_resolution(keypoints: torch.Tensor, scale: tuple[float, float]) -> torch.Tensor:
+    """Keypoints of the image as loaded (``scale``: loaded over file size) in the pixels of the image file, pixel
+    centres aligned as :func:`kornia_fn.io.scale_intrinsics` aligns them."""
+    s = torch.tensor(scale, dtype=torch.float64)
+    return ((keypoints.cpu().double() + 0.5) / s - 0.5).float()
+
+
+def _fundamental_of_files(F: torch.Tensor, scale0: tuple[float, float], scale1: tuple[float, float]) -> torch.Tensor:
+    r"""F of the loaded images to F of the image files: :math:`A_1^\top F A_0`, :math:`A` a file pixel to a loaded
+    one, :math:`u \mapsto (u + 0.5) s - 0.5`."""
+    def A(scale: tuple[float, float]) -> torch.Tensor:
+        sx, sy = scale
+        return torch.tensor([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]],
+                            dtype=torch.float64)
+
+    return A(scale1).T @ F.double() @ A(scale0)
+
+
+class _Outputs:
+    """``--database`` and ``--hloc`` of a run: opened after the results file, written per image and pair."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.db = self.hloc = None
+        self.names: list[str] = []
+        self.images: dict[str, tuple[int, Any]] = {}  # written or checked this run: (database id or -1, scale)
+        if args.database is not None:
+            from kornia_fn.sfm.database import ColmapDatabase
+
+            self.db = ColmapDatabase(args.database, overwrite=args.overwrite, append=args.append)
+            self.names.append(str(args.database))
+        if args.hloc is not None:
+            from kornia_fn.sfm.hloc import HlocWriter
+
+            try:
+                self.hloc = HlocWriter(args.hloc, overwrite=args.overwrite, append=args.append)
+            except BaseException:
+                self.close()
+                raise
+            self.names.append(str(args.hloc))
+
+    def __enter__(self) -> "_Outputs":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.db is not None:
+            self.db.close()
+
+    def has_pair(self, pair: Pair) -> bool:
+        """Whether every output holds the pair (True with none)."""
+        if self.db is not None:
+            ids = [self.db.image_id(name) for name in pair]
+            if None in ids or not self.db.has_pair(*ids):
+                return False
+        return self.hloc is None or self.hloc.has_pair(*pair)
+
+    def add_image(self, name: str, image: ImageFeatures, K: torch.Tensor, source: str) -> None:
+        """An image (once a run): added to each output, or, if the output holds it, checked against it.
+
+        Args:
+            name: the image.
+            image: its features at the resolution loaded.
+            K: its intrinsics for the image file.
+            source: where ``K`` comes from (``"approximate"``: a guess, no prior focal length).
+        """
+        if name in self.images or (self.db is None and self.hloc is None):
+            return
+        keypoints = _full_resolution(image.keypoints, image.scale)
+        image_id = -1
+        if self.db is not None:
+            image_id = self.db.image_id(name)
+            if image_id is None:
+                image_id = self.db.add_image(name, K, image.size, keypoints,
+                                             prior_focal_length=source != "approximate")
+            else:
+                self.db.check_image(name, K, image.size, keypoints)
+        if self.hloc is not None:
+            if self.hloc.has_image(name):
+                self.hloc.check_image(name, keypoints, image.size)
+            else:
+                self.hloc.add_image(name, keypoints, image.size)
+        self.images[name] = (image_id, image.scale)
+
+    def add_pair(self, result: PairResult, weights: torch.Tensor, calibrated: bool) -> None:
+        """A pair's verdict into each output that lacks it (its images added first, :meth:`add_image`)."""
+        pair = (result.name0, result.name1)
+        (id0, scale0), (id1, scale1) = self.images[pair[0]], self.images[pair[1]]
+        if self.db is not None and not self.db.has_pair(id0, id1):
+            F = _fundamental_of_files(result.F, scale0, scale1) if result.verified else result.F
+            self.db.add_pair(id0, id1, result._replace(F=F), calibrated=calibrated)
+        if self.hloc is not None and not self.hloc.has_pair(*pair):
+            self.hloc.add_pair(*pair, result, weights=weights)
 
 
 def _picture_paths(args: argparse.Namespace, pending: Sequence[Pair], created: bool) -> dict[Pair, Path]:
@@ -278,6 +434,7 @@ class _Prepared(NamedTuple):
     intrinsics: str
     features_s: float
     matching_s: float
+    calibrated: bool  # both images' intrinsics known (the calibration or EXIF), not guessed
 
 
 class _Job:
@@ -286,8 +443,9 @@ class _Job:
     def __init__(self, args: argparse.Namespace, fn: torch.nn.Module, device: torch.device,
                  amp: Optional[torch.dtype], cameras: Optional[Mapping[str, CameraPose]],
                  truth: Optional[Mapping[Pair, tuple]], results: ResultsFile, pictures: Mapping[Pair, Path],
-                 failed: list) -> None:
+                 failed: list, outputs: Optional[_Outputs] = None) -> None:
         self.args, self.fn, self.device, self.amp = args, fn, device, amp
+        self.outputs = outputs if outputs is not None and outputs.names else None  # --database / --hloc
         self.cameras, self.truth, self.results, self.pictures, self.failed = cameras, truth, results, pictures, failed
         self.replace_pictures = args.overwrite or not results.created
         self.uncalibrated: dict[str, tuple[torch.Tensor, str]] = {}  # by image: EXIF, else approximate intrinsics
@@ -307,18 +465,25 @@ class _Job:
         if batch:
             self._batch(batch)
 
-    def _intrinsics(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
-        """``K`` of an image at the resolution matched and where it comes from: the calibration, else as the
-        two-image command does, EXIF, else approximate (:func:`kornia_fn.tools.common.uncalibrated_intrinsics`)."""
+    def _camera(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
+        """``K`` of an image file and where it comes from: the calibration, else as the two-image command does,
+        EXIF, else approximate (:func:`kornia_fn.tools.common.uncalibrated_intrinsics`)."""
         if self.cameras is not None:
-            return scale_intrinsics(self.cameras[name].K, *image.scale), str(self.args.calib)
+            return self.cameras[name].K, str(self.args.calib)
         if name not in self.uncalibrated:
             K, source = self.uncalibrated[name] = uncalibrated_intrinsics(self.args.images / name, image.size)
             if source == "approximate" and not self.warned:
                 self.warned = True
                 warn_approximate("--calib", [name], K, " (and for any other image without one: see the records' "
                                  "\"intrinsics\")")
-        K, source = self.uncalibrated[name]
+        return self.uncalibrated[name]
+
+    def _intrinsics(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
+        """``K`` of an image at the resolution matched and where it comes from (:meth:`_camera`); the image goes
+        into the ``--database`` / ``--hloc`` outputs on the way."""
+        K, source = self._camera(name, image)
+        if self.outputs is not None:
+            self.outputs.add_image(name, image, K, source)
         return scale_intrinsics(K, *image.scale), source
 
     def _prepare(self, pair: Pair) -> Optional[_Prepared]:
@@ -335,7 +500,8 @@ class _Job:
         synchronize(self.device)
         (K0, source0), (K1, source1) = self._intrinsics(pair[0], image0), self._intrinsics(pair[1], image1)
         return _Prepared(pair, {k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
-                         K0, K1, intrinsics_label(source0, source1), seconds0 + seconds1, time.perf_counter() - begin)
+                         K0, K1, intrinsics_label(source0, source1), seconds0 + seconds1, time.perf_counter() - begin,
+                         "approximate" not in (source0, source1))
 
     def _release(self, pair: Pair) -> None:
         self.features.release(pair)
@@ -363,16 +529,24 @@ class _Job:
         robust_s = max(total - sum(network), 0.0) / len(prepared)
         out = {key: value.cpu() if isinstance(value, torch.Tensor) else value for key, value in out.items()}
         batch_indexes = data["batch_indexes"].cpu()
+        verified, score = decide(verification_scores(out, batch_indexes), out["valid"])
         for b, item in enumerate(prepared):
-            self._record(item, out, batch_indexes == b, b, network_s, robust_s)
+            self._record(item, out, batch_indexes == b, b, network_s, robust_s, bool(verified[b]), float(score[b]))
             self._release(item.pair)
 
     def _record(self, item: _Prepared, out: Mapping[str, torch.Tensor], rows: torch.Tensor, b: int,
-                network_s: float, robust_s: float) -> None:
+                network_s: float, robust_s: float, verified: bool, score: float) -> None:
         name0, name1 = item.pair
         kp0, kp1 = item.matches["keypoints0"].cpu(), item.matches["keypoints1"].cpu()
         pair = {key: out[key][b] for key in ("valid", "E", "F", "R", "t")}
         inliers = pair["inliers"] = out["inliers"][rows]
+        idxs = item.matches["idxs"].cpu()
+        if self.outputs is not None:  # the outputs first: the record is what says the pair is done
+            result = PairResult(name0, name1, idxs, inliers, bool(pair["valid"]), verified, score, {}, pair["E"],
+                                pair["F"], pair["R"], pair["t"])
+            self.outputs.add_pair(result, out["weights"][rows], item.calibrated)
+        if item.pair in self.results.done:  # computed for an output that lacked it; recorded already
+            return
         timings = {"features_s": item.features_s, "matching_s": item.matching_s, "network_s": network_s,
                    "robust_s": robust_s}
         begin = time.perf_counter()
@@ -381,6 +555,10 @@ class _Job:
             self.args.ransac)}
         if self.args.ransac:  # the record's other values are a few lists: the time is OpenCV RANSAC's
             timings["ransac_s"] = time.perf_counter() - begin
+        record["verified"] = verified
+        record["verification_score"] = round(score, 4)
+        if not self.args.no_inlier_indices:
+            record["inlier_idxs"] = encode_indices(idxs[inliers])
         timings["total_s"] = sum(timings.values())
         record["timings"] = {key: round(value, 6) for key, value in timings.items()}
         if item.pair in self.pictures:
@@ -413,7 +591,8 @@ def summarize(records: Sequence[Mapping[str, Any]], done: int, skipped: int, fai
         wall_s: the run's wall time in seconds.
 
     Returns:
-        ``pairs``, ``done``, ``skipped``, ``failed``, ``valid``, ``median_inliers``, ``median_s_per_pair`` (the
+        ``pairs``, ``done``, ``skipped``, ``failed``, ``valid``, ``verified`` (of ``verified_of``, the records with
+        the decision: those of earlier versions lack it), ``median_inliers``, ``median_s_per_pair`` (the
         records' ``total_s``), ``median_features_s`` / ``median_network_s`` / ``median_robust_s``, ``wall_s`` and,
         when the records hold ground truth, the pose summary of :func:`kornia_fn.metrics.evaluate_poses` under
         ``poses`` (``mAP@5``, ``AUC@5``, ... as fractions) over the records with ground truth.
@@ -433,6 +612,8 @@ def summarize(records: Sequence[Mapping[str, Any]], done: int, skipped: int, fai
     summary: dict[str, Any] = {
         "pairs": done + skipped + failed, "done": done, "skipped": skipped, "failed": failed,
         "valid": sum(bool(r["valid"]) for r in records), "recorded": len(records),
+        "verified": sum(bool(r.get("verified")) for r in records),
+        "verified_of": sum("verified" in r for r in records),
         "median_inliers": _median([r["num_inliers"] for r in records]),
         "median_s_per_pair": timing("total_s"), "median_features_s": timing("features_s"),
         "median_network_s": timing("network_s"), "median_robust_s": timing("robust_s"),
@@ -456,6 +637,8 @@ def format_summary(summary: Mapping[str, Any], results: Optional[Path] = None) -
         ("skipped", f"{summary['skipped']} (in the results file already)"),
         ("failed", f"{summary['failed']}"),
         ("valid poses", f"{summary['valid']} of {summary['recorded']} recorded"),
+        *([("verified pairs", f"{summary['verified']} of {summary['verified_of']} recorded with the decision")]
+          if summary.get("verified_of") else []),
         ("median inliers", "-" if summary["median_inliers"] is None else f"{summary['median_inliers']:.0f}"),
         ("median time / pair", f"{seconds(summary['median_s_per_pair'])} (features "
                                f"{seconds(summary['median_features_s'])}, network "

@@ -202,12 +202,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             fn, _ = load_filter(args.pretrained)
             for result in progress(filter_pairs(fn, images, pairs, config, args.batch_size), len(pairs),
                                    "FNFilter", enabled=bar):
-                a, b = ids[result.name0], ids[result.name1]
-                db.add_matches(a, b, result.idxs)
-                if result.verified:
-                    verified += 1
-                    db.add_two_view_geometry(a, b, result.idxs[result.inliers], result.F, result.E, result.R,
-                                             result.t)
+                db.add_pair(ids[result.name0], ids[result.name1], result)
+                verified += result.verified
         else:
             from kornia_fn.matching import matches_from_features
 
