@@ -122,6 +122,10 @@ class HlocWriter:
             except OSError as error:
                 raise OutputPathError(f"--hloc: {path} is not an HDF5 file ({error}); pass --overwrite to replace "
                                       "it") from None
+        self._pairs: set[str] = set()  # the keys of the pairs matches.h5 holds, read once
+        with h5py.File(self.matches, "r") as file:
+            file.visititems(lambda key, item: self._pairs.add(key.rsplit("/", 1)[0])
+                            if key.endswith("/matches0") else None)
 
     def has_image(self, name: str) -> bool:
         """Whether ``features.h5`` holds the image ``name``."""
@@ -165,9 +169,8 @@ class HlocWriter:
 
     def has_pair(self, name0: str, name1: str) -> bool:
         """Whether ``matches.h5`` holds the pair, in either order."""
-        with self.h5py.File(self.matches, "r") as file:
-            return any(f"{key}/matches0" in file
-                       for key in (names_to_pair(name0, name1), names_to_pair(name1, name0)))
+        return any(names_to_pair(a, b, separator) in self._pairs
+                   for a, b in ((name0, name1), (name1, name0)) for separator in ("/", "_"))
 
     def add_pair(self, name0: str, name1: str, result: Any,
                  weights: Optional[Union[torch.Tensor, np.ndarray]] = None) -> None:
@@ -201,6 +204,7 @@ class HlocWriter:
             group.create_dataset("matching_scores0", data=scores0)
             group.attrs["verified"] = bool(result.verified)
             group.attrs["score"] = float(result.score)
+        self._pairs.add(key)
 
 
 def read_hloc_matches(path: PathLike, name0: str, name1: str) -> np.ndarray:
