@@ -29,11 +29,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling real_pos
 from real_pose import OPENCV_DEFAULTS, baseline, load_pairs, synthetic_validation  # noqa: E402
 
 
+def _pretrained(weights: str):
+    """``auto``: ``FNFilter(pretrained=True)``, both networks (these dicts carry ratio and mutual: ``sift`` runs)."""
+    return True if weights == "auto" else weights
+
+
 def timed_methods(weights: str, guided: bool = False) -> dict:
-    fn, net_only = FNFilter(pretrained=weights), FNFilter(pretrained=weights, robust=None)
+    pretrained = _pretrained(weights)
+    fn, net_only = FNFilter(pretrained=pretrained), FNFilter(pretrained=pretrained, robust=None)
     extra = {}
     if guided:
-        guided_fn = FNFilter(pretrained=weights, robust="guided")
+        guided_fn = FNFilter(pretrained=pretrained, robust="guided")
         extra[f"FNFilter {weights}, robust='guided'"] = lambda pair: guided_fn(pair)
     return {
         f"FNFilter {weights} (default: forward + robust='{fn.robust_rule}')": lambda pair: fn(pair),
@@ -77,7 +83,7 @@ def first_call(pairs: list[dict], weights: str) -> None:
     import pstats
 
     begin = time.perf_counter()
-    fn = FNFilter(pretrained=weights)
+    fn = FNFilter(pretrained=_pretrained(weights))
     built = time.perf_counter() - begin
     profile = cProfile.Profile()
     with torch.inference_mode():
@@ -103,7 +109,8 @@ def main() -> None:
     parser.add_argument("--synthetic", type=int, default=None, metavar="PAIRS", help="the synthetic validation split")
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "kornia_fn" / "benchmarks")
     parser.add_argument("--pairs", type=int, default=None, help="only the first pairs")
-    parser.add_argument("--weights", default="any", choices=("any", "sift"))
+    parser.add_argument("--weights", default="auto", choices=("auto", "any", "sift"),
+                        help="auto: FNFilter(pretrained=True), the default (runs sift on these SIFT matches)")
     parser.add_argument("--first-call", action="store_true", help="time and profile a fresh first call instead")
     parser.add_argument("--guided", action="store_true", help="also time robust='guided'")
     parser.add_argument("--only", nargs="+", default=(), metavar="WORD",
