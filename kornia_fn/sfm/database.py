@@ -66,14 +66,17 @@ def _matches(idxs: Union[torch.Tensor, np.ndarray], num0: int, num1: int, what: 
 
 
 class ColmapDatabase:
-    r"""A new COLMAP database file, written through :class:`pycolmap.Database`.
+    r"""A COLMAP database file, new (or, with ``append``, an existing one), written through :class:`pycolmap.Database`.
 
     Args:
         path: the database file (``*.db``).
         overwrite: replace an existing file; without it an existing file is refused (before anything is written).
+        append: open an existing file to add to it (what it holds is kept: :meth:`image_ids`, :meth:`has_matches`);
+            a missing file is created as without it.
 
     Raises:
-        OutputPathError: ``path`` exists (and ``overwrite`` is False), is a folder, or its folder does not exist.
+        OutputPathError: ``path`` exists (and neither ``overwrite`` nor ``append``), is a folder, or its folder does
+            not exist.
         ImportError: pycolmap is not installed.
 
     Example:
@@ -89,19 +92,33 @@ class ColmapDatabase:
         {'cameras': 2, 'images': 2, 'keypoints': 50, 'matched_pairs': 1, 'matches': 20, 'verified_pairs': 1, 'inlier_matches': 16}
     """
 
-    def __init__(self, path: PathLike, overwrite: bool = False) -> None:
+    def __init__(self, path: PathLike, overwrite: bool = False, append: bool = False) -> None:
         self.pycolmap = import_pycolmap()
         self.path = Path(path)
         if self.path.is_dir():
             raise OutputPathError(f"the database {self.path} is a folder; give a file name such as database.db")
         if not self.path.parent.is_dir():
             raise OutputPathError(f"the database {self.path}: no folder {self.path.parent}")
-        if self.path.exists():
+        if self.path.exists() and (overwrite or not append):
             if not overwrite:
                 raise OutputPathError(f"the database {self.path} exists; pass --overwrite to replace it")
             self.path.unlink()
         self.db = self.pycolmap.Database.open(str(self.path))
-        self.num_keypoints: dict[int, int] = {}
+        self.num_keypoints: dict[int, int] = {image.image_id: self.db.num_keypoints_for_image(image.image_id)
+                                              for image in self.db.read_all_images()}
+
+    def image_ids(self) -> dict[str, int]:
+        """The images the database holds: ``{name: image id}``."""
+        return {image.name: image.image_id for image in self.db.read_all_images()}
+
+    def has_matches(self, image_id0: int, image_id1: int) -> bool:
+        """Whether the pair's raw matches are written (in either order)."""
+        return bool(self.db.exists_matches(image_id0, image_id1))
+
+    def transaction(self) -> Any:
+        """A context in which the writes are one SQLite transaction: a process killed inside it leaves none of them
+        in the file (an exception inside it still commits what was written)."""
+        return self.pycolmap.DatabaseTransaction(self.db)
 
     def __enter__(self) -> "ColmapDatabase":
         return self

@@ -10,7 +10,7 @@ import torch
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from kornia_fn.errors import OutputPathError  # noqa: E402
+from kornia_fn.errors import InputError, OutputPathError  # noqa: E402
 from kornia_fn.sfm.database import COLMAP_PIXEL_OFFSET, ColmapDatabase, _fundamental_to_colmap  # noqa: E402
 
 K = torch.tensor([[500.0, 0.0, 319.5], [0.0, 510.0, 239.5], [0.0, 0.0, 1.0]], dtype=torch.float64)
@@ -106,3 +106,28 @@ def test_matches_outside_the_keypoints_are_refused(tmp_path: Path) -> None:
         b = db.add_image("b.jpg", K, (480, 640), torch.zeros(5, 2))
         with pytest.raises(InputError, match="outside the keypoints"):
             db.add_matches(a, b, torch.tensor([[0, 4], [3, 0]]))
+
+
+def test_append_keeps_what_the_file_holds_and_a_killed_transaction_writes_nothing(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    pairs = torch.stack([torch.arange(5), torch.arange(5)], 1)
+    with ColmapDatabase(tmp_path / "db.db") as db:
+        a = db.add_image("a.jpg", K, (480, 640), torch.rand(10, 2) * 400)
+        b = db.add_image("b.jpg", K, (480, 640), torch.rand(7, 2) * 400)
+        db.add_matches(a, b, pairs)
+        c = db.add_image("c.jpg", K, (480, 640), torch.rand(6, 2) * 400)
+    killed = (f"import os, torch; from kornia_fn.sfm.database import ColmapDatabase\n"
+              f"db = ColmapDatabase({str(tmp_path / 'db.db')!r}, append=True)\n"
+              f"with db.transaction():\n"
+              f"    db.add_matches({a}, {c}, torch.stack([torch.arange(5), torch.arange(5)], 1))\n"
+              f"    os._exit(9)  # killed before the pair's geometry\n")
+    assert subprocess.run([sys.executable, "-c", killed]).returncode == 9
+    with ColmapDatabase(tmp_path / "db.db", append=True) as db:
+        assert db.image_ids() == {"a.jpg": a, "b.jpg": b, "c.jpg": c} and db.num_keypoints == {a: 10, b: 7, c: 6}
+        assert db.has_matches(a, b) and db.has_matches(b, a) and not db.has_matches(a, c)
+        with pytest.raises(InputError, match="outside the keypoints"):  # the file's keypoint counts are checked
+            db.add_matches(b, c, torch.tensor([[7, 0]]))
+    counts = ColmapDatabase.counts(tmp_path / "db.db")
+    assert counts["images"] == 3 and counts["matched_pairs"] == 1 and counts["verified_pairs"] == 0
