@@ -9,10 +9,18 @@
    the database as two-view geometries (CALIBRATED: E, F, ``cam2_from_cam1``; the inlier matches).
    ``--verifier colmap``: the same features and matches, verified by COLMAP's own geometric verification
    (:func:`pycolmap.verify_matches`): the baseline with one flag.
-4. The database ``OUT/database.db`` (:class:`kornia_fn.sfm.database.ColmapDatabase`; an existing one is refused
-   unless ``--overwrite``), then ``--mapper incremental`` (:func:`pycolmap.incremental_mapping`) or ``global``.
+4. The database ``OUT/database.db`` (:class:`kornia_fn.sfm.database.ColmapDatabase`), one SQLite transaction per
+   pair, then ``--mapper incremental`` (:func:`pycolmap.incremental_mapping`) or ``global``.
 5. The largest model as a binary COLMAP model in ``OUT/sparse``, ``OUT/summary.json``, and the summary on stdout:
    registered images, points, mean track length, mean reprojection error, seconds per stage.
+
+**Resume.** ``OUT/reconstruct.json`` holds the settings that decide the database (verifier, features, number of
+features, image size, calibration, weights, score, threshold) and ``OUT/features.pt`` every image's features. A
+rerun with the same ``--out`` skips what is done: the features of the images it holds, the pairs whose matches are
+in the database (a pair's geometry is written before its matches, in one transaction, so a stopped or killed run
+resumes at its first unwritten pair), and the mapper when the model exists and nothing was added (another
+``--mapper`` or ``--seed`` maps again). Other settings than the stored ones are refused, naming them;
+``--overwrite`` starts afresh.
 """
 
 from __future__ import annotations
@@ -30,9 +38,16 @@ import torch
 from kornia_fn.errors import InputError
 from kornia_fn.tools import HelpFormatter, positive_int
 
-__all__ = ["ReconstructError", "load_images", "main", "read_calibration", "run"]
+__all__ = ["ReconstructError", "load_images", "main", "read_calibration", "run", "settings_of"]
 
 VERIFIERS = ("fn", "colmap")
+
+#: What ``OUT`` holds for a rerun: the settings and progress, the features of every image.
+STATE_FILE, FEATURES_FILE = "reconstruct.json", "features.pt"
+#: Every file a run writes into ``OUT`` (``--overwrite`` removes them; COLMAP's SQLite adds -wal / -shm files).
+OUTPUTS = ("database.db", "database.db-wal", "database.db-shm", STATE_FILE, FEATURES_FILE, "summary.json",
+           "pairs.txt", "sparse")
+_FORMAT = "kornia-fn reconstruct"
 
 
 class ReconstructError(SystemExit):
@@ -71,7 +86,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="a pair is verified at this score or more")
     parser.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads (-1: all cores)")
     parser.add_argument("--seed", type=int, default=0, help="COLMAP's random seed")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing OUT/database.db and model")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start afresh: replace what OUT holds (database, features, model); without it a rerun "
+                             "resumes, skipping what is done")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     return parser
 
@@ -154,8 +171,6 @@ def _check_usage(args: argparse.Namespace) -> list[str]:
         raise ReconstructError(f"--images {args.images}: {len(names)} image(s); a reconstruction needs at least two")
     if args.out.exists() and not args.out.is_dir():
         raise ReconstructError(f"--out {args.out} is a file; give a folder")
-    if (args.out / "database.db").exists() and not args.overwrite:
-        raise ReconstructError(f"{args.out / 'database.db'} exists; pass --overwrite to replace it (and the model)")
     if args.min_score < 0:
         raise ReconstructError(f"--min-score must be >= 0, got {args.min_score}")
     return names
@@ -165,8 +180,121 @@ def _write_pairs_file(path: Path, pairs: Sequence[tuple[str, str]]) -> None:
     path.write_text("".join(f"{a} {b}\n" for a, b in pairs))
 
 
+def _sha256(path: Path) -> str:
+    """The SHA-256 of a calibration file, or of a COLMAP model folder's two files."""
+    import hashlib
+
+    from kornia_fn.io import colmap_model_files
+
+    digest = hashlib.sha256()
+    for file in (colmap_model_files(path) if path.is_dir() else [path]):
+        digest.update(Path(file).read_bytes())
+    return digest.hexdigest()
+
+
+def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, Any]:
+    """What decides the database of a run (stored in ``OUT/reconstruct.json``, compared on a rerun).
+
+    Args:
+        args: the parsed arguments.
+        weights: :func:`~kornia_fn.tools.common.load_filter`'s label of FNFilter's weights (``None`` for
+            ``--verifier colmap``).
+    """
+    from kornia_fn.tools.common import weights_sha256
+
+    fn = args.verifier == "fn"
+    return {"verifier": args.verifier, "features": args.features, "num_features": args.num_features,
+            "max_size": args.max_size, "calibration_sha256": _sha256(args.calib) if args.calib is not None else None,
+            "weights_sha256": weights_sha256(weights) if fn else None, "score": args.score if fn else None,
+            "min_score": args.min_score if fn else None}
+
+
+def _write_state(out: Path, state: Mapping[str, Any]) -> None:
+    from kornia_fn.atomic import atomic_output
+
+    with atomic_output(out / STATE_FILE, overwrite=True) as temporary:
+        temporary.write_text(json.dumps(state, indent=1) + "\n")
+
+
+def _remove_outputs(out: Path) -> None:
+    import shutil
+
+    for name in OUTPUTS:
+        path = out / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+
+
+def _open_state(args: argparse.Namespace, settings: dict[str, Any]) -> dict[str, Any]:
+    """The state of ``OUT`` for this run: a new one (nothing there, or ``--overwrite``), or the stored one when its
+    settings are these.
+
+    Raises:
+        ReconstructError: ``OUT`` holds a database without a state file, a damaged state file, or other settings.
+    """
+    out, path = args.out, args.out / STATE_FILE
+    fresh = {"format": _FORMAT, "settings": settings, "model": None}
+    if args.overwrite:
+        _remove_outputs(out)
+        return fresh
+    if not path.exists():
+        if (out / "database.db").exists():
+            raise ReconstructError(f"{out / 'database.db'} exists but {out} holds no {STATE_FILE} (not a kornia-fn "
+                                   "reconstruct run, or one of an older version); pass --overwrite to replace it "
+                                   "(and the model)")
+        return fresh
+    try:
+        state = json.loads(path.read_text())
+        stored = state["settings"]
+        if state.get("format") != _FORMAT or not isinstance(stored, dict):
+            raise ValueError("not a kornia-fn reconstruct state")
+    except (ValueError, KeyError, TypeError) as error:
+        raise ReconstructError(f"{path} is damaged or not ours ({error}); pass --overwrite to start afresh") from None
+    settings = json.loads(json.dumps(settings))  # as it reads back
+    differences = [f"{key}: {stored.get(key)!r} stored, {settings.get(key)!r} now"
+                   for key in (*stored, *(k for k in settings if k not in stored)) if stored.get(key) != settings.get(key)]
+    if differences:
+        raise ReconstructError(f"{out} holds a run of other settings ({'; '.join(differences)}); its database and "
+                               "features are not mixed with new ones: pass --overwrite to start afresh, or give "
+                               "another --out")
+    return state
+
+
+def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[Mapping[str, Any]],
+              bar: bool) -> tuple[dict, dict[str, str], int]:
+    """Every image's features: those ``OUT/features.pt`` holds, the others computed (and added to it); and how many
+    were reused."""
+    from kornia_fn.atomic import atomic_output
+    from kornia_fn.sfm.pairs import ImageEntry
+
+    path = args.out / FEATURES_FILE
+    try:
+        stored = torch.load(path, weights_only=True) if path.exists() else {}
+    except Exception as error:  # a damaged file: torch's message names the problem
+        raise ReconstructError(f"{path} cannot be read ({error}); pass --overwrite to start afresh") from None
+    missing = [name for name in used if name not in stored]
+    if len(missing) < len(used) and bar:
+        print(f"kornia-fn reconstruct: features of {len(used) - len(missing)} of {len(used)} images from {path}",
+              file=sys.stderr)
+    if missing:
+        images, sources = load_images(args.images, missing, cameras, args.features, args.num_features, args.max_size,
+                                      bar)
+        for name in missing:
+            entry = images[name]
+            stored[name] = {"keypoints": entry.keypoints, "descriptors": entry.descriptors, "K": entry.K,
+                            "size": list(entry.size), "source": sources[name]}
+        with atomic_output(path, overwrite=True) as temporary:
+            torch.save(stored, temporary)
+    images = {name: ImageEntry(stored[name]["keypoints"], stored[name]["descriptors"], stored[name]["K"],
+                               tuple(stored[name]["size"])) for name in used}
+    return images, {name: stored[name]["source"] for name in used}, len(used) - len(missing)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    """The whole reconstruction of parsed arguments; returns the summary (also written to ``OUT/summary.json``)."""
+    """The whole reconstruction of parsed arguments, resuming what ``OUT`` holds; returns the summary (also
+    written to ``OUT/summary.json``)."""
     from kornia_fn.progress import progress
     from kornia_fn.sfm.database import ColmapDatabase, import_pycolmap
     from kornia_fn.sfm.mapping import model_summary, run_mapper
@@ -176,7 +304,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     names = _check_usage(args)
     try:
-        import_pycolmap()
+        pycolmap = import_pycolmap()
     except ImportError as error:
         raise ReconstructError(str(error)) from None
     pairs = _pairs(args, names)
@@ -184,54 +312,100 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     cameras = read_calibration(args.calib, used) if args.calib is not None else None
     config = VerificationConfig(score=args.score, min_score=args.min_score)
     bar = not args.no_progress
+    fn, weights = load_filter(args.pretrained) if args.verifier == "fn" else (None, None)
+    args.out.mkdir(parents=True, exist_ok=True)
+    state = _open_state(args, settings_of(args, weights))
+    _write_state(args.out, state)
     seconds: dict[str, float] = {}
 
     begin = time.perf_counter()
-    images, sources = load_images(args.images, used, cameras, args.features, args.num_features, args.max_size, bar)
+    images, sources, reused_images = _features(args, used, cameras, bar)
     seconds["features"] = time.perf_counter() - begin
     if "approximate" in sources.values():
         print(f"kornia-fn reconstruct: warning: no --calib and no EXIF focal length for "
               f"{sum(s == 'approximate' for s in sources.values())} image(s): approximate intrinsics, refined by "
               "the mapper", file=sys.stderr)
 
-    args.out.mkdir(parents=True, exist_ok=True)
     database = args.out / "database.db"
-    verified = 0
     begin = time.perf_counter()
-    with ColmapDatabase(database, overwrite=args.overwrite) as db:
-        ids = {name: db.add_image(name, images[name].K, images[name].size, images[name].keypoints) for name in used}
-        if args.verifier == "fn":
-            fn, _ = load_filter(args.pretrained)
-            for result in progress(filter_pairs(fn, images, pairs, config, args.batch_size), len(pairs),
+    with ColmapDatabase(database, append=True) as db:
+        ids = db.image_ids()
+        for name in used:
+            if name not in ids:
+                with db.transaction():
+                    ids[name] = db.add_image(name, images[name].K, images[name].size, images[name].keypoints)
+            elif db.num_keypoints[ids[name]] != images[name].keypoints.shape[0]:
+                raise ReconstructError(f"{database} holds {db.num_keypoints[ids[name]]} keypoints of {name}, "
+                                       f"{args.out / FEATURES_FILE} {images[name].keypoints.shape[0]}: pass "
+                                       "--overwrite to start afresh")
+        pending = [pair for pair in pairs if not db.has_matches(ids[pair[0]], ids[pair[1]])]
+        for name0, name1 in pending:  # a geometry without its matches: a run stopped between the two writes
+            if db.db.exists_two_view_geometry(ids[name0], ids[name1]):
+                db.db.delete_two_view_geometry(ids[name0], ids[name1])
+        if len(pending) < len(pairs) and bar:
+            print(f"kornia-fn reconstruct: {len(pairs) - len(pending)} of the {len(pairs)} pairs are in {database} "
+                  f"already: skipping them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
+        if args.verifier == "fn" and pending:
+            for result in progress(filter_pairs(fn, images, pending, config, args.batch_size), len(pending),
                                    "FNFilter", enabled=bar):
                 a, b = ids[result.name0], ids[result.name1]
-                db.add_matches(a, b, result.idxs)
-                if result.verified:
-                    verified += 1
-                    db.add_two_view_geometry(a, b, result.idxs[result.inliers], result.F, result.E, result.R,
-                                             result.t)
+                with db.transaction():  # the matches last: a pair with its matches written is done
+                    if result.verified:
+                        db.add_two_view_geometry(a, b, result.idxs[result.inliers], result.F, result.E, result.R,
+                                                 result.t)
+                    db.add_matches(a, b, result.idxs)
         else:
             from kornia_fn.matching import matches_from_features
 
-            for name0, name1 in progress(pairs, len(pairs), "matching", enabled=bar):
+            for name0, name1 in progress(pending, len(pending), "matching", enabled=bar):
                 a, b = images[name0], images[name1]
                 idxs = matches_from_features(a.keypoints, a.descriptors, b.keypoints, b.descriptors)["idxs"]
-                db.add_matches(ids[name0], ids[name1], idxs)
-    if args.verifier == "colmap":
-        pycolmap = import_pycolmap()
+                with db.transaction():
+                    db.add_matches(ids[name0], ids[name1], idxs)
+        unverified = args.verifier == "colmap" and any(
+            not db.db.exists_two_view_geometry(ids[a], ids[b]) for a, b in pairs)
+    if unverified:
+        if bar:
+            print("kornia-fn reconstruct: COLMAP's geometric verification ...", file=sys.stderr)
         pairs_file = args.out / "pairs.txt"
         _write_pairs_file(pairs_file, pairs)
         pycolmap.verify_matches(str(database), str(pairs_file), pycolmap.TwoViewGeometryOptions())
-        verified = ColmapDatabase.counts(database)["verified_pairs"]
+    counts = ColmapDatabase.counts(database)
+    if counts["matched_pairs"] > len(set(map(frozenset, pairs))):
+        print(f"kornia-fn reconstruct: warning: {database} holds {counts['matched_pairs']} pairs, more than the "
+              f"{len(pairs)} asked for (an earlier run's); the mapper uses them all", file=sys.stderr)
     seconds["matching_and_verification"] = time.perf_counter() - begin
 
     begin = time.perf_counter()
-    model = run_mapper(database, args.images, args.out / "sparse", args.mapper, fixed_intrinsics=cameras is not None,
-                       num_threads=args.num_threads, seed=args.seed)
+    mapping = {"mapper": args.mapper, "seed": args.seed}
+    done = state.get("model")
+    sparse = args.out / "sparse"
+    reused_model = (not pending and reused_images == len(used) and not unverified and done is not None
+                    and all(done.get(k) == v for k, v in mapping.items())
+                    and ((sparse / "images.bin").is_file() if done.get("made") else not sparse.exists()))
+    if reused_model:
+        if bar:
+            print(f"kornia-fn reconstruct: the model in {sparse} is up to date: not mapping again (--overwrite "
+                  "starts afresh)", file=sys.stderr)
+        model = pycolmap.Reconstruction(str(sparse)) if done["made"] else None
+    else:
+        if sparse.exists():
+            import shutil
+
+            shutil.rmtree(sparse)
+        if bar:
+            print(f"kornia-fn reconstruct: COLMAP's {args.mapper} mapper on {counts['verified_pairs']} verified pairs "
+                  "...", file=sys.stderr)
+        model = run_mapper(database, args.images, sparse, args.mapper, fixed_intrinsics=cameras is not None,
+                           num_threads=args.num_threads, seed=args.seed)
+        state["model"] = {**mapping, "made": model is not None}
+        _write_state(args.out, state)
     seconds["mapping"] = time.perf_counter() - begin
     seconds["total"] = sum(seconds.values())
-    summary = {"verifier": args.verifier, "mapper": args.mapper, "pairs": len(pairs), "verified_pairs": verified,
-               **model_summary(model, len(used)), "model": str(args.out / "sparse") if model is not None else None,
+    summary = {"verifier": args.verifier, "mapper": args.mapper, "pairs": len(pairs),
+               "verified_pairs": counts["verified_pairs"], **model_summary(model, len(used)),
+               "model": str(sparse) if model is not None else None,
+               "reused": {"images": reused_images, "pairs": len(pairs) - len(pending), "model": reused_model},
                "seconds": {k: round(v, 2) for k, v in seconds.items()}}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
@@ -264,6 +438,10 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         f"model                  {summary['model'] or 'none (the mapper made no model)'}",
         "seconds                " + ", ".join(f"{k} {v:.1f}" for k, v in summary["seconds"].items()),
     ]
+    reused = summary.get("reused") or {}
+    if any(reused.values()):
+        lines.append(f"reused                 features of {reused['images']} images, {reused['pairs']} pairs"
+                     + (", the model" if reused["model"] else ""))
     return "\n".join(lines)
 
 
