@@ -1,7 +1,8 @@
 """Both verifiers of ``kornia-fn reconstruct`` on the shared scenes, beside COLMAP's own pipeline.
 
 For each scene (the temple's 16 views, the fountain's 11), on the same images with the true intrinsics held fixed:
-- ``fn``: ``kornia-fn reconstruct --verifier fn`` (OpenCV SIFT 2000, FNFilter ``any``, the default decision);
+- ``fn``: ``kornia-fn reconstruct --verifier fn`` (OpenCV SIFT 2000, FNFilter's default weights, the default
+  decision);
 - ``colmap-verify``: ``kornia-fn reconstruct --verifier colmap`` (the same features and matches, COLMAP's
   geometric verification);
 - ``colmap``: COLMAP's own pipeline (its SIFT, exhaustive matching and verification; ``--baseline colmap``).
@@ -11,7 +12,8 @@ median centre error (% of the extent), relative-pose AUC@5/10/20 over all true p
     .venv/bin/python benchmarks/reconstruction.py --work /tmp/recon --json /tmp/recon/results.json [--plots DIR]
     .venv/bin/python benchmarks/reconstruction.py --work /tmp/recon --json /tmp/recon/results.json --score-only
 
-One run of each (the machine is shared); the table goes to stdout and to ``--json``.
+One run of each (the machine is shared); the table goes to stdout and to ``--json``. ``--pipelines fn colmap`` runs
+only those rows.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ import argparse
 import json
 import shutil
 import sys
-import time
 from pathlib import Path
 
 from kornia_fn.io import read_colmap_model, read_middlebury_par
@@ -129,6 +130,8 @@ def main(argv=None) -> int:
     parser.add_argument("--work", type=Path, required=True)
     parser.add_argument("--scenes", nargs="+", choices=tuple(SCENES), default=list(SCENES))
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--pipelines", nargs="+", choices=("fn", "colmap-verify", "colmap"),
+                        default=["fn", "colmap-verify", "colmap"], help="which rows to run (default: all three)")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plots", type=Path, help="write the camera-centre pictures here (sfm_SCENE_centres.png)")
     parser.add_argument("--score-only", action="store_true",
@@ -148,7 +151,7 @@ def main(argv=None) -> int:
                 _plot(work, truth, args.plots, scene)
             continue
         rows = {}
-        for verifier in ("fn", "colmap"):
+        for verifier in [v for v in ("fn", "colmap") if {"fn": "fn", "colmap": "colmap-verify"}[v] in args.pipelines]:
             out = work / verifier
             if out.exists():
                 shutil.rmtree(out)
@@ -161,12 +164,12 @@ def main(argv=None) -> int:
             rows["fn" if verifier == "fn" else "colmap-verify"] = dict(
                 _score(pycolmap.Reconstruction(model) if model else None, truth), seconds=summary["seconds"],
                 verified_pairs=summary["verified_pairs"], points=summary["points"])
-        begin = time.perf_counter()
-        cameras = {name: truth[name] for name in truth}
-        model, seconds = colmap_pipeline(images, work / "colmap-own", cameras, num_threads=args.threads,
-                                         overwrite=True)
-        rows["colmap"] = dict(_score(model, truth), seconds=seconds,
-                              points=model.num_points3D() if model else 0)
+        if "colmap" in args.pipelines:
+            cameras = {name: truth[name] for name in truth}
+            model, seconds = colmap_pipeline(images, work / "colmap-own", cameras, num_threads=args.threads,
+                                             overwrite=True)
+            rows["colmap"] = dict(_score(model, truth), seconds=seconds,
+                                  points=model.num_points3D() if model else 0)
         results[scene] = rows
         if args.plots:
             _plot(work, truth, args.plots, scene)

@@ -8,7 +8,7 @@ Validation (where the rule is chosen):
   another one (SIFT is not mirror-invariant, so its matches are those of two different scenes).
 Test (report only, never tuned on): the temple's 120 pairs, related = overlapping ground-truth views.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py [--weights any] [--rows ROWS.json]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py [--weights auto] [--rows ROWS.json]
     .venv/bin/python benchmarks/verification.py --from-rows ROWS.json   # the report alone, from saved scores
 
 Prints, per score, the validation scores of correct and wrong pairs; for the default score, the correct and wrong
@@ -114,7 +114,7 @@ def compute(args) -> dict:
     """Every pair's scores: synthetic related / unrelated, the fountain (and its mirrored pairs), the temple."""
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    fn = FNFilter(pretrained=args.weights)
+    fn = FNFilter(pretrained=True if args.weights == "auto" else args.weights)  # auto: the tools' default
     syn_pos, syn_neg = synthetic_scores(fn, args.synthetic)
     cameras = read_colmap_model(FOUNTAIN)
     images = load_scene(FOUNTAIN, cameras, args.max_size, mirror=True)
@@ -175,7 +175,8 @@ def report(dump: dict, config: VerificationConfig) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--weights", default="any")
+    parser.add_argument("--weights", default="auto",
+                        help="auto (the tools' default: the sift weights on SIFT's matches), any, sift or a checkpoint")
     parser.add_argument("--synthetic", type=int, default=100)
     parser.add_argument("--max-size", type=int, default=1024)
     parser.add_argument("--rows", type=Path, help="write every pair's scores to this JSON file")
