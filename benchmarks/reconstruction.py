@@ -101,7 +101,8 @@ def _models(work: Path) -> dict:
     import pycolmap
 
     return {name: (pycolmap.Reconstruction(str(work / folder / "sparse"))
-                   if (work / folder / "sparse" / "images.bin").exists() else None) for name, folder in MODELS}
+                   if (work / folder / "sparse" / "images.bin").exists() else None)
+            for name, folder in MODELS if (work / folder).is_dir()}  # the pipelines that ran
 
 
 def _rescore(work: Path, truth: dict, old: dict) -> dict:
