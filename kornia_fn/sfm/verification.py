@@ -40,7 +40,8 @@ VERIFICATION_SCORES = {
 DEFAULT_SCORE = "inlier_weight"
 #: A pair is verified when its ``inlier_weight`` is at least this: chosen on validation data (``benchmarks/verification.py``:
 #: 100 synthetic related and 100 unrelated pairs, the fountain's 55 pairs), the middle of the thresholds 35-45 that
-#: keep the most correct pairs less wrong ones; for SIFT 2000 matches per pair (docs/sfm.md).
+#: kept the most correct pairs less wrong ones with the ``any`` weights; with today's default (``auto`` weights,
+#: PoseLib then its refinement) 30-45 tie, and 40 stays; for SIFT 2000 matches per pair (docs/sfm.md).
 DEFAULT_MIN_SCORE = 40.0
 
 
