@@ -7,7 +7,7 @@ of every ``poselib.estimate_relative_pose`` call), the rest of FNFilter (``fnfil
 outputs), the database writes (``database``) and COLMAP's mapper (``mapping``). Then per pair: the network's total
 weight, the verified decision, whether the true views overlap, PoseLib's iterations and seconds.
 
-    .venv/bin/python benchmarks/reconstruction_stages.py --scene temple --work /tmp/stages [--no-skip] \
+    .venv/bin/python benchmarks/reconstruction_stages.py --scene temple --work /tmp/stages \
         [--batch-size 8] [--torch-threads 2] [--json /tmp/stages/temple.json]
 
 One run; the machine is shared, so compare runs made side by side and state the load (``uptime``).
