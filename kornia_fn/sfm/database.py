@@ -223,6 +223,16 @@ class ColmapDatabase:
                              f"{points.shape[0]} {'other ' if held.shape == points.shape else ''}keypoints now {hint}")
         return image_id
 
+    def image_ids(self) -> dict[str, int]:
+        """The images the database holds: ``{name: image id}``."""
+        return dict(self.ids)
+
+    def transaction(self) -> Any:
+        """A context in which the writes are one SQLite transaction: a process killed inside it leaves none of them
+        in the file (an exception inside it still commits what was written). Not around :meth:`add_image` or
+        :meth:`add_pair`, which are one transaction each already."""
+        return self.pycolmap.DatabaseTransaction(self.db)
+
     def has_pair(self, image_id0: int, image_id1: int) -> bool:
         """Whether the database holds the raw matches of the pair (in either order): :meth:`add_pair` wrote it."""
         return bool(self.db.exists_matches(image_id0, image_id1))
