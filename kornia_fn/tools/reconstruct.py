@@ -348,7 +348,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             for result in progress(filter_pairs(fn, images, pending, config, args.batch_size), len(pending),
                                    "FNFilter", enabled=bar):
                 db.add_pair(ids[result.name0], ids[result.name1], result)
-                verified += result.verified
         else:
             from kornia_fn.matching import matches_from_features
 
