@@ -1,0 +1,103 @@
+"""PoseLib variants on the network inliers of FNFilter(pretrained=True), per OANet file (issue #22, 2026-12-17).
+
+    OMP_NUM_THREADS=1 python benchmarks/experiments/poselib_variants.py fountain.hdf5
+
+Per pair, the same forward's network inliers (every match where there are fewer than 8) go to PoseLib's LO-RANSAC
+(1 px) as FNFilter calls it, and to variants: PROSAC (``progressive_sampling``) on the inliers or on all matches
+ordered by the network's weight; iteration caps; ``success_prob`` 0.999; and PoseLib followed by
+``poselib.refine_relative_pose`` on the inliers or on all matches within a noise-scaled radius (``near_all``: the one
+FNFilter's default now runs, through ``kornia_fn.ransac.near_model_support``) or a fixed 2 / 3 px. Prints mAP@5,
+AUC@5, AUC@10 and the median / mean ms of each. Pairs from ``benchmarks/real_pose.py``'s loader.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import poselib
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from real_pose import load_pairs  # noqa: E402
+
+from kornia_fn import FNFilter  # noqa: E402
+from kornia_fn.metrics import evaluate_poses, pose_error  # noqa: E402
+
+SEARCH = {"poselib": {}, "cap 10k": {"max_iterations": 10_000}, "cap 5k": {"max_iterations": 5_000},
+          "success 0.999": {"success_prob": 0.999}}
+
+
+def camera(K: torch.Tensor) -> dict:
+    K = K[0].double().numpy()
+    return {"model": "PINHOLE", "width": 2000, "height": 2000, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+
+
+def sampson_px(x: np.ndarray, R: np.ndarray, t: np.ndarray, focal: float) -> np.ndarray:
+    """Sampson distances in pixels of normalized correspondences ``x`` (N, 4) under ``[t]x R``."""
+    E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ R
+    h0, h1 = np.c_[x[:, :2], np.ones(len(x))], np.c_[x[:, 2:], np.ones(len(x))]
+    Ex0, Etx1 = h0 @ E.T, h1 @ E
+    g = Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2
+    return np.abs((h1 * Ex0).sum(1)) / np.sqrt(np.maximum(g, 1e-300)) * focal
+
+
+def variants(pair: dict, out: dict) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+    """``{name: (R, t, seconds)}`` of one pair."""
+    w = out["weights"][0].double().numpy()
+    inl = out["network_inliers"][0].numpy().copy()
+    if inl.sum() < 8:
+        inl[:] = True
+    kp0, kp1 = pair["keypoints0"][0].double().numpy(), pair["keypoints1"][0].double().numpy()
+    c0, c1 = camera(pair["K0"]), camera(pair["K1"])
+    focal = 0.5 * (c0["params"][0] + c1["params"][0])
+    order = np.argsort(-w, kind="stable")
+    runs = {name: (kp0[inl], kp1[inl], options) for name, options in SEARCH.items()}
+    runs["PROSAC on the inliers"] = (kp0[order][inl[order]], kp1[order][inl[order]], {"progressive_sampling": True})
+    runs["PROSAC on all"] = (kp0[order], kp1[order], {"progressive_sampling": True})
+    results = {}
+    for name, (a, b, options) in runs.items():
+        begin = time.perf_counter()
+        pose, _ = poselib.estimate_relative_pose(a, b, c0, c1, {"max_epipolar_error": 1.0, **options}, {})
+        results[name] = (pose.R, pose.t, time.perf_counter() - begin)
+    base_R, base_t, base_s = results["poselib"]
+    x = pair["xs"][0].numpy()
+    d = sampson_px(x, np.asarray(base_R), np.asarray(base_t), focal)
+    near = inl & (d <= 3.0)
+    radius = float(np.clip(3.0 * 1.4826 * np.median(d[near]), 1.0, 3.0)) if near.any() else 3.0
+    pose = poselib.CameraPose()
+    pose.R, pose.t = np.asarray(base_R), np.asarray(base_t)
+    for name, support in (("+ refine, inliers near", inl & (d <= radius)), ("+ refine, all near", d <= radius),
+                          ("+ refine, inliers 3 px", inl & (d <= 3.0)), ("+ refine, inliers 2 px", inl & (d <= 2.0))):
+        begin = time.perf_counter()
+        refined, _ = poselib.refine_relative_pose(kp0[support], kp1[support], pose, c0, c1, {"loss_scale": 1.0})
+        results[name] = (refined.R, refined.t, base_s + time.perf_counter() - begin)
+    return results
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    pairs = load_pairs(Path(sys.argv[1]))
+    fn = FNFilter(pretrained=True, robust=None)
+    errors: dict[str, list] = {}
+    seconds: dict[str, list] = {}
+    for pair in pairs:
+        with torch.inference_mode():
+            out = fn(pair)
+        for name, (R, t, s) in variants(pair, out).items():
+            R = torch.tensor(np.asarray(R))[None]
+            t = torch.tensor(np.asarray(t)).reshape(1, 3, 1)
+            errors.setdefault(name, []).append(pose_error(R, t, pair["R"], pair["t"]))
+            seconds.setdefault(name, []).append(s)
+    print("| variant | mAP@5 | AUC@5 | AUC@10 | ms median | ms mean |\n|---|---|---|---|---|---|")
+    for name, e in errors.items():
+        scores = evaluate_poses(torch.cat(e))
+        print(f"| {name} | {100 * float(scores['mAP@5']):.1f} | {100 * float(scores['AUC@5']):.1f} | "
+              f"{100 * float(scores['AUC@10']):.1f} | {1000 * np.median(seconds[name]):.1f} | "
+              f"{1000 * np.mean(seconds[name]):.1f} |")
+
+
+if __name__ == "__main__":
+    main()
