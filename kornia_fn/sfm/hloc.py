@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from kornia_fn.errors import InputError, OutputPathError
+from kornia_fn.sfm.database import _numpy
 
 __all__ = ["FEATURES_FILE", "MATCHES_FILE", "HlocWriter", "check_hloc_folder", "names_to_pair", "read_hloc_matches"]
 
@@ -74,12 +75,6 @@ def check_hloc_folder(folder: PathLike, overwrite: bool = False, append: bool = 
         raise OutputPathError(f"--hloc {folder} holds {' and '.join(existing)} already; pass --overwrite to replace "
                               "them or --append to add to them (resume)")
     return folder
-
-
-def _numpy(x: Union[torch.Tensor, np.ndarray], dtype: Any) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    return np.ascontiguousarray(np.asarray(x, dtype=dtype))
 
 
 class HlocWriter:
