@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -171,8 +172,8 @@ def _check_usage(args: argparse.Namespace) -> list[str]:
         raise ReconstructError(f"--images {args.images}: {len(names)} image(s); a reconstruction needs at least two")
     if args.out.exists() and not args.out.is_dir():
         raise ReconstructError(f"--out {args.out} is a file; give a folder")
-    if args.min_score < 0:
-        raise ReconstructError(f"--min-score must be >= 0, got {args.min_score}")
+    if not (math.isfinite(args.min_score) and args.min_score >= 0):  # NaN would verify nothing, silently
+        raise ReconstructError(f"--min-score must be a finite number >= 0, got {args.min_score}")
     return names
 
 

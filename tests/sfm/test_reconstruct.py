@@ -104,6 +104,11 @@ def test_usage_errors_name_the_problem(three_views: Path, tmp_path: Path) -> Non
     shutil.copy(TEMPLE / temple_image(1), lonely)
     with pytest.raises(SystemExit, match="at least two"):
         reconstruct.main(["--images", str(lonely), "--exhaustive", "--out", str(tmp_path / "o")])
+    for bad_score in ("nan", "-1", "inf"):  # before any work: NaN would verify no pair, silently
+        with pytest.raises(SystemExit, match=f"--min-score must be a finite number >= 0, got {bad_score}"):
+            reconstruct.main(["--images", str(three_views), "--exhaustive", "--out", str(tmp_path / "o"),
+                              "--min-score", bad_score])
+        assert not (tmp_path / "o").exists()
     with pytest.raises(SystemExit, match="lists no camera"):
         bad = tmp_path / "bad_par.txt"
         bad.write_text("1\nother.jpg 1 0 0 0 1 0 0 0 1 1 0 0 0 1 0 0 0 1 0 0 0\n")
