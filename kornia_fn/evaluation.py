@@ -25,7 +25,6 @@ normalized units, 1,000 iterations, confidence 0.999). The guided RANSAC takes t
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 from collections.abc import Sequence
 from typing import Mapping, NamedTuple, Optional
 

@@ -13,7 +13,7 @@ from kornia_fn import FNFilter, FNNet
 from kornia_fn.errors import InputError, InputTypeError
 from kornia_fn.deploy import export_onnx, save_torchscript, side_info_of, to_torchscript
 from kornia_fn.tools.export_net import main
-from kornia_fn.pretrained import PRETRAINED_WEIGHTS, save_checkpoint
+from kornia_fn.pretrained import save_checkpoint
 
 needs_onnx = pytest.mark.skipif(
     any(importlib.util.find_spec(name) is None for name in ("onnx", "onnxscript", "onnxruntime")),

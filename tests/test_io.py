@@ -6,7 +6,6 @@ Comparison and Evaluation of Multi-View Stereo Reconstruction Algorithms", CVPR 
 
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
 

@@ -7,7 +7,6 @@ import torch
 from conftest import TINY, make_two_view
 
 from kornia_fn import FNFilter, FNNet
-from kornia_fn.pretrained import PRETRAINED_WEIGHTS
 
 def _xs(batch, n, seed, outliers=0.6):
     g = make_two_view(batch=batch, n=n, dtype=torch.float32, outliers=outliers, seed=seed)

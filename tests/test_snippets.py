@@ -5,7 +5,6 @@ Offline, the only change: Kornia's pretrained downloads (``pretrained="outdoor"`
 initialized models (``pretrained=None``), which exercises the same code path without a network connection.
 """
 
-import os
 import re
 from pathlib import Path
 

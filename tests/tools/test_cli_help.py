@@ -4,7 +4,6 @@ one vocabulary for the weights (--pretrained), and the hints for the usual mista
 from __future__ import annotations
 
 import builtins
-import importlib
 import json
 import re
 from pathlib import Path
@@ -13,7 +12,7 @@ import pytest
 
 import kornia_fn
 from kornia_fn.tools.cli import TOOLS, main as cli_main
-from conftest import PAR, TEMPLE, temple_image
+from conftest import TEMPLE, temple_image
 
 IMG0, IMG1 = TEMPLE / temple_image(1), TEMPLE / temple_image(2)
 

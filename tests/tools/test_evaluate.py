@@ -7,9 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from kornia_fn import FNNet
 from kornia_fn.errors import InputError
-from kornia_fn.pretrained import save_checkpoint
 from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 from kornia_fn.tools.evaluate import evaluate_file, main
 

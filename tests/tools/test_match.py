@@ -15,11 +15,9 @@ import torch
 
 from kornia.geometry.conversions import rotation_matrix_to_quaternion
 
-from kornia_fn import FNNet
 from kornia_fn.data.synthetic import make_two_view
 from kornia_fn.geometry import ground_truth_motion
 from kornia_fn.io import read_middlebury_par
-from kornia_fn.pretrained import save_checkpoint
 from conftest import PAR, TEMPLE, temple_image
 
 from kornia_fn.tools.cli import main as cli_main

@@ -18,12 +18,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import PAR, TEMPLE, TINY, temple_image
+from conftest import PAR, TEMPLE, temple_image
 
 from kornia_fn.tools.features import FeatureCache
-from kornia_fn import FNFilter, FNNet
+from kornia_fn import FNFilter
 from kornia_fn.collection import ResultsFile, ResultsFileError, exhaustive_pairs, read_pairs, read_results
-from kornia_fn.pretrained import save_checkpoint
 from kornia_fn.tools.match import MatchError, main
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -6,13 +6,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
-import torch
 
 from conftest import PAR, TEMPLE, temple_image
-from kornia_fn import FNNet
-from kornia_fn.pretrained import save_checkpoint
 from kornia_fn.tools.match import MatchError, main
 from kornia_fn.viz import PANEL_GAP
 
