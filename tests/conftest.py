@@ -3,6 +3,7 @@ images."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import h5py
@@ -89,6 +90,17 @@ PAR = TEMPLE / "templeSR_par.txt"
 def temple_image(index: int) -> str:
     """The file name of view ``index`` (1 to 16) of the temple ring."""
     return f"templeSR{index:04d}.jpg"
+
+
+def temple_folder(folder: Path, names, copy: bool = False) -> Path:
+    """``folder`` made and holding the temple views ``names`` (file names), as links to the fixture or copies."""
+    folder.mkdir()
+    for name in names:
+        if copy:
+            shutil.copy(TEMPLE / name, folder / name)
+        else:
+            (folder / name).symlink_to(TEMPLE / name)
+    return folder
 
 
 @pytest.fixture

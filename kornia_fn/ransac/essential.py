@@ -47,7 +47,7 @@ from ._core import (
     full_precision,
     project_to_essential,
 )
-from .refine import STEP_TOLERANCE, _refined_essential, _support_factor
+from .refine import STEP_TOLERANCE, _refined_essential, near_model_support
 
 __all__ = ["GuidedRansacConfig", "GuidedRansacResult", "guided_ransac"]
 
@@ -195,9 +195,10 @@ def guided_ransac(
             refined = _refined_essential(q0, q1, E, kept, thr, int(config.refinement_iterations), tolerance)
             E, score = _unless_worse(q0, q1, E, score, refined, kept, thr2)
         if int(config.inlier_refinement_iterations) > 0:
-            within = _support_factor(q0, q1, E, kept, thr, config.noise_scales, config.inlier_refinement_factor)
+            near = near_model_support(p0, p1, E, scoring, valid, thr, config.noise_scales,
+                                      config.inlier_refinement_factor)
             E = _refined_essential(p0, p1, E, valid, thr, int(config.inlier_refinement_iterations), tolerance,
-                                   within=within)
+                                   support=near)
             score = _msac_score(_sampson(q0, q1, torch.nan_to_num(E)[:, None]), kept, thr2)[:, 0]
     return _finish(p0, p1, E, score, scoring, enough, thr2, size, x0.dtype)
 

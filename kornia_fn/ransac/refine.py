@@ -180,18 +180,17 @@ def _refined_essential(
     thr: torch.Tensor,
     iterations: int,
     step_tolerance: float,
-    within: Optional[torch.Tensor] = None,
+    support: Optional[torch.Tensor] = None,
 ) -> torch.Tensor:
     """``E`` refined by :func:`refine_pose` from its pose (cheirality on its inliers), ``E`` itself where that fails.
 
-    The pose is fitted to the ``valid`` correspondences, or, with ``within`` ``(B,)``, to those of them whose
-    Sampson distance under ``E`` is at most ``within`` thresholds."""
+    The pose is fitted to the ``valid`` correspondences, or to ``support`` ``(B, N)`` (e.g.
+    :func:`near_model_support`) where given."""
     thr2 = thr**2
     E_safe, finite = _with_identity(E)
     d2 = _sampson(x0, x1, E_safe[:, None])[:, 0]
     R, t, count = pose_from_essential(E_safe, x0, x1, mask=valid & (d2 <= thr2[:, None]))
-    support = valid if within is None else valid & (d2 <= ((within * thr) ** 2)[:, None])
-    R, t = refine_pose(x0, x1, R, t, support, thr, iterations, step_tolerance)
+    R, t = refine_pose(x0, x1, R, t, valid if support is None else support, thr, iterations, step_tolerance)
     refined = essential_from_pose(R, t)
     use = finite & (count > 0) & torch.isfinite(refined.flatten(1)).all(dim=1)
     return torch.where(use[:, None, None], refined, E)
@@ -201,8 +200,8 @@ def near_model_support(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, scor
                        valid: torch.Tensor, thr: torch.Tensor, noise_scales: float, most: float) -> torch.Tensor:
     r"""The correspondences a final refinement of ``E`` fits: the ``valid`` ones within :func:`_support_factor`
     thresholds of it (``noise_scales`` robust noise scales of the ``scoring`` set's Sampson distances, between 1 and
-    ``most`` thresholds), the guided step's last stage (:func:`~kornia_fn.ransac.guided_ransac`, step 6); FNFilter's
-    PoseLib step refines PoseLib's model on the same set.
+    ``most`` thresholds): the support of the guided step's last stage (:func:`~kornia_fn.ransac.guided_ransac`, step
+    6) and of the final refinement of FNFilter's PoseLib step.
 
     Shape:
         - x0, x1: :math:`(B, N, 2)` normalized coordinates

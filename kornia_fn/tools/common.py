@@ -248,6 +248,14 @@ def check_picture_path(path: Path, overwrite: bool = False, flag: str = "--out")
 AUTO_WEIGHTS = "auto"
 
 
+def add_pretrained_argument(parser: Any) -> None:
+    """The ``--pretrained`` flag of the tools that filter matches (read by :func:`load_filter`)."""
+    parser.add_argument("--pretrained", default=AUTO_WEIGHTS,
+                        help="'auto' (= 'true': both shipped networks, the 'sift' weights for matches with Lowe's ratio "
+                             "and the mutual flag, as every SIFT route here has, else 'any'), a shipped name: 'any' "
+                             "(coordinates only) or 'sift'; a kornia_fn checkpoint path; or 'false' (random weights)")
+
+
 def load_filter(pretrained: str):
     """FNFilter for ``--pretrained``, and the label of its weights: ``auto`` (or ``true``), a shipped name's file, a
     checkpoint path, or ``random`` (``false``)."""

@@ -44,6 +44,7 @@ from kornia_fn.tools import (
 from kornia_fn.tools.common import (
     DEFAULT_MAX_SIZE,
     MatchError,
+    add_pretrained_argument,
     calibration_cameras,
     camera_motion,
     check_picture_path,
@@ -150,10 +151,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="a Middlebury *_par.txt file or COLMAP model folder (text or binary) listing the images, or (two "
                              "images only) a JSON file {\"K0\": 3x3, \"K1\": 3x3[, \"R\": 3x3, \"t\": 3]}")
     parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
-    parser.add_argument("--pretrained", default="auto",
-                        help="'auto' (= 'true': both shipped networks, the 'sift' weights for matches with Lowe's ratio "
-                             "and the mutual flag, as every SIFT route here has, else 'any'), a shipped name: 'any' "
-                             "(coordinates only) or 'sift'; a kornia_fn checkpoint path; or 'false' (random weights)")
+    add_pretrained_argument(parser)
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
                         help="downscale images so that the larger side is at most this (intrinsics follow; default "

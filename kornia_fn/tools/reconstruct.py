@@ -61,6 +61,7 @@ class ReconstructError(SystemExit):
 def _parser() -> argparse.ArgumentParser:
     from kornia_fn.sfm.mapping import MAPPERS
     from kornia_fn.sfm.verification import DEFAULT_MIN_SCORE, DEFAULT_SCORE, VERIFICATION_SCORES
+    from kornia_fn.tools.common import add_pretrained_argument
     from kornia_fn.tools.features import add_feature_arguments
 
     parser = argparse.ArgumentParser(prog="kornia-fn reconstruct", description=__doc__, formatter_class=HelpFormatter)
@@ -75,9 +76,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="fn: FNFilter + the verification decision; colmap: COLMAP's own geometric "
                              "verification on the same matches")
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="COLMAP's mapper")
-    parser.add_argument("--pretrained", default="auto",
-                        help="FNFilter's weights: 'auto' (the 'sift' weights on SIFT's matches), 'any', 'sift' or a "
-                             "checkpoint")
+    add_pretrained_argument(parser)
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=positive_int, default=None, help="downscale images to this larger side")
     parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per FNFilter pass")

@@ -11,7 +11,7 @@ import torch
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from conftest import PAR, TEMPLE, temple_image  # noqa: E402
+from conftest import PAR, TEMPLE, temple_folder, temple_image  # noqa: E402
 from kornia_fn import FNFilter  # noqa: E402
 from kornia_fn.geometry import ground_truth_motion  # noqa: E402
 from kornia_fn.io import read_image, read_middlebury_par  # noqa: E402
@@ -26,11 +26,7 @@ VIEWS = (3, 4, 5)  # 23, 23 and 46 degrees apart
 
 @pytest.fixture
 def three_views(tmp_path: Path) -> Path:
-    folder = tmp_path / "images"
-    folder.mkdir()
-    for index in VIEWS:
-        shutil.copy(TEMPLE / temple_image(index), folder / temple_image(index))
-    return folder
+    return temple_folder(tmp_path / "images", [temple_image(index) for index in VIEWS], copy=True)
 
 
 def test_fnfilter_inliers_map_back_to_keypoints_on_the_true_epipolar_geometry(one_torch_thread) -> None:

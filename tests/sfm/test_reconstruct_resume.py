@@ -10,7 +10,7 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from conftest import PAR, TEMPLE, temple_image  # noqa: E402
+from conftest import PAR, TEMPLE, temple_folder, temple_image  # noqa: E402
 from kornia_fn.sfm import mapping, pairs  # noqa: E402
 from kornia_fn.tools import reconstruct  # noqa: E402
 
@@ -41,11 +41,7 @@ def _geometries(out: Path) -> dict:
 
 @pytest.fixture
 def views(tmp_path: Path) -> Path:
-    folder = tmp_path / "images"
-    folder.mkdir()
-    for index in VIEWS:
-        shutil.copy(TEMPLE / temple_image(index), folder / temple_image(index))
-    return folder
+    return temple_folder(tmp_path / "images", [temple_image(index) for index in VIEWS], copy=True)
 
 
 def _refuse(*_args, **_kwargs):

@@ -18,7 +18,7 @@ import torch
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from conftest import PAR, TEMPLE, temple_image  # noqa: E402
+from conftest import PAR, temple_folder, temple_image  # noqa: E402
 from kornia_fn import FNFilter  # noqa: E402
 from kornia_fn.collection import decode_indices, encode_indices, read_results, record_inlier_idxs  # noqa: E402
 from kornia_fn.errors import InputError  # noqa: E402
@@ -37,11 +37,7 @@ FULL = ["--max-size", "640", "--num-features", "1000", "--no-progress"]
 
 @pytest.fixture
 def images(tmp_path: Path) -> Path:
-    folder = tmp_path / "images"
-    folder.mkdir()
-    for name in VIEWS:
-        (folder / name).symlink_to(TEMPLE / name)
-    return folder
+    return temple_folder(tmp_path / "images", VIEWS)
 
 
 @pytest.fixture(scope="module")

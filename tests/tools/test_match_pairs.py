@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import PAR, TEMPLE, temple_image
+from conftest import PAR, TEMPLE, temple_folder, temple_image
 
 from kornia_fn.tools.features import FeatureCache
 from kornia_fn import FNFilter
@@ -40,11 +40,7 @@ def checkpoint(tiny_checkpoints) -> Path:
 @pytest.fixture
 def images(tmp_path: Path) -> Path:
     """A folder of four temple views (links to the fixture) and nothing else."""
-    folder = tmp_path / "images"
-    folder.mkdir()
-    for name in VIEWS:
-        (folder / name).symlink_to(TEMPLE / name)
-    return folder
+    return temple_folder(tmp_path / "images", VIEWS)
 
 
 @pytest.fixture
