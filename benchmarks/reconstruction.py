@@ -64,9 +64,11 @@ def plot_centres(models: dict, truth: dict, path: Path, title: str) -> None:
     mean = true.mean(0)
     axes = torch.linalg.svd(true - mean, full_matrices=False)[2][:2]  # the top view: drop the smallest axis
     flat = lambda x: ((x - mean) @ axes.T).numpy()
-    figure, panels = plt.subplots(1, len(models), figsize=(4.2 * len(models), 4.2), squeeze=False)
+    t = flat(true)
+    span = t.max(0) - t.min(0)
+    height = 4.2 * min(1.0, float((span[1] + 0.2 * span.max()) / (span[0] + 0.2 * span.max())))  # no empty bands
+    figure, panels = plt.subplots(1, len(models), figsize=(4.2 * len(models), height + 1.0), squeeze=False)
     for panel, (label, model) in zip(panels[0], models.items()):
-        t = flat(true)
         panel.scatter(t[:, 0], t[:, 1], s=40, facecolors="none", edgecolors="k", label="true")
         estimated = {}
         if model is not None:
@@ -84,12 +86,16 @@ def plot_centres(models: dict, truth: dict, path: Path, title: str) -> None:
         if missing:
             panel.scatter(t[missing, 0], t[missing, 1], marker="x", s=60, c="tab:red", label="unregistered")
         panel.set_title(f"{label}: {len(registered)} of {len(names)}")
+        panel.margins(0.1)  # no marker on the frame
         panel.set_aspect("equal")
         panel.set_xticks([])
         panel.set_yticks([])
-    panels[0][0].legend(loc="best", fontsize=8)
+    handles = {}
+    for panel in panels[0]:  # one legend for all panels, below them: it hides no camera
+        handles.update(zip(*reversed(panel.get_legend_handles_labels())))
+    figure.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles), fontsize=8)
     figure.suptitle(title)
-    figure.tight_layout()
+    figure.tight_layout(rect=(0, 0.06, 1, 1))
     figure.savefig(path, dpi=90)
     plt.close(figure)
 
