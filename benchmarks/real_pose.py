@@ -12,7 +12,9 @@ dump` writes them), or of the synthetic validation split (seed 1000, generated o
 ``pretrained=True`` (both shipped networks; this dict carries ``ratio`` and ``mutual``, so the ``sift`` weights
 run), ``"any"`` and ``"sift"``. Rows: each filter's own pose; PoseLib (1 px) on the same forward's network inliers;
 with ``--guided``, ``any`` and ``sift`` with ``robust="guided"``; PoseLib on all matches; OpenCV MAGSAC++ at its
-defaults (1 px, confidence 0.999, 1,000 iterations) and at the strong setting (1 px, 0.99999, 10,000). Prints the
+defaults (1 px, confidence 0.999, 1,000 iterations) and at the strong setting (1 px, 0.99999, 10,000); beside them
+the paper's protocol (1e-3 normalized, 0.999, 1,000): RANSAC on the default filter's inliers, RANSAC and MAGSAC++ on
+all matches. Prints the
 weights and robust step each filter ran, the pose error per pair (degrees), mAP / AUC at 5, 10, 20 degrees and the
 failed pairs per method (kornia_fn.metrics), one torch and OpenCV thread.
 """
@@ -85,6 +87,12 @@ def methods(filters: dict[str, FNFilter], baselines: bool = True) -> dict[str, C
     rows["PoseLib all"] = lambda pair, out: _pose(baseline(pair, "poselib"))
     rows["MAGSAC++ all, OpenCV defaults"] = lambda pair, out: _pose(baseline(pair, "magsac", OPENCV_DEFAULTS))
     rows["MAGSAC++ all, strong"] = lambda pair, out: _pose(baseline(pair, "magsac"))
+    # the paper's protocol (1e-3 normalized, 1,000 iterations, 0.999), beside the strong rows: OANet's RANSAC on the
+    # default filter's inliers, and RANSAC / MAGSAC++ on all matches
+    rows["default inliers + RANSAC, paper protocol"] = lambda pair, out: _pose(
+        baseline(pair, "ransac", "paper", mask=out["default"]["network_inliers"]))
+    rows["RANSAC all, paper protocol"] = lambda pair, out: _pose(baseline(pair, "ransac", "paper"))
+    rows["MAGSAC++ all, paper protocol"] = lambda pair, out: _pose(baseline(pair, "magsac", "paper"))
     return rows
 
 
