@@ -143,13 +143,15 @@ def main(argv=None) -> int:
             per_pair.append({"pair": [result.name0, result.name1], "verified": result.verified,
                              "overlap": (result.name0, result.name1) in overlap, "score": result.score,
                              "total_weight": total, **call})
+        cap = reconstruct._parser().parse_args([  # the run's cap: reconstruct's default unless --extra gives one
+            "--images", ".", "--exhaustive", "--out", ".", *args.extra]).max_iterations
         for label, group in (("overlapping", [p for p in per_pair if p["overlap"]]),
                              ("non-overlapping", [p for p in per_pair if not p["overlap"]])):
             if group:
                 print(f"  {label:16s} {len(group):3d} pairs: poselib {sum(p['seconds'] for p in group):6.1f} s, "
                       f"iterations median {statistics.median(p['iterations'] for p in group):.0f}, "
-                      f"max {max(p['iterations'] for p in group)}, at 100000: "
-                      f"{sum(p['iterations'] >= 100000 for p in group)}; total weight < 40: "
+                      f"max {max(p['iterations'] for p in group)}, at the cap ({cap}): "
+                      f"{sum(p['iterations'] >= cap for p in group)}; total weight < 40: "
                       f"{sum(p['total_weight'] < 40 for p in group)}, median {statistics.median(p['total_weight'] for p in group):.1f}")
     else:
         print(f"  ({len(CALLS)} LO-RANSAC calls for {len(results)} pairs: not matched per pair)")

@@ -8,17 +8,21 @@ Validation (where the rule is chosen):
   another one (SIFT is not mirror-invariant, so its matches are those of two different scenes).
 Test (report only, never tuned on): the temple's 120 pairs, related = overlapping ground-truth views.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py [--weights auto] [--rows ROWS.json]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py [--weights auto] [--max-iterations N|none] \
+        [--rows ROWS.json]
     .venv/bin/python benchmarks/verification.py --from-rows ROWS.json   # the report alone, from saved scores
 
-Prints, per score, the validation scores of correct and wrong pairs; for the default score, the correct and wrong
-validation pairs kept at each threshold (the default is the middle of the best ones); and the temple's precision /
-recall at the default rule (kornia_fn.sfm.verification.VerificationConfig()).
+FNFilter is ``kornia-fn reconstruct``'s: the ``auto`` weights, its PoseLib step capped at
+``kornia_fn.tools.common.SFM_MAX_ITERATIONS`` (``--max-iterations``). Prints, per score, the validation scores of
+correct and wrong pairs; for the default score, the correct and wrong validation pairs kept at each threshold (the
+default is the middle of the best ones); and the temple's precision / recall at the default rule
+(kornia_fn.sfm.verification.VerificationConfig()).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import statistics
@@ -37,6 +41,7 @@ from kornia_fn.metrics import pose_error
 from kornia_fn.sfm.evaluation import overlapping_pairs
 from kornia_fn.sfm.pairs import ImageEntry, filter_pairs
 from kornia_fn.sfm.verification import VERIFICATION_SCORES, VerificationConfig, decide
+from kornia_fn.tools.common import SFM_MAX_ITERATIONS, max_iterations_argument
 from kornia_fn.tools.features import image_features
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -115,6 +120,7 @@ def compute(args) -> dict:
     torch.set_num_threads(1)
     torch.manual_seed(0)
     fn = FNFilter(pretrained=True if args.weights == "auto" else args.weights)  # auto: the tools' default
+    fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=args.max_iterations)
     syn_pos, syn_neg = synthetic_scores(fn, args.synthetic)
     cameras = read_colmap_model(FOUNTAIN)
     images = load_scene(FOUNTAIN, cameras, args.max_size, mirror=True)
@@ -178,6 +184,10 @@ def main(argv=None) -> int:
     parser.add_argument("--weights", default="auto",
                         help="auto (the tools' default: the sift weights on SIFT's matches), any, sift or a checkpoint")
     parser.add_argument("--synthetic", type=int, default=100)
+    parser.add_argument("--max-iterations", type=max_iterations_argument,
+                        default=SFM_MAX_ITERATIONS,
+                        help="the cap of FNFilter's PoseLib step (default: kornia-fn reconstruct's, "
+                             f"{SFM_MAX_ITERATIONS}); 'none': PoseLib's own, 100,000")
     parser.add_argument("--max-size", type=int, default=1024)
     parser.add_argument("--rows", type=Path, help="write every pair's scores to this JSON file")
     parser.add_argument("--from-rows", type=Path, help="report the scores of an earlier --rows file, computing nothing")

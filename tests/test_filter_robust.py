@@ -113,6 +113,57 @@ def test_the_refinement_near_the_model_fits_noisy_keypoints_better_than_the_1px_
     assert after.median() < before.median(), (before, after)
 
 
+def _spy_on_poselib(monkeypatch) -> list[tuple[dict, dict]]:
+    """Every ``poselib.estimate_relative_pose`` call's options and returned info, in order."""
+    import poselib
+
+    calls, original = [], poselib.estimate_relative_pose
+
+    def estimate(kp0, kp1, camera0, camera1, options, *rest):
+        pose, info = original(kp0, kp1, camera0, camera1, options, *rest)
+        calls.append((dict(options), dict(info)))
+        return pose, info
+
+    monkeypatch.setattr(poselib, "estimate_relative_pose", estimate)
+    return calls
+
+
+def test_the_poselib_step_stops_at_its_iteration_cap(monkeypatch) -> None:
+    # unrelated views: uniform random matches fit no geometry, so PoseLib runs to whatever cap it is given
+    g = torch.Generator().manual_seed(0)
+    K = torch.tensor([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]).expand(2, 3, 3)
+    data = {"keypoints0": torch.rand(2, 400, 2, generator=g) * 600, "keypoints1": torch.rand(2, 400, 2, generator=g) * 600,
+            "K0": K, "K1": K}
+    fn = FNFilter(robust="poselib", logit_threshold=1e9, **TINY).eval()  # every match offered
+    calls = _spy_on_poselib(monkeypatch)
+    with torch.inference_mode():
+        fn(data)
+    assert len(calls) == 2 and all("max_iterations" not in options for options, _ in calls)
+    uncapped = [info["iterations"] for _, info in calls]
+    assert min(uncapped) > 5000, uncapped  # PoseLib's own cap is 100,000
+    calls.clear()
+    fn.robust = GuidedRansacConfig(poselib_max_iterations=300)
+    with torch.inference_mode():
+        fn(data)
+    assert [options["max_iterations"] for options, _ in calls] == [300, 300]
+    assert all(info["iterations"] <= 300 for _, info in calls)
+
+
+def test_a_capped_poselib_step_still_finds_a_clear_geometry() -> None:
+    g = _noisy_pairs(batch=2, n=600, outliers=0.5)
+    fn = FNFilter(pretrained="any")
+    fn.robust = GuidedRansacConfig(poselib_max_iterations=1000)
+    with torch.inference_mode():
+        out = fn(_data(g))
+    assert out["valid"].all() and (out["inliers"].sum(1) > 200).all()
+    assert pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double()).max() < 1.0
+
+
+def test_the_iteration_cap_must_be_positive() -> None:
+    with pytest.raises(InputError, match="poselib_max_iterations must be >= 1, got 0"):
+        GuidedRansacConfig(poselib_max_iterations=0)
+
+
 def test_poselib_offers_every_match_when_the_network_keeps_too_few() -> None:
     g = _noisy_pairs(batch=1, n=300, outliers=0.1)
     fn = FNFilter(robust="poselib", logit_threshold=1e9, **TINY).eval()  # no network inlier at all

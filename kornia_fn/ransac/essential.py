@@ -263,6 +263,10 @@ class GuidedRansacConfig(SamplingConfig):
         inlier_refinement_factor: ... and within at most this many thresholds (at least one); chosen on the
             synthetic validation split among 1, 2 and 3.
         step_tolerance: a pair's refinement stops once its step is below this (radians, or unit-translation length).
+        poselib_max_iterations: the iteration cap of FNFilter's PoseLib step (PoseLib's ``max_iterations``; ``None``:
+            PoseLib's own, 100,000). The guided step draws ``num_hypotheses`` and ignores it. Pairs whose matches
+            fit no geometry (unrelated views) run to the cap, so structure from motion sets COLMAP's 10,000
+            (``kornia-fn reconstruct --max-iterations``).
         seed: seed of the sampling.
 
     Example:
@@ -281,10 +285,13 @@ class GuidedRansacConfig(SamplingConfig):
     noise_scales: float = 3.0
     inlier_refinement_factor: float = 3.0
     step_tolerance: float = STEP_TOLERANCE
+    poselib_max_iterations: Optional[int] = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
         owner = type(self).__name__
+        if self.poselib_max_iterations is not None:
+            _check_counts(owner, poselib_max_iterations=(self.poselib_max_iterations, 1))
         if self.solver not in SOLVERS:
             raise InputError(f"{owner}: solver must be one of {sorted(SOLVERS)}, got {self.solver!r}")
         _check_counts(owner, num_hypotheses=(self.num_hypotheses, 1),

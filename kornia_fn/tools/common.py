@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import sys
@@ -256,9 +257,38 @@ def add_pretrained_argument(parser: Any) -> None:
                              "(coordinates only) or 'sift'; a kornia_fn checkpoint path; or 'false' (random weights)")
 
 
-def load_filter(pretrained: str):
-    """FNFilter for ``--pretrained``, and the label of its weights: ``auto`` (or ``true``), a shipped name's file, a
+#: ``kornia-fn reconstruct``'s iteration cap of FNFilter's PoseLib step: COLMAP's own two-view verification's
+#: (``max_num_trials``). Unrelated views run to the cap; on the fountain (validation) 10,000 kept the verified pairs of
+#: PoseLib's own 100,000 but one, at a fifth of the time (docs/sfm.md).
+SFM_MAX_ITERATIONS = 10_000
+
+
+def max_iterations_argument(text: str) -> Optional[int]:
+    """``--max-iterations``: a count >= 1, or ``none`` for PoseLib's own cap."""
+    from kornia_fn.tools import positive_int
+
+    return None if text.strip().lower() == "none" else positive_int(text)
+
+
+def add_max_iterations_argument(parser: Any, default: Optional[int]) -> None:
+    """The ``--max-iterations`` flag: the cap of FNFilter's PoseLib step (read by :func:`load_filter`)."""
+    told = "PoseLib's own" if default is None else f"{default:,}, COLMAP's verification's"
+    parser.add_argument("--max-iterations", type=max_iterations_argument, default=default, metavar="N",
+                        help=f"iteration cap of FNFilter's PoseLib step, or 'none': PoseLib's own, 100,000 "
+                             f"(default: {told}); pairs whose matches fit no geometry run to it")
+
+
+def load_filter(pretrained: str, max_iterations: Optional[int] = None):
+    """FNFilter for ``--pretrained`` with its PoseLib step capped at ``max_iterations`` (``--max-iterations``;
+    ``None``: PoseLib's own cap), and the label of its weights: ``auto`` (or ``true``), a shipped name's file, a
     checkpoint path, or ``random`` (``false``)."""
+    fn, label = _load_filter(pretrained)
+    if fn.robust is not None:
+        fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations)
+    return fn, label
+
+
+def _load_filter(pretrained: str):
     from kornia_fn import FNFilter
     from kornia_fn.pretrained import PRETRAINED_WEIGHTS
 

@@ -44,6 +44,7 @@ from kornia_fn.tools import (
 from kornia_fn.tools.common import (
     DEFAULT_MAX_SIZE,
     MatchError,
+    add_max_iterations_argument,
     add_pretrained_argument,
     calibration_cameras,
     camera_motion,
@@ -152,6 +153,7 @@ def _parser() -> argparse.ArgumentParser:
                              "images only) a JSON file {\"K0\": 3x3, \"K1\": 3x3[, \"R\": 3x3, \"t\": 3]}")
     parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
     add_pretrained_argument(parser)
+    add_max_iterations_argument(parser, None)
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
                         help="downscale images so that the larger side is at most this (intrinsics follow; default "
@@ -266,7 +268,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     image0, sx0, sy0 = load_image(args.image0, args.max_size)
     image1, sx1, sy1 = load_image(args.image1, args.max_size)
     size0, size1 = full_size(image0, sx0, sy0), full_size(image1, sx1, sy1)
-    fn, weights = load_filter(args.pretrained)
+    fn, weights = load_filter(args.pretrained, args.max_iterations)
     fn = fn.to(device)
     gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     if args.calib is not None:

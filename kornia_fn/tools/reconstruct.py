@@ -5,7 +5,8 @@
    else approximate intrinsics (:func:`kornia_fn.matching.approximate_intrinsics`), refined by the mapper.
 2. SIFT per image (:mod:`kornia_fn.tools.features`' settings, ``--features``, ``--num-features``, ``--max-size``).
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
-   and the decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
+   its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap), and the
+   decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
    the database as two-view geometries (CALIBRATED: E, F, ``cam2_from_cam1``; the inlier matches).
    ``--verifier colmap``: the same features and matches, verified by COLMAP's own geometric verification
    (:func:`pycolmap.verify_matches`): the baseline with one flag.
@@ -15,7 +16,7 @@
    registered images, points, mean track length, mean reprojection error, seconds per stage.
 
 **Resume.** ``OUT/reconstruct.json`` holds the settings that decide the database (verifier, features, number of
-features, image size, calibration, weights, score, threshold) and ``OUT/features.pt`` every image's features. A
+features, image size, calibration, weights, score, threshold, PoseLib's iteration cap) and ``OUT/features.pt`` every image's features. A
 rerun with the same ``--out`` skips what is done: the features of the images it holds, the pairs whose matches are
 in the database (a pair's geometry is written before its matches, in one transaction, so a stopped or killed run
 resumes at its first unwritten pair), and the mapper when the model exists and nothing was added (another
@@ -61,7 +62,7 @@ class ReconstructError(SystemExit):
 def _parser() -> argparse.ArgumentParser:
     from kornia_fn.sfm.mapping import MAPPERS
     from kornia_fn.sfm.verification import DEFAULT_MIN_SCORE, DEFAULT_SCORE, VERIFICATION_SCORES
-    from kornia_fn.tools.common import add_pretrained_argument
+    from kornia_fn.tools.common import SFM_MAX_ITERATIONS, add_max_iterations_argument, add_pretrained_argument
     from kornia_fn.tools.features import add_feature_arguments
 
     parser = argparse.ArgumentParser(prog="kornia-fn reconstruct", description=__doc__, formatter_class=HelpFormatter)
@@ -77,6 +78,7 @@ def _parser() -> argparse.ArgumentParser:
                              "verification on the same matches")
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="COLMAP's mapper")
     add_pretrained_argument(parser)
+    add_max_iterations_argument(parser, SFM_MAX_ITERATIONS)
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=positive_int, default=None, help="downscale images to this larger side")
     parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per FNFilter pass")
@@ -206,7 +208,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
     return {"verifier": args.verifier, "features": args.features, "num_features": args.num_features,
             "max_size": args.max_size, "calibration_sha256": _sha256(args.calib) if args.calib is not None else None,
             "weights_sha256": weights_sha256(weights) if fn else None, "score": args.score if fn else None,
-            "min_score": args.min_score if fn else None}
+            "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None}
 
 
 def _write_state(out: Path, state: Mapping[str, Any]) -> None:
@@ -312,7 +314,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     cameras = read_calibration(args.calib, used) if args.calib is not None else None
     config = VerificationConfig(score=args.score, min_score=args.min_score)
     bar = not args.no_progress
-    fn, weights = load_filter(args.pretrained) if args.verifier == "fn" else (None, None)
+    fn, weights = load_filter(args.pretrained, args.max_iterations) if args.verifier == "fn" else (None, None)
     args.out.mkdir(parents=True, exist_ok=True)
     state = _open_state(args, settings_of(args, weights))
     _write_state(args.out, state)

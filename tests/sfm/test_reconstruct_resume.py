@@ -105,12 +105,25 @@ def test_a_killed_run_resumes_at_its_first_unwritten_pair(views: Path, tmp_path:
     assert grown["reused"] == {"images": 3, "pairs": 3, "model": False} and grown["pairs"] == 6
 
 
-def test_other_settings_are_refused_and_overwrite_starts_afresh(views: Path, tmp_path: Path,
+def test_other_settings_are_refused_and_overwrite_starts_afresh(views: Path, tmp_path: Path, monkeypatch,
                                                                 one_torch_thread) -> None:
     out = tmp_path / "out"
+    caps, original = [], pairs.filter_pairs
+    monkeypatch.setattr(pairs, "filter_pairs", lambda fn, *a, **k: (caps.append(fn.robust.poselib_max_iterations),
+                                                                    original(fn, *a, **k))[1])
     reconstruct.run(reconstruct._parser().parse_args(_args(views, out)))
+    assert caps == [10_000]  # COLMAP's own verification's cap reaches FNFilter's PoseLib step
     with pytest.raises(SystemExit, match=r"other settings \(min_score: 40.0 stored, 60.0 now\).*--overwrite"):
         reconstruct.run(reconstruct._parser().parse_args(_args(views, out, "--min-score", "60")))
+    with pytest.raises(SystemExit, match=r"other settings \(max_iterations: 10000 stored, 500 now\)"):
+        reconstruct.run(reconstruct._parser().parse_args(_args(views, out, "--max-iterations", "500")))
+    state = json.loads((out / "reconstruct.json").read_text())
+    del state["settings"]["max_iterations"]  # a run of before the flag: PoseLib's own cap
+    (out / "reconstruct.json").write_text(json.dumps(state))
+    with pytest.raises(SystemExit, match=r"max_iterations: None stored, 10000 now"):
+        reconstruct.run(reconstruct._parser().parse_args(_args(views, out)))
+    resumed = reconstruct.run(reconstruct._parser().parse_args(_args(views, out, "--max-iterations", "none")))
+    assert resumed["reused"] == {"images": 3, "pairs": 3, "model": True}
     with pytest.raises(SystemExit, match="verifier: 'fn' stored, 'colmap' now"):
         reconstruct.run(reconstruct._parser().parse_args(_args(views, out, "--verifier", "colmap")))
     (out / "reconstruct.json").write_text("{not json")
