@@ -58,7 +58,7 @@ import statistics
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Container, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple, Optional
 
@@ -438,6 +438,35 @@ class _Prepared(NamedTuple):
     calibrated: bool  # both images' intrinsics known (the calibration or EXIF), not guessed
 
 
+class _ImageCameras:
+    """The intrinsics of each image file of a run and where they come from: the calibration, else as the two-image
+    command does, EXIF, else approximate (:func:`kornia_fn.tools.common.uncalibrated_intrinsics`; the first guess
+    warns, once a run).
+
+    Args:
+        args: the options of ``kornia-fn match`` (``--calib``, ``--images``).
+        cameras: the calibration's cameras, or ``None``.
+    """
+
+    def __init__(self, args: argparse.Namespace, cameras: Optional[Mapping[str, CameraPose]]) -> None:
+        self.args, self.cameras = args, cameras
+        self.uncalibrated: dict[str, tuple[torch.Tensor, str]] = {}  # by image: EXIF, else approximate intrinsics
+        self.warned = False
+
+    def __call__(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
+        """``K`` of the image file ``name`` (its features give its size) and its source: the ``--calib`` path,
+        ``"exif"`` or ``"approximate"``."""
+        if self.cameras is not None:
+            return self.cameras[name].K, str(self.args.calib)
+        if name not in self.uncalibrated:
+            K, source = self.uncalibrated[name] = uncalibrated_intrinsics(self.args.images / name, image.size)
+            if source == "approximate" and not self.warned:
+                self.warned = True
+                warn_approximate("--calib", [name], K, " (and for any other image without one: see the records' "
+                                 "\"intrinsics\")")
+        return self.uncalibrated[name]
+
+
 class _Job:
     """The loop over the pending pairs: features once per image, batches through FNFilter, one record per pair."""
 
@@ -447,10 +476,10 @@ class _Job:
                  failed: list, outputs: Optional[_Outputs] = None) -> None:
         self.args, self.fn, self.device, self.amp = args, fn, device, amp
         self.outputs = outputs if outputs is not None and outputs.names else None  # --database / --hloc
-        self.cameras, self.truth, self.results, self.pictures, self.failed = cameras, truth, results, pictures, failed
+        self.truth, self.results, self.pictures, self.failed = truth, results, pictures, failed
         self.replace_pictures = args.overwrite or not results.created
-        self.uncalibrated: dict[str, tuple[torch.Tensor, str]] = {}  # by image: EXIF, else approximate intrinsics
-        self.warned = False  # of approximate intrinsics, once a run
+        self.recorded: Container[Pair] = results.done  # recorded already: computed for an output only, if pending
+        self.camera = _ImageCameras(args, cameras)
 
     def run(self, pending: Sequence[Pair]) -> None:
         uses = Counter(name for pair in pending for name in pair)
@@ -466,23 +495,10 @@ class _Job:
         if batch:
             self._batch(batch)
 
-    def _camera(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
-        """``K`` of an image file and where it comes from: the calibration, else as the two-image command does,
-        EXIF, else approximate (:func:`kornia_fn.tools.common.uncalibrated_intrinsics`)."""
-        if self.cameras is not None:
-            return self.cameras[name].K, str(self.args.calib)
-        if name not in self.uncalibrated:
-            K, source = self.uncalibrated[name] = uncalibrated_intrinsics(self.args.images / name, image.size)
-            if source == "approximate" and not self.warned:
-                self.warned = True
-                warn_approximate("--calib", [name], K, " (and for any other image without one: see the records' "
-                                 "\"intrinsics\")")
-        return self.uncalibrated[name]
-
     def _intrinsics(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
-        """``K`` of an image at the resolution matched and where it comes from (:meth:`_camera`); the image goes
-        into the ``--database`` / ``--hloc`` outputs on the way."""
-        K, source = self._camera(name, image)
+        """``K`` of an image at the resolution matched and where it comes from (:class:`_ImageCameras`); the image
+        goes into the ``--database`` / ``--hloc`` outputs on the way."""
+        K, source = self.camera(name, image)
         if self.outputs is not None:
             self.outputs.add_image(name, image, K, source)
         return scale_intrinsics(K, *image.scale), source
@@ -546,7 +562,7 @@ class _Job:
             result = PairResult(name0, name1, idxs, inliers, bool(pair["valid"]), verified, score, {}, pair["E"],
                                 pair["F"], pair["R"], pair["t"])
             self.outputs.add_pair(result, out["weights"][rows], item.calibrated)
-        if item.pair in self.results.done:  # computed for an output that lacked it; recorded already
+        if item.pair in self.recorded:  # computed for an output that lacked it; recorded already
             return
         timings = {"features_s": item.features_s, "matching_s": item.matching_s, "network_s": network_s,
                    "robust_s": robust_s}
