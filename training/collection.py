@@ -7,23 +7,29 @@ per local rank, or torchrun / SLURM start them). Every process runs the same che
 processes:
 
 1. process 0 opens the results file (:class:`kornia_fn.collection.ResultsFile`: its settings check, its lock against
-   a second run, its dropped half line), merges the part files a killed run left (:func:`merge_parts`) and
-   broadcasts the pending pairs; an error there (other settings, a locked file, existing pictures) is raised on
-   every process;
+   a second run, its dropped half line), merges the part files a killed run left (:func:`merge_parts`), opens
+   ``--database`` / ``--hloc`` (``match_collection._Outputs``, as one process does) and broadcasts the pending
+   pairs (those the results file lacks, or an output and the spool of step 4); an error there (other settings, a
+   locked file, existing pictures) is raised on every process;
 2. each image of a pending pair gets its features once: process ``r`` of ``W`` computes images ``r::W`` (sorted
    names) into the feature folder beside the results (:class:`DiskFeatureCache`, each file written atomically),
-   then a barrier, and every process reads the features of its pairs from there;
+   then a barrier, and every process reads the features of its pairs from there; with outputs, process 0 then
+   adds the images to them in the one-process order (:func:`add_images`; an image an output holds with other
+   keypoints is refused on every process);
 3. the pending pairs are cut into the batches of one process (``--batch-size``) and batch ``k`` goes to process
    ``k % W`` (:class:`kornia_fn_training.data.ShardedBatchSampler`): no pair twice, none lost; a process without a
    batch of its own (fewer batches than processes) runs none;
 4. each process appends its records to its part file ``RESULTS.parts/rank-R.jsonl`` (a ``ResultsFile`` of the same
    settings, fsynced per record), exactly as the one-process loop does (:mod:`kornia_fn.tools.match_collection`);
-5. at the end the failures are gathered, process 0 merges the part files into the results file and removes the
-   parts folder, and prints the summary.
+   with outputs, each pair's verdict goes first into the spool ``RESULTS.parts/outputs/`` (:class:`OutputSpool`,
+   one file per pair: the exact raw matches, inliers, weights and geometry the one-process loop writes);
+5. at the end the failures are gathered and process 0 merges the part files into the results file; after the
+   pair stage it writes the spooled pairs the outputs lack into them (in the run's pair order), removes the parts
+   folder, and prints the summary.
 
 A ``kill -9`` of any process ends the job (Lightning's launcher kills the others); the records already in the part
-files survive, and a rerun of the same command (any number of processes) merges them and does only the missing
-pairs.
+files and the spooled pairs survive, and a rerun of the same command (any number of processes; ``--append`` once
+the outputs exist, as for one process) merges them, writes the spooled pairs and does only the missing pairs.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ import json
 import shutil
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Optional
 
@@ -45,12 +51,13 @@ from torch.utils.data import DataLoader
 from kornia_fn.atomic import atomic_output
 from kornia_fn.collection import ResultsFile
 from kornia_fn.errors import InputError
+from kornia_fn.sfm.pairs import PairResult
 from kornia_fn.tools import match_collection
 from kornia_fn.tools.common import MatchError
 from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader
 from kornia_fn_training.data import ShardedBatchSampler
 
-__all__ = ["CollectionModule", "DiskFeatureCache", "match_distributed", "merge_parts", "parts_folder"]
+__all__ = ["CollectionModule", "DiskFeatureCache", "OutputSpool", "match_distributed", "merge_parts", "parts_folder"]
 
 Pair = tuple[str, str]
 
@@ -143,6 +150,108 @@ def merge_parts(results: ResultsFile, folder: Path) -> int:
     return added
 
 
+class OutputSpool:
+    """What the ranks of a run with ``--database`` / ``--hloc`` hand to process 0: one file per computed pair in
+    ``folder``, written atomically, that process 0 writes into the outputs at the end (:meth:`write_into`).
+
+    The ranks' :class:`~kornia_fn.tools.match_collection._Job` calls it where the one-process loop calls its
+    ``_Outputs``: :meth:`add_pair` keeps exactly what ``_Outputs.add_pair`` is given (the pair's raw matches,
+    FNFilter's inliers, weights and geometry, the decision), before the record is written. The images are not
+    spooled: process 0 adds them before the pair stage (:meth:`CollectionModule.setup`), from the feature folder.
+
+    Args:
+        folder: the spool folder (made on the first pair).
+        names: the outputs' names (``--database`` and ``--hloc`` paths), for the messages.
+
+    Example:
+        >>> import tempfile
+        >>> spool = OutputSpool(Path(tempfile.mkdtemp()), ["db.db"])
+        >>> result = PairResult("a.jpg", "b.jpg", torch.tensor([[0, 1], [2, 3]]), torch.tensor([True, False]), True,
+        ...                     True, 40.0, {}, torch.eye(3), torch.eye(3), torch.eye(3), torch.zeros(3, 1))
+        >>> spool.add_pair(result, torch.tensor([0.75, 0.25]), calibrated=True)
+        >>> spool.has_pair(("a.jpg", "b.jpg")), spool.has_pair(("b.jpg", "a.jpg"))
+        (True, False)
+        >>> again, weights, calibrated = spool.read(("a.jpg", "b.jpg"))
+        >>> again.idxs.tolist(), again.score, weights.tolist(), calibrated
+        ([[0, 1], [2, 3]], 40.0, [0.75, 0.25], True)
+    """
+
+    def __init__(self, folder: Path, names: Sequence[str]) -> None:
+        self.folder = Path(folder)
+        self.names = list(names)
+
+    def path(self, pair: Pair) -> Path:
+        """The file of ``pair`` (in its order)."""
+        return self.folder / f"{hashlib.sha256(json.dumps(list(pair)).encode('utf-8')).hexdigest()[:40]}.pt"
+
+    def has_pair(self, pair: Pair) -> bool:
+        """Whether a rank has spooled ``pair``."""
+        return self.path(pair).is_file()
+
+    def add_image(self, name: str, image: ImageFeatures, K: torch.Tensor, source: str) -> None:
+        """Nothing: process 0 writes the images of the pending pairs before the pair stage (see the class)."""
+
+    def add_pair(self, result: PairResult, weights: torch.Tensor, calibrated: bool) -> None:
+        """One pair's verdict (what ``_Outputs.add_pair`` takes) into its file."""
+        saved = {"names": [result.name0, result.name1], "idxs": result.idxs.cpu().to(torch.int32),
+                 "inliers": result.inliers.cpu(), "valid": bool(result.valid), "verified": bool(result.verified),
+                 "score": float(result.score), "weights": weights.cpu(), "calibrated": bool(calibrated),
+                 **{key: getattr(result, key).cpu() for key in ("E", "F", "R", "t")}}
+        with atomic_output(self.path((result.name0, result.name1)), overwrite=True) as temporary:
+            torch.save(saved, temporary)
+
+    def read(self, pair: Pair) -> tuple[PairResult, torch.Tensor, bool]:
+        """The spooled ``pair``: its :class:`~kornia_fn.sfm.pairs.PairResult`, FNFilter's weights and whether
+        both images' intrinsics are known, as :meth:`add_pair` was given them."""
+        saved = torch.load(self.path(pair), weights_only=True)
+        result = PairResult(*saved["names"], saved["idxs"].long(), saved["inliers"], saved["valid"],
+                            saved["verified"], saved["score"], {}, saved["E"], saved["F"], saved["R"], saved["t"])
+        return result, saved["weights"], saved["calibrated"]
+
+    def write_into(self, outputs: Any, pairs: Sequence[Pair], features: FeatureCache,
+                   camera: match_collection._ImageCameras) -> int:
+        """The spooled ``pairs`` that ``outputs`` (a ``match_collection._Outputs``) lacks, written into it in the
+        order of ``pairs``, each image added (or checked) before its first pair; returns how many were written.
+
+        Raises:
+            InputError: an output holds an image of other keypoints or camera (``_Outputs.add_image``).
+            MatchError: an image's features are neither in the feature folder nor computable from its file.
+        """
+        written = 0
+        for pair in pairs:
+            if not self.has_pair(pair) or outputs.has_pair(pair):
+                continue
+            for name in pair:
+                if name not in outputs.images:  # a pair spooled by a killed run: its images are in the feature folder
+                    try:
+                        image, _ = features.get(name)
+                    except FileNotFoundError as error:
+                        raise MatchError(f"the spooled pair '{pair[0]} {pair[1]}': {error}") from None
+                    outputs.add_image(name, image, *camera(name, image))
+            outputs.add_pair(*self.read(pair))
+            written += 1
+        return written
+
+
+def add_images(outputs: Any, pairs: Sequence[Pair], features: FeatureCache,
+               camera: match_collection._ImageCameras) -> None:
+    """The images of ``pairs`` into ``outputs`` (a ``match_collection._Outputs``: each output that holds one checks
+    it), in the order the one-process loop adds them: pair by pair, both images of a pair whose features load.
+
+    Raises:
+        InputError: an output holds an image of other keypoints or camera (``_Outputs.add_image``).
+    """
+    for pair in pairs:
+        if all(name in outputs.images for name in pair):
+            continue
+        try:
+            images = [features.get(name)[0] for name in pair]
+        except (MatchError, FileNotFoundError):  # an unreadable image: the pair fails in the pair stage
+            continue
+        for name, image in zip(pair, images):
+            outputs.add_image(name, image, *camera(name, image))
+
+
 def _gather(obj: Any) -> list[Any]:
     """``obj`` of every process (one list entry each)."""
     if torch.distributed.is_available() and torch.distributed.is_initialized():
@@ -172,11 +281,17 @@ class CollectionModule(L.LightningModule):
         self.settings, self.info, self.cameras, self.truth = settings, info, cameras, truth
         self.parts = parts_folder(args.results)
         self.results: Optional[ResultsFile] = None  # process 0's, open (and locked) for the whole run
+        outputs = [str(path) for path in (args.database, args.hloc) if path is not None]
+        self.spool = OutputSpool(self.parts / "outputs", outputs) if outputs else None  # --database / --hloc
+        self.outputs: Optional[match_collection._Outputs] = None  # process 0's, written from the spool at the end
+        self.camera = match_collection._ImageCameras(args, cameras)
+        self.pending: list[Pair] = []
         self.failed: list[tuple[Pair, str]] = []
         self.all_failed: list[tuple[Pair, str]] = []
 
     def _open_results(self) -> dict[str, Any]:
-        """Process 0: the results file opened, left-over parts merged, the pending pairs and their pictures."""
+        """Process 0: the results file opened, left-over parts merged, the outputs opened; the pending pairs (those
+        the results file lacks, or an output and the spool) and their pictures."""
         args = self.args
         self.results = ResultsFile(args.results, self.settings, overwrite=args.overwrite, info=self.info)
         if self.results.dropped is not None:
@@ -189,49 +304,70 @@ class CollectionModule(L.LightningModule):
             if merged:
                 print(f"kornia-fn match: merged {merged} record(s) of a killed run's part files "
                       f"({self.parts}) into {args.results}", file=sys.stderr)
+        done = self.results.done
         pending = self.results.pending(self.pairs)
+        if self.spool is not None:
+            self.outputs = match_collection._Outputs(args)
+            pending = [pair for pair in self.pairs if pair not in done
+                       or not (self.outputs.has_pair(pair) or self.spool.has_pair(pair))]
         skipped = len(self.pairs) - len(pending)
         if skipped:
-            print(f"kornia-fn match: {args.results} holds {skipped} of the {len(self.pairs)} pairs already: skipping "
-                  f"them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
-        pictures = match_collection._picture_paths(args, pending, self.results.created)
+            holders = " and ".join([str(args.results), *(self.spool.names if self.spool is not None else [])])
+            print(f"kornia-fn match: {holders} {'hold' if self.spool is not None else 'holds'} {skipped} of the "
+                  f"{len(self.pairs)} pairs already: skipping them, {len(pending)} to go (--overwrite starts afresh)",
+                  file=sys.stderr)
+        recorded = [pair for pair in pending if pair in done]  # pending for an output only
+        pictures = match_collection._picture_paths(args, [pair for pair in pending if pair not in done],
+                                                   self.results.created)
         if pending:
             self.parts.mkdir(parents=True, exist_ok=True)
-        else:  # all done: Lightning runs no predict loop (nor its end hooks) over empty loaders
-            shutil.rmtree(self.parts, ignore_errors=True)
         replace_pictures = args.overwrite or not self.results.created
-        return {"pending": pending, "pictures": pictures, "replace_pictures": replace_pictures}
+        return {"pending": pending, "recorded": recorded, "pictures": pictures, "replace_pictures": replace_pictures}
 
-    def setup(self, stage: str) -> None:
+    def _from_process_zero(self, work: Callable[[], Any]) -> Any:
+        """``work()`` on process 0, its value on every process; an input error there is raised on every process,
+        so that none waits for the others."""
         state: Any = None
         if self.trainer.global_rank == 0:
             try:
-                state = self._open_results()
-            except (InputError, MatchError) as error:  # raised on every process, so that none waits for the others
+                state = work()
+            except (InputError, MatchError) as error:
                 state = MatchError(str(error).removeprefix("kornia-fn match: "))
         state = self.trainer.strategy.broadcast(state, src=0)
         if isinstance(state, MatchError):
-            if self.results is not None:
-                self.results.close()
+            self.close()
             raise state
-        self.pending: list[Pair] = state["pending"]
+        return state
+
+    def _feature_cache(self, device: torch.device) -> DiskFeatureCache:
+        """The features of this run's feature settings (their folder in the parts folder), kept on ``device``."""
+        args = self.args
+        folder = self.parts / ("features-" + hashlib.sha256(json.dumps(
+            [args.features, args.num_features, args.max_size]).encode()).hexdigest()[:16])
+        return DiskFeatureCache(folder, match_collection._loader(args.images, args.max_size), args.features,
+                                args.num_features, device)
+
+    def setup(self, stage: str) -> None:
+        state = self._from_process_zero(self._open_results)
+        self.pending = state["pending"]
         if not self.pending:
             return
         args, rank, world = self.args, self.trainer.global_rank, self.trainer.world_size
-        features = self.parts / ("features-" + hashlib.sha256(json.dumps(
-            [args.features, args.num_features, args.max_size]).encode()).hexdigest()[:16])
-        cache = DiskFeatureCache(features, match_collection._loader(args.images, args.max_size), args.features,
-                                 args.num_features, self.trainer.strategy.root_device)
+        cache = self._feature_cache(self.trainer.strategy.root_device)
         for name in sorted({name for pair in self.pending for name in pair})[rank::world]:
             try:
                 cache.get(name)
             except (MatchError, FileNotFoundError):  # its pairs fail in the pair stage, which names the reason
                 pass
         self.trainer.strategy.barrier("features")
+        if self.spool is not None:  # the images first, as the one-process loop adds them (and checks held ones)
+            self._from_process_zero(lambda: add_images(self.outputs, self.pending, cache, self.camera))
         self.part = ResultsFile(self.parts / f"rank-{rank}.jsonl", self.settings, overwrite=True, info=self.info)
         self.job = match_collection._Job(args, self.fn, self.trainer.strategy.root_device, self.amp, self.cameras,
-                                         self.truth, self.part, state["pictures"], self.failed)
+                                         self.truth, self.part, state["pictures"], self.failed, self.spool)
         self.job.replace_pictures = state["replace_pictures"]
+        self.job.recorded = set(state["recorded"])
+        self.job.camera = self.camera
         self.job.features = cache
 
     def predict_dataloader(self) -> DataLoader:
@@ -248,8 +384,25 @@ class CollectionModule(L.LightningModule):
         self.all_failed = [item for failed in _gather(self.failed) for item in failed]  # also a barrier
         if self.results is not None:
             merge_parts(self.results, self.parts)
-            shutil.rmtree(self.parts, ignore_errors=True)
         self.trainer.strategy.barrier("merged")
+
+    def finish(self) -> None:
+        """Process 0, after the pair stage (the other processes may have ended): the spooled pairs into
+        ``--database`` / ``--hloc`` (those of a killed run too), then the parts folder removed."""
+        if self.outputs is not None and self.spool is not None and self.spool.folder.is_dir():
+            written = self.spool.write_into(self.outputs, self.pairs, self._feature_cache(torch.device("cpu")),
+                                           self.camera)
+            if written:
+                print(f"kornia-fn match: wrote {written} pair(s) into {' and '.join(self.spool.names)}",
+                      file=sys.stderr)
+        shutil.rmtree(self.parts, ignore_errors=True)
+
+    def close(self) -> None:
+        """Process 0's results file and outputs closed (nothing to do elsewhere)."""
+        if self.results is not None:
+            self.results.close()
+        if self.outputs is not None:
+            self.outputs.close()
 
 
 def match_distributed(args: argparse.Namespace, fn: torch.nn.Module, amp: Optional[torch.dtype],
@@ -257,8 +410,9 @@ def match_distributed(args: argparse.Namespace, fn: torch.nn.Module, amp: Option
                       cameras: Optional[Mapping[str, Any]], truth: Optional[Mapping[Pair, tuple]],
                       began: float) -> int:
     """The collection's pair stage on ``--devices`` x ``--num-nodes`` processes (``--strategy``, ``--accelerator``:
-    Lightning's names and defaults); process 0 prints the summary and returns 0, or 1 if pairs failed; the other
-    processes return 0 (a non-zero exit of a process started by Lightning ends the whole job)."""
+    Lightning's names and defaults); process 0 then writes ``--database`` / ``--hloc``, prints the summary and
+    returns 0, or 1 if pairs failed; the other processes return 0 (a non-zero exit of a process started by
+    Lightning ends the whole job)."""
     trainer = L.Trainer(accelerator=args.accelerator or "auto", devices=args.devices or "auto",
                         num_nodes=args.num_nodes or 1, strategy=args.strategy or "auto", logger=False,
                         enable_checkpointing=False, enable_model_summary=False, use_distributed_sampler=False,
@@ -266,9 +420,10 @@ def match_distributed(args: argparse.Namespace, fn: torch.nn.Module, amp: Option
     module = CollectionModule(args, fn, amp, pairs, settings, info, cameras, truth)
     try:
         trainer.predict(module, return_predictions=False)
+        if trainer.global_rank == 0:
+            module.finish()
     finally:
-        if module.results is not None:
-            module.results.close()
+        module.close()
     if trainer.global_rank != 0:
         return 0
     results = module.results

@@ -47,6 +47,10 @@ An existing database or hloc file is refused unless ``--overwrite`` (replace it,
 or ``--append`` (add to it: the pairs it holds are skipped, the images it holds are checked against this run's
 keypoints and camera, and kept). A pair is computed when the results file or an output lacks it; it is recorded
 only where it is missing.
+
+With ``--devices`` / ``--num-nodes`` (:mod:`kornia_fn_training.collection`) the same rules hold and the outputs
+hold the same values; process 0 writes them: the images before the pair stage, the pairs at the end, from what the
+ranks spooled of each (``OutputSpool``).
 """
 
 from __future__ import annotations
@@ -248,10 +252,6 @@ def _run(args: argparse.Namespace) -> int:
     _picture_paths(args, pairs, creating)  # every output checked before the results file is written
     _check_outputs(args)
     if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
-        if args.database is not None or args.hloc is not None:
-            raise MatchError("--database / --hloc are written by one process: run without --devices / --num-nodes "
-                             "/ --strategy / --accelerator (or write them from one process afterwards with "
-                             "--append; the results file is resumed)")
         try:  # Lightning: only with these options
             from kornia_fn_training.collection import match_distributed
         except ImportError as error:
