@@ -11,6 +11,9 @@ Test (report only, never tuned on): the temple's 120 pairs, related = overlappin
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py [--weights auto] [--max-iterations N|none] \
         [--rows ROWS.json]
     .venv/bin/python benchmarks/verification.py --from-rows ROWS.json   # the report alone, from saved scores
+    for n in 250 500 1000 2000; do OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py \
+        --num-features $n --rows rows-$n.json; done
+    .venv/bin/python benchmarks/verification.py --scaling rows-*.json   # the threshold's law in the matches
 
 FNFilter is ``kornia-fn reconstruct``'s: the ``auto`` weights, its PoseLib step capped at
 ``kornia_fn.tools.common.SFM_MAX_ITERATIONS`` (``--max-iterations``). Prints, per score, the validation scores of
@@ -40,7 +43,7 @@ from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, sca
 from kornia_fn.metrics import pose_error
 from kornia_fn.sfm.evaluation import overlapping_pairs
 from kornia_fn.sfm.pairs import ImageEntry, filter_pairs
-from kornia_fn.sfm.verification import VERIFICATION_SCORES, VerificationConfig, decide
+from kornia_fn.sfm.verification import VERIFICATION_SCORES, VerificationConfig, decide, score_thresholds
 from kornia_fn.tools.common import SFM_MAX_ITERATIONS, max_iterations_argument
 from kornia_fn.tools.features import image_features
 
@@ -50,19 +53,20 @@ TEMPLE = DATA / "middlebury-temple-sparse-ring"
 ALL = VerificationConfig(min_score=0.0, min_inliers=0)
 
 
-def load_scene(folder: Path, cameras: dict, max_size: int, mirror: bool = False) -> dict[str, ImageEntry]:
+def load_scene(folder: Path, cameras: dict, max_size: int, mirror: bool = False,
+               num_features: int = 2000) -> dict[str, ImageEntry]:
     images = {}
     for name, camera in cameras.items():
         path = folder / name if (folder / name).is_file() else folder / "images" / name
         gray, sx, sy = read_image(path, max_size)
         K = scale_intrinsics(camera.K, sx, sy)
-        keypoints, descriptors = image_features(gray, "opencv-sift", 2000)
+        keypoints, descriptors = image_features(gray, "opencv-sift", num_features)
         images[name] = ImageEntry(keypoints, descriptors, K, gray.shape[:2])
         if mirror:
             flipped = np.ascontiguousarray(gray[:, ::-1])
             Kf = K.clone()
             Kf[0, 2] = gray.shape[1] - 1 - K[0, 2]
-            keypoints, descriptors = image_features(flipped, "opencv-sift", 2000)
+            keypoints, descriptors = image_features(flipped, "opencv-sift", num_features)
             images["mirror:" + name] = ImageEntry(keypoints, descriptors, Kf, gray.shape[:2])
     return images
 
@@ -80,8 +84,8 @@ def scene_scores(fn, images, cameras, pairs):
     return rows
 
 
-def synthetic_scores(fn, count: int) -> tuple[list, list]:
-    config = SyntheticConfig()
+def synthetic_scores(fn, count: int, num_matches: int = 2000) -> tuple[list, list]:
+    config = SyntheticConfig(num_correspondences=num_matches)
     pairs = [synthesize_pair(config, 5000, i) for i in range(count + 1)]
 
     def K(p, i):
@@ -121,9 +125,9 @@ def compute(args) -> dict:
     torch.manual_seed(0)
     fn = FNFilter(pretrained=True if args.weights == "auto" else args.weights)  # auto: the tools' default
     fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=args.max_iterations)
-    syn_pos, syn_neg = synthetic_scores(fn, args.synthetic)
+    syn_pos, syn_neg = synthetic_scores(fn, args.synthetic, args.num_features)
     cameras = read_colmap_model(FOUNTAIN)
-    images = load_scene(FOUNTAIN, cameras, args.max_size, mirror=True)
+    images = load_scene(FOUNTAIN, cameras, args.max_size, mirror=True, num_features=args.num_features)
     names = sorted(cameras)
     sizes = {name: images[name].size for name in names}
     scaled = {name: cameras[name]._replace(K=images[name].K.double()) for name in names}
@@ -133,7 +137,7 @@ def compute(args) -> dict:
     dump = {"synthetic_related": syn_pos, "synthetic_unrelated": syn_neg,
             "fountain": [dict(r, overlap=tuple(r["pair"]) in related) for r in rows]}
     cameras = read_middlebury_par(TEMPLE / "templeSR_par.txt")
-    images = load_scene(TEMPLE, cameras, args.max_size)
+    images = load_scene(TEMPLE, cameras, args.max_size, num_features=args.num_features)
     names = sorted(cameras)
     related = overlapping_pairs(cameras, {name: images[name].size for name in names})
     rows = scene_scores(fn, images, cameras, list(itertools.combinations(names, 2)))
@@ -142,7 +146,8 @@ def compute(args) -> dict:
 
 
 def kept(row, config) -> bool:
-    return bool(decide({k: torch.tensor([row[k]]) for k in VERIFICATION_SCORES}, torch.tensor([row["valid"]]),
+    return bool(decide({k: torch.tensor([row[k]]) for k in (*VERIFICATION_SCORES, "num_matches")},
+                       torch.tensor([row["valid"]]),
                        config)[0])
 
 
@@ -164,7 +169,7 @@ def report(dump: dict, config: VerificationConfig) -> None:
     bad = syn_neg + [r for r in real if r["error"] >= 10]
     print(f"\n{config.score} threshold: correct pairs kept (of {len(good)}), wrong pairs kept (of {len(bad)}), net")
     for threshold in (20, 25, 30, 35, 40, 45, 50, 55, 60):
-        rule = VerificationConfig(config.score, threshold, config.min_inliers)
+        rule = dataclasses.replace(config, min_score=threshold)
         g, b = sum(kept(r, rule) for r in good), sum(kept(r, rule) for r in bad)
         print(f"  {threshold:4g}  {g:4d}  {b:4d}  {g - b:4d}")
     temple = dump["temple"]
@@ -179,6 +184,43 @@ def report(dump: dict, config: VerificationConfig) -> None:
           f"verified pairs with pose error >= 5 deg: {sum(r['error'] >= 5 for r in chosen)}")
 
 
+#: The laws of the threshold in the number of matches N compared by --scaling (c: the threshold at 2000).
+LAWS = {"constant": lambda c, n: c,
+        "square root": lambda c, n: float(score_thresholds(torch.tensor([n]), VerificationConfig(min_score=c))[0]),
+        "linear": lambda c, n: c * n / 2000}
+
+
+def _validation_groups(dump: dict) -> tuple[list, list]:
+    """The correct (synthetic related, fountain < 5 deg) and wrong (synthetic unrelated, fountain >= 10 deg) pairs."""
+    real = [r for r in dump["fountain"] if not r["pair"][1].startswith("mirror:")]
+    return (dump["synthetic_related"] + [r for r in real if r["error"] < 5],
+            dump["synthetic_unrelated"] + [r for r in real if r["error"] >= 10])
+
+
+def _net(dump: dict, threshold) -> int:
+    """Correct pairs kept less wrong pairs kept, a pair kept when its inlier_weight reaches threshold(its matches)."""
+    good, bad = _validation_groups(dump)
+    keep = lambda r: r["valid"] and r["inliers"] >= 15 and r["inlier_weight"] >= threshold(r["num_matches"])
+    return sum(map(keep, good)) - sum(map(keep, bad))
+
+
+def scaling_report(dumps: dict[str, dict]) -> None:
+    """How the threshold should follow the matches per pair: rows of runs at several --num-features, pooled."""
+    grid = [x / 2 for x in range(10, 121)]
+    print("best constant threshold per run (validation):")
+    for name, dump in dumps.items():
+        nets = [(_net(dump, lambda n, t=t: t), t) for t in grid]
+        best = max(nets)[0]
+        chosen = [t for net, t in nets if net == best]
+        print(f"  {name}: net {best} at {chosen[0]:g}-{chosen[-1]:g}")
+    print("laws, pooled over the runs: the best c (threshold at 2000 matches), and c = 40:")
+    for law, rule in LAWS.items():
+        nets = [(sum(_net(d, lambda n, c=c: rule(c, n)) for d in dumps.values()), c) for c in grid]
+        best = max(nets)[0]
+        at40 = sum(_net(d, lambda n: rule(40.0, n)) for d in dumps.values())
+        print(f"  {law:12s} best net {best} at c = {[c for net, c in nets if net == best]}; c = 40: net {at40}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--weights", default="auto",
@@ -189,9 +231,17 @@ def main(argv=None) -> int:
                         help="the cap of FNFilter's PoseLib step (default: kornia-fn reconstruct's, "
                              f"{SFM_MAX_ITERATIONS}); 'none': PoseLib's own, 100,000")
     parser.add_argument("--max-size", type=int, default=1024)
+    parser.add_argument("--num-features", type=int, default=2000,
+                        help="SIFT keypoints per real image, and matches per synthetic pair")
     parser.add_argument("--rows", type=Path, help="write every pair's scores to this JSON file")
     parser.add_argument("--from-rows", type=Path, help="report the scores of an earlier --rows file, computing nothing")
+    parser.add_argument("--scaling", type=Path, nargs="+", metavar="ROWS.json",
+                        help="compare the threshold's laws in the matches per pair on --rows files of runs at "
+                             "several --num-features, computing nothing")
     args = parser.parse_args(argv)
+    if args.scaling:
+        scaling_report({str(path): json.loads(path.read_text()) for path in args.scaling})
+        return 0
     if args.from_rows:
         dump = json.loads(args.from_rows.read_text())
     else:

@@ -15,7 +15,10 @@ The scores (:data:`VERIFICATION_SCORES`), per pair:
 
 The default score and threshold (:data:`DEFAULT_SCORE`, :data:`DEFAULT_MIN_SCORE`) were chosen on validation data
 only (synthetic related and unrelated pairs, Strecha's fountain): ``benchmarks/verification.py`` prints the
-numbers and docs/sfm.md states them.
+numbers and docs/sfm.md states them. The threshold is for :data:`REFERENCE_MATCHES` matches per pair; a pair with
+fewer has a lower one, :math:`\text{min\_score} \sqrt{N / 2000}` (:func:`score_thresholds`): the sums and counts
+of true pairs shrink with their matches, and on validation data from 250 to 2000 matches per pair the square root
+kept the most correct less wrong pairs of the three laws tried (constant, square root, linear).
 """
 
 from __future__ import annotations
@@ -27,8 +30,8 @@ import torch
 
 from kornia_fn.errors import InputError, InputKeyError
 
-__all__ = ["DEFAULT_MIN_SCORE", "DEFAULT_SCORE", "VERIFICATION_SCORES", "VerificationConfig", "decide", "verification_scores",
-           "verify_pairs"]
+__all__ = ["DEFAULT_MIN_SCORE", "DEFAULT_SCORE", "REFERENCE_MATCHES", "VERIFICATION_SCORES", "VerificationConfig", "decide",
+           "score_thresholds", "verification_scores", "verify_pairs"]
 
 #: The scores :func:`verify_pairs` can decide by, and what each one is.
 VERIFICATION_SCORES = {
@@ -41,8 +44,11 @@ DEFAULT_SCORE = "inlier_weight"
 #: A pair is verified when its ``inlier_weight`` is at least this: chosen on validation data (``benchmarks/verification.py``:
 #: 100 synthetic related and 100 unrelated pairs, the fountain's 55 pairs), the middle of the thresholds 35-45 that
 #: kept the most correct pairs less wrong ones with the ``any`` weights; with today's default (``auto`` weights,
-#: PoseLib then its refinement) 30-45 tie, and 40 stays; for SIFT 2000 matches per pair (docs/sfm.md).
+#: PoseLib capped at 10,000 then its refinement) 30-45 tie, and 40 stays; for 2000 matches per pair
+#: (:data:`REFERENCE_MATCHES`; docs/sfm.md).
 DEFAULT_MIN_SCORE = 40.0
+#: The matches per pair :attr:`VerificationConfig.min_score` is for (SIFT 2000); fewer lower the threshold.
+REFERENCE_MATCHES = 2000
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,10 @@ class VerificationConfig:
         min_score: the threshold (an inlier count, a sum of weights, or a ratio in [0, 1], by ``score``).
         min_inliers: a verified pair also needs this many robust inliers (COLMAP's own ``min_num_inliers``:
             fewer cannot make a two-view geometry COLMAP uses).
+        reference_matches: ``min_score`` is the threshold of a pair of this many matches; a pair of :math:`N <`
+            ``reference_matches`` has ``min_score * sqrt(N / reference_matches)`` for the ``inlier_weight`` and
+            ``inliers`` scores (:func:`score_thresholds`; validated from 250 to 2000 matches, so more matches keep
+            ``min_score``). ``None``: ``min_score`` for every pair.
 
     Example:
         >>> VerificationConfig().score
@@ -67,6 +77,7 @@ class VerificationConfig:
     score: str = DEFAULT_SCORE
     min_score: float = DEFAULT_MIN_SCORE
     min_inliers: int = 15
+    reference_matches: Optional[int] = REFERENCE_MATCHES
 
     def __post_init__(self) -> None:
         if self.score not in VERIFICATION_SCORES:
@@ -76,6 +87,8 @@ class VerificationConfig:
             raise InputError(f"VerificationConfig: min_score must be >= 0, got {self.min_score}")
         if self.min_inliers < 0:
             raise InputError(f"VerificationConfig: min_inliers must be >= 0, got {self.min_inliers}")
+        if self.reference_matches is not None and not self.reference_matches >= 1:
+            raise InputError(f"VerificationConfig: reference_matches must be >= 1 or None, got {self.reference_matches}")
 
 
 def _per_pair_sum(values: torch.Tensor, batch_indexes: Optional[torch.Tensor], num_pairs: int) -> torch.Tensor:
@@ -140,8 +153,9 @@ def verify_pairs(out: Mapping[str, torch.Tensor], config: VerificationConfig = V
                  batch_indexes: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
     r"""The verification decision of each pair of one FNFilter output, and the score that decides it.
 
-    A pair is verified when FNFilter's fit is ``valid``, its ``config.score`` is at least ``config.min_score``
-    and it has at least ``config.min_inliers`` robust inliers.
+    A pair is verified when FNFilter's fit is ``valid``, its ``config.score`` is at least its threshold
+    (:func:`score_thresholds`: ``config.min_score``, lower for a pair of fewer matches than
+    ``config.reference_matches``) and it has at least ``config.min_inliers`` robust inliers.
 
     Args:
         out: :class:`~kornia_fn.filter.FNFilter`'s output.
@@ -164,19 +178,48 @@ def verify_pairs(out: Mapping[str, torch.Tensor], config: VerificationConfig = V
     return decide(verification_scores(out, batch_indexes), out["valid"], config)
 
 
+def score_thresholds(num_matches: torch.Tensor, config: VerificationConfig = VerificationConfig()) -> torch.Tensor:
+    r"""Each pair's threshold on ``config.score``: ``min_score`` for ``reference_matches`` matches or more, and
+    :math:`\text{min\_score} \sqrt{N / \text{reference\_matches}}` for a pair of :math:`N` fewer (the
+    ``inlier_ratio`` score, already per match, and ``reference_matches=None`` keep ``min_score``).
+
+    Shape:
+        - num_matches: :math:`(B,)`
+        - Output: :math:`(B,)` float64
+
+    Example:
+        >>> score_thresholds(torch.tensor([2000.0, 500.0, 8000.0])).tolist()
+        [40.0, 20.0, 40.0]
+    """
+    num_matches = num_matches.to(torch.float64)
+    if config.reference_matches is None or config.score == "inlier_ratio":
+        return torch.full_like(num_matches, config.min_score)
+    reference = float(config.reference_matches)
+    return config.min_score * (num_matches.clamp(0.0, reference) / reference).sqrt()
+
+
 def decide(scores: Mapping[str, torch.Tensor], valid: torch.Tensor,
            config: VerificationConfig = VerificationConfig()) -> tuple[torch.Tensor, torch.Tensor]:
     r"""The rule of :func:`verify_pairs` on scores already computed (:func:`verification_scores`).
+
+    Raises:
+        InputKeyError: ``scores`` lacks ``config.score``, ``inliers`` or ``num_matches``.
 
     Shape:
         - scores values, valid: :math:`(B,)`
         - Output: :math:`(B,)`, :math:`(B,)`
 
     Example:
-        >>> scores = {"inlier_weight": torch.tensor([52.0, 30.0]), "inliers": torch.tensor([60.0, 60.0])}
-        >>> decide(scores, torch.tensor([True, True]))[0].tolist()
-        [True, False]
+        >>> scores = {"inlier_weight": torch.tensor([52.0, 30.0, 30.0]), "inliers": torch.tensor([60.0, 60.0, 60.0]),
+        ...           "num_matches": torch.tensor([2000.0, 2000.0, 500.0])}
+        >>> decide(scores, torch.tensor([True, True, True]))[0].tolist()
+        [True, False, True]
     """
+    missing = [key for key in (config.score, "inliers", "num_matches") if key not in scores]
+    if missing:
+        raise InputKeyError(f"decide: the scores have no {missing} (keys: {sorted(scores)}); compute them with "
+                            "verification_scores")
     valid = valid.reshape(-1).to(scores["inliers"].device)
     score = scores[config.score]
-    return valid & (score >= config.min_score) & (scores["inliers"] >= config.min_inliers), score
+    threshold = score_thresholds(scores["num_matches"], config).to(score.device)
+    return valid & (score >= threshold) & (scores["inliers"] >= config.min_inliers), score

@@ -294,7 +294,8 @@ def _run(args: argparse.Namespace) -> int:
 
 #: The verification decision of the records' ``verified``: :mod:`kornia_fn.sfm.verification`'s default rule.
 _VERIFICATION_RULE = {"score": VerificationConfig().score, "min_score": VerificationConfig().min_score,
-                      "min_inliers": VerificationConfig().min_inliers}
+                      "min_inliers": VerificationConfig().min_inliers,
+                      "reference_matches": VerificationConfig().reference_matches}
 
 
 def _check_outputs(args: argparse.Namespace) -> None:

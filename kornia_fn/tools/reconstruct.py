@@ -85,7 +85,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--score", choices=tuple(VERIFICATION_SCORES), default=DEFAULT_SCORE,
                         help="the verification score")
     parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE,
-                        help="a pair is verified at this score or more")
+                        help="a pair is verified at this score or more, for 2000 matches; a pair of N fewer needs "
+                             "min_score * sqrt(N / 2000) (inlier_weight, inliers)")
     parser.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads (-1: all cores)")
     parser.add_argument("--seed", type=int, default=0, help="COLMAP's random seed")
     parser.add_argument("--overwrite", action="store_true",
@@ -202,13 +203,15 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
         weights: :func:`~kornia_fn.tools.common.load_filter`'s label of FNFilter's weights (``None`` for
             ``--verifier colmap``).
     """
+    from kornia_fn.sfm.verification import REFERENCE_MATCHES
     from kornia_fn.tools.common import weights_sha256
 
     fn = args.verifier == "fn"
     return {"verifier": args.verifier, "features": args.features, "num_features": args.num_features,
             "max_size": args.max_size, "calibration_sha256": _sha256(args.calib) if args.calib is not None else None,
             "weights_sha256": weights_sha256(weights) if fn else None, "score": args.score if fn else None,
-            "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None}
+            "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None,
+            "reference_matches": REFERENCE_MATCHES if fn else None}
 
 
 def _write_state(out: Path, state: Mapping[str, Any]) -> None:

@@ -8,7 +8,7 @@ import torch
 from kornia_fn import FNFilter
 from kornia_fn.data.synthetic import SyntheticConfig, synthesize_pair
 from kornia_fn.errors import InputError, InputKeyError
-from kornia_fn.sfm.verification import VerificationConfig, decide, verification_scores, verify_pairs
+from kornia_fn.sfm.verification import VerificationConfig, decide, score_thresholds, verification_scores, verify_pairs
 
 
 def test_scores_are_the_same_in_the_flat_and_the_batched_layout() -> None:
@@ -28,7 +28,7 @@ def test_scores_are_the_same_in_the_flat_and_the_batched_layout() -> None:
 
 def test_the_rule_needs_a_valid_fit_the_score_and_the_inliers() -> None:
     scores = {"inlier_weight": torch.tensor([20.0, 20.0, 5.0, 20.0]), "inliers": torch.tensor([50.0, 50.0, 50.0, 10.0]),
-              "inlier_ratio": torch.tensor([0.1, 0.1, 0.1, 0.1])}
+              "inlier_ratio": torch.tensor([0.1, 0.1, 0.1, 0.1]), "num_matches": torch.full((4,), 2000.0)}
     verified, score = decide(scores, torch.tensor([True, False, True, True]), VerificationConfig(min_score=10.0))
     assert verified.tolist() == [True, False, False, False] and score.tolist() == [20.0, 20.0, 5.0, 20.0]
     verified, _ = decide(scores, torch.ones(4, dtype=torch.bool), VerificationConfig(score="inliers", min_score=40,
@@ -36,11 +36,28 @@ def test_the_rule_needs_a_valid_fit_the_score_and_the_inliers() -> None:
     assert verified.tolist() == [True, True, True, False]
 
 
+def test_fewer_matches_lower_the_threshold_by_the_square_root() -> None:
+    matches = torch.tensor([2000.0, 1000.0, 500.0, 125.0, 4000.0, 0.0])
+    assert torch.allclose(score_thresholds(matches), torch.tensor([40.0, 40 / 2**0.5, 20.0, 10.0, 40.0, 0.0],
+                                                                  dtype=torch.float64))
+    assert score_thresholds(matches, VerificationConfig(reference_matches=None)).tolist() == [40.0] * 6
+    ratio = VerificationConfig(score="inlier_ratio", min_score=0.1)
+    assert score_thresholds(matches, ratio).tolist() == [0.1] * 6  # a ratio is per match already
+    # the same support verifies a pair of 500 matches, not one of 2000; min_inliers stays a count
+    scores = {"inlier_weight": torch.tensor([25.0, 25.0, 25.0]), "inliers": torch.tensor([30.0, 30.0, 10.0]),
+              "num_matches": torch.tensor([2000.0, 500.0, 500.0])}
+    assert decide(scores, torch.ones(3, dtype=torch.bool))[0].tolist() == [False, True, False]
+
+
 def test_bad_settings_and_outputs_are_refused() -> None:
     with pytest.raises(InputError, match="unknown score"):
         VerificationConfig(score="count")
     with pytest.raises(InputError, match="min_score"):
         VerificationConfig(min_score=-1.0)
+    with pytest.raises(InputError, match="reference_matches must be >= 1"):
+        VerificationConfig(reference_matches=0)
+    with pytest.raises(InputKeyError, match=r"decide: the scores have no \['num_matches'\]"):
+        decide({"inlier_weight": torch.ones(1), "inliers": torch.ones(1)}, torch.ones(1, dtype=torch.bool))
     with pytest.raises(InputKeyError, match="weights"):
         verify_pairs({"inliers": torch.ones(3, dtype=torch.bool), "valid": torch.tensor(True)})
     with pytest.raises(InputError, match="batch_indexes"):
