@@ -368,7 +368,7 @@ class FNFilter(nn.Module):
         mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
         config = self.robust
         fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", offered, threshold=config.threshold_px,
-                                        max_iters=config.poselib_max_iterations)
+                                        max_iters=config.poselib_max_iterations, workers=config.poselib_workers)
         if config.inlier_refinement_iterations <= 0 or not bool(fit.valid.any()):
             return fit
         x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)

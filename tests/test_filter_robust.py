@@ -159,9 +159,25 @@ def test_a_capped_poselib_step_still_finds_a_clear_geometry() -> None:
     assert pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double()).max() < 1.0
 
 
-def test_the_iteration_cap_must_be_positive() -> None:
+def test_the_iteration_cap_and_the_workers_must_be_positive() -> None:
     with pytest.raises(InputError, match="poselib_max_iterations must be >= 1, got 0"):
         GuidedRansacConfig(poselib_max_iterations=0)
+    with pytest.raises(InputError, match="poselib_workers must be >= 1, got 0"):
+        GuidedRansacConfig(poselib_workers=0)
+    with pytest.raises(InputError, match="poselib_workers must be an integer, got 2.0"):
+        GuidedRansacConfig(poselib_workers=2.0)
+
+
+def test_poselib_in_two_processes_gives_the_same_output() -> None:
+    g = _noisy_pairs(batch=4, n=400, outliers=0.7)
+    fn = FNFilter(pretrained="any")
+    with torch.inference_mode():
+        in_one = fn(_data(g))
+        fn.robust = GuidedRansacConfig(poselib_workers=2)
+        in_two = fn(_data(g))
+    for key in ("R", "t", "E", "inliers", "valid"):
+        assert torch.equal(in_two[key], in_one[key]), key
+    assert in_two["valid"].all()
 
 
 def test_poselib_offers_every_match_when_the_network_keeps_too_few() -> None:

@@ -443,3 +443,23 @@ def test_too_few_points_fail_for_every_method_without_attempts(method):
     out = relative_pose(x0, x1, method, mask, focal=1000.0, retries=DEFAULT_RETRIES)
     assert out.valid.tolist() == [True, False] and out.attempts.tolist() == [1, 0]
     assert not (out.inliers & ~mask).any() and torch.isnan(out.R[1]).all()
+
+
+def test_poselib_pairs_in_processes_give_the_results_of_one() -> None:
+    from kornia_fn.ransac import relative_pose_from_pixels
+
+    g = torch.Generator().manual_seed(1)
+    kp0 = torch.rand(3, 300, 2, generator=g, dtype=torch.float64) * 600
+    kp1 = kp0 + torch.randn(3, 300, 2, generator=g, dtype=torch.float64)  # near-identity motion with noise
+    K = torch.tensor([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], dtype=torch.float64).expand(3, 3, 3)
+    mask = torch.ones(3, 300, dtype=torch.bool)
+    mask[2, 4:] = False  # too few for the five-point solver: failed, not sent to a worker
+    one = relative_pose_from_pixels(kp0, kp1, K, K, "poselib", mask, max_iters=500)
+    two = relative_pose_from_pixels(kp0, kp1, K, K, "poselib", mask, max_iters=500, workers=2)
+    assert one.valid.tolist() == two.valid.tolist() == [True, True, False]
+    assert torch.equal(one.inliers, two.inliers) and torch.equal(one.attempts, two.attempts)
+    assert torch.equal(one.R.nan_to_num(), two.R.nan_to_num()) and torch.equal(one.t.nan_to_num(), two.t.nan_to_num())
+    with pytest.raises(Exception, match="workers > 1 runs PoseLib's pairs in processes; method 'usac'"):
+        relative_pose_from_pixels(kp0, kp1, K, K, "usac", workers=2)
+    with pytest.raises(Exception, match="workers must be an integer >= 1, got 0"):
+        relative_pose_from_pixels(kp0, kp1, K, K, "poselib", workers=0)

@@ -267,6 +267,9 @@ class GuidedRansacConfig(SamplingConfig):
             PoseLib's own, 100,000). The guided step draws ``num_hypotheses`` and ignores it. Pairs whose matches
             fit no geometry (unrelated views) run to the cap, so structure from motion sets COLMAP's 10,000
             (``kornia-fn reconstruct --max-iterations``).
+        poselib_workers: FNFilter's PoseLib step runs a batch's pairs in this many processes (PoseLib holds
+            Python's GIL, so threads cannot; :func:`~kornia_fn.ransac.relative_pose`'s ``workers``); the same
+            results as one. The pool is made on first use and kept.
         seed: seed of the sampling.
 
     Example:
@@ -286,12 +289,16 @@ class GuidedRansacConfig(SamplingConfig):
     inlier_refinement_factor: float = 3.0
     step_tolerance: float = STEP_TOLERANCE
     poselib_max_iterations: Optional[int] = None
+    poselib_workers: int = 1
 
     def __post_init__(self) -> None:
         super().__post_init__()
         owner = type(self).__name__
         if self.poselib_max_iterations is not None:
             _check_counts(owner, poselib_max_iterations=(self.poselib_max_iterations, 1))
+        if isinstance(self.poselib_workers, bool) or not isinstance(self.poselib_workers, int):
+            raise InputError(f"{owner}: poselib_workers must be an integer, got {self.poselib_workers!r}")
+        _check_counts(owner, poselib_workers=(self.poselib_workers, 1))
         if self.solver not in SOLVERS:
             raise InputError(f"{owner}: solver must be one of {sorted(SOLVERS)}, got {self.solver!r}")
         _check_counts(owner, num_hypotheses=(self.num_hypotheses, 1),

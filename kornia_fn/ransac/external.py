@@ -455,6 +455,36 @@ def _pose_pairs(x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor]
                             *cameras, float(focal[i]))
 
 
+#: The process pools of :func:`relative_pose`'s ``workers``, by size, made on first use and kept for the process.
+_POOLS: dict[int, Any] = {}
+
+
+def _process_pool(workers: int) -> Any:
+    """A process pool of ``workers`` processes (forked where the platform has ``fork``: no import in the workers)."""
+    pool = _POOLS.get(workers)
+    if pool is None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        pool = _POOLS[workers] = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method))
+    return pool
+
+
+def _solve_poselib_job(job: tuple) -> tuple[Optional[_Solution], int]:
+    """One pair's PoseLib estimate with its retries, in a worker process."""
+    pair, threshold, settings, seed, retries = job
+    return _with_retries(lambda s: _solve_poselib(pair, threshold, settings, s), seed, retries)
+
+
+def _check_workers(workers: int, method: str) -> None:
+    KORNIA_CHECK(isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1,
+                 f"workers must be an integer >= 1, got {workers!r}")
+    KORNIA_CHECK(workers == 1 or method == "poselib",
+                 f"workers > 1 runs PoseLib's pairs in processes; method {method!r} runs in this process (OpenCV "
+                 "releases the GIL: use threads around it), so pass workers=1")
+
+
 def _relative_pose_normalized(
     x0: torch.Tensor,
     x1: torch.Tensor,
@@ -465,8 +495,10 @@ def _relative_pose_normalized(
     pixels: Optional[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     seed: Optional[int],
     retries: int,
+    workers: int = 1,
 ) -> RobustPose:
-    """The batch loop of every method: per pair, the normalized threshold, the solver and its retries."""
+    """The batch loop of every method: per pair, the normalized threshold, the solver and its retries (PoseLib's
+    pairs in ``workers`` processes when more than one)."""
     solve = _solver(method, x0.device, _out_dtype(x0))
     B, N = x0.shape[:2]
     E_out, R_out = np.full((B, 3, 3), np.nan), np.full((B, 3, 3), np.nan)
@@ -474,11 +506,18 @@ def _relative_pose_normalized(
     inl_out = np.zeros((B, N), dtype=bool)
     ok = np.zeros(B, dtype=bool)
     attempts = np.zeros(B, dtype=np.int64)
+    jobs = []
     for i, idx, pair in _pose_pairs(x0, x1, mask, focal, pixels):
-        if len(idx) < MIN_POINTS:
-            continue
-        threshold = settings.threshold / focal[i] if settings.unit == "px" else settings.threshold
-        found, attempts[i] = _with_retries(lambda s: solve(pair, threshold, settings, s), seed, retries)
+        if len(idx) >= MIN_POINTS:
+            jobs.append((i, idx, pair, settings.threshold / focal[i] if settings.unit == "px" else settings.threshold))
+    if workers > 1 and len(jobs) > 1:
+        results = _process_pool(workers).map(_solve_poselib_job, [(pair, threshold, settings, seed, retries)
+                                                                  for _, _, pair, threshold in jobs])
+    else:
+        results = (_with_retries(lambda s: solve(pair, threshold, settings, s), seed, retries)
+                   for _, _, pair, threshold in jobs)
+    for (i, idx, _, _), (found, calls) in zip(jobs, results):
+        attempts[i] = calls
         if found is None:
             continue
         E_out[i], R_out[i], t_out[i], ok[i] = found[0], found[1], found[2], True
@@ -520,6 +559,7 @@ def relative_pose(
     max_iters: Optional[int] = None,
     seed: Optional[int] = 0,
     retries: int = DEFAULT_RETRIES,
+    workers: int = 1,
 ) -> RobustPose:
     r"""Robust relative pose of every pair from normalized coordinates, by a method named in :data:`POSE_METHODS`.
 
@@ -549,6 +589,8 @@ def relative_pose(
         seed: seed of the first attempt of every pair (later attempts use ``seed + 1``, ...); ``None`` leaves
             OpenCV's and Kornia's RNG alone (PoseLib then uses its own default seed).
         retries: extra attempts of a pair whose estimate failed.
+        workers: ``"poselib"`` only: run the pairs in this many processes (PoseLib holds Python's GIL, so threads
+            cannot); the results are the same as in one. The pool is made on first use and kept.
 
     Returns:
         A :class:`RobustPose`.
@@ -564,9 +606,10 @@ def relative_pose(
         (torch.Size([2, 3, 3]), [False, False], [0, 0])
     """
     _check_method(method)
+    _check_workers(workers, method)
     settings = _settings(method, protocol, threshold, confidence, max_iters)
     focal_np = _focal_per_pair(focal, x0.shape[0], settings)
-    return _relative_pose_normalized(x0, x1, mask, method, settings, focal_np, None, seed, retries)
+    return _relative_pose_normalized(x0, x1, mask, method, settings, focal_np, None, seed, retries, workers)
 
 
 def relative_pose_from_pixels(
@@ -583,6 +626,7 @@ def relative_pose_from_pixels(
     max_iters: Optional[int] = None,
     seed: Optional[int] = 0,
     retries: int = DEFAULT_RETRIES,
+    workers: int = 1,
 ) -> RobustPose:
     r"""Robust relative pose of every pair from pixel keypoints and intrinsics (:func:`relative_pose`'s methods).
 
@@ -604,6 +648,7 @@ def relative_pose_from_pixels(
         max_iters: overrides the protocol's iteration cap.
         seed: seed of the first attempt of every pair.
         retries: extra attempts of a pair whose estimate failed.
+        workers: ``"poselib"`` only: the pairs in this many processes (:func:`relative_pose`).
 
     Returns:
         A :class:`RobustPose` (in normalized-coordinate conventions: ``E`` is essential, not fundamental).
@@ -621,6 +666,7 @@ def relative_pose_from_pixels(
         (False, torch.Size([1, 3, 1]))
     """
     _check_method(method)
+    _check_workers(workers, method)
     KORNIA_CHECK_SHAPE(keypoints0, ["B", "N", "2"])
     KORNIA_CHECK_SHAPE(K0, ["B", "3", "3"])
     KORNIA_CHECK(K0.shape == K1.shape and K0.shape[0] == keypoints0.shape[0],
@@ -632,7 +678,7 @@ def relative_pose_from_pixels(
     focal = mean_focal(K0d, K1d).cpu().numpy()
     pixels = tuple(v.cpu().numpy() for v in (keypoints0.detach().to(torch.float64),
                                              keypoints1.detach().to(torch.float64), K0d, K1d))
-    out = _relative_pose_normalized(x0, x1, mask, method, settings, focal, pixels, seed, retries)
+    out = _relative_pose_normalized(x0, x1, mask, method, settings, focal, pixels, seed, retries, workers)
     dtype = _out_dtype(keypoints0)
     return out._replace(E=out.E.to(dtype), R=out.R.to(dtype), t=out.t.to(dtype))
 
