@@ -38,6 +38,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import posixpath
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -144,7 +145,9 @@ def read_pairs(path: PathLike, images: Optional[PathLike] = None) -> list[Pair]:
     """A pair list: one ``name0 name1`` per line, names relative to the image folder; blank lines and ``#`` comments.
 
     The order of a pair is kept: image 0 is the first name (the motion is ``X1 = R X0 + t``). The same two images
-    may appear once: ``b a`` after ``a b`` is a repetition too.
+    may appear once: ``b a`` after ``a b`` is a repetition too. Names are normalised (``posixpath.normpath``:
+    ``./a.jpg`` and ``sub//a.jpg`` are ``a.jpg`` and ``sub/a.jpg``) before these checks and in the pairs returned.
+    Names with spaces cannot be written (a line is split on whitespace).
 
     Args:
         path: the pair list (e.g. hloc's ``pairs-netvlad.txt``).
@@ -182,16 +185,20 @@ def read_pairs(path: PathLike, images: Optional[PathLike] = None) -> list[Pair]:
             continue
         fields = text.split()
         if len(fields) != 2:
+            spaces = ("; a name with spaces? names with spaces are not supported in a pair list: rename the images, "
+                      "or match every pair of the folder with --exhaustive" if len(fields) > 2 else "")
             raise PairListError(f"{path}, line {line_no}: expected two image names 'name0 name1', got {len(fields)} "
-                                f"field(s): {text[:80]!r}")
-        name0, name1 = fields
-        if name0 == name1:
-            raise PairListError(f"{path}, line {line_no}: pairs image {name0!r} with itself")
+                                f"field(s): {text[:80]!r} (one pair a line, names separated by whitespace{spaces})")
         for name in fields:
             try:
                 check_image_name(name, path, line_no)
             except CalibrationFormatError as error:
                 raise PairListError(str(error)) from None
+        # './a.jpg', 'a.jpg' and 'sub//a.jpg' are one file: one name (before the self-pair and repetition checks)
+        name0, name1 = fields = [posixpath.normpath(name) for name in fields]
+        if name0 == name1:
+            raise PairListError(f"{path}, line {line_no}: pairs image {name0!r} with itself ({text[:80]!r})")
+        for name in fields:
             if images is not None and not (Path(images) / name).is_file():
                 raise PairListError(f"{path}, line {line_no}: no image {name!r} in {images}")
         key = frozenset(fields)

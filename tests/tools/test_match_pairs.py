@@ -214,6 +214,11 @@ def _no_work(*args, **kwargs):
     ("{0}\n", r"pairs\.txt, line 1: expected two image names 'name0 name1', got 1 field\(s\)"),
     ("{0} {0}\n", r"pairs\.txt, line 1: pairs image '{0}' with itself"),
     ("{0} ../{1}\n", r"pairs\.txt, line 1: image name '\.\./{1}' leaves the image folder"),
+    # Names are normalised before the checks: './a.jpg' is 'a.jpg'.
+    ("./{0} {0}\n", r"pairs\.txt, line 1: pairs image '{0}' with itself \('\./{0} {0}'\)"),
+    ("{0} {1}\n./{1} .//{0}\n", r"pairs\.txt, line 2: pair '{1} {0}' repeats line 1 \('{0} {1}'\)"),
+    ("my {0} {1}\n", r"got 3 field\(s\).*names with spaces are not supported in a pair list: rename the images, "
+                     r"or match every pair of the folder with --exhaustive"),
 ])
 def test_bad_pair_lists_name_the_file_and_line(images, checkpoint, tmp_path, monkeypatch, lines, message) -> None:
     monkeypatch.setattr(FeatureCache, "get", _no_work)
@@ -223,6 +228,16 @@ def test_bad_pair_lists_name_the_file_and_line(images, checkpoint, tmp_path, mon
         main(["--images", str(images), "--pairs", str(pairs), "--results", str(tmp_path / "r.jsonl"),
               "--pretrained", str(checkpoint)])
     assert not (tmp_path / "r.jsonl").exists()
+
+
+def test_pair_list_names_are_normalised(images, tmp_path) -> None:
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"./{VIEWS[0]} {VIEWS[1]}\n{VIEWS[2]}  .//{VIEWS[0]}\n")
+    assert read_pairs(pairs, images) == [(VIEWS[0], VIEWS[1]), (VIEWS[2], VIEWS[0])]
+    (images / "sub").mkdir()
+    (images / "sub" / "a.jpg").symlink_to(TEMPLE / VIEWS[3])
+    pairs.write_text(f"sub//a.jpg ./{VIEWS[0]}\nsub/./a.jpg {VIEWS[1]}\n")
+    assert read_pairs(pairs, images) == [("sub/a.jpg", VIEWS[0]), ("sub/a.jpg", VIEWS[1])]
 
 
 def test_bad_collections_and_usage(images, checkpoint, tmp_path, monkeypatch, capsys) -> None:
