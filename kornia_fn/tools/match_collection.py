@@ -142,9 +142,17 @@ def _loader(folder: Path, max_size: Optional[int]) -> Loader:
     return load
 
 
+def _networks(fn: torch.nn.Module) -> list[torch.nn.Module]:
+    """The networks ``fn`` may run: :class:`FNFilter`'s ``model`` and, ``pretrained=True`` (``auto``), its
+    ``side_model`` (one of the two runs per call, chosen by the inputs)."""
+    networks = [getattr(fn, name, None) for name in ("model", "side_model")]
+    return [network for network in networks if isinstance(network, torch.nn.Module)]
+
+
 @contextlib.contextmanager
-def _network_clock(module: torch.nn.Module, device: torch.device) -> Iterator[list[float]]:
-    """Seconds spent in ``module``'s forward calls (the network alone, inside FNFilter), appended to the list."""
+def _network_clock(modules: Sequence[torch.nn.Module], device: torch.device) -> Iterator[list[float]]:
+    """Seconds spent in the forward calls of ``modules`` (the networks alone, inside FNFilter), appended to the
+    list; every network FNFilter holds is hooked (see :func:`_networks`), whichever one a call picks."""
     spent: list[float] = []
     begin: list[float] = []
 
@@ -156,7 +164,8 @@ def _network_clock(module: torch.nn.Module, device: torch.device) -> Iterator[li
         synchronize(device)
         spent.append(time.perf_counter() - begin.pop())
 
-    handles = [module.register_forward_pre_hook(before), module.register_forward_hook(after)]
+    handles = [hook for module in modules
+               for hook in (module.register_forward_pre_hook(before), module.register_forward_hook(after))]
     try:
         yield spent
     finally:
@@ -534,7 +543,7 @@ class _Job:
         K1 = torch.stack([item.K1 for item in prepared]).float().to(self.device)
         begin = time.perf_counter()
         try:
-            with torch.inference_mode(), _network_clock(self.fn.model, self.device) as network:
+            with torch.inference_mode(), _network_clock(_networks(self.fn), self.device) as network:
                 with network_autocast(self.device, self.amp):
                     out = self.fn({**data, "K0": K0, "K1": K1})
                 synchronize(self.device)

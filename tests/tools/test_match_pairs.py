@@ -386,3 +386,16 @@ def test_both_forms_of_match_give_the_same_record_of_a_pair(checkpoint, tmp_path
     assert ("ground_truth" in record) == calibrated and "ransac" in record
     shared = set(record) - {"name0", "name1", "timings", "verified", "verification_score", "inlier_idxs"}
     assert shared <= set(single) and {key: single[key] for key in shared} == {key: record[key] for key in shared}
+
+
+@pytest.mark.parametrize("pretrained", ["auto", "sift", "any"])
+def test_network_time_is_counted_for_every_pretrained(images, tmp_path, capsys, pretrained) -> None:
+    """``auto`` holds two networks (FNFilter's ``model`` and ``side_model``) and runs one: both are timed."""
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n")
+    results = tmp_path / "r.jsonl"
+    code, err = _match(["--images", images, "--pairs", pairs, "--results", results, "--pretrained", pretrained,
+                        *SMALL], capsys)
+    timings = read_results(results)[1][0]["timings"]
+    assert code == 0 and timings["network_s"] > 0, timings
+    assert not re.search(r"network 0\.000 s", err), err
