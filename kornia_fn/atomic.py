@@ -105,6 +105,9 @@ def _temporary_beside(path: Path) -> Path:
             return candidate
         except FileExistsError:
             continue
+        except OSError as error:  # e.g. /proc or a read-only mount: os.access said yes, the file system says no
+            raise OutputPathError(f"cannot write {path}: no new file can be made in {path.parent} ({error.strerror}); "
+                                  "give a path in a folder you can write") from None
 
 
 def _fsync(path: Path) -> None:

@@ -399,3 +399,11 @@ def test_network_time_is_counted_for_every_pretrained(images, tmp_path, capsys, 
     timings = read_results(results)[1][0]["timings"]
     assert code == 0 and timings["network_s"] > 0, timings
     assert not re.search(r"network 0\.000 s", err), err
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux's /proc (a folder that takes no new file)")
+def test_results_in_a_folder_that_takes_no_file(images, checkpoint, monkeypatch) -> None:
+    monkeypatch.setattr(FeatureCache, "get", _no_work)
+    with pytest.raises(MatchError, match=r"cannot write /proc/x\.jsonl: no new file can be made in /proc"):
+        main(["--images", str(images), "--exhaustive", "--results", "/proc/x.jsonl", "--pretrained", str(checkpoint),
+              *SMALL])
