@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Optional
@@ -43,8 +44,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--work", type=Path, help="the baseline's folder (database.db, sparse/)")
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="the baseline's mapper")
     parser.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads for the baseline")
-    parser.add_argument("--overwrite", action="store_true", help="replace the baseline's existing database")
-    parser.add_argument("--json", type=Path, help="also write the numbers (per image too) to this JSON file")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the baseline's existing database and an existing --json file")
+    parser.add_argument("--json", type=Path, help="also write the numbers (per image too) to this JSON file (a new "
+                        "file unless --overwrite; written whole or not at all)")
     return parser
 
 
@@ -76,11 +79,61 @@ def _by_truth_name(estimated: Mapping[str, Any], truth: Mapping[str, Any]) -> di
     return out
 
 
-def _score(model: Any, truth: Mapping[str, Any]) -> dict[str, Any]:
+def _score(model: Any, truth: Mapping[str, Any], gt: Optional[Path] = None) -> dict[str, Any]:
+    """The scores of ``model`` against ``truth``; with ``gt`` (the --gt path), a model none of whose registered
+    images ``truth`` names (the ground truth of another scene) is an error."""
     from kornia_fn.sfm.evaluation import evaluate_reconstruction, reconstruction_cameras
 
-    estimated = {} if model is None else _by_truth_name(reconstruction_cameras(model), truth)
+    cameras = {} if model is None else reconstruction_cameras(model)
+    estimated = _by_truth_name(cameras, truth)
+    if gt is not None and cameras and not estimated:
+        raise EvaluateError(
+            f"none of the model's {len(cameras)} images are in --gt {gt} (the model: {_some(cameras)}; --gt: "
+            f"{_some(truth)}): give the ground truth of the model's scene (names match exactly, by file name or by "
+            "stem)")
     return evaluate_reconstruction(estimated, truth)
+
+
+def _some(names: Sequence[str] | Mapping[str, Any], count: int = 3) -> str:
+    ordered = sorted(names)
+    return ", ".join(ordered[:count]) + (f", ... ({len(ordered)} in all)" if len(ordered) > count else "")
+
+
+#: The files of a COLMAP model folder, one of each (binary or text); rigs and frames are optional.
+MODEL_FILES = ("cameras", "images", "points3D")
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    """The usage and output checks, before any model is read or COLMAP runs."""
+    from kornia_fn.atomic import check_output_path
+    from kornia_fn.collection import IMAGE_EXTENSIONS, list_images
+    from kornia_fn.errors import OutputPathError
+
+    if not args.model.is_dir():
+        raise EvaluateError(f"no model folder {args.model}")
+    if args.baseline is None:
+        ignored = [flag for flag, value in (("--images", args.images), ("--work", args.work)) if value is not None]
+        if ignored:
+            print(f"kornia-fn evaluate-reconstruction: warning: {' and '.join(ignored)} ignored: "
+                  f"{'they are' if len(ignored) > 1 else 'it is'} for --baseline colmap only", file=sys.stderr)
+    else:
+        if args.images is None or args.work is None:
+            raise EvaluateError("--baseline colmap needs --images DIR (the photos) and --work DIR (its database, "
+                                "model)")
+        if not args.images.is_dir():
+            raise EvaluateError(f"--images: no folder {args.images}")
+        count = len(list_images(args.images))
+        if count < 2:
+            raise EvaluateError(f"--images {args.images} holds {count} image(s); the baseline needs at least 2 "
+                                f"(images are files ending in {', '.join(IMAGE_EXTENSIONS)})")
+        if args.work.exists() and not args.work.is_dir():
+            raise EvaluateError(f"--work {args.work} is a file; give a folder (new or existing) for the baseline's "
+                                "database.db and sparse/")
+    if args.json is not None:
+        try:
+            check_output_path(args.json, overwrite=args.overwrite)
+        except OutputPathError as error:
+            raise EvaluateError(f"--json: {error}") from None
 
 
 def format_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
@@ -112,18 +165,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         pycolmap = import_pycolmap()
     except ImportError as error:
         raise EvaluateError(str(error)) from None
-    if not args.model.is_dir():
-        raise EvaluateError(f"no model folder {args.model}")
-    if args.baseline and (args.images is None or args.work is None):
-        raise EvaluateError("--baseline colmap needs --images DIR (the photos) and --work DIR (its database, model)")
-    if args.baseline and not args.images.is_dir():
-        raise EvaluateError(f"--images: no folder {args.images}")
+    _check_paths(args)
     truth = _truth(args.gt)
     try:
         model = pycolmap.Reconstruction(str(args.model))
     except Exception as error:  # pycolmap raises its own error types for unreadable models
-        raise EvaluateError(f"cannot read the COLMAP model {args.model}: {error}") from None
-    rows = {"model": _score(model, truth)}
+        missing = [name for name in MODEL_FILES
+                   if not any((args.model / f"{name}{ext}").is_file() for ext in (".bin", ".txt"))]
+        hint = (f"no {', '.join(missing)} file (.bin or .txt); give a model folder such as OUT/sparse of kornia-fn "
+                "reconstruct" if missing else "damaged or truncated?")
+        raise EvaluateError(f"cannot read the COLMAP model {args.model}: {error} ({hint})") from None
+    rows = {"model": _score(model, truth, args.gt)}
     if args.baseline:
         from kornia_fn.collection import list_images
         from kornia_fn.errors import OutputPathError
@@ -142,5 +194,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         rows["colmap"] = dict(_score(baseline, truth), seconds=seconds)
     print(format_table(rows))
     if args.json is not None:
-        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+        from kornia_fn.atomic import atomic_output
+        from kornia_fn.errors import OutputPathError
+
+        try:
+            with atomic_output(args.json, overwrite=args.overwrite) as temporary:
+                temporary.write_text(json.dumps(rows, indent=1) + "\n")
+        except OutputPathError as error:  # a file appeared at --json meanwhile
+            raise EvaluateError(f"--json: {error}") from None
     return 0

@@ -1,0 +1,105 @@
+"""kornia-fn evaluate-reconstruction's refusals: another scene's ground truth, too few baseline images, --json and
+--work paths, ignored options, a damaged model. Models are written by hand from the temple's true cameras (no
+reconstruction runs, COLMAP's baseline never starts)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from conftest import PAR, temple_folder, temple_image
+
+pycolmap = pytest.importorskip("pycolmap")
+
+from kornia_fn.io import read_middlebury_par  # noqa: E402
+from kornia_fn.tools import evaluate_reconstruction  # noqa: E402
+
+VIEWS = [temple_image(i) for i in (1, 2, 3, 4)]
+
+
+def _write_model(folder: Path, cameras: dict, rename=lambda name: name) -> Path:
+    """A COLMAP text model of ``cameras`` (no 3D points), images named ``rename(name)``."""
+    folder.mkdir(parents=True)
+    with open(folder / "cameras.txt", "w") as cams, open(folder / "images.txt", "w") as images:
+        for i, (name, camera) in enumerate(cameras.items(), 1):
+            K = camera.K.double()
+            cams.write(f"{i} PINHOLE 640 480 {K[0, 0]:.9f} {K[1, 1]:.9f} {K[0, 2]:.9f} {K[1, 2]:.9f}\n")
+            x, y, z, w = pycolmap.Rotation3d(camera.R.double().numpy()).quat
+            t = camera.t.double().reshape(3).tolist()
+            images.write(f"{i} {w} {x} {y} {z} {t[0]} {t[1]} {t[2]} {i} {rename(name)}\n\n")
+    (folder / "points3D.txt").write_text("")
+    return folder
+
+
+@pytest.fixture
+def model(tmp_path: Path) -> Path:
+    truth = read_middlebury_par(PAR)
+    return _write_model(tmp_path / "model", {name: truth[name] for name in VIEWS})
+
+
+def _run(argv) -> int:
+    return evaluate_reconstruction.main([str(a) for a in argv])
+
+
+def test_a_true_model_scores_and_json_is_not_overwritten_unasked(model, tmp_path, capsys) -> None:
+    out = tmp_path / "e.json"
+    assert _run([model, "--gt", PAR, "--json", out]) == 0
+    assert "4 / 16" in capsys.readouterr().out
+    scores = json.loads(out.read_text())["model"]
+    assert scores["registered"] == 4 and scores["median_rotation_error_deg"] < 1e-3
+    out.write_text("mine\n")
+    with pytest.raises(SystemExit, match=r"--json: .*e\.json exists; pass --overwrite"):
+        _run([model, "--gt", PAR, "--json", out])
+    assert out.read_text() == "mine\n"
+    assert _run([model, "--gt", PAR, "--json", out, "--overwrite"]) == 0
+    assert json.loads(out.read_text())["model"]["registered"] == 4
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.json", "model"]  # no .partial file left
+    with pytest.raises(SystemExit, match=r"--json: .* is a folder; give the path of the file to write"):
+        _run([model, "--gt", PAR, "--json", tmp_path])
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(SystemExit, match=r"--json: cannot write .*file/e\.json: .*file is a file, not a folder"):
+        _run([model, "--gt", PAR, "--json", blocker / "e.json"])
+
+
+def test_ground_truth_of_another_scene_is_refused(tmp_path) -> None:
+    truth = read_middlebury_par(PAR)
+    other = _write_model(tmp_path / "other", {name: truth[name] for name in VIEWS}, lambda name: f"dino_{name}")
+    with pytest.raises(SystemExit, match=r"none of the model's 4 images are in --gt .*templeSR_par\.txt \(the model: "
+                                         r"dino_templeSR0001\.jpg, dino_templeSR0002\.jpg, .*\(4 in all\); --gt: "
+                                         r"templeSR0001\.jpg"):
+        _run([other, "--gt", PAR])
+
+
+def test_baseline_inputs_are_checked_before_colmap_runs(model, tmp_path, monkeypatch, capsys) -> None:
+    import kornia_fn.sfm.mapping as mapping
+
+    def no_colmap(*args, **kwargs):
+        raise AssertionError("COLMAP ran before the inputs were checked")
+
+    monkeypatch.setattr(mapping, "colmap_pipeline", no_colmap)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(SystemExit, match=r"--images .*empty holds 0 image\(s\); the baseline needs at least 2"):
+        _run([model, "--gt", PAR, "--baseline", "colmap", "--images", empty, "--work", tmp_path / "w"])
+    images = temple_folder(tmp_path / "images", VIEWS[:2])
+    work = tmp_path / "work"
+    work.write_text("")
+    with pytest.raises(SystemExit, match=r"--work .*work is a file; give a folder"):
+        _run([model, "--gt", PAR, "--baseline", "colmap", "--images", images, "--work", work])
+    assert _run([model, "--gt", PAR, "--images", images, "--work", work]) == 0
+    err = capsys.readouterr().err
+    assert "warning: --images and --work ignored: they are for --baseline colmap only" in err
+
+
+def test_a_damaged_model_says_so(tmp_path) -> None:
+    truth = read_middlebury_par(PAR)
+    text = _write_model(tmp_path / "text", {name: truth[name] for name in VIEWS})
+    binary = tmp_path / "binary"
+    binary.mkdir()
+    pycolmap.Reconstruction(str(text)).write(str(binary))
+    images = binary / "images.bin"
+    images.write_bytes(images.read_bytes()[:20])
+    with pytest.raises(SystemExit, match=r"cannot read the COLMAP model .*binary: .*\(damaged or truncated\?\)"):
+        _run([binary, "--gt", PAR])
