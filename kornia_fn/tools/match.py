@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 from collections.abc import Sequence
@@ -222,6 +223,18 @@ COLLECTION_OPTIONS = ("images", "pairs", "exhaustive", "results", "pictures", "n
                       "append", "devices", "num_nodes", "strategy", "accelerator")
 
 
+def _same_image(path0: Path, path1: Path) -> Optional[str]:
+    """How ``path0`` and ``path1`` are one image ("the same file", "identical files"), or None."""
+    try:
+        if os.path.samefile(path0, path1):
+            return "the same file"
+        if os.path.getsize(path0) == os.path.getsize(path1) and Path(path0).read_bytes() == Path(path1).read_bytes():
+            return "identical files (the same bytes)"
+    except OSError:
+        return None
+    return None
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``kornia-fn match``; prints the JSON result to stdout and returns 0.
 
@@ -267,6 +280,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     warn_max_size(args.max_size)
     image0, sx0, sy0 = load_image(args.image0, args.max_size)
     image1, sx1, sy1 = load_image(args.image1, args.max_size)
+    same = _same_image(args.image0, args.image1)
+    if same:
+        print(f"kornia-fn match: warning: {args.image0} and {args.image1} are {same}: an image matched with itself has "
+              "no baseline, so no relative pose (expect valid: false); give two views of the scene", file=sys.stderr)
     size0, size1 = full_size(image0, sx0, sy0), full_size(image1, sx1, sy1)
     fn, weights = load_filter(args.pretrained, args.max_iterations)
     fn = fn.to(device)

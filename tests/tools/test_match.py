@@ -321,3 +321,16 @@ def test_match_calib_that_is_a_binary_file_is_named(tmp_path: Path) -> None:
     binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
     with pytest.raises(MatchError, match=rf"^kornia-fn match: {re.escape(str(binary))}: not a text file \(byte 0 is not UTF-8\)"):
         main([str(IMG0), str(IMG1), "--calib", str(binary)])
+
+
+def test_match_warns_when_both_images_are_one(tmp_path: Path, checkpoint: Path, capsys) -> None:
+    copy = tmp_path / "copy.jpg"
+    copy.write_bytes(IMG0.read_bytes())
+    link = tmp_path / "link.jpg"
+    link.symlink_to(IMG0)
+    small = ["--pretrained", checkpoint, "--K0", "1500,1500,320,240", "--max-size", "240", "--num-features", "150"]
+    for other, how in ((IMG0, "the same file"), (link, "the same file"), (copy, r"identical files \(the same bytes\)")):
+        _, err = _run([IMG0, other, *small], capsys)
+        assert re.search(rf"warning: .*{IMG0.name} and .*{other.name} are {how}: an image matched with itself", err)
+    _, err = _run([IMG0, IMG1, *small], capsys)
+    assert "matched with itself" not in err
