@@ -112,16 +112,18 @@ def picture_title(name0: str, name1: str, ground_truth: Optional[Mapping[str, fl
 _COLMAP_MODEL_FILES = {f"{stem}.{ext}" for stem in ("cameras", "images", "points3D") for ext in ("txt", "bin")}
 
 
-def read_cameras(path: Path) -> dict[str, CameraPose]:
+def read_cameras(path: Path, flag: str = "--calib/--gt") -> dict[str, CameraPose]:
     """Every camera of a Middlebury ``*_par.txt`` file or a COLMAP model folder (text or binary), by image name.
+
+    ``flag`` names the option in the messages (``kornia-fn reconstruct`` passes ``--calib``).
 
     Raises:
         MatchError: the file is missing or malformed (the message names the file and line).
     """
     if not path.exists():
-        raise MatchError(f"--calib/--gt: no file or folder {path}")
+        raise MatchError(f"{flag}: no file or folder {path}")
     if path.is_file() and path.name in _COLMAP_MODEL_FILES:
-        raise MatchError(f"--calib/--gt: {path} is a file of a COLMAP model: pass the model's folder, {path.parent}")
+        raise MatchError(f"{flag}: {path} is a file of a COLMAP model: pass the model's folder, {path.parent}")
     try:
         return read_colmap_model(path) if path.is_dir() else read_middlebury_par(path)
     except (ValueError, FileNotFoundError) as error:

@@ -21,7 +21,25 @@ import torch
 from kornia_fn.matching import FEATURES, opencv_sift_features, sift_features
 from kornia_fn.tools import positive_int
 
-__all__ = ["FeatureCache", "ImageFeatures", "add_feature_arguments", "image_features", "synchronize"]
+__all__ = ["MAX_NUM_FEATURES", "FeatureCache", "ImageFeatures", "add_feature_arguments", "image_features",
+           "num_features_argument", "synchronize"]
+
+#: The most keypoints per image ``--num-features`` takes: OpenCV's ``nfeatures`` is a C ``int``, and Kornia's SIFT
+#: allocates for every keypoint asked for (2**31 tried to allocate terabytes); a million is far above any image's.
+MAX_NUM_FEATURES = 1_000_000
+
+
+def num_features_argument(text: str) -> int:
+    """``--num-features``: an integer from 1 to :data:`MAX_NUM_FEATURES`.
+
+    Example:
+        >>> num_features_argument("2000")
+        2000
+    """
+    value = positive_int(text)
+    if value > MAX_NUM_FEATURES:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_NUM_FEATURES:,} keypoints per image, got {value:,}")
+    return value
 
 
 def add_feature_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,7 +54,8 @@ def add_feature_arguments(parser: argparse.ArgumentParser) -> None:
     """
     parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
                         help="keypoints: OpenCV SIFT (as OANet's training data) or Kornia's SIFTFeature")
-    parser.add_argument("--num-features", type=positive_int, default=2000, help="keypoints per image")
+    parser.add_argument("--num-features", type=num_features_argument, default=2000,
+                        help=f"keypoints per image (1 to {MAX_NUM_FEATURES:,})")
 
 
 def synchronize(device: torch.device) -> None:

@@ -20,18 +20,24 @@ features, image size, calibration, weights, score, threshold, PoseLib's iteratio
 rerun with the same ``--out`` skips what is done: the features of the images it holds, the pairs whose matches are
 in the database (a pair's geometry is written before its matches, in one transaction, so a stopped or killed run
 resumes at its first unwritten pair), and the mapper when the model exists and nothing was added (another
-``--mapper`` or ``--seed`` maps again). Other settings than the stored ones are refused, naming them;
-``--overwrite`` starts afresh.
+``--mapper`` or ``--seed`` maps again; a damaged model is made again). Other settings than the stored ones are
+refused, naming them, and so is an image file changed since (``features.pt`` holds each file's SHA-256);
+``--overwrite`` starts afresh. An ``OUT`` that holds any of :data:`OUTPUTS` but no ``reconstruct.json`` (another
+tool's files, a COLMAP model of one's own) is refused, never written over, unless ``--overwrite``. While a run
+works on ``OUT`` it holds a lock on ``OUT/.reconstruct.lock``: a second run on the same ``OUT`` is refused.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import hashlib
 import json
 import math
+import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Optional
 
@@ -49,6 +55,16 @@ STATE_FILE, FEATURES_FILE = "reconstruct.json", "features.pt"
 #: Every file a run writes into ``OUT`` (``--overwrite`` removes them; COLMAP's SQLite adds -wal / -shm files).
 OUTPUTS = ("database.db", "database.db-wal", "database.db-shm", STATE_FILE, FEATURES_FILE, "summary.json",
            "pairs.txt", "sparse")
+#: The file in ``OUT`` a run holds an exclusive lock on (``fcntl``), so that two runs never write one ``OUT``.
+LOCK_FILE = ".reconstruct.lock"
+#: COLMAP's random seed is a C ``int``; -1 (COLMAP's "seed from the clock") is refused: a rerun could not tell
+#: whether its model is up to date.
+MAX_SEED = 2**31 - 1
+#: An image with fewer keypoints than this is warned of: it can hardly be registered.
+FEW_KEYPOINTS = 50
+#: A calibrated principal point further than this from the image centre, as a share of the image side, is warned
+#: of: the calibration is likely one of another image size.
+PRINCIPAL_POINT_OFF_CENTRE = 0.25
 _FORMAT = "kornia-fn reconstruct"
 
 
@@ -57,6 +73,50 @@ class ReconstructError(SystemExit):
 
     def __init__(self, message: str) -> None:
         super().__init__(f"kornia-fn reconstruct: {message}")
+
+
+def _from_match_error(error: SystemExit) -> ReconstructError:
+    """A :class:`~kornia_fn.tools.common.MatchError` of the shared helpers as this command's error."""
+    message = str(error.code)
+    return ReconstructError(message[len("kornia-fn match: "):] if message.startswith("kornia-fn match: ") else message)
+
+
+def _warn(message: str) -> None:
+    print(f"kornia-fn reconstruct: warning: {message}", file=sys.stderr)
+
+
+def num_threads_argument(text: str) -> int:
+    """``--num-threads``: -1 (all cores) or a count of at least 1.
+
+    Example:
+        >>> num_threads_argument("-1"), num_threads_argument("4")
+        (-1, 4)
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected -1 (all cores) or a count >= 1, got {text!r}") from None
+    if value != -1 and not 1 <= value <= 4096:
+        raise argparse.ArgumentTypeError(f"must be -1 (all cores) or a count from 1 to 4096, got {value}")
+    return value
+
+
+def seed_argument(text: str) -> int:
+    """``--seed``: COLMAP's random seed, 0 to :data:`MAX_SEED` (a C ``int``; -1, COLMAP's seed from the clock,
+    is refused: the model would not be repeatable and a rerun could not tell it is up to date).
+
+    Example:
+        >>> seed_argument("7")
+        7
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer from 0 to {MAX_SEED}, got {text!r}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be from 0 to {MAX_SEED} (COLMAP's seed is a C int; -1, a seed from "
+                                         f"the clock, is not taken: runs would not be repeatable), got {value}")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -87,8 +147,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE,
                         help="a pair is verified at this score or more, for 2000 matches; a pair of N fewer needs "
                              "min_score * sqrt(N / 2000) (inlier_weight, inliers)")
-    parser.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads (-1: all cores)")
-    parser.add_argument("--seed", type=int, default=0, help="COLMAP's random seed")
+    parser.add_argument("--num-threads", type=num_threads_argument, default=-1,
+                        help="COLMAP's threads (-1: all cores, or 1 or more)")
+    parser.add_argument("--seed", type=seed_argument, default=0, help=f"COLMAP's random seed, 0 to {MAX_SEED}")
     parser.add_argument("--overwrite", action="store_true",
                         help="start afresh: replace what OUT holds (database, features, model); without it a rerun "
                              "resumes, skipping what is done")
@@ -104,14 +165,15 @@ def read_calibration(path: Path, names: Sequence[str]) -> dict[str, Any]:
     Raises:
         ReconstructError: the file is missing, malformed, or lists no camera for an image.
     """
-    from kornia_fn.io import read_colmap_model, read_middlebury_par
+    from kornia_fn.tools.common import MatchError, read_cameras
 
-    if not path.exists():
-        raise ReconstructError(f"--calib: no file or folder {path}")
     try:
-        cameras = read_colmap_model(path) if path.is_dir() else read_middlebury_par(path)
-    except (ValueError, FileNotFoundError) as error:
-        raise ReconstructError(f"--calib {path}: {error}") from None
+        cameras = read_cameras(path, "--calib")
+    except MatchError as error:
+        converted = _from_match_error(error)
+        message = str(converted.code)[len("kornia-fn reconstruct: "):]
+        raise (converted if message.startswith("--calib") else ReconstructError(f"--calib {path}: {message}")) \
+            from None
     by_file = {Path(name).name: camera for name, camera in cameras.items()}
     missing = [name for name in names if name not in cameras and Path(name).name not in by_file]
     if missing:
@@ -174,9 +236,61 @@ def _check_usage(args: argparse.Namespace) -> list[str]:
         raise ReconstructError(f"--images {args.images}: {len(names)} image(s); a reconstruction needs at least two")
     if args.out.exists() and not args.out.is_dir():
         raise ReconstructError(f"--out {args.out} is a file; give a folder")
+    _check_out_can_be_made(args.out)
     if not (math.isfinite(args.min_score) and args.min_score >= 0):  # NaN would verify nothing, silently
         raise ReconstructError(f"--min-score must be a finite number >= 0, got {args.min_score}")
+    if not args.overwrite and args.out.is_dir():
+        _refuse_foreign_outputs(args.out)
+    if args.verifier == "colmap":
+        _warn_unused_flags(args)
     return names
+
+
+def _check_out_can_be_made(out: Path) -> None:
+    """Fails when the folder ``--out`` is missing and cannot be made: a parent is a file, or not writable."""
+    if out.is_dir():
+        return
+    parent = out.absolute().parent
+    while not parent.exists() and not parent.is_symlink() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ReconstructError(f"--out {out} cannot be made: {parent} is a file, not a folder; give another --out")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ReconstructError(f"--out {out} cannot be made: no write permission in {parent}; give another --out")
+
+
+def _make_out(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:  # /proc/nope, a read-only file system, ...
+        raise ReconstructError(f"--out {out}: the folder cannot be made ({error.strerror or error}); give another "
+                               "--out") from None
+
+
+def _warn_unused_flags(args: argparse.Namespace) -> None:
+    """``--verifier colmap`` with flags of FNFilter's verification given (other than their defaults): no-ops."""
+    from kornia_fn.sfm.verification import DEFAULT_MIN_SCORE, DEFAULT_SCORE
+    from kornia_fn.tools.common import AUTO_WEIGHTS, SFM_MAX_ITERATIONS
+
+    defaults = {"min_score": DEFAULT_MIN_SCORE, "score": DEFAULT_SCORE, "max_iterations": SFM_MAX_ITERATIONS,
+                "pretrained": AUTO_WEIGHTS, "batch_size": 8}
+    given = ["--" + key.replace("_", "-") for key, default in defaults.items() if getattr(args, key) != default]
+    if given:
+        _warn(f"--verifier colmap: {', '.join(given)} {'applies' if len(given) == 1 else 'apply'} to --verifier fn "
+              f"only (FNFilter's verification) and {'is' if len(given) == 1 else 'are'} not used")
+
+
+def _refuse_foreign_outputs(out: Path) -> None:
+    """Refuses an ``OUT`` that holds any of :data:`OUTPUTS` but no state file: they are not a run's of ours, and
+    a run would delete or write over them."""
+    if (out / STATE_FILE).exists():
+        return
+    present = [name + ("/" if (out / name).is_dir() else "") for name in OUTPUTS
+               if (out / name).exists() or (out / name).is_symlink()]
+    if present:
+        raise ReconstructError(f"{out} holds {', '.join(present)} but no {STATE_FILE} (not a kornia-fn reconstruct "
+                               "run's, or one of an older version): a run would delete or write over them. Pass "
+                               "--overwrite to replace them, or give another --out")
 
 
 def _write_pairs_file(path: Path, pairs: Sequence[tuple[str, str]]) -> None:
@@ -237,7 +351,8 @@ def _open_state(args: argparse.Namespace, settings: dict[str, Any]) -> dict[str,
     settings are these.
 
     Raises:
-        ReconstructError: ``OUT`` holds a database without a state file, a damaged state file, or other settings.
+        ReconstructError: ``OUT`` holds any of :data:`OUTPUTS` without a state file, a damaged state file, or
+            other settings.
     """
     out, path = args.out, args.out / STATE_FILE
     fresh = {"format": _FORMAT, "settings": settings, "model": None}
@@ -245,10 +360,7 @@ def _open_state(args: argparse.Namespace, settings: dict[str, Any]) -> dict[str,
         _remove_outputs(out)
         return fresh
     if not path.exists():
-        if (out / "database.db").exists():
-            raise ReconstructError(f"{out / 'database.db'} exists but {out} holds no {STATE_FILE} (not a kornia-fn "
-                                   "reconstruct run, or one of an older version); pass --overwrite to replace it "
-                                   "(and the model)")
+        _refuse_foreign_outputs(out)
         return fresh
     try:
         state = json.loads(path.read_text())
@@ -277,8 +389,15 @@ def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[M
     path = args.out / FEATURES_FILE
     try:
         stored = torch.load(path, weights_only=True) if path.exists() else {}
-    except Exception as error:  # a damaged file: torch's message names the problem
-        raise ReconstructError(f"{path} cannot be read ({error}); pass --overwrite to start afresh") from None
+        if not isinstance(stored, dict) or not all(isinstance(entry, dict) and "keypoints" in entry
+                                                   for entry in stored.values()):
+            raise ValueError("not a dictionary of image features")
+    except Exception as error:  # torch's messages of a damaged file are cryptic ("PytorchStreamReader ... (174812789)")
+        detail = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__
+        raise ReconstructError(f"{path} is damaged or not a features file of kornia-fn reconstruct ({detail}); pass "
+                               "--overwrite to start afresh") from None
+    hashes = {name: file_sha256(args.images / name) for name in used}
+    _refuse_changed_images(args, path, {name: stored[name] for name in used if name in stored}, hashes)
     missing = [name for name in used if name not in stored]
     if len(missing) < len(used) and bar:
         print(f"kornia-fn reconstruct: features of {len(used) - len(missing)} of {len(used)} images from {path}",
@@ -289,23 +408,131 @@ def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[M
         for name in missing:
             entry = images[name]
             stored[name] = {"keypoints": entry.keypoints, "descriptors": entry.descriptors, "K": entry.K,
-                            "size": list(entry.size), "source": sources[name]}
+                            "size": list(entry.size), "source": sources[name], "sha256": hashes[name]}
         with atomic_output(path, overwrite=True) as temporary:
             torch.save(stored, temporary)
     images = {name: ImageEntry(stored[name]["keypoints"], stored[name]["descriptors"], stored[name]["K"],
                                tuple(stored[name]["size"])) for name in used}
-    return images, {name: stored[name]["source"] for name in used}, len(used) - len(missing)
+    return images, {name: stored[name]["source"] for name in used}, len(used) - len(missing), hashes
+
+
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes (an image's: a file replaced under the same name is noticed on a rerun).
+
+    Raises:
+        ReconstructError: the file cannot be read.
+    """
+    digest = hashlib.sha256()
+    try:
+        with open(path, "rb") as file:
+            for block in iter(lambda: file.read(1 << 20), b""):
+                digest.update(block)
+    except OSError as error:
+        raise ReconstructError(f"image {path} cannot be read ({error.strerror or error})") from None
+    return digest.hexdigest()
+
+
+def _refuse_changed_images(args: argparse.Namespace, path: Path, stored: Mapping[str, Mapping[str, Any]],
+                           hashes: Mapping[str, str]) -> None:
+    """Refuses stored features of an image whose file changed since (or of unknown file: an older features file).
+
+    Their keypoints are in the database and its pairs' matches index them: they are not replaced one by one.
+    """
+    def listed(names: Sequence[str]) -> str:
+        return ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+
+    changed = [name for name, entry in stored.items() if entry.get("sha256") not in (None, hashes[name])]
+    if changed:
+        raise ReconstructError(f"image(s) {listed(changed)} of {args.images} changed since {args.out}'s run (the "
+                               f"file's SHA-256 is not the one of the features in {path}; its pairs and the model "
+                               "are of the old file): pass --overwrite to start afresh, or give another --out")
+    unknown = [name for name, entry in stored.items() if entry.get("sha256") is None]
+    if unknown:
+        raise ReconstructError(f"{path} holds no file hashes of {listed(unknown)} (a run of an older version): "
+                               "whether those images changed since cannot be told: pass --overwrite to start afresh, "
+                               "or give another --out")
+
+
+@contextlib.contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """Holds an exclusive lock on ``OUT/.reconstruct.lock`` (``fcntl``, not waiting): one run per ``OUT``."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows: no lock
+        yield
+        return
+    lock = out / LOCK_FILE
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as error:
+        raise ReconstructError(f"--out {out}: cannot write {lock} ({error.strerror or error}); give another "
+                               "--out") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ReconstructError(f"another kornia-fn reconstruct is using {out} (it holds the lock on {lock}); "
+                                   "wait for it to end, or give another --out") from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def _open_database(database: Path) -> Any:
+    """:class:`~kornia_fn.sfm.database.ColmapDatabase` of ``OUT`` opened for adding to; a file that is not a
+    database (damaged, truncated, another file) is a :class:`ReconstructError` advising ``--overwrite``."""
+    from kornia_fn.errors import OutputPathError
+    from kornia_fn.sfm.database import ColmapDatabase
+
+    try:
+        return ColmapDatabase(database, append=True)
+    except OutputPathError as error:
+        raise ReconstructError(f"{database} cannot be opened as a COLMAP database ({error}); it is damaged or not "
+                               "one: pass --overwrite to start afresh (features, pairs and model made again), or "
+                               "give another --out") from None
+
+
+def _check_calibrated_sizes(images: Mapping[str, Any], sources: Mapping[str, str]) -> None:
+    """Warns of calibrated principal points far from their image's centre: a calibration of another image size
+    (the images downscaled since, say) gives wrong poses silently."""
+    off = []
+    for name, entry in images.items():
+        if sources[name] != "calib":
+            continue
+        height, width = entry.size
+        cx, cy = float(entry.K[0, 2]), float(entry.K[1, 2])
+        if max(abs(cx / width - 0.5), abs(cy / height - 0.5)) > PRINCIPAL_POINT_OFF_CENTRE:
+            off.append(f"{name} (principal point ({cx:.1f}, {cy:.1f}) px, image {width}x{height})")
+    if off:
+        _warn(f"--calib: the principal point of {len(off)} image(s) is far from the image centre: "
+              f"{'; '.join(off[:5])}{' ...' if len(off) > 5 else ''}. Is --calib for another image size? (intrinsics "
+              "are of the image files as they are now)")
+
+
+def _check_starved(images: Mapping[str, Any], hashes: Mapping[str, str]) -> None:
+    """Warns of images with few keypoints (flat, blank, tiny) and notes byte-identical image files."""
+    few = [(name, entry.keypoints.shape[0]) for name, entry in images.items()
+           if entry.keypoints.shape[0] < FEW_KEYPOINTS]
+    for name, count in few[:10]:
+        _warn(f"image {name} has {count} keypoint(s), fewer than {FEW_KEYPOINTS}: it can hardly be matched or "
+              "registered (a blank or flat image?)")
+    if len(few) > 10:
+        _warn(f"and {len(few) - 10} more images with fewer than {FEW_KEYPOINTS} keypoints")
+    same: dict[str, list[str]] = {}
+    for name, digest in hashes.items():
+        same.setdefault(digest, []).append(name)
+    copies = [names for names in same.values() if len(names) > 1]
+    for names in copies[:10]:
+        print(f"kornia-fn reconstruct: note: {', '.join(names)} are the same file (byte-identical): no baseline "
+              "between them, their pair gives no geometry", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """The whole reconstruction of parsed arguments, resuming what ``OUT`` holds; returns the summary (also
     written to ``OUT/summary.json``)."""
-    from kornia_fn.progress import progress
-    from kornia_fn.sfm.database import ColmapDatabase, import_pycolmap
-    from kornia_fn.sfm.mapping import model_summary, run_mapper
-    from kornia_fn.sfm.pairs import filter_pairs
+    from kornia_fn.sfm.database import import_pycolmap
     from kornia_fn.sfm.verification import VerificationConfig
-    from kornia_fn.tools.common import load_filter
+    from kornia_fn.tools.common import MatchError, load_filter
 
     names = _check_usage(args)
     try:
@@ -316,24 +543,43 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     used = sorted({name for pair in pairs for name in pair})
     cameras = read_calibration(args.calib, used) if args.calib is not None else None
     config = VerificationConfig(score=args.score, min_score=args.min_score)
+    try:
+        fn, weights = load_filter(args.pretrained, args.max_iterations) if args.verifier == "fn" else (None, None)
+    except MatchError as error:
+        raise _from_match_error(error) from None
+    _make_out(args.out)
+    with _locked(args.out):
+        state = _open_state(args, settings_of(args, weights))
+        _write_state(args.out, state)
+        return _run(args, pycolmap, pairs, used, cameras, config, fn, state)
+
+
+def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str]], used: Sequence[str],
+         cameras: Optional[Mapping[str, Any]], config: Any, fn: Any, state: dict[str, Any]) -> dict[str, Any]:
+    """What :func:`run` does once ``OUT`` is locked and its state opened."""
+    from kornia_fn.progress import progress
+    from kornia_fn.sfm.database import ColmapDatabase
+    from kornia_fn.sfm.mapping import model_summary, run_mapper
+    from kornia_fn.sfm.pairs import filter_pairs
+
     bar = not args.no_progress
-    fn, weights = load_filter(args.pretrained, args.max_iterations) if args.verifier == "fn" else (None, None)
-    args.out.mkdir(parents=True, exist_ok=True)
-    state = _open_state(args, settings_of(args, weights))
-    _write_state(args.out, state)
     seconds: dict[str, float] = {}
+    database = args.out / "database.db"
+    if database.exists():  # a damaged database is told before the features are computed
+        _open_database(database).close()
 
     begin = time.perf_counter()
-    images, sources, reused_images = _features(args, used, cameras, bar)
+    images, sources, reused_images, hashes = _features(args, used, cameras, bar)
     seconds["features"] = time.perf_counter() - begin
     if "approximate" in sources.values():
         print(f"kornia-fn reconstruct: warning: no --calib and no EXIF focal length for "
               f"{sum(s == 'approximate' for s in sources.values())} image(s): approximate intrinsics, refined by "
               "the mapper", file=sys.stderr)
+    _check_calibrated_sizes(images, sources)
+    _check_starved(images, hashes)
 
-    database = args.out / "database.db"
     begin = time.perf_counter()
-    with ColmapDatabase(database, append=True) as db:
+    with _open_database(database) as db:
         ids = db.image_ids()
         for name in used:
             if name not in ids:
@@ -370,28 +616,42 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         _write_pairs_file(pairs_file, pairs)
         pycolmap.verify_matches(str(database), str(pairs_file), pycolmap.TwoViewGeometryOptions())
     counts = ColmapDatabase.counts(database)
-    if counts["matched_pairs"] > len(set(map(frozenset, pairs))):
+    asked = {frozenset((ids[a], ids[b])) for a, b in pairs}
+    if counts["matched_pairs"] > len(asked):
         print(f"kornia-fn reconstruct: warning: {database} holds {counts['matched_pairs']} pairs, more than the "
-              f"{len(pairs)} asked for (an earlier run's); the mapper uses them all", file=sys.stderr)
+              f"{len(asked)} asked for (an earlier run's); the mapper uses them all", file=sys.stderr)
+    verified = _verified_among(pycolmap, database, asked)
     seconds["matching_and_verification"] = time.perf_counter() - begin
 
     begin = time.perf_counter()
     mapping = {"mapper": args.mapper, "seed": args.seed}
     done = state.get("model")
     sparse = args.out / "sparse"
-    reused_model = (not pending and reused_images == len(used) and not unverified and done is not None
-                    and all(done.get(k) == v for k, v in mapping.items())
-                    and ((sparse / "images.bin").is_file() if done.get("made") else not sparse.exists()))
+    up_to_date = (not pending and reused_images == len(used) and not unverified and done is not None
+                  and all(done.get(k) == v for k, v in mapping.items())
+                  and ((sparse / "images.bin").is_file() if done.get("made") else not sparse.exists()))
+    model, reused_model = None, False
+    if up_to_date and done["made"]:
+        try:
+            model, reused_model = pycolmap.Reconstruction(str(sparse)), True
+        except Exception as error:  # pycolmap: MemoryError (bad_alloc), IndexError, ValueError of a damaged file
+            detail = (str(error).strip().splitlines() or [""])[0][:160]
+            _warn(f"the model in {sparse} is damaged and cannot be read ({type(error).__name__}: {detail}): "
+                  "mapping again")
+    elif up_to_date:
+        reused_model = True
     if reused_model:
         if bar:
             print(f"kornia-fn reconstruct: the model in {sparse} is up to date: not mapping again (--overwrite "
                   "starts afresh)", file=sys.stderr)
-        model = pycolmap.Reconstruction(str(sparse)) if done["made"] else None
     else:
-        if sparse.exists():
+        if sparse.exists() or sparse.is_symlink():
             import shutil
 
-            shutil.rmtree(sparse)
+            if sparse.is_dir() and not sparse.is_symlink():
+                shutil.rmtree(sparse)
+            else:
+                sparse.unlink()
         if bar:
             print(f"kornia-fn reconstruct: COLMAP's {args.mapper} mapper on {counts['verified_pairs']} verified pairs "
                   "...", file=sys.stderr)
@@ -401,13 +661,30 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         _write_state(args.out, state)
     seconds["mapping"] = time.perf_counter() - begin
     seconds["total"] = sum(seconds.values())
+    summary_of_model = model_summary(model, len(used))
+    if model is not None:  # this run's images only: the database may hold images removed from the folder since
+        wanted = set(used)
+        summary_of_model["registered"] = sum(model.image(image_id).name in wanted
+                                             for image_id in model.reg_image_ids())
     summary = {"verifier": args.verifier, "mapper": args.mapper, "pairs": len(pairs),
-               "verified_pairs": counts["verified_pairs"], **model_summary(model, len(used)),
+               "verified_pairs": verified, **summary_of_model,
                "model": str(sparse) if model is not None else None,
                "reused": {"images": reused_images, "pairs": len(pairs) - len(pending), "model": reused_model},
                "seconds": {k: round(v, 2) for k, v in seconds.items()}}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _verified_among(pycolmap: Any, database: Path, pairs: set) -> int:
+    """How many of ``pairs`` (frozensets of two image ids) have a verified geometry (inlier matches) in the
+    database: the pairs of this run, not an earlier run's that the database holds too."""
+    db = pycolmap.Database.open(str(database))
+    try:
+        pair_ids, inliers = db.read_two_view_geometry_num_inliers()
+    finally:
+        db.close()
+    verified = {pair_id for pair_id, count in zip(pair_ids, inliers) if count > 0}
+    return sum(pycolmap.image_pair_to_pair_id(*sorted(pair)) in verified for pair in pairs)
 
 
 def format_summary(summary: Mapping[str, Any]) -> str:
@@ -445,8 +722,13 @@ def format_summary(summary: Mapping[str, Any]) -> str:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """``kornia-fn reconstruct``; returns 0, or 1 when the mapper made no model."""
+    """``kornia-fn reconstruct``; returns 0, 1 when the mapper made no model, 130 when interrupted (Ctrl-C)."""
     args = _parser().parse_args(argv)
-    summary = run(args)
+    try:
+        summary = run(args)
+    except KeyboardInterrupt:
+        print(f"\nkornia-fn reconstruct: interrupted; what is done (features, pairs, the model once made) is in "
+              f"{args.out}, a rerun with the same --out goes on from there", file=sys.stderr)
+        return 130
     print(format_summary(summary))
     return 0 if summary["registered"] else 1
