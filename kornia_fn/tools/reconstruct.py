@@ -486,10 +486,10 @@ def _open_database(database: Path) -> Any:
 
     try:
         return ColmapDatabase(database, append=True)
-    except OutputPathError as error:
-        raise ReconstructError(f"{database} cannot be opened as a COLMAP database ({error}); it is damaged or not "
-                               "one: pass --overwrite to start afresh (features, pairs and model made again), or "
-                               "give another --out") from None
+    except OutputPathError as error:  # its advice ("give another file") is of --database: ours follows
+        reason = str(error).split("; give another file")[0]
+        raise ReconstructError(f"{reason}: it is damaged, or another file. Pass --overwrite to start afresh "
+                               "(features, pairs and model made again), or give another --out") from None
 
 
 def _check_calibrated_sizes(images: Mapping[str, Any], sources: Mapping[str, str]) -> None:
