@@ -10,7 +10,8 @@ weight, the verified decision, whether the true views overlap, PoseLib's iterati
     .venv/bin/python benchmarks/reconstruction_stages.py --scene temple --work /tmp/stages \
         [--batch-size 8] [--torch-threads 2] [--json /tmp/stages/temple.json]
 
-One run; the machine is shared, so compare runs made side by side and state the load (``uptime``).
+PoseLib runs in this process (``--workers 1``: its calls are timed here; ``--extra --workers N`` times the stages
+only). One run; the machine is shared, so compare runs made side by side and state the load (``uptime``).
 """
 
 from __future__ import annotations
@@ -116,7 +117,8 @@ def main(argv=None) -> int:
     begin = time.perf_counter()
     summary = reconstruct.run(reconstruct._parser().parse_args([
         "--images", str(images), "--exhaustive", "--calib", str(calib), "--out", str(out), "--no-progress",
-        "--num-threads", str(args.num_threads), "--batch-size", str(args.batch_size), *args.extra]))
+        "--num-threads", str(args.num_threads), "--batch-size", str(args.batch_size), "--workers", "1",
+        *args.extra]))
     wall = time.perf_counter() - begin
     stages = {"features": summary["seconds"]["features"], "matching": SECONDS["matching"],
               "network": SECONDS["network"], "robust": SECONDS["robust"],

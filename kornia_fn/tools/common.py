@@ -274,19 +274,28 @@ def max_iterations_argument(text: str) -> Optional[int]:
 
 def add_max_iterations_argument(parser: Any, default: Optional[int]) -> None:
     """The ``--max-iterations`` flag: the cap of FNFilter's PoseLib step (read by :func:`load_filter`)."""
-    told = "PoseLib's own" if default is None else f"{default:,}, COLMAP's verification's"
+    told = "" if default is None else f"; {default:,} is COLMAP's own verification's"
     parser.add_argument("--max-iterations", type=max_iterations_argument, default=default, metavar="N",
-                        help=f"iteration cap of FNFilter's PoseLib step, or 'none': PoseLib's own, 100,000 "
-                             f"(default: {told}); pairs whose matches fit no geometry run to it")
+                        help=f"iteration cap of FNFilter's PoseLib step, or 'none': PoseLib's own, 100,000 (pairs "
+                             f"whose matches fit no geometry run to it{told})")
 
 
-def load_filter(pretrained: str, max_iterations: Optional[int] = None):
+def add_workers_argument(parser: Any, default: int) -> None:
+    """The ``--workers`` flag: the processes of FNFilter's PoseLib step (read by :func:`load_filter`)."""
+    from kornia_fn.tools import positive_int
+
+    parser.add_argument("--workers", type=positive_int, default=default, metavar="N",
+                        help="processes for FNFilter's PoseLib step, a batch's pairs at once (PoseLib holds "
+                             "Python's GIL, so threads cannot; the results do not change)")
+
+
+def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: int = 1):
     """FNFilter for ``--pretrained`` with its PoseLib step capped at ``max_iterations`` (``--max-iterations``;
-    ``None``: PoseLib's own cap), and the label of its weights: ``auto`` (or ``true``), a shipped name's file, a
-    checkpoint path, or ``random`` (``false``)."""
+    ``None``: PoseLib's own cap) and run in ``workers`` processes (``--workers``), and the label of its weights:
+    ``auto`` (or ``true``), a shipped name's file, a checkpoint path, or ``random`` (``false``)."""
     fn, label = _load_filter(pretrained)
     if fn.robust is not None:
-        fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations)
+        fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations, poselib_workers=workers)
     return fn, label
 
 

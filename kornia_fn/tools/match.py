@@ -47,6 +47,7 @@ from kornia_fn.tools.common import (
     MatchError,
     add_max_iterations_argument,
     add_pretrained_argument,
+    add_workers_argument,
     calibration_cameras,
     camera_motion,
     check_picture_path,
@@ -155,6 +156,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
     add_pretrained_argument(parser)
     add_max_iterations_argument(parser, None)
+    add_workers_argument(parser, 1)
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
                         help="downscale images so that the larger side is at most this (intrinsics follow; default "
@@ -285,7 +287,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"kornia-fn match: warning: {args.image0} and {args.image1} are {same}: an image matched with itself has "
               "no baseline, so no relative pose (expect valid: false); give two views of the scene", file=sys.stderr)
     size0, size1 = full_size(image0, sx0, sy0), full_size(image1, sx1, sy1)
-    fn, weights = load_filter(args.pretrained, args.max_iterations)
+    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers)
     fn = fn.to(device)
     gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     if args.calib is not None:

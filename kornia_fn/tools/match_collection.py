@@ -240,7 +240,7 @@ def _run(args: argparse.Namespace) -> int:
         truth = _ground_truth(truth_cameras, pairs, truth_source)
     if args.pictures is not None and args.pictures.exists() and not args.pictures.is_dir():
         raise MatchError(f"--pictures {args.pictures} is a file; give a folder for the pictures")
-    fn, weights = load_filter(args.pretrained, args.max_iterations)
+    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers)
     fn = fn.to(device)
     settings = {
         "weights_sha256": weights_sha256(weights),

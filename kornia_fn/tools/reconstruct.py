@@ -5,8 +5,8 @@
    else approximate intrinsics (:func:`kornia_fn.matching.approximate_intrinsics`), refined by the mapper.
 2. SIFT per image (:mod:`kornia_fn.tools.features`' settings, ``--features``, ``--num-features``, ``--max-size``).
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
-   its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap), and the
-   decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
+   its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap) and run in
+   ``--workers`` processes (default: every core), and the decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
    the database as two-view geometries (CALIBRATED: E, F, ``cam2_from_cam1``; the inlier matches).
    ``--verifier colmap``: the same features and matches, verified by COLMAP's own geometric verification
    (:func:`pycolmap.verify_matches`): the baseline with one flag.
@@ -122,7 +122,8 @@ def seed_argument(text: str) -> int:
 def _parser() -> argparse.ArgumentParser:
     from kornia_fn.sfm.mapping import MAPPERS
     from kornia_fn.sfm.verification import DEFAULT_MIN_SCORE, DEFAULT_SCORE, VERIFICATION_SCORES
-    from kornia_fn.tools.common import SFM_MAX_ITERATIONS, add_max_iterations_argument, add_pretrained_argument
+    from kornia_fn.tools.common import (SFM_MAX_ITERATIONS, add_max_iterations_argument, add_pretrained_argument,
+                                        add_workers_argument)
     from kornia_fn.tools.features import add_feature_arguments
 
     parser = argparse.ArgumentParser(prog="kornia-fn reconstruct", description=__doc__, formatter_class=HelpFormatter)
@@ -139,6 +140,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="COLMAP's mapper")
     add_pretrained_argument(parser)
     add_max_iterations_argument(parser, SFM_MAX_ITERATIONS)
+    add_workers_argument(parser, os.cpu_count() or 1)
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=positive_int, default=None, help="downscale images to this larger side")
     parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per FNFilter pass")
@@ -544,7 +546,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     cameras = read_calibration(args.calib, used) if args.calib is not None else None
     config = VerificationConfig(score=args.score, min_score=args.min_score)
     try:
-        fn, weights = load_filter(args.pretrained, args.max_iterations) if args.verifier == "fn" else (None, None)
+        fn, weights = (load_filter(args.pretrained, args.max_iterations, args.workers) if args.verifier == "fn"
+                       else (None, None))
     except MatchError as error:
         raise _from_match_error(error) from None
     _make_out(args.out)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -109,10 +110,11 @@ def test_other_settings_are_refused_and_overwrite_starts_afresh(views: Path, tmp
                                                                 one_torch_thread) -> None:
     out = tmp_path / "out"
     caps, original = [], pairs.filter_pairs
-    monkeypatch.setattr(pairs, "filter_pairs", lambda fn, *a, **k: (caps.append(fn.robust.poselib_max_iterations),
-                                                                    original(fn, *a, **k))[1])
+    monkeypatch.setattr(pairs, "filter_pairs", lambda fn, *a, **k: (
+        caps.append((fn.robust.poselib_max_iterations, fn.robust.poselib_workers)), original(fn, *a, **k))[1])
     reconstruct.run(reconstruct._parser().parse_args(_args(views, out)))
-    assert caps == [10_000]  # COLMAP's own verification's cap reaches FNFilter's PoseLib step
+    # COLMAP's own verification's cap and every core reach FNFilter's PoseLib step
+    assert caps == [(10_000, os.cpu_count() or 1)]
     with pytest.raises(SystemExit, match=r"other settings \(min_score: 40.0 stored, 60.0 now\).*--overwrite"):
         reconstruct.run(reconstruct._parser().parse_args(_args(views, out, "--min-score", "60")))
     with pytest.raises(SystemExit, match=r"other settings \(max_iterations: 10000 stored, 500 now\)"):
