@@ -319,8 +319,7 @@ def _load_filter(pretrained: str):
             )
         return FNFilter(pretrained=choice), str(shipped)
     if choice.lower() == "false":
-        print("kornia-fn match: warning: --pretrained false: random weights, the result means nothing",
-              file=sys.stderr)
+        print("kornia-fn: warning: --pretrained false: random weights, the result means nothing", file=sys.stderr)
         return FNFilter(side_info=("ratio", "mutual")).eval(), "random"
     path = Path(choice)
     if not path.is_file():
