@@ -30,14 +30,12 @@ works on ``OUT`` it holds a lock on ``OUT/.reconstruct.lock``: a second run on t
 from __future__ import annotations
 
 import argparse
-import contextlib
-import hashlib
 import json
 import math
 import os
 import sys
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Optional
 
@@ -45,18 +43,14 @@ import torch
 
 from kornia_fn.errors import InputError
 from kornia_fn.tools import HelpFormatter, positive_int
+from kornia_fn.tools import reconstruct_folder as run_folder
+from kornia_fn.tools.reconstruct_folder import FEATURES_FILE, LOCK_FILE, OUTPUTS, STATE_FILE, ReconstructError
 
-__all__ = ["ReconstructError", "load_images", "main", "read_calibration", "run", "settings_of"]
+__all__ = ["FEATURES_FILE", "LOCK_FILE", "OUTPUTS", "STATE_FILE", "ReconstructError", "load_images", "main",
+           "read_calibration", "run", "settings_of"]
 
 VERIFIERS = ("fn", "colmap")
 
-#: What ``OUT`` holds for a rerun: the settings and progress, the features of every image.
-STATE_FILE, FEATURES_FILE = "reconstruct.json", "features.pt"
-#: Every file a run writes into ``OUT`` (``--overwrite`` removes them; COLMAP's SQLite adds -wal / -shm files).
-OUTPUTS = ("database.db", "database.db-wal", "database.db-shm", STATE_FILE, FEATURES_FILE, "summary.json",
-           "pairs.txt", "sparse")
-#: The file in ``OUT`` a run holds an exclusive lock on (``fcntl``), so that two runs never write one ``OUT``.
-LOCK_FILE = ".reconstruct.lock"
 #: COLMAP's random seed is a C ``int``; -1 (COLMAP's "seed from the clock") is refused: a rerun could not tell
 #: whether its model is up to date.
 MAX_SEED = 2**31 - 1
@@ -65,14 +59,6 @@ FEW_KEYPOINTS = 50
 #: A calibrated principal point further than this from the image centre, as a share of the image side, is warned
 #: of: the calibration is likely one of another image size.
 PRINCIPAL_POINT_OFF_CENTRE = 0.25
-_FORMAT = "kornia-fn reconstruct"
-
-
-class ReconstructError(SystemExit):
-    """A user error of ``kornia-fn reconstruct`` (a missing folder, an existing database, ...): exits with it."""
-
-    def __init__(self, message: str) -> None:
-        super().__init__(f"kornia-fn reconstruct: {message}")
 
 
 def _from_match_error(error: SystemExit) -> ReconstructError:
@@ -238,35 +224,14 @@ def _check_usage(args: argparse.Namespace) -> list[str]:
         raise ReconstructError(f"--images {args.images}: {len(names)} image(s); a reconstruction needs at least two")
     if args.out.exists() and not args.out.is_dir():
         raise ReconstructError(f"--out {args.out} is a file; give a folder")
-    _check_out_can_be_made(args.out)
+    run_folder.check_out_can_be_made(args.out)
     if not (math.isfinite(args.min_score) and args.min_score >= 0):  # NaN would verify nothing, silently
         raise ReconstructError(f"--min-score must be a finite number >= 0, got {args.min_score}")
     if not args.overwrite and args.out.is_dir():
-        _refuse_foreign_outputs(args.out)
+        run_folder.refuse_foreign_outputs(args.out)
     if args.verifier == "colmap":
         _warn_unused_flags(args)
     return names
-
-
-def _check_out_can_be_made(out: Path) -> None:
-    """Fails when the folder ``--out`` is missing and cannot be made: a parent is a file, or not writable."""
-    if out.is_dir():
-        return
-    parent = out.absolute().parent
-    while not parent.exists() and not parent.is_symlink() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ReconstructError(f"--out {out} cannot be made: {parent} is a file, not a folder; give another --out")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ReconstructError(f"--out {out} cannot be made: no write permission in {parent}; give another --out")
-
-
-def _make_out(out: Path) -> None:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:  # /proc/nope, a read-only file system, ...
-        raise ReconstructError(f"--out {out}: the folder cannot be made ({error.strerror or error}); give another "
-                               "--out") from None
 
 
 def _warn_unused_flags(args: argparse.Namespace) -> None:
@@ -280,19 +245,6 @@ def _warn_unused_flags(args: argparse.Namespace) -> None:
     if given:
         _warn(f"--verifier colmap: {', '.join(given)} {'applies' if len(given) == 1 else 'apply'} to --verifier fn "
               f"only (FNFilter's verification) and {'is' if len(given) == 1 else 'are'} not used")
-
-
-def _refuse_foreign_outputs(out: Path) -> None:
-    """Refuses an ``OUT`` that holds any of :data:`OUTPUTS` but no state file: they are not a run's of ours, and
-    a run would delete or write over them."""
-    if (out / STATE_FILE).exists():
-        return
-    present = [name + ("/" if (out / name).is_dir() else "") for name in OUTPUTS
-               if (out / name).exists() or (out / name).is_symlink()]
-    if present:
-        raise ReconstructError(f"{out} holds {', '.join(present)} but no {STATE_FILE} (not a kornia-fn reconstruct "
-                               "run's, or one of an older version): a run would delete or write over them. Pass "
-                               "--overwrite to replace them, or give another --out")
 
 
 def _write_pairs_file(path: Path, pairs: Sequence[tuple[str, str]]) -> None:
@@ -330,57 +282,6 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             "reference_matches": REFERENCE_MATCHES if fn else None}
 
 
-def _write_state(out: Path, state: Mapping[str, Any]) -> None:
-    from kornia_fn.atomic import atomic_output
-
-    with atomic_output(out / STATE_FILE, overwrite=True) as temporary:
-        temporary.write_text(json.dumps(state, indent=1) + "\n")
-
-
-def _remove_outputs(out: Path) -> None:
-    import shutil
-
-    for name in OUTPUTS:
-        path = out / name
-        if path.is_dir() and not path.is_symlink():
-            shutil.rmtree(path)
-        elif path.exists() or path.is_symlink():
-            path.unlink()
-
-
-def _open_state(args: argparse.Namespace, settings: dict[str, Any]) -> dict[str, Any]:
-    """The state of ``OUT`` for this run: a new one (nothing there, or ``--overwrite``), or the stored one when its
-    settings are these.
-
-    Raises:
-        ReconstructError: ``OUT`` holds any of :data:`OUTPUTS` without a state file, a damaged state file, or
-            other settings.
-    """
-    out, path = args.out, args.out / STATE_FILE
-    fresh = {"format": _FORMAT, "settings": settings, "model": None}
-    if args.overwrite:
-        _remove_outputs(out)
-        return fresh
-    if not path.exists():
-        _refuse_foreign_outputs(out)
-        return fresh
-    try:
-        state = json.loads(path.read_text())
-        stored = state["settings"]
-        if state.get("format") != _FORMAT or not isinstance(stored, dict):
-            raise ValueError("not a kornia-fn reconstruct state")
-    except (ValueError, KeyError, TypeError) as error:
-        raise ReconstructError(f"{path} is damaged or not ours ({error}); pass --overwrite to start afresh") from None
-    settings = json.loads(json.dumps(settings))  # as it reads back
-    differences = [f"{key}: {stored.get(key)!r} stored, {settings.get(key)!r} now"
-                   for key in (*stored, *(k for k in settings if k not in stored)) if stored.get(key) != settings.get(key)]
-    if differences:
-        raise ReconstructError(f"{out} holds a run of other settings ({'; '.join(differences)}); its database and "
-                               "features are not mixed with new ones: pass --overwrite to start afresh, or give "
-                               "another --out")
-    return state
-
-
 def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[Mapping[str, Any]],
               bar: bool) -> tuple[dict, dict[str, str], int]:
     """Every image's features: those ``OUT/features.pt`` holds, the others computed (and added to it); and how many
@@ -398,8 +299,8 @@ def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[M
         detail = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__
         raise ReconstructError(f"{path} is damaged or not a features file of kornia-fn reconstruct ({detail}); pass "
                                "--overwrite to start afresh") from None
-    hashes = {name: file_sha256(args.images / name) for name in used}
-    _refuse_changed_images(args, path, {name: stored[name] for name in used if name in stored}, hashes)
+    hashes = {name: run_folder.file_sha256(args.images / name) for name in used}
+    run_folder.refuse_changed_images(args, path, {name: stored[name] for name in used if name in stored}, hashes)
     missing = [name for name in used if name not in stored]
     if len(missing) < len(used) and bar:
         print(f"kornia-fn reconstruct: features of {len(used) - len(missing)} of {len(used)} images from {path}",
@@ -416,82 +317,6 @@ def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[M
     images = {name: ImageEntry(stored[name]["keypoints"], stored[name]["descriptors"], stored[name]["K"],
                                tuple(stored[name]["size"])) for name in used}
     return images, {name: stored[name]["source"] for name in used}, len(used) - len(missing), hashes
-
-
-def file_sha256(path: Path) -> str:
-    """The SHA-256 of a file's bytes (an image's: a file replaced under the same name is noticed on a rerun).
-
-    Raises:
-        ReconstructError: the file cannot be read.
-    """
-    digest = hashlib.sha256()
-    try:
-        with open(path, "rb") as file:
-            for block in iter(lambda: file.read(1 << 20), b""):
-                digest.update(block)
-    except OSError as error:
-        raise ReconstructError(f"image {path} cannot be read ({error.strerror or error})") from None
-    return digest.hexdigest()
-
-
-def _refuse_changed_images(args: argparse.Namespace, path: Path, stored: Mapping[str, Mapping[str, Any]],
-                           hashes: Mapping[str, str]) -> None:
-    """Refuses stored features of an image whose file changed since (or of unknown file: an older features file).
-
-    Their keypoints are in the database and its pairs' matches index them: they are not replaced one by one.
-    """
-    def listed(names: Sequence[str]) -> str:
-        return ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
-
-    changed = [name for name, entry in stored.items() if entry.get("sha256") not in (None, hashes[name])]
-    if changed:
-        raise ReconstructError(f"image(s) {listed(changed)} of {args.images} changed since {args.out}'s run (the "
-                               f"file's SHA-256 is not the one of the features in {path}; its pairs and the model "
-                               "are of the old file): pass --overwrite to start afresh, or give another --out")
-    unknown = [name for name, entry in stored.items() if entry.get("sha256") is None]
-    if unknown:
-        raise ReconstructError(f"{path} holds no file hashes of {listed(unknown)} (a run of an older version): "
-                               "whether those images changed since cannot be told: pass --overwrite to start afresh, "
-                               "or give another --out")
-
-
-@contextlib.contextmanager
-def _locked(out: Path) -> Iterator[None]:
-    """Holds an exclusive lock on ``OUT/.reconstruct.lock`` (``fcntl``, not waiting): one run per ``OUT``."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - Windows: no lock
-        yield
-        return
-    lock = out / LOCK_FILE
-    try:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as error:
-        raise ReconstructError(f"--out {out}: cannot write {lock} ({error.strerror or error}); give another "
-                               "--out") from None
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ReconstructError(f"another kornia-fn reconstruct is using {out} (it holds the lock on {lock}); "
-                                   "wait for it to end, or give another --out") from None
-        yield
-    finally:
-        os.close(fd)
-
-
-def _open_database(database: Path) -> Any:
-    """:class:`~kornia_fn.sfm.database.ColmapDatabase` of ``OUT`` opened for adding to; a file that is not a
-    database (damaged, truncated, another file) is a :class:`ReconstructError` advising ``--overwrite``."""
-    from kornia_fn.errors import OutputPathError
-    from kornia_fn.sfm.database import ColmapDatabase
-
-    try:
-        return ColmapDatabase(database, append=True)
-    except OutputPathError as error:  # its advice ("give another file") is of --database: ours follows
-        reason = str(error).split("; give another file")[0]
-        raise ReconstructError(f"{reason}: it is damaged, or another file. Pass --overwrite to start afresh "
-                               "(features, pairs and model made again), or give another --out") from None
 
 
 def _check_calibrated_sizes(images: Mapping[str, Any], sources: Mapping[str, str]) -> None:
@@ -550,10 +375,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                        else (None, None))
     except MatchError as error:
         raise _from_match_error(error) from None
-    _make_out(args.out)
-    with _locked(args.out):
-        state = _open_state(args, settings_of(args, weights))
-        _write_state(args.out, state)
+    run_folder.make_out(args.out)
+    with run_folder.locked(args.out):
+        state = run_folder.open_state(args, settings_of(args, weights))
+        run_folder.write_state(args.out, state)
         return _run(args, pycolmap, pairs, used, cameras, config, fn, state)
 
 
@@ -569,7 +394,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
     seconds: dict[str, float] = {}
     database = args.out / "database.db"
     if database.exists():  # a damaged database is told before the features are computed
-        _open_database(database).close()
+        run_folder.open_database(database).close()
 
     begin = time.perf_counter()
     images, sources, reused_images, hashes = _features(args, used, cameras, bar)
@@ -582,7 +407,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
     _check_starved(images, hashes)
 
     begin = time.perf_counter()
-    with _open_database(database) as db:
+    with run_folder.open_database(database) as db:
         ids = db.image_ids()
         for name in used:
             if name not in ids:
@@ -661,7 +486,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         model = run_mapper(database, args.images, sparse, args.mapper, fixed_intrinsics=cameras is not None,
                            num_threads=args.num_threads, seed=args.seed)
         state["model"] = {**mapping, "made": model is not None}
-        _write_state(args.out, state)
+        run_folder.write_state(args.out, state)
     seconds["mapping"] = time.perf_counter() - begin
     seconds["total"] = sum(seconds.values())
     summary_of_model = model_summary(model, len(used))
