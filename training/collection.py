@@ -8,7 +8,7 @@ processes:
 
 1. process 0 opens the results file (:class:`kornia_fn.collection.ResultsFile`: its settings check, its lock against
    a second run, its dropped half line), merges the part files a killed run left (:func:`merge_parts`), opens
-   ``--database`` / ``--hloc`` (``match_collection._Outputs``, as one process does) and broadcasts the pending
+   ``--database`` / ``--hloc`` (``match_outputs.MatchOutputs``, as one process does) and broadcasts the pending
    pairs (those the results file lacks, or an output and the spool of step 4); an error there (other settings, a
    locked file, existing pictures) is raised on every process;
 2. each image of a pending pair gets its features once: process ``r`` of ``W`` computes images ``r::W`` (sorted
@@ -52,7 +52,7 @@ from kornia_fn.atomic import atomic_output
 from kornia_fn.collection import ResultsFile
 from kornia_fn.errors import InputError
 from kornia_fn.sfm.pairs import PairResult
-from kornia_fn.tools import match_collection
+from kornia_fn.tools import match_collection, match_outputs
 from kornia_fn.tools.common import MatchError
 from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader
 from kornia_fn_training.data import ShardedBatchSampler
@@ -155,7 +155,7 @@ class OutputSpool:
     ``folder``, written atomically, that process 0 writes into the outputs at the end (:meth:`write_into`).
 
     The ranks' :class:`~kornia_fn.tools.match_collection._Job` calls it where the one-process loop calls its
-    ``_Outputs``: :meth:`add_pair` keeps exactly what ``_Outputs.add_pair`` is given (the pair's raw matches,
+    ``MatchOutputs``: :meth:`add_pair` keeps exactly what ``MatchOutputs.add_pair`` is given (the pair's raw matches,
     FNFilter's inliers, weights and geometry, the decision), before the record is written. The images are not
     spooled: process 0 adds them before the pair stage (:meth:`CollectionModule.setup`), from the feature folder.
 
@@ -192,7 +192,7 @@ class OutputSpool:
         """Nothing: process 0 writes the images of the pending pairs before the pair stage (see the class)."""
 
     def add_pair(self, result: PairResult, weights: torch.Tensor, calibrated: bool) -> None:
-        """One pair's verdict (what ``_Outputs.add_pair`` takes) into its file."""
+        """One pair's verdict (what ``MatchOutputs.add_pair`` takes) into its file."""
         saved = {"names": [result.name0, result.name1], "idxs": result.idxs.cpu().to(torch.int32),
                  "inliers": result.inliers.cpu(), "valid": bool(result.valid), "verified": bool(result.verified),
                  "score": float(result.score), "weights": weights.cpu(), "calibrated": bool(calibrated),
@@ -210,11 +210,11 @@ class OutputSpool:
 
     def write_into(self, outputs: Any, pairs: Sequence[Pair], features: FeatureCache,
                    camera: match_collection._ImageCameras) -> int:
-        """The spooled ``pairs`` that ``outputs`` (a ``match_collection._Outputs``) lacks, written into it in the
+        """The spooled ``pairs`` that ``outputs`` (a ``match_outputs.MatchOutputs``) lacks, written into it in the
         order of ``pairs``, each image added (or checked) before its first pair; returns how many were written.
 
         Raises:
-            InputError: an output holds an image of other keypoints or camera (``_Outputs.add_image``).
+            InputError: an output holds an image of other keypoints or camera (``MatchOutputs.add_image``).
             MatchError: an image's features are neither in the feature folder nor computable from its file.
         """
         written = 0
@@ -235,11 +235,11 @@ class OutputSpool:
 
 def add_images(outputs: Any, pairs: Sequence[Pair], features: FeatureCache,
                camera: match_collection._ImageCameras) -> None:
-    """The images of ``pairs`` into ``outputs`` (a ``match_collection._Outputs``: each output that holds one checks
+    """The images of ``pairs`` into ``outputs`` (a ``match_outputs.MatchOutputs``: each output that holds one checks
     it), in the order the one-process loop adds them: pair by pair, both images of a pair whose features load.
 
     Raises:
-        InputError: an output holds an image of other keypoints or camera (``_Outputs.add_image``).
+        InputError: an output holds an image of other keypoints or camera (``MatchOutputs.add_image``).
     """
     for pair in pairs:
         if all(name in outputs.images for name in pair):
@@ -283,7 +283,7 @@ class CollectionModule(L.LightningModule):
         self.results: Optional[ResultsFile] = None  # process 0's, open (and locked) for the whole run
         outputs = [str(path) for path in (args.database, args.hloc) if path is not None]
         self.spool = OutputSpool(self.parts / "outputs", outputs) if outputs else None  # --database / --hloc
-        self.outputs: Optional[match_collection._Outputs] = None  # process 0's, written from the spool at the end
+        self.outputs: Optional[match_outputs.MatchOutputs] = None  # process 0's, written from the spool at the end
         self.camera = match_collection._ImageCameras(args, cameras)
         self.pending: list[Pair] = []
         self.failed: list[tuple[Pair, str]] = []
@@ -307,7 +307,7 @@ class CollectionModule(L.LightningModule):
         done = self.results.done
         pending = self.results.pending(self.pairs)
         if self.spool is not None:
-            self.outputs = match_collection._Outputs(args)
+            self.outputs = match_outputs.MatchOutputs(args)
             pending = [pair for pair in self.pairs if pair not in done
                        or not (self.outputs.has_pair(pair) or self.spool.has_pair(pair))]
         skipped = len(self.pairs) - len(pending)

@@ -30,6 +30,7 @@ device and in its floating dtype.
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import importlib
 from collections.abc import Iterator
@@ -467,8 +468,17 @@ def _process_pool(workers: int) -> Any:
         from concurrent.futures import ProcessPoolExecutor
 
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        if not _POOLS:
+            atexit.register(_shut_pools)
         pool = _POOLS[workers] = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method))
     return pool
+
+
+def _shut_pools() -> None:
+    """At exit, before the interpreter tears its modules down (a pool left to the garbage collector then prints
+    an ignored exception)."""
+    while _POOLS:
+        _POOLS.popitem()[1].shutdown(wait=True, cancel_futures=True)
 
 
 def _solve_poselib_job(job: tuple) -> tuple[Optional[_Solution], int]:

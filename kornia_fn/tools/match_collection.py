@@ -93,6 +93,7 @@ from kornia_fn.tools.common import (
     warn_approximate,
 )
 from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader, synchronize
+from kornia_fn.tools.match_outputs import MatchOutputs, check_outputs
 from kornia_fn.viz import draw_matches, ground_truth_inliers
 
 __all__ = ["format_summary", "picture_name", "run", "summarize"]
@@ -260,7 +261,7 @@ def _run(args: argparse.Namespace) -> int:
     info["verification"] = _VERIFICATION_RULE
     creating = args.overwrite or not (args.results.exists() or args.results.is_symlink())
     _picture_paths(args, pairs, creating)  # every output checked before the results file is written
-    _check_outputs(args)
+    check_outputs(args)
     if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
         try:  # Lightning: only with these options
             from kornia_fn_training.collection import match_distributed
@@ -273,7 +274,7 @@ def _run(args: argparse.Namespace) -> int:
         if results.dropped is not None:
             print(f"kornia-fn match: {args.results}: {results.dropped} (a run was killed while writing it): "
                   "dropped, its pair is redone", file=sys.stderr)
-        with _Outputs(args) as outputs:
+        with MatchOutputs(args) as outputs:
             pending = [pair for pair in pairs if pair not in results.done or not outputs.has_pair(pair)]
             skipped = len(pairs) - len(pending)
             if skipped:
@@ -305,118 +306,6 @@ def _run(args: argparse.Namespace) -> int:
 _VERIFICATION_RULE = {"score": VerificationConfig().score, "min_score": VerificationConfig().min_score,
                       "min_inliers": VerificationConfig().min_inliers,
                       "reference_matches": VerificationConfig().reference_matches}
-
-
-def _check_outputs(args: argparse.Namespace) -> None:
-    """``--database`` and ``--hloc`` checked before any work (paths, existing files and flags, pycolmap)."""
-    if args.database is not None:
-        from kornia_fn.sfm.database import check_database_path, import_pycolmap
-
-        try:
-            import_pycolmap()
-        except ImportError as error:
-            raise MatchError(f"--database: {error}") from None
-        check_database_path(args.database, overwrite=args.overwrite, append=args.append)
-    if args.hloc is not None:
-        from kornia_fn.sfm.hloc import check_hloc_folder
-
-        check_hloc_folder(args.hloc, overwrite=args.overwrite, append=args.append)
-
-
-def _full_resolution(keypoints: torch.Tensor, scale: tuple[float, float]) -> torch.Tensor:
-    """Keypoints of the image as loaded (``scale``: loaded over file size) in the pixels of the image file, pixel
-    centres aligned as :func:`kornia_fn.io.scale_intrinsics` aligns them."""
-    s = torch.tensor(scale, dtype=torch.float64)
-    return ((keypoints.cpu().double() + 0.5) / s - 0.5).float()
-
-
-def _fundamental_of_files(F: torch.Tensor, scale0: tuple[float, float], scale1: tuple[float, float]) -> torch.Tensor:
-    r"""F of the loaded images to F of the image files: :math:`A_1^\top F A_0`, :math:`A` a file pixel to a loaded
-    one, :math:`u \mapsto (u + 0.5) s - 0.5`."""
-    def A(scale: tuple[float, float]) -> torch.Tensor:
-        sx, sy = scale
-        return torch.tensor([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]],
-                            dtype=torch.float64)
-
-    return A(scale1).T @ F.double() @ A(scale0)
-
-
-class _Outputs:
-    """``--database`` and ``--hloc`` of a run: opened after the results file, written per image and pair."""
-
-    def __init__(self, args: argparse.Namespace) -> None:
-        self.db = self.hloc = None
-        self.names: list[str] = []
-        self.images: dict[str, tuple[int, Any]] = {}  # written or checked this run: (database id or -1, scale)
-        if args.database is not None:
-            from kornia_fn.sfm.database import ColmapDatabase
-
-            self.db = ColmapDatabase(args.database, overwrite=args.overwrite, append=args.append)
-            self.names.append(str(args.database))
-        if args.hloc is not None:
-            from kornia_fn.sfm.hloc import HlocWriter
-
-            try:
-                self.hloc = HlocWriter(args.hloc, overwrite=args.overwrite, append=args.append)
-            except BaseException:
-                self.close()
-                raise
-            self.names.append(str(args.hloc))
-
-    def __enter__(self) -> "_Outputs":
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
-
-    def close(self) -> None:
-        if self.db is not None:
-            self.db.close()
-
-    def has_pair(self, pair: Pair) -> bool:
-        """Whether every output holds the pair (True with none)."""
-        if self.db is not None:
-            ids = [self.db.image_id(name) for name in pair]
-            if None in ids or not self.db.has_pair(*ids):
-                return False
-        return self.hloc is None or self.hloc.has_pair(*pair)
-
-    def add_image(self, name: str, image: ImageFeatures, K: torch.Tensor, source: str) -> None:
-        """An image (once a run): added to each output, or, if the output holds it, checked against it.
-
-        Args:
-            name: the image.
-            image: its features at the resolution loaded.
-            K: its intrinsics for the image file.
-            source: where ``K`` comes from (``"approximate"``: a guess, no prior focal length).
-        """
-        if name in self.images or (self.db is None and self.hloc is None):
-            return
-        keypoints = _full_resolution(image.keypoints, image.scale)
-        image_id = -1
-        if self.db is not None:
-            image_id = self.db.image_id(name)
-            if image_id is None:
-                image_id = self.db.add_image(name, K, image.size, keypoints,
-                                             prior_focal_length=source != "approximate")
-            else:
-                self.db.check_image(name, K, image.size, keypoints)
-        if self.hloc is not None:
-            if self.hloc.has_image(name):
-                self.hloc.check_image(name, keypoints, image.size)
-            else:
-                self.hloc.add_image(name, keypoints, image.size)
-        self.images[name] = (image_id, image.scale)
-
-    def add_pair(self, result: PairResult, weights: torch.Tensor, calibrated: bool) -> None:
-        """A pair's verdict into each output that lacks it (its images added first, :meth:`add_image`)."""
-        pair = (result.name0, result.name1)
-        (id0, scale0), (id1, scale1) = self.images[pair[0]], self.images[pair[1]]
-        if self.db is not None and not self.db.has_pair(id0, id1):
-            F = _fundamental_of_files(result.F, scale0, scale1) if result.verified else result.F
-            self.db.add_pair(id0, id1, result._replace(F=F), calibrated=calibrated)
-        if self.hloc is not None and not self.hloc.has_pair(*pair):
-            self.hloc.add_pair(*pair, result, weights=weights)
 
 
 def _picture_paths(args: argparse.Namespace, pending: Sequence[Pair], created: bool) -> dict[Pair, Path]:
@@ -484,7 +373,7 @@ class _Job:
     def __init__(self, args: argparse.Namespace, fn: torch.nn.Module, device: torch.device,
                  amp: Optional[torch.dtype], cameras: Optional[Mapping[str, CameraPose]],
                  truth: Optional[Mapping[Pair, tuple]], results: ResultsFile, pictures: Mapping[Pair, Path],
-                 failed: list, outputs: Optional[_Outputs] = None) -> None:
+                 failed: list, outputs: Optional[MatchOutputs] = None) -> None:
         self.args, self.fn, self.device, self.amp = args, fn, device, amp
         self.outputs = outputs if outputs is not None and outputs.names else None  # --database / --hloc
         self.truth, self.results, self.pictures, self.failed = truth, results, pictures, failed

@@ -257,18 +257,18 @@ def test_without_intrinsics_the_geometries_are_uncalibrated(images, tmp_path) ->
 
 def test_downscaled_keypoints_and_f_go_to_the_image_files_pixels() -> None:
     from kornia_fn.io import scale_intrinsics
-    from kornia_fn.tools.match_collection import _fundamental_of_files, _full_resolution
+    from kornia_fn.tools.match_outputs import full_resolution, fundamental_of_files
 
     g = torch.Generator().manual_seed(0)
     scale0, scale1 = (0.5, 0.5), (0.25, 0.3)
     full0, full1 = torch.rand(20, 2, generator=g) * 1000, torch.rand(20, 2, generator=g) * 1000
     loaded0 = (full0.double() + 0.5) * torch.tensor(scale0, dtype=torch.float64) - 0.5
     loaded1 = (full1.double() + 0.5) * torch.tensor(scale1, dtype=torch.float64) - 0.5
-    assert torch.allclose(_full_resolution(loaded0.float(), scale0), full0, atol=1e-3)
+    assert torch.allclose(full_resolution(loaded0.float(), scale0), full0, atol=1e-3)
     K = torch.tensor([[800.0, 0.0, 499.5], [0.0, 800.0, 499.5], [0.0, 0.0, 1.0]], dtype=torch.float64)
     assert torch.allclose(scale_intrinsics(K, *scale0)[:2, 2], (K[:2, 2] + 0.5) * 0.5 - 0.5)  # the same alignment
     F_loaded = torch.randn(3, 3, generator=g, dtype=torch.float64)
-    F_full = _fundamental_of_files(F_loaded, scale0, scale1)
+    F_full = fundamental_of_files(F_loaded, scale0, scale1)
 
     def residual(F, u0, u1):
         ones = torch.ones(len(u0), 1, dtype=torch.float64)
