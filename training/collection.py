@@ -154,7 +154,7 @@ class OutputSpool:
     """What the ranks of a run with ``--database`` / ``--hloc`` hand to process 0: one file per computed pair in
     ``folder``, written atomically, that process 0 writes into the outputs at the end (:meth:`write_into`).
 
-    The ranks' :class:`~kornia_fn.tools.match_collection._Job` calls it where the one-process loop calls its
+    The ranks' :class:`~kornia_fn.tools.match_collection.PairJob` calls it where the one-process loop calls its
     ``MatchOutputs``: :meth:`add_pair` keeps exactly what ``MatchOutputs.add_pair`` is given (the pair's raw matches,
     FNFilter's inliers, weights and geometry, the decision), before the record is written. The images are not
     spooled: process 0 adds them before the pair stage (:meth:`CollectionModule.setup`), from the feature folder.
@@ -209,7 +209,7 @@ class OutputSpool:
         return result, saved["weights"], saved["calibrated"]
 
     def write_into(self, outputs: Any, pairs: Sequence[Pair], features: FeatureCache,
-                   camera: match_collection._ImageCameras) -> int:
+                   camera: match_collection.ImageCameras) -> int:
         """The spooled ``pairs`` that ``outputs`` (a ``match_outputs.MatchOutputs``) lacks, written into it in the
         order of ``pairs``, each image added (or checked) before its first pair; returns how many were written.
 
@@ -234,7 +234,7 @@ class OutputSpool:
 
 
 def add_images(outputs: Any, pairs: Sequence[Pair], features: FeatureCache,
-               camera: match_collection._ImageCameras) -> None:
+               camera: match_collection.ImageCameras) -> None:
     """The images of ``pairs`` into ``outputs`` (a ``match_outputs.MatchOutputs``: each output that holds one checks
     it), in the order the one-process loop adds them: pair by pair, both images of a pair whose features load.
 
@@ -284,7 +284,7 @@ class CollectionModule(L.LightningModule):
         outputs = [str(path) for path in (args.database, args.hloc) if path is not None]
         self.spool = OutputSpool(self.parts / "outputs", outputs) if outputs else None  # --database / --hloc
         self.outputs: Optional[match_outputs.MatchOutputs] = None  # process 0's, written from the spool at the end
-        self.camera = match_collection._ImageCameras(args, cameras)
+        self.camera = match_collection.ImageCameras(args, cameras)
         self.pending: list[Pair] = []
         self.failed: list[tuple[Pair, str]] = []
         self.all_failed: list[tuple[Pair, str]] = []
@@ -317,7 +317,7 @@ class CollectionModule(L.LightningModule):
                   f"{len(self.pairs)} pairs already: skipping them, {len(pending)} to go (--overwrite starts afresh)",
                   file=sys.stderr)
         recorded = [pair for pair in pending if pair in done]  # pending for an output only
-        pictures = match_collection._picture_paths(args, [pair for pair in pending if pair not in done],
+        pictures = match_collection.picture_paths(args, [pair for pair in pending if pair not in done],
                                                    self.results.created)
         if pending:
             self.parts.mkdir(parents=True, exist_ok=True)
@@ -344,7 +344,7 @@ class CollectionModule(L.LightningModule):
         args = self.args
         folder = self.parts / ("features-" + hashlib.sha256(json.dumps(
             [args.features, args.num_features, args.max_size]).encode()).hexdigest()[:16])
-        return DiskFeatureCache(folder, match_collection._loader(args.images, args.max_size), args.features,
+        return DiskFeatureCache(folder, match_collection.image_loader(args.images, args.max_size), args.features,
                                 args.num_features, device)
 
     def setup(self, stage: str) -> None:
@@ -363,7 +363,7 @@ class CollectionModule(L.LightningModule):
         if self.spool is not None:  # the images first, as the one-process loop adds them (and checks held ones)
             self._from_process_zero(lambda: add_images(self.outputs, self.pending, cache, self.camera))
         self.part = ResultsFile(self.parts / f"rank-{rank}.jsonl", self.settings, overwrite=True, info=self.info)
-        self.job = match_collection._Job(args, self.fn, self.trainer.strategy.root_device, self.amp, self.cameras,
+        self.job = match_collection.PairJob(args, self.fn, self.trainer.strategy.root_device, self.amp, self.cameras,
                                          self.truth, self.part, state["pictures"], self.failed, self.spool)
         self.job.replace_pictures = state["replace_pictures"]
         self.job.recorded = set(state["recorded"])
@@ -377,7 +377,7 @@ class CollectionModule(L.LightningModule):
     def predict_step(self, batch: list[int], batch_idx: int) -> None:
         if self.trainer.global_rank * self.args.batch_size >= len(self.pending):
             return  # the repeated batch of a process without one of its own (ShardedBatchSampler)
-        self.job._batch([self.pending[index] for index in batch])
+        self.job.batch([self.pending[index] for index in batch])
 
     def on_predict_end(self) -> None:
         self.part.close()

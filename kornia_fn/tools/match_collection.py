@@ -129,7 +129,7 @@ def picture_name(name0: str, name1: str) -> str:
     return f"{stem(name0)}__{stem(name1)}.png"
 
 
-def _loader(folder: Path, max_size: Optional[int]) -> Loader:
+def image_loader(folder: Path, max_size: Optional[int]) -> Loader:
     """How the collection reads an image for :class:`~kornia_fn.tools.features.FeatureCache`: as the two-image
     command does (:func:`kornia_fn.tools.common.load_image`, then OpenCV's BGR to gray), so that both find the same
     keypoints."""
@@ -260,7 +260,7 @@ def _run(args: argparse.Namespace) -> int:
             "kornia_fn": __version__, "torch": torch.__version__}
     info["verification"] = _VERIFICATION_RULE
     creating = args.overwrite or not (args.results.exists() or args.results.is_symlink())
-    _picture_paths(args, pairs, creating)  # every output checked before the results file is written
+    picture_paths(args, pairs, creating)  # every output checked before the results file is written
     check_outputs(args)
     if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
         try:  # Lightning: only with these options
@@ -282,9 +282,9 @@ def _run(args: argparse.Namespace) -> int:
                 print(f"kornia-fn match: {holders} {'hold' if outputs.names else 'holds'} {skipped} of the "
                       f"{len(pairs)} pairs already: skipping them, {len(pending)} to go (--overwrite starts afresh)",
                       file=sys.stderr)
-            pictures = _picture_paths(args, [pair for pair in pending if pair not in results.done], results.created)
+            pictures = picture_paths(args, [pair for pair in pending if pair not in results.done], results.created)
             failed: list[tuple[Pair, str]] = []
-            job = _Job(args, fn, device, amp, cameras, truth, results, pictures, failed, outputs)
+            job = PairJob(args, fn, device, amp, cameras, truth, results, pictures, failed, outputs)
             try:
                 job.run(pending)
             except KeyboardInterrupt:
@@ -308,7 +308,7 @@ _VERIFICATION_RULE = {"score": VerificationConfig().score, "min_score": Verifica
                       "reference_matches": VerificationConfig().reference_matches}
 
 
-def _picture_paths(args: argparse.Namespace, pending: Sequence[Pair], created: bool) -> dict[Pair, Path]:
+def picture_paths(args: argparse.Namespace, pending: Sequence[Pair], created: bool) -> dict[Pair, Path]:
     """Where each pending pair's picture goes, checked before the work.
 
     An existing picture is replaced with ``--overwrite``, or when the results file is resumed: a picture of a pair
@@ -327,7 +327,7 @@ def _picture_paths(args: argparse.Namespace, pending: Sequence[Pair], created: b
     return paths
 
 
-class _Prepared(NamedTuple):
+class PreparedPair(NamedTuple):
     pair: Pair
     matches: dict[str, torch.Tensor]
     K0: torch.Tensor
@@ -338,7 +338,7 @@ class _Prepared(NamedTuple):
     calibrated: bool  # both images' intrinsics known (the calibration or EXIF), not guessed
 
 
-class _ImageCameras:
+class ImageCameras:
     """The intrinsics of each image file of a run and where they come from: the calibration, else as the two-image
     command does, EXIF, else approximate (:func:`kornia_fn.tools.common.uncalibrated_intrinsics`; the first guess
     warns, once a run).
@@ -367,7 +367,7 @@ class _ImageCameras:
         return self.uncalibrated[name]
 
 
-class _Job:
+class PairJob:
     """The loop over the pending pairs: features once per image, batches through FNFilter, one record per pair."""
 
     def __init__(self, args: argparse.Namespace, fn: torch.nn.Module, device: torch.device,
@@ -379,31 +379,31 @@ class _Job:
         self.truth, self.results, self.pictures, self.failed = truth, results, pictures, failed
         self.replace_pictures = args.overwrite or not results.created
         self.recorded: Container[Pair] = results.done  # recorded already: computed for an output only, if pending
-        self.camera = _ImageCameras(args, cameras)
+        self.camera = ImageCameras(args, cameras)
 
     def run(self, pending: Sequence[Pair]) -> None:
         uses = Counter(name for pair in pending for name in pair)
-        self.features = FeatureCache(_loader(self.args.images, self.args.max_size), self.args.features,
+        self.features = FeatureCache(image_loader(self.args.images, self.args.max_size), self.args.features,
                                      self.args.num_features, self.device, uses)
         batch: list[Pair] = []
         bar = not self.args.no_progress and bool(pending)
         for pair in progress(pending, len(pending), "kornia-fn match", enabled=bar):
             batch.append(pair)
             if len(batch) == self.args.batch_size:
-                self._batch(batch)
+                self.batch(batch)
                 batch = []
         if batch:
-            self._batch(batch)
+            self.batch(batch)
 
     def _intrinsics(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
-        """``K`` of an image at the resolution matched and where it comes from (:class:`_ImageCameras`); the image
+        """``K`` of an image at the resolution matched and where it comes from (:class:`ImageCameras`); the image
         goes into the ``--database`` / ``--hloc`` outputs on the way."""
         K, source = self.camera(name, image)
         if self.outputs is not None:
             self.outputs.add_image(name, image, K, source)
         return scale_intrinsics(K, *image.scale), source
 
-    def _prepare(self, pair: Pair) -> Optional[_Prepared]:
+    def _prepare(self, pair: Pair) -> Optional[PreparedPair]:
         try:
             (image0, seconds0), (image1, seconds1) = self.features.get(pair[0]), self.features.get(pair[1])
         except (MatchError, FileNotFoundError) as error:  # an unreadable or too small image: this pair fails
@@ -416,14 +416,16 @@ class _Job:
                                             image1.descriptors)
         synchronize(self.device)
         (K0, source0), (K1, source1) = self._intrinsics(pair[0], image0), self._intrinsics(pair[1], image1)
-        return _Prepared(pair, {k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
+        return PreparedPair(pair, {k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
                          K0, K1, intrinsics_label(source0, source1), seconds0 + seconds1, time.perf_counter() - begin,
                          "approximate" not in (source0, source1))
 
     def _release(self, pair: Pair) -> None:
         self.features.release(pair)
 
-    def _batch(self, pairs: Sequence[Pair]) -> None:
+    def batch(self, pairs: Sequence[Pair]) -> None:
+        """One FNFilter pass over ``pairs``: their features and matches, the verdicts recorded and written (the
+        distributed path, ``training/collection.py``, calls it per batch of its rank)."""
         prepared = [item for item in map(self._prepare, pairs) if item is not None]
         if not prepared:
             return
@@ -451,7 +453,7 @@ class _Job:
             self._record(item, out, batch_indexes == b, b, network_s, robust_s, bool(verified[b]), float(score[b]))
             self._release(item.pair)
 
-    def _record(self, item: _Prepared, out: Mapping[str, torch.Tensor], rows: torch.Tensor, b: int,
+    def _record(self, item: PreparedPair, out: Mapping[str, torch.Tensor], rows: torch.Tensor, b: int,
                 network_s: float, robust_s: float, verified: bool, score: float) -> None:
         name0, name1 = item.pair
         kp0, kp1 = item.matches["keypoints0"].cpu(), item.matches["keypoints1"].cpu()
