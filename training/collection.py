@@ -75,6 +75,11 @@ def parts_folder(results: Path) -> Path:
     return results.with_name(results.name + ".parts")
 
 
+def _file_of(folder: Path, key: str) -> Path:
+    """The file of ``key`` (an image name, a pair) in ``folder``: named by its SHA-256, so any name makes a file name."""
+    return folder / f"{hashlib.sha256(key.encode('utf-8')).hexdigest()[:40]}.pt"
+
+
 class DiskFeatureCache(FeatureCache):
     """A :class:`~kornia_fn.tools.features.FeatureCache` backed by one file per image in ``folder``, which the
     processes of a run share.
@@ -108,7 +113,7 @@ class DiskFeatureCache(FeatureCache):
 
     def path(self, name: str) -> Path:
         """The file of image ``name``."""
-        return self.folder / f"{hashlib.sha256(name.encode('utf-8')).hexdigest()[:40]}.pt"
+        return _file_of(self.folder, name)
 
     def get(self, name: str) -> tuple[ImageFeatures, float]:
         """The features of ``name`` and the seconds spent reading or computing them now (0 when in memory)."""
@@ -182,7 +187,7 @@ class OutputSpool:
 
     def path(self, pair: Pair) -> Path:
         """The file of ``pair`` (in its order)."""
-        return self.folder / f"{hashlib.sha256(json.dumps(list(pair)).encode('utf-8')).hexdigest()[:40]}.pt"
+        return _file_of(self.folder, json.dumps(list(pair)))
 
     def has_pair(self, pair: Pair) -> bool:
         """Whether a rank has spooled ``pair``."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any, Optional, Union
 
@@ -90,19 +91,26 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
     return best
 
 
-def model_summary(reconstruction: Any, num_images: Optional[int] = None) -> dict[str, Any]:
+def model_summary(reconstruction: Any, images: Optional[Collection[str]] = None) -> dict[str, Any]:
     """Registered images, points, mean track length and mean reprojection error (pixels) of a model.
 
     Args:
         reconstruction: a :class:`pycolmap.Reconstruction`, or ``None`` (no model: zeros).
-        num_images: the images of the collection, for ``registered`` of total.
+        images: the names of the collection's images: ``registered`` counts those of them the model registered (a
+            database may hold images removed from the folder since), of ``images`` in all; ``None``: every
+            registered image, of an unknown total.
     """
+    total = None if images is None else len(images)
     if reconstruction is None:
-        return {"registered": 0, "images": num_images, "points": 0, "mean_track_length": 0.0,
+        return {"registered": 0, "images": total, "points": 0, "mean_track_length": 0.0,
                 "mean_reprojection_error_px": None}
+    registered = reconstruction.num_reg_images()
+    if images is not None:
+        wanted = set(images)
+        registered = sum(reconstruction.image(image_id).name in wanted for image_id in reconstruction.reg_image_ids())
     return {
-        "registered": reconstruction.num_reg_images(),
-        "images": num_images,
+        "registered": registered,
+        "images": total,
         "points": reconstruction.num_points3D(),
         "mean_track_length": reconstruction.compute_mean_track_length(),
         "mean_reprojection_error_px": reconstruction.compute_mean_reprojection_error(),

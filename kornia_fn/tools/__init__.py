@@ -31,7 +31,7 @@ if TYPE_CHECKING:  # torch is imported by the functions that need it, so `kornia
     import torch
 
 __all__ = ["DEVICES", "PERCENT_UNITS", "PRECISIONS", "HelpFormatter", "Stages", "add_device_arguments", "autocast_dtype",
-           "device_and_precision", "in_percent", "network_autocast", "plain_text", "positive_int", "resolve_device"]
+           "device_and_precision", "in_percent", "network_autocast", "parse_int", "plain_text", "positive_int", "resolve_device"]
 
 #: The choices of ``--device``: ``auto`` is ``cuda`` when a GPU is visible, else ``cpu``.
 DEVICES = ("auto", "cpu", "cuda")
@@ -116,6 +116,19 @@ class Stages:
             print(f"{self.tool}: [{time.perf_counter() - self.start:5.1f} s] {message}", file=sys.stderr, flush=True)
 
 
+def parse_int(text: str, expected: str) -> int:
+    """``text`` as an integer for an ``argparse`` type; anything else is the usage error "expected ``expected``".
+
+    Example:
+        >>> parse_int("-1", "-1 or a count")
+        -1
+    """
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+
+
 def positive_int(text: str) -> int:
     """An ``argparse`` type: an integer of at least 1 (``--pairs 0`` or ``-3`` is a usage error, before any work).
 
@@ -123,10 +136,7 @@ def positive_int(text: str) -> int:
         >>> positive_int("3")
         3
     """
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    value = parse_int(text, "a positive integer")
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
     return value

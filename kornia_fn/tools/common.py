@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -27,7 +26,8 @@ import torch
 from kornia_fn.checks import check_intrinsics, check_rotation, check_translation
 from kornia_fn.errors import InputError
 from kornia_fn.geometry import ground_truth_motion
-from kornia_fn.io import CameraPose, exif_intrinsics, read_colmap_model, read_image, read_middlebury_par
+from kornia_fn.io import (CameraPose, colmap_model_files, exif_intrinsics, read_colmap_model, read_image,
+                          read_middlebury_par)
 from kornia_fn.matching import approximate_intrinsics
 from kornia_fn.viz import check_picture_path as check_picture
 
@@ -332,6 +332,26 @@ def _load_filter(pretrained: str):
         raise MatchError(str(error)) from None
 
 
+def files_sha256(files: Sequence[Path]) -> str:
+    """The SHA-256 of the files' bytes, one after the other (read in blocks: an image or a model of any size).
+
+    Raises:
+        OSError: a file cannot be read.
+    """
+    digest = hashlib.sha256()
+    for file in files:
+        with open(file, "rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+def calibration_sha256(path: Path) -> str:
+    """The SHA-256 of a calibration: a file, or a COLMAP model folder's two files (text or binary, as the reader
+    picks them), so that a resumed run notices another calibration."""
+    return files_sha256(list(colmap_model_files(path)) if path.is_dir() else [path])
+
+
 def weights_sha256(label: str) -> str:
     """The SHA-256 of the weights :func:`load_filter` labelled ``label`` (both shipped files for ``auto``), so that a
     resumed run notices other weights; ``random`` for random weights."""
@@ -339,11 +359,8 @@ def weights_sha256(label: str) -> str:
 
     if label == "random":
         return label
-    files = [PRETRAINED_WEIGHTS[name] for name in sorted(PRETRAINED_WEIGHTS)] if label == AUTO_WEIGHTS else [Path(label)]
-    digest = hashlib.sha256()
-    for file in files:
-        digest.update(file.read_bytes())
-    return digest.hexdigest()
+    return files_sha256([PRETRAINED_WEIGHTS[name] for name in sorted(PRETRAINED_WEIGHTS)] if label == AUTO_WEIGHTS
+                        else [Path(label)])
 
 
 def _tolist(x: torch.Tensor, digits: int = 6) -> Any:

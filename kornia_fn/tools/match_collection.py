@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
+import dataclasses
 import statistics
 import sys
 import time
@@ -71,13 +71,14 @@ import torch
 from kornia_fn import __version__
 from kornia_fn.collection import ResultsFile, encode_indices, exhaustive_pairs, list_images, read_pairs
 from kornia_fn.errors import InputError
-from kornia_fn.io import CameraPose, colmap_model_files, scale_intrinsics
+from kornia_fn.io import CameraPose, scale_intrinsics
 from kornia_fn.matching import concat_matches, matches_from_features
 from kornia_fn.progress import progress
 from kornia_fn.sfm.pairs import PairResult
 from kornia_fn.sfm.verification import VerificationConfig, decide, verification_scores
 from kornia_fn.tools import device_and_precision, network_autocast
 from kornia_fn.tools.common import (
+    calibration_sha256,
     MatchError,
     calibration_cameras,
     camera_motion,
@@ -85,12 +86,12 @@ from kornia_fn.tools.common import (
     full_size,
     intrinsics_label,
     load_filter,
-    weights_sha256,
     load_image,
     picture_title,
     pose_record,
     uncalibrated_intrinsics,
     warn_approximate,
+    weights_sha256,
 )
 from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader, synchronize
 from kornia_fn.tools.match_outputs import MatchOutputs, check_outputs
@@ -103,17 +104,6 @@ Pair = tuple[str, str]
 #: The calibration of a run without ``--calib``, in its results file: each image's EXIF focal length, else the guess
 #: of :func:`kornia_fn.matching.approximate_intrinsics` (each record's ``intrinsics`` says which).
 UNCALIBRATED = "exif, else approximate"
-
-
-def _sha256(path: Path) -> str:
-    """The SHA-256 of a file, or of a COLMAP model folder's two files (text or binary, as the reader picks them)."""
-    digest = hashlib.sha256()
-    files = list(colmap_model_files(path)) if path.is_dir() else [path]
-    for file in files:
-        with open(file, "rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                digest.update(block)
-    return digest.hexdigest()
 
 
 def picture_name(name0: str, name1: str) -> str:
@@ -249,8 +239,8 @@ def _run(args: argparse.Namespace) -> int:
         "features": args.features,
         "num_features": args.num_features,
         "max_size": args.max_size,
-        "calibration_sha256": _sha256(args.calib) if args.calib is not None else UNCALIBRATED,
-        "ground_truth_sha256": _sha256(args.gt) if args.gt is not None else None,
+        "calibration_sha256": calibration_sha256(args.calib) if args.calib is not None else UNCALIBRATED,
+        "ground_truth_sha256": calibration_sha256(args.gt) if args.gt is not None else None,
         "precision": args.precision,
         "ransac": args.ransac,
     }
@@ -303,9 +293,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 #: The verification decision of the records' ``verified``: :mod:`kornia_fn.sfm.verification`'s default rule.
-_VERIFICATION_RULE = {"score": VerificationConfig().score, "min_score": VerificationConfig().min_score,
-                      "min_inliers": VerificationConfig().min_inliers,
-                      "reference_matches": VerificationConfig().reference_matches}
+_VERIFICATION_RULE = dataclasses.asdict(VerificationConfig())
 
 
 def picture_paths(args: argparse.Namespace, pending: Sequence[Pair], created: bool) -> dict[Pair, Path]:
@@ -417,8 +405,8 @@ class PairJob:
         synchronize(self.device)
         (K0, source0), (K1, source1) = self._intrinsics(pair[0], image0), self._intrinsics(pair[1], image1)
         return PreparedPair(pair, {k: v.float() if v.is_floating_point() else v for k, v in matches.items()},
-                         K0, K1, intrinsics_label(source0, source1), seconds0 + seconds1, time.perf_counter() - begin,
-                         "approximate" not in (source0, source1))
+                            K0, K1, intrinsics_label(source0, source1), seconds0 + seconds1,
+                            time.perf_counter() - begin, "approximate" not in (source0, source1))
 
     def _release(self, pair: Pair) -> None:
         self.features.release(pair)

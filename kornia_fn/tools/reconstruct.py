@@ -42,7 +42,7 @@ from typing import Any, Optional
 import torch
 
 from kornia_fn.errors import InputError
-from kornia_fn.tools import HelpFormatter, positive_int
+from kornia_fn.tools import HelpFormatter, parse_int, positive_int
 from kornia_fn.tools import reconstruct_folder as run_folder
 from kornia_fn.tools.reconstruct_folder import FEATURES_FILE, LOCK_FILE, OUTPUTS, STATE_FILE, ReconstructError
 
@@ -78,10 +78,7 @@ def num_threads_argument(text: str) -> int:
         >>> num_threads_argument("-1"), num_threads_argument("4")
         (-1, 4)
     """
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected -1 (all cores) or a count >= 1, got {text!r}") from None
+    value = parse_int(text, "-1 (all cores) or a count >= 1")
     if value != -1 and not 1 <= value <= 4096:
         raise argparse.ArgumentTypeError(f"must be -1 (all cores) or a count from 1 to 4096, got {value}")
     return value
@@ -95,10 +92,7 @@ def seed_argument(text: str) -> int:
         >>> seed_argument("7")
         7
     """
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer from 0 to {MAX_SEED}, got {text!r}") from None
+    value = parse_int(text, f"an integer from 0 to {MAX_SEED}")
     if not 0 <= value <= MAX_SEED:
         raise argparse.ArgumentTypeError(f"must be from 0 to {MAX_SEED} (COLMAP's seed is a C int; -1, a seed from "
                                          f"the clock, is not taken: runs would not be repeatable), got {value}")
@@ -251,18 +245,6 @@ def _write_pairs_file(path: Path, pairs: Sequence[tuple[str, str]]) -> None:
     path.write_text("".join(f"{a} {b}\n" for a, b in pairs))
 
 
-def _sha256(path: Path) -> str:
-    """The SHA-256 of a calibration file, or of a COLMAP model folder's two files."""
-    import hashlib
-
-    from kornia_fn.io import colmap_model_files
-
-    digest = hashlib.sha256()
-    for file in (colmap_model_files(path) if path.is_dir() else [path]):
-        digest.update(Path(file).read_bytes())
-    return digest.hexdigest()
-
-
 def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, Any]:
     """What decides the database of a run (stored in ``OUT/reconstruct.json``, compared on a rerun).
 
@@ -272,11 +254,11 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             ``--verifier colmap``).
     """
     from kornia_fn.sfm.verification import REFERENCE_MATCHES
-    from kornia_fn.tools.common import weights_sha256
+    from kornia_fn.tools.common import calibration_sha256, weights_sha256
 
     fn = args.verifier == "fn"
     return {"verifier": args.verifier, "features": args.features, "num_features": args.num_features,
-            "max_size": args.max_size, "calibration_sha256": _sha256(args.calib) if args.calib is not None else None,
+            "max_size": args.max_size, "calibration_sha256": calibration_sha256(args.calib) if args.calib is not None else None,
             "weights_sha256": weights_sha256(weights) if fn else None, "score": args.score if fn else None,
             "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None,
             "reference_matches": REFERENCE_MATCHES if fn else None}
@@ -473,13 +455,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
             print(f"kornia-fn reconstruct: the model in {sparse} is up to date: not mapping again (--overwrite "
                   "starts afresh)", file=sys.stderr)
     else:
-        if sparse.exists() or sparse.is_symlink():
-            import shutil
-
-            if sparse.is_dir() and not sparse.is_symlink():
-                shutil.rmtree(sparse)
-            else:
-                sparse.unlink()
+        run_folder.remove_path(sparse)
         if bar:
             print(f"kornia-fn reconstruct: COLMAP's {args.mapper} mapper on {counts['verified_pairs']} verified pairs "
                   "...", file=sys.stderr)
@@ -489,13 +465,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         run_folder.write_state(args.out, state)
     seconds["mapping"] = time.perf_counter() - begin
     seconds["total"] = sum(seconds.values())
-    summary_of_model = model_summary(model, len(used))
-    if model is not None:  # this run's images only: the database may hold images removed from the folder since
-        wanted = set(used)
-        summary_of_model["registered"] = sum(model.image(image_id).name in wanted
-                                             for image_id in model.reg_image_ids())
     summary = {"verifier": args.verifier, "mapper": args.mapper, "pairs": len(pairs),
-               "verified_pairs": verified, **summary_of_model,
+               "verified_pairs": verified, **model_summary(model, used),
                "model": str(sparse) if model is not None else None,
                "reused": {"images": reused_images, "pairs": len(pairs) - len(pending), "model": reused_model},
                "seconds": {k: round(v, 2) for k, v in seconds.items()}}

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
 import json
 import os
 from collections.abc import Iterator, Mapping, Sequence
@@ -20,7 +19,7 @@ from typing import Any
 
 __all__ = ["FEATURES_FILE", "LOCK_FILE", "OUTPUTS", "STATE_FILE", "ReconstructError", "check_out_can_be_made",
            "file_sha256", "locked", "make_out", "open_database", "open_state", "refuse_changed_images",
-           "refuse_foreign_outputs", "remove_outputs", "write_state"]
+           "refuse_foreign_outputs", "remove_outputs", "remove_path", "write_state"]
 
 #: What ``OUT`` holds for a rerun: the settings and progress, the features of every image.
 STATE_FILE, FEATURES_FILE = "reconstruct.json", "features.pt"
@@ -80,15 +79,20 @@ def write_state(out: Path, state: Mapping[str, Any]) -> None:
         temporary.write_text(json.dumps(state, indent=1) + "\n")
 
 
-def remove_outputs(out: Path) -> None:
+def remove_path(path: Path) -> None:
+    """A file, a link or a whole folder of ``OUT`` removed; nothing when it is not there."""
     import shutil
 
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def remove_outputs(out: Path) -> None:
+    """Every file of :data:`OUTPUTS` in ``out`` removed (``--overwrite``)."""
     for name in OUTPUTS:
-        path = out / name
-        if path.is_dir() and not path.is_symlink():
-            shutil.rmtree(path)
-        elif path.exists() or path.is_symlink():
-            path.unlink()
+        remove_path(out / name)
 
 
 def open_state(args: argparse.Namespace, settings: dict[str, Any]) -> dict[str, Any]:
@@ -130,14 +134,12 @@ def file_sha256(path: Path) -> str:
     Raises:
         ReconstructError: the file cannot be read.
     """
-    digest = hashlib.sha256()
+    from kornia_fn.tools.common import files_sha256
+
     try:
-        with open(path, "rb") as file:
-            for block in iter(lambda: file.read(1 << 20), b""):
-                digest.update(block)
+        return files_sha256([path])
     except OSError as error:
         raise ReconstructError(f"image {path} cannot be read ({error.strerror or error})") from None
-    return digest.hexdigest()
 
 
 def refuse_changed_images(args: argparse.Namespace, path: Path, stored: Mapping[str, Mapping[str, Any]],

@@ -322,7 +322,7 @@ def test_device_and_precision_errors(images, tmp_path, monkeypatch) -> None:
 
 
 def test_a_binary_colmap_model_is_hashed_for_the_results_settings(tmp_path) -> None:
-    from kornia_fn.tools.match_collection import _sha256
+    from kornia_fn.tools.common import calibration_sha256 as _sha256
 
     for name in ("cameras.bin", "images.bin"):
         (tmp_path / name).write_bytes(b"model")
@@ -407,3 +407,4 @@ def test_results_in_a_folder_that_takes_no_file(images, checkpoint, monkeypatch)
     with pytest.raises(MatchError, match=r"cannot write /proc/x\.jsonl: no new file can be made in /proc"):
         main(["--images", str(images), "--exhaustive", "--results", "/proc/x.jsonl", "--pretrained", str(checkpoint),
               *SMALL])
+
