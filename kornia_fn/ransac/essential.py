@@ -269,7 +269,7 @@ class GuidedRansacConfig(SamplingConfig):
             (``kornia-fn reconstruct --max-iterations``).
         poselib_workers: FNFilter's PoseLib step runs a batch's pairs in this many processes (PoseLib holds
             Python's GIL, so threads cannot; :func:`~kornia_fn.ransac.relative_pose`'s ``workers``); the same
-            results as one. The pool is made on first use and kept.
+            results as one. The processes end with each call.
         seed: seed of the sampling.
 
     Example:

@@ -30,7 +30,6 @@ device and in its floating dtype.
 
 from __future__ import annotations
 
-import atexit
 import dataclasses
 import importlib
 from collections.abc import Iterator
@@ -456,29 +455,17 @@ def _pose_pairs(x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor]
                             *cameras, float(focal[i]))
 
 
-#: The process pools of :func:`relative_pose`'s ``workers``, by size, made on first use and kept for the process.
-_POOLS: dict[int, Any] = {}
+def _in_processes(jobs: list[tuple], workers: int) -> list[tuple[Optional[_Solution], int]]:
+    """:func:`_solve_poselib_job` of every job in a pool of at most ``workers`` processes (forked where the platform
+    has ``fork``: nothing to import in them). The pool is this call's: its processes end with it, so that none
+    outlives the call holding a copy of the caller's open files (a forked child keeps the file locks of, say, a
+    results file it inherited)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
 
-
-def _process_pool(workers: int) -> Any:
-    """A process pool of ``workers`` processes (forked where the platform has ``fork``: no import in the workers)."""
-    pool = _POOLS.get(workers)
-    if pool is None:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-        if not _POOLS:
-            atexit.register(_shut_pools)
-        pool = _POOLS[workers] = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method))
-    return pool
-
-
-def _shut_pools() -> None:
-    """At exit, before the interpreter tears its modules down (a pool left to the garbage collector then prints
-    an ignored exception)."""
-    while _POOLS:
-        _POOLS.popitem()[1].shutdown(wait=True, cancel_futures=True)
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=multiprocessing.get_context(method)) as pool:
+        return list(pool.map(_solve_poselib_job, jobs))
 
 
 def _solve_poselib_job(job: tuple) -> tuple[Optional[_Solution], int]:
@@ -521,8 +508,8 @@ def _relative_pose_normalized(
         if len(idx) >= MIN_POINTS:
             jobs.append((i, idx, pair, settings.threshold / focal[i] if settings.unit == "px" else settings.threshold))
     if workers > 1 and len(jobs) > 1:
-        results = _process_pool(workers).map(_solve_poselib_job, [(pair, threshold, settings, seed, retries)
-                                                                  for _, _, pair, threshold in jobs])
+        results = _in_processes([(pair, threshold, settings, seed, retries) for _, _, pair, threshold in jobs],
+                                workers)
     else:
         results = (_with_retries(lambda s: solve(pair, threshold, settings, s), seed, retries)
                    for _, _, pair, threshold in jobs)
@@ -600,7 +587,7 @@ def relative_pose(
             OpenCV's and Kornia's RNG alone (PoseLib then uses its own default seed).
         retries: extra attempts of a pair whose estimate failed.
         workers: ``"poselib"`` only: run the pairs in this many processes (PoseLib holds Python's GIL, so threads
-            cannot); the results are the same as in one. The pool is made on first use and kept.
+            cannot); the results are the same as in one. The processes are this call's.
 
     Returns:
         A :class:`RobustPose`.

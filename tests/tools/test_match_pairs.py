@@ -408,3 +408,25 @@ def test_results_in_a_folder_that_takes_no_file(images, checkpoint, monkeypatch)
         main(["--images", str(images), "--exhaustive", "--results", "/proc/x.jsonl", "--pretrained", str(checkpoint),
               *SMALL])
 
+
+def test_the_poselib_cap_and_workers_reach_fnfilter_and_the_cap_is_a_setting(images, checkpoint, tmp_path, capsys,
+                                                                             monkeypatch) -> None:
+    seen: list[tuple] = []
+    forward = FNFilter.forward
+
+    def recording(self, data):
+        seen.append((self.robust.poselib_max_iterations, self.robust.poselib_workers))
+        return forward(self, data)
+
+    monkeypatch.setattr(FNFilter, "forward", recording)
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n{VIEWS[1]} {VIEWS[2]}\n")
+    argv = ["--images", images, "--pairs", pairs, "--results", tmp_path / "r.jsonl", "--pretrained", checkpoint,
+            "--batch-size", "2", *SMALL]
+    code, _ = _match(argv + ["--max-iterations", "500", "--workers", "2"], capsys)
+    assert code == 0 and seen == [(500, 2)]
+    assert read_results(tmp_path / "r.jsonl")[0]["settings"]["max_iterations"] == 500
+    with pytest.raises(MatchError, match=re.escape("max_iterations: 500 in the file, None now")):
+        main([str(a) for a in argv])  # PoseLib's own cap is another setting
+    code, err = _match(argv + ["--max-iterations", "500", "--workers", "1"], capsys)  # processes change no result
+    assert code == 0 and "2 of the 2 pairs already" in err and len(seen) == 1
