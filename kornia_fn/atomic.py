@@ -39,20 +39,30 @@ def _nearest_existing(folder: Path) -> Path:
     return folder
 
 
-def check_output_path(path: PathLike, overwrite: bool = False, suffixes: Optional[Collection[str]] = None) -> Path:
+def _same_file(path: Path, other: PathLike) -> bool:
+    try:
+        return os.path.samefile(path, other)
+    except OSError:  # either is missing
+        return False
+
+
+def check_output_path(path: PathLike, overwrite: bool = False, suffixes: Optional[Collection[str]] = None,
+                      inputs: Sequence[PathLike] = ()) -> Path:
     """Fails at once, before any work, when ``path`` cannot take a new file.
 
     Args:
         path: the file to write.
         overwrite: allow replacing an existing file.
         suffixes: the extensions the writer knows (e.g. ``{".hdf5", ".h5"}``), case-insensitive; ``None``: any.
+        inputs: the files the work reads: ``path`` must be none of them, under any spelling (a symlink, a hard
+            link, ``./a`` for ``a``), even with ``overwrite``: the result would replace what it is made from.
 
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
 
     Raises:
-        OutputPathError: ``path`` is a folder, has another extension, exists (without ``overwrite``) or is not a
-            regular file, or its folder is a file or not writable.
+        OutputPathError: ``path`` is a folder, has another extension, is one of ``inputs``, exists (without
+            ``overwrite``) or is not a regular file, or its folder is a file or not writable.
 
     Example:
         >>> import tempfile
@@ -69,6 +79,10 @@ def check_output_path(path: PathLike, overwrite: bool = False, suffixes: Optiona
         raise OutputPathError(f"{path} is a folder; give the path of the file to write")
     if suffixes is not None and path.suffix.lower() not in {suffix.lower() for suffix in suffixes}:
         raise OutputPathError(f"{path}: unknown extension {path.suffix or '(none)'!r}, use one of {sorted(suffixes)}")
+    for source in inputs:
+        if _same_file(path, source):
+            raise OutputPathError(f"{path} is the input {source}: writing it would replace the file it is made from; "
+                                  "give another output path")
     if path.exists() or path.is_symlink():
         if not overwrite:
             raise OutputPathError(f"{path} exists; {OVERWRITE_HINT}")

@@ -105,3 +105,22 @@ def test_the_file_and_its_folder_are_synced(tmp_path: Path, monkeypatch) -> None
         temporary.write_text("x")
     assert synced[0].name.endswith(".partial.txt") and synced[0].parent == tmp_path
     assert synced[-1] == tmp_path
+
+
+def test_an_output_that_is_an_input_is_refused_under_any_spelling(tmp_path: Path) -> None:
+    source = tmp_path / "run" / "last.ckpt"
+    source.parent.mkdir()
+    source.write_bytes(b"resumable")
+    (tmp_path / "link.ckpt").symlink_to(source)
+    os.link(source, tmp_path / "hard.ckpt")
+    spellings = (source, tmp_path / "run" / ".." / "run" / "last.ckpt", tmp_path / "link.ckpt", tmp_path / "hard.ckpt")
+    for spelling in spellings:
+        with pytest.raises(OutputPathError, match=r"is the input .*last\.ckpt: writing it would replace"):
+            check_output_path(spelling, overwrite=True, inputs=[source])
+    with pytest.raises(OutputPathError, match="is the input"):  # the input given through the link
+        check_output_path(source, overwrite=True, inputs=[tmp_path / "link.ckpt"])
+    assert source.read_bytes() == b"resumable"
+    other = tmp_path / "other.ckpt"
+    other.write_bytes(b"x")
+    assert check_output_path(other, overwrite=True, inputs=[source, tmp_path / "missing"]) == other
+    assert check_output_path(tmp_path / "new.pt", inputs=[source]) == tmp_path / "new.pt"

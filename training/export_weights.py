@@ -87,14 +87,15 @@ def export_lightning_checkpoint(checkpoint: Union[str, Path], output: Union[str,
         **meta: more entries for the checkpoint's ``meta``.
 
     Raises:
-        OutputPathError: ``output`` is a folder, or exists and ``overwrite`` is False (checked first).
+        OutputPathError: ``output`` is a folder, is ``checkpoint`` (under any spelling: a symlink, a hard link), or
+            exists and ``overwrite`` is False (checked first).
         FileNotFoundError: no file at ``checkpoint``.
         CheckpointReadError: ``checkpoint`` is empty or truncated.
         InputError: ``checkpoint`` is not a ``kornia-fn fit`` checkpoint (a foreign file, one whose pickle would
             run code, an already exported one) or its weights do not fit its configuration.
     """
     checkpoint, output = Path(checkpoint), Path(output)  # str paths as well
-    check_output_path(output, overwrite)
+    check_output_path(output, overwrite, inputs=[checkpoint])
     content = _read_fit_checkpoint(checkpoint)
     config, prefix, side_info = _network(content, checkpoint)
     try:

@@ -39,7 +39,8 @@ def _check_output(args: argparse.Namespace) -> None:
     """The output checked before the weights are read: a TorchScript file, or a folder whose stage graphs
     (``stage*.onnx``: how many the weights have is not known yet) would be replaced only with ``--overwrite``."""
     if args.format == "torchscript":
-        check_output_path(args.output, args.overwrite)
+        weights = args.pretrained or args.legacy_weights
+        check_output_path(args.output, args.overwrite, inputs=[weights] if weights else ())
         return
     if args.output.exists() and not args.output.is_dir():
         raise OutputPathError(f"{args.output} is a file; give the folder to write the stage graphs into")

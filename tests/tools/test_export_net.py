@@ -100,3 +100,13 @@ def test_demo_refuses_zero_pairs_as_usage(capsys):
     with pytest.raises(SystemExit) as exit_:
         demo(["--pairs", "0"])
     assert exit_.value.code == 2 and "--pairs: must be at least 1, got 0" in capsys.readouterr().err
+
+
+def test_torchscript_over_the_weights_it_reads_is_refused(tmp_path, tiny_checkpoints, capsys):
+    weights = tmp_path / "fn.pt"
+    weights.write_bytes(tiny_checkpoints().read_bytes())
+    before = weights.read_bytes()
+    with pytest.raises(SystemExit) as exit_:
+        main([str(tmp_path / "." / "fn.pt"), "--pretrained", str(weights), "--format", "torchscript", "--overwrite"])
+    assert exit_.value.code == 2 and "is the input" in capsys.readouterr().err
+    assert weights.read_bytes() == before

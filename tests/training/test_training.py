@@ -302,3 +302,18 @@ def test_export_lightning_checkpoint_takes_str_paths_and_names_a_missing_file(tm
     with pytest.raises(FileNotFoundError, match=r"a\.ckpt"):
         export_lightning_checkpoint(str(tmp_path / "a.ckpt"), str(tmp_path / "b.pt"))
     assert not (tmp_path / "b.pt").exists()
+
+
+def test_export_refuses_to_write_over_the_checkpoint_it_reads(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    checkpoint = run / "last.ckpt"
+    torch.save({"state_dict": {"net.w": torch.ones(1)}, "net_config": {}}, checkpoint)
+    before = checkpoint.read_bytes()
+    (tmp_path / "link.ckpt").symlink_to(checkpoint)
+    for output in (checkpoint, run / "." / "last.ckpt", tmp_path / "link.ckpt"):
+        with pytest.raises(OutputPathError, match=r"is the input .*last\.ckpt"):
+            export_lightning_checkpoint(checkpoint, output, overwrite=True)
+        with pytest.raises(SystemExit, match=r"kornia-fn export: .* is the input .*give another output path"):
+            main(["export", str(checkpoint), str(output), "--overwrite"])
+    assert checkpoint.read_bytes() == before and (tmp_path / "link.ckpt").is_symlink()
