@@ -10,6 +10,7 @@ from .errors import InputError, InputTypeError
 
 __all__ = [
     "MAX_KEYPOINT_COORDINATE",
+    "MAX_SKEW_PX",
     "ROTATION_TOLERANCE",
     "check_batch_indexes",
     "check_eight_point_inputs",
@@ -29,6 +30,12 @@ ROTATION_TOLERANCE = 1e-2
 #: outside the image dominates the network's context normalization (its variance over the pair), and from about
 #: 1e17 px the squares overflow float32, so the whole pair's features collapse and the pose comes out wrong.
 MAX_KEYPOINT_COORDINATE = 1e6
+
+#: The largest skew ``K[0, 1]`` (and ``K[1, 0]``, zero in any pinhole camera) taken, in pixels, as zero. Keypoints are
+#: normalized by ``fx, fy, cx, cy`` only (as Kornia's ``normalize_points_with_intrinsics`` and COLMAP's camera
+#: models do): a skew ``s`` moves a normalized point by ``s * y / fx``, at most ``s`` pixels within the field of
+#: view, far below the 1 px threshold at this bound.
+MAX_SKEW_PX = 1e-2
 
 
 def _check_tensor(x: Any, name: str) -> None:
@@ -78,7 +85,16 @@ def check_keypoints(x: torch.Tensor, name: str, flat: bool = False) -> None:
 
 
 def check_intrinsics(K: torch.Tensor, name: str) -> None:
-    """Float, finite pinhole intrinsics ``(3, 3)`` or ``(B, 3, 3)`` with positive focal lengths and last row 0 0 1."""
+    """Float, finite pinhole intrinsics ``(3, 3)`` or ``(B, 3, 3)`` with positive focal lengths, no skew (within
+    :data:`MAX_SKEW_PX`) and last row 0 0 1.
+
+    Example:
+        >>> check_intrinsics(torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]), "K0")
+        >>> check_intrinsics(torch.tensor([[500.0, 3.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]), "K0")
+        Traceback (most recent call last):
+        ...
+        kornia_fn.errors.InputError: K0 has a skew K[0, 1] of 3 px; ...
+    """
     _check_float(K, name)
     if K.ndim not in (2, 3) or K.shape[-2:] != (3, 3):
         raise InputError(f"{name} must have shape (B, 3, 3) or (3, 3), got {tuple(K.shape)}.")
@@ -90,6 +106,20 @@ def check_intrinsics(K: torch.Tensor, name: str) -> None:
     expected = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
     if not bool(torch.isclose(last_row, expected.expand_as(last_row)).all()):
         raise InputError(f"{name} must be pinhole intrinsics with last row [0, 0, 1], got {last_row.tolist()}.")
+    _check_no_skew(K, name)
+
+
+def _check_no_skew(K: torch.Tensor, name: str) -> None:
+    below = float(K[..., 1, 0].detach().abs().amax())
+    if below > MAX_SKEW_PX:
+        raise InputError(f"{name} has K[1, 0] = {below:.3g}; pinhole intrinsics are upper triangular (K[1, 0] = 0).")
+    skew = float(K[..., 0, 1].detach().abs().amax())
+    if skew > MAX_SKEW_PX:
+        raise InputError(
+            f"{name} has a skew K[0, 1] of {skew:.3g} px; kornia_fn normalizes keypoints by fx, fy, cx, cy only (the "
+            f"skew would be ignored and the pose come out wrong), so it must be 0 (within {MAX_SKEW_PX} px). For a "
+            "skewed camera pass the keypoints mapped through K' K^-1, with K' = K without its skew, and K'."
+        )
 
 
 def check_side(x: torch.Tensor, name: str, shape: torch.Size) -> None:

@@ -39,6 +39,8 @@ SIDE_INFO_NAMES = tuple(SIDE_INFO)
 
 #: Value range of each side input; a value outside it means the input holds something else.
 SIDE_INFO_RANGES = {"ratio": (0.0, 1.0), "mutual": (0.0, 1.0), "confidence": (0.0, 1.0)}
+#: The side inputs that are flags: their only values (the network was trained on nothing in between).
+SIDE_INFO_FLAGS = ("mutual",)
 
 #: Scores that matchers write into their dicts and that are none of the side inputs above.
 _OTHER_SCORES = {
@@ -267,6 +269,13 @@ def _side_tensor(data: Mapping[str, Any], side_info: tuple[str, ...], shape: tor
                 f"FNFilter: side input {name!r} must be {SIDE_INFO[name]}; got values in "
                 f"[{float(value.min()):.3g}, {float(value.max()):.3g}]."
             )
+        if name in SIDE_INFO_FLAGS:
+            between = value[(value != 0) & (value != 1)]
+            if between.numel():
+                raise InputError(
+                    f"FNFilter: side input {name!r} is a flag, {SIDE_INFO[name]}; got {between.numel()} value(s) "
+                    f"between, e.g. {float(between[0]):.3g}."
+                )
         values.append(value.to(torch.float64 if value.dtype == torch.float64 else torch.float32))
     return torch.stack(values, dim=-1)
 

@@ -107,6 +107,13 @@ def test_side_inputs_out_of_their_range_are_refused():
         fn({**data, **ok, "ratio": torch.rand(m) * 300})  # descriptor distances, not ratios
     with pytest.raises(ValueError, match="'mutual' must be 1 for a mutual"):
         fn({**data, **ok, "mutual": torch.full((m,), 2.0)})
+    halves = torch.ones(m)
+    halves[3] = 0.5  # within the range, yet no flag
+    with pytest.raises(ValueError, match=r"'mutual' is a flag, 1 for a mutual .*1 value\(s\) between, e\.g\. 0\.5"):
+        fn({**data, **ok, "mutual": halves})
+    flags = torch.rand(m) < 0.5
+    assert fn({**data, **ok, "mutual": flags})["weights"].shape == (m,)  # bool or 0. / 1.: flags
+    assert fn({**data, **ok, "mutual": flags.double()})["weights"].shape == (m,)
 
 
 def test_a_loftr_dict_on_sift_weights_names_the_problem_and_the_weights_to_use():

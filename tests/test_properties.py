@@ -32,7 +32,7 @@ from hypothesis import HealthCheck, event, given, note, settings
 from hypothesis import strategies as st
 
 from kornia_fn import FNFilter
-from kornia_fn.checks import MAX_KEYPOINT_COORDINATE
+from kornia_fn.checks import MAX_KEYPOINT_COORDINATE, MAX_SKEW_PX
 from kornia_fn.data.oanet import (
     FLAG_KEYS,
     GEOMETRY_KEYS,
@@ -277,12 +277,15 @@ def legal_keypoints(x: Any, flat: bool) -> bool:
 
 
 def legal_intrinsics(K: Any) -> bool:
-    """``K0`` / ``K1``: a float tensor ``(3, 3)`` or ``(B, 3, 3)``, finite, focal lengths > 0, last row 0 0 1."""
+    """``K0`` / ``K1``: a float tensor ``(3, 3)`` or ``(B, 3, 3)``, finite, focal lengths > 0, no skew, last row 0 0
+    1."""
     if not is_tensor_of(K, floating=True) or K.ndim not in (2, 3) or K.shape[-2:] != (3, 3) or not all_finite(K):
         return False
     K = K.double()
     last_row = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand_as(K[..., 2, :])
-    return bool((K[..., 0, 0] > 0).all() and (K[..., 1, 1] > 0).all() and torch.isclose(K[..., 2, :], last_row).all())
+    no_skew = bool((K[..., 0, 1].abs() <= MAX_SKEW_PX).all() and (K[..., 1, 0].abs() <= MAX_SKEW_PX).all())
+    return bool((K[..., 0, 0] > 0).all() and (K[..., 1, 1] > 0).all() and torch.isclose(K[..., 2, :], last_row).all()
+                and no_skew)
 
 
 def legal_side(x: Any, shape: torch.Size) -> bool:

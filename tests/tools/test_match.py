@@ -224,6 +224,7 @@ def test_match_one_K_for_images_of_different_sizes(tmp_path: Path, checkpoint: P
     ({"K0": [[0, 0, 0], [0, 0, 0], [0, 0, 0]]}, r"calib\.json: K0 is singular or invalid: focal lengths"),
     ({"K0": [[1500, 0, 320], [0, 1500, 240], [0, 0, 1]], "K1": [[1500, 0, 320], [0, 1500, 240], [0, 0, 0]]},
      r"calib\.json: K1 must be pinhole intrinsics with last row \[0, 0, 1\]"),
+    ({"K0": [[1500, 4, 320], [0, 1500, 240], [0, 0, 1]]}, r"calib\.json: K0 has a skew K\[0, 1\] of 4 px"),
     ({"K0": [[1500, 0, 320], [0, 1500, 240], [0, 0, 1]], "R": [[0] * 3] * 3, "t": [1, 0, 0]},
      r"calib\.json: the rotation R is not a rotation"),
     ({"K0": [[1500, 0, 320], [0, 1500, 240], [0, 0, 1]], "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [0, 0, 0]},
