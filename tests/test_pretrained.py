@@ -164,3 +164,19 @@ def test_a_plain_pickle_that_would_run_code_says_so(tmp_path, protocol):
                                                   r"loaded \(it calls (__builtin__|builtins)\.exec\)"):
         FNFilter(pretrained=crafted)
     assert not marker.exists()
+
+
+def test_a_folder_says_it_is_one_and_names_the_checkpoints_it_holds(tmp_path, capsys):
+    from kornia_fn.tools.match import main
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    with pytest.raises(CheckpointReadError, match=r"FNFilter checkpoint .*runs is a folder, not a file: pass the "
+                                                  r"checkpoint file itself \(a \.pt or \.ckpt file\)\.$"):
+        FNFilter(pretrained=runs)
+    (runs / "best.pt").write_bytes(b"")
+    (runs / "notes.txt").write_text("x")
+    with pytest.raises(CheckpointReadError, match=r"is a folder, not a file: .*; it holds best\.pt\.$"):
+        FNFilter(pretrained=str(runs))
+    with pytest.raises(SystemExit, match=r"kornia-fn match: FNFilter checkpoint .*runs is a folder"):
+        main([str(TEMPLE / temple_image(1)), str(TEMPLE / temple_image(2)), "--pretrained", str(runs)])

@@ -109,6 +109,16 @@ def _first_sentence(error: Exception) -> str:
     return f"{type(error).__name__}: {text.split('. ')[0].rstrip('.')}"
 
 
+def _folder_reason(path: Path) -> str:
+    """Why a folder is no checkpoint, naming the checkpoint files it holds."""
+    try:
+        files = sorted(entry.name for entry in path.iterdir() if entry.suffix in (".pt", ".ckpt") and entry.is_file())
+    except OSError:
+        files = []
+    held = f"; it holds {', '.join(files[:5])}{' ...' if len(files) > 5 else ''}" if files else ""
+    return f"is a folder, not a file: pass the checkpoint file itself (a .pt or .ckpt file){held}"
+
+
 def load_torch_file(path: Path, what: str) -> Any:
     """``torch.load(path, weights_only=True)`` on the CPU, with errors that name the file and say what is wrong.
 
@@ -124,7 +134,8 @@ def load_torch_file(path: Path, what: str) -> Any:
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        CheckpointReadError: the file is empty or truncated, would run code, or is not a torch file.
+        CheckpointReadError: ``path`` is a folder; the file is empty or truncated, would run code, or is not a
+            torch file.
 
     Example:
         >>> import tempfile
@@ -133,6 +144,8 @@ def load_torch_file(path: Path, what: str) -> Any:
         >>> load_torch_file(path, "test file")["w"].tolist()
         [1.0, 1.0]
     """
+    if path.is_dir():
+        raise CheckpointReadError(path, what, _folder_reason(path), truncated=False)
     if not path.is_file():
         raise FileNotFoundError(f"{what} not found: {path}")
     if path.stat().st_size == 0:

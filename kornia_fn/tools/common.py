@@ -322,7 +322,7 @@ def _load_filter(pretrained: str):
         print("kornia-fn: warning: --pretrained false: random weights, the result means nothing", file=sys.stderr)
         return FNFilter(side_info=("ratio", "mutual")).eval(), "random"
     path = Path(choice)
-    if not path.is_file():
+    if not path.is_file() and not path.is_dir():  # a folder: FNFilter says what it holds
         raise MatchError(f"--pretrained: no checkpoint at {path} (pass 'auto', a name of the shipped weights, "
                          f"{sorted(PRETRAINED_WEIGHTS)}, or a path "
                          "written by `kornia-fn export`)")
