@@ -38,6 +38,7 @@ __all__ = [
     "COLMAP_MODEL_IDS",
     "ColmapCamera",
     "ColmapImage",
+    "check_colmap_model",
     "colmap_model_files",
     "colmap_poses",
     "read_colmap_cameras",
@@ -525,6 +526,45 @@ def colmap_model_files(folder: PathLike) -> tuple[Path, Path]:
         f"COLMAP model: {folder} holds neither a text model (cameras.txt + images.txt) nor a binary one "
         f"(cameras.bin + images.bin); found {found or 'none of them'}"
     )
+
+
+def _check_points3d_binary(path: Path) -> None:
+    """The record structure of a binary ``points3D.bin``: a truncated or damaged file raises, naming it."""
+    reader = _BinaryReader(path, "points3D.bin")
+    number = reader.count(8 + 24 + 3 + 8 + 8, "3D points")
+    for _ in range(number):
+        point_id = reader.read("Q3d3Bd", "a 3D point record")[0]
+        length = reader.count(8, f"track elements of 3D point {point_id}")
+        reader.offset += 8 * length
+    reader.finish()
+
+
+def check_colmap_model(folder: PathLike) -> None:
+    """Reads the images and 3D points files of a COLMAP model folder with this module's readers, before pycolmap
+    reads the model: a truncated or damaged file fails here, naming the file and the byte. pycolmap's own messages
+    name no file ("unordered_map::at", "Check failed: ...") and some truncated files it reads without a word.
+
+    The cameras file is left to pycolmap: its camera models are more than :data:`COLMAP_CAMERA_MODELS`.
+
+    Raises:
+        FileNotFoundError: the folder holds neither model complete.
+        CalibrationFormatError: a truncated or malformed images or points file (naming it).
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as folder:
+        ...     for name in ("cameras.bin", "images.bin"):
+        ...         _ = (Path(folder) / name).write_bytes(b"\x02")
+        ...     check_colmap_model(folder)
+        Traceback (most recent call last):
+        ...
+        kornia_fn.io.common.CalibrationFormatError: .../images.bin, byte 0: the file ends inside the number of images: ...
+    """
+    _, images = colmap_model_files(folder)
+    read_colmap_images_any(images)
+    points = images.with_name(f"points3D{images.suffix}")
+    if _is_binary_path(points) and points.is_file():
+        _check_points3d_binary(points)
 
 
 def read_colmap_cameras_any(path: PathLike) -> dict[int, ColmapCamera]:

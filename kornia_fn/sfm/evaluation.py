@@ -274,10 +274,17 @@ def reconstruction_cameras(model: Any) -> dict[str, CameraPose]:
     """The registered images of a :class:`pycolmap.Reconstruction` (or a model folder) as ``{name: CameraPose}``.
 
     ``K`` is each camera's calibration matrix in COLMAP's pixel convention; ``R``, ``t`` world to camera.
+
+    Raises:
+        FileNotFoundError: a folder that holds no model.
+        CalibrationFormatError: a folder whose images or points file is truncated or damaged (naming it).
     """
     if not hasattr(model, "reg_image_ids"):
+        from kornia_fn.io.colmap import check_colmap_model
+
         from .database import import_pycolmap
 
+        check_colmap_model(model)
         model = import_pycolmap().Reconstruction(str(model))
     out = {}
     for image_id in model.reg_image_ids():

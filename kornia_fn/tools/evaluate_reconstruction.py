@@ -167,8 +167,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         raise EvaluateError(str(error)) from None
     _check_paths(args)
     truth = _truth(args.gt)
+    from kornia_fn.io import CalibrationFormatError
+    from kornia_fn.io.colmap import check_colmap_model
+
     try:
+        check_colmap_model(args.model)
         model = pycolmap.Reconstruction(str(args.model))
+    except CalibrationFormatError as error:  # names the truncated or damaged file
+        raise EvaluateError(f"cannot read the COLMAP model {args.model}: {error}") from None
     except Exception as error:  # pycolmap raises its own error types for unreadable models
         missing = [name for name in MODEL_FILES
                    if not any((args.model / f"{name}{ext}").is_file() for ext in (".bin", ".txt"))]

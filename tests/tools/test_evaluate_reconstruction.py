@@ -99,7 +99,12 @@ def test_a_damaged_model_says_so(tmp_path) -> None:
     binary = tmp_path / "binary"
     binary.mkdir()
     pycolmap.Reconstruction(str(text)).write(str(binary))
-    images = binary / "images.bin"
-    images.write_bytes(images.read_bytes()[:20])
-    with pytest.raises(SystemExit, match=r"cannot read the COLMAP model .*binary: .*\(damaged or truncated\?\)"):
-        _run([binary, "--gt", PAR])
+    for name in ("images.bin", "points3D.bin"):  # the damaged file is named, with the byte where it ends
+        damaged = tmp_path / f"damaged_{name}"
+        damaged.mkdir()
+        for path in binary.iterdir():
+            content = path.read_bytes()
+            (damaged / path.name).write_bytes(content[: len(content) // 2] if path.name == name else content)
+        with pytest.raises(SystemExit, match=rf"cannot read the COLMAP model .*: .*damaged_{name}/{name}, byte \d+: "
+                                             r".*a truncated file"):
+            _run([damaged, "--gt", PAR])
