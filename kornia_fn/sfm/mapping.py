@@ -49,7 +49,8 @@ def _global_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, see
 
 
 def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str = "incremental",
-               fixed_intrinsics: bool = True, num_threads: int = -1, seed: int = 0) -> Optional[Any]:
+               fixed_intrinsics: bool = True, num_threads: int = -1, seed: int = 0,
+               image_names: Optional[Collection[str]] = None) -> Optional[Any]:
     r"""A reconstruction from a COLMAP database: the largest model, written to ``out`` as a binary model.
 
     Args:
@@ -61,9 +62,12 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
         fixed_intrinsics: keep the cameras' intrinsics as given in bundle adjustment.
         num_threads: COLMAP's threads (-1: all cores).
         seed: COLMAP's random seed (runs are then repeatable).
+        image_names: map only these images of the database (and the pairs between them; COLMAP's
+            ``image_names``); ``None``: every image.
 
     Returns:
-        The largest :class:`pycolmap.Reconstruction`, or ``None`` when the mapper made no model.
+        The largest :class:`pycolmap.Reconstruction`, or ``None`` when the mapper made no model (then ``out`` is
+        removed if this left it empty).
 
     Raises:
         ValueError: an unknown mapper.
@@ -78,11 +82,16 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
     models.mkdir(parents=True)
     if mapper == "incremental":
         options = _incremental_options(pycolmap, fixed_intrinsics, num_threads, seed)
+        options.image_names = sorted(image_names or ())
         reconstructions = pycolmap.incremental_mapping(str(database), str(images), str(models), options)
     else:
         options = _global_options(pycolmap, fixed_intrinsics, num_threads, seed)
+        options.image_names = sorted(image_names or ())
         reconstructions = pycolmap.global_mapping(str(database), str(images), str(models), options)
-    if not reconstructions:
+    if not reconstructions:  # no model: nothing left in out (a rerun tells "no model" by its absence)
+        shutil.rmtree(models)
+        if not any(out.iterdir()):
+            out.rmdir()
         return None
     best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
     best.write_binary(str(out))

@@ -39,7 +39,7 @@ __all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "MatchError", "calibration_came
 #: The smallest image side SIFT (OpenCV's or Kornia's scale pyramid) is run on, in pixels.
 MIN_IMAGE_SIDE = 16
 
-#: ``--max-size`` of ``kornia-fn match`` unless given: the larger image side in pixels, as matchers are usually run
+#: ``--max-size`` of ``kornia-fn match`` and ``reconstruct`` unless given: the larger image side in pixels, as matchers are usually run
 #: (an 8000 x 8000 pair at full size took 3 min and 15.5 GB). ``--max-size none`` lifts it, with a warning.
 DEFAULT_MAX_SIZE = 1600
 
@@ -56,11 +56,12 @@ def max_size_argument(text: str) -> Optional[int]:
     return None if text.strip().lower() in ("none", "full") else positive_int(text)
 
 
-def warn_max_size(max_size: Optional[int]) -> None:
-    """The warning of a run whose ``--max-size`` is lifted or above :data:`DEFAULT_MAX_SIZE`."""
+def warn_max_size(max_size: Optional[int], tool: str = "match") -> None:
+    """The warning of a run whose ``--max-size`` is lifted or above :data:`DEFAULT_MAX_SIZE` (``kornia-fn match``
+    and ``reconstruct``: ``tool`` names the command)."""
     if max_size is None or max_size > DEFAULT_MAX_SIZE:
         size = "full size" if max_size is None else f"up to {max_size} px"
-        print(f"kornia-fn match: warning: --max-size {max_size if max_size else 'none'}: images are matched at {size} "
+        print(f"kornia-fn {tool}: warning: --max-size {max_size if max_size else 'none'}: images are matched at {size} "
               f"(the default is {DEFAULT_MAX_SIZE} px); time and memory grow with the pixels (an 8000 x 8000 pair "
               "took 3 min and 15.5 GB)", file=sys.stderr)
 

@@ -3,15 +3,18 @@
 1. The images, the pairs and the cameras: ``--calib`` (a Middlebury ``*_par.txt`` file or a COLMAP model, text or
    binary) gives the true intrinsics, held fixed in bundle adjustment; without it each image's EXIF focal length,
    else approximate intrinsics (:func:`kornia_fn.matching.approximate_intrinsics`), refined by the mapper.
-2. SIFT per image (:mod:`kornia_fn.tools.features`' settings, ``--features``, ``--num-features``, ``--max-size``).
+2. SIFT per image (:mod:`kornia_fn.tools.features`' settings, ``--features``, ``--num-features``, ``--max-size``),
+   the images read as ``kornia-fn match`` reads them: downscaled to ``--max-size 1600`` px unless given (``none``:
+   full size, with match's warning).
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
    its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap) and run in
    ``--workers`` processes (default: every core), and the decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
    the database as two-view geometries (CALIBRATED: E, F, ``cam2_from_cam1``; the inlier matches).
    ``--verifier colmap``: the same features and matches, verified by COLMAP's own geometric verification
    (:func:`pycolmap.verify_matches`): the baseline with one flag.
-4. The database ``OUT/database.db`` (:class:`kornia_fn.sfm.database.ColmapDatabase`), one SQLite transaction per
-   pair, then ``--mapper incremental`` (:func:`pycolmap.incremental_mapping`) or ``global``.
+4. The database ``OUT/database.db`` (:class:`kornia_fn.sfm.database.ColmapDatabase`), the one ``kornia-fn match
+   --database`` writes of the same images and settings (cameras, keypoints and ``F`` in the image files' pixels),
+   one SQLite transaction per pair, then ``--mapper incremental`` (:func:`pycolmap.incremental_mapping`) or ``global``.
 5. The largest model as a binary COLMAP model in ``OUT/sparse``, ``OUT/summary.json``, and the summary on stdout:
    registered images, points, mean track length, mean reprojection error, seconds per stage.
 
@@ -19,8 +22,9 @@
 features, image size, calibration, weights, score, threshold, PoseLib's iteration cap) and ``OUT/features.pt`` every image's features. A
 rerun with the same ``--out`` skips what is done: the features of the images it holds, the pairs whose matches are
 in the database (a pair's geometry is written before its matches, in one transaction, so a stopped or killed run
-resumes at its first unwritten pair), and the mapper when the model exists and nothing was added (another
-``--mapper`` or ``--seed`` maps again; a damaged model is made again). Other settings than the stored ones are
+resumes at its first unwritten pair), and the mapper when the model exists for the same images and nothing was
+added (another ``--mapper``, ``--seed`` or set of images maps again, and the mapper maps only this run's images: one
+removed from the folder stays in the database, warned of, but not in the model; a damaged model is made again). Other settings than the stored ones are
 refused, naming them, and so is an image file changed since (``features.pt`` holds each file's SHA-256);
 ``--overwrite`` starts afresh. An ``OUT`` that holds any of :data:`OUTPUTS` but no ``reconstruct.json`` (another
 tool's files, a COLMAP model of one's own) is refused, never written over, unless ``--overwrite``. While a run
@@ -54,6 +58,9 @@ VERIFIERS = ("fn", "colmap")
 #: COLMAP's random seed is a C ``int``; -1 (COLMAP's "seed from the clock") is refused: a rerun could not tell
 #: whether its model is up to date.
 MAX_SEED = 2**31 - 1
+#: What the database's cameras and keypoints are in (a setting: an ``OUT`` of an earlier version, whose database
+#: held them at the resolution SIFT ran at, is not mixed with this one's).
+DATABASE_PIXELS = "image files"
 #: An image with fewer keypoints than this is warned of: it can hardly be registered.
 FEW_KEYPOINTS = 50
 #: A calibrated principal point further than this from the image centre, as a share of the image side, is warned
@@ -102,8 +109,8 @@ def seed_argument(text: str) -> int:
 def _parser() -> argparse.ArgumentParser:
     from kornia_fn.sfm.mapping import MAPPERS
     from kornia_fn.sfm.verification import DEFAULT_MIN_SCORE, DEFAULT_SCORE, VERIFICATION_SCORES
-    from kornia_fn.tools.common import (SFM_MAX_ITERATIONS, add_max_iterations_argument, add_pretrained_argument,
-                                        add_workers_argument)
+    from kornia_fn.tools.common import (DEFAULT_MAX_SIZE, SFM_MAX_ITERATIONS, add_max_iterations_argument,
+                                        add_pretrained_argument, add_workers_argument, max_size_argument)
     from kornia_fn.tools.features import add_feature_arguments
 
     parser = argparse.ArgumentParser(prog="kornia-fn reconstruct", description=__doc__, formatter_class=HelpFormatter)
@@ -122,7 +129,9 @@ def _parser() -> argparse.ArgumentParser:
     add_max_iterations_argument(parser, SFM_MAX_ITERATIONS)
     add_workers_argument(parser, os.cpu_count() or 1)
     add_feature_arguments(parser)
-    parser.add_argument("--max-size", type=positive_int, default=None, help="downscale images to this larger side")
+    parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
+                        help="downscale images to this larger side (px), as kornia-fn match; 'none': full size "
+                             "(time and memory grow with the pixels)")
     parser.add_argument("--batch-size", type=positive_int, default=8, help="pairs per FNFilter pass")
     parser.add_argument("--score", choices=tuple(VERIFICATION_SCORES), default=DEFAULT_SCORE,
                         help="the verification score")
@@ -164,29 +173,33 @@ def read_calibration(path: Path, names: Sequence[str]) -> dict[str, Any]:
 
 
 def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[str, Any]], features: str,
-                num_features: int, max_size: Optional[int], bar: bool = False) -> tuple[dict, dict[str, str]]:
-    """SIFT and intrinsics of every image: ``{name: ImageEntry}`` and where each ``K`` comes from.
+                num_features: int, max_size: Optional[int], bar: bool = False) -> tuple[dict, dict[str, str], dict]:
+    """SIFT and intrinsics of every image: ``{name: ImageEntry}`` (at the resolution SIFT ran at), where each ``K``
+    comes from, and each image's scale ``(sx, sy)``, loaded over file size.
 
+    The images are read as ``kornia-fn match`` reads them (:func:`kornia_fn.tools.match_collection.image_loader`:
+    the colour image downscaled to ``max_size``, then OpenCV's BGR to gray), so that both find the same keypoints.
     ``K`` is the calibration's (``cameras``), else the EXIF focal length's, else approximate; scaled to the
     resolution the keypoints are found at.
 
     Raises:
-        ReconstructError: an image OpenCV cannot read.
+        ReconstructError: an image OpenCV cannot read, or one under 16 pixels a side (also after ``max_size``).
     """
-    from kornia_fn.io import exif_intrinsics, read_image, scale_intrinsics
-    from kornia_fn.progress import progress
+    from kornia_fn.io import exif_intrinsics, scale_intrinsics
     from kornia_fn.matching import approximate_intrinsics
+    from kornia_fn.progress import progress
     from kornia_fn.sfm.pairs import ImageEntry
+    from kornia_fn.tools.common import MatchError
     from kornia_fn.tools.features import image_features
+    from kornia_fn.tools.match_collection import image_loader
 
-    images, sources = {}, {}
+    load = image_loader(folder, max_size)
+    images, sources, scales = {}, {}, {}
     for name in progress(names, len(names), "features", enabled=bar, unit="image"):
         try:
-            gray, sx, sy = read_image(folder / name, max_size)
-        except FileNotFoundError as error:
-            raise ReconstructError(str(error)) from None
-        height, width = gray.shape[:2]
-        full = (round(height / sy), round(width / sx))
+            gray, (sx, sy), full = load(name)
+        except MatchError as error:
+            raise _from_match_error(error) from None
         if cameras is not None:
             K, sources[name] = cameras[name].K, "calib"
         else:
@@ -195,8 +208,9 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
             K = K if K is not None else approximate_intrinsics(*full, dtype=torch.float64)
         keypoints, descriptors = image_features(gray, features, num_features)
         images[name] = ImageEntry(keypoints, descriptors, scale_intrinsics(K.to(torch.float64), sx, sy),
-                                  (height, width))
-    return images, sources
+                                  gray.shape[:2])
+        scales[name] = (sx, sy)
+    return images, sources, scales
 
 
 def _pairs(args: argparse.Namespace, names: Sequence[str]) -> list[tuple[str, str]]:
@@ -225,6 +239,9 @@ def _check_usage(args: argparse.Namespace) -> list[str]:
         run_folder.refuse_foreign_outputs(args.out)
     if args.verifier == "colmap":
         _warn_unused_flags(args)
+    from kornia_fn.tools.common import warn_max_size
+
+    warn_max_size(args.max_size, "reconstruct")
     return names
 
 
@@ -261,20 +278,21 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             "max_size": args.max_size, "calibration_sha256": calibration_sha256(args.calib) if args.calib is not None else None,
             "weights_sha256": weights_sha256(weights) if fn else None, "score": args.score if fn else None,
             "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None,
-            "reference_matches": REFERENCE_MATCHES if fn else None}
+            "reference_matches": REFERENCE_MATCHES if fn else None,
+            "database_pixels": DATABASE_PIXELS}
 
 
 def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[Mapping[str, Any]],
-              bar: bool) -> tuple[dict, dict[str, str], int]:
-    """Every image's features: those ``OUT/features.pt`` holds, the others computed (and added to it); and how many
-    were reused."""
+              bar: bool) -> tuple[dict, dict[str, str], dict, int, dict[str, str]]:
+    """Every image's features: those ``OUT/features.pt`` holds, the others computed (and added to it); where each
+    ``K`` comes from, each image's scale (loaded over file size), how many were reused, and the files' SHA-256."""
     from kornia_fn.atomic import atomic_output
     from kornia_fn.sfm.pairs import ImageEntry
 
     path = args.out / FEATURES_FILE
     try:
         stored = torch.load(path, weights_only=True) if path.exists() else {}
-        if not isinstance(stored, dict) or not all(isinstance(entry, dict) and "keypoints" in entry
+        if not isinstance(stored, dict) or not all(isinstance(entry, dict) and {"keypoints", "scale"} <= entry.keys()
                                                    for entry in stored.values()):
             raise ValueError("not a dictionary of image features")
     except Exception as error:  # torch's messages of a damaged file are cryptic ("PytorchStreamReader ... (174812789)")
@@ -288,17 +306,40 @@ def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[M
         print(f"kornia-fn reconstruct: features of {len(used) - len(missing)} of {len(used)} images from {path}",
               file=sys.stderr)
     if missing:
-        images, sources = load_images(args.images, missing, cameras, args.features, args.num_features, args.max_size,
-                                      bar)
+        images, sources, scales = load_images(args.images, missing, cameras, args.features, args.num_features,
+                                              args.max_size, bar)
         for name in missing:
             entry = images[name]
             stored[name] = {"keypoints": entry.keypoints, "descriptors": entry.descriptors, "K": entry.K,
-                            "size": list(entry.size), "source": sources[name], "sha256": hashes[name]}
+                            "size": list(entry.size), "scale": list(scales[name]), "source": sources[name],
+                            "sha256": hashes[name]}
         with atomic_output(path, overwrite=True) as temporary:
             torch.save(stored, temporary)
     images = {name: ImageEntry(stored[name]["keypoints"], stored[name]["descriptors"], stored[name]["K"],
                                tuple(stored[name]["size"])) for name in used}
-    return images, {name: stored[name]["source"] for name in used}, len(used) - len(missing), hashes
+    sources = {name: stored[name]["source"] for name in used}
+    scales = {name: tuple(stored[name]["scale"]) for name in used}
+    return images, sources, scales, len(used) - len(missing), hashes
+
+
+def _in_file_pixels(name: str, entry: Any, scale: tuple[float, float]) -> tuple[str, torch.Tensor, tuple[int, int],
+                                                                            torch.Tensor]:
+    """``(name, K, (height, width), keypoints)`` of an image in the pixels of its file, as ``kornia-fn match
+    --database`` writes them (``--max-size`` only changes where SIFT runs, as COLMAP's own extractor does)."""
+    from kornia_fn.io import scale_intrinsics
+    from kornia_fn.tools.match_outputs import full_resolution
+
+    sx, sy = scale
+    height, width = entry.size
+    return (name, scale_intrinsics(entry.K, 1.0 / sx, 1.0 / sy), (round(height / sy), round(width / sx)),
+            full_resolution(entry.keypoints, scale))
+
+
+def _pair_in_file_pixels(result: Any, scale0: tuple[float, float], scale1: tuple[float, float]) -> Any:
+    """A pair's result with its ``F`` in the pixels of the image files (``E``, ``R``, ``t`` do not depend on them)."""
+    from kornia_fn.tools.match_outputs import fundamental_of_files
+
+    return result._replace(F=fundamental_of_files(result.F, scale0, scale1)) if result.verified else result
 
 
 def _check_calibrated_sizes(images: Mapping[str, Any], sources: Mapping[str, str]) -> None:
@@ -379,7 +420,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         run_folder.open_database(database).close()
 
     begin = time.perf_counter()
-    images, sources, reused_images, hashes = _features(args, used, cameras, bar)
+    images, sources, scales, reused_images, hashes = _features(args, used, cameras, bar)
     seconds["features"] = time.perf_counter() - begin
     if "approximate" in sources.values():
         print(f"kornia-fn reconstruct: warning: no --calib and no EXIF focal length for "
@@ -393,7 +434,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         ids = db.image_ids()
         for name in used:
             if name not in ids:
-                ids[name] = db.add_image(name, images[name].K, images[name].size, images[name].keypoints)
+                ids[name] = db.add_image(*_in_file_pixels(name, images[name], scales[name]),
+                                         prior_focal_length=sources[name] != "approximate")
             elif db.num_keypoints[ids[name]] != images[name].keypoints.shape[0]:
                 raise ReconstructError(f"{database} holds {db.num_keypoints[ids[name]]} keypoints of {name}, "
                                        f"{args.out / FEATURES_FILE} {images[name].keypoints.shape[0]}: pass "
@@ -408,7 +450,9 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         if args.verifier == "fn" and pending:
             for result in progress(filter_pairs(fn, images, pending, config, args.batch_size), len(pending),
                                    "FNFilter", enabled=bar):
-                db.add_pair(ids[result.name0], ids[result.name1], result)
+                db.add_pair(ids[result.name0], ids[result.name1],
+                            _pair_in_file_pixels(result, scales[result.name0], scales[result.name1]),
+                            calibrated="approximate" not in (sources[result.name0], sources[result.name1]))
         else:
             from kornia_fn.matching import matches_from_features
 
@@ -427,14 +471,20 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         pycolmap.verify_matches(str(database), str(pairs_file), pycolmap.TwoViewGeometryOptions())
     counts = ColmapDatabase.counts(database)
     asked = {frozenset((ids[a], ids[b])) for a, b in pairs}
+    left_out = sorted(set(ids) - set(used))
     if counts["matched_pairs"] > len(asked):
         print(f"kornia-fn reconstruct: warning: {database} holds {counts['matched_pairs']} pairs, more than the "
-              f"{len(asked)} asked for (an earlier run's); the mapper uses them all", file=sys.stderr)
+              f"{len(asked)} asked for (an earlier run's); the mapper uses those between this run's images",
+              file=sys.stderr)
+    if left_out:
+        print(f"kornia-fn reconstruct: warning: {database} holds {len(left_out)} image(s) that are not in this run "
+              f"({', '.join(left_out[:5])}{' ...' if len(left_out) > 5 else ''}: removed from --images, or in no "
+              "pair): the mapper leaves them out", file=sys.stderr)
     verified = _verified_among(pycolmap, database, asked)
     seconds["matching_and_verification"] = time.perf_counter() - begin
 
     begin = time.perf_counter()
-    mapping = {"mapper": args.mapper, "seed": args.seed}
+    mapping = {"mapper": args.mapper, "seed": args.seed, "images": list(used)}  # another set of images: map again
     done = state.get("model")
     sparse = args.out / "sparse"
     up_to_date = (not pending and reused_images == len(used) and not unverified and done is not None
@@ -442,10 +492,13 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
                   and ((sparse / "images.bin").is_file() if done.get("made") else not sparse.exists()))
     model, reused_model = None, False
     if up_to_date and done["made"]:
+        from kornia_fn.io.colmap import check_colmap_model
+
         try:
+            check_colmap_model(sparse)  # names a truncated file; pycolmap's messages name none
             model, reused_model = pycolmap.Reconstruction(str(sparse)), True
         except Exception as error:  # pycolmap: MemoryError (bad_alloc), IndexError, ValueError of a damaged file
-            detail = (str(error).strip().splitlines() or [""])[0][:160]
+            detail = (str(error).strip().splitlines() or [""])[0][:300]
             _warn(f"the model in {sparse} is damaged and cannot be read ({type(error).__name__}: {detail}): "
                   "mapping again")
     elif up_to_date:
@@ -460,7 +513,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
             print(f"kornia-fn reconstruct: COLMAP's {args.mapper} mapper on {counts['verified_pairs']} verified pairs "
                   "...", file=sys.stderr)
         model = run_mapper(database, args.images, sparse, args.mapper, fixed_intrinsics=cameras is not None,
-                           num_threads=args.num_threads, seed=args.seed)
+                           num_threads=args.num_threads, seed=args.seed, image_names=used)
         state["model"] = {**mapping, "made": model is not None}
         run_folder.write_state(args.out, state)
     seconds["mapping"] = time.perf_counter() - begin

@@ -118,3 +118,49 @@ def test_usage_errors_name_the_problem(three_views: Path, tmp_path: Path) -> Non
         evaluate_reconstruction.main([str(model), "--gt", str(PAR), "--baseline", "colmap"])
     with pytest.raises(SystemExit, match="--gt: no file"):
         evaluate_reconstruction.main([str(model), "--gt", str(tmp_path / "none.txt")])
+
+
+def _database_content(path: Path) -> dict:
+    """Every image's camera and keypoints and every pair's matches and verified geometry, by image names."""
+    import numpy as np
+
+    db = pycolmap.Database.open(str(path))
+    try:
+        images = {image.image_id: image for image in db.read_all_images()}
+        content = {}
+        for image_id, image in images.items():
+            camera = db.read_camera(image.camera_id)
+            content[image.name] = (camera.model.name, camera.width, camera.height, np.round(camera.params, 6).tolist(),
+                                   camera.has_prior_focal_length, db.read_keypoints(image_id)[:, :2].tolist())
+        for a in images:
+            for b in images:
+                if a < b and db.exists_matches(a, b):
+                    geometry = db.read_two_view_geometry(a, b) if db.exists_two_view_geometry(a, b) else None
+                    content[images[a].name, images[b].name] = (
+                        db.read_matches(a, b).tolist(),
+                        None if geometry is None else (int(geometry.config), geometry.inlier_matches.tolist(),
+                                                       np.round(geometry.F / np.linalg.norm(geometry.F), 5).tolist()))
+        return content
+    finally:
+        db.close()
+
+
+def test_match_database_and_reconstruct_write_the_same_database(three_views: Path, tmp_path: Path, capsys,
+                                                                one_torch_thread) -> None:
+    """The same images and settings give the same database through both routes (docs/sfm.md): one image loader
+    (colour, downscaled, then gray), file pixels for cameras, keypoints and F, one prior-focal-length rule."""
+    from kornia_fn.tools.match import main as match
+
+    settings = ["--num-features", "1000", "--max-size", "400", "--max-iterations", "10000", "--no-progress"]
+    match(["--images", str(three_views), "--exhaustive", "--calib", str(PAR), "--results", str(tmp_path / "r.jsonl"),
+           "--database", str(tmp_path / "match.db"), *settings])
+    reconstruct.run(reconstruct._parser().parse_args(["--images", str(three_views), "--exhaustive", "--calib", str(PAR),
+                                                      "--out", str(tmp_path / "out"), "--num-threads", "1",
+                                                      "--workers", "1", *settings]))
+    by_match, by_reconstruct = _database_content(tmp_path / "match.db"), _database_content(tmp_path / "out" / "database.db")
+    assert by_match.keys() == by_reconstruct.keys() and len(by_match) == 6
+    for key in by_match:
+        assert by_match[key] == by_reconstruct[key], key
+    camera = by_match[temple_image(VIEWS[0])]
+    assert camera[1:3] == (640, 480) and camera[3][0] == pytest.approx(1520.4)  # the file's pixels, not 400 x 300
+    assert sum(value[1] is not None for key, value in by_match.items() if isinstance(key, tuple)) >= 2

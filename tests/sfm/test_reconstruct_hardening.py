@@ -73,7 +73,9 @@ def test_3_a_damaged_model_is_made_again(done: Path, views: Path, capsys, damage
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     capsys.readouterr()
     again = _run(*_args(views, done))
-    assert "is damaged and cannot be read" in capsys.readouterr().err and again["reused"]["model"] is False
+    err = capsys.readouterr().err
+    assert "is damaged and cannot be read" in err and again["reused"]["model"] is False
+    assert f"sparse/{damage}, byte " in err  # the file is named
     assert again["registered"] >= 2 and pycolmap.Reconstruction(str(done / "sparse")).num_reg_images() >= 2
 
 
@@ -144,17 +146,31 @@ def test_8_ctrl_c_says_a_rerun_goes_on_and_returns_130(views: Path, tmp_path: Pa
     assert reconstruct.main(_args(views, out)) == 0  # the lock was released
 
 
-def test_9_the_summary_counts_this_runs_pairs_and_images(tmp_path: Path, capsys, one_torch_thread) -> None:
+def test_9_a_removed_image_is_mapped_again_without_it(tmp_path: Path, capsys, one_torch_thread) -> None:
     images = temple_folder(tmp_path / "images", [temple_image(index) for index in (*VIEWS, 6)], copy=True)
     out = tmp_path / "out"
     first = _run(*_args(images, out))
     assert first["pairs"] == 6 and first["images"] == 4
-    (images / temple_image(6)).unlink()
+    removed = temple_image(5)
+    assert removed in _registered(out / "sparse")
+    (images / removed).unlink()
     capsys.readouterr()
     again = _run(*_args(images, out))
-    assert "pairs, more than the 3 asked for" in capsys.readouterr().err  # the warning stays
+    err = capsys.readouterr().err
+    assert "pairs, more than the 3 asked for" in err  # the warning stays
+    assert f"holds 1 image(s) that are not in this run ({removed}: removed from --images" in err
     assert again["pairs"] == 3 and again["verified_pairs"] <= 3 and again["images"] == 3
-    assert again["registered"] <= 3
+    assert again["reused"] == {"images": 3, "pairs": 3, "model": False}  # other images: mapped again
+    names = _registered(out / "sparse")
+    assert removed not in names and again["registered"] == len(names)
+    assert _run(*_args(images, out))["reused"]["model"] is True  # the new model is up to date for these images
+
+
+def _registered(sparse: Path) -> set[str]:
+    if not (sparse / "images.bin").is_file():
+        return set()
+    model = pycolmap.Reconstruction(str(sparse))
+    return {model.image(image_id).name for image_id in model.reg_image_ids()}
 
 
 def test_10_pretrained_errors_carry_the_reconstruct_prefix(views: Path, tmp_path: Path) -> None:
@@ -217,3 +233,17 @@ def test_14_a_damaged_features_file_says_so(done: Path, views: Path) -> None:
     torch.save([1, 2, 3], done / "features.pt")
     with pytest.raises(SystemExit, match=r"features\.pt is damaged or not a features file"):
         _run(*_args(views, done))
+
+
+def test_15_max_size_is_matchs_default_and_lifting_it_warns(views: Path, tmp_path: Path, capsys) -> None:
+    from kornia_fn.tools.common import DEFAULT_MAX_SIZE
+
+    assert reconstruct._parser().parse_args(_args(views, tmp_path / "o")).max_size == DEFAULT_MAX_SIZE == 1600
+    reconstruct._check_usage(reconstruct._parser().parse_args(_args(views, tmp_path / "o")))
+    assert "warning" not in capsys.readouterr().err
+    for value, shown in (("none", "images are matched at full size"), ("4000", "images are matched at up to 4000 px")):
+        args = reconstruct._parser().parse_args(_args(views, tmp_path / "o", "--max-size", value))
+        reconstruct._check_usage(args)
+        err = capsys.readouterr().err
+        assert f"kornia-fn reconstruct: warning: --max-size {value}: {shown}" in err and "15.5 GB" in err
+    assert reconstruct._parser().parse_args(_args(views, tmp_path / "o", "--max-size", "none")).max_size is None
