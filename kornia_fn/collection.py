@@ -4,9 +4,9 @@ resumable results file.
 - :func:`list_images`: the images of a folder, sorted by name; :func:`exhaustive_pairs`: every unordered pair of
   them (``a b`` with ``a < b``), as COLMAP's exhaustive matcher and hloc's ``pairs_from_exhaustive``.
 - :func:`read_pairs`: a pair list, one ``name0 name1`` per line (names relative to the image folder), blank lines
-  and ``#`` comments allowed: hloc's ``pairs-*.txt`` and COLMAP's ``match_list.txt`` format. A malformed line, a
-  pair repeated (``b a`` after ``a b`` too), an image missing from the folder or an empty list raise
-  :class:`PairListError`, naming the file and the line.
+  and ``#`` comments allowed (a UTF-8 byte order mark too): hloc's ``pairs-*.txt`` and COLMAP's ``match_list.txt``
+  format. A malformed line, a pair repeated (``b a`` after ``a b`` too), an image missing from the folder or an
+  empty list raise :class:`PairListError`, naming the file and the line.
 - :func:`select_pairs_by_rotation` / :func:`select_pairs_by_covisibility`: the pairs of a calibrated folder
   (:mod:`kornia_fn.io`'s cameras) by relative rotation, or by the 3D points two COLMAP images share
   (:class:`ImagePair`); a pair without a baseline is never selected.
@@ -174,7 +174,7 @@ def read_pairs(path: PathLike, images: Optional[PathLike] = None) -> list[Pair]:
     if not path.is_file():
         raise PairListError(f"--pairs: no file {path}")
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        lines = path.read_text(encoding="utf-8-sig").splitlines()  # a byte order mark (Windows' editors) is none
     except UnicodeDecodeError as error:
         raise PairListError(f"{path}: not a text file of image pairs ({error.reason} at byte {error.start})") from None
     seen: dict[frozenset[str], tuple[int, str]] = {}

@@ -240,6 +240,13 @@ def test_pair_list_names_are_normalised(images, tmp_path) -> None:
     assert read_pairs(pairs, images) == [("sub/a.jpg", VIEWS[0]), ("sub/a.jpg", VIEWS[1])]
 
 
+def test_a_pair_list_with_a_byte_order_mark(images, tmp_path) -> None:
+    """Windows' editors start a UTF-8 file with one (U+FEFF): it is no part of the first name."""
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_bytes(f"\ufeff{VIEWS[0]} {VIEWS[1]}\n{VIEWS[1]} {VIEWS[2]}\n".encode("utf-8"))
+    assert read_pairs(pairs, images) == [(VIEWS[0], VIEWS[1]), (VIEWS[1], VIEWS[2])]
+
+
 def test_bad_collections_and_usage(images, checkpoint, tmp_path, monkeypatch, capsys) -> None:
     monkeypatch.setattr(FeatureCache, "get", _no_work)
     results = ["--results", str(tmp_path / "r.jsonl"), "--pretrained", str(checkpoint)]
