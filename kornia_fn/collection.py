@@ -549,6 +549,14 @@ class ResultsFile:
         """The ``pairs`` not recorded yet, in their order."""
         return [pair for pair in pairs if pair not in self.done]
 
+    def discard(self) -> None:
+        """Closes the file and, when this object created it and it holds no record, removes it: what a run refused
+        after opening the file (before its first pair) calls, so that no header-only file is left behind."""
+        created_empty = self.created and not self.done and self._fd is not None
+        self.close()
+        if created_empty:
+            self.path.unlink(missing_ok=True)
+
     def close(self) -> None:
         """Releases the lock and closes the file (records are on disk already)."""
         if self._fd is not None:

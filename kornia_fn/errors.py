@@ -6,7 +6,9 @@ They subclass the built-in error a caller would expect (``ValueError``, ``TypeEr
 
 from __future__ import annotations
 
-__all__ = ["InputError", "InputKeyError", "InputTypeError", "OutputPathError"]
+from collections.abc import Sequence
+
+__all__ = ["ChangedImagesError", "InputError", "InputKeyError", "InputTypeError", "OutputPathError"]
 
 
 class InputError(ValueError):
@@ -27,3 +29,20 @@ class InputKeyError(InputError, KeyError):
 class OutputPathError(InputError):
     """An output path cannot take the result: a folder, an existing file (without ``overwrite``), an extension the
     writer does not know, or a folder that cannot be written. Raised before any work is done."""
+
+
+class ChangedImagesError(InputError):
+    """Image files changed since an output was written from them (their SHA-256 is not the one stored there): what
+    it holds of them (keypoints, matches, records) is of the old files and is not mixed with new ones.
+
+    Args:
+        holder: the output, as the message names it (``"the database db.db"``).
+        names: the changed images.
+        advice: what to do (``"pass --overwrite to start afresh, or give another --database"``).
+    """
+
+    def __init__(self, holder: str, names: Sequence[str], advice: str) -> None:
+        listed = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+        super().__init__(f"image(s) {listed} changed since {holder} was written (the file's SHA-256 is not the one "
+                         f"stored there; what it holds of them is of the old file): {advice}")
+        self.names = list(names)

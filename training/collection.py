@@ -53,7 +53,7 @@ from kornia_fn.collection import ResultsFile
 from kornia_fn.errors import InputError
 from kornia_fn.sfm.pairs import PairResult
 from kornia_fn.tools import match_collection, match_outputs
-from kornia_fn.tools.common import MatchError
+from kornia_fn.tools.common import ImageHashes, MatchError
 from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader
 from kornia_fn_training.data import ShardedBatchSampler
 
@@ -312,7 +312,8 @@ class CollectionModule(L.LightningModule):
         done = self.results.done
         pending = self.results.pending(self.pairs)
         if self.spool is not None:
-            self.outputs = match_outputs.MatchOutputs(args)
+            names = sorted({name for pair in self.pairs for name in pair})
+            self.outputs = match_outputs.MatchOutputs(args, ImageHashes(args.images, names))
             pending = [pair for pair in self.pairs if pair not in done
                        or not (self.outputs.has_pair(pair) or self.spool.has_pair(pair))]
         skipped = len(self.pairs) - len(pending)

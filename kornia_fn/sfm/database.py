@@ -12,26 +12,45 @@ is ``(0, 0)``). :class:`ColmapDatabase` shifts keypoints, principal points and f
 pixel on the way in, so the caller passes everything in kornia_fn's convention. Relative poses are those of
 :class:`~kornia_fn.filter.FNFilter`, :math:`X_1 = R X_0 + t`, which is COLMAP's ``cam2_from_cam1``.
 
+Before anything is written or deleted, an existing file is checked through SQLite (:func:`check_database_path`):
+one that another process is writing (COLMAP, a second run) is refused as in use, and one to add to must be a
+COLMAP database, not another SQLite file. Given the SHA-256 of the image files (``image_sha256``), the database
+keeps them in a table of its own (:data:`SHA256_TABLE`, which COLMAP ignores), and an image it holds whose file
+changed since is refused (:class:`~kornia_fn.errors.ChangedImagesError`).
+
 pycolmap is imported here only (the ``sfm`` extra): ``pip install kornia_fn[sfm]``.
 """
 
 from __future__ import annotations
 
 import os
+import sqlite3
+import urllib.request
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Optional, Union
 
 import numpy as np
 import torch
 
-from kornia_fn.errors import InputError, OutputPathError
+from kornia_fn.errors import ChangedImagesError, InputError, OutputPathError
 
-__all__ = ["COLMAP_PIXEL_OFFSET", "ColmapDatabase", "check_database_path", "import_pycolmap"]
+__all__ = ["COLMAP_PIXEL_OFFSET", "SHA256_TABLE", "ColmapDatabase", "check_database_path", "import_pycolmap"]
 
 PathLike = Union[str, os.PathLike]
 
 #: COLMAP's pixel coordinates minus kornia_fn's (OpenCV's): pixel centres at 0.5 instead of 0.
 COLMAP_PIXEL_OFFSET = 0.5
+
+#: The table kornia_fn adds to a COLMAP database: ``(name, sha256)``, the SHA-256 of each image file whose
+#: keypoints it wrote (COLMAP ignores the table).
+SHA256_TABLE = "kornia_fn_image_sha256"
+
+#: The tables that make an SQLite file a COLMAP database one may add to.
+_COLMAP_TABLES = frozenset({"cameras", "images", "keypoints", "matches", "two_view_geometries"})
+
+#: SQLite's files of a database beside the file itself (WAL mode, rollback journal).
+_SIDE_FILES = ("-wal", "-shm", "-journal")
 
 
 def import_pycolmap() -> Any:
@@ -48,20 +67,28 @@ def import_pycolmap() -> Any:
     return pycolmap
 
 
-def check_database_path(path: PathLike, overwrite: bool = False, append: bool = False) -> Path:
+def check_database_path(path: PathLike, overwrite: bool = False, append: bool = False,
+                        image_sha256: Optional[Mapping[str, Optional[str]]] = None) -> Path:
     """Fails before any work when ``path`` cannot take the database :class:`ColmapDatabase` would write.
+
+    Nothing is written: an existing file is only read, through SQLite, to tell whether another process is writing
+    it and (``append``) whether it is a COLMAP database and holds images whose files changed.
 
     Args:
         path: the database file.
         overwrite: an existing file is to be replaced.
         append: an existing file is to be added to.
+        image_sha256: the SHA-256 of this run's image files by name (``None`` values: unknown), compared with the
+            ones the database stores (``append``).
 
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
 
     Raises:
-        OutputPathError: ``path`` is a folder or not a regular file, its folder is missing or not writable, or it
-            exists and neither ``overwrite`` nor ``append`` is given (the message names both flags).
+        OutputPathError: ``path`` is a folder or not a regular file, its folder is missing or not writable, it
+            exists and neither ``overwrite`` nor ``append`` is given (the message names both flags), another
+            process is writing it, or (``append``) it is not a COLMAP database.
+        ChangedImagesError: (``append``) an image the database holds changed since (its stored SHA-256 differs).
     """
     path = Path(path)
     if path.is_dir():
@@ -70,20 +97,111 @@ def check_database_path(path: PathLike, overwrite: bool = False, append: bool = 
         raise OutputPathError(f"the database {path}: no folder {path.parent}")
     if not os.access(path.parent, os.W_OK | os.X_OK):
         raise OutputPathError(f"the database {path}: no write permission in {path.parent}")
-    if path.exists() or path.is_symlink():
-        if not path.is_file():
-            raise OutputPathError(f"the database {path} exists and is not a regular file")
-        if not (overwrite or append):
-            raise OutputPathError(f"the database {path} exists; pass --overwrite to replace it or --append to add "
-                                  "to it (resume)")
-        if append and not os.access(path, os.R_OK | os.W_OK):
-            raise OutputPathError(f"the database {path}: no permission to read and write it")
-        if append and path.stat().st_size:
-            with open(path, "rb") as file:
-                if file.read(16) != b"SQLite format 3\x00":
-                    raise OutputPathError(f"the database {path} is not a COLMAP database (not an SQLite file); give "
-                                          "another file or pass --overwrite to replace it")
+    if not (path.exists() or path.is_symlink()):
+        return path
+    if not path.is_file():
+        raise OutputPathError(f"the database {path} exists and is not a regular file")
+    if not (overwrite or append):
+        raise OutputPathError(f"the database {path} exists; pass --overwrite to replace it or --append to add "
+                              "to it (resume)")
+    if append and not os.access(path, os.R_OK | os.W_OK):
+        raise OutputPathError(f"the database {path}: no permission to read and write it")
+    if not path.stat().st_size or not os.access(path, os.R_OK):
+        return path
+    with open(path, "rb") as file:
+        sqlite = file.read(16) == b"SQLite format 3\x00"
+    if not sqlite:
+        if append:
+            raise OutputPathError(f"the database {path} is not a COLMAP database (not an SQLite file); give "
+                                  "another file or pass --overwrite to replace it")
+        return path
+    tables, stored = _read_sqlite(path)
+    if append:
+        _check_colmap_tables(path, tables)
+        if image_sha256 is not None:
+            changed = [name for name, sha in stored.items()
+                       if name in image_sha256 and image_sha256[name] not in (None, sha)]
+            if changed:
+                raise ChangedImagesError(f"the database {path}", changed, "pass --overwrite to replace it, or give "
+                                         "another --database")
     return path
+
+
+def _connect(path: Path, create: bool = False) -> sqlite3.Connection:
+    """An SQLite connection to the file ``path`` (an existing one unless ``create``) that never waits for a lock."""
+    uri = "file:" + urllib.request.pathname2url(str(path.absolute())) + ("?mode=rwc" if create else "?mode=rw")
+    return sqlite3.connect(uri, uri=True, timeout=0, isolation_level=None)
+
+
+def _begin(connection: sqlite3.Connection, path: Path) -> None:
+    """Starts a write transaction, or fails when another process is writing the file (without waiting)."""
+    try:
+        connection.execute("BEGIN IMMEDIATE")
+    except sqlite3.OperationalError as error:
+        if "locked" in str(error) or "busy" in str(error):
+            raise OutputPathError(f"the database {path} is in use: another process is writing it (SQLite reports "
+                                  "it locked: COLMAP, another kornia-fn run, ...); nothing was changed: wait for it "
+                                  "to end, or give another --database") from None
+        raise OutputPathError(f"the database {path} cannot be opened ({error}); give another file") from None
+    except sqlite3.DatabaseError as error:
+        raise OutputPathError(f"the database {path} is not a COLMAP database ({error}; damaged?); give another "
+                              "file or pass --overwrite to replace it") from None
+
+
+def _read_sqlite(path: Path) -> tuple[set[str], dict[str, str]]:
+    """The tables of the SQLite file and the SHA-256 it stores of the images it holds, read in a write transaction
+    (so that a file another process is writing is refused) that writes nothing."""
+    connection = _connect(path)
+    try:
+        _begin(connection, path)
+        try:
+            tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            stored: dict[str, str] = {}
+            if {SHA256_TABLE, "images"} <= tables:
+                stored = dict(connection.execute(f"SELECT s.name, s.sha256 FROM {SHA256_TABLE} AS s JOIN images AS i "
+                                                 "ON i.name = s.name"))
+        except sqlite3.DatabaseError as error:
+            raise OutputPathError(f"the database {path} is not a COLMAP database ({error}; damaged?); give another "
+                                  "file or pass --overwrite to replace it") from None
+        return tables, stored
+    finally:
+        if connection.in_transaction:
+            connection.execute("ROLLBACK")
+        connection.close()
+
+
+def _check_colmap_tables(path: Path, tables: set[str]) -> None:
+    """Refuses an SQLite file of other tables than COLMAP's (one of no table, or only kornia_fn's, is new)."""
+    own = {table for table in tables if not table.startswith("sqlite_")} - {SHA256_TABLE}
+    if own and not _COLMAP_TABLES <= own:
+        listed = ", ".join(sorted(own)[:6]) + (" ..." if len(own) > 6 else "")
+        raise OutputPathError(f"the database {path} is an SQLite file but not a COLMAP database (its tables: "
+                              f"{listed}; a COLMAP database has {', '.join(sorted(_COLMAP_TABLES))}); --append would "
+                              "write COLMAP's tables into it: give another --database, or pass --overwrite to "
+                              "replace it")
+
+
+def _store_sha256(path: Path, image_sha256: Mapping[str, Optional[str]]) -> None:
+    """The SHA-256 of the run's images into :data:`SHA256_TABLE` (the file made if missing), before pycolmap opens
+    it; an image the database holds without a stored hash (a database of another tool) gets none. Nothing is
+    written when the table holds them all already."""
+    connection = _connect(path, create=True)
+    try:
+        _begin(connection, path)
+        tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        stored = dict(connection.execute(f"SELECT name, sha256 FROM {SHA256_TABLE}")) if SHA256_TABLE in tables else {}
+        held = {row[0] for row in connection.execute("SELECT name FROM images")} if "images" in tables else set()
+        rows = [(name, sha) for name, sha in image_sha256.items()
+                if sha is not None and stored.get(name) != sha and (name in stored or name not in held)]
+        if rows:
+            connection.execute(f"CREATE TABLE IF NOT EXISTS {SHA256_TABLE} (name TEXT PRIMARY KEY NOT NULL, "
+                               "sha256 TEXT NOT NULL)")
+            connection.executemany(f"INSERT OR REPLACE INTO {SHA256_TABLE} (name, sha256) VALUES (?, ?)", rows)
+            connection.execute("COMMIT")
+    finally:
+        if connection.in_transaction:
+            connection.execute("ROLLBACK")
+        connection.close()
 
 
 def _numpy(x: Union[torch.Tensor, np.ndarray], dtype: Any) -> np.ndarray:
@@ -115,10 +233,14 @@ class ColmapDatabase:
             (before anything is written).
         append: open an existing file and add to it (a new file is created when there is none); its images and
             pairs are kept.
+        image_sha256: the SHA-256 of the image files by name (``None`` values: unknown): an image the database
+            holds whose stored hash differs is refused; the others are stored (:data:`SHA256_TABLE`).
 
     Raises:
         OutputPathError: ``path`` exists (and neither ``overwrite`` nor ``append`` is given), is a folder, its
-            folder does not exist or is not writable, or (``append``) it is not a COLMAP database.
+            folder does not exist or is not writable, another process is writing it, or (``append``) it is not a
+            COLMAP database.
+        ChangedImagesError: (``append``) an image it holds changed since (see ``image_sha256``).
         InputError: both ``overwrite`` and ``append``.
         ImportError: pycolmap is not installed.
 
@@ -135,24 +257,29 @@ class ColmapDatabase:
         {'cameras': 2, 'images': 2, 'keypoints': 50, 'matched_pairs': 1, 'matches': 20, 'verified_pairs': 1, 'inlier_matches': 16}
     """
 
-    def __init__(self, path: PathLike, overwrite: bool = False, append: bool = False) -> None:
+    def __init__(self, path: PathLike, overwrite: bool = False, append: bool = False,
+                 image_sha256: Optional[Mapping[str, Optional[str]]] = None) -> None:
         self.pycolmap = import_pycolmap()
         self.path = Path(path)
         self.db = None
         if overwrite and append:
             raise InputError("ColmapDatabase: overwrite (replace the database) and append (add to it) exclude "
                              "each other")
-        check_database_path(self.path, overwrite=overwrite, append=append)
+        check_database_path(self.path, overwrite=overwrite, append=append, image_sha256=image_sha256)
         existing = self.path.exists()
-        if existing and overwrite:
-            self.path.unlink()
+        if existing and overwrite:  # the old file's WAL and journal too: SQLite would apply them to the new file
+            for suffix in ("", *_SIDE_FILES):
+                Path(f"{self.path}{suffix}").unlink(missing_ok=True)
+        if image_sha256 is not None:
+            _store_sha256(self.path, image_sha256)
         try:
             self.db = self.pycolmap.Database.open(str(self.path))
             images = self.db.read_all_images() if existing and append else []
-        except RuntimeError as error:  # SQLite: not a database, or not one of COLMAP's
+        except RuntimeError as error:  # SQLite: damaged, or locked since the check
             self.db = None
-            raise OutputPathError(f"the database {self.path} is not a COLMAP database ({str(error).strip()}); give "
-                                  "another file or pass --overwrite to replace it") from None
+            raise OutputPathError(f"the database {self.path} is not a COLMAP database or is in use "
+                                  f"({str(error).strip()}); give another file or pass --overwrite to replace it") \
+                from None
         self.num_keypoints: dict[int, int] = {}
         self.ids: dict[str, int] = {}
         for image in images:
@@ -206,7 +333,8 @@ class ColmapDatabase:
         camera = self.db.read_camera(image.camera_id)
         K = _numpy(K, np.float64)
         points = _numpy(keypoints, np.float32).reshape(-1, 2) + COLMAP_PIXEL_OFFSET
-        conflict = "other --features, --num-features, --max-size or --calib, or features of another tool"
+        conflict = ("other --features, --num-features, --max-size or --calib, an image file changed since, or "
+                    "features of another tool")
         hint = f"({conflict}): pass --overwrite to replace the database, or give another --database"
         if (int(camera.height), int(camera.width)) != (int(size[0]), int(size[1])):
             raise InputError(f"the database {self.path}: image {name!r} is {camera.width}x{camera.height} pixels "

@@ -19,19 +19,22 @@ with no match). Each pair group also carries the attributes ``verified`` and ``s
 ``triangulation.import_matches(..., skip_geometric_verification=True)`` then takes them as the verified matches.
 
 Each write opens the file, writes one image or pair and closes it, so a killed run leaves whole groups; a run with
-``append`` skips the pairs the file holds (:meth:`HlocWriter.has_pair`) and checks the images it holds.
+``append`` skips the pairs the file holds (:meth:`HlocWriter.has_pair`) and checks the images it holds. Each image
+group may carry its file's SHA-256 (attribute ``sha256``): an image whose file changed since is then refused
+(:func:`check_hloc_folder`) before anything is written.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Optional, Union
 
 import numpy as np
 import torch
 
-from kornia_fn.errors import InputError, OutputPathError
+from kornia_fn.errors import ChangedImagesError, InputError, OutputPathError
 from kornia_fn.sfm.database import _numpy
 
 __all__ = ["FEATURES_FILE", "MATCHES_FILE", "HlocWriter", "check_hloc_folder", "names_to_pair", "read_hloc_matches"]
@@ -55,12 +58,22 @@ def names_to_pair(name0: str, name1: str, separator: str = "/") -> str:
     return separator.join((name0.replace("/", "-"), name1.replace("/", "-")))
 
 
-def check_hloc_folder(folder: PathLike, overwrite: bool = False, append: bool = False) -> Path:
-    """Fails before any work when ``folder`` cannot take the hloc files.
+def check_hloc_folder(folder: PathLike, overwrite: bool = False, append: bool = False,
+                      image_sha256: Optional[Mapping[str, Optional[str]]] = None) -> Path:
+    """Fails before any work when ``folder`` cannot take the hloc files; writes nothing.
+
+    Args:
+        folder: the folder of ``features.h5`` and ``matches.h5``.
+        overwrite: existing files are to be replaced.
+        append: existing files are to be added to.
+        image_sha256: the SHA-256 of this run's image files by name (``None`` values: unknown), compared with the
+            ones ``features.h5`` stores (``append``).
 
     Raises:
         OutputPathError: ``folder`` is a file or not writable, or holds ``features.h5`` / ``matches.h5`` and
-            neither ``overwrite`` nor ``append`` is given (the message names both flags).
+            neither ``overwrite`` nor ``append`` is given (the message names both flags), or (``append``) one of
+            them is not an HDF5 file.
+        ChangedImagesError: (``append``) an image ``features.h5`` holds changed since (its stored SHA-256 differs).
     """
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
@@ -74,7 +87,39 @@ def check_hloc_folder(folder: PathLike, overwrite: bool = False, append: bool = 
     if existing and not (overwrite or append):
         raise OutputPathError(f"--hloc {folder} holds {' and '.join(existing)} already; pass --overwrite to replace "
                               "them or --append to add to them (resume)")
+    if append and existing:
+        import h5py
+
+        for name in existing:
+            if not h5py.is_hdf5(folder / name):
+                raise OutputPathError(f"--hloc: {folder / name} is not an HDF5 file; pass --overwrite to replace it, "
+                                      "or give another --hloc folder")
+        if image_sha256 is not None and FEATURES_FILE in existing:
+            changed = [name for name, sha in _stored_sha256(folder / FEATURES_FILE).items()
+                       if name in image_sha256 and image_sha256[name] not in (None, sha)]
+            if changed:
+                raise ChangedImagesError(f"--hloc {folder / FEATURES_FILE}", changed, "pass --overwrite to replace "
+                                         "the files, or give another --hloc folder")
     return folder
+
+
+def _stored_sha256(features: Path) -> dict[str, str]:
+    """The ``sha256`` attribute of each image group of ``features.h5`` that has one, by image name."""
+    import h5py
+
+    stored: dict[str, str] = {}
+
+    def visit(name: str, item: Any) -> None:
+        if isinstance(item, h5py.Group) and "sha256" in item.attrs:
+            stored[name] = str(item.attrs["sha256"])
+
+    try:
+        with h5py.File(features, "r") as file:
+            file.visititems(visit)
+    except OSError as error:
+        raise OutputPathError(f"--hloc: {features} cannot be read ({error}); pass --overwrite to replace it, or give "
+                              "another --hloc folder") from None
+    return stored
 
 
 class HlocWriter:
@@ -84,9 +129,12 @@ class HlocWriter:
         folder: the folder (made if missing).
         overwrite: replace existing files.
         append: add to existing files.
+        image_sha256: the SHA-256 of the image files by name: an image ``features.h5`` holds whose stored hash
+            differs is refused (:func:`check_hloc_folder`).
 
     Raises:
         OutputPathError: see :func:`check_hloc_folder`; or a file that is not HDF5.
+        ChangedImagesError: see :func:`check_hloc_folder`.
 
     Example:
         >>> import tempfile
@@ -101,11 +149,12 @@ class HlocWriter:
         [[0, 2], [2, 1]]
     """
 
-    def __init__(self, folder: PathLike, overwrite: bool = False, append: bool = False) -> None:
+    def __init__(self, folder: PathLike, overwrite: bool = False, append: bool = False,
+                 image_sha256: Optional[Mapping[str, Optional[str]]] = None) -> None:
         import h5py
 
         self.h5py = h5py
-        self.folder = check_hloc_folder(folder, overwrite=overwrite, append=append)
+        self.folder = check_hloc_folder(folder, overwrite=overwrite, append=append, image_sha256=image_sha256)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.features, self.matches = self.folder / FEATURES_FILE, self.folder / MATCHES_FILE
         for path in (self.features, self.matches):
@@ -141,16 +190,18 @@ class HlocWriter:
                 held.size and np.abs(held - points).max() > 1e-3):
             raise InputError(f"--hloc {self.features}: image {name!r} holds {held.shape[0]} keypoints of an image "
                              f"of size {held_size} there, {points.shape[0]} of size {(int(size[1]), int(size[0]))} "
-                             "now (other --features, --num-features or --max-size): pass --overwrite to replace the "
-                             "files, or give another --hloc folder")
+                             "now (other --features, --num-features or --max-size, or an image file changed since): "
+                             "pass --overwrite to replace the files, or give another --hloc folder")
 
-    def add_image(self, name: str, keypoints: Union[torch.Tensor, np.ndarray], size: tuple[int, int]) -> None:
+    def add_image(self, name: str, keypoints: Union[torch.Tensor, np.ndarray], size: tuple[int, int],
+                  sha256: Optional[str] = None) -> None:
         r"""One image's group: ``keypoints`` and ``image_size`` (replaced if the group exists).
 
         Args:
             name: the image's path relative to the image folder.
             keypoints: pixels of the image file, pixel centres at integers.
             size: ``(height, width)`` of the image file (stored as hloc's ``(width, height)``).
+            sha256: the SHA-256 of the image file, stored as the group's ``sha256`` attribute (hloc ignores it).
 
         Shape:
             - keypoints: :math:`(N, 2)`
@@ -161,6 +212,8 @@ class HlocWriter:
             group = file.create_group(name)
             group.create_dataset("keypoints", data=_numpy(keypoints, np.float32).reshape(-1, 2))
             group.create_dataset("image_size", data=np.array([int(size[1]), int(size[0])], dtype=np.int64))
+            if sha256 is not None:
+                group.attrs["sha256"] = sha256
 
     def has_pair(self, name0: str, name1: str) -> bool:
         """Whether ``matches.h5`` holds the pair, in either order."""

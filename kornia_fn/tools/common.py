@@ -8,7 +8,8 @@
   :func:`warn_approximate`);
 - images as both read them (:func:`load_image`, :func:`full_size`), the weights (:func:`load_filter`), the picture
   path check (:func:`check_picture_path`);
-- what is reported of one pair (:func:`pose_record`).
+- what is reported of one pair (:func:`pose_record`); the SHA-256 of files (:func:`files_sha256`) and of a
+  collection's images (:class:`ImageHashes`).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -31,7 +32,7 @@ from kornia_fn.io import (CameraPose, colmap_model_files, exif_intrinsics, read_
 from kornia_fn.matching import approximate_intrinsics
 from kornia_fn.viz import check_picture_path as check_picture
 
-__all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "MatchError", "calibration_cameras", "camera_motion",
+__all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "ImageHashes", "MatchError", "calibration_cameras", "camera_motion",
            "check_picture_path", "checked", "checked_motion", "full_size", "intrinsics_label", "load_filter",
            "load_image", "max_size_argument", "picture_title", "pose_record", "read_cameras", "uncalibrated_intrinsics",
            "warn_approximate", "warn_max_size"]
@@ -344,6 +345,39 @@ def files_sha256(files: Sequence[Path]) -> str:
             for block in iter(lambda: handle.read(1 << 20), b""):
                 digest.update(block)
     return digest.hexdigest()
+
+
+class ImageHashes(Mapping):
+    """The SHA-256 of each image file of a collection (:func:`files_sha256`), read when first asked for, once.
+
+    What ``kornia-fn match --images`` keeps beside each image's keypoints and records, so that a rerun or
+    ``--append`` after an image file changed is refused. An image that cannot be read has ``None`` (its pairs fail
+    as they would without the hash).
+
+    Args:
+        folder: the image folder.
+        names: the run's images, relative to ``folder`` (what the mapping iterates over; any other image of the
+            folder is hashed too when asked for).
+    """
+
+    def __init__(self, folder: Path, names: Sequence[str] = ()) -> None:
+        self.folder = Path(folder)
+        self.names = list(dict.fromkeys(names))
+        self._hashes: dict[str, Optional[str]] = {}
+
+    def __getitem__(self, name: str) -> Optional[str]:
+        if name not in self._hashes:
+            try:
+                self._hashes[name] = files_sha256([self.folder / name])
+            except OSError:
+                self._hashes[name] = None
+        return self._hashes[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.names)
+
+    def __len__(self) -> int:
+        return len(self.names)
 
 
 def calibration_sha256(path: Path) -> str:

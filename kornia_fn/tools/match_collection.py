@@ -17,8 +17,9 @@ format, :func:`kornia_fn.collection.read_pairs`) or on all unordered pairs of a 
 5. a summary table on stderr: pairs done / skipped / failed, median inliers and time per pair, and, when the
    poses are known, OANet's mAP@5/10/20 and the pose AUC (:func:`kornia_fn.metrics.evaluate_poses`).
 
-A record holds ``name0``, ``name1`` and what the two-image command reports of the pair
-(:func:`kornia_fn.tools.common.pose_record`): ``intrinsics`` (the calibration, ``exif``, ``approximate`` or one of each),
+A record holds ``name0``, ``name1``, ``image_sha256`` (the SHA-256 of the two image files) and what the two-image
+command reports of the pair (:func:`kornia_fn.tools.common.pose_record`): ``intrinsics`` (the calibration,
+``exif``, ``approximate`` or one of each),
 ``K0``, ``K1`` (at the resolution matched), ``num_matches``, ``num_inliers``, ``valid``, ``R``, ``t``
 (``X1 = R X0 + t``), ``E``, ``F``; then ``timings`` in seconds (``features_s``: SIFT on the
 images first needed by this pair, ``matching_s``, ``network_s`` and ``robust_s``: the pair's share of its batch,
@@ -46,7 +47,11 @@ Outputs for structure from motion, written as each pair finishes, resumable like
 An existing database or hloc file is refused unless ``--overwrite`` (replace it, and start the results file afresh)
 or ``--append`` (add to it: the pairs it holds are skipped, the images it holds are checked against this run's
 keypoints and camera, and kept). A pair is computed when the results file or an output lacks it; it is recorded
-only where it is missing.
+only where it is missing. Before anything is written or deleted (:func:`~kornia_fn.tools.match_outputs.check_outputs`,
+:func:`_refuse_changed_records`), a run is refused when one path is given to two outputs, when the database is in
+use by another process or (``--append``) is not a COLMAP database, and when an image file changed since the results
+file, the database or ``features.h5`` was written (the SHA-256 each keeps of the images, as ``kornia-fn
+reconstruct`` does); a run refused at its first image removes the files it made.
 
 With ``--devices`` / ``--num-nodes`` (:mod:`kornia_fn_training.collection`) the same rules hold and the outputs
 hold the same values; process 0 writes them: the images before the pair stage, the pairs at the end, from what the
@@ -69,8 +74,8 @@ from typing import Any, NamedTuple, Optional
 import torch
 
 from kornia_fn import __version__
-from kornia_fn.collection import ResultsFile, encode_indices, exhaustive_pairs, list_images, read_pairs
-from kornia_fn.errors import InputError
+from kornia_fn.collection import ResultsFile, encode_indices, exhaustive_pairs, list_images, read_pairs, read_results
+from kornia_fn.errors import ChangedImagesError, InputError
 from kornia_fn.io import CameraPose, scale_intrinsics
 from kornia_fn.matching import concat_matches, matches_from_features
 from kornia_fn.progress import progress
@@ -79,6 +84,7 @@ from kornia_fn.sfm.verification import VerificationConfig, decide, verification_
 from kornia_fn.tools import device_and_precision, network_autocast
 from kornia_fn.tools.common import (
     calibration_sha256,
+    ImageHashes,
     MatchError,
     calibration_cameras,
     camera_motion,
@@ -251,7 +257,9 @@ def _run(args: argparse.Namespace) -> int:
     info["verification"] = _VERIFICATION_RULE
     creating = args.overwrite or not (args.results.exists() or args.results.is_symlink())
     picture_paths(args, pairs, creating)  # every output checked before the results file is written
-    check_outputs(args)
+    hashes = ImageHashes(folder, names)
+    check_outputs(args, hashes)
+    _refuse_changed_records(args, pairs, hashes)
     if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
         try:  # Lightning: only with these options
             from kornia_fn_training.collection import match_distributed
@@ -260,11 +268,12 @@ def _run(args: argparse.Namespace) -> int:
                              f"Trainer, which does not import here ({error}): pip install 'kornia-fn[train]'") from None
 
         return match_distributed(args, fn, amp, pairs, settings, info, cameras, truth, began)
-    with ResultsFile(args.results, settings, overwrite=args.overwrite, info=info) as results:
+    with ResultsFile(args.results, settings, overwrite=args.overwrite, info=info) as results, \
+            _discarded_if_refused(results):
         if results.dropped is not None:
             print(f"kornia-fn match: {args.results}: {results.dropped} (a run was killed while writing it): "
                   "dropped, its pair is redone", file=sys.stderr)
-        with MatchOutputs(args) as outputs:
+        with MatchOutputs(args, hashes) as outputs:
             pending = [pair for pair in pairs if pair not in results.done or not outputs.has_pair(pair)]
             skipped = len(pairs) - len(pending)
             if skipped:
@@ -274,7 +283,7 @@ def _run(args: argparse.Namespace) -> int:
                       file=sys.stderr)
             pictures = picture_paths(args, [pair for pair in pending if pair not in results.done], results.created)
             failed: list[tuple[Pair, str]] = []
-            job = PairJob(args, fn, device, amp, cameras, truth, results, pictures, failed, outputs)
+            job = PairJob(args, fn, device, amp, cameras, truth, results, pictures, failed, outputs, hashes)
             try:
                 job.run(pending)
             except KeyboardInterrupt:
@@ -290,6 +299,50 @@ def _run(args: argparse.Namespace) -> int:
               + (" ..." if len(failed) > 5 else ""), file=sys.stderr)
     print(format_summary(summary, args.results), file=sys.stderr)
     return 1 if failed else 0
+
+
+@contextlib.contextmanager
+def _discarded_if_refused(results: ResultsFile) -> Iterator[None]:
+    """A results file this run created is removed when the run fails before its first record (a refused image
+    of ``--append``): no header-only file is left behind."""
+    try:
+        yield
+    except BaseException:
+        results.discard()
+        raise
+
+
+def _refuse_changed_records(args: argparse.Namespace, pairs: Sequence[Pair], hashes: Mapping[str, Optional[str]]
+                            ) -> None:
+    """Refuses to resume a results file whose records of this run's pairs are of image files changed since (their
+    ``image_sha256``), or of unknown files (records of an older version, without hashes); reads, writes nothing.
+
+    A file that cannot be read as ours is left to :class:`~kornia_fn.collection.ResultsFile`, which names the fault.
+    """
+    if args.overwrite or not args.results.is_file():
+        return
+    try:
+        _, records = read_results(args.results)
+    except (InputError, OSError):
+        return
+    wanted, changed, unknown = set(pairs), set(), set()
+    for record in records:
+        pair = (record["name0"], record["name1"])
+        stored = record.get("image_sha256")
+        if pair not in wanted:
+            continue
+        if not isinstance(stored, list) or len(stored) != 2:
+            unknown.update(pair)
+            continue
+        changed.update(name for name, sha in zip(pair, stored) if hashes[name] not in (None, sha))
+    advice = "pass --overwrite to start it afresh, or give another --results file"
+    if changed:
+        raise ChangedImagesError(str(args.results), sorted(changed), advice)
+    if unknown:
+        listed = sorted(unknown)
+        raise MatchError(f"{args.results} holds records of {', '.join(listed[:5])}"
+                         f"{f' and {len(listed) - 5} more' if len(listed) > 5 else ''} without the images' SHA-256 "
+                         f"(written by an older version): whether those images changed since cannot be told: {advice}")
 
 
 #: The verification decision of the records' ``verified``: :mod:`kornia_fn.sfm.verification`'s default rule.
@@ -361,13 +414,15 @@ class PairJob:
     def __init__(self, args: argparse.Namespace, fn: torch.nn.Module, device: torch.device,
                  amp: Optional[torch.dtype], cameras: Optional[Mapping[str, CameraPose]],
                  truth: Optional[Mapping[Pair, tuple]], results: ResultsFile, pictures: Mapping[Pair, Path],
-                 failed: list, outputs: Optional[MatchOutputs] = None) -> None:
+                 failed: list, outputs: Optional[MatchOutputs] = None,
+                 hashes: Optional[Mapping[str, Optional[str]]] = None) -> None:
         self.args, self.fn, self.device, self.amp = args, fn, device, amp
         self.outputs = outputs if outputs is not None and outputs.names else None  # --database / --hloc
         self.truth, self.results, self.pictures, self.failed = truth, results, pictures, failed
         self.replace_pictures = args.overwrite or not results.created
         self.recorded: Container[Pair] = results.done  # recorded already: computed for an output only, if pending
         self.camera = ImageCameras(args, cameras)
+        self.hashes = hashes if hashes is not None else ImageHashes(args.images)  # each image's file SHA-256
 
     def run(self, pending: Sequence[Pair]) -> None:
         uses = Counter(name for pair in pending for name in pair)
@@ -457,7 +512,8 @@ class PairJob:
         timings = {"features_s": item.features_s, "matching_s": item.matching_s, "network_s": network_s,
                    "robust_s": robust_s}
         begin = time.perf_counter()
-        record: dict[str, Any] = {"name0": name0, "name1": name1, **pose_record(
+        record: dict[str, Any] = {"name0": name0, "name1": name1,
+                                  "image_sha256": [self.hashes[name0], self.hashes[name1]], **pose_record(
             pair, kp0, kp1, item.K0, item.K1, item.intrinsics, self.truth[item.pair] if self.truth else None,
             self.args.ransac)}
         if self.args.ransac:  # the record's other values are a few lists: the time is OpenCV RANSAC's

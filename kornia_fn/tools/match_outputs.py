@@ -7,7 +7,11 @@ with ``--devices`` it is process 0, from the ranks' spooled pairs (``training/co
 from __future__ import annotations
 
 import argparse
-from typing import Any
+import contextlib
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Optional
 
 import torch
 
@@ -20,8 +24,11 @@ __all__ = ["MatchOutputs", "check_outputs", "full_resolution", "fundamental_of_f
 Pair = tuple[str, str]
 
 
-def check_outputs(args: argparse.Namespace) -> None:
-    """``--database`` and ``--hloc`` checked before any work (paths, existing files and flags, pycolmap)."""
+def check_outputs(args: argparse.Namespace, hashes: Optional[Mapping[str, Optional[str]]] = None) -> None:
+    """Every output checked before any work: no file given to two of them; ``--database`` and ``--hloc`` (paths,
+    existing files and flags, pycolmap, and, with ``--append``, the images they hold whose files changed since:
+    ``hashes``, the SHA-256 of the run's images)."""
+    _refuse_shared_paths(args)
     if args.database is not None:
         from kornia_fn.sfm.database import check_database_path, import_pycolmap
 
@@ -29,11 +36,47 @@ def check_outputs(args: argparse.Namespace) -> None:
             import_pycolmap()
         except ImportError as error:
             raise MatchError(f"--database: {error}") from None
-        check_database_path(args.database, overwrite=args.overwrite, append=args.append)
+        check_database_path(args.database, overwrite=args.overwrite, append=args.append, image_sha256=hashes)
     if args.hloc is not None:
         from kornia_fn.sfm.hloc import check_hloc_folder
 
-        check_hloc_folder(args.hloc, overwrite=args.overwrite, append=args.append)
+        check_hloc_folder(args.hloc, overwrite=args.overwrite, append=args.append, image_sha256=hashes)
+
+
+def _output_files(args: argparse.Namespace) -> list[tuple[str, Path]]:
+    """Each flag's output files and folders: ``--results``, the database and SQLite's files beside it, the hloc
+    folder and its two files, the pictures' folder."""
+    outputs = [("--results", Path(args.results))]
+    if args.database is not None:
+        outputs += [("--database", Path(f"{args.database}{suffix}")) for suffix in ("", "-wal", "-shm", "-journal")]
+    if args.hloc is not None:
+        from kornia_fn.sfm.hloc import FEATURES_FILE, MATCHES_FILE
+
+        outputs += [("--hloc", Path(args.hloc) / name) for name in ("", FEATURES_FILE, MATCHES_FILE)]
+    if args.pictures is not None:
+        outputs.append(("--pictures", Path(args.pictures)))
+    return outputs
+
+
+def _identity(path: Path) -> Any:
+    """What makes two paths one file: the device and inode of an existing one (links), else the resolved path."""
+    try:
+        status = path.stat()
+        return status.st_dev, status.st_ino
+    except OSError:
+        return os.path.realpath(path)
+
+
+def _refuse_shared_paths(args: argparse.Namespace) -> None:
+    """Refuses one path given to two outputs (``--results X --database X``): each would write over the other."""
+    seen: dict[Any, tuple[str, Path]] = {}
+    for flag, path in _output_files(args):
+        key = _identity(path)
+        if key in seen and seen[key][0] != flag and {flag, seen[key][0]} != {"--hloc", "--pictures"}:
+            other_flag, other = seen[key]
+            raise MatchError(f"{other_flag} {other} and {flag} {path} are one file: each output needs a path of its "
+                             "own (one would be written over the other); give another path to one of them")
+        seen.setdefault(key, (flag, path))
 
 
 def full_resolution(keypoints: torch.Tensor, scale: tuple[float, float]) -> torch.Tensor:
@@ -55,36 +98,64 @@ def fundamental_of_files(F: torch.Tensor, scale0: tuple[float, float], scale1: t
 
 
 class MatchOutputs:
-    """``--database`` and ``--hloc`` of a run: opened after the results file, written per image and pair."""
+    """``--database`` and ``--hloc`` of a run: opened after the results file, written per image and pair.
 
-    def __init__(self, args: argparse.Namespace) -> None:
+    Each image's file SHA-256 (``hashes``) is stored with its keypoints, and an output that holds an image whose
+    file changed since is refused when opened. A run that fails before it added a pair (a refused image) removes
+    the files it made: nothing half-made is left.
+
+    Args:
+        args: the options of ``kornia-fn match``.
+        hashes: the SHA-256 of the image files by name (:class:`~kornia_fn.tools.common.ImageHashes`); ``None``:
+            none stored or checked.
+    """
+
+    def __init__(self, args: argparse.Namespace, hashes: Optional[Mapping[str, Optional[str]]] = None) -> None:
         self.db = self.hloc = None
+        self.hashes = hashes
         self.names: list[str] = []
         self.images: dict[str, tuple[int, Any]] = {}  # written or checked this run: (database id or -1, scale)
-        if args.database is not None:
-            from kornia_fn.sfm.database import ColmapDatabase
+        self.pairs_added = 0
+        self.new = [path for flag, path in reversed(_output_files(args))  # a folder after its files
+                    if flag in ("--database", "--hloc") and not (path.exists() or path.is_symlink())]
+        try:
+            if args.database is not None:
+                from kornia_fn.sfm.database import ColmapDatabase
 
-            self.db = ColmapDatabase(args.database, overwrite=args.overwrite, append=args.append)
-            self.names.append(str(args.database))
-        if args.hloc is not None:
-            from kornia_fn.sfm.hloc import HlocWriter
+                self.db = ColmapDatabase(args.database, overwrite=args.overwrite, append=args.append,
+                                         image_sha256=hashes)
+                self.names.append(str(args.database))
+            if args.hloc is not None:
+                from kornia_fn.sfm.hloc import HlocWriter
 
-            try:
-                self.hloc = HlocWriter(args.hloc, overwrite=args.overwrite, append=args.append)
-            except BaseException:
-                self.close()
-                raise
-            self.names.append(str(args.hloc))
+                self.hloc = HlocWriter(args.hloc, overwrite=args.overwrite, append=args.append, image_sha256=hashes)
+                self.names.append(str(args.hloc))
+        except BaseException:
+            self.discard_new()
+            raise
 
     def __enter__(self) -> "MatchOutputs":
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, kind: Any, *exc: Any) -> None:
+        if kind is not None and not self.pairs_added:
+            self.discard_new()
         self.close()
 
     def close(self) -> None:
         if self.db is not None:
             self.db.close()
+
+    def discard_new(self) -> None:
+        """Closes the outputs and removes the files (and the hloc folder) this run made; for a run that added no
+        pair (refused before its first pair)."""
+        self.close()
+        for path in self.new:
+            if path.is_dir():
+                with contextlib.suppress(OSError):  # not empty: a file of the user's is there
+                    path.rmdir()
+            else:
+                path.unlink(missing_ok=True)
 
     def has_pair(self, pair: Pair) -> bool:
         """Whether every output holds the pair (True with none)."""
@@ -118,7 +189,8 @@ class MatchOutputs:
             if self.hloc.has_image(name):
                 self.hloc.check_image(name, keypoints, image.size)
             else:
-                self.hloc.add_image(name, keypoints, image.size)
+                self.hloc.add_image(name, keypoints, image.size,
+                                    sha256=self.hashes[name] if self.hashes is not None else None)
         self.images[name] = (image_id, image.scale)
 
     def add_pair(self, result: PairResult, weights: torch.Tensor, calibrated: bool) -> None:
@@ -128,5 +200,7 @@ class MatchOutputs:
         if self.db is not None and not self.db.has_pair(id0, id1):
             F = fundamental_of_files(result.F, scale0, scale1) if result.verified else result.F
             self.db.add_pair(id0, id1, result._replace(F=F), calibrated=calibrated)
+            self.pairs_added += 1
         if self.hloc is not None and not self.hloc.has_pair(*pair):
             self.hloc.add_pair(*pair, result, weights=weights)
+            self.pairs_added += 1

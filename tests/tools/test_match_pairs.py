@@ -29,7 +29,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 VIEWS = [temple_image(i) for i in (1, 2, 3, 4)]
 SMALL = ["--max-size", "240", "--num-features", "150", "--no-progress"]
 RECORD_KEYS = {"name0", "name1", "intrinsics", "num_matches", "num_inliers", "valid", "R", "t", "E", "F", "K0", "K1",
-               "timings", "ground_truth", "verified", "verification_score", "inlier_idxs"}
+               "timings", "ground_truth", "verified", "verification_score", "inlier_idxs", "image_sha256"}
 
 
 @pytest.fixture(scope="module")
@@ -391,7 +391,8 @@ def test_both_forms_of_match_give_the_same_record_of_a_pair(checkpoint, tmp_path
     single = json.loads(capsys.readouterr().out)
     assert record["intrinsics"] == (str(PAR) if calibrated else "exif")
     assert ("ground_truth" in record) == calibrated and "ransac" in record
-    shared = set(record) - {"name0", "name1", "timings", "verified", "verification_score", "inlier_idxs"}
+    shared = set(record) - {"name0", "name1", "image_sha256", "timings", "verified", "verification_score",
+                            "inlier_idxs"}
     assert shared <= set(single) and {key: single[key] for key in shared} == {key: record[key] for key in shared}
 
 
