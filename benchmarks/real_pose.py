@@ -11,7 +11,9 @@ dump` writes them), or of the synthetic validation split (seed 1000, generated o
 ``FNFilter`` as a user calls it (pixel keypoints, ``K0``, ``K1``, ``ratio``, ``mutual``; the default robust step):
 ``pretrained=True`` (both shipped networks; this dict carries ``ratio`` and ``mutual``, so the ``sift`` weights
 run), ``"any"`` and ``"sift"``. Rows: each filter's own pose; PoseLib (1 px) on the same forward's network inliers;
-with ``--guided``, ``any`` and ``sift`` with ``robust="guided"``; PoseLib on all matches; OpenCV MAGSAC++ at its
+with ``--guided``, ``any`` and ``sift`` with ``robust="guided"``; the practitioner's SIFT baseline, PoseLib on the
+matches Lowe's ratio test keeps (0.8, or each of ``--ratios``), without and with the mutual check; PoseLib on all
+matches; OpenCV MAGSAC++ at its
 defaults (1 px, confidence 0.999, 1,000 iterations) and at the strong setting (1 px, 0.99999, 10,000); beside them
 the paper's protocol (1e-3 normalized, 0.999, 1,000): RANSAC on the default filter's inliers, RANSAC and MAGSAC++ on
 all matches. Prints the
@@ -31,7 +33,7 @@ from kornia_fn import FNFilter
 from kornia_fn.data.oanet import OANetPairs
 from kornia_fn.data.synthetic import generate_synthetic_split
 from kornia_fn.metrics import evaluate_poses, pose_error, rotation_angle
-from kornia_fn.ransac import RobustSettings, relative_pose_from_pixels
+from kornia_fn.ransac import LOWE_RATIO, RobustSettings, ratio_test_mask, relative_pose_from_pixels
 
 #: OpenCV's own defaults of findEssentialMat (threshold 1 px, prob 0.999, maxIters 1000).
 OPENCV_DEFAULTS = RobustSettings(1.0, "px", 0.999, 1000)
@@ -73,7 +75,20 @@ def baseline(pair: dict, method: str, protocol="strong", mask: Optional[torch.Te
                                      pair["K1"].double(), method, mask, protocol=protocol, **options)
 
 
-def methods(filters: dict[str, FNFilter], baselines: bool = True) -> dict[str, Callable[[dict, dict], tuple]]:
+def ratio_rows(ratios: tuple[float, ...] = (LOWE_RATIO,)) -> dict[str, Callable[[dict, dict], tuple]]:
+    """The classical SIFT baseline by row name: PoseLib on the matches Lowe's ratio test keeps at each ratio, without
+    and with the mutual check (:func:`kornia_fn.ransac.ratio_test_mask`)."""
+    rows: dict[str, Callable[[dict, dict], tuple]] = {}
+    for ratio in ratios:
+        rows[f"ratio {ratio:g} + PoseLib"] = lambda pair, out, ratio=ratio: _pose(
+            baseline(pair, "poselib", mask=ratio_test_mask(pair["ratio"], max_ratio=ratio)))
+        rows[f"ratio {ratio:g} + mutual + PoseLib"] = lambda pair, out, ratio=ratio: _pose(
+            baseline(pair, "poselib", mask=ratio_test_mask(pair["ratio"], pair["mutual"], max_ratio=ratio)))
+    return rows
+
+
+def methods(filters: dict[str, FNFilter], baselines: bool = True, ratios: tuple[float, ...] = (LOWE_RATIO,)
+            ) -> dict[str, Callable[[dict, dict], tuple]]:
     """``fit(pair, forwards) -> (R, t, valid)`` by row name; ``forwards[name]`` is that filter's output on the pair."""
     rows: dict[str, Callable[[dict, dict], tuple]] = {}
     for name in filters:
@@ -84,6 +99,7 @@ def methods(filters: dict[str, FNFilter], baselines: bool = True) -> dict[str, C
                 baseline(pair, "poselib", mask=out[name]["network_inliers"]))
     if not baselines:
         return rows
+    rows.update(ratio_rows(ratios))
     rows["PoseLib all"] = lambda pair, out: _pose(baseline(pair, "poselib"))
     rows["MAGSAC++ all, OpenCV defaults"] = lambda pair, out: _pose(baseline(pair, "magsac", OPENCV_DEFAULTS))
     rows["MAGSAC++ all, strong"] = lambda pair, out: _pose(baseline(pair, "magsac"))
@@ -100,10 +116,10 @@ def _pose(fit) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     return fit.R, fit.t, fit.valid
 
 
-def run(pairs: list[dict], filters: dict[str, FNFilter], baselines: bool = True
-        ) -> tuple[dict[str, torch.Tensor], dict[str, int], dict[str, list]]:
+def run(pairs: list[dict], filters: dict[str, FNFilter], baselines: bool = True,
+        ratios: tuple[float, ...] = (LOWE_RATIO,)) -> tuple[dict[str, torch.Tensor], dict[str, int], dict[str, list]]:
     """Pose errors ``(P,)`` in degrees and failed pairs per row and, per filter, the forward outputs of every pair."""
-    rows = methods(filters, baselines)
+    rows = methods(filters, baselines, ratios)
     errors: dict[str, list[torch.Tensor]] = {name: [] for name in rows}
     failed = dict.fromkeys(rows, 0)
     outputs: dict[str, list] = {name: [] for name in filters}
@@ -150,6 +166,8 @@ def main() -> None:
     parser.add_argument("--totals-only", action="store_true", help="no per-pair table")
     parser.add_argument("--no-baselines", action="store_true", help="only the rows of the network's inliers")
     parser.add_argument("--guided", action="store_true", help="also any / sift with robust='guided'")
+    parser.add_argument("--ratios", type=float, nargs="+", default=[LOWE_RATIO], metavar="RATIO",
+                        help="Lowe ratios of the ratio-test + PoseLib rows (each without and with the mutual check)")
     args = parser.parse_args()
     if (args.path is None) == (args.synthetic is None):
         parser.error("give PATH or --synthetic PAIRS (one of them)")
@@ -162,7 +180,7 @@ def main() -> None:
     filters = {name: FNFilter(pretrained=pretrained) for name, pretrained in WEIGHTS.items()}
     if args.guided:
         filters.update({f"{name} guided": FNFilter(pretrained=name, robust="guided") for name in ("any", "sift")})
-    errors, failed, _ = run(pairs, filters, not args.no_baselines)
+    errors, failed, _ = run(pairs, filters, not args.no_baselines, tuple(args.ratios))
     ran = {name: (fn.last_weights, fn.last_robust) for name, fn in filters.items()}
     print(f"{path.name}: {len(pairs)} pairs; weights and robust step each filter ran: {ran}\n")
     if not args.totals_only:

@@ -10,7 +10,8 @@ r"""The robust step: FNFilter's guided RANSAC in torch (E and F mode), its pose 
   (:func:`relative_pose`, :func:`relative_pose_from_pixels`) under a named protocol (:func:`protocol_settings`:
   ``"strong"``, 1 px; ``"paper"``, :data:`PAPER_PROTOCOL`); PoseLib on the network's inliers, then
   :func:`refine_pose_from_pixels` (PoseLib's refinement) on :func:`near_model_support`, is FNFilter's robust step on
-  the CPU (``robust="auto"`` when :func:`poselib_available`).
+  the CPU (``robust="auto"`` when :func:`poselib_available`); :func:`ratio_test_mask` (Lowe's ratio test at
+  :data:`LOWE_RATIO`, and the mutual check) gives the classical SIFT baseline's matches.
 - ``_core``, private: the sampling, scoring, local optimization and search the two guided modes share.
 
 Example:
@@ -25,6 +26,7 @@ from ._core import DEFAULT_THRESHOLD_PX, SOLVERS, SamplingConfig, msac_score, pr
 from .essential import GuidedRansacConfig, GuidedRansacResult, guided_ransac
 from .external import (
     DEFAULT_RETRIES,
+    LOWE_RATIO,
     MIN_POINTS,
     PAPER_PROTOCOL,
     POSE_METHODS,
@@ -34,6 +36,7 @@ from .external import (
     RobustSettings,
     poselib_available,
     protocol_settings,
+    ratio_test_mask,
     refine_pose_from_pixels,
     relative_pose,
     relative_pose_from_pixels,
@@ -49,6 +52,7 @@ from .refine import STEP_TOLERANCE, near_model_support, refine_pose
 __all__ = [
     "DEFAULT_RETRIES",
     "DEFAULT_THRESHOLD_PX",
+    "LOWE_RATIO",
     "MIN_POINTS",
     "PAPER_PROTOCOL",
     "POSE_METHODS",
@@ -71,6 +75,7 @@ __all__ = [
     "poselib_available",
     "project_to_essential",
     "protocol_settings",
+    "ratio_test_mask",
     "refine_pose",
     "refine_pose_from_pixels",
     "relative_pose",

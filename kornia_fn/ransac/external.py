@@ -18,6 +18,9 @@ the points of the first image and go to OpenCV as ``points1`` (PoseLib's ``point
 :math:`X_1 = R X_0 + t` with unit ``t``, the convention of :mod:`kornia_fn.geometry` (PoseLib's ``CameraPose`` of
 the second camera is that motion). Thresholds are on the Sampson distance.
 
+The practitioner's SIFT baseline offers an estimator only the matches that pass Lowe's ratio test at
+:data:`LOWE_RATIO` (0.8), optionally also the mutual check: :func:`ratio_test_mask`.
+
 Failures: a pair with fewer than :data:`MIN_POINTS` usable correspondences fails at once. Otherwise an estimator
 error (OpenCV 5.1's five-point solver raises ``cv2.error`` from ``solvePoly`` on some degenerate samples) or an
 estimate without a model is retried with the next seed, up to ``retries`` more times, for every method alike.
@@ -40,12 +43,14 @@ import torch
 from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
 from kornia.geometry.epipolar import sampson_epipolar_distance
 
+from ..errors import InputError
 from ..geometry import essential_from_pose, normalize_keypoints, pose_from_essential
 from ..intrinsics import mean_focal
 from ._core import DEFAULT_THRESHOLD_PX
 
 __all__ = [
     "DEFAULT_RETRIES",
+    "LOWE_RATIO",
     "MIN_POINTS",
     "PAPER_PROTOCOL",
     "POSE_METHODS",
@@ -55,6 +60,7 @@ __all__ = [
     "RobustSettings",
     "poselib_available",
     "protocol_settings",
+    "ratio_test_mask",
     "refine_pose_from_pixels",
     "relative_pose",
     "relative_pose_from_pixels",
@@ -62,6 +68,9 @@ __all__ = [
 
 #: The five-point solver needs at least this many correspondences; fewer gives a failed pair.
 MIN_POINTS = 5
+
+#: Lowe's ratio test's threshold (the practitioner's default): :func:`ratio_test_mask` keeps a ratio at most this.
+LOWE_RATIO = 0.8
 
 #: Extra attempts, each with the next seed, before a pair counts as failed.
 DEFAULT_RETRIES = 3
@@ -745,3 +754,52 @@ def refine_pose_from_pixels(
         if np.isfinite(R_new).all() and np.isfinite(t_new).all() and norm > 0:
             R_out[i], t_out[i] = R_new, t_new / norm
     return torch.from_numpy(R_out).to(R.device), torch.from_numpy(t_out).to(R.device)
+
+
+def ratio_test_mask(
+    ratio: torch.Tensor,
+    mutual: Optional[torch.Tensor] = None,
+    max_ratio: float = LOWE_RATIO,
+    mask: Optional[torch.Tensor] = None,
+) -> torch.Tensor:
+    r"""Lowe's ratio test (and the mutual check): the matches the classical SIFT baseline offers its estimator.
+
+    A match is kept where its ratio (nearest over second-nearest descriptor distance, as
+    :func:`kornia_fn.matching.match_nn_ratio` and OANet's ``ratios`` give it) is at most ``max_ratio``, where it is a
+    mutual nearest neighbour if ``mutual`` is given, and where ``mask`` is True. The mask goes to an estimator as its
+    offered set, e.g. ``relative_pose(x0, x1, "poselib", ratio_test_mask(ratio))``: the practitioner's baseline.
+
+    Args:
+        ratio: Lowe ratios in [0, 1].
+        mutual: mutual-nearest flags (bool, or 0. / 1. as OANet's ``mutuals``); ``None`` skips the mutual check.
+        max_ratio: the test's threshold, in (0, 1].
+        mask: ``True`` for the matches that exist; ``None`` for all.
+
+    Returns:
+        The kept matches, bool, ``ratio``'s shape.
+
+    Raises:
+        InputError: ``max_ratio`` outside (0, 1], ratios not finite or outside [0, 1], mutual flags that are not
+            0 / 1, or a ``mutual`` / ``mask`` of another shape than ``ratio``.
+
+    Example:
+        >>> ratio_test_mask(torch.tensor([0.5, 0.8, 0.81, 0.3]), torch.tensor([1., 1., 1., 0.]))
+        tensor([ True,  True, False, False])
+    """
+    if not 0 < max_ratio <= 1:
+        raise InputError(f"ratio_test_mask: max_ratio must lie in (0, 1], got {max_ratio}")
+    if not (torch.is_floating_point(ratio) and bool(torch.isfinite(ratio).all())
+            and bool(((ratio >= 0) & (ratio <= 1)).all())):
+        raise InputError("ratio_test_mask: ratio must hold finite Lowe ratios in [0, 1] (nearest over second-nearest "
+                         "distance); a matcher's confidence or distance is not one")
+    kept = ratio <= max_ratio
+    for name, values in (("mutual", mutual), ("mask", mask)):
+        if values is None:
+            continue
+        if values.shape != ratio.shape:
+            raise InputError(f"ratio_test_mask: {name} must have ratio's shape {tuple(ratio.shape)}, got "
+                             f"{tuple(values.shape)}")
+        if values.dtype != torch.bool and not bool(((values == 0) | (values == 1)).all()):
+            raise InputError(f"ratio_test_mask: {name} must hold flags (bool, or 0 / 1)")
+        kept = kept & values.to(device=ratio.device).bool()
+    return kept

@@ -13,7 +13,10 @@ is retried with the next seed before it counts as failed, for every method alike
   (logit > 0), each row one robust step of :func:`kornia_fn.evaluation.evaluate_pairs` (the evaluation the
   Lightning test step runs too), timed with its forward pass;
 - baselines on all matches (``--baselines``): the methods of :data:`kornia_fn.ransac.POSE_METHODS` (``poselib``,
-  ``usac``, ``magsac``, ``ransac``, ``lmeds``, ``kornia``) and ``eight-point`` (unweighted).
+  ``usac``, ``magsac``, ``ransac``, ``lmeds``, ``kornia``) and ``eight-point`` (unweighted); and the
+  practitioner's SIFT baseline, PoseLib on the matches that pass Lowe's ratio test at
+  :data:`kornia_fn.ransac.LOWE_RATIO` (0.8; :func:`kornia_fn.ransac.ratio_test_mask` of the file's ``ratios``):
+  ``ratio-poselib``, and ``ratio-mutual-poselib`` with the mutual check too (the file's ``mutuals``).
 
 Writes ``results.json``, ``results.md`` and ``pose_error_curve.png`` (the cumulative pose-error curve of every
 method) into ``--out``, each atomically (:mod:`kornia_fn.atomic`) and only after every method ran; the three paths
@@ -33,7 +36,7 @@ import torch
 
 from kornia_fn.atomic import atomic_outputs, check_output_path
 from kornia_fn.data.collate import collate_pairs
-from kornia_fn.data.oanet import OANetPairs, UnreadableFileError, data_side_info
+from kornia_fn.data.oanet import OANetFormatError, OANetPairs, UnreadableFileError, data_side_info
 from kornia_fn.errors import InputError
 from kornia_fn.geometry import weighted_eight_point
 from kornia_fn.progress import progress as progress_bar
@@ -42,7 +45,7 @@ from kornia_fn.metrics import pose_error, pose_errors_from_essential
 from kornia_fn.model import FNNet
 from kornia_fn.pretrained import load_checkpoint
 from kornia_fn.intrinsics import mean_focal
-from kornia_fn.ransac import POSE_METHODS, PROTOCOLS, relative_pose
+from kornia_fn.ransac import POSE_METHODS, PROTOCOLS, ratio_test_mask, relative_pose
 from kornia_fn.tools import (
     HelpFormatter,
     add_device_arguments,
@@ -51,7 +54,7 @@ from kornia_fn.tools import (
     positive_int,
 )
 
-__all__ = ["BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
+__all__ = ["BASELINES", "BASELINE_SIDE_INFO", "DEFAULT_BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
 
 #: The files of a report, in its folder.
 REPORT_FILES = ("results.json", "results.md", "pose_error_curve.png")
@@ -83,11 +86,32 @@ def _eight_point(batch: Batch) -> MethodResult:
     return errors, None, ~torch.isfinite(E).flatten(1).all(dim=1)
 
 
-#: Baselines on all matches, by name; each takes the protocol.
+def _ratio_test(protocol: str, mutual: bool) -> PoseMethod:
+    """PoseLib on the matches that pass Lowe's ratio test (and the mutual check): the classical SIFT baseline."""
+
+    def run(batch: Batch) -> MethodResult:
+        side, names = batch["side"], batch["side_names"]
+        flags = side[..., names.index("mutuals")] if mutual else None
+        return _robust("poselib", protocol, batch, ratio_test_mask(side[..., names.index("ratios")], flags,
+                                                                   mask=batch["mask"]))
+
+    return run
+
+
+#: Baselines by name; each takes the protocol. The ``ratio-*`` ones run on the matches Lowe's ratio test keeps.
 BASELINES: dict[str, Callable[[str], PoseMethod]] = {
     **{method: (lambda protocol, method=method: _robust_all(method, protocol)) for method in POSE_METHODS},
     "eight-point": lambda protocol: _eight_point,
+    "ratio-poselib": lambda protocol: _ratio_test(protocol, mutual=False),
+    "ratio-mutual-poselib": lambda protocol: _ratio_test(protocol, mutual=True),
 }
+
+#: The side information (OANet keys) a baseline reads from the file.
+BASELINE_SIDE_INFO: dict[str, tuple[str, ...]] = {"ratio-poselib": ("ratios",),
+                                                  "ratio-mutual-poselib": ("ratios", "mutuals")}
+
+#: The baselines of ``kornia-fn evaluate`` and :func:`evaluate_file` unless told otherwise.
+DEFAULT_BASELINES = ("ratio-poselib", "poselib", "usac", "magsac", "ransac", "eight-point")
 
 
 def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], post: Sequence[str], protocol: str,
@@ -118,7 +142,7 @@ def _check_names(kind: str, names: Sequence[str], known: Sequence[str]) -> None:
 def evaluate_file(
     path: Path,
     checkpoints: dict[str, Path],
-    baselines: Sequence[str] = ("poselib", "usac", "magsac", "ransac", "eight-point"),
+    baselines: Sequence[str] = DEFAULT_BASELINES,
     post: Sequence[str] = ("poselib", "usac"),
     protocol: str = "strong",
     max_pairs: Optional[int] = None,
@@ -155,8 +179,16 @@ def evaluate_file(
         methods.update(_network_methods(name, net.eval(), side_keys, post, protocol, top_fraction, device, amp))
     for baseline in baselines:
         methods[baseline] = BASELINES[baseline](protocol)
+        needed_side += [k for k in BASELINE_SIDE_INFO.get(baseline, ()) if k not in needed_side]
 
-    dataset = OANetPairs(path, side_info=tuple(needed_side), max_pairs=max_pairs)
+    try:
+        dataset = OANetPairs(path, side_info=tuple(needed_side), max_pairs=max_pairs)
+    except OANetFormatError as error:
+        readers = [b for b in baselines if b in BASELINE_SIDE_INFO]
+        if not readers:
+            raise
+        raise OANetFormatError(f"{error}; baseline(s) {readers} read the file's {needed_side} (Lowe ratios, mutual "
+                               f"flags): leave them out of --baselines for a file without them") from None
     if not len(dataset):
         raise InputError(f"{path} holds no pair to evaluate")
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, collate_fn=collate_pairs)
@@ -268,7 +300,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              "row name NAME; repeatable")
     parser.add_argument("--pretrained", action="append", default=[], metavar="NAME|PATH",
                         help="as --checkpoint, named by itself (any, sift) or by the file's stem; repeatable")
-    parser.add_argument("--baselines", default="poselib,usac,magsac,ransac,eight-point",
+    parser.add_argument("--baselines", default=",".join(DEFAULT_BASELINES),
                         help=f"estimators on all matches, comma-separated, from {','.join(BASELINES)}; '' for none")
     parser.add_argument("--post", default="poselib,usac",
                         help=f"estimators on each network's inliers (NAME+METHOD rows), from {','.join(POSE_METHODS)}")
