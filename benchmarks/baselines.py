@@ -3,8 +3,10 @@
     python benchmarks/baselines.py                          # 100 test-split pairs of 2000 matches
     python benchmarks/baselines.py --pairs 10 --methods usac poselib --protocols strong
 
-Every method of :func:`kornia_fn.ransac.relative_pose_from_pixels` runs on the same synthetic pairs (the project's
-generator, the test split's seed, pixel keypoints and intrinsics), one pair per call, and is scored by
+Every method of :func:`kornia_fn.ransac.relative_pose_from_pixels`, and the SIFT practitioner's baseline
+(``ratio-poselib``: PoseLib on the matches whose synthetic Lowe ratio is at most 0.8; ``ratio-mutual-poselib``: and
+mutual), runs on the same synthetic pairs (the project's generator, the test split's seed, pixel keypoints and
+intrinsics), one pair per call, and is scored by
 :mod:`kornia_fn.metrics` (mAP@5, AUC@5 of the pose error). Reported per method and protocol: the scores, the
 median wall time per pair, the pairs that failed (``valid`` False after the retries) and the pairs that needed a
 retry. With ``--threads 1`` (the default) torch and OpenCV run single-threaded, as PoseLib does.
@@ -25,11 +27,13 @@ import numpy as np
 import torch
 
 from kornia_fn.metrics import evaluate_poses, pose_error
-from kornia_fn.ransac import POSE_METHODS, PROTOCOLS, relative_pose_from_pixels
+from kornia_fn.ransac import POSE_METHODS, PROTOCOLS, ratio_test_mask, relative_pose_from_pixels
 
 #: The test split's seed (training.data.SPLIT_SEED_OFFSETS["test"] with the default seed 0).
 TEST_SEED = 2000
-DEFAULT_METHODS = ("poselib", "usac", "magsac", "ransac")
+DEFAULT_METHODS = ("ratio-poselib", "poselib", "usac", "magsac", "ransac")
+#: The practitioner's SIFT baseline: PoseLib on the matches that pass Lowe's ratio test (0.8), by name; value: mutual.
+RATIO_METHODS = {"ratio-poselib": False, "ratio-mutual-poselib": True}
 
 
 def _intrinsics(focal: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> torch.Tensor:
@@ -51,6 +55,8 @@ def synthetic_pairs(num_pairs: int, num_correspondences: int, seed: int) -> list
             "K1": _intrinsics(pair["f2s"], pair["cx2s"], pair["cy2s"])[None],
             "R": torch.from_numpy(np.asarray(pair["Rs"], np.float64))[None],
             "t": torch.from_numpy(np.asarray(pair["ts"], np.float64))[None],
+            "ratio": torch.from_numpy(np.asarray(pair["ratios"], np.float64))[None],
+            "mutual": torch.from_numpy(np.asarray(pair["mutuals"], np.float64))[None],
         })
     return pairs
 
@@ -60,8 +66,11 @@ def run_method(pairs: Sequence[dict[str, torch.Tensor]], method: str, protocol: 
     errors, times, failed, retried = [], [], 0, 0
     for pair in pairs:
         begin = time.perf_counter()
-        out = relative_pose_from_pixels(pair["kp0"], pair["kp1"], pair["K0"], pair["K1"], method,
-                                        protocol=protocol)
+        mask = None
+        if method in RATIO_METHODS:
+            mask = ratio_test_mask(pair["ratio"], pair["mutual"] if RATIO_METHODS[method] else None)
+        out = relative_pose_from_pixels(pair["kp0"], pair["kp1"], pair["K0"], pair["K1"],
+                                        "poselib" if method in RATIO_METHODS else method, mask, protocol=protocol)
         times.append(time.perf_counter() - begin)
         errors.append(pose_error(out.R, out.t, pair["R"], pair["t"]))
         failed += int((~out.valid).sum())
@@ -87,7 +96,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--pairs", type=int, default=100)
     parser.add_argument("--correspondences", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=TEST_SEED)
-    parser.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=POSE_METHODS)
+    parser.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=(*RATIO_METHODS, *POSE_METHODS))
     parser.add_argument("--protocols", nargs="+", default=["strong", "paper"], choices=sorted(PROTOCOLS))
     parser.add_argument("--threads", type=int, default=1, help="torch and OpenCV threads")
     parser.add_argument("--out", type=Path, help="write the rows as JSON here")

@@ -4,7 +4,8 @@
 
 ``RUNS_DIR`` holds one ``kornia-fn fit -c training/configs/shipped.yaml`` run per variant (sub-folders
 ``fn_quadratic``, ``fn_linear``, ``oanet``); the best checkpoint of each (by validation mAP@20) is exported and
-evaluated with ``kornia_fn.tools.evaluate`` beside PoseLib, OpenCV RANSAC / USAC / MAGSAC++, Kornia's RANSAC and the eight-point, at the
+evaluated with ``kornia_fn.tools.evaluate`` beside the SIFT practitioner's baseline (Lowe's ratio test at 0.8, without
+and with the mutual check, then PoseLib), PoseLib, OpenCV RANSAC / USAC / MAGSAC++, Kornia's RANSAC and the eight-point, at the
 strong settings and, in the ``-paper`` tables, under the paper's protocol.
 Writes benchmarks/results/{synthetic,temple}/ and benchmarks/results/training_curves.png.
 """
@@ -80,11 +81,12 @@ def main() -> None:
         export_lightning_checkpoint(best_checkpoint(run), exported, half=True, overwrite=True)
         checkpoints[name] = exported
     summary = {}
-    robust = ("poselib", "usac", "magsac", "ransac")
+    robust = ("ratio-poselib", "ratio-mutual-poselib", "poselib", "usac", "magsac", "ransac")
     for label, data, baselines, max_pairs, protocol in (
         ("synthetic", args.synthetic_test, (*robust, "eight-point"), args.max_pairs, "strong"),
         ("synthetic-paper", args.synthetic_test, robust, args.max_pairs, "paper"),
-        ("synthetic-kornia-subset", args.synthetic_test, ("poselib", "kornia"), args.kornia_pairs, "strong"),
+        ("synthetic-kornia-subset", args.synthetic_test, ("ratio-poselib", "poselib", "kornia"), args.kornia_pairs,
+         "strong"),
         ("temple", args.temple, (*robust, "kornia", "eight-point"), None, "strong"),
         ("temple-paper", args.temple, robust, None, "paper"),
     ):
