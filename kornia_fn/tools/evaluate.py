@@ -12,7 +12,7 @@ is retried with the next seed before it counts as failed, for every method alike
   at the protocol's threshold) and ``NAME+METHOD`` for every ``--post`` method on the network's inliers
   (logit > 0), each row one robust step of :func:`kornia_fn.evaluation.evaluate_pairs` (the evaluation the
   Lightning test step runs too), timed with its forward pass;
-- baselines on all matches (``--baselines``): the methods of :data:`kornia_fn.ransac.POSE_METHODS` (``poselib``,
+- baselines (``--baselines``), on all matches: the methods of :data:`kornia_fn.ransac.POSE_METHODS` (``poselib``,
   ``usac``, ``magsac``, ``ransac``, ``lmeds``, ``kornia``) and ``eight-point`` (unweighted); and the
   practitioner's SIFT baseline, PoseLib on the matches that pass Lowe's ratio test at
   :data:`kornia_fn.ransac.LOWE_RATIO` (0.8; :func:`kornia_fn.ransac.ratio_test_mask` of the file's ``ratios``):
@@ -301,7 +301,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--pretrained", action="append", default=[], metavar="NAME|PATH",
                         help="as --checkpoint, named by itself (any, sift) or by the file's stem; repeatable")
     parser.add_argument("--baselines", default=",".join(DEFAULT_BASELINES),
-                        help=f"estimators on all matches, comma-separated, from {','.join(BASELINES)}; '' for none")
+                        help=f"estimators on all matches (ratio-*: on the matches Lowe's ratio test at 0.8 keeps), "
+                             f"comma-separated, from {','.join(BASELINES)}; '' for none")
     parser.add_argument("--post", default="poselib,usac",
                         help=f"estimators on each network's inliers (NAME+METHOD rows), from {','.join(POSE_METHODS)}")
     parser.add_argument("--protocol", default="strong", choices=sorted(PROTOCOLS),
