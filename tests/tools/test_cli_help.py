@@ -44,7 +44,7 @@ def test_help_has_no_rest_markup_and_shows_the_defaults(tool: str, capsys) -> No
                 "match": ["(default: opencv-sift)", "(default: 2000)", "(default: auto)",
                           "(default: essential)"],
                 "demo": ["(default: 8)", "(default: 2000)", "(default: any)"]}.get(tool, [])
-    flat = re.sub(r"\s+", " ", text)
+    flat = re.sub(r"(?<=\w-) ", "", re.sub(r"\s+", " ", text))  # argparse wraps at hyphens: "ratio-\nposelib"
     for default in expected:
         assert default in flat, (tool, default)
 
