@@ -101,7 +101,7 @@ def test_no_match_above_the_ratio_reaches_poselib(decoy_file, monkeypatch):
 
 
 def test_evaluate_lists_the_ratio_baseline_by_default(tmp_path, decoy_file, capsys):
-    assert DEFAULT_BASELINES[0] == "ratio-poselib"
+    assert DEFAULT_BASELINES[:2] == ("ratio-poselib", "ratio-mutual-poselib")
     assert main([str(decoy_file), "--baselines", "ratio-poselib,ratio-mutual-poselib,poselib", "--post", "",
                  "--out", str(tmp_path / "report")]) == 0
     table = capsys.readouterr().out

@@ -111,7 +111,7 @@ BASELINE_SIDE_INFO: dict[str, tuple[str, ...]] = {"ratio-poselib": ("ratios",),
                                                   "ratio-mutual-poselib": ("ratios", "mutuals")}
 
 #: The baselines of ``kornia-fn evaluate`` and :func:`evaluate_file` unless told otherwise.
-DEFAULT_BASELINES = ("ratio-poselib", "poselib", "usac", "magsac", "ransac", "eight-point")
+DEFAULT_BASELINES = ("ratio-poselib", "ratio-mutual-poselib", "poselib", "usac", "magsac", "ransac", "eight-point")
 
 
 def _network_methods(name: str, net: FNNet, side_keys: Sequence[str], post: Sequence[str], protocol: str,

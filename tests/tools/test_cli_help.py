@@ -38,7 +38,7 @@ def test_help_has_no_rest_markup_and_shows_the_defaults(tool: str, capsys) -> No
     text = _help(tool, capsys)
     assert not re.search(r"``|:(mod|func|class|data|meth):`|^\s*\.\. ", text, re.MULTILINE), text
     assert "(default " not in text  # hand-written defaults, beside the formatter's "(default: ...)"
-    expected = {"evaluate": ["(default: ratio-poselib,poselib,usac,magsac,ransac,eight-point)", "(default: poselib,usac)",
+    expected = {"evaluate": ["(default: ratio-poselib,ratio-mutual-poselib,poselib,usac,magsac,ransac,eight-point)", "(default: poselib,usac)",
                              "(default: strong)", "(default: 8)", "(default: runs/evaluate)"],
                 "export-net": ["(default: onnx)", "(default: 64)", "(default: any)"],
                 "match": ["(default: opencv-sift)", "(default: 2000)", "(default: auto)",
