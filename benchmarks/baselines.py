@@ -31,7 +31,7 @@ from kornia_fn.ransac import POSE_METHODS, PROTOCOLS, ratio_test_mask, relative_
 
 #: The test split's seed (training.data.SPLIT_SEED_OFFSETS["test"] with the default seed 0).
 TEST_SEED = 2000
-DEFAULT_METHODS = ("ratio-poselib", "poselib", "usac", "magsac", "ransac")
+DEFAULT_METHODS = ("ratio-poselib", "ratio-mutual-poselib", "poselib", "usac", "magsac", "ransac")
 #: The practitioner's SIFT baseline: PoseLib on the matches that pass Lowe's ratio test (0.8), by name; value: mutual.
 RATIO_METHODS = {"ratio-poselib": False, "ratio-mutual-poselib": True}
 
