@@ -54,7 +54,8 @@ from kornia_fn.tools import (
     positive_int,
 )
 
-__all__ = ["BASELINES", "BASELINE_SIDE_INFO", "DEFAULT_BASELINES", "REPORT_FILES", "evaluate_file", "main", "report_paths", "write_report"]
+__all__ = ["BASELINES", "BASELINE_SIDE_INFO", "DEFAULT_BASELINES", "REPORT_FILES", "evaluate_file", "main",
+           "report_paths", "write_report"]
 
 #: The files of a report, in its folder.
 REPORT_FILES = ("results.json", "results.md", "pose_error_curve.png")
