@@ -60,6 +60,7 @@ from .ransac import (
     refine_pose_from_pixels,
     relative_pose_from_pixels,
 )
+from .sfm.verification import VerificationConfig, decide, verification_scores
 
 __all__ = ["FNFilter", "ROBUST_STEPS", "SIDE_INPUT_WEIGHTS", "fn_filter"]
 
@@ -163,6 +164,9 @@ class FNFilter(nn.Module):
             intrinsics ``K0``, ``K1`` (an input without them is an error). ``"fundamental"``: uncalibrated images,
             only ``F`` in pixels (:mod:`kornia_fn.ransac.fundamental`; ``K0``, ``K1`` are ignored if given). ``"auto"``
             (default): essential when the input has ``K0`` and ``K1``, fundamental when it has neither.
+        verification: the rule of the output's ``verified``
+            (:class:`~kornia_fn.sfm.verification.VerificationConfig`; default: the rule ``kornia-fn match --images``
+            and ``kornia-fn reconstruct`` use).
         **model_kwargs: passed to :class:`~kornia_fn.model.FNNet` when neither ``model`` nor a checkpoint is
             given.
 
@@ -180,6 +184,15 @@ class FNFilter(nn.Module):
         collinear points); its ``E``, ``F``, ``R``, ``t`` are NaN. Unbatched input gives unbatched output, in
         the keypoints' dtype. ``mode`` (a string) says which mode ran: ``"essential"`` or ``"fundamental"``;
         ``robust`` (a string) which robust step.
+
+        ``verified`` :math:`(B,)` bool and ``verification_score`` :math:`(B,)`: the two-view verification decision
+        of :func:`~kornia_fn.sfm.verification.verify_pairs` (the same rule as collections and ``reconstruct``):
+        ``valid`` and ``verification_score`` (by default the sum of the network's weights over the robust inliers)
+        at least 40, lower for a pair of fewer than 2000 matches, with at least 15 robust inliers. ``valid`` only
+        says that a fit ran; a pair that is not ``verified`` has matches that do not support one geometry, and its
+        pose should not be trusted (a verified pair's pose can still be wrong). In the fundamental mode the rule
+        reads the fundamental fit's inliers. Without a robust step (``robust=None``) the two keys are absent: the
+        score would sum the network's weights over its own inliers, high for unrelated views too.
 
         In the **fundamental mode** the output has no ``E``, ``R`` and ``t`` (the keys are absent: without
         intrinsics there is no pose). The keypoints are normalized by pseudo-intrinsics from the image sizes
@@ -204,6 +217,8 @@ class FNFilter(nn.Module):
         ...           "K0": K, "K1": K})
         >>> out["weights"].shape, out["inliers"].dtype, out["R"].shape
         (torch.Size([2, 100]), torch.bool, torch.Size([2, 3, 3]))
+        >>> "verified" in out  # random weights: no robust step, no verdict
+        False
     """
 
     def __init__(
@@ -214,6 +229,7 @@ class FNFilter(nn.Module):
         model: Optional[FNNet] = None,
         robust: Robust = "auto",
         mode: str = "auto",
+        verification: VerificationConfig = VerificationConfig(),
         **model_kwargs: Any,
     ) -> None:
         super().__init__()
@@ -251,6 +267,10 @@ class FNFilter(nn.Module):
         self.weights_name = _weights_name(DEFAULT_WEIGHTS if pretrained is True else pretrained)
         self.logit_threshold = float(logit_threshold)
         self.robust, self.robust_rule = _resolve_robust(robust, pretrained)
+        if not isinstance(verification, VerificationConfig):
+            raise InputTypeError("FNFilter: verification must be a kornia_fn.sfm.verification.VerificationConfig, "
+                                 f"got {type(verification).__name__}.")
+        self.verification = verification
         #: What the last call ran: the weights' name (``"any"``, ``"sift"``, a checkpoint path, None for random
         #: weights) and the robust step (``"poselib"``, ``"guided"``, None), also the output's ``"robust"``.
         self.last_weights: Optional[str] = None
@@ -266,7 +286,20 @@ class FNFilter(nn.Module):
                                      else _robust_step(self.robust_rule, batch.keypoints0.device))
         out = self._filter(batch, model, step)
         self.last_weights, self.last_robust = name, step
-        return {**to_caller_layout(out, batch.layout), "mode": batch.mode, "robust": step or "none"}
+        out = to_caller_layout(out, batch.layout)
+        verdict = {} if step is None else self._verdict(out, batch)  # without a robust fit the rule means nothing
+        return {**out, **verdict, "mode": batch.mode, "robust": step or "none"}
+
+    def _verdict(self, out: Mapping[str, torch.Tensor], batch: FilterBatch) -> dict[str, torch.Tensor]:
+        """``verified`` and ``verification_score`` per pair: :func:`~kornia_fn.sfm.verification.verify_pairs`'
+        rule (:attr:`verification`) on the output in the caller's layout, so that every pair counts its own
+        matches."""
+        with torch.no_grad():
+            flat = batch.layout.batch_indexes if batch.layout.kind == "flat" else None
+            verified, score = decide(verification_scores(out, flat), out["valid"], self.verification)
+        if batch.layout.kind == "unbatched":
+            verified, score = verified[0], score[0]
+        return {"verified": verified, "verification_score": score.to(out["weights"].dtype)}
 
     def _choose_network(self, data: Mapping[str, Any]) -> tuple[Optional[str], FNNet, tuple[str, ...]]:
         """The weights' name, network and side inputs for ``data``: :attr:`side_model` when it is held and
@@ -419,7 +452,8 @@ def fn_filter(model: FNFilter, data: Mapping[str, torch.Tensor]) -> dict[str, to
 
     Runs ``model`` on ``data`` (the dict :class:`FNFilter` takes) in evaluation mode under
     :func:`torch.inference_mode` (no gradients, BatchNorm statistics untouched); call the module itself to train
-    through it.
+    through it. The outputs are the module's, the verification decision ``verified`` / ``verification_score``
+    included (with a robust step).
 
     Example:
         >>> fn = FNFilter(channels=16, clusters=4, level2_blocks=1)

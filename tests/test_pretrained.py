@@ -79,6 +79,31 @@ def test_temple_neighbours_pose_under_5_degrees(pair):
     assert out["valid"].all() and own < 5.0, own  # the module's own pose: its guided robust step
 
 
+def test_temple_verdict_true_for_neighbours_false_for_the_far_side():
+    """One batched call: views 1-2 (23 degrees apart) are verified with a good pose, views 1-16 (165 degrees, the
+    temple's other side) are not, in the essential and the fundamental mode."""
+    from kornia_fn.geometry import ground_truth_motion
+    from kornia_fn.io import read_image, read_middlebury_par
+    from kornia_fn.matching import concat_matches, opencv_sift_matches
+    from kornia_fn.metrics import pose_error
+
+    cameras = read_middlebury_par(TEMPLE / "templeSR_par.txt")
+    pairs = [(temple_image(1), temple_image(2)), (temple_image(1), temple_image(16))]
+    data = concat_matches([opencv_sift_matches(read_image(TEMPLE / a)[0], read_image(TEMPLE / b)[0],
+                                               num_features=2000) for a, b in pairs])
+    K = torch.stack([cameras[a].K.float() for a, _ in pairs])
+    fn = FNFilter(pretrained=True)
+    with torch.inference_mode():
+        out = fn({**data, "K0": K, "K1": K})
+        uncalibrated = fn({**data, "image_size0": torch.tensor([640, 480]), "image_size1": torch.tensor([640, 480])})
+    assert out["valid"].tolist() == [True, True] and out["verified"].tolist() == [True, False]
+    assert out["verification_score"][1] < 40.0 <= out["verification_score"][0]
+    a, b = cameras[pairs[0][0]], cameras[pairs[0][1]]
+    R_gt, t_gt = ground_truth_motion(a.R, a.t, b.R, b.t)
+    assert float(pose_error(out["R"][:1], out["t"][:1], R_gt[None].float(), t_gt.reshape(1, 3, 1).float())) < 5.0
+    assert uncalibrated["mode"] == "fundamental" and uncalibrated["verified"].tolist() == [True, False]
+
+
 class _RunsCode:
     def __init__(self, marker):
         self.marker = marker

@@ -1,0 +1,79 @@
+"""FNFilter's verification decision (``verified``, ``verification_score``): kornia_fn.sfm.verification's rule on
+each pair's own matches, in every layout, batched; absent without a robust step."""
+
+import math
+
+import pytest
+import torch
+
+from kornia_fn import FNFilter, fn_filter
+from kornia_fn.data.synthetic import make_two_view
+from kornia_fn.errors import InputTypeError
+from kornia_fn.sfm.verification import VerificationConfig, verify_pairs
+
+TINY = dict(channels=8, clusters=4, depth=2, level2_blocks=1)
+
+
+def _flat_pairs(sizes: tuple[int, ...] = (300, 80)) -> dict[str, torch.Tensor]:
+    """Related pairs of ``sizes`` matches (30% outliers), concatenated as a matching dict."""
+    g = make_two_view(batch=len(sizes), n=max(sizes), dtype=torch.float32, seed=5, outliers=0.3)
+    keep = torch.arange(max(sizes))[None] < torch.tensor(sizes)[:, None]
+    return {"keypoints0": g["kp0"][keep], "keypoints1": g["kp1"][keep], "K0": g["K"], "K1": g["K"],
+            "batch_indexes": keep.nonzero()[:, 0]}
+
+
+def test_the_verdict_is_the_rule_of_verify_pairs_on_each_pairs_own_matches() -> None:
+    data = _flat_pairs()
+    fn = FNFilter(pretrained="any", robust="guided")
+    with torch.inference_mode():
+        out = fn(data)
+    assert out["verified"].shape == out["verification_score"].shape == (2,) and out["verified"].dtype == torch.bool
+    rows = data["batch_indexes"]
+    by_hand = torch.stack([(out["weights"] * out["inliers"])[rows == b].sum() for b in range(2)])
+    torch.testing.assert_close(out["verification_score"], by_hand)
+    expected, _ = verify_pairs(out, fn.verification, rows)
+    assert out["verified"].tolist() == expected.tolist() == [True, True]
+    # A threshold that the small pair passes only with its own 80 matches (a padded count of 300 would fail it).
+    score = float(out["verification_score"][1])
+    strict = VerificationConfig(min_score=0.99 * score / math.sqrt(80 / 2000), min_inliers=0)
+    assert strict.min_score * math.sqrt(300 / 2000) > score
+    fn.verification = strict
+    with torch.inference_mode():
+        again = fn(data)
+    torch.testing.assert_close(again["verification_score"], out["verification_score"])
+    assert bool(again["verified"][1])
+
+
+def test_the_verdict_in_the_batched_and_unbatched_layouts() -> None:
+    g = make_two_view(batch=2, n=200, dtype=torch.float32, seed=1, outliers=0.3)
+    unrelated = torch.rand(200, 2, generator=torch.Generator().manual_seed(0)) * 480
+    kp1 = torch.stack([g["kp1"][0], unrelated])
+    fn = FNFilter(pretrained="any", robust="guided")
+    with torch.inference_mode():
+        batched = fn({"keypoints0": g["kp0"], "keypoints1": kp1, "K0": g["K"], "K1": g["K"]})
+        one = fn({"keypoints0": g["kp0"][0], "keypoints1": kp1[0], "K0": g["K"][0], "K1": g["K"][0]})
+    assert batched["verified"].tolist() == [True, False]  # a related pair, random matches
+    assert batched["verification_score"][1] < 40.0 <= batched["verification_score"][0]
+    assert one["verified"].shape == one["verification_score"].shape == () and bool(one["verified"])
+
+
+def test_the_fundamental_mode_verifies_on_the_fundamental_fit() -> None:
+    data = {k: v for k, v in _flat_pairs().items() if k not in ("K0", "K1")}
+    with torch.inference_mode():
+        out = FNFilter(pretrained="any")(data)
+    assert out["mode"] == "fundamental" and out["robust"] == "guided" and out["verified"].tolist() == [True, True]
+
+
+def test_without_a_robust_step_there_is_no_verdict_and_fn_filter_carries_it() -> None:
+    data = _flat_pairs()
+    with torch.inference_mode():
+        plain = FNFilter(pretrained="any", robust=None)(data)
+    assert plain["robust"] == "none" and not {"verified", "verification_score"} & set(plain)
+    assert "verified" not in FNFilter(**TINY)(data)  # random weights: no robust step by default
+    out = fn_filter(FNFilter(pretrained="any", robust="guided"), data)
+    assert out["verified"].tolist() == [True, True]
+
+
+def test_the_verification_rule_must_be_a_config() -> None:
+    with pytest.raises(InputTypeError, match="verification must be a kornia_fn.sfm.verification.VerificationConfig"):
+        FNFilter(verification={"min_score": 10})
