@@ -416,7 +416,8 @@ def pose_record(out: Mapping[str, torch.Tensor], kp0: torch.Tensor, kp1: torch.T
     Returns:
         ``intrinsics``, ``K0``, ``K1``, ``num_matches``, ``num_inliers``, ``valid``, ``R``, ``t``, ``E``, ``F``
         (nested lists, ``null`` for NaN), and ``ground_truth``, ``ransac`` as asked; in fundamental mode
-        ``intrinsics`` ("none"), ``num_matches``, ``num_inliers``, ``valid``, ``F``.
+        ``intrinsics`` ("none"), ``num_matches``, ``num_inliers``, ``valid``, ``F``. ``verified`` and
+        ``verification_score`` follow ``valid`` when ``out`` has them (FNFilter's verdict).
 
     Example:
         >>> out = {"valid": torch.tensor(True), "inliers": torch.tensor([True, False]), "E": torch.zeros(3, 3),
@@ -427,6 +428,8 @@ def pose_record(out: Mapping[str, torch.Tensor], kp0: torch.Tensor, kp1: torch.T
     """
     counts = {"num_matches": int(kp0.shape[0]), "num_inliers": int(out["inliers"].sum()),
               "valid": bool(out["valid"])}
+    if "verified" in out:
+        counts.update(verified=bool(out["verified"]), verification_score=round(float(out["verification_score"]), 4))
     if K0 is None or K1 is None:
         return {"intrinsics": "none", **counts, "F": _tolist(out["F"], 10)}
     record: dict[str, Any] = {

@@ -13,7 +13,9 @@ photos' EXIF focal length (:func:`kornia_fn.io.exif_intrinsics`), else a guess
 ``--mode fundamental`` estimates the fundamental matrix only (no intrinsics, no pose); ``--mode auto`` does so
 when no calibration is given and no EXIF focal length is found. When the calibration holds
 both poses (or ``--gt FILE`` gives them), the rotation, translation and pose errors in degrees
-(:mod:`kornia_fn.metrics`) are reported too.
+(:mod:`kornia_fn.metrics`) are reported too. ``verified`` and ``verification_score`` are FNFilter's verification
+decision (:mod:`kornia_fn.sfm.verification`, the rule of collections and ``reconstruct``; ``null`` without a robust
+step); the line after the JSON, on stderr, says it in words: a pair that is NOT VERIFIED has a pose not to trust.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Mapping, Optional
 
 import numpy as np
 import torch
@@ -34,6 +36,7 @@ from kornia_fn.checks import check_intrinsics
 from kornia_fn.errors import InputError
 from kornia_fn.io import scale_intrinsics
 from kornia_fn.matching import matches_from_features
+from kornia_fn.sfm.verification import VerificationConfig, score_thresholds
 from kornia_fn.tools import (
     HelpFormatter,
     Stages,
@@ -67,7 +70,7 @@ from kornia_fn.tools.common import (
 from kornia_fn.tools.features import add_feature_arguments, image_features
 from kornia_fn.viz import draw_comparison, draw_matches, ground_truth_inliers
 
-__all__ = ["COLLECTION_OPTIONS", "MatchError", "main", "read_calibration"]
+__all__ = ["COLLECTION_OPTIONS", "MatchError", "main", "read_calibration", "verdict_line"]
 
 
 def _parse_K(text: str, flag: str) -> torch.Tensor:
@@ -344,7 +347,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 out = fn({**matches, **cameras})
         except InputError as error:
             raise MatchError(str(error)) from None
-        out = {k: v[0] if k in ("E", "F", "R", "t", "valid") else v for k, v in out.items()}  # the one pair
+        out = {k: v[0] if k in _PER_PAIR else v for k, v in out.items()}  # the one pair
         out = {k: v.cpu() if isinstance(v, torch.Tensor) else v for k, v in out.items()}
     inliers = out["inliers"]
     if args.ransac and fundamental:  # --mode auto found no intrinsics
@@ -367,6 +370,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         **pose_record(out, kp0, kp1, None if fundamental else K0, None if fundamental else K1,
                       "none" if fundamental else intrinsics_source, truth, args.ransac and not fundamental),
     }
+    result.setdefault("verified", None)  # no robust step (random weights): no verdict
+    result.setdefault("verification_score", None)
     if args.out is not None or args.compare is not None:
         stages("drawing " + " and ".join(str(p) for p in (args.out, args.compare) if p is not None))
         labels = None if gt["R"] is None else ground_truth_inliers(kp0, kp1, K0, K1, gt["R"], gt["t"])
@@ -384,7 +389,39 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         except InputError as error:
             raise MatchError(str(error)) from None
     print(_format_json(result))
+    print(f"kornia-fn match: {verdict_line(out, fn.verification, fundamental)}", file=sys.stderr)
     return 0
+
+
+#: FNFilter's outputs of one pair that come batched, ``(1, ...)``.
+_PER_PAIR = ("E", "F", "R", "t", "valid", "verified", "verification_score")
+
+
+def verdict_line(out: Mapping[str, Any], config: VerificationConfig, fundamental: bool = False) -> str:
+    """What the verification decision of one pair's FNFilter output says, in words, for a tool's summary.
+
+    Example:
+        >>> out = {"valid": torch.tensor(True), "verified": torch.tensor(False), "inliers": torch.arange(2000) < 36,
+        ...        "verification_score": torch.tensor(28.8)}
+        >>> verdict_line(out, VerificationConfig())
+        'NOT VERIFIED: verification score 28.8 < 40.0 over 2000 matches; the matches do not support one geometry: do not trust this pose (R, t, E, F)'
+    """
+    what = "F" if fundamental else "pose (R, t, E, F)"
+    if "verified" not in out:
+        return f"no verification decision (no robust step: random weights): do not trust this {what}"
+    inliers, num = int(out["inliers"].sum()), int(out["inliers"].numel())
+    score = float(out["verification_score"])
+    threshold = float(score_thresholds(torch.tensor([float(num)]), config)[0])
+    if bool(out["verified"]):
+        return (f"verified: verification score {score:.1f} >= {threshold:.1f} ({config.score}), {inliers} robust "
+                "inliers")
+    if not bool(out["valid"]):
+        reason = "no valid fit"
+    elif inliers < config.min_inliers:
+        reason = f"{inliers} robust inliers < {config.min_inliers}"
+    else:
+        reason = f"verification score {score:.1f} < {threshold:.1f} over {num} matches"
+    return f"NOT VERIFIED: {reason}; the matches do not support one geometry: do not trust this {what}"
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ IMG0, IMG1 = TEMPLE / temple_image(1), TEMPLE / temple_image(2)
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 KEYS = {"image0", "image1", "features", "weights", "mode", "intrinsics", "K0", "K1", "num_matches", "num_inliers",
-        "valid", "R", "t", "E", "F"}
+        "valid", "verified", "verification_score", "R", "t", "E", "F"}
 
 
 
@@ -334,3 +334,24 @@ def test_match_warns_when_both_images_are_one(tmp_path: Path, checkpoint: Path, 
         assert re.search(rf"warning: .*{IMG0.name} and .*{other.name} are {how}: an image matched with itself", err)
     _, err = _run([IMG0, IMG1, *small], capsys)
     assert "matched with itself" not in err
+
+
+@pytest.mark.parametrize("other, verified", [(2, True), (16, False)])  # 23 and 165 degrees apart
+def test_match_json_and_summary_carry_the_verification_decision(other: int, verified: bool, capsys) -> None:
+    """The shipped weights: a neighbour is verified with a good pose; a view from the far side is not, and the
+    summary line says its pose is not to be trusted."""
+    result, err = _run([IMG0, TEMPLE / temple_image(other), "--calib", PAR], capsys)
+    assert result["valid"] is True and result["verified"] is verified
+    last = err.strip().splitlines()[-1]
+    if verified:
+        assert result["verification_score"] >= 40.0 and result["ground_truth"]["pose_error_deg"] < 5.0
+        assert last.startswith("kornia-fn match: verified: verification score")
+    else:
+        assert result["verification_score"] < 40.0
+        assert "NOT VERIFIED" in last and "< 40.0 over" in last and "do not trust this pose" in last
+
+
+def test_match_without_a_robust_step_has_no_verdict(capsys) -> None:
+    result, err = _run([IMG0, IMG1, "--calib", PAR, "--pretrained", "false", "--num-features", "300"], capsys)
+    assert result["verified"] is None and result["verification_score"] is None
+    assert "no verification decision (no robust step: random weights)" in err.strip().splitlines()[-1]

@@ -44,6 +44,9 @@ def test_mode_fundamental(capsys) -> None:
     assert result["mode"] == "fundamental" and result["intrinsics"] == "none" and "warning" not in err
     assert {"F", "num_inliers", "valid"} <= set(result) and not {"E", "R", "t", "K0"} & set(result)
     assert len(result["F"]) == 3 and result["valid"] is True
+    assert isinstance(result["verified"], bool) and result["verification_score"] >= 0  # the rule on F's inliers
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("kornia-fn match: verified") if result["verified"] else "do not trust this F" in last
 
 
 def test_mode_auto_without_calibration_nor_exif_runs_fundamental(tmp_path: Path, capsys) -> None:
