@@ -386,6 +386,8 @@ def test_both_forms_of_match_give_the_same_record_of_a_pair(checkpoint, tmp_path
     assert ("ground_truth" in record) == calibrated and "ransac" in record
     shared = set(record) - {"name0", "name1", "timings", "verified", "verification_score", "inlier_idxs"}
     assert shared <= set(single) and {key: single[key] for key in shared} == {key: record[key] for key in shared}
+    assert single["verified"] == record["verified"]  # one rule for two images and for a collection
+    assert single["verification_score"] == pytest.approx(record["verification_score"], abs=1e-3)
 
 
 @pytest.mark.parametrize("pretrained", ["auto", "sift", "any"])
