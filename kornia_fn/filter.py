@@ -115,6 +115,14 @@ def _robust_step(rule: Optional[str], device: torch.device) -> Optional[str]:
     return rule
 
 
+def _top_ranked(scores: torch.Tensor, mask: torch.Tensor, k: int) -> torch.Tensor:
+    """``mask`` ``(B, N)`` kept only at each row's ``k`` highest ``scores`` among its True entries (ties by index)."""
+    ranked = torch.where(mask, scores, -torch.inf)
+    order = torch.argsort(ranked, dim=1, descending=True, stable=True)
+    rank = torch.empty_like(order).scatter_(1, order, torch.arange(mask.shape[1], device=mask.device).expand_as(order))
+    return mask & (rank < k)
+
+
 class _NetworkResult(NamedTuple):
     """The network on the pairs that have enough matches (``run``): normalized keypoints, last-stage logits and E
     (in the fundamental mode: F of the normalized keypoints)."""
@@ -360,24 +368,31 @@ class FNFilter(nn.Module):
         return {"E": E, "F": fundamental_from_normalized(E, K0, K1), "R": R, "t": t}, support
 
     def _poselib(self, batch: FilterBatch, net: _NetworkResult, offered: torch.Tensor) -> RobustPose:
-        """PoseLib's LO-RANSAC on the ``offered`` matches, then its refinement on every match near that model (within
-        the guided step's noise-scaled radius, :func:`~kornia_fn.ransac.near_model_support`): on keypoints noisier
-        than the threshold, the 1 px inliers alone leave the pose short of what the matches support. The inliers
-        are then the offered matches within the threshold of the refined model."""
+        """PoseLib's LO-RANSAC on the ``offered`` matches (on the ``poselib_top_matches`` of them the network weighs
+        highest, where set), then ``poselib_refinement_rounds`` of its refinement on every match near the model
+        (within the guided step's noise-scaled radius, :func:`~kornia_fn.ransac.near_model_support`): on keypoints
+        noisier than the threshold, the 1 px inliers alone leave the pose short of what the matches support. The
+        inliers are then the offered matches within the threshold of the final model."""
         kp0, kp1 = batch.keypoints0[net.run], batch.keypoints1[net.run]
         mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
         config = self.robust
-        fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", offered, threshold=config.threshold_px,
+        searched = offered if config.poselib_top_matches is None \
+            else _top_ranked(net.logits, offered, config.poselib_top_matches)
+        fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched, threshold=config.threshold_px,
                                         max_iters=config.poselib_max_iterations, workers=config.poselib_workers)
-        if config.inlier_refinement_iterations <= 0 or not bool(fit.valid.any()):
+        refine = config.inlier_refinement_iterations > 0
+        if not bool(fit.valid.any()) or (not refine and searched is offered):
             return fit
         x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
         thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
+        R, t = fit.R, fit.t
         E = torch.where(fit.valid[:, None, None], fit.E.to(torch.float64), torch.nan)
-        near = near_model_support(x0, x1, E, offered, mask, thr, config.noise_scales, config.inlier_refinement_factor)
-        R, t = refine_pose_from_pixels(kp0, kp1, K0, K1, fit.R, fit.t, near & fit.valid[:, None],
-                                       loss_scale_px=config.threshold_px)
-        E = essential_from_pose(R, t)
+        for _ in range(config.poselib_refinement_rounds if refine else 0):
+            near = near_model_support(x0, x1, E, offered, mask, thr, config.noise_scales,
+                                      config.inlier_refinement_factor)
+            R, t = refine_pose_from_pixels(kp0, kp1, K0, K1, R, t, near & fit.valid[:, None],
+                                           loss_scale_px=config.threshold_px)
+            E = torch.where(fit.valid[:, None, None], essential_from_pose(R, t), torch.nan)
         inliers = offered & fit.valid[:, None] & (sampson_epipolar_distance(x0, x1, E) <= (thr**2)[:, None])
         dtype = fit.E.dtype
         return fit._replace(E=torch.where(fit.valid[:, None, None], E, torch.nan).to(dtype), R=R.to(dtype),

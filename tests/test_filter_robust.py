@@ -3,6 +3,7 @@ weights, and the plain eight-point beside them."""
 
 import sys
 
+import numpy as np
 import pytest
 import torch
 from kornia.geometry.epipolar import sampson_epipolar_distance
@@ -11,7 +12,7 @@ from kornia_fn import FNFilter, InputError
 from kornia_fn.data.synthetic import make_two_view
 from kornia_fn.filter import _robust_step
 from kornia_fn.metrics import pose_error
-from kornia_fn.geometry import normalize_keypoints
+from kornia_fn.geometry import essential_from_pose, normalize_keypoints
 from kornia_fn.ransac import (
     GuidedRansacConfig,
     near_model_support,
@@ -54,16 +55,30 @@ def test_auto_is_poselib_on_cpu_and_guided_on_cuda() -> None:
     assert _robust_step(None, torch.device("cpu")) is None
 
 
-def _poselib_then_refined(g: dict, offered: torch.Tensor, config: GuidedRansacConfig):
-    """The default CPU step written out: PoseLib on the offered matches, then PoseLib's refinement on every match
-    within the noise-scaled radius of that model."""
+def _top(logits: torch.Tensor, offered: torch.Tensor, k) -> torch.Tensor:
+    """The offered matches of the ``k`` highest logits per pair (all for ``k`` None)."""
+    if k is None:
+        return offered
+    best = torch.where(offered, logits, -torch.inf).topk(min(k, offered.shape[1]), dim=1).indices
+    return offered & torch.zeros_like(offered).scatter(1, best, True)
+
+
+def _poselib_then_refined(g: dict, offered: torch.Tensor, config: GuidedRansacConfig, logits=None):
+    """The default CPU step written out: PoseLib (at the config's cap) on the offered matches (those of the
+    ``poselib_top_matches`` highest ``logits``), then the config's rounds of PoseLib's refinement on every match
+    within the noise-scaled radius of the previous model."""
     K = g["K"].expand(offered.shape[0], 3, 3)
-    lib = relative_pose_from_pixels(g["kp0"], g["kp1"], K, K, "poselib", offered)
+    searched = offered if logits is None else _top(logits, offered, config.poselib_top_matches)
+    lib = relative_pose_from_pixels(g["kp0"], g["kp1"], K, K, "poselib", searched,
+                                    max_iters=config.poselib_max_iterations)
     x0, x1 = (normalize_keypoints(k.double(), K.double()) for k in (g["kp0"], g["kp1"]))
     thr = torch.full((offered.shape[0],), config.threshold_px / 600, dtype=torch.float64)
-    near = near_model_support(x0, x1, lib.E.double(), offered, torch.ones_like(offered), thr, config.noise_scales,
-                              config.inlier_refinement_factor)
-    R, t = refine_pose_from_pixels(g["kp0"], g["kp1"], K, K, lib.R, lib.t, near)
+    R, t, E = lib.R, lib.t, lib.E.double()
+    for _ in range(config.poselib_refinement_rounds):
+        near = near_model_support(x0, x1, E, offered, torch.ones_like(offered), thr, config.noise_scales,
+                                  config.inlier_refinement_factor)
+        R, t = refine_pose_from_pixels(g["kp0"], g["kp1"], K, K, R, t, near)
+        E = essential_from_pose(R.double(), t.double())
     return lib, R, t, near
 
 
@@ -74,7 +89,7 @@ def test_default_pose_on_cpu_is_poselib_on_the_network_inliers_then_refined_near
         out = fn(_data(g))
     assert out["robust"] == fn.last_robust == "poselib"
     assert out["valid"].all()
-    lib, R, t, near = _poselib_then_refined(g, out["network_inliers"], fn.robust)
+    lib, R, t, near = _poselib_then_refined(g, out["network_inliers"], fn.robust, out["logits"])
     assert torch.allclose(out["R"], R.float(), atol=1e-6) and torch.allclose(out["t"], t.float(), atol=1e-6)
     assert not torch.allclose(out["R"], lib.R, atol=1e-6)  # the refinement moved PoseLib's model
     assert (near.sum(1) >= (near & out["network_inliers"]).sum(1)).all() and near.sum() > 300
@@ -92,7 +107,7 @@ def test_default_pose_on_cpu_is_poselib_on_the_network_inliers_then_refined_near
 def test_without_the_final_refinement_the_default_is_poselib_alone() -> None:
     g = _noisy_pairs(batch=2, n=600, outliers=0.6)
     fn = FNFilter(pretrained="any")
-    fn.robust = GuidedRansacConfig(inlier_refinement_iterations=0)
+    fn.robust = GuidedRansacConfig(inlier_refinement_iterations=0, poselib_top_matches=None, poselib_max_iterations=None)
     with torch.inference_mode():
         out = fn(_data(g))
     K = g["K"].expand(2, 3, 3)
@@ -113,15 +128,15 @@ def test_the_refinement_near_the_model_fits_noisy_keypoints_better_than_the_1px_
     assert after.median() < before.median(), (before, after)
 
 
-def _spy_on_poselib(monkeypatch) -> list[tuple[dict, dict]]:
-    """Every ``poselib.estimate_relative_pose`` call's options and returned info, in order."""
+def _spy_on_poselib(monkeypatch) -> list[tuple[dict, dict, np.ndarray]]:
+    """Every ``poselib.estimate_relative_pose`` call's options, returned info and first keypoints, in order."""
     import poselib
 
     calls, original = [], poselib.estimate_relative_pose
 
     def estimate(kp0, kp1, camera0, camera1, options, *rest):
         pose, info = original(kp0, kp1, camera0, camera1, options, *rest)
-        calls.append((dict(options), dict(info)))
+        calls.append((dict(options), dict(info), np.array(kp0)))
         return pose, info
 
     monkeypatch.setattr(poselib, "estimate_relative_pose", estimate)
@@ -138,15 +153,21 @@ def test_the_poselib_step_stops_at_its_iteration_cap(monkeypatch) -> None:
     calls = _spy_on_poselib(monkeypatch)
     with torch.inference_mode():
         fn(data)
-    assert len(calls) == 2 and all("max_iterations" not in options for options, _ in calls)
-    uncapped = [info["iterations"] for _, info in calls]
-    assert min(uncapped) > 5000, uncapped  # PoseLib's own cap is 100,000
+    assert [options["max_iterations"] for options, *_ in calls] == [10_000, 10_000]  # the default cap
+    assert all(5000 < info["iterations"] <= 10_000 for _, info, _ in calls)
+    calls.clear()
+    fn.robust = GuidedRansacConfig(poselib_max_iterations=None, poselib_top_matches=None)
+    with torch.inference_mode():
+        fn(data)
+    assert len(calls) == 2 and all("max_iterations" not in options for options, *_ in calls)
+    uncapped = [info["iterations"] for _, info, _ in calls]
+    assert min(uncapped) > 10_000, uncapped  # PoseLib's own cap is 100,000
     calls.clear()
     fn.robust = GuidedRansacConfig(poselib_max_iterations=300)
     with torch.inference_mode():
         fn(data)
-    assert [options["max_iterations"] for options, _ in calls] == [300, 300]
-    assert all(info["iterations"] <= 300 for _, info in calls)
+    assert [options["max_iterations"] for options, *_ in calls] == [300, 300]
+    assert all(info["iterations"] <= 300 for _, info, _ in calls)
 
 
 def test_a_capped_poselib_step_still_finds_a_clear_geometry() -> None:
@@ -159,6 +180,37 @@ def test_a_capped_poselib_step_still_finds_a_clear_geometry() -> None:
     assert pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double()).max() < 1.0
 
 
+def test_the_search_gets_the_top_weighted_inliers_and_the_inliers_come_from_all_offered(monkeypatch) -> None:
+    g = _noisy_pairs(batch=2, n=600, outliers=0.6)
+    fn = FNFilter(pretrained="any")
+    fn.robust = GuidedRansacConfig(poselib_top_matches=60)
+    calls = _spy_on_poselib(monkeypatch)
+    with torch.inference_mode():
+        out = fn(_data(g))
+    offered = out["network_inliers"]
+    assert (offered.sum(1) > 200).all() and len(calls) == 2
+    for i, (_, _, kp0) in enumerate(calls):  # PoseLib saw the 60 of the highest logits, in the matches' order
+        assert np.array_equal(kp0, g["kp0"][i][_top(out["logits"], offered, 60)[i]].double().numpy())
+    lib, R, t, near = _poselib_then_refined(g, offered, fn.robust, out["logits"])
+    assert torch.allclose(out["R"], R.float(), atol=1e-6) and torch.allclose(out["t"], t.float(), atol=1e-6)
+    assert (lib.inliers.sum(1) <= 60).all() and (out["inliers"].sum(1) > 200).all()
+    assert bool((out["inliers"] <= offered).all())
+    assert pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double()).max() < 1.0
+    fn.robust = GuidedRansacConfig(poselib_top_matches=60, inlier_refinement_iterations=0)
+    with torch.inference_mode():
+        unrefined = fn(_data(g))  # no refinement: PoseLib's model, its inliers among all offered matches
+    assert torch.allclose(unrefined["R"], lib.R, atol=1e-6) and (unrefined["inliers"].sum(1) > 200).all()
+
+
+def test_the_top_matches_of_the_search_must_be_a_count_of_at_least_eight() -> None:
+    with pytest.raises(InputError, match="poselib_top_matches must be >= 8, got 7"):
+        GuidedRansacConfig(poselib_top_matches=7)
+    with pytest.raises(InputError, match="poselib_top_matches must be an integer or None, got 100.0"):
+        GuidedRansacConfig(poselib_top_matches=100.0)
+    with pytest.raises(InputError, match="poselib_refinement_rounds must be >= 1, got 0"):
+        GuidedRansacConfig(poselib_refinement_rounds=0)
+
+
 def test_the_iteration_cap_and_the_workers_must_be_positive() -> None:
     with pytest.raises(InputError, match="poselib_max_iterations must be >= 1, got 0"):
         GuidedRansacConfig(poselib_max_iterations=0)
@@ -168,12 +220,14 @@ def test_the_iteration_cap_and_the_workers_must_be_positive() -> None:
         GuidedRansacConfig(poselib_workers=2.0)
 
 
-def test_poselib_in_two_processes_gives_the_same_output() -> None:
+@pytest.mark.parametrize("top", [None, 60])
+def test_poselib_in_two_processes_gives_the_same_output(top) -> None:
     g = _noisy_pairs(batch=4, n=400, outliers=0.7)
     fn = FNFilter(pretrained="any")
+    fn.robust = GuidedRansacConfig(poselib_top_matches=top)
     with torch.inference_mode():
         in_one = fn(_data(g))
-        fn.robust = GuidedRansacConfig(poselib_workers=2)
+        fn.robust = GuidedRansacConfig(poselib_top_matches=top, poselib_workers=2)
         in_two = fn(_data(g))
     for key in ("R", "t", "E", "inliers", "valid"):
         assert torch.equal(in_two[key], in_one[key]), key

@@ -1,6 +1,6 @@
 """PoseLib variants on the network inliers of FNFilter(pretrained=True), per OANet file (issue #22, 2026-12-17).
 
-    OMP_NUM_THREADS=1 python benchmarks/experiments/poselib_variants.py fountain.hdf5
+    OMP_NUM_THREADS=1 python benchmarks/experiments/poselib_variants.py fountain.hdf5 [--pairs P] [--ranked]
 
 Per pair, the same forward's network inliers (every match where there are fewer than 8) go to PoseLib's LO-RANSAC
 (1 px) as FNFilter calls it, and to variants: PROSAC (``progressive_sampling``) on the inliers or on all matches
@@ -12,6 +12,7 @@ AUC@5, AUC@10 and the median / mean ms of each. Pairs from ``benchmarks/real_pos
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from pathlib import Path
@@ -44,7 +45,32 @@ def sampson_px(x: np.ndarray, R: np.ndarray, t: np.ndarray, focal: float) -> np.
     return np.abs((h1 * Ex0).sum(1)) / np.sqrt(np.maximum(g, 1e-300)) * focal
 
 
-def variants(pair: dict, out: dict) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+#: Issue #33's ranked searches: the network's order in the search, each followed by the default's refinement on
+#: every match near its model. ``top K``: LO-RANSAC on the K highest-weighted inliers; ``PROSAC cap C``: the inliers
+#: best first, progressive sampling, at most C iterations.
+RANKED = {**{f"top {k}": (k, {}) for k in (50, 100, 200, 400)},
+          **{f"PROSAC cap {c}": (None, {"progressive_sampling": True, "max_iterations": c}) for c in (2000, 5000)},
+          "top 200 PROSAC": (200, {"progressive_sampling": True})}
+#: The second round (``--ranked 2``): caps on the top-K search, and a second refinement from the refined model.
+RANKED_2 = {**{f"top {k} cap {c}": (k, {"max_iterations": c}) for k in (100, 150) for c in (10_000,)},
+            "top 150": (150, {})}
+
+
+def refine_near(kp0, kp1, x, inl, R, t, c0, c1, focal):
+    """The default's refinement of ``(R, t)``: every match within 3 robust noise scales of the inliers' Sampson
+    distances (between 1 and 3 px), PoseLib's ``refine_relative_pose`` at a 1 px Cauchy scale; ``(R, t, seconds)``."""
+    begin = time.perf_counter()
+    d = sampson_px(x, np.asarray(R), np.asarray(t), focal)
+    near = inl & (d <= 3.0)
+    radius = float(np.clip(3.0 * 1.4826 * np.median(d[near]), 1.0, 3.0)) if near.any() else 3.0
+    pose = poselib.CameraPose()
+    pose.R, pose.t = np.asarray(R), np.asarray(t)
+    support = d <= radius
+    refined, _ = poselib.refine_relative_pose(kp0[support], kp1[support], pose, c0, c1, {"loss_scale": 1.0})
+    return refined.R, refined.t, time.perf_counter() - begin
+
+
+def variants(pair: dict, out: dict, ranked_only: int = 0) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
     """``{name: (R, t, seconds)}`` of one pair."""
     w = out["weights"][0].double().numpy()
     inl = out["network_inliers"][0].numpy().copy()
@@ -54,14 +80,20 @@ def variants(pair: dict, out: dict) -> dict[str, tuple[np.ndarray, np.ndarray, f
     c0, c1 = camera(pair["K0"]), camera(pair["K1"])
     focal = 0.5 * (c0["params"][0] + c1["params"][0])
     order = np.argsort(-w, kind="stable")
-    runs = {name: (kp0[inl], kp1[inl], options) for name, options in SEARCH.items()}
-    runs["PROSAC on the inliers"] = (kp0[order][inl[order]], kp1[order][inl[order]], {"progressive_sampling": True})
-    runs["PROSAC on all"] = (kp0[order], kp1[order], {"progressive_sampling": True})
+    runs = {name: (kp0[inl], kp1[inl], options) for name, options in SEARCH.items() if not ranked_only or not options}
+    if ranked_only == 2:
+        runs = {}
+    if not ranked_only:
+        runs["PROSAC on the inliers"] = (kp0[order][inl[order]], kp1[order][inl[order]], {"progressive_sampling": True})
+        runs["PROSAC on all"] = (kp0[order], kp1[order], {"progressive_sampling": True})
     results = {}
     for name, (a, b, options) in runs.items():
         begin = time.perf_counter()
         pose, _ = poselib.estimate_relative_pose(a, b, c0, c1, {"max_epipolar_error": 1.0, **options}, {})
         results[name] = (pose.R, pose.t, time.perf_counter() - begin)
+    x_all = pair["xs"][0].numpy()
+    if ranked_only == 2:
+        return ranked(kp0, kp1, x_all, inl, order, c0, c1, focal, RANKED_2, rounds=(1, 2))
     base_R, base_t, base_s = results["poselib"]
     x = pair["xs"][0].numpy()
     d = sampson_px(x, np.asarray(base_R), np.asarray(base_t), focal)
@@ -69,24 +101,48 @@ def variants(pair: dict, out: dict) -> dict[str, tuple[np.ndarray, np.ndarray, f
     radius = float(np.clip(3.0 * 1.4826 * np.median(d[near]), 1.0, 3.0)) if near.any() else 3.0
     pose = poselib.CameraPose()
     pose.R, pose.t = np.asarray(base_R), np.asarray(base_t)
-    for name, support in (("+ refine, inliers near", inl & (d <= radius)), ("+ refine, all near", d <= radius),
-                          ("+ refine, inliers 3 px", inl & (d <= 3.0)), ("+ refine, inliers 2 px", inl & (d <= 2.0))):
+    supports = (("+ refine, inliers near", inl & (d <= radius)), ("+ refine, all near", d <= radius),
+                ("+ refine, inliers 3 px", inl & (d <= 3.0)), ("+ refine, inliers 2 px", inl & (d <= 2.0)))
+    for name, support in supports[1:2] if ranked_only else supports:
         begin = time.perf_counter()
         refined, _ = poselib.refine_relative_pose(kp0[support], kp1[support], pose, c0, c1, {"loss_scale": 1.0})
         results[name] = (refined.R, refined.t, base_s + time.perf_counter() - begin)
+    return {**results, **ranked(kp0, kp1, x_all, inl, order, c0, c1, focal, RANKED)}
+
+
+def ranked(kp0, kp1, x, inl, order, c0, c1, focal, searches: dict, rounds=(1,)) -> dict:
+    """The ``searches`` on the top-weighted inliers, each followed by ``rounds`` of :func:`refine_near`."""
+    results = {}
+    for name, (k, options) in searches.items():
+        top = order[inl[order]][:k]
+        begin = time.perf_counter()
+        pose, _ = poselib.estimate_relative_pose(kp0[top], kp1[top], c0, c1, {"max_epipolar_error": 1.0, **options},
+                                                 {})
+        R, t, spent = pose.R, pose.t, time.perf_counter() - begin
+        for round_ in range(1, max(rounds) + 1):
+            R, t, s = refine_near(kp0, kp1, x, inl, R, t, c0, c1, focal)
+            spent += s
+            if round_ in rounds:
+                results[f"{name} + refine x{round_}, all near"] = (R, t, spent)
     return results
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("path", type=Path, help="an OANet file")
+    parser.add_argument("--pairs", type=int, default=None, help="only the first pairs")
+    parser.add_argument("--ranked", type=int, default=0, choices=(0, 1, 2),
+                        help="1: only PoseLib, the default and issue #33's ranked rows; 2: only its second round")
+    args = parser.parse_args()
     torch.set_num_threads(1)
-    pairs = load_pairs(Path(sys.argv[1]))
+    pairs = load_pairs(args.path, args.pairs)
     fn = FNFilter(pretrained=True, robust=None)
     errors: dict[str, list] = {}
     seconds: dict[str, list] = {}
     for pair in pairs:
         with torch.inference_mode():
             out = fn(pair)
-        for name, (R, t, s) in variants(pair, out).items():
+        for name, (R, t, s) in variants(pair, out, args.ranked).items():
             R = torch.tensor(np.asarray(R))[None]
             t = torch.tensor(np.asarray(t)).reshape(1, 3, 1)
             errors.setdefault(name, []).append(pose_error(R, t, pair["R"], pair["t"]))
