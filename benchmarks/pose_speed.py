@@ -9,9 +9,9 @@
 Per pair (benchmarks/real_pose.py's inputs: pixel keypoints, K0, K1, ratio, mutual) the methods run one after
 the other, in alternating order, so that a change of the machine's load affects all alike (torch and OpenCV at one
 thread): the default ``FNFilter`` (forward + its default robust step, on CPU PoseLib's LO-RANSAC on the network's
-inliers of the highest weights, ``GuidedRansacConfig.poselib_top_matches``, then the refinement on every inlier near
-its model), the same with the search on every network inlier (``poselib_top_matches=None``, the default before issue
-#33), with ``--guided`` the same weights with ``robust="guided"``, the network alone (``FNFilter(robust=None)``: forward and
+inliers, with the ``sift`` weights on their 100 of the highest weights at most 10,000 iterations,
+``kornia_fn.filter.RANKED_SEARCH``, then two rounds of the refinement on every match near its model), the default before issue #33 (the search on every network
+inlier at PoseLib's own cap, one round of the refinement), with ``--guided`` the same weights with ``robust="guided"``, the network alone (``FNFilter(robust=None)``: forward and
 its weighted eight-point), the network + PoseLib (1 px) on its inliers, PoseLib on all matches, MAGSAC++ at OpenCV's
 defaults and at the strong setting. Prints medians and their ratio to the default FNFilter's, and where each
 FNFilter row's time goes: the search (``relative_pose_from_pixels``: PoseLib's sampling, scoring and local
@@ -92,16 +92,18 @@ def _pretrained(weights: str):
 def timed_methods(weights: str, guided: bool = False) -> dict:
     pretrained = _pretrained(weights)
     fn, net_only = FNFilter(pretrained=pretrained), FNFilter(pretrained=pretrained, robust=None)
-    every = FNFilter(pretrained=pretrained)
-    every.robust = dataclasses.replace(every.robust, poselib_top_matches=None)
+    before = FNFilter(pretrained=pretrained)
+    before.robust = dataclasses.replace(before.robust, poselib_top_matches=None, poselib_max_iterations=None,
+                                        poselib_refinement_rounds=1)
     extra = {}
     if guided:
         guided_fn = FNFilter(pretrained=pretrained, robust="guided")
         extra[f"FNFilter {weights}, robust='guided'"] = lambda pair: guided_fn(pair)
     return {
-        f"FNFilter {weights} (default: forward + robust='{fn.robust_rule}', search on the top "
-        f"{fn.robust.poselib_top_matches})": lambda pair: fn(pair),
-        f"FNFilter {weights}, search on every network inlier (poselib_top_matches=None)": lambda pair: every(pair),
+        f"FNFilter {weights} (default: forward + robust='{fn.robust_rule}', "
+        f"poselib_top_matches={fn.robust.poselib_top_matches!r})": lambda pair: fn(pair),
+        f"FNFilter {weights}, before issue #33 (search on every network inlier, PoseLib's own cap, one refinement)":
+            lambda pair: before(pair),
         **extra,
         f"network alone ({weights}, forward + eight-point)": lambda pair: net_only(pair),
         f"network ({weights}) + PoseLib on its inliers": lambda pair: baseline(

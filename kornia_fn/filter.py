@@ -61,7 +61,7 @@ from .ransac import (
     relative_pose_from_pixels,
 )
 
-__all__ = ["FNFilter", "ROBUST_STEPS", "SIDE_INPUT_WEIGHTS", "fn_filter"]
+__all__ = ["FNFilter", "RANKED_SEARCH", "ROBUST_STEPS", "SIDE_INPUT_WEIGHTS", "fn_filter"]
 
 Pretrained = Union[bool, str, Path]
 Robust = Union[str, None, GuidedRansacConfig]
@@ -72,6 +72,11 @@ ROBUST_STEPS = ("auto", "guided", "poselib", None)
 #: ``FNFilter(pretrained=True)`` holds both shipped networks: these weights for an input dict that carries all of
 #: their side inputs (SIFT's ``ratio`` and ``mutual``), :data:`~kornia_fn.pretrained.DEFAULT_WEIGHTS` otherwise.
 SIDE_INPUT_WEIGHTS = "sift"
+
+#: ``GuidedRansacConfig.poselib_top_matches="auto"``: how many of the network's top-weighted inliers the PoseLib step
+#: searches, by shipped weights (chosen on the validation sets, docs/results.md; ``any``'s ranking lost mAP@5 on the
+#: synthetic split at 100 to 300, so it searches every inlier).
+RANKED_SEARCH = {"sift": 100}
 
 
 #: The matrices each mode estimates: F alone without intrinsics, else E, F, R, t.
@@ -132,6 +137,7 @@ class _NetworkResult(NamedTuple):
     x1: torch.Tensor
     logits: torch.Tensor
     E: torch.Tensor
+    weights: Optional[str] = None
 
 
 
@@ -153,11 +159,13 @@ class FNFilter(nn.Module):
             rule, i.e. weight > 0).
         model: an :class:`~kornia_fn.model.FNNet` to wrap instead of building one.
         robust: the step that turns the network's weights into the pose. ``"poselib"``: PoseLib's LO-RANSAC
-            (:func:`~kornia_fn.ransac.relative_pose_from_pixels`, 1 px, the ``"strong"`` protocol's settings) on the
-            network's inliers (on every match of a pair where the network keeps fewer than eight), then PoseLib's
-            refinement (:func:`~kornia_fn.ransac.refine_pose_from_pixels`) on every match within the guided step's
-            noise-scaled radius of that model (:func:`~kornia_fn.ransac.near_model_support`; ``noise_scales`` and
-            ``inlier_refinement_factor`` of :class:`~kornia_fn.ransac.GuidedRansacConfig`), pair by pair on the CPU.
+            (:func:`~kornia_fn.ransac.relative_pose_from_pixels`, 1 px) on the network's inliers (on every match of
+            a pair where the network keeps fewer than eight); with the ``sift`` weights on their 100 inliers of the
+            highest weights, at most 10,000 iterations (:data:`RANKED_SEARCH`; ``poselib_top_matches``,
+            ``poselib_top_max_iterations`` of :class:`~kornia_fn.ransac.GuidedRansacConfig`), then two rounds of PoseLib's refinement (:func:`~kornia_fn.ransac.refine_pose_from_pixels`) on every
+            match within the guided step's noise-scaled radius of the model
+            (:func:`~kornia_fn.ransac.near_model_support`; ``noise_scales``, ``inlier_refinement_factor``,
+            ``poselib_refinement_rounds``), pair by pair on the CPU.
             ``"guided"`` (or a :class:`~kornia_fn.ransac.GuidedRansacConfig`): :func:`~kornia_fn.ransac.guided_ransac`,
             minimal samples drawn in proportion to the weights, five-point, MSAC with a threshold of 1 px over the
             mean focal length, local optimization, a final Levenberg-Marquardt refinement of the pose; batched in
@@ -272,7 +280,7 @@ class FNFilter(nn.Module):
         batch = prepare_batch(data, side_info, self.mode)
         step = self.robust_rule and ("guided" if batch.mode == "fundamental"
                                      else _robust_step(self.robust_rule, batch.keypoints0.device))
-        out = self._filter(batch, model, step)
+        out = self._filter(batch, model, step, name)
         self.last_weights, self.last_robust = name, step
         return {**to_caller_layout(out, batch.layout), "mode": batch.mode, "robust": step or "none"}
 
@@ -284,7 +292,8 @@ class FNFilter(nn.Module):
             return SIDE_INPUT_WEIGHTS, self.side_model, self.side_model_info
         return self.weights_name, self.model, self.side_info
 
-    def _filter(self, batch: FilterBatch, model: FNNet, step: Optional[str]) -> dict[str, torch.Tensor]:
+    def _filter(self, batch: FilterBatch, model: FNNet, step: Optional[str],
+                name: Optional[str] = None) -> dict[str, torch.Tensor]:
         """Network and robust step on a padded batch; pairs with too few matches are left out and marked invalid."""
         num_pairs, n = batch.mask.shape
         dtype, device = batch.keypoints0.dtype, batch.keypoints0.device
@@ -293,7 +302,7 @@ class FNFilter(nn.Module):
         matrices = {key: torch.full((num_pairs,) + shape, float("nan"), dtype=dtype, device=device)
                     for key, shape in _MODE_MATRICES[batch.mode].items()}
         robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
-        net = self._network(batch, (batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES).nonzero()[:, 0], model)
+        net = self._network(batch, (batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES).nonzero()[:, 0], model, name)
         if net is not None:
             run, sub_mask = net.run, batch.mask[net.run]
             with torch.autocast(device.type, enabled=False):  # only the network runs under a caller's autocast
@@ -317,8 +326,10 @@ class FNFilter(nn.Module):
         out = {key: value.to(batch.out_dtype) for key, value in {"logits": logits, "weights": weights, **matrices}.items()}
         return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
 
-    def _network(self, batch: FilterBatch, run: torch.Tensor, model: FNNet) -> Optional[_NetworkResult]:
-        """FN-Net on the pairs ``run`` of the batch that the eight-point can solve, or None when there is none.
+    def _network(self, batch: FilterBatch, run: torch.Tensor, model: FNNet,
+                 name: Optional[str] = None) -> Optional[_NetworkResult]:
+        """FN-Net (the weights ``name``) on the pairs ``run`` of the batch that the eight-point can solve, or None when
+        there is none.
 
         A pair whose matches are degenerate (identical or collinear points) cannot give a valid fit from any subset
         of them, and is left out: its first stage's E would give infinite epipolar residuals to the next stage,
@@ -339,7 +350,7 @@ class FNFilter(nn.Module):
         xs = torch.cat([x0, x1], dim=-1).to(net_dtype)
         side = None if batch.side is None else batch.side[run].to(net_dtype)
         net = model(xs, side, None if bool(sub_mask.all()) else sub_mask)
-        return _NetworkResult(run, x0, x1, net["logits"][-1].to(dtype), net["E"][-1].to(dtype))
+        return _NetworkResult(run, x0, x1, net["logits"][-1].to(dtype), net["E"][-1].to(dtype), name)
 
     def _fit_essential(self, batch: FilterBatch, net: _NetworkResult,
                        step: Optional[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
@@ -369,17 +380,20 @@ class FNFilter(nn.Module):
 
     def _poselib(self, batch: FilterBatch, net: _NetworkResult, offered: torch.Tensor) -> RobustPose:
         """PoseLib's LO-RANSAC on the ``offered`` matches (on the ``poselib_top_matches`` of them the network weighs
-        highest, where set), then ``poselib_refinement_rounds`` of its refinement on every match near the model
+        highest, where set or, for ``"auto"``, where :data:`RANKED_SEARCH` names the weights), then ``poselib_refinement_rounds`` of its refinement on every match near the model
         (within the guided step's noise-scaled radius, :func:`~kornia_fn.ransac.near_model_support`): on keypoints
         noisier than the threshold, the 1 px inliers alone leave the pose short of what the matches support. The
         inliers are then the offered matches within the threshold of the final model."""
         kp0, kp1 = batch.keypoints0[net.run], batch.keypoints1[net.run]
         mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
         config = self.robust
-        searched = offered if config.poselib_top_matches is None \
-            else _top_ranked(net.logits, offered, config.poselib_top_matches)
+        top = RANKED_SEARCH.get(net.weights) if config.poselib_top_matches == "auto" else config.poselib_top_matches
+        searched, cap = offered, config.poselib_max_iterations
+        if top is not None:
+            searched = _top_ranked(net.logits, offered, top)
+            cap = min(cap or config.poselib_top_max_iterations, config.poselib_top_max_iterations)
         fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched, threshold=config.threshold_px,
-                                        max_iters=config.poselib_max_iterations, workers=config.poselib_workers)
+                                        max_iters=cap, workers=config.poselib_workers)
         refine = config.inlier_refinement_iterations > 0
         if not bool(fit.valid.any()) or (not refine and searched is offered):
             return fit

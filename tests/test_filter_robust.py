@@ -10,7 +10,7 @@ from kornia.geometry.epipolar import sampson_epipolar_distance
 
 from kornia_fn import FNFilter, InputError
 from kornia_fn.data.synthetic import make_two_view
-from kornia_fn.filter import _robust_step
+from kornia_fn.filter import RANKED_SEARCH, _robust_step
 from kornia_fn.metrics import pose_error
 from kornia_fn.geometry import essential_from_pose, normalize_keypoints
 from kornia_fn.ransac import (
@@ -63,14 +63,13 @@ def _top(logits: torch.Tensor, offered: torch.Tensor, k) -> torch.Tensor:
     return offered & torch.zeros_like(offered).scatter(1, best, True)
 
 
-def _poselib_then_refined(g: dict, offered: torch.Tensor, config: GuidedRansacConfig, logits=None):
-    """The default CPU step written out: PoseLib (at the config's cap) on the offered matches (those of the
-    ``poselib_top_matches`` highest ``logits``), then the config's rounds of PoseLib's refinement on every match
-    within the noise-scaled radius of the previous model."""
+def _poselib_then_refined(g: dict, offered: torch.Tensor, config: GuidedRansacConfig, searched=None, max_iters=None):
+    """The default CPU step written out: PoseLib (at ``max_iters``) on the ``searched`` matches (the offered ones),
+    then the config's rounds of PoseLib's refinement on every match within the noise-scaled radius of the previous
+    model."""
     K = g["K"].expand(offered.shape[0], 3, 3)
-    searched = offered if logits is None else _top(logits, offered, config.poselib_top_matches)
-    lib = relative_pose_from_pixels(g["kp0"], g["kp1"], K, K, "poselib", searched,
-                                    max_iters=config.poselib_max_iterations)
+    lib = relative_pose_from_pixels(g["kp0"], g["kp1"], K, K, "poselib", offered if searched is None else searched,
+                                    max_iters=max_iters)
     x0, x1 = (normalize_keypoints(k.double(), K.double()) for k in (g["kp0"], g["kp1"]))
     thr = torch.full((offered.shape[0],), config.threshold_px / 600, dtype=torch.float64)
     R, t, E = lib.R, lib.t, lib.E.double()
@@ -89,7 +88,7 @@ def test_default_pose_on_cpu_is_poselib_on_the_network_inliers_then_refined_near
         out = fn(_data(g))
     assert out["robust"] == fn.last_robust == "poselib"
     assert out["valid"].all()
-    lib, R, t, near = _poselib_then_refined(g, out["network_inliers"], fn.robust, out["logits"])
+    lib, R, t, near = _poselib_then_refined(g, out["network_inliers"], fn.robust)  # any: every inlier searched
     assert torch.allclose(out["R"], R.float(), atol=1e-6) and torch.allclose(out["t"], t.float(), atol=1e-6)
     assert not torch.allclose(out["R"], lib.R, atol=1e-6)  # the refinement moved PoseLib's model
     assert (near.sum(1) >= (near & out["network_inliers"]).sum(1)).all() and near.sum() > 300
@@ -107,7 +106,7 @@ def test_default_pose_on_cpu_is_poselib_on_the_network_inliers_then_refined_near
 def test_without_the_final_refinement_the_default_is_poselib_alone() -> None:
     g = _noisy_pairs(batch=2, n=600, outliers=0.6)
     fn = FNFilter(pretrained="any")
-    fn.robust = GuidedRansacConfig(inlier_refinement_iterations=0, poselib_top_matches=None, poselib_max_iterations=None)
+    fn.robust = GuidedRansacConfig(inlier_refinement_iterations=0)
     with torch.inference_mode():
         out = fn(_data(g))
     K = g["K"].expand(2, 3, 3)
@@ -153,15 +152,15 @@ def test_the_poselib_step_stops_at_its_iteration_cap(monkeypatch) -> None:
     calls = _spy_on_poselib(monkeypatch)
     with torch.inference_mode():
         fn(data)
-    assert [options["max_iterations"] for options, *_ in calls] == [10_000, 10_000]  # the default cap
-    assert all(5000 < info["iterations"] <= 10_000 for _, info, _ in calls)
-    calls.clear()
-    fn.robust = GuidedRansacConfig(poselib_max_iterations=None, poselib_top_matches=None)
-    with torch.inference_mode():
-        fn(data)
     assert len(calls) == 2 and all("max_iterations" not in options for options, *_ in calls)
     uncapped = [info["iterations"] for _, info, _ in calls]
     assert min(uncapped) > 10_000, uncapped  # PoseLib's own cap is 100,000
+    calls.clear()
+    fn.robust = GuidedRansacConfig(poselib_top_matches=100)  # a search on the top matches stops at 10,000
+    with torch.inference_mode():
+        fn(data)
+    assert [options["max_iterations"] for options, *_ in calls] == [10_000, 10_000]
+    assert all(info["iterations"] == 10_000 for _, info, _ in calls)
     calls.clear()
     fn.robust = GuidedRansacConfig(poselib_max_iterations=300)
     with torch.inference_mode():
@@ -191,7 +190,7 @@ def test_the_search_gets_the_top_weighted_inliers_and_the_inliers_come_from_all_
     assert (offered.sum(1) > 200).all() and len(calls) == 2
     for i, (_, _, kp0) in enumerate(calls):  # PoseLib saw the 60 of the highest logits, in the matches' order
         assert np.array_equal(kp0, g["kp0"][i][_top(out["logits"], offered, 60)[i]].double().numpy())
-    lib, R, t, near = _poselib_then_refined(g, offered, fn.robust, out["logits"])
+    lib, R, t, near = _poselib_then_refined(g, offered, fn.robust, _top(out["logits"], offered, 60), 10_000)
     assert torch.allclose(out["R"], R.float(), atol=1e-6) and torch.allclose(out["t"], t.float(), atol=1e-6)
     assert (lib.inliers.sum(1) <= 60).all() and (out["inliers"].sum(1) > 200).all()
     assert bool((out["inliers"] <= offered).all())
@@ -202,11 +201,33 @@ def test_the_search_gets_the_top_weighted_inliers_and_the_inliers_come_from_all_
     assert torch.allclose(unrefined["R"], lib.R, atol=1e-6) and (unrefined["inliers"].sum(1) > 200).all()
 
 
+def test_auto_searches_the_top_100_of_the_sift_weights_and_every_inlier_of_any(monkeypatch) -> None:
+    g = _noisy_pairs(batch=1, n=1000, outliers=0.5)
+    side = {"ratio": torch.full((1, 1000), 0.7), "mutual": torch.ones(1, 1000, dtype=torch.bool)}
+    fn = FNFilter(pretrained=True)
+    assert fn.robust.poselib_top_matches == "auto" and RANKED_SEARCH == {"sift": 100}
+    calls = _spy_on_poselib(monkeypatch)
+    with torch.inference_mode():
+        sift = fn({**_data(g), **side})
+        assert fn.last_weights == "sift"
+        plain = fn(_data(g))
+        assert fn.last_weights == "any"
+    (sift_options, _, sift_kp0), (any_options, _, any_kp0) = calls
+    top = _top(sift["logits"], sift["network_inliers"], 100)[0]
+    assert sift["network_inliers"].sum() > 300 and np.array_equal(sift_kp0, g["kp0"][0][top].double().numpy())
+    assert sift_options["max_iterations"] == 10_000 and sift["inliers"].sum() > 300
+    assert len(any_kp0) == int(plain["network_inliers"].sum()) and "max_iterations" not in any_options
+    for out in (sift, plain):
+        assert pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double()).max() < 1.0
+
+
 def test_the_top_matches_of_the_search_must_be_a_count_of_at_least_eight() -> None:
     with pytest.raises(InputError, match="poselib_top_matches must be >= 8, got 7"):
         GuidedRansacConfig(poselib_top_matches=7)
-    with pytest.raises(InputError, match="poselib_top_matches must be an integer or None, got 100.0"):
+    with pytest.raises(InputError, match="poselib_top_matches must be an integer, 'auto' or None, got 100.0"):
         GuidedRansacConfig(poselib_top_matches=100.0)
+    with pytest.raises(InputError, match="poselib_top_max_iterations must be >= 1, got 0"):
+        GuidedRansacConfig(poselib_top_max_iterations=0)
     with pytest.raises(InputError, match="poselib_refinement_rounds must be >= 1, got 0"):
         GuidedRansacConfig(poselib_refinement_rounds=0)
 

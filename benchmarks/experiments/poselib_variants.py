@@ -6,8 +6,13 @@ Per pair, the same forward's network inliers (every match where there are fewer 
 (1 px) as FNFilter calls it, and to variants: PROSAC (``progressive_sampling``) on the inliers or on all matches
 ordered by the network's weight; iteration caps; ``success_prob`` 0.999; and PoseLib followed by
 ``poselib.refine_relative_pose`` on the inliers or on all matches within a noise-scaled radius (``near_all``: the one
-FNFilter's default now runs, through ``kornia_fn.ransac.near_model_support``) or a fixed 2 / 3 px. Prints mAP@5,
-AUC@5, AUC@10 and the median / mean ms of each. Pairs from ``benchmarks/real_pose.py``'s loader.
+FNFilter's default ran after issue #22, through ``kornia_fn.ransac.near_model_support``) or a fixed 2 / 3 px. Issue
+#33's rows (``--ranked 1``: only these, PoseLib and the refined PoseLib; ``--ranked 2``: only the second round) use the
+network's ranking: LO-RANSAC on the top-weighted inliers (``top K``, with an iteration cap), PROSAC on the inliers best
+first with a cap, each followed by one or two rounds of that refinement (``x2``: the second from the refined model);
+``top 100 cap 10000 + refine x2`` is FNFilter's default since. Prints mAP@5, AUC@5, AUC@10 and the median / mean ms of
+each (not interleaved: the search's time, for the choice; benchmarks/pose_speed.py times the default). Pairs from
+``benchmarks/real_pose.py``'s loader.
 """
 
 from __future__ import annotations
@@ -54,6 +59,10 @@ RANKED = {**{f"top {k}": (k, {}) for k in (50, 100, 200, 400)},
 #: The second round (``--ranked 2``): caps on the top-K search, and a second refinement from the refined model.
 RANKED_2 = {**{f"top {k} cap {c}": (k, {"max_iterations": c}) for k in (100, 150) for c in (10_000,)},
             "top 150": (150, {})}
+#: The third round (``--ranked 3``), after ``any``'s top 100 lost 20 mAP@5 points on the synthetic split: larger
+#: searches, a fraction ``f`` meaning the top ``max(100, f * inliers)``.
+RANKED_3 = {**{f"top {k} cap 10000": (k, {"max_iterations": 10_000}) for k in (100, 200, 300)},
+            **{f"top max(100, {f:g} of the inliers) cap 10000": (f, {"max_iterations": 10_000}) for f in (0.5, 0.25)}}
 
 
 def refine_near(kp0, kp1, x, inl, R, t, c0, c1, focal):
@@ -81,7 +90,7 @@ def variants(pair: dict, out: dict, ranked_only: int = 0) -> dict[str, tuple[np.
     focal = 0.5 * (c0["params"][0] + c1["params"][0])
     order = np.argsort(-w, kind="stable")
     runs = {name: (kp0[inl], kp1[inl], options) for name, options in SEARCH.items() if not ranked_only or not options}
-    if ranked_only == 2:
+    if ranked_only in (2, 3):
         runs = {}
     if not ranked_only:
         runs["PROSAC on the inliers"] = (kp0[order][inl[order]], kp1[order][inl[order]], {"progressive_sampling": True})
@@ -92,8 +101,9 @@ def variants(pair: dict, out: dict, ranked_only: int = 0) -> dict[str, tuple[np.
         pose, _ = poselib.estimate_relative_pose(a, b, c0, c1, {"max_epipolar_error": 1.0, **options}, {})
         results[name] = (pose.R, pose.t, time.perf_counter() - begin)
     x_all = pair["xs"][0].numpy()
-    if ranked_only == 2:
-        return ranked(kp0, kp1, x_all, inl, order, c0, c1, focal, RANKED_2, rounds=(1, 2))
+    if ranked_only in (2, 3):
+        return ranked(kp0, kp1, x_all, inl, order, c0, c1, focal, RANKED_2 if ranked_only == 2 else RANKED_3,
+                      rounds=(1, 2) if ranked_only == 2 else (2,))
     base_R, base_t, base_s = results["poselib"]
     x = pair["xs"][0].numpy()
     d = sampson_px(x, np.asarray(base_R), np.asarray(base_t), focal)
@@ -114,7 +124,7 @@ def ranked(kp0, kp1, x, inl, order, c0, c1, focal, searches: dict, rounds=(1,)) 
     """The ``searches`` on the top-weighted inliers, each followed by ``rounds`` of :func:`refine_near`."""
     results = {}
     for name, (k, options) in searches.items():
-        top = order[inl[order]][:k]
+        top = order[inl[order]][:k if isinstance(k, int) else max(100, int(k * inl.sum()))]
         begin = time.perf_counter()
         pose, _ = poselib.estimate_relative_pose(kp0[top], kp1[top], c0, c1, {"max_epipolar_error": 1.0, **options},
                                                  {})
@@ -131,12 +141,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("path", type=Path, help="an OANet file")
     parser.add_argument("--pairs", type=int, default=None, help="only the first pairs")
-    parser.add_argument("--ranked", type=int, default=0, choices=(0, 1, 2),
-                        help="1: only PoseLib, the default and issue #33's ranked rows; 2: only its second round")
+    parser.add_argument("--ranked", type=int, default=0, choices=(0, 1, 2, 3),
+                        help="1: only PoseLib, the default and issue #33's ranked rows; 2, 3: only its second, third "
+                             "round")
+    parser.add_argument("--weights", default="auto", choices=("auto", "any", "sift"),
+                        help="auto: FNFilter(pretrained=True) (sift on these SIFT matches)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     pairs = load_pairs(args.path, args.pairs)
-    fn = FNFilter(pretrained=True, robust=None)
+    fn = FNFilter(pretrained=True if args.weights == "auto" else args.weights, robust=None)
     errors: dict[str, list] = {}
     seconds: dict[str, list] = {}
     for pair in pairs:

@@ -265,14 +265,18 @@ class GuidedRansacConfig(SamplingConfig):
         step_tolerance: a pair's refinement stops once its step is below this (radians, or unit-translation length).
         poselib_max_iterations: the iteration cap of FNFilter's PoseLib step (PoseLib's ``max_iterations``; ``None``:
             PoseLib's own, 100,000). The guided step draws ``num_hypotheses`` and ignores it. Pairs whose matches
-            fit no geometry (unrelated views) run to the cap (COLMAP's verification has 10,000 too).
+            fit no geometry (unrelated views) run to the cap, so structure from motion sets COLMAP's 10,000
+            (``kornia-fn reconstruct --max-iterations``).
         poselib_top_matches: FNFilter's PoseLib step searches (LO-RANSAC) only the offered matches of the
-            ``poselib_top_matches`` highest weights (all where fewer; ``None``: every one), where the network's
-            ranking holds fewer outliers than its inliers as a whole, so PoseLib's stop rule ends the search sooner;
-            the refinement and the inliers still take every offered match near the model. The guided step ignores
-            it.
-        poselib_refinement_rounds: rounds of that refinement, each on the matches near the previous round's model
-            (``inlier_refinement_iterations`` 0 turns it off).
+            ``poselib_top_matches`` highest weights (all where fewer), where the network's ranking holds fewer
+            outliers than its inliers as a whole, so PoseLib's stop rule ends the search sooner; the refinement and
+            the inliers still take every offered match near the model. ``None``: every offered match. ``"auto"``:
+            the count :data:`kornia_fn.filter.RANKED_SEARCH` gives the weights that ran (shipped weights whose
+            ranking was validated), every match for others. The guided step ignores it.
+        poselib_top_max_iterations: the iteration cap of a search on the top matches (the lower of it and
+            ``poselib_max_iterations``): pairs whose top matches are mostly wrong stop there.
+        poselib_refinement_rounds: rounds of the PoseLib step's refinement, each on the matches near the previous
+            round's model (``inlier_refinement_iterations`` 0 turns it off).
         poselib_workers: FNFilter's PoseLib step runs a batch's pairs in this many processes (PoseLib holds
             Python's GIL, so threads cannot; :func:`~kornia_fn.ransac.relative_pose`'s ``workers``); the same
             results as one. The processes end with each call.
@@ -294,8 +298,9 @@ class GuidedRansacConfig(SamplingConfig):
     noise_scales: float = 3.0
     inlier_refinement_factor: float = 3.0
     step_tolerance: float = STEP_TOLERANCE
-    poselib_max_iterations: Optional[int] = 10_000
-    poselib_top_matches: Optional[int] = 100
+    poselib_max_iterations: Optional[int] = None
+    poselib_top_matches: Union[int, str, None] = "auto"
+    poselib_top_max_iterations: int = 10_000
     poselib_refinement_rounds: int = 2
     poselib_workers: int = 1
 
@@ -304,12 +309,13 @@ class GuidedRansacConfig(SamplingConfig):
         owner = type(self).__name__
         if self.poselib_max_iterations is not None:
             _check_counts(owner, poselib_max_iterations=(self.poselib_max_iterations, 1))
-        if self.poselib_top_matches is not None:
+        if self.poselib_top_matches not in (None, "auto"):
             if isinstance(self.poselib_top_matches, bool) or not isinstance(self.poselib_top_matches, int):
-                raise InputError(f"{owner}: poselib_top_matches must be an integer or None, got "
+                raise InputError(f"{owner}: poselib_top_matches must be an integer, 'auto' or None, got "
                                  f"{self.poselib_top_matches!r}")
             _check_counts(owner, poselib_top_matches=(self.poselib_top_matches, MIN_CORRESPONDENCES))
-        _check_counts(owner, poselib_refinement_rounds=(self.poselib_refinement_rounds, 1))
+        _check_counts(owner, poselib_top_max_iterations=(self.poselib_top_max_iterations, 1),
+                      poselib_refinement_rounds=(self.poselib_refinement_rounds, 1))
         if isinstance(self.poselib_workers, bool) or not isinstance(self.poselib_workers, int):
             raise InputError(f"{owner}: poselib_workers must be an integer, got {self.poselib_workers!r}")
         _check_counts(owner, poselib_workers=(self.poselib_workers, 1))
