@@ -268,9 +268,9 @@ class GuidedRansacConfig(SamplingConfig):
             fit no geometry (unrelated views) run to the cap, so structure from motion sets COLMAP's 10,000
             (``kornia-fn reconstruct --max-iterations``).
         poselib_top_matches: FNFilter's PoseLib step searches (LO-RANSAC) only the offered matches of the
-            ``poselib_top_matches`` highest weights (all where fewer), where the network's ranking holds fewer
-            outliers than its inliers as a whole, so PoseLib's stop rule ends the search sooner; the refinement and
-            the inliers still take every offered match near the model. ``None``: every offered match. ``"auto"``:
+            ``poselib_top_matches`` highest weights (all where fewer), the matches the network trusts most, on
+            which PoseLib's stop rule ends the search sooner (docs/performance.md); the refinement and the inliers
+            still take every offered match near the model. ``None``: every offered match. ``"auto"``:
             the count :data:`kornia_fn.filter.RANKED_SEARCH` gives the weights that ran (shipped weights whose
             ranking was validated), every match for others. The guided step ignores it.
         poselib_top_max_iterations: the iteration cap of a search on the top matches (the lower of it and
