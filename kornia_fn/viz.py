@@ -2,13 +2,15 @@ r"""Pictures of two-view matches (OpenCV): inliers and outliers with their count
 ground truth when the cameras are known, the network's inliers beside the robust fit's, epipolar lines.
 
 - :func:`draw_matches`: both images side by side, a line per match (random subsamples, so the picture stays
-  readable), a legend in the top-left corner with the count of every category (all matches, not only those drawn).
+  readable), a legend in a band above the images (it hides none of them) with the count of every category (all
+  matches, not only those drawn), and any ``notes`` the caller adds (a line of text each).
   Without ``labels`` the categories are the given inliers and outliers; with ground-truth ``labels`` they are
   true inliers kept, outliers kept, true inliers rejected, outliers rejected.
 - :func:`ground_truth_inliers`: those labels, by the project's one rule (:func:`kornia_fn.geometry.inlier_labels`:
   squared symmetric epipolar distance under the true ``E`` below :data:`~kornia_fn.geometry.LABEL_THRESHOLD`).
 - :func:`draw_comparison`: two :func:`draw_matches` panels, one above the other: FNFilter's ``network_inliers``
   (the network's own opinion) and its ``inliers`` (the robust fit's).
+- :func:`legend_band`: that band, for any picture (the cameras of :mod:`kornia_fn.sfm.pictures` too).
 - :func:`write_picture`: an atomic write (:mod:`kornia_fn.atomic`) in any format OpenCV writes.
 
 Each drawing returns a :class:`MatchPicture` whose ``counts`` are the numbers written in its legend.
@@ -19,6 +21,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any, Optional, Union
 
 import numpy as np
@@ -31,7 +34,9 @@ from .geometry import symmetric_epipolar_distance
 
 __all__ = [
     "COLOURS",
+    "DEFAULT_EPIPOLAR_LINES",
     "EPIPOLAR_COLOUR",
+    "EPIPOLAR_OPACITY",
     "LEGEND_BACKGROUND",
     "MAX_INLIERS_DRAWN",
     "MAX_OUTLIERS_DRAWN",
@@ -42,6 +47,7 @@ __all__ = [
     "draw_comparison",
     "draw_matches",
     "ground_truth_inliers",
+    "legend_band",
     "write_picture",
 ]
 
@@ -65,7 +71,12 @@ COLOURS: dict[str, tuple[int, int, int]] = {
 }
 #: BGR colour of the epipolar lines and their legend swatch: magenta, none of the categories' colours.
 EPIPOLAR_COLOUR = (255, 0, 255)
-#: BGR colour of the legend's box: opaque, so that the white text reads on a bright image too.
+#: Opacity of the epipolar lines over the picture: the matches and the image show through them.
+EPIPOLAR_OPACITY = 0.6
+#: Epipolar lines drawn when asked for without a count (``kornia-fn match --epipolar-lines``): a few, so that the
+#: matches stay the picture's subject.
+DEFAULT_EPIPOLAR_LINES = 5
+#: BGR colour of the legend's band: dark, so that its white text reads whatever the images are.
 LEGEND_BACKGROUND = (40, 40, 40)
 
 
@@ -74,16 +85,19 @@ class MatchPicture:
     """A picture of matches and what its legend says.
 
     Attributes:
-        image: :math:`(H, W, 3)` uint8 BGR.
+        image: :math:`(L + H, W, 3)` uint8 BGR: the legend's band, then the images.
         counts: legend entry -> number of matches in it (all of them, drawn or not).
         drawn: legend entry -> indices of the matches drawn for it.
         epipolar: indices of the matches whose epipolar lines are drawn.
+        legend_height: :math:`L`, the rows of the legend's band above the images (image pixel ``(u, v)`` is at
+            ``image[legend_height + v, u]``).
     """
 
     image: np.ndarray
     counts: dict[str, int]
     drawn: dict[str, np.ndarray] = field(default_factory=dict)
     epipolar: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    legend_height: int = 0
 
 
 @dataclass
@@ -208,24 +222,51 @@ def _text_scale(height: int) -> tuple[float, int]:
     return scale, int(round(30 * scale)) + 2
 
 
-def _legend(canvas: np.ndarray, title: Optional[str], entries: list[tuple[str, tuple[int, int, int]]]) -> None:
-    """An opaque dark box in the top-left corner: ``title``, then a colour swatch and text per entry."""
+def legend_band(
+    width: int, entries: Sequence[tuple[str, Optional[tuple[int, int, int]]]], title: Optional[str] = None,
+    notes: Sequence[str] = (), scale_height: int = 480,
+) -> np.ndarray:
+    """A dark band ``width`` pixels wide: ``title`` and each of ``notes`` on a row of their own, then the entries
+    (a colour swatch and its text; no swatch for colour ``None``) side by side, wrapped onto more rows as needed.
+
+    Args:
+        width: the band's width (the picture's).
+        entries: ``(text, BGR colour or None)`` pairs.
+        title: the first row.
+        notes: more rows of text after the title (e.g. a verification verdict).
+        scale_height: the height of the picture the band goes with: its text size follows it.
+
+    Returns:
+        :math:`(L, \\text{width}, 3)` uint8 BGR in :data:`LEGEND_BACKGROUND` with white text.
+
+    Example:
+        >>> legend_band(300, [("inliers: 5", (0, 200, 0)), ("outliers: 2", (0, 0, 255))], title="a pair").shape
+        (50, 300, 3)
+    """
     import cv2
 
-    scale, line = _text_scale(canvas.shape[0])
+    scale, line = _text_scale(scale_height)
     font, swatch, pad = cv2.FONT_HERSHEY_SIMPLEX, int(3 * line / 2), 4
-    rows = ([(title, None)] if title else []) + entries
-    width = max(cv2.getTextSize(text, font, scale, 1)[0][0] + (0 if colour is None else swatch + pad)
-                for text, colour in rows) + 2 * pad
-    height = line * len(rows) + pad
-    canvas[:height, :width] = LEGEND_BACKGROUND
-    for row, (text, colour) in enumerate(rows):
-        y = pad + line * row + int(0.75 * line)
-        x = pad
-        if colour is not None:
-            cv2.line(canvas, (x, y - line // 3), (x + swatch - pad, y - line // 3), colour, max(2, line // 8))
-            x += swatch
-        cv2.putText(canvas, text, (x, y), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    rows: list[list[tuple[str, Optional[tuple[int, int, int]]]]] = [[(text, None)] for text in (title, *notes) if text]
+    x = width
+    for text, colour in entries:
+        size = cv2.getTextSize(text, font, scale, 1)[0][0] + (0 if colour is None else swatch) + 4 * pad
+        if x + size > width and (x > pad or not rows):  # a new row, unless this one is empty
+            rows.append([])
+            x = pad
+        rows[-1].append((text, colour))
+        x += size
+    band = np.empty((line * len(rows) + pad, width, 3), dtype=np.uint8)
+    band[:] = LEGEND_BACKGROUND
+    for row, items in enumerate(rows):
+        y, x = pad + line * row + int(0.75 * line), pad
+        for text, colour in items:
+            if colour is not None:
+                cv2.line(band, (x, y - line // 3), (x + swatch - pad, y - line // 3), colour, max(2, line // 8))
+                x += swatch
+            cv2.putText(band, text, (x, y), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+            x += cv2.getTextSize(text, font, scale, 1)[0][0] + 4 * pad
+    return band
 
 
 def _epipolar_segment(line: np.ndarray, width: int, height: int) -> Optional[tuple[tuple[int, int], tuple[int, int]]]:
@@ -246,16 +287,18 @@ def draw_matches(
     image0: np.ndarray, image1: np.ndarray, kp0: Any, kp1: Any, inliers: Any, path: Optional[PathLike] = None,
     max_outliers: int = MAX_OUTLIERS_DRAWN, seed: int = 0, max_inliers: int = MAX_INLIERS_DRAWN,
     overwrite: bool = False, *, labels: Optional[Any] = None, title: Optional[str] = None, F: Optional[Any] = None,
-    epipolar_lines: int = 0,
+    epipolar_lines: int = 0, notes: Sequence[str] = (),
 ) -> MatchPicture:
-    r"""Both images side by side, a line per match coloured by category, and a legend with the counts.
+    r"""Both images side by side, a line per match coloured by category, and above them a legend with the counts.
 
     Without ``labels``: ``inliers`` green, the other matches (``outliers``) red. With ground-truth ``labels``
     (:func:`ground_truth_inliers`): ``true inliers kept`` green, ``outliers kept`` red, ``true inliers rejected``
     orange, ``outliers rejected`` grey (see :data:`COLOURS`). Each category is subsampled at random to at most
     ``max_inliers`` (kept) or ``max_outliers`` (rejected) lines; the legend counts every match and says how many
     are drawn where fewer are. With ``F`` and ``epipolar_lines > 0``, the epipolar lines of that many kept matches
-    (``F x0`` in image 1, ``F^T x1`` in image 0), in :data:`EPIPOLAR_COLOUR` like their legend swatch.
+    (``F x0`` in image 1, ``F^T x1`` in image 0), in :data:`EPIPOLAR_COLOUR` like their legend swatch, at
+    :data:`EPIPOLAR_OPACITY`. The legend (:func:`legend_band`) is a band above the images: ``title``, ``notes``, the
+    counts; the images start ``legend_height`` rows down.
 
     Args:
         image0: uint8 BGR or grayscale image 0.
@@ -272,6 +315,7 @@ def draw_matches(
         title: the legend's first line.
         F: the fundamental matrix in pixels, :math:`x_1^\top F x_0 = 0`, for the epipolar lines.
         epipolar_lines: how many kept matches get their epipolar lines (needs ``F``).
+        notes: more lines of text in the legend, after the title (e.g. the verification's verdict).
 
     Returns:
         The :class:`MatchPicture`: the image, the legend's counts, the indices drawn.
@@ -284,15 +328,15 @@ def draw_matches(
         - kp0, kp1: :math:`(N, 2)`
         - inliers, labels: :math:`(N,)`
         - F: :math:`(3, 3)`
-        - Output image: :math:`(\max(H_0, H_1), W_0 + W_1, 3)`
+        - Output image: :math:`(L + \max(H_0, H_1), W_0 + W_1, 3)`, :math:`L` = ``legend_height``
 
     Example:
         >>> import numpy as np
         >>> image = np.zeros((60, 80), dtype=np.uint8)
         >>> kp = np.array([[10.0, 10.0], [20.0, 30.0], [40.0, 50.0]])
         >>> picture = draw_matches(image, image, kp, kp, np.array([True, True, False]))
-        >>> picture.image.shape, picture.counts
-        ((60, 160, 3), {'outliers': 1, 'inliers': 2})
+        >>> picture.image.shape[0] - picture.legend_height, picture.image.shape[1:], picture.counts
+        (60, (160, 3), {'outliers': 1, 'inliers': 2})
     """
     import cv2
 
@@ -345,7 +389,7 @@ def draw_matches(
         candidates = np.flatnonzero(kept)
         if np.isfinite(F_np).all() and candidates.size:
             epipolar = np.sort(rng.choice(candidates, min(epipolar_lines, candidates.size), replace=False))
-        colour = EPIPOLAR_COLOUR
+        colour, layer = EPIPOLAR_COLOUR, canvas.copy()
         for i in epipolar:
             x0, x1 = np.append(p0[i], 1.0), np.append(p1[i], 1.0)
             for line, (w, h), shift, point in ((F_np @ x0, b.shape[1::-1], a.shape[1], p1[i]),
@@ -353,15 +397,17 @@ def draw_matches(
                 segment = _epipolar_segment(line, w, h)
                 if segment is not None:
                     (u0, v0), (u1, v1) = segment
-                    cv2.line(canvas, (u0 + shift, v0), (u1 + shift, v1), colour, 1, cv2.LINE_AA)
-                cv2.circle(canvas, (int(round(point[0])) + shift, int(round(point[1]))), radius + 2, colour, 1,
+                    cv2.line(layer, (u0 + shift, v0), (u1 + shift, v1), colour, 1, cv2.LINE_AA)
+                cv2.circle(layer, (int(round(point[0])) + shift, int(round(point[1]))), radius + 2, colour, 1,
                            cv2.LINE_AA)
+        canvas = cv2.addWeighted(layer, EPIPOLAR_OPACITY, canvas, 1.0 - EPIPOLAR_OPACITY, 0.0)
         if len(epipolar):
             entries.append((f"epipolar lines of {len(epipolar)} kept matches", EPIPOLAR_COLOUR))
-    _legend(canvas, title, entries)
-    picture = MatchPicture(canvas, counts, drawn, epipolar)
+    band = legend_band(canvas.shape[1], entries, title, notes, scale_height=height)
+    image = np.concatenate([band, canvas], axis=0)
+    picture = MatchPicture(image, counts, drawn, epipolar, legend_height=band.shape[0])
     if path is not None:
-        write_picture(canvas, path, overwrite)
+        write_picture(image, path, overwrite)
     return picture
 
 
@@ -391,15 +437,18 @@ def draw_comparison(
         The :class:`ComparisonPicture`: the image and both panels (with their counts).
 
     Shape:
-        - Output image: :math:`(2 \max(H_0, H_1) + \text{PANEL_GAP}, W_0 + W_1, 3)`
+        - Output image: :math:`(H_n + \text{PANEL_GAP} + H_r, W_0 + W_1, 3)`, the two panels' heights (legend band
+          and images each)
 
     Example:
         >>> import numpy as np
         >>> image = np.zeros((60, 80), dtype=np.uint8)
         >>> kp = np.array([[10.0, 10.0], [20.0, 30.0], [40.0, 50.0]])
         >>> both = draw_comparison(image, image, kp, kp, np.array([True, True, True]), np.array([True, False, True]))
-        >>> both.image.shape, both.network.counts["inliers"], both.robust.counts["inliers"]
-        ((126, 160, 3), 3, 2)
+        >>> both.image.shape[0] == both.network.image.shape[0] + PANEL_GAP + both.robust.image.shape[0]
+        True
+        >>> both.network.counts["inliers"], both.robust.counts["inliers"]
+        (3, 2)
     """
     if path is not None:
         check_picture_path(path, overwrite)

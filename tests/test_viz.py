@@ -19,6 +19,7 @@ from kornia_fn.viz import (
     draw_comparison,
     draw_matches,
     ground_truth_inliers,
+    legend_band,
 )
 
 H0, W0, H1, W1 = 120, 160, 100, 140
@@ -42,7 +43,8 @@ def test_picture_size_and_legend_counts_equal_the_mask(tmp_path: Path) -> None:
     kp0, kp1, inliers = _random_matches(500)
     path = tmp_path / "pictures" / "matches.png"
     picture = draw_matches(image0, image1, kp0, kp1, inliers, path, max_outliers=40, max_inliers=60)
-    assert picture.image.shape == (max(H0, H1), W0 + W1, 3) and picture.image.dtype == np.uint8
+    assert picture.legend_height > 0 and picture.image.dtype == np.uint8
+    assert picture.image.shape == (picture.legend_height + max(H0, H1), W0 + W1, 3)
     assert picture.counts == {"outliers": int((~inliers).sum()), "inliers": int(inliers.sum())}
     assert sum(picture.counts.values()) == 500
     assert len(picture.drawn["outliers"]) == 40 and len(picture.drawn["inliers"]) == 60
@@ -56,18 +58,20 @@ def test_picture_size_and_legend_counts_equal_the_mask(tmp_path: Path) -> None:
 
 def test_lines_have_their_category_colour() -> None:
     image0, image1 = _images()
-    # An inlier and an outlier, both horizontal and low in the picture (the legend is in the top-left corner).
-    kp0 = np.array([[20.0, 90.0], [20.0, 70.0]])
-    kp1 = np.array([[120.0, 90.0], [120.0, 70.0]])
+    # An inlier and an outlier, both horizontal, one near the top of the images (the legend is above them).
+    kp0 = np.array([[20.0, 90.0], [20.0, 5.0]])
+    kp1 = np.array([[120.0, 90.0], [120.0, 5.0]])
     picture = draw_matches(image0, image1, kp0, kp1, np.array([True, False]))
-    for y, name in ((90, "inliers"), (70, "outliers")):
+    top = picture.legend_height
+    for v, name in ((90, "inliers"), (5, "outliers")):
+        y = top + v
         for x in (60, W0 + 10, W0 + 60):  # points along the line, away from the endpoints
             pixel = picture.image[y - 1:y + 2, x].astype(float).max(axis=0)  # the line's centre (anti-aliased)
             colour = np.array(COLOURS[name], dtype=float)
             alpha = pixel @ colour / (colour @ colour)
             assert alpha > 0.8 and np.abs(pixel - alpha * colour).max() <= 2, (name, x, pixel)
-    assert tuple(picture.image[110, 60]) == (0, 0, 0)  # the black image where no line passes
-    assert (picture.image[:40, :80].min(axis=2) > 150).any()  # the legend's white text in the top-left corner
+    assert tuple(picture.image[top + 110, 60]) == (0, 0, 0)  # the black image where no line passes
+    assert (picture.image[:top, :80].min(axis=2) > 150).any()  # the legend's white text, above the images
 
 
 def _known_pair() -> dict[str, torch.Tensor]:
@@ -119,7 +123,7 @@ def test_ground_truth_colours_and_counts(tmp_path: Path) -> None:
     assert all(count > 0 for count in picture.counts.values())
     for name, mask in expected.items():
         np.testing.assert_array_equal(picture.drawn[name], np.flatnonzero(mask.numpy()))
-    assert picture.image.shape == (480, 1280, 3)
+    assert picture.image.shape == (picture.legend_height + 480, 1280, 3)
 
 
 def test_comparison_has_both_panels_with_their_counts(tmp_path: Path) -> None:
@@ -128,8 +132,9 @@ def test_comparison_has_both_panels_with_their_counts(tmp_path: Path) -> None:
     robust = network & (np.arange(80) % 3 > 0)
     path = tmp_path / "compare.png"
     both = draw_comparison(image0, image1, kp0, kp1, network, robust, path)
-    height = max(H0, H1)
+    height = both.network.image.shape[0]
     assert both.image.shape == (2 * height + PANEL_GAP, W0 + W1, 3) and path.is_file()
+    assert height == both.network.legend_height + max(H0, H1)
     assert both.network.counts["inliers"] == network.sum() and both.robust.counts["inliers"] == robust.sum()
     np.testing.assert_array_equal(both.image[:height], both.network.image)
     np.testing.assert_array_equal(both.image[height + PANEL_GAP:], both.robust.image)
@@ -148,6 +153,7 @@ def test_epipolar_lines_of_kept_matches() -> None:
     assert (lines.image != plain.image).any() and lines.counts == plain.counts
     # The epipolar line of a kept match passes through its point in image 1: the pixel there is coloured.
     u, v = (int(round(c)) for c in g["kp1"][lines.epipolar[0]].tolist())
+    v += lines.legend_height
     assert lines.image[v - 1:v + 2, 640 + u - 1:640 + u + 2].any()
     with pytest.raises(InputError, match="epipolar_lines needs F"):
         draw_matches(image, image, g["kp0"], g["kp1"], g["inlier"], epipolar_lines=2)
@@ -177,14 +183,39 @@ def test_bad_inputs_and_existing_pictures(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.png"]
 
 
-def test_the_legend_is_an_opaque_dark_box_readable_on_a_bright_image() -> None:
-    white = np.full((H0, W0, 3), 255, dtype=np.uint8)
+def test_the_legend_is_a_dark_band_above_the_images_and_hides_none_of_them() -> None:
+    rng = np.random.default_rng(5)
+    image0 = rng.integers(0, 256, (H0, W0, 3), dtype=np.uint8)
+    image1 = np.full((H1, W1, 3), 255, dtype=np.uint8)
     kp0, kp1, inliers = _random_matches(20)
-    picture = draw_matches(white, white, kp0, kp1, inliers, title="a title", max_inliers=0, max_outliers=0)
-    box = picture.image[:20, :60].reshape(-1, 3)  # the title's row, left part: box and white text only
-    background = (box == LEGEND_BACKGROUND).all(axis=1)
-    assert background.mean() > 0.5  # opaque: the white image does not show through
-    assert (box[~background].min(axis=1) > np.max(LEGEND_BACKGROUND)).any()  # the text, brighter than the box
+    picture = draw_matches(image0, image1, kp0, kp1, inliers, title="a title", max_inliers=0, max_outliers=0)
+    top = picture.legend_height
+    # No line drawn: below the band are the images, every pixel as given (black under the shorter one).
+    np.testing.assert_array_equal(picture.image[top:top + H0, :W0], image0)
+    np.testing.assert_array_equal(picture.image[top:top + H1, W0:], image1)
+    assert (picture.image[top + H1:, W0:] == 0).all()
+    band = picture.image[:top].reshape(-1, 3)
+    background = (band == LEGEND_BACKGROUND).all(axis=1)
+    assert background.mean() > 0.7  # dark, whatever the images are
+    assert (band[~background].min(axis=1) > np.max(LEGEND_BACKGROUND)).any()  # the white text
+    # The title and both counts, side by side; on a narrower picture the counts wrap onto a row each.
+    entries = [(f"{name}: {count} (0 drawn)", COLOURS[name]) for name, count in picture.counts.items()]
+    np.testing.assert_array_equal(picture.image[:top], legend_band(W0 + W1, entries, "a title", scale_height=H0))
+    narrow = legend_band(80, entries, "a title", scale_height=H0)
+    assert narrow.shape[1] == 80 and narrow.shape[0] > top
+
+
+def test_notes_are_rows_of_the_legend() -> None:
+    image0, image1 = _images()
+    kp0, kp1, inliers = _random_matches(20)
+    plain = draw_matches(image0, image1, kp0, kp1, inliers, title="a title")
+    noted = draw_matches(image0, image1, kp0, kp1, inliers, title="a title", notes=["verified", "score 0.9"])
+    row = (noted.legend_height - plain.legend_height) // 2
+    assert row > 5 and noted.legend_height == plain.legend_height + 2 * row  # one row per note
+    np.testing.assert_array_equal(noted.image[noted.legend_height:], plain.image[plain.legend_height:])
+    text = noted.image[plain.legend_height - row:noted.legend_height - row]  # the rows where the notes are
+    assert (text.min(axis=2) > 150).any()
+    assert noted.counts == plain.counts
 
 
 def test_epipolar_lines_have_one_colour_their_swatch_and_no_category_has() -> None:
@@ -196,12 +227,12 @@ def test_epipolar_lines_have_one_colour_their_swatch_and_no_category_has() -> No
     image = np.zeros((480, 640), dtype=np.uint8)
     lines = draw_matches(image, image, g["kp0"], g["kp1"], g["inlier"], F=F, epipolar_lines=4, max_inliers=0,
                          max_outliers=0)
-    below_legend = lines.image[120:].reshape(-1, 3).astype(int)
+    below_legend = lines.image[lines.legend_height:].reshape(-1, 3).astype(int)
     lit = below_legend[below_legend.max(axis=1) > 0]
     # every lit pixel below the legend is a shade of the one colour (anti-aliasing scales it)
     colour = np.array(EPIPOLAR_COLOUR, dtype=float)
     alpha = lit @ colour / (colour @ colour)
     assert lit.size and np.abs(lit - alpha[:, None] * colour).max() <= 2
-    # the legend's last row has the swatch in that colour
-    legend = lines.image[:120, :60].reshape(-1, 3)
+    # the legend's band has the swatch in that colour
+    legend = lines.image[:lines.legend_height].reshape(-1, 3)
     assert (legend == EPIPOLAR_COLOUR).all(axis=1).any()

@@ -65,7 +65,7 @@ from kornia_fn.tools.common import (
     warn_max_size,
 )
 from kornia_fn.tools.features import add_feature_arguments, image_features
-from kornia_fn.viz import draw_comparison, draw_matches, ground_truth_inliers
+from kornia_fn.viz import DEFAULT_EPIPOLAR_LINES, draw_comparison, draw_matches, ground_truth_inliers
 
 __all__ = ["COLLECTION_OPTIONS", "MatchError", "main", "read_calibration"]
 
@@ -169,8 +169,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, metavar="PICTURE.png", help="write a picture of the matches")
     parser.add_argument("--compare", type=Path, metavar="PICTURE.png",
                         help="write a picture of the network's inliers (above) beside the robust fit's (below)")
-    parser.add_argument("--epipolar-lines", type=int, default=0, metavar="N",
-                        help="draw the epipolar lines (estimated F) of N kept matches in the pictures")
+    parser.add_argument("--epipolar-lines", type=int, nargs="?", const=DEFAULT_EPIPOLAR_LINES, default=0, metavar="N",
+                        help="draw the epipolar lines (estimated F) of N kept matches in the pictures, "
+                             f"{DEFAULT_EPIPOLAR_LINES} without N (more hide the matches)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the --out / --compare pictures if they exist; with --images: start the --results "
                              "file afresh and replace existing --pictures, --database and --hloc files")

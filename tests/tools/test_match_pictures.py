@@ -10,7 +10,7 @@ import pytest
 
 from conftest import PAR, TEMPLE, temple_image
 from kornia_fn.tools.match import MatchError, main
-from kornia_fn.viz import PANEL_GAP
+from kornia_fn.viz import DEFAULT_EPIPOLAR_LINES, LEGEND_BACKGROUND, PANEL_GAP
 
 IMG0, IMG1 = TEMPLE / temple_image(1), TEMPLE / temple_image(2)
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -31,8 +31,11 @@ def test_match_pictures_with_ground_truth_and_epipolar_lines(tmp_path: Path, che
     captured = capsys.readouterr()
     result = json.loads(captured.out)
     assert result["picture"] == str(out) and result["comparison"] == str(compare)
-    assert cv2.imread(str(out)).shape == (240, 640, 3)
-    assert cv2.imread(str(compare)).shape == (2 * 240 + PANEL_GAP, 640, 3)
+    picture = cv2.imread(str(out))
+    legend = picture.shape[0] - 240  # the legend's band above the two 320 x 240 images
+    assert picture.shape[1:] == (640, 3) and 20 < legend < 120
+    assert (picture[:legend].reshape(-1, 3) == LEGEND_BACKGROUND).all(axis=1).mean() > 0.7
+    assert cv2.imread(str(compare)).shape == (2 * (legend + 240) + PANEL_GAP, 640, 3)
     stages = [line for line in captured.err.splitlines() if line.startswith("kornia-fn match: [")]
     assert len(stages) == 3 and "FNFilter on" in stages[1] and "drawing" in stages[2]
     # Refuses to overwrite either picture without --overwrite, before any work; both are left as they are.
@@ -42,6 +45,15 @@ def test_match_pictures_with_ground_truth_and_epipolar_lines(tmp_path: Path, che
             main([str(a) for a in argv[:10]] + [flag, str(path)])
     assert {path: path.read_bytes() for path in (out, compare)} == before
     assert main([str(a) for a in argv] + ["--overwrite"]) == 0
+
+
+def test_epipolar_lines_without_a_count_are_a_few() -> None:
+    from kornia_fn.tools.match import _parser
+
+    parse = lambda *flags: _parser().parse_args([str(IMG0), str(IMG1), *flags]).epipolar_lines
+    assert (parse(), parse("--epipolar-lines"), parse("--epipolar-lines", "12")) == (0, DEFAULT_EPIPOLAR_LINES, 12)
+    assert parse("--epipolar-lines", "--overwrite") == DEFAULT_EPIPOLAR_LINES
+    assert 1 <= DEFAULT_EPIPOLAR_LINES <= 10
 
 
 def test_match_epipolar_lines_must_not_be_negative(checkpoint: Path) -> None:
