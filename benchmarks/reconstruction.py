@@ -49,62 +49,42 @@ def _images_only(folder: Path, work: Path) -> Path:
 
 
 def plot_centres(models: dict, truth: dict, path: Path, title: str) -> None:
-    """Camera centres seen from above (the true centres' two main axes): true, and each model's aligned on them by
-    the similarity of kornia_fn.sfm.evaluation; unregistered images marked."""
-    import matplotlib
+    """One panel per model, side by side: its cameras from above against the true ones after the similarity of
+    kornia_fn.sfm.evaluation (kornia_fn.sfm.pictures.draw_cameras, what ``reconstruct --gt`` writes as
+    OUT/cameras.png); a model with fewer than 3 registered images has no panel."""
+    import numpy as np
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import torch
+    from kornia_fn.sfm.evaluation import by_truth_name, evaluate_reconstruction, reconstruction_cameras
+    from kornia_fn.sfm.pictures import draw_cameras
+    from kornia_fn.viz import PANEL_GAP, write_picture
 
-    from kornia_fn.sfm.evaluation import align_similarity, camera_centre, reconstruction_cameras
-
-    names = sorted(truth)
-    true = torch.stack([camera_centre(truth[name]) for name in names])
-    mean = true.mean(0)
-    axes = torch.linalg.svd(true - mean, full_matrices=False)[2][:2]  # the top view: drop the smallest axis
-    flat = lambda x: ((x - mean) @ axes.T).numpy()
-    t = flat(true)
-    span = t.max(0) - t.min(0)
-    height = 4.2 * min(1.0, float((span[1] + 0.2 * span.max()) / (span[0] + 0.2 * span.max())))  # no empty bands
-    figure, panels = plt.subplots(1, len(models), figsize=(4.2 * len(models), height + 1.0), squeeze=False)
-    for panel, (label, model) in zip(panels[0], models.items()):
-        panel.scatter(t[:, 0], t[:, 1], s=40, facecolors="none", edgecolors="k", label="true")
-        estimated = {}
-        if model is not None:
-            from kornia_fn.tools.evaluate_reconstruction import _by_truth_name
-
-            estimated = _by_truth_name(reconstruction_cameras(model), truth)
-        registered = [name for name in names if name in estimated]
-        if len(registered) >= 3:
-            est = torch.stack([camera_centre(estimated[name]) for name in registered])
-            gt = torch.stack([camera_centre(truth[name]) for name in registered])
-            s, R, tr = align_similarity(est, gt)
-            e = flat(s * est @ R.T + tr)
-            panel.scatter(e[:, 0], e[:, 1], marker="+", s=60, c="tab:blue", label="estimated")
-        missing = [i for i, name in enumerate(names) if name not in registered]
-        if missing:
-            panel.scatter(t[missing, 0], t[missing, 1], marker="x", s=60, c="tab:red", label="unregistered")
-        panel.set_title(f"{label}: {len(registered)} of {len(names)}")
-        panel.margins(0.1)  # no marker on the frame
-        panel.set_aspect("equal")
-        panel.set_xticks([])
-        panel.set_yticks([])
-    handles = {}
-    for panel in panels[0]:  # one legend for all panels, below them: it hides no camera
-        handles.update(zip(*reversed(panel.get_legend_handles_labels())))
-    figure.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles), fontsize=8)
-    figure.suptitle(title)
-    figure.tight_layout(rect=(0, 0.06, 1, 1))
-    figure.savefig(path, dpi=90)
-    plt.close(figure)
+    panels = []
+    for label, model in models.items():
+        estimated = by_truth_name(reconstruction_cameras(model), truth) if model is not None else {}
+        if len(estimated) < 3:
+            print(f"  {label}: {len(estimated)} registered, no panel", file=sys.stderr)
+            continue
+        scores = evaluate_reconstruction(estimated, truth)
+        points = np.array([point.xyz for point in model.points3D.values()]).reshape(-1, 3)
+        panels.append(draw_cameras(estimated, points, truth=truth, size=560, title=f"{title}: {label}", notes=[
+            f"median centre error {100 * scores['median_centre_error']:.2f} % of the extent"]).image)
+    if not panels:
+        return
+    height = max(panel.shape[0] for panel in panels)
+    gap = np.full((height, PANEL_GAP, 3), 255, dtype=np.uint8)
+    row = []
+    for panel in panels:
+        row += [np.pad(panel, ((0, height - panel.shape[0]), (0, 0), (0, 0)), constant_values=255), gap]
+    write_picture(np.concatenate(row[:-1], axis=1), path, overwrite=True)
 
 
 MODELS = (("fn", "fn"), ("colmap-verify", "colmap"), ("colmap", "colmap-own"))
 
 
 def _models(work: Path) -> dict:
-    import pycolmap
+    from kornia_fn.sfm.database import import_pycolmap
+
+    pycolmap = import_pycolmap()
 
     return {name: (pycolmap.Reconstruction(str(work / folder / "sparse"))
                    if (work / folder / "sparse" / "images.bin").exists() else None)
@@ -120,7 +100,7 @@ def _rescore(work: Path, truth: dict, old: dict) -> dict:
 
 
 def _plot(work: Path, truth: dict, folder: Path, scene: str) -> None:
-    plot_centres(_models(work), truth, folder / f"sfm_{scene}_centres.png", f"{scene}: camera centres from above")
+    plot_centres(_models(work), truth, folder / f"sfm_{scene}_centres.png", scene)
 
 
 def _print(scene: str, truth: dict, rows: dict) -> None:

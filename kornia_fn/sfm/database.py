@@ -17,7 +17,9 @@ pycolmap is imported here only (the ``sfm`` extra): ``pip install kornia_fn[sfm]
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Optional, Union
 
@@ -26,7 +28,7 @@ import torch
 
 from kornia_fn.errors import InputError, OutputPathError
 
-__all__ = ["COLMAP_PIXEL_OFFSET", "ColmapDatabase", "check_database_path", "import_pycolmap"]
+__all__ = ["COLMAP_PIXEL_OFFSET", "ColmapDatabase", "check_database_path", "colmap_log", "import_pycolmap"]
 
 PathLike = Union[str, os.PathLike]
 
@@ -40,12 +42,40 @@ def import_pycolmap() -> Any:
     Raises:
         ImportError: pycolmap is not installed.
     """
+    import cv2  # noqa: F401  first: loaded after pycolmap (and before torch), its PNG writer aborts the process
+
     try:
         import pycolmap
     except ImportError as error:
         raise ImportError("kornia_fn.sfm needs pycolmap: pip install 'kornia_fn[sfm]' (or pip install pycolmap)") \
             from error
     return pycolmap
+
+
+@contextlib.contextmanager
+def colmap_log(verbose: bool = False) -> Iterator[None]:
+    """COLMAP's log (glog, on stderr) inside the block: errors only, or with ``verbose`` everything (INFO and up);
+    the level before restored after. Without pycolmap nothing is changed.
+
+    The level is glog's ``minloglevel`` (:attr:`pycolmap.logging.minloglevel`), which is the process's: COLMAP's
+    INFO lines (the mapper's every step) and WARNING lines (Ceres' solver failures it recovers from) are what a
+    run prints without it.
+
+    Example:
+        >>> with colmap_log(verbose=False):
+        ...     pass
+    """
+    try:
+        import pycolmap
+    except ImportError:
+        yield
+        return
+    before = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = int(pycolmap.logging.INFO if verbose else pycolmap.logging.ERROR)
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = before
 
 
 def check_database_path(path: PathLike, overwrite: bool = False, append: bool = False) -> Path:

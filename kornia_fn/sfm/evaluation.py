@@ -21,6 +21,7 @@ import itertools
 import math
 import statistics
 from collections.abc import Mapping, Sequence
+from pathlib import PurePath
 from typing import Any, Optional
 
 import torch
@@ -30,8 +31,8 @@ from kornia_fn.geometry import ground_truth_motion
 from kornia_fn.io import CameraPose
 from kornia_fn.metrics import FAILURE_ERROR, pose_auc, pose_error, rotation_error
 
-__all__ = ["DEFAULT_OVERLAP_ANGLE_DEG", "ZERO_BASELINE", "align_similarity", "camera_centre", "evaluate_reconstruction",
-           "overlapping_pairs", "reconstruction_cameras", "scene_centre"]
+__all__ = ["DEFAULT_OVERLAP_ANGLE_DEG", "ZERO_BASELINE", "align_similarity", "by_truth_name", "camera_centre",
+           "centre_alignment", "evaluate_reconstruction", "overlapping_pairs", "reconstruction_cameras", "scene_centre"]
 
 #: :func:`overlapping_pairs`: two views overlap when their optical axes are at most this many degrees apart.
 DEFAULT_OVERLAP_ANGLE_DEG = 60.0
@@ -194,6 +195,49 @@ def _median(values: Sequence[float]) -> Optional[float]:
     return statistics.median(values) if values else None
 
 
+def centre_alignment(
+    estimated: Mapping[str, CameraPose], truth: Mapping[str, CameraPose],
+) -> Optional[tuple[float, torch.Tensor, torch.Tensor]]:
+    r"""The similarity :math:`y = s R x + t` of the estimated centres of the images ``truth`` names on their true
+    ones (:func:`align_similarity`), or ``None`` with fewer than 3 such images (no similarity is determined).
+
+    Example:
+        >>> truth = {f"{i}": CameraPose(torch.eye(3), torch.eye(3), torch.tensor([float(i), i * i, 1.0]))
+        ...          for i in range(4)}
+        >>> moved = {k: CameraPose(c.K, c.R, 2 * c.t) for k, c in truth.items()}  # the same cameras, twice as far
+        >>> round(centre_alignment(moved, truth)[0], 6), centre_alignment({"0": truth["0"]}, truth)
+        (0.5, None)
+    """
+    registered = [name for name in sorted(truth) if name in estimated]
+    if len(registered) < 3:
+        return None
+    est = torch.stack([camera_centre(estimated[name]) for name in registered])
+    gt = torch.stack([camera_centre(truth[name]) for name in registered])
+    return align_similarity(est, gt)
+
+
+def by_truth_name(estimated: Mapping[str, Any], truth: Mapping[str, Any]) -> dict[str, Any]:
+    """The estimated cameras renamed to the ground truth's names: exactly, else by file name, else by stem (a
+    ``.jpg`` copy of ``.png`` originals); the others left out.
+
+    Example:
+        >>> by_truth_name({"images/a.jpg": 1, "b.jpg": 2, "c.jpg": 3}, {"a.jpg": 0, "b.png": 0})
+        {'a.jpg': 1, 'b.png': 2}
+    """
+    keys: dict[str, str] = {}
+    for name in truth:
+        keys.setdefault(name, name)
+        keys.setdefault(PurePath(name).name, name)
+        keys.setdefault(PurePath(name).stem, name)
+    out = {}
+    for name, camera in estimated.items():
+        for key in (name, PurePath(name).name, PurePath(name).stem):
+            if key in keys:
+                out[keys[key]] = camera
+                break
+    return out
+
+
 def evaluate_reconstruction(
     estimated: Mapping[str, CameraPose],
     truth: Mapping[str, CameraPose],
@@ -228,10 +272,11 @@ def evaluate_reconstruction(
     centre_errors: dict[str, float] = {}
     true_centres = torch.stack([camera_centre(truth[name]) for name in names])
     extent = float(torch.cdist(true_centres, true_centres).max()) if len(names) > 1 else 0.0
-    if len(registered) >= 3:
+    alignment = centre_alignment(estimated, truth)
+    if alignment is not None:
         est = torch.stack([camera_centre(estimated[name]) for name in registered])
         gt = torch.stack([camera_centre(truth[name]) for name in registered])
-        s, R_align, t_align = align_similarity(est, gt)
+        s, R_align, t_align = alignment
         aligned_centres = s * est @ R_align.T + t_align
         R_est = torch.stack([estimated[name].R.to(torch.float64) for name in registered])
         R_gt = torch.stack([truth[name].R.to(torch.float64) for name in registered])

@@ -48,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="replace the baseline's existing database and an existing --json file")
     parser.add_argument("--json", type=Path, help="also write the numbers (per image too) to this JSON file (a new "
                         "file unless --overwrite; written whole or not at all)")
+    parser.add_argument("--verbose", action="store_true",
+                        help="COLMAP's own log on stderr (reading the model, the baseline's every step); without it "
+                             "only COLMAP's errors")
     return parser
 
 
@@ -62,30 +65,13 @@ def _truth(path: Path) -> dict[str, Any]:
         raise EvaluateError(f"--gt {path}: {error}") from None
 
 
-def _by_truth_name(estimated: Mapping[str, Any], truth: Mapping[str, Any]) -> dict[str, Any]:
-    """The estimated cameras renamed to the ground truth's names: exactly, else by file name, else by stem (a
-    ``.jpg`` copy of ``.png`` originals)."""
-    keys = {}
-    for name in truth:
-        keys.setdefault(name, name)
-        keys.setdefault(Path(name).name, name)
-        keys.setdefault(Path(name).stem, name)
-    out = {}
-    for name, camera in estimated.items():
-        for key in (name, Path(name).name, Path(name).stem):
-            if key in keys:
-                out[keys[key]] = camera
-                break
-    return out
-
-
 def _score(model: Any, truth: Mapping[str, Any], gt: Optional[Path] = None) -> dict[str, Any]:
     """The scores of ``model`` against ``truth``; with ``gt`` (the --gt path), a model none of whose registered
     images ``truth`` names (the ground truth of another scene) is an error."""
-    from kornia_fn.sfm.evaluation import evaluate_reconstruction, reconstruction_cameras
+    from kornia_fn.sfm.evaluation import by_truth_name, evaluate_reconstruction, reconstruction_cameras
 
     cameras = {} if model is None else reconstruction_cameras(model)
-    estimated = _by_truth_name(cameras, truth)
+    estimated = by_truth_name(cameras, truth)
     if gt is not None and cameras and not estimated:
         raise EvaluateError(
             f"none of the model's {len(cameras)} images are in --gt {gt} (the model: {_some(cameras)}; --gt: "
@@ -158,7 +144,14 @@ def format_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """``kornia-fn evaluate-reconstruction``; returns 0."""
+    from kornia_fn.sfm.database import colmap_log
+
     args = _parser().parse_args(argv)
+    with colmap_log(args.verbose):
+        return _main(args)
+
+
+def _main(args: argparse.Namespace) -> int:
     from kornia_fn.sfm.database import import_pycolmap
 
     try:
@@ -179,10 +172,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.baseline:
         from kornia_fn.collection import list_images
         from kornia_fn.errors import OutputPathError
+        from kornia_fn.sfm.evaluation import by_truth_name
         from kornia_fn.sfm.mapping import colmap_pipeline
 
         names = list_images(args.images)
-        cameras = _by_truth_name({name: name for name in names}, truth)
+        cameras = by_truth_name({name: name for name in names}, truth)
         cameras = {name: truth[key] for key, name in cameras.items()}
         if len(cameras) < len(names):
             raise EvaluateError(f"--gt {args.gt} lists no camera for {sorted(set(names) - set(cameras))[:5]}")

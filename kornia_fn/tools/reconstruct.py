@@ -14,6 +14,13 @@
    pair, then ``--mapper incremental`` (:func:`pycolmap.incremental_mapping`) or ``global``.
 5. The largest model as a binary COLMAP model in ``OUT/sparse``, ``OUT/summary.json``, and the summary on stdout:
    registered images, points, mean track length, mean reprojection error, seconds per stage.
+6. ``OUT/cameras.png`` (:func:`kornia_fn.sfm.pictures.draw_cameras`): the registered cameras from above (centres,
+   viewing directions, names) over the sparse points; with ``--gt`` (true poses, the formats of ``--calib``) against
+   the true cameras of the run's images after the similarity alignment of
+   :func:`kornia_fn.sfm.evaluation.evaluate_reconstruction`, whose median errors the legend gives.
+
+COLMAP's own log (every step of its verification and mapper, on stderr) is shown with ``--verbose`` only; its
+errors always.
 
 **Resume.** ``OUT/reconstruct.json`` holds the settings that decide the database (verifier, features, number of
 features, image size, calibration, weights, score, threshold, PoseLib's iteration cap) and ``OUT/features.pt`` every image's features. A
@@ -44,10 +51,11 @@ import torch
 from kornia_fn.errors import InputError
 from kornia_fn.tools import HelpFormatter, parse_int, positive_int
 from kornia_fn.tools import reconstruct_folder as run_folder
-from kornia_fn.tools.reconstruct_folder import FEATURES_FILE, LOCK_FILE, OUTPUTS, STATE_FILE, ReconstructError
+from kornia_fn.tools.reconstruct_folder import (FEATURES_FILE, LOCK_FILE, OUTPUTS, PICTURE_FILE, STATE_FILE,
+                                                ReconstructError)
 
-__all__ = ["FEATURES_FILE", "LOCK_FILE", "OUTPUTS", "STATE_FILE", "ReconstructError", "load_images", "main",
-           "read_calibration", "run", "settings_of"]
+__all__ = ["FEATURES_FILE", "LOCK_FILE", "OUTPUTS", "PICTURE_FILE", "STATE_FILE", "ReconstructError",
+           "load_images", "main", "read_calibration", "read_truth", "run", "settings_of", "write_picture"]
 
 VERIFIERS = ("fn", "colmap")
 
@@ -112,8 +120,10 @@ def _parser() -> argparse.ArgumentParser:
     which.add_argument("--pairs", type=Path, metavar="PAIRS.txt", help="a pair list, 'name0 name1' per line")
     which.add_argument("--exhaustive", action="store_true", help="every pair of the folder's images")
     parser.add_argument("--calib", type=Path, help="true intrinsics: a Middlebury *_par.txt or a COLMAP model folder")
+    parser.add_argument("--gt", type=Path, help="true poses (a Middlebury *_par.txt or a COLMAP model folder): "
+                        f"{PICTURE_FILE} shows the registered cameras against them")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
-                        help="the output folder: database.db, sparse/ (binary model), summary.json")
+                        help=f"the output folder: database.db, sparse/ (binary model), summary.json, {PICTURE_FILE}")
     parser.add_argument("--verifier", choices=VERIFIERS, default="fn",
                         help="fn: FNFilter + the verification decision; colmap: COLMAP's own geometric "
                              "verification on the same matches")
@@ -136,6 +146,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="start afresh: replace what OUT holds (database, features, model); without it a rerun "
                              "resumes, skipping what is done")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--verbose", action="store_true",
+                        help="COLMAP's own log on stderr (every step of its verification and mapper); without it "
+                             "only COLMAP's errors")
     return parser
 
 
@@ -161,6 +174,28 @@ def read_calibration(path: Path, names: Sequence[str]) -> dict[str, Any]:
     if missing:
         raise ReconstructError(f"--calib {path} lists no camera for {missing[:5]}{' ...' if len(missing) > 5 else ''}")
     return {name: cameras.get(name, by_file.get(Path(name).name)) for name in names}
+
+
+def read_truth(path: Path, names: Sequence[str]) -> dict[str, Any]:
+    """``--gt``: the true cameras of the images of ``names`` (matched by name, file name or stem), by the truth's
+    names.
+
+    Raises:
+        ReconstructError: the file is missing or malformed, or names fewer than 3 of the images (the comparison
+            aligns the centres by a similarity).
+    """
+    from kornia_fn.sfm.evaluation import by_truth_name
+    from kornia_fn.tools.common import MatchError, read_cameras
+
+    try:
+        cameras = read_cameras(path, "--gt")
+    except MatchError as error:
+        raise _from_match_error(error) from None
+    found = by_truth_name({name: name for name in names}, cameras)
+    if len(found) < 3:
+        raise ReconstructError(f"--gt {path} names {len(found)} of the {len(names)} images (by name, file name or "
+                               "stem); comparing the cameras needs 3 or more")
+    return {name: cameras[name] for name in found}
 
 
 def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[str, Any]], features: str,
@@ -351,6 +386,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     pairs = _pairs(args, names)
     used = sorted({name for pair in pairs for name in pair})
     cameras = read_calibration(args.calib, used) if args.calib is not None else None
+    truth = read_truth(args.gt, used) if args.gt is not None else None
     config = VerificationConfig(score=args.score, min_score=args.min_score)
     try:
         fn, weights = (load_filter(args.pretrained, args.max_iterations, args.workers) if args.verifier == "fn"
@@ -361,7 +397,45 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     with run_folder.locked(args.out):
         state = run_folder.open_state(args, settings_of(args, weights))
         run_folder.write_state(args.out, state)
-        return _run(args, pycolmap, pairs, used, cameras, config, fn, state)
+        summary = _run(args, pycolmap, pairs, used, cameras, config, fn, state)
+        summary["picture"] = write_picture(args, summary["model"], used, truth)
+        (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        return summary
+
+
+def write_picture(args: argparse.Namespace, model: Optional[str], used: Sequence[str],
+                  truth: Optional[Mapping[str, Any]]) -> Optional[str]:
+    """``OUT/cameras.png``: the model's cameras from above (:func:`kornia_fn.sfm.pictures.draw_cameras`), against
+    ``truth`` (:func:`read_truth`) when it names 3 or more registered images; none (an earlier one removed)
+    without a model. Returns its path."""
+    import numpy as np
+
+    from kornia_fn.sfm.database import import_pycolmap
+    from kornia_fn.sfm.evaluation import by_truth_name, evaluate_reconstruction, reconstruction_cameras
+    from kornia_fn.sfm.pictures import draw_cameras
+
+    path = args.out / PICTURE_FILE
+    if model is None:
+        run_folder.remove_path(path)
+        return None
+    reconstruction = import_pycolmap().Reconstruction(model)
+    cameras = reconstruction_cameras(reconstruction)
+    points = np.array([point.xyz for point in reconstruction.points3D.values()]).reshape(-1, 3)
+    notes, against = [], None
+    if truth is not None:
+        estimated = by_truth_name(cameras, truth)
+        if len(estimated) >= 3:
+            scores = evaluate_reconstruction(estimated, truth)
+            notes = [f"--gt {args.gt.name}: median centre error {100 * scores['median_centre_error']:.2f} % of the "
+                     f"extent, median rotation error {scores['median_rotation_error_deg']:.2f} deg (after the "
+                     "similarity alignment)"]
+            cameras, against = estimated, truth
+        else:
+            _warn(f"--gt: {len(estimated)} of the registered images are in {args.gt}; {PICTURE_FILE} shows the "
+                  "cameras without the truth (its alignment needs 3)")
+    title = f"{args.images.name}: {len(cameras)} of {len(used)} images registered, from above"
+    draw_cameras(cameras, points, path, against, title=title, notes=notes, overwrite=True)
+    return str(path)
 
 
 def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str]], used: Sequence[str],
@@ -470,7 +544,6 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
                "model": str(sparse) if model is not None else None,
                "reused": {"images": reused_images, "pairs": len(pairs) - len(pending), "model": reused_model},
                "seconds": {k: round(v, 2) for k, v in seconds.items()}}
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
 
 
@@ -511,6 +584,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         f"mean track length      {summary['mean_track_length']:.2f}",
         f"mean reprojection err  {'-' if error is None else f'{error:.2f} px'}",
         f"model                  {summary['model'] or 'none (the mapper made no model)'}",
+        *([f"picture                {summary['picture']}"] if summary.get("picture") else []),
         "seconds                " + ", ".join(f"{k} {v:.1f}" for k, v in summary["seconds"].items()),
     ]
     reused = summary.get("reused") or {}
@@ -522,9 +596,12 @@ def format_summary(summary: Mapping[str, Any]) -> str:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """``kornia-fn reconstruct``; returns 0, 1 when the mapper made no model, 130 when interrupted (Ctrl-C)."""
+    from kornia_fn.sfm.database import colmap_log
+
     args = _parser().parse_args(argv)
     try:
-        summary = run(args)
+        with colmap_log(args.verbose):
+            summary = run(args)
     except KeyboardInterrupt:
         print(f"\nkornia-fn reconstruct: interrupted; what is done (features, pairs, the model once made) is in "
               f"{args.out}, a rerun with the same --out goes on from there", file=sys.stderr)

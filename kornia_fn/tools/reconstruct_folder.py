@@ -17,15 +17,17 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["FEATURES_FILE", "LOCK_FILE", "OUTPUTS", "STATE_FILE", "ReconstructError", "check_out_can_be_made",
-           "file_sha256", "locked", "make_out", "open_database", "open_state", "refuse_changed_images",
-           "refuse_foreign_outputs", "remove_outputs", "remove_path", "write_state"]
+__all__ = ["FEATURES_FILE", "LOCK_FILE", "OUTPUTS", "PICTURE_FILE", "STATE_FILE", "ReconstructError",
+           "check_out_can_be_made", "file_sha256", "locked", "make_out", "open_database", "open_state",
+           "refuse_changed_images", "refuse_foreign_outputs", "remove_outputs", "remove_path", "write_state"]
 
 #: What ``OUT`` holds for a rerun: the settings and progress, the features of every image.
 STATE_FILE, FEATURES_FILE = "reconstruct.json", "features.pt"
+#: The picture of the registered cameras (:func:`kornia_fn.sfm.pictures.draw_cameras`).
+PICTURE_FILE = "cameras.png"
 #: Every file a run writes into ``OUT`` (``--overwrite`` removes them; COLMAP's SQLite adds -wal / -shm files).
 OUTPUTS = ("database.db", "database.db-wal", "database.db-shm", STATE_FILE, FEATURES_FILE, "summary.json",
-           "pairs.txt", "sparse")
+           "pairs.txt", "sparse", PICTURE_FILE)
 #: The file in ``OUT`` a run holds an exclusive lock on (``fcntl``), so that two runs never write one ``OUT``.
 LOCK_FILE = ".reconstruct.lock"
 _FORMAT = "kornia-fn reconstruct"
