@@ -50,24 +50,15 @@ def _images_only(folder: Path, work: Path) -> Path:
 
 def plot_centres(models: dict, truth: dict, path: Path, title: str) -> None:
     """One panel per model, side by side: its cameras from above against the true ones after the similarity of
-    kornia_fn.sfm.evaluation (kornia_fn.sfm.pictures.draw_cameras, what ``reconstruct --gt`` writes as
-    OUT/cameras.png); a model with fewer than 3 registered images has no panel."""
+    kornia_fn.sfm.evaluation (kornia_fn.sfm.pictures.draw_model, what ``reconstruct --gt`` writes as
+    OUT/cameras.png); a pipeline that made no model has no panel."""
     import numpy as np
 
-    from kornia_fn.sfm.evaluation import by_truth_name, evaluate_reconstruction, reconstruction_cameras
-    from kornia_fn.sfm.pictures import draw_cameras
+    from kornia_fn.sfm.pictures import draw_model
     from kornia_fn.viz import PANEL_GAP, write_picture
 
-    panels = []
-    for label, model in models.items():
-        estimated = by_truth_name(reconstruction_cameras(model), truth) if model is not None else {}
-        if len(estimated) < 3:
-            print(f"  {label}: {len(estimated)} registered, no panel", file=sys.stderr)
-            continue
-        scores = evaluate_reconstruction(estimated, truth)
-        points = np.array([point.xyz for point in model.points3D.values()]).reshape(-1, 3)
-        panels.append(draw_cameras(estimated, points, truth=truth, size=560, title=f"{title}: {label}", notes=[
-            f"median centre error {100 * scores['median_centre_error']:.2f} % of the extent"]).image)
+    panels = [draw_model(model, None, truth, title=f"{title}: {label}", size=560).image
+              for label, model in models.items() if model is not None]
     if not panels:
         return
     height = max(panel.shape[0] for panel in panels)

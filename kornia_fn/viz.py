@@ -226,8 +226,9 @@ def legend_band(
     width: int, entries: Sequence[tuple[str, Optional[tuple[int, int, int]]]], title: Optional[str] = None,
     notes: Sequence[str] = (), scale_height: int = 480,
 ) -> np.ndarray:
-    """A dark band ``width`` pixels wide: ``title`` and each of ``notes`` on a row of their own, then the entries
-    (a colour swatch and its text; no swatch for colour ``None``) side by side, wrapped onto more rows as needed.
+    """A dark band ``width`` pixels wide: ``title`` and each of ``notes`` on rows of their own (wrapped at spaces),
+    then the entries (a colour swatch and its text; no swatch for colour ``None``) side by side, wrapped onto more
+    rows as needed.
 
     Args:
         width: the band's width (the picture's).
@@ -247,7 +248,17 @@ def legend_band(
 
     scale, line = _text_scale(scale_height)
     font, swatch, pad = cv2.FONT_HERSHEY_SIMPLEX, int(3 * line / 2), 4
-    rows: list[list[tuple[str, Optional[tuple[int, int, int]]]]] = [[(text, None)] for text in (title, *notes) if text]
+    rows: list[list[tuple[str, Optional[tuple[int, int, int]]]]] = []
+    for text in (title, *notes):  # a row each, wrapped at spaces where wider than the band
+        line_text = ""
+        for word in (text or "").split(" "):
+            longer = f"{line_text} {word}" if line_text else word
+            if line_text and cv2.getTextSize(longer, font, scale, 1)[0][0] > width - 2 * pad:
+                rows.append([(line_text, None)])
+                longer = word
+            line_text = longer
+        if line_text:
+            rows.append([(line_text, None)])
     x = width
     for text, colour in entries:
         size = cv2.getTextSize(text, font, scale, 1)[0][0] + (0 if colour is None else swatch) + 4 * pad

@@ -236,3 +236,11 @@ def test_epipolar_lines_have_one_colour_their_swatch_and_no_category_has() -> No
     # the legend's band has the swatch in that colour
     legend = lines.image[:lines.legend_height].reshape(-1, 3)
     assert (legend == EPIPOLAR_COLOUR).all(axis=1).any()
+
+
+def test_long_notes_wrap_inside_the_band() -> None:
+    one = legend_band(300, [], notes=["short"])
+    wrapped = legend_band(300, [], notes=[" ".join(["word"] * 40)])
+    assert wrapped.shape[1] == 300 and wrapped.shape[0] >= 3 * (one.shape[0] - 4) + 4  # three rows or more
+    right = wrapped[:, -4:].reshape(-1, 3)
+    assert (right == LEGEND_BACKGROUND).all()  # no text cut at the band's right edge

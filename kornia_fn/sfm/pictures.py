@@ -11,8 +11,9 @@ rings, the estimated cameras and points moved onto them by the similarity of the
 (:func:`kornia_fn.sfm.evaluation.centre_alignment`, the one :func:`~kornia_fn.sfm.evaluation.evaluate_reconstruction`
 scores), a line from each estimated centre to its true one, and the unregistered true cameras crossed out.
 
-``kornia-fn reconstruct`` writes it as ``OUT/cameras.png`` (``--gt`` for the truth); benchmarks/reconstruction.py
-draws the centre pictures of docs/sfm.md with it.
+:func:`draw_model` draws a COLMAP model so, its scores against the truth in the legend: ``kornia-fn reconstruct``
+writes it as ``OUT/cameras.png`` (``--gt`` for the truth), ``kornia-fn evaluate-reconstruction --picture``, and
+benchmarks/reconstruction.py draws the centre pictures of docs/sfm.md with it.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from kornia_fn.viz import check_picture_path, legend_band, write_picture
 
 from .evaluation import camera_centre, centre_alignment
 
-__all__ = ["CAMERA_COLOURS", "CameraPicture", "camera_labels", "draw_cameras"]
+__all__ = ["CAMERA_COLOURS", "CameraPicture", "camera_labels", "draw_cameras", "draw_model"]
 
 PathLike = Union[str, os.PathLike]
 
@@ -179,10 +180,10 @@ def draw_cameras(
     flat = lambda x: ((x - mean) @ axes.T).numpy()
     drawn = flat(everything)
     low, high = drawn.min(0), drawn.max(0)
-    if len(cloud):  # the points inside the cameras' span grown by half: a far stray point does not shrink the rest
+    if len(cloud):  # the points inside the cameras' span grown by as much each side: a far stray point shrinks nothing
         span = np.maximum(high - low, 1e-9)
         xy = flat(cloud)
-        cloud_xy = xy[((xy >= low - 0.5 * span) & (xy <= high + 0.5 * span)).all(1)]
+        cloud_xy = xy[((xy >= low - span) & (xy <= high + span)).all(1)]
         if len(cloud_xy):
             low = np.minimum(low, np.quantile(cloud_xy, 0.01, 0))
             high = np.maximum(high, np.quantile(cloud_xy, 0.99, 0))
@@ -242,3 +243,47 @@ def draw_cameras(
     if path is not None:
         write_picture(image, path, overwrite)
     return picture
+
+
+def draw_model(
+    model: Any, path: Optional[PathLike] = None, truth: Optional[Mapping[str, CameraPose]] = None, *,
+    title: Optional[str] = None, size: int = 800, overwrite: bool = False,
+) -> CameraPicture:
+    """:func:`draw_cameras` of a COLMAP model: its registered cameras and points; with ``truth`` (matched by name,
+    file name or stem, :func:`~kornia_fn.sfm.evaluation.by_truth_name`) against it, the median centre and rotation
+    errors of :func:`~kornia_fn.sfm.evaluation.evaluate_reconstruction` in the legend. A model with fewer than 3
+    images in ``truth`` is drawn without it, the legend saying so.
+
+    Args:
+        model: a :class:`pycolmap.Reconstruction` (or a model folder).
+        path: when given, the picture is written there.
+        truth: ground-truth poses by name.
+        title: the legend's first line.
+        size: the drawing's larger side in pixels.
+        overwrite: replace an existing file at ``path``.
+
+    Raises:
+        InputError: the model registered no image.
+        OutputPathError: ``path`` cannot take the picture.
+    """
+    from .evaluation import by_truth_name, evaluate_reconstruction, reconstruction_cameras
+
+    if path is not None:
+        check_picture_path(path, overwrite)
+    if not hasattr(model, "reg_image_ids"):
+        from .database import import_pycolmap
+
+        model = import_pycolmap().Reconstruction(str(model))
+    cameras = reconstruction_cameras(model)
+    points = np.array([point.xyz for point in model.points3D.values()], dtype=np.float64).reshape(-1, 3)
+    notes, against = [], None
+    if truth is not None:
+        estimated = by_truth_name(cameras, truth)
+        if len(estimated) >= 3:
+            scores = evaluate_reconstruction(estimated, truth)
+            notes = [f"median centre error {100 * scores['median_centre_error']:.2f} % of the extent, median "
+                     f"rotation error {scores['median_rotation_error_deg']:.2f} deg (after the similarity alignment)"]
+            cameras, against = estimated, truth
+        else:
+            notes = [f"{len(estimated)} registered images in the ground truth: too few to align (3), drawn without it"]
+    return draw_cameras(cameras, points, path, against, title=title, notes=notes, size=size, overwrite=overwrite)

@@ -10,6 +10,10 @@ AUC@5/10/20 over all pairs of true images, an unregistered image a failed pose
 ``--baseline colmap`` also runs COLMAP's own pipeline (its SIFT, exhaustive matching and geometric verification,
 the mapper; the true intrinsics of ``--gt`` held fixed) on ``--images`` in ``--work``, and prints it on the next
 line of the same table.
+
+``--picture PATH.png`` draws the model's cameras from above against the true ones, after the similarity alignment
+(:func:`kornia_fn.sfm.pictures.draw_model`, the picture ``kornia-fn reconstruct`` writes). COLMAP's own log shows
+with ``--verbose`` only.
 """
 
 from __future__ import annotations
@@ -48,6 +52,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="replace the baseline's existing database and an existing --json file")
     parser.add_argument("--json", type=Path, help="also write the numbers (per image too) to this JSON file (a new "
                         "file unless --overwrite; written whole or not at all)")
+    parser.add_argument("--picture", type=Path, metavar="PICTURE.png",
+                        help="also draw the model's cameras from above against --gt's, after the similarity "
+                             "alignment (a new file unless --overwrite)")
     parser.add_argument("--verbose", action="store_true",
                         help="COLMAP's own log on stderr (reading the model, the baseline's every step); without it "
                              "only COLMAP's errors")
@@ -120,6 +127,13 @@ def _check_paths(args: argparse.Namespace) -> None:
             check_output_path(args.json, overwrite=args.overwrite)
         except OutputPathError as error:
             raise EvaluateError(f"--json: {error}") from None
+    if args.picture is not None:
+        from kornia_fn.viz import check_picture_path
+
+        try:
+            check_picture_path(args.picture, overwrite=args.overwrite)
+        except OutputPathError as error:
+            raise EvaluateError(f"--picture: {error}") from None
 
 
 def format_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
@@ -187,6 +201,15 @@ def _main(args: argparse.Namespace) -> int:
             raise EvaluateError(str(error)) from None
         rows["colmap"] = dict(_score(baseline, truth), seconds=seconds)
     print(format_table(rows))
+    if args.picture is not None:
+        from kornia_fn.errors import InputError, OutputPathError
+        from kornia_fn.sfm.pictures import draw_model
+
+        try:
+            draw_model(model, args.picture, truth, title=f"{args.model}: the registered cameras from above, against "
+                       f"--gt {args.gt.name}", overwrite=args.overwrite)
+        except (InputError, OutputPathError) as error:  # no registered image; a file appeared at --picture meanwhile
+            raise EvaluateError(f"--picture: {error}") from None
     if args.json is not None:
         from kornia_fn.atomic import atomic_output
         from kornia_fn.errors import OutputPathError

@@ -405,36 +405,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def write_picture(args: argparse.Namespace, model: Optional[str], used: Sequence[str],
                   truth: Optional[Mapping[str, Any]]) -> Optional[str]:
-    """``OUT/cameras.png``: the model's cameras from above (:func:`kornia_fn.sfm.pictures.draw_cameras`), against
-    ``truth`` (:func:`read_truth`) when it names 3 or more registered images; none (an earlier one removed)
-    without a model. Returns its path."""
-    import numpy as np
-
-    from kornia_fn.sfm.database import import_pycolmap
-    from kornia_fn.sfm.evaluation import by_truth_name, evaluate_reconstruction, reconstruction_cameras
-    from kornia_fn.sfm.pictures import draw_cameras
+    """``OUT/cameras.png``: the model's cameras from above (:func:`kornia_fn.sfm.pictures.draw_model`), against
+    ``truth`` (:func:`read_truth`); none (an earlier one removed) without a model. Returns its path."""
+    from kornia_fn.sfm.pictures import draw_model
 
     path = args.out / PICTURE_FILE
     if model is None:
         run_folder.remove_path(path)
         return None
-    reconstruction = import_pycolmap().Reconstruction(model)
-    cameras = reconstruction_cameras(reconstruction)
-    points = np.array([point.xyz for point in reconstruction.points3D.values()]).reshape(-1, 3)
-    notes, against = [], None
-    if truth is not None:
-        estimated = by_truth_name(cameras, truth)
-        if len(estimated) >= 3:
-            scores = evaluate_reconstruction(estimated, truth)
-            notes = [f"--gt {args.gt.name}: median centre error {100 * scores['median_centre_error']:.2f} % of the "
-                     f"extent, median rotation error {scores['median_rotation_error_deg']:.2f} deg (after the "
-                     "similarity alignment)"]
-            cameras, against = estimated, truth
-        else:
-            _warn(f"--gt: {len(estimated)} of the registered images are in {args.gt}; {PICTURE_FILE} shows the "
-                  "cameras without the truth (its alignment needs 3)")
-    title = f"{args.images.name}: {len(cameras)} of {len(used)} images registered, from above"
-    draw_cameras(cameras, points, path, against, title=title, notes=notes, overwrite=True)
+    draw_model(model, path, truth, title=f"{args.images.name} ({len(used)} images): the registered cameras from above"
+               + (f", against --gt {args.gt.name}" if truth is not None else ""), overwrite=True)
     return str(path)
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import PAR, temple_folder, temple_image
 
@@ -103,3 +104,24 @@ def test_a_damaged_model_says_so(tmp_path) -> None:
     images.write_bytes(images.read_bytes()[:20])
     with pytest.raises(SystemExit, match=r"cannot read the COLMAP model .*binary: .*\(damaged or truncated\?\)"):
         _run([binary, "--gt", PAR])
+
+
+def test_picture_of_the_model_against_the_truth(model, tmp_path, capsys) -> None:
+    import cv2
+
+    from kornia_fn.sfm.pictures import CAMERA_COLOURS
+
+    picture = tmp_path / "cameras.png"
+    assert _run([model, "--gt", PAR, "--picture", picture]) == 0
+    image = cv2.imread(str(picture))
+    assert image is not None and image.shape[1] > 400
+    drawing = image.astype(int)
+    near = lambda colour: (np.abs(drawing - colour).max(axis=2) <= 30).sum()
+    # 4 registered cameras on their true rings; the other 12 true views crossed out.
+    assert near(CAMERA_COLOURS["estimated"]) > 4 * 50 and near(CAMERA_COLOURS["unregistered"]) > 12 * 10
+    before = picture.read_bytes()
+    with pytest.raises(SystemExit, match=r"--picture: .*cameras\.png exists; pass --overwrite"):
+        _run([model, "--gt", PAR, "--picture", picture])
+    assert picture.read_bytes() == before
+    with pytest.raises(SystemExit, match="--picture: .*OpenCV cannot write pictures with extension '.xyz'"):
+        _run([model, "--gt", PAR, "--picture", tmp_path / "cameras.xyz"])
