@@ -49,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="the baseline's mapper")
     parser.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads for the baseline")
     parser.add_argument("--overwrite", action="store_true",
-                        help="replace the baseline's existing database and an existing --json file")
+                        help="replace the baseline's existing database and an existing --json or --picture file")
     parser.add_argument("--json", type=Path, help="also write the numbers (per image too) to this JSON file (a new "
                         "file unless --overwrite; written whole or not at all)")
     parser.add_argument("--picture", type=Path, metavar="PICTURE.png",
