@@ -377,7 +377,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         stages("drawing " + " and ".join(str(p) for p in (args.out, args.compare) if p is not None))
         labels = None if gt["R"] is None else ground_truth_inliers(kp0, kp1, K0, K1, gt["R"], gt["t"])
         title = picture_title(args.image0.name, args.image1.name, result.get("ground_truth"))
-        options = dict(labels=labels, F=out["F"], epipolar_lines=args.epipolar_lines, overwrite=args.overwrite)
+        options = dict(labels=labels, F=out["F"], epipolar_lines=args.epipolar_lines, overwrite=args.overwrite,
+                       notes=[verdict_line(out, fn.verification, fundamental)])
         try:
             if args.out is not None:
                 draw_matches(image0, image1, kp0, kp1, inliers, args.out, title=title, **options)

@@ -91,3 +91,16 @@ def test_collection_pictures_with_calib_draw_the_ground_truth(tmp_path: Path, ch
                              "(epipolar rule)")
     assert call["labels"] is not None and int(call["labels"].sum()) > 0  # the temple pair has true inliers
     assert call["epipolar_lines"] == (2 if record["valid"] else 0) and call["F"].shape == (3, 3)
+
+
+def test_the_picture_legend_carries_the_verdict_line(tmp_path: Path, checkpoint: Path, capsys, monkeypatch) -> None:
+    import kornia_fn.tools.match as match_tool
+
+    drawn = {}
+    real = match_tool.draw_matches
+    monkeypatch.setattr(match_tool, "draw_matches", lambda *a, **k: drawn.update(k) or real(*a, **k))
+    argv = [IMG0, IMG1, "--calib", PAR, "--pretrained", checkpoint, "--max-size", "320", "--num-features", "300",
+            "--out", tmp_path / "m.png"]
+    assert main([str(a) for a in argv]) == 0
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert drawn["notes"] == [last.removeprefix("kornia-fn match: ")]
