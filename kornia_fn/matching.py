@@ -12,6 +12,10 @@ here produce exactly that, in the flat matching-dict layout of :class:`kornia.fe
   likewise :func:`opencv_sift_features`;
 - :func:`matches_from_descriptor_matcher`: the output of :class:`~kornia.feature.DescriptorMatcher`,
   :func:`~kornia.feature.match_snn` or :func:`~kornia.feature.match_smnn` on LAFs;
+- :func:`aliked_features` (Kornia's :class:`~kornia.feature.ALIKED`, weights read from the torch hub cache only,
+  :func:`load_aliked`) and :func:`mutual_nn_matches`: learned keypoints matched by mutual nearest neighbours,
+  with the cosine ``similarity`` as side data (no ``ratio`` / ``mutual``: FNFilter runs its ``"any"`` weights);
+  :func:`match_features` picks the matcher of a ``--features`` name;
 - :func:`concat_matches`: several pairs into one batched dict;
 - :func:`approximate_intrinsics`: a guess of ``K`` when the camera is unknown.
 
@@ -24,6 +28,7 @@ So, with calibrated images ``img0``, ``img1`` :math:`(1, 1, H, W)` in [0, 1]::
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from collections.abc import Mapping, Sequence
 from typing import Any, Optional, Union
 
@@ -35,8 +40,15 @@ from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
 from .errors import InputError
 
 __all__ = [
+    "ALIKED_MODELS",
     "APPROXIMATE_FOCAL_FACTOR",
     "FEATURES",
+    "MissingWeightsError",
+    "aliked_checkpoint",
+    "aliked_features",
+    "load_aliked",
+    "match_features",
+    "mutual_nn_matches",
     "approximate_intrinsics",
     "concat_matches",
     "match_nn_ratio",
@@ -48,9 +60,12 @@ __all__ = [
     "sift_matches",
 ]
 
-#: The keypoint choices of the command-line tools: OpenCV's SIFT (:func:`opencv_sift_features`, OANet's dumps)
-#: or Kornia's (:func:`sift_features`).
-FEATURES = ("opencv-sift", "kornia-sift")
+#: The ALIKED ``--features`` of the tools and Kornia's model names: ``aliked`` is ALIKED-N16 (128-D descriptors),
+#: ``aliked-t16`` the small one (64-D).
+ALIKED_MODELS = {"aliked": "aliked-n16", "aliked-t16": "aliked-t16"}
+#: The keypoint choices of the command-line tools: OpenCV's SIFT (:func:`opencv_sift_features`, OANet's dumps),
+#: Kornia's (:func:`sift_features`), or ALIKED (:func:`aliked_features`, :data:`ALIKED_MODELS`).
+FEATURES = ("opencv-sift", "kornia-sift", *ALIKED_MODELS)
 #: :func:`approximate_intrinsics` sets the focal length to this times the larger image side (a ~45 degree FOV).
 APPROXIMATE_FOCAL_FACTOR = 1.2
 
@@ -517,3 +532,153 @@ def approximate_intrinsics(
     return torch.tensor(
         [[focal, 0.0, (width - 1) / 2.0], [0.0, focal, (height - 1) / 2.0], [0.0, 0.0, 1.0]], dtype=dtype, device=device
     )
+
+
+class MissingWeightsError(InputError):
+    """A learned detector's weights file is not where Kornia reads it offline (the torch hub cache)."""
+
+
+def aliked_checkpoint(model_name: str = "aliked-n16") -> Path:
+    """Where :meth:`kornia.feature.ALIKED.from_pretrained` keeps (and looks first for) ``model_name``'s weights.
+
+    ``<torch.hub.get_dir()>/checkpoints/<model_name>.pth``: ``$TORCH_HOME/hub/checkpoints/`` when ``TORCH_HOME`` is
+    set, ``~/.cache/torch/hub/checkpoints/`` by default.
+
+    Example:
+        >>> aliked_checkpoint("aliked-t16").name
+        'aliked-t16.pth'
+    """
+    return Path(torch.hub.get_dir()) / "checkpoints" / f"{model_name}.pth"
+
+
+def load_aliked(model_name: str = "aliked-n16", num_features: int = 2000,
+                device: Union[str, torch.device] = "cpu") -> torch.nn.Module:
+    r"""Kornia's pretrained :class:`~kornia.feature.ALIKED`, read from the torch hub cache only: nothing is downloaded.
+
+    The network and the file of :meth:`kornia.feature.ALIKED.from_pretrained` (:func:`aliked_checkpoint`), loaded
+    here without its download fallback, so that a missing file is one clear error instead of minutes of retries
+    against an unreachable server.
+
+    Args:
+        model_name: ``"aliked-n16"`` or ``"aliked-t16"`` (:data:`ALIKED_MODELS`).
+        num_features: the most keypoints per image (the highest-scoring ones).
+        device: where the network runs.
+
+    Returns:
+        The network in evaluation mode.
+
+    Raises:
+        MissingWeightsError: the weights file is absent or unreadable; the message names the path and how to put
+            the file there.
+    """
+    path = aliked_checkpoint(model_name)
+    how = (f"put {model_name}.pth (from https://github.com/Shiaoming/ALIKED/tree/main/models, BSD 3-Clause; what "
+           f"kornia.feature.ALIKED.from_pretrained downloads where a network is reachable) in {path.parent}, or set "
+           f"TORCH_HOME to a folder whose hub/checkpoints/ holds it")
+    if not path.is_file():
+        raise MissingWeightsError(f"ALIKED weights not found: {path} does not exist (Kornia looks in "
+                                  f"torch.hub.get_dir()/checkpoints); {how}")
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+        model = KF.ALIKED(model_name=model_name, max_num_keypoints=num_features)
+        model.load_state_dict(state)
+    except Exception as error:  # torch's messages of a damaged file are cryptic
+        raise MissingWeightsError(f"ALIKED weights {path} cannot be read as {model_name}'s "
+                                  f"({type(error).__name__}: {str(error)[:200]}); {how}") from None
+    return model.to(device).eval()
+
+
+def aliked_features(image: torch.Tensor, feature: torch.nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""ALIKED keypoints and their L2-normalised descriptors of one image.
+
+    Args:
+        image: grayscale (or RGB) image in [0, 1].
+        feature: the network, from :func:`load_aliked`.
+
+    Returns:
+        ``keypoints`` :math:`(N, 2)` pixels and ``descriptors`` :math:`(N, D)`, ``D`` 128 (ALIKED-N16) or 64 (T16).
+
+    Shape:
+        - image: :math:`(1, 1, H, W)` or :math:`(1, 3, H, W)`
+        - Output: :math:`(N, 2)`, :math:`(N, D)`
+    """
+    KORNIA_CHECK_SHAPE(image, ["1", "C", "H", "W"])
+    KORNIA_CHECK(image.is_floating_point(), "ALIKED: the image must be a float image in [0, 1]")
+    found = feature(image)[0]
+    return found.keypoints, found.descriptors
+
+
+def mutual_nn_matches(
+    keypoints0: torch.Tensor, descriptors0: torch.Tensor, keypoints1: torch.Tensor, descriptors1: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    r"""Mutual nearest neighbours of learned descriptors (ALIKED), as a FNFilter-ready dict.
+
+    The descriptors are L2-normalised, then matched by :func:`kornia.feature.match_mnn`. Each match keeps its
+    cosine ``similarity`` as side data; the dict holds no ``ratio`` or ``mutual`` (SIFT's side inputs), so that
+    ``FNFilter(pretrained=True)`` runs its ``"any"`` weights on it, never the ``"sift"`` network.
+
+    Args:
+        keypoints0: keypoints of image 0, pixels.
+        descriptors0: their descriptors, finite.
+        keypoints1: keypoints of image 1.
+        descriptors1: their descriptors.
+
+    Returns:
+        ``{"keypoints0", "keypoints1"}`` :math:`(M, 2)`, ``"batch_indexes"`` :math:`(M,)` zeros, ``"similarity"``
+        :math:`(M,)` in [-1, 1], and ``"idxs"`` :math:`(M, 2)` int64 into each image's keypoints.
+
+    Raises:
+        InputError: a descriptor holds NaN or infinity.
+
+    Example:
+        >>> d0 = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.7, 0.7]])
+        >>> d1 = torch.tensor([[0.0, 2.0], [3.0, 0.1]])
+        >>> m = mutual_nn_matches(torch.rand(3, 2), d0, torch.rand(2, 2), d1)
+        >>> m["idxs"].tolist(), sorted(m)
+        ([[0, 1], [1, 0]], ['batch_indexes', 'idxs', 'keypoints0', 'keypoints1', 'similarity'])
+    """
+    KORNIA_CHECK_SHAPE(keypoints0, ["N", "2"])
+    KORNIA_CHECK_SHAPE(keypoints1, ["M", "2"])
+    KORNIA_CHECK(keypoints0.shape[0] == descriptors0.shape[0], "keypoints0 and descriptors0 differ in length")
+    KORNIA_CHECK(keypoints1.shape[0] == descriptors1.shape[0], "keypoints1 and descriptors1 differ in length")
+    for name, desc in (("descriptors0", descriptors0), ("descriptors1", descriptors1)):
+        if not bool(torch.isfinite(desc).all()):
+            raise InputError(f"mutual_nn_matches: {name} holds NaN or infinite values; descriptors must be finite.")
+    dtype, device = keypoints0.dtype, keypoints0.device
+    if descriptors0.shape[0] == 0 or descriptors1.shape[0] == 0:
+        idxs = torch.zeros(0, 2, dtype=torch.long, device=device)
+        similarity = torch.zeros(0, dtype=dtype, device=device)
+    else:
+        desc0 = torch.nn.functional.normalize(descriptors0.float(), dim=1)
+        desc1 = torch.nn.functional.normalize(descriptors1.float(), dim=1).to(desc0.device)
+        similarity_matrix = desc0 @ desc1.T
+        # the L2 distance of unit vectors, clamped: rounding can make 2 - 2 cos slightly negative
+        dm = (2.0 - 2.0 * similarity_matrix).clamp_min(0.0).sqrt()
+        _, idxs = KF.match_mnn(desc0, desc1, dm=dm)
+        idxs = idxs[idxs[:, 0].argsort()].to(device)  # in image 0's order
+        similarity = similarity_matrix[idxs[:, 0], idxs[:, 1]].to(dtype)
+    return {
+        "keypoints0": keypoints0[idxs[:, 0]],
+        "keypoints1": keypoints1[idxs[:, 1]].to(dtype),
+        "batch_indexes": torch.zeros(idxs.shape[0], dtype=torch.long, device=device),
+        "similarity": similarity,
+        "idxs": idxs,
+    }
+
+
+def match_features(
+    features: str, keypoints0: torch.Tensor, descriptors0: torch.Tensor, keypoints1: torch.Tensor,
+    descriptors1: torch.Tensor,
+) -> dict[str, torch.Tensor]:
+    """The matches of the tools' ``--features``: :func:`matches_from_features` for SIFT (every keypoint of image 0,
+    with ``ratio`` and ``mutual``), :func:`mutual_nn_matches` for ALIKED (:data:`ALIKED_MODELS`).
+
+    Example:
+        >>> kps, descs = torch.rand(4, 2), torch.eye(4)
+        >>> sorted(match_features("aliked", kps, descs, kps, descs)) == sorted(mutual_nn_matches(kps, descs, kps, descs))
+        True
+    """
+    if features not in FEATURES:
+        raise ValueError(f"unknown features {features!r}; choose from {FEATURES}")
+    matcher = mutual_nn_matches if features in ALIKED_MODELS else matches_from_features
+    return matcher(keypoints0, descriptors0, keypoints1, descriptors1)

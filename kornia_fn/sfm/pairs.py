@@ -1,8 +1,9 @@
 r"""Putative matches of image pairs through :class:`~kornia_fn.filter.FNFilter` in batches, then the decision.
 
 One pair's journey: the two images' keypoints and descriptors (:class:`ImageEntry`), every keypoint of image 0
-matched to its nearest neighbour in image 1 (:func:`kornia_fn.matching.matches_from_features`, which keeps the
-match indices ``idxs`` into both keypoint sets), FNFilter on a batch of such pairs (its per-match outputs are
+matched to its nearest neighbour in image 1 (:func:`kornia_fn.matching.matches_from_features`; for ALIKED the
+mutual nearest neighbours, :func:`kornia_fn.matching.mutual_nn_matches`; both keep the match indices ``idxs`` into
+both keypoint sets), FNFilter on a batch of such pairs (its per-match outputs are
 aligned with the rows of ``idxs``), and :func:`~kornia_fn.sfm.verification.verify_pairs`. The result
 (:class:`PairResult`) carries everything a COLMAP database needs: raw matches, inlier matches, E, F, R, t.
 """
@@ -14,7 +15,7 @@ from typing import NamedTuple, Optional
 
 import torch
 
-from kornia_fn.matching import concat_matches, matches_from_features
+from kornia_fn.matching import concat_matches, match_features
 
 from .verification import VerificationConfig, decide, verification_scores
 
@@ -87,6 +88,7 @@ def filter_pairs(
     config: VerificationConfig = VerificationConfig(),
     batch_size: int = 8,
     device: Optional[torch.device] = None,
+    features: str = "opencv-sift",
 ) -> Iterator[PairResult]:
     r"""Matches, FNFilter and the verification decision of each pair, ``batch_size`` pairs per forward pass.
 
@@ -97,6 +99,8 @@ def filter_pairs(
         config: the verification rule.
         batch_size: pairs per FNFilter call.
         device: where FNFilter runs (default: the CPU).
+        features: the ``--features`` the keypoints are of: it picks the matcher
+            (:func:`kornia_fn.matching.match_features`).
 
     Yields:
         One :class:`PairResult` per pair, in order, on the CPU.
@@ -118,7 +122,7 @@ def filter_pairs(
         matches = []
         for name0, name1 in batch:
             a, b = images[name0], images[name1]
-            m = matches_from_features(a.keypoints, a.descriptors, b.keypoints, b.descriptors)
+            m = match_features(features, a.keypoints, a.descriptors, b.keypoints, b.descriptors)
             matches.append({k: v.float() if v.is_floating_point() else v for k, v in m.items()})
         data = {k: v.to(device) for k, v in concat_matches(matches).items()}
         K0 = torch.stack([images[name0].K for name0, _ in batch]).float().to(device)

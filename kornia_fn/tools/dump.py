@@ -7,7 +7,9 @@ Pipeline, OANet's protocol:
    degrees) or, for COLMAP, by the number of 3D points both images observe (``--pairs-by covisibility``);
 3. SIFT, 2000 keypoints per image (OpenCV's with ``contrastThreshold=1e-5`` by default, as OANet's dumps, or
    Kornia's :class:`~kornia.feature.SIFTFeature`), every keypoint of image 0 matched to its nearest neighbour in
-   image 1, Lowe ratio and mutual flag kept, nothing filtered (:mod:`kornia_fn.matching`);
+   image 1, Lowe ratio and mutual flag kept, nothing filtered (:mod:`kornia_fn.matching`); or ALIKED
+   (``--features aliked`` / ``aliked-t16``), matched by mutual nearest neighbours, whose ``ratios`` are the Lowe
+   ratios of their descriptors and ``mutuals`` all 1;
 4. normalized coordinates with the intrinsics, ground-truth labels ``ys`` = squared symmetric epipolar distance
    under the ground-truth essential matrix (:func:`kornia_fn.geometry.essential_from_pose`,
    :func:`kornia_fn.geometry.symmetric_epipolar_distance`);
@@ -56,7 +58,7 @@ from kornia_fn.io import (
     read_middlebury_par,
     scale_intrinsics,
 )
-from kornia_fn.matching import matches_from_features
+from kornia_fn.matching import match_features, match_nn_ratio
 from kornia_fn.tools import HelpFormatter, positive_int
 from kornia_fn.tools.features import FeatureCache, Loader, add_feature_arguments
 
@@ -128,8 +130,11 @@ def _iter_pairs(pairs: Sequence[ImagePair], poses: Mapping[str, CameraPose], cac
         (image0, _), (image1, _) = cache.get(pair.name0), cache.get(pair.name1)
         cache.release((pair.name0, pair.name1))
         with torch.inference_mode():
-            matches = matches_from_features(image0.keypoints, image0.descriptors, image1.keypoints,
-                                            image1.descriptors)
+            matches = match_features(cache.features, image0.keypoints, image0.descriptors, image1.keypoints,
+                                     image1.descriptors)
+            if "ratio" not in matches:  # ALIKED's mutual matches: OANet's layout holds a ratio and a flag each
+                _, matches["ratio"], _ = match_nn_ratio(image0.descriptors[matches["idxs"][:, 0]], image1.descriptors)
+                matches["mutual"] = torch.ones_like(matches["ratio"])
         n = int(matches["keypoints0"].shape[0])
         if n < MIN_CORRESPONDENCES:
             skipped.append({"pair": [pair.name0, pair.name1], "reason": f"{n} matches (< {MIN_CORRESPONDENCES})"})
@@ -165,7 +170,7 @@ def dump(
         poses: cameras by image name.
         pairs: the pairs to write, e.g. from :func:`select_pairs_by_rotation`.
         out: the ``.hdf5`` file to write (atomically: whole or not at all, see :mod:`kornia_fn.atomic`).
-        features: ``"opencv-sift"`` or ``"kornia-sift"``.
+        features: one of :data:`kornia_fn.matching.FEATURES`.
         num_features: keypoints per image.
         max_size: downscale images so that their larger side is at most this (intrinsics follow).
         progress: show a progress bar.

@@ -1,10 +1,12 @@
-"""The SIFT of the tools: one image's keypoints and descriptors, and the cache that computes them once per image.
+"""The features of the tools: one image's keypoints and descriptors, and the cache that computes them once per image.
 
 ``kornia-fn match`` (two images and ``--images``) and ``kornia-fn dump`` find their keypoints here, so that the same
 image gives the same keypoints in each. The settings are :mod:`kornia_fn.matching`'s: OpenCV SIFT as in OANet's
 dumps (:func:`~kornia_fn.matching.opencv_sift_features`), or Kornia's :class:`~kornia.feature.SIFTFeature` with
 the defaults of :func:`~kornia_fn.matching.sift_features` (built per image, a few milliseconds: no copy of its
-settings here).
+settings here), or ALIKED (``--features aliked``, ALIKED-N16, or ``aliked-t16``, the small one:
+:func:`~kornia_fn.matching.load_aliked`, weights read from the torch hub cache, never downloaded), matched by mutual
+nearest neighbours (:func:`~kornia_fn.matching.match_features`).
 """
 
 from __future__ import annotations
@@ -18,11 +20,11 @@ from typing import Callable, NamedTuple, Optional, Union
 import numpy as np
 import torch
 
-from kornia_fn.matching import FEATURES, opencv_sift_features, sift_features
+from kornia_fn.matching import ALIKED_MODELS, FEATURES, aliked_features, load_aliked, opencv_sift_features, sift_features
 from kornia_fn.tools import positive_int
 
 __all__ = ["MAX_NUM_FEATURES", "FeatureCache", "ImageFeatures", "add_feature_arguments", "image_features",
-           "num_features_argument", "synchronize"]
+           "load_detector", "num_features_argument", "synchronize"]
 
 #: The most keypoints per image ``--num-features`` takes: OpenCV's ``nfeatures`` is a C ``int``, and Kornia's SIFT
 #: allocates for every keypoint asked for (2**31 tried to allocate terabytes); a million is far above any image's.
@@ -53,7 +55,9 @@ def add_feature_arguments(parser: argparse.ArgumentParser) -> None:
         ('opencv-sift', 2000)
     """
     parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
-                        help="keypoints: OpenCV SIFT (as OANet's training data) or Kornia's SIFTFeature")
+                        help="keypoints: OpenCV SIFT (as OANet's training data), Kornia's SIFTFeature, or Kornia's "
+                             "ALIKED (aliked: ALIKED-N16; aliked-t16: the small one), matched by mutual nearest "
+                             "neighbours; ALIKED's weights are read from torch.hub.get_dir()/checkpoints")
     parser.add_argument("--num-features", type=num_features_argument, default=2000,
                         help=f"keypoints per image (1 to {MAX_NUM_FEATURES:,})")
 
@@ -64,15 +68,38 @@ def synchronize(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+def load_detector(features: str, num_features: int,
+                  device: Union[str, torch.device] = "cpu") -> Optional[torch.nn.Module]:
+    """The network of learned ``features`` (ALIKED, :func:`~kornia_fn.matching.load_aliked`), ``None`` for SIFT.
+
+    Raises:
+        ValueError: ``features`` is not one of :data:`kornia_fn.matching.FEATURES`.
+        MissingWeightsError: ALIKED's weights are not in the torch hub cache (the message names the path).
+
+    Example:
+        >>> load_detector("opencv-sift", 2000) is None
+        True
+    """
+    if features not in FEATURES:
+        raise ValueError(f"unknown features {features!r}; choose from {FEATURES}")
+    if features not in ALIKED_MODELS:
+        return None
+    return load_aliked(ALIKED_MODELS[features], num_features, device)
+
+
 def image_features(gray: np.ndarray, features: str, num_features: int,
-                   device: Union[str, torch.device] = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
-    """SIFT keypoints and descriptors of one grayscale image, by the name of the features.
+                   device: Union[str, torch.device] = "cpu",
+                   detector: Optional[torch.nn.Module] = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Keypoints and descriptors of one grayscale image, by the name of the features.
 
     Args:
         gray: ``uint8`` grayscale image.
-        features: ``"opencv-sift"`` (OANet's settings) or ``"kornia-sift"`` (:func:`kornia_fn.matching.sift_features`).
+        features: ``"opencv-sift"`` (OANet's settings), ``"kornia-sift"`` (:func:`kornia_fn.matching.sift_features`),
+            ``"aliked"`` or ``"aliked-t16"`` (:func:`kornia_fn.matching.aliked_features`, on the gray image).
         num_features: keypoints per image.
-        device: where Kornia's SIFT runs; OpenCV's runs on the CPU.
+        device: where Kornia's SIFT and ALIKED run; OpenCV's runs on the CPU.
+        detector: ALIKED's network (:func:`load_detector`), to load its weights once for many images; loaded here
+            when ``None``.
 
     Returns:
         ``keypoints`` :math:`(N, 2)` pixels and ``descriptors`` :math:`(N, D)`, on ``device`` for Kornia's SIFT,
@@ -80,6 +107,7 @@ def image_features(gray: np.ndarray, features: str, num_features: int,
 
     Raises:
         ValueError: ``features`` is not one of :data:`kornia_fn.matching.FEATURES`.
+        MissingWeightsError: ALIKED's weights are not in the torch hub cache.
 
     Shape:
         - gray: :math:`(H, W)`
@@ -97,6 +125,9 @@ def image_features(gray: np.ndarray, features: str, num_features: int,
         if features == "opencv-sift":
             return opencv_sift_features(gray, num_features)
         tensor = torch.from_numpy(np.ascontiguousarray(gray)).float()[None, None].to(device) / 255.0
+        if features in ALIKED_MODELS:
+            return aliked_features(tensor, detector if detector is not None
+                                   else load_detector(features, num_features, device))
         return sift_features(tensor, num_features)
 
 
@@ -121,17 +152,18 @@ Loader = Callable[[str], tuple[np.ndarray, tuple[float, float], tuple[int, int]]
 
 
 class FeatureCache:
-    """SIFT of each image of a run computed once: kept while a pending pair still needs it, at most ``max_images``.
+    """The features of each image of a run computed once: kept while a pending pair still needs it, at most ``max_images``.
 
     An image goes when its last pending pair is done (``uses`` counts them, :meth:`release` counts down), or, past
     ``max_images`` images, the least recently used one goes (computed again if a pair needs it later: the same
-    features, SIFT is deterministic).
+    features: SIFT and ALIKED are deterministic). ALIKED's network is loaded once, here (a missing weights file is
+    told before any image is read).
 
     Args:
         load: how the tool reads an image (:data:`Loader`); its errors reach the caller of :meth:`get`.
-        features: ``"opencv-sift"`` or ``"kornia-sift"`` (:func:`image_features`).
+        features: one of :data:`kornia_fn.matching.FEATURES` (:func:`image_features`).
         num_features: keypoints per image.
-        device: where Kornia's SIFT runs and the features are kept.
+        device: where Kornia's SIFT and ALIKED run and the features are kept.
         uses: the number of pending pairs of each image; ``None`` keeps every image until ``max_images``.
         max_images: the most images kept; ``None``: no bound.
 
@@ -150,6 +182,7 @@ class FeatureCache:
             raise ValueError(f"unknown features {features!r}; choose from {FEATURES}")
         self.load, self.features, self.num_features = load, features, num_features
         self.device, self.uses, self.max_images = torch.device(device), uses, max_images
+        self.detector = load_detector(features, num_features, device)
         self._cache: OrderedDict[str, ImageFeatures] = OrderedDict()
 
     def get(self, name: str) -> tuple[ImageFeatures, float]:
@@ -159,7 +192,8 @@ class FeatureCache:
             return self._cache[name], 0.0
         begin = time.perf_counter()
         gray, scale, size = self.load(name)
-        keypoints, descriptors = image_features(gray, self.features, self.num_features, self.device)
+        keypoints, descriptors = image_features(gray, self.features, self.num_features, self.device,
+                                                 self.detector)
         entry = ImageFeatures(keypoints.to(self.device), descriptors.to(self.device), scale, size)
         synchronize(self.device)
         self._cache[name] = entry

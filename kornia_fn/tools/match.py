@@ -33,7 +33,7 @@ import torch
 from kornia_fn.checks import check_intrinsics
 from kornia_fn.errors import InputError
 from kornia_fn.io import scale_intrinsics
-from kornia_fn.matching import matches_from_features
+from kornia_fn.matching import match_features
 from kornia_fn.tools import (
     HelpFormatter,
     Stages,
@@ -64,7 +64,7 @@ from kornia_fn.tools.common import (
     warn_approximate,
     warn_max_size,
 )
-from kornia_fn.tools.features import add_feature_arguments, image_features
+from kornia_fn.tools.features import add_feature_arguments, image_features, load_detector
 from kornia_fn.viz import draw_comparison, draw_matches, ground_truth_inliers
 
 __all__ = ["COLLECTION_OPTIONS", "MatchError", "main", "read_calibration"]
@@ -328,11 +328,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     import cv2
 
     stages = Stages("kornia-fn match")
-    stages(f"{args.features} features ({args.num_features} per image) and nearest-neighbour matches")
+    try:
+        detector = load_detector(args.features, args.num_features, device)
+    except InputError as error:  # ALIKED's weights missing
+        raise MatchError(str(error)) from None
+    stages(f"{args.features} features ({args.num_features} per image) and "
+           f"{'mutual ' if detector is not None else ''}nearest-neighbour matches")
     with torch.inference_mode():
-        features = [image_features(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), args.features, args.num_features, device)
-                    for image in (image0, image1)]
-        matches = matches_from_features(*features[0], *features[1])
+        features = [image_features(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), args.features, args.num_features, device,
+                                   detector) for image in (image0, image1)]
+        matches = match_features(args.features, *features[0], *features[1])
         # The network runs in float32 (or under --precision's autocast); keypoints, intrinsics and side inputs go
         # in as float32 and the geometry stays in float32, outside autocast (FNFilter sees to it).
         matches = {k: (v.float() if v.is_floating_point() else v).to(device) for k, v in matches.items()}

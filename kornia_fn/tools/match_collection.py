@@ -72,7 +72,7 @@ from kornia_fn import __version__
 from kornia_fn.collection import ResultsFile, encode_indices, exhaustive_pairs, list_images, read_pairs
 from kornia_fn.errors import InputError
 from kornia_fn.io import CameraPose, scale_intrinsics
-from kornia_fn.matching import concat_matches, matches_from_features
+from kornia_fn.matching import concat_matches, match_features
 from kornia_fn.progress import progress
 from kornia_fn.sfm.pairs import PairResult
 from kornia_fn.sfm.verification import VerificationConfig, decide, verification_scores
@@ -93,7 +93,7 @@ from kornia_fn.tools.common import (
     warn_approximate,
     weights_sha256,
 )
-from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader, synchronize
+from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader, load_detector, synchronize
 from kornia_fn.tools.match_outputs import MatchOutputs, check_outputs
 from kornia_fn.viz import draw_matches, ground_truth_inliers
 
@@ -233,6 +233,7 @@ def _run(args: argparse.Namespace) -> int:
         raise MatchError(f"--pictures {args.pictures} is a file; give a folder for the pictures")
     fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers)
     fn = fn.to(device)
+    load_detector(args.features, args.num_features)  # ALIKED's weights missing: told before any file is written
     settings = {
         "weights_sha256": weights_sha256(weights),
         "max_iterations": args.max_iterations,  # None (PoseLib's own) as in the files written before the flag
@@ -400,8 +401,8 @@ class PairJob:
             return None
         begin = time.perf_counter()
         with torch.inference_mode():
-            matches = matches_from_features(image0.keypoints, image0.descriptors, image1.keypoints,
-                                            image1.descriptors)
+            matches = match_features(self.args.features, image0.keypoints, image0.descriptors, image1.keypoints,
+                                     image1.descriptors)
         synchronize(self.device)
         (K0, source0), (K1, source1) = self._intrinsics(pair[0], image0), self._intrinsics(pair[1], image1)
         return PreparedPair(pair, {k: v.float() if v.is_floating_point() else v for k, v in matches.items()},

@@ -190,10 +190,14 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
     from kornia_fn.progress import progress
     from kornia_fn.sfm.pairs import ImageEntry
     from kornia_fn.tools.common import MatchError
-    from kornia_fn.tools.features import image_features
+    from kornia_fn.tools.features import image_features, load_detector
     from kornia_fn.tools.match_collection import image_loader
 
     load = image_loader(folder, max_size)
+    try:
+        detector = load_detector(features, num_features)
+    except InputError as error:  # ALIKED's weights missing
+        raise ReconstructError(str(error)) from None
     images, sources, scales = {}, {}, {}
     for name in progress(names, len(names), "features", enabled=bar, unit="image"):
         try:
@@ -206,7 +210,7 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
             K = exif_intrinsics(folder / name, full[1], full[0])
             sources[name] = "exif" if K is not None else "approximate"
             K = K if K is not None else approximate_intrinsics(*full, dtype=torch.float64)
-        keypoints, descriptors = image_features(gray, features, num_features)
+        keypoints, descriptors = image_features(gray, features, num_features, detector=detector)
         images[name] = ImageEntry(keypoints, descriptors, scale_intrinsics(K.to(torch.float64), sx, sy),
                                   gray.shape[:2])
         scales[name] = (sx, sy)
@@ -448,17 +452,18 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
             print(f"kornia-fn reconstruct: {len(pairs) - len(pending)} of the {len(pairs)} pairs are in {database} "
                   f"already: skipping them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
         if args.verifier == "fn" and pending:
-            for result in progress(filter_pairs(fn, images, pending, config, args.batch_size), len(pending),
+            for result in progress(filter_pairs(fn, images, pending, config, args.batch_size,
+                                                features=args.features), len(pending),
                                    "FNFilter", enabled=bar):
                 db.add_pair(ids[result.name0], ids[result.name1],
                             _pair_in_file_pixels(result, scales[result.name0], scales[result.name1]),
                             calibrated="approximate" not in (sources[result.name0], sources[result.name1]))
         else:
-            from kornia_fn.matching import matches_from_features
+            from kornia_fn.matching import match_features
 
             for name0, name1 in progress(pending, len(pending), "matching", enabled=bar):
                 a, b = images[name0], images[name1]
-                idxs = matches_from_features(a.keypoints, a.descriptors, b.keypoints, b.descriptors)["idxs"]
+                idxs = match_features(args.features, a.keypoints, a.descriptors, b.keypoints, b.descriptors)["idxs"]
                 with db.transaction():
                     db.add_matches(ids[name0], ids[name1], idxs)
         unverified = args.verifier == "colmap" and any(
