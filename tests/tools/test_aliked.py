@@ -154,3 +154,20 @@ def test_dump_with_aliked_writes_mutual_matches(aliked_hub, tmp_path, capsys) ->
         mutuals, ratios = file["mutuals"]["0"][()], file["ratios"]["0"][()]
     assert mutuals.shape[0] == summary["pairs"][0]["matches"] and (mutuals == 1).all()
     assert ((ratios > 0) & (ratios <= 1)).all()
+
+
+def test_reconstruct_with_aliked_records_its_features_and_refuses_sift_on_rerun(aliked_hub, tmp_path,
+                                                                                 capsys) -> None:
+    pytest.importorskip("pycolmap")
+    from kornia_fn.tools import reconstruct
+
+    images = temple_folder(tmp_path / "images", [temple_image(3), temple_image(4)])
+    out = tmp_path / "out"
+    argv = ["--images", str(images), "--exhaustive", "--calib", str(PAR), "--out", str(out), "--no-progress",
+            "--num-threads", "1", "--max-size", "160", "--num-features", "100"]
+    reconstruct.main([*argv, "--features", "aliked-t16"])
+    assert json.loads((out / "reconstruct.json").read_text())["settings"]["features"] == "aliked-t16"
+    stored = torch.load(out / "features.pt", weights_only=False)
+    assert {entry["descriptors"].shape[1] for entry in stored.values()} == {64}  # ALIKED-T16's, not SIFT's 128
+    with pytest.raises(SystemExit, match="features: 'aliked-t16' stored, 'opencv-sift' now"):
+        reconstruct.main(argv)
