@@ -675,8 +675,9 @@ def match_features(
 
     Example:
         >>> kps, descs = torch.rand(4, 2), torch.eye(4)
-        >>> sorted(match_features("aliked", kps, descs, kps, descs)) == sorted(mutual_nn_matches(kps, descs, kps, descs))
-        True
+        >>> aliked = match_features("aliked", kps, descs, kps, descs)
+        >>> sorted(aliked), aliked["idxs"].tolist()
+        (['batch_indexes', 'idxs', 'keypoints0', 'keypoints1', 'similarity'], [[0, 0], [1, 1], [2, 2], [3, 3]])
     """
     if features not in FEATURES:
         raise ValueError(f"unknown features {features!r}; choose from {FEATURES}")

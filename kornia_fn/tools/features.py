@@ -20,7 +20,8 @@ from typing import Callable, NamedTuple, Optional, Union
 import numpy as np
 import torch
 
-from kornia_fn.matching import ALIKED_MODELS, FEATURES, aliked_features, load_aliked, opencv_sift_features, sift_features
+from kornia_fn.matching import (ALIKED_MODELS, FEATURES, aliked_features, load_aliked, opencv_sift_features,
+                                sift_features)
 from kornia_fn.tools import positive_int
 
 __all__ = ["MAX_NUM_FEATURES", "FeatureCache", "ImageFeatures", "add_feature_arguments", "image_features",
@@ -152,7 +153,7 @@ Loader = Callable[[str], tuple[np.ndarray, tuple[float, float], tuple[int, int]]
 
 
 class FeatureCache:
-    """The features of each image of a run computed once: kept while a pending pair still needs it, at most ``max_images``.
+    """Each image's features computed once per run: kept while a pending pair needs them, at most ``max_images``.
 
     An image goes when its last pending pair is done (``uses`` counts them, :meth:`release` counts down), or, past
     ``max_images`` images, the least recently used one goes (computed again if a pair needs it later: the same

@@ -3,9 +3,9 @@
 1. The images, the pairs and the cameras: ``--calib`` (a Middlebury ``*_par.txt`` file or a COLMAP model, text or
    binary) gives the true intrinsics, held fixed in bundle adjustment; without it each image's EXIF focal length,
    else approximate intrinsics (:func:`kornia_fn.matching.approximate_intrinsics`), refined by the mapper.
-2. SIFT per image (:mod:`kornia_fn.tools.features`' settings, ``--features``, ``--num-features``, ``--max-size``),
-   the images read as ``kornia-fn match`` reads them: downscaled to ``--max-size 1600`` px unless given (``none``:
-   full size, with match's warning).
+2. SIFT, or ALIKED (``--features aliked``), per image (:mod:`kornia_fn.tools.features`' settings, ``--features``,
+   ``--num-features``, ``--max-size``), the images read as ``kornia-fn match`` reads them: downscaled to
+   ``--max-size 1600`` px unless given (``none``: full size, with match's warning).
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
    its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap) and run in
    ``--workers`` processes (default: every core), and the decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
@@ -402,6 +402,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                        else (None, None))
     except MatchError as error:
         raise _from_match_error(error) from None
+    from kornia_fn.tools.features import load_detector
+
+    try:
+        load_detector(args.features, args.num_features)  # ALIKED's weights missing: told before OUT is made
+    except InputError as error:
+        raise ReconstructError(str(error)) from None
     run_folder.make_out(args.out)
     with run_folder.locked(args.out):
         state = run_folder.open_state(args, settings_of(args, weights))
