@@ -33,6 +33,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "reconstruct": ("kornia_fn.tools.reconstruct", "a folder of images to a COLMAP model, FNFilter as the verifier"),
     "evaluate-reconstruction": ("kornia_fn.tools.evaluate_reconstruction",
                                 "a COLMAP model against true cameras, beside COLMAP's own pipeline"),
+    "label": ("kornia_fn.tools.label", "folders of photos to labelled training pairs through their reconstructions"),
 }
 
 #: The modules of the ``train`` extra that Lightning's subcommands need.

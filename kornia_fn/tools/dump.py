@@ -60,7 +60,7 @@ from kornia_fn.matching import matches_from_features
 from kornia_fn.tools import HelpFormatter, positive_int
 from kornia_fn.tools.features import FeatureCache, Loader, add_feature_arguments
 
-__all__ = ["dump", "main", "make_oanet_pair"]
+__all__ = ["colmap_model_pairs", "dump", "main", "make_oanet_pair"]
 
 #: The most images whose features are kept in memory while dumping (pairs share images; an image also goes once
 #: its last pair is written).
@@ -219,6 +219,38 @@ def dump(
     }
 
 
+def colmap_model_pairs(
+    model: Path, pairs_by: str = "covisibility", min_shared: int = 100, min_angle: float = 0.0,
+    max_angle: float = 180.0,
+) -> tuple[dict[str, CameraPose], list[ImagePair], dict[str, tuple[int, int]]]:
+    """The cameras, the selected pairs and the calibrated image sizes of a COLMAP model (text or binary).
+
+    Args:
+        model: the model folder.
+        pairs_by: ``"covisibility"`` (at least ``min_shared`` shared 3D points) or ``"rotation"``.
+        min_shared: covisibility: the least number of shared 3D points.
+        min_angle: the least relative rotation in degrees.
+        max_angle: the largest relative rotation in degrees.
+
+    Returns:
+        ``poses`` by image name, the pairs (:func:`select_pairs_by_covisibility` or
+        :func:`select_pairs_by_rotation`), and ``sizes`` ``{name: (width, height)}`` for :func:`dump`.
+
+    Raises:
+        FileNotFoundError: the folder holds no complete model.
+        CalibrationFormatError: the model is malformed.
+    """
+    cameras_file, images_file = colmap_model_files(model)  # text or binary
+    cameras = read_colmap_cameras_any(cameras_file)
+    images = read_colmap_images_any(images_file)
+    poses = colmap_poses(cameras, images, images_file, cameras_file)
+    sizes = {name: (cameras[image.camera_id].width, cameras[image.camera_id].height)
+             for name, image in images.items()}
+    if pairs_by == "rotation":
+        return poses, select_pairs_by_rotation(poses, min_angle, max_angle), sizes
+    return poses, select_pairs_by_covisibility(images, poses, min_shared, min_angle, max_angle), sizes
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="kornia-fn dump", formatter_class=HelpFormatter,
@@ -286,16 +318,7 @@ def _dump_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         poses = read_middlebury_par(args.middlebury)
         pairs = select_pairs_by_rotation(poses, min_angle, max_angle)
     else:
-        cameras_file, images_file = colmap_model_files(args.colmap)  # text or binary
-        cameras = read_colmap_cameras_any(cameras_file)
-        images = read_colmap_images_any(images_file)
-        poses = colmap_poses(cameras, images, images_file, cameras_file)
-        sizes = {name: (cameras[image.camera_id].width, cameras[image.camera_id].height)
-                 for name, image in images.items()}
-        if by_rotation:
-            pairs = select_pairs_by_rotation(poses, min_angle, max_angle)
-        else:
-            pairs = select_pairs_by_covisibility(images, poses, args.min_shared, min_angle, max_angle)
+        poses, pairs, sizes = colmap_model_pairs(args.colmap, args.pairs_by, args.min_shared, min_angle, max_angle)
     selected = len(pairs)
     if args.max_pairs is not None and len(pairs) > args.max_pairs:
         keep = np.sort(np.random.default_rng(args.seed).choice(len(pairs), args.max_pairs, replace=False))

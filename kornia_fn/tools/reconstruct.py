@@ -47,7 +47,7 @@ from kornia_fn.tools import reconstruct_folder as run_folder
 from kornia_fn.tools.reconstruct_folder import FEATURES_FILE, LOCK_FILE, OUTPUTS, STATE_FILE, ReconstructError
 
 __all__ = ["FEATURES_FILE", "LOCK_FILE", "OUTPUTS", "STATE_FILE", "ReconstructError", "load_images", "main",
-           "read_calibration", "run", "settings_of"]
+           "parse_arguments", "read_calibration", "run", "settings_of"]
 
 VERIFIERS = ("fn", "colmap")
 
@@ -137,6 +137,11 @@ def _parser() -> argparse.ArgumentParser:
                              "resumes, skipping what is done")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     return parser
+
+
+def parse_arguments(argv: Sequence[str]) -> argparse.Namespace:
+    """``kornia-fn reconstruct``'s command line as the arguments :func:`run` takes (another tool's runs of it)."""
+    return _parser().parse_args(argv)
 
 
 def read_calibration(path: Path, names: Sequence[str]) -> dict[str, Any]:
