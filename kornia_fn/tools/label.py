@@ -37,7 +37,7 @@ from kornia_fn.atomic import atomic_output
 from kornia_fn.errors import InputError
 from kornia_fn.tools import HelpFormatter, positive_int
 
-__all__ = ["LabelError", "OUTPUTS", "STATE_FILE", "label", "label_quality", "main", "scene_names"]
+__all__ = ["LabelError", "OUTPUTS", "SceneRefused", "STATE_FILE", "label", "label_quality", "main", "scene_names"]
 
 STATE_FILE = "label.json"
 TRAIN_FILE, VAL_FILE = "train.hdf5", "val.hdf5"
@@ -55,6 +55,11 @@ class LabelError(SystemExit):
 
     def __init__(self, message: str) -> None:
         super().__init__(f"kornia-fn label: {message}")
+
+
+class SceneRefused(LabelError):
+    """A scene that gives no training pairs: it does not reconstruct, registers too few images, or no pair of its
+    model is covisible enough (``--skip-refused`` leaves it out instead)."""
 
 
 def scene_names(folders: Sequence[Path]) -> list[str]:
@@ -118,6 +123,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-size", type=positive_int, default=None,
                         help="downscale images so that the larger side is at most this many pixels")
     parser.add_argument("--seed", type=int, default=0, help="seed of COLMAP, the --max-pairs subsets, the split")
+    parser.add_argument("--skip-refused", action="store_true",
+                        help="leave out, with a warning, a folder that does not reconstruct, registers fewer than "
+                             "--min-registered images or has no covisible pair (default: refuse the run)")
     parser.add_argument("--overwrite", action="store_true", help="start afresh: remove what OUT holds of this tool")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     return parser
@@ -205,7 +213,7 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
                                      ("pairs", "verified_pairs", "registered", "images", "points",
                                       "mean_reprojection_error_px")}
         if reconstruction["model"] is None:
-            raise LabelError(f"scene {name!r}: {folder} does not reconstruct (COLMAP's mapper made no model from its "
+            raise SceneRefused(f"scene {name!r}: {folder} does not reconstruct (COLMAP's mapper made no model from its "
                              f"{reconstruction['images']} images, {reconstruction['verified_pairs']} of "
                              f"{reconstruction['pairs']} pairs verified); leave the folder out")
     summary["model"] = str(model)
@@ -215,10 +223,10 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
         raise LabelError(f"scene {name!r}, --model {model}: {error}") from None
     summary["registered"] = len(poses)
     if len(poses) < args.min_registered:
-        raise LabelError(f"scene {name!r}: the model {model} registers {len(poses)} image(s) of {folder}, fewer than "
+        raise SceneRefused(f"scene {name!r}: the model {model} registers {len(poses)} image(s) of {folder}, fewer than "
                          f"--min-registered {args.min_registered}; leave the folder out")
     if not pairs:
-        raise LabelError(f"scene {name!r}: no pair of the model {model} shares --min-shared {args.min_shared} 3D "
+        raise SceneRefused(f"scene {name!r}: no pair of the model {model} shares --min-shared {args.min_shared} 3D "
                          "points; lower it, or leave the folder out")
     selected = len(pairs)
     if args.max_pairs is not None and len(pairs) > args.max_pairs:
@@ -278,23 +286,37 @@ def label(args: argparse.Namespace) -> dict[str, Any]:
     state = _open_state(args)
     args.out.mkdir(parents=True, exist_ok=True)
     _write_json(args.out / STATE_FILE, state)
-    scenes = {}
+    scenes: dict[str, dict[str, Any]] = {}
+    left_out: dict[str, str] = {}
     for index, (name, folder) in enumerate(zip(names, args.images)):
         if not args.no_progress:
             print(f"kornia-fn label: scene {name} ({index + 1} of {len(names)})", file=sys.stderr)
         model = args.model[index] if args.model is not None else None
-        scenes[name] = {**_scene(args, name, folder, model, state), "split": "val" if name in val else "train"}
+        try:
+            scenes[name] = _scene(args, name, folder, model, state)
+        except SceneRefused as refusal:
+            if not args.skip_refused:
+                raise
+            print(f"{refusal.code} (--skip-refused: left out)", file=sys.stderr)
+            left_out[name] = str(refusal.code).removeprefix("kornia-fn label: ")
+            continue
         state["scenes"][name] = {"images": scenes[name]["images"], "model": scenes[name]["model"]}
         _write_json(args.out / STATE_FILE, state)
+    if args.val is None:  # the share of the scenes kept
+        val = _val_scenes(list(scenes), None, args.seed)
+    for name, scene in scenes.items():
+        scene["split"] = "val" if name in val else "train"
+    if not any(scene["split"] == "train" for scene in scenes.values()):
+        raise LabelError(f"no training scene is left (left out: {'; '.join(left_out.values()) or 'none'})")
     written = {split: _write_split(args.out / file, [Path(s["file"]) for s in scenes.values() if s["split"] == split],
                                    not args.no_progress)
                for split, file in (("train", TRAIN_FILE), ("val", VAL_FILE))}
-    if not val:
-        print(f"kornia-fn label: warning: one scene, no validation file: {VAL_FILE} is not written (validate on "
-              "another scene's file)", file=sys.stderr)
+    if not written["val"]:
+        print(f"kornia-fn label: warning: no validation scene, {VAL_FILE} is not written (validate on another "
+              "scene's file)", file=sys.stderr)
     summary = {"out": str(args.out), "train": {"file": str(args.out / TRAIN_FILE), "pairs": written["train"]},
-               "val": {"file": str(args.out / VAL_FILE) if val else None, "pairs": written["val"]},
-               "scenes": scenes}
+               "val": {"file": str(args.out / VAL_FILE) if written["val"] else None, "pairs": written["val"]},
+               "scenes": scenes, "left_out": left_out}
     _write_json(args.out / "summary.json", summary)
     return summary
 

@@ -103,7 +103,7 @@ def test_rerun_reuses_the_scenes_and_adds_new_folders(two_scenes, tmp_path: Path
     out = tmp_path / "out"
     assert main(_argv({"a": two_scenes["a"]}, out)) == 0
     assert not (out / "val.hdf5").exists()  # one scene: no validation file
-    assert "no validation file" in capsys.readouterr().err
+    assert "no validation scene" in capsys.readouterr().err
     stamp = (out / "scenes" / "a" / "pairs.hdf5").stat().st_mtime_ns
     dumped = []
     from kornia_fn.tools import dump as dump_module
@@ -154,6 +154,16 @@ def test_refusals_name_the_problem(two_scenes, tmp_path: Path, capsys) -> None:
     refused(_argv({"a": two_scenes["a"]}, mine), r"holds train.hdf5 but no label.json")
     assert (mine / "train.hdf5").read_text() == "the user's own"
     capsys.readouterr()
+
+
+def test_skip_refused_leaves_a_scene_out(two_scenes, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    assert main(_argv(two_scenes, out, "--min-registered", "3", "--skip-refused")) == 0  # b registers 2
+    summary = json.loads(capsys.readouterr().out)
+    assert list(summary["scenes"]) == ["a"] and "fewer than --min-registered 3" in summary["left_out"]["b"]
+    assert summary["scenes"]["a"]["split"] == "train" and summary["val"]["file"] is None  # the default val: of kept
+    with pytest.raises(SystemExit, match="no training scene is left"):
+        main(_argv({"b": two_scenes["b"]}, out, "--min-registered", "3", "--skip-refused"))
 
 
 def test_a_folder_that_does_not_reconstruct_is_refused(tmp_path: Path) -> None:
