@@ -28,6 +28,22 @@ from kornia_fn.ransac import PROTOCOLS
 __all__ = ["FNNetModule"]
 
 
+def _load_weights(net: FNNet, weights: str, side_info: Sequence[str]) -> None:
+    """``net`` takes the weights of an FNFilter checkpoint (shipped name or path) of the same settings."""
+    from kornia_fn.pretrained import load_checkpoint
+
+    source, source_side = load_checkpoint(weights)
+    differences = [f"{key}: {value!r} there, {dict(net.config).get(key)!r} here"
+                   for key, value in dict(source.config).items() if dict(net.config).get(key) != value]
+    if differences or tuple(source_side) != tuple(side_info):
+        raise ValueError(
+            f"FNNetModule: init_weights {weights!r} are of another network: "
+            + "; ".join(differences + ([f"side_info: {list(source_side)} there, {list(side_info)} here"]
+                                       if tuple(source_side) != tuple(side_info) else []))
+            + "; set the net's init_args (and side_info) to those of the weights")
+    net.load_state_dict(source.state_dict())
+
+
 class FNNetModule(L.LightningModule):
     """FN-Net with OANet's losses, metrics and optimizer.
 
@@ -54,6 +70,9 @@ class FNNetModule(L.LightningModule):
             on the network's inliers), logged as ``test/STEP_mAP@5`` and so on; ``[]`` for none.
         test_protocol: the robust steps' protocol, ``"paper"`` (1e-3 normalized, OANet's "with RANSAC") or
             ``"strong"`` (1 px, OpenCV at 10,000 iterations / 0.99999) (:data:`kornia_fn.ransac.PROTOCOLS`).
+        init_weights: start from these weights (fine-tuning): a name of the shipped ones (``"any"``, ``"sift"``) or
+            an FNFilter checkpoint path; their network settings and side information must be ``net``'s and
+            ``side_info``. ``None``: ``net`` as built (random).
 
     Validation logs the pose of the network's own E (``val/mAP@5``, ...) and the precision / recall of its inliers;
     ``test`` adds the robust steps. Both are :func:`kornia_fn.evaluation.evaluate_pairs` per batch; under DDP every
@@ -70,6 +89,7 @@ class FNNetModule(L.LightningModule):
         cheirality_top_fraction: Optional[float] = 0.1,
         test_robust: Sequence[str] = ("guided", "ransac"),
         test_protocol: str = "paper",
+        init_weights: Optional[str] = None,
     ) -> None:
         super().__init__()
         unknown = [step for step in test_robust if step not in ROBUST_STEPS or step == OWN]
@@ -85,6 +105,8 @@ class FNNetModule(L.LightningModule):
                 f"FNNetModule: the network takes {net.side_channels} side channel(s) but side_info lists "
                 f"{len(self.side_info)} ({list(self.side_info)}); set net's side_channels to {len(self.side_info)}."
             )
+        if init_weights is not None:
+            _load_weights(net, init_weights, self.side_info)
         self.net = net
         self.loss = loss if loss is not None else FNNetLoss()
         self.skipped_steps = 0

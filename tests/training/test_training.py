@@ -302,3 +302,16 @@ def test_export_lightning_checkpoint_takes_str_paths_and_names_a_missing_file(tm
     with pytest.raises(FileNotFoundError, match=r"a\.ckpt"):
         export_lightning_checkpoint(str(tmp_path / "a.ckpt"), str(tmp_path / "b.pt"))
     assert not (tmp_path / "b.pt").exists()
+
+
+def test_init_weights_start_from_the_shipped_network_and_refuse_another_shape() -> None:
+    from kornia_fn.pretrained import load_checkpoint
+
+    shipped, _ = load_checkpoint("any")
+    module = FNNetModule(net=FNNet(**dict(shipped.config)), side_info=[], init_weights="any")
+    for name, value in shipped.state_dict().items():
+        torch.testing.assert_close(module.net.state_dict()[name], value, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"channels: 64 there, 32 here"):
+        FNNetModule(net=FNNet(**{**dict(shipped.config), "channels": 32}), side_info=[], init_weights="any")
+    with pytest.raises(ValueError, match=r"side_info: \[\] there, \['ratios', 'mutuals'\] here"):
+        FNNetModule(net=FNNet(**{**dict(shipped.config), "side_channels": 2}), init_weights="any")
