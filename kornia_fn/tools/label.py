@@ -174,6 +174,15 @@ def _open_state(args: argparse.Namespace) -> dict[str, Any]:
     return state
 
 
+def _read_json(path: Path) -> Optional[dict[str, Any]]:
+    """A JSON object written by :func:`_write_json`; ``None`` when missing or unreadable (made again)."""
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
 def _write_json(path: Path, value: Any) -> None:
     with atomic_output(path, overwrite=True) as temporary:
         temporary.write_text(json.dumps(value, indent=1) + "\n")
@@ -213,9 +222,9 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
                                      ("pairs", "verified_pairs", "registered", "images", "points",
                                       "mean_reprojection_error_px")}
         if reconstruction["model"] is None:
-            raise SceneRefused(f"scene {name!r}: {folder} does not reconstruct (COLMAP's mapper made no model from its "
-                             f"{reconstruction['images']} images, {reconstruction['verified_pairs']} of "
-                             f"{reconstruction['pairs']} pairs verified); leave the folder out")
+            raise SceneRefused(f"scene {name!r}: {folder} does not reconstruct (COLMAP's mapper made no model from "
+                               f"its {reconstruction['images']} images, {reconstruction['verified_pairs']} of "
+                               f"{reconstruction['pairs']} pairs verified); leave the folder out")
     summary["model"] = str(model)
     try:
         poses, pairs, sizes = colmap_model_pairs(model, "covisibility", args.min_shared)
@@ -223,11 +232,11 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
         raise LabelError(f"scene {name!r}, --model {model}: {error}") from None
     summary["registered"] = len(poses)
     if len(poses) < args.min_registered:
-        raise SceneRefused(f"scene {name!r}: the model {model} registers {len(poses)} image(s) of {folder}, fewer than "
-                         f"--min-registered {args.min_registered}; leave the folder out")
+        raise SceneRefused(f"scene {name!r}: the model {model} registers {len(poses)} image(s) of {folder}, fewer "
+                           f"than --min-registered {args.min_registered}; leave the folder out")
     if not pairs:
-        raise SceneRefused(f"scene {name!r}: no pair of the model {model} shares --min-shared {args.min_shared} 3D "
-                         "points; lower it, or leave the folder out")
+        raise SceneRefused(f"scene {name!r}: no pair of the model {model} shares --min-shared {args.min_shared} "
+                           "3D points; lower it, or leave the folder out")
     selected = len(pairs)
     if args.max_pairs is not None and len(pairs) > args.max_pairs:
         keep = np.sort(np.random.default_rng(args.seed).choice(len(pairs), args.max_pairs, replace=False))
@@ -235,7 +244,7 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
     model_files = sorted(path for path in model.iterdir() if path.suffix in (".bin", ".txt"))
     digest = files_sha256(model_files)
     pairs_json, pairs_file = scene / "pairs.json", scene / "pairs.hdf5"
-    done = json.loads(pairs_json.read_text()) if pairs_json.is_file() else None
+    done = _read_json(pairs_json)
     made_from = {"model_sha256": digest, "settings": _pair_settings(args)}
     if done is None or any(done.get(key) != value for key, value in made_from.items()) or not pairs_file.is_file():
         try:

@@ -126,6 +126,9 @@ def test_rerun_reuses_the_scenes_and_adds_new_folders(two_scenes, tmp_path: Path
     assert dumped == ["b", "images"]  # scene a's folder is a/images
     assert main(_argv(two_scenes, out, "--val", "b", "--max-pairs", "1")) == 0  # other pairs: made again
     assert dumped == ["b", "images", "images", "b"] and len(OANetPairs(out / "train.hdf5")) == 1
+    (out / "scenes" / "b" / "pairs.json").write_text("{")  # damaged (a disk full, say): made again
+    assert main(_argv(two_scenes, out, "--val", "b", "--max-pairs", "1")) == 0
+    assert dumped[4:] == ["b"]
 
 
 def test_refusals_name_the_problem(two_scenes, tmp_path: Path, capsys) -> None:
