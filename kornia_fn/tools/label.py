@@ -18,7 +18,7 @@ reconstruction (``kornia-fn reconstruct``'s resume) and its pairs while they are
 ``--min-shared`` and ``--max-pairs`` (``pairs.json`` holds the model's SHA-256 and those), and adds new folders.
 Other settings of the reconstructions or the features (verifier, features, image size, seed) are refused, naming
 them, and so is an ``OUT`` that holds the outputs of this tool without ``label.json``; ``--overwrite`` starts
-afresh.
+afresh. A run holds a lock on ``OUT/.label.lock``: a second run on the same ``OUT`` is refused.
 """
 
 from __future__ import annotations
@@ -36,10 +36,13 @@ import torch
 from kornia_fn.atomic import atomic_output
 from kornia_fn.errors import InputError
 from kornia_fn.tools import HelpFormatter, positive_int
+from kornia_fn.tools.reconstruct_folder import locked
 
 __all__ = ["LabelError", "OUTPUTS", "SceneRefused", "STATE_FILE", "label", "label_quality", "main", "scene_names"]
 
 STATE_FILE = "label.json"
+#: The file in ``OUT`` a run holds an exclusive lock on: one run per ``OUT``.
+LOCK_FILE = ".label.lock"
 TRAIN_FILE, VAL_FILE = "train.hdf5", "val.hdf5"
 #: What ``OUT`` holds (``--overwrite`` removes exactly these).
 OUTPUTS = (STATE_FILE, TRAIN_FILE, VAL_FILE, "summary.json", "scenes")
@@ -146,8 +149,6 @@ def _open_state(args: argparse.Namespace) -> dict[str, Any]:
     from kornia_fn.tools.reconstruct_folder import remove_path
 
     out, path = args.out, args.out / STATE_FILE
-    if out.exists() and not out.is_dir():
-        raise LabelError(f"--out {out} is a file; give a folder")
     fresh = {"format": _FORMAT, "settings": _settings(args), "scenes": {}}
     if args.overwrite:
         for name in OUTPUTS:
@@ -292,8 +293,16 @@ def label(args: argparse.Namespace) -> dict[str, Any]:
                          "per folder, in the same order")
     names = scene_names(args.images)
     val = _val_scenes(names, args.val, args.seed)
-    state = _open_state(args)
+    if args.out.exists() and not args.out.is_dir():
+        raise LabelError(f"--out {args.out} is a file; give a folder")
     args.out.mkdir(parents=True, exist_ok=True)
+    with locked(args.out, LOCK_FILE, _FORMAT, LabelError):
+        return _label(args, names, val)
+
+
+def _label(args: argparse.Namespace, names: Sequence[str], val: list[str]) -> dict[str, Any]:
+    """What :func:`label` does once ``OUT`` is locked."""
+    state = _open_state(args)
     _write_json(args.out / STATE_FILE, state)
     scenes: dict[str, dict[str, Any]] = {}
     left_out: dict[str, str] = {}

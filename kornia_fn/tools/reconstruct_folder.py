@@ -164,25 +164,32 @@ def refuse_changed_images(args: argparse.Namespace, path: Path, stored: Mapping[
 
 
 @contextlib.contextmanager
-def locked(out: Path) -> Iterator[None]:
-    """Holds an exclusive lock on ``OUT/.reconstruct.lock`` (``fcntl``, not waiting): one run per ``OUT``."""
+def locked(out: Path, lock_name: str = LOCK_FILE, tool: str = _FORMAT,
+           error: type[SystemExit] = ReconstructError) -> Iterator[None]:
+    """Holds an exclusive lock on ``OUT/.reconstruct.lock`` (``fcntl``, not waiting): one run per ``OUT``.
+
+    Args:
+        out: the run's folder.
+        lock_name: the lock file's name in ``out`` (another tool's own).
+        tool: the tool named in the refusal.
+        error: the tool's error type, raised with the message.
+    """
     try:
         import fcntl
     except ImportError:  # pragma: no cover - Windows: no lock
         yield
         return
-    lock = out / LOCK_FILE
+    lock = out / lock_name
     try:
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as error:
-        raise ReconstructError(f"--out {out}: cannot write {lock} ({error.strerror or error}); give another "
-                               "--out") from None
+    except OSError as reason:
+        raise error(f"--out {out}: cannot write {lock} ({reason.strerror or reason}); give another --out") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise ReconstructError(f"another kornia-fn reconstruct is using {out} (it holds the lock on {lock}); "
-                                   "wait for it to end, or give another --out") from None
+            raise error(f"another {tool} is using {out} (it holds the lock on {lock}); wait for it to end, or give "
+                        "another --out") from None
         yield
     finally:
         os.close(fd)

@@ -151,6 +151,11 @@ def test_refusals_name_the_problem(two_scenes, tmp_path: Path, capsys) -> None:
     assert main(_argv({"a": two_scenes["a"]}, out)) == 0
     refused(_argv({"a": two_scenes["a"]}, out, "--num-features", "200"), r"num_features: 300 stored, 200 now")
     assert main(_argv({"a": two_scenes["a"]}, out, "--num-features", "200", "--overwrite")) == 0
+    from kornia_fn.tools.label import LOCK_FILE
+    from kornia_fn.tools.reconstruct_folder import locked
+
+    with locked(out, LOCK_FILE):  # another run holds OUT
+        refused(_argv({"a": two_scenes["a"]}, out), "another kornia-fn label is using")
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "train.hdf5").write_text("the user's own")
