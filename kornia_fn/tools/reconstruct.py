@@ -59,7 +59,8 @@ from kornia_fn.tools.reconstruct_folder import (FEATURES_FILE, LOCK_FILE, OUTPUT
                                                 ReconstructError)
 
 __all__ = ["FEATURES_FILE", "LOCK_FILE", "OUTPUTS", "PICTURE_FILE", "STATE_FILE", "ReconstructError",
-           "load_images", "main", "read_calibration", "read_truth", "run", "settings_of", "write_picture"]
+           "load_images", "main", "parse_arguments", "read_calibration", "read_truth", "run", "settings_of",
+           "write_picture"]
 
 VERIFIERS = ("fn", "colmap")
 
@@ -159,6 +160,11 @@ def _parser() -> argparse.ArgumentParser:
                         help="COLMAP's own log on stderr (every step of its verification and mapper); without it "
                              "only COLMAP's errors")
     return parser
+
+
+def parse_arguments(argv: Sequence[str]) -> argparse.Namespace:
+    """``kornia-fn reconstruct``'s command line as the arguments :func:`run` takes (another tool's runs of it)."""
+    return _parser().parse_args(argv)
 
 
 def read_calibration(path: Path, names: Sequence[str]) -> dict[str, Any]:

@@ -317,3 +317,16 @@ def test_export_refuses_to_write_over_the_checkpoint_it_reads(tmp_path, capsys):
         with pytest.raises(SystemExit, match=r"kornia-fn export: .* is the input .*give another output path"):
             main(["export", str(checkpoint), str(output), "--overwrite"])
     assert checkpoint.read_bytes() == before and (tmp_path / "link.ckpt").is_symlink()
+
+
+def test_init_weights_start_from_the_shipped_network_and_refuse_another_shape() -> None:
+    from kornia_fn.pretrained import load_checkpoint
+
+    shipped, _ = load_checkpoint("any")
+    module = FNNetModule(net=FNNet(**dict(shipped.config)), side_info=[], init_weights="any")
+    for name, value in shipped.state_dict().items():
+        torch.testing.assert_close(module.net.state_dict()[name], value, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"channels: 64 there, 32 here"):
+        FNNetModule(net=FNNet(**{**dict(shipped.config), "channels": 32}), side_info=[], init_weights="any")
+    with pytest.raises(ValueError, match=r"side_info: \[\] there, \['ratios', 'mutuals'\] here"):
+        FNNetModule(net=FNNet(**{**dict(shipped.config), "side_channels": 2}), init_weights="any")
