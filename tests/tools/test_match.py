@@ -64,10 +64,10 @@ def test_match_with_par_calibration_ransac_and_picture(tmp_path: Path, checkpoin
     assert gt["pose_error_deg"] == max(gt["rotation_error_deg"], gt["translation_error_deg"])
     assert {"success", "num_inliers", "R", "t"} <= set(result["ransac"])
     assert result["ransac"]["num_inliers"] <= result["num_inliers"]
-    # A valid PNG of both images side by side.
+    # A valid PNG of both images side by side, under the legend's band (title, verdict, counts).
     assert picture.read_bytes()[:8] == PNG_SIGNATURE
     image = cv2.imread(str(picture))
-    assert image.shape == (240, 640, 3)
+    assert image.shape[1:] == (640, 3) and 240 + 20 < image.shape[0] < 240 + 160
 
 
 def test_match_without_intrinsics_warns_and_guesses(checkpoint: Path, capsys) -> None:
