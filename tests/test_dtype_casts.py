@@ -6,27 +6,52 @@ the features. The float64 ones of the eight-point (``geometry.py``) and of Korni
 """
 
 import sys
+from pathlib import Path
 
+import kornia
 import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
+import kornia_fn
 from kornia_fn import FNFilter
 
 FLOATS = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
 SMALL = {"channels": 32, "clusters": 16}  # both level-2 kinds below: FN blocks and OAFilters
 
 
+#: The folders of the two packages, from their modules: a path's text (``/kornia_fn/`` in it) would count a virtual
+#: environment inside a checkout named ``kornia_fn`` as the project's code (issue #32).
+PACKAGES = {name: Path(module.__file__).resolve().parent for name, module in (("kornia_fn", kornia_fn),
+                                                                                 ("kornia", kornia))}
+
+
+def _package_file(filename: str) -> str:
+    """``filename`` as ``kornia_fn/layers.py`` or ``kornia/...`` where it lies in one of the packages, else ``""``."""
+    path = Path(filename).resolve()
+    for name, folder in PACKAGES.items():
+        if path.is_relative_to(folder):
+            return f"{name}/{path.relative_to(folder).as_posix()}"
+    return ""
+
+
 def _caller() -> str:
     """The file of the nearest frame in kornia_fn (or kornia) above the op, e.g. ``kornia_fn/layers.py``."""
     frame = sys._getframe(2)
     while frame is not None:
-        name = frame.f_code.co_filename.replace("\\", "/")
-        for package in ("/kornia_fn/", "/kornia/"):
-            if package in name:
-                return package[1:] + name.rsplit(package, 1)[1]
+        found = _package_file(frame.f_code.co_filename)
+        if found:
+            return found
         frame = frame.f_back
     return ""
+
+
+def test_only_the_packages_own_files_are_theirs(tmp_path):
+    venv_torch = tmp_path / "kornia_fn" / ".venv" / "lib" / "site-packages" / "torch" / "_dynamo" / "eval_frame.py"
+    assert _package_file(str(venv_torch)) == ""
+    assert _package_file(str(PACKAGES["kornia_fn"] / "layers.py")) == "kornia_fn/layers.py"
+    assert _package_file(str(PACKAGES["kornia"] / "geometry" / "epipolar" / "essential.py")) == \
+        "kornia/geometry/epipolar/essential.py"
 
 
 class FloatCasts(TorchDispatchMode):

@@ -166,7 +166,7 @@ def align_similarity(source: torch.Tensor, target: torch.Tensor) -> tuple[float,
     Example:
         >>> x = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
         >>> s, R, t = align_similarity(x, 2 * x + 1)
-        >>> round(s, 6), torch.allclose(R, torch.eye(3, dtype=torch.float64)), t.tolist()
+        >>> round(s, 6), torch.allclose(R, torch.eye(3, dtype=torch.float64)), t.round(decimals=6).tolist()
         (2.0, True, [1.0, 1.0, 1.0])
     """
     source, target = source.to(torch.float64), target.to(torch.float64)
