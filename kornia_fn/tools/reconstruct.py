@@ -20,7 +20,7 @@ features, image size, calibration, weights, score, threshold, PoseLib's iteratio
 rerun with the same ``--out`` skips what is done: the features of the images it holds, the pairs whose matches are
 in the database (a pair's geometry is written before its matches, in one transaction, so a stopped or killed run
 resumes at its first unwritten pair), and the mapper when the model exists and nothing was added (another
-``--mapper`` or ``--seed`` maps again; a damaged model is made again). Other settings than the stored ones are
+``--mapper`` or ``--seed`` maps again; a model whose files differ from the SHA-256 stored with it, damaged, is made again). Other settings than the stored ones are
 refused, naming them, and so is an image file changed since (``features.pt`` holds each file's SHA-256);
 ``--overwrite`` starts afresh. An ``OUT`` that holds any of :data:`OUTPUTS` but no ``reconstruct.json`` (another
 tool's files, a COLMAP model of one's own) is refused, never written over, unless ``--overwrite``. While a run
@@ -441,7 +441,11 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
                   and all(done.get(k) == v for k, v in mapping.items())
                   and ((sparse / "images.bin").is_file() if done.get("made") else not sparse.exists()))
     model, reused_model = None, False
-    if up_to_date and done["made"]:
+    if up_to_date and done["made"] and done.get("sha256") != _model_sha256(sparse):
+        # Checked before pycolmap reads it: a truncated points3D.bin holds minutes of reading and gigabytes of memory
+        _warn(f"the model in {sparse} is damaged and cannot be read (its files differ from those the mapper wrote"
+              f"{'' if done.get('sha256') else ', or an older version wrote no hash of them'}): mapping again")
+    elif up_to_date and done["made"]:
         try:
             model, reused_model = pycolmap.Reconstruction(str(sparse)), True
         except Exception as error:  # pycolmap: MemoryError (bad_alloc), IndexError, ValueError of a damaged file
@@ -462,6 +466,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         model = run_mapper(database, args.images, sparse, args.mapper, fixed_intrinsics=cameras is not None,
                            num_threads=args.num_threads, seed=args.seed)
         state["model"] = {**mapping, "made": model is not None}
+        if model is not None:
+            state["model"]["sha256"] = _model_sha256(sparse)
         run_folder.write_state(args.out, state)
     seconds["mapping"] = time.perf_counter() - begin
     seconds["total"] = sum(seconds.values())
@@ -472,6 +478,14 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
                "seconds": {k: round(v, 2) for k, v in seconds.items()}}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _model_sha256(sparse: Path) -> Optional[str]:
+    """The SHA-256 of the files of the model folder ``sparse`` (by name), None where it holds none."""
+    from kornia_fn.tools.common import files_sha256
+
+    files = sorted(path for path in sparse.glob("*") if path.is_file()) if sparse.is_dir() else []
+    return files_sha256(files) if files else None
 
 
 def _verified_among(pycolmap: Any, database: Path, pairs: set) -> int:

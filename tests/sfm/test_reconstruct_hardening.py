@@ -3,6 +3,7 @@ two runs at once, Ctrl-C, removed images, misplaced calibrations, images without
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -68,13 +69,22 @@ def test_2_an_image_replaced_under_its_name_is_refused(done: Path, views: Path) 
 
 
 @pytest.mark.parametrize("damage", ["points3D.bin", "images.bin"])
-def test_3_a_damaged_model_is_made_again(done: Path, views: Path, capsys, damage: str) -> None:
+def test_3_a_damaged_model_is_made_again(done: Path, views: Path, capsys, monkeypatch, damage: str) -> None:
     path = done / "sparse" / damage
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     capsys.readouterr()
+    read = pycolmap.Reconstruction  # a truncated points3D.bin: minutes and gigabytes in pycolmap's reader
+    monkeypatch.setattr(pycolmap, "Reconstruction", lambda *a: pytest.fail(f"read the damaged model {a}"))
     again = _run(*_args(views, done))
     assert "is damaged and cannot be read" in capsys.readouterr().err and again["reused"]["model"] is False
-    assert again["registered"] >= 2 and pycolmap.Reconstruction(str(done / "sparse")).num_reg_images() >= 2
+    assert again["registered"] >= 2 and read(str(done / "sparse")).num_reg_images() >= 2
+    state = json.loads((done / reconstruct.STATE_FILE).read_text())
+    del state["model"]["sha256"]  # an older version's run: no hash to check the model against, mapped again
+    (done / reconstruct.STATE_FILE).write_text(json.dumps(state))
+    assert _run(*_args(views, done))["reused"]["model"] is False
+    assert "an older version wrote no hash" in capsys.readouterr().err
+    monkeypatch.undo()
+    assert _run(*_args(views, done))["reused"]["model"] is True
 
 
 @pytest.mark.parametrize("damage", ["junk", "truncated"])
