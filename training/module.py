@@ -24,8 +24,24 @@ from kornia_fn.evaluation import (
 from kornia_fn.losses import FNNetLoss
 from kornia_fn.model import FNNet
 from kornia_fn.ransac import PROTOCOLS
+from kornia_fn.tools import in_percent
 
-__all__ = ["FNNetModule"]
+__all__ = ["FNNetModule", "validation_line"]
+
+#: The metrics of the line printed at each validation.
+VALIDATION_SHOWN = ("mAP@5", "mAP@20", "AUC@5", "precision", "recall", "f_score")
+
+
+def validation_line(step: int, metrics: dict[str, float]) -> str:
+    """The line printed at a validation: the shares in percent, as the tools' summaries
+    (:func:`kornia_fn.tools.in_percent`); the logged metrics stay fractions.
+
+    Example:
+        >>> validation_line(100, {"mAP@5": 0.28, "recall": 0.5})
+        'step 100 validation (percent): mAP@5 28.0, recall 50.0'
+    """
+    shares = in_percent(metrics, digits=1)
+    return f"step {step} validation (percent): " + ", ".join(f"{k} {shares[k]:.1f}" for k in metrics)
 
 
 class FNNetModule(L.LightningModule):
@@ -193,8 +209,7 @@ class FNNetModule(L.LightningModule):
         # would round) and tells Lightning they are synchronized.
         self.log_dict(metrics, sync_dist=True, reduce_fx="max")
         if prefix == "val" and not self.trainer.sanity_checking:
-            shown = ("mAP@5", "mAP@20", "AUC@5", "precision", "recall", "f_score")
-            self.print(f"step {self.global_step} validation: " + ", ".join(f"{k} {metrics[f'{prefix}/{k}']:.3f}" for k in shown))
+            self.print(validation_line(self.global_step, {k: metrics[f"{prefix}/{k}"] for k in VALIDATION_SHOWN}))
         return metrics
 
     def validation_step(self, batch: Optional[dict[str, torch.Tensor]], batch_idx: int) -> None:

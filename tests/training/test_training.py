@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +19,7 @@ from kornia_fn.pretrained import CheckpointReadError
 from kornia_fn.tools.cli import main
 from kornia_fn_training.data import SyntheticDataModule
 from kornia_fn_training.export_weights import export_lightning_checkpoint
-from kornia_fn_training.module import FNNetModule
+from kornia_fn_training.module import FNNetModule, validation_line
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY_CONFIG = ROOT / "training" / "configs" / "tiny.yaml"
@@ -121,6 +122,11 @@ def test_side_info_mismatch_is_reported(tmp_path, cache):
         _trainer(tmp_path, 1).fit(module, datamodule=dm)
 
 
+def test_the_validation_line_is_in_percent_as_the_tools_summaries():
+    assert validation_line(100, {"mAP@5": 0.28, "mAP@20": 0.512, "f_score": 1.0}) == \
+        "step 100 validation (percent): mAP@5 28.0, mAP@20 51.2, f_score 100.0"
+
+
 def _cli_overrides(tmp_path, cache):
     return ["-c", str(TINY_CONFIG), "--data.init_args.cache_dir", str(cache),
             "--trainer.default_root_dir", str(tmp_path), "--trainer.logger.init_args.save_dir", str(tmp_path)]
@@ -129,7 +135,7 @@ def _cli_overrides(tmp_path, cache):
 def test_cli_fit_test_and_export_to_fnfilter(tmp_path, cache, capsys):
     main(["fit", *_cli_overrides(tmp_path, cache)])
     last = next(tmp_path.rglob("last.ckpt"))
-    assert "validation: mAP@5" in capsys.readouterr().out
+    assert re.search(r"step 3 validation \(percent\): mAP@5 \d+\.\d, mAP@20 \d+\.\d", capsys.readouterr().out)
     main(["test", *_cli_overrides(tmp_path, cache), "--ckpt_path", str(last)])
     exported = tmp_path / "fn.pt"
     export_lightning_checkpoint(last, exported)
