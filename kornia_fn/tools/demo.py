@@ -42,7 +42,8 @@ def _parser() -> argparse.ArgumentParser:
 def _rounded(errors: list[torch.Tensor]) -> dict[str, Any]:
     from kornia_fn.metrics import evaluate_poses
 
-    return {key: value for key, value in in_percent(evaluate_poses(torch.cat(errors))).items() if key != "units"}
+    summary = in_percent(evaluate_poses(torch.cat(errors)))
+    return {key: round(value, 2) if key == "median_error" else value for key, value in summary.items() if key != "units"}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -16,7 +16,10 @@ def test_demo_prints_results_and_progress(capsys) -> None:
     captured = capsys.readouterr()
     row, summary = captured.out.split("\n", 1)
     assert json.loads(row)["matches"] == 200
-    assert json.loads(summary)["weights"].endswith("fn_net_any.pt")
+    summary = json.loads(summary)
+    assert summary["weights"].endswith("fn_net_any.pt")
+    for method in ("fn_net", "fn_net+ransac", "ransac_all_matches"):  # rounded as the shares, not 5.514213562
+        assert all(round(value, 2) == value for value in summary[method].values()), summary[method]
     stages = [line for line in captured.err.splitlines() if line.startswith("kornia-fn demo: [")]
     assert [line.split("] ", 1)[1].split(" ")[0] for line in stages] == ["loading", "generating", "FNFilter,"]
     assert "1/1" in captured.err  # the bar (or the plain counter) over the pairs
