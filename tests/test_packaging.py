@@ -41,6 +41,7 @@ def dists(tmp_path_factory) -> dict[str, Path]:
     done = subprocess.run([sys.executable, "-m", "build", *isolation, "--outdir", str(out), str(source)],
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "absent from the `packages` configuration" not in done.stdout + done.stderr  # a data folder unlisted
     version = kornia_fn.__version__
     return {"wheel": out / f"kornia_fn-{version}-py3-none-any.whl", "sdist": out / f"kornia_fn-{version}.tar.gz"}
 
