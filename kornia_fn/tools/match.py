@@ -70,6 +70,22 @@ from kornia_fn.viz import draw_comparison, draw_matches, ground_truth_inliers
 __all__ = ["COLLECTION_OPTIONS", "MatchError", "main", "read_calibration"]
 
 
+def _keypoints_note(features: Sequence[tuple[torch.Tensor, torch.Tensor]], asked: int) -> str:
+    """Where SIFT gave more keypoints than ``--num-features`` (OpenCV keeps the ties at the last response), a note
+    that says so, so that more matches than features asked for read as what they are; else ``""``.
+
+    Example:
+        >>> _keypoints_note([(torch.zeros(2001, 2), None), (torch.zeros(1998, 2), None)], 2000)
+        ' (2001 and 1998 keypoints for --num-features 2000: SIFT keeps the ties at the last response)'
+        >>> _keypoints_note([(torch.zeros(2000, 2), None), (torch.zeros(1998, 2), None)], 2000)
+        ''
+    """
+    counts = [len(keypoints) for keypoints, _ in features]
+    if max(counts) <= asked:
+        return ""
+    return f" ({counts[0]} and {counts[1]} keypoints for --num-features {asked}: SIFT keeps the ties at the last response)"
+
+
 def _parse_K(text: str, flag: str) -> torch.Tensor:
     try:
         values = [float(v) for v in text.split(",")]
@@ -337,7 +353,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         # in as float32 and the geometry stays in float32, outside autocast (FNFilter sees to it).
         matches = {k: (v.float() if v.is_floating_point() else v).to(device) for k, v in matches.items()}
         kp0, kp1 = matches["keypoints0"].cpu(), matches["keypoints1"].cpu()
-        stages(f"FNFilter on {kp0.shape[0]} matches")
+        stages(f"FNFilter on {kp0.shape[0]} matches" + _keypoints_note(features, args.num_features))
         try:
             cameras = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in cameras.items()}
             with network_autocast(device, amp):
