@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
+import shutil
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -103,12 +104,42 @@ def _with_configs_resolved(argv: list[str]) -> list[str]:
     return resolved
 
 
+def _first_new_folder(folder: Path) -> Optional[Path]:
+    """The topmost folder of ``folder`` and its parents that does not exist yet (``folder`` itself at most), or None
+    where ``folder`` exists."""
+    folder = folder.absolute()
+    if folder.exists():
+        return None
+    while not folder.parent.exists():
+        folder = folder.parent
+    return folder
+
+
+def _remove_unused_run_folders(folders: Sequence[Path]) -> None:
+    """Removes ``folders`` (made by a run that failed before its first step) where they hold no checkpoint."""
+    for folder in folders:
+        if folder.is_dir() and not any(folder.rglob("*.ckpt")):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
 class _CLI(LightningCLI):
     def instantiate_trainer(self, **kwargs: Any) -> L.Trainer:
         trainer = super().instantiate_trainer(**kwargs)
         if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:  # not a plugin the config chose
             trainer.strategy.checkpoint_io = AtomicCheckpointIO()
+        # The loggers' folders (e.g. runs/yfcc/lightning_logs/version_3) this run makes, fixed now (the next
+        # version), removed again where the run fails before its first step (missing data files, say)
+        new = [_first_new_folder(Path(logger.log_dir)) for logger in trainer.loggers if logger.log_dir]
+        self.new_log_folders = [folder for folder in new if folder is not None]
         return trainer
+
+    def _run_subcommand(self, subcommand: str) -> None:
+        try:
+            super()._run_subcommand(subcommand)
+        except BaseException:
+            if self.trainer.global_step == 0 and self.trainer.is_global_zero:
+                _remove_unused_run_folders(self.new_log_folders)
+            raise
 
 
 @contextlib.contextmanager

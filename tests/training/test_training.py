@@ -308,3 +308,18 @@ def test_export_lightning_checkpoint_takes_str_paths_and_names_a_missing_file(tm
     with pytest.raises(FileNotFoundError, match=r"a\.ckpt"):
         export_lightning_checkpoint(str(tmp_path / "a.ckpt"), str(tmp_path / "b.pt"))
     assert not (tmp_path / "b.pt").exists()
+
+
+def test_a_fit_that_fails_before_its_first_step_leaves_no_run_folder(tmp_path, capsys):
+    """Issue #32: missing YFCC files left runs/yfcc/lightning_logs/version_N/ behind; a folder that was there stays."""
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    (kept / "mine.txt").write_text("mine")
+    for runs in (tmp_path / "runs" / "yfcc", kept):
+        with pytest.raises(SystemExit) as exit_:
+            main(["fit", "-c", "yfcc", "--data.init_args.root", str(tmp_path / "no_data"),
+                  "--trainer.default_root_dir", str(runs), "--trainer.logger.init_args.save_dir", str(runs),
+                  "--trainer.accelerator", "cpu"])
+        assert exit_.value.code == 2 and "no_data" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+    assert sorted(path.name for path in kept.iterdir()) == ["mine.txt"]
