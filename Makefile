@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 TORCH := torch==2.13.0
 
-.PHONY: setup run test fuzz benchmark check-dist clean
+.PHONY: setup run test test-slow test-all fuzz benchmark check-dist clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,12 +15,22 @@ $(BIN)/.installed: pyproject.toml
 
 setup: $(BIN)/.installed
 
+# The shipped weights beside RANSAC on fresh synthetic pairs (printed), then a short fit (training/configs/quick.yaml:
+# its validation metrics printed, its checkpoints and metrics.csv under runs/quick/); a few minutes on 2 cores.
 run: setup
 	$(BIN)/kornia-fn demo
-	$(BIN)/kornia-fn fit -c training/configs/synthetic.yaml
+	$(BIN)/kornia-fn fit -c training/configs/quick.yaml
+	@echo "make run: the demo's results are above; the fit's checkpoints and metrics.csv are under runs/quick/lightning_logs/ (longer: kornia-fn fit -c synthetic)"
 
+# `make test`: every test but those marked slow (minutes each: Inductor's compile, ONNX on the shipped weights, the
+# temple's full reconstruction), within 15 minutes on a quiet 2-core machine; `make test-slow` runs those alone.
 test: setup
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m "not slow"
+
+test-slow: setup
+	$(BIN)/python -m pytest -m slow
+
+test-all: test test-slow
 
 # The property tests with many random examples (the `fuzz` hypothesis profile; `make test` runs the
 # derandomized `ci` profile). Failures are kept in .hypothesis/ and replayed first on the next run.

@@ -112,19 +112,6 @@ def one_torch_thread():
     torch.set_num_threads(threads)
 
 
-def pytest_addoption(parser):
-    parser.addoption("--skip-slow", action="store_true",
-                     help="skip the tests marked slow (minutes each); `make test` and CI run them all")
-
-
 def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: minutes on the 2-core machine; skipped only with --skip-slow")
-
-
-def pytest_collection_modifyitems(config, items):
-    if not config.getoption("--skip-slow"):
-        return
-    skip = pytest.mark.skip(reason="slow (minutes): --skip-slow")
-    for item in items:
-        if "slow" in item.keywords:
-            item.add_marker(skip)
+    config.addinivalue_line("markers", "slow: minutes on the 2-core machine; `make test` deselects them "
+                                       "(-m 'not slow'), `make test-slow` runs them alone, `make test-all` and CI both")

@@ -1,8 +1,11 @@
 """Every Python snippet of README.md and docs/*.md runs as written, from the repository root.
 
 The ```python blocks of one page run in order in one namespace, as a reader pasting them into one session would.
-Offline, the only change: Kornia's pretrained downloads (``pretrained="outdoor"`` / ``"indoor"``) become randomly
-initialized models (``pretrained=None``), which exercises the same code path without a network connection.
+Two changes, both of what only costs time or a network: Kornia's pretrained downloads (``pretrained="outdoor"`` /
+``"indoor"``) become randomly initialized models (``pretrained=None``), the same code path offline, and
+``torch.compile(x)`` becomes ``torch.compile(x, backend="eager")``: the same Dynamo capture of the graphs without
+Inductor's C++ code generation, about 12 minutes on a 2-core CPU for the whole filter (issue #32), which
+``tests/test_compile.py``'s slow test runs.
 """
 
 import re
@@ -13,7 +16,8 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-OFFLINE = [(re.compile(r'pretrained="(outdoor|indoor|indoor_new)"'), "pretrained=None")]
+OFFLINE = [(re.compile(r'pretrained="(outdoor|indoor|indoor_new)"'), "pretrained=None"),
+           (re.compile(r"torch\.compile\(((?:[^()\n]|\([^()\n]*\))+)\)"), r'torch.compile(\1, backend="eager")')]
 
 
 def python_blocks(page: Path) -> list[str]:
@@ -26,9 +30,29 @@ def offline(code: str) -> str:
     return code
 
 
+def test_offline_keeps_the_code_but_the_download_and_the_codegen() -> None:
+    assert offline('fn = torch.compile(FNFilter(pretrained="any"))    # all\nnet = LightGlue(pretrained="outdoor")') == \
+        'fn = torch.compile(FNFilter(pretrained="any"), backend="eager")    # all\nnet = LightGlue(pretrained=None)'
+
+
 def test_the_pages_have_snippets() -> None:
     assert python_blocks(ROOT / "README.md"), "README.md lost its quick start"
     assert python_blocks(ROOT / "docs" / "tutorial.md")
+
+
+def test_printed_outputs_name_no_folder_of_the_machine_they_ran_on() -> None:
+    """The untagged blocks (what a command printed) hold no absolute path of one machine (issue #32: a model path in
+    /tmp of the run that printed it); commands may name such folders, a reader's output would not."""
+    machine = re.compile(r"(?<![\w.])/(tmp|home|root|work)/")
+    found = []
+    for page in PAGES:
+        language = None  # None: outside a block; "": in an untagged one
+        for line in page.read_text().splitlines():
+            if line.startswith("```"):
+                language = line[3:].strip() if language is None else None
+            elif language == "" and machine.search(line):
+                found.append((page.name, line))
+    assert not found, found
 
 
 @pytest.mark.parametrize("page", [p for p in PAGES if python_blocks(p)], ids=lambda p: p.name)
