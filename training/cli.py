@@ -133,6 +133,12 @@ class _CLI(LightningCLI):
         self.new_log_folders = [folder for folder in new if folder is not None]
         return trainer
 
+    def after_fit(self) -> None:
+        if self.trainer.is_global_zero and self.trainer.log_dir:
+            best = getattr(self.trainer.checkpoint_callback, "best_model_path", "")
+            print(f"kornia-fn fit: the run's checkpoints and metrics are in {self.trainer.log_dir}"
+                  + (f" (best: {best})" if best else ""), file=sys.stderr)
+
     def _run_subcommand(self, subcommand: str) -> None:
         try:
             super()._run_subcommand(subcommand)

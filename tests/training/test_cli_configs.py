@@ -18,7 +18,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def test_every_checkout_config_is_shipped_by_name() -> None:
     names = {path.stem for path in (REPO / "training" / "configs").glob("*.yaml")}
-    assert {"synthetic", "yfcc", "shipped", "shipped_any", "finetune", "tiny"} <= names
+    assert {"synthetic", "yfcc", "shipped", "shipped_any", "finetune", "tiny", "quick"} <= names
     assert set(shipped_configs()) == names
     for name in names:
         for spelling in (name, f"{name}.yaml"):
@@ -45,12 +45,13 @@ def test_unknown_config_names_the_shipped_ones(value: str, what: str, capsys) ->
         main(["fit", "-c", value])
     message = str(done.value.code)
     assert message.startswith(f"kornia-fn: -c {value}: {what}")
-    assert "finetune, shipped, shipped_any, synthetic, tiny, yfcc" in message
+    assert "finetune, quick, shipped, shipped_any, synthetic, tiny, yfcc" in message
 
 
 def test_fit_by_name_reads_the_shipped_config(tmp_path: Path, monkeypatch, capsys) -> None:
     monkeypatch.chdir(tmp_path)  # no checkout here: only the package's copy can be found
-    for argv in (["fit", "-c", "tiny", "--print_config"], ["fit", "--config=shipped_any", "--print_config"]):
+    for argv in (["fit", "-c", "tiny", "--print_config"], ["fit", "-c", "quick", "--print_config"],
+                 ["fit", "--config=shipped_any", "--print_config"]):
         with pytest.raises(SystemExit) as done:
             main(argv)
         assert done.value.code in (0, None)

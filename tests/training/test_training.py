@@ -135,7 +135,9 @@ def _cli_overrides(tmp_path, cache):
 def test_cli_fit_test_and_export_to_fnfilter(tmp_path, cache, capsys):
     main(["fit", *_cli_overrides(tmp_path, cache)])
     last = next(tmp_path.rglob("last.ckpt"))
-    assert re.search(r"step 3 validation \(percent\): mAP@5 \d+\.\d, mAP@20 \d+\.\d", capsys.readouterr().out)
+    printed = capsys.readouterr()
+    assert re.search(r"step 3 validation \(percent\): mAP@5 \d+\.\d, mAP@20 \d+\.\d", printed.out)
+    assert f"the run's checkpoints and metrics are in {last.parents[1]} (best: {last.parent}/best-step=" in printed.err
     main(["test", *_cli_overrides(tmp_path, cache), "--ckpt_path", str(last)])
     exported = tmp_path / "fn.pt"
     export_lightning_checkpoint(last, exported)

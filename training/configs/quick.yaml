@@ -1,0 +1,56 @@
+# The fit of `make run`: a small FN-Net on small synthetic pairs, a few minutes on a 2-core CPU, its validation
+# mAP moving from chance at step 100 on.
+#   kornia-fn fit -c quick
+# The data (600 train / 50 val / 50 test pairs of 500 correspondences) is generated on first use into
+# $KORNIA_FN_CACHE/synthetic (default ~/.cache/kornia_fn/synthetic). 32 channels and 64 clusters, a tenth of
+# synthetic.yaml's step (its 64 / 250 on 16 pairs of 1000: issue #32 measured 5.6 s a step, 38 minutes, on a loaded
+# 2-core machine); synthetic.yaml is the longer run, shipped.yaml the shipped weights' recipe.
+seed_everything: 0
+trainer:
+  accelerator: auto
+  max_steps: 300
+  val_check_interval: 100
+  check_val_every_n_epoch: null
+  log_every_n_steps: 10
+  use_distributed_sampler: false   # the training loader shards itself (kornia_fn_training.resumable)
+  default_root_dir: runs/quick
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args:
+      save_dir: runs/quick
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        monitor: val/mAP@20
+        mode: max
+        save_last: true
+        filename: best-{step}
+model:
+  class_path: kornia_fn_training.module.FNNetModule
+  init_args:
+    net:
+      class_path: kornia_fn.FNNet
+      init_args:
+        side_channels: 2      # one per side_info entry
+        channels: 32
+        clusters: 64
+        level2: fn
+        soft_threshold: linear
+    loss:
+      class_path: kornia_fn.losses.FNNetLoss
+      init_args:
+        essential_warmup_steps: 150
+    side_info: [ratios, mutuals]
+    lr: 0.001
+data:
+  class_path: kornia_fn_training.data.SyntheticDataModule
+  init_args:
+    train_pairs: 600
+    val_pairs: 50
+    test_pairs: 50
+    config:
+      num_correspondences: 500
+    batch_size: 8
+    num_workers: 1
+    side_info: [ratios, mutuals]
+    seed: 0
