@@ -1,9 +1,10 @@
-# The embedded default: FN-Net on the project's synthetic YFCC-like pairs, on CPU in minutes.
+# The embedded default: FN-Net on the project's synthetic YFCC-like pairs, on CPU.
 #   kornia-fn fit -c training/configs/synthetic.yaml
 # The data (2000 train / 100 val / 100 test pairs of 1000 correspondences) is generated on first use into
 # $KORNIA_FN_CACHE/synthetic (default ~/.cache/kornia_fn/synthetic) and reused afterwards. The network is the
 # shipped weights' shape (64 channels, 250 clusters; FN-Net's published shape is 128 / 500: drop the two
-# overrides below) so that 400 steps take a few minutes on a 2-core CPU.
+# overrides below); its 400 steps took 38 minutes (5.6 s a step) on a loaded 2-core machine (issue #32): `make run`
+# fits the smaller quick.yaml.
 seed_everything: 0
 trainer:
   accelerator: auto
