@@ -1,15 +1,17 @@
-# The fit of `make run`: a small FN-Net on small synthetic pairs, a few minutes on a 2-core CPU, its validation
-# mAP moving from chance at step 100 on.
+# The fit of `make run`: a small FN-Net on small synthetic pairs, its validation printed every 50 steps (trials of
+# these settings, 2026-12-21: mAP@5 / mAP@20 8.0 / 21.0 % at step 50, 18.0 / 32.5 % at step 100).
 #   kornia-fn fit -c quick
 # The data (600 train / 50 val / 50 test pairs of 500 correspondences) is generated on first use into
-# $KORNIA_FN_CACHE/synthetic (default ~/.cache/kornia_fn/synthetic). 32 channels and 64 clusters, a tenth of
-# synthetic.yaml's step (its 64 / 250 on 16 pairs of 1000: issue #32 measured 5.6 s a step, 38 minutes, on a loaded
-# 2-core machine); synthetic.yaml is the longer run, shipped.yaml the shipped weights' recipe.
+# $KORNIA_FN_CACHE/synthetic (default ~/.cache/kornia_fn/synthetic). 32 channels and 64 clusters on 8 pairs: the
+# network's forward and backward take a tenth of synthetic.yaml's (0.12 against 1.16 s of CPU, one thread), whose
+# 400 steps took 38 minutes on a loaded 2-core machine (issue #32). Not timed on a quiet machine: under a load of
+# about 15 on 2 cores, data generation and the first 90 steps (of a 300-step trial) took 164 s of CPU (2026-12-21).
+# synthetic.yaml is the longer run, shipped.yaml the shipped weights' recipe.
 seed_everything: 0
 trainer:
   accelerator: auto
-  max_steps: 300
-  val_check_interval: 100
+  max_steps: 200
+  val_check_interval: 50
   check_val_every_n_epoch: null
   log_every_n_steps: 10
   use_distributed_sampler: false   # the training loader shards itself (kornia_fn_training.resumable)
@@ -39,7 +41,7 @@ model:
     loss:
       class_path: kornia_fn.losses.FNNetLoss
       init_args:
-        essential_warmup_steps: 150
+        essential_warmup_steps: 100
     side_info: [ratios, mutuals]
     lr: 0.001
 data:
