@@ -5,12 +5,13 @@
 # $KORNIA_FN_CACHE/synthetic (default ~/.cache/kornia_fn/synthetic). 32 channels and 64 clusters on 8 pairs: the
 # network's forward and backward take a tenth of synthetic.yaml's (0.12 against 1.16 s of CPU, one thread), whose
 # 400 steps took 38 minutes on a loaded 2-core machine (issue #32). Not timed on a quiet machine: under a load of
-# about 15 on 2 cores, data generation and the first 90 steps (of a 300-step trial) took 164 s of CPU (2026-12-21).
+# about 15 on 2 cores a 300-step trial took 469 s of CPU (1012 s wall), data generation and 4 validations included
+# (2026-12-21), so 150 steps here.
 # synthetic.yaml is the longer run, shipped.yaml the shipped weights' recipe.
 seed_everything: 0
 trainer:
   accelerator: auto
-  max_steps: 200
+  max_steps: 150
   val_check_interval: 50
   check_val_every_n_epoch: null
   log_every_n_steps: 10
