@@ -74,7 +74,14 @@ def test_3_a_damaged_model_is_made_again(done: Path, views: Path, capsys, monkey
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     capsys.readouterr()
     read = pycolmap.Reconstruction  # a truncated points3D.bin: minutes and gigabytes in pycolmap's reader
-    monkeypatch.setattr(pycolmap, "Reconstruction", lambda *a: pytest.fail(f"read the damaged model {a}"))
+    damaged = path.read_bytes()
+
+    def read_unless_damaged(*a):  # the new model (cameras.png reads it) may be read, the damaged one never
+        if path.exists() and path.read_bytes() == damaged:
+            pytest.fail(f"read the damaged model {a}")
+        return read(*a)
+
+    monkeypatch.setattr(pycolmap, "Reconstruction", read_unless_damaged)
     again = _run(*_args(views, done))
     assert "is damaged and cannot be read" in capsys.readouterr().err and again["reused"]["model"] is False
     assert again["registered"] >= 2 and read(str(done / "sparse")).num_reg_images() >= 2
