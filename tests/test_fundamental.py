@@ -137,7 +137,8 @@ def test_fundamental_outputs_are_the_documented_keys_and_a_short_pair_is_nan(rob
         batched = fn({"keypoints0": kp0, "keypoints1": kp1, "image_size0": SIZE, "image_size1": SIZE})
         flat = fn(mask_short)
     for out in (batched, flat):
-        assert set(out) == F_MODE_KEYS and out["F"].shape == (2, 3, 3) and out["mode"] == "fundamental"
+        verdict = {"verified", "verification_score"} if robust else set()  # the verdict needs a robust fit
+        assert set(out) == F_MODE_KEYS | verdict and out["F"].shape == (2, 3, 3) and out["mode"] == "fundamental"
     assert batched["valid"].tolist() == [True, True] and torch.isfinite(batched["F"]).all()
     torch.testing.assert_close(batched["F"][0], batched["F"][1])
     # Pair 1 of the flat input has 5 matches: not run, F NaN, weights 0; pair 0 is the batched pair's result.

@@ -351,7 +351,12 @@ def num_flat_pairs(data: Mapping[str, Any]) -> int:
 def assert_documented_filter_result(out: dict[str, torch.Tensor], data: Mapping[str, Any]) -> None:
     """FNFilter's documented output: keys, dtypes, shapes; valid pairs finite, invalid ones NaN with zero weights."""
     kp0 = data["keypoints0"]
-    assert set(out) == {"logits", "weights", "inliers", "network_inliers", "E", "F", "R", "t", "valid", "mode", "robust"}
+    verdict = {"verified", "verification_score"} if out["robust"] != "none" else set()  # no robust step: no verdict
+    assert set(out) == {"logits", "weights", "inliers", "network_inliers", "E", "F", "R", "t", "valid", "mode",
+                        "robust"} | verdict
+    if verdict:
+        assert out["verified"].dtype == torch.bool and out["verified"].shape == out["valid"].shape
+        assert not (out["verified"] & ~out["valid"]).any()  # an invalid fit is never verified
     assert out["mode"] == "essential"  # these inputs carry K0, K1
     for key in ("logits", "weights", "E", "F", "R", "t"):
         assert out[key].dtype == kp0.dtype, f"{key} is {out[key].dtype}, keypoints0 {kp0.dtype}"
