@@ -110,6 +110,8 @@ def check_intrinsics(K: torch.Tensor, name: str) -> None:
 
 
 def _check_no_skew(K: torch.Tensor, name: str) -> None:
+    if not K.numel():  # a batch of no pairs
+        return
     below = float(K[..., 1, 0].detach().abs().amax())
     if below > MAX_SKEW_PX:
         raise InputError(f"{name} has K[1, 0] = {below:.3g}; pinhole intrinsics are upper triangular (K[1, 0] = 0).")

@@ -61,6 +61,7 @@ def _skewed(skew: float, below: float = 0.0) -> torch.Tensor:
 def test_a_skew_is_refused_with_the_way_around_it() -> None:
     check_intrinsics(_skewed(0.0), "K0")
     check_intrinsics(_skewed(MAX_SKEW_PX / 2)[None].expand(2, 3, 3), "K0")  # rounding noise is zero
+    check_intrinsics(torch.zeros(0, 3, 3), "K0")  # a batch of no pairs has no skew (amax of nothing raised)
     with pytest.raises(InputError, match=r"K1 has a skew K\[0, 1\] of 3 px; .*fx, fy, cx, cy only.*K' K\^-1"):
         check_intrinsics(torch.stack([_skewed(0.0), _skewed(3.0)]), "K1")
     with pytest.raises(InputError, match=r"K0 has K\[1, 0\] = 2; pinhole intrinsics are upper triangular"):

@@ -134,9 +134,10 @@ class _CLI(LightningCLI):
         return trainer
 
     def after_fit(self) -> None:
-        if self.trainer.is_global_zero and self.trainer.log_dir:
+        log_dir = self.trainer.log_dir  # a broadcast under DDP: every rank must ask, not only rank 0
+        if self.trainer.is_global_zero and log_dir:
             best = getattr(self.trainer.checkpoint_callback, "best_model_path", "")
-            print(f"kornia-fn fit: the run's checkpoints and metrics are in {self.trainer.log_dir}"
+            print(f"kornia-fn fit: the run's checkpoints and metrics are in {log_dir}"
                   + (f" (best: {best})" if best else ""), file=sys.stderr)
 
     def _run_subcommand(self, subcommand: str) -> None:
