@@ -55,7 +55,13 @@ def test_printed_outputs_name_no_folder_of_the_machine_they_ran_on() -> None:
     assert not found, found
 
 
-@pytest.mark.parametrize("page", [p for p in PAGES if python_blocks(p)], ids=lambda p: p.name)
+#: Pages whose snippets take minutes (deployment.md: TorchScript, ONNX and torch.compile of the whole filter): run by
+#: ``make test-slow`` / ``make test-all``.
+SLOW_PAGES = {"deployment.md"}
+
+
+@pytest.mark.parametrize("page", [pytest.param(p, marks=[pytest.mark.slow] if p.name in SLOW_PAGES else [])
+                                  for p in PAGES if python_blocks(p)], ids=lambda p: p.name)
 def test_snippets_run(page: Path, monkeypatch, tmp_path) -> None:
     monkeypatch.chdir(ROOT)
     monkeypatch.setenv("KORNIA_FN_CACHE", str(tmp_path / "cache"))
