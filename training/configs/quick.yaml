@@ -1,12 +1,11 @@
-# The fit of `make run`: a small FN-Net on small synthetic pairs, its validation printed every 50 steps (trials of
-# these settings, 2026-12-21: mAP@5 / mAP@20 8.0 / 21.0 % at step 50, 18.0 / 32.5 % at step 100).
+# The fit of `make run`: a small FN-Net on small synthetic pairs, its validation printed every 50 steps.
 #   kornia-fn fit -c quick
 # The data (600 train / 50 val / 50 test pairs of 500 correspondences) is generated on first use into
 # $KORNIA_FN_CACHE/synthetic (default ~/.cache/kornia_fn/synthetic). 32 channels and 64 clusters on 8 pairs: the
 # network's forward and backward take a tenth of synthetic.yaml's (0.12 against 1.16 s of CPU, one thread), whose
-# 400 steps took 38 minutes on a loaded 2-core machine (issue #32). Not timed on a quiet machine: under a load of
-# about 15 on 2 cores a 300-step trial took 469 s of CPU (1012 s wall), data generation and 4 validations included
-# (2026-12-21), so 150 steps here.
+# 400 steps took 38 minutes on a loaded 2-core machine (issue #32). `make run` (the demo, then this fit, data
+# generated afresh) took 2 min 20 s on the 2-core development machine, nothing else running (2026-12-21); the
+# validation of that run: mAP@5 / mAP@20 8.0 / 21.0 % at step 50, 18.0 / 32.5 % at 100, 6.0 / 33.5 % at 150.
 # synthetic.yaml is the longer run, shipped.yaml the shipped weights' recipe.
 seed_everything: 0
 trainer:
