@@ -294,10 +294,16 @@ def add_workers_argument(parser: Any, default: int) -> None:
 def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: int = 1):
     """FNFilter for ``--pretrained`` with its PoseLib step capped at ``max_iterations`` (``--max-iterations``;
     ``None``: PoseLib's own cap) and run in ``workers`` processes (``--workers``), and the label of its weights:
-    ``auto`` (or ``true``), a shipped name's file, a checkpoint path, or ``random`` (``false``)."""
+    ``auto`` (or ``true``), a shipped name's file, a checkpoint path, or ``random`` (``false``).
+
+    The tools' PoseLib step searches every network inlier (``poselib_top_matches=None``), not FNFilter's default
+    search on the top-weighted ones: the inliers of the tools' pairs feed COLMAP's mapper, and with the ranked search
+    a three-view temple reconstruction ended 2.23 degrees off in median rotation against 0.30 with every inlier
+    (tests/sfm/test_reconstruct.py, 2026-12-21)."""
     fn, label = _load_filter(pretrained)
     if fn.robust is not None:
-        fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations, poselib_workers=workers)
+        fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations, poselib_workers=workers,
+                                        poselib_top_matches=None)
     return fn, label
 
 
