@@ -394,12 +394,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     }
     result.setdefault("verified", None)  # no robust step (random weights): no verdict
     result.setdefault("verification_score", None)
+    verdict = verdict_line(out, fn.verification, fundamental)
     if args.out is not None or args.compare is not None:
         stages("drawing " + " and ".join(str(p) for p in (args.out, args.compare) if p is not None))
         labels = None if gt["R"] is None else ground_truth_inliers(kp0, kp1, K0, K1, gt["R"], gt["t"])
         title = picture_title(args.image0.name, args.image1.name, result.get("ground_truth"))
         options = dict(labels=labels, F=out["F"], epipolar_lines=args.epipolar_lines, overwrite=args.overwrite,
-                       notes=[verdict_line(out, fn.verification, fundamental)])
+                       notes=[verdict])
         try:
             if args.out is not None:
                 draw_matches(image0, image1, kp0, kp1, inliers, args.out, title=title, **options)
@@ -412,7 +413,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         except InputError as error:
             raise MatchError(str(error)) from None
     print(_format_json(result))
-    print(f"kornia-fn match: {verdict_line(out, fn.verification, fundamental)}", file=sys.stderr)
+    print(f"kornia-fn match: {verdict}", file=sys.stderr)
     return 0
 
 
