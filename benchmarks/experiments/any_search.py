@@ -1,0 +1,81 @@
+"""The `any` weights' PoseLib step: iteration caps and ranked searches on one OANet file (issue #33, 2026-12-24).
+
+    OMP_NUM_THREADS=1 python benchmarks/experiments/any_search.py fountain.hdf5
+    OMP_NUM_THREADS=1 python benchmarks/experiments/any_search.py --synthetic 30
+
+Per pair, ``FNFilter(pretrained="any")`` with each variant of its PoseLib step (``GuidedRansacConfig``'s
+``poselib_max_iterations``, ``poselib_top_matches``, ``poselib_top_max_iterations``), one after the other on the
+same pair (one torch thread). The inputs are keypoints and intrinsics only, as a user without side inputs gives them.
+Prints mAP@5 / AUC@5 / AUC@10 of each variant and the median / mean ms of its search (PoseLib's LO-RANSAC) and of the
+whole call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from pose_speed import stage_clock  # noqa: E402
+from real_pose import load_pairs, synthetic_validation  # noqa: E402
+
+from kornia_fn import FNFilter  # noqa: E402
+from kornia_fn.metrics import evaluate_poses, pose_error  # noqa: E402
+
+#: variant name -> GuidedRansacConfig fields.
+VARIANTS = {
+    "every inlier, PoseLib's own cap (today)": {},
+    "every inlier, cap 10,000": {"poselib_max_iterations": 10_000},
+    "every inlier, cap 5,000": {"poselib_max_iterations": 5_000},
+    "every inlier, cap 2,000": {"poselib_max_iterations": 2_000},
+    "top 500, cap 10,000": {"poselib_top_matches": 500},
+    "top 300, cap 5,000": {"poselib_top_matches": 300, "poselib_top_max_iterations": 5_000},
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("path", nargs="?", type=Path)
+    parser.add_argument("--synthetic", type=int, default=None, metavar="PAIRS")
+    parser.add_argument("--pairs", type=int, default=None)
+    parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "kornia_fn" / "benchmarks")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    path = synthetic_validation(args.synthetic, args.cache) if args.synthetic else args.path
+    pairs = load_pairs(path, args.pairs)
+    filters = {}
+    for name, fields in VARIANTS.items():
+        fn = FNFilter(pretrained="any")
+        fn.robust = dataclasses.replace(fn.robust, **fields)
+        filters[name] = fn
+    errors = {name: [] for name in filters}
+    search_ms = {name: [] for name in filters}
+    call_ms = {name: [] for name in filters}
+    with torch.inference_mode(), stage_clock() as clock:
+        for index, pair in enumerate(pairs):
+            inputs = {key: pair[key] for key in ("keypoints0", "keypoints1", "K0", "K1")}
+            for name in filters if index % 2 == 0 else list(filters)[::-1]:
+                clock.clear()
+                begin = time.perf_counter()
+                out = filters[name](inputs)
+                call_ms[name].append(1000 * (time.perf_counter() - begin))
+                search_ms[name].append(1000 * clock.get("search", 0.0))
+                errors[name].append(pose_error(out["R"].double(), out["t"].double(), pair["R"], pair["t"]))
+    print(f"{path.name}: {len(pairs)} pairs, FNFilter(pretrained='any') on keypoints + K, one thread")
+    print("| variant | mAP@5 / AUC@5 / AUC@10 | search ms, median / mean | call ms, median / mean |")
+    print("| --- | --- | --- | --- |")
+    for name in filters:
+        m = evaluate_poses(torch.cat(errors[name]))
+        print(f"| {name} | {100 * m['mAP@5']:.1f} / {100 * m['AUC@5']:.1f} / {100 * m['AUC@10']:.1f} | "
+              f"{statistics.median(search_ms[name]):.0f} / {statistics.mean(search_ms[name]):.0f} | "
+              f"{statistics.median(call_ms[name]):.0f} / {statistics.mean(call_ms[name]):.0f} |")
+
+
+if __name__ == "__main__":
+    main()
