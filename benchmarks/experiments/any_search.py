@@ -37,6 +37,25 @@ VARIANTS = {
     "top 500, cap 10,000": {"poselib_top_matches": 500},
     "top 300, cap 5,000": {"poselib_top_matches": 300, "poselib_top_max_iterations": 5_000},
 }
+#: ``--prosac``: PoseLib's PROSAC (``progressive_sampling``) on every inlier ordered by the network's weight (the
+#: pair's matches are sorted by a first forward's weights, so the search sees the best first), by cap.
+PROSAC_VARIANTS = {
+    "PROSAC, every inlier best first, cap 10,000": {"poselib_max_iterations": 10_000},
+    "PROSAC, every inlier best first, cap 20,000": {"poselib_max_iterations": 20_000},
+    "PROSAC, every inlier best first, PoseLib's own cap": {},
+}
+
+
+def _progressive_options(original):
+    def options(*args, **kwargs):
+        return {**original(*args, **kwargs), "progressive_sampling": True}
+    return options
+
+
+def _best_first(pair: dict, ranker: FNFilter) -> dict:
+    """The pair's matches sorted by the network's weight, highest first."""
+    order = ranker(pair)["weights"][0].argsort(descending=True)
+    return {key: value[:, order] if key.startswith("keypoints") else value for key, value in pair.items()}
 
 
 def main() -> None:
@@ -45,12 +64,17 @@ def main() -> None:
     parser.add_argument("--synthetic", type=int, default=None, metavar="PAIRS")
     parser.add_argument("--pairs", type=int, default=None)
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "kornia_fn" / "benchmarks")
+    parser.add_argument("--prosac", action="store_true", help="also PROSAC on the inliers best first")
     args = parser.parse_args()
     torch.set_num_threads(1)
     path = synthetic_validation(args.synthetic, args.cache) if args.synthetic else args.path
     pairs = load_pairs(path, args.pairs)
     filters = {}
-    for name, fields in VARIANTS.items():
+    variants = {**VARIANTS, **(PROSAC_VARIANTS if args.prosac else {})}
+    ranker = FNFilter(pretrained="any", robust=None)
+    import kornia_fn.ransac.external as external
+    plain_options = external._poselib_options
+    for name, fields in variants.items():
         fn = FNFilter(pretrained="any")
         fn.robust = dataclasses.replace(fn.robust, **fields)
         filters[name] = fn
@@ -60,10 +84,13 @@ def main() -> None:
     with torch.inference_mode(), stage_clock() as clock:
         for index, pair in enumerate(pairs):
             inputs = {key: pair[key] for key in ("keypoints0", "keypoints1", "K0", "K1")}
+            ranked = _best_first(inputs, ranker) if args.prosac else inputs
             for name in filters if index % 2 == 0 else list(filters)[::-1]:
+                prosac = name in PROSAC_VARIANTS
+                external._poselib_options = _progressive_options(plain_options) if prosac else plain_options
                 clock.clear()
                 begin = time.perf_counter()
-                out = filters[name](inputs)
+                out = filters[name](ranked if prosac else inputs)
                 call_ms[name].append(1000 * (time.perf_counter() - begin))
                 search_ms[name].append(1000 * clock.get("search", 0.0))
                 errors[name].append(pose_error(out["R"].double(), out["t"].double(), pair["R"], pair["t"]))
