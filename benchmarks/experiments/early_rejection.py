@@ -37,7 +37,8 @@ LEVELS = (0.3, 0.5, 0.7, 0.9)
 RADII_PX = (1.0, 2.0, 4.0)
 CANDIDATES = ([f"weights >= {level}" for level in LEVELS] + ["weight sum >= 0.5"]
               + [f"weights >= 0.5 within {r:g} px of the network's E" for r in RADII_PX]
-              + [f"weight sum within {r:g} px of the network's E" for r in RADII_PX])
+              + [f"weight sum within {r:g} px of the network's E" for r in RADII_PX]
+              + ["ratio test (0.8) + mutual survivors", "ratio test (0.8) survivors"])
 #: The last FNFilter call's network-E scores per pair (filled by the wrapped _fit_essential).
 _NETWORK_E: dict[str, torch.Tensor] = {}
 
@@ -50,6 +51,13 @@ def _wrap_fit_essential(original):
         focal = mean_focal(batch.K0[net.run], batch.K1[net.run]).to(torch.float64)
         distance = sampson_epipolar_distance(net.x0.double(), net.x1.double(), net.E.double())  # squared
         _NETWORK_E.clear()
+        if batch.side is not None and self.side_model_info == ("ratio", "mutual"):
+            side = batch.side[net.run].to(torch.float64)
+            ratio_ok = mask & (side[..., 0] < 0.8)
+            for name, value in (("ratio test (0.8) + mutual survivors", (ratio_ok & (side[..., 1] > 0.5)).sum(-1)),
+                                ("ratio test (0.8) survivors", ratio_ok.sum(-1))):
+                _NETWORK_E[name] = torch.zeros(num_pairs, dtype=torch.float64).index_put(
+                    (net.run.cpu(),), value.to(torch.float64).cpu())
         for radius in RADII_PX:
             near = mask & (distance <= ((radius / focal) ** 2)[:, None])
             confident = (near & (weights >= 0.5)).sum(-1).to(torch.float64)
@@ -119,6 +127,8 @@ def report(dump: dict) -> None:
           "validation not-verified rejected early | temple verified lost | temple not-verified rejected early |")
     print("| --- | --- | --- | --- | --- | --- |")
     for name in CANDIDATES:
+        if not all(name in r for r in kept + rejected + t_kept + t_rejected):
+            continue
         lowest = min(_normalized(r, name) for r in kept)
         threshold = 0.9 * lowest
         early = sum(_normalized(r, name) < threshold for r in rejected)
