@@ -103,6 +103,27 @@ def temple_folder(folder: Path, names, copy: bool = False) -> Path:
     return folder
 
 
+def temple_model(folder: Path, names: list[str]) -> Path:
+    """The temple's true cameras of ``names`` as a COLMAP text model in ``folder``; made-up 3D points: the i-th
+    image of ``names`` sees points 100 i to 100 i + 299, so neighbours in the list share 200, the next but one 100."""
+    from kornia.geometry.conversions import rotation_matrix_to_quaternion
+
+    from kornia_fn.io import read_middlebury_par
+
+    cams = read_middlebury_par(PAR)
+    folder.mkdir(parents=True)
+    cameras, images = [], []
+    for i, name in enumerate(names, 1):
+        K, R, t = cams[name]
+        cameras.append(f"{i} PINHOLE 640 480 {K[0, 0]:.6f} {K[1, 1]:.6f} {K[0, 2]:.6f} {K[1, 2]:.6f}")
+        q = rotation_matrix_to_quaternion(R).tolist()
+        images.append(f"{i} {' '.join(f'{v:.17g}' for v in q + t.tolist())} {i} {name}")
+        images.append(" ".join(f"1.0 2.0 {p}" for p in range(100 * i, 100 * i + 300)))
+    (folder / "cameras.txt").write_text("\n".join(cameras) + "\n")
+    (folder / "images.txt").write_text("\n".join(images) + "\n")
+    return folder
+
+
 @pytest.fixture
 def one_torch_thread():
     """Kornia's SIFT slows down tens of times when its threads compete with other processes on a small machine."""

@@ -62,7 +62,7 @@ def shipped_configs() -> dict[str, Path]:
 
     Example:
         >>> sorted(shipped_configs())[:2]
-        ['finetune', 'shipped']
+        ['adapt', 'finetune']
     """
     return {path.stem: path for path in sorted(CONFIG_DIR.glob("*.yaml"))}
 

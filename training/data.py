@@ -29,7 +29,7 @@ from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 from kornia_fn.errors import InputError
 from kornia_fn_training.resumable import ResumableDataLoader, replica
 
-__all__ = ["OANetDataModule", "ShardedBatchSampler", "SyntheticDataModule", "default_cache_dir"]
+__all__ = ["OANetDataModule", "ShardedBatchSampler", "SyntheticDataModule", "cache_root", "default_cache_dir"]
 
 logger = logging.getLogger(__name__)
 
@@ -207,12 +207,14 @@ class OANetDataModule(L.LightningDataModule):
         return self._loader("test", shuffle=False)
 
 
+def cache_root() -> Path:
+    """The cache of the generated data: ``$KORNIA_FN_CACHE`` if set, else ``~/.cache/kornia_fn``."""
+    return Path(os.path.expanduser(os.environ.get("KORNIA_FN_CACHE") or "~/.cache/kornia_fn"))
+
+
 def default_cache_dir() -> Path:
     """Where synthetic files go: ``$KORNIA_FN_CACHE/synthetic`` if set, else ``~/.cache/kornia_fn/synthetic``."""
-    root = os.environ.get("KORNIA_FN_CACHE")
-    if root:
-        return Path(os.path.expanduser(root)) / "synthetic"
-    return Path(os.path.expanduser("~/.cache/kornia_fn/synthetic"))
+    return cache_root() / "synthetic"
 
 
 #: Bump when the generator's output changes for an unchanged config, so cached files are regenerated.

@@ -38,7 +38,8 @@ from kornia_fn.errors import InputError
 from kornia_fn.tools import HelpFormatter, positive_int
 from kornia_fn.tools.reconstruct_folder import locked
 
-__all__ = ["LabelError", "OUTPUTS", "SceneRefused", "STATE_FILE", "label", "label_quality", "main", "scene_names"]
+__all__ = ["LabelError", "OUTPUTS", "SceneRefused", "STATE_FILE", "label", "label_quality", "main", "parse_arguments",
+           "scene_names"]
 
 STATE_FILE = "label.json"
 #: The file in ``OUT`` a run holds an exclusive lock on: one run per ``OUT``.
@@ -132,6 +133,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--overwrite", action="store_true", help="start afresh: remove what OUT holds of this tool")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     return parser
+
+
+def parse_arguments(argv: Sequence[str]) -> argparse.Namespace:
+    """``kornia-fn label``'s command line as the arguments :func:`label` takes (another tool's runs of it)."""
+    return _parser().parse_args(argv)
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
@@ -282,9 +288,15 @@ def _write_split(path: Path, files: Sequence[Path], progress: bool) -> int:
     return write_oanet_hdf5(path, _concatenate(files), progress=progress, description=path.name, overwrite=True)
 
 
-def label(args: argparse.Namespace) -> dict[str, Any]:
+def label(args: argparse.Namespace, warn_without_val: bool = True) -> dict[str, Any]:
     """The whole run of parsed arguments, resuming what ``OUT`` holds; returns the summary (also in
-    ``OUT/summary.json``)."""
+    ``OUT/summary.json``).
+
+    Args:
+        args: :func:`parse_arguments`'s.
+        warn_without_val: warn on stderr when no scene goes to ``val.hdf5`` (``False``: a caller that splits the
+            pairs itself, as ``kornia-fn fit -c adapt``).
+    """
     missing = [str(folder) for folder in args.images if not folder.is_dir()]
     if missing:
         raise LabelError(f"--images: no folder {', '.join(missing)}")
@@ -297,10 +309,10 @@ def label(args: argparse.Namespace) -> dict[str, Any]:
         raise LabelError(f"--out {args.out} is a file; give a folder")
     args.out.mkdir(parents=True, exist_ok=True)
     with locked(args.out, LOCK_FILE, _FORMAT, LabelError):
-        return _label(args, names, val)
+        return _label(args, names, val, warn_without_val)
 
 
-def _label(args: argparse.Namespace, names: Sequence[str], val: list[str]) -> dict[str, Any]:
+def _label(args: argparse.Namespace, names: Sequence[str], val: list[str], warn_without_val: bool) -> dict[str, Any]:
     """What :func:`label` does once ``OUT`` is locked."""
     state = _open_state(args)
     _write_json(args.out / STATE_FILE, state)
@@ -329,7 +341,7 @@ def _label(args: argparse.Namespace, names: Sequence[str], val: list[str]) -> di
     written = {split: _write_split(args.out / file, [Path(s["file"]) for s in scenes.values() if s["split"] == split],
                                    not args.no_progress)
                for split, file in (("train", TRAIN_FILE), ("val", VAL_FILE))}
-    if not written["val"]:
+    if not written["val"] and warn_without_val:
         print(f"kornia-fn label: warning: no validation scene, {VAL_FILE} is not written (validate on another "
               "scene's file)", file=sys.stderr)
     summary = {"out": str(args.out), "train": {"file": str(args.out / TRAIN_FILE), "pairs": written["train"]},
@@ -394,7 +406,7 @@ def label_quality(pairs_file: Path, records: Sequence[Mapping[str, Any]], truth:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """``kornia-fn label``; returns 0; exits with one line on a refusal; 130 when interrupted (Ctrl-C)."""
-    args = _parser().parse_args(argv)
+    args = parse_arguments(argv)
     try:
         summary = label(args)
     except KeyboardInterrupt:

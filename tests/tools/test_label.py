@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from kornia.geometry.conversions import axis_angle_to_rotation_matrix, rotation_matrix_to_quaternion
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
-from conftest import PAR, TEMPLE, temple_folder, temple_image
+from conftest import PAR, TEMPLE, temple_folder, temple_image, temple_model
 from kornia_fn.data.oanet import OANetPairs
 from kornia_fn.io import CameraPose, read_middlebury_par
 from kornia_fn.tools.label import label_quality, main
@@ -20,22 +20,6 @@ from kornia_fn.tools.label import label_quality, main
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 FAST = ["--num-features", "300", "--no-progress"]
-
-
-def _model(folder: Path, names: list[str]) -> Path:
-    """The temple's true cameras of ``names`` as a COLMAP text model; neighbours share 200 made-up 3D points."""
-    cams = read_middlebury_par(PAR)
-    folder.mkdir(parents=True)
-    cameras, images = [], []
-    for i, name in enumerate(names, 1):
-        K, R, t = cams[name]
-        cameras.append(f"{i} PINHOLE 640 480 {K[0, 0]:.6f} {K[1, 1]:.6f} {K[0, 2]:.6f} {K[1, 2]:.6f}")
-        q = rotation_matrix_to_quaternion(R).tolist()
-        images.append(f"{i} {' '.join(f'{v:.17g}' for v in q + t.tolist())} {i} {name}")
-        images.append(" ".join(f"1.0 2.0 {p}" for p in range(100 * i, 100 * i + 300)))
-    (folder / "cameras.txt").write_text("\n".join(cameras) + "\n")
-    (folder / "images.txt").write_text("\n".join(images) + "\n")
-    return folder
 
 
 @pytest.fixture
@@ -46,7 +30,7 @@ def two_scenes(tmp_path: Path) -> dict[str, tuple[Path, Path]]:
         names = [temple_image(v) for v in views]
         (tmp_path / name).mkdir()
         folder = temple_folder(tmp_path / name / "images" if name == "a" else tmp_path / name / name, names)
-        scenes[name] = (folder, _model(tmp_path / "models" / name, names))
+        scenes[name] = (folder, temple_model(tmp_path / "models" / name, names))
     return scenes
 
 
