@@ -136,7 +136,8 @@ class _CLI(LightningCLI):
     def after_fit(self) -> None:
         log_dir = self.trainer.log_dir  # a broadcast under DDP: every rank must ask, not only rank 0
         if self.trainer.is_global_zero and log_dir:
-            best = getattr(self.trainer.checkpoint_callback, "best_model_path", "")
+            callback = self.trainer.checkpoint_callback  # "best" only where it monitors a metric (adapt.yaml: none)
+            best = getattr(callback, "best_model_path", "") if getattr(callback, "monitor", None) else ""
             print(f"kornia-fn fit: the run's checkpoints and metrics are in {log_dir}"
                   + (f" (best: {best})" if best else ""), file=sys.stderr)
 

@@ -111,7 +111,8 @@ def test_a_tiny_adapt_run_prints_the_held_out_pairs_before_and_after(temple, tmp
     argv += [f"--data.{key}={value}" for key, value in FAST.items() if value is not None]
     argv += ["--data.max_size=null", "--data.batch_size=2"]
     assert main(argv) in (0, None)
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     lines = [line for line in out.splitlines() if line.startswith("held-out pairs (")]
     held = ", ".join(split_images(VIEWS, 0.3)[1])
     assert len(lines) == 4, out  # before and after, for the network's E and for PoseLib on its inliers
@@ -119,6 +120,8 @@ def test_a_tiny_adapt_run_prints_the_held_out_pairs_before_and_after(temple, tmp
     assert " -> after " in lines[2] and " -> after " in lines[3] and "poselib on its inliers" in lines[3]
     assert lines[0] in lines[2]  # the before of the last line is the one printed at the start
     assert list((tmp_path / "runs" / "adapt").rglob("last.ckpt"))
+    assert "the run's checkpoints and metrics are in " in captured.err
+    assert "(best: " not in captured.err  # no checkpoint is chosen on the held-out pairs
 
 
 def test_held_out_line() -> None:

@@ -26,7 +26,7 @@ trainer:
       init_args:
         save_last: true
         every_n_train_steps: 50
-        filename: step-{step}
+        filename: "{step}"
     - class_path: kornia_fn_training.adapt.HeldOutReport
       init_args:
         steps: [own, poselib]
