@@ -233,8 +233,9 @@ class AdaptDataModule(OANetDataModule):
             summary = label.label(label.parse_arguments(argv), warn_without_val=False)
         except label.LabelError as error:  # label's refusals, in this module's words
             message = str(error.code).removeprefix("kornia-fn label: ")
-            for option in ("min-registered", "min-shared", "model"):
+            for option in ("min-registered", "min-shared"):
                 message = message.replace(f"--{option}", f"--data.{option.replace('-', '_')}")
+            message = message.replace("--model ", "the model ")  # label names the model it read, given or made
             raise InputError(f"AdaptDataModule: --data.images {self.images}: {message}") from None
         return next(iter(summary["scenes"].values()))
 

@@ -14,6 +14,7 @@ pytest.importorskip("lightning")
 
 from conftest import temple_folder, temple_image, temple_model  # noqa: E402
 from kornia_fn.errors import InputError  # noqa: E402
+from kornia_fn.pretrained import load_torch_file  # noqa: E402
 from kornia_fn.tools.cli import main  # noqa: E402
 from kornia_fn_training.adapt import AdaptDataModule, held_out_line, split_images, split_pairs  # noqa: E402
 
@@ -127,3 +128,25 @@ def test_a_tiny_adapt_run_prints_the_held_out_pairs_before_and_after(temple, tmp
 def test_held_out_line() -> None:
     assert held_out_line("poselib", 2, ["a", "b"], {"mAP@5": 0.5, "AUC@5": 0.25}) == (
         "held-out pairs (2, images a, b), poselib on its inliers: before mAP@5 50.0 / AUC@5 25.0")
+
+
+def test_a_resumed_run_reports_the_before_of_its_first_start(temple, tmp_path: Path, monkeypatch, capsys,
+                                                             tiny_checkpoints) -> None:
+    images, model = temple
+    monkeypatch.chdir(tmp_path)
+    argv = ["fit", "-c", "adapt", "--data.images", str(images), "--data.model", str(model),
+            "--data.work_dir", str(tmp_path / "work"), "--trainer.val_check_interval", "2",
+            "--trainer.accelerator", "cpu", "--model.init_weights", str(tiny_checkpoints(("ratio", "mutual"))),
+            "--model.lr", "0.05", "--data.batch_size=2", "--data.max_size=null",
+            *(f"--model.net.init_args.{key}={value}" for key, value in dict(channels=16, clusters=4, depth=2,
+                                                                              level2_blocks=1).items()),
+            *(f"--data.{key}={value}" for key, value in FAST.items() if value is not None)]
+    main([*argv, "--trainer.max_steps", "2"])
+    first = [line for line in capsys.readouterr().out.splitlines() if line.startswith("held-out pairs (")]
+    last = next((tmp_path / "runs" / "adapt").rglob("last.ckpt"))
+    kept = [state for state in load_torch_file(last, "checkpoint")["callbacks"].values() if "before" in state]
+    assert len(kept) == 1 and set(kept[0]["before"]) == {"own", "poselib"} and kept[0]["pairs"] == 7
+    main([*argv, "--trainer.max_steps", "4", "--ckpt_path", str(last)])
+    second = [line for line in capsys.readouterr().out.splitlines() if line.startswith("held-out pairs (")]
+    assert second[:2] == first[:2]  # not the before of the resumed (trained) network
+    assert [line.split(" -> ")[0] for line in second[2:]] == first[:2]
