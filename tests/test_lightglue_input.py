@@ -76,7 +76,8 @@ def test_raw_lightglue_output_equals_the_hand_indexed_matches(lightglue_raw):
     with torch.inference_mode():
         single = fn(one)
     assert single["weights"].shape == (len(matches[1]),)
-    torch.testing.assert_close(single["weights"], expected["weights"][glued["batch_indexes"] == 1])
+    # one pair against the same pair padded in a batch of two: other matrix shapes, other float32 sums
+    torch.testing.assert_close(single["weights"], expected["weights"][glued["batch_indexes"] == 1], atol=1e-4, rtol=1e-4)
 
 
 def test_bad_index_matches_are_named(lightglue_raw):
