@@ -5,6 +5,7 @@
     OMP_NUM_THREADS=1 python benchmarks/real_pose.py fountain.hdf5
     OMP_NUM_THREADS=1 python benchmarks/real_pose.py --synthetic 30 --cache ~/.cache/kornia_fn/benchmarks
     OMP_NUM_THREADS=1 python benchmarks/real_pose.py fountain.hdf5 --no-baselines --totals-only
+    OMP_NUM_THREADS=1 python benchmarks/real_pose.py fountain.hdf5 --no-baselines --totals-only --candidate ft=fn.pt
 
 Every pair of an OANet file (OpenCV SIFT 2000, nearest neighbour, Lowe ratio and mutual flag kept, as `kornia-fn
 dump` writes them), or of the synthetic validation split (seed 1000, generated once into ``--cache``), goes through
@@ -18,7 +19,10 @@ defaults (1 px, confidence 0.999, 1,000 iterations) and at the strong setting (1
 the paper's protocol (1e-3 normalized, 0.999, 1,000): RANSAC on the default filter's inliers, RANSAC and MAGSAC++ on
 all matches. Prints the
 weights and robust step each filter ran, the pose error per pair (degrees), mAP / AUC at 5, 10, 20 degrees and the
-failed pairs per method (kornia_fn.metrics), one torch and OpenCV thread.
+failed pairs per method (kornia_fn.metrics), one torch and OpenCV thread. ``--candidate NAME=PATH`` adds a weights
+file (``kornia-fn export``'s) as it would run shipped in place of the shipped weights of its side inputs (a
+fine-tuning candidate): ``pretrained=True`` with its ``sift`` network replaced for a file with ratio and mutual,
+``pretrained="any"`` with its network replaced for one of coordinates only; same robust step, same ranked search.
 """
 
 from __future__ import annotations
@@ -31,8 +35,10 @@ import torch
 
 from kornia_fn import FNFilter
 from kornia_fn.data.oanet import OANetPairs
+from kornia_fn.errors import InputError
 from kornia_fn.data.synthetic import generate_synthetic_split
 from kornia_fn.metrics import evaluate_poses, pose_error, rotation_angle
+from kornia_fn.pretrained import load_checkpoint
 from kornia_fn.ransac import LOWE_RATIO, RobustSettings, ratio_test_mask, relative_pose_from_pixels
 
 #: OpenCV's own defaults of findEssentialMat (threshold 1 px, prob 0.999, maxIters 1000).
@@ -50,6 +56,38 @@ def synthetic_validation(pairs: int, cache: Path) -> Path:
         cache.mkdir(parents=True, exist_ok=True)
         generate_synthetic_split(path, pairs, seed=VALIDATION_SEED, progress=False)
     return path
+
+
+def candidate_filter(path: Path) -> FNFilter:
+    """The default filter with the weights file at ``path`` in place of the shipped weights of the same side inputs.
+
+    Args:
+        path: a weights file of ``kornia-fn export`` (or :func:`kornia_fn.pretrained.save_checkpoint`).
+
+    Returns:
+        ``FNFilter(pretrained=True)`` with its ``sift`` network's weights replaced (a file with side inputs ratio and
+        mutual), or ``FNFilter(pretrained="any")`` with its network's replaced (coordinates only): the filter a user
+        would get with the file shipped, so the same robust step and ranked search run.
+
+    Raises:
+        InputError: the file's side inputs or network settings are not those of a shipped network.
+    """
+    model, side_info = load_checkpoint(path)
+    fn = FNFilter(pretrained=True)
+    if tuple(side_info) == tuple(fn.side_model_info):
+        target = fn.side_model
+    elif not side_info:
+        fn = FNFilter(pretrained="any")
+        target = fn.model
+    else:
+        raise InputError(f"--candidate {path}: side inputs {list(side_info)} are neither the sift weights' "
+                         f"{list(fn.side_model_info)} nor none (any)")
+    differences = [key for key, value in dict(model.config).items() if dict(target.config).get(key) != value]
+    if differences:
+        raise InputError(f"--candidate {path}: network settings {differences} differ from the shipped weights' "
+                         "of the same side inputs; fine-tune the shipped network's shape")
+    target.load_state_dict(model.state_dict())
+    return fn.eval()
 
 
 def load_pairs(path: Path, max_pairs: Optional[int] = None) -> list[dict[str, torch.Tensor]]:
@@ -168,6 +206,8 @@ def main() -> None:
     parser.add_argument("--guided", action="store_true", help="also any / sift with robust='guided'")
     parser.add_argument("--ratios", type=float, nargs="+", default=[LOWE_RATIO], metavar="RATIO",
                         help="Lowe ratios of the ratio-test + PoseLib rows (each without and with the mutual check)")
+    parser.add_argument("--candidate", nargs="+", default=[], metavar="NAME=PATH",
+                        help="also these weights files, each as it would run shipped (candidate_filter)")
     args = parser.parse_args()
     if (args.path is None) == (args.synthetic is None):
         parser.error("give PATH or --synthetic PAIRS (one of them)")
@@ -178,6 +218,11 @@ def main() -> None:
     path = args.path if args.path is not None else synthetic_validation(args.synthetic, args.cache)
     pairs = load_pairs(path, args.max_pairs)
     filters = {name: FNFilter(pretrained=pretrained) for name, pretrained in WEIGHTS.items()}
+    for spec in args.candidate:
+        name, sep, file = spec.partition("=")
+        if not sep or not name or not file or name in filters:
+            parser.error(f"--candidate {spec!r}: give NAME=PATH, a name not in {sorted(filters)}")
+        filters[name] = candidate_filter(Path(file))
     if args.guided:
         filters.update({f"{name} guided": FNFilter(pretrained=name, robust="guided") for name in ("any", "sift")})
     errors, failed, _ = run(pairs, filters, not args.no_baselines, tuple(args.ratios))

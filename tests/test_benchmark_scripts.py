@@ -34,3 +34,37 @@ def test_lasting_benchmark_scripts_answer_help():
     for script in scripts:
         assert f"usage-seen {script}" in done.stdout
     assert done.stdout.count("usage:") == len(SCRIPTS)
+
+
+
+def _totals(stdout: str) -> dict[str, str]:
+    """The rows of real_pose.py's totals table by method: everything after the name."""
+    return {line.split(" | ")[0].lstrip("| "): line.split(" | ", 1)[1] for line in stdout.splitlines()
+            if line.startswith("| ") and not line.startswith("| method")}
+
+
+def test_real_pose_candidate_runs_as_the_shipped_weights_it_would_replace(tmp_path):
+    pretrained = Path(__file__).resolve().parents[1] / "kornia_fn" / "pretrained"
+    command = [sys.executable, str(BENCHMARKS / "real_pose.py"), "--synthetic", "2", "--cache", str(tmp_path),
+               "--no-baselines", "--totals-only", "--candidate", f"c_sift={pretrained / 'fn_net_sift.pt'}",
+               f"c_any={pretrained / 'fn_net_any.pt'}"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=BENCHMARKS.parent)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = _totals(done.stdout)
+    # the shipped files as candidates: the very filters they would replace, the same numbers to the digit
+    assert rows["FNFilter c_sift (own pose)"] == rows["FNFilter default (own pose)"]
+    assert rows["c_sift inliers + PoseLib"] == rows["default inliers + PoseLib"]
+    assert rows["FNFilter c_any (own pose)"] == rows["FNFilter any (own pose)"]
+    assert "'c_sift': ('sift', 'poselib')" in done.stdout and "'c_any': ('any', 'poselib')" in done.stdout
+
+
+def test_real_pose_candidate_of_another_shape_is_refused(tmp_path):
+    from kornia_fn import FNNet
+    from kornia_fn.pretrained import save_checkpoint
+
+    save_checkpoint(tmp_path / "small.pt", FNNet(side_channels=2, channels=16, clusters=4),
+                    side_info=("ratio", "mutual"))
+    done = subprocess.run([sys.executable, str(BENCHMARKS / "real_pose.py"), "--synthetic", "1", "--cache",
+                           str(tmp_path), "--candidate", f"small={tmp_path / 'small.pt'}"],
+                          capture_output=True, text=True, timeout=300, cwd=BENCHMARKS.parent)
+    assert done.returncode != 0 and "network settings" in done.stderr and "channels" in done.stderr
