@@ -51,11 +51,13 @@ def _load_weights(net: FNNet, weights: str, side_info: Sequence[str]) -> None:
     source, source_side = load_checkpoint(weights)
     differences = [f"{key}: {value!r} there, {dict(net.config).get(key)!r} here"
                    for key, value in dict(source.config).items() if dict(net.config).get(key) != value]
-    if differences or tuple(source_side) != tuple(side_info):
+    # the weights name their side inputs as FNFilter does (ratio), the data module as the files do (ratios)
+    other_side = tuple(source_side) != filter_side_info(side_info)
+    if differences or other_side:
         raise ValueError(
             f"FNNetModule: init_weights {weights!r} are of another network: "
             + "; ".join(differences + ([f"side_info: {list(source_side)} there, {list(side_info)} here"]
-                                       if tuple(source_side) != tuple(side_info) else []))
+                                       if other_side else []))
             + "; set the net's init_args (and side_info) to those of the weights")
     net.load_state_dict(source.state_dict())
 

@@ -338,6 +338,13 @@ def test_init_weights_start_from_the_shipped_network_and_refuse_another_shape() 
         FNNetModule(net=FNNet(**{**dict(shipped.config), "channels": 32}), side_info=[], init_weights="any")
     with pytest.raises(ValueError, match=r"side_info: \[\] there, \['ratios', 'mutuals'\] here"):
         FNNetModule(net=FNNet(**{**dict(shipped.config), "side_channels": 2}), init_weights="any")
+    # the sift weights (FNFilter's names ratio, mutual) into the data's side channels (the files' ratios, mutuals)
+    sift, _ = load_checkpoint("sift")
+    module = FNNetModule(net=FNNet(**dict(sift.config)), side_info=["ratios", "mutuals"], init_weights="sift")
+    for name, value in sift.state_dict().items():
+        torch.testing.assert_close(module.net.state_dict()[name], value, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"side_info: \['ratio', 'mutual'\] there, \['mutuals', 'ratios'\] here"):
+        FNNetModule(net=FNNet(**dict(sift.config)), side_info=["mutuals", "ratios"], init_weights="sift")
 
 
 def test_a_fit_that_fails_before_its_first_step_leaves_no_run_folder(tmp_path, capsys):
