@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Optional, Union
 
@@ -51,6 +51,7 @@ __all__ = [
     "SIDE_INFO_KEYS",
     "SIDE_INFO_NAMES",
     "UnreadableFileError",
+    "concatenate_oanet_files",
     "data_side_info",
     "filter_side_info",
     "format_summary",
@@ -519,6 +520,47 @@ def write_oanet_hdf5(path: PathLike, pairs: Iterable[Mapping[str, Any]], keys: S
         if not written:
             raise NoPairsError(f"{path}: no pair to write, so no file was written (an existing one is left as it was)")
     return written
+
+
+def concatenate_oanet_files(path: PathLike, files: Sequence[PathLike], max_pairs: Optional[Sequence[Optional[int]]] = None,
+                            progress: bool = False, overwrite: bool = False) -> int:
+    """Writes the pairs of several OANet files (with ratios and mutuals) into one, in order, atomically: e.g. the
+    pairs of ``kornia-fn label``'s scenes, or real pairs beside synthetic ones for fine-tuning.
+
+    Args:
+        path: the ``.hdf5`` file to write.
+        files: the OANet files to read, each with the side information ``ratios`` and ``mutuals``.
+        max_pairs: per file, at most its first this many pairs (``None``: all); ``None``: all of every file.
+        progress: show a progress bar.
+        overwrite: replace an existing file at ``path``.
+
+    Returns:
+        The number of pairs written.
+
+    Raises:
+        InputError: ``max_pairs`` does not give one entry per file, or an entry is not a positive integer.
+        OutputPathError: ``path`` is a folder, or exists and ``overwrite`` is False.
+        NoPairsError: the files hold no pair.
+    """
+    files = [Path(file) for file in files]
+    limits = [None] * len(files) if max_pairs is None else list(max_pairs)
+    if len(limits) != len(files):
+        raise InputError(f"max_pairs: {len(limits)} entries for {len(files)} files; give one per file")
+    bad = [limit for limit in limits if limit is not None and (isinstance(limit, bool) or not isinstance(
+        limit, (int, np.integer)) or limit < 1)]
+    if bad:
+        raise InputError(f"max_pairs: {bad[0]!r} is not a positive integer (or None for all pairs)")
+
+    def pairs() -> Iterator[dict[str, np.ndarray]]:
+        for file, limit in zip(files, limits):
+            data = OANetPairs(file, side_info=SIDE_INFO_KEYS, max_pairs=limit)
+            try:
+                for index in range(len(data)):
+                    yield data.read_raw(index)
+            finally:
+                data.close()
+
+    return write_oanet_hdf5(path, pairs(), progress=progress, description=Path(path).name, overwrite=overwrite)
 
 
 # ----------------------------------------------------------------------------- summary

@@ -26,7 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Optional
 
@@ -261,25 +261,13 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
     return summary
 
 
-def _concatenate(files: Sequence[Path]) -> Iterator[dict[str, np.ndarray]]:
-    from kornia_fn.data.oanet import SIDE_INFO_KEYS, OANetPairs
-
-    for path in files:
-        pairs = OANetPairs(path, side_info=SIDE_INFO_KEYS)
-        try:
-            for index in range(len(pairs)):
-                yield pairs.read_raw(index)
-        finally:
-            pairs.close()
-
-
 def _write_split(path: Path, files: Sequence[Path], progress: bool) -> int:
-    from kornia_fn.data.oanet import write_oanet_hdf5
+    from kornia_fn.data.oanet import concatenate_oanet_files
 
     if not files:
         path.unlink(missing_ok=True)
         return 0
-    return write_oanet_hdf5(path, _concatenate(files), progress=progress, description=path.name, overwrite=True)
+    return concatenate_oanet_files(path, files, progress=progress, overwrite=True)
 
 
 def label(args: argparse.Namespace) -> dict[str, Any]:

@@ -298,3 +298,24 @@ def test_intrinsics_and_side_information_out_of_range_name_the_pair_and_key(tmp_
     data[0]  # the other pairs are fine
     with pytest.raises(CorruptPairError, match=r"range\.hdf5: pair 1, " + expected):
         data[1]
+
+
+def test_concatenate_keeps_every_file_in_order_and_its_first_pairs(tmp_path: Path):
+    from kornia_fn.data.oanet import concatenate_oanet_files
+    from kornia_fn.errors import InputError
+
+    first, second = known_pairs(), known_pairs((4, 6))
+    files = [write_raw(tmp_path / "a.hdf5", first), write_raw(tmp_path / "b.hdf5", second)]
+    out = tmp_path / "both.hdf5"
+    assert concatenate_oanet_files(out, files, max_pairs=[None, 1]) == 4
+    expected = first + second[:1]
+    with h5py.File(out, "r") as file:
+        assert sorted(file) == sorted(first[0])
+        for index, pair in enumerate(expected):
+            for key, value in pair.items():
+                np.testing.assert_array_equal(file[key][str(index)][()].reshape(value.shape), value, err_msg=key)
+    with pytest.raises(InputError, match="2 files"):
+        concatenate_oanet_files(tmp_path / "no.hdf5", files, max_pairs=[1])
+    with pytest.raises(InputError, match="not a positive integer"):
+        concatenate_oanet_files(tmp_path / "no.hdf5", files, max_pairs=[0, None])
+    assert not (tmp_path / "no.hdf5").exists()
