@@ -23,11 +23,14 @@ failed pairs per method (kornia_fn.metrics), one torch and OpenCV thread. ``--ca
 file (``kornia-fn export``'s) as it would run shipped in place of the shipped weights of its side inputs (a
 fine-tuning candidate): ``pretrained=True`` with its ``sift`` network replaced for a file with ratio and mutual,
 ``pretrained="any"`` with its network replaced for one of coordinates only; same robust step, same ranked search.
+With ``--candidate-search-all`` each candidate also runs as ``NAME/all``: PoseLib searching every network inlier
+(``poselib_top_matches=None``, as the ``kornia-fn`` tools run) instead of the ranked search.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -208,6 +211,8 @@ def main() -> None:
                         help="Lowe ratios of the ratio-test + PoseLib rows (each without and with the mutual check)")
     parser.add_argument("--candidate", nargs="+", default=[], metavar="NAME=PATH",
                         help="also these weights files, each as it would run shipped (candidate_filter)")
+    parser.add_argument("--candidate-search-all", action="store_true",
+                        help="also each candidate with PoseLib searching every network inlier (row NAME/all)")
     args = parser.parse_args()
     if (args.path is None) == (args.synthetic is None):
         parser.error("give PATH or --synthetic PAIRS (one of them)")
@@ -223,6 +228,9 @@ def main() -> None:
         if not sep or not name or not file or name in filters:
             parser.error(f"--candidate {spec!r}: give NAME=PATH, a name not in {sorted(filters)}")
         filters[name] = candidate_filter(Path(file))
+        if args.candidate_search_all:
+            filters[f"{name}/all"] = candidate_filter(Path(file))
+            filters[f"{name}/all"].robust = dataclasses.replace(filters[name].robust, poselib_top_matches=None)
     if args.guided:
         filters.update({f"{name} guided": FNFilter(pretrained=name, robust="guided") for name in ("any", "sift")})
     errors, failed, _ = run(pairs, filters, not args.no_baselines, tuple(args.ratios))

@@ -46,7 +46,8 @@ def _totals(stdout: str) -> dict[str, str]:
 def test_real_pose_candidate_runs_as_the_shipped_weights_it_would_replace(tmp_path):
     pretrained = Path(__file__).resolve().parents[1] / "kornia_fn" / "pretrained"
     command = [sys.executable, str(BENCHMARKS / "real_pose.py"), "--synthetic", "2", "--cache", str(tmp_path),
-               "--no-baselines", "--totals-only", "--candidate", f"c_sift={pretrained / 'fn_net_sift.pt'}",
+               "--no-baselines", "--totals-only", "--candidate-search-all", "--candidate",
+               f"c_sift={pretrained / 'fn_net_sift.pt'}",
                f"c_any={pretrained / 'fn_net_any.pt'}"]
     done = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=BENCHMARKS.parent)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -55,6 +56,9 @@ def test_real_pose_candidate_runs_as_the_shipped_weights_it_would_replace(tmp_pa
     assert rows["FNFilter c_sift (own pose)"] == rows["FNFilter default (own pose)"]
     assert rows["c_sift inliers + PoseLib"] == rows["default inliers + PoseLib"]
     assert rows["FNFilter c_any (own pose)"] == rows["FNFilter any (own pose)"]
+    # `any` has no ranked search: searching every inlier is what it runs anyway
+    assert rows["FNFilter c_any/all (own pose)"] == rows["FNFilter any (own pose)"]
+    assert "FNFilter c_sift/all (own pose)" in rows
     assert "'c_sift': ('sift', 'poselib')" in done.stdout and "'c_any': ('any', 'poselib')" in done.stdout
 
 
