@@ -236,6 +236,9 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
     try:
         poses, pairs, sizes = colmap_model_pairs(model, "covisibility", args.min_shared)
     except (InputError, FileNotFoundError) as error:
+        if "reconstruction" in summary:  # this run's own model: a scene to leave out, not a user's broken file
+            raise SceneRefused(f"scene {name!r}: the model reconstructed from {folder} cannot be used ({error}); "
+                               "leave the folder out, or give more or other images") from None
         raise LabelError(f"scene {name!r}, --model {model}: {error}") from None
     summary["registered"] = len(poses)
     if len(poses) < args.min_registered:

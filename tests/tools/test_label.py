@@ -158,6 +158,37 @@ def test_skip_refused_leaves_a_scene_out(two_scenes, tmp_path: Path, capsys) -> 
         main(_argv({"b": two_scenes["b"]}, out, "--min-registered", "3", "--skip-refused"))
 
 
+def test_a_reconstructed_model_that_cannot_be_read_is_a_refusal_skip_refused_skips(two_scenes, tmp_path: Path,
+                                                                                    monkeypatch, capsys) -> None:
+    """The mapper can leave a camera of negative focal length (a kitchen collection did): the scene is refused by
+    name, and --skip-refused goes on with the others instead of ending the run."""
+    import shutil
+
+    import kornia_fn.tools.label as label_module
+
+    (folder_a, model_a), (folder_b, model_b) = two_scenes["a"], two_scenes["b"]
+    broken = tmp_path / "broken"
+    shutil.copytree(model_a, broken)
+    lines = (broken / "cameras.txt").read_text().splitlines()
+    fields = lines[0].split()
+    lines[0] = " ".join(fields[:4] + ["-542203.6"] + fields[5:])
+    (broken / "cameras.txt").write_text("\n".join(lines) + "\n")
+    made = {folder_a: broken, folder_b: model_b}
+
+    def reconstructed(args, folder, out):
+        return made[folder], {"pairs": 3, "verified_pairs": 3, "registered": 3, "images": 3, "points": 300,
+                              "mean_reprojection_error_px": 0.5, "model": str(made[folder])}
+
+    monkeypatch.setattr(label_module, "_reconstruct", reconstructed)
+    argv = ["--images", str(folder_a), str(folder_b), "--min-registered", "2", "--min-shared", "150", *FAST]
+    with pytest.raises(SystemExit, match=r"scene 'a': the model reconstructed from .* cannot be used \(.*focal length "
+                                         r"must be positive.*leave the folder out"):
+        main([*argv, "--out", str(tmp_path / "stopped")])
+    assert main([*argv, "--out", str(tmp_path / "out"), "--skip-refused"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert list(summary["scenes"]) == ["b"] and "cannot be used" in summary["left_out"]["a"]
+
+
 def test_a_folder_that_does_not_reconstruct_is_refused(tmp_path: Path) -> None:
     pytest.importorskip("pycolmap")
     import cv2
