@@ -221,6 +221,18 @@ def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
         _exit(_one_line(command, error))
     except ArgumentError as error:
         _exit(_usage_error(command, error, resolved))
+    finally:
+        _end_process_group()
+
+
+def _end_process_group() -> None:
+    """Destroys the process group a DDP run left (Lightning keeps it): left to the interpreter's exit, gloo's threads
+    were at times destroyed still running, and the process aborted ("terminate called without an active exception",
+    status -6) after its run had finished."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
 
 
 def _exit(message: str) -> None:
