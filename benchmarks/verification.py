@@ -15,8 +15,8 @@ Test (report only, never tuned on): the temple's 120 pairs, related = overlappin
         --num-features $n --rows rows-$n.json; done
     .venv/bin/python benchmarks/verification.py --scaling rows-*.json   # the threshold's law in the matches
 
-FNFilter is ``kornia-fn reconstruct``'s: the ``auto`` weights, its PoseLib step capped at
-``kornia_fn.tools.common.SFM_MAX_ITERATIONS`` (``--max-iterations``). Prints, per score, the validation scores of
+FNFilter is ``kornia-fn reconstruct``'s (``kornia_fn.tools.common.load_filter``): the ``auto`` weights, its PoseLib
+step on every network inlier, capped at ``kornia_fn.tools.common.SFM_MAX_ITERATIONS`` (``--max-iterations``). Prints, per score, the validation scores of
 correct and wrong pairs; for the default score, the correct and wrong validation pairs kept at each threshold (the
 default is the middle of the best ones); and the temple's precision / recall at the default rule
 (kornia_fn.sfm.verification.VerificationConfig()).
@@ -36,7 +36,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kornia_fn import FNFilter
 from kornia_fn.data.synthetic import SyntheticConfig, synthesize_pair
 from kornia_fn.geometry import ground_truth_motion
 from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, scale_intrinsics
@@ -44,7 +43,7 @@ from kornia_fn.metrics import pose_error
 from kornia_fn.sfm.evaluation import overlapping_pairs
 from kornia_fn.sfm.pairs import ImageEntry, filter_pairs
 from kornia_fn.sfm.verification import VERIFICATION_SCORES, VerificationConfig, decide, score_thresholds
-from kornia_fn.tools.common import SFM_MAX_ITERATIONS, max_iterations_argument
+from kornia_fn.tools.common import SFM_MAX_ITERATIONS, load_filter, max_iterations_argument
 from kornia_fn.tools.features import image_features
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -123,8 +122,7 @@ def compute(args) -> dict:
     """Every pair's scores: synthetic related / unrelated, the fountain (and its mirrored pairs), the temple."""
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    fn = FNFilter(pretrained=True if args.weights == "auto" else args.weights)  # auto: the tools' default
-    fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=args.max_iterations)
+    fn, _ = load_filter(args.weights, args.max_iterations)  # the tools' own filter (kornia-fn reconstruct's)
     syn_pos, syn_neg = synthetic_scores(fn, args.synthetic, args.num_features)
     cameras = read_colmap_model(FOUNTAIN)
     images = load_scene(FOUNTAIN, cameras, args.max_size, mirror=True, num_features=args.num_features)

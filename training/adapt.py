@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -26,7 +25,7 @@ import torch
 
 from kornia_fn.errors import InputError
 from kornia_fn.evaluation import OWN, ROBUST_STEPS, error_key, evaluate_pairs, failed_key, join_records, summarize_pairs
-from kornia_fn_training.data import OANetDataModule, cache_root
+from kornia_fn_training.data import OANetDataModule, cache_root, json_digest
 
 __all__ = ["AdaptDataModule", "HeldOutReport", "held_out_line", "split_images", "split_pairs"]
 
@@ -81,10 +80,6 @@ def split_pairs(pairs: Sequence[Sequence[str]], held_out: Sequence[str]) -> tupl
     held = set(held_out)
     train = [i for i, pair in enumerate(pairs) if not held.intersection(pair)]
     return train, [i for i, pair in enumerate(pairs) if held.intersection(pair)]
-
-
-def _digest(value: Any) -> str:
-    return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def _copy_pairs(source: Path, indices: Sequence[int], out: Path) -> int:
@@ -196,13 +191,13 @@ class AdaptDataModule(OANetDataModule):
                 model = sorted(p for p in self.model.iterdir() if p.suffix in (".bin", ".txt")) if self.model else []
                 key = {"images": names, "images_sha256": files_sha256([self.images / n for n in names]),
                        "model_sha256": files_sha256(model) if model else None, **self.label_settings}
-                self._work = cache_root() / "adapt" / f"{scene_names([self.images])[0]}-{_digest(key)}"
+                self._work = cache_root() / "adapt" / f"{scene_names([self.images])[0]}-{json_digest(key, 12)}"
         return self._work
 
     def _split_dir(self) -> Path:
         settings = {"version": SPLIT_FORMAT_VERSION, "holdout": self.holdout, "seed": self.split_seed,
                     **self.pair_settings}
-        return self.work_dir / f"split-{_digest(settings)}"
+        return self.work_dir / f"split-{json_digest(settings, 12)}"
 
     def split_path(self, split: str) -> Path:
         """Full path of the file of ``split`` (``"train"``; ``"val"`` and ``"test"`` are the held-out pairs)."""

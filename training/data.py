@@ -29,7 +29,7 @@ from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 from kornia_fn.errors import InputError
 from kornia_fn_training.resumable import ResumableDataLoader, replica
 
-__all__ = ["OANetDataModule", "ShardedBatchSampler", "SyntheticDataModule", "cache_root", "default_cache_dir"]
+__all__ = ["OANetDataModule", "ShardedBatchSampler", "SyntheticDataModule", "cache_root", "default_cache_dir", "json_digest"]
 
 logger = logging.getLogger(__name__)
 
@@ -223,11 +223,20 @@ SYNTHETIC_FORMAT_VERSION = 1
 SPLIT_SEED_OFFSETS = {"train": 0, "val": 1000, "test": 2000}
 
 
+def json_digest(value: Any, length: int) -> str:
+    """The first ``length`` hex digits of the SHA-256 of ``value`` as sorted JSON: a cache folder's or file's key.
+
+    Example:
+        >>> json_digest({"b": 1, "a": 2}, 8) == json_digest({"a": 2, "b": 1}, 8)
+        True
+    """
+    return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()[:length]
+
+
 def _config_digest(config: Any, seed: int, num_pairs: int) -> str:
     """A short hash of everything that determines a synthetic file's content."""
-    payload = {"version": SYNTHETIC_FORMAT_VERSION, "config": dataclasses.asdict(config), "seed": seed,
-               "num_pairs": num_pairs}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:10]
+    return json_digest({"version": SYNTHETIC_FORMAT_VERSION, "config": dataclasses.asdict(config), "seed": seed,
+                        "num_pairs": num_pairs}, 10)
 
 
 class SyntheticDataModule(OANetDataModule):

@@ -4,8 +4,8 @@
     python benchmarks/experiments/early_rejection.py --from-rows early-rows.json
 
 Runs benchmarks/verification.py's pairs (synthetic related / unrelated, the fountain and its mirrored pairs: the
-validation; the temple: report only) through the tools' FNFilter (``kornia_fn.tools.common.load_filter``'s settings:
-every network inlier searched, PoseLib capped at ``SFM_MAX_ITERATIONS``) and records, beside the verification
+validation; the temple: report only) through its FNFilter, the tools' (``kornia_fn.tools.common.load_filter``:
+every network inlier searched, PoseLib capped at ``SFM_MAX_ITERATIONS``), and records, beside the verification
 scores, candidate early scores of each pair: the count of matches whose network weight is at least 0.3 / 0.5 / 0.7 /
 0.9 and the sum of the weights at least 0.5. For each candidate: the highest threshold that keeps every validation
 pair the full decision verifies (with the square-root law of the verification threshold in the matches), and how
@@ -15,7 +15,7 @@ many of the pairs it does not verify it would reject before the robust step, on 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -30,6 +30,7 @@ import kornia_fn.sfm.pairs  # noqa: E402
 from kornia.geometry.epipolar import sampson_epipolar_distance  # noqa: E402
 from kornia_fn.intrinsics import mean_focal  # noqa: E402
 from kornia_fn.model import logits_to_weights  # noqa: E402
+from kornia_fn.ransac import ratio_test_mask  # noqa: E402
 from kornia_fn.sfm.verification import VerificationConfig, score_thresholds  # noqa: E402
 
 LEVELS = (0.3, 0.5, 0.7, 0.9)
@@ -52,10 +53,10 @@ def _wrap_fit_essential(original):
         distance = sampson_epipolar_distance(net.x0.double(), net.x1.double(), net.E.double())  # squared
         _NETWORK_E.clear()
         if batch.side is not None and self.side_model_info == ("ratio", "mutual"):
-            side = batch.side[net.run].to(torch.float64)
-            ratio_ok = mask & (side[..., 0] < 0.8)
-            for name, value in (("ratio test (0.8) + mutual survivors", (ratio_ok & (side[..., 1] > 0.5)).sum(-1)),
-                                ("ratio test (0.8) survivors", ratio_ok.sum(-1))):
+            ratio, mutual = batch.side[net.run].unbind(-1)
+            for name, kept in (("ratio test (0.8) + mutual survivors", ratio_test_mask(ratio, mutual)),
+                               ("ratio test (0.8) survivors", ratio_test_mask(ratio))):
+                value = (kept & mask).sum(-1)
                 _NETWORK_E[name] = torch.zeros(num_pairs, dtype=torch.float64).index_put(
                     (net.run.cpu(),), value.to(torch.float64).cpu())
         for radius in RADII_PX:
@@ -90,21 +91,24 @@ def _patched(original):
     return scores
 
 
-def compute(args) -> dict:
-    original = kornia_fn.sfm.pairs.verification_scores
-    kornia_fn.filter.FNFilter._fit_essential = _wrap_fit_essential(kornia_fn.filter.FNFilter._fit_essential)
-    kornia_fn.sfm.pairs.verification_scores = _patched(original)
+@contextlib.contextmanager
+def candidate_scores():
+    """benchmarks/verification.py's scores with the candidates added, while the block runs: FNFilter's forward keeps
+    each call's network-E and side-input scores, and ``verification_scores`` (as kornia_fn.sfm.pairs and the
+    synthetic rows call it) returns them beside its own."""
+    import kornia_fn.sfm.verification as verification
+
+    fit, pairs_scores, own_scores = (kornia_fn.filter.FNFilter._fit_essential,
+                                     kornia_fn.sfm.pairs.verification_scores, verification.verification_scores)
+    kornia_fn.filter.FNFilter._fit_essential = _wrap_fit_essential(fit)
+    kornia_fn.sfm.pairs.verification_scores = _patched(pairs_scores)
+    verification.verification_scores = _patched(own_scores)
     try:
-        # the synthetic rows call verification_scores from kornia_fn.sfm.verification directly
-        import kornia_fn.sfm.verification as verification
-        saved = verification.verification_scores
-        verification.verification_scores = _patched(saved)
-        try:
-            return bench.compute(args)
-        finally:
-            verification.verification_scores = saved
+        yield
     finally:
-        kornia_fn.sfm.pairs.verification_scores = original
+        kornia_fn.filter.FNFilter._fit_essential = fit
+        kornia_fn.sfm.pairs.verification_scores = pairs_scores
+        verification.verification_scores = own_scores
 
 
 def _normalized(row, name) -> float:
@@ -151,13 +155,8 @@ def main() -> None:
     else:
         from kornia_fn.tools.common import SFM_MAX_ITERATIONS
         args.weights, args.max_iterations = "auto", SFM_MAX_ITERATIONS
-        original_replace = dataclasses.replace
-
-        def tools_robust(config, **fields):  # the tools' search: every network inlier (load_filter)
-            return original_replace(config, **fields, poselib_top_matches=None)
-
-        bench.dataclasses = type("D", (), {"replace": staticmethod(tools_robust)})
-        dump = compute(args)
+        with candidate_scores():
+            dump = bench.compute(args)
         if args.rows:
             args.rows.write_text(json.dumps(dump, default=list))
     report(dump)
