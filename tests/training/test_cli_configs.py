@@ -61,6 +61,20 @@ def test_fit_by_name_reads_the_shipped_config(tmp_path: Path, monkeypatch, capsy
     assert os.listdir(tmp_path) == []
 
 
+#: What a shipped config needs from the command line before it parses (the rest is in the file).
+REQUIRED = {"adapt": ["--data.images", "photos"]}
+
+
+@pytest.mark.parametrize("name", sorted(shipped_configs()))
+def test_every_shipped_config_parses(name: str, tmp_path: Path, monkeypatch, capsys) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as done:
+        main(["fit", "-c", name, *REQUIRED.get(name, []), "--print_config"])
+    assert done.value.code in (0, None), capsys.readouterr().err
+    assert "class_path: kornia_fn_training." in capsys.readouterr().out
+    assert os.listdir(tmp_path) == []  # parsed, nothing made
+
+
 @pytest.mark.parametrize("missing", TRAIN_EXTRA_MODULES)
 def test_fit_without_the_train_extra_says_how_to_install_it(missing: str, monkeypatch, capsys) -> None:
     monkeypatch.setitem(sys.modules, missing, None)  # what `import lightning` meets where it is not installed
