@@ -36,7 +36,7 @@ import torch
 
 from kornia_fn.errors import ChangedImagesError, InputError, OutputPathError
 
-__all__ = ["COLMAP_PIXEL_OFFSET", "SHA256_TABLE", "ColmapDatabase", "check_database_path", "colmap_log", "import_pycolmap"]
+__all__ = ["COLMAP_PIXEL_OFFSET", "SHA256_TABLE", "ColmapDatabase", "camera_parameters", "check_database_path", "colmap_log", "import_pycolmap"]
 
 PathLike = Union[str, os.PathLike]
 
@@ -253,6 +253,28 @@ def _matches(idxs: Union[torch.Tensor, np.ndarray], num0: int, num1: int, what: 
     return array.astype(np.uint32)
 
 
+def camera_parameters(K: Union[torch.Tensor, np.ndarray], refined: bool) -> tuple[str, np.ndarray]:
+    r"""The COLMAP camera of pixel intrinsics ``K`` (kornia_fn's pixel centres): its model and parameters.
+
+    A calibration (``refined=False``, held fixed by the mapper) is ``PINHOLE`` (fx, fy, cx, cy). Intrinsics the
+    mapper refines (EXIF or guessed) are ``SIMPLE_PINHOLE`` (f, cx, cy; f the mean of fx and fy), one focal length
+    as in COLMAP's own cameras: bundle adjustment on ``PINHOLE`` refines fx and fy apart, and on weakly
+    constrained collections drives them to nonsense (fx / fy of 0.06 to 1.5, a negative fx).
+
+    Example:
+        >>> K = torch.tensor([[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]])
+        >>> camera_parameters(K, refined=True)[0], camera_parameters(K, refined=True)[1].tolist()
+        ('SIMPLE_PINHOLE', [500.0, 320.5, 240.5])
+        >>> camera_parameters(K, refined=False)[0]
+        'PINHOLE'
+    """
+    K = _numpy(K, np.float64)
+    cx, cy = K[0, 2] + COLMAP_PIXEL_OFFSET, K[1, 2] + COLMAP_PIXEL_OFFSET
+    if refined:
+        return "SIMPLE_PINHOLE", np.array([(K[0, 0] + K[1, 1]) / 2, cx, cy])
+    return "PINHOLE", np.array([K[0, 0], K[1, 1], cx, cy])
+
+
 class ColmapDatabase:
     r"""A COLMAP database file, written through :class:`pycolmap.Database`: a new one, or an existing one added to.
 
@@ -332,7 +354,8 @@ class ColmapDatabase:
         """COLMAP's id of the image ``name``, or ``None`` when the database does not hold it."""
         return self.ids.get(name)
 
-    def check_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor) -> int:
+    def check_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor,
+                    refined: bool = False) -> int:
         r"""The id of an image the database holds already, once its camera and keypoints are those given.
 
         What a resumed run (``append``) does for an image it finds in the database: the raw matches of new pairs
@@ -343,6 +366,7 @@ class ColmapDatabase:
             K: its pixel intrinsics (as for :meth:`add_image`).
             size: ``(height, width)``.
             keypoints: pixels, pixel centres at integers.
+            refined: as for :meth:`add_image` (the camera model it writes).
 
         Returns:
             COLMAP's image id.
@@ -368,11 +392,12 @@ class ColmapDatabase:
         if (int(camera.height), int(camera.width)) != (int(size[0]), int(size[1])):
             raise InputError(f"the database {self.path}: image {name!r} is {camera.width}x{camera.height} pixels "
                              f"there, {int(size[1])}x{int(size[0])} now {hint}")
-        params = np.asarray([K[0, 0], K[1, 1], K[0, 2] + COLMAP_PIXEL_OFFSET, K[1, 2] + COLMAP_PIXEL_OFFSET])
+        model, params = camera_parameters(K, refined)
         stored = np.asarray(camera.params, dtype=np.float64)
-        if camera.model_name != "PINHOLE" or not np.allclose(stored, params, rtol=1e-6, atol=1e-6):
+        if camera.model_name != model or stored.shape != params.shape \
+                or not np.allclose(stored, params, rtol=1e-6, atol=1e-6):
             raise InputError(f"the database {self.path}: image {name!r} has camera {camera.model_name} "
-                             f"{np.round(stored, 3).tolist()} there, PINHOLE {np.round(params, 3).tolist()} now {hint}")
+                             f"{np.round(stored, 3).tolist()} there, {model} {np.round(params, 3).tolist()} now {hint}")
         held = (self.db.read_keypoints(image_id)[:, :2] if self.db.exists_keypoints(image_id)
                 else np.zeros((0, 2), np.float32))
         if held.shape != points.shape or (held.size and np.abs(held - points).max() > 1e-3):
@@ -395,8 +420,9 @@ class ColmapDatabase:
         return bool(self.db.exists_matches(image_id0, image_id1))
 
     def add_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor,
-                  prior_focal_length: bool = True) -> int:
-        r"""One image: its PINHOLE camera, rig and frame, the image and its keypoints (one transaction).
+                  prior_focal_length: bool = True, refined: bool = False) -> int:
+        r"""One image: its camera (:func:`camera_parameters`), rig and frame, the image and its keypoints (one
+        transaction).
 
         Args:
             name: the image's path relative to the image folder.
@@ -405,6 +431,8 @@ class ColmapDatabase:
             keypoints: pixels, pixel centres at integers.
             prior_focal_length: COLMAP's ``has_prior_focal_length``: the focal length is known (a calibration or
                 EXIF); False for a guess, as COLMAP's own extractor marks it.
+            refined: the mapper refines the intrinsics (EXIF or guessed ones): a ``SIMPLE_PINHOLE`` camera, one
+                focal length; False (a calibration, held fixed): ``PINHOLE``.
 
         Returns:
             COLMAP's image id.
@@ -419,16 +447,15 @@ class ColmapDatabase:
         if name in self.ids:
             raise InputError(f"the database {self.path} holds image {name!r} already")
         with self.pycolmap.DatabaseTransaction(self.db):
-            return self._add_image(name, K, size, keypoints, prior_focal_length)
+            return self._add_image(name, K, size, keypoints, prior_focal_length, refined)
 
     def _add_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor,
-                   prior_focal_length: bool) -> int:
+                   prior_focal_length: bool, refined: bool) -> int:
         pycolmap = self.pycolmap
-        K = _numpy(K, np.float64)
         height, width = int(size[0]), int(size[1])
-        params = [K[0, 0], K[1, 1], K[0, 2] + COLMAP_PIXEL_OFFSET, K[1, 2] + COLMAP_PIXEL_OFFSET]
-        camera = pycolmap.Camera.create_from_model_name(0, "PINHOLE", float(K[0, 0]), width, height)
-        camera.params = np.asarray(params, dtype=np.float64)
+        model, params = camera_parameters(K, refined)
+        camera = pycolmap.Camera.create_from_model_name(0, model, float(params[0]), width, height)
+        camera.params = params
         camera.has_prior_focal_length = bool(prior_focal_length)
         camera_id = self.db.write_camera(camera)
         rig = pycolmap.Rig()

@@ -32,7 +32,7 @@ from kornia_fn.io import (CameraPose, colmap_model_files, exif_intrinsics, read_
 from kornia_fn.matching import approximate_intrinsics
 from kornia_fn.viz import check_picture_path as check_picture
 
-__all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "ImageHashes", "MatchError", "calibration_cameras", "camera_motion",
+__all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "UNCALIBRATED_SOURCES", "ImageHashes", "MatchError", "calibration_cameras", "camera_motion",
            "check_picture_path", "checked", "checked_motion", "full_size", "intrinsics_label", "load_filter",
            "load_image", "max_size_argument", "picture_title", "pose_record", "read_cameras", "uncalibrated_intrinsics",
            "warn_approximate", "warn_max_size"]
@@ -170,6 +170,10 @@ def camera_motion(cameras: Mapping[str, CameraPose], name0: str, name1: str,
 def checked_motion(R: torch.Tensor, t: torch.Tensor, rotation: str,
                     translation: str) -> tuple[torch.Tensor, torch.Tensor]:
     return checked(check_rotation, R, rotation), checked(check_translation, t, translation)
+
+
+#: The sources of :func:`uncalibrated_intrinsics`: intrinsics that a mapper refines (not a calibration).
+UNCALIBRATED_SOURCES = ("exif", "approximate")
 
 
 def uncalibrated_intrinsics(path: Path, size: tuple[int, int]) -> tuple[torch.Tensor, str]:

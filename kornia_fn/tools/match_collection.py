@@ -35,8 +35,8 @@ images first needed by this pair, ``matching_s``, ``network_s`` and ``robust_s``
 Outputs for structure from motion, written as each pair finishes, resumable like the results file:
 
 - ``--database DB``: a COLMAP database (:class:`kornia_fn.sfm.database.ColmapDatabase`, as ``kornia-fn
-  reconstruct`` writes it): per image a PINHOLE camera (``--calib``, EXIF, or the approximate guess, marked
-  without a prior focal length), its keypoints; per pair the raw matches; per verified pair the two-view geometry
+  reconstruct`` writes it): per image a camera (``--calib``: PINHOLE; EXIF, or the approximate guess marked
+  without a prior focal length: SIMPLE_PINHOLE, one focal length for the mapper to refine), its keypoints; per pair the raw matches; per verified pair the two-view geometry
   with the inlier matches, CALIBRATED (E, F, ``cam2_from_cam1``) when both images' intrinsics are known (the
   calibration or EXIF), UNCALIBRATED (F) otherwise. Cameras and keypoints are in the pixels of the image files (as
   COLMAP's extractor stores downscaled features), so that ``colmap mapper --image_path DIR`` and

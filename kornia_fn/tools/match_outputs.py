@@ -16,7 +16,7 @@ from typing import Any, Optional
 import torch
 
 from kornia_fn.sfm.pairs import PairResult
-from kornia_fn.tools.common import MatchError
+from kornia_fn.tools.common import UNCALIBRATED_SOURCES, MatchError
 from kornia_fn.tools.features import ImageFeatures
 
 __all__ = ["MatchOutputs", "check_outputs", "full_resolution", "fundamental_of_files"]
@@ -177,14 +177,15 @@ class MatchOutputs:
         if name in self.images or (self.db is None and self.hloc is None):
             return
         keypoints = full_resolution(image.keypoints, image.scale)
+        refined = source in UNCALIBRATED_SOURCES  # the mapper refines EXIF or guessed intrinsics
         image_id = -1
         if self.db is not None:
             image_id = self.db.image_id(name)
             if image_id is None:
                 image_id = self.db.add_image(name, K, image.size, keypoints,
-                                             prior_focal_length=source != "approximate")
+                                             prior_focal_length=source != "approximate", refined=refined)
             else:
-                self.db.check_image(name, K, image.size, keypoints)
+                self.db.check_image(name, K, image.size, keypoints, refined=refined)
         if self.hloc is not None:
             if self.hloc.has_image(name):
                 self.hloc.check_image(name, keypoints, image.size)

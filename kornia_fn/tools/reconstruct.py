@@ -483,6 +483,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
     from kornia_fn.sfm.database import ColmapDatabase
     from kornia_fn.sfm.mapping import model_summary, run_mapper
     from kornia_fn.sfm.pairs import filter_pairs
+    from kornia_fn.tools.common import UNCALIBRATED_SOURCES
 
     bar = not args.no_progress
     seconds: dict[str, float] = {}
@@ -506,7 +507,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         for name in used:
             if name not in ids:
                 ids[name] = db.add_image(*_in_file_pixels(name, images[name], scales[name]),
-                                         prior_focal_length=sources[name] != "approximate")
+                                         prior_focal_length=sources[name] != "approximate",
+                                         refined=sources[name] in UNCALIBRATED_SOURCES)
             elif db.num_keypoints[ids[name]] != images[name].keypoints.shape[0]:
                 raise ReconstructError(f"{database} holds {db.num_keypoints[ids[name]]} keypoints of {name}, "
                                        f"{args.out / FEATURES_FILE} {images[name].keypoints.shape[0]}: pass "

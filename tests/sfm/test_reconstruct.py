@@ -83,6 +83,28 @@ def test_three_temple_views_are_reconstructed_and_evaluated(three_views: Path, t
     assert "3 / 16" in capsys.readouterr().out
 
 
+def test_guessed_intrinsics_are_refined_with_one_focal_length(three_views: Path, tmp_path: Path,
+                                                              one_torch_thread) -> None:
+    """No --calib and no EXIF: the database's cameras are SIMPLE_PINHOLE at the guess (1.2 x 640 px), so the
+    mapper refines one focal length per image (on PINHOLE it pulled fx and fy apart, to fx < 0 on a collection)."""
+    out = tmp_path / "out"
+    summary = reconstruct.run(reconstruct._parser().parse_args([
+        "--images", str(three_views), "--exhaustive", "--out", str(out), "--no-progress", "--num-threads", "1",
+        "--workers", "1", "--num-features", "1000", "--max-size", "400"]))
+    db = pycolmap.Database.open(str(out / "database.db"))
+    try:
+        cameras = db.read_all_cameras()
+    finally:
+        db.close()
+    assert len(cameras) == 3
+    for camera in cameras:
+        assert camera.model_name == "SIMPLE_PINHOLE" and not camera.has_prior_focal_length
+        assert camera.params.tolist() == pytest.approx([768.0, 320.0, 240.0])
+    if summary["registered"]:
+        assert {camera.model_name for camera in pycolmap.Reconstruction(str(out / "sparse")).cameras.values()} \
+            == {"SIMPLE_PINHOLE"}
+
+
 def test_an_existing_database_is_refused_without_overwrite(three_views: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()

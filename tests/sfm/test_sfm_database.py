@@ -11,7 +11,8 @@ import torch
 pycolmap = pytest.importorskip("pycolmap")
 
 from kornia_fn.errors import InputError, OutputPathError  # noqa: E402
-from kornia_fn.sfm.database import COLMAP_PIXEL_OFFSET, ColmapDatabase, _fundamental_to_colmap  # noqa: E402
+from kornia_fn.sfm.database import (COLMAP_PIXEL_OFFSET, ColmapDatabase, _fundamental_to_colmap,  # noqa: E402
+                                    camera_parameters)
 
 K = torch.tensor([[500.0, 0.0, 319.5], [0.0, 510.0, 239.5], [0.0, 0.0, 1.0]], dtype=torch.float64)
 
@@ -53,6 +54,32 @@ def test_what_is_written_is_what_pycolmap_reads_back(tmp_path: Path) -> None:
         assert np.allclose(geometry.E, E.numpy())
     finally:
         db.close()
+
+
+def test_intrinsics_the_mapper_refines_get_one_focal_length(tmp_path: Path) -> None:
+    """EXIF or guessed intrinsics are SIMPLE_PINHOLE (f = mean of fx, fy), so bundle adjustment cannot pull fx and fy
+    apart; a calibration stays PINHOLE; a resumed run must give the same camera model."""
+    assert camera_parameters(K, refined=True)[0] == "SIMPLE_PINHOLE"
+    assert np.allclose(camera_parameters(K, refined=True)[1], [505.0, 320.0, 240.0])
+    assert np.allclose(camera_parameters(K.numpy(), refined=False)[1], [500.0, 510.0, 320.0, 240.0])
+    keypoints = torch.rand(20, 2, generator=torch.Generator().manual_seed(0)) * 400
+    with ColmapDatabase(tmp_path / "db.db") as db:
+        guessed = db.add_image("a.jpg", K, (480, 640), keypoints, prior_focal_length=False, refined=True)
+        calibrated = db.add_image("b.jpg", K, (480, 640), keypoints)
+    db = pycolmap.Database.open(str(tmp_path / "db.db"))
+    try:
+        camera = db.read_camera(db.read_image(guessed).camera_id)
+        assert camera.model_name == "SIMPLE_PINHOLE" and np.allclose(camera.params, [505.0, 320.0, 240.0])
+        assert not camera.has_prior_focal_length
+        assert db.read_camera(db.read_image(calibrated).camera_id).model_name == "PINHOLE"
+    finally:
+        db.close()
+    with ColmapDatabase(tmp_path / "db.db", append=True) as db:
+        assert db.check_image("a.jpg", K, (480, 640), keypoints, refined=True) == guessed
+        with pytest.raises(InputError, match="has camera SIMPLE_PINHOLE .* there, PINHOLE .* now"):
+            db.check_image("a.jpg", K, (480, 640), keypoints)
+        with pytest.raises(InputError, match="has camera PINHOLE .* there, SIMPLE_PINHOLE .* now"):
+            db.check_image("b.jpg", K, (480, 640), keypoints, refined=True)
 
 
 def test_an_uncalibrated_geometry_holds_f_only(tmp_path: Path) -> None:
