@@ -17,7 +17,7 @@ from typing import Any, Optional, Union
 
 from .database import import_pycolmap
 
-__all__ = ["MAPPERS", "colmap_pipeline", "model_summary", "run_mapper"]
+__all__ = ["MAPPERS", "colmap_pipeline", "deregister_bogus_cameras", "model_summary", "run_mapper"]
 
 PathLike = Union[str, os.PathLike]
 
@@ -67,7 +67,8 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
 
     Returns:
         The largest :class:`pycolmap.Reconstruction`, or ``None`` when the mapper made no model (then ``out`` is
-        removed if this left it empty).
+        removed if this left it empty). Its images whose refined camera COLMAP's own rule calls bogus are
+        deregistered (:func:`deregister_bogus_cameras`).
 
     Raises:
         ValueError: an unknown mapper.
@@ -94,10 +95,34 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
             out.rmdir()
         return None
     best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
+    deregister_bogus_cameras(best)
     best.write_binary(str(out))
     if len(reconstructions) == 1:
         shutil.rmtree(models)
     return best
+
+
+def deregister_bogus_cameras(reconstruction: Any, min_focal_length_ratio: float = 0.1,
+                             max_focal_length_ratio: float = 10.0, max_extra_param: float = 1.0) -> list[str]:
+    """Deregisters the images of ``reconstruction`` whose camera has bogus parameters, in place.
+
+    COLMAP's rule (``Camera::HasBogusParams``, with the incremental mapper's defaults): a focal length outside
+    ``min_focal_length_ratio`` to ``max_focal_length_ratio`` times the larger image side (a negative one included),
+    or an extra parameter above ``max_extra_param``. Its mapper deregisters such images during mapping but can end
+    with one after the last bundle adjustment (a collection of guessed intrinsics: f = -569 px on a 1024 px image),
+    and a model with it is no use for labels or poses.
+
+    Returns:
+        The names of the images deregistered.
+    """
+    bogus = []
+    for image_id in list(reconstruction.reg_image_ids()):
+        image = reconstruction.image(image_id)
+        if reconstruction.cameras[image.camera_id].has_bogus_params(min_focal_length_ratio, max_focal_length_ratio,
+                                                                     max_extra_param):
+            bogus.append(image.name)
+            reconstruction.deregister_frame(image.frame_id)
+    return bogus
 
 
 def model_summary(reconstruction: Any, images: Optional[Collection[str]] = None) -> dict[str, Any]:
