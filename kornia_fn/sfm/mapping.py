@@ -95,14 +95,14 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
             out.rmdir()
         return None
     best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
-    deregister_bogus_cameras(best)
+    deregister_bogus_cameras(best, database)
     best.write_binary(str(out))
     if len(reconstructions) == 1:
         shutil.rmtree(models)
     return best
 
 
-def deregister_bogus_cameras(reconstruction: Any, min_focal_length_ratio: float = 0.1,
+def deregister_bogus_cameras(reconstruction: Any, database: PathLike, min_focal_length_ratio: float = 0.1,
                              max_focal_length_ratio: float = 10.0, max_extra_param: float = 1.0) -> list[str]:
     """Deregisters the images of ``reconstruction`` whose camera has bogus parameters, in place.
 
@@ -110,7 +110,9 @@ def deregister_bogus_cameras(reconstruction: Any, min_focal_length_ratio: float 
     ``min_focal_length_ratio`` to ``max_focal_length_ratio`` times the larger image side (a negative one included),
     or an extra parameter above ``max_extra_param``. Its mapper deregisters such images during mapping but can end
     with one after the last bundle adjustment (a collection of guessed intrinsics: f = -569 px on a 1024 px image),
-    and a model with it is no use for labels or poses.
+    and a model with it is no use for labels or poses. The camera, which no registered image uses then, gets back
+    the parameters ``database`` holds for it (what the mapper started from), so that the model written holds no
+    impossible camera.
 
     Returns:
         The names of the images deregistered.
@@ -120,9 +122,16 @@ def deregister_bogus_cameras(reconstruction: Any, min_focal_length_ratio: float 
         image = reconstruction.image(image_id)
         if reconstruction.cameras[image.camera_id].has_bogus_params(min_focal_length_ratio, max_focal_length_ratio,
                                                                      max_extra_param):
-            bogus.append(image.name)
+            bogus.append((image.name, image.camera_id))
             reconstruction.deregister_frame(image.frame_id)
-    return bogus
+    if bogus:
+        db = import_pycolmap().Database.open(str(database))
+        try:
+            for _, camera_id in bogus:
+                reconstruction.cameras[camera_id] = db.read_camera(camera_id)
+        finally:
+            db.close()
+    return [name for name, _ in bogus]
 
 
 def model_summary(reconstruction: Any, images: Optional[Collection[str]] = None) -> dict[str, Any]:

@@ -75,13 +75,15 @@ def test_three_temple_views_are_reconstructed_and_evaluated(three_views: Path, t
     assert model.num_reg_images() == 3
     for camera in model.cameras.values():  # --calib: the true intrinsics, held fixed (+0.5: COLMAP's pixel centres)
         assert camera.params[0] == pytest.approx(1520.4) and camera.params[2] == pytest.approx(302.82)
-    assert deregister_bogus_cameras(model) == [] and model.num_reg_images() == 3
+    database = out / "database.db"
+    assert deregister_bogus_cameras(model, database) == [] and model.num_reg_images() == 3
     image = model.image(sorted(model.reg_image_ids())[0])
     camera = model.cameras[image.camera_id]
     camera.params = [-camera.params[0], *camera.params[1:]]  # what the mapper left on a collection: f < 0
     model.cameras[image.camera_id] = camera
-    assert deregister_bogus_cameras(model) == [image.name]
+    assert deregister_bogus_cameras(model, database) == [image.name]
     assert model.num_reg_images() == 2 and image.image_id not in set(model.reg_image_ids())
+    assert model.cameras[image.camera_id].params[0] == pytest.approx(1520.4)  # the database's camera, not f < 0
 
     assert evaluate_reconstruction.main([str(out / "sparse"), "--gt", str(PAR), "--json", str(tmp_path / "e.json")]) == 0
     scores = json.loads((tmp_path / "e.json").read_text())["model"]
