@@ -14,8 +14,10 @@ here produce exactly that, in the flat matching-dict layout of :class:`kornia.fe
   :func:`~kornia.feature.match_snn` or :func:`~kornia.feature.match_smnn` on LAFs;
 - :func:`aliked_features` (Kornia's :class:`~kornia.feature.ALIKED`, weights read from the torch hub cache only,
   :func:`load_aliked`) and :func:`mutual_nn_matches`: learned keypoints matched by mutual nearest neighbours,
-  with the cosine ``similarity`` as side data (no ``ratio`` / ``mutual``: FNFilter runs its ``"any"`` weights);
-  :func:`match_features` picks the matcher of a ``--features`` name;
+  with the cosine ``similarity`` as side data (no ``ratio`` / ``mutual``: FNFilter runs its ``"any"`` weights),
+  or by Kornia's :class:`~kornia.feature.LightGlue` for ALIKED (:func:`load_lightglue`, weights from the torch hub
+  cache only; :func:`lightglue_matches`, LightGlue's ``scores`` kept); :func:`match_features` picks the matcher of a
+  ``--features`` name;
 - :func:`concat_matches`: several pairs into one batched dict;
 - :func:`approximate_intrinsics`: a guess of ``K`` when the camera is unknown.
 
@@ -43,10 +45,15 @@ __all__ = [
     "ALIKED_MODELS",
     "APPROXIMATE_FOCAL_FACTOR",
     "FEATURES",
+    "LIGHTGLUE_FEATURES",
+    "MATCHERS",
     "MissingWeightsError",
     "aliked_checkpoint",
     "aliked_features",
+    "lightglue_checkpoint",
+    "lightglue_matches",
     "load_aliked",
+    "load_lightglue",
     "match_features",
     "mutual_nn_matches",
     "approximate_intrinsics",
@@ -66,6 +73,13 @@ ALIKED_MODELS = {"aliked": "aliked-n16", "aliked-t16": "aliked-t16"}
 #: The keypoint choices of the command-line tools: OpenCV's SIFT (:func:`opencv_sift_features`, OANet's dumps),
 #: Kornia's (:func:`sift_features`), or ALIKED (:func:`aliked_features`, :data:`ALIKED_MODELS`).
 FEATURES = ("opencv-sift", "kornia-sift", *ALIKED_MODELS)
+#: How the tools match ALIKED features (``--matcher``): mutual nearest neighbours (:func:`mutual_nn_matches`, the
+#: default) or Kornia's LightGlue (:func:`lightglue_matches`). SIFT has one matching, :func:`matches_from_features`.
+MATCHERS = ("mnn", "lightglue")
+#: The ``--features`` Kornia's LightGlue has weights for, and the name of its configuration
+#: (:attr:`kornia.feature.LightGlue.features`): ``"aliked"``, trained on ALIKED-N16's 128-D descriptors (so not
+#: ``aliked-t16``'s 64-D ones).
+LIGHTGLUE_FEATURES = {"aliked": "aliked"}
 #: :func:`approximate_intrinsics` sets the focal length to this times the larger image side (a ~45 degree FOV).
 APPROXIMATE_FOCAL_FACTOR = 1.2
 
@@ -666,12 +680,204 @@ def mutual_nn_matches(
     }
 
 
+def lightglue_checkpoint(features: str = "aliked") -> Path:
+    """Where :class:`kornia.feature.LightGlue` ``(features)`` keeps (and looks first for) its weights.
+
+    ``<torch.hub.get_dir()>/checkpoints/`` and Kornia's cache name, ``<weights>_<version>.pth`` with every dot made a
+    dash (``aliked_lightglue_v0-1_arxiv-pth`` for ALIKED: no ``.pth`` suffix), read from
+    :class:`~kornia.feature.LightGlue`'s own configuration.
+
+    Args:
+        features: a configuration of :attr:`kornia.feature.LightGlue.features`, e.g. ``"aliked"``.
+
+    Example:
+        >>> lightglue_checkpoint("aliked").name
+        'aliked_lightglue_v0-1_arxiv-pth'
+    """
+    name = f"{KF.LightGlue.features[features]['weights']}_{KF.LightGlue.version}.pth".replace(".", "-")
+    return Path(torch.hub.get_dir()) / "checkpoints" / name
+
+
+def _lightglue_sources(features: str) -> list[str]:
+    """The URLs :class:`kornia.feature.LightGlue` downloads ``features``' weights from (Hugging Face, then GitHub)."""
+    from kornia.core.download import hf_url
+
+    stem = features.replace("-", "_")
+    return [hf_url("lightglue", f"{stem}_lightglue.pth"), KF.LightGlue.url.format(KF.LightGlue.version, stem)]
+
+
+def _renamed_lightglue_state(state: Mapping[str, Any], num_layers: int) -> dict[str, Any]:
+    """A LightGlue checkpoint's keys in Kornia's layout: the renames :class:`kornia.feature.LightGlue` applies when it
+    loads a downloaded file (the published files name the layers ``self_attn.<i>``, ``cross_attn.<i>``)."""
+    state = {key.removeprefix("matcher."): value for key, value in state.items()}
+    for i in range(num_layers):
+        for old, new in ((f"self_attn.{i}", f"transformers.{i}.self_attn"),
+                         (f"cross_attn.{i}", f"transformers.{i}.cross_attn")):
+            state = {key.replace(old, new): value for key, value in state.items()}
+    return state
+
+
+def load_lightglue(features: str = "aliked", device: Union[str, torch.device] = "cpu") -> torch.nn.Module:
+    r"""Kornia's pretrained :class:`~kornia.feature.LightGlue` for ``features``, read from the torch hub cache only.
+
+    The network and the file of ``KF.LightGlue(features)`` (:func:`lightglue_checkpoint`), loaded here without its
+    download fallback (and without its moving aside and fetching again of a file it cannot load), so that a missing
+    or damaged file is one clear error instead of minutes of retries against an unreachable server. The network is
+    LightGlue's configuration for ``features`` (its early stopping, point pruning and ``filter_threshold`` 0.1).
+
+    Args:
+        features: the tools' ``--features`` name, one of :data:`LIGHTGLUE_FEATURES` (``"aliked"``: ALIKED-N16).
+        device: where the network runs.
+
+    Returns:
+        The network in evaluation mode.
+
+    Raises:
+        ValueError: ``features`` has no LightGlue weights.
+        MissingWeightsError: the weights file is absent or cannot be read as LightGlue's; the message names the
+            path, where the file comes from and how to put it there.
+    """
+    if features not in LIGHTGLUE_FEATURES:
+        raise ValueError(f"no LightGlue weights for features {features!r}; LightGlue takes {tuple(LIGHTGLUE_FEATURES)}")
+    preset = LIGHTGLUE_FEATURES[features]
+    path = lightglue_checkpoint(preset)
+    sources = _lightglue_sources(preset)
+    how = (f"download {sources[1].rsplit('/', 1)[1]} (LightGlue's weights for {preset}, Apache-2.0: {sources[1]} or "
+           f"{sources[0]}; what kornia.feature.LightGlue({preset!r}) downloads where a network is reachable) and save "
+           f"it as {path} (Kornia's cache name, dots as dashes), or set TORCH_HOME to a folder whose hub/checkpoints/ "
+           f"holds it under that name")
+    if not path.is_file():
+        raise MissingWeightsError(f"LightGlue weights not found: {path} does not exist (Kornia looks in "
+                                  f"torch.hub.get_dir()/checkpoints); {how}")
+    conf = {key: value for key, value in KF.LightGlue.features[preset].items() if key != "weights"}
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(state, Mapping):
+            raise TypeError(f"holds a {type(state).__name__}, not a state dict")
+        model = KF.LightGlue(features=None, **conf)
+        missing = model.load_state_dict(_renamed_lightglue_state(state, model.conf.n_layers), strict=False)
+        parameters = dict(model.named_parameters())
+        absent = [key for key in missing.missing_keys if key in parameters]  # derived buffers may be absent
+        if absent:
+            raise KeyError(f"{len(absent)} of the network's {len(parameters)} parameters are not in the file, e.g. "
+                           f"{absent[0]}")
+    except Exception as error:  # torch's messages of a damaged file are cryptic
+        raise MissingWeightsError(f"LightGlue weights {path} cannot be read as LightGlue's for {preset} "
+                                  f"({type(error).__name__}: {str(error)[:200]}); {how}") from None
+    return model.to(device).eval()
+
+
+def lightglue_matches(
+    keypoints0: torch.Tensor,
+    descriptors0: torch.Tensor,
+    keypoints1: torch.Tensor,
+    descriptors1: torch.Tensor,
+    lightglue: torch.nn.Module,
+    hw0: Sequence[int],
+    hw1: Sequence[int],
+) -> dict[str, torch.Tensor]:
+    r"""LightGlue's matches of two described keypoint sets (ALIKED), as a FNFilter-ready dict.
+
+    Runs ``lightglue`` (:func:`load_lightglue`, or any :class:`kornia.feature.LightGlue` whose ``input_dim`` is the
+    descriptors') on the pair, keypoints normalised by the image sizes as LightGlue does. Each match keeps
+    LightGlue's ``scores`` (its match confidence, in [0, 1]); the dict holds no ``ratio`` or ``mutual`` (SIFT's side
+    inputs) and no ``confidence``, so that ``FNFilter(pretrained=True)`` runs its ``"any"`` weights on it. LightGlue's
+    matches are mutual and above its ``filter_threshold``: fewer than :func:`mutual_nn_matches` gives, and mostly
+    right.
+
+    Args:
+        keypoints0: keypoints of image 0, pixels, inside the image.
+        descriptors0: their descriptors, finite.
+        keypoints1: keypoints of image 1.
+        descriptors1: their descriptors.
+        lightglue: the network, in evaluation mode.
+        hw0: ``(height, width)`` of image 0 as the keypoints were found in it.
+        hw1: ``(height, width)`` of image 1.
+
+    Returns:
+        ``{"keypoints0", "keypoints1"}`` :math:`(M, 2)`, ``"batch_indexes"`` :math:`(M,)` zeros, ``"scores"``
+        :math:`(M,)`, and ``"idxs"`` :math:`(M, 2)` int64 into each image's keypoints, in image 0's order; on the
+        keypoints' device.
+
+    Raises:
+        InputError: a descriptor holds NaN or infinity, an image size is not two positive integers, or keypoints lie
+            outside their image.
+
+    Example:
+        >>> import kornia.feature as KF
+        >>> glue = KF.LightGlue(features=None, input_dim=8, descriptor_dim=8, n_layers=1, num_heads=1,
+        ...                     filter_threshold=0.0, depth_confidence=-1, width_confidence=-1).eval()
+        >>> g = torch.Generator().manual_seed(0)
+        >>> kp, desc = torch.rand(20, 2, generator=g) * 60, torch.randn(20, 8, generator=g)
+        >>> m = lightglue_matches(kp, desc, kp, desc, glue, (64, 64), (64, 64))
+        >>> sorted(m), bool((m["keypoints0"] == kp[m["idxs"][:, 0]]).all())
+        (['batch_indexes', 'idxs', 'keypoints0', 'keypoints1', 'scores'], True)
+    """
+    KORNIA_CHECK_SHAPE(keypoints0, ["N", "2"])
+    KORNIA_CHECK_SHAPE(keypoints1, ["M", "2"])
+    KORNIA_CHECK(keypoints0.shape[0] == descriptors0.shape[0], "keypoints0 and descriptors0 differ in length")
+    KORNIA_CHECK(keypoints1.shape[0] == descriptors1.shape[0], "keypoints1 and descriptors1 differ in length")
+    for name, desc in (("descriptors0", descriptors0), ("descriptors1", descriptors1)):
+        if not bool(torch.isfinite(desc).all()):
+            raise InputError(f"lightglue_matches: {name} holds NaN or infinite values; descriptors must be finite.")
+    sizes = []
+    for name, hw in (("hw0", hw0), ("hw1", hw1)):
+        if len(hw) != 2 or not all(int(side) == side and side > 0 for side in hw):
+            raise InputError(f"lightglue_matches: {name} must be the image's (height, width), two positive integers; "
+                             f"got {tuple(hw)}")
+        sizes.append((int(hw[1]), int(hw[0])))  # LightGlue's image_size is (width, height)
+    for name, kp, (width, height) in (("keypoints0", keypoints0, sizes[0]), ("keypoints1", keypoints1, sizes[1])):
+        outside = (kp[:, 0] < 0) | (kp[:, 0] > width) | (kp[:, 1] < 0) | (kp[:, 1] > height)
+        if bool(outside.any()):
+            raise InputError(f"lightglue_matches: {int(outside.sum())} of {name} lie outside the {width}x{height} "
+                             "image its size gives (LightGlue normalises the keypoints by it); give the (height, "
+                             "width) of the image the keypoints were found in.")
+    dtype, device = keypoints0.dtype, keypoints0.device
+    if descriptors0.shape[0] == 0 or descriptors1.shape[0] == 0:
+        idxs = torch.zeros(0, 2, dtype=torch.long, device=device)
+        scores = torch.zeros(0, dtype=dtype, device=device)
+    else:
+        on = next(lightglue.parameters()).device
+        data = {f"image{i}": {"keypoints": kp[None].float().to(on), "descriptors": desc[None].float().to(on),
+                              "image_size": torch.tensor([size], device=on)}
+                for i, (kp, desc, size) in enumerate(((keypoints0, descriptors0, sizes[0]),
+                                                      (keypoints1, descriptors1, sizes[1])))}
+        with torch.no_grad():
+            out = lightglue(data)
+        idxs, scores = out["matches"][0].long(), out["scores"][0]
+        order = idxs[:, 0].argsort()
+        idxs, scores = idxs[order].to(device), scores[order].to(device=device, dtype=dtype)
+    return {
+        "keypoints0": keypoints0[idxs[:, 0]],
+        "keypoints1": keypoints1[idxs[:, 1]].to(dtype),
+        "batch_indexes": torch.zeros(idxs.shape[0], dtype=torch.long, device=device),
+        "scores": scores,
+        "idxs": idxs,
+    }
+
+
 def match_features(
     features: str, keypoints0: torch.Tensor, descriptors0: torch.Tensor, keypoints1: torch.Tensor,
-    descriptors1: torch.Tensor,
+    descriptors1: torch.Tensor, lightglue: Optional[torch.nn.Module] = None, hw0: Optional[Sequence[int]] = None,
+    hw1: Optional[Sequence[int]] = None,
 ) -> dict[str, torch.Tensor]:
     """The matches of the tools' ``--features``: :func:`matches_from_features` for SIFT (every keypoint of image 0,
-    with ``ratio`` and ``mutual``), :func:`mutual_nn_matches` for ALIKED (:data:`ALIKED_MODELS`).
+    with ``ratio`` and ``mutual``), :func:`mutual_nn_matches` for ALIKED (:data:`ALIKED_MODELS`), or, with
+    ``lightglue`` (``--matcher lightglue``, :func:`load_lightglue`), :func:`lightglue_matches` for the features of
+    :data:`LIGHTGLUE_FEATURES`.
+
+    Args:
+        features: one of :data:`FEATURES`.
+        keypoints0: keypoints of image 0, pixels.
+        descriptors0: their descriptors.
+        keypoints1: keypoints of image 1.
+        descriptors1: their descriptors.
+        lightglue: LightGlue's network; ``None``: the features' own matching.
+        hw0: ``(height, width)`` of image 0 as the keypoints were found in it; needed with ``lightglue``.
+        hw1: likewise of image 1.
+
+    Raises:
+        ValueError: unknown ``features``, ``lightglue`` for features it has no weights for, or without the sizes.
 
     Example:
         >>> kps, descs = torch.rand(4, 2), torch.eye(4)
@@ -681,5 +887,11 @@ def match_features(
     """
     if features not in FEATURES:
         raise ValueError(f"unknown features {features!r}; choose from {FEATURES}")
+    if lightglue is not None:
+        if features not in LIGHTGLUE_FEATURES:
+            raise ValueError(f"LightGlue matches {tuple(LIGHTGLUE_FEATURES)} features, not {features!r}")
+        if hw0 is None or hw1 is None:
+            raise ValueError("match_features: LightGlue needs both images' sizes, hw0 and hw1")
+        return lightglue_matches(keypoints0, descriptors0, keypoints1, descriptors1, lightglue, hw0, hw1)
     matcher = mutual_nn_matches if features in ALIKED_MODELS else matches_from_features
     return matcher(keypoints0, descriptors0, keypoints1, descriptors1)

@@ -1,11 +1,12 @@
 r"""Putative matches of image pairs through :class:`~kornia_fn.filter.FNFilter` in batches, then the decision.
 
 One pair's journey: the two images' keypoints and descriptors (:class:`ImageEntry`), every keypoint of image 0
-matched to its nearest neighbour in image 1 (:func:`kornia_fn.matching.matches_from_features`; for ALIKED the
-mutual nearest neighbours, :func:`kornia_fn.matching.mutual_nn_matches`; both keep the match indices ``idxs`` into
-both keypoint sets), FNFilter on a batch of such pairs (its per-match outputs are
-aligned with the rows of ``idxs``), and :func:`~kornia_fn.sfm.verification.verify_pairs`. The result
-(:class:`PairResult`) carries everything a COLMAP database needs: raw matches, inlier matches, E, F, R, t.
+matched to its nearest neighbour in image 1 (:func:`kornia_fn.matching.matches_from_features`; for ALIKED the mutual
+nearest neighbours, :func:`kornia_fn.matching.mutual_nn_matches`, or LightGlue's matches,
+:func:`kornia_fn.matching.lightglue_matches`; all keep the match indices ``idxs`` into both keypoint sets), FNFilter
+on a batch of such pairs (its per-match outputs are aligned with the rows of ``idxs``), and
+:func:`~kornia_fn.sfm.verification.verify_pairs`. The result (:class:`PairResult`) carries everything a COLMAP
+database needs: raw matches, inlier matches, E, F, R, t.
 """
 
 from __future__ import annotations
@@ -89,6 +90,7 @@ def filter_pairs(
     batch_size: int = 8,
     device: Optional[torch.device] = None,
     features: str = "opencv-sift",
+    lightglue: Optional[torch.nn.Module] = None,
 ) -> Iterator[PairResult]:
     r"""Matches, FNFilter and the verification decision of each pair, ``batch_size`` pairs per forward pass.
 
@@ -101,6 +103,8 @@ def filter_pairs(
         device: where FNFilter runs (default: the CPU).
         features: the ``--features`` the keypoints are of: it picks the matcher
             (:func:`kornia_fn.matching.match_features`).
+        lightglue: LightGlue's network (:func:`kornia_fn.matching.load_lightglue`) to match ALIKED features with,
+            the images' ``size`` its image sizes; ``None``: the features' own matching.
 
     Yields:
         One :class:`PairResult` per pair, in order, on the CPU.
@@ -122,7 +126,8 @@ def filter_pairs(
         matches = []
         for name0, name1 in batch:
             a, b = images[name0], images[name1]
-            m = match_features(features, a.keypoints, a.descriptors, b.keypoints, b.descriptors)
+            m = match_features(features, a.keypoints, a.descriptors, b.keypoints, b.descriptors, lightglue, a.size,
+                               b.size)
             matches.append({k: v.float() if v.is_floating_point() else v for k, v in m.items()})
         data = {k: v.to(device) for k, v in concat_matches(matches).items()}
         K0 = torch.stack([images[name0].K for name0, _ in batch]).float().to(device)

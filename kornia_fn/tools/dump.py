@@ -8,8 +8,9 @@ Pipeline, OANet's protocol:
 3. SIFT, 2000 keypoints per image (OpenCV's with ``contrastThreshold=1e-5`` by default, as OANet's dumps, or
    Kornia's :class:`~kornia.feature.SIFTFeature`), every keypoint of image 0 matched to its nearest neighbour in
    image 1, Lowe ratio and mutual flag kept, nothing filtered (:mod:`kornia_fn.matching`); or ALIKED
-   (``--features aliked`` / ``aliked-t16``), matched by mutual nearest neighbours, whose ``ratios`` are the Lowe
-   ratios of their descriptors and ``mutuals`` all 1;
+   (``--features aliked`` / ``aliked-t16``), matched by mutual nearest neighbours or, ``--matcher lightglue``
+   (ALIKED-N16), by Kornia's LightGlue, whose ``ratios`` are the Lowe ratios of the matches' descriptors and
+   ``mutuals`` all 1 (both matchers keep mutual matches only);
 4. normalized coordinates with the intrinsics, ground-truth labels ``ys`` = squared symmetric epipolar distance
    under the ground-truth essential matrix (:func:`kornia_fn.geometry.essential_from_pose`,
    :func:`kornia_fn.geometry.symmetric_epipolar_distance`);
@@ -60,7 +61,8 @@ from kornia_fn.io import (
 )
 from kornia_fn.matching import match_features, match_nn_ratio
 from kornia_fn.tools import HelpFormatter, positive_int
-from kornia_fn.tools.features import FeatureCache, Loader, add_feature_arguments
+from kornia_fn.tools.features import (FeatureCache, Loader, add_feature_arguments, check_feature_arguments,
+                                      load_matcher, matcher_name)
 
 __all__ = ["colmap_model_pairs", "dump", "main", "make_oanet_pair"]
 
@@ -125,14 +127,16 @@ def _loader(image_dir: Path, max_size: Optional[int], sizes: Mapping[str, tuple[
 
 
 def _iter_pairs(pairs: Sequence[ImagePair], poses: Mapping[str, CameraPose], cache: FeatureCache,
-                records: list[dict[str, Any]], skipped: list[dict[str, Any]]) -> Iterator[dict[str, np.ndarray]]:
+                records: list[dict[str, Any]], skipped: list[dict[str, Any]],
+                lightglue: Optional[torch.nn.Module] = None) -> Iterator[dict[str, np.ndarray]]:
     for pair in pairs:
         (image0, _), (image1, _) = cache.get(pair.name0), cache.get(pair.name1)
         cache.release((pair.name0, pair.name1))
         with torch.inference_mode():
             matches = match_features(cache.features, image0.keypoints, image0.descriptors, image1.keypoints,
-                                     image1.descriptors)
-            if "ratio" not in matches:  # ALIKED's mutual matches: OANet's layout holds a ratio and a flag each
+                                     image1.descriptors, lightglue, image0.hw, image1.hw)
+            if "ratio" not in matches:  # ALIKED's mutual (or LightGlue's) matches: OANet's layout holds a ratio and
+                # a flag each
                 _, matches["ratio"], _ = match_nn_ratio(image0.descriptors[matches["idxs"][:, 0]], image1.descriptors)
                 matches["mutual"] = torch.ones_like(matches["ratio"])
         n = int(matches["keypoints0"].shape[0])
@@ -162,6 +166,7 @@ def dump(
     progress: bool = True,
     sizes: Optional[Mapping[str, tuple[int, int]]] = None,
     overwrite: bool = False,
+    matcher: Optional[str] = None,
 ) -> dict[str, Any]:
     """Extract, match, label and write ``pairs`` to ``out`` in OANet's layout.
 
@@ -178,6 +183,8 @@ def dump(
             file of another size (e.g. resized after reconstruction) gets its intrinsics scaled to its size.
             ``None``: the intrinsics belong to the files as they are.
         overwrite: replace an existing file at ``out``.
+        matcher: how ALIKED features are matched, one of :data:`kornia_fn.matching.MATCHERS` (``None``:
+            ``"mnn"``); ``"lightglue"`` for ``features="aliked"`` only.
 
     Returns:
         A summary: ``out``, ``pairs_written``, ``pairs_skipped`` (with reasons), per-pair records and the mean
@@ -188,6 +195,8 @@ def dump(
         CalibrationFormatError: an image name leaves ``image_dir`` (absolute, or with ``..``).
         FileNotFoundError: images of ``pairs`` are missing from ``image_dir``.
         InputError: no pair has enough matches to be written; ``out`` is not written.
+        MissingWeightsError: ALIKED's or LightGlue's weights are not in the torch hub cache (before any image is
+            read).
     """
     check_output_path(out, overwrite)
     names = {name for pair in pairs for name in (pair.name0, pair.name1)}
@@ -197,14 +206,16 @@ def dump(
             f"{len(missing)} image(s) of the selected pairs are not in {image_dir}: {missing[:5]}"
             + (" ..." if len(missing) > 5 else "")
         )
+    lightglue = load_matcher(features, matcher)
     uses = Counter(name for pair in pairs for name in (pair.name0, pair.name1))
     cache = FeatureCache(_loader(image_dir, max_size, sizes or {}), features, num_features, uses=uses,
                          max_images=FEATURE_CACHE_SIZE)
     records: list[dict[str, Any]] = []
     skipped: list[dict[str, Any]] = []
     try:
-        written = write_oanet_hdf5(out, _iter_pairs(pairs, poses, cache, records, skipped), num_pairs=len(pairs),
-                                   progress=progress, description=f"dump {out.name}", overwrite=overwrite)
+        written = write_oanet_hdf5(out, _iter_pairs(pairs, poses, cache, records, skipped, lightglue),
+                                   num_pairs=len(pairs), progress=progress, description=f"dump {out.name}",
+                                   overwrite=overwrite)
     except NoPairsError:
         reasons = "; ".join(f"{' / '.join(s['pair'])}: {s['reason']}" for s in skipped[:3])
         raise InputError(
@@ -215,6 +226,7 @@ def dump(
     return {
         "out": str(out),
         "features": features,
+        "matcher": matcher_name(features, matcher),
         "num_features": num_features,
         "pairs_written": written,
         "pairs_skipped": skipped,
@@ -295,6 +307,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """
     parser = _parser()
     args = parser.parse_args(argv)
+    check_feature_arguments(parser, args)
     try:
         check_output_path(args.out, args.overwrite)
     except OutputPathError as error:
@@ -335,7 +348,7 @@ def _dump_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     print(f"kornia-fn dump: {len(pairs)} of {selected} selected pairs, {args.features} x {args.num_features}",
           file=sys.stderr)
     summary = dump(args.images, poses, pairs, args.out, args.features, args.num_features, args.max_size,
-                   progress=not args.no_progress, sizes=sizes, overwrite=args.overwrite)
+                   progress=not args.no_progress, sizes=sizes, overwrite=args.overwrite, matcher=args.matcher)
     print(json.dumps(summary, indent=2))
     return 0
 

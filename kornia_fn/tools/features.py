@@ -6,7 +6,8 @@ dumps (:func:`~kornia_fn.matching.opencv_sift_features`), or Kornia's :class:`~k
 the defaults of :func:`~kornia_fn.matching.sift_features` (built per image, a few milliseconds: no copy of its
 settings here), or ALIKED (``--features aliked``, ALIKED-N16, or ``aliked-t16``, the small one:
 :func:`~kornia_fn.matching.load_aliked`, weights read from the torch hub cache, never downloaded), matched by mutual
-nearest neighbours (:func:`~kornia_fn.matching.match_features`).
+nearest neighbours (:func:`~kornia_fn.matching.match_features`) or, with ``--matcher lightglue``, by Kornia's
+LightGlue for ALIKED (:func:`load_matcher`, :func:`~kornia_fn.matching.load_lightglue`: its weights likewise).
 """
 
 from __future__ import annotations
@@ -20,12 +21,13 @@ from typing import Callable, NamedTuple, Optional, Union
 import numpy as np
 import torch
 
-from kornia_fn.matching import (ALIKED_MODELS, FEATURES, aliked_features, load_aliked, opencv_sift_features,
-                                sift_features)
+from kornia_fn.matching import (ALIKED_MODELS, FEATURES, LIGHTGLUE_FEATURES, MATCHERS, aliked_features,
+                                lightglue_checkpoint, load_aliked, load_lightglue, opencv_sift_features, sift_features)
 from kornia_fn.tools import positive_int
 
-__all__ = ["MAX_NUM_FEATURES", "FeatureCache", "ImageFeatures", "add_feature_arguments", "image_features",
-           "load_detector", "num_features_argument", "synchronize"]
+__all__ = ["MAX_NUM_FEATURES", "FeatureCache", "ImageFeatures", "add_feature_arguments", "check_feature_arguments",
+           "image_features", "load_detector", "load_matcher", "matcher_name", "matcher_setting",
+           "num_features_argument", "synchronize"]
 
 #: The most keypoints per image ``--num-features`` takes: OpenCV's ``nfeatures`` is a C ``int``, and Kornia's SIFT
 #: allocates for every keypoint asked for (2**31 tried to allocate terabytes); a million is far above any image's.
@@ -46,21 +48,80 @@ def num_features_argument(text: str) -> int:
 
 
 def add_feature_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--features`` and ``--num-features``, the same options and defaults in every tool that finds keypoints.
+    """``--features``, ``--num-features`` and ``--matcher``, the same options and defaults in every tool that finds
+    keypoints; :func:`check_feature_arguments` checks them together once parsed.
 
     Example:
         >>> parser = argparse.ArgumentParser()
         >>> add_feature_arguments(parser)
         >>> args = parser.parse_args([])
-        >>> args.features, args.num_features
-        ('opencv-sift', 2000)
+        >>> args.features, args.num_features, args.matcher
+        ('opencv-sift', 2000, None)
     """
     parser.add_argument("--features", choices=FEATURES, default="opencv-sift",
                         help="keypoints: OpenCV SIFT (as OANet's training data), Kornia's SIFTFeature, or Kornia's "
                              "ALIKED (aliked: ALIKED-N16; aliked-t16: the small one), matched by mutual nearest "
-                             "neighbours; ALIKED's weights are read from torch.hub.get_dir()/checkpoints")
+                             "neighbours unless --matcher says otherwise; ALIKED's weights are read from "
+                             "torch.hub.get_dir()/checkpoints")
     parser.add_argument("--num-features", type=num_features_argument, default=2000,
                         help=f"keypoints per image (1 to {MAX_NUM_FEATURES:,})")
+    parser.add_argument("--matcher", choices=MATCHERS, default=None,
+                        help="how ALIKED features are matched: mnn (mutual nearest neighbours, the default) or "
+                             "lightglue (Kornia's LightGlue for ALIKED-N16, --features aliked only; its weights are "
+                             f"read from torch.hub.get_dir()/checkpoints/{lightglue_checkpoint('aliked').name}, "
+                             "never downloaded: docs/tutorial.md). SIFT takes no --matcher: every keypoint is matched "
+                             "to its nearest neighbour, Lowe's ratio and the mutual flag kept")
+
+
+def check_feature_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuses, as a usage error (exit code 2), a ``--matcher`` that ``--features`` do not take.
+
+    SIFT has one matching (every keypoint to its nearest neighbour, with the Lowe ratio and mutual flag of the
+    ``sift`` weights' side inputs; Kornia's LightGlue for SIFT needs each keypoint's scale and orientation, which
+    the tools do not keep), and LightGlue's ALIKED weights take ALIKED-N16's 128-D descriptors, not ``aliked-t16``'s
+    64-D ones.
+
+    Example:
+        >>> parser = argparse.ArgumentParser()
+        >>> add_feature_arguments(parser)
+        >>> check_feature_arguments(parser, parser.parse_args(["--features", "aliked", "--matcher", "lightglue"]))
+    """
+    if args.matcher is None:
+        return
+    if args.features not in ALIKED_MODELS:
+        parser.error(f"--matcher {args.matcher} is for ALIKED features (--features {' / '.join(ALIKED_MODELS)}); "
+                     f"--features {args.features} is matched one way only: every keypoint to its nearest neighbour, "
+                     "with Lowe's ratio and the mutual flag (the 'sift' weights' side inputs). Drop --matcher, or "
+                     "give --features aliked")
+    if args.matcher == "lightglue" and args.features not in LIGHTGLUE_FEATURES:
+        parser.error(f"--matcher lightglue: Kornia's LightGlue for ALIKED was trained on ALIKED-N16's 128-D "
+                     f"descriptors (--features {' / '.join(LIGHTGLUE_FEATURES)}); --features {args.features} gives "
+                     "other ones. Give --features aliked, or --matcher mnn")
+
+
+def matcher_name(features: str, matcher: Optional[str]) -> str:
+    """How ``features`` are matched, by name, for a tool's output: ``"nearest-neighbour"`` (SIFT), ``"mnn"`` or
+    ``"lightglue"`` (ALIKED, ``--matcher``; ``None`` is ``"mnn"``).
+
+    Example:
+        >>> matcher_name("opencv-sift", None), matcher_name("aliked", None), matcher_name("aliked", "lightglue")
+        ('nearest-neighbour', 'mnn', 'lightglue')
+    """
+    if features not in ALIKED_MODELS:
+        return "nearest-neighbour"
+    return matcher or MATCHERS[0]
+
+
+def matcher_setting(matcher: Optional[str]) -> Optional[str]:
+    """``--matcher`` as the tools record it among the settings a rerun must repeat: ``"lightglue"``, else ``None``
+    (the features' own matching: SIFT's nearest neighbours, ALIKED's mutual ones), the value of the files written
+    before the flag, which resume as they did.
+
+    Example:
+        >>> matcher_setting(None), matcher_setting("mnn"), matcher_setting("lightglue")
+        (None, None, 'lightglue')
+    """
+    return matcher if matcher is not None and matcher != MATCHERS[0] else None
 
 
 def synchronize(device: torch.device) -> None:
@@ -86,6 +147,27 @@ def load_detector(features: str, num_features: int,
     if features not in ALIKED_MODELS:
         return None
     return load_aliked(ALIKED_MODELS[features], num_features, device)
+
+
+def load_matcher(features: str, matcher: Optional[str],
+                 device: Union[str, torch.device] = "cpu") -> Optional[torch.nn.Module]:
+    """LightGlue's network for ``--matcher lightglue`` (:func:`~kornia_fn.matching.load_lightglue`), ``None`` for the
+    features' own matching; pass it to :func:`~kornia_fn.matching.match_features` as ``lightglue``.
+
+    Raises:
+        ValueError: ``matcher`` is not one of :data:`kornia_fn.matching.MATCHERS`, or LightGlue for ``features``
+            it has no weights for (:func:`check_feature_arguments` refuses it on the command line).
+        MissingWeightsError: LightGlue's weights are not in the torch hub cache (the message names the path).
+
+    Example:
+        >>> load_matcher("aliked", "mnn") is None
+        True
+    """
+    if matcher is not None and matcher not in MATCHERS:
+        raise ValueError(f"unknown matcher {matcher!r}; choose from {MATCHERS}")
+    if matcher != "lightglue":
+        return None
+    return load_lightglue(features, device)
 
 
 def image_features(gray: np.ndarray, features: str, num_features: int,
@@ -146,6 +228,16 @@ class ImageFeatures(NamedTuple):
     descriptors: torch.Tensor
     scale: tuple[float, float]
     size: tuple[int, int]
+
+    @property
+    def hw(self) -> tuple[int, int]:
+        """``(height, width)`` of the image as loaded, where the keypoints were found (LightGlue's image size).
+
+        Example:
+            >>> ImageFeatures(torch.zeros(0, 2), torch.zeros(0, 8), (0.5, 0.25), (800, 600)).hw
+            (200, 300)
+        """
+        return round(self.size[0] * self.scale[1]), round(self.size[1] * self.scale[0])
 
 
 #: ``load(name) -> (gray uint8 image, (sx, sy), (height, width))``: how a tool reads its images.

@@ -9,15 +9,16 @@ Per folder (a *scene*, named after the folder, or after its parent when the fold
 2. a scene whose model registers fewer than ``--min-registered`` images (or none: the folder does not
    reconstruct) is refused, naming it;
 3. the model's covisible pairs (``--min-shared`` 3D points, :func:`kornia_fn.tools.dump.colmap_model_pairs`), new
-   SIFT matches of every pair labelled by their epipolar residual under the model's refined cameras and
-   intrinsics (:func:`kornia_fn.tools.dump.dump`, OANet's YFCC protocol) into ``OUT/scenes/SCENE/pairs.hdf5``;
+   SIFT (or ``--features`` / ``--matcher``) matches of every pair labelled by their epipolar residual under the
+   model's refined cameras and intrinsics (:func:`kornia_fn.tools.dump.dump`, OANet's YFCC protocol) into
+   ``OUT/scenes/SCENE/pairs.hdf5``;
 4. the scenes' pairs into ``OUT/train.hdf5`` and ``OUT/val.hdf5``, split by scene (``--val``).
 
 **Resume.** ``OUT/label.json`` holds the settings; a rerun with the same ``--out`` reuses every scene's
 reconstruction (``kornia-fn reconstruct``'s resume) and its pairs while they are of its model and of this run's
 ``--min-shared`` and ``--max-pairs`` (``pairs.json`` holds the model's SHA-256 and those), and adds new folders.
-Other settings of the reconstructions or the features (verifier, features, image size, seed) are refused, naming
-them, and so is an ``OUT`` that holds the outputs of this tool without ``label.json``; ``--overwrite`` starts
+Other settings of the reconstructions or the features (verifier, features, matcher, image size, seed) are refused,
+naming them, and so is an ``OUT`` that holds the outputs of this tool without ``label.json``; ``--overwrite`` starts
 afresh. A run holds a lock on ``OUT/.label.lock``: a second run on the same ``OUT`` is refused.
 """
 
@@ -137,12 +138,21 @@ def _parser() -> argparse.ArgumentParser:
 
 def parse_arguments(argv: Sequence[str]) -> argparse.Namespace:
     """``kornia-fn label``'s command line as the arguments :func:`label` takes (another tool's runs of it)."""
-    return _parser().parse_args(argv)
+    from kornia_fn.tools.features import check_feature_arguments
+
+    parser = _parser()
+    args = parser.parse_args(argv)
+    check_feature_arguments(parser, args)
+    return args
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
-    """What decides the reconstructions (and the features of the pairs): a rerun must give the same."""
-    return {key: getattr(args, key) for key in ("verifier", "features", "num_features", "max_size", "seed")}
+    """What decides the reconstructions (and the features of the pairs): a rerun must give the same (``matcher``:
+    None for the features' own matching, as in the states written before ``--matcher``)."""
+    from kornia_fn.tools.features import matcher_setting
+
+    settings = {key: getattr(args, key) for key in ("verifier", "features", "num_features", "max_size", "seed")}
+    return {**settings, "matcher": matcher_setting(args.matcher)}
 
 
 def _pair_settings(args: argparse.Namespace) -> dict[str, Any]:
@@ -202,6 +212,7 @@ def _reconstruct(args: argparse.Namespace, folder: Path, out: Path) -> tuple[Pat
     argv = ["--images", str(folder), "--exhaustive", "--out", str(out), "--verifier", args.verifier,
             "--features", args.features, "--num-features", str(args.num_features), "--seed", str(args.seed)]
     argv += ["--max-size", str(args.max_size)] if args.max_size is not None else []
+    argv += ["--matcher", args.matcher] if args.matcher is not None else []
     argv += ["--no-progress"] if args.no_progress else []
     summary = reconstruct.run(reconstruct.parse_arguments(argv))
     return out / "sparse", summary
@@ -259,7 +270,7 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
     if done is None or any(done.get(key) != value for key, value in made_from.items()) or not pairs_file.is_file():
         try:
             dumped = dump(folder, poses, pairs, pairs_file, args.features, args.num_features, args.max_size,
-                          progress=not args.no_progress, sizes=sizes, overwrite=True)
+                          progress=not args.no_progress, sizes=sizes, overwrite=True, matcher=args.matcher)
         except (InputError, FileNotFoundError) as error:
             raise LabelError(f"scene {name!r}: {error}") from None
         done = {**made_from, "selected_pairs": selected, **dumped}

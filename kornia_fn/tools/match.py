@@ -1,7 +1,8 @@
 """``kornia-fn match IMG0 IMG1``: FN-Net on two images, the relative pose as JSON, optionally a picture.
 
 SIFT keypoints (OpenCV's by default, as in OANet's training data, or Kornia's), every keypoint of image 0 matched
-to its nearest neighbour with Lowe ratio and mutual flag (:mod:`kornia_fn.matching`), then
+to its nearest neighbour with Lowe ratio and mutual flag (:mod:`kornia_fn.matching`), or ALIKED keypoints
+(``--features aliked``) matched by mutual nearest neighbours or by Kornia's LightGlue (``--matcher lightglue``), then
 :class:`~kornia_fn.filter.FNFilter` keeps the inliers and gives ``E`` and ``(R, t)`` with :math:`X_1 = R X_0 + t`.
 ``--ransac`` adds OpenCV RANSAC on FNFilter's inliers (:func:`kornia_fn.ransac.relative_pose`, paper protocol).
 
@@ -67,7 +68,8 @@ from kornia_fn.tools.common import (
     warn_approximate,
     warn_max_size,
 )
-from kornia_fn.tools.features import add_feature_arguments, image_features, load_detector
+from kornia_fn.tools.features import (add_feature_arguments, check_feature_arguments, image_features, load_detector,
+                                      load_matcher, matcher_name)
 from kornia_fn.viz import DEFAULT_EPIPOLAR_LINES, draw_comparison, draw_matches, ground_truth_inliers
 
 __all__ = ["COLLECTION_OPTIONS", "MatchError", "main", "read_calibration", "verdict_line"]
@@ -271,6 +273,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if spaced is not None:
         parser.error(f"{spaced} takes fx,fy,cx,cy with commas and no spaces, e.g. {spaced} 1520,1520,302,246")
     args = parser.parse_args(argv)
+    check_feature_arguments(parser, args)
     if args.images is not None:
         from kornia_fn.tools.match_collection import run
 
@@ -349,15 +352,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     stages = Stages("kornia-fn match")
     try:
+        lightglue = load_matcher(args.features, args.matcher, device)
         detector = load_detector(args.features, args.num_features, device)
-    except InputError as error:  # ALIKED's weights missing
+    except InputError as error:  # ALIKED's or LightGlue's weights missing
         raise MatchError(str(error)) from None
+    matcher = matcher_name(args.features, args.matcher)
     stages(f"{args.features} features ({args.num_features} per image) and "
-           f"{'mutual ' if detector is not None else ''}nearest-neighbour matches")
+           + {"lightglue": "LightGlue", "mnn": "mutual nearest-neighbour"}.get(matcher, "nearest-neighbour")
+           + " matches")
     with torch.inference_mode():
         features = [image_features(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), args.features, args.num_features, device,
                                    detector) for image in (image0, image1)]
-        matches = match_features(args.features, *features[0], *features[1])
+        matches = match_features(args.features, *features[0], *features[1], lightglue=lightglue,
+                                 hw0=image0.shape[:2], hw1=image1.shape[:2])
         # The network runs in float32 (or under --precision's autocast); keypoints, intrinsics and side inputs go
         # in as float32 and the geometry stays in float32, outside autocast (FNFilter sees to it).
         matches = {k: (v.float() if v.is_floating_point() else v).to(device) for k, v in matches.items()}
@@ -387,6 +394,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "image0": str(args.image0),
         "image1": str(args.image1),
         "features": args.features,
+        "matcher": matcher,
         "weights": weights,
         "mode": out["mode"],
         **pose_record(out, kp0, kp1, None if fundamental else K0, None if fundamental else K1,

@@ -12,8 +12,8 @@ format, :func:`kornia_fn.collection.read_pairs`) or on all unordered pairs of a 
    autocast, the geometry outside it);
 4. each finished pair becomes one JSON line of the results file (:class:`kornia_fn.collection.ResultsFile`),
    flushed to disk at once: a rerun skips the pairs it holds, a half-written last line from a kill is dropped and
-   redone, and a file of other settings (weights, features, number of features, image size, calibration,
-   precision, ``--ransac``) is refused unless ``--overwrite`` starts it afresh;
+   redone, and a file of other settings (weights, features, ``--matcher``, number of features, image size,
+   calibration, precision, ``--ransac``) is refused unless ``--overwrite`` starts it afresh;
 5. a summary table on stderr: pairs done / skipped / failed, median inliers and time per pair, and, when the
    poses are known, OANet's mAP@5/10/20 and the pose AUC (:func:`kornia_fn.metrics.evaluate_poses`).
 
@@ -99,7 +99,8 @@ from kornia_fn.tools.common import (
     warn_approximate,
     weights_sha256,
 )
-from kornia_fn.tools.features import FeatureCache, ImageFeatures, Loader, load_detector, synchronize
+from kornia_fn.tools.features import (FeatureCache, ImageFeatures, Loader, load_detector, load_matcher,
+                                      matcher_setting, synchronize)
 from kornia_fn.tools.match_outputs import MatchOutputs, check_outputs
 from kornia_fn.viz import draw_matches, ground_truth_inliers
 
@@ -239,11 +240,14 @@ def _run(args: argparse.Namespace) -> int:
         raise MatchError(f"--pictures {args.pictures} is a file; give a folder for the pictures")
     fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers)
     fn = fn.to(device)
-    load_detector(args.features, args.num_features)  # ALIKED's weights missing: told before any file is written
+    # LightGlue's or ALIKED's weights missing: told before any file is written
+    load_matcher(args.features, args.matcher)
+    load_detector(args.features, args.num_features)
     settings = {
         "weights_sha256": weights_sha256(weights),
         "max_iterations": args.max_iterations,  # None (PoseLib's own) as in the files written before the flag
         "features": args.features,
+        "matcher": matcher_setting(args.matcher),  # None (the features' own) as in the files written before the flag
         "num_features": args.num_features,
         "max_size": args.max_size,
         "calibration_sha256": calibration_sha256(args.calib) if args.calib is not None else UNCALIBRATED,
@@ -424,6 +428,7 @@ class PairJob:
         self.recorded: Container[Pair] = results.done  # recorded already: computed for an output only, if pending
         self.camera = ImageCameras(args, cameras)
         self.hashes = hashes if hashes is not None else ImageHashes(args.images)  # each image's file SHA-256
+        self.lightglue = load_matcher(args.features, args.matcher, device)  # --matcher lightglue's network, or None
 
     def run(self, pending: Sequence[Pair]) -> None:
         uses = Counter(name for pair in pending for name in pair)
@@ -457,7 +462,7 @@ class PairJob:
         begin = time.perf_counter()
         with torch.inference_mode():
             matches = match_features(self.args.features, image0.keypoints, image0.descriptors, image1.keypoints,
-                                     image1.descriptors)
+                                     image1.descriptors, self.lightglue, image0.hw, image1.hw)
         synchronize(self.device)
         (K0, source0), (K1, source1) = self._intrinsics(pair[0], image0), self._intrinsics(pair[1], image1)
         return PreparedPair(pair, {k: v.float() if v.is_floating_point() else v for k, v in matches.items()},

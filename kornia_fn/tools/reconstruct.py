@@ -5,7 +5,8 @@
    else approximate intrinsics (:func:`kornia_fn.matching.approximate_intrinsics`), refined by the mapper.
 2. SIFT, or ALIKED (``--features aliked``), per image (:mod:`kornia_fn.tools.features`' settings, ``--features``,
    ``--num-features``, ``--max-size``), the images read as ``kornia-fn match`` reads them: downscaled to
-   ``--max-size 1600`` px unless given (``none``: full size, with match's warning).
+   ``--max-size 1600`` px unless given (``none``: full size, with match's warning); ALIKED's matched by mutual
+   nearest neighbours, or by Kornia's LightGlue with ``--matcher lightglue``.
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
    its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap) and run in
    ``--workers`` processes (default: every core), and the decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
@@ -25,18 +26,19 @@
 COLMAP's own log (every step of its verification and mapper, on stderr) is shown with ``--verbose`` only; its
 errors always.
 
-**Resume.** ``OUT/reconstruct.json`` holds the settings that decide the database (verifier, features, number of
-features, image size, calibration, weights, score, threshold, PoseLib's iteration cap) and ``OUT/features.pt`` every image's features. A
-rerun with the same ``--out`` skips what is done: the features of the images it holds, the pairs whose matches are
-in the database (a pair's geometry is written before its matches, in one transaction, so a stopped or killed run
-resumes at its first unwritten pair), and the mapper when the model exists for the same images and nothing was
-added (another ``--mapper``, ``--seed`` or set of images maps again, and the mapper maps only this run's images: one
-removed from the folder stays in the database, warned of, but not in the model; a model whose files differ from the
-SHA-256 stored with it, damaged, is made again without being read). Other settings than the stored ones are
-refused, naming them, and so is an image file changed since (``features.pt`` holds each file's SHA-256);
-``--overwrite`` starts afresh. An ``OUT`` that holds any of :data:`OUTPUTS` but no ``reconstruct.json`` (another
-tool's files, a COLMAP model of one's own) is refused, never written over, unless ``--overwrite``. While a run
-works on ``OUT`` it holds a lock on ``OUT/.reconstruct.lock``: a second run on the same ``OUT`` is refused.
+**Resume.** ``OUT/reconstruct.json`` holds the settings that decide the database (verifier, features, matcher,
+number of features, image size, calibration, weights, score, threshold, PoseLib's iteration cap) and
+``OUT/features.pt`` every image's features. A rerun with the same ``--out`` skips what is done: the features of the
+images it holds, the pairs whose matches are in the database (a pair's geometry is written before its matches, in
+one transaction, so a stopped or killed run resumes at its first unwritten pair), and the mapper when the model
+exists for the same images and nothing was added (another ``--mapper``, ``--seed`` or set of images maps again, and
+the mapper maps only this run's images: one removed from the folder stays in the database, warned of, but not in the
+model; a model whose files differ from the SHA-256 stored with it, damaged, is made again without being read). Other
+settings than the stored ones are refused, naming them, and so is an image file changed since (``features.pt`` holds
+each file's SHA-256); ``--overwrite`` starts afresh. An ``OUT`` that holds any of :data:`OUTPUTS` but no
+``reconstruct.json`` (another tool's files, a COLMAP model of one's own) is refused, never written over, unless
+``--overwrite``. While a run works on ``OUT`` it holds a lock on ``OUT/.reconstruct.lock``: a second run on the same
+``OUT`` is refused.
 """
 
 from __future__ import annotations
@@ -165,7 +167,12 @@ def _parser() -> argparse.ArgumentParser:
 
 def parse_arguments(argv: Sequence[str]) -> argparse.Namespace:
     """``kornia-fn reconstruct``'s command line as the arguments :func:`run` takes (another tool's runs of it)."""
-    return _parser().parse_args(argv)
+    from kornia_fn.tools.features import check_feature_arguments
+
+    parser = _parser()
+    args = parser.parse_args(argv)
+    check_feature_arguments(parser, args)
+    return args
 
 
 def read_calibration(path: Path, names: Sequence[str]) -> dict[str, Any]:
@@ -318,9 +325,12 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
     """
     from kornia_fn.sfm.verification import REFERENCE_MATCHES
     from kornia_fn.tools.common import calibration_sha256, weights_sha256
+    from kornia_fn.tools.features import matcher_setting
 
     fn = args.verifier == "fn"
-    return {"verifier": args.verifier, "features": args.features, "num_features": args.num_features,
+    # "matcher": None (the features' own) as in the files written before --matcher
+    return {"verifier": args.verifier, "features": args.features, "matcher": matcher_setting(args.matcher),
+            "num_features": args.num_features,
             "max_size": args.max_size, "calibration_sha256": calibration_sha256(args.calib) if args.calib is not None else None,
             "weights_sha256": weights_sha256(weights) if fn else None, "score": args.score if fn else None,
             "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None,
@@ -445,17 +455,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                        else (None, None))
     except MatchError as error:
         raise _from_match_error(error) from None
-    from kornia_fn.tools.features import load_detector
+    from kornia_fn.tools.features import load_detector, load_matcher
 
-    try:
-        load_detector(args.features, args.num_features)  # ALIKED's weights missing: told before OUT is made
+    try:  # ALIKED's or LightGlue's weights missing: told before OUT is made
+        lightglue = load_matcher(args.features, args.matcher)
+        load_detector(args.features, args.num_features)
     except InputError as error:
         raise ReconstructError(str(error)) from None
     run_folder.make_out(args.out)
     with run_folder.locked(args.out):
         state = run_folder.open_state(args, settings_of(args, weights))
         run_folder.write_state(args.out, state)
-        summary = _run(args, pycolmap, pairs, used, cameras, config, fn, state)
+        summary = _run(args, pycolmap, pairs, used, cameras, config, fn, state, lightglue)
         summary["picture"] = write_picture(args, summary["model"], used, truth)
         (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         return summary
@@ -477,8 +488,10 @@ def write_picture(args: argparse.Namespace, model: Optional[str], used: Sequence
 
 
 def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str]], used: Sequence[str],
-         cameras: Optional[Mapping[str, Any]], config: Any, fn: Any, state: dict[str, Any]) -> dict[str, Any]:
-    """What :func:`run` does once ``OUT`` is locked and its state opened."""
+         cameras: Optional[Mapping[str, Any]], config: Any, fn: Any, state: dict[str, Any],
+         lightglue: Optional[torch.nn.Module] = None) -> dict[str, Any]:
+    """What :func:`run` does once ``OUT`` is locked and its state opened (``lightglue``: ``--matcher lightglue``'s
+    network, else ``None``)."""
     from kornia_fn.progress import progress
     from kornia_fn.sfm.database import ColmapDatabase
     from kornia_fn.sfm.mapping import model_summary, run_mapper
@@ -522,7 +535,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
                   f"already: skipping them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
         if args.verifier == "fn" and pending:
             for result in progress(filter_pairs(fn, images, pending, config, args.batch_size,
-                                                features=args.features), len(pending),
+                                                features=args.features, lightglue=lightglue), len(pending),
                                    "FNFilter", enabled=bar):
                 db.add_pair(ids[result.name0], ids[result.name1],
                             _pair_in_file_pixels(result, scales[result.name0], scales[result.name1]),
@@ -532,7 +545,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
 
             for name0, name1 in progress(pending, len(pending), "matching", enabled=bar):
                 a, b = images[name0], images[name1]
-                idxs = match_features(args.features, a.keypoints, a.descriptors, b.keypoints, b.descriptors)["idxs"]
+                idxs = match_features(args.features, a.keypoints, a.descriptors, b.keypoints, b.descriptors,
+                                      lightglue, a.size, b.size)["idxs"]
                 with db.transaction():
                     db.add_matches(ids[name0], ids[name1], idxs)
         unverified = args.verifier == "colmap" and any(
@@ -665,7 +679,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """``kornia-fn reconstruct``; returns 0, 1 when the mapper made no model, 130 when interrupted (Ctrl-C)."""
     from kornia_fn.sfm.database import colmap_log
 
-    args = _parser().parse_args(argv)
+    args = parse_arguments(argv)
     try:
         with colmap_log(args.verbose):
             summary = run(args)
