@@ -3,10 +3,12 @@
 :class:`MatchAndFilter` is a complete, differentiable two-view pipeline:
 
 1. keypoints from a fixed detector (any :class:`kornia.feature` detector; SIFT by default, computed once),
-2. :class:`DescriptorHead`, a small CNN whose dense descriptors are sampled at the keypoints,
-3. :class:`SoftMatcher`: for every keypoint of image 0, a softmax over the descriptor similarities of image 1
-   gives the *expected* matching position, differentiable in the descriptors, plus the Lowe ratio and the
-   mutual-nearest flag of the hard match (FN-Net's side inputs, not differentiated),
+2. :class:`DescriptorHead`, a small CNN whose dense descriptors are sampled at the keypoints, or
+   :class:`ALIKEDDescriptorHead`, the descriptor part of Kornia's pretrained ALIKED (its backbone frozen),
+3. :class:`SoftMatcher`: for every keypoint of image 0 (or only its hard mutual nearest neighbours,
+   ``mutual_only``), a softmax over the descriptor similarities of image 1 gives the *expected* matching position,
+   differentiable in the descriptors, plus the Lowe ratio and the mutual-nearest flag of the hard match (FN-Net's
+   side inputs, not differentiated),
 4. :class:`~kornia_fn.FNFilter`: inlier weights and the weighted eight-point E.
 
 :func:`pipeline_loss` (classification + essential loss of :mod:`kornia_fn.losses`) back-propagates through
@@ -28,7 +30,7 @@ from .filter import FNFilter
 from .geometry import LABEL_THRESHOLD, essential_from_pose, inlier_labels, normalize_keypoints, symmetric_epipolar_distance
 from .losses import classification_loss, essential_loss, virtual_correspondences
 
-__all__ = ["DescriptorHead", "MatchAndFilter", "SoftMatcher", "pipeline_loss"]
+__all__ = ["ALIKEDDescriptorHead", "DescriptorHead", "MatchAndFilter", "SoftMatcher", "pipeline_loss"]
 
 
 class DescriptorHead(nn.Module):
@@ -64,15 +66,115 @@ class DescriptorHead(nn.Module):
         return F.normalize(sampled, dim=-1)
 
 
+class ALIKEDDescriptorHead(nn.Module):
+    r"""The descriptor of Kornia's pretrained ALIKED at given keypoints, with its last two layers trainable.
+
+    ALIKED's descriptor head (SDDH) samples the backbone's dense features at ``n_pos`` deformable positions around
+    each keypoint (offsets from a small convolution of the 3 x 3 patch), maps every sample by a 1 x 1 convolution
+    (``sf_conv``, then SELU) and sums them with per-position matrices (``agg_weights``) into the descriptor. Here
+    the backbone and the offsets stay as pretrained (no gradient, evaluation mode); ``sf_conv`` and ``agg_weights``
+    are trained. The sampled features, :meth:`samples`, therefore do not change during training and can be computed
+    once per image: :meth:`forward` takes either an image or those cached samples.
+
+    Args:
+        aliked: a :class:`kornia.feature.ALIKED` (e.g. :func:`kornia_fn.matching.load_aliked`); its descriptor head's
+            trained layers are copied, the network itself is kept frozen.
+
+    Shape:
+        - image: :math:`(1, 1, H, W)` or :math:`(1, 3, H, W)` in [0, 1], keypoints :math:`(N, 2)` pixels, or
+          samples :math:`(N, n_{pos}, C)`
+        - Output: :math:`(N, D)`, unit norm
+
+    Example:
+        >>> import kornia.feature as KF
+        >>> head = ALIKEDDescriptorHead(KF.ALIKED("aliked-t16"))   # random weights here
+        >>> head(torch.rand(1, 1, 64, 64), torch.rand(10, 2) * 63).shape
+        torch.Size([10, 64])
+    """
+
+    def __init__(self, aliked: nn.Module) -> None:
+        super().__init__()
+        if not hasattr(aliked, "desc_head") or not hasattr(aliked, "extract_dense_map"):
+            raise InputError(f"ALIKEDDescriptorHead: needs a kornia.feature.ALIKED, got {type(aliked).__name__}.")
+        sddh = aliked.desc_head
+        if sddh.mask or sddh.conv2d:
+            raise InputError("ALIKEDDescriptorHead: only ALIKED's SDDH without mask and conv2d (the pretrained "
+                             "models') is supported.")
+        self.backbone = aliked.eval()
+        for p in self.backbone.parameters():
+            p.requires_grad_(False)
+        self.sf_conv = nn.Parameter(sddh.sf_conv.weight.detach().flatten(1).clone())  # (C, C)
+        self.agg_weights = nn.Parameter(sddh.agg_weights.detach().clone())  # (n_pos, C, D)
+        self.n_pos, self.channels = sddh.n_pos, self.sf_conv.shape[0]
+
+    def train(self, mode: bool = True) -> "ALIKEDDescriptorHead":
+        super().train(mode)
+        self.backbone.eval()  # frozen: its batch-norm statistics stay as pretrained
+        return self
+
+    @torch.no_grad()
+    def samples(self, image: torch.Tensor, keypoints: torch.Tensor) -> torch.Tensor:
+        """ALIKED's dense features at the deformable positions of each keypoint (the frozen part), :math:`(N, n_{pos}, C)`.
+
+        The same computation as ALIKED's SDDH up to its ``sf_conv`` (with the pretrained offsets).
+        """
+        if image.dim() != 4 or image.shape[0] != 1 or image.shape[1] not in (1, 3):
+            raise InputError(f"ALIKEDDescriptorHead: the image must be (1, 1, H, W) or (1, 3, H, W), got "
+                             f"{tuple(image.shape)}.")
+        _check_keypoints(keypoints, "ALIKEDDescriptorHead")
+        rgb = image.expand(-1, 3, -1, -1) if image.shape[1] == 1 else image
+        dense = self.backbone.extract_dense_map(rgb)[0][0]  # (C, H, W), unit norm per pixel
+        sddh = self.backbone.desc_head
+        channels, height, width = dense.shape
+        wh = keypoints.new_tensor([[width - 1, height - 1]])
+        conv_offset, gate, conv_offset_1x1 = sddh.offset_conv
+        patch = sddh.get_patches_func(dense, keypoints.long(), sddh.kernel_size)
+        offset = gate(F.linear(patch.flatten(1), conv_offset.weight.flatten(1), conv_offset.bias)[:, :, None, None])
+        offset = F.linear(offset.flatten(1), conv_offset_1x1.weight.flatten(1), conv_offset_1x1.bias)
+        offset = offset.clamp(-max(height, width) / 4.0, max(height, width) / 4.0)
+        offset = offset.view(len(keypoints), 2, sddh.n_pos).permute(0, 2, 1)
+        position = 2.0 * (keypoints[:, None] + offset) / wh[None] - 1
+        sampled = F.grid_sample(dense[None], position.reshape(1, -1, 1, 2).to(dense.dtype), mode="bilinear",
+                                align_corners=True)
+        return sampled.reshape(channels, len(keypoints), sddh.n_pos).permute(1, 2, 0)
+
+    def describe(self, samples: torch.Tensor) -> torch.Tensor:
+        """Descriptors :math:`(N, D)` from :meth:`samples`: the trainable layers."""
+        if samples.dim() != 3 or tuple(samples.shape[1:]) != (self.n_pos, self.channels):
+            raise InputError(f"ALIKEDDescriptorHead: samples must be (N, {self.n_pos}, {self.channels}) (this ALIKED's "
+                             f"positions and channels), got {tuple(samples.shape)}.")
+        features = F.selu(F.linear(samples.to(self.sf_conv.dtype), self.sf_conv))
+        return F.normalize(features.flatten(1) @ self.agg_weights.flatten(0, 1), dim=1)
+
+    def forward(self, image: torch.Tensor, keypoints: torch.Tensor) -> torch.Tensor:
+        """Descriptors of ``keypoints`` in ``image``, or of cached :meth:`samples` (a 3-D ``image``)."""
+        if image.dim() == 3:
+            if len(image) != len(keypoints):
+                raise InputError(f"ALIKEDDescriptorHead: {len(image)} cached samples for {len(keypoints)} keypoints.")
+            return self.describe(image)
+        return self.describe(self.samples(image, keypoints))
+
+
+def _check_keypoints(keypoints: torch.Tensor, name: str) -> None:
+    if keypoints.dim() != 2 or keypoints.shape[1] != 2:
+        raise InputError(f"{name}: keypoints must be (N, 2) pixels, got {tuple(keypoints.shape)}.")
+    if not bool(torch.isfinite(keypoints).all()):
+        raise InputError(f"{name}: keypoints hold NaN or infinite values.")
+
+
 class SoftMatcher(nn.Module):
     r"""Differentiable nearest-neighbour matching: expected positions under a softmax over similarities.
 
     Args:
         temperature: softmax temperature on the cosine similarities.
+        mutual_only: keep only the keypoints of image 0 whose hard nearest neighbour is mutual
+            (:func:`kornia_fn.matching.mutual_nn_matches`, the matches ALIKED's tools give FNFilter); ``False``:
+            every keypoint of image 0 (OANet's putative matches).
 
     Returns:
-        ``keypoints1`` :math:`(N_0, 2)` (the expected partner of each keypoint of image 0), ``ratio`` and
-        ``mutual`` :math:`(N_0,)` of the hard nearest neighbour (no gradient).
+        ``index0`` :math:`(M,)` (the rows of image 0 kept: all, or the mutual ones), ``keypoints1`` :math:`(M, 2)`
+        (the expected partner of each), ``ratio`` and ``mutual`` :math:`(M,)` of the hard nearest neighbour (no
+        gradient).
 
     Shape:
         - desc0 :math:`(N_0, D)`, desc1 :math:`(N_1, D)`, keypoints1 :math:`(N_1, 2)`
@@ -84,32 +186,39 @@ class SoftMatcher(nn.Module):
         True
     """
 
-    def __init__(self, temperature: float = 0.05) -> None:
+    def __init__(self, temperature: float = 0.05, mutual_only: bool = False) -> None:
         super().__init__()
+        if not temperature > 0:
+            raise InputError(f"SoftMatcher: temperature must be positive, got {temperature!r}.")
         self.temperature = temperature
+        self.mutual_only = mutual_only
 
     def forward(self, desc0: torch.Tensor, desc1: torch.Tensor, keypoints1: torch.Tensor) -> dict[str, torch.Tensor]:
         similarity = desc0 @ desc1.T
-        assignment = torch.softmax(similarity / self.temperature, dim=1)
         with torch.no_grad():
             distance = (2 - 2 * similarity).clamp_min(0).sqrt()
             nearest = distance.topk(min(2, distance.shape[1]), dim=1, largest=False)
             ratio = nearest.values[:, 0] / nearest.values[:, -1].clamp_min(1e-8)
             mutual = (distance.argmin(dim=0)[nearest.indices[:, 0]] == torch.arange(len(desc0), device=desc0.device))
-        return {"keypoints1": assignment @ keypoints1, "ratio": ratio, "mutual": mutual.to(desc0.dtype)}
+            index0 = mutual.nonzero()[:, 0] if self.mutual_only else torch.arange(len(desc0), device=desc0.device)
+        assignment = torch.softmax(similarity[index0] / self.temperature, dim=1)
+        return {"index0": index0, "keypoints1": assignment @ keypoints1, "ratio": ratio[index0],
+                "mutual": mutual[index0].to(desc0.dtype)}
 
 
 class MatchAndFilter(nn.Module):
     r"""Descriptor head, soft matcher and FNFilter as one module, trainable end to end.
 
     Args:
-        fn_filter: the filter (e.g. ``FNFilter(pretrained="sift", robust=None)``); it must take
+        fn_filter: the filter (e.g. ``FNFilter(pretrained="sift", robust=None)``, or ``pretrained="any"``, the
+            keypoints-only weights ``FNFilter(pretrained=True)`` runs on ALIKED's matches); it must take
             ``("ratio", "mutual")`` or no side information, and end with the differentiable eight-point
             (``robust=None``: the gradient of the pose loss flows through it). Its network's later stages take
             the earlier stages' residual and weights with their gradient during the pipeline's forward pass
             (:meth:`~kornia_fn.model.FNNet.previous_stage_gradient`; the filter itself is left as it was), so the
             matcher gets the derivative of the loss.
-        descriptor: the descriptor head (default :class:`DescriptorHead`).
+        descriptor: the descriptor head (default :class:`DescriptorHead`; or :class:`ALIKEDDescriptorHead`), a module
+            ``descriptor(image, keypoints) -> (N, D)``; what it leaves frozen stays frozen.
         matcher: the soft matcher (default :class:`SoftMatcher`).
         freeze_filter: keep the filter's parameters (and batch statistics) fixed.
         freeze_descriptor: keep the descriptor head fixed.
@@ -151,7 +260,8 @@ class MatchAndFilter(nn.Module):
         self.freeze_descriptor = freeze_descriptor
         for part, frozen in ((self.fn_filter, freeze_filter), (self.descriptor, freeze_descriptor)):
             for p in part.parameters():
-                p.requires_grad_(not frozen)
+                if frozen:  # the rest is left as the part has it (ALIKEDDescriptorHead's frozen backbone)
+                    p.requires_grad_(False)
 
     def train(self, mode: bool = True) -> "MatchAndFilter":
         super().train(mode)
@@ -173,6 +283,7 @@ class MatchAndFilter(nn.Module):
         kp0_all, kp1_all, ratios, mutuals, pair_ids = [], [], [], [], []
         for pair, (image0, image1, kp0, kp1) in enumerate(zip(images0, images1, keypoints0, keypoints1)):
             matched = self.matcher(self.descriptor(image0, kp0), self.descriptor(image1, kp1), kp1)
+            kp0 = kp0[matched["index0"]]
             kp0_all.append(kp0)
             kp1_all.append(matched["keypoints1"])
             ratios.append(matched["ratio"])

@@ -86,6 +86,27 @@ def write_raw(path: Path, pairs: list[dict[str, np.ndarray]], skip_keys=()) -> P
 TEMPLE = Path(__file__).resolve().parent / "data" / "temple"
 PAR = TEMPLE / "templeSR_par.txt"
 
+#: ALIKED's published weights (BSD 3-Clause) beside the worktree: ``../shared/weights``.
+ALIKED_WEIGHTS = Path(__file__).resolve().parents[1].parent / "shared" / "weights"
+
+
+@pytest.fixture
+def empty_hub(tmp_path, monkeypatch) -> Path:
+    """A torch hub cache without ALIKED's weights."""
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
+    return tmp_path / "torch" / "hub" / "checkpoints"
+
+
+@pytest.fixture
+def aliked_hub(empty_hub) -> Path:
+    """A torch hub cache holding ALIKED's weights (links to ../shared/weights): nothing is downloaded."""
+    if not (ALIKED_WEIGHTS / "aliked-t16.pth").is_file():
+        pytest.skip(f"ALIKED's weights are not in {ALIKED_WEIGHTS} (../shared/weights of the worktree)")
+    empty_hub.mkdir(parents=True)
+    for name in ("aliked-n16.pth", "aliked-t16.pth"):
+        (empty_hub / name).symlink_to(ALIKED_WEIGHTS / name)
+    return empty_hub
+
 
 def temple_image(index: int) -> str:
     """The file name of view ``index`` (1 to 16) of the temple ring."""

@@ -26,26 +26,7 @@ from kornia_fn.matching import (
 from kornia_fn.tools.features import FeatureCache, image_features
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-WEIGHTS = Path(__file__).resolve().parents[2].parent / "shared" / "weights"
 SMALL = ["--features", "aliked-t16", "--max-size", "160", "--num-features", "100"]
-
-
-@pytest.fixture
-def empty_hub(tmp_path, monkeypatch) -> Path:
-    """A torch hub cache without ALIKED's weights."""
-    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
-    return tmp_path / "torch" / "hub" / "checkpoints"
-
-
-@pytest.fixture
-def aliked_hub(empty_hub) -> Path:
-    """A torch hub cache holding ALIKED's weights (links to ../shared/weights)."""
-    if not (WEIGHTS / "aliked-t16.pth").is_file():
-        pytest.skip(f"ALIKED's weights are not in {WEIGHTS} (../shared/weights of the worktree)")
-    empty_hub.mkdir(parents=True)
-    for name in ("aliked-n16.pth", "aliked-t16.pth"):
-        (empty_hub / name).symlink_to(WEIGHTS / name)
-    return empty_hub
 
 
 def test_mutual_nn_matches_keep_only_mutual_pairs_and_their_similarity() -> None:
