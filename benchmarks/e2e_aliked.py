@@ -3,6 +3,7 @@
     TORCH_HOME=... OMP_NUM_THREADS=1 python benchmarks/e2e_aliked.py \\
         runs/finetune_aliked/lightning_logs/version_0/checkpoints/last.ckpt
     TORCH_HOME=... OMP_NUM_THREADS=1 python benchmarks/e2e_aliked.py CKPT --scene temple   # a report, never tuned on
+    TORCH_HOME=... OMP_NUM_THREADS=1 python benchmarks/e2e_aliked.py CKPT --images DIR --calibration MODEL  # any scene
 
 ``CKPT`` is a checkpoint of ``kornia-fn fit -c training/configs/finetune_aliked.yaml`` (``FinetuneModule`` with an
 ALIKED ``descriptor``). The scene's every pair (the fountain: 11 laser-calibrated views, 55 pairs, as ``kornia-fn
@@ -20,7 +21,8 @@ Beside them, what the gradient sees: matches per pair, the share of matches the 
 symmetric epipolar distance below :data:`kornia_fn.geometry.LABEL_THRESHOLD`, the rule of ``pipeline_loss``) and,
 at the checkpoint's soft-matcher temperature, the share of mutual matches whose soft expected position lies more than
 2 px from the hard partner, the median of that distance, and the training objective on these pairs (the mean
-``pipeline_loss`` of the soft matches through the eight-point filter, as ``fit`` computes it).
+``pipeline_loss`` of the soft matches through the eight-point filter with the checkpoint's loss weights, as ``fit``
+computes it).
 """
 
 from __future__ import annotations
@@ -75,8 +77,8 @@ def filters(filter_state: dict[str, torch.Tensor] | None) -> dict[str, FNFilter]
     return out
 
 
-def evaluate(pairs: CalibratedPairs, head: ALIKEDDescriptorHead, fns: dict[str, FNFilter], temperature: float
-             ) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+def evaluate(pairs: CalibratedPairs, head: ALIKEDDescriptorHead, fns: dict[str, FNFilter], temperature: float,
+             loss_weights: tuple[float, float] = (1.0, 0.1)) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
     """Pose errors per row over every pair, and the diagnostics of the matches."""
     rows = ["PoseLib all mutual", *fns]
     errors: dict[str, list[torch.Tensor]] = {row: [] for row in rows}
@@ -109,7 +111,7 @@ def evaluate(pairs: CalibratedPairs, head: ALIKEDDescriptorHead, fns: dict[str, 
             distances.append(distance)
             far.append(float((distance > FAR_PX).double().mean()) if len(distance) else 0.0)
             out = pipeline([pairs.view(a)[0]], [pairs.view(b)[0]], [kp0], [kp1], K0, K1)
-            losses.append(float(pipeline_loss(out, K0, K1, item["R"][None], item["t"][None])[0]))
+            losses.append(float(pipeline_loss(out, K0, K1, item["R"][None], item["t"][None], *loss_weights)[0]))
     distance = torch.cat(distances)
     diagnostics = {"matches": sum(counts) / len(counts), "inlier share": sum(inliers) / len(inliers),
                    f"soft > {FAR_PX:g} px": sum(far) / len(far),
@@ -122,6 +124,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", type=Path, help="a FinetuneModule checkpoint with an ALIKED descriptor")
     parser.add_argument("--scene", choices=sorted(SCENES), default="fountain")
+    parser.add_argument("--images", default=None, help="another scene's image folder instead (with --calibration)")
+    parser.add_argument("--calibration", default=None, help="its COLMAP model or Middlebury par file")
     parser.add_argument("--max-size", type=int, default=800, help="longest image side (train at the same)")
     parser.add_argument("--num-features", type=int, default=2000, help="ALIKED's keypoints per image, at most")
     parser.add_argument("--temperature", type=float, default=None,
@@ -130,14 +134,18 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     head, filter_state, hparams = load_checkpoint_parts(args.checkpoint)
-    images, calibration = SCENES[args.scene]
+    if (args.images is None) != (args.calibration is None):
+        parser.error("give --images and --calibration together")
+    images, calibration = (args.images, args.calibration) if args.images else SCENES[args.scene]
+    scene = Path(images).name if args.images else args.scene
     pairs = CalibratedPairs(str(images), str(calibration), min_angle=0, max_angle=180, max_size=args.max_size,
                             num_features=args.num_features, features=hparams["descriptor"], cache_dir=args.cache_dir)
     temperature = args.temperature if args.temperature is not None else hparams.get("temperature", 0.05)
     pretrained = ALIKEDDescriptorHead(load_aliked(hparams["descriptor"])).eval()
-    results = {"before": evaluate(pairs, pretrained, filters(None), temperature),
-               "after": evaluate(pairs, head, filters(filter_state), temperature)}
-    print(f"{args.scene}: {len(pairs)} pairs, {hparams['descriptor']} at --max-size {args.max_size}, at most "
+    weights = (hparams.get("essential_weight", 1.0), hparams.get("classification_weight", 0.1))
+    results = {"before": evaluate(pairs, pretrained, filters(None), temperature, weights),
+               "after": evaluate(pairs, head, filters(filter_state), temperature, weights)}
+    print(f"{scene}: {len(pairs)} pairs, {hparams['descriptor']} at --max-size {args.max_size}, at most "
           f"{args.num_features} keypoints; checkpoint {args.checkpoint}\n")
     print("| descriptor | method | pairs | mAP@5 | AUC@5 | AUC@10 | AUC@20 |\n|---|---|---|---|---|---|---|")
     for when, (errors, _) in results.items():

@@ -2,7 +2,7 @@
 # ALIKED-N16's keypoints and backbone fixed (pretrained), the last two layers of its descriptor head (sf_conv,
 # agg_weights) trained with the pose loss through the frozen keypoints-only FN-Net ("any", robust=None), the soft
 # matcher on the hard mutual nearest neighbours (the matches the tools give FNFilter for ALIKED).
-#   TORCH_HOME=/work/data/torch_home kornia-fn fit -c training/configs/finetune_aliked.yaml
+#   TORCH_HOME=/path/to/torch_home kornia-fn fit -c training/configs/finetune_aliked.yaml
 # ALIKED's weights are read from the torch hub cache only ($TORCH_HOME/hub/checkpoints/aliked-n16.pth).
 # Data: real pairs labelled by reconstructions (`kornia-fn label` / `reconstruct` COLMAP models of the shared
 # collections on the development machine; replace both lists by your own image folders and COLMAP models, text or
@@ -25,6 +25,7 @@ trainer:
       init_args:
         monitor: val/loss
         mode: min
+        save_top_k: -1              # every validation's checkpoint (last.ckpt: the final one)
         save_last: true
 model:
   class_path: kornia_fn_training.finetuning.FinetuneModule
@@ -35,9 +36,9 @@ model:
     freeze_descriptor: false
     mutual_only: true               # the soft matcher on the hard mutual nearest neighbours only
     temperature: 0.01
-    lr: 0.0003
+    lr: 0.00003
     essential_weight: 1.0
-    classification_weight: 0.1
+    classification_weight: 0.0     # essential loss only: the frozen filter's classification term dominated the gradient
 data:
   class_path: kornia_fn_training.finetuning.ImagePairsDataModule
   init_args:
