@@ -59,6 +59,9 @@ class DescriptorHead(nn.Module):
         )
 
     def forward(self, image: torch.Tensor, keypoints: torch.Tensor) -> torch.Tensor:
+        if image.dim() != 4 or image.shape[:2] != (1, 1):
+            raise InputError(f"DescriptorHead: the image must be (1, 1, H, W) gray, got {tuple(image.shape)} (ALIKED's "
+                             "cached samples are read by ALIKEDDescriptorHead: descriptor: aliked-n16).")
         dense = self.net(image)
         height, width = image.shape[-2:]
         grid = torch.stack([keypoints[:, 0] / (width - 1), keypoints[:, 1] / (height - 1)], -1) * 2 - 1

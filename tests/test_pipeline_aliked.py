@@ -9,7 +9,7 @@ from conftest import TEMPLE
 
 from kornia_fn import FNFilter, InputError
 from kornia_fn.matching import mutual_nn_matches
-from kornia_fn.pipeline import ALIKEDDescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
+from kornia_fn.pipeline import ALIKEDDescriptorHead, DescriptorHead, MatchAndFilter, SoftMatcher, pipeline_loss
 
 TINY = dict(channels=16, clusters=4, depth=2, level2_blocks=1)
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -110,5 +110,7 @@ def test_bad_inputs_are_named():
         head(torch.rand(1, 1, 32, 32), torch.rand(4, 3))
     with pytest.raises(InputError, match="needs a kornia.feature.ALIKED"):
         ALIKEDDescriptorHead(torch.nn.Linear(2, 2))
+    with pytest.raises(InputError, match=r"DescriptorHead: the image must be \(1, 1, H, W\) gray, got \(5, 16, 64\)"):
+        DescriptorHead(8)(torch.rand(5, 16, 64), torch.rand(5, 2))
     with pytest.raises(InputError, match="temperature must be positive"):
         SoftMatcher(0.0)
