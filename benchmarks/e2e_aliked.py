@@ -21,8 +21,8 @@ Beside them, what the gradient sees: matches per pair, the share of matches the 
 symmetric epipolar distance below :data:`kornia_fn.geometry.LABEL_THRESHOLD`, the rule of ``pipeline_loss``) and,
 at the checkpoint's soft-matcher temperature, the share of mutual matches whose soft expected position lies more than
 2 px from the hard partner, the median of that distance, and the training objective on these pairs (the mean
-``pipeline_loss`` of the soft matches through the eight-point filter with the checkpoint's loss weights, as ``fit``
-computes it).
+``pipeline_loss`` of the soft matches through the eight-point filter with the checkpoint's loss weights and soft
+matcher, as ``fit`` computes it).
 """
 
 from __future__ import annotations
@@ -78,13 +78,15 @@ def filters(filter_state: dict[str, torch.Tensor] | None) -> dict[str, FNFilter]
 
 
 def evaluate(pairs: CalibratedPairs, head: ALIKEDDescriptorHead, fns: dict[str, FNFilter], temperature: float,
-             loss_weights: tuple[float, float] = (1.0, 0.1)) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+             loss_weights: tuple[float, float] = (1.0, 0.1), mutual_only: bool = True
+             ) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
     """Pose errors per row over every pair, and the diagnostics of the matches."""
     rows = ["PoseLib all mutual", *fns]
     errors: dict[str, list[torch.Tensor]] = {row: [] for row in rows}
     counts, inliers, far, distances, losses = [], [], [], [], []
     soft_matcher = SoftMatcher(temperature, mutual_only=True)
-    pipeline = MatchAndFilter(fns["FNFilter any, eight-point"], head, soft_matcher, freeze_filter=True).eval()
+    pipeline = MatchAndFilter(fns["FNFilter any, eight-point"], head, SoftMatcher(temperature, mutual_only),
+                              freeze_filter=True).eval()
     with torch.inference_mode():
         descriptors = {name: head(*pairs.view(name)[::2]) for name in pairs.cameras}
         for index in range(len(pairs)):
@@ -143,8 +145,9 @@ def main() -> None:
     temperature = args.temperature if args.temperature is not None else hparams.get("temperature", 0.05)
     pretrained = ALIKEDDescriptorHead(load_aliked(hparams["descriptor"])).eval()
     weights = (hparams.get("essential_weight", 1.0), hparams.get("classification_weight", 0.1))
-    results = {"before": evaluate(pairs, pretrained, filters(None), temperature, weights),
-               "after": evaluate(pairs, head, filters(filter_state), temperature, weights)}
+    mutual_only = hparams.get("mutual_only", False)
+    results = {"before": evaluate(pairs, pretrained, filters(None), temperature, weights, mutual_only),
+               "after": evaluate(pairs, head, filters(filter_state), temperature, weights, mutual_only)}
     print(f"{scene}: {len(pairs)} pairs, {hparams['descriptor']} at --max-size {args.max_size}, at most "
           f"{args.num_features} keypoints; checkpoint {args.checkpoint}\n")
     print("| descriptor | method | pairs | mAP@5 | AUC@5 | AUC@10 | AUC@20 |\n|---|---|---|---|---|---|---|")
