@@ -4,9 +4,13 @@
 # matcher on the hard mutual nearest neighbours (the matches the tools give FNFilter for ALIKED).
 #   TORCH_HOME=/path/to/torch_home kornia-fn fit -c training/configs/finetune_aliked.yaml
 # ALIKED's weights are read from the torch hub cache only ($TORCH_HOME/hub/checkpoints/aliked-n16.pth).
-# Data: real pairs labelled by reconstructions (`kornia-fn label` / `reconstruct` COLMAP models of the shared
-# collections on the development machine; replace both lists by your own image folders and COLMAP models, text or
-# binary). The held-out evaluation is benchmarks/e2e_aliked.py (the fountain; the temple as a report only).
+# Data: real pairs labelled by reconstructions of the shared collections, made from a fresh clone by
+#   C=../shared/data/collections
+#   kornia-fn label --images $C/statue/images $C/sceaux_castle/images $C/lund/images $C/kitchen/images \
+#       --out runs/labels --val statue --min-shared 50 --max-pairs 60 --max-size 1024 --skip-refused
+# (replace both lists by your own image folders and COLMAP models, text or binary). docs/tutorial.md's numbers were
+# measured on the development machine's models of statue, sceaux_castle, lund and every second fox frame.
+# The held-out evaluation is benchmarks/e2e_aliked.py (the fountain; the temple as a report only).
 seed_everything: 0
 trainer:
   accelerator: cpu
@@ -46,13 +50,13 @@ data:
     images:
       - ../shared/data/collections/statue/images
       - ../shared/data/collections/sceaux_castle/images
-      - /work/data/subsets/lund_all/images
-      - /work/data/subsets/fox_half/images
+      - ../shared/data/collections/lund/images
+      - ../shared/data/collections/kitchen/images
     calibration:
-      - /work/data/labels_sift/scenes/statue/reconstruct/sparse
-      - /work/data/labels_sift/scenes/sceaux_castle/reconstruct/sparse
-      - /work/data/labels_sift/scenes/lund_all/reconstruct/sparse
-      - /work/data/labels_sift/scenes/fox_half/reconstruct/sparse
+      - runs/labels/scenes/statue/reconstruct/sparse
+      - runs/labels/scenes/sceaux_castle/reconstruct/sparse
+      - runs/labels/scenes/lund/reconstruct/sparse
+      - runs/labels/scenes/kitchen/reconstruct/sparse
     cache_dir: ~/.cache/kornia_fn/finetune_aliked   # ALIKED's samples per image, computed once
     min_angle: 3
     max_angle: 60
