@@ -95,6 +95,8 @@ def timed_methods(weights: str, guided: bool = False) -> dict:
     before = FNFilter(pretrained=pretrained)
     before.robust = dataclasses.replace(before.robust, poselib_top_matches=None, poselib_max_iterations=None,
                                         poselib_refinement_rounds=1)
+    no_rival = FNFilter(pretrained=pretrained)
+    no_rival.robust = dataclasses.replace(no_rival.robust, poselib_rival_iterations=0)
     extra = {}
     if guided:
         guided_fn = FNFilter(pretrained=pretrained, robust="guided")
@@ -102,6 +104,8 @@ def timed_methods(weights: str, guided: bool = False) -> dict:
     return {
         f"FNFilter {weights} (default: forward + robust='{fn.robust_rule}', "
         f"poselib_top_matches={fn.robust.poselib_top_matches!r})": lambda pair: fn(pair),
+        f"FNFilter {weights}, without the rival search on every match (poselib_rival_iterations=0)":
+            lambda pair: no_rival(pair),
         f"FNFilter {weights}, before issue #33 (search on every network inlier, PoseLib's own cap, one refinement)":
             lambda pair: before(pair),
         **extra,

@@ -55,6 +55,7 @@ from .ransac import (
     GuidedRansacConfig,
     RobustPose,
     fundamental_from_normalized,
+    msac_score,
     near_model_support,
     poselib_available,
     refine_pose_from_pixels,
@@ -121,6 +122,19 @@ def _robust_step(rule: Optional[str], device: torch.device) -> Optional[str]:
     return rule
 
 
+def _higher_scoring(fit: RobustPose, rival: RobustPose, x0: torch.Tensor, x1: torch.Tensor, mask: torch.Tensor,
+                    threshold: torch.Tensor) -> tuple[RobustPose, torch.Tensor]:
+    """Per pair, ``rival``'s model where it is valid and its MSAC score on the ``mask`` matches is above ``fit``'s
+    (or ``fit`` failed), else ``fit``'s; and where ``rival``'s was taken ``(B,)``."""
+    def score(pose: RobustPose) -> torch.Tensor:
+        E = torch.where(pose.valid[:, None, None], pose.E.to(x0.dtype), torch.nan)
+        return torch.where(pose.valid, msac_score(x0, x1, E, mask, threshold), -torch.inf)
+
+    take = rival.valid & (score(rival) > score(fit))
+    return RobustPose(*(torch.where(take.reshape(-1, *[1] * (ours.dim() - 1)), theirs.to(ours.dtype), ours)
+                        for ours, theirs in zip(fit, rival))), take
+
+
 def _top_ranked(scores: torch.Tensor, mask: torch.Tensor, k: int) -> torch.Tensor:
     """``mask`` ``(B, N)`` kept only at each row's ``k`` highest ``scores`` among its True entries (ties by index)."""
     ranked = torch.where(mask, scores, -torch.inf)
@@ -163,7 +177,9 @@ class FNFilter(nn.Module):
             (:func:`~kornia_fn.ransac.relative_pose_from_pixels`, 1 px) on the network's inliers (on every match of
             a pair where the network keeps fewer than eight); with the ``sift`` weights on their 100 inliers of the
             highest weights, at most 10,000 iterations (:data:`RANKED_SEARCH`; ``poselib_top_matches``,
-            ``poselib_top_max_iterations`` of :class:`~kornia_fn.ransac.GuidedRansacConfig`), then two rounds of PoseLib's refinement (:func:`~kornia_fn.ransac.refine_pose_from_pixels`) on every
+            ``poselib_top_max_iterations`` of :class:`~kornia_fn.ransac.GuidedRansacConfig`); beside it PoseLib on
+            every match of the pair at 1,000 iterations (``poselib_rival_iterations``), whose model is kept where
+            its MSAC score on every match is higher (then refined on every match); then two rounds of PoseLib's refinement (:func:`~kornia_fn.ransac.refine_pose_from_pixels`) on every
             match within the guided step's noise-scaled radius of the model
             (:func:`~kornia_fn.ransac.near_model_support`; ``noise_scales``, ``inlier_refinement_factor``,
             ``poselib_refinement_rounds``), pair by pair on the CPU.
@@ -427,11 +443,18 @@ class FNFilter(nn.Module):
             cap = min(cap or config.poselib_top_max_iterations, config.poselib_top_max_iterations)
         fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched, threshold=config.threshold_px,
                                         max_iters=cap, workers=config.poselib_workers)
+        x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
+        thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
+        if config.poselib_rival_iterations:
+            rival = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", mask, threshold=config.threshold_px,
+                                              max_iters=config.poselib_rival_iterations,
+                                              workers=config.poselib_workers)
+            fit, taken = _higher_scoring(fit, rival, x0, x1, mask, thr)
+            offered = torch.where(taken[:, None], mask, offered)  # a rival's model is refined on every match
+            searched = None if bool(taken.any()) else searched
         refine = config.inlier_refinement_iterations > 0
         if not bool(fit.valid.any()) or (not refine and searched is offered):
             return fit
-        x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
-        thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
         R, t = fit.R, fit.t
         E = torch.where(fit.valid[:, None, None], fit.E.to(torch.float64), torch.nan)
         for _ in range(config.poselib_refinement_rounds if refine else 0):

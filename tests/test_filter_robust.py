@@ -1,6 +1,7 @@
 """FNFilter's robust step: PoseLib on the network's inliers (the CPU default), the guided RANSAC on the network's
 weights, and the plain eight-point beside them."""
 
+import dataclasses
 import sys
 
 import numpy as np
@@ -10,11 +11,12 @@ from kornia.geometry.epipolar import sampson_epipolar_distance
 
 from kornia_fn import FNFilter, InputError
 from kornia_fn.data.synthetic import make_two_view
-from kornia_fn.filter import RANKED_SEARCH, _robust_step
+from kornia_fn.filter import RANKED_SEARCH, _higher_scoring, _robust_step
 from kornia_fn.metrics import pose_error
 from kornia_fn.geometry import essential_from_pose, normalize_keypoints
 from kornia_fn.ransac import (
     GuidedRansacConfig,
+    RobustPose,
     near_model_support,
     refine_pose_from_pixels,
     relative_pose_from_pixels,
@@ -84,6 +86,7 @@ def _poselib_then_refined(g: dict, offered: torch.Tensor, config: GuidedRansacCo
 def test_default_pose_on_cpu_is_poselib_on_the_network_inliers_then_refined_near_the_model() -> None:
     g = _noisy_pairs(batch=2, n=600, outliers=0.6)
     fn = FNFilter(pretrained="any")
+    fn.robust = dataclasses.replace(fn.robust, poselib_rival_iterations=0)  # the rival search: its own tests below
     with torch.inference_mode():
         out = fn(_data(g))
     assert out["robust"] == fn.last_robust == "poselib"
@@ -106,7 +109,7 @@ def test_default_pose_on_cpu_is_poselib_on_the_network_inliers_then_refined_near
 def test_without_the_final_refinement_the_default_is_poselib_alone() -> None:
     g = _noisy_pairs(batch=2, n=600, outliers=0.6)
     fn = FNFilter(pretrained="any")
-    fn.robust = GuidedRansacConfig(inlier_refinement_iterations=0)
+    fn.robust = GuidedRansacConfig(inlier_refinement_iterations=0, poselib_rival_iterations=0)
     with torch.inference_mode():
         out = fn(_data(g))
     K = g["K"].expand(2, 3, 3)
@@ -149,6 +152,7 @@ def test_the_poselib_step_stops_at_its_iteration_cap(monkeypatch) -> None:
     data = {"keypoints0": torch.rand(2, 400, 2, generator=g) * 600, "keypoints1": torch.rand(2, 400, 2, generator=g) * 600,
             "K0": K, "K1": K}
     fn = FNFilter(robust="poselib", logit_threshold=1e9, **TINY).eval()  # every match offered
+    fn.robust = GuidedRansacConfig(poselib_rival_iterations=0)  # searched once
     calls = _spy_on_poselib(monkeypatch)
     with torch.inference_mode():
         fn(data)
@@ -156,13 +160,13 @@ def test_the_poselib_step_stops_at_its_iteration_cap(monkeypatch) -> None:
     uncapped = [info["iterations"] for _, info, _ in calls]
     assert min(uncapped) > 10_000, uncapped  # PoseLib's own cap is 100,000
     calls.clear()
-    fn.robust = GuidedRansacConfig(poselib_top_matches=100)  # a search on the top matches stops at 10,000
+    fn.robust = GuidedRansacConfig(poselib_top_matches=100, poselib_rival_iterations=0)  # stops at 10,000
     with torch.inference_mode():
         fn(data)
     assert [options["max_iterations"] for options, *_ in calls] == [10_000, 10_000]
     assert all(info["iterations"] == 10_000 for _, info, _ in calls)
     calls.clear()
-    fn.robust = GuidedRansacConfig(poselib_max_iterations=300)
+    fn.robust = GuidedRansacConfig(poselib_max_iterations=300, poselib_rival_iterations=0)
     with torch.inference_mode():
         fn(data)
     assert [options["max_iterations"] for options, *_ in calls] == [300, 300]
@@ -182,7 +186,7 @@ def test_a_capped_poselib_step_still_finds_a_clear_geometry() -> None:
 def test_the_search_gets_the_top_weighted_inliers_and_the_inliers_come_from_all_offered(monkeypatch) -> None:
     g = _noisy_pairs(batch=2, n=600, outliers=0.6)
     fn = FNFilter(pretrained="any")
-    fn.robust = GuidedRansacConfig(poselib_top_matches=60)
+    fn.robust = GuidedRansacConfig(poselib_top_matches=60, poselib_rival_iterations=0)
     calls = _spy_on_poselib(monkeypatch)
     with torch.inference_mode():
         out = fn(_data(g))
@@ -195,7 +199,7 @@ def test_the_search_gets_the_top_weighted_inliers_and_the_inliers_come_from_all_
     assert (lib.inliers.sum(1) <= 60).all() and (out["inliers"].sum(1) > 200).all()
     assert bool((out["inliers"] <= offered).all())
     assert pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double()).max() < 1.0
-    fn.robust = GuidedRansacConfig(poselib_top_matches=60, inlier_refinement_iterations=0)
+    fn.robust = GuidedRansacConfig(poselib_top_matches=60, inlier_refinement_iterations=0, poselib_rival_iterations=0)
     with torch.inference_mode():
         unrefined = fn(_data(g))  # no refinement: PoseLib's model, its inliers among all offered matches
     assert torch.allclose(unrefined["R"], lib.R, atol=1e-6) and (unrefined["inliers"].sum(1) > 200).all()
@@ -206,6 +210,7 @@ def test_auto_searches_the_top_100_of_the_sift_weights_and_every_inlier_of_any(m
     side = {"ratio": torch.full((1, 1000), 0.7), "mutual": torch.ones(1, 1000, dtype=torch.bool)}
     fn = FNFilter(pretrained=True)
     assert fn.robust.poselib_top_matches == "auto" and RANKED_SEARCH == {"sift": 100}
+    fn.robust = dataclasses.replace(fn.robust, poselib_rival_iterations=0)
     calls = _spy_on_poselib(monkeypatch)
     with torch.inference_mode():
         sift = fn({**_data(g), **side})
@@ -219,6 +224,46 @@ def test_auto_searches_the_top_100_of_the_sift_weights_and_every_inlier_of_any(m
     assert len(any_kp0) == int(plain["network_inliers"].sum()) and "max_iterations" not in any_options
     for out in (sift, plain):
         assert pose_error(out["R"].double(), out["t"].double(), g["R"].double(), g["t"].double()).max() < 1.0
+
+
+def test_a_rival_search_on_every_match_wins_where_the_network_keeps_too_few_true_ones(monkeypatch) -> None:
+    """Clean matches of which the network's threshold offers only its top 20: the search on them is beaten by
+    PoseLib on every match (capped at poselib_rival_iterations), whose model is then refined on every match."""
+    g = make_two_view(batch=1, n=400, dtype=torch.float32, seed=4, outliers=0.0)
+    g = {**g, "kp1": g["kp1"] + 0.3 * torch.randn(g["kp1"].shape, generator=torch.Generator().manual_seed(4))}
+    fn = FNFilter(pretrained="any")
+    with torch.inference_mode():
+        logits = fn(_data(g))["logits"]
+    fn.logit_threshold = float(logits.topk(21, dim=1).values[0, -1])  # 20 matches offered
+    calls = _spy_on_poselib(monkeypatch)
+    with torch.inference_mode():
+        out = fn(_data(g))
+    assert int(out["network_inliers"].sum()) == 20
+    assert [len(kp0) for *_, kp0 in calls] == [20, 400] and calls[1][0]["max_iterations"] == 1_000
+    assert out["inliers"].sum() > 300 and pose_error(out["R"].double(), out["t"].double(), g["R"].double(),
+                                                     g["t"].double()).max() < 0.5
+    fn.robust = dataclasses.replace(fn.robust, poselib_rival_iterations=0)
+    with torch.inference_mode():
+        alone = fn(_data(g))
+    assert bool((alone["inliers"] <= alone["network_inliers"]).all())
+
+
+def test_the_rival_model_is_taken_only_where_it_scores_higher() -> None:
+    x0 = torch.rand(2, 50, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    E_true = essential_from_pose(torch.eye(3, dtype=torch.float64)[None], torch.tensor([[[1.0], [0.0], [0.0]]],
+                                                                                     dtype=torch.float64))[0]
+    x1 = x0.clone()  # pure x translation: every match lies on its epipolar line
+    wrong = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], dtype=torch.float64)  # t = y
+    def pose(E, valid):
+        return RobustPose(E, torch.eye(3).expand(2, 3, 3).double(), torch.zeros(2, 3, 1).double(),
+                          torch.zeros(2, 50, dtype=torch.bool), valid, torch.ones(2, dtype=torch.long))
+    fit = pose(torch.stack([E_true, wrong]), torch.tensor([True, False]))
+    rival = pose(torch.stack([wrong, E_true]), torch.tensor([True, True]))
+    chosen, taken = _higher_scoring(fit, rival, x0, x1, torch.ones(2, 50, dtype=torch.bool), torch.full((2,), 1e-3))
+    assert taken.tolist() == [False, True]  # pair 0: the fit scores higher; pair 1: the fit failed
+    assert torch.equal(chosen.E[0], E_true) and torch.equal(chosen.E[1], E_true) and chosen.valid.all()
+    with pytest.raises(InputError, match="poselib_rival_iterations"):
+        GuidedRansacConfig(poselib_rival_iterations=-1)
 
 
 def test_the_top_matches_of_the_search_must_be_a_count_of_at_least_eight() -> None:

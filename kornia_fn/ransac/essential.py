@@ -277,6 +277,11 @@ class GuidedRansacConfig(SamplingConfig):
             ``poselib_max_iterations``): pairs whose top matches are mostly wrong stop there.
         poselib_refinement_rounds: rounds of the PoseLib step's refinement, each on the matches near the previous
             round's model (``inlier_refinement_iterations`` 0 turns it off).
+        poselib_rival_iterations: FNFilter's PoseLib step also searches *every* match of the pair (not only the
+            network's inliers) with this iteration cap, and keeps that model where its MSAC score on every match
+            (1 px) is the higher one, before the refinement: where the network drops true matches (a learned
+            matcher's mostly right ones), the pose is then no worse than PoseLib on all of them; where the matches
+            are mostly wrong, the capped search finds nothing better and the network's model stays. 0 turns it off.
         poselib_workers: FNFilter's PoseLib step runs a batch's pairs in this many processes (PoseLib holds
             Python's GIL, so threads cannot; :func:`~kornia_fn.ransac.relative_pose`'s ``workers``); the same
             results as one. The processes end with each call.
@@ -302,6 +307,7 @@ class GuidedRansacConfig(SamplingConfig):
     poselib_top_matches: Union[int, str, None] = "auto"
     poselib_top_max_iterations: int = 10_000
     poselib_refinement_rounds: int = 2
+    poselib_rival_iterations: int = 1_000
     poselib_workers: int = 1
 
     def __post_init__(self) -> None:
@@ -315,7 +321,8 @@ class GuidedRansacConfig(SamplingConfig):
                                  f"{self.poselib_top_matches!r}")
             _check_counts(owner, poselib_top_matches=(self.poselib_top_matches, MIN_CORRESPONDENCES))
         _check_counts(owner, poselib_top_max_iterations=(self.poselib_top_max_iterations, 1),
-                      poselib_refinement_rounds=(self.poselib_refinement_rounds, 1))
+                      poselib_refinement_rounds=(self.poselib_refinement_rounds, 1),
+                      poselib_rival_iterations=(self.poselib_rival_iterations, 0))
         if isinstance(self.poselib_workers, bool) or not isinstance(self.poselib_workers, int):
             raise InputError(f"{owner}: poselib_workers must be an integer, got {self.poselib_workers!r}")
         _check_counts(owner, poselib_workers=(self.poselib_workers, 1))

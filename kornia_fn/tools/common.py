@@ -303,11 +303,13 @@ def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: 
     The tools' PoseLib step searches every network inlier (``poselib_top_matches=None``), not FNFilter's default
     search on the top-weighted ones: the inliers of the tools' pairs feed COLMAP's mapper, and with the ranked search
     a three-view temple reconstruction ended 2.23 degrees off in median rotation against 0.30 with every inlier
-    (tests/sfm/test_reconstruct.py, 2026-12-21)."""
+    (tests/sfm/test_reconstruct.py, 2026-12-21). Nor do they run the rival search on every match
+    (``poselib_rival_iterations=0``): the tools' reconstructions (docs/sfm.md) were measured without it, and it
+    would search each of a collection's pairs twice."""
     fn, label = _load_filter(pretrained)
     if fn.robust is not None:
         fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations, poselib_workers=workers,
-                                        poselib_top_matches=None)
+                                        poselib_top_matches=None, poselib_rival_iterations=0)
     return fn, label
 
 
