@@ -405,6 +405,18 @@ class ColmapDatabase:
                              f"{points.shape[0]} {'other ' if held.shape == points.shape else ''}keypoints now {hint}")
         return image_id
 
+    def _same_camera(self, model: str, width: int, height: int, params: np.ndarray,
+                     prior_focal_length: bool) -> Optional[tuple[int, int]]:
+        """The camera id and rig id of a camera the database holds with these model, size and parameters."""
+        for camera in self.db.read_all_cameras():
+            if camera.model_name == model and (int(camera.width), int(camera.height)) == (width, height) \
+                    and bool(camera.has_prior_focal_length) == bool(prior_focal_length) \
+                    and np.allclose(np.asarray(camera.params, dtype=np.float64), params, rtol=1e-9, atol=1e-9):
+                rig = self.db.read_rig_with_sensor(self.pycolmap.sensor_t(self.pycolmap.SensorType.CAMERA,
+                                                                          camera.camera_id))
+                return int(camera.camera_id), int(rig.rig_id)
+        return None
+
     def image_ids(self) -> dict[str, int]:
         """The images the database holds: ``{name: image id}``."""
         return dict(self.ids)
@@ -420,7 +432,7 @@ class ColmapDatabase:
         return bool(self.db.exists_matches(image_id0, image_id1))
 
     def add_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor,
-                  prior_focal_length: bool = True, refined: bool = False) -> int:
+                  prior_focal_length: bool = True, refined: bool = False, shared: bool = False) -> int:
         r"""One image: its camera (:func:`camera_parameters`), rig and frame, the image and its keypoints (one
         transaction).
 
@@ -433,6 +445,9 @@ class ColmapDatabase:
                 EXIF); False for a guess, as COLMAP's own extractor marks it.
             refined: the mapper refines the intrinsics (EXIF or guessed ones): a ``SIMPLE_PINHOLE`` camera, one
                 focal length; False (a calibration, held fixed): ``PINHOLE``.
+            shared: the image takes the camera (and rig) of an image added before with the same camera model,
+                size and parameters, if any, so the mapper refines one camera for them (COLMAP's
+                ``single_camera`` for the images of one device); a frame of its own either way.
 
         Returns:
             COLMAP's image id.
@@ -447,20 +462,24 @@ class ColmapDatabase:
         if name in self.ids:
             raise InputError(f"the database {self.path} holds image {name!r} already")
         with self.pycolmap.DatabaseTransaction(self.db):
-            return self._add_image(name, K, size, keypoints, prior_focal_length, refined)
+            return self._add_image(name, K, size, keypoints, prior_focal_length, refined, shared)
 
     def _add_image(self, name: str, K: torch.Tensor, size: tuple[int, int], keypoints: torch.Tensor,
-                   prior_focal_length: bool, refined: bool) -> int:
+                   prior_focal_length: bool, refined: bool, shared: bool) -> int:
         pycolmap = self.pycolmap
         height, width = int(size[0]), int(size[1])
         model, params = camera_parameters(K, refined)
-        camera = pycolmap.Camera.create_from_model_name(0, model, float(params[0]), width, height)
-        camera.params = params
-        camera.has_prior_focal_length = bool(prior_focal_length)
-        camera_id = self.db.write_camera(camera)
-        rig = pycolmap.Rig()
-        rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, camera_id))
-        rig_id = self.db.write_rig(rig)
+        found = self._same_camera(model, width, height, params, prior_focal_length) if shared else None
+        if found is None:
+            camera = pycolmap.Camera.create_from_model_name(0, model, float(params[0]), width, height)
+            camera.params = params
+            camera.has_prior_focal_length = bool(prior_focal_length)
+            camera_id = self.db.write_camera(camera)
+            rig = pycolmap.Rig()
+            rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, camera_id))
+            rig_id = self.db.write_rig(rig)
+        else:
+            camera_id, rig_id = found
         frame = pycolmap.Frame()
         frame.rig_id = rig_id
         image_id = self.db.write_image(pycolmap.Image(name=name, camera_id=camera_id))

@@ -89,13 +89,14 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
         options = _global_options(pycolmap, fixed_intrinsics, num_threads, seed)
         options.image_names = sorted(image_names or ())
         reconstructions = pycolmap.global_mapping(str(database), str(images), str(models), options)
-    if not reconstructions:  # no model: nothing left in out (a rerun tells "no model" by its absence)
+    best = max(reconstructions.values(), key=lambda r: r.num_reg_images()) if reconstructions else None
+    if best is not None:
+        deregister_bogus_cameras(best, database)
+    if best is None or best.num_reg_images() == 0:  # no model: nothing left in out (a rerun tells it by its absence)
         shutil.rmtree(models)
         if not any(out.iterdir()):
             out.rmdir()
         return None
-    best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
-    deregister_bogus_cameras(best, database)
     best.write_binary(str(out))
     if len(reconstructions) == 1:
         shutil.rmtree(models)

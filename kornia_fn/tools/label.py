@@ -128,6 +128,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-size", type=positive_int, default=None,
                         help="downscale images so that the larger side is at most this many pixels")
     parser.add_argument("--seed", type=int, default=0, help="seed of COLMAP, the --max-pairs subsets, the split")
+    parser.add_argument("--shared-cameras", action="store_true",
+                        help="the reconstructions' images of one size and EXIF focal length (or guess) share one "
+                             "camera (kornia-fn reconstruct --shared-cameras)")
     parser.add_argument("--skip-refused", action="store_true",
                         help="leave out, with a warning, a folder that does not reconstruct, registers fewer than "
                              "--min-registered images or has no covisible pair (default: refuse the run)")
@@ -152,7 +155,8 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     from kornia_fn.tools.features import matcher_setting
 
     settings = {key: getattr(args, key) for key in ("verifier", "features", "num_features", "max_size", "seed")}
-    return {**settings, "matcher": matcher_setting(args.matcher)}
+    return {**settings, "matcher": matcher_setting(args.matcher),
+            "shared_cameras": True if args.shared_cameras else None}  # None: as the states written before the flag
 
 
 def _pair_settings(args: argparse.Namespace) -> dict[str, Any]:
@@ -213,6 +217,7 @@ def _reconstruct(args: argparse.Namespace, folder: Path, out: Path) -> tuple[Pat
             "--features", args.features, "--num-features", str(args.num_features), "--seed", str(args.seed)]
     argv += ["--max-size", str(args.max_size)] if args.max_size is not None else []
     argv += ["--matcher", args.matcher] if args.matcher is not None else []
+    argv += ["--shared-cameras"] if args.shared_cameras else []
     argv += ["--no-progress"] if args.no_progress else []
     summary = reconstruct.run(reconstruct.parse_arguments(argv))
     return out / "sparse", summary

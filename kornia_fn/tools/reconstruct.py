@@ -139,6 +139,10 @@ def _parser() -> argparse.ArgumentParser:
                         help="fn: FNFilter + the verification decision; colmap: COLMAP's own geometric "
                              "verification on the same matches")
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="COLMAP's mapper")
+    parser.add_argument("--shared-cameras", action="store_true",
+                        help="without --calib: images of the same size and EXIF focal length (or guess) share one "
+                             "camera, refined once (COLMAP's single_camera, for the photos or video frames of one "
+                             "device); default: a camera per image, as COLMAP's")
     add_pretrained_argument(parser)
     add_max_iterations_argument(parser, SFM_MAX_ITERATIONS)
     add_workers_argument(parser, os.cpu_count() or 1)
@@ -330,6 +334,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
     fn = args.verifier == "fn"
     # "matcher": None (the features' own) as in the files written before --matcher
     return {"verifier": args.verifier, "features": args.features, "matcher": matcher_setting(args.matcher),
+            "shared_cameras": True if args.shared_cameras else None,  # None: as the files written before the flag
             "num_features": args.num_features,
             "max_size": args.max_size, "calibration_sha256": calibration_sha256(args.calib) if args.calib is not None else None,
             "weights_sha256": weights_sha256(weights) if fn else None, "score": args.score if fn else None,
@@ -521,7 +526,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
             if name not in ids:
                 ids[name] = db.add_image(*_in_file_pixels(name, images[name], scales[name]),
                                          prior_focal_length=sources[name] != "approximate",
-                                         refined=sources[name] in UNCALIBRATED_SOURCES)
+                                         refined=sources[name] in UNCALIBRATED_SOURCES,
+                                         shared=args.shared_cameras and sources[name] in UNCALIBRATED_SOURCES)
             elif db.num_keypoints[ids[name]] != images[name].keypoints.shape[0]:
                 raise ReconstructError(f"{database} holds {db.num_keypoints[ids[name]]} keypoints of {name}, "
                                        f"{args.out / FEATURES_FILE} {images[name].keypoints.shape[0]}: pass "

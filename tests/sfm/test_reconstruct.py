@@ -115,6 +115,23 @@ def test_guessed_intrinsics_are_refined_with_one_focal_length(three_views: Path,
             == {"SIMPLE_PINHOLE"}
 
 
+def test_shared_cameras_give_the_images_of_one_guess_one_camera(three_views: Path, tmp_path: Path,
+                                                                 one_torch_thread) -> None:
+    out = tmp_path / "out"
+    argv = ["--images", str(three_views), "--exhaustive", "--out", str(out), "--no-progress", "--num-threads", "1",
+            "--workers", "1", "--num-features", "1000", "--max-size", "400"]
+    reconstruct.run(reconstruct._parser().parse_args([*argv, "--shared-cameras"]))
+    db = pycolmap.Database.open(str(out / "database.db"))
+    try:
+        assert db.num_cameras() == 1 and db.num_images() == 3 and db.num_frames() == 3
+        assert db.read_all_cameras()[0].model_name == "SIMPLE_PINHOLE"
+    finally:
+        db.close()
+    assert json.loads((out / "reconstruct.json").read_text())["settings"]["shared_cameras"] is True
+    with pytest.raises(reconstruct.ReconstructError, match="shared_cameras: True stored, None now"):
+        reconstruct.run(reconstruct._parser().parse_args(argv))  # a rerun without the flag is refused, naming it
+
+
 def test_an_existing_database_is_refused_without_overwrite(three_views: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()

@@ -82,6 +82,27 @@ def test_intrinsics_the_mapper_refines_get_one_focal_length(tmp_path: Path) -> N
             db.check_image("b.jpg", K, (480, 640), keypoints, refined=True)
 
 
+def test_images_of_one_camera_share_it_when_asked(tmp_path: Path) -> None:
+    """``shared``: images of the same camera model, size and parameters get one camera and rig (COLMAP's
+    single_camera), each its own frame; another size or focal length another camera; pycolmap maps from it."""
+    keypoints = torch.rand(20, 2, generator=torch.Generator().manual_seed(1)) * 400
+    with ColmapDatabase(tmp_path / "db.db") as db:
+        ids = [db.add_image(f"{i}.jpg", K, (480, 640), keypoints, prior_focal_length=False, refined=True, shared=True)
+               for i in range(3)]
+        other = db.add_image("wide.jpg", K * 0.5, (480, 640), keypoints, prior_focal_length=False, refined=True,
+                             shared=True)
+        alone = db.add_image("alone.jpg", K, (480, 640), keypoints, prior_focal_length=False, refined=True)
+    db = pycolmap.Database.open(str(tmp_path / "db.db"))
+    try:
+        cameras = [db.read_image(i).camera_id for i in (*ids, other, alone)]
+        assert cameras[0] == cameras[1] == cameras[2] and len(set(cameras)) == 3
+        assert db.num_cameras() == 3 and db.num_rigs() == 3 and db.num_frames() == 5
+        frames = {frame.frame_id: frame.rig_id for frame in db.read_all_frames()}
+        assert len({frames[db.read_image(i).frame_id] for i in ids}) == 1
+    finally:
+        db.close()
+
+
 def test_an_uncalibrated_geometry_holds_f_only(tmp_path: Path) -> None:
     with ColmapDatabase(tmp_path / "db.db") as db:
         a = db.add_image("a.jpg", K, (480, 640), torch.rand(20, 2) * 400)
