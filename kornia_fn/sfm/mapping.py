@@ -25,10 +25,12 @@ PathLike = Union[str, os.PathLike]
 MAPPERS = ("incremental", "global")
 
 
-def _incremental_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, seed: int) -> Any:
+def _incremental_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, seed: int,
+                         refine_principal_point: bool = False) -> Any:
     options = pycolmap.IncrementalPipelineOptions()
     options.num_threads = num_threads
     options.random_seed = seed
+    options.ba_refine_principal_point = refine_principal_point and not fixed_intrinsics
     if fixed_intrinsics:
         options.ba_refine_focal_length = False
         options.ba_refine_principal_point = False
@@ -36,10 +38,12 @@ def _incremental_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int
     return options
 
 
-def _global_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, seed: int) -> Any:
+def _global_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, seed: int,
+                    refine_principal_point: bool = False) -> Any:
     options = pycolmap.GlobalPipelineOptions()
     options.num_threads = num_threads
     options.random_seed = seed
+    options.mapper.bundle_adjustment.refine_principal_point = refine_principal_point and not fixed_intrinsics
     if fixed_intrinsics:
         ba = options.mapper.bundle_adjustment
         ba.refine_focal_length = False
@@ -50,7 +54,7 @@ def _global_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, see
 
 def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str = "incremental",
                fixed_intrinsics: bool = True, num_threads: int = -1, seed: int = 0,
-               image_names: Optional[Collection[str]] = None) -> Optional[Any]:
+               image_names: Optional[Collection[str]] = None, refine_principal_point: bool = False) -> Optional[Any]:
     r"""A reconstruction from a COLMAP database: the largest model, written to ``out`` as a binary model.
 
     Args:
@@ -64,6 +68,9 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
         seed: COLMAP's random seed (runs are then repeatable).
         image_names: map only these images of the database (and the pairs between them; COLMAP's
             ``image_names``); ``None``: every image.
+        refine_principal_point: bundle adjustment also refines the principal points (not with
+            ``fixed_intrinsics``): for cameras shared by many images (``--shared-cameras``); COLMAP's default, off,
+            for a camera per image, whose principal point one image does not constrain.
 
     Returns:
         The largest :class:`pycolmap.Reconstruction`, or ``None`` when the mapper made no model (then ``out`` is
@@ -82,11 +89,11 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
         shutil.rmtree(models)
     models.mkdir(parents=True)
     if mapper == "incremental":
-        options = _incremental_options(pycolmap, fixed_intrinsics, num_threads, seed)
+        options = _incremental_options(pycolmap, fixed_intrinsics, num_threads, seed, refine_principal_point)
         options.image_names = sorted(image_names or ())
         reconstructions = pycolmap.incremental_mapping(str(database), str(images), str(models), options)
     else:
-        options = _global_options(pycolmap, fixed_intrinsics, num_threads, seed)
+        options = _global_options(pycolmap, fixed_intrinsics, num_threads, seed, refine_principal_point)
         options.image_names = sorted(image_names or ())
         reconstructions = pycolmap.global_mapping(str(database), str(images), str(models), options)
     best = max(reconstructions.values(), key=lambda r: r.num_reg_images()) if reconstructions else None

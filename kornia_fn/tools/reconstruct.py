@@ -141,8 +141,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="COLMAP's mapper")
     parser.add_argument("--shared-cameras", action="store_true",
                         help="without --calib: images of the same size and EXIF focal length (or guess) share one "
-                             "camera, refined once (COLMAP's single_camera, for the photos or video frames of one "
-                             "device); default: a camera per image, as COLMAP's")
+                             "camera, refined once, principal point included (COLMAP's single_camera, for the photos "
+                             "or video frames of one device); default: a camera per image, as COLMAP's")
     add_pretrained_argument(parser)
     add_max_iterations_argument(parser, SFM_MAX_ITERATIONS)
     add_workers_argument(parser, os.cpu_count() or 1)
@@ -611,7 +611,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
             print(f"kornia-fn reconstruct: COLMAP's {args.mapper} mapper on {counts['verified_pairs']} verified pairs "
                   "...", file=sys.stderr)
         model = run_mapper(database, args.images, sparse, args.mapper, fixed_intrinsics=cameras is not None,
-                           num_threads=args.num_threads, seed=args.seed, image_names=used)
+                           num_threads=args.num_threads, seed=args.seed, image_names=used,
+                           refine_principal_point=args.shared_cameras)
         state["model"] = {**mapping, "made": model is not None}
         if model is not None:
             state["model"]["sha256"] = _model_sha256(sparse)

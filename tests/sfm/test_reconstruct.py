@@ -115,12 +115,17 @@ def test_guessed_intrinsics_are_refined_with_one_focal_length(three_views: Path,
             == {"SIMPLE_PINHOLE"}
 
 
-def test_shared_cameras_give_the_images_of_one_guess_one_camera(three_views: Path, tmp_path: Path,
+def test_shared_cameras_give_the_images_of_one_guess_one_camera(three_views: Path, tmp_path: Path, monkeypatch,
                                                                  one_torch_thread) -> None:
     out = tmp_path / "out"
     argv = ["--images", str(three_views), "--exhaustive", "--out", str(out), "--no-progress", "--num-threads", "1",
             "--workers", "1", "--num-features", "1000", "--max-size", "400"]
+    import kornia_fn.sfm.mapping as mapping
+
+    options, original = [], mapping._incremental_options
+    monkeypatch.setattr(mapping, "_incremental_options", lambda *a: options.append(original(*a)) or options[-1])
     reconstruct.run(reconstruct._parser().parse_args([*argv, "--shared-cameras"]))
+    assert [o.ba_refine_principal_point for o in options] == [True]  # one camera for many images: refined
     db = pycolmap.Database.open(str(out / "database.db"))
     try:
         assert db.num_cameras() == 1 and db.num_images() == 3 and db.num_frames() == 3
