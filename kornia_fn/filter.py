@@ -450,8 +450,8 @@ class FNFilter(nn.Module):
                                               max_iters=config.poselib_rival_iterations,
                                               workers=config.poselib_workers)
             fit, taken = _higher_scoring(fit, rival, x0, x1, mask, thr)
-            offered = torch.where(taken[:, None], mask, offered)  # a rival's model is refined on every match
-            searched = None if bool(taken.any()) else searched
+            if bool(taken.any()):  # a rival's model is refined, and its inliers taken, on every match
+                offered = torch.where(taken[:, None], mask, offered)
         refine = config.inlier_refinement_iterations > 0
         if not bool(fit.valid.any()) or (not refine and searched is offered):
             return fit

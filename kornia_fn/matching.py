@@ -622,6 +622,18 @@ def aliked_features(image: torch.Tensor, feature: torch.nn.Module) -> tuple[torc
     return found.keypoints, found.descriptors
 
 
+def _check_described(owner: str, keypoints0: torch.Tensor, descriptors0: torch.Tensor, keypoints1: torch.Tensor,
+                     descriptors1: torch.Tensor) -> None:
+    """Keypoints ``(N, 2)`` / ``(M, 2)`` with one finite descriptor each, else the error of ``owner`` naming it."""
+    KORNIA_CHECK_SHAPE(keypoints0, ["N", "2"])
+    KORNIA_CHECK_SHAPE(keypoints1, ["M", "2"])
+    KORNIA_CHECK(keypoints0.shape[0] == descriptors0.shape[0], "keypoints0 and descriptors0 differ in length")
+    KORNIA_CHECK(keypoints1.shape[0] == descriptors1.shape[0], "keypoints1 and descriptors1 differ in length")
+    for name, desc in (("descriptors0", descriptors0), ("descriptors1", descriptors1)):
+        if not bool(torch.isfinite(desc).all()):
+            raise InputError(f"{owner}: {name} holds NaN or infinite values; descriptors must be finite.")
+
+
 def mutual_nn_matches(
     keypoints0: torch.Tensor, descriptors0: torch.Tensor, keypoints1: torch.Tensor, descriptors1: torch.Tensor
 ) -> dict[str, torch.Tensor]:
@@ -651,13 +663,7 @@ def mutual_nn_matches(
         >>> m["idxs"].tolist(), sorted(m)
         ([[0, 1], [1, 0]], ['batch_indexes', 'idxs', 'keypoints0', 'keypoints1', 'similarity'])
     """
-    KORNIA_CHECK_SHAPE(keypoints0, ["N", "2"])
-    KORNIA_CHECK_SHAPE(keypoints1, ["M", "2"])
-    KORNIA_CHECK(keypoints0.shape[0] == descriptors0.shape[0], "keypoints0 and descriptors0 differ in length")
-    KORNIA_CHECK(keypoints1.shape[0] == descriptors1.shape[0], "keypoints1 and descriptors1 differ in length")
-    for name, desc in (("descriptors0", descriptors0), ("descriptors1", descriptors1)):
-        if not bool(torch.isfinite(desc).all()):
-            raise InputError(f"mutual_nn_matches: {name} holds NaN or infinite values; descriptors must be finite.")
+    _check_described("mutual_nn_matches", keypoints0, descriptors0, keypoints1, descriptors1)
     dtype, device = keypoints0.dtype, keypoints0.device
     if descriptors0.shape[0] == 0 or descriptors1.shape[0] == 0:
         idxs = torch.zeros(0, 2, dtype=torch.long, device=device)
@@ -813,13 +819,7 @@ def lightglue_matches(
         >>> sorted(m), bool((m["keypoints0"] == kp[m["idxs"][:, 0]]).all())
         (['batch_indexes', 'idxs', 'keypoints0', 'keypoints1', 'scores'], True)
     """
-    KORNIA_CHECK_SHAPE(keypoints0, ["N", "2"])
-    KORNIA_CHECK_SHAPE(keypoints1, ["M", "2"])
-    KORNIA_CHECK(keypoints0.shape[0] == descriptors0.shape[0], "keypoints0 and descriptors0 differ in length")
-    KORNIA_CHECK(keypoints1.shape[0] == descriptors1.shape[0], "keypoints1 and descriptors1 differ in length")
-    for name, desc in (("descriptors0", descriptors0), ("descriptors1", descriptors1)):
-        if not bool(torch.isfinite(desc).all()):
-            raise InputError(f"lightglue_matches: {name} holds NaN or infinite values; descriptors must be finite.")
+    _check_described("lightglue_matches", keypoints0, descriptors0, keypoints1, descriptors1)
     sizes = []
     for name, hw in (("hw0", hw0), ("hw1", hw1)):
         if len(hw) != 2 or not all(int(side) == side and side > 0 for side in hw):

@@ -98,7 +98,9 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
         reconstructions = pycolmap.global_mapping(str(database), str(images), str(models), options)
     best = max(reconstructions.values(), key=lambda r: r.num_reg_images()) if reconstructions else None
     if best is not None:
-        deregister_bogus_cameras(best, database)
+        bogus = pycolmap.IncrementalPipelineOptions()  # COLMAP's own rule and thresholds, for either mapper
+        deregister_bogus_cameras(best, database, bogus.min_focal_length_ratio, bogus.max_focal_length_ratio,
+                                 bogus.max_extra_param)
     if best is None or best.num_reg_images() == 0:  # no model: nothing left in out (a rerun tells it by its absence)
         shutil.rmtree(models)
         if not any(out.iterdir()):
