@@ -58,8 +58,10 @@ def test_fnfilter_inliers_map_back_to_keypoints_on_the_true_epipolar_geometry(on
 
 
 @pytest.mark.slow
-def test_three_temple_views_are_reconstructed_and_evaluated(three_views: Path, tmp_path: Path, capsys,
+def test_three_temple_views_are_reconstructed_and_evaluated(three_views: Path, tmp_path: Path, capsys, monkeypatch,
                                                             one_torch_thread) -> None:
+    import kornia_fn.sfm.mapping as mapping
+
     out = tmp_path / "out"
     code = reconstruct.main(["--images", str(three_views), "--exhaustive", "--calib", str(PAR), "--out", str(out),
                              "--no-progress", "--num-threads", "1", "--num-features", "1000"])
@@ -84,6 +86,14 @@ def test_three_temple_views_are_reconstructed_and_evaluated(three_views: Path, t
     assert deregister_bogus_cameras(model, database) == [image.name]
     assert model.num_reg_images() == 2 and image.image_id not in set(model.reg_image_ids())
     assert model.cameras[image.camera_id].params[0] == pytest.approx(1520.4)  # the database's camera, not f < 0
+
+    def every_camera_bogus(reconstruction, *args):
+        for frame_id in list(reconstruction.reg_frame_ids()):
+            reconstruction.deregister_frame(frame_id)
+
+    monkeypatch.setattr(mapping, "deregister_bogus_cameras", every_camera_bogus)
+    assert mapping.run_mapper(database, three_views, tmp_path / "empty", num_threads=1) is None
+    assert not (tmp_path / "empty").exists()  # a model of no registered image is no model
 
     assert evaluate_reconstruction.main([str(out / "sparse"), "--gt", str(PAR), "--json", str(tmp_path / "e.json")]) == 0
     scores = json.loads((tmp_path / "e.json").read_text())["model"]
