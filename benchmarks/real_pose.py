@@ -31,12 +31,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from pathlib import Path
 from typing import Callable, Optional
 
 import torch
 
 from kornia_fn import FNFilter
+from kornia_fn.data.augment import roll_views
 from kornia_fn.data.oanet import OANetPairs
 from kornia_fn.errors import InputError
 from kornia_fn.data.synthetic import generate_synthetic_split
@@ -93,14 +95,20 @@ def candidate_filter(path: Path) -> FNFilter:
     return fn.eval()
 
 
-def load_pairs(path: Path, max_pairs: Optional[int] = None) -> list[dict[str, torch.Tensor]]:
+def load_pairs(path: Path, max_pairs: Optional[int] = None, roll_deg: float = 0.0) -> list[dict[str, torch.Tensor]]:
     """Every pair as FNFilter's input dict (float32 pixel keypoints ``(1, N, 2)``, ``K0``, ``K1`` ``(1, 3, 3)``,
     ``ratio``, ``mutual`` ``(1, N)``) plus the ground truth ``R``, ``t``, the normalized ``xs`` (float64) and the
-    inlier ``labels``."""
+    inlier ``labels``; with ``roll_deg``, camera 1 rolled about its optical axis by that angle (its image turned
+    about the principal point; :func:`kornia_fn.data.augment.roll_views`)."""
     pairs = []
     for pair in OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=max_pairs):
         K0, K1 = pair["K0"].double(), pair["K1"].double()
         xs = pair["xs"].double()
+        if roll_deg:
+            xs, R, t = roll_views(xs[None], pair["R"][None].double(), pair["t"][None].double(),
+                                  torch.zeros(1, dtype=torch.float64), torch.tensor([math.radians(roll_deg)]))
+            pair = {**pair, "R": R[0], "t": t[0]}
+            xs = xs[0]
         kp0 = xs[:, :2] @ K0[:2, :2].T + K0[:2, 2]
         kp1 = xs[:, 2:] @ K1[:2, :2].T + K1[:2, 2]
         pairs.append({"keypoints0": kp0[None].float(), "keypoints1": kp1[None].float(), "K0": K0[None].float(),
@@ -204,6 +212,8 @@ def main() -> None:
                         help="use the first PAIRS pairs of the synthetic validation split instead")
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "kornia_fn" / "benchmarks", help="where the split is kept")
     parser.add_argument("--max-pairs", type=int, default=None, help="only the first pairs of PATH")
+    parser.add_argument("--roll", type=float, default=0.0, metavar="DEG",
+                        help="camera 1 rolled about its optical axis by DEG degrees (its image turned)")
     parser.add_argument("--totals-only", action="store_true", help="no per-pair table")
     parser.add_argument("--no-baselines", action="store_true", help="only the rows of the network's inliers")
     parser.add_argument("--guided", action="store_true", help="also any / sift with robust='guided'")
@@ -221,7 +231,7 @@ def main() -> None:
 
     cv2.setNumThreads(1)
     path = args.path if args.path is not None else synthetic_validation(args.synthetic, args.cache)
-    pairs = load_pairs(path, args.max_pairs)
+    pairs = load_pairs(path, args.max_pairs, args.roll)
     filters = {name: FNFilter(pretrained=pretrained) for name, pretrained in WEIGHTS.items()}
     for spec in args.candidate:
         name, sep, file = spec.partition("=")
@@ -235,7 +245,8 @@ def main() -> None:
         filters.update({f"{name} guided": FNFilter(pretrained=name, robust="guided") for name in ("any", "sift")})
     errors, failed, _ = run(pairs, filters, not args.no_baselines, tuple(args.ratios))
     ran = {name: (fn.last_weights, fn.last_robust) for name, fn in filters.items()}
-    print(f"{path.name}: {len(pairs)} pairs; weights and robust step each filter ran: {ran}\n")
+    rolled = f", camera 1 rolled {args.roll:g} deg" if args.roll else ""
+    print(f"{path.name}: {len(pairs)} pairs{rolled}; weights and robust step each filter ran: {ran}\n")
     if not args.totals_only:
         print("pose error per pair (degrees; rotation: the true one; inlier ratio: share of matches the file labels "
               "inliers)\n")

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import torch
+
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 SCRIPTS = ("run.py", "results.py", "baselines.py", "breakdown.py", "precision.py", "fundamental.py", "copies.py",
            "real_pose.py", "pose_speed.py", "pose_diagnosis.py", "collection_scaling.py", "reconstruction.py",
@@ -72,3 +74,28 @@ def test_real_pose_candidate_of_another_shape_is_refused(tmp_path):
                            str(tmp_path), "--candidate", f"small={tmp_path / 'small.pt'}"],
                           capture_output=True, text=True, timeout=300, cwd=BENCHMARKS.parent)
     assert done.returncode != 0 and "network settings" in done.stderr and "channels" in done.stderr
+
+
+def test_real_pose_roll_turns_camera_1_with_its_ground_truth(tmp_path):
+    import importlib.util
+
+    from kornia_fn.geometry import essential_from_pose
+
+    spec = importlib.util.spec_from_file_location("real_pose", BENCHMARKS / "real_pose.py")
+    real_pose = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(real_pose)
+    path = real_pose.synthetic_validation(2, tmp_path)
+
+    def residuals(pair):  # x1^T E x0 of the pixel keypoints, normalized by the pair's K
+        x = [torch.cat([kp[0].double(), torch.ones(kp.shape[1], 1, dtype=torch.float64)], 1)
+             @ torch.linalg.inv(K[0].double()).T for kp, K in ((pair["keypoints0"], pair["K0"]),
+                                                                (pair["keypoints1"], pair["K1"]))]
+        E = essential_from_pose(pair["R"], pair["t"].reshape(1, 3, 1))[0]
+        return ((x[1] @ E) * x[0]).sum(dim=1).abs()
+
+    for plain, rolled in zip(real_pose.load_pairs(path), real_pose.load_pairs(path, roll_deg=90.0)):
+        torch.testing.assert_close(rolled["keypoints0"], plain["keypoints0"])
+        assert float((rolled["keypoints1"] - plain["keypoints1"]).abs().max()) > 10  # the image turned
+        inlier = plain["labels"][0]
+        torch.testing.assert_close(residuals(rolled), residuals(plain), atol=1e-4, rtol=1e-3)
+        assert float(residuals(rolled)[inlier].max()) < 1e-2

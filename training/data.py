@@ -18,11 +18,12 @@ import logging
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterator, Optional
+from typing import Any, Callable, Iterator, Optional
 
 import lightning as L
 from torch.utils.data import DataLoader, Sampler
 
+from kornia_fn.data.augment import random_roll_batch
 from kornia_fn.data.collate import COLLATE_MODES, collate_pairs
 from kornia_fn.data.oanet import DEFAULT_SIDE_INFO, ON_ERROR_CHOICES, OANetPairs
 from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
@@ -84,6 +85,17 @@ class ShardedBatchSampler(Sampler[list[int]]):
         return len(self._batches())
 
 
+class _RolledCollate:
+    """``collate`` then :func:`~kornia_fn.data.augment.random_roll_batch` (torch's global RNG, as the training
+    subsampling; a class so that DataLoader workers can pickle it)."""
+
+    def __init__(self, collate: Callable, probability: float, max_roll_deg: float) -> None:
+        self.collate, self.probability, self.max_roll_deg = collate, probability, max_roll_deg
+
+    def __call__(self, items: list) -> Optional[dict]:
+        return random_roll_batch(self.collate(items), self.probability, self.max_roll_deg)
+
+
 class OANetDataModule(L.LightningDataModule):
     """Train / val / test OANet HDF5 files of one folder (e.g. OANet's YFCC or SUN3D dumps) for Lightning.
 
@@ -108,6 +120,10 @@ class OANetDataModule(L.LightningDataModule):
         max_val_pairs: likewise for the val file.
         max_test_pairs: likewise for the test file.
         seed: seed of the training shuffle and of the val / test subsampling.
+        roll_probability: share of training pairs whose two cameras are rolled about their optical axes by
+            independent angles (:func:`kornia_fn.data.augment.random_roll_batch`; labels are unchanged): a network
+            on normalized coordinates is otherwise only as roll-invariant as its data. 0: off.
+        max_roll_deg: the largest roll, degrees (180: any).
 
     Raises:
         FileNotFoundError: in :meth:`setup`, a needed file is missing (the message gives its full path).
@@ -129,8 +145,14 @@ class OANetDataModule(L.LightningDataModule):
         max_val_pairs: Optional[int] = None,
         max_test_pairs: Optional[int] = None,
         seed: int = 0,
+        roll_probability: float = 0.0,
+        max_roll_deg: float = 180.0,
     ) -> None:
         super().__init__()
+        if not 0.0 <= roll_probability <= 1.0:
+            raise ValueError(f"roll_probability must be in [0, 1], got {roll_probability}")
+        if not 0.0 < max_roll_deg <= 180.0:
+            raise ValueError(f"max_roll_deg must be in (0, 180], got {max_roll_deg}")
         if collate_mode not in COLLATE_MODES:
             raise ValueError(f"collate_mode must be one of {COLLATE_MODES}, got {collate_mode!r}")
         if on_error not in ON_ERROR_CHOICES:
@@ -145,6 +167,8 @@ class OANetDataModule(L.LightningDataModule):
         self.side_info = tuple(side_info)
         self.on_error = on_error
         self.seed = seed
+        self.roll_probability = roll_probability
+        self.max_roll_deg = max_roll_deg
         self.datasets: dict[str, OANetPairs] = {}
 
     def split_path(self, split: str) -> Path:
@@ -171,9 +195,12 @@ class OANetDataModule(L.LightningDataModule):
         for split in splits.get(stage, ("train", "val", "test")) if stage else ("train", "val", "test"):
             self._dataset(split)
 
-    def _collate(self, seed: Optional[int]) -> functools.partial:
-        return functools.partial(collate_pairs, mode=self.collate_mode,
-                                 num_correspondences=self.num_correspondences, seed=seed)
+    def _collate(self, seed: Optional[int]) -> Callable:
+        collate = functools.partial(collate_pairs, mode=self.collate_mode,
+                                    num_correspondences=self.num_correspondences, seed=seed)
+        if seed is not None or not self.roll_probability:  # evaluation sees the pairs as they are
+            return collate
+        return _RolledCollate(collate, self.roll_probability, self.max_roll_deg)
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         common = dict(
