@@ -7,6 +7,7 @@ from typing import Any, Optional, Sequence
 
 import lightning as L
 import torch
+from torch import nn
 from lightning.pytorch.utilities import rank_zero_warn
 
 from kornia_fn.data.oanet import DEFAULT_SIDE_INFO, data_side_info, filter_side_info
@@ -21,6 +22,7 @@ from kornia_fn.evaluation import (
     join_records,
     summarize_pairs,
 )
+from kornia_fn.layers import Shrinkage
 from kornia_fn.losses import FNNetLoss
 from kornia_fn.model import FNNet
 from kornia_fn.ransac import PROTOCOLS
@@ -91,6 +93,11 @@ class FNNetModule(L.LightningModule):
         init_weights: start from these weights (fine-tuning): a name of the shipped ones (``"any"``, ``"sift"``) or
             an FNFilter checkpoint path; their network settings and side information must be ``net``'s and
             ``side_info``. ``None``: ``net`` as built (random).
+        freeze_norm_statistics: fine-tuning keeps the normalization statistics of ``init_weights`` and normalizes
+            with them (batch norms of the features, and of the shrinkage's per-pair MLP, in eval mode while the
+            rest trains): a batch of a few pairs, one of them with a wild first-stage E, otherwise moves those
+            running variances by orders of magnitude (measured: the second stage's shrinkage from 0.003 to 7e4
+            in 300 steps of rolled real pairs).
 
     Validation logs the pose of the network's own E (``val/mAP@5``, ...) and the precision / recall of its inliers;
     ``test`` adds the robust steps. Both are :func:`kornia_fn.evaluation.evaluate_pairs` per batch; under DDP every
@@ -108,6 +115,7 @@ class FNNetModule(L.LightningModule):
         test_robust: Sequence[str] = ("guided", "ransac"),
         test_protocol: str = "paper",
         init_weights: Optional[str] = None,
+        freeze_norm_statistics: bool = False,
     ) -> None:
         super().__init__()
         unknown = [step for step in test_robust if step not in ROBUST_STEPS or step == OWN]
@@ -126,9 +134,21 @@ class FNNetModule(L.LightningModule):
         if init_weights is not None:
             _load_weights(net, init_weights, self.side_info)
         self.net = net
+        self.freeze_norm_statistics = freeze_norm_statistics
         self.loss = loss if loss is not None else FNNetLoss()
         self.skipped_steps = 0
         self._eval_records: list[dict[str, torch.Tensor]] = []
+
+    def train(self, mode: bool = True) -> "FNNetModule":
+        super().train(mode)
+        if mode and self.freeze_norm_statistics:
+            for module in self.net.modules():
+                if isinstance(module, (nn.modules.batchnorm._BatchNorm, Shrinkage)):
+                    module.eval()
+        return self
+
+    def on_train_start(self) -> None:
+        self.train()  # Lightning keeps each module's own mode and never calls train() itself
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, list[torch.Tensor]]:
         side = batch["side"] if self.side_info else None

@@ -359,3 +359,23 @@ def test_a_fit_that_fails_before_its_first_step_leaves_no_run_folder(tmp_path, c
         assert exit_.value.code == 2 and "no_data" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
     assert sorted(path.name for path in kept.iterdir()) == ["mine.txt"]
+
+
+def _norm_statistics(module) -> dict[str, torch.Tensor]:
+    return {name: value.clone() for name, value in module.net.state_dict().items() if "running_" in name}
+
+
+@pytest.mark.parametrize("freeze", [False, True])
+def test_freeze_norm_statistics_keeps_the_running_statistics_and_trains_the_rest(tmp_path, cache, freeze):
+    torch.manual_seed(0)
+    dm = SyntheticDataModule(cache_dir=str(cache), roll_probability=0.5, **TINY_DATA)
+    dm.prepare_data()
+    module = FNNetModule(tiny_net(), FNNetLoss(essential_warmup_steps=0), lr=3e-3, freeze_norm_statistics=freeze)
+    statistics, weights = _norm_statistics(module), {k: v.clone() for k, v in module.net.named_parameters()}
+    _trainer(tmp_path, 3).fit(module, datamodule=dm)
+    after = _norm_statistics(module)
+    assert statistics and set(after) == set(statistics)
+    moved = [name for name in statistics if not torch.equal(after[name], statistics[name])]
+    assert (not moved) if freeze else (len(moved) == len(statistics)), moved
+    assert any(not torch.equal(p, weights[k]) for k, p in module.net.named_parameters())
+    assert module.train().net.stages[0].level2[0].shrinkage.training is not freeze  # a later train() keeps it
