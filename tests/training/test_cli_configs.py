@@ -45,7 +45,7 @@ def test_unknown_config_names_the_shipped_ones(value: str, what: str, capsys) ->
         main(["fit", "-c", value])
     message = str(done.value.code)
     assert message.startswith(f"kornia-fn: -c {value}: {what}")
-    assert "adapt, finetune, finetune_aliked, labels, labels_sift, quick, shipped, shipped_any, shipped_any_wide, synthetic, tiny, yfcc" in message
+    assert "adapt, finetune, finetune_aliked, labels, labels_sift, quick, shipped, shipped_any, shipped_any_wide, shipped_sift_real, synthetic, tiny, yfcc" in message
 
 
 def test_fit_by_name_reads_the_shipped_config(tmp_path: Path, monkeypatch, capsys) -> None:
