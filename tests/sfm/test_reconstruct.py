@@ -63,8 +63,9 @@ def test_three_temple_views_are_reconstructed_and_evaluated(three_views: Path, t
     import kornia_fn.sfm.mapping as mapping
 
     out = tmp_path / "out"
+    # the tools' 2000 features: at 1000 the 46-degree pair is marginal and flips with the weights (docs/sfm.md)
     code = reconstruct.main(["--images", str(three_views), "--exhaustive", "--calib", str(PAR), "--out", str(out),
-                             "--no-progress", "--num-threads", "1", "--num-features", "1000"])
+                             "--no-progress", "--num-threads", "1", "--num-features", "2000"])
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["registered"] == 3 and summary["images"] == 3 and summary["points"] > 20
