@@ -64,10 +64,14 @@ def roll_views(xs: torch.Tensor, R: torch.Tensor, t: torch.Tensor, angle0: torch
     """
     if xs.dim() != 3 or xs.shape[-1] != 4:
         raise ValueError(f"roll_views: xs must be (B, N, 4), got {tuple(xs.shape)}")
+    if not xs.is_floating_point():
+        raise ValueError(f"roll_views: xs must be floating point (normalized coordinates), got {xs.dtype}")
     batch = xs.shape[0]
     for name, angle in (("angle0", angle0), ("angle1", angle1)):
         if angle.shape != (batch,):
             raise ValueError(f"roll_views: {name} must be ({batch},), one angle per pair, got {tuple(angle.shape)}")
+        if not bool(torch.isfinite(angle).all()):
+            raise ValueError(f"roll_views: {name} holds NaN or infinite angles")
     Rz0, Rz1 = roll_matrix(angle0.to(xs.dtype)), roll_matrix(angle1.to(xs.dtype))
     x0 = xs[..., :2] @ Rz0[:, :2, :2].transpose(1, 2)
     x1 = xs[..., 2:] @ Rz1[:, :2, :2].transpose(1, 2)

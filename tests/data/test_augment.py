@@ -55,6 +55,10 @@ def test_roll_checks_its_shapes():
         roll_views(xs[..., :2], R, t, torch.zeros(3), torch.zeros(3))
     with pytest.raises(ValueError, match=r"angle1 must be \(3,\), one angle per pair"):
         roll_views(xs, R, t, torch.zeros(3), torch.zeros(2))
+    with pytest.raises(ValueError, match="xs must be floating point"):
+        roll_views(xs.long(), R, t, torch.zeros(3), torch.zeros(3))
+    with pytest.raises(ValueError, match="angle0 holds NaN or infinite angles"):
+        roll_views(xs, R, t, torch.tensor([0.0, float("nan"), 0.0]), torch.zeros(3))
     with pytest.raises(ValueError, match=r"roll probability must be in \[0, 1\]"):
         random_roll_batch({"xs": xs, "R": R, "t": t}, 1.5)
 
