@@ -79,7 +79,7 @@ def test_real_pose_candidate_of_another_shape_is_refused(tmp_path):
 def test_real_pose_roll_turns_camera_1_with_its_ground_truth(tmp_path):
     import importlib.util
 
-    from kornia_fn.geometry import essential_from_pose
+    from kornia_fn.geometry import essential_from_pose, normalize_keypoints
 
     spec = importlib.util.spec_from_file_location("real_pose", BENCHMARKS / "real_pose.py")
     real_pose = importlib.util.module_from_spec(spec)
@@ -87,11 +87,10 @@ def test_real_pose_roll_turns_camera_1_with_its_ground_truth(tmp_path):
     path = real_pose.synthetic_validation(2, tmp_path)
 
     def residuals(pair):  # x1^T E x0 of the pixel keypoints, normalized by the pair's K
-        x = [torch.cat([kp[0].double(), torch.ones(kp.shape[1], 1, dtype=torch.float64)], 1)
-             @ torch.linalg.inv(K[0].double()).T for kp, K in ((pair["keypoints0"], pair["K0"]),
-                                                                (pair["keypoints1"], pair["K1"]))]
+        x0, x1 = (torch.nn.functional.pad(normalize_keypoints(kp.double(), K.double())[0], (0, 1), value=1.0)
+                  for kp, K in ((pair["keypoints0"], pair["K0"]), (pair["keypoints1"], pair["K1"])))
         E = essential_from_pose(pair["R"], pair["t"].reshape(1, 3, 1))[0]
-        return ((x[1] @ E) * x[0]).sum(dim=1).abs()
+        return ((x1 @ E) * x0).sum(dim=1).abs()
 
     for plain, rolled in zip(real_pose.load_pairs(path), real_pose.load_pairs(path, roll_deg=90.0)):
         torch.testing.assert_close(rolled["keypoints0"], plain["keypoints0"])

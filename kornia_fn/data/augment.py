@@ -12,6 +12,7 @@ import math
 from typing import Optional
 
 import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
 __all__ = ["random_roll_batch", "roll_matrix", "roll_views"]
 
@@ -27,9 +28,8 @@ def roll_matrix(angle: torch.Tensor) -> torch.Tensor:
         >>> (roll_matrix(torch.tensor([math.pi / 2])) @ torch.tensor([1.0, 0.0, 1.0])).round().tolist()  # x to y
         [[-0.0, 1.0, 1.0]]
     """
-    c, s = torch.cos(angle), torch.sin(angle)
-    zero, one = torch.zeros_like(angle), torch.ones_like(angle)
-    return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], dim=-1).reshape(*angle.shape, 3, 3)
+    zero = torch.zeros_like(angle)
+    return axis_angle_to_rotation_matrix(torch.stack([zero, zero, angle], dim=-1))
 
 
 def roll_views(xs: torch.Tensor, R: torch.Tensor, t: torch.Tensor, angle0: torch.Tensor,

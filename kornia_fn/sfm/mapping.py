@@ -30,7 +30,7 @@ def _incremental_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int
     options = pycolmap.IncrementalPipelineOptions()
     options.num_threads = num_threads
     options.random_seed = seed
-    options.ba_refine_principal_point = refine_principal_point and not fixed_intrinsics
+    options.ba_refine_principal_point = refine_principal_point
     if fixed_intrinsics:
         options.ba_refine_focal_length = False
         options.ba_refine_principal_point = False
@@ -43,7 +43,7 @@ def _global_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, see
     options = pycolmap.GlobalPipelineOptions()
     options.num_threads = num_threads
     options.random_seed = seed
-    options.mapper.bundle_adjustment.refine_principal_point = refine_principal_point and not fixed_intrinsics
+    options.mapper.bundle_adjustment.refine_principal_point = refine_principal_point
     if fixed_intrinsics:
         ba = options.mapper.bundle_adjustment
         ba.refine_focal_length = False
