@@ -2,7 +2,8 @@
 
 For each scene (the temple's 16 views, the fountain's 11), on the same images with the true intrinsics held fixed:
 - ``fn``: ``kornia-fn reconstruct --verifier fn`` (OpenCV SIFT 2000, FNFilter's default weights, the default
-  decision);
+  decision, its screening search first);
+- ``fn-full``: the same with ``--no-early-decision`` (every pair searched in full);
 - ``colmap-verify``: ``kornia-fn reconstruct --verifier colmap`` (the same features and matches, COLMAP's
   geometric verification);
 - ``colmap``: COLMAP's own pipeline (its SIFT, exhaustive matching and verification; ``--baseline colmap``).
@@ -69,7 +70,11 @@ def plot_centres(models: dict, truth: dict, path: Path, title: str) -> None:
     write_picture(np.concatenate(row[:-1], axis=1), path, overwrite=True)
 
 
-MODELS = (("fn", "fn"), ("colmap-verify", "colmap"), ("colmap", "colmap-own"))
+MODELS = (("fn", "fn"), ("fn-full", "fn-full"), ("colmap-verify", "colmap"), ("colmap", "colmap-own"))
+#: The ``kornia-fn reconstruct`` rows: name -> (its --out folder, its flags).
+RECONSTRUCT_ROWS = {"fn": ("fn", ["--verifier", "fn"]), "fn-full": ("fn-full", ["--verifier", "fn", "--no-early-decision"]),
+                    "colmap-verify": ("colmap", ["--verifier", "colmap"])}
+PIPELINES = ("fn", "fn-full", "colmap-verify", "colmap")
 
 
 def _models(work: Path) -> dict:
@@ -108,8 +113,8 @@ def main(argv=None) -> int:
     parser.add_argument("--work", type=Path, required=True)
     parser.add_argument("--scenes", nargs="+", choices=tuple(SCENES), default=list(SCENES))
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--pipelines", nargs="+", choices=("fn", "colmap-verify", "colmap"),
-                        default=["fn", "colmap-verify", "colmap"], help="which rows to run (default: all three)")
+    parser.add_argument("--pipelines", nargs="+", choices=PIPELINES, default=["fn", "colmap-verify", "colmap"],
+                        help="which rows to run (default: fn, colmap-verify, colmap)")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plots", type=Path, help="write the camera-centre pictures here (sfm_SCENE_centres.png)")
     parser.add_argument("--score-only", action="store_true",
@@ -129,17 +134,18 @@ def main(argv=None) -> int:
                 _plot(work, truth, args.plots, scene)
             continue
         rows = {}
-        for verifier in [v for v in ("fn", "colmap") if {"fn": "fn", "colmap": "colmap-verify"}[v] in args.pipelines]:
-            out = work / verifier
+        for name in [name for name in RECONSTRUCT_ROWS if name in args.pipelines]:
+            folder_name, flags = RECONSTRUCT_ROWS[name]
+            out = work / folder_name
             if out.exists():
                 shutil.rmtree(out)
             summary = reconstruct.run(reconstruct._parser().parse_args([
-                "--images", str(images), "--exhaustive", "--calib", str(calib), "--out", str(out),
-                "--verifier", verifier, "--no-progress", "--num-threads", str(args.threads)]))
+                "--images", str(images), "--exhaustive", "--calib", str(calib), "--out", str(out), *flags,
+                "--no-progress", "--num-threads", str(args.threads)]))
             model = summary["model"]
             import pycolmap
 
-            rows["fn" if verifier == "fn" else "colmap-verify"] = dict(
+            rows[name] = dict(
                 _score(pycolmap.Reconstruction(model) if model else None, truth), seconds=summary["seconds"],
                 verified_pairs=summary["verified_pairs"], points=summary["points"])
         if "colmap" in args.pipelines:

@@ -1,7 +1,7 @@
 """Where ``kornia-fn reconstruct``'s time goes, stage by stage, on one shared scene.
 
 Runs ``kornia_fn.tools.reconstruct.run`` (``--verifier fn``, exhaustive pairs, the true intrinsics) with timers
-wrapped around its parts: SIFT (``features``), nearest-neighbour matching (``matching``), FN-Net's forward
+wrapped around its parts: SIFT (``features``), matching (``matching``: ``kornia_fn.matching.match_features``), FN-Net's forward
 (``network``), the robust step (``robust``: PoseLib's LO-RANSAC and its refinement, with the seconds and iterations
 of every ``poselib.estimate_relative_pose`` call), the rest of FNFilter (``fnfilter_other``: input preparation,
 outputs), the database writes (``database``) and COLMAP's mapper (``mapping``). Then per pair: the network's total
@@ -57,7 +57,7 @@ def _timed(owner, name: str, stage: str) -> None:
 def _instrument() -> None:
     import poselib
 
-    _timed(pairs_module, "matches_from_features", "matching")
+    _timed(pairs_module, "match_features", "matching")
     _timed(filter_module.FNFilter, "forward", "fnfilter")
     _timed(filter_module.FNFilter, "_network", "network")
     _timed(filter_module.FNFilter, "_fit_essential", "robust")

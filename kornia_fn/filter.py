@@ -61,7 +61,7 @@ from .ransac import (
     refine_pose_from_pixels,
     relative_pose_from_pixels,
 )
-from .sfm.verification import VerificationConfig, decide, verification_scores
+from .sfm.verification import VerificationConfig, decide, score_thresholds, verification_scores
 
 __all__ = ["FNFilter", "RANKED_SEARCH", "ROBUST_STEPS", "SIDE_INPUT_WEIGHTS", "fn_filter"]
 
@@ -153,6 +153,19 @@ class _NetworkResult(NamedTuple):
     logits: torch.Tensor
     E: torch.Tensor
     weights: Optional[str] = None
+
+
+def _network_rows(net: _NetworkResult, rows: torch.Tensor) -> _NetworkResult:
+    """The network's result on the pairs ``rows`` (a boolean mask over ``net.run``) only."""
+    return net._replace(run=net.run[rows], x0=net.x0[rows], x1=net.x1[rows], logits=net.logits[rows],
+                        E=net.E[rows])
+
+
+def _put_rows(values: torch.Tensor, rows: torch.Tensor, replacement: torch.Tensor) -> torch.Tensor:
+    """``values`` with its ``rows`` (a boolean mask over the first dimension) replaced by ``replacement``."""
+    values = values.clone()
+    values[rows] = replacement.to(values.dtype)
+    return values
 
 
 
@@ -428,6 +441,42 @@ class FNFilter(nn.Module):
         return {"E": E, "F": fundamental_from_normalized(E, K0, K1), "R": R, "t": t}, support
 
     def _poselib(self, batch: FilterBatch, net: _NetworkResult, offered: torch.Tensor) -> RobustPose:
+        """:meth:`_poselib_search` on every pair, or, with ``poselib_screen_iterations``, on the pairs that
+        :meth:`_screen` does not decide (those keep the screening's model)."""
+        if not self.robust.poselib_screen_iterations:
+            return self._poselib_search(batch, net, offered)
+        screen, decided = self._screen(batch, net, offered)
+        if bool(decided.all()):
+            return screen
+        if not bool(decided.any()):
+            return self._poselib_search(batch, net, offered)
+        searched = ~decided
+        full = self._poselib_search(batch, _network_rows(net, searched), offered[searched])
+        return RobustPose(*(_put_rows(early, searched, late) for early, late in zip(screen, full)))
+
+    def _screen(self, batch: FilterBatch, net: _NetworkResult,
+                offered: torch.Tensor) -> tuple[RobustPose, torch.Tensor]:
+        """The screening search (``poselib_screen_*`` of :class:`~kornia_fn.ransac.GuidedRansacConfig`): its model
+        per pair, the offered matches within the threshold of it as the inliers, and which pairs it decides: a
+        valid model whose verification score is below ``poselib_screen_margin`` times the pair's threshold. In this
+        process: a few milliseconds a pair, less than starting ``poselib_workers`` processes."""
+        config = self.robust
+        kp0, kp1 = batch.keypoints0[net.run], batch.keypoints1[net.run]
+        mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
+        fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib",
+                                        _top_ranked(net.logits, offered, config.poselib_screen_matches),
+                                        threshold=config.threshold_px, max_iters=config.poselib_screen_iterations)
+        x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
+        thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
+        E = torch.where(fit.valid[:, None, None], fit.E.to(torch.float64), torch.nan)
+        inliers = offered & fit.valid[:, None] & (sampson_epipolar_distance(x0, x1, E) <= (thr**2)[:, None])
+        weights = torch.where(torch.isfinite(net.logits), logits_to_weights(net.logits), 0.0)
+        scores = verification_scores({"weights": weights, "inliers": inliers, "valid": fit.valid}, mask=mask)
+        cut = config.poselib_screen_margin * score_thresholds(scores["num_matches"], self.verification)
+        decided = fit.valid & (scores[self.verification.score] < cut.to(fit.valid.device))
+        return fit._replace(inliers=inliers), decided
+
+    def _poselib_search(self, batch: FilterBatch, net: _NetworkResult, offered: torch.Tensor) -> RobustPose:
         """PoseLib's LO-RANSAC on the ``offered`` matches (on the ``poselib_top_matches`` of them the network weighs
         highest, where set or, for ``"auto"``, where :data:`RANKED_SEARCH` names the weights), then ``poselib_refinement_rounds`` of its refinement on every match near the model
         (within the guided step's noise-scaled radius, :func:`~kornia_fn.ransac.near_model_support`): on keypoints

@@ -463,3 +463,27 @@ def test_poselib_pairs_in_processes_give_the_results_of_one() -> None:
         relative_pose_from_pixels(kp0, kp1, K, K, "usac", workers=2)
     with pytest.raises(Exception, match="workers must be an integer >= 1, got 0"):
         relative_pose_from_pixels(kp0, kp1, K, K, "poselib", workers=0)
+
+
+def test_a_kept_pool_serves_every_call_of_its_block_and_ends_with_it() -> None:
+    from kornia_fn.ransac import external, poselib_processes, relative_pose_from_pixels
+
+    g = torch.Generator().manual_seed(2)
+    kp0 = torch.rand(3, 300, 2, generator=g, dtype=torch.float64) * 600
+    kp1 = kp0 + torch.randn(3, 300, 2, generator=g, dtype=torch.float64)
+    K = torch.tensor([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], dtype=torch.float64).expand(3, 3, 3)
+    one = relative_pose_from_pixels(kp0, kp1, K, K, "poselib", max_iters=500)
+    with poselib_processes(2):
+        assert external._KEPT_POOLS[-1].pool is None  # started at the first call that needs it
+        first = relative_pose_from_pixels(kp0, kp1, K, K, "poselib", max_iters=500, workers=2)
+        pool = external._KEPT_POOLS[-1].pool
+        second = relative_pose_from_pixels(kp0, kp1, K, K, "poselib", max_iters=500, workers=2)
+        assert external._KEPT_POOLS[-1].pool is pool and pool is not None
+        processes = list(pool._processes.values())
+        assert processes and all(process.is_alive() for process in processes)
+    assert not external._KEPT_POOLS and not any(process.is_alive() for process in processes)
+    for out in (first, second):
+        assert torch.equal(out.inliers, one.inliers) and torch.equal(out.R, one.R) and torch.equal(out.t, one.t)
+    with pytest.raises(Exception, match="workers must be an integer >= 1, got 0"):
+        with poselib_processes(0):
+            pass

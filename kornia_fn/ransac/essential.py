@@ -282,6 +282,17 @@ class GuidedRansacConfig(SamplingConfig):
             (1 px) is the higher one, before the refinement: where the network drops true matches (a learned
             matcher's mostly right ones), the pose is then no worse than PoseLib on all of them; where the matches
             are mostly wrong, the capped search finds nothing better and the network's model stays. 0 turns it off.
+        poselib_screen_iterations: a first, cheap PoseLib search that decides pairs early (structure from motion:
+            most pairs of a collection do not overlap, and their full search runs to its cap): LO-RANSAC with this
+            iteration cap on the network inliers of the ``poselib_screen_matches`` highest weights, no refinement.
+            A pair whose score from that model (:class:`~kornia_fn.sfm.verification.VerificationConfig`'s score of
+            FNFilter's ``verification`` rule, over the network inliers within the threshold) is below
+            ``poselib_screen_margin`` times its verification threshold is decided there: not verified, that
+            model its pose, no full search, no rival. The other pairs are searched as without it. 0 (FNFilter's
+            default): off; ``kornia-fn reconstruct`` sets :data:`kornia_fn.tools.common.SFM_SCREEN_ITERATIONS`
+            (docs/sfm.md, "Deciding early").
+        poselib_screen_matches: the network inliers the screening search samples from, by weight.
+        poselib_screen_margin: the screening's cut in ``(0, 1]``, a share of the pair's verification threshold.
         poselib_workers: FNFilter's PoseLib step runs a batch's pairs in this many processes (PoseLib holds
             Python's GIL, so threads cannot; :func:`~kornia_fn.ransac.relative_pose`'s ``workers``); the same
             results as one. The processes end with each call.
@@ -308,6 +319,9 @@ class GuidedRansacConfig(SamplingConfig):
     poselib_top_max_iterations: int = 10_000
     poselib_refinement_rounds: int = 2
     poselib_rival_iterations: int = 1_000
+    poselib_screen_iterations: int = 0
+    poselib_screen_matches: int = 100
+    poselib_screen_margin: float = 0.5
     poselib_workers: int = 1
 
     def __post_init__(self) -> None:
@@ -320,9 +334,17 @@ class GuidedRansacConfig(SamplingConfig):
                 raise InputError(f"{owner}: poselib_top_matches must be an integer, 'auto' or None, got "
                                  f"{self.poselib_top_matches!r}")
             _check_counts(owner, poselib_top_matches=(self.poselib_top_matches, MIN_CORRESPONDENCES))
+        for name in ("poselib_screen_iterations", "poselib_screen_matches"):
+            if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), int):
+                raise InputError(f"{owner}: {name} must be an integer, got {getattr(self, name)!r}")
         _check_counts(owner, poselib_top_max_iterations=(self.poselib_top_max_iterations, 1),
                       poselib_refinement_rounds=(self.poselib_refinement_rounds, 1),
-                      poselib_rival_iterations=(self.poselib_rival_iterations, 0))
+                      poselib_rival_iterations=(self.poselib_rival_iterations, 0),
+                      poselib_screen_iterations=(self.poselib_screen_iterations, 0),
+                      poselib_screen_matches=(self.poselib_screen_matches, MIN_CORRESPONDENCES))
+        margin = self.poselib_screen_margin
+        if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 < margin <= 1.0:
+            raise InputError(f"{owner}: poselib_screen_margin must lie in (0, 1], got {self.poselib_screen_margin}")
         if isinstance(self.poselib_workers, bool) or not isinstance(self.poselib_workers, int):
             raise InputError(f"{owner}: poselib_workers must be an integer, got {self.poselib_workers!r}")
         _check_counts(owner, poselib_workers=(self.poselib_workers, 1))

@@ -33,6 +33,7 @@ device and in its floating dtype.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 from collections.abc import Iterator
@@ -59,6 +60,7 @@ __all__ = [
     "RobustPose",
     "RobustSettings",
     "poselib_available",
+    "poselib_processes",
     "protocol_settings",
     "ratio_test_mask",
     "refine_pose_from_pixels",
@@ -464,16 +466,71 @@ def _pose_pairs(x0: torch.Tensor, x1: torch.Tensor, mask: Optional[torch.Tensor]
                             *cameras, float(focal[i]))
 
 
-def _in_processes(jobs: list[tuple], workers: int) -> list[tuple[Optional[_Solution], int]]:
-    """:func:`_solve_poselib_job` of every job in a pool of at most ``workers`` processes (forked where the platform
-    has ``fork``: nothing to import in them). The pool is this call's: its processes end with it, so that none
-    outlives the call holding a copy of the caller's open files (a forked child keeps the file locks of, say, a
-    results file it inherited)."""
+def _process_pool(workers: int):
+    """A pool of ``workers`` processes, forked where the platform has ``fork`` (nothing to import in them)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=multiprocessing.get_context(method)) as pool:
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method))
+
+
+class _KeptPool:
+    """The pool of a :func:`poselib_processes` block, started at its first use."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers, self.pool = workers, None
+
+    def get(self):
+        if self.pool is None:
+            self.pool = _process_pool(self.workers)
+        return self.pool
+
+
+#: The open :func:`poselib_processes` blocks, innermost last.
+_KEPT_POOLS: list[_KeptPool] = []
+
+
+@contextlib.contextmanager
+def poselib_processes(workers: int) -> Iterator[None]:
+    r"""One pool of ``workers`` processes for every PoseLib call in the block that runs in ``workers`` processes,
+    instead of a pool per call.
+
+    Starting a pool costs tens of milliseconds in a process that holds a network (measured: 60-70 ms, docs/sfm.md),
+    more than a call on a few easy pairs takes; a tool that makes many calls (``kornia-fn reconstruct``'s pair
+    stage) keeps one. The processes start at the first such call and end with the block, so that none outlives it
+    holding a copy of the caller's open files (a forked child keeps the file locks it inherited). The results are
+    those of a pool per call.
+
+    Args:
+        workers: the pool's processes, at least 1 (1: no pool, nothing changes).
+
+    Example:
+        >>> K = torch.tensor([[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]]).expand(2, 3, 3)
+        >>> with poselib_processes(2):
+        ...     out = relative_pose_from_pixels(torch.rand(2, 4, 2), torch.rand(2, 4, 2), K, K, "poselib", workers=2)
+        >>> out.valid.tolist()  # four matches are too few: failed pairs, without a process started
+        [False, False]
+    """
+    _check_workers(workers, "poselib")
+    kept = _KeptPool(workers)
+    _KEPT_POOLS.append(kept)
+    try:
+        yield
+    finally:
+        _KEPT_POOLS.remove(kept)
+        if kept.pool is not None:
+            kept.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _in_processes(jobs: list[tuple], workers: int) -> list[tuple[Optional[_Solution], int]]:
+    """:func:`_solve_poselib_job` of every job in the pool of the innermost :func:`poselib_processes` block of
+    ``workers`` processes, or else in a pool of this call's, of at most ``workers`` processes, that ends with it (so
+    that none outlives the call holding a copy of the caller's open files)."""
+    kept = next((pool for pool in reversed(_KEPT_POOLS) if pool.workers == workers), None)
+    if kept is not None:
+        return list(kept.get().map(_solve_poselib_job, jobs))
+    with _process_pool(min(workers, len(jobs))) as pool:
         return list(pool.map(_solve_poselib_job, jobs))
 
 

@@ -98,14 +98,15 @@ def _per_pair_sum(values: torch.Tensor, batch_indexes: Optional[torch.Tensor], n
     return torch.zeros(num_pairs, dtype=torch.float64, device=values.device).index_add_(0, batch_indexes, values)
 
 
-def verification_scores(out: Mapping[str, torch.Tensor],
-                        batch_indexes: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
+def verification_scores(out: Mapping[str, torch.Tensor], batch_indexes: Optional[torch.Tensor] = None,
+                        mask: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
     r"""Every score of :data:`VERIFICATION_SCORES` for each pair of one FNFilter output.
 
     Args:
         out: :class:`~kornia_fn.filter.FNFilter`'s output: ``weights``, ``inliers`` and ``valid``.
         batch_indexes: the pair of each match, for an output in the flat layout of a matching dict; ``None``
             for the batched layout :math:`(B, N)` or one pair :math:`(N,)`.
+        mask: the batched layout only: ``True`` for the real matches of a padded batch (``None``: every entry).
 
     Returns:
         ``{name: (B,) float64}`` with the ``num_matches`` of each pair added.
@@ -116,6 +117,7 @@ def verification_scores(out: Mapping[str, torch.Tensor],
 
     Shape:
         - weights, inliers: :math:`(M,)` with ``batch_indexes`` :math:`(M,)`, else :math:`(B, N)` or :math:`(N,)`
+        - mask: as weights, without ``batch_indexes``
         - valid: :math:`(B,)` or :math:`()`
         - Output values: :math:`(B,)` (:math:`(1,)` for one pair)
 
@@ -136,10 +138,18 @@ def verification_scores(out: Mapping[str, torch.Tensor],
         if batch_indexes.shape != weights.shape or weights.shape != inliers.shape:
             raise InputError(f"verification_scores: weights {tuple(weights.shape)}, inliers {tuple(inliers.shape)} "
                              f"and batch_indexes {tuple(batch_indexes.shape)} must be the same (M,)")
-    elif weights.ndim == 1:
+    if mask is not None:
+        mask = mask.bool().to(weights.device)
+        if batch_indexes is not None or mask.shape != weights.shape:
+            raise InputError(f"verification_scores: a mask {tuple(mask.shape)} is for the batched layout, the shape "
+                             f"of weights {tuple(weights.shape)}, without batch_indexes")
+        weights, inliers = torch.where(mask, weights, torch.zeros_like(weights)), inliers & mask
+    if batch_indexes is None and weights.ndim == 1:
         weights, inliers = weights[None], inliers[None]
+        mask = None if mask is None else mask[None]
     count = _per_pair_sum(inliers, batch_indexes, num_pairs)
-    matches = _per_pair_sum(torch.ones_like(weights), batch_indexes, num_pairs)
+    matches = _per_pair_sum(torch.ones_like(weights) if mask is None else mask.to(weights.dtype), batch_indexes,
+                            num_pairs)
     return {
         "inlier_weight": _per_pair_sum(torch.where(inliers, weights, torch.zeros_like(weights)), batch_indexes,
                                        num_pairs),

@@ -271,6 +271,13 @@ def add_pretrained_argument(parser: Any) -> None:
 SFM_MAX_ITERATIONS = 10_000
 
 
+#: ``kornia-fn reconstruct``'s screening search (``GuidedRansacConfig.poselib_screen_iterations``: 300 iterations on
+#: the 100 highest-weighted network inliers; a pair scoring under half its verification threshold there is decided
+#: unverified without the full search). On the validation pairs the lowest such score of a pair the full decision
+#: verifies is 1.08 times its threshold (docs/sfm.md, "Deciding early"); ``--no-early-decision`` turns it off.
+SFM_SCREEN_ITERATIONS = 300
+
+
 def max_iterations_argument(text: str) -> Optional[int]:
     """``--max-iterations``: a count >= 1, or ``none`` for PoseLib's own cap."""
     from kornia_fn.tools import positive_int
@@ -295,9 +302,10 @@ def add_workers_argument(parser: Any, default: int) -> None:
                              "Python's GIL, so threads cannot; the results do not change)")
 
 
-def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: int = 1):
+def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: int = 1, screen_iterations: int = 0):
     """FNFilter for ``--pretrained`` with its PoseLib step capped at ``max_iterations`` (``--max-iterations``;
-    ``None``: PoseLib's own cap) and run in ``workers`` processes (``--workers``), and the label of its weights:
+    ``None``: PoseLib's own cap), run in ``workers`` processes (``--workers``) and screening pairs with
+    ``screen_iterations`` (``GuidedRansacConfig.poselib_screen_iterations``; 0: off), and the label of its weights:
     ``auto`` (or ``true``), a shipped name's file, a checkpoint path, or ``random`` (``false``).
 
     The tools' PoseLib step searches every network inlier (``poselib_top_matches=None``), not FNFilter's default
@@ -309,7 +317,8 @@ def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: 
     fn, label = _load_filter(pretrained)
     if fn.robust is not None:
         fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations, poselib_workers=workers,
-                                        poselib_top_matches=None, poselib_rival_iterations=0)
+                                        poselib_top_matches=None, poselib_rival_iterations=0,
+                                        poselib_screen_iterations=screen_iterations)
     return fn, label
 
 

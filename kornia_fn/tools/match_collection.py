@@ -79,6 +79,7 @@ from kornia_fn.errors import ChangedImagesError, InputError
 from kornia_fn.io import CameraPose, scale_intrinsics
 from kornia_fn.matching import concat_matches, match_features
 from kornia_fn.progress import progress
+from kornia_fn.ransac import poselib_processes
 from kornia_fn.sfm.pairs import PairResult
 from kornia_fn.sfm.verification import VerificationConfig, decide, verification_scores
 from kornia_fn.tools import device_and_precision, network_autocast
@@ -436,13 +437,14 @@ class PairJob:
                                      self.args.num_features, self.device, uses)
         batch: list[Pair] = []
         bar = not self.args.no_progress and bool(pending)
-        for pair in progress(pending, len(pending), "kornia-fn match", enabled=bar):
-            batch.append(pair)
-            if len(batch) == self.args.batch_size:
+        with poselib_processes(self.args.workers):  # one pool for the pair stage, not one per batch
+            for pair in progress(pending, len(pending), "kornia-fn match", enabled=bar):
+                batch.append(pair)
+                if len(batch) == self.args.batch_size:
+                    self.batch(batch)
+                    batch = []
+            if batch:
                 self.batch(batch)
-                batch = []
-        if batch:
-            self.batch(batch)
 
     def _intrinsics(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
         """``K`` of an image at the resolution matched and where it comes from (:class:`ImageCameras`); the image

@@ -145,6 +145,10 @@ def _parser() -> argparse.ArgumentParser:
                              "or video frames of one device); default: a camera per image, as COLMAP's")
     add_pretrained_argument(parser)
     add_max_iterations_argument(parser, SFM_MAX_ITERATIONS)
+    parser.add_argument("--no-early-decision", action="store_true",
+                        help="search every pair in full: no screening search first (by default a pair that scores "
+                             "under half its verification threshold after 300 iterations on its 100 best-weighted "
+                             "network inliers is rejected there; docs/sfm.md, 'Deciding early')")
     add_workers_argument(parser, os.cpu_count() or 1)
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
@@ -308,7 +312,7 @@ def _warn_unused_flags(args: argparse.Namespace) -> None:
     from kornia_fn.tools.common import AUTO_WEIGHTS, SFM_MAX_ITERATIONS
 
     defaults = {"min_score": DEFAULT_MIN_SCORE, "score": DEFAULT_SCORE, "max_iterations": SFM_MAX_ITERATIONS,
-                "pretrained": AUTO_WEIGHTS, "batch_size": 8}
+                "pretrained": AUTO_WEIGHTS, "batch_size": 8, "no_early_decision": False}
     given = ["--" + key.replace("_", "-") for key, default in defaults.items() if getattr(args, key) != default]
     if given:
         _warn(f"--verifier colmap: {', '.join(given)} {'applies' if len(given) == 1 else 'apply'} to --verifier fn "
@@ -317,6 +321,14 @@ def _warn_unused_flags(args: argparse.Namespace) -> None:
 
 def _write_pairs_file(path: Path, pairs: Sequence[tuple[str, str]]) -> None:
     path.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+
+
+def screen_iterations(args: argparse.Namespace) -> int:
+    """The screening search's iterations of a run: :data:`~kornia_fn.tools.common.SFM_SCREEN_ITERATIONS`, 0 with
+    ``--no-early-decision``."""
+    from kornia_fn.tools.common import SFM_SCREEN_ITERATIONS
+
+    return 0 if getattr(args, "no_early_decision", False) else SFM_SCREEN_ITERATIONS
 
 
 def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, Any]:
@@ -340,6 +352,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             "weights_sha256": weights_sha256(weights) if fn else None, "score": args.score if fn else None,
             "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None,
             "reference_matches": REFERENCE_MATCHES if fn else None,
+            "screen_iterations": (screen_iterations(args) or None) if fn else None,  # None: off, as older files
             "database_pixels": DATABASE_PIXELS}
 
 
@@ -456,10 +469,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     truth = read_truth(args.gt, used) if args.gt is not None else None
     config = VerificationConfig(score=args.score, min_score=args.min_score)
     try:
-        fn, weights = (load_filter(args.pretrained, args.max_iterations, args.workers) if args.verifier == "fn"
-                       else (None, None))
+        fn, weights = (load_filter(args.pretrained, args.max_iterations, args.workers, screen_iterations(args))
+                       if args.verifier == "fn" else (None, None))
     except MatchError as error:
         raise _from_match_error(error) from None
+    if fn is not None:
+        fn.verification = config  # the screening decides by the rule of the full decision
     from kornia_fn.tools.features import load_detector, load_matcher
 
     try:  # ALIKED's or LightGlue's weights missing: told before OUT is made
@@ -500,6 +515,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
     from kornia_fn.progress import progress
     from kornia_fn.sfm.database import ColmapDatabase
     from kornia_fn.sfm.mapping import model_summary, run_mapper
+    from kornia_fn.ransac import poselib_processes
     from kornia_fn.sfm.pairs import filter_pairs
     from kornia_fn.tools.common import UNCALIBRATED_SOURCES
 
@@ -540,12 +556,13 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
             print(f"kornia-fn reconstruct: {len(pairs) - len(pending)} of the {len(pairs)} pairs are in {database} "
                   f"already: skipping them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
         if args.verifier == "fn" and pending:
-            for result in progress(filter_pairs(fn, images, pending, config, args.batch_size,
-                                                features=args.features, lightglue=lightglue), len(pending),
-                                   "FNFilter", enabled=bar):
-                db.add_pair(ids[result.name0], ids[result.name1],
-                            _pair_in_file_pixels(result, scales[result.name0], scales[result.name1]),
-                            calibrated="approximate" not in (sources[result.name0], sources[result.name1]))
+            with poselib_processes(args.workers):  # one pool for the pair stage, not one per batch
+                for result in progress(filter_pairs(fn, images, pending, config, args.batch_size,
+                                                    features=args.features, lightglue=lightglue), len(pending),
+                                       "FNFilter", enabled=bar):
+                    db.add_pair(ids[result.name0], ids[result.name1],
+                                _pair_in_file_pixels(result, scales[result.name0], scales[result.name1]),
+                                calibrated="approximate" not in (sources[result.name0], sources[result.name1]))
         else:
             from kornia_fn.matching import match_features
 

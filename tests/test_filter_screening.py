@@ -1,0 +1,113 @@
+"""FNFilter's screening search (``GuidedRansacConfig.poselib_screen_*``): pairs that cannot reach the verification
+threshold are decided after a cheap search, and every other pair is searched exactly as without it."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from kornia_fn import FNFilter, InputError
+from kornia_fn.data.synthetic import make_two_view
+from kornia_fn.ransac import GuidedRansacConfig
+from kornia_fn.sfm.verification import VerificationConfig, score_thresholds, verification_scores
+
+N = 600
+
+
+def _related_and_unrelated() -> dict[str, torch.Tensor]:
+    """Pair 0: one geometry with 40 % outliers; pair 1: uniform random matches (unrelated views)."""
+    g = make_two_view(batch=1, n=N, dtype=torch.float32, seed=3, outliers=0.4)
+    noise = 0.5 * torch.randn(g["kp1"].shape, generator=torch.Generator().manual_seed(3))
+    r = torch.Generator().manual_seed(7)
+    random0, random1 = torch.rand(1, N, 2, generator=r) * 640, torch.rand(1, N, 2, generator=r) * 480
+    K = g["K"].expand(2, 3, 3)
+    return {"keypoints0": torch.cat([g["kp0"], random0]), "keypoints1": torch.cat([g["kp1"] + noise, random1]),
+            "K0": K, "K1": K}
+
+
+def _filter(screen_iterations: int) -> FNFilter:
+    fn = FNFilter(pretrained="any")
+    fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=2000, poselib_top_matches=None,
+                                    poselib_rival_iterations=0, poselib_screen_iterations=screen_iterations)
+    return fn
+
+
+def _searches(monkeypatch) -> list[tuple[int, int]]:
+    """(pairs, max_iters) of every PoseLib search FNFilter makes."""
+    import kornia_fn.filter
+
+    calls, original = [], kornia_fn.filter.relative_pose_from_pixels
+
+    def spy(kp0, *args, **kwargs):
+        calls.append((kp0.shape[0], kwargs["max_iters"]))
+        return original(kp0, *args, **kwargs)
+
+    monkeypatch.setattr(kornia_fn.filter, "relative_pose_from_pixels", spy)
+    return calls
+
+
+def test_an_unrelated_pair_is_decided_by_the_screening_and_a_related_one_searched_as_without_it(monkeypatch):
+    data = _related_and_unrelated()
+    with torch.inference_mode():
+        plain = _filter(0)(data)
+        calls = _searches(monkeypatch)
+        screened = _filter(300)(data)
+    assert calls == [(2, 300), (1, 2000)]  # both screened, only the related pair searched in full
+    assert plain["verified"].tolist() == [True, False] == screened["verified"].tolist()
+    for key in ("E", "R", "t", "inliers"):  # the searched pair: the very output of the full search
+        assert torch.equal(screened[key][0], plain[key][0]), key
+    # the decided pair: the screening's model, its inliers the network inliers near it, far below the threshold
+    assert bool(screened["valid"][1]) and screened["inliers"][1].sum() < plain["inliers"][0].sum() / 10
+    assert bool((screened["inliers"][1] <= screened["network_inliers"][1]).all())
+    cut = 0.5 * score_thresholds(torch.tensor([float(N)]))
+    assert float(screened["verification_score"][1]) < float(cut)
+
+
+def test_the_screening_cut_follows_the_filters_verification_rule(monkeypatch):
+    data = _related_and_unrelated()
+    fn = _filter(300)
+    fn.verification = VerificationConfig(min_score=0.0, min_inliers=0)  # every valid pair is verified
+    calls = _searches(monkeypatch)
+    with torch.inference_mode():
+        out = fn(data)
+    assert calls == [(2, 300), (2, 2000)]  # a threshold of 0 decides nothing early
+    assert out["verified"].all()
+
+
+def test_with_every_pair_decided_no_full_search_runs(monkeypatch):
+    data = _related_and_unrelated()
+    unrelated = {k: v[1:] for k, v in data.items()}
+    calls = _searches(monkeypatch)
+    with torch.inference_mode():
+        out = _filter(300)(unrelated)
+    assert calls == [(1, 300)] and not bool(out["verified"][0])
+
+
+def test_the_screening_settings_are_checked():
+    with pytest.raises(InputError, match="poselib_screen_iterations must be >= 0, got -1"):
+        GuidedRansacConfig(poselib_screen_iterations=-1)
+    with pytest.raises(InputError, match="poselib_screen_iterations must be an integer, got 300.0"):
+        GuidedRansacConfig(poselib_screen_iterations=300.0)
+    with pytest.raises(InputError, match="poselib_screen_matches must be >= 8, got 5"):
+        GuidedRansacConfig(poselib_screen_matches=5)
+    with pytest.raises(InputError, match="poselib_screen_matches must be an integer, got True"):
+        GuidedRansacConfig(poselib_screen_matches=True)
+    for margin in (0.0, 1.5, float("nan"), "0.5"):
+        with pytest.raises(InputError, match="poselib_screen_margin must lie in"):
+            GuidedRansacConfig(poselib_screen_margin=margin)
+    assert GuidedRansacConfig().poselib_screen_iterations == 0  # off unless asked for
+
+
+def test_verification_scores_of_a_padded_batch_count_the_real_matches_only():
+    weights = torch.tensor([[0.9, 0.8, 0.7, 0.6], [0.5, 0.5, 0.5, 0.5]])
+    inliers = torch.tensor([[True, True, True, True], [True, False, True, True]])
+    mask = torch.tensor([[True, True, False, False], [True, True, True, True]])
+    scores = verification_scores({"weights": weights, "inliers": inliers, "valid": torch.ones(2, dtype=torch.bool)},
+                                 mask=mask)
+    assert np.allclose(scores["inlier_weight"].numpy(), [1.7, 1.5])
+    assert scores["inliers"].tolist() == [2.0, 3.0] and scores["num_matches"].tolist() == [2.0, 4.0]
+    assert np.allclose(scores["inlier_ratio"].numpy(), [1.0, 0.75])
+    with pytest.raises(InputError, match="a mask .* is for the batched layout"):
+        verification_scores({"weights": weights[0], "inliers": inliers[0], "valid": torch.ones(1, dtype=torch.bool)},
+                            torch.zeros(4, dtype=torch.long), mask=mask[0])
