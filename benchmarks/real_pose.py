@@ -95,18 +95,20 @@ def candidate_filter(path: Path) -> FNFilter:
     return fn.eval()
 
 
-def load_pairs(path: Path, max_pairs: Optional[int] = None, roll_deg: float = 0.0) -> list[dict[str, torch.Tensor]]:
+def load_pairs(path: Path, max_pairs: Optional[int] = None, roll_deg: float = 0.0,
+               roll0_deg: float = 0.0) -> list[dict[str, torch.Tensor]]:
     """Every pair as FNFilter's input dict (float32 pixel keypoints ``(1, N, 2)``, ``K0``, ``K1`` ``(1, 3, 3)``,
     ``ratio``, ``mutual`` ``(1, N)``) plus the ground truth ``R``, ``t``, the normalized ``xs`` (float64) and the
-    inlier ``labels``; with ``roll_deg``, camera 1 rolled about its optical axis by that angle (its image turned
-    about the principal point; :func:`kornia_fn.data.augment.roll_views`)."""
+    inlier ``labels``; with ``roll_deg`` (``roll0_deg``), camera 1 (camera 0) rolled about its optical axis by that
+    angle (its image turned about the principal point; :func:`kornia_fn.data.augment.roll_views`)."""
     pairs = []
     for pair in OANetPairs(path, side_info=("ratios", "mutuals"), max_pairs=max_pairs):
         K0, K1 = pair["K0"].double(), pair["K1"].double()
         xs = pair["xs"].double()
-        if roll_deg:
+        if roll_deg or roll0_deg:
             xs, R, t = roll_views(xs[None], pair["R"][None].double(), pair["t"][None].double(),
-                                  torch.zeros(1, dtype=torch.float64), torch.tensor([math.radians(roll_deg)]))
+                                  torch.tensor([math.radians(roll0_deg)], dtype=torch.float64),
+                                  torch.tensor([math.radians(roll_deg)], dtype=torch.float64))
             pair = {**pair, "R": R[0], "t": t[0]}
             xs = xs[0]
         kp0 = xs[:, :2] @ K0[:2, :2].T + K0[:2, 2]
@@ -214,6 +216,9 @@ def main() -> None:
     parser.add_argument("--max-pairs", type=int, default=None, help="only the first pairs of PATH")
     parser.add_argument("--roll", type=float, default=0.0, metavar="DEG",
                         help="camera 1 rolled about its optical axis by DEG degrees (its image turned)")
+    parser.add_argument("--roll0", type=float, default=0.0, metavar="DEG",
+                        help="camera 0 rolled by DEG degrees (with --roll the same: both images turned alike, "
+                             "as portrait photos or a ring shot with the camera on its side)")
     parser.add_argument("--totals-only", action="store_true", help="no per-pair table")
     parser.add_argument("--no-baselines", action="store_true", help="only the rows of the network's inliers")
     parser.add_argument("--guided", action="store_true", help="also any / sift with robust='guided'")
@@ -231,7 +236,7 @@ def main() -> None:
 
     cv2.setNumThreads(1)
     path = args.path if args.path is not None else synthetic_validation(args.synthetic, args.cache)
-    pairs = load_pairs(path, args.max_pairs, args.roll)
+    pairs = load_pairs(path, args.max_pairs, args.roll, args.roll0)
     filters = {name: FNFilter(pretrained=pretrained) for name, pretrained in WEIGHTS.items()}
     for spec in args.candidate:
         name, sep, file = spec.partition("=")
@@ -245,7 +250,7 @@ def main() -> None:
         filters.update({f"{name} guided": FNFilter(pretrained=name, robust="guided") for name in ("any", "sift")})
     errors, failed, _ = run(pairs, filters, not args.no_baselines, tuple(args.ratios))
     ran = {name: (fn.last_weights, fn.last_robust) for name, fn in filters.items()}
-    rolled = f", camera 1 rolled {args.roll:g} deg" if args.roll else ""
+    rolled = "".join(f", camera {i} rolled {deg:g} deg" for i, deg in ((0, args.roll0), (1, args.roll)) if deg)
     print(f"{path.name}: {len(pairs)} pairs{rolled}; weights and robust step each filter ran: {ran}\n")
     if not args.totals_only:
         print("pose error per pair (degrees; rotation: the true one; inlier ratio: share of matches the file labels "

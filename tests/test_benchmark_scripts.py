@@ -98,3 +98,9 @@ def test_real_pose_roll_turns_camera_1_with_its_ground_truth(tmp_path):
         inlier = plain["labels"][0]
         torch.testing.assert_close(residuals(rolled), residuals(plain), atol=1e-4, rtol=1e-3)
         assert float(residuals(rolled)[inlier].max()) < 1e-2
+    for plain, both in zip(real_pose.load_pairs(path), real_pose.load_pairs(path, roll_deg=30.0, roll0_deg=30.0)):
+        for key in ("keypoints0", "keypoints1"):  # both images turned
+            assert float((both[key] - plain[key]).abs().max()) > 10
+        torch.testing.assert_close(residuals(both), residuals(plain), atol=1e-4, rtol=1e-3)
+        angle = torch.acos(((both["R"][0].trace() - 1) / 2).clamp(-1, 1))  # the same roll: the motion's angle kept
+        torch.testing.assert_close(angle, torch.acos(((plain["R"][0].trace() - 1) / 2).clamp(-1, 1)))
