@@ -64,6 +64,7 @@ from kornia_fn.tools.common import (
     max_size_argument,
     picture_title,
     pose_record,
+    screen_iterations,
     uncalibrated_intrinsics,
     warn_approximate,
     warn_max_size,
@@ -177,6 +178,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--gt", type=Path, help="ground-truth poses from another file (same formats as --calib)")
     add_pretrained_argument(parser)
     add_max_iterations_argument(parser, None)
+    parser.add_argument("--early-decision", action="store_true",
+                        help="screen each pair first, as kornia-fn reconstruct does: a pair that scores under half its "
+                             "verification threshold after 300 PoseLib iterations on its 100 best-weighted network "
+                             "inliers is not verified and gets no full search (its pose is the screening's); for "
+                             "collections matched for COLMAP (docs/sfm.md, 'Deciding early')")
     add_workers_argument(parser, 1)
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
@@ -310,7 +316,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"kornia-fn match: warning: {args.image0} and {args.image1} are {same}: an image matched with itself has "
               "no baseline, so no relative pose (expect valid: false); give two views of the scene", file=sys.stderr)
     size0, size1 = full_size(image0, sx0, sy0), full_size(image1, sx1, sy1)
-    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers)
+    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, screen_iterations(args))
     fn = fn.to(device)
     gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     if args.calib is not None:

@@ -323,14 +323,6 @@ def _write_pairs_file(path: Path, pairs: Sequence[tuple[str, str]]) -> None:
     path.write_text("".join(f"{a} {b}\n" for a, b in pairs))
 
 
-def screen_iterations(args: argparse.Namespace) -> int:
-    """The screening search's iterations of a run: :data:`~kornia_fn.tools.common.SFM_SCREEN_ITERATIONS`, 0 with
-    ``--no-early-decision``."""
-    from kornia_fn.tools.common import SFM_SCREEN_ITERATIONS
-
-    return 0 if getattr(args, "no_early_decision", False) else SFM_SCREEN_ITERATIONS
-
-
 def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, Any]:
     """What decides the database of a run (stored in ``OUT/reconstruct.json``, compared on a rerun).
 
@@ -340,7 +332,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             ``--verifier colmap``).
     """
     from kornia_fn.sfm.verification import REFERENCE_MATCHES
-    from kornia_fn.tools.common import calibration_sha256, weights_sha256
+    from kornia_fn.tools.common import calibration_sha256, screen_iterations, weights_sha256
     from kornia_fn.tools.features import matcher_setting
 
     fn = args.verifier == "fn"
@@ -456,7 +448,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     written to ``OUT/summary.json``)."""
     from kornia_fn.sfm.database import import_pycolmap
     from kornia_fn.sfm.verification import VerificationConfig
-    from kornia_fn.tools.common import MatchError, load_filter
+    from kornia_fn.tools.common import MatchError, load_filter, screen_iterations
 
     names = _check_usage(args)
     try:

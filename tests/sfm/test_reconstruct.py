@@ -218,7 +218,7 @@ def test_match_database_and_reconstruct_write_the_same_database(three_views: Pat
 
     settings = ["--num-features", "1000", "--max-size", "400", "--max-iterations", "10000", "--no-progress"]
     match(["--images", str(three_views), "--exhaustive", "--calib", str(PAR), "--results", str(tmp_path / "r.jsonl"),
-           "--database", str(tmp_path / "match.db"), *settings])
+           "--database", str(tmp_path / "match.db"), "--early-decision", *settings])  # reconstruct's screening
     reconstruct.run(reconstruct._parser().parse_args(["--images", str(three_views), "--exhaustive", "--calib", str(PAR),
                                                       "--out", str(tmp_path / "out"), "--num-threads", "1",
                                                       "--workers", "1", *settings]))

@@ -134,3 +134,16 @@ def test_other_settings_are_refused_and_overwrite_starts_afresh(views: Path, tmp
     afresh = reconstruct.run(reconstruct._parser().parse_args(_args(views, out, "--min-score", "60", "--overwrite")))
     assert afresh["reused"] == {"images": 0, "pairs": 0, "model": False}
     assert json.loads((out / "reconstruct.json").read_text())["settings"]["min_score"] == 60.0
+
+
+def test_the_screening_is_a_stored_setting_that_its_flag_turns_off(capsys) -> None:
+    from kornia_fn.tools.common import SFM_SCREEN_ITERATIONS
+
+    base = ["--images", str(TEMPLE), "--exhaustive", "--out", "o"]
+    on = reconstruct.settings_of(reconstruct.parse_arguments(base), "auto")
+    off = reconstruct.settings_of(reconstruct.parse_arguments([*base, "--no-early-decision"]), "auto")
+    assert on["screen_iterations"] == SFM_SCREEN_ITERATIONS and off["screen_iterations"] is None  # None: older files
+    colmap = reconstruct.parse_arguments([*base, "--verifier", "colmap", "--no-early-decision"])
+    assert reconstruct.settings_of(colmap, None)["screen_iterations"] is None
+    reconstruct._warn_unused_flags(colmap)
+    assert "--no-early-decision applies to --verifier fn only" in capsys.readouterr().err

@@ -440,3 +440,26 @@ def test_the_poselib_cap_and_workers_reach_fnfilter_and_the_cap_is_a_setting(ima
         main([str(a) for a in argv])  # PoseLib's own cap is another setting
     code, err = _match(argv + ["--max-iterations", "500", "--workers", "1"], capsys)  # processes change no result
     assert code == 0 and "2 of the 2 pairs already" in err and len(seen) == 1
+
+
+def test_early_decision_reaches_fnfilter_and_is_a_setting(images, tmp_path, capsys, monkeypatch) -> None:
+    from kornia_fn.tools.common import SFM_SCREEN_ITERATIONS
+
+    seen: list[int] = []
+    forward = FNFilter.forward
+
+    def recording(self, data):
+        seen.append(self.robust.poselib_screen_iterations)
+        return forward(self, data)
+
+    monkeypatch.setattr(FNFilter, "forward", recording)
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n")
+    argv = ["--images", images, "--pairs", pairs, "--results", tmp_path / "r.jsonl", *SMALL]
+    code, _ = _match(argv + ["--early-decision"], capsys)
+    assert code == 0 and seen == [SFM_SCREEN_ITERATIONS]
+    assert read_results(tmp_path / "r.jsonl")[0]["settings"]["screen_iterations"] == SFM_SCREEN_ITERATIONS
+    with pytest.raises(MatchError, match=re.escape(f"screen_iterations: {SFM_SCREEN_ITERATIONS} in the file, None now")):
+        main([str(a) for a in argv])  # off by default: another setting
+    code, _ = _match(argv[:5] + [tmp_path / "off.jsonl", *SMALL], capsys)
+    assert code == 0 and seen[-1] == 0
