@@ -4,6 +4,7 @@ For each scene (the temple's 16 views, the fountain's 11), on the same images wi
 - ``fn``: ``kornia-fn reconstruct --verifier fn`` (OpenCV SIFT 2000, FNFilter's default weights, the default
   decision, its screening search first);
 - ``fn-full``: the same with ``--no-early-decision`` (every pair searched in full);
+- ``fn-1proc``: ``fn`` with ``--workers 1`` (the pair stage in one process, torch's threads and PoseLib in it);
 - ``colmap-verify``: ``kornia-fn reconstruct --verifier colmap`` (the same features and matches, COLMAP's
   geometric verification);
 - ``colmap``: COLMAP's own pipeline (its SIFT, exhaustive matching and verification; ``--baseline colmap``).
@@ -70,11 +71,13 @@ def plot_centres(models: dict, truth: dict, path: Path, title: str) -> None:
     write_picture(np.concatenate(row[:-1], axis=1), path, overwrite=True)
 
 
-MODELS = (("fn", "fn"), ("fn-full", "fn-full"), ("colmap-verify", "colmap"), ("colmap", "colmap-own"))
+MODELS = (("fn", "fn"), ("fn-full", "fn-full"), ("fn-1proc", "fn-1proc"), ("colmap-verify", "colmap"),
+          ("colmap", "colmap-own"))
 #: The ``kornia-fn reconstruct`` rows: name -> (its --out folder, its flags).
 RECONSTRUCT_ROWS = {"fn": ("fn", ["--verifier", "fn"]), "fn-full": ("fn-full", ["--verifier", "fn", "--no-early-decision"]),
+                    "fn-1proc": ("fn-1proc", ["--verifier", "fn", "--workers", "1"]),
                     "colmap-verify": ("colmap", ["--verifier", "colmap"])}
-PIPELINES = ("fn", "fn-full", "colmap-verify", "colmap")
+PIPELINES = ("fn", "fn-full", "fn-1proc", "colmap-verify", "colmap")
 
 
 def _models(work: Path) -> dict:

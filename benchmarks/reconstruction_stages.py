@@ -10,8 +10,9 @@ weight, the verified decision, whether the true views overlap, PoseLib's iterati
     .venv/bin/python benchmarks/reconstruction_stages.py --scene temple --work /tmp/stages \
         [--batch-size 8] [--torch-threads 2] [--json /tmp/stages/temple.json]
 
-PoseLib runs in this process (``--workers 1``: its calls are timed here; ``--extra --workers N`` times the stages
-only). One run; the machine is shared, so compare runs made side by side and state the load (``uptime``).
+The pair stage runs in this process (``--workers 1``), so that its calls are timed here: ``--extra --workers N``
+is refused (reconstruct's default runs the batches in forked processes, which these timers do not see). One run;
+the machine is shared, so compare runs made side by side and state the load (``uptime``).
 """
 
 from __future__ import annotations
@@ -96,6 +97,8 @@ def main(argv=None) -> int:
     parser.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="more reconstruct arguments")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
+    if "--workers" in args.extra:
+        parser.error("--extra --workers: the stages are timed in this process; the pair stage runs with --workers 1")
     if args.torch_threads:
         torch.set_num_threads(args.torch_threads)
     _instrument()

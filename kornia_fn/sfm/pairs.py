@@ -11,8 +11,9 @@ database needs: raw matches, inlier matches, E, F, R, t.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from typing import NamedTuple, Optional
+from typing import Any, NamedTuple, Optional
 
 import torch
 
@@ -91,6 +92,7 @@ def filter_pairs(
     device: Optional[torch.device] = None,
     features: str = "opencv-sift",
     lightglue: Optional[torch.nn.Module] = None,
+    processes: int = 1,
 ) -> Iterator[PairResult]:
     r"""Matches, FNFilter and the verification decision of each pair, ``batch_size`` pairs per forward pass.
 
@@ -105,6 +107,10 @@ def filter_pairs(
             (:func:`kornia_fn.matching.match_features`).
         lightglue: LightGlue's network (:func:`kornia_fn.matching.load_lightglue`) to match ALIKED features with,
             the images' ``size`` its image sizes; ``None``: the features' own matching.
+        processes: on the CPU, the batches in this many forked processes, each with its share of torch's threads
+            and its own PoseLib step (one process: ``fn``'s ``poselib_workers``); a pair's result is the one
+            process's but for the network's float rounding at another thread count. Where the platform cannot
+            fork, or on another device, one process.
 
     Yields:
         One :class:`PairResult` per pair, in order, on the CPU.
@@ -122,26 +128,83 @@ def filter_pairs(
         (torch.Size([50, 2]), torch.Size([50]), False)
     """
     device = torch.device("cpu") if device is None else device
-    for batch in _batches(pairs, batch_size):
-        matches = []
-        for name0, name1 in batch:
-            a, b = images[name0], images[name1]
-            m = match_features(features, a.keypoints, a.descriptors, b.keypoints, b.descriptors, lightglue, a.size,
-                               b.size)
-            matches.append({k: v.float() if v.is_floating_point() else v for k, v in m.items()})
-        data = {k: v.to(device) for k, v in concat_matches(matches).items()}
-        K0 = torch.stack([images[name0].K for name0, _ in batch]).float().to(device)
-        K1 = torch.stack([images[name1].K for _, name1 in batch]).float().to(device)
-        with torch.inference_mode():
-            out = fn({**data, "K0": K0, "K1": K1})
-        out = {k: v.cpu() for k, v in out.items() if isinstance(v, torch.Tensor)}
-        batch_indexes = data["batch_indexes"].cpu()
-        scores = verification_scores(out, batch_indexes)
-        valid = out["valid"]
-        verified, score = decide(scores, valid, config)
-        for b, (name0, name1) in enumerate(batch):
-            rows = batch_indexes == b
-            yield PairResult(
-                name0, name1, matches[b]["idxs"].cpu(), out["inliers"][rows], bool(valid[b]), bool(verified[b]),
-                float(score[b]), {k: float(v[b]) for k, v in scores.items()},
-                out["E"][b], out["F"][b], out["R"][b], out["t"][b])
+    batches = list(_batches(pairs, batch_size))
+    if processes > 1 and len(batches) > 1 and device.type == "cpu" and _can_fork():
+        yield from _in_processes(batches, processes, (fn, images, config, device, features, lightglue))
+        return
+    for batch in batches:
+        yield from _filter_batch(fn, images, config, device, features, lightglue, batch)
+
+
+def _filter_batch(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config: VerificationConfig,
+                  device: torch.device, features: str, lightglue: Optional[torch.nn.Module],
+                  batch: Sequence[tuple[str, str]]) -> Iterator[PairResult]:
+    """:func:`filter_pairs` on one batch."""
+    matches = []
+    for name0, name1 in batch:
+        a, b = images[name0], images[name1]
+        m = match_features(features, a.keypoints, a.descriptors, b.keypoints, b.descriptors, lightglue, a.size,
+                           b.size)
+        matches.append({k: v.float() if v.is_floating_point() else v for k, v in m.items()})
+    data = {k: v.to(device) for k, v in concat_matches(matches).items()}
+    K0 = torch.stack([images[name0].K for name0, _ in batch]).float().to(device)
+    K1 = torch.stack([images[name1].K for _, name1 in batch]).float().to(device)
+    with torch.inference_mode():
+        out = fn({**data, "K0": K0, "K1": K1})
+    out = {k: v.cpu() for k, v in out.items() if isinstance(v, torch.Tensor)}
+    batch_indexes = data["batch_indexes"].cpu()
+    scores = verification_scores(out, batch_indexes)
+    valid = out["valid"]
+    verified, score = decide(scores, valid, config)
+    for b, (name0, name1) in enumerate(batch):
+        rows = batch_indexes == b
+        yield PairResult(
+            name0, name1, matches[b]["idxs"].cpu(), out["inliers"][rows], bool(valid[b]), bool(verified[b]),
+            float(score[b]), {k: float(v[b]) for k, v in scores.items()},
+            out["E"][b], out["F"][b], out["R"][b], out["t"][b])
+
+
+def _can_fork() -> bool:
+    import multiprocessing
+
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
+#: What the forked processes of :func:`_in_processes` read: the batches and :func:`_filter_batch`'s arguments.
+_FORKED: dict[str, Any] = {}
+
+
+def _start_process(threads: int) -> None:
+    """A forked process's set-up: its share of torch's threads, its PoseLib step in itself."""
+    torch.set_num_threads(threads)
+    fn = _FORKED["arguments"][0]
+    if getattr(fn, "robust", None) is not None and hasattr(fn.robust, "poselib_workers"):
+        fn.robust = dataclasses.replace(fn.robust, poselib_workers=1)
+
+
+def _batch_in_process(index: int) -> list[PairResult]:
+    return list(_filter_batch(*_FORKED["arguments"], _FORKED["batches"][index]))
+
+
+def _in_processes(batches: list[list[tuple[str, str]]], processes: int, arguments: tuple) -> Iterator[PairResult]:
+    """Every batch's results, in order, computed in ``processes`` forked processes. They inherit the images and the
+    filter (nothing is pickled but the results) and end with the call."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    threads = max(1, torch.get_num_threads() // processes)
+    _FORKED.update(batches=batches, arguments=arguments)
+    pool = ProcessPoolExecutor(min(processes, len(batches)), mp_context=multiprocessing.get_context("fork"),
+                               initializer=_start_process, initargs=(threads,))
+    try:
+        for results in pool.map(_batch_in_process, range(len(batches))):
+            yield from results
+    except BaseException:  # an error, Ctrl-C or a caller that stops reading: the batches not done are not waited for
+        for process in list((getattr(pool, "_processes", None) or {}).values()):  # the executor's own processes
+            process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    else:
+        pool.shutdown(wait=True)
+    finally:
+        _FORKED.clear()

@@ -8,8 +8,9 @@
    ``--max-size 1600`` px unless given (``none``: full size, with match's warning); ALIKED's matched by mutual
    nearest neighbours, or by Kornia's LightGlue with ``--matcher lightglue``.
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
-   its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap) and run in
-   ``--workers`` processes (default: every core), and the decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
+   the batches in ``--workers`` processes (default: every core), a screening search first (``--no-early-decision``:
+   none), its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap), and
+   the decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
    the database as two-view geometries (CALIBRATED: E, F, ``cam2_from_cam1``; the inlier matches).
    ``--verifier colmap``: the same features and matches, verified by COLMAP's own geometric verification
    (:func:`pycolmap.verify_matches`): the baseline with one flag.
@@ -122,7 +123,7 @@ def _parser() -> argparse.ArgumentParser:
     from kornia_fn.sfm.mapping import MAPPERS
     from kornia_fn.sfm.verification import DEFAULT_MIN_SCORE, DEFAULT_SCORE, VERIFICATION_SCORES
     from kornia_fn.tools.common import (DEFAULT_MAX_SIZE, SFM_MAX_ITERATIONS, add_max_iterations_argument,
-                                        add_pretrained_argument, add_workers_argument, max_size_argument)
+                                        add_pretrained_argument, max_size_argument)
     from kornia_fn.tools.features import add_feature_arguments
 
     parser = argparse.ArgumentParser(prog="kornia-fn reconstruct", description=__doc__, formatter_class=HelpFormatter)
@@ -149,7 +150,10 @@ def _parser() -> argparse.ArgumentParser:
                         help="search every pair in full: no screening search first (by default a pair that scores "
                              "under half its verification threshold after 300 iterations on its 100 best-weighted "
                              "network inliers is rejected there; docs/sfm.md, 'Deciding early')")
-    add_workers_argument(parser, os.cpu_count() or 1)
+    parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, metavar="N",
+                        help="processes for the pair stage (default: every core): each matches its batches, runs "
+                             "FNFilter on them with its share of torch's threads and its own PoseLib step; the "
+                             "database is the one of one process")
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
                         help="downscale images to this larger side (px), as kornia-fn match; 'none': full size "
@@ -550,7 +554,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         if args.verifier == "fn" and pending:
             with poselib_processes(args.workers):  # one pool for the pair stage, not one per batch
                 for result in progress(filter_pairs(fn, images, pending, config, args.batch_size,
-                                                    features=args.features, lightglue=lightglue), len(pending),
+                                                    features=args.features, lightglue=lightglue,
+                                                    processes=args.workers), len(pending),
                                        "FNFilter", enabled=bar):
                     db.add_pair(ids[result.name0], ids[result.name1],
                                 _pair_in_file_pixels(result, scales[result.name0], scales[result.name1]),

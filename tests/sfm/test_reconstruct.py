@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -14,7 +15,7 @@ pycolmap = pytest.importorskip("pycolmap")
 from conftest import PAR, TEMPLE, temple_folder, temple_image  # noqa: E402
 from kornia_fn import FNFilter  # noqa: E402
 from kornia_fn.geometry import ground_truth_motion  # noqa: E402
-from kornia_fn.io import read_image, read_middlebury_par  # noqa: E402
+from kornia_fn.io import read_image, read_middlebury_par, scale_intrinsics  # noqa: E402
 from kornia_fn.matching import opencv_sift_features  # noqa: E402
 from kornia_fn.geometry import essential_from_pose  # noqa: E402
 from kornia_fn.sfm.database import ColmapDatabase  # noqa: E402
@@ -55,6 +56,63 @@ def test_fnfilter_inliers_map_back_to_keypoints_on_the_true_epipolar_geometry(on
     assert float(sampson(kept).sqrt().median()) < 2.0  # pixels, ground truth: the rows are the right keypoints
     shuffled = torch.stack([kept[:, 0], kept[torch.randperm(len(kept)), 1]], 1)
     assert float(sampson(shuffled).sqrt().median()) > 10.0
+
+
+def _slow_marked_batch(index: int):
+    """A forked process's batch that leaves a file behind and takes a while (the test's stand-in)."""
+    import os
+    import time
+
+    import kornia_fn.sfm.pairs as pairs_module
+
+    (Path(os.environ["KORNIA_FN_TEST_MARKERS"]) / f"batch-{index}").touch()
+    time.sleep(2.0)
+    return list(pairs_module._filter_batch(*pairs_module._FORKED["arguments"], pairs_module._FORKED["batches"][index]))
+
+
+def test_the_pair_stage_in_two_processes_gives_the_results_of_one(monkeypatch, tmp_path, one_torch_thread) -> None:
+    import kornia_fn.sfm.pairs as pairs_module
+
+    original_batch = pairs_module._batch_in_process
+
+    cameras = read_middlebury_par(PAR)
+    names = [temple_image(i) for i in (1, 2, 3, 4)]
+    images = {}
+    for name in names:
+        gray, sx, sy = read_image(TEMPLE / name, 320)
+        keypoints, descriptors = opencv_sift_features(gray, 300)
+        images[name] = ImageEntry(keypoints, descriptors, scale_intrinsics(cameras[name].K, sx, sy), gray.shape[:2])
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+    fn = FNFilter(pretrained="any")
+    fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=2000, poselib_workers=2)
+    one = list(filter_pairs(fn, images, pairs, batch_size=2))
+    forked: list[int] = []
+    original = pairs_module._in_processes
+
+    def recorded(batches, processes, arguments):
+        forked.append(processes)
+        yield from original(batches, processes, arguments)
+
+    monkeypatch.setattr(pairs_module, "_in_processes", recorded)
+    two = list(filter_pairs(fn, images, pairs, batch_size=2, processes=2))
+    assert forked == [2] and not pairs_module._FORKED
+    assert [(r.name0, r.name1) for r in two] == pairs and fn.robust.poselib_workers == 2  # the caller's filter kept
+    for a, b in zip(one, two):
+        assert torch.equal(a.idxs, b.idxs) and torch.equal(a.inliers, b.inliers) and a.verified == b.verified
+        assert torch.allclose(a.R.nan_to_num(), b.R.nan_to_num(), atol=1e-5)
+    import multiprocessing
+
+    monkeypatch.setenv("KORNIA_FN_TEST_MARKERS", str(tmp_path))
+    monkeypatch.setattr(pairs_module, "_batch_in_process", _slow_marked_batch)
+    stopped = filter_pairs(fn, images, pairs, batch_size=1, processes=2)
+    next(stopped)
+    stopped.close()  # a caller that stops reading: the processes end, the batches left are not waited for
+    assert not multiprocessing.active_children() and not pairs_module._FORKED
+    assert len(list(tmp_path.glob("batch-*"))) < len(pairs)  # not every batch was started
+    monkeypatch.setattr(pairs_module, "_batch_in_process", original_batch)
+    with pytest.raises(KeyError, match="missing.png"):  # an error in a process reaches the caller
+        list(filter_pairs(fn, images, [*pairs, (names[0], "missing.png")], batch_size=2, processes=2))
+    assert not multiprocessing.active_children()
 
 
 @pytest.mark.slow
