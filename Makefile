@@ -23,10 +23,9 @@ run: setup
 	@echo "make run: the demo's results are above; the fit's checkpoints and metrics.csv are under runs/quick/lightning_logs/ (longer: kornia-fn fit -c synthetic)"
 
 # `make test`: every test but those marked slow (minutes each: Inductor's compile, ONNX on the shipped weights, the
-# temple's full reconstruction): 5 min 37 s for 1133 tests in a fresh clone's `.ci/run` on the 2-core machine, a
-# label job beside it part of the time (5 min 20 s for 1088 with nothing else running, 15 min beside two other jobs,
-# at most 3.2 GB resident: 2026-12-24, /usr/bin/time -v); `make test-slow` runs those alone (63 s with Inductor's
-# cache warm, about 6 min cold).
+# temple's full reconstruction): 7 min 53 s for 1155 tests in a fresh clone's `.ci/run` on the 2-core machine,
+# nothing else running (2026-12-24, evening; earlier that day 5 min 20 s for 1088, at most 3.2 GB resident,
+# /usr/bin/time -v); `make test-slow` runs those alone (100 s in the same run).
 test: setup
 	$(BIN)/python -m pytest -m "not slow"
 
