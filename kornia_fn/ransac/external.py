@@ -496,9 +496,9 @@ def poselib_processes(workers: int) -> Iterator[None]:
     r"""One pool of ``workers`` processes for every PoseLib call in the block that runs in ``workers`` processes,
     instead of a pool per call.
 
-    Starting a pool costs tens of milliseconds in a process that holds a network (measured: 60-70 ms, docs/sfm.md),
-    more than a call on a few easy pairs takes; a tool that makes many calls (``kornia-fn reconstruct``'s pair
-    stage) keeps one. The processes start at the first such call and end with the block, so that none outlives it
+    Starting a pool costs tens of milliseconds in a process that holds a network (60-70 ms on the 2-core machine,
+    2026-12-24), more than a call on a few easy pairs takes; a tool that makes many calls (``kornia-fn match``'s
+    pair stage) keeps one. The processes start at the first such call and end with the block, so that none outlives it
     holding a copy of the caller's open files (a forked child keeps the file locks it inherited). The results are
     those of a pool per call.
 
