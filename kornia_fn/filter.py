@@ -135,6 +135,12 @@ def _higher_scoring(fit: RobustPose, rival: RobustPose, x0: torch.Tensor, x1: to
                         for ours, theirs in zip(fit, rival))), take
 
 
+def _within_threshold(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, valid: torch.Tensor,
+                      offered: torch.Tensor, threshold: torch.Tensor) -> torch.Tensor:
+    """The ``offered`` matches within each valid pair's normalized ``threshold`` of its ``E`` (Sampson distance)."""
+    return offered & valid[:, None] & (sampson_epipolar_distance(x0, x1, E) <= (threshold**2)[:, None])
+
+
 def _top_ranked(scores: torch.Tensor, mask: torch.Tensor, k: int) -> torch.Tensor:
     """``mask`` ``(B, N)`` kept only at each row's ``k`` highest ``scores`` among its True entries (ties by index)."""
     ranked = torch.where(mask, scores, -torch.inf)
@@ -469,7 +475,7 @@ class FNFilter(nn.Module):
         x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
         thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
         E = torch.where(fit.valid[:, None, None], fit.E.to(torch.float64), torch.nan)
-        inliers = offered & fit.valid[:, None] & (sampson_epipolar_distance(x0, x1, E) <= (thr**2)[:, None])
+        inliers = _within_threshold(x0, x1, E, fit.valid, offered, thr)
         weights = torch.where(torch.isfinite(net.logits), logits_to_weights(net.logits), 0.0)
         scores = verification_scores({"weights": weights, "inliers": inliers, "valid": fit.valid}, mask=mask)
         cut = config.poselib_screen_margin * score_thresholds(scores["num_matches"], self.verification)
@@ -512,7 +518,7 @@ class FNFilter(nn.Module):
             R, t = refine_pose_from_pixels(kp0, kp1, K0, K1, R, t, near & fit.valid[:, None],
                                            loss_scale_px=config.threshold_px)
             E = torch.where(fit.valid[:, None, None], essential_from_pose(R, t), torch.nan)
-        inliers = offered & fit.valid[:, None] & (sampson_epipolar_distance(x0, x1, E) <= (thr**2)[:, None])
+        inliers = _within_threshold(x0, x1, E, fit.valid, offered, thr)
         dtype = fit.E.dtype
         return fit._replace(E=torch.where(fit.valid[:, None, None], E, torch.nan).to(dtype), R=R.to(dtype),
                             t=t.to(dtype), inliers=inliers)

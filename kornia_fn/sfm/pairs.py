@@ -178,7 +178,7 @@ def _start_process(threads: int) -> None:
     """A forked process's set-up: its share of torch's threads, its PoseLib step in itself."""
     torch.set_num_threads(threads)
     fn = _FORKED["arguments"][0]
-    if getattr(fn, "robust", None) is not None and hasattr(fn.robust, "poselib_workers"):
+    if getattr(fn, "robust", None) is not None:
         fn.robust = dataclasses.replace(fn.robust, poselib_workers=1)
 
 

@@ -278,12 +278,9 @@ SFM_MAX_ITERATIONS = 10_000
 SFM_SCREEN_ITERATIONS = 300
 
 
-def screen_iterations(args: Any) -> int:
-    """The screening search's iterations of a run of ``kornia-fn match`` (``--early-decision``: on) or ``kornia-fn
-    reconstruct`` (``--no-early-decision``: off): :data:`SFM_SCREEN_ITERATIONS` or 0."""
-    if hasattr(args, "early_decision"):  # kornia-fn match: off unless asked for
-        return SFM_SCREEN_ITERATIONS if args.early_decision else 0
-    return 0 if getattr(args, "no_early_decision", False) else SFM_SCREEN_ITERATIONS  # reconstruct: on unless told
+def early_decision_iterations(args: Any) -> int:
+    """``kornia-fn match``'s screening search: :data:`SFM_SCREEN_ITERATIONS` with ``--early-decision``, else 0."""
+    return SFM_SCREEN_ITERATIONS if args.early_decision else 0
 
 
 def max_iterations_argument(text: str) -> Optional[int]:

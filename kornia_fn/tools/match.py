@@ -57,6 +57,7 @@ from kornia_fn.tools.common import (
     check_picture_path,
     checked,
     checked_motion,
+    early_decision_iterations,
     full_size,
     intrinsics_label,
     load_filter,
@@ -64,7 +65,6 @@ from kornia_fn.tools.common import (
     max_size_argument,
     picture_title,
     pose_record,
-    screen_iterations,
     uncalibrated_intrinsics,
     warn_approximate,
     warn_max_size,
@@ -316,7 +316,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"kornia-fn match: warning: {args.image0} and {args.image1} are {same}: an image matched with itself has "
               "no baseline, so no relative pose (expect valid: false); give two views of the scene", file=sys.stderr)
     size0, size1 = full_size(image0, sx0, sy0), full_size(image1, sx1, sy1)
-    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, screen_iterations(args))
+    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, early_decision_iterations(args))
     fn = fn.to(device)
     gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     if args.calib is not None:

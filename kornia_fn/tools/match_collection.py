@@ -90,13 +90,13 @@ from kornia_fn.tools.common import (
     calibration_cameras,
     camera_motion,
     check_picture_path,
+    early_decision_iterations,
     full_size,
     intrinsics_label,
     load_filter,
     load_image,
     picture_title,
     pose_record,
-    screen_iterations,
     uncalibrated_intrinsics,
     warn_approximate,
     weights_sha256,
@@ -240,7 +240,7 @@ def _run(args: argparse.Namespace) -> int:
         truth = _ground_truth(truth_cameras, pairs, truth_source)
     if args.pictures is not None and args.pictures.exists() and not args.pictures.is_dir():
         raise MatchError(f"--pictures {args.pictures} is a file; give a folder for the pictures")
-    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, screen_iterations(args))
+    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, early_decision_iterations(args))
     fn = fn.to(device)
     # LightGlue's or ALIKED's weights missing: told before any file is written
     load_matcher(args.features, args.matcher)
@@ -248,7 +248,7 @@ def _run(args: argparse.Namespace) -> int:
     settings = {
         "weights_sha256": weights_sha256(weights),
         "max_iterations": args.max_iterations,  # None (PoseLib's own) as in the files written before the flag
-        "screen_iterations": screen_iterations(args) or None,  # None: off, as in the files written before the flag
+        "screen_iterations": early_decision_iterations(args) or None,  # None: off, as in the files written before the flag
         "features": args.features,
         "matcher": matcher_setting(args.matcher),  # None (the features' own) as in the files written before the flag
         "num_features": args.num_features,

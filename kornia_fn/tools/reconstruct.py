@@ -327,6 +327,13 @@ def _write_pairs_file(path: Path, pairs: Sequence[tuple[str, str]]) -> None:
     path.write_text("".join(f"{a} {b}\n" for a, b in pairs))
 
 
+def _screen_iterations(args: argparse.Namespace) -> int:
+    """The screening search's iterations: on unless ``--no-early-decision``."""
+    from kornia_fn.tools.common import SFM_SCREEN_ITERATIONS
+
+    return 0 if args.no_early_decision else SFM_SCREEN_ITERATIONS
+
+
 def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, Any]:
     """What decides the database of a run (stored in ``OUT/reconstruct.json``, compared on a rerun).
 
@@ -336,7 +343,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             ``--verifier colmap``).
     """
     from kornia_fn.sfm.verification import REFERENCE_MATCHES
-    from kornia_fn.tools.common import calibration_sha256, screen_iterations, weights_sha256
+    from kornia_fn.tools.common import calibration_sha256, weights_sha256
     from kornia_fn.tools.features import matcher_setting
 
     fn = args.verifier == "fn"
@@ -348,7 +355,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             "weights_sha256": weights_sha256(weights) if fn else None, "score": args.score if fn else None,
             "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None,
             "reference_matches": REFERENCE_MATCHES if fn else None,
-            "screen_iterations": (screen_iterations(args) or None) if fn else None,  # None: off, as older files
+            "screen_iterations": (_screen_iterations(args) or None) if fn else None,  # None: off, as older files
             "database_pixels": DATABASE_PIXELS}
 
 
@@ -452,7 +459,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     written to ``OUT/summary.json``)."""
     from kornia_fn.sfm.database import import_pycolmap
     from kornia_fn.sfm.verification import VerificationConfig
-    from kornia_fn.tools.common import MatchError, load_filter, screen_iterations
+    from kornia_fn.tools.common import MatchError, load_filter
 
     names = _check_usage(args)
     try:
@@ -465,7 +472,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     truth = read_truth(args.gt, used) if args.gt is not None else None
     config = VerificationConfig(score=args.score, min_score=args.min_score)
     try:
-        fn, weights = (load_filter(args.pretrained, args.max_iterations, args.workers, screen_iterations(args))
+        fn, weights = (load_filter(args.pretrained, args.max_iterations, args.workers, _screen_iterations(args))
                        if args.verifier == "fn" else (None, None))
     except MatchError as error:
         raise _from_match_error(error) from None
@@ -511,7 +518,6 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
     from kornia_fn.progress import progress
     from kornia_fn.sfm.database import ColmapDatabase
     from kornia_fn.sfm.mapping import model_summary, run_mapper
-    from kornia_fn.ransac import poselib_processes
     from kornia_fn.sfm.pairs import filter_pairs
     from kornia_fn.tools.common import UNCALIBRATED_SOURCES
 
@@ -552,14 +558,13 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
             print(f"kornia-fn reconstruct: {len(pairs) - len(pending)} of the {len(pairs)} pairs are in {database} "
                   f"already: skipping them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
         if args.verifier == "fn" and pending:
-            with poselib_processes(args.workers):  # one pool for the pair stage, not one per batch
-                for result in progress(filter_pairs(fn, images, pending, config, args.batch_size,
-                                                    features=args.features, lightglue=lightglue,
-                                                    processes=args.workers), len(pending),
-                                       "FNFilter", enabled=bar):
-                    db.add_pair(ids[result.name0], ids[result.name1],
-                                _pair_in_file_pixels(result, scales[result.name0], scales[result.name1]),
-                                calibrated="approximate" not in (sources[result.name0], sources[result.name1]))
+            for result in progress(filter_pairs(fn, images, pending, config, args.batch_size,
+                                                features=args.features, lightglue=lightglue,
+                                                processes=args.workers), len(pending),
+                                   "FNFilter", enabled=bar):
+                db.add_pair(ids[result.name0], ids[result.name1],
+                            _pair_in_file_pixels(result, scales[result.name0], scales[result.name1]),
+                            calibrated="approximate" not in (sources[result.name0], sources[result.name1]))
         else:
             from kornia_fn.matching import match_features
 
