@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 from collections.abc import Mapping, Sequence
-from typing import Any, Optional, Union
+from typing import Any, Iterator, Optional, Union
 
 import numpy as np
 import torch
@@ -58,6 +58,7 @@ __all__ = [
     "mutual_nn_matches",
     "approximate_intrinsics",
     "concat_matches",
+    "descriptor_distances",
     "match_nn_ratio",
     "matches_from_descriptor_matcher",
     "matches_from_features",
@@ -83,16 +84,104 @@ LIGHTGLUE_FEATURES = {"aliked": "aliked"}
 #: :func:`approximate_intrinsics` sets the focal length to this times the larger image side (a ~45 degree FOV).
 APPROXIMATE_FOCAL_FACTOR = 1.2
 
+#: Rows of image 0 per block of :func:`descriptor_distances` and :func:`match_nn_ratio`.
+_ROW_BLOCK = 256
+
+
+def _byte_valued(desc: torch.Tensor) -> bool:
+    """Whole numbers in [0, 255] on the CPU: the descriptors of OpenCV's (and COLMAP's) SIFT."""
+    return (desc.device.type == "cpu" and desc.is_floating_point() and desc.numel() > 0
+            and bool(((desc >= 0) & (desc <= 255) & (desc == desc.round())).all()))
+
+
+def _check_descriptors(owner: str, desc0: torch.Tensor, desc1: torch.Tensor) -> None:
+    KORNIA_CHECK_SHAPE(desc0, ["N", "D"])
+    KORNIA_CHECK_SHAPE(desc1, ["M", "D"])
+    KORNIA_CHECK(desc0.shape[1] == desc1.shape[1],
+                 f"{owner}: descriptors of {desc0.shape[1]} and {desc1.shape[1]} dimensions")
+    for name, desc in (("desc0", desc0), ("desc1", desc1)):
+        finite = torch.isfinite(desc).all(dim=1)
+        if not bool(finite.all()):
+            rows = (~finite).nonzero()[:, 0].tolist()
+            raise InputError(f"{owner}: {name} holds NaN or infinite values in row(s) {rows[:10]}"
+                             f"{' ...' if len(rows) > 10 else ''} of {desc.shape[0]}; descriptors must be finite.")
+
+
+def _distance_row_blocks(desc0: torch.Tensor, desc1: torch.Tensor) -> Iterator[tuple[int, torch.Tensor, bool]]:
+    """``(first row, rows, squared)`` of the distance matrix of :func:`descriptor_distances`, :data:`_ROW_BLOCK`
+    rows at a time: the distances, or with ``squared`` their exact squares (the integer route, which reuses one
+    buffer: each block is valid until the next). Their square roots are the distances bit for bit."""
+    int_mm = getattr(torch, "_int_mm", None)
+    small = max(desc0.shape[0], desc1.shape[0]) <= 25
+    if int_mm is None or small or desc0.shape[1] > 4096 or not (_byte_valued(desc0) and _byte_valued(desc1)):
+        matrix = torch.cdist(desc0[None], desc1[None].to(desc0.dtype))[0]
+        for start in range(0, matrix.shape[0], _ROW_BLOCK):
+            yield start, matrix[start:start + _ROW_BLOCK], False
+        return
+    # Distances do not change under a shift: the descriptors minus 128 fit int8, their dot products int32, and the
+    # squared distances, at most 2 * 128^2 * 4096 < 2^31, are whole numbers that float32 holds exactly below 2^24.
+    # Blocks of rows keep the products in cache (2-3x faster than one whole-matrix product and pass).
+    a, b = (desc0 - 128).to(torch.int8), (desc1 - 128).to(torch.int8)
+    b_t = b.T.contiguous()
+    norms0, norms1 = a.to(desc0.dtype).pow(2).sum(1), b.to(desc0.dtype).pow(2).sum(1)
+    buffer = desc0.new_empty(min(_ROW_BLOCK, a.shape[0]), b.shape[0])
+    for start in range(0, a.shape[0], _ROW_BLOCK):
+        rows = buffer[:min(_ROW_BLOCK, a.shape[0] - start)]
+        rows.copy_(int_mm(a[start:start + _ROW_BLOCK], b_t))
+        rows.mul_(-2).add_(norms0[start:start + _ROW_BLOCK, None]).add_(norms1[None])
+        yield start, rows, True
+
+
+def descriptor_distances(desc0: torch.Tensor, desc1: torch.Tensor) -> torch.Tensor:
+    r"""The Euclidean distances of every descriptor of image 0 to every one of image 1: :func:`torch.cdist`'s.
+
+    Byte-valued descriptors (whole numbers in [0, 255], as OpenCV's SIFT gives them) on the CPU, more than 25 in
+    either image (where :func:`torch.cdist` itself goes through a matrix product), take an exact integer route: the
+    dot products by :func:`torch._int_mm` on the descriptors shifted into int8, the squared distances from them,
+    whole numbers, the square root in the descriptors' dtype. For SIFT's descriptors (norm about 512) every step of
+    :func:`torch.cdist`'s own computation is exact as well, so the two give the same values (tests/test_matching.py),
+    the integer one in about half the time at 2000 x 2000.
+
+    Args:
+        desc0: descriptors of image 0, finite.
+        desc1: descriptors of image 1, finite, of the same dimension.
+
+    Returns:
+        the distance matrix, in the dtype of ``desc0``.
+
+    Raises:
+        InputError: a descriptor holds NaN or infinity (the rows are named).
+
+    Shape:
+        - desc0: :math:`(N_0, D)`
+        - desc1: :math:`(N_1, D)`
+        - Output: :math:`(N_0, N_1)`
+
+    Example:
+        >>> d0, d1 = torch.tensor([[0.0, 3.0], [255.0, 0.0]]), torch.tensor([[4.0, 0.0]])
+        >>> descriptor_distances(d0, d1).tolist()
+        [[5.0], [251.0]]
+    """
+    _check_descriptors("descriptor_distances", desc0, desc1)
+    out = desc0.new_empty(desc0.shape[0], desc1.shape[0])
+    for start, rows, squared in _distance_row_blocks(desc0, desc1):
+        out[start:start + rows.shape[0]] = rows.sqrt() if squared else rows
+    return out
+
 
 def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     r"""Every descriptor of image 0 matched to its nearest neighbour in image 1, with ratio and mutual flag.
 
-    No match is dropped (OANet's protocol). The results are those of Kornia's matchers on the :func:`torch.cdist`
-    distance matrix, and they come from Kornia's matchers on that one matrix: :func:`kornia.feature.match_snn` at
-    ``th=1`` the matches and the Lowe ratio :math:`d_1 / d_2` (nearest over second nearest, in [0, 1], small is
-    distinctive; 1 when image 1 has a single descriptor or the two nearest are both at distance 0), and
+    No match is dropped (OANet's protocol). The results are those of Kornia's matchers on the distance matrix of
+    :func:`descriptor_distances` (:func:`torch.cdist`'s values): :func:`kornia.feature.match_snn` at ``th=1`` the
+    matches and the Lowe ratio :math:`d_1 / d_2` (nearest over second nearest, in [0, 1], small is distinctive; 1
+    when image 1 has a single descriptor or the two nearest are both at distance 0), and
     :func:`kornia.feature.match_mnn` the mutual flag (the descriptor of image 0 is also the nearest neighbour of its
     match, ties to the lower index). A row whose nearest neighbour is tied takes the lower column, as
+    :func:`kornia.feature.match_nn`. They are computed in one pass over blocks of rows of the matrix (which the
+    integer route of byte-valued descriptors never holds whole; tests/test_matching.py compares the results with
+    Kornia's matchers), in about half the time of :func:`torch.cdist` and the matchers on OpenCV SIFT's 2000 x
+    2000 (``benchmarks/matching_speed.py``, docs/performance.md).
     :func:`kornia.feature.match_nn`.
 
     Args:
@@ -118,33 +207,30 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
         >>> idxs.tolist(), [round(r, 3) for r in ratio.tolist()], mutual.tolist()
         ([[0, 1], [1, 0]], [0.5, 0.125], [True, True])
     """
-    KORNIA_CHECK_SHAPE(desc0, ["N", "D"])
-    KORNIA_CHECK_SHAPE(desc1, ["M", "D"])
-    for name, desc in (("desc0", desc0), ("desc1", desc1)):
-        finite = torch.isfinite(desc).all(dim=1)
-        if not bool(finite.all()):
-            rows = (~finite).nonzero()[:, 0].tolist()
-            raise InputError(f"match_nn_ratio: {name} holds NaN or infinite values in row(s) {rows[:10]}"
-                             f"{' ...' if len(rows) > 10 else ''} of {desc.shape[0]}; descriptors must be finite.")
+    _check_descriptors("match_nn_ratio", desc0, desc1)
     n0, n1 = desc0.shape[0], desc1.shape[0]
+    rows = torch.arange(n0, device=desc0.device)
     if n0 == 0 or n1 == 0:
-        empty = torch.zeros(0, dtype=torch.long, device=desc0.device)
+        empty = rows.new_zeros(0)
         return torch.stack([empty, empty], 1), desc0.new_zeros(0), torch.zeros(0, dtype=torch.bool, device=desc0.device)
-    dm = torch.cdist(desc0[None], desc1[None].to(desc0.dtype))[0]
-    snn_ratio, snn = KF.match_snn(desc0, desc1, th=1.0, dm=dm)
-    _, mnn = KF.match_mnn(desc0, desc1, dm=dm)
-    ratio = dm.new_ones(n0)  # the rows match_snn drops (0 / 0, a single descriptor in image 1) keep ratio 1
-    ratio[snn[:, 0]] = snn_ratio[:, 0].to(ratio.dtype)
-    nearest = torch.zeros(n0, dtype=torch.long, device=dm.device)
-    nearest[snn[:, 0]] = snn[:, 1]
-    # ratio 1: the nearest is tied (or absent), and match_snn's pick among the tied columns is topk's; match_nn's
-    # is the first one.
-    tied = (ratio >= 1).nonzero()[:, 0]
-    if tied.numel():
-        nearest[tied] = torch.min(dm[tied], dim=1).indices
-    rows = torch.arange(n0, device=dm.device)
-    mutual = torch.zeros(n0, dtype=torch.bool, device=dm.device)
-    mutual[mnn[:, 0]] = nearest[mnn[:, 0]] == mnn[:, 1]
+    nearest, ratio = rows.new_zeros(n0), desc0.new_ones(n0)
+    column_min = desc0.new_full((n1,), math.inf)
+    column_row = rows.new_zeros(n1)
+    for start, block, squared in _distance_row_blocks(desc0, desc1):
+        part = slice(start, start + block.shape[0])
+        if n1 > 1:
+            two, picks = block.topk(2, dim=1, largest=False)
+            two = two.sqrt() if squared else two  # the order is the distances', the ratio too
+            # match_snn's ratio; 0 / 0 (a row at distance 0 from two columns), which match_snn drops, is 1
+            ratio[part] = torch.nan_to_num(two[:, 0] / two[:, 1], nan=1.0)
+            tied = two[:, 0] == two[:, 1]  # topk orders no ties; match_nn takes the first column at the minimum
+            nearest[part] = torch.where(tied, block.min(dim=1).indices, picks[:, 0]) if tied.any() else picks[:, 0]
+        # with a single column nearest stays 0 and ratio 1 (match_snn needs two)
+        values, at = block.min(dim=0)  # the first of tied rows, as torch.min over the whole matrix
+        lower = values < column_min  # an earlier block keeps its tie
+        column_min = torch.where(lower, values, column_min)
+        column_row = torch.where(lower, at + start, column_row)
+    mutual = column_row[nearest] == rows
     return torch.stack([rows, nearest], 1), ratio, mutual
 
 

@@ -23,6 +23,7 @@ from kornia_fn.io import read_middlebury_par, scale_intrinsics
 from kornia_fn.matching import (
     approximate_intrinsics,
     concat_matches,
+    descriptor_distances,
     match_nn_ratio,
     matches_from_descriptor_matcher,
     matches_from_features,
@@ -60,6 +61,27 @@ def test_match_nn_ratio_against_brute_force() -> None:
     # Mutual NN agree with Kornia's own mutual matcher.
     _, mnn = KF.match_mnn(d0, d1)
     assert sorted(map(tuple, idxs[mutual].tolist())) == sorted(map(tuple, mnn.tolist()))
+
+
+def test_descriptor_distances_of_byte_descriptors_are_exact_and_cdists() -> None:
+    """OpenCV SIFT's descriptors are whole numbers in [0, 255] (norm about 512): the integer route gives exactly
+    torch.cdist's values there, and the square roots of the exact squared distances for any byte values."""
+    g = torch.Generator().manual_seed(3)
+    for n0, n1, dim in ((26, 1, 1), (1, 40, 3), (300, 257, 128)):
+        raw0, raw1 = torch.rand(n0, dim, generator=g), torch.rand(n1, dim, generator=g)
+        sift0 = (raw0 / raw0.norm(dim=1, keepdim=True) * 512).round().clamp(max=255)
+        sift1 = (raw1 / raw1.norm(dim=1, keepdim=True) * 512).round().clamp(max=255)
+        assert torch.equal(descriptor_distances(sift0, sift1), torch.cdist(sift0[None], sift1[None])[0])
+        byte0 = torch.randint(0, 256, (n0, dim), generator=g).float()
+        byte1 = torch.randint(0, 256, (n1, dim), generator=g).float()
+        squared = ((byte0.long()[:, None] - byte1.long()[None]) ** 2).sum(-1)  # by hand, in int64
+        assert torch.equal(descriptor_distances(byte0, byte1), squared.float().sqrt())
+    # Other descriptors (fractions, negatives, above 255) go through torch.cdist itself.
+    for d0, d1 in ((torch.rand(20, 8, generator=g), torch.rand(9, 8, generator=g)),
+                   (torch.randint(0, 300, (20, 8), generator=g).float(), torch.randint(0, 3, (9, 8)).float() - 1)):
+        assert torch.equal(descriptor_distances(d0, d1), torch.cdist(d0[None], d1[None])[0])
+    with pytest.raises(Exception, match="dimensions"):
+        descriptor_distances(torch.rand(3, 8), torch.rand(3, 4))
 
 
 def test_match_nn_ratio_edge_cases() -> None:
