@@ -149,9 +149,28 @@ def _top_ranked(scores: torch.Tensor, mask: torch.Tensor, k: int) -> torch.Tenso
     return mask & (rank < k)
 
 
+class _LaterStages(NamedTuple):
+    """What the network's later stages need, for a result of its first stage only: the network, its inputs and the
+    first stage's outputs (``FNNet(..., earlier=outputs)``)."""
+
+    model: FNNet
+    xs: torch.Tensor
+    side: Optional[torch.Tensor]
+    mask: Optional[torch.Tensor]
+    outputs: dict[str, list[torch.Tensor]]
+
+    def rows(self, rows: torch.Tensor) -> "_LaterStages":
+        def pick(value):
+            return None if value is None else value[rows]
+
+        return self._replace(xs=self.xs[rows], side=pick(self.side), mask=pick(self.mask),
+                             outputs={key: [value[rows] for value in values] for key, values in self.outputs.items()})
+
+
 class _NetworkResult(NamedTuple):
     """The network on the pairs that have enough matches (``run``): normalized keypoints, last-stage logits and E
-    (in the fundamental mode: F of the normalized keypoints)."""
+    (in the fundamental mode: F of the normalized keypoints). With ``later`` set, the logits and E are the first
+    stage's, and ``later`` runs the others."""
 
     run: torch.Tensor
     x0: torch.Tensor
@@ -159,12 +178,31 @@ class _NetworkResult(NamedTuple):
     logits: torch.Tensor
     E: torch.Tensor
     weights: Optional[str] = None
+    later: Optional[_LaterStages] = None
 
 
 def _network_rows(net: _NetworkResult, rows: torch.Tensor) -> _NetworkResult:
     """The network's result on the pairs ``rows`` (a boolean mask over ``net.run``) only."""
     return net._replace(run=net.run[rows], x0=net.x0[rows], x1=net.x1[rows], logits=net.logits[rows],
-                        E=net.E[rows])
+                        E=net.E[rows], later=None if net.later is None else net.later.rows(rows))
+
+
+def _later_stages(net: _NetworkResult) -> _NetworkResult:
+    """The network's result after all its stages, from a result of its first stage only."""
+    later = net.later
+    out = later.model(later.xs, later.side, later.mask, earlier=later.outputs)
+    dtype = net.logits.dtype
+    return net._replace(logits=out["logits"][-1].to(dtype), E=out["E"][-1].to(dtype), later=None)
+
+
+def _stops_after_a_stage(model: FNNet) -> bool:
+    """FN-Net's own forward (not a subclass's) on more than one stage: it can run the first alone."""
+    return type(model).forward is FNNet.forward and len(model.stages) > 1
+
+
+def _put_network_rows(net: _NetworkResult, rows: torch.Tensor, part: _NetworkResult) -> _NetworkResult:
+    """``net`` with the logits and E of its pairs ``rows`` (a boolean mask over ``net.run``) from ``part``."""
+    return net._replace(logits=_put_rows(net.logits, rows, part.logits), E=_put_rows(net.E, rows, part.E), later=None)
 
 
 def _put_rows(values: torch.Tensor, rows: torch.Tensor, replacement: torch.Tensor) -> torch.Tensor:
@@ -370,12 +408,16 @@ class FNFilter(nn.Module):
         matrices = {key: torch.full((num_pairs,) + shape, float("nan"), dtype=dtype, device=device)
                     for key, shape in _MODE_MATRICES[batch.mode].items()}
         robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
-        net = self._network(batch, (batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES).nonzero()[:, 0], model, name)
+        first_stage_only = (batch.mode == "essential" and step == "poselib" and _stops_after_a_stage(model)
+                            and bool(self.robust.poselib_screen_iterations)
+                            and self.robust.poselib_screen_first_stage)
+        net = self._network(batch, (batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES).nonzero()[:, 0], model, name,
+                            first_stage_only)
         if net is not None:
             run, sub_mask = net.run, batch.mask[net.run]
             with torch.autocast(device.type, enabled=False):  # only the network runs under a caller's autocast
                 fit = self._fit_essential if batch.mode == "essential" else self._fit_fundamental
-                fitted, support = fit(batch, net, step)
+                fitted, support, net = fit(batch, net, step)
                 checked = tuple(fitted[key] for key in _CHECKED_MATRICES if key in fitted)
                 sub_valid = self._is_sound(net.logits, checked, net.x0, net.x1, support, sub_mask)
             if step is not None:
@@ -394,10 +436,10 @@ class FNFilter(nn.Module):
         out = {key: value.to(batch.out_dtype) for key, value in {"logits": logits, "weights": weights, **matrices}.items()}
         return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
 
-    def _network(self, batch: FilterBatch, run: torch.Tensor, model: FNNet,
-                 name: Optional[str] = None) -> Optional[_NetworkResult]:
+    def _network(self, batch: FilterBatch, run: torch.Tensor, model: FNNet, name: Optional[str] = None,
+                 first_stage_only: bool = False) -> Optional[_NetworkResult]:
         """FN-Net (the weights ``name``) on the pairs ``run`` of the batch that the eight-point can solve, or None when
-        there is none.
+        there is none; with ``first_stage_only`` its first stage, and what the later ones need (``later``).
 
         A pair whose matches are degenerate (identical or collinear points) cannot give a valid fit from any subset
         of them, and is left out: its first stage's E would give infinite epipolar residuals to the next stage,
@@ -417,12 +459,15 @@ class FNFilter(nn.Module):
         net_dtype = next(model.parameters()).dtype
         xs = torch.cat([x0, x1], dim=-1).to(net_dtype)
         side = None if batch.side is None else batch.side[run].to(net_dtype)
-        net = model(xs, side, None if bool(sub_mask.all()) else sub_mask)
-        return _NetworkResult(run, x0, x1, net["logits"][-1].to(dtype), net["E"][-1].to(dtype), name)
+        net_mask = None if bool(sub_mask.all()) else sub_mask
+        net = model(xs, side, net_mask, stages=1) if first_stage_only else model(xs, side, net_mask)
+        later = _LaterStages(model, xs, side, net_mask, net) if first_stage_only else None
+        return _NetworkResult(run, x0, x1, net["logits"][-1].to(dtype), net["E"][-1].to(dtype), name, later)
 
     def _fit_essential(self, batch: FilterBatch, net: _NetworkResult,
-                       step: Optional[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """E, F, R, t and the supporting correspondences: the robust step's, or the network's own E."""
+                       step: Optional[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor, _NetworkResult]:
+        """E, F, R, t and the supporting correspondences: the robust step's, or the network's own E; and the network's
+        result, after all its stages for the pairs that the screening did not decide after the first."""
         logits, E, x0, x1 = net.logits, net.E, net.x0, net.x1
         mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
         if step is None:
@@ -434,31 +479,41 @@ class FNFilter(nn.Module):
         else:
             with torch.no_grad():
                 if step == "poselib":
-                    # the network's inliers, or every match of a pair where they are too few for a sound support
-                    # (the eight-point's rank, as the guided step's scoring set)
-                    offered = (logits > self.logit_threshold) & mask
-                    offered = torch.where((offered.sum(dim=1) >= MIN_CORRESPONDENCES)[:, None], offered, mask)
-                    fit = self._poselib(batch, net, offered)
+                    fit, net = self._poselib(batch, net)
                 else:
                     weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
                     fit = self.robust(x0, x1, weights, mask, focal=mean_focal(K0, K1))
             E, R, t = fit.E.to(E.dtype), fit.R.to(E.dtype), fit.t.to(E.dtype)
             support = fit.inliers & fit.valid[:, None]
-        return {"E": E, "F": fundamental_from_normalized(E, K0, K1), "R": R, "t": t}, support
+        return {"E": E, "F": fundamental_from_normalized(E, K0, K1), "R": R, "t": t}, support, net
 
-    def _poselib(self, batch: FilterBatch, net: _NetworkResult, offered: torch.Tensor) -> RobustPose:
+    def _offered(self, batch: FilterBatch, net: _NetworkResult) -> torch.Tensor:
+        """The matches the PoseLib step searches: the network's inliers, or every match of a pair where they are too
+        few for a sound support (the eight-point's rank, as the guided step's scoring set)."""
+        mask = batch.mask[net.run]
+        offered = (net.logits > self.logit_threshold) & mask
+        return torch.where((offered.sum(dim=1) >= MIN_CORRESPONDENCES)[:, None], offered, mask)
+
+    def _poselib(self, batch: FilterBatch, net: _NetworkResult) -> tuple[RobustPose, _NetworkResult]:
         """:meth:`_poselib_search` on every pair, or, with ``poselib_screen_iterations``, on the pairs that
-        :meth:`_screen` does not decide (those keep the screening's model)."""
+        :meth:`_screen` does not decide (those keep the screening's model); on a result of the network's first stage
+        (``net.later``) a screening on it first, then the later stages and this on the pairs it left. Returns the
+        fits and the network's result they came from."""
+        offered = self._offered(batch, net)
         if not self.robust.poselib_screen_iterations:
-            return self._poselib_search(batch, net, offered)
+            return self._poselib_search(batch, net, offered), net
         screen, decided = self._screen(batch, net, offered)
         if bool(decided.all()):
-            return screen
-        if not bool(decided.any()):
-            return self._poselib_search(batch, net, offered)
+            return screen, net._replace(later=None)
         searched = ~decided
-        full = self._poselib_search(batch, _network_rows(net, searched), offered[searched])
-        return RobustPose(*(_put_rows(early, searched, late) for early, late in zip(screen, full)))
+        if net.later is not None:
+            fit, rest = self._poselib(batch, _later_stages(_network_rows(net, searched)))
+            net = _put_network_rows(net, searched, rest)
+        elif not bool(decided.any()):
+            return self._poselib_search(batch, net, offered), net
+        else:
+            fit = self._poselib_search(batch, _network_rows(net, searched), offered[searched])
+        return RobustPose(*(_put_rows(early, searched, late) for early, late in zip(screen, fit))), net
 
     def _screen(self, batch: FilterBatch, net: _NetworkResult,
                 offered: torch.Tensor) -> tuple[RobustPose, torch.Tensor]:
@@ -524,17 +579,17 @@ class FNFilter(nn.Module):
                             t=t.to(dtype), inliers=inliers)
 
     def _fit_fundamental(self, batch: FilterBatch, net: _NetworkResult,
-                         step: Optional[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+                         step: Optional[str]) -> tuple[dict[str, torch.Tensor], torch.Tensor, _NetworkResult]:
         """F in pixels and its support, from the guided step or the network's own (differentiable) F."""
         logits, F_normalized = net.logits, net.E
         mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
         if step is None:
-            return {"F": fundamental_from_normalized(F_normalized, K0, K1)}, logits_to_weights(logits) > 0
+            return {"F": fundamental_from_normalized(F_normalized, K0, K1)}, logits_to_weights(logits) > 0, net
         with torch.no_grad():
             weights = torch.where(torch.isfinite(logits), logits_to_weights(logits), 0.0)
             fit = FundamentalRansacConfig.like(self.robust)(batch.keypoints0[net.run], batch.keypoints1[net.run],
                                                             weights, mask)
-        return {"F": fit.F.to(F_normalized.dtype)}, fit.inliers & fit.valid[:, None]
+        return {"F": fit.F.to(F_normalized.dtype)}, fit.inliers & fit.valid[:, None], net
 
     @staticmethod
     def _is_sound(

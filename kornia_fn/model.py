@@ -20,7 +20,7 @@ import contextlib
 import dataclasses
 import inspect
 import typing
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, Literal, Optional
 
 import torch
@@ -258,11 +258,34 @@ class FNNet(nn.Module):
         return features.transpose(1, 2)
 
     def forward(
-        self, xs: torch.Tensor, side: Optional[torch.Tensor] = None, mask: Optional[torch.Tensor] = None
+        self,
+        xs: torch.Tensor,
+        side: Optional[torch.Tensor] = None,
+        mask: Optional[torch.Tensor] = None,
+        stages: Optional[int] = None,
+        earlier: Optional[Mapping[str, Sequence[torch.Tensor]]] = None,
     ) -> dict[str, list[torch.Tensor]]:
+        r"""The stages' outputs; with ``stages`` only the first ``stages`` of them, and with ``earlier`` (the outputs
+        of a call with ``stages`` on the same inputs, or on the same rows of them) only the stages after those.
+
+        Example:
+            >>> net = FNNet(channels=16, clusters=4, level2_blocks=1).eval()
+            >>> xs = torch.rand(3, 50, 4)
+            >>> first = net(xs, stages=1)
+            >>> rest = net(xs[1:], earlier={key: [value[0][1:]] for key, value in first.items()})
+            >>> whole = net(xs)["logits"][-1]
+            >>> len(first["logits"]), len(rest["logits"]), torch.allclose(rest["logits"][-1], whole[1:])
+            (1, 2, True)
+        """
         inputs = self.features(xs, side)
         outputs: dict[str, list[torch.Tensor]] = {"logits": [], "weights": [], "E": []}
-        for index in range(len(self.stages)):
+        if earlier is not None:
+            outputs = {key: list(earlier[key]) for key in outputs}
+        last = len(self.stages) if stages is None else stages
+        if not len(outputs["logits"]) < last <= len(self.stages):
+            raise InputError(f"FNNet: stages={stages} with {len(outputs['logits'])} earlier stage(s) given: the "
+                             f"network has {len(self.stages)} stages; ask for more than the earlier ones, at most all")
+        for index in range(len(outputs["logits"]), last):
             previous = None
             if index > 0:
                 previous = previous_stage_channels(xs, outputs["E"][-1], outputs["weights"][-1], inputs.dtype,

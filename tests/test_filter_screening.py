@@ -1,5 +1,6 @@
 """FNFilter's screening search (``GuidedRansacConfig.poselib_screen_*``): pairs that cannot reach the verification
-threshold are decided after a cheap search, and every other pair is searched exactly as without it."""
+threshold are decided after a cheap search (by default on the network's first stage, whose later stages then run on
+the other pairs only), and every other pair is searched as without it."""
 
 import dataclasses
 
@@ -26,11 +27,28 @@ def _related_and_unrelated() -> dict[str, torch.Tensor]:
             "K0": K, "K1": K}
 
 
-def _filter(screen_iterations: int) -> FNFilter:
+def _filter(screen_iterations: int, first_stage: bool = True) -> FNFilter:
     fn = FNFilter(pretrained="any")
     fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=2000, poselib_top_matches=None,
-                                    poselib_rival_iterations=0, poselib_screen_iterations=screen_iterations)
+                                    poselib_rival_iterations=0, poselib_screen_iterations=screen_iterations,
+                                    poselib_screen_first_stage=first_stage)
     return fn
+
+
+def _forwards(monkeypatch) -> list[tuple[int, int, int]]:
+    """(pairs, earlier stages given, stages out) of every FN-Net call."""
+    from kornia_fn.model import FNNet
+
+    calls, original = [], FNNet.forward
+
+    def spy(self, xs, *args, **kwargs):
+        out = original(self, xs, *args, **kwargs)
+        earlier = kwargs.get("earlier")
+        calls.append((xs.shape[0], 0 if earlier is None else len(earlier["logits"]), len(out["logits"])))
+        return out
+
+    monkeypatch.setattr(FNNet, "forward", spy)
+    return calls
 
 
 def _searches(monkeypatch) -> list[tuple[int, int]]:
@@ -47,16 +65,24 @@ def _searches(monkeypatch) -> list[tuple[int, int]]:
     return calls
 
 
-def test_an_unrelated_pair_is_decided_by_the_screening_and_a_related_one_searched_as_without_it(monkeypatch):
+@pytest.mark.parametrize("first_stage", [False, True])
+def test_an_unrelated_pair_is_decided_by_the_screening_and_a_related_one_searched_as_without_it(monkeypatch,
+                                                                                                 first_stage):
     data = _related_and_unrelated()
     with torch.inference_mode():
         plain = _filter(0)(data)
-        calls = _searches(monkeypatch)
-        screened = _filter(300)(data)
-    assert calls == [(2, 300), (1, 2000)]  # both screened, only the related pair searched in full
+        calls, forwards = _searches(monkeypatch), _forwards(monkeypatch)
+        screened = _filter(300, first_stage)(data)
+    if first_stage:  # both screened after stage 1; the related pair through stage 2, screened again, searched
+        assert forwards == [(2, 0, 1), (1, 1, 2)] and calls == [(2, 300), (1, 300), (1, 2000)]
+    else:  # both screened after both stages, only the related pair searched in full
+        assert forwards == [(2, 0, 2)] and calls == [(2, 300), (1, 2000)]
     assert plain["verified"].tolist() == [True, False] == screened["verified"].tolist()
     for key in ("E", "R", "t", "inliers"):  # the searched pair: the very output of the full search
         assert torch.equal(screened[key][0], plain[key][0]), key
+    # its logits through the later stages in a batch of its own: the floats of a batch's row can move in the last
+    # digits with the batch's size
+    torch.testing.assert_close(screened["logits"][0], plain["logits"][0], rtol=1e-5, atol=1e-5)
     # the decided pair: the screening's model, its inliers the network inliers near it, far below the threshold
     assert bool(screened["valid"][1]) and screened["inliers"][1].sum() < plain["inliers"][0].sum() / 10
     assert bool((screened["inliers"][1] <= screened["network_inliers"][1]).all())
@@ -71,8 +97,22 @@ def test_the_screening_cut_follows_the_filters_verification_rule(monkeypatch):
     calls = _searches(monkeypatch)
     with torch.inference_mode():
         out = fn(data)
-    assert calls == [(2, 300), (2, 2000)]  # a threshold of 0 decides nothing early
+    assert calls == [(2, 300), (2, 300), (2, 2000)]  # a threshold of 0 decides nothing early, after either stage
     assert out["verified"].all()
+
+
+def test_a_pair_decided_after_the_first_stage_keeps_its_logits_and_skips_the_later_stages(monkeypatch):
+    unrelated = {k: v[1:] for k, v in _related_and_unrelated().items()}
+    fn = _filter(300)
+    forwards = _forwards(monkeypatch)
+    with torch.inference_mode():
+        out = fn(unrelated)
+        from kornia_fn.geometry import normalize_keypoints
+        xs = torch.cat([normalize_keypoints(unrelated["keypoints0"], unrelated["K0"]),
+                        normalize_keypoints(unrelated["keypoints1"], unrelated["K1"])], dim=-1)
+        first = fn.model(xs, stages=1)["logits"][0]
+    assert forwards[0] == (1, 0, 1) and len(forwards) == 2  # the filter's one call (stage 1), then ours
+    assert torch.allclose(out["logits"], first) and not bool(out["verified"][0])
 
 
 def test_with_every_pair_decided_no_full_search_runs(monkeypatch):
@@ -96,6 +136,8 @@ def test_the_screening_settings_are_checked():
     for margin in (0.0, 1.5, float("nan"), "0.5"):
         with pytest.raises(InputError, match="poselib_screen_margin must lie in"):
             GuidedRansacConfig(poselib_screen_margin=margin)
+    with pytest.raises(InputError, match="poselib_screen_first_stage must be True or False, got 1"):
+        GuidedRansacConfig(poselib_screen_first_stage=1)
     assert GuidedRansacConfig().poselib_screen_iterations == 0  # off unless asked for
 
 

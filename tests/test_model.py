@@ -163,3 +163,24 @@ def test_the_settings_are_in_the_signature_as_lightning_cli_reads_it():
     settings = {"side_channels": 2, "channels": 16, "clusters": 4, "level2_blocks": 1}
     parsed = parser.parse_object({"net": {"class_path": "kornia_fn.FNNet", "init_args": settings}})
     assert parser.instantiate_classes(parsed).net.config == {**dict(FNNetConfig()), **settings}
+
+
+def test_the_first_stage_alone_and_the_later_stages_from_it_are_the_whole_forward():
+    torch.manual_seed(0)
+    net = FNNet(**TINY).eval()
+    xs, side = _xs(n=64, batch=3), None
+    with torch.no_grad():
+        whole = net(xs)
+        first = net(xs, stages=1)
+        rest = net(xs, side, None, earlier=first)
+        rows = torch.tensor([False, True, True])
+        some = net(xs[rows], earlier={key: [value[0][rows]] for key, value in first.items()})
+    assert len(first["logits"]) == 1 and len(rest["logits"]) == len(whole["logits"]) == 2
+    torch.testing.assert_close(first["logits"][0], whole["logits"][0])
+    for key in ("logits", "weights", "E"):
+        torch.testing.assert_close(rest[key][-1], whole[key][-1])
+        torch.testing.assert_close(some[key][-1], whole[key][-1][rows], rtol=1e-5, atol=1e-5)
+    assert rest["logits"][0] is first["logits"][0]  # the earlier stage is taken, not recomputed
+    for stages, earlier in ((0, None), (3, None), (1, first)):
+        with pytest.raises(InputError, match="FNNet: stages="):
+            net(xs, stages=stages, earlier=earlier)

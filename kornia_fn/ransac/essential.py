@@ -292,6 +292,10 @@ class GuidedRansacConfig(SamplingConfig):
             default): off; ``kornia-fn reconstruct`` sets :data:`kornia_fn.tools.common.SFM_SCREEN_ITERATIONS`
             (docs/sfm.md, "Deciding early").
         poselib_screen_matches: the network inliers the screening search samples from, by weight.
+        poselib_screen_first_stage: screen each pair first on the network's first stage, and run its later stages
+            only on the pairs that screening leaves (then screened again, on the last stage's weights); the pairs it
+            decides keep the first stage's logits and weights in FNFilter's output. ``False``: one screening, after
+            every stage.
         poselib_screen_margin: the screening's cut in ``(0, 1]``, a share of the pair's verification threshold.
         poselib_workers: FNFilter's PoseLib step runs a batch's pairs in this many processes (PoseLib holds
             Python's GIL, so threads cannot; :func:`~kornia_fn.ransac.relative_pose`'s ``workers``); the same
@@ -322,6 +326,7 @@ class GuidedRansacConfig(SamplingConfig):
     poselib_screen_iterations: int = 0
     poselib_screen_matches: int = 100
     poselib_screen_margin: float = 0.5
+    poselib_screen_first_stage: bool = True
     poselib_workers: int = 1
 
     def __post_init__(self) -> None:
@@ -345,6 +350,9 @@ class GuidedRansacConfig(SamplingConfig):
         margin = self.poselib_screen_margin
         if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 < margin <= 1.0:
             raise InputError(f"{owner}: poselib_screen_margin must lie in (0, 1], got {self.poselib_screen_margin}")
+        if not isinstance(self.poselib_screen_first_stage, bool):
+            raise InputError(f"{owner}: poselib_screen_first_stage must be True or False, got "
+                             f"{self.poselib_screen_first_stage!r}")
         if isinstance(self.poselib_workers, bool) or not isinstance(self.poselib_workers, int):
             raise InputError(f"{owner}: poselib_workers must be an integer, got {self.poselib_workers!r}")
         _check_counts(owner, poselib_workers=(self.poselib_workers, 1))
