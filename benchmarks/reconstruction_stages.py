@@ -2,7 +2,8 @@
 
 Runs ``kornia_fn.tools.reconstruct.run`` (``--verifier fn``, exhaustive pairs, the true intrinsics) with timers
 wrapped around its parts: SIFT (``features``), matching (``matching``: ``kornia_fn.matching.match_features``), FN-Net's forward
-(``network``), the robust step (``robust``: PoseLib's LO-RANSAC and its refinement, with the seconds and iterations
+(``network``: every ``FNNet.forward``, the second stage's of the pairs the first screening leaves included), the
+robust step (``robust``: the screenings, PoseLib's LO-RANSAC and its refinement, with the seconds and iterations
 of every ``poselib.estimate_relative_pose`` call), the rest of FNFilter (``fnfilter_other``: input preparation,
 outputs), the database writes (``database``) and COLMAP's mapper (``mapping``). Then per pair: the network's total
 weight, the verified decision, whether the true views overlap, PoseLib's iterations and seconds.
@@ -33,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from reconstruction import SCENES, _images_only  # noqa: E402
 
 from kornia_fn import filter as filter_module  # noqa: E402
+from kornia_fn import model as model_module  # noqa: E402
 from kornia_fn.sfm import database as database_module  # noqa: E402
 from kornia_fn.sfm import pairs as pairs_module  # noqa: E402
 from kornia_fn.tools import reconstruct  # noqa: E402
@@ -42,15 +44,23 @@ CALLS: list[dict] = []
 TOTALS: list[float] = []  # the network's weights summed over each pair's matches, in order
 
 
+_OPEN: list[str] = []  # the timed stages the running call is inside
+
+
 def _timed(owner, name: str, stage: str) -> None:
     original = getattr(owner, name)
 
     def wrapper(*args, **kwargs):
         begin = time.perf_counter()
+        _OPEN.append(stage)
         try:
             return original(*args, **kwargs)
         finally:
-            SECONDS[stage] += time.perf_counter() - begin
+            _OPEN.pop()
+            seconds = time.perf_counter() - begin
+            SECONDS[stage] += seconds
+            for outer in set(_OPEN):  # counted in the outer stage too: taken out of it below
+                SECONDS[f"{stage} in {outer}"] += seconds
 
     setattr(owner, name, wrapper)
 
@@ -60,7 +70,7 @@ def _instrument() -> None:
 
     _timed(pairs_module, "match_features", "matching")
     _timed(filter_module.FNFilter, "forward", "fnfilter")
-    _timed(filter_module.FNFilter, "_network", "network")
+    _timed(model_module.FNNet, "forward", "network")
     _timed(filter_module.FNFilter, "_fit_essential", "robust")
     _timed(poselib, "refine_relative_pose", "poselib_refine")
     for name in ("add_image", "add_matches", "add_two_view_geometry"):
@@ -124,8 +134,9 @@ def main(argv=None) -> int:
         *args.extra]))
     wall = time.perf_counter() - begin
     stages = {"features": summary["seconds"]["features"], "matching": SECONDS["matching"],
-              "network": SECONDS["network"], "robust": SECONDS["robust"],
-              "fnfilter_other": SECONDS["fnfilter"] - SECONDS["network"] - SECONDS["robust"],
+              "network": SECONDS["network"], "robust": SECONDS["robust"] - SECONDS["network in robust"],
+              "fnfilter_other": SECONDS["fnfilter"] - SECONDS["network"] - SECONDS["robust"]
+              + SECONDS["network in robust"],
               "database": SECONDS["database"], "mapping": summary["seconds"]["mapping"], "wall": wall}
     poselib_seconds = sum(c["seconds"] for c in CALLS)
     print(f"{args.scene}: {summary['pairs']} pairs, {summary['verified_pairs']} verified, registered "

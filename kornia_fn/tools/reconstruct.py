@@ -149,7 +149,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-early-decision", action="store_true",
                         help="search every pair in full: no screening search first (by default a pair that scores "
                              "under half its verification threshold after 300 iterations on its 100 best-weighted "
-                             "network inliers is rejected there; docs/sfm.md, 'Deciding early')")
+                             "network inliers, after the network's first stage or its last, is rejected there; "
+                             "docs/sfm.md, 'Deciding early')")
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, metavar="N",
                         help="processes for the pair stage (default: every core): each matches its batches, runs "
                              "FNFilter on them with its share of torch's threads and its own PoseLib step; the "
