@@ -94,17 +94,27 @@ def _byte_valued(desc: torch.Tensor) -> bool:
             and bool(((desc >= 0) & (desc <= 255) & (desc == desc.round())).all()))
 
 
-def _check_descriptors(owner: str, desc0: torch.Tensor, desc1: torch.Tensor) -> None:
+def _checked_descriptors(owner: str, desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two descriptor sets, integer ones (COLMAP's uint8 SIFT) as float32, checked: 2-D, of one dimension,
+    finite."""
+    for name, desc in (("desc0", desc0), ("desc1", desc1)):
+        if not isinstance(desc, torch.Tensor) or desc.is_complex() or desc.dtype == torch.bool:
+            kind = desc.dtype if isinstance(desc, torch.Tensor) else type(desc).__name__
+            raise InputError(f"{owner}: {name} must be a real-valued tensor of descriptors, got {kind}")
+    desc0 = desc0 if desc0.is_floating_point() else desc0.float()
+    desc1 = desc1 if desc1.is_floating_point() else desc1.float()
     KORNIA_CHECK_SHAPE(desc0, ["N", "D"])
     KORNIA_CHECK_SHAPE(desc1, ["M", "D"])
-    KORNIA_CHECK(desc0.shape[1] == desc1.shape[1],
-                 f"{owner}: descriptors of {desc0.shape[1]} and {desc1.shape[1]} dimensions")
+    if desc0.shape[1] != desc1.shape[1]:
+        raise InputError(f"{owner}: descriptors of {desc0.shape[1]} (desc0) and {desc1.shape[1]} (desc1) "
+                         "dimensions; both images need descriptors of one kind")
     for name, desc in (("desc0", desc0), ("desc1", desc1)):
         finite = torch.isfinite(desc).all(dim=1)
         if not bool(finite.all()):
             rows = (~finite).nonzero()[:, 0].tolist()
             raise InputError(f"{owner}: {name} holds NaN or infinite values in row(s) {rows[:10]}"
                              f"{' ...' if len(rows) > 10 else ''} of {desc.shape[0]}; descriptors must be finite.")
+    return desc0, desc1
 
 
 def _distance_row_blocks(desc0: torch.Tensor, desc1: torch.Tensor) -> Iterator[tuple[int, torch.Tensor, bool]]:
@@ -143,14 +153,15 @@ def descriptor_distances(desc0: torch.Tensor, desc1: torch.Tensor) -> torch.Tens
     the integer one in about half the time at 2000 x 2000.
 
     Args:
-        desc0: descriptors of image 0, finite.
+        desc0: descriptors of image 0, finite; integer ones (COLMAP's uint8 SIFT) are taken as float32.
         desc1: descriptors of image 1, finite, of the same dimension.
 
     Returns:
-        the distance matrix, in the dtype of ``desc0``.
+        the distance matrix, in the (floating) dtype of ``desc0``.
 
     Raises:
-        InputError: a descriptor holds NaN or infinity (the rows are named).
+        InputError: a descriptor holds NaN or infinity (the rows are named), the two differ in dimension, or one is
+            not a real-valued tensor.
 
     Shape:
         - desc0: :math:`(N_0, D)`
@@ -162,7 +173,7 @@ def descriptor_distances(desc0: torch.Tensor, desc1: torch.Tensor) -> torch.Tens
         >>> descriptor_distances(d0, d1).tolist()
         [[5.0], [251.0]]
     """
-    _check_descriptors("descriptor_distances", desc0, desc1)
+    desc0, desc1 = _checked_descriptors("descriptor_distances", desc0, desc1)
     out = desc0.new_empty(desc0.shape[0], desc1.shape[0])
     for start, rows, squared in _distance_row_blocks(desc0, desc1):
         out[start:start + rows.shape[0]] = rows.sqrt() if squared else rows
@@ -185,15 +196,16 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
     :func:`kornia.feature.match_nn`.
 
     Args:
-        desc0: descriptors of image 0, finite.
-        desc1: descriptors of image 1, finite.
+        desc0: descriptors of image 0, finite; integer ones (COLMAP's uint8 SIFT) are taken as float32.
+        desc1: descriptors of image 1, finite, of the same dimension.
 
     Returns:
         ``idxs`` :math:`(N_0, 2)` int64 ``[index in image 0, index in image 1]`` (the layout of
         :func:`kornia.feature.match_nn`), ``ratio`` :math:`(N_0,)` and ``mutual`` :math:`(N_0,)` bool.
 
     Raises:
-        InputError: a descriptor holds NaN or infinity (the rows are named).
+        InputError: a descriptor holds NaN or infinity (the rows are named), the two differ in dimension, or one is
+            not a real-valued tensor.
 
     Shape:
         - desc0: :math:`(N_0, D)`
@@ -207,7 +219,7 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
         >>> idxs.tolist(), [round(r, 3) for r in ratio.tolist()], mutual.tolist()
         ([[0, 1], [1, 0]], [0.5, 0.125], [True, True])
     """
-    _check_descriptors("match_nn_ratio", desc0, desc1)
+    desc0, desc1 = _checked_descriptors("match_nn_ratio", desc0, desc1)
     n0, n1 = desc0.shape[0], desc1.shape[0]
     rows = torch.arange(n0, device=desc0.device)
     if n0 == 0 or n1 == 0:

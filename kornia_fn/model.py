@@ -280,6 +280,10 @@ class FNNet(nn.Module):
         inputs = self.features(xs, side)
         outputs: dict[str, list[torch.Tensor]] = {"logits": [], "weights": [], "E": []}
         if earlier is not None:
+            if not isinstance(earlier, Mapping) or any(key not in earlier for key in outputs) or len(
+                    {len(earlier[key]) for key in outputs}) != 1:
+                raise InputError("FNNet: earlier must be the outputs of a call with stages=, a dict with lists "
+                                 "'logits', 'weights' and 'E' of one length")
             outputs = {key: list(earlier[key]) for key in outputs}
         last = len(self.stages) if stages is None else stages
         if not len(outputs["logits"]) < last <= len(self.stages):

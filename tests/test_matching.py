@@ -16,7 +16,7 @@ import pytest
 import torch
 import kornia.feature as KF
 
-from kornia_fn import FNFilter
+from kornia_fn import FNFilter, InputError
 from kornia_fn.geometry import essential_from_pose, normalize_keypoints, symmetric_epipolar_distance
 from kornia_fn.geometry import ground_truth_motion
 from kornia_fn.io import read_middlebury_par, scale_intrinsics
@@ -80,8 +80,22 @@ def test_descriptor_distances_of_byte_descriptors_are_exact_and_cdists() -> None
     for d0, d1 in ((torch.rand(20, 8, generator=g), torch.rand(9, 8, generator=g)),
                    (torch.randint(0, 300, (20, 8), generator=g).float(), torch.randint(0, 3, (9, 8)).float() - 1)):
         assert torch.equal(descriptor_distances(d0, d1), torch.cdist(d0[None], d1[None])[0])
-    with pytest.raises(Exception, match="dimensions"):
+    with pytest.raises(InputError, match=r"descriptor_distances: descriptors of 8 \(desc0\) and 4 \(desc1\)"):
         descriptor_distances(torch.rand(3, 8), torch.rand(3, 4))
+    with pytest.raises(InputError, match="match_nn_ratio: desc1 must be a real-valued tensor of descriptors, got"):
+        match_nn_ratio(torch.rand(3, 8), torch.rand(3, 8) > 0.5)
+    with pytest.raises(InputError, match="desc0 must be a real-valued tensor of descriptors, got ndarray"):
+        match_nn_ratio(np.zeros((3, 8)), torch.rand(3, 8))
+
+
+def test_uint8_descriptors_match_as_their_float_values() -> None:
+    """COLMAP keeps SIFT descriptors as uint8: they match as the same whole numbers in float32 would."""
+    g = torch.Generator().manual_seed(4)
+    d0 = torch.randint(0, 256, (60, 128), generator=g, dtype=torch.uint8)
+    d1 = torch.randint(0, 256, (70, 128), generator=g, dtype=torch.uint8)
+    for got, expected in zip(match_nn_ratio(d0, d1), match_nn_ratio(d0.float(), d1.float())):
+        assert torch.equal(got, expected)
+    assert descriptor_distances(d0, d1).dtype == torch.float32
 
 
 def test_match_nn_ratio_edge_cases() -> None:

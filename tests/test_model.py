@@ -184,3 +184,6 @@ def test_the_first_stage_alone_and_the_later_stages_from_it_are_the_whole_forwar
     for stages, earlier in ((0, None), (3, None), (1, first)):
         with pytest.raises(InputError, match="FNNet: stages="):
             net(xs, stages=stages, earlier=earlier)
+    for earlier in ({"logits": first["logits"]}, {**first, "E": []}, [first]):
+        with pytest.raises(InputError, match="FNNet: earlier must be the outputs of a call with stages="):
+            net(xs, earlier=earlier)
