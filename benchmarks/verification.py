@@ -14,12 +14,17 @@ Test (report only, never tuned on): the temple's 120 pairs, related = overlappin
     for n in 250 500 1000 2000; do OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py \
         --num-features $n --rows rows-$n.json; done
     .venv/bin/python benchmarks/verification.py --scaling rows-*.json   # the threshold's law in the matches
+    for a in 0 1.5 2 3 4; do OMP_NUM_THREADS=1 .venv/bin/python benchmarks/verification.py --screening \
+        --screen-accept $a --rows rows-accept-$a.json; done          # reconstruct's screening, and its acceptance
 
 FNFilter is ``kornia-fn reconstruct``'s (``kornia_fn.tools.common.load_filter``): the ``auto`` weights, its PoseLib
 step on every network inlier, capped at ``kornia_fn.tools.common.SFM_MAX_ITERATIONS`` (``--max-iterations``). Prints, per score, the validation scores of
 correct and wrong pairs; for the default score, the correct and wrong validation pairs kept at each threshold (the
 default is the middle of the best ones); and the temple's precision / recall at the default rule
-(kornia_fn.sfm.verification.VerificationConfig()).
+(kornia_fn.sfm.verification.VerificationConfig()); then the pose errors of the real pairs verified by it, beside the
+full decision's. ``--screening`` adds ``reconstruct``'s screening searches (``SFM_SCREEN_ITERATIONS``) and
+``--screen-accept A`` its acceptance of the pairs scoring at least A times their threshold there
+(``GuidedRansacConfig.poselib_screen_accept``).
 """
 
 from __future__ import annotations
@@ -39,11 +44,11 @@ import torch
 from kornia_fn.data.synthetic import SyntheticConfig, synthesize_pair
 from kornia_fn.geometry import ground_truth_motion
 from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par, scale_intrinsics
-from kornia_fn.metrics import pose_error
+from kornia_fn.metrics import pose_auc, pose_error
 from kornia_fn.sfm.evaluation import overlapping_pairs
 from kornia_fn.sfm.pairs import ImageEntry, filter_pairs
 from kornia_fn.sfm.verification import VERIFICATION_SCORES, VerificationConfig, decide, score_thresholds
-from kornia_fn.tools.common import SFM_MAX_ITERATIONS, load_filter, max_iterations_argument
+from kornia_fn.tools.common import SFM_MAX_ITERATIONS, SFM_SCREEN_ITERATIONS, load_filter, max_iterations_argument
 from kornia_fn.tools.features import image_features
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -122,7 +127,10 @@ def compute(args) -> dict:
     """Every pair's scores: synthetic related / unrelated, the fountain (and its mirrored pairs), the temple."""
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    fn, _ = load_filter(args.weights, args.max_iterations)  # the tools' own filter (kornia-fn reconstruct's)
+    screening = args.screening or args.screen_accept > 0
+    # the tools' own filter (kornia-fn reconstruct's, with --screening its screening)
+    fn, _ = load_filter(args.weights, args.max_iterations, screen_iterations=SFM_SCREEN_ITERATIONS if screening else 0)
+    fn.robust = dataclasses.replace(fn.robust, poselib_screen_accept=args.screen_accept)
     syn_pos, syn_neg = synthetic_scores(fn, args.synthetic, args.num_features)
     cameras = read_colmap_model(FOUNTAIN)
     images = load_scene(FOUNTAIN, cameras, args.max_size, mirror=True, num_features=args.num_features)
@@ -180,6 +188,12 @@ def report(dump: dict, config: VerificationConfig) -> None:
           f"non-overlapping rejected {1 - (len(chosen) - tp) / (len(temple) - len(overlapping)):.3f}; overlapping "
           f"pairs with pose error < 5 deg verified: {sum(kept(r, config) for r in correct)} of {len(correct)}; "
           f"verified pairs with pose error >= 5 deg: {sum(r['error'] >= 5 for r in chosen)}")
+    print("\nthe verified real pairs' pose errors (deg): median, AUC@5 / 10 / 20 (%)")
+    for label, rows in (("fountain (validation)", real), ("temple (test)", temple)):
+        errors = torch.tensor([r["error"] for r in rows if kept(r, config)], dtype=torch.float64)
+        auc = pose_auc(errors)
+        print(f"  {label:22s} {len(errors)} pairs: {float(errors.median()):.3f}, "
+              + " / ".join(f"{100 * value:.1f}" for value in auc.values()))
 
 
 #: The laws of the threshold in the number of matches N compared by --scaling (c: the threshold at 2000).
@@ -231,6 +245,11 @@ def main(argv=None) -> int:
     parser.add_argument("--max-size", type=int, default=1024)
     parser.add_argument("--num-features", type=int, default=2000,
                         help="SIFT keypoints per real image, and matches per synthetic pair")
+    parser.add_argument("--screening", action="store_true",
+                        help="with kornia-fn reconstruct's screening searches (default: every pair searched in full)")
+    parser.add_argument("--screen-accept", type=float, default=0.0, metavar="A",
+                        help="with the screening, accept a pair scoring at least A times its threshold there "
+                             "(GuidedRansacConfig.poselib_screen_accept; 0: off)")
     parser.add_argument("--rows", type=Path, help="write every pair's scores to this JSON file")
     parser.add_argument("--from-rows", type=Path, help="report the scores of an earlier --rows file, computing nothing")
     parser.add_argument("--scaling", type=Path, nargs="+", metavar="ROWS.json",

@@ -205,6 +205,11 @@ def _put_network_rows(net: _NetworkResult, rows: torch.Tensor, part: _NetworkRes
     return net._replace(logits=_put_rows(net.logits, rows, part.logits), E=_put_rows(net.E, rows, part.E), later=None)
 
 
+def _fit_rows(fit: RobustPose, rows: torch.Tensor) -> RobustPose:
+    """The fits of the pairs ``rows`` (a boolean mask) only."""
+    return RobustPose(*(value[rows] for value in fit))
+
+
 def _put_rows(values: torch.Tensor, rows: torch.Tensor, replacement: torch.Tensor) -> torch.Tensor:
     """``values`` with its ``rows`` (a boolean mask over the first dimension) replaced by ``replacement``."""
     values = values.clone()
@@ -502,25 +507,30 @@ class FNFilter(nn.Module):
         offered = self._offered(batch, net)
         if not self.robust.poselib_screen_iterations:
             return self._poselib_search(batch, net, offered), net
-        screen, decided = self._screen(batch, net, offered)
-        if bool(decided.all()):
+        screen, decided, accepted = self._screen(batch, net, offered)
+        if bool(accepted.any()):  # the screening's model, refined as a full search's, is their pose
+            refined = self._refined(batch, _network_rows(net, accepted), _fit_rows(screen, accepted),
+                                    offered[accepted])
+            screen = RobustPose(*(_put_rows(early, accepted, late) for early, late in zip(screen, refined)))
+        searched = ~(decided | accepted)
+        if not bool(searched.any()):
             return screen, net._replace(later=None)
-        searched = ~decided
         if net.later is not None:
             fit, rest = self._poselib(batch, _later_stages(_network_rows(net, searched)))
             net = _put_network_rows(net, searched, rest)
-        elif not bool(decided.any()):
+        elif bool(searched.all()):
             return self._poselib_search(batch, net, offered), net
         else:
             fit = self._poselib_search(batch, _network_rows(net, searched), offered[searched])
         return RobustPose(*(_put_rows(early, searched, late) for early, late in zip(screen, fit))), net
 
     def _screen(self, batch: FilterBatch, net: _NetworkResult,
-                offered: torch.Tensor) -> tuple[RobustPose, torch.Tensor]:
+                offered: torch.Tensor) -> tuple[RobustPose, torch.Tensor, torch.Tensor]:
         """The screening search (``poselib_screen_*`` of :class:`~kornia_fn.ransac.GuidedRansacConfig`): its model
-        per pair, the offered matches within the threshold of it as the inliers, and which pairs it decides: a
-        valid model whose verification score is below ``poselib_screen_margin`` times the pair's threshold. In this
-        process: a few milliseconds a pair, less than starting ``poselib_workers`` processes."""
+        per pair, the offered matches within the threshold of it as the inliers, which pairs it decides (a valid
+        model whose verification score is below ``poselib_screen_margin`` times the pair's threshold) and, on the
+        last stage's weights, which it accepts (a score of at least ``poselib_screen_accept`` times the threshold).
+        In this process: a few milliseconds a pair, less than starting ``poselib_workers`` processes."""
         config = self.robust
         kp0, kp1 = batch.keypoints0[net.run], batch.keypoints1[net.run]
         mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
@@ -533,9 +543,12 @@ class FNFilter(nn.Module):
         inliers = _within_threshold(x0, x1, E, fit.valid, offered, thr)
         weights = torch.where(torch.isfinite(net.logits), logits_to_weights(net.logits), 0.0)
         scores = verification_scores({"weights": weights, "inliers": inliers, "valid": fit.valid}, mask=mask)
-        cut = config.poselib_screen_margin * score_thresholds(scores["num_matches"], self.verification)
-        decided = fit.valid & (scores[self.verification.score] < cut.to(fit.valid.device))
-        return fit._replace(inliers=inliers), decided
+        thresholds = score_thresholds(scores["num_matches"], self.verification).to(fit.valid.device)
+        score = scores[self.verification.score]
+        decided = fit.valid & (score < config.poselib_screen_margin * thresholds)
+        accepted = fit.valid & (score >= config.poselib_screen_accept * thresholds) & bool(
+            config.poselib_screen_accept and net.later is None)
+        return fit._replace(inliers=inliers), decided, accepted
 
     def _poselib_search(self, batch: FilterBatch, net: _NetworkResult, offered: torch.Tensor) -> RobustPose:
         """PoseLib's LO-RANSAC on the ``offered`` matches (on the ``poselib_top_matches`` of them the network weighs
@@ -562,9 +575,20 @@ class FNFilter(nn.Module):
             fit, taken = _higher_scoring(fit, rival, x0, x1, mask, thr)
             if bool(taken.any()):  # a rival's model is refined, and its inliers taken, on every match
                 offered = torch.where(taken[:, None], mask, offered)
-        refine = config.inlier_refinement_iterations > 0
-        if not bool(fit.valid.any()) or (not refine and searched is offered):
+        if not bool(fit.valid.any()) or (config.inlier_refinement_iterations <= 0 and searched is offered):
             return fit
+        return self._refined(batch, net, fit, offered)
+
+    def _refined(self, batch: FilterBatch, net: _NetworkResult, fit: RobustPose, offered: torch.Tensor) -> RobustPose:
+        """``fit`` after ``poselib_refinement_rounds`` of PoseLib's refinement on every match near the model (within
+        the guided step's noise-scaled radius, :func:`~kornia_fn.ransac.near_model_support`), its inliers the
+        ``offered`` matches within the threshold of the final model."""
+        kp0, kp1 = batch.keypoints0[net.run], batch.keypoints1[net.run]
+        mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
+        config = self.robust
+        x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
+        thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
+        refine = config.inlier_refinement_iterations > 0
         R, t = fit.R, fit.t
         E = torch.where(fit.valid[:, None, None], fit.E.to(torch.float64), torch.nan)
         for _ in range(config.poselib_refinement_rounds if refine else 0):

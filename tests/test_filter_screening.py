@@ -101,6 +101,48 @@ def test_the_screening_cut_follows_the_filters_verification_rule(monkeypatch):
     assert out["verified"].all()
 
 
+def test_a_pair_scoring_far_above_its_threshold_keeps_the_screenings_model_refined(monkeypatch):
+    """poselib_screen_accept: the related pair scores far above twice its threshold in the screening, so it gets
+    no full search: its pose is the screening's model after the full search's refinement, close to the full
+    search's, and it is verified as without it."""
+    data = _related_and_unrelated()
+    with torch.inference_mode():
+        plain = _filter(0)(data)
+        fn = _filter(300)
+        fn.robust = dataclasses.replace(fn.robust, poselib_screen_accept=2.0)
+        calls, refinements = _searches(monkeypatch), _refinements(monkeypatch)
+        accepted = fn(data)
+    assert calls == [(2, 300), (1, 300)] and refinements == [1, 1]  # no full search; two rounds on the one pair
+    assert accepted["verified"].tolist() == [True, False]
+    from kornia_fn.metrics import rotation_error
+
+    assert float(rotation_error(accepted["R"][:1], plain["R"][:1])[0]) < 0.05  # degrees
+    both = (accepted["inliers"][0] & plain["inliers"][0]).sum()
+    assert both >= 0.98 * plain["inliers"][0].sum()
+    cut = 2.0 * score_thresholds(torch.tensor([float(N)]))
+    assert float(accepted["verification_score"][0]) >= float(cut)
+    # a bar the pair does not reach: searched in full, as without it
+    fn.robust = dataclasses.replace(fn.robust, poselib_screen_accept=1e6)
+    calls.clear()
+    with torch.inference_mode():
+        searched = fn(data)
+    assert calls == [(2, 300), (1, 300), (1, 2000)] and torch.equal(searched["R"][0], plain["R"][0])
+
+
+def _refinements(monkeypatch) -> list[int]:
+    """The pairs of every refinement FNFilter's PoseLib step makes."""
+    import kornia_fn.filter
+
+    calls, original = [], kornia_fn.filter.refine_pose_from_pixels
+
+    def spy(kp0, *args, **kwargs):
+        calls.append(kp0.shape[0])
+        return original(kp0, *args, **kwargs)
+
+    monkeypatch.setattr(kornia_fn.filter, "refine_pose_from_pixels", spy)
+    return calls
+
+
 def test_a_pair_decided_after_the_first_stage_keeps_its_logits_and_skips_the_later_stages(monkeypatch):
     unrelated = {k: v[1:] for k, v in _related_and_unrelated().items()}
     fn = _filter(300)
@@ -138,6 +180,10 @@ def test_the_screening_settings_are_checked():
             GuidedRansacConfig(poselib_screen_margin=margin)
     with pytest.raises(InputError, match="poselib_screen_first_stage must be True or False, got 1"):
         GuidedRansacConfig(poselib_screen_first_stage=1)
+    for accept in (0.5, -1.0, float("inf"), float("nan"), True, "2"):
+        with pytest.raises(InputError, match="poselib_screen_accept must be 0 .off. or a finite number of at least 1"):
+            GuidedRansacConfig(poselib_screen_accept=accept)
+    assert GuidedRansacConfig().poselib_screen_accept == 0.0
     assert GuidedRansacConfig().poselib_screen_iterations == 0  # off unless asked for
 
 

@@ -22,6 +22,8 @@ config with the pairs' focal lengths converts its pixel threshold and runs :func
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple, Optional, Union
@@ -292,6 +294,10 @@ class GuidedRansacConfig(SamplingConfig):
             default): off; ``kornia-fn reconstruct`` sets :data:`kornia_fn.tools.common.SFM_SCREEN_ITERATIONS`
             (docs/sfm.md, "Deciding early").
         poselib_screen_matches: the network inliers the screening search samples from, by weight.
+        poselib_screen_accept: a pair whose screening score on the last stage's weights is at least this many times
+            its verification threshold gets no full search either: the screening's model, refined as a full
+            search's (``poselib_refinement_rounds`` on the matches near it), is its pose. 0 (the default): off;
+            else at least 1.
         poselib_screen_first_stage: screen each pair first on the network's first stage, and run its later stages
             only on the pairs that screening leaves (then screened again, on the last stage's weights); the pairs it
             decides keep the first stage's logits and weights in FNFilter's output. ``False``: one screening, after
@@ -326,6 +332,7 @@ class GuidedRansacConfig(SamplingConfig):
     poselib_screen_iterations: int = 0
     poselib_screen_matches: int = 100
     poselib_screen_margin: float = 0.5
+    poselib_screen_accept: float = 0.0
     poselib_screen_first_stage: bool = True
     poselib_workers: int = 1
 
@@ -350,6 +357,10 @@ class GuidedRansacConfig(SamplingConfig):
         margin = self.poselib_screen_margin
         if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 < margin <= 1.0:
             raise InputError(f"{owner}: poselib_screen_margin must lie in (0, 1], got {self.poselib_screen_margin}")
+        accept = self.poselib_screen_accept
+        if isinstance(accept, bool) or not isinstance(accept, (int, float)) or not (accept == 0 or 1 <= accept < math.inf):
+            raise InputError(f"{owner}: poselib_screen_accept must be 0 (off) or a finite number of at least 1, got "
+                             f"{self.poselib_screen_accept!r}")
         if not isinstance(self.poselib_screen_first_stage, bool):
             raise InputError(f"{owner}: poselib_screen_first_stage must be True or False, got "
                              f"{self.poselib_screen_first_stage!r}")

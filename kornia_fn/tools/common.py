@@ -276,6 +276,11 @@ SFM_MAX_ITERATIONS = 10_000
 #: unverified without the full search). On the validation pairs the lowest such score of a pair the full decision
 #: verifies is 1.08 times its threshold (docs/sfm.md, "Deciding early"); ``--no-early-decision`` turns it off.
 SFM_SCREEN_ITERATIONS = 300
+#: With the screening, a pair scoring at least twice its verification threshold on the network's last stage keeps the
+#: screening's model, refined as a full search's, without the full search
+#: (``GuidedRansacConfig.poselib_screen_accept``). On the validation pairs every decision stays the full search's and
+#: the verified fountain pairs' pose AUC@5 is 90.6 against 90.0 (docs/sfm.md, "Deciding early").
+SFM_SCREEN_ACCEPT = 2.0
 
 
 def early_decision_iterations(args: Any) -> int:
@@ -310,7 +315,8 @@ def add_workers_argument(parser: Any, default: int) -> None:
 def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: int = 1, screen_iterations: int = 0):
     """FNFilter for ``--pretrained`` with its PoseLib step capped at ``max_iterations`` (``--max-iterations``;
     ``None``: PoseLib's own cap), run in ``workers`` processes (``--workers``) and screening pairs with
-    ``screen_iterations`` (``GuidedRansacConfig.poselib_screen_iterations``; 0: off), and the label of its weights:
+    ``screen_iterations`` (``GuidedRansacConfig.poselib_screen_iterations``; 0: off; with it the pairs that score at
+    least :data:`SFM_SCREEN_ACCEPT` times their threshold there are accepted), and the label of its weights:
     ``auto`` (or ``true``), a shipped name's file, a checkpoint path, or ``random`` (``false``).
 
     The tools' PoseLib step searches every network inlier (``poselib_top_matches=None``), not FNFilter's default
@@ -323,7 +329,8 @@ def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: 
     if fn.robust is not None:
         fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations, poselib_workers=workers,
                                         poselib_top_matches=None, poselib_rival_iterations=0,
-                                        poselib_screen_iterations=screen_iterations)
+                                        poselib_screen_iterations=screen_iterations,
+                                        poselib_screen_accept=SFM_SCREEN_ACCEPT if screen_iterations else 0.0)
     return fn, label
 
 

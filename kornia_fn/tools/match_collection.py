@@ -87,6 +87,7 @@ from kornia_fn.tools.common import (
     calibration_sha256,
     ImageHashes,
     MatchError,
+    SFM_SCREEN_ACCEPT,
     calibration_cameras,
     camera_motion,
     check_picture_path,
@@ -249,6 +250,7 @@ def _run(args: argparse.Namespace) -> int:
         "weights_sha256": weights_sha256(weights),
         "max_iterations": args.max_iterations,  # None (PoseLib's own) as in the files written before the flag
         "screen_iterations": early_decision_iterations(args) or None,  # None: off, as in the files written before the flag
+        "screen_accept": SFM_SCREEN_ACCEPT if early_decision_iterations(args) else None,  # None: off, as before
         "features": args.features,
         "matcher": matcher_setting(args.matcher),  # None (the features' own) as in the files written before the flag
         "num_features": args.num_features,

@@ -149,7 +149,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-early-decision", action="store_true",
                         help="search every pair in full: no screening search first (by default a pair that scores "
                              "under half its verification threshold after 300 iterations on its 100 best-weighted "
-                             "network inliers, after the network's first stage or its last, is rejected there; "
+                             "network inliers, after the network's first stage or its last, is rejected there, "
+                             "and one scoring twice its threshold after the last keeps that model, refined; "
                              "docs/sfm.md, 'Deciding early')")
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, metavar="N",
                         help="processes for the pair stage (default: every core): each matches its batches, runs "
@@ -344,7 +345,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             ``--verifier colmap``).
     """
     from kornia_fn.sfm.verification import REFERENCE_MATCHES
-    from kornia_fn.tools.common import calibration_sha256, weights_sha256
+    from kornia_fn.tools.common import SFM_SCREEN_ACCEPT, calibration_sha256, weights_sha256
     from kornia_fn.tools.features import matcher_setting
 
     fn = args.verifier == "fn"
@@ -357,6 +358,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None,
             "reference_matches": REFERENCE_MATCHES if fn else None,
             "screen_iterations": (_screen_iterations(args) or None) if fn else None,  # None: off, as older files
+            "screen_accept": (SFM_SCREEN_ACCEPT if _screen_iterations(args) else None) if fn else None,
             "database_pixels": DATABASE_PIXELS}
 
 

@@ -137,13 +137,16 @@ def test_other_settings_are_refused_and_overwrite_starts_afresh(views: Path, tmp
 
 
 def test_the_screening_is_a_stored_setting_that_its_flag_turns_off(capsys) -> None:
-    from kornia_fn.tools.common import SFM_SCREEN_ITERATIONS
+    from kornia_fn.tools.common import SFM_SCREEN_ACCEPT, SFM_SCREEN_ITERATIONS
 
     base = ["--images", str(TEMPLE), "--exhaustive", "--out", "o"]
     on = reconstruct.settings_of(reconstruct.parse_arguments(base), "auto")
     off = reconstruct.settings_of(reconstruct.parse_arguments([*base, "--no-early-decision"]), "auto")
     assert on["screen_iterations"] == SFM_SCREEN_ITERATIONS and off["screen_iterations"] is None  # None: older files
+    # a run stored before the acceptance (no key: None) is another database than today's, so it is refused
+    assert on["screen_accept"] == SFM_SCREEN_ACCEPT == 2.0 and off["screen_accept"] is None
     colmap = reconstruct.parse_arguments([*base, "--verifier", "colmap", "--no-early-decision"])
     assert reconstruct.settings_of(colmap, None)["screen_iterations"] is None
+    assert reconstruct.settings_of(colmap, None)["screen_accept"] is None
     reconstruct._warn_unused_flags(colmap)
     assert "--no-early-decision applies to --verifier fn only" in capsys.readouterr().err

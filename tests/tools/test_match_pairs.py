@@ -443,13 +443,15 @@ def test_the_poselib_cap_and_workers_reach_fnfilter_and_the_cap_is_a_setting(ima
 
 
 def test_early_decision_reaches_fnfilter_and_is_a_setting(images, tmp_path, capsys, monkeypatch) -> None:
-    from kornia_fn.tools.common import SFM_SCREEN_ITERATIONS
+    from kornia_fn.tools.common import SFM_SCREEN_ACCEPT, SFM_SCREEN_ITERATIONS
 
     seen: list[int] = []
+    accepts: list[float] = []
     forward = FNFilter.forward
 
     def recording(self, data):
         seen.append(self.robust.poselib_screen_iterations)
+        accepts.append(self.robust.poselib_screen_accept)
         return forward(self, data)
 
     monkeypatch.setattr(FNFilter, "forward", recording)
@@ -457,9 +459,10 @@ def test_early_decision_reaches_fnfilter_and_is_a_setting(images, tmp_path, caps
     pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n")
     argv = ["--images", images, "--pairs", pairs, "--results", tmp_path / "r.jsonl", *SMALL]
     code, _ = _match(argv + ["--early-decision"], capsys)
-    assert code == 0 and seen == [SFM_SCREEN_ITERATIONS]
-    assert read_results(tmp_path / "r.jsonl")[0]["settings"]["screen_iterations"] == SFM_SCREEN_ITERATIONS
+    assert code == 0 and seen == [SFM_SCREEN_ITERATIONS] and accepts == [SFM_SCREEN_ACCEPT]
+    settings = read_results(tmp_path / "r.jsonl")[0]["settings"]
+    assert settings["screen_iterations"] == SFM_SCREEN_ITERATIONS and settings["screen_accept"] == SFM_SCREEN_ACCEPT
     with pytest.raises(MatchError, match=re.escape(f"screen_iterations: {SFM_SCREEN_ITERATIONS} in the file, None now")):
         main([str(a) for a in argv])  # off by default: another setting
     code, _ = _match(argv[:5] + [tmp_path / "off.jsonl", *SMALL], capsys)
-    assert code == 0 and seen[-1] == 0
+    assert code == 0 and seen[-1] == 0 and accepts[-1] == 0
