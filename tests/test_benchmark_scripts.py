@@ -10,7 +10,8 @@ import torch
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 SCRIPTS = ("run.py", "results.py", "baselines.py", "breakdown.py", "precision.py", "fundamental.py", "copies.py",
            "real_pose.py", "pose_speed.py", "pose_diagnosis.py", "collection_scaling.py", "reconstruction.py",
-           "reconstruction_stages.py", "verification.py", "e2e_aliked.py", "matching_speed.py")
+           "reconstruction_stages.py", "verification.py", "e2e_aliked.py", "matching_speed.py",
+           "colmap_alone.py", "reconstruction_wall.py")
 
 #: One interpreter for all (torch is imported once): each script runs as ``__main__`` with ``--help``.
 CHILD = """
