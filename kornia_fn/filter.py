@@ -413,9 +413,10 @@ class FNFilter(nn.Module):
         matrices = {key: torch.full((num_pairs,) + shape, float("nan"), dtype=dtype, device=device)
                     for key, shape in _MODE_MATRICES[batch.mode].items()}
         robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
+        # with gradients on the network runs whole: its later stages would otherwise run in the robust step's no_grad
         first_stage_only = (batch.mode == "essential" and step == "poselib" and _stops_after_a_stage(model)
                             and bool(self.robust.poselib_screen_iterations)
-                            and self.robust.poselib_screen_first_stage)
+                            and self.robust.poselib_screen_first_stage and not torch.is_grad_enabled())
         net = self._network(batch, (batch.mask.sum(dim=1) >= MIN_CORRESPONDENCES).nonzero()[:, 0], model, name,
                             first_stage_only)
         if net is not None:

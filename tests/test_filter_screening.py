@@ -143,6 +143,14 @@ def _refinements(monkeypatch) -> list[int]:
     return calls
 
 
+def test_with_gradients_on_the_network_runs_whole_and_its_logits_keep_their_gradient(monkeypatch):
+    data = _related_and_unrelated()
+    fn = _filter(300)
+    forwards = _forwards(monkeypatch)
+    out = fn(data)
+    assert forwards == [(2, 0, 2)] and out["logits"].requires_grad
+
+
 def test_a_pair_decided_after_the_first_stage_keeps_its_logits_and_skips_the_later_stages(monkeypatch):
     unrelated = {k: v[1:] for k, v in _related_and_unrelated().items()}
     fn = _filter(300)

@@ -301,7 +301,8 @@ class GuidedRansacConfig(SamplingConfig):
         poselib_screen_first_stage: screen each pair first on the network's first stage, and run its later stages
             only on the pairs that screening leaves (then screened again, on the last stage's weights); the pairs it
             decides keep the first stage's logits and weights in FNFilter's output. ``False``: one screening, after
-            every stage.
+            every stage. Only without gradients (``torch.no_grad`` / ``inference_mode``, as the tools run): with
+            them the network runs whole, so its logits keep their gradient.
         poselib_screen_margin: the screening's cut in ``(0, 1]``, a share of the pair's verification threshold.
         poselib_workers: FNFilter's PoseLib step runs a batch's pairs in this many processes (PoseLib holds
             Python's GIL, so threads cannot; :func:`~kornia_fn.ransac.relative_pose`'s ``workers``); the same
