@@ -273,8 +273,9 @@ SFM_MAX_ITERATIONS = 10_000
 
 #: ``kornia-fn reconstruct``'s screening search (``GuidedRansacConfig.poselib_screen_iterations``: 300 iterations on
 #: the 100 highest-weighted network inliers; a pair scoring under half its verification threshold there is decided
-#: unverified without the full search). On the validation pairs the lowest such score of a pair the full decision
-#: verifies is 1.08 times its threshold (docs/sfm.md, "Deciding early"); ``--no-early-decision`` turns it off.
+#: unverified without the full search), after the network's first stage and again after its last. On the validation
+#: pairs the lowest such score of a pair the full decision verifies is 0.95 (first stage) and 1.08 (last) times its
+#: threshold (docs/sfm.md, "Deciding early"); ``--no-early-decision`` turns it off.
 SFM_SCREEN_ITERATIONS = 300
 #: With the screening, a pair scoring at least twice its verification threshold on the network's last stage keeps the
 #: screening's model, refined as a full search's, without the full search

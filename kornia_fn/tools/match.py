@@ -181,7 +181,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--early-decision", action="store_true",
                         help="screen each pair first, as kornia-fn reconstruct does: a pair that scores under half its "
                              "verification threshold after 300 PoseLib iterations on its 100 best-weighted network "
-                             "inliers is not verified and gets no full search (its pose is the screening's); for "
+                             "inliers is not verified and gets no full search (its pose is the screening's), and one "
+                             "that scores twice its threshold keeps that model, refined, without a full search; for "
                              "collections matched for COLMAP (docs/sfm.md, 'Deciding early')")
     add_workers_argument(parser, 1)
     add_feature_arguments(parser)

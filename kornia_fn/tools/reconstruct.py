@@ -8,8 +8,8 @@
    ``--max-size 1600`` px unless given (``none``: full size, with match's warning); ALIKED's matched by mutual
    nearest neighbours, or by Kornia's LightGlue with ``--matcher lightglue``.
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
-   the batches in ``--workers`` processes (default: every core), a screening search first (``--no-early-decision``:
-   none), its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap), and
+   the batches in ``--workers`` processes (default: every core), a screening search first that rejects and accepts
+   the clear pairs (``--no-early-decision``: none), its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap), and
    the decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
    the database as two-view geometries (CALIBRATED: E, F, ``cam2_from_cam1``; the inlier matches).
    ``--verifier colmap``: the same features and matches, verified by COLMAP's own geometric verification
