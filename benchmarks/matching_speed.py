@@ -75,7 +75,8 @@ def main(argv=None) -> int:
     paths = sorted(p for p in args.images.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))[:args.count]
     if len(paths) < 2:
         parser.error(f"{args.images}: fewer than two images")
-    descriptors = [image_features(read_image(path, args.max_size)[0], "opencv-sift", args.num_features)[1] for path in paths]
+    descriptors = [image_features(read_image(path, args.max_size)[0], "opencv-sift", args.num_features)[1]
+                   for path in paths]
     if not all(_same(d0, d1) for d0, d1 in zip(descriptors, descriptors[1:])):
         print("the two routes differ", file=sys.stderr)
         return 1

@@ -24,21 +24,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from colmap_alone import SCENES  # noqa: E402
-
-CALIBRATION = {"temple": SCENES["temple"][0] / "templeSR_par.txt", "fountain": SCENES["fountain"][0].parent}
+from reconstruction import SCENES, _images_only  # noqa: E402
 
 
 def _commands(scene: str, work: Path) -> dict[str, list[str]]:
-    folder, _ = SCENES[scene]
-    images = work / "images"
-    if not images.exists():  # the temple's folder also holds its text files: the images alone
-        images.mkdir(parents=True)
-        for path in sorted(folder.iterdir()):
-            if path.suffix.lower() in (".png", ".jpg", ".jpeg"):
-                (images / path.name).symlink_to(path.resolve())
+    folder, calibration = SCENES[scene]
+    images = _images_only(folder, work)
     fn = [str(Path(sys.executable).with_name("kornia-fn")), "reconstruct", "--images", str(images), "--exhaustive",
-          "--calib", str(CALIBRATION[scene]), "--out", str(work / "fn"), "--overwrite", "--no-progress"]
+          "--calib", str(calibration), "--out", str(work / "fn"), "--overwrite", "--no-progress"]
     colmap = [sys.executable, str(ROOT / "benchmarks" / "colmap_alone.py"), "--scene", scene, "--work",
               str(work / "colmap")]
     return {"kornia-fn reconstruct": fn, "COLMAP alone": colmap}

@@ -210,6 +210,11 @@ def _fit_rows(fit: RobustPose, rows: torch.Tensor) -> RobustPose:
     return RobustPose(*(value[rows] for value in fit))
 
 
+def _put_fit_rows(fit: RobustPose, rows: torch.Tensor, part: RobustPose) -> RobustPose:
+    """``fit`` with its pairs ``rows`` (a boolean mask) from ``part``."""
+    return RobustPose(*(_put_rows(value, rows, replacement) for value, replacement in zip(fit, part)))
+
+
 def _put_rows(values: torch.Tensor, rows: torch.Tensor, replacement: torch.Tensor) -> torch.Tensor:
     """``values`` with its ``rows`` (a boolean mask over the first dimension) replaced by ``replacement``."""
     values = values.clone()
@@ -512,7 +517,7 @@ class FNFilter(nn.Module):
         if bool(accepted.any()):  # the screening's model, refined as a full search's, is their pose
             refined = self._refined(batch, _network_rows(net, accepted), _fit_rows(screen, accepted),
                                     offered[accepted])
-            screen = RobustPose(*(_put_rows(early, accepted, late) for early, late in zip(screen, refined)))
+            screen = _put_fit_rows(screen, accepted, refined)
         searched = ~(decided | accepted)
         if not bool(searched.any()):
             return screen, net._replace(later=None)
@@ -523,7 +528,7 @@ class FNFilter(nn.Module):
             return self._poselib_search(batch, net, offered), net
         else:
             fit = self._poselib_search(batch, _network_rows(net, searched), offered[searched])
-        return RobustPose(*(_put_rows(early, searched, late) for early, late in zip(screen, fit))), net
+        return _put_fit_rows(screen, searched, fit), net
 
     def _screen(self, batch: FilterBatch, net: _NetworkResult,
                 offered: torch.Tensor) -> tuple[RobustPose, torch.Tensor, torch.Tensor]:
@@ -547,8 +552,9 @@ class FNFilter(nn.Module):
         thresholds = score_thresholds(scores["num_matches"], self.verification).to(fit.valid.device)
         score = scores[self.verification.score]
         decided = fit.valid & (score < config.poselib_screen_margin * thresholds)
-        accepted = fit.valid & (score >= config.poselib_screen_accept * thresholds) & bool(
-            config.poselib_screen_accept and net.later is None)
+        accepted = torch.zeros_like(decided)
+        if config.poselib_screen_accept and net.later is None:  # on the last stage's weights only
+            accepted = fit.valid & (score >= config.poselib_screen_accept * thresholds)
         return fit._replace(inliers=inliers), decided, accepted
 
     def _poselib_search(self, batch: FilterBatch, net: _NetworkResult, offered: torch.Tensor) -> RobustPose:
@@ -567,9 +573,9 @@ class FNFilter(nn.Module):
             cap = min(cap or config.poselib_top_max_iterations, config.poselib_top_max_iterations)
         fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched, threshold=config.threshold_px,
                                         max_iters=cap, workers=config.poselib_workers)
-        x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
-        thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
         if config.poselib_rival_iterations:
+            x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
+            thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
             rival = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", mask, threshold=config.threshold_px,
                                               max_iters=config.poselib_rival_iterations,
                                               workers=config.poselib_workers)

@@ -193,7 +193,6 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
     integer route of byte-valued descriptors never holds whole; tests/test_matching.py compares the results with
     Kornia's matchers), in about half the time of :func:`torch.cdist` and the matchers on OpenCV SIFT's 2000 x
     2000 (``benchmarks/matching_speed.py``, docs/performance.md).
-    :func:`kornia.feature.match_nn`.
 
     Args:
         desc0: descriptors of image 0, finite; integer ones (COLMAP's uint8 SIFT) are taken as float32.

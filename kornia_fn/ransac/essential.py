@@ -359,7 +359,8 @@ class GuidedRansacConfig(SamplingConfig):
         if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 < margin <= 1.0:
             raise InputError(f"{owner}: poselib_screen_margin must lie in (0, 1], got {self.poselib_screen_margin}")
         accept = self.poselib_screen_accept
-        if isinstance(accept, bool) or not isinstance(accept, (int, float)) or not (accept == 0 or 1 <= accept < math.inf):
+        if (isinstance(accept, bool) or not isinstance(accept, (int, float))
+                or not (accept == 0 or 1 <= accept < math.inf)):
             raise InputError(f"{owner}: poselib_screen_accept must be 0 (off) or a finite number of at least 1, got "
                              f"{self.poselib_screen_accept!r}")
         if not isinstance(self.poselib_screen_first_stage, bool):

@@ -249,8 +249,9 @@ def _run(args: argparse.Namespace) -> int:
     settings = {
         "weights_sha256": weights_sha256(weights),
         "max_iterations": args.max_iterations,  # None (PoseLib's own) as in the files written before the flag
-        "screen_iterations": early_decision_iterations(args) or None,  # None: off, as in the files written before the flag
-        "screen_accept": SFM_SCREEN_ACCEPT if early_decision_iterations(args) else None,  # None: off, as before
+        # None: off, as in the files written before the flags
+        "screen_iterations": early_decision_iterations(args) or None,
+        "screen_accept": SFM_SCREEN_ACCEPT if early_decision_iterations(args) else None,
         "features": args.features,
         "matcher": matcher_setting(args.matcher),  # None (the features' own) as in the files written before the flag
         "num_features": args.num_features,

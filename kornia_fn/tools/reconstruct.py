@@ -9,9 +9,10 @@
    nearest neighbours, or by Kornia's LightGlue with ``--matcher lightglue``.
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
    the batches in ``--workers`` processes (default: every core), a screening search first that rejects and accepts
-   the clear pairs (``--no-early-decision``: none), its PoseLib step capped at ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap), and
-   the decision of :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into
-   the database as two-view geometries (CALIBRATED: E, F, ``cam2_from_cam1``; the inlier matches).
+   the clear pairs (``--no-early-decision``: none), its PoseLib step capped at ``--max-iterations`` (COLMAP's own
+   10,000: unrelated views run to the cap), and the decision of :mod:`kornia_fn.sfm.verification` (``--score``,
+   ``--min-score``); the verified pairs go into the database as two-view geometries (CALIBRATED: E, F,
+   ``cam2_from_cam1``; the inlier matches).
    ``--verifier colmap``: the same features and matches, verified by COLMAP's own geometric verification
    (:func:`pycolmap.verify_matches`): the baseline with one flag.
 4. The database ``OUT/database.db`` (:class:`kornia_fn.sfm.database.ColmapDatabase`), the one ``kornia-fn match
