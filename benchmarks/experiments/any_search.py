@@ -2,6 +2,7 @@
 
     OMP_NUM_THREADS=1 python benchmarks/experiments/any_search.py fountain.hdf5
     OMP_NUM_THREADS=1 python benchmarks/experiments/any_search.py --synthetic 30
+    OMP_NUM_THREADS=1 python benchmarks/experiments/any_search.py fountain.hdf5 --accept --only today accepted
 
 Per pair, ``FNFilter(pretrained="any")`` with each variant of its PoseLib step (``GuidedRansacConfig``'s
 ``poselib_max_iterations``, ``poselib_top_matches``, ``poselib_top_max_iterations``), one after the other on the
@@ -37,6 +38,14 @@ VARIANTS = {
     "top 500, cap 10,000": {"poselib_top_matches": 500},
     "top 300, cap 5,000": {"poselib_top_matches": 300, "poselib_top_max_iterations": 5_000},
 }
+#: ``--accept``: the screening's early acceptance (``poselib_screen_accept``) without its rejection (a margin that
+#: decides no pair: a pose is asked of every pair), one screening after the last stage.
+_ACCEPT_ONLY = {"poselib_screen_iterations": 300, "poselib_screen_margin": 1e-9, "poselib_screen_first_stage": False}
+ACCEPT_VARIANTS = {
+    "accepted at 2 x the verification threshold": {**_ACCEPT_ONLY, "poselib_screen_accept": 2.0},
+    "accepted at 1.5 x": {**_ACCEPT_ONLY, "poselib_screen_accept": 1.5},
+    "accepted at 1 x": {**_ACCEPT_ONLY, "poselib_screen_accept": 1.0},
+}
 #: ``--prosac``: PoseLib's PROSAC (``progressive_sampling``) on every inlier ordered by the network's weight (the
 #: pair's matches are sorted by a first forward's weights, so the search sees the best first), by cap.
 PROSAC_VARIANTS = {
@@ -65,12 +74,17 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=None)
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "kornia_fn" / "benchmarks")
     parser.add_argument("--prosac", action="store_true", help="also PROSAC on the inliers best first")
+    parser.add_argument("--accept", action="store_true", help="also the screening's early acceptance")
+    parser.add_argument("--only", nargs="+", default=(), metavar="WORD",
+                        help="only the variants whose name contains one of these words")
     args = parser.parse_args()
     torch.set_num_threads(1)
     path = synthetic_validation(args.synthetic, args.cache) if args.synthetic else args.path
     pairs = load_pairs(path, args.pairs)
     filters = {}
-    variants = {**VARIANTS, **(PROSAC_VARIANTS if args.prosac else {})}
+    variants = {**VARIANTS, **(PROSAC_VARIANTS if args.prosac else {}), **(ACCEPT_VARIANTS if args.accept else {})}
+    if args.only:
+        variants = {name: fields for name, fields in variants.items() if any(word in name for word in args.only)}
     ranker = FNFilter(pretrained="any", robust=None)
     import kornia_fn.ransac.external as external
     plain_options = external._poselib_options

@@ -34,8 +34,8 @@ from kornia_fn.viz import check_picture_path as check_picture
 
 __all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "UNCALIBRATED_SOURCES", "ImageHashes", "MatchError", "calibration_cameras", "camera_motion",
            "check_picture_path", "checked", "checked_motion", "full_size", "intrinsics_label", "load_filter",
-           "load_image", "max_size_argument", "picture_title", "pose_record", "read_cameras", "uncalibrated_intrinsics",
-           "warn_approximate", "warn_max_size"]
+           "load_image", "max_size_argument", "picture_title", "pose_record", "read_cameras", "screen_accept",
+           "uncalibrated_intrinsics", "warn_approximate", "warn_max_size"]
 
 #: The smallest image side SIFT (OpenCV's or Kornia's scale pyramid) is run on, in pixels.
 MIN_IMAGE_SIDE = 16
@@ -284,6 +284,20 @@ SFM_SCREEN_ITERATIONS = 300
 SFM_SCREEN_ACCEPT = 2.0
 
 
+def screen_accept(screen_iterations: int, calibrated: bool) -> float:
+    """A tool's early acceptance (``GuidedRansacConfig.poselib_screen_accept``): :data:`SFM_SCREEN_ACCEPT` with the
+    screening on intrinsics from a calibration, else 0 (off).
+
+    On EXIF focal lengths and on guessed intrinsics the accepted pairs kept fewer inliers than the full search gives
+    them (docs/sfm.md, "Accepting early"), where on the calibrated fountain and temple they kept the same.
+
+    Example:
+        >>> screen_accept(SFM_SCREEN_ITERATIONS, calibrated=True), screen_accept(SFM_SCREEN_ITERATIONS, False)
+        (2.0, 0.0)
+    """
+    return SFM_SCREEN_ACCEPT if screen_iterations and calibrated else 0.0
+
+
 def early_decision_iterations(args: Any) -> int:
     """``kornia-fn match``'s screening search: :data:`SFM_SCREEN_ITERATIONS` with ``--early-decision``, else 0."""
     return SFM_SCREEN_ITERATIONS if args.early_decision else 0
@@ -313,12 +327,14 @@ def add_workers_argument(parser: Any, default: int) -> None:
                              "Python's GIL, so threads cannot; the results do not change)")
 
 
-def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: int = 1, screen_iterations: int = 0):
+def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: int = 1, screen_iterations: int = 0,
+                screen_accept: float = 0.0):
     """FNFilter for ``--pretrained`` with its PoseLib step capped at ``max_iterations`` (``--max-iterations``;
     ``None``: PoseLib's own cap), run in ``workers`` processes (``--workers``) and screening pairs with
-    ``screen_iterations`` (``GuidedRansacConfig.poselib_screen_iterations``; 0: off; with it the pairs that score at
-    least :data:`SFM_SCREEN_ACCEPT` times their threshold there are accepted), and the label of its weights:
-    ``auto`` (or ``true``), a shipped name's file, a checkpoint path, or ``random`` (``false``).
+    ``screen_iterations`` (``GuidedRansacConfig.poselib_screen_iterations``; 0: off), accepting those that score at
+    least ``screen_accept`` times their threshold there (``poselib_screen_accept``, :func:`screen_accept`; 0: off),
+    and the label of its weights: ``auto`` (or ``true``), a shipped name's file, a checkpoint path, or ``random``
+    (``false``).
 
     The tools' PoseLib step searches every network inlier (``poselib_top_matches=None``), not FNFilter's default
     search on the top-weighted ones: the inliers of the tools' pairs feed COLMAP's mapper, and with the ranked search
@@ -331,7 +347,7 @@ def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: 
         fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations, poselib_workers=workers,
                                         poselib_top_matches=None, poselib_rival_iterations=0,
                                         poselib_screen_iterations=screen_iterations,
-                                        poselib_screen_accept=SFM_SCREEN_ACCEPT if screen_iterations else 0.0)
+                                        poselib_screen_accept=screen_accept if screen_iterations else 0.0)
     return fn, label
 
 

@@ -65,6 +65,7 @@ from kornia_fn.tools.common import (
     max_size_argument,
     picture_title,
     pose_record,
+    screen_accept,
     uncalibrated_intrinsics,
     warn_approximate,
     warn_max_size,
@@ -181,8 +182,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--early-decision", action="store_true",
                         help="screen each pair first, as kornia-fn reconstruct does: a pair that scores under half its "
                              "verification threshold after 300 PoseLib iterations on its 100 best-weighted network "
-                             "inliers is not verified and gets no full search (its pose is the screening's), and one "
-                             "that scores twice its threshold keeps that model, refined, without a full search; for "
+                             "inliers is not verified and gets no full search (its pose is the screening's), and, "
+                             "with a calibration (--calib, --K0/--K1), one that scores twice its threshold keeps that "
+                             "model, refined, without a full search; for "
                              "collections matched for COLMAP (docs/sfm.md, 'Deciding early')")
     add_workers_argument(parser, 1)
     add_feature_arguments(parser)
@@ -317,7 +319,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"kornia-fn match: warning: {args.image0} and {args.image1} are {same}: an image matched with itself has "
               "no baseline, so no relative pose (expect valid: false); give two views of the scene", file=sys.stderr)
     size0, size1 = full_size(image0, sx0, sy0), full_size(image1, sx1, sy1)
-    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, early_decision_iterations(args))
+    calibrated = args.calib is not None or bool(args.K0 or args.K1)
+    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, early_decision_iterations(args),
+                              screen_accept(early_decision_iterations(args), calibrated))
     fn = fn.to(device)
     gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     if args.calib is not None:

@@ -87,7 +87,6 @@ from kornia_fn.tools.common import (
     calibration_sha256,
     ImageHashes,
     MatchError,
-    SFM_SCREEN_ACCEPT,
     calibration_cameras,
     camera_motion,
     check_picture_path,
@@ -98,6 +97,7 @@ from kornia_fn.tools.common import (
     load_image,
     picture_title,
     pose_record,
+    screen_accept,
     uncalibrated_intrinsics,
     warn_approximate,
     weights_sha256,
@@ -241,7 +241,9 @@ def _run(args: argparse.Namespace) -> int:
         truth = _ground_truth(truth_cameras, pairs, truth_source)
     if args.pictures is not None and args.pictures.exists() and not args.pictures.is_dir():
         raise MatchError(f"--pictures {args.pictures} is a file; give a folder for the pictures")
-    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, early_decision_iterations(args))
+    accept = screen_accept(early_decision_iterations(args), args.calib is not None)  # --calib: every image's camera
+    fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, early_decision_iterations(args),
+                              accept)
     fn = fn.to(device)
     # LightGlue's or ALIKED's weights missing: told before any file is written
     load_matcher(args.features, args.matcher)
@@ -251,7 +253,7 @@ def _run(args: argparse.Namespace) -> int:
         "max_iterations": args.max_iterations,  # None (PoseLib's own) as in the files written before the flag
         # None: off, as in the files written before the flags
         "screen_iterations": early_decision_iterations(args) or None,
-        "screen_accept": SFM_SCREEN_ACCEPT if early_decision_iterations(args) else None,
+        "screen_accept": accept or None,
         "features": args.features,
         "matcher": matcher_setting(args.matcher),  # None (the features' own) as in the files written before the flag
         "num_features": args.num_features,

@@ -8,11 +8,11 @@
    ``--max-size 1600`` px unless given (``none``: full size, with match's warning); ALIKED's matched by mutual
    nearest neighbours, or by Kornia's LightGlue with ``--matcher lightglue``.
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
-   the batches in ``--workers`` processes (default: every core), a screening search first that rejects and accepts
-   the clear pairs (``--no-early-decision``: none), its PoseLib step capped at ``--max-iterations`` (COLMAP's own
-   10,000: unrelated views run to the cap), and the decision of :mod:`kornia_fn.sfm.verification` (``--score``,
-   ``--min-score``); the verified pairs go into the database as two-view geometries (CALIBRATED: E, F,
-   ``cam2_from_cam1``; the inlier matches).
+   the batches in ``--workers`` processes (default: every core), a screening search first that rejects the clear
+   pairs and, with ``--calib``, accepts the clearest (``--no-early-decision``: none), its PoseLib step capped at
+   ``--max-iterations`` (COLMAP's own 10,000: unrelated views run to the cap), and the decision of
+   :mod:`kornia_fn.sfm.verification` (``--score``, ``--min-score``); the verified pairs go into the database as
+   two-view geometries (CALIBRATED: E, F, ``cam2_from_cam1``; the inlier matches).
    ``--verifier colmap``: the same features and matches, verified by COLMAP's own geometric verification
    (:func:`pycolmap.verify_matches`): the baseline with one flag.
 4. The database ``OUT/database.db`` (:class:`kornia_fn.sfm.database.ColmapDatabase`), the one ``kornia-fn match
@@ -151,7 +151,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="search every pair in full: no screening search first (by default a pair that scores "
                              "under half its verification threshold after 300 iterations on its 100 best-weighted "
                              "network inliers, after the network's first stage or its last, is rejected there, "
-                             "and one scoring twice its threshold after the last keeps that model, refined; "
+                             "and, with --calib, one scoring twice its threshold after the last keeps that model, "
+                             "refined; "
                              "docs/sfm.md, 'Deciding early')")
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, metavar="N",
                         help="processes for the pair stage (default: every core): each matches its batches, runs "
@@ -337,6 +338,13 @@ def _screen_iterations(args: argparse.Namespace) -> int:
     return 0 if args.no_early_decision else SFM_SCREEN_ITERATIONS
 
 
+def _screen_accept(args: argparse.Namespace) -> float:
+    """The screening's acceptance: with the screening and ``--calib`` (which names every image's camera)."""
+    from kornia_fn.tools.common import screen_accept
+
+    return screen_accept(_screen_iterations(args), args.calib is not None)
+
+
 def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, Any]:
     """What decides the database of a run (stored in ``OUT/reconstruct.json``, compared on a rerun).
 
@@ -346,7 +354,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             ``--verifier colmap``).
     """
     from kornia_fn.sfm.verification import REFERENCE_MATCHES
-    from kornia_fn.tools.common import SFM_SCREEN_ACCEPT, calibration_sha256, weights_sha256
+    from kornia_fn.tools.common import calibration_sha256, weights_sha256
     from kornia_fn.tools.features import matcher_setting
 
     fn = args.verifier == "fn"
@@ -359,7 +367,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             "min_score": args.min_score if fn else None, "max_iterations": args.max_iterations if fn else None,
             "reference_matches": REFERENCE_MATCHES if fn else None,
             "screen_iterations": (_screen_iterations(args) or None) if fn else None,  # None: off, as older files
-            "screen_accept": (SFM_SCREEN_ACCEPT if _screen_iterations(args) else None) if fn else None,
+            "screen_accept": (_screen_accept(args) or None) if fn else None,
             "database_pixels": DATABASE_PIXELS}
 
 
@@ -476,7 +484,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     truth = read_truth(args.gt, used) if args.gt is not None else None
     config = VerificationConfig(score=args.score, min_score=args.min_score)
     try:
-        fn, weights = (load_filter(args.pretrained, args.max_iterations, args.workers, _screen_iterations(args))
+        fn, weights = (load_filter(args.pretrained, args.max_iterations, args.workers, _screen_iterations(args),
+                                   _screen_accept(args))
                        if args.verifier == "fn" else (None, None))
     except MatchError as error:
         raise _from_match_error(error) from None

@@ -143,7 +143,10 @@ def test_the_screening_is_a_stored_setting_that_its_flag_turns_off(capsys) -> No
     on = reconstruct.settings_of(reconstruct.parse_arguments(base), "auto")
     off = reconstruct.settings_of(reconstruct.parse_arguments([*base, "--no-early-decision"]), "auto")
     assert on["screen_iterations"] == SFM_SCREEN_ITERATIONS and off["screen_iterations"] is None  # None: older files
-    # a run stored before the acceptance (no key: None) is another database than today's, so it is refused
+    assert on["screen_accept"] is off["screen_accept"] is None  # no --calib: EXIF or guessed intrinsics, no acceptance
+    calibrated = [*base, "--calib", str(PAR)]
+    on = reconstruct.settings_of(reconstruct.parse_arguments(calibrated), "auto")
+    off = reconstruct.settings_of(reconstruct.parse_arguments([*calibrated, "--no-early-decision"]), "auto")
     assert on["screen_accept"] == SFM_SCREEN_ACCEPT == 2.0 and off["screen_accept"] is None
     colmap = reconstruct.parse_arguments([*base, "--verifier", "colmap", "--no-early-decision"])
     assert reconstruct.settings_of(colmap, None)["screen_iterations"] is None

@@ -459,9 +459,14 @@ def test_early_decision_reaches_fnfilter_and_is_a_setting(images, tmp_path, caps
     pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n")
     argv = ["--images", images, "--pairs", pairs, "--results", tmp_path / "r.jsonl", *SMALL]
     code, _ = _match(argv + ["--early-decision"], capsys)
-    assert code == 0 and seen == [SFM_SCREEN_ITERATIONS] and accepts == [SFM_SCREEN_ACCEPT]
+    # no --calib: EXIF or guessed intrinsics, on which an accepted pair keeps fewer inliers: no acceptance
+    assert code == 0 and seen == [SFM_SCREEN_ITERATIONS] and accepts == [0.0]
     settings = read_results(tmp_path / "r.jsonl")[0]["settings"]
-    assert settings["screen_iterations"] == SFM_SCREEN_ITERATIONS and settings["screen_accept"] == SFM_SCREEN_ACCEPT
+    assert settings["screen_iterations"] == SFM_SCREEN_ITERATIONS and settings["screen_accept"] is None
+    calibrated = ["--images", images, "--pairs", pairs, "--results", tmp_path / "c.jsonl", "--calib", PAR, *SMALL]
+    code, _ = _match(calibrated + ["--early-decision"], capsys)
+    assert code == 0 and seen[-1] == SFM_SCREEN_ITERATIONS and accepts[-1] == SFM_SCREEN_ACCEPT
+    assert read_results(tmp_path / "c.jsonl")[0]["settings"]["screen_accept"] == SFM_SCREEN_ACCEPT
     with pytest.raises(MatchError, match=re.escape(f"screen_iterations: {SFM_SCREEN_ITERATIONS} in the file, None now")):
         main([str(a) for a in argv])  # off by default: another setting
     code, _ = _match(argv[:5] + [tmp_path / "off.jsonl", *SMALL], capsys)
