@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import warnings
 from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Optional, Union
 
@@ -379,15 +380,34 @@ class FNFilter(nn.Module):
 
     def forward(self, data: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Filter the matches of ``data``; see the class docstring for its keys and the outputs."""
+        self._check_settings()
         name, model, side_info = self._choose_network(data)
         batch = prepare_batch(data, side_info, self.mode)
         step = self.robust_rule and ("guided" if batch.mode == "fundamental"
                                      else _robust_step(self.robust_rule, batch.keypoints0.device))
+        if step not in (None, "poselib") and self.robust.poselib_screen_iterations:
+            warnings.warn(f"FNFilter: poselib_screen_iterations={self.robust.poselib_screen_iterations} screens "
+                          f"PoseLib's step only; this call runs the {step} step, unscreened", stacklevel=2)
         out = self._filter(batch, model, step, name)
         self.last_weights, self.last_robust = name, step
         out = to_caller_layout(out, batch.layout)
         verdict = {} if step is None else self._verdict(out, batch)  # without a robust fit the rule means nothing
         return {**out, **verdict, "mode": batch.mode, "robust": step or "none"}
+
+    def _check_settings(self) -> None:
+        """The attributes a caller may set between calls (``fn.robust = dataclasses.replace(fn.robust, ...)``,
+        ``fn.verification``) still of their kinds: an error naming them, not one deep inside the robust step."""
+        if self.robust_rule is not None and not isinstance(self.robust, GuidedRansacConfig):
+            raise InputTypeError("FNFilter: robust must stay a kornia_fn.ransac.GuidedRansacConfig (set it with "
+                                 f"dataclasses.replace(fn.robust, ...)), got {type(self.robust).__name__}; for "
+                                 "another step build FNFilter(robust=...).")
+        if self.robust_rule is None and self.robust is not None:
+            raise InputTypeError("FNFilter: this filter was built without a robust step (robust=None, or 'auto' "
+                                 "with random weights), so a robust config set on it would be ignored; build "
+                                 "FNFilter(robust='poselib' / 'guided' / a GuidedRansacConfig) instead.")
+        if not isinstance(self.verification, VerificationConfig):
+            raise InputTypeError("FNFilter: verification must be a kornia_fn.sfm.verification.VerificationConfig, "
+                                 f"got {type(self.verification).__name__}.")
 
     def _verdict(self, out: Mapping[str, torch.Tensor], batch: FilterBatch) -> dict[str, torch.Tensor]:
         """``verified`` and ``verification_score`` per pair: :func:`~kornia_fn.sfm.verification.verify_pairs`'

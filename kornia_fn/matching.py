@@ -94,21 +94,33 @@ def _byte_valued(desc: torch.Tensor) -> bool:
             and bool(((desc >= 0) & (desc <= 255) & (desc == desc.round())).all()))
 
 
-def _checked_descriptors(owner: str, desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The two descriptor sets, integer ones (COLMAP's uint8 SIFT) as float32, checked: 2-D, of one dimension,
-    finite."""
-    for name, desc in (("desc0", desc0), ("desc1", desc1)):
+#: Descriptor dtypes computed in float32: their squared norms (SIFT's about 512^2) overflow float16.
+_WIDENED = (torch.float16, torch.bfloat16)
+
+
+def _computed_dtype(desc: torch.Tensor) -> torch.Tensor:
+    """``desc`` in the dtype its distances are computed in: integer and half-precision ones as float32."""
+    return desc.float() if not desc.is_floating_point() or desc.dtype in _WIDENED else desc
+
+
+def _checked_descriptors(owner: str, desc0: torch.Tensor, desc1: torch.Tensor,
+                         names: tuple[str, str] = ("desc0", "desc1")) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two descriptor sets, integer (COLMAP's uint8 SIFT) and half-precision ones as float32, checked: 2-D,
+    of one dimension, on one device, finite."""
+    for name, desc in zip(names, (desc0, desc1)):
         if not isinstance(desc, torch.Tensor) or desc.is_complex() or desc.dtype == torch.bool:
             kind = desc.dtype if isinstance(desc, torch.Tensor) else type(desc).__name__
             raise InputError(f"{owner}: {name} must be a real-valued tensor of descriptors, got {kind}")
-    desc0 = desc0 if desc0.is_floating_point() else desc0.float()
-    desc1 = desc1 if desc1.is_floating_point() else desc1.float()
-    KORNIA_CHECK_SHAPE(desc0, ["N", "D"])
-    KORNIA_CHECK_SHAPE(desc1, ["M", "D"])
+        if desc.ndim != 2:
+            raise InputError(f"{owner}: {name} must be (N, D), one descriptor per row, got shape {tuple(desc.shape)}")
+    desc0, desc1 = _computed_dtype(desc0), _computed_dtype(desc1)
     if desc0.shape[1] != desc1.shape[1]:
-        raise InputError(f"{owner}: descriptors of {desc0.shape[1]} (desc0) and {desc1.shape[1]} (desc1) "
+        raise InputError(f"{owner}: descriptors of {desc0.shape[1]} ({names[0]}) and {desc1.shape[1]} ({names[1]}) "
                          "dimensions; both images need descriptors of one kind")
-    for name, desc in (("desc0", desc0), ("desc1", desc1)):
+    if desc0.device != desc1.device:
+        raise InputError(f"{owner}: {names[0]} is on {desc0.device}, {names[1]} on {desc1.device}; put both on one "
+                         "device")
+    for name, desc in zip(names, (desc0, desc1)):
         finite = torch.isfinite(desc).all(dim=1)
         if not bool(finite.all()):
             rows = (~finite).nonzero()[:, 0].tolist()
@@ -123,7 +135,9 @@ def _distance_row_blocks(desc0: torch.Tensor, desc1: torch.Tensor) -> Iterator[t
     buffer: each block is valid until the next). Their square roots are the distances bit for bit."""
     int_mm = getattr(torch, "_int_mm", None)
     small = max(desc0.shape[0], desc1.shape[0]) <= 25
-    if int_mm is None or small or desc0.shape[1] > 4096 or not (_byte_valued(desc0) and _byte_valued(desc1)):
+    gradient = torch.is_grad_enabled() and (desc0.requires_grad or desc1.requires_grad)  # no gradient through int8
+    if (int_mm is None or small or gradient or desc0.shape[1] > 4096
+            or not (_byte_valued(desc0) and _byte_valued(desc1))):
         matrix = torch.cdist(desc0[None], desc1[None].to(desc0.dtype))[0]
         for start in range(0, matrix.shape[0], _ROW_BLOCK):
             yield start, matrix[start:start + _ROW_BLOCK], False
@@ -177,7 +191,15 @@ def descriptor_distances(desc0: torch.Tensor, desc1: torch.Tensor) -> torch.Tens
     out = desc0.new_empty(desc0.shape[0], desc1.shape[0])
     for start, rows, squared in _distance_row_blocks(desc0, desc1):
         out[start:start + rows.shape[0]] = rows.sqrt() if squared else rows
+    _check_finite_distances("descriptor_distances", out, desc0.dtype)
     return out
+
+
+def _check_finite_distances(owner: str, distances: torch.Tensor, dtype: torch.dtype) -> None:
+    """Finite descriptors can still be too large for their distances in ``dtype``: an error, not inf / NaN."""
+    if not bool(torch.isfinite(distances).all()):
+        raise InputError(f"{owner}: the descriptors' distances overflow {dtype} (their squared norms must stay "
+                         f"below {torch.finfo(dtype).max:.3g}); scale them down, e.g. L2-normalize them")
 
 
 def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -229,6 +251,7 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
     column_row = rows.new_zeros(n1)
     for start, block, squared in _distance_row_blocks(desc0, desc1):
         part = slice(start, start + block.shape[0])
+        _check_finite_distances("match_nn_ratio", block, desc0.dtype)
         if n1 > 1:
             two, picks = block.topk(2, dim=1, largest=False)
             two = two.sqrt() if squared else two  # the order is the distances', the ratio too
@@ -432,10 +455,8 @@ def matches_from_features(
         >>> m["keypoints1"].shape, m["mutual"].dtype, m["idxs"].shape
         (torch.Size([5, 2]), torch.float32, torch.Size([5, 2]))
     """
-    KORNIA_CHECK_SHAPE(keypoints0, ["N", "2"])
-    KORNIA_CHECK_SHAPE(keypoints1, ["M", "2"])
-    KORNIA_CHECK(keypoints0.shape[0] == descriptors0.shape[0], "keypoints0 and descriptors0 differ in length")
-    KORNIA_CHECK(keypoints1.shape[0] == descriptors1.shape[0], "keypoints1 and descriptors1 differ in length")
+    descriptors0, descriptors1 = _checked_described("matches_from_features", keypoints0, descriptors0, keypoints1,
+                                                    descriptors1)
     idxs, ratio, mutual = match_nn_ratio(descriptors0, descriptors1)
     dtype = keypoints0.dtype
     return {
@@ -719,16 +740,24 @@ def aliked_features(image: torch.Tensor, feature: torch.nn.Module) -> tuple[torc
     return found.keypoints, found.descriptors
 
 
-def _check_described(owner: str, keypoints0: torch.Tensor, descriptors0: torch.Tensor, keypoints1: torch.Tensor,
-                     descriptors1: torch.Tensor) -> None:
-    """Keypoints ``(N, 2)`` / ``(M, 2)`` with one finite descriptor each, else the error of ``owner`` naming it."""
-    KORNIA_CHECK_SHAPE(keypoints0, ["N", "2"])
-    KORNIA_CHECK_SHAPE(keypoints1, ["M", "2"])
-    KORNIA_CHECK(keypoints0.shape[0] == descriptors0.shape[0], "keypoints0 and descriptors0 differ in length")
-    KORNIA_CHECK(keypoints1.shape[0] == descriptors1.shape[0], "keypoints1 and descriptors1 differ in length")
-    for name, desc in (("descriptors0", descriptors0), ("descriptors1", descriptors1)):
-        if not bool(torch.isfinite(desc).all()):
-            raise InputError(f"{owner}: {name} holds NaN or infinite values; descriptors must be finite.")
+def _checked_described(owner: str, keypoints0: torch.Tensor, descriptors0: torch.Tensor, keypoints1: torch.Tensor,
+                       descriptors1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Floating-point keypoints ``(N, 2)`` / ``(M, 2)`` with one descriptor each (:func:`_checked_descriptors`),
+    else the :class:`InputError` of ``owner`` naming the problem; returns the checked descriptors."""
+    for name, keypoints in (("keypoints0", keypoints0), ("keypoints1", keypoints1)):
+        if not isinstance(keypoints, torch.Tensor) or not keypoints.is_floating_point():
+            kind = keypoints.dtype if isinstance(keypoints, torch.Tensor) else type(keypoints).__name__
+            raise InputError(f"{owner}: {name} must be a floating-point tensor of pixel positions, got {kind} "
+                             "(its side data would take that dtype)")
+        if keypoints.ndim != 2 or keypoints.shape[1] != 2:
+            raise InputError(f"{owner}: {name} must be (N, 2) pixel positions, got shape {tuple(keypoints.shape)}")
+    descriptors0, descriptors1 = _checked_descriptors(owner, descriptors0, descriptors1,
+                                                      ("descriptors0", "descriptors1"))
+    for index, keypoints, descriptors in ((0, keypoints0, descriptors0), (1, keypoints1, descriptors1)):
+        if keypoints.shape[0] != descriptors.shape[0]:
+            raise InputError(f"{owner}: {keypoints.shape[0]} keypoints{index} but {descriptors.shape[0]} "
+                             f"descriptors{index}; one descriptor per keypoint")
+    return descriptors0, descriptors1
 
 
 def mutual_nn_matches(
@@ -760,7 +789,8 @@ def mutual_nn_matches(
         >>> m["idxs"].tolist(), sorted(m)
         ([[0, 1], [1, 0]], ['batch_indexes', 'idxs', 'keypoints0', 'keypoints1', 'similarity'])
     """
-    _check_described("mutual_nn_matches", keypoints0, descriptors0, keypoints1, descriptors1)
+    descriptors0, descriptors1 = _checked_described("mutual_nn_matches", keypoints0, descriptors0, keypoints1,
+                                                    descriptors1)
     dtype, device = keypoints0.dtype, keypoints0.device
     if descriptors0.shape[0] == 0 or descriptors1.shape[0] == 0:
         idxs = torch.zeros(0, 2, dtype=torch.long, device=device)
@@ -916,7 +946,8 @@ def lightglue_matches(
         >>> sorted(m), bool((m["keypoints0"] == kp[m["idxs"][:, 0]]).all())
         (['batch_indexes', 'idxs', 'keypoints0', 'keypoints1', 'scores'], True)
     """
-    _check_described("lightglue_matches", keypoints0, descriptors0, keypoints1, descriptors1)
+    descriptors0, descriptors1 = _checked_described("lightglue_matches", keypoints0, descriptors0, keypoints1,
+                                                    descriptors1)
     sizes = []
     for name, hw in (("hw0", hw0), ("hw1", hw1)):
         if len(hw) != 2 or not all(int(side) == side and side > 0 for side in hw):

@@ -277,14 +277,12 @@ class FNNet(nn.Module):
             >>> len(first["logits"]), len(rest["logits"]), torch.allclose(rest["logits"][-1], whole[1:])
             (1, 2, True)
         """
+        if stages is not None and (isinstance(stages, bool) or not isinstance(stages, int)):
+            raise InputError(f"FNNet: stages must be an integer (how many stages to run) or None, got {stages!r}")
         inputs = self.features(xs, side)
         outputs: dict[str, list[torch.Tensor]] = {"logits": [], "weights": [], "E": []}
         if earlier is not None:
-            if not isinstance(earlier, Mapping) or any(key not in earlier for key in outputs) or len(
-                    {len(earlier[key]) for key in outputs}) != 1:
-                raise InputError("FNNet: earlier must be the outputs of a call with stages=, a dict with lists "
-                                 "'logits', 'weights' and 'E' of one length")
-            outputs = {key: list(earlier[key]) for key in outputs}
+            outputs = _checked_earlier(earlier, xs)
         last = len(self.stages) if stages is None else stages
         if not len(outputs["logits"]) < last <= len(self.stages):
             raise InputError(f"FNNet: stages={stages} with {len(outputs['logits'])} earlier stage(s) given: the "
@@ -314,6 +312,27 @@ class FNNet(nn.Module):
         if mask is not None:
             logits = torch.where(mask, logits, torch.zeros_like(logits))
         return logits, logits_to_weights(logits)
+
+
+def _checked_earlier(earlier: Any, xs: torch.Tensor) -> dict[str, list[torch.Tensor]]:
+    """:meth:`FNNet.forward`'s ``earlier``: lists of one length of each stage's logits, weights ``(B, N)`` and E
+    ``(B, 3, 3)`` of these ``xs``; else an :class:`InputError` naming what is wrong."""
+    keys = ("logits", "weights", "E")
+    usage = ("FNNet: earlier must be the outputs of a call with stages= on the same xs, a dict with lists 'logits', "
+             "'weights' and 'E' of one length")
+    if not isinstance(earlier, Mapping) or any(key not in earlier for key in keys):
+        raise InputError(usage)
+    lists = all(isinstance(earlier[key], (list, tuple)) for key in keys)
+    if not lists or len({len(earlier[key]) for key in keys}) != 1:
+        raise InputError(f"{usage}; got {', '.join(f'{key}: {type(earlier[key]).__name__}' for key in keys)}")
+    batch, n = xs.shape[:2]
+    shapes = {"logits": (batch, n), "weights": (batch, n), "E": (batch, 3, 3)}
+    for key in keys:
+        for stage, value in enumerate(earlier[key]):
+            if not isinstance(value, torch.Tensor) or tuple(value.shape) != shapes[key]:
+                got = tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
+                raise InputError(f"{usage}; earlier['{key}'][{stage}] is {got}, these xs need {shapes[key]}")
+    return {key: list(earlier[key]) for key in keys}
 
 
 def _geometry_dtype(dtype: torch.dtype) -> torch.dtype:

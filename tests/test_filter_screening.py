@@ -184,7 +184,7 @@ def test_the_screening_settings_are_checked():
     with pytest.raises(InputError, match="poselib_screen_matches must be an integer, got True"):
         GuidedRansacConfig(poselib_screen_matches=True)
     for margin in (0.0, 1.5, float("nan"), "0.5"):
-        with pytest.raises(InputError, match="poselib_screen_margin must lie in"):
+        with pytest.raises(InputError, match="poselib_screen_margin must be a number in"):
             GuidedRansacConfig(poselib_screen_margin=margin)
     with pytest.raises(InputError, match="poselib_screen_first_stage must be True or False, got 1"):
         GuidedRansacConfig(poselib_screen_first_stage=1)
@@ -207,3 +207,27 @@ def test_verification_scores_of_a_padded_batch_count_the_real_matches_only():
     with pytest.raises(InputError, match="a mask .* is for the batched layout"):
         verification_scores({"weights": weights[0], "inliers": inliers[0], "valid": torch.ones(1, dtype=torch.bool)},
                             torch.zeros(4, dtype=torch.long), mask=mask[0])
+
+
+def test_settings_set_between_calls_are_checked_and_a_screening_the_step_cannot_run_is_told() -> None:
+    from kornia_fn.errors import InputTypeError
+
+    data = _related_and_unrelated()
+    fn = _filter(300)
+    for robust in ("poselib", {"poselib_screen_iterations": 300}, None):
+        fn.robust = robust
+        with pytest.raises(InputTypeError, match="FNFilter: robust must stay a kornia_fn.ransac.GuidedRansacConfig"):
+            fn(data)
+    plain = FNFilter(pretrained="any", robust=None)
+    plain.robust = GuidedRansacConfig()
+    with pytest.raises(InputTypeError, match="built without a robust step"):
+        plain(data)
+    fn = _filter(300)
+    fn.verification = {"min_score": 10}
+    with pytest.raises(InputTypeError, match="verification must be a kornia_fn.sfm.verification.VerificationConfig"):
+        fn(data)
+    guided = FNFilter(pretrained="any", robust="guided")
+    guided.robust = dataclasses.replace(guided.robust, poselib_screen_iterations=300)
+    with pytest.warns(UserWarning, match="screens PoseLib's step only; this call runs the guided step"):
+        out = guided(data)
+    assert out["robust"] == "guided"

@@ -27,6 +27,7 @@ from kornia_fn.matching import (
     match_nn_ratio,
     matches_from_descriptor_matcher,
     matches_from_features,
+    mutual_nn_matches,
     opencv_sift_matches,
     sift_features,
     sift_matches,
@@ -345,3 +346,52 @@ def test_match_nn_ratio_refuses_non_finite_descriptors() -> None:
     bad[1, 2] = float("inf")
     with pytest.raises(ValueError, match=r"desc0 holds NaN or infinite values in row\(s\) \[1, 4\]"):
         match_nn_ratio(bad, d)
+
+
+def test_half_precision_descriptors_match_as_float32_and_overflowing_distances_are_refused() -> None:
+    """SIFT's squared norms (about 512^2) overflow float16: the distances are computed in float32, the matches
+    those of the float32 descriptors; distances that overflow float32 itself are an error, never inf / NaN."""
+    g = torch.Generator().manual_seed(0)
+    d0, d1 = torch.randint(0, 256, (300, 128), generator=g).float(), torch.randint(0, 256, (310, 128), generator=g).float()
+    idxs, ratio, mutual = match_nn_ratio(d0, d1)
+    for dtype in (torch.float16, torch.bfloat16):
+        half = match_nn_ratio(d0.to(dtype), d1.to(dtype))
+        assert torch.equal(half[0], idxs) and torch.equal(half[2], mutual)
+        torch.testing.assert_close(half[1], ratio)
+        distances = descriptor_distances(d0.to(dtype), d1.to(dtype))
+        assert distances.dtype == torch.float32 and bool(torch.isfinite(distances).all())
+    for function in (match_nn_ratio, descriptor_distances):
+        with pytest.raises(InputError, match="distances overflow torch.float32"):
+            function(d0 * 1e20, d1)
+
+
+def test_the_matchers_name_bad_keypoints_and_descriptors() -> None:
+    kp0, kp1, d0, d1 = torch.rand(50, 2) * 100, torch.rand(40, 2) * 100, torch.rand(50, 16), torch.rand(40, 16)
+    for matcher in (matches_from_features, mutual_nn_matches):
+        name = matcher.__name__
+        cases = {f"{name}: keypoints0 must be a floating-point tensor": (kp0.long(), d0, kp1, d1),
+                 f"{name}: keypoints1 must be \\(N, 2\\) pixel positions": (kp0, d0, torch.rand(40, 3), d1),
+                 f"{name}: 49 keypoints0 but 50 descriptors0": (kp0[:49], d0, kp1, d1),
+                 f"{name}: descriptors of 16 \\(descriptors0\\) and 8 \\(descriptors1\\)": (kp0, d0, kp1, d1[:, :8]),
+                 f"{name}: descriptors0 must be \\(N, D\\)": (kp0, d0[:, None], kp1, d1),
+                 f"{name}: descriptors1 must be a real-valued tensor of descriptors, got torch.complex64":
+                     (kp0, d0, kp1, d1.to(torch.complex64)),
+                 f"{name}: descriptors0 must be a real-valued tensor of descriptors, got ndarray":
+                     (kp0, d0.numpy(), kp1, d1)}
+        for message, arguments in cases.items():
+            with pytest.raises(InputError, match=message):
+                matcher(*arguments)
+    with pytest.raises(InputError, match="match_nn_ratio: desc0 must be \\(N, D\\)"):
+        match_nn_ratio(torch.rand(5), torch.rand(4, 5))
+
+
+def test_byte_valued_descriptors_that_need_a_gradient_keep_it() -> None:
+    g = torch.Generator().manual_seed(1)
+    d0 = torch.randint(0, 256, (40, 8), generator=g).float().requires_grad_()
+    d1 = torch.randint(0, 256, (30, 8), generator=g).float()
+    distances = descriptor_distances(d0, d1)
+    assert distances.requires_grad
+    distances.sum().backward()
+    assert d0.grad is not None and bool(torch.isfinite(d0.grad).all())
+    with torch.no_grad():
+        torch.testing.assert_close(descriptor_distances(d0, d1), distances.detach())

@@ -187,3 +187,14 @@ def test_the_first_stage_alone_and_the_later_stages_from_it_are_the_whole_forwar
     for earlier in ({"logits": first["logits"]}, {**first, "E": []}, [first]):
         with pytest.raises(InputError, match="FNNet: earlier must be the outputs of a call with stages="):
             net(xs, earlier=earlier)
+    for stages in ("1", 1.0, True):
+        with pytest.raises(InputError, match="FNNet: stages must be an integer"):
+            net(xs, stages=stages)
+    # another input's first stage, bare tensors for lists, a malformed E: each named, none reaches torch's internals
+    cases = {"earlier\\['logits'\\]\\[0\\] is \\(2, 64\\)": {key: [v[0][:2]] for key, v in first.items()},
+             "logits: Tensor": {key: v[0] for key, v in first.items()},
+             "earlier\\['E'\\]\\[0\\] is \\(3, 9\\)": {**first, "E": [first["E"][0].reshape(3, 9)]},
+             "earlier\\['weights'\\]\\[0\\] is NoneType": {**first, "weights": [None]}}
+    for message, earlier in cases.items():
+        with pytest.raises(InputError, match=message):
+            net(xs, earlier=earlier)

@@ -357,7 +357,8 @@ class GuidedRansacConfig(SamplingConfig):
                       poselib_screen_matches=(self.poselib_screen_matches, MIN_CORRESPONDENCES))
         margin = self.poselib_screen_margin
         if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 < margin <= 1.0:
-            raise InputError(f"{owner}: poselib_screen_margin must lie in (0, 1], got {self.poselib_screen_margin}")
+            raise InputError(f"{owner}: poselib_screen_margin must be a number in (0, 1], got "
+                             f"{self.poselib_screen_margin!r}")
         accept = self.poselib_screen_accept
         if (isinstance(accept, bool) or not isinstance(accept, (int, float))
                 or not (accept == 0 or 1 <= accept < math.inf)):
