@@ -54,7 +54,7 @@ from kornia_fn.tools.features import image_features
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 FOUNTAIN = DATA / "strecha-fountain-P11"
 TEMPLE = DATA / "middlebury-temple-sparse-ring"
-ALL = VerificationConfig(min_score=0.0, min_inliers=0)
+ALL = VerificationConfig(min_score=0.0, min_inliers=0, min_distinct_inliers=0)
 
 
 def load_scene(folder: Path, cameras: dict, max_size: int, mirror: bool = False,
@@ -101,8 +101,9 @@ def synthetic_scores(fn, count: int, num_matches: int = 2000) -> tuple[list, lis
                 "ratio": torch.as_tensor(ratio), "mutual": torch.as_tensor(mutual), "K0": K0, "K1": K1}
         with torch.inference_mode():
             out = fn(data)
-        from kornia_fn.sfm.verification import verification_scores
-        scores = verification_scores({k: out[k] for k in ("weights", "inliers", "valid")})
+        from kornia_fn.sfm.verification import distinct_matches, verification_scores
+        scores = verification_scores({k: out[k] for k in ("weights", "inliers", "valid")},
+                                     distinct=distinct_matches(data))
         return {k: float(v[0]) for k, v in scores.items()} | {"valid": bool(out["valid"])}
 
     related, unrelated = [], []
@@ -152,7 +153,8 @@ def compute(args) -> dict:
 
 
 def kept(row, config) -> bool:
-    return bool(decide({k: torch.tensor([row[k]]) for k in (*VERIFICATION_SCORES, "num_matches")},
+    keys = (*VERIFICATION_SCORES, "num_matches", *(["distinct_inliers"] if "distinct_inliers" in row else []))
+    return bool(decide({k: torch.tensor([row[k]]) for k in keys},
                        torch.tensor([row["valid"]]),
                        config)[0])
 

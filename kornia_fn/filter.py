@@ -59,10 +59,12 @@ from .ransac import (
     msac_score,
     near_model_support,
     poselib_available,
+    ratio_test_mask,
     refine_pose_from_pixels,
     relative_pose_from_pixels,
 )
-from .sfm.verification import VerificationConfig, decide, score_thresholds, verification_scores
+from .sfm.verification import (VerificationConfig, decide, distinct_matches, score_thresholds,
+                               verification_scores)
 
 __all__ = ["FNFilter", "RANKED_SEARCH", "ROBUST_STEPS", "SIDE_INPUT_WEIGHTS", "fn_filter"]
 
@@ -391,7 +393,8 @@ class FNFilter(nn.Module):
         out = self._filter(batch, model, step, name)
         self.last_weights, self.last_robust = name, step
         out = to_caller_layout(out, batch.layout)
-        verdict = {} if step is None else self._verdict(out, batch)  # without a robust fit the rule means nothing
+        # without a robust fit the rule means nothing
+        verdict = {} if step is None else self._verdict(out, batch, distinct_matches(data))
         return {**out, **verdict, "mode": batch.mode, "robust": step or "none"}
 
     def _check_settings(self) -> None:
@@ -409,13 +412,15 @@ class FNFilter(nn.Module):
             raise InputTypeError("FNFilter: verification must be a kornia_fn.sfm.verification.VerificationConfig, "
                                  f"got {type(self.verification).__name__}.")
 
-    def _verdict(self, out: Mapping[str, torch.Tensor], batch: FilterBatch) -> dict[str, torch.Tensor]:
+    def _verdict(self, out: Mapping[str, torch.Tensor], batch: FilterBatch,
+                 distinct: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
         """``verified`` and ``verification_score`` per pair: :func:`~kornia_fn.sfm.verification.verify_pairs`'
         rule (:attr:`verification`) on the output in the caller's layout, so that every pair counts its own
-        matches."""
+        matches (and, with SIFT's side inputs, its distinctive ones: ``distinct``)."""
         with torch.no_grad():
             flat = batch.layout.batch_indexes if batch.layout.kind == "flat" else None
-            verified, score = decide(verification_scores(out, flat), out["valid"], self.verification)
+            scores = verification_scores(out, flat, distinct=distinct)
+            verified, score = decide(scores, out["valid"], self.verification)
         if batch.layout.kind == "unbatched":
             verified, score = verified[0], score[0]
         return {"verified": verified, "verification_score": score.to(out["weights"].dtype)}
@@ -593,18 +598,34 @@ class FNFilter(nn.Module):
             cap = min(cap or config.poselib_top_max_iterations, config.poselib_top_max_iterations)
         fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched, threshold=config.threshold_px,
                                         max_iters=cap, workers=config.poselib_workers)
-        if config.poselib_rival_iterations:
+        distinct = self._distinct(batch, net) if config.poselib_distinct_iterations else None
+        rivals = ((mask, config.poselib_rival_iterations), (distinct, config.poselib_distinct_iterations))
+        for searched_by_rival, iterations in rivals:
+            if not iterations or searched_by_rival is None:
+                continue
             x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
             thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
-            rival = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", mask, threshold=config.threshold_px,
-                                              max_iters=config.poselib_rival_iterations,
+            rival = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched_by_rival,
+                                              threshold=config.threshold_px, max_iters=iterations,
                                               workers=config.poselib_workers)
-            fit, taken = _higher_scoring(fit, rival, x0, x1, mask, thr)
-            if bool(taken.any()):  # a rival's model is refined, and its inliers taken, on every match
-                offered = torch.where(taken[:, None], mask, offered)
+            fit, taken = _higher_scoring(fit, rival, x0, x1, searched_by_rival, thr)
+            if bool(taken.any()):  # a rival's model is refined, and its inliers taken, on the matches it searched too
+                offered = torch.where(taken[:, None], offered | searched_by_rival, offered)
         if not bool(fit.valid.any()) or (config.inlier_refinement_iterations <= 0 and searched is offered):
             return fit
         return self._refined(batch, net, fit, offered)
+
+    def _distinct(self, batch: FilterBatch, net: _NetworkResult) -> Optional[torch.Tensor]:
+        """The distinctive matches of the pairs ``net.run`` (Lowe's ratio test and the mutual check on the side
+        inputs the network ran on), or None where those are not SIFT's ``ratio`` and ``mutual``."""
+        names = self.side_model_info if net.weights == SIDE_INPUT_WEIGHTS and self.side_model is not None \
+            else self.side_info
+        if batch.side is None or "ratio" not in names or "mutual" not in names:
+            return None
+        side = batch.side[net.run]
+        mask = batch.mask[net.run]
+        ratio = torch.where(mask, side[..., names.index("ratio")], 1.0)
+        return ratio_test_mask(ratio, torch.where(mask, side[..., names.index("mutual")], 0.0), mask=mask)
 
     def _refined(self, batch: FilterBatch, net: _NetworkResult, fit: RobustPose, offered: torch.Tensor) -> RobustPose:
         """``fit`` after ``poselib_refinement_rounds`` of PoseLib's refinement on every match near the model (within

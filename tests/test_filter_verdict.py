@@ -77,3 +77,29 @@ def test_without_a_robust_step_there_is_no_verdict_and_fn_filter_carries_it() ->
 def test_the_verification_rule_must_be_a_config() -> None:
     with pytest.raises(InputTypeError, match="verification must be a kornia_fn.sfm.verification.VerificationConfig"):
         FNFilter(verification={"min_score": 10})
+
+
+def test_a_pair_whose_inliers_are_not_distinctive_is_not_verified() -> None:
+    """With SIFT's side inputs a verified pair needs min_distinct_inliers robust inliers that pass Lowe's ratio test
+    and the mutual check (a repeated pattern's wrong matches agree with one geometry but are not distinctive); the
+    same pair with distinctive matches, or without the side inputs, is verified."""
+    from kornia_fn.sfm.verification import distinct_matches, verification_scores
+
+    g = make_two_view(batch=1, n=300, dtype=torch.float32, seed=5, outliers=0.3)
+    base = {"keypoints0": g["kp0"], "keypoints1": g["kp1"], "K0": g["K"], "K1": g["K"]}
+    distinctive = torch.arange(300)[None] < 9  # 9 distinctive matches: one fewer than the default bound of 10
+    ratio = torch.where(distinctive, 0.5, 0.95).float()
+    sift = {**base, "ratio": ratio, "mutual": torch.ones(1, 300)}
+    fn = FNFilter(pretrained=True, robust="guided")
+    with torch.inference_mode():
+        ambiguous = fn(sift)
+        clear = fn({**sift, "ratio": torch.full((1, 300), 0.5)})
+        learned = fn(base)  # no ratio / mutual: a learned matcher's matches, no such bound
+    assert fn.verification.min_distinct_inliers == 10
+    assert fn.last_weights == "any" and bool(learned["verified"][0])
+    assert not bool(ambiguous["verified"][0]) and bool(clear["verified"][0])
+    scores = verification_scores(ambiguous, distinct=distinct_matches(sift))
+    assert 0 < scores["distinct_inliers"][0] <= 9 and scores["inliers"][0] >= 15
+    fn.verification = VerificationConfig(min_distinct_inliers=0)  # off
+    with torch.inference_mode():
+        assert bool(fn(sift)["verified"][0])

@@ -284,6 +284,13 @@ class GuidedRansacConfig(SamplingConfig):
             (1 px) is the higher one, before the refinement: where the network drops true matches (a learned
             matcher's mostly right ones), the pose is then no worse than PoseLib on all of them; where the matches
             are mostly wrong, the capped search finds nothing better and the network's model stays. 0 turns it off.
+        poselib_distinct_iterations: FNFilter's PoseLib step also searches the pair's *distinctive* matches (those
+            that pass Lowe's ratio test and the mutual check, :func:`~kornia_fn.ransac.ratio_test_mask`; inputs with
+            SIFT's ``ratio`` and ``mutual`` only) with this iteration cap, and keeps that model where its MSAC score
+            on those matches (1 px) is the higher one, before the refinement; its inliers then come from every
+            match. On a repeated pattern the nearest-neighbour matches hold wrong matches that agree with one wrong
+            geometry and can outnumber the right ones among the network's inliers; the distinctive matches rarely
+            do (docs/sfm.md, "Repeated texture"). 0 (FNFilter's default) turns it off.
         poselib_screen_iterations: a first, cheap PoseLib search that decides pairs early (structure from motion:
             most pairs of a collection do not overlap, and their full search runs to its cap): LO-RANSAC with this
             iteration cap on the network inliers of the ``poselib_screen_matches`` highest weights, no refinement.
@@ -330,6 +337,7 @@ class GuidedRansacConfig(SamplingConfig):
     poselib_top_max_iterations: int = 10_000
     poselib_refinement_rounds: int = 2
     poselib_rival_iterations: int = 1_000
+    poselib_distinct_iterations: int = 0
     poselib_screen_iterations: int = 0
     poselib_screen_matches: int = 100
     poselib_screen_margin: float = 0.5
@@ -353,6 +361,7 @@ class GuidedRansacConfig(SamplingConfig):
         _check_counts(owner, poselib_top_max_iterations=(self.poselib_top_max_iterations, 1),
                       poselib_refinement_rounds=(self.poselib_refinement_rounds, 1),
                       poselib_rival_iterations=(self.poselib_rival_iterations, 0),
+                      poselib_distinct_iterations=(self.poselib_distinct_iterations, 0),
                       poselib_screen_iterations=(self.poselib_screen_iterations, 0),
                       poselib_screen_matches=(self.poselib_screen_matches, MIN_CORRESPONDENCES))
         margin = self.poselib_screen_margin

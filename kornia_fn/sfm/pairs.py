@@ -19,7 +19,7 @@ import torch
 
 from kornia_fn.matching import concat_matches, match_features
 
-from .verification import VerificationConfig, decide, verification_scores
+from .verification import VerificationConfig, decide, distinct_matches, verification_scores
 
 __all__ = ["ImageEntry", "PairResult", "filter_pairs"]
 
@@ -153,7 +153,8 @@ def _filter_batch(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config:
         out = fn({**data, "K0": K0, "K1": K1})
     out = {k: v.cpu() for k, v in out.items() if isinstance(v, torch.Tensor)}
     batch_indexes = data["batch_indexes"].cpu()
-    scores = verification_scores(out, batch_indexes)
+    distinct = distinct_matches(data)
+    scores = verification_scores(out, batch_indexes, distinct=None if distinct is None else distinct.cpu())
     valid = out["valid"]
     verified, score = decide(scores, valid, config)
     for b, (name0, name1) in enumerate(batch):

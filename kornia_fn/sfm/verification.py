@@ -13,6 +13,12 @@ The scores (:data:`VERIFICATION_SCORES`), per pair:
 - ``"inliers"``: the robust fit's inlier count (COLMAP's rule, ``min_num_inliers = 15``).
 - ``"inlier_ratio"``: that count over the pair's matches.
 
+Whatever the score, a verified pair needs ``min_inliers`` robust inliers (COLMAP's ``min_num_inliers``) and, where
+its matches carry SIFT's ``ratio`` and ``mutual`` (:func:`distinct_matches`), ``min_distinct_inliers`` of them that
+pass Lowe's ratio test and the mutual check: the matches COLMAP's own matcher would keep. On a repeated pattern the
+nearest-neighbour matches hold wrong matches that agree with one wrong geometry and outnumber the right ones; few
+of them are distinctive (docs/sfm.md, "Repeated texture").
+
 The default score and threshold (:data:`DEFAULT_SCORE`, :data:`DEFAULT_MIN_SCORE`) were chosen on validation data
 only (synthetic related and unrelated pairs, Strecha's fountain): ``benchmarks/verification.py`` prints the
 numbers and docs/sfm.md states them. The threshold is for :data:`REFERENCE_MATCHES` matches per pair; a pair with
@@ -31,7 +37,7 @@ import torch
 from kornia_fn.errors import InputError, InputKeyError
 
 __all__ = ["DEFAULT_MIN_SCORE", "DEFAULT_SCORE", "REFERENCE_MATCHES", "VERIFICATION_SCORES", "VerificationConfig", "decide",
-           "score_thresholds", "verification_scores", "verify_pairs"]
+           "distinct_matches", "score_thresholds", "verification_scores", "verify_pairs"]
 
 #: The scores :func:`verify_pairs` can decide by, and what each one is.
 VERIFICATION_SCORES = {
@@ -60,6 +66,9 @@ class VerificationConfig:
         min_score: the threshold (an inlier count, a sum of weights, or a ratio in [0, 1], by ``score``).
         min_inliers: a verified pair also needs this many robust inliers (COLMAP's own ``min_num_inliers``:
             fewer cannot make a two-view geometry COLMAP uses).
+        min_distinct_inliers: and, where the scores count them (matches with SIFT's ``ratio`` and ``mutual``:
+            :func:`distinct_matches`), this many robust inliers that pass Lowe's ratio test and the mutual check
+            (COLMAP's ``min_num_inliers`` on the matches its own matcher keeps). 0: off.
         reference_matches: ``min_score`` is the threshold of a pair of this many matches; a pair of :math:`N <`
             ``reference_matches`` has ``min_score * sqrt(N / reference_matches)`` for the ``inlier_weight`` and
             ``inliers`` scores (:func:`score_thresholds`; validated from 250 to 2000 matches, so more matches keep
@@ -78,6 +87,7 @@ class VerificationConfig:
     min_score: float = DEFAULT_MIN_SCORE
     min_inliers: int = 15
     reference_matches: Optional[int] = REFERENCE_MATCHES
+    min_distinct_inliers: int = 10
 
     def __post_init__(self) -> None:
         if self.score not in VERIFICATION_SCORES:
@@ -85,8 +95,9 @@ class VerificationConfig:
                              f"{list(VERIFICATION_SCORES)}")
         if not self.min_score >= 0:
             raise InputError(f"VerificationConfig: min_score must be >= 0, got {self.min_score}")
-        if self.min_inliers < 0:
-            raise InputError(f"VerificationConfig: min_inliers must be >= 0, got {self.min_inliers}")
+        for name in ("min_inliers", "min_distinct_inliers"):
+            if not getattr(self, name) >= 0:
+                raise InputError(f"VerificationConfig: {name} must be >= 0, got {getattr(self, name)}")
         if self.reference_matches is not None and not self.reference_matches >= 1:
             raise InputError(f"VerificationConfig: reference_matches must be >= 1 or None, got {self.reference_matches}")
 
@@ -98,8 +109,31 @@ def _per_pair_sum(values: torch.Tensor, batch_indexes: Optional[torch.Tensor], n
     return torch.zeros(num_pairs, dtype=torch.float64, device=values.device).index_add_(0, batch_indexes, values)
 
 
+def distinct_matches(data: Mapping[str, torch.Tensor]) -> Optional[torch.Tensor]:
+    r"""Which matches of a FNFilter input pass Lowe's ratio test and the mutual check
+    (:func:`kornia_fn.ransac.ratio_test_mask` at :data:`kornia_fn.ransac.LOWE_RATIO`): those COLMAP's own matcher
+    keeps; ``None`` for matches without SIFT's ``ratio`` and ``mutual`` (a learned matcher's).
+
+    Shape:
+        - data's ``ratio`` and ``mutual``: :math:`(M,)` (a matching dict) or :math:`(B, N)`
+        - Output: their shape, bool
+
+    Example:
+        >>> distinct_matches({"ratio": torch.tensor([0.5, 0.9, 0.7]), "mutual": torch.tensor([1.0, 1.0, 0.0])})
+        tensor([ True, False, False])
+        >>> distinct_matches({"similarity": torch.tensor([0.9])}) is None
+        True
+    """
+    if "ratio" not in data or "mutual" not in data:
+        return None
+    from kornia_fn.ransac import ratio_test_mask
+
+    return ratio_test_mask(torch.as_tensor(data["ratio"]), torch.as_tensor(data["mutual"]))
+
+
 def verification_scores(out: Mapping[str, torch.Tensor], batch_indexes: Optional[torch.Tensor] = None,
-                        mask: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
+                        mask: Optional[torch.Tensor] = None,
+                        distinct: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
     r"""Every score of :data:`VERIFICATION_SCORES` for each pair of one FNFilter output.
 
     Args:
@@ -107,9 +141,12 @@ def verification_scores(out: Mapping[str, torch.Tensor], batch_indexes: Optional
         batch_indexes: the pair of each match, for an output in the flat layout of a matching dict; ``None``
             for the batched layout :math:`(B, N)` or one pair :math:`(N,)`.
         mask: the batched layout only: ``True`` for the real matches of a padded batch (``None``: every entry).
+        distinct: per match, as ``weights``: whether it passes the ratio test and the mutual check
+            (:func:`distinct_matches`); with it the scores hold ``distinct_inliers``, which
+            :attr:`VerificationConfig.min_distinct_inliers` bounds.
 
     Returns:
-        ``{name: (B,) float64}`` with the ``num_matches`` of each pair added.
+        ``{name: (B,) float64}`` with the ``num_matches`` of each pair added (and ``distinct_inliers``).
 
     Raises:
         InputKeyError: ``out`` lacks ``weights``, ``inliers`` or ``valid``.
@@ -150,27 +187,35 @@ def verification_scores(out: Mapping[str, torch.Tensor], batch_indexes: Optional
     count = _per_pair_sum(inliers, batch_indexes, num_pairs)
     matches = _per_pair_sum(torch.ones_like(weights) if mask is None else mask.to(weights.dtype), batch_indexes,
                             num_pairs)
-    return {
+    scores = {
         "inlier_weight": _per_pair_sum(torch.where(inliers, weights, torch.zeros_like(weights)), batch_indexes,
                                        num_pairs),
         "inliers": count,
         "inlier_ratio": count / matches.clamp_min(1),
         "num_matches": matches,
     }
+    if distinct is not None:
+        distinct = distinct.bool().to(weights.device).reshape(inliers.shape)
+        scores["distinct_inliers"] = _per_pair_sum(inliers & distinct, batch_indexes, num_pairs)
+    return scores
 
 
 def verify_pairs(out: Mapping[str, torch.Tensor], config: VerificationConfig = VerificationConfig(),
-                 batch_indexes: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
+                 batch_indexes: Optional[torch.Tensor] = None,
+                 distinct: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
     r"""The verification decision of each pair of one FNFilter output, and the score that decides it.
 
     A pair is verified when FNFilter's fit is ``valid``, its ``config.score`` is at least its threshold
     (:func:`score_thresholds`: ``config.min_score``, lower for a pair of fewer matches than
-    ``config.reference_matches``) and it has at least ``config.min_inliers`` robust inliers.
+    ``config.reference_matches``) and it has at least ``config.min_inliers`` robust inliers (and, with ``distinct``,
+    ``config.min_distinct_inliers`` distinctive ones).
 
     Args:
         out: :class:`~kornia_fn.filter.FNFilter`'s output.
         config: the rule.
         batch_indexes: the pair of each match for the flat layout (see :func:`verification_scores`).
+        distinct: per match, whether it passes the ratio test and the mutual check (:func:`distinct_matches` of
+            FNFilter's input); ``None``: no ``min_distinct_inliers`` bound.
 
     Returns:
         ``verified`` :math:`(B,)` bool and ``score`` :math:`(B,)` float64.
@@ -185,7 +230,7 @@ def verify_pairs(out: Mapping[str, torch.Tensor], config: VerificationConfig = V
         >>> verified.tolist(), score.tolist()
         ([True, False], [45.0, 45.0])
     """
-    return decide(verification_scores(out, batch_indexes), out["valid"], config)
+    return decide(verification_scores(out, batch_indexes, distinct=distinct), out["valid"], config)
 
 
 def score_thresholds(num_matches: torch.Tensor, config: VerificationConfig = VerificationConfig()) -> torch.Tensor:
@@ -232,4 +277,7 @@ def decide(scores: Mapping[str, torch.Tensor], valid: torch.Tensor,
     valid = valid.reshape(-1).to(scores["inliers"].device)
     score = scores[config.score]
     threshold = score_thresholds(scores["num_matches"], config).to(score.device)
-    return valid & (score >= threshold) & (scores["inliers"] >= config.min_inliers), score
+    verified = valid & (score >= threshold) & (scores["inliers"] >= config.min_inliers)
+    if "distinct_inliers" in scores:
+        verified = verified & (scores["distinct_inliers"] >= config.min_distinct_inliers)
+    return verified, score

@@ -271,6 +271,10 @@ def add_pretrained_argument(parser: Any) -> None:
 SFM_MAX_ITERATIONS = 10_000
 
 
+#: The tools' search of each pair's distinctive matches (``GuidedRansacConfig.poselib_distinct_iterations``: Lowe's
+#: ratio test and the mutual check, SIFT only), beside the search of the network's inliers; the higher-scoring model
+#: on those matches is the pair's (docs/sfm.md, "Repeated texture").
+SFM_DISTINCT_ITERATIONS = 1_000
 #: ``kornia-fn reconstruct``'s screening search (``GuidedRansacConfig.poselib_screen_iterations``: 300 iterations on
 #: the 100 highest-weighted network inliers; a pair scoring under half its verification threshold there is decided
 #: unverified without the full search), after the network's first stage and again after its last. On the validation
@@ -341,11 +345,15 @@ def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: 
     a three-view temple reconstruction ended 2.23 degrees off in median rotation against 0.30 with every inlier
     (tests/sfm/test_reconstruct.py, 2026-12-21). Nor do they run the rival search on every match
     (``poselib_rival_iterations=0``): the tools' reconstructions (docs/sfm.md) were measured without it, and it
-    would search each of a collection's pairs twice."""
+    would search each of a collection's pairs twice. They do search the pair's distinctive matches (Lowe's ratio
+    test and the mutual check, SIFT's: :data:`SFM_DISTINCT_ITERATIONS`), whose model replaces the network's where it
+    scores higher on them: on a repeated pattern the network's inliers can agree with a wrong geometry (docs/sfm.md,
+    "Repeated texture")."""
     fn, label = _load_filter(pretrained)
     if fn.robust is not None:
         fn.robust = dataclasses.replace(fn.robust, poselib_max_iterations=max_iterations, poselib_workers=workers,
                                         poselib_top_matches=None, poselib_rival_iterations=0,
+                                        poselib_distinct_iterations=SFM_DISTINCT_ITERATIONS,
                                         poselib_screen_iterations=screen_iterations,
                                         poselib_screen_accept=screen_accept if screen_iterations else 0.0)
     return fn, label

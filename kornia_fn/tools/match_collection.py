@@ -81,12 +81,13 @@ from kornia_fn.matching import concat_matches, match_features
 from kornia_fn.progress import progress
 from kornia_fn.ransac import poselib_processes
 from kornia_fn.sfm.pairs import PairResult
-from kornia_fn.sfm.verification import VerificationConfig, decide, verification_scores
+from kornia_fn.sfm.verification import VerificationConfig, decide, distinct_matches, verification_scores
 from kornia_fn.tools import device_and_precision, network_autocast
 from kornia_fn.tools.common import (
     calibration_sha256,
     ImageHashes,
     MatchError,
+    SFM_DISTINCT_ITERATIONS,
     calibration_cameras,
     camera_motion,
     check_picture_path,
@@ -254,6 +255,9 @@ def _run(args: argparse.Namespace) -> int:
         # None: off, as in the files written before the flags
         "screen_iterations": early_decision_iterations(args) or None,
         "screen_accept": accept or None,
+        # None: as the files written before the search of the distinctive matches and its bound
+        "distinct_iterations": SFM_DISTINCT_ITERATIONS,
+        "min_distinct_inliers": VerificationConfig().min_distinct_inliers,
         "features": args.features,
         "matcher": matcher_setting(args.matcher),  # None (the features' own) as in the files written before the flag
         "num_features": args.num_features,
@@ -506,7 +510,9 @@ class PairJob:
         robust_s = max(total - sum(network), 0.0) / len(prepared)
         out = {key: value.cpu() if isinstance(value, torch.Tensor) else value for key, value in out.items()}
         batch_indexes = data["batch_indexes"].cpu()
-        verified, score = decide(verification_scores(out, batch_indexes), out["valid"])
+        distinct = distinct_matches(data)
+        scores = verification_scores(out, batch_indexes, distinct=None if distinct is None else distinct.cpu())
+        verified, score = decide(scores, out["valid"])
         for b, item in enumerate(prepared):
             self._record(item, out, batch_indexes == b, b, network_s, robust_s, bool(verified[b]), float(score[b]))
             self._release(item.pair)

@@ -353,8 +353,8 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
         weights: :func:`~kornia_fn.tools.common.load_filter`'s label of FNFilter's weights (``None`` for
             ``--verifier colmap``).
     """
-    from kornia_fn.sfm.verification import REFERENCE_MATCHES
-    from kornia_fn.tools.common import calibration_sha256, weights_sha256
+    from kornia_fn.sfm.verification import REFERENCE_MATCHES, VerificationConfig
+    from kornia_fn.tools.common import SFM_DISTINCT_ITERATIONS, calibration_sha256, weights_sha256
     from kornia_fn.tools.features import matcher_setting
 
     fn = args.verifier == "fn"
@@ -368,6 +368,9 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             "reference_matches": REFERENCE_MATCHES if fn else None,
             "screen_iterations": (_screen_iterations(args) or None) if fn else None,  # None: off, as older files
             "screen_accept": (_screen_accept(args) or None) if fn else None,
+            # None: as the files written before the search of the distinctive matches and its bound
+            "distinct_iterations": SFM_DISTINCT_ITERATIONS if fn else None,
+            "min_distinct_inliers": VerificationConfig().min_distinct_inliers if fn else None,
             "database_pixels": DATABASE_PIXELS}
 
 

@@ -151,5 +151,10 @@ def test_the_screening_is_a_stored_setting_that_its_flag_turns_off(capsys) -> No
     colmap = reconstruct.parse_arguments([*base, "--verifier", "colmap", "--no-early-decision"])
     assert reconstruct.settings_of(colmap, None)["screen_iterations"] is None
     assert reconstruct.settings_of(colmap, None)["screen_accept"] is None
+    from kornia_fn.tools.common import SFM_DISTINCT_ITERATIONS
+
+    # the search of the distinctive matches and their bound decide the database: stored (None for COLMAP's verifier)
+    assert (on["distinct_iterations"], on["min_distinct_inliers"]) == (SFM_DISTINCT_ITERATIONS, 10)
+    assert reconstruct.settings_of(colmap, None)["distinct_iterations"] is None
     reconstruct._warn_unused_flags(colmap)
     assert "--no-early-decision applies to --verifier fn only" in capsys.readouterr().err

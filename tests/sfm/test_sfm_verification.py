@@ -87,3 +87,23 @@ def test_the_default_rule_keeps_related_and_rejects_unrelated_synthetic_pairs(on
     unrelated = [_run(fn, p["keypoints0"], q["keypoints1"], _K(p, 1), _K(q, 2)) for p, q in zip(pairs, pairs[1:])]
     assert sum(related) >= 4, related
     assert not any(unrelated), unrelated
+
+
+def test_distinct_inliers_bound_the_decision_where_they_are_counted() -> None:
+    from kornia_fn.sfm.verification import distinct_matches, verification_scores
+
+    out = {"weights": torch.ones(2, 100), "inliers": torch.ones(2, 100, dtype=torch.bool),
+           "valid": torch.tensor([True, True])}
+    data = {"ratio": torch.full((2, 100), 0.5), "mutual": torch.ones(2, 100)}
+    data["ratio"][1, 9:] = 0.9  # pair 1: 9 inliers pass the ratio test
+    data["mutual"][0, 12:] = 0.0  # pair 0: 12 are mutual
+    scores = verification_scores(out, distinct=distinct_matches(data))
+    assert scores["distinct_inliers"].tolist() == [12.0, 9.0] and scores["inliers"].tolist() == [100.0, 100.0]
+    assert decide(scores, out["valid"])[0].tolist() == [True, False]
+    assert decide(scores, out["valid"], VerificationConfig(min_distinct_inliers=13))[0].tolist() == [False, False]
+    assert decide(scores, out["valid"], VerificationConfig(min_distinct_inliers=0))[0].tolist() == [True, True]
+    plain = verification_scores(out)  # no side inputs: not counted, not bounded
+    assert "distinct_inliers" not in plain and decide(plain, out["valid"])[0].tolist() == [True, True]
+    assert distinct_matches({"similarity": torch.ones(3)}) is None
+    with pytest.raises(InputError, match="min_distinct_inliers must be >= 0"):
+        VerificationConfig(min_distinct_inliers=-1)

@@ -463,6 +463,7 @@ def test_early_decision_reaches_fnfilter_and_is_a_setting(images, tmp_path, caps
     assert code == 0 and seen == [SFM_SCREEN_ITERATIONS] and accepts == [0.0]
     settings = read_results(tmp_path / "r.jsonl")[0]["settings"]
     assert settings["screen_iterations"] == SFM_SCREEN_ITERATIONS and settings["screen_accept"] is None
+    assert settings["distinct_iterations"] == 1000 and settings["min_distinct_inliers"] == 10
     calibrated = ["--images", images, "--pairs", pairs, "--results", tmp_path / "c.jsonl", "--calib", PAR, *SMALL]
     code, _ = _match(calibrated + ["--early-decision"], capsys)
     assert code == 0 and seen[-1] == SFM_SCREEN_ITERATIONS and accepts[-1] == SFM_SCREEN_ACCEPT
