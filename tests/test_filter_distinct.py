@@ -87,4 +87,6 @@ def test_the_setting_is_checked() -> None:
 
     with pytest.raises(InputError, match="poselib_distinct_iterations"):
         GuidedRansacConfig(poselib_distinct_iterations=-1)
+    with pytest.raises(InputError, match="poselib_screen_matches must be at most 2\\*\\*62"):
+        GuidedRansacConfig(poselib_screen_matches=2**70)  # overflowed torch's int64 in the screening
     assert GuidedRansacConfig().poselib_distinct_iterations == 0

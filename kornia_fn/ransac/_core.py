@@ -70,11 +70,17 @@ def _threshold_per_pair(threshold: Union[float, torch.Tensor], batch: int, like:
     return thr
 
 
+#: Counts above this do not fit the int64 of torch and the estimators (an iteration cap of 2**70 overflowed there).
+_MAX_COUNT = 2**62
+
+
 def _check_counts(owner: str, **counts: tuple[int, int]) -> None:
-    """Each ``name=(value, minimum)`` must hold ``int(value) >= minimum``."""
+    """Each ``name=(value, minimum)`` must hold ``minimum <= int(value) <= 2**62``."""
     for name, (value, minimum) in counts.items():
         if int(value) < minimum:
             raise InputError(f"{owner}: {name} must be >= {minimum}, got {value}")
+        if int(value) > _MAX_COUNT:
+            raise InputError(f"{owner}: {name} must be at most 2**62, got {value}")
 
 
 

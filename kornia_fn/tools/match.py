@@ -37,7 +37,7 @@ from kornia_fn.checks import check_intrinsics
 from kornia_fn.errors import InputError
 from kornia_fn.io import scale_intrinsics
 from kornia_fn.matching import match_features
-from kornia_fn.sfm.verification import VerificationConfig, score_thresholds
+from kornia_fn.sfm.verification import VerificationConfig, distinct_matches, score_thresholds
 from kornia_fn.tools import (
     HelpFormatter,
     Stages,
@@ -413,7 +413,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     }
     result.setdefault("verified", None)  # no robust step (random weights): no verdict
     result.setdefault("verification_score", None)
-    verdict = verdict_line(out, fn.verification, fundamental)
+    verdict = verdict_line(out, fn.verification, fundamental, distinct_matches(matches))
     if args.out is not None or args.compare is not None:
         stages("drawing " + " and ".join(str(p) for p in (args.out, args.compare) if p is not None))
         labels = None if gt["R"] is None else ground_truth_inliers(kp0, kp1, K0, K1, gt["R"], gt["t"])
@@ -440,8 +440,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 _PER_PAIR = ("E", "F", "R", "t", "valid", "verified", "verification_score")
 
 
-def verdict_line(out: Mapping[str, Any], config: VerificationConfig, fundamental: bool = False) -> str:
-    """What the verification decision of one pair's FNFilter output says, in words, for a tool's summary.
+def verdict_line(out: Mapping[str, Any], config: VerificationConfig, fundamental: bool = False,
+                 distinct: Optional[torch.Tensor] = None) -> str:
+    """What the verification decision of one pair's FNFilter output says, in words, for a tool's summary
+    (``distinct``: which matches pass the ratio test and the mutual check, :func:`~kornia_fn.sfm.verification.
+    distinct_matches` of FNFilter's input, for the bound on them).
 
     Example:
         >>> out = {"valid": torch.tensor(True), "verified": torch.tensor(False), "inliers": torch.arange(2000) < 36,
@@ -462,6 +465,10 @@ def verdict_line(out: Mapping[str, Any], config: VerificationConfig, fundamental
         reason = "no valid fit"
     elif inliers < config.min_inliers:
         reason = f"{inliers} robust inliers < {config.min_inliers}"
+    elif score >= threshold and distinct is not None:
+        kept = int((out["inliers"].reshape(-1).cpu() & distinct.reshape(-1).cpu()).sum())
+        reason = (f"{kept} of its {inliers} robust inliers pass the ratio test and the mutual check, < "
+                  f"{config.min_distinct_inliers} (a repeated pattern's matches?)")
     else:
         reason = f"verification score {score:.1f} < {threshold:.1f} over {num} matches"
     return f"NOT VERIFIED: {reason}; the matches do not support one geometry: do not trust this {what}"

@@ -347,9 +347,12 @@ def test_match_json_and_summary_carry_the_verification_decision(other: int, veri
     if verified:
         assert result["verification_score"] >= 40.0 and result["ground_truth"]["pose_error_deg"] < 5.0
         assert last.startswith("kornia-fn match: verified: verification score")
-    else:
-        assert result["verification_score"] < 40.0
-        assert "NOT VERIFIED" in last and "< 40.0 over" in last and "do not trust this pose" in last
+    else:  # the line names the part of the rule the pair fails
+        assert "NOT VERIFIED" in last and "do not trust this pose" in last
+        if result["num_inliers"] < 15:
+            assert f"{result['num_inliers']} robust inliers < 15" in last
+        else:
+            assert result["verification_score"] < 40.0 and "< 40.0 over" in last
 
 
 def test_match_without_a_robust_step_has_no_verdict(capsys) -> None:
@@ -375,3 +378,14 @@ def test_early_decision_accepts_only_on_given_intrinsics(checkpoint: Path, capsy
     for given in (["--calib", PAR], ["--K0", "1520.4,1525.9,302.32,246.87"], []):
         _run([IMG0, IMG1, *given, *small], capsys)
     assert seen == [(SFM_SCREEN_ITERATIONS, SFM_SCREEN_ACCEPT)] * 2 + [(SFM_SCREEN_ITERATIONS, 0.0)]
+
+
+def test_the_verdict_line_names_too_few_distinctive_inliers() -> None:
+    from kornia_fn.sfm.verification import VerificationConfig
+    from kornia_fn.tools.match import verdict_line
+
+    out = {"valid": torch.tensor(True), "verified": torch.tensor(False), "inliers": torch.arange(2000) < 300,
+           "verification_score": torch.tensor(120.0)}
+    distinct = torch.arange(2000) % 50 == 0  # 6 of the 300 inliers
+    line = verdict_line(out, VerificationConfig(), distinct=distinct)
+    assert line.startswith("NOT VERIFIED: 6 of its 300 robust inliers pass the ratio test and the mutual check, < 10")
