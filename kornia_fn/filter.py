@@ -59,7 +59,6 @@ from .ransac import (
     msac_score,
     near_model_support,
     poselib_available,
-    ratio_test_mask,
     refine_pose_from_pixels,
     relative_pose_from_pixels,
 )
@@ -136,6 +135,16 @@ def _higher_scoring(fit: RobustPose, rival: RobustPose, x0: torch.Tensor, x1: to
     take = rival.valid & (score(rival) > score(fit))
     return RobustPose(*(torch.where(take.reshape(-1, *[1] * (ours.dim() - 1)), theirs.to(ours.dtype), ours)
                         for ours, theirs in zip(fit, rival))), take
+
+
+def _distinct(batch: FilterBatch, net: _NetworkResult) -> Optional[torch.Tensor]:
+    """The distinctive matches of the pairs ``net.run`` (:func:`~kornia_fn.sfm.verification.distinct_matches` of
+    the side inputs the network ran on), or None where those are not SIFT's ``ratio`` and ``mutual``."""
+    if batch.side is None:
+        return None
+    side = batch.side[net.run]
+    distinct = distinct_matches({name: side[..., index] for index, name in enumerate(batch.side_info)})
+    return None if distinct is None else distinct & batch.mask[net.run]
 
 
 def _within_threshold(x0: torch.Tensor, x1: torch.Tensor, E: torch.Tensor, valid: torch.Tensor,
@@ -598,13 +607,14 @@ class FNFilter(nn.Module):
             cap = min(cap or config.poselib_top_max_iterations, config.poselib_top_max_iterations)
         fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched, threshold=config.threshold_px,
                                         max_iters=cap, workers=config.poselib_workers)
-        distinct = self._distinct(batch, net) if config.poselib_distinct_iterations else None
-        rivals = ((mask, config.poselib_rival_iterations), (distinct, config.poselib_distinct_iterations))
-        for searched_by_rival, iterations in rivals:
-            if not iterations or searched_by_rival is None:
-                continue
+        distinct = _distinct(batch, net) if config.poselib_distinct_iterations else None
+        rivals = [(matches, iterations) for matches, iterations in ((mask, config.poselib_rival_iterations),
+                                                                     (distinct, config.poselib_distinct_iterations))
+                  if iterations and matches is not None]
+        if rivals:
             x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
             thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
+        for searched_by_rival, iterations in rivals:
             rival = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched_by_rival,
                                               threshold=config.threshold_px, max_iters=iterations,
                                               workers=config.poselib_workers)
@@ -614,18 +624,6 @@ class FNFilter(nn.Module):
         if not bool(fit.valid.any()) or (config.inlier_refinement_iterations <= 0 and searched is offered):
             return fit
         return self._refined(batch, net, fit, offered)
-
-    def _distinct(self, batch: FilterBatch, net: _NetworkResult) -> Optional[torch.Tensor]:
-        """The distinctive matches of the pairs ``net.run`` (Lowe's ratio test and the mutual check on the side
-        inputs the network ran on), or None where those are not SIFT's ``ratio`` and ``mutual``."""
-        names = self.side_model_info if net.weights == SIDE_INPUT_WEIGHTS and self.side_model is not None \
-            else self.side_info
-        if batch.side is None or "ratio" not in names or "mutual" not in names:
-            return None
-        side = batch.side[net.run]
-        mask = batch.mask[net.run]
-        ratio = torch.where(mask, side[..., names.index("ratio")], 1.0)
-        return ratio_test_mask(ratio, torch.where(mask, side[..., names.index("mutual")], 0.0), mask=mask)
 
     def _refined(self, batch: FilterBatch, net: _NetworkResult, fit: RobustPose, offered: torch.Tensor) -> RobustPose:
         """``fit`` after ``poselib_refinement_rounds`` of PoseLib's refinement on every match near the model (within

@@ -78,6 +78,7 @@ class FilterBatch(NamedTuple):
         K0, K1: the intrinsics that normalize the keypoints, one per pair: the caller's in the essential mode, the
             pseudo-intrinsics of the image sizes or of the keypoints' extent in the fundamental mode.
         side: the side inputs the network takes, stacked on the last dimension, or None.
+        side_info: their names, in that order.
         mode: ``"essential"`` or ``"fundamental"``, decided once.
         layout: the caller's pair layout.
         out_dtype: the keypoints' dtype, which the outputs come back in.
@@ -98,6 +99,7 @@ class FilterBatch(NamedTuple):
     mode: str
     layout: PairLayout
     out_dtype: torch.dtype
+    side_info: tuple[str, ...] = ()
 
 
 #: Every key FNFilter reads from its input dict.
@@ -432,7 +434,7 @@ def prepare_batch(data: Mapping[str, Any], side_info: tuple[str, ...] = (), mode
         check_intrinsics(K1, "K1")
     K0 = _batched_intrinsics(K0, "K0", num_pairs, dtype)
     K1 = _batched_intrinsics(K1, "K1", num_pairs, dtype)
-    return FilterBatch(kp0, kp1, mask, K0, K1, side, mode, layout, out_dtype)
+    return FilterBatch(kp0, kp1, mask, K0, K1, side, mode, layout, out_dtype, tuple(side_info))
 
 
 def to_caller_layout(out: dict[str, torch.Tensor], layout: PairLayout) -> dict[str, torch.Tensor]:

@@ -251,7 +251,8 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
     column_row = rows.new_zeros(n1)
     for start, block, squared in _distance_row_blocks(desc0, desc1):
         part = slice(start, start + block.shape[0])
-        _check_finite_distances("match_nn_ratio", block, desc0.dtype)
+        if not squared:  # the byte route's squared distances are exact integers: they cannot overflow
+            _check_finite_distances("match_nn_ratio", block, desc0.dtype)
         if n1 > 1:
             two, picks = block.topk(2, dim=1, largest=False)
             two = two.sqrt() if squared else two  # the order is the distances', the ratio too

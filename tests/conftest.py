@@ -154,6 +154,21 @@ def one_torch_thread():
     torch.set_num_threads(threads)
 
 
+@pytest.fixture
+def screen_settings(monkeypatch) -> list[tuple[int, float]]:
+    """The screening iterations and acceptance of every FNFilter call in this process, in order."""
+    from kornia_fn import FNFilter
+
+    seen, forward = [], FNFilter.forward
+
+    def recording(self, data):
+        seen.append((self.robust.poselib_screen_iterations, self.robust.poselib_screen_accept))
+        return forward(self, data)
+
+    monkeypatch.setattr(FNFilter, "forward", recording)
+    return seen
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: minutes on the 2-core machine; `make test` deselects them "
                                        "(-m 'not slow'), `make test-slow` runs them alone, `make test-all` and CI both")

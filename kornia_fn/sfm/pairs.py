@@ -153,8 +153,7 @@ def _filter_batch(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config:
         out = fn({**data, "K0": K0, "K1": K1})
     out = {k: v.cpu() for k, v in out.items() if isinstance(v, torch.Tensor)}
     batch_indexes = data["batch_indexes"].cpu()
-    distinct = distinct_matches(data)
-    scores = verification_scores(out, batch_indexes, distinct=None if distinct is None else distinct.cpu())
+    scores = verification_scores(out, batch_indexes, distinct=distinct_matches(data))
     valid = out["valid"]
     verified, score = decide(scores, valid, config)
     for b, (name0, name1) in enumerate(batch):

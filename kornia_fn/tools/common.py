@@ -355,7 +355,7 @@ def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: 
                                         poselib_top_matches=None, poselib_rival_iterations=0,
                                         poselib_distinct_iterations=SFM_DISTINCT_ITERATIONS,
                                         poselib_screen_iterations=screen_iterations,
-                                        poselib_screen_accept=screen_accept if screen_iterations else 0.0)
+                                        poselib_screen_accept=screen_accept)
     return fn, label
 
 

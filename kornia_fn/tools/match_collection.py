@@ -510,8 +510,7 @@ class PairJob:
         robust_s = max(total - sum(network), 0.0) / len(prepared)
         out = {key: value.cpu() if isinstance(value, torch.Tensor) else value for key, value in out.items()}
         batch_indexes = data["batch_indexes"].cpu()
-        distinct = distinct_matches(data)
-        scores = verification_scores(out, batch_indexes, distinct=None if distinct is None else distinct.cpu())
+        scores = verification_scores(out, batch_indexes, distinct=distinct_matches(data))
         verified, score = decide(scores, out["valid"])
         for b, item in enumerate(prepared):
             self._record(item, out, batch_indexes == b, b, network_s, robust_s, bool(verified[b]), float(score[b]))

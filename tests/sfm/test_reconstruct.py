@@ -162,21 +162,7 @@ def test_three_temple_views_are_reconstructed_and_evaluated(three_views: Path, t
     assert "3 / 16" in capsys.readouterr().out
 
 
-def _screen_settings(monkeypatch) -> list[tuple[int, float]]:
-    """The screening iterations and acceptance of every FNFilter call (in this process)."""
-    from kornia_fn import FNFilter
-
-    seen, forward = [], FNFilter.forward
-
-    def recording(self, data):
-        seen.append((self.robust.poselib_screen_iterations, self.robust.poselib_screen_accept))
-        return forward(self, data)
-
-    monkeypatch.setattr(FNFilter, "forward", recording)
-    return seen
-
-
-def test_guessed_intrinsics_are_refined_with_one_focal_length(three_views: Path, tmp_path: Path, monkeypatch,
+def test_guessed_intrinsics_are_refined_with_one_focal_length(three_views: Path, tmp_path: Path, screen_settings,
                                                               one_torch_thread) -> None:
     """No --calib and no EXIF: the database's cameras are SIMPLE_PINHOLE at the guess (1.2 x 640 px), so the
     mapper refines one focal length per image (on PINHOLE it pulled fx and fy apart, to fx < 0 on a collection);
@@ -184,7 +170,7 @@ def test_guessed_intrinsics_are_refined_with_one_focal_length(three_views: Path,
     from kornia_fn.tools.common import SFM_SCREEN_ITERATIONS
 
     out = tmp_path / "out"
-    screens = _screen_settings(monkeypatch)
+    screens = screen_settings
     summary = reconstruct.run(reconstruct._parser().parse_args([
         "--images", str(three_views), "--exhaustive", "--out", str(out), "--no-progress", "--num-threads", "1",
         "--workers", "1", "--num-features", "1000", "--max-size", "400"]))
@@ -288,14 +274,14 @@ def _database_content(path: Path) -> dict:
 
 
 def test_match_database_and_reconstruct_write_the_same_database(three_views: Path, tmp_path: Path, capsys,
-                                                                monkeypatch, one_torch_thread) -> None:
+                                                                screen_settings, one_torch_thread) -> None:
     """The same images and settings give the same database through both routes (docs/sfm.md): one image loader
     (colour, downscaled, then gray), file pixels for cameras, keypoints and F, one prior-focal-length rule; with
     --calib both screen and accept early."""
     from kornia_fn.tools.common import SFM_SCREEN_ACCEPT, SFM_SCREEN_ITERATIONS
     from kornia_fn.tools.match import main as match
 
-    screens = _screen_settings(monkeypatch)
+    screens = screen_settings
 
     settings = ["--num-features", "1000", "--max-size", "400", "--max-iterations", "10000", "--no-progress"]
     match(["--images", str(three_views), "--exhaustive", "--calib", str(PAR), "--results", str(tmp_path / "r.jsonl"),

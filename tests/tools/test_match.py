@@ -361,19 +361,12 @@ def test_match_without_a_robust_step_has_no_verdict(capsys) -> None:
     assert "no verification decision (no robust step: random weights)" in err.strip().splitlines()[-1]
 
 
-def test_early_decision_accepts_only_on_given_intrinsics(checkpoint: Path, capsys, monkeypatch) -> None:
+def test_early_decision_accepts_only_on_given_intrinsics(checkpoint: Path, capsys, screen_settings) -> None:
     """--early-decision screens the pair in any case; it accepts early only on intrinsics the user gave (--calib,
     --K0/--K1), not on EXIF or guessed ones (docs/sfm.md, "No acceptance without --calib")."""
-    from kornia_fn import FNFilter
     from kornia_fn.tools.common import SFM_SCREEN_ACCEPT, SFM_SCREEN_ITERATIONS
 
-    seen, forward = [], FNFilter.forward
-
-    def recording(self, data):
-        seen.append((self.robust.poselib_screen_iterations, self.robust.poselib_screen_accept))
-        return forward(self, data)
-
-    monkeypatch.setattr(FNFilter, "forward", recording)
+    seen = screen_settings
     small = ["--pretrained", checkpoint, "--max-size", "320", "--num-features", "300", "--early-decision"]
     for given in (["--calib", PAR], ["--K0", "1520.4,1525.9,302.32,246.87"], []):
         _run([IMG0, IMG1, *given, *small], capsys)
