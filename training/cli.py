@@ -17,6 +17,7 @@ from typing import Any, Optional, Sequence
 import lightning as L
 from jsonargparse import ArgumentError, set_parsing_settings
 from lightning.fabric.plugins import TorchCheckpointIO
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
 from kornia_fn.errors import InputError
@@ -27,6 +28,7 @@ __all__ = [
     "ALLOW_ANY_CLASS_PATH",
     "ALLOWED_IMPORT_PATHS",
     "CONFIG_DIR",
+    "keep_last_checkpoints_current",
     "lightning_main",
     "resolve_config",
     "shipped_configs",
@@ -122,11 +124,32 @@ def _remove_unused_run_folders(folders: Sequence[Path]) -> None:
             shutil.rmtree(folder, ignore_errors=True)
 
 
+def keep_last_checkpoints_current(trainer: L.Trainer) -> None:
+    """Makes every ``last.ckpt`` of ``trainer`` the state of the last time its callback ran.
+
+    Lightning (2.6) writes the ``last.ckpt`` of a ``ModelCheckpoint(monitor=..., save_last=True)`` at a validation
+    only when it saves a top-k checkpoint, i.e. when the monitored metric improves: a run resumed or exported from it
+    went back to its best step. Each such callback keeps writing its top-k checkpoints, and a second
+    ``ModelCheckpoint`` beside it, run as often (its ``every_n_train_steps``, ``train_time_interval``,
+    ``every_n_epochs``) but monitoring nothing, writes ``last.ckpt`` each time. One that keeps every checkpoint
+    (``save_top_k=-1``) or monitors nothing writes it at each save already and is left as it is.
+    """
+    for callback in list(trainer.checkpoint_callbacks):
+        if (isinstance(callback, ModelCheckpoint) and callback.save_last is True and callback.monitor is not None
+                and callback.save_top_k != -1):
+            callback.save_last = False
+            trainer.callbacks.append(ModelCheckpoint(
+                dirpath=callback.dirpath, filename=ModelCheckpoint.CHECKPOINT_NAME_LAST, enable_version_counter=False,
+                every_n_train_steps=callback._every_n_train_steps, train_time_interval=callback._train_time_interval,
+                every_n_epochs=callback._every_n_epochs, save_on_train_epoch_end=callback._save_on_train_epoch_end))
+
+
 class _CLI(LightningCLI):
     def instantiate_trainer(self, **kwargs: Any) -> L.Trainer:
         trainer = super().instantiate_trainer(**kwargs)
         if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:  # not a plugin the config chose
             trainer.strategy.checkpoint_io = AtomicCheckpointIO()
+        keep_last_checkpoints_current(trainer)
         # The loggers' folders (e.g. runs/yfcc/lightning_logs/version_3) this run makes, fixed now (the next
         # version), removed again where the run fails before its first step (missing data files, say)
         new = [_first_new_folder(Path(logger.log_dir)) for logger in trainer.loggers if logger.log_dir]
@@ -176,7 +199,13 @@ def _check_ckpt_path(path: str) -> None:
     """A ``--ckpt_path`` read safely first (tensors and plain data only, :func:`kornia_fn.pretrained.load_torch_file`):
     a missing, empty, truncated, foreign or crafted file fails with one line naming it, and a crafted pickle never
     reaches Lightning's loader."""
+    from kornia_fn.pretrained import FORMAT
+
     content = load_torch_file(Path(path), "--ckpt_path checkpoint")
+    if isinstance(content, dict) and content.get("format") == FORMAT:
+        raise InputError(f"--ckpt_path {path}: FNFilter weights (kornia-fn export's, or shipped ones), not a "
+                         "Lightning checkpoint of kornia-fn fit; to start from them pass --model.init_args.init_weights "
+                         f"{path}")
     if not isinstance(content, dict) or "state_dict" not in content:
         raise InputError(f"--ckpt_path {path}: not a checkpoint of kornia-fn fit (no 'state_dict' entry)")
 
@@ -251,8 +280,20 @@ def _usage_error(command: str, error: ArgumentError, argv: Sequence[str]) -> str
             return (f"kornia-fn {command}: a value names the import path {path!r}{where}, outside the modules a "
                     f"config may use {list(ALLOWED_IMPORT_PATHS)}; a config is code: pass {ALLOW_ANY_CLASS_PATH} "
                     "to run it if you trust it")
+    return f"kornia-fn {command}: error{where}: " + " ".join(_error_cause(text))[:600]
+
+
+#: jsonargparse's lines around the cause of an error in a class's arguments: the union it tried and the value given.
+_UNION_NOISE = ("Does not validate against any of the Union subtypes", "Subtypes:", "Errors:", "Given value",
+                "- Expected a <class 'NoneType'>")
+
+
+def _error_cause(text: str) -> list[str]:
+    """The lines of a jsonargparse error that name its cause: the key and what is wrong with its value (an unknown
+    option, a value of the wrong type), without the union of classes it tried and the value repeated."""
     lines = [line.strip() for line in text.splitlines() if line.strip()]
-    return f"kornia-fn {command}: error{where}: " + " ".join(lines[:3])[:600]
+    cause = [line.removeprefix("- ") for line in lines if not any(noise in line for noise in _UNION_NOISE)]
+    return cause or lines[:3]
 
 
 def _one_line(command: str, error: BaseException) -> str:

@@ -173,6 +173,7 @@ def _torch_file(path: Path, content) -> str:
     ("truncated", r"--ckpt_path checkpoint .*cut\.ckpt could not be read: the file is truncated"),
     ("crafted", r"--ckpt_path checkpoint .*crafted\.ckpt could not be read"),
     ("list", r"--ckpt_path .*list\.ckpt: not a checkpoint of kornia-fn fit \(no 'state_dict' entry\)"),
+    ("exported", r"--ckpt_path .*fn_net_any\.pt: FNFilter weights .* pass --model\.init_args\.init_weights .*fn_net_any"),
 ])
 def test_a_bad_ckpt_path_is_one_line_naming_it(tmp_path: Path, monkeypatch, capsys, kind: str, message: str) -> None:
     import re
@@ -195,6 +196,10 @@ def test_a_bad_ckpt_path_is_one_line_naming_it(tmp_path: Path, monkeypatch, caps
         path = Path(_torch_file(tmp_path / "crafted.ckpt", {"state_dict": {}, "x": Crafted()}))
     elif kind == "list":
         path = Path(_torch_file(tmp_path / "list.ckpt", [1, 2]))
+    elif kind == "exported":
+        from kornia_fn.pretrained import PRETRAINED_WEIGHTS
+
+        path = PRETRAINED_WEIGHTS["any"]
     else:
         path = tmp_path / "nope.ckpt"
     for command in ("validate", "test", "fit"):
@@ -205,6 +210,18 @@ def test_a_bad_ckpt_path_is_one_line_naming_it(tmp_path: Path, monkeypatch, caps
         assert done.value.code == 2 and len(err.splitlines()) == 1 and err.startswith(f"kornia-fn {command}: ")
         assert re.search(message, err), err
     assert not marker.exists()
+
+
+@pytest.mark.parametrize("arguments, cause", [
+    (["--model.init_args.learning_rate", "0.1"], "Option 'learning_rate' is not accepted"),
+    (["--data.init_args.batch_size", "four"], "Parser key \"batch_size\": Expected a <class 'int'>. Got value: four"),
+])
+def test_a_wrong_option_of_a_class_names_its_cause(arguments: list, cause: str, capsys) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["fit", "-c", "tiny", *arguments])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert done.value.code == 2 and err.startswith("kornia-fn fit: error") and cause in err, err
+    assert "Union subtypes" not in err
 
 
 def test_a_save_dir_that_cannot_be_made_is_one_line_naming_it(tmp_path: Path, monkeypatch, capsys) -> None:

@@ -379,3 +379,37 @@ def test_freeze_norm_statistics_keeps_the_running_statistics_and_trains_the_rest
     assert (not moved) if freeze else (len(moved) == len(statistics)), moved
     assert any(not torch.equal(p, weights[k]) for k, p in module.net.named_parameters())
     assert module.train().net.stages[0].level2[0].shrinkage.training is not freeze  # a later train() keeps it
+
+
+
+class _WorseEachValidation(FNNetModule):
+    def on_validation_epoch_end(self):
+        super().on_validation_epoch_end()
+        self.log("val/worse", -float(self.global_step))
+
+
+class _RecordLastCheckpoint(L.Callback):
+    """The step of ``last.ckpt`` seen at the start of each training step."""
+
+    def __init__(self, folder: Path):
+        self.folder, self.seen = folder, {}
+
+    def on_train_batch_start(self, trainer, module, batch, batch_idx):
+        if (self.folder / "last.ckpt").is_file():
+            self.seen[trainer.global_step] = torch.load(self.folder / "last.ckpt", weights_only=False)["global_step"]
+
+
+def test_last_checkpoint_is_the_last_validation_whatever_the_monitored_metric(tmp_path, cache):
+    from kornia_fn_training.cli import keep_last_checkpoints_current
+
+    # A metric worse at each validation: Lightning alone writes last.ckpt only with the first top-k checkpoint.
+    checkpoint = L.pytorch.callbacks.ModelCheckpoint(dirpath=tmp_path / "ckpt", monitor="val/worse", mode="max",
+                                                     save_last=True)
+    record = _RecordLastCheckpoint(tmp_path / "ckpt")
+    trainer = L.Trainer(accelerator="cpu", max_steps=7, val_check_interval=2, check_val_every_n_epoch=None,
+                        logger=False, enable_progress_bar=False, enable_model_summary=False, default_root_dir=tmp_path,
+                        callbacks=[checkpoint, record], use_distributed_sampler=False)
+    keep_last_checkpoints_current(trainer)
+    trainer.fit(_WorseEachValidation(tiny_net()), datamodule=SyntheticDataModule(cache_dir=str(cache), **TINY_DATA))
+    assert record.seen == {2: 2, 3: 2, 4: 4, 5: 4, 6: 6}  # Lightning alone: 2 throughout
+    assert sorted(path.name for path in (tmp_path / "ckpt").iterdir()) == ["epoch=0-step=2.ckpt", "last.ckpt"]
