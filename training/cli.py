@@ -195,6 +195,20 @@ def _ckpt_paths(argv: Sequence[str]) -> list[str]:
     return [value for value in values if value not in _CKPT_PATH_NAMES and value.lower() not in ("null", "none")]
 
 
+def _check_ckpt_path_name(argv: Sequence[str]) -> None:
+    """``--ckpt_path last`` / ``best`` refused: Lightning looks for them in this run's checkpoint folder, a new
+    ``version_N`` that holds none yet, so a resume would start afresh and a test would run untrained weights."""
+    values = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--ckpt_path"]
+    values += [arg.split("=", 1)[1] for arg in argv if arg.startswith("--ckpt_path=")]
+    for value in values:
+        if value in ("last", "best"):
+            example = "last.ckpt" if value == "last" else "best-step=S.ckpt"
+            raise InputError(f"--ckpt_path {value}: Lightning looks for it in this run's own new version folder, "
+                             "which holds no checkpoint yet (fit would start from scratch, validate / test / predict "
+                             f"would run untrained weights); pass the file, e.g. "
+                             f"runs/NAME/lightning_logs/version_N/checkpoints/{example}")
+
+
 def _check_ckpt_path(path: str) -> None:
     """A ``--ckpt_path`` read safely first (tensors and plain data only, :func:`kornia_fn.pretrained.load_torch_file`):
     a missing, empty, truncated, foreign or crafted file fails with one line naming it, and a crafted pickle never
@@ -231,6 +245,7 @@ def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
     command = args[0] if args else "fit"
     try:
         resolved = _with_configs_resolved(args)
+        _check_ckpt_path_name(resolved)
         for path in _ckpt_paths(resolved):
             _check_ckpt_path(path)
         if not explicit:  # LightningCLI reads sys.argv itself (and warns when given both)

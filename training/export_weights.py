@@ -18,6 +18,8 @@ import json
 from pathlib import Path
 from typing import Any, Optional, Sequence, Union
 
+import torch
+
 from kornia_fn.atomic import check_output_path
 from kornia_fn.data.oanet import filter_side_info
 from kornia_fn.errors import InputError
@@ -102,7 +104,14 @@ def export_lightning_checkpoint(checkpoint: Union[str, Path], output: Union[str,
         net = FNNet(**config)
         net.load_state_dict({k[len(prefix):]: v for k, v in content["state_dict"].items() if k.startswith(prefix)})
     except (TypeError, RuntimeError) as error:
-        raise InputError(f"{checkpoint}: the stored configuration does not fit the weights ({error})") from None
+        lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+        detail = "; ".join(lines[:3]) + (f"; ... ({len(lines) - 3} more)" if len(lines) > 3 else "")
+        raise InputError(f"{checkpoint}: the stored configuration does not fit the weights ({detail})") from None
+    bad = [name for name, value in net.state_dict().items()
+           if value.is_floating_point() and not bool(torch.isfinite(value).all())]
+    if bad:
+        raise InputError(f"{checkpoint}: NaN or inf in {bad[:5]}{' ...' if len(bad) > 5 else ''} (a diverged run): "
+                         "export a checkpoint from before it")
     hparams = json.loads(json.dumps(dict(content.get("hyper_parameters", {})), default=str))
     hparams["net"] = config
     save_checkpoint(output, net, side_info=side_info, half=half, overwrite=overwrite, source=str(checkpoint),

@@ -137,6 +137,7 @@ class FNNetModule(L.LightningModule):
         self.freeze_norm_statistics = freeze_norm_statistics
         self.loss = loss if loss is not None else FNNetLoss()
         self.skipped_steps = 0
+        self._buffers_before_step: dict[str, torch.Tensor] = {}  # the network's buffers before this step's forward
         self._eval_records: list[dict[str, torch.Tensor]] = []
 
     def train(self, mode: bool = True) -> "FNNetModule":
@@ -170,6 +171,7 @@ class FNNetModule(L.LightningModule):
     def training_step(self, batch: Optional[dict[str, torch.Tensor]], batch_idx: int) -> Optional[torch.Tensor]:
         if batch is None:  # every pair of the batch was skipped as corrupt
             return None
+        self._buffers_before_step = {name: buffer.clone() for name, buffer in self.net.named_buffers()}
         outputs = self(batch)
         total, parts = self.loss(outputs, batch["ys"], batch["R"], batch["t"], batch["mask"], step=self.global_step)
         if not torch.isfinite(total):
@@ -190,6 +192,13 @@ class FNNetModule(L.LightningModule):
             self._count_skipped("non-finite gradient")
 
     def _count_skipped(self, reason: str) -> None:
+        """A skipped step leaves the network as it was: its forward pass had already moved the normalization
+        statistics (running means and variances), which a batch of wild values makes infinite for good."""
+        saved = getattr(self, "_buffers_before_step", None)
+        if saved:
+            with torch.no_grad():
+                for name, buffer in self.net.named_buffers():
+                    buffer.copy_(saved[name])
         self.skipped_steps += 1
         rank_zero_warn(f"step {self.global_step} skipped: {reason} (skipped so far: {self.skipped_steps})")
         self.log("train/skipped_steps", float(self.skipped_steps), prog_bar=True)

@@ -212,6 +212,15 @@ def test_a_bad_ckpt_path_is_one_line_naming_it(tmp_path: Path, monkeypatch, caps
     assert not marker.exists()
 
 
+@pytest.mark.parametrize("command, value", [("fit", "last"), ("test", "best"), ("validate", "last")])
+def test_ckpt_path_last_or_best_is_refused_with_the_file_to_pass(command: str, value: str, capsys) -> None:
+    with pytest.raises(SystemExit) as done:
+        main([command, "-c", "tiny", f"--ckpt_path={value}"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert done.value.code == 2 and err.startswith(f"kornia-fn {command}: --ckpt_path {value}: ")
+    assert "holds no checkpoint yet" in err and "lightning_logs/version_N/checkpoints/" in err
+
+
 @pytest.mark.parametrize("arguments, cause", [
     (["--model.init_args.learning_rate", "0.1"], "Option 'learning_rate' is not accepted"),
     (["--data.init_args.batch_size", "four"], "Parser key \"batch_size\": Expected a <class 'int'>. Got value: four"),

@@ -115,6 +115,21 @@ def test_non_finite_loss_skips_the_step(tmp_path, cache):
     assert any(not torch.equal(before[k], v) for k, v in module.state_dict().items())
 
 
+def test_a_skipped_step_leaves_the_normalization_statistics_as_they_were(tmp_path, cache):
+    dm = SyntheticDataModule(cache_dir=str(cache), **TINY_DATA)
+    module = FNNetModule(tiny_net())
+    forward = module.forward
+
+    def wild_at_step_1(batch):  # coordinates of 1e30: the loss is not finite, nor, after the forward, the statistics
+        return forward({**batch, "xs": batch["xs"] * 1e30} if module.global_step == 1 else batch)
+
+    module.forward = wild_at_step_1
+    with pytest.warns(UserWarning, match="step 1 skipped: non-finite loss"):
+        _trainer(tmp_path, 3).fit(module, datamodule=dm)
+    assert module.skipped_steps == 1
+    assert all(bool(torch.isfinite(buffer).all()) for buffer in module.net.buffers())
+
+
 def test_side_info_mismatch_is_reported(tmp_path, cache):
     dm = SyntheticDataModule(cache_dir=str(cache), side_info=("ratios",), **TINY_DATA)
     module = FNNetModule(tiny_net(), side_info=("ratios", "mutuals"))
@@ -325,6 +340,19 @@ def test_export_refuses_to_write_over_the_checkpoint_it_reads(tmp_path, capsys):
         with pytest.raises(SystemExit, match=r"kornia-fn export: .* is the input .*give another output path"):
             main(["export", str(checkpoint), str(output), "--overwrite"])
     assert checkpoint.read_bytes() == before and (tmp_path / "link.ckpt").is_symlink()
+
+
+def test_export_refuses_a_diverged_checkpoint_and_names_the_weights(tmp_path):
+    module = FNNetModule(tiny_net())
+    state = module.state_dict()
+    key = next(name for name in state if name.endswith("running_var"))
+    state[key] = torch.full_like(state[key], float("inf"))
+    checkpoint = tmp_path / "diverged.ckpt"
+    torch.save({"state_dict": state, "net_config": dict(module.net.config), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": L.__version__}, checkpoint)
+    with pytest.raises(InputError, match=rf"diverged\.ckpt: NaN or inf in \[{key[len('net.'):]!r}\]"):
+        export_lightning_checkpoint(checkpoint, tmp_path / "fn.pt")
+    assert not (tmp_path / "fn.pt").exists()
 
 
 def test_init_weights_start_from_the_shipped_network_and_refuse_another_shape() -> None:
