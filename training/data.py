@@ -25,9 +25,10 @@ from torch.utils.data import DataLoader, Sampler
 
 from kornia_fn.data.augment import random_roll_batch
 from kornia_fn.data.collate import COLLATE_MODES, collate_pairs
-from kornia_fn.data.oanet import DEFAULT_SIDE_INFO, ON_ERROR_CHOICES, OANetPairs
+from kornia_fn.data.oanet import DEFAULT_SIDE_INFO, ON_ERROR_CHOICES, OANetFormatError, OANetPairs
 from kornia_fn.data.synthetic import SyntheticConfig, generate_synthetic_split
 from kornia_fn.errors import InputError
+from kornia_fn.geometry import MIN_CORRESPONDENCES
 from kornia_fn_training.resumable import ResumableDataLoader, replica
 
 __all__ = ["OANetDataModule", "ShardedBatchSampler", "SyntheticDataModule", "cache_root", "default_cache_dir", "json_digest"]
@@ -184,8 +185,12 @@ class OANetDataModule(L.LightningDataModule):
                     f"{split} file not found: {path.resolve()}. Download OANet's YFCC/SUN3D dumps or generate "
                     f"synthetic data as described in docs/training.md (format: docs/data.md)."
                 )
-            self.datasets[split] = OANetPairs(path, side_info=self.side_info, on_error=self.on_error,
-                                              max_pairs=self.max_pairs[split])
+            dataset = OANetPairs(path, side_info=self.side_info, on_error=self.on_error,
+                                 max_pairs=self.max_pairs[split], min_correspondences=MIN_CORRESPONDENCES)
+            if not len(dataset):
+                raise OANetFormatError(f"{split} file {path.resolve()} holds no pair"
+                                       + (f" within max_{split}_pairs" if dataset.num_pairs_in_file else ""))
+            self.datasets[split] = dataset
         return self.datasets[split]
 
     def setup(self, stage: Optional[str] = None) -> None:

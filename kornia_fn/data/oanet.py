@@ -207,14 +207,18 @@ def _count_pairs(file: h5py.File, path: Path, keys: Sequence[str]) -> int:
     return num_pairs
 
 
-def _num_correspondences(xs: np.ndarray, path: Path, index: int) -> int:
-    """Number of correspondences ``N`` of a pair from its ``xs`` array, ``(1, N, 4)`` or ``(N, 4)``."""
+def _num_correspondences(xs: np.ndarray, path: Path, index: int, minimum: int = 1) -> int:
+    """Number of correspondences ``N`` of a pair from its ``xs`` array, ``(1, N, 4)`` or ``(N, 4)``, at least
+    ``minimum``."""
     shape = xs.shape
     if not (len(shape) == 3 and shape[0] == 1 and shape[2] == 4) and not (len(shape) == 2 and shape[1] == 4):
         raise CorruptPairError(path, index, "xs", f"expected shape (1, N, 4), got {shape}")
     n = shape[-2]
     if n < 1:
         raise CorruptPairError(path, index, "xs", "the pair has no correspondence (N=0)")
+    if n < minimum:
+        raise CorruptPairError(path, index, "xs", f"the pair has {n} correspondences, fewer than the {minimum} this "
+                               "reader needs (the eight-point of training takes 8)")
     return n
 
 
@@ -250,7 +254,7 @@ class OANetPairs(Dataset):
 
     Every pair is validated when read: floating-point datasets of real numbers (``mutuals`` may also be bool or integer flags; an
     integer, complex or string dataset is refused, not cast), shapes consistent with ``N`` of ``xs``, finite values,
-    ``N >= 1``, ``Rs`` a rotation (:func:`kornia_fn.checks.check_rotation`) and ``ts`` non-zero. A bad
+    ``N >= min_correspondences``, ``Rs`` a rotation (:func:`kornia_fn.checks.check_rotation`) and ``ts`` non-zero. A bad
     pair raises :class:`CorruptPairError` naming file, pair and key, or with ``on_error="skip"`` is logged,
     counted in :attr:`num_skipped` (per process) and returned as ``None``, which :func:`collate_pairs` drops.
 
@@ -261,6 +265,8 @@ class OANetPairs(Dataset):
         on_error: ``"raise"`` or ``"skip"`` for a corrupt pair.
         max_pairs: read only the first ``max_pairs`` pairs (``None``: all).
         label_threshold: ``labels = ys < label_threshold`` (OANet: 1e-4).
+        min_correspondences: a pair of fewer correspondences is corrupt (training's data modules: 8, what the
+            eight-point needs; a batch subsampled to its smallest pair could not be trained on).
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
@@ -284,6 +290,7 @@ class OANetPairs(Dataset):
         on_error: str = "raise",
         max_pairs: Optional[int] = None,
         label_threshold: float = LABEL_THRESHOLD,
+        min_correspondences: int = 1,
     ) -> None:
         self.path = Path(path)
         self.side_info = tuple(side_info)
@@ -294,7 +301,10 @@ class OANetPairs(Dataset):
             raise ValueError(f"on_error must be one of {ON_ERROR_CHOICES}, got {on_error!r}")
         if max_pairs is not None and max_pairs < 0:
             raise ValueError(f"max_pairs must be >= 0 or None, got {max_pairs}")
+        if not min_correspondences >= 1:
+            raise ValueError(f"min_correspondences must be >= 1, got {min_correspondences}")
         self.on_error = on_error
+        self.min_correspondences = int(min_correspondences)
         self.label_threshold = float(label_threshold)
         self.keys = GEOMETRY_KEYS + self.side_info
         with _open_hdf5(self.path) as file:
@@ -385,7 +395,7 @@ class OANetPairs(Dataset):
             if not np.isfinite(array).all():
                 bad = int((~np.isfinite(array)).sum())
                 raise CorruptPairError(self.path, index, key, f"{bad} non-finite value(s) (NaN or inf)")
-        n = _num_correspondences(raw["xs"], self.path, index)
+        n = _num_correspondences(raw["xs"], self.path, index, self.min_correspondences)
         xs = raw["xs"].reshape(n, 4)
         ys = _per_correspondence(raw["ys"], n, "ys", self.path, index)
         side = [_per_correspondence(raw[key], n, key, self.path, index) for key in self.side_info]

@@ -80,7 +80,7 @@ def test_random_roll_batch_rolls_the_chosen_share_and_keeps_the_loss():
 
 def test_datamodule_rolls_training_batches_only(tmp_path):
     for split in ("train", "val", "test"):
-        write_raw(tmp_path / f"yfcc-sift-2000-{split}.hdf5", known_pairs())
+        write_raw(tmp_path / f"yfcc-sift-2000-{split}.hdf5", known_pairs((9, 11, 8)))
     plain = OANetDataModule(str(tmp_path), batch_size=3)
     rolled = OANetDataModule(str(tmp_path), batch_size=3, roll_probability=1.0)
     for dm in (plain, rolled):

@@ -13,7 +13,7 @@ from kornia_fn_training.data import OANetDataModule, SyntheticDataModule
 
 def test_datamodule_reads_folder(tmp_path):
     for split in ("train", "val", "test"):
-        write_raw(tmp_path / f"yfcc-sift-2000-{split}.hdf5", known_pairs())
+        write_raw(tmp_path / f"yfcc-sift-2000-{split}.hdf5", known_pairs((9, 11, 8)))
     dm = OANetDataModule(str(tmp_path), batch_size=2, max_val_pairs=2)
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
@@ -31,6 +31,32 @@ def test_datamodule_missing_file_hint(tmp_path):
     expected = re.escape(str((tmp_path / "yfcc-sift-2000-train.hdf5").resolve()))
     with pytest.raises(FileNotFoundError, match=expected + r".*docs/training\.md"):
         dm.setup("fit")
+
+
+def test_a_pair_too_small_for_the_eight_point_is_corrupt_and_a_file_without_pairs_refused(tmp_path):
+    from kornia_fn.data.oanet import CorruptPairError, OANetFormatError
+
+    pairs = known_pairs((20, 5, 20, 20))
+    for split in ("train", "val", "test"):
+        write_raw(tmp_path / f"yfcc-sift-2000-{split}.hdf5", pairs)
+    dm = OANetDataModule(str(tmp_path), batch_size=4, collate_mode="subsample", num_correspondences=20)
+    dm.setup("fit")
+    with pytest.raises(CorruptPairError, match=r"train\.hdf5.*pair 1.*'xs'.*5 correspondences, fewer than the 8"):
+        next(iter(dm.train_dataloader()))
+    skipping = OANetDataModule(str(tmp_path), batch_size=4, collate_mode="subsample", num_correspondences=20,
+                               on_error="skip")
+    skipping.setup("fit")
+    batch = next(iter(skipping.train_dataloader()))
+    assert batch["xs"].shape == (3, 20, 4)
+    with pytest.raises(OANetFormatError, match=r"train file .*train\.hdf5 holds no pair within max_train_pairs"):
+        OANetDataModule(str(tmp_path), max_train_pairs=0).setup("fit")
+    import h5py
+
+    with h5py.File(tmp_path / "empty.hdf5", "w") as file:
+        for key in pairs[0]:
+            file.create_group(key)
+    with pytest.raises(OANetFormatError, match=r"val file .*empty\.hdf5 holds no pair$"):
+        OANetDataModule(str(tmp_path), val_file="empty.hdf5").setup("fit")
 
 
 TINY = dict(train_pairs=6, val_pairs=3, test_pairs=3, config={"num_correspondences": 100}, progress=False,
