@@ -17,6 +17,7 @@ from typing import Any, Optional, Sequence
 import lightning as L
 from jsonargparse import ArgumentError, set_parsing_settings
 from lightning.fabric.plugins import TorchCheckpointIO
+from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
@@ -265,6 +266,12 @@ def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
         _exit(_one_line(command, error))
     except ArgumentError as error:
         _exit(_usage_error(command, error, resolved))
+    except ValueError as error:  # a class of the config refused its arguments, wrapped by jsonargparse
+        if "Does not validate against any of the Union subtypes" not in str(error):
+            raise
+        _exit(f"kornia-fn {command}: error: " + " ".join(_error_cause(str(error)))[:600])
+    except MisconfigurationException as error:  # Lightning's: e.g. --trainer.accelerator gpu without one
+        _exit(_one_line(command, error))
     finally:
         _end_process_group()
 

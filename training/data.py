@@ -158,6 +158,8 @@ class OANetDataModule(L.LightningDataModule):
             raise ValueError(f"collate_mode must be one of {COLLATE_MODES}, got {collate_mode!r}")
         if on_error not in ON_ERROR_CHOICES:
             raise ValueError(f"on_error must be one of {ON_ERROR_CHOICES}, got {on_error!r}")
+        if not (isinstance(num_workers, int) and num_workers >= 0):
+            raise ValueError(f"num_workers must be an integer >= 0 (0: load in the main process), got {num_workers!r}")
         self.root = Path(os.path.expanduser(str(root)))
         self.files = {"train": train_file, "val": val_file, "test": test_file}
         self.max_pairs = {"train": max_train_pairs, "val": max_val_pairs, "test": max_test_pairs}

@@ -224,6 +224,8 @@ def test_ckpt_path_last_or_best_is_refused_with_the_file_to_pass(command: str, v
 @pytest.mark.parametrize("arguments, cause", [
     (["--model.init_args.learning_rate", "0.1"], "Option 'learning_rate' is not accepted"),
     (["--data.init_args.batch_size", "four"], "Parser key \"batch_size\": Expected a <class 'int'>. Got value: four"),
+    (["--data.init_args.roll_probability", "-1"], "roll_probability must be in [0, 1], got -1.0"),
+    (["--data.init_args.num_workers", "-1"], "num_workers must be an integer >= 0"),
 ])
 def test_a_wrong_option_of_a_class_names_its_cause(arguments: list, cause: str, capsys) -> None:
     with pytest.raises(SystemExit) as done:
@@ -231,6 +233,14 @@ def test_a_wrong_option_of_a_class_names_its_cause(arguments: list, cause: str, 
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert done.value.code == 2 and err.startswith("kornia-fn fit: error") and cause in err, err
     assert "Union subtypes" not in err
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="a GPU is there")
+def test_an_accelerator_the_machine_lacks_is_one_line(capsys) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["fit", "-c", "tiny", "--trainer.accelerator", "gpu"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert done.value.code == 2 and err == "kornia-fn fit: MisconfigurationException: No supported gpu backend found!"
 
 
 def test_a_save_dir_that_cannot_be_made_is_one_line_naming_it(tmp_path: Path, monkeypatch, capsys) -> None:
