@@ -239,6 +239,26 @@ def load_image(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, 
     return image, sx, sy
 
 
+#: A calibrated principal point farther than this share of the image's width (height) from its centre is warned of:
+#: a calibration of another image size (the images downscaled since, say) gives wrong poses silently.
+PRINCIPAL_POINT_OFF_CENTRE = 0.25
+
+
+def warn_off_centre(tool: str, flag: str, cameras: Sequence[tuple[str, torch.Tensor, tuple[int, int]]]) -> None:
+    """Warns (on stderr, as ``kornia-fn TOOL: warning: FLAG: ...``) of the ``(name, K, (height, width))`` whose
+    principal point is far from the image centre (:data:`PRINCIPAL_POINT_OFF_CENTRE`), ``K`` in the pixels of that
+    size."""
+    off = []
+    for name, K, (height, width) in cameras:
+        cx, cy = float(K[0, 2]), float(K[1, 2])
+        if max(abs(cx / width - 0.5), abs(cy / height - 0.5)) > PRINCIPAL_POINT_OFF_CENTRE:
+            off.append(f"{name} (principal point ({cx:.1f}, {cy:.1f}) px, image {width}x{height})")
+    if off:
+        print(f"kornia-fn {tool}: warning: {flag}: the principal point of {len(off)} image(s) is far from the image centre: "
+              f"{'; '.join(off[:5])}{' ...' if len(off) > 5 else ''}. Is {flag} for another image size? (intrinsics "
+              "are of the image files as they are now)", file=sys.stderr)
+
+
 def full_size(image: np.ndarray, sx: float, sy: float) -> tuple[int, int]:
     """``(height, width)`` of the image file, from the loaded image and its scale factors."""
     return round(image.shape[0] / sy), round(image.shape[1] / sx)

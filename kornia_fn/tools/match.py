@@ -69,6 +69,7 @@ from kornia_fn.tools.common import (
     uncalibrated_intrinsics,
     warn_approximate,
     warn_max_size,
+    warn_off_centre,
 )
 from kornia_fn.tools.features import (add_feature_arguments, check_feature_arguments, image_features, load_detector,
                                       load_matcher, matcher_name)
@@ -355,6 +356,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if fundamental:  # F in the pixels of the (possibly downscaled) images, normalized by their sizes
         cameras = {"image_size0": image0.shape[1::-1], "image_size1": image1.shape[1::-1]}
     else:
+        if calibrated:
+            warn_off_centre("match", intrinsics_source, [(str(args.image0), K0, size0), (str(args.image1), K1, size1)])
         K0 = scale_intrinsics(K0, sx0, sy0)
         K1 = scale_intrinsics(K1, sx1, sy1)
         cameras = {"K0": K0.float(), "K1": K1.float()}

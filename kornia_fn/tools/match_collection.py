@@ -101,6 +101,7 @@ from kornia_fn.tools.common import (
     screen_accept,
     uncalibrated_intrinsics,
     warn_approximate,
+    warn_off_centre,
     weights_sha256,
 )
 from kornia_fn.tools.features import (FeatureCache, ImageFeatures, Loader, load_detector, load_matcher,
@@ -410,11 +411,15 @@ class ImageCameras:
         self.args, self.cameras = args, cameras
         self.uncalibrated: dict[str, tuple[torch.Tensor, str]] = {}  # by image: EXIF, else approximate intrinsics
         self.warned = False
+        self.checked: set[str] = set()  # images whose calibrated principal point was checked
 
     def __call__(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
         """``K`` of the image file ``name`` (its features give its size) and its source: the ``--calib`` path,
         ``"exif"`` or ``"approximate"``."""
         if self.cameras is not None:
+            if name not in self.checked:  # once per image: its features give its size
+                self.checked.add(name)
+                warn_off_centre("match", "--calib", [(name, self.cameras[name].K, image.size)])
             return self.cameras[name].K, str(self.args.calib)
         if name not in self.uncalibrated:
             K, source = self.uncalibrated[name] = uncalibrated_intrinsics(self.args.images / name, image.size)

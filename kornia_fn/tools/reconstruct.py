@@ -77,10 +77,6 @@ MAX_SEED = 2**31 - 1
 DATABASE_PIXELS = "image files"
 #: An image with fewer keypoints than this is warned of: it can hardly be registered.
 FEW_KEYPOINTS = 50
-#: A calibrated principal point further than this from the image centre, as a share of the image side, is warned
-#: of: the calibration is likely one of another image size.
-PRINCIPAL_POINT_OFF_CENTRE = 0.25
-
 
 def _from_match_error(error: SystemExit) -> ReconstructError:
     """A :class:`~kornia_fn.tools.common.MatchError` of the shared helpers as this command's error."""
@@ -435,20 +431,11 @@ def _pair_in_file_pixels(result: Any, scale0: tuple[float, float], scale1: tuple
 
 
 def _check_calibrated_sizes(images: Mapping[str, Any], sources: Mapping[str, str]) -> None:
-    """Warns of calibrated principal points far from their image's centre: a calibration of another image size
-    (the images downscaled since, say) gives wrong poses silently."""
-    off = []
-    for name, entry in images.items():
-        if sources[name] != "calib":
-            continue
-        height, width = entry.size
-        cx, cy = float(entry.K[0, 2]), float(entry.K[1, 2])
-        if max(abs(cx / width - 0.5), abs(cy / height - 0.5)) > PRINCIPAL_POINT_OFF_CENTRE:
-            off.append(f"{name} (principal point ({cx:.1f}, {cy:.1f}) px, image {width}x{height})")
-    if off:
-        _warn(f"--calib: the principal point of {len(off)} image(s) is far from the image centre: "
-              f"{'; '.join(off[:5])}{' ...' if len(off) > 5 else ''}. Is --calib for another image size? (intrinsics "
-              "are of the image files as they are now)")
+    """Warns of calibrated principal points far from their image's centre (:func:`kornia_fn.tools.common.warn_off_centre`)."""
+    from kornia_fn.tools.common import warn_off_centre
+
+    warn_off_centre("reconstruct", "--calib", [(name, entry.K, entry.size) for name, entry in images.items()
+                                               if sources[name] == "calib"])
 
 
 def _check_starved(images: Mapping[str, Any], hashes: Mapping[str, str]) -> None:

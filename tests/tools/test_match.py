@@ -382,3 +382,22 @@ def test_the_verdict_line_names_too_few_distinctive_inliers() -> None:
     distinct = torch.arange(2000) % 50 == 0  # 6 of the 300 inliers
     line = verdict_line(out, VerificationConfig(), distinct=distinct)
     assert line.startswith("NOT VERIFIED: 6 of its 300 robust inliers pass the ratio test and the mutual check, < 10")
+
+
+def test_a_calibration_of_another_image_size_is_warned_of(tmp_path: Path, checkpoint: Path, capsys) -> None:
+    import cv2
+
+    half = tmp_path / "half"  # the temple's images downscaled since the calibration: its K is for 640 x 480
+    half.mkdir()
+    for image in (IMG0, IMG1):
+        cv2.imwrite(str(half / image.name), cv2.resize(cv2.imread(str(image)), (320, 240)))
+    _, err = _run([half / IMG0.name, half / IMG1.name, "--calib", PAR, "--pretrained", checkpoint], capsys)
+    assert re.search(rf"kornia-fn match: warning: {re.escape(str(PAR))}: the principal point of 2 image\(s\) is far "
+                     rf"from the image centre: .*{IMG0.name} \(principal point .* image 320x240\).* Is .* for another "
+                     "image size", err), err
+    assert main(["--images", str(half), "--exhaustive", "--calib", str(PAR), "--pretrained", str(checkpoint),
+                 "--results", str(tmp_path / "r.jsonl"), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("kornia-fn match: warning: --calib: the principal point of 1 image(s) is far") == 2, err
+    _, err = _run([IMG0, IMG1, "--calib", PAR, "--pretrained", checkpoint, "--max-size", "320"], capsys)
+    assert "principal point" not in err  # the files' own size, loaded downscaled: as calibrated
