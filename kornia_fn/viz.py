@@ -185,16 +185,17 @@ def ground_truth_inliers(
     return inlier_labels(distance[0], label_threshold)
 
 
-def check_picture_path(path: PathLike, overwrite: bool = False) -> Path:
-    """Fails before the work when ``path`` cannot take a picture: :func:`kornia_fn.atomic.check_output_path`, and an
-    extension OpenCV does not write (e.g. ``.xyz``).
+def check_picture_path(path: PathLike, overwrite: bool = False, inputs: Sequence[PathLike] = ()) -> Path:
+    """Fails before the work when ``path`` cannot take a picture: :func:`kornia_fn.atomic.check_output_path` (never
+    one of ``inputs``, e.g. the images it draws), and an extension OpenCV does not write (e.g. ``.xyz``).
 
     Raises:
-        OutputPathError: the path is a folder, exists (without ``overwrite``), or has an extension OpenCV cannot write.
+        OutputPathError: the path is a folder, one of ``inputs``, exists (without ``overwrite``), or has an extension
+            OpenCV cannot write.
     """
     import cv2
 
-    path = check_output_path(path, overwrite)
+    path = check_output_path(path, overwrite, inputs=inputs)
     if not cv2.haveImageWriter(str(path)):
         raise OutputPathError(f"{path}: OpenCV cannot write pictures with extension {path.suffix or '(none)'!r}; "
                               "use e.g. .png or .jpg")

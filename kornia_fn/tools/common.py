@@ -264,10 +264,11 @@ def full_size(image: np.ndarray, sx: float, sy: float) -> tuple[int, int]:
     return round(image.shape[0] / sy), round(image.shape[1] / sx)
 
 
-def check_picture_path(path: Path, overwrite: bool = False, flag: str = "--out") -> None:
-    """Fails before the work when ``path`` cannot take a picture (:func:`kornia_fn.viz.check_picture_path`)."""
+def check_picture_path(path: Path, overwrite: bool = False, flag: str = "--out", inputs: Sequence[Path] = ()) -> None:
+    """Fails before the work when ``path`` cannot take a picture (:func:`kornia_fn.viz.check_picture_path`), or is one
+    of ``inputs`` (the images it is drawn from)."""
     try:
-        check_picture(path, overwrite)
+        check_picture(path, overwrite, inputs)
     except InputError as error:
         raise MatchError(f"{flag}: {error}") from None
 

@@ -309,7 +309,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          "or use --mode essential")
     for flag, picture in (("--out", args.out), ("--compare", args.compare)):
         if picture is not None:
-            check_picture_path(picture, args.overwrite, flag)
+            check_picture_path(picture, args.overwrite, flag, inputs=(args.image0, args.image1))
+    if args.out is not None and args.compare is not None and Path(args.out).absolute() == Path(args.compare).absolute():
+        raise MatchError(f"--out and --compare are both {args.out}: give each picture its own path")
     if args.epipolar_lines < 0:
         raise MatchError(f"--epipolar-lines must be at least 0, got {args.epipolar_lines}")
     warn_max_size(args.max_size)

@@ -63,6 +63,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import os
 import statistics
 import sys
 import time
@@ -243,6 +244,9 @@ def _run(args: argparse.Namespace) -> int:
         truth = _ground_truth(truth_cameras, pairs, truth_source)
     if args.pictures is not None and args.pictures.exists() and not args.pictures.is_dir():
         raise MatchError(f"--pictures {args.pictures} is a file; give a folder for the pictures")
+    if args.pictures is not None and args.pictures.exists() and os.path.samefile(args.pictures, folder):
+        raise MatchError(f"--pictures {args.pictures} is the --images folder: the next run would read the pictures "
+                         "as photos; give another folder, e.g. a subfolder of it")
     accept = screen_accept(early_decision_iterations(args), args.calib is not None)  # --calib: every image's camera
     fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, early_decision_iterations(args),
                               accept)

@@ -297,6 +297,9 @@ def _check_usage(args: argparse.Namespace) -> list[str]:
         raise ReconstructError(f"--images {args.images}: {len(names)} image(s); a reconstruction needs at least two")
     if args.out.exists() and not args.out.is_dir():
         raise ReconstructError(f"--out {args.out} is a file; give a folder")
+    if args.out.exists() and os.path.samefile(args.out, args.images):
+        raise ReconstructError(f"--out {args.out} is the --images folder: the next run would read its pictures "
+                               "(cameras.png) as photos; give another folder, e.g. a subfolder of it")
     run_folder.check_out_can_be_made(args.out)
     if not (math.isfinite(args.min_score) and args.min_score >= 0):  # NaN would verify nothing, silently
         raise ReconstructError(f"--min-score must be a finite number >= 0, got {args.min_score}")

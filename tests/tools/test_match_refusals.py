@@ -200,3 +200,20 @@ def test_an_hloc_file_that_is_not_hdf5_is_refused_before_the_other_is_made(image
     with pytest.raises(MatchError, match=r"matches\.h5 is not an HDF5 file; pass --overwrite"):
         _run(_argv(images, checkpoint, "--results", tmp_path / "r.jsonl", "--hloc", hloc, "--append"))
     assert _files(hloc) == {"matches.h5": b"my notes"} and not (tmp_path / "r.jsonl").exists()
+
+
+def test_an_output_that_is_an_input_image_or_the_image_folder_is_refused(images, checkpoint, tmp_path) -> None:
+    from kornia_fn.tools import reconstruct
+
+    image0, image1 = images / VIEWS[0], images / VIEWS[1]
+    before = _files(images)
+    two = [image0, image1, "--calib", PAR, "--pretrained", checkpoint, *SMALL[:4]]
+    with pytest.raises(MatchError, match=r"--out: .*is the input .*: writing it would replace the file it is made"):
+        _run([*two, "--out", image1, "--overwrite"])
+    with pytest.raises(MatchError, match=r"--out and --compare are both .*same\.png: give each picture its own path"):
+        _run([*two, "--out", tmp_path / "same.png", "--compare", tmp_path / "same.png"])
+    with pytest.raises(MatchError, match=r"--pictures .* is the --images folder: the next run would read the pictures"):
+        _run(_argv(images, checkpoint, "--results", tmp_path / "r.jsonl", "--pictures", images))
+    with pytest.raises(SystemExit, match=r"--out .* is the --images folder: the next run would read its pictures"):
+        reconstruct.main(["--images", str(images), "--exhaustive", "--out", str(images / "."), "--no-progress"])
+    assert _files(images) == before and not (tmp_path / "same.png").exists() and not (tmp_path / "r.jsonl").exists()
