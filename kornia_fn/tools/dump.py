@@ -317,18 +317,29 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for flag, value in (("--min-angle", args.min_angle), ("--max-angle", args.max_angle)):
         if value is not None and not 0.0 <= value <= 180.0:  # NaN fails too
             parser.error(f"{flag}: an angle in degrees between 0 and 180, got {value}")
-    if args.min_angle is not None and args.max_angle is not None and args.min_angle > args.max_angle:
-        parser.error(f"--min-angle {args.min_angle} is above --max-angle {args.max_angle}: no pair could be selected")
+    min_angle, max_angle = _angles(args)
+    if min_angle > max_angle:
+        unset = "--max-angle" if args.max_angle is None else "--min-angle" if args.min_angle is None else None
+        default = f" ({unset} defaults to {max_angle if unset == '--max-angle' else min_angle} with --pairs-by " \
+                  f"{args.pairs_by})" if unset else ""
+        parser.error(f"--min-angle {min_angle} is above --max-angle {max_angle}{default}: no pair could be selected")
     try:
         return _dump_command(args, parser)
     except (InputError, FileNotFoundError) as error:  # a missing or malformed calibration, missing images, ...
         raise SystemExit(f"kornia-fn dump: {error}") from None
 
 
-def _dump_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+def _angles(args: argparse.Namespace) -> tuple[float, float]:
+    """``--min-angle`` and ``--max-angle``, each defaulting by ``--pairs-by``: rotation 5 / 40, covisibility 0 / 180."""
     by_rotation = args.pairs_by == "rotation"
     min_angle = args.min_angle if args.min_angle is not None else (5.0 if by_rotation else 0.0)
     max_angle = args.max_angle if args.max_angle is not None else (40.0 if by_rotation else 180.0)
+    return min_angle, max_angle
+
+
+def _dump_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    by_rotation = args.pairs_by == "rotation"
+    min_angle, max_angle = _angles(args)
     sizes = None
     if args.middlebury is not None:
         if not by_rotation:

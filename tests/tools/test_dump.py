@@ -163,6 +163,8 @@ def _binary(path: Path) -> Path:
     (["--colmap", "half_model"], 1, r"half_model"),
     (["--colmap", "binary_model"], 1, r"binary_model/cameras\.txt: not a text file"),
     (["--middlebury", str(PAR), "--min-angle", "50", "--max-angle", "10"], 2, r"--min-angle 50\.0 is above --max-angle 10"),
+    (["--middlebury", str(PAR), "--min-angle", "60"], 2,
+     r"--min-angle 60\.0 is above --max-angle 40\.0 \(--max-angle defaults to 40\.0 with --pairs-by rotation\)"),
     (["--middlebury", str(PAR), "--min-angle", "nan"], 2, r"--min-angle: an angle in degrees between 0 and 180, got nan"),
     (["--middlebury", str(PAR), "--max-angle", "-5"], 2, r"--max-angle: an angle in degrees between 0 and 180, got -5"),
 ])
