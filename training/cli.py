@@ -272,6 +272,13 @@ def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
         _exit(f"kornia-fn {command}: error: " + " ".join(_error_cause(str(error)))[:600])
     except MisconfigurationException as error:  # Lightning's: e.g. --trainer.accelerator gpu without one
         _exit(_one_line(command, error))
+    except RuntimeError as error:  # a --ckpt_path of another network than the config's
+        if "Error(s) in loading state_dict" not in str(error):
+            raise
+        lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+        _exit(f"kornia-fn {command}: --ckpt_path holds another network than the config builds (its settings, e.g. "
+              f"--model.init_args.net.init_args.channels, must be the checkpoint's): {'; '.join(lines[1:3])[:400]}"
+              + (f" ... ({len(lines) - 3} more)" if len(lines) > 3 else ""))
     finally:
         _end_process_group()
 

@@ -124,6 +124,8 @@ class FNNetModule(L.LightningModule):
                              f"{[step for step in ROBUST_STEPS if step != OWN]}")
         if test_protocol not in PROTOCOLS:
             raise InputError(f"FNNetModule: unknown test_protocol {test_protocol!r}; choose from {sorted(PROTOCOLS)}")
+        if not (isinstance(lr, (int, float)) and 0 < lr < float("inf")):
+            raise InputError(f"FNNetModule: lr must be a positive finite learning rate, got {lr!r}")
         self.save_hyperparameters(ignore=["net", "loss"])
         self.side_info = tuple(side_info)
         if net.side_channels != len(self.side_info):

@@ -441,3 +441,19 @@ def test_last_checkpoint_is_the_last_validation_whatever_the_monitored_metric(tm
     trainer.fit(_WorseEachValidation(tiny_net()), datamodule=SyntheticDataModule(cache_dir=str(cache), **TINY_DATA))
     assert record.seen == {2: 2, 3: 2, 4: 4, 5: 4, 6: 6}  # Lightning alone: 2 throughout
     assert sorted(path.name for path in (tmp_path / "ckpt").iterdir()) == ["epoch=0-step=2.ckpt", "last.ckpt"]
+
+
+def test_resuming_another_network_or_a_bad_learning_rate_is_one_line(tmp_path, cache, capsys):
+    main(["fit", *_cli_overrides(tmp_path, cache), "--trainer.max_steps", "1"])
+    last = next(tmp_path.rglob("last.ckpt"))
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as done:
+        main(["fit", *_cli_overrides(tmp_path, cache), "--model.init_args.net.init_args.channels", "8",
+              "--ckpt_path", str(last)])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert done.value.code == 2 and err.startswith("kornia-fn fit: --ckpt_path holds another network than the config")
+    assert "size mismatch" in err and len(err) < 700
+    with pytest.raises(SystemExit) as done:
+        main(["fit", *_cli_overrides(tmp_path, cache), "--model.init_args.lr", "-1"])
+    assert capsys.readouterr().err.strip().splitlines()[-1] == \
+        "kornia-fn fit: error: FNNetModule: lr must be a positive finite learning rate, got -1.0"
