@@ -342,6 +342,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error(f"no data file at {args.data}")
     baselines = [b for b in args.baselines.split(",") if b]
     post = [m for m in args.post.split(",") if m]
+    for name in checkpoints:  # a row's name is the checkpoint's, NAME+guided, NAME+METHOD, or a baseline's
+        if not name or "+" in name or name in baselines:
+            why = "is empty" if not name else "holds '+', which joins a name to its robust step" if "+" in name \
+                else "is also a baseline's (its rows would replace one another)"
+            parser.error(f"--checkpoint name {name!r} {why}; give another NAME in NAME=PATH")
     if not checkpoints and not baselines:
         parser.error("nothing to evaluate: give --pretrained / --checkpoint or --baselines")
     if "poselib" in baselines + post:

@@ -154,3 +154,14 @@ def test_nothing_to_evaluate_is_a_usage_error_and_writes_no_report(easy_file, tm
         main([str(easy_file), "--baselines", "", "--out", str(out)])
     assert exit_info.value.code == 2 and "nothing to evaluate" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("item, why", [("poselib=any", "is also a baseline's"), ("=any", "is empty"),
+                                       ("a+b=any", "holds '\\+'")])
+def test_a_checkpoint_name_that_would_collide_with_a_row_is_refused(easy_file, tmp_path, capsys, item, why):
+    out = tmp_path / "report"
+    with pytest.raises(SystemExit) as exit_info:
+        main([str(easy_file), "--checkpoint", item, "--baselines", "poselib", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and re.search(rf"--checkpoint name .* {why}", err), err
+    assert not out.exists()
