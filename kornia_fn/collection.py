@@ -381,6 +381,27 @@ def _encode(record: Mapping[str, Any]) -> bytes:
     return (json.dumps(record, separators=(", ", ": "), allow_nan=False) + "\n").encode("utf-8")
 
 
+def _field_problem(record: Mapping[str, Any]) -> Optional[str]:
+    """What is wrong with the fields of a record that the summaries read, or None: counts are integers, flags
+    booleans, timings and pose errors numbers (a record edited by hand failed only after a whole run)."""
+    def number(value: Any) -> bool:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+    for key in ("num_inliers", "num_matches"):
+        if key in record and not (isinstance(record[key], int) and not isinstance(record[key], bool)):
+            return f"{key!r} is {record[key]!r}, not a whole number"
+    for key in ("valid", "verified"):
+        if key in record and not isinstance(record[key], bool):
+            return f"{key!r} is {record[key]!r}, not true or false"
+    timings = record.get("timings", {})
+    if not isinstance(timings, dict) or not all(number(value) for value in timings.values()):
+        return f"'timings' is {str(timings)[:60]}, not seconds by stage"
+    truth = record.get("ground_truth")
+    if truth is not None and not (isinstance(truth, dict) and number(truth.get("pose_error_deg", 0.0))):
+        return f"'ground_truth' is {str(truth)[:60]}, without a pose error in degrees"
+    return None
+
+
 def _parse(path: Path, data: bytes) -> tuple[dict[str, Any], dict[Pair, dict[str, Any]], int, Optional[str]]:
     """Header, records by pair, the byte length of the whole lines to keep, and a note on a dropped last line."""
     lines = data.split(b"\n")
@@ -416,6 +437,10 @@ def _parse(path: Path, data: bytes) -> tuple[dict[str, Any], dict[Pair, dict[str
                 break
             raise ResultsFileError(f"{path}, line {index}: not a record of kornia-fn match ({raw[:60]!r}); the file "
                                    "is damaged before its last line and left as it was") from None
+        problem = _field_problem(record)
+        if problem is not None:
+            raise ResultsFileError(f"{path}, line {index}: pair '{pair[0]} {pair[1]}': {problem}; the file was edited "
+                                   "by hand or damaged: mend the line or pass --overwrite")
         if pair in records:
             raise ResultsFileError(f"{path}, line {index}: pair '{pair[0]} {pair[1]}' is recorded twice (first on line "
                                    f"{lines_at[pair]}); the file was written by two runs at once or edited by hand")

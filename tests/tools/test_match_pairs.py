@@ -304,6 +304,13 @@ def test_results_file_locking_and_damage(tmp_path) -> None:
     path.write_text("\n".join([lines[0], lines[1], lines[1]]) + "\n")
     with pytest.raises(ResultsFileError, match=r"line 3: pair 'a b' is recorded twice \(first on line 2\)"):
         ResultsFile(path, {"features": "opencv-sift"})
+    for field, value, problem in (("num_inliers", "x", "'num_inliers' is 'x', not a whole number"),
+                                  ("valid", 1, "'valid' is 1, not true or false"),
+                                  ("timings", {"total_s": "slow"}, "'timings' is {'total_s': 'slow'}, not seconds")):
+        edited = json.dumps({**json.loads(lines[1]), field: value})
+        path.write_text("\n".join([lines[0], edited, lines[2]]) + "\n")
+        with pytest.raises(ResultsFileError, match=rf"line 2: pair 'a b': {re.escape(problem)}.*edited by hand"):
+            ResultsFile(path, {"features": "opencv-sift"})
     path.write_text("\n".join([lines[0], lines[1], "\0" * 20]) + "\n")  # zeros after a power cut: dropped
     with ResultsFile(path, {"features": "opencv-sift"}) as results:
         assert list(results.done) == [("a", "b")] and "line 3" in results.dropped
