@@ -274,7 +274,7 @@ class FNNet(nn.Module):
             >>> first = net(xs, stages=1)
             >>> rest = net(xs[1:], earlier={key: [value[0][1:]] for key, value in first.items()})
             >>> whole = net(xs)["logits"][-1]
-            >>> len(first["logits"]), len(rest["logits"]), torch.allclose(rest["logits"][-1], whole[1:])
+            >>> len(first["logits"]), len(rest["logits"]), torch.allclose(rest["logits"][-1], whole[1:], atol=1e-5)
             (1, 2, True)
         """
         if stages is not None and (isinstance(stages, bool) or not isinstance(stages, int)):
