@@ -157,6 +157,12 @@ class _CLI(LightningCLI):
         self.new_log_folders = [folder for folder in new if folder is not None]
         return trainer
 
+    def _parse_ckpt_path(self) -> None:
+        """Lightning (2.6) replaces the model settings of the config and the command line by the hyper-parameters a
+        ``--ckpt_path`` holds, silently: a test's ``--model.init_args.test_robust``, a resume's ``lr``. Here the config
+        and the command line decide every setting, and the checkpoint gives the state (weights, optimizer, counters;
+        a network of other settings than the config's is refused when its weights load)."""
+
     def after_fit(self) -> None:
         log_dir = self.trainer.log_dir  # a broadcast under DDP: every rank must ask, not only rank 0
         if self.trainer.is_global_zero and log_dir:

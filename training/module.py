@@ -152,6 +152,12 @@ class FNNetModule(L.LightningModule):
 
     def on_train_start(self) -> None:
         self.train()  # Lightning keeps each module's own mode and never calls train() itself
+        for optimizer in self.trainer.optimizers:  # a resumed optimizer keeps its own lr unless told
+            for group in optimizer.param_groups:
+                if group["lr"] != self.hparams.lr:
+                    rank_zero_warn(f"the checkpoint's learning rate {group['lr']:g} replaced by the config's lr "
+                                   f"{self.hparams.lr:g}")
+                    group["lr"] = self.hparams.lr
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, list[torch.Tensor]]:
         side = batch["side"] if self.side_info else None

@@ -457,3 +457,15 @@ def test_resuming_another_network_or_a_bad_learning_rate_is_one_line(tmp_path, c
         main(["fit", *_cli_overrides(tmp_path, cache), "--model.init_args.lr", "-1"])
     assert capsys.readouterr().err.strip().splitlines()[-1] == \
         "kornia-fn fit: error: FNNetModule: lr must be a positive finite learning rate, got -1.0"
+
+
+def test_a_resume_takes_the_command_lines_settings_not_the_checkpoints(tmp_path, cache, capsys):
+    main(["fit", *_cli_overrides(tmp_path / "a", cache), "--trainer.max_steps", "1"])
+    last = next((tmp_path / "a").rglob("last.ckpt"))
+    with pytest.warns(UserWarning, match="the checkpoint's learning rate 0.003 replaced by the config's lr 0.001"):
+        main(["fit", *_cli_overrides(tmp_path / "b", cache), "--trainer.max_steps", "2", "--model.init_args.lr",
+              "0.001", "--model.init_args.test_robust", "[ransac]", "--ckpt_path", str(last)])
+    resumed = torch.load(next((tmp_path / "b").rglob("last.ckpt")), weights_only=False)
+    assert resumed["global_step"] == 2 and resumed["hyper_parameters"]["lr"] == 0.001
+    assert resumed["hyper_parameters"]["test_robust"] == ["ransac"]
+    assert resumed["optimizer_states"][0]["param_groups"][0]["lr"] == 0.001
