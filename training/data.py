@@ -288,7 +288,8 @@ class SyntheticDataModule(OANetDataModule):
         val_pairs: pairs in the val file.
         test_pairs: pairs in the test file.
         config: the generator's knobs, a :class:`kornia_fn.data.synthetic.SyntheticConfig` or a mapping of its
-            fields (``None``: defaults), e.g. ``{"num_correspondences": 1000}``.
+            fields (``None``: defaults), e.g. ``{"num_correspondences": 1000}``; on the command line one knob is
+            ``--data.init_args.config.KNOB VALUE``, which keeps the config file's other knobs.
         progress: show a progress bar while generating.
         **loading: how the files are read, any argument of :class:`OANetDataModule` but its file names
             (``batch_size``, ``num_correspondences`` (the collate's cap), ``side_info``, ``seed``, ...).
@@ -304,7 +305,7 @@ class SyntheticDataModule(OANetDataModule):
         train_pairs: int = 2000,
         val_pairs: int = 200,
         test_pairs: int = 200,
-        config: Optional[Any] = None,
+        config: Optional[SyntheticConfig] = None,
         progress: bool = True,
         **loading: Any,
     ) -> None:

@@ -250,3 +250,13 @@ def test_a_save_dir_that_cannot_be_made_is_one_line_naming_it(tmp_path: Path, mo
         main(["fit", "-c", "tiny", "--trainer.logger.init_args.save_dir", "a_file/runs", "--trainer.max_steps", "1"])
     err = capsys.readouterr().err.strip().splitlines()
     assert done.value.code == 2 and err[-1].startswith("kornia-fn fit: NotADirectoryError") and "a_file" in err[-1]
+
+
+def test_one_knob_of_the_synthetic_generator_on_the_command_line_keeps_the_others(capsys) -> None:
+    import yaml
+
+    with pytest.raises(SystemExit) as done:
+        main(["fit", "-c", "tiny", "--data.init_args.config.min_inlier_ratio", "0.02", "--print_config"])
+    assert done.value.code in (0, None)
+    config = yaml.safe_load(capsys.readouterr().out)["data"]["init_args"]["config"]
+    assert config["min_inlier_ratio"] == 0.02 and config["num_correspondences"] == 128  # tiny.yaml's
