@@ -106,10 +106,17 @@ def _parse_K(text: str, flag: str) -> torch.Tensor:
     return checked(check_intrinsics, K, flag)
 
 
+def _has_flags(value: Any) -> bool:
+    """Whether a JSON value holds true / false somewhere (Python's bools are numbers: ``true`` would be 1)."""
+    return isinstance(value, bool) or (isinstance(value, list) and any(_has_flags(item) for item in value))
+
+
 def _matrix(value: Any, shape: tuple[int, ...], key: str, path: Path) -> torch.Tensor:
     try:
+        if _has_flags(value):
+            raise TypeError
         tensor = torch.tensor(value, dtype=torch.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError, RuntimeError):
         raise MatchError(f"{path}: {key!r} must be a list of numbers of shape {shape}") from None
     if tensor.numel() != int(np.prod(shape)):
         raise MatchError(f"{path}: {key!r} must have shape {shape}, got {tuple(tensor.shape)}")
@@ -148,6 +155,9 @@ def read_calibration(path: Path, name0: str, name1: str) -> dict[str, Optional[t
     calibration: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     for key, value in (("K0", data["K0"]), ("K1", data.get("K1", data["K0"]))):
         calibration[key] = checked(check_intrinsics, _matrix(value, (3, 3), key, path), f"{path}: {key}")
+    if ("R" in data) != ("t" in data):
+        given, missing = ("R", "t") if "R" in data else ("t", "R")
+        raise MatchError(f"{path}: {given!r} without {missing!r}: the ground-truth motion needs both (or neither)")
     if "R" in data and "t" in data:
         calibration["R"], calibration["t"] = checked_motion(
             _matrix(data["R"], (3, 3), "R", path), _matrix(data["t"], (3,), "t", path), f"{path}: the rotation R",

@@ -229,6 +229,10 @@ def test_match_one_K_for_images_of_different_sizes(tmp_path: Path, checkpoint: P
      r"calib\.json: the rotation R is not a rotation"),
     ({"K0": [[1500, 0, 320], [0, 1500, 240], [0, 0, 1]], "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [0, 0, 0]},
      r"calib\.json: the translation t is zero"),
+    ({"K0": [[True, 0, 320], [0, 1500, 240], [0, 0, 1]]}, r"calib\.json: 'K0' must be a list of numbers"),
+    ({"K0": [[10 ** 400, 0, 320], [0, 1500, 240], [0, 0, 1]]}, r"calib\.json: 'K0' must be a list of numbers"),
+    ({"K0": [[1500, 0, 320], [0, 1500, 240], [0, 0, 1]], "t": [1, 0, 0]},
+     r"calib\.json: 't' without 'R': the ground-truth motion needs both"),
 ])
 def test_match_bad_json_calibration(tmp_path: Path, checkpoint: Path, calibration: dict, message: str) -> None:
     path = tmp_path / "calib.json"
