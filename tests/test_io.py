@@ -54,6 +54,14 @@ def test_temple_par_file() -> None:
     assert t.tolist() == pytest.approx([-0.0726637729648, 0.0223360353405, 0.614604845959])
 
 
+def test_a_par_file_saved_with_a_byte_order_mark_reads_as_without(tmp_path: Path) -> None:
+    bom = tmp_path / "bom_par.txt"
+    bom.write_bytes(b"\xef\xbb\xbf" + PAR.read_bytes())
+    with_bom, plain = read_middlebury_par(bom), read_middlebury_par(PAR)
+    assert list(with_bom) == list(plain)
+    assert all(torch.equal(a, b) for name in plain for a, b in zip(with_bom[name], plain[name]))
+
+
 def test_temple_neighbours_are_23_degrees_apart() -> None:
     cams = read_middlebury_par(PAR)
     a, b = cams[temple_image(1)], cams[temple_image(2)]

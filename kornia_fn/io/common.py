@@ -109,7 +109,7 @@ def _read_lines(path: PathLike) -> tuple[Path, list[str]]:
     if not path.is_file():
         raise FileNotFoundError(f"calibration file not found: {path}")
     try:
-        return path, path.read_text(encoding="utf-8").splitlines()
+        return path, path.read_text(encoding="utf-8-sig").splitlines()  # a BOM (Windows editors) read as none
     except UnicodeDecodeError as error:
         raise CalibrationFormatError(
             f"{path}: not a text file (byte {error.start} is not UTF-8); expected a text calibration file"
