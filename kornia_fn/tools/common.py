@@ -234,8 +234,8 @@ def load_image(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, 
         raise MatchError(f"image {path} is {full_width}x{full_height} pixels: kornia-fn match needs at least "
                          f"{MIN_IMAGE_SIDE} pixels on each side")
     if min(height, width) < MIN_IMAGE_SIDE:
-        raise MatchError(f"--max-size {max_size} shrinks image {path} to {width}x{height} pixels: SIFT needs at least "
-                         f"{MIN_IMAGE_SIDE} pixels on each side, raise --max-size")
+        raise MatchError(f"--max-size {max_size} shrinks image {path} to {width}x{height} pixels: the features need at "
+                         f"least {MIN_IMAGE_SIDE} pixels on each side, raise --max-size")
     return image, sx, sy
 
 
