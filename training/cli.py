@@ -195,19 +195,22 @@ def _import_policy(allow_any: bool) -> Iterator[None]:
         _common.parsing_settings.update(saved)
 
 
+def _ckpt_path_values(argv: Sequence[str]) -> list[str]:
+    """Every value of ``--ckpt_path`` in ``argv`` (``--ckpt_path X`` and ``--ckpt_path=X``)."""
+    values = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--ckpt_path"]
+    return values + [arg.split("=", 1)[1] for arg in argv if arg.startswith("--ckpt_path=")]
+
+
 def _ckpt_paths(argv: Sequence[str]) -> list[str]:
     """The values of ``--ckpt_path`` in ``argv`` that name files."""
-    values = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--ckpt_path"]
-    values += [arg.split("=", 1)[1] for arg in argv if arg.startswith("--ckpt_path=")]
-    return [value for value in values if value not in _CKPT_PATH_NAMES and value.lower() not in ("null", "none")]
+    return [value for value in _ckpt_path_values(argv)
+            if value not in _CKPT_PATH_NAMES and value.lower() not in ("null", "none")]
 
 
 def _check_ckpt_path_name(argv: Sequence[str]) -> None:
     """``--ckpt_path last`` / ``best`` refused: Lightning looks for them in this run's checkpoint folder, a new
     ``version_N`` that holds none yet, so a resume would start afresh and a test would run untrained weights."""
-    values = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--ckpt_path"]
-    values += [arg.split("=", 1)[1] for arg in argv if arg.startswith("--ckpt_path=")]
-    for value in values:
+    for value in _ckpt_path_values(argv):
         if value in ("last", "best"):
             example = "last.ckpt" if value == "last" else "best-step=S.ckpt"
             raise InputError(f"--ckpt_path {value}: Lightning looks for it in this run's own new version folder, "
