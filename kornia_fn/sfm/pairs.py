@@ -188,23 +188,23 @@ def _batch_in_process(index: int) -> list[PairResult]:
 
 def _in_processes(batches: list[list[tuple[str, str]]], processes: int, arguments: tuple) -> Iterator[PairResult]:
     """Every batch's results, in order, computed in ``processes`` forked processes. They inherit the images and the
-    filter (nothing is pickled but the results) and end with the call."""
+    filter (nothing is pickled but the results) and end with the call: on an error, Ctrl-C or a caller that stops
+    reading, at once (``multiprocessing.Pool.terminate``; a ``ProcessPoolExecutor`` whose workers were terminated
+    hung its shutdown now and then, its manager thread busy)."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
 
     threads = max(1, torch.get_num_threads() // processes)
     _FORKED.update(batches=batches, arguments=arguments)
-    pool = ProcessPoolExecutor(min(processes, len(batches)), mp_context=multiprocessing.get_context("fork"),
-                               initializer=_start_process, initargs=(threads,))
+    pool = multiprocessing.get_context("fork").Pool(min(processes, len(batches)), initializer=_start_process,
+                                                   initargs=(threads,))
     try:
-        for results in pool.map(_batch_in_process, range(len(batches))):
+        for results in pool.imap(_batch_in_process, range(len(batches))):
             yield from results
-    except BaseException:  # an error, Ctrl-C or a caller that stops reading: the batches not done are not waited for
-        for process in list((getattr(pool, "_processes", None) or {}).values()):  # the executor's own processes
-            process.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
+    except BaseException:  # the batches not done are not waited for
+        pool.terminate()
         raise
     else:
-        pool.shutdown(wait=True)
+        pool.close()
     finally:
+        pool.join()
         _FORKED.clear()
