@@ -18,13 +18,11 @@ import json
 from pathlib import Path
 from typing import Any, Optional, Sequence, Union
 
-import torch
-
 from kornia_fn.atomic import check_output_path
 from kornia_fn.data.oanet import filter_side_info
 from kornia_fn.errors import InputError
 from kornia_fn.model import FNNet
-from kornia_fn.pretrained import CheckpointReadError, load_torch_file, save_checkpoint
+from kornia_fn.pretrained import CheckpointReadError, load_torch_file, non_finite_entries, save_checkpoint
 from kornia_fn.tools import HelpFormatter
 
 __all__ = ["export_lightning_checkpoint", "main"]
@@ -107,8 +105,7 @@ def export_lightning_checkpoint(checkpoint: Union[str, Path], output: Union[str,
         lines = [line.strip() for line in str(error).splitlines() if line.strip()]
         detail = "; ".join(lines[:3]) + (f"; ... ({len(lines) - 3} more)" if len(lines) > 3 else "")
         raise InputError(f"{checkpoint}: the stored configuration does not fit the weights ({detail})") from None
-    bad = [name for name, value in net.state_dict().items()
-           if value.is_floating_point() and not bool(torch.isfinite(value).all())]
+    bad = non_finite_entries(net.state_dict())
     if bad:
         raise InputError(f"{checkpoint}: NaN or inf in {bad[:5]}{' ...' if len(bad) > 5 else ''} (a diverged run): "
                          "export a checkpoint from before it")

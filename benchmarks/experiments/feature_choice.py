@@ -33,7 +33,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from repeated_texture import pair_errors  # noqa: E402
+from repeated_texture import median_sampson_px, pair_errors  # noqa: E402
 from reconstruction import SCENES, _images_only  # noqa: E402
 
 from kornia_fn.io import read_colmap_model, read_image, read_middlebury_par  # noqa: E402
@@ -147,27 +147,9 @@ def _reference_errors(reference):
     def errors(a: str, b: str, x0: np.ndarray, x1: np.ndarray):
         if a not in registered or b not in registered:
             return None
-        return _sampson_px(reference, registered[a], registered[b], x0, x1)
+        return median_sampson_px(reference, registered[a], registered[b], x0 + 0.5, x1 + 0.5)  # COLMAP's pixels
 
     return errors
-
-
-def _sampson_px(reference, image_a, image_b, x0: np.ndarray, x1: np.ndarray) -> float:
-    def pose(image):
-        p = image.cam_from_world() if callable(image.cam_from_world) else image.cam_from_world
-        return p.rotation.matrix(), p.translation
-
-    camera_a, camera_b = reference.cameras[image_a.camera_id], reference.cameras[image_b.camera_id]
-    h_a = np.c_[camera_a.cam_from_img(x0 + 0.5), np.ones(len(x0))]  # COLMAP's pixel centres at 0.5
-    h_b = np.c_[camera_b.cam_from_img(x1 + 0.5), np.ones(len(x1))]
-    (R_a, t_a), (R_b, t_b) = pose(image_a), pose(image_b)
-    R = R_b @ R_a.T
-    t = t_b - R @ t_a
-    t = t / np.linalg.norm(t)
-    E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ R
-    Ex, Etx = h_a @ E.T, h_b @ E
-    sampson = np.abs(np.sum(h_b * Ex, 1)) / np.sqrt(Ex[:, 0] ** 2 + Ex[:, 1] ** 2 + Etx[:, 0] ** 2 + Etx[:, 1] ** 2)
-    return float(np.median(sampson) * 0.5 * (camera_a.mean_focal_length() + camera_b.mean_focal_length()))
 
 
 if __name__ == "__main__":

@@ -66,23 +66,27 @@ def pair_errors(database: Path, reference) -> list[float]:
                 matches = db.read_two_view_geometry(a, b).inlier_matches
                 if not len(matches) or names[a] not in registered or names[b] not in registered:
                     continue
-                image_a, image_b = registered[names[a]], registered[names[b]]
-                camera_a, camera_b = reference.cameras[image_a.camera_id], reference.cameras[image_b.camera_id]
-                x_a = camera_a.cam_from_img(db.read_keypoints(a)[matches[:, 0], :2])
-                x_b = camera_b.cam_from_img(db.read_keypoints(b)[matches[:, 1], :2])
-                (R_a, t_a), (R_b, t_b) = _pose(image_a), _pose(image_b)
-                R = R_b @ R_a.T
-                t = t_b - R @ t_a
-                E = _skew(t / np.linalg.norm(t)) @ R
-                h_a, h_b = np.c_[x_a, np.ones(len(x_a))], np.c_[x_b, np.ones(len(x_b))]
-                Ex, Etx = h_a @ E.T, h_b @ E
-                sampson = np.sqrt(np.sum(h_b * Ex, 1) ** 2 / (Ex[:, 0] ** 2 + Ex[:, 1] ** 2 + Etx[:, 0] ** 2
-                                                              + Etx[:, 1] ** 2))
-                focal = 0.5 * (camera_a.mean_focal_length() + camera_b.mean_focal_length())
-                errors.append(float(np.median(sampson) * focal))
+                errors.append(median_sampson_px(reference, registered[names[a]], registered[names[b]],
+                                                db.read_keypoints(a)[matches[:, 0], :2],
+                                                db.read_keypoints(b)[matches[:, 1], :2]))
         return errors
     finally:
         db.close()
+
+
+def median_sampson_px(reference, image_a, image_b, x_a: np.ndarray, x_b: np.ndarray) -> float:
+    """The median Sampson distance (pixels) of matches ``x_a`` -> ``x_b`` (COLMAP's pixels: centres at 0.5) under
+    the relative pose of two images of ``reference``."""
+    camera_a, camera_b = reference.cameras[image_a.camera_id], reference.cameras[image_b.camera_id]
+    h_a = np.c_[camera_a.cam_from_img(x_a), np.ones(len(x_a))]
+    h_b = np.c_[camera_b.cam_from_img(x_b), np.ones(len(x_b))]
+    (R_a, t_a), (R_b, t_b) = _pose(image_a), _pose(image_b)
+    R = R_b @ R_a.T
+    t = t_b - R @ t_a
+    E = _skew(t / np.linalg.norm(t)) @ R
+    Ex, Etx = h_a @ E.T, h_b @ E
+    sampson = np.sqrt(np.sum(h_b * Ex, 1) ** 2 / (Ex[:, 0] ** 2 + Ex[:, 1] ** 2 + Etx[:, 0] ** 2 + Etx[:, 1] ** 2))
+    return float(np.median(sampson) * 0.5 * (camera_a.mean_focal_length() + camera_b.mean_focal_length()))
 
 
 def main() -> None:

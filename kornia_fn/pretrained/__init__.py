@@ -24,6 +24,7 @@ __all__ = [
     "PRETRAINED_WEIGHTS",
     "load_checkpoint",
     "load_torch_file",
+    "non_finite_entries",
     "pretrained_path",
     "save_checkpoint",
 ]
@@ -228,11 +229,21 @@ def _checked_state(state: Any, model: FNNet, path: Path) -> dict[str, torch.Tens
         raise CheckpointContentError(f"FNFilter checkpoint {path} holds weights of the wrong dtype: "
                                      f"{wrong[:3]}{' ...' if len(wrong) > 3 else ''}; loading them would cast them.")
     state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
-    bad = [key for key, value in state.items() if value.is_floating_point() and not bool(torch.isfinite(value).all())]
+    bad = non_finite_entries(state)
     if bad:
         raise CheckpointContentError(
             f"FNFilter checkpoint {path} holds NaN or inf weights in {bad[:5]}{' ...' if len(bad) > 5 else ''}.")
     return state
+
+
+def non_finite_entries(state: dict[str, torch.Tensor]) -> list[str]:
+    """The names of a state dict's floating-point tensors that hold NaN or inf.
+
+    Example:
+        >>> non_finite_entries({"w": torch.ones(2), "b": torch.tensor([float("nan")]), "n": torch.tensor(3)})
+        ['b']
+    """
+    return [key for key, value in state.items() if value.is_floating_point() and not bool(torch.isfinite(value).all())]
 
 
 def load_checkpoint(pretrained: Union[bool, str, Path]) -> tuple[FNNet, tuple[str, ...]]:

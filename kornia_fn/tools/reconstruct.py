@@ -433,14 +433,6 @@ def _pair_in_file_pixels(result: Any, scale0: tuple[float, float], scale1: tuple
     return result._replace(F=fundamental_of_files(result.F, scale0, scale1)) if result.verified else result
 
 
-def _check_calibrated_sizes(images: Mapping[str, Any], sources: Mapping[str, str]) -> None:
-    """Warns of calibrated principal points far from their image's centre (:func:`kornia_fn.tools.common.warn_off_centre`)."""
-    from kornia_fn.tools.common import warn_off_centre
-
-    warn_off_centre("reconstruct", "--calib", [(name, entry.K, entry.size) for name, entry in images.items()
-                                               if sources[name] == "calib"])
-
-
 def _check_starved(images: Mapping[str, Any], hashes: Mapping[str, str]) -> None:
     """Warns of images with few keypoints (flat, blank, tiny) and notes byte-identical image files."""
     few = [(name, entry.keypoints.shape[0]) for name, entry in images.items()
@@ -525,7 +517,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
     from kornia_fn.sfm.database import ColmapDatabase
     from kornia_fn.sfm.mapping import model_summary, run_mapper
     from kornia_fn.sfm.pairs import filter_pairs
-    from kornia_fn.tools.common import UNCALIBRATED_SOURCES
+    from kornia_fn.tools.common import UNCALIBRATED_SOURCES, warn_off_centre
 
     bar = not args.no_progress
     seconds: dict[str, float] = {}
@@ -540,7 +532,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         print(f"kornia-fn reconstruct: warning: no --calib and no EXIF focal length for "
               f"{sum(s == 'approximate' for s in sources.values())} image(s): approximate intrinsics, refined by "
               "the mapper", file=sys.stderr)
-    _check_calibrated_sizes(images, sources)
+    warn_off_centre("reconstruct", "--calib", [(name, entry.K, entry.size) for name, entry in images.items()
+                                               if sources[name] == "calib"])
     _check_starved(images, hashes)
 
     begin = time.perf_counter()
