@@ -46,13 +46,15 @@ each file's SHA-256); ``--overwrite`` starts afresh. An ``OUT`` that holds any o
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Optional
 
 import torch
@@ -153,7 +155,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, metavar="N",
                         help="processes for the pair stage (default: every core): each matches its batches, runs "
                              "FNFilter on them with its share of torch's threads and its own PoseLib step; the "
-                             "database is the one of one process")
+                             "database is the one of one process; also the threads OpenCV's SIFT runs the images in "
+                             "(the same keypoints as one at a time)")
     add_feature_arguments(parser)
     parser.add_argument("--max-size", type=max_size_argument, default=DEFAULT_MAX_SIZE,
                         help="downscale images to this larger side (px), as kornia-fn match; 'none': full size "
@@ -234,14 +237,17 @@ def read_truth(path: Path, names: Sequence[str]) -> dict[str, Any]:
 
 
 def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[str, Any]], features: str,
-                num_features: int, max_size: Optional[int], bar: bool = False) -> tuple[dict, dict[str, str], dict]:
+                num_features: int, max_size: Optional[int], bar: bool = False,
+                threads: int = 1) -> tuple[dict, dict[str, str], dict]:
     """SIFT and intrinsics of every image: ``{name: ImageEntry}`` (at the resolution SIFT ran at), where each ``K``
     comes from, and each image's scale ``(sx, sy)``, loaded over file size.
 
     The images are read as ``kornia-fn match`` reads them (:func:`kornia_fn.tools.match_collection.image_loader`:
     the colour image downscaled to ``max_size``, then OpenCV's BGR to gray), so that both find the same keypoints.
     ``K`` is the calibration's (``cameras``), else the EXIF focal length's, else approximate; scaled to the
-    resolution the keypoints are found at.
+    resolution the keypoints are found at. With ``threads > 1`` OpenCV's SIFT reads and describes that many images
+    at once (OpenCV releases Python's lock; the same keypoints as one at a time); torch's features (Kornia's SIFT,
+    ALIKED) run one image at a time on torch's own threads.
 
     Raises:
         ReconstructError: an image OpenCV cannot read, or one under 16 pixels a side (also after ``max_size``).
@@ -259,23 +265,45 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
         detector = load_detector(features, num_features)
     except InputError as error:  # ALIKED's weights missing
         raise ReconstructError(str(error)) from None
-    images, sources, scales = {}, {}, {}
-    for name in progress(names, len(names), "features", enabled=bar, unit="image"):
+
+    def described(name: str) -> tuple[torch.Tensor, torch.Tensor, tuple[float, float], tuple[int, int],
+                                       tuple[int, int]]:
         try:
-            gray, (sx, sy), full = load(name)
+            gray, scale, full = load(name)
         except MatchError as error:
             raise _from_match_error(error) from None
-        if cameras is not None:
-            K, sources[name] = cameras[name].K, "calib"
-        else:
-            K = exif_intrinsics(folder / name, full[1], full[0])
-            sources[name] = "exif" if K is not None else "approximate"
-            K = K if K is not None else approximate_intrinsics(*full, dtype=torch.float64)
         keypoints, descriptors = image_features(gray, features, num_features, detector=detector)
-        images[name] = ImageEntry(keypoints, descriptors, scale_intrinsics(K.to(torch.float64), sx, sy),
-                                  gray.shape[:2])
-        scales[name] = (sx, sy)
+        return keypoints, descriptors, scale, full, gray.shape[:2]
+
+    images, sources, scales = {}, {}, {}
+    with _image_threads(threads if features == "opencv-sift" else 1) as pool:
+        for name, (keypoints, descriptors, (sx, sy), full, size) in progress(
+                zip(names, pool.map(described, names)), len(names), "features", enabled=bar, unit="image"):
+            if cameras is not None:
+                K, sources[name] = cameras[name].K, "calib"
+            else:
+                K = exif_intrinsics(folder / name, full[1], full[0])
+                sources[name] = "exif" if K is not None else "approximate"
+                K = K if K is not None else approximate_intrinsics(*full, dtype=torch.float64)
+            images[name] = ImageEntry(keypoints, descriptors, scale_intrinsics(K.to(torch.float64), sx, sy), size)
+            scales[name] = (sx, sy)
     return images, sources, scales
+
+
+@contextlib.contextmanager
+def _image_threads(threads: int) -> Iterator[Any]:
+    """Something whose ``map`` gives its results in order, computed in ``threads`` threads (the builtin ``map`` for
+    one); the images not yet started are cancelled when the caller stops (an error, Ctrl-C)."""
+    if threads <= 1:
+        yield SimpleNamespace(map=map)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(threads, thread_name_prefix="kornia-fn-features")
+    try:
+        yield pool
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _pairs(args: argparse.Namespace, names: Sequence[str]) -> list[tuple[str, str]]:
@@ -398,7 +426,7 @@ def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[M
               file=sys.stderr)
     if missing:
         images, sources, scales = load_images(args.images, missing, cameras, args.features, args.num_features,
-                                              args.max_size, bar)
+                                              args.max_size, bar, threads=args.workers)
         for name in missing:
             entry = images[name]
             stored[name] = {"keypoints": entry.keypoints, "descriptors": entry.descriptors, "K": entry.K,

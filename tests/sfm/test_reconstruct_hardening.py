@@ -262,3 +262,16 @@ def test_15_max_size_is_matchs_default_and_lifting_it_warns(views: Path, tmp_pat
         err = capsys.readouterr().err
         assert f"kornia-fn reconstruct: warning: --max-size {value}: {shown}" in err and "15.5 GB" in err
     assert reconstruct._parser().parse_args(_args(views, tmp_path / "o", "--max-size", "none")).max_size is None
+
+
+def test_16_sift_in_two_threads_finds_what_one_finds_and_names_an_unreadable_image(views: Path) -> None:
+    names = [temple_image(index) for index in VIEWS]
+    one = reconstruct.load_images(views, names, None, "opencv-sift", 500, None, threads=1)
+    two = reconstruct.load_images(views, names, None, "opencv-sift", 500, None, threads=2)
+    assert list(two[0]) == names and two[1:] == one[1:]
+    for name in names:
+        for got, expected in zip(two[0][name], one[0][name]):
+            assert torch.equal(torch.as_tensor(got), torch.as_tensor(expected))
+    (views / names[1]).write_bytes(b"not a png")
+    with pytest.raises(SystemExit, match=rf"{names[1]}"):
+        reconstruct.load_images(views, names, None, "opencv-sift", 500, None, threads=2)
