@@ -244,6 +244,24 @@ def _intrinsics(focal: np.ndarray, cx: np.ndarray, cy: np.ndarray, keys: tuple[s
     return np.array([[fx, 0.0, cx.reshape(())], [0.0, fy, cy.reshape(())], [0.0, 0.0, 1.0]], dtype=np.float32)
 
 
+#: How far past the image's half-extent (``max(cx, cy) / f``) a normalized coordinate may lie before ``xs`` is taken
+#: for pixels: real and synthetic files reach 1.0 to 1.1 of it, pixel coordinates about ``f`` (hundreds or more).
+NORMALIZED_EXTENT_FACTOR = 20.0
+
+
+def _check_normalized(points: np.ndarray, K: np.ndarray, view: int, path: Path, index: int) -> None:
+    """Refuses one view's ``xs`` that cannot be coordinates normalized by ``K`` (OANet's ``K^-1 [u, v, 1]``): pixels
+    written where normalized coordinates belong would train and score silently on nonsense. No check without a
+    principal point (``cx = cy = 0``: the extent is unknown)."""
+    half_extent = max(float(K[0, 2]), float(K[1, 2])) / min(float(K[0, 0]), float(K[1, 1]))
+    largest = float(np.abs(points).max()) if points.size else 0.0
+    if half_extent > 0 and largest > NORMALIZED_EXTENT_FACTOR * half_extent:
+        raise CorruptPairError(
+            path, index, "xs", f"image {view + 1}'s coordinates reach {largest:.4g}, {largest / half_extent:.0f}x the "
+            f"image's half-extent in normalized coordinates (max(cx, cy) / f = {half_extent:.3g}): they look like "
+            "pixels; OANet's xs are normalized by the intrinsics (K^-1 [u, v, 1]; kornia-fn dump writes them so)")
+
+
 class OANetPairs(Dataset):
     """One OANet-format HDF5 file as a map-style dataset of correspondence sets, read lazily.
 
@@ -417,6 +435,8 @@ class OANetPairs(Dataset):
             name: _intrinsics(raw[f], raw[cx], raw[cy], (f, cx, cy), self.path, index)
             for name, (f, cx, cy) in INTRINSICS_KEYS.items()
         }
+        for view, K in enumerate(intrinsics.values()):
+            _check_normalized(xs[:, 2 * view:2 * view + 2], K, view, self.path, index)
         ys_tensor = torch.from_numpy(ys.copy())
         return {
             "xs": torch.from_numpy(xs.copy()),

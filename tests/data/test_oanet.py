@@ -122,6 +122,24 @@ def test_nan_is_reported(tmp_path):
         dataset[2]
 
 
+@pytest.mark.parametrize("view", [0, 1])
+def test_pixel_coordinates_in_xs_are_refused_and_normalized_ones_at_the_image_edge_are_read(tmp_path, view):
+    pairs = known_pairs()
+    K = intrinsics(pairs[1]["f1s" if view == 0 else "f2s"], pairs[1]["cx1s" if view == 0 else "cx2s"],
+                   pairs[1]["cy1s" if view == 0 else "cy2s"])
+    corners = np.array([[0.0, 0.0], [2 * K[0, 2], 2 * K[1, 2]]], np.float32)  # the image's corners, in pixels
+    normalized = (corners - K[:2, 2]) / np.diag(K)[:2]
+    edge = known_pairs()
+    edge[1]["xs"][0, :2, 2 * view:2 * view + 2] = normalized
+    assert OANetPairs(write_raw(tmp_path / "edge.hdf5", edge))[1]["xs"].abs().max() > 0.3
+    pairs[1]["xs"][0, :2, 2 * view:2 * view + 2] = corners  # pixels where normalized coordinates belong
+    dataset = OANetPairs(write_raw(tmp_path / "pixels.hdf5", pairs))
+    with pytest.raises(CorruptPairError, match=rf"pair 1, key 'xs': image {view + 1}'s coordinates reach .* look like "
+                                               r"pixels; OANet's xs are normalized by the intrinsics"):
+        dataset[1]
+    assert dataset[0]["index"] == 0
+
+
 def test_truncated_file_names_the_file(tmp_path):
     path = write_raw(tmp_path / "truncated.hdf5", known_pairs())
     size = path.stat().st_size
