@@ -40,7 +40,7 @@ import json
 import shutil
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Optional
 
@@ -130,10 +130,12 @@ class DiskFeatureCache(FeatureCache):
         saved = torch.load(path, weights_only=True)
         entry = ImageFeatures(saved["keypoints"].to(self.device), saved["descriptors"].to(self.device),
                               tuple(saved["scale"]), tuple(saved["size"]))
-        self._cache[name] = entry
-        if len(self._cache) > MEMORY_IMAGES:
-            self._cache.popitem(last=False)
+        self._keep(name, entry)
         return entry, time.perf_counter() - begin
+
+    def prefetch(self, names: Iterable[str], threads: int) -> None:
+        """:meth:`FeatureCache.prefetch` of the images without a file yet (:meth:`get` reads the others)."""
+        super().prefetch([name for name in names if not self.path(name).is_file()], threads)
 
 
 def merge_parts(results: ResultsFile, folder: Path) -> int:

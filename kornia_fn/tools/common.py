@@ -344,12 +344,14 @@ def add_max_iterations_argument(parser: Any, default: Optional[int]) -> None:
 
 
 def add_workers_argument(parser: Any, default: int) -> None:
-    """The ``--workers`` flag: the processes of FNFilter's PoseLib step (read by :func:`load_filter`)."""
+    """The ``--workers`` flag: the processes of FNFilter's PoseLib step (read by :func:`load_filter`), and with
+    ``--images`` the threads OpenCV's SIFT describes a batch's images in."""
     from kornia_fn.tools import positive_int
 
     parser.add_argument("--workers", type=positive_int, default=default, metavar="N",
                         help="processes for FNFilter's PoseLib step, a batch's pairs at once (PoseLib holds "
-                             "Python's GIL, so threads cannot; the results do not change)")
+                             "Python's GIL, so threads cannot; the results do not change); with --images also the "
+                             "threads OpenCV's SIFT describes a batch's images in (the same keypoints)")
 
 
 def load_filter(pretrained: str, max_iterations: Optional[int] = None, workers: int = 1, screen_iterations: int = 0,

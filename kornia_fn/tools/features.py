@@ -13,10 +13,12 @@ LightGlue for ALIKED (:func:`load_matcher`, :func:`~kornia_fn.matching.load_ligh
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 from collections import Counter, OrderedDict
-from collections.abc import Iterable
-from typing import Callable, NamedTuple, Optional, Union
+from collections.abc import Iterable, Iterator
+from types import SimpleNamespace
+from typing import Any, Callable, NamedTuple, Optional, Union
 
 import numpy as np
 import torch
@@ -26,7 +28,7 @@ from kornia_fn.matching import (ALIKED_MODELS, FEATURES, LIGHTGLUE_FEATURES, MAT
 from kornia_fn.tools import positive_int
 
 __all__ = ["MAX_NUM_FEATURES", "FeatureCache", "ImageFeatures", "add_feature_arguments", "check_feature_arguments",
-           "image_features", "load_detector", "load_matcher", "matcher_name", "matcher_setting",
+           "image_features", "image_threads", "load_detector", "load_matcher", "matcher_name", "matcher_setting",
            "num_features_argument", "synchronize"]
 
 #: The most keypoints per image ``--num-features`` takes: OpenCV's ``nfeatures`` is a C ``int``, and Kornia's SIFT
@@ -214,6 +216,30 @@ def image_features(gray: np.ndarray, features: str, num_features: int,
         return sift_features(tensor, num_features)
 
 
+@contextlib.contextmanager
+def image_threads(threads: int, features: str) -> Iterator[Any]:
+    """Something whose ``map`` gives its results in order, computed ``threads`` images at a time for OpenCV's SIFT
+    (OpenCV releases Python's lock: the same keypoints as one at a time), one at a time (the builtin ``map``) for
+    torch's features, which run on torch's own threads; the images not yet started are cancelled when the caller
+    stops (an error, Ctrl-C).
+
+    Example:
+        >>> with image_threads(2, "opencv-sift") as pool:
+        ...     list(pool.map(lambda x: x * x, [1, 2, 3]))
+        [1, 4, 9]
+    """
+    if threads <= 1 or features != "opencv-sift":
+        yield SimpleNamespace(map=map)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(threads, thread_name_prefix="kornia-fn-features")
+    try:
+        yield pool
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 class ImageFeatures(NamedTuple):
     """The features of one image and what its intrinsics need.
 
@@ -277,22 +303,51 @@ class FeatureCache:
         self.device, self.uses, self.max_images = torch.device(device), uses, max_images
         self.detector = load_detector(features, num_features, device)
         self._cache: OrderedDict[str, ImageFeatures] = OrderedDict()
+        self._prefetched: dict[str, float] = {}  # seconds of images prefetch() computed, not yet got
 
     def get(self, name: str) -> tuple[ImageFeatures, float]:
-        """The features of ``name`` and the seconds spent computing them now (0 when cached)."""
+        """The features of ``name`` and the seconds spent computing them (0 when cached; for an image
+        :meth:`prefetch` computed, its seconds there, once)."""
         if name in self._cache:
             self._cache.move_to_end(name)
-            return self._cache[name], 0.0
+            return self._cache[name], self._prefetched.pop(name, 0.0)
+        entry, seconds = self._compute(name)
+        self._keep(name, entry)
+        return entry, seconds
+
+    def prefetch(self, names: Iterable[str], threads: int) -> None:
+        """Computes the features of those of ``names`` not kept yet, ``threads`` images at a time
+        (:func:`image_threads`: OpenCV's SIFT only); an image that cannot be read is left for :meth:`get` to raise."""
+        missing = [name for name in dict.fromkeys(names) if name not in self._cache]
+        if threads <= 1 or self.features != "opencv-sift" or len(missing) < 2:
+            return
+
+        def computed(name: str) -> Optional[tuple[ImageFeatures, float]]:
+            try:
+                return self._compute(name)
+            except Exception:  # noqa: BLE001 - get() computes it again and raises the loader's own error
+                return None
+
+        with image_threads(min(threads, len(missing)), self.features) as pool:
+            for name, result in zip(missing, pool.map(computed, missing)):
+                if result is not None:
+                    self._keep(name, result[0])
+                    self._prefetched[name] = result[1]
+
+    def _compute(self, name: str) -> tuple[ImageFeatures, float]:
         begin = time.perf_counter()
         gray, scale, size = self.load(name)
         keypoints, descriptors = image_features(gray, self.features, self.num_features, self.device,
                                                  self.detector)
         entry = ImageFeatures(keypoints.to(self.device), descriptors.to(self.device), scale, size)
         synchronize(self.device)
+        return entry, time.perf_counter() - begin
+
+    def _keep(self, name: str, entry: ImageFeatures) -> None:
         self._cache[name] = entry
         if self.max_images is not None and len(self._cache) > self.max_images:
-            self._cache.popitem(last=False)
-        return entry, time.perf_counter() - begin
+            dropped, _ = self._cache.popitem(last=False)
+            self._prefetched.pop(dropped, None)
 
     def release(self, names: Iterable[str]) -> None:
         """One pending pair of each of ``names`` is done; an image goes when no pending pair needs it."""
@@ -302,3 +357,4 @@ class FeatureCache:
             self.uses[name] -= 1
             if self.uses[name] <= 0:
                 self._cache.pop(name, None)
+                self._prefetched.pop(name, None)

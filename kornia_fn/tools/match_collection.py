@@ -497,6 +497,7 @@ class PairJob:
     def batch(self, pairs: Sequence[Pair]) -> None:
         """One FNFilter pass over ``pairs``: their features and matches, the verdicts recorded and written (the
         distributed path, ``training/collection.py``, calls it per batch of its rank)."""
+        self.features.prefetch((name for pair in pairs for name in pair), self.args.workers)
         prepared = [item for item in map(self._prepare, pairs) if item is not None]
         if not prepared:
             return

@@ -46,15 +46,13 @@ each file's SHA-256); ``--overwrite`` starts afresh. An ``OUT`` that holds any o
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
 import sys
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any, Optional
 
 import torch
@@ -257,7 +255,7 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
     from kornia_fn.progress import progress
     from kornia_fn.sfm.pairs import ImageEntry
     from kornia_fn.tools.common import MatchError
-    from kornia_fn.tools.features import image_features, load_detector
+    from kornia_fn.tools.features import image_features, image_threads, load_detector
     from kornia_fn.tools.match_collection import image_loader
 
     load = image_loader(folder, max_size)
@@ -276,7 +274,7 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
         return keypoints, descriptors, scale, full, gray.shape[:2]
 
     images, sources, scales = {}, {}, {}
-    with _image_threads(threads if features == "opencv-sift" else 1) as pool:
+    with image_threads(threads, features) as pool:
         for name, (keypoints, descriptors, (sx, sy), full, size) in progress(
                 zip(names, pool.map(described, names)), len(names), "features", enabled=bar, unit="image"):
             if cameras is not None:
@@ -289,21 +287,6 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
             scales[name] = (sx, sy)
     return images, sources, scales
 
-
-@contextlib.contextmanager
-def _image_threads(threads: int) -> Iterator[Any]:
-    """Something whose ``map`` gives its results in order, computed in ``threads`` threads (the builtin ``map`` for
-    one); the images not yet started are cancelled when the caller stops (an error, Ctrl-C)."""
-    if threads <= 1:
-        yield SimpleNamespace(map=map)
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    pool = ThreadPoolExecutor(threads, thread_name_prefix="kornia-fn-features")
-    try:
-        yield pool
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _pairs(args: argparse.Namespace, names: Sequence[str]) -> list[tuple[str, str]]:

@@ -73,3 +73,32 @@ def test_the_cache_keeps_at_most_max_images() -> None:
     cache.get("b")
     cache.get("a")
     assert loads == ["a", "b", "c", "a"]
+
+
+def test_prefetch_in_threads_gives_what_get_computes_and_leaves_unreadable_images_to_get() -> None:
+    loads: list[str] = []
+    images = {"a": _gray(4), "b": _gray(5), "c": _gray(6)}
+
+    def load(name: str):
+        loads.append(name)
+        if name == "bad":
+            raise FileNotFoundError("bad: cannot read")
+        return images[name], (1.0, 1.0), (96, 96)
+
+    alone = {name: FeatureCache(load, "opencv-sift", 40).get(name)[0] for name in images}
+    loads.clear()
+    cache = FeatureCache(load, "opencv-sift", 40, uses=Counter({"a": 1, "b": 1, "c": 1, "bad": 1}))
+    cache.prefetch(["a", "b", "a", "bad", "c"], threads=2)
+    assert sorted(loads) == ["a", "b", "bad", "c"]
+    for name in images:
+        entry, seconds = cache.get(name)
+        assert seconds > 0, name  # the seconds prefetch spent, reported once
+        assert cache.get(name)[1] == 0.0
+        for got, expected in zip(entry[:2], alone[name][:2]):
+            torch.testing.assert_close(got, expected, rtol=0, atol=0)
+    with pytest.raises(FileNotFoundError, match="bad: cannot read"):
+        cache.get("bad")
+    loads.clear()
+    cache.prefetch(["a", "b"], threads=2)  # kept: nothing computed again
+    FeatureCache(load, "kornia-sift", 40).prefetch(["a", "b"], threads=2)  # torch's features: get computes them
+    assert loads == []

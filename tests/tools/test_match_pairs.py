@@ -436,12 +436,22 @@ def test_the_poselib_cap_and_workers_reach_fnfilter_and_the_cap_is_a_setting(ima
         return forward(self, data)
 
     monkeypatch.setattr(FNFilter, "forward", recording)
+    prefetched: list[tuple] = []
+    prefetch = FeatureCache.prefetch
+
+    def recording_prefetch(self, names, threads):
+        names = list(names)
+        prefetched.append((sorted(set(names)), threads))
+        return prefetch(self, names, threads)
+
+    monkeypatch.setattr(FeatureCache, "prefetch", recording_prefetch)
     pairs = tmp_path / "pairs.txt"
     pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n{VIEWS[1]} {VIEWS[2]}\n")
     argv = ["--images", images, "--pairs", pairs, "--results", tmp_path / "r.jsonl", "--pretrained", checkpoint,
             "--batch-size", "2", *SMALL]
     code, _ = _match(argv + ["--max-iterations", "500", "--workers", "2"], capsys)
     assert code == 0 and seen == [(500, 2)]
+    assert prefetched == [(sorted(VIEWS[:3]), 2)]  # the batch's images, SIFT in the workers' threads
     assert read_results(tmp_path / "r.jsonl")[0]["settings"]["max_iterations"] == 500
     with pytest.raises(MatchError, match=re.escape("max_iterations: 500 in the file, None now")):
         main([str(a) for a in argv])  # PoseLib's own cap is another setting
