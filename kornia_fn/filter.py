@@ -35,10 +35,12 @@ from .checks import check_network_config
 from .errors import InputError, InputTypeError
 from .geometry import (
     MIN_CORRESPONDENCES,
+    NO_PARALLAX_THRESHOLDS,
     eight_point_is_degenerate,
     essential_from_pose,
     normalize_keypoints,
     pose_from_essential,
+    rotation_explains,
 )
 from .model import FNNet, logits_to_weights
 from .pretrained import DEFAULT_WEIGHTS, load_checkpoint
@@ -52,6 +54,7 @@ from .inputs import (
 )
 from .intrinsics import mean_focal
 from .ransac import (
+    DEFAULT_THRESHOLD_PX,
     FundamentalRansacConfig,
     GuidedRansacConfig,
     RobustPose,
@@ -291,8 +294,10 @@ class FNFilter(nn.Module):
         robust fit's and ``network_inliers`` holds the network's own (logit above the threshold); without one
         the two are equal.
         ``valid`` is False for a pair with fewer than 8 correspondences (not run: weights 0, inliers False), a
-        pair whose outputs are not finite, or one whose inliers are degenerate for the eight-point (identical or
-        collinear points); its ``E``, ``F``, ``R``, ``t`` are NaN. Unbatched input gives unbatched output, in
+        pair whose outputs are not finite, one whose inliers are degenerate for the eight-point (identical or
+        collinear points), or, for ``E``, one whose inliers a rotation alone explains within twice the robust
+        threshold (:func:`~kornia_fn.geometry.rotation_explains`: no parallax, as of a static camera or one turning on its
+        centre, so ``t`` is undetermined); its ``E``, ``F``, ``R``, ``t`` are NaN. Unbatched input gives unbatched output, in
         the keypoints' dtype. ``mode`` (a string) says which mode ran: ``"essential"`` or ``"fundamental"``;
         ``robust`` (a string) which robust step.
 
@@ -465,6 +470,11 @@ class FNFilter(nn.Module):
                 fitted, support, net = fit(batch, net, step)
                 checked = tuple(fitted[key] for key in _CHECKED_MATRICES if key in fitted)
                 sub_valid = self._is_sound(net.logits, checked, net.x0, net.x1, support, sub_mask)
+                if batch.mode == "essential":  # no parallax: t undetermined, whatever the fit says
+                    threshold = getattr(self.robust, "threshold_px", DEFAULT_THRESHOLD_PX)
+                    K0, K1 = batch.K0[run], batch.K1[run]
+                    sub_valid = sub_valid & ~rotation_explains(net.x0, net.x1, support & sub_mask,
+                                                               NO_PARALLAX_THRESHOLDS * threshold / mean_focal(K0, K1))
             if step is not None:
                 robust_inliers = robust_inliers.index_put((run,), support)
             valid = valid.index_put((run,), sub_valid)

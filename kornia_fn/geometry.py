@@ -24,10 +24,12 @@ from kornia.geometry.epipolar import (
 )
 
 from .checks import check_eight_point_inputs
+from .errors import InputError, InputTypeError
 
 __all__ = [
     "LABEL_THRESHOLD",
     "MIN_CORRESPONDENCES",
+    "NO_PARALLAX_THRESHOLDS",
     "cheirality_counts",
     "eight_point_is_degenerate",
     "essential_from_pose",
@@ -35,6 +37,7 @@ __all__ = [
     "inlier_labels",
     "normalize_keypoints",
     "pose_from_essential",
+    "rotation_explains",
     "symmetric_epipolar_distance",
     "unit_frobenius",
     "weighted_eight_point",
@@ -51,6 +54,18 @@ LABEL_THRESHOLD = 1e-4
 #: exact inliers move the unit-norm E by about 2e-4 (tests/test_geometry.py).
 WEIGHT_FLOOR = 1e-6
 
+#: :func:`rotation_explains` refits its rotation this many times on the nearer half of the matches.
+ROTATION_REFITS = 3
+#: A fit's inliers that a rotation alone explains within this many inlier thresholds have no parallax: a static
+#: camera's matches with noise of 1 px (std) lie a median 1.2 px from it; a pair of the validation data at least 9 px.
+NO_PARALLAX_THRESHOLDS = 2.0
+
+
+def _check_bool_mask(mask: torch.Tensor, name: str, owner: str) -> None:
+    if mask.dtype != torch.bool:
+        raise InputTypeError(f"{owner}: {name} must be a bool mask (True for the correspondences used), got "
+                             f"{mask.dtype}; pass {name}.bool() or {name} > 0")
+
 
 def normalize_keypoints(keypoints: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     r"""Pixel keypoints ``(B, N, 2)`` to normalized camera coordinates with intrinsics ``K`` ``(B, 3, 3)``.
@@ -65,6 +80,12 @@ def normalize_keypoints(keypoints: torch.Tensor, K: torch.Tensor) -> torch.Tenso
         >>> normalize_keypoints(torch.tensor([[[420., 340.]]]), K)
         tensor([[[1., 1.]]])
     """
+    KORNIA_CHECK_SHAPE(keypoints, ["B", "N", "2"])
+    if K.shape != (keypoints.shape[0], 3, 3):
+        raise InputError(f"normalize_keypoints: K must have shape (B, 3, 3) with B = {keypoints.shape[0]} (one per "
+                         f"pair of keypoints), got {tuple(K.shape)}")
+    if not torch.compiler.is_compiling() and not bool((K[:, 0, 0] != 0).all() and (K[:, 1, 1] != 0).all()):
+        raise InputError("normalize_keypoints: K has a zero focal length (K[0, 0] or K[1, 1]): it is singular")
     return normalize_points_with_intrinsics(keypoints, K[:, None])
 
 
@@ -269,6 +290,7 @@ def eight_point_is_degenerate(x0: torch.Tensor, x1: torch.Tensor, support: torch
     """
     KORNIA_CHECK_SHAPE(x0, ["B", "N", "2"])
     KORNIA_CHECK_SHAPE(support, ["B", "N"])
+    _check_bool_mask(support, "support", "eight_point_is_degenerate")
     finite = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
     broken = (support & ~finite).any(dim=1)
     w = (support & finite).to(torch.float64)
@@ -283,6 +305,62 @@ def eight_point_is_degenerate(x0: torch.Tensor, x1: torch.Tensor, support: torch
     eigenvalues = torch.linalg.eigvalsh(torch.where(broken[:, None, None], torch.eye(9, dtype=M.dtype, device=M.device), M))
     rank_deficient = eigenvalues[:, 1] <= DEGENERACY_TOLERANCE * eigenvalues[:, -1].clamp_min(1e-300)
     return broken | (count < MIN_CORRESPONDENCES) | rank_deficient
+
+
+def rotation_explains(x0: torch.Tensor, x1: torch.Tensor, support: torch.Tensor,
+                      threshold: torch.Tensor | float) -> torch.Tensor:
+    r"""Whether a rotation alone moves the supporting points of each pair to where they are seen: the median
+    distance between :math:`x_1` and the projection of :math:`R [x_0; 1]`, for the rotation :math:`R` that best
+    aligns the two sets of viewing rays (orthogonal Procrustes, refitted :data:`ROTATION_REFITS` times on the
+    half of the matches nearest the last fit), is at most ``threshold``.
+
+    Such a pair has no parallax (a static camera, a camera turning on its centre, a far scene seen from nearly one
+    place): every translation fits its epipolar constraint, so ``E`` and ``t`` are undetermined, though an epipolar
+    fit finds its matches inliers. False for a pair with fewer than three supporting matches.
+
+    Args:
+        x0: normalized points of image 0.
+        x1: normalized points of image 1.
+        support: the correspondences judged (a fit's inliers).
+        threshold: normalized distance (e.g. an inlier threshold in pixels over the focal length), one or per pair.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - support: :math:`(B, N)` bool
+        - threshold: float or :math:`(B,)`
+        - Output: :math:`(B,)` bool
+
+    Example:
+        >>> x0 = torch.rand(2, 40, 2) - 0.5
+        >>> c, s = 0.995, 0.0998  # a camera turned by 5.7 degrees about its y axis
+        >>> R = torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        >>> turned = torch.cat([x0[0], torch.ones(40, 1)], 1) @ R.T
+        >>> x1 = torch.stack([turned[:, :2] / turned[:, 2:], x0[1] + 0.05 * torch.rand(40, 2)])  # and parallax
+        >>> rotation_explains(x0, x1, torch.ones(2, 40, dtype=torch.bool), 1e-3).tolist()
+        [True, False]
+    """
+    KORNIA_CHECK_SHAPE(x0, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(support, ["B", "N"])
+    if x0.shape[1] == 0:
+        return torch.zeros(x0.shape[0], dtype=torch.bool, device=x0.device)
+    dtype = torch.float64
+    finite = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
+    support = support & finite
+    rays0, rays1 = (torch.nn.functional.normalize(torch.cat([torch.where(finite[..., None], x, 0.0).to(dtype),
+                                                              torch.ones_like(x[..., :1], dtype=dtype)], dim=-1),
+                                                   dim=-1) for x in (x0, x1))
+    threshold = torch.as_tensor(threshold, dtype=dtype, device=x0.device).expand(x0.shape[0])
+    used = support
+    for _ in range(ROTATION_REFITS + 1):
+        H = (rays1 * used[..., None]).transpose(1, 2) @ rays0
+        U, _, Vh = torch.linalg.svd(H)
+        flip = torch.ones(x0.shape[0], 3, dtype=dtype, device=x0.device)
+        flip[:, 2] = torch.linalg.det(U @ Vh).sign()
+        turned = rays0 @ (U @ torch.diag_embed(flip) @ Vh).transpose(1, 2)
+        distance = (turned[..., :2] / turned[..., 2:] - x1.to(dtype)).norm(dim=-1)
+        median = torch.where(support & torch.isfinite(distance), distance, torch.nan).nanmedian(dim=1).values
+        used = support & (distance <= median[:, None])  # the nearer half: a least-squares fit's outliers go
+    return (support.sum(dim=1) >= 3) & (median <= threshold)
 
 
 def cheirality_counts(
@@ -353,6 +431,8 @@ def pose_from_essential(
     stand_in = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], dtype=E.dtype, device=E.device)
     E = torch.where(finite_E[:, None, None], E, stand_in)
     x0, x1 = (torch.where(finite_points[..., None], x, torch.zeros_like(x)) for x in (x0, x1))
+    if mask is not None:
+        _check_bool_mask(mask, "mask", "pose_from_essential")
     vote = finite_points if mask is None else mask & finite_points
     Rs, ts = motion_from_essential(E)
     count, best = cheirality_counts(Rs, ts, x0, x1, vote).max(dim=1)

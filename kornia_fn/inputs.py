@@ -265,6 +265,9 @@ def _side_tensor(data: Mapping[str, Any], side_info: tuple[str, ...], shape: tor
     for name in side_info:
         value = data[name]
         check_side(value, name, shape)
+        if name not in SIDE_INFO_FLAGS and not value.is_floating_point():
+            raise InputError(f"FNFilter: side input {name!r} must be floating point, {SIDE_INFO[name]}; got "
+                             f"{value.dtype}.")
         low, high = SIDE_INFO_RANGES[name]
         if value.numel() and (float(value.min()) < low or float(value.max()) > high):
             raise InputError(
@@ -280,6 +283,13 @@ def _side_tensor(data: Mapping[str, Any], side_info: tuple[str, ...], shape: tor
                 )
         values.append(value.to(torch.float64 if value.dtype == torch.float64 else torch.float32))
     return torch.stack(values, dim=-1)
+
+
+def _check_unused_side(data: Mapping[str, Any], side_info: tuple[str, ...], shape: torch.Size) -> None:
+    """SIFT's ``ratio`` and ``mutual`` checked as side inputs though the network does not take them: the
+    verification decision reads them (its distinctive matches, :func:`kornia_fn.sfm.verification.distinct_matches`)."""
+    if "ratio" in data and "mutual" in data:
+        _side_tensor(data, tuple(name for name in ("ratio", "mutual") if name not in side_info), shape)
 
 
 def _missing_side_message(side_info: tuple[str, ...], missing: list[str], data: Mapping[str, Any]) -> str:
@@ -385,6 +395,7 @@ def prepare_batch(data: Mapping[str, Any], side_info: tuple[str, ...] = (), mode
         if sizes is not None and sizes[0].shape[0] != num_pairs:
             sizes = tuple(size[:1].expand(num_pairs, 2) for size in sizes)
         flat_side = _side_tensor(data, side_info, kp0.shape[:1])
+        _check_unused_side(data, side_info, kp0.shape[:1])
         slots, n_max = _flat_slots(batch_indexes, num_pairs)
 
         def to_padded(values: torch.Tensor) -> torch.Tensor:
@@ -403,6 +414,7 @@ def prepare_batch(data: Mapping[str, Any], side_info: tuple[str, ...] = (), mode
             )
         unbatched = kp0.ndim == 2
         side = _side_tensor(data, side_info, kp0.shape[:-1])
+        _check_unused_side(data, side_info, kp0.shape[:-1])
         sizes = _image_sizes(data, 1 if unbatched else kp0.shape[0]) if fundamental else None
         if unbatched:
             if not fundamental:

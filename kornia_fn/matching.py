@@ -651,16 +651,18 @@ def approximate_intrinsics(
         >>> round(approximate_intrinsics(480, 640, fov_deg=90.0)[0, 0].item(), 3)
         320.0
     """
-    if height <= 0 or width <= 0:
+    if not (math.isfinite(height) and math.isfinite(width) and height > 0 and width > 0):
         raise ValueError(f"approximate_intrinsics: image size must be positive, got {height} x {width}")
+    if not dtype.is_floating_point:
+        raise ValueError(f"approximate_intrinsics: dtype must be floating point (K holds half pixels), got {dtype}")
     side = max(height, width)
     if fov_deg is not None:
         if not 0.0 < fov_deg < 180.0:
             raise ValueError(f"approximate_intrinsics: fov_deg must lie in (0, 180), got {fov_deg}")
         focal = side / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
     else:
-        if focal_factor <= 0:
-            raise ValueError(f"approximate_intrinsics: focal_factor must be positive, got {focal_factor}")
+        if not (math.isfinite(focal_factor) and focal_factor > 0):
+            raise ValueError(f"approximate_intrinsics: focal_factor must be positive and finite, got {focal_factor}")
         focal = focal_factor * side
     return torch.tensor(
         [[focal, 0.0, (width - 1) / 2.0], [0.0, focal, (height - 1) / 2.0], [0.0, 0.0, 1.0]], dtype=dtype, device=device

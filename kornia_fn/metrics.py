@@ -17,13 +17,14 @@ Conventions (OANet's evaluation protocol, which the FN-Net paper's numbers follo
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Optional, Union
+from typing import Any, Optional, Union
 
 import torch
 from kornia.geometry.epipolar import left_to_right_epipolar_distance, right_to_left_epipolar_distance
 from kornia.metrics import angle_error_mat, angle_error_vec, auc_from_errors
 
 from .geometry import LABEL_THRESHOLD, essential_from_pose, inlier_labels, pose_from_essential, unit_frobenius
+from .errors import InputError, InputTypeError
 
 __all__ = [
     "FAILURE_ERROR",
@@ -61,6 +62,18 @@ def _finite_rows(x: torch.Tensor) -> torch.Tensor:
     return torch.isfinite(x.reshape(x.shape[0], -1)).all(dim=1)
 
 
+def _check_batched(x: Any, name: str, shapes: tuple[tuple[int, ...], ...], owner: str,
+                   batch: Optional[int] = None) -> None:
+    """``x`` a tensor of shape ``(B,) + shape`` for one of ``shapes`` (with ``batch`` pairs when given)."""
+    if not isinstance(x, torch.Tensor):
+        raise InputTypeError(f"{owner}: {name} must be a torch.Tensor, got {type(x).__name__}")
+    if tuple(x.shape[1:]) not in shapes or (batch is not None and x.shape[0] != batch):
+        wanted = " or ".join(str(("B",) + shape).replace("'", "") for shape in shapes)
+        raise InputError(f"{owner}: {name} must have shape {wanted}{'' if batch is None else f' with B = {batch}'}, "
+                         f"got {tuple(x.shape)}" + ("; for one pair add a batch dimension (x[None])"
+                                                    if tuple(x.shape) in shapes else ""))
+
+
 def rotation_error(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
     r"""Angle in degrees of the rotation :math:`R_{gt}^\top R`, by :func:`kornia.metrics.angle_error_mat`.
 
@@ -83,6 +96,8 @@ def rotation_error(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
         >>> rotation_error(R, torch.eye(3)[None]).round()
         tensor([45.])
     """
+    _check_batched(R, "R", ((3, 3),), "rotation_error")
+    _check_batched(R_gt, "R_gt", ((3, 3),), "rotation_error", R.shape[0])
     err = angle_error_mat(R_gt.to(R.dtype), R)
     ok = _finite_rows(R) & _finite_rows(R_gt) & torch.isfinite(err)
     return torch.where(ok, err, torch.full_like(err, FAILURE_ERROR))
@@ -134,6 +149,8 @@ def translation_error(t: torch.Tensor, t_gt: torch.Tensor) -> torch.Tensor:
         >>> translation_error(torch.tensor([[-2., 0., 0.], [0., 1., 0.], [0., 0., 0.]]), t_gt)
         tensor([  0.,  90., 180.])
     """
+    _check_batched(t, "t", ((3,), (3, 1)), "translation_error")
+    _check_batched(t_gt, "t_gt", ((3,), (3, 1)), "translation_error", t.shape[0])
     t = t.reshape(t.shape[0], 3)
     t_gt = t_gt.reshape(t_gt.shape[0], 3).to(t.dtype)
     err = angle_error_vec(t, t_gt)
@@ -179,6 +196,9 @@ def _clean_errors(errors: torch.Tensor) -> torch.Tensor:
     errors = torch.as_tensor(errors).flatten()
     if not errors.is_floating_point():
         errors = errors.to(torch.get_default_dtype())
+    if bool((errors < 0).any()):
+        raise InputError(f"pose errors are angles in degrees, never negative; got {int((errors < 0).sum())} "
+                         f"negative, e.g. {float(errors[errors < 0][0]):g}")
     return torch.where(torch.isnan(errors), torch.full_like(errors, FAILURE_ERROR), errors)
 
 

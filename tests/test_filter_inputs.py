@@ -114,6 +114,21 @@ def test_side_inputs_out_of_their_range_are_refused():
     flags = torch.rand(m) < 0.5
     assert fn({**data, **ok, "mutual": flags})["weights"].shape == (m,)  # bool or 0. / 1.: flags
     assert fn({**data, **ok, "mutual": flags.double()})["weights"].shape == (m,)
+    with pytest.raises(ValueError, match=r"'ratio' must be floating point, Lowe's ratio.*got torch\.int64"):
+        fn({**data, **ok, "ratio": torch.zeros(m, dtype=torch.long)})  # in range, yet no ratio
+
+
+def test_sift_side_inputs_are_checked_though_the_network_takes_none() -> None:
+    """The verdict reads ``ratio`` and ``mutual`` (the distinctive matches) whatever network runs."""
+    fn = FNFilter(**TINY).eval()
+    data = _flat()
+    m = data["keypoints0"].shape[0]
+    assert fn({**data, "ratio": torch.rand(m), "mutual": torch.ones(m)})["weights"].shape == (m,)
+    with pytest.raises(ValueError, match=r"side information 'ratio' must have shape \(%d,\) \(one per match\), "
+                                         r"got \(%d,\)" % (m, m - 1)):
+        fn({**data, "ratio": torch.rand(m - 1), "mutual": torch.ones(m - 1)})
+    with pytest.raises(ValueError, match="'mutual' is a flag"):
+        fn({**data, "ratio": torch.rand(m), "mutual": torch.full((m,), 0.5)})
 
 
 def test_a_loftr_dict_on_sift_weights_names_the_problem_and_the_weights_to_use():

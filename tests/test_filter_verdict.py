@@ -103,3 +103,36 @@ def test_a_pair_whose_inliers_are_not_distinctive_is_not_verified() -> None:
     fn.verification = VerificationConfig(min_distinct_inliers=0)  # off
     with torch.inference_mode():
         assert bool(fn(sift)["verified"][0])
+
+
+@pytest.mark.parametrize("robust", ["poselib", "guided"])
+def test_a_camera_without_parallax_gives_no_valid_pose_nor_a_verdict(robust: str) -> None:
+    """A static camera (the same points again, 0.3 px noise) or one turning on its centre: every translation fits
+    the epipolar constraint, so a fit's t is arbitrary; beside them a pair that moved keeps its pose."""
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+    g = torch.Generator().manual_seed(0)
+    moved = make_two_view(batch=1, n=300, dtype=torch.float32, seed=5, outliers=0.3)
+    K = moved["K"][0]
+    kp0 = torch.rand(300, 2, generator=g) * 2 * K[:2, 2]
+    R = axis_angle_to_rotation_matrix(torch.tensor([[0.05, 0.15, 0.0]]))[0]
+    rays = torch.cat([kp0, torch.ones(300, 1)], dim=1) @ (K @ R @ torch.linalg.inv(K)).T
+    noise = lambda: 0.3 * torch.randn(300, 2, generator=g)  # noqa: E731
+    kp1 = torch.stack([kp0 + noise(), rays[:, :2] / rays[:, 2:] + noise(), moved["kp1"][0]])
+    kp0 = torch.stack([kp0, kp0, moved["kp0"][0]])
+    fn = FNFilter(pretrained="any", robust=robust)
+    with torch.inference_mode():
+        out = fn({"keypoints0": kp0, "keypoints1": kp1, "K0": K.expand(3, 3, 3), "K1": K.expand(3, 3, 3)})
+    assert out["valid"].tolist() == [False, False, True] and out["verified"].tolist() == [False, False, True]
+    assert torch.isnan(out["t"][:2]).all() and torch.isfinite(out["t"][2]).all()
+
+
+@pytest.mark.parametrize("method", ["poselib", "kornia", "usac"])
+def test_the_robust_estimators_give_no_pose_without_parallax(method: str) -> None:
+    from kornia_fn.ransac import relative_pose_from_pixels
+
+    K = torch.tensor([[[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]])
+    g = torch.Generator().manual_seed(1)
+    kp = torch.rand(1, 200, 2, generator=g) * torch.tensor([640.0, 480.0])
+    out = relative_pose_from_pixels(kp, kp + 0.2 * torch.randn(1, 200, 2, generator=g), K, K, method)
+    assert out.valid.tolist() == [False] and torch.isnan(out.t).all() and not out.inliers.any()

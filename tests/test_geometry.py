@@ -74,3 +74,53 @@ def test_eight_point_gradcheck():
         return E * E[:, :1, :1].sign()  # fix the sign gauge
 
     assert torch.autograd.gradcheck(f, (g["x0"].requires_grad_(), g["x1"].requires_grad_(), w.requires_grad_()))
+
+
+def _turned(x0: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+    rays = torch.cat([x0, torch.ones_like(x0[..., :1])], dim=-1) @ R.transpose(-1, -2)
+    return rays[..., :2] / rays[..., 2:]
+
+
+def test_rotation_explains_a_turning_camera_not_one_that_moves() -> None:
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+    from kornia_fn.geometry import rotation_explains
+
+    g = torch.Generator().manual_seed(3)
+    X = torch.rand(1, 200, 3, generator=g, dtype=torch.float64) * torch.tensor([4.0, 3.0, 4.0], dtype=torch.float64) \
+        + torch.tensor([-2.0, -1.5, 4.0], dtype=torch.float64)
+    R = axis_angle_to_rotation_matrix(torch.tensor([[0.05, 0.3, -0.02]], dtype=torch.float64))
+    x0 = X[..., :2] / X[..., 2:]
+    noise = 0.3 / 500 * torch.randn(1, 200, 2, generator=g, dtype=torch.float64)  # 0.3 px at f = 500
+    turned = _turned(x0, R) + noise
+    moved = X @ R.transpose(1, 2) + torch.tensor([0.3, 0.0, 0.05], dtype=torch.float64)
+    moved = moved[..., :2] / moved[..., 2:] + noise
+    x0s, x1s = torch.cat([x0, x0, x0]), torch.cat([turned, x0 + noise, moved])
+    support = torch.ones(3, 200, dtype=torch.bool)
+    assert rotation_explains(x0s, x1s, support, 1.0 / 500).tolist() == [True, True, False]
+    # a quarter of the support wrong (an epipolar fit's chance inliers): the trimmed refits still find the rotation
+    wrong = x1s.clone()
+    wrong[:, :50] = torch.rand(3, 50, 2, generator=g, dtype=torch.float64) - 0.5
+    assert rotation_explains(x0s, wrong, support, 1.0 / 500).tolist() == [True, True, False]
+    few = torch.zeros(3, 200, dtype=torch.bool)
+    few[:, :2] = True
+    assert not rotation_explains(x0s, x1s, few, 1.0 / 500).any()  # two matches decide nothing
+    # per pair: the noise (0.3 px) is above a threshold of 0.01 px; 0.5 (normalized, 250 px) explains all three
+    assert rotation_explains(x0s, x1s, support, torch.tensor([0.01 / 500, 0.01 / 500, 0.5])).tolist() == [False, False, True]
+
+
+def test_geometry_helpers_name_a_wrong_intrinsics_shape_a_zero_focal_and_a_mask_that_is_not_bool() -> None:
+    from kornia_fn.errors import InputError, InputTypeError
+    from kornia_fn.geometry import eight_point_is_degenerate, normalize_keypoints, pose_from_essential
+
+    kp = torch.rand(2, 10, 2)
+    K = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    with pytest.raises(InputError, match=r"K must have shape \(B, 3, 3\) with B = 2 .*got \(3, 3\)"):
+        normalize_keypoints(kp, K)
+    with pytest.raises(InputError, match="zero focal length"):
+        normalize_keypoints(kp, torch.zeros(2, 3, 3))
+    assert normalize_keypoints(kp, K.expand(2, 3, 3)).shape == (2, 10, 2)
+    with pytest.raises(InputTypeError, match="eight_point_is_degenerate: support must be a bool mask"):
+        eight_point_is_degenerate(kp, kp, torch.ones(2, 10))
+    with pytest.raises(InputTypeError, match="pose_from_essential: mask must be a bool mask"):
+        pose_from_essential(torch.eye(3).expand(2, 3, 3), kp, kp, torch.ones(2, 10))

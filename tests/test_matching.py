@@ -163,9 +163,14 @@ def test_approximate_intrinsics() -> None:
     assert (K[0, 2].item(), K[1, 2].item()) == (319.5, 239.5)
     K = approximate_intrinsics(1000, 750, fov_deg=60.0, dtype=torch.float64)
     assert K.dtype == torch.float64 and K[0, 0].item() == pytest.approx(500 / math.tan(math.radians(30)))
-    for bad in (dict(height=0, width=5), dict(height=5, width=5, fov_deg=180.0), dict(height=5, width=5,
-                                                                                        focal_factor=0)):
-        with pytest.raises(ValueError):
+    for bad, message in ((dict(height=0, width=5), "image size must be positive"),
+                         (dict(height=math.nan, width=5), "image size must be positive, got nan x 5"),
+                         (dict(height=5, width=5, fov_deg=180.0), "fov_deg must lie in"),
+                         (dict(height=5, width=5, focal_factor=0), "focal_factor must be positive"),
+                         (dict(height=5, width=5, focal_factor=math.inf), "focal_factor must be positive and finite"),
+                         (dict(height=5, width=5, focal_factor=math.nan), "focal_factor must be positive and finite"),
+                         (dict(height=5, width=6, dtype=torch.long), "dtype must be floating point")):
+        with pytest.raises(ValueError, match=message):
             approximate_intrinsics(**bad)
 
 

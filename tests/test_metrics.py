@@ -315,3 +315,24 @@ def test_epipolar_line_distance_at_the_epipole_is_infinite():
     kp0, kp1 = torch.tensor([[[1.0, 1.0], [2.0, 0.0]]]), torch.tensor([[[3.0, 0.0], [3.0, 0.0]]])
     distance = epipolar_line_distance(kp0, kp1, F)
     assert math.isinf(distance[0, 0].item()) and math.isfinite(distance[0, 1].item())
+
+
+def test_pose_errors_of_one_unbatched_pair_and_negative_errors_are_refused() -> None:
+    import math
+
+    from kornia_fn.errors import InputError
+    from kornia_fn.metrics import pose_accuracy, pose_auc, pose_error, rotation_error, translation_error
+
+    c, s = math.cos(0.5), math.sin(0.5)
+    Rz = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    with pytest.raises(InputError, match=r"rotation_error: R must have shape \(B, 3, 3\), got \(3, 3\); for one "
+                                         r"pair add a batch dimension"):
+        rotation_error(Rz, torch.eye(3))  # would be read as three pairs of 3-vectors
+    with pytest.raises(InputError, match=r"translation_error: t must have shape \(B, 3\) or \(B, 3, 1\), got \(3,\)"):
+        translation_error(torch.tensor([1.0, 0.0, 0.0]), torch.tensor([1.0, 0.0, 0.0]))
+    with pytest.raises(InputError, match=r"R_gt must have shape \(B, 3, 3\) with B = 2, got \(3, 3, 3\)"):
+        pose_error(Rz.expand(2, 3, 3), torch.ones(2, 3), torch.eye(3).expand(3, 3, 3), torch.ones(2, 3))
+    assert rotation_error(Rz[None], torch.eye(3)[None]).tolist() == pytest.approx([math.degrees(0.5)])
+    for metric in (pose_auc, pose_accuracy):
+        with pytest.raises(InputError, match="never negative; got 1 negative, e.g. -5"):
+            metric(torch.tensor([-5.0, 1.0]))

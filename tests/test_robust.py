@@ -445,13 +445,23 @@ def test_too_few_points_fail_for_every_method_without_attempts(method):
     assert not (out.inliers & ~mask).any() and torch.isnan(out.R[1]).all()
 
 
+def _stepped_pairs(seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Three pairs of 300 pixel matches (1 px noise, 20 % outliers) of a camera that stepped sideways, and K."""
+    g = torch.Generator().manual_seed(seed)
+    K = torch.tensor([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], dtype=torch.float64).expand(3, 3, 3)
+    X = torch.rand(3, 300, 3, generator=g, dtype=torch.float64) * 4 + torch.tensor([-2.0, -2.0, 4.0],
+                                                                                  dtype=torch.float64)
+    project = lambda P: (P @ K[0].T)[..., :2] / P[..., 2:]  # noqa: E731
+    kp1 = project(X + torch.tensor([0.5, 0.1, 0.0], dtype=torch.float64))
+    kp1 = kp1 + torch.randn(3, 300, 2, generator=g, dtype=torch.float64)
+    kp1[:, :60] = torch.rand(3, 60, 2, generator=g, dtype=torch.float64) * 600
+    return project(X), kp1, K
+
+
 def test_poselib_pairs_in_processes_give_the_results_of_one() -> None:
     from kornia_fn.ransac import relative_pose_from_pixels
 
-    g = torch.Generator().manual_seed(1)
-    kp0 = torch.rand(3, 300, 2, generator=g, dtype=torch.float64) * 600
-    kp1 = kp0 + torch.randn(3, 300, 2, generator=g, dtype=torch.float64)  # near-identity motion with noise
-    K = torch.tensor([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], dtype=torch.float64).expand(3, 3, 3)
+    kp0, kp1, K = _stepped_pairs(1)
     mask = torch.ones(3, 300, dtype=torch.bool)
     mask[2, 4:] = False  # too few for the five-point solver: failed, not sent to a worker
     one = relative_pose_from_pixels(kp0, kp1, K, K, "poselib", mask, max_iters=500)
@@ -468,11 +478,9 @@ def test_poselib_pairs_in_processes_give_the_results_of_one() -> None:
 def test_a_kept_pool_serves_every_call_of_its_block_and_ends_with_it() -> None:
     from kornia_fn.ransac import external, poselib_processes, relative_pose_from_pixels
 
-    g = torch.Generator().manual_seed(2)
-    kp0 = torch.rand(3, 300, 2, generator=g, dtype=torch.float64) * 600
-    kp1 = kp0 + torch.randn(3, 300, 2, generator=g, dtype=torch.float64)
-    K = torch.tensor([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], dtype=torch.float64).expand(3, 3, 3)
+    kp0, kp1, K = _stepped_pairs(2)
     one = relative_pose_from_pixels(kp0, kp1, K, K, "poselib", max_iters=500)
+    assert one.valid.all()
     with poselib_processes(2):
         assert external._KEPT_POOLS[-1].pool is None  # started at the first call that needs it
         first = relative_pose_from_pixels(kp0, kp1, K, K, "poselib", max_iters=500, workers=2)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -32,7 +33,7 @@ from kornia_fn.atomic import atomic_output
 from kornia_fn.checks import check_rotation, check_translation
 from kornia_fn.errors import InputError
 from kornia_fn.geometry import LABEL_THRESHOLD, inlier_labels
-from kornia_fn.inputs import SIDE_INFO_RANGES
+from kornia_fn.inputs import SIDE_INFO_FLAGS, SIDE_INFO_RANGES
 from kornia_fn.progress import progress as progress_bar
 from kornia_fn.metrics import rotation_angle
 
@@ -422,6 +423,13 @@ class OANetPairs(Dataset):
             if values.size and (values.min() < low or values.max() > high):
                 raise CorruptPairError(self.path, index, key, f"values must lie in [{low:g}, {high:g}], got "
                                        f"{values.min():g} to {values.max():g}")
+            between = values[(values != 0) & (values != 1)] if SIDE_INFO_NAMES[key] in SIDE_INFO_FLAGS else []
+            if len(between):
+                raise CorruptPairError(self.path, index, key, f"flags must be 0 or 1, got {len(between)} value(s) "
+                                       f"between, e.g. {float(between[0]):g}")
+        if ys.size and ys.min() < 0:
+            raise CorruptPairError(self.path, index, "ys", f"epipolar distances cannot be negative, got {ys.min():g} "
+                                   "(OANet's ys are squared distances, >= 0)")
         if raw["Rs"].shape != (3, 3):
             raise CorruptPairError(self.path, index, "Rs", f"expected shape (3, 3), got {raw['Rs'].shape}")
         if raw["ts"].size != 3 or raw["ts"].ndim > 2:
@@ -462,9 +470,16 @@ class OANetPairs(Dataset):
             ``R`` (3, 3), ``t`` (3, 1), ``K0``, ``K1`` (3, 3) pixel intrinsics and ``index`` (int).
 
         Raises:
+            TypeError: ``index`` is not an integer (a float, a slice, a bool).
             IndexError: ``index`` is out of range.
             CorruptPairError: the pair is corrupt and ``on_error="raise"``.
         """
+        if isinstance(index, bool) or (isinstance(index, torch.Tensor) and index.is_floating_point()):
+            raise TypeError(f"{self.path}: a pair index is an integer, got {index!r}")
+        try:
+            index = operator.index(index)  # int, NumPy and one-element integer tensors (a sampler's)
+        except TypeError:
+            raise TypeError(f"{self.path}: a pair index is an integer, got {type(index).__name__} {index!r}") from None
         if index < 0:
             index += len(self)
         if not 0 <= index < len(self):

@@ -44,8 +44,10 @@ import torch
 from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
 from kornia.geometry.epipolar import sampson_epipolar_distance
 
+from ..checks import check_intrinsics, check_rotation, check_translation
 from ..errors import InputError
-from ..geometry import essential_from_pose, normalize_keypoints, pose_from_essential
+from ..geometry import (NO_PARALLAX_THRESHOLDS, essential_from_pose, normalize_keypoints, pose_from_essential,
+                        rotation_explains)
 from ..intrinsics import mean_focal
 from ._core import DEFAULT_THRESHOLD_PX
 
@@ -579,13 +581,30 @@ def _relative_pose_normalized(
     else:
         results = (_with_retries(lambda s: solve(pair, threshold, settings, s), seed, retries)
                    for _, _, pair, threshold in jobs)
-    for (i, idx, _, _), (found, calls) in zip(jobs, results):
+    thresholds = np.full(B, np.nan)
+    for (i, idx, _, threshold), (found, calls) in zip(jobs, results):
         attempts[i] = calls
         if found is None:
             continue
         E_out[i], R_out[i], t_out[i], ok[i] = found[0], found[1], found[2], True
         inl_out[i, idx[found[3]]] = True
-    return RobustPose(*_to_torch(x0, E_out, R_out, t_out), *_to_torch(x0, inl_out, ok, attempts, floating=False))
+        thresholds[i] = threshold
+    pose = RobustPose(*_to_torch(x0, E_out, R_out, t_out), *_to_torch(x0, inl_out, ok, attempts, floating=False))
+    return _without_parallax_invalid(x0, x1, pose, torch.from_numpy(thresholds).to(x0.device))
+
+
+def _without_parallax_invalid(x0: torch.Tensor, x1: torch.Tensor, pose: RobustPose,
+                              threshold: torch.Tensor) -> RobustPose:
+    """``pose`` with the pairs whose inliers a rotation alone explains within :data:`~kornia_fn.geometry.NO_PARALLAX_THRESHOLDS`
+    inlier thresholds (:func:`~kornia_fn.geometry.rotation_explains`: no parallax, ``t`` undetermined) made invalid,
+    as a failed fit."""
+    flat = pose.valid & rotation_explains(x0, x1, pose.inliers, NO_PARALLAX_THRESHOLDS * threshold)
+    if not bool(flat.any()):
+        return pose
+    nan = torch.full_like(pose.E, float("nan"))
+    return pose._replace(E=torch.where(flat[:, None, None], nan, pose.E), R=torch.where(flat[:, None, None], nan, pose.R),
+                         t=torch.where(flat[:, None, None], torch.full_like(pose.t, float("nan")), pose.t),
+                         inliers=pose.inliers & ~flat[:, None], valid=pose.valid & ~flat)
 
 
 def _focal_per_pair(focal: Union[float, torch.Tensor, None], batch: int, settings: RobustSettings) -> np.ndarray:
@@ -734,6 +753,8 @@ def relative_pose_from_pixels(
     KORNIA_CHECK_SHAPE(K0, ["B", "3", "3"])
     KORNIA_CHECK(K0.shape == K1.shape and K0.shape[0] == keypoints0.shape[0],
                  f"K0 and K1 must be (B, 3, 3) with B = {keypoints0.shape[0]}, got {K0.shape} and {K1.shape}")
+    check_intrinsics(K0, "K0")
+    check_intrinsics(K1, "K1")
     settings = _settings(method, protocol, threshold, confidence, max_iters)
     K0d, K1d = K0.detach().to(torch.float64), K1.detach().to(torch.float64)
     x0 = normalize_keypoints(keypoints0.detach().to(torch.float64), K0d.to(keypoints0.device))
@@ -789,8 +810,7 @@ def refine_pose_from_pixels(
         >>> bool(torch.equal(R2, R) and torch.equal(t2, t))  # no support: the pose is kept
         True
     """
-    KORNIA_CHECK_SHAPE(keypoints0, ["B", "N", "2"])
-    KORNIA_CHECK_SHAPE(support, ["B", "N"])
+    _check_refinement_inputs(keypoints0, keypoints1, K0, K1, R, t, support)
     poselib = _import_poselib()
     R_out = R.detach().to(torch.float64).cpu().numpy().copy()
     t_out = t.detach().to(torch.float64).cpu().numpy().reshape(-1, 3, 1).copy()
@@ -811,6 +831,27 @@ def refine_pose_from_pixels(
         if np.isfinite(R_new).all() and np.isfinite(t_new).all() and norm > 0:
             R_out[i], t_out[i] = R_new, t_new / norm
     return torch.from_numpy(R_out).to(R.device), torch.from_numpy(t_out).to(R.device)
+
+
+def _check_refinement_inputs(keypoints0: torch.Tensor, keypoints1: torch.Tensor, K0: torch.Tensor, K1: torch.Tensor,
+                             R: torch.Tensor, t: torch.Tensor, support: torch.Tensor) -> None:
+    """:func:`refine_pose_from_pixels`' shapes, one batch, pinhole intrinsics, and rotations and translations that
+    are ones where they are finite (a non-finite pose is a pair without one, kept)."""
+    KORNIA_CHECK_SHAPE(keypoints0, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(support, ["B", "N"])
+    B = keypoints0.shape[0]
+    for name, value, shapes in (("keypoints1", keypoints1, [tuple(keypoints0.shape)]), ("K0", K0, [(B, 3, 3)]),
+                                ("K1", K1, [(B, 3, 3)]), ("R", R, [(B, 3, 3)]), ("t", t, [(B, 3, 1), (B, 3)]),
+                                ("support", support, [tuple(keypoints0.shape[:2])])):
+        if tuple(value.shape) not in shapes:
+            raise InputError(f"refine_pose_from_pixels: {name} must have shape "
+                             f"{' or '.join(str(shape) for shape in shapes)} (B = {B} pairs), got {tuple(value.shape)}")
+    check_intrinsics(K0, "K0")
+    check_intrinsics(K1, "K1")
+    posed = torch.isfinite(R).flatten(1).all(dim=1) & torch.isfinite(t).flatten(1).all(dim=1)
+    if bool(posed.any()):
+        check_rotation(R[posed], "R")
+        check_translation(t[posed], "t")
 
 
 def ratio_test_mask(

@@ -140,6 +140,16 @@ def test_pixel_coordinates_in_xs_are_refused_and_normalized_ones_at_the_image_ed
     assert dataset[0]["index"] == 0
 
 
+def test_an_index_that_is_no_integer_is_a_type_error_and_integer_ones_of_any_kind_are_read(raw_file):
+    path, pairs = raw_file
+    dataset = OANetPairs(path, on_error="skip")
+    assert dataset[torch.tensor(1)]["index"] == dataset[np.int64(1)]["index"] == 1
+    for index in (1.0, True, slice(0, 2), torch.tensor(1.0), "1"):
+        with pytest.raises(TypeError, match="a pair index is an integer"):
+            dataset[index]
+    assert dataset.num_skipped == 0  # not a skipped pair
+
+
 def test_truncated_file_names_the_file(tmp_path):
     path = write_raw(tmp_path / "truncated.hdf5", known_pairs())
     size = path.stat().st_size
@@ -305,10 +315,12 @@ def test_a_pose_that_is_not_one_names_the_pair(tmp_path, key, value, message):
     ("f2s", np.array([[0.0, 900.0]], np.float32), r"key 'f2s': the focal length must be positive"),
     ("mutuals", 2.0, r"key 'mutuals': values must lie in \[0, 1\], got 0 to 2"),
     ("ratios", -3.0, r"key 'ratios': values must lie in \[0, 1\], got -3 to"),
+    ("mutuals", 0.5, r"key 'mutuals': flags must be 0 or 1, got 1 value\(s\) between, e\.g\. 0\.5"),
+    ("ys", -1.0, r"key 'ys': epipolar distances cannot be negative, got -1"),
 ])
 def test_intrinsics_and_side_information_out_of_range_name_the_pair_and_key(tmp_path, key, value, expected):
     pairs = known_pairs()
-    if key in ("mutuals", "ratios"):
+    if key in ("mutuals", "ratios", "ys"):
         pairs[1][key][0] = value
     else:
         pairs[1][key] = value
