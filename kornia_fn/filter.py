@@ -295,7 +295,7 @@ class FNFilter(nn.Module):
         the two are equal.
         ``valid`` is False for a pair with fewer than 8 correspondences (not run: weights 0, inliers False), a
         pair whose outputs are not finite, one whose inliers are degenerate for the eight-point (identical or
-        collinear points), or, for ``E``, one whose inliers a rotation alone explains within twice the robust
+        collinear points), or, for ``E``, one whose inliers a rotation alone explains within the robust
         threshold (:func:`~kornia_fn.geometry.rotation_explains`: no parallax, as of a static camera or one turning on its
         centre, so ``t`` is undetermined); its ``E``, ``F``, ``R``, ``t`` are NaN. Unbatched input gives unbatched output, in
         the keypoints' dtype. ``mode`` (a string) says which mode ran: ``"essential"`` or ``"fundamental"``;

@@ -57,8 +57,9 @@ WEIGHT_FLOOR = 1e-6
 #: :func:`rotation_explains` refits its rotation this many times on the nearer half of the matches.
 ROTATION_REFITS = 3
 #: A fit's inliers that a rotation alone explains within this many inlier thresholds have no parallax: a static
-#: camera's matches with noise of 1 px (std) lie a median 1.2 px from it; a pair of the validation data at least 9 px.
-NO_PARALLAX_THRESHOLDS = 2.0
+#: camera's matches with noise of 0.5 px (std) lie a median 0.6 px from it, consecutive frames of a hand-held video
+#: 1.6 px and more (their translation still measurable from a thousand matches), a validation pair at least 9 px.
+NO_PARALLAX_THRESHOLDS = 1.0
 
 
 def _check_bool_mask(mask: torch.Tensor, name: str, owner: str) -> None:
@@ -102,7 +103,8 @@ def essential_from_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         >>> E.shape
         torch.Size([1, 3, 3])
     """
-    t = t.reshape(t.shape[0], 3, 1)
+    dtype = torch.promote_types(R.dtype, t.dtype)
+    R, t = R.to(dtype), t.reshape(t.shape[0], 3, 1).to(dtype)
     eye = torch.eye(3, dtype=R.dtype, device=R.device).expand_as(R)
     zero = torch.zeros_like(t)
     E = essential_from_Rt(eye, zero, R, t)

@@ -124,3 +124,12 @@ def test_geometry_helpers_name_a_wrong_intrinsics_shape_a_zero_focal_and_a_mask_
         eight_point_is_degenerate(kp, kp, torch.ones(2, 10))
     with pytest.raises(InputTypeError, match="pose_from_essential: mask must be a bool mask"):
         pose_from_essential(torch.eye(3).expand(2, 3, 3), kp, kp, torch.ones(2, 10))
+
+
+def test_essential_from_pose_promotes_mixed_dtypes() -> None:
+    from kornia_fn.geometry import essential_from_pose
+
+    R, t = torch.eye(3, dtype=torch.float64)[None], torch.tensor([[1.0, 0.0, 0.0]])
+    E = essential_from_pose(R, t)
+    assert E.dtype == torch.float64
+    torch.testing.assert_close(E, essential_from_pose(R, t.double()))

@@ -477,7 +477,8 @@ def verdict_line(out: Mapping[str, Any], config: VerificationConfig, fundamental
         return (f"verified: verification score {score:.1f} >= {threshold:.1f} ({config.score}), {inliers} robust "
                 "inliers")
     if not bool(out["valid"]):
-        reason = "no valid fit"
+        reason = ("no valid fit (too few matches, degenerate ones, or no parallax: views a rotation alone relates "
+                  "have no translation to find)")
     elif inliers < config.min_inliers:
         reason = f"{inliers} robust inliers < {config.min_inliers}"
     elif score >= threshold and distinct is not None:

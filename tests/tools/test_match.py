@@ -386,6 +386,9 @@ def test_the_verdict_line_names_too_few_distinctive_inliers() -> None:
     distinct = torch.arange(2000) % 50 == 0  # 6 of the 300 inliers
     line = verdict_line(out, VerificationConfig(), distinct=distinct)
     assert line.startswith("NOT VERIFIED: 6 of its 300 robust inliers pass the ratio test and the mutual check, < 10")
+    invalid = {**out, "valid": torch.tensor(False), "inliers": torch.zeros(2000, dtype=torch.bool),
+               "verification_score": torch.tensor(0.0)}
+    assert "no valid fit (too few matches, degenerate ones, or no parallax" in verdict_line(invalid, VerificationConfig())
 
 
 def test_a_calibration_of_another_image_size_is_warned_of(tmp_path: Path, checkpoint: Path, capsys) -> None:
