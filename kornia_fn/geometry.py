@@ -54,6 +54,9 @@ LABEL_THRESHOLD = 1e-4
 #: exact inliers move the unit-norm E by about 2e-4 (tests/test_geometry.py).
 WEIGHT_FLOOR = 1e-6
 
+#: :func:`pose_from_essential` decomposes an ``E`` whose second singular value is above this share of its first.
+ESSENTIAL_RANK_TOLERANCE = 1e-6
+
 #: :func:`rotation_explains` refits its rotation this many times on the nearer half of the matches.
 ROTATION_REFITS = 3
 #: A fit's inliers that a rotation alone explains within this many inlier thresholds have no parallax: a static
@@ -410,7 +413,8 @@ def pose_from_essential(
     that puts most of the (masked) correspondences in front of both cameras (:func:`cheirality_counts`; the first
     of equal counts, as :func:`kornia.geometry.epipolar.motion_from_essential_choose_solution`, which triangulates
     with one SVD per point and candidate and is several times slower). The motion is :math:`X_1 = R X_0 + t`. Non-finite correspondences do not vote; a pair whose ``E``
-    is not finite gets a NaN ``R`` and ``t`` and a count of 0.
+    is not finite or not of rank 2 (zero, or its second singular value under :data:`ESSENTIAL_RANK_TOLERANCE` of the
+    first) gets a NaN ``R`` and ``t`` and a count of 0.
 
     Shape:
         - E: :math:`(B, 3, 3)`
@@ -429,6 +433,8 @@ def pose_from_essential(
     # Kornia's SVD fails for the whole batch on one non-finite E or point: decompose a stand-in E, vote with the
     # finite points only, and give a pair whose E is not finite a NaN pose.
     finite_E = torch.isfinite(E).flatten(1).all(dim=1)
+    singular = torch.linalg.svdvals(torch.where(finite_E[:, None, None], E, 0.0).detach())
+    finite_E = finite_E & (singular[:, 1] > ESSENTIAL_RANK_TOLERANCE * singular[:, 0])  # rank 2: a zero E has no pose
     finite_points = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
     stand_in = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]], dtype=E.dtype, device=E.device)
     E = torch.where(finite_E[:, None, None], E, stand_in)

@@ -133,3 +133,15 @@ def test_essential_from_pose_promotes_mixed_dtypes() -> None:
     E = essential_from_pose(R, t)
     assert E.dtype == torch.float64
     torch.testing.assert_close(E, essential_from_pose(R, t.double()))
+
+
+def test_a_zero_or_rank_one_essential_matrix_has_no_pose() -> None:
+    from kornia_fn.geometry import essential_from_pose, pose_from_essential
+
+    x0 = torch.rand(3, 50, 2)
+    good = essential_from_pose(torch.eye(3)[None], torch.tensor([[1.0, 0.0, 0.0]]))[0]
+    rank_one = torch.zeros(3, 3)
+    rank_one[0, 0] = 1.0
+    R, t, count = pose_from_essential(torch.stack([torch.zeros(3, 3), rank_one, good]), x0, x0 + 0.1)
+    assert torch.isnan(R[:2]).all() and torch.isnan(t[:2]).all() and count[:2].tolist() == [0, 0]
+    assert torch.isfinite(R[2]).all() and torch.isfinite(t[2]).all() and count[2] > 0
