@@ -213,9 +213,22 @@ def export_onnx(
                 _StageGraph(net, index), args, input_names=names, output_names=["logits", "weights"],
                 dynamic_shapes=_dynamic_shapes(names), opset_version=opset, dynamo=True, verbose=False,
             )
+            _check_opset(program.model.opset_imports.get("", None), opset)
             program.model.metadata_props[SIDE_INFO_KEY] = ",".join(side_info)
             program.save(str(temporaries[index]))
     return targets
+
+
+#: The oldest opset :func:`torch.onnx.export`'s dynamo exporter writes.
+MIN_OPSET = 18
+
+
+def _check_opset(written: Optional[int], asked: Optional[int]) -> None:
+    """An opset asked for that the exporter did not write (it falls back to its own with a logged warning) is an
+    error, before any file is kept."""
+    if asked is not None and written is not None and written != asked:
+        raise InputError(f"export_onnx: torch.onnx could not write opset {asked} (it wrote {written}); choose an opset "
+                         f"from {MIN_OPSET} to the newest your onnx supports, or none for torch.onnx's choice")
 
 
 def _stage_paths(graphs: Union[str, Path, Sequence[Union[str, Path]]]) -> list[Path]:

@@ -199,7 +199,8 @@ def centre_alignment(
     estimated: Mapping[str, CameraPose], truth: Mapping[str, CameraPose],
 ) -> Optional[tuple[float, torch.Tensor, torch.Tensor]]:
     r"""The similarity :math:`y = s R x + t` of the estimated centres of the images ``truth`` names on their true
-    ones (:func:`align_similarity`), or ``None`` with fewer than 3 such images (no similarity is determined).
+    ones (:func:`align_similarity`), or ``None`` with fewer than 3 such images or with centres on one line (estimated
+    or true: a straight walk, one spot; no similarity is determined), so that the scores that need it are missing.
 
     Example:
         >>> truth = {f"{i}": CameraPose(torch.eye(3), torch.eye(3), torch.tensor([float(i), i * i, 1.0]))
@@ -213,7 +214,16 @@ def centre_alignment(
         return None
     est = torch.stack([camera_centre(estimated[name]) for name in registered])
     gt = torch.stack([camera_centre(truth[name]) for name in registered])
+    if _on_a_line(est) or _on_a_line(gt):
+        return None
     return align_similarity(est, gt)
+
+
+def _on_a_line(points: torch.Tensor) -> bool:
+    """Whether the points lie on one line (or in one spot), as :func:`align_similarity` judges its covariance."""
+    centred = points.to(torch.float64) - points.to(torch.float64).mean(0)
+    D = torch.linalg.svdvals(centred.T @ centred)
+    return bool(D[1] <= 1e-12 * max(float(D[0]), 1e-300))
 
 
 def by_truth_name(estimated: Mapping[str, Any], truth: Mapping[str, Any]) -> dict[str, Any]:

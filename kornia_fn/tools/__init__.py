@@ -142,6 +142,19 @@ def positive_int(text: str) -> int:
     return value
 
 
+def seed_int(text: str) -> int:
+    """An ``argparse`` type for a seed of NumPy's or torch's generators: an integer of at least 0.
+
+    Example:
+        >>> seed_int("0")
+        0
+    """
+    value = parse_int(text, "an integer of at least 0")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {value}")
+    return value
+
+
 def add_device_arguments(parser: argparse.ArgumentParser) -> None:
     """Adds ``--device {auto,cpu,cuda}`` (default ``auto``) and ``--precision {32,bf16,16}`` (default ``32``)."""
     parser.add_argument("--device", choices=DEVICES, default="auto",

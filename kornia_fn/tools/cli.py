@@ -88,7 +88,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         print(usage())
         return
     if argv[0] not in LIGHTNING_SUBCOMMANDS and not argv[0].startswith("-"):
-        raise SystemExit(f"kornia-fn: unknown subcommand {argv[0]!r}\n\n{usage()}")
+        print(f"kornia-fn: unknown subcommand {argv[0]!r}\n\n{usage()}", file=sys.stderr)
+        raise SystemExit(2)  # a usage error, as argparse's
     missing = _missing_train_extra()
     if missing is not None:
         print(f"kornia-fn {argv[0]}: the training subcommands need the train extra ({missing} is not installed): "

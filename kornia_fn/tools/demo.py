@@ -22,6 +22,7 @@ from kornia_fn.tools import (
     in_percent,
     network_autocast,
     positive_int,
+    seed_int,
 )
 
 __all__ = ["main"]
@@ -31,7 +32,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kornia-fn demo", description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--pairs", type=positive_int, default=8, help="synthetic pairs to run on")
     parser.add_argument("--correspondences", type=positive_int, default=2000, help="correspondences per pair")
-    parser.add_argument("--seed", type=int, default=12345, help="seed of the synthetic pairs")
+    parser.add_argument("--seed", type=seed_int, default=12345, help="seed of the synthetic pairs")
     parser.add_argument("--pretrained", default="any",
                         help="a name of the shipped weights ('any', 'sift'; 'true' = 'any'), 'false' or a checkpoint path")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

@@ -47,7 +47,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--images", type=Path, help="the image folder (for --baseline)")
     parser.add_argument("--work", type=Path, help="the baseline's folder (database.db, sparse/)")
     parser.add_argument("--mapper", choices=MAPPERS, default="incremental", help="the baseline's mapper")
-    parser.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads for the baseline")
+    from kornia_fn.tools.reconstruct import num_threads_argument
+
+    parser.add_argument("--num-threads", type=num_threads_argument, default=-1,
+                        help="COLMAP's threads for the baseline; -1: every core")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the baseline's existing database and an existing --json or --picture file")
     parser.add_argument("--json", type=Path, help="also write the numbers (per image too) to this JSON file (a new "
@@ -122,6 +125,7 @@ def _check_paths(args: argparse.Namespace) -> None:
         if args.work.exists() and not args.work.is_dir():
             raise EvaluateError(f"--work {args.work} is a file; give a folder (new or existing) for the baseline's "
                                 "database.db and sparse/")
+        _check_work_spares_the_model(args)
     if args.json is not None:
         try:
             check_output_path(args.json, overwrite=args.overwrite)
@@ -134,6 +138,20 @@ def _check_paths(args: argparse.Namespace) -> None:
             check_picture_path(args.picture, overwrite=args.overwrite)
         except OutputPathError as error:
             raise EvaluateError(f"--picture: {error}") from None
+
+
+def _check_work_spares_the_model(args: argparse.Namespace) -> None:
+    """The baseline writes ``WORK/database.db`` and ``WORK/sparse``: never where the model evaluated lies (it was
+    replaced by COLMAP's, silently), and a model already in ``WORK/sparse`` only with ``--overwrite``."""
+    model, work = args.model.resolve(), args.work.resolve()
+    written = (work / "database.db", work / "sparse")
+    if any(model == path or path in model.parents or model in path.parents for path in written):
+        raise EvaluateError(f"--work {args.work} would hold the baseline's database.db and sparse/ where the model "
+                            f"{args.model} lies: give the baseline a folder of its own (e.g. {args.work / 'colmap'})")
+    sparse = args.work / "sparse"
+    if sparse.is_dir() and any(sparse.iterdir()) and not args.overwrite:
+        raise EvaluateError(f"--work {args.work}: {sparse} holds a model; pass --overwrite to replace it with the "
+                            "baseline's, or give another --work")
 
 
 def format_table(rows: Mapping[str, Mapping[str, Any]]) -> str:

@@ -9,12 +9,28 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from kornia_fn.atomic import check_output_path
-from kornia_fn.deploy import export_onnx, save_torchscript
+from kornia_fn.deploy import MIN_OPSET, export_onnx, save_torchscript
 from kornia_fn.errors import InputError, OutputPathError
 from kornia_fn.filter import FNFilter
 from kornia_fn.tools import HelpFormatter, positive_int
 
 __all__ = ["main"]
+
+
+def _opset(text: str) -> int:
+    """``--opset``: an integer of at least :data:`~kornia_fn.deploy.MIN_OPSET` (torch.onnx's exporter writes no older).
+
+    Example:
+        >>> _opset("20")
+        20
+    """
+    from kornia_fn.tools import parse_int
+
+    value = parse_int(text, "an integer")
+    if value < MIN_OPSET:
+        raise argparse.ArgumentTypeError(f"must be at least {MIN_OPSET} (torch.onnx's exporter writes no older opset), "
+                                         f"got {value}")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -30,7 +46,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="shipped weights by name ('any', 'sift') or a kornia_fn checkpoint path (default: any)")
     parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx", help="the output format")
     parser.add_argument("--example-n", type=positive_int, default=64, help="correspondences of the example input")
-    parser.add_argument("--opset", type=int, default=None, help="ONNX opset (default: torch.onnx's choice)")
+    parser.add_argument("--opset", type=_opset, default=None,
+                        help=f"ONNX opset, {MIN_OPSET} or newer (default: torch.onnx's choice)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing file (or stage graphs)")
     return parser
 

@@ -8,7 +8,7 @@ import time
 from typing import Optional, Sequence
 
 from kornia_fn.errors import InputError, OutputPathError
-from kornia_fn.tools import HelpFormatter, positive_int
+from kornia_fn.tools import HelpFormatter, positive_int, seed_int
 
 __all__ = ["main"]
 
@@ -23,7 +23,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--pairs", type=positive_int, default=200, help="number of pairs to write")
     parser.add_argument("--correspondences", type=positive_int, default=SyntheticConfig.num_correspondences,
                         help="correspondences per pair")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the split: pair i depends on (seed, i) only")
+    parser.add_argument("--seed", type=seed_int, default=0, help="seed of the split: pair i depends on (seed, i) only")
     parser.add_argument("--summary-only", action="store_true", help="do not generate, only summarize PATH")
     parser.add_argument("--overwrite", action="store_true", help="replace PATH if it exists")
     return parser

@@ -104,8 +104,26 @@ def _val_scenes(names: Sequence[str], val: Optional[Sequence[str]], seed: int) -
     return sorted(sorted(names)[i] for i in order[:count])
 
 
+#: The smallest ``--max-size``: ``reconstruct`` refuses an image under 16 pixels a side.
+MIN_MAX_SIZE = 16
+
+
+def _max_size(text: str) -> int:
+    """``--max-size``: pixels of the larger side, at least :data:`MIN_MAX_SIZE`.
+
+    Example:
+        >>> _max_size("800")
+        800
+    """
+    value = positive_int(text)
+    if value < MIN_MAX_SIZE:
+        raise argparse.ArgumentTypeError(f"must be at least {MIN_MAX_SIZE} (pixels of the larger side), got {value}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     from kornia_fn.tools.features import add_feature_arguments
+    from kornia_fn.tools.reconstruct import seed_argument
 
     parser = argparse.ArgumentParser(prog="kornia-fn label", description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--images", type=Path, nargs="+", required=True, metavar="DIR",
@@ -125,9 +143,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-pairs", type=positive_int, default=None,
                         help="at most this many pairs per scene (a seeded random subset)")
     add_feature_arguments(parser)
-    parser.add_argument("--max-size", type=positive_int, default=None,
+    parser.add_argument("--max-size", type=_max_size, default=None,
                         help="downscale images so that the larger side is at most this many pixels")
-    parser.add_argument("--seed", type=int, default=0, help="seed of COLMAP, the --max-pairs subsets, the split")
+    parser.add_argument("--seed", type=seed_argument, default=0,
+                        help="seed of COLMAP, the --max-pairs subsets, the split")
     parser.add_argument("--shared-cameras", action="store_true",
                         help="the reconstructions' images of one size and EXIF focal length (or guess) share one "
                              "camera (kornia-fn reconstruct --shared-cameras)")
@@ -171,6 +190,7 @@ def _open_state(args: argparse.Namespace) -> dict[str, Any]:
     out, path = args.out, args.out / STATE_FILE
     fresh = {"format": _FORMAT, "settings": _settings(args), "scenes": {}}
     if args.overwrite:
+        _check_inputs_outside(args)
         for name in OUTPUTS:
             remove_path(out / name)
         return fresh
@@ -189,10 +209,30 @@ def _open_state(args: argparse.Namespace) -> dict[str, Any]:
     stored, now = state["settings"], json.loads(json.dumps(_settings(args)))
     differences = [f"{key}: {stored.get(key)!r} stored, {now.get(key)!r} now"
                    for key in now if stored.get(key) != now.get(key)]
+    if differences and not state.get("scenes"):  # a run that finished no scene (a refused flag): nothing to keep
+        print(f"kornia-fn label: {out} holds a run of other settings ({'; '.join(differences)}) that finished no "
+              "scene: starting afresh", file=sys.stderr)
+        _check_inputs_outside(args)
+        for name in OUTPUTS:
+            remove_path(out / name)
+        return fresh
     if differences:
         raise LabelError(f"{out} holds a run of other settings ({'; '.join(differences)}): pass --overwrite to start "
                          "afresh, or give another --out")
     return state
+
+
+def _check_inputs_outside(args: argparse.Namespace) -> None:
+    """Refuses ``--images`` / ``--model`` folders inside what a fresh start removes from ``OUT`` (the user's photos
+    went with ``OUT/scenes``)."""
+    removed = [(args.out / name).resolve() for name in OUTPUTS]
+    for flag, paths in (("--images", args.images), ("--model", args.model or [])):
+        for path in paths:
+            resolved = Path(path).resolve()
+            inside = next((r for r in removed if resolved == r or r in resolved.parents), None)
+            if inside is not None:
+                raise LabelError(f"{flag} {path} lies inside {inside}, which a fresh start of {args.out} removes: move "
+                                 "the folder out of OUT, or give another --out")
 
 
 def _read_json(path: Path) -> Optional[dict[str, Any]]:
@@ -272,7 +312,7 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
     pairs_json, pairs_file = scene / "pairs.json", scene / "pairs.hdf5"
     done = _read_json(pairs_json)
     made_from = {"model_sha256": digest, "settings": _pair_settings(args)}
-    if done is None or any(done.get(key) != value for key, value in made_from.items()) or not pairs_file.is_file():
+    if done is None or any(done.get(key) != value for key, value in made_from.items()) or not _readable(pairs_file):
         try:
             dumped = dump(folder, poses, pairs, pairs_file, args.features, args.num_features, args.max_size,
                           progress=not args.no_progress, sizes=sizes, overwrite=True, matcher=args.matcher)
@@ -284,6 +324,19 @@ def _scene(args: argparse.Namespace, name: str, folder: Path, model: Optional[Pa
                     "pairs_skipped": len(done["pairs_skipped"]), "mean_matches": done["mean_matches"],
                     "mean_inlier_ratio": done["mean_inlier_ratio"], "file": str(pairs_file)})
     return summary
+
+
+def _readable(path: Path) -> bool:
+    """Whether ``path`` is an OANet file that opens and has its groups (a damaged one is made again)."""
+    from kornia_fn.data.oanet import OANetFormatError, OANetPairs, UnreadableFileError
+
+    if not path.is_file():
+        return False
+    try:
+        OANetPairs(path).close()
+    except (OANetFormatError, UnreadableFileError, OSError):
+        return False
+    return True
 
 
 def _write_split(path: Path, files: Sequence[Path], progress: bool) -> int:

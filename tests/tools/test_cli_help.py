@@ -161,3 +161,10 @@ def test_demo_summary_is_in_percent(capsys) -> None:
     assert summary["units"] == PERCENT_UNITS
     for method in ("fn_net", "fn_net+ransac", "ransac_all_matches"):
         assert summary[method]["mAP@5"] in (0.0, 50.0, 100.0)  # 2 pairs: a share of 0, 1 or 2 of them, in percent
+
+
+def test_an_unknown_subcommand_is_a_usage_error(capsys) -> None:
+    with pytest.raises(SystemExit) as usage:
+        cli_main(["labl"])
+    err = capsys.readouterr().err
+    assert usage.value.code == 2 and "unknown subcommand 'labl'" in err and "label" in err

@@ -29,3 +29,15 @@ def test_demo_quiet_prints_no_progress(capsys) -> None:
     assert main(["--pairs", "1", "--correspondences", "200", "--quiet"]) == 0
     captured = capsys.readouterr()
     assert captured.err == "" and len(captured.out.splitlines()) > 1
+
+
+@pytest.mark.parametrize("tool", ["demo", "generate"])
+def test_a_negative_seed_is_a_usage_error(tool: str, tmp_path, capsys) -> None:
+    from kornia_fn.tools import generate
+
+    run = main if tool == "demo" else generate.main
+    argv = ["--seed", "-1"] if tool == "demo" else [str(tmp_path / "g.hdf5"), "--pairs", "1", "--seed", "-1"]
+    with pytest.raises(SystemExit) as usage:
+        run(argv)
+    assert usage.value.code == 2 and "argument --seed: must be at least 0, got -1" in capsys.readouterr().err
+    assert not (tmp_path / "g.hdf5").exists()

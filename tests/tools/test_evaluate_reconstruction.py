@@ -130,3 +130,45 @@ def test_picture_of_the_model_against_the_truth(model, tmp_path, capsys) -> None
     assert picture.read_bytes() == before
     with pytest.raises(SystemExit, match="--picture: .*OpenCV cannot write pictures with extension '.xyz'"):
         _run([model, "--gt", PAR, "--picture", tmp_path / "cameras.xyz"])
+
+
+def test_the_baseline_never_writes_where_the_evaluated_model_lies(model, tmp_path, monkeypatch, capsys) -> None:
+    import kornia_fn.sfm.mapping as mapping
+
+    monkeypatch.setattr(mapping, "colmap_pipeline", lambda *a, **k: pytest.fail("COLMAP ran"))
+    images = temple_folder(tmp_path / "images", VIEWS[:2])
+    project = tmp_path / "project"
+    inside = _write_model(project / "sparse", {name: read_middlebury_par(PAR)[name] for name in VIEWS})
+    before = {path.name: path.read_bytes() for path in inside.iterdir()}
+    for flags in ([], ["--overwrite"]):  # the model is the baseline's own output folder: never, even with --overwrite
+        with pytest.raises(SystemExit, match=r"--work .*project would hold the baseline's database\.db and sparse/ "
+                                             r"where the model .* lies: give the baseline a folder of its own"):
+            _run([inside, "--gt", PAR, "--baseline", "colmap", "--images", images, "--work", project, *flags])
+    other = tmp_path / "other"
+    _write_model(other / "sparse", {name: read_middlebury_par(PAR)[name] for name in VIEWS[:3]})
+    with pytest.raises(SystemExit, match=r"--work .*other: .*sparse holds a model; pass --overwrite"):
+        _run([model, "--gt", PAR, "--baseline", "colmap", "--images", images, "--work", other])
+    assert {path.name: path.read_bytes() for path in inside.iterdir()} == before
+    with pytest.raises(SystemExit) as usage:
+        _run([model, "--gt", PAR, "--baseline", "colmap", "--images", images, "--work", tmp_path / "w",
+              "--num-threads", "-7"])
+    assert usage.value.code == 2 and "must be -1 (all cores) or a count from 1 to 4096" in capsys.readouterr().err
+
+
+def test_centres_on_a_line_leave_the_aligned_scores_out(tmp_path, capsys) -> None:
+    import torch
+
+    from kornia_fn.io import CameraPose
+
+    truth = read_middlebury_par(PAR)
+    walk = {}
+    for step, name in enumerate(VIEWS[:3]):  # the true rotations, the centres on the x axis: a straight walk
+        camera = truth[name]
+        centre = torch.tensor([float(step), 0.0, 0.0], dtype=camera.R.dtype)
+        walk[name] = CameraPose(camera.K, camera.R, -camera.R @ centre)
+    line = _write_model(tmp_path / "line", walk)
+    assert _run([line, "--gt", PAR, "--json", tmp_path / "line.json"]) == 0
+    scores = json.loads((tmp_path / "line.json").read_text())["model"]
+    assert scores["registered"] == 3 and scores["median_rotation_error_deg"] is None
+    assert scores["median_centre_error"] is None and scores["AUC@20"] >= 0  # the pairs' AUC needs no alignment
+    assert "3 / 16" in capsys.readouterr().out

@@ -110,3 +110,16 @@ def test_torchscript_over_the_weights_it_reads_is_refused(tmp_path, tiny_checkpo
         main([str(tmp_path / "." / "fn.pt"), "--pretrained", str(weights), "--format", "torchscript", "--overwrite"])
     assert exit_.value.code == 2 and "is the input" in capsys.readouterr().err
     assert weights.read_bytes() == before
+
+
+def test_an_opset_the_exporter_does_not_write_is_refused(tmp_path, capsys):
+    from kornia_fn.deploy import MIN_OPSET, _check_opset
+    from kornia_fn.errors import InputError
+
+    with pytest.raises(SystemExit) as usage:
+        main([str(tmp_path / "out"), "--opset", "7"])
+    assert usage.value.code == 2 and f"must be at least {MIN_OPSET}" in capsys.readouterr().err
+    _check_opset(20, 20)
+    _check_opset(18, None)  # torch.onnx's own choice
+    with pytest.raises(InputError, match="could not write opset 99 \\(it wrote 18\\)"):
+        _check_opset(18, 99)

@@ -201,3 +201,39 @@ def test_a_folder_that_does_not_reconstruct_is_refused(tmp_path: Path) -> None:
     with pytest.raises(SystemExit, match=r"scene 'noise': .* does not reconstruct \(COLMAP's mapper made no model"):
         main(["--images", str(folder), "--out", str(tmp_path / "out"), "--verifier", "colmap", *FAST])
     assert (tmp_path / "out" / "scenes" / "noise" / "reconstruct" / "reconstruct.json").is_file()  # resumable
+
+
+def test_a_fresh_start_never_removes_the_photos_it_labels(two_scenes, tmp_path: Path) -> None:
+    out = tmp_path / "proj"
+    (out / "scenes").mkdir(parents=True)
+    photos = temple_folder(out / "scenes" / "castle", [temple_image(v) for v in (1, 2, 3)])
+    (out / "summary.json").write_text("notes")
+    for extra in ((), ("--overwrite",)):
+        with pytest.raises(SystemExit, match=r"--images .*castle lies inside .*scenes, which a fresh start of .* "
+                                             r"removes: move the folder out of OUT" if extra else "no label.json"):
+            main(["--images", str(photos), "--out", str(out), *FAST, *extra])
+        assert sorted(p.name for p in photos.iterdir()) == [temple_image(v) for v in (1, 2, 3)]
+
+
+def test_bad_seeds_and_sizes_are_usage_errors_and_a_run_that_finished_no_scene_does_not_block(
+        two_scenes, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    for flags in (["--seed", "-1"], ["--seed", "99999999999"], ["--max-size", "8"]):
+        with pytest.raises(SystemExit) as exit_info:
+            main(_argv(two_scenes, out, *flags))
+        assert exit_info.value.code == 2 and not out.exists(), flags
+    with pytest.raises(SystemExit, match="fewer than --min-registered 3"):  # refused: no scene finished
+        main(_argv({"b": two_scenes["b"]}, out, "--min-registered", "3", "--num-features", "200"))
+    assert main(_argv({"b": two_scenes["b"]}, out)) == 0  # other settings, but nothing of the first run to keep
+    assert "finished no scene: starting afresh" in capsys.readouterr().err
+
+
+def test_a_damaged_pairs_file_is_made_again(two_scenes, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    assert main(_argv({"a": two_scenes["a"]}, out)) == 0
+    pairs = out / "scenes" / "a" / "pairs.hdf5"
+    expected = len(OANetPairs(pairs))
+    pairs.write_bytes(pairs.read_bytes()[:3000])  # cut short: HDF5 cannot open it
+    assert main(_argv({"a": two_scenes["a"]}, out)) == 0
+    assert len(OANetPairs(pairs)) == expected
+    capsys.readouterr()
