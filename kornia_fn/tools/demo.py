@@ -79,8 +79,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "demo.hdf5"
         stages(f"generating {args.pairs} synthetic pairs of {args.correspondences} matches")
-        generate_synthetic_split(path, args.pairs, SyntheticConfig(num_correspondences=args.correspondences),
-                                 seed=args.seed, progress=False)
+        try:
+            generate_synthetic_split(path, args.pairs, SyntheticConfig(num_correspondences=args.correspondences),
+                                     seed=args.seed, progress=False)
+        except MemoryError:
+            raise SystemExit(f"kornia-fn demo: not enough memory for pairs of {args.correspondences:,} "
+                             "correspondences; ask for fewer (--correspondences)") from None
         pairs = OANetPairs(path)
         names = filter_side_info(pairs.side_info)
         stages("FNFilter, RANSAC on its inliers and RANSAC on all matches, pair by pair")

@@ -43,6 +43,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             generate_synthetic_split(args.path, args.pairs, config, args.seed, overwrite=args.overwrite)
         except OutputPathError as error:
             parser.error(str(error))
+        except MemoryError:
+            raise SystemExit(f"kornia-fn generate: not enough memory for pairs of {args.correspondences:,} "
+                             f"correspondences; ask for fewer (--correspondences); {args.path} was not written (an "
+                             "existing file is kept)") from None
+        except KeyboardInterrupt:
+            print(f"kornia-fn generate: interrupted; {args.path} was not written (an existing file is kept)",
+                  file=sys.stderr)
+            return 130
         print(f"wrote {args.pairs} pairs x {args.correspondences} correspondences to {args.path} in "
               f"{time.perf_counter() - begin:.1f} s", file=sys.stderr)
     try:

@@ -41,3 +41,25 @@ def test_a_negative_seed_is_a_usage_error(tool: str, tmp_path, capsys) -> None:
         run(argv)
     assert usage.value.code == 2 and "argument --seed: must be at least 0, got -1" in capsys.readouterr().err
     assert not (tmp_path / "g.hdf5").exists()
+
+
+@pytest.mark.parametrize("raised", [MemoryError, KeyboardInterrupt])
+def test_generate_out_of_memory_or_interrupted_is_one_line_and_keeps_the_file(raised, tmp_path, monkeypatch,
+                                                                              capsys) -> None:
+    import kornia_fn.data.synthetic as synthetic
+    from kornia_fn.tools import generate
+
+    def fails(*args, **kwargs):
+        raise raised()
+
+    monkeypatch.setattr(synthetic, "generate_synthetic_split", fails)
+    path = tmp_path / "g.hdf5"
+    path.write_text("the user's")
+    argv = [str(path), "--pairs", "1", "--overwrite"]
+    if raised is MemoryError:
+        with pytest.raises(SystemExit, match=r"not enough memory for pairs of 2,000 correspondences.*was not written"):
+            generate.main(argv + ["--correspondences", "2000"])
+    else:
+        assert generate.main(argv) == 130
+        assert "interrupted" in capsys.readouterr().err
+    assert path.read_text() == "the user's"
