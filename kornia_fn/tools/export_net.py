@@ -17,6 +17,23 @@ from kornia_fn.tools import HelpFormatter, positive_int
 __all__ = ["main"]
 
 
+#: The largest ``--example-n``: the example only traces the graphs, which take any number of correspondences.
+MAX_EXAMPLE_N = 100_000
+
+
+def _example_n(text: str) -> int:
+    """``--example-n``: 8 (the eight-point) to :data:`MAX_EXAMPLE_N` correspondences.
+
+    Example:
+        >>> _example_n("64")
+        64
+    """
+    value = positive_int(text)
+    if not 8 <= value <= MAX_EXAMPLE_N:
+        raise argparse.ArgumentTypeError(f"must be from 8 (the eight-point) to {MAX_EXAMPLE_N:,}, got {value}")
+    return value
+
+
 def _opset(text: str) -> int:
     """``--opset``: an integer of at least :data:`~kornia_fn.deploy.MIN_OPSET` (torch.onnx's exporter writes no older).
 
@@ -45,7 +62,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--pretrained", default=None, metavar="NAME|PATH",
                         help="shipped weights by name ('any', 'sift') or a kornia_fn checkpoint path (default: any)")
     parser.add_argument("--format", choices=["onnx", "torchscript"], default="onnx", help="the output format")
-    parser.add_argument("--example-n", type=positive_int, default=64, help="correspondences of the example input")
+    parser.add_argument("--example-n", type=_example_n, default=64,
+                        help=f"correspondences of the example input, 8 to {MAX_EXAMPLE_N:,} (the graphs take any N)")
     parser.add_argument("--opset", type=_opset, default=None,
                         help=f"ONNX opset, {MIN_OPSET} or newer (default: torch.onnx's choice)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing file (or stage graphs)")

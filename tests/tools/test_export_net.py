@@ -123,3 +123,11 @@ def test_an_opset_the_exporter_does_not_write_is_refused(tmp_path, capsys):
     _check_opset(18, None)  # torch.onnx's own choice
     with pytest.raises(InputError, match="could not write opset 99 \\(it wrote 18\\)"):
         _check_opset(18, 99)
+
+
+@pytest.mark.parametrize("value", ["1", "7", "1000000000000"])
+def test_an_example_size_out_of_range_is_a_usage_error(value, tmp_path, capsys):
+    with pytest.raises(SystemExit) as usage:
+        main([str(tmp_path / "out.pt"), "--format", "torchscript", "--example-n", value])
+    assert usage.value.code == 2 and "argument --example-n: must be from 8" in capsys.readouterr().err
+    assert not (tmp_path / "out.pt").exists()
