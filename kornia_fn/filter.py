@@ -586,7 +586,8 @@ class FNFilter(nn.Module):
         mask, K0, K1 = batch.mask[net.run], batch.K0[net.run], batch.K1[net.run]
         fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib",
                                         _top_ranked(net.logits, offered, config.poselib_screen_matches),
-                                        threshold=config.threshold_px, max_iters=config.poselib_screen_iterations)
+                                        threshold=config.threshold_px, max_iters=config.poselib_screen_iterations,
+                                        check_parallax=False)
         x0, x1 = net.x0.detach().to(torch.float64), net.x1.detach().to(torch.float64)
         thr = config.threshold_px / mean_focal(K0, K1).to(torch.float64)
         E = torch.where(fit.valid[:, None, None], fit.E.to(torch.float64), torch.nan)
@@ -616,7 +617,7 @@ class FNFilter(nn.Module):
             searched = _top_ranked(net.logits, offered, top)
             cap = min(cap or config.poselib_top_max_iterations, config.poselib_top_max_iterations)
         fit = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched, threshold=config.threshold_px,
-                                        max_iters=cap, workers=config.poselib_workers)
+                                        max_iters=cap, workers=config.poselib_workers, check_parallax=False)
         distinct = _distinct(batch, net) if config.poselib_distinct_iterations else None
         rivals = [(matches, iterations) for matches, iterations in ((mask, config.poselib_rival_iterations),
                                                                      (distinct, config.poselib_distinct_iterations))
@@ -627,7 +628,7 @@ class FNFilter(nn.Module):
         for searched_by_rival, iterations in rivals:
             rival = relative_pose_from_pixels(kp0, kp1, K0, K1, "poselib", searched_by_rival,
                                               threshold=config.threshold_px, max_iters=iterations,
-                                              workers=config.poselib_workers)
+                                              workers=config.poselib_workers, check_parallax=False)
             fit, taken = _higher_scoring(fit, rival, x0, x1, searched_by_rival, thr)
             if bool(taken.any()):  # a rival's model is refined, and its inliers taken, on the matches it searched too
                 offered = torch.where(taken[:, None], offered | searched_by_rival, offered)

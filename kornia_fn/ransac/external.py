@@ -561,9 +561,11 @@ def _relative_pose_normalized(
     seed: Optional[int],
     retries: int,
     workers: int = 1,
+    check_parallax: bool = True,
 ) -> RobustPose:
     """The batch loop of every method: per pair, the normalized threshold, the solver and its retries (PoseLib's
-    pairs in ``workers`` processes when more than one)."""
+    pairs in ``workers`` processes when more than one); with ``check_parallax`` a pair without parallax made
+    invalid."""
     solve = _solver(method, x0.device, _out_dtype(x0))
     B, N = x0.shape[:2]
     E_out, R_out = np.full((B, 3, 3), np.nan), np.full((B, 3, 3), np.nan)
@@ -590,6 +592,8 @@ def _relative_pose_normalized(
         inl_out[i, idx[found[3]]] = True
         thresholds[i] = threshold
     pose = RobustPose(*_to_torch(x0, E_out, R_out, t_out), *_to_torch(x0, inl_out, ok, attempts, floating=False))
+    if not check_parallax:
+        return pose
     return _without_parallax_invalid(x0, x1, pose, torch.from_numpy(thresholds).to(x0.device))
 
 
@@ -709,6 +713,7 @@ def relative_pose_from_pixels(
     seed: Optional[int] = 0,
     retries: int = DEFAULT_RETRIES,
     workers: int = 1,
+    check_parallax: bool = True,
 ) -> RobustPose:
     r"""Robust relative pose of every pair from pixel keypoints and intrinsics (:func:`relative_pose`'s methods).
 
@@ -731,6 +736,8 @@ def relative_pose_from_pixels(
         seed: seed of the first attempt of every pair.
         retries: extra attempts of a pair whose estimate failed.
         workers: ``"poselib"`` only: the pairs in this many processes (:func:`relative_pose`).
+        check_parallax: a pair whose inliers a rotation alone explains is not valid (:func:`relative_pose`); off
+            for a caller that judges its final fit itself (FNFilter, once, not after each of its searches).
 
     Returns:
         A :class:`RobustPose` (in normalized-coordinate conventions: ``E`` is essential, not fundamental).
@@ -762,7 +769,8 @@ def relative_pose_from_pixels(
     focal = mean_focal(K0d, K1d).cpu().numpy()
     pixels = tuple(v.cpu().numpy() for v in (keypoints0.detach().to(torch.float64),
                                              keypoints1.detach().to(torch.float64), K0d, K1d))
-    out = _relative_pose_normalized(x0, x1, mask, method, settings, focal, pixels, seed, retries, workers)
+    out = _relative_pose_normalized(x0, x1, mask, method, settings, focal, pixels, seed, retries, workers,
+                                    check_parallax)
     dtype = _out_dtype(keypoints0)
     return out._replace(E=out.E.to(dtype), R=out.R.to(dtype), t=out.t.to(dtype))
 

@@ -148,6 +148,10 @@ def overlapping_pairs(
 
 
 
+class CollinearPointsError(InputError):
+    """:func:`align_similarity`'s points lie on one line (or in one spot): no rotation is determined."""
+
+
 def align_similarity(source: torch.Tensor, target: torch.Tensor) -> tuple[float, torch.Tensor, torch.Tensor]:
     r"""The similarity :math:`y = s R x + t` that maps ``source`` on ``target`` in least squares (Umeyama 1991).
 
@@ -181,7 +185,8 @@ def align_similarity(source: torch.Tensor, target: torch.Tensor) -> tuple[float,
     covariance = y.T @ x / source.shape[0]
     U, D, Vh = torch.linalg.svd(covariance)
     if D[1] <= 1e-12 * max(float(D[0]), 1e-300):
-        raise InputError("align_similarity: the points lie on a line; the rotation about it is not determined")
+        raise CollinearPointsError("align_similarity: the points lie on a line; the rotation about it is not "
+                                   "determined")
     S = torch.eye(3, dtype=torch.float64)
     if torch.det(U) * torch.det(Vh) < 0:
         S[2, 2] = -1.0
@@ -214,16 +219,10 @@ def centre_alignment(
         return None
     est = torch.stack([camera_centre(estimated[name]) for name in registered])
     gt = torch.stack([camera_centre(truth[name]) for name in registered])
-    if _on_a_line(est) or _on_a_line(gt):
+    try:
+        return align_similarity(est, gt)
+    except CollinearPointsError:
         return None
-    return align_similarity(est, gt)
-
-
-def _on_a_line(points: torch.Tensor) -> bool:
-    """Whether the points lie on one line (or in one spot), as :func:`align_similarity` judges its covariance."""
-    centred = points.to(torch.float64) - points.to(torch.float64).mean(0)
-    D = torch.linalg.svdvals(centred.T @ centred)
-    return bool(D[1] <= 1e-12 * max(float(D[0]), 1e-300))
 
 
 def by_truth_name(estimated: Mapping[str, Any], truth: Mapping[str, Any]) -> dict[str, Any]:

@@ -185,14 +185,10 @@ def _pair_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def _open_state(args: argparse.Namespace) -> dict[str, Any]:
     """The state of ``OUT``: new, or the stored one when its settings are this run's."""
-    from kornia_fn.tools.reconstruct_folder import remove_path
-
     out, path = args.out, args.out / STATE_FILE
     fresh = {"format": _FORMAT, "settings": _settings(args), "scenes": {}}
     if args.overwrite:
-        _check_inputs_outside(args)
-        for name in OUTPUTS:
-            remove_path(out / name)
+        _start_afresh(args)
         return fresh
     if not path.exists():
         present = [name for name in OUTPUTS if (out / name).exists()]
@@ -212,9 +208,7 @@ def _open_state(args: argparse.Namespace) -> dict[str, Any]:
     if differences and not state.get("scenes"):  # a run that finished no scene (a refused flag): nothing to keep
         print(f"kornia-fn label: {out} holds a run of other settings ({'; '.join(differences)}) that finished no "
               "scene: starting afresh", file=sys.stderr)
-        _check_inputs_outside(args)
-        for name in OUTPUTS:
-            remove_path(out / name)
+        _start_afresh(args)
         return fresh
     if differences:
         raise LabelError(f"{out} holds a run of other settings ({'; '.join(differences)}): pass --overwrite to start "
@@ -222,9 +216,11 @@ def _open_state(args: argparse.Namespace) -> dict[str, Any]:
     return state
 
 
-def _check_inputs_outside(args: argparse.Namespace) -> None:
-    """Refuses ``--images`` / ``--model`` folders inside what a fresh start removes from ``OUT`` (the user's photos
-    went with ``OUT/scenes``)."""
+def _start_afresh(args: argparse.Namespace) -> None:
+    """Removes what ``OUT`` holds of this tool (:data:`OUTPUTS`), after refusing ``--images`` / ``--model`` folders
+    inside it (the user's photos went with ``OUT/scenes``)."""
+    from kornia_fn.tools.reconstruct_folder import remove_path
+
     removed = [(args.out / name).resolve() for name in OUTPUTS]
     for flag, paths in (("--images", args.images), ("--model", args.model or [])):
         for path in paths:
@@ -233,6 +229,8 @@ def _check_inputs_outside(args: argparse.Namespace) -> None:
             if inside is not None:
                 raise LabelError(f"{flag} {path} lies inside {inside}, which a fresh start of {args.out} removes: move "
                                  "the folder out of OUT, or give another --out")
+    for name in OUTPUTS:
+        remove_path(args.out / name)
 
 
 def _read_json(path: Path) -> Optional[dict[str, Any]]:
