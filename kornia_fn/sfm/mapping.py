@@ -13,16 +13,23 @@ import os
 import shutil
 from collections.abc import Collection
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any, Callable, Optional, Union
 
 from .database import import_pycolmap
 
-__all__ = ["MAPPERS", "colmap_pipeline", "deregister_bogus_cameras", "model_summary", "run_mapper"]
+__all__ = ["FORWARD_MOTION_RETRY", "MAPPERS", "colmap_pipeline", "deregister_bogus_cameras", "model_summary", "run_mapper"]
 
 PathLike = Union[str, os.PathLike]
 
 #: The mappers: COLMAP's incremental one, and its global one (GLOMAP, in pycolmap 4).
 MAPPERS = ("incremental", "global")
+
+#: The incremental mapper's second try where its first makes no model. COLMAP's initial pair needs a translation
+#: off the viewing direction (``init_max_forward_motion`` 0.95) and a triangulation angle (16 deg); its two
+#: relaxations halve the inlier count and the angle (to 25 and 4 deg) but keep that bound, so a collection walked
+#: towards its subject (lund: every pair's |t_z| / |t| >= 0.99) makes no model at all, with COLMAP's own matches
+#: too. The second try lifts the bound and starts from 4 deg (docs/sfm.md, "Forward motion").
+FORWARD_MOTION_RETRY = {"init_max_forward_motion": 1.0, "init_min_tri_angle": 4.0}
 
 
 def _incremental_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, seed: int,
@@ -54,7 +61,8 @@ def _global_options(pycolmap: Any, fixed_intrinsics: bool, num_threads: int, see
 
 def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str = "incremental",
                fixed_intrinsics: bool = True, num_threads: int = -1, seed: int = 0,
-               image_names: Optional[Collection[str]] = None, refine_principal_point: bool = False) -> Optional[Any]:
+               image_names: Optional[Collection[str]] = None, refine_principal_point: bool = False,
+               forward_motion_retry: bool = True, note: Optional[Callable[[str], None]] = None) -> Optional[Any]:
     r"""A reconstruction from a COLMAP database: the largest model, written to ``out`` as a binary model.
 
     Args:
@@ -71,6 +79,10 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
         refine_principal_point: bundle adjustment also refines the principal points (not with
             ``fixed_intrinsics``): for cameras shared by many images (``--shared-cameras``); COLMAP's default, off,
             for a camera per image, whose principal point one image does not constrain.
+        forward_motion_retry: where the incremental mapper makes no model, run it once more with the initial pair's
+            bounds of :data:`FORWARD_MOTION_RETRY` (forward motion allowed, a smaller triangulation angle).
+        note: called with a line for the user when the second try runs (COLMAP's own log says only that it
+            failed to create a model).
 
     Returns:
         The largest :class:`pycolmap.Reconstruction`, or ``None`` when the mapper made no model (then ``out`` is
@@ -92,6 +104,13 @@ def run_mapper(database: PathLike, images: PathLike, out: PathLike, mapper: str 
         options = _incremental_options(pycolmap, fixed_intrinsics, num_threads, seed, refine_principal_point)
         options.image_names = sorted(image_names or ())
         reconstructions = pycolmap.incremental_mapping(str(database), str(images), str(models), options)
+        if not reconstructions and forward_motion_retry:
+            if note is not None:
+                note(f"COLMAP's mapper found no initial pair: trying again with forward motion allowed and a "
+                     f"{FORWARD_MOTION_RETRY['init_min_tri_angle']:g} deg triangulation angle")
+            for name, value in FORWARD_MOTION_RETRY.items():
+                setattr(options.mapper, name, value)
+            reconstructions = pycolmap.incremental_mapping(str(database), str(images), str(models), options)
     else:
         options = _global_options(pycolmap, fixed_intrinsics, num_threads, seed, refine_principal_point)
         options.image_names = sorted(image_names or ())

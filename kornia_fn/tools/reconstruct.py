@@ -88,6 +88,10 @@ def _warn(message: str) -> None:
     print(f"kornia-fn reconstruct: warning: {message}", file=sys.stderr)
 
 
+def _say(message: str) -> None:
+    print(f"kornia-fn reconstruct: {message}", file=sys.stderr)
+
+
 def num_threads_argument(text: str) -> int:
     """``--num-threads``: -1 (all cores) or a count of at least 1.
 
@@ -641,7 +645,8 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
                   "...", file=sys.stderr)
         model = run_mapper(database, args.images, sparse, args.mapper, fixed_intrinsics=cameras is not None,
                            num_threads=args.num_threads, seed=args.seed, image_names=used,
-                           refine_principal_point=args.shared_cameras)
+                           refine_principal_point=args.shared_cameras,
+                           note=_say if bar else None)
         state["model"] = {**mapping, "made": model is not None}
         if model is not None:
             state["model"]["sha256"] = _model_sha256(sparse)
