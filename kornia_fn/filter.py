@@ -38,6 +38,7 @@ from .geometry import (
     NO_PARALLAX_THRESHOLDS,
     eight_point_is_degenerate,
     essential_from_pose,
+    fit_rotation,
     normalize_keypoints,
     pose_from_essential,
     rotation_explains,
@@ -138,6 +139,23 @@ def _higher_scoring(fit: RobustPose, rival: RobustPose, x0: torch.Tensor, x1: to
     take = rival.valid & (score(rival) > score(fit))
     return RobustPose(*(torch.where(take.reshape(-1, *[1] * (ours.dim() - 1)), theirs.to(ours.dtype), ours)
                         for ours, theirs in zip(fit, rival))), take
+
+
+def _without_parallax(net: _NetworkResult, support: torch.Tensor, sound: torch.Tensor, batch: FilterBatch,
+                      threshold_px: float) -> tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
+    """Per pair of ``net.run``: whether its sound fit's ``support`` is explained by a rotation alone within
+    :data:`~kornia_fn.geometry.NO_PARALLAX_THRESHOLDS` inlier thresholds ``(B,)``, then that rotation ``(B, 3, 3)``
+    and the matches within one threshold of it ``(B, N)`` (False where the pair has parallax); None, None where no
+    pair is without parallax."""
+    K0, K1 = batch.K0[net.run], batch.K1[net.run]
+    thr = threshold_px / mean_focal(K0, K1)
+    x0, x1 = net.x0.detach(), net.x1.detach()
+    flat = sound & rotation_explains(x0, x1, support, NO_PARALLAX_THRESHOLDS * thr)
+    if not bool(flat.any()):
+        return flat, None, None
+    R, distance = fit_rotation(x0, x1, support)
+    turned = flat[:, None] & batch.mask[net.run] & (distance <= thr.to(distance.dtype)[:, None])
+    return flat, R, turned
 
 
 def _distinct(batch: FilterBatch, net: _NetworkResult) -> Optional[torch.Tensor]:
@@ -297,7 +315,10 @@ class FNFilter(nn.Module):
         pair whose outputs are not finite, one whose inliers are degenerate for the eight-point (identical or
         collinear points), or, for ``E``, one whose inliers a rotation alone explains within the robust
         threshold (:func:`~kornia_fn.geometry.rotation_explains`: no parallax, as of a static camera or one turning on its
-        centre, so ``t`` is undetermined); its ``E``, ``F``, ``R``, ``t`` are NaN. Unbatched input gives unbatched output, in
+        centre, so ``t`` is undetermined); its ``E``, ``F``, ``R``, ``t`` are NaN, except for a pair without
+        parallax: ``no_parallax`` :math:`(B,)` (``E`` only) is True for it, its ``R`` is the rotation
+        (:func:`~kornia_fn.geometry.fit_rotation`), its ``inliers`` the matches within the threshold of it and
+        its weights are kept (COLMAP's panoramic pairs). Unbatched input gives unbatched output, in
         the keypoints' dtype. ``mode`` (a string) says which mode ran: ``"essential"`` or ``"fundamental"``;
         ``robust`` (a string) which robust step.
 
@@ -457,6 +478,8 @@ class FNFilter(nn.Module):
         matrices = {key: torch.full((num_pairs,) + shape, float("nan"), dtype=dtype, device=device)
                     for key, shape in _MODE_MATRICES[batch.mode].items()}
         robust_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
+        no_parallax = torch.zeros(num_pairs, dtype=torch.bool, device=device)
+        turned_inliers = torch.zeros(num_pairs, n, dtype=torch.bool, device=device)
         # with gradients on the network runs whole: its later stages would otherwise run in the robust step's no_grad
         first_stage_only = (batch.mode == "essential" and step == "poselib" and _stops_after_a_stage(model)
                             and bool(self.robust.poselib_screen_iterations)
@@ -471,25 +494,31 @@ class FNFilter(nn.Module):
                 checked = tuple(fitted[key] for key in _CHECKED_MATRICES if key in fitted)
                 sub_valid = self._is_sound(net.logits, checked, net.x0, net.x1, support, sub_mask)
                 if batch.mode == "essential":  # no parallax: t undetermined, whatever the fit says
-                    threshold = getattr(self.robust, "threshold_px", DEFAULT_THRESHOLD_PX)
-                    K0, K1 = batch.K0[run], batch.K1[run]
-                    sub_valid = sub_valid & ~rotation_explains(net.x0, net.x1, support & sub_mask,
-                                                               NO_PARALLAX_THRESHOLDS * threshold / mean_focal(K0, K1))
+                    flat, R, turned = _without_parallax(net, support & sub_mask, sub_valid, batch,
+                                                        getattr(self.robust, "threshold_px", DEFAULT_THRESHOLD_PX))
+                    sub_valid = sub_valid & ~flat
+                    if R is not None:
+                        R = torch.where(flat[:, None, None], R.to(fitted["R"].dtype), fitted["R"])
+                        fitted = {**fitted, "R": R}
+                        no_parallax = no_parallax.index_put((run,), flat)
+                        turned_inliers = turned_inliers.index_put((run,), turned)
             if step is not None:
                 robust_inliers = robust_inliers.index_put((run,), support)
             valid = valid.index_put((run,), sub_valid)
             logits = logits.index_put((run,), net.logits)
             matrices = {key: value.index_put((run,), fitted[key].to(dtype)) for key, value in matrices.items()}
-        bad = ~valid[:, None, None]
-        matrices = {key: torch.where(bad, torch.full_like(value, float("nan")), value)
-                    for key, value in matrices.items()}
-        real = batch.mask & valid[:, None]
+        kept = valid | no_parallax  # a pair without parallax keeps its weights, its rotation and the rotation's inliers
+        matrices = {key: torch.where(~(kept if key == "R" else valid)[:, None, None],
+                                     torch.full_like(value, float("nan")), value) for key, value in matrices.items()}
+        real = batch.mask & kept[:, None]
         logits = torch.where(real, logits, torch.zeros_like(logits))
         weights = logits_to_weights(logits)
         network_inliers = (logits > self.logit_threshold) & real
         inliers = network_inliers if step is None else robust_inliers & real
+        inliers = torch.where(no_parallax[:, None], turned_inliers & batch.mask, inliers)
         out = {key: value.to(batch.out_dtype) for key, value in {"logits": logits, "weights": weights, **matrices}.items()}
-        return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid}
+        extra = {"no_parallax": no_parallax} if batch.mode == "essential" else {}
+        return {**out, "inliers": inliers, "network_inliers": network_inliers, "valid": valid, **extra}
 
     def _network(self, batch: FilterBatch, run: torch.Tensor, model: FNNet, name: Optional[str] = None,
                  first_stage_only: bool = False) -> Optional[_NetworkResult]:

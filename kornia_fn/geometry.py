@@ -33,6 +33,7 @@ __all__ = [
     "cheirality_counts",
     "eight_point_is_degenerate",
     "essential_from_pose",
+    "fit_rotation",
     "ground_truth_motion",
     "inlier_labels",
     "normalize_keypoints",
@@ -57,7 +58,7 @@ WEIGHT_FLOOR = 1e-6
 #: :func:`pose_from_essential` decomposes an ``E`` whose second singular value is above this share of its first.
 ESSENTIAL_RANK_TOLERANCE = 1e-6
 
-#: :func:`rotation_explains` refits its rotation this many times on the nearer half of the matches.
+#: :func:`fit_rotation` refits its rotation this many times on the nearer half of the matches.
 ROTATION_REFITS = 3
 #: A fit's inliers that a rotation alone explains within this many inlier thresholds have no parallax: a static
 #: camera's matches with noise of 0.5 px (std) lie a median 0.6 px from it, consecutive frames of a hand-held video
@@ -312,12 +313,62 @@ def eight_point_is_degenerate(x0: torch.Tensor, x1: torch.Tensor, support: torch
     return broken | (count < MIN_CORRESPONDENCES) | rank_deficient
 
 
+def fit_rotation(x0: torch.Tensor, x1: torch.Tensor, support: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""The rotation :math:`R` that best moves the viewing rays of the supporting points of image 0 onto those of
+    image 1 (orthogonal Procrustes, refitted :data:`ROTATION_REFITS` times on the half of the matches nearest the
+    last fit), and every match's distance from it: between :math:`x_1` and the projection of :math:`R [x_0; 1]`.
+
+    The motion of a camera turning on its centre (a static camera: :math:`R = I`); :func:`rotation_explains` judges
+    it. Float64.
+
+    Args:
+        x0: normalized points of image 0.
+        x1: normalized points of image 1.
+        support: the correspondences the rotation is fitted to (a fit's inliers).
+
+    Returns:
+        ``R``, :math:`X_1 = R X_0`, and the distances (normalized; NaN for non-finite points). A pair with fewer
+        than three supporting matches gets an arbitrary rotation.
+
+    Shape:
+        - x0, x1: :math:`(B, N, 2)`
+        - support: :math:`(B, N)` bool
+        - Output: :math:`(B, 3, 3)`, :math:`(B, N)`
+
+    Example:
+        >>> x0 = torch.rand(1, 40, 2) - 0.5
+        >>> R, distance = fit_rotation(x0, x0 + 1e-4, torch.ones(1, 40, dtype=torch.bool))
+        >>> bool(torch.allclose(R, torch.eye(3, dtype=torch.float64), atol=1e-3)), bool(distance.max() < 1e-3)
+        (True, True)
+    """
+    KORNIA_CHECK_SHAPE(x0, ["B", "N", "2"])
+    KORNIA_CHECK_SHAPE(support, ["B", "N"])
+    dtype = torch.float64
+    finite = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
+    support = support & finite
+    rays0, rays1 = (torch.nn.functional.normalize(torch.cat([torch.where(finite[..., None], x, 0.0).to(dtype),
+                                                              torch.ones_like(x[..., :1], dtype=dtype)], dim=-1),
+                                                   dim=-1) for x in (x0, x1))
+    used = support
+    for refit in range(ROTATION_REFITS + 1):
+        H = (rays1 * used[..., None]).transpose(1, 2) @ rays0
+        U, _, Vh = torch.linalg.svd(H)
+        flip = torch.ones(x0.shape[0], 3, dtype=dtype, device=x0.device)
+        flip[:, 2] = torch.linalg.det(U @ Vh).sign()
+        R = U @ torch.diag_embed(flip) @ Vh
+        turned = rays0 @ R.transpose(1, 2)
+        distance = (turned[..., :2] / turned[..., 2:] - x1.to(dtype)).norm(dim=-1)
+        distance = torch.where(finite & torch.isfinite(distance), distance, torch.nan)
+        if refit < ROTATION_REFITS:
+            median = torch.where(support, distance, torch.nan).nanmedian(dim=1).values
+            used = support & (distance <= median[:, None])  # the nearer half: a least-squares fit's outliers go
+    return R, distance
+
+
 def rotation_explains(x0: torch.Tensor, x1: torch.Tensor, support: torch.Tensor,
                       threshold: torch.Tensor | float) -> torch.Tensor:
     r"""Whether a rotation alone moves the supporting points of each pair to where they are seen: the median
-    distance between :math:`x_1` and the projection of :math:`R [x_0; 1]`, for the rotation :math:`R` that best
-    aligns the two sets of viewing rays (orthogonal Procrustes, refitted :data:`ROTATION_REFITS` times on the
-    half of the matches nearest the last fit), is at most ``threshold``.
+    distance of the supporting matches from :func:`fit_rotation`'s rotation is at most ``threshold``.
 
     Such a pair has no parallax (a static camera, a camera turning on its centre, a far scene seen from nearly one
     place): every translation fits its epipolar constraint, so ``E`` and ``t`` are undetermined, though an epipolar
@@ -348,23 +399,10 @@ def rotation_explains(x0: torch.Tensor, x1: torch.Tensor, support: torch.Tensor,
     KORNIA_CHECK_SHAPE(support, ["B", "N"])
     if x0.shape[1] == 0:
         return torch.zeros(x0.shape[0], dtype=torch.bool, device=x0.device)
-    dtype = torch.float64
-    finite = torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
-    support = support & finite
-    rays0, rays1 = (torch.nn.functional.normalize(torch.cat([torch.where(finite[..., None], x, 0.0).to(dtype),
-                                                              torch.ones_like(x[..., :1], dtype=dtype)], dim=-1),
-                                                   dim=-1) for x in (x0, x1))
-    threshold = torch.as_tensor(threshold, dtype=dtype, device=x0.device).expand(x0.shape[0])
-    used = support
-    for _ in range(ROTATION_REFITS + 1):
-        H = (rays1 * used[..., None]).transpose(1, 2) @ rays0
-        U, _, Vh = torch.linalg.svd(H)
-        flip = torch.ones(x0.shape[0], 3, dtype=dtype, device=x0.device)
-        flip[:, 2] = torch.linalg.det(U @ Vh).sign()
-        turned = rays0 @ (U @ torch.diag_embed(flip) @ Vh).transpose(1, 2)
-        distance = (turned[..., :2] / turned[..., 2:] - x1.to(dtype)).norm(dim=-1)
-        median = torch.where(support & torch.isfinite(distance), distance, torch.nan).nanmedian(dim=1).values
-        used = support & (distance <= median[:, None])  # the nearer half: a least-squares fit's outliers go
+    support = support & torch.isfinite(x0).all(dim=-1) & torch.isfinite(x1).all(dim=-1)
+    _, distance = fit_rotation(x0, x1, support)
+    median = torch.where(support, distance, torch.nan).nanmedian(dim=1).values
+    threshold = torch.as_tensor(threshold, dtype=torch.float64, device=x0.device).expand(x0.shape[0])
     return (support.sum(dim=1) >= 3) & (median <= threshold)
 
 

@@ -125,6 +125,10 @@ def test_a_camera_without_parallax_gives_no_valid_pose_nor_a_verdict(robust: str
         out = fn({"keypoints0": kp0, "keypoints1": kp1, "K0": K.expand(3, 3, 3), "K1": K.expand(3, 3, 3)})
     assert out["valid"].tolist() == [False, False, True] and out["verified"].tolist() == [False, False, True]
     assert torch.isnan(out["t"][:2]).all() and torch.isfinite(out["t"][2]).all()
+    assert torch.isnan(out["E"][:2]).all() and torch.isnan(out["F"][:2]).all()
+    assert out["no_parallax"].tolist() == [True, True, False]
+    assert torch.allclose(out["R"][0], torch.eye(3), atol=2e-3) and torch.allclose(out["R"][1], R, atol=2e-3)
+    assert (out["inliers"][:2].sum(dim=1) >= 250).all()  # the matches the rotation explains (0.3 px noise, 1 px)
 
 
 @pytest.mark.parametrize("method", ["poselib", "kornia", "usac"])

@@ -352,8 +352,12 @@ def assert_documented_filter_result(out: dict[str, torch.Tensor], data: Mapping[
     """FNFilter's documented output: keys, dtypes, shapes; valid pairs finite, invalid ones NaN with zero weights."""
     kp0 = data["keypoints0"]
     verdict = {"verified", "verification_score"} if out["robust"] != "none" else set()  # no robust step: no verdict
+    essential = {"no_parallax"} if out["mode"] == "essential" else set()
     assert set(out) == {"logits", "weights", "inliers", "network_inliers", "E", "F", "R", "t", "valid", "mode",
-                        "robust"} | verdict
+                        "robust"} | verdict | essential
+    if essential:  # no pose, so never valid
+        assert out["no_parallax"].dtype == torch.bool and out["no_parallax"].shape == out["valid"].shape
+        assert not bool((out["no_parallax"] & out["valid"]).any())
     if verdict:
         assert out["verified"].dtype == torch.bool and out["verified"].shape == out["valid"].shape
         assert not (out["verified"] & ~out["valid"]).any()  # an invalid fit is never verified
@@ -378,20 +382,22 @@ def assert_documented_filter_result(out: dict[str, torch.Tensor], data: Mapping[
     counts = torch.bincount(pair_of, minlength=num_pairs)
     assert not valid[counts < MIN_CORRESPONDENCES].any(), "a pair with fewer than 8 matches is valid"
     matrices = {key: out[key].reshape(num_pairs, 3, 1 if key == "t" else 3).double() for key in ("E", "F", "R", "t")}
+    flat = out["no_parallax"].reshape(num_pairs) if essential else torch.zeros_like(valid)
     for key, value in matrices.items():
-        assert torch.isfinite(value[valid]).all(), f"valid pair with non-finite {key}"
-        assert torch.isnan(value[~valid]).all(), f"invalid pair with a {key} that is not NaN"
+        kept = valid | flat if key == "R" else valid  # a pair without parallax keeps its rotation
+        assert torch.isfinite(value[kept]).all(), f"valid pair with non-finite {key}"
+        assert torch.isnan(value[~kept]).all(), f"invalid pair with a {key} that is not NaN"
     tol = TOLERANCE[kp0.dtype]
     for key in ("E", "F", "t"):
         norms = matrices[key][valid].flatten(1).norm(dim=1)
         assert torch.allclose(norms, torch.ones_like(norms), atol=tol), f"{key} of unit norm: {norms.tolist()}"
-    R = matrices["R"][valid]
+    R = matrices["R"][valid | flat]
     assert torch.allclose(R.mT @ R, torch.eye(3, dtype=R.dtype).expand_as(R), atol=tol), "R is not orthonormal"
     assert torch.allclose(torch.linalg.det(R), torch.ones(R.shape[0], dtype=R.dtype), atol=3 * tol), "det R != 1"
     logits, weights = out["logits"].reshape(-1).double(), out["weights"].reshape(-1).double()
     assert torch.isfinite(logits).all() and torch.isfinite(weights).all()
     assert bool(((weights >= 0) & (weights <= 1)).all()), "weights outside [0, 1]"
-    in_valid_pair = valid[pair_of]
+    in_valid_pair = (valid | flat)[pair_of]
     assert not weights[~in_valid_pair].any() and not out["inliers"].reshape(-1)[~in_valid_pair].any(), \
         "an invalid pair with non-zero weights or inliers"
 

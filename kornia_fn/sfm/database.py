@@ -506,13 +506,49 @@ class ColmapDatabase:
                 ``verified``, ``F``, ``E``, ``R``, ``t``): the raw matches ``idxs``, and for a verified pair the
                 inlier matches ``idxs[inliers]`` with the geometry.
             calibrated: write a verified pair CALIBRATED (``E``, ``F``, ``cam2_from_cam1``); False: UNCALIBRATED
-                with ``F`` only (intrinsics guessed).
+                with ``F`` only (intrinsics guessed). A ``panoramic`` pair (without parallax: its ``R``, its
+                ``inliers`` the matches the rotation explains) is written PANORAMIC
+                (:meth:`add_panoramic_geometry`), either way.
         """
         with self.pycolmap.DatabaseTransaction(self.db):
             self.add_matches(image_id0, image_id1, result.idxs)
             if result.verified:
                 pose = (result.E, result.R, result.t) if calibrated else (None, None, None)
                 self.add_two_view_geometry(image_id0, image_id1, result.idxs[result.inliers], result.F, *pose)
+            elif getattr(result, "panoramic", False):
+                self.add_panoramic_geometry(image_id0, image_id1, result.idxs[result.inliers], result.R)
+
+    def add_panoramic_geometry(self, image_id0: int, image_id1: int, inlier_idxs: Union[torch.Tensor, np.ndarray],
+                               R: torch.Tensor) -> None:
+        r"""A pair without parallax (a rotation alone explains its matches): COLMAP's PANORAMIC geometry, its
+        homography :math:`H = K_1 R K_0^{-1}` of the two images' cameras in this database, ``cam2_from_cam1`` the
+        rotation with a zero translation, the inlier matches. Their matches join COLMAP's tracks; no initial pair
+        is made of it (no triangulation angle).
+
+        Args:
+            image_id0: image 0's id.
+            image_id1: image 1's id.
+            inlier_idxs: the matches the rotation explains, ``[index in image 0, index in image 1]``.
+            R: the rotation, :math:`X_1 = R X_0`.
+
+        Shape:
+            - inlier_idxs: :math:`(M, 2)`
+            - R: :math:`(3, 3)`
+        """
+        pycolmap = self.pycolmap
+        R = _numpy(R, np.float64)
+        if not np.isfinite(R).all():
+            raise InputError(f"ColmapDatabase.add_panoramic_geometry: the rotation of images {image_id0} and "
+                             f"{image_id1} is not finite")
+        K0, K1 = (self.db.read_camera(self.db.read_image(i).camera_id).calibration_matrix()
+                  for i in (image_id0, image_id1))
+        geometry = pycolmap.TwoViewGeometry()
+        geometry.inlier_matches = _matches(inlier_idxs, self.num_keypoints[image_id0], self.num_keypoints[image_id1],
+                                           "inlier matches")
+        geometry.H = K1 @ R @ np.linalg.inv(K0)
+        geometry.cam2_from_cam1 = pycolmap.Rigid3d(pycolmap.Rotation3d(R), np.zeros(3))
+        geometry.config = pycolmap.TwoViewGeometryConfiguration.PANORAMIC
+        self.db.write_two_view_geometry(image_id0, image_id1, geometry)
 
     def add_matches(self, image_id0: int, image_id1: int, idxs: Union[torch.Tensor, np.ndarray]) -> None:
         r"""The raw (putative) matches of a pair, ``[index in image 0, index in image 1]``.

@@ -19,7 +19,7 @@ import torch
 
 from kornia_fn.matching import concat_matches, match_features
 
-from .verification import VerificationConfig, decide, distinct_matches, verification_scores
+from .verification import VerificationConfig, decide, distinct_matches, panoramic_pairs, verification_scores
 
 __all__ = ["ImageEntry", "PairResult", "filter_pairs"]
 
@@ -56,6 +56,9 @@ class PairResult(NamedTuple):
         F: :math:`(3, 3)` fundamental matrix in pixels.
         R: :math:`(3, 3)`, with ``t`` :math:`(3, 1)`: :math:`X_1 = R X_0 + t`.
         t: :math:`(3, 1)`.
+        panoramic: no parallax (FNFilter's ``no_parallax``: ``R`` is the rotation, ``t`` NaN) and the matches the
+            rotation explains, its ``inliers``, pass the decision
+            (:func:`~kornia_fn.sfm.verification.panoramic_pairs`): COLMAP's PANORAMIC pair; ``verified`` is False.
     """
 
     name0: str
@@ -70,6 +73,7 @@ class PairResult(NamedTuple):
     F: torch.Tensor
     R: torch.Tensor
     t: torch.Tensor
+    panoramic: bool = False
 
 
 def _batches(pairs: Iterable[tuple[str, str]], size: int) -> Iterator[list[tuple[str, str]]]:
@@ -156,12 +160,13 @@ def _filter_batch(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config:
     scores = verification_scores(out, batch_indexes, distinct=distinct_matches(data))
     valid = out["valid"]
     verified, score = decide(scores, valid, config)
+    panoramic = panoramic_pairs(scores, out, config)
     for b, (name0, name1) in enumerate(batch):
         rows = batch_indexes == b
         yield PairResult(
             name0, name1, matches[b]["idxs"].cpu(), out["inliers"][rows], bool(valid[b]), bool(verified[b]),
             float(score[b]), {k: float(v[b]) for k, v in scores.items()},
-            out["E"][b], out["F"][b], out["R"][b], out["t"][b])
+            out["E"][b], out["F"][b], out["R"][b], out["t"][b], bool(panoramic[b]))
 
 
 def _can_fork() -> bool:

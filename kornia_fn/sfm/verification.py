@@ -37,7 +37,7 @@ import torch
 from kornia_fn.errors import InputError, InputKeyError
 
 __all__ = ["DEFAULT_MIN_SCORE", "DEFAULT_SCORE", "REFERENCE_MATCHES", "VERIFICATION_SCORES", "VerificationConfig", "decide",
-           "distinct_matches", "score_thresholds", "verification_scores", "verify_pairs"]
+           "distinct_matches", "panoramic_pairs", "score_thresholds", "verification_scores", "verify_pairs"]
 
 #: The scores :func:`verify_pairs` can decide by, and what each one is.
 VERIFICATION_SCORES = {
@@ -281,3 +281,29 @@ def decide(scores: Mapping[str, torch.Tensor], valid: torch.Tensor,
     if "distinct_inliers" in scores:
         verified = verified & (scores["distinct_inliers"] >= config.min_distinct_inliers)
     return verified, score
+
+
+def panoramic_pairs(scores: Mapping[str, torch.Tensor], out: Mapping[str, torch.Tensor],
+                    config: VerificationConfig = VerificationConfig()) -> torch.Tensor:
+    r"""The pairs without parallax whose matches :func:`decide`'s rule would verify: COLMAP's PANORAMIC pairs.
+
+    FNFilter gives a pair whose inliers a rotation alone explains ``no_parallax`` (no pose: its ``t`` is
+    undetermined) and, as its ``inliers``, the matches within the threshold of that rotation; a pair is panoramic
+    when ``no_parallax`` and its ``scores`` (of those inliers) pass the rule. All False for an output without
+    ``no_parallax`` (the fundamental mode).
+
+    Shape:
+        - scores values, ``out["no_parallax"]``: :math:`(B,)`
+        - Output: :math:`(B,)` bool
+
+    Example:
+        >>> scores = {"inlier_weight": torch.tensor([900.0, 900.0]), "inliers": torch.tensor([1000.0, 1000.0]),
+        ...           "num_matches": torch.tensor([2000.0, 2000.0])}
+        >>> panoramic_pairs(scores, {"no_parallax": torch.tensor([True, False])}).tolist()
+        [True, False]
+    """
+    no_parallax = out.get("no_parallax")
+    if no_parallax is None:
+        return torch.zeros_like(scores["inliers"], dtype=torch.bool)
+    no_parallax = no_parallax.reshape(-1).bool().to(scores["inliers"].device)
+    return no_parallax & decide(scores, no_parallax, config)[0]

@@ -533,7 +533,8 @@ def pose_record(out: Mapping[str, torch.Tensor], kp0: torch.Tensor, kp1: torch.T
         ``intrinsics``, ``K0``, ``K1``, ``num_matches``, ``num_inliers``, ``valid``, ``R``, ``t``, ``E``, ``F``
         (nested lists, ``null`` for NaN), and ``ground_truth``, ``ransac`` as asked; in fundamental mode
         ``intrinsics`` ("none"), ``num_matches``, ``num_inliers``, ``valid``, ``F``. ``verified`` and
-        ``verification_score`` follow ``valid`` when ``out`` has them (FNFilter's verdict).
+        ``verification_score`` follow ``valid`` when ``out`` has them (FNFilter's verdict), then ``no_parallax``
+        (essential mode: a rotation explains the inliers, ``R`` is it and ``t`` null).
 
     Example:
         >>> out = {"valid": torch.tensor(True), "inliers": torch.tensor([True, False]), "E": torch.zeros(3, 3),
@@ -546,6 +547,8 @@ def pose_record(out: Mapping[str, torch.Tensor], kp0: torch.Tensor, kp1: torch.T
               "valid": bool(out["valid"])}
     if "verified" in out:
         counts.update(verified=bool(out["verified"]), verification_score=round(float(out["verification_score"]), 4))
+    if "no_parallax" in out:  # a rotation explains the inliers: R is it, t is undetermined
+        counts["no_parallax"] = bool(out["no_parallax"])
     if K0 is None or K1 is None:
         return {"intrinsics": "none", **counts, "F": _tolist(out["F"], 10)}
     record: dict[str, Any] = {

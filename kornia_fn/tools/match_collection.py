@@ -82,7 +82,8 @@ from kornia_fn.matching import concat_matches, match_features
 from kornia_fn.progress import progress
 from kornia_fn.ransac import poselib_processes
 from kornia_fn.sfm.pairs import PairResult
-from kornia_fn.sfm.verification import VerificationConfig, decide, distinct_matches, verification_scores
+from kornia_fn.sfm.verification import (VerificationConfig, decide, distinct_matches, panoramic_pairs,
+                                        verification_scores)
 from kornia_fn.tools import device_and_precision, network_autocast
 from kornia_fn.tools.common import (
     calibration_sha256,
@@ -522,20 +523,22 @@ class PairJob:
         batch_indexes = data["batch_indexes"].cpu()
         scores = verification_scores(out, batch_indexes, distinct=distinct_matches(data))
         verified, score = decide(scores, out["valid"])
+        panoramic = panoramic_pairs(scores, out)
         for b, item in enumerate(prepared):
-            self._record(item, out, batch_indexes == b, b, network_s, robust_s, bool(verified[b]), float(score[b]))
+            self._record(item, out, batch_indexes == b, b, network_s, robust_s, bool(verified[b]), float(score[b]),
+                         bool(panoramic[b]))
             self._release(item.pair)
 
     def _record(self, item: PreparedPair, out: Mapping[str, torch.Tensor], rows: torch.Tensor, b: int,
-                network_s: float, robust_s: float, verified: bool, score: float) -> None:
+                network_s: float, robust_s: float, verified: bool, score: float, panoramic: bool = False) -> None:
         name0, name1 = item.pair
         kp0, kp1 = item.matches["keypoints0"].cpu(), item.matches["keypoints1"].cpu()
-        pair = {key: out[key][b] for key in ("valid", "E", "F", "R", "t")}
+        pair = {key: out[key][b] for key in ("valid", "E", "F", "R", "t", "no_parallax") if key in out}
         inliers = pair["inliers"] = out["inliers"][rows]
         idxs = item.matches["idxs"].cpu()
         if self.outputs is not None:  # the outputs first: the record is what says the pair is done
             result = PairResult(name0, name1, idxs, inliers, bool(pair["valid"]), verified, score, {}, pair["E"],
-                                pair["F"], pair["R"], pair["t"])
+                                pair["F"], pair["R"], pair["t"], panoramic)
             self.outputs.add_pair(result, out["weights"][rows], item.calibrated)
         if item.pair in self.recorded:  # computed for an output that lacked it; recorded already
             return

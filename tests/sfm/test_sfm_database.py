@@ -10,7 +10,12 @@ import torch
 
 pycolmap = pytest.importorskip("pycolmap")
 
+from conftest import PAR, TEMPLE, temple_image  # noqa: E402
+from kornia_fn import FNFilter  # noqa: E402
 from kornia_fn.errors import InputError, OutputPathError  # noqa: E402
+from kornia_fn.io import read_image, read_middlebury_par  # noqa: E402
+from kornia_fn.matching import opencv_sift_features  # noqa: E402
+from kornia_fn.sfm.pairs import ImageEntry, filter_pairs  # noqa: E402
 from kornia_fn.sfm.database import (COLMAP_PIXEL_OFFSET, ColmapDatabase, _fundamental_to_colmap,  # noqa: E402
                                     camera_parameters)
 
@@ -179,3 +184,34 @@ def test_append_keeps_what_the_file_holds_and_a_killed_transaction_writes_nothin
             db.add_matches(b, c, torch.tensor([[7, 0]]))
     counts = ColmapDatabase.counts(tmp_path / "db.db")
     assert counts["images"] == 3 and counts["matched_pairs"] == 1 and counts["verified_pairs"] == 0
+
+
+def test_a_pair_from_one_spot_goes_into_the_database_as_panoramic(tmp_path, one_torch_thread) -> None:
+    """Temple views 1 and 11 have one true camera: no pose (t undetermined), but the matches the rotation explains
+    go into the database as COLMAP's PANORAMIC geometry, whose homography maps the stored keypoints."""
+    cameras = read_middlebury_par(PAR)
+    names = [temple_image(1), temple_image(11)]
+    images = {}
+    for name in names:
+        keypoints, descriptors = opencv_sift_features(read_image(TEMPLE / name)[0], 1000)
+        images[name] = ImageEntry(keypoints, descriptors, cameras[name].K, (480, 640))
+    result = next(filter_pairs(FNFilter(pretrained=True), images, [tuple(names)]))
+    assert result.panoramic and not result.verified and not result.valid
+    assert int(result.inliers.sum()) > 300 and torch.isnan(result.t).all()
+    assert torch.allclose(result.R.double(), torch.eye(3, dtype=torch.float64), atol=5e-3)  # one camera: R = I
+
+    with ColmapDatabase(tmp_path / "db.db") as db:
+        ids = [db.add_image(name, cameras[name].K, (480, 640), images[name].keypoints) for name in names]
+        db.add_pair(*ids, result)
+    database = pycolmap.Database.open(str(tmp_path / "db.db"))
+    try:
+        geometry = database.read_two_view_geometry(*ids)
+        u0, u1 = (database.read_keypoints(i)[:, :2].astype(np.float64) for i in ids)
+    finally:
+        database.close()
+    assert geometry.config == pycolmap.TwoViewGeometryConfiguration.PANORAMIC
+    inliers = geometry.inlier_matches
+    assert len(inliers) == int(result.inliers.sum())
+    mapped = np.c_[u0[inliers[:, 0]], np.ones(len(inliers))] @ geometry.H.T
+    distance = np.linalg.norm(mapped[:, :2] / mapped[:, 2:] - u1[inliers[:, 1]], axis=1)
+    assert np.median(distance) < 1.0  # pixels: the homography of the stored cameras and keypoints

@@ -27,7 +27,7 @@ IMG0, IMG1 = TEMPLE / temple_image(1), TEMPLE / temple_image(2)
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 KEYS = {"image0", "image1", "features", "matcher", "weights", "mode", "intrinsics", "K0", "K1", "num_matches",
-        "num_inliers", "valid", "verified", "verification_score", "R", "t", "E", "F"}
+        "num_inliers", "valid", "verified", "verification_score", "no_parallax", "R", "t", "E", "F"}
 
 
 

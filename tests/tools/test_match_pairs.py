@@ -29,7 +29,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 VIEWS = [temple_image(i) for i in (1, 2, 3, 4)]
 SMALL = ["--max-size", "240", "--num-features", "150", "--no-progress"]
 RECORD_KEYS = {"name0", "name1", "intrinsics", "num_matches", "num_inliers", "valid", "R", "t", "E", "F", "K0", "K1",
-               "timings", "ground_truth", "verified", "verification_score", "inlier_idxs", "image_sha256"}
+               "timings", "ground_truth", "verified", "verification_score", "no_parallax", "inlier_idxs", "image_sha256"}
 
 
 @pytest.fixture(scope="module")
