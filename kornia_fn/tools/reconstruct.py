@@ -646,7 +646,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         model = run_mapper(database, args.images, sparse, args.mapper, fixed_intrinsics=cameras is not None,
                            num_threads=args.num_threads, seed=args.seed, image_names=used,
                            refine_principal_point=args.shared_cameras,
-                           note=_say if bar else None)
+                           note=_say)
         state["model"] = {**mapping, "made": model is not None}
         if model is not None:
             state["model"]["sha256"] = _model_sha256(sparse)
