@@ -60,13 +60,19 @@ def import_pycolmap() -> Any:
     Raises:
         ImportError: pycolmap is not installed.
     """
+    import signal
+    import threading
+
     import cv2  # noqa: F401  first: loaded after pycolmap (and before torch), its PNG writer aborts the process
 
+    handler = signal.getsignal(signal.SIGTERM)
     try:
         import pycolmap
     except ImportError as error:
         raise ImportError("kornia_fn.sfm needs pycolmap: pip install 'kornia_fn[sfm]' (or pip install pycolmap)") \
             from error
+    if callable(handler) and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)  # pycolmap's first import installs glog's handler over Python's
     return pycolmap
 
 

@@ -179,8 +179,28 @@ def _can_fork() -> bool:
 _FORKED: dict[str, Any] = {}
 
 
-def _start_process(threads: int) -> None:
-    """A forked process's set-up: its share of torch's threads, its PoseLib step in itself."""
+def _die_with_parent(parent: int) -> None:
+    """End this forked process when its parent does (Linux's ``PR_SET_PDEATHSIG``; elsewhere nothing): a pool
+    whose parent was killed (``kill -9``, a C library's own signal handler) would block on its task queue for
+    ever."""
+    import ctypes
+    import os
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            return
+        if os.getppid() != parent:  # the parent died before the call
+            os._exit(1)
+
+
+def _start_process(threads: int, parent: int) -> None:
+    """A forked process's set-up: its share of torch's threads, its PoseLib step in itself, its end with its
+    parent's."""
+    _die_with_parent(parent)
     torch.set_num_threads(threads)
     fn = _FORKED["arguments"][0]
     if getattr(fn, "robust", None) is not None:
@@ -197,11 +217,12 @@ def _in_processes(batches: list[list[tuple[str, str]]], processes: int, argument
     reading, at once (``multiprocessing.Pool.terminate``; a ``ProcessPoolExecutor`` whose workers were terminated
     hung its shutdown now and then, its manager thread busy)."""
     import multiprocessing
+    import os
 
     threads = max(1, torch.get_num_threads() // processes)
     _FORKED.update(batches=batches, arguments=arguments)
     pool = multiprocessing.get_context("fork").Pool(min(processes, len(batches)), initializer=_start_process,
-                                                   initargs=(threads,))
+                                                   initargs=(threads, os.getpid()))
     try:
         for results in pool.imap(_batch_in_process, range(len(batches))):
             yield from results

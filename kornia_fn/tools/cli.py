@@ -8,6 +8,8 @@ or the training package, and ``kornia-fn fit`` without the ``train`` extra says 
 from __future__ import annotations
 
 import importlib
+import os
+import signal
 import sys
 from typing import Optional, Sequence
 
@@ -67,6 +69,15 @@ def _missing_train_extra() -> Optional[str]:
     return None
 
 
+def _exit_on_sigterm() -> None:
+    """SIGTERM (``kill``, ``timeout``, a job scheduler) ends a tool as Ctrl-C does, by an exception: ``finally``
+    blocks run, so an atomic write (:mod:`kornia_fn.atomic`) leaves no ``.partial`` file and a lock is released;
+    exit status 143 (128 + 15). Processes the tool forks get the default action back at once (a pool's workers die
+    when their pool terminates them)."""
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    os.register_at_fork(after_in_child=lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL))
+
+
 def main(argv: Optional[Sequence[str]] = None) -> None:
     """Entry point of the ``kornia-fn`` console script.
 
@@ -77,6 +88,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     explicit = argv is not None
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in TOOLS:
+        if not explicit:  # the console script; a caller's own process keeps its handlers
+            _exit_on_sigterm()
         module = importlib.import_module(TOOLS[argv[0]][0])
         raise SystemExit(module.main(argv[1:]))
     if argv and argv[0] in ("-V", "--version"):

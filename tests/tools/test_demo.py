@@ -63,3 +63,29 @@ def test_generate_out_of_memory_or_interrupted_is_one_line_and_keeps_the_file(ra
         assert generate.main(argv) == 130
         assert "interrupted" in capsys.readouterr().err
     assert path.read_text() == "the user's"
+
+
+def test_sigterm_ends_a_tool_with_its_clean_up_and_keeps_the_file(tmp_path) -> None:
+    """``kill`` (SIGTERM) mid-write: the atomic write's clean-up runs (no ``.partial`` file left), the file that was
+    there is kept, and the exit status is 128 + 15."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = tmp_path / "g.hdf5"
+    path.write_text("the user's")
+    script = "import sys; from kornia_fn.tools.cli import main; sys.argv[0] = 'kornia-fn'; main()"
+    process = subprocess.Popen([sys.executable, "-c", script, "generate", str(path), "--pairs", "100000",
+                                "--overwrite"], stderr=subprocess.PIPE, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        deadline = time.monotonic() + 120
+        while not list(tmp_path.glob("*.partial*")) and time.monotonic() < deadline and process.poll() is None:
+            time.sleep(0.05)
+        assert list(tmp_path.glob("*.partial*")), "the write never started"
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=60) == 128 + signal.SIGTERM
+    finally:
+        process.kill()
+    assert path.read_text() == "the user's" and sorted(p.name for p in tmp_path.iterdir()) == ["g.hdf5"]
