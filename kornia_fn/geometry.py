@@ -218,7 +218,9 @@ def weighted_eight_point(
     which keeps values and gradients finite when fewer than eight weights are positive or all are zero (the fit
     is then that of the floor: the unweighted eight-point of the valid correspondences). A pair with a NaN or
     infinite coordinate or weight among its valid correspondences gets an all-NaN ``E`` (the other pairs are
-    unaffected, and no gradient flows from it).
+    unaffected, and no gradient flows from it). A pair with fewer than eight valid (``mask``) correspondences, or
+    degenerate ones, has no unique fit: its ``E`` is finite but arbitrary, so that the stages after it stay finite;
+    :func:`eight_point_is_degenerate` tells such pairs (FNFilter marks them not ``valid``).
 
     Args:
         x0: points of the first image.
