@@ -452,7 +452,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 
 #: FNFilter's outputs of one pair that come batched, ``(1, ...)``.
-_PER_PAIR = ("E", "F", "R", "t", "valid", "verified", "verification_score")
+_PER_PAIR = ("E", "F", "R", "t", "valid", "verified", "verification_score", "no_parallax")
 
 
 def verdict_line(out: Mapping[str, Any], config: VerificationConfig, fundamental: bool = False,
@@ -476,6 +476,9 @@ def verdict_line(out: Mapping[str, Any], config: VerificationConfig, fundamental
     if bool(out["verified"]):
         return (f"verified: verification score {score:.1f} >= {threshold:.1f} ({config.score}), {inliers} robust "
                 "inliers")
+    if "no_parallax" in out and bool(out["no_parallax"]):
+        return (f"NOT VERIFIED: no parallax: a rotation alone explains {inliers} matches (the camera turned on its "
+                "centre, or did not move): R is that rotation, t is undetermined: do not trust t, E, F")
     if not bool(out["valid"]):
         reason = ("no valid fit (too few matches, degenerate ones, or no parallax: views a rotation alone relates "
                   "have no translation to find)")

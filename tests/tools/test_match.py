@@ -389,6 +389,9 @@ def test_the_verdict_line_names_too_few_distinctive_inliers() -> None:
     invalid = {**out, "valid": torch.tensor(False), "inliers": torch.zeros(2000, dtype=torch.bool),
                "verification_score": torch.tensor(0.0)}
     assert "no valid fit (too few matches, degenerate ones, or no parallax" in verdict_line(invalid, VerificationConfig())
+    turned = {**invalid, "no_parallax": torch.tensor(True), "inliers": torch.arange(2000) < 1400}
+    assert verdict_line(turned, VerificationConfig()).startswith(
+        "NOT VERIFIED: no parallax: a rotation alone explains 1400 matches")
 
 
 def test_a_calibration_of_another_image_size_is_warned_of(tmp_path: Path, checkpoint: Path, capsys) -> None:
