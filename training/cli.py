@@ -15,10 +15,11 @@ from pathlib import Path
 from typing import Any, Optional, Sequence
 
 import lightning as L
+import torch
 from jsonargparse import ArgumentError, set_parsing_settings
 from lightning.fabric.plugins import TorchCheckpointIO
 from lightning.fabric.utilities.exceptions import MisconfigurationException
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import BasePredictionWriter, ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
 from kornia_fn.errors import InputError
@@ -92,8 +93,9 @@ def resolve_config(value: str) -> str:
     if checkout_path and name in shipped:
         return str(shipped[name])
     what = "no shipped config" if checkout_path and not path.suffix else "no config file"
-    raise SystemExit(f"kornia-fn: -c {value}: {what} {value!r}; the shipped configs are {', '.join(shipped)} "
-                     f"(in {CONFIG_DIR}), or pass the path of a YAML file")
+    print(f"kornia-fn: -c {value}: {what} {value!r}; the shipped configs are {', '.join(shipped)} "
+          f"(in {CONFIG_DIR}), or pass the path of a YAML file", file=sys.stderr)
+    raise SystemExit(2)  # a usage error
 
 
 def _with_configs_resolved(argv: list[str]) -> list[str]:
@@ -140,22 +142,66 @@ def keep_last_checkpoints_current(trainer: L.Trainer) -> None:
                 and callback.save_top_k != -1):
             callback.save_last = False
             trainer.callbacks.append(ModelCheckpoint(
-                dirpath=callback.dirpath, filename=ModelCheckpoint.CHECKPOINT_NAME_LAST, enable_version_counter=False,
+                dirpath=callback.dirpath, filename=ModelCheckpoint.CHECKPOINT_NAME_LAST,
+                enable_version_counter=callback._enable_version_counter, save_weights_only=callback.save_weights_only,
                 every_n_train_steps=callback._every_n_train_steps, train_time_interval=callback._train_time_interval,
                 every_n_epochs=callback._every_n_epochs, save_on_train_epoch_end=callback._save_on_train_epoch_end))
+
+
+#: The file ``kornia-fn predict`` writes in the run's folder.
+PREDICTIONS_FILE = "predictions.pt"
+
+
+class PredictionFile(BasePredictionWriter):
+    """``kornia-fn predict``'s output: ``RUN_FOLDER/predictions.pt``, a dict of the pairs in file order: ``index``
+    :math:`(P,)`, ``E`` :math:`(P, 3, 3)` (the last stage's) and ``logits``, a list of :math:`(N_i,)` tensors (each
+    pair's real correspondences), written atomically once the split is done."""
+
+    def __init__(self) -> None:
+        super().__init__(write_interval="epoch")
+        self.path: Optional[Path] = None
+
+    def write_on_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, predictions: Sequence[Any],
+                           batch_indices: Optional[Sequence[Any]]) -> None:
+        from kornia_fn.atomic import atomic_output
+
+        batches = predictions[0] if predictions and isinstance(predictions[0], list) else predictions
+        index = torch.cat([b["index"].cpu() for b in batches]).long()
+        E = torch.cat([b["E"].detach().cpu() for b in batches])
+        logits = [row[mask].detach().cpu() for b in batches for row, mask in zip(b["logits"], b["mask"].cpu())]
+        order = torch.argsort(index)
+        self.path = Path(trainer.log_dir or trainer.default_root_dir) / PREDICTIONS_FILE
+        with atomic_output(self.path, overwrite=True) as partial:
+            torch.save({"index": index[order], "E": E[order], "logits": [logits[i] for i in order.tolist()]}, partial)
+        print(f"kornia-fn predict: {len(index)} pairs' logits and essential matrices in {self.path}", file=sys.stderr)
 
 
 class _CLI(LightningCLI):
     def instantiate_trainer(self, **kwargs: Any) -> L.Trainer:
         trainer = super().instantiate_trainer(**kwargs)
+        if self.subcommand == "predict":
+            trainer.callbacks.append(PredictionFile())
         if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:  # not a plugin the config chose
             trainer.strategy.checkpoint_io = AtomicCheckpointIO()
         keep_last_checkpoints_current(trainer)
+        interval = trainer.val_check_interval
+        if isinstance(interval, (int, float)) and not isinstance(interval, bool) and interval <= 0:
+            raise InputError(f"--trainer.val_check_interval must be > 0 (a share of an epoch, or a number of "
+                             f"batches), got {interval!r}")
         # The loggers' folders (e.g. runs/yfcc/lightning_logs/version_3) this run makes, fixed now (the next
         # version), removed again where the run fails before its first step (missing data files, say)
         new = [_first_new_folder(Path(logger.log_dir)) for logger in trainer.loggers if logger.log_dir]
         self.new_log_folders = [folder for folder in new if folder is not None]
         return trainer
+
+    def before_instantiate_classes(self) -> None:
+        """A ``ckpt_path`` a config file sets gets the checks of one on the command line."""
+        config = self.config.get(self.subcommand) if self.subcommand else self.config
+        value = config.get("ckpt_path") if config is not None else None
+        if value is not None:
+            _check_ckpt_path_name(["--ckpt_path", str(value)])
+            if str(value) not in _CKPT_PATH_NAMES:
+                _check_ckpt_path(str(value), self.subcommand or "fit")
 
     def _parse_ckpt_path(self) -> None:
         """Lightning (2.6) replaces the model settings of the config and the command line by the hyper-parameters a
@@ -168,8 +214,26 @@ class _CLI(LightningCLI):
         if self.trainer.is_global_zero and log_dir:
             callback = self.trainer.checkpoint_callback  # "best" only where it monitors a metric (adapt.yaml: none)
             best = getattr(callback, "best_model_path", "") if getattr(callback, "monitor", None) else ""
-            print(f"kornia-fn fit: the run's checkpoints and metrics are in {log_dir}"
-                  + (f" (best: {best})" if best else ""), file=sys.stderr)
+            note = f" (best: {best})" if best else ""
+            earlier = self._resumed_best(callback) if best else None
+            if earlier is not None:  # a resume's checkpoints are in a new folder: Lightning compares within it only
+                note = (f" (best: {earlier[0]}, {callback.monitor} {earlier[1]:.4g}, of the run it resumed; this "
+                        f"run's best: {best}, {float(callback.best_model_score):.4g})")
+            print(f"kornia-fn fit: the run's checkpoints and metrics are in {log_dir}{note}", file=sys.stderr)
+
+    def _resumed_best(self, callback: Any) -> Optional[tuple[str, float]]:
+        """The best checkpoint of the run this one resumed (path, score), where it beats this run's best."""
+        config = self.config.get(self.subcommand) if self.subcommand else None
+        path = config.get("ckpt_path") if config is not None else None
+        if path is None or callback.best_model_score is None:
+            return None
+        states = load_torch_file(Path(path), "--ckpt_path checkpoint").get("callbacks", {})
+        for key, state in states.items():
+            if f"'monitor': '{callback.monitor}'" in str(key) and state.get("best_model_score") is not None:
+                score, now = float(state["best_model_score"]), float(callback.best_model_score)
+                better = score > now if callback.mode == "max" else score < now
+                return (str(state.get("best_model_path", path)), score) if better else None
+        return None
 
     def _run_subcommand(self, subcommand: str) -> None:
         try:
@@ -219,10 +283,16 @@ def _check_ckpt_path_name(argv: Sequence[str]) -> None:
                              f"runs/NAME/lightning_logs/version_N/checkpoints/{example}")
 
 
-def _check_ckpt_path(path: str) -> None:
+#: What ``fit`` resumes from besides the weights: a checkpoint without them (``save_weights_only``, another
+#: program's) cannot resume a run.
+RESUME_KEYS = ("optimizer_states", "loops", "pytorch-lightning_version")
+
+
+def _check_ckpt_path(path: str, command: str = "fit") -> None:
     """A ``--ckpt_path`` read safely first (tensors and plain data only, :func:`kornia_fn.pretrained.load_torch_file`):
     a missing, empty, truncated, foreign or crafted file fails with one line naming it, and a crafted pickle never
-    reaches Lightning's loader."""
+    reaches Lightning's loader; weights with NaN or inf are refused, and so is, for ``fit``, a checkpoint that
+    holds no training state to resume."""
     from kornia_fn.pretrained import FORMAT
 
     content = load_torch_file(Path(path), "--ckpt_path checkpoint")
@@ -230,8 +300,19 @@ def _check_ckpt_path(path: str) -> None:
         raise InputError(f"--ckpt_path {path}: FNFilter weights (kornia-fn export's, or shipped ones), not a "
                          "Lightning checkpoint of kornia-fn fit; to start from them pass --model.init_args.init_weights "
                          f"{path}")
-    if not isinstance(content, dict) or "state_dict" not in content:
+    if not isinstance(content, dict) or not isinstance(content.get("state_dict"), dict):
         raise InputError(f"--ckpt_path {path}: not a checkpoint of kornia-fn fit (no 'state_dict' entry)")
+    broken = [name for name, value in content["state_dict"].items()
+              if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all())]
+    if broken:
+        raise InputError(f"--ckpt_path {path}: NaN or inf in its weights ({', '.join(broken[:3])}"
+                         f"{f' and {len(broken) - 3} more' if len(broken) > 3 else ''}): a run from it would skip "
+                         "every step")
+    missing = [key for key in RESUME_KEYS if key not in content]
+    if command == "fit" and missing:
+        raise InputError(f"--ckpt_path {path}: weights without the training state fit resumes ({', '.join(missing)} "
+                         "missing: a save_weights_only checkpoint, or another program's); to start a new run from its "
+                         "weights, kornia-fn export it and pass --model.init_args.init_weights with the exported file")
 
 
 def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
@@ -257,7 +338,7 @@ def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
         resolved = _with_configs_resolved(args)
         _check_ckpt_path_name(resolved)
         for path in _ckpt_paths(resolved):
-            _check_ckpt_path(path)
+            _check_ckpt_path(path, command)
         if not explicit:  # LightningCLI reads sys.argv itself (and warns when given both)
             sys.argv[1:] = resolved
         with _import_policy(allow_any):
@@ -266,7 +347,8 @@ def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
                 L.LightningDataModule,
                 subclass_mode_model=True,
                 subclass_mode_data=True,
-                save_config_kwargs={"overwrite": True},
+                # a resume writes its config beside the run's own; a new run never over an earlier one's
+                save_config_kwargs={"overwrite": command == "fit" and bool(_ckpt_paths(resolved))},
                 args=resolved if explicit else None,
                 auto_configure_optimizers=False,
                 parser_kwargs={"exit_on_error": False},
@@ -282,6 +364,10 @@ def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
     except MisconfigurationException as error:  # Lightning's: e.g. --trainer.accelerator gpu without one
         _exit(_one_line(command, error))
     except RuntimeError as error:  # a --ckpt_path of another network than the config's
+        if "Aborting to avoid overwriting results of a previous run" in str(error):  # Lightning's SaveConfigCallback
+            _exit(f"kornia-fn {command}: the run's folder holds an earlier run's config.yaml (and checkpoints): "
+                  "choose another --trainer.default_root_dir (or a logger, or a new logger version), or resume that "
+                  "run with --ckpt_path")
         if "Error(s) in loading state_dict" not in str(error):
             raise
         lines = [line.strip() for line in str(error).splitlines() if line.strip()]
@@ -336,7 +422,10 @@ def _error_cause(text: str) -> list[str]:
 
 def _one_line(command: str, error: BaseException) -> str:
     """``kornia-fn COMMAND: MESSAGE`` on one line, with the file of an OSError named."""
-    message = str(error).splitlines()[0] if str(error) else type(error).__name__
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    if lines and lines[0].startswith("Caught ") and len(lines) > 1:  # torch's message of a DataLoader worker's error
+        lines = [lines[-1].split(": ", 1)[-1]]
+    message = lines[0] if lines else type(error).__name__
     if isinstance(error, OSError) and error.filename and str(error.filename) not in message:
         message = f"{error.filename}: {message}"
     if not isinstance(error, InputError):

@@ -160,6 +160,12 @@ class OANetDataModule(L.LightningDataModule):
             raise ValueError(f"on_error must be one of {ON_ERROR_CHOICES}, got {on_error!r}")
         if not (isinstance(num_workers, int) and num_workers >= 0):
             raise ValueError(f"num_workers must be an integer >= 0 (0: load in the main process), got {num_workers!r}")
+        if not (isinstance(batch_size, int) and not isinstance(batch_size, bool) and batch_size >= 1):
+            raise ValueError(f"batch_size must be an integer >= 1 (pairs per batch), got {batch_size!r}")
+        if num_correspondences is not None and not (isinstance(num_correspondences, int)
+                                                    and num_correspondences >= MIN_CORRESPONDENCES):
+            raise ValueError(f"num_correspondences must be None (every correspondence) or an integer >= "
+                             f"{MIN_CORRESPONDENCES} (the eight-point's minimum), got {num_correspondences!r}")
         self.root = Path(os.path.expanduser(str(root)))
         self.files = {"train": train_file, "val": val_file, "test": test_file}
         self.max_pairs = {"train": max_train_pairs, "val": max_val_pairs, "test": max_test_pairs}

@@ -30,6 +30,10 @@ from kornia_fn.tools import in_percent
 
 __all__ = ["FNNetModule", "validation_line"]
 
+#: :meth:`FNNetModule.training_step` ends a run after this many batches in a row without a step, where an epoch's
+#: number of batches is not known.
+MAX_BATCHES_WITHOUT_A_STEP = 1000
+
 #: The metrics of the line printed at each validation.
 VALIDATION_SHOWN = ("mAP@5", "mAP@20", "AUC@5", "precision", "recall", "f_score")
 
@@ -126,6 +130,10 @@ class FNNetModule(L.LightningModule):
             raise InputError(f"FNNetModule: unknown test_protocol {test_protocol!r}; choose from {sorted(PROTOCOLS)}")
         if not (isinstance(lr, (int, float)) and 0 < lr < float("inf")):
             raise InputError(f"FNNetModule: lr must be a positive finite learning rate, got {lr!r}")
+        if cheirality_top_fraction is not None and not (isinstance(cheirality_top_fraction, (int, float))
+                                                        and 0 < cheirality_top_fraction <= 1):
+            raise InputError("FNNetModule: cheirality_top_fraction must be in (0, 1] (the share of correspondences "
+                             f"by logit) or None, got {cheirality_top_fraction!r}")
         self.save_hyperparameters(ignore=["net", "loss"])
         self.side_info = tuple(side_info)
         if net.side_channels != len(self.side_info):
@@ -139,6 +147,7 @@ class FNNetModule(L.LightningModule):
         self.freeze_norm_statistics = freeze_norm_statistics
         self.loss = loss if loss is not None else FNNetLoss()
         self.skipped_steps = 0
+        self._batches_without_a_step = 0  # in a row: every pair skipped as corrupt, or a non-finite loss
         self._buffers_before_step: dict[str, torch.Tensor] = {}  # the network's buffers before this step's forward
         self._eval_records: list[dict[str, torch.Tensor]] = []
 
@@ -178,13 +187,16 @@ class FNNetModule(L.LightningModule):
     # ---------------------------------------------------------------- training
     def training_step(self, batch: Optional[dict[str, torch.Tensor]], batch_idx: int) -> Optional[torch.Tensor]:
         if batch is None:  # every pair of the batch was skipped as corrupt
+            self._no_step("every pair of a batch skipped as corrupt")
             return None
         self._buffers_before_step = {name: buffer.clone() for name, buffer in self.net.named_buffers()}
         outputs = self(batch)
         total, parts = self.loss(outputs, batch["ys"], batch["R"], batch["t"], batch["mask"], step=self.global_step)
         if not torch.isfinite(total):
             self._count_skipped("non-finite loss")
+            self._no_step("a non-finite loss")
             return None
+        self._batches_without_a_step = 0
         size = batch["xs"].shape[0]
         self.log("train/loss", total, prog_bar=True, batch_size=size)
         self.log("train/classification", parts["classification"], batch_size=size)
@@ -198,6 +210,18 @@ class FNNetModule(L.LightningModule):
             for p in self.parameters():
                 p.grad = None
             self._count_skipped("non-finite gradient")
+
+    def _no_step(self, why: str) -> None:
+        """A batch without an optimizer step; a whole epoch's worth of them in a row ends the run (it would never
+        take a step, and a run of ``max_steps`` would never end)."""
+        self._batches_without_a_step += 1
+        per_epoch = self.trainer.num_training_batches if self._trainer is not None else math.inf
+        bound = per_epoch if math.isfinite(per_epoch) and per_epoch > 0 else MAX_BATCHES_WITHOUT_A_STEP
+        if self._batches_without_a_step >= bound:
+            raise InputError(f"FNNetModule: {self._batches_without_a_step} batches in a row without a step (the last: "
+                             f"{why}; see the warnings above): the training data gives nothing to learn from "
+                             "(all its pairs corrupt under --data.init_args.on_error skip, or weights that give "
+                             "non-finite losses)")
 
     def _count_skipped(self, reason: str) -> None:
         """A skipped step leaves the network as it was: its forward pass had already moved the normalization
@@ -259,7 +283,11 @@ class FNNetModule(L.LightningModule):
     def _log_evaluation(self, prefix: str) -> dict[str, float]:
         records = self._all_records(prefix)
         if not len(records["index"]):
-            return {}
+            if self.trainer.sanity_checking:  # its few batches only
+                return {}
+            split = {"val": "validation", "test": "test"}[prefix]
+            raise InputError(f"FNNetModule: every pair of the {split} split was skipped as corrupt "
+                             "(--data.init_args.on_error skip; see the warnings above): nothing to score")
         summary = summarize_pairs(records, self._steps(prefix))
         not_pose = {*CLASSIFICATION_KEYS, "f_score_per_pair", "failed"}
         metrics = {f"{prefix}/{'' if step == OWN else step + '_'}{k}": v
@@ -287,7 +315,10 @@ class FNNetModule(L.LightningModule):
 
     def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> dict[str, torch.Tensor]:
         outputs = self(batch)
-        return {"logits": outputs["logits"][-1], "E": outputs["E"][-1], "index": batch["index"]}
+        mask = batch.get("mask")
+        if mask is None:
+            mask = torch.ones(batch["xs"].shape[:2], dtype=torch.bool, device=batch["xs"].device)
+        return {"logits": outputs["logits"][-1], "E": outputs["E"][-1], "index": batch["index"], "mask": mask}
 
     def filter_side_info(self) -> tuple[str, ...]:
         """The side information names :class:`kornia_fn.FNFilter` uses for this model's inputs."""

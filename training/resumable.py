@@ -94,21 +94,27 @@ class ResumableDataLoader(DataLoader):
         self.epoch_sampler = EpochShuffleSampler(len(dataset), seed, shuffle)  # type: ignore[arg-type]
         super().__init__(dataset, batch_size=batch_size, sampler=self.epoch_sampler, **kwargs)
         self.batches_delivered = 0
-        self._skip_batches = 0
+        self._skip_items = 0
 
     def __iter__(self) -> Iterator[Any]:
-        self.epoch_sampler.start = self._skip_batches * (self.batch_size or 1)
-        self.batches_delivered = self._skip_batches
-        self._skip_batches = 0
+        size = self.batch_size or 1
+        self.epoch_sampler.start = self._skip_items
+        self.batches_delivered = -(-self._skip_items // size)
+        self._skip_items = 0
         for batch in super().__iter__():
             self.batches_delivered += 1
             yield batch
         self.epoch_sampler.start = 0
 
     def state_dict(self) -> dict[str, int]:
-        return {"epoch": self.epoch_sampler.epoch, "batches_delivered": self.batches_delivered}
+        return {"epoch": self.epoch_sampler.epoch, "batches_delivered": self.batches_delivered,
+                "batch_size": self.batch_size or 1}
 
     def load_state_dict(self, state: dict[str, int]) -> None:
+        """The epoch and the place in it: the items the batches delivered held (a state written before the batch
+        size was stored: batches of this loader's size), so a resume with another ``batch_size`` neither repeats
+        nor skips a pair."""
         self.epoch_sampler.set_epoch(int(state["epoch"]))
-        delivered = int(state["batches_delivered"])
-        self._skip_batches = delivered if delivered < len(self) else 0
+        size = int(state.get("batch_size", self.batch_size or 1))
+        items = int(state["batches_delivered"]) * size
+        self._skip_items = items if items < len(self.epoch_sampler) else 0

@@ -119,9 +119,16 @@ class CorruptPairError(OANetFormatError):
         path: the file.
         index: the pair index.
         key: the group (``"xs"``, ``"ys"``, ...) whose dataset is at fault.
+
+    The three are None for an error rebuilt from its message alone (as torch rebuilds a DataLoader worker's).
     """
 
-    def __init__(self, path: PathLike, index: int, key: str, problem: str) -> None:
+    def __init__(self, path: PathLike, index: Optional[int] = None, key: Optional[str] = None,
+                 problem: Optional[str] = None) -> None:
+        if index is None:  # the message alone: the error rebuilt in another process (a DataLoader's worker's)
+            self.path, self.index, self.key = None, None, None
+            super().__init__(str(path))
+            return
         self.path = str(path)
         self.index = index
         self.key = key

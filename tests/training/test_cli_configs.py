@@ -43,7 +43,8 @@ def test_paths_keep_working_and_win_over_names(tmp_path: Path, monkeypatch) -> N
 def test_unknown_config_names_the_shipped_ones(value: str, what: str, capsys) -> None:
     with pytest.raises(SystemExit) as done:
         main(["fit", "-c", value])
-    message = str(done.value.code)
+    message = capsys.readouterr().err
+    assert done.value.code == 2  # a usage error, as every other of fit's
     assert message.startswith(f"kornia-fn: -c {value}: {what}")
     assert "adapt, finetune, finetune_aliked, labels, labels_sift, quick, shipped, shipped_any, shipped_any_wide, shipped_sift_real, synthetic, tiny, yfcc" in message
 
