@@ -53,6 +53,7 @@ from kornia_fn.tools.common import (
     add_pretrained_argument,
     add_workers_argument,
     calibration_cameras,
+    in_file_pixels,
     camera_motion,
     check_picture_path,
     checked,
@@ -339,7 +340,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     gt: dict[str, Optional[torch.Tensor]] = {"R": None, "t": None}
     if args.calib is not None:
         gt = read_calibration(args.calib, str(args.image0), str(args.image1))
-        K0, K1 = gt["K0"], gt["K1"]
+        K0 = in_file_pixels(gt["K0"], args.calib, str(args.image0), size0)
+        K1 = in_file_pixels(gt["K1"], args.calib, str(args.image1), size1)
         intrinsics_source = str(args.calib)
     elif args.K0 or args.K1:
         given_flag, missing = ("--K0", "--K1") if args.K0 else ("--K1", "--K0")

@@ -91,6 +91,7 @@ from kornia_fn.tools.common import (
     MatchError,
     SFM_DISTINCT_ITERATIONS,
     calibration_cameras,
+    in_file_pixels,
     camera_motion,
     check_picture_path,
     early_decision_iterations,
@@ -416,16 +417,16 @@ class ImageCameras:
         self.args, self.cameras = args, cameras
         self.uncalibrated: dict[str, tuple[torch.Tensor, str]] = {}  # by image: EXIF, else approximate intrinsics
         self.warned = False
-        self.checked: set[str] = set()  # images whose calibrated principal point was checked
+        self.checked: dict[str, torch.Tensor] = {}  # K in the file's pixels, of the images checked
 
     def __call__(self, name: str, image: ImageFeatures) -> tuple[torch.Tensor, str]:
         """``K`` of the image file ``name`` (its features give its size) and its source: the ``--calib`` path,
         ``"exif"`` or ``"approximate"``."""
         if self.cameras is not None:
             if name not in self.checked:  # once per image: its features give its size
-                self.checked.add(name)
-                warn_off_centre("match", "--calib", [(name, self.cameras[name].K, image.size)])
-            return self.cameras[name].K, str(self.args.calib)
+                self.checked[name] = in_file_pixels(self.cameras[name].K, self.args.calib, name, image.size)
+                warn_off_centre("match", "--calib", [(name, self.checked[name], image.size)])
+            return self.checked[name], str(self.args.calib)
         if name not in self.uncalibrated:
             K, source = self.uncalibrated[name] = uncalibrated_intrinsics(self.args.images / name, image.size)
             if source == "approximate" and not self.warned:

@@ -240,7 +240,7 @@ def read_truth(path: Path, names: Sequence[str]) -> dict[str, Any]:
 
 def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[str, Any]], features: str,
                 num_features: int, max_size: Optional[int], bar: bool = False,
-                threads: int = 1) -> tuple[dict, dict[str, str], dict]:
+                threads: int = 1, calibration: Optional[Path] = None) -> tuple[dict, dict[str, str], dict]:
     """SIFT and intrinsics of every image: ``{name: ImageEntry}`` (at the resolution SIFT ran at), where each ``K``
     comes from, and each image's scale ``(sx, sy)``, loaded over file size.
 
@@ -258,7 +258,7 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
     from kornia_fn.matching import approximate_intrinsics
     from kornia_fn.progress import progress
     from kornia_fn.sfm.pairs import ImageEntry
-    from kornia_fn.tools.common import MatchError
+    from kornia_fn.tools.common import MatchError, in_file_pixels
     from kornia_fn.tools.features import image_features, image_threads, load_detector
     from kornia_fn.tools.match_collection import image_loader
 
@@ -281,8 +281,8 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
     with image_threads(threads, features) as pool:
         for name, (keypoints, descriptors, (sx, sy), full, size) in progress(
                 zip(names, pool.map(described, names)), len(names), "features", enabled=bar, unit="image"):
-            if cameras is not None:
-                K, sources[name] = cameras[name].K, "calib"
+            if cameras is not None:  # in the file's pixels (a COLMAP model states the size it belongs to)
+                K, sources[name] = in_file_pixels(cameras[name].K, calibration, name, full), "calib"
             else:
                 K = exif_intrinsics(folder / name, full[1], full[0])
                 sources[name] = "exif" if K is not None else "approximate"
@@ -413,7 +413,7 @@ def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[M
               file=sys.stderr)
     if missing:
         images, sources, scales = load_images(args.images, missing, cameras, args.features, args.num_features,
-                                              args.max_size, bar, threads=args.workers)
+                                              args.max_size, bar, threads=args.workers, calibration=args.calib)
         for name in missing:
             entry = images[name]
             stored[name] = {"keypoints": entry.keypoints, "descriptors": entry.descriptors, "K": entry.K,
