@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from typing import Any, NamedTuple, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import torch
 
@@ -199,7 +199,12 @@ def _die_with_parent(parent: int) -> None:
 
 def _start_process(threads: int, parent: int) -> None:
     """A forked process's set-up: its share of torch's threads, its PoseLib step in itself, its end with its
-    parent's."""
+    parent's; Ctrl-C is the parent's to handle (a terminal sends it to the whole group: each worker printed its
+    traceback), SIGTERM (the parent's ``terminate``) ends it at once."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _die_with_parent(parent)
     torch.set_num_threads(threads)
     fn = _FORKED["arguments"][0]
@@ -227,10 +232,21 @@ def _in_processes(batches: list[list[tuple[str, str]]], processes: int, argument
         for results in pool.imap(_batch_in_process, range(len(batches))):
             yield from results
     except BaseException:  # the batches not done are not waited for
-        pool.terminate()
+        _despite_interrupts(pool.terminate)
         raise
     else:
         pool.close()
     finally:
-        pool.join()
+        _despite_interrupts(pool.join)
         _FORKED.clear()
+
+
+def _despite_interrupts(step: Callable[[], None]) -> None:
+    """``step()`` run to its end however many Ctrl-C come meanwhile (``timeout`` and a terminal each send one):
+    a pool's ``terminate`` cut short by the second hung its ``join`` for ever."""
+    while True:
+        try:
+            step()
+            return
+        except KeyboardInterrupt:
+            continue

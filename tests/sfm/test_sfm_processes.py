@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -63,3 +64,34 @@ def test_importing_pycolmap_keeps_the_sigterm_handler_python_set() -> None:
               "    print('cleaned up', flush=True)\n")
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 143 and "cleaned up" in done.stdout, done.stderr[-500:]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_ctrl_c_from_a_terminal_ends_the_pair_stage_at_once(tmp_path) -> None:
+    """A terminal's Ctrl-C reaches every process of the group, and ``timeout`` sends one more: the workers leave it
+    to the parent, which ends with 130 and without a worker's traceback (it hung in the pool's join)."""
+    from conftest import PAR, temple_folder, temple_image
+
+    images = temple_folder(tmp_path / "images", [temple_image(i) for i in range(1, 9)])  # 28 pairs
+    out = tmp_path / "out"
+    process = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from kornia_fn.tools.cli import main; sys.argv[0] = 'kornia-fn'; main()",
+         "reconstruct", "--images", str(images), "--exhaustive", "--calib", str(PAR), "--out", str(out),
+         "--workers", "2", "--batch-size", "1", "--no-progress"],
+        stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        children = Path(f"/proc/{process.pid}/task/{process.pid}/children")
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and process.poll() is None and len(children.read_text().split()) < 2:
+            time.sleep(0.05)  # the pair stage's two workers
+        assert process.poll() is None and len(children.read_text().split()) >= 2, "the pair stage never started"
+        time.sleep(0.5)
+        for _ in range(2):
+            os.killpg(process.pid, signal.SIGINT)
+            time.sleep(0.3)
+        _, err = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    assert process.returncode in (130, -signal.SIGINT), err[-800:]  # a shell says 130 for either
+    assert "Traceback" not in err and "ForkPoolWorker" not in err and "interrupted" in err
