@@ -35,7 +35,9 @@ images it holds, the pairs whose matches are in the database (a pair's geometry 
 one transaction, so a stopped or killed run resumes at its first unwritten pair), and the mapper when the model
 exists for the same images and nothing was added (another ``--mapper``, ``--seed`` or set of images maps again, and
 the mapper maps only this run's images: one removed from the folder stays in the database, warned of, but not in the
-model; a model whose files differ from the SHA-256 stored with it, damaged, is made again without being read). Other
+model; a model whose files differ from the SHA-256 stored with it, damaged, is made again without being read; the
+mapper works in ``OUT/.sparse.new``, and an earlier model is replaced only by a model made: a run that makes none, or
+is stopped while mapping, leaves it, and its picture, as they were, and says so). Other
 settings than the stored ones are refused, naming them, and so is an image file changed since (``features.pt`` holds
 each file's SHA-256); ``--overwrite`` starts afresh. An ``OUT`` that holds any of :data:`OUTPUTS` but no
 ``reconstruct.json`` (another tool's files, a COLMAP model of one's own) is refused, never written over, unless
@@ -53,7 +55,7 @@ import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import torch
 
@@ -516,7 +518,8 @@ def write_picture(args: argparse.Namespace, model: Optional[str], used: Sequence
 
     path = args.out / PICTURE_FILE
     if model is None:
-        run_folder.remove_path(path)
+        if not (args.out / "sparse").exists():  # else an earlier run's model, kept with its picture
+            run_folder.remove_path(path)
         return None
     draw_model(model, path, truth, title=f"{args.images.name} ({len(used)} images): the registered cameras from above"
                + (f", against --gt {args.gt.name}" if truth is not None else ""), overwrite=True)
@@ -639,14 +642,13 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
             print(f"kornia-fn reconstruct: the model in {sparse} is up to date: not mapping again (--overwrite "
                   "starts afresh)", file=sys.stderr)
     else:
-        run_folder.remove_path(sparse)
         if bar:
             print(f"kornia-fn reconstruct: COLMAP's {args.mapper} mapper on {counts['verified_pairs']} verified pairs "
                   "...", file=sys.stderr)
-        model = run_mapper(database, args.images, sparse, args.mapper, fixed_intrinsics=cameras is not None,
-                           num_threads=args.num_threads, seed=args.seed, image_names=used,
-                           refine_principal_point=args.shared_cameras,
-                           note=_say)
+        model = _map_beside(sparse, lambda folder: run_mapper(
+            database, args.images, folder, args.mapper, fixed_intrinsics=cameras is not None,
+            num_threads=args.num_threads, seed=args.seed, image_names=used, refine_principal_point=args.shared_cameras,
+            note=_say))
         state["model"] = {**mapping, "made": model is not None}
         if model is not None:
             state["model"]["sha256"] = _model_sha256(sparse)
@@ -659,6 +661,26 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
                "reused": {"images": reused_images, "pairs": len(pairs) - len(pending), "model": reused_model},
                "seconds": {k: round(v, 2) for k, v in seconds.items()}}
     return summary
+
+
+def _map_beside(sparse: Path, mapper: Callable[[Path], Any]) -> Any:
+    """``mapper(folder)``'s model, made in a folder beside ``sparse`` and put in its place only once made: a run
+    that makes no model (or is stopped while mapping) leaves an earlier run's model where it was, and says so."""
+    fresh = sparse.with_name(".sparse.new")
+    run_folder.remove_path(fresh)  # a killed run's
+    try:
+        model = mapper(fresh)
+    finally:
+        if not (fresh / "cameras.bin").exists():
+            run_folder.remove_path(fresh)
+    if model is None:
+        if sparse.exists():
+            _warn(f"the mapper made no model of these images and pairs; the earlier run's model in {sparse} (and "
+                  f"its {PICTURE_FILE}) are kept as they were")
+        return None
+    run_folder.remove_path(sparse)
+    fresh.rename(sparse)
+    return model
 
 
 def _model_sha256(sparse: Path) -> Optional[str]:

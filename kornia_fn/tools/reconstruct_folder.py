@@ -27,7 +27,7 @@ STATE_FILE, FEATURES_FILE = "reconstruct.json", "features.pt"
 PICTURE_FILE = "cameras.png"
 #: Every file a run writes into ``OUT`` (``--overwrite`` removes them; COLMAP's SQLite adds -wal / -shm files).
 OUTPUTS = ("database.db", "database.db-wal", "database.db-shm", STATE_FILE, FEATURES_FILE, "summary.json",
-           "pairs.txt", "sparse", PICTURE_FILE)
+           "pairs.txt", "sparse", ".sparse.new", PICTURE_FILE)
 #: The file in ``OUT`` a run holds an exclusive lock on (``fcntl``), so that two runs never write one ``OUT``.
 LOCK_FILE = ".reconstruct.lock"
 _FORMAT = "kornia-fn reconstruct"

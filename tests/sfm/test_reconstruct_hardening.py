@@ -176,9 +176,11 @@ def test_9_a_removed_image_is_mapped_again_without_it(tmp_path: Path, capsys, on
     assert f"holds 1 image(s) that are not in this run ({removed}: removed from --images" in err
     assert again["pairs"] == 3 and again["verified_pairs"] <= 3 and again["images"] == 3
     assert again["reused"] == {"images": 3, "pairs": 3, "model": False}  # other images: mapped again
-    names = _registered(out / "sparse")
-    assert removed not in names and again["registered"] == len(names)
-    assert _run(*_args(images, out))["reused"]["model"] is True  # the new model is up to date for these images
+    # the three views (3 and 4, 23 degrees apart, and 6) make no model: the earlier one is kept, and said so
+    assert again["model"] is None and again["registered"] == 0
+    assert "the mapper made no model of these images and pairs; the earlier run's model in" in err
+    assert removed in _registered(out / "sparse")
+    assert _run(*_args(images, out))["reused"]["model"] is False  # not a model of these images: mapped again
 
 
 def _registered(sparse: Path) -> set[str]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -94,10 +95,11 @@ def test_reconstruct_draws_its_cameras_against_the_truth(three_views: Path, tmp_
     true = (np.abs(drawing.astype(int) - CAMERA_COLOURS["true"]).max(axis=2) <= 30).sum()
     assert estimated > 3 * 50 and true > 3 * 20  # three cameras and three true rings (the run's images only)
     assert (np.abs(drawing.astype(int) - CAMERA_COLOURS["unregistered"]).max(axis=2) <= 30).sum() == 0
-    # Without a model there is no picture, and an earlier one goes: it was of another model.
-    assert reconstruct.write_picture(reconstruct._parser().parse_args(
-        ["--images", str(three_views), "--exhaustive", "--out", str(out)]), None, [], None) is None
-    assert not (out / "cameras.png").exists()
+    # A run without a model keeps an earlier model and its picture; without that model the picture goes.
+    args = reconstruct._parser().parse_args(["--images", str(three_views), "--exhaustive", "--out", str(out)])
+    assert reconstruct.write_picture(args, None, [], None) is None and (out / "cameras.png").exists()
+    shutil.rmtree(out / "sparse")
+    assert reconstruct.write_picture(args, None, [], None) is None and not (out / "cameras.png").exists()
 
 
 def test_gt_naming_too_few_images_is_refused_before_any_work(three_views: Path, tmp_path: Path) -> None:

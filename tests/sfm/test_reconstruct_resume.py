@@ -158,3 +158,38 @@ def test_the_screening_is_a_stored_setting_that_its_flag_turns_off(capsys) -> No
     assert reconstruct.settings_of(colmap, None)["distinct_iterations"] is None
     reconstruct._warn_unused_flags(colmap)
     assert "--no-early-decision applies to --verifier fn only" in capsys.readouterr().err
+
+
+def test_a_remap_replaces_the_model_only_once_it_is_made(tmp_path, capsys) -> None:
+    """The mapper works beside OUT/sparse: no model, or a stop while mapping, leaves the earlier model as it was."""
+    from kornia_fn.tools.reconstruct import _map_beside
+
+    sparse = tmp_path / "sparse"
+    sparse.mkdir()
+    (sparse / "cameras.bin").write_text("the earlier model")
+
+    def makes_none(folder):
+        folder.mkdir()
+        (folder / "models").mkdir()
+        return None
+
+    assert _map_beside(sparse, makes_none) is None
+    assert (sparse / "cameras.bin").read_text() == "the earlier model" and not (tmp_path / ".sparse.new").exists()
+    assert "the earlier run's model in" in capsys.readouterr().err
+
+    def stopped(folder):
+        folder.mkdir()
+        (folder / "images.bin").write_text("half")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _map_beside(sparse, stopped)
+    assert (sparse / "cameras.bin").read_text() == "the earlier model" and not (tmp_path / ".sparse.new").exists()
+
+    def makes_one(folder):
+        folder.mkdir()
+        (folder / "cameras.bin").write_text("the new model")
+        return "model"
+
+    assert _map_beside(sparse, makes_one) == "model"
+    assert (sparse / "cameras.bin").read_text() == "the new model" and not (tmp_path / ".sparse.new").exists()
