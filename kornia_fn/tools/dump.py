@@ -308,8 +308,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     check_feature_arguments(parser, args)
+    calibration = args.middlebury if args.middlebury is not None else args.colmap
+    read = ([] if calibration is None else sorted(p for p in Path(calibration).iterdir() if p.is_file())
+            if Path(calibration).is_dir() else [calibration])
+    if args.images.is_dir():
+        read += [path for path in args.images.iterdir() if path.is_file()]
     try:
-        check_output_path(args.out, args.overwrite)
+        check_output_path(args.out, args.overwrite, inputs=read)  # never over the calibration or an image
     except OutputPathError as error:
         parser.error(f"--out: {error}")
     if not args.images.is_dir():

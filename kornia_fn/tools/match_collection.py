@@ -282,7 +282,7 @@ def _run(args: argparse.Namespace) -> int:
     creating = args.overwrite or not (args.results.exists() or args.results.is_symlink())
     picture_paths(args, pairs, creating)  # every output checked before the results file is written
     hashes = ImageHashes(folder, names)
-    check_outputs(args, hashes)
+    check_outputs(args, hashes, names)
     _refuse_changed_records(args, pairs, hashes)
     if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
         try:  # Lightning: only with these options

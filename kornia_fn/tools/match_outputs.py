@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Optional
 
@@ -24,11 +24,14 @@ __all__ = ["MatchOutputs", "check_outputs", "full_resolution", "fundamental_of_f
 Pair = tuple[str, str]
 
 
-def check_outputs(args: argparse.Namespace, hashes: Optional[Mapping[str, Optional[str]]] = None) -> None:
-    """Every output checked before any work: no file given to two of them; ``--database`` and ``--hloc`` (paths,
-    existing files and flags, pycolmap, and, with ``--append``, the images they hold whose files changed since:
-    ``hashes``, the SHA-256 of the run's images)."""
+def check_outputs(args: argparse.Namespace, hashes: Optional[Mapping[str, Optional[str]]] = None,
+                  names: Sequence[str] = ()) -> None:
+    """Every output checked before any work: no file given to two of them, none that the run reads (``--calib``,
+    ``--gt``, ``--pairs``, the images ``names``); ``--database`` and ``--hloc`` (paths, existing files and flags,
+    pycolmap, and, with ``--append``, the images they hold whose files changed since: ``hashes``, the SHA-256 of the
+    run's images)."""
     _refuse_shared_paths(args)
+    _refuse_inputs(args, names)
     if args.database is not None:
         from kornia_fn.sfm.database import check_database_path, import_pycolmap
 
@@ -77,6 +80,29 @@ def _refuse_shared_paths(args: argparse.Namespace) -> None:
             raise MatchError(f"{other_flag} {other} and {flag} {path} are one file: each output needs a path of its "
                              "own (one would be written over the other); give another path to one of them")
         seen.setdefault(key, (flag, path))
+
+
+def _input_files(args: argparse.Namespace, names: Sequence[str]) -> list[tuple[str, Path]]:
+    """The files the run reads: ``--calib`` / ``--gt`` / ``--pairs`` (a model folder's files) and the images."""
+    inputs = []
+    for flag in ("calib", "gt", "pairs"):
+        path = getattr(args, flag, None)
+        if path is None:
+            continue
+        path = Path(path)
+        files = sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path]
+        inputs += [(f"--{flag}", file) for file in files]
+    return inputs + [("--images", Path(args.images) / name) for name in names]
+
+
+def _refuse_inputs(args: argparse.Namespace, names: Sequence[str]) -> None:
+    """Refuses an output that is a file the run reads (``--results`` over ``--calib``): it would be lost."""
+    inputs = {_identity(path): (flag, path) for flag, path in _input_files(args, names) if path.exists()}
+    for flag, path in _output_files(args):
+        if path.exists() and _identity(path) in inputs:
+            input_flag, input_path = inputs[_identity(path)]
+            raise MatchError(f"{flag} {path} is {input_flag} {input_path}, which the run reads: writing it would "
+                             "destroy it (even with --overwrite); give the output another path")
 
 
 def full_resolution(keypoints: torch.Tensor, scale: tuple[float, float]) -> torch.Tensor:

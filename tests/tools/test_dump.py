@@ -254,3 +254,20 @@ def test_dump_refuses_image_names_outside_the_folder(tmp_path: Path, name: str, 
                                          rf"{re.escape(repr(name))} leaves the image folder"):
         main(["--images", str(TEMPLE), "--middlebury", str(par), "--out", str(tmp_path / "x.hdf5")])
     assert not (tmp_path / "x.hdf5").exists()
+
+
+def test_dump_never_writes_over_its_calibration_or_an_image(tmp_path, capsys) -> None:
+    import shutil
+
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for index in (1, 2):
+        shutil.copy(TEMPLE / temple_image(index), folder / temple_image(index))
+    calib = folder / "templeSR_par.txt"
+    shutil.copy(PAR, calib)
+    before = calib.read_bytes()
+    for out in (calib, folder / temple_image(1)):
+        with pytest.raises(SystemExit) as done:
+            main(["--images", str(folder), "--middlebury", str(calib), "--out", str(out), "--overwrite"])
+        assert done.value.code == 2 and "is the input" in capsys.readouterr().err
+    assert calib.read_bytes() == before

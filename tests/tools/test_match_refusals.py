@@ -217,3 +217,21 @@ def test_an_output_that_is_an_input_image_or_the_image_folder_is_refused(images,
     with pytest.raises(SystemExit, match=r"--out .* is the --images folder: the next run would read its pictures"):
         reconstruct.main(["--images", str(images), "--exhaustive", "--out", str(images / "."), "--no-progress"])
     assert _files(images) == before and not (tmp_path / "same.png").exists() and not (tmp_path / "r.jsonl").exists()
+
+
+def test_an_output_that_is_an_input_is_refused_even_with_overwrite(images, checkpoint, tmp_path) -> None:
+    calib = tmp_path / "templeSR_par.txt"
+    shutil.copy(PAR, calib)
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{VIEWS[0]} {VIEWS[1]}\n")
+    before = {path: path.read_bytes() for path in (calib, pairs, images / VIEWS[0])}
+    argv = ["--images", images, "--calib", calib, "--pretrained", checkpoint, *SMALL, "--overwrite"]
+    for extra, message in (
+        (["--exhaustive", "--results", calib], r"--results .*templeSR_par\.txt is --calib .*, which the run reads"),
+        (["--pairs", pairs, "--results", pairs], r"--results .*pairs\.txt is --pairs"),
+        (["--exhaustive", "--results", tmp_path / "r.jsonl", "--database", images / VIEWS[0]],
+         r"--database .* is --images .*, which the run reads"),
+    ):
+        with pytest.raises(MatchError, match=message):
+            _run([*argv, *extra])
+    assert {path: path.read_bytes() for path in before} == before
