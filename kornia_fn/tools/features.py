@@ -76,7 +76,8 @@ def add_feature_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check_feature_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Refuses, as a usage error (exit code 2), a ``--matcher`` that ``--features`` do not take.
+    """Refuses, as a usage error (exit code 2), a ``--matcher`` that ``--features`` do not take, and
+    ``--pretrained sift`` (weights that read SIFT's side inputs) with ALIKED's features.
 
     SIFT has one matching (every keypoint to its nearest neighbour, with the Lowe ratio and mutual flag of the
     ``sift`` weights' side inputs; Kornia's LightGlue for SIFT needs each keypoint's scale and orientation, which
@@ -88,6 +89,10 @@ def check_feature_arguments(parser: argparse.ArgumentParser, args: argparse.Name
         >>> add_feature_arguments(parser)
         >>> check_feature_arguments(parser, parser.parse_args(["--features", "aliked", "--matcher", "lightglue"]))
     """
+    if getattr(args, "pretrained", None) == "sift" and args.features in ALIKED_MODELS:
+        parser.error(f"--pretrained sift takes SIFT's side inputs (Lowe's ratio and the mutual flag of every match), "
+                     f"which --features {args.features}'s matches do not carry; give --pretrained any (the weights "
+                     "for keypoints alone) or auto, or --features opencv-sift")
     if args.matcher is None:
         return
     if args.features not in ALIKED_MODELS:

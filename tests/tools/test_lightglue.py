@@ -171,6 +171,13 @@ def test_the_tools_refuse_a_matcher_their_features_do_not_take(tmp_path, capsys)
     err = run_usage_error(label.main, ["--images", str(TEMPLE), "--out", str(tmp_path / "l"), *sift], capsys)
     assert "--matcher lightglue is for ALIKED features" in err
     assert not any((tmp_path / name).exists() for name in ("d.h5", "o", "l"))
+    side = ["--features", "aliked-t16", "--pretrained", "sift"]  # weights that read SIFT's ratio and mutual flag
+    err = run_usage_error(reconstruct.main, ["--images", str(TEMPLE), "--exhaustive", "--out", str(tmp_path / "o"),
+                                             *side], capsys)
+    assert "--pretrained sift takes SIFT's side inputs" in err and not (tmp_path / "o").exists()
+    err = run_usage_error(match.main, ["--images", str(TEMPLE), "--exhaustive", "--results", str(results), *side],
+                          capsys)
+    assert "give --pretrained any" in err and not results.exists()
 
 
 def test_the_tools_refuse_missing_lightglue_weights_before_writing(empty_hub, tmp_path) -> None:
