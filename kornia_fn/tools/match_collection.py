@@ -109,7 +109,7 @@ from kornia_fn.tools.common import (
 )
 from kornia_fn.tools.features import (FeatureCache, ImageFeatures, Loader, load_detector, load_matcher,
                                       matcher_setting, synchronize)
-from kornia_fn.tools.match_outputs import MatchOutputs, check_outputs
+from kornia_fn.tools.match_outputs import MatchOutputs, check_outputs, refuse_colliding_names
 from kornia_fn.viz import draw_matches, ground_truth_inliers
 
 __all__ = ["format_summary", "picture_name", "run", "summarize"]
@@ -282,7 +282,7 @@ def _run(args: argparse.Namespace) -> int:
     creating = args.overwrite or not (args.results.exists() or args.results.is_symlink())
     picture_paths(args, pairs, creating)  # every output checked before the results file is written
     hashes = ImageHashes(folder, names)
-    check_outputs(args, hashes, names)
+    check_outputs(args, hashes, names, pairs)
     _refuse_changed_records(args, pairs, hashes)
     if any(getattr(args, name) is not None for name in ("devices", "num_nodes", "strategy", "accelerator")):
         try:  # Lightning: only with these options
@@ -381,6 +381,7 @@ def picture_paths(args: argparse.Namespace, pending: Sequence[Pair], created: bo
     """
     if args.pictures is None:
         return {}
+    refuse_colliding_names(pending, picture_name, "--pictures")
     paths = {pair: args.pictures / picture_name(*pair) for pair in pending}
     replace = args.overwrite or not created
     existing = [str(path) for path in paths.values() if path.exists()]

@@ -24,8 +24,25 @@ __all__ = ["MatchOutputs", "check_outputs", "full_resolution", "fundamental_of_f
 Pair = tuple[str, str]
 
 
+def refuse_colliding_names(pairs: Sequence[tuple[str, str]], key: Any, flag: str, both_orders: bool = False) -> None:
+    """Refuses two pairs that one output would file under one name (``key(name0, name1)``: ``a.jpg`` with
+    ``sub/b.jpg`` and with ``sub-b.jpg``), one written over the other; ``both_orders``: a reader that looks a pair up
+    either way round (hloc's) counts ``key(name1, name0)`` too.
+
+    Example:
+        >>> refuse_colliding_names([("a.jpg", "sub/b.jpg"), ("a.jpg", "c.jpg")], lambda a, b: f"{a}/{b}", "--x")
+    """
+    seen: dict[str, tuple[str, str]] = {}
+    for pair in pairs:
+        for name in {key(*pair), key(pair[1], pair[0])} if both_orders else {key(*pair)}:
+            other = seen.setdefault(name, pair)
+            if other != pair and other != pair[::-1]:
+                raise MatchError(f"{flag}: the pairs {other[0]} / {other[1]} and {pair[0]} / {pair[1]} would both be "
+                                 f"{name!r} there (its names write '/' as '-'), one over the other; rename an image")
+
+
 def check_outputs(args: argparse.Namespace, hashes: Optional[Mapping[str, Optional[str]]] = None,
-                  names: Sequence[str] = ()) -> None:
+                  names: Sequence[str] = (), pairs: Sequence[tuple[str, str]] = ()) -> None:
     """Every output checked before any work: no file given to two of them, none that the run reads (``--calib``,
     ``--gt``, ``--pairs``, the images ``names``); ``--database`` and ``--hloc`` (paths, existing files and flags,
     pycolmap, and, with ``--append``, the images they hold whose files changed since: ``hashes``, the SHA-256 of the
@@ -41,7 +58,9 @@ def check_outputs(args: argparse.Namespace, hashes: Optional[Mapping[str, Option
             raise MatchError(f"--database: {error}") from None
         check_database_path(args.database, overwrite=args.overwrite, append=args.append, image_sha256=hashes)
     if args.hloc is not None:
-        from kornia_fn.sfm.hloc import check_hloc_folder
+        from kornia_fn.sfm.hloc import check_hloc_folder, names_to_pair
+
+        refuse_colliding_names(pairs, names_to_pair, "--hloc", both_orders=True)
 
         check_hloc_folder(args.hloc, overwrite=args.overwrite, append=args.append, image_sha256=hashes)
 

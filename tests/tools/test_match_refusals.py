@@ -235,3 +235,19 @@ def test_an_output_that_is_an_input_is_refused_even_with_overwrite(images, check
         with pytest.raises(MatchError, match=message):
             _run([*argv, *extra])
     assert {path: path.read_bytes() for path in before} == before
+
+
+def test_pairs_one_output_would_file_under_one_name_are_refused(checkpoint, tmp_path) -> None:
+    """``a.jpg`` with ``sub/b.jpg`` and with ``sub-b.jpg``: one hloc key and one picture name (``/`` as ``-``)."""
+    folder = tmp_path / "images"
+    (folder / "sub").mkdir(parents=True)
+    shutil.copy(TEMPLE / VIEWS[0], folder / "a.jpg")
+    shutil.copy(TEMPLE / VIEWS[1], folder / "sub" / "b.jpg")
+    shutil.copy(TEMPLE / VIEWS[2], folder / "sub-b.jpg")
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text("a.jpg sub/b.jpg\na.jpg sub-b.jpg\n")
+    argv = ["--images", folder, "--pairs", pairs, "--pretrained", checkpoint, *SMALL, "--results", tmp_path / "r.jsonl"]
+    for extra in (["--hloc", tmp_path / "hloc"], ["--pictures", tmp_path / "pictures"]):
+        with pytest.raises(MatchError, match=r"the pairs a\.jpg / sub/b\.jpg and a\.jpg / sub-b\.jpg would both be"):
+            _run([*argv, *extra])
+    assert not any((tmp_path / name).exists() for name in ("hloc", "pictures", "r.jsonl"))
