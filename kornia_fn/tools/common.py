@@ -126,6 +126,10 @@ def read_cameras(path: Path, flag: str = "--calib/--gt") -> dict[str, CameraPose
         raise MatchError(f"{flag}: no file or folder {path}")
     if path.is_file() and path.name in _COLMAP_MODEL_FILES:
         raise MatchError(f"{flag}: {path} is a file of a COLMAP model: pass the model's folder, {path.parent}")
+    if path.is_file() and path.suffix.lower() == ".json":
+        raise MatchError(f"{flag}: {path} is a JSON calibration, which describes two images (kornia-fn match IMG0 "
+                         "IMG1 --calib FILE.json); a collection's is a Middlebury *_par.txt file or a COLMAP model "
+                         "folder")
     try:
         return read_colmap_model(path) if path.is_dir() else read_middlebury_par(path)
     except (ValueError, FileNotFoundError) as error:

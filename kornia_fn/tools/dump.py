@@ -349,6 +349,10 @@ def _dump_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     if args.middlebury is not None:
         if not by_rotation:
             parser.error("--pairs-by covisibility needs a COLMAP model (--colmap): a par file has no 3D points")
+        if Path(args.middlebury).suffix.lower() == ".json":
+            parser.error(f"--middlebury {args.middlebury} is a JSON calibration, which describes two images "
+                         "(kornia-fn match IMG0 IMG1 --calib FILE.json); dump takes a Middlebury *_par.txt file or "
+                         "a COLMAP model folder (--colmap)")
         poses = read_middlebury_par(args.middlebury)
         pairs = select_pairs_by_rotation(poses, min_angle, max_angle)
     else:

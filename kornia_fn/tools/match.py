@@ -183,7 +183,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("image0", type=Path, nargs="?", help="the first image (any format OpenCV reads)")
     parser.add_argument("image1", type=Path, nargs="?", help="the second image")
-    parser.add_argument("--K0", help="intrinsics of image 0 as fx,fy,cx,cy (pixels of the full-size image)")
+    parser.add_argument("--K0", help="intrinsics of image 0 as fx,fy,cx,cy (pixels of the full-size image; "
+                                     "default: --K1, one camera for both images of one size)")
     parser.add_argument("--K1", help="intrinsics of image 1 (default: --K0)")
     parser.add_argument("--calib", type=Path,
                         help="a Middlebury *_par.txt file or COLMAP model folder (text or binary) listing the images, or (two "

@@ -311,8 +311,10 @@ def _run(args: argparse.Namespace) -> int:
             try:
                 job.run(pending)
             except KeyboardInterrupt:
-                print(f"\nkornia-fn match: interrupted; {len(results.done)} pair(s) are in {args.results}, a rerun "
-                      "goes on from there", file=sys.stderr)
+                rerun = ("the same command with --append (not --overwrite, which starts afresh) goes on from there"
+                         if outputs.names and not args.append else "a rerun goes on from there")
+                print(f"\nkornia-fn match: interrupted; {len(results.done)} pair(s) are in {args.results}"
+                      f"{' and ' + ' and '.join(outputs.names) if outputs.names else ''}, {rerun}", file=sys.stderr)
                 return 130
         records = [results.done[pair] for pair in pairs if pair in results.done]
     summary = summarize(records, done=len(pending) - len(failed), skipped=skipped, failed=len(failed),

@@ -271,3 +271,17 @@ def test_dump_never_writes_over_its_calibration_or_an_image(tmp_path, capsys) ->
             main(["--images", str(folder), "--middlebury", str(calib), "--out", str(out), "--overwrite"])
         assert done.value.code == 2 and "is the input" in capsys.readouterr().err
     assert calib.read_bytes() == before
+
+
+def test_a_two_image_json_calibration_is_named_for_a_collection(tmp_path, capsys) -> None:
+    from kornia_fn.tools import reconstruct
+
+    calib = tmp_path / "k.json"
+    calib.write_text('{"K0": [[500, 0, 320], [0, 500, 240], [0, 0, 1]]}')
+    with pytest.raises(SystemExit) as done:
+        main(["--images", str(TEMPLE), "--middlebury", str(calib), "--out", str(tmp_path / "d.hdf5")])
+    assert done.value.code == 2 and "is a JSON calibration, which describes two images" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="is a JSON calibration, which describes two images"):
+        reconstruct.main(["--images", str(TEMPLE), "--exhaustive", "--calib", str(calib), "--out",
+                          str(tmp_path / "o"), "--no-progress"])
+    assert not (tmp_path / "o").exists() and not (tmp_path / "d.hdf5").exists()

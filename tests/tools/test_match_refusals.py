@@ -251,3 +251,19 @@ def test_pairs_one_output_would_file_under_one_name_are_refused(checkpoint, tmp_
         with pytest.raises(MatchError, match=r"the pairs a\.jpg / sub/b\.jpg and a\.jpg / sub-b\.jpg would both be"):
             _run([*argv, *extra])
     assert not any((tmp_path / name).exists() for name in ("hloc", "pictures", "r.jsonl"))
+
+
+def test_an_interrupted_run_with_a_database_says_to_rerun_with_append(images, checkpoint, tmp_path, monkeypatch,
+                                                                       capsys) -> None:
+    from kornia_fn.tools import match_collection
+
+    def interrupted(self, pending):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(match_collection.PairJob, "run", interrupted)
+    argv = _argv(images, checkpoint, "--results", tmp_path / "r.jsonl", "--database", tmp_path / "d.db")
+    assert _run(argv) == 130
+    err = capsys.readouterr().err
+    assert "d.db, the same command with --append (not --overwrite, which starts afresh) goes on from there" in err
+    assert _run([*argv, "--append"]) == 130
+    assert "a rerun goes on from there" in capsys.readouterr().err
