@@ -153,7 +153,8 @@ PREDICTIONS_FILE = "predictions.pt"
 
 
 class PredictionFile(BasePredictionWriter):
-    """``kornia-fn predict``'s output: ``RUN_FOLDER/predictions.pt``, a dict of the pairs in file order: ``index``
+    """``kornia-fn predict``'s output: ``RUN_FOLDER/predictions.pt`` (``predictions-rankR.pt``, each process's
+    pairs, under DDP), a dict of the pairs in file order: ``index``
     :math:`(P,)`, ``E`` :math:`(P, 3, 3)` (the last stage's) and ``logits``, a list of :math:`(N_i,)` tensors (each
     pair's real correspondences), written atomically once the split is done."""
 
@@ -170,7 +171,8 @@ class PredictionFile(BasePredictionWriter):
         E = torch.cat([b["E"].detach().cpu() for b in batches])
         logits = [row[mask].detach().cpu() for b in batches for row, mask in zip(b["logits"], b["mask"].cpu())]
         order = torch.argsort(index)
-        self.path = Path(trainer.log_dir or trainer.default_root_dir) / PREDICTIONS_FILE
+        name = PREDICTIONS_FILE if trainer.world_size == 1 else f"predictions-rank{trainer.global_rank}.pt"
+        self.path = Path(trainer.log_dir or trainer.default_root_dir) / name  # a process's share each, under DDP
         with atomic_output(self.path, overwrite=True) as partial:
             torch.save({"index": index[order], "E": E[order], "logits": [logits[i] for i in order.tolist()]}, partial)
         print(f"kornia-fn predict: {len(index)} pairs' logits and essential matrices in {self.path}", file=sys.stderr)

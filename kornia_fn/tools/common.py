@@ -153,9 +153,9 @@ def in_file_pixels(K: torch.Tensor, path: Optional[Path], name: str, file_size: 
         return K
     try:
         sizes = _calibrated_sizes(Path(path))
-    except (ValueError, OSError):
-        return K  # read_cameras named what is wrong with the model already
-    width, height = sizes[_lookup(sizes, name, Path(path))]
+        width, height = sizes[_lookup(sizes, name, Path(path))]
+    except (ValueError, OSError, MatchError):
+        return K  # read_cameras named what is wrong with the model already, or the caller found the camera itself
     file_height, file_width = file_size
     if (file_width, file_height) == (width, height):
         return K
