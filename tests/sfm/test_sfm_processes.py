@@ -72,7 +72,7 @@ def test_ctrl_c_from_a_terminal_ends_the_pair_stage_at_once(tmp_path) -> None:
     to the parent, which ends with 130 and without a worker's traceback (it hung in the pool's join)."""
     from conftest import PAR, temple_folder, temple_image
 
-    images = temple_folder(tmp_path / "images", [temple_image(i) for i in range(1, 9)])  # 28 pairs
+    images = temple_folder(tmp_path / "images", [temple_image(i) for i in range(1, 17)])  # 120 pairs: seconds
     out = tmp_path / "out"
     process = subprocess.Popen(
         [sys.executable, "-c", "import sys; from kornia_fn.tools.cli import main; sys.argv[0] = 'kornia-fn'; main()",
@@ -85,7 +85,8 @@ def test_ctrl_c_from_a_terminal_ends_the_pair_stage_at_once(tmp_path) -> None:
         while time.monotonic() < deadline and process.poll() is None and len(children.read_text().split()) < 2:
             time.sleep(0.05)  # the pair stage's two workers
         assert process.poll() is None and len(children.read_text().split()) >= 2, "the pair stage never started"
-        time.sleep(0.5)
+        time.sleep(0.2)
+        assert process.poll() is None, "the run ended before the interrupt"
         for _ in range(2):
             os.killpg(process.pid, signal.SIGINT)
             time.sleep(0.3)
