@@ -75,7 +75,9 @@ def test_ctrl_c_from_a_terminal_ends_the_pair_stage_at_once(tmp_path) -> None:
     images = temple_folder(tmp_path / "images", [temple_image(i) for i in range(1, 17)])  # 120 pairs: seconds
     out = tmp_path / "out"
     process = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from kornia_fn.tools.cli import main; sys.argv[0] = 'kornia-fn'; main()",
+        # Python's Ctrl-C handler as in a terminal: a shell's background job (a CI's) starts with SIGINT ignored
+        [sys.executable, "-c", "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                               "from kornia_fn.tools.cli import main; sys.argv[0] = 'kornia-fn'; main()",
          "reconstruct", "--images", str(images), "--exhaustive", "--calib", str(PAR), "--out", str(out),
          "--workers", "2", "--batch-size", "1", "--no-progress"],
         stderr=subprocess.PIPE, text=True, start_new_session=True)
