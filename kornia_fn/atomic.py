@@ -30,7 +30,7 @@ __all__ = ["atomic_output", "atomic_outputs", "check_output_path"]
 PathLike = Union[str, os.PathLike]
 
 #: How the messages tell a user to allow replacing a file (the commands' flag, the functions' argument).
-OVERWRITE_HINT = "pass --overwrite (overwrite=True) to replace it"
+OVERWRITE_HINT = "pass --overwrite (in Python: overwrite=True) to replace it"
 
 
 def _nearest_existing(folder: Path) -> Path:
@@ -210,7 +210,7 @@ def atomic_output(path: PathLike, overwrite: bool = False) -> Iterator[Path]:
         ...     pass
         Traceback (most recent call last):
         ...
-        kornia_fn.errors.OutputPathError: ... exists; pass --overwrite (overwrite=True) to replace it
+        kornia_fn.errors.OutputPathError: ... exists; pass --overwrite (in Python: overwrite=True) to replace it
     """
     with atomic_outputs([path], overwrite) as (temporary,):
         yield temporary
