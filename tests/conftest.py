@@ -124,6 +124,20 @@ def temple_folder(folder: Path, names, copy: bool = False) -> Path:
     return folder
 
 
+def temple_entries(names, num_features: int = 1000) -> dict:
+    """OpenCV SIFT of the temple views ``names`` with their true intrinsics: ``filter_pairs``' images."""
+    from kornia_fn.io import read_image, read_middlebury_par
+    from kornia_fn.matching import opencv_sift_features
+    from kornia_fn.sfm.pairs import ImageEntry
+
+    cameras = read_middlebury_par(PAR)
+    entries = {}
+    for name in names:
+        keypoints, descriptors = opencv_sift_features(read_image(TEMPLE / name)[0], num_features)
+        entries[name] = ImageEntry(keypoints, descriptors, cameras[name].K, (480, 640))
+    return entries
+
+
 def temple_model(folder: Path, names: list[str]) -> Path:
     """The temple's true cameras of ``names`` as a COLMAP text model in ``folder``; made-up 3D points: the i-th
     image of ``names`` sees points 100 i to 100 i + 299, so neighbours in the list share 200, the next but one 100."""

@@ -197,7 +197,8 @@ class _CLI(LightningCLI):
         return trainer
 
     def before_instantiate_classes(self) -> None:
-        """A ``ckpt_path`` a config file sets gets the checks of one on the command line."""
+        """``ckpt_path`` checked (:func:`_check_ckpt_path_name`, :func:`_check_ckpt_path`) once parsed, before any
+        class is built: the command line's or a config file's."""
         config = self.config.get(self.subcommand) if self.subcommand else self.config
         value = config.get("ckpt_path") if config is not None else None
         if value is not None:
@@ -338,9 +339,6 @@ def lightning_main(argv: Optional[Sequence[str]] = None) -> None:
     command = args[0] if args else "fit"
     try:
         resolved = _with_configs_resolved(args)
-        _check_ckpt_path_name(resolved)
-        for path in _ckpt_paths(resolved):
-            _check_ckpt_path(path, command)
         if not explicit:  # LightningCLI reads sys.argv itself (and warns when given both)
             sys.argv[1:] = resolved
         with _import_policy(allow_any):

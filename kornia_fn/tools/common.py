@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import sys
 from collections.abc import Iterator, Mapping, Sequence
@@ -32,7 +33,7 @@ from kornia_fn.io import (CameraPose, colmap_model_files, exif_intrinsics, read_
 from kornia_fn.matching import approximate_intrinsics
 from kornia_fn.viz import check_picture_path as check_picture
 
-__all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "UNCALIBRATED_SOURCES", "ImageHashes", "MatchError", "calibration_cameras", "camera_motion", "in_file_pixels",
+__all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "UNCALIBRATED_SOURCES", "ImageHashes", "MatchError", "calibration_cameras", "camera_motion", "image_sizes", "in_file_pixels",
            "check_picture_path", "checked", "checked_motion", "full_size", "intrinsics_label", "load_filter",
            "load_image", "max_size_argument", "picture_title", "pose_record", "read_cameras", "screen_accept",
            "uncalibrated_intrinsics", "warn_approximate", "warn_max_size"]
@@ -136,11 +137,22 @@ def read_cameras(path: Path, flag: str = "--calib/--gt") -> dict[str, CameraPose
         raise MatchError(str(error)) from None
 
 
-def _calibrated_sizes(path: Path) -> dict[str, tuple[int, int]]:
-    cameras_file, images_file = colmap_model_files(path)
-    cameras, images = read_colmap_cameras_any(cameras_file), read_colmap_images_any(images_file)
+def image_sizes(cameras: Mapping[int, Any], images: Mapping[str, Any]) -> dict[str, tuple[int, int]]:
+    """``{image name: (width, height)}`` of a COLMAP model's images: the size each one's camera was calibrated at
+    (``read_colmap_cameras_any`` / ``read_colmap_images_any``'s records)."""
     return {name: (cameras[image.camera_id].width, cameras[image.camera_id].height) for name, image in images.items()
             if image.camera_id in cameras}
+
+
+@functools.lru_cache(maxsize=4)
+def _model_image_sizes(cameras_file: str, images_file: str, *modified: int) -> dict[str, tuple[int, int]]:
+    return image_sizes(read_colmap_cameras_any(Path(cameras_file)), read_colmap_images_any(Path(images_file)))
+
+
+def _calibrated_sizes(path: Path) -> dict[str, tuple[int, int]]:
+    """:func:`image_sizes` of the model in ``path``, read once per version of its files (a tool asks per image)."""
+    files = colmap_model_files(path)
+    return _model_image_sizes(*map(str, files), *(file.stat().st_mtime_ns for file in files))
 
 
 def in_file_pixels(K: torch.Tensor, path: Optional[Path], name: str, file_size: tuple[int, int]) -> torch.Tensor:

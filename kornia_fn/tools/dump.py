@@ -61,6 +61,7 @@ from kornia_fn.io import (
 )
 from kornia_fn.matching import match_features, match_nn_ratio
 from kornia_fn.tools import HelpFormatter, positive_int
+from kornia_fn.tools.common import image_sizes
 from kornia_fn.tools.features import (FeatureCache, Loader, add_feature_arguments, check_feature_arguments,
                                       load_matcher, matcher_name)
 
@@ -261,8 +262,7 @@ def colmap_model_pairs(
     cameras = read_colmap_cameras_any(cameras_file)
     images = read_colmap_images_any(images_file)
     poses = colmap_poses(cameras, images, images_file, cameras_file)
-    sizes = {name: (cameras[image.camera_id].width, cameras[image.camera_id].height)
-             for name, image in images.items()}
+    sizes = image_sizes(cameras, images)
     if pairs_by == "rotation":
         return poses, select_pairs_by_rotation(poses, min_angle, max_angle), sizes
     return poses, select_pairs_by_covisibility(images, poses, min_shared, min_angle, max_angle), sizes

@@ -12,7 +12,7 @@ import torch
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from conftest import PAR, TEMPLE, temple_folder, temple_image  # noqa: E402
+from conftest import PAR, TEMPLE, temple_entries, temple_folder, temple_image  # noqa: E402
 from kornia_fn import FNFilter  # noqa: E402
 from kornia_fn.geometry import ground_truth_motion  # noqa: E402
 from kornia_fn.io import read_image, read_middlebury_par, scale_intrinsics  # noqa: E402
@@ -35,10 +35,7 @@ def test_fnfilter_inliers_map_back_to_keypoints_on_the_true_epipolar_geometry(on
     """FNFilter's inliers, taken through ``idxs`` to the keypoints, satisfy the ground-truth E of the pair."""
     cameras = read_middlebury_par(PAR)
     names = [temple_image(3), temple_image(4)]
-    images = {}
-    for name in names:
-        keypoints, descriptors = opencv_sift_features(read_image(TEMPLE / name)[0], 1000)
-        images[name] = ImageEntry(keypoints, descriptors, cameras[name].K, (480, 640))
+    images = temple_entries(names)
     result = next(filter_pairs(FNFilter(pretrained="any"), images, [tuple(names)]))
     assert result.idxs.shape == (images[names[0]].keypoints.shape[0], 2) and result.inliers.sum() > 50
     kept = result.idxs[result.inliers]

@@ -10,12 +10,11 @@ import torch
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from conftest import PAR, TEMPLE, temple_image  # noqa: E402
+from conftest import PAR, temple_entries, temple_image  # noqa: E402
 from kornia_fn import FNFilter  # noqa: E402
 from kornia_fn.errors import InputError, OutputPathError  # noqa: E402
-from kornia_fn.io import read_image, read_middlebury_par  # noqa: E402
-from kornia_fn.matching import opencv_sift_features  # noqa: E402
-from kornia_fn.sfm.pairs import ImageEntry, filter_pairs  # noqa: E402
+from kornia_fn.io import read_middlebury_par  # noqa: E402
+from kornia_fn.sfm.pairs import filter_pairs  # noqa: E402
 from kornia_fn.sfm.database import (COLMAP_PIXEL_OFFSET, ColmapDatabase, _fundamental_to_colmap,  # noqa: E402
                                     camera_parameters)
 
@@ -191,10 +190,7 @@ def test_a_pair_from_one_spot_goes_into_the_database_as_panoramic(tmp_path, one_
     go into the database as COLMAP's PANORAMIC geometry, whose homography maps the stored keypoints."""
     cameras = read_middlebury_par(PAR)
     names = [temple_image(1), temple_image(11)]
-    images = {}
-    for name in names:
-        keypoints, descriptors = opencv_sift_features(read_image(TEMPLE / name)[0], 1000)
-        images[name] = ImageEntry(keypoints, descriptors, cameras[name].K, (480, 640))
+    images = temple_entries(names)
     result = next(filter_pairs(FNFilter(pretrained=True), images, [tuple(names)]))
     assert result.panoramic and not result.verified and not result.valid
     assert int(result.inliers.sum()) > 300 and torch.isnan(result.t).all()
