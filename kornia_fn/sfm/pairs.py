@@ -19,7 +19,8 @@ import torch
 
 from kornia_fn.matching import concat_matches, match_features
 
-from .verification import VerificationConfig, decide, distinct_matches, panoramic_pairs, verification_scores
+from .verification import (VerificationConfig, decide, distinct_matches, distinct_support, panoramic_pairs,
+                           verification_scores)
 
 __all__ = ["ImageEntry", "PairResult", "filter_pairs"]
 
@@ -59,6 +60,9 @@ class PairResult(NamedTuple):
         panoramic: no parallax (FNFilter's ``no_parallax``: ``R`` is the rotation, ``t`` NaN) and the matches the
             rotation explains, its ``inliers``, pass the decision
             (:func:`~kornia_fn.sfm.verification.panoramic_pairs`): COLMAP's PANORAMIC pair; ``verified`` is False.
+        before_network: rejected before FNFilter ran (:func:`filter_pairs`' ``decide_before_network``): its
+            distinctive matches' support (``scores["distinct_support"]``) is under ``min_distinct_inliers``; no
+            inliers, ``valid`` False, the matrices NaN.
     """
 
     name0: str
@@ -74,6 +78,7 @@ class PairResult(NamedTuple):
     R: torch.Tensor
     t: torch.Tensor
     panoramic: bool = False
+    before_network: bool = False
 
 
 def _batches(pairs: Iterable[tuple[str, str]], size: int) -> Iterator[list[tuple[str, str]]]:
@@ -97,6 +102,7 @@ def filter_pairs(
     features: str = "opencv-sift",
     lightglue: Optional[torch.nn.Module] = None,
     processes: int = 1,
+    decide_before_network: bool = False,
 ) -> Iterator[PairResult]:
     r"""Matches, FNFilter and the verification decision of each pair, ``batch_size`` pairs per forward pass.
 
@@ -115,6 +121,10 @@ def filter_pairs(
             and its own PoseLib step (one process: ``fn``'s ``poselib_workers``); a pair's result is the one
             process's but for the network's float rounding at another thread count. Where the platform cannot
             fork, or on another device, one process.
+        decide_before_network: reject, before FNFilter runs, a pair whose distinctive matches (SIFT's ``ratio`` and
+            ``mutual``: :func:`~kornia_fn.sfm.verification.distinct_matches`) support fewer than
+            ``config.min_distinct_inliers`` (:func:`~kornia_fn.sfm.verification.distinct_support`): the decision
+            could not verify it. Matches without those side inputs (ALIKED's, LightGlue's) all go to FNFilter.
 
     Yields:
         One :class:`PairResult` per pair, in order, on the CPU.
@@ -133,16 +143,17 @@ def filter_pairs(
     """
     device = torch.device("cpu") if device is None else device
     batches = list(_batches(pairs, batch_size))
+    arguments = (fn, images, config, device, features, lightglue, decide_before_network)
     if processes > 1 and len(batches) > 1 and device.type == "cpu" and _can_fork():
-        yield from _in_processes(batches, processes, (fn, images, config, device, features, lightglue))
+        yield from _in_processes(batches, processes, arguments)
         return
     for batch in batches:
-        yield from _filter_batch(fn, images, config, device, features, lightglue, batch)
+        yield from _filter_batch(*arguments, batch)
 
 
 def _filter_batch(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config: VerificationConfig,
                   device: torch.device, features: str, lightglue: Optional[torch.nn.Module],
-                  batch: Sequence[tuple[str, str]]) -> Iterator[PairResult]:
+                  decide_before_network: bool, batch: Sequence[tuple[str, str]]) -> Iterator[PairResult]:
     """:func:`filter_pairs` on one batch."""
     matches = []
     for name0, name1 in batch:
@@ -150,6 +161,52 @@ def _filter_batch(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config:
         m = match_features(features, a.keypoints, a.descriptors, b.keypoints, b.descriptors, lightglue, a.size,
                            b.size)
         matches.append({k: v.float() if v.is_floating_point() else v for k, v in m.items()})
+    support = _distinct_support(images, batch, matches, config) if decide_before_network else None
+    rejected = [False] * len(batch) if support is None else (support < config.min_distinct_inliers).tolist()
+    searched = [b for b, no in enumerate(rejected) if not no]
+    verdicts = (dict(zip(searched, _network_verdicts(fn, images, config, device, [batch[b] for b in searched],
+                                                     [matches[b] for b in searched])))
+                if searched else {})
+    for b, (name0, name1) in enumerate(batch):
+        if b in verdicts:
+            result = verdicts[b]
+            yield result if support is None else result._replace(
+                scores={**result.scores, "distinct_support": float(support[b])})
+        else:
+            yield _rejected_before_network(name0, name1, matches[b]["idxs"].cpu(), float(support[b]))
+
+
+def _distinct_support(images: Mapping[str, ImageEntry], batch: Sequence[tuple[str, str]],
+                      matches: Sequence[Mapping[str, torch.Tensor]], config: VerificationConfig
+                      ) -> Optional[torch.Tensor]:
+    """:func:`~kornia_fn.sfm.verification.distinct_support` of each pair of the batch (on the CPU), or ``None`` for
+    matches without SIFT's side inputs."""
+    distinct = [distinct_matches(m) for m in matches]
+    if any(d is None for d in distinct):
+        return None
+    size = max(1, max(m["keypoints0"].shape[0] for m in matches))
+    kp0, kp1 = torch.zeros(len(batch), size, 2), torch.zeros(len(batch), size, 2)
+    mask = torch.zeros(len(batch), size, dtype=torch.bool)
+    for b, (m, d) in enumerate(zip(matches, distinct)):
+        n = m["keypoints0"].shape[0]
+        kp0[b, :n], kp1[b, :n], mask[b, :n] = m["keypoints0"].cpu(), m["keypoints1"].cpu(), d.cpu()
+    K0 = torch.stack([images[name0].K for name0, _ in batch]).float().cpu()
+    K1 = torch.stack([images[name1].K for _, name1 in batch]).float().cpu()
+    return distinct_support(kp0, kp1, K0, K1, mask, enough=config.min_distinct_inliers)
+
+
+def _rejected_before_network(name0: str, name1: str, idxs: torch.Tensor, support: float) -> PairResult:
+    nan = torch.full((3, 3), torch.nan)
+    scores = {"inlier_weight": 0.0, "inliers": 0.0, "inlier_ratio": 0.0, "num_matches": float(idxs.shape[0]),
+              "distinct_inliers": 0.0, "distinct_support": support}
+    return PairResult(name0, name1, idxs, torch.zeros(idxs.shape[0], dtype=torch.bool), False, False, 0.0, scores,
+                      nan, nan.clone(), nan.clone(), torch.full((3, 1), torch.nan), before_network=True)
+
+
+def _network_verdicts(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config: VerificationConfig,
+                      device: torch.device, batch: Sequence[tuple[str, str]],
+                      matches: Sequence[Mapping[str, torch.Tensor]]) -> Iterator[PairResult]:
+    """FNFilter on the pairs ``batch`` (their ``matches``) and the decision."""
     data = {k: v.to(device) for k, v in concat_matches(matches).items()}
     K0 = torch.stack([images[name0].K for name0, _ in batch]).float().to(device)
     K1 = torch.stack([images[name1].K for _, name1 in batch]).float().to(device)

@@ -36,8 +36,9 @@ import torch
 
 from kornia_fn.errors import InputError, InputKeyError
 
-__all__ = ["DEFAULT_MIN_SCORE", "DEFAULT_SCORE", "REFERENCE_MATCHES", "VERIFICATION_SCORES", "VerificationConfig", "decide",
-           "distinct_matches", "panoramic_pairs", "score_thresholds", "verification_scores", "verify_pairs"]
+__all__ = ["DEFAULT_MIN_SCORE", "DEFAULT_SCORE", "DISTINCT_SUPPORT_ITERATIONS", "DISTINCT_SUPPORT_THRESHOLD_PX",
+           "REFERENCE_MATCHES", "VERIFICATION_SCORES", "VerificationConfig", "decide", "distinct_matches",
+           "distinct_support", "panoramic_pairs", "score_thresholds", "verification_scores", "verify_pairs"]
 
 #: The scores :func:`verify_pairs` can decide by, and what each one is.
 VERIFICATION_SCORES = {
@@ -55,6 +56,13 @@ DEFAULT_SCORE = "inlier_weight"
 DEFAULT_MIN_SCORE = 40.0
 #: The matches per pair :attr:`VerificationConfig.min_score` is for (SIFT 2000); fewer lower the threshold.
 REFERENCE_MATCHES = 2000
+#: :func:`distinct_support`'s search: PoseLib's LO-RANSAC iterations on a pair's distinctive matches, and its inlier
+#: threshold in pixels, twice the decision's 1 px: the model of a few distinctive matches holds the ones that the
+#: full decision's refined model holds at 1 px. Chosen on the validation pairs (docs/sfm.md, "Deciding before the
+#: network"): at 2 px and from 100 iterations none of those the full decision verifies has a support under
+#: ``min_distinct_inliers`` (at 1 px or 50 iterations some do); each iteration costs the unrelated pairs time.
+DISTINCT_SUPPORT_ITERATIONS = 100
+DISTINCT_SUPPORT_THRESHOLD_PX = 2.0
 
 
 @dataclass(frozen=True)
@@ -129,6 +137,62 @@ def distinct_matches(data: Mapping[str, torch.Tensor]) -> Optional[torch.Tensor]
     from kornia_fn.ransac import ratio_test_mask
 
     return ratio_test_mask(torch.as_tensor(data["ratio"]), torch.as_tensor(data["mutual"]))
+
+
+def distinct_support(keypoints0: torch.Tensor, keypoints1: torch.Tensor, K0: torch.Tensor, K1: torch.Tensor,
+                     distinct: torch.Tensor, iterations: int = DISTINCT_SUPPORT_ITERATIONS,
+                     threshold_px: float = DISTINCT_SUPPORT_THRESHOLD_PX, enough: Optional[int] = None) -> torch.Tensor:
+    r"""Per pair, how many of its distinctive matches one essential matrix explains: the inliers, among the
+    ``distinct`` matches, of PoseLib's LO-RANSAC on them alone (``iterations``, ``threshold_px``).
+
+    A verified pair needs :attr:`VerificationConfig.min_distinct_inliers` distinctive robust inliers, so a pair whose
+    support is lower cannot be verified: :func:`kornia_fn.sfm.pairs.filter_pairs` rejects it before the network runs
+    (``decide_before_network``). The search finds a lower bound of the largest such set; its looser threshold
+    (:data:`DISTINCT_SUPPORT_THRESHOLD_PX`) covers the full decision's refined model.
+
+    Args:
+        keypoints0: pixel keypoints of image 0, padded.
+        keypoints1: their matches in image 1.
+        K0: intrinsics of image 0.
+        K1: intrinsics of image 1.
+        distinct: ``True`` for a pair's distinctive matches (:func:`distinct_matches`), ``False`` for the rest and
+            for padding.
+        iterations: PoseLib's iteration cap.
+        threshold_px: its inlier threshold (Sampson, pixels).
+        enough: a pair with fewer distinctive matches than this is not searched: its support is their count (an
+            upper bound). ``None``: every pair with five or more is searched.
+
+    Returns:
+        ``(B,)`` int64: the support, 0 where no model was found.
+
+    Shape:
+        - keypoints0, keypoints1: :math:`(B, N, 2)`
+        - K0, K1: :math:`(B, 3, 3)`
+        - distinct: :math:`(B, N)` bool
+        - Output: :math:`(B,)`
+
+    Example:
+        >>> K = torch.tensor([[[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]])
+        >>> kp = torch.rand(1, 30, 2) * 600
+        >>> distinct = torch.zeros(1, 30, dtype=torch.bool)
+        >>> distinct[0, :4] = True
+        >>> distinct_support(kp, kp + 1, K, K, distinct, enough=10).tolist()
+        [4]
+    """
+    from kornia_fn.ransac import relative_pose_from_pixels
+
+    distinct = distinct.bool()
+    count = distinct.sum(dim=-1)
+    searched = count >= max(5, 0 if enough is None else enough)
+    support = count.clone()
+    if bool(searched.any()):
+        rows = searched.nonzero()[:, 0]
+        fit = relative_pose_from_pixels(keypoints0[rows], keypoints1[rows], K0[rows], K1[rows], "poselib",
+                                        distinct[rows], threshold=threshold_px, max_iters=iterations,
+                                        check_parallax=False)
+        found = (fit.inliers.to(distinct.device) & distinct[rows]).sum(dim=-1)
+        support[rows] = torch.where(fit.valid.to(distinct.device), found, torch.zeros_like(found))
+    return support
 
 
 def verification_scores(out: Mapping[str, torch.Tensor], batch_indexes: Optional[torch.Tensor] = None,

@@ -78,6 +78,16 @@ def _exit_on_sigterm() -> None:
     os.register_at_fork(after_in_child=lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL))
 
 
+def _skip_the_last_collection() -> None:
+    """Leave every object alive now out of the interpreter's garbage collections at exit (:func:`gc.freeze`): they
+    walk the millions of objects torch's import made, half a second of every command on the development machine
+    (``python -c "import torch"`` exits 0.54 s after its last line, 0.13 s after ``gc.freeze()``). Objects are
+    still freed by their reference counts, and the tools close their files and databases themselves."""
+    import gc
+
+    gc.freeze()
+
+
 def main(argv: Optional[Sequence[str]] = None) -> None:
     """Entry point of the ``kornia-fn`` console script.
 
@@ -91,7 +101,12 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         if not explicit:  # the console script; a caller's own process keeps its handlers
             _exit_on_sigterm()
         module = importlib.import_module(TOOLS[argv[0]][0])
-        raise SystemExit(module.main(argv[1:]))
+        try:
+            status = module.main(argv[1:])
+        finally:
+            if not explicit:
+                _skip_the_last_collection()
+        raise SystemExit(status)
     if argv and argv[0] in ("-V", "--version"):
         from kornia_fn import __version__
 

@@ -150,7 +150,10 @@ def _parser() -> argparse.ArgumentParser:
     add_pretrained_argument(parser)
     add_max_iterations_argument(parser, SFM_MAX_ITERATIONS)
     parser.add_argument("--no-early-decision", action="store_true",
-                        help="search every pair in full: no screening search first (by default a pair that scores "
+                        help="search every pair in full: no screening search first (by default a pair whose "
+                             "distinctive matches (Lowe's ratio test and the mutual check) hold fewer than the 10 "
+                             "distinctive inliers a verified pair needs within 2 px of one geometry (100 "
+                             "iterations) is rejected before the network, and one that scores "
                              "under half its verification threshold after 300 iterations on its 100 best-weighted "
                              "network inliers, after the network's first stage or its last, is rejected there, "
                              "and, with --calib, one scoring twice its threshold after the last keeps that model, "
@@ -369,7 +372,8 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
         weights: :func:`~kornia_fn.tools.common.load_filter`'s label of FNFilter's weights (``None`` for
             ``--verifier colmap``).
     """
-    from kornia_fn.sfm.verification import REFERENCE_MATCHES, VerificationConfig
+    from kornia_fn.sfm.verification import (DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX,
+                                            REFERENCE_MATCHES, VerificationConfig)
     from kornia_fn.tools.common import SFM_DISTINCT_ITERATIONS, calibration_sha256, weights_sha256
     from kornia_fn.tools.features import matcher_setting
 
@@ -387,6 +391,9 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             # None: as the files written before the search of the distinctive matches and its bound
             "distinct_iterations": SFM_DISTINCT_ITERATIONS if fn else None,
             "min_distinct_inliers": VerificationConfig().min_distinct_inliers if fn else None,
+            # None: off, as the files written before the decision before the network
+            "distinct_support": ([DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX]
+                                 if fn and not args.no_early_decision else None),
             "database_pixels": DATABASE_PIXELS}
 
 
@@ -574,14 +581,17 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         if len(pending) < len(pairs) and bar:
             print(f"kornia-fn reconstruct: {len(pairs) - len(pending)} of the {len(pairs)} pairs are in {database} "
                   f"already: skipping them, {len(pending)} to go (--overwrite starts afresh)", file=sys.stderr)
+        early = 0  # the pairs of this run rejected before the network
         if args.verifier == "fn" and pending:
             for result in progress(filter_pairs(fn, images, pending, config, args.batch_size,
                                                 features=args.features, lightglue=lightglue,
-                                                processes=args.workers), len(pending),
+                                                processes=args.workers,
+                                                decide_before_network=not args.no_early_decision), len(pending),
                                    "FNFilter", enabled=bar):
                 db.add_pair(ids[result.name0], ids[result.name1],
                             _pair_in_file_pixels(result, scales[result.name0], scales[result.name1]),
                             calibrated="approximate" not in (sources[result.name0], sources[result.name1]))
+                early += result.before_network
         else:
             from kornia_fn.matching import match_features
 
@@ -656,7 +666,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
     seconds["mapping"] = time.perf_counter() - begin
     seconds["total"] = sum(seconds.values())
     summary = {"verifier": args.verifier, "mapper": args.mapper, "pairs": len(pairs),
-               "verified_pairs": verified, **model_summary(model, used),
+               "verified_pairs": verified, "rejected_before_network": early, **model_summary(model, used),
                "model": str(sparse) if model is not None else None,
                "reused": {"images": reused_images, "pairs": len(pairs) - len(pending), "model": reused_model},
                "seconds": {k: round(v, 2) for k, v in seconds.items()}}
@@ -722,7 +732,9 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     error = summary["mean_reprojection_error_px"]
     lines = [
         f"verifier {summary['verifier']}, {summary['mapper']} mapper: {summary['verified_pairs']} of "
-        f"{summary['pairs']} pairs verified",
+        f"{summary['pairs']} pairs verified"
+        + (f" ({summary['rejected_before_network']} rejected before the network)"
+           if summary.get("rejected_before_network") else ""),
         f"registered images      {summary['registered']} of {summary['images']}",
         f"points                 {summary['points']}",
         f"mean track length      {summary['mean_track_length']:.2f}",

@@ -294,3 +294,39 @@ def test_match_database_and_reconstruct_write_the_same_database(three_views: Pat
     camera = by_match[temple_image(VIEWS[0])]
     assert camera[1:3] == (640, 480) and camera[3][0] == pytest.approx(1520.4)  # the file's pixels, not 400 x 300
     assert sum(value[1] is not None for key, value in by_match.items() if isinstance(key, tuple)) >= 2
+
+
+def test_pairs_whose_distinctive_matches_fit_no_geometry_skip_the_network(one_torch_thread, monkeypatch) -> None:
+    """Temple view 1 with 2 (23 deg apart) and with 3, 5, 7 (46 deg or more; SIFT 1000): the three wide pairs'
+    distinctive matches support fewer than ``min_distinct_inliers`` (10), so the network never sees them, and
+    the full decision rejects them too; the close pair's verdict and inliers are the same with or without."""
+    from kornia_fn.sfm import pairs as pairs_module
+    from kornia_fn.tools.common import load_filter
+
+    names = [temple_image(i) for i in (1, 2, 3, 5, 7)]
+    images = temple_entries(names)
+    asked = [(names[0], name) for name in names[1:]]
+    fn, _ = load_filter("auto", 10_000)
+    full = list(filter_pairs(fn, images, asked))
+    seen = []
+    forward = FNFilter.forward
+    monkeypatch.setattr(FNFilter, "forward", lambda self, data: (seen.append(int(data["batch_indexes"].max()) + 1),
+                                                                 forward(self, data))[1])
+    early = list(filter_pairs(fn, images, asked, decide_before_network=True))
+    assert seen == [1]  # one pair of the batch of four reached FNFilter
+    assert [r.before_network for r in early] == [False, True, True, True]
+    assert [r.verified for r in full] == [True, False, False, False] == [r.verified for r in early]
+    assert torch.equal(full[0].inliers, early[0].inliers) and torch.equal(full[0].idxs, early[0].idxs)
+    assert early[0].scores["distinct_support"] >= early[0].scores["distinct_inliers"] >= 100
+    for result in early[1:]:
+        assert result.scores["distinct_support"] < 10 and not result.valid and not result.inliers.any()
+        assert torch.isnan(result.E).all() and torch.isnan(result.t).all() and result.idxs.shape[1] == 2
+    # in forked processes, one batch each: the same verdicts; ALIKED-like matches (no ratio) all reach the network
+    forked = list(filter_pairs(fn, images, asked, batch_size=2, processes=2, decide_before_network=True))
+    assert [(r.before_network, r.verified) for r in forked] == [(r.before_network, r.verified) for r in early]
+    monkeypatch.setattr(pairs_module, "distinct_support", lambda *a, **k: pytest.fail("searched without ratios"))
+    plain = {name: entry._replace(descriptors=entry.descriptors / entry.descriptors.norm(dim=1, keepdim=True))
+             for name, entry in images.items()}
+    seen.clear()
+    learned = list(filter_pairs(fn, plain, asked[:2], features="aliked", decide_before_network=True))
+    assert seen == [2] and not any(r.before_network for r in learned)

@@ -111,10 +111,13 @@ def test_other_settings_are_refused_and_overwrite_starts_afresh(views: Path, tmp
     out = tmp_path / "out"
     caps, original = [], pairs.filter_pairs
     monkeypatch.setattr(pairs, "filter_pairs", lambda fn, *a, **k: (
-        caps.append((fn.robust.poselib_max_iterations, fn.robust.poselib_workers)), original(fn, *a, **k))[1])
+        caps.append((fn.robust.poselib_max_iterations, fn.robust.poselib_workers, k["decide_before_network"])),
+        original(fn, *a, **k))[1])
     reconstruct.run(reconstruct._parser().parse_args(_args(views, out)))
-    # COLMAP's own verification's cap and every core reach FNFilter's PoseLib step
-    assert caps == [(10_000, os.cpu_count() or 1)]
+    # COLMAP's own verification's cap and every core reach FNFilter's PoseLib step; the decision before the network
+    assert caps == [(10_000, os.cpu_count() or 1, True)]
+    with pytest.raises(SystemExit, match=r"other settings \(.*distinct_support: \[100, 2.0\] stored, None now"):
+        reconstruct.run(reconstruct._parser().parse_args(_args(views, out, "--no-early-decision")))
     with pytest.raises(SystemExit, match=r"other settings \(min_score: 40.0 stored, 60.0 now\).*--overwrite"):
         reconstruct.run(reconstruct._parser().parse_args(_args(views, out, "--min-score", "60")))
     with pytest.raises(SystemExit, match=r"other settings \(max_iterations: 10000 stored, 500 now\)"):
@@ -143,6 +146,7 @@ def test_the_screening_is_a_stored_setting_that_its_flag_turns_off(capsys) -> No
     on = reconstruct.settings_of(reconstruct.parse_arguments(base), "auto")
     off = reconstruct.settings_of(reconstruct.parse_arguments([*base, "--no-early-decision"]), "auto")
     assert on["screen_iterations"] == SFM_SCREEN_ITERATIONS and off["screen_iterations"] is None  # None: older files
+    assert on["distinct_support"] == [100, 2.0] and off["distinct_support"] is None  # the decision before the network
     assert on["screen_accept"] is off["screen_accept"] is None  # no --calib: EXIF or guessed intrinsics, no acceptance
     calibrated = [*base, "--calib", str(PAR)]
     on = reconstruct.settings_of(reconstruct.parse_arguments(calibrated), "auto")

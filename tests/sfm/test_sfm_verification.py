@@ -107,3 +107,21 @@ def test_distinct_inliers_bound_the_decision_where_they_are_counted() -> None:
     assert distinct_matches({"similarity": torch.ones(3)}) is None
     with pytest.raises(InputError, match="min_distinct_inliers must be >= 0"):
         VerificationConfig(min_distinct_inliers=-1)
+
+
+def test_distinct_support_counts_the_matches_one_geometry_explains(two_view) -> None:
+    from kornia_fn.sfm.verification import distinct_support
+
+    g = two_view(batch=2, n=80, dtype=torch.float32, seed=3, outliers=0.5)
+    distinct = torch.ones(2, 80, dtype=torch.bool)
+    true = g["inlier"]
+    support = distinct_support(g["kp0"], g["kp1"], g["K"], g["K"], distinct)
+    # every true match fits the motion, and no more than a few random ones fall within 2 px of it
+    assert (support >= true.sum(-1)).all() and (support <= true.sum(-1) + 5).all()
+    only_random = distinct & ~true
+    assert (distinct_support(g["kp0"], g["kp1"], g["K"], g["K"], only_random) < 10).all()
+    few = torch.zeros(2, 80, dtype=torch.bool)
+    few[0, :7], few[1, :3] = True, True  # under `enough`: not searched, the count itself (an upper bound)
+    assert distinct_support(g["kp0"], g["kp1"], g["K"], g["K"], few, enough=10).tolist() == [7, 3]
+    shifted = g["kp1"] + torch.tensor([40.0, 0.0])  # a geometry no motion of these points explains
+    assert distinct_support(g["kp0"], shifted, g["K"], g["K"], true, enough=10)[0] <= true[0].sum()

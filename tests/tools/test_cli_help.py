@@ -168,3 +168,30 @@ def test_an_unknown_subcommand_is_a_usage_error(capsys) -> None:
         cli_main(["labl"])
     err = capsys.readouterr().err
     assert usage.value.code == 2 and "unknown subcommand 'labl'" in err and "label" in err
+
+
+def test_the_console_script_skips_the_last_collections_and_a_caller_keeps_them(monkeypatch, capsys) -> None:
+    """The console script freezes what is alive when its tool returns (the interpreter's collections at exit walk
+    torch's objects for half a second), also after an error; a caller of ``main(argv)`` keeps its collections."""
+    import gc
+    import signal
+    import sys
+
+    frozen = []
+    monkeypatch.setattr(gc, "freeze", lambda: frozen.append(True))
+    handler = signal.getsignal(signal.SIGTERM)
+    try:
+        monkeypatch.setattr(sys, "argv", ["kornia-fn", "demo", "--help"])
+        with pytest.raises(SystemExit) as done:
+            cli_main()
+        assert done.value.code == 0 and frozen == [True]
+        monkeypatch.setattr(sys, "argv", ["kornia-fn", "demo", "--pairs", "0"])
+        with pytest.raises(SystemExit) as done:
+            cli_main()
+        assert done.value.code == 2 and frozen == [True, True]  # argparse's refusal passes through the freeze
+    finally:
+        signal.signal(signal.SIGTERM, handler)  # the console script's SIGTERM handler is not this process's
+    with pytest.raises(SystemExit):
+        cli_main(["demo", "--help"])
+    assert frozen == [True, True]
+    capsys.readouterr()
