@@ -19,8 +19,8 @@ import torch
 
 from kornia_fn.matching import concat_matches, match_features
 
-from .verification import (VerificationConfig, decide, distinct_matches, distinct_support, panoramic_pairs,
-                           verification_scores)
+from .verification import (VerificationConfig, decide, distinct_matches, distinct_support_of_matches,
+                           panoramic_pairs, verification_scores)
 
 __all__ = ["ImageEntry", "PairResult", "filter_pairs"]
 
@@ -161,7 +161,11 @@ def _filter_batch(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config:
         m = match_features(features, a.keypoints, a.descriptors, b.keypoints, b.descriptors, lightglue, a.size,
                            b.size)
         matches.append({k: v.float() if v.is_floating_point() else v for k, v in m.items()})
-    support = _distinct_support(images, batch, matches, config) if decide_before_network else None
+    support = None
+    if decide_before_network:
+        K0 = torch.stack([images[name0].K for name0, _ in batch])
+        K1 = torch.stack([images[name1].K for _, name1 in batch])
+        support = distinct_support_of_matches(matches, K0, K1, config)
     rejected = [False] * len(batch) if support is None else (support < config.min_distinct_inliers).tolist()
     searched = [b for b, no in enumerate(rejected) if not no]
     verdicts = (dict(zip(searched, _network_verdicts(fn, images, config, device, [batch[b] for b in searched],
@@ -174,25 +178,6 @@ def _filter_batch(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config:
                 scores={**result.scores, "distinct_support": float(support[b])})
         else:
             yield _rejected_before_network(name0, name1, matches[b]["idxs"].cpu(), float(support[b]))
-
-
-def _distinct_support(images: Mapping[str, ImageEntry], batch: Sequence[tuple[str, str]],
-                      matches: Sequence[Mapping[str, torch.Tensor]], config: VerificationConfig
-                      ) -> Optional[torch.Tensor]:
-    """:func:`~kornia_fn.sfm.verification.distinct_support` of each pair of the batch (on the CPU), or ``None`` for
-    matches without SIFT's side inputs."""
-    distinct = [distinct_matches(m) for m in matches]
-    if any(d is None for d in distinct):
-        return None
-    size = max(1, max(m["keypoints0"].shape[0] for m in matches))
-    kp0, kp1 = torch.zeros(len(batch), size, 2), torch.zeros(len(batch), size, 2)
-    mask = torch.zeros(len(batch), size, dtype=torch.bool)
-    for b, (m, d) in enumerate(zip(matches, distinct)):
-        n = m["keypoints0"].shape[0]
-        kp0[b, :n], kp1[b, :n], mask[b, :n] = m["keypoints0"].cpu(), m["keypoints1"].cpu(), d.cpu()
-    K0 = torch.stack([images[name0].K for name0, _ in batch]).float().cpu()
-    K1 = torch.stack([images[name1].K for _, name1 in batch]).float().cpu()
-    return distinct_support(kp0, kp1, K0, K1, mask, enough=config.min_distinct_inliers)
 
 
 def _rejected_before_network(name0: str, name1: str, idxs: torch.Tensor, support: float) -> PairResult:

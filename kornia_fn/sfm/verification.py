@@ -30,7 +30,7 @@ kept the most correct less wrong pairs of the three laws tried (constant, square
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, Optional
+from typing import Mapping, Optional, Sequence
 
 import torch
 
@@ -38,7 +38,7 @@ from kornia_fn.errors import InputError, InputKeyError
 
 __all__ = ["DEFAULT_MIN_SCORE", "DEFAULT_SCORE", "DISTINCT_SUPPORT_ITERATIONS", "DISTINCT_SUPPORT_THRESHOLD_PX",
            "REFERENCE_MATCHES", "VERIFICATION_SCORES", "VerificationConfig", "decide", "distinct_matches",
-           "distinct_support", "panoramic_pairs", "score_thresholds", "verification_scores", "verify_pairs"]
+           "distinct_support", "distinct_support_of_matches", "panoramic_pairs", "score_thresholds", "verification_scores", "verify_pairs"]
 
 #: The scores :func:`verify_pairs` can decide by, and what each one is.
 VERIFICATION_SCORES = {
@@ -193,6 +193,38 @@ def distinct_support(keypoints0: torch.Tensor, keypoints1: torch.Tensor, K0: tor
         found = (fit.inliers.to(distinct.device) & distinct[rows]).sum(dim=-1)
         support[rows] = torch.where(fit.valid.to(distinct.device), found, torch.zeros_like(found))
     return support
+
+
+def distinct_support_of_matches(matches: Sequence[Mapping[str, torch.Tensor]], K0: torch.Tensor, K1: torch.Tensor,
+                                config: VerificationConfig = VerificationConfig()) -> Optional[torch.Tensor]:
+    r""":func:`distinct_support` of the matching dicts of single pairs (each with ``keypoints0``, ``keypoints1``,
+    ``ratio`` and ``mutual``, as :func:`kornia_fn.matching.matches_from_features` gives them), padded into one batch
+    on the CPU; a pair with fewer distinctive matches than ``config.min_distinct_inliers`` is not searched.
+    ``None`` where a dict lacks the side inputs (a learned matcher's matches): nothing to decide by.
+
+    Shape:
+        - matches: each :math:`(M_b, 2)` keypoints and :math:`(M_b,)` ratio and mutual
+        - K0, K1: :math:`(B, 3, 3)`
+        - Output: :math:`(B,)` int64
+
+    Example:
+        >>> K = torch.eye(3).expand(2, 3, 3)
+        >>> pair = {"keypoints0": torch.rand(6, 2), "keypoints1": torch.rand(6, 2), "ratio": torch.full((6,), 0.5),
+        ...         "mutual": torch.ones(6)}
+        >>> distinct_support_of_matches([pair, pair], K, K).tolist()
+        [6, 6]
+        >>> distinct_support_of_matches([{"keypoints0": torch.rand(6, 2), "keypoints1": torch.rand(6, 2)}], K[:1], K[:1])
+    """
+    distinct = [distinct_matches(m) for m in matches]
+    if not matches or any(d is None for d in distinct):
+        return None
+    size = max(1, max(m["keypoints0"].shape[0] for m in matches))
+    kp0, kp1 = torch.zeros(len(matches), size, 2), torch.zeros(len(matches), size, 2)
+    mask = torch.zeros(len(matches), size, dtype=torch.bool)
+    for b, (m, d) in enumerate(zip(matches, distinct)):
+        n = m["keypoints0"].shape[0]
+        kp0[b, :n], kp1[b, :n], mask[b, :n] = m["keypoints0"].cpu(), m["keypoints1"].cpu(), d.cpu()
+    return distinct_support(kp0, kp1, K0.float().cpu(), K1.float().cpu(), mask, enough=config.min_distinct_inliers)
 
 
 def verification_scores(out: Mapping[str, torch.Tensor], batch_indexes: Optional[torch.Tensor] = None,

@@ -193,7 +193,11 @@ def _parser() -> argparse.ArgumentParser:
     add_pretrained_argument(parser)
     add_max_iterations_argument(parser, None)
     parser.add_argument("--early-decision", action="store_true",
-                        help="screen each pair first, as kornia-fn reconstruct does: a pair that scores under half its "
+                        help="decide early, as kornia-fn reconstruct does: with SIFT, a pair whose distinctive matches "
+                             "(Lowe's ratio test and the mutual check) hold fewer than the 10 distinctive inliers a "
+                             "verified pair needs within 2 px of one geometry (100 PoseLib iterations) is not "
+                             "verified and skips FNFilter (in a collection; recorded with before_network); a pair "
+                             "that scores under half its "
                              "verification threshold after 300 PoseLib iterations on its 100 best-weighted network "
                              "inliers is not verified and gets no full search (its pose is the screening's), and, "
                              "with a calibration (--calib, --K0/--K1), one that scores twice its threshold keeps that "

@@ -82,8 +82,9 @@ from kornia_fn.matching import concat_matches, match_features
 from kornia_fn.progress import progress
 from kornia_fn.ransac import poselib_processes
 from kornia_fn.sfm.pairs import PairResult
-from kornia_fn.sfm.verification import (VerificationConfig, decide, distinct_matches, panoramic_pairs,
-                                        verification_scores)
+from kornia_fn.sfm.verification import (DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX,
+                                        VerificationConfig, decide, distinct_matches, distinct_support_of_matches,
+                                        panoramic_pairs, verification_scores)
 from kornia_fn.tools import device_and_precision, network_autocast
 from kornia_fn.tools.common import (
     calibration_sha256,
@@ -265,6 +266,9 @@ def _run(args: argparse.Namespace) -> int:
         # None: as the files written before the search of the distinctive matches and its bound
         "distinct_iterations": SFM_DISTINCT_ITERATIONS,
         "min_distinct_inliers": VerificationConfig().min_distinct_inliers,
+        # None: off, as in the files written before the decision before the network
+        "distinct_support": ([DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX] if args.early_decision
+                             else None),
         "features": args.features,
         "matcher": matcher_setting(args.matcher),  # None (the features' own) as in the files written before the flag
         "num_features": args.num_features,
@@ -500,12 +504,29 @@ class PairJob:
         self.features.release(pair)
 
     def batch(self, pairs: Sequence[Pair]) -> None:
-        """One FNFilter pass over ``pairs``: their features and matches, the verdicts recorded and written (the
-        distributed path, ``training/collection.py``, calls it per batch of its rank)."""
+        """One FNFilter pass over ``pairs``: their features and matches, the verdicts recorded and written in the
+        pairs' order (the distributed path, ``training/collection.py``, calls it per batch of its rank); with
+        ``--early-decision`` the pairs rejected before the network (:meth:`_before_network`) are left out of it."""
         self.features.prefetch((name for pair in pairs for name in pair), self.args.workers)
         prepared = [item for item in map(self._prepare, pairs) if item is not None]
-        if not prepared:
-            return
+        early = self._before_network(prepared) if prepared and self.args.early_decision else {}
+        searched = [item for item in prepared if item.pair not in early]
+        verdicts = self._network_verdicts(searched) if searched else {}
+        if verdicts is None:  # FNFilter refused the batch: its pairs failed
+            verdicts, prepared = {}, [item for item in prepared if item.pair in early]
+        for item in prepared:
+            if item.pair in early:
+                support, seconds = early[item.pair]
+                count = item.matches["idxs"].shape[0]
+                self._record(item, _without_network(count), torch.ones(count, dtype=torch.bool), 0, 0.0, seconds,
+                             False, 0.0, before_network=support)
+            else:
+                self._record(item, *verdicts[item.pair])
+            self._release(item.pair)
+
+    def _network_verdicts(self, prepared: Sequence[PreparedPair]) -> Optional[dict[Pair, tuple]]:
+        """FNFilter on ``prepared`` and the decision: :meth:`_record`'s arguments after the item, per pair; ``None``
+        when FNFilter refuses the batch (its pairs are failed and released)."""
         data = concat_matches([item.matches for item in prepared])
         K0 = torch.stack([item.K0 for item in prepared]).float().to(self.device)
         K1 = torch.stack([item.K1 for item in prepared]).float().to(self.device)
@@ -519,7 +540,7 @@ class PairJob:
             for item in prepared:
                 self.failed.append((item.pair, str(error)))
                 self._release(item.pair)
-            return
+            return None
         total = time.perf_counter() - begin
         network_s = sum(network) / len(prepared)
         robust_s = max(total - sum(network), 0.0) / len(prepared)
@@ -528,13 +549,27 @@ class PairJob:
         scores = verification_scores(out, batch_indexes, distinct=distinct_matches(data))
         verified, score = decide(scores, out["valid"])
         panoramic = panoramic_pairs(scores, out)
-        for b, item in enumerate(prepared):
-            self._record(item, out, batch_indexes == b, b, network_s, robust_s, bool(verified[b]), float(score[b]),
-                         bool(panoramic[b]))
-            self._release(item.pair)
+        return {item.pair: (out, batch_indexes == b, b, network_s, robust_s, bool(verified[b]), float(score[b]),
+                            bool(panoramic[b])) for b, item in enumerate(prepared)}
+
+    def _before_network(self, prepared: Sequence[PreparedPair]) -> dict[Pair, tuple[int, float]]:
+        """``--early-decision``: the pairs whose distinctive matches hold no geometry of the distinctive inliers a
+        verified pair needs (:func:`~kornia_fn.sfm.verification.distinct_support_of_matches`), with that support and
+        the seconds of its search per pair: not verified, without FNFilter. None of a learned matcher's matches
+        (no ratio test to decide by)."""
+        begin = time.perf_counter()
+        support = distinct_support_of_matches([item.matches for item in prepared],
+                                              torch.stack([item.K0 for item in prepared]),
+                                              torch.stack([item.K1 for item in prepared]))
+        if support is None:
+            return {}
+        seconds = (time.perf_counter() - begin) / len(prepared)
+        bound = VerificationConfig().min_distinct_inliers
+        return {item.pair: (found, seconds) for item, found in zip(prepared, support.tolist()) if found < bound}
 
     def _record(self, item: PreparedPair, out: Mapping[str, torch.Tensor], rows: torch.Tensor, b: int,
-                network_s: float, robust_s: float, verified: bool, score: float, panoramic: bool = False) -> None:
+                network_s: float, robust_s: float, verified: bool, score: float, panoramic: bool = False,
+                before_network: Optional[int] = None) -> None:
         name0, name1 = item.pair
         kp0, kp1 = item.matches["keypoints0"].cpu(), item.matches["keypoints1"].cpu()
         pair = {key: out[key][b] for key in ("valid", "E", "F", "R", "t", "no_parallax") if key in out}
@@ -542,7 +577,7 @@ class PairJob:
         idxs = item.matches["idxs"].cpu()
         if self.outputs is not None:  # the outputs first: the record is what says the pair is done
             result = PairResult(name0, name1, idxs, inliers, bool(pair["valid"]), verified, score, {}, pair["E"],
-                                pair["F"], pair["R"], pair["t"], panoramic)
+                                pair["F"], pair["R"], pair["t"], panoramic, before_network is not None)
             self.outputs.add_pair(result, out["weights"][rows], item.calibrated)
         if item.pair in self.recorded:  # computed for an output that lacked it; recorded already
             return
@@ -557,6 +592,8 @@ class PairJob:
             timings["ransac_s"] = time.perf_counter() - begin
         record["verified"] = verified
         record["verification_score"] = round(score, 4)
+        if before_network is not None:  # rejected before FNFilter ran: the support of its distinctive matches
+            record["before_network"] = {"distinct_support": before_network}
         if not self.args.no_inlier_indices:
             record["inlier_idxs"] = encode_indices(idxs[inliers])
         timings["total_s"] = sum(timings.values())
@@ -573,6 +610,14 @@ class PairJob:
                          title=picture_title(name0, name1, record.get("ground_truth")))
             record["picture"] = str(path)
         self.results.append(record)
+
+
+def _without_network(num_matches: int) -> dict[str, torch.Tensor]:
+    """The FNFilter output of one pair rejected before the network: no fit, no inliers, no weights."""
+    nan = torch.full((1, 3, 3), torch.nan)
+    return {"valid": torch.zeros(1, dtype=torch.bool), "E": nan, "F": nan.clone(), "R": nan.clone(),
+            "t": torch.full((1, 3, 1), torch.nan), "no_parallax": torch.zeros(1, dtype=torch.bool),
+            "inliers": torch.zeros(num_matches, dtype=torch.bool), "weights": torch.zeros(num_matches)}
 
 
 def _median(values: Sequence[float]) -> Optional[float]:
@@ -592,7 +637,8 @@ def summarize(records: Sequence[Mapping[str, Any]], done: int, skipped: int, fai
 
     Returns:
         ``pairs``, ``done``, ``skipped``, ``failed``, ``valid``, ``verified`` (of ``verified_of``, the records with
-        the decision: those of earlier versions lack it), ``median_inliers``, ``median_s_per_pair`` (the
+        the decision: those of earlier versions lack it), ``before_network`` (the records rejected before the
+        network, ``--early-decision``), ``median_inliers``, ``median_s_per_pair`` (the
         records' ``total_s``), ``median_features_s`` / ``median_network_s`` / ``median_robust_s``, ``wall_s`` and,
         when the records hold ground truth, the pose summary of :func:`kornia_fn.metrics.evaluate_poses` under
         ``poses`` (``mAP@5``, ``AUC@5``, ... as fractions) over the records with ground truth.
@@ -614,6 +660,7 @@ def summarize(records: Sequence[Mapping[str, Any]], done: int, skipped: int, fai
         "valid": sum(bool(r["valid"]) for r in records), "recorded": len(records),
         "verified": sum(bool(r.get("verified")) for r in records),
         "verified_of": sum("verified" in r for r in records),
+        "before_network": sum("before_network" in r for r in records),
         "median_inliers": _median([r["num_inliers"] for r in records]),
         "median_s_per_pair": timing("total_s"), "median_features_s": timing("features_s"),
         "median_network_s": timing("network_s"), "median_robust_s": timing("robust_s"),
@@ -639,6 +686,8 @@ def format_summary(summary: Mapping[str, Any], results: Optional[Path] = None) -
         ("valid poses", f"{summary['valid']} of {summary['recorded']} recorded"),
         *([("verified pairs", f"{summary['verified']} of {summary['verified_of']} recorded with the decision")]
           if summary.get("verified_of") else []),
+        *([("before the network", f"{summary['before_network']} rejected (--early-decision: their distinctive "
+                                  "matches hold no geometry of 10)")] if summary.get("before_network") else []),
         ("median inliers", "-" if summary["median_inliers"] is None else f"{summary['median_inliers']:.0f}"),
         ("median time / pair", f"{seconds(summary['median_s_per_pair'])} (features "
                                f"{seconds(summary['median_features_s'])}, network "

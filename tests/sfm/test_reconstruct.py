@@ -300,7 +300,7 @@ def test_pairs_whose_distinctive_matches_fit_no_geometry_skip_the_network(one_to
     """Temple view 1 with 2 (23 deg apart) and with 3, 5, 7 (46 deg or more; SIFT 1000): the three wide pairs'
     distinctive matches support fewer than ``min_distinct_inliers`` (10), so the network never sees them, and
     the full decision rejects them too; the close pair's verdict and inliers are the same with or without."""
-    from kornia_fn.sfm import pairs as pairs_module
+    from kornia_fn.sfm import verification
     from kornia_fn.tools.common import load_filter
 
     names = [temple_image(i) for i in (1, 2, 3, 5, 7)]
@@ -324,7 +324,7 @@ def test_pairs_whose_distinctive_matches_fit_no_geometry_skip_the_network(one_to
     # in forked processes, one batch each: the same verdicts; ALIKED-like matches (no ratio) all reach the network
     forked = list(filter_pairs(fn, images, asked, batch_size=2, processes=2, decide_before_network=True))
     assert [(r.before_network, r.verified) for r in forked] == [(r.before_network, r.verified) for r in early]
-    monkeypatch.setattr(pairs_module, "distinct_support", lambda *a, **k: pytest.fail("searched without ratios"))
+    monkeypatch.setattr(verification, "distinct_support", lambda *a, **k: pytest.fail("searched without ratios"))
     plain = {name: entry._replace(descriptors=entry.descriptors / entry.descriptors.norm(dim=1, keepdim=True))
              for name, entry in images.items()}
     seen.clear()

@@ -489,3 +489,31 @@ def test_early_decision_reaches_fnfilter_and_is_a_setting(images, tmp_path, caps
         main([str(a) for a in argv])  # off by default: another setting
     code, _ = _match(argv[:5] + [tmp_path / "off.jsonl", *SMALL], capsys)
     assert code == 0 and seen[-1] == 0 and accepts[-1] == 0
+
+
+def test_early_decision_records_a_pair_rejected_before_the_network(tmp_path, capsys, network_calls) -> None:
+    """Views 1 and 5 of the temple (SIFT 1000, full size): their distinctive matches hold no geometry of 10, so with
+    --early-decision the pair is recorded as not verified without FNFilter, and the database gets its matches only;
+    views 1 and 2 go through the network as before."""
+    pycolmap = pytest.importorskip("pycolmap")
+    images = temple_folder(tmp_path / "images", [temple_image(i) for i in (1, 2, 5)])
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{temple_image(1)} {temple_image(2)}\n{temple_image(1)} {temple_image(5)}\n")
+    results, database = tmp_path / "r.jsonl", tmp_path / "db.db"
+    code, err = _match(["--images", images, "--pairs", pairs, "--calib", PAR, "--results", results, "--database",
+                        database, "--num-features", "1000", "--no-progress", "--early-decision"], capsys)
+    assert code == 0 and network_calls == [1] and re.search(r"before the network +1 rejected", err)  # one batch; the wide pair never reached FNFilter
+    header, (close, wide) = read_results(results)
+    assert "before_network" not in close and close["verified"] and close["num_inliers"] > 100
+    assert wide["before_network"]["distinct_support"] < 10 and not wide["verified"] and not wide["valid"]
+    assert wide["num_inliers"] == 0 and wide["num_matches"] >= 1000 and wide["t"] == [None, None, None]
+    assert header["settings"]["distinct_support"] == [100, 2.0]
+    db = pycolmap.Database.open(str(database))
+    try:
+        ids = {image.name: image.image_id for image in db.read_all_images()}
+        a, b, c = (ids[temple_image(i)] for i in (1, 2, 5))
+        assert db.exists_two_view_geometry(a, b) and len(db.read_two_view_geometry(a, b).inlier_matches) > 100
+        assert db.exists_matches(a, c) and len(db.read_matches(a, c)) == wide["num_matches"]
+        assert not db.exists_two_view_geometry(a, c) or len(db.read_two_view_geometry(a, c).inlier_matches) == 0
+    finally:
+        db.close()
