@@ -1,29 +1,52 @@
 """kornia_fn: FN-Net, learned outlier rejection for two-view geometry, built on Kornia."""
 
+from typing import TYPE_CHECKING, Any
+
 from .errors import InputError, InputKeyError, InputTypeError, OutputPathError
-from .filter import FNFilter, fn_filter
-from .inputs import SIDE_INFO, SIDE_INFO_NAMES
-from .geometry import (
-    eight_point_is_degenerate,
-    essential_from_pose,
-    normalize_keypoints,
-    pose_from_essential,
-    symmetric_epipolar_distance,
-    weighted_eight_point,
-)
-from .layers import (
-    ContextNorm,
-    DiffPool,
-    DiffUnpool,
-    FilteringNoiseBlock,
-    OAFilter,
-    PointCN,
-    Shrinkage,
-    context_norm,
-    soft_threshold,
-)
-from .model import FNNet, logits_to_weights
-from .ransac import GuidedRansacConfig, GuidedRansacResult, guided_ransac
+
+#: Where each name of the package's namespace lives. They are imported on first use (PEP 562), so that what needs no
+#: network (``kornia-fn --help``, :mod:`kornia_fn.errors`, the tools' argument parsing) does not wait for torch.
+_LAZY = {
+    **dict.fromkeys(("FNFilter", "fn_filter"), ".filter"),
+    **dict.fromkeys(("SIDE_INFO", "SIDE_INFO_NAMES"), ".inputs"),
+    **dict.fromkeys(("eight_point_is_degenerate", "essential_from_pose", "normalize_keypoints", "pose_from_essential",
+                     "symmetric_epipolar_distance", "weighted_eight_point"), ".geometry"),
+    **dict.fromkeys(("ContextNorm", "DiffPool", "DiffUnpool", "FilteringNoiseBlock", "OAFilter", "PointCN", "Shrinkage",
+                     "context_norm", "soft_threshold"), ".layers"),
+    **dict.fromkeys(("FNNet", "logits_to_weights"), ".model"),
+    **dict.fromkeys(("GuidedRansacConfig", "GuidedRansacResult", "guided_ransac"), ".ransac"),
+}
+
+if TYPE_CHECKING:
+    from .filter import FNFilter, fn_filter
+    from .geometry import (eight_point_is_degenerate, essential_from_pose, normalize_keypoints, pose_from_essential,
+                           symmetric_epipolar_distance, weighted_eight_point)
+    from .inputs import SIDE_INFO, SIDE_INFO_NAMES
+    from .layers import (ContextNorm, DiffPool, DiffUnpool, FilteringNoiseBlock, OAFilter, PointCN, Shrinkage,
+                         context_norm, soft_threshold)
+    from .model import FNNet, logits_to_weights
+    from .ransac import GuidedRansacConfig, GuidedRansacResult, guided_ransac
+
+
+def __getattr__(name: str) -> Any:
+    """A name of :data:`__all__` from its module, or a submodule (``kornia_fn.filter``), imported on first use."""
+    import importlib
+
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    try:
+        return importlib.import_module(f".{name}", __name__)
+    except ModuleNotFoundError as error:
+        if error.name != f"{__name__}.{name}":  # the submodule exists but needs what is missing
+            raise
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})
+
 
 __version__ = "0.2.0"
 

@@ -88,3 +88,21 @@ def test_pyproject_takes_the_version_from_the_package() -> None:
     assert 'dynamic = ["version"]' in text and 'version = { attr = "kornia_fn.__version__" }' in text
     assert "\nversion =" not in text.split("[tool.setuptools.dynamic]")[0]  # no second, static version
     assert importlib.metadata.version("kornia-fn") == kornia_fn.__version__
+
+
+def test_the_namespace_loads_torch_only_when_a_name_needs_it() -> None:
+    """``import kornia_fn`` and the command's dispatcher leave torch unloaded (``kornia-fn --help`` in a blink);
+    every name of ``__all__`` and every submodule still resolves, and a wrong name is an AttributeError."""
+    code = (
+        "import sys, kornia_fn, kornia_fn.errors, kornia_fn.tools.cli\n"
+        "assert 'torch' not in sys.modules, 'torch loaded by the namespace'\n"
+        "assert {'FNFilter', 'guided_ransac'} <= set(dir(kornia_fn))\n"
+        "from kornia_fn import *\n"
+        "assert all(name in globals() for name in kornia_fn.__all__)\n"
+        "from kornia_fn.filter import FNFilter as direct\n"
+        "assert kornia_fn.FNFilter is direct and kornia_fn.geometry.normalize_keypoints is normalize_keypoints\n"
+        "try:\n    kornia_fn.no_such_name\nexcept AttributeError as error:\n    print(error)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "module 'kornia_fn' has no attribute 'no_such_name'"
