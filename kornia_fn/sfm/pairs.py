@@ -263,13 +263,25 @@ def _in_processes(batches: list[list[tuple[str, str]]], processes: int, argument
     filter (nothing is pickled but the results) and end with the call: on an error, Ctrl-C or a caller that stops
     reading, at once (``multiprocessing.Pool.terminate``; a ``ProcessPoolExecutor`` whose workers were terminated
     hung its shutdown now and then, its manager thread busy)."""
+    import gc
     import multiprocessing
     import os
 
     threads = max(1, torch.get_num_threads() // processes)
     _FORKED.update(batches=batches, arguments=arguments)
-    pool = multiprocessing.get_context("fork").Pool(min(processes, len(batches)), initializer=_start_process,
-                                                   initargs=(threads, os.getpid()))
+    # What is alive now (torch's millions of objects, the images) leaves the collector's walks, the forked processes'
+    # too: Python's advice before a fork (their pages stay shared, their collections short). A caller's own freeze
+    # is left as it was.
+    thaw = gc.get_freeze_count() == 0
+    gc.freeze()
+    try:
+        pool = multiprocessing.get_context("fork").Pool(min(processes, len(batches)), initializer=_start_process,
+                                                       initargs=(threads, os.getpid()))
+    except BaseException:
+        if thaw:
+            gc.unfreeze()
+        _FORKED.clear()
+        raise
     try:
         for results in pool.imap(_batch_in_process, range(len(batches))):
             yield from results
@@ -281,6 +293,8 @@ def _in_processes(batches: list[list[tuple[str, str]]], processes: int, argument
     finally:
         _despite_interrupts(pool.join)
         _FORKED.clear()
+        if thaw:
+            gc.unfreeze()
 
 
 def _despite_interrupts(step: Callable[[], None]) -> None:

@@ -98,3 +98,32 @@ def test_ctrl_c_from_a_terminal_ends_the_pair_stage_at_once(tmp_path) -> None:
             os.killpg(process.pid, signal.SIGKILL)
     assert process.returncode in (130, -signal.SIGINT), err[-800:]  # a shell says 130 for either
     assert "Traceback" not in err and "ForkPoolWorker" not in err and "interrupted" in err
+
+
+def test_the_forked_pair_stage_freezes_the_collector_while_it_runs_and_leaves_a_callers_freeze(one_torch_thread
+                                                                                                ) -> None:
+    import gc
+
+    import torch
+
+    from kornia_fn import FNFilter
+    from kornia_fn.sfm.pairs import ImageEntry, filter_pairs
+
+    g = torch.Generator().manual_seed(0)
+    K = torch.tensor([[300.0, 0.0, 160.0], [0.0, 300.0, 120.0], [0.0, 0.0, 1.0]])
+    images = {name: ImageEntry(torch.rand(60, 2, generator=g) * 300, torch.rand(60, 8, generator=g), K, (240, 320))
+              for name in "abc"}
+    fn = FNFilter(pretrained="any")
+    assert gc.get_freeze_count() == 0
+    during = []
+    for result in filter_pairs(fn, images, [("a", "b"), ("a", "c"), ("b", "c")], batch_size=1, processes=2):
+        during.append(gc.get_freeze_count())
+    assert len(during) == 3 and min(during) > 0  # the parent's objects out of the walks while the workers run
+    assert gc.get_freeze_count() == 0  # and back in after
+    gc.freeze()  # a caller's own freeze is its to undo
+    try:
+        frozen = gc.get_freeze_count()
+        list(filter_pairs(fn, images, [("a", "b"), ("a", "c")], batch_size=1, processes=2))
+        assert gc.get_freeze_count() >= frozen
+    finally:
+        gc.unfreeze()
