@@ -181,6 +181,7 @@ def _filter_batch(fn: torch.nn.Module, images: Mapping[str, ImageEntry], config:
 
 
 def _rejected_before_network(name0: str, name1: str, idxs: torch.Tensor, support: float) -> PairResult:
+    """The result of a pair that FNFilter never saw: its raw matches, no inliers, no geometry."""
     nan = torch.full((3, 3), torch.nan)
     scores = {"inlier_weight": 0.0, "inliers": 0.0, "inlier_ratio": 0.0, "num_matches": float(idxs.shape[0]),
               "distinct_inliers": 0.0, "distinct_support": support}
