@@ -1,7 +1,9 @@
 """Where ``kornia-fn reconstruct``'s time goes, stage by stage, on one shared scene.
 
 Runs ``kornia_fn.tools.reconstruct.run`` (``--verifier fn``, exhaustive pairs, the true intrinsics) with timers
-wrapped around its parts: SIFT (``features``), matching (``matching``: ``kornia_fn.matching.match_features``), FN-Net's forward
+wrapped around its parts: SIFT (``features``), matching (``matching``: ``kornia_fn.matching.match_features``), the
+search of the distinctive matches before the network (``before_network``:
+``kornia_fn.sfm.verification.distinct_support_of_matches``), FN-Net's forward
 (``network``: every ``FNNet.forward``, the second stage's of the pairs the first screening leaves included), the
 robust step (``robust``: the screenings, PoseLib's LO-RANSAC and its refinement, with the seconds and iterations
 of every ``poselib.estimate_relative_pose`` call), the rest of FNFilter (``fnfilter_other``: input preparation,
@@ -69,6 +71,7 @@ def _instrument() -> None:
     import poselib
 
     _timed(pairs_module, "match_features", "matching")
+    _timed(pairs_module, "distinct_support_of_matches", "before_network")
     _timed(filter_module.FNFilter, "forward", "fnfilter")
     _timed(model_module.FNNet, "forward", "network")
     _timed(filter_module.FNFilter, "_fit_essential", "robust")
@@ -134,7 +137,7 @@ def main(argv=None) -> int:
         *args.extra]))
     wall = time.perf_counter() - begin
     stages = {"features": summary["seconds"]["features"], "matching": SECONDS["matching"],
-              "network": SECONDS["network"], "robust": SECONDS["robust"] - SECONDS["network in robust"],
+              "before_network": SECONDS["before_network"], "network": SECONDS["network"], "robust": SECONDS["robust"] - SECONDS["network in robust"],
               "fnfilter_other": SECONDS["fnfilter"] - SECONDS["network"] - SECONDS["robust"]
               + SECONDS["network in robust"],
               "database": SECONDS["database"], "mapping": summary["seconds"]["mapping"], "wall": wall}
@@ -143,7 +146,8 @@ def main(argv=None) -> int:
           f"{summary['registered']} of {summary['images']}; torch threads {torch.get_num_threads()}, batch "
           f"{args.batch_size}; load {os.getloadavg()}")
     print("  " + ", ".join(f"{k} {v:.1f} s" for k, v in stages.items()))
-    print(f"  robust: poselib LO-RANSAC {poselib_seconds:.1f} s in {len(CALLS)} calls, refinement "
+    print(f"  poselib LO-RANSAC {poselib_seconds:.1f} s in {len(CALLS)} calls (the searches before the network "
+          f"included), refinement "
           f"{SECONDS['poselib_refine']:.1f} s")
     per_pair = []
     if len(CALLS) == len(results):  # one LO-RANSAC call per pair (no retry): calls and pairs line up
