@@ -201,10 +201,12 @@ class _CLI(LightningCLI):
         class is built: the command line's or a config file's."""
         config = self.config.get(self.subcommand) if self.subcommand else self.config
         value = config.get("ckpt_path") if config is not None else None
+        self.resumed: Optional[tuple[str, dict]] = None  # the checkpoint file and its callbacks' state, read once
         if value is not None:
             _check_ckpt_path_name(["--ckpt_path", str(value)])
             if str(value) not in _CKPT_PATH_NAMES:
-                _check_ckpt_path(str(value), self.subcommand or "fit")
+                content = _check_ckpt_path(str(value), self.subcommand or "fit")
+                self.resumed = (str(value), content.get("callbacks") or {})
 
     def _parse_ckpt_path(self) -> None:
         """Lightning (2.6) replaces the model settings of the config and the command line by the hyper-parameters a
@@ -226,11 +228,9 @@ class _CLI(LightningCLI):
 
     def _resumed_best(self, callback: Any) -> Optional[tuple[str, float]]:
         """The best checkpoint of the run this one resumed (path, score), where it beats this run's best."""
-        config = self.config.get(self.subcommand) if self.subcommand else None
-        path = config.get("ckpt_path") if config is not None else None
-        if path is None or callback.best_model_score is None:
+        if getattr(self, "resumed", None) is None or callback.best_model_score is None:
             return None
-        states = load_torch_file(Path(path), "--ckpt_path checkpoint").get("callbacks", {})
+        path, states = self.resumed
         for key, state in states.items():
             if f"'monitor': '{callback.monitor}'" in str(key) and state.get("best_model_score") is not None:
                 score, now = float(state["best_model_score"]), float(callback.best_model_score)
@@ -291,11 +291,11 @@ def _check_ckpt_path_name(argv: Sequence[str]) -> None:
 RESUME_KEYS = ("optimizer_states", "loops", "pytorch-lightning_version")
 
 
-def _check_ckpt_path(path: str, command: str = "fit") -> None:
+def _check_ckpt_path(path: str, command: str = "fit") -> dict:
     """A ``--ckpt_path`` read safely first (tensors and plain data only, :func:`kornia_fn.pretrained.load_torch_file`):
     a missing, empty, truncated, foreign or crafted file fails with one line naming it, and a crafted pickle never
     reaches Lightning's loader; weights with NaN or inf are refused, and so is, for ``fit``, a checkpoint that
-    holds no training state to resume."""
+    holds no training state to resume. Returns what it read."""
     from kornia_fn.pretrained import FORMAT
 
     content = load_torch_file(Path(path), "--ckpt_path checkpoint")
@@ -316,6 +316,7 @@ def _check_ckpt_path(path: str, command: str = "fit") -> None:
         raise InputError(f"--ckpt_path {path}: weights without the training state fit resumes ({', '.join(missing)} "
                          "missing: a save_weights_only checkpoint, or another program's); to start a new run from its "
                          "weights, kornia-fn export it and pass --model.init_args.init_weights with the exported file")
+    return content
 
 
 def lightning_main(argv: Optional[Sequence[str]] = None) -> None:

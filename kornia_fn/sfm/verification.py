@@ -215,15 +215,14 @@ def distinct_support_of_matches(matches: Sequence[Mapping[str, torch.Tensor]], K
         [6, 6]
         >>> distinct_support_of_matches([{"keypoints0": torch.rand(6, 2), "keypoints1": torch.rand(6, 2)}], K[:1], K[:1])
     """
+    from torch.nn.utils.rnn import pad_sequence
+
     distinct = [distinct_matches(m) for m in matches]
     if not matches or any(d is None for d in distinct):
         return None
-    size = max(1, max(m["keypoints0"].shape[0] for m in matches))
-    kp0, kp1 = torch.zeros(len(matches), size, 2), torch.zeros(len(matches), size, 2)
-    mask = torch.zeros(len(matches), size, dtype=torch.bool)
-    for b, (m, d) in enumerate(zip(matches, distinct)):
-        n = m["keypoints0"].shape[0]
-        kp0[b, :n], kp1[b, :n], mask[b, :n] = m["keypoints0"].cpu(), m["keypoints1"].cpu(), d.cpu()
+    kp0, kp1 = (pad_sequence([m[key].float().cpu() for m in matches], batch_first=True)
+                for key in ("keypoints0", "keypoints1"))
+    mask = pad_sequence([d.cpu() for d in distinct], batch_first=True, padding_value=False)
     return distinct_support(kp0, kp1, K0.float().cpu(), K1.float().cpu(), mask, enough=config.min_distinct_inliers)
 
 

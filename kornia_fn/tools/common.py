@@ -365,6 +365,20 @@ def screen_accept(screen_iterations: int, calibrated: bool) -> float:
     return SFM_SCREEN_ACCEPT if screen_iterations and calibrated else 0.0
 
 
+def distinct_support_setting(on: bool) -> Optional[list]:
+    """The decision before the network as a run's stored setting (``reconstruct.json``, match's results file):
+    its search's ``[iterations, threshold in px]`` (:func:`kornia_fn.sfm.verification.distinct_support`), ``None``
+    when off, as in the files written before it.
+
+    Example:
+        >>> distinct_support_setting(True), distinct_support_setting(False)
+        ([100, 2.0], None)
+    """
+    from kornia_fn.sfm.verification import DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX
+
+    return [DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX] if on else None
+
+
 def early_decision_iterations(args: Any) -> int:
     """``kornia-fn match``'s screening search: :data:`SFM_SCREEN_ITERATIONS` with ``--early-decision``, else 0."""
     return SFM_SCREEN_ITERATIONS if args.early_decision else 0

@@ -82,8 +82,7 @@ from kornia_fn.matching import concat_matches, match_features
 from kornia_fn.progress import progress
 from kornia_fn.ransac import poselib_processes
 from kornia_fn.sfm.pairs import PairResult
-from kornia_fn.sfm.verification import (DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX,
-                                        VerificationConfig, decide, distinct_matches, distinct_support_of_matches,
+from kornia_fn.sfm.verification import (VerificationConfig, decide, distinct_matches, distinct_support_of_matches,
                                         panoramic_pairs, verification_scores)
 from kornia_fn.tools import device_and_precision, network_autocast
 from kornia_fn.tools.common import (
@@ -95,6 +94,7 @@ from kornia_fn.tools.common import (
     in_file_pixels,
     camera_motion,
     check_picture_path,
+    distinct_support_setting,
     early_decision_iterations,
     full_size,
     intrinsics_label,
@@ -266,9 +266,7 @@ def _run(args: argparse.Namespace) -> int:
         # None: as the files written before the search of the distinctive matches and its bound
         "distinct_iterations": SFM_DISTINCT_ITERATIONS,
         "min_distinct_inliers": VerificationConfig().min_distinct_inliers,
-        # None: off, as in the files written before the decision before the network
-        "distinct_support": ([DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX] if args.early_decision
-                             else None),
+        "distinct_support": distinct_support_setting(args.early_decision),
         "features": args.features,
         "matcher": matcher_setting(args.matcher),  # None (the features' own) as in the files written before the flag
         "num_features": args.num_features,
@@ -555,8 +553,8 @@ class PairJob:
     def _before_network(self, prepared: Sequence[PreparedPair]) -> dict[Pair, tuple[int, float]]:
         """``--early-decision``: the pairs whose distinctive matches hold no geometry of the distinctive inliers a
         verified pair needs (:func:`~kornia_fn.sfm.verification.distinct_support_of_matches`), with that support and
-        the seconds of its search per pair: not verified, without FNFilter. None of a learned matcher's matches
-        (no ratio test to decide by)."""
+        the seconds of its search per pair: not verified, without FNFilter. A learned matcher's matches have no ratio
+        test to decide by: none."""
         begin = time.perf_counter()
         support = distinct_support_of_matches([item.matches for item in prepared],
                                               torch.stack([item.K0 for item in prepared]),

@@ -372,9 +372,9 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
         weights: :func:`~kornia_fn.tools.common.load_filter`'s label of FNFilter's weights (``None`` for
             ``--verifier colmap``).
     """
-    from kornia_fn.sfm.verification import (DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX,
-                                            REFERENCE_MATCHES, VerificationConfig)
-    from kornia_fn.tools.common import SFM_DISTINCT_ITERATIONS, calibration_sha256, weights_sha256
+    from kornia_fn.sfm.verification import REFERENCE_MATCHES, VerificationConfig
+    from kornia_fn.tools.common import (SFM_DISTINCT_ITERATIONS, calibration_sha256, distinct_support_setting,
+                                        weights_sha256)
     from kornia_fn.tools.features import matcher_setting
 
     fn = args.verifier == "fn"
@@ -391,9 +391,7 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
             # None: as the files written before the search of the distinctive matches and its bound
             "distinct_iterations": SFM_DISTINCT_ITERATIONS if fn else None,
             "min_distinct_inliers": VerificationConfig().min_distinct_inliers if fn else None,
-            # None: off, as the files written before the decision before the network
-            "distinct_support": ([DISTINCT_SUPPORT_ITERATIONS, DISTINCT_SUPPORT_THRESHOLD_PX]
-                                 if fn and not args.no_early_decision else None),
+            "distinct_support": distinct_support_setting(fn and not args.no_early_decision),
             "database_pixels": DATABASE_PIXELS}
 
 
