@@ -179,8 +179,21 @@ def distinct_support(keypoints0: torch.Tensor, keypoints1: torch.Tensor, K0: tor
         >>> distinct_support(kp, kp + 1, K, K, distinct, enough=10).tolist()
         [4]
     """
+    from kornia_fn.checks import check_intrinsics, check_keypoints
     from kornia_fn.ransac import relative_pose_from_pixels
 
+    for name, keypoints in (("keypoints0", keypoints0), ("keypoints1", keypoints1)):
+        check_keypoints(keypoints, f"distinct_support: {name}")
+        if keypoints.ndim != 3:
+            raise InputError(f"distinct_support: {name} must be (B, N, 2), got {tuple(keypoints.shape)}")
+    for name, K in (("K0", K0), ("K1", K1)):
+        check_intrinsics(K, f"distinct_support: {name}")
+    batch = tuple(keypoints0.shape[:2])
+    if (tuple(keypoints1.shape[:2]) != batch or tuple(distinct.shape) != batch
+            or not tuple(K0.shape) == tuple(K1.shape) == (batch[0], 3, 3)):
+        raise InputError(f"distinct_support: keypoints0 {tuple(keypoints0.shape)}, keypoints1 "
+                         f"{tuple(keypoints1.shape)}, distinct {tuple(distinct.shape)}, K0 {tuple(K0.shape)} and K1 "
+                         f"{tuple(K1.shape)} must be (B, N, 2), (B, N, 2), (B, N), (B, 3, 3), (B, 3, 3)")
     distinct = distinct.bool()
     count = distinct.sum(dim=-1)
     searched = count >= max(5, 0 if enough is None else enough)

@@ -125,3 +125,20 @@ def test_distinct_support_counts_the_matches_one_geometry_explains(two_view) -> 
     assert distinct_support(g["kp0"], g["kp1"], g["K"], g["K"], few, enough=10).tolist() == [7, 3]
     shifted = g["kp1"] + torch.tensor([40.0, 0.0])  # a geometry no motion of these points explains
     assert distinct_support(g["kp0"], shifted, g["K"], g["K"], true, enough=10)[0] <= true[0].sum()
+
+
+def test_distinct_support_names_inputs_of_the_wrong_shape(two_view) -> None:
+    from kornia_fn.sfm.verification import distinct_support
+
+    g = two_view(batch=2, n=20, dtype=torch.float32)
+    distinct = torch.ones(2, 20, dtype=torch.bool)
+    with pytest.raises(InputError, match=r"distinct \(2, 19\)"):
+        distinct_support(g["kp0"], g["kp1"], g["K"], g["K"], distinct[:, 1:])
+    with pytest.raises(InputError, match=r"keypoints0 must be \(B, N, 2\)"):
+        distinct_support(g["kp0"][0], g["kp1"][0], g["K"], g["K"], distinct)
+    with pytest.raises(InputError, match=r"K0 \(1, 3, 3\)"):
+        distinct_support(g["kp0"], g["kp1"], g["K"][:1], g["K"][:1], distinct)
+    nan = g["kp1"].clone()
+    nan[0, 3, 0] = float("nan")
+    with pytest.raises(InputError, match="keypoints1"):
+        distinct_support(g["kp0"], nan, g["K"], g["K"], distinct)
