@@ -1,5 +1,6 @@
-"""The putative matching of the tools (every keypoint's nearest neighbour, ratio and mutual flag) against the route
-it replaced: :func:`torch.cdist` and Kornia's ``match_snn`` / ``match_mnn`` on that matrix.
+"""The putative matching of the tools (every keypoint's nearest neighbour, ratio and mutual flag) against the routes
+it replaced: the row blocks' ``topk`` / ``min`` pass (``kornia_fn.matching._blocked_nn_ratio``, before 2026-12-25)
+and :func:`torch.cdist` with Kornia's ``match_snn`` / ``match_mnn`` on that matrix.
 
     .venv/bin/python benchmarks/matching_speed.py                      # the temple's first 8 images, 1 and 2 threads
     .venv/bin/python benchmarks/matching_speed.py --images DIR --max-size 1024
@@ -7,7 +8,7 @@ it replaced: :func:`torch.cdist` and Kornia's ``match_snn`` / ``match_mnn`` on t
 OpenCV SIFT (``--num-features``, 2000 by default, the tools' images at most ``--max-size``) on each image, then for
 each pair of consecutive images both routes one after the other in alternating order, ``--repeats`` times after a
 warm-up; the results are checked equal before any timing. Prints per thread count the median milliseconds per pair
-of each route and their ratio. Only ratios within one run mean anything on a shared machine.
+of each route and each one's ratio to ``match_nn_ratio``. Only ratios within one run mean anything on a shared machine.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import kornia.feature as KF
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from kornia_fn.matching import match_nn_ratio  # noqa: E402
+from kornia_fn.matching import _blocked_nn_ratio, match_nn_ratio  # noqa: E402
 from kornia_fn.io.images import read_image  # noqa: E402
 from kornia_fn.tools.features import image_features  # noqa: E402
 
@@ -43,18 +44,21 @@ def _same(desc0: torch.Tensor, desc1: torch.Tensor) -> bool:
     idxs, ratio, mutual = match_nn_ratio(desc0, desc1)
     snn, snn_ratio, mnn = former_route(desc0, desc1)
     untied = snn[snn_ratio[:, 0] < 1]
+    blocked = _blocked_nn_ratio(desc0, desc1)
     return (torch.equal(ratio[snn[:, 0]], snn_ratio[:, 0]) and torch.equal(idxs[untied[:, 0]], untied)
-            and sorted(map(tuple, idxs[mutual].tolist())) == sorted(map(tuple, mnn.tolist())))
+            and sorted(map(tuple, idxs[mutual].tolist())) == sorted(map(tuple, mnn.tolist()))
+            and all(torch.equal(a, b) for a, b in zip((idxs, ratio, mutual), blocked)))
 
 
 def time_pairs(descriptors: list[torch.Tensor], repeats: int) -> dict[str, list[float]]:
-    times: dict[str, list[float]] = {"match_nn_ratio": [], "cdist + match_snn + match_mnn": []}
-    routes = {"match_nn_ratio": match_nn_ratio, "cdist + match_snn + match_mnn": former_route}
+    routes = {"match_nn_ratio": match_nn_ratio, "row blocks (topk, min)": _blocked_nn_ratio,
+              "cdist + match_snn + match_mnn": former_route}
+    times: dict[str, list[float]] = {name: [] for name in routes}
     for desc0, desc1 in zip(descriptors, descriptors[1:]):
         for route in routes.values():
             route(desc0, desc1)  # warm-up
         for repeat in range(repeats):
-            order = list(routes) if repeat % 2 == 0 else list(reversed(routes))
+            order = list(routes)[repeat % 3:] + list(routes)[:repeat % 3]
             for name in order:
                 begin = time.perf_counter()
                 routes[name](desc0, desc1)
@@ -86,9 +90,10 @@ def main(argv=None) -> int:
         torch.set_num_threads(threads)
         times = time_pairs(descriptors, args.repeats)
         medians = {name: statistics.median(values) for name, values in times.items()}
-        new, former = medians.values()
-        print(f"{threads} thread(s): " + ", ".join(f"{name} {value:.1f} ms" for name, value in medians.items())
-              + f"; ratio {new / former:.2f}")
+        new = medians["match_nn_ratio"]
+        print(f"{threads} thread(s): " + ", ".join(
+            f"{name} {value:.1f} ms" + ("" if name == "match_nn_ratio" else f" ({value / new:.2f}x)")
+            for name, value in medians.items()))
     return 0
 
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 from collections.abc import Mapping, Sequence
-from typing import Any, Iterator, Optional, Union
+from typing import Any, Callable, Iterator, Optional, Union
 
 import numpy as np
 import torch
@@ -84,14 +84,21 @@ LIGHTGLUE_FEATURES = {"aliked": "aliked"}
 #: :func:`approximate_intrinsics` sets the focal length to this times the larger image side (a ~45 degree FOV).
 APPROXIMATE_FOCAL_FACTOR = 1.2
 
-#: Rows of image 0 per block of :func:`descriptor_distances` and :func:`match_nn_ratio`.
+#: Rows of image 0 per block of :func:`descriptor_distances` and of :func:`match_nn_ratio` on float descriptors.
 _ROW_BLOCK = 256
+#: Elements per block of :func:`match_nn_ratio`'s keys (three float64 blocks of them stay in cache).
+_KEY_BLOCK = 2**17
+#: The keys of :func:`_keyed_nn_ratio` hold a squared distance (below 2^28) times a power of two above the number of
+#: descriptors, plus an index: exact in float64 below 2^53, so for fewer than 2^24 descriptors per image.
+_MAX_KEYED_ROWS = 2**24
 
 
 def _byte_valued(desc: torch.Tensor) -> bool:
     """Whole numbers in [0, 255] on the CPU: the descriptors of OpenCV's (and COLMAP's) SIFT."""
-    return (desc.device.type == "cpu" and desc.is_floating_point() and desc.numel() > 0
-            and bool(((desc >= 0) & (desc <= 255) & (desc == desc.round())).all()))
+    if not (desc.device.type == "cpu" and desc.is_floating_point() and desc.numel() > 0):
+        return False
+    low, high = torch.aminmax(desc)
+    return bool(low >= 0) and bool(high <= 255) and torch.equal(desc, desc.round())
 
 
 #: Descriptor dtypes computed in float32: their squared norms (SIFT's about 512^2) overflow float16.
@@ -121,6 +128,8 @@ def _checked_descriptors(owner: str, desc0: torch.Tensor, desc1: torch.Tensor,
         raise InputError(f"{owner}: {names[0]} is on {desc0.device}, {names[1]} on {desc1.device}; put both on one "
                          "device")
     for name, desc in zip(names, (desc0, desc1)):
+        if desc.numel() == 0 or bool(torch.isfinite(torch.stack(torch.aminmax(desc))).all()):  # NaN propagates
+            continue
         finite = torch.isfinite(desc).all(dim=1)
         if not bool(finite.all()):
             rows = (~finite).nonzero()[:, 0].tolist()
@@ -129,29 +138,44 @@ def _checked_descriptors(owner: str, desc0: torch.Tensor, desc1: torch.Tensor,
     return desc0, desc1
 
 
+def _integer_route(desc0: torch.Tensor, desc1: torch.Tensor) -> bool:
+    """Whether the distances of ``desc0`` to ``desc1`` take the exact integer route: byte-valued descriptors (at
+    most 4096-D) on the CPU, more than 25 in either set, no gradient asked for (none flows through int8)."""
+    small = max(desc0.shape[0], desc1.shape[0]) <= 25
+    gradient = torch.is_grad_enabled() and (desc0.requires_grad or desc1.requires_grad)
+    return (getattr(torch, "_int_mm", None) is not None and not small and not gradient and desc0.shape[1] <= 4096
+            and max(desc0.shape[0], desc1.shape[0]) < _MAX_KEYED_ROWS and _byte_valued(desc0)
+            and _byte_valued(desc1))
+
+
+def _byte_dot_products(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor,
+                                                                          Callable[[slice], torch.Tensor]]:
+    """The squared norms of byte-valued ``desc0`` and ``desc1`` shifted by -128, and the int32 dot products of a
+    slice of rows of ``desc0`` with all of ``desc1``, shifted alike: distances do not change under a shift, and the
+    shifted descriptors fit int8 (:func:`torch._int_mm`)."""
+    a, b = (desc0 - 128).to(torch.int8), (desc1 - 128).to(torch.int8)
+    b_t = b.T.contiguous()
+    a32, b32 = a.to(torch.int32), b.to(torch.int32)
+    return (a32 * a32).sum(1), (b32 * b32).sum(1), lambda rows: torch._int_mm(a[rows], b_t)
+
+
 def _distance_row_blocks(desc0: torch.Tensor, desc1: torch.Tensor) -> Iterator[tuple[int, torch.Tensor, bool]]:
     """``(first row, rows, squared)`` of the distance matrix of :func:`descriptor_distances`, :data:`_ROW_BLOCK`
     rows at a time: the distances, or with ``squared`` their exact squares (the integer route, which reuses one
     buffer: each block is valid until the next). Their square roots are the distances bit for bit."""
-    int_mm = getattr(torch, "_int_mm", None)
-    small = max(desc0.shape[0], desc1.shape[0]) <= 25
-    gradient = torch.is_grad_enabled() and (desc0.requires_grad or desc1.requires_grad)  # no gradient through int8
-    if (int_mm is None or small or gradient or desc0.shape[1] > 4096
-            or not (_byte_valued(desc0) and _byte_valued(desc1))):
+    if not _integer_route(desc0, desc1):
         matrix = torch.cdist(desc0[None], desc1[None].to(desc0.dtype))[0]
         for start in range(0, matrix.shape[0], _ROW_BLOCK):
             yield start, matrix[start:start + _ROW_BLOCK], False
         return
-    # Distances do not change under a shift: the descriptors minus 128 fit int8, their dot products int32, and the
-    # squared distances, at most 2 * 128^2 * 4096 < 2^31, are whole numbers that float32 holds exactly below 2^24.
+    # The squared distances, at most 255^2 * 4096 < 2^31, are whole numbers that float32 holds exactly below 2^24.
     # Blocks of rows keep the products in cache (2-3x faster than one whole-matrix product and pass).
-    a, b = (desc0 - 128).to(torch.int8), (desc1 - 128).to(torch.int8)
-    b_t = b.T.contiguous()
-    norms0, norms1 = a.to(desc0.dtype).pow(2).sum(1), b.to(desc0.dtype).pow(2).sum(1)
-    buffer = desc0.new_empty(min(_ROW_BLOCK, a.shape[0]), b.shape[0])
-    for start in range(0, a.shape[0], _ROW_BLOCK):
-        rows = buffer[:min(_ROW_BLOCK, a.shape[0] - start)]
-        rows.copy_(int_mm(a[start:start + _ROW_BLOCK], b_t))
+    norms0, norms1, dot = _byte_dot_products(desc0, desc1)
+    norms0, norms1 = norms0.to(desc0.dtype), norms1.to(desc0.dtype)
+    buffer = desc0.new_empty(min(_ROW_BLOCK, desc0.shape[0]), desc1.shape[0])
+    for start in range(0, desc0.shape[0], _ROW_BLOCK):
+        rows = buffer[:min(_ROW_BLOCK, desc0.shape[0] - start)]
+        rows.copy_(dot(slice(start, start + _ROW_BLOCK)))
         rows.mul_(-2).add_(norms0[start:start + _ROW_BLOCK, None]).add_(norms1[None])
         yield start, rows, True
 
@@ -211,10 +235,11 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
     when image 1 has a single descriptor or the two nearest are both at distance 0), and
     :func:`kornia.feature.match_mnn` the mutual flag (the descriptor of image 0 is also the nearest neighbour of its
     match, ties to the lower index). A row whose nearest neighbour is tied takes the lower column, as
-    :func:`kornia.feature.match_nn`. They are computed in one pass over blocks of rows of the matrix (which the
-    integer route of byte-valued descriptors never holds whole; tests/test_matching.py compares the results with
-    Kornia's matchers), in about half the time of :func:`torch.cdist` and the matchers on OpenCV SIFT's 2000 x
-    2000 (``benchmarks/matching_speed.py``, docs/performance.md).
+    :func:`kornia.feature.match_nn`. They are computed in one pass over blocks of rows of the matrix, never held
+    whole; byte-valued descriptors (OpenCV's SIFT) by exact integer dot products whose squared distances are
+    reduced as keys that carry their index (tests/test_matching.py compares the results with Kornia's matchers):
+    on OpenCV SIFT's 2000 x 2000 in about a quarter of the time of :func:`torch.cdist` and the matchers
+    (``benchmarks/matching_speed.py``, docs/performance.md).
 
     Args:
         desc0: descriptors of image 0, finite; integer ones (COLMAP's uint8 SIFT) are taken as float32.
@@ -246,6 +271,14 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
     if n0 == 0 or n1 == 0:
         empty = rows.new_zeros(0)
         return torch.stack([empty, empty], 1), desc0.new_zeros(0), torch.zeros(0, dtype=torch.bool, device=desc0.device)
+    return (_keyed_nn_ratio if _integer_route(desc0, desc1) else _blocked_nn_ratio)(desc0, desc1)
+
+
+def _blocked_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`match_nn_ratio` over the row blocks of :func:`_distance_row_blocks`: the two nearest of each row by
+    :func:`torch.topk`, the running minimum of each column."""
+    n0, n1 = desc0.shape[0], desc1.shape[0]
+    rows = torch.arange(n0, device=desc0.device)
     nearest, ratio = rows.new_zeros(n0), desc0.new_ones(n0)
     column_min = desc0.new_full((n1,), math.inf)
     column_row = rows.new_zeros(n1)
@@ -266,6 +299,49 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
         column_min = torch.where(lower, values, column_min)
         column_row = torch.where(lower, at + start, column_row)
     mutual = column_row[nearest] == rows
+    return torch.stack([rows, nearest], 1), ratio, mutual
+
+
+def _keyed_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`match_nn_ratio` of byte-valued descriptors, the same results in about half the time.
+
+    Each squared distance, a whole number, is turned into a key that also holds its index: ``(d^2 - |a_i|^2) * S
+    + j`` along a row and ``(d^2 - |b_j|^2) * S + i`` along a column, ``S`` a power of two above both counts. The
+    smallest key of a row is its nearest neighbour with ties to the lower index, and so is a column's, found by
+    :func:`torch.amin` (vectorized; ``min`` with indices and ``topk`` are several times slower); the row's second
+    smallest key, once its smallest is set to infinity, is the second neighbour. Exact in float64 (see
+    :data:`_MAX_KEYED_ROWS`)."""
+    n0, n1 = desc0.shape[0], desc1.shape[0]
+    norms0, norms1, dot = _byte_dot_products(desc0, desc1)
+    scale = float(1 << max(n0, n1).bit_length())
+    rows, columns = torch.arange(n0), torch.arange(n1)
+    row_offset = norms1.double() * scale + columns.double()  # |b_j|^2 S + j; the row's own |a_i|^2 is added last
+    column_offset = norms0.double() * scale + rows.double()
+    nearest_key, second_key = torch.empty(n0, dtype=torch.float64), torch.full((n0,), math.inf, dtype=torch.float64)
+    column_key = torch.full((n1,), math.inf, dtype=torch.float64)
+    size = max(1, min(n0, _KEY_BLOCK // n1))
+    products, row_keys, column_keys = (torch.empty(size, n1, dtype=torch.float64) for _ in range(3))
+    for start in range(0, n0, size):
+        part = slice(start, min(start + size, n0))
+        count = part.stop - start
+        product, row_key, col_key = products[:count], row_keys[:count], column_keys[:count]
+        product.copy_(dot(part))
+        torch.add(row_offset[None], product, alpha=-2 * scale, out=row_key)
+        torch.add(column_offset[part, None], product, alpha=-2 * scale, out=col_key)
+        nearest_key[part] = smallest = row_key.amin(dim=1)
+        if n1 > 1:
+            row_key[torch.arange(count), torch.remainder(smallest, scale).long()] = math.inf
+            second_key[part] = row_key.amin(dim=1)
+        torch.minimum(column_key, col_key.amin(dim=0), out=column_key)
+    nearest = torch.remainder(nearest_key, scale).long()
+
+    def distance(key: torch.Tensor) -> torch.Tensor:
+        return ((key - torch.remainder(key, scale)) / scale + norms0.double()).to(desc0.dtype).sqrt()
+
+    # match_snn's ratio; 0 / 0 (a row at distance 0 from two columns) is 1, as is a single column's (no second)
+    ratio = (torch.nan_to_num(distance(nearest_key) / distance(second_key), nan=1.0) if n1 > 1
+             else desc0.new_ones(n0))
+    mutual = torch.remainder(column_key, scale).long()[nearest] == rows
     return torch.stack([rows, nearest], 1), ratio, mutual
 
 

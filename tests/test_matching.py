@@ -313,13 +313,16 @@ def test_match_nn_ratio_equals_kornias_matchers() -> None:
         assert sorted(map(tuple, idxs[mutual].tolist())) == sorted(map(tuple, mnn.tolist())) and len(mnn) > 0
 
 
-@pytest.mark.parametrize("n0, n1", [(40, 30), (1300, 60)])  # 1300 rows: the column minima run over row blocks
-def test_match_nn_ratio_with_ties_and_duplicates_equals_kornias_matchers(n0, n1) -> None:
+# 1300 rows: the float route's column minima run over row blocks; 300 x 1500: the byte route's keys too (whole
+# numbers take it, halves the float route)
+@pytest.mark.parametrize("n0, n1", [(40, 30), (1300, 60), (300, 1500)])
+@pytest.mark.parametrize("step", [1.0, 0.5])
+def test_match_nn_ratio_with_ties_and_duplicates_equals_kornias_matchers(n0, n1, step) -> None:
     """Descriptors of few distinct values: duplicates in both images, tied nearest neighbours, distances 0 / 0.
     Ties go to the lower index, as in match_nn / match_mnn; a row whose two nearest are at 0 keeps ratio 1."""
     g = torch.Generator().manual_seed(2)
-    d0 = torch.randint(0, 3, (n0, 2), generator=g).float()
-    d1 = torch.randint(0, 3, (n1, 2), generator=g).float()
+    d0 = torch.randint(0, 3, (n0, 2), generator=g).float() * step
+    d1 = torch.randint(0, 3, (n1, 2), generator=g).float() * step
     idxs, ratio, mutual = match_nn_ratio(d0, d1)
     _, nn = KF.match_nn(d0, d1)
     snn_ratio, snn = KF.match_snn(d0, d1, th=1.0)
@@ -340,6 +343,26 @@ def test_match_nn_ratio_with_ties_and_duplicates_equals_kornias_matchers(n0, n1)
     assert not bool((first_row[idxs[~mutual, 1]] == idxs[~mutual, 0]).any())
     doubled = (dist == 0).sum(dim=1) >= 2
     assert bool(doubled.any()) and bool((ratio[doubled] == 1).all())
+
+
+@pytest.mark.parametrize("n0, n1", [(300, 1), (300, 2), (2100, 70)])
+def test_match_nn_ratio_of_byte_descriptors_equals_kornias_matchers(n0, n1) -> None:
+    """OpenCV-SIFT-like descriptors (whole numbers in [0, 255]) take the keyed integer route: the matches, ratios
+    and mutual flags of Kornia's matchers on torch.cdist's matrix, with one or two columns and over many blocks."""
+    g = torch.Generator().manual_seed(3)
+    d0, d1 = torch.randint(0, 256, (n0, 128), generator=g).float(), torch.randint(0, 256, (n1, 128), generator=g).float()
+    d0[5] = d1[0]  # a distance 0
+    idxs, ratio, mutual = match_nn_ratio(d0, d1)
+    dist = torch.cdist(d0[None], d1[None])[0]
+    _, nn = KF.match_nn(d0, d1, dist)
+    _, mnn = KF.match_mnn(d0, d1, dist)
+    assert torch.equal(idxs, nn) and idxs[5, 1] == 0
+    assert sorted(map(tuple, idxs[mutual].tolist())) == sorted(map(tuple, mnn.tolist()))
+    if n1 == 1:
+        assert torch.equal(ratio, torch.ones(n0))
+    else:
+        snn_ratio, _ = KF.match_snn(d0, d1, th=1.0, dm=dist)
+        assert torch.equal(ratio, snn_ratio[:, 0]) and ratio[5] == 0
 
 
 def test_match_nn_ratio_refuses_non_finite_descriptors() -> None:
