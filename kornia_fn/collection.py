@@ -48,6 +48,7 @@ from .atomic import atomic_output, check_output_path
 from .errors import InputError
 from .geometry import ground_truth_motion
 from .io import CalibrationFormatError, CameraPose, ColmapImage, check_image_name
+from .io.images import IMAGE_EXTENSIONS, image_files
 from .metrics import rotation_angle
 
 __all__ = [
@@ -72,8 +73,6 @@ __all__ = [
 PathLike = Union[str, os.PathLike]
 Pair = tuple[str, str]
 
-#: File extensions :func:`list_images` takes for images (case-insensitive): what OpenCV reads.
-IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".pbm")
 
 #: The key of the header record (line 1) of a results file, and its format version.
 RESULTS_FORMAT = "kornia_fn.match_results"
@@ -89,7 +88,8 @@ class ResultsFileError(InputError):
 
 
 def list_images(folder: PathLike) -> list[str]:
-    """The image files directly inside ``folder`` (by extension, :data:`IMAGE_EXTENSIONS`), sorted by name.
+    """The image files directly inside ``folder`` (by extension, :data:`IMAGE_EXTENSIONS`), sorted by name
+    (:func:`kornia_fn.io.images.image_files`, once the folder is there).
 
     Args:
         folder: the image folder.
@@ -111,7 +111,7 @@ def list_images(folder: PathLike) -> list[str]:
     folder = Path(folder)
     if not folder.is_dir():
         raise PairListError(f"--images: no folder {folder}")
-    return sorted(p.name for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+    return image_files(folder)
 
 
 def exhaustive_pairs(names: Sequence[str], source: PathLike = "the image folder") -> list[Pair]:

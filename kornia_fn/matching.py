@@ -40,6 +40,7 @@ import kornia.feature as KF
 from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
 
 from .errors import InputError
+from .opencv_sift import OANET_CONTRAST_THRESHOLD, detect_sift
 
 __all__ = [
     "ALIKED_MODELS",
@@ -595,30 +596,15 @@ def sift_matches(
     return matches_from_features(kp0, desc0, kp1, desc1)
 
 
-def _as_gray_uint8(image: Any, name: str) -> np.ndarray:
-    import cv2
-
-    image = np.asarray(image)
-    if image.ndim == 3 and image.shape[2] == 1:
-        image = image[..., 0]
-    if image.ndim == 3 and image.shape[2] in (3, 4):
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
-    if image.ndim != 2:
-        raise ValueError(f"opencv_sift_matches: {name} must be an (H, W) or (H, W, 3) image, got {image.shape}")
-    if image.dtype != np.uint8:
-        if np.issubdtype(image.dtype, np.floating) and image.size and float(image.max()) <= 1.0:
-            image = image * 255.0
-        image = np.clip(image, 0, 255).astype(np.uint8)
-    return image
-
-
 def opencv_sift_features(
-    image: np.ndarray, num_features: int = 2000, contrast_threshold: float = 1e-5, rootsift: bool = False
+    image: np.ndarray, num_features: int = 2000, contrast_threshold: float = OANET_CONTRAST_THRESHOLD,
+    rootsift: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor]:
     r"""OpenCV SIFT keypoints and descriptors of one image, OANet's settings by default.
 
-    ``cv2.SIFT_create(nfeatures=num_features, contrastThreshold=contrast_threshold)``; OpenCV may return a few more
-    keypoints than ``num_features`` (ties in response) or fewer (flat images). OpenCV is imported here only.
+    :func:`kornia_fn.opencv_sift.detect_sift` (``cv2.SIFT_create(nfeatures=num_features,
+    contrastThreshold=contrast_threshold)``; OpenCV may return a few more keypoints than ``num_features``, ties in
+    response, or fewer, flat images) as tensors.
 
     Args:
         image: ``uint8`` (or float in [0, 1]) grayscale ``(H, W)`` or BGR ``(H, W, 3)``, as from ``cv2.imread``.
@@ -639,12 +625,8 @@ def opencv_sift_features(
         >>> kps.shape[0] == descs.shape[0] > 0, descs.shape[1]
         (True, 128)
     """
-    import cv2
-
-    sift = cv2.SIFT_create(nfeatures=int(num_features), contrastThreshold=float(contrast_threshold))
-    keypoints, desc = sift.detectAndCompute(_as_gray_uint8(image, "image"), None)
-    points = torch.tensor([kp.pt for kp in keypoints], dtype=torch.float32).reshape(-1, 2)
-    desc = torch.zeros(0, 128) if desc is None else torch.from_numpy(desc.astype(np.float32))
+    keypoints, descriptors = detect_sift(image, num_features, contrast_threshold)
+    points, desc = torch.from_numpy(keypoints), torch.from_numpy(descriptors)
     if rootsift and desc.numel():
         desc = (desc / desc.abs().sum(dim=1, keepdim=True).clamp_min(1e-7)).sqrt()
     return points, desc
@@ -654,7 +636,7 @@ def opencv_sift_matches(
     image0: np.ndarray,
     image1: np.ndarray,
     num_features: int = 2000,
-    contrast_threshold: float = 1e-5,
+    contrast_threshold: float = OANET_CONTRAST_THRESHOLD,
     rootsift: bool = False,
 ) -> dict[str, torch.Tensor]:
     r"""Putative SIFT matches with OpenCV, OANet's dump protocol: SIFT 2000, every keypoint to its nearest neighbour.

@@ -16,25 +16,62 @@ rest of :mod:`kornia_fn` uses (essential matrix :math:`x_b^\top E x_a = 0`).
 Pairs of a calibrated folder are selected in :mod:`kornia_fn.collection`.
 """
 
-from .colmap import (
-    COLMAP_CAMERA_MODELS,
-    COLMAP_MODEL_IDS,
-    ColmapCamera,
-    ColmapImage,
-    colmap_model_files,
-    colmap_poses,
-    read_colmap_cameras,
-    read_colmap_cameras_any,
-    read_colmap_cameras_binary,
-    read_colmap_images,
-    read_colmap_images_any,
-    read_colmap_images_binary,
-    read_colmap_model,
-)
-from .common import CalibrationFormatError, CameraPose, check_image_name, image_file
-from .exif import exif_intrinsics
-from .images import read_image, scale_intrinsics
-from .middlebury import read_middlebury_par
+from typing import TYPE_CHECKING, Any
+
+#: Where each name lives. They are imported on first use (PEP 562): reading an image (:mod:`kornia_fn.io.images`)
+#: needs no torch, and ``kornia-fn reconstruct`` reads its images while torch is still being imported.
+_LAZY = {
+    **dict.fromkeys(("COLMAP_CAMERA_MODELS", "COLMAP_MODEL_IDS", "ColmapCamera", "ColmapImage", "colmap_model_files",
+                     "colmap_poses", "read_colmap_cameras", "read_colmap_cameras_any", "read_colmap_cameras_binary",
+                     "read_colmap_images", "read_colmap_images_any", "read_colmap_images_binary",
+                     "read_colmap_model"), ".colmap"),
+    **dict.fromkeys(("CalibrationFormatError", "CameraPose", "check_image_name", "image_file"), ".common"),
+    "exif_intrinsics": ".exif",
+    **dict.fromkeys(("read_image", "scale_intrinsics"), ".images"),
+    "read_middlebury_par": ".middlebury",
+}
+
+if TYPE_CHECKING:
+    from .colmap import (
+        COLMAP_CAMERA_MODELS,
+        COLMAP_MODEL_IDS,
+        ColmapCamera,
+        ColmapImage,
+        colmap_model_files,
+        colmap_poses,
+        read_colmap_cameras,
+        read_colmap_cameras_any,
+        read_colmap_cameras_binary,
+        read_colmap_images,
+        read_colmap_images_any,
+        read_colmap_images_binary,
+        read_colmap_model,
+    )
+    from .common import CalibrationFormatError, CameraPose, check_image_name, image_file
+    from .exif import exif_intrinsics
+    from .images import read_image, scale_intrinsics
+    from .middlebury import read_middlebury_par
+
+
+def __getattr__(name: str) -> Any:
+    """A name of :data:`__all__` from its module, or a submodule (``kornia_fn.io.colmap``), imported on first use."""
+    import importlib
+
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    try:
+        return importlib.import_module(f".{name}", __name__)
+    except ModuleNotFoundError as error:
+        if error.name != f"{__name__}.{name}":
+            raise
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})
+
 
 __all__ = [
     "COLMAP_CAMERA_MODELS",

@@ -1,14 +1,38 @@
-"""Images as the tools read them (OpenCV), and the intrinsics of a resized image."""
+"""Images as the tools read them (OpenCV), and the intrinsics of a resized image.
+
+Nothing here but :func:`scale_intrinsics` needs torch, which it imports when called: ``kornia-fn reconstruct`` reads
+its images while torch is still being imported (:mod:`kornia_fn.tools.early_features`).
+"""
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Optional
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
-from .common import PathLike
+    from .common import PathLike
 
-__all__ = ["jpeg_is_whole", "read_image", "scale_intrinsics"]
+__all__ = ["IMAGE_EXTENSIONS", "image_files", "jpeg_is_whole", "read_gray", "read_image", "scale_intrinsics"]
+
+#: The file extensions taken as images in a folder (compared in lower case).
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".pbm")
+
+
+def image_files(folder: PathLike) -> list[str]:
+    """The names of the image files directly inside the folder ``folder`` (by extension, :data:`IMAGE_EXTENSIONS`),
+    sorted.
+
+    Example:
+        >>> import tempfile
+        >>> folder = Path(tempfile.mkdtemp())
+        >>> for name in ("b.png", "a.JPG", "notes.txt"):
+        ...     _ = (folder / name).write_bytes(b"")
+        >>> image_files(folder)
+        ['a.JPG', 'b.png']
+    """
+    return sorted(p.name for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
 
 _JPEG_START, _JPEG_SCAN, _JPEG_END = b"\xff\xd8", 0xDA, b"\xff\xd9"
 
@@ -60,8 +84,6 @@ def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = Fal
         FileNotFoundError: the file is missing, OpenCV cannot decode it, or it would not decode whole (a JPEG without
             its end-of-image marker: :func:`jpeg_is_whole`).
     """
-    from pathlib import Path
-
     import cv2
 
     # OpenCV, not kornia.io.load_image: kornia_rs reads no BMP, and its GRAY8 of a JPEG differs from OpenCV's by up
@@ -83,6 +105,20 @@ def read_image(path: PathLike, max_size: Optional[int] = None, color: bool = Fal
     return image, 1.0, 1.0
 
 
+def read_gray(path: PathLike, max_size: Optional[int] = None) -> tuple[Any, float, float]:
+    """The grayscale image the tools find keypoints in: the colour image downscaled to ``max_size``
+    (:func:`read_image`), then OpenCV's BGR to gray, so that ``kornia-fn match`` (which draws the colour image),
+    its collections and ``kornia-fn reconstruct`` find the same keypoints. Returns it and the scale factors.
+
+    Raises:
+        FileNotFoundError: as :func:`read_image`.
+    """
+    import cv2
+
+    image, scale_x, scale_y = read_image(path, max_size, color=True)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), scale_x, scale_y
+
+
 def scale_intrinsics(K: torch.Tensor, scale_x: float, scale_y: float) -> torch.Tensor:
     r"""Intrinsics of an image resized by ``(scale_x, scale_y)`` (e.g. ``cv2.resize``), pixel centres aligned.
 
@@ -102,10 +138,13 @@ def scale_intrinsics(K: torch.Tensor, scale_x: float, scale_y: float) -> torch.T
         - Output: :math:`(*, 3, 3)`
 
     Example:
+        >>> import torch
         >>> K = torch.tensor([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
         >>> scale_intrinsics(K, 0.5, 0.5)[:2].tolist()
         [[250.0, 0.0, 159.5], [0.0, 250.0, 119.5]]
     """
+    import torch
+
     K = K.clone()
     scales = torch.tensor([scale_x, scale_y], dtype=K.dtype, device=K.device)
     K[..., 0, 0] = K[..., 0, 0] * scales[0]

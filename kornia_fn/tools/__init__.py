@@ -30,8 +30,9 @@ from kornia_fn.errors import InputError
 if TYPE_CHECKING:  # torch is imported by the functions that need it, so `kornia-fn --help` stays quick
     import torch
 
-__all__ = ["DEVICES", "PERCENT_UNITS", "PRECISIONS", "HelpFormatter", "Stages", "add_device_arguments", "autocast_dtype",
-           "device_and_precision", "in_percent", "network_autocast", "parse_int", "plain_text", "positive_int", "resolve_device"]
+__all__ = ["DEFAULT_MAX_SIZE", "DEFAULT_NUM_FEATURES", "DEVICES", "PERCENT_UNITS", "PRECISIONS", "HelpFormatter", "Stages", "add_device_arguments", "autocast_dtype",
+           "device_and_precision", "in_percent", "max_size_argument", "network_autocast", "parse_int", "plain_text",
+           "positive_int", "resolve_device"]
 
 #: The choices of ``--device``: ``auto`` is ``cuda`` when a GPU is visible, else ``cpu``.
 DEVICES = ("auto", "cpu", "cuda")
@@ -140,6 +141,24 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
     return value
+
+
+#: ``--max-size`` of ``kornia-fn match`` and ``reconstruct`` unless given: the larger image side in pixels, as matchers
+#: are usually run (an 8000 x 8000 pair at full size took 3 min and 15.5 GB). ``--max-size none`` lifts it, with a
+#: warning.
+DEFAULT_MAX_SIZE = 1600
+#: ``--num-features`` unless given: keypoints per image (OANet's SIFT 2000).
+DEFAULT_NUM_FEATURES = 2000
+
+
+def max_size_argument(text: str) -> Optional[int]:
+    """An ``argparse`` type for ``--max-size``: a positive integer, or ``none`` (full size).
+
+    Example:
+        >>> max_size_argument("800"), max_size_argument("none")
+        (800, None)
+    """
+    return None if text.strip().lower() in ("none", "full") else positive_int(text)
 
 
 def seed_int(text: str) -> int:

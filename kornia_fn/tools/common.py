@@ -30,33 +30,18 @@ from kornia_fn.errors import InputError
 from kornia_fn.geometry import ground_truth_motion
 from kornia_fn.io import (CameraPose, colmap_model_files, exif_intrinsics, read_colmap_cameras_any,
                           read_colmap_images_any, read_colmap_model, read_image, read_middlebury_par, scale_intrinsics)
+from kornia_fn.io.images import read_gray
 from kornia_fn.matching import approximate_intrinsics
+from kornia_fn.tools import DEFAULT_MAX_SIZE, max_size_argument  # noqa: F401 (the tools' names for them)
 from kornia_fn.viz import check_picture_path as check_picture
 
 __all__ = ["DEFAULT_MAX_SIZE", "MIN_IMAGE_SIDE", "UNCALIBRATED_SOURCES", "ImageHashes", "MatchError", "calibration_cameras", "camera_motion", "image_sizes", "in_file_pixels",
-           "check_picture_path", "checked", "checked_motion", "full_size", "intrinsics_label", "load_filter",
+           "check_image_sides", "check_picture_path", "checked", "checked_motion", "full_size", "intrinsics_label", "load_filter",
            "load_image", "max_size_argument", "picture_title", "pose_record", "read_cameras", "screen_accept",
            "uncalibrated_intrinsics", "warn_approximate", "warn_max_size"]
 
 #: The smallest image side SIFT (OpenCV's or Kornia's scale pyramid) is run on, in pixels.
 MIN_IMAGE_SIDE = 16
-
-#: ``--max-size`` of ``kornia-fn match`` and ``reconstruct`` unless given: the larger image side in pixels, as matchers are usually run
-#: (an 8000 x 8000 pair at full size took 3 min and 15.5 GB). ``--max-size none`` lifts it, with a warning.
-DEFAULT_MAX_SIZE = 1600
-
-
-def max_size_argument(text: str) -> Optional[int]:
-    """An ``argparse`` type for ``--max-size``: a positive integer, or ``none`` (full size).
-
-    Example:
-        >>> max_size_argument("800"), max_size_argument("none")
-        (800, None)
-    """
-    from kornia_fn.tools import positive_int
-
-    return None if text.strip().lower() in ("none", "full") else positive_int(text)
-
 
 def warn_max_size(max_size: Optional[int], tool: str = "match") -> None:
     """The warning of a run whose ``--max-size`` is lifted or above :data:`DEFAULT_MAX_SIZE` (``kornia-fn match``
@@ -263,14 +248,23 @@ def warn_approximate(given: str, images: Sequence[Any], K: torch.Tensor, what: s
           file=sys.stderr)
 
 
-def load_image(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, float]:
-    """The image (downscaled to ``max_size``) and its scale factors; refuses images too small for SIFT."""
+def load_image(path: Path, max_size: Optional[int], gray: bool = False) -> tuple[np.ndarray, float, float]:
+    """The colour image (``gray``: the grayscale one the features are found in,
+    :func:`kornia_fn.io.images.read_gray`) downscaled to ``max_size``, and its scale factors; refuses images too small
+    for SIFT (:func:`check_image_sides`)."""
     if not path.is_file():
         raise MatchError(f"no image file {path}")
     try:
-        image, sx, sy = read_image(path, max_size, color=True)
+        image, sx, sy = read_gray(path, max_size) if gray else read_image(path, max_size, color=True)
     except FileNotFoundError as error:
         raise MatchError(str(error)) from error
+    check_image_sides(path, image, sx, sy, max_size)
+    return image, sx, sy
+
+
+def check_image_sides(path: Path, image: np.ndarray, sx: float, sy: float, max_size: Optional[int]) -> None:
+    """Refuses an image (read with scale factors ``sx``, ``sy`` under ``max_size``) whose file, or whose loaded
+    image, is under :data:`MIN_IMAGE_SIDE` pixels a side."""
     (height, width), (full_height, full_width) = image.shape[:2], full_size(image, sx, sy)
     if min(full_height, full_width) < MIN_IMAGE_SIDE:
         raise MatchError(f"image {path} is {full_width}x{full_height} pixels: kornia-fn match needs at least "
@@ -278,7 +272,6 @@ def load_image(path: Path, max_size: Optional[int]) -> tuple[np.ndarray, float, 
     if min(height, width) < MIN_IMAGE_SIDE:
         raise MatchError(f"--max-size {max_size} shrinks image {path} to {width}x{height} pixels: the features need at "
                          f"least {MIN_IMAGE_SIDE} pixels on each side, raise --max-size")
-    return image, sx, sy
 
 
 #: A calibrated principal point farther than this share of the image's width (height) from its centre is warned of:

@@ -25,7 +25,7 @@ import torch
 
 from kornia_fn.matching import (ALIKED_MODELS, FEATURES, LIGHTGLUE_FEATURES, MATCHERS, aliked_features,
                                 lightglue_checkpoint, load_aliked, load_lightglue, opencv_sift_features, sift_features)
-from kornia_fn.tools import positive_int
+from kornia_fn.tools import DEFAULT_NUM_FEATURES, positive_int
 
 __all__ = ["MAX_NUM_FEATURES", "FeatureCache", "ImageFeatures", "add_feature_arguments", "check_feature_arguments",
            "image_features", "image_threads", "load_detector", "load_matcher", "matcher_name", "matcher_setting",
@@ -65,7 +65,7 @@ def add_feature_arguments(parser: argparse.ArgumentParser) -> None:
                              "ALIKED (aliked: ALIKED-N16; aliked-t16: the small one), matched by mutual nearest "
                              "neighbours unless --matcher says otherwise; ALIKED's weights are read from "
                              "torch.hub.get_dir()/checkpoints")
-    parser.add_argument("--num-features", type=num_features_argument, default=2000,
+    parser.add_argument("--num-features", type=num_features_argument, default=DEFAULT_NUM_FEATURES,
                         help=f"keypoints per image (1 to {MAX_NUM_FEATURES:,})")
     parser.add_argument("--matcher", choices=MATCHERS, default=None,
                         help="how ALIKED features are matched: mnn (mutual nearest neighbours, the default) or "

@@ -137,14 +137,12 @@ def picture_name(name0: str, name1: str) -> str:
 
 def image_loader(folder: Path, max_size: Optional[int]) -> Loader:
     """How the collection reads an image for :class:`~kornia_fn.tools.features.FeatureCache`: as the two-image
-    command does (:func:`kornia_fn.tools.common.load_image`, then OpenCV's BGR to gray), so that both find the same
-    keypoints."""
+    command does, then OpenCV's BGR to gray (:func:`kornia_fn.tools.common.load_image` with ``gray``), so that both
+    find the same keypoints."""
 
     def load(name: str) -> tuple[Any, tuple[float, float], tuple[int, int]]:
-        import cv2
-
-        image, sx, sy = load_image(folder / name, max_size)
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), (sx, sy), full_size(image, sx, sy)
+        gray, sx, sy = load_image(folder / name, max_size, gray=True)
+        return gray, (sx, sy), full_size(gray, sx, sy)
 
     return load
 

@@ -55,15 +55,18 @@ import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Optional
-
-import torch
+from typing import TYPE_CHECKING, Any, Callable, Optional
 
 from kornia_fn.errors import InputError
 from kornia_fn.tools import HelpFormatter, parse_int, positive_int
 from kornia_fn.tools import reconstruct_folder as run_folder
 from kornia_fn.tools.reconstruct_folder import (FEATURES_FILE, LOCK_FILE, OUTPUTS, PICTURE_FILE, STATE_FILE,
                                                 ReconstructError)
+
+if TYPE_CHECKING:  # torch is imported once the images are being read (kornia_fn.tools.early_features)
+    import torch
+
+    from kornia_fn.tools.early_features import EarlyFeatures
 
 __all__ = ["FEATURES_FILE", "LOCK_FILE", "OUTPUTS", "PICTURE_FILE", "STATE_FILE", "ReconstructError",
            "load_images", "main", "parse_arguments", "read_calibration", "read_truth", "run", "settings_of",
@@ -245,7 +248,8 @@ def read_truth(path: Path, names: Sequence[str]) -> dict[str, Any]:
 
 def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[str, Any]], features: str,
                 num_features: int, max_size: Optional[int], bar: bool = False,
-                threads: int = 1, calibration: Optional[Path] = None) -> tuple[dict, dict[str, str], dict]:
+                threads: int = 1, calibration: Optional[Path] = None,
+                early: Optional[EarlyFeatures] = None) -> tuple[dict, dict[str, str], dict]:
     """SIFT and intrinsics of every image: ``{name: ImageEntry}`` (at the resolution SIFT ran at), where each ``K``
     comes from, and each image's scale ``(sx, sy)``, loaded over file size.
 
@@ -254,16 +258,19 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
     ``K`` is the calibration's (``cameras``), else the EXIF focal length's, else approximate; scaled to the
     resolution the keypoints are found at. With ``threads > 1`` OpenCV's SIFT reads and describes that many images
     at once (OpenCV releases Python's lock; the same keypoints as one at a time); torch's features (Kornia's SIFT,
-    ALIKED) run one image at a time on torch's own threads.
+    ALIKED) run one image at a time on torch's own threads. ``early``: the images OpenCV's SIFT read and described
+    while torch was imported (:mod:`kornia_fn.tools.early_features`), the same keypoints; it is closed here.
 
     Raises:
         ReconstructError: an image OpenCV cannot read, or one under 16 pixels a side (also after ``max_size``).
     """
+    import torch
+
     from kornia_fn.io import exif_intrinsics, scale_intrinsics
     from kornia_fn.matching import approximate_intrinsics
     from kornia_fn.progress import progress
     from kornia_fn.sfm.pairs import ImageEntry
-    from kornia_fn.tools.common import MatchError, in_file_pixels
+    from kornia_fn.tools.common import MatchError, check_image_sides, full_size, in_file_pixels
     from kornia_fn.tools.features import image_features, image_threads, load_detector
     from kornia_fn.tools.match_collection import image_loader
 
@@ -275,13 +282,21 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
 
     def described(name: str) -> tuple[torch.Tensor, torch.Tensor, tuple[float, float], tuple[int, int],
                                        tuple[int, int]]:
+        done = early.take(folder, name, max_size, num_features) if early is not None and features == "opencv-sift" \
+            else None
         try:
+            if done is not None:
+                check_image_sides(folder / name, done.gray, *done.scale, max_size)
+                return (torch.from_numpy(done.keypoints), torch.from_numpy(done.descriptors), done.scale,
+                        full_size(done.gray, *done.scale), done.gray.shape[:2])
             gray, scale, full = load(name)
         except MatchError as error:
             raise _from_match_error(error) from None
         keypoints, descriptors = image_features(gray, features, num_features, detector=detector)
         return keypoints, descriptors, scale, full, gray.shape[:2]
 
+    if early is not None:
+        early.release()  # the images not begun go to this stage's own threads
     images, sources, scales = {}, {}, {}
     with image_threads(threads, features) as pool:
         for name, (keypoints, descriptors, (sx, sy), full, size) in progress(
@@ -294,6 +309,8 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
                 K = K if K is not None else approximate_intrinsics(*full, dtype=torch.float64)
             images[name] = ImageEntry(keypoints, descriptors, scale_intrinsics(K.to(torch.float64), sx, sy), size)
             scales[name] = (sx, sy)
+    if early is not None:
+        early.close()
     return images, sources, scales
 
 
@@ -396,9 +413,12 @@ def settings_of(args: argparse.Namespace, weights: Optional[str]) -> dict[str, A
 
 
 def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[Mapping[str, Any]],
-              bar: bool) -> tuple[dict, dict[str, str], dict, int, dict[str, str]]:
-    """Every image's features: those ``OUT/features.pt`` holds, the others computed (and added to it); where each
-    ``K`` comes from, each image's scale (loaded over file size), how many were reused, and the files' SHA-256."""
+              bar: bool, early: Optional[EarlyFeatures] = None) -> tuple[dict, dict[str, str], dict, int, dict[str, str]]:
+    """Every image's features: those ``OUT/features.pt`` holds, the others computed (and added to it, ``early``'s
+    taken where they are done); where each ``K`` comes from, each image's scale (loaded over file size), how many
+    were reused, and the files' SHA-256."""
+    import torch
+
     from kornia_fn.atomic import atomic_output
     from kornia_fn.sfm.pairs import ImageEntry
 
@@ -420,7 +440,8 @@ def _features(args: argparse.Namespace, used: Sequence[str], cameras: Optional[M
               file=sys.stderr)
     if missing:
         images, sources, scales = load_images(args.images, missing, cameras, args.features, args.num_features,
-                                              args.max_size, bar, threads=args.workers, calibration=args.calib)
+                                              args.max_size, bar, threads=args.workers, calibration=args.calib,
+                                              early=early)
         for name in missing:
             entry = images[name]
             stored[name] = {"keypoints": entry.keypoints, "descriptors": entry.descriptors, "K": entry.K,
@@ -473,9 +494,10 @@ def _check_starved(images: Mapping[str, Any], hashes: Mapping[str, str]) -> None
               "between them, their pair gives no geometry", file=sys.stderr)
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+def run(args: argparse.Namespace, early: Optional[EarlyFeatures] = None) -> dict[str, Any]:
     """The whole reconstruction of parsed arguments, resuming what ``OUT`` holds; returns the summary (also
-    written to ``OUT/summary.json``)."""
+    written to ``OUT/summary.json``). ``early``: the images already being described
+    (:func:`kornia_fn.tools.early_features.start`), taken where they fit these arguments."""
     from kornia_fn.sfm.database import import_pycolmap
     from kornia_fn.sfm.verification import VerificationConfig
     from kornia_fn.tools.common import MatchError, load_filter
@@ -509,7 +531,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     with run_folder.locked(args.out):
         state = run_folder.open_state(args, settings_of(args, weights))
         run_folder.write_state(args.out, state)
-        summary = _run(args, pycolmap, pairs, used, cameras, config, fn, state, lightglue)
+        summary = _run(args, pycolmap, pairs, used, cameras, config, fn, state, lightglue, early)
         summary["picture"] = write_picture(args, summary["model"], used, truth)
         (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         return summary
@@ -533,9 +555,9 @@ def write_picture(args: argparse.Namespace, model: Optional[str], used: Sequence
 
 def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str]], used: Sequence[str],
          cameras: Optional[Mapping[str, Any]], config: Any, fn: Any, state: dict[str, Any],
-         lightglue: Optional[torch.nn.Module] = None) -> dict[str, Any]:
+         lightglue: Optional[torch.nn.Module] = None, early: Optional[EarlyFeatures] = None) -> dict[str, Any]:
     """What :func:`run` does once ``OUT`` is locked and its state opened (``lightglue``: ``--matcher lightglue``'s
-    network, else ``None``)."""
+    network, else ``None``; ``early``: as :func:`run`'s)."""
     from kornia_fn.progress import progress
     from kornia_fn.sfm.database import ColmapDatabase
     from kornia_fn.sfm.mapping import model_summary, run_mapper
@@ -549,7 +571,7 @@ def _run(args: argparse.Namespace, pycolmap: Any, pairs: Sequence[tuple[str, str
         run_folder.open_database(database).close()
 
     begin = time.perf_counter()
-    images, sources, scales, reused_images, hashes = _features(args, used, cameras, bar)
+    images, sources, scales, reused_images, hashes = _features(args, used, cameras, bar, early)
     seconds["features"] = time.perf_counter() - begin
     if "approximate" in sources.values():
         print(f"kornia-fn reconstruct: warning: no --calib and no EXIF focal length for "
@@ -750,15 +772,23 @@ def format_summary(summary: Mapping[str, Any]) -> str:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """``kornia-fn reconstruct``; returns 0, 1 when the mapper made no model, 130 when interrupted (Ctrl-C)."""
-    from kornia_fn.sfm.database import colmap_log
+    from kornia_fn.tools import early_features
 
-    args = parse_arguments(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    early = early_features.start(argv, FEATURES_FILE)  # before torch's import, which the parser's modules make
     try:
-        with colmap_log(args.verbose):
-            summary = run(args)
-    except KeyboardInterrupt:
-        print(f"\nkornia-fn reconstruct: interrupted; what is done (features, pairs, the model once made) is in "
-              f"{args.out}, a rerun with the same --out goes on from there", file=sys.stderr)
-        return 130
+        args = parse_arguments(argv)
+        from kornia_fn.sfm.database import colmap_log
+
+        try:
+            with colmap_log(args.verbose):
+                summary = run(args, early)
+        except KeyboardInterrupt:
+            print(f"\nkornia-fn reconstruct: interrupted; what is done (features, pairs, the model once made) is "
+                  f"in {args.out}, a rerun with the same --out goes on from there", file=sys.stderr)
+            return 130
+    finally:
+        if early is not None:
+            early.close()
     print(format_summary(summary))
     return 0 if summary["registered"] else 1
