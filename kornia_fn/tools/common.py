@@ -258,14 +258,14 @@ def load_image(path: Path, max_size: Optional[int], gray: bool = False) -> tuple
         image, sx, sy = read_gray(path, max_size) if gray else read_image(path, max_size, color=True)
     except FileNotFoundError as error:
         raise MatchError(str(error)) from error
-    check_image_sides(path, image, sx, sy, max_size)
+    check_image_sides(path, image.shape[:2], sx, sy, max_size)
     return image, sx, sy
 
 
-def check_image_sides(path: Path, image: np.ndarray, sx: float, sy: float, max_size: Optional[int]) -> None:
-    """Refuses an image (read with scale factors ``sx``, ``sy`` under ``max_size``) whose file, or whose loaded
-    image, is under :data:`MIN_IMAGE_SIDE` pixels a side."""
-    (height, width), (full_height, full_width) = image.shape[:2], full_size(image, sx, sy)
+def check_image_sides(path: Path, size: tuple[int, int], sx: float, sy: float, max_size: Optional[int]) -> None:
+    """Refuses an image (read as ``(height, width)`` ``size`` with scale factors ``sx``, ``sy`` under ``max_size``)
+    whose file, or whose loaded image, is under :data:`MIN_IMAGE_SIDE` pixels a side."""
+    (height, width), (full_height, full_width) = size, full_size(size, sx, sy)
     if min(full_height, full_width) < MIN_IMAGE_SIDE:
         raise MatchError(f"image {path} is {full_width}x{full_height} pixels: kornia-fn match needs at least "
                          f"{MIN_IMAGE_SIDE} pixels on each side")
@@ -294,9 +294,9 @@ def warn_off_centre(tool: str, flag: str, cameras: Sequence[tuple[str, torch.Ten
               "are of the image files as they are now)", file=sys.stderr)
 
 
-def full_size(image: np.ndarray, sx: float, sy: float) -> tuple[int, int]:
-    """``(height, width)`` of the image file, from the loaded image and its scale factors."""
-    return round(image.shape[0] / sy), round(image.shape[1] / sx)
+def full_size(size: tuple[int, int], sx: float, sy: float) -> tuple[int, int]:
+    """``(height, width)`` of the image file, from the loaded image's ``(height, width)`` and its scale factors."""
+    return round(size[0] / sy), round(size[1] / sx)
 
 
 def check_picture_path(path: Path, overwrite: bool = False, flag: str = "--out", inputs: Sequence[Path] = ()) -> None:

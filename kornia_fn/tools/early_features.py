@@ -28,10 +28,11 @@ __all__ = ["EarlyFeatures", "EarlyImage", "start"]
 
 
 class EarlyImage(NamedTuple):
-    """One image read and described early: the grayscale image the features are found in, its scale factors, and
-    OpenCV SIFT's keypoints :math:`(N, 2)` and descriptors :math:`(N, 128)`, float32 arrays."""
+    """One image read and described early: the ``(height, width)`` of the grayscale image the features are found
+    in (the image itself is not kept), its scale factors, and OpenCV SIFT's keypoints :math:`(N, 2)` and
+    descriptors :math:`(N, 128)`, float32 arrays."""
 
-    gray: Any
+    size: tuple[int, int]
     scale: tuple[float, float]
     keypoints: Any
     descriptors: Any
@@ -55,7 +56,7 @@ def _described(path: Path, max_size: Optional[int], num_features: int) -> tuple[
     state = _file_state(path)
     gray, sx, sy = read_gray(path, max_size)
     keypoints, descriptors = detect_sift(gray, num_features)
-    return EarlyImage(gray, (sx, sy), keypoints, descriptors), state
+    return EarlyImage(gray.shape[:2], (sx, sy), keypoints, descriptors), state
 
 
 class EarlyFeatures:

@@ -337,7 +337,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if same:
         print(f"kornia-fn match: warning: {args.image0} and {args.image1} are {same}: an image matched with itself has "
               "no baseline, so no relative pose (expect valid: false); give two views of the scene", file=sys.stderr)
-    size0, size1 = full_size(image0, sx0, sy0), full_size(image1, sx1, sy1)
+    size0, size1 = full_size(image0.shape[:2], sx0, sy0), full_size(image1.shape[:2], sx1, sy1)
     calibrated = args.calib is not None or bool(args.K0 or args.K1)
     fn, weights = load_filter(args.pretrained, args.max_iterations, args.workers, early_decision_iterations(args),
                               screen_accept(early_decision_iterations(args), calibrated))

@@ -142,7 +142,7 @@ def image_loader(folder: Path, max_size: Optional[int]) -> Loader:
 
     def load(name: str) -> tuple[Any, tuple[float, float], tuple[int, int]]:
         gray, sx, sy = load_image(folder / name, max_size, gray=True)
-        return gray, (sx, sy), full_size(gray, sx, sy)
+        return gray, (sx, sy), full_size(gray.shape[:2], sx, sy)
 
     return load
 

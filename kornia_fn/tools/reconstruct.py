@@ -286,9 +286,9 @@ def load_images(folder: Path, names: Sequence[str], cameras: Optional[Mapping[st
             else None
         try:
             if done is not None:
-                check_image_sides(folder / name, done.gray, *done.scale, max_size)
+                check_image_sides(folder / name, done.size, *done.scale, max_size)
                 return (torch.from_numpy(done.keypoints), torch.from_numpy(done.descriptors), done.scale,
-                        full_size(done.gray, *done.scale), done.gray.shape[:2])
+                        full_size(done.size, *done.scale), done.size)
             gray, scale, full = load(name)
         except MatchError as error:
             raise _from_match_error(error) from None

@@ -9,7 +9,6 @@ import threading
 from pathlib import Path
 
 import cv2
-import numpy as np
 import pytest
 import torch
 
@@ -50,7 +49,7 @@ def test_the_early_features_are_the_runs_own(three_views: Path, tmp_path: Path) 
     for name, done in taken.items():
         gray, scale, _ = load(name)
         keypoints, descriptors = image_features(gray, "opencv-sift", 2000)
-        assert done is not None and np.array_equal(done.gray, gray) and done.scale == scale
+        assert done is not None and done.size == gray.shape and done.scale == scale
         assert torch.equal(torch.from_numpy(done.keypoints), keypoints)
         assert torch.equal(torch.from_numpy(done.descriptors), descriptors)
 
