@@ -12,6 +12,7 @@ database needs: raw matches, inlier matches, E, F, R, t.
 from __future__ import annotations
 
 import dataclasses
+import pickle
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from typing import Any, Callable, NamedTuple, Optional
 
@@ -255,8 +256,15 @@ def _start_process(threads: int, parent: int) -> None:
         fn.robust = dataclasses.replace(fn.robust, poselib_workers=1)
 
 
-def _batch_in_process(index: int) -> list[PairResult]:
-    return list(_filter_batch(*_FORKED["arguments"], _FORKED["batches"][index]))
+def _packed(results: list[PairResult]) -> bytes:
+    """A forked process's results as plain pickle bytes: the pool's own pickler (torch's reductions) would send every
+    tensor's storage through shared memory and a file descriptor handed over a socket, which the parent receives one
+    at a time (about 0.35 s for the temple's 15 batches against 0.04 s as bytes, on the development machine)."""
+    return pickle.dumps(results, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _batch_in_process(index: int) -> bytes:
+    return _packed(list(_filter_batch(*_FORKED["arguments"], _FORKED["batches"][index])))
 
 
 def _in_processes(batches: list[list[tuple[str, str]]], processes: int, arguments: tuple) -> Iterator[PairResult]:
@@ -284,8 +292,8 @@ def _in_processes(batches: list[list[tuple[str, str]]], processes: int, argument
         _FORKED.clear()
         raise
     try:
-        for results in pool.imap(_batch_in_process, range(len(batches))):
-            yield from results
+        for packed in pool.imap(_batch_in_process, range(len(batches))):
+            yield from pickle.loads(packed)
     except BaseException:  # the batches not done are not waited for
         _despite_interrupts(pool.terminate)
         raise

@@ -64,7 +64,8 @@ def _slow_marked_batch(index: int):
 
     (Path(os.environ["KORNIA_FN_TEST_MARKERS"]) / f"batch-{index}").touch()
     time.sleep(2.0)
-    return list(pairs_module._filter_batch(*pairs_module._FORKED["arguments"], pairs_module._FORKED["batches"][index]))
+    return pairs_module._packed(list(pairs_module._filter_batch(*pairs_module._FORKED["arguments"],
+                                                                pairs_module._FORKED["batches"][index])))
 
 
 def test_the_pair_stage_in_two_processes_gives_the_results_of_one(monkeypatch, tmp_path, one_torch_thread) -> None:
@@ -96,6 +97,7 @@ def test_the_pair_stage_in_two_processes_gives_the_results_of_one(monkeypatch, t
     assert [(r.name0, r.name1) for r in two] == pairs and fn.robust.poselib_workers == 2  # the caller's filter kept
     for a, b in zip(one, two):
         assert torch.equal(a.idxs, b.idxs) and torch.equal(a.inliers, b.inliers) and a.verified == b.verified
+        assert not b.idxs.is_shared() and not b.E.is_shared()  # copied back as bytes, not through shared memory
         assert torch.allclose(a.R.nan_to_num(), b.R.nan_to_num(), atol=1e-5)
     import multiprocessing
 
