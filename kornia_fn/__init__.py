@@ -1,7 +1,8 @@
 """kornia_fn: FN-Net, learned outlier rejection for two-view geometry, built on Kornia."""
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from ._lazy import lazy_namespace as _lazy_namespace
 from .errors import InputError, InputKeyError, InputTypeError, OutputPathError
 
 #: Where each name of the package's namespace lives. They are imported on first use (PEP 562), so that what needs no
@@ -28,24 +29,7 @@ if TYPE_CHECKING:
     from .ransac import GuidedRansacConfig, GuidedRansacResult, guided_ransac
 
 
-def __getattr__(name: str) -> Any:
-    """A name of :data:`__all__` from its module, or a submodule (``kornia_fn.filter``), imported on first use."""
-    import importlib
-
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
-        globals()[name] = value
-        return value
-    try:
-        return importlib.import_module(f".{name}", __name__)
-    except ModuleNotFoundError as error:
-        if error.name != f"{__name__}.{name}":  # the submodule exists but needs what is missing
-            raise
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_LAZY})
+__getattr__, __dir__ = _lazy_namespace(__name__, _LAZY, globals())
 
 
 __version__ = "0.2.0"

@@ -101,12 +101,10 @@ def list_images(folder: PathLike) -> list[str]:
         PairListError: ``folder`` is not a folder.
 
     Example:
-        >>> import tempfile
-        >>> folder = Path(tempfile.mkdtemp())
-        >>> for name in ("b.png", "a.JPG", "notes.txt"):
-        ...     _ = (folder / name).write_bytes(b"")
-        >>> list_images(folder)
-        ['a.JPG', 'b.png']
+        >>> list_images("no/such/folder")
+        Traceback (most recent call last):
+        ...
+        kornia_fn.collection.PairListError: --images: no folder no/such/folder
     """
     folder = Path(folder)
     if not folder.is_dir():

@@ -16,7 +16,9 @@ rest of :mod:`kornia_fn` uses (essential matrix :math:`x_b^\top E x_a = 0`).
 Pairs of a calibrated folder are selected in :mod:`kornia_fn.collection`.
 """
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy_namespace as _lazy_namespace
 
 #: Where each name lives. They are imported on first use (PEP 562): reading an image (:mod:`kornia_fn.io.images`)
 #: needs no torch, and ``kornia-fn reconstruct`` reads its images while torch is still being imported.
@@ -53,24 +55,7 @@ if TYPE_CHECKING:
     from .middlebury import read_middlebury_par
 
 
-def __getattr__(name: str) -> Any:
-    """A name of :data:`__all__` from its module, or a submodule (``kornia_fn.io.colmap``), imported on first use."""
-    import importlib
-
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
-        globals()[name] = value
-        return value
-    try:
-        return importlib.import_module(f".{name}", __name__)
-    except ModuleNotFoundError as error:
-        if error.name != f"{__name__}.{name}":
-            raise
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_LAZY})
+__getattr__, __dir__ = _lazy_namespace(__name__, _LAZY, globals())
 
 
 __all__ = [
