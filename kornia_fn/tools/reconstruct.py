@@ -6,7 +6,9 @@
 2. SIFT, or ALIKED (``--features aliked``), per image (:mod:`kornia_fn.tools.features`' settings, ``--features``,
    ``--num-features``, ``--max-size``), the images read as ``kornia-fn match`` reads them: downscaled to
    ``--max-size 1600`` px unless given (``none``: full size, with match's warning); ALIKED's matched by mutual
-   nearest neighbours, or by Kornia's LightGlue with ``--matcher lightglue``.
+   nearest neighbours, or by Kornia's LightGlue with ``--matcher lightglue``. A fresh ``--exhaustive`` run begins
+   OpenCV's SIFT in a thread while torch is being imported (:mod:`kornia_fn.tools.early_features`; the same
+   keypoints).
 3. ``--verifier fn`` (default): every pair's putative matches through FNFilter, ``--batch-size`` pairs per pass,
    the batches in ``--workers`` processes (default: every core), a screening search first that rejects the clear
    pairs and, with ``--calib``, accepts the clearest (``--no-early-decision``: none), its PoseLib step capped at
