@@ -117,3 +117,38 @@ def test_reading_and_describing_the_images_imports_no_torch(three_views: Path, t
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert done.returncode == 0, done.stderr
+
+
+def test_reconstruct_takes_the_early_features_and_a_rerun_begins_none(three_views: Path, tmp_path: Path, monkeypatch,
+                                                                       one_torch_thread) -> None:
+    """``kornia-fn reconstruct``'s own path: the images described early reach OUT/features.pt as the run would
+    compute them; a rerun on the same OUT (its features stored) begins no early work; no thread is left behind."""
+    from kornia_fn.tools import reconstruct
+
+    pytest.importorskip("pycolmap")
+    taken, started, take, start = [], [], early_features.EarlyFeatures.take, early_features.start
+
+    def recorded_take(self, folder, name, max_size, num_features):
+        done = take(self, folder, name, max_size, num_features)
+        taken.append(name if done is not None else None)
+        return done
+
+    def recorded_start(argv, features_file):
+        started.append(start(argv, features_file))
+        return started[-1]
+
+    monkeypatch.setattr(early_features.EarlyFeatures, "take", recorded_take)
+    monkeypatch.setattr(early_features, "start", recorded_start)
+    out = tmp_path / "out"
+    argv = _argv(three_views, out, "--no-progress", "--num-features", "300", "--max-size", "320", "--num-threads", "1")
+    reconstruct.main(argv)
+    assert started[0] is not None and len(taken) == 3 and any(taken)
+    assert _no_early_thread()
+    stored = torch.load(out / FEATURES_FILE, weights_only=True)
+    load = image_loader(three_views, 320)
+    for name in filter(None, taken):
+        keypoints, descriptors = image_features(load(name)[0], "opencv-sift", 300)
+        assert torch.equal(stored[name]["keypoints"], keypoints)
+        assert torch.equal(stored[name]["descriptors"], descriptors)
+    reconstruct.main(argv)
+    assert started[1] is None and len(taken) == 3
