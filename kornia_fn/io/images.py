@@ -14,7 +14,7 @@ if TYPE_CHECKING:
 
     from .common import PathLike
 
-__all__ = ["IMAGE_EXTENSIONS", "image_files", "jpeg_is_whole", "read_gray", "read_image", "scale_intrinsics"]
+__all__ = ["IMAGE_EXTENSIONS", "gray_of", "image_files", "jpeg_is_whole", "read_gray", "read_image", "scale_intrinsics"]
 
 #: The file extensions taken as images in a folder (compared in lower case).
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".pbm")
@@ -113,10 +113,17 @@ def read_gray(path: PathLike, max_size: Optional[int] = None) -> tuple[Any, floa
     Raises:
         FileNotFoundError: as :func:`read_image`.
     """
+    image, scale_x, scale_y = read_image(path, max_size, color=True)
+    return gray_of(image), scale_x, scale_y
+
+
+def gray_of(image: Any) -> Any:
+    """A colour image of :func:`read_image` (BGR) as the grayscale one the tools find keypoints in: OpenCV's BGR to
+    gray (:func:`read_gray` reads a file so; ``kornia-fn match``'s two images, which it draws in colour, are
+    converted so)."""
     import cv2
 
-    image, scale_x, scale_y = read_image(path, max_size, color=True)
-    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), scale_x, scale_y
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
 
 
 def scale_intrinsics(K: torch.Tensor, scale_x: float, scale_y: float) -> torch.Tensor:

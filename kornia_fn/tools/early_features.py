@@ -139,16 +139,17 @@ def _hint(argv: Sequence[str]) -> Optional[argparse.Namespace]:
     return args
 
 
-def start(argv: Sequence[str], features_file: str) -> Optional[EarlyFeatures]:
+def start(argv: Sequence[str]) -> Optional[EarlyFeatures]:
     """:class:`EarlyFeatures` of the images ``kornia-fn reconstruct ARGV`` will describe, or ``None`` where it may not
-    describe them all with OpenCV's SIFT (``--pairs``, other ``--features``, a resumed ``OUT`` holding
-    ``features_file``) or ``argv`` cannot be read."""
+    describe them all with OpenCV's SIFT (``--pairs``, other ``--features``, a resumed ``OUT`` holding its
+    features file) or ``argv`` cannot be read."""
     from kornia_fn.io.images import image_files
+    from kornia_fn.tools.reconstruct_folder import FEATURES_FILE
 
     args = _hint(argv)
     if (args is None or args.help or not args.exhaustive or args.features != "opencv-sift" or args.images is None
             or args.out is None or not args.images.is_dir()
-            or (not args.overwrite and (args.out / features_file).exists())):
+            or (not args.overwrite and (args.out / FEATURES_FILE).exists())):
         return None
     try:
         names = image_files(args.images)

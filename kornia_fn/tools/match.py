@@ -36,6 +36,7 @@ import torch
 from kornia_fn.checks import check_intrinsics
 from kornia_fn.errors import InputError
 from kornia_fn.io import scale_intrinsics
+from kornia_fn.io.images import gray_of
 from kornia_fn.matching import match_features
 from kornia_fn.sfm.verification import VerificationConfig, distinct_matches, score_thresholds
 from kornia_fn.tools import (
@@ -381,8 +382,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         K1 = scale_intrinsics(K1, sx1, sy1)
         cameras = {"K0": K0.float(), "K1": K1.float()}
 
-    import cv2
-
     stages = Stages("kornia-fn match")
     try:
         lightglue = load_matcher(args.features, args.matcher, device)
@@ -394,8 +393,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
            + {"lightglue": "LightGlue", "mnn": "mutual nearest-neighbour"}.get(matcher, "nearest-neighbour")
            + " matches")
     with torch.inference_mode():
-        features = [image_features(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), args.features, args.num_features, device,
-                                   detector) for image in (image0, image1)]
+        features = [image_features(gray_of(image), args.features, args.num_features, device, detector)
+                    for image in (image0, image1)]
         matches = match_features(args.features, *features[0], *features[1], lightglue=lightglue,
                                  hw0=image0.shape[:2], hw1=image1.shape[:2])
         # The network runs in float32 (or under --precision's autocast); keypoints, intrinsics and side inputs go

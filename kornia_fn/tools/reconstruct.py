@@ -777,7 +777,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from kornia_fn.tools import early_features
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    early = early_features.start(argv, FEATURES_FILE)  # before torch's import, which the parser's modules make
+    early = early_features.start(argv)  # before torch's import, which the parser's modules make
     try:
         args = parse_arguments(argv)
         from kornia_fn.sfm.database import colmap_log

@@ -39,7 +39,7 @@ def test_the_early_features_are_the_runs_own(three_views: Path, tmp_path: Path) 
     once closed no thread is left (the pair stage forks) and OpenCV has its threads back."""
     threads = cv2.getNumThreads()
     names = sorted(os.listdir(three_views))
-    with early_features.start(_argv(three_views, tmp_path / "out", "--max-size", "500"), FEATURES_FILE) as early:
+    with early_features.start(_argv(three_views, tmp_path / "out", "--max-size", "500")) as early:
         assert early.settings.max_size == 500 and early.settings.num_features == 2000
         for name in names:
             early._futures[name].result()  # a take cancels the images not begun (the run computes them)
@@ -56,7 +56,7 @@ def test_the_early_features_are_the_runs_own(three_views: Path, tmp_path: Path) 
 
 def test_an_image_of_other_settings_or_changed_since_is_not_taken(three_views: Path, tmp_path: Path) -> None:
     names = sorted(os.listdir(three_views))
-    early = early_features.start(_argv(three_views, tmp_path / "out"), FEATURES_FILE)
+    early = early_features.start(_argv(three_views, tmp_path / "out"))
     try:
         for name in names:
             early._futures[name].result()  # read and described (a take cancels the images not begun)
@@ -74,7 +74,7 @@ def test_an_image_of_other_settings_or_changed_since_is_not_taken(three_views: P
 def test_an_unreadable_image_is_left_for_the_run_to_report(three_views: Path, tmp_path: Path) -> None:
     bad = three_views / "broken.png"
     bad.write_bytes(b"not a png")
-    with early_features.start(_argv(three_views, tmp_path / "out"), FEATURES_FILE) as early:
+    with early_features.start(_argv(three_views, tmp_path / "out")) as early:
         for future in early._futures.values():
             future.exception()
         assert early.take(three_views, "broken.png", 1600, 2000) is None
@@ -93,8 +93,8 @@ def test_nothing_is_begun_that_the_run_may_not_compute(three_views: Path, tmp_pa
                _argv(three_views, tmp_path / "o", "--help"), _argv(tmp_path / "missing", tmp_path / "o"),
                ["--exhaustive", "--out", str(tmp_path / "o")]]
     for argv in refused:
-        assert early_features.start(argv, FEATURES_FILE) is None, argv
-    with early_features.start(_argv(three_views, out, "--overwrite"), FEATURES_FILE) as early:
+        assert early_features.start(argv) is None, argv
+    with early_features.start(_argv(three_views, out, "--overwrite")) as early:
         assert early is not None
     assert _no_early_thread()
 
@@ -107,7 +107,7 @@ def test_reading_and_describing_the_images_imports_no_torch(three_views: Path, t
         "from pathlib import Path\n"
         "import kornia_fn.tools.reconstruct\n"
         "from kornia_fn.tools import early_features\n"
-        f"early = early_features.start({_argv(three_views, tmp_path / 'out')!r}, 'features.pt')\n"
+        f"early = early_features.start({_argv(three_views, tmp_path / 'out')!r})\n"
         f"done = early.take(Path({str(three_views)!r}), {temple_image(3)!r}, 1600, 2000)\n"
         "early.close()\n"
         "assert done is not None and done.keypoints.shape[0] > 100, done\n"
@@ -133,8 +133,8 @@ def test_reconstruct_takes_the_early_features_and_a_rerun_begins_none(three_view
         taken.append(name if done is not None else None)
         return done
 
-    def recorded_start(argv, features_file):
-        started.append(start(argv, features_file))
+    def recorded_start(argv):
+        started.append(start(argv))
         return started[-1]
 
     monkeypatch.setattr(early_features.EarlyFeatures, "take", recorded_take)
