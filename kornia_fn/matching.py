@@ -239,7 +239,7 @@ def match_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tens
     :func:`kornia.feature.match_nn`. They are computed in one pass over blocks of rows of the matrix, never held
     whole; byte-valued descriptors (OpenCV's SIFT) by exact integer dot products whose squared distances are
     reduced as keys that carry their index (tests/test_matching.py compares the results with Kornia's matchers):
-    on OpenCV SIFT's 2000 x 2000 in about a quarter of the time of :func:`torch.cdist` and the matchers
+    on OpenCV SIFT's 2000 x 2000 in about a third of the time of :func:`torch.cdist` and the matchers
     (``benchmarks/matching_speed.py``, docs/performance.md).
 
     Args:
@@ -304,7 +304,8 @@ def _blocked_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.T
 
 
 def _keyed_nn_ratio(desc0: torch.Tensor, desc1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`match_nn_ratio` of byte-valued descriptors, the same results in about half the time.
+    """:func:`match_nn_ratio` of byte-valued descriptors, the same results in about 0.7x the time of the row blocks
+    (:func:`_blocked_nn_ratio`, one thread, ``benchmarks/matching_speed.py``).
 
     Each squared distance, a whole number, is turned into a key that also holds its index: ``(d^2 - |a_i|^2) * S
     + j`` along a row and ``(d^2 - |b_j|^2) * S + i`` along a column, ``S`` a power of two above both counts. The

@@ -259,7 +259,7 @@ def _start_process(threads: int, parent: int) -> None:
 def _packed(results: list[PairResult]) -> bytes:
     """A forked process's results as plain pickle bytes: the pool's own pickler (torch's reductions) would send every
     tensor's storage through shared memory and a file descriptor handed over a socket, which the parent receives one
-    at a time (about 0.35 s for the temple's 15 batches against 0.04 s as bytes, on the development machine)."""
+    at a time."""
     return pickle.dumps(results, protocol=pickle.HIGHEST_PROTOCOL)
 
 
